@@ -1,0 +1,54 @@
+"""Lodestar's pure planning library: grids, map formats, A*, pruning, APF control, simulation.
+
+>>> from planning import OccupancyGrid, plan, prune
+"""
+
+from planning.astar import PlanResult, plan
+from planning.errors import (
+    GoalOccupied,
+    GoalOutsideMap,
+    InvalidMap,
+    InvalidRequest,
+    LodestarError,
+    MapError,
+    MapNotFound,
+    MapTooLarge,
+    NoValidPath,
+    PlannerTimedOut,
+    PlanningError,
+    StartOccupied,
+    StartOutsideMap,
+    Unauthorized,
+)
+from planning.grid import OccupancyGrid
+from planning.maps import grid_from_json, grid_to_json, load_map, parse_movingai
+from planning.paths import path_length, path_turns
+from planning.prune import line_of_sight, prune
+
+__all__ = [
+    "GoalOccupied",
+    "GoalOutsideMap",
+    "InvalidMap",
+    "InvalidRequest",
+    "LodestarError",
+    "MapError",
+    "MapNotFound",
+    "MapTooLarge",
+    "NoValidPath",
+    "OccupancyGrid",
+    "PlanResult",
+    "PlannerTimedOut",
+    "PlanningError",
+    "StartOccupied",
+    "StartOutsideMap",
+    "Unauthorized",
+    "grid_from_json",
+    "grid_to_json",
+    "line_of_sight",
+    "load_map",
+    "parse_movingai",
+    "path_length",
+    "path_turns",
+    "plan",
+    "prune",
+]

@@ -1,0 +1,16 @@
+"""`lodestar scenario` (placeholder: its owner replaces this module)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenario", help="(not yet available)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    print("lodestar scenario: not available yet", file=sys.stderr)
+    return 2
