@@ -21,7 +21,17 @@ from planning.errors import (
     Unauthorized,
 )
 from planning.grid import OccupancyGrid
-from planning.maps import grid_from_json, grid_to_json, load_map, parse_movingai
+from planning.maps import (
+    grid_from_image,
+    grid_from_json,
+    grid_from_npy,
+    grid_from_ros_yaml,
+    grid_to_json,
+    grid_to_ros,
+    load_map,
+    load_map_bytes,
+    parse_movingai,
+)
 from planning.paths import path_length, path_turns
 from planning.prune import line_of_sight, prune
 
@@ -42,10 +52,15 @@ __all__ = [
     "StartOccupied",
     "StartOutsideMap",
     "Unauthorized",
+    "grid_from_image",
     "grid_from_json",
+    "grid_from_npy",
+    "grid_from_ros_yaml",
     "grid_to_json",
+    "grid_to_ros",
     "line_of_sight",
     "load_map",
+    "load_map_bytes",
     "parse_movingai",
     "path_length",
     "path_turns",
