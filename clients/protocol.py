@@ -122,6 +122,7 @@ __all__ = [
     "check_id",
     "cmd_key",
     "cmds_key",
+    "encode_command",
     "goal_key",
     "path_key",
     "pose_key",
@@ -260,13 +261,16 @@ def _reject_constant(name: str) -> Any:
     raise ProtocolError(f"{name} is not allowed")
 
 
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
 def _loads(kind: str, payload: bytes | bytearray | memoryview | str, limit: int) -> dict[str, Any]:
     n = len(payload)
     if n > limit:
         raise ProtocolError(f"{kind}: message of {n} bytes is larger than the limit of {limit} bytes")
     try:
-        obj = json.loads(payload if not isinstance(payload, memoryview) else bytes(payload),
-                         parse_constant=_reject_constant)
+        text = payload if isinstance(payload, str) else bytes(payload).decode("utf-8")
+        obj = _DECODER.decode(text)
     except ProtocolError as exc:
         raise ProtocolError(f"{kind}: {exc}") from None
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
@@ -354,6 +358,12 @@ def _dumps(kind: str, obj: dict[str, Any]) -> bytes:
         raise ProtocolError(f"{kind}: cannot encode: {exc}") from None
 
 
+def _isfinite_sum(vals: tuple[float, ...]) -> bool:
+    # A sum of floats is finite iff every term is (nan and inf propagate), barring an
+    # overflow of huge finite terms, which then takes the precise per-field path.
+    return math.isfinite(sum(vals))
+
+
 def _finite(kind: str, name: str, v: float) -> float:
     if not math.isfinite(v):
         raise ProtocolError(f"{kind}: field {name!r} is not finite")
@@ -397,6 +407,10 @@ class Pose:
     def decode(cls, payload: bytes) -> Pose:
         k = cls.KIND
         d = _loads(k, payload, MAX_MESSAGE_BYTES)
+        if d.keys() == cls._REQUIRED:  # the hot path: six plain finite floats
+            vals = (d["t"], d["x"], d["y"], d["yaw"], d["vx"], d["vy"])
+            if all(type(v) is float for v in vals) and _isfinite_sum(vals):
+                return cls(*vals)
         _check_fields(k, d, cls._REQUIRED, frozenset())
         return cls(_num(k, "t", d["t"]), _num(k, "x", d["x"]), _num(k, "y", d["y"]),
                    _num(k, "yaw", d["yaw"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]))
@@ -467,6 +481,26 @@ class Command:
                    _num(k, "v", d["v"]), _num(k, "w", d["w"]), _int(k, "seq", d["seq"]),
                    None if pose_t is None else _num(k, "pose_t", pose_t),
                    None if state is None else _choice(k, "state", state, STATES))
+
+
+def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
+                   pose_t: float | None = None, state: str | None = None) -> bytes:
+    """``Command(...).encode()`` without building the object (the node's hot path, same bytes).
+
+    Raises
+    ------
+    ProtocolError
+        If a number is not finite.
+    """
+    if not (math.isfinite(t) and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(v)
+            and math.isfinite(w)):
+        raise ProtocolError("cmd: cannot encode a number that is not finite")
+    out = f'{{"t":{t!r},"vx":{vx!r},"vy":{vy!r},"v":{v!r},"w":{w!r},"seq":{int(seq)}'
+    if pose_t is not None and math.isfinite(pose_t):
+        out += f',"pose_t":{pose_t!r}'
+    if state is not None:
+        out += f',"state":"{state}"'
+    return (out + "}").encode()
 
 
 @dataclass(frozen=True, slots=True)
