@@ -1,0 +1,222 @@
+"""The FastAPI application: `create_app(settings)` builds it, its lifespan opens what it needs.
+
+Start-up (lifespan): open the SQLite map store in ``settings.data_dir``, start
+the planning thread pool, warm up the numba kernels (so the first request
+does not pay for compilation), and, when ``settings.controller`` is set, start
+the Zenoh controller node. Shutdown closes them in reverse order.
+
+``uvicorn --factory service.app:app_from_env`` builds the app from
+``LODESTAR_*`` variables: that is how ``lodestar serve --workers N`` starts
+each worker process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from importlib import metadata
+
+import numpy as np
+from fastapi import FastAPI
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.errors import install_handlers
+from service.metrics import MAP_CACHE, MAPS_STORED, REQUEST_LATENCY, REQUESTS
+from service.routers import health, maps, paths, plan
+from service.settings import Settings, get_settings
+from service.store import MapStore
+
+__all__ = ["app_from_env", "create_app"]
+
+log = logging.getLogger("lodestar.service")
+access_log = logging.getLogger("lodestar.access")
+
+
+def _version() -> str:
+    try:
+        return metadata.version("lodestar")
+    except metadata.PackageNotFoundError:  # pragma: no cover - not installed
+        return "0+unknown"
+
+
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the A* and pruning kernels once, before the first request."""
+    import planning.astar as astar
+
+    warmup = getattr(astar, "warmup", None)
+    if warmup is not None:
+        warmup()
+        return
+    from planning import OccupancyGrid
+    from planning import plan as plan_fn
+    from planning import prune as prune_fn
+
+    grid = OccupancyGrid(np.zeros((3, 3), bool))
+    prune_fn(grid, plan_fn(grid, (0, 0), (2, 1)).path)
+
+
+class _BodyTooLarge(StarletteHTTPException):
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"request body exceeds the limit of {limit} bytes")
+
+
+class RequestMiddleware:
+    """Body-size limit, per-request metrics and one structured log line per request.
+
+    A pure ASGI middleware (no ``BaseHTTPMiddleware``), so it adds microseconds,
+    not a task per request. A declared ``Content-Length`` over the limit is
+    refused before any byte of the body is read; a chunked body is cut off as
+    soon as it passes the limit.
+    """
+
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int, log_requests: bool) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+        self.log_requests = log_requests
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status = 500
+        limit = self.max_body_bytes
+        error_code: list[str] = []
+
+        async def send_wrapper(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            elif message["type"] == "http.response.body" and status >= 400 and not error_code:
+                body = message.get("body", b"")
+                if body.startswith(b'{"error":'):
+                    error_code.append(body[10:body.find(b'"', 10)].decode("ascii", "replace"))
+            await send(message)
+
+        declared = None
+        for key, value in scope["headers"]:
+            if key == b"content-length":
+                declared = value
+                break
+        try:
+            if declared is not None and (not declared.isdigit() or int(declared) > limit):
+                await self._refuse(send_wrapper, declared)
+            else:
+                received = 0
+
+                async def receive_wrapper() -> Message:
+                    nonlocal received
+                    message = await receive()
+                    if message["type"] == "http.request":
+                        received += len(message.get("body", b""))
+                        if received > limit:
+                            raise _BodyTooLarge(limit)
+                    return message
+
+                await self.app(scope, receive_wrapper, send_wrapper)
+        finally:
+            dt = time.perf_counter() - t0
+            route = scope.get("route")
+            endpoint = getattr(route, "path", None) or "unmatched"
+            REQUESTS.labels(endpoint, scope["method"], str(status)).inc()
+            REQUEST_LATENCY.labels(endpoint).observe(dt)
+            if self.log_requests and access_log.isEnabledFor(logging.INFO):
+                client = scope.get("client")
+                access_log.info(json.dumps({
+                    "event": "request", "method": scope["method"], "path": scope["path"],
+                    "endpoint": endpoint, "status": status, "ms": round(dt * 1e3, 3),
+                    "client": f"{client[0]}:{client[1]}" if client else None,
+                    **({"error": error_code[0]} if error_code else {}),
+                }, separators=(",", ":")))
+
+    async def _refuse(self, send: Send, declared: bytes) -> None:
+        if declared.isdigit():
+            detail = f"request body of {int(declared)} bytes exceeds the limit of {self.max_body_bytes} bytes"
+            status, code = 413, "MAP_TOO_LARGE"
+        else:
+            detail, status, code = "Content-Length is not a number", 400, "INVALID_REQUEST"
+        body = json.dumps({"error": code, "detail": detail}).encode()
+        await send({"type": "http.response.start", "status": status,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the Lodestar HTTP service.
+
+    Parameters
+    ----------
+    settings : Settings, optional
+        Configuration; by default read from ``LODESTAR_*`` variables. Its
+        ``controller`` field (default False here; ``lodestar serve`` turns it
+        on) starts the Zenoh controller node in the lifespan.
+
+    Returns
+    -------
+    FastAPI
+        The app; ``app.state`` holds ``settings``, and while the lifespan runs
+        ``store`` (`MapStore`), ``executor`` (planning threads) and ``node``
+        (the controller node or None).
+    """
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = MapStore(settings.db_path, cache_size=settings.map_cache_size,
+                         on_cache=lambda result: MAP_CACHE.labels(result).inc())
+        executor = ThreadPoolExecutor(settings.plan_threads, thread_name_prefix="lodestar-plan")
+        node = None
+        try:
+            MAPS_STORED.set_function(store.count)
+            _warm_up()
+            app.state.store, app.state.executor, app.state.node = store, executor, None
+            # --- controller node hook (service/node.py belongs to the controller helper) ---
+            # The node shares this process's map store; it is started last and closed first.
+            if settings.controller:
+                from service.node import ControllerNode
+
+                node = ControllerNode(settings, store)
+                node.start()
+                app.state.node = node
+            # ---------------------------------------------------------------------------------
+            log.info("lodestar service ready: %s", settings.summary())
+            yield
+        finally:
+            if node is not None:
+                node.close()
+            executor.shutdown(wait=False, cancel_futures=True)
+            store.close()
+
+    app = FastAPI(
+        title="Lodestar",
+        version=_version(),
+        summary="Global path planning for robot fleets: A* with line-of-sight pruning on occupancy grids.",
+        description=(
+            "Maps are stored content-addressed (uploading the same map twice gives the same `map_id`). "
+            "Cell points are (i, j) = (column, row); world points are (x, y) in metres. Every error is "
+            '`{"error": CODE, "detail": "..."}`. With `LODESTAR_API_TOKEN` set, every endpoint except '
+            "`/healthz` and `/metrics` needs `Authorization: Bearer <token>`."
+        ),
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.version = app.version
+    app.state.started = time.monotonic()
+    app.state.node = None
+    install_handlers(app)
+    for module in (maps, plan, paths, health):
+        app.include_router(module.router)
+    app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes,
+                       log_requests=settings.access_log)
+    return app
+
+
+def app_from_env() -> FastAPI:
+    """The app configured from ``LODESTAR_*`` variables (the uvicorn factory of worker processes)."""
+    return create_app(get_settings())

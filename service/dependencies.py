@@ -1,0 +1,62 @@
+"""Shared dependencies of the routers: settings, store, planning executor, token check."""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+from collections.abc import Callable
+from concurrent.futures import Executor
+from typing import Annotated, Any, TypeVar
+
+from fastapi import Depends, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from planning.errors import Unauthorized
+from service.settings import Settings
+from service.store import MapStore
+
+__all__ = ["SettingsDep", "StoreDep", "get_settings", "get_store", "require_token", "run_blocking"]
+
+T = TypeVar("T")
+
+_bearer = HTTPBearer(
+    auto_error=False,
+    description="Needed when the service runs with LODESTAR_API_TOKEN set: `Authorization: Bearer <token>`.",
+)
+
+
+def get_settings(request: Request) -> Settings:
+    """The settings the app was created with."""
+    return request.app.state.settings
+
+
+def get_store(request: Request) -> MapStore:
+    """The map store opened by the app's lifespan."""
+    return request.app.state.store
+
+
+async def require_token(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)],
+) -> None:
+    """Check the Bearer token in constant time when the service has one; raise `Unauthorized`."""
+    token = request.app.state.settings.api_token
+    if token is None:
+        return
+    given = b"" if credentials is None else credentials.credentials.encode("utf-8", "surrogateescape")
+    if not hmac.compare_digest(given, token.get_secret_value().encode("utf-8")):
+        raise Unauthorized("missing or wrong Bearer token in the Authorization header")
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[MapStore, Depends(get_store)]
+
+
+async def run_blocking(request: Request, fn: Callable[..., T], *args: Any) -> T:
+    """Run ``fn(*args)`` in the app's planning thread pool, off the event loop.
+
+    The numba kernels release the GIL (``nogil=True``), so plans on several
+    threads run in parallel while the loop keeps answering ``/healthz``.
+    """
+    executor: Executor = request.app.state.executor
+    return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)

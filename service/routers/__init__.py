@@ -1,0 +1,1 @@
+"""One router per resource: maps, plan (plan + prune), paths, health (healthz + metrics)."""

@@ -1,0 +1,53 @@
+"""``POST /paths/validate``: is a path drivable on the inflated map?"""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import JSONResponse
+
+from planning.errors import InvalidRequest
+from planning.prune import line_of_sight
+from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
+from service.errors import responses
+from service.models import PathRequest, ValidateResponse
+from service.routers._grids import cells_of, grid_of
+from service.settings import Settings
+from service.store import MapStore
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/paths", tags=["paths"], dependencies=[Depends(require_token)])
+
+
+def _validate(req: PathRequest, store: MapStore, settings: Settings) -> dict:
+    if len(req.path) > settings.max_path_points:
+        raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
+    grid, _ = grid_of(req, store, settings)
+    cells = cells_of(grid, req.path, req.frame)
+    ii, jj = cells[:, 0], cells[:, 1]
+    inside = (ii >= 0) & (ii < grid.width) & (jj >= 0) & (jj < grid.height)
+    blocked = grid.inflated(req.robot_radius, allow_unknown=req.allow_unknown)
+    bad = ~inside
+    bad[inside] = blocked[jj[inside], ii[inside]]
+    for k in range(1, len(cells)):
+        if not bad[k] and not bad[k - 1] and not line_of_sight(
+                grid, cells[k - 1], cells[k], robot_radius=req.robot_radius, allow_unknown=req.allow_unknown):
+            bad[k] = True
+    invalid = np.flatnonzero(bad).tolist()
+    return {"valid": not invalid, "invalid_indices": invalid}
+
+
+@router.post(
+    "/validate",
+    summary="Check that every waypoint is free and every segment in line of sight",
+    response_model=ValidateResponse,
+    responses=responses(400, 401, 404, 413),
+)
+async def validate_route(req: PathRequest, request: Request, store: StoreDep,
+                         settings: SettingsDep):
+    """``valid`` is true when every waypoint lies on the map, is free after inflation by
+    ``robot_radius`` [m], and each segment k-1 -> k crosses no blocked cell.
+    ``invalid_indices`` lists the offending waypoints (k for a blocked segment k-1 -> k).
+    """
+    return JSONResponse(await run_blocking(request, _validate, req, store, settings))

@@ -1,0 +1,134 @@
+"""``POST /plan`` and ``POST /prune``: A* with line-of-sight pruning, in the frame asked for."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import JSONResponse
+
+from planning import path_length, path_turns, plan, prune
+from planning.astar import PlanResult
+from planning.errors import (
+    GoalOccupied,
+    GoalOutsideMap,
+    InvalidRequest,
+    LodestarError,
+    NoValidPath,
+    PlannerTimedOut,
+    StartOccupied,
+    StartOutsideMap,
+)
+from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
+from service.errors import responses
+from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
+from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
+from service.routers._grids import cells_of, grid_of, to_frame
+from service.settings import Settings
+from service.store import MapStore
+
+__all__ = ["raise_for_status", "router"]
+
+router = APIRouter(tags=["plan"], dependencies=[Depends(require_token)])
+
+_BY_CODE: dict[str, type[LodestarError]] = {
+    cls.code: cls
+    for cls in (StartOutsideMap, GoalOutsideMap, StartOccupied, GoalOccupied, NoValidPath, PlannerTimedOut)
+}
+
+
+def raise_for_status(res: PlanResult) -> None:
+    """Raise the `LodestarError` matching a failed plan's status (its code becomes the HTTP error)."""
+    if not res.ok:
+        raise _BY_CODE.get(res.status, NoValidPath)(res.detail or res.status)
+
+
+def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
+    grid, map_id = grid_of(req, store, settings)
+    budget = min(req.timeout_ms or settings.max_timeout_ms, settings.max_timeout_ms)
+    res = plan(grid, req.start, req.goal, req.frame, req.robot_radius,
+               allow_unknown=req.allow_unknown, timeout_ms=budget)
+    PLANS.labels(res.status).inc()
+    PLANNING_TIME.observe(res.time_ms / 1e3)
+    if not res.ok:
+        raise_for_status(res)
+    EXPANSIONS.observe(res.expansions)
+    body = {
+        "status": "OK", "map_id": map_id, "frame": req.frame,
+        "path": to_frame(grid, res.path, req.frame), "pruned_path": None,
+        "length": res.length, "pruned_length": None,
+        "turns": path_turns(res.path), "pruned_turns": None,
+        "expansions": res.expansions, "planning_time_ms": res.time_ms,
+    }
+    if req.prune:
+        kept = prune(grid, res.path, req.robot_radius, allow_unknown=req.allow_unknown)
+        scale = grid.resolution if req.frame == "world" else 1.0
+        body.update(pruned_path=to_frame(grid, kept, req.frame), pruned_length=path_length(kept, scale),
+                    pruned_turns=path_turns(kept))
+    return body
+
+
+@router.post(
+    "/plan",
+    summary="Plan a path (A*, 8-connected, no corner cutting) and prune it",
+    response_model=PlanResponse,
+    responses=responses(400, 401, 404, 408, 413, 422),
+)
+async def plan_route(req: PlanRequest, request: Request, store: StoreDep,
+                     settings: SettingsDep):
+    """Plan from ``start`` to ``goal`` on a stored (``map_id``) or inline (``map``) map.
+
+    Answers the A* path and, with ``prune`` (default), the line-of-sight pruned
+    path, both in ``frame`` (world paths are cell centres in metres), with
+    their lengths (cells or metres), turns, A* expansions and planning time.
+    Planner failures are errors: START_/GOAL_OUTSIDE_MAP and START_/GOAL_OCCUPIED
+    (400), NO_VALID_PATH (422), TIMEOUT (408).
+    """
+    return JSONResponse(await run_blocking(request, _plan, req, store, settings))
+
+
+def _check_path(grid, cells, req: PathRequest) -> None:
+    ii, jj = cells[:, 0], cells[:, 1]
+    inside = (ii >= 0) & (ii < grid.width) & (jj >= 0) & (jj < grid.height)
+    if not inside.all():
+        k = int((~inside).argmax())
+        raise InvalidRequest(f"path[{k}] {tuple(req.path[k])} is off the {grid.width} x {grid.height} map")
+    blocked = grid.inflated(req.robot_radius, allow_unknown=req.allow_unknown)
+    hit = blocked[cells[:, 1], cells[:, 0]]
+    if hit.any():
+        k = int(hit.argmax())
+        raise InvalidRequest(f"path[{k}] (cell {tuple(cells[k].tolist())}) is occupied "
+                             f"(robot_radius {req.robot_radius} m)")
+
+
+def _prune(req: PathRequest, store: MapStore, settings: Settings) -> dict:
+    if len(req.path) > settings.max_path_points:
+        raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
+    grid, _ = grid_of(req, store, settings)
+    cells = cells_of(grid, req.path, req.frame)
+    _check_path(grid, cells, req)
+    path = [(int(i), int(j)) for i, j in cells.tolist()]
+    kept = prune(grid, path, req.robot_radius, allow_unknown=req.allow_unknown)
+    scale = grid.resolution if req.frame == "world" else 1.0
+    return {
+        "frame": req.frame,
+        "path": to_frame(grid, path, req.frame), "pruned_path": to_frame(grid, kept, req.frame),
+        "length": path_length(path, scale), "pruned_length": path_length(kept, scale),
+        "turns": path_turns(path), "pruned_turns": path_turns(kept),
+    }
+
+
+@router.post(
+    "/prune",
+    summary="Prune a path by line of sight (seed paper section 3.2)",
+    response_model=PruneResponse,
+    responses=responses(400, 401, 404, 413),
+)
+async def prune_route(req: PathRequest, request: Request, store: StoreDep,
+                      settings: SettingsDep):
+    """Keep the start, then repeatedly the farthest later waypoint in line of sight, up to the goal.
+
+    Every waypoint must lie on the map and be free after inflation by
+    ``robot_radius`` (INVALID_REQUEST names the first that is not). World
+    points snap to the cell that contains them; paths are answered as cells or
+    cell centres [m], lengths in cells or metres.
+    """
+    return JSONResponse(await run_blocking(request, _prune, req, store, settings))
