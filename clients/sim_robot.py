@@ -1,0 +1,439 @@
+"""Simulated robots as real Zenoh clients: many robots in one process, real time.
+
+A `SimFleet` integrates each robot's kinematics at its own rate from the
+latest command it heard (holonomic ``(vx, vy)`` or differential-drive
+``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
+model), publishes its pose with velocity, and stops a robot by itself when no
+command came for ``cmd_timeout`` seconds (DESIGN section 5, safety rules).
+Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
+message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
+and a fixed publication latency let tests exercise a less ideal robot.
+
+Subscriber callbacks only store the latest payload per key and return; all
+decoding happens in the fleet's own loop (a slow callback stalls the session).
+
+Examples
+--------
+Without a network (``session=None``) a fleet only integrates, which is how the
+unit tests drive it deterministically:
+
+>>> fleet = SimFleet(None, [SimRobot("r1", 0.0, 0.0, max_speed=0.5)], rate_hz=10.0, cmd_timeout=0.5)
+>>> fleet.step(now=0.0)
+>>> fleet.apply_command("r1", vx=0.4, vy=0.0, v=0.0, w=0.0, now=0.0)
+>>> fleet.step(now=0.1)
+>>> round(float(fleet.positions[0, 0]), 3)
+0.04
+>>> fleet.step(now=0.7)   # 0.6 s without a command: stopped by itself
+>>> fleet.velocities.tolist()
+[[0.0, 0.0]]
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from planning.kinematics import integrate
+
+__all__ = ["SimFleet", "SimRobot", "run_fleet_process"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimRobot:
+    """One simulated robot.
+
+    Attributes
+    ----------
+    id : str
+        Robot id (1..64 of ``[A-Za-z0-9_-]``).
+    x, y : float
+        Start position, world frame [m].
+    yaw : float
+        Start heading [rad].
+    kinematics : str
+        ``"holonomic"`` (takes ``vx, vy``) or ``"diff-drive"`` (takes ``v, w``).
+    max_speed : float
+        Speed limit [m/s]; commands above it are scaled down (a real base clips too).
+    radius : float
+        Disc radius [m] (for collision bookkeeping and sent with goals).
+    max_turn_rate : float
+        Turn-rate limit [rad/s] of a differential-drive robot.
+    max_accel : float or None
+        Acceleration limit [m/s^2] of the base; None: none (the controller
+        already limits its commands' acceleration).
+    """
+
+    id: str
+    x: float
+    y: float
+    yaw: float = 0.0
+    kinematics: str = "holonomic"
+    max_speed: float = 0.5
+    radius: float = 0.2
+    max_turn_rate: float = 2.0
+    max_accel: float | None = None
+
+    def __post_init__(self) -> None:
+        P.check_id(self.id)
+        if self.kinematics not in P.KINEMATICS:
+            raise ValueError(f"robot {self.id}: kinematics must be one of {', '.join(P.KINEMATICS)}, "
+                             f"got {self.kinematics!r}")
+        for name in ("x", "y", "yaw", "max_speed", "radius", "max_turn_rate"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"robot {self.id}: {name} must be finite")
+        if self.max_speed <= 0 or self.radius < 0:
+            raise ValueError(f"robot {self.id}: max_speed must be > 0 and radius >= 0")
+
+
+class _RateLimitedLog:
+    """Log a dropped-message warning at most once a second."""
+
+    def __init__(self) -> None:
+        self._last = 0.0
+        self.dropped = 0
+
+    def drop(self, what: str, exc: Exception) -> None:
+        self.dropped += 1
+        now = time.monotonic()
+        if now - self._last >= 1.0:
+            self._last = now
+            log.warning("dropped a malformed %s (%d so far): %s", what, self.dropped, exc)
+
+
+class SimFleet:
+    """Simulated robots in one process, speaking the Lodestar protocol over one Zenoh session.
+
+    Parameters
+    ----------
+    session : zenoh.Session or None
+        An open session (the caller owns it and closes it). None: no network,
+        commands come only from `apply_command` (unit tests).
+    robots : sequence of SimRobot
+    rate_hz : float, optional
+        Integration and publication rate [Hz].
+    cmd_timeout : float, optional
+        A robot with no command for this long [s] stops by itself.
+    fleet : str, optional
+        With a fleet id, poses are batched on ``lodestar/poses/{fleet}``; else one
+        declared publisher per robot on ``lodestar/pose/{robot}``.
+    batched_replies : bool, optional
+        With ``fleet``: ask the controller for one ``lodestar/cmds/{fleet}``
+        message per tick instead of one command per robot.
+    pose_noise : float, optional
+        Standard deviation of Gaussian noise on published x, y [m] (and yaw,
+        ``pose_noise`` rad); the true state is not affected.
+    latency_s : float, optional
+        Poses are published this long [s] after they were measured (stamped
+        with the measurement time).
+    seed : int, optional
+        Noise generator seed.
+    record : bool, optional
+        Keep every tick's true state in `trajectory` (times on the wall clock, s).
+
+    Notes
+    -----
+    Use as a context manager: publishers and subscribers are declared on
+    entry (or by `open`) and undeclared by `close`.
+    """
+
+    def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
+                 cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
+                 pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True) -> None:
+        if not robots:
+            raise ValueError("a fleet needs at least one robot")
+        ids = [r.id for r in robots]
+        if len(set(ids)) != len(ids):
+            raise ValueError("robot ids must be unique")
+        if not (rate_hz > 0 and np.isfinite(rate_hz)):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if not cmd_timeout > 0:
+            raise ValueError(f"cmd_timeout must be > 0 s, got {cmd_timeout!r}")
+        if fleet is not None:
+            P.check_id(fleet, "fleet id")
+        self.session = session
+        self.robots = tuple(robots)
+        self.ids = tuple(ids)
+        self.index = {rid: n for n, rid in enumerate(ids)}
+        self.rate_hz = float(rate_hz)
+        self.cmd_timeout = float(cmd_timeout)
+        self.fleet = fleet
+        self.batched_replies = bool(batched_replies and fleet)
+        self.pose_noise = float(pose_noise)
+        self.latency_s = float(latency_s)
+        self.record = record
+        n = len(robots)
+        self.positions = np.array([[r.x, r.y] for r in robots], dtype=float)
+        self.yaw = np.array([r.yaw for r in robots], dtype=float)
+        self.velocities = np.zeros((n, 2))
+        self.holonomic = np.array([r.kinematics == "holonomic" for r in robots])
+        self.max_speed = np.array([r.max_speed for r in robots], dtype=float)
+        self.max_turn_rate = np.array([r.max_turn_rate for r in robots], dtype=float)
+        self.radius = np.array([r.radius for r in robots], dtype=float)
+        self.max_accel = np.array([np.inf if r.max_accel is None else r.max_accel for r in robots])
+        #: latest command per robot, rows [vx, vy, v, w] (m/s, m/s, m/s, rad/s)
+        self.commands = np.zeros((n, 4))
+        self.last_cmd = np.full(n, -np.inf)     # monotonic receive time of the latest command
+        self.cmd_count = np.zeros(n, dtype=np.int64)
+        self.cmd_state: list[str | None] = [None] * n
+        self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
+        self.trajectory: list[tuple[float, np.ndarray]] = []        # (wall t, rows [x, y, yaw, vx, vy])
+        self._rng = np.random.default_rng(seed)
+        self._last_step: float | None = None
+        self._inbox: dict[str, tuple[bytes, float, float]] = {}
+        self._pending: collections.deque[tuple[float, float, np.ndarray]] = collections.deque()
+        self._drops = _RateLimitedLog()
+        # command-gap bookkeeping (written by the callback thread)
+        self._gap_lock = threading.Lock()
+        self._active = np.zeros(n, dtype=bool)
+        self._gap_since = np.full(n, np.nan)
+        self.max_cmd_gap = np.zeros(n)
+        self._publishers: list[Any] = []
+        self._subscribers: list[Any] = []
+        self._pose_pubs: list[Any] = []
+        self._poses_pub: Any = None
+
+    # -- lifetime ---------------------------------------------------------------
+
+    def open(self) -> SimFleet:
+        """Declare publishers and subscribers (no-op without a session)."""
+        if self.session is None or self._subscribers:
+            return self
+        if self.fleet is not None:
+            self._poses_pub = self.session.declare_publisher(P.poses_key(self.fleet))
+            self._publishers.append(self._poses_pub)
+        else:
+            self._pose_pubs = [self.session.declare_publisher(P.pose_key(rid)) for rid in self.ids]
+            self._publishers += self._pose_pubs
+        if self.batched_replies:
+            self._subscribers.append(self.session.declare_subscriber(P.cmds_key(self.fleet), self._on_sample))
+        else:
+            self._subscribers.append(self.session.declare_subscriber(P.CMD_SUB, self._on_sample))
+        return self
+
+    def close(self) -> None:
+        """Undeclare everything this fleet declared (the session stays open)."""
+        for ent in self._subscribers + self._publishers:
+            with contextlib.suppress(Exception):  # already closed with its session
+                ent.undeclare()
+        self._subscribers, self._publishers, self._pose_pubs, self._poses_pub = [], [], [], None
+
+    def __enter__(self) -> SimFleet:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- inputs -----------------------------------------------------------------
+
+    def _on_sample(self, sample: Any) -> None:
+        # Callback thread: store the latest payload per key, note the gap, return.
+        now = time.monotonic()
+        key = str(sample.key_expr)
+        self._inbox[key] = (sample.payload.to_bytes(), now, time.time())
+        if not self.batched_replies:
+            n = self.index.get(key[len(P.CMD_PREFIX) + 1:])
+            if n is not None:
+                self._note_command(n, now)
+
+    def _note_command(self, n: int, now: float) -> None:
+        with self._gap_lock:
+            if self._active[n]:
+                since = self._gap_since[n]
+                if since == since and now - since > self.max_cmd_gap[n]:
+                    self.max_cmd_gap[n] = now - since
+                self._gap_since[n] = now
+
+    def set_active(self, robot: str, active: bool, *, now: float | None = None) -> None:
+        """Mark whether ``robot`` has a goal; `max_cmd_gap` counts only active time.
+
+        Becoming active starts the gap clock at ``now`` (monotonic s), so the
+        time from goal to first command counts as a gap too.
+        """
+        n = self.index[robot]
+        t = time.monotonic() if now is None else now
+        with self._gap_lock:
+            if active and not self._active[n]:
+                self._gap_since[n] = t
+            elif not active and self._active[n]:
+                since = self._gap_since[n]
+                if since == since:
+                    self.max_cmd_gap[n] = max(self.max_cmd_gap[n], t - since)
+            self._active[n] = active
+
+    def current_gap(self, robot: str, now: float | None = None) -> float:
+        """The longest command gap [s] of ``robot`` so far, the running one included."""
+        n = self.index[robot]
+        t = time.monotonic() if now is None else now
+        with self._gap_lock:
+            since = self._gap_since[n]
+            running = t - since if self._active[n] and since == since else 0.0
+            return float(max(self.max_cmd_gap[n], running))
+
+    def apply_command(self, robot: str, *, vx: float, vy: float, v: float, w: float, now: float | None = None,
+                      pose_t: float | None = None, state: str | None = None) -> None:
+        """Set ``robot``'s latest command (m/s, m/s, m/s, rad/s) received at ``now`` (monotonic s)."""
+        n = self.index[robot]
+        t = time.monotonic() if now is None else now
+        self.commands[n] = (vx, vy, v, w)
+        self.last_cmd[n] = t
+        self.cmd_count[n] += 1
+        self.cmd_state[n] = state
+        if pose_t is not None:
+            self.latencies[n].append(time.time() - pose_t)
+
+    def _drain_inbox(self) -> None:
+        if not self._inbox:
+            return
+        keys = list(self._inbox)
+        for key in keys:
+            payload, recv, wall = self._inbox.pop(key)
+            try:
+                if self.batched_replies:
+                    b = P.BatchedCommands.decode(payload)
+                    for k, rid in enumerate(b.ids):
+                        n = self.index.get(rid)
+                        if n is None:
+                            continue
+                        vx, vy, v, w = (float(c) for c in b.cmds[k])
+                        self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=b.states[k] if
+                                           k < len(b.states) else None)
+                        self.latencies[n].append(wall - float(b.pose_t[k]))
+                        self._note_command(n, recv)
+                else:
+                    rid = P.robot_from_key(key, P.CMD_PREFIX)
+                    if rid not in self.index:
+                        continue  # another fleet's robot
+                    c = P.Command.decode(payload)
+                    self.commands[self.index[rid]] = (c.vx, c.vy, c.v, c.w)
+                    n = self.index[rid]
+                    self.last_cmd[n] = recv
+                    self.cmd_count[n] += 1
+                    self.cmd_state[n] = c.state
+                    if c.pose_t is not None:
+                        self.latencies[n].append(wall - c.pose_t)
+            except P.ProtocolError as exc:
+                self._drops.drop("command", exc)
+
+    @property
+    def dropped(self) -> int:
+        """Malformed commands dropped so far."""
+        return self._drops.dropped
+
+    # -- the tick ---------------------------------------------------------------
+
+    def step(self, now: float | None = None, *, wall: float | None = None) -> None:
+        """One tick at ``now`` (monotonic s): read commands, integrate, publish poses.
+
+        Poses are stamped with ``wall`` (default ``time.time()``), the sender's clock.
+
+        The step integrates over the real time since the previous step (at most
+        0.25 s, so a paused process does not teleport its robots).
+        """
+        t = time.monotonic() if now is None else now
+        dt = 0.0 if self._last_step is None else min(max(t - self._last_step, 0.0), 0.25)
+        self._last_step = t
+        self._drain_inbox()
+        cmd = self.commands.copy()
+        cmd[t - self.last_cmd > self.cmd_timeout] = 0.0
+        if dt > 0:
+            self._integrate(cmd, dt)
+        wall = time.time() if wall is None else wall
+        rows = np.column_stack([self.positions, self.yaw, self.velocities])
+        if self.record:
+            self.trajectory.append((wall, rows.copy()))
+        if self.session is None:
+            return
+        if self.pose_noise > 0:
+            rows = rows.copy()
+            rows[:, :3] += self._rng.normal(0.0, self.pose_noise, size=(len(rows), 3))
+        if self.latency_s > 0:
+            self._pending.append((t + self.latency_s, wall, rows))
+            while self._pending and self._pending[0][0] <= t:
+                _, stamp, old = self._pending.popleft()
+                self._publish(stamp, old)
+        else:
+            self._publish(wall, rows)
+
+    def _integrate(self, cmd: np.ndarray, dt: float) -> None:
+        u = np.where(self.holonomic[:, None], cmd[:, 0:2], cmd[:, 2:4])
+        state = integrate(self.positions, self.yaw, self.velocities, u, dt, diff_drive=~self.holonomic,
+                          max_speed=self.max_speed, max_accel=self.max_accel,
+                          max_yaw_rate=self.max_turn_rate)
+        self.positions, self.yaw, self.velocities = state.pos, state.yaw, state.vel
+
+    def _publish(self, stamp: float, rows: np.ndarray) -> None:
+        if self._poses_pub is not None:
+            msg = P.BatchedPoses(stamp, self.ids, rows, "batched" if self.batched_replies else "per_robot")
+            self._poses_pub.put(msg.encode())
+            return
+        for pub, r in zip(self._pose_pubs, rows.tolist(), strict=True):
+            pub.put(P.Pose(stamp, r[0], r[1], r[2], r[3], r[4]).encode())
+
+    def run(self, *, duration: float, stop: Callable[[], bool] | None = None,
+            on_tick: Callable[[SimFleet, float], None] | None = None) -> None:
+        """Step at `rate_hz` on a drift-free schedule for ``duration`` seconds.
+
+        Tick k runs at t0 + k / rate_hz; a late tick runs at once and the
+        schedule is kept (no catch-up bursts beyond one tick). ``stop`` is
+        polled every tick; ``on_tick(fleet, now)`` runs after each step.
+        """
+        period = 1.0 / self.rate_hz
+        t0 = time.monotonic()
+        k = 0
+        while True:
+            now = time.monotonic()
+            if now - t0 >= duration or (stop is not None and stop()):
+                return
+            self.step(now)
+            if on_tick is not None:
+                on_tick(self, now)
+            k += 1
+            target = t0 + k * period
+            now = time.monotonic()
+            if target < now - period:  # more than a tick late: skip ahead, keep the phase
+                k = int((now - t0) / period) + 1
+                target = t0 + k * period
+            time.sleep(max(0.0, target - now))
+
+
+def run_fleet_process(conf_json: dict, robots: Sequence[dict], *, duration: float, rate_hz: float,
+                      cmd_timeout: float, fleet: str | None = None, result_queue: Any = None,
+                      ready: Any = None, stop: Any = None) -> None:
+    """Entry point of a spawned process that runs a `SimFleet` (used by the live runner and tests).
+
+    ``conf_json`` holds `clients.zenoh_config.make_config` keyword arguments
+    (picklable); ``robots`` holds `SimRobot` fields as dicts. Puts
+    ``{"t": [...], "states": [[[x, y, yaw, vx, vy], ...], ...], "ids": [...],
+    "cmd_count": [...], "dropped": n}`` on ``result_queue`` at the end (times
+    on the wall clock, s). ``ready`` (an Event) is set once the session is open;
+    ``stop`` (an Event) ends the run early.
+    """
+    import zenoh
+
+    from clients.zenoh_config import make_config
+
+    specs = [SimRobot(**r) for r in robots]
+    with zenoh.open(make_config(**conf_json)) as session, SimFleet(
+            session, specs, rate_hz=rate_hz, cmd_timeout=cmd_timeout, fleet=fleet) as sim:
+        if ready is not None:
+            ready.set()
+        sim.run(duration=duration, stop=None if stop is None else stop.is_set)
+        if result_queue is not None:
+            result_queue.put({
+                "ids": list(sim.ids),
+                "t": [t for t, _ in sim.trajectory],
+                "states": [rows.tolist() for _, rows in sim.trajectory],
+                "cmd_count": sim.cmd_count.tolist(),
+                "dropped": sim.dropped,
+            })
