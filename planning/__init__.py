@@ -3,6 +3,7 @@
 >>> from planning import OccupancyGrid, plan, prune
 """
 
+from planning.anyangle import AnyAngleResult, anyangle_path
 from planning.astar import PlanResult, plan
 from planning.errors import (
     GoalOccupied,
@@ -36,6 +37,7 @@ from planning.paths import path_length, path_turns
 from planning.prune import line_of_sight, prune
 
 __all__ = [
+    "AnyAngleResult",
     "GoalOccupied",
     "GoalOutsideMap",
     "InvalidMap",
@@ -52,6 +54,7 @@ __all__ = [
     "StartOccupied",
     "StartOutsideMap",
     "Unauthorized",
+    "anyangle_path",
     "grid_from_image",
     "grid_from_json",
     "grid_from_npy",
