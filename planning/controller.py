@@ -1,0 +1,1000 @@
+"""The APF local controller: parameters, state, one pure vectorised step, and a stateful wrapper.
+
+One control law, used by the scenario simulator (sim time) and the Zenoh
+controller node (real time): `step` is a pure function over arrays (N robots,
+M tracks); `Controller` keeps per-robot paths and state between ticks and calls
+it. Modes (DESIGN section 6) are selected per run by `ControllerParams.mode`:
+
+==========  ==================================================================
+apf         classic APF: attraction to the final goal only, fixed rho0 = b
+guided      pruned A* waypoints as successive anchors, fixed rho0 = b
+elliptic    anchors + elliptic rho0 (eq. 5-7) + perpendicular escape (5.4)
+predictive  elliptic + time-to-collision evasion with a committed side, speed
+            modulation (yielding) when no lateral escape exists, and stuck
+            detection with replanning around the blocked stretch
+==========  ==================================================================
+
+Frames and units: world frame (DESIGN section 2); metres, m/s, radians, seconds.
+Forces are in "attraction units" (see `planning.apf`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planning import apf
+from planning.errors import InvalidRequest
+from planning.grid import OccupancyGrid
+from planning.kinematics import heading_command
+
+__all__ = [
+    "MODES",
+    "STATES",
+    "Controller",
+    "ControllerParams",
+    "ControllerState",
+    "RobotBatch",
+    "StaticField",
+    "StepOutput",
+    "StepResult",
+    "Tracks",
+    "static_field",
+    "step",
+]
+
+log = logging.getLogger(__name__)
+
+#: Controller modes, in order of sophistication (DESIGN section 6).
+MODES = ("apf", "guided", "elliptic", "predictive")
+#: Per-robot states reported by the controller (the node adds "stale", DESIGN section 5).
+STATES = ("idle", "navigating", "reached", "stuck", "failed")
+
+_IDLE, _NAV, _REACHED, _STUCK, _FAILED = range(5)
+_EPS = 1e-12
+#: Above this many robot-obstacle pairs the step culls far pairs with a k-d tree.
+_DENSE_PAIRS = 4096
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Every parameter of the controller, with its default, unit and reason.
+
+    Defaults were chosen by measurement on the shipped scenarios (see the
+    README's "Choosing the defaults"): each was swept while the others stayed
+    fixed and the value kept is the one that made the regression goals hold
+    with the earliest response and the fewest stalls.
+
+    Attributes
+    ----------
+    mode : str
+        One of `MODES`. Default "elliptic" (the seed paper's method).
+    xi : float
+        Attraction gain [1/s] (eq. 1-2). Default 1.0: the force scale; only
+        ratios to eta matter because commands are normalised by xi * d_star.
+    d_star : float
+        Distance [m] beyond which the attraction is conic (capped). Default
+        1.0: an anchor farther than 1 m pulls with constant force, so far
+        goals do not swamp the repulsion (the classic Khatib/Choset cap).
+    eta : float
+        Repulsion gain [m^3/s, attraction units] (eq. 3-4). Default 0.5: with
+        b = k2 * eta = 2 m the repulsion of a still obstacle equals the capped
+        attraction at a clearance of about 0.55 m.
+    k2 : float
+        b = k2 * eta [m per unit of eta] (eq. 5): the range of a still
+        obstacle, and the fixed rho0 of the classic modes. Default 4.0 (b = 2 m):
+        shorter ranges let the 0.125:1.25 pair through to a collision in the
+        classic modes earlier; longer ones make crowds of robots repel each
+        other from afar.
+    k1 : float
+        c = k1 * |v| [s] (eq. 5): how far the range stretches along an
+        obstacle's velocity. Default 3.0: the elliptic range then reaches
+        about 2 * 3 s * |v| ahead, i.e. the robot reacts ~6 s before the
+        obstacle would arrive, which clears every paper pair with margin.
+    escape_gain : float
+        Perpendicular escape as a multiple of the repulsion [-] (section 5.4).
+        Default 1.0: the robot slides sideways as fast as it is pushed back.
+    rho_min : float
+        Clearance [m] below which the repulsion stops growing. Default 0.02:
+        avoids infinities on contact without weakening the field before it.
+    eta_static : float
+        Repulsion gain of the static map [attraction units x m^3].
+        Default 0.02: keeps robots off walls yet lets a 0.2 m robot pass a
+        1 m wide passage (repulsion ~0.3 of the attraction at the centre).
+    rho0_static : float
+        Range [m] of the static map's repulsion. Default 0.5: walls farther
+        than half a metre are ignored; the A* waypoints keep the robot away
+        from them anyway.
+    path_clearance : float
+        Extra inflation [m] added to the robot radius when a path is planned
+        (falls back to the bare radius if that finds no path). Default 0.1:
+        pruned paths otherwise graze corners where the static repulsion is
+        strongest.
+    switch_radius : float
+        The anchor advances when the robot is closer than this [m]. Default
+        0.5: about one robot diameter plus the distance covered in a second
+        at 0.3 m/s, so corners are cut smoothly but never through walls.
+    goal_tolerance : float
+        The goal is reached within this distance [m] (Nav2's xy tolerance is
+        0.25 m; we use 0.1 m for the 0.2 m radius robots of the paper).
+    max_accel : float
+        Limit on the change of the commanded velocity [m/s^2]. Default 1.0:
+        typical of small indoor robots; brakes from 1 m/s in 1 s.
+    k_heading : float
+        Heading gain of differential-drive robots [1/s]. Default 2.0: settles
+        a 90 degree error in about a second without overshoot at 20 Hz.
+    max_yaw_rate : float
+        Yaw rate limit of differential-drive robots [rad/s]. Default 1.5.
+    stuck_distance : float
+        Progress checker: a robot that moves less than this [m] ... Default 0.5
+        (Nav2's SimpleProgressChecker required_movement_radius).
+    stuck_time : float
+        ... within this many seconds is stuck. Default 10.0 (Nav2's
+        movement_time_allowance).
+    horizon : float
+        Predictive mode: look-ahead [s] of the time-to-collision check.
+        Default 6.0: against the fastest shipped pair (0.1 : 2.0 m/s) the
+        evasion must start about 3 s before the closest approach; twice that
+        leaves room for the acceleration limit.
+    safety_margin : float
+        Predictive mode: wanted gap [m] between discs at the closest approach.
+        Default 0.1.
+    n_directions : int
+        Predictive mode: candidate headings sampled around the robot [-].
+        Default 24 (15 degree steps).
+    replan : bool
+        Predictive mode: replan around a blocked stretch when stuck. Default True.
+    replan_radius : float
+        Predictive mode: obstacles within this distance [m] of a stuck robot
+        and slower than ``replan_speed`` are added as temporary blocked discs.
+        Default 3.0.
+    replan_speed : float
+        [m/s] Default 0.3: faster obstacles will move away by themselves.
+    """
+
+    mode: str = "elliptic"
+    xi: float = 1.0
+    d_star: float = 1.0
+    eta: float = 0.5
+    k2: float = 4.0
+    k1: float = 3.0
+    escape_gain: float = 1.0
+    rho_min: float = 0.02
+    eta_static: float = 0.02
+    rho0_static: float = 0.5
+    path_clearance: float = 0.1
+    switch_radius: float = 0.5
+    goal_tolerance: float = 0.1
+    max_accel: float = 1.0
+    k_heading: float = 2.0
+    max_yaw_rate: float = 1.5
+    stuck_distance: float = 0.5
+    stuck_time: float = 10.0
+    horizon: float = 6.0
+    safety_margin: float = 0.1
+    n_directions: int = 24
+    replan: bool = True
+    replan_radius: float = 3.0
+    replan_speed: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InvalidRequest(f"controller mode {self.mode!r} is not one of {', '.join(MODES)}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("mode", "replan"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InvalidRequest(f"controller parameter {f.name} must be a finite number, got {v!r}")
+            if v < 0 or (v == 0 and f.name in _POSITIVE):
+                op = ">" if f.name in _POSITIVE else ">="
+                raise InvalidRequest(f"controller parameter {f.name} must be {op} 0, got {v!r}")
+        if not isinstance(self.replan, bool):
+            raise InvalidRequest(f"controller parameter replan must be true or false, got {self.replan!r}")
+        if int(self.n_directions) != self.n_directions or self.n_directions < 4:
+            raise InvalidRequest(
+                f"controller parameter n_directions must be an integer >= 4, got {self.n_directions!r}")
+
+    @property
+    def b(self) -> float:
+        """Range of a still obstacle, b = k2 * eta [m] (eq. 5); the classic modes' fixed rho0."""
+        return self.k2 * self.eta
+
+    @classmethod
+    def from_dict(cls, mode: str | None = None, **params: Any) -> ControllerParams:
+        """Build parameters from a mode and keyword values (scenario files, requests).
+
+        Raises
+        ------
+        InvalidRequest
+            Naming an unknown key, a bad value or an unknown mode.
+
+        >>> ControllerParams.from_dict(mode="guided", eta=0.4).b
+        1.6
+        >>> ControllerParams.from_dict(etta=1)
+        Traceback (most recent call last):
+        ...
+        planning.errors.InvalidRequest: etta: unknown controller parameter
+        """
+        known = {f.name for f in fields(cls)}
+        for k in params:
+            if k not in known or k == "mode":
+                raise InvalidRequest(f"{k}: unknown controller parameter")
+        if mode is not None:
+            params["mode"] = mode
+        return cls(**params)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+_POSITIVE = {"xi", "d_star", "k2", "switch_radius", "goal_tolerance", "max_accel", "k_heading",
+             "max_yaw_rate", "stuck_distance", "stuck_time", "horizon", "rho_min"}
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass
+class Tracks:
+    """Moving-obstacle tracks at one instant.
+
+    Attributes
+    ----------
+    pos : ndarray of shape (M, 2)
+        World position [m].
+    vel : ndarray of shape (M, 2)
+        World velocity [m/s].
+    radius : ndarray of shape (M,)
+        Disc radius [m].
+    ids : list of str
+        Track ids (stable over time; the predictive mode commits to a side per id).
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    radius: np.ndarray
+    ids: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.pos = np.asarray(self.pos, float).reshape(-1, 2)
+        m = len(self.pos)
+        self.vel = np.asarray(self.vel, float).reshape(m, 2)
+        self.radius = np.broadcast_to(np.asarray(self.radius, float), (m,)).astype(float)
+        if not self.ids:
+            self.ids = [f"track{k}" for k in range(m)]
+        elif len(self.ids) != m:
+            raise ValueError(f"Tracks: {len(self.ids)} ids for {m} tracks")
+
+    @classmethod
+    def empty(cls) -> Tracks:
+        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), [])
+
+    def __len__(self) -> int:
+        return len(self.pos)
+
+
+@dataclass(frozen=True)
+class RobotBatch:
+    """The robots handed to one `step`, as arrays (N robots, paths padded to K waypoints).
+
+    Attributes
+    ----------
+    pos : ndarray (N, 2)     world position [m]
+    vel : ndarray (N, 2)     world velocity [m/s] (measured)
+    yaw : ndarray (N,)       heading [rad]
+    radius : ndarray (N,)    disc radius [m]
+    max_speed : ndarray (N,) speed limit [m/s]
+    diff_drive : ndarray (N,) bool, True for differential-drive robots
+    waypoints : ndarray (N, K, 2)  pruned path start..goal [m], padded by repeating the goal
+    n_waypoints : ndarray (N,) int  valid waypoints per robot (0: no path)
+    remaining : ndarray (N, K)  path length [m] from waypoint k to the goal
+    failed : ndarray (N,) bool  planning failed for this robot (state "failed")
+    key : ndarray (N,) int64   stable key of each robot as an obstacle to others
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    yaw: np.ndarray
+    radius: np.ndarray
+    max_speed: np.ndarray
+    diff_drive: np.ndarray
+    waypoints: np.ndarray
+    n_waypoints: np.ndarray
+    remaining: np.ndarray
+    failed: np.ndarray
+    key: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """What `step` carries from one tick to the next, per robot.
+
+    Attributes
+    ----------
+    anchor_index : ndarray (N,) int   current anchor (index into the waypoints)
+    reached : ndarray (N,) bool       goal reached (latched until a new path)
+    ref_pos : ndarray (N, 2)          progress checker: position [m] at ``ref_t``
+    ref_t : ndarray (N,)              progress checker: time [s] of the last progress
+    stuck : ndarray (N,) bool
+    evade_key : ndarray (N,) int64    predictive: key of the obstacle the side is committed against (-1 none)
+    evade_side : ndarray (N,) int8    predictive: committed side, -1 pass right, +1 pass left
+    """
+
+    anchor_index: np.ndarray
+    reached: np.ndarray
+    ref_pos: np.ndarray
+    ref_t: np.ndarray
+    stuck: np.ndarray
+    evade_key: np.ndarray
+    evade_side: np.ndarray
+
+    @classmethod
+    def initial(cls, pos: np.ndarray, t: float) -> ControllerState:
+        pos = np.asarray(pos, float).reshape(-1, 2)
+        n = len(pos)
+        return cls(np.zeros(n, np.int64), np.zeros(n, bool), pos.copy(), np.full(n, float(t)),
+                   np.zeros(n, bool), np.full(n, -1, np.int64), np.zeros(n, np.int8))
+
+
+@dataclass(frozen=True)
+class StaticField:
+    """The static map's distance field and its gradient, sampled by bilinear interpolation.
+
+    Built once per grid by `static_field` (cached on the grid).
+
+    Attributes
+    ----------
+    dist : ndarray (H, W)   distance [m] from each cell centre to the nearest blocked cell centre
+    grad : ndarray (H, W, 2)  d dist / d(x, y) [-], world axes
+    origin : tuple of float   world (x, y) [m] of the grid's lower-left corner
+    resolution : float        [m / cell]
+    """
+
+    dist: np.ndarray
+    grad: np.ndarray
+    origin: tuple[float, float]
+    resolution: float
+
+    def sample(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance [m] (P,) and gradient (P, 2) at world points (P, 2), bilinear; clamped at the edges."""
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        H, W = self.dist.shape
+        u = (pts[:, 0] - self.origin[0]) / self.resolution - 0.5
+        v = (pts[:, 1] - self.origin[1]) / self.resolution - 0.5
+        i0 = np.clip(np.floor(u).astype(np.int64), 0, max(W - 2, 0))
+        j0 = np.clip(np.floor(v).astype(np.int64), 0, max(H - 2, 0))
+        i1 = np.minimum(i0 + 1, W - 1)
+        j1 = np.minimum(j0 + 1, H - 1)
+        fu = np.clip(u - i0, 0.0, 1.0)
+        fv = np.clip(v - j0, 0.0, 1.0)
+        w00 = (1 - fu) * (1 - fv)
+        w10 = fu * (1 - fv)
+        w01 = (1 - fu) * fv
+        w11 = fu * fv
+        D = self.dist
+        d = w00 * D[j0, i0] + w10 * D[j0, i1] + w01 * D[j1, i0] + w11 * D[j1, i1]
+        G = self.grad
+        g = (w00[:, None] * G[j0, i0] + w10[:, None] * G[j0, i1] + w01[:, None] * G[j1, i0]
+             + w11[:, None] * G[j1, i1])
+        return d, g
+
+
+def static_field(grid: OccupancyGrid, *, allow_unknown: bool = False) -> StaticField | None:
+    """The grid's `StaticField`, computed once and cached on the grid; None if nothing is blocked.
+
+    The distance field (`OccupancyGrid.distance_field`) is capped at 1e3 m and
+    differentiated once with `numpy.gradient`; no per-cell loop ever runs.
+    """
+
+    def compute() -> StaticField | None:
+        d = grid.distance_field(allow_unknown=allow_unknown)
+        if not np.isfinite(d).any():
+            return None
+        d = np.minimum(d, 1e3)
+        if min(d.shape) >= 2:
+            gy, gx = np.gradient(d, grid.resolution)
+        else:
+            gy = gx = np.zeros_like(d)
+        return StaticField(d, np.ascontiguousarray(np.stack([gx, gy], axis=-1)), grid.origin, grid.resolution)
+
+    return grid.cached(("apf-static-field", allow_unknown), compute)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Output of the pure `step`, per robot (N rows, the order of the `RobotBatch`).
+
+    Attributes
+    ----------
+    cmd_xy : ndarray (N, 2)  world velocity command [m/s] (after the acceleration limit)
+    cmd_vw : ndarray (N, 2)  differential-drive command (v [m/s], w [rad/s]) for the same motion
+    state_code : ndarray (N,) int  index into `STATES`
+    anchor : ndarray (N, 2)  current anchor [m] (after switching)
+    state : ControllerState   to hand to the next step
+    f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms [attraction units]
+    threat : ndarray (N,) bool  predictive: a time-to-collision threat changed the command
+    want_replan : ndarray (N,) bool  predictive: the robot just became stuck
+    """
+
+    cmd_xy: np.ndarray
+    cmd_vw: np.ndarray
+    state_code: np.ndarray
+    anchor: np.ndarray
+    state: ControllerState
+    f_att: np.ndarray
+    f_rep: np.ndarray
+    f_escape: np.ndarray
+    f_static: np.ndarray
+    threat: np.ndarray
+    want_replan: np.ndarray
+
+
+# --------------------------------------------------------------------------- the pure step
+
+
+def _pairs(pos: np.ndarray, opos: np.ndarray, reach: np.ndarray,
+           owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-obstacle pairs (i, j) closer than reach[j] [m], self-pairs removed."""
+    n, m = len(pos), len(opos)
+    if n == 0 or m == 0:
+        e = np.zeros(0, np.int64)
+        return e, e
+    if n * m <= _DENSE_PAIRS:
+        ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
+        d = pos[ii] - opos[jj]
+        keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
+        return ii[keep], jj[keep]
+    tree = cKDTree(pos)
+    lists = tree.query_ball_point(opos, reach, return_sorted=False)
+    counts = np.fromiter(map(len, lists), np.int64, count=m)
+    ii = np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(counts.sum()))
+    jj = np.repeat(np.arange(m, dtype=np.int64), counts)
+    keep = owner[jj] != ii
+    return ii[keep], jj[keep]
+
+
+def _sum_by(idx: np.ndarray, vec: np.ndarray, n: int) -> np.ndarray:
+    out = np.empty((n, 2))
+    out[:, 0] = np.bincount(idx, weights=vec[:, 0], minlength=n)
+    out[:, 1] = np.bincount(idx, weights=vec[:, 1], minlength=n)
+    return out
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.hypot(v[:, 0], v[:, 1])
+
+
+def step(
+    params: ControllerParams,
+    robots: RobotBatch,
+    state: ControllerState,
+    tracks: Tracks,
+    *,
+    t: float,
+    dt: float,
+    field: StaticField | None = None,
+) -> StepResult:
+    """One control step for N robots among M tracks: a pure function of its arguments.
+
+    Parameters
+    ----------
+    params : ControllerParams
+        Gains, ranges, limits and the mode.
+    robots : RobotBatch
+        The robots' measured states and paths (world frame, m, m/s, rad).
+    state : ControllerState
+        Carried from the previous step (`ControllerState.initial` the first time).
+    tracks : Tracks
+        Moving obstacles (M). The robots themselves are added as further
+        obstacles to each other, with their measured velocities.
+    t : float
+        Time of this step [s] (any clock, monotonic).
+    dt : float
+        Time until the next step [s]; scales the acceleration limit.
+    field : StaticField, optional
+        The static map's distance field (`static_field`); None: no walls.
+
+    Returns
+    -------
+    StepResult
+        Commands, states, anchors, the next state and the force terms.
+
+    Notes
+    -----
+    Per robot at q with anchor q_a (the goal in ``apf`` mode):
+    F = F_att (eq. 1-2, capped) + sum of F_rep over obstacles in range
+    (eq. 3-4, rho = centre distance minus both radii; rho0 = b, or the elliptic
+    range of eq. 5-7) + perpendicular escape (section 5.4, elliptic and
+    predictive) + the static map's repulsion (eq. 3-4 on the distance field,
+    normal = its gradient). The command is
+    ``max_speed * F / max(|F|, xi * min(d_star, L))`` (L the distance to go),
+    capped by the braking speed sqrt(2 * max_accel * L) and L / dt, then
+    acceleration-limited. Far robot-obstacle pairs are culled with a k-d tree,
+    so the cost grows with the pairs in range, not N * M.
+
+    The predictive mode then checks each pair's closest approach under the
+    command (time-to-collision). A robot with a threat within ``horizon``
+    scores candidate velocities (``n_directions`` headings at full and half
+    speed, and standing still) against every obstacle in range and the static
+    map, commits to a passing side for its most urgent threat (the side it is
+    already on; the right when exactly head-on) and keeps it. If no candidate
+    escapes, the least bad one wins, which slows it down or backs it off
+    (yielding).
+    """
+    p = params
+    n = len(robots.pos)
+    pos, vel = robots.pos, robots.vel
+    rad, vmax = robots.radius, robots.max_speed
+    st = state
+    zeros2 = np.zeros((n, 2))
+
+    # -- anchors and goals ---------------------------------------------------------
+    has_path = robots.n_waypoints > 0
+    last = np.maximum(robots.n_waypoints - 1, 0)
+    rows = np.arange(n)
+    anchor_idx = np.minimum(st.anchor_index.copy(), last)
+    reached = st.reached.copy()
+    if p.mode == "apf":
+        anchor_idx = last.copy()
+    else:
+        for _ in range(robots.waypoints.shape[1] if n else 0):
+            a = robots.waypoints[rows, anchor_idx]
+            d = _norm(a - pos)
+            adv = has_path & (anchor_idx < last) & (d < p.switch_radius)
+            if not adv.any():
+                break
+            anchor_idx = anchor_idx + adv
+    anchor = robots.waypoints[rows, anchor_idx] if n else zeros2
+    goal = robots.waypoints[rows, last] if n else zeros2
+    remaining = robots.remaining[rows, anchor_idx] if n else np.zeros(0)
+    to_goal = _norm(goal - pos)
+    reached |= has_path & (to_goal <= p.goal_tolerance)
+    active = has_path & ~reached & ~robots.failed
+
+    f_att = apf.attraction(pos, anchor, xi=p.xi, d_star=p.d_star, remaining=remaining)
+    f_att[~active] = 0.0
+    dist_to_go = _norm(anchor - pos) + remaining
+
+    # -- dynamic obstacles: tracks plus the other robots ---------------------------
+    m = len(tracks)
+    opos = np.concatenate([tracks.pos, pos]) if n else tracks.pos
+    ovel = np.concatenate([tracks.vel, vel]) if n else tracks.vel
+    orad = np.concatenate([tracks.radius, rad]) if n else tracks.radius
+    owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
+    okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
+    elliptic = p.mode in ("elliptic", "predictive")
+    b = p.b
+    ospeed = _norm(ovel) if len(ovel) else np.zeros(0)
+    if elliptic:
+        c = p.k1 * ospeed
+        aa = np.sqrt(b * b + c * c)
+        reach = aa + c  # a (1 + e): the farthest point of the range, along v
+    else:
+        reach = np.full(len(opos), b)
+    rmax = float(rad.max()) if n else 0.0
+    reach = reach + orad + rmax
+    if p.mode == "predictive":
+        vmax_all = float(vmax.max()) if n else 0.0
+        reach = np.maximum(reach, np.minimum(p.horizon * (ospeed + vmax_all), 30.0) + orad + rmax)
+    ii, jj = _pairs(pos, opos, reach, owner)
+
+    rel = pos[ii] - opos[jj]
+    dist = _norm(rel)
+    rho = dist - rad[ii] - orad[jj]
+    rho0 = apf.elliptic_rho0(rel, ovel[jj], k1=p.k1, b=b) if elliptic else np.full(len(ii), b)
+    mag = apf.repulsion_magnitude(rho, rho0, eta=p.eta, rho_min=p.rho_min)
+    unit = np.where(dist[:, None] > _EPS, rel / np.maximum(dist, _EPS)[:, None], np.array([1.0, 0.0]))
+    f_rep = _sum_by(ii, unit * mag[:, None], n)
+    if elliptic:
+        f_esc = _sum_by(ii, apf.perpendicular_escape(rel, ovel[jj], mag, gain=p.escape_gain), n)
+    else:
+        f_esc = zeros2.copy()
+
+    # -- the static map --------------------------------------------------------------
+    f_static = zeros2.copy()
+    if field is not None and n:
+        dd, gg = field.sample(pos)
+        rho_s = dd - 0.5 * field.resolution - rad
+        gn = _norm(gg)
+        ms = apf.repulsion_magnitude(rho_s, p.rho0_static, eta=p.eta_static, rho_min=p.rho_min)
+        f_static = gg / np.maximum(gn, _EPS)[:, None] * (ms * (gn > 1e-6))[:, None]
+
+    f_rep[~active] = 0.0
+    f_esc[~active] = 0.0
+    f_static[~active] = 0.0
+    force = f_att + f_rep + f_esc + f_static
+    fmag = _norm(force)
+    f_sat = p.xi * np.maximum(np.minimum(p.d_star, dist_to_go), 1e-6)
+    speed = vmax * np.minimum(1.0, fmag / f_sat)
+    brake = np.sqrt(2.0 * p.max_accel * np.maximum(to_goal - 0.5 * p.goal_tolerance, 0.0))
+    speed = np.minimum(speed, np.maximum(brake, np.minimum(vmax, 0.02)))
+    speed = np.minimum(speed, to_goal / max(dt, 1e-6))
+    u = force / np.maximum(fmag, _EPS)[:, None] * speed[:, None]
+    u[~active] = 0.0
+
+    # -- predictive: time-to-collision evasion ----------------------------------------
+    threat_robot = np.zeros(n, bool)
+    evade_key = st.evade_key.copy()
+    evade_side = st.evade_side.copy()
+    if p.mode == "predictive" and len(ii):
+        u, threat_robot, evade_key, evade_side = _evade(p, robots, u, f_att, active, ii, jj, rel,
+                                                         opos, ovel, orad, okey, field, evade_key, evade_side)
+
+    # -- acceleration limit, kinematics -------------------------------------------------
+    du = u - vel
+    dn = _norm(du)
+    lim = p.max_accel * dt
+    cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, _EPS))[:, None]
+    cmd_xy[~active & (_norm(vel) <= lim)] = 0.0
+    cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
+    if n:
+        v_now = vel[:, 0] * np.cos(robots.yaw) + vel[:, 1] * np.sin(robots.yaw)
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
+        cmd_vw[~active] = 0.0
+
+    # -- progress checker ---------------------------------------------------------------
+    moved = _norm(pos - st.ref_pos) >= p.stuck_distance
+    ref_pos = np.where((moved | ~active)[:, None], pos, st.ref_pos)
+    ref_t = np.where(moved | ~active, t, st.ref_t)
+    stuck = active & (t - ref_t >= p.stuck_time)
+    want_replan = stuck & ~st.stuck & (p.mode == "predictive") & p.replan
+
+    code = np.full(n, _NAV, np.int64)
+    code[~has_path] = _IDLE
+    code[stuck] = _STUCK
+    code[reached] = _REACHED
+    code[robots.failed] = _FAILED
+    new_state = ControllerState(anchor_idx, reached, ref_pos, ref_t, stuck, evade_key, evade_side)
+    return StepResult(cmd_xy, cmd_vw, code, anchor, new_state, f_att, f_rep, f_esc, f_static,
+                      threat_robot, want_replan)
+
+
+def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, field, evade_key, evade_side):
+    """Predictive mode: replace threatened robots' commands by the best-scoring candidate velocity."""
+    n = len(u)
+    R = robots.radius[ii] + orad[jj] + p.safety_margin
+    w = u[ii] - ovel[jj]
+    ww = np.einsum("pk,pk->p", w, w)
+    tca = np.clip(-np.einsum("pk,pk->p", rel, w) / np.maximum(ww, _EPS), 0.0, p.horizon)
+    miss = rel + w * tca[:, None]
+    dmin = _norm(miss)
+    threat_pair = active[ii] & (dmin < R)
+    threat_robot = np.zeros(n, bool)
+    threat_robot[ii[threat_pair]] = True
+    # Commitment ends when the robot has no threat any more.
+    evade_key = np.where(threat_robot, evade_key, -1)
+    evade_side = np.where(threat_robot, evade_side, 0).astype(np.int8)
+    if not threat_pair.any():
+        return u, threat_robot, evade_key, evade_side
+
+    # The most urgent threat of each robot: smallest time to the closest approach.
+    tp = np.flatnonzero(threat_pair)
+    order = np.lexsort((tca[tp], ii[tp]))
+    tp = tp[order]
+    first = np.ones(len(tp), bool)
+    first[1:] = ii[tp][1:] != ii[tp][:-1]
+    urgent = tp[first]
+    ur = ii[urgent]
+    new_commit = evade_key[ur] != okey[jj[urgent]]
+    cross_u = w[urgent, 0] * miss[urgent, 1] - w[urgent, 1] * miss[urgent, 0]
+    # cross < 0: the robot passes with the obstacle on its left, i.e. it keeps right; head-on (0) too.
+    side0 = np.where(cross_u > 1e-9, 1, -1).astype(np.int8)
+    evade_side[ur] = np.where(new_commit, side0, evade_side[ur])
+    evade_key[ur] = okey[jj[urgent]]
+
+    # Candidates for the threatened robots: headings around the attraction, at full and half speed, and zero.
+    tr = np.flatnonzero(threat_robot)
+    base = np.arctan2(f_att[tr, 1], f_att[tr, 0])
+    nd = int(p.n_directions)
+    ang = base[:, None] + np.arange(nd)[None, :] * (2 * np.pi / nd)
+    vm = robots.max_speed[tr][:, None]
+    cand = np.concatenate([
+        np.stack([np.cos(ang) * vm, np.sin(ang) * vm], -1),
+        np.stack([np.cos(ang) * vm * 0.5, np.sin(ang) * vm * 0.5], -1),
+        np.zeros((len(tr), 1, 2)),
+        u[tr][:, None, :],
+    ], axis=1)  # (T, K, 2)
+    K = cand.shape[1]
+    local = np.full(n, -1, np.int64)
+    local[tr] = np.arange(len(tr))
+    sel = local[ii] >= 0
+    pi_, pj = local[ii[sel]], jj[sel]
+    prel = rel[sel]
+    Rp = R[sel]
+    wk = cand[pi_] - ovel[pj][:, None, :]  # (P, K, 2)
+    wwk = np.einsum("pkc,pkc->pk", wk, wk)
+    tk = np.clip(-np.einsum("pc,pkc->pk", prel, wk) / np.maximum(wwk, _EPS), 0.0, p.horizon)
+    mk = prel[:, None, :] + wk * tk[..., None]
+    dk = np.hypot(mk[..., 0], mk[..., 1])
+    short = np.maximum(Rp[:, None] - dk, 0.0)
+    hit = short > 0
+    pen = (10.0 * short / Rp[:, None] + 5.0 * hit * (1.0 - tk / p.horizon))
+    committed = (okey[pj] == evade_key[tr][pi_])
+    side_k = np.where(wk[..., 0] * mk[..., 1] - wk[..., 1] * mk[..., 0] > 0, 1, -1)
+    near = dk < Rp[:, None] + 2 * p.safety_margin
+    wrong = committed[:, None] & (side_k != evade_side[tr][pi_][:, None]) & near
+    pen = pen + 3.0 * wrong
+    cost = np.zeros((len(tr), K))
+    np.add.at(cost, pi_, pen)
+    # Progress towards the anchor, and a little loyalty to the APF command.
+    gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
+    vms = np.maximum(vm, _EPS)
+    cost += (1.0 - np.einsum("tkc,tc->tk", cand, gdir) / vms)
+    cost += 0.2 * np.hypot(*(cand - u[tr][:, None, :]).transpose(2, 0, 1)) / vms
+    if field is not None:
+        for tau in (0.5, 1.0, 2.0):
+            pts = robots.pos[tr][:, None, :] + cand * tau
+            dd, _ = field.sample(pts.reshape(-1, 2))
+            clear = dd.reshape(len(tr), K) - 0.5 * field.resolution - robots.radius[tr][:, None]
+            cost += 10.0 * np.maximum(p.safety_margin - clear, 0.0) / max(p.safety_margin, 1e-3)
+    best = np.argmin(cost, axis=1)
+    u = u.copy()
+    u[tr] = cand[np.arange(len(tr)), best]
+    return u, threat_robot, evade_key, evade_side
+
+
+# --------------------------------------------------------------------------- the stateful wrapper
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What `Controller.step` returns for the robots it was given (in the order of ``ids``).
+
+    Attributes
+    ----------
+    ids : list of str
+    cmd_xy : ndarray (N, 2)   world velocity command [m/s] (holonomic robots)
+    cmd_vw : ndarray (N, 2)   (v [m/s], w [rad/s]) (differential-drive robots)
+    state : list of str       each in `STATES`
+    anchor_index : ndarray (N,) int  current anchor, index into the path given to `Controller.set_path`
+        (or its replacement, see ``replan``)
+    anchor : ndarray (N, 2)   current anchor [m]
+    replan : list of str      robots whose path the controller replaced this step (predictive mode,
+        stuck); their new path is `Controller.path`. The node republishes it.
+    f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms (diagnostics)
+    threat : ndarray (N,) bool  predictive evasion active
+    """
+
+    ids: list[str]
+    cmd_xy: np.ndarray
+    cmd_vw: np.ndarray
+    state: list[str]
+    anchor_index: np.ndarray
+    anchor: np.ndarray
+    replan: list[str]
+    f_att: np.ndarray
+    f_rep: np.ndarray
+    f_escape: np.ndarray
+    f_static: np.ndarray
+    threat: np.ndarray
+
+
+@dataclass
+class _Robot:
+    radius: float
+    max_speed: float
+    diff_drive: bool
+    key: int
+    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    failed: bool = False
+    anchor_index: int = 0
+    reached: bool = False
+    ref_pos: np.ndarray | None = None
+    ref_t: float = 0.0
+    stuck: bool = False
+    evade_key: int = -1
+    evade_side: int = 0
+    replans: int = 0
+
+
+class Controller:
+    """Stateful wrapper around `step`: per-robot paths, anchors and progress between ticks.
+
+    Used by the simulator and the Zenoh controller node alike.
+
+    Parameters
+    ----------
+    params : ControllerParams
+    grid : OccupancyGrid, optional
+        The static map: its distance field repels robots from walls, and the
+        predictive mode replans on it (via `planning.guidance`) when a robot
+        is stuck. Without a grid there are no walls and no replanning.
+
+    Notes
+    -----
+    Replanning is done here, not by the caller: the wrapper has the grid and
+    the goal (the last waypoint), adds the footprints of slow obstacles near
+    the stuck robot as temporary blocked discs, and replaces the path; robots
+    so replanned are listed in `StepOutput.replan` so the node can republish
+    their path. If that plan fails, the old path is kept and the robot stays
+    "stuck"; if even the bare map has no path, the robot is "failed".
+
+    Examples
+    --------
+    >>> c = Controller(ControllerParams(mode="guided"))
+    >>> c.set_robot("r1", radius=0.2, max_speed=0.5)
+    >>> c.set_path("r1", np.array([[0.0, 0.0], [5.0, 0.0]]))
+    >>> out = c.step(0.0, {"r1": np.array([0.0, 0.0, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
+    >>> out.state, out.cmd_xy.round(3).tolist()
+    (['navigating'], [[0.05, 0.0]])
+    """
+
+    def __init__(self, params: ControllerParams, grid: OccupancyGrid | None = None) -> None:
+        self.params = params
+        self.grid = grid
+        self.field = static_field(grid) if grid is not None else None
+        self._robots: dict[str, _Robot] = {}
+
+    # -- robots and paths ------------------------------------------------------------
+    def set_robot(self, robot_id: str, *, radius: float, max_speed: float,
+                  kinematics: str = "holonomic") -> None:
+        """Add or update a robot: disc ``radius`` [m], ``max_speed`` [m/s], "holonomic" or "diff-drive"."""
+        if kinematics not in ("holonomic", "diff-drive"):
+            raise InvalidRequest(f"kinematics {kinematics!r} is not 'holonomic' or 'diff-drive'")
+        if not (radius > 0 and math.isfinite(radius)):
+            raise InvalidRequest(f"radius must be > 0 m, got {radius!r}")
+        if not (max_speed > 0 and math.isfinite(max_speed)):
+            raise InvalidRequest(f"max_speed must be > 0 m/s, got {max_speed!r}")
+        r = self._robots.get(robot_id)
+        if r is None:
+            self._robots[robot_id] = _Robot(float(radius), float(max_speed), kinematics == "diff-drive",
+                                            hash(("robot", robot_id)))
+        else:
+            r.radius, r.max_speed, r.diff_drive = float(radius), float(max_speed), kinematics == "diff-drive"
+
+    def remove_robot(self, robot_id: str) -> None:
+        self._robots.pop(robot_id, None)
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return list(self._robots)
+
+    def set_path(self, robot_id: str, waypoints: np.ndarray) -> None:
+        """Give a robot its pruned path (K, 2) [m], start..goal; cheap (no planning here).
+
+        An empty (0, 2) path marks the robot "failed" (its goal could not be planned).
+        """
+        r = self._robot(robot_id)
+        wp = np.asarray(waypoints, float).reshape(-1, 2)
+        if not np.isfinite(wp).all():
+            raise InvalidRequest(f"path of robot {robot_id!r} has non-finite waypoints")
+        r.waypoints = wp
+        r.failed = len(wp) == 0
+        r.anchor_index = 0
+        r.reached = False
+        r.ref_pos = None
+        r.stuck = False
+        r.replans = 0
+
+    def clear_path(self, robot_id: str) -> None:
+        """Forget a robot's path: it idles with a zero command."""
+        r = self._robot(robot_id)
+        r.waypoints = np.zeros((0, 2))
+        r.failed = False
+        r.reached = False
+        r.stuck = False
+
+    def path(self, robot_id: str) -> np.ndarray:
+        """The robot's current path (K, 2) [m] (after any replanning)."""
+        return self._robot(robot_id).waypoints
+
+    def _robot(self, robot_id: str) -> _Robot:
+        try:
+            return self._robots[robot_id]
+        except KeyError:
+            raise InvalidRequest(f"unknown robot {robot_id!r}") from None
+
+    # -- the tick ------------------------------------------------------------------------
+    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Tracks, dt: float) -> StepOutput:
+        """Commands for the robots in ``poses`` (id -> [x, y, yaw, vx, vy], world m, rad, m/s).
+
+        Robots without a pose this tick are skipped (and are no obstacle to the
+        others); unknown ids raise `InvalidRequest`. ``dt`` [s] is the time to
+        the next tick.
+        """
+        ids = [k for k in poses if k in self._robots]
+        if len(ids) != len(poses):
+            bad = next(k for k in poses if k not in self._robots)
+            raise InvalidRequest(f"pose for unknown robot {bad!r}")
+        n = len(ids)
+        rs = [self._robots[k] for k in ids]
+        P = np.asarray([poses[k] for k in ids], float).reshape(n, 5)
+        kmax = max([len(r.waypoints) for r in rs] + [1])
+        wps = np.zeros((n, kmax, 2))
+        rem = np.zeros((n, kmax))
+        nw = np.zeros(n, np.int64)
+        for k, r in enumerate(rs):
+            w = r.waypoints
+            if len(w):
+                wps[k, : len(w)] = w
+                wps[k, len(w):] = w[-1]
+                seg = np.hypot(*np.diff(w, axis=0).T) if len(w) > 1 else np.zeros(0)
+                rem[k, : len(w)] = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+                nw[k] = len(w)
+            if r.ref_pos is None:
+                r.ref_pos, r.ref_t = P[k, :2].copy(), float(t)
+        batch = RobotBatch(
+            pos=P[:, :2], vel=P[:, 3:5], yaw=P[:, 2],
+            radius=np.fromiter((r.radius for r in rs), float, n),
+            max_speed=np.fromiter((r.max_speed for r in rs), float, n),
+            diff_drive=np.fromiter((r.diff_drive for r in rs), bool, n),
+            waypoints=wps, n_waypoints=nw, remaining=rem,
+            failed=np.fromiter((r.failed for r in rs), bool, n),
+            key=np.fromiter((r.key for r in rs), np.int64, n),
+        )
+        state = ControllerState(
+            anchor_index=np.fromiter((r.anchor_index for r in rs), np.int64, n),
+            reached=np.fromiter((r.reached for r in rs), bool, n),
+            ref_pos=np.asarray([r.ref_pos for r in rs], float).reshape(n, 2),
+            ref_t=np.fromiter((r.ref_t for r in rs), float, n),
+            stuck=np.fromiter((r.stuck for r in rs), bool, n),
+            evade_key=np.fromiter((r.evade_key for r in rs), np.int64, n),
+            evade_side=np.fromiter((r.evade_side for r in rs), np.int8, n),
+        )
+        res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field)
+        s = res.state
+        for k, r in enumerate(rs):
+            r.anchor_index = int(s.anchor_index[k])
+            r.reached = bool(s.reached[k])
+            r.ref_pos = s.ref_pos[k]
+            r.ref_t = float(s.ref_t[k])
+            r.stuck = bool(s.stuck[k])
+            r.evade_key = int(s.evade_key[k])
+            r.evade_side = int(s.evade_side[k])
+        replanned: list[str] = []
+        codes = res.state_code.copy()
+        for k in np.flatnonzero(res.want_replan):
+            if self._replan(ids[k], P, ids, tracks, t):
+                replanned.append(ids[k])
+                codes[k] = _NAV
+            elif self._robots[ids[k]].failed:
+                codes[k] = _FAILED
+        return StepOutput(ids, res.cmd_xy, res.cmd_vw, [STATES[c] for c in codes], s.anchor_index, res.anchor,
+                          replanned, res.f_att, res.f_rep, res.f_escape, res.f_static, res.threat)
+
+    def _replan(self, rid: str, P: np.ndarray, ids: list[str], tracks: Tracks, t: float) -> bool:
+        from planning.guidance import plan_waypoints
+
+        if self.grid is None:
+            return False
+        r = self._robots[rid]
+        k = ids.index(rid)
+        here = P[k, :2]
+        goal = r.waypoints[-1]
+        opos = np.concatenate([tracks.pos, np.delete(P[:, :2], k, axis=0)])
+        ovel = np.concatenate([tracks.vel, np.delete(P[:, 3:5], k, axis=0)])
+        orad = np.concatenate([tracks.radius, np.asarray([self._robots[i].radius for i in ids if i != rid])])
+        near = (_norm(opos - here) < self.params.replan_radius) & (_norm(ovel) < self.params.replan_speed)
+        discs = np.column_stack([opos[near], orad[near]]) if near.any() else None
+        inflate = r.radius + self.params.path_clearance
+        wp = plan_waypoints(self.grid, here, goal, robot_radius=inflate, blocked_extra=discs)
+        if not wp.ok:
+            wp = plan_waypoints(self.grid, here, goal, robot_radius=r.radius, blocked_extra=discs)
+        if not wp.ok:
+            bare = plan_waypoints(self.grid, here, goal, robot_radius=r.radius)
+            if not bare.ok and bare.status == "NO_VALID_PATH":
+                r.failed = True
+            log.info("robot %s stuck: replanning around %d obstacles failed (%s)",
+                     rid, int(near.sum()), wp.status)
+            return False
+        r.waypoints = wp.waypoints
+        r.anchor_index = 0
+        r.ref_pos, r.ref_t, r.stuck = here.copy(), float(t), False
+        r.replans += 1
+        return True
+
+    def reset(self) -> None:
+        """Forget every robot's progress (paths are kept)."""
+        for r in self._robots.values():
+            r.anchor_index, r.reached, r.ref_pos, r.stuck = 0, False, None, False
+            r.evade_key, r.evade_side = -1, 0
