@@ -70,9 +70,6 @@ MAP_CHARS = FREE_CHARS | BLOCKED_CHARS | UNKNOWN_CHARS
 IMAGE_EXTS = (".png", ".pgm", ".ppm", ".bmp")
 YAML_EXTS = (".yaml", ".yml")
 
-#: ROS map_server defaults used for bare images (and written by `grid_to_ros`).
-ROS_DEFAULTS = {"negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.25, "mode": "trinary"}
-
 _OVERRIDES = {"resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
 _IMAGE_ONLY = {"negate", "occupied_thresh", "free_thresh", "mode"}
 
@@ -212,6 +209,8 @@ def parse_movingai(text: str, *, resolution: float = 1.0, origin=(0.0, 0.0), sou
     """
     lines = text.split("\n")
     lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    while lines and lines[-1] == "":
+        lines.pop()
     header: dict[str, str] = {}
     k = 0
     while k < len(lines) and lines[k].strip().lower() != "map":
@@ -327,16 +326,16 @@ def _nav2_values(img, *, mode: str, negate: bool, occupied_thresh: float, free_t
     """Nav2 ``loadMapFromFile`` occupancy values (int8: -1 or 0..100), image rows top-down."""
     has_alpha = img.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in img.info
     if img.mode in ("I;16", "I;16B", "I;16L", "I") and not has_alpha:
-        gray = np.asarray(img, dtype=np.float64)
-        channels = [np.clip(gray, 0, 65535) / 65535.0]
-        opacity = None
+        channels = [np.clip(np.asarray(img, dtype=np.float64), 0, 65535)]
+        opacity, top = None, 65535.0
     else:
-        arr = np.asarray(img.convert("RGBA" if has_alpha else "RGB"), dtype=np.float64) / 255.0
+        arr = np.asarray(img.convert("RGBA" if has_alpha else "RGB"), dtype=np.float64)
         channels = [arr[..., 0], arr[..., 1], arr[..., 2]]
-        opacity = arr[..., 3] if has_alpha else None
+        opacity, top = (arr[..., 3] if has_alpha else None), 255.0
     if mode == "trinary" and opacity is not None:
         channels.append(opacity)  # map_io averages opacity in with the colours in trinary mode
-    shade = sum(channels) / len(channels)
+    # as map_io: the mean of the integer channel values, then scaled to [0, 1]
+    shade = (sum(channels) / len(channels)) / top
     occ = shade if negate else 1.0 - shade
     if mode == "raw":
         pct = np.floor(shade * 255.0 + 0.5)  # std::round; shade >= 0
@@ -348,7 +347,7 @@ def _nav2_values(img, *, mode: str, negate: bool, occupied_thresh: float, free_t
         values[mid] = np.rint((occ[mid] - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
     values[occ > occupied_thresh] = 100
     if mode == "scale" and opacity is not None:
-        values[opacity < 1.0] = -1
+        values[opacity < top] = -1
     return values
 
 
@@ -472,8 +471,10 @@ def grid_to_ros(grid: OccupancyGrid, image: str) -> tuple[str, bytes]:
     """ROS map_server files for ``grid``: (YAML text, binary PGM bytes), as Nav2's map_saver writes them.
 
     Trinary: free cells 254, occupied 0, unknown 205; the top image row is the
-    highest y. ``image`` is the file name written into the YAML. Loading the
-    pair with `grid_from_ros_yaml` gives back the same cells.
+    highest y. The YAML says free_thresh 0.196, as ROS 1's map_saver did: with
+    Nav2's default 0.25 the unknown grey 205 (p = 0.196) would load as free.
+    ``image`` is the file name written into the YAML. Loading the pair with
+    `grid_from_ros_yaml` gives back the same cells.
 
     >>> import numpy as np
     >>> g = OccupancyGrid(np.array([[True, False]]), 0.1, (1.0, 2.0))
@@ -489,7 +490,7 @@ def grid_to_ros(grid: OccupancyGrid, image: str) -> tuple[str, bytes]:
     pgm = f"P5\n{grid.width} {grid.height}\n255\n".encode("ascii") + pix.tobytes()
     ox, oy = grid.origin
     text = (f"image: {image}\nmode: trinary\nresolution: {grid.resolution!r}\n"
-            f"origin: [{ox!r}, {oy!r}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n")
+            f"origin: [{ox!r}, {oy!r}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
     return text, pgm
 
 
