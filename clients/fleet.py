@@ -38,8 +38,8 @@ from clients.sim_robot import SimFleet, SimRobot
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 
-__all__ = ["FleetProgress", "FleetResult", "FleetTask", "RobotOutcome", "load_tasks", "random_tasks",
-           "run_fleet"]
+__all__ = ["FleetProgress", "FleetResult", "FleetTask", "RobotOutcome", "format_progress", "format_table",
+           "load_tasks", "random_tasks", "run_fleet"]
 
 log = logging.getLogger(__name__)
 
@@ -496,3 +496,37 @@ def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid |
     return FleetResult(tuple(outcomes), end - t0, dropped + sim.dropped,
                        {rid: stack[:, k, :] for k, rid in enumerate(ids)}, paths,
                        {key: np.array(v) for key, v in obst_traj.items()})
+
+
+def format_table(result: FleetResult) -> str:
+    """The per-robot summary as a fixed-width text table (robot, reached, time, path, separation, ...)."""
+    head = ("robot", "reached", "time s", "path m", "min sep m", "clear m", "collided", "max gap s",
+            "lat p50 ms", "lat p99 ms", "state")
+    rows = []
+
+    def f(v: float | None, spec: str) -> str:
+        return "-" if v is None or not math.isfinite(v) else format(v, spec)
+
+    for r in result.robots:
+        rows.append((r.id, "yes" if r.reached else "NO", f(r.time_to_goal, ".1f"), f(r.path_length, ".1f"),
+                     f(r.min_separation, ".2f"), f(r.min_clearance, ".2f"), "YES" if r.collided else "no",
+                     f(r.max_cmd_gap_s, ".3f"), f(r.cmd_latency_ms, ".1f"), f(r.cmd_latency_p99_ms, ".1f"),
+                     r.state + (f" ({r.code})" if r.code else "")))
+    widths = [max(len(h), *(len(row[c]) for row in rows)) for c, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in rows]
+    s = result.summary()
+    lines.append(f"{s['reached']}/{s['robots']} reached, {s['collided']} collided, "
+                 f"{s['duration_s']:.1f} s; min separation {f(s['min_separation'], '.2f')} m, "
+                 f"max command gap {s['max_cmd_gap_s']:.3f} s, command latency p50 "
+                 f"{f(s['cmd_latency_p50_ms'], '.1f')} ms / p99 {f(s['cmd_latency_p99_ms'], '.1f')} ms")
+    return "\n".join(lines)
+
+
+def format_progress(p: FleetProgress) -> str:
+    """One progress line: elapsed time, states, reached, collisions, least separation so far."""
+    states = ", ".join(f"{k} {v}" for k, v in sorted(p.states.items()))
+    sep = "-" if p.min_separation is None else f"{p.min_separation:.2f} m"
+    return (f"[{p.elapsed_s:5.1f} s] {p.reached}/{p.robots} reached, {p.collided} collided, "
+            f"min separation {sep} ({states})")

@@ -141,7 +141,7 @@ class ServiceClient:
         Accepts either a JSON grid body (``rows``) or one that nests it under
         ``"grid"`` or ``"map"``.
         """
-        body = self._request("GET", f"/maps/{map_id}", params={"format": "json"})
+        body = self._request("GET", f"/maps/{map_id}", params={"include_grid": "true"})
         if isinstance(body, dict):
             for candidate in (body, body.get("grid"), body.get("map")):
                 if isinstance(candidate, dict) and "rows" in candidate:

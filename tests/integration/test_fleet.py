@@ -1,0 +1,91 @@
+"""A fleet of simulated robots reaches its goals through a real controller node in another process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+import zenoh
+
+from clients.fleet import FleetTask, run_fleet
+from clients.procs import child_process, controller_command, lodestar_command
+from clients.sim_robot import SimRobot
+from clients.zenoh_config import free_port, make_config
+from planning.maps import grid_from_json
+
+pytestmark = pytest.mark.timeout(120)
+
+# A 10 m x 6 m room (0.1 m cells) with a wall in the middle from y = 1 to 4 m.
+W, H = 100, 60
+
+
+def _room_rows() -> list[str]:
+    rows = []
+    for j in range(H):
+        rows.append("".join(
+            "@" if i in (0, W - 1) or j in (0, H - 1) or (48 <= i < 52 and 10 <= j < 40) else "."
+            for i in range(W)))
+    return rows
+
+
+@pytest.fixture()
+def room(tmp_path):
+    doc = {"resolution": 0.1, "origin": [0.0, 0.0], "rows": _room_rows()}
+    path = tmp_path / "room.json"
+    path.write_text(json.dumps(doc))
+    return path, grid_from_json(doc)
+
+
+@pytest.fixture()
+def router():
+    """The test process hosts the Zenoh router; controller and fleet connect to it as clients."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config("router", listen=[endpoint])) as session:
+        yield endpoint, session
+
+
+def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
+    map_path, _ = room
+    endpoint, _ = router
+    goals = tmp_path / "goals.json"
+    goals.write_text(json.dumps({"robots": [
+        {"id": "a", "start": [2.0, 3.0], "goal": [8.0, 3.0], "max_speed": 0.8},
+        {"id": "b", "start": [8.0, 1.0], "goal": [2.0, 5.0], "max_speed": 0.8},
+    ]}))
+    with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
+                                          data_dir=tmp_path, duration=100)):
+        out = subprocess.run(
+            lodestar_command("fleet", "--connect", endpoint, "--goals", str(goals),
+                             "--map-file", str(map_path), "--duration", "60", "--json"),
+            capture_output=True, text=True, timeout=90)
+    assert out.returncode == 0, out.stdout + out.stderr
+    doc = json.loads(out.stdout)
+    assert [r["id"] for r in doc["robots"]] == ["a", "b"]
+    for r in doc["robots"]:
+        assert set(r) >= {"id", "reached", "collided", "time_to_goal", "min_separation", "max_cmd_gap_s"}
+        assert r["reached"] and not r["collided"]
+        assert r["time_to_goal"] > 0
+        assert r["final_distance"] < 0.3
+        assert r["path_length"] > 6.0   # had to go around the wall, not through it
+    assert doc["summary"]["reached"] == 2 and doc["summary"]["ok"] is True
+
+
+def test_batched_fleet_reaches_goals_and_reports_collisions_honestly(room, router, tmp_path):
+    map_path, grid = room
+    endpoint, _ = router
+    tasks = [FleetTask(SimRobot("p1", 2.0, 1.5, max_speed=0.8), (2.0, 4.5)),
+             FleetTask(SimRobot("p2", 7.0, 4.5, max_speed=0.8), (7.0, 1.5)),
+             FleetTask(SimRobot("p3", 8.5, 3.0, kinematics="diff-drive", max_speed=0.6), (6.0, 3.0))]
+    with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
+                                          data_dir=tmp_path, duration=100)), \
+            zenoh.open(make_config("client", connect=[endpoint])) as session:
+        result = run_fleet(session, tasks, grid=grid, map_id=None, duration=60.0, rate_hz=40.0, batched=True)
+    doc = result.to_json()
+    assert [r["id"] for r in doc["robots"]] == ["p1", "p2", "p3"]
+    assert result.ok, doc
+    for r in result.robots:
+        assert r.min_clearance > 0          # never touched a wall
+        assert r.max_cmd_gap_s < 30         # commands kept coming (a bound, not a timing assertion)
+    assert set(result.trajectories) == {"p1", "p2", "p3"}
+    assert all(len(result.paths[rid]) >= 2 for rid in ("p1", "p2", "p3"))
