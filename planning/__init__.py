@@ -4,7 +4,7 @@
 """
 
 from planning.anyangle import AnyAngleResult, anyangle_path
-from planning.astar import PlanResult, plan
+from planning.astar import PlanResult, plan, prepare, warmup
 from planning.errors import (
     GoalOccupied,
     GoalOutsideMap,
@@ -68,5 +68,7 @@ __all__ = [
     "path_length",
     "path_turns",
     "plan",
+    "prepare",
     "prune",
+    "warmup",
 ]

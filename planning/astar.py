@@ -1,23 +1,27 @@
 """Grid A*: 8-connected, sqrt(2) diagonals, no corner cutting (DESIGN section 3).
 
-The search loop is compiled with numba; `plan` is the public wrapper that
-validates the request, answers unreachable goals from cached connected
-components, and turns every failure into a status code.
+`plan` is the public wrapper: it validates the request, answers unreachable
+goals from cached connected components without searching, and turns every
+failure into a status code. The search itself is the compiled engine of
+`planning._jps`: Jump Point Search by default (exact for these move rules),
+plain A* on request, both resumable so that a time budget is honoured.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-import numba
 import numpy as np
 
+from planning import _jps
 from planning.errors import (
     GoalOccupied,
     GoalOutsideMap,
+    InvalidRequest,
     NoValidPath,
     PlannerTimedOut,
     PlanningError,
@@ -25,9 +29,8 @@ from planning.errors import (
     StartOutsideMap,
 )
 from planning.grid import OccupancyGrid
-from planning.paths import path_length
 
-__all__ = ["PlanResult", "plan"]
+__all__ = ["LANDMARK_MAX_CELLS", "PlanResult", "plan", "prepare", "warmup"]
 
 Frame = Literal["cell", "world"]
 SQRT2 = math.sqrt(2.0)
@@ -46,7 +49,7 @@ class PlanResult:
     status : str
         "OK" or an error code of DESIGN section 4.
     expansions : int
-        Nodes taken off the open list.
+        Nodes taken off the open list (jump points for method="jps").
     time_ms : float
         Wall time spent planning [ms].
     frame : str
@@ -66,96 +69,216 @@ class PlanResult:
 
     @property
     def ok(self) -> bool:
+        """True when a path was found."""
         return self.status == "OK"
 
 
-@numba.njit(cache=True, nogil=True)
-def _astar(blocked, si, sj, gi, gj, max_expansions):  # pragma: no cover - compiled
-    H, W = blocked.shape
-    n = H * W
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, np.int64)
-    closed = np.zeros(n, np.bool_)
-    cap = 1024
-    heap_f = np.empty(cap)
-    heap_n = np.empty(cap, np.int64)
-    size = 0
-    s = sj * W + si
-    t = gj * W + gi
-    g[s] = 0.0
-    heap_f[0] = math.hypot(gi - si, gj - sj)
-    heap_n[0] = s
-    size = 1
-    expansions = 0
-    di = np.array([1, -1, 0, 0, 1, 1, -1, -1])
-    dj = np.array([0, 0, 1, -1, 1, -1, 1, -1])
-    dc = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
-    while size > 0:
-        u = heap_n[0]
-        size -= 1
-        if size > 0:
-            lf = heap_f[size]
-            ln = heap_n[size]
-            k = 0
-            while True:
-                c = 2 * k + 1
-                if c >= size:
-                    break
-                if c + 1 < size and heap_f[c + 1] < heap_f[c]:
-                    c += 1
-                if heap_f[c] >= lf:
-                    break
-                heap_f[k] = heap_f[c]
-                heap_n[k] = heap_n[c]
-                k = c
-            heap_f[k] = lf
-            heap_n[k] = ln
-        if closed[u]:
-            continue
-        closed[u] = True
-        expansions += 1
-        if u == t:
-            return g[t], parent, expansions, 0
-        if max_expansions > 0 and expansions >= max_expansions:
-            return np.inf, parent, expansions, 1
-        ui = u % W
-        uj = u // W
-        gu = g[u]
-        for d in range(8):
-            vi = ui + di[d]
-            vj = uj + dj[d]
-            if vi < 0 or vj < 0 or vi >= W or vj >= H or blocked[vj, vi]:
-                continue
-            if d >= 4 and (blocked[uj, vi] or blocked[vj, ui]):
-                continue
-            v = vj * W + vi
-            if closed[v]:
-                continue
-            ng = gu + dc[d]
-            if ng < g[v]:
-                g[v] = ng
-                parent[v] = u
-                f = ng + math.hypot(gi - vi, gj - vj)
-                if size == cap:
-                    cap *= 2
-                    nf = np.empty(cap)
-                    nn = np.empty(cap, np.int64)
-                    nf[:size] = heap_f[:size]
-                    nn[:size] = heap_n[:size]
-                    heap_f = nf
-                    heap_n = nn
-                k = size
-                size += 1
-                while k > 0:
-                    p = (k - 1) // 2
-                    if heap_f[p] <= f:
-                        break
-                    heap_f[k] = heap_f[p]
-                    heap_n[k] = heap_n[p]
-                    k = p
-                heap_f[k] = f
-                heap_n[k] = v
-    return np.inf, parent, expansions, 2
+# Per-cell scratch arrays (cell -> node slot) are reused across queries: the
+# sparse-set check in the kernel makes stale contents harmless, so no reset is
+# needed. Each query takes one array out of the pool (thread safe) and gives it
+# back; arrays of huge maps are not kept, to bound resident memory.
+_POOL_LOCK = threading.Lock()
+_POOL: dict[int, list[np.ndarray]] = {}
+_POOL_MAX_BYTES = 64 * 2**20
+_pool_bytes = 0
+
+_HEURISTICS = {"euclidean": 0, "octile": 1}
+_METHODS = {"jps": True, "astar": False}
+
+
+def _take_scratch(n: int) -> np.ndarray:
+    global _pool_bytes
+    with _POOL_LOCK:
+        arrays = _POOL.get(n)
+        if arrays:
+            a = arrays.pop()
+            _pool_bytes -= a.nbytes
+            return a
+    return np.empty(n, np.int32)
+
+
+def _give_scratch(a: np.ndarray) -> None:
+    global _pool_bytes
+    with _POOL_LOCK:
+        if _pool_bytes + a.nbytes <= _POOL_MAX_BYTES:
+            _POOL.setdefault(a.shape[0], []).append(a)
+            _pool_bytes += a.nbytes
+
+
+class _Prepared:
+    """Per-map data of the kernel: padded free cells, and landmark distances once `prepare` ran.
+
+    ``alt`` is replaced as a whole (one attribute store), so a concurrent
+    reader sees either the old or the new (landmarks, margin) pair.
+    """
+
+    def __init__(self, free: np.ndarray) -> None:
+        self.free = free  # (H2 * W2,) uint8
+        self.alt: tuple[np.ndarray, float] = (np.empty((free.shape[0], 0), np.float32), 0.0)
+
+
+def _prepared(grid: OccupancyGrid, robot_radius: float, allow_unknown: bool) -> _Prepared:
+    """The cached `_Prepared` of (grid, radius, unknown policy); built without landmarks if absent."""
+    key = ("planner", float(robot_radius), bool(allow_unknown))
+
+    def compute() -> _Prepared:
+        return _Prepared(_jps.pad_free(grid.inflated(robot_radius, allow_unknown=allow_unknown)))
+
+    return grid.cached(key, compute)
+
+
+#: Landmarks consulted per query (the best at the start, of those `prepare` made).
+ACTIVE_LANDMARKS = 8
+
+#: Largest map [cells] that gets landmark distances in `prepare` (L float32 per cell).
+LANDMARK_MAX_CELLS = 4_000_000
+
+
+def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bool = False,
+            landmarks: int = 8) -> float:
+    """Precompute, once per stored map and radius, what makes later plans fast; return seconds spent.
+
+    Builds the padded free-cell array, the connected components, and (for maps
+    up to `LANDMARK_MAX_CELLS` cells) exact distances from ``landmarks``
+    landmark cells chosen by farthest-point selection in the largest
+    component. They give the ALT lower bound |d(L, n) - d(L, goal)| on the
+    remaining distance [1]_, which `plan` combines (max) with its heuristic:
+    far fewer expansions, same optimal length. Kept in the grid's cache;
+    `plan` works without it.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The map.
+    robot_radius : float
+        Robot radius [m] the plans will use.
+    allow_unknown : bool
+        Unknown-cell policy the plans will use.
+    landmarks : int
+        Number of landmarks, >= 0; memory is 4 bytes per cell per landmark.
+
+    References
+    ----------
+    .. [1] A. V. Goldberg and C. Harrelson, "Computing the Shortest Path: A*
+       Search Meets Graph Theory", SODA 2005, pp. 156-165.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> g = OccupancyGrid(np.zeros((8, 8), bool))
+    >>> prepare(g, landmarks=2) >= 0.0
+    True
+    """
+    t0 = time.perf_counter()
+    r = float(robot_radius)
+    base = _prepared(grid, r, allow_unknown)
+    labels = grid.components(r, allow_unknown=allow_unknown)
+    k = int(landmarks)
+    if k <= 0 or grid.width * grid.height > LANDMARK_MAX_CELLS or base.alt[0].shape[1] >= k:
+        return time.perf_counter() - t0
+    counts = np.bincount(labels.ravel())
+    counts[0] = 0
+    if counts.max() < 2:
+        return time.perf_counter() - t0
+    W2 = grid.width + 2
+    jj, ii = np.nonzero(labels == int(np.argmax(counts)))
+    seed = (jj[0] + 1) * W2 + ii[0] + 1
+    far = _jps.distances(base.free, W2, seed)
+    far[~np.isfinite(far)] = -1.0
+    cols = []
+    nearest = None
+    for _ in range(k):
+        src = int(np.argmax(far if nearest is None else nearest))
+        d = _jps.distances(base.free, W2, src)
+        cols.append(d)
+        fin = np.where(np.isfinite(d), d, -1.0)
+        nearest = fin if nearest is None else np.minimum(nearest, fin)
+    lm = np.empty((base.free.shape[0], k), np.float32)
+    top = 0.0
+    for a, d in enumerate(cols):
+        lm[:, a] = d
+        top = max(top, float(d[np.isfinite(d)].max()))
+    # float32 keeps about 7 digits: shave twice its rounding off each bound.
+    margin = 2.5e-7 * top + 1e-9
+    base.alt = (lm, margin)
+    return time.perf_counter() - t0
+
+
+def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
+    """Drive the resumable kernel; returns (code, expansions, cells (K, 2), straight, diagonal)."""
+    ncell = np.empty(256, np.int32)
+    ng = np.empty(256, np.float64)
+    npar = np.empty(256, np.int32)
+    nclosed = np.empty(256, np.uint8)
+    hf = np.empty(256, np.float64)
+    hh = np.empty(256, np.float64)
+    hn = np.empty(256, np.int32)
+    cnt = np.zeros(4, np.int64)
+    free = prep.free
+    lm, margin = prep.alt
+    lmt = lm[t].astype(np.float64)
+    cols = np.flatnonzero(np.isfinite(lmt))
+    if cols.shape[0] > ACTIVE_LANDMARKS:
+        # Only the landmarks that bound the start best are consulted: each
+        # costs a memory load per generated node (the "active landmarks" of ALT).
+        bound = np.abs(lm[s, cols].astype(np.float64) - lmt[cols])
+        cols = np.sort(cols[np.argsort(-bound, kind="stable")[:ACTIVE_LANDMARKS]])
+    lmt = lmt[cols]
+    idx = _take_scratch(free.shape[0])
+    try:
+        idx[s] = 0
+        ncell[0], ng[0], npar[0], nclosed[0] = s, 0.0, -1, 0
+        hf[0], hh[0], hn[0] = 0.0, 0.0, 0
+        cnt[_jps.N_NODES] = cnt[_jps.HEAP_SIZE] = 1
+        # Without a deadline one call does it all; with one, run in chunks of
+        # expansions that grow while a chunk stays under ~1 ms, and look at the
+        # clock between chunks.
+        chunk = 256 if deadline is not None else 0
+        while True:
+            budget = chunk
+            if max_expansions is not None:
+                left = max_expansions - int(cnt[_jps.EXPANSIONS])
+                budget = left if budget == 0 else min(budget, left)
+            c0 = time.perf_counter()
+            code, ncell, ng, npar, nclosed, hf, hh, hn = _jps.search(
+                free, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur,
+                lm, cols, lmt, margin)
+            if code != _jps.PAUSED:
+                break
+            now = time.perf_counter()
+            if max_expansions is not None and cnt[_jps.EXPANSIONS] >= max_expansions:
+                break
+            if deadline is not None and now >= deadline:
+                break
+            if now - c0 < 1e-3 and chunk < 1 << 16:
+                chunk *= 2
+    finally:
+        _give_scratch(idx)
+    expansions = int(cnt[_jps.EXPANSIONS])
+    if code != _jps.FOUND:
+        return code, expansions, None, 0, 0
+    cells, straight, diagonal = _jps.trace(ncell, npar, int(cnt[_jps.GOAL_NODE]), W2)
+    return code, expansions, cells, int(straight), int(diagonal)
+
+
+def warmup() -> float:
+    """Compile (or load from numba's on-disk cache) every planning kernel; return seconds spent.
+
+    Call once at start-up so that no request pays for JIT compilation.
+
+    >>> warmup() >= 0.0
+    True
+    """
+    t0 = time.perf_counter()
+    occ = np.zeros((4, 5), bool)
+    occ[1, 1:4] = True
+    g = OccupancyGrid(occ)
+    prepare(g, landmarks=1)
+    for method in _METHODS:
+        for heuristic in _HEURISTICS:
+            plan(g, (0, 0), (4, 3), method=method, heuristic=heuristic)
+            plan(g, (0, 0), (4, 3), method=method, heuristic=heuristic, timeout_ms=1e4, max_expansions=100)
+    return time.perf_counter() - t0
 
 
 def _to_cell(grid: OccupancyGrid, point, frame: Frame, what: str, outside) -> tuple[int, int]:
@@ -172,7 +295,8 @@ def _to_cell(grid: OccupancyGrid, point, frame: Frame, what: str, outside) -> tu
             raise outside(f"{what} {point!r} must be integer cell indices in frame 'cell'")
         i, j = int(x), int(y)
     if not grid.in_bounds(i, j):
-        raise outside(f"{what} {tuple(point)} (cell {(i, j)}) is outside the {grid.width} x {grid.height} map")
+        raise outside(f"{what} {tuple(point)} (cell {(i, j)}) is outside the "
+                      f"{grid.width} x {grid.height} map")
     return i, j
 
 
@@ -186,6 +310,8 @@ def plan(
     allow_unknown: bool = False,
     timeout_ms: float | None = None,
     max_expansions: int | None = None,
+    heuristic: Literal["euclidean", "octile"] = "euclidean",
+    method: Literal["jps", "astar"] = "jps",
 ) -> PlanResult:
     """Plan a shortest grid path from ``start`` to ``goal``.
 
@@ -198,24 +324,51 @@ def plan(
     frame : {"cell", "world"}
         Frame of ``start``, ``goal`` and of the returned ``length``.
     robot_radius : float
-        Robot radius [m]; cells within it of a blocked cell centre are blocked.
+        Robot radius [m]; cells whose centre is within it of a blocked cell
+        centre are blocked (DESIGN section 2).
     allow_unknown : bool
         Treat unknown cells as free.
     timeout_ms : float, optional
-        Planning budget [ms]; exceeding it gives status "TIMEOUT".
+        Wall-time budget [ms] for the search, > 0; running out gives status
+        "TIMEOUT". The clock is read between chunks of expansions sized to
+        about a millisecond, so the overshoot is about a millisecond (more
+        only if one jump scan is itself longer, on huge open maps).
     max_expansions : int, optional
-        Budget in expanded nodes; exceeding it gives status "TIMEOUT".
+        Budget in expanded nodes, >= 1; running out gives status "TIMEOUT".
+    heuristic : {"euclidean", "octile"}
+        Euclidean is the seed paper's eq. (9); octile is also admissible and
+        consistent, and tighter. Both give optimal lengths.
+    method : {"jps", "astar"}
+        Jump Point Search (default) or plain A*. Both are exact and return the
+        full cell path; they may return different paths of equal length.
 
     Returns
     -------
     PlanResult
-        ``status`` "OK" with the path, or an error code with an empty path.
+        ``status`` "OK" with the path (consecutive cells one legal move
+        apart), or an error code with an empty path.
+
+    Raises
+    ------
+    InvalidRequest
+        ``frame``, ``heuristic``, ``method``, ``robot_radius`` or a budget is
+        not one of the accepted values. Problems with start, goal or the
+        search are statuses, not exceptions.
 
     Notes
     -----
-    A* with the Euclidean heuristic of the seed paper (eq. 9), 8-connected
-    moves costing 1 and sqrt(2), and no corner cutting: these rules reproduce
-    the MovingAI benchmark optimal lengths exactly.
+    8-connected moves costing 1 and sqrt(2), no corner cutting (a diagonal
+    move needs both orthogonal neighbours free): these rules reproduce the
+    MovingAI benchmark optimal lengths exactly. ``length`` is counted from
+    the moves of the path (straight + sqrt(2) * diagonal), times the
+    resolution in the world frame. When start and goal lie in different
+    connected components (computed once per map and radius) the answer is
+    NO_VALID_PATH without a search. Thread safe; the kernel releases the GIL.
+
+    References
+    ----------
+    D. Harabor and A. Grastien, "Online Graph Pruning for Pathfinding on Grid
+    Maps", AAAI 2011, doi:10.1609/aaai.v25i1.7994 (Jump Point Search).
 
     Examples
     --------
@@ -223,44 +376,60 @@ def plan(
     >>> from planning.grid import OccupancyGrid
     >>> g = OccupancyGrid(np.zeros((3, 4), bool))
     >>> r = plan(g, (0, 0), (3, 2))
-    >>> r.status, r.path[0], r.path[-1], round(r.length, 4)
-    ('OK', (0, 0), (3, 2), 3.8284)
+    >>> r.status, r.path, round(r.length, 4)
+    ('OK', [(0, 0), (1, 1), (2, 2), (3, 2)], 3.8284)
+    >>> plan(g, (0, 0), (9, 9)).status
+    'GOAL_OUTSIDE_MAP'
     """
     t0 = time.perf_counter()
-    kw = dict(frame=frame, resolution=grid.resolution)
+    if frame not in ("cell", "world"):
+        raise InvalidRequest(f"frame must be 'cell' or 'world', got {frame!r}")
+    if heuristic not in _HEURISTICS:
+        raise InvalidRequest(f"heuristic must be 'euclidean' or 'octile', got {heuristic!r}")
+    if method not in _METHODS:
+        raise InvalidRequest(f"method must be 'jps' or 'astar', got {method!r}")
     try:
-        if frame not in ("cell", "world"):
-            raise ValueError(f"frame must be 'cell' or 'world', got {frame!r}")
+        r = float(robot_radius)
+    except (TypeError, ValueError):
+        r = math.nan
+    if not (math.isfinite(r) and r >= 0):
+        raise InvalidRequest(f"robot_radius must be a finite number >= 0 [m], got {robot_radius!r}")
+    if timeout_ms is not None and not (float(timeout_ms) > 0):
+        raise InvalidRequest(f"timeout_ms must be > 0, got {timeout_ms!r}")
+    if max_expansions is not None and not (int(max_expansions) >= 1):
+        raise InvalidRequest(f"max_expansions must be >= 1, got {max_expansions!r}")
+    kw = dict(frame=frame, resolution=grid.resolution)
+    scale = grid.resolution if frame == "world" else 1.0
+    try:
         si, sj = _to_cell(grid, start, frame, "start", StartOutsideMap)
         gi, gj = _to_cell(grid, goal, frame, "goal", GoalOutsideMap)
-        blocked = grid.inflated(robot_radius, allow_unknown=allow_unknown)
+        blocked = grid.inflated(r, allow_unknown=allow_unknown)
         if blocked[sj, si]:
-            raise StartOccupied(f"start cell {(si, sj)} is occupied (robot_radius {robot_radius} m)")
+            raise StartOccupied(f"start cell {(si, sj)} is occupied (robot_radius {r} m)")
         if blocked[gj, gi]:
-            raise GoalOccupied(f"goal cell {(gi, gj)} is occupied (robot_radius {robot_radius} m)")
-        labels = grid.components(robot_radius, allow_unknown=allow_unknown)
+            raise GoalOccupied(f"goal cell {(gi, gj)} is occupied (robot_radius {r} m)")
+        if (si, sj) == (gi, gj):
+            return PlanResult([(si, sj)], 0.0, "OK", 0, (time.perf_counter() - t0) * 1e3, **kw)
+        labels = grid.components(r, allow_unknown=allow_unknown)
         if labels[sj, si] != labels[gj, gi]:
+            raise NoValidPath(f"goal cell {(gi, gj)} is not reachable from start cell {(si, sj)} "
+                              "(different connected components)")
+        prep = _prepared(grid, r, allow_unknown)
+        W2 = grid.width + 2
+        deadline = None if timeout_ms is None else t0 + float(timeout_ms) / 1e3
+        code, expansions, cells, straight, diagonal = _search(
+            prep, W2, (sj + 1) * W2 + si + 1, (gj + 1) * W2 + gi + 1, jps=_METHODS[method],
+            heur=_HEURISTICS[heuristic], deadline=deadline,
+            max_expansions=None if max_expansions is None else int(max_expansions))
+        if code == _jps.PAUSED:
+            raise PlannerTimedOut(
+                f"no path within the budget ({expansions} expansions, "
+                f"{(time.perf_counter() - t0) * 1e3:.1f} ms; timeout_ms={timeout_ms}, "
+                f"max_expansions={max_expansions})")
+        if code == _jps.EXHAUSTED:
             raise NoValidPath(f"goal cell {(gi, gj)} is not reachable from start cell {(si, sj)}")
-        budget = int(max_expansions) if max_expansions else 0
-        cost, parent, expansions, code = _astar(blocked, si, sj, gi, gj, budget)
-        if code == 1:
-            raise PlannerTimedOut(f"expansion budget of {budget} nodes exhausted")
-        if code == 2:
-            raise NoValidPath(f"goal cell {(gi, gj)} is not reachable from start cell {(si, sj)}")
-        path = _walk_back(parent, grid.width, sj * grid.width + si, gj * grid.width + gi)
-        elapsed = (time.perf_counter() - t0) * 1e3
-        if timeout_ms is not None and elapsed > timeout_ms:
-            raise PlannerTimedOut(f"planning took {elapsed:.1f} ms, over the {timeout_ms} ms budget")
-        length = float(cost) * (grid.resolution if frame == "world" else 1.0)
-        return PlanResult(path, length, "OK", int(expansions), elapsed, **kw)
+        path = list(zip(cells[:, 0].tolist(), cells[:, 1].tolist(), strict=True))
+        length = (straight + SQRT2 * diagonal) * scale
+        return PlanResult(path, length, "OK", expansions, (time.perf_counter() - t0) * 1e3, **kw)
     except PlanningError as exc:
         return PlanResult([], 0.0, exc.code, 0, (time.perf_counter() - t0) * 1e3, detail=exc.detail, **kw)
-
-
-def _walk_back(parent: np.ndarray, width: int, s: int, t: int) -> list[tuple[int, int]]:
-    nodes = [t]
-    while nodes[-1] != s:
-        nodes.append(int(parent[nodes[-1]]))
-    nodes.reverse()
-    return [(n % width, n // width) for n in nodes]
-
