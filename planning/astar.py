@@ -399,6 +399,7 @@ def plan(
     if max_expansions is not None and not (int(max_expansions) >= 1):
         raise InvalidRequest(f"max_expansions must be >= 1, got {max_expansions!r}")
     kw = dict(frame=frame, resolution=grid.resolution)
+    done = 0
     scale = grid.resolution if frame == "world" else 1.0
     try:
         si, sj = _to_cell(grid, start, frame, "start", StartOutsideMap)
@@ -421,6 +422,7 @@ def plan(
             prep, W2, (sj + 1) * W2 + si + 1, (gj + 1) * W2 + gi + 1, jps=_METHODS[method],
             heur=_HEURISTICS[heuristic], deadline=deadline,
             max_expansions=None if max_expansions is None else int(max_expansions))
+        done = expansions
         if code == _jps.PAUSED:
             raise PlannerTimedOut(
                 f"no path within the budget ({expansions} expansions, "
@@ -432,4 +434,4 @@ def plan(
         length = (straight + SQRT2 * diagonal) * scale
         return PlanResult(path, length, "OK", expansions, (time.perf_counter() - t0) * 1e3, **kw)
     except PlanningError as exc:
-        return PlanResult([], 0.0, exc.code, 0, (time.perf_counter() - t0) * 1e3, detail=exc.detail, **kw)
+        return PlanResult([], 0.0, exc.code, done, (time.perf_counter() - t0) * 1e3, detail=exc.detail, **kw)
