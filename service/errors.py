@@ -43,7 +43,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planning.errors import LodestarError
 
-__all__ = ["STATUS", "ErrorBody", "error_response", "install_handlers", "responses"]
+__all__ = ["STATUS", "ErrorBody", "error_response", "format_errors", "install_handlers", "responses"]
 
 log = logging.getLogger("lodestar.service")
 
@@ -97,12 +97,13 @@ def error_response(code: str, detail: str, status: int | None = None,
     return JSONResponse({"error": code, "detail": detail}, status_code=status, headers=headers)
 
 
-def _format_validation(exc: RequestValidationError) -> str:
+def format_errors(errors: list[dict[str, Any]]) -> str:
+    """pydantic/FastAPI validation errors as one line: ``loc: message; ...`` (at most five)."""
     parts = []
-    for err in exc.errors()[:5]:
+    for err in errors[:5]:
         loc = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "body"
         parts.append(f"{loc}: {err.get('msg', 'invalid')}")
-    more = len(exc.errors()) - 5
+    more = len(errors) - 5
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
 
 
@@ -114,7 +115,7 @@ async def _on_lodestar(request: Request, exc: LodestarError) -> JSONResponse:
 
 
 async def _on_validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-    return error_response("INVALID_REQUEST", _format_validation(exc))
+    return error_response("INVALID_REQUEST", format_errors(exc.errors()))
 
 
 async def _on_http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

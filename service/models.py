@@ -25,7 +25,11 @@ __all__ = [
 ]
 
 Frame = Literal["cell", "world"]
-Point = Annotated[tuple[float, float], Field(description="(i, j) cell or (x, y) [m], per `frame`")]
+#: Two numbers. A list of length 2 rather than a tuple: its JSON schema ("items" + min/maxItems) reads the
+#: same in every OpenAPI tool, where tuples' "prefixItems" do not.
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+Point = Annotated[list[float], Field(min_length=2, max_length=2,
+                                     description="(i, j) cell or (x, y) [m], per `frame`")]
 MAP_ID = Field(min_length=1, max_length=64, pattern=r"^[0-9a-f]+$",
                description="content-addressed map id (24 hex digits of the map's sha256)",
                examples=["3f2a9c4e1b7d0a5c6e8f9a1b"])
@@ -45,7 +49,7 @@ class MapJSON(BaseModel):
                               json_schema_extra={"examples": [_EXAMPLE_MAP]})
 
     resolution: float = Field(1.0, gt=0, description="cell size [m]")
-    origin: tuple[float, float] = Field((0.0, 0.0),
+    origin: Pair = Field([0.0, 0.0],
                                         description="world (x, y) [m] of cell (0, 0)'s lower-left corner")
     rows: list[Annotated[str, Field(min_length=1, pattern=r"^[.GS@OTW?]+$")]] = Field(min_length=1)
 
@@ -68,7 +72,7 @@ class _MapRef(BaseModel):
         return self
 
 
-def _check_cells(frame: str, **points: tuple[float, float]) -> None:
+def _check_cells(frame: str, **points: Pair) -> None:
     if frame == "cell":
         for name, p in points.items():
             if any(v != math.floor(v) for v in p):
@@ -131,8 +135,8 @@ class PlanResponse(BaseModel):
     status: Literal["OK"] = "OK"
     map_id: str | None = Field(None, description="the stored map planned on (null for an inline map)")
     frame: Frame
-    path: list[tuple[float, float]] = Field(description="A* path, start to goal, in `frame`")
-    pruned_path: list[tuple[float, float]] | None = Field(description="null when prune is false")
+    path: list[Pair] = Field(description="A* path, start to goal, in `frame`")
+    pruned_path: list[Pair] | None = Field(description="null when prune is false")
     length: float = Field(description="length of `path` in `frame` units (cells or m)")
     pruned_length: float | None
     turns: int
@@ -145,8 +149,8 @@ class PruneResponse(BaseModel):
     """A pruned path and the metrics of both paths."""
 
     frame: Frame
-    path: list[tuple[float, float]] = Field(description="the input path as cells or cell centres")
-    pruned_path: list[tuple[float, float]]
+    path: list[Pair] = Field(description="the input path as cells or cell centres")
+    pruned_path: list[Pair]
     length: float
     pruned_length: float
     turns: int
@@ -173,7 +177,7 @@ class MapInfoResponse(BaseModel):
     width: int = Field(description="cells along x")
     height: int = Field(description="cells along y")
     resolution: float = Field(description="cell size [m]")
-    origin: tuple[float, float] = Field(description="world (x, y) [m] of cell (0, 0)'s lower-left corner")
+    origin: Pair = Field(description="world (x, y) [m] of cell (0, 0)'s lower-left corner")
     has_unknown: bool
     name: str | None = Field(None, description="uploaded file name, if any")
     created_at: float = Field(description="seconds since the epoch")

@@ -8,15 +8,16 @@ from dataclasses import asdict
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse, Response
+from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException
 
 from planning import grid_from_json, grid_to_json, load_map_bytes, plan, prune
-from planning.errors import InvalidRequest
+from planning.errors import InvalidMap, InvalidRequest
 from planning.grid import OccupancyGrid
 from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
-from service.errors import responses
-from service.models import MapInfoResponse, MapList
+from service.errors import format_errors, responses
+from service.models import MapInfoResponse, MapJSON, MapList
 from service.settings import Settings
 from service.store import MapInfo
 
@@ -61,7 +62,12 @@ def _parse_json_map(body: bytes, settings: Settings) -> OccupancyGrid:
         obj = json.loads(body)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InvalidRequest(f"the body is not valid JSON: {exc}") from exc
-    return grid_from_json(obj, source="map", max_cells=settings.max_cells)
+    grid = grid_from_json(obj, source="map", max_cells=settings.max_cells)  # the loader's messages first
+    try:  # then what the loader tolerates but the documented schema does not (e.g. a 3-element origin)
+        MapJSON.model_validate(obj)
+    except ValidationError as exc:
+        raise InvalidMap("map: " + format_errors(exc.errors())) from exc
+    return grid
 
 
 def _number(text: str, what: str) -> float:
@@ -209,6 +215,7 @@ async def render_png(
     frame: str = Query("cell", pattern="^(cell|world)$"),
     robot_radius: float = Query(0.0, ge=0, le=1e6, allow_inf_nan=False),
     allow_unknown: bool = Query(False),
+    max_side: int = Query(1024, ge=16, le=4096, description="longest side of the picture [px]"),
 ):
     """Render the stored map as PNG; with ``start`` and ``goal``, plan and draw raw and pruned paths."""
     if (start is None) != (goal is None):
@@ -233,7 +240,8 @@ async def render_png(
                 raise_for_status(res)
             paths = [res.path, prune(grid, res.path, robot_radius, allow_unknown=allow_unknown)]
             points = [res.path[0], res.path[-1]]
-        return render_map(grid, paths=paths, points=points)
+        return render_map(grid, paths=paths, points=points, frame="cell", max_side=max_side,
+                          inflate=robot_radius, allow_unknown=allow_unknown)
 
     png = await run_blocking(request, work)
     return Response(png, media_type="image/png")
