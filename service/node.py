@@ -248,6 +248,7 @@ class _PlanJob:
     start: tuple[float, float]
     goal: tuple[float, float]
     radius: float
+    clearance: float = 0.0
 
 
 @dataclass
@@ -267,12 +268,10 @@ class _PlanDone:
 class _MapControl:
     """One ``planning.controller.Controller`` per map and the robots on it."""
 
-    def __init__(self, grid: Any, options: NodeOptions, rate_hz: float) -> None:
+    def __init__(self, grid: Any, params: Any) -> None:
         from planning import controller as pc
 
-        self._pc = pc
         self.grid = grid
-        params = pc.ControllerParams.from_dict(options.mode)
         self.ctrl = pc.Controller(params, grid)
         self.robots: set[str] = set()
 
@@ -298,7 +297,10 @@ def _plan_waypoints(job: _PlanJob) -> _PlanDone:
 
     try:
         static_field(job.grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
-        res = guidance.plan_waypoints(job.grid, job.start, job.goal, robot_radius=job.radius)
+        # as the simulator plans: with the controller's path clearance, else with the bare radius
+        res = guidance.plan_waypoints(job.grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
+        if not res.ok and job.clearance > 0:
+            res = guidance.plan_waypoints(job.grid, job.start, job.goal, robot_radius=job.radius)
     except LodestarError as exc:
         return _PlanDone(job.robot, job.generation, job.map_id, None, 0.0, exc.code, exc.detail)
     if not res.ok:
@@ -344,6 +346,9 @@ class ControllerNode:
         self.options = options or NodeOptions.from_settings(settings)
         self.node_id = wire.check_id(self.options.node_id or uuid.uuid4().hex[:12], "node id")
         self.stats = NodeStats()
+        from planning.controller import ControllerParams
+
+        self._params = ControllerParams.from_dict(self.options.mode)  # raises InvalidRequest on a bad mode
         self._metrics = _Metrics.get(registry)
         self._grids: dict[str, Any] = dict(grids or {})
         self.default_map: str | None = None
@@ -632,7 +637,7 @@ class ControllerNode:
             self._fail(r, exc.code, exc.detail)
             return
         self._plans_out.put(_PlanJob(r.id, r.generation, grid, r.map_id, (float(r.pose[0]), float(r.pose[1])),
-                                     (r.goal.x, r.goal.y), r.radius))
+                                     (r.goal.x, r.goal.y), r.radius, self._params.path_clearance))
         r.planned = True  # submitted
 
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
@@ -693,8 +698,7 @@ class ControllerNode:
             self._metrics.plans.labels("OK").inc()
             mc = self._maps.get(done.map_id)
             if mc is None:
-                mc = self._maps[done.map_id] = _MapControl(self.grid(done.map_id), self.options,
-                                                           self.options.rate_hz)
+                mc = self._maps[done.map_id] = _MapControl(self.grid(done.map_id), self._params)
             try:
                 mc.set_robot(r)
                 mc.set_path(r.id, done.waypoints)
@@ -760,7 +764,7 @@ class ControllerNode:
                 if now - r.pose_rx > o.pose_timeout_s:
                     out[rid] = (zero, "stale")
                 else:
-                    out[rid] = (zero, r.state if r.state == "failed" else "navigating")
+                    out[rid] = (zero, r.state)
         self._send_commands(out, t_wall, now)
         for rid in forget:
             self._forget(rid)
@@ -805,6 +809,8 @@ class ControllerNode:
         self._metrics.commands.inc(len(out))
 
     def _publish_status(self, r: _Robot, now: float, *, force: bool = False) -> None:
+        if r.state == "planning":
+            return  # the status follows the plan's outcome
         period = self.options.status_period_s
         if not force and r.state == r.status_state and now - r.status_at < period:
             return

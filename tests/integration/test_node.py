@@ -1,0 +1,312 @@
+"""The controller node over real Zenoh sessions on loopback (free ports, multicast off).
+
+The node runs in the test process (so its counters can be read) or as a
+spawned ``lodestar controller`` process; robots are `_node_robot.TestRobot`
+clients in threads or spawned processes. Every session is closed; every wait is
+bounded.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import zenoh
+from prometheus_client import CollectorRegistry, generate_latest
+
+from clients import protocol as wire
+from clients.zenoh_config import free_port, make_config
+from planning.grid import OccupancyGrid
+from planning.maps import grid_to_json
+from service.node import ControllerNode, NodeOptions
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _node_robot import TestRobot, run_robot_process  # noqa: E402
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def small_grid() -> OccupancyGrid:
+    """6 x 4 m at 0.25 m with a wall from the bottom up to y = 2.5 m at x = 3 m."""
+    occ = np.zeros((16, 24), bool)
+    occ[0:10, 12] = True
+    return OccupancyGrid(occ, resolution=0.25)
+
+
+START, GOAL = (1.0, 1.0), (5.0, 1.0)
+
+
+def settings(ep: str, **kw) -> SimpleNamespace:
+    base = {"zenoh_listen": [ep], "zenoh_connect": [], "zenoh_config": None, "default_map": "small",
+            "rate_hz": 20.0}
+    base.update(kw)
+    return SimpleNamespace(**base)
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def node(endpoint):
+    n = ControllerNode(settings(endpoint), None, options=NodeOptions(rate_hz=20.0, node_id="testnode"),
+                       grids={"small": small_grid()}, registry=CollectorRegistry())
+    n.start()
+    try:
+        yield n
+    finally:
+        n.close()
+
+
+def wait_for(pred, timeout: float, step: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    p = ctx.Process(target=run_robot_process, args=(endpoint, "r1", START, GOAL, 30.0, out))
+    p.start()
+    try:
+        res = out.get(timeout=45)
+    finally:
+        p.join(10)
+        if p.is_alive():
+            p.kill()
+    assert res["reached"], res
+    assert np.hypot(res["final"][0] - GOAL[0], res["final"][1] - GOAL[1]) < 0.5
+    assert res["paths"] >= 1 and res["commands"] > 20
+    assert node.robot_states().get("r1") == "reached"
+    assert node.stats.plans.get("OK") == 1
+    assert node.stats.dropped_total() == 0
+
+
+def test_path_goes_around_the_wall_and_tokens_are_declared(node, endpoint):
+    robot = TestRobot(endpoint, "r2", START, GOAL).start(20.0, until_reached=False)
+    try:
+        assert wait_for(lambda: robot.log.paths, 10)
+        wp = np.array(robot.log.paths[0].waypoints)
+        assert tuple(wp[0]) == START and tuple(wp[-1]) == GOAL
+        assert wp[:, 1].max() > 2.5  # over the top of the wall
+        with zenoh.open(make_config("client", connect=[endpoint])) as s:
+            keys = {str(r.ok.key_expr) for r in s.liveliness().get("lodestar/alive/**", timeout=2.0) if r.ok}
+        assert {"lodestar/alive/controller/testnode", "lodestar/alive/robot/r2"} <= keys
+    finally:
+        robot.stop()
+        robot.join(5)
+
+
+def test_stale_poses_get_zero_commands_and_state_stale(node, endpoint):
+    robot = TestRobot(endpoint, "r3", START, GOAL).start(20.0, until_reached=False)
+    try:
+        assert wait_for(lambda: any(not c.is_zero for _, c in robot.log.commands), 10)
+        robot.publish_poses = False
+        silent_at = time.monotonic()
+        assert wait_for(lambda: node.robot_states().get("r3") == "stale", 3)
+        time.sleep(0.5)
+        after = [c for at, c in robot.log.commands if at > silent_at + 0.5 + 0.15]
+        assert after, "the node stopped commanding a stale robot instead of sending zeros"
+        assert all(c.is_zero and c.state == "stale" for c in after)
+        assert "stale" in robot.log.states
+        robot.publish_poses = True  # poses come back: it navigates again
+        assert wait_for(lambda: node.robot_states().get("r3") == "navigating", 3)
+    finally:
+        robot.stop()
+        robot.join(5)
+
+
+MALFORMED = {
+    "pose": [b"{not json", b'{"t": 1, "x": NaN, "y": 0, "yaw": 0, "vx": 0, "vy": 0}',
+             b'{"t": 1, "x": 0, "y": 0, "yaw": 0, "vx": 0}',
+             b'{"t": true, "x": 0, "y": 0, "yaw": 0, "vx": 0, "vy": 0}',
+             b'{"t": 1, "x": "0", "y": 0, "yaw": 0, "vx": 0, "vy": 0}', b"[" * 10 + b"1" + b"]" * 10,
+             b'{"t": 1, "x": 1e999, "y": 0, "yaw": 0, "vx": 0, "vy": 0}',
+             b" " * (wire.MAX_MESSAGE_BYTES + 1)],
+    "poses": [b"{}", b'{"t": 1, "ids": ["a"], "poses": [[0, 0, 0, 0]]}',
+              b'{"t": 1, "ids": ["a b"], "poses": [[0, 0, 0, 0, 0]]}', b"LSP1garbage"],
+    "tracks": [b'{"t": 1, "tracks": [{"id": "o", "x": Infinity, "y": 0, "vx": 0, "vy": 0, "radius": 1}]}',
+               b'{"t": 1, "tracks": {}}', b'{"t": 1}'],
+    "goal": [b'{"x": 1}', b'{"x": 1, "y": 2, "colour": "red"}', b'{"x": 1, "y": 2, "map_id": 7}',
+             b'{"x": -Infinity, "y": 2}'],
+}
+
+
+def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoint):
+    reg = CollectorRegistry()
+    n = ControllerNode(settings(endpoint), None, options=NodeOptions(rate_hz=20.0),
+                       grids={"small": small_grid()}, registry=reg)
+    n.start()
+    try:
+        robot = TestRobot(endpoint, "r4", START, GOAL).start(30.0)
+        with zenoh.open(make_config("client", connect=[endpoint])) as s:
+            assert wait_for(lambda: robot.log.commands, 10)
+            prefixes = {"pose": wire.POSE_PREFIX, "poses": wire.POSES_PREFIX, "tracks": wire.TRACKS_PREFIX,
+                        "goal": wire.GOAL_PREFIX}
+            for kind, payloads in MALFORMED.items():
+                for k, payload in enumerate(payloads):
+                    # one key per payload: the node keeps the newest sample per key
+                    s.put(f"{prefixes[kind]}/bad{k}", payload)
+                s.put(f"{prefixes[kind]}/{'x' * 65}", b"{}")  # id too long
+                s.put(f"{prefixes[kind]}/utf", b"\xff\xfe")  # not UTF-8
+                time.sleep(0.15)
+            expected = {kind: len(p) + 2 for kind, p in MALFORMED.items()}
+            assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 5), \
+                sorted(n.stats.dropped.items())
+        log = robot.join(35)
+        assert log.reached()
+        for kind, v in expected.items():
+            assert n.stats.dropped_total(kind) == v, (kind, n.stats.dropped)
+        reasons = {r for (_, r) in n.stats.dropped}
+        assert {"bad_json", "not_finite", "missing_field", "wrong_type", "too_large", "bad_key",
+                "unknown_field"} <= reasons
+        assert n.stats.tick_errors == 0 and n.running
+        text = generate_latest(reg).decode()
+        assert 'lodestar_controller_dropped_messages_total{kind="pose",reason="too_large"} 1.0' in text
+    finally:
+        n.close()
+
+
+def test_unknown_robot_is_ignored(node, endpoint):
+    heard: list[str] = []
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        subs = [s.declare_subscriber(k, lambda smp: heard.append(str(smp.key_expr)))
+                for k in (wire.cmd_key("ghost"), wire.status_key("ghost"), wire.path_key("ghost"))]
+        pub = s.declare_publisher(wire.pose_key("ghost"))
+        for _ in range(20):
+            pub.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
+            time.sleep(0.05)
+        time.sleep(0.3)
+        for sub in subs:
+            sub.undeclare()
+    assert node.stats.received["pose"] >= 10
+    assert heard == []
+    assert "ghost" not in node.robot_states()
+
+
+def test_unreachable_goal_fails_with_the_planner_code(node, endpoint):
+    statuses: list[wire.Status] = []
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        sub = s.declare_subscriber(wire.status_key("r5"), lambda smp: statuses.append(
+            wire.Status.decode(smp.payload.to_bytes())))
+        s.put(wire.goal_key("r5"), wire.Goal(3.1, 1.0, goal_id="into-the-wall").encode())
+        pub = s.declare_publisher(wire.pose_key("r5"))
+        for _ in range(30):
+            pub.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
+            time.sleep(0.05)
+            if statuses:
+                break
+        time.sleep(0.2)
+        sub.undeclare()
+    assert statuses and statuses[0].state == "failed"
+    assert statuses[0].code == "GOAL_OCCUPIED" and statuses[0].goal_id == "into-the-wall"
+    assert node.robot_states()["r5"] == "failed"
+
+
+def test_batched_poses_get_batched_commands_echoing_pose_time(node, endpoint):
+    got: list[wire.BatchedCommands] = []
+    ids = ("b1", "b2", "b3")
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        sub = s.declare_subscriber(wire.cmds_key("f1"), lambda smp: got.append(
+            wire.BatchedCommands.decode(smp.payload.to_bytes())))
+        for k, rid in enumerate(ids):
+            s.put(wire.goal_key(rid), wire.Goal(5.0, 0.5 + k, radius=0.15).encode())
+        pub = s.declare_publisher(wire.poses_key("f1"))
+        sent = []
+        for _ in range(30):
+            t = time.time()
+            sent.append(t)
+            rows = np.array([[1.0, 0.5 + k, 0.0, 0.0, 0.0] for k in range(3)])
+            pub.put(wire.BatchedPoses(t, ids, rows, "batched").encode(binary=len(sent) % 2 == 0))
+            time.sleep(0.05)
+        time.sleep(0.2)
+        sub.undeclare()
+    full = [m for m in got if set(m.ids) == set(ids)]
+    assert full, got[:3]
+    assert all(float(pt) in sent for m in full for pt in m.pose_t)
+    assert [m.seq for m in got] == list(range(got[0].seq, got[0].seq + len(got)))
+    assert any(np.abs(m.cmds[:, 0]).max() > 0 for m in full)
+
+
+def started(proc: subprocess.Popen, node_id: str) -> bool:
+    """Read the process's output until its start line (bounded by the test timeout)."""
+    for _ in range(50):
+        line = proc.stdout.readline()
+        if not line:
+            return False
+        if f"lodestar controller {node_id}:" in line:
+            return True
+    return False
+
+
+def test_restarted_controller_process_resumes_the_robot(tmp_path):
+    """Router in the test; ``lodestar controller --connect`` as a process, killed and started again."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    map_file = tmp_path / "small.json"
+    map_file.write_text(json.dumps(grid_to_json(small_grid())))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    def start_controller(node_id: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "controller", "--connect", ep,
+             "--default-map", str(map_file), "--node-id", node_id, "--data-dir", str(tmp_path / "data"),
+             "--duration", "40"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    with zenoh.open(make_config("router", listen=[ep])):
+        first = start_controller("first")
+        robot = None
+        try:
+            assert started(first, "first")
+            robot = TestRobot(ep, "r6", START, GOAL, max_speed=0.6).start(40.0)
+            assert wait_for(lambda: any(not c.is_zero for _, c in robot.log.commands), 15)
+            time.sleep(1.0)
+            first.kill()
+            first.wait(10)
+            killed_at = time.monotonic()
+            time.sleep(1.0)
+            assert not robot.log.reached()
+            second = start_controller("second")
+            try:
+                assert started(second, "second")
+                log = robot.join(40)
+                assert log.reached()
+                assert log.goals_sent >= 2  # the goal went again when the new token appeared
+                resumed = [at for at, c in log.commands if at > killed_at]
+                assert resumed
+            finally:
+                second.terminate()
+                out, _ = second.communicate(timeout=15)
+                assert second.returncode == 0, out
+        finally:
+            if robot is not None:
+                robot.stop()
+                robot.join(5)
+            if first.poll() is None:
+                first.kill()
+                first.wait(5)
+
+
+def test_close_is_bounded_and_idempotent(endpoint):
+    n = ControllerNode(settings(endpoint), None, registry=CollectorRegistry())
+    n.start()
+    t = time.monotonic()
+    n.close()
+    n.close()
+    assert time.monotonic() - t < 5
+    assert not n.running
+    assert not any(th.name.startswith("lodestar-node") for th in threading.enumerate())
