@@ -123,6 +123,7 @@ __all__ = [
     "cmd_key",
     "cmds_key",
     "encode_command",
+    "encode_pose",
     "goal_key",
     "path_key",
     "pose_key",
@@ -427,7 +428,9 @@ class Command:
     Attributes
     ----------
     t : float
-        Controller's clock when the command was computed [s].
+        Controller's wall clock at the scheduled start of the tick that computed
+        it [s] (tick k of a rate-R node is due at t0 + k / R), so a robot can
+        learn the controller's tick phase from it.
     vx, vy : float
         Holonomic command, world frame [m/s].
     v : float
@@ -483,6 +486,20 @@ class Command:
                    None if state is None else _choice(k, "state", state, STATES))
 
 
+def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) -> bytes:
+    """``Pose(...).encode()`` without building the object (same bytes; for fleets of many robots).
+
+    Raises
+    ------
+    ProtocolError
+        If a number is not finite.
+    """
+    vals = (float(t), float(x), float(y), float(yaw), float(vx), float(vy))
+    if not math.isfinite(sum(vals)) and not all(math.isfinite(v) for v in vals):
+        raise ProtocolError("pose: cannot encode a number that is not finite")
+    return ('{{"t":{!r},"x":{!r},"y":{!r},"yaw":{!r},"vx":{!r},"vy":{!r}}}'.format(*vals)).encode()
+
+
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
                    pose_t: float | None = None, state: str | None = None) -> bytes:
     """``Command(...).encode()`` without building the object (the node's hot path, same bytes).
@@ -495,9 +512,10 @@ def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
     if not (math.isfinite(t) and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(v)
             and math.isfinite(w)):
         raise ProtocolError("cmd: cannot encode a number that is not finite")
-    out = f'{{"t":{t!r},"vx":{vx!r},"vy":{vy!r},"v":{v!r},"w":{w!r},"seq":{int(seq)}'
+    out = (f'{{"t":{float(t)!r},"vx":{float(vx)!r},"vy":{float(vy)!r},"v":{float(v)!r},"w":{float(w)!r},'
+           f'"seq":{int(seq)}')
     if pose_t is not None and math.isfinite(pose_t):
-        out += f',"pose_t":{pose_t!r}'
+        out += f',"pose_t":{float(pose_t)!r}'
     if state is not None:
         out += f',"state":"{state}"'
     return (out + "}").encode()

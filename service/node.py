@@ -546,7 +546,7 @@ class ControllerNode:
                 late = now - target
             m.lateness.observe(late)
             try:
-                self._tick(now, period)
+                self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
                 self.stats.tick_errors += 1
                 m.errors.inc()
@@ -567,7 +567,8 @@ class ControllerNode:
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
             k += 1
 
-    def _tick(self, now: float, dt: float) -> None:
+    def _tick(self, now: float, dt: float, t_tick: float) -> None:
+        """One tick started at ``now`` (monotonic s); ``t_tick`` is its scheduled start on the wall clock."""
         inbox = self._take_inbox()
         for kind in _KINDS:
             n = len(inbox[kind])
@@ -578,7 +579,7 @@ class ControllerNode:
         self._ingest_poses(inbox["pose"], inbox["poses"])
         self._ingest_tracks(inbox["tracks"], now)
         self._apply_plans()
-        self._control(now, dt)
+        self._control(now, dt, t_tick)
 
     # ------------------------------------------------------------------ ingest
 
@@ -712,9 +713,8 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ control
 
-    def _control(self, now: float, dt: float) -> None:
+    def _control(self, now: float, dt: float, t_wall: float) -> None:
         o = self.options
-        t_wall = time.time()
         tracks = self._merged_tracks()
         zero = (0.0, 0.0, 0.0, 0.0)
         out: dict[str, tuple[tuple[float, float, float, float], str]] = {}
