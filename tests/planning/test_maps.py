@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 from planning import (
@@ -451,3 +453,23 @@ def test_override_that_does_not_apply():
 def test_unknown_override_keyword():
     with pytest.raises(TypeError, match="unknown map override 'resolutoin'"):
         load_map(DATA / "den312d.map", resolutoin=1)
+
+
+# -- round trips on random grids -------------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None)
+@given(h=st.integers(1, 9), w=st.integers(1, 9), seed=st.integers(0, 2**32 - 1),
+       res=st.sampled_from([0.05, 0.1, 1.0]), ox=st.floats(-100, 100), oy=st.floats(-100, 100))
+def test_ros_json_and_movingai_round_trips(h, w, seed, res, ox, oy):
+    rng = np.random.default_rng(seed)
+    occ = rng.random((h, w)) < 0.3
+    unk = ~occ & (rng.random((h, w)) < 0.2)
+    g = OccupancyGrid(occ, res, (ox, oy), unk)
+    text, pgm = grid_to_ros(g, "m.pgm")
+    assert load_map_bytes(pgm, "m.pgm", yaml_text=text).digest() == g.digest()
+    assert grid_from_json(grid_to_json(g)).digest() == g.digest()
+    rows = grid_to_json(g)["rows"]
+    mai = parse_movingai(f"type octile\r\nheight {h}\r\nwidth {w}\r\nmap\r\n" + "\r\n".join(rows),
+                         resolution=res, origin=(ox, oy))
+    assert mai.digest() == g.digest()
