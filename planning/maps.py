@@ -20,7 +20,8 @@ channel) and ``p = 1 - shade`` (``p = shade`` with ``negate``):
 - scale: a pixel that is not fully opaque is unknown; ``p > occupied_thresh``
   occupied, ``p < free_thresh`` free, else the value
   ``rint((p - free) / (occupied - free) * 100)``, which is 100 (occupied) only
-  when ``p`` equals ``occupied_thresh`` and free otherwise;
+  in the top half percent of that band (p >= free + 0.995 (occupied - free))
+  and free below it;
 - raw: the value is ``round(shade * 255)`` (the grey level itself, negate and
   alpha ignored): 100 occupied, 0..99 free, above 100 unknown.
 
