@@ -58,6 +58,8 @@ STATES = ("idle", "navigating", "reached", "stuck", "failed")
 
 _IDLE, _NAV, _REACHED, _STUCK, _FAILED = range(5)
 _EPS = 1e-12
+_Z2 = np.zeros((0, 2))
+_Z1 = np.zeros(0)
 #: Above this many robot-obstacle pairs the step culls far pairs with a k-d tree.
 _DENSE_PAIRS = 4096
 
@@ -164,13 +166,13 @@ class ControllerParams:
     mode: str = "elliptic"
     xi: float = 1.0
     d_star: float = 1.0
-    eta: float = 0.5
-    k2: float = 4.0
-    k1: float = 3.0
-    escape_gain: float = 1.0
+    eta: float = 10.0
+    k2: float = 0.3
+    k1: float = 5.0
+    escape_gain: float = 3.0
     rho_min: float = 0.02
-    eta_static: float = 0.02
-    rho0_static: float = 0.5
+    eta_static: float = 0.01
+    rho0_static: float = 0.3
     path_clearance: float = 0.1
     switch_radius: float = 0.5
     goal_tolerance: float = 0.1
@@ -179,7 +181,7 @@ class ControllerParams:
     max_yaw_rate: float = 1.5
     stuck_distance: float = 0.5
     stuck_time: float = 10.0
-    horizon: float = 6.0
+    horizon: float = 12.0
     safety_margin: float = 0.1
     n_directions: int = 24
     replan: bool = True
@@ -258,26 +260,34 @@ class Tracks:
         Disc radius [m].
     ids : list of str
         Track ids (stable over time; the predictive mode commits to a side per id).
+    group : ndarray of shape (M,) of int, optional
+        World of each track when independent worlds are simulated in one batch
+        (see `RobotBatch.group`); None: group 0.
     """
 
     pos: np.ndarray
     vel: np.ndarray
     radius: np.ndarray
     ids: list[str] = field(default_factory=list)
+    group: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.pos = np.asarray(self.pos, float).reshape(-1, 2)
         m = len(self.pos)
         self.vel = np.asarray(self.vel, float).reshape(m, 2)
-        self.radius = np.broadcast_to(np.asarray(self.radius, float), (m,)).astype(float)
+        r = np.asarray(self.radius, float)
+        self.radius = np.full(m, float(r)) if r.ndim == 0 else r.reshape(m)
         if not self.ids:
             self.ids = [f"track{k}" for k in range(m)]
         elif len(self.ids) != m:
             raise ValueError(f"Tracks: {len(self.ids)} ids for {m} tracks")
+        if self.group is not None:
+            self.group = np.asarray(self.group, np.int64).reshape(m)
 
     @classmethod
     def empty(cls) -> Tracks:
-        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), [])
+        """No tracks."""
+        return cls(_Z2.copy(), _Z2.copy(), _Z1.copy(), [])
 
     def __len__(self) -> int:
         return len(self.pos)
@@ -300,6 +310,8 @@ class RobotBatch:
     remaining : ndarray (N, K)  path length [m] from waypoint k to the goal
     failed : ndarray (N,) bool  planning failed for this robot (state "failed")
     key : ndarray (N,) int64   stable key of each robot as an obstacle to others
+    group : ndarray (N,) int64, optional  independent worlds of a batch: robots and tracks of
+        different groups never interact (None: all in group 0)
     """
 
     pos: np.ndarray
@@ -313,6 +325,7 @@ class RobotBatch:
     remaining: np.ndarray
     failed: np.ndarray
     key: np.ndarray
+    group: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -587,6 +600,11 @@ def step(
         vmax_all = float(vmax.max()) if n else 0.0
         reach = np.maximum(reach, np.minimum(p.horizon * (ospeed + vmax_all), 30.0) + orad + rmax)
     ii, jj = _pairs(pos, opos, reach, owner)
+    if robots.group is not None or tracks.group is not None:
+        rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
+        tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
+        same = rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
+        ii, jj = ii[same], jj[same]
 
     rel = pos[ii] - opos[jj]
     dist = _norm(rel)
@@ -636,8 +654,9 @@ def step(
     lim = p.max_accel * dt
     cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, _EPS))[:, None]
     cmd_xy[~active & (_norm(vel) <= lim)] = 0.0
-    cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
-    if n:
+    cmd_vw = np.zeros((n, 2))
+    if robots.diff_drive.any():
+        cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
         v_now = vel[:, 0] * np.cos(robots.yaw) + vel[:, 1] * np.sin(robots.yaw)
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
         cmd_vw[~active] = 0.0
@@ -756,8 +775,7 @@ class StepOutput:
     cmd_xy : ndarray (N, 2)   world velocity command [m/s] (holonomic robots)
     cmd_vw : ndarray (N, 2)   (v [m/s], w [rad/s]) (differential-drive robots)
     state : list of str       each in `STATES`
-    anchor_index : ndarray (N,) int  current anchor, index into the path given to `Controller.set_path`
-        (or its replacement, see ``replan``)
+    anchor_index : ndarray (N,) int  current anchor, index into the robot's path (`Controller.path`)
     anchor : ndarray (N, 2)   current anchor [m]
     replan : list of str      robots whose path the controller replaced this step (predictive mode,
         stuck); their new path is `Controller.path`. The node republishes it.
@@ -779,28 +797,12 @@ class StepOutput:
     threat: np.ndarray
 
 
-@dataclass
-class _Robot:
-    radius: float
-    max_speed: float
-    diff_drive: bool
-    key: int
-    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    failed: bool = False
-    anchor_index: int = 0
-    reached: bool = False
-    ref_pos: np.ndarray | None = None
-    ref_t: float = 0.0
-    stuck: bool = False
-    evade_key: int = -1
-    evade_side: int = 0
-    replans: int = 0
-
-
 class Controller:
     """Stateful wrapper around `step`: per-robot paths, anchors and progress between ticks.
 
-    Used by the simulator and the Zenoh controller node alike.
+    Used by the simulator and the Zenoh controller node alike. Robots live in
+    slots of preallocated arrays, so a tick over thousands of robots costs a
+    few gathers and scatters, not a Python loop per robot.
 
     Parameters
     ----------
@@ -833,64 +835,128 @@ class Controller:
         self.params = params
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
-        self._robots: dict[str, _Robot] = {}
+        self._slot: dict[str, int] = {}
+        self._free: list[int] = []
+        self._cap = 0
+        self._k = 1
+        self._alloc(8)
+
+    def _alloc(self, cap: int) -> None:
+        old = self._cap
+        def grow(a: np.ndarray | None, fill, shape=(), dtype=float):
+            new = np.full((cap, *shape), fill, dtype=dtype)
+            if a is not None and old:
+                new[:old] = a[:old]
+            return new
+        g = lambda name: getattr(self, name, None)  # noqa: E731
+        self._radius = grow(g("_radius"), 0.2)
+        self._vmax = grow(g("_vmax"), 0.5)
+        self._diff = grow(g("_diff"), False, dtype=bool)
+        self._key = grow(g("_key"), -1, dtype=np.int64)
+        self._group = grow(g("_group"), 0, dtype=np.int64)
+        self._nwp = grow(g("_nwp"), 0, dtype=np.int64)
+        self._failed = grow(g("_failed"), False, dtype=bool)
+        self._anchor = grow(g("_anchor"), 0, dtype=np.int64)
+        self._reached = grow(g("_reached"), False, dtype=bool)
+        self._ref_pos = grow(g("_ref_pos"), np.nan, (2,))
+        self._ref_t = grow(g("_ref_t"), 0.0)
+        self._stuck = grow(g("_stuck"), False, dtype=bool)
+        self._ekey = grow(g("_ekey"), -1, dtype=np.int64)
+        self._eside = grow(g("_eside"), 0, dtype=np.int8)
+        self._wp = grow(g("_wp"), 0.0, (self._k, 2))
+        self._rem = grow(g("_rem"), 0.0, (self._k,))
+        self._free.extend(range(cap - 1, old - 1, -1))
+        self._cap = cap
+
+    def _widen(self, k: int) -> None:
+        wp = np.zeros((self._cap, k, 2))
+        rem = np.zeros((self._cap, k))
+        wp[:, : self._k] = self._wp
+        wp[:, self._k:] = self._wp[:, -1:]
+        rem[:, : self._k] = self._rem
+        self._wp, self._rem, self._k = wp, rem, k
 
     # -- robots and paths ------------------------------------------------------------
     def set_robot(self, robot_id: str, *, radius: float, max_speed: float,
-                  kinematics: str = "holonomic") -> None:
-        """Add or update a robot: disc ``radius`` [m], ``max_speed`` [m/s], "holonomic" or "diff-drive"."""
+                  kinematics: str = "holonomic", group: int = 0) -> None:
+        """Add or update a robot: disc ``radius`` [m], ``max_speed`` [m/s], "holonomic" or "diff-drive".
+
+        ``group`` separates independent worlds simulated in one batch: robots
+        and tracks of different groups never interact (default 0 for all).
+        """
         if kinematics not in ("holonomic", "diff-drive"):
             raise InvalidRequest(f"kinematics {kinematics!r} is not 'holonomic' or 'diff-drive'")
         if not (radius > 0 and math.isfinite(radius)):
             raise InvalidRequest(f"radius must be > 0 m, got {radius!r}")
         if not (max_speed > 0 and math.isfinite(max_speed)):
             raise InvalidRequest(f"max_speed must be > 0 m/s, got {max_speed!r}")
-        r = self._robots.get(robot_id)
-        if r is None:
-            self._robots[robot_id] = _Robot(float(radius), float(max_speed), kinematics == "diff-drive",
-                                            hash(("robot", robot_id)))
-        else:
-            r.radius, r.max_speed, r.diff_drive = float(radius), float(max_speed), kinematics == "diff-drive"
+        k = self._slot.get(robot_id)
+        if k is None:
+            if not self._free:
+                self._alloc(2 * self._cap)
+            k = self._free.pop()
+            self._slot[robot_id] = k
+            self._key[k] = hash(("robot", robot_id))
+            self._nwp[k] = 0
+            self._failed[k] = False
+            self._reset(k)
+        self._radius[k], self._vmax[k] = float(radius), float(max_speed)
+        self._diff[k] = kinematics == "diff-drive"
+        self._group[k] = int(group)
 
     def remove_robot(self, robot_id: str) -> None:
-        self._robots.pop(robot_id, None)
+        k = self._slot.pop(robot_id, None)
+        if k is not None:
+            self._free.append(k)
 
     @property
     def robot_ids(self) -> list[str]:
-        return list(self._robots)
+        return list(self._slot)
+
+    def _reset(self, k: int) -> None:
+        self._anchor[k] = 0
+        self._reached[k] = False
+        self._ref_pos[k] = np.nan
+        self._stuck[k] = False
+        self._ekey[k] = -1
+        self._eside[k] = 0
 
     def set_path(self, robot_id: str, waypoints: np.ndarray) -> None:
         """Give a robot its pruned path (K, 2) [m], start..goal; cheap (no planning here).
 
         An empty (0, 2) path marks the robot "failed" (its goal could not be planned).
         """
-        r = self._robot(robot_id)
+        k = self._robot(robot_id)
         wp = np.asarray(waypoints, float).reshape(-1, 2)
         if not np.isfinite(wp).all():
             raise InvalidRequest(f"path of robot {robot_id!r} has non-finite waypoints")
-        r.waypoints = wp
-        r.failed = len(wp) == 0
-        r.anchor_index = 0
-        r.reached = False
-        r.ref_pos = None
-        r.stuck = False
-        r.replans = 0
+        if len(wp) > self._k:
+            self._widen(len(wp))
+        self._nwp[k] = len(wp)
+        self._failed[k] = len(wp) == 0
+        if len(wp):
+            self._wp[k, : len(wp)] = wp
+            self._wp[k, len(wp):] = wp[-1]
+            seg = np.hypot(*np.diff(wp, axis=0).T) if len(wp) > 1 else np.zeros(0)
+            self._rem[k] = 0.0
+            self._rem[k, : len(wp)] = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+        self._reset(k)
 
     def clear_path(self, robot_id: str) -> None:
         """Forget a robot's path: it idles with a zero command."""
-        r = self._robot(robot_id)
-        r.waypoints = np.zeros((0, 2))
-        r.failed = False
-        r.reached = False
-        r.stuck = False
+        k = self._robot(robot_id)
+        self._nwp[k] = 0
+        self._failed[k] = False
+        self._reset(k)
 
     def path(self, robot_id: str) -> np.ndarray:
         """The robot's current path (K, 2) [m] (after any replanning)."""
-        return self._robot(robot_id).waypoints
+        k = self._robot(robot_id)
+        return self._wp[k, : self._nwp[k]].copy()
 
-    def _robot(self, robot_id: str) -> _Robot:
+    def _robot(self, robot_id: str) -> int:
         try:
-            return self._robots[robot_id]
+            return self._slot[robot_id]
         except KeyError:
             raise InvalidRequest(f"unknown robot {robot_id!r}") from None
 
@@ -902,99 +968,85 @@ class Controller:
         others); unknown ids raise `InvalidRequest`. ``dt`` [s] is the time to
         the next tick.
         """
-        ids = [k for k in poses if k in self._robots]
-        if len(ids) != len(poses):
-            bad = next(k for k in poses if k not in self._robots)
-            raise InvalidRequest(f"pose for unknown robot {bad!r}")
+        ids = list(poses)
+        try:
+            idx = np.fromiter((self._slot[k] for k in ids), np.int64, len(ids))
+        except KeyError:
+            bad = next(k for k in ids if k not in self._slot)
+            raise InvalidRequest(f"pose for unknown robot {bad!r}") from None
         n = len(ids)
-        rs = [self._robots[k] for k in ids]
-        P = np.asarray([poses[k] for k in ids], float).reshape(n, 5)
-        kmax = max([len(r.waypoints) for r in rs] + [1])
-        wps = np.zeros((n, kmax, 2))
-        rem = np.zeros((n, kmax))
-        nw = np.zeros(n, np.int64)
-        for k, r in enumerate(rs):
-            w = r.waypoints
-            if len(w):
-                wps[k, : len(w)] = w
-                wps[k, len(w):] = w[-1]
-                seg = np.hypot(*np.diff(w, axis=0).T) if len(w) > 1 else np.zeros(0)
-                rem[k, : len(w)] = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-                nw[k] = len(w)
-            if r.ref_pos is None:
-                r.ref_pos, r.ref_t = P[k, :2].copy(), float(t)
+        P = np.asarray(list(poses.values()), float).reshape(n, 5) if n else np.zeros((0, 5))
+        fresh = np.isnan(self._ref_pos[idx, 0])
+        if fresh.any():
+            self._ref_pos[idx[fresh]] = P[fresh, :2]
+            self._ref_t[idx[fresh]] = t
         batch = RobotBatch(
-            pos=P[:, :2], vel=P[:, 3:5], yaw=P[:, 2],
-            radius=np.fromiter((r.radius for r in rs), float, n),
-            max_speed=np.fromiter((r.max_speed for r in rs), float, n),
-            diff_drive=np.fromiter((r.diff_drive for r in rs), bool, n),
-            waypoints=wps, n_waypoints=nw, remaining=rem,
-            failed=np.fromiter((r.failed for r in rs), bool, n),
-            key=np.fromiter((r.key for r in rs), np.int64, n),
+            pos=P[:, :2], vel=P[:, 3:5], yaw=P[:, 2], radius=self._radius[idx], max_speed=self._vmax[idx],
+            diff_drive=self._diff[idx], waypoints=self._wp[idx], n_waypoints=self._nwp[idx],
+            remaining=self._rem[idx], failed=self._failed[idx], key=self._key[idx], group=self._group[idx],
         )
-        state = ControllerState(
-            anchor_index=np.fromiter((r.anchor_index for r in rs), np.int64, n),
-            reached=np.fromiter((r.reached for r in rs), bool, n),
-            ref_pos=np.asarray([r.ref_pos for r in rs], float).reshape(n, 2),
-            ref_t=np.fromiter((r.ref_t for r in rs), float, n),
-            stuck=np.fromiter((r.stuck for r in rs), bool, n),
-            evade_key=np.fromiter((r.evade_key for r in rs), np.int64, n),
-            evade_side=np.fromiter((r.evade_side for r in rs), np.int8, n),
-        )
+        state = ControllerState(self._anchor[idx], self._reached[idx], self._ref_pos[idx], self._ref_t[idx],
+                                self._stuck[idx], self._ekey[idx], self._eside[idx])
         res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field)
         s = res.state
-        for k, r in enumerate(rs):
-            r.anchor_index = int(s.anchor_index[k])
-            r.reached = bool(s.reached[k])
-            r.ref_pos = s.ref_pos[k]
-            r.ref_t = float(s.ref_t[k])
-            r.stuck = bool(s.stuck[k])
-            r.evade_key = int(s.evade_key[k])
-            r.evade_side = int(s.evade_side[k])
+        self._anchor[idx] = s.anchor_index
+        self._reached[idx] = s.reached
+        self._ref_pos[idx] = s.ref_pos
+        self._ref_t[idx] = s.ref_t
+        self._stuck[idx] = s.stuck
+        self._ekey[idx] = s.evade_key
+        self._eside[idx] = s.evade_side
         replanned: list[str] = []
-        codes = res.state_code.copy()
-        for k in np.flatnonzero(res.want_replan):
-            if self._replan(ids[k], P, ids, tracks, t):
-                replanned.append(ids[k])
-                codes[k] = _NAV
-            elif self._robots[ids[k]].failed:
-                codes[k] = _FAILED
-        return StepOutput(ids, res.cmd_xy, res.cmd_vw, [STATES[c] for c in codes], s.anchor_index, res.anchor,
+        codes = res.state_code
+        anchor_index, anchor = s.anchor_index, res.anchor
+        if res.want_replan.any():
+            codes, anchor_index, anchor = codes.copy(), anchor_index.copy(), anchor.copy()
+            for q in np.flatnonzero(res.want_replan):
+                if self._replan(ids[q], q, idx, P, tracks, t):
+                    replanned.append(ids[q])
+                    codes[q] = _NAV
+                    anchor_index[q] = 0
+                    anchor[q] = self._wp[idx[q], 0]
+                elif self._failed[idx[q]]:
+                    codes[q] = _FAILED
+        return StepOutput(ids, res.cmd_xy, res.cmd_vw, [STATES[c] for c in codes], anchor_index, anchor,
                           replanned, res.f_att, res.f_rep, res.f_escape, res.f_static, res.threat)
 
-    def _replan(self, rid: str, P: np.ndarray, ids: list[str], tracks: Tracks, t: float) -> bool:
+    def _replan(self, rid: str, q: int, idx: np.ndarray, P: np.ndarray, tracks: Tracks, t: float) -> bool:
         from planning.guidance import plan_waypoints
 
         if self.grid is None:
             return False
-        r = self._robots[rid]
-        k = ids.index(rid)
-        here = P[k, :2]
-        goal = r.waypoints[-1]
-        opos = np.concatenate([tracks.pos, np.delete(P[:, :2], k, axis=0)])
-        ovel = np.concatenate([tracks.vel, np.delete(P[:, 3:5], k, axis=0)])
-        orad = np.concatenate([tracks.radius, np.asarray([self._robots[i].radius for i in ids if i != rid])])
-        near = (_norm(opos - here) < self.params.replan_radius) & (_norm(ovel) < self.params.replan_speed)
+        k = idx[q]
+        here = P[q, :2]
+        goal = self._wp[k, self._nwp[k] - 1].copy()
+        same = self._group[idx] == self._group[k]
+        same[q] = False
+        tg = tracks.group if tracks.group is not None else np.zeros(len(tracks), np.int64)
+        tsel = tg == self._group[k]
+        opos = np.concatenate([tracks.pos[tsel], P[same, :2]])
+        ovel = np.concatenate([tracks.vel[tsel], P[same, 3:5]])
+        orad = np.concatenate([tracks.radius[tsel], self._radius[idx[same]]])
+        p = self.params
+        near = (_norm(opos - here) < p.replan_radius) & (_norm(ovel) < p.replan_speed)
         discs = np.column_stack([opos[near], orad[near]]) if near.any() else None
-        inflate = r.radius + self.params.path_clearance
-        wp = plan_waypoints(self.grid, here, goal, robot_radius=inflate, blocked_extra=discs)
+        r = float(self._radius[k])
+        wp = plan_waypoints(self.grid, here, goal, robot_radius=r + p.path_clearance, blocked_extra=discs)
         if not wp.ok:
-            wp = plan_waypoints(self.grid, here, goal, robot_radius=r.radius, blocked_extra=discs)
+            wp = plan_waypoints(self.grid, here, goal, robot_radius=r, blocked_extra=discs)
         if not wp.ok:
-            bare = plan_waypoints(self.grid, here, goal, robot_radius=r.radius)
+            bare = plan_waypoints(self.grid, here, goal, robot_radius=r)
             if not bare.ok and bare.status == "NO_VALID_PATH":
-                r.failed = True
+                self._failed[k] = True
             log.info("robot %s stuck: replanning around %d obstacles failed (%s)",
                      rid, int(near.sum()), wp.status)
             return False
-        r.waypoints = wp.waypoints
-        r.anchor_index = 0
-        r.ref_pos, r.ref_t, r.stuck = here.copy(), float(t), False
-        r.replans += 1
+        self.set_path(rid, wp.waypoints)
+        self._ref_pos[k] = here
+        self._ref_t[k] = t
         return True
 
     def reset(self) -> None:
         """Forget every robot's progress (paths are kept)."""
-        for r in self._robots.values():
-            r.anchor_index, r.reached, r.ref_pos, r.stuck = 0, False, None, False
-            r.evade_key, r.evade_side = -1, 0
+        for k in self._slot.values():
+            self._reset(k)

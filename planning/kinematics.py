@@ -42,8 +42,9 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 def _per_robot(value, n: int, name: str) -> np.ndarray | None:
     if value is None:
         return None
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).astype(float)
-    if np.isnan(arr).any() or np.any(arr < 0):
+    arr = np.asarray(value, dtype=float)
+    arr = np.full(n, float(arr)) if arr.ndim == 0 else arr.reshape(n)
+    if np.isnan(arr).any() or (arr < 0).any():
         raise ValueError(f"{name} must be >= 0, got {value!r}")
     return arr
 
@@ -113,7 +114,8 @@ def integrate(
     dt = float(dt)
     if not dt > 0:
         raise ValueError(f"dt must be > 0 s, got {dt!r}")
-    dd = np.broadcast_to(np.asarray(diff_drive, dtype=bool), (n,))
+    dd = np.asarray(diff_drive, dtype=bool)
+    dd = np.full(n, bool(dd)) if dd.ndim == 0 else dd.reshape(n)
     vmax = _per_robot(max_speed, n, "max_speed")
     amax = _per_robot(max_accel, n, "max_accel")
     wmax = _per_robot(max_yaw_rate, n, "max_yaw_rate")
@@ -123,6 +125,16 @@ def integrate(
     new_vel = vel.copy()
 
     h = ~dd
+    if h.all():
+        u = cmd
+        if vmax is not None:
+            s = np.hypot(u[:, 0], u[:, 1])
+            u = u * np.minimum(1.0, vmax / np.maximum(s, 1e-12))[:, None]
+        if amax is not None:
+            du = u - vel
+            s = np.hypot(du[:, 0], du[:, 1])
+            u = vel + du * np.minimum(1.0, amax * dt / np.maximum(s, 1e-12))[:, None]
+        return KinematicState(pos + u * dt, yaw.copy(), u)
     if h.any():
         u = cmd[h]
         if vmax is not None:

@@ -1,16 +1,287 @@
-"""`lodestar scenario` (placeholder: its owner replaces this module)."""
+"""`lodestar scenario run FILE... | table3`: deterministic scenario runs and the paper's Table 3.
+
+``run`` exits 0 when every robot of every file reached its goal without a
+collision, 1 otherwise, 2 for an invalid file or arguments (`InvalidRequest`,
+printed as one line by `service.cli`). ``table3`` runs the Table 3 protocol
+(DESIGN section 7) and the other shipped rows for every controller mode and
+prints them next to the paper's figures, with the regression goals checked.
+"""
 
 from __future__ import annotations
 
 import argparse
+import io
+import json
+import math
 import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planning.controller import MODES
+from planning.errors import InvalidRequest
+from planning.scenario import Scenario, load_scenario
+from planning.simulate import ScenarioResult, max_miss_distance, run_scenarios
+
+#: The seed paper's Table 3 (response time [s], avoidance distance [m]); None where it reports none.
+PAPER = {
+    (0.1, 0.2): {"traditional": (3.0, 5.08), "improved": (2.0, 5.64)},
+    (0.1, 0.4): {"traditional": (2.2, 2.88), "improved": (1.6, 4.41)},
+    (0.1, 0.8): {"traditional": (1.6, 1.8), "improved": (1.2, 2.95)},
+    (0.125, 1.25): {"traditional": (None, None), "improved": (0.125, 2.31)},
+}
+
+#: Rows of `lodestar scenario table3`, files under the scenarios directory, in print order.
+TABLE3_FILES = [
+    "table3-0.1-0.2.json", "table3-0.1-0.4.json", "table3-0.1-0.8.json", "table3-0.125-1.25.json",
+    "trap-0.1-0.2.json", "trap-0.1-0.4.json", "trap-0.1-0.8.json", "trap-0.125-1.25.json",
+    "ratio-0.1-2.json", "ratio-0.05-1.json", "ratio-trap-0.1-2.json", "ratio-trap-0.05-1.json",
+    "beyond-bound-0.1-2.0.json", "crossing.json", "multi-obstacle.json", "u-trap.json",
+    "narrow-passage.json",
+]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scenario", help="(not yet available)")
-    p.set_defaults(func=_run)
+    p = sub.add_parser("scenario", help="run scenario files in simulated time; the paper's Table 3",
+                       description="Deterministic scenario simulation with the APF controller (DESIGN 6-7).")
+    ss = p.add_subparsers(dest="scenario_command", metavar="SUBCOMMAND")
+    ss.required = True
+    run = ss.add_parser("run", help="run scenario files",
+                        description="Exit 0 when every robot reached its goal without collision, "
+                        "1 otherwise, 2 for an invalid file or arguments.")
+    run.add_argument("files", nargs="+", metavar="FILE", help="scenario JSON files (DESIGN section 7)")
+    run.add_argument("--mode", choices=MODES, help="controller mode overriding the files'")
+    run.add_argument("--json", action="store_true",
+                     help="print DESIGN 7's result object (a list of them for several files)")
+    run.add_argument("--png", metavar="OUT", help="draw map, anchors, trajectories and the closest approach "
+                     "(several files: OUT-<k>.png)")
+    run.set_defaults(func=_run)
+    t3 = ss.add_parser("table3", help="the paper's Table 3 for every mode, next to its figures",
+                       description="Every speed pair x every mode: response time, avoidance distance, min "
+                       "separation, collided, reached, next to the seed paper's figures; plus the dynamic "
+                       "trap, higher ratios, a row beyond the evasion bound and the static traps.")
+    t3.add_argument("--json", action="store_true", help="print the rows and goals as JSON")
+    t3.add_argument("--dir", metavar="DIR",
+                    help="directory of the scenario files (default: the shipped scenarios/)")
+    t3.set_defaults(func=_table3)
+
+
+# --------------------------------------------------------------------------- run
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}"
+    return str(v)
+
+
+def _table(rows: list[dict[str, Any]], cols: list[str]) -> str:
+    cells = [[_fmt(r.get(c)) for c in cols] for r in rows]
+    w = [max([len(c)] + [len(x[k]) for x in cells]) for k, c in enumerate(cols)]
+    out = ["  ".join(c.ljust(n) for c, n in zip(cols, w, strict=True)),
+           "  ".join("-" * n for n in w)]
+    out += ["  ".join(v.rjust(n) for v, n in zip(x, w, strict=True)) for x in cells]
+    return "\n".join(out)
+
+
+_RUN_COLS = ["id", "reached", "collided", "time_to_goal", "path_length", "min_separation", "min_clearance",
+             "response_time", "avoidance_distance", "state"]
 
 
 def _run(args: argparse.Namespace) -> int:
-    print("lodestar scenario: not available yet", file=sys.stderr)
-    return 2
+    scs = [load_scenario(f) for f in args.files]
+    results = run_scenarios(scs, mode=args.mode)
+    if args.json:
+        objs = [r.to_json() for r in results]
+        print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
+    else:
+        for sc, r in zip(scs, results, strict=True):
+            print(f"{r.name} [{r.mode}] {sc.source}: {'OK' if r.success else 'FAILED'} "
+                  f"(simulated {r.sim_time:.1f} s)")
+            rows = [{**m.to_json(), "state": s} for m, s in zip(r.robots, r.final_state, strict=True)]
+            print(_table(rows, _RUN_COLS))
+    if args.png:
+        for k, (sc, r) in enumerate(zip(scs, results, strict=True)):
+            out = Path(args.png)
+            if len(scs) > 1:
+                out = out.with_name(f"{out.stem}-{k}{out.suffix or '.png'}")
+            try:
+                out.write_bytes(render_result(sc, r))
+            except OSError as exc:
+                raise InvalidRequest(f"--png: cannot write {str(out)!r}: {exc.strerror or exc}") from exc
+            print(f"wrote {out}", file=sys.stderr)
+    return 0 if all(r.success for r in results) else 1
+
+
+def render_result(sc: Scenario, res: ScenarioResult, *, max_px: int = 1200) -> bytes:
+    """PNG of the map, the robots' anchors (pruned paths), the trajectories and each closest approach."""
+    from PIL import Image, ImageDraw
+
+    g = sc.grid
+    scale = max(1, int(max_px / max(g.width, g.height)))
+    H = g.height * scale
+    base = np.where(g.blocked()[::-1], 40, 255).astype(np.uint8)
+    img = Image.fromarray(np.kron(base, np.ones((scale, scale), np.uint8))).convert("RGB")
+    d = ImageDraw.Draw(img)
+    px = scale / g.resolution
+
+    def xy(p) -> tuple[float, float]:
+        return ((p[0] - g.origin[0]) * px, H - (p[1] - g.origin[1]) * px)
+
+    lg = res.log
+    colours = [(0, 110, 220), (0, 160, 70), (150, 60, 200), (220, 120, 0)]
+    for q in range(len(lg.robot_ids)):
+        c = colours[q % len(colours)]
+        path = lg.paths[q]
+        if len(path) >= 2:
+            d.line([xy(p) for p in path], fill=(150, 180, 255), width=1)
+        for p in path:
+            x, y = xy(p)
+            d.ellipse([x - 3, y - 3, x + 3, y + 3], outline=(90, 120, 230))
+        tr = lg.pos[:, q]
+        tr = tr[np.isfinite(tr[:, 0])]
+        if len(tr) >= 2:
+            d.line([xy(p) for p in tr[:: max(1, len(tr) // 2000)]], fill=c, width=2)
+    for j in range(len(lg.track_ids)):
+        tr = lg.track_pos[:, j]
+        tr = tr[np.isfinite(tr[:, 0])]
+        if len(tr) >= 2:
+            d.line([xy(p) for p in tr[:: max(1, len(tr) // 2000)]], fill=(220, 40, 40), width=1)
+    # closest approach of each robot to any scripted obstacle: both discs at that instant
+    for q in range(len(lg.robot_ids)):
+        if not len(lg.track_ids):
+            break
+        rel = lg.pos[:, q, None, :] - lg.track_pos
+        dist = np.hypot(rel[..., 0], rel[..., 1]) - lg.track_radius[None, :]
+        if not np.isfinite(dist).any():
+            continue
+        k, j = np.unravel_index(np.nanargmin(dist), dist.shape)
+        for p, r, col in ((lg.pos[k, q], lg.robot_radius[q], (0, 0, 0)),
+                          (lg.track_pos[k, j], lg.track_radius[j], (220, 40, 40))):
+            x, y = xy(p)
+            rr = max(2.0, r * px)
+            d.ellipse([x - rr, y - rr, x + rr, y + rr], outline=col, width=2)
+        d.line([xy(lg.pos[k, q]), xy(lg.track_pos[k, j])], fill=(255, 0, 200), width=1)
+    d.text((4, 4), f"{res.name} [{res.mode}] {'OK' if res.success else 'FAILED'}", fill=(0, 0, 0))
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- table3
+
+
+def _scenario_dir(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    for cand in (Path(__file__).resolve().parents[2] / "scenarios", Path.cwd() / "scenarios"):
+        if (cand / TABLE3_FILES[0]).is_file():
+            return cand
+    raise InvalidRequest("cannot find the shipped scenarios/ directory; pass --dir")
+
+
+def _head_on(sc: Scenario) -> dict[str, Any] | None:
+    """Speeds and geometry of a one-robot, one-obstacle spawn-ahead scenario, with the evasion bound."""
+    if len(sc.robots) != 1 or len(sc.obstacles) != 1:
+        return None
+    r, o = sc.robots[0], sc.obstacles[0]
+    if o.relative_to is None or o.velocity is None:
+        return None
+    rsum = r.radius + o.radius
+    # At the trigger the robot drives straight at +x; the obstacle is `offset` away.
+    miss = max_miss_distance(np.asarray(o.offset) * -1.0, np.asarray(o.velocity), r.max_speed)
+    return {"pair": (r.max_speed, float(math.hypot(*o.velocity))), "offset": o.offset[1],
+            "ahead": o.offset[0],
+            "radius_sum": rsum, "best_miss": miss, "feasible": miss >= rsum}
+
+
+def _table3(args: argparse.Namespace) -> int:
+    d = _scenario_dir(args.dir)
+    scs = [load_scenario(d / f) for f in TABLE3_FILES]
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    by: dict[tuple[str, str], dict[str, Any]] = {}
+    for mode in MODES:
+        for f, sc, res in zip(TABLE3_FILES, scs, run_scenarios(scs, mode=mode), strict=True):
+            m = res.robots[0]
+            info = _head_on(sc)
+            paper = None
+            if info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
+                paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
+            row = {
+                "scenario": f.removesuffix(".json"), "mode": mode,
+                "response_time": m.response_time, "avoidance_distance": m.avoidance_distance,
+                "min_separation": (min(x.min_separation for x in res.robots if x.min_separation is not None)
+                                   if any(x.min_separation is not None for x in res.robots) else None),
+                "min_clearance": m.min_clearance,
+                "collided": any(x.collided for x in res.robots),
+                "reached": all(x.reached for x in res.robots),
+                "state": ",".join(sorted(set(res.final_state))),
+                "paper_response": paper[0] if paper else None, "paper_avoidance": paper[1] if paper else None,
+                "feasible": info["feasible"] if info else None,
+            }
+            rows.append(row)
+            by[(row["scenario"], mode)] = row
+    elapsed = time.perf_counter() - t0
+    goals = _goals(by, scs)
+    if args.json:
+        print(json.dumps({"rows": rows, "goals": goals, "seconds": round(elapsed, 2)}, indent=2))
+    else:
+        cols = ["scenario", "mode", "response_time", "avoidance_distance", "paper_response",
+                "paper_avoidance",
+                "min_separation", "collided", "reached", "state", "feasible"]
+        print("Seed paper Table 3 protocol (DESIGN 7) and beyond; paper figures: traditional APF for "
+              "apf/guided,\nimproved APF for elliptic. Times from the obstacle's start [s], distances [m].")
+        print(_table(rows, cols))
+        print()
+        for g in goals:
+            detail = f"  ({g['detail']})" if g["detail"] else ""
+            print(f"{'PASS' if g['ok'] else 'FAIL'}  {g['goal']}{detail}")
+        print(f"\n{len(rows)} runs in {elapsed:.1f} s")
+    return 0 if all(g["ok"] for g in goals) else 1
+
+
+def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> list[dict[str, Any]]:
+    goals = []
+    pairs = ["table3-0.1-0.2", "table3-0.1-0.4", "table3-0.1-0.8", "table3-0.125-1.25"]
+    bad = [p for p in pairs if by[(p, "elliptic")]["collided"]]
+    goals.append({"goal": "elliptic never collides in the paper's four speed pairs", "ok": not bad,
+                  "detail": ", ".join(bad)})
+    bad = []
+    for p in pairs:
+        e, g = by[(p, "elliptic")], by[(p, "guided")]
+        if g["response_time"] is None:
+            continue  # guided never responds: elliptic is earlier by definition if it does
+        earlier = (e["response_time"] is not None and e["response_time"] < g["response_time"]
+                   and e["avoidance_distance"] > g["avoidance_distance"])
+        if not earlier:
+            bad.append(p)
+    goals.append({"goal": "elliptic responds earlier (smaller response time, larger avoidance distance) "
+                  "than guided in each pair", "ok": not bad, "detail": ", ".join(bad)})
+    bad = [f"{s}/{m}" for s in ("u-trap", "narrow-passage") for m in ("guided", "elliptic")
+           if not by[(s, m)]["reached"]]
+    bad += [f"{s}/apf not stuck" for s in ("u-trap", "narrow-passage") if by[(s, "apf")]["reached"]]
+    goals.append({"goal": "guided and elliptic reach the goal in the U-trap and narrow passage, "
+                          "where apf is stuck",
+                  "ok": not bad, "detail": ", ".join(bad)})
+    bad, beyond = [], []
+    for (s, m), row in by.items():
+        if m != "predictive":
+            continue
+        ok = row["reached"] and not row["collided"]
+        if row["feasible"] is False:
+            beyond.append(f"{s}: {'reached' if ok else 'FAILED as expected'}")
+            continue
+        if not ok:
+            bad.append(s)
+    goals.append({"goal": "predictive reaches without collision in every row within the evasion bound",
+                  "ok": not bad, "detail": ", ".join(bad)})
+    goals.append({"goal": "rows beyond the evasion bound are reported, not hidden", "ok": bool(beyond),
+                  "detail": "; ".join(beyond)})
+    return goals

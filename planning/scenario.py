@@ -1,0 +1,577 @@
+"""Scenario files (DESIGN section 7): the model, its validation, and the obstacles' scripted motion.
+
+A scenario is a JSON object::
+
+    {"name": "head-on 0.1:0.8",
+     "map": {"width": 40, "height": 20, "resolution": 1.0, "origin": [0, 0],
+             "rects": [[x0, y0, x1, y1], ...]},          # or "map_file": "path"
+     "dt": 0.025, "duration": 600,
+     "controller": {"mode": "elliptic", "rate_hz": 40, "params": {...}},
+     "robots": [{"id": "r1", "start": [2, 10], "goal": [38, 10],
+                 "max_speed": 0.1, "radius": 0.2, "kinematics": "holonomic"}],
+     "obstacles": [{"id": "o1", "radius": 0.2, "velocity": [-0.8, 0],
+                    "trigger": {"robot": "r1", "x_ge": 8},
+                    "spawn": {"relative_to": "r1", "offset": [15, 0.5]}}]}
+
+Readings where DESIGN is silent (also in the README):
+
+- ``map.width`` / ``map.height`` are the world's size in metres; the grid has
+  ceil(width / resolution) x ceil(height / resolution) cells. A rect
+  [x0, y0, x1, y1] (world metres) blocks every cell whose square overlaps it
+  with positive area. ``map_file`` is read with `planning.maps.load_map`,
+  relative to the scenario file.
+- Required keys: ``name``, one of ``map`` / ``map_file``, ``robots``; per robot
+  ``id``, ``start``, ``goal``; per obstacle ``id``, ``radius``, one of
+  ``start`` / ``spawn`` / ``waypoints`` and one of ``velocity`` /
+  (``waypoints`` + ``speed``). Defaults: dt 0.025 s, duration 600 s, mode
+  "elliptic", rate_hz = 1 / dt, robot max_speed 0.5 m/s, radius 0.2 m,
+  kinematics "holonomic", loop false.
+- A trigger's conditions (any of x_ge, x_le, y_ge, y_le on ``robot``'s
+  position, t_ge on the time) must all hold at once. Before its trigger an
+  obstacle with ``spawn`` is absent and one with ``start`` waits there,
+  visible, standing still.
+- ``waypoints`` are world metres: the obstacle goes from its start (or spawn
+  point, or the first waypoint) through them at ``speed``; with ``loop`` it
+  then cycles through the waypoints forever (last back to first), without it
+  it stops at the last one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planning.controller import MODES, ControllerParams, Tracks
+from planning.errors import InvalidRequest, LodestarError
+from planning.grid import OccupancyGrid
+
+__all__ = [
+    "ObstacleScript",
+    "ObstacleSpec",
+    "RobotSpec",
+    "Scenario",
+    "Trigger",
+    "grid_from_rects",
+    "load_scenario",
+]
+
+_TRIGGER_KEYS = ("x_ge", "x_le", "y_ge", "y_le", "t_ge")
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """When an obstacle starts moving: every given condition holds at once.
+
+    Attributes
+    ----------
+    robot : str or None
+        Robot whose position the x/y conditions test.
+    x_ge, x_le, y_ge, y_le : float or None
+        Thresholds [m] on that robot's position.
+    t_ge : float or None
+        Threshold [s] on the simulation time.
+    """
+
+    robot: str | None = None
+    x_ge: float | None = None
+    x_le: float | None = None
+    y_ge: float | None = None
+    y_le: float | None = None
+    t_ge: float | None = None
+
+    def holds(self, t: float, robot_positions: Mapping[str, Any]) -> bool:
+        if self.t_ge is not None and t < self.t_ge:
+            return False
+        if self.robot is None:
+            return True
+        p = robot_positions.get(self.robot)
+        if p is None:
+            return False
+        x, y = float(p[0]), float(p[1])
+        return not (
+            (self.x_ge is not None and x < self.x_ge)
+            or (self.x_le is not None and x > self.x_le)
+            or (self.y_ge is not None and y < self.y_ge)
+            or (self.y_le is not None and y > self.y_le)
+        )
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A robot of a scenario: disc of ``radius`` [m] from ``start`` to ``goal`` (world [m])."""
+
+    id: str
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    max_speed: float = 0.5
+    radius: float = 0.2
+    kinematics: str = "holonomic"
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """A scripted moving obstacle (a disc of ``radius`` [m]).
+
+    Exactly one of ``start`` (world [m]) and (``relative_to``, ``offset``) gives
+    where it begins (``start`` may be None with waypoints: then the first
+    waypoint); exactly one of ``velocity`` [m/s] and (``waypoints``, ``speed``)
+    how it moves.
+    """
+
+    id: str
+    radius: float
+    start: tuple[float, float] | None = None
+    relative_to: str | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
+    velocity: tuple[float, float] | None = None
+    waypoints: tuple[tuple[float, float], ...] = ()
+    speed: float = 0.0
+    loop: bool = False
+    trigger: Trigger | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (see the module docstring for the file format).
+
+    Attributes
+    ----------
+    name : str
+    grid : OccupancyGrid
+    dt : float               simulation step [s]
+    duration : float         longest simulated time [s]
+    mode : str               controller mode, one of `planning.controller.MODES`
+    rate_hz : float          controller rate [Hz]; the command is held between ticks
+    params : dict            controller parameter overrides (validated)
+    robots : tuple of RobotSpec
+    obstacles : tuple of ObstacleSpec
+    source : str or None     file it was read from
+    rects : tuple            the map's rects [m] (for drawing), empty with map_file
+    """
+
+    name: str
+    grid: OccupancyGrid
+    dt: float
+    duration: float
+    mode: str
+    rate_hz: float
+    params: dict = field(default_factory=dict)
+    robots: tuple[RobotSpec, ...] = ()
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    source: str | None = None
+    rects: tuple = ()
+
+    def controller_params(self, mode: str | None = None) -> ControllerParams:
+        """The `ControllerParams` of this scenario, with ``mode`` overriding the file's."""
+        return ControllerParams.from_dict(mode=mode or self.mode, **self.params)
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+
+class _V:
+    """Reads one JSON object, naming every bad key by its path."""
+
+    def __init__(self, obj: Any, path: str) -> None:
+        if not isinstance(obj, dict):
+            raise InvalidRequest(f"{path or 'scenario'}: must be an object, got {type(obj).__name__}")
+        self.obj = obj
+        self.path = path
+
+    def key(self, k: str) -> str:
+        return f"{self.path}.{k}" if self.path else k
+
+    def allow(self, *keys: str) -> None:
+        for k in self.obj:
+            if k not in keys:
+                raise InvalidRequest(f"{self.key(k)}: unknown key")
+
+    def has(self, k: str) -> bool:
+        return k in self.obj
+
+    def need(self, k: str) -> Any:
+        if k not in self.obj:
+            raise InvalidRequest(f"{self.key(k)}: missing required key")
+        return self.obj[k]
+
+    def num(self, k: str, default: float | None = None, *, positive: bool = False, nonneg: bool = False,
+            required: bool = False) -> float | None:
+        if k not in self.obj:
+            if required:
+                raise InvalidRequest(f"{self.key(k)}: missing required key")
+            return default
+        v = self.obj[k]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InvalidRequest(f"{self.key(k)}: must be a finite number, got {json.dumps(v)}")
+        if positive and v <= 0:
+            raise InvalidRequest(f"{self.key(k)}: must be > 0, got {v}")
+        if nonneg and v < 0:
+            raise InvalidRequest(f"{self.key(k)}: must be >= 0, got {v}")
+        return float(v)
+
+    def point(self, k: str, *, required: bool = False) -> tuple[float, float] | None:
+        if k not in self.obj:
+            if required:
+                raise InvalidRequest(f"{self.key(k)}: missing required key")
+            return None
+        return _point(self.obj[k], self.key(k))
+
+    def string(self, k: str, default: str | None = None, *, required: bool = False) -> str | None:
+        if k not in self.obj:
+            if required:
+                raise InvalidRequest(f"{self.key(k)}: missing required key")
+            return default
+        v = self.obj[k]
+        if not isinstance(v, str) or not v:
+            raise InvalidRequest(f"{self.key(k)}: must be a non-empty string, got {json.dumps(v)}")
+        return v
+
+
+def _point(v: Any, path: str) -> tuple[float, float]:
+    ok = isinstance(v, list | tuple) and len(v) == 2 and all(
+        isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in v)
+    if not ok:
+        raise InvalidRequest(f"{path}: must be [x, y] (two finite numbers), got {json.dumps(v)}")
+    return (float(v[0]), float(v[1]))
+
+
+def grid_from_rects(width: float, height: float, resolution: float, origin=(0.0, 0.0),
+                    rects=()) -> OccupancyGrid:
+    """A grid of ``width`` x ``height`` metres with axis-aligned rectangles blocked.
+
+    Parameters
+    ----------
+    width, height : float
+        World size [m]; the grid has ceil(size / resolution) cells per axis.
+    resolution : float
+        [m / cell].
+    origin : tuple of float
+        World (x, y) [m] of the lower-left corner.
+    rects : sequence of (x0, y0, x1, y1)
+        World [m]; every cell whose square overlaps a rect with positive area is blocked.
+
+    >>> g = grid_from_rects(4, 2, 1.0, rects=[[1, 0, 2, 1.5]])
+    >>> g.occupied.astype(int).tolist()
+    [[0, 1, 0, 0], [0, 1, 0, 0]]
+    """
+    w = max(1, int(math.ceil(width / resolution - 1e-9)))
+    h = max(1, int(math.ceil(height / resolution - 1e-9)))
+    occ = np.zeros((h, w), bool)
+    ox, oy = float(origin[0]), float(origin[1])
+    for x0, y0, x1, y1 in rects:
+        xa, xb = sorted((x0, x1))
+        ya, yb = sorted((y0, y1))
+        i0 = max(0, int(math.floor((xa - ox) / resolution + 1e-9)))
+        i1 = min(w, int(math.ceil((xb - ox) / resolution - 1e-9)))
+        j0 = max(0, int(math.floor((ya - oy) / resolution + 1e-9)))
+        j1 = min(h, int(math.ceil((yb - oy) / resolution - 1e-9)))
+        if i1 > i0 and j1 > j0:
+            occ[j0:j1, i0:i1] = True
+    return OccupancyGrid(occ, resolution=resolution, origin=(ox, oy))
+
+
+def _load_map(v: _V, base: Path | None) -> tuple[OccupancyGrid, tuple]:
+    if v.has("map") and v.has("map_file"):
+        raise InvalidRequest("map_file: give either map or map_file, not both")
+    if v.has("map_file"):
+        from planning.maps import load_map
+
+        name = v.string("map_file")
+        path = Path(name)
+        if not path.is_absolute() and base is not None:
+            path = base / path
+        try:
+            return load_map(str(path)), ()
+        except LodestarError as exc:
+            raise InvalidRequest(f"map_file: {exc.detail}") from exc
+        except OSError as exc:
+            raise InvalidRequest(f"map_file: cannot read {str(path)!r}: {exc.strerror or exc}") from exc
+    if not v.has("map"):
+        raise InvalidRequest("map: missing required key (or give map_file)")
+    m = _V(v.obj["map"], "map")
+    m.allow("width", "height", "resolution", "origin", "rects")
+    width = m.num("width", positive=True, required=True)
+    height = m.num("height", positive=True, required=True)
+    res = m.num("resolution", positive=True, required=True)
+    origin = m.point("origin") or (0.0, 0.0)
+    rects_raw = m.obj.get("rects", [])
+    if not isinstance(rects_raw, list):
+        raise InvalidRequest(f"map.rects: must be a list of [x0, y0, x1, y1], got {json.dumps(rects_raw)}")
+    rects = []
+    for k, r in enumerate(rects_raw):
+        ok = isinstance(r, list) and len(r) == 4 and all(
+            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in r)
+        if not ok:
+            raise InvalidRequest(f"map.rects[{k}]: must be [x0, y0, x1, y1] (four finite numbers), got "
+                                 f"{json.dumps(r)}")
+        rects.append(tuple(float(c) for c in r))
+    cells = math.ceil(width / res) * math.ceil(height / res)
+    if cells > 16_000_000:
+        raise InvalidRequest(f"map: {cells} cells is more than the 16000000 allowed")
+    return grid_from_rects(width, height, res, origin, rects), tuple(rects)
+
+
+def _check_free(grid: OccupancyGrid, p: tuple[float, float], radius: float, path: str) -> None:
+    i, j = grid.world_to_cell(*p)
+    if not grid.in_bounds(i, j):
+        raise InvalidRequest(f"{path}: {list(p)} lies outside the map")
+    if grid.inflated(radius)[j, i]:
+        raise InvalidRequest(f"{path}: {list(p)} is within the robot radius {radius} m of a blocked cell")
+
+
+def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
+    """Read and validate a scenario from a JSON file path or an already parsed dict.
+
+    Raises
+    ------
+    InvalidRequest
+        One error naming the bad key by its path, e.g.
+        ``obstacles[0].trigger.x_gee: unknown key`` or
+        ``robots[1].goal: missing required key``.
+
+    Examples
+    --------
+    >>> sc = load_scenario({"name": "empty", "map": {"width": 10, "height": 4, "resolution": 0.5},
+    ...                     "robots": [{"id": "r1", "start": [1, 2], "goal": [9, 2]}]})
+    >>> sc.grid.shape, sc.mode, sc.robots[0].max_speed
+    ((8, 20), 'elliptic', 0.5)
+    >>> load_scenario({"name": "x", "map": {"width": 1, "height": 1, "resolution": 1}, "robots": [],
+    ...                "speed": 1})
+    Traceback (most recent call last):
+    ...
+    planning.errors.InvalidRequest: speed: unknown key
+    """
+    base: Path | None = None
+    src: str | None = None
+    if isinstance(source, Mapping):
+        obj: Any = dict(source)
+    else:
+        path = Path(source)
+        src = str(path)
+        base = path.parent
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise InvalidRequest(f"cannot read scenario {src!r}: {exc.strerror or exc}") from exc
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as exc:
+            where = f"line {exc.lineno} column {exc.colno}"
+            raise InvalidRequest(f"{src}: not valid JSON: {exc.msg} at {where}") from exc
+    v = _V(obj, "")
+    v.allow("name", "map", "map_file", "dt", "duration", "controller", "robots", "obstacles")
+    name = v.string("name", required=True)
+    grid, rects = _load_map(v, base)
+    dt = v.num("dt", 0.025, positive=True)
+    duration = v.num("duration", 600.0, positive=True)
+    if duration / dt > 5_000_000:
+        raise InvalidRequest(f"duration: {duration} s at dt {dt} s is more than 5000000 steps")
+
+    mode, rate_hz, params = "elliptic", 1.0 / dt, {}
+    if v.has("controller"):
+        c = _V(v.obj["controller"], "controller")
+        c.allow("mode", "rate_hz", "params")
+        mode = c.string("mode", "elliptic")
+        if mode not in MODES:
+            raise InvalidRequest(f"controller.mode: {mode!r} is not one of {', '.join(MODES)}")
+        rate_hz = c.num("rate_hz", 1.0 / dt, positive=True)
+        raw = c.obj.get("params", {})
+        if not isinstance(raw, dict):
+            raise InvalidRequest(f"controller.params: must be an object, got {json.dumps(raw)}")
+        try:
+            ControllerParams.from_dict(mode=mode, **raw)
+        except InvalidRequest as exc:
+            raise InvalidRequest(f"controller.params.{exc.detail}") from exc
+        params = dict(raw)
+
+    robots_raw = v.need("robots")
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise InvalidRequest(f"robots: must be a non-empty list, got {json.dumps(robots_raw)}")
+    robots: list[RobotSpec] = []
+    for k, r in enumerate(robots_raw):
+        rv = _V(r, f"robots[{k}]")
+        rv.allow("id", "start", "goal", "max_speed", "radius", "kinematics")
+        rid = rv.string("id", required=True)
+        if any(x.id == rid for x in robots):
+            raise InvalidRequest(f"robots[{k}].id: duplicate id {rid!r}")
+        radius = rv.num("radius", 0.2, positive=True)
+        kin = rv.string("kinematics", "holonomic")
+        if kin not in ("holonomic", "diff-drive"):
+            raise InvalidRequest(f"robots[{k}].kinematics: {kin!r} is not 'holonomic' or 'diff-drive'")
+        start = rv.point("start", required=True)
+        goal = rv.point("goal", required=True)
+        _check_free(grid, start, radius, f"robots[{k}].start")
+        _check_free(grid, goal, radius, f"robots[{k}].goal")
+        robots.append(RobotSpec(rid, start, goal, rv.num("max_speed", 0.5, positive=True), radius, kin))
+    rids = {r.id for r in robots}
+
+    obs_raw = v.obj.get("obstacles", [])
+    if not isinstance(obs_raw, list):
+        raise InvalidRequest(f"obstacles: must be a list, got {json.dumps(obs_raw)}")
+    obstacles: list[ObstacleSpec] = []
+    for k, o in enumerate(obs_raw):
+        p = f"obstacles[{k}]"
+        ov = _V(o, p)
+        ov.allow("id", "radius", "start", "spawn", "velocity", "waypoints", "speed", "loop", "trigger")
+        oid = ov.string("id", required=True)
+        if any(x.id == oid for x in obstacles) or oid in rids:
+            raise InvalidRequest(f"{p}.id: duplicate id {oid!r}")
+        radius = ov.num("radius", positive=True, required=True)
+        if ov.has("start") and ov.has("spawn"):
+            raise InvalidRequest(f"{p}.spawn: give either start or spawn, not both")
+        start = ov.point("start")
+        rel_to, offset = None, (0.0, 0.0)
+        if ov.has("spawn"):
+            sv = _V(ov.obj["spawn"], f"{p}.spawn")
+            sv.allow("relative_to", "offset")
+            rel_to = sv.string("relative_to", required=True)
+            if rel_to not in rids:
+                raise InvalidRequest(f"{p}.spawn.relative_to: no robot {rel_to!r}")
+            offset = sv.point("offset") or (0.0, 0.0)
+        if ov.has("velocity") and ov.has("waypoints"):
+            raise InvalidRequest(f"{p}.waypoints: give either velocity or waypoints, not both")
+        velocity = ov.point("velocity")
+        wps: tuple[tuple[float, float], ...] = ()
+        speed = 0.0
+        if ov.has("waypoints"):
+            raw = ov.obj["waypoints"]
+            if not isinstance(raw, list) or not raw:
+                raise InvalidRequest(f"{p}.waypoints: must be a non-empty list of [x, y]")
+            wps = tuple(_point(w, f"{p}.waypoints[{q}]") for q, w in enumerate(raw))
+            speed = ov.num("speed", positive=True, required=True)
+        elif ov.has("speed"):
+            raise InvalidRequest(f"{p}.speed: only valid with waypoints")
+        if velocity is None and not wps:
+            raise InvalidRequest(f"{p}.velocity: missing required key (or give waypoints and speed)")
+        if start is None and rel_to is None and not wps:
+            raise InvalidRequest(f"{p}.start: missing required key (or give spawn)")
+        loop = ov.obj.get("loop", False)
+        if not isinstance(loop, bool):
+            raise InvalidRequest(f"{p}.loop: must be true or false, got {json.dumps(loop)}")
+        trigger = None
+        if ov.has("trigger"):
+            tv = _V(ov.obj["trigger"], f"{p}.trigger")
+            tv.allow("robot", *_TRIGGER_KEYS)
+            conds = {key: tv.num(key) for key in _TRIGGER_KEYS}
+            robot = tv.string("robot")
+            if robot is not None and robot not in rids:
+                raise InvalidRequest(f"{p}.trigger.robot: no robot {robot!r}")
+            xy = [key for key in _TRIGGER_KEYS[:4] if conds[key] is not None]
+            if xy and robot is None:
+                raise InvalidRequest(f"{p}.trigger.robot: missing required key (needed by {xy[0]})")
+            if all(val is None for val in conds.values()):
+                raise InvalidRequest(f"{p}.trigger: needs one of {', '.join(_TRIGGER_KEYS)}")
+            trigger = Trigger(robot, **conds)
+        obstacles.append(ObstacleSpec(oid, radius, start, rel_to, offset, velocity, wps, speed, loop,
+                                      trigger))
+
+    return Scenario(name, grid, dt, duration, mode, rate_hz, params, tuple(robots), tuple(obstacles), src,
+                    rects)
+
+
+# --------------------------------------------------------------------------- obstacle motion
+
+
+class ObstacleScript:
+    """The scripted motion of a scenario's obstacles, as `Tracks` at any time.
+
+    Shared by the simulator and the live obstacle publisher of ``clients/``.
+    Call `tracks_at` with non-decreasing times: triggers are latched the
+    first time their condition holds (and a spawn point is fixed then).
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Examples
+    --------
+    >>> sc = load_scenario({"name": "s", "map": {"width": 40, "height": 20, "resolution": 1},
+    ...     "robots": [{"id": "r1", "start": [2, 10], "goal": [38, 10]}],
+    ...     "obstacles": [{"id": "o1", "radius": 0.2, "velocity": [-1, 0],
+    ...                    "trigger": {"robot": "r1", "x_ge": 8},
+    ...                    "spawn": {"relative_to": "r1", "offset": [15, 0.2]}}]})
+    >>> script = ObstacleScript(sc)
+    >>> len(script.tracks_at(0.0, {"r1": (2, 10)}))
+    0
+    >>> script.tracks_at(10.0, {"r1": (8, 10)}).pos.tolist()
+    [[23.0, 10.2]]
+    >>> script.tracks_at(12.0, {"r1": (8.2, 10)}).pos.tolist(), script.start_time
+    ([[21.0, 10.2]], {'o1': 10.0})
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.specs = scenario.obstacles
+        self._t0: dict[str, float] = {}
+        self._p0: dict[str, np.ndarray] = {}
+
+    @property
+    def start_time(self) -> dict[str, float]:
+        """Obstacle id -> time [s] it started moving (its trigger), for those that have."""
+        return dict(self._t0)
+
+    def tracks_at(self, t: float, robot_positions: Mapping[str, Any]) -> Tracks:
+        """Obstacles present at time ``t`` [s], robots at ``robot_positions`` (id -> (x, y) [m])."""
+        pos, vel, rad, ids = [], [], [], []
+        for o in self.specs:
+            if o.id not in self._t0:
+                fire = o.trigger is None or o.trigger.holds(t, robot_positions)
+                if fire:
+                    if o.relative_to is not None:
+                        rp = robot_positions.get(o.relative_to)
+                        if rp is None:
+                            fire = False
+                        else:
+                            self._p0[o.id] = np.asarray(rp[:2], float) + np.asarray(o.offset)
+                    else:
+                        self._p0[o.id] = np.asarray(o.start if o.start is not None else o.waypoints[0], float)
+                if fire:
+                    self._t0[o.id] = float(t) if o.trigger is not None else 0.0
+            if o.id in self._t0:
+                p, v = self._motion(o, self._p0[o.id], t - self._t0[o.id])
+            elif o.relative_to is None:
+                p, v = np.asarray(o.start if o.start is not None else o.waypoints[0], float), np.zeros(2)
+            else:
+                continue
+            pos.append(p)
+            vel.append(v)
+            rad.append(o.radius)
+            ids.append(o.id)
+        if not ids:
+            return Tracks.empty()
+        return Tracks(np.asarray(pos), np.asarray(vel), np.asarray(rad), ids)
+
+    @staticmethod
+    def _motion(o: ObstacleSpec, p0: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        tau = max(float(tau), 0.0)
+        if o.velocity is not None:
+            v = np.asarray(o.velocity, float)
+            return p0 + v * tau, v
+        pts = [p0] + [np.asarray(w, float) for w in o.waypoints]
+        s = o.speed * tau
+        # the lead-in from p0 to the first waypoint, then the waypoint cycle
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            seg = float(np.hypot(*(b - a)))
+            if s <= seg and seg > 0:
+                d = (b - a) / seg
+                return a + d * s, d * o.speed
+            s -= seg
+        if not o.loop or len(o.waypoints) < 2:
+            return pts[-1].copy(), np.zeros(2)
+        cyc = [np.asarray(w, float) for w in o.waypoints] + [np.asarray(o.waypoints[0], float)]
+        lens = [float(np.hypot(*(b - a))) for a, b in zip(cyc[:-1], cyc[1:], strict=True)]
+        total = sum(lens)
+        if total <= 0:
+            return pts[-1].copy(), np.zeros(2)
+        s = s % total
+        for a, b, seg in zip(cyc[:-1], cyc[1:], lens, strict=True):
+            if s <= seg and seg > 0:
+                d = (b - a) / seg
+                return a + d * s, d * o.speed
+            s -= seg
+        return cyc[-1].copy(), np.zeros(2)

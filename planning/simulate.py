@@ -1,0 +1,478 @@
+"""Deterministic scenario simulation in simulated time, and the metrics of DESIGN section 7.
+
+`run_scenario` plans every robot with `planning.guidance.plan_waypoints` (the
+planner a live robot gets), drives the very `planning.controller.Controller` the
+Zenoh node uses at the scenario's controller rate, moves robots with
+`planning.kinematics.integrate` and obstacles with
+`planning.scenario.ObstacleScript`, and records a `SimLog`. `compute_metrics`
+is a separate pure function of a scenario and a log, so a live run (real
+robots or the Zenoh loop) that records the same arrays gets the same metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from planning.controller import STATES, Controller, ControllerParams, Tracks
+from planning.guidance import plan_waypoints
+from planning.kinematics import integrate
+from planning.scenario import ObstacleScript, Scenario
+
+__all__ = [
+    "RobotMetrics",
+    "ScenarioResult",
+    "SimLog",
+    "compute_metrics",
+    "max_miss_distance",
+    "run_scenario",
+    "run_scenarios",
+]
+
+#: Response: the command turns more than this away from the attraction alone [deg] (DESIGN section 7).
+RESPONSE_DEG = 5.0
+
+
+@dataclass
+class SimLog:
+    """What a run must record for `compute_metrics` (T samples, N robots, M obstacles).
+
+    Attributes
+    ----------
+    t : ndarray (T,)                 sample times [s], increasing
+    robot_ids : list of str          N robots, in the scenario's order
+    robot_radius : ndarray (N,)      [m]
+    goal : ndarray (N, 2)            goals [m]
+    pos : ndarray (T, N, 2)          robot positions [m] at each sample
+    cmd : ndarray (T, N, 2)          world velocity command [m/s] computed at the sample (NaN where no
+                                     control step ran at that sample)
+    att : ndarray (T, N, 2)          the attraction alone at that control step (any positive scale:
+                                     only its direction is used; ``StepOutput.f_att``); NaN like ``cmd``
+    track_ids : list of str          M scripted obstacles
+    track_radius : ndarray (M,)      [m]
+    track_pos : ndarray (T, M, 2)    obstacle positions [m]; NaN while absent
+    track_start : ndarray (M,)       time [s] each obstacle started moving (its trigger); NaN if never
+    state : ndarray (T, N) int       controller state codes (index into `planning.controller.STATES`)
+    paths : list of ndarray (K, 2)   each robot's last waypoint path [m] (for drawing)
+    """
+
+    t: np.ndarray
+    robot_ids: list[str]
+    robot_radius: np.ndarray
+    goal: np.ndarray
+    pos: np.ndarray
+    cmd: np.ndarray
+    att: np.ndarray
+    track_ids: list[str]
+    track_radius: np.ndarray
+    track_pos: np.ndarray
+    track_start: np.ndarray
+    state: np.ndarray
+    paths: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class RobotMetrics:
+    """DESIGN section 7's per-robot metrics (distances [m], times [s]; None when not defined)."""
+
+    id: str
+    reached: bool
+    collided: bool
+    time_to_goal: float | None
+    path_length: float
+    min_separation: float | None
+    min_clearance: float | None
+    response_time: float | None
+    avoidance_distance: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        def r(x: float | None) -> float | None:
+            return None if x is None else round(float(x), 4)
+
+        return {"id": self.id, "reached": self.reached, "collided": self.collided,
+                "time_to_goal": r(self.time_to_goal), "path_length": r(self.path_length),
+                "min_separation": r(self.min_separation), "min_clearance": r(self.min_clearance),
+                "response_time": r(self.response_time), "avoidance_distance": r(self.avoidance_distance)}
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    """Outcome of `run_scenario`.
+
+    Attributes
+    ----------
+    name : str
+    mode : str
+    robots : list of RobotMetrics
+    final_state : list of str        each robot's controller state at the end
+    sim_time : float                 simulated time [s] when the run stopped
+    log : SimLog
+    """
+
+    name: str
+    mode: str
+    robots: list[RobotMetrics]
+    final_state: list[str]
+    sim_time: float
+    log: SimLog = field(repr=False)
+
+    @property
+    def success(self) -> bool:
+        """Every robot reached its goal without a collision (the CLI's exit status 0)."""
+        return all(r.reached and not r.collided for r in self.robots)
+
+    def to_json(self) -> dict[str, Any]:
+        """DESIGN section 7's object: {"name", "mode", "robots": [...]}."""
+        return {"name": self.name, "mode": self.mode, "robots": [r.to_json() for r in self.robots]}
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _plan(grid, start, goal, radius: float, params: ControllerParams) -> np.ndarray:
+    wp = plan_waypoints(grid, start, goal, robot_radius=radius + params.path_clearance)
+    if not wp.ok:
+        wp = plan_waypoints(grid, start, goal, robot_radius=radius)
+    return wp.waypoints if wp.ok else np.zeros((0, 2))
+
+
+def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResult:
+    """Run a scenario deterministically in simulated time.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From `planning.scenario.load_scenario`.
+    mode : str, optional
+        Controller mode overriding the scenario's.
+
+    Returns
+    -------
+    ScenarioResult
+        Metrics per robot and the recorded log.
+
+    Notes
+    -----
+    Every ``dt`` the obstacles move by their script and every robot by its
+    held command; every 1 / rate_hz (rounded to whole steps) the controller
+    computes new commands. The run stops at ``duration``, or once every
+    robot is reached or failed, or every robot not yet reached has been stuck
+    for twice ``stuck_time`` (a stalled classic APF does not burn the whole
+    duration). Nothing depends on wall time or randomness.
+
+    Examples
+    --------
+    >>> from planning.scenario import load_scenario
+    >>> sc = load_scenario({"name": "free", "map": {"width": 6, "height": 4, "resolution": 0.5},
+    ...     "dt": 0.05, "robots": [{"id": "r1", "start": [1, 2], "goal": [5, 2], "max_speed": 1.0}]})
+    >>> res = run_scenario(sc)
+    >>> res.success, round(res.robots[0].time_to_goal, 2), res.final_state
+    (True, 4.4, ['reached'])
+    """
+    return run_scenarios([scenario], mode=mode)[0]
+
+
+def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
+    return (sc.dt, max(1, int(round(1.0 / (sc.rate_hz * sc.dt)))), sc.grid.digest(),
+            tuple(sorted(params.to_dict().items())))
+
+
+def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list[ScenarioResult]:
+    """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
+
+    Each scenario is its own world (a controller ``group``): its robots never
+    see another scenario's robots or obstacles, so every result is the one
+    `run_scenario` gives for that scenario alone (up to the summation order
+    of floating-point forces). One controller step then serves all the
+    worlds of a batch, which is what makes ``lodestar scenario table3`` fast.
+
+    Returns
+    -------
+    list of ScenarioResult
+        In the order of ``scenarios``.
+    """
+    results: list[ScenarioResult | None] = [None] * len(scenarios)
+    batches: dict[tuple, list[int]] = {}
+    for q, sc in enumerate(scenarios):
+        batches.setdefault(_batch_key(sc, sc.controller_params(mode)), []).append(q)
+    for members in batches.values():
+        for q, res in zip(members, _run_batch([scenarios[q] for q in members], mode), strict=True):
+            results[q] = res
+    return [r for r in results if r is not None]
+
+
+class _World:
+    """One scenario's bookkeeping inside a batch; its robots are rows ``sl`` of the batch arrays."""
+
+    def __init__(self, sc: Scenario, g: int, row: int, ctrl: Controller, params: ControllerParams) -> None:
+        self.sc, self.g = sc, g
+        specs = sc.robots
+        self.ids = [r.id for r in specs]
+        self.keys = [f"{g}/{r.id}" for r in specs]
+        self.n = len(specs)
+        self.sl = slice(row, row + self.n)
+        for r, key in zip(specs, self.keys, strict=True):
+            ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g)
+            ctrl.set_path(key, _plan(sc.grid, r.start, r.goal, r.radius, params))
+        self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
+        self.script = ObstacleScript(sc)
+        self.mids = [o.id for o in sc.obstacles]
+        self.midx = {o: k for k, o in enumerate(self.mids)}
+        self.T_trk = np.full((self.steps, len(self.mids), 2), np.nan)
+        self.stuck_since = np.full(self.n, np.inf)
+        self.last = 0
+        self.done = False
+        self.tracks = Tracks.empty()
+
+
+def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
+    params = scs[0].controller_params(mode)
+    ctrl = Controller(params, scs[0].grid)
+    worlds: list[_World] = []
+    row = 0
+    for g, sc in enumerate(scs):
+        worlds.append(_World(sc, g, row, ctrl, params))
+        row += worlds[-1].n
+    n = row
+    specs = [r for sc in scs for r in sc.robots]
+    keys = [k for w in worlds for k in w.keys]
+    pos = np.asarray([r.start for r in specs], float)
+    vel = np.zeros((n, 2))
+    yaw = np.zeros(n)
+    for q, key in enumerate(keys):
+        wp = ctrl.path(key)
+        if len(wp) >= 2:
+            yaw[q] = math.atan2(wp[1, 1] - wp[0, 1], wp[1, 0] - wp[0, 0])
+    diff = np.asarray([r.kinematics == "diff-drive" for r in specs])
+    vmax = np.asarray([r.max_speed for r in specs])
+    radius = np.asarray([r.radius for r in specs])
+    dt = scs[0].dt
+    every = max(1, int(round(1.0 / (scs[0].rate_hz * dt))))
+    S = max(w.steps for w in worlds)
+    T_pos = np.full((S, n, 2), np.nan)
+    T_cmd = np.full((S, n, 2), np.nan)
+    T_att = np.full((S, n, 2), np.nan)
+    T_state = np.zeros((S, n), np.int64)
+    cmd = np.zeros((n, 2))
+    codes = np.zeros(n, np.int64)
+    moving = np.ones(n, bool)
+    code_of = {s: k for k, s in enumerate(STATES)}
+    reached_c, failed_c, stuck_c = code_of["reached"], code_of["failed"], code_of["stuck"]
+    live = list(worlds)
+    for k in range(S):
+        for w in live:
+            if k >= w.steps:
+                w.done = True
+        live = [w for w in live if not w.done]
+        if not live:
+            break
+        t = k * dt
+        T_pos[k] = pos
+        for w in live:
+            w.last = k
+            w.tracks = w.script.tracks_at(t, dict(zip(w.ids, pos[w.sl], strict=True)))
+            if len(w.tracks):
+                w.T_trk[k, [w.midx[i] for i in w.tracks.ids]] = w.tracks.pos
+        if k % every == 0:
+            rows = np.concatenate([np.arange(w.sl.start, w.sl.stop) for w in live])
+            P = np.column_stack([pos[rows], yaw[rows], vel[rows]])
+            poses = dict(zip((keys[q] for q in rows), P, strict=True))
+            tr = [w for w in live if len(w.tracks)]
+            if tr:
+                tracks = Tracks(np.concatenate([w.tracks.pos for w in tr]),
+                                np.concatenate([w.tracks.vel for w in tr]),
+                                np.concatenate([w.tracks.radius for w in tr]),
+                                [i for w in tr for i in w.tracks.ids],
+                                group=np.concatenate([np.full(len(w.tracks), w.g) for w in tr]))
+            else:
+                tracks = Tracks.empty()
+            out = ctrl.step(t, poses, tracks, every * dt)
+            c = np.asarray([code_of[s] for s in out.state])
+            codes[rows] = c
+            cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
+            T_cmd[k, rows] = out.cmd_xy
+            T_att[k, rows] = out.f_att
+            for w in live:
+                cw = codes[w.sl]
+                w.stuck_since = np.where(cw == stuck_c, np.minimum(w.stuck_since, t), np.inf)
+                finished = (cw == reached_c) | (cw == failed_c)
+                if np.all(finished | (t - w.stuck_since >= 2 * params.stuck_time)):
+                    w.done = True
+                    moving[w.sl] = False
+        T_state[k] = codes
+        cmd[~moving] = 0.0
+        pos, yaw, vel = integrate(pos, yaw, vel, cmd, dt, diff_drive=diff, max_speed=vmax,
+                                  max_yaw_rate=params.max_yaw_rate)
+    results = []
+    for w in worlds:
+        s = slice(0, w.last + 1)
+        start = w.script.start_time
+        sc = w.sc
+        log = SimLog(
+            t=np.arange(w.last + 1) * dt, robot_ids=w.ids, robot_radius=radius[w.sl],
+            goal=np.asarray([r.goal for r in sc.robots], float), pos=T_pos[s, w.sl], cmd=T_cmd[s, w.sl],
+            att=T_att[s, w.sl], track_ids=w.mids,
+            track_radius=np.asarray([o.radius for o in sc.obstacles], float),
+            track_pos=w.T_trk[s], track_start=np.asarray([start.get(o, np.nan) for o in w.mids], float),
+            state=T_state[s, w.sl], paths=[ctrl.path(key) for key in w.keys],
+        )
+        metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
+        results.append(ScenarioResult(sc.name, params.mode, metrics,
+                                      [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log))
+    return results
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _segment_min_dist(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """Least |d0 + s (d1 - d0)| over s in [0, 1], elementwise over (..., 2); NaN propagates."""
+    e = d1 - d0
+    ee = np.einsum("...k,...k->...", e, e)
+    s = np.clip(-np.einsum("...k,...k->...", d0, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+    c = d0 + e * s[..., None]
+    return np.hypot(c[..., 0], c[..., 1])
+
+
+def _clearance(grid, pts: np.ndarray) -> np.ndarray:
+    """Distance [m] from world points (P, 2) to the nearest blocked cell (its square); inf if none."""
+    blocked = grid.blocked()
+    if not blocked.any():
+        return np.full(len(pts), np.inf)
+
+    def compute():
+        _, idx = ndimage.distance_transform_edt(~blocked, return_indices=True)
+        return idx
+
+    idx = grid.cached(("sim-nearest-blocked",), compute)
+    cells = grid.world_to_cells(pts)
+    H, W = blocked.shape
+    best = np.full(len(pts), np.inf)
+    half = 0.5 * grid.resolution
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            ii = np.clip(cells[:, 0] + di, 0, W - 1)
+            jj = np.clip(cells[:, 1] + dj, 0, H - 1)
+            bj, bi = idx[0][jj, ii], idx[1][jj, ii]
+            cx = grid.origin[0] + (bi + 0.5) * grid.resolution
+            cy = grid.origin[1] + (bj + 0.5) * grid.resolution
+            dx = np.maximum(np.abs(pts[:, 0] - cx) - half, 0.0)
+            dy = np.maximum(np.abs(pts[:, 1] - cy) - half, 0.0)
+            best = np.minimum(best, np.hypot(dx, dy))
+    return best
+
+
+def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -> list[RobotMetrics]:
+    """DESIGN section 7's metrics of every robot, from a recorded `SimLog`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Gives the map (clearance, collisions with blocked cells).
+    log : SimLog
+        The recorded run (simulated or live).
+    goal_tolerance : float
+        Distance [m] to the goal that counts as reached.
+
+    Returns
+    -------
+    list of RobotMetrics
+        In the order of ``log.robot_ids``.
+
+    Notes
+    -----
+    - reached / time_to_goal: the first sample within ``goal_tolerance``;
+      path_length sums the displacements up to then (or to the end).
+    - min_separation: against every obstacle and every other robot, over the
+      straight segment between consecutive samples (so a fast obstacle cannot
+      jump through a robot between samples), minus both radii.
+    - min_clearance: least distance from the robot's disc to a blocked cell's
+      square over the samples; None on a map without blocked cells.
+    - collided: min_separation < 0 or min_clearance < 0.
+    - response_time: from the start of the first obstacle to start moving to
+      the first control step at or after it (and before the goal) whose
+      command turns more than 5 degrees away from the attraction alone;
+      avoidance_distance: the centre distance to that obstacle then.
+    """
+    T, n = log.pos.shape[:2]
+    out: list[RobotMetrics] = []
+    pos = log.pos
+    # moving things each robot can meet: the scripted obstacles and the other robots
+    all_pos = np.concatenate([log.track_pos, pos], axis=1) if T else np.zeros((0, 0, 2))
+    all_rad = np.concatenate([log.track_radius, log.robot_radius])
+    m = len(log.track_ids)
+    starts = log.track_start
+    first = int(np.nanargmin(starts)) if m and np.isfinite(starts).any() else None
+    for q, rid in enumerate(log.robot_ids):
+        p = pos[:, q]
+        dg = np.hypot(*(p - log.goal[q]).T)
+        hit = np.flatnonzero(dg <= goal_tolerance + 1e-9)
+        reached = len(hit) > 0
+        k_end = int(hit[0]) if reached else T - 1
+        ttg = float(log.t[k_end]) if reached else None
+        steps = np.diff(p[: k_end + 1], axis=0)
+        length = float(np.hypot(steps[:, 0], steps[:, 1]).sum()) if len(steps) else 0.0
+
+        others = [j for j in range(all_pos.shape[1]) if j != m + q]
+        min_sep = None
+        if others and T:
+            rel = p[:, None, :] - all_pos[:, others]
+            if T >= 2:
+                dmin = _segment_min_dist(rel[:-1], rel[1:])
+                dmin = np.where(np.isnan(dmin), np.hypot(rel[:-1, :, 0], rel[:-1, :, 1]), dmin)
+            else:
+                dmin = np.hypot(rel[..., 0], rel[..., 1])
+            sep = dmin - all_rad[others][None, :] - log.robot_radius[q]
+            if np.isfinite(sep).any():
+                min_sep = float(np.nanmin(sep))
+        clear = _clearance(scenario.grid, p) - log.robot_radius[q]
+        min_clear = float(clear.min()) if np.isfinite(clear).any() else None
+        collided = (min_sep is not None and min_sep < 0) or (min_clear is not None and min_clear < 0)
+
+        resp = avoid = None
+        if first is not None:
+            t0 = starts[first]
+            c, a = log.cmd[:, q], log.att[:, q]
+            cn, an = np.hypot(c[:, 0], c[:, 1]), np.hypot(a[:, 0], a[:, 1])
+            ok = (log.t >= t0 - 1e-9) & (cn > 1e-9) & (an > 1e-9) & np.isfinite(cn) & np.isfinite(an)
+            ok &= np.arange(T) <= k_end
+            cosang = np.einsum("tk,tk->t", np.nan_to_num(c), np.nan_to_num(a)) / np.where(ok, cn * an, 1.0)
+            dev = ok & (cosang < math.cos(math.radians(RESPONSE_DEG)))
+            kk = np.flatnonzero(dev)
+            if len(kk):
+                k0 = int(kk[0])
+                resp = float(log.t[k0] - t0)
+                avoid = float(np.hypot(*(p[k0] - log.track_pos[k0, first])))
+                if not math.isfinite(avoid):
+                    avoid = None
+        out.append(RobotMetrics(rid, reached, bool(collided), ttg, length, min_sep, min_clear, resp, avoid))
+    return out
+
+
+def max_miss_distance(rel0, obstacle_velocity, robot_speed: float, *, headings: int = 3600) -> float:
+    """Best closest-approach distance [m] a robot can force against a constant-velocity obstacle.
+
+    The kinematic evasion bound of the predictive mode: starting at ``rel0``
+    (robot minus obstacle centre [m]) and reacting at once with any constant
+    velocity of at most ``robot_speed`` [m/s], the largest
+    min over t >= 0 of |rel0 + (u - v) t|. Evasion without contact is possible
+    only if this exceeds the sum of both radii. For an obstacle faster than
+    the robot (|v| > s) met head-on at distance D it is about
+    D * s / sqrt(|v|^2 - s^2): the robot's best heading backs off along v
+    while stepping aside.
+
+    >>> round(max_miss_distance([-3.0, 0.0], [-2.0, 0.0], 0.1), 3)
+    0.15
+    """
+    rel0 = np.asarray(rel0, float).reshape(2)
+    v = np.asarray(obstacle_velocity, float).reshape(2)
+    ang = np.linspace(0.0, 2 * np.pi, headings, endpoint=False)
+    w = robot_speed * np.stack([np.cos(ang), np.sin(ang)], 1) - v
+    ww = np.einsum("kc,kc->k", w, w)
+    t = np.maximum(-(w @ rel0) / np.where(ww > 0, ww, 1.0), 0.0)
+    c = rel0 + w * t[:, None]
+    return float(np.hypot(c[:, 0], c[:, 1]).max())
