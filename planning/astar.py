@@ -10,6 +10,7 @@ plain A* on request, both resumable so that a time budget is honoured.
 from __future__ import annotations
 
 import math
+import mmap
 import threading
 import time
 from dataclasses import dataclass, field
@@ -80,6 +81,8 @@ class PlanResult:
 _POOL_LOCK = threading.Lock()
 _POOL: dict[int, list[np.ndarray]] = {}
 _POOL_MAX_BYTES = 64 * 2**20
+_POOL_MAX_ARRAY = 16 * 2**20
+_LAZY_BYTES = 4 * 2**20
 _pool_bytes = 0
 
 _HEURISTICS = {"euclidean": 0, "octile": 1}
@@ -94,13 +97,18 @@ def _take_scratch(n: int) -> np.ndarray:
             a = arrays.pop()
             _pool_bytes -= a.nbytes
             return a
+    if n * 4 >= _LAZY_BYTES:
+        # An anonymous mapping: pages cost memory only once written, in 4 KiB
+        # steps (numpy would ask for 2 MiB huge pages), so a search touching
+        # few cells of a huge map stays small.
+        return np.frombuffer(mmap.mmap(-1, n * 4), dtype=np.int32)
     return np.empty(n, np.int32)
 
 
 def _give_scratch(a: np.ndarray) -> None:
     global _pool_bytes
     with _POOL_LOCK:
-        if _pool_bytes + a.nbytes <= _POOL_MAX_BYTES:
+        if a.nbytes <= _POOL_MAX_ARRAY and _pool_bytes + a.nbytes <= _POOL_MAX_BYTES:
             _POOL.setdefault(a.shape[0], []).append(a)
             _pool_bytes += a.nbytes
 
