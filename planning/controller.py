@@ -220,8 +220,8 @@ class ControllerParams:
         InvalidRequest
             Naming an unknown key, a bad value or an unknown mode.
 
-        >>> ControllerParams.from_dict(mode="guided", eta=0.4).b
-        1.6
+        >>> ControllerParams.from_dict(mode="guided", eta=4.0, k2=0.5).b
+        2.0
         >>> ControllerParams.from_dict(etta=1)
         Traceback (most recent call last):
         ...

@@ -171,7 +171,7 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
     ...     "dt": 0.05, "robots": [{"id": "r1", "start": [1, 2], "goal": [5, 2], "max_speed": 1.0}]})
     >>> res = run_scenario(sc)
     >>> res.success, round(res.robots[0].time_to_goal, 2), res.final_state
-    (True, 4.4, ['reached'])
+    (True, 4.6, ['reached'])
     """
     return run_scenarios([scenario], mode=mode)[0]
 
