@@ -22,9 +22,12 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
-from planning import InvalidRequest, astar, load_map, path_length, path_turns, plan, prune
+import numpy as np
+
+from planning import InvalidRequest, OccupancyGrid, load_map, path_length, path_turns, plan, prune
 from planning.errors import MapNotFound
 from planning.grid import DEFAULT_MAX_CELLS
 from planning.prune import PRUNE_METHODS
@@ -102,9 +105,10 @@ def run(args: argparse.Namespace) -> int:
     map_path = _resolve_map(args.map)
     grid = load_map(map_path, max_cells=args.max_cells, **overrides)
 
-    # compile (or load from numba's cache) first, so that the time printed is the plan's own
-    warmup = getattr(astar, "warmup", None)
-    warmup_ms = 1000.0 * warmup() if warmup is not None else 0.0
+    # compile (or load from numba's cache) on a tiny map first, so that the time printed is the plan's own
+    t0 = time.perf_counter()
+    plan(OccupancyGrid(np.zeros((3, 3), bool)), (0, 0), (2, 2))
+    warmup_ms = 1000.0 * (time.perf_counter() - t0)
     res = plan(grid, start, goal, args.frame, args.radius, allow_unknown=args.allow_unknown,
                timeout_ms=args.timeout_ms)
     scale = 1.0 if cell else grid.resolution
