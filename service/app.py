@@ -66,7 +66,7 @@ class _BodyTooLarge(StarletteHTTPException):
 
 
 class RequestMiddleware:
-    """Body-size limit, per-request metrics and one structured log line per request.
+    """Body-size limit, per-request metrics, a ``Server-Timing`` header and one log line per request.
 
     A pure ASGI middleware (no ``BaseHTTPMiddleware``), so it adds microseconds,
     not a task per request. A declared ``Content-Length`` over the limit is
@@ -92,6 +92,9 @@ class RequestMiddleware:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = message["status"]
+                # W3C Server-Timing: time inside the service up to the response head [ms]
+                elapsed = f"app;dur={(time.perf_counter() - t0) * 1e3:.3f}".encode()
+                message["headers"] = [*message.get("headers", ()), (b"server-timing", elapsed)]
             elif message["type"] == "http.response.body" and status >= 400 and not error_code:
                 body = message.get("body", b"")
                 if body.startswith(b'{"error":'):

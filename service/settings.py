@@ -48,7 +48,10 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
     max_path_points: int = Field(100_000, ge=2, description="longest path to prune/validate")
     map_cache_size: int = Field(16, ge=1, description="grids held decoded in memory (LRU)")
-    plan_threads: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1,
+    # More threads than cores: a short plan need not wait behind long ones (the numba kernels release
+    # the GIL, the OS shares the cores). Bounded, because each running plan holds scratch arrays the
+    # size of its map.
+    plan_threads: int = Field(default_factory=lambda: min(16, 4 * (os.cpu_count() or 1)), ge=1, le=256,
                               description="threads that run plans off the event loop")
     max_timeout_ms: float = Field(60_000.0, gt=0, description="cap on a request's timeout_ms [ms]")
     access_log: bool = Field(True, description="one JSON line per request on the 'lodestar.access' logger")

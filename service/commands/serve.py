@@ -39,6 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-body-bytes", type=int, help="largest request body [bytes]")
     p.add_argument("--plan-threads", type=int, help="planning threads per worker (default: CPU count)")
     p.add_argument("--no-access-log", action="store_true", help="no JSON line per request")
+    p.add_argument("--http", choices=["auto", "h11", "httptools"], default="auto",
+                   help="uvicorn's HTTP/1.1 parser (auto: httptools when installed)")
     z = p.add_argument_group("controller node (Zenoh)")
     z.add_argument("--no-controller", action="store_true", help="serve HTTP only, no controller node")
     z.add_argument("--listen", action="append", metavar="ENDPOINT",
@@ -104,7 +106,7 @@ def _run(args: argparse.Namespace) -> int:
         logging.getLogger(name).setLevel(logging.INFO)
     print(f"lodestar serve: {settings.summary()}", file=sys.stderr, flush=True)
     common = dict(host=settings.host, port=settings.port, access_log=False, log_level="info",
-                  timeout_graceful_shutdown=5)
+                  timeout_graceful_shutdown=5, http=args.http)
     if settings.workers == 1:
         uvicorn.run(create_app(settings), **common)
         return 0

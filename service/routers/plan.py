@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 
@@ -51,15 +52,16 @@ def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
     if not res.ok:
         raise_for_status(res)
     EXPANSIONS.observe(res.expansions)
+    cells = np.asarray(res.path, dtype=np.int64)  # converted once; the metrics below take the array as is
     body = {
         "status": "OK", "map_id": map_id, "frame": req.frame,
-        "path": to_frame(grid, res.path, req.frame), "pruned_path": None,
+        "path": to_frame(grid, cells, req.frame), "pruned_path": None,
         "length": res.length, "pruned_length": None,
-        "turns": path_turns(res.path), "pruned_turns": None,
+        "turns": path_turns(cells), "pruned_turns": None,
         "expansions": res.expansions, "planning_time_ms": res.time_ms,
     }
     if req.prune:
-        kept = prune(grid, res.path, req.robot_radius, allow_unknown=req.allow_unknown)
+        kept = np.asarray(prune(grid, res.path, req.robot_radius, allow_unknown=req.allow_unknown), np.int64)
         scale = grid.resolution if req.frame == "world" else 1.0
         body.update(pruned_path=to_frame(grid, kept, req.frame), pruned_length=path_length(kept, scale),
                     pruned_turns=path_turns(kept))
