@@ -71,6 +71,7 @@ MAP_CHARS = FREE_CHARS | BLOCKED_CHARS | UNKNOWN_CHARS
 IMAGE_EXTS = (".png", ".pgm", ".ppm", ".bmp")
 YAML_EXTS = (".yaml", ".yml")
 
+_NUMERIC_KEYS = {"resolution", "negate", "occupied_thresh", "free_thresh"}
 _OVERRIDES = {"resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
 _IMAGE_ONLY = {"negate", "occupied_thresh", "free_thresh", "mode"}
 
@@ -412,6 +413,20 @@ def grid_from_image(data: bytes, *, resolution: float = 1.0, origin=(0.0, 0.0), 
     return OccupancyGrid(values >= 100, resolution, origin, unknown if unknown.any() else None)
 
 
+def _yaml_number(v: Any) -> Any:
+    """A string scalar that reads as a number becomes that number, as yaml-cpp's ``as<double>()`` does.
+
+    PyYAML follows YAML 1.1, where ``1e-09`` (no dot) is a string; Nav2's
+    yaml-cpp reads it as a double.
+    """
+    if isinstance(v, str):
+        try:
+            return float(v) if any(c in v for c in ".eE") or v.strip().lower() in ("nan", "inf") else int(v)
+        except ValueError:
+            return v
+    return v
+
+
 def grid_from_ros_yaml(yaml_text: str, image_loader: Callable[[str], bytes], *, source: str = "yaml",
                        max_cells: int = DEFAULT_MAX_CELLS, **overrides) -> OccupancyGrid:
     """Build a grid from a ROS map_server YAML text, as Nav2's ``loadMapYaml`` reads it.
@@ -451,6 +466,9 @@ def grid_from_ros_yaml(yaml_text: str, image_loader: Callable[[str], bytes], *, 
         raise InvalidMap(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from exc
     if not isinstance(meta, dict):
         raise InvalidMap(f"{source}: a ROS map YAML must be a mapping of keys to values")
+    meta = {k: _yaml_number(v) if k in _NUMERIC_KEYS else v for k, v in meta.items()}
+    if isinstance(meta.get("origin"), list):
+        meta["origin"] = [_yaml_number(v) for v in meta["origin"]]
     meta = {**meta, **overrides}
     for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"):
         if key not in meta:
@@ -489,9 +507,12 @@ def grid_to_ros(grid: OccupancyGrid, image: str) -> tuple[str, bytes]:
     pix[grid.occupied] = 0
     pix = np.flipud(pix)
     pgm = f"P5\n{grid.width} {grid.height}\n255\n".encode("ascii") + pix.tobytes()
-    ox, oy = grid.origin
-    text = (f"image: {image}\nmode: trinary\nresolution: {grid.resolution!r}\n"
-            f"origin: [{ox!r}, {oy!r}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    import yaml
+
+    meta = {"image": image, "mode": "trinary", "resolution": grid.resolution,
+            "origin": [grid.origin[0], grid.origin[1], 0.0], "negate": 0, "occupied_thresh": 0.65,
+            "free_thresh": 0.196}
+    text = yaml.safe_dump(meta, sort_keys=False, default_flow_style=None)
     return text, pgm
 
 

@@ -473,3 +473,12 @@ def test_ros_json_and_movingai_round_trips(h, w, seed, res, ox, oy):
     mai = parse_movingai(f"type octile\r\nheight {h}\r\nwidth {w}\r\nmap\r\n" + "\r\n".join(rows),
                          resolution=res, origin=(ox, oy))
     assert mai.digest() == g.digest()
+
+
+def test_yaml_numbers_written_without_a_dot_are_numbers(tmp_path):
+    # PyYAML (YAML 1.1) reads 1e-3 as a string; Nav2's yaml-cpp reads it as a double
+    p = ros_map(tmp_path, [[0, 254]])
+    p.write_text(p.read_text().replace("resolution: 0.1", "resolution: 1e-3")
+                 .replace("origin: [0.0, 0.0, 0.0]", "origin: [2e1, -1e0, 0]"))
+    g = load_map(p)
+    assert (g.resolution, g.origin) == (0.001, (20.0, -1.0))
