@@ -165,8 +165,9 @@ MAX_MESSAGE_BYTES = 64 * 1024
 #: Largest accepted payload of batched poses/commands, tracks and paths [bytes].
 MAX_BATCH_BYTES = 8 * 1024 * 1024
 
-#: Controller states carried by `Status` (DESIGN section 5), plus "idle" (no goal yet).
-STATES = ("navigating", "reached", "stuck", "stale", "failed", "idle")
+#: Controller states (DESIGN section 5), plus "planning": the goal is known, its global plan not yet
+#: done (the robot gets zero commands meanwhile; no `Status` is published for it).
+STATES = ("navigating", "reached", "stuck", "stale", "failed", "planning")
 #: Robot kinematics a goal may name.
 KINEMATICS = ("holonomic", "diff-drive")
 _REPLIES = ("per_robot", "batched")
@@ -359,12 +360,6 @@ def _dumps(kind: str, obj: dict[str, Any]) -> bytes:
         raise ProtocolError(f"{kind}: cannot encode: {exc}") from None
 
 
-def _isfinite_sum(vals: tuple[float, ...]) -> bool:
-    # A sum of floats is finite iff every term is (nan and inf propagate), barring an
-    # overflow of huge finite terms, which then takes the precise per-field path.
-    return math.isfinite(sum(vals))
-
-
 def _finite(kind: str, name: str, v: float) -> float:
     if not math.isfinite(v):
         raise ProtocolError(f"{kind}: field {name!r} is not finite")
@@ -406,15 +401,21 @@ class Pose:
 
     @classmethod
     def decode(cls, payload: bytes) -> Pose:
+        return cls(*cls.decode_fields(payload))
+
+    @classmethod
+    def decode_fields(cls, payload: bytes) -> tuple[float, float, float, float, float, float]:
+        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode` (no object built)."""
         k = cls.KIND
         d = _loads(k, payload, MAX_MESSAGE_BYTES)
-        if d.keys() == cls._REQUIRED:  # the hot path: six plain finite floats
-            vals = (d["t"], d["x"], d["y"], d["yaw"], d["vx"], d["vy"])
-            if all(type(v) is float for v in vals) and _isfinite_sum(vals):
-                return cls(*vals)
+        if d.keys() == cls._REQUIRED:  # the hot path: six plain floats, finite
+            t, x, y, yaw, vx, vy = d["t"], d["x"], d["y"], d["yaw"], d["vx"], d["vy"]
+            if (type(t) is float and type(x) is float and type(y) is float and type(yaw) is float
+                    and type(vx) is float and type(vy) is float and math.isfinite(t + x + y + yaw + vx + vy)):
+                return t, x, y, yaw, vx, vy
         _check_fields(k, d, cls._REQUIRED, frozenset())
-        return cls(_num(k, "t", d["t"]), _num(k, "x", d["x"]), _num(k, "y", d["y"]),
-                   _num(k, "yaw", d["yaw"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]))
+        return (_num(k, "t", d["t"]), _num(k, "x", d["x"]), _num(k, "y", d["y"]),
+                _num(k, "yaw", d["yaw"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]))
 
     def as_row(self) -> list[float]:
         """``[x, y, yaw, vx, vy]``, the row shape of `BatchedPoses` and the controller step."""
@@ -710,7 +711,7 @@ class Status:
     t : float
         Controller's clock [s].
     state : str
-        One of `STATES`: navigating | reached | stuck | stale | failed (| idle).
+        One of `STATES`: navigating | reached | stuck | stale | failed.
     code : str or None
         With ``failed``: the planner's error code (DESIGN 4, e.g. NO_VALID_PATH).
     detail : str or None

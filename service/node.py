@@ -226,7 +226,7 @@ class _Robot:
     code: str | None = None
     detail: str | None = None
     planned: bool = False
-    pose: np.ndarray | None = None  # [x, y, yaw, vx, vy]
+    pose: Any = None  # [x, y, yaw, vx, vy] (list or ndarray row)
     pose_t: float = math.nan
     pose_rx: float = -math.inf
     answered_t: float = math.nan
@@ -371,6 +371,7 @@ class ControllerNode:
         self._token: Any = None
         self._warn = _RateLimitedLog()
         self._pub_status: dict[str, Any] = {}
+        self._key_ids: dict[str, str] = {}
         self._pub_path: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ lifetime
@@ -454,7 +455,7 @@ class ControllerNode:
         if not arg:
             return
         arg = str(arg)
-        if os.path.exists(arg):
+        if arg not in self._grids and os.path.isfile(arg):
             from planning.maps import load_map
 
             grid = load_map(arg)
@@ -505,10 +506,20 @@ class ControllerNode:
         self._metrics.dropped.labels(kind, reason).inc()
         self._warn(kind, f"dropped {kind} message ({reason}): {detail}")
 
+    def _key_id(self, key: str, prefix: str) -> str:
+        """The id in ``key`` (validated once per key, then cached); raises `ProtocolError`."""
+        ident = self._key_ids.get(key)
+        if ident is None:
+            ident = wire.robot_from_key(key, prefix)
+            if len(self._key_ids) > 100_000:  # bounded: a flood of distinct keys cannot grow it forever
+                self._key_ids.clear()
+            self._key_ids[key] = ident
+        return ident
+
     def _decode(self, kind: str, key: str, data: bytes | int, prefix: str, decoder: Callable[[bytes], Any]
                 ) -> tuple[str, Any] | None:
         try:
-            ident = wire.robot_from_key(key, prefix)
+            ident = self._key_id(key, prefix)
         except wire.ProtocolError as exc:
             self._drop(kind, "bad_key", str(exc))
             return None
@@ -644,15 +655,15 @@ class ControllerNode:
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
         robots = self._robots
         for key, (data, rx) in single.items():
-            got = self._decode("pose", key, data, wire.POSE_PREFIX, wire.Pose.decode)
+            got = self._decode("pose", key, data, wire.POSE_PREFIX, wire.Pose.decode_fields)
             if got is None:
                 continue
-            rid, pose = got
+            rid, (t, x, y, yaw, vx, vy) = got
             r = robots.get(rid)
             if r is None:
                 continue  # unknown robot: ignored until it has a goal
-            r.pose = np.array(pose.as_row())
-            r.pose_t, r.pose_rx, r.fleet = pose.t, rx, None
+            r.pose = [x, y, yaw, vx, vy]
+            r.pose_t, r.pose_rx, r.fleet = t, rx, None
         for key, (data, rx) in batched.items():
             got = self._decode("poses", key, data, wire.POSES_PREFIX, wire.BatchedPoses.decode)
             if got is None:
