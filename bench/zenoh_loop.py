@@ -1,0 +1,302 @@
+"""`lodestar bench loop`: the live Zenoh loop at scale, controller and fleet in separate processes.
+
+For each fleet size (10, 100, 1000 robots), pose transport (one key per robot,
+or one batched message per tick answered by one batched command message) and
+rate (20, 50 Hz) it starts, with spawn:
+
+- a controller process: `service.node.ControllerNode` in router mode on a free
+  loopback port, on an empty map big enough for the fleet;
+- a fleet process (a lean load generator, not the full simulated fleet): a Zenoh
+  client with N holonomic robots on a lattice 4 m apart, each sent a goal 30 m
+  ahead; it publishes every robot's pose at the controller's rate and applies
+  the commands it gets back.
+
+Poses carry their send time ``t``; every command echoes the ``pose_t`` it
+answers, so the fleet measures pose-to-command latency on its own clock (the
+first command answering each pose). By default the fleet is *phase-locked*:
+it learns the controller's tick phase from the commands' ``t`` (the scheduled
+tick start, same host clock) and publishes a batch of poses so that it has
+arrived just before the next tick, as a robot that minimises latency would. With
+``--free-running`` it keeps its own phase; a pose then waits up to a whole
+period for the next tick (uniform sampling delay), so its p99 is about one
+period plus processing: that row is the reference the locked rows compare to.
+
+Reported per configuration: fraction of poses answered; fraction of commands
+delivered (sequence numbers without gaps); latency p50/p99 [ms]; controller tick
+duration p50/p99 [ms]; missed deadlines (ticks skipped or finished after their
+period ended) as a fraction of scheduled ticks. Goals (issue 5): 1000 robots at
+20 Hz with every command delivered, latency p99 <= 25 ms and under 0.1 % missed
+deadlines; the same for 1000 batched robots at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import queue
+import threading
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from bench._report import add_json_argument, emit, format_table
+
+__all__ = ["main", "run_config"]
+
+SPACING_M = 4.0
+GOAL_AHEAD_M = 30.0
+MAX_SPEED = 0.5
+LP99_GOAL_MS = 25.0
+MISSED_GOAL = 0.001
+
+
+def _layout(n: int) -> tuple[np.ndarray, int, int]:
+    side = max(1, math.ceil(math.sqrt(n)))
+    k = np.arange(n)
+    pos = np.stack([5.0 + SPACING_M * (k % side), 5.0 + SPACING_M * (k // side)], axis=1)
+    width = int(10 + SPACING_M * side)
+    height = int(10 + SPACING_M * side + GOAL_AHEAD_M + 5)
+    return pos, width, height
+
+
+# --------------------------------------------------------------------------- controller process
+
+
+def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any) -> None:
+    from planning.grid import OccupancyGrid
+    from service.node import ControllerNode, NodeOptions
+
+    grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
+    settings = SimpleNamespace(zenoh_listen=[endpoint], zenoh_connect=[], zenoh_config=None,
+                               default_map="bench")
+    options = NodeOptions(rate_hz=rate, node_id="bench", max_speed=MAX_SPEED)
+    node = ControllerNode(settings, None, options=options, grids={"bench": grid})
+    node.start()
+    try:
+        out.put(("ready", None))
+        stop.wait(600)
+    finally:
+        node.close()
+        s = node.stats
+        out.put(("controller", {"tick_log": list(s.tick_log), "dropped": s.dropped_total(),
+                                "errors": s.tick_errors, "commands": s.commands}))
+
+
+# --------------------------------------------------------------------------- fleet process
+
+
+def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool, warmup: float,
+                duration: float, out: Any) -> None:
+    import zenoh
+
+    from clients import protocol as wire
+    from clients.zenoh_config import make_config
+
+    ids = [f"b{i:04d}" for i in range(n)]
+    index = {rid: i for i, rid in enumerate(ids)}
+    pos, _, _ = _layout(n)
+    vel = np.zeros((n, 2))
+    period = 1.0 / rate
+    arrivals: list[tuple[float, str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_cmd(sample: zenoh.Sample) -> None:  # store and return
+        item = (time.time(), str(sample.key_expr), sample.payload.to_bytes())
+        with lock:
+            arrivals.append(item)
+
+    sent_t: list[np.ndarray] = []  # per publication, every robot's pose t (window only)
+    answers: dict[tuple[int, float], float] = {}  # (robot, pose_t) -> first arrival (wall s)
+    seqs: dict[int, list[int]] = {}  # robot (or -1: the fleet's batched stream) -> seqs in the window
+    heard = np.zeros(n, bool)
+    window = [math.inf, math.inf]  # monotonic s, comparable with the controller's tick log (same host)
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        sub = s.declare_subscriber(wire.cmds_key("fleet") if batched else wire.CMD_SUB, on_cmd)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            if any(r.ok for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)):
+                break
+            time.sleep(0.1)
+        for i, rid in enumerate(ids):
+            s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
+                                                max_speed=MAX_SPEED).encode())
+        pubs = [] if batched else [s.declare_publisher(wire.pose_key(rid)) for rid in ids]
+        bpub = s.declare_publisher(wire.poses_key("fleet")) if batched else None
+        tick_phase: float | None = None
+        pub_dur = 0.0
+        t_next = time.time()
+        stop_at = math.inf
+        give_up = time.monotonic() + 90
+        while time.monotonic() < stop_at:
+            mono = time.monotonic()
+            in_window = window[0] <= mono < window[1] + 0.3
+            # ---- drain and apply commands
+            with lock:
+                got, arrivals[:] = list(arrivals), []
+            for at, key, b in got:
+                if batched:
+                    m = wire.BatchedCommands.decode(b)
+                    rows = [index[r] for r in m.ids]
+                    vel[rows] = m.cmds[:, 0:2]
+                    heard[rows] = True
+                    if in_window:
+                        seqs.setdefault(-1, []).append(m.seq)
+                    for r, pt in zip(rows, m.pose_t.tolist(), strict=True):
+                        answers.setdefault((r, pt), at)
+                    t_cmd = m.t
+                else:
+                    r = index[wire.robot_from_key(key, wire.CMD_PREFIX)]
+                    c = wire.Command.decode(b)
+                    vel[r] = (c.vx, c.vy)
+                    heard[r] = True
+                    if in_window:
+                        seqs.setdefault(r, []).append(c.seq)
+                    if c.pose_t is not None:
+                        answers.setdefault((r, c.pose_t), at)
+                    t_cmd = c.t
+                if locked:
+                    tick_phase = t_cmd % period
+            # ---- measurement window: starts `warmup` s after every robot was served
+            if window[0] == math.inf and (heard.all() or mono > give_up):
+                window[0] = mono + warmup
+                window[1] = window[0] + duration
+            if mono >= window[1] and stop_at == math.inf:
+                stop_at = mono + 0.5  # collect trailing commands, publish no more
+            # ---- next publication: phase-locked to the ticks, or on its own schedule
+            now = time.time()
+            if locked and tick_phase is not None:
+                lead = pub_dur + max(0.002, 0.15 * period)
+                t_next = now - (now % period) + (tick_phase - lead) % period
+                while t_next <= now + 0.3 * period:
+                    t_next += period
+            else:
+                while t_next <= now:
+                    t_next += period
+            time.sleep(max(0.0, t_next - time.time()))
+            if stop_at != math.inf:
+                continue
+            pos += vel * period
+            t0 = time.time()
+            if batched:
+                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
+                                           "batched").encode())
+                ts = np.full(n, t0)
+            else:
+                ts = np.empty(n)
+                for i in range(n):
+                    ts[i] = t = time.time()
+                    pubs[i].put(wire.encode_pose(t, pos[i, 0], pos[i, 1], 0.0, vel[i, 0], vel[i, 1]))
+            pub_dur = 0.8 * pub_dur + 0.2 * (time.time() - t0)
+            if window[0] <= time.monotonic() < window[1]:
+                sent_t.append(ts)
+        sub.undeclare()
+
+    lat = []
+    sent = answered = 0
+    for ts in sent_t:
+        for r, t in enumerate(ts.tolist()):
+            sent += 1
+            at = answers.get((r, t))
+            if at is not None:
+                answered += 1
+                lat.append(at - t)
+    got_cmds = sum(len(v) for v in seqs.values())
+    expected = sum(max(v) - min(v) + 1 for v in seqs.values() if v)
+    out.put(("fleet", {"sent": sent, "answered": answered, "lat": lat, "window": window,
+                       "delivered": got_cmds / expected if expected else 0.0, "served": int(heard.sum())}))
+
+
+def run_config(n: int, rate: float, batched: bool, *, locked: bool = True, warmup: float = 1.0,
+               duration: float = 4.0) -> dict[str, Any]:
+    """Run one configuration in two fresh spawned processes; returns its table row."""
+    from clients.zenoh_config import free_port
+
+    ctx = mp.get_context("spawn")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    _, width, height = _layout(n)
+    q = ctx.Queue()
+    stop = ctx.Event()
+    row: dict[str, Any] = {"robots": n, "keys": "batched" if batched else "per-robot", "rate_hz": rate,
+                           "phase": "locked" if locked else "free"}
+    ctrl = ctx.Process(target=_controller_proc, args=(endpoint, rate, width, height, q, stop), daemon=True)
+    ctrl.start()
+    fleet = None
+    got: dict[str, Any] = {}
+    try:
+        kind, _ = q.get(timeout=60)
+        fleet = ctx.Process(target=_fleet_proc, daemon=True,
+                            args=(endpoint, n, rate, batched, locked, warmup, duration, q))
+        fleet.start()
+        kind, got["fleet"] = q.get(timeout=150 + duration)
+        stop.set()
+        kind, got["controller"] = q.get(timeout=30)
+    except queue.Empty:
+        return {**row, "error": "timeout"}
+    finally:
+        stop.set()
+        for proc in (fleet, ctrl):
+            if proc is not None:
+                proc.join(15)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join(5)
+    f, c = got["fleet"], got["controller"]
+    w0, w1 = f["window"]
+    ticks = np.asarray(c["tick_log"], dtype=float).reshape(-1, 5)
+    sel = ticks[(ticks[:, 0] >= w0) & (ticks[:, 0] < w1)]
+    scheduled = len(sel) + sel[:, 3].sum()
+    missed = sel[:, 3].sum() + sel[:, 4].sum()
+    dur = sel[:, 1] * 1000.0 if len(sel) else np.full(1, np.nan)
+    lat = np.asarray(f["lat"]) * 1000.0
+    p99 = float(np.percentile(lat, 99)) if len(lat) else None
+    row.update({
+        "served": f["served"] / n,
+        "answered": f["answered"] / f["sent"] if f["sent"] else 0.0,
+        "delivered": f["delivered"],
+        "lat_p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
+        "lat_p99_ms": p99,
+        "tick_p50_ms": float(np.percentile(dur, 50)),
+        "tick_p99_ms": float(np.percentile(dur, 99)),
+        "missed": float(missed / scheduled) if scheduled else None,
+        "p99_vs_goal": p99 / LP99_GOAL_MS if p99 is not None else None,
+        "dropped": c["dropped"], "tick_errors": c["errors"],
+    })
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="lodestar bench loop", description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", default="10,100,1000", help="fleet sizes (default 10,100,1000)")
+    p.add_argument("--rates", default="20,50", help="controller rates [Hz] (default 20,50)")
+    p.add_argument("--keys", default="per-robot,batched", help="pose transports: per-robot,batched")
+    p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
+    p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
+    p.add_argument("--free-running", action="store_true",
+                   help="also run each 1000-robot configuration with a free-running (unlocked) fleet")
+    add_json_argument(p)
+    args = p.parse_args(argv)
+    sizes = [int(x) for x in args.robots.split(",") if x]
+    rates = [float(x) for x in args.rates.split(",") if x]
+    keys = [k for k in args.keys.split(",") if k]
+    rows = []
+    for rate in rates:
+        for kind in keys:
+            for n in sizes:
+                variants = [True] + ([False] if args.free_running and n == max(sizes) else [])
+                for locked in variants:
+                    row = run_config(n, rate, kind == "batched", locked=locked, warmup=args.warmup,
+                                     duration=args.duration)
+                    rows.append(row)
+    cols = ["robots", "keys", "rate_hz", "phase", "served", "answered", "delivered", "lat_p50_ms",
+            "lat_p99_ms", "tick_p50_ms", "tick_p99_ms", "missed", "p99_vs_goal"]
+    table = format_table(rows, cols, title="live Zenoh loop (controller and fleet in separate processes)")
+    emit({"benchmark": "loop", "goal": {"lat_p99_ms": LP99_GOAL_MS, "missed": MISSED_GOAL}, "rows": rows},
+         table, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
