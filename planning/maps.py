@@ -324,32 +324,51 @@ def _open_image(data: bytes, source: str, max_cells: int):
     return img
 
 
-def _nav2_values(img, *, mode: str, negate: bool, occupied_thresh: float, free_thresh: float) -> np.ndarray:
-    """Nav2 ``loadMapFromFile`` occupancy values (int8: -1 or 0..100), image rows top-down."""
-    has_alpha = img.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in img.info
-    if img.mode in ("I;16", "I;16B", "I;16L", "I") and not has_alpha:
-        channels = [np.clip(np.asarray(img, dtype=np.float64), 0, 65535)]
-        opacity, top = None, 65535.0
-    else:
-        arr = np.asarray(img.convert("RGBA" if has_alpha else "RGB"), dtype=np.float64)
-        channels = [arr[..., 0], arr[..., 1], arr[..., 2]]
-        opacity, top = (arr[..., 3] if has_alpha else None), 255.0
-    if mode == "trinary" and opacity is not None:
-        channels.append(opacity)  # map_io averages opacity in with the colours in trinary mode
+def _nav2_lut(size: int, n: int, top: float, *, mode: str, negate: bool, occupied_thresh: float,
+              free_thresh: float) -> np.ndarray:
+    """Nav2 occupancy value (int8: -1 or 0..100) for every channel sum 0 .. size - 1 of n channels."""
     # as map_io: the mean of the integer channel values, then scaled to [0, 1]
-    shade = (sum(channels) / len(channels)) / top
+    shade = (np.arange(size, dtype=np.float64) / n) / top
     occ = shade if negate else 1.0 - shade
     if mode == "raw":
         pct = np.floor(shade * 255.0 + 0.5)  # std::round; shade >= 0
         return np.where(pct <= 100, pct, -1).astype(np.int8)
-    values = np.full(occ.shape, -1, np.int8)
+    values = np.full(size, -1, np.int8)
     values[occ < free_thresh] = 0
     if mode == "scale":
         mid = (occ >= free_thresh) & (occ <= occupied_thresh)
         values[mid] = np.rint((occ[mid] - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
     values[occ > occupied_thresh] = 100
+    return values
+
+
+def _nav2_values(img, *, mode: str, negate: bool, occupied_thresh: float, free_thresh: float) -> np.ndarray:
+    """Nav2 ``loadMapFromFile`` occupancy values (int8: -1 or 0..100), image rows top-down.
+
+    The value depends on the pixel only through the sum of its channels, so it
+    is looked up in a table of every possible sum: exact, and no float image.
+    """
+    has_alpha = img.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in img.info
+    opacity = None
+    if img.mode in ("I;16", "I;16B", "I;16L", "I") and not has_alpha:
+        total = np.clip(np.asarray(img), 0, 65535).astype(np.int32)
+        n, top = 1, 65535
+    elif img.mode == "L" and not has_alpha:
+        total, n, top = np.asarray(img), 1, 255  # grey v: mean(v, v, v) = v exactly
+    else:
+        arr = np.asarray(img.convert("RGBA" if has_alpha else "RGB"))
+        total = arr[..., 0].astype(np.uint16) + arr[..., 1] + arr[..., 2]
+        n, top = 3, 255
+        if has_alpha:
+            opacity = arr[..., 3]
+            if mode == "trinary":
+                total += opacity  # map_io averages opacity in with the colours in trinary mode
+                n = 4
+    lut = _nav2_lut(n * top + 1, n, float(top), mode=mode, negate=negate, occupied_thresh=occupied_thresh,
+                    free_thresh=free_thresh)
+    values = lut[total]
     if mode == "scale" and opacity is not None:
-        values[opacity < top] = -1
+        values[opacity < 255] = -1
     return values
 
 
