@@ -310,8 +310,23 @@ def render_image(
     return Image.alpha_composite(img, overlay).convert("RGB")
 
 
-def render_map(grid: OccupancyGrid, **kwargs) -> bytes:
-    """`render_image` encoded as PNG bytes (same keyword arguments).
+def render_map(
+    grid: OccupancyGrid,
+    *,
+    paths: Sequence[Polyline | Sequence[Sequence[float]]] = (),
+    trajectories: Sequence[Polyline | Sequence[Sequence[float]]] = (),
+    discs: Sequence[Disc] = (),
+    markers: Sequence[Marker] = (),
+    points: Sequence[Sequence[float]] = (),
+    frame: Literal["world", "cell"] = "world",
+    scale: float | None = None,
+    max_side: int = 1024,
+    inflate: float = 0.0,
+    allow_unknown: bool = False,
+    title: str = "",
+    legend: bool = True,
+) -> bytes:
+    """`render_image` encoded as PNG bytes (the same arguments).
 
     >>> import numpy as np
     >>> from planning import OccupancyGrid
@@ -320,6 +335,9 @@ def render_map(grid: OccupancyGrid, **kwargs) -> bytes:
     >>> img.size, img.getpixel((0, 0))
     ((20, 15), (255, 255, 255))
     """
+    kwargs = dict(paths=paths, trajectories=trajectories, discs=discs, markers=markers, points=points,
+                  frame=frame, scale=scale, max_side=max_side, inflate=inflate, allow_unknown=allow_unknown,
+                  title=title, legend=legend)
     buf = io.BytesIO()
     render_image(grid, **kwargs).save(buf, "PNG", optimize=False, compress_level=6)
     return buf.getvalue()
