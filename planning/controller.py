@@ -20,14 +20,13 @@ Forces are in "attraction units" (see `planning.apf`).
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planning import apf
 from planning.errors import InvalidRequest
@@ -60,7 +59,7 @@ _IDLE, _NAV, _REACHED, _STUCK, _FAILED = range(5)
 _EPS = 1e-12
 _Z2 = np.zeros((0, 2))
 _Z1 = np.zeros(0)
-#: Above this many robot-obstacle pairs the step culls far pairs with a k-d tree.
+#: Above this many robot-obstacle pairs the step culls far pairs with a uniform grid (spatial hash).
 _DENSE_PAIRS = 4096
 
 
@@ -377,6 +376,12 @@ class StaticField:
     grad: np.ndarray
     origin: tuple[float, float]
     resolution: float
+    packed: np.ndarray = field(repr=False, default=None)  # (H, W, 3): dist, grad x, grad y
+
+    def __post_init__(self) -> None:
+        if self.packed is None:
+            object.__setattr__(self, "packed", np.ascontiguousarray(
+                np.concatenate([self.dist[..., None], self.grad], axis=-1)))
 
     def sample(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance [m] (P,) and gradient (P, 2) at world points (P, 2), bilinear; clamped at the edges."""
@@ -394,11 +399,10 @@ class StaticField:
         w10 = fu * (1 - fv)
         w01 = (1 - fu) * fv
         w11 = fu * fv
-        D = self.dist
-        d = w00 * D[j0, i0] + w10 * D[j0, i1] + w01 * D[j1, i0] + w11 * D[j1, i1]
-        G = self.grad
-        g = (w00[:, None] * G[j0, i0] + w10[:, None] * G[j0, i1] + w01[:, None] * G[j1, i0]
-             + w11[:, None] * G[j1, i1])
+        F = self.packed
+        v = (w00[:, None] * F[j0, i0] + w10[:, None] * F[j0, i1] + w01[:, None] * F[j1, i0]
+             + w11[:, None] * F[j1, i1])
+        d, g = v[:, 0], v[:, 1:]
         return d, g
 
 
@@ -455,25 +459,94 @@ class StepResult:
 # --------------------------------------------------------------------------- the pure step
 
 
-def _pairs(pos: np.ndarray, opos: np.ndarray, reach: np.ndarray,
-           owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-obstacle pairs (i, j) closer than reach[j] [m], self-pairs removed."""
-    n, m = len(pos), len(opos)
+def _pairs(pos: np.ndarray, centre: np.ndarray, reach: np.ndarray, owner: np.ndarray,
+           cull: bool | None) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-obstacle pairs (i, j) with robot i within reach[j] [m] of centre[j]; self-pairs removed."""
+    n, m = len(pos), len(centre)
     if n == 0 or m == 0:
         e = np.zeros(0, np.int64)
         return e, e
-    if n * m <= _DENSE_PAIRS:
+    if cull is False or (cull is None and n * m <= _DENSE_PAIRS):
         ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
-        d = pos[ii] - opos[jj]
+        d = pos[ii] - centre[jj]
         keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
         return ii[keep], jj[keep]
-    tree = cKDTree(pos)
-    lists = tree.query_ball_point(opos, reach, return_sorted=False)
-    counts = np.fromiter(map(len, lists), np.int64, count=m)
-    ii = np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(counts.sum()))
-    jj = np.repeat(np.arange(m, dtype=np.int64), counts)
-    keep = owner[jj] != ii
-    return ii[keep], jj[keep]
+    return _grid_pairs(np.ascontiguousarray(pos), np.ascontiguousarray(centre), np.ascontiguousarray(reach),
+                       np.ascontiguousarray(owner))
+
+
+def _grid_pairs(pos, centre, reach, owner):
+    """Pairs via a uniform grid over the robots (cell = median reach), scanned by each obstacle's circle."""
+    lo = pos.min(axis=0)
+    hi = pos.max(axis=0)
+    h = max(float(np.median(reach)), 0.25)
+    # at most ~4 cells per robot, so sparse fleets on huge maps do not allocate huge grids
+    span = np.maximum(hi - lo, 1e-9)
+    h = max(h, float(np.sqrt(span[0] * span[1] / (4.0 * len(pos)))))
+    nx = int(span[0] // h) + 1
+    ny = int(span[1] // h) + 1
+    x0, y0 = float(lo[0]), float(lo[1])
+    start, members = _bin(pos, x0, y0, h, nx, ny)
+    cap = 16 * (len(centre) + len(pos))
+    while True:
+        ii = np.empty(cap, np.int64)
+        jj = np.empty(cap, np.int64)
+        k = _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, ii, jj)
+        if k <= cap:
+            return ii[:k], jj[:k]
+        cap = k  # the first pass counted them all: the second fits exactly
+
+
+@numba.njit(cache=True, nogil=True)
+def _bin(pos, x0, y0, h, nx, ny):  # pragma: no cover - compiled
+    n = pos.shape[0]
+    cell = np.empty(n, np.int64)
+    for i in range(n):
+        cx = min(max(int((pos[i, 0] - x0) // h), 0), nx - 1)
+        cy = min(max(int((pos[i, 1] - y0) // h), 0), ny - 1)
+        cell[i] = cy * nx + cx
+    start = np.zeros(nx * ny + 1, np.int64)
+    for i in range(n):
+        start[cell[i] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    members = np.empty(n, np.int64)
+    for i in range(n):
+        members[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    return start, members
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, out_i,
+          out_j):  # pragma: no cover - compiled
+    # Writes pairs while they fit and always counts them all; the caller retries if they did not fit.
+    m = centre.shape[0]
+    cap = out_i.shape[0]
+    k = 0
+    for j in range(m):
+        r = reach[j]
+        r2 = r * r
+        cx0 = max(int((centre[j, 0] - r - x0) // h), 0)
+        cx1 = min(int((centre[j, 0] + r - x0) // h), nx - 1)
+        cy0 = max(int((centre[j, 1] - r - y0) // h), 0)
+        cy1 = min(int((centre[j, 1] + r - y0) // h), ny - 1)
+        for cy in range(cy0, cy1 + 1):
+            for cx in range(cx0, cx1 + 1):
+                c = cy * nx + cx
+                for q in range(start[c], start[c + 1]):
+                    i = members[q]
+                    if i == owner[j]:
+                        continue
+                    dx = pos[i, 0] - centre[j, 0]
+                    dy = pos[i, 1] - centre[j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        if k < cap:
+                            out_i[k] = i
+                            out_j[k] = j
+                        k += 1
+    return k
 
 
 def _sum_by(idx: np.ndarray, vec: np.ndarray, n: int) -> np.ndarray:
@@ -496,6 +569,7 @@ def step(
     t: float,
     dt: float,
     field: StaticField | None = None,
+    cull: bool | None = None,
 ) -> StepResult:
     """One control step for N robots among M tracks: a pure function of its arguments.
 
@@ -516,6 +590,10 @@ def step(
         Time until the next step [s]; scales the acceleration limit.
     field : StaticField, optional
         The static map's distance field (`static_field`); None: no walls.
+    cull : bool, optional
+        Find robot-obstacle pairs in range with a uniform-grid spatial hash (True) or test all
+        N x (M + N) pairs densely (False, the benchmark's peer). Default: dense
+        up to 4096 pairs, culled above. The result is the same either way.
 
     Returns
     -------
@@ -532,7 +610,7 @@ def step(
     normal = its gradient). The command is
     ``max_speed * F / max(|F|, xi * min(d_star, L))`` (L the distance to go),
     capped by the braking speed sqrt(2 * max_accel * L) and L / dt, then
-    acceleration-limited. Far robot-obstacle pairs are culled with a k-d tree,
+    acceleration-limited. Far robot-obstacle pairs are culled with a uniform-grid spatial hash (compiled with numba),
     so the cost grows with the pairs in range, not N * M.
 
     The predictive mode then checks each pair's closest approach under the
@@ -584,22 +662,30 @@ def step(
     ovel = np.concatenate([tracks.vel, vel]) if n else tracks.vel
     orad = np.concatenate([tracks.radius, rad]) if n else tracks.radius
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
-    okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
+    okey = None
+    if p.mode == "predictive":  # side commitments are per obstacle identity; other modes need no keys
+        okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
     elliptic = p.mode in ("elliptic", "predictive")
     b = p.b
     ospeed = _norm(ovel) if len(ovel) else np.zeros(0)
-    if elliptic:
-        c = p.k1 * ospeed
-        aa = np.sqrt(b * b + c * c)
-        reach = aa + c  # a (1 + e): the farthest point of the range, along v
-    else:
-        reach = np.full(len(opos), b)
     rmax = float(rad.max()) if n else 0.0
-    reach = reach + orad + rmax
+    if elliptic:
+        # The range of eq. 7 is an ellipse with the obstacle at a focus: semi-major a, centre c
+        # ahead along v. Its circumscribed circle culls 3-7x more pairs than a circle of a(1+e).
+        c = p.k1 * ospeed
+        reach = np.sqrt(b * b + c * c) + orad + rmax
+        centre = opos + ovel * (p.k1 * (ospeed > 0))[:, None]
+    else:
+        reach = np.full(len(opos), b) + orad + rmax
+        centre = opos
     if p.mode == "predictive":
+        # Anything that can close the gap within the horizon: robot within H * vmax of the
+        # obstacle's swept segment [q, q + v H], enclosed by a circle around its midpoint.
         vmax_all = float(vmax.max()) if n else 0.0
-        reach = np.maximum(reach, np.minimum(p.horizon * (ospeed + vmax_all), 30.0) + orad + rmax)
-    ii, jj = _pairs(pos, opos, reach, owner)
+        mid = opos + ovel * (0.5 * p.horizon)
+        sweep = np.minimum(0.5 * p.horizon * ospeed + p.horizon * vmax_all, 30.0) + orad + rmax
+        reach = np.maximum(reach, _norm(mid - centre) + sweep)
+    ii, jj = _pairs(pos, centre, reach, owner, cull)
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
         tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
@@ -610,11 +696,14 @@ def step(
     dist = _norm(rel)
     rho = dist - rad[ii] - orad[jj]
     rho0 = apf.elliptic_rho0(rel, ovel[jj], k1=p.k1, b=b) if elliptic else np.full(len(ii), b)
-    mag = apf.repulsion_magnitude(rho, rho0, eta=p.eta, rho_min=p.rho_min)
-    unit = np.where(dist[:, None] > _EPS, rel / np.maximum(dist, _EPS)[:, None], np.array([1.0, 0.0]))
-    f_rep = _sum_by(ii, unit * mag[:, None], n)
+    # Only pairs inside their range get a force: cut the rest before the heavier terms.
+    inr = np.flatnonzero(rho < rho0)
+    fi, frel, fdist, fvel = ii[inr], rel[inr], dist[inr], ovel[jj[inr]]
+    mag = apf.repulsion_magnitude(rho[inr], rho0[inr], eta=p.eta, rho_min=p.rho_min)
+    unit = np.where(fdist[:, None] > _EPS, frel / np.maximum(fdist, _EPS)[:, None], np.array([1.0, 0.0]))
+    f_rep = _sum_by(fi, unit * mag[:, None], n)
     if elliptic:
-        f_esc = _sum_by(ii, apf.perpendicular_escape(rel, ovel[jj], mag, gain=p.escape_gain), n)
+        f_esc = _sum_by(fi, apf.perpendicular_escape(frel, fvel, mag, gain=p.escape_gain), n)
     else:
         f_esc = zeros2.copy()
 
@@ -811,6 +900,8 @@ class Controller:
         The static map: its distance field repels robots from walls, and the
         predictive mode replans on it (via `planning.guidance`) when a robot
         is stuck. Without a grid there are no walls and no replanning.
+    cull : bool, optional
+        Passed to `step` (spatial-hash culling of far pairs; default automatic).
 
     Notes
     -----
@@ -831,12 +922,18 @@ class Controller:
     (['navigating'], [[0.05, 0.0]])
     """
 
-    def __init__(self, params: ControllerParams, grid: OccupancyGrid | None = None) -> None:
+    def __init__(self, params: ControllerParams, grid: OccupancyGrid | None = None, *,
+                 cull: bool | None = None) -> None:
         self.params = params
+        self.cull = cull
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
         self._slot: dict[str, int] = {}
         self._free: list[int] = []
+        self._slots_version = 0
+        self._last_ids: list[str] = []
+        self._last_idx = np.zeros(0, np.int64)
+        self._last_version = -1
         self._cap = 0
         self._k = 1
         self._alloc(8)
@@ -896,6 +993,7 @@ class Controller:
                 self._alloc(2 * self._cap)
             k = self._free.pop()
             self._slot[robot_id] = k
+            self._slots_version += 1
             self._key[k] = hash(("robot", robot_id))
             self._nwp[k] = 0
             self._failed[k] = False
@@ -908,6 +1006,7 @@ class Controller:
         k = self._slot.pop(robot_id, None)
         if k is not None:
             self._free.append(k)
+            self._slots_version += 1
 
     @property
     def robot_ids(self) -> list[str]:
@@ -969,11 +1068,15 @@ class Controller:
         the next tick.
         """
         ids = list(poses)
-        try:
-            idx = np.fromiter((self._slot[k] for k in ids), np.int64, len(ids))
-        except KeyError:
-            bad = next(k for k in ids if k not in self._slot)
-            raise InvalidRequest(f"pose for unknown robot {bad!r}") from None
+        if ids == self._last_ids and self._slots_version == self._last_version:
+            idx = self._last_idx  # the node sends the same robots in the same order tick after tick
+        else:
+            try:
+                idx = np.fromiter((self._slot[k] for k in ids), np.int64, len(ids))
+            except KeyError:
+                bad = next(k for k in ids if k not in self._slot)
+                raise InvalidRequest(f"pose for unknown robot {bad!r}") from None
+            self._last_ids, self._last_idx, self._last_version = ids, idx, self._slots_version
         n = len(ids)
         P = np.asarray(list(poses.values()), float).reshape(n, 5) if n else np.zeros((0, 5))
         fresh = np.isnan(self._ref_pos[idx, 0])
@@ -987,7 +1090,7 @@ class Controller:
         )
         state = ControllerState(self._anchor[idx], self._reached[idx], self._ref_pos[idx], self._ref_t[idx],
                                 self._stuck[idx], self._ekey[idx], self._eside[idx])
-        res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field)
+        res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field, cull=self.cull)
         s = res.state
         self._anchor[idx] = s.anchor_index
         self._reached[idx] = s.reached

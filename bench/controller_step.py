@@ -1,0 +1,117 @@
+"""Time of one controller step for N robots x M tracks on a 1000 x 1000 map (`lodestar bench controller`).
+
+Times `planning.controller.Controller.step` (what the Zenoh node calls every
+tick: gather, the pure step, scatter; other robots count as moving obstacles,
+so each robot meets M + N - 1 obstacles) in the ``elliptic`` mode, against two
+peers measured in the same run: the same step without culling (every robot
+against every obstacle, dense numpy; only where N x (M + N) <= 3 million pairs)
+and the classic ``apf`` mode (fixed rho0, no escape: the cheapest law).
+
+Times are thread CPU time (``time.thread_time``: what one core spends,
+unaffected by other processes on a shared machine) and wall time; the
+ratios compare CPU times.
+
+Set-up (untimed): a 1000 x 1000 grid at 0.1 m (100 m x 100 m) with 5 % of the
+cells blocked in random rectangles, its distance field computed once; robots at
+random free cells with straight two-waypoint paths, moving at up to 0.5 m/s;
+tracks at random positions with velocities up to 1 m/s. Seeded: every run
+measures the same worlds.
+
+    lodestar bench controller [--n 10,100,1000,5000] [--m 0,100,500] [--reps R] [--json [PATH]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bench._report import add_json_argument, emit, format_table
+from planning.controller import Controller, ControllerParams, Tracks
+from planning.grid import OccupancyGrid
+
+DENSE_LIMIT = 3_000_000
+
+
+def make_grid(rng: np.random.Generator, size: int = 1000, resolution: float = 0.1) -> OccupancyGrid:
+    occ = np.zeros((size, size), bool)
+    while occ.mean() < 0.05:
+        i, j = rng.integers(0, size, 2)
+        w, h = rng.integers(5, 40, 2)
+        occ[j:j + h, i:i + w] = True
+    return OccupancyGrid(occ, resolution=resolution)
+
+
+def make_world(grid: OccupancyGrid, n: int, m: int, rng: np.random.Generator):
+    free = np.argwhere(~grid.inflated(0.3))
+    pick = free[rng.choice(len(free), size=2 * n, replace=len(free) < 2 * n)]
+    pts = grid.cells_to_world(pick[:, ::-1])
+    start, goal = pts[:n], pts[n:]
+    heading = rng.uniform(-np.pi, np.pi, n)
+    speed = rng.uniform(0, 0.5, n)
+    poses = {f"r{k}": np.array([start[k, 0], start[k, 1], heading[k], speed[k] * np.cos(heading[k]),
+                                speed[k] * np.sin(heading[k])]) for k in range(n)}
+    size = grid.width * grid.resolution
+    ang = rng.uniform(-np.pi, np.pi, m)
+    tv = rng.uniform(0, 1.0, m)[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    tracks = Tracks(rng.uniform(0, size, (m, 2)), tv, rng.uniform(0.2, 0.3, m), [f"t{k}" for k in range(m)])
+    return start, goal, poses, tracks
+
+
+def time_step(grid, mode: str, cull: bool | None, start, goal, poses, tracks, reps: int) -> list[float]:
+    c = Controller(ControllerParams(mode=mode), grid, cull=cull)
+    for k in range(len(start)):
+        c.set_robot(f"r{k}", radius=0.2, max_speed=0.5)
+        c.set_path(f"r{k}", np.array([start[k], goal[k]]))
+    c.step(0.0, poses, tracks, 0.05)  # warm-up: caches, first allocation
+    wall, cpu = [], []
+    for r in range(reps):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        c.step(0.05 * (r + 1), poses, tracks, 0.05)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return wall, cpu
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lodestar bench controller", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", default="10,100,1000,5000", help="robot counts, comma-separated")
+    ap.add_argument("--m", default="0,100,500", help="track counts, comma-separated")
+    ap.add_argument("--reps", type=int, default=0, help="timed steps per cell (default: adaptive, 5-200)")
+    ap.add_argument("--seed", type=int, default=1)
+    add_json_argument(ap)
+    args = ap.parse_args(argv)
+    ns = [int(x) for x in args.n.split(",") if x]
+    ms = [int(x) for x in args.m.split(",") if x]
+    rng = np.random.default_rng(args.seed)
+    grid = make_grid(rng)
+    rows = []
+    for n in ns:
+        for m in ms:
+            world = make_world(grid, n, m, np.random.default_rng(args.seed + 1000 * n + m))
+            probe, _ = time_step(grid, "elliptic", None, *world, 2)
+            reps = args.reps or int(np.clip(2000.0 / max(np.median(probe), 1e-3), 5, 200))
+            wall, cpu = time_step(grid, "elliptic", None, *world, reps)
+            _, classic = time_step(grid, "apf", None, *world, reps)
+            dense = None
+            if n * (m + n) <= DENSE_LIMIT:
+                _, dense = time_step(grid, "elliptic", False, *world, max(3, reps // 4))
+            med = float(np.median(cpu))
+            row = {"robots": n, "tracks": m, "reps": reps, "cpu_median_ms": med,
+                   "cpu_p99_ms": float(np.percentile(cpu, 99)), "wall_median_ms": float(np.median(wall)),
+                   "wall_p99_ms": float(np.percentile(wall, 99)),
+                   "dense_cpu_ms": float(np.median(dense)) if dense else None,
+                   "dense_ratio": float(np.median(dense)) / med if dense else None,
+                   "apf_cpu_ms": float(np.median(classic)), "apf_ratio": float(np.median(classic)) / med}
+            rows.append(row)
+    cols = ["robots", "tracks", "reps", "cpu_median_ms", "cpu_p99_ms", "wall_median_ms", "wall_p99_ms",
+            "dense_cpu_ms", "dense_ratio", "apf_cpu_ms", "apf_ratio"]
+    table = format_table(rows, cols, title="Controller.step (elliptic, grid-hash culling), 1000 x 1000 map; "
+                         "ratio = peer / ours (dense: no culling; apf: classic mode); cpu = thread CPU time")
+    emit({"benchmark": "controller", "map": "1000x1000 @ 0.1 m, 5% blocked", "rows": rows}, table, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
