@@ -610,8 +610,9 @@ def step(
     normal = its gradient). The command is
     ``max_speed * F / max(|F|, xi * min(d_star, L))`` (L the distance to go),
     capped by the braking speed sqrt(2 * max_accel * L) and L / dt, then
-    acceleration-limited. Far robot-obstacle pairs are culled with a uniform-grid spatial hash (compiled with numba),
-    so the cost grows with the pairs in range, not N * M.
+    acceleration-limited. Far robot-obstacle pairs are culled with a uniform-grid
+    spatial hash (compiled with numba), so the cost grows with the pairs in
+    range, not N * M.
 
     The predictive mode then checks each pair's closest approach under the
     command (time-to-collision). A robot with a threat within ``horizon``
