@@ -27,6 +27,10 @@ straight or a pure diagonal segment, so the cell path is recovered exactly.
 The test suite checks the result against every MovingAI scenario and against
 Dijkstra on random grids.
 
+In JPS mode straight scans run on bit lines of the grid (rows, and columns
+transposed), 64 cells per step with no data-dependent branch, as in the
+block-based jumps of Harabor and Grastien [2]_; plain A* uses the byte grid.
+
 Node bookkeeping uses the sparse-set trick: a per-cell int32 ``idx`` array
 that is never cleared (it may hold garbage) maps a cell to its slot in compact
 node arrays, and the slot is valid only if it is in range and the slot's cell
@@ -37,6 +41,8 @@ References
 ----------
 .. [1] D. Harabor and A. Grastien, "Online Graph Pruning for Pathfinding on
    Grid Maps", AAAI 2011, doi:10.1609/aaai.v25i1.7994.
+.. [2] D. Harabor and A. Grastien, "Improving Jump Point Search", ICAPS 2014,
+   doi:10.1609/icaps.v24i1.13633.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ import math
 
 import numba
 import numpy as np
+from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 
 SQRT2 = math.sqrt(2.0)
 
@@ -77,6 +84,111 @@ def _jump_straight(free, p, d, side, t, jps):  # pragma: no cover - compiled
             return n
         up = u
         down = w
+
+_ZERO = np.uint64(0)
+_ONE = np.uint64(1)
+_ALL = ~np.uint64(0)
+_S63 = np.uint64(63)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scan_fwd(bits, line, s1, s2, pos):  # pragma: no cover - compiled
+    """First position c > pos on bit line ``line`` that is blocked or has a forced neighbour.
+
+    ``s1`` and ``s2`` are the two side lines. A forced neighbour at c, moving
+    towards larger positions, is a side cell free at c and blocked at c - 1.
+    Returns (c, True if c is blocked). 64 cells a step, no data-dependent branch.
+    """
+    w = pos >> 6
+    if w > 0:
+        pu = bits[s1, w - 1]
+        pd = bits[s2, w - 1]
+    else:
+        pu = _ZERO
+        pd = _ZERO
+    mask = (_ALL << np.uint64(pos & 63)) << _ONE
+    while True:
+        u = bits[s1, w]
+        d = bits[s2, w]
+        r = bits[line, w]
+        forced = (u & ~((u << _ONE) | (pu >> _S63))) | (d & ~((d << _ONE) | (pd >> _S63)))
+        stop = (forced | ~r) & mask
+        if stop != _ZERO:
+            b = trailing_zeros(stop)
+            return (w << 6) + b, ((r >> np.uint64(b)) & _ONE) == _ZERO
+        mask = _ALL
+        pu = u
+        pd = d
+        w += 1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scan_bwd(bits, line, s1, s2, pos):  # pragma: no cover - compiled
+    """As `_scan_fwd`, towards smaller positions (forced: side free at c, blocked at c + 1)."""
+    w = pos >> 6
+    if w + 1 < bits.shape[1]:
+        nu = bits[s1, w + 1]
+        nd = bits[s2, w + 1]
+    else:
+        nu = _ZERO
+        nd = _ZERO
+    mask = (_ALL >> np.uint64(63 - (pos & 63))) >> _ONE
+    while True:
+        u = bits[s1, w]
+        d = bits[s2, w]
+        r = bits[line, w]
+        forced = (u & ~((u >> _ONE) | (nu << _S63))) | (d & ~((d >> _ONE) | (nd << _S63)))
+        stop = (forced | ~r) & mask
+        if stop != _ZERO:
+            b = 63 - leading_zeros(stop)
+            return (w << 6) + b, ((r >> np.uint64(b)) & _ONE) == _ZERO
+        mask = _ALL
+        nu = u
+        nd = d
+        w -= 1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _jump_line(rows, cols, xi, xj, dx, dy, ti, tj):  # pragma: no cover - compiled
+    """Steps from padded cell (xi, xj) along the straight move (dx, dy) to the next jump point; 0 if none."""
+    if dy == 0:
+        if dx > 0:
+            c, blocked = _scan_fwd(rows, xj, xj + 1, xj - 1, xi)
+            if tj == xj and xi < ti <= c:
+                return ti - xi
+            return 0 if blocked else c - xi
+        c, blocked = _scan_bwd(rows, xj, xj + 1, xj - 1, xi)
+        if tj == xj and c <= ti < xi:
+            return xi - ti
+        return 0 if blocked else xi - c
+    if dy > 0:
+        c, blocked = _scan_fwd(cols, xi, xi + 1, xi - 1, xj)
+        if ti == xi and xj < tj <= c:
+            return tj - xj
+        return 0 if blocked else c - xj
+    c, blocked = _scan_bwd(cols, xi, xi + 1, xi - 1, xj)
+    if ti == xi and c <= tj < xj:
+        return xj - tj
+    return 0 if blocked else xj - c
+
+
+@numba.njit(cache=True, nogil=True)
+def _jump_diag_bits(free, rows, cols, p, xi, xj, dx, dy, W2, ti, tj):  # pragma: no cover - compiled
+    """Diagonal steps from padded cell p = (xi, xj) along (dx, dy) to the next jump point; 0 if none."""
+    dyw = dy * W2
+    d = dx + dyw
+    n = 0
+    while True:
+        if free[p + dx] == 0 or free[p + dyw] == 0 or free[p + d] == 0:
+            return 0
+        p += d
+        xi += dx
+        xj += dy
+        n += 1
+        if xi == ti and xj == tj:
+            return n
+        if _jump_line(rows, cols, xi, xj, dx, 0, ti, tj) or _jump_line(rows, cols, xi, xj, 0, dy, ti, tj):
+            return n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -114,7 +226,8 @@ def _less(f1, h1, f2, h2):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def search(
-    free, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur, lm, lcols, lmt, margin,
+    free, rows, cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur,
+    lm, lcols, lmt, margin,
 ):  # pragma: no cover
     """Run (or resume) the search for at most ``budget`` expansions (<= 0: no limit).
 
@@ -122,6 +235,9 @@ def search(
     ----------
     free : ndarray of shape (H2 * W2,), dtype uint8
         Padded grid, flattened; 1 where free. The border ring is 0.
+    rows, cols : ndarray of dtype uint64
+        The same cells as bit lines: rows[j] holds padded row j (bit i of
+        word i // 64 set where free), cols[i] padded column i.
     W2 : int
         Padded width (map width + 2).
     s, t : int
@@ -278,13 +394,18 @@ def search(
             dx = sdx[e]
             dyw = sdy[e] * W2
             if dx != 0 and dyw != 0:
-                steps = _jump_diag(free, xc, dx, dyw, W2, t, jps)
+                if jps:
+                    steps = _jump_diag_bits(free, rows, cols, xc, xi, xj, dx, sdy[e], W2, ti, tj)
+                else:
+                    steps = _jump_diag(free, xc, dx, dyw, W2, t, jps)
                 cost = steps * SQRT2
-            elif dx != 0:
-                steps = _jump_straight(free, xc, dx, W2, t, jps)
-                cost = float(steps)
             else:
-                steps = _jump_straight(free, xc, dyw, 1, t, jps)
+                if jps:
+                    steps = _jump_line(rows, cols, xi, xj, dx, sdy[e], ti, tj)
+                elif dx != 0:
+                    steps = _jump_straight(free, xc, dx, W2, t, jps)
+                else:
+                    steps = _jump_straight(free, xc, dyw, 1, t, jps)
                 cost = float(steps)
             if steps == 0:
                 continue
@@ -451,3 +572,17 @@ def distances(free, W2, src):  # pragma: no cover - compiled
         sizes[b] = 0
         k += 1
     return dist
+
+
+@numba.njit(cache=True, nogil=True)
+def pack_bits(free, W2):  # pragma: no cover - compiled
+    """Bit lines of the padded grid: rows (H2, ceil(W2 / 64)) and cols (W2, ceil(H2 / 64)), uint64."""
+    H2 = free.shape[0] // W2
+    rows = np.zeros((H2, (W2 + 63) // 64), np.uint64)
+    cols = np.zeros((W2, (H2 + 63) // 64), np.uint64)
+    for j in range(H2):
+        for i in range(W2):
+            if free[j * W2 + i]:
+                rows[j, i >> 6] |= _ONE << np.uint64(i & 63)
+                cols[i, j >> 6] |= _ONE << np.uint64(j & 63)
+    return rows, cols

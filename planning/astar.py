@@ -120,8 +120,9 @@ class _Prepared:
     reader sees either the old or the new (landmarks, margin) pair.
     """
 
-    def __init__(self, free: np.ndarray) -> None:
+    def __init__(self, free: np.ndarray, W2: int) -> None:
         self.free = free  # (H2 * W2,) uint8
+        self.rows, self.cols = _jps.pack_bits(free, W2)
         self.alt: tuple[np.ndarray, float] = (np.empty((free.shape[0], 0), np.float32), 0.0)
 
 
@@ -130,7 +131,8 @@ def _prepared(grid: OccupancyGrid, robot_radius: float, allow_unknown: bool) -> 
     key = ("planner", float(robot_radius), bool(allow_unknown))
 
     def compute() -> _Prepared:
-        return _Prepared(_jps.pad_free(grid.inflated(robot_radius, allow_unknown=allow_unknown)))
+        blocked = grid.inflated(robot_radius, allow_unknown=allow_unknown)
+        return _Prepared(_jps.pad_free(blocked), grid.width + 2)
 
     return grid.cached(key, compute)
 
@@ -249,8 +251,8 @@ def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
                 budget = left if budget == 0 else min(budget, left)
             c0 = time.perf_counter()
             code, ncell, ng, npar, nclosed, hf, hh, hn = _jps.search(
-                free, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur,
-                lm, cols, lmt, margin)
+                free, prep.rows, prep.cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget,
+                jps, heur, lm, cols, lmt, margin)
             if code != _jps.PAUSED:
                 break
             now = time.perf_counter()
