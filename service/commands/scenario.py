@@ -10,7 +10,6 @@ prints them next to the paper's figures, with the regression goals checked.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import sys
@@ -119,59 +118,42 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if all(r.success for r in results) else 1
 
 
-def render_result(sc: Scenario, res: ScenarioResult, *, max_px: int = 1200) -> bytes:
-    """PNG of the map, the robots' anchors (pruned paths), the trajectories and each closest approach."""
-    from PIL import Image, ImageDraw
-
-    g = sc.grid
-    scale = max(1, int(max_px / max(g.width, g.height)))
-    H = g.height * scale
-    base = np.where(g.blocked()[::-1], 40, 255).astype(np.uint8)
-    img = Image.fromarray(np.kron(base, np.ones((scale, scale), np.uint8))).convert("RGB")
-    d = ImageDraw.Draw(img)
-    px = scale / g.resolution
-
-    def xy(p) -> tuple[float, float]:
-        return ((p[0] - g.origin[0]) * px, H - (p[1] - g.origin[1]) * px)
+def render_result(sc: Scenario, res: ScenarioResult) -> bytes:
+    """PNG (via `service.render.render_map`) of the map, the robots' anchors, all trajectories and,
+    for each robot, both discs at its closest approach to a scripted obstacle."""
+    from service.render import Disc, Marker, Polyline, render_map
 
     lg = res.log
-    colours = [(0, 110, 220), (0, 160, 70), (150, 60, 200), (220, 120, 0)]
-    for q in range(len(lg.robot_ids)):
-        c = colours[q % len(colours)]
-        path = lg.paths[q]
-        if len(path) >= 2:
-            d.line([xy(p) for p in path], fill=(150, 180, 255), width=1)
-        for p in path:
-            x, y = xy(p)
-            d.ellipse([x - 3, y - 3, x + 3, y + 3], outline=(90, 120, 230))
+    paths, trajectories, discs, markers = [], [], [], []
+    for q, rid in enumerate(lg.robot_ids):
+        if len(lg.paths[q]):
+            paths.append(Polyline(lg.paths[q].tolist(), width=1.5, dots=True, label=f"{rid} anchors"))
         tr = lg.pos[:, q]
-        tr = tr[np.isfinite(tr[:, 0])]
+        tr = tr[np.isfinite(tr[:, 0])][:: max(1, len(tr) // 4000)]
         if len(tr) >= 2:
-            d.line([xy(p) for p in tr[:: max(1, len(tr) // 2000)]], fill=c, width=2)
-    for j in range(len(lg.track_ids)):
+            trajectories.append(Polyline(tr.tolist(), width=2.0, label=f"{rid} trajectory"))
+        markers += [Marker(tuple(sc.robots[q].start), "start"), Marker(tuple(sc.robots[q].goal), "goal")]
+    for j, oid in enumerate(lg.track_ids):
         tr = lg.track_pos[:, j]
-        tr = tr[np.isfinite(tr[:, 0])]
+        tr = tr[np.isfinite(tr[:, 0])][:: max(1, len(tr) // 4000)]
         if len(tr) >= 2:
-            d.line([xy(p) for p in tr[:: max(1, len(tr) // 2000)]], fill=(220, 40, 40), width=1)
-    # closest approach of each robot to any scripted obstacle: both discs at that instant
-    for q in range(len(lg.robot_ids)):
-        if not len(lg.track_ids):
+            trajectories.append(Polyline(tr.tolist(), color=(214, 39, 40), width=1.0,
+                                         label=f"{oid}" if j == 0 else ""))
+    for q, rid in enumerate(lg.robot_ids):
+        if not lg.track_ids:
             break
         rel = lg.pos[:, q, None, :] - lg.track_pos
-        dist = np.hypot(rel[..., 0], rel[..., 1]) - lg.track_radius[None, :]
-        if not np.isfinite(dist).any():
+        gap = np.hypot(rel[..., 0], rel[..., 1]) - lg.track_radius[None, :] - lg.robot_radius[q]
+        if not np.isfinite(gap).any():
             continue
-        k, j = np.unravel_index(np.nanargmin(dist), dist.shape)
-        for p, r, col in ((lg.pos[k, q], lg.robot_radius[q], (0, 0, 0)),
-                          (lg.track_pos[k, j], lg.track_radius[j], (220, 40, 40))):
-            x, y = xy(p)
-            rr = max(2.0, r * px)
-            d.ellipse([x - rr, y - rr, x + rr, y + rr], outline=col, width=2)
-        d.line([xy(lg.pos[k, q]), xy(lg.track_pos[k, j])], fill=(255, 0, 200), width=1)
-    d.text((4, 4), f"{res.name} [{res.mode}] {'OK' if res.success else 'FAILED'}", fill=(0, 0, 0))
-    buf = io.BytesIO()
-    img.save(buf, format="PNG")
-    return buf.getvalue()
+        k, j = np.unravel_index(np.nanargmin(gap), gap.shape)
+        discs.append(Disc(tuple(lg.pos[k, q]), float(lg.robot_radius[q]), color=(31, 119, 180),
+                          label=f"{rid} t={lg.t[k]:.1f}s"))
+        discs.append(Disc(tuple(lg.track_pos[k, j]), float(lg.track_radius[j]), color=(214, 39, 40),
+                          label=f"{lg.track_ids[j]} gap {gap[k, j]:.2f} m"))
+    title = f"{res.name} [{res.mode}] {'OK' if res.success else 'FAILED'}"
+    return render_map(sc.grid, paths=paths, trajectories=trajectories, discs=discs, markers=markers,
+                      title=title, max_side=1200)
 
 
 # --------------------------------------------------------------------------- table3
