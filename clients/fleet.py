@@ -170,14 +170,17 @@ class FleetResult:
 
 def random_tasks(grid: OccupancyGrid, n: int, *, seed: int = 0, radius: float = 0.2, max_speed: float = 0.5,
                  kinematics: str = "holonomic", spacing: float | None = None, min_travel: float | None = None,
-                 avoid: np.ndarray | None = None, avoid_distance: float = 0.0,
-                 prefix: str = "robot") -> list[FleetTask]:
+                 max_travel: float = math.inf, wall_clearance: float = 0.0, avoid: np.ndarray | None = None,
+                 avoid_distance: float = 0.0, prefix: str = "robot") -> list[FleetTask]:
     """``n`` robots with random starts and goals in the free space of ``grid``.
 
     All starts and goals lie in the largest connected free region for a disc of
     ``radius`` (so every goal is reachable), at least ``spacing`` [m] apart
-    (default 5 radii), and each goal at least ``min_travel`` [m] from its start
-    (default a third of the map's diagonal, lowered when the map cannot hold it).
+    (default 5 radii), ``wall_clearance`` [m] farther from blocked cells than
+    the disc needs, ``avoid_distance`` [m] from the ``avoid`` points (K, 2), and
+    each goal between ``min_travel`` (default a third of the map's diagonal)
+    and ``max_travel`` [m] from its start in a straight line (the closest
+    candidate to that range when none is in it).
 
     Raises
     ------
@@ -194,17 +197,22 @@ def random_tasks(grid: OccupancyGrid, n: int, *, seed: int = 0, radius: float = 
         raise InvalidRequest(f"the map has no free space for a robot of radius {radius:g} m")
     comp = int(counts.argmax())
     spacing = 5.0 * radius if spacing is None else spacing
-    points = sample_free_points(grid, 2 * n, radius=radius, spacing=spacing, rng=rng, component=comp,
-                                avoid=avoid, avoid_distance=avoid_distance)
-    starts, pool = points[:n], list(points[n:])
     diag = math.hypot(grid.width * grid.resolution, grid.height * grid.resolution)
-    want = diag / 3.0 if min_travel is None else min_travel
+    lo = diag / 3.0 if min_travel is None else min_travel
+    hi = max(max_travel, lo)
+    # Candidates need the wall clearance; connectivity is judged for the bare disc.
+    points = sample_free_points(grid, 3 * n, radius=radius + wall_clearance, spacing=spacing, rng=rng,
+                                component=None, avoid=avoid, avoid_distance=avoid_distance)
+    cells = grid.world_to_cells(points)
+    points = points[labels[cells[:, 1], cells[:, 0]] == comp]
+    if len(points) < 2 * n:
+        raise InvalidRequest(f"could not place {n} robots and goals in one connected free region")
+    starts, pool = points[:n], list(points[n:])
     tasks = []
     for k in range(n):
-        # the farthest remaining candidate beyond `want` is not required; pick one that travels far enough
-        d = [math.dist(starts[k], p) for p in pool]
-        far = [m for m, dist in enumerate(d) if dist >= want]
-        m = int(rng.choice(far)) if far else int(np.argmax(d))
+        d = np.array([math.dist(starts[k], p) for p in pool])
+        inside = np.flatnonzero((d >= lo) & (d <= hi))
+        m = int(rng.choice(inside)) if len(inside) else int(np.argmin(np.maximum(lo - d, d - hi)))
         goal = pool.pop(m)
         tasks.append(FleetTask(SimRobot(f"{prefix}{k + 1}", float(starts[k][0]), float(starts[k][1]),
                                         yaw=float(rng.uniform(-math.pi, math.pi)), kinematics=kinematics,

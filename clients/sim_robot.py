@@ -33,6 +33,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -188,6 +189,8 @@ class SimFleet:
         self.cmd_state: list[str | None] = [None] * n
         self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
         self.trajectory: list[tuple[float, np.ndarray]] = []        # (wall t, rows [x, y, yaw, vx, vy])
+        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state)
+        self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
         self._inbox: dict[str, tuple[bytes, float, float]] = {}
@@ -306,10 +309,12 @@ class SimFleet:
                         if n is None:
                             continue
                         vx, vy, v, w = (float(c) for c in b.cmds[k])
-                        self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=b.states[k] if
-                                           k < len(b.states) else None)
+                        st = b.states[k] if k < len(b.states) else None
+                        self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=st)
                         self.latencies[n].append(wall - float(b.pose_t[k]))
                         self._note_command(n, recv)
+                        if self.record:
+                            self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
                 else:
                     rid = P.robot_from_key(key, P.CMD_PREFIX)
                     if rid not in self.index:
@@ -322,6 +327,9 @@ class SimFleet:
                     self.cmd_state[n] = c.state
                     if c.pose_t is not None:
                         self.latencies[n].append(wall - c.pose_t)
+                    if self.record:
+                        self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
+                                                    math.nan if c.pose_t is None else c.pose_t, c.state))
             except P.ProtocolError as exc:
                 self._drops.drop("command", exc)
 
@@ -415,9 +423,10 @@ def run_fleet_process(conf_json: dict, robots: Sequence[dict], *, duration: floa
     ``conf_json`` holds `clients.zenoh_config.make_config` keyword arguments
     (picklable); ``robots`` holds `SimRobot` fields as dicts. Puts
     ``{"t": [...], "states": [[[x, y, yaw, vx, vy], ...], ...], "ids": [...],
-    "cmd_count": [...], "dropped": n}`` on ``result_queue`` at the end (times
-    on the wall clock, s). ``ready`` (an Event) is set once the session is open;
-    ``stop`` (an Event) ends the run early.
+    "cmd_count": [...], "commands": [[(t, vx, vy, v, w, pose_t, state), ...], ...],
+    "dropped": n}`` on ``result_queue`` at the end (times on the wall clock, s).
+    ``ready`` (an Event) is set once the session is open; ``stop`` (an Event)
+    ends the run early.
     """
     import zenoh
 
@@ -435,5 +444,6 @@ def run_fleet_process(conf_json: dict, robots: Sequence[dict], *, duration: floa
                 "t": [t for t, _ in sim.trajectory],
                 "states": [rows.tolist() for _, rows in sim.trajectory],
                 "cmd_count": sim.cmd_count.tolist(),
+                "commands": sim.command_log,
                 "dropped": sim.dropped,
             })

@@ -1,0 +1,366 @@
+"""The live scenario runner: a scenario file through the real Zenoh loop, in real time.
+
+`run_live` runs a scenario (DESIGN section 7) with every part in its own
+process: this process hosts the Zenoh router (router mode on a free loopback
+port) and sends the goals; the controller node is ``lodestar controller`` (a
+subprocess, at the scenario's controller rate and mode, with the scenario's
+map as its default map); the robots are a spawned `clients.sim_robot.SimFleet`
+(integrated at the scenario's rate 1 / dt); the obstacles are a spawned
+`clients.obstacles.ObstaclePublisher`. Script time 0 is the moment the goals
+go out.
+
+What each process recorded is merged into a `planning.simulate.SimLog`
+(robot ground truth at the robots' ticks, obstacle positions interpolated to
+those instants, the commands the robots received) and the metrics come from
+`planning.simulate.compute_metrics`, the simulator's own function, so the two
+runs are measured identically. The only reconstructed column is the
+attraction direction (``SimLog.att``, used by response_time): the node does
+not publish its force terms, so the robots' recorded poses, at exactly the
+poses each command answered (``Command.pose_t``), are replayed through the
+same `planning.controller.Controller` with the path the node published; the
+attraction depends only on position and anchor, not on the obstacles.
+
+Agreement with the simulated-time run (measured, see the README): reached and
+collided equal; time_to_goal within 0.5 s + 3 %, distances (path_length,
+min_separation, min_clearance, avoidance_distance) within 0.25 m + 3 %,
+response_time within 0.3 s. Measured on a 1 m/s robot passing a 1 m/s
+oncoming obstacle at 0.5 m offset next to a wall block, the largest
+differences over three runs were 0.3 s, 0.20 m path length, 0.14 m
+separation, 0.16 m clearance and 0.12 m avoidance distance; at 0.8 m offset
+under 0.1 s and 0.03 m. Live differs by the messaging latency (a command
+answers a pose one transport hop old), by the robots' and the controller's
+ticks not being phase-locked, and by the plan taking a few milliseconds
+before the robots move.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from clients.obstacles import run_obstacles_process
+from clients.procs import child_process, controller_command, stop_child
+from clients.sim_robot import run_fleet_process
+from clients.zenoh_config import free_port, make_config
+from planning.controller import STATES, Controller, Tracks
+from planning.errors import InvalidRequest, LodestarError
+from planning.guidance import plan_waypoints
+from planning.maps import grid_to_json
+from planning.scenario import Scenario, load_scenario
+from planning.simulate import ScenarioResult, SimLog, compute_metrics
+
+__all__ = ["TOLERANCES", "LiveError", "compare", "run_live"]
+
+log = logging.getLogger(__name__)
+
+#: Agreement of a live run with the simulated-time run of the same file (see the module docstring):
+#: metric -> (absolute, relative) tolerance; |live - sim| <= abs + rel * |sim|.
+TOLERANCES: dict[str, tuple[float, float]] = {
+    "time_to_goal": (0.5, 0.03),
+    "path_length": (0.25, 0.03),
+    "min_separation": (0.25, 0.03),
+    "min_clearance": (0.25, 0.03),
+    "avoidance_distance": (0.25, 0.03),
+    "response_time": (0.3, 0.0),
+}
+
+
+class LiveError(LodestarError):
+    """A part of the live loop did not start or answer in time."""
+
+    code = "LIVE_LOOP_FAILED"
+
+
+def _initial_yaw(scenario: Scenario, params: Any) -> list[float]:
+    # The simulator points each robot along its first path segment (planning.simulate); a live robot
+    # is placed the same way so that differential-drive runs start alike.
+    out = []
+    for r in scenario.robots:
+        yaw = 0.0
+        if r.kinematics == "diff-drive":
+            wp = plan_waypoints(scenario.grid, r.start, r.goal, robot_radius=r.radius + params.path_clearance)
+            if not wp.ok:
+                wp = plan_waypoints(scenario.grid, r.start, r.goal, robot_radius=r.radius)
+            if wp.ok and len(wp.waypoints) >= 2:
+                d = wp.waypoints[1] - wp.waypoints[0]
+                yaw = math.atan2(d[1], d[0])
+        out.append(yaw)
+    return out
+
+
+class _Watch:
+    """Statuses and paths heard by the runner (callbacks store and return)."""
+
+    def __init__(self) -> None:
+        self.status: dict[str, bytes] = {}
+        self.paths: dict[str, list[bytes]] = {}
+        self.controller_up = threading.Event()
+
+    def on_status(self, sample: Any) -> None:
+        self.status[str(sample.key_expr)] = sample.payload.to_bytes()
+
+    def on_path(self, sample: Any) -> None:
+        self.paths.setdefault(str(sample.key_expr), []).append(sample.payload.to_bytes())
+
+    def on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.controller_up.set()
+
+
+def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None = None,
+             timeout_s: float | None = None, startup_timeout_s: float = 60.0,
+             progress: Callable[[str], None] | None = None, workdir: str | os.PathLike | None = None
+             ) -> ScenarioResult:
+    """Run a scenario through the live Zenoh loop and measure it like the simulator.
+
+    Parameters
+    ----------
+    source : path or mapping
+        A scenario file or its parsed JSON (`planning.scenario.load_scenario`).
+    mode : str, optional
+        Controller mode overriding the file's.
+    timeout_s : float, optional
+        Wall-time limit of the run itself [s] (default: the scenario's duration + 5 s).
+    startup_timeout_s : float, optional
+        How long the processes may take to come up [s].
+    progress : callable, optional
+        Called with a short line now and then.
+    workdir : path, optional
+        Where the map file, the controller's store and its log go (default: a temporary directory).
+
+    Returns
+    -------
+    planning.simulate.ScenarioResult
+        Metrics of `planning.simulate.compute_metrics` over the recorded log.
+
+    Raises
+    ------
+    InvalidRequest
+        For a scenario the live loop cannot run (controller parameter overrides:
+        the node takes only the mode and the rate).
+    LiveError
+        If a process does not come up or answer in time.
+    """
+    doc: Any = os.fspath(source) if isinstance(source, str | os.PathLike) else dict(source)
+    scenario = load_scenario(doc)
+    params = scenario.controller_params(mode)
+    if scenario.params:
+        raise InvalidRequest(f"--live runs the controller node with its default parameters; the scenario "
+                             f"overrides {', '.join(sorted(scenario.params))}")
+    say = progress or (lambda line: log.info("%s", line))
+    limit = float(timeout_s) if timeout_s is not None else scenario.duration + 5.0
+    ctx = mp.get_context("spawn")
+    with contextlib.ExitStack() as stack:
+        work = Path(workdir) if workdir is not None else Path(stack.enter_context(tempfile.TemporaryDirectory(
+            prefix="lodestar-live-")))
+        map_file = work / "scenario-map.json"
+        map_file.write_text(json.dumps(grid_to_json(scenario.grid)))
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        client = {"mode": "client", "connect": [endpoint]}
+        import zenoh
+
+        session = stack.enter_context(zenoh.open(make_config("router", listen=[endpoint])))
+        watch = _Watch()
+        subs = [session.declare_subscriber(P.STATUS_SUB, watch.on_status),
+                session.declare_subscriber(P.PATH_SUB, watch.on_path),
+                session.liveliness().declare_subscriber(P.ALIVE_CONTROLLER_SUB, watch.on_alive, history=True)]
+        stack.callback(lambda: [s.undeclare() for s in subs])
+        ctrl_log = stack.enter_context(open(work / "controller.log", "w"))  # noqa: SIM115 (closed by the stack)
+        stack.enter_context(child_process(
+            controller_command([endpoint], rate_hz=scenario.rate_hz, mode=params.mode,
+                               default_map=str(map_file), data_dir=str(work)),
+            stdout=ctrl_log))
+        stop, go = ctx.Event(), ctx.Event()
+        t_go = ctx.Value("d", 0.0)
+        robots_q, obst_q = ctx.Queue(), ctx.Queue()
+        robots_ready, obst_ready = ctx.Event(), ctx.Event()
+        yaw = _initial_yaw(scenario, params)
+        robots = [{"id": r.id, "x": float(r.start[0]), "y": float(r.start[1]), "yaw": yaw[k],
+                   "kinematics": r.kinematics, "max_speed": r.max_speed, "radius": r.radius,
+                   "max_turn_rate": params.max_yaw_rate} for k, r in enumerate(scenario.robots)]
+        budget = startup_timeout_s + limit + 30.0
+        procs = [
+            ctx.Process(target=run_fleet_process, name="lodestar-live-robots", kwargs=dict(
+                conf_json=client, robots=robots, duration=budget, rate_hz=1.0 / scenario.dt,
+                cmd_timeout=0.5, result_queue=robots_q, ready=robots_ready, stop=stop)),
+            ctx.Process(target=run_obstacles_process, name="lodestar-live-obstacles", kwargs=dict(
+                conf_json=client, scenario_doc=doc, t_go=t_go, go=go, stop=stop, duration=budget,
+                result_queue=obst_q, ready=obst_ready)),
+        ]
+        for pr in procs:
+            pr.start()
+            stack.callback(stop_child, pr)
+        stack.callback(stop.set)
+        deadline = time.monotonic() + startup_timeout_s
+        for what, ev in (("robots", robots_ready), ("obstacle publisher", obst_ready),
+                         ("controller node", watch.controller_up)):
+            if not ev.wait(max(0.0, deadline - time.monotonic())):
+                raise LiveError(f"the {what} did not come up within {startup_timeout_s:g} s "
+                                f"(controller log: {work / 'controller.log'})")
+        say(f"live: router {endpoint}, controller at {scenario.rate_hz:g} Hz ({params.mode}), "
+            f"{len(robots)} robot(s) at {1 / scenario.dt:g} Hz, {len(scenario.obstacles)} obstacle(s)")
+        # the goals: re-sent until the controller acknowledges each with a status
+        goal_ids = {r.id: f"{r.id}-{uuid.uuid4().hex[:6]}" for r in scenario.robots}
+        goals = {r.id: P.Goal(float(r.goal[0]), float(r.goal[1]), None, float(r.radius), float(r.max_speed),
+                              r.kinematics, goal_ids[r.id]).encode() for r in scenario.robots}
+        pubs = {rid: session.declare_publisher(P.goal_key(rid)) for rid in goals}
+        stack.callback(lambda: [p.undeclare() for p in pubs.values()])
+        t_go.value = time.time()
+        go.set()
+        started = time.monotonic()
+        last_send = dict.fromkeys(goals, -math.inf)
+        states: dict[str, str] = {}
+        stuck_since: dict[str, float] = {}
+        last_line = started
+        while True:
+            now = time.monotonic()
+            for key, payload in list(watch.status.items()):
+                rid = key.rsplit("/", 1)[-1]
+                with contextlib.suppress(P.ProtocolError):
+                    st = P.Status.decode(payload)
+                    if rid in goals and st.goal_id == goal_ids[rid]:
+                        states[rid] = st.state
+            for rid, payload in goals.items():
+                if rid not in states and now - last_send[rid] >= 0.5:
+                    pubs[rid].put(payload)
+                    last_send[rid] = now
+            for rid in goals:
+                if states.get(rid) == "stuck":
+                    stuck_since.setdefault(rid, now)
+                else:
+                    stuck_since.pop(rid, None)
+            done = [states.get(rid) in ("reached", "failed") or
+                    now - stuck_since.get(rid, math.inf) >= 2 * params.stuck_time for rid in goals]
+            if all(done):
+                break
+            if now - started >= limit:
+                say(f"live: time limit of {limit:g} s reached")
+                break
+            if now - last_line >= 5.0:
+                last_line = now
+                say(f"live: t = {now - started:5.1f} s, " + ", ".join(
+                    f"{rid} {states.get(rid, '-')}" for rid in goals))
+            time.sleep(0.05)
+        # a last few robot ticks, so the sample where the goal was reached is in the log
+        time.sleep(max(2 * scenario.dt, 0.1))
+        stop.set()
+        try:
+            robots_out = robots_q.get(timeout=30)
+            obst_out = obst_q.get(timeout=30)
+        except Exception as exc:
+            raise LiveError(f"a live process did not report its log: {exc!r}") from exc
+        paths = {}
+        for key, payloads in watch.paths.items():
+            with contextlib.suppress(P.ProtocolError):
+                paths[key.rsplit("/", 1)[-1]] = np.asarray(P.PathMsg.decode(payloads[0]).waypoints, float)
+        final = [states.get(r.id, "idle") for r in scenario.robots]
+    simlog = _merge(scenario, params, robots_out, obst_out, float(t_go.value), paths)
+    metrics = compute_metrics(scenario, simlog, goal_tolerance=params.goal_tolerance)
+    final = [s if s in STATES else "navigating" for s in final]
+    return ScenarioResult(scenario.name, params.mode, metrics, final, float(simlog.t[-1]) if len(simlog.t)
+                          else 0.0, simlog)
+
+
+def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_go: float,
+           paths: dict[str, np.ndarray]) -> SimLog:
+    """The `SimLog` of a live run: robot ticks after "go" as samples, everything else put onto them."""
+    ids = [r.id for r in scenario.robots]
+    col = [robots_out["ids"].index(rid) for rid in ids]
+    walls = np.asarray(robots_out["t"], float)
+    rows = np.asarray(robots_out["states"], float).reshape(len(walls), -1, 5)[:, col]
+    keep = walls >= t_go
+    # the sample just before "go" is the robots' state at t = 0
+    first = max(int(np.argmax(keep)) - 1, 0) if keep.any() else 0
+    walls, rows = walls[first:], rows[first:]
+    t = walls - t_go
+    T, n = len(t), len(ids)
+    pos = rows[:, :, :2]
+
+    # obstacles, interpolated to the robot samples while present
+    mids = [o.id for o in scenario.obstacles]
+    ocol = [obst_out["ids"].index(m) for m in mids]
+    ow = np.asarray(obst_out["wall"], float) - t_go
+    opos = (np.asarray(obst_out["pos"], float).reshape(len(ow), -1, 2)[:, ocol] if len(ow)
+            else np.zeros((0, len(mids), 2)))
+    track_pos = np.full((T, len(mids), 2), np.nan)
+    for m in range(len(mids)):
+        present = np.isfinite(opos[:, m, 0]) if len(ow) else np.zeros(0, bool)
+        if present.sum() >= 1:
+            tw, pm = ow[present], opos[present, m]
+            inside = (t >= tw[0]) & (t <= tw[-1] + 1e-9)
+            track_pos[inside, m, 0] = np.interp(t[inside], tw, pm[:, 0])
+            track_pos[inside, m, 1] = np.interp(t[inside], tw, pm[:, 1])
+    start = obst_out.get("start_time", {})
+    track_start = np.asarray([start.get(m, np.nan) for m in mids], float)
+
+    # commands as received, at the first robot tick at or after their arrival
+    cmd = np.full((T, n, 2), np.nan)
+    att = np.full((T, n, 2), np.nan)
+    state = np.zeros((T, n), np.int64)
+    code_of = {s: k for k, s in enumerate(STATES)}
+    for q, rid in enumerate(ids):
+        entries = robots_out["commands"][robots_out["ids"].index(rid)]
+        if not entries:
+            continue
+        # Replay the poses each command answered through the same controller, for the attraction alone.
+        replay = Controller(params, scenario.grid)
+        spec = scenario.robots[q]
+        replay.set_robot(rid, radius=spec.radius, max_speed=spec.max_speed, kinematics=spec.kinematics)
+        path = paths.get(rid)
+        if path is not None and len(path):
+            replay.set_path(rid, path)
+        by_stamp = {float(w): rows[k, q] for k, w in enumerate(walls)}
+        dt_ctrl = 1.0 / scenario.rate_hz
+        code = code_of["navigating"]
+        for wall, vx, vy, _v, _w, pose_t, st in entries:
+            k = int(np.searchsorted(walls, wall, side="left"))
+            if k >= T or wall < t_go:
+                continue
+            cmd[k, q] = (vx, vy)
+            pose = by_stamp.get(float(pose_t))
+            if pose is not None and path is not None and len(path):
+                out = replay.step(float(pose_t) - t_go, {rid: pose}, Tracks.empty(), dt_ctrl)
+                att[k, q] = out.f_att[0]
+            code = code_of.get(st, code) if st else code
+            state[k:, q] = code
+    return SimLog(
+        t=t, robot_ids=ids, robot_radius=np.asarray([r.radius for r in scenario.robots], float),
+        goal=np.asarray([r.goal for r in scenario.robots], float), pos=pos, cmd=cmd, att=att,
+        track_ids=mids, track_radius=np.asarray([o.radius for o in scenario.obstacles], float),
+        track_pos=track_pos, track_start=track_start, state=state,
+        paths=[paths.get(rid, np.zeros((0, 2))) for rid in ids])
+
+
+def compare(sim: ScenarioResult, live: ScenarioResult) -> list[str]:
+    """Disagreements between a simulated and a live run under `TOLERANCES` (empty: they agree)."""
+    problems = []
+    for a, b in zip(sim.robots, live.robots, strict=True):
+        for name in ("reached", "collided"):
+            if getattr(a, name) != getattr(b, name):
+                problems.append(f"{a.id}: {name} sim {getattr(a, name)} live {getattr(b, name)}")
+        for name, (tol_abs, tol_rel) in TOLERANCES.items():
+            x, y = getattr(a, name), getattr(b, name)
+            if x is None and y is None:
+                continue
+            if x is None or y is None:
+                problems.append(f"{a.id}: {name} sim {x} live {y}")
+            elif abs(x - y) > tol_abs + tol_rel * abs(x):
+                problems.append(f"{a.id}: {name} sim {x:.4g} live {y:.4g} (tolerance {tol_abs:g} + "
+                                f"{tol_rel:.0%})")
+    return problems
