@@ -12,7 +12,14 @@ requests/s, the client-side latency p50/p99, the planner's own time
 (``planning_time_ms`` of the answer) and the service overhead = latency minus
 ``planning_time_ms``: everything that is not A* (HTTP parsing, validation,
 the thread hop, pruning, JSON, the TCP round trip, and any queueing when
-clients outnumber cores).
+clients outnumber cores). ``server_overhead`` is the same from the service's
+own clock (its ``Server-Timing: app;dur=`` header, request received to
+response head), so the client's share is left out.
+
+On a machine shared with other work, wall-clock overhead is mostly the
+scheduler's. The second table is immune to that: CPU time of the server
+process(es) per request (from /proc, own servers only) against the CPU time of
+`planning.plan` alone on the same requests, measured in this process.
 
 The client is a minimal asyncio HTTP/1.1 keep-alive client (one connection per
 simulated client, pre-encoded requests), so it spends a few tens of
@@ -169,7 +176,7 @@ def _server(workers: int, data_dir: str, plan_threads: int | None, access_log: b
     with tempfile.TemporaryFile() as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
         try:
-            yield _wait(proc, url, log)
+            yield _wait(proc, url, log), proc.pid
         finally:
             proc.terminate()
             try:
@@ -215,12 +222,48 @@ def _run(coro):
     return uvloop.run(coro)
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU [s] of process ``pid`` and its direct children (uvicorn's workers), from /proc."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(entry) == pid or int(fields[1]) == pid:  # fields[1] is the parent pid
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def _planner_cpu_ms(map_path: Path, bodies: list[dict]) -> float:
+    """CPU time [ms] of `planning.plan` alone per request, measured here on the same requests."""
+    from planning import load_map, plan
+
+    grid = load_map(map_path)
+    plan(grid, bodies[0]["start"], bodies[0]["goal"])
+    t0 = time.thread_time()
+    for b in bodies:
+        plan(grid, b["start"], b["goal"], "cell", 0.0, timeout_ms=60_000.0)
+    return (time.thread_time() - t0) * 1e3 / len(bodies)
+
+
 def _measure(url: str, bodies: list[dict], token: str | None, levels: list[int], n: int | None,
-             seconds: float | None, warmup: int) -> list[dict]:
+             seconds: float | None, warmup: int, pid: int | None = None) -> list[dict]:
     host = urlsplit(url).netloc
     raw = [_encode(host, b, token) for b in bodies]
     _run(_load(url, raw, max(levels), total=warmup, seconds=None))  # every worker and cache warm
-    return [_run(_load(url, raw, c, total=n, seconds=seconds)) for c in levels]
+    out = []
+    for c in levels:
+        cpu0 = _cpu_seconds(pid) if pid else 0.0
+        r = _run(_load(url, raw, c, total=n, seconds=seconds))
+        if pid:
+            r["server_cpu_ms"] = (_cpu_seconds(pid) - cpu0) * 1e3 / max(1, r["requests"])
+        out.append(r)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -251,10 +294,14 @@ def main(argv: list[str] | None = None) -> int:
         token = None
         with tempfile.TemporaryDirectory(prefix="lodestar-bench-http-") as data_dir:
             for w in [int(v) for v in args.workers.split(",") if v]:
-                with _server(w, data_dir, args.plan_threads, args.access_log, args.http) as url:
+                with _server(w, data_dir, args.plan_threads, args.access_log, args.http) as (url, pid):
                     _, bodies = _prepare(url, args.map, token, args.seed)
-                    for r in _measure(url, bodies, token, levels, n, args.seconds, args.warmup):
+                    for r in _measure(url, bodies, token, levels, n, args.seconds, args.warmup, pid):
                         runs.append({"workers": w, **r})
+            ref = _planner_cpu_ms(args.map, bodies[:300])
+            for r in runs:
+                r["planner_cpu_ms"] = ref
+                r["cpu_overhead_ms"] = r["server_cpu_ms"] - ref
     by = {(r["workers"], r["clients"]): r["rps"] for r in runs}
     ratios = []
     for c in levels:
@@ -262,9 +309,12 @@ def main(argv: list[str] | None = None) -> int:
             ratios.append({"clients": c, "rps_1_worker": by[(1, c)], "rps_2_workers": by[(2, c)],
                            "ratio_2_vs_1": by[(2, c)] / by[(1, c)]})
     cols = ["workers", "clients", "requests", "rps", "latency_p50_ms", "latency_p99_ms", "planning_p50_ms",
-            "planning_p99_ms", "overhead_p50_ms", "overhead_p99_ms", "server_overhead_p50_ms",
-            "server_overhead_p99_ms"]
-    table = format_table(runs, cols, title=f"POST /plan on {args.map.name} ({len(levels)} levels)")
+            "overhead_p50_ms", "overhead_p99_ms", "server_overhead_p50_ms", "server_overhead_p99_ms"]
+    table = format_table(runs, cols, title=f"POST /plan on {args.map.name}: wall-clock times [ms]")
+    if any("server_cpu_ms" in r for r in runs):
+        table += "\n\n" + format_table(
+            runs, ["workers", "clients", "server_cpu_ms", "planner_cpu_ms", "cpu_overhead_ms"],
+            title="CPU per request [ms]: whole server process(es), planning.plan alone, the difference")
     if ratios:
         table += "\n\n" + format_table(ratios, title="throughput, 2 workers against 1 (same run)")
     table += "\n\ngoals: overhead p50 <= 2 ms and p99 <= 10 ms at 8 clients; 2 workers >= 1.8 x 1 worker"

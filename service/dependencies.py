@@ -4,18 +4,29 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+import json
 from collections.abc import Callable
 from concurrent.futures import Executor
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request, Security
+from fastapi.responses import Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from planning.errors import Unauthorized
 from service.settings import Settings
 from service.store import MapStore
 
-__all__ = ["SettingsDep", "StoreDep", "get_settings", "get_store", "require_token", "run_blocking"]
+__all__ = [
+    "SettingsDep",
+    "StoreDep",
+    "get_settings",
+    "get_store",
+    "json_bytes",
+    "json_response",
+    "require_token",
+    "run_blocking",
+]
 
 T = TypeVar("T")
 
@@ -25,12 +36,13 @@ _bearer = HTTPBearer(
 )
 
 
-def get_settings(request: Request) -> Settings:
+# async (not def): FastAPI runs sync dependencies in its thread pool, a thread hop per request each
+async def get_settings(request: Request) -> Settings:
     """The settings the app was created with."""
     return request.app.state.settings
 
 
-def get_store(request: Request) -> MapStore:
+async def get_store(request: Request) -> MapStore:
     """The map store opened by the app's lifespan."""
     return request.app.state.store
 
@@ -60,3 +72,13 @@ async def run_blocking(request: Request, fn: Callable[..., T], *args: Any) -> T:
     """
     executor: Executor = request.app.state.executor
     return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)
+
+
+def json_bytes(body: object) -> bytes:
+    """Compact JSON, encoded in the planning thread so the event loop does not pay for long paths."""
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+def json_response(content: bytes, status_code: int = 200) -> Response:
+    """A response for bytes from `json_bytes`."""
+    return Response(content, status_code=status_code, media_type="application/json")

@@ -207,6 +207,10 @@ class MapStore:
             grid = self._grids.get(map_id)
             if grid is not None:
                 self._grids.move_to_end(map_id)
+                # another worker process may have deleted it: one indexed lookup keeps them consistent
+                if not self._execute("SELECT 1 FROM maps WHERE id = ?", (map_id,)):
+                    del self._grids[map_id]
+                    raise MapNotFound(f"no map with id {map_id!r}")
         if grid is not None:
             if self._on_cache:
                 self._on_cache("hit")

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import JSONResponse
 
 from planning.errors import InvalidRequest
 from planning.prune import line_of_sight
-from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
+from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, require_token, run_blocking
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
 from service.routers._grids import cells_of, grid_of
@@ -50,4 +49,4 @@ async def validate_route(req: PathRequest, request: Request, store: StoreDep,
     ``robot_radius`` [m], and each segment k-1 -> k crosses no blocked cell.
     ``invalid_indices`` lists the offending waypoints (k for a blocked segment k-1 -> k).
     """
-    return JSONResponse(await run_blocking(request, _validate, req, store, settings))
+    return json_response(await run_blocking(request, lambda: json_bytes(_validate(req, store, settings))))

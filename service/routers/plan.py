@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import JSONResponse
 
 from planning import path_length, path_turns, plan, prune
 from planning.astar import PlanResult
@@ -18,7 +17,7 @@ from planning.errors import (
     StartOccupied,
     StartOutsideMap,
 )
-from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
+from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, require_token, run_blocking
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
@@ -84,7 +83,7 @@ async def plan_route(req: PlanRequest, request: Request, store: StoreDep,
     Planner failures are errors: START_/GOAL_OUTSIDE_MAP and START_/GOAL_OCCUPIED
     (400), NO_VALID_PATH (422), TIMEOUT (408).
     """
-    return JSONResponse(await run_blocking(request, _plan, req, store, settings))
+    return json_response(await run_blocking(request, lambda: json_bytes(_plan(req, store, settings))))
 
 
 def _check_path(grid, cells, req: PathRequest) -> None:
@@ -133,4 +132,4 @@ async def prune_route(req: PathRequest, request: Request, store: StoreDep,
     points snap to the cell that contains them; paths are answered as cells or
     cell centres [m], lengths in cells or metres.
     """
-    return JSONResponse(await run_blocking(request, _prune, req, store, settings))
+    return json_response(await run_blocking(request, lambda: json_bytes(_prune(req, store, settings))))

@@ -176,3 +176,17 @@ async def test_validate_endpoint(api):
     inflated = await api.post("/paths/validate",
                               json={"map_id": mid, "path": [[0, 0], [3, 0]], "robot_radius": 0.5})
     assert inflated.json()["valid"] is False
+
+
+async def test_healthz_answers_while_a_long_plan_runs(api):
+    rows = ["".join("@" if (i * 7 + j * 13) % 29 == 0 else "." for i in range(1500)) for j in range(1500)]
+    m = {"resolution": 0.05, "origin": [0, 0], "rows": rows}
+    # a new robot radius on a 2.25 M-cell map: distance transform, labels and A*, all in a planning thread
+    long_plan = asyncio.create_task(api.post("/plan", json={"map": m, "start": [1, 2], "goal": [1490, 1495],
+                                                            "robot_radius": 0.07, "prune": False}))
+    await asyncio.sleep(0.05)  # the plan is under way
+    health = await api.get("/healthz")
+    assert health.status_code == 200
+    assert not long_plan.done()  # answered while the plan was still running
+    r = await long_plan
+    assert r.status_code == 200, r.text

@@ -98,3 +98,12 @@ def test_unusable_database_is_a_store_error(tmp_path):
     store.close()
     with pytest.raises(StoreError, match="closed"):
         store.count()
+
+
+def test_a_delete_by_another_process_is_seen_through_the_cache(tmp_path):
+    with MapStore(tmp_path / "m.sqlite3") as a, MapStore(tmp_path / "m.sqlite3") as b:
+        mid = a.put(_grid(7))[0].map_id
+        b.get(mid)  # cached in b
+        a.delete(mid)
+        with pytest.raises(MapNotFound):
+            b.get(mid)
