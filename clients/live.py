@@ -347,20 +347,27 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
         paths=[paths.get(rid, np.zeros((0, 2))) for rid in ids])
 
 
-def compare(sim: ScenarioResult, live: ScenarioResult) -> list[str]:
-    """Disagreements between a simulated and a live run under `TOLERANCES` (empty: they agree)."""
+def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapping[str, Any]) -> list[str]:
+    """Disagreements between a simulated and a live run under `TOLERANCES` (empty: they agree).
+
+    Takes `ScenarioResult` objects or their ``to_json()`` objects (DESIGN section 7).
+    """
+    a_rows = (sim.to_json() if isinstance(sim, ScenarioResult) else sim)["robots"]
+    b_rows = (live.to_json() if isinstance(live, ScenarioResult) else live)["robots"]
     problems = []
-    for a, b in zip(sim.robots, live.robots, strict=True):
+    if [a["id"] for a in a_rows] != [b["id"] for b in b_rows]:
+        return [f"robot ids differ: {[a['id'] for a in a_rows]} vs {[b['id'] for b in b_rows]}"]
+    for a, b in zip(a_rows, b_rows, strict=True):
         for name in ("reached", "collided"):
-            if getattr(a, name) != getattr(b, name):
-                problems.append(f"{a.id}: {name} sim {getattr(a, name)} live {getattr(b, name)}")
+            if a[name] != b[name]:
+                problems.append(f"{a['id']}: {name} sim {a[name]} live {b[name]}")
         for name, (tol_abs, tol_rel) in TOLERANCES.items():
-            x, y = getattr(a, name), getattr(b, name)
+            x, y = a.get(name), b.get(name)
             if x is None and y is None:
                 continue
             if x is None or y is None:
-                problems.append(f"{a.id}: {name} sim {x} live {y}")
+                problems.append(f"{a['id']}: {name} sim {x} live {y}")
             elif abs(x - y) > tol_abs + tol_rel * abs(x):
-                problems.append(f"{a.id}: {name} sim {x:.4g} live {y:.4g} (tolerance {tol_abs:g} + "
+                problems.append(f"{a['id']}: {name} sim {x:.4g} live {y:.4g} (tolerance {tol_abs:g} + "
                                 f"{tol_rel:.0%})")
     return problems

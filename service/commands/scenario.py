@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--mode", choices=MODES, help="controller mode overriding the files'")
     run.add_argument("--json", action="store_true",
                      help="print DESIGN 7's result object (a list of them for several files)")
+    run.add_argument("--live", action="store_true",
+                     help="run through the real Zenoh loop in real time (controller node, simulated robots "
+                     "and obstacle publisher as separate processes; clients.live), same metrics")
     run.add_argument("--png", metavar="OUT", help="draw map, anchors, trajectories and the closest approach "
                      "(several files: OUT-<k>.png)")
     run.set_defaults(func=_run)
@@ -95,7 +98,12 @@ _RUN_COLS = ["id", "reached", "collided", "time_to_goal", "path_length", "min_se
 
 def _run(args: argparse.Namespace) -> int:
     scs = [load_scenario(f) for f in args.files]
-    results = run_scenarios(scs, mode=args.mode)
+    if args.live:
+        from clients.live import run_live
+
+        results = [run_live(f, mode=args.mode) for f in args.files]
+    else:
+        results = run_scenarios(scs, mode=args.mode)
     if args.json:
         objs = [r.to_json() for r in results]
         print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
