@@ -830,8 +830,7 @@ def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fie
     pen = (10.0 * short / Rp[:, None] + 5.0 * hit * (1.0 - tk / p.horizon))
     committed = (okey[pj] == evade_key[tr][pi_])
     side_k = np.where(wk[..., 0] * mk[..., 1] - wk[..., 1] * mk[..., 0] > 0, 1, -1)
-    near = dk < Rp[:, None] + 2 * p.safety_margin
-    wrong = committed[:, None] & (side_k != evade_side[tr][pi_][:, None]) & near
+    wrong = committed[:, None] & (side_k != evade_side[tr][pi_][:, None])
     pen = pen + 3.0 * wrong
     cost = np.zeros((len(tr), K))
     np.add.at(cost, pi_, pen)
@@ -1024,7 +1023,9 @@ class Controller:
     def set_path(self, robot_id: str, waypoints: np.ndarray) -> None:
         """Give a robot its pruned path (K, 2) [m], start..goal; cheap (no planning here).
 
-        An empty (0, 2) path marks the robot "failed" (its goal could not be planned).
+        The first waypoint is taken as where the robot stood when the path was
+        planned, so the first anchor is the second waypoint. An empty (0, 2)
+        path marks the robot "failed" (its goal could not be planned).
         """
         k = self._robot(robot_id)
         wp = np.asarray(waypoints, float).reshape(-1, 2)
@@ -1034,13 +1035,15 @@ class Controller:
             self._widen(len(wp))
         self._nwp[k] = len(wp)
         self._failed[k] = len(wp) == 0
+        self._reset(k)
+        # The first waypoint is where the robot stood when it was planned: aim at the second.
+        self._anchor[k] = min(1, max(len(wp) - 1, 0))
         if len(wp):
             self._wp[k, : len(wp)] = wp
             self._wp[k, len(wp):] = wp[-1]
             seg = np.hypot(*np.diff(wp, axis=0).T) if len(wp) > 1 else np.zeros(0)
             self._rem[k] = 0.0
             self._rem[k, : len(wp)] = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-        self._reset(k)
 
     def clear_path(self, robot_id: str) -> None:
         """Forget a robot's path: it idles with a zero command."""

@@ -563,7 +563,8 @@ class ObstacleScript:
             s -= seg
         if not o.loop or len(o.waypoints) < 2:
             return pts[-1].copy(), np.zeros(2)
-        cyc = [np.asarray(w, float) for w in o.waypoints] + [np.asarray(o.waypoints[0], float)]
+        # after the first pass it stands at the last waypoint: last -> first -> ... -> last, repeated
+        cyc = [np.asarray(o.waypoints[-1], float)] + [np.asarray(w, float) for w in o.waypoints]
         lens = [float(np.hypot(*(b - a))) for a, b in zip(cyc[:-1], cyc[1:], strict=True)]
         total = sum(lens)
         if total <= 0:

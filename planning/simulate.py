@@ -461,9 +461,10 @@ def max_miss_distance(rel0, obstacle_velocity, robot_speed: float, *, headings: 
     velocity of at most ``robot_speed`` [m/s], the largest
     min over t >= 0 of |rel0 + (u - v) t|. Evasion without contact is possible
     only if this exceeds the sum of both radii. For an obstacle faster than
-    the robot (|v| > s) met head-on at distance D it is about
-    D * s / sqrt(|v|^2 - s^2): the robot's best heading backs off along v
-    while stepping aside.
+    the robot (|v| > s) met head-on at distance D it is D * s / |v|: the
+    relative velocities form a circle of radius s around -v, whose widest
+    angle from the line of approach has sine s / |v| (the robot's best
+    heading backs off along v while stepping aside).
 
     >>> round(max_miss_distance([-3.0, 0.0], [-2.0, 0.0], 0.1), 3)
     0.15
