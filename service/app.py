@@ -245,5 +245,14 @@ def _document_without_auth(app: FastAPI) -> None:
 
 
 def app_from_env() -> FastAPI:
-    """The app configured from ``LODESTAR_*`` variables (the uvicorn factory of worker processes)."""
-    return create_app(get_settings())
+    """The app configured from ``LODESTAR_*`` variables (the uvicorn factory of worker processes).
+
+    A worker process starts with bare logging: give it the CLI's format and the
+    service's INFO lines, as ``lodestar serve`` does for a single process.
+    """
+    settings = get_settings()
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+        for name in ("lodestar.access", "lodestar.service"):
+            logging.getLogger(name).setLevel(logging.INFO)
+    return create_app(settings)
