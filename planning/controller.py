@@ -311,6 +311,8 @@ class RobotBatch:
     key : ndarray (N,) int64   stable key of each robot as an obstacle to others
     group : ndarray (N,) int64, optional  independent worlds of a batch: robots and tracks of
         different groups never interact (None: all in group 0)
+    mode : ndarray (N,) int64, optional  per-robot mode, an index into `MODES` (None: params.mode
+        for all); lets one step serve worlds run in different modes
     """
 
     pos: np.ndarray
@@ -325,6 +327,7 @@ class RobotBatch:
     failed: np.ndarray
     key: np.ndarray
     group: np.ndarray | None = None
+    mode: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -636,16 +639,20 @@ def step(
     rows = np.arange(n)
     anchor_idx = np.minimum(st.anchor_index.copy(), last)
     reached = st.reached.copy()
-    if p.mode == "apf":
-        anchor_idx = last.copy()
-    else:
+    mcode = robots.mode if robots.mode is not None else np.full(n, MODES.index(p.mode), np.int64)
+    goal_only = mcode == 0
+    ell_r = mcode >= 2
+    pred_r = mcode == 3
+    any_ell, any_pred = bool(ell_r.any()), bool(pred_r.any())
+    if not goal_only.all():
         for _ in range(robots.waypoints.shape[1] if n else 0):
             a = robots.waypoints[rows, anchor_idx]
             d = _norm(a - pos)
-            adv = has_path & (anchor_idx < last) & (d < p.switch_radius)
+            adv = has_path & (anchor_idx < last) & (d < p.switch_radius) & ~goal_only
             if not adv.any():
                 break
             anchor_idx = anchor_idx + adv
+    anchor_idx = np.where(goal_only, last, anchor_idx)
     anchor = robots.waypoints[rows, anchor_idx] if n else zeros2
     goal = robots.waypoints[rows, last] if n else zeros2
     remaining = robots.remaining[rows, anchor_idx] if n else np.zeros(0)
@@ -664,9 +671,9 @@ def step(
     orad = np.concatenate([tracks.radius, rad]) if n else tracks.radius
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
     okey = None
-    if p.mode == "predictive":  # side commitments are per obstacle identity; other modes need no keys
+    if any_pred:  # side commitments are per obstacle identity; other modes need no keys
         okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
-    elliptic = p.mode in ("elliptic", "predictive")
+    elliptic = any_ell
     b = p.b
     ospeed = _norm(ovel) if len(ovel) else np.zeros(0)
     rmax = float(rad.max()) if n else 0.0
@@ -679,7 +686,7 @@ def step(
     else:
         reach = np.full(len(opos), b) + orad + rmax
         centre = opos
-    if p.mode == "predictive":
+    if any_pred:
         # Anything that can close the gap within the horizon: robot within H * vmax of the
         # obstacle's swept segment [q, q + v H], enclosed by a circle around its midpoint.
         vmax_all = float(vmax.max()) if n else 0.0
@@ -696,7 +703,10 @@ def step(
     rel = pos[ii] - opos[jj]
     dist = _norm(rel)
     rho = dist - rad[ii] - orad[jj]
-    rho0 = apf.elliptic_rho0(rel, ovel[jj], k1=p.k1, b=b) if elliptic else np.full(len(ii), b)
+    if elliptic:
+        rho0 = np.where(ell_r[ii], apf.elliptic_rho0(rel, ovel[jj], k1=p.k1, b=b), b)
+    else:
+        rho0 = np.full(len(ii), b)
     # Only pairs inside their range get a force: cut the rest before the heavier terms.
     inr = np.flatnonzero(rho < rho0)
     fi, frel, fdist, fvel = ii[inr], rel[inr], dist[inr], ovel[jj[inr]]
@@ -704,7 +714,7 @@ def step(
     unit = np.where(fdist[:, None] > _EPS, frel / np.maximum(fdist, _EPS)[:, None], np.array([1.0, 0.0]))
     f_rep = _sum_by(fi, unit * mag[:, None], n)
     if elliptic:
-        f_esc = _sum_by(fi, apf.perpendicular_escape(frel, fvel, mag, gain=p.escape_gain), n)
+        f_esc = _sum_by(fi, apf.perpendicular_escape(frel, fvel, mag * ell_r[fi], gain=p.escape_gain), n)
     else:
         f_esc = zeros2.copy()
 
@@ -734,8 +744,8 @@ def step(
     threat_robot = np.zeros(n, bool)
     evade_key = st.evade_key.copy()
     evade_side = st.evade_side.copy()
-    if p.mode == "predictive" and len(ii):
-        u, threat_robot, evade_key, evade_side = _evade(p, robots, u, f_att, active, ii, jj, rel,
+    if any_pred and len(ii):
+        u, threat_robot, evade_key, evade_side = _evade(p, robots, u, f_att, active & pred_r, ii, jj, rel,
                                                          opos, ovel, orad, okey, field, evade_key, evade_side)
 
     # -- acceleration limit, kinematics -------------------------------------------------
@@ -756,7 +766,7 @@ def step(
     ref_pos = np.where((moved | ~active)[:, None], pos, st.ref_pos)
     ref_t = np.where(moved | ~active, t, st.ref_t)
     stuck = active & (t - ref_t >= p.stuck_time)
-    want_replan = stuck & ~st.stuck & (p.mode == "predictive") & p.replan
+    want_replan = stuck & ~st.stuck & pred_r & p.replan
 
     code = np.full(n, _NAV, np.int64)
     code[~has_path] = _IDLE
@@ -926,6 +936,7 @@ class Controller:
                  cull: bool | None = None) -> None:
         self.params = params
         self.cull = cull
+        self._default_mode = MODES.index(params.mode)
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
         self._slot: dict[str, int] = {}
@@ -951,6 +962,7 @@ class Controller:
         self._diff = grow(g("_diff"), False, dtype=bool)
         self._key = grow(g("_key"), -1, dtype=np.int64)
         self._group = grow(g("_group"), 0, dtype=np.int64)
+        self._mode = grow(g("_mode"), -1, dtype=np.int64)
         self._nwp = grow(g("_nwp"), 0, dtype=np.int64)
         self._failed = grow(g("_failed"), False, dtype=bool)
         self._anchor = grow(g("_anchor"), 0, dtype=np.int64)
@@ -975,12 +987,15 @@ class Controller:
 
     # -- robots and paths ------------------------------------------------------------
     def set_robot(self, robot_id: str, *, radius: float, max_speed: float,
-                  kinematics: str = "holonomic", group: int = 0) -> None:
+                  kinematics: str = "holonomic", group: int = 0, mode: str | None = None) -> None:
         """Add or update a robot: disc ``radius`` [m], ``max_speed`` [m/s], "holonomic" or "diff-drive".
 
         ``group`` separates independent worlds simulated in one batch: robots
         and tracks of different groups never interact (default 0 for all).
+        ``mode`` overrides ``params.mode`` for this robot (default: none).
         """
+        if mode is not None and mode not in MODES:
+            raise InvalidRequest(f"controller mode {mode!r} is not one of {', '.join(MODES)}")
         if kinematics not in ("holonomic", "diff-drive"):
             raise InvalidRequest(f"kinematics {kinematics!r} is not 'holonomic' or 'diff-drive'")
         if not (radius > 0 and math.isfinite(radius)):
@@ -1001,6 +1016,7 @@ class Controller:
         self._radius[k], self._vmax[k] = float(radius), float(max_speed)
         self._diff[k] = kinematics == "diff-drive"
         self._group[k] = int(group)
+        self._mode[k] = -1 if mode is None else MODES.index(mode)
 
     def remove_robot(self, robot_id: str) -> None:
         k = self._slot.pop(robot_id, None)
@@ -1091,6 +1107,7 @@ class Controller:
             pos=P[:, :2], vel=P[:, 3:5], yaw=P[:, 2], radius=self._radius[idx], max_speed=self._vmax[idx],
             diff_drive=self._diff[idx], waypoints=self._wp[idx], n_waypoints=self._nwp[idx],
             remaining=self._rem[idx], failed=self._failed[idx], key=self._key[idx], group=self._group[idx],
+            mode=np.where(self._mode[idx] < 0, self._default_mode, self._mode[idx]),
         )
         state = ControllerState(self._anchor[idx], self._reached[idx], self._ref_pos[idx], self._ref_t[idx],
                                 self._stuck[idx], self._ekey[idx], self._eside[idx])

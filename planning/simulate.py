@@ -177,12 +177,22 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
 
 
 def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
+    # the mode may differ inside a batch: it is a per-robot setting of the controller
+    shared = {k: v for k, v in params.to_dict().items() if k != "mode"}
     return (sc.dt, max(1, int(round(1.0 / (sc.rate_hz * sc.dt)))), sc.grid.digest(),
-            tuple(sorted(params.to_dict().items())))
+            tuple(sorted(shared.items())))
 
 
 def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    mode : str, optional
+        Controller mode for all of them; by default each scenario's own (a
+        batch may mix modes: ``dataclasses.replace(sc, mode=m)`` runs one
+        scenario in several modes at once).
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -200,7 +210,9 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
     for q, sc in enumerate(scenarios):
         batches.setdefault(_batch_key(sc, sc.controller_params(mode)), []).append(q)
     for members in batches.values():
-        for q, res in zip(members, _run_batch([scenarios[q] for q in members], mode), strict=True):
+        batch = [scenarios[q] for q in members]
+        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch]),
+                          strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -208,34 +220,35 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
 class _World:
     """One scenario's bookkeeping inside a batch; its robots are rows ``sl`` of the batch arrays."""
 
-    def __init__(self, sc: Scenario, g: int, row: int, ctrl: Controller, params: ControllerParams) -> None:
-        self.sc, self.g = sc, g
+    def __init__(self, sc: Scenario, g: int, row: int, ctrl: Controller, params: ControllerParams,
+                 mode: str) -> None:
+        self.sc, self.g, self.mode = sc, g, mode
         specs = sc.robots
         self.ids = [r.id for r in specs]
         self.keys = [f"{g}/{r.id}" for r in specs]
         self.n = len(specs)
         self.sl = slice(row, row + self.n)
         for r, key in zip(specs, self.keys, strict=True):
-            ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g)
+            ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
+                           mode=mode)
             ctrl.set_path(key, _plan(sc.grid, r.start, r.goal, r.radius, params))
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]
         self.midx = {o: k for k, o in enumerate(self.mids)}
         self.T_trk = np.full((self.steps, len(self.mids), 2), np.nan)
-        self.stuck_since = np.full(self.n, np.inf)
         self.last = 0
         self.done = False
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
-    params = scs[0].controller_params(mode)
+def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
+    params = scs[0].controller_params(modes[0])
     ctrl = Controller(params, scs[0].grid)
     worlds: list[_World] = []
     row = 0
-    for g, sc in enumerate(scs):
-        worlds.append(_World(sc, g, row, ctrl, params))
+    for g, (sc, mode) in enumerate(zip(scs, modes, strict=True)):
+        worlds.append(_World(sc, g, row, ctrl, params, mode))
         row += worlds[-1].n
     n = row
     specs = [r for sc in scs for r in sc.robots]
@@ -260,6 +273,7 @@ def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
     cmd = np.zeros((n, 2))
     codes = np.zeros(n, np.int64)
     moving = np.ones(n, bool)
+    stuck_since = np.full(n, np.inf)
     code_of = {s: k for k, s in enumerate(STATES)}
     reached_c, failed_c, stuck_c = code_of["reached"], code_of["failed"], code_of["stuck"]
     live = list(worlds)
@@ -274,9 +288,10 @@ def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
         T_pos[k] = pos
         for w in live:
             w.last = k
-            w.tracks = w.script.tracks_at(t, dict(zip(w.ids, pos[w.sl], strict=True)))
-            if len(w.tracks):
-                w.T_trk[k, [w.midx[i] for i in w.tracks.ids]] = w.tracks.pos
+            if w.mids:
+                w.tracks = w.script.tracks_at(t, dict(zip(w.ids, pos[w.sl], strict=True)))
+                if len(w.tracks):
+                    w.T_trk[k, [w.midx[i] for i in w.tracks.ids]] = w.tracks.pos
         if k % every == 0:
             rows = np.concatenate([np.arange(w.sl.start, w.sl.stop) for w in live])
             P = np.column_stack([pos[rows], yaw[rows], vel[rows]])
@@ -291,18 +306,17 @@ def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
             else:
                 tracks = Tracks.empty()
             out = ctrl.step(t, poses, tracks, every * dt)
-            c = np.asarray([code_of[s] for s in out.state])
-            codes[rows] = c
+            codes[rows] = [code_of[s] for s in out.state]
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
             T_att[k, rows] = out.f_att
-            for w in live:
-                cw = codes[w.sl]
-                w.stuck_since = np.where(cw == stuck_c, np.minimum(w.stuck_since, t), np.inf)
-                finished = (cw == reached_c) | (cw == failed_c)
-                if np.all(finished | (t - w.stuck_since >= 2 * params.stuck_time)):
-                    w.done = True
-                    moving[w.sl] = False
+            stuck_since = np.where(codes == stuck_c, np.minimum(stuck_since, t), np.inf)
+            over = (codes == reached_c) | (codes == failed_c) | (t - stuck_since >= 2 * params.stuck_time)
+            if over.any():
+                for w in live:
+                    if over[w.sl].all():
+                        w.done = True
+                        moving[w.sl] = False
         T_state[k] = codes
         cmd[~moving] = 0.0
         pos, yaw, vel = integrate(pos, yaw, vel, cmd, dt, diff_drive=diff, max_speed=vmax,
@@ -321,7 +335,7 @@ def _run_batch(scs: list[Scenario], mode: str | None) -> list[ScenarioResult]:
             state=T_state[s, w.sl], paths=[ctrl.path(key) for key in w.keys],
         )
         metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
-        results.append(ScenarioResult(sc.name, params.mode, metrics,
+        results.append(ScenarioResult(sc.name, w.mode, metrics,
                                       [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log))
     return results
 

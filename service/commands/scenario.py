@@ -10,6 +10,7 @@ prints them next to the paper's figures, with the regression goals checked.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -197,27 +198,30 @@ def _table3(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     by: dict[tuple[str, str], dict[str, Any]] = {}
-    for mode in MODES:
-        for f, sc, res in zip(TABLE3_FILES, scs, run_scenarios(scs, mode=mode), strict=True):
-            m = res.robots[0]
-            info = _head_on(sc)
-            paper = None
-            if info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
-                paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
-            row = {
-                "scenario": f.removesuffix(".json"), "mode": mode,
-                "response_time": m.response_time, "avoidance_distance": m.avoidance_distance,
-                "min_separation": (min(x.min_separation for x in res.robots if x.min_separation is not None)
-                                   if any(x.min_separation is not None for x in res.robots) else None),
-                "min_clearance": m.min_clearance,
-                "collided": any(x.collided for x in res.robots),
-                "reached": all(x.reached for x in res.robots),
-                "state": ",".join(sorted(set(res.final_state))),
-                "paper_response": paper[0] if paper else None, "paper_avoidance": paper[1] if paper else None,
-                "feasible": info["feasible"] if info else None,
-            }
-            rows.append(row)
-            by[(row["scenario"], mode)] = row
+    # every file in every mode, all in as few lockstep batches as possible
+    jobs = [(mode, f, dataclasses.replace(sc, mode=mode)) for mode in MODES
+            for f, sc in zip(TABLE3_FILES, scs, strict=True)]
+    results = run_scenarios([j[2] for j in jobs])
+    for (mode, f, sc), res in zip(jobs, results, strict=True):
+        m = res.robots[0]
+        info = _head_on(sc)
+        paper = None
+        if info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
+            paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
+        row = {
+            "scenario": f.removesuffix(".json"), "mode": mode,
+            "response_time": m.response_time, "avoidance_distance": m.avoidance_distance,
+            "min_separation": (min(x.min_separation for x in res.robots if x.min_separation is not None)
+                               if any(x.min_separation is not None for x in res.robots) else None),
+            "min_clearance": m.min_clearance,
+            "collided": any(x.collided for x in res.robots),
+            "reached": all(x.reached for x in res.robots),
+            "state": ",".join(sorted(set(res.final_state))),
+            "paper_response": paper[0] if paper else None, "paper_avoidance": paper[1] if paper else None,
+            "feasible": info["feasible"] if info else None,
+        }
+        rows.append(row)
+        by[(row["scenario"], mode)] = row
     elapsed = time.perf_counter() - t0
     goals = _goals(by, scs)
     if args.json:
