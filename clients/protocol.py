@@ -122,6 +122,7 @@ __all__ = [
     "check_id",
     "cmd_key",
     "cmds_key",
+    "encode_batched_commands",
     "encode_command",
     "encode_pose",
     "goal_key",
@@ -165,9 +166,9 @@ MAX_MESSAGE_BYTES = 64 * 1024
 #: Largest accepted payload of batched poses/commands, tracks and paths [bytes].
 MAX_BATCH_BYTES = 8 * 1024 * 1024
 
-#: Controller states (DESIGN section 5), plus "planning": the goal is known, its global plan not yet
-#: done (the robot gets zero commands meanwhile; no `Status` is published for it).
-STATES = ("navigating", "reached", "stuck", "stale", "failed", "planning")
+#: Controller states (DESIGN section 5), plus "planning" (the goal is known, its global plan not yet
+#: done: zero commands meanwhile, no `Status` published) and "idle" (served but without a path).
+STATES = ("navigating", "reached", "stuck", "stale", "failed", "planning", "idle")
 #: Robot kinematics a goal may name.
 KINEMATICS = ("holonomic", "diff-drive")
 _REPLIES = ("per_robot", "batched")
@@ -800,7 +801,10 @@ class BatchedPoses:
         Rows ``[x, y, yaw, vx, vy]`` in the world frame (m, rad, m/s), one per id.
     reply : str
         "per_robot" (commands on ``lodestar/cmd/{robot}``) or "batched" (one
-        `BatchedCommands` on ``lodestar/cmds/{fleet}`` per tick).
+        `BatchedCommands` on ``lodestar/cmds/{fleet}`` per tick, binary if the
+        poses came binary).
+    binary : bool
+        Set by `decode`: the message was in the binary form.
 
     Notes
     -----
@@ -814,6 +818,7 @@ class BatchedPoses:
     ids: tuple[str, ...]
     poses: np.ndarray
     reply: str = "per_robot"
+    binary: bool = False
 
     KIND: ClassVar[str] = "poses"
     _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "ids", "poses"})
@@ -866,7 +871,7 @@ class BatchedPoses:
         arr = np.frombuffer(body, dtype="<f8").reshape(n, 5).astype(np.float64)
         if not (math.isfinite(t) and np.isfinite(arr).all()):
             raise ProtocolError(f"{k}: a number is not finite")
-        return cls(t, ids_t, arr, "batched" if flag else "per_robot")
+        return cls(t, ids_t, arr, "batched" if flag else "per_robot", True)
 
 
 @dataclass(frozen=True)
@@ -900,14 +905,18 @@ class BatchedCommands:
     KIND: ClassVar[str] = "cmds"
     _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "seq", "ids", "cmds", "pose_t", "states"})
 
-    def encode(self) -> bytes:
-        return _dumps(self.KIND, {"t": self.t, "seq": self.seq, "ids": list(self.ids),
-                                  "cmds": np.asarray(self.cmds).tolist(),
-                                  "pose_t": np.asarray(self.pose_t).tolist(), "states": list(self.states)})
+    def encode(self, *, binary: bool = False) -> bytes:
+        return encode_batched_commands(self.t, self.seq, self.ids, np.asarray(self.cmds).tolist(),
+                                       np.asarray(self.pose_t).tolist(), list(self.states), binary=binary)
 
     @classmethod
     def decode(cls, payload: bytes) -> BatchedCommands:
         k = cls.KIND
+        if len(payload) > MAX_BATCH_BYTES:
+            raise ProtocolError(f"{k}: message of {len(payload)} bytes is larger than the limit of "
+                                f"{MAX_BATCH_BYTES} bytes")
+        if bytes(payload[:4]) == _BIN_CMDS_MAGIC:
+            return cls._decode_binary(bytes(payload))
         d = _loads(k, payload, MAX_BATCH_BYTES)
         _check_fields(k, d, cls._REQUIRED, frozenset())
         ids = _check_ids(k, d["ids"])
@@ -922,3 +931,72 @@ class BatchedCommands:
             raise ProtocolError(f"{k}: 'states' has {len(st)} values for {n} ids")
         states = tuple(_choice(k, "states", s, STATES) for s in st)
         return cls(_num(k, "t", d["t"]), _int(k, "seq", d["seq"]), ids, cmds, pose_t, states)
+
+    @classmethod
+    def _decode_binary(cls, b: bytes) -> BatchedCommands:
+        k = cls.KIND + " (binary)"
+        try:
+            t, seq, n, m = struct.unpack_from("<dqII", b, 4)
+            off = 4 + 24
+            ids_raw = b[off:off + m]
+            if len(ids_raw) != m:
+                raise ProtocolError(f"{k}: truncated ids")
+            ids = ids_raw.decode().split("\n") if m else []
+            body = b[off + m:]
+        except (struct.error, UnicodeDecodeError) as exc:
+            raise ProtocolError(f"{k}: malformed: {exc}") from None
+        if len(ids) != n or len(body) != 41 * n:
+            raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes")
+        ids_t = _check_ids(k, ids)
+        cmds = np.frombuffer(body, dtype="<f8", count=4 * n).reshape(n, 4).astype(np.float64)
+        pose_t = np.frombuffer(body, dtype="<f8", count=n, offset=32 * n).astype(np.float64)
+        codes = np.frombuffer(body, dtype=np.uint8, count=n, offset=40 * n)
+        if not (math.isfinite(t) and np.isfinite(cmds).all() and np.isfinite(pose_t).all()):
+            raise ProtocolError(f"{k}: a number is not finite")
+        if n and codes.max() >= len(STATES):
+            raise ProtocolError(f"{k}: bad state code {int(codes.max())}")
+        return cls(t, seq, ids_t, cmds, pose_t, tuple(STATES[c] for c in codes.tolist()))
+
+
+_BIN_CMDS_MAGIC = b"LSC1"
+_STATE_CODE = {s: n for n, s in enumerate(STATES)}
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
+def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...], cmds: list[list[float]],
+                            pose_t: list[float], states: list[str], *, binary: bool = False) -> bytes:
+    """The bytes of a `BatchedCommands` from plain lists (the node's hot path).
+
+    Parameters
+    ----------
+    cmds : list of [vx, vy, v, w]
+        One row per id (m/s, m/s, m/s, rad/s).
+    pose_t : list of float
+        ``t`` of the pose each row answers.
+    states : list of str
+        One of `STATES` per id.
+    binary : bool
+        Compact binary form (magic ``LSC1``, little-endian ``<dqII`` header of t,
+        seq, N, byte length of the newline-joined UTF-8 ids, the ids, then
+        N x 4 float64 commands, N float64 pose times and N uint8 state codes
+        indexing `STATES`); default JSON.
+
+    Raises
+    ------
+    ProtocolError
+        If a number is not finite.
+    """
+    if binary:
+        raw = "\n".join(ids).encode()
+        c = np.asarray(cmds, dtype="<f8").reshape(-1, 4)
+        pt = np.asarray(pose_t, dtype="<f8").reshape(-1)
+        if not (np.isfinite(c).all() and np.isfinite(pt).all() and math.isfinite(t)):
+            raise ProtocolError("cmds: cannot encode a number that is not finite")
+        codes = np.fromiter((_STATE_CODE[s] for s in states), np.uint8, len(states))
+        return (_BIN_CMDS_MAGIC + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes()
+                + pt.tobytes() + codes.tobytes())
+    try:
+        return _ENCODER.encode({"t": t, "seq": seq, "ids": list(ids), "cmds": cmds, "pose_t": pose_t,
+                                "states": states}).encode()
+    except ValueError as exc:
+        raise ProtocolError(f"cmds: cannot encode: {exc}") from None

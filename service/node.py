@@ -68,8 +68,18 @@ __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
 log = logging.getLogger(__name__)
 
 _KINDS = ("pose", "poses", "tracks", "goal")
-#: An inbox entry: the payload (or its size in bytes when over the limit) and the monotonic receive time [s].
-_Item = tuple[bytes | int, float]
+#: A decoded sample: (id from the key, message, None, None), or (None, None, drop reason, detail).
+_Decoded = tuple[str | None, Any, str | None, str | None]
+#: An inbox entry: the decoded sample and its monotonic receive time [s].
+_Item = tuple[_Decoded, float]
+_STATE_SET = frozenset(wire.STATES)
+#: kind -> (key prefix, decoder)
+_DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
+    "pose": (wire.POSE_PREFIX, wire.Pose.decode_fields),
+    "poses": (wire.POSES_PREFIX, wire.BatchedPoses.decode),
+    "tracks": (wire.TRACKS_PREFIX, wire.Tracks.decode),
+    "goal": (wire.GOAL_PREFIX, wire.Goal.decode),
+}
 
 
 @dataclass(frozen=True)
@@ -372,6 +382,7 @@ class ControllerNode:
         self._warn = _RateLimitedLog()
         self._pub_status: dict[str, Any] = {}
         self._key_ids: dict[str, str] = {}
+        self._gauges_at = -math.inf
         self._pub_path: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ lifetime
@@ -477,18 +488,40 @@ class ControllerNode:
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
 
     def _make_callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        """The callback of ``kind``: validate and decode one bounded payload, keep the newest per key.
+
+        The work is bounded by the size limits of `clients.protocol` (64 KiB for a
+        pose or goal); decoding here, as samples arrive between ticks, keeps it off
+        the tick. Drops are only recorded here; the tick counts and logs them.
+        """
         lock = self._lock
         mono = time.monotonic
         limit = wire.MAX_MESSAGE_BYTES if kind in ("pose", "goal") else wire.MAX_BATCH_BYTES
+        prefix, decoder = _DECODERS[kind]
+        key_id = self._key_id
 
         def on_sample(sample: zenoh.Sample) -> None:
+            rx = mono()
+            key = str(sample.key_expr)
             payload = sample.payload
             n = len(payload)
-            data: bytes | int = n if n > limit else payload.to_bytes()  # a huge payload is never copied
-            key = str(sample.key_expr)
-            rx = mono()
+            item: _Decoded
+            try:
+                ident = key_id(key, prefix)
+            except wire.ProtocolError as exc:
+                item = (None, None, "bad_key", str(exc))
+            else:
+                if n > limit:  # a huge payload is never copied nor parsed
+                    item = (None, None, "too_large", f"{key}: {n} bytes")
+                else:
+                    try:
+                        item = (ident, decoder(payload.to_bytes()), None, None)
+                    except wire.ProtocolError as exc:
+                        item = (None, None, _reason(str(exc)), f"{key}: {exc}")
+                    except Exception as exc:  # never raise into Zenoh's thread
+                        item = (None, None, "invalid", f"{key}: {exc!r}")
             with lock:
-                self._inbox[kind][key] = (data, rx)
+                self._inbox[kind][key] = (item, rx)
 
         return on_sample
 
@@ -516,21 +549,13 @@ class ControllerNode:
             self._key_ids[key] = ident
         return ident
 
-    def _decode(self, kind: str, key: str, data: bytes | int, prefix: str, decoder: Callable[[bytes], Any]
-                ) -> tuple[str, Any] | None:
-        try:
-            ident = self._key_id(key, prefix)
-        except wire.ProtocolError as exc:
-            self._drop(kind, "bad_key", str(exc))
+    def _decoded(self, kind: str, item: _Decoded) -> tuple[str, Any] | None:
+        """``(id, message)`` of an inbox item, or None after counting its drop."""
+        ident, value, reason, detail = item
+        if reason is not None:
+            self._drop(kind, reason, detail or "")
             return None
-        if isinstance(data, int):
-            self._drop(kind, "too_large", f"{key}: {data} bytes")
-            return None
-        try:
-            return ident, decoder(data)
-        except wire.ProtocolError as exc:
-            self._drop(kind, _reason(str(exc)), f"{key}: {exc}")
-            return None
+        return ident, value
 
     # ------------------------------------------------------------------ tick loop
 
@@ -595,8 +620,8 @@ class ControllerNode:
     # ------------------------------------------------------------------ ingest
 
     def _ingest_goals(self, items: dict[str, _Item]) -> None:
-        for key, (data, _rx) in items.items():
-            got = self._decode("goal", key, data, wire.GOAL_PREFIX, wire.Goal.decode)
+        for data, _rx in items.values():
+            got = self._decoded("goal", data)
             if got is None:
                 continue
             rid, goal = got
@@ -654,8 +679,8 @@ class ControllerNode:
 
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
         robots = self._robots
-        for key, (data, rx) in single.items():
-            got = self._decode("pose", key, data, wire.POSE_PREFIX, wire.Pose.decode_fields)
+        for data, rx in single.values():
+            got = self._decoded("pose", data)
             if got is None:
                 continue
             rid, (t, x, y, yaw, vx, vy) = got
@@ -664,12 +689,12 @@ class ControllerNode:
                 continue  # unknown robot: ignored until it has a goal
             r.pose = [x, y, yaw, vx, vy]
             r.pose_t, r.pose_rx, r.fleet = t, rx, None
-        for key, (data, rx) in batched.items():
-            got = self._decode("poses", key, data, wire.POSES_PREFIX, wire.BatchedPoses.decode)
+        for data, rx in batched.values():
+            got = self._decoded("poses", data)
             if got is None:
                 continue
             fleet, bp = got
-            self._fleets[fleet] = bp.reply
+            self._fleets[fleet] = "batched-binary" if bp.reply == "batched" and bp.binary else bp.reply
             rows = bp.poses
             for n, rid in enumerate(bp.ids):
                 r = robots.get(rid)
@@ -682,8 +707,8 @@ class ControllerNode:
                 self._submit_plan(r)
 
     def _ingest_tracks(self, items: dict[str, _Item], now: float) -> None:
-        for key, (data, rx) in items.items():
-            got = self._decode("tracks", key, data, wire.TRACKS_PREFIX, wire.Tracks.decode)
+        for data, rx in items.values():
+            got = self._decoded("tracks", data)
             if got is None:
                 continue
             source, tr = got
@@ -726,18 +751,19 @@ class ControllerNode:
 
     def _control(self, now: float, dt: float, t_wall: float) -> None:
         o = self.options
+        robots = self._robots
         tracks = self._merged_tracks()
-        zero = (0.0, 0.0, 0.0, 0.0)
-        out: dict[str, tuple[tuple[float, float, float, float], str]] = {}
+        zero = [0.0, 0.0, 0.0, 0.0]
+        fresh_after = now - o.pose_timeout_s
+        out: dict[str, tuple[list[float], str]] = {}
         forget = []
         for mid, mc in self._maps.items():
             poses = {}
             for rid in mc.robots:
-                r = self._robots.get(rid)
-                if r is None or r.pose is None:
+                r = robots[rid]
+                if r.pose is None:
                     continue
-                age = now - r.pose_rx
-                if age > o.pose_timeout_s:
+                if r.pose_rx < fresh_after:
                     if r.stale_since is None:
                         r.stale_since = now
                     elif now - r.stale_since > o.forget_after_s:
@@ -760,26 +786,24 @@ class ControllerNode:
                 length = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
                 self._publish(self._pub_path, wire.path_key(rid),
                               wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
-            ids = list(res.ids)
-            cxy = np.asarray(res.cmd_xy, dtype=np.float64)
-            cvw = np.asarray(res.cmd_vw, dtype=np.float64)
-            states = list(res.state)
-            for n, rid in enumerate(ids):
-                st = str(states[n])
-                r = self._robots[rid]
-                r.state = st
-                out[rid] = ((float(cxy[n, 0]), float(cxy[n, 1]), float(cvw[n, 0]), float(cvw[n, 1])), st)
-        # robots waiting for a plan or failed get a zero command while they have a pose
-        for rid, r in self._robots.items():
-            if rid not in out and r.pose is not None and r.state in ("planning", "failed"):
-                if now - r.pose_rx > o.pose_timeout_s:
-                    out[rid] = (zero, "stale")
-                else:
-                    out[rid] = (zero, r.state)
+            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
+                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
+            known = _STATE_SET
+            for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
+                if st not in known:  # a state the wire does not know yet
+                    st = "navigating"
+                robots[rid].state = st
+                out[rid] = (c, st)
+        # robots waiting for their plan, or failed, get a zero command while they send poses
+        for rid, r in robots.items():
+            if r.pose is not None and (r.state == "planning" or r.state == "failed") and rid not in out:
+                out[rid] = (zero, "stale" if r.pose_rx < fresh_after else r.state)
         self._send_commands(out, t_wall, now)
         for rid in forget:
             self._forget(rid)
-        self._update_gauges()
+        if now - self._gauges_at >= 1.0:
+            self._gauges_at = now
+            self._update_gauges()
 
     def _merged_tracks(self) -> Any:
         from planning.controller import Tracks
@@ -790,34 +814,37 @@ class ControllerNode:
         ids = [i for _, ii, _ in self._tracks.values() for i in ii]
         return Tracks(rows[:, 0:2], rows[:, 2:4], rows[:, 4], ids)
 
-    def _send_commands(self, out: dict[str, tuple[tuple[float, float, float, float], str]], t_wall: float,
-                       now: float) -> None:
+    def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
+        robots = self._robots
+        fleets = self._fleets
         batches: dict[str, list[str]] = {}
+        status_due = now - self.options.status_period_s
+        encode = wire.encode_command
         for rid, (c, st) in out.items():
-            r = self._robots[rid]
-            if r.fleet is not None and self._fleets.get(r.fleet) == "batched":
+            r = robots[rid]
+            if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
                 batches.setdefault(r.fleet, []).append(rid)
                 continue
             r.seq += 1
-            payload = wire.encode_command(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t,
-                                       st if st in wire.STATES else None)
             try:
-                r.publisher.put(payload)
+                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
-            self.stats.commands += 1
-            self._publish_status(r, now)
+            if st != r.status_state or r.status_at < status_due:
+                self._publish_status(r, now)
+        n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
-            cmds = np.array([out[rid][0] for rid in rids], dtype=np.float64).reshape(-1, 4)
-            msg = wire.BatchedCommands(t_wall, seq, tuple(rids), cmds,
-                                    np.array([self._robots[rid].pose_t for rid in rids]),
-                                    tuple(out[rid][1] for rid in rids))
-            self._publish(self._fleet_pubs, wire.cmds_key(fleet), msg.encode())
-            self.stats.commands += len(rids)
+            payload = wire.encode_batched_commands(
+                t_wall, seq, rids, [out[rid][0] for rid in rids], [robots[rid].pose_t for rid in rids],
+                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
+            self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload)
             for rid in rids:
-                self._publish_status(self._robots[rid], now)
-        self._metrics.commands.inc(len(out))
+                r = robots[rid]
+                if r.state != r.status_state or r.status_at < status_due:
+                    self._publish_status(r, now)
+        self.stats.commands += n_out
+        self._metrics.commands.inc(n_out)
 
     def _publish_status(self, r: _Robot, now: float, *, force: bool = False) -> None:
         if r.state == "planning":
