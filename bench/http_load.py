@@ -247,7 +247,7 @@ def _planner_cpu_ms(map_path: Path, bodies: list[dict]) -> float:
     plan(grid, bodies[0]["start"], bodies[0]["goal"])
     t0 = time.thread_time()
     for b in bodies:
-        plan(grid, b["start"], b["goal"], "cell", 0.0, timeout_ms=60_000.0)
+        plan(grid, b["start"], b["goal"], "cell", 0.0)
     return (time.thread_time() - t0) * 1e3 / len(bodies)
 
 

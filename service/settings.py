@@ -53,7 +53,7 @@ class Settings(BaseSettings):
     # size of its map.
     plan_threads: int = Field(default_factory=lambda: min(16, 4 * (os.cpu_count() or 1)), ge=1, le=256,
                               description="threads that run plans off the event loop")
-    max_timeout_ms: float = Field(60_000.0, gt=0, description="cap on a request's timeout_ms [ms]")
+    max_timeout_ms: float = Field(60_000.0, gt=0, description="cap on timeout_ms [ms]")
     access_log: bool = Field(True, description="one JSON line per request on the 'lodestar.access' logger")
 
     # -- controller node (service/node.py, hosted in the lifespan) --------------

@@ -205,11 +205,10 @@ def _point(text: str, what: str) -> tuple[float, float]:
     response_class=Response,
     responses={200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
                      "description": "PNG image, the map's aspect ratio (north up)"},
-               **responses(400, 401, 404, 408, 422)},
+               **responses(400, 401, 404, 422)},
 )
 async def render_png(
     request: Request, map_id: str, store: StoreDep,
-    settings: SettingsDep,
     start: str | None = Query(None, pattern=_POINT, description="'x,y' in `frame`", examples=["0,0"]),
     goal: str | None = Query(None, pattern=_POINT, description="'x,y' in `frame`", examples=["3,2"]),
     frame: str = Query("cell", pattern="^(cell|world)$"),
@@ -232,8 +231,7 @@ async def render_png(
         if s is not None:
             if frame == "cell" and any(v != int(v) for v in (*s, *g)):
                 raise InvalidRequest("start and goal must be integer cells in frame 'cell'")
-            res = plan(grid, s, g, frame, robot_radius, allow_unknown=allow_unknown,
-                       timeout_ms=settings.max_timeout_ms)
+            res = plan(grid, s, g, frame, robot_radius, allow_unknown=allow_unknown)
             if not res.ok:
                 from service.routers.plan import raise_for_status
 

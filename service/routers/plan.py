@@ -43,7 +43,9 @@ def raise_for_status(res: PlanResult) -> None:
 
 def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
     grid, map_id = grid_of(req, store, settings)
-    budget = min(req.timeout_ms or settings.max_timeout_ms, settings.max_timeout_ms)
+    # No deadline unless asked: a deadline makes the search run in chunks that retake the GIL between
+    # them, which costs throughput when many plans run at once; every search ends with its map anyway.
+    budget = None if req.timeout_ms is None else min(req.timeout_ms, settings.max_timeout_ms)
     res = plan(grid, req.start, req.goal, req.frame, req.robot_radius,
                allow_unknown=req.allow_unknown, timeout_ms=budget)
     PLANS.labels(res.status).inc()
