@@ -56,7 +56,7 @@ from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 SQRT2 = math.sqrt(2.0)
 
 #: Kernel return codes.
-FOUND, PAUSED, EXHAUSTED = 0, 1, 2
+FOUND, PAUSED, EXHAUSTED, NEED_ROOM = 0, 1, 2, 3
 
 #: Counter slots of the ``cnt`` state array.
 N_NODES, HEAP_SIZE, EXPANSIONS, GOAL_NODE = 0, 1, 2, 3
@@ -224,10 +224,13 @@ def _less(f1, h1, f2, h2):  # pragma: no cover - compiled
     return f1 < f2 or (f1 == f2 and h1 < h2)
 
 
-@numba.njit(cache=True, nogil=True)
+# _nrt=False: no reference counting in the loop. With it, numba's atomic
+# incref/decref of the array arguments of the inlined scans took about half of
+# the search time; the kernel allocates nothing, the driver grows its arrays.
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def search(
     free, rows, cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur,
-    lm, lcols, lmt, margin,
+    lm, lcols, lmt, margin, succ,
 ):  # pragma: no cover
     """Run (or resume) the search for at most ``budget`` expansions (<= 0: no limit).
 
@@ -262,6 +265,8 @@ def search(
         Columns of ``lm`` to consult.
     lmt : ndarray of shape (A,), dtype float64
         Those landmarks' distances to the goal (finite).
+    succ : ndarray of shape (16,), dtype int64
+        Scratch for the successor directions.
     margin : float
         Subtracted from each landmark bound to cover float32 rounding, so the
         bound stays admissible; a node is reopened if a shorter path to it
@@ -269,8 +274,10 @@ def search(
 
     Returns
     -------
-    code, ncell, ng, npar, nclosed, hf, hh, hn
-        FOUND, PAUSED or EXHAUSTED, and the (possibly regrown) state arrays.
+    int
+        FOUND, PAUSED (budget spent), EXHAUSTED (no path), or NEED_ROOM: the
+        node or heap arrays may overflow in the next expansion; grow them
+        (keeping their contents) and call again.
     """
     ti = t % W2
     tj = t // W2
@@ -279,11 +286,15 @@ def search(
     exp0 = cnt[EXPANSIONS]
     expansions = exp0
     code = EXHAUSTED
-    sdx = np.empty(8, np.int64)
-    sdy = np.empty(8, np.int64)
+    sdx = succ[:8]
+    sdy = succ[8:]
     while size > 0:
         if budget > 0 and expansions - exp0 >= budget:
             code = PAUSED
+            break
+        if n_nodes + 8 > ncell.shape[0] or size + 8 > hf.shape[0]:
+            # an expansion adds at most 8 nodes and heap entries
+            code = NEED_ROOM
             break
         # pop
         x = hn[0]
@@ -363,32 +374,6 @@ def search(
                         sdx[m + 1] = sgn
                         sdy[m + 1] = dy
                         m += 2
-        # room for up to 8 new nodes and heap entries
-        if n_nodes + 8 > ncell.shape[0]:
-            cap = 2 * ncell.shape[0]
-            a1 = np.empty(cap, np.int32)
-            a1[:n_nodes] = ncell[:n_nodes]
-            ncell = a1
-            a2 = np.empty(cap, np.float64)
-            a2[:n_nodes] = ng[:n_nodes]
-            ng = a2
-            a3 = np.empty(cap, np.int32)
-            a3[:n_nodes] = npar[:n_nodes]
-            npar = a3
-            a4 = np.empty(cap, np.uint8)
-            a4[:n_nodes] = nclosed[:n_nodes]
-            nclosed = a4
-        if size + 8 > hf.shape[0]:
-            cap = 2 * hf.shape[0]
-            b1 = np.empty(cap, np.float64)
-            b1[:size] = hf[:size]
-            hf = b1
-            b2 = np.empty(cap, np.float64)
-            b2[:size] = hh[:size]
-            hh = b2
-            b3 = np.empty(cap, np.int32)
-            b3[:size] = hn[:size]
-            hn = b3
         gx = ng[x]
         for e in range(m):
             dx = sdx[e]
@@ -447,7 +432,7 @@ def search(
     cnt[N_NODES] = n_nodes
     cnt[HEAP_SIZE] = size
     cnt[EXPANSIONS] = expansions
-    return code, ncell, ng, npar, nclosed, hf, hh, hn
+    return code
 
 
 @numba.njit(cache=True, nogil=True)

@@ -214,15 +214,23 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
     return time.perf_counter() - t0
 
 
+def _grown(a: np.ndarray, used: int) -> np.ndarray:
+    """A twice larger copy of ``a`` holding its first ``used`` entries."""
+    b = np.empty(2 * a.shape[0], a.dtype)
+    b[:used] = a[:used]
+    return b
+
+
 def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
     """Drive the resumable kernel; returns (code, expansions, cells (K, 2), straight, diagonal)."""
-    ncell = np.empty(256, np.int32)
-    ng = np.empty(256, np.float64)
-    npar = np.empty(256, np.int32)
-    nclosed = np.empty(256, np.uint8)
-    hf = np.empty(256, np.float64)
-    hh = np.empty(256, np.float64)
-    hn = np.empty(256, np.int32)
+    ncell = np.empty(1024, np.int32)
+    ng = np.empty(1024, np.float64)
+    npar = np.empty(1024, np.int32)
+    nclosed = np.empty(1024, np.uint8)
+    hf = np.empty(1024, np.float64)
+    hh = np.empty(1024, np.float64)
+    hn = np.empty(1024, np.int32)
+    succ = np.empty(16, np.int64)
     cnt = np.zeros(4, np.int64)
     free = prep.free
     lm, margin = prep.alt
@@ -250,9 +258,16 @@ def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
                 left = max_expansions - int(cnt[_jps.EXPANSIONS])
                 budget = left if budget == 0 else min(budget, left)
             c0 = time.perf_counter()
-            code, ncell, ng, npar, nclosed, hf, hh, hn = _jps.search(
+            code = _jps.search(
                 free, prep.rows, prep.cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget,
-                jps, heur, lm, cols, lmt, margin)
+                jps, heur, lm, cols, lmt, margin, succ)
+            if code == _jps.NEED_ROOM:
+                n, h = int(cnt[_jps.N_NODES]), int(cnt[_jps.HEAP_SIZE])
+                if n + 8 > ncell.shape[0]:
+                    ncell, ng, npar, nclosed = (_grown(a, n) for a in (ncell, ng, npar, nclosed))
+                if h + 8 > hf.shape[0]:
+                    hf, hh, hn = (_grown(a, h) for a in (hf, hh, hn))
+                continue
             if code != _jps.PAUSED:
                 break
             now = time.perf_counter()
