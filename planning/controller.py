@@ -70,10 +70,10 @@ _DENSE_PAIRS = 4096
 class ControllerParams:
     """Every parameter of the controller, with its default, unit and reason.
 
-    Defaults were chosen by measurement on the shipped scenarios (see the
-    README's "Choosing the defaults"): each was swept while the others stayed
-    fixed and the value kept is the one that made the regression goals hold
-    with the earliest response and the fewest stalls.
+    Defaults were chosen by measurement on the shipped scenarios (README,
+    "Local controller"): one-at-a-time sweeps over eta, k2, k1 and
+    escape_gain on the four Table 3 pairs and the two fastest dynamic traps,
+    keeping the smallest gains for which ``elliptic`` clears every pair.
 
     Attributes
     ----------
@@ -87,34 +87,33 @@ class ControllerParams:
         1.0: an anchor farther than 1 m pulls with constant force, so far
         goals do not swamp the repulsion (the classic Khatib/Choset cap).
     eta : float
-        Repulsion gain [m^3/s, attraction units] (eq. 3-4). Default 0.5: with
-        b = k2 * eta = 2 m the repulsion of a still obstacle equals the capped
-        attraction at a clearance of about 0.55 m.
+        Repulsion gain [m^3/s, attraction units] (eq. 3-4). Default 10: eq.
+        3-4 decays like 1/rho^3, so only a large gain makes the long elliptic
+        range matter; swept 0.5, 2, 5, 10: below 10 the 0.1:0.8 dynamic trap
+        collides in ``elliptic``.
     k2 : float
         b = k2 * eta [m per unit of eta] (eq. 5): the range of a still
-        obstacle, and the fixed rho0 of the classic modes. Default 4.0 (b = 2 m):
-        shorter ranges let the 0.125:1.25 pair through to a collision in the
-        classic modes earlier; longer ones make crowds of robots repel each
-        other from afar.
+        obstacle, and the fixed rho0 of the classic modes. Default 0.3
+        (b = 3 m): 0.3 and 0.4 performed alike; the shorter range keeps robots
+        in crowds from repelling each other from afar.
     k1 : float
         c = k1 * |v| [s] (eq. 5): how far the range stretches along an
-        obstacle's velocity. Default 3.0: the elliptic range then reaches
-        about 2 * 3 s * |v| ahead, i.e. the robot reacts ~6 s before the
-        obstacle would arrive, which clears every paper pair with margin.
+        obstacle's velocity. Default 5.0: the range reaches a(1 + e) ~ 2 k1 |v|
+        ahead; 3 s left the 0.125:1.25 trap colliding, 5 s clears it.
     escape_gain : float
         Perpendicular escape as a multiple of the repulsion [-] (section 5.4).
-        Default 1.0: the robot slides sideways as fast as it is pushed back.
+        Default 3.0: 1 and 2 left the fastest traps colliding.
     rho_min : float
         Clearance [m] below which the repulsion stops growing. Default 0.02:
         avoids infinities on contact without weakening the field before it.
     eta_static : float
         Repulsion gain of the static map [attraction units x m^3].
-        Default 0.02: keeps robots off walls yet lets a 0.2 m robot pass a
-        1 m wide passage (repulsion ~0.3 of the attraction at the centre).
+        Default 0.01: keeps robots off walls (``apf`` stalls about 0.1 m off a
+        wall) yet lets a 0.2 m robot through the 1 m gap of the narrow-passage
+        scenario, where 0.02 with a 0.5 m range stalled at the gap's mouth.
     rho0_static : float
-        Range [m] of the static map's repulsion. Default 0.5: walls farther
-        than half a metre are ignored; the A* waypoints keep the robot away
-        from them anyway.
+        Range [m] of the static map's repulsion. Default 0.3: walls farther
+        than that are ignored; the A* waypoints keep the robot away from them.
     path_clearance : float
         Extra inflation [m] added to the robot radius when a path is planned
         (falls back to the bare radius if that finds no path). Default 0.1:
@@ -143,9 +142,9 @@ class ControllerParams:
         movement_time_allowance).
     horizon : float
         Predictive mode: look-ahead [s] of the time-to-collision check.
-        Default 6.0: against the fastest shipped pair (0.1 : 2.0 m/s) the
-        evasion must start about 3 s before the closest approach; twice that
-        leaves room for the acceleration limit.
+        Default 12.0: the 0.05:1.0 dynamic trap needs the evasion to start
+        about 10 m (9.5 s) before contact (`planning.simulate.max_miss_distance`);
+        6 s collided there.
     safety_margin : float
         Predictive mode: wanted gap [m] between discs at the closest approach.
         Default 0.1.
