@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import io
 
+import httpx
 import numpy as np
 import pytest
 from conftest import DATA, SMALL_MAP, running
 from PIL import Image
 
 from planning import grid_from_json, parse_movingai
+from service.app import create_app
 from service.store import map_id_of
 
 pytestmark = pytest.mark.anyio
@@ -149,3 +151,26 @@ async def test_too_many_cells_and_too_large_bodies_are_413(settings):
 
         r = await api.post("/maps", content=chunks(), headers={"content-type": "application/json"})
         assert r.status_code == 413 and r.json()["error"] == "MAP_TOO_LARGE"
+
+
+async def test_an_unusable_store_is_503(api):
+    api.app.state.store.close()
+    r = await api.get("/maps")
+    assert r.status_code == 503 and r.json()["error"] == "STORE_ERROR" and "closed" in r.json()["detail"]
+
+
+async def test_a_bug_is_a_500_with_the_error_shape(settings):
+    from service.dependencies import get_store
+
+    async def broken_store():
+        raise RuntimeError("boom")
+
+    app = create_app(settings)
+    app.dependency_overrides[get_store] = broken_store
+    async with app.router.lifespan_context(app):
+        transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
+        async with httpx.AsyncClient(transport=transport, base_url="http://lodestar.test") as client:
+            r = await client.get("/maps")
+    assert r.status_code == 500
+    assert r.json()["error"] == "INTERNAL_ERROR" and "RuntimeError" in r.json()["detail"]
+    assert "boom" not in r.json()["detail"]  # internals stay in the log
