@@ -5,6 +5,7 @@
 
 from planning.anyangle import AnyAngleResult, anyangle_path
 from planning.astar import PlanResult, plan, prepare, warmup
+from planning.controller import Controller, ControllerParams, Tracks
 from planning.errors import (
     GoalOccupied,
     GoalOutsideMap,
@@ -22,6 +23,7 @@ from planning.errors import (
     Unauthorized,
 )
 from planning.grid import OccupancyGrid
+from planning.guidance import plan_waypoints
 from planning.maps import (
     grid_from_image,
     grid_from_json,
@@ -35,9 +37,13 @@ from planning.maps import (
 )
 from planning.paths import path_length, path_turns
 from planning.prune import line_of_sight, prune
+from planning.scenario import load_scenario
+from planning.simulate import run_scenario
 
 __all__ = [
     "AnyAngleResult",
+    "Controller",
+    "ControllerParams",
     "GoalOccupied",
     "GoalOutsideMap",
     "InvalidMap",
@@ -53,6 +59,7 @@ __all__ = [
     "PlanningError",
     "StartOccupied",
     "StartOutsideMap",
+    "Tracks",
     "Unauthorized",
     "anyangle_path",
     "grid_from_image",
@@ -64,11 +71,14 @@ __all__ = [
     "line_of_sight",
     "load_map",
     "load_map_bytes",
+    "load_scenario",
     "parse_movingai",
     "path_length",
     "path_turns",
     "plan",
+    "plan_waypoints",
     "prepare",
     "prune",
+    "run_scenario",
     "warmup",
 ]
