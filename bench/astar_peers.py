@@ -183,6 +183,9 @@ class Peers:
         self.occ = occ
         self.grid = OccupancyGrid(occ)
         self.prepare_s = prepare(self.grid)
+        from planning.astar import _prepared
+
+        self.landmarks = _prepared(self.grid, 0.0, False).alt[0].shape[1]
         self.raw = OccupancyGrid(occ)
         self._pyastar = pyastar2d.astar_path
         self.weights = np.where(occ, np.inf, 1.0).astype(np.float32)
@@ -276,6 +279,7 @@ def bench_map(prob: dict, rounds: int, pf_limit: int) -> dict:
         "pyastar2d_ms": med("pyastar2d"), "scipy_ms": med("scipy"), "pathfinding_ms": med("pathfinding"),
         "lodestar_on_pf_queries_ms": med("lodestar", pf_qs),
         "prepare_s": peers.prepare_s, "scipy_graph_s": peers.graph_s,
+        "landmarks": int(peers.landmarks),
         "exact": exact,
         "pyastar2d_len_over_opt_mean": float(np.mean([a for a, _ in pya])) if pya else None,
         "pyastar2d_corner_cuts_total": int(sum(c for _, c in pya)),
@@ -411,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         "pathfinding ms": r["pathfinding_ms"], "lode/pf": r.get("ratio_pathfinding"),
         "scipy ms": r["scipy_ms"], "lode/scipy": r["ratio_scipy"],
         "unprepared ms": r["unprepared_ms"], "unprep/pyastar": r["ratio_unprepared_pyastar2d"],
-        "prepare s": r["prepare_s"],
+        "prepare s": r["prepare_s"], "landmarks": r["landmarks"],
         "exact": yes(r["exact"]["lodestar"] and r["exact"]["unprepared"]),
         "pf/scipy exact": f"{yes(r['exact']['pathfinding'])}/{yes(r['exact']['scipy'])}",
         "pyastar len/opt": r["pyastar2d_len_over_opt_mean"], "pyastar cuts": r["pyastar2d_corner_cuts_total"],
@@ -419,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     table = format_table(table_rows, title=(
         f"Median ms per query, {args.rounds} interleaved rounds (pathfinding: first {args.pathfinding_limit} "
         "queries, 1 round; lode/pf on those queries). Ratios are lodestar/peer (< 1: lodestar faster).\n"
-        "lodestar = plan() on a prepare()d map (8 landmarks, 'prepare s' once per map); "
+        "lodestar = plan() on a prepare()d map (landmarks, 'prepare s' once per map); "
         "unprepared = plain JPS.\n"
         "pyastar2d solves an easier problem: diagonal cost 1, corner cutting allowed ('cuts' in its paths; "
         "'len/opt' = its paths under our metric / optimum)."))

@@ -32,16 +32,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scen", nargs="?", help="scenario file (default: MAP + '.scen')")
     p.add_argument("--limit", type=int, default=None, metavar="N",
                    help="only the N scenarios with the largest optimal length")
-    p.add_argument("--landmarks", type=int, default=8, metavar="L",
-                   help="landmarks precomputed per map before planning, as the service does (0: none)")
+    p.add_argument("--landmarks", type=int, default=None, metavar="L",
+                   help="landmarks precomputed per map first (default: prepare()'s choice; 0: none)")
     p.add_argument("--heuristic", choices=["euclidean", "octile"], default="euclidean")
     p.add_argument("--method", choices=["jps", "astar"], default="jps")
     add_json_argument(p)
     return p
 
 
-def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None, landmarks: int = 8,
-        heuristic: str = "euclidean", method: str = "jps") -> dict:
+def _landmark_count(grid) -> int:
+    from planning.astar import _prepared
+
+    return _prepared(grid, 0.0, False).alt[0].shape[1]
+
+
+def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None,
+        landmarks: int | None = None, heuristic: str = "euclidean", method: str = "jps") -> dict:
     """Plan the scenarios and return the DESIGN 8 result dictionary."""
     scen_file = scen_path or map_path + ".scen"
     grid = load_map(map_path)
@@ -55,7 +61,7 @@ def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None
             raise InvalidRequest(f"{scen_file}: scenarios are for a {s.width} x {s.height} map, "
                                  f"{map_path} is {grid.width} x {grid.height}")
     jit_s = warmup()
-    prep_s = prepare(grid, landmarks=landmarks) if landmarks > 0 else 0.0
+    prep_s = prepare(grid, landmarks=landmarks) if landmarks != 0 else 0.0
     results = []
     t_all = time.perf_counter()
     for s in scenarios:
@@ -77,7 +83,7 @@ def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None
         "total_s": total,
         "jit_warmup_s": jit_s,
         "prepare_s": prep_s,
-        "landmarks": landmarks,
+        "landmarks": int(_landmark_count(grid)),
         "heuristic": heuristic,
         "method": method,
         "tolerance": TOLERANCE,

@@ -138,14 +138,21 @@ def _prepared(grid: OccupancyGrid, robot_radius: float, allow_unknown: bool) -> 
 
 
 #: Landmarks consulted per query (the best at the start, of those `prepare` made).
-ACTIVE_LANDMARKS = 8
+ACTIVE_LANDMARKS = 16
 
 #: Largest map [cells] that gets landmark distances in `prepare` (L float32 per cell).
-LANDMARK_MAX_CELLS = 4_000_000
+LANDMARK_MAX_CELLS = 2_250_000
+
+
+def _default_landmarks(cells: int) -> int:
+    # 16 float32 distances fill one 64-byte cache line per cell: one miss per
+    # generated node, as with 8, and about 10% fewer expansions. Larger maps
+    # get 8 to bound memory (32 bytes per cell).
+    return 16 if cells <= 640_000 else 8
 
 
 def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bool = False,
-            landmarks: int = 8) -> float:
+            landmarks: int | None = None) -> float:
     """Precompute, once per stored map and radius, what makes later plans fast; return seconds spent.
 
     Builds the padded free-cell array, the connected components, and (for maps
@@ -164,8 +171,10 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
         Robot radius [m] the plans will use.
     allow_unknown : bool
         Unknown-cell policy the plans will use.
-    landmarks : int
+    landmarks : int, optional
         Number of landmarks, >= 0; memory is 4 bytes per cell per landmark.
+        Default: 16 up to 640 000 cells, else 8 (none above
+        `LANDMARK_MAX_CELLS`).
 
     References
     ----------
@@ -183,7 +192,7 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
     r = float(robot_radius)
     base = _prepared(grid, r, allow_unknown)
     labels = grid.components(r, allow_unknown=allow_unknown)
-    k = int(landmarks)
+    k = _default_landmarks(grid.width * grid.height) if landmarks is None else int(landmarks)
     if k <= 0 or grid.width * grid.height > LANDMARK_MAX_CELLS or base.alt[0].shape[1] >= k:
         return time.perf_counter() - t0
     counts = np.bincount(labels.ravel())
