@@ -51,7 +51,7 @@ class Settings(BaseSettings):
     # More threads than cores: a short plan need not wait behind long ones (the numba kernels release
     # the GIL, the OS shares the cores). Bounded, because each running plan holds scratch arrays the
     # size of its map.
-    plan_threads: int = Field(default_factory=lambda: min(16, 4 * (os.cpu_count() or 1)), ge=1, le=256,
+    plan_threads: int = Field(default_factory=lambda: min(16, 2 * (os.cpu_count() or 1)), ge=1, le=256,
                               description="threads that run plans off the event loop")
     max_timeout_ms: float = Field(60_000.0, gt=0, description="cap on timeout_ms [ms]")
     access_log: bool = Field(True, description="one JSON line per request on the 'lodestar.access' logger")

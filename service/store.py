@@ -31,10 +31,13 @@ import numpy as np
 from planning.errors import InvalidMap, LodestarError, MapNotFound
 from planning.grid import OccupancyGrid
 
-__all__ = ["ID_HEX", "MapInfo", "MapStore", "StoreError", "map_id_of"]
+__all__ = ["ID_HEX", "RECHECK_S", "MapInfo", "MapStore", "StoreError", "map_id_of"]
 
 #: Hex characters of the sha256 digest kept as map id (96 bits).
 ID_HEX = 24
+
+#: A cached grid is checked against the database (deleted by another worker?) at most this often [s].
+RECHECK_S = 1.0
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS maps (
@@ -121,6 +124,7 @@ class MapStore:
         self.path = Path(path)
         self._lock = threading.RLock()
         self._grids: OrderedDict[str, OccupancyGrid] = OrderedDict()
+        self._checked: dict[str, float] = {}
         self._cache_size = int(cache_size)
         self._on_cache = on_cache
         try:
@@ -203,14 +207,20 @@ class MapStore:
         The same grid object is returned while it stays cached, so its derived
         data (`OccupancyGrid.cached`) is shared by every request on the map.
         """
+        now = time.monotonic()
         with self._lock:
             grid = self._grids.get(map_id)
             if grid is not None:
                 self._grids.move_to_end(map_id)
-                # another worker process may have deleted it: one indexed lookup keeps them consistent
-                if not self._execute("SELECT 1 FROM maps WHERE id = ?", (map_id,)):
-                    del self._grids[map_id]
-                    raise MapNotFound(f"no map with id {map_id!r}")
+                stale = now - self._checked.get(map_id, 0.0) > RECHECK_S
+        if grid is not None and stale:
+            # another worker process may have deleted it; looked up at most every RECHECK_S per map,
+            # not on every request (the lookup would serialise the planning threads on the lock)
+            if not self._execute("SELECT 1 FROM maps WHERE id = ?", (map_id,)):
+                with self._lock:
+                    self._grids.pop(map_id, None)
+                raise MapNotFound(f"no map with id {map_id!r}")
+            self._checked[map_id] = now
         if grid is not None:
             if self._on_cache:
                 self._on_cache("hit")
@@ -238,6 +248,7 @@ class MapStore:
         """Remove a map; raises `MapNotFound` if there is none with that id."""
         with self._lock:
             self._grids.pop(map_id, None)
+            self._checked.pop(map_id, None)
             rows = self._execute("DELETE FROM maps WHERE id = ? RETURNING id", (map_id,))
         if not rows:
             raise MapNotFound(f"no map with id {map_id!r}")
@@ -246,5 +257,7 @@ class MapStore:
         with self._lock:
             self._grids[map_id] = grid
             self._grids.move_to_end(map_id)
+            self._checked[map_id] = time.monotonic()
             while len(self._grids) > self._cache_size:
-                self._grids.popitem(last=False)
+                old, _ = self._grids.popitem(last=False)
+                self._checked.pop(old, None)

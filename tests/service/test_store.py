@@ -100,7 +100,10 @@ def test_unusable_database_is_a_store_error(tmp_path):
         store.count()
 
 
-def test_a_delete_by_another_process_is_seen_through_the_cache(tmp_path):
+def test_a_delete_by_another_process_is_seen_through_the_cache(tmp_path, monkeypatch):
+    import service.store
+
+    monkeypatch.setattr(service.store, "RECHECK_S", 0.0)  # check on every hit
     with MapStore(tmp_path / "m.sqlite3") as a, MapStore(tmp_path / "m.sqlite3") as b:
         mid = a.put(_grid(7))[0].map_id
         b.get(mid)  # cached in b
