@@ -5,6 +5,10 @@ goals from cached connected components without searching, and turns every
 failure into a status code. The search itself is the compiled engine of
 `planning._jps`: Jump Point Search by default (exact for these move rules),
 plain A* on request, both resumable so that a time budget is honoured.
+
+`prepare` precomputes per map and radius what makes queries fast (ALT
+landmark distances; components and the kernel's padded grid); call it when a
+map is stored. `warmup` loads the compiled kernels; call it at start-up.
 """
 
 from __future__ import annotations
