@@ -1,7 +1,10 @@
 """Artificial potential field forces of the seed paper, vectorised over robot-obstacle pairs.
 
-Every function takes arrays over P pairs (or N robots) and returns arrays; no
-loops over pairs. Forces are expressed in "attraction units": the capped
+Every public function takes arrays over P pairs (or N robots) and returns
+arrays. Each formula is written once, as a compiled scalar kernel
+(``rho0_1``, ``repulsion_1``, ``escape_1``): the public functions map it over
+their arrays and the controller's fused pair loop calls the very same kernels,
+so there is one copy of the control law. Forces are expressed in "attraction units": the capped
 attraction has magnitude ``xi * d_star`` and the controller turns a total force
 into a velocity command by normalising against it (see `planning.controller`).
 
@@ -18,6 +21,9 @@ References
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 __all__ = [
@@ -102,17 +108,10 @@ def elliptic_rho0(rel: np.ndarray, vel: np.ndarray, *, k1: float, b: float | np.
     ...               k1=1.0, b=1.0).round(4).tolist()
     [1.0, 2.4142]
     """
-    rel = np.asarray(rel, float)
-    vel = np.asarray(vel, float)
-    speed = np.hypot(vel[:, 0], vel[:, 1])
-    dist = np.hypot(rel[:, 0], rel[:, 1])
-    c = k1 * speed
-    b = np.broadcast_to(np.asarray(b, float), c.shape)
-    a = np.sqrt(b * b + c * c)
-    e = c / np.maximum(a, _EPS)
-    cos_t = np.einsum("pk,pk->p", rel, vel) / np.maximum(dist * speed, _EPS)
-    # a (1 - e^2) = b^2 / a: written this way it stays exact when e -> 0.
-    return (b * b / np.maximum(a, _EPS)) / (1.0 - e * cos_t)
+    rel = np.ascontiguousarray(rel, float).reshape(-1, 2)
+    vel = np.ascontiguousarray(vel, float).reshape(-1, 2)
+    bb = np.ascontiguousarray(np.broadcast_to(np.asarray(b, float), (len(rel),)))
+    return _rho0_all(rel, vel, float(k1), bb)
 
 
 def repulsion_magnitude(rho: np.ndarray, rho0: np.ndarray, *, eta: float, rho_min: float) -> np.ndarray:
@@ -140,11 +139,9 @@ def repulsion_magnitude(rho: np.ndarray, rho0: np.ndarray, *, eta: float, rho_mi
     >>> repulsion_magnitude(np.array([0.5, 2.0]), 1.0, eta=1.0, rho_min=0.01).tolist()
     [4.0, 0.0]
     """
-    rho = np.asarray(rho, float)
-    rho0 = np.broadcast_to(np.asarray(rho0, float), rho.shape)
-    r = np.maximum(rho, rho_min)
-    mag = eta * (1.0 / r - 1.0 / np.maximum(rho0, _EPS)) / (r * r)
-    return np.where(rho < rho0, np.maximum(mag, 0.0), 0.0)
+    rho = np.ascontiguousarray(rho, float).reshape(-1)
+    rho0 = np.ascontiguousarray(np.broadcast_to(np.asarray(rho0, float), rho.shape))
+    return _repulsion_all(rho, rho0, float(eta), float(rho_min))
 
 
 def repulsion(rel: np.ndarray, rho: np.ndarray, rho0: np.ndarray, *, eta: float,
@@ -209,13 +206,72 @@ def perpendicular_escape(rel: np.ndarray, vel: np.ndarray, magnitude: np.ndarray
     >>> perpendicular_escape(np.array([[-5.0, 0.1]]), v, np.array([1.0]), gain=1.0).tolist()
     [[0.0, 1.0]]
     """
-    rel = np.asarray(rel, float)
-    vel = np.asarray(vel, float)
-    speed = np.hypot(vel[:, 0], vel[:, 1])
-    moving = speed > 1e-9
-    normal = np.stack([-vel[:, 1], vel[:, 0]], axis=1) / np.maximum(speed, _EPS)[:, None]
-    cross = vel[:, 0] * rel[:, 1] - vel[:, 1] * rel[:, 0]
-    # cross > 0: the robot lies left of v, i.e. on the side of the left normal.
-    side = np.where(cross < 0.0, -1.0, 1.0)
-    approaching = moving & (np.einsum("pk,pk->p", rel, vel) > 0.0)
-    return normal * (gain * np.asarray(magnitude, float) * side * approaching)[:, None] + 0.0
+    rel = np.ascontiguousarray(rel, float).reshape(-1, 2)
+    vel = np.ascontiguousarray(vel, float).reshape(-1, 2)
+    mag = np.ascontiguousarray(np.broadcast_to(np.asarray(magnitude, float), (len(rel),)))
+    return _escape_all(rel, vel, mag, float(gain))
+
+
+# --------------------------------------------------------------------------- the scalar kernels
+
+
+@numba.njit(cache=True, nogil=True)
+def rho0_1(rx, ry, vx, vy, k1, b):  # pragma: no cover - compiled
+    """Eq. 5-7 for one pair: rel (rx, ry) [m], obstacle velocity (vx, vy) [m/s] -> rho0 [m]."""
+    speed = math.sqrt(vx * vx + vy * vy)
+    dist = math.sqrt(rx * rx + ry * ry)
+    c = k1 * speed
+    a = max(math.sqrt(b * b + c * c), _EPS)
+    e = c / a
+    cos_t = (rx * vx + ry * vy) / max(dist * speed, _EPS)
+    # a (1 - e^2) = b^2 / a: written this way it stays exact when e -> 0.
+    return (b * b / a) / (1.0 - e * cos_t)
+
+
+@numba.njit(cache=True, nogil=True)
+def repulsion_1(rho, rho0, eta, rho_min):  # pragma: no cover - compiled
+    """Eq. 3-4 magnitude for one pair: eta (1/rho - 1/rho0) / rho^2 inside the range, else 0."""
+    if not rho < rho0:
+        return 0.0
+    r = max(rho, rho_min)
+    m = eta * (1.0 / r - 1.0 / max(rho0, _EPS)) / (r * r)
+    return m if m > 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def escape_1(rx, ry, vx, vy, mag, gain):  # pragma: no cover - compiled
+    """Section 5.4 for one pair: the escape (ex, ey), or (0, 0) unless the obstacle approaches."""
+    speed = math.sqrt(vx * vx + vy * vy)
+    if speed <= 1e-9 or rx * vx + ry * vy <= 0.0:
+        return 0.0, 0.0
+    # cross > 0: the robot lies left of v, on the side of the left normal (-vy, vx) / |v|;
+    # exactly on the line (cross = 0) it takes that side too: the robot's right, facing the obstacle.
+    cross = vx * ry - vy * rx
+    s = gain * mag * (-1.0 if cross < 0.0 else 1.0) / speed
+    return -vy * s + 0.0, vx * s + 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _rho0_all(rel, vel, k1, b):  # pragma: no cover - compiled
+    out = np.empty(rel.shape[0])
+    for p in range(rel.shape[0]):
+        out[p] = rho0_1(rel[p, 0], rel[p, 1], vel[p, 0], vel[p, 1], k1, b[p])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _repulsion_all(rho, rho0, eta, rho_min):  # pragma: no cover - compiled
+    out = np.empty(rho.shape[0])
+    for p in range(rho.shape[0]):
+        out[p] = repulsion_1(rho[p], rho0[p], eta, rho_min)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _escape_all(rel, vel, mag, gain):  # pragma: no cover - compiled
+    out = np.empty((rel.shape[0], 2))
+    for p in range(rel.shape[0]):
+        ex, ey = escape_1(rel[p, 0], rel[p, 1], vel[p, 0], vel[p, 1], mag[p], gain)
+        out[p, 0] = ex
+        out[p, 1] = ey
+    return out

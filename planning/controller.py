@@ -551,11 +551,29 @@ def _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, out_i,
     return k
 
 
-def _sum_by(idx: np.ndarray, vec: np.ndarray, n: int) -> np.ndarray:
-    out = np.empty((n, 2))
-    out[:, 0] = np.bincount(idx, weights=vec[:, 0], minlength=n)
-    out[:, 1] = np.bincount(idx, weights=vec[:, 1], minlength=n)
-    return out
+@numba.njit(cache=True, nogil=True)
+def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain,
+                 f_rep, f_esc):  # pragma: no cover - compiled
+    """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels."""
+    for q in range(ii.shape[0]):
+        i, j = ii[q], jj[q]
+        rx = pos[i, 0] - opos[j, 0]
+        ry = pos[i, 1] - opos[j, 1]
+        dist = math.sqrt(rx * rx + ry * ry)
+        rho = dist - rad[i] - orad[j]
+        rho0 = apf.rho0_1(rx, ry, ovel[j, 0], ovel[j, 1], k1, b) if ell_r[i] else b
+        if not rho < rho0:
+            continue
+        mag = apf.repulsion_1(rho, rho0, eta, rho_min)
+        if dist > _EPS:
+            f_rep[i, 0] += rx / dist * mag
+            f_rep[i, 1] += ry / dist * mag
+        else:
+            f_rep[i, 0] += mag  # coincident centres: pushed along +x
+        if ell_r[i] and gain > 0.0:
+            ex, ey = apf.escape_1(rx, ry, ovel[j, 0], ovel[j, 1], mag, gain)
+            f_esc[i, 0] += ex
+            f_esc[i, 1] += ey
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -699,23 +717,11 @@ def step(
         same = rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
         ii, jj = ii[same], jj[same]
 
-    rel = pos[ii] - opos[jj]
-    dist = _norm(rel)
-    rho = dist - rad[ii] - orad[jj]
-    if elliptic:
-        rho0 = np.where(ell_r[ii], apf.elliptic_rho0(rel, ovel[jj], k1=p.k1, b=b), b)
-    else:
-        rho0 = np.full(len(ii), b)
-    # Only pairs inside their range get a force: cut the rest before the heavier terms.
-    inr = np.flatnonzero(rho < rho0)
-    fi, frel, fdist, fvel = ii[inr], rel[inr], dist[inr], ovel[jj[inr]]
-    mag = apf.repulsion_magnitude(rho[inr], rho0[inr], eta=p.eta, rho_min=p.rho_min)
-    unit = np.where(fdist[:, None] > _EPS, frel / np.maximum(fdist, _EPS)[:, None], np.array([1.0, 0.0]))
-    f_rep = _sum_by(fi, unit * mag[:, None], n)
-    if elliptic:
-        f_esc = _sum_by(fi, apf.perpendicular_escape(frel, fvel, mag * ell_r[fi], gain=p.escape_gain), n)
-    else:
-        f_esc = zeros2.copy()
+    f_rep = np.zeros((n, 2))
+    f_esc = np.zeros((n, 2))
+    _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, p.k1, p.eta, p.rho_min,
+                 p.escape_gain if elliptic else 0.0, f_rep, f_esc)
+    rel = pos[ii] - opos[jj] if any_pred else None
 
     # -- the static map --------------------------------------------------------------
     f_static = zeros2.copy()
