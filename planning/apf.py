@@ -4,9 +4,10 @@ Every public function takes arrays over P pairs (or N robots) and returns
 arrays. Each formula is written once, as a compiled scalar kernel
 (``rho0_1``, ``repulsion_1``, ``escape_1``): the public functions map it over
 their arrays and the controller's fused pair loop calls the very same kernels,
-so there is one copy of the control law. Forces are expressed in "attraction units": the capped
-attraction has magnitude ``xi * d_star`` and the controller turns a total force
-into a velocity command by normalising against it (see `planning.controller`).
+so there is one copy of the control law. Forces are expressed in "attraction
+units": the capped attraction has magnitude ``xi * d_star`` and the controller
+turns a total force into a velocity command by normalising against it (see
+`planning.controller`).
 
 Frames and units: world frame, metres, m/s, radians (DESIGN section 2).
 
