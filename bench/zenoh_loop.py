@@ -34,7 +34,9 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing as mp
+import os
 import queue
+import sys
 import threading
 import time
 from types import SimpleNamespace
@@ -88,29 +90,30 @@ def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: A
 # --------------------------------------------------------------------------- fleet process
 
 
-def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool, warmup: float,
+def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, warmup: float,
                 duration: float, out: Any) -> None:
     import zenoh
 
     from clients import protocol as wire
     from clients.zenoh_config import make_config
 
+    batched = keys != "per-robot"
+    binary = keys == "batched-bin"
     ids = [f"b{i:04d}" for i in range(n)]
     index = {rid: i for i, rid in enumerate(ids)}
     pos, _, _ = _layout(n)
     vel = np.zeros((n, 2))
     period = 1.0 / rate
-    arrivals: list[tuple[float, str, bytes]] = []
     lock = threading.Lock()
+    inbox: list[list[tuple[float, str, bytes]]] = [[]]
 
     def on_cmd(sample: zenoh.Sample) -> None:  # store and return
         item = (time.time(), str(sample.key_expr), sample.payload.to_bytes())
         with lock:
-            arrivals.append(item)
+            inbox[0].append(item)
 
     sent_t: list[np.ndarray] = []  # per publication, every robot's pose t (window only)
-    answers: dict[tuple[int, float], float] = {}  # (robot, pose_t) -> first arrival (wall s)
-    seqs: dict[int, list[int]] = {}  # robot (or -1: the fleet's batched stream) -> seqs in the window
+    raw: list[tuple[float, str, bytes]] = []  # every command heard from the window's start (decoded after)
     heard = np.zeros(n, bool)
     window = [math.inf, math.inf]  # monotonic s, comparable with the controller's tick log (same host)
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
@@ -132,30 +135,26 @@ def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool,
         give_up = time.monotonic() + 90
         while time.monotonic() < stop_at:
             mono = time.monotonic()
-            in_window = window[0] <= mono < window[1] + 0.3
-            # ---- drain and apply commands
+            # ---- commands: keep them all for the analysis, apply the newest per robot
             with lock:
-                got, arrivals[:] = list(arrivals), []
-            for at, key, b in got:
+                got, inbox[0] = inbox[0], []
+            if mono >= window[0]:
+                raw.extend(got)
+            newest: dict[str, bytes] = {}
+            for _, key, b in got:
+                newest[key] = b
+            for key, b in newest.items():
                 if batched:
                     m = wire.BatchedCommands.decode(b)
                     rows = [index[r] for r in m.ids]
                     vel[rows] = m.cmds[:, 0:2]
                     heard[rows] = True
-                    if in_window:
-                        seqs.setdefault(-1, []).append(m.seq)
-                    for r, pt in zip(rows, m.pose_t.tolist(), strict=True):
-                        answers.setdefault((r, pt), at)
                     t_cmd = m.t
                 else:
                     r = index[wire.robot_from_key(key, wire.CMD_PREFIX)]
                     c = wire.Command.decode(b)
                     vel[r] = (c.vx, c.vy)
                     heard[r] = True
-                    if in_window:
-                        seqs.setdefault(r, []).append(c.seq)
-                    if c.pose_t is not None:
-                        answers.setdefault((r, c.pose_t), at)
                     t_cmd = c.t
                 if locked:
                     tick_phase = t_cmd % period
@@ -182,7 +181,7 @@ def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool,
             t0 = time.time()
             if batched:
                 bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
-                                           "batched").encode())
+                                           "batched").encode(binary=binary))
                 ts = np.full(n, t0)
             else:
                 ts = np.empty(n)
@@ -194,6 +193,21 @@ def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool,
                 sent_t.append(ts)
         sub.undeclare()
 
+    # ---- analysis: first answer of every pose sent in the window; gaps in sequence numbers
+    answers: dict[tuple[int, float], float] = {}
+    seqs: dict[int, list[int]] = {}
+    for at, key, b in raw:
+        if batched:
+            m = wire.BatchedCommands.decode(b)
+            seqs.setdefault(-1, []).append(m.seq)
+            for rid, pt in zip(m.ids, m.pose_t.tolist(), strict=True):
+                answers.setdefault((index[rid], pt), at)
+        else:
+            r = index[wire.robot_from_key(key, wire.CMD_PREFIX)]
+            c = wire.Command.decode(b)
+            seqs.setdefault(r, []).append(c.seq)
+            if c.pose_t is not None:
+                answers.setdefault((r, c.pose_t), at)
     lat = []
     sent = answered = 0
     for ts in sent_t:
@@ -209,7 +223,7 @@ def _fleet_proc(endpoint: str, n: int, rate: float, batched: bool, locked: bool,
                        "delivered": got_cmds / expected if expected else 0.0, "served": int(heard.sum())}))
 
 
-def run_config(n: int, rate: float, batched: bool, *, locked: bool = True, warmup: float = 1.0,
+def run_config(n: int, rate: float, keys: str, *, locked: bool = True, warmup: float = 1.0,
                duration: float = 4.0) -> dict[str, Any]:
     """Run one configuration in two fresh spawned processes; returns its table row."""
     from clients.zenoh_config import free_port
@@ -219,7 +233,7 @@ def run_config(n: int, rate: float, batched: bool, *, locked: bool = True, warmu
     _, width, height = _layout(n)
     q = ctx.Queue()
     stop = ctx.Event()
-    row: dict[str, Any] = {"robots": n, "keys": "batched" if batched else "per-robot", "rate_hz": rate,
+    row: dict[str, Any] = {"robots": n, "keys": keys, "rate_hz": rate,
                            "phase": "locked" if locked else "free"}
     ctrl = ctx.Process(target=_controller_proc, args=(endpoint, rate, width, height, q, stop), daemon=True)
     ctrl.start()
@@ -228,7 +242,7 @@ def run_config(n: int, rate: float, batched: bool, *, locked: bool = True, warmu
     try:
         kind, _ = q.get(timeout=60)
         fleet = ctx.Process(target=_fleet_proc, daemon=True,
-                            args=(endpoint, n, rate, batched, locked, warmup, duration, q))
+                            args=(endpoint, n, rate, keys, locked, warmup, duration, q))
         fleet.start()
         kind, got["fleet"] = q.get(timeout=150 + duration)
         stop.set()
@@ -271,13 +285,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench loop", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="10,100,1000", help="fleet sizes (default 10,100,1000)")
     p.add_argument("--rates", default="20,50", help="controller rates [Hz] (default 20,50)")
-    p.add_argument("--keys", default="per-robot,batched", help="pose transports: per-robot,batched")
+    p.add_argument("--keys", default="per-robot,batched,batched-bin",
+                   help="transports: per-robot, batched (JSON), batched-bin (binary both ways)")
     p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
     p.add_argument("--free-running", action="store_true",
                    help="also run each 1000-robot configuration with a free-running (unlocked) fleet")
     add_json_argument(p)
     args = p.parse_args(argv)
+    load_before = os.getloadavg()[0]
     sizes = [int(x) for x in args.robots.split(",") if x]
     rates = [float(x) for x in args.rates.split(",") if x]
     keys = [k for k in args.keys.split(",") if k]
@@ -287,14 +303,19 @@ def main(argv: list[str] | None = None) -> int:
             for n in sizes:
                 variants = [True] + ([False] if args.free_running and n == max(sizes) else [])
                 for locked in variants:
-                    row = run_config(n, rate, kind == "batched", locked=locked, warmup=args.warmup,
-                                     duration=args.duration)
+                    row = run_config(n, rate, kind, locked=locked, warmup=args.warmup, duration=args.duration)
                     rows.append(row)
+                    print(f"  {n} robots, {kind}, {rate:g} Hz, {'locked' if locked else 'free'}: "
+                          f"p99 {row.get('lat_p99_ms')} ms, missed {row.get('missed')}", file=sys.stderr)
     cols = ["robots", "keys", "rate_hz", "phase", "served", "answered", "delivered", "lat_p50_ms",
             "lat_p99_ms", "tick_p50_ms", "tick_p99_ms", "missed", "p99_vs_goal"]
     table = format_table(rows, cols, title="live Zenoh loop (controller and fleet in separate processes)")
-    emit({"benchmark": "loop", "goal": {"lat_p99_ms": LP99_GOAL_MS, "missed": MISSED_GOAL}, "rows": rows},
-         table, args.json)
+    load = os.getloadavg()
+    table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
+              f"on {os.cpu_count()} CPUs")
+    emit({"benchmark": "loop", "goal": {"lat_p99_ms": LP99_GOAL_MS, "missed": MISSED_GOAL}, "rows": rows,
+          "loadavg_before": load_before, "loadavg_after": list(load),
+          "command": "lodestar bench loop " + " ".join(argv or [])}, table, args.json)
     return 0
 
 

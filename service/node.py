@@ -48,6 +48,7 @@ import logging
 import math
 import os
 import queue
+import sys
 import threading
 import time
 import uuid
@@ -68,10 +69,8 @@ __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
 log = logging.getLogger(__name__)
 
 _KINDS = ("pose", "poses", "tracks", "goal")
-#: A decoded sample: (id from the key, message, None, None), or (None, None, drop reason, detail).
-_Decoded = tuple[str | None, Any, str | None, str | None]
-#: An inbox entry: the decoded sample and its monotonic receive time [s].
-_Item = tuple[_Decoded, float]
+#: An inbox entry: the payload (or its size in bytes when over the limit) and the monotonic receive time [s].
+_Item = tuple[bytes | int, float]
 _STATE_SET = frozenset(wire.STATES)
 #: kind -> (key prefix, decoder)
 _DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
@@ -402,6 +401,10 @@ class ControllerNode:
         if self._session is not None:
             raise RuntimeError("node already started")
         _warm_up()
+        # A thread waiting for the GIL waits up to the switch interval (5 ms by default): a
+        # quarter of a 50 Hz period. 1 ms keeps the tick punctual while callbacks run.
+        if sys.getswitchinterval() > 0.001:
+            sys.setswitchinterval(0.001)
 
         self._resolve_default_map()
         conf = self.zenoh_config()
@@ -488,40 +491,24 @@ class ControllerNode:
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
 
     def _make_callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
-        """The callback of ``kind``: validate and decode one bounded payload, keep the newest per key.
+        """The callback of ``kind``: keep the newest payload per key (bytes, or its size if over the limit).
 
-        The work is bounded by the size limits of `clients.protocol` (64 KiB for a
-        pose or goal); decoding here, as samples arrive between ticks, keeps it off
-        the tick. Drops are only recorded here; the tick counts and logs them.
+        Decoding happens in the tick, once per key and tick however many samples
+        arrived: a flood of samples costs the callback a copy each, never a parse,
+        so an overloaded node degrades to fewer ticks, not to a stalled session.
         """
         lock = self._lock
         mono = time.monotonic
         limit = wire.MAX_MESSAGE_BYTES if kind in ("pose", "goal") else wire.MAX_BATCH_BYTES
-        prefix, decoder = _DECODERS[kind]
-        key_id = self._key_id
 
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
-            key = str(sample.key_expr)
             payload = sample.payload
             n = len(payload)
-            item: _Decoded
-            try:
-                ident = key_id(key, prefix)
-            except wire.ProtocolError as exc:
-                item = (None, None, "bad_key", str(exc))
-            else:
-                if n > limit:  # a huge payload is never copied nor parsed
-                    item = (None, None, "too_large", f"{key}: {n} bytes")
-                else:
-                    try:
-                        item = (ident, decoder(payload.to_bytes()), None, None)
-                    except wire.ProtocolError as exc:
-                        item = (None, None, _reason(str(exc)), f"{key}: {exc}")
-                    except Exception as exc:  # never raise into Zenoh's thread
-                        item = (None, None, "invalid", f"{key}: {exc!r}")
+            data: bytes | int = n if n > limit else payload.to_bytes()  # a huge payload is never copied
+            key = str(sample.key_expr)
             with lock:
-                self._inbox[kind][key] = (item, rx)
+                self._inbox[kind][key] = (data, rx)
 
         return on_sample
 
@@ -549,13 +536,24 @@ class ControllerNode:
             self._key_ids[key] = ident
         return ident
 
-    def _decoded(self, kind: str, item: _Decoded) -> tuple[str, Any] | None:
-        """``(id, message)`` of an inbox item, or None after counting its drop."""
-        ident, value, reason, detail = item
-        if reason is not None:
-            self._drop(kind, reason, detail or "")
+    def _decoded(self, kind: str, key: str, data: bytes | int) -> tuple[str, Any] | None:
+        """``(id, message)`` of one inbox entry, or None after counting why it was dropped."""
+        prefix, decoder = _DECODERS[kind]
+        try:
+            ident = self._key_id(key, prefix)
+        except wire.ProtocolError as exc:
+            self._drop(kind, "bad_key", str(exc))
             return None
-        return ident, value
+        if isinstance(data, int):
+            self._drop(kind, "too_large", f"{key}: {data} bytes")
+            return None
+        try:
+            return ident, decoder(data)
+        except wire.ProtocolError as exc:
+            self._drop(kind, _reason(str(exc)), f"{key}: {exc}")
+        except Exception as exc:  # a decoder bug must not stop the tick
+            self._drop(kind, "invalid", f"{key}: {exc!r}")
+        return None
 
     # ------------------------------------------------------------------ tick loop
 
@@ -620,8 +618,8 @@ class ControllerNode:
     # ------------------------------------------------------------------ ingest
 
     def _ingest_goals(self, items: dict[str, _Item]) -> None:
-        for data, _rx in items.values():
-            got = self._decoded("goal", data)
+        for key, (data, _rx) in items.items():
+            got = self._decoded("goal", key, data)
             if got is None:
                 continue
             rid, goal = got
@@ -679,8 +677,8 @@ class ControllerNode:
 
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
         robots = self._robots
-        for data, rx in single.values():
-            got = self._decoded("pose", data)
+        for key, (data, rx) in single.items():
+            got = self._decoded("pose", key, data)
             if got is None:
                 continue
             rid, (t, x, y, yaw, vx, vy) = got
@@ -689,8 +687,8 @@ class ControllerNode:
                 continue  # unknown robot: ignored until it has a goal
             r.pose = [x, y, yaw, vx, vy]
             r.pose_t, r.pose_rx, r.fleet = t, rx, None
-        for data, rx in batched.values():
-            got = self._decoded("poses", data)
+        for key, (data, rx) in batched.items():
+            got = self._decoded("poses", key, data)
             if got is None:
                 continue
             fleet, bp = got
@@ -707,8 +705,8 @@ class ControllerNode:
                 self._submit_plan(r)
 
     def _ingest_tracks(self, items: dict[str, _Item], now: float) -> None:
-        for data, rx in items.values():
-            got = self._decoded("tracks", data)
+        for key, (data, rx) in items.items():
+            got = self._decoded("tracks", key, data)
             if got is None:
                 continue
             source, tr = got
