@@ -306,7 +306,8 @@ def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid |
               duration: float, rate_hz: float = 50.0, cmd_timeout: float = 0.5, batched: bool = False,
               fleet_id: str | None = None, progress: Callable[[FleetProgress], None] | None = None,
               progress_every_s: float = 5.0, stop: threading.Event | None = None,
-              goal_delay_s: float = 0.3, record_every: int = 2) -> FleetResult:
+              goal_delay_s: float = 0.3, record_every: int = 2,
+              wait_controller_s: float = 0.0) -> FleetResult:
     """Run ``tasks`` against the controller reachable over ``session`` until all are done or time runs out.
 
     Parameters
@@ -334,6 +335,10 @@ def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid |
         Poses are published this long before the first goals go out.
     record_every : int
         Keep every k-th tick of the trajectories (for pictures).
+    wait_controller_s : float
+        Wait up to this long [s] for a controller's liveliness token before the
+        robots start (a fleet started together with its controller then does not
+        count the controller's start-up as a command gap); none by then: start anyway.
 
     Returns
     -------
@@ -380,6 +385,9 @@ def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid |
     except Exception as exc:  # liveliness is a convenience here (restarts), not required
         log.debug("no liveliness subscriber: %s", exc)
 
+    if wait_controller_s > 0 and not inbox.controller_appeared.wait(wait_controller_s):
+        log.warning("fleet: no controller liveliness token within %.0f s; starting anyway", wait_controller_s)
+    inbox.controller_appeared.clear()
     sim = SimFleet(session, robots, rate_hz=rate_hz, cmd_timeout=cmd_timeout, fleet=fleet_id,
                    batched_replies=batched)
     t0 = time.monotonic()

@@ -238,7 +238,8 @@ def _run(args: argparse.Namespace) -> int:
         go.set()
         t0 = time.monotonic()
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration, rate_hz=50.0,
-                           progress=lambda p: _say(format_progress(p)), progress_every_s=5.0)
+                           progress=lambda p: _say(format_progress(p)), progress_every_s=5.0,
+                           wait_controller_s=30.0)
         wall = time.monotonic() - t0
         stop.set()
         obstacles_out = None

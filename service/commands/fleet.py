@@ -92,7 +92,7 @@ def _run(args: argparse.Namespace) -> int:
     with zenoh.open(config_from_args(args)) as session:
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
-                           progress=progress)
+                           progress=progress, wait_controller_s=10.0)
     if args.json:
         print(json.dumps(result.to_json()))
     else:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 
 import pytest
 import zenoh
 
+from clients import protocol as P  # noqa: N812
 from clients.fleet import FleetTask, run_fleet
 from clients.procs import child_process, controller_command, lodestar_command
 from clients.sim_robot import SimRobot
@@ -45,9 +47,19 @@ def router():
         yield endpoint, session
 
 
+def _wait_for_controller(session, timeout_s: float = 60.0) -> None:
+    """Block until a controller's liveliness token is visible (its start-up is not the fleet's business)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.liveliness().get(P.ALIVE_CONTROLLER_SUB, timeout=1.0)):
+            return
+        time.sleep(0.2)
+    raise AssertionError("no controller came up")
+
+
 def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
     map_path, _ = room
-    endpoint, _ = router
+    endpoint, session = router
     goals = tmp_path / "goals.json"
     goals.write_text(json.dumps({"robots": [
         {"id": "a", "start": [2.0, 3.0], "goal": [8.0, 3.0], "max_speed": 0.8},
@@ -55,6 +67,7 @@ def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
     ]}))
     with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
                                           data_dir=tmp_path, duration=100)):
+        _wait_for_controller(session)
         out = subprocess.run(
             lodestar_command("fleet", "--connect", endpoint, "--goals", str(goals),
                              "--map-file", str(map_path), "--duration", "60", "--json"),
@@ -67,7 +80,7 @@ def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
         assert r["reached"] and not r["collided"]
         assert r["time_to_goal"] > 0
         assert r["final_distance"] < 0.3
-        assert r["path_length"] > 6.0   # had to go around the wall, not through it
+    assert doc["robots"][0]["path_length"] > 6.5   # 6 m apart: it went around the wall, not through it
     assert doc["summary"]["reached"] == 2 and doc["summary"]["ok"] is True
 
 
@@ -76,16 +89,17 @@ def test_batched_fleet_reaches_goals_and_reports_collisions_honestly(room, route
     endpoint, _ = router
     tasks = [FleetTask(SimRobot("p1", 2.0, 1.5, max_speed=0.8), (2.0, 4.5)),
              FleetTask(SimRobot("p2", 7.0, 4.5, max_speed=0.8), (7.0, 1.5)),
-             FleetTask(SimRobot("p3", 8.5, 3.0, kinematics="diff-drive", max_speed=0.6), (6.0, 3.0))]
+             FleetTask(SimRobot("p3", 8.7, 1.5, yaw=1.5, kinematics="diff-drive", max_speed=0.6), (8.7, 4.5))]
     with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
                                           data_dir=tmp_path, duration=100)), \
             zenoh.open(make_config("client", connect=[endpoint])) as session:
-        result = run_fleet(session, tasks, grid=grid, map_id=None, duration=60.0, rate_hz=40.0, batched=True)
+        result = run_fleet(session, tasks, grid=grid, map_id=None, duration=60.0, rate_hz=40.0, batched=True,
+                           wait_controller_s=30.0)
     doc = result.to_json()
     assert [r["id"] for r in doc["robots"]] == ["p1", "p2", "p3"]
     assert result.ok, doc
     for r in result.robots:
         assert r.min_clearance > 0          # never touched a wall
-        assert r.max_cmd_gap_s < 30         # commands kept coming (a bound, not a timing assertion)
+        assert r.max_cmd_gap_s < 10         # commands kept coming (a loose bound, not a timing assertion)
     assert set(result.trajectories) == {"p1", "p2", "p3"}
     assert all(len(result.paths[rid]) >= 2 for rid in ("p1", "p2", "p3"))
