@@ -230,7 +230,7 @@ def _less(f1, h1, f2, h2):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def search(
     free, rows, cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget, jps, heur,
-    lm, lcols, lmt, margin, succ,
+    lm, lcols, lmt, lunit, margin, succ,
 ):  # pragma: no cover
     """Run (or resume) the search for at most ``budget`` expansions (<= 0: no limit).
 
@@ -259,17 +259,20 @@ def search(
         Jump Point Search (True) or plain A*.
     heur : int
         0 Euclidean, 1 octile.
-    lm : ndarray of shape (H2 * W2, L), dtype float32
-        Distances [cells] from L landmarks to every cell (L may be 0).
+    lm : ndarray of shape (H2 * W2, L), dtype uint16
+        Distances from L landmarks to every cell (L may be 0), in ``lunit``
+        cells, rounded down.
     lcols : ndarray of shape (A,), dtype int64
         Columns of ``lm`` to consult.
     lmt : ndarray of shape (A,), dtype float64
-        Those landmarks' distances to the goal (finite).
+        Those landmarks' stored distances to the goal (reachable ones).
+    lunit : float
+        Cells per stored unit.
     succ : ndarray of shape (16,), dtype int64
         Scratch for the successor directions.
     margin : float
-        Subtracted from each landmark bound to cover float32 rounding, so the
-        bound stays admissible; a node is reopened if a shorter path to it
+        Subtracted from each landmark bound to cover the rounding down, so
+        the bound stays admissible; a node is reopened if a shorter path to it
         turns up, so the small inconsistency left cannot cost optimality.
 
     Returns
@@ -411,7 +414,7 @@ def search(
             npar[k] = x
             h = _h(xi + steps * dx, xj + steps * sdy[e], ti, tj, heur)
             for a in range(lmt.shape[0]):
-                b = abs(lm[q, lcols[a]] - lmt[a]) - margin
+                b = abs(lm[q, lcols[a]] - lmt[a]) * lunit - margin
                 if b > h:
                     h = b
             f = g + h

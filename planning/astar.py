@@ -121,13 +121,13 @@ class _Prepared:
     """Per-map data of the kernel: padded free cells, and landmark distances once `prepare` ran.
 
     ``alt`` is replaced as a whole (one attribute store), so a concurrent
-    reader sees either the old or the new (landmarks, margin) pair.
+    reader sees either the old or the new (landmarks, unit, margin) triple.
     """
 
     def __init__(self, free: np.ndarray, W2: int) -> None:
         self.free = free  # (H2 * W2,) uint8
         self.rows, self.cols = _jps.pack_bits(free, W2)
-        self.alt: tuple[np.ndarray, float] = (np.empty((free.shape[0], 0), np.float32), 0.0)
+        self.alt: tuple[np.ndarray, float, float] = (np.empty((free.shape[0], 0), np.uint16), 1.0, 0.0)
 
 
 def _prepared(grid: OccupancyGrid, robot_radius: float, allow_unknown: bool) -> _Prepared:
@@ -141,18 +141,23 @@ def _prepared(grid: OccupancyGrid, robot_radius: float, allow_unknown: bool) -> 
     return grid.cached(key, compute)
 
 
-#: Landmarks consulted per query (the best at the start, of those `prepare` made).
-ACTIVE_LANDMARKS = 16
+#: Landmarks consulted per query: those of `prepare` that bound the start-goal
+#: distance best (fewer loads per node than all, nearly the same bound).
+ACTIVE_LANDMARKS = 12
 
-#: Largest map [cells] that gets landmark distances in `prepare` (L float32 per cell).
+#: Largest map [cells] that gets landmark distances in `prepare` (L uint16 per cell).
 LANDMARK_MAX_CELLS = 2_250_000
+_LM_TOP = 65000.0  # largest stored distance, in units
+_LM_NONE = 65535  # stored for "unreachable from this landmark"
 
 
 def _default_landmarks(cells: int) -> int:
-    # 16 float32 distances fill one 64-byte cache line per cell: one miss per
-    # generated node, as with 8, and about 10% fewer expansions. Larger maps
-    # get 8 to bound memory (32 bytes per cell).
-    return 16 if cells <= 640_000 else 8
+    # Up to about 55 MB per map: 32 landmarks (64 bytes, one cache line a
+    # cell) on maps up to 700 000 cells, 24 up to 1.1 million, 12 above.
+    # Each query consults the ACTIVE_LANDMARKS best of them.
+    if cells <= 700_000:
+        return 32
+    return 24 if cells <= 1_100_000 else 12
 
 
 def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bool = False,
@@ -176,9 +181,11 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
     allow_unknown : bool
         Unknown-cell policy the plans will use.
     landmarks : int, optional
-        Number of landmarks, >= 0; memory is 4 bytes per cell per landmark.
-        Default: 16 up to 640 000 cells, else 8 (none above
-        `LANDMARK_MAX_CELLS`).
+        Number of landmarks, >= 0; memory is 2 bytes per cell per landmark.
+        Default: 32 up to 700 000 cells, 24 up to 1.1 million, else 12
+        (none above `LANDMARK_MAX_CELLS`). Time: one Dijkstra over the map
+        per landmark (about a second for 32 on a 512 x 512 map); a service
+        may run it in a background thread, as plans stay valid meanwhile.
 
     References
     ----------
@@ -216,14 +223,15 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
         cols.append(d)
         fin = np.where(np.isfinite(d), d, -1.0)
         nearest = fin if nearest is None else np.minimum(nearest, fin)
-    lm = np.empty((base.free.shape[0], k), np.float32)
-    top = 0.0
+    # Distances are stored as uint16 multiples of ``unit`` (rounded down), so
+    # 16 landmarks take 32 bytes a cell; a stored bound is then low by less
+    # than one unit, which `margin` takes off to keep it admissible.
+    top = max(float(d[np.isfinite(d)].max()) for d in cols)
+    unit = max(top, 1.0) / _LM_TOP
+    lm = np.empty((base.free.shape[0], k), np.uint16)
     for a, d in enumerate(cols):
-        lm[:, a] = d
-        top = max(top, float(d[np.isfinite(d)].max()))
-    # float32 keeps about 7 digits: shave twice its rounding off each bound.
-    margin = 2.5e-7 * top + 1e-9
-    base.alt = (lm, margin)
+        lm[:, a] = np.where(np.isfinite(d), np.floor(np.where(np.isfinite(d), d, 0.0) / unit), _LM_NONE)
+    base.alt = (lm, unit, unit * (1 + 1e-6) + 1e-9)
     return time.perf_counter() - t0
 
 
@@ -246,9 +254,9 @@ def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
     succ = np.empty(16, np.int64)
     cnt = np.zeros(4, np.int64)
     free = prep.free
-    lm, margin = prep.alt
+    lm, unit, margin = prep.alt
     lmt = lm[t].astype(np.float64)
-    cols = np.flatnonzero(np.isfinite(lmt))
+    cols = np.flatnonzero(lmt != _LM_NONE)
     if cols.shape[0] > ACTIVE_LANDMARKS:
         # Only the landmarks that bound the start best are consulted: each
         # costs a memory load per generated node (the "active landmarks" of ALT).
@@ -273,7 +281,7 @@ def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
             c0 = time.perf_counter()
             code = _jps.search(
                 free, prep.rows, prep.cols, W2, s, t, idx, ncell, ng, npar, nclosed, hf, hh, hn, cnt, budget,
-                jps, heur, lm, cols, lmt, margin, succ)
+                jps, heur, lm, cols, lmt, unit, margin, succ)
             if code == _jps.NEED_ROOM:
                 n, h = int(cnt[_jps.N_NODES]), int(cnt[_jps.HEAP_SIZE])
                 if n + 8 > ncell.shape[0]:
