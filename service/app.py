@@ -21,10 +21,11 @@ from contextlib import asynccontextmanager
 from importlib import metadata
 
 import numpy as np
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.dependencies import require_token
 from service.errors import install_handlers
 from service.metrics import MAP_CACHE, MAPS_STORED, REQUEST_LATENCY, REQUESTS
 from service.routers import health, maps, paths, plan
@@ -213,8 +214,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.started = time.monotonic()
     app.state.node = None
     install_handlers(app)
-    for module in (maps, plan, paths, health):
-        app.include_router(module.router)
+    # The token check is part of the routes only when there is a token: without one the service
+    # neither pays for it per request nor documents credentials it does not ask for.
+    guard = [Depends(require_token)] if settings.api_token is not None else []
+    for module in (maps, plan, paths):
+        app.include_router(module.router, dependencies=guard)
+    app.include_router(health.router)
     app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes,
                        log_requests=settings.access_log)
     if settings.api_token is None:
@@ -223,7 +228,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _document_without_auth(app: FastAPI) -> None:
-    """Drop the Bearer requirement from the OpenAPI document of a service that runs without a token.
+    """Drop the documented 401 answers from the OpenAPI document of a service without a token.
 
     The schema then says what the service does: no operation asks for credentials.
     """

@@ -6,7 +6,7 @@ import json
 import re
 from dataclasses import asdict
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
@@ -15,13 +15,14 @@ from starlette.formparsers import MultiPartException
 from planning import grid_from_json, grid_to_json, load_map_bytes, plan, prune
 from planning.errors import InvalidMap, InvalidRequest
 from planning.grid import OccupancyGrid
-from service.dependencies import SettingsDep, StoreDep, require_token, run_blocking
+from service.dependencies import SettingsDep, StoreDep, run_blocking
 from service.errors import format_errors, responses
 from service.models import MapInfoResponse, MapJSON, MapList
 from service.settings import Settings
 from service.store import MapInfo
 
-router = APIRouter(prefix="/maps", tags=["maps"], dependencies=[Depends(require_token)])
+#: The app adds the token check (`require_token`) when it runs with a token.
+router = APIRouter(prefix="/maps", tags=["maps"])
 
 _MULTIPART_SCHEMA = {
     "type": "object",

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 
 from planning.errors import InvalidRequest
 from planning.prune import line_of_sight
-from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, require_token, run_blocking
+from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
 from service.routers._grids import cells_of, grid_of
@@ -16,7 +16,8 @@ from service.store import MapStore
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/paths", tags=["paths"], dependencies=[Depends(require_token)])
+#: The app adds the token check (`require_token`) when it runs with a token.
+router = APIRouter(prefix="/paths", tags=["paths"])
 
 
 def _validate(req: PathRequest, store: MapStore, settings: Settings) -> dict:

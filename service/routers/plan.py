@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 
 from planning import path_length, path_turns, plan, prune
 from planning.astar import PlanResult
@@ -17,7 +17,7 @@ from planning.errors import (
     StartOccupied,
     StartOutsideMap,
 )
-from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, require_token, run_blocking
+from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
@@ -27,7 +27,8 @@ from service.store import MapStore
 
 __all__ = ["raise_for_status", "router"]
 
-router = APIRouter(tags=["plan"], dependencies=[Depends(require_token)])
+#: The app adds the token check (`require_token`) when it runs with a token.
+router = APIRouter(tags=["plan"])
 
 _BY_CODE: dict[str, type[LodestarError]] = {
     cls.code: cls

@@ -84,3 +84,15 @@ async def test_one_json_log_line_per_request(settings, caplog):
     assert (rec["method"], rec["endpoint"], rec["status"]) == ("POST", "/plan", 400)
     assert rec["error"] == "START_OCCUPIED"
     assert rec["ms"] > 0
+
+
+async def test_openapi_documents_the_token_only_when_there_is_one(guarded, api):
+    with_token = (await guarded.get("/openapi.json")).json()
+    assert "HTTPBearer" in with_token["components"]["securitySchemes"]
+    assert with_token["paths"]["/plan"]["post"]["security"] == [{"HTTPBearer": []}]
+    assert "401" in with_token["paths"]["/plan"]["post"]["responses"]
+    without = (await api.get("/openapi.json")).json()
+    assert "securitySchemes" not in without.get("components", {})
+    assert "security" not in without["paths"]["/plan"]["post"]
+    assert "401" not in without["paths"]["/plan"]["post"]["responses"]
+    assert "security" not in with_token["paths"]["/healthz"]["get"]
