@@ -35,10 +35,12 @@ from planning.kinematics import heading_command
 
 __all__ = [
     "MODES",
+    "MODE_REGISTRY",
     "STATES",
     "Controller",
     "ControllerParams",
     "ControllerState",
+    "ModeSpec",
     "RobotBatch",
     "StaticField",
     "StepOutput",
@@ -50,8 +52,38 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Controller modes, in order of sophistication (DESIGN section 6).
-MODES = ("apf", "guided", "elliptic", "predictive")
+
+@dataclass(frozen=True)
+class ModeSpec:
+    """What a controller mode switches on (DESIGN section 6).
+
+    Attributes
+    ----------
+    anchors : bool      follow the pruned A* waypoints as successive anchors (else the goal only)
+    elliptic : bool     elliptic range of eq. 5-7 and the perpendicular escape of section 5.4
+                        (else the fixed rho0 = b of the classic method)
+    predictive : bool   time-to-collision evasion with a committed side, and replanning when stuck
+    summary : str
+    """
+
+    anchors: bool
+    elliptic: bool
+    predictive: bool
+    summary: str
+
+
+#: The mode registry: name -> what it switches on, in order of sophistication.
+MODE_REGISTRY: dict[str, ModeSpec] = {
+    "apf": ModeSpec(False, False, False, "classic APF: attraction to the final goal only, fixed rho0"),
+    "guided": ModeSpec(True, False, False, "A* anchors + classic fixed rho0"),
+    "elliptic": ModeSpec(True, True, False, "A* anchors + elliptic rho0 + perpendicular escape (the paper)"),
+    "predictive": ModeSpec(True, True, True, "elliptic + time-to-collision evasion + replanning when stuck"),
+}
+#: Controller mode names (DESIGN section 6).
+MODES = tuple(MODE_REGISTRY)
+_ANCHORS = np.array([m.anchors for m in MODE_REGISTRY.values()])
+_ELLIPTIC = np.array([m.elliptic for m in MODE_REGISTRY.values()])
+_PREDICTIVE = np.array([m.predictive for m in MODE_REGISTRY.values()])
 #: Per-robot states reported by the controller (the node adds "stale", DESIGN section 5).
 STATES = ("idle", "navigating", "reached", "stuck", "failed")
 
@@ -657,9 +689,9 @@ def step(
     anchor_idx = np.minimum(st.anchor_index.copy(), last)
     reached = st.reached.copy()
     mcode = robots.mode if robots.mode is not None else np.full(n, MODES.index(p.mode), np.int64)
-    goal_only = mcode == 0
-    ell_r = mcode >= 2
-    pred_r = mcode == 3
+    goal_only = ~_ANCHORS[mcode]
+    ell_r = _ELLIPTIC[mcode]
+    pred_r = _PREDICTIVE[mcode]
     any_ell, any_pred = bool(ell_r.any()), bool(pred_r.any())
     if not goal_only.all():
         for _ in range(robots.waypoints.shape[1] if n else 0):
