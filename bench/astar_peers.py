@@ -1,10 +1,12 @@
 """`lodestar bench peers`: lodestar's planner against pyastar2d, pathfinding and scipy Dijkstra.
 
-One process, one run, interleaved: for every round and every query, each peer
-plans in turn (the order rotates), so load on a shared machine hits all of
-them alike. Maps: the 20 hardest scenarios (largest optimal length) of
-maze512-1-0, random512-10-0 and Berlin_0_256, and a seeded 1000 x 1000 map
-with 20% random obstacles (random start/goal pairs in its largest component).
+One process, one run, interleaved: every round, each peer in turn plans all
+queries of a map, and the order of the peers rotates from round to round, so
+load on a shared machine hits all of them alike (``--interleave query``
+alternates peers at every query instead, so each finds the caches cold).
+Maps: the 20 hardest scenarios (largest optimal length) of maze512-1-0,
+random512-10-0 and Berlin_0_256, and a seeded 1000 x 1000 map with 20% random
+obstacles (random start/goal pairs in its largest component).
 
 Peers
 -----
@@ -67,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder with the MovingAI .map/.scen files")
     p.add_argument("--queries", type=int, default=20, help="queries per map (the hardest scenarios)")
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds over all queries")
+    p.add_argument("--interleave", choices=["block", "query"], default="block",
+                   help="block: each round, each peer plans all queries of the map in a row, the peer order "
+                   "rotating per round (a service serving a stream of requests); query: every query by "
+                   "every peer in turn (each peer finds the caches cold)")
     p.add_argument("--pathfinding-limit", type=int, default=3, metavar="N",
                    help="queries per map given to the pure-Python pathfinding (first round only; 0: skip)")
     p.add_argument("--random-size", type=int, default=1000, help="side of the seeded random map [cells]")
@@ -240,25 +246,34 @@ class Peers:
 PEERS = ["lodestar", "unprepared", "pyastar2d", "scipy", "pathfinding"]
 
 
-def bench_map(prob: dict, rounds: int, pf_limit: int) -> dict:
+def bench_map(prob: dict, rounds: int, pf_limit: int, interleave: str = "block") -> dict:
     peers = Peers(prob["occ"], pf_limit > 0)
     queries = prob["queries"]
     times: dict[str, list[list[float]]] = {p: [[] for _ in queries] for p in PEERS}
     paths: dict[str, list] = {p: [None] * len(queries) for p in PEERS}
     k = 0
+
+    def one(name: str, q: int, rnd: int) -> None:
+        if name == "pathfinding" and (rnd > 0 or q >= pf_limit):
+            return
+        s, t = queries[q]
+        run = getattr(peers, "run_" + name)
+        t0 = time.perf_counter()
+        path = run(s, t)
+        times[name][q].append((time.perf_counter() - t0) * 1e3)
+        if paths[name][q] is None:
+            paths[name][q] = path
+
     for rnd in range(rounds):
-        for q, (s, t) in enumerate(queries):
-            order = PEERS[k % len(PEERS):] + PEERS[: k % len(PEERS)]
-            k += 1
-            for name in order:
-                if name == "pathfinding" and (rnd > 0 or q >= pf_limit):
-                    continue
-                run = getattr(peers, "run_" + name)
-                t0 = time.perf_counter()
-                path = run(s, t)
-                times[name][q].append((time.perf_counter() - t0) * 1e3)
-                if paths[name][q] is None:
-                    paths[name][q] = path
+        if interleave == "query":
+            for q in range(len(queries)):
+                for name in PEERS[k % len(PEERS):] + PEERS[: k % len(PEERS)]:
+                    one(name, q, rnd)
+                k += 1
+        else:
+            for name in PEERS[rnd % len(PEERS):] + PEERS[: rnd % len(PEERS)]:
+                for q in range(len(queries)):
+                    one(name, q, rnd)
     # the optimum: the scenario file, else scipy's exact Dijkstra
     optimal = prob["optimal"] or [our_length(p) for p in paths["scipy"]]
     exact = {}
@@ -399,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for prob in problems(args):
         print(f"... {prob['name']}", file=sys.stderr, flush=True)
-        rows.append(bench_map(prob, args.rounds, args.pathfinding_limit))
+        rows.append(bench_map(prob, args.rounds, args.pathfinding_limit, args.interleave))
     jit = {"warmup_this_process_s": warm_s}
     if not args.skip_jit:
         jit.update(measure_cold_jit())
@@ -421,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
         "pyastar len/opt": r["pyastar2d_len_over_opt_mean"], "pyastar cuts": r["pyastar2d_corner_cuts_total"],
     } for r in rows]
     table = format_table(table_rows, title=(
-        f"Median ms per query, {args.rounds} interleaved rounds (pathfinding: first {args.pathfinding_limit} "
+        f"Median ms per query, {args.rounds} interleaved rounds ({args.interleave}; pathfinding: first "
+        f"{args.pathfinding_limit} "
         "queries, 1 round; lode/pf on those queries). Ratios are lodestar/peer (< 1: lodestar faster).\n"
         "lodestar = plan() on a prepare()d map (landmarks, 'prepare s' once per map); "
         "unprepared = plain JPS.\n"
@@ -438,8 +454,8 @@ def main(argv: list[str] | None = None) -> int:
             "of it labels MB": m.get("components_mb"),
             "plan s": m.get("plan_s"), "expansions": m.get("expansions"),
         } for m in memory], title="Peak resident memory planning corner to corner (fresh process, VmHWM)")
-    emit({"benchmark": "peers", "rounds": args.rounds, "maps": rows, "jit": jit, "memory": memory},
-         table, args.json)
+    emit({"benchmark": "peers", "rounds": args.rounds, "interleave": args.interleave, "maps": rows,
+          "jit": jit, "memory": memory}, table, args.json)
     return 0
 
 
