@@ -61,14 +61,18 @@ class ServiceClient:
         Per-request timeout [s].
     api_key : str, optional
         Sent as ``Authorization: Bearer ...`` when the service requires it.
+    transport : httpx.BaseTransport, optional
+        For tests (``httpx.MockTransport``).
 
     Use as a context manager, or call `close`.
     """
 
-    def __init__(self, base_url: str, *, timeout_s: float = 10.0, api_key: str | None = None) -> None:
+    def __init__(self, base_url: str, *, timeout_s: float = 10.0, api_key: str | None = None,
+                 transport: httpx.BaseTransport | None = None) -> None:
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self.base_url = base_url.rstrip("/")
-        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s, headers=headers)
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s, headers=headers,
+                                  transport=transport)
 
     def __enter__(self) -> ServiceClient:
         return self

@@ -81,8 +81,12 @@ def _run(args: argparse.Namespace) -> int:
     if args.goals == "random":
         if grid is None:
             raise InvalidRequest("random goals need the map: give --map-file, or --server with --map")
+        from planning.controller import ControllerParams
+
+        # off the walls by the static repulsion's range: inside it a robot settles short of its goal
         tasks = random_tasks(grid, args.robots or 4, seed=args.seed, radius=args.radius,
-                             max_speed=args.max_speed, kinematics=args.kinematics)
+                             max_speed=args.max_speed, kinematics=args.kinematics,
+                             wall_clearance=ControllerParams().rho0_static + 0.05)
     else:
         tasks = load_tasks(args.goals, limit=args.robots)
 
