@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -78,9 +79,9 @@ def test_every_shipped_scenario_loads(path):
         ({"robots__0__speed": 1}, "robots[0].speed: unknown key"),
         ({"name": KeyError}, "name: missing required key"),
         ({"map__width": -3}, "map.width: must be > 0"),
-        ({"map__rects": [[1, 2, 3]]}, r"map.rects\[0\]: must be \[x0, y0, x1, y1\]"),
+        ({"map__rects": [[1, 2, 3]]}, "map.rects[0]: must be [x0, y0, x1, y1]"),
         ({"robots__0__kinematics": "tank"}, "robots[0].kinematics: 'tank'"),
-        ({"robots__0__start": [20.5, 2]}, r"robots\[0\].start: \[20.5, 2.0\] is within the robot radius"),
+        ({"robots__0__start": [20.5, 2]}, "robots[0].start: [20.5, 2.0] is within the robot radius"),
         ({"robots__0__goal": [50, 10]}, "robots[0].goal: [50.0, 10.0] lies outside the map"),
         ({"obstacles__0__spawn__relative_to": "r9"}, "obstacles[0].spawn.relative_to: no robot 'r9'"),
         ({"obstacles__0__velocity": KeyError}, "obstacles[0].velocity: missing required key"),
@@ -91,10 +92,7 @@ def test_every_shipped_scenario_loads(path):
     ],
 )
 def test_validation_names_the_bad_key(edits, message):
-    with pytest.raises(
-        InvalidRequest,
-        match="^" + message.replace("[", r"\[").replace("]", r"\]") if "\\" not in message else "^" + message,
-    ):
+    with pytest.raises(InvalidRequest, match="^" + re.escape(message)):
         load_scenario(variant(**edits))
 
 
