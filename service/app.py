@@ -144,7 +144,7 @@ class RequestMiddleware:
             status, code = 413, "MAP_TOO_LARGE"
         else:
             detail, status, code = "Content-Length is not a number", 400, "INVALID_REQUEST"
-        body = json.dumps({"error": code, "detail": detail}).encode()
+        body = json.dumps({"error": code, "detail": detail}, separators=(",", ":")).encode()
         await send({"type": "http.response.start", "status": status,
                     "headers": [(b"content-type", b"application/json"),
                                 (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})

@@ -75,11 +75,15 @@ async def test_metrics_count_requests_plans_and_cache(api):
 
 
 async def test_one_json_log_line_per_request(settings, caplog):
-    async with running(settings.model_copy(update={"access_log": True})) as api:
+    small = settings.model_copy(update={"access_log": True, "max_body_bytes": 2048})
+    async with running(small) as api:
         with caplog.at_level(logging.INFO, logger="lodestar.access"):
             await api.post("/plan", json={"map": SMALL_MAP, "start": [1, 1], "goal": [3, 2]})
+            await api.post("/maps", json={"rows": ["." * 4000]})
     records = [json.loads(r.getMessage()) for r in caplog.records if r.name == "lodestar.access"]
-    assert len(records) == 1
+    assert len(records) == 2
+    refused = records[1]  # refused before routing: no endpoint
+    assert (refused["status"], refused["error"], refused["endpoint"]) == (413, "MAP_TOO_LARGE", "unmatched")
     rec = records[0]
     assert (rec["method"], rec["endpoint"], rec["status"]) == ("POST", "/plan", 400)
     assert rec["error"] == "START_OCCUPIED"
