@@ -417,6 +417,14 @@ class StaticField:
             object.__setattr__(self, "packed", np.ascontiguousarray(
                 np.concatenate([self.dist[..., None], self.grad], axis=-1)))
 
+    def distance_at(self, pts: np.ndarray) -> np.ndarray:
+        """Distance [m] (P,) at world points (P, 2) from the nearest cell centre (cheap look-ups)."""
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        H, W = self.dist.shape
+        i = np.clip(((pts[:, 0] - self.origin[0]) / self.resolution).astype(np.int64), 0, W - 1)
+        j = np.clip(((pts[:, 1] - self.origin[1]) / self.resolution).astype(np.int64), 0, H - 1)
+        return self.dist[j, i]
+
     def sample(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance [m] (P,) and gradient (P, 2) at world points (P, 2), bilinear; clamped at the edges."""
         pts = np.asarray(pts, float).reshape(-1, 2)
@@ -866,21 +874,10 @@ def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fie
     sel = local[ii] >= 0
     pi_, pj = local[ii[sel]], jj[sel]
     prel = rel[sel]
-    Rp = R[sel]
-    wk = cand[pi_] - ovel[pj][:, None, :]  # (P, K, 2)
-    wwk = np.einsum("pkc,pkc->pk", wk, wk)
-    tk = np.clip(-np.einsum("pc,pkc->pk", prel, wk) / np.maximum(wwk, _EPS), 0.0, p.horizon)
-    mk = prel[:, None, :] + wk * tk[..., None]
-    dk = np.hypot(mk[..., 0], mk[..., 1])
-    short = np.maximum(Rp[:, None] - dk, 0.0)
-    hit = short > 0
-    pen = (10.0 * short / Rp[:, None] + 5.0 * hit * (1.0 - tk / p.horizon))
-    committed = (okey[pj] == evade_key[tr][pi_])
-    side_k = np.where(wk[..., 0] * mk[..., 1] - wk[..., 1] * mk[..., 0] > 0, 1, -1)
-    wrong = committed[:, None] & (side_k != evade_side[tr][pi_][:, None])
-    pen = pen + 3.0 * wrong
     cost = np.zeros((len(tr), K))
-    np.add.at(cost, pi_, pen)
+    _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
+                    np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
+                    float(p.horizon), cost)
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -889,13 +886,48 @@ def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fie
     if field is not None:
         for tau in (0.5, 1.0, 2.0):
             pts = robots.pos[tr][:, None, :] + cand * tau
-            dd, _ = field.sample(pts.reshape(-1, 2))
-            clear = dd.reshape(len(tr), K) - 0.5 * field.resolution - robots.radius[tr][:, None]
+            # nearest cell centre, one more half cell of doubt: thousands of look-ups per tick
+            dd = field.distance_at(pts.reshape(-1, 2))
+            clear = dd.reshape(len(tr), K) - field.resolution - robots.radius[tr][:, None]
             cost += 10.0 * np.maximum(p.safety_margin - clear, 0.0) / max(p.safety_margin, 1e-3)
     best = np.argmin(cost, axis=1)
     u = u.copy()
     u[tr] = cand[np.arange(len(tr)), best]
     return u, threat_robot, evade_key, evade_side
+
+
+@numba.njit(cache=True, nogil=True)
+def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon,
+                    cost):  # pragma: no cover - compiled
+    """Add each candidate velocity's collision cost against each obstacle pair of its robot.
+
+    Per pair and candidate: the closest approach within the horizon under
+    constant velocities; a shortfall below R (both radii + margin) costs
+    10 x its relative depth + 5 x its urgency (1 - t / horizon); passing a
+    committed obstacle on the other side costs 3.
+    """
+    K = cand.shape[1]
+    for q in range(pi_.shape[0]):
+        t = pi_[q]
+        j = pj[q]
+        rx, ry = prel[q, 0], prel[q, 1]
+        committed = okey[j] == evade_key[t]
+        for k in range(K):
+            wx = cand[t, k, 0] - ovel[j, 0]
+            wy = cand[t, k, 1] - ovel[j, 1]
+            ww = max(wx * wx + wy * wy, _EPS)
+            tk = min(max(-(rx * wx + ry * wy) / ww, 0.0), horizon)
+            mx = rx + wx * tk
+            my = ry + wy * tk
+            short = R[q] - math.sqrt(mx * mx + my * my)
+            c = 0.0
+            if short > 0.0:
+                c += 10.0 * short / R[q] + 5.0 * (1.0 - tk / horizon)
+            if committed:
+                side = 1 if wx * my - wy * mx > 0.0 else -1
+                if side != evade_side[t]:
+                    c += 3.0
+            cost[t, k] += c
 
 
 # --------------------------------------------------------------------------- the stateful wrapper
