@@ -5,7 +5,9 @@ tick: gather, the pure step, scatter; other robots count as moving obstacles,
 so each robot meets M + N - 1 obstacles) in the ``elliptic`` mode, against two
 peers measured in the same run: the same step without culling (every robot
 against every obstacle, dense numpy; only where N x (M + N) <= 3 million pairs)
-and the classic ``apf`` mode (fixed rho0, no escape: the cheapest law).
+and the classic ``apf`` mode (fixed rho0, no escape: the cheapest law). The
+``predictive`` mode is timed too: in these random worlds most robots have a
+time-to-collision threat every tick, its worst case.
 
 Times are thread CPU time (``time.thread_time``: what one core spends,
 unaffected by other processes on a shared machine) and wall time; the
@@ -94,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             reps = args.reps or int(np.clip(2000.0 / max(np.median(probe), 1e-3), 5, 200))
             wall, cpu = time_step(grid, "elliptic", None, *world, reps)
             _, classic = time_step(grid, "apf", None, *world, reps)
+            _, pred = time_step(grid, "predictive", None, *world, max(3, reps // 10))
             dense = None
             if n * (m + n) <= DENSE_LIMIT:
                 _, dense = time_step(grid, "elliptic", False, *world, max(3, reps // 4))
@@ -103,10 +106,11 @@ def main(argv: list[str] | None = None) -> int:
                    "wall_p99_ms": float(np.percentile(wall, 99)),
                    "dense_cpu_ms": float(np.median(dense)) if dense else None,
                    "dense_ratio": float(np.median(dense)) / med if dense else None,
-                   "apf_cpu_ms": float(np.median(classic)), "apf_ratio": float(np.median(classic)) / med}
+                   "apf_cpu_ms": float(np.median(classic)), "apf_ratio": float(np.median(classic)) / med,
+                   "predictive_cpu_ms": float(np.median(pred))}
             rows.append(row)
     cols = ["robots", "tracks", "reps", "cpu_median_ms", "cpu_p99_ms", "wall_median_ms", "wall_p99_ms",
-            "dense_cpu_ms", "dense_ratio", "apf_cpu_ms", "apf_ratio"]
+            "dense_cpu_ms", "dense_ratio", "apf_cpu_ms", "apf_ratio", "predictive_cpu_ms"]
     table = format_table(rows, cols, title="Controller.step (elliptic, grid-hash culling), 1000 x 1000 map; "
                          "ratio = peer / ours (dense: no culling; apf: classic mode); cpu = thread CPU time")
     emit({"benchmark": "controller", "map": "1000x1000 @ 0.1 m, 5% blocked", "rows": rows}, table, args.json)
