@@ -27,7 +27,7 @@ response_time within 0.3 s. Measured on a 1 m/s robot passing a 1 m/s
 oncoming obstacle at 0.5 m offset next to a wall block, the largest
 differences over three runs were 0.3 s, 0.20 m path length, 0.14 m
 separation, 0.16 m clearance and 0.12 m avoidance distance; at 0.8 m offset
-under 0.1 s and 0.03 m. Live differs by the messaging latency (a command
+under 0.1 s and 0.1 m. Live differs by the messaging latency (a command
 answers a pose one transport hop old), by the robots' and the controller's
 ticks not being phase-locked, and by the plan taking a few milliseconds
 before the robots move.
