@@ -34,7 +34,9 @@ def cells_of(grid: OccupancyGrid, points, frame: str) -> np.ndarray:
     """(K, 2) int cells of request points in ``frame`` (world points snap to the cell containing them)."""
     arr = np.asarray(points, dtype=float).reshape(-1, 2)
     if frame == "world":
-        return grid.world_to_cells(arr)
+        # points far off the map overflow int64 and come out as INT64_MIN: off the map, as they are
+        with np.errstate(over="ignore", invalid="ignore"):
+            return grid.world_to_cells(arr)
     if np.abs(arr).max(initial=0) > 2**62:
         raise InvalidRequest("path cells are far outside any map")
     return arr.astype(np.int64)

@@ -110,6 +110,9 @@ async def _read_multipart(request: Request, settings: Settings) -> tuple[bytes, 
     except MultiPartException as exc:
         raise InvalidRequest(f"malformed multipart body: {exc.message}") from exc
     try:
+        for key in {k for k, _ in form.multi_items()}:
+            if len(form.getlist(key)) > 1:
+                raise InvalidRequest(f"form field '{key}' given more than once")
         upload = form.get("file")
         if not isinstance(upload, UploadFile):
             raise InvalidRequest("multipart upload needs a 'file' field holding the map file")
