@@ -93,7 +93,11 @@ def _run(args: argparse.Namespace) -> int:
     def progress(p) -> None:
         print(format_progress(p), file=sys.stderr, flush=True)
 
-    with zenoh.open(config_from_args(args)) as session:
+    try:
+        session = zenoh.open(config_from_args(args))
+    except Exception as exc:  # zenoh.ZError: no router at the endpoint, bad config
+        raise OSError(f"cannot open the Zenoh session: {exc}") from exc
+    with session:
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
                            progress=progress, wait_controller_s=10.0)
