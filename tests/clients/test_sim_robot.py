@@ -145,3 +145,61 @@ def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
             pub.undeclare()
     assert result["ids"] == ["r1"]
     assert result["cmd_count"][0] >= 10
+
+
+class _FakePublisher:
+    def __init__(self, key: str, sent: list) -> None:
+        self.key, self.sent = key, sent
+
+    def put(self, payload: bytes) -> None:
+        self.sent.append((self.key, payload))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _FakeSession:
+    """Records what a fleet publishes; subscribers are inert (commands come from apply_command)."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def declare_publisher(self, key: str) -> _FakePublisher:
+        return _FakePublisher(key, self.sent)
+
+    def declare_subscriber(self, key: str, callback) -> _FakePublisher:
+        return _FakePublisher(key, [])
+
+
+def test_pose_noise_changes_what_is_published_not_the_true_state():
+    session = _FakeSession()
+    with SimFleet(session, [SimRobot("r1", 1.0, 2.0)], pose_noise=0.05, seed=3) as f:
+        for k in range(50):
+            f.step(now=0.02 * k, wall=100.0 + 0.02 * k)
+    poses = [P.Pose.decode(p) for key, p in session.sent if key == P.pose_key("r1")]
+    assert len(poses) == 50
+    xs = np.array([p.x for p in poses])
+    assert 0.01 < xs.std() < 0.1 and abs(xs.mean() - 1.0) < 0.05
+    np.testing.assert_array_equal(f.positions, [[1.0, 2.0]])
+
+
+def test_latency_delays_poses_and_keeps_their_measurement_time():
+    session = _FakeSession()
+    with SimFleet(session, [SimRobot("r1", 0.0, 0.0)], latency_s=0.1) as f:
+        f.step(now=0.0, wall=50.0)
+        f.step(now=0.05, wall=50.05)
+        assert session.sent == []                       # nothing is due yet
+        f.step(now=0.1, wall=50.1)
+    stamps = [P.Pose.decode(p).t for _, p in session.sent]
+    assert stamps == [50.0]
+
+
+def test_batched_fleet_sends_one_message_per_tick():
+    session = _FakeSession()
+    robots = [SimRobot(f"b{k}", float(k), 0.0) for k in range(3)]
+    with SimFleet(session, robots, fleet="f1", batched_replies=True) as f:
+        f.step(now=0.0, wall=7.0)
+    assert [key for key, _ in session.sent] == [P.poses_key("f1")]
+    msg = P.BatchedPoses.decode(session.sent[0][1])
+    assert msg.ids == ("b0", "b1", "b2") and msg.reply == "batched" and msg.t == 7.0
+    np.testing.assert_array_equal(msg.poses[:, 0], [0.0, 1.0, 2.0])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import threading
 import time
 
 import pytest
@@ -84,7 +85,7 @@ def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
     assert doc["summary"]["reached"] == 2 and doc["summary"]["ok"] is True
 
 
-def test_batched_fleet_reaches_goals_and_reports_collisions_honestly(room, router, tmp_path):
+def test_batched_fleet_with_a_diff_drive_robot_reaches_goals(room, router, tmp_path):
     map_path, grid = room
     endpoint, _ = router
     tasks = [FleetTask(SimRobot("p1", 2.0, 1.5, max_speed=0.8), (2.0, 4.5)),
@@ -103,3 +104,38 @@ def test_batched_fleet_reaches_goals_and_reports_collisions_honestly(room, route
         assert r.max_cmd_gap_s < 10         # commands kept coming (a loose bound, not a timing assertion)
     assert set(result.trajectories) == {"p1", "p2", "p3"}
     assert all(len(result.paths[rid]) >= 2 for rid in ("p1", "p2", "p3"))
+
+
+def test_collisions_are_judged_on_ground_truth_without_any_controller(room, router):
+    """Overlap with a track, another robot or a wall counts, and nothing is 'reached' without a controller."""
+    _, grid = room
+    endpoint, _ = router
+    tasks = [FleetTask(SimRobot("c1", 2.0, 2.0), (3.0, 2.0)),        # a track will sit on it
+             FleetTask(SimRobot("c2", 8.0, 2.0), (8.0, 5.0)),        # 0.3 m from c3: discs overlap
+             FleetTask(SimRobot("c3", 8.3, 2.0), (8.0, 1.0)),
+             FleetTask(SimRobot("c4", 5.35, 2.5), (7.0, 2.5)),       # 0.15 m from the wall at x = 5.2
+             FleetTask(SimRobot("c5", 2.0, 5.0), (3.0, 5.0))]        # free and far from everything
+    with zenoh.open(make_config("client", connect=[endpoint])) as session:
+        pub = session.declare_publisher(P.tracks_key("test"))
+        stop = threading.Event()
+
+        def publish_tracks() -> None:
+            while not stop.wait(0.05):
+                pub.put(P.Tracks(time.time(), (P.Track("t1", 2.1, 2.0, 0.0, 0.0, 0.2),)).encode())
+
+        th = threading.Thread(target=publish_tracks, daemon=True)
+        th.start()
+        try:
+            result = run_fleet(session, tasks, grid=grid, map_id=None, duration=2.0, rate_hz=20.0)
+        finally:
+            stop.set()
+            th.join(2)
+            pub.undeclare()
+    got = {r.id: r for r in result.robots}
+    assert got["c1"].collided and got["c1"].min_separation == pytest.approx(-0.3, abs=1e-6)
+    assert got["c2"].collided and got["c3"].collided
+    assert got["c2"].min_separation == pytest.approx(-0.1, abs=1e-6)
+    assert got["c4"].collided and got["c4"].min_clearance == pytest.approx(-0.05, abs=1e-6)
+    assert not got["c5"].collided and got["c5"].min_clearance > 0
+    assert not any(r.reached for r in result.robots) and not result.ok
+    assert all(r.state == "none" for r in result.robots)   # no controller answered
