@@ -13,7 +13,7 @@ from fastapi import Depends, Request, Security
 from fastapi.responses import Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from planning.errors import Unauthorized
+from planning.errors import InvalidMap, Unauthorized
 from service.settings import Settings
 from service.store import MapStore
 
@@ -76,7 +76,11 @@ async def run_blocking(request: Request, fn: Callable[..., T], *args: Any) -> T:
 
 def json_bytes(body: object) -> bytes:
     """Compact JSON, encoded in the planning thread so the event loop does not pay for long paths."""
-    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+    try:
+        return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:  # inf from a map whose origin + extent overflows float
+        raise InvalidMap(f"the answer holds numbers out of float range (map origin or resolution "
+                         f"too large): {exc}") from exc
 
 
 def json_response(content: bytes, status_code: int = 200) -> Response:

@@ -26,7 +26,8 @@ def to_frame(grid: OccupancyGrid, cells, frame: str) -> list[list[float]]:
         return []
     arr = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     if frame == "world":
-        return grid.cells_to_world(arr).tolist()
+        with np.errstate(over="ignore"):  # inf is caught when the answer is encoded (INVALID_MAP)
+            return grid.cells_to_world(arr).tolist()
     return arr.tolist()
 
 

@@ -193,3 +193,12 @@ async def test_healthz_answers_while_a_long_plan_runs(api):
     assert not long_plan.done()  # answered while the plan was still running
     r = await long_plan
     assert r.status_code == 200, r.text
+
+
+async def test_world_coordinates_out_of_float_range_are_a_clear_error(api):
+    m = {"resolution": 1e308, "origin": [1.7e308, 0.0], "rows": ["...."]}
+    assert (await api.post("/plan", json={"map": m, "start": [0, 0], "goal": [3, 0]})).status_code == 200
+    # cell (0, 0)'s centre, 1.7e308 + 0.5e308 m, is not a float
+    r = await api.post("/plan", json={"map": m, "start": [1.75e308, 5e307], "goal": [1.79e308, 5e307],
+                                      "frame": "world"})
+    assert r.status_code == 400 and r.json()["error"] == "INVALID_MAP", r.text
