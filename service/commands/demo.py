@@ -166,8 +166,11 @@ def _run(args: argparse.Namespace) -> int:
                                     max_speed=args.max_speed, radius=radius), g)
                  for k, (s, g) in enumerate(WAREHOUSE_TASKS[:args.robots])]
     else:
+        # 3 m apart where the map has room for it, closer on small maps
+        free_m2 = float((~grid.inflated(radius)).sum()) * grid.resolution ** 2
+        spacing = min(3.0, 0.5 * math.sqrt(free_m2 / (3 * args.robots)))
         tasks = random_tasks(grid, args.robots, seed=args.seed, radius=radius, max_speed=args.max_speed,
-                             spacing=3.0, min_travel=min(0.25 * diag, 0.6 * reach), max_travel=reach,
+                             spacing=spacing, min_travel=min(0.25 * diag, 0.6 * reach), max_travel=reach,
                              wall_clearance=ControllerParams().rho0_static + 0.05,
                              avoid=avoid if len(avoid) else None, avoid_distance=1.2)
 
