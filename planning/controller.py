@@ -173,8 +173,9 @@ class ControllerParams:
         ... within this many seconds is stuck. Default 10.0 (Nav2's
         movement_time_allowance).
     horizon : float
-        Predictive mode: look-ahead [s] of the time-to-collision check.
-        Default 12.0: the 0.05:1.0 dynamic trap needs the evasion to start
+        Predictive mode: longest look-ahead [s] of the time-to-collision
+        check (robots fast enough to step aside sooner look less far ahead,
+        see `_horizons`). Default 12.0: the 0.05:1.0 dynamic trap needs the evasion to start
         about 10 m (9.5 s) before contact (`planning.simulate.max_miss_distance`);
         6 s collided there.
     safety_margin : float
@@ -744,11 +745,14 @@ def step(
         reach = np.full(len(opos), b) + orad + rmax
         centre = opos
     if any_pred:
-        # Anything that can close the gap within the horizon: robot within H * vmax of the
-        # obstacle's swept segment [q, q + v H], enclosed by a circle around its midpoint.
-        vmax_all = float(vmax.max()) if n else 0.0
-        mid = opos + ovel * (0.5 * p.horizon)
-        sweep = np.minimum(0.5 * p.horizon * ospeed + p.horizon * vmax_all, 30.0) + orad + rmax
+        # Each robot looks ahead for its own horizon H_i (`_horizons`). Anything that can close the
+        # gap within it lies within H_i * vmax_i of the obstacle's swept segment [q, q + v H_i]:
+        # a circle around the midpoint of [q, q + v max(H)] encloses them all.
+        hor = _horizons(p, rad, vmax)
+        hmax = float(hor.max()) if n else 0.0
+        reach_r = float((hor * vmax).max()) if n else 0.0
+        mid = opos + ovel * (0.5 * hmax)
+        sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
         reach = np.maximum(reach, _norm(mid - centre) + sweep)
     ii, jj = _pairs(pos, centre, reach, owner, cull)
     if robots.group is not None or tracks.group is not None:
@@ -823,13 +827,27 @@ def step(
                       threat_robot, want_replan)
 
 
+def _horizons(p: ControllerParams, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """Look-ahead [s] per robot: ``horizon``, shortened for robots fast enough not to need it.
+
+    Stepping aside by a disc diameter plus the margins takes about
+    L / max_speed (L = 2 (radius + safety_margin)); four times that leaves room
+    for reaction, acceleration and an obstacle faster than the robot. Slow
+    robots (the paper's 0.1 m/s) keep the full horizon; a 0.5 m/s robot looks
+    4.8 s ahead, which keeps big fleets from scoring far, harmless pairs.
+    """
+    need = 4.0 * 2.0 * (radius + p.safety_margin) / np.maximum(vmax, 1e-6)
+    return np.minimum(p.horizon, need)
+
+
 def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, field, evade_key, evade_side):
     """Predictive mode: replace threatened robots' commands by the best-scoring candidate velocity."""
     n = len(u)
     R = robots.radius[ii] + orad[jj] + p.safety_margin
     w = u[ii] - ovel[jj]
     ww = np.einsum("pk,pk->p", w, w)
-    tca = np.clip(-np.einsum("pk,pk->p", rel, w) / np.maximum(ww, _EPS), 0.0, p.horizon)
+    hor = _horizons(p, robots.radius, robots.max_speed)
+    tca = np.clip(-np.einsum("pk,pk->p", rel, w) / np.maximum(ww, _EPS), 0.0, hor[ii])
     miss = rel + w * tca[:, None]
     dmin = _norm(miss)
     threat_pair = active[ii] & (dmin < R)
@@ -877,7 +895,7 @@ def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fie
     cost = np.zeros((len(tr), K))
     _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
                     np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
-                    float(p.horizon), cost)
+                    hor[tr], cost)
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -899,6 +917,7 @@ def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fie
 @numba.njit(cache=True, nogil=True)
 def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon,
                     cost):  # pragma: no cover - compiled
+    # horizon: (T,) look-ahead [s] of each threatened robot
     """Add each candidate velocity's collision cost against each obstacle pair of its robot.
 
     Per pair and candidate: the closest approach within the horizon under
@@ -916,13 +935,13 @@ def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, h
             wx = cand[t, k, 0] - ovel[j, 0]
             wy = cand[t, k, 1] - ovel[j, 1]
             ww = max(wx * wx + wy * wy, _EPS)
-            tk = min(max(-(rx * wx + ry * wy) / ww, 0.0), horizon)
+            tk = min(max(-(rx * wx + ry * wy) / ww, 0.0), horizon[t])
             mx = rx + wx * tk
             my = ry + wy * tk
             short = R[q] - math.sqrt(mx * mx + my * my)
             c = 0.0
             if short > 0.0:
-                c += 10.0 * short / R[q] + 5.0 * (1.0 - tk / horizon)
+                c += 10.0 * short / R[q] + 5.0 * (1.0 - tk / horizon[t])
             if committed:
                 side = 1 if wx * my - wy * mx > 0.0 else -1
                 if side != evade_side[t]:
