@@ -197,7 +197,8 @@ def _run(args: argparse.Namespace) -> int:
                 stdout=serve_log, stderr=subprocess.STDOUT))
         http = stack.enter_context(ServiceClient(base, timeout_s=60.0))
         try:
-            http.wait_healthy(60.0, alive=lambda: serve.poll() is None)
+            # generous: on a fresh machine the first start compiles the numba kernels (cached after)
+            http.wait_healthy(180.0, alive=lambda: serve.poll() is None)
         except ServiceUnavailableError:
             serve_log.flush()
             tail = log_path.read_text(errors="replace").strip().splitlines()[-10:]
@@ -242,7 +243,7 @@ def _run(args: argparse.Namespace) -> int:
         t0 = time.monotonic()
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration, rate_hz=50.0,
                            progress=lambda p: _say(format_progress(p)), progress_every_s=5.0,
-                           wait_controller_s=30.0)
+                           wait_controller_s=120.0)
         wall = time.monotonic() - t0
         stop.set()
         obstacles_out = None
