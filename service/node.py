@@ -252,7 +252,7 @@ class _Robot:
 class _PlanJob:
     robot: str
     generation: int
-    grid: Any
+    grid: Callable[[str], Any]  # map_id -> OccupancyGrid (the store's read runs on the planner thread)
     map_id: str
     start: tuple[float, float]
     goal: tuple[float, float]
@@ -269,6 +269,7 @@ class _PlanDone:
     length: float
     code: str | None
     detail: str | None
+    grid: Any = None
 
 
 # --------------------------------------------------------------------------- controller adapter
@@ -305,18 +306,19 @@ def _plan_waypoints(job: _PlanJob) -> _PlanDone:
     from planning.controller import static_field
 
     try:
-        static_field(job.grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
+        grid = job.grid(job.map_id)
+        static_field(grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
         # as the simulator plans: with the controller's path clearance, else with the bare radius
-        res = guidance.plan_waypoints(job.grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
+        res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
         if not res.ok and job.clearance > 0:
-            res = guidance.plan_waypoints(job.grid, job.start, job.goal, robot_radius=job.radius)
+            res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius)
     except LodestarError as exc:
         return _PlanDone(job.robot, job.generation, job.map_id, None, 0.0, exc.code, exc.detail)
     if not res.ok:
         return _PlanDone(job.robot, job.generation, job.map_id, None, 0.0, res.status,
                          res.detail or f"planner returned {res.status}")
     wps = [(float(x), float(y)) for x, y in res.waypoints]
-    return _PlanDone(job.robot, job.generation, job.map_id, wps, float(res.length), None, None)
+    return _PlanDone(job.robot, job.generation, job.map_id, wps, float(res.length), None, None, grid)
 
 
 # --------------------------------------------------------------------------- the node
@@ -666,13 +668,9 @@ class ControllerNode:
         self._publish_status(r, time.monotonic(), force=True)
 
     def _submit_plan(self, r: _Robot) -> None:
-        try:
-            grid = self.grid(r.map_id)
-        except LodestarError as exc:
-            self._fail(r, exc.code, exc.detail)
-            return
-        self._plans_out.put(_PlanJob(r.id, r.generation, grid, r.map_id, (float(r.pose[0]), float(r.pose[1])),
-                                     (r.goal.x, r.goal.y), r.radius, self._params.path_clearance))
+        start = (float(r.pose[0]), float(r.pose[1]))
+        self._plans_out.put(_PlanJob(r.id, r.generation, self.grid, r.map_id, start, (r.goal.x, r.goal.y),
+                                     r.radius, self._params.path_clearance))
         r.planned = True  # submitted
 
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
@@ -733,7 +731,7 @@ class ControllerNode:
             self._metrics.plans.labels("OK").inc()
             mc = self._maps.get(done.map_id)
             if mc is None:
-                mc = self._maps[done.map_id] = _MapControl(self.grid(done.map_id), self._params)
+                mc = self._maps[done.map_id] = _MapControl(done.grid, self._params)
             try:
                 mc.set_robot(r)
                 mc.set_path(r.id, done.waypoints)

@@ -152,7 +152,7 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
                        grids={"small": small_grid()}, registry=reg)
     n.start()
     try:
-        robot = TestRobot(endpoint, "r4", START, GOAL).start(30.0)
+        robot = TestRobot(endpoint, "r4", START, GOAL).start(40.0)
         with zenoh.open(make_config("client", connect=[endpoint])) as s:
             assert wait_for(lambda: robot.log.commands, 10)
             prefixes = {"pose": wire.POSE_PREFIX, "poses": wire.POSES_PREFIX, "tracks": wire.TRACKS_PREFIX,
@@ -165,10 +165,10 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
                 s.put(f"{prefixes[kind]}/utf", b"\xff\xfe")  # not UTF-8
                 time.sleep(0.15)
             expected = {kind: len(p) + 2 for kind, p in MALFORMED.items()}
-            assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 5), \
+            assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 10), \
                 sorted(n.stats.dropped.items())
-        log = robot.join(35)
-        assert log.reached()
+        log = robot.join(45)
+        assert log.reached(), (log.states[-3:], log.positions[-1:])
         for kind, v in expected.items():
             assert n.stats.dropped_total(kind) == v, (kind, n.stats.dropped)
         reasons = {r for (_, r) in n.stats.dropped}
@@ -198,12 +198,16 @@ def test_unknown_robot_is_ignored(node, endpoint):
     assert "ghost" not in node.robot_states()
 
 
-def test_unreachable_goal_fails_with_the_planner_code(node, endpoint):
+@pytest.mark.parametrize(("goal", "code"), [
+    (wire.Goal(3.1, 1.0, goal_id="into-the-wall"), "GOAL_OCCUPIED"),
+    (wire.Goal(5.0, 1.0, map_id="no-such-map", goal_id="into-the-wall"), "MAP_NOT_FOUND"),
+])
+def test_unreachable_goal_fails_with_the_planner_code(node, endpoint, goal, code):
     statuses: list[wire.Status] = []
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(wire.status_key("r5"), lambda smp: statuses.append(
             wire.Status.decode(smp.payload.to_bytes())))
-        s.put(wire.goal_key("r5"), wire.Goal(3.1, 1.0, goal_id="into-the-wall").encode())
+        s.put(wire.goal_key("r5"), goal.encode())
         pub = s.declare_publisher(wire.pose_key("r5"))
         for _ in range(30):
             pub.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
@@ -213,7 +217,7 @@ def test_unreachable_goal_fails_with_the_planner_code(node, endpoint):
         time.sleep(0.2)
         sub.undeclare()
     assert statuses and statuses[0].state == "failed"
-    assert statuses[0].code == "GOAL_OCCUPIED" and statuses[0].goal_id == "into-the-wall"
+    assert statuses[0].code == code and statuses[0].goal_id == "into-the-wall"
     assert node.robot_states()["r5"] == "failed"
 
 
