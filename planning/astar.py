@@ -409,7 +409,9 @@ def plan(
     the moves of the path (straight + sqrt(2) * diagonal), times the
     resolution in the world frame. When start and goal lie in different
     connected components (computed once per map and radius) the answer is
-    NO_VALID_PATH without a search. Thread safe; the kernel releases the GIL.
+    NO_VALID_PATH without a search. After `prepare` the search also uses
+    landmark (ALT) lower bounds: fewer expansions, same lengths. Thread
+    safe; the kernel releases the GIL.
 
     References
     ----------

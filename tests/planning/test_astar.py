@@ -208,7 +208,10 @@ def test_prepare_is_cached_and_exact():
     g = OccupancyGrid(rng.random((60, 80)) < 0.3)
     before = [plan(g, (0, 0), (79, 59)), plan(g, (79, 0), (0, 59))]
     prepare(g, landmarks=6)
-    assert prepare(g, landmarks=6) < 0.5  # already there: nothing recomputed
+    alt = astar_module._prepared(g, 0.0, False).alt
+    assert alt[0].shape[1] == 6
+    prepare(g, landmarks=6)
+    assert astar_module._prepared(g, 0.0, False).alt is alt  # already there: nothing recomputed
     after = [plan(g, (0, 0), (79, 59)), plan(g, (79, 0), (0, 59))]
     for a, b in zip(before, after, strict=True):
         assert a.status == b.status
