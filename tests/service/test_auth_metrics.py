@@ -6,7 +6,7 @@ import json
 import logging
 
 import pytest
-from conftest import SMALL_MAP, running
+from _svc import SMALL_MAP, running
 from pydantic import SecretStr
 
 pytestmark = pytest.mark.anyio

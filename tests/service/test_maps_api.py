@@ -7,7 +7,7 @@ import io
 import httpx
 import numpy as np
 import pytest
-from conftest import DATA, SMALL_MAP, running
+from _svc import DATA, SMALL_MAP, running
 from PIL import Image
 
 from planning import grid_from_json, parse_movingai

@@ -6,7 +6,7 @@ import asyncio
 import math
 
 import pytest
-from conftest import DATA, SMALL_MAP, SPLIT_MAP, serpentine
+from _svc import DATA, SMALL_MAP, SPLIT_MAP, serpentine
 
 from planning import grid_from_json, parse_movingai, path_length, plan, prune
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 
 import pytest
-from conftest import DATA
+from _svc import DATA
 from PIL import Image
 
 pytestmark = pytest.mark.anyio

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import httpx
-from conftest import DATA
+from _svc import DATA
 
 
 def test_serve_persists_maps_across_kill_9_and_restart(serve, tmp_path):
