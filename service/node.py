@@ -72,6 +72,7 @@ _KINDS = ("pose", "poses", "tracks", "goal")
 #: An inbox entry: the payload (or its size in bytes when over the limit) and the monotonic receive time [s].
 _Item = tuple[bytes | int, float]
 _STATE_SET = frozenset(wire.STATES)
+_MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
 #: kind -> (key prefix, decoder)
 _DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
     "pose": (wire.POSE_PREFIX, wire.Pose.decode_fields),
@@ -471,15 +472,23 @@ class ControllerNode:
         if not arg:
             return
         arg = str(arg)
-        if arg not in self._grids and os.path.isfile(arg):
+        if arg in self._grids:
+            self.default_map = arg
+        elif os.path.isfile(arg) or Path(arg).suffix.lower() in _MAP_SUFFIXES:
             from planning.maps import load_map
 
-            grid = load_map(arg)
+            grid = load_map(arg)  # a missing or bad file fails the start with InvalidMap
             map_id = _grid_id(grid, Path(arg).stem)
             self._grids[map_id] = grid
             self.default_map = map_id
         else:
             self.default_map = arg
+            if self.store is not None:
+                try:
+                    self.store.get(arg)
+                except LodestarError:
+                    log.warning("default map %r is not in the store (yet): goals without map_id fail "
+                                "with MAP_NOT_FOUND until it is uploaded", arg)
 
     def grid(self, map_id: str) -> Any:
         """The grid of ``map_id`` (store or preloaded); raises `MapNotFound`."""
