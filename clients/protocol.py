@@ -46,6 +46,11 @@ Additions to DESIGN section 5 (optional fields, all backward compatible):
   the default ``"per_robot"`` answers on ``lodestar/cmd/{robot}``.
 - ``BatchedCommands``: ``{"t", "seq", "ids", "cmds": [[vx, vy, v, w], ...],
   "pose_t": [...], "states": [...]}``.
+- Both batches have a compact binary form behind a flag (``encode(binary=True)``;
+  magic ``LSP1`` / ``LSC1``, numpy rows); a controller answers binary poses
+  with binary commands. JSON stays the default and every decoder takes both.
+- States add "planning" (goal known, plan pending: zero commands) and "idle"
+  (the controller's robot without a path) to DESIGN's five.
 
 Restart behaviour: the controller keeps no goals on disk. A robot (or fleet)
 that has an unfinished goal re-publishes it when a controller's liveliness
