@@ -9,6 +9,7 @@ World/cell conversion lives only here.
 from __future__ import annotations
 
 import hashlib
+import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
@@ -26,6 +27,14 @@ __all__ = ["DEFAULT_MAX_CELLS", "OccupancyGrid"]
 DEFAULT_MAX_CELLS = 16_000_000
 
 _CACHE_ENTRIES = 8
+_MAX_INDEX = 2.0**62
+
+
+def _axis_cell(v: float, origin: float, resolution: float) -> int:
+    c = (v - origin) / resolution if math.isfinite(v) else -1.0
+    if not math.isfinite(c) or abs(c) > _MAX_INDEX:
+        return -1
+    return math.floor(c)
 
 
 @dataclass(eq=False)
@@ -70,7 +79,7 @@ class OccupancyGrid:
         self.occupied = np.ascontiguousarray(occ, dtype=bool)
         res = float(self.resolution)
         if not np.isfinite(res) or res <= 0:
-            raise InvalidMap(f"resolution must be a positive number of metres per cell, got {self.resolution!r}")
+            raise InvalidMap(f"resolution must be a positive number [m/cell], got {self.resolution!r}")
         self.resolution = res
         try:
             ox, oy = (float(v) for v in self.origin)
@@ -82,7 +91,7 @@ class OccupancyGrid:
         if self.unknown is not None:
             unk = np.ascontiguousarray(self.unknown, dtype=bool)
             if unk.shape != self.occupied.shape:
-                raise InvalidMap(f"unknown mask shape {unk.shape} differs from the grid's {self.occupied.shape}")
+                raise InvalidMap(f"unknown mask shape {unk.shape} is not the grid's {self.occupied.shape}")
             self.unknown = unk if unk.any() else None
 
     # -- size and frames ---------------------------------------------------
@@ -115,10 +124,15 @@ class OccupancyGrid:
         return 0 <= i < self.width and 0 <= j < self.height
 
     def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
-        """Cell (i, j) containing world point (x, y) [m]; may lie outside the grid."""
-        i = int(np.floor((x - self.origin[0]) / self.resolution))
-        j = int(np.floor((y - self.origin[1]) / self.resolution))
-        return i, j
+        """Cell (i, j) containing world point (x, y) [m]; may lie outside the grid.
+
+        A coordinate too large to index, or not finite, gives -1 on that axis
+        (outside the grid) instead of overflowing.
+
+        >>> OccupancyGrid(np.zeros((2, 2), bool)).world_to_cell(1e308, float("nan"))
+        (-1, -1)
+        """
+        return _axis_cell(x, self.origin[0], self.resolution), _axis_cell(y, self.origin[1], self.resolution)
 
     def cell_to_world(self, i: float, j: float) -> tuple[float, float]:
         """World (x, y) [m] of the centre of cell (i, j)."""
@@ -135,7 +149,9 @@ class OccupancyGrid:
     def world_to_cells(self, points: np.ndarray) -> np.ndarray:
         """Cells (i, j) of an (K, 2) array of world points [m], as an (K, 2) int array."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        return np.floor((p - np.asarray(self.origin)) / self.resolution).astype(np.int64)
+        c = np.floor((p - np.asarray(self.origin)) / self.resolution)
+        c[~np.isfinite(c) | (np.abs(c) > _MAX_INDEX)] = -1
+        return c.astype(np.int64)
 
     # -- identity ------------------------------------------------------------
 
