@@ -37,7 +37,9 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None, title: str = "") -> str:
+def format_table(
+    rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None, title: str = ""
+) -> str:
     """Render ``rows`` (dicts) as an aligned text table with the given column order."""
     cols = list(columns or (rows[0].keys() if rows else []))
     cells = [[_cell(r.get(c)) for c in cols] for r in rows]

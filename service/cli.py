@@ -21,7 +21,8 @@ COMMANDS = ["serve", "controller", "demo", "plan", "scenario", "fleet", "bench"]
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lodestar",
-        description="Path planning for robot fleets: A* + line-of-sight pruning over HTTP, APF control over Zenoh.",
+        description="Path planning for robot fleets: A* + line-of-sight pruning over HTTP, "
+        "APF control over Zenoh.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -13,7 +13,7 @@ import importlib
 BENCHMARKS = {
     "movingai": ("bench.movingai", "plan every scenario of a MovingAI map against its optimal lengths"),
     "peers": ("bench.astar_peers", "lodestar's A* against pyastar2d, pathfinding and scipy Dijkstra"),
-    "prune": ("bench.prune_quality", "raw against pruned paths: the paper's Tables 1 and 2, and any-angle optimum"),
+    "prune": ("bench.prune_quality", "raw against pruned paths: the paper's Tables 1-2, any-angle optimum"),
     "http": ("bench.http_load", "HTTP /plan throughput, latency and service overhead"),
     "controller": ("bench.controller_step", "time of one controller step for N robots x M tracks"),
     "loop": ("bench.zenoh_loop", "the live Zenoh loop: fleets of 10 to 1000 robots at 20 and 50 Hz"),
@@ -21,11 +21,15 @@ BENCHMARKS = {
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="run a benchmark (see 'lodestar bench -h')",
-                       description="Benchmarks compare lodestar against a peer in the same run and print a table; "
-                       "--json writes machine-readable results.")
-    p.add_argument("name", choices=sorted(BENCHMARKS), help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()))
-    p.add_argument("args", nargs=argparse.REMAINDER, help="arguments of the benchmark (see lodestar bench NAME -h)")
+    p = sub.add_parser(
+        "bench",
+        help="run a benchmark (see 'lodestar bench -h')",
+        description="Benchmarks compare lodestar against a peer in the same run and print a table; "
+        "--json writes machine-readable results.",
+    )
+    names = "; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items())
+    p.add_argument("name", choices=sorted(BENCHMARKS), help=names)
+    p.add_argument("args", nargs=argparse.REMAINDER, help="its own arguments (see -h)")
     p.set_defaults(func=_run)
 
 
