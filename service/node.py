@@ -766,7 +766,7 @@ class ControllerNode:
             poses = {}
             for rid in mc.robots:
                 r = robots[rid]
-                if r.pose is None:
+                if r.pose is None or r.state == "planning":  # a new goal's plan is pending: zeros below
                     continue
                 if r.pose_rx < fresh_after:
                     if r.stale_since is None:

@@ -9,6 +9,7 @@ bounded.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import subprocess
@@ -314,3 +315,22 @@ def test_close_is_bounded_and_idempotent(endpoint):
     assert time.monotonic() - t < 5
     assert not n.running
     assert not any(th.name.startswith("lodestar-node") for th in threading.enumerate())
+
+
+def test_a_new_goal_replaces_the_current_one(node, endpoint):
+    robot = TestRobot(endpoint, "r7", START, GOAL).start(30.0)
+    try:
+        assert wait_for(lambda: robot.log.paths, 10)
+        new_goal = (1.0, 3.5)
+        with zenoh.open(make_config("client", connect=[endpoint])) as s:
+            s.put(wire.goal_key("r7"), wire.Goal(*new_goal, radius=0.2, max_speed=1.0).encode())
+            assert wait_for(lambda: len(robot.log.paths) >= 2, 5)
+        log = robot.join(35)
+        assert tuple(log.paths[-1].waypoints[-1]) == new_goal
+        assert log.reached()
+        _, x, y = log.positions[-1]
+        assert math.hypot(x - new_goal[0], y - new_goal[1]) < 0.5
+        assert node.stats.plans["OK"] == 2
+    finally:
+        robot.stop()
+        robot.join(5)
