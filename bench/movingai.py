@@ -63,14 +63,16 @@ def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None
     jit_s = warmup()
     prep_s = prepare(grid, landmarks=landmarks) if landmarks != 0 else 0.0
     results = []
+    failures: list[dict] = []
     t_all = time.perf_counter()
     for s in scenarios:
         t0 = time.perf_counter()
         r = plan(grid, s.start, s.goal, heuristic=heuristic, method=method)
         ms = (time.perf_counter() - t0) * 1e3
         results.append({"index": s.index, "start": list(s.start), "goal": list(s.goal),
-                        "length": r.length if r.ok else None, "optimal": s.optimal, "ms": ms,
-                        "status": r.status, "expansions": r.expansions})
+                        "length": r.length if r.ok else None, "optimal": s.optimal, "ms": ms})
+        if not r.ok:
+            failures.append({"index": s.index, "status": r.status, "detail": r.detail})
     total = time.perf_counter() - t_all
     ms = np.array([r["ms"] for r in results]) if results else np.zeros(1)
     bad = [r for r in results if r["length"] is None or abs(r["length"] - r["optimal"]) > TOLERANCE]
@@ -87,9 +89,10 @@ def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None
         "heuristic": heuristic,
         "method": method,
         "tolerance": TOLERANCE,
+        "mismatched": [r["index"] for r in bad],
+        "failures": failures,
     }
-    return {"map": Path(map_path).name, "scen": Path(scen_file).name, "results": results,
-            "summary": summary, "mismatched": [r["index"] for r in bad]}
+    return {"map": Path(map_path).name, "scen": Path(scen_file).name, "results": results, "summary": summary}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,10 +109,11 @@ def main(argv: list[str] | None = None) -> int:
              "total s": s["total_s"], "prepare s": s["prepare_s"], "jit/load s": s["jit_warmup_s"]}]
     table = format_table(rows, title=f"MovingAI {out['map']} ({out['scen']}), |length - optimal| <= 1e-6, "
                                      f"{s['method']} + {s['heuristic']}, {s['landmarks']} landmarks")
-    bad = [r for r in out["results"] if r["index"] in set(out["mismatched"][:10])]
+    first = set(s["mismatched"][:10])
+    bad = [r for r in out["results"] if r["index"] in first]
     if bad:
-        table += "\n\nfirst mismatches:\n" + format_table(
-            bad, ["index", "start", "goal", "status", "length", "optimal"])
+        cols = ["index", "start", "goal", "length", "optimal"]
+        table += "\n\nfirst mismatches:\n" + format_table(bad, cols)
     emit(out, table, args.json)
     return 1 if s["mismatches"] else 0
 

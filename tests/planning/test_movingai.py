@@ -91,3 +91,22 @@ def test_plain_astar_matches_too():
     for s in load_scenarios(DATA / "den312d.map.scen"):
         r = plan(grid, s.start, s.goal, method="astar")
         assert abs(r.length - s.optimal) <= 1e-6, s
+
+
+def test_bench_movingai_json_and_errors(tmp_path, capsys):
+    import json
+
+    from bench import movingai as bench_movingai
+
+    out = tmp_path / "r.json"
+    assert bench_movingai.main([str(DATA / "den312d.map"), "--limit", "5", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["map"] == "den312d.map" and len(d["results"]) == 5
+    assert set(d["results"][0]) == {"index", "start", "goal", "length", "optimal", "ms"}
+    top = hardest(load_scenarios(DATA / "den312d.map.scen"), 5)
+    assert [r["index"] for r in d["results"]] == [s.index for s in top]
+    assert d["summary"]["count"] == 5 and d["summary"]["mismatches"] == 0
+    capsys.readouterr()
+    assert bench_movingai.main([str(tmp_path / "missing.map")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not found" in err[0]
