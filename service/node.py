@@ -69,8 +69,9 @@ __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
 log = logging.getLogger(__name__)
 
 _KINDS = ("pose", "poses", "tracks", "goal")
-#: An inbox entry: the payload (or its size in bytes when over the limit) and the monotonic receive time [s].
-_Item = tuple[bytes | int, float]
+#: An inbox entry: the payload, its size in bytes when over the limit, or (id, message) when the
+#: callback decoded it; and the monotonic receive time [s].
+_Item = tuple[bytes | int | tuple[str, Any], float]
 _STATE_SET = frozenset(wire.STATES)
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
 #: kind -> (key prefix, decoder)
@@ -502,22 +503,30 @@ class ControllerNode:
     # ------------------------------------------------------------------ callbacks (Zenoh threads)
 
     def _make_callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
-        """The callback of ``kind``: keep the newest payload per key (bytes, or its size if over the limit).
+        """The callback of ``kind``: keep the newest sample per key; decode it if it is the tick's first.
 
-        Decoding happens in the tick, once per key and tick however many samples
-        arrived: a flood of samples costs the callback a copy each, never a parse,
-        so an overloaded node degrades to fewer ticks, not to a stalled session.
+        The first sample of a key since the last tick is decoded here (bounded by
+        the protocol's size limits), while the tick thread sleeps; a later one
+        for the same key before the tick only replaces the bytes, and the tick
+        decodes whatever is newest. So a flood of samples costs one parse per key
+        and tick at most, never a stalled session, and the normal case (one pose
+        per robot and tick) keeps decoding off the tick.
         """
         lock = self._lock
         mono = time.monotonic
         limit = wire.MAX_MESSAGE_BYTES if kind in ("pose", "goal") else wire.MAX_BATCH_BYTES
+        prefix, decoder = _DECODERS[kind]
+        key_id = self._key_id
 
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
             payload = sample.payload
             n = len(payload)
-            data: bytes | int = n if n > limit else payload.to_bytes()  # a huge payload is never copied
             key = str(sample.key_expr)
+            data: bytes | int | tuple = n if n > limit else payload.to_bytes()  # a huge one is never copied
+            if type(data) is bytes and key not in self._inbox[kind]:
+                with contextlib.suppress(Exception):  # if bad, the tick decodes it again and counts the drop
+                    data = (key_id(key, prefix), decoder(data))
             with lock:
                 self._inbox[kind][key] = (data, rx)
 
@@ -547,8 +556,10 @@ class ControllerNode:
             self._key_ids[key] = ident
         return ident
 
-    def _decoded(self, kind: str, key: str, data: bytes | int) -> tuple[str, Any] | None:
+    def _decoded(self, kind: str, key: str, data: bytes | int | tuple[str, Any]) -> tuple[str, Any] | None:
         """``(id, message)`` of one inbox entry, or None after counting why it was dropped."""
+        if type(data) is tuple:  # decoded by the callback
+            return data
         prefix, decoder = _DECODERS[kind]
         try:
             ident = self._key_id(key, prefix)
