@@ -235,6 +235,10 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
     return time.perf_counter() - t0
 
 
+#: Initial node and heap capacity: most searches never come back to grow them.
+_CAP0 = 8192
+
+
 def _grown(a: np.ndarray, used: int) -> np.ndarray:
     """A twice larger copy of ``a`` holding its first ``used`` entries."""
     b = np.empty(2 * a.shape[0], a.dtype)
@@ -244,13 +248,13 @@ def _grown(a: np.ndarray, used: int) -> np.ndarray:
 
 def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
     """Drive the resumable kernel; returns (code, expansions, cells (K, 2), straight, diagonal)."""
-    ncell = np.empty(1024, np.int32)
-    ng = np.empty(1024, np.float64)
-    npar = np.empty(1024, np.int32)
-    nclosed = np.empty(1024, np.uint8)
-    hf = np.empty(1024, np.float64)
-    hh = np.empty(1024, np.float64)
-    hn = np.empty(1024, np.int32)
+    ncell = np.empty(_CAP0, np.int32)
+    ng = np.empty(_CAP0, np.float64)
+    npar = np.empty(_CAP0, np.int32)
+    nclosed = np.empty(_CAP0, np.uint8)
+    hf = np.empty(_CAP0, np.float64)
+    hh = np.empty(_CAP0, np.float64)
+    hn = np.empty(_CAP0, np.int32)
     succ = np.empty(16, np.int64)
     cnt = np.zeros(4, np.int64)
     free = prep.free
