@@ -1,0 +1,37 @@
+"""`lodestar controller` as a user runs it: a bad argument is one line and exit 2; settings map to options."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from service.node import NodeOptions
+from service.settings import Settings
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "service.cli", "controller", *args], capture_output=True,
+                          text=True, timeout=50)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--rate", "0"], "INVALID_REQUEST: --rate must be > 0 Hz"),
+    (["--mode", "fancy", "--listen", "tcp/127.0.0.1:1"], "INVALID_REQUEST: controller mode 'fancy'"),
+    (["--listen", "tcp/127.0.0.1:1", "--default-map", "/no/such/map.yaml"], "INVALID_MAP"),
+])
+def test_bad_arguments_give_one_line_and_exit_2(args, message, tmp_path):
+    res = run(*args, "--data-dir", str(tmp_path))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("lodestar controller: ") and message in lines[0]
+
+
+def test_node_options_follow_the_service_settings(tmp_path):
+    s = Settings(data_dir=tmp_path, rate_hz=40.0, default_map="abc")
+    o = NodeOptions.from_settings(s)
+    assert o.rate_hz == 40.0 and o.pose_timeout_s == 0.5 and o.kinematics == "holonomic"
