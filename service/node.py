@@ -7,14 +7,17 @@ service's lifespan starts and closes it) or alone as `lodestar controller`.
 
 Threads
 -------
-- Zenoh's callback threads only store the latest sample per key (bytes and the
-  node's monotonic receive time) under a lock and return.
+- Zenoh's callback threads keep the latest sample per key (with the node's
+  monotonic receive time) under a lock and return; the first sample of a key
+  since the last tick is decoded there (bounded: 64 KiB per robot message),
+  later ones are only stored, so a flood costs one parse per key and tick.
 - One planner thread turns goals into pruned global paths (A* + pruning of
   ``planning.guidance``) so a long plan never delays a tick.
 - One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz``;
   a tick that starts more than one period late skips the ticks it missed (they
-  are counted as missed deadlines, never run in a burst). Each tick decodes the
-  newest samples, runs one vectorised ``Controller.step`` per map for all fresh
+  are counted as missed deadlines, never run in a burst), as is a tick that
+  ends after its period. Each tick takes the newest samples, runs one
+  vectorised ``Controller.step`` per map for all fresh
   robots, publishes one command per robot (one declared publisher per robot, or
   one batched message per fleet that asked for it) and the states.
 
@@ -35,6 +38,10 @@ Decisions (documented here and in the README)
 - Restart: goals are not persisted. Robots re-publish their unfinished goal when
   a controller's liveliness token (``lodestar/alive/controller/{node_id}``)
   appears; a goal equal to the current one is a no-op, so that is always safe.
+- Robots whose poses came batched with ``"reply": "batched"`` get one
+  ``lodestar/cmds/{fleet}`` message per tick (binary if the poses were).
+- The node sets the interpreter's GIL switch interval to 1 ms (default 5 ms),
+  so the tick thread is not kept waiting by callback threads.
 - Malformed payloads are dropped, counted per kind and reason
   (``lodestar_controller_dropped_messages_total``) and logged at most once a
   second per kind; an exception inside a tick is counted and the loop goes on.
