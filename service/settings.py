@@ -48,6 +48,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
     max_path_points: int = Field(100_000, ge=2, description="longest path to prune/validate")
     map_cache_size: int = Field(16, ge=1, description="grids held decoded in memory (LRU)")
+    prepare_maps: bool = Field(True, description="precompute A* landmarks for each map in a background "
+                               "thread when it enters the cache (faster plans; same paths)")
     # More threads than cores: a short plan need not wait behind long ones (the numba kernels release
     # the GIL, the OS shares the cores). Bounded, because each running plan holds scratch arrays the
     # size of its map.
@@ -64,6 +66,14 @@ class Settings(BaseSettings):
     zenoh_config: str | None = Field(None, description="Zenoh JSON5 configuration file")
     rate_hz: float = Field(20.0, gt=0, le=1000, description="controller rate [Hz]")
     default_map: str | None = Field(None, description="map id or map file the controller uses by default")
+    # (controller-node options read by service.node.NodeOptions.from_settings)
+    pose_timeout_s: float = Field(0.5, gt=0, description="a pose older than this makes its robot stale [s]")
+    track_ttl_s: float = Field(1.0, gt=0, description="tracks not refreshed within this are dropped [s]")
+    robot_radius: float = Field(0.2, gt=0, description="robot radius when a goal gives none [m]")
+    max_speed: float = Field(0.5, gt=0, description="speed limit when a goal gives none [m/s]")
+    kinematics: str = Field("holonomic", pattern="^(holonomic|diff-drive)$",
+                            description="kinematics when a goal gives none")
+    controller_mode: str | None = Field(None, description="apf, guided, elliptic or predictive")
 
     @field_validator("api_token", mode="before")
     @classmethod

@@ -32,6 +32,8 @@ def test_bad_arguments_give_one_line_and_exit_2(args, message, tmp_path):
 
 
 def test_node_options_follow_the_service_settings(tmp_path):
-    s = Settings(data_dir=tmp_path, rate_hz=40.0, default_map="abc")
-    o = NodeOptions.from_settings(s)
-    assert o.rate_hz == 40.0 and o.pose_timeout_s == 0.5 and o.kinematics == "holonomic"
+    o = NodeOptions.from_settings(Settings(data_dir=tmp_path, rate_hz=40.0, default_map="abc"))
+    assert o.rate_hz == 40.0 and o.pose_timeout_s == 0.5 and o.kinematics == "holonomic" and o.mode is None
+    o = NodeOptions.from_settings(Settings(data_dir=tmp_path, pose_timeout_s=0.3, track_ttl_s=2.0,
+                                           kinematics="diff-drive", controller_mode="guided"))
+    assert (o.pose_timeout_s, o.track_ttl_s, o.kinematics, o.mode) == (0.3, 2.0, "diff-drive", "guided")
