@@ -18,18 +18,23 @@ SQLite errors are translated into `StoreError` here, at the border.
 
 from __future__ import annotations
 
+import logging
 import sqlite3
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from planning.astar import prepare as prepare_grid
 from planning.errors import InvalidMap, LodestarError, MapNotFound
 from planning.grid import OccupancyGrid
+
+log = logging.getLogger("lodestar.store")
 
 __all__ = ["ID_HEX", "RECHECK_S", "MapInfo", "MapStore", "StoreError", "map_id_of"]
 
@@ -111,6 +116,11 @@ class MapStore:
         Decoded grids kept in memory (least recently used evicted first).
     on_cache : callable, optional
         Called with ``"hit"`` or ``"miss"`` on every `get` (metrics hook).
+    prepare : bool
+        When a grid enters the in-memory cache, run `planning.prepare` on it
+        (robot radius 0) in one background thread, so later plans on the map
+        use its landmarks (several times fewer expansions). Plans stay exact
+        and valid while it runs; it only makes them faster once done.
 
     Notes
     -----
@@ -120,8 +130,10 @@ class MapStore:
     """
 
     def __init__(self, path: str | Path, *, cache_size: int = 16,
-                 on_cache: Callable[[str], None] | None = None) -> None:
+                 on_cache: Callable[[str], None] | None = None, prepare: bool = False) -> None:
         self.path = Path(path)
+        self._preparer = (ThreadPoolExecutor(1, thread_name_prefix="lodestar-prepare") if prepare else None)
+        self._prepared: list[Future] = []
         self._lock = threading.RLock()
         self._grids: OrderedDict[str, OccupancyGrid] = OrderedDict()
         self._checked: dict[str, float] = {}
@@ -141,10 +153,19 @@ class MapStore:
 
     def close(self) -> None:
         """Close the database (idempotent)."""
+        preparer, self._preparer = getattr(self, "_preparer", None), None
+        if preparer is not None:
+            preparer.shutdown(wait=False, cancel_futures=True)
         with self._lock:
             db, self._db = getattr(self, "_db", None), None
             if db is not None:
                 db.close()
+
+    def wait_prepared(self, timeout: float | None = None) -> bool:
+        """Wait until background preparation of the cached maps is done; False on time-out [s]."""
+        with self._lock:
+            pending = list(self._prepared)
+        return not wait(pending, timeout=timeout).not_done
 
     def __enter__(self) -> MapStore:
         return self
@@ -255,9 +276,21 @@ class MapStore:
 
     def _remember(self, map_id: str, grid: OccupancyGrid) -> None:
         with self._lock:
+            if self._preparer is not None and self._grids.get(map_id) is not grid:
+                self._prepared.append(self._preparer.submit(_prepare_quietly, map_id, grid))
+                self._prepared = [f for f in self._prepared if not f.done()]
             self._grids[map_id] = grid
             self._grids.move_to_end(map_id)
             self._checked[map_id] = time.monotonic()
             while len(self._grids) > self._cache_size:
                 old, _ = self._grids.popitem(last=False)
                 self._checked.pop(old, None)
+
+
+def _prepare_quietly(map_id: str, grid: OccupancyGrid) -> None:
+    """Background `planning.prepare`; a failure only costs speed, so it is logged, never raised."""
+    try:
+        seconds = prepare_grid(grid, 0.0)
+        log.info("prepared map %s (%d x %d) in %.2f s", map_id, grid.width, grid.height, seconds)
+    except Exception:  # noqa: BLE001 - any failure here must not reach a request
+        log.exception("preparing map %s failed; plans on it run unprepared", map_id)

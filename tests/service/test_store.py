@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sqlite3
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,3 +111,19 @@ def test_a_delete_by_another_process_is_seen_through_the_cache(tmp_path, monkeyp
         a.delete(mid)
         with pytest.raises(MapNotFound):
             b.get(mid)
+
+
+def test_prepared_store_plans_the_same_path_with_fewer_expansions(tmp_path):
+    """A store that prepares its maps (landmarks, in the background) keeps plans exact and cheaper."""
+    from planning import load_map, plan
+    from planning.movingai import load_scenarios
+
+    data = Path(__file__).parents[1] / "data" / "movingai"
+    scen = max(load_scenarios(data / "den312d.map.scen"), key=lambda s: s.optimal)
+    cold = plan(load_map(data / "den312d.map"), scen.start, scen.goal)
+    with MapStore(tmp_path / "maps.sqlite3", prepare=True) as store:
+        info, _ = store.put(load_map(data / "den312d.map"))
+        assert store.wait_prepared(timeout=60)
+        warm = plan(store.get(info.map_id), scen.start, scen.goal)
+    assert abs(warm.length - scen.optimal) < 1e-6 and abs(cold.length - scen.optimal) < 1e-6
+    assert warm.expansions < cold.expansions
