@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._gridgraph import grid_graph
 from bench._report import add_json_argument, emit, format_table
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "movingai"
@@ -132,30 +133,6 @@ def problems(args) -> list[dict]:
 
 
 # -- peers -------------------------------------------------------------------
-
-
-def grid_graph(occ: np.ndarray):
-    """CSR graph of the free cells: 8-connected, costs 1 and sqrt 2, no corner cutting; node = j * W + i."""
-    from scipy.sparse import coo_matrix
-
-    H, W = occ.shape
-    free = ~occ
-    jj, ii = np.mgrid[0:H, 0:W]
-    rows, cols, vals = [], [], []
-    for di, dj, c in [(1, 0, 1.0), (0, 1, 1.0), (1, 1, SQRT2), (-1, 1, SQRT2)]:
-        ok = free & (ii + di >= 0) & (ii + di < W) & (jj + dj < H)
-        a = np.flatnonzero(ok)
-        ai, aj = a % W, a // W
-        bi, bj = ai + di, aj + dj
-        keep = free[bj, bi]
-        if di and dj:
-            keep &= free[aj, bi] & free[bj, ai]
-        a, b = a[keep], (bj * W + bi)[keep]
-        rows += [a, b]
-        cols += [b, a]
-        vals += [np.full(a.shape, c)] * 2
-    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    return coo_matrix((v, (r, c)), shape=(H * W, H * W)).tocsr()
 
 
 def our_length(path) -> float:
