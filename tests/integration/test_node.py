@@ -147,6 +147,22 @@ MALFORMED = {
 }
 
 
+def put_routed(session: zenoh.Session, key: str, payload: bytes, timeout: float = 5.0) -> None:
+    """Put once the router has told this fresh session that a subscriber matches ``key``.
+
+    A client session that has not yet received the subscribers' declarations may
+    drop a publication for lack of a route (seen once in CI); waiting on the
+    matching status, and blocking instead of dropping on congestion, makes the
+    delivery of every malformed sample deterministic.
+    """
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        assert wait_for(lambda: pub.matching_status.matching, timeout), f"no subscriber matches {key}"
+        pub.put(payload)
+    finally:
+        pub.undeclare()
+
+
 def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoint):
     reg = CollectorRegistry()
     n = ControllerNode(settings(endpoint), None, options=NodeOptions(rate_hz=20.0),
@@ -159,11 +175,11 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
             prefixes = {"pose": wire.POSE_PREFIX, "poses": wire.POSES_PREFIX, "tracks": wire.TRACKS_PREFIX,
                         "goal": wire.GOAL_PREFIX}
             for kind, payloads in MALFORMED.items():
-                for k, payload in enumerate(payloads):
-                    # one key per payload: the node keeps the newest sample per key
-                    s.put(f"{prefixes[kind]}/bad{k}", payload)
-                s.put(f"{prefixes[kind]}/{'x' * 65}", b"{}")  # id too long
-                s.put(f"{prefixes[kind]}/utf", b"\xff\xfe")  # not UTF-8
+                sends = [(f"bad{k}", payload) for k, payload in enumerate(payloads)]
+                # one key per payload (the node keeps the newest sample per key); an id too long; not UTF-8
+                sends += [("x" * 65, b"{}"), ("utf", b"\xff\xfe")]
+                for name, payload in sends:
+                    put_routed(s, f"{prefixes[kind]}/{name}", payload)
                 time.sleep(0.15)
             expected = {kind: len(p) + 2 for kind, p in MALFORMED.items()}
             assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 10), \
