@@ -92,7 +92,9 @@ def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
     assert res["reached"], res
     assert np.hypot(res["final"][0] - GOAL[0], res["final"][1] - GOAL[1]) < 0.5
     assert res["paths"] >= 1 and res["commands"] > 20
-    assert node.robot_states().get("r1") == "reached"
+    assert "reached" in res["states"] and "failed" not in res["states"]
+    # the robot process has exited by now: after pose_timeout without poses the node calls it stale
+    assert node.robot_states().get("r1") in ("reached", "stale")
     assert node.stats.plans.get("OK") == 1
     assert node.stats.dropped_total() == 0
 
