@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from planning import grid_from_json
-from planning.errors import GoalOutsideMap, InvalidRequest, StartOutsideMap
+from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 from service.models import _MapRef
 from service.settings import Settings
@@ -35,23 +35,9 @@ def cells_of(grid: OccupancyGrid, points, frame: str) -> np.ndarray:
     """(K, 2) int cells of request points in ``frame`` (world points snap to the cell containing them)."""
     arr = np.asarray(points, dtype=float).reshape(-1, 2)
     if frame == "world":
-        # points far off the map overflow int64 and come out as INT64_MIN: off the map, as they are
+        # points too far off to index come out as cell -1: off the map, as they are
         with np.errstate(over="ignore", invalid="ignore"):
             return grid.world_to_cells(arr)
     if np.abs(arr).max(initial=0) > 2**62:
         raise InvalidRequest("path cells are far outside any map")
     return arr.astype(np.int64)
-
-
-def check_far_points(grid: OccupancyGrid, frame: str, start, goal) -> None:
-    """Raise START_/GOAL_OUTSIDE_MAP for world points so far off that their cell index overflows.
-
-    `OccupancyGrid.world_to_cell` would raise OverflowError on them (x / resolution = inf).
-    """
-    if frame != "world":
-        return
-    for point, error, what in ((start, StartOutsideMap, "start"), (goal, GoalOutsideMap, "goal")):
-        with np.errstate(over="ignore"):
-            cell = (np.asarray(point, dtype=float) - np.asarray(grid.origin)) / grid.resolution
-        if not np.isfinite(cell).all() or np.abs(cell).max() > 2**62:
-            raise error(f"{what} {tuple(point)} is outside the {grid.width} x {grid.height} map")

@@ -18,7 +18,6 @@ from planning.grid import OccupancyGrid
 from service.dependencies import SettingsDep, StoreDep, run_blocking
 from service.errors import format_errors, responses
 from service.models import MapInfoResponse, MapJSON, MapList
-from service.routers._grids import check_far_points
 from service.settings import Settings
 from service.store import MapInfo
 
@@ -236,7 +235,6 @@ async def render_png(
         if s is not None:
             if frame == "cell" and any(v != int(v) for v in (*s, *g)):
                 raise InvalidRequest("start and goal must be integer cells in frame 'cell'")
-            check_far_points(grid, frame, s, g)
             res = plan(grid, s, g, frame, robot_radius, allow_unknown=allow_unknown)
             if not res.ok:
                 from service.routers.plan import raise_for_status

@@ -21,7 +21,7 @@ from service.dependencies import SettingsDep, StoreDep, json_bytes, json_respons
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
-from service.routers._grids import cells_of, check_far_points, grid_of, to_frame
+from service.routers._grids import cells_of, grid_of, to_frame
 from service.settings import Settings
 from service.store import MapStore
 
@@ -44,7 +44,6 @@ def raise_for_status(res: PlanResult) -> None:
 
 def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
     grid, map_id = grid_of(req, store, settings)
-    check_far_points(grid, req.frame, req.start, req.goal)
     # No deadline unless asked: a deadline makes the search run in chunks that retake the GIL between
     # them, which costs throughput when many plans run at once; every search ends with its map anyway.
     budget = None if req.timeout_ms is None else min(req.timeout_ms, settings.max_timeout_ms)
