@@ -36,7 +36,7 @@ from planning.maps import (
     parse_movingai,
 )
 from planning.paths import path_length, path_turns
-from planning.prune import line_of_sight, prune
+from planning.prune import invalid_waypoints, line_of_sight, prune
 from planning.scenario import load_scenario
 from planning.simulate import run_scenario
 
@@ -68,6 +68,7 @@ __all__ = [
     "grid_from_ros_yaml",
     "grid_to_json",
     "grid_to_ros",
+    "invalid_waypoints",
     "line_of_sight",
     "load_map",
     "load_map_bytes",

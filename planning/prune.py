@@ -19,7 +19,7 @@ import numpy as np
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 
-__all__ = ["PRUNE_METHODS", "line_of_sight", "prune"]
+__all__ = ["PRUNE_METHODS", "invalid_waypoints", "line_of_sight", "prune"]
 
 PruneMethod = Literal["greedy", "farthest", "shortest"]
 
@@ -264,3 +264,42 @@ def prune(grid: OccupancyGrid, path: Sequence[tuple[int, int]], robot_radius: fl
     blocked = grid.inflated(robot_radius, allow_unknown=allow_unknown)
     keep = _KERNELS[method](blocked, np.ascontiguousarray(cells[:, 0]), np.ascontiguousarray(cells[:, 1]))
     return [out[k] for k in keep]
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_hidden_steps(blocked, ii, jj, bad):  # pragma: no cover - compiled
+    # in path order: a step k-1 -> k out of sight from a still-valid waypoint k-1 marks waypoint k
+    for k in range(1, ii.shape[0]):
+        if not bad[k] and not bad[k - 1] and not _los(blocked, ii[k - 1], jj[k - 1], ii[k], jj[k]):
+            bad[k] = True
+
+
+def invalid_waypoints(grid: OccupancyGrid, path, robot_radius: float = 0.0, *,
+                      allow_unknown: bool = False) -> list[int]:
+    """Indices of the waypoints that make a cell path undrivable, in increasing order.
+
+    Waypoint k is invalid when it lies off the grid, when its cell is blocked
+    on the grid inflated by ``robot_radius`` [m], or when the segment from
+    waypoint k-1 to it is not in line of sight while waypoint k-1 is valid
+    (decided in path order, so only the first of consecutive hidden steps is
+    reported). An empty list means the whole path is drivable.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The map.
+    path : sequence of (int, int)
+        Cells (i, j); they may lie off the grid.
+
+    >>> occ = np.zeros((3, 3), bool); occ[1, 1] = True
+    >>> invalid_waypoints(OccupancyGrid(occ), [(0, 0), (2, 0), (2, 2), (0, 0), (5, 0)])
+    [3, 4]
+    """
+    cells = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+    ii, jj = np.ascontiguousarray(cells[:, 0]), np.ascontiguousarray(cells[:, 1])
+    inside = (ii >= 0) & (ii < grid.width) & (jj >= 0) & (jj < grid.height)
+    blocked = grid.inflated(robot_radius, allow_unknown=allow_unknown)
+    bad = ~inside
+    bad[inside] = blocked[jj[inside], ii[inside]]
+    _mark_hidden_steps(blocked, ii, jj, bad)
+    return np.flatnonzero(bad).tolist()

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
 from fastapi import APIRouter, Request
 
 from planning.errors import InvalidRequest
-from planning.prune import line_of_sight
+from planning.prune import invalid_waypoints
 from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
@@ -25,16 +24,7 @@ def _validate(req: PathRequest, store: MapStore, settings: Settings) -> dict:
         raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
     grid, _ = grid_of(req, store, settings)
     cells = cells_of(grid, req.path, req.frame)
-    ii, jj = cells[:, 0], cells[:, 1]
-    inside = (ii >= 0) & (ii < grid.width) & (jj >= 0) & (jj < grid.height)
-    blocked = grid.inflated(req.robot_radius, allow_unknown=req.allow_unknown)
-    bad = ~inside
-    bad[inside] = blocked[jj[inside], ii[inside]]
-    for k in range(1, len(cells)):
-        if not bad[k] and not bad[k - 1] and not line_of_sight(
-                grid, cells[k - 1], cells[k], robot_radius=req.robot_radius, allow_unknown=req.allow_unknown):
-            bad[k] = True
-    invalid = np.flatnonzero(bad).tolist()
+    invalid = invalid_waypoints(grid, cells, req.robot_radius, allow_unknown=req.allow_unknown)
     return {"valid": not invalid, "invalid_indices": invalid}
 
 

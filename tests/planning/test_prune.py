@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planning import InvalidRequest, OccupancyGrid, line_of_sight, path_length, plan, prune
+from planning import InvalidRequest, OccupancyGrid, invalid_waypoints, line_of_sight, path_length, plan, prune
 from planning.prune import PRUNE_METHODS
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -200,3 +200,17 @@ def test_prune_rejects_bad_paths(path, message):
 def test_prune_rejects_an_unknown_method():
     with pytest.raises(InvalidRequest, match="prune method must be one of greedy, farthest, shortest"):
         prune(grid_with(3, 3, []), [(0, 0), (1, 1), (2, 2)], method="theta")
+
+
+def test_invalid_waypoints_matches_the_definition_on_random_paths():
+    """Off-grid or blocked waypoints, and valid ones reached from a valid one by a hidden step."""
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        grid = OccupancyGrid(rng.random((9, 11)) < 0.25)
+        path = [tuple(c) for c in rng.integers(-1, 12, size=(8, 2)).tolist()]
+        blocked = grid.inflated(0.0)
+        bad = [not grid.in_bounds(*c) or bool(blocked[c[1], c[0]]) for c in path]
+        for k in range(1, len(path)):  # in order: a waypoint already invalid reports no further step
+            bad[k] = bad[k] or (not bad[k - 1] and not line_of_sight(grid, path[k - 1], path[k]))
+        expected = [k for k, b in enumerate(bad) if b]
+        assert invalid_waypoints(grid, path) == expected
