@@ -7,7 +7,7 @@ import numpy as np
 from planning import grid_from_json
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
-from service.models import _MapRef
+from service.models import PathRequest, _MapRef
 from service.settings import Settings
 from service.store import MapStore
 
@@ -41,3 +41,11 @@ def cells_of(grid: OccupancyGrid, points, frame: str) -> np.ndarray:
     if np.abs(arr).max(initial=0) > 2**62:
         raise InvalidRequest("path cells are far outside any map")
     return arr.astype(np.int64)
+
+
+def path_cells(req: PathRequest, store: MapStore, settings: Settings) -> tuple[OccupancyGrid, np.ndarray]:
+    """The grid of a path request and its path as (K, 2) int cells; refuses paths over the size limit."""
+    if len(req.path) > settings.max_path_points:
+        raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
+    grid, _ = grid_of(req, store, settings)
+    return grid, cells_of(grid, req.path, req.frame)

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from planning.errors import InvalidRequest
 from planning.prune import invalid_waypoints
 from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
-from service.routers._grids import cells_of, grid_of
+from service.routers._grids import path_cells
 from service.settings import Settings
 from service.store import MapStore
 
@@ -20,10 +19,7 @@ router = APIRouter(prefix="/paths", tags=["paths"])
 
 
 def _validate(req: PathRequest, store: MapStore, settings: Settings) -> dict:
-    if len(req.path) > settings.max_path_points:
-        raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
-    grid, _ = grid_of(req, store, settings)
-    cells = cells_of(grid, req.path, req.frame)
+    grid, cells = path_cells(req, store, settings)
     invalid = invalid_waypoints(grid, cells, req.robot_radius, allow_unknown=req.allow_unknown)
     return {"valid": not invalid, "invalid_indices": invalid}
 

@@ -21,7 +21,7 @@ from service.dependencies import SettingsDep, StoreDep, json_bytes, json_respons
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
-from service.routers._grids import cells_of, grid_of, to_frame
+from service.routers._grids import grid_of, path_cells, to_frame
 from service.settings import Settings
 from service.store import MapStore
 
@@ -104,10 +104,7 @@ def _check_path(grid, cells, req: PathRequest) -> None:
 
 
 def _prune(req: PathRequest, store: MapStore, settings: Settings) -> dict:
-    if len(req.path) > settings.max_path_points:
-        raise InvalidRequest(f"path has {len(req.path)} points, over the limit of {settings.max_path_points}")
-    grid, _ = grid_of(req, store, settings)
-    cells = cells_of(grid, req.path, req.frame)
+    grid, cells = path_cells(req, store, settings)
     _check_path(grid, cells, req)
     path = [(int(i), int(j)) for i, j in cells.tolist()]
     kept = prune(grid, path, req.robot_radius, allow_unknown=req.allow_unknown)
