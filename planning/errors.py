@@ -24,6 +24,10 @@ statuses only at the service's edge.
 
 from __future__ import annotations
 
+import math
+import reprlib
+from typing import Any
+
 __all__ = [
     "GoalOccupied",
     "GoalOutsideMap",
@@ -39,7 +43,48 @@ __all__ = [
     "StartOccupied",
     "StartOutsideMap",
     "Unauthorized",
+    "shown",
 ]
+
+#: Longest text `shown` gives for one value quoted in an error message [characters].
+SHOWN_CHARS = 200
+
+
+class _Shown(reprlib.Repr):
+    """`reprlib.Repr` with bounded work for any value, huge integers included."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel, self.maxlist, self.maxtuple, self.maxdict, self.maxset = 3, 6, 6, 6, 6
+        self.maxstring = self.maxother = 80
+        self.maxlong = 40
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 128:  # repr() of a 5000-digit int raises, and is slow long before that
+            return f"<an integer of {int(x.bit_length() * math.log10(2)) + 1} digits>"
+        return super().repr_int(x, level)
+
+
+_SHOWN = _Shown()
+
+
+def shown(value: Any, limit: int = SHOWN_CHARS) -> str:
+    """``repr(value)`` for an error message, bounded in length and in the work it takes.
+
+    Every value quoted in a Lodestar error goes through here: nested lists
+    are cut at 3 levels and 6 items, strings at 80 characters, integers of
+    more than 38 digits are described by their length, and the result is at
+    most ``limit`` characters.
+
+    >>> shown([[1, 2, 3, 4, 5, 6, 7, 8]] * 3)
+    '[[1, 2, 3, 4, 5, 6, ...], [1, 2, 3, 4, 5, 6, ...], [1, 2, 3, 4, 5, 6, ...]]'
+    >>> shown(10 ** 400)
+    '<an integer of 401 digits>'
+    >>> len(shown("x" * 10_000)) <= 200
+    True
+    """
+    text = _SHOWN.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class LodestarError(Exception):

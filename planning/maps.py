@@ -36,13 +36,14 @@ import json
 import logging
 import math
 import os
+import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from planning.errors import InvalidMap, InvalidRequest, MapTooLarge
+from planning.errors import InvalidMap, InvalidRequest, LodestarError, MapTooLarge, shown
 from planning.grid import DEFAULT_MAX_CELLS, OccupancyGrid
 
 __all__ = [
@@ -54,6 +55,7 @@ __all__ = [
     "grid_to_ros",
     "load_map",
     "load_map_bytes",
+    "parse_json",
     "parse_movingai",
 ]
 
@@ -67,9 +69,14 @@ BLOCKED_CHARS = frozenset("@OTW")
 UNKNOWN_CHARS = frozenset("?")
 MAP_CHARS = FREE_CHARS | BLOCKED_CHARS | UNKNOWN_CHARS
 
-#: Extensions read as images (any format Pillow decodes is accepted inside a ROS YAML).
-IMAGE_EXTS = (".png", ".pgm", ".ppm", ".bmp")
+#: Extensions read as images. Whatever the name, only PNG and Netpbm (PGM, PPM, PBM) bytes are decoded.
+IMAGE_EXTS = (".png", ".pgm", ".ppm", ".pbm")
 YAML_EXTS = (".yaml", ".yml")
+
+#: Largest ROS map YAML accepted [bytes] (a real one is a few hundred bytes).
+MAX_YAML_BYTES = 64 * 1024
+#: Deepest nesting accepted in a map YAML (a real one nests 2 deep: ``origin: [x, y, yaw]``).
+MAX_YAML_DEPTH = 16
 
 _NUMERIC_KEYS = {"resolution", "negate", "occupied_thresh", "free_thresh"}
 _OVERRIDES = {"resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
@@ -85,7 +92,12 @@ _LUT_BLOCKED[[ord(c) for c in BLOCKED_CHARS]] = True
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond float range
+        return False
 
 
 def _check_cells(w: int, h: int, max_cells: int, source: str) -> None:
@@ -96,7 +108,7 @@ def _check_cells(w: int, h: int, max_cells: int, source: str) -> None:
 
 def _resolution(v: Any, source: str) -> float:
     if not _is_number(v) or v <= 0:
-        raise InvalidMap(f"{source}: resolution must be a positive number of metres per cell, got {v!r}")
+        raise InvalidMap(f"{source}: resolution must be a positive number of metres per cell, got {shown(v)}")
     return float(v)
 
 
@@ -105,7 +117,7 @@ def _origin(v: Any, source: str, *, sizes: tuple[int, ...] = (2, 3)) -> tuple[fl
     what = " or ".join({2: "[x, y]", 3: "[x, y, yaw]"}[n] for n in sizes)
     if not isinstance(v, list | tuple) or len(v) not in sizes or not all(_is_number(c) for c in v):
         n = "three numbers" if sizes == (3,) else "two or three numbers"
-        raise InvalidMap(f"{source}: origin must be {n} {what}, got {v!r}")
+        raise InvalidMap(f"{source}: origin must be {n} {what}, got {shown(v)}")
     if len(v) == 3 and v[2] != 0:
         # Nav2's own docs: "many parts of the system currently ignore yaw"; so do we, loudly.
         log.warning("%s: origin yaw %r rad is ignored (grids are axis-aligned)", source, v[2])
@@ -115,7 +127,7 @@ def _origin(v: Any, source: str, *, sizes: tuple[int, ...] = (2, 3)) -> tuple[fl
 def _thresholds(occupied: Any, free: Any, source: str) -> tuple[float, float]:
     for name, v in (("occupied_thresh", occupied), ("free_thresh", free)):
         if not _is_number(v) or not 0.0 <= v <= 1.0:
-            raise InvalidMap(f"{source}: {name} must be a number in [0, 1], got {v!r}")
+            raise InvalidMap(f"{source}: {name} must be a number in [0, 1], got {shown(v)}")
     if free >= occupied:
         raise InvalidMap(f"{source}: free_thresh {free} must be below occupied_thresh {occupied}")
     return float(occupied), float(free)
@@ -124,12 +136,12 @@ def _thresholds(occupied: Any, free: Any, source: str) -> tuple[float, float]:
 def _negate(v: Any, source: str) -> bool:
     if isinstance(v, bool) or (isinstance(v, int) and v in (0, 1)):
         return bool(v)
-    raise InvalidMap(f"{source}: negate must be 0 or 1, got {v!r}")
+    raise InvalidMap(f"{source}: negate must be 0 or 1, got {shown(v)}")
 
 
 def _mode(v: Any, source: str) -> str:
     if v not in ("trinary", "scale", "raw"):
-        raise InvalidMap(f"{source}: mode must be trinary, scale or raw, got {v!r}")
+        raise InvalidMap(f"{source}: mode must be trinary, scale or raw, got {shown(v)}")
     return v
 
 
@@ -140,6 +152,112 @@ def _check_overrides(overrides: Mapping[str, Any], allowed: set[str], kind: str)
     extra = set(overrides) - allowed
     if extra:
         raise InvalidRequest(f"{sorted(extra)[0]} does not apply to {kind} maps")
+
+
+# -- bounded parsers: JSON and YAML ------------------------------------------------
+
+
+class _Refused(ValueError):
+    """A JSON value the bounded parser refuses (the message says which)."""
+
+
+def _json_int(text: str) -> int:
+    limit = sys.get_int_max_str_digits() or 4300
+    if len(text.lstrip("-")) > limit:
+        raise _Refused(f"an integer of {len(text.lstrip('-'))} digits (more than {limit})")
+    return int(text)
+
+
+def _json_constant(name: str) -> float:
+    raise _Refused(f"{name} is not a JSON number (JSON has no NaN or Infinity)")
+
+
+def parse_json(data: bytes | str, *, source: str = "JSON",
+               error: type[LodestarError] = InvalidMap) -> Any:
+    """Decode JSON text with bounded work, raising ``error`` (a `LodestarError`) that names the problem.
+
+    Every way Python's `json` can fail is caught here, where the input
+    enters: syntax errors, bytes that are not UTF-8, integers of more digits
+    than Python converts (4300), nesting deeper than the interpreter's
+    recursion limit (about 1000), and the non-standard ``NaN``/``Infinity``
+    literals, which are refused.
+
+    Parameters
+    ----------
+    data : bytes or str
+        The JSON text (bytes are decoded as UTF-8/16/32, as `json.loads` does).
+    source : str
+        Name used in error messages.
+    error : type
+        The `LodestarError` raised: `InvalidMap` for map files,
+        `InvalidRequest` for request bodies.
+
+    Examples
+    --------
+    >>> parse_json(b'{"rows": ["."]}')
+    {'rows': ['.']}
+    >>> parse_json("[" * 100000)
+    Traceback (most recent call last):
+    ...
+    planning.errors.InvalidMap: JSON: not valid JSON: nested too deeply (at most about 1000 levels)
+    """
+    try:
+        return json.loads(data, parse_int=_json_int, parse_constant=_json_constant)
+    except RecursionError as exc:
+        raise error(f"{source}: not valid JSON: nested too deeply (at most about 1000 levels)") from exc
+    except _Refused as exc:
+        raise error(f"{source}: not valid JSON: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise error(f"{source}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from exc
+    except (UnicodeDecodeError, ValueError, TypeError) as exc:
+        raise error(f"{source}: not valid JSON: {shown(str(exc))}") from exc
+
+
+def _yaml_loader():
+    """A `yaml.SafeLoader` subclass for map YAML: no anchors or aliases, nesting at most `MAX_YAML_DEPTH`."""
+    import yaml
+
+    class MapYamlLoader(yaml.SafeLoader):
+        depth = 0
+
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                raise yaml.composer.ComposerError(
+                    None, None, "anchors and aliases (&name, *name) are not allowed in a map YAML",
+                    event.start_mark)
+            if self.depth >= MAX_YAML_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None, None, f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
+            self.depth += 1
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self.depth -= 1
+
+        def construct_yaml_int(self, node):
+            try:
+                return super().construct_yaml_int(node)
+            except ValueError:  # more digits than Python converts: left as text, refused by its key's check
+                return self.construct_scalar(node)
+
+    MapYamlLoader.add_constructor("tag:yaml.org,2002:int", MapYamlLoader.construct_yaml_int)
+    return MapYamlLoader
+
+
+def _parse_yaml(yaml_text: str, source: str) -> Any:
+    """The YAML document of a ROS map, parsed with bounded work; raises `InvalidMap`."""
+    import yaml
+
+    if len(yaml_text) > MAX_YAML_BYTES:
+        raise InvalidMap(f"{source}: a ROS map YAML of {len(yaml_text)} characters is over the limit of "
+                         f"{MAX_YAML_BYTES}")
+    try:
+        return yaml.load(yaml_text, Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise InvalidMap(f"{source}: not valid YAML: {shown(' '.join(str(exc).split()), 400)}") from exc
+    except (ValueError, RecursionError) as exc:  # e.g. an integer of more than 4300 digits
+        raise InvalidMap(f"{source}: not valid YAML: {shown(str(exc))}") from exc
 
 
 # -- MovingAI and JSON: one character a cell ------------------------------------
@@ -218,7 +336,7 @@ def parse_movingai(text: str, *, resolution: float = 1.0, origin=(0.0, 0.0), sou
     while k < len(lines) and lines[k].strip().lower() != "map":
         parts = lines[k].split()
         if len(parts) != 2 or parts[0].lower() not in ("type", "height", "width"):
-            raise InvalidMap(f"{source}: bad header line {k + 1}: {lines[k][:60]!r} "
+            raise InvalidMap(f"{source}: bad header line {k + 1}: {shown(lines[k][:60])} "
                              "(expected 'type octile', 'height H', 'width W', then 'map')")
         header[parts[0].lower()] = parts[1]
         k += 1
@@ -231,7 +349,7 @@ def parse_movingai(text: str, *, resolution: float = 1.0, origin=(0.0, 0.0), sou
         h, w = int(header["height"]), int(header["width"])
     except ValueError as exc:
         raise InvalidMap(f"{source}: header height and width must be integers, got "
-                         f"{header['height']!r} and {header['width']!r}") from exc
+                         f"{shown(header['height'])} and {shown(header['width'])}") from exc
     if h <= 0 or w <= 0:
         raise InvalidMap(f"{source}: header height and width must be positive, got {h} x {w}")
     _check_cells(w, h, max_cells, source)
@@ -278,7 +396,7 @@ def grid_from_json(obj: Any, *, source: str = "map", max_cells: int = DEFAULT_MA
         raise InvalidMap(f"{source}: a JSON map must be an object, got {type(obj).__name__}")
     unknown_keys = set(obj) - {"resolution", "origin", "rows"}
     if unknown_keys:
-        raise InvalidMap(f"{source}: unknown key {sorted(unknown_keys)[0]!r} in JSON map "
+        raise InvalidMap(f"{source}: unknown key {shown(sorted(unknown_keys)[0])} in JSON map "
                          "(expected resolution, origin, rows)")
     if "rows" not in obj:
         raise InvalidMap(f"{source}: missing key 'rows'")
@@ -308,12 +426,34 @@ def grid_to_json(grid: OccupancyGrid) -> dict:
 # -- images with Nav2 map_server semantics --------------------------------------
 
 
+#: Decoded image formats: (magic bytes, Pillow format). Netpbm is P1..P6 (PBM, PGM, PPM, plain or raw).
+_ACCEPTED_IMAGES = ((b"\x89PNG\r\n\x1a\n", "PNG"),
+                    *((b"P%d" % k, "PPM") for k in range(1, 7)))
+#: Formats recognised only to be named in the refusal.
+_REFUSED_IMAGES = ((b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"%!PS", "EPS"), (b"\xc5\xd0\xd3\xc6", "EPS"),
+                   (b"\xff\xd8\xff", "JPEG"), (b"GIF87a", "GIF"), (b"GIF89a", "GIF"), (b"BM", "BMP"),
+                   (b"RIFF", "RIFF/WebP"), (b"%PDF", "PDF"), (b"\x00\x00\x01\x00", "ICO"),
+                   (b"8BPS", "PSD"), (b"\x00\x00\x00\x0cjP", "JPEG 2000"), (b"\xffO\xffQ", "JPEG 2000"),
+                   (b"qoif", "QOI"), (b"DDS ", "DDS"), (b"#define", "XBM"), (b"/* XPM", "XPM"))
+
+
+def _image_format(data: bytes, source: str) -> str:
+    """The Pillow format of ``data`` when it is PNG or Netpbm by its magic bytes; else `InvalidMap`."""
+    for magic, fmt in _ACCEPTED_IMAGES:
+        if data.startswith(magic):
+            return fmt
+    found = next((name for magic, name in _REFUSED_IMAGES if data.startswith(magic)), None)
+    what = f"a {found} image" if found else f"not a PNG or PGM/PPM image (it starts {shown(data[:8])})"
+    raise InvalidMap(f"{source}: cannot read the image: {what}; only PNG and PGM/PPM images are read as maps")
+
+
 def _open_image(data: bytes, source: str, max_cells: int):
-    """Pillow image of ``data``, size-checked before its pixels are decoded."""
+    """Pillow image of ``data`` (PNG or Netpbm only), size-checked before its pixels are decoded."""
     from PIL import Image, UnidentifiedImageError
 
+    fmt = _image_format(data, source)
     try:
-        img = Image.open(io.BytesIO(data))
+        img = Image.open(io.BytesIO(data), formats=[fmt])
         w, h = img.size
         _check_cells(w, h, max_cells, source)
         img.load()
@@ -383,7 +523,8 @@ def grid_from_image(data: bytes, *, resolution: float = 1.0, origin=(0.0, 0.0), 
     Parameters
     ----------
     data : bytes
-        The image file (PNG, PGM P2/P5, PPM, BMP: anything Pillow decodes).
+        The image file: PNG or Netpbm (PGM P2/P5, PPM P3/P6, PBM P1/P4), known by its
+        first bytes whatever its name; any other format is refused before decoding.
     resolution : float
         Cell size [m / cell].
     origin : tuple of float
@@ -476,13 +617,8 @@ def grid_from_ros_yaml(yaml_text: str, image_loader: Callable[[str], bytes], *, 
     MapTooLarge
         More than ``max_cells`` cells.
     """
-    import yaml
-
     _check_overrides(overrides, _OVERRIDES, "ROS")
-    try:
-        meta = yaml.safe_load(yaml_text)
-    except yaml.YAMLError as exc:
-        raise InvalidMap(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from exc
+    meta = _parse_yaml(yaml_text, source)
     if not isinstance(meta, dict):
         raise InvalidMap(f"{source}: a ROS map YAML must be a mapping of keys to values")
     meta = {k: _yaml_number(v) if k in _NUMERIC_KEYS else v for k, v in meta.items()}
@@ -494,7 +630,7 @@ def grid_from_ros_yaml(yaml_text: str, image_loader: Callable[[str], bytes], *, 
             raise InvalidMap(f"{source}: missing key '{key}'")
     image = meta["image"]
     if not isinstance(image, str) or not image:
-        raise InvalidMap(f"{source}: image must be a file name, got {image!r}")
+        raise InvalidMap(f"{source}: image must be a file name, got {shown(image)}")
     res = _resolution(meta["resolution"], source)
     origin = _origin(meta["origin"], source, sizes=(3,) if "origin" not in overrides else (2, 3))
     occ_th, free_th = _thresholds(meta["occupied_thresh"], meta["free_thresh"], source)
@@ -607,8 +743,8 @@ def _kind(filename: str) -> str:
         return "image"
     if ext in (".npy", ".json"):
         return ext[1:]
-    raise InvalidMap(f"{filename}: unknown map format {ext or '(no extension)'!r} "
-                     "(expected .yaml, .map, .png, .pgm, .npy or .json)")
+    raise InvalidMap(f"{shown(filename)}: unknown map format {shown(ext) if ext else '(no extension)'} "
+                     "(expected .yaml, .map, .png, .pgm, .ppm, .npy or .json)")
 
 
 def _decode_text(data: bytes, source: str) -> str:
@@ -629,10 +765,7 @@ def _from_bytes(kind: str, data: bytes, source: str, max_cells: int, overrides: 
         _check_overrides(overrides, {"resolution", "origin"}, ".npy")
         return grid_from_npy(data, source=source, max_cells=max_cells, **overrides)
     if kind == "json":
-        try:
-            obj = json.loads(data)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InvalidMap(f"{source}: not valid JSON: {exc}") from exc
+        obj = parse_json(data, source=source)
         return grid_from_json(obj, source=source, max_cells=max_cells, **overrides)
     raise AssertionError(kind)
 
@@ -653,7 +786,7 @@ def load_map(path: str | os.PathLike, *, max_cells: int = DEFAULT_MAX_CELLS, **o
     ----------
     path : str or path-like
         ``.yaml``/``.yml`` (ROS map_server: YAML + PGM/PNG, Nav2 semantics),
-        ``.map`` (MovingAI), ``.png``/``.pgm``/``.ppm``/``.bmp`` (a bare image:
+        ``.map`` (MovingAI), ``.png``/``.pgm``/``.ppm``/``.pbm`` (a bare image:
         dark = occupied), ``.npy`` (bool or 0/1 array indexed [j, i]),
         ``.json`` (DESIGN section 2).
     max_cells : int
@@ -736,16 +869,16 @@ def load_map_bytes(data: bytes, filename: str, *, yaml_text: str | None = None,
     >>> load_map_bytes(b'{"rows": ["..", ".@"]}', "m.json").occupied.tolist()
     [[False, False], [False, True]]
     """
-    source = filename or "upload"
+    source = (filename or "upload")[:200]
     if yaml_text is None:
-        kind = _kind(source)
+        kind = _kind(filename or "upload")
         if kind == "yaml":
             raise InvalidMap(f"{source}: a ROS map YAML needs its image: upload both files")
         return _from_bytes(kind, data, source, max_cells, overrides)
 
     def loader(name: str) -> bytes:
-        if os.path.basename(name.replace("\\", "/")) != os.path.basename(source.replace("\\", "/")):
-            raise InvalidMap(f"yaml: image {name!r} is not the uploaded file {filename!r}")
+        if os.path.basename(name.replace("\\", "/")) != os.path.basename(filename.replace("\\", "/")):
+            raise InvalidMap(f"yaml: image {shown(name)} is not the uploaded file {shown(filename)}")
         return data
 
     return grid_from_ros_yaml(yaml_text, loader, source="yaml", max_cells=max_cells, **overrides)

@@ -1,4 +1,4 @@
-"""Shared dependencies of the routers: settings, store, planning executor, token check."""
+"""Shared dependencies of the routers: settings, store, planning executor, token check, body parsing."""
 
 from __future__ import annotations
 
@@ -11,13 +11,17 @@ from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request, Security
 from fastapi.responses import Response
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from planning.errors import InvalidMap, Unauthorized
+from planning.errors import InvalidMap, InvalidRequest, Unauthorized
+from planning.maps import parse_json
+from service.errors import BadBody
 from service.settings import Settings
 from service.store import MapStore
 
 __all__ = [
+    "BoundedJSONRoute",
     "SettingsDep",
     "StoreDep",
     "get_settings",
@@ -58,6 +62,36 @@ async def require_token(
     given = b"" if credentials is None else credentials.credentials.encode("utf-8", "surrogateescape")
     if not hmac.compare_digest(given, token.get_secret_value().encode("utf-8")):
         raise Unauthorized("missing or wrong Bearer token in the Authorization header")
+
+
+class _BoundedJSONRequest(Request):
+    """A request whose JSON body is decoded by `planning.maps.parse_json` (bounded, every failure named)."""
+
+    async def json(self) -> Any:
+        if not hasattr(self, "_json"):
+            try:
+                self._json = parse_json(await self.body(), source="request body", error=InvalidRequest)
+            except InvalidRequest as exc:
+                # FastAPI turns anything but an HTTPException raised here into a bare "error parsing the body"
+                raise BadBody(exc.detail) from exc
+        return self._json
+
+
+class BoundedJSONRoute(APIRoute):
+    """The route class of every router with a JSON body: huge numbers, NaN and deep nesting are 400s.
+
+    FastAPI's own decoding (`json.loads`) answers 500-free but says only
+    "There was an error parsing the body" for an integer of 5000 digits or a
+    body nested 100 000 deep; this one says which.
+    """
+
+    def get_route_handler(self) -> Callable[[Request], Any]:
+        handler = super().get_route_handler()
+
+        async def bounded(request: Request) -> Response:
+            return await handler(_BoundedJSONRequest(request.scope, request.receive))
+
+        return bounded
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -34,7 +34,9 @@ MAP_ID = Field(min_length=1, max_length=64, pattern=r"^[0-9a-f]+$",
                description="content-addressed map id (24 hex digits of the map's sha256)",
                examples=["3f2a9c4e1b7d0a5c6e8f9a1b"])
 
-_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+#: Request bodies: no unknown keys, no NaN/inf, and strict types (no ``true`` for a number, no ``"61"``
+#: for a coordinate, no ``"yes"`` for a flag). JSON integers are still accepted where a number is asked.
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 _EXAMPLE_MAP = {"resolution": 0.5, "origin": [0.0, 0.0], "rows": ["....", ".@@.", "...."]}
 
@@ -45,8 +47,7 @@ class MapJSON(BaseModel):
     Characters: '.', 'G', 'S' free; '@', 'O', 'T', 'W' blocked; '?' unknown.
     """
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False,
-                              json_schema_extra={"examples": [_EXAMPLE_MAP]})
+    model_config = ConfigDict(**_STRICT, json_schema_extra={"examples": [_EXAMPLE_MAP]})
 
     resolution: float = Field(1.0, gt=0, description="cell size [m]")
     origin: Pair = Field([0.0, 0.0],

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import asdict
 
@@ -13,16 +12,17 @@ from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException
 
 from planning import grid_from_json, grid_to_json, load_map_bytes, plan, prune
-from planning.errors import InvalidMap, InvalidRequest
+from planning.errors import InvalidMap, InvalidRequest, shown
+from planning.maps import parse_json
 from planning.grid import OccupancyGrid
-from service.dependencies import SettingsDep, StoreDep, run_blocking
-from service.errors import format_errors, responses
+from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, run_blocking
+from service.errors import error_response, format_errors, responses
 from service.models import MapInfoResponse, MapJSON, MapList
 from service.settings import Settings
 from service.store import MapInfo
 
 #: The app adds the token check (`require_token`) when it runs with a token.
-router = APIRouter(prefix="/maps", tags=["maps"])
+router = APIRouter(prefix="/maps", tags=["maps"], route_class=BoundedJSONRoute)
 
 _MULTIPART_SCHEMA = {
     "type": "object",
@@ -59,10 +59,7 @@ def _info(info: MapInfo, grid: OccupancyGrid | None = None) -> dict:
 
 
 def _parse_json_map(body: bytes, settings: Settings) -> OccupancyGrid:
-    try:
-        obj = json.loads(body)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InvalidRequest(f"the body is not valid JSON: {exc}") from exc
+    obj = parse_json(body, source="request body", error=InvalidRequest)
     grid = grid_from_json(obj, source="map", max_cells=settings.max_cells)  # the loader's messages first
     try:  # then what the loader tolerates but the documented schema does not (e.g. a 3-element origin)
         MapJSON.model_validate(obj)
@@ -163,9 +160,8 @@ async def upload_map(request: Request, store: StoreDep,
 
         grid = await run_blocking(request, load)
     else:
-        return JSONResponse({"error": "INVALID_REQUEST",
-                             "detail": f"Content-Type must be application/json or multipart/form-data, "
-                                       f"got {ctype or 'none'!r}"}, status_code=415)
+        return error_response("INVALID_REQUEST", f"Content-Type must be application/json or "
+                              f"multipart/form-data, got {shown(ctype) if ctype else 'none'}", 415)
     grid.check_size(settings.max_cells)
     info, created = await run_blocking(request, lambda: store.put(grid, name=name))
     return JSONResponse(_info(info), status_code=201 if created else 200)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from planning.prune import invalid_waypoints
-from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
+from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
 from service.routers._grids import path_cells
@@ -15,7 +15,7 @@ from service.store import MapStore
 __all__ = ["router"]
 
 #: The app adds the token check (`require_token`) when it runs with a token.
-router = APIRouter(prefix="/paths", tags=["paths"])
+router = APIRouter(prefix="/paths", tags=["paths"], route_class=BoundedJSONRoute)
 
 
 def _validate(req: PathRequest, store: MapStore, settings: Settings) -> dict:

@@ -17,7 +17,7 @@ from planning.errors import (
     StartOccupied,
     StartOutsideMap,
 )
-from service.dependencies import SettingsDep, StoreDep, json_bytes, json_response, run_blocking
+from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, json_bytes, json_response, run_blocking
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse
@@ -28,7 +28,7 @@ from service.store import MapStore
 __all__ = ["raise_for_status", "router"]
 
 #: The app adds the token check (`require_token`) when it runs with a token.
-router = APIRouter(tags=["plan"])
+router = APIRouter(tags=["plan"], route_class=BoundedJSONRoute)
 
 _BY_CODE: dict[str, type[LodestarError]] = {
     cls.code: cls
