@@ -5,7 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from planning.prune import invalid_waypoints
-from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, json_bytes, json_response, run_blocking
+from service.dependencies import (
+    BoundedJSONRoute,
+    SettingsDep,
+    StoreDep,
+    json_bytes,
+    json_response,
+    run_blocking,
+)
 from service.errors import responses
 from service.models import PathRequest, ValidateResponse
 from service.routers._grids import path_cells

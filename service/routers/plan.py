@@ -17,7 +17,14 @@ from planning.errors import (
     StartOccupied,
     StartOutsideMap,
 )
-from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, json_bytes, json_response, run_blocking
+from service.dependencies import (
+    BoundedJSONRoute,
+    SettingsDep,
+    StoreDep,
+    json_bytes,
+    json_response,
+    run_blocking,
+)
 from service.errors import responses
 from service.metrics import EXPANSIONS, PLANNING_TIME, PLANS
 from service.models import PathRequest, PlanRequest, PlanResponse, PruneResponse

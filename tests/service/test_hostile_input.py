@@ -88,8 +88,8 @@ CASES = [
     ("json-map rows nested 100000 deep", "post", "/maps", _json(_map_json(rows=DEEP_JSON)),
      "INVALID_REQUEST", "nested"),
     # ... the same as uploaded .json files
-    (".json resolution 400 digits", "post", "/maps", _upload("m.json", _map_json(resolution=BIG_INT).encode()),
-     "INVALID_MAP", "resolution"),
+    (".json resolution 400 digits", "post", "/maps",
+     _upload("m.json", _map_json(resolution=BIG_INT).encode()), "INVALID_MAP", "resolution"),
     (".json origin 400-digit float", "post", "/maps",
      _upload("m.json", _map_json(origin=f"[0, {BIG_FLOAT}]").encode()), "INVALID_MAP", "origin"),
     (".json 5000 digits", "post", "/maps", _upload("m.json", _map_json(resolution=HUGE_INT).encode()),
