@@ -30,6 +30,22 @@ _CACHE_ENTRIES = 8
 _MAX_INDEX = 2.0**62
 
 
+def _nbytes(value: Any, depth: int = 0) -> int:
+    """Bytes of the numpy arrays in ``value`` (arrays, tuples, lists, dicts, objects' attributes, 3 deep)."""
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if depth >= 3 or value is None or isinstance(value, int | float | str | bytes):
+        return 0
+    if isinstance(value, tuple | list):
+        return sum(_nbytes(v, depth + 1) for v in value)
+    if isinstance(value, dict):
+        return sum(_nbytes(v, depth + 1) for v in value.values())
+    attrs = getattr(value, "__dict__", None)
+    if attrs is None:
+        attrs = {n: getattr(value, n, None) for n in getattr(type(value), "__slots__", ())}
+    return sum(_nbytes(v, depth + 1) for v in attrs.values())
+
+
 def _axis_cell(v: float, origin: float, resolution: float) -> int:
     c = (v - origin) / resolution if math.isfinite(v) else -1.0
     if not math.isfinite(c) or abs(c) > _MAX_INDEX:
@@ -188,6 +204,21 @@ class OccupancyGrid:
             while len(self._cache) > _CACHE_ENTRIES:
                 self._cache.popitem(last=False)
         return value
+
+    def memory_bytes(self) -> int:
+        """Bytes this grid holds: its cell arrays and every derived array in `cached` [bytes].
+
+        Counts numpy arrays only (what dominates), inside tuples, lists and
+        objects of the cache; a view is counted as if it were a copy.
+
+        >>> g = OccupancyGrid(np.zeros((10, 20), bool))
+        >>> g.memory_bytes(), (g.distance_field(), g.memory_bytes())[1]
+        (200, 1800)
+        """
+        with self._lock:
+            derived = list(self._cache.values())
+        cells = self.occupied.nbytes + (0 if self.unknown is None else self.unknown.nbytes)
+        return cells + sum(_nbytes(v) for v in derived)
 
     def blocked(self, *, allow_unknown: bool = False) -> np.ndarray:
         """Boolean (height, width) array of cells a point robot may not enter."""

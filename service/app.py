@@ -173,6 +173,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = MapStore(settings.db_path, cache_size=settings.map_cache_size,
+                         cache_bytes=settings.map_cache_bytes,
                          on_cache=lambda result: MAP_CACHE.labels(result).inc(),
                          prepare=settings.prepare_maps)
         executor = ThreadPoolExecutor(settings.plan_threads, thread_name_prefix="lodestar-plan")

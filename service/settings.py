@@ -48,6 +48,10 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
     max_path_points: int = Field(100_000, ge=2, description="longest path to prune/validate")
     map_cache_size: int = Field(16, ge=1, description="grids held decoded in memory (LRU)")
+    # Counted with each grid's derived arrays (OccupancyGrid.memory_bytes): up to about 100 bytes per cell
+    # for a map planned on and prepared (docs/http-hardening.md); the grid in use is always kept.
+    map_cache_bytes: int = Field(1 << 30, ge=0, description="bound on the bytes the decoded grids and their "
+                                 "derived arrays hold (LRU) [bytes]")
     prepare_maps: bool = Field(True, description="precompute A* landmarks for each map in a background "
                                "thread when it enters the cache (faster plans; same paths)")
     # More threads than cores: a short plan need not wait behind long ones (the numba kernels release

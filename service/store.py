@@ -10,15 +10,34 @@ A map's id is the first `ID_HEX` hex characters of `OccupancyGrid.digest`
 map twice gives the same id and stores it once. Cells are stored bit-packed
 (`numpy.packbits`), with the shape, resolution, origin and the unknown mask.
 
-Decoded grids are kept in a bounded LRU; each grid keeps its own derived
-data (inflation, distance field, components) in `OccupancyGrid.cached`, so
-that work is done once per map and radius while the map stays in memory.
+Decoded grids are kept in an LRU bounded both by count (``cache_size``) and
+by bytes (``cache_bytes``); each grid keeps its own derived data (inflation,
+distance field, components, A* landmarks) in `OccupancyGrid.cached`, so that
+work is done once per map and radius while the map stays in memory. The bytes
+counted are `OccupancyGrid.memory_bytes`: the cells and every derived array.
+They are counted again each time a map is fetched (derived data grows while a
+map is used), and least recently used maps are dropped until the cache fits;
+the map being fetched is never dropped, so one map larger than the budget is
+held while it is in use.
 SQLite errors are translated into `StoreError` here, at the border.
+
+A full disk can be freed through the store: a delete on a full disk fails in
+SQLite (the WAL needs room for the changed pages), so the store keeps a
+reserve file (``maps.sqlite3.reserve``, `DEFAULT_RESERVE_BYTES`) beside the
+database. When a delete meets SQLITE_FULL the reserve is removed and the
+delete retried; the WAL is then checkpointed and truncated and, in databases
+created with ``auto_vacuum=INCREMENTAL`` (every new one), the freed pages are
+given back to the filesystem (``PRAGMA incremental_vacuum``). The reserve is
+written again once there is room for it twice over. Deletes use
+``secure_delete=FAST``: freed pages are not overwritten with zeros (which
+would need as much WAL room as the map itself).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import sqlite3
 import threading
 import time
@@ -36,7 +55,13 @@ from planning.grid import OccupancyGrid
 
 log = logging.getLogger("lodestar.store")
 
-__all__ = ["ID_HEX", "RECHECK_S", "MapInfo", "MapStore", "StoreError", "map_id_of"]
+__all__ = ["DEFAULT_CACHE_BYTES", "ID_HEX", "RECHECK_S", "MapInfo", "MapStore", "StoreError", "map_id_of"]
+
+#: Default bound on the decoded-map cache [bytes] (1 GiB).
+DEFAULT_CACHE_BYTES = 1 << 30
+#: Default size of the reserve file that lets a delete run on a full disk [bytes]: twice the
+#: packed cells and unknown mask of the largest default map (16 M cells), plus room for the WAL.
+DEFAULT_RESERVE_BYTES = 8 << 20
 
 #: Hex characters of the sha256 digest kept as map id (96 bits).
 ID_HEX = 24
@@ -114,8 +139,14 @@ class MapStore:
         The database file; its directory is created if missing.
     cache_size : int
         Decoded grids kept in memory (least recently used evicted first).
+    cache_bytes : int
+        Bound on the bytes those grids hold with their derived arrays
+        (`OccupancyGrid.memory_bytes`); the grid being fetched is always kept.
     on_cache : callable, optional
         Called with ``"hit"`` or ``"miss"`` on every `get` (metrics hook).
+    reserve_bytes : int
+        Size of the reserve file kept beside the database so that a delete
+        can run on a full disk (0: none).
     prepare : bool
         When a grid enters the in-memory cache, run `planning.prepare` on it
         (robot radius 0) in one background thread, so later plans on the map
@@ -129,25 +160,36 @@ class MapStore:
     reads without touching the database.
     """
 
-    def __init__(self, path: str | Path, *, cache_size: int = 16,
-                 on_cache: Callable[[str], None] | None = None, prepare: bool = False) -> None:
+    def __init__(self, path: str | Path, *, cache_size: int = 16, cache_bytes: int = DEFAULT_CACHE_BYTES,
+                 on_cache: Callable[[str], None] | None = None, prepare: bool = False,
+                 reserve_bytes: int = DEFAULT_RESERVE_BYTES) -> None:
         self.path = Path(path)
+        self.reserve_path = self.path.with_name(self.path.name + ".reserve")
+        self._reserve_bytes = int(reserve_bytes)
         self._preparer = (ThreadPoolExecutor(1, thread_name_prefix="lodestar-prepare") if prepare else None)
         self._prepared: list[Future] = []
         self._lock = threading.RLock()
         self._grids: OrderedDict[str, OccupancyGrid] = OrderedDict()
         self._checked: dict[str, float] = {}
         self._cache_size = int(cache_size)
+        self._cache_bytes = int(cache_bytes)
         self._on_cache = on_cache
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, check_same_thread=False, timeout=10.0,
                                        isolation_level=None)
+            # auto_vacuum takes effect only on a new database (before its first table)
+            self._db.execute("PRAGMA auto_vacuum=INCREMENTAL")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA secure_delete=FAST")
+            # a WAL reset after a checkpoint keeps at most this much of its file, to be overwritten
+            self._db.execute(f"PRAGMA journal_size_limit={max(0, int(reserve_bytes))}")
             self._db.execute(_SCHEMA)
         except (sqlite3.Error, OSError) as exc:
-            raise StoreError(f"cannot open the map store {self.path}: {exc}") from exc
+            detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise StoreError(f"cannot open the map store {self.path}: {detail}") from exc
+        self._restore_reserve()
 
     # -- lifetime ----------------------------------------------------------------
 
@@ -203,6 +245,9 @@ class MapStore:
                     (mid, digest, grid.width, grid.height, grid.resolution, grid.origin[0], grid.origin[1],
                      _pack(grid.occupied), unknown, name, time.time()),
                 )
+                # copy the new pages into the database now, so the WAL never holds much that a
+                # checkpoint on a full disk would have to grow the database file for
+                self._checkpoint("PASSIVE")
             self._remember(mid, grid)
         return self.info(mid), created
 
@@ -243,6 +288,8 @@ class MapStore:
                 raise MapNotFound(f"no map with id {map_id!r}")
             self._checked[map_id] = now
         if grid is not None:
+            with self._lock:
+                self._trim(keep=map_id)
             if self._on_cache:
                 self._on_cache("hit")
             return grid
@@ -266,13 +313,74 @@ class MapStore:
         return grid
 
     def delete(self, map_id: str) -> None:
-        """Remove a map; raises `MapNotFound` if there is none with that id."""
+        """Remove a map, on a full disk too; raises `MapNotFound` if there is none with that id.
+
+        On SQLITE_FULL the reserve file is given up and the delete retried;
+        the space is then handed back (see the module notes).
+        """
+        sql = "DELETE FROM maps WHERE id = ? RETURNING id"
         with self._lock:
             self._grids.pop(map_id, None)
             self._checked.pop(map_id, None)
-            rows = self._execute("DELETE FROM maps WHERE id = ? RETURNING id", (map_id,))
+            try:
+                rows = self._execute(sql, (map_id,))
+            except StoreError as exc:
+                if not _is_full(exc) or not self._release_reserve():
+                    raise
+                log.warning("map store %s: disk full; used the reserve to delete map %s", self.path, map_id)
+                rows = self._execute(sql, (map_id,))
+            if rows:
+                self._give_back_space()
+                self._restore_reserve()
         if not rows:
             raise MapNotFound(f"no map with id {map_id!r}")
+
+    # -- disk space ----------------------------------------------------------------
+
+    def _release_reserve(self) -> bool:
+        try:
+            self.reserve_path.unlink()
+        except FileNotFoundError:
+            return False
+        except OSError as exc:
+            log.warning("map store: cannot remove the reserve %s: %s", self.reserve_path, exc)
+            return False
+        return True
+
+    def _checkpoint(self, mode: str) -> None:
+        try:
+            self._execute(f"PRAGMA wal_checkpoint({mode})")
+        except StoreError as exc:
+            log.warning("map store %s: checkpoint failed: %s", self.path, exc)
+
+    def _give_back_space(self) -> None:
+        """Return freed pages to the filesystem and truncate the WAL (best effort)."""
+        try:  # executescript steps the pragma to its end (execute() frees one page per step)
+            with self._lock:
+                if self._db is not None:
+                    self._db.executescript("PRAGMA incremental_vacuum;")
+        except sqlite3.Error as exc:
+            log.warning("map store %s: incremental vacuum failed: %s", self.path, exc)
+        self._checkpoint("TRUNCATE")
+
+    def _restore_reserve(self) -> None:
+        """Write the reserve file when it is missing and there is room for it twice over (best effort)."""
+        if self._reserve_bytes <= 0 or self.reserve_path.exists():
+            return
+        try:
+            st = os.statvfs(self.reserve_path.parent)
+            if st.f_bavail * st.f_frsize < 2 * self._reserve_bytes:
+                return
+            tmp = self.reserve_path.with_name(self.reserve_path.name + ".tmp")
+            with open(tmp, "wb") as f:
+                f.write(b"\0" * self._reserve_bytes)  # written, not sparse: the blocks are really held
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.reserve_path)
+        except OSError as exc:  # read-only or full: the store works without it
+            log.warning("map store: no reserve file %s (%s)", self.reserve_path, exc.strerror or exc)
+            with contextlib.suppress(OSError):
+                self.reserve_path.with_name(self.reserve_path.name + ".tmp").unlink()
 
     def _remember(self, map_id: str, grid: OccupancyGrid) -> None:
         with self._lock:
@@ -282,9 +390,36 @@ class MapStore:
             self._grids[map_id] = grid
             self._grids.move_to_end(map_id)
             self._checked[map_id] = time.monotonic()
-            while len(self._grids) > self._cache_size:
-                old, _ = self._grids.popitem(last=False)
-                self._checked.pop(old, None)
+            self._trim(keep=map_id)
+
+    def cache_bytes(self) -> int:
+        """Bytes held by the cached grids and their derived arrays."""
+        with self._lock:
+            grids = list(self._grids.values())
+        return sum(g.memory_bytes() for g in grids)
+
+    def cached_ids(self) -> list[str]:
+        """Ids of the grids held decoded, least recently used first."""
+        with self._lock:
+            return list(self._grids)
+
+    def _trim(self, keep: str) -> None:
+        """Drop least recently used grids (never ``keep``) until count and bytes are within bounds."""
+        while len(self._grids) > 1:
+            if len(self._grids) <= self._cache_size:
+                total = sum(g.memory_bytes() for g in self._grids.values())
+                if total <= self._cache_bytes:
+                    return
+            old = next(k for k in self._grids if k != keep)
+            dropped = self._grids.pop(old)
+            self._checked.pop(old, None)
+            log.debug("map cache: dropped %s (%d bytes)", old, dropped.memory_bytes())
+
+
+def _is_full(exc: StoreError) -> bool:
+    cause = exc.__cause__
+    return isinstance(cause, sqlite3.Error) and (
+        getattr(cause, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL or "full" in str(cause))
 
 
 def _prepare_quietly(map_id: str, grid: OccupancyGrid) -> None:

@@ -100,11 +100,16 @@ def _run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
+    from service.store import MapStore
 
     settings = settings_from_args(args)
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
     print(f"lodestar serve: {settings.summary()}", file=sys.stderr, flush=True)
+    # Open the store once here: a data directory that cannot be created or written (read-only
+    # filesystem, a file in the way) ends as one line and exit 2 (StoreError, see service.cli), before
+    # uvicorn, which would print the lifespan's traceback instead.
+    MapStore(settings.db_path, reserve_bytes=0).close()
     common = dict(host=settings.host, port=settings.port, access_log=False, log_level="info",
                   timeout_graceful_shutdown=5, http=args.http)
     if settings.workers == 1:
@@ -115,9 +120,9 @@ def _run(args: argparse.Namespace) -> int:
     try:
         if settings.controller:
             from service.node import ControllerNode
-            from service.store import MapStore
 
-            store = MapStore(settings.db_path, cache_size=settings.map_cache_size)
+            store = MapStore(settings.db_path, cache_size=settings.map_cache_size,
+                             cache_bytes=settings.map_cache_bytes)
             node = ControllerNode(settings, store)
             node.start()
         uvicorn.run("service.app:app_from_env", factory=True, workers=settings.workers, **common)
