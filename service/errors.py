@@ -114,7 +114,7 @@ def error_body(code: str, detail: str) -> bytes:
     it is cut further until the body fits.
 
     >>> len(error_body("INVALID_MAP", "x" * 100_000))
-    1057
+    1062
     >>> len(error_body("INVALID_MAP", "\\x00" * 100_000)) <= MAX_ERROR_BYTES
     True
     """

@@ -65,7 +65,7 @@ async def test_cache_bytes_setting_reaches_the_store(tmp_path, monkeypatch):
 
 @contextlib.contextmanager
 def _mount(target: Path, *args: str):
-    """``mount ARGS target`` for the block (a tmpfs, a read-only bind); skips where mounting is not allowed."""
+    """``mount ARGS target`` for the block (a tmpfs, a read-only bind); skips where mounting is refused."""
     target.mkdir(parents=True, exist_ok=True)
     done = subprocess.run(["mount", *args, str(target)], capture_output=True, text=True)
     if done.returncode != 0:
