@@ -28,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.dependencies import require_token
 from service.errors import install_handlers
 from service.metrics import MAP_CACHE, MAPS_STORED, REQUEST_LATENCY, REQUESTS
-from service.routers import health, maps, paths, plan
+from service.routers import docs, health, maps, paths, plan
 from service.settings import Settings, get_settings
 from service.store import MapStore
 
@@ -210,6 +210,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "`/healthz` and `/metrics` needs `Authorization: Bearer <token>`."
         ),
         lifespan=lifespan,
+        docs_url=None,  # FastAPI's pages load their assets from CDNs: service.routers.docs serves them
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.version = app.version
@@ -222,6 +224,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (maps, plan, paths):
         app.include_router(module.router, dependencies=guard)
     app.include_router(health.router)
+    docs.install(app)
     app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes,
                        log_requests=settings.access_log)
     if settings.api_token is None:
