@@ -15,7 +15,7 @@ from _svc import running
 
 from planning import OccupancyGrid, plan
 from service.settings import Settings
-from service.store import MapStore, StoreError
+from service.store import DEFAULT_RESERVE_BYTES, MapStore, StoreError
 
 pytestmark = pytest.mark.anyio
 
@@ -112,6 +112,29 @@ def test_delete_frees_a_full_disk(tmp_path):
             assert again._execute("PRAGMA integrity_check") == [("ok",)]
         finally:
             again.close()
+
+
+async def test_delete_through_the_api_frees_a_full_disk(tmp_path):
+    with _mount(tmp_path / "disk", "-t", "tmpfs", "-o", "size=20m", "tmpfs") as fs:
+        settings = Settings(data_dir=fs / "data", controller=False, access_log=False, api_token=None,
+                            prepare_maps=False)
+        async with running(settings) as api:
+            store = api.app.state.store
+            assert store.reserve_path.stat().st_size == DEFAULT_RESERVE_BYTES
+            ids = []
+            with contextlib.suppress(StoreError):
+                for seed in range(200):  # 1000 x 1000 random maps: 125 KB each, packed
+                    ids.append(store.put(_grid(seed, 1000))[0].map_id)
+            _fill(fs / "filler")
+            assert os.statvfs(fs).f_bavail == 0
+            r = await api.post("/maps", json={"rows": ["." * 1000] * 1000, "origin": [0.0, 0.5]})
+            assert r.status_code == 503 and r.json()["error"] == "STORE_ERROR", r.text
+            for mid in ids[:3]:
+                r = await api.delete(f"/maps/{mid}")
+                assert r.status_code == 204, r.text
+            r = await api.post("/maps", json={"rows": ["." * 1000] * 1000, "origin": [0.0, 0.5]})
+            assert r.status_code == 201, r.text
+            assert len((await api.get("/maps")).json()["maps"]) == len(ids) - 2
 
 
 def test_serve_on_a_read_only_filesystem_exits_with_one_line(tmp_path):
