@@ -105,11 +105,11 @@ def _run(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
-    print(f"lodestar serve: {settings.summary()}", file=sys.stderr, flush=True)
     # Open the store once here: a data directory that cannot be created or written (read-only
     # filesystem, a file in the way) ends as one line and exit 2 (StoreError, see service.cli), before
     # uvicorn, which would print the lifespan's traceback instead.
     MapStore(settings.db_path, reserve_bytes=0).close()
+    print(f"lodestar serve: {settings.summary()}", file=sys.stderr, flush=True)
     common = dict(host=settings.host, port=settings.port, access_log=False, log_level="info",
                   timeout_graceful_shutdown=5, http=args.http)
     if settings.workers == 1:

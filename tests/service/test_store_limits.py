@@ -144,6 +144,6 @@ def test_serve_on_a_read_only_filesystem_exits_with_one_line(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "service", "serve", "--no-controller", "--port", "0",
                                "--data-dir", str(data)], capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
-    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("lodestar serve: host=")]
+    lines = proc.stderr.splitlines()
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr and "Read-only file system" in lines[0] and str(data) in lines[0]
