@@ -173,6 +173,7 @@ class MapStore:
         self._checked: dict[str, float] = {}
         self._cache_size = int(cache_size)
         self._cache_bytes = int(cache_bytes)
+        self._sizes: dict[str, int] = {}  # memory_bytes of each cached grid, measured when last fetched
         self._on_cache = on_cache
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -404,16 +405,21 @@ class MapStore:
             return list(self._grids)
 
     def _trim(self, keep: str) -> None:
-        """Drop least recently used grids (never ``keep``) until count and bytes are within bounds."""
+        """Drop least recently used grids (never ``keep``) until count and bytes are within bounds.
+
+        Only ``keep`` is measured again (its derived data may have grown since); the others count with
+        their size when they were last fetched, so a fetch costs one grid's measure, not the cache's.
+        """
+        self._sizes[keep] = self._grids[keep].memory_bytes()
+        for gone in self._sizes.keys() - self._grids.keys():
+            del self._sizes[gone]
         while len(self._grids) > 1:
-            if len(self._grids) <= self._cache_size:
-                total = sum(g.memory_bytes() for g in self._grids.values())
-                if total <= self._cache_bytes:
-                    return
+            if len(self._grids) <= self._cache_size and sum(self._sizes.values()) <= self._cache_bytes:
+                return
             old = next(k for k in self._grids if k != keep)
-            dropped = self._grids.pop(old)
+            del self._grids[old]
             self._checked.pop(old, None)
-            log.debug("map cache: dropped %s (%d bytes)", old, dropped.memory_bytes())
+            log.debug("map cache: dropped %s (%d bytes)", old, self._sizes.pop(old, 0))
 
 
 def _is_full(exc: StoreError) -> bool:
