@@ -27,9 +27,10 @@ from _svc import running
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "[::1]"}
-#: Hosts Debian's Chromium contacts on its own, whatever page it shows.
+#: Hosts Debian's Chromium contacts on its own, whatever page it shows (seen here: the first four).
 BROWSER_HOSTS = {"update.googleapis.com", "accounts.google.com", "clients2.google.com",
-                 "content-autofill.googleapis.com"}
+                 "content-autofill.googleapis.com", "safebrowsing.googleapis.com",
+                 "optimizationguide-pa.googleapis.com", "redirector.gvt1.com", "edgedl.me.gvt1.com"}
 
 
 _REFUSAL = b"HTTP/1.1 502 Bad Gateway\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
