@@ -197,3 +197,28 @@ async def test_the_service_still_works_after_the_barrage(api):
     assert r.status_code == 201
     r = await api.post("/plan", json={"map_id": r.json()["map_id"], "start": [0, 0], "goal": [3, 2]})
     assert r.status_code == 200 and r.json()["length"] > 0
+
+
+@pytest.mark.parametrize("detail", ["x" * 100_000, "\x00" * 100_000, "é" * 100_000, "\U0001f916" * 5000])
+def test_error_bodies_are_bounded_whatever_the_detail(detail):
+    from service.errors import MAX_ERROR_BYTES, error_body
+
+    body = error_body("INVALID_MAP", detail)
+    assert len(body) <= MAX_ERROR_BYTES
+    parsed = json.loads(body)
+    assert parsed["error"] == "INVALID_MAP" and parsed["detail"].endswith("more characters)")
+
+
+def test_shown_bounds_any_value():
+    from planning.errors import shown
+
+    t0 = time.perf_counter()
+    nested: list = []
+    for _ in range(500):
+        nested = [nested, "y" * 1000]
+    values = (10 ** 4000, "x" * 10 ** 6, [[[[list(range(10 ** 5))]]]], {str(k): k for k in range(10 ** 5)},
+              nested, b"\xff" * 10 ** 6)
+    for value in values:
+        assert len(shown(value)) <= 200
+    assert shown(10 ** 4000) == "<an integer of 4001 digits>"
+    assert time.perf_counter() - t0 < BUDGET_S
