@@ -32,19 +32,18 @@ The comparisons are strict, as in ``map_io.cpp`` (its header comment says
 from __future__ import annotations
 
 import io
-import json
 import logging
 import math
 import os
-import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from planning.errors import InvalidMap, InvalidRequest, LodestarError, MapTooLarge, shown
+from planning.errors import InvalidMap, InvalidRequest, MapTooLarge, shown
 from planning.grid import DEFAULT_MAX_CELLS, OccupancyGrid
+from planning.parsers import image_format, parse_json, parse_yaml
 
 __all__ = [
     "grid_from_image",
@@ -72,11 +71,6 @@ MAP_CHARS = FREE_CHARS | BLOCKED_CHARS | UNKNOWN_CHARS
 #: Extensions read as images. Whatever the name, only PNG and Netpbm (PGM, PPM, PBM) bytes are decoded.
 IMAGE_EXTS = (".png", ".pgm", ".ppm", ".pbm")
 YAML_EXTS = (".yaml", ".yml")
-
-#: Largest ROS map YAML accepted [bytes] (a real one is a few hundred bytes).
-MAX_YAML_BYTES = 64 * 1024
-#: Deepest nesting accepted in a map YAML (a real one nests 2 deep: ``origin: [x, y, yaw]``).
-MAX_YAML_DEPTH = 16
 
 _NUMERIC_KEYS = {"resolution", "negate", "occupied_thresh", "free_thresh"}
 _OVERRIDES = {"resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
@@ -152,112 +146,6 @@ def _check_overrides(overrides: Mapping[str, Any], allowed: set[str], kind: str)
     extra = set(overrides) - allowed
     if extra:
         raise InvalidRequest(f"{sorted(extra)[0]} does not apply to {kind} maps")
-
-
-# -- bounded parsers: JSON and YAML ------------------------------------------------
-
-
-class _Refused(ValueError):
-    """A JSON value the bounded parser refuses (the message says which)."""
-
-
-def _json_int(text: str) -> int:
-    limit = sys.get_int_max_str_digits() or 4300
-    if len(text.lstrip("-")) > limit:
-        raise _Refused(f"an integer of {len(text.lstrip('-'))} digits (more than {limit})")
-    return int(text)
-
-
-def _json_constant(name: str) -> float:
-    raise _Refused(f"{name} is not a JSON number (JSON has no NaN or Infinity)")
-
-
-def parse_json(data: bytes | str, *, source: str = "JSON",
-               error: type[LodestarError] = InvalidMap) -> Any:
-    """Decode JSON text with bounded work, raising ``error`` (a `LodestarError`) that names the problem.
-
-    Every way Python's `json` can fail is caught here, where the input
-    enters: syntax errors, bytes that are not UTF-8, integers of more digits
-    than Python converts (4300), nesting deeper than the interpreter's
-    recursion limit (about 1000), and the non-standard ``NaN``/``Infinity``
-    literals, which are refused.
-
-    Parameters
-    ----------
-    data : bytes or str
-        The JSON text (bytes are decoded as UTF-8/16/32, as `json.loads` does).
-    source : str
-        Name used in error messages.
-    error : type
-        The `LodestarError` raised: `InvalidMap` for map files,
-        `InvalidRequest` for request bodies.
-
-    Examples
-    --------
-    >>> parse_json(b'{"rows": ["."]}')
-    {'rows': ['.']}
-    >>> parse_json("[" * 100000)
-    Traceback (most recent call last):
-    ...
-    planning.errors.InvalidMap: JSON: not valid JSON: nested too deeply (at most about 1000 levels)
-    """
-    try:
-        return json.loads(data, parse_int=_json_int, parse_constant=_json_constant)
-    except RecursionError as exc:
-        raise error(f"{source}: not valid JSON: nested too deeply (at most about 1000 levels)") from exc
-    except _Refused as exc:
-        raise error(f"{source}: not valid JSON: {exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise error(f"{source}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from exc
-    except (UnicodeDecodeError, ValueError, TypeError) as exc:
-        raise error(f"{source}: not valid JSON: {shown(str(exc))}") from exc
-
-
-def _yaml_loader():
-    """A `yaml.SafeLoader` subclass for map YAML: no anchors or aliases, nesting at most `MAX_YAML_DEPTH`."""
-    import yaml
-
-    class MapYamlLoader(yaml.SafeLoader):
-        depth = 0
-
-        def compose_node(self, parent, index):
-            event = self.peek_event()
-            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-                raise yaml.composer.ComposerError(
-                    None, None, "anchors and aliases (&name, *name) are not allowed in a map YAML",
-                    event.start_mark)
-            if self.depth >= MAX_YAML_DEPTH:
-                raise yaml.composer.ComposerError(
-                    None, None, f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
-            self.depth += 1
-            try:
-                return super().compose_node(parent, index)
-            finally:
-                self.depth -= 1
-
-        def construct_yaml_int(self, node):
-            try:
-                return super().construct_yaml_int(node)
-            except ValueError:  # more digits than Python converts: left as text, refused by its key's check
-                return self.construct_scalar(node)
-
-    MapYamlLoader.add_constructor("tag:yaml.org,2002:int", MapYamlLoader.construct_yaml_int)
-    return MapYamlLoader
-
-
-def _parse_yaml(yaml_text: str, source: str) -> Any:
-    """The YAML document of a ROS map, parsed with bounded work; raises `InvalidMap`."""
-    import yaml
-
-    if len(yaml_text) > MAX_YAML_BYTES:
-        raise InvalidMap(f"{source}: a ROS map YAML of {len(yaml_text)} characters is over the limit of "
-                         f"{MAX_YAML_BYTES}")
-    try:
-        return yaml.load(yaml_text, Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        raise InvalidMap(f"{source}: not valid YAML: {shown(' '.join(str(exc).split()), 400)}") from exc
-    except (ValueError, RecursionError) as exc:  # e.g. an integer of more than 4300 digits
-        raise InvalidMap(f"{source}: not valid YAML: {shown(str(exc))}") from exc
 
 
 # -- MovingAI and JSON: one character a cell ------------------------------------
@@ -426,32 +314,11 @@ def grid_to_json(grid: OccupancyGrid) -> dict:
 # -- images with Nav2 map_server semantics --------------------------------------
 
 
-#: Decoded image formats: (magic bytes, Pillow format). Netpbm is P1..P6 (PBM, PGM, PPM, plain or raw).
-_ACCEPTED_IMAGES = ((b"\x89PNG\r\n\x1a\n", "PNG"),
-                    *((b"P%d" % k, "PPM") for k in range(1, 7)))
-#: Formats recognised only to be named in the refusal.
-_REFUSED_IMAGES = ((b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"%!PS", "EPS"), (b"\xc5\xd0\xd3\xc6", "EPS"),
-                   (b"\xff\xd8\xff", "JPEG"), (b"GIF87a", "GIF"), (b"GIF89a", "GIF"), (b"BM", "BMP"),
-                   (b"RIFF", "RIFF/WebP"), (b"%PDF", "PDF"), (b"\x00\x00\x01\x00", "ICO"),
-                   (b"8BPS", "PSD"), (b"\x00\x00\x00\x0cjP", "JPEG 2000"), (b"\xffO\xffQ", "JPEG 2000"),
-                   (b"qoif", "QOI"), (b"DDS ", "DDS"), (b"#define", "XBM"), (b"/* XPM", "XPM"))
-
-
-def _image_format(data: bytes, source: str) -> str:
-    """The Pillow format of ``data`` when it is PNG or Netpbm by its magic bytes; else `InvalidMap`."""
-    for magic, fmt in _ACCEPTED_IMAGES:
-        if data.startswith(magic):
-            return fmt
-    found = next((name for magic, name in _REFUSED_IMAGES if data.startswith(magic)), None)
-    what = f"a {found} image" if found else f"not a PNG or PGM/PPM image (it starts {shown(data[:8])})"
-    raise InvalidMap(f"{source}: cannot read the image: {what}; only PNG and PGM/PPM images are read as maps")
-
-
 def _open_image(data: bytes, source: str, max_cells: int):
     """Pillow image of ``data`` (PNG or Netpbm only), size-checked before its pixels are decoded."""
     from PIL import Image, UnidentifiedImageError
 
-    fmt = _image_format(data, source)
+    fmt = image_format(data, source)
     try:
         img = Image.open(io.BytesIO(data), formats=[fmt])
         w, h = img.size
@@ -618,7 +485,7 @@ def grid_from_ros_yaml(yaml_text: str, image_loader: Callable[[str], bytes], *, 
         More than ``max_cells`` cells.
     """
     _check_overrides(overrides, _OVERRIDES, "ROS")
-    meta = _parse_yaml(yaml_text, source)
+    meta = parse_yaml(yaml_text, source)
     if not isinstance(meta, dict):
         raise InvalidMap(f"{source}: a ROS map YAML must be a mapping of keys to values")
     meta = {k: _yaml_number(v) if k in _NUMERIC_KEYS else v for k, v in meta.items()}

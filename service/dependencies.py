@@ -15,7 +15,7 @@ from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from planning.errors import InvalidMap, InvalidRequest, Unauthorized
-from planning.maps import parse_json
+from planning.parsers import parse_json
 from service.errors import BadBody
 from service.settings import Settings
 from service.store import MapStore

@@ -14,7 +14,7 @@ from starlette.formparsers import MultiPartException
 from planning import grid_from_json, grid_to_json, load_map_bytes, plan, prune
 from planning.errors import InvalidMap, InvalidRequest, shown
 from planning.grid import OccupancyGrid
-from planning.maps import parse_json
+from planning.parsers import parse_json
 from service.dependencies import BoundedJSONRoute, SettingsDep, StoreDep, run_blocking
 from service.errors import error_response, format_errors, responses
 from service.models import MapInfoResponse, MapJSON, MapList
