@@ -31,6 +31,17 @@ under 0.1 s and 0.1 m. Live differs by the messaging latency (a command
 answers a pose one transport hop old), by the robots' and the controller's
 ticks not being phase-locked, and by the plan taking a few milliseconds
 before the robots move.
+
+Those tolerances hold for a run whose processes were scheduled on time. On a
+busy machine a run also differs by the time its parts were held up, and the
+run measures that itself: `measured_slack` (the time a robot went without a
+fresh command beyond two periods, a pure delay that `compare` adds to
+time_to_goal and response_time) and `punctual` (a robot or obstacle process
+that was itself held up, which changes where the two meet: such a run
+measures the scheduler, not the loop). A controller held up for 1.5 s
+(SIGSTOP) made time_to_goal 1.56 s longer with a measured slack of 1.48 s;
+the robots' process held up for 1.3 s made it 3.8 s longer and the
+separation 1 m smaller (`punctual` names it).
 """
 
 from __future__ import annotations
@@ -63,7 +74,7 @@ from planning.maps import grid_to_json
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, SimLog, compute_metrics
 
-__all__ = ["TOLERANCES", "LiveError", "compare", "run_live"]
+__all__ = ["CMD_TIMEOUT_S", "TOLERANCES", "LiveError", "compare", "measured_slack", "punctual", "run_live"]
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +88,12 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "avoidance_distance": (0.25, 0.03),
     "response_time": (0.3, 0.0),
 }
+
+#: The simulated robots' command timeout in a live run [s] (`clients.sim_robot.SimFleet`).
+CMD_TIMEOUT_S = 0.5
+
+#: Metrics that a stall can only make larger in the live run, and so take `measured_slack` on top.
+_DELAYED = ("time_to_goal", "response_time")
 
 
 class LiveError(LodestarError):
@@ -125,8 +142,8 @@ class _Watch:
 
 def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None = None,
              timeout_s: float | None = None, startup_timeout_s: float = 60.0,
-             progress: Callable[[str], None] | None = None, workdir: str | os.PathLike | None = None
-             ) -> ScenarioResult:
+             progress: Callable[[str], None] | None = None, workdir: str | os.PathLike | None = None,
+             timing: dict[str, Any] | None = None) -> ScenarioResult:
     """Run a scenario through the live Zenoh loop and measure it like the simulator.
 
     Parameters
@@ -143,6 +160,12 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         Called with a short line now and then.
     workdir : path, optional
         Where the map file, the controller's store and its log go (default: a temporary directory).
+    timing : dict, optional
+        Filled with what the run measured of its own punctuality:
+        ``robot_gap_max`` and ``obstacle_gap_max`` (the longest interval
+        between two ticks of the robots' and of the obstacle publisher's
+        process after "go" [s]), ``periods`` (their nominal periods [s]) and
+        ``slack`` (`measured_slack`). See `punctual`.
 
     Returns
     -------
@@ -198,7 +221,7 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         procs = [
             ctx.Process(target=run_fleet_process, name="lodestar-live-robots", kwargs=dict(
                 conf_json=client, robots=robots, duration=budget, rate_hz=1.0 / scenario.dt,
-                cmd_timeout=0.5, result_queue=robots_q, ready=robots_ready, stop=stop)),
+                cmd_timeout=CMD_TIMEOUT_S, result_queue=robots_q, ready=robots_ready, stop=stop)),
             ctx.Process(target=run_obstacles_process, name="lodestar-live-obstacles", kwargs=dict(
                 conf_json=client, scenario_doc=doc, t_go=t_go, go=go, stop=stop, duration=budget,
                 result_queue=obst_q, ready=obst_ready)),
@@ -273,8 +296,42 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
     simlog = _merge(scenario, params, robots_out, obst_out, float(t_go.value), paths)
     metrics = compute_metrics(scenario, simlog, goal_tolerance=params.goal_tolerance)
     final = [s if s in STATES else "navigating" for s in final]
-    return ScenarioResult(scenario.name, params.mode, metrics, final, float(simlog.t[-1]) if len(simlog.t)
-                          else 0.0, simlog)
+    result = ScenarioResult(scenario.name, params.mode, metrics, final, float(simlog.t[-1]) if len(simlog.t)
+                            else 0.0, simlog)
+    if timing is not None:
+        ow = np.asarray(obst_out["wall"], float)
+        ow = ow[ow >= float(t_go.value)]
+        timing.update(robot_gap_max=float(np.diff(simlog.t).max()) if len(simlog.t) > 1 else 0.0,
+                      obstacle_gap_max=float(np.diff(ow).max()) if len(ow) > 1 else 0.0,
+                      periods={"robots": float(scenario.dt), "controller": 1.0 / float(scenario.rate_hz)},
+                      slack=measured_slack(scenario, result))
+    return result
+
+
+#: A robot process tick later than this [s] integrates less than the time that passed
+#: (`clients.sim_robot.SimFleet.step` caps a step at 0.25 s), so its run left real time.
+_ROBOT_STEP_CAP_S = 0.25
+
+
+def punctual(timing: Mapping[str, Any]) -> list[str]:
+    """Why a live run's parts were not run on time (empty: they were), from `run_live`'s ``timing``.
+
+    `measured_slack` accounts for a controller or transport that was held up
+    (the robot drives on, then stands still: a pure delay). It cannot account
+    for a robot or obstacle process that was held up itself: a robot whose
+    tick came later than its 0.25 s integration cap stood still while the
+    obstacle moved on, and an obstacle publisher silent for longer than
+    `CMD_TIMEOUT_S` let its track go stale while its script time moved on;
+    either changes where robot and obstacle meet, so the run no longer
+    measures the loop but the machine's scheduler.
+    """
+    why = []
+    if timing.get("robot_gap_max", 0.0) > _ROBOT_STEP_CAP_S:
+        why.append(f"the robots' process was held up {timing['robot_gap_max']:.3f} s (its step caps at "
+                   f"{_ROBOT_STEP_CAP_S:g} s)")
+    if timing.get("obstacle_gap_max", 0.0) > CMD_TIMEOUT_S:
+        why.append(f"the obstacle publisher was held up {timing['obstacle_gap_max']:.3f} s")
+    return why
 
 
 def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_go: float,
@@ -347,10 +404,59 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
         paths=[paths.get(rid, np.zeros((0, 2))) for rid in ids])
 
 
-def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapping[str, Any]) -> list[str]:
+def measured_slack(scenario: Scenario, live: ScenarioResult) -> dict[str, float]:
+    """Per robot, the time [s] a live run lost to delays it measured itself (0 on a punctual run).
+
+    `TOLERANCES` hold for a run whose processes were scheduled on time. A live
+    run on a busy machine can be held up: the controller skips ticks, the
+    transport or a process is descheduled for a while, and the robot drives on
+    its last command until `CMD_TIMEOUT_S` and then stands still (a robot
+    process that is itself held up loses the time beyond its 0.25 s
+    integration cap). Every such delay shows in the log the run recorded: as a
+    gap between consecutive robot samples that carry a fresh command. A gap of
+    up to two periods (the slower of the controller's and the robots' period)
+    is ordinary jitter; whatever a gap exceeds that by is time the robot was
+    not driven as in the simulation. The slack of a robot is the sum of those
+    excesses from the moment the goals went out (the wait for the first
+    command counts too) to the sample where it reached its goal (or the end).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario that was run (its controller rate and robot step ``dt``).
+    live : ScenarioResult
+        `run_live`'s result (its ``log`` is the recorded run).
+
+    Returns
+    -------
+    dict
+        robot id -> slack [s]; `compare` adds it to the tolerance of the
+        metrics a delay can only increase (time_to_goal, response_time).
+    """
+    lg = live.log
+    ordinary = 2.0 * max(1.0 / float(scenario.rate_hz), float(scenario.dt))
+    goal_tol = scenario.controller_params(live.mode).goal_tolerance
+    out = {}
+    for q, rid in enumerate(lg.robot_ids):
+        dg = np.hypot(*(lg.pos[:, q] - lg.goal[q]).T)
+        hit = np.flatnonzero(dg <= goal_tol + 1e-9)
+        end = int(hit[0]) if len(hit) else len(lg.t) - 1
+        fresh = np.isfinite(lg.cmd[: end + 1, q, 0])
+        stamps = np.concatenate([[0.0], lg.t[: end + 1][fresh], [lg.t[end]]])
+        gaps = np.diff(stamps)
+        out[rid] = float(np.clip(gaps - ordinary, 0.0, None).sum())
+    return out
+
+
+def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapping[str, Any], *,
+            slack: Mapping[str, float] | None = None) -> list[str]:
     """Disagreements between a simulated and a live run under `TOLERANCES` (empty: they agree).
 
     Takes `ScenarioResult` objects or their ``to_json()`` objects (DESIGN section 7).
+    ``slack`` (robot id -> s, from `measured_slack`) widens the tolerance of
+    time_to_goal and response_time by the delays the live run measured, in the
+    live-is-later direction only: a live run faster than the simulation by
+    more than `TOLERANCES` still disagrees.
     """
     a_rows = (sim.to_json() if isinstance(sim, ScenarioResult) else sim)["robots"]
     b_rows = (live.to_json() if isinstance(live, ScenarioResult) else live)["robots"]
@@ -361,13 +467,18 @@ def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapp
         for name in ("reached", "collided"):
             if a[name] != b[name]:
                 problems.append(f"{a['id']}: {name} sim {a[name]} live {b[name]}")
+        extra = float((slack or {}).get(a["id"], 0.0))
         for name, (tol_abs, tol_rel) in TOLERANCES.items():
             x, y = a.get(name), b.get(name)
             if x is None and y is None:
                 continue
             if x is None or y is None:
                 problems.append(f"{a['id']}: {name} sim {x} live {y}")
-            elif abs(x - y) > tol_abs + tol_rel * abs(x):
+                continue
+            tol = tol_abs + tol_rel * abs(x)
+            late = extra if name in _DELAYED and y > x else 0.0
+            if abs(x - y) > tol + late:
+                more = f" + measured delay {late:.3g} s" if late else ""
                 problems.append(f"{a['id']}: {name} sim {x:.4g} live {y:.4g} (tolerance {tol_abs:g} + "
-                                f"{tol_rel:.0%})")
+                                f"{tol_rel:.0%}{more})")
     return problems

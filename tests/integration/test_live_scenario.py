@@ -1,18 +1,22 @@
-"""`lodestar scenario run FILE --live` (the real Zenoh loop, real time) agrees with the simulated-time run."""
+"""The live loop (`clients.live.run_live`: real Zenoh, real time) agrees with the simulated-time run.
+
+The live run measures its own punctuality (`clients.live.measured_slack`,
+`clients.live.punctual`): a controller or transport held up by the scheduler
+is a pure delay, added to the time tolerances; a run whose robot or obstacle
+process was itself held up no longer measures the loop, and is repeated once
+(never a run that disagreed while on time). See docs/testing.md.
+"""
 
 from __future__ import annotations
 
-import json
-import subprocess
-
+import numpy as np
 import pytest
 
-from clients.live import TOLERANCES, compare
-from clients.procs import lodestar_command
+from clients.live import TOLERANCES, compare, measured_slack, punctual, run_live
 from planning.scenario import load_scenario
 from planning.simulate import run_scenario
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(150)
 
 # A 1 m/s robot meets an oncoming 1 m/s obstacle 0.8 m to its side, next to a wall block: about 11.6 s.
 # The block stays 2.5 m below the robot's line: with its top at 1.5 m (or 1 m, in some live runs) the
@@ -29,29 +33,79 @@ SCENARIO = {
 
 
 def test_live_run_matches_the_simulated_run(tmp_path):
-    path = tmp_path / "live-crossing.json"
-    path.write_text(json.dumps(SCENARIO))
-    sim_result = run_scenario(load_scenario(path))
+    scenario = load_scenario(SCENARIO)
+    sim_result = run_scenario(scenario)
     sim = sim_result.to_json()
     assert sim["robots"][0]["reached"] and not sim["robots"][0]["collided"]
-    out = subprocess.run(lodestar_command("scenario", "run", str(path), "--live", "--json"),
-                         capture_output=True, text=True, timeout=100)
-    # same exit status as the simulated run: 0 when it reached without collision, else 1 (never 2)
-    assert out.returncode == (0 if sim_result.success else 1), out.stdout + out.stderr
-    live = json.loads(out.stdout)
+    runs = []
+    for attempt in range(2):  # a second run only after a measured hold-up of a robot or obstacle process
+        work = tmp_path / f"run{attempt}"
+        work.mkdir()
+        timing: dict = {}
+        live_result = run_live(SCENARIO, workdir=work, timing=timing)
+        problems = compare(sim_result, live_result, slack=timing["slack"])
+        held_up = punctual(timing)
+        runs.append((problems, held_up, timing))
+        if not problems or not held_up:
+            break
+    assert problems == [], (runs, sim, live_result.to_json(), TOLERANCES)
+    live = live_result.to_json()
     assert live["name"] == sim["name"] and live["mode"] == sim["mode"]
     assert set(live["robots"][0]) == set(sim["robots"][0])
-    assert compare(sim, live) == [], (sim, live, TOLERANCES)
+    assert live_result.success == sim_result.success and live_result.final_state == ["reached"]
     # the live run is a real run, not a copy of the simulation
     assert live["robots"][0]["time_to_goal"] != sim["robots"][0]["time_to_goal"]
+    assert timing["robot_gap_max"] > 0 and timing["obstacle_gap_max"] > 0
 
 
 def test_compare_reports_each_disagreement():
     row = {"id": "r1", "reached": True, "collided": False, "time_to_goal": 10.0, "path_length": 10.0,
            "min_separation": 0.5, "min_clearance": 0.3, "response_time": 1.0, "avoidance_distance": 2.0}
     sim = {"robots": [row]}
-    assert compare(sim, {"robots": [dict(row, time_to_goal=10.4)]}) == []
+    assert compare(sim, {"robots": [dict(row, time_to_goal=10.79)]}) == []   # 0.5 s + 3 % of 10 s
+    assert len(compare(sim, {"robots": [dict(row, time_to_goal=10.81)]})) == 1
     problems = compare(sim, {"robots": [dict(row, collided=True, path_length=11.0, response_time=None)]})
     assert len(problems) == 3
     assert any("collided" in p for p in problems) and any("path_length" in p for p in problems)
     assert any("response_time" in p for p in problems)
+
+
+def test_measured_delay_widens_only_the_time_tolerances_and_only_towards_later():
+    row = {"id": "r1", "reached": True, "collided": False, "time_to_goal": 10.0, "path_length": 10.0,
+           "min_separation": 0.5, "min_clearance": 0.3, "response_time": 1.0, "avoidance_distance": 2.0}
+    sim = {"robots": [row]}
+    late = {"robots": [dict(row, time_to_goal=11.5, response_time=2.0)]}
+    assert len(compare(sim, late)) == 2
+    assert compare(sim, late, slack={"r1": 1.0}) == []
+    early = {"robots": [dict(row, time_to_goal=8.5)]}
+    assert len(compare(sim, early, slack={"r1": 5.0})) == 1
+    longer = {"robots": [dict(row, path_length=11.0)]}
+    assert len(compare(sim, longer, slack={"r1": 5.0})) == 1
+
+
+def _log_with_commands_at(times, *, dt=0.025, n=400):
+    """A straight 1 m/s run sampled every ``dt`` with fresh commands at the samples nearest ``times``."""
+    res = run_scenario(load_scenario(SCENARIO))
+    lg = res.log
+    cmd = np.full_like(lg.cmd, np.nan)
+    for t in times:
+        cmd[int(np.argmin(np.abs(lg.t - t))), 0] = (1.0, 0.0)
+    return res, type(lg)(**{**lg.__dict__, "cmd": cmd})
+
+
+def test_measured_slack_is_the_command_gaps_beyond_two_periods():
+    scenario = load_scenario(SCENARIO)
+    res, lg = _log_with_commands_at(np.arange(0.0, 20.0, 0.025))
+    on_time = type(res)(**{**res.__dict__, "log": lg})
+    assert measured_slack(scenario, on_time)["r1"] == pytest.approx(0.0, abs=1e-9)
+    # a 1.5 s silence in the middle of the run: 1.5 s - 2 periods (0.05 s) lost
+    ts = np.arange(0.0, 20.0, 0.025)
+    _, lg = _log_with_commands_at(ts[(ts < 5.0) | (ts > 6.5 - 1e-9)])
+    held = type(res)(**{**res.__dict__, "log": lg})
+    assert measured_slack(scenario, held)["r1"] == pytest.approx(1.5 - 0.05, abs=0.026)
+
+
+def test_punctual_names_a_held_up_process():
+    assert punctual({"robot_gap_max": 0.05, "obstacle_gap_max": 0.05}) == []
+    why = punctual({"robot_gap_max": 1.3, "obstacle_gap_max": 0.9})
+    assert len(why) == 2 and "robots" in why[0] and "obstacle" in why[1]
