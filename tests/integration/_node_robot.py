@@ -49,10 +49,11 @@ class TestRobot:
 
     def __init__(self, endpoint: str, rid: str, start: tuple[float, float], goal: tuple[float, float], *,
                  rate_hz: float = 20.0, max_speed: float = 1.0, radius: float = 0.2,
-                 map_id: str | None = None, cmd_timeout: float = 0.5) -> None:
+                 map_id: str | None = None, cmd_timeout: float = 0.5, ready: Any = None) -> None:
         self.endpoint, self.id = endpoint, rid
         self.goal = wire.Goal(goal[0], goal[1], map_id=map_id, radius=radius, max_speed=max_speed)
         self.rate_hz, self.cmd_timeout = rate_hz, cmd_timeout
+        self.ready = ready  # an Event set once the session and its declarations are up
         self.pos = np.array([start], dtype=float)
         self.vel = np.zeros((1, 2))
         self.log = RobotLog()
@@ -84,14 +85,19 @@ class TestRobot:
                     s.liveliness().declare_subscriber(wire.ALIVE_CONTROLLER_SUB, self._on_alive,
                                                       history=True)]
             pose_pub = s.declare_publisher(wire.pose_key(self.id))
-            goal_pub = s.declare_publisher(wire.goal_key(self.id))
+            # the goal goes once a controller's subscriber matches (a fresh session may not have the
+            # route yet and would drop it), blocking rather than dropping on congestion
+            goal_pub = s.declare_publisher(wire.goal_key(self.id),
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
+            if self.ready is not None:
+                self.ready.set()
             period = 1.0 / self.rate_hz
             t0 = time.monotonic()
             k = 0
             last_cmd = np.zeros(2)
             last_cmd_at = -math.inf
             while not self._stop.is_set() and time.monotonic() - t0 < duration:
-                if self._resend.is_set():
+                if self._resend.is_set() and goal_pub.matching_status.matching:
                     self._resend.clear()
                     goal_pub.put(self.goal.encode())
                     self.log.goals_sent += 1
@@ -137,9 +143,12 @@ class TestRobot:
 
 
 def run_robot_process(endpoint: str, rid: str, start: tuple[float, float], goal: tuple[float, float],
-                      duration: float, out: Any) -> None:
-    """Entry of a spawned robot process: runs until reached or ``duration``, puts a summary on ``out``."""
-    log = TestRobot(endpoint, rid, start, goal).run(duration)
+                      duration: float, out: Any, ready: Any = None) -> None:
+    """Entry of a spawned robot process: runs until reached or ``duration``, puts a summary on ``out``.
+
+    ``ready`` (an Event) is set once its session is open, so a test can bound the spawn and the run apart.
+    """
+    log = TestRobot(endpoint, rid, start, goal, ready=ready).run(duration)
     final = log.positions[-1] if log.positions else (0.0, math.nan, math.nan)
     out.put({"id": rid, "reached": log.reached(), "states": sorted(set(log.states)),
              "commands": len(log.commands), "final": [final[1], final[2]], "paths": len(log.paths)})

@@ -35,6 +35,10 @@ from _node_robot import TestRobot, run_robot_process  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
+#: Bounds of the tests that start processes: a spawned interpreter (numpy, numba, zenoh imports) and a
+#: controller process (its warm-up) may take this long on a busy machine before the test's clock starts.
+SPAWN_S = 60.0
+
 
 def small_grid() -> OccupancyGrid:
     """6 x 4 m at 0.25 m with a wall from the bottom up to y = 2.5 m at x = 3 m."""
@@ -78,13 +82,31 @@ def wait_for(pred, timeout: float, step: float = 0.05) -> bool:
     return bool(pred())
 
 
+def put_routed(session: zenoh.Session, key: str, payload: bytes, timeout: float = 5.0) -> None:
+    """Put once the router has told this fresh session that a subscriber matches ``key``.
+
+    A client session that has not yet received the subscribers' declarations may
+    drop a publication for lack of a route (seen once in CI); waiting on the
+    matching status, and blocking instead of dropping on congestion, makes the
+    delivery of every malformed sample deterministic.
+    """
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        assert wait_for(lambda: pub.matching_status.matching, timeout), f"no subscriber matches {key}"
+        pub.put(payload)
+    finally:
+        pub.undeclare()
+
+
+@pytest.mark.timeout(SPAWN_S + 30 + 60)
 def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
     ctx = mp.get_context("spawn")
-    out = ctx.Queue()
-    p = ctx.Process(target=run_robot_process, args=(endpoint, "r1", START, GOAL, 30.0, out))
+    out, ready = ctx.Queue(), ctx.Event()
+    p = ctx.Process(target=run_robot_process, args=(endpoint, "r1", START, GOAL, 30.0, out, ready))
     p.start()
     try:
-        res = out.get(timeout=45)
+        assert ready.wait(SPAWN_S), "the robot process did not open its session"
+        res = out.get(timeout=30 + 15)  # its own 30 s budget starts once its session is open
     finally:
         p.join(10)
         if p.is_alive():
@@ -115,19 +137,27 @@ def test_path_goes_around_the_wall_and_tokens_are_declared(node, endpoint):
 
 
 def test_stale_poses_get_zero_commands_and_state_stale(node, endpoint):
-    robot = TestRobot(endpoint, "r3", START, GOAL).start(20.0, until_reached=False)
+    """Judged by the node's transition and each command's seq and state, not by wall-clock margins."""
+    robot = TestRobot(endpoint, "r3", START, GOAL).start(40.0, until_reached=False)
     try:
         assert wait_for(lambda: any(not c.is_zero for _, c in robot.log.commands), 10)
         robot.publish_poses = False
-        silent_at = time.monotonic()
-        assert wait_for(lambda: node.robot_states().get("r3") == "stale", 3)
-        time.sleep(0.5)
-        after = [c for at, c in robot.log.commands if at > silent_at + 0.5 + 0.15]
-        assert after, "the node stopped commanding a stale robot instead of sending zeros"
-        assert all(c.is_zero and c.state == "stale" for c in after)
+        assert wait_for(lambda: node.robot_states().get("r3") == "stale", 10)
+        # once the node calls it stale, every later command (by seq) is a zero "stale" one while silent
+        assert wait_for(lambda: sum(c.state == "stale" for _, c in list(robot.log.commands)) >= 5, 10)
+        silent = sorted((c for _, c in list(robot.log.commands)), key=lambda c: c.seq)
+        first = next(k for k, c in enumerate(silent) if c.state == "stale")
+        after = silent[first:]
+        assert len(after) >= 5
+        assert all(c.is_zero and c.state == "stale" for c in after), [(c.seq, c.state) for c in after]
+        assert [c.seq for c in after] == sorted({c.seq for c in after})  # no duplicate, no reordering
+        assert all(c.state in ("planning", "navigating") for c in silent[:first])
         assert "stale" in robot.log.states
+        last_stale = after[-1].seq
         robot.publish_poses = True  # poses come back: it navigates again
-        assert wait_for(lambda: node.robot_states().get("r3") == "navigating", 3)
+        assert wait_for(lambda: node.robot_states().get("r3") == "navigating", 10)
+        assert wait_for(lambda: any(c.seq > last_stale and c.state == "navigating" and not c.is_zero
+                                    for _, c in list(robot.log.commands)), 10)
     finally:
         robot.stop()
         robot.join(5)
@@ -149,29 +179,14 @@ MALFORMED = {
 }
 
 
-def put_routed(session: zenoh.Session, key: str, payload: bytes, timeout: float = 5.0) -> None:
-    """Put once the router has told this fresh session that a subscriber matches ``key``.
-
-    A client session that has not yet received the subscribers' declarations may
-    drop a publication for lack of a route (seen once in CI); waiting on the
-    matching status, and blocking instead of dropping on congestion, makes the
-    delivery of every malformed sample deterministic.
-    """
-    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-    try:
-        assert wait_for(lambda: pub.matching_status.matching, timeout), f"no subscriber matches {key}"
-        pub.put(payload)
-    finally:
-        pub.undeclare()
-
-
+@pytest.mark.timeout(120)
 def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoint):
     reg = CollectorRegistry()
     n = ControllerNode(settings(endpoint), None, options=NodeOptions(rate_hz=20.0),
                        grids={"small": small_grid()}, registry=reg)
     n.start()
     try:
-        robot = TestRobot(endpoint, "r4", START, GOAL).start(40.0)
+        robot = TestRobot(endpoint, "r4", START, GOAL).start(60.0)
         with zenoh.open(make_config("client", connect=[endpoint])) as s:
             assert wait_for(lambda: robot.log.commands, 10)
             prefixes = {"pose": wire.POSE_PREFIX, "poses": wire.POSES_PREFIX, "tracks": wire.TRACKS_PREFIX,
@@ -186,7 +201,7 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
             expected = {kind: len(p) + 2 for kind, p in MALFORMED.items()}
             assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 10), \
                 sorted(n.stats.dropped.items())
-        log = robot.join(45)
+        log = robot.join(65)
         assert log.reached(), (log.states[-3:], log.positions[-1:])
         for kind, v in expected.items():
             assert n.stats.dropped_total(kind) == v, (kind, n.stats.dropped)
@@ -201,20 +216,42 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
 
 
 def test_unknown_robot_is_ignored(node, endpoint):
+    """A ghost (poses, no goal) gets nothing, proven against a known robot on the same session and routes.
+
+    The known robot's commands show that this session's subscriptions are routed
+    and that the node has ingested the poses sent so far; the ghost's poses go
+    out just before the known one's in each round, so once the known robot has
+    its answer to a pose sent after the tenth ghost pose, and one tick more, the
+    node has had every chance to answer the ghost.
+    """
     heard: list[str] = []
+    known: list[wire.Command] = []
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         subs = [s.declare_subscriber(k, lambda smp: heard.append(str(smp.key_expr)))
                 for k in (wire.cmd_key("ghost"), wire.status_key("ghost"), wire.path_key("ghost"))]
-        pub = s.declare_publisher(wire.pose_key("ghost"))
-        for _ in range(20):
-            pub.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
+        subs.append(s.declare_subscriber(wire.cmd_key("known"), lambda smp: known.append(
+            wire.Command.decode(smp.payload.to_bytes()))))
+        put_routed(s, wire.goal_key("known"), wire.Goal(*GOAL).encode())
+        ghost = s.declare_publisher(wire.pose_key("ghost"))
+        mine = s.declare_publisher(wire.pose_key("known"))
+        sent: list[float] = []
+        end = time.monotonic() + 15
+        while time.monotonic() < end:
+            ghost.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
+            t = time.time()
+            sent.append(t)
+            mine.put(wire.Pose(t, 1.0, 3.0, 0.0, 0.0, 0.0).encode())
+            answered = [c for c in list(known)
+                        if len(sent) > 10 and c.pose_t is not None and c.pose_t >= sent[10]]
+            if answered and any(c.seq > answered[0].seq for c in known):
+                break
             time.sleep(0.05)
-        time.sleep(0.3)
         for sub in subs:
             sub.undeclare()
-    assert node.stats.received["pose"] >= 10
+    assert answered and any(c.seq > answered[0].seq for c in known), "the known robot was never answered"
+    assert node.stats.received["pose"] >= 20
     assert heard == []
-    assert "ghost" not in node.robot_states()
+    assert "ghost" not in node.robot_states() and "known" in node.robot_states()
 
 
 @pytest.mark.parametrize(("goal", "code"), [
@@ -223,17 +260,20 @@ def test_unknown_robot_is_ignored(node, endpoint):
 ])
 def test_unreachable_goal_fails_with_the_planner_code(node, endpoint, goal, code):
     statuses: list[wire.Status] = []
+    heard = threading.Event()
+
+    def on_status(smp: zenoh.Sample) -> None:
+        statuses.append(wire.Status.decode(smp.payload.to_bytes()))
+        heard.set()
+
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
-        sub = s.declare_subscriber(wire.status_key("r5"), lambda smp: statuses.append(
-            wire.Status.decode(smp.payload.to_bytes())))
-        s.put(wire.goal_key("r5"), goal.encode())
+        sub = s.declare_subscriber(wire.status_key("r5"), on_status)
+        put_routed(s, wire.goal_key("r5"), goal.encode())
         pub = s.declare_publisher(wire.pose_key("r5"))
-        for _ in range(30):
+        end = time.monotonic() + 10
+        while not heard.is_set() and time.monotonic() < end:  # poses until the outcome is heard
             pub.put(wire.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode())
-            time.sleep(0.05)
-            if statuses:
-                break
-        time.sleep(0.2)
+            heard.wait(0.05)
         sub.undeclare()
     assert statuses and statuses[0].state == "failed"
     assert statuses[0].code == code and statuses[0].goal_id == "into-the-wall"
@@ -243,79 +283,115 @@ def test_unreachable_goal_fails_with_the_planner_code(node, endpoint, goal, code
 def test_batched_poses_get_batched_commands_echoing_pose_time(node, endpoint):
     got: list[wire.BatchedCommands] = []
     ids = ("b1", "b2", "b3")
+
+    def full() -> list[wire.BatchedCommands]:
+        return [m for m in list(got) if set(m.ids) == set(ids)]
+
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(wire.cmds_key("f1"), lambda smp: got.append(
             wire.BatchedCommands.decode(smp.payload.to_bytes())))
         for k, rid in enumerate(ids):
-            s.put(wire.goal_key(rid), wire.Goal(5.0, 0.5 + k, radius=0.15).encode())
+            put_routed(s, wire.goal_key(rid), wire.Goal(5.0, 0.5 + k, radius=0.15).encode())
         pub = s.declare_publisher(wire.poses_key("f1"))
         sent = []
-        for _ in range(30):
+        end = time.monotonic() + 15
+        # poses, alternately JSON and binary, until 10 batches with all three robots moving came back
+        while time.monotonic() < end and sum(np.abs(m.cmds[:, 0]).min() > 0 for m in full()) < 10:
             t = time.time()
             sent.append(t)
             rows = np.array([[1.0, 0.5 + k, 0.0, 0.0, 0.0] for k in range(3)])
             pub.put(wire.BatchedPoses(t, ids, rows, "batched").encode(binary=len(sent) % 2 == 0))
             time.sleep(0.05)
-        time.sleep(0.2)
         sub.undeclare()
-    full = [m for m in got if set(m.ids) == set(ids)]
-    assert full, got[:3]
-    assert all(float(pt) in sent for m in full for pt in m.pose_t)
-    assert [m.seq for m in got] == list(range(got[0].seq, got[0].seq + len(got)))
-    assert any(np.abs(m.cmds[:, 0]).max() > 0 for m in full)
+    assert sum(np.abs(m.cmds[:, 0]).min() > 0 for m in full()) >= 10, got[:3]
+    assert all(float(pt) in sent for m in full() for pt in m.pose_t)
+    seqs = [m.seq for m in got]
+    assert seqs == sorted(set(seqs))  # one message per tick, in order (a loaded link may drop one)
+    assert all(st in ("planning", "navigating") for m in got for st in m.states)
 
 
-def started(proc: subprocess.Popen, node_id: str) -> bool:
-    """Read the process's output until its start line (bounded by the test timeout)."""
-    for _ in range(50):
-        line = proc.stdout.readline()
-        if not line:
-            return False
-        if f"lodestar controller {node_id}:" in line:
-            return True
-    return False
+class Output:
+    """Lines of a process's stdout, read by a thread (so every wait on them is bounded)."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        self._thread = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._thread.start()
+
+    def _read(self, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            with self._new:
+                self.lines.append(line)
+                self._new.notify_all()
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        with self._new:
+            return self._new.wait_for(lambda: any(text in ln for ln in self.lines), timeout)
+
+    def text(self) -> str:
+        self._thread.join(5)
+        return "".join(self.lines)
 
 
+@pytest.mark.timeout(2 * SPAWN_S + 120)
 def test_restarted_controller_process_resumes_the_robot(tmp_path):
-    """Router in the test; ``lodestar controller --connect`` as a process, killed and started again."""
+    """Router in the test; ``lodestar controller --connect`` as a process, killed and started again.
+
+    Each step waits for its event: the start line, a moving robot, the first
+    controller's token going away (the robot's liveliness subscriber), the new
+    token (the robot re-sends its goal), commands from the new node (its seq
+    starts again at 1).
+    """
     ep = f"tcp/127.0.0.1:{free_port()}"
     map_file = tmp_path / "small.json"
     map_file.write_text(json.dumps(grid_to_json(small_grid())))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
 
-    def start_controller(node_id: str) -> subprocess.Popen:
-        return subprocess.Popen(
+    def start_controller(node_id: str) -> tuple[subprocess.Popen, Output]:
+        proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "controller", "--connect", ep,
              "--default-map", str(map_file), "--node-id", node_id, "--data-dir", str(tmp_path / "data"),
-             "--duration", "40"],
+             "--duration", "300"],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        return proc, Output(proc)
 
-    with zenoh.open(make_config("router", listen=[ep])):
-        first = start_controller("first")
+    tokens: list[tuple[str, str]] = []
+
+    def on_token(smp: zenoh.Sample) -> None:
+        up = smp.kind == zenoh.SampleKind.PUT
+        tokens.append((str(smp.key_expr).rsplit("/", 1)[-1], "up" if up else "down"))
+
+    with zenoh.open(make_config("router", listen=[ep])) as router:
+        watch = router.liveliness().declare_subscriber(wire.ALIVE_CONTROLLER_SUB, on_token, history=True)
+        first, first_out = start_controller("first")
         robot = None
         try:
-            assert started(first, "first")
-            robot = TestRobot(ep, "r6", START, GOAL, max_speed=0.6).start(40.0)
-            assert wait_for(lambda: any(not c.is_zero for _, c in robot.log.commands), 15)
-            time.sleep(1.0)
+            assert first_out.wait_for("lodestar controller first:", SPAWN_S), first_out.lines
+            robot = TestRobot(ep, "r6", START, GOAL, max_speed=0.6).start(SPAWN_S + 90)
+            assert wait_for(lambda: sum(not c.is_zero for _, c in robot.log.commands) >= 10, 15)
             first.kill()
             first.wait(10)
-            killed_at = time.monotonic()
-            time.sleep(1.0)
+            assert wait_for(lambda: ("first", "down") in tokens, 10)  # a dead process's token goes at once
+            last_first = max(c.seq for _, c in list(robot.log.commands))
             assert not robot.log.reached()
-            second = start_controller("second")
+            goals_before = robot.log.goals_sent
+            second, second_out = start_controller("second")
             try:
-                assert started(second, "second")
-                log = robot.join(40)
+                assert second_out.wait_for("lodestar controller second:", SPAWN_S), second_out.lines
+                log = robot.join(90)
                 assert log.reached()
-                assert log.goals_sent >= 2  # the goal went again when the new token appeared
-                resumed = [at for at, c in log.commands if at > killed_at]
-                assert resumed
+                assert log.goals_sent > goals_before  # the goal went again when the new token appeared
+                seqs = [c.seq for _, c in log.commands]
+                restart = next(k for k in range(1, len(seqs)) if seqs[k] < seqs[k - 1])
+                assert max(seqs[:restart]) == last_first  # nothing from the dead node after its token went
+                assert seqs[restart:] == sorted(set(seqs[restart:])) and seqs[restart] < 10  # the new node's
             finally:
                 second.terminate()
-                out, _ = second.communicate(timeout=15)
-                assert second.returncode == 0, out
+                second.wait(15)
+                assert second.returncode == 0, second_out.text()
         finally:
+            watch.undeclare()
             if robot is not None:
                 robot.stop()
                 robot.join(5)
@@ -341,7 +417,7 @@ def test_a_new_goal_replaces_the_current_one(node, endpoint):
         assert wait_for(lambda: robot.log.paths, 10)
         new_goal = (1.0, 3.5)
         with zenoh.open(make_config("client", connect=[endpoint])) as s:
-            s.put(wire.goal_key("r7"), wire.Goal(*new_goal, radius=0.2, max_speed=1.0).encode())
+            put_routed(s, wire.goal_key("r7"), wire.Goal(*new_goal, radius=0.2, max_speed=1.0).encode())
             assert wait_for(lambda: len(robot.log.paths) >= 2, 5)
         log = robot.join(35)
         assert tuple(log.paths[-1].waypoints[-1]) == new_goal
