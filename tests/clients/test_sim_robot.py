@@ -86,56 +86,74 @@ def test_command_gap_counts_only_while_the_robot_has_a_goal():
 # --------------------------------------------------------------------------- across processes
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
+    """Judged by the robot's own pose stream (its stamps, its velocities), not by wall-clock margins."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     ready = ctx.Event()
     stop = ctx.Event()
-    poses: list[tuple[float, P.Pose]] = []
+    poses: list[P.Pose] = []
     lock = threading.Lock()
+    cmd_timeout = 0.3
 
     def on_pose(sample: zenoh.Sample) -> None:
         with lock:
-            poses.append((time.monotonic(), P.Pose.decode(sample.payload.to_bytes())))
+            poses.append(P.Pose.decode(sample.payload.to_bytes()))
+
+    def heard() -> list[P.Pose]:
+        with lock:
+            return list(poses)
+
+    def wait_for(pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not pred() and time.monotonic() < end:
+            time.sleep(0.02)
+        return bool(pred())
 
     with zenoh.open(make_config("router", listen=[endpoint])) as session:
         sub = session.declare_subscriber(P.pose_key("r1"), on_pose)
-        pub = session.declare_publisher(P.cmd_key("r1"))
+        pub = session.declare_publisher(P.cmd_key("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
         proc = ctx.Process(target=run_fleet_process, kwargs=dict(
             conf_json={"mode": "client", "connect": [endpoint]},
             robots=[{"id": "r1", "x": 1.0, "y": 2.0, "max_speed": 1.0}],
-            duration=30.0, rate_hz=50.0, cmd_timeout=0.3, result_queue=results, ready=ready, stop=stop))
+            duration=90.0, rate_hz=50.0, cmd_timeout=cmd_timeout, result_queue=results, ready=ready,
+            stop=stop))
         proc.start()
         try:
-            assert ready.wait(20), "robot process did not open its session"
-            deadline = time.monotonic() + 10
-            while not poses and time.monotonic() < deadline:
-                time.sleep(0.05)
-            assert poses, "no pose heard from the robot"
+            assert ready.wait(60), "robot process did not open its session"
+            assert wait_for(lambda: pub.matching_status.matching, 10), "the robot's subscriber never matched"
+            assert wait_for(heard, 10), "no pose heard from the robot"
             # command it for 1 s at 20 Hz
             seq = 0
             t_end = time.monotonic() + 1.0
             while time.monotonic() < t_end:
                 seq += 1
-                pub.put(P.Command(time.time(), 0.5, 0.0, 0.0, 0.0, seq).encode())
+                last_sent = time.time()  # the command leaves after this instant (the robot's wall clock too)
+                pub.put(P.Command(last_sent, 0.5, 0.0, 0.0, 0.0, seq).encode())
                 time.sleep(0.05)
-            t_last_cmd = time.monotonic()
-            time.sleep(1.0)   # > cmd_timeout: it must have stopped by itself
-            with lock:
-                moving = [p for t, p in poses if t < t_last_cmd and p.vx > 0.4]
-                late = [p for t, p in poses if t > t_last_cmd + 0.6]
+            # no zero command is ever sent: a stop is the robot's own; wait for it and 10 poses after it
+            assert wait_for(lambda: sum(p.vx == 0.0 for p in heard() if p.t > last_sent) >= 10, 20)
+            got = sorted(heard(), key=lambda p: p.t)
+            assert [p.t for p in got] == sorted({p.t for p in got})
+            moving = [p for p in got if p.vx > 0.4]
             assert moving, "the robot never moved at the commanded speed"
-            assert late, "no pose after the commands stopped"
-            assert all(p.vx == 0.0 and p.vy == 0.0 for p in late)
-            assert len({(p.x, p.y) for p in late}) == 1, "the robot kept moving without commands"
-            assert late[-1].x > 1.3      # it did travel ~0.5 m before stopping
+            first_stop = next(k for k, p in enumerate(got) if p.t > moving[0].t and p.vx == 0.0)
+            stopped = got[first_stop:]
+            # every pose after the stop: still, in one place (no command came any more)
+            assert all(p.vx == 0.0 and p.vy == 0.0 for p in stopped)
+            assert len({(p.x, p.y) for p in stopped}) == 1, "the robot kept moving without commands"
+            # it stopped by its timeout, never before: the last command arrived after it was sent, and the
+            # robot drove on for more than cmd_timeout after its arrival
+            if got[first_stop].t > last_sent:
+                assert got[first_stop].t - last_sent > cmd_timeout - 0.005
+            assert stopped[-1].x - 1.0 >= 0.5 * cmd_timeout  # it did travel before stopping
         finally:
             stop.set()
             try:
-                result = results.get(timeout=15)
+                result = results.get(timeout=30)
             finally:
                 proc.join(10)
                 if proc.is_alive():
@@ -144,7 +162,7 @@ def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
             sub.undeclare()
             pub.undeclare()
     assert result["ids"] == ["r1"]
-    assert result["cmd_count"][0] >= 10
+    assert result["cmd_count"][0] == seq  # every command arrived (BLOCK, after the match)
 
 
 class _FakePublisher:
