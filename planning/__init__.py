@@ -1,6 +1,20 @@
 """Lodestar's pure planning library: grids, map formats, A*, pruning, APF control, simulation.
 
+A wall at x = 3 with its only gap in the top row: the shortest 8-connected
+path without corner cutting must enter and leave the gap straight, so it is
+2 diagonal + 2 straight moves to (2, 4), 2 straight across the gap and the
+mirror image down to the goal: 6 + 4 sqrt(2) cells.
+
+>>> import numpy as np
 >>> from planning import OccupancyGrid, plan, prune
+>>> occ = np.zeros((5, 7), bool)   # rows are y, columns x
+>>> occ[0:4, 3] = True
+>>> grid = OccupancyGrid(occ)
+>>> r = plan(grid, (0, 0), (6, 0))
+>>> r.status, round(r.length, 9) == round(6 + 4 * 2 ** 0.5, 9)
+('OK', True)
+>>> prune(grid, r.path)            # the corners of the gap are the only turns left
+[(0, 0), (2, 4), (4, 4), (6, 0)]
 """
 
 from planning.anyangle import AnyAngleResult, anyangle_path

@@ -194,9 +194,14 @@ def prepare(grid: OccupancyGrid, robot_radius: float = 0.0, *, allow_unknown: bo
 
     Examples
     --------
+    Landmarks only speed the search up; the optimum stays (7 diagonal moves here):
+
     >>> import numpy as np
     >>> g = OccupancyGrid(np.zeros((8, 8), bool))
-    >>> prepare(g, landmarks=2) >= 0.0
+    >>> seconds = prepare(g, landmarks=2)
+    >>> _prepared(g, 0.0, False).alt[0].shape[1]   # two landmarks' distance tables
+    2
+    >>> round(plan(g, (0, 0), (7, 7)).length, 9) == round(7 * 2 ** 0.5, 9)
     True
     """
     t0 = time.perf_counter()
@@ -312,12 +317,16 @@ def _search(prep: _Prepared, W2, s, t, *, jps, heur, deadline, max_expansions):
 
 
 def warmup() -> float:
-    """Compile (or load from numba's on-disk cache) every planning kernel; return seconds spent.
+    """Compile (or load from numba's on-disk cache) every A* kernel; return seconds spent.
 
-    Call once at start-up so that no request pays for JIT compilation.
+    Call once at start-up so that no plan or `prepare` pays for JIT compilation.
+    Afterwards each kernel of `planning._jps` the search uses has its compiled
+    signature (tests/planning/test_astar.py checks it in a fresh interpreter):
 
-    >>> warmup() >= 0.0
-    True
+    >>> from planning import _jps
+    >>> seconds = warmup()
+    >>> [len(k.signatures) for k in (_jps.search, _jps.trace, _jps.pad_free, _jps.distances, _jps.pack_bits)]
+    [1, 1, 1, 1, 1]
     """
     t0 = time.perf_counter()
     occ = np.zeros((4, 5), bool)

@@ -204,8 +204,10 @@ def test_concurrent_plans_match_serial_ones():
 
 
 def test_prepare_is_cached_and_exact():
-    rng = np.random.default_rng(3)
-    g = OccupancyGrid(rng.random((60, 80)) < 0.3)
+    rng = np.random.default_rng(4)  # seed 4: both corner pairs connected (seed 3 had no path at all)
+    occ = rng.random((60, 80)) < 0.3
+    occ[[0, 0, 59, 59], [0, 79, 0, 79]] = False
+    g = OccupancyGrid(occ)
     before = [plan(g, (0, 0), (79, 59)), plan(g, (79, 0), (0, 59))]
     prepare(g, landmarks=6)
     alt = astar_module._prepared(g, 0.0, False).alt
@@ -213,11 +215,26 @@ def test_prepare_is_cached_and_exact():
     prepare(g, landmarks=6)
     assert astar_module._prepared(g, 0.0, False).alt is alt  # already there: nothing recomputed
     after = [plan(g, (0, 0), (79, 59)), plan(g, (79, 0), (0, 59))]
-    for a, b in zip(before, after, strict=True):
-        assert a.status == b.status
-        assert a.length == pytest.approx(b.length, abs=1e-9)
+    for (s, t), a, b in zip((((0, 0), (79, 59)), ((79, 0), (0, 59))), before, after, strict=True):
+        # both ends are reachable on this seed: the scipy Dijkstra is the independent optimum
+        ref = dijkstra_length(g.blocked(), s, t)
+        assert math.isfinite(ref)
+        assert a.status == b.status == "OK"
+        assert a.length == pytest.approx(ref, abs=1e-9) and b.length == pytest.approx(ref, abs=1e-9)
+        assert_legal_path(g.blocked(), b.path, s, t)
 
 
-def test_warmup_is_exported_and_returns_seconds():
+def test_warmup_compiles_every_search_kernel_in_a_fresh_interpreter():
+    """Before warmup() a fresh process has no compiled kernel; after it, each has its signature."""
+    import subprocess
+    import sys
+
     assert planning.warmup is warmup
-    assert warmup() >= 0.0
+    code = ("from planning import _jps\n"
+            "ks = (_jps.search, _jps.trace, _jps.pad_free, _jps.distances, _jps.pack_bits)\n"
+            "print([len(k.signatures) for k in ks])\n"
+            "from planning import warmup\n"
+            "s = warmup()\n"
+            "print([len(k.signatures) for k in ks], s > 0)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split("\n")[:2] == ["[0, 0, 0, 0, 0]", "[1, 1, 1, 1, 1] True"], out
