@@ -37,9 +37,9 @@ def test_exported_functions_and_classes_are_documented():
 
 def test_exported_errors_carry_distinct_design_codes():
     """DESIGN section 4: every concrete error class has its own upper-case code."""
-    concrete = [getattr(planning, n) for n in planning.__all__
-                if isinstance(getattr(planning, n), type) and issubclass(getattr(planning, n), errors.LodestarError)
-                and "code" in vars(getattr(planning, n))]
+    values = [getattr(planning, n) for n in planning.__all__]
+    concrete = [v for v in values
+                if isinstance(v, type) and issubclass(v, errors.LodestarError) and "code" in vars(v)]
     codes = [c.code for c in concrete]
     assert len(concrete) == 12 and len(set(codes)) == len(codes), codes
     assert all(c.isupper() and c.replace("_", "").isalpha() for c in codes), codes

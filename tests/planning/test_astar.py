@@ -236,5 +236,6 @@ def test_warmup_compiles_every_search_kernel_in_a_fresh_interpreter():
             "from planning import warmup\n"
             "s = warmup()\n"
             "print([len(k.signatures) for k in ks], s > 0)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         check=True)
     assert out.stdout.split("\n")[:2] == ["[0, 0, 0, 0, 0]", "[1, 1, 1, 1, 1] True"], out

@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from planning import InvalidRequest, OccupancyGrid, invalid_waypoints, line_of_sight, path_length, plan, prune
@@ -133,8 +133,8 @@ def test_pruned_paths_are_valid_shorter_subsequences(data, radius):
     g = data.draw(grids(max_side=16))
     a, b = cell(data.draw, g), cell(data.draw, g)
     res = plan(g, a, b, robot_radius=radius)
-    if not res.ok:
-        return
+    # an unreachable pair is no case for pruning: discarded (counted by hypothesis), never passed
+    assume(res.ok)
     lengths = {}
     for method in PRUNE_METHODS:
         p = prune(g, res.path, radius, method=method)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from planning.errors import InvalidRequest
+from planning.guidance import plan_waypoints
 from planning.scenario import ObstacleScript, load_scenario
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "scenarios").glob("*.json"))
@@ -67,8 +68,27 @@ def test_the_design_example_loads():
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
-def test_every_shipped_scenario_loads(path):
-    assert load_scenario(path).robots
+def test_every_shipped_scenario_is_runnable_as_described(path):
+    """Each file loads, every robot starts and ends on a free cell with a global plan between them, and the
+    Table 3 family states the protocol of scenarios/README.md (running them is the simulation tests' job)."""
+    sc = load_scenario(path)
+    assert sc.robots and sc.duration > 0 and 0 < sc.dt <= 1.0 / sc.rate_hz + 1e-12
+    g = sc.grid
+    for r in sc.robots:
+        for what, (x, y) in (("start", r.start), ("goal", r.goal)):
+            i, j = g.world_to_cell(x, y)
+            assert 0 <= i < g.width and 0 <= j < g.height, (path.name, r.id, what)
+            assert not g.blocked()[j, i], (path.name, r.id, what)
+        wp = plan_waypoints(g, r.start, r.goal, robot_radius=r.radius)
+        assert wp.ok, (path.name, r.id, wp)
+    family = path.name.split("-")[0]
+    if family in ("table3", "trap"):
+        speed, obstacle_speed = (float(v) for v in path.stem.split("-")[1:3])
+        (r,), (o,) = sc.robots, sc.obstacles
+        assert (g.width * g.resolution, g.height * g.resolution) == (40, 20) and not g.occupied.any()
+        assert (r.start, r.goal, r.radius, r.max_speed) == ((2, 10), (38, 10), 0.2, speed)
+        assert o.radius == 0.2 and o.velocity == (-obstacle_speed, 0) and o.trigger.x_ge == 8
+        assert o.relative_to == "r1" and o.offset == (15.0, 0.2 if family == "table3" else 0.0)
 
 
 @pytest.mark.parametrize(

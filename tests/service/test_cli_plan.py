@@ -10,6 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _oracle import (
+    assert_legal,
+    crosses_a_blocked_cell,
+    inflated,
+    is_subsequence,
+    polyline_length,
+    shortest_length,
+    turns,
+)
 from PIL import Image
 
 from planning import load_map, path_length, plan, prune
@@ -50,15 +59,22 @@ def test_json_on_the_bundled_map_in_world_frame():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     g = load_map(data.path("warehouse"))
-    res = plan(g, (1.0, 1.0), (38.5, 23.5), "world", 0.3)
+    blocked = inflated(g.blocked(), 0.3, g.resolution)  # independent references only (tests/service/_oracle)
     assert out["status"] == "OK" and out["frame"] == "world"
-    assert out["path"] == [list(c) for c in res.path]
-    assert out["length"] == pytest.approx(res.length)
-    pruned = prune(g, res.path, 0.3, method="shortest")
-    assert out["pruned_path"] == [list(c) for c in pruned]
-    assert out["pruned_length"] == pytest.approx(path_length(pruned, g.resolution))
-    assert out["pruned_length"] < out["length"] and out["pruned_turns"] <= out["turns"]
-    assert out["pruned_path_world"][0] == pytest.approx(g.cell_to_world(*pruned[0]))
+    path = out["path"]
+    assert path[0] == [10, 10] and path[-1] == [385, 235]
+    assert_legal(blocked, path)
+    ref = shortest_length(blocked, (10, 10), (385, 235)) * g.resolution
+    assert out["length"] == pytest.approx(ref, abs=1e-9)
+    assert polyline_length(path) * g.resolution == pytest.approx(ref, abs=1e-9)
+    assert out["turns"] == turns(path)
+    kept = out["pruned_path"]
+    assert is_subsequence(kept, path) and kept[0] == path[0] and kept[-1] == path[-1]
+    assert not any(crosses_a_blocked_cell(blocked, a, b) for a, b in zip(kept, kept[1:], strict=False))
+    assert out["pruned_length"] == pytest.approx(polyline_length(kept) * g.resolution, abs=1e-9)
+    assert out["pruned_length"] < out["length"] and out["pruned_turns"] == turns(kept) <= out["turns"]
+    # cell (i, j)'s centre in metres: origin + (i + 0.5) * resolution
+    assert out["pruned_path_world"][0] == pytest.approx([1.05, 1.05])
 
 
 def test_png_draws_map_and_both_paths(tmp_path, den_query):

@@ -6,9 +6,10 @@ import asyncio
 import math
 
 import pytest
+from _oracle import assert_legal, crosses_a_blocked_cell, is_subsequence, polyline_length, turns
 from _svc import DATA, SMALL_MAP, SPLIT_MAP, serpentine
 
-from planning import grid_from_json, parse_movingai, path_length, plan, prune
+from planning import grid_from_json, parse_movingai, plan
 
 pytestmark = pytest.mark.anyio
 
@@ -19,21 +20,30 @@ async def _upload(api, m=SMALL_MAP) -> str:
     return r.json()["map_id"]
 
 
-async def test_plan_in_cell_frame_matches_the_library(api):
+#: SMALL_MAP's two shortest paths from (0, 0) to (3, 2) around its wall (1, 1)-(2, 1), worked by hand: the
+#: corner rule forbids the diagonals past the wall's ends, so either way is 5 straight moves and one turn,
+#: and pruning keeps the corner (no line of sight from (0, 0) to any cell past it).
+SMALL_ROUTES = {
+    ((0, 0), (1, 0), (2, 0), (3, 0), (3, 1), (3, 2)): [(0, 0), (3, 0), (3, 2)],
+    ((0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (3, 2)): [(0, 0), (0, 2), (3, 2)],
+}
+
+
+async def test_plan_in_cell_frame_gives_the_worked_optimum(api):
     mid = await _upload(api)
     r = await api.post("/plan", json={"map_id": mid, "start": [0, 0], "goal": [3, 2]})
     assert r.status_code == 200, r.text
     body = r.json()
-    ref = plan(grid_from_json(SMALL_MAP), (0, 0), (3, 2))
-    kept = prune(grid_from_json(SMALL_MAP), ref.path)
     assert body["status"] == "OK" and body["map_id"] == mid and body["frame"] == "cell"
-    assert [tuple(p) for p in body["path"]] == ref.path
-    assert [tuple(p) for p in body["pruned_path"]] == kept
-    assert body["length"] == pytest.approx(ref.length)
-    assert body["pruned_length"] == pytest.approx(path_length(kept))
-    assert body["pruned_length"] <= body["length"] + 1e-9
-    assert body["expansions"] == ref.expansions and body["planning_time_ms"] >= 0
-    assert isinstance(body["turns"], int) and isinstance(body["pruned_turns"], int)
+    path = tuple(tuple(p) for p in body["path"])
+    assert path in SMALL_ROUTES, path
+    assert [tuple(p) for p in body["pruned_path"]] == SMALL_ROUTES[path]
+    assert body["length"] == pytest.approx(5.0, abs=1e-12)
+    assert body["pruned_length"] == pytest.approx(5.0, abs=1e-12)
+    assert (body["turns"], body["pruned_turns"]) == (1, 1)
+    # a pass-through of the planner's own counter (no outside value exists for it)
+    assert body["expansions"] == plan(grid_from_json(SMALL_MAP), (0, 0), (3, 2)).expansions
+    assert body["planning_time_ms"] >= 0
 
 
 async def test_plan_in_world_frame_answers_cell_centres_in_metres(api):
@@ -46,8 +56,7 @@ async def test_plan_in_world_frame_answers_cell_centres_in_metres(api):
     assert body["path"][-1] == pytest.approx([11.75, 21.25])
     segs = zip(body["path"], body["path"][1:], strict=False)
     assert body["length"] == pytest.approx(sum(math.dist(a, b) for a, b in segs))
-    ref = plan(grid_from_json(SMALL_MAP), (0, 0), (3, 2))
-    assert body["length"] == pytest.approx(ref.length * 0.5)
+    assert body["length"] == pytest.approx(5 * 0.5, abs=1e-12)  # the worked 5-cell optimum at 0.5 m
 
 
 async def test_plan_without_prune(api):
@@ -140,11 +149,23 @@ async def test_fifty_concurrent_plans_on_one_map(api):
         return row, r
 
     results = await asyncio.gather(*(one(row) for row in picked))
+    blocked = grid.blocked()
     for row, r in results:
         assert r.status_code == 200, r.text
         body = r.json()
+        # the scenario file's optimum, and the path's own steps add up to it
         assert body["length"] == pytest.approx(float(row[8]), abs=1e-6)
-        assert [tuple(p) for p in body["pruned_path"]] == prune(grid, [tuple(p) for p in body["path"]])
+        assert polyline_length(body["path"]) == pytest.approx(float(row[8]), abs=1e-6)
+        assert_legal(blocked, body["path"])
+        assert body["turns"] == turns(body["path"])
+        # the pruned path: a subsequence with the same ends, its segments clear of blocked cells
+        kept = body["pruned_path"]
+        assert is_subsequence(kept, body["path"])
+        assert kept[0] == body["path"][0] and kept[-1] == body["path"][-1]
+        assert not any(crosses_a_blocked_cell(blocked, a, b) for a, b in zip(kept, kept[1:], strict=False))
+        assert body["pruned_length"] == pytest.approx(polyline_length(kept), abs=1e-9)
+        assert body["pruned_length"] <= body["length"] + 1e-9
+        assert body["pruned_turns"] == turns(kept) <= body["turns"]
 
 
 async def test_prune_endpoint(api):
@@ -153,9 +174,8 @@ async def test_prune_endpoint(api):
     r = await api.post("/prune", json={"map_id": mid, "path": path})
     assert r.status_code == 200, r.text
     body = r.json()
-    kept = prune(grid_from_json(SMALL_MAP), [tuple(p) for p in path])
-    assert body["pruned_path"] == [list(p) for p in kept]
-    assert body["length"] == pytest.approx(5.0) and body["pruned_length"] <= 5.0
+    assert body["pruned_path"] == [[0, 0], [3, 0], [3, 2]]  # worked by hand: see SMALL_ROUTES
+    assert body["length"] == pytest.approx(5.0) and body["pruned_length"] == pytest.approx(5.0)
     r = await api.post("/prune", json={"map_id": mid, "frame": "world",
                                        "path": [[0.2, 0.2], [1.1, 0.4], [1.9, 0.9], [1.8, 1.3]]})
     assert r.status_code == 200, r.text
