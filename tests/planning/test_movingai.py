@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _gridgraph import assert_legal_path
+from _gridgraph import assert_legal_path, steps_length
 
 from planning import InvalidRequest, load_map, plan, prepare
 from planning.movingai import Scenario, hardest, load_scenarios, parse_scenarios
@@ -67,8 +67,10 @@ def test_lengths_match_the_benchmark(name, n):
     bad = []
     for s in scen:
         r = plan(grid, s.start, s.goal)
-        if r.status != "OK" or abs(r.length - s.optimal) > 1e-6:
-            bad.append((s.index, r.status, r.length, s.optimal))
+        # the reported length and the path's own step lengths both equal the benchmark's optimum
+        own = steps_length(r.path) if r.path else None
+        if r.status != "OK" or abs(r.length - s.optimal) > 1e-6 or abs(own - s.optimal) > 1e-6:
+            bad.append((s.index, r.status, r.length, own, s.optimal))
         else:
             assert_legal_path(grid.occupied, r.path, s.start, s.goal)
     assert not bad, f"{len(bad)} of {len(scen)} scenarios differ, first: {bad[:3]}"
@@ -83,6 +85,7 @@ def test_landmarks_keep_lengths_exact(name):
     for s in scen:
         r = plan(grid, s.start, s.goal, heuristic="octile")
         assert r.status == "OK" and abs(r.length - s.optimal) <= 1e-6, (s, r.status, r.length)
+        assert abs(steps_length(r.path) - s.optimal) <= 1e-6, (s, steps_length(r.path))
         assert_legal_path(grid.occupied, r.path, s.start, s.goal)
 
 
@@ -91,6 +94,7 @@ def test_plain_astar_matches_too():
     for s in load_scenarios(DATA / "den312d.map.scen"):
         r = plan(grid, s.start, s.goal, method="astar")
         assert abs(r.length - s.optimal) <= 1e-6, s
+        assert abs(steps_length(r.path) - s.optimal) <= 1e-6, s
 
 
 def test_bench_movingai_json_and_errors(tmp_path, capsys):

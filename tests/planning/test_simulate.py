@@ -112,12 +112,21 @@ def test_runs_are_deterministic_and_batching_changes_nothing():
         "response_time",
         "avoidance_distance",
     }
+    # batching changes nothing: every metric, the final states and the whole recorded log, exactly
     other = dataclasses.replace(sc, name="other")
+    alone = run_scenario(sc)
     batch = run_scenarios([sc, other])
-    for x, y in zip(batch[0].robots, a["robots"], strict=True):
-        assert x.reached == y["reached"] and x.collided == y["collided"]
-        assert x.time_to_goal == pytest.approx(y["time_to_goal"], abs=1e-3)
-        assert x.min_separation == pytest.approx(y["min_separation"], abs=1e-3)
+    assert batch[0].robots == alone.robots and batch[0].to_json() == a
+    assert batch[0].final_state == alone.final_state and batch[0].sim_time == alone.sim_time
+    for f in dataclasses.fields(alone.log):
+        x, y = getattr(batch[0].log, f.name), getattr(alone.log, f.name)
+        if isinstance(y, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        elif f.name == "paths":
+            assert len(x) == len(y) and all(np.array_equal(p, q) for p, q in zip(x, y, strict=True))
+        else:
+            assert x == y, f.name
+    assert batch[1].robots == alone.robots and batch[1].name == "other"
 
 
 def test_mode_override_and_diff_drive_robot_reach():
