@@ -9,10 +9,14 @@ process was itself held up no longer measures the loop, and is repeated once
 
 from __future__ import annotations
 
+import json
+import subprocess
+
 import numpy as np
 import pytest
 
 from clients.live import TOLERANCES, compare, measured_slack, punctual, run_live
+from clients.procs import lodestar_command
 from planning.scenario import load_scenario
 from planning.simulate import run_scenario
 
@@ -56,6 +60,17 @@ def test_live_run_matches_the_simulated_run(tmp_path):
     # the live run is a real run, not a copy of the simulation
     assert live["robots"][0]["time_to_goal"] != sim["robots"][0]["time_to_goal"]
     assert timing["robot_gap_max"] > 0 and timing["obstacle_gap_max"] > 0
+
+
+def test_cli_live_reaches_the_live_runner_and_refuses_parameter_overrides(tmp_path):
+    """``lodestar scenario run --live`` goes through `run_live` (the run itself is tested above)."""
+    path = tmp_path / "override.json"
+    path.write_text(json.dumps({**SCENARIO, "controller": {**SCENARIO["controller"], "params": {"eta": 3}}}))
+    out = subprocess.run(lodestar_command("scenario", "run", str(path), "--live", "--json"),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stdout == ""
+    assert "--live runs the controller node with its default parameters" in out.stderr
+    assert "overrides eta" in out.stderr
 
 
 def test_compare_reports_each_disagreement():
