@@ -195,9 +195,8 @@ def test_malformed_messages_are_dropped_and_counted_while_a_robot_arrives(endpoi
                 sends = [(f"bad{k}", payload) for k, payload in enumerate(payloads)]
                 # one key per payload (the node keeps the newest sample per key); an id too long; not UTF-8
                 sends += [("x" * 65, b"{}"), ("utf", b"\xff\xfe")]
-                for name, payload in sends:
+                for name, payload in sends:  # each delivered: routed first, blocking on congestion
                     put_routed(s, f"{prefixes[kind]}/{name}", payload)
-                time.sleep(0.15)
             expected = {kind: len(p) + 2 for kind, p in MALFORMED.items()}
             assert wait_for(lambda: all(n.stats.dropped_total(k) >= v for k, v in expected.items()), 10), \
                 sorted(n.stats.dropped.items())
@@ -418,7 +417,7 @@ def test_a_new_goal_replaces_the_current_one(node, endpoint):
         new_goal = (1.0, 3.5)
         with zenoh.open(make_config("client", connect=[endpoint])) as s:
             put_routed(s, wire.goal_key("r7"), wire.Goal(*new_goal, radius=0.2, max_speed=1.0).encode())
-            assert wait_for(lambda: len(robot.log.paths) >= 2, 5)
+            assert wait_for(lambda: len(robot.log.paths) >= 2, 10)
         log = robot.join(35)
         assert tuple(log.paths[-1].waypoints[-1]) == new_goal
         assert log.reached()

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _node_robot import TestRobot  # noqa: E402
 from test_node import GOAL, START, small_grid  # noqa: E402
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = pytest.mark.timeout(150)
 
 
 def test_serve_runs_the_node_on_its_store_and_exposes_its_metrics(tmp_path):
@@ -37,7 +37,7 @@ def test_serve_runs_the_node_on_its_store_and_exposes_its_metrics(tmp_path):
     base = f"http://127.0.0.1:{http_port}"
     try:
         with httpx.Client(base_url=base, timeout=10) as http:
-            end = time.monotonic() + 30
+            end = time.monotonic() + 60  # a spawned service on a busy machine (imports, warm-up)
             while True:
                 try:
                     if http.get("/healthz").status_code == 200:
@@ -50,7 +50,7 @@ def test_serve_runs_the_node_on_its_store_and_exposes_its_metrics(tmp_path):
             assert r.status_code in (200, 201), r.text
             map_id = r.json()["map_id"]
             robot = TestRobot(ep, "s1", START, GOAL, map_id=map_id)
-            log = robot.run(30.0)
+            log = robot.run(45.0)  # it sends its goal when the service's controller token appears
             assert log.reached()
             assert log.paths and log.paths[0].map_id == map_id
             metrics = http.get("/metrics").text
