@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import warnings
 
 import numpy as np
 import pytest
@@ -52,6 +53,8 @@ def test_live_run_matches_the_simulated_run(tmp_path):
         runs.append((problems, held_up, timing))
         if not problems or not held_up:
             break
+        warnings.warn(f"live run {attempt + 1} measured a hold-up and is repeated: {held_up}; {problems}",
+                      stacklevel=1)
     assert problems == [], (runs, sim, live_result.to_json(), TOLERANCES)
     live = live_result.to_json()
     assert live["name"] == sim["name"] and live["mode"] == sim["mode"]
