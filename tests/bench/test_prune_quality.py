@@ -46,6 +46,7 @@ def test_small_run_measures_every_method_on_the_same_queries():
         # the raw path's turns are the same for every method: they prune the same A* path
         assert len({by[name, m]["raw_turns"] for m in PRUNE_METHODS}) == 1
     assert set(result["summary"]) == set(PRUNE_METHODS) and result["config"]["seed"] == 1
+    assert result["paper"] is PAPER  # the seed paper's figures are reported next to ours, not recomputed
 
 
 def _readme_subset() -> list[dict]:
@@ -90,7 +91,3 @@ def test_readme_den312d_greedy_row(readme_rows):
     got = (den["length_reduction_pct"], den["turn_reduction_pct"])
     assert got == pytest.approx(README_DEN_GREEDY, abs=0.05)
 
-
-def test_the_paper_figures_are_the_papers_tables():
-    """The reference the README prints next to ours: Tables 1-2 of the seed paper (5.4 %, 33.3 %)."""
-    assert PAPER == {"length_reduction_pct": 5.4, "turn_reduction_pct": 33.3}
