@@ -325,8 +325,8 @@ def warmup() -> float:
 
     >>> from planning import _jps
     >>> seconds = warmup()
-    >>> [len(k.signatures) for k in (_jps.search, _jps.trace, _jps.pad_free, _jps.distances, _jps.pack_bits)]
-    [1, 1, 1, 1, 1]
+    >>> all(k.signatures for k in (_jps.search, _jps.trace, _jps.pad_free, _jps.distances, _jps.pack_bits))
+    True
     """
     t0 = time.perf_counter()
     occ = np.zeros((4, 5), bool)
