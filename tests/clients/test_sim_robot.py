@@ -162,7 +162,8 @@ def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
             sub.undeclare()
             pub.undeclare()
     assert result["ids"] == ["r1"]
-    assert result["cmd_count"][0] == seq  # every command arrived (BLOCK, after the match)
+    # the fleet keeps the newest command per key between its ticks: at most every command, at least one
+    assert 1 <= result["cmd_count"][0] <= seq
 
 
 class _FakePublisher:
