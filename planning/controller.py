@@ -28,7 +28,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from planning import apf
+from planning import apf, safety
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 from planning.kinematics import heading_command
@@ -192,6 +192,21 @@ class ControllerParams:
         Default 3.0.
     replan_speed : float
         [m/s] Default 0.3: faster obstacles will move away by themselves.
+    safety : bool
+        The safety layer (`planning.safety`, every mode): the command is
+        replaced by the closest velocity that stays safe against walls, the
+        other robots and the tracks over a short horizon. Default True; the
+        paper's modes as published are ``safety=False``.
+    safety_tau_robots : float
+        Safety layer: ORCA horizon [s] against the other robots. Default 2.0.
+    safety_tau_obstacles : float
+        Safety layer: velocity-obstacle horizon [s] against tracks (constant
+        velocity, full responsibility). Default 2.0.
+    safety_gap_robots : float
+        Safety layer: gap [m] kept between discs of robots and tracks. Default 0.05.
+    safety_gap_walls : float
+        Safety layer: gap [m] kept between the disc and blocked cells (the
+        braking distance comes on top). Default 0.05.
     """
 
     mode: str = "elliptic"
@@ -218,21 +233,28 @@ class ControllerParams:
     replan: bool = True
     replan_radius: float = 3.0
     replan_speed: float = 0.3
+    safety: bool = True
+    safety_tau_robots: float = 2.0
+    safety_tau_obstacles: float = 2.0
+    safety_gap_robots: float = 0.05
+    safety_gap_walls: float = 0.05
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise InvalidRequest(f"controller mode {self.mode!r} is not one of {', '.join(MODES)}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("mode", "replan"):
+            if f.name in ("mode", "replan", "safety"):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise InvalidRequest(f"controller parameter {f.name} must be a finite number, got {v!r}")
             if v < 0 or (v == 0 and f.name in _POSITIVE):
                 op = ">" if f.name in _POSITIVE else ">="
                 raise InvalidRequest(f"controller parameter {f.name} must be {op} 0, got {v!r}")
-        if not isinstance(self.replan, bool):
-            raise InvalidRequest(f"controller parameter replan must be true or false, got {self.replan!r}")
+        for name in ("replan", "safety"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidRequest(
+                    f"controller parameter {name} must be true or false, got {getattr(self, name)!r}")
         if int(self.n_directions) != self.n_directions or self.n_directions < 4:
             raise InvalidRequest(
                 f"controller parameter n_directions must be an integer >= 4, got {self.n_directions!r}")
@@ -271,7 +293,8 @@ class ControllerParams:
 
 
 _POSITIVE = {"xi", "d_star", "k2", "switch_radius", "goal_tolerance", "max_accel", "k_heading",
-             "max_yaw_rate", "stuck_distance", "stuck_time", "horizon", "rho_min"}
+             "max_yaw_rate", "stuck_distance", "stuck_time", "horizon", "rho_min", "safety_tau_robots",
+             "safety_tau_obstacles"}
 
 
 # --------------------------------------------------------------------------- data
@@ -484,6 +507,8 @@ class StepResult:
     f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms [attraction units]
     threat : ndarray (N,) bool  predictive: a time-to-collision threat changed the command
     want_replan : ndarray (N,) bool  predictive: the robot just became stuck
+    safety_changed : ndarray (N,) bool  the safety layer changed the command by more than
+        `planning.safety.CHANGED_EPS` this step
     """
 
     cmd_xy: np.ndarray
@@ -497,6 +522,7 @@ class StepResult:
     f_static: np.ndarray
     threat: np.ndarray
     want_replan: np.ndarray
+    safety_changed: np.ndarray
 
 
 # --------------------------------------------------------------------------- the pure step
@@ -621,6 +647,14 @@ def _norm(v: np.ndarray) -> np.ndarray:
     return np.hypot(v[:, 0], v[:, 1])
 
 
+def _within(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    """Velocities (N, 2) [m/s] scaled into |v| <= vmax (N,); non-finite rows become 0."""
+    s = _norm(v)
+    ok = np.isfinite(s)
+    scale = np.where(ok & (s > vmax), vmax / np.where(ok & (s > 0), s, 1.0), 1.0)
+    return np.where(ok[:, None], v * scale[:, None], 0.0)
+
+
 def step(
     params: ControllerParams,
     robots: RobotBatch,
@@ -686,8 +720,8 @@ def step(
     """
     p = params
     n = len(robots.pos)
-    pos, vel = robots.pos, robots.vel
     rad, vmax = robots.radius, robots.max_speed
+    pos, vel = robots.pos, _within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
     st = state
     zeros2 = np.zeros((n, 2))
 
@@ -797,6 +831,11 @@ def step(
         u, threat_robot, evade_key, evade_side = _evade(p, robots, u, f_att, active & pred_r, ii, jj, rel,
                                                          opos, ovel, orad, okey, field, evade_key, evade_side)
 
+    # -- safety layer: the closest velocity that stays safe (planning.safety) ---------------------
+    safety_changed, v_cap = np.zeros(n, bool), None
+    if p.safety and n:
+        u, v_cap, safety_changed = safety.safe_commands(p, robots, vel, u, active, tracks, field, dt, cull)
+
     # -- acceleration limit, kinematics -------------------------------------------------
     du = u - vel
     dn = _norm(du)
@@ -808,7 +847,13 @@ def step(
         cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
         v_now = vel[:, 0] * np.cos(robots.yaw) + vel[:, 1] * np.sin(robots.yaw)
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
+        if v_cap is not None:  # the safe forward speed along the heading; brake at most max_accel
+            capped = np.maximum(np.minimum(cmd_vw[:, 0], v_cap), v_now - lim)
+            safety_changed |= robots.diff_drive & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS)
+            cmd_vw[:, 0] = capped
         cmd_vw[~active] = 0.0
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
+    cmd_xy = _within(cmd_xy, vmax)
 
     # -- progress checker ---------------------------------------------------------------
     moved = _norm(pos - st.ref_pos) >= p.stuck_distance
@@ -824,7 +869,7 @@ def step(
     code[robots.failed] = _FAILED
     new_state = ControllerState(anchor_idx, reached, ref_pos, ref_t, stuck, evade_key, evade_side)
     return StepResult(cmd_xy, cmd_vw, code, anchor, new_state, f_att, f_rep, f_esc, f_static,
-                      threat_robot, want_replan)
+                      threat_robot, want_replan, safety_changed)
 
 
 def _horizons(p: ControllerParams, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
@@ -968,6 +1013,7 @@ class StepOutput:
         stuck); their new path is `Controller.path`. The node republishes it.
     f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms (diagnostics)
     threat : ndarray (N,) bool  predictive evasion active
+    safety_changed : ndarray (N,) bool  the safety layer changed the command this step
     """
 
     ids: list[str]
@@ -982,6 +1028,7 @@ class StepOutput:
     f_escape: np.ndarray
     f_static: np.ndarray
     threat: np.ndarray
+    safety_changed: np.ndarray
 
 
 class Controller:
@@ -1222,7 +1269,8 @@ class Controller:
                 elif self._failed[idx[q]]:
                     codes[q] = _FAILED
         return StepOutput(ids, res.cmd_xy, res.cmd_vw, [STATES[c] for c in codes], anchor_index, anchor,
-                          replanned, res.f_att, res.f_rep, res.f_escape, res.f_static, res.threat)
+                          replanned, res.f_att, res.f_rep, res.f_escape, res.f_static, res.threat,
+                          res.safety_changed)
 
     def _replan(self, rid: str, q: int, idx: np.ndarray, P: np.ndarray, tracks: Tracks, t: float) -> bool:
         from planning.guidance import plan_waypoints

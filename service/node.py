@@ -114,6 +114,8 @@ class NodeOptions:
         Default kinematics, "holonomic" or "diff-drive".
     mode : str or None
         Controller mode of ``planning.controller`` (None: its default).
+    safety : bool
+        The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
     node_id : str or None
         Id in the liveliness key (None: a random 12-hex id).
     """
@@ -128,6 +130,7 @@ class NodeOptions:
     kinematics: str = "holonomic"
     mode: str | None = None
     node_id: str | None = None
+    safety: bool = True
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -139,6 +142,8 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
+        if isinstance(getattr(settings, "safety", None), bool):
+            kw["safety"] = settings.safety
         return cls(**kw)
 
 
@@ -368,7 +373,8 @@ class ControllerNode:
         self.stats = NodeStats()
         from planning.controller import ControllerParams
 
-        self._params = ControllerParams.from_dict(self.options.mode)  # raises InvalidRequest on a bad mode
+        # raises InvalidRequest on a bad mode
+        self._params = ControllerParams.from_dict(self.options.mode, safety=bool(self.options.safety))
         self._metrics = _Metrics.get(registry)
         self._grids: dict[str, Any] = dict(grids or {})
         self.default_map: str | None = None

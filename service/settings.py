@@ -74,6 +74,7 @@ class Settings(BaseSettings):
     kinematics: str = Field("holonomic", pattern="^(holonomic|diff-drive)$",
                             description="kinematics when a goal gives none")
     controller_mode: str | None = Field(None, description="apf, guided, elliptic or predictive")
+    safety: bool = Field(True, description="the controller's safety layer (planning.safety), in every mode")
 
     @field_validator("api_token", mode="before")
     @classmethod

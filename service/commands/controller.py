@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--default-map", default=None, metavar="ID_OR_FILE",
                    help="map for goals without map_id: a stored map id or a map file")
     p.add_argument("--mode", default=None, help="controller mode (apf, guided, elliptic, predictive)")
+    p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
+                   help="the safety layer: commands replaced by the closest velocity safe against walls, "
+                   "robots and tracks (default on; --no-safety: the modes as published)")
     p.add_argument("--pose-timeout", type=float, default=0.5, metavar="S",
                    help="a pose older than this makes its robot stale [s] (default 0.5)")
     p.add_argument("--track-ttl", type=float, default=1.0, metavar="S",
@@ -76,7 +79,8 @@ def _run(args: argparse.Namespace) -> int:
                                default_map=args.default_map)
     options = NodeOptions(rate_hz=args.rate, pose_timeout_s=args.pose_timeout, track_ttl_s=args.track_ttl,
                           robot_radius=args.robot_radius, max_speed=args.max_speed,
-                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id)
+                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
+                          safety=args.safety)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -138,7 +138,9 @@ def test_evasion_bound():
 
 @pytest.fixture(scope="module")
 def paper_pairs():
-    scs = [load(n, duration=200.0) for n in PAIRS]  # every encounter is over by t = 200 s
+    # the paper's modes as published: the safety layer off (issue 9); every encounter is over by t = 200 s
+    scs = [load(n, duration=200.0) for n in PAIRS]
+    scs = [dataclasses.replace(sc, params={**sc.params, "safety": False}) for sc in scs]
     return {
         mode: dict(zip(PAIRS, run_scenarios(scs, mode=mode), strict=True)) for mode in ("guided", "elliptic")
     }

@@ -1,0 +1,552 @@
+"""The safety layer: each robot's command replaced by the closest velocity safe over a short horizon.
+
+A stage of the one control law (`planning.controller.step`, after the mode's
+command and the predictive evasion, before the acceleration limit and the
+kinematics), so the simulator and the Zenoh node get the same rule. Per robot
+it solves a small 2-D program in velocity space, compiled with numba and
+batched over robots:
+
+    minimise |v - u|  over v  subject to  |v| <= max_speed,
+                                          |v - v_now| <= max_accel * dt   (holonomic robots),
+                                          a set of half-planes  v . n_k <= b_k
+
+where u is the mode's command (the preferred velocity) and the half-planes are
+
+- **walls**: every blocked boundary cell (and the ring of cells just outside
+  the map) within braking reach of the robot, whose nearest point lies at
+  distance d in direction n: ``v . n <= b(d - r - safety_gap_walls)`` with
+  ``b(D)^2 / (2 max_accel) + b dt = D``: at that approach speed the robot,
+  holding the command for one tick and then braking, stops before its disc
+  touches the cell. The half-plane through the cell's nearest point excludes
+  the whole (convex) cell, so a robot at a corner or in a corridor gets every
+  wall it needs, not only the nearest;
+- **other Lodestar robots**: ORCA half-planes (van den Berg, Guy, Lin,
+  Manocha, "Reciprocal n-body collision avoidance", ISRR 2011) over the
+  horizon ``safety_tau_robots``, each robot taking half the avoidance (the
+  whole of it against a robot that is not driving: reached, idle, failed);
+- **tracked obstacles**: the same velocity-obstacle half-plane under their
+  constant-velocity prediction, over ``safety_tau_obstacles``, with full
+  responsibility.
+
+The program is solved by an incremental randomised-style 2-D linear program
+in the manner of RVO2's ``linearProgram1/2/3`` (written here from the paper's
+description): constraints are added one at a time; when the current optimum
+violates one, the new optimum lies on that constraint's line (a 1-D problem).
+Where no velocity satisfies every half-plane, the least-violating one (the
+smallest largest violation, in m/s) within the speed and acceleration limits
+is taken (``linearProgram3``'s idea); against walls that is braking. A robot
+whose acceleration-limited command already satisfies every half-plane is left
+alone after one dot product per constraint.
+
+Differential-drive robots get the 2-D optimum as the direction to steer to
+(the step's heading controller turns towards it) and a cap on their forward
+speed: the largest v for which the velocity they actually produce, v along
+their current heading, satisfies every half-plane (a 1-D program). A
+diff-drive robot can brake along its heading at any time, so walls stay safe;
+scoring (v, w) candidates would cost far more for little gain at 20 Hz, where
+the heading turns by at most max_yaw_rate * dt (0.075 rad) per tick.
+
+Frames and units: world frame; metres, m/s, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+import planning.controller as _controller  # `_pairs`: the step's spatial-hash pair finding (imported lazily)
+
+if TYPE_CHECKING:
+    from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
+
+__all__ = ["CHANGED_EPS", "WALL_BRAKE", "safe_commands", "wall_speed"]
+
+#: A command counts as changed by the layer when it moved by more than this [m/s].
+CHANGED_EPS = 1e-3
+#: Sides of the polygon inscribed in the acceleration disc (hard constraints of holonomic robots).
+_ACCEL_SIDES = 8
+#: Most wall half-planes per robot (the nearest cells are kept).
+_MAX_WALLS = 48
+#: Deceleration towards walls, as a share of max_accel, that the layer can always deliver: the polygon
+#: inscribed in the acceleration disc reaches cos(pi / 8) of it, and braking towards two perpendicular walls
+#: at once (a corner) leaves 1 / sqrt(2) of that to each.
+WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
+#: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
+_RECOVER_S = 0.5
+_EPS = 1e-9
+#: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
+_HEAD_ON = 0.1
+
+
+def wall_speed(D: np.ndarray | float, max_accel: float, dt: float) -> np.ndarray:
+    """Largest approach speed [m/s] towards a wall at free distance ``D`` [m] that still stops in time.
+
+    Solves ``b^2 / (2 a) + b dt = D`` for b >= 0 with a = `WALL_BRAKE` *
+    ``max_accel`` [m/s^2] (hold the command for one tick of ``dt`` [s], then
+    brake at a); for D < 0 (inside the gap) it is D / 0.5 s: move away, gently.
+
+    >>> a = 1.0 / WALL_BRAKE
+    >>> round(float(wall_speed(0.125 + 0.025, a, 0.05)), 6)
+    0.5
+    """
+    D = np.asarray(D, float)
+    a = max(float(max_accel) * WALL_BRAKE, 1e-9)
+    pos = a * (-dt + np.sqrt(dt * dt + 2.0 * np.maximum(D, 0.0) / a))
+    return np.where(D >= 0.0, pos, D / max(_RECOVER_S, dt))
+
+
+def safe_commands(
+    params: ControllerParams,
+    robots: RobotBatch,
+    vel: np.ndarray,
+    u: np.ndarray,
+    active: np.ndarray,
+    tracks: Tracks,
+    field: StaticField | None,
+    dt: float,
+    cull: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """The closest safe velocity to each robot's command (the safety stage of `planning.controller.step`).
+
+    Parameters
+    ----------
+    params : ControllerParams
+        Uses ``max_accel`` and the ``safety_*`` parameters.
+    robots : RobotBatch
+        Positions, radii, speed limits, kinematics, headings and groups (N).
+    vel : ndarray of shape (N, 2)
+        Measured world velocities [m/s], already within each robot's max_speed.
+    u : ndarray of shape (N, 2)
+        The mode's command (preferred velocity) [m/s], within max_speed.
+    active : ndarray of shape (N,) of bool
+        Robots that drive this step; the others keep their command and count
+        as still obstacles (full responsibility for the active ones).
+    tracks : Tracks
+        Moving obstacles (M), predicted at constant velocity.
+    field : StaticField or None
+        The static map's distance field (blocked cells hold 0); None: no walls.
+    dt : float
+        Time to the next tick [s].
+    cull : bool, optional
+        Passed to the step's pair finder (`planning.controller._pairs`).
+
+    Returns
+    -------
+    u_safe : ndarray of shape (N, 2)
+        Safe world velocity [m/s]; for holonomic robots within max_accel * dt
+        of ``vel`` wherever the layer changed it (the step's acceleration
+        limit then leaves it as is).
+    v_cap : ndarray of shape (N,) or None
+        Differential-drive robots: largest safe forward speed [m/s] along the
+        current heading (+inf where unconstrained, may be < 0: back off);
+        None when there is no diff-drive robot.
+    changed : ndarray of shape (N,) of bool
+        The layer moved the (acceleration-limited) command by more than
+        `CHANGED_EPS` (holonomic robots; the step adds the diff-drive speed cap).
+    """
+    p = params
+    n = len(robots.pos)
+    changed = np.zeros(n, bool)
+    any_diff = bool(robots.diff_drive.any()) if n else False
+    v_cap = np.full(n, np.inf) if any_diff else None
+    if n == 0 or not active.any():
+        return u, v_cap, changed
+    pos = np.ascontiguousarray(robots.pos, float)
+    rad, vmax = robots.radius, robots.max_speed
+    m = len(tracks)
+    vmax_all = float(vmax.max())
+    rmax = float(rad.max())
+
+    # -- neighbours: tracks and the other robots, culled by the step's pair finder -----------
+    opos = np.concatenate([tracks.pos, pos])
+    ovel = np.concatenate([tracks.vel, vel])
+    orad = np.concatenate([tracks.radius, rad])
+    ok = np.isfinite(opos).all(axis=1) & np.isfinite(ovel).all(axis=1)
+    tspeed = np.hypot(tracks.vel[:, 0], tracks.vel[:, 1]) if m else np.zeros(0)
+    tau = np.concatenate([np.full(m, p.safety_tau_obstacles), np.full(n, p.safety_tau_robots)])
+    ospeed = np.concatenate([tspeed, vmax])
+    reach = tau * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
+    reach = np.where(ok, np.minimum(reach, 1e6), -1.0)
+    owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
+    ii, jj = _controller._pairs(pos, np.where(ok[:, None], opos, 0.0), reach, owner, cull)
+    keep = active[ii]
+    if robots.group is not None or tracks.group is not None:
+        rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
+        tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
+        keep &= rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
+    ii, jj = ii[keep], jj[keep]
+    order = np.argsort(ii, kind="stable")
+    ii, jj = ii[order], jj[order]
+    start = np.searchsorted(ii, np.arange(n + 1)).astype(np.int64)
+    # robot neighbours that drive share the avoidance; tracks and parked robots do not move for us
+    resp = np.ones(len(jj))
+    rob = jj >= m
+    resp[rob] = np.where(active[jj[rob] - m], 0.5, 1.0)
+    pair_tau = tau[jj]
+
+    if field is not None:
+        dist = field.dist
+        ox, oy = field.origin
+        res = float(field.resolution)
+        has_field = True
+    else:
+        dist = np.zeros((1, 1))
+        ox = oy = 0.0
+        res = 1.0
+        has_field = False
+
+    out = np.ascontiguousarray(u, float).copy()
+    cap = np.full(n, np.inf)
+    nmax = int(np.max(np.diff(start))) if n else 0
+    _solve(pos, np.ascontiguousarray(vel, float), np.ascontiguousarray(u, float),
+           np.ascontiguousarray(rad, float), np.ascontiguousarray(vmax, float),
+           np.ascontiguousarray(robots.diff_drive, np.bool_), np.ascontiguousarray(robots.yaw, float),
+           np.ascontiguousarray(active, np.bool_), start, np.ascontiguousarray(jj, np.int64),
+           np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
+           resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots),
+           np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
+           float(p.max_accel), float(dt), nmax, out, cap, changed)
+    return out, (cap if any_diff else None), changed
+
+
+# --------------------------------------------------------------------------- compiled kernels
+# A line k is row k of an (K, 4) array: a point (x, y) and a unit direction (dx, dy); the feasible
+# side is on its left: det(d, p - v) <= 0.
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _det(ax, ay, bx, by):  # pragma: no cover - compiled
+    return ax * by - ay * bx
+
+
+@numba.njit(cache=True, nogil=True)
+def _halfplane(L, k, nx, ny, b):  # pragma: no cover - compiled
+    """Write line k as the half-plane v . n <= b (n a unit vector)."""
+    L[k, 0] = b * nx
+    L[k, 1] = b * ny
+    L[k, 2] = -ny
+    L[k, 3] = nx
+
+
+@numba.njit(cache=True, nogil=True)
+def _lp1(L, k, radius, ox, oy, use_dir, res):  # pragma: no cover - compiled
+    """Best point on line k subject to lines 0..k-1 and |v| <= radius; False if none exists.
+
+    Objective: closest to (ox, oy), or (use_dir) farthest along the unit direction (ox, oy).
+    """
+    px, py, dx, dy = L[k, 0], L[k, 1], L[k, 2], L[k, 3]
+    dot = px * dx + py * dy
+    disc = dot * dot + radius * radius - (px * px + py * py)
+    if disc < 0.0:
+        return False  # the line misses the speed disc
+    s = math.sqrt(disc)
+    t_lo = -dot - s
+    t_hi = -dot + s
+    for j in range(k):
+        qx, qy, ex, ey = L[j, 0], L[j, 1], L[j, 2], L[j, 3]
+        # on v = p + t d, constraint j reads  t * det(e, d) >= det(e, q - p)
+        B = _det(ex, ey, dx, dy)
+        A = _det(ex, ey, qx - px, qy - py)
+        if abs(B) <= _EPS:
+            if A > _EPS:
+                return False  # parallel and on the wrong side of j
+            continue
+        t = A / B
+        if B > 0.0:
+            t_lo = max(t_lo, t)
+        else:
+            t_hi = min(t_hi, t)
+        if t_lo > t_hi:
+            return False
+    if use_dir:
+        t = t_hi if ox * dx + oy * dy > 0.0 else t_lo
+    else:
+        t = min(max(dx * (ox - px) + dy * (oy - py), t_lo), t_hi)
+    res[0] = px + t * dx
+    res[1] = py + t * dy
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _lp2(L, nl, radius, ox, oy, use_dir, res):  # pragma: no cover - compiled
+    """Optimum over lines 0..nl-1 and the speed disc; returns nl, or the first line that made it infeasible.
+
+    On failure ``res`` holds the optimum of the lines before the failing one.
+    """
+    if use_dir:
+        res[0] = ox * radius
+        res[1] = oy * radius
+    else:
+        oo = ox * ox + oy * oy
+        if oo > radius * radius:
+            f = radius / math.sqrt(oo)
+            res[0] = ox * f
+            res[1] = oy * f
+        else:
+            res[0] = ox
+            res[1] = oy
+    keep = np.empty(2)
+    for k in range(nl):
+        if _det(L[k, 2], L[k, 3], L[k, 0] - res[0], L[k, 1] - res[1]) > 0.0:
+            keep[0], keep[1] = res[0], res[1]
+            if not _lp1(L, k, radius, ox, oy, use_dir, res):
+                res[0], res[1] = keep[0], keep[1]
+                return k
+    return nl
+
+
+@numba.njit(cache=True, nogil=True)
+def _lp3(L, nl, n_hard, begin, radius, res, scratch):  # pragma: no cover - compiled
+    """Least-violating velocity: minimise the largest violation of the soft lines n_hard..nl-1.
+
+    Lines 0..n_hard-1 stay hard. Each time a soft line is violated by more
+    than the current worst, the optimum moves as far into it as the hard lines
+    and the equal-violation bisectors with the earlier soft lines allow.
+    """
+    worst = 0.0
+    keep = np.empty(2)
+    for i in range(begin, nl):
+        px, py, dx, dy = L[i, 0], L[i, 1], L[i, 2], L[i, 3]
+        if _det(dx, dy, px - res[0], py - res[1]) <= worst:
+            continue
+        k = 0
+        for h in range(n_hard):
+            scratch[k, :] = L[h, :]
+            k += 1
+        for j in range(n_hard, i):
+            qx, qy, ex, ey = L[j, 0], L[j, 1], L[j, 2], L[j, 3]
+            dd = _det(dx, dy, ex, ey)
+            if abs(dd) <= _EPS:
+                if dx * ex + dy * ey > 0.0:
+                    continue  # same direction: j is never the worse one where i is worst
+                bx = 0.5 * (px + qx)
+                by = 0.5 * (py + qy)
+            else:
+                t = _det(ex, ey, px - qx, py - qy) / dd
+                bx = px + t * dx
+                by = py + t * dy
+            cx = ex - dx
+            cy = ey - dy
+            cn = math.sqrt(cx * cx + cy * cy)
+            if cn <= _EPS:
+                continue
+            scratch[k, 0] = bx
+            scratch[k, 1] = by
+            scratch[k, 2] = cx / cn
+            scratch[k, 3] = cy / cn
+            k += 1
+        keep[0], keep[1] = res[0], res[1]
+        # push as far as possible into line i: along its inward normal
+        if _lp2(scratch, k, radius, -dy, dx, True, res) < k:
+            res[0], res[1] = keep[0], keep[1]  # rounding only: the old result is feasible there
+        worst = _det(dx, dy, px - res[0], py - res[1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # pragma: no cover - compiled
+    """Write line k: the ORCA / VO half-plane against one neighbour.
+
+    (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
+    neighbour velocity [m/s]; R: combined radius with the gap; the robot takes
+    ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
+    """
+    dist2 = rx * rx + ry * ry
+    R2 = R * R
+    if dist2 > R2:
+        inv = 1.0 / tau
+        # relative velocity seen from the centre of the truncation disc at p / tau
+        cx = wx - inv * rx
+        cy = wy - inv * ry
+        cc = cx * cx + cy * cy
+        dp = cx * rx + cy * ry
+        side = _det(rx, ry, cx, cy)
+        # (nearly) head-on: the nearest boundary point would be on the arc, straight behind, and two robots
+        # braking straight at each other deadlock. Both take the right leg instead: still a supporting
+        # line of the (convex) truncated cone, so still safe, and the same choice in both robots' frames.
+        head_on = abs(side) <= _HEAD_ON * math.sqrt(dist2 * cc)
+        if dp < 0.0 and dp * dp > R2 * cc and not head_on:
+            # nearest boundary point lies on the truncation arc
+            cl = math.sqrt(cc)
+            if cl < _EPS:
+                cl = _EPS
+            ux, uy = cx / cl, cy / cl
+            dirx, diry = uy, -ux
+            s = R * inv - cl
+            gx, gy = s * ux, s * uy
+        else:
+            # nearest boundary point lies on a leg of the cone
+            leg = math.sqrt(max(dist2 - R2, 0.0))
+            if side > 0.0 and not head_on:
+                dirx = (rx * leg - ry * R) / dist2
+                diry = (rx * R + ry * leg) / dist2
+            else:
+                dirx = -(rx * leg + ry * R) / dist2
+                diry = -(-rx * R + ry * leg) / dist2
+            dp2 = wx * dirx + wy * diry
+            gx = dp2 * dirx - wx
+            gy = dp2 * diry - wy
+    else:
+        # overlapping the gap: get out of it within a short time (one tick when in contact)
+        t = dt if dist2 < R_contact * R_contact else max(dt, _RECOVER_S)
+        inv = 1.0 / t
+        cx = wx - inv * rx
+        cy = wy - inv * ry
+        cl = math.sqrt(cx * cx + cy * cy)
+        if cl < _EPS:
+            cl = _EPS
+        ux, uy = cx / cl, cy / cl
+        dirx, diry = uy, -ux
+        s = R * inv - cl
+        gx, gy = s * ux, s * uy
+    L[k, 0] = vx + resp * gx
+    L[k, 1] = vy + resp * gy
+    L[k, 2] = dirx
+    L[k, 3] = diry
+
+
+@numba.njit(cache=True, nogil=True)
+def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, wd):  # pragma: no cover - compiled
+    """Write wall half-planes from line k0 on; returns the line count after them.
+
+    Every blocked cell with a free 4-neighbour (and the ring of cells just
+    outside the map) whose square comes within braking reach gives
+    v . n <= b(d - r - gap), n and d the direction and distance of the
+    square's nearest point; ``amax`` is the braking deceleration [m/s^2].
+    ``wd`` (MAX, 3) is scratch: (d, nx, ny).
+    """
+    H, W = dist.shape
+    reach = r + gap + vmax * vmax / (2.0 * amax) + vmax * dt + 0.5 * res
+    ci = int(math.floor((x - ox) / res))
+    cj = int(math.floor((y - oy) / res))
+    edge = min(x - ox, y - oy, ox + W * res - x, oy + H * res - y)
+    if 0 <= ci < W and 0 <= cj < H and edge > reach and dist[cj, ci] - 1.5 * res > reach:
+        return k0  # nothing blocked within reach: the common case costs one look-up
+    i0 = int(math.floor((x - reach - ox) / res))
+    i1 = int(math.floor((x + reach - ox) / res))
+    j0 = int(math.floor((y - reach - oy) / res))
+    j1 = int(math.floor((y + reach - oy) / res))
+    i0, i1 = max(i0, -1), min(i1, W)
+    j0, j1 = max(j0, -1), min(j1, H)
+    cnt = 0
+    cap = wd.shape[0]
+    for j in range(j0, j1 + 1):
+        for i in range(i0, i1 + 1):
+            inside = 0 <= i < W and 0 <= j < H
+            if inside:
+                if dist[j, i] > 0.0:
+                    continue
+                boundary = ((i > 0 and dist[j, i - 1] > 0.0) or (i < W - 1 and dist[j, i + 1] > 0.0)
+                            or (j > 0 and dist[j - 1, i] > 0.0) or (j < H - 1 and dist[j + 1, i] > 0.0))
+                if not boundary:
+                    continue
+            x0 = ox + i * res
+            y0 = oy + j * res
+            qx = min(max(x, x0), x0 + res)
+            qy = min(max(y, y0), y0 + res)
+            nx = qx - x
+            ny = qy - y
+            d = math.sqrt(nx * nx + ny * ny)
+            if d > reach:
+                continue
+            if d < _EPS:  # centre inside the cell: away from its centre
+                nx = x0 + 0.5 * res - x
+                ny = y0 + 0.5 * res - y
+                nn = math.sqrt(nx * nx + ny * ny)
+                if nn < _EPS:
+                    continue
+                nx /= nn
+                ny /= nn
+            else:
+                nx /= d
+                ny /= d
+            if cnt < cap:
+                wd[cnt, 0], wd[cnt, 1], wd[cnt, 2] = d, nx, ny
+                cnt += 1
+            else:  # full: replace the farthest kept cell if this one is nearer
+                far = 0
+                for q in range(1, cap):
+                    if wd[q, 0] > wd[far, 0]:
+                        far = q
+                if d < wd[far, 0]:
+                    wd[far, 0], wd[far, 1], wd[far, 2] = d, nx, ny
+    k = k0
+    for q in range(cnt):
+        D = wd[q, 0] - r - gap
+        b = amax * (-dt + math.sqrt(dt * dt + 2.0 * D / amax)) if D >= 0.0 else D / max(_RECOVER_S, dt)
+        _halfplane(L, k, wd[q, 1], wd[q, 2], b)
+        k += 1
+    return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r,
+           dist, ox, oy, res, has_field, gap_w, amax, dt, nmax, out, cap, changed):  # pragma: no cover
+    n = pos.shape[0]
+    size = _ACCEL_SIDES + _MAX_WALLS + nmax + 1
+    L = np.empty((size, 4))
+    scratch = np.empty((size, 4))
+    wd = np.empty((_MAX_WALLS, 3))
+    r2 = np.empty(2)
+    lim = amax * dt
+    inner = lim * math.cos(math.pi / _ACCEL_SIDES)
+    abrake = max(amax * WALL_BRAKE, 1e-9)
+    for i in range(n):
+        if not active[i]:
+            continue
+        x, y = pos[i, 0], pos[i, 1]
+        vx, vy = vel[i, 0], vel[i, 1]
+        holo = not diff[i]
+        # hard: the polygon inscribed in the acceleration disc around the current velocity
+        nl = 0
+        if holo:
+            for s in range(_ACCEL_SIDES):
+                a = 2.0 * math.pi * s / _ACCEL_SIDES
+                nx, ny = math.cos(a), math.sin(a)
+                _halfplane(L, nl, nx, ny, vx * nx + vy * ny + inner)
+                nl += 1
+        n_hard = nl
+        if has_field:
+            nl = _walls(L, nl, x, y, rad[i], vmax[i], dist, ox, oy, res, gap_w, abrake, dt, wd)
+        n_wall = nl
+        for q in range(start[i], start[i + 1]):
+            j = jj[q]
+            R0 = rad[i] + orad[j]
+            _vo_line(L, nl, opos[j, 0] - x, opos[j, 1] - y, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0,
+                     tau[q], dt, resp[q], vx, vy)
+            nl += 1
+        if nl == n_hard:
+            continue
+        # the command the step would give without the layer: u, acceleration-limited
+        px, py = u[i, 0], u[i, 1]
+        if holo:
+            ddx, ddy = px - vx, py - vy
+            dn = math.sqrt(ddx * ddx + ddy * ddy)
+            if dn > lim:
+                px = vx + ddx * lim / dn
+                py = vy + ddy * lim / dn
+        feasible = True
+        for k in range(n_hard, nl):
+            if _det(L[k, 2], L[k, 3], L[k, 0] - px, L[k, 1] - py) > 1e-9:
+                feasible = False
+                break
+        if not feasible:
+            vm = vmax[i]
+            got = _lp2(L, nl, vm, u[i, 0], u[i, 1], False, r2)
+            if got < nl:
+                # walls stay hard while they can be met; else they are relaxed with the rest
+                _lp3(L, nl, n_wall if got >= n_wall else n_hard, got, vm, r2, scratch)
+            out[i, 0], out[i, 1] = r2[0], r2[1]
+            if (r2[0] - px) ** 2 + (r2[1] - py) ** 2 > CHANGED_EPS * CHANGED_EPS:
+                changed[i] = True
+        if not holo:
+            # forward speed s along the heading h: each line reads  s * det(d, h) >= det(d, p)
+            hx, hy = math.cos(yaw[i]), math.sin(yaw[i])
+            best = math.inf
+            for k in range(n_hard, nl):
+                B = _det(L[k, 2], L[k, 3], hx, hy)
+                if B < -_EPS:
+                    best = min(best, _det(L[k, 2], L[k, 3], L[k, 0], L[k, 1]) / B)
+            cap[i] = best
