@@ -2,8 +2,10 @@
 
 Times `planning.controller.Controller.step` (what the Zenoh node calls every
 tick: gather, the pure step, scatter; other robots count as moving obstacles,
-so each robot meets M + N - 1 obstacles) in the ``elliptic`` mode, against two
-peers measured in the same run: the same step without culling (every robot
+so each robot meets M + N - 1 obstacles) in the ``elliptic`` mode with the
+safety layer on (`planning.safety`, the default), against peers measured in
+the same run: the same step with the layer off (``off_*`` columns; the
+layer's cost is the difference), and the same step without culling (every robot
 against every obstacle, dense numpy; only where N x (M + N) <= 3 million pairs)
 and the classic ``apf`` mode (fixed rho0, no escape: the cheapest law). The
 ``predictive`` mode is timed too: in these random worlds most robots have a
@@ -61,8 +63,9 @@ def make_world(grid: OccupancyGrid, n: int, m: int, rng: np.random.Generator):
     return start, goal, poses, tracks
 
 
-def time_step(grid, mode: str, cull: bool | None, start, goal, poses, tracks, reps: int) -> list[float]:
-    c = Controller(ControllerParams(mode=mode), grid, cull=cull)
+def time_step(grid, mode: str, cull: bool | None, start, goal, poses, tracks, reps: int,
+              safety: bool = True) -> tuple[list[float], list[float]]:
+    c = Controller(ControllerParams(mode=mode, safety=safety), grid, cull=cull)
     for k in range(len(start)):
         c.set_robot(f"r{k}", radius=0.2, max_speed=0.5)
         c.set_path(f"r{k}", np.array([start[k], goal[k]]))
@@ -95,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             probe, _ = time_step(grid, "elliptic", None, *world, 2)
             reps = args.reps or int(np.clip(2000.0 / max(np.median(probe), 1e-3), 5, 200))
             wall, cpu = time_step(grid, "elliptic", None, *world, reps)
+            _, off = time_step(grid, "elliptic", None, *world, reps, safety=False)
             _, classic = time_step(grid, "apf", None, *world, reps)
             _, pred = time_step(grid, "predictive", None, *world, max(3, reps // 10))
             dense = None
@@ -104,15 +108,19 @@ def main(argv: list[str] | None = None) -> int:
             row = {"robots": n, "tracks": m, "reps": reps, "cpu_median_ms": med,
                    "cpu_p99_ms": float(np.percentile(cpu, 99)), "wall_median_ms": float(np.median(wall)),
                    "wall_p99_ms": float(np.percentile(wall, 99)),
+                   "off_cpu_median_ms": float(np.median(off)),
+                   "off_cpu_p99_ms": float(np.percentile(off, 99)),
                    "dense_cpu_ms": float(np.median(dense)) if dense else None,
                    "dense_ratio": float(np.median(dense)) / med if dense else None,
                    "apf_cpu_ms": float(np.median(classic)), "apf_ratio": float(np.median(classic)) / med,
                    "predictive_cpu_ms": float(np.median(pred))}
             rows.append(row)
     cols = ["robots", "tracks", "reps", "cpu_median_ms", "cpu_p99_ms", "wall_median_ms", "wall_p99_ms",
+            "off_cpu_median_ms", "off_cpu_p99_ms",
             "dense_cpu_ms", "dense_ratio", "apf_cpu_ms", "apf_ratio", "predictive_cpu_ms"]
-    table = format_table(rows, cols, title="Controller.step (elliptic, grid-hash culling), 1000 x 1000 map; "
-                         "ratio = peer / ours (dense: no culling; apf: classic mode); cpu = thread CPU time")
+    table = format_table(rows, cols, title="Controller.step (elliptic, safety layer on, grid-hash culling), "
+                         "1000 x 1000 map; off_*: layer off; ratio = peer / ours (dense: no culling; "
+                         "apf: classic mode); cpu = thread CPU time")
     emit({"benchmark": "controller", "map": "1000x1000 @ 0.1 m, 5% blocked", "rows": rows}, table, args.json)
     return 0
 

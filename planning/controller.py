@@ -651,7 +651,7 @@ def _within(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     """Velocities (N, 2) [m/s] scaled into |v| <= vmax (N,); non-finite rows become 0."""
     s = _norm(v)
     ok = np.isfinite(s)
-    scale = np.where(ok & (s > vmax), vmax / np.where(ok & (s > 0), s, 1.0), 1.0)
+    scale = vmax / np.maximum(np.where(ok, s, 1.0), np.maximum(vmax, 1e-12))
     return np.where(ok[:, None], v * scale[:, None], 0.0)
 
 
@@ -834,14 +834,16 @@ def step(
     # -- safety layer: the closest velocity that stays safe (planning.safety) ---------------------
     safety_changed, v_cap = np.zeros(n, bool), None
     if p.safety and n:
-        u, v_cap, safety_changed = safety.safe_commands(p, robots, vel, u, active, tracks, field, dt, cull)
+        # every robot is served: a parked or idle one (command 0) steps aside from what would hit it
+        served = np.ones(n, bool)
+        u, v_cap, safety_changed = safety.safe_commands(p, robots, vel, u, served, tracks, field, dt, cull)
 
     # -- acceleration limit, kinematics -------------------------------------------------
     du = u - vel
     dn = _norm(du)
     lim = p.max_accel * dt
     cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, _EPS))[:, None]
-    cmd_xy[~active & (_norm(vel) <= lim)] = 0.0
+    cmd_xy[~active & ~safety_changed & (_norm(vel) <= lim)] = 0.0
     cmd_vw = np.zeros((n, 2))
     if robots.diff_drive.any():
         cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
@@ -851,7 +853,7 @@ def step(
             capped = np.maximum(np.minimum(cmd_vw[:, 0], v_cap), v_now - lim)
             safety_changed |= robots.diff_drive & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS)
             cmd_vw[:, 0] = capped
-        cmd_vw[~active] = 0.0
+        cmd_vw[~active & ~safety_changed] = 0.0
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
     cmd_xy = _within(cmd_xy, vmax)
 

@@ -122,8 +122,9 @@ def safe_commands(
     u : ndarray of shape (N, 2)
         The mode's command (preferred velocity) [m/s], within max_speed.
     active : ndarray of shape (N,) of bool
-        Robots that drive this step; the others keep their command and count
-        as still obstacles (full responsibility for the active ones).
+        Robots the layer serves (the step serves all: a parked robot, command
+        0, steps aside from what would hit it); the others keep their command
+        and count as still obstacles (full responsibility for the served ones).
     tracks : Tracks
         Moving obstacles (M), predicted at constant velocity.
     field : StaticField or None

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 
-from service.node import NodeOptions
+from service.commands.controller import register
+from service.node import ControllerNode, NodeOptions
 from service.settings import Settings
 
 pytestmark = pytest.mark.timeout(60)
@@ -37,3 +40,18 @@ def test_node_options_follow_the_service_settings(tmp_path):
     o = NodeOptions.from_settings(Settings(data_dir=tmp_path, pose_timeout_s=0.3, track_ttl_s=2.0,
                                            kinematics="diff-drive", controller_mode="guided"))
     assert (o.pose_timeout_s, o.track_ttl_s, o.kinematics, o.mode) == (0.3, 2.0, "diff-drive", "guided")
+
+
+def test_the_safety_layer_switch_reaches_the_controller(tmp_path, monkeypatch):
+    assert NodeOptions.from_settings(Settings(data_dir=tmp_path)).safety is True
+    monkeypatch.setenv("LODESTAR_SAFETY", "false")
+    assert NodeOptions.from_settings(Settings(data_dir=tmp_path)).safety is False
+    net = SimpleNamespace(zenoh_connect=[], zenoh_listen=[], zenoh_config=None, rate_hz=20.0,
+                          default_map=None)
+    assert ControllerNode(net, None, options=NodeOptions(safety=False))._params.safety is False
+    assert ControllerNode(net, None)._params.safety is True
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    parser = sub.choices["controller"]
+    assert parser.parse_args([]).safety is True
+    assert parser.parse_args(["--no-safety"]).safety is False
