@@ -77,6 +77,8 @@ WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
 _EPS = 1e-9
+#: Share of the gap between discs that the layer already treats as contact.
+_CONTACT_SHARE = 0.2
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
 _HEAD_ON = 0.1
 
@@ -351,10 +353,16 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     """Write line k: the ORCA / VO half-plane against one neighbour.
 
     (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
-    neighbour velocity [m/s]; R: combined radius with the gap; the robot takes
+    neighbour velocity [m/s]; R: combined radius with the gap (R_contact:
+    without); the robot takes
     ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
     """
     dist2 = rx * rx + ry * ry
+    if dist2 <= R * R:
+        resp = 1.0  # inside the gap the other may be pinned (by a wall, its own limits): all of it, each
+    if R_contact * R_contact < dist2 <= R * R:
+        # inside the gap but not in contact: no closer than halfway to contact within the horizon
+        R = 0.5 * (R_contact + math.sqrt(dist2))
     R2 = R * R
     if dist2 > R2:
         inv = 1.0 / tau
@@ -390,9 +398,8 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
             gx = dp2 * dirx - wx
             gy = dp2 * diry - wy
     else:
-        # overlapping the gap: get out of it within a short time (one tick when in contact)
-        t = dt if dist2 < R_contact * R_contact else max(dt, _RECOVER_S)
-        inv = 1.0 / t
+        # in contact: get out of it within one tick
+        inv = 1.0 / dt
         cx = wx - inv * rx
         cy = wy - inv * ry
         cl = math.sqrt(cx * cx + cy * cy)
@@ -514,7 +521,8 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
         n_wall = nl
         for q in range(start[i], start[i + 1]):
             j = jj[q]
-            R0 = rad[i] + orad[j]
+            # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
+            R0 = rad[i] + orad[j] + _CONTACT_SHARE * gap_r
             _vo_line(L, nl, opos[j, 0] - x, opos[j, 1] - y, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0,
                      tau[q], dt, resp[q], vx, vy)
             nl += 1
