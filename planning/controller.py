@@ -195,18 +195,30 @@ class ControllerParams:
     safety : bool
         The safety layer (`planning.safety`, every mode): the command is
         replaced by the closest velocity that stays safe against walls, the
-        other robots and the tracks over a short horizon. Default True; the
-        paper's modes as published are ``safety=False``.
+        other robots and the tracks over a short horizon (docs/safety.md).
+        Default True (issue 9: on in every mode); the paper's modes as
+        published are ``safety=False``. Measured: 12 robots swapping ends of
+        a 2.5 m aisle, 7 collisions off, 0 on; 20 robots in four crossing
+        streams, 14 off, 0 on.
     safety_tau_robots : float
-        Safety layer: ORCA horizon [s] against the other robots. Default 2.0.
+        Safety layer: ORCA horizon [s] against the other robots (each takes
+        half). Default 2.0: 40 robots with 6 tracks on the warehouse (two
+        seeds) had 0 collisions at 2 s; 3 s collided more and fewer robots
+        arrived (the crowd jams), 1 s reacts too late for 0.5 m/s robots.
     safety_tau_obstacles : float
         Safety layer: velocity-obstacle horizon [s] against tracks (constant
-        velocity, full responsibility). Default 2.0.
+        velocity, full responsibility). Default 2.0: in the same runs 4 s
+        pinned more robots between a track and a wall and collided more.
     safety_gap_robots : float
-        Safety layer: gap [m] kept between discs of robots and tracks. Default 0.05.
+        Safety layer: gap [m] kept between discs of robots and tracks; the
+        layer counts a fifth of it as contact already. Default 0.05: with it
+        the closest approaches in 60-robot runs were 0.01-0.05 m and no
+        contact; least-violating answers eat into the gap, never through it.
     safety_gap_walls : float
         Safety layer: gap [m] kept between the disc and blocked cells (the
-        braking distance comes on top). Default 0.05.
+        braking distance comes on top). Default 0.05: robots driven at a
+        wall settle at it; the least wall clearance over every crowd run
+        was 0.050 m.
     """
 
     mode: str = "elliptic"
