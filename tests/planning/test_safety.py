@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +16,8 @@ from planning.controller import Controller, ControllerParams, Tracks, static_fie
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 from planning.kinematics import integrate
+from planning.scenario import load_scenario
+from planning.simulate import run_scenarios
 
 DT = 0.05
 
@@ -378,3 +382,21 @@ def test_command_never_exceeds_the_limits_whatever_the_robot_reports(vx, kinemat
     assert np.hypot(*out.cmd_xy[0]) <= 0.5 + 1e-12
     assert abs(out.cmd_vw[0, 0]) <= 0.5 + 1e-12
     assert abs(out.cmd_vw[0, 1]) <= c.params.max_yaw_rate + 1e-12
+
+
+# -- crowds on the bundled warehouse ----------------------------------------------------------------------
+
+
+def test_shipped_crowd_scenarios_collide_without_the_layer_and_never_with_it():
+    root = Path(__file__).resolve().parents[2] / "scenarios"
+    scs = [load_scenario(root / f"safety-{name}.json") for name in ("aisle-swap", "intersection")]
+    # a gentler APF command than the default, so that robots really meet (default gains keep them 1 m apart)
+
+    def with_(on):
+        return [dataclasses.replace(sc, duration=60.0, params={**sc.params, "eta": 0.5, "safety": on})
+                for sc in scs]
+    for res in run_scenarios(with_(True)):
+        assert not any(r.collided for r in res.robots), res.name
+        assert min(r.min_clearance for r in res.robots) >= 0.04
+    off = run_scenarios(with_(False))
+    assert all(any(r.collided for r in res.robots) for res in off)  # the test can fail
