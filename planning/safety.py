@@ -23,7 +23,8 @@ where u is the mode's command (the preferred velocity) and the half-planes are
 - **other Lodestar robots**: ORCA half-planes (van den Berg, Guy, Lin,
   Manocha, "Reciprocal n-body collision avoidance", ISRR 2011) over the
   horizon ``safety_tau_robots``, each robot taking half the avoidance (the
-  whole of it against a robot that is not driving: reached, idle, failed);
+  step serves every robot, so parked ones yield too); inside the gap each
+  takes all of it and may close only halfway to contact over the horizon;
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility.
@@ -34,7 +35,9 @@ description): constraints are added one at a time; when the current optimum
 violates one, the new optimum lies on that constraint's line (a 1-D problem).
 Where no velocity satisfies every half-plane, the least-violating one (the
 smallest largest violation, in m/s) within the speed and acceleration limits
-is taken (``linearProgram3``'s idea); against walls that is braking. A robot
+is taken (``linearProgram3``'s idea): the acceleration polygon stays hard,
+walls stay hard while they can be met with it, the rest is relaxed; against
+walls that is braking. A robot
 whose acceleration-limited command already satisfies every half-plane is left
 alone after one dot product per constraint.
 
