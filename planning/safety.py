@@ -80,6 +80,8 @@ WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
 _EPS = 1e-9
+#: Longest horizon [s] a slow robot is given (`_pair_horizon`).
+_LONGEST_S = 10.0
 #: Share of the gap between discs that the layer already treats as contact.
 _CONTACT_SHARE = 0.2
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
@@ -174,7 +176,9 @@ def safe_commands(
     tspeed = np.hypot(tracks.vel[:, 0], tracks.vel[:, 1]) if m else np.zeros(0)
     tau = np.concatenate([np.full(m, p.safety_tau_obstacles), np.full(n, p.safety_tau_robots)])
     ospeed = np.concatenate([tspeed, vmax])
-    reach = tau * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
+    # slow robots look further ahead (`_pair_horizon`): the longest horizon any robot may use per obstacle
+    tau_long = _pair_horizon(tau, rmax + orad + p.safety_gap_robots, float(vmax.min()))
+    reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
     reach = np.where(ok, np.minimum(reach, 1e6), -1.0)
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
     ii, jj = _controller._pairs(pos, np.where(ok[:, None], opos, 0.0), reach, owner, cull)
@@ -191,7 +195,7 @@ def safe_commands(
     resp = np.ones(len(jj))
     rob = jj >= m
     resp[rob] = np.where(active[jj[rob] - m], 0.5, 1.0)
-    pair_tau = tau[jj]
+    pair_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
 
     if field is not None:
         dist = field.dist
@@ -216,6 +220,16 @@ def safe_commands(
            np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
            float(p.max_accel), float(dt), nmax, out, cap, changed)
     return out, (cap if any_diff else None), changed
+
+
+def _pair_horizon(tau: np.ndarray, R: np.ndarray, vmax: np.ndarray | float) -> np.ndarray:
+    """Horizon [s] of a pair: ``tau``, lengthened to the time a slow robot needs to step aside.
+
+    Stepping aside by the combined radius R [m] takes R / max_speed; twice that
+    (at most `_LONGEST_S`) lets a 0.1 m/s robot clear a 0.4 m/s obstacle met
+    head-on (the Table 3 traps), which a 2 s horizon sees only 1 m ahead.
+    """
+    return np.maximum(tau, np.minimum(2.0 * R / np.maximum(vmax, 1e-6), _LONGEST_S))
 
 
 # --------------------------------------------------------------------------- compiled kernels
