@@ -179,9 +179,11 @@ def safe_commands(
     # slow robots look further ahead (`_pair_horizon`): the longest horizon any robot may use per obstacle
     tau_long = _pair_horizon(tau, rmax + orad + p.safety_gap_robots, float(vmax.min()))
     reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
-    reach = np.where(ok, np.minimum(reach, 1e6), -1.0)
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
-    ii, jj = _controller._pairs(pos, np.where(ok[:, None], opos, 0.0), reach, owner, cull)
+    sel = np.flatnonzero(ok)  # a neighbour with a non-finite state is no constraint (and no crash)
+    ii, jj = _controller._pairs(pos, np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6), owner[sel],
+                                cull)
+    jj = sel[jj]
     keep = active[ii]
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)

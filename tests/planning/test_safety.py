@@ -400,3 +400,15 @@ def test_shipped_crowd_scenarios_collide_without_the_layer_and_never_with_it():
         assert min(r.min_clearance for r in res.robots) >= 0.04
     off = run_scenarios(with_(False))
     assert all(any(r.collided for r in res.robots) for res in off)  # the test can fail
+
+
+def test_a_track_with_a_non_finite_state_is_ignored_not_fatal():
+    c = pair_controller()
+    c.set_robot("r", radius=0.2, max_speed=0.5)
+    c.set_path("r", np.array([[0.0, 0.0], [5.0, 0.0]]))
+    tracks = Tracks(np.array([[0.5, 0.0], [np.nan, 0.0]]), np.array([[np.inf, 0.0], [0.0, 0.0]]),
+                    np.array([0.2, 0.2]), ["bad-vel", "bad-pos"])
+    for cull in (False, True):
+        c.cull = cull
+        out = c.step(0.0, {"r": pose(0.0, 0.0, 0, 0.3, 0.0)}, tracks, DT)
+        assert np.isfinite(out.cmd_xy).all() and np.hypot(*out.cmd_xy[0]) <= 0.5 + 1e-12
