@@ -36,8 +36,9 @@ violates one, the new optimum lies on that constraint's line (a 1-D problem).
 Where no velocity satisfies every half-plane, the least-violating one (the
 smallest largest violation, in m/s) within the speed and acceleration limits
 is taken (``linearProgram3``'s idea): the acceleration polygon stays hard,
-walls stay hard while they can be met with it, the rest is relaxed; against
-walls that is braking. A robot
+walls stay hard while they can be met with it, the rest is relaxed; where
+not even the walls can be met, the least-violating velocity for the walls
+alone (braking) wins over the robots and tracks. A robot
 whose acceleration-limited command already satisfies every half-plane is left
 alone after one dot product per constraint.
 
@@ -564,8 +565,10 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             vm = vmax[i]
             got = _lp2(L, nl, vm, u[i, 0], u[i, 1], False, r2)
             if got < nl:
-                # walls stay hard while they can be met; else they are relaxed with the rest
-                _lp3(L, nl, n_wall if got >= n_wall else n_hard, got, vm, r2, scratch)
+                if got >= n_wall:  # walls stay hard while they can be met; the rest is relaxed
+                    _lp3(L, nl, n_wall, got, vm, r2, scratch)
+                else:  # not even the walls can be met: the least-violating velocity for the walls alone
+                    _lp3(L, n_wall, n_hard, got, vm, r2, scratch)
             out[i, 0], out[i, 1] = r2[0], r2[1]
             if (r2[0] - px) ** 2 + (r2[1] - py) ** 2 > CHANGED_EPS * CHANGED_EPS:
                 changed[i] = True
