@@ -30,7 +30,7 @@ import numpy as np
 
 from planning import apf
 from planning.errors import InvalidRequest
-from planning.evasion import evade, horizons
+from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.grid import OccupancyGrid
 from planning.kinematics import heading_command
 
@@ -94,6 +94,7 @@ _Z2 = np.zeros((0, 2))
 _Z1 = np.zeros(0)
 #: Above this many robot-obstacle pairs the step culls far pairs with a uniform grid (spatial hash).
 _DENSE_PAIRS = 4096
+_EVADE_TRACKS_ONLY = True
 
 
 # --------------------------------------------------------------------------- parameters
@@ -136,6 +137,20 @@ class ControllerParams:
     escape_gain : float
         Perpendicular escape as a multiple of the repulsion [-] (section 5.4).
         Default 3.0: 1 and 2 left the fastest traps colliding.
+    robot_repulsion : float
+        Gain [-] on eq. 3-7 and the escape for pairs of Lodestar robots while
+        the safety layer is on (it then takes robot pairs reciprocally, ORCA);
+        with the layer off robots repel each other at the paper's full gain,
+        whatever this says. Default 0.0: see docs/crowd-behaviour.md.
+    keep_right : float
+        Sideways speed [fraction of max_speed] towards the right while another
+        robot comes towards this one (`planning.evasion.keep_right`), with the
+        safety layer on. Default 0.3: see docs/crowd-behaviour.md.
+    keep_right_distance : float
+        Oncoming robots farther ahead than this [m] are ignored. Default 6.0.
+    keep_right_gap : float
+        Wanted gap [m] between the discs of two robots passing each other, and
+        kept from the wall on the right. Default 0.3.
     rho_min : float
         Clearance [m] below which the repulsion stops growing. Default 0.02:
         avoids infinities on contact without weakening the field before it.
@@ -202,6 +217,10 @@ class ControllerParams:
     k2: float = 0.3
     k1: float = 5.0
     escape_gain: float = 3.0
+    robot_repulsion: float = 0.0
+    keep_right: float = 0.3
+    keep_right_distance: float = 6.0
+    keep_right_gap: float = 0.3
     rho_min: float = 0.02
     eta_static: float = 0.01
     rho0_static: float = 0.3
@@ -594,9 +613,12 @@ def _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, out_i,
 
 
 @numba.njit(cache=True, nogil=True)
-def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain,
+def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain, ogain,
                  f_rep, f_esc):  # pragma: no cover - compiled
-    """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels."""
+    """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels.
+
+    ``ogain`` (per obstacle) scales both; 0 skips the obstacle.
+    """
     for q in range(ii.shape[0]):
         i, j = ii[q], jj[q]
         rx = pos[i, 0] - opos[j, 0]
@@ -604,9 +626,9 @@ def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min,
         dist = math.sqrt(rx * rx + ry * ry)
         rho = dist - rad[i] - orad[j]
         rho0 = apf.rho0_1(rx, ry, ovel[j, 0], ovel[j, 1], k1, b) if ell_r[i] else b
-        if not rho < rho0:
+        if not rho < rho0 or ogain[j] == 0.0:
             continue
-        mag = apf.repulsion_1(rho, rho0, eta, rho_min)
+        mag = apf.repulsion_1(rho, rho0, eta, rho_min) * ogain[j]
         if dist > _EPS:
             f_rep[i, 0] += rx / dist * mag
             f_rep[i, 1] += ry / dist * mag
@@ -764,8 +786,13 @@ def step(
 
     f_rep = np.zeros((n, 2))
     f_esc = np.zeros((n, 2))
+    # With the safety layer on it takes robot pairs reciprocally: their APF terms get robot_repulsion.
+    crowd = bool(getattr(p, "safety", False))
+    ogain = np.ones(len(opos))
+    if crowd:
+        ogain[m:] = p.robot_repulsion
     _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, p.k1, p.eta, p.rho_min,
-                 p.escape_gain if elliptic else 0.0, f_rep, f_esc)
+                 p.escape_gain if elliptic else 0.0, ogain, f_rep, f_esc)
     rel = pos[ii] - opos[jj] if any_pred else None
 
     # -- the static map --------------------------------------------------------------
@@ -789,13 +816,22 @@ def step(
     speed = np.minimum(speed, to_goal / max(dt, 1e-6))
     u = force / np.maximum(fmag, _EPS)[:, None] * speed[:, None]
     u[~active] = 0.0
+    if elliptic:
+        avoiding = active & ell_r & ((_norm(f_rep) > 0) | (_norm(f_esc) > 0))
+        u = limit_escape(p, field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
+    if crowd:
+        u = keep_right(p, field, pos, rad, vmax, u, f_att, active, ii, jj, opos, ovel, orad, owner >= 0)
 
     # -- predictive: time-to-collision evasion ----------------------------------------
     threat_robot = np.zeros(n, bool)
     evade_key = st.evade_key.copy()
     evade_side = st.evade_side.copy()
     if any_pred and len(ii):
-        u, threat_robot, evade_key, evade_side = evade(p, robots, u, f_att, active & pred_r, ii, jj, rel,
+        ei, ej, erel = ii, jj, rel
+        if crowd and _EVADE_TRACKS_ONLY:  # robot pairs are the safety layer's (reciprocal)
+            tk = owner[jj] < 0
+            ei, ej, erel = ii[tk], jj[tk], rel[tk]
+        u, threat_robot, evade_key, evade_side = evade(p, robots, u, f_att, active & pred_r, ei, ej, erel,
                                                          opos, ovel, orad, okey, field, evade_key, evade_side)
 
     # -- acceleration limit, kinematics -------------------------------------------------

@@ -17,13 +17,174 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["evade", "horizons"]
+__all__ = ["evade", "horizons", "keep_right", "limit_escape", "room_along"]
 
 _EPS = 1e-12
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
     return np.hypot(v[:, 0], v[:, 1])
+
+def room_along(field, pos: np.ndarray, dirs: np.ndarray, radius: np.ndarray, *, margin: float,
+               reach: float, iters: int = 6) -> np.ndarray:
+    """Free distance [m] a disc can travel from ``pos`` along ``dirs`` before its wall clearance is ``margin``.
+
+    Sphere tracing on the static map's distance field (Hart, "Sphere tracing", 1996): from s = 0,
+    step by the clearance left at pos + s dir, ``iters`` times. Every step is safe, so the result
+    never overshoots a wall; it may fall short of an oblique one (conservative).
+
+    Parameters
+    ----------
+    field : planning.controller.StaticField
+    pos : ndarray (P, 2)       start points [m], world frame
+    dirs : ndarray (P, 2)      unit directions [-]
+    radius : ndarray (P,)      disc radii [m]
+    margin : float             clearance [m] to keep
+    reach : float              no room beyond this [m] is looked for
+    iters : int                tracing steps
+
+    Returns
+    -------
+    ndarray (P,)
+        In [0, reach]; 0 when the disc is already within ``margin`` of a wall.
+    """
+    s = np.zeros(len(pos))
+    half = 0.5 * field.resolution
+    for _ in range(iters):
+        d, _g = field.sample(pos + dirs * s[:, None])
+        s = np.minimum(s + np.maximum(d - half - radius - margin, 0.0), reach)
+    return s
+
+
+def limit_escape(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, u: np.ndarray,
+                 f_att: np.ndarray, avoiding: np.ndarray) -> np.ndarray:
+    """Cap the sideways part of avoiding robots' commands by the room the walls leave on that side.
+
+    The repulsion of eq. 3-7 and the escape of section 5.4 push a robot
+    sideways off its path whatever lies there. Here, for each robot that is
+    ``avoiding`` something, the command's component perpendicular to the
+    attraction (direction e) is limited to the speed from which it can still
+    brake before the wall with half its acceleration, sqrt(max_accel room)
+    (the turn back along the path uses the other half: with all of it the
+    robot overshot the margin by 0.12 m). The room is the free distance along
+    e (`room_along`, keeping ``safety_margin``) from the robot and from the
+    points 0.5 ... 3 s ahead at full speed along the attraction, the way it
+    goes once the obstacle has passed: a wall block just ahead counts
+    (measured along the command instead, a 1 m/s robot dodged down beside such
+    a block and then drove into its side). Without walls (no field) u is
+    unchanged, so the paper's empty-world runs are untouched.
+
+    Parameters
+    ----------
+    p : ControllerParams
+    field : StaticField or None
+    pos, u, f_att : ndarray (N, 2)   positions [m], commands [m/s], attraction
+    radius, vmax : ndarray (N,)      [m], [m/s]
+    avoiding : ndarray (N,) bool     robots whose command has a repulsion or escape part
+
+    Returns
+    -------
+    ndarray (N, 2)
+        The limited commands [m/s] (a copy when any changed).
+    """
+    if field is None or not avoiding.any():
+        return u
+    an = _norm(f_att)
+    sel = np.flatnonzero(avoiding & (an > _EPS))
+    if not len(sel):
+        return u
+    a = f_att[sel] / an[sel, None]
+    us = u[sel]
+    lat = us - a * np.einsum("pk,pk->p", us, a)[:, None]
+    ln = _norm(lat)
+    keep = ln > 1e-6
+    sel, a, lat, ln = sel[keep], a[keep], lat[keep], ln[keep]
+    if not len(sel):
+        return u
+    e = lat / ln[:, None]
+    k = len(sel)
+    taus = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    ahead = a * vmax[sel, None]
+    starts = np.concatenate([pos[sel] + ahead * tau for tau in taus])
+    room = room_along(field, starts, np.tile(e, (len(taus), 1)), np.tile(radius[sel], len(taus)),
+                      margin=p.safety_margin, reach=5.0).reshape(len(taus), k).min(axis=0)
+    cap = np.sqrt(p.max_accel * room)
+    over = np.maximum(ln - cap, 0.0)
+    if not over.any():
+        return u
+    u = u.copy()
+    u[sel] -= e * over[:, None]
+    return u
+
+
+def keep_right(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, u: np.ndarray,
+               f_att: np.ndarray, active: np.ndarray, ii: np.ndarray, jj: np.ndarray, opos: np.ndarray,
+               ovel: np.ndarray, orad: np.ndarray, is_robot: np.ndarray) -> np.ndarray:
+    """Keep right of oncoming robots: a sideways bias of the command, bounded by the walls' room.
+
+    A robot i with another robot j ahead along its attraction a (0 < ahead <=
+    ``keep_right_distance``), coming towards it (v_j . a < -0.05 m/s), and not
+    yet passing on its left by r_i + r_j + ``keep_right_gap``, adds a velocity
+    ``keep_right * max_speed`` towards its right (a rotated by -90 degrees).
+    Both robots of a head-on pair do it, so they pass on the right like the
+    head-on rule of the escape (section 5.4) and the traffic rule, each taking
+    half the offset (the reciprocal idea of ORCA, van den Berg et al. 2011).
+    The sideways speed is capped by sqrt(max_accel room), room the free
+    distance to the right (`room_along`, keeping ``keep_right_gap``), so in a
+    two-way aisle the robot settles in its right lane instead of bouncing
+    between the walls and the other robot.
+
+    Parameters
+    ----------
+    p : ControllerParams
+    field : StaticField or None      no walls when None
+    pos, u, f_att : ndarray (N, 2)   robots [m], commands [m/s], attraction
+    radius, vmax : ndarray (N,)
+    active : ndarray (N,) bool       robots the bias may change
+    ii, jj : ndarray (P,)            robot-obstacle pairs in range (`planning.controller.step`)
+    opos, ovel, orad : ndarray       every obstacle (tracks, then robots)
+    is_robot : ndarray (len(opos),) bool
+
+    Returns
+    -------
+    ndarray (N, 2)
+        Commands [m/s], no faster than ``max_speed``.
+    """
+    if p.keep_right <= 0 or not len(ii):
+        return u
+    an = _norm(f_att)
+    sel = is_robot[jj] & active[ii] & (an[ii] > _EPS)
+    i, j = ii[sel], jj[sel]
+    if not len(i):
+        return u
+    a = f_att[i] / an[i, None]
+    right = np.stack([a[:, 1], -a[:, 0]], 1)
+    rel = opos[j] - pos[i]
+    ahead = np.einsum("pk,pk->p", rel, a)
+    left = -np.einsum("pk,pk->p", rel, right)
+    need = radius[i] + orad[j] + p.keep_right_gap
+    onc = ((ahead > 0) & (ahead <= p.keep_right_distance) & (np.einsum("pk,pk->p", ovel[j], a) < -0.05)
+           & (left < need) & (left > -need))
+    if not onc.any():
+        return u
+    rob = np.unique(i[onc])
+    a = f_att[rob] / an[rob, None]
+    right = np.stack([a[:, 1], -a[:, 0]], 1)
+    lat = p.keep_right * vmax[rob]
+    if field is not None:
+        room = room_along(field, pos[rob], right, radius[rob], margin=p.keep_right_gap, reach=5.0)
+        lat = np.minimum(lat, np.sqrt(p.max_accel * room))
+    # the bias replaces whatever sideways part the command had towards the right
+    us = u[rob]
+    cur = np.einsum("pk,pk->p", us, right)
+    add = np.maximum(lat - np.maximum(cur, 0.0), 0.0)
+    un = us + right * add[:, None]
+    spd = _norm(un)
+    un *= np.minimum(1.0, vmax[rob] / np.maximum(spd, _EPS))[:, None]
+    u = u.copy()
+    u[rob] = un
+    return u
+
 
 def horizons(p, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     """Look-ahead [s] per robot: ``horizon``, shortened for robots fast enough not to need it.
@@ -100,12 +261,16 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     cost += (1.0 - np.einsum("tkc,tc->tk", cand, gdir) / vms)
     cost += 0.2 * np.hypot(*(cand - u[tr][:, None, :]).transpose(2, 0, 1)) / vms
     if field is not None:
-        for tau in (0.5, 1.0, 2.0):
-            pts = robots.pos[tr][:, None, :] + cand * tau
-            # nearest cell centre, one more half cell of doubt: thousands of look-ups per tick
-            dd = field.distance_at(pts.reshape(-1, 2))
-            clear = dd.reshape(len(tr), K) - field.resolution - robots.radius[tr][:, None]
-            cost += 10.0 * np.maximum(p.safety_margin - clear, 0.0) / max(p.safety_margin, 1e-3)
+        # Walls: a candidate must leave the robot room to brake (v^2 / 2 a, plus one tick of
+        # reaction at v) before its disc comes within safety_margin of a wall along its heading.
+        # Point samples at 0.5, 1 and 2 s missed walls between them and ignored braking.
+        sp = np.hypot(cand[..., 0], cand[..., 1]).reshape(-1)
+        dirs = cand.reshape(-1, 2) / np.maximum(sp, _EPS)[:, None]
+        stop = sp * sp / (2.0 * p.max_accel) + sp * 0.1
+        room = room_along(field, np.repeat(robots.pos[tr], K, axis=0), dirs,
+                          np.repeat(robots.radius[tr], K), margin=p.safety_margin, reach=float(stop.max()) + 0.1)
+        short = np.where(sp > 1e-6, np.maximum(stop - room, 0.0), 0.0).reshape(len(tr), K)
+        cost += 5.0 * (short > 0) + 10.0 * np.minimum(short / max(p.safety_margin, 1e-3), 2.0)
     best = np.argmin(cost, axis=1)
     u = u.copy()
     u[tr] = cand[np.arange(len(tr)), best]
