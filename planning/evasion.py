@@ -27,7 +27,7 @@ def _norm(v: np.ndarray) -> np.ndarray:
 
 def room_along(field, pos: np.ndarray, dirs: np.ndarray, radius: np.ndarray, *, margin: float,
                reach: float, iters: int = 6) -> np.ndarray:
-    """Free distance [m] a disc can travel from ``pos`` along ``dirs`` before its wall clearance is ``margin``.
+    """Free distance [m] a disc can travel from ``pos`` along ``dirs`` keeping ``margin`` from walls.
 
     Sphere tracing on the static map's distance field (Hart, "Sphere tracing", 1996): from s = 0,
     step by the clearance left at pos + s dir, ``iters`` times. Every step is safe, so the result
@@ -267,8 +267,8 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
         sp = np.hypot(cand[..., 0], cand[..., 1]).reshape(-1)
         dirs = cand.reshape(-1, 2) / np.maximum(sp, _EPS)[:, None]
         stop = sp * sp / (2.0 * p.max_accel) + sp * 0.1
-        room = room_along(field, np.repeat(robots.pos[tr], K, axis=0), dirs,
-                          np.repeat(robots.radius[tr], K), margin=p.safety_margin, reach=float(stop.max()) + 0.1)
+        room = room_along(field, np.repeat(robots.pos[tr], K, axis=0), dirs, np.repeat(robots.radius[tr], K),
+                          margin=p.safety_margin, reach=float(stop.max()) + 0.1)
         short = np.where(sp > 1e-6, np.maximum(stop - room, 0.0), 0.0).reshape(len(tr), K)
         cost += 5.0 * (short > 0) + 10.0 * np.minimum(short / max(p.safety_margin, 1e-3), 2.0)
     best = np.argmin(cost, axis=1)
