@@ -777,6 +777,12 @@ def step(
         mid = opos + ovel * (0.5 * hmax)
         sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
         reach = np.maximum(reach, _norm(mid - centre) + sweep)
+    # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
+    crowd = bool(getattr(p, "safety", False))
+    if crowd and p.keep_right > 0 and n:
+        near = np.zeros(len(opos))
+        near[m:] = p.keep_right_distance + rad + rmax  # oncoming robots within keep_right_distance
+        reach = np.maximum(reach, _norm(opos - centre) + near)
     ii, jj = _pairs(pos, centre, reach, owner, cull)
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
@@ -786,10 +792,8 @@ def step(
 
     f_rep = np.zeros((n, 2))
     f_esc = np.zeros((n, 2))
-    # With the safety layer on it takes robot pairs reciprocally: their APF terms get robot_repulsion.
-    crowd = bool(getattr(p, "safety", False))
     ogain = np.ones(len(opos))
-    if crowd:
+    if crowd:  # robot pairs' APF terms get robot_repulsion
         ogain[m:] = p.robot_repulsion
     _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, p.k1, p.eta, p.rho_min,
                  p.escape_gain if elliptic else 0.0, ogain, f_rep, f_esc)
