@@ -30,8 +30,10 @@ def room_along(field, pos: np.ndarray, dirs: np.ndarray, radius: np.ndarray, *, 
     """Free distance [m] a disc can travel from ``pos`` along ``dirs`` keeping ``margin`` from walls.
 
     Sphere tracing on the static map's distance field (Hart, "Sphere tracing", 1996): from s = 0,
-    step by the clearance left at pos + s dir, ``iters`` times. Every step is safe, so the result
-    never overshoots a wall; it may fall short of an oblique one (conservative).
+    step by the clearance left above the margin at pos + s dir, ``iters`` times. Every step is
+    safe, so the result never overshoots a wall; it may fall short of an oblique one
+    (conservative). A disc already within the margin gets the room it has without coming closer
+    than it is: it creeps on by half a cell while the clearance does not shrink.
 
     Parameters
     ----------
@@ -46,13 +48,24 @@ def room_along(field, pos: np.ndarray, dirs: np.ndarray, radius: np.ndarray, *, 
     Returns
     -------
     ndarray (P,)
-        In [0, reach]; 0 when the disc is already within ``margin`` of a wall.
+        In [0, reach]; 0 when the disc is within ``margin`` of a wall and ``dirs`` points at it.
     """
-    s = np.zeros(len(pos))
     half = 0.5 * field.resolution
+    creep = half  # [m] the step while the clearance is at its floor and not shrinking
+
+    def clear(s: np.ndarray) -> np.ndarray:
+        return field.sample(pos + dirs * s[:, None])[0] - half - radius
+
+    s = np.zeros(len(pos))
+    floor = np.minimum(margin, clear(s))  # inside the margin already: never closer than now
     for _ in range(iters):
-        d, _g = field.sample(pos + dirs * s[:, None])
-        s = np.minimum(s + np.maximum(d - half - radius - margin, 0.0), reach)
+        c = clear(s)
+        step = np.maximum(c - floor, 0.0)
+        slow = step < creep
+        if slow.any():  # at the floor: creep on while the clearance does not shrink (away or along)
+            grows = clear(s + creep) >= c - 1e-9
+            step = np.where(slow & grows, creep, step)
+        s = np.minimum(s + step, reach)
     return s
 
 

@@ -18,13 +18,14 @@ def wall_field():
 
 def test_room_along_stops_at_the_margin_and_never_overshoots():
     f = wall_field()
-    pos = np.array([[5.0, 3.0], [5.0, 3.0], [5.0, 1.25]])
-    dirs = np.array([[0.0, -1.0], [0.0, 1.0], [0.0, -1.0]])
-    room = room_along(f, pos, dirs, np.full(3, 0.2), margin=0.1, reach=5.0)
+    pos = np.array([[5.0, 3.0], [5.0, 3.0], [5.0, 1.25], [5.0, 1.25]])
+    dirs = np.array([[0.0, -1.0], [0.0, 1.0], [0.0, -1.0], [0.0, 1.0]])
+    room = room_along(f, pos, dirs, np.full(4, 0.2), margin=0.1, reach=5.0)
     # down: 3 - 1 (wall top) - 0.2 (radius) - 0.1 (margin) = 1.7 m, up to a resolution
     assert 1.6 <= room[0] <= 1.7
     assert room[1] == 5.0            # nothing above within reach (the map's edge is not a wall here)
-    assert room[2] == 0.0            # already within the margin
+    assert room[2] == 0.0            # already within the margin, towards the wall
+    assert room[3] > 1.0             # within the margin, but moving away from the wall
 
 
 def test_limit_escape_caps_the_sideways_speed_by_the_braking_room():
