@@ -812,7 +812,7 @@ def step(
         sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
         reach = np.maximum(reach, _norm(mid - centre) + sweep)
     # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
-    crowd = bool(getattr(p, "safety", False))
+    crowd = p.safety
     if crowd and p.keep_right > 0 and n:
         near = np.zeros(len(opos))
         near[m:] = p.keep_right_distance + rad + rmax  # oncoming robots within keep_right_distance
