@@ -366,7 +366,11 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
         # (nearly) head-on: the nearest boundary point would be on the arc, straight behind, and two robots
         # braking straight at each other deadlock. Both take the right leg instead: still a supporting
         # line of the (convex) truncated cone, so still safe, and the same choice in both robots' frames.
-        head_on = abs(side) <= _HEAD_ON * math.sqrt(dist2 * cc)
+        # (side = det(r, w): the test is on the relative velocity w itself; a pair at rest, w = 0,
+        # is not head-on: taking the leg through the current velocity there froze whole crowds)
+        ww = wx * wx + wy * wy
+        head_on = (ww > 1e-6 and wx * rx + wy * ry > 0.0
+                   and abs(side) <= _HEAD_ON * math.sqrt(dist2 * ww))
         if dp < 0.0 and dp * dp > R2 * cc and not head_on:
             # nearest boundary point lies on the truncation arc
             cl = math.sqrt(cc)
