@@ -142,8 +142,8 @@ def test_wall_speed_stops_in_time():
 
 
 def pair_controller(**params):
-    """Robots driven straight at their goals (no repulsion): only the layer keeps them apart."""
-    return Controller(ControllerParams(**{"mode": "guided", "eta": 0.0, **params}))
+    """Robots driven straight at their goals (no repulsion, no keep-right): only the layer parts them."""
+    return Controller(ControllerParams(**{"mode": "guided", "eta": 0.0, "keep_right": 0.0, **params}))
 
 
 def test_head_on_pair_passes_without_contact_and_each_keeps_right():
