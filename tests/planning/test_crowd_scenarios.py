@@ -128,11 +128,11 @@ def test_aisle_swap_keeps_to_a_side_without_zigzag():
 def test_escape_next_to_a_wall_does_not_hit_it():
     """README's known limit: 1 m/s robot, 1 m/s obstacle 0.8 m aside, wall block 1.5 m off the line."""
     for mode in ("elliptic", "predictive"):
-        sc = dataclasses.replace(load("wall-escape"), mode=mode)
-        res = run_scenario(sc)
-        r = res.robots[0]
-        assert r.reached and not r.collided, (mode, r)
-        assert r.min_clearance > 0.05, (mode, r)
+        for safety in (False, True):  # the escape itself respects the wall; the layer is not needed
+            sc = dataclasses.replace(load("wall-escape", safety=safety), mode=mode)
+            r = run_scenario(sc).robots[0]
+            assert r.reached and not r.collided, (mode, safety, r)
+            assert r.min_clearance > 0.05, (mode, safety, r)
 
 
 # --------------------------------------------------------------------------- the measurement table
