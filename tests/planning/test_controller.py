@@ -135,7 +135,7 @@ def test_unknown_robot_and_bad_kinematics_are_errors():
 
 
 def test_robots_are_obstacles_to_each_other_and_skipped_without_a_pose():
-    c = Controller(ControllerParams(mode="guided"))
+    c = Controller(ControllerParams(mode="guided", safety=False))  # the paper's APF between robots
     for rid, (a, b) in {"a": ((0, 0), (10, 0)), "b": ((1.0, 0.2), (1.0, 5.0))}.items():
         c.set_robot(rid, radius=0.2, max_speed=0.5)
         c.set_path(rid, np.array([a, b], float))
@@ -143,6 +143,14 @@ def test_robots_are_obstacles_to_each_other_and_skipped_without_a_pose():
     assert both.f_rep[0, 0] < 0  # b in front of a pushes it back
     alone = c.step(0.05, {"a": pose(0, 0)}, Tracks.empty(), 0.05)
     assert alone.ids == ["a"] and not alone.f_rep.any()
+    # with the safety layer on, robot pairs are its job: their APF terms get robot_repulsion
+    for gain in (0.0, 0.5):
+        on = Controller(ControllerParams(mode="guided", robot_repulsion=gain))
+        for rid, (a, b) in {"a": ((0, 0), (10, 0)), "b": ((1.0, 0.2), (1.0, 5.0))}.items():
+            on.set_robot(rid, radius=0.2, max_speed=0.5)
+            on.set_path(rid, np.array([a, b], float))
+        out = on.step(0.0, {"a": pose(0, 0), "b": pose(1.0, 0.2)}, Tracks.empty(), 0.05)
+        np.testing.assert_allclose(out.f_rep[0], gain * both.f_rep[0])
 
 
 def test_elliptic_reacts_to_a_fast_obstacle_that_guided_does_not_see_yet():
