@@ -20,6 +20,10 @@ import numpy as np
 __all__ = ["evade", "horizons", "keep_right", "limit_escape", "room_along"]
 
 _EPS = 1e-12
+#: keep_right: another robot is oncoming when its velocity points within ~45 degrees of straight at this
+#: robot's direction of travel (v_j . a < -0.7 |v_j|); with any closing speed (v_j . a < -0.05 m/s) robots
+#: crossing at the intersection also kept right and its mean time to goal rose from 16.9 s to 17.9 s.
+_ONCOMING = 0.7
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -136,7 +140,8 @@ def keep_right(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, 
     """Keep right of oncoming robots: a sideways bias of the command, bounded by the walls' room.
 
     A robot i with another robot j ahead along its attraction a (0 < ahead <=
-    ``keep_right_distance``), coming towards it (v_j . a < -0.05 m/s), and not
+    ``keep_right_distance``), coming towards it (v_j . a < -max(0.05 m/s, 0.7 |v_j|),
+    within about 45 degrees of head-on), and not
     yet passing on its left by r_i + r_j + ``keep_right_gap``, adds a velocity
     ``keep_right * max_speed`` towards its right (a rotated by -90 degrees).
     Both robots of a head-on pair do it, so they pass on the right like the
@@ -176,8 +181,9 @@ def keep_right(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, 
     ahead = np.einsum("pk,pk->p", rel, a)
     left = -np.einsum("pk,pk->p", rel, right)
     need = radius[i] + orad[j] + p.keep_right_gap
-    onc = ((ahead > 0) & (ahead <= p.keep_right_distance) & (np.einsum("pk,pk->p", ovel[j], a) < -0.05)
-           & (left < need) & (left > -need))
+    closing = np.einsum("pk,pk->p", ovel[j], a)
+    onc = ((ahead > 0) & (ahead <= p.keep_right_distance) & (left < need) & (left > -need)
+           & (closing < -np.maximum(0.05, _ONCOMING * _norm(ovel[j]))))
     if not onc.any():
         return u
     rob = np.unique(i[onc])
