@@ -223,18 +223,30 @@ class ControllerParams:
     safety : bool
         The safety layer (`planning.safety`, every mode): the command is
         replaced by the closest velocity that stays safe against walls, the
-        other robots and the tracks over a short horizon. Default True; the
-        paper's modes as published are ``safety=False``.
+        other robots and the tracks over a short horizon (docs/safety.md).
+        Default True (issue 9: on in every mode); the paper's modes as
+        published are ``safety=False``. Measured: 12 robots swapping ends of
+        a 2.5 m aisle, 7 collisions off, 0 on; 20 robots in four crossing
+        streams, 14 off, 0 on.
     safety_tau_robots : float
-        Safety layer: ORCA horizon [s] against the other robots. Default 2.0.
+        Safety layer: ORCA horizon [s] against the other robots (each takes
+        half). Default 2.0: 40 robots with 6 tracks on the warehouse (two
+        seeds) had 0 collisions at 2 s; 3 s collided more and fewer robots
+        arrived (the crowd jams), 1 s reacts too late for 0.5 m/s robots.
     safety_tau_obstacles : float
         Safety layer: velocity-obstacle horizon [s] against tracks (constant
-        velocity, full responsibility). Default 2.0.
+        velocity, full responsibility). Default 2.0: in the same runs 4 s
+        pinned more robots between a track and a wall and collided more.
     safety_gap_robots : float
-        Safety layer: gap [m] kept between discs of robots and tracks. Default 0.05.
+        Safety layer: gap [m] kept between discs of robots and tracks; the
+        layer counts a fifth of it as contact already. Default 0.05: with it
+        the closest approaches in 60-robot runs were 0.01-0.05 m and no
+        contact; least-violating answers eat into the gap, never through it.
     safety_gap_walls : float
         Safety layer: gap [m] kept between the disc and blocked cells (the
-        braking distance comes on top). Default 0.05.
+        braking distance comes on top). Default 0.05: robots driven at a
+        wall settle at it; the least wall clearance over every crowd run
+        was 0.050 m.
     """
 
     mode: str = "elliptic"
@@ -686,7 +698,7 @@ def _within(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     """Velocities (N, 2) [m/s] scaled into |v| <= vmax (N,); non-finite rows become 0."""
     s = _norm(v)
     ok = np.isfinite(s)
-    scale = np.where(ok & (s > vmax), vmax / np.where(ok & (s > 0), s, 1.0), 1.0)
+    scale = vmax / np.maximum(np.where(ok, s, 1.0), np.maximum(vmax, 1e-12))
     return np.where(ok[:, None], v * scale[:, None], 0.0)
 
 
@@ -887,14 +899,16 @@ def step(
     # -- safety layer: the closest velocity that stays safe (planning.safety) ---------------------
     safety_changed, v_cap = np.zeros(n, bool), None
     if p.safety and n:
-        u, v_cap, safety_changed = safety.safe_commands(p, robots, vel, u, active, tracks, field, dt, cull)
+        # every robot is served: a parked or idle one (command 0) steps aside from what would hit it
+        served = np.ones(n, bool)
+        u, v_cap, safety_changed = safety.safe_commands(p, robots, vel, u, served, tracks, field, dt, cull)
 
     # -- acceleration limit, kinematics -------------------------------------------------
     du = u - vel
     dn = _norm(du)
     lim = p.max_accel * dt
     cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, _EPS))[:, None]
-    cmd_xy[~active & (_norm(vel) <= lim)] = 0.0
+    cmd_xy[~active & ~safety_changed & (_norm(vel) <= lim)] = 0.0
     cmd_vw = np.zeros((n, 2))
     if robots.diff_drive.any():
         cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
@@ -904,7 +918,7 @@ def step(
             capped = np.maximum(np.minimum(cmd_vw[:, 0], v_cap), v_now - lim)
             safety_changed |= robots.diff_drive & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS)
             cmd_vw[:, 0] = capped
-        cmd_vw[~active] = 0.0
+        cmd_vw[~active & ~safety_changed] = 0.0
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
     cmd_xy = _within(cmd_xy, vmax)
 

@@ -23,7 +23,8 @@ where u is the mode's command (the preferred velocity) and the half-planes are
 - **other Lodestar robots**: ORCA half-planes (van den Berg, Guy, Lin,
   Manocha, "Reciprocal n-body collision avoidance", ISRR 2011) over the
   horizon ``safety_tau_robots``, each robot taking half the avoidance (the
-  whole of it against a robot that is not driving: reached, idle, failed);
+  step serves every robot, so parked ones yield too); inside the gap each
+  takes all of it and may close only halfway to contact over the horizon;
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility.
@@ -34,7 +35,9 @@ description): constraints are added one at a time; when the current optimum
 violates one, the new optimum lies on that constraint's line (a 1-D problem).
 Where no velocity satisfies every half-plane, the least-violating one (the
 smallest largest violation, in m/s) within the speed and acceleration limits
-is taken (``linearProgram3``'s idea); against walls that is braking. A robot
+is taken (``linearProgram3``'s idea): the acceleration polygon stays hard,
+walls stay hard while they can be met with it, the rest is relaxed; against
+walls that is braking. A robot
 whose acceleration-limited command already satisfies every half-plane is left
 alone after one dot product per constraint.
 
@@ -77,6 +80,8 @@ WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
 _EPS = 1e-9
+#: Share of the gap between discs that the layer already treats as contact.
+_CONTACT_SHARE = 0.2
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
 _HEAD_ON = 0.1
 
@@ -122,8 +127,9 @@ def safe_commands(
     u : ndarray of shape (N, 2)
         The mode's command (preferred velocity) [m/s], within max_speed.
     active : ndarray of shape (N,) of bool
-        Robots that drive this step; the others keep their command and count
-        as still obstacles (full responsibility for the active ones).
+        Robots the layer serves (the step serves all: a parked robot, command
+        0, steps aside from what would hit it); the others keep their command
+        and count as still obstacles (full responsibility for the served ones).
     tracks : Tracks
         Moving obstacles (M), predicted at constant velocity.
     field : StaticField or None
@@ -350,10 +356,16 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     """Write line k: the ORCA / VO half-plane against one neighbour.
 
     (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
-    neighbour velocity [m/s]; R: combined radius with the gap; the robot takes
+    neighbour velocity [m/s]; R: combined radius with the gap (R_contact:
+    without); the robot takes
     ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
     """
     dist2 = rx * rx + ry * ry
+    if dist2 <= R * R:
+        resp = 1.0  # inside the gap the other may be pinned (by a wall, its own limits): all of it, each
+    if R_contact * R_contact < dist2 <= R * R:
+        # inside the gap but not in contact: no closer than halfway to contact within the horizon
+        R = 0.5 * (R_contact + math.sqrt(dist2))
     R2 = R * R
     if dist2 > R2:
         inv = 1.0 / tau
@@ -393,9 +405,8 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
             gx = dp2 * dirx - wx
             gy = dp2 * diry - wy
     else:
-        # overlapping the gap: get out of it within a short time (one tick when in contact)
-        t = dt if dist2 < R_contact * R_contact else max(dt, _RECOVER_S)
-        inv = 1.0 / t
+        # in contact: get out of it within one tick
+        inv = 1.0 / dt
         cx = wx - inv * rx
         cy = wy - inv * ry
         cl = math.sqrt(cx * cx + cy * cy)
@@ -517,7 +528,8 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
         n_wall = nl
         for q in range(start[i], start[i + 1]):
             j = jj[q]
-            R0 = rad[i] + orad[j]
+            # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
+            R0 = rad[i] + orad[j] + _CONTACT_SHARE * gap_r
             _vo_line(L, nl, opos[j, 0] - x, opos[j, 1] - y, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0,
                      tau[q], dt, resp[q], vx, vy)
             nl += 1
