@@ -96,7 +96,7 @@ _Z1 = np.zeros(0)
 _DENSE_PAIRS = 4096
 #: With the safety layer on, the predictive evasion scores candidates against tracks only: the layer
 #: takes robot pairs reciprocally. Scoring robots too, the intersection's mean time to goal rose from
-#: 16.9 s to 24.2 s (path ratio 1.11 against 1.00) and its closest pair touched (gap 0.00 m).
+#: 17.8 s to 19.4 s and random tasks' from 23.3 s to 24.7 s (docs/crowd-behaviour.md).
 _EVADE_TRACKS_ONLY = True
 
 
@@ -145,24 +145,26 @@ class ControllerParams:
         the safety layer is on (it then takes robot pairs reciprocally, ORCA);
         with the layer off robots repel each other at the paper's full gain,
         whatever this says. Default 0.0: on the five crowd scenarios
-        (docs/crowd-behaviour.md) 84/84 robots arrive at 0, 61/84 at 0.05,
-        49/84 at 0.2, 30/84 at 1 (repulsion and layer fight: robots stall off
-        goals beside parked robots and zigzag, path ratios up to 2.7).
+        (docs/crowd-behaviour.md) 84/84 robots arrive at 0, 52/84 at 0.05,
+        37/84 at 0.2, 25/84 at 1 (repulsion and layer fight: robots stall off
+        goals beside parked robots and zigzag, path ratios up to 2.5).
     keep_right : float
         Sideways speed [fraction of max_speed] towards the right while another
         robot comes towards this one (`planning.evasion.keep_right`), with the
-        safety layer on. Default 0.3: the aisle swap's robots pass 0.40 m apart
-        instead of grazing the layer's gap (0.05 m at 0), as fast (23.0 s, path
-        ratio 1.00); 0.15 and 0.5 were slower in the circle swap (19.8 and
-        18.8 s against 17.7 s).
+        safety layer on. Default 0.3: robots meeting in the aisle swap pass
+        0.40 m apart instead of at the layer's gap (0.06 m at 0), and the
+        diff-drive swap is faster (22.3 s against 23.8 s); 0.15 slowed the
+        circle swap (20.0 s against 17.8 s), 0.5 lengthened its paths (path
+        ratio 1.14 against 1.04).
     keep_right_distance : float
         Oncoming robots farther ahead than this [m] are ignored. Default 6.0:
-        3 m slowed random tasks (30.5 s against 23.8 s); 10 m did as 6.
+        at 3 m two robots of the circle swap came within 0.02 m and the
+        diff-drive swap took 22.8 s (22.3 s); 10 m did as 6.
     keep_right_gap : float
         Wanted gap [m] between the discs of two robots passing each other, and
-        kept from the wall on the right. Default 0.5: 0.3 let two robots touch
-        in random tasks, 0.15 slowed them (26.2 s against 23.8 s), 0.7 leaves
-        no room in a 2.2 m aisle (passes back at 0.05 m).
+        kept from the wall on the right. Default 0.5: at 0.3 and 0.15 random
+        tasks took 24.7 s (23.3 s) and aisle passes were closer (0.33, 0.19 m);
+        0.7 leaves no room in a 2.2 m aisle (passes back at 0.06 m).
     rho_min : float
         Clearance [m] below which the repulsion stops growing. Default 0.02:
         avoids infinities on contact without weakening the field before it.

@@ -21,8 +21,9 @@ __all__ = ["evade", "horizons", "keep_right", "limit_escape", "room_along"]
 
 _EPS = 1e-12
 #: keep_right: another robot is oncoming when its velocity points within ~45 degrees of straight at this
-#: robot's direction of travel (v_j . a < -0.7 |v_j|); with any closing speed (v_j . a < -0.05 m/s) robots
-#: crossing at the intersection also kept right and its mean time to goal rose from 16.9 s to 17.9 s.
+#: robot's direction of travel (v_j . a < -0.7 |v_j|). With any closing speed (v_j . a < -0.05 m/s) robots
+#: crossing at the intersection kept right too: 17.9 s mean time to goal against 16.9 s with the layer of
+#: h/safety 26fe536; with its 0455ff1 both give the same (17.6 and 17.8 s), the narrower rule is kept.
 _ONCOMING = 0.7
 
 
