@@ -840,9 +840,16 @@ def step(
     # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
     crowd = p.safety
     if crowd and p.keep_right > 0 and n:
-        near = np.zeros(len(opos))
-        near[m:] = p.keep_right_distance + rad + rmax  # oncoming robots within keep_right_distance
-        reach = np.maximum(reach, _norm(opos - centre) + near)
+        # keep_right: a moving robot j is oncoming for robots up to keep_right_distance D ahead of it,
+        # within ~45 degrees of its velocity and r_i + r_j + gap of its line: all within 0.74 D + that
+        # of the point D / 2 ahead of it (parked robots are never oncoming).
+        D = p.keep_right_distance
+        mv = np.flatnonzero(ospeed[m:] > 0.05) + m
+        if len(mv):
+            c_kr = opos[mv] + ovel[mv] * (0.5 * D / ospeed[mv])[:, None]
+            r_kr = 0.74 * D + orad[mv] + rmax + p.keep_right_gap
+            reach = reach.copy()
+            reach[mv] = np.maximum(reach[mv], _norm(c_kr - centre[mv]) + r_kr)
     ii, jj = _pairs(pos, centre, reach, owner, cull)
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)

@@ -55,23 +55,50 @@ def room_along(field, pos: np.ndarray, dirs: np.ndarray, radius: np.ndarray, *, 
     ndarray (P,)
         In [0, reach]; 0 when the disc is within ``margin`` of a wall and ``dirs`` points at it.
     """
-    half = 0.5 * field.resolution
+    pos = np.ascontiguousarray(pos, float).reshape(-1, 2)
+    dirs = np.ascontiguousarray(dirs, float).reshape(-1, 2)
+    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, float), (len(pos),)))
+    out = np.empty(len(pos))
+    _room(field.dist, float(field.origin[0]), float(field.origin[1]), float(field.resolution), pos, dirs,
+          radius, float(margin), float(reach), int(iters), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _dist_at(dist, ox, oy, res, x, y):  # pragma: no cover - compiled
+    """`StaticField.sample`'s bilinear distance [m] at one world point (clamped at the edges)."""
+    H, W = dist.shape
+    u = (x - ox) / res - 0.5
+    v = (y - oy) / res - 0.5
+    i0 = min(max(int(math.floor(u)), 0), max(W - 2, 0))
+    j0 = min(max(int(math.floor(v)), 0), max(H - 2, 0))
+    i1 = min(i0 + 1, W - 1)
+    j1 = min(j0 + 1, H - 1)
+    fu = min(max(u - i0, 0.0), 1.0)
+    fv = min(max(v - j0, 0.0), 1.0)
+    return ((1 - fu) * (1 - fv) * dist[j0, i0] + fu * (1 - fv) * dist[j0, i1]
+            + (1 - fu) * fv * dist[j1, i0] + fu * fv * dist[j1, i1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _room(dist, ox, oy, res, pos, dirs, radius, margin, reach, iters, out):  # pragma: no cover - compiled
+    half = 0.5 * res
     creep = half  # [m] the step while the clearance is at its floor and not shrinking
-
-    def clear(s: np.ndarray) -> np.ndarray:
-        return field.sample(pos + dirs * s[:, None])[0] - half - radius
-
-    s = np.zeros(len(pos))
-    floor = np.minimum(margin, clear(s))  # inside the margin already: never closer than now
-    for _ in range(iters):
-        c = clear(s)
-        step = np.maximum(c - floor, 0.0)
-        slow = step < creep
-        if slow.any():  # at the floor: creep on while the clearance does not shrink (away or along)
-            grows = clear(s + creep) >= c - 1e-9
-            step = np.where(slow & grows, creep, step)
-        s = np.minimum(s + step, reach)
-    return s
+    for p in range(pos.shape[0]):
+        x, y, dx, dy, r = pos[p, 0], pos[p, 1], dirs[p, 0], dirs[p, 1], radius[p]
+        s = 0.0
+        floor = min(margin, _dist_at(dist, ox, oy, res, x, y) - half - r)  # inside the margin: no closer
+        for _ in range(iters):
+            c = _dist_at(dist, ox, oy, res, x + dx * s, y + dy * s) - half - r
+            step = max(c - floor, 0.0)
+            if step < creep:  # at the floor: creep on while the clearance does not shrink (away or along)
+                c2 = _dist_at(dist, ox, oy, res, x + dx * (s + creep), y + dy * (s + creep)) - half - r
+                if c2 >= c - 1e-9:
+                    step = creep
+            s = min(s + step, reach)
+            if s >= reach or step <= 1e-6:
+                break
+        out[p] = s
 
 
 def limit_escape(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, u: np.ndarray,
@@ -124,8 +151,10 @@ def limit_escape(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray
     taus = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
     ahead = a * vmax[sel, None]
     starts = np.concatenate([pos[sel] + ahead * tau for tau in taus])
+    # beyond vmax^2 / max_accel of room the cap is above max_speed: no need to look farther
+    reach = float((vmax[sel] ** 2).max()) / p.max_accel + 0.01
     room = room_along(field, starts, np.tile(e, (len(taus), 1)), np.tile(radius[sel], len(taus)),
-                      margin=p.safety_margin, reach=5.0).reshape(len(taus), k).min(axis=0)
+                      margin=p.safety_margin, reach=reach).reshape(len(taus), k).min(axis=0)
     cap = np.sqrt(p.max_accel * room)
     over = np.maximum(ln - cap, 0.0)
     if not over.any():
@@ -172,27 +201,21 @@ def keep_right(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, 
     if p.keep_right <= 0 or not len(ii):
         return u
     an = _norm(f_att)
-    sel = is_robot[jj] & active[ii] & (an[ii] > _EPS)
-    i, j = ii[sel], jj[sel]
-    if not len(i):
-        return u
-    a = f_att[i] / an[i, None]
-    right = np.stack([a[:, 1], -a[:, 0]], 1)
-    rel = opos[j] - pos[i]
-    ahead = np.einsum("pk,pk->p", rel, a)
-    left = -np.einsum("pk,pk->p", rel, right)
-    need = radius[i] + orad[j] + p.keep_right_gap
-    closing = np.einsum("pk,pk->p", ovel[j], a)
-    onc = ((ahead > 0) & (ahead <= p.keep_right_distance) & (left < need) & (left > -need)
-           & (closing < -np.maximum(0.05, _ONCOMING * _norm(ovel[j]))))
+    onc = np.zeros(len(u), np.bool_)
+    _oncoming(np.ascontiguousarray(pos, float), np.ascontiguousarray(f_att, float), an,
+              np.ascontiguousarray(radius, float), np.ascontiguousarray(active, np.bool_), ii, jj,
+              np.ascontiguousarray(opos, float), np.ascontiguousarray(ovel, float),
+              np.ascontiguousarray(orad, float), np.ascontiguousarray(is_robot, np.bool_),
+              float(p.keep_right_distance), float(p.keep_right_gap), _ONCOMING, onc)
     if not onc.any():
         return u
-    rob = np.unique(i[onc])
+    rob = np.flatnonzero(onc)
     a = f_att[rob] / an[rob, None]
     right = np.stack([a[:, 1], -a[:, 0]], 1)
     lat = p.keep_right * vmax[rob]
     if field is not None:
-        room = room_along(field, pos[rob], right, radius[rob], margin=p.keep_right_gap, reach=5.0)
+        reach = float((lat ** 2).max()) / p.max_accel + 0.01  # more room does not raise the cap
+        room = room_along(field, pos[rob], right, radius[rob], margin=p.keep_right_gap, reach=reach)
         lat = np.minimum(lat, np.sqrt(p.max_accel * room))
     # the bias replaces whatever sideways part the command had towards the right
     us = u[rob]
@@ -204,6 +227,28 @@ def keep_right(p, field, pos: np.ndarray, radius: np.ndarray, vmax: np.ndarray, 
     u = u.copy()
     u[rob] = un
     return u
+
+
+@numba.njit(cache=True, nogil=True)
+def _oncoming(pos, f_att, an, radius, active, ii, jj, opos, ovel, orad, is_robot, dist, gap, cos_on,
+              out):  # pragma: no cover - compiled
+    """`keep_right`'s test over the pairs: out[i] when robot i has an oncoming robot to pass."""
+    for q in range(ii.shape[0]):
+        i, j = ii[q], jj[q]
+        if out[i] or not is_robot[j] or not active[i] or an[i] <= _EPS:
+            continue
+        ax, ay = f_att[i, 0] / an[i], f_att[i, 1] / an[i]
+        rx, ry = opos[j, 0] - pos[i, 0], opos[j, 1] - pos[i, 1]
+        ahead = rx * ax + ry * ay
+        if ahead <= 0.0 or ahead > dist:
+            continue
+        left = -(rx * ay - ry * ax)  # rel . right, right = (ay, -ax); the other's offset to my left
+        need = radius[i] + orad[j] + gap
+        if left >= need or left <= -need:
+            continue
+        closing = ovel[j, 0] * ax + ovel[j, 1] * ay
+        if closing < -max(0.05, cos_on * math.sqrt(ovel[j, 0] ** 2 + ovel[j, 1] ** 2)):
+            out[i] = True
 
 
 def horizons(p, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
