@@ -121,8 +121,24 @@ def test_crowd_scenario_all_arrive_none_collides(name):
 
 
 def test_aisle_swap_keeps_to_a_side_without_zigzag():
-    f = run("crowd-aisle-swap")
+    sc = load("crowd-aisle-swap")
+    res = run_scenario(sc)
+    f = figures("crowd-aisle-swap", sc, res, 0.0)
     assert f.path_ratio < 1.05 and f.max_path_ratio < 1.15, f
+    # every eastbound robot passes every westbound robot of its aisle on its right (below it, -y)
+    pos, ids = res.log.pos, res.log.robot_ids
+    passes = 0
+    for q, a in enumerate(ids):
+        for k, b in enumerate(ids):
+            if a[:2] != b[:2] or "w" not in a[2:] or "e" not in b[2:]:
+                continue
+            dx = pos[:, q, 0] - pos[:, k, 0]
+            cross = np.flatnonzero((dx[:-1] < 0) & (dx[1:] >= 0))
+            assert len(cross) == 1, (a, b)  # they meet once, no back and forth
+            t = cross[0]
+            assert pos[t, q, 1] < pos[t, k, 1] - 0.5, (a, b, pos[t, q], pos[t, k])
+            passes += 1
+    assert passes == 4 * 3 * 3
 
 
 def test_escape_next_to_a_wall_does_not_hit_it():
