@@ -33,8 +33,20 @@ Decisions (documented here and in the README)
   the robot's `Goal`; missing ones take the node's defaults (``robot_radius``
   0.2 m, ``max_speed`` 0.5 m/s, ``kinematics`` holonomic; settings or
   `NodeOptions`).
-- Robots the node has no goal for are ignored: no command, no status, no token.
-  A robot stale for ``forget_after_s`` (default 60 s) is forgotten.
+- Robots the node has no goal for are ignored: no command, no status, no token
+  (their poses are discarded in the callback, unparsed).
+- Admission (``service.admission``, docs/node-admission.md): a tick takes at most
+  ``goal_budget`` goals (default 200; one per robot key, the newest wins; goals
+  of known robots first); a robot is *served* (command publisher and token
+  declared) from its first pose, at most ``max_robots`` (default 1000) at once:
+  one more gets a ``failed`` status with code ``ROBOT_LIMIT``, is counted and
+  logged, and is admitted when it re-sends its goal once there is room. A robot
+  without a pose ``no_pose_timeout_s`` (default 10 s) after its goal, or without
+  a pose for ``forget_after_s`` (default 60 s) in any state (failed and reached
+  included), is forgotten. Plans: one pending per robot, served robots first.
+- Health (``service.watchdog``): when no tick has started or ended for
+  ``watchdog_s`` (default 1 s, at least 3 periods) the node withdraws its
+  liveliness token and `health()` says why; the token comes back with the ticks.
 - Restart: goals are not persisted. Robots re-publish their unfinished goal when
   a controller's liveliness token (``lodestar/alive/controller/{node_id}``)
   appears; a goal equal to the current one is a no-op, so that is always safe.
@@ -69,7 +81,10 @@ import zenoh
 
 from clients import protocol as wire
 from clients.zenoh_config import make_config
-from planning.errors import LodestarError, MapNotFound
+from planning.errors import InvalidRequest, LodestarError, MapNotFound
+from service.admission import MAX_NEW_KEYS_PER_TICK, MAX_TRACK_SOURCES, MAX_TRACKS, GoalIntake, PlanQueue
+from service.node_metrics import NodeMetrics, RateLimitedLog
+from service.watchdog import TickWatchdog
 
 __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
 
@@ -80,6 +95,8 @@ _KINDS = ("pose", "poses", "tracks", "goal")
 #: callback decoded it; and the monotonic receive time [s].
 _Item = tuple[bytes | int | tuple[str, Any], float]
 _STATE_SET = frozenset(wire.STATES)
+#: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
+_KEY_CACHE = 16_384
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
 #: kind -> (key prefix, decoder)
 _DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
@@ -105,7 +122,18 @@ class NodeOptions:
     status_period_s : float
         Each robot's status is re-published at least this often (and on change).
     forget_after_s : float
-        A robot stale for this long is forgotten (publisher and token undeclared).
+        A robot that sent no pose for this long, whatever its state, is forgotten
+        (publisher and token undeclared).
+    no_pose_timeout_s : float
+        A robot with a goal but no pose this long after the goal is forgotten.
+    max_robots : int
+        Robots served at once (those that have a goal and sent a pose); also the
+        most robots held waiting for their first pose.
+    goal_budget : int
+        Goals a tick takes at most (the rest wait, newest per robot; at most
+        ``10 * goal_budget`` goals of unknown robots wait, more are dropped).
+    watchdog_s : float
+        No tick for this long (at least 3 periods) withdraws the liveliness token.
     robot_radius : float
         Default robot radius [m] when a goal does not give one.
     max_speed : float
@@ -123,6 +151,10 @@ class NodeOptions:
     track_ttl_s: float = 1.0
     status_period_s: float = 1.0
     forget_after_s: float = 60.0
+    no_pose_timeout_s: float = 10.0
+    max_robots: int = 1000
+    goal_budget: int = 200
+    watchdog_s: float = 1.0
     robot_radius: float = 0.2
     max_speed: float = 0.5
     kinematics: str = "holonomic"
@@ -141,6 +173,17 @@ class NodeOptions:
                     break
         return cls(**kw)
 
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "pose_timeout_s", "track_ttl_s", "status_period_s", "forget_after_s",
+                     "no_pose_timeout_s", "watchdog_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("max_robots", "goal_budget"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InvalidRequest(f"{name} must be an integer >= 1, got {v!r}")
+
 
 @dataclass
 class NodeStats:
@@ -154,6 +197,8 @@ class NodeStats:
     dropped: dict[tuple[str, str], int] = field(default_factory=dict)
     commands: int = 0
     plans: dict[str, int] = field(default_factory=dict)
+    #: robots forgotten, by reason: no_pose, silent, evicted (waited for a pose behind too many newer goals)
+    forgotten: dict[str, int] = field(default_factory=dict)
     last_tick_s: float = 0.0
     max_tick_s: float = 0.0
     #: Recent ticks as (start [monotonic s], duration [s], lateness [s], ticks skipped before it,
@@ -163,69 +208,6 @@ class NodeStats:
 
     def dropped_total(self, kind: str | None = None) -> int:
         return sum(n for (k, _), n in self.dropped.items() if kind is None or k == kind)
-
-
-# --------------------------------------------------------------------------- metrics
-
-
-class _Metrics:
-    """Prometheus metrics, created once per registry and shared by the nodes of a process."""
-
-    _by_registry: dict[int, _Metrics] = {}
-    _lock = threading.Lock()
-
-    def __init__(self, registry: Any) -> None:
-        from prometheus_client import Counter, Gauge, Histogram
-
-        buckets = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 1.0)
-        kw = {"registry": registry}
-        self.tick = Histogram("lodestar_controller_tick_seconds", "Duration of one controller tick [s]",
-                              buckets=buckets, **kw)
-        self.lateness = Histogram("lodestar_controller_tick_lateness_seconds",
-                                  "How late a tick started against its schedule t0 + k/rate [s]",
-                                  buckets=buckets, **kw)
-        self.missed = Counter("lodestar_controller_missed_deadlines_total",
-                              "Ticks skipped or finished after their period ended", **kw)
-        self.ticks = Counter("lodestar_controller_ticks_total", "Controller ticks run", **kw)
-        self.errors = Counter("lodestar_controller_tick_errors_total", "Ticks that raised (the loop goes on)",
-                              **kw)
-        self.robots = Gauge("lodestar_controller_robots", "Robots served, by state", ["state"], **kw)
-        self.received = Counter("lodestar_controller_messages_total", "Messages received, by kind", ["kind"],
-                                **kw)
-        self.dropped = Counter("lodestar_controller_dropped_messages_total",
-                               "Messages dropped, by kind and reason", ["kind", "reason"], **kw)
-        self.commands = Counter("lodestar_controller_commands_total", "Velocity commands published", **kw)
-        self.plans = Counter("lodestar_controller_plans_total", "Global plans, by status", ["status"], **kw)
-
-    @classmethod
-    def get(cls, registry: Any = None) -> _Metrics:
-        if registry is None:
-            try:
-                from service.metrics import REGISTRY as registry  # noqa: N811
-            except ImportError:
-                from prometheus_client import REGISTRY as registry  # noqa: N811
-        with cls._lock:
-            m = cls._by_registry.get(id(registry))
-            if m is None:
-                m = cls._by_registry[id(registry)] = cls(registry)
-            return m
-
-
-class _RateLimitedLog:
-    """Log a warning per key at most once per ``period`` seconds, with the count since the last one."""
-
-    def __init__(self, period: float = 1.0) -> None:
-        self.period = period
-        self._last: dict[str, float] = {}
-        self._count: dict[str, int] = {}
-
-    def __call__(self, key: str, msg: str) -> None:
-        now = time.monotonic()
-        self._count[key] = self._count.get(key, 0) + 1
-        if now - self._last.get(key, -math.inf) >= self.period:
-            n = self._count.pop(key)
-            self._last[key] = now
-            log.warning("%s (%d in the last %.0f s)", msg, n, self.period)
 
 
 # --------------------------------------------------------------------------- robots
@@ -254,7 +236,8 @@ class _Robot:
     seq: int = 0
     status_state: str | None = None
     status_at: float = -math.inf
-    stale_since: float | None = None
+    served: bool = False  # has sent a pose: counts against max_robots, publisher and token declared
+    established: bool = False  # had a path: its later plans go first
 
 
 @dataclass
@@ -369,7 +352,7 @@ class ControllerNode:
         from planning.controller import ControllerParams
 
         self._params = ControllerParams.from_dict(self.options.mode)  # raises InvalidRequest on a bad mode
-        self._metrics = _Metrics.get(registry)
+        self._metrics = NodeMetrics.get(registry)
         self._grids: dict[str, Any] = dict(grids or {})
         self.default_map: str | None = None
         self._default_map_arg = getattr(settings, "default_map", None)
@@ -382,17 +365,30 @@ class ControllerNode:
         self._fleets: dict[str, str] = {}  # fleet -> reply mode
         self._fleet_pubs: dict[str, Any] = {}
         self._fleet_seq: dict[str, int] = {}
-        self._plans_out: queue.Queue[_PlanJob | None] = queue.Queue()
+        self._plans_out: PlanQueue[_PlanJob] = PlanQueue()
+        o = self.options
+        self._goals: GoalIntake[_Item] = GoalIntake(10 * o.goal_budget)
+        self._waiting: collections.OrderedDict[str, float] = collections.OrderedDict()  # no pose yet: goal rx
+        self._served = 0
+        self._new_keys = dict.fromkeys(("poses", "tracks"), 0)  # keys new to the node this tick
+        self._ignored = 0  # poses of unknown robots since the last tick (discarded in the callback)
+        self._drop_lock = threading.Lock()
+        #: Called at the start of every tick (tests use it to stall the tick deterministically).
+        self.tick_hook: Callable[[], None] | None = None
+        self._watchdog: TickWatchdog | None = None
+        self._token_lock = threading.Lock()
         self._plans_done: queue.Queue[_PlanDone] = queue.Queue()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._session: zenoh.Session | None = None
         self._subs: list[Any] = []
         self._token: Any = None
-        self._warn = _RateLimitedLog()
+        self._warn = RateLimitedLog()
         self._pub_status: dict[str, Any] = {}
         self._key_ids: dict[str, str] = {}
         self._gauges_at = -math.inf
+        self._swept_at = -math.inf
+        self._note = RateLimitedLog(level=logging.INFO)
         self._pub_path: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ lifetime
@@ -429,11 +425,15 @@ class ControllerNode:
                                   ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB)):
                 self._subs.append(s.declare_subscriber(pattern, self._make_callback(kind)))
             self._stop.clear()
+            self._plans_out.reopen()
+            self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+            self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
+            self._metrics.healthy.set(1)
             for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop)):
                 th = threading.Thread(target=target, name=f"lodestar-node-{name}", daemon=True)
                 th.start()
                 self._threads.append(th)
-            self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+            self._watchdog.start()
         except BaseException:
             self.close()
             raise
@@ -444,12 +444,16 @@ class ControllerNode:
     def close(self, timeout: float = 5.0) -> None:
         """Stop the threads (bounded join) and close the Zenoh session. Safe to call twice."""
         self._stop.set()
-        self._plans_out.put(None)
+        self._plans_out.close()
         deadline = time.monotonic() + timeout
+        if self._watchdog is not None:
+            self._watchdog.stop(timeout)
         for th in self._threads:
             th.join(max(0.0, deadline - time.monotonic()))
         self._threads.clear()
-        session, self._session = self._session, None
+        with self._token_lock:
+            session, self._session = self._session, None
+            self._token = None
         if session is not None:
             try:
                 session.close()
@@ -457,6 +461,9 @@ class ControllerNode:
                 log.warning("closing the Zenoh session failed: %s", exc)
         self._subs.clear()
         self._robots.clear()
+        self._waiting.clear()
+        self._served = 0
+        self._goals.clear()
         self._maps.clear()
 
     def __enter__(self) -> ControllerNode:
@@ -470,8 +477,49 @@ class ControllerNode:
         return self._session is not None and any(th.is_alive() for th in self._threads)
 
     def robot_states(self) -> dict[str, str]:
-        """Current state per served robot (a snapshot, for tests and the demo)."""
+        """Current state per robot the node holds (a snapshot, for tests and the demo)."""
         return {rid: r.state for rid, r in list(self._robots.items())}
+
+    # ------------------------------------------------------------------ health
+
+    @property
+    def stall_limit_s(self) -> float:
+        """No tick for this long [s] makes the node unhealthy: ``watchdog_s``, at least 3 periods."""
+        return max(float(self.options.watchdog_s), 3.0 / float(self.options.rate_hz))
+
+    def health(self) -> dict[str, Any]:
+        """The node's health: ``healthy``, ``reason`` (None if healthy), tick age [s] and counts.
+
+        Unhealthy when the node is not running or its tick has not run for
+        `stall_limit_s` (its liveliness token is then withdrawn).
+        """
+        wd = self._watchdog
+        age = wd.age() if wd is not None else math.inf
+        reason = None
+        if not self.running:
+            reason = "controller node is not running"
+        elif wd is not None and not wd.healthy:
+            reason = f"{wd.reason} (last tick {age:.2f} s ago)"
+        return {"healthy": reason is None, "reason": reason, "node_id": self.node_id,
+                "tick_age_s": round(age, 4) if math.isfinite(age) else None,
+                "stall_limit_s": self.stall_limit_s, "ticks": self.stats.ticks,
+                "tick_errors": self.stats.tick_errors, "robots": self._served,
+                "waiting_for_pose": len(self._waiting), "max_robots": self.options.max_robots,
+                "stalls": wd.stalls if wd is not None else 0}
+
+    def _on_stall(self, age: float) -> None:
+        self._metrics.healthy.set(0)
+        with self._token_lock:
+            token, self._token = self._token, None
+            if token is not None:
+                token.undeclare()
+
+    def _on_recover(self, age: float) -> None:
+        with self._token_lock:
+            s = self._session
+            if s is not None and self._token is None:
+                self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+        self._metrics.healthy.set(1)
 
     # ------------------------------------------------------------------ maps
 
@@ -524,32 +572,79 @@ class ControllerNode:
         limit = wire.MAX_MESSAGE_BYTES if kind in ("pose", "goal") else wire.MAX_BATCH_BYTES
         prefix, decoder = _DECODERS[kind]
         key_id = self._key_id
+        robots = self._robots
+        goals = self._goals
+        # batched poses and tracks: keys new to the node are capped per tick (known ones always pass)
+        known = {"poses": self._fleets, "tracks": self._tracks}.get(kind)
 
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
+            key = str(sample.key_expr)
+            try:
+                ident = key_id(key, prefix)
+            except wire.ProtocolError as exc:
+                self._drop(kind, "bad_key", str(exc))
+                return
             payload = sample.payload
             n = len(payload)
-            key = str(sample.key_expr)
+            if kind == "pose" and ident not in robots:  # no goal for it: checked and counted, never stored
+                self._check_ignored(key, payload, n)
+                return
             data: bytes | int | tuple = n if n > limit else payload.to_bytes()  # a huge one is never copied
+            if kind == "goal":
+                if type(data) is bytes and key not in goals:
+                    with contextlib.suppress(Exception):  # if bad, the tick decodes it again and counts it
+                        data = (ident, decoder(data))
+                if not goals.offer(key, (data, rx), known=ident in robots):
+                    self._drop("goal", "backlog_full", f"{key}: {len(goals)} goals wait for the node already")
+                return
             if type(data) is bytes and key not in self._inbox[kind]:
                 with contextlib.suppress(Exception):  # if bad, the tick decodes it again and counts the drop
-                    data = (key_id(key, prefix), decoder(data))
+                    data = (ident, decoder(data))
+            refused = False
             with lock:
-                self._inbox[kind][key] = (data, rx)
+                box = self._inbox[kind]
+                if known is not None and key not in box and ident not in known:
+                    refused = self._new_keys[kind] >= MAX_NEW_KEYS_PER_TICK
+                    self._new_keys[kind] += not refused
+                if not refused:
+                    box[key] = (data, rx)
+            if refused:
+                self._drop(kind, "too_many_keys", f"{key}: over {MAX_NEW_KEYS_PER_TICK} new keys in a tick")
 
         return on_sample
 
-    def _take_inbox(self) -> dict[str, dict[str, _Item]]:
+    def _check_ignored(self, key: str, payload: Any, n: int) -> None:
+        """A pose of a robot the node holds no goal for: count it as received, or dropped if malformed."""
+        if n > wire.MAX_MESSAGE_BYTES:
+            self._drop("pose", "too_large", f"{key}: {n} bytes")
+            return
+        try:
+            wire.Pose.decode_fields(payload.to_bytes())
+        except wire.ProtocolError as exc:
+            self._drop("pose", _reason(str(exc)), f"{key}: {exc}")
+        except Exception as exc:  # a decoder bug must not stop the callback
+            self._drop("pose", "invalid", f"{key}: {exc!r}")
+        else:
+            with self._lock:
+                self._ignored += 1
+
+    def _take_inbox(self) -> tuple[dict[str, dict[str, _Item]], int]:
         with self._lock:
-            taken = self._inbox
+            taken, ignored = self._inbox, self._ignored
             self._inbox = {k: {} for k in _KINDS}
-        return taken
+            self._ignored = 0
+            for k in self._new_keys:
+                self._new_keys[k] = 0
+        return taken, ignored
 
     # ------------------------------------------------------------------ drop accounting
 
     def _drop(self, kind: str, reason: str, detail: str) -> None:
+        """Count and log one dropped message (any thread)."""
         key = (kind, reason)
-        self.stats.dropped[key] = self.stats.dropped.get(key, 0) + 1
+        with self._drop_lock:
+            self.stats.dropped[key] = self.stats.dropped.get(key, 0) + 1
         self._metrics.dropped.labels(kind, reason).inc()
         self._warn(kind, f"dropped {kind} message ({reason}): {detail}")
 
@@ -558,7 +653,7 @@ class ControllerNode:
         ident = self._key_ids.get(key)
         if ident is None:
             ident = wire.robot_from_key(key, prefix)
-            if len(self._key_ids) > 100_000:  # bounded: a flood of distinct keys cannot grow it forever
+            if len(self._key_ids) > _KEY_CACHE:  # bounded: a flood of distinct keys cannot grow it forever
                 self._key_ids.clear()
             self._key_ids[key] = ident
         return ident
@@ -591,6 +686,7 @@ class ControllerNode:
         t0 = time.monotonic()
         k = 0
         m = self._metrics
+        beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
         while not self._stop.is_set():
             target = t0 + k * period
             now = time.monotonic()
@@ -608,6 +704,7 @@ class ControllerNode:
                 target = t0 + k * period
                 late = now - target
             m.lateness.observe(late)
+            beat()
             try:
                 self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
@@ -616,6 +713,7 @@ class ControllerNode:
                 self._warn("tick", f"controller tick failed: {exc!r}")
                 log.debug("tick failure", exc_info=True)
             end = time.monotonic()
+            beat()
             dur = end - now
             self.stats.ticks += 1
             self.stats.last_tick_s = dur
@@ -632,22 +730,27 @@ class ControllerNode:
 
     def _tick(self, now: float, dt: float, t_tick: float) -> None:
         """One tick started at ``now`` (monotonic s); ``t_tick`` is its scheduled start on the wall clock."""
-        inbox = self._take_inbox()
+        hook = self.tick_hook
+        if hook is not None:
+            hook()
+        inbox, ignored = self._take_inbox()
+        goals = self._goals.take(self.options.goal_budget)
         for kind in _KINDS:
-            n = len(inbox[kind])
+            n = len(goals) if kind == "goal" else len(inbox[kind]) + (ignored if kind == "pose" else 0)
             if n:
                 self.stats.received[kind] += n
                 self._metrics.received.labels(kind).inc(n)
-        self._ingest_goals(inbox["goal"])
+        self._ingest_goals(goals, now)
         self._ingest_poses(inbox["pose"], inbox["poses"])
         self._ingest_tracks(inbox["tracks"], now)
         self._apply_plans()
+        self._sweep(now)
         self._control(now, dt, t_tick)
 
     # ------------------------------------------------------------------ ingest
 
-    def _ingest_goals(self, items: dict[str, _Item]) -> None:
-        for key, (data, _rx) in items.items():
+    def _ingest_goals(self, items: list[tuple[str, _Item]], now: float) -> None:
+        for key, (data, _rx) in items:
             got = self._decoded("goal", key, data)
             if got is None:
                 continue
@@ -655,19 +758,24 @@ class ControllerNode:
             r = self._robots.get(rid)
             if r is not None and goal.same_target(r.goal) and r.state != "failed":
                 continue  # re-sent goal (e.g. after a controller restart): nothing to do
-            self._accept_goal(rid, goal, r)
+            self._accept_goal(rid, goal, r, now)
 
-    def _accept_goal(self, rid: str, goal: wire.Goal, r: _Robot | None) -> None:
+    def _accept_goal(self, rid: str, goal: wire.Goal, r: _Robot | None, now: float) -> None:
         o = self.options
         map_id = goal.map_id or self.default_map
         radius = o.robot_radius if goal.radius is None else goal.radius
         speed = o.max_speed if goal.max_speed is None else goal.max_speed
         kin = goal.kinematics or o.kinematics
         if r is None:
+            while len(self._waiting) >= o.max_robots:  # the robot that waited longest for its pose makes room
+                self._forget(next(iter(self._waiting)), "evicted")
             r = _Robot(rid, goal, map_id or "", radius, speed, kin)
             self._robots[rid] = r
-            self._declare_robot(r)
+            self._waiting[rid] = now  # served (publisher, token, commands) from its first pose
         else:
+            if rid in self._waiting:
+                self._waiting[rid] = now
+                self._waiting.move_to_end(rid)
             old_map = r.map_id
             r.goal, r.map_id, r.radius, r.max_speed, r.kinematics = goal, map_id or "", radius, speed, kin
             if old_map in self._maps and old_map != r.map_id:
@@ -696,9 +804,30 @@ class ControllerNode:
 
     def _submit_plan(self, r: _Robot) -> None:
         start = (float(r.pose[0]), float(r.pose[1]))
-        self._plans_out.put(_PlanJob(r.id, r.generation, self.grid, r.map_id, start, (r.goal.x, r.goal.y),
-                                     r.radius, self._params.path_clearance))
+        job = _PlanJob(r.id, r.generation, self.grid, r.map_id, start, (r.goal.x, r.goal.y), r.radius,
+                       self._params.path_clearance)
+        self._plans_out.put(r.id, job, priority=r.established)  # replaces a pending job of the robot
         r.planned = True  # submitted
+
+    def _serve(self, r: _Robot) -> bool:
+        """At its first pose: serve the robot if there is room (publisher, token), else refuse it."""
+        o = self.options
+        if self._served >= o.max_robots:
+            detail = (f"the controller node serves {o.max_robots} robots already (max_robots); "
+                      "re-send the goal later")
+            self._drop("goal", "robot_limit", f"robot {r.id}: {detail}")
+            s = self._session
+            if s is not None:  # a plain put: no publisher is declared for a robot that is not served
+                msg = wire.Status(time.time(), "failed", "ROBOT_LIMIT", detail, r.goal.goal_id, None)
+                with contextlib.suppress(Exception):
+                    s.put(wire.status_key(r.id), msg.encode())
+            self._forget(r.id, None)
+            return False
+        self._waiting.pop(r.id, None)
+        r.served = True
+        self._served += 1
+        self._declare_robot(r)
+        return True
 
     def _ingest_poses(self, single: dict[str, _Item], batched: dict[str, _Item]) -> None:
         robots = self._robots
@@ -708,8 +837,8 @@ class ControllerNode:
                 continue
             rid, (t, x, y, yaw, vx, vy) = got
             r = robots.get(rid)
-            if r is None:
-                continue  # unknown robot: ignored until it has a goal
+            if r is None or (not r.served and not self._serve(r)):
+                continue  # unknown robot (ignored until it has a goal), or one too many
             r.pose = [x, y, yaw, vx, vy]
             r.pose_t, r.pose_rx, r.fleet = t, rx, None
         for key, (data, rx) in batched.items():
@@ -717,14 +846,17 @@ class ControllerNode:
             if got is None:
                 continue
             fleet, bp = got
-            self._fleets[fleet] = "batched-binary" if bp.reply == "batched" and bp.binary else bp.reply
             rows = bp.poses
+            served = 0
             for n, rid in enumerate(bp.ids):
                 r = robots.get(rid)
-                if r is None:
+                if r is None or (not r.served and not self._serve(r)):
                     continue
                 r.pose = rows[n]
                 r.pose_t, r.pose_rx, r.fleet = bp.t, rx, fleet
+                served += 1
+            if served:  # a fleet is remembered while it has robots here (see _sweep)
+                self._fleets[fleet] = "batched-binary" if bp.reply == "batched" and bp.binary else bp.reply
         for r in robots.values():
             if r.pose is not None and not r.planned:
                 self._submit_plan(r)
@@ -735,6 +867,13 @@ class ControllerNode:
             if got is None:
                 continue
             source, tr = got
+            held = sum(len(a) for s_, (a, _, _) in self._tracks.items() if s_ != source)
+            if len(tr.tracks) + held > MAX_TRACKS or (source not in self._tracks
+                                                       and len(self._tracks) >= MAX_TRACK_SOURCES):
+                self._drop("tracks", "too_many_tracks", f"{key}: {len(tr.tracks)} tracks on top of {held} "
+                           f"from {len(self._tracks)} sources (limits {MAX_TRACKS} tracks, "
+                           f"{MAX_TRACK_SOURCES} sources)")
+                continue
             arr = np.array([[x.x, x.y, x.vx, x.vy, x.radius] for x in tr.tracks],
                            dtype=np.float64).reshape(-1, 5)
             self._tracks[source] = (arr, [f"{source}/{x.id}" for x in tr.tracks], rx)
@@ -756,6 +895,7 @@ class ControllerNode:
                 continue
             self.stats.plans["OK"] = self.stats.plans.get("OK", 0) + 1
             self._metrics.plans.labels("OK").inc()
+            r.established = True
             mc = self._maps.get(done.map_id)
             if mc is None:
                 mc = self._maps[done.map_id] = _MapControl(done.grid, self._params)
@@ -779,22 +919,16 @@ class ControllerNode:
         zero = [0.0, 0.0, 0.0, 0.0]
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
-        forget = []
         for mid, mc in self._maps.items():
             poses = {}
             for rid in mc.robots:
                 r = robots[rid]
                 if r.pose is None or r.state == "planning":  # a new goal's plan is pending: zeros below
                     continue
-                if r.pose_rx < fresh_after:
-                    if r.stale_since is None:
-                        r.stale_since = now
-                    elif now - r.stale_since > o.forget_after_s:
-                        forget.append(rid)
+                if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = "stale"
                     out[rid] = (zero, "stale")
                     continue
-                r.stale_since = None
                 poses[rid] = r.pose
             if not poses:
                 continue
@@ -822,8 +956,6 @@ class ControllerNode:
             if r.pose is not None and (r.state == "planning" or r.state == "failed") and rid not in out:
                 out[rid] = (zero, "stale" if r.pose_rx < fresh_after else r.state)
         self._send_commands(out, t_wall, now)
-        for rid in forget:
-            self._forget(rid)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
@@ -903,10 +1035,44 @@ class ControllerNode:
         r.publisher = s.declare_publisher(wire.cmd_key(r.id))
         r.token = s.liveliness().declare_token(wire.alive_robot_key(r.id))
 
-    def _forget(self, rid: str) -> None:
+    def _sweep(self, now: float) -> None:
+        """Forget robots without a pose since their goal, or silent for too long (whatever their state)."""
+        o = self.options
+        waiting = self._waiting
+        expire = now - o.no_pose_timeout_s
+        while waiting:
+            rid, at = next(iter(waiting.items()))
+            if at >= expire:
+                break
+            self._forget(rid, "no_pose")
+        if now - self._swept_at < 0.25:  # the O(robots) part four times a second
+            return
+        self._swept_at = now
+        silent = now - o.forget_after_s
+        for rid in [rid for rid, r in self._robots.items() if r.served and r.pose_rx < silent]:
+            self._forget(rid, "silent")
+        if len(self._fleets) > len(self._fleet_users()):
+            used = self._fleet_users()
+            for fleet in [f for f in self._fleets if f not in used]:
+                del self._fleets[fleet]
+                self._fleet_seq.pop(fleet, None)
+                pub = self._fleet_pubs.pop(wire.cmds_key(fleet), None)
+                if pub is not None:
+                    with contextlib.suppress(Exception):
+                        pub.undeclare()
+
+    def _fleet_users(self) -> set[str]:
+        return {r.fleet for r in self._robots.values() if r.fleet is not None}
+
+    def _forget(self, rid: str, reason: str | None) -> None:
+        """Drop a robot and everything declared for it; ``reason`` (None: not counted) labels the metric."""
         r = self._robots.pop(rid, None)
         if r is None:
             return
+        self._waiting.pop(rid, None)
+        self._plans_out.discard(rid)
+        if r.served:
+            self._served -= 1
         mc = self._maps.get(r.map_id)
         if mc is not None:
             mc.remove(rid)
@@ -915,7 +1081,13 @@ class ControllerNode:
             if ent is not None:
                 with contextlib.suppress(Exception):  # already gone with the session
                     ent.undeclare()
-        log.info("forgot robot %s (stale for more than %.0f s)", rid, self.options.forget_after_s)
+        if reason is not None:
+            self.stats.forgotten[reason] = self.stats.forgotten.get(reason, 0) + 1
+            self._metrics.forgotten.labels(reason).inc()
+            why = {"no_pose": f"no pose within {self.options.no_pose_timeout_s:g} s of its goal",
+                   "silent": f"no pose for {self.options.forget_after_s:g} s",
+                   "evicted": f"more than {self.options.max_robots} robots wait for their first pose"}[reason]
+            self._note("forget-" + reason, f"forgot robot {rid} ({why})")
 
     def _update_gauges(self) -> None:
         counts: dict[str, int] = {}
@@ -923,6 +1095,8 @@ class ControllerNode:
             counts[r.state] = counts.get(r.state, 0) + 1
         for st in ("planning", "navigating", "reached", "stuck", "stale", "failed"):
             self._metrics.robots.labels(st).set(counts.get(st, 0))
+        self._metrics.plan_queue.set(len(self._plans_out))
+        self._metrics.goal_backlog.set(len(self._goals))
 
     # ------------------------------------------------------------------ planner thread
 
