@@ -188,8 +188,26 @@ class MapList(BaseModel):
     maps: list[MapInfoResponse]
 
 
+class ControllerHealth(BaseModel):
+    healthy: bool
+    reason: str | None = Field(None, description="why it is unhealthy (None while healthy)")
+    node_id: str
+    tick_age_s: float | None = Field(description="seconds since a tick last started or ended")
+    stall_limit_s: float = Field(description="no tick for this long makes the node unhealthy [s]")
+    ticks: int
+    tick_errors: int
+    robots: int = Field(description="robots served (with a goal and a pose)")
+    waiting_for_pose: int = Field(description="robots with a goal and no pose yet")
+    max_robots: int
+    plans_pending: int = Field(description="plans waiting for the planner thread")
+    goals_pending: int = Field(description="goals waiting for a tick to take them")
+    stalls: int = Field(description="stalls seen since the node started")
+
+
 class HealthResponse(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
     uptime_s: float
     controller: bool = Field(description="the Zenoh controller node runs in this process")
+    controller_health: ControllerHealth | None = Field(
+        None, description="the embedded controller node's health (absent without a node)")

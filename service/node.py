@@ -505,6 +505,7 @@ class ControllerNode:
                 "stall_limit_s": self.stall_limit_s, "ticks": self.stats.ticks,
                 "tick_errors": self.stats.tick_errors, "robots": self._served,
                 "waiting_for_pose": len(self._waiting), "max_robots": self.options.max_robots,
+                "plans_pending": len(self._plans_out), "goals_pending": len(self._goals),
                 "stalls": wd.stalls if wd is not None else 0}
 
     def _on_stall(self, age: float) -> None:

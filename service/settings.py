@@ -74,6 +74,16 @@ class Settings(BaseSettings):
     kinematics: str = Field("holonomic", pattern="^(holonomic|diff-drive)$",
                             description="kinematics when a goal gives none")
     controller_mode: str | None = Field(None, description="apf, guided, elliptic or predictive")
+    # (admission control and health of the node: docs/node-admission.md)
+    max_robots: int = Field(1000, ge=1, description="robots the controller serves at once; one more is "
+                            "refused with a failed status ROBOT_LIMIT")
+    goal_budget: int = Field(200, ge=1, description="goals the controller takes per tick (the rest wait)")
+    no_pose_timeout_s: float = Field(10.0, gt=0, description="a robot with a goal but no pose this long "
+                                     "is forgotten [s]")
+    forget_after_s: float = Field(60.0, gt=0, description="a robot without a pose this long, in any "
+                                  "state, is forgotten [s]")
+    watchdog_s: float = Field(1.0, gt=0, description="no controller tick for this long (at least 3 "
+                              "periods) withdraws its liveliness token and makes /healthz answer 503 [s]")
 
     @field_validator("api_token", mode="before")
     @classmethod
@@ -97,7 +107,7 @@ class Settings(BaseSettings):
             fields.update(zenoh_listen=",".join(self.zenoh_listen) or "-",
                           zenoh_connect=",".join(self.zenoh_connect) or "-",
                           zenoh_config=self.zenoh_config or "-", rate_hz=self.rate_hz,
-                          default_map=self.default_map or "-")
+                          default_map=self.default_map or "-", max_robots=self.max_robots)
         return " ".join(f"{k}={v}" for k, v in fields.items())
 
 

@@ -49,6 +49,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default speed limit when a goal gives none [m/s] (default 0.5)")
     p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic",
                    help="default kinematics when a goal gives none")
+    p.add_argument("--max-robots", type=int, default=1000, metavar="N",
+                   help="robots served at once; one more gets a failed status ROBOT_LIMIT (default 1000)")
+    p.add_argument("--goal-budget", type=int, default=200, metavar="N",
+                   help="goals taken per tick, the rest wait (default 200)")
+    p.add_argument("--no-pose-timeout", type=float, default=10.0, metavar="S",
+                   help="a robot with a goal but no pose this long is forgotten [s] (default 10)")
+    p.add_argument("--forget-after", type=float, default=60.0, metavar="S",
+                   help="a robot without a pose this long, in any state, is forgotten [s] (default 60)")
+    p.add_argument("--watchdog", type=float, default=1.0, metavar="S",
+                   help="no tick for this long (at least 3 periods) withdraws the liveliness token [s] "
+                   "(default 1)")
     p.add_argument("--node-id", default=None, help="id in lodestar/alive/controller/{id} (default random)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
@@ -76,7 +87,10 @@ def _run(args: argparse.Namespace) -> int:
                                default_map=args.default_map)
     options = NodeOptions(rate_hz=args.rate, pose_timeout_s=args.pose_timeout, track_ttl_s=args.track_ttl,
                           robot_radius=args.robot_radius, max_speed=args.max_speed,
-                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id)
+                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
+                          max_robots=args.max_robots, goal_budget=args.goal_budget,
+                          no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
+                          watchdog_s=args.watchdog)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())

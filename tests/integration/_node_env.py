@@ -1,0 +1,57 @@
+"""Shared set-up of the admission and health tests: a node in this process on a free loopback port."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import zenoh
+from prometheus_client import CollectorRegistry
+
+from clients.zenoh_config import free_port
+from planning.grid import OccupancyGrid
+from service.node import ControllerNode, NodeOptions
+
+START, GOAL = (1.0, 1.0), (5.0, 1.0)
+
+
+def small_grid() -> OccupancyGrid:
+    """6 x 4 m at 0.25 m with a wall from the bottom up to y = 2.5 m at x = 3 m."""
+    occ = np.zeros((16, 24), bool)
+    occ[0:10, 12] = True
+    return OccupancyGrid(occ, resolution=0.25)
+
+
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def start_node(ep: str, **options: Any) -> ControllerNode:
+    """A started node (router on ``ep``) with the small map as ``small`` (default) and ``slow``."""
+    settings = SimpleNamespace(zenoh_listen=[ep], zenoh_connect=[], zenoh_config=None, default_map="small",
+                               rate_hz=options.get("rate_hz", 20.0))
+    grid = small_grid()
+    node = ControllerNode(settings, None, options=NodeOptions(**{"rate_hz": 20.0, **options}),
+                          grids={"small": grid, "slow": grid}, registry=CollectorRegistry())
+    return node.start()
+
+
+def wait_for(pred, timeout: float, step: float = 0.02) -> bool:
+    """Poll ``pred`` until true or ``timeout`` seconds passed (bounded)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+def routed_publisher(session: zenoh.Session, key: str, timeout: float = 5.0) -> Any:
+    """A publisher on ``key`` once the router has told this session that a subscriber matches it."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    if not wait_for(lambda: pub.matching_status.matching, timeout):
+        pub.undeclare()
+        raise AssertionError(f"no subscriber matches {key}")
+    return pub
