@@ -1000,6 +1000,10 @@ class Controller:
         is stuck. Without a grid there are no walls and no replanning.
     cull : bool, optional
         Passed to `step` (spatial-hash culling of far pairs; default automatic).
+    max_replans : int, optional
+        Most replans per `step` (None: no limit). A robot over the limit is not
+        recorded as stuck, so it asks again at the next step: many robots stuck
+        at once are replanned a few per tick, never all in one (the node's bound).
 
     Notes
     -----
@@ -1021,9 +1025,10 @@ class Controller:
     """
 
     def __init__(self, params: ControllerParams, grid: OccupancyGrid | None = None, *,
-                 cull: bool | None = None) -> None:
+                 cull: bool | None = None, max_replans: int | None = None) -> None:
         self.params = params
         self.cull = cull
+        self.max_replans = max_replans
         self._default_mode = MODES.index(params.mode)
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
@@ -1213,7 +1218,10 @@ class Controller:
         anchor_index, anchor = s.anchor_index, res.anchor
         if res.want_replan.any():
             codes, anchor_index, anchor = codes.copy(), anchor_index.copy(), anchor.copy()
-            for q in np.flatnonzero(res.want_replan):
+            for n_asked, q in enumerate(np.flatnonzero(res.want_replan)):
+                if self.max_replans is not None and n_asked >= self.max_replans:
+                    self._stuck[idx[q]] = False  # not recorded as stuck: it asks again at the next step
+                    continue
                 if self._replan(ids[q], q, idx, P, tracks, t):
                     replanned.append(ids[q])
                     codes[q] = _NAV

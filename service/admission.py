@@ -29,11 +29,19 @@ import collections
 import threading
 from typing import Generic, TypeVar
 
-__all__ = ["MAX_NEW_KEYS_PER_TICK", "MAX_TRACK_SOURCES", "MAX_TRACKS", "GoalIntake", "PlanQueue"]
+__all__ = ["MAX_FORGETS_PER_SWEEP", "MAX_NEW_KEYS_PER_TICK", "MAX_NEW_ROBOTS_PER_TICK", "MAX_PLANS_PER_TICK",
+           "MAX_TRACK_SOURCES", "MAX_TRACKS", "GoalIntake", "PlanQueue"]
 
 #: Batched-pose (fleet) and track-source keys the node has not seen before, accepted per tick; more
 #: are dropped and counted (reason ``too_many_keys``). Known keys are always accepted.
 MAX_NEW_KEYS_PER_TICK = 16
+#: Robots a tick starts serving at most (declares their command publisher and liveliness token); a
+#: robot beyond stays waiting and its next pose tries again.
+MAX_NEW_ROBOTS_PER_TICK = 50
+#: Finished plans a tick applies at most (set the path, publish path and status); the rest wait.
+MAX_PLANS_PER_TICK = 50
+#: Silent robots forgotten per sweep (four sweeps a second) at most; the rest go at the next sweeps.
+MAX_FORGETS_PER_SWEEP = 100
 #: Track sources held at once, and tracks over all sources (a source that would exceed either is
 #: dropped and counted, reason ``too_many_tracks``): the controller step's obstacle count is bounded.
 MAX_TRACK_SOURCES = 256

@@ -82,7 +82,16 @@ import zenoh
 from clients import protocol as wire
 from clients.zenoh_config import make_config
 from planning.errors import InvalidRequest, LodestarError, MapNotFound
-from service.admission import MAX_NEW_KEYS_PER_TICK, MAX_TRACK_SOURCES, MAX_TRACKS, GoalIntake, PlanQueue
+from service.admission import (
+    MAX_FORGETS_PER_SWEEP,
+    MAX_NEW_KEYS_PER_TICK,
+    MAX_NEW_ROBOTS_PER_TICK,
+    MAX_PLANS_PER_TICK,
+    MAX_TRACK_SOURCES,
+    MAX_TRACKS,
+    GoalIntake,
+    PlanQueue,
+)
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.watchdog import TickWatchdog
 
@@ -95,6 +104,8 @@ _KINDS = ("pose", "poses", "tracks", "goal")
 #: callback decoded it; and the monotonic receive time [s].
 _Item = tuple[bytes | int | tuple[str, Any], float]
 _STATE_SET = frozenset(wire.STATES)
+#: Replans of stuck robots per tick and map (they run on the tick thread, a plan each); the others wait.
+_MAX_REPLANS_PER_TICK = 2
 #: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
 _KEY_CACHE = 16_384
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
@@ -274,7 +285,7 @@ class _MapControl:
         from planning import controller as pc
 
         self.grid = grid
-        self.ctrl = pc.Controller(params, grid)
+        self.ctrl = pc.Controller(params, grid, max_replans=_MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
 
     def set_robot(self, r: _Robot) -> None:
@@ -371,6 +382,7 @@ class ControllerNode:
         self._waiting: collections.OrderedDict[str, float] = collections.OrderedDict()  # no pose yet: goal rx
         self._served = 0
         self._new_keys = dict.fromkeys(("poses", "tracks"), 0)  # keys new to the node this tick
+        self._promotions = MAX_NEW_ROBOTS_PER_TICK  # robots a tick may still start serving
         self._ignored = 0  # poses of unknown robots since the last tick (discarded in the callback)
         self._drop_lock = threading.Lock()
         #: Called at the start of every tick (tests use it to stall the tick deterministically).
@@ -384,12 +396,10 @@ class ControllerNode:
         self._subs: list[Any] = []
         self._token: Any = None
         self._warn = RateLimitedLog()
-        self._pub_status: dict[str, Any] = {}
         self._key_ids: dict[str, str] = {}
         self._gauges_at = -math.inf
         self._swept_at = -math.inf
         self._note = RateLimitedLog(level=logging.INFO)
-        self._pub_path: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ lifetime
 
@@ -742,6 +752,7 @@ class ControllerNode:
                 self.stats.received[kind] += n
                 self._metrics.received.labels(kind).inc(n)
         self._ingest_goals(goals, now)
+        self._promotions = MAX_NEW_ROBOTS_PER_TICK
         self._ingest_poses(inbox["pose"], inbox["poses"])
         self._ingest_tracks(inbox["tracks"], now)
         self._apply_plans()
@@ -813,17 +824,17 @@ class ControllerNode:
     def _serve(self, r: _Robot) -> bool:
         """At its first pose: serve the robot if there is room (publisher, token), else refuse it."""
         o = self.options
+        if self._promotions <= 0:
+            return False  # enough robots declared this tick: it stays waiting, its next pose tries again
         if self._served >= o.max_robots:
             detail = (f"the controller node serves {o.max_robots} robots already (max_robots); "
                       "re-send the goal later")
             self._drop("goal", "robot_limit", f"robot {r.id}: {detail}")
-            s = self._session
-            if s is not None:  # a plain put: no publisher is declared for a robot that is not served
-                msg = wire.Status(time.time(), "failed", "ROBOT_LIMIT", detail, r.goal.goal_id, None)
-                with contextlib.suppress(Exception):
-                    s.put(wire.status_key(r.id), msg.encode())
+            refusal = wire.Status(time.time(), "failed", "ROBOT_LIMIT", detail, r.goal.goal_id, None)
+            self._put(wire.status_key(r.id), refusal.encode())
             self._forget(r.id, None)
             return False
+        self._promotions -= 1
         self._waiting.pop(r.id, None)
         r.served = True
         self._served += 1
@@ -883,7 +894,7 @@ class ControllerNode:
             del self._tracks[source]
 
     def _apply_plans(self) -> None:
-        while True:
+        for _ in range(MAX_PLANS_PER_TICK):  # the rest wait for the next tick
             try:
                 done = self._plans_done.get_nowait()
             except queue.Empty:
@@ -907,7 +918,7 @@ class ControllerNode:
                 self._fail(r, exc.code, exc.detail)
                 continue
             r.state = "navigating"
-            self._publish(self._pub_path, wire.path_key(r.id),
+            self._put(wire.path_key(r.id),
                           wire.PathMsg(time.time(), done.map_id, tuple(done.waypoints), done.length).encode())
             self._publish_status(r, time.monotonic(), force=True)
 
@@ -942,7 +953,7 @@ class ControllerNode:
             for rid in res.replan:  # the controller replanned around a blockage: viewers get the new path
                 wp = mc.ctrl.path(rid)
                 length = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
-                self._publish(self._pub_path, wire.path_key(rid),
+                self._put(wire.path_key(rid),
                               wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
             cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
@@ -1015,7 +1026,17 @@ class ControllerNode:
             dist = float(math.hypot(r.goal.x - r.pose[0], r.goal.y - r.pose[1]))
         state = r.state if r.state in wire.STATES else "navigating"
         msg = wire.Status(time.time(), state, r.code, r.detail, r.goal.goal_id, dist)
-        self._publish(self._pub_status, wire.status_key(r.id), msg.encode())
+        self._put(wire.status_key(r.id), msg.encode())
+
+    def _put(self, key: str, payload: bytes) -> None:
+        """One message on ``key`` without a declared publisher (paths and statuses: rare per key)."""
+        s = self._session
+        if s is None:
+            return
+        try:
+            s.put(key, payload)
+        except Exception as exc:
+            self._warn("publish", f"publishing on {key} failed: {exc}")
 
     def _publish(self, cache: dict[str, Any], key: str, payload: bytes) -> None:
         s = self._session
@@ -1050,7 +1071,8 @@ class ControllerNode:
             return
         self._swept_at = now
         silent = now - o.forget_after_s
-        for rid in [rid for rid, r in self._robots.items() if r.served and r.pose_rx < silent]:
+        gone = [rid for rid, r in self._robots.items() if r.served and r.pose_rx < silent]
+        for rid in gone[:MAX_FORGETS_PER_SWEEP]:  # undeclarations are bounded too: the rest go next time
             self._forget(rid, "silent")
         if len(self._fleets) > len(self._fleet_users()):
             used = self._fleet_users()
@@ -1077,8 +1099,7 @@ class ControllerNode:
         mc = self._maps.get(r.map_id)
         if mc is not None:
             mc.remove(rid)
-        for ent in (r.publisher, r.token, self._pub_status.pop(wire.status_key(rid), None),
-                    self._pub_path.pop(wire.path_key(rid), None)):
+        for ent in (r.publisher, r.token):
             if ent is not None:
                 with contextlib.suppress(Exception):  # already gone with the session
                     ent.undeclare()

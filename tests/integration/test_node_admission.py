@@ -177,8 +177,11 @@ def test_a_driving_robot_is_planned_before_a_flood_of_new_robots():
             for i in range(n):
                 _put(s, wire.goal_key(f"fk{i}"), wire.Goal(5.0, 3.5, map_id="slow").encode())
             assert wait_for(lambda: node.health()["waiting_for_pose"] == n, 10)
-            for i in range(n):
-                _put(s, wire.pose_key(f"fk{i}"), wire.Pose(time.time(), 1.0, 3.5, 0, 0, 0).encode())
+            def poses() -> bool:  # a tick starts serving at most 50 new robots: send until all are served
+                for i in range(n):
+                    _put(s, wire.pose_key(f"fk{i}"), wire.Pose(time.time(), 1.0, 3.5, 0, 0, 0).encode())
+                return node.health()["robots"] == n + 1
+            assert wait_for(poses, 10, step=0.05)
             assert wait_for(lambda: node.health()["plans_pending"] >= n // 2, 10)
             regoal_at = time.monotonic()
             _put(s, wire.goal_key("real"), wire.Goal(1.0, 3.5, radius=0.2, max_speed=1.0).encode())
