@@ -104,7 +104,12 @@ def _node_proc(endpoint: str, opts: dict[str, Any], ctl: Any, out: Any) -> None:
                           "received": dict(s.received)}))
 
 
-def _fleet_proc(endpoint: str, speed: float, duration: float, out: Any) -> None:
+def _routes(scale: float) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """`ROUTES` with each goal moved to ``scale`` of the way from its start (1: the whole route)."""
+    return [(s, (s[0] + scale * (g[0] - s[0]), s[1] + scale * (g[1] - s[1]))) for s, g in ROUTES]
+
+
+def _fleet_proc(endpoint: str, speed: float, scale: float, duration: float, out: Any) -> None:
     import zenoh
 
     from clients.fleet import FleetTask, run_fleet
@@ -112,7 +117,7 @@ def _fleet_proc(endpoint: str, speed: float, duration: float, out: Any) -> None:
     from clients.zenoh_config import make_config
 
     tasks = [FleetTask(SimRobot(f"real{k + 1}", s[0], s[1], yaw=math.atan2(g[1] - s[1], g[0] - s[0]),
-                                max_speed=speed, radius=0.2), g) for k, (s, g) in enumerate(ROUTES)]
+                                max_speed=speed, radius=0.2), g) for k, (s, g) in enumerate(_routes(scale))]
 
     def progress(p: Any) -> None:
         out.put(("progress", dict(p.states)))
@@ -207,8 +212,9 @@ def _ticks_in(ticks: np.ndarray, t0: float, t1: float) -> dict[str, Any]:
 
 
 def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0, garbage_seconds: float = 5.0,
-        speed: float = 0.5, max_robots: int = 1000, goal_budget: int = 200, no_pose_timeout: float = 5.0,
-        forget_after: float = 10.0, settle_timeout: float = 60.0, log: Any = None) -> dict[str, Any]:
+        speed: float = 0.5, route_scale: float = 1.0, pause: float = 2.0, max_robots: int = 1000,
+        goal_budget: int = 200, no_pose_timeout: float = 5.0, forget_after: float = 10.0,
+        settle_timeout: float = 60.0, log: Any = None) -> dict[str, Any]:
     """Run the three floods once; returns the report (see the module docstring)."""
     from clients.zenoh_config import free_port
 
@@ -229,10 +235,10 @@ def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0,
         procs.append(ctx.Process(target=_flood_proc, args=(endpoint, flood_ctl, flood_out), daemon=True))
         procs[-1].start()
         _get(flood_out, "ready", 60)
-        route = max(math.dist(s, g) for s, g in ROUTES)
+        route = max(math.dist(s, g) for s, g in _routes(route_scale))
         fleet_duration = 3 * route / speed + 60 + fake_seconds + garbage_seconds
-        procs.append(ctx.Process(target=_fleet_proc, args=(endpoint, speed, fleet_duration, fleet_out),
-                                 daemon=True))
+        fleet_args = (endpoint, speed, route_scale, fleet_duration, fleet_out)
+        procs.append(ctx.Process(target=_fleet_proc, args=fleet_args, daemon=True))
         procs[-1].start()
 
         def note_progress(kind: str, v: Any) -> None:
@@ -266,6 +272,10 @@ def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0,
                     break
                 except TimeoutError:
                     snap()
+            end = time.monotonic() + pause  # the node drains what the flooder left: part of the phase
+            while time.monotonic() < end:
+                snap()
+                time.sleep(0.25)
             h = snap()
             phases.append({**done, "rss_mib": h["rss"] / 2**20, "robots": h["robots"],
                            "waiting": h["waiting_for_pose"]})
@@ -306,7 +316,7 @@ def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0,
     for ph in phases:
         # a phase's effect lasts until the next starts (the node drains what the flooder left)
         nxt = [p["t0"] for p in phases if p["t0"] > ph["t0"]]
-        t_end = min(nxt) if nxt else ph["t1"] + 5.0
+        t_end = min(nxt) if nxt else ph["t1"] + pause
         rows.append({"phase": ph["phase"], "sent": ph["sent"], "flood_s": ph["t1"] - ph["t0"],
                      **_ticks_in(ticks, ph["t0"], t_end), "served_after": ph["robots"],
                      "waiting_after": ph["waiting"], "rss_mib_after": ph["rss_mib"]})
@@ -317,7 +327,8 @@ def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0,
         "phases": rows,
         "real_robots": len(ROUTES), "arrived": summary["reached"], "collided": summary["collided"],
         "max_cmd_gap_s": gap, "rss_before_mib": rss["before"] / 2**20, "rss_peak_mib": peak[0] / 2**20,
-        "rss_after_mib": rss["after"] / 2**20, "rss_growth": growth, "settled": settled,
+        "rss_after_mib": rss["after"] / 2**20, "rss_after_trim_mib": rss["trimmed"] / 2**20,
+        "rss_growth": growth, "settled": settled,
         "tick_errors": node["tick_errors"], "dropped": node["dropped"], "forgotten": node["forgotten"],
         "plans": node["plans"],
         "goals_met": {"cmd_gap": gap <= GAP_GOAL_S, "all_arrived": summary["reached"] == len(ROUTES),
@@ -336,6 +347,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="fake robots' pose flood [s] (default 10)")
     p.add_argument("--garbage-seconds", type=float, default=5.0, help="garbage flood [s] (default 5)")
     p.add_argument("--speed", type=float, default=0.5, help="real robots' speed limit [m/s] (default 0.5)")
+    p.add_argument("--route-scale", type=float, default=1.0,
+                   help="fraction of each real route to drive (default 1: about 21 m)")
+    p.add_argument("--pause", type=float, default=2.0,
+                   help="seconds after each flood before the next, counted in its phase (default 2)")
     p.add_argument("--max-robots", type=int, default=1000, help="node's robot limit (default 1000)")
     p.add_argument("--goal-budget", type=int, default=200, help="node's goals per tick (default 200)")
     p.add_argument("--no-pose-timeout", type=float, default=5.0,
@@ -345,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     load_before = os.getloadavg()
     res = run(goals=args.goals, fakes=args.fakes, fake_seconds=args.fake_seconds,
-              garbage_seconds=args.garbage_seconds, speed=args.speed, max_robots=args.max_robots,
+              garbage_seconds=args.garbage_seconds, speed=args.speed, route_scale=args.route_scale,
+              pause=args.pause, max_robots=args.max_robots,
               goal_budget=args.goal_budget, no_pose_timeout=args.no_pose_timeout,
               forget_after=args.forget_after,
               log=lambda msg: print("  " + msg, file=sys.stderr))

@@ -1029,6 +1029,7 @@ class Controller:
         self.params = params
         self.cull = cull
         self.max_replans = max_replans
+        self._replan_last = -1
         self._default_mode = MODES.index(params.mode)
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
@@ -1218,8 +1219,14 @@ class Controller:
         anchor_index, anchor = s.anchor_index, res.anchor
         if res.want_replan.any():
             codes, anchor_index, anchor = codes.copy(), anchor_index.copy(), anchor.copy()
-            for n_asked, q in enumerate(np.flatnonzero(res.want_replan)):
-                if self.max_replans is not None and n_asked >= self.max_replans:
+            asking = np.flatnonzero(res.want_replan)
+            limit = self.max_replans
+            if limit is not None and len(asking) > limit:  # round robin over slots: nobody starves
+                slots = idx[asking]
+                asking = asking[np.lexsort((slots, slots <= self._replan_last))]
+                self._replan_last = int(idx[asking[limit - 1]])
+            for n_asked, q in enumerate(asking):
+                if limit is not None and n_asked >= limit:
                     self._stuck[idx[q]] = False  # not recorded as stuck: it asks again at the next step
                     continue
                 if self._replan(ids[q], q, idx, P, tracks, t):
