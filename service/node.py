@@ -7,10 +7,14 @@ service's lifespan starts and closes it) or alone as `lodestar controller`.
 
 Threads
 -------
-- Zenoh's callback threads keep the latest sample per key (with the node's
-  monotonic receive time) under a lock and return; the first sample of a key
-  since the last tick is decoded there (bounded: 64 KiB per robot message),
-  later ones are only stored, so a flood costs one parse per key and tick.
+- Each subscriber hands its samples to a Zenoh ring buffer (``_RING``: a few
+  thousand per kind; beyond, Zenoh drops the oldest), so Zenoh's threads never
+  run Python. One intake thread drains the rings between ticks (it pauses while
+  a tick runs, so the tick never waits for the interpreter behind a flood) and
+  keeps the latest sample per key (with the node's monotonic receive time)
+  under a lock; the first sample of a key since the last tick is decoded there
+  (bounded: 64 KiB per robot message), later ones are only stored, so a flood
+  costs one parse per key and tick.
 - One planner thread turns goals into pruned global paths (A* + pruning of
   ``planning.guidance``) so a long plan never delays a tick.
 - One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz``;
@@ -106,6 +110,11 @@ _Item = tuple[bytes | int | tuple[str, Any], float]
 _STATE_SET = frozenset(wire.STATES)
 #: Replans of stuck robots per tick and map (they run on the tick thread, a plan each); the others wait.
 _MAX_REPLANS_PER_TICK = 2
+#: Samples each subscriber's ring buffer holds (Zenoh drops the oldest beyond: a flood costs bounded memory
+#: and never blocks the session); the intake thread drains them in batches, polling every 0.5 ms when idle.
+_RING = {"pose": 8192, "goal": 8192, "poses": 256, "tracks": 256}
+_INTAKE_BATCH = 256
+_INTAKE_IDLE_S = 0.0005
 #: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
 _KEY_CACHE = 16_384
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
@@ -383,6 +392,7 @@ class ControllerNode:
         self._served = 0
         self._new_keys = dict.fromkeys(("poses", "tracks"), 0)  # keys new to the node this tick
         self._promotions = MAX_NEW_ROBOTS_PER_TICK  # robots a tick may still start serving
+        self._in_tick = False  # the intake thread pauses while a tick runs
         self._ignored = 0  # poses of unknown robots since the last tick (discarded in the callback)
         self._drop_lock = threading.Lock()
         #: Called at the start of every tick (tests use it to stall the tick deterministically).
@@ -433,13 +443,15 @@ class ControllerNode:
             s = self._session
             for kind, pattern in (("pose", wire.POSE_SUB), ("poses", wire.POSES_SUB),
                                   ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB)):
-                self._subs.append(s.declare_subscriber(pattern, self._make_callback(kind)))
+                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(_RING[kind]))
+                self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
             self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
             self._metrics.healthy.set(1)
-            for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop)):
+            for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop),
+                                 ("intake", self._intake_loop)):
                 th = threading.Thread(target=target, name=f"lodestar-node-{name}", daemon=True)
                 th.start()
                 self._threads.append(th)
@@ -625,6 +637,31 @@ class ControllerNode:
 
         return on_sample
 
+    def _intake_loop(self) -> None:
+        """Drain the subscribers' ring buffers into the inbox (one thread: see the module's Threads)."""
+        subs = list(self._subs)
+        stop = self._stop
+        while not stop.is_set():
+            if self._in_tick:  # the tick has the interpreter to itself: samples wait in the rings
+                time.sleep(_INTAKE_IDLE_S)
+                continue
+            got = 0
+            for sub, on_sample in subs:
+                for _ in range(_INTAKE_BATCH):  # a few hundred per kind in turn: no kind starves another
+                    try:
+                        sample = sub.try_recv()
+                    except Exception:  # undeclared while closing
+                        return
+                    if sample is None:
+                        break
+                    got += 1
+                    try:
+                        on_sample(sample)
+                    except Exception as exc:  # never lose the thread
+                        self._warn("intake", f"handling a sample failed: {exc!r}")
+            if not got:
+                time.sleep(_INTAKE_IDLE_S)
+
     def _check_ignored(self, key: str, payload: Any, n: int) -> None:
         """A pose of a robot the node holds no goal for: count it as received, or dropped if malformed."""
         if n > wire.MAX_MESSAGE_BYTES:
@@ -716,6 +753,7 @@ class ControllerNode:
                 late = now - target
             m.lateness.observe(late)
             beat()
+            self._in_tick = True
             try:
                 self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
@@ -723,6 +761,7 @@ class ControllerNode:
                 m.errors.inc()
                 self._warn("tick", f"controller tick failed: {exc!r}")
                 log.debug("tick failure", exc_info=True)
+            self._in_tick = False
             end = time.monotonic()
             beat()
             dur = end - now
