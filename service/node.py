@@ -112,9 +112,11 @@ _STATE_SET = frozenset(wire.STATES)
 _MAX_REPLANS_PER_TICK = 2
 #: Samples each subscriber's ring buffer holds (Zenoh drops the oldest beyond: a flood costs bounded memory
 #: and never blocks the session); the intake thread drains them in batches, polling every 0.5 ms when idle.
-_RING = {"pose": 8192, "goal": 8192, "poses": 256, "tracks": 256}
+_RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16}  # pose: at least 2 x max_robots
 _INTAKE_BATCH = 256
 _INTAKE_IDLE_S = 0.0005
+#: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
+_TRIM_EVERY_S = 10.0
 #: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
 _KEY_CACHE = 16_384
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
@@ -443,7 +445,8 @@ class ControllerNode:
             s = self._session
             for kind, pattern in (("pose", wire.POSE_SUB), ("poses", wire.POSES_SUB),
                                   ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB)):
-                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(_RING[kind]))
+                ring = max(_RING[kind], 2 * self.options.max_robots) if kind == "pose" else _RING[kind]
+                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(ring))
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
@@ -641,6 +644,7 @@ class ControllerNode:
         """Drain the subscribers' ring buffers into the inbox (one thread: see the module's Threads)."""
         subs = list(self._subs)
         stop = self._stop
+        trimmed_at = time.monotonic()
         while not stop.is_set():
             if self._in_tick:  # the tick has the interpreter to itself: samples wait in the rings
                 time.sleep(_INTAKE_IDLE_S)
@@ -660,6 +664,10 @@ class ControllerNode:
                     except Exception as exc:  # never lose the thread
                         self._warn("intake", f"handling a sample failed: {exc!r}")
             if not got:
+                now = time.monotonic()
+                if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
+                    trimmed_at = now
+                    _trim_heap()
                 time.sleep(_INTAKE_IDLE_S)
 
     def _check_ignored(self, key: str, payload: Any, n: int) -> None:
@@ -1173,6 +1181,23 @@ class ControllerNode:
                 done = _PlanDone(job.robot, job.generation, job.map_id, None, 0.0, "NO_VALID_PATH",
                                  f"planner error: {exc!r}")
             self._plans_done.put(done)
+
+
+def _trim_heap() -> None:
+    """Give the C heap's free memory back to the OS (glibc ``malloc_trim``; a no-op elsewhere)."""
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        try:
+            import ctypes
+
+            _MALLOC_TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM: Any = None
 
 
 def _warm_up() -> None:

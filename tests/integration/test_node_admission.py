@@ -54,12 +54,20 @@ def test_goal_flood_keeps_ticking_and_robots_without_poses_are_forgotten():
             for i in range(n):
                 _put(s, wire.goal_key(f"fa{i}"), payload)
             flood_done = time.monotonic()
-            # every goal is accounted for: evicted, forgotten for want of a pose, or refused at the door
-            def settled() -> bool:
+            # every goal that reached the node is accounted for: evicted, forgotten for want of a pose, or
+            # refused at the door (goals beyond the subscriber's ring buffer are dropped by Zenoh, uncounted)
+            def accounted() -> int:
                 f = node.stats.forgotten
                 return (f.get("no_pose", 0) + f.get("evicted", 0)
-                        + node.stats.dropped.get(("goal", "backlog_full"), 0)) == n
+                        + node.stats.dropped.get(("goal", "backlog_full"), 0))
+
+            def settled() -> bool:
+                h = node.health()
+                return h["waiting_for_pose"] == 0 and h["goals_pending"] == 0 and accounted() >= 1000
+
             assert wait_for(settled, 20), (node.stats.forgotten, node.stats.dropped)
+            taken = node.stats.received["goal"] - robot.log.goals_sent  # minus the real robot's goals
+            assert accounted() == taken + node.stats.dropped.get(("goal", "backlog_full"), 0)
         assert set(node.robot_states()) == {"real"}
         h = node.health()
         assert h["waiting_for_pose"] == 0 and h["goals_pending"] == 0 and h["healthy"]
