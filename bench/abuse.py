@@ -320,6 +320,9 @@ def run(*, goals: int = 10_000, fakes: int = 10_000, fake_seconds: float = 10.0,
         rows.append({"phase": ph["phase"], "sent": ph["sent"], "flood_s": ph["t1"] - ph["t0"],
                      **_ticks_in(ticks, ph["t0"], t_end), "served_after": ph["robots"],
                      "waiting_after": ph["waiting"], "rss_mib_after": ph["rss_mib"]})
+    if phases:  # the whole run: from the first flood until every flooded robot was forgotten
+        rows.append({"phase": "whole run", "sent": sum(p["sent"] for p in phases),
+                     **_ticks_in(ticks, phases[0]["t0"], float(ticks[-1, 0]) if len(ticks) else 0.0)})
     summary = fleet["summary"]
     gap = max(r["max_cmd_gap_s"] for r in fleet["robots"])
     growth = rss["after"] / rss["before"] - 1.0

@@ -40,8 +40,8 @@ MAX_NEW_KEYS_PER_TICK = 16
 MAX_NEW_ROBOTS_PER_TICK = 50
 #: Finished plans a tick applies at most (set the path, publish path and status); the rest wait.
 MAX_PLANS_PER_TICK = 50
-#: Silent robots forgotten per sweep (four sweeps a second) at most; the rest go at the next sweeps.
-MAX_FORGETS_PER_SWEEP = 100
+#: Silent robots forgotten per sweep (four sweeps a second: 100/s) at most; the rest go at the next sweeps.
+MAX_FORGETS_PER_SWEEP = 25
 #: Track sources held at once, and tracks over all sources (a source that would exceed either is
 #: dropped and counted, reason ``too_many_tracks``): the controller step's obstacle count is bounded.
 MAX_TRACK_SOURCES = 256
