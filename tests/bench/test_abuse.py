@@ -17,7 +17,7 @@ def test_abuse_bench_runs_and_reports(tmp_path):
                        "--speed", "1.0", "--route-scale", "0.15", "--pause", "0.5",
                        "--no-pose-timeout", "0.5", "--forget-after", "1", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert [p["phase"] for p in res["phases"]] == ["goals", "fakes", "garbage"]
+    assert [p["phase"] for p in res["phases"]] == ["goals", "fakes", "garbage", "whole run"]
     assert res["phases"][0]["sent"] == 300
     assert res["real_robots"] == 4 and 0 <= res["arrived"] <= 4
     for key in ("max_cmd_gap_s", "rss_before_mib", "rss_peak_mib", "rss_after_mib", "tick_errors",
