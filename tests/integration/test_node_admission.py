@@ -222,3 +222,21 @@ def test_malformed_poses_of_unknown_robots_are_counted_not_stored():
         assert node.robot_states() == {}
     finally:
         node.close()
+
+
+def test_admission_settings_reach_the_node_and_bad_values_are_one_line(tmp_path):
+    import subprocess
+
+    from service.node import NodeOptions
+    from service.settings import Settings
+
+    o = NodeOptions.from_settings(Settings(data_dir=tmp_path, max_robots=7, goal_budget=3,
+                                           no_pose_timeout_s=2.0, forget_after_s=30.0, watchdog_s=0.5))
+    got = (o.max_robots, o.goal_budget, o.no_pose_timeout_s, o.forget_after_s, o.watchdog_s)
+    assert got == (7, 3, 2.0, 30.0, 0.5)
+    res = subprocess.run([sys.executable, "-m", "service.cli", "controller", "--max-robots", "0", "--listen",
+                          "tcp/127.0.0.1:1", "--data-dir", str(tmp_path)], capture_output=True, text=True,
+                         timeout=50)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "max_robots must be an integer >= 1" in lines[0], res.stderr
