@@ -1,28 +1,42 @@
 """The fleet runner: N simulated robots in one process, goals over Zenoh, outcomes at the end.
 
-`run_fleet` drives a `clients.sim_robot.SimFleet` against a controller node it
-reaches over Zenoh: it sends every robot's goal on ``lodestar/goal/{robot}``
-(with the robot's radius, speed limit and kinematics), re-sends goals a
-controller has not acknowledged yet (and all unfinished ones when a
-controller's liveliness token appears: a restarted node resumes the fleet),
-listens to ``lodestar/status/*``, ``lodestar/path/*`` and ``lodestar/tracks/*``,
-and keeps, for every robot, the ground truth of its run: whether it reached
-its goal, whether its disc ever overlapped another robot, an obstacle track or
-a blocked cell of the map, its least separation, path length, the longest time
-it went without a command while it had a goal, and its pose-to-command latency.
+`FleetRun` (and its shorthand `run_fleet`) drives a `clients.sim_robot.SimFleet`
+against a controller node it reaches over Zenoh. Each tick is a few named
+steps: send goals (every robot's goal on ``lodestar/goal/{robot}`` with its
+radius, speed limit, kinematics and a fresh ``goal_id``; re-sent while a
+controller has not acknowledged it, and for every unfinished robot when a
+controller's liveliness token appears, so a restarted node resumes the fleet),
+read what was heard (``lodestar/status/*``, ``lodestar/path/*``,
+``lodestar/tracks/*``), and keep the ground truth.
+
+Tasks are ``once`` (each robot its one goal) or ``lifelong``: a robot that
+arrives gets a new random goal (`GoalSampler`) until the run's ``duration``
+is up; then each robot finishes the task it has, within ``finish_s`` more.
+
+Arrival is judged on the ground truth: a robot has reached its goal only when
+a status with the ``goal_id`` of its *current* goal says ``reached`` and the
+robot's true position is within ``arrive_tolerance`` of that goal. A status
+about a goal the fleet did not send (a forged or foreign goal for one of its
+robots) is counted and answered by re-sending the robot's own goal.
+
+The ground truth also keeps, per robot: collisions by kind (its disc
+overlapping a blocked cell or leaving the map: ``wall``; another robot of the
+fleet: ``robot``; an obstacle track: ``obstacle``; each onset of contact
+counts once), its least separation and wall clearance, path length, the
+longest time it went without a command while it had a goal, and its
+pose-to-command latency.
 
 The outcome JSON (``FleetResult.to_json()``) is the one `lodestar fleet --json`
-prints: ``{"robots": [{"id", "reached", "collided", "time_to_goal",
-"min_separation", "max_cmd_gap_s", ...}], "summary": {...}}``.
+prints: ``{"robots": [{"id", "reached", "collided", "tasks_done",
+"collisions", "time_to_goal", "min_separation", "max_cmd_gap_s", ...}],
+"summary": {"reached", "tasks_done", "tasks_per_minute", "collisions", ...}}``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import math
-import os
 import threading
 import time
 import uuid
@@ -31,28 +45,27 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
-from clients.geometry import clearance, pair_separation, sample_free_points
-from clients.sim_robot import SimFleet, SimRobot
+from clients.fleet_tasks import FleetTask, GoalSampler, load_tasks, random_tasks
+from clients.geometry import clearance, pair_separation
+from clients.sim_robot import SimFleet
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 
-__all__ = ["FleetProgress", "FleetResult", "FleetTask", "RobotOutcome", "format_progress", "format_table",
-           "load_tasks", "random_tasks", "run_fleet"]
+__all__ = ["COLLISION_KINDS", "TASK_MODES", "FleetOptions", "FleetProgress", "FleetResult", "FleetRun",
+           "FleetTask", "GoalSampler", "RobotOutcome", "format_progress", "format_table", "load_tasks",
+           "random_tasks", "run_fleet"]
 
 log = logging.getLogger(__name__)
 
 #: Re-send a goal the controller has not acknowledged (no status) after this long [s].
 GOAL_RESEND_S = 1.0
-
-
-@dataclass(frozen=True)
-class FleetTask:
-    """One robot of a fleet and its goal (world frame, metres)."""
-
-    robot: SimRobot
-    goal: tuple[float, float]
+#: Task modes: each robot its one goal, or a new random goal at each arrival.
+TASK_MODES = ("once", "lifelong")
+#: Kinds of collision in the ground truth (leaving the map counts as ``wall``).
+COLLISION_KINDS = ("wall", "robot", "obstacle")
 
 
 @dataclass(frozen=True)
@@ -63,22 +76,27 @@ class RobotOutcome:
     ----------
     id : str
     reached : bool
-        The controller reported ``reached`` for this robot's goal.
+        It finished its tasks: the controller reported ``reached`` for its last
+        goal (with that goal's ``goal_id``) while it was within the arrival
+        tolerance of it.
     collided : bool
-        Its disc overlapped another robot, an obstacle track or a blocked cell.
+        Its disc overlapped another robot, an obstacle track or a blocked cell,
+        or left the map.
     time_to_goal : float or None
-        From the first goal message to the first ``reached`` status [s].
+        Of its first task: from the first goal message to the ``reached`` status [s].
     min_separation : float or None
         Least centre distance to any other robot or track minus both radii [m];
         None if nothing ever came within range.
     min_clearance : float
-        Least distance from its disc to a blocked cell [m] (negative: overlap).
+        Least distance from its disc to a blocked cell or the map's edge [m]
+        (negative: overlap).
     max_cmd_gap_s : float
-        Longest time without a command while it had a goal [s].
+        Longest time without a command while it had a goal [s] (from a goal to
+        its first command included).
     path_length : float
         Distance travelled [m].
     state : str
-        Last controller state heard (``none`` if never).
+        Last controller state heard about its current goal (``none`` if never).
     code : str or None
         The controller's error code with ``failed``.
     cmd_latency_ms : float or None
@@ -86,7 +104,18 @@ class RobotOutcome:
         this process's clock when it arrived).
     cmd_latency_p99_ms : float or None
     final_distance : float
-        Distance from its last position to its goal [m].
+        Distance from its last position to its last goal [m].
+    start, goal : tuple of float
+        Its start and its last goal [m].
+    tasks_done : int
+        Goals it reached.
+    collisions : dict
+        Onsets of contact by kind (`COLLISION_KINDS`).
+    mean_task_time : float or None
+        Mean time from a goal to its arrival [s].
+    max_cmd_gap_after_first_s : float
+        Longest time between two commands while it had a goal [s].
+    cmd_latency_max_ms : float or None
     """
 
     id: str
@@ -104,10 +133,15 @@ class RobotOutcome:
     final_distance: float
     start: tuple[float, float]
     goal: tuple[float, float]
+    tasks_done: int = 0
+    collisions: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COLLISION_KINDS, 0))
+    mean_task_time: float | None = None
+    max_cmd_gap_after_first_s: float = 0.0
+    cmd_latency_max_ms: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        d["start"], d["goal"] = list(self.start), list(self.goal)
+        d["start"], d["goal"], d["collisions"] = list(self.start), list(self.goal), dict(self.collisions)
         for k, v in d.items():
             if isinstance(v, float):
                 d[k] = round(v, 4) if math.isfinite(v) else None
@@ -124,6 +158,7 @@ class FleetProgress:
     collided: int
     robots: int
     min_separation: float | None
+    tasks_done: int = 0
 
 
 @dataclass(frozen=True)
@@ -136,136 +171,50 @@ class FleetResult:
     trajectories: dict[str, np.ndarray] = field(repr=False)   # id -> (K, 2) world positions [m]
     paths: dict[str, list[tuple[float, float]]] = field(repr=False)  # id -> pruned path heard
     obstacle_trajectories: dict[str, np.ndarray] = field(repr=False)  # track key -> (K, 2)
+    task_mode: str = "once"
+    #: onsets of contact by kind over the fleet (``robot``: pairs of robots)
+    collisions: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COLLISION_KINDS, 0))
+    foreign_statuses: int = 0      # statuses about goals this fleet did not send (ignored)
+    rejected_arrivals: int = 0     # ``reached`` for its goal_id while the robot was not at its goal
+    max_tick_lateness_s: float = 0.0
 
     @property
     def ok(self) -> bool:
-        """Every robot reached its goal without collision."""
+        """Every robot finished its tasks without collision."""
         return all(r.reached and not r.collided for r in self.robots)
 
     def summary(self) -> dict[str, Any]:
         lat = [r.cmd_latency_ms for r in self.robots if r.cmd_latency_ms is not None]
         lat99 = [r.cmd_latency_p99_ms for r in self.robots if r.cmd_latency_p99_ms is not None]
         seps = [r.min_separation for r in self.robots if r.min_separation is not None]
+        clear = [r.min_clearance for r in self.robots if math.isfinite(r.min_clearance)]
         ttg = [r.time_to_goal for r in self.robots if r.time_to_goal is not None]
+        tasks = sum(r.tasks_done for r in self.robots)
         return {
             "robots": len(self.robots),
             "reached": sum(r.reached for r in self.robots),
             "collided": sum(r.collided for r in self.robots),
             "ok": self.ok,
+            "tasks": self.task_mode,
+            "tasks_done": tasks,
+            "tasks_per_minute": round(60.0 * tasks / self.duration_s, 2) if self.duration_s > 0 else None,
+            "collisions": dict(self.collisions),
             "duration_s": round(self.duration_s, 3),
             "max_time_to_goal": round(max(ttg), 3) if ttg else None,
             "min_separation": round(min(seps), 4) if seps else None,
+            "min_clearance": round(min(clear), 4) if clear else None,
             "max_cmd_gap_s": round(max(r.max_cmd_gap_s for r in self.robots), 4),
+            "max_cmd_gap_after_first_s": round(max(r.max_cmd_gap_after_first_s for r in self.robots), 4),
             "cmd_latency_p50_ms": round(float(np.median(lat)), 3) if lat else None,
             "cmd_latency_p99_ms": round(max(lat99), 3) if lat99 else None,
             "dropped_commands": self.dropped_commands,
+            "foreign_statuses": self.foreign_statuses,
+            "rejected_arrivals": self.rejected_arrivals,
+            "max_tick_lateness_s": round(self.max_tick_lateness_s, 4),
         }
 
     def to_json(self) -> dict[str, Any]:
         return {"robots": [r.to_json() for r in self.robots], "summary": self.summary()}
-
-
-# --------------------------------------------------------------------------- tasks
-
-
-def random_tasks(grid: OccupancyGrid, n: int, *, seed: int = 0, radius: float = 0.2, max_speed: float = 0.5,
-                 kinematics: str = "holonomic", spacing: float | None = None, min_travel: float | None = None,
-                 max_travel: float = math.inf, wall_clearance: float = 0.0, avoid: np.ndarray | None = None,
-                 avoid_distance: float = 0.0, prefix: str = "robot") -> list[FleetTask]:
-    """``n`` robots with random starts and goals in the free space of ``grid``.
-
-    All starts and goals lie in the largest connected free region for a disc of
-    ``radius`` (so every goal is reachable), at least ``spacing`` [m] apart
-    (default 5 radii), ``wall_clearance`` [m] farther from blocked cells than
-    the disc needs, ``avoid_distance`` [m] from the ``avoid`` points (K, 2), and
-    each goal between ``min_travel`` (default a third of the map's diagonal)
-    and ``max_travel`` [m] from its start in a straight line (the closest
-    candidate to that range when none is in it).
-
-    Raises
-    ------
-    InvalidRequest
-        If the free space cannot hold the robots.
-    """
-    if n < 1:
-        raise InvalidRequest(f"--robots must be >= 1, got {n}")
-    rng = np.random.default_rng(seed)
-    labels = grid.components(radius + 0.5 * grid.resolution)
-    counts = np.bincount(labels.ravel())
-    counts[0] = 0
-    if counts.max(initial=0) == 0:
-        raise InvalidRequest(f"the map has no free space for a robot of radius {radius:g} m")
-    comp = int(counts.argmax())
-    spacing = 5.0 * radius if spacing is None else spacing
-    diag = math.hypot(grid.width * grid.resolution, grid.height * grid.resolution)
-    lo = diag / 3.0 if min_travel is None else min_travel
-    hi = max(max_travel, lo)
-    # Candidates need the wall clearance; connectivity is judged for the bare disc.
-    points = sample_free_points(grid, 3 * n, radius=radius + wall_clearance, spacing=spacing, rng=rng,
-                                component=None, avoid=avoid, avoid_distance=avoid_distance)
-    cells = grid.world_to_cells(points)
-    points = points[labels[cells[:, 1], cells[:, 0]] == comp]
-    if len(points) < 2 * n:
-        raise InvalidRequest(f"could not place {n} robots and goals in one connected free region")
-    starts, pool = points[:n], list(points[n:])
-    tasks = []
-    for k in range(n):
-        d = np.array([math.dist(starts[k], p) for p in pool])
-        inside = np.flatnonzero((d >= lo) & (d <= hi))
-        m = int(rng.choice(inside)) if len(inside) else int(np.argmin(np.maximum(lo - d, d - hi)))
-        goal = pool.pop(m)
-        tasks.append(FleetTask(SimRobot(f"{prefix}{k + 1}", float(starts[k][0]), float(starts[k][1]),
-                                        yaw=float(rng.uniform(-math.pi, math.pi)), kinematics=kinematics,
-                                        max_speed=max_speed, radius=radius),
-                               (float(goal[0]), float(goal[1]))))
-    return tasks
-
-
-def load_tasks(path: str | os.PathLike, *, limit: int | None = None) -> list[FleetTask]:
-    """Read robots and goals from a JSON file.
-
-    The file holds ``{"robots": [{"id", "start": [x, y], "goal": [x, y],
-    "yaw"?, "kinematics"?, "max_speed"?, "radius"?}, ...]}`` (or just the list),
-    world frame in metres. ``limit`` keeps the first robots only.
-
-    Raises
-    ------
-    InvalidRequest
-        Naming the bad entry or key.
-    """
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise InvalidRequest(f"cannot read goals file {os.fspath(path)!r}: {exc}") from exc
-    items = doc.get("robots") if isinstance(doc, dict) else doc
-    if not isinstance(items, list) or not items:
-        raise InvalidRequest(f"{os.fspath(path)}: expected a non-empty list of robots under 'robots'")
-    allowed = {"id", "start", "goal", "yaw", "kinematics", "max_speed", "radius"}
-    tasks = []
-    for k, item in enumerate(items[:limit]):
-        where = f"{os.fspath(path)}: robots[{k}]"
-        if not isinstance(item, dict):
-            raise InvalidRequest(f"{where} must be an object")
-        extra = set(item) - allowed
-        if extra:
-            raise InvalidRequest(f"{where}: unknown key {sorted(extra)[0]!r}")
-        for key in ("start", "goal"):
-            v = item.get(key)
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(c, int | float) for c in v)):
-                raise InvalidRequest(f"{where}: {key!r} must be [x, y] in metres")
-        try:
-            robot = SimRobot(str(item.get("id", f"robot{k + 1}")), float(item["start"][0]),
-                             float(item["start"][1]), yaw=float(item.get("yaw", 0.0)),
-                             kinematics=item.get("kinematics", "holonomic"),
-                             max_speed=float(item.get("max_speed", 0.5)),
-                             radius=float(item.get("radius", 0.2)))
-        except (ValueError, P.ProtocolError) as exc:
-            raise InvalidRequest(f"{where}: {exc}") from exc
-        tasks.append(FleetTask(robot, (float(item["goal"][0]), float(item["goal"][1]))))
-    if len({t.robot.id for t in tasks}) != len(tasks):
-        raise InvalidRequest(f"{os.fspath(path)}: robot ids must be unique")
-    return tasks
 
 
 # --------------------------------------------------------------------------- the run
@@ -302,13 +251,76 @@ def _percentile(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) * 1000.0 if values else None
 
 
-def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid | None, map_id: str | None,
-              duration: float, rate_hz: float = 50.0, cmd_timeout: float = 0.5, batched: bool = False,
-              fleet_id: str | None = None, progress: Callable[[FleetProgress], None] | None = None,
-              progress_every_s: float = 5.0, stop: threading.Event | None = None,
-              goal_delay_s: float = 0.3, record_every: int = 2,
-              wait_controller_s: float = 0.0) -> FleetResult:
-    """Run ``tasks`` against the controller reachable over ``session`` until all are done or time runs out.
+@dataclass(frozen=True)
+class FleetOptions:
+    """How a `FleetRun` runs (times in s, rates in Hz, distances in m).
+
+    Attributes
+    ----------
+    duration : float
+        Wall-time limit; with ``lifelong`` tasks, the time during which robots
+        get new goals (then each finishes the one it has, within ``finish_s``).
+    rate_hz : float
+        The robots' integration and publication rate.
+    cmd_timeout : float
+        A robot with no command for this long stops by itself.
+    batched : bool
+        Batched poses on ``lodestar/poses/{fleet}`` and batched commands back.
+    fleet_id : str or None
+        The batched fleet's id (default: a random one).
+    progress : callable, optional
+        Called with a `FleetProgress` every ``progress_every_s`` seconds.
+    stop : threading.Event, optional
+        Ends the run early when set.
+    goal_delay_s : float
+        Poses are published this long before the first goals go out.
+    record_every : int
+        Keep every k-th tick of the trajectories (for pictures).
+    wait_controller_s : float
+        Wait up to this long for a controller's liveliness token before the
+        robots start (a fleet started together with its controller then does not
+        count the controller's start-up as a command gap); none by then: start anyway.
+    task_mode : str
+        ``once`` or ``lifelong`` (`TASK_MODES`).
+    goal_sampler : GoalSampler or None
+        New goals of lifelong tasks (required with ``lifelong``).
+    finish_s : float
+        Lifelong: time allowed after ``duration`` to finish the current tasks.
+    arrive_tolerance : float
+        A ``reached`` status counts only while the robot is this close to its
+        goal: the controller's goal tolerance (0.1 m by default) plus what a
+        robot moves while a status is under way.
+    """
+
+    duration: float
+    rate_hz: float = 50.0
+    cmd_timeout: float = 0.5
+    batched: bool = False
+    fleet_id: str | None = None
+    progress: Callable[[FleetProgress], None] | None = None
+    progress_every_s: float = 5.0
+    stop: threading.Event | None = None
+    goal_delay_s: float = 0.3
+    record_every: int = 2
+    wait_controller_s: float = 0.0
+    task_mode: str = "once"
+    goal_sampler: GoalSampler | None = None
+    finish_s: float = 30.0
+    arrive_tolerance: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.task_mode not in TASK_MODES:
+            raise InvalidRequest(f"tasks must be one of {', '.join(TASK_MODES)}, got {self.task_mode!r}")
+        if self.task_mode == "lifelong" and self.goal_sampler is None:
+            raise InvalidRequest("lifelong tasks need the map for their random goals")
+        if not self.duration > 0:
+            raise InvalidRequest(f"duration must be > 0 s, got {self.duration}")
+        if not self.finish_s >= 0:
+            raise InvalidRequest(f"the finishing time must be >= 0 s, got {self.finish_s}")
+
+
+class FleetRun:
+    """One run of a fleet against a controller node over ``session`` (see the module docstring).
 
     Parameters
     ----------
@@ -319,230 +331,345 @@ def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid |
         The map, for collision bookkeeping against blocked cells (None: skipped).
     map_id : str or None
         Sent with each goal (None: the controller's default map).
-    duration : float
-        Wall-time limit [s].
-    rate_hz : float
-        The robots' integration and publication rate [Hz].
-    cmd_timeout : float
-        A robot with no command for this long [s] stops by itself.
-    batched : bool
-        Batched poses on ``lodestar/poses/{fleet}`` and batched commands back.
-    progress : callable, optional
-        Called with a `FleetProgress` every ``progress_every_s`` seconds.
-    stop : threading.Event, optional
-        Ends the run early when set.
-    goal_delay_s : float
-        Poses are published this long before the first goals go out.
-    record_every : int
-        Keep every k-th tick of the trajectories (for pictures).
-    wait_controller_s : float
-        Wait up to this long [s] for a controller's liveliness token before the
-        robots start (a fleet started together with its controller then does not
-        count the controller's start-up as a command gap); none by then: start anyway.
-
-    Returns
-    -------
-    FleetResult
+    options : FleetOptions
     """
-    robots = [t.robot for t in tasks]
-    ids = [r.id for r in robots]
-    n = len(robots)
-    goals = np.array([t.goal for t in tasks], dtype=float)
-    radius = np.array([r.radius for r in robots])
-    fleet_id = fleet_id or ("fleet-" + uuid.uuid4().hex[:8]) if batched else None
-    inbox = _Inbox()
-    subs = [session.declare_subscriber(P.STATUS_SUB, inbox.store),
-            session.declare_subscriber(P.TRACKS_SUB, inbox.store),
-            session.declare_subscriber(P.PATH_SUB, inbox.store)]
-    goal_pubs = [session.declare_publisher(P.goal_key(rid)) for rid in ids]
-    goal_ids = [f"{rid}-{uuid.uuid4().hex[:6]}" for rid in ids]
-    goal_msgs = [P.Goal(float(goals[k, 0]), float(goals[k, 1]), map_id, float(robots[k].radius),
-                        float(robots[k].max_speed), robots[k].kinematics, goal_ids[k]).encode()
-                 for k in range(n)]
-    # State per robot.
-    state = ["none"] * n
-    code: list[str | None] = [None] * n
-    acked = np.zeros(n, bool)
-    done = np.zeros(n, bool)
-    reached = np.zeros(n, bool)
-    collided = np.zeros(n, bool)
-    t_goal = np.full(n, np.nan)
-    t_last_send = np.full(n, -np.inf)
-    ttg = np.full(n, np.nan)
-    min_sep = np.full(n, np.inf)
-    min_clear = np.full(n, np.inf)
-    travelled = np.zeros(n)
-    tracks: dict[str, tuple[np.ndarray, float]] = {}   # key -> (M x 5 [x y vx vy r], rx monotonic)
-    paths: dict[str, list[tuple[float, float]]] = {}
-    traj: list[np.ndarray] = []
-    obst_traj: dict[str, list[tuple[float, float]]] = {}
-    dropped = 0
-    last_drop_log = 0.0
-    alive_sub = None
-    try:
-        alive_sub = session.liveliness().declare_subscriber(P.ALIVE_CONTROLLER_SUB, inbox.on_alive,
-                                                            history=True)
-    except Exception as exc:  # liveliness is a convenience here (restarts), not required
-        log.debug("no liveliness subscriber: %s", exc)
 
-    if wait_controller_s > 0 and not inbox.controller_appeared.wait(wait_controller_s):
-        log.warning("fleet: no controller liveliness token within %.0f s; starting anyway", wait_controller_s)
-    inbox.controller_appeared.clear()
-    sim = SimFleet(session, robots, rate_hz=rate_hz, cmd_timeout=cmd_timeout, fleet=fleet_id,
-                   batched_replies=batched)
-    t0 = time.monotonic()
-    last_progress = t0
-    prev_pos = sim.positions.copy()
-    tick = 0
+    def __init__(self, session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid | None,
+                 map_id: str | None, options: FleetOptions) -> None:
+        self.session, self.grid, self.map_id, self.opt = session, grid, map_id, options
+        self.robots = [t.robot for t in tasks]
+        self.ids = [r.id for r in self.robots]
+        n = self.n = len(self.robots)
+        self.goals = np.array([t.goal for t in tasks], dtype=float).reshape(n, 2)
+        self.radius = np.array([r.radius for r in self.robots])
+        self.fleet_id = (options.fleet_id or "fleet-" + uuid.uuid4().hex[:8]) if options.batched else None
+        self.inbox = _Inbox()
+        self.goal_ids = [""] * n
+        self.goal_msgs = [b""] * n
+        self.past_ids: list[set[str]] = [set() for _ in range(n)]
+        self.state = ["none"] * n
+        self.code: list[str | None] = [None] * n
+        self.acked = np.zeros(n, bool)
+        self.done = np.zeros(n, bool)
+        self.reached = np.zeros(n, bool)
+        self.collided = np.zeros(n, bool)
+        self.t_first_goal = np.full(n, np.nan)
+        self.t_goal = np.full(n, np.nan)
+        self.t_last_send = np.full(n, -np.inf)
+        self.ttg = np.full(n, np.nan)
+        self.tasks_done = np.zeros(n, int)
+        self.task_time = np.zeros(n)
+        self.min_sep = np.full(n, np.inf)
+        self.min_clear = np.full(n, np.inf)
+        self.travelled = np.zeros(n)
+        self.contact = np.zeros((n, 3), bool)          # in contact now: wall, robot, obstacle
+        self.contact_pairs: set[tuple[int, int]] = set()
+        self.hits = np.zeros((n, 3), int)               # onsets of contact per robot and kind
+        self.pair_hits = 0
+        self.tracks: dict[str, tuple[np.ndarray, float]] = {}  # key -> (M x 5 [x y vx vy r], rx monotonic)
+        self.paths: dict[str, list[tuple[float, float]]] = {}
+        self.traj: list[np.ndarray] = []
+        self.obst_traj: dict[str, list[tuple[float, float]]] = {}
+        self.dropped = self.foreign = self.rejected = 0
+        self.last_drop_log = 0.0
+        self.tick = 0
+        for k in range(n):
+            self._new_goal(k, tuple(self.goals[k]))
 
-    def send_goals(now: float, which: np.ndarray) -> None:
-        for k in np.flatnonzero(which):
-            goal_pubs[k].put(goal_msgs[k])
-            t_last_send[k] = now
-            if math.isnan(t_goal[k]):
-                t_goal[k] = now
-                sim.set_active(ids[k], True, now=now)
+    # -- the run --------------------------------------------------------------
 
-    def on_tick(fleet: SimFleet, now: float) -> None:
-        nonlocal dropped, last_drop_log, last_progress, prev_pos, tick
-        tick += 1
-        # 1. goals: first send after the poses had a head start, then re-send unacknowledged ones
-        if now - t0 >= goal_delay_s:
-            if inbox.controller_appeared.is_set():
-                inbox.controller_appeared.clear()
-                acked[~done] = False
-                t_last_send[~done] = -np.inf
-            send_goals(now, ~done & ~acked & (now - t_last_send >= GOAL_RESEND_S))
-        # 2. messages heard
-        for key, (payload, rx) in inbox.take().items():
+    def run(self) -> FleetResult:
+        """Run until every robot is done or time runs out; the outcomes."""
+        o, s = self.opt, self.session
+        subs = [s.declare_subscriber(P.STATUS_SUB, self.inbox.store),
+                s.declare_subscriber(P.TRACKS_SUB, self.inbox.store),
+                s.declare_subscriber(P.PATH_SUB, self.inbox.store)]
+        self.goal_pubs = [s.declare_publisher(P.goal_key(rid)) for rid in self.ids]
+        alive_sub = None
+        try:
+            alive_sub = s.liveliness().declare_subscriber(P.ALIVE_CONTROLLER_SUB, self.inbox.on_alive,
+                                                          history=True)
+        except Exception as exc:  # liveliness is a convenience here (restarts), not required
+            log.debug("no liveliness subscriber: %s", exc)
+        try:
+            if o.wait_controller_s > 0 and not self.inbox.controller_appeared.wait(o.wait_controller_s):
+                log.warning("fleet: no controller liveliness token within %.0f s; starting anyway",
+                            o.wait_controller_s)
+            self.inbox.controller_appeared.clear()
+            self.sim = SimFleet(s, self.robots, rate_hz=o.rate_hz, cmd_timeout=o.cmd_timeout,
+                                fleet=self.fleet_id, batched_replies=o.batched)
+            self.t0 = self.last_progress = time.monotonic()
+            self.prev_pos = self.sim.positions.copy()
+            limit = o.duration + (o.finish_s if o.task_mode == "lifelong" else 0.0)
+            with self.sim:
+                self.sim.run(duration=limit, stop=self._finished, on_tick=self._on_tick)
+                end = time.monotonic()
+                gaps = [(self.sim.current_gap(rid, end), self.sim.current_gap(rid, end, after_first=True))
+                        for rid in self.ids]
+        finally:
+            for ent in [*subs, *self.goal_pubs, *([alive_sub] if alive_sub is not None else [])]:
+                with contextlib.suppress(Exception):
+                    ent.undeclare()
+        return self._result(end, gaps)
+
+    def _finished(self) -> bool:
+        return bool(self.done.all()) or (self.opt.stop is not None and self.opt.stop.is_set())
+
+    def _on_tick(self, fleet: SimFleet, now: float) -> None:
+        self.tick += 1
+        if now - self.t0 >= self.opt.goal_delay_s:
+            self._send_goals(now)
+        self._read_messages(now)
+        self._ground_truth(fleet.positions, now)
+        self._report_progress(now)
+
+    # -- goals ----------------------------------------------------------------
+
+    def _new_goal(self, k: int, goal: tuple[float, float]) -> None:
+        """Make ``goal`` robot ``k``'s current goal, with a fresh goal_id (sent by `_send_goals`)."""
+        r = self.robots[k]
+        if self.goal_ids[k]:
+            self.past_ids[k].add(self.goal_ids[k])
+        self.goal_ids[k] = f"{r.id}-{uuid.uuid4().hex[:8]}"
+        self.goals[k] = goal
+        self.goal_msgs[k] = P.Goal(float(goal[0]), float(goal[1]), self.map_id, float(r.radius),
+                                   float(r.max_speed), r.kinematics, self.goal_ids[k]).encode()
+        self.acked[k] = False
+        self.t_last_send[k] = -np.inf
+        self.t_goal[k] = np.nan
+        self.state[k], self.code[k] = "none", None
+
+    def _send(self, k: int, now: float) -> None:
+        self.goal_pubs[k].put(self.goal_msgs[k])
+        self.t_last_send[k] = now
+        if math.isnan(self.t_goal[k]):
+            self.t_goal[k] = now
+        if math.isnan(self.t_first_goal[k]):
+            self.t_first_goal[k] = now
+            self.sim.set_active(self.ids[k], True, now=now)
+
+    def _send_goals(self, now: float) -> None:
+        """First sends, re-sends of unacknowledged goals, all unfinished ones after a controller start."""
+        if self.inbox.controller_appeared.is_set():
+            self.inbox.controller_appeared.clear()
+            self.acked[~self.done] = False
+            self.t_last_send[~self.done] = -np.inf
+        for k in np.flatnonzero(~self.done & ~self.acked & (now - self.t_last_send >= GOAL_RESEND_S)):
+            self._send(int(k), now)
+
+    def _reassert(self, k: int, now: float) -> None:
+        """Re-send robot ``k``'s own goal (at most every `GOAL_RESEND_S`) after a status not about it."""
+        if now - self.t_last_send[k] >= GOAL_RESEND_S:
+            self._send(k, now)
+
+    def _arrived(self, k: int, rx: float, now: float) -> None:
+        self.tasks_done[k] += 1
+        self.task_time[k] += rx - self.t_goal[k]
+        if math.isnan(self.ttg[k]):
+            self.ttg[k] = rx - self.t_goal[k]
+        o = self.opt
+        if o.task_mode == "lifelong" and now - self.t0 < o.duration:
+            others = np.delete(self.goals, k, axis=0)
+            self._new_goal(k, o.goal_sampler.sample(self.sim.positions[k], others))
+            self._send(k, now)
+            return
+        self.done[k] = self.reached[k] = True
+        self.sim.set_active(self.ids[k], False, now=rx)
+
+    # -- messages -------------------------------------------------------------
+
+    def _read_messages(self, now: float) -> None:
+        for key, (payload, rx) in self.inbox.take().items():
             try:
                 if key.startswith(P.STATUS_PREFIX + "/"):
-                    k = sim.index.get(P.robot_from_key(key, P.STATUS_PREFIX))
-                    if k is None:
-                        continue
-                    st = P.Status.decode(payload)
-                    if st.goal_id is not None and st.goal_id != goal_ids[k]:
-                        continue  # about an older goal of this robot id
-                    acked[k] = True
-                    state[k], code[k] = st.state, st.code
-                    if not done[k] and st.state == "reached":
-                        done[k] = reached[k] = True
-                        ttg[k] = rx - t_goal[k]
-                        sim.set_active(ids[k], False, now=rx)
-                    elif not done[k] and st.state == "failed":
-                        done[k] = True
-                        sim.set_active(ids[k], False, now=rx)
+                    k = self.sim.index.get(P.robot_from_key(key, P.STATUS_PREFIX))
+                    if k is not None:
+                        self._on_status(k, P.Status.decode(payload), rx, now)
                 elif key.startswith(P.TRACKS_PREFIX + "/"):
                     tr = P.Tracks.decode(payload)
-                    tracks[key] = (np.array([[x.x, x.y, x.vx, x.vy, x.radius] for x in tr.tracks],
-                                            dtype=float).reshape(-1, 5), rx)
+                    self.tracks[key] = (np.array([[x.x, x.y, x.vx, x.vy, x.radius] for x in tr.tracks],
+                                                 dtype=float).reshape(-1, 5), rx)
                 elif key.startswith(P.PATH_PREFIX + "/"):
                     rid = P.robot_from_key(key, P.PATH_PREFIX)
-                    if rid in sim.index:
-                        paths[rid] = list(P.PathMsg.decode(payload).waypoints)
+                    if rid in self.sim.index:
+                        self.paths[rid] = list(P.PathMsg.decode(payload).waypoints)
             except P.ProtocolError as exc:
-                dropped += 1
-                if now - last_drop_log >= 1.0:
-                    last_drop_log = now
+                self.dropped += 1
+                if now - self.last_drop_log >= 1.0:
+                    self.last_drop_log = now
                     log.warning("fleet: dropped a malformed message on %s: %s", key, exc)
-        # 3. ground truth: separations and collisions
-        pos = fleet.positions
-        travelled[:] += np.hypot(*(pos - prev_pos).T)
-        prev_pos = pos.copy()
-        sep = pair_separation(pos, radius, cutoff=1e9 if n <= 64 else 10.0)
+
+    def _on_status(self, k: int, st: P.Status, rx: float, now: float) -> None:
+        """A status for robot ``k``: only one carrying its current goal_id counts."""
+        if st.goal_id != self.goal_ids[k]:
+            if st.goal_id not in self.past_ids[k]:  # not a late status of an earlier task: a foreign goal
+                self.foreign += 1
+                if self.foreign == 1 or self.foreign % 100 == 0:
+                    log.warning("fleet: %s: status about a goal this fleet did not send (goal_id %r; "
+                                "%d so far): re-sending its goal", self.ids[k], st.goal_id, self.foreign)
+                self._reassert(k, now)
+            return
+        self.acked[k] = True
+        self.state[k], self.code[k] = st.state, st.code
+        if self.done[k]:
+            return
+        if st.state == "reached":
+            if math.dist(self.sim.positions[k], self.goals[k]) > self.opt.arrive_tolerance:
+                self.rejected += 1   # "reached" somewhere else: its goal was re-routed
+                self._reassert(k, now)
+                return
+            self._arrived(k, rx, now)
+        elif st.state == "failed":
+            self.done[k] = True
+            self.sim.set_active(self.ids[k], False, now=rx)
+
+    # -- ground truth ---------------------------------------------------------
+
+    def _ground_truth(self, pos: np.ndarray, now: float) -> None:
+        """Separations, clearances and collisions by kind, on the true positions."""
+        n, radius = self.n, self.radius
+        self.travelled += np.hypot(*(pos - self.prev_pos).T)
+        self.prev_pos = pos.copy()
+        sep_r = pair_separation(pos, radius, cutoff=1e9 if n <= 64 else 10.0)
+        sep_o = np.full(n, np.inf)
         live = []
-        for key, (arr, rx) in list(tracks.items()):
+        for key, (arr, rx) in list(self.tracks.items()):
             if now - rx > 1.0:
-                del tracks[key]
+                del self.tracks[key]
                 continue
             if len(arr):
                 xy = arr[:, :2] + arr[:, 2:4] * (now - rx)
                 live.append(np.column_stack([xy, arr[:, 4]]))
-                if tick % record_every == 0:
+                if self.tick % self.opt.record_every == 0:
                     for m, p in enumerate(xy):
-                        obst_traj.setdefault(f"{key}#{m}", []).append((float(p[0]), float(p[1])))
+                        self.obst_traj.setdefault(f"{key}#{m}", []).append((float(p[0]), float(p[1])))
         if live:
             obs = np.concatenate(live)
             d = np.linalg.norm(pos[:, None, :] - obs[None, :, :2], axis=2) - radius[:, None] - obs[None, :, 2]
-            sep = np.minimum(sep, d.min(axis=1))
-        np.minimum(min_sep, sep, out=min_sep)
-        if grid is not None:
-            cl = clearance(grid, pos, max_range=float(radius.max()) + 1.0) - radius
-            np.minimum(min_clear, cl, out=min_clear)
-            collided[cl < 0] = True
-        collided[sep < 0] = True
-        if tick % record_every == 0:
-            traj.append(pos.copy())
-        # 4. progress
-        if progress is not None and now - last_progress >= progress_every_s:
-            last_progress = now
-            counts: dict[str, int] = {}
-            for s in state:
-                counts[s] = counts.get(s, 0) + 1
-            ms = float(min_sep.min())
-            progress(FleetProgress(now - t0, counts, int(reached.sum()), int(collided.sum()), n,
-                                   ms if math.isfinite(ms) else None))
+            sep_o = d.min(axis=1)
+        np.minimum(self.min_sep, np.minimum(sep_r, sep_o), out=self.min_sep)
+        touch = np.zeros((n, 3), bool)
+        if self.grid is not None:
+            cl = clearance(self.grid, pos, max_range=float(radius.max()) + 1.0) - radius
+            np.minimum(self.min_clear, cl, out=self.min_clear)
+            touch[:, 0] = cl < 0
+        touch[:, 1] = sep_r < 0
+        touch[:, 2] = sep_o < 0
+        onset = touch & ~self.contact
+        self.hits[:, [0, 2]] += onset[:, [0, 2]]
+        pairs: set[tuple[int, int]] = set()
+        if touch[:, 1].any():
+            cand = cKDTree(pos).query_pairs(2.0 * float(radius.max()), output_type="ndarray")
+            if len(cand):
+                a, b = cand[:, 0], cand[:, 1]
+                hit = np.linalg.norm(pos[a] - pos[b], axis=1) < radius[a] + radius[b]
+                pairs = {(int(i), int(j)) for i, j in cand[hit]}
+        for i, j in pairs - self.contact_pairs:
+            self.hits[i, 1] += 1
+            self.hits[j, 1] += 1
+            self.pair_hits += 1
+        self.contact_pairs, self.contact = pairs, touch
+        self.collided |= touch.any(axis=1)
+        if self.tick % self.opt.record_every == 0:
+            self.traj.append(pos.copy())
 
-    def finished() -> bool:
-        return bool(done.all()) or (stop is not None and stop.is_set())
+    def _report_progress(self, now: float) -> None:
+        o = self.opt
+        if o.progress is None or now - self.last_progress < o.progress_every_s:
+            return
+        self.last_progress = now
+        counts: dict[str, int] = {}
+        for s in self.state:
+            counts[s] = counts.get(s, 0) + 1
+        ms = float(self.min_sep.min())
+        o.progress(FleetProgress(now - self.t0, counts, int(self.reached.sum()), int(self.collided.sum()),
+                                 self.n, ms if math.isfinite(ms) else None, int(self.tasks_done.sum())))
 
-    try:
-        with sim:
-            sim.run(duration=duration, stop=finished, on_tick=on_tick)
-            end = time.monotonic()
-            gaps = [sim.current_gap(rid, end) for rid in ids]
-    finally:
-        for ent in [*subs, *goal_pubs, *([alive_sub] if alive_sub is not None else [])]:
-            with contextlib.suppress(Exception):
-                ent.undeclare()
-    traj.append(sim.positions.copy())
-    stack = np.stack(traj)  # (K, N, 2)
-    outcomes = []
-    for k, r in enumerate(robots):
-        lat = sim.latencies[k]
-        outcomes.append(RobotOutcome(
-            id=r.id, reached=bool(reached[k]), collided=bool(collided[k]),
-            time_to_goal=float(ttg[k]) if ttg[k] == ttg[k] else None,
-            min_separation=float(min_sep[k]) if math.isfinite(min_sep[k]) else None,
-            min_clearance=float(min_clear[k]) if math.isfinite(min_clear[k]) else math.inf,
-            max_cmd_gap_s=float(gaps[k]), path_length=float(travelled[k]), state=state[k], code=code[k],
-            cmd_latency_ms=_percentile(lat, 50), cmd_latency_p99_ms=_percentile(lat, 99),
-            final_distance=float(math.dist(sim.positions[k], goals[k])),
-            start=(r.x, r.y), goal=(float(goals[k, 0]), float(goals[k, 1]))))
-    return FleetResult(tuple(outcomes), end - t0, dropped + sim.dropped,
-                       {rid: stack[:, k, :] for k, rid in enumerate(ids)}, paths,
-                       {key: np.array(v) for key, v in obst_traj.items()})
+    def _result(self, end: float, gaps: list[tuple[float, float]]) -> FleetResult:
+        sim = self.sim
+        self.traj.append(sim.positions.copy())
+        stack = np.stack(self.traj)  # (K, N, 2)
+        outcomes = []
+        for k, r in enumerate(self.robots):
+            lat = sim.latencies[k]
+            done = int(self.tasks_done[k])
+            outcomes.append(RobotOutcome(
+                id=r.id, reached=bool(self.reached[k]), collided=bool(self.collided[k]),
+                time_to_goal=float(self.ttg[k]) if self.ttg[k] == self.ttg[k] else None,
+                min_separation=float(self.min_sep[k]) if math.isfinite(self.min_sep[k]) else None,
+                min_clearance=float(self.min_clear[k]) if math.isfinite(self.min_clear[k]) else math.inf,
+                max_cmd_gap_s=float(gaps[k][0]), path_length=float(self.travelled[k]), state=self.state[k],
+                code=self.code[k], cmd_latency_ms=_percentile(lat, 50),
+                cmd_latency_p99_ms=_percentile(lat, 99),
+                final_distance=float(math.dist(sim.positions[k], self.goals[k])),
+                start=(r.x, r.y), goal=(float(self.goals[k, 0]), float(self.goals[k, 1])),
+                tasks_done=done, collisions=dict(zip(COLLISION_KINDS, self.hits[k].tolist(), strict=True)),
+                mean_task_time=float(self.task_time[k] / done) if done else None,
+                max_cmd_gap_after_first_s=float(gaps[k][1]), cmd_latency_max_ms=_percentile(lat, 100)))
+        kinds = {"wall": int(self.hits[:, 0].sum()), "robot": self.pair_hits,
+                 "obstacle": int(self.hits[:, 2].sum())}
+        return FleetResult(tuple(outcomes), end - self.t0, self.dropped + sim.dropped,
+                           {rid: stack[:, k, :] for k, rid in enumerate(self.ids)}, self.paths,
+                           {key: np.array(v) for key, v in self.obst_traj.items()},
+                           task_mode=self.opt.task_mode, collisions=kinds, foreign_statuses=self.foreign,
+                           rejected_arrivals=self.rejected,
+                           max_tick_lateness_s=float(sim.max_tick_lateness))
+
+
+def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid | None, map_id: str | None,
+              duration: float, **options: Any) -> FleetResult:
+    """Run ``tasks`` against the controller reachable over ``session``: `FleetRun` with `FleetOptions`.
+
+    ``options`` are the fields of `FleetOptions` other than ``duration`` [s].
+    """
+    return FleetRun(session, tasks, grid=grid, map_id=map_id,
+                    options=FleetOptions(duration=duration, **options)).run()
 
 
 def format_table(result: FleetResult) -> str:
-    """The per-robot summary as a fixed-width text table (robot, reached, time, path, separation, ...)."""
-    head = ("robot", "reached", "time s", "path m", "min sep m", "clear m", "collided", "max gap s",
-            "lat p50 ms", "lat p99 ms", "state")
+    """The per-robot summary as a fixed-width text table (robot, tasks, reached, time, path, ...).
+
+    ``time s`` is the first task's time to goal (``once``) or the mean time per
+    task (``lifelong``); ``collided`` gives the onsets of contact as
+    wall/robot/obstacle.
+    """
+    lifelong = result.task_mode == "lifelong"
+    head = ("robot", "tasks", "reached", "task s" if lifelong else "time s", "path m", "min sep m", "clear m",
+            "collided", "max gap s", "lat p50 ms", "lat p99 ms", "state")
     rows = []
 
     def f(v: float | None, spec: str) -> str:
         return "-" if v is None or not math.isfinite(v) else format(v, spec)
 
     for r in result.robots:
-        rows.append((r.id, "yes" if r.reached else "NO", f(r.time_to_goal, ".1f"), f(r.path_length, ".1f"),
-                     f(r.min_separation, ".2f"), f(r.min_clearance, ".2f"), "YES" if r.collided else "no",
-                     f(r.max_cmd_gap_s, ".3f"), f(r.cmd_latency_ms, ".1f"), f(r.cmd_latency_p99_ms, ".1f"),
+        hits = "/".join(str(r.collisions.get(kind, 0)) for kind in COLLISION_KINDS)
+        rows.append((r.id, str(r.tasks_done), "yes" if r.reached else "NO",
+                     f(r.mean_task_time if lifelong else r.time_to_goal, ".1f"), f(r.path_length, ".1f"),
+                     f(r.min_separation, ".2f"), f(r.min_clearance, ".2f"),
+                     f"YES {hits}" if r.collided else "no", f(r.max_cmd_gap_s, ".3f"),
+                     f(r.cmd_latency_ms, ".1f"), f(r.cmd_latency_p99_ms, ".1f"),
                      r.state + (f" ({r.code})" if r.code else "")))
     widths = [max(len(h), *(len(row[c]) for row in rows)) for c, h in enumerate(head)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in rows]
     s = result.summary()
-    lines.append(f"{s['reached']}/{s['robots']} reached, {s['collided']} collided, "
-                 f"{s['duration_s']:.1f} s; min separation {f(s['min_separation'], '.2f')} m, "
-                 f"max command gap {s['max_cmd_gap_s']:.3f} s, command latency p50 "
-                 f"{f(s['cmd_latency_p50_ms'], '.1f')} ms / p99 {f(s['cmd_latency_p99_ms'], '.1f')} ms")
+    kinds = ", ".join(f"{kind} {s['collisions'][kind]}" for kind in COLLISION_KINDS)
+    lines.append(f"{s['reached']}/{s['robots']} finished their tasks, {s['collided']} collided "
+                 f"(collisions: {kinds}); {s['tasks_done']} tasks done in {s['duration_s']:.1f} s "
+                 f"({f(s['tasks_per_minute'], '.1f')} per minute)")
+    lines.append(f"min separation {f(s['min_separation'], '.2f')} m, min wall clearance "
+                 f"{f(s['min_clearance'], '.2f')} m, max command gap {s['max_cmd_gap_s']:.3f} s, "
+                 f"command latency p50 {f(s['cmd_latency_p50_ms'], '.1f')} ms / "
+                 f"p99 {f(s['cmd_latency_p99_ms'], '.1f')} ms"
+                 + (f"; {s['foreign_statuses']} statuses about foreign goals ignored"
+                    if s["foreign_statuses"] else ""))
     return "\n".join(lines)
 
 
 def format_progress(p: FleetProgress) -> str:
-    """One progress line: elapsed time, states, reached, collisions, least separation so far."""
+    """One progress line: elapsed time, tasks done, states, collisions, least separation so far."""
     states = ", ".join(f"{k} {v}" for k, v in sorted(p.states.items()))
     sep = "-" if p.min_separation is None else f"{p.min_separation:.2f} m"
-    return (f"[{p.elapsed_s:5.1f} s] {p.reached}/{p.robots} reached, {p.collided} collided, "
-            f"min separation {sep} ({states})")
+    return (f"[{p.elapsed_s:5.1f} s] {p.tasks_done} tasks done, {p.reached}/{p.robots} finished, "
+            f"{p.collided} collided, min separation {sep} ({states})")

@@ -200,7 +200,13 @@ class SimFleet:
         self._gap_lock = threading.Lock()
         self._active = np.zeros(n, dtype=bool)
         self._gap_since = np.full(n, np.nan)
+        self._gap_from_cmd = np.zeros(n, dtype=bool)   # the running gap began at a command (not a goal)
         self.max_cmd_gap = np.zeros(n)
+        #: longest gap [s] between two commands while active: the gap from a goal to its first
+        #: command (planning, route set-up) left out
+        self.max_cmd_gap_after_first = np.zeros(n)
+        #: the latest [s] any tick of `run` started against its schedule (scheduling delay of this process)
+        self.max_tick_lateness = 0.0
         self._publishers: list[Any] = []
         self._subscribers: list[Any] = []
         self._pose_pubs: list[Any] = []
@@ -253,9 +259,14 @@ class SimFleet:
         with self._gap_lock:
             if self._active[n]:
                 since = self._gap_since[n]
-                if since == since and now - since > self.max_cmd_gap[n]:
-                    self.max_cmd_gap[n] = now - since
+                if since == since:
+                    gap = now - since
+                    if gap > self.max_cmd_gap[n]:
+                        self.max_cmd_gap[n] = gap
+                    if self._gap_from_cmd[n] and gap > self.max_cmd_gap_after_first[n]:
+                        self.max_cmd_gap_after_first[n] = gap
                 self._gap_since[n] = now
+                self._gap_from_cmd[n] = True
 
     def set_active(self, robot: str, active: bool, *, now: float | None = None) -> None:
         """Mark whether ``robot`` has a goal; `max_cmd_gap` counts only active time.
@@ -268,20 +279,29 @@ class SimFleet:
         with self._gap_lock:
             if active and not self._active[n]:
                 self._gap_since[n] = t
+                self._gap_from_cmd[n] = False
             elif not active and self._active[n]:
                 since = self._gap_since[n]
                 if since == since:
                     self.max_cmd_gap[n] = max(self.max_cmd_gap[n], t - since)
+                    if self._gap_from_cmd[n]:
+                        self.max_cmd_gap_after_first[n] = max(self.max_cmd_gap_after_first[n], t - since)
             self._active[n] = active
 
-    def current_gap(self, robot: str, now: float | None = None) -> float:
-        """The longest command gap [s] of ``robot`` so far, the running one included."""
+    def current_gap(self, robot: str, now: float | None = None, *, after_first: bool = False) -> float:
+        """The longest command gap [s] of ``robot`` so far, the running one included.
+
+        With ``after_first``, only gaps that began at a command count (the time
+        from a goal to its first command is left out).
+        """
         n = self.index[robot]
         t = time.monotonic() if now is None else now
         with self._gap_lock:
             since = self._gap_since[n]
-            running = t - since if self._active[n] and since == since else 0.0
-            return float(max(self.max_cmd_gap[n], running))
+            counts = self._active[n] and since == since and (self._gap_from_cmd[n] or not after_first)
+            running = t - since if counts else 0.0
+            done = self.max_cmd_gap_after_first[n] if after_first else self.max_cmd_gap[n]
+            return float(max(done, running))
 
     def apply_command(self, robot: str, *, vx: float, vy: float, v: float, w: float, now: float | None = None,
                       pose_t: float | None = None, state: str | None = None) -> None:
@@ -403,6 +423,8 @@ class SimFleet:
             now = time.monotonic()
             if now - t0 >= duration or (stop is not None and stop()):
                 return
+            if k:
+                self.max_tick_lateness = max(self.max_tick_lateness, now - (t0 + k * period))
             self.step(now)
             if on_tick is not None:
                 on_tick(self, now)

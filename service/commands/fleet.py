@@ -2,12 +2,18 @@
 
 The robots are real Zenoh clients (`clients.sim_robot.SimFleet`); goals go
 over Zenoh (``lodestar/goal/{robot}``); at the end a per-robot outcome table
-(or ``--json``) is printed. Exit status 0 only if every robot reached its goal
-without collision, 1 otherwise, 2 for bad arguments.
+(or ``--json``) is printed. Exit status 0 only if every robot finished its
+tasks without collision, 1 otherwise, 2 for bad arguments.
 
 Goals are random in the free space of the map (``--goals random``, the
-default) or read from a JSON file (see `clients.fleet.load_tasks`). For random
-goals the map is fetched from the service (``--server`` and ``--map``) or read
+default) or read from a JSON file (see `clients.fleet_tasks.load_tasks`).
+With ``--tasks lifelong`` a robot that arrives gets a new random goal until
+``--duration`` is up, then finishes the one it has (within ``--finish``
+seconds more); the summary reports tasks done per minute and per robot.
+Arrival counts only from a status carrying the goal_id the fleet sent, with
+the robot within ``--arrive-tolerance`` of its own goal.
+
+For random goals the map is fetched from the service (``--server`` and ``--map``) or read
 from ``--map-file`` (uploaded to ``--server`` when one is given, so the
 controller plans on the same cells).
 """
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from clients.zenoh_config import add_zenoh_arguments
@@ -26,7 +33,7 @@ __all__ = ["register"]
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fleet", help="run N simulated robots against a running service / controller",
                        description="Simulated robots over Zenoh: send goals, follow the controller's "
-                       "commands, report per-robot outcomes. Exit 0 only if every robot reaches its goal "
+                       "commands, report per-robot outcomes. Exit 0 only if every robot finishes its tasks "
                        "without collision.")
     p.add_argument("--robots", type=int, default=None, metavar="N",
                    help="number of robots (default 4; with a goals file: the file's robots, or its first N)")
@@ -37,8 +44,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--server", default=None, metavar="URL", help="HTTP service, e.g. http://127.0.0.1:8000")
     p.add_argument("--goals", default="random", metavar="random|FILE",
                    help="random goals or a JSON goals file")
+    p.add_argument("--tasks", choices=["once", "lifelong"], default="once",
+                   help="once: each robot its one goal (default); lifelong: a new random goal at each "
+                   "arrival until --duration is up (needs the map)")
+    p.add_argument("--finish", type=float, default=30.0, metavar="S",
+                   help="lifelong: time to finish the current tasks after --duration [s] (default 30)")
+    p.add_argument("--arrive-tolerance", type=float, default=0.3, metavar="M",
+                   help="a 'reached' status counts only within this distance of the goal [m] (default 0.3)")
     p.add_argument("--batched", action="store_true", help="batched poses on lodestar/poses/{fleet}")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="time limit [s] (default 60)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="time limit [s]; lifelong: time during which robots get new goals (default 60)")
     p.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="robot rate [Hz] (default 50)")
     p.add_argument("--cmd-timeout", type=float, default=0.5, metavar="S",
                    help="a robot stops by itself after S seconds without commands (default 0.5)")
@@ -55,7 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from clients.fleet import format_progress, format_table, load_tasks, random_tasks, run_fleet
+    from clients.fleet import format_progress, format_table, run_fleet
+    from clients.fleet_tasks import GoalSampler, load_tasks, random_tasks
     from clients.http import ServiceClient
     from clients.zenoh_config import config_from_args
     from planning.errors import InvalidRequest
@@ -65,6 +81,10 @@ def _run(args: argparse.Namespace) -> int:
         raise InvalidRequest(f"--robots must be >= 1, got {args.robots}")
     if not args.duration > 0:
         raise InvalidRequest(f"--duration must be > 0 s, got {args.duration}")
+    if not args.finish >= 0:
+        raise InvalidRequest(f"--finish must be >= 0 s, got {args.finish}")
+    if not args.arrive_tolerance > 0:
+        raise InvalidRequest(f"--arrive-tolerance must be > 0 m, got {args.arrive_tolerance}")
     grid = None
     map_id = args.map
     if args.map_file:
@@ -78,17 +98,25 @@ def _run(args: argparse.Namespace) -> int:
                 map_id = uploaded
             elif map_id is not None:
                 grid = http.get_grid(map_id)
-    if args.goals == "random":
-        if grid is None:
-            raise InvalidRequest("random goals need the map: give --map-file, or --server with --map")
-        from planning.controller import ControllerParams
+    from planning.controller import ControllerParams
 
-        # off the walls by the static repulsion's range: inside it a robot settles short of its goal
+    # off the walls by the static repulsion's range: inside it a robot settles short of its goal
+    wall_clearance = ControllerParams().rho0_static + 0.05
+    if (args.goals == "random" or args.tasks == "lifelong") and grid is None:
+        what = "random goals" if args.goals == "random" else "lifelong tasks"
+        raise InvalidRequest(f"{what} need the map: give --map-file, or --server with --map")
+    if args.goals == "random":
         tasks = random_tasks(grid, args.robots or 4, seed=args.seed, radius=args.radius,
                              max_speed=args.max_speed, kinematics=args.kinematics,
-                             wall_clearance=ControllerParams().rho0_static + 0.05)
+                             wall_clearance=wall_clearance)
     else:
         tasks = load_tasks(args.goals, limit=args.robots)
+    sampler = None
+    if args.tasks == "lifelong":
+        diag = math.hypot(grid.width * grid.resolution, grid.height * grid.resolution)
+        sampler = GoalSampler(grid, radius=max(t.robot.radius for t in tasks), wall_clearance=wall_clearance,
+                              spacing=5.0 * max(t.robot.radius for t in tasks), min_travel=diag / 4.0,
+                              seed=args.seed + 1)
 
     def progress(p) -> None:
         print(format_progress(p), file=sys.stderr, flush=True)
@@ -100,7 +128,8 @@ def _run(args: argparse.Namespace) -> int:
     with session:
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
-                           progress=progress, wait_controller_s=10.0)
+                           progress=progress, wait_controller_s=10.0, task_mode=args.tasks,
+                           goal_sampler=sampler, finish_s=args.finish, arrive_tolerance=args.arrive_tolerance)
     if args.json:
         print(json.dumps(result.to_json()))
     else:
