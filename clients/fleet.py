@@ -116,6 +116,8 @@ class RobotOutcome:
     max_cmd_gap_after_first_s : float
         Longest time between two commands while it had a goal [s].
     cmd_latency_max_ms : float or None
+    commands : int
+        Commands it heard.
     """
 
     id: str
@@ -138,6 +140,7 @@ class RobotOutcome:
     mean_task_time: float | None = None
     max_cmd_gap_after_first_s: float = 0.0
     cmd_latency_max_ms: float | None = None
+    commands: int = 0
 
     def to_json(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -605,7 +608,8 @@ class FleetRun:
                 start=(r.x, r.y), goal=(float(self.goals[k, 0]), float(self.goals[k, 1])),
                 tasks_done=done, collisions=dict(zip(COLLISION_KINDS, self.hits[k].tolist(), strict=True)),
                 mean_task_time=float(self.task_time[k] / done) if done else None,
-                max_cmd_gap_after_first_s=float(gaps[k][1]), cmd_latency_max_ms=_percentile(lat, 100)))
+                max_cmd_gap_after_first_s=float(gaps[k][1]), cmd_latency_max_ms=_percentile(lat, 100),
+                commands=int(sim.cmd_count[k])))
         kinds = {"wall": int(self.hits[:, 0].sum()), "robot": self.pair_hits,
                  "obstacle": int(self.hits[:, 2].sum())}
         return FleetResult(tuple(outcomes), end - self.t0, self.dropped + sim.dropped,

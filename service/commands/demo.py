@@ -1,15 +1,20 @@
-"""`lodestar demo`: the whole system on one machine, with embedded defaults.
+"""`lodestar demo`: the whole system on one machine, with embedded defaults: a crowd in a warehouse.
 
 It starts ``lodestar serve`` as a child process (HTTP service on a free port,
 its SQLite store in a temporary directory, its embedded Zenoh router on a free
 loopback port, the controller node inside), uploads the bundled warehouse map
 (or ``--map FILE``), starts an obstacle publisher process with moving
 obstacles going up and down the cross aisles, and runs a fleet of simulated
-robots here (`clients.fleet.run_fleet`) with goals across the map. It prints
-a progress line every few seconds, ends when every robot has arrived or the
-time limit passes, prints a summary table and writes a picture of the run
-(map, planned paths, trajectories). Exit status 0 only when every robot
-arrived without collision.
+robots here (`clients.fleet.FleetRun`): 20 by default, with random tasks in
+the two-way aisles. With ``--tasks lifelong`` (the default) a robot that
+arrives gets a new random task until ``--duration`` is up, then each robot
+finishes the task it has (within ``--finish`` seconds); with ``--tasks once``
+each robot has its one task. It prints a progress line every few seconds, a
+summary table (per robot: tasks done, collisions by kind; fleet: tasks per
+minute, least separation and wall clearance) and writes a picture of the run
+(map, planned paths, trajectories). Exit status 0 only when no robot collided
+(with a wall or the map's edge, another robot or an obstacle) and every robot
+finished its tasks.
 
 Every child is stopped on the way out (terminate, bounded wait, kill), Ctrl-C
 included.
@@ -27,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["demo_lanes", "register"]
+__all__ = ["crowd_capacity", "demo_lanes", "register"]
 
 #: Obstacle lanes of the bundled warehouse (world metres): up and down the two cross aisles, the
 #: left end aisle and the loading area, so each one crosses every rack aisle.
@@ -38,35 +43,33 @@ WAREHOUSE_LANES = (
     ((34.6, 23.0), (34.6, 2.0)),
 )
 
-
-#: Robots of the bundled warehouse, (start, goal) in world metres. Most swap to a neighbouring aisle,
-#: so they cross the cross aisles the obstacles run in; each aisle is used in one direction only and no
-#: two planned routes cross, so robots meet the obstacles (and each other only in passing), never
-#: head-on in a 2.5 m aisle. Aisle centre lines: bottom main aisle y = 1.75, rack aisles 5.45, 8.95,
-#: 12.45, 15.95, 19.45, top main aisle 23.2 (22.4 clears its columns); the loading area is x > 33.7.
-WAREHOUSE_TASKS = (
-    ((7.5, 1.75), (29.0, 5.45)),
-    ((29.0, 8.95), (7.5, 12.45)),
-    ((7.5, 15.95), (29.0, 19.45)),
-    ((29.0, 22.4), (7.5, 22.4)),
-    ((38.5, 2.5), (38.5, 22.5)),
-    ((18.5, 1.75), (37.0, 9.0)),
-    ((20.0, 8.95), (5.0, 8.95)),
-    ((20.0, 15.95), (37.0, 14.0)),
-)
+#: Least distance [m] between the robots' starts and goals: two robot diameters and a gap to pass.
+MIN_SPACING = 1.0
+#: Robot and obstacle radii of the demo [m].
+ROBOT_RADIUS, OBSTACLE_RADIUS = 0.2, 0.3
+#: Starts and goals stay this far from the obstacle lanes [m].
+LANE_CLEARANCE = 1.2
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="everything on one machine: service, controller, fleet, moving obstacles",
+    p = sub.add_parser("demo", help="everything on one machine: service, controller, a crowd of robots, "
+                       "moving obstacles",
                        description="Start the service (with its embedded Zenoh router and the "
-                       "controller node), a fleet of simulated robots on the bundled warehouse map and "
-                       "moving obstacles; print progress and a summary table, write a picture. Exit 0 only "
-                       "when every robot arrives without collision.")
-    p.add_argument("--robots", type=int, default=8, help="number of robots (default 8)")
+                       "controller node), a crowd of simulated robots with random tasks in the two-way "
+                       "aisles of the bundled warehouse map and moving obstacles; print progress and a "
+                       "summary table, write a picture. Exit 0 only when no robot collided and every robot "
+                       "finished its tasks.")
+    p.add_argument("--robots", type=int, default=20, help="number of robots (default 20)")
+    p.add_argument("--tasks", choices=["once", "lifelong"], default="lifelong",
+                   help="lifelong: a new random task at each arrival until --duration is up, then each robot "
+                   "finishes the one it has (default); once: each robot its one task, --duration the limit")
     p.add_argument("--obstacles", type=int, default=4, help="number of moving obstacles (default 4)")
     p.add_argument("--map", default=None, metavar="FILE", help="map file (default: the bundled warehouse)")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S",
-                   help="time limit of the run [s] (default 60)")
+    p.add_argument("--duration", type=float, default=40.0, metavar="S",
+                   help="time during which robots get new tasks (lifelong), or the time limit (once) [s] "
+                   "(default 40)")
+    p.add_argument("--finish", type=float, default=30.0, metavar="S",
+                   help="lifelong: time to finish the current tasks after --duration [s] (default 30)")
     p.add_argument("--png", default="lodestar-demo.png", metavar="OUT",
                    help="picture of the run (default lodestar-demo.png)")
     p.add_argument("--max-speed", type=float, default=0.8, metavar="M_S",
@@ -81,6 +84,38 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the service's store directory (default: a temporary directory, removed at the end)")
     p.add_argument("--json", action="store_true", help="print the fleet outcomes as JSON after the table")
     p.set_defaults(func=_run)
+
+
+def crowd_capacity(grid: Any, *, radius: float, spacing: float, wall_clearance: float,
+                   avoid: Any = None, avoid_distance: float = 0.0, seed: int = 0) -> int:
+    """How many robots the demo can place on ``grid``: a third of a greedy packing of free points.
+
+    Points are cell centres where a disc of ``radius`` fits with ``wall_clearance``
+    to spare [m], ``avoid_distance`` from the ``avoid`` points (K, 2), at least
+    ``spacing`` [m] apart (random-order greedy packing, seeded). Each robot needs
+    three of them (`clients.fleet_tasks.random_tasks` draws a start, a goal and a
+    spare per robot).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    free = ~grid.inflated(radius + wall_clearance + 0.5 * grid.resolution)
+    jj, ii = np.nonzero(free)
+    if len(ii) == 0:
+        return 0
+    pts = grid.cells_to_world(np.column_stack([ii, jj]))
+    if avoid is not None and len(avoid) and avoid_distance > 0:
+        pts = pts[cKDTree(np.asarray(avoid, float).reshape(-1, 2)).query(pts)[0] >= avoid_distance]
+    if len(pts) == 0:
+        return 0
+    tree = cKDTree(pts)
+    alive = np.ones(len(pts), bool)
+    count = 0
+    for i in np.random.default_rng(seed).permutation(len(pts)):
+        if alive[i]:
+            count += 1
+            alive[tree.query_ball_point(pts[i], spacing)] = False
+    return count // 3
 
 
 def demo_lanes(grid: Any, n: int, *, bundled: bool, seed: int, radius: float) -> list[tuple]:
@@ -134,11 +169,11 @@ def _run(args: argparse.Namespace) -> int:
 
     import zenoh
 
-    from clients.fleet import FleetTask, format_progress, format_table, random_tasks, run_fleet
+    from clients.fleet import format_progress, format_table, run_fleet
+    from clients.fleet_tasks import GoalSampler, random_tasks
     from clients.http import ServiceClient, ServiceUnavailableError
     from clients.obstacles import run_obstacles_process
     from clients.procs import child_process, lodestar_command, stop_child
-    from clients.sim_robot import SimRobot
     from clients.zenoh_config import free_port, make_config
     from planning.controller import ControllerParams
     from planning.errors import InvalidRequest
@@ -151,28 +186,46 @@ def _run(args: argparse.Namespace) -> int:
         raise InvalidRequest(f"--obstacles must be >= 0, got {args.obstacles}")
     if not args.duration > 0:
         raise InvalidRequest(f"--duration must be > 0 s, got {args.duration}")
+    if not args.finish >= 0:
+        raise InvalidRequest(f"--finish must be >= 0 s, got {args.finish}")
+    if not args.max_speed > 0:
+        raise InvalidRequest(f"--max-speed must be > 0 m/s, got {args.max_speed}")
     bundled = args.map is None
     map_path = Path(bundled_path("warehouse")) if bundled else Path(args.map)
     grid = load_map(map_path)
-    radius, obstacle_radius = 0.2, 0.3
-    lanes = demo_lanes(grid, args.obstacles, bundled=bundled, seed=args.seed, radius=obstacle_radius)
+    radius = ROBOT_RADIUS
+    lanes = demo_lanes(grid, args.obstacles, bundled=bundled, seed=args.seed, radius=OBSTACLE_RADIUS)
     avoid = _lane_points(lanes)
+    avoid = avoid if len(avoid) else None
+    # Goals off the obstacle lanes and half a metre off the racks (inside the static repulsion's range a
+    # robot settles short of a goal by a wall); tasks of 0.6-1 "reach" in a straight line, a reach being
+    # what a robot drives in 40 % of the time limit (lifelong: of --duration).
+    wall_clearance = ControllerParams().rho0_static + 0.05
     diag = math.hypot(grid.width * grid.resolution, grid.height * grid.resolution)
-    # Goals across the map, yet reachable well within the time limit; off the obstacle lanes and half a
-    # metre off the racks (inside the static repulsion range a robot settles short of a goal by a wall).
     reach = 0.4 * args.max_speed * args.duration
-    if bundled and args.robots <= len(WAREHOUSE_TASKS):
-        tasks = [FleetTask(SimRobot(f"robot{k + 1}", s[0], s[1], yaw=math.atan2(g[1] - s[1], g[0] - s[0]),
-                                    max_speed=args.max_speed, radius=radius), g)
-                 for k, (s, g) in enumerate(WAREHOUSE_TASKS[:args.robots])]
-    else:
-        # 3 m apart where the map has room for it, closer on small maps
-        free_m2 = float((~grid.inflated(radius)).sum()) * grid.resolution ** 2
-        spacing = min(3.0, 0.5 * math.sqrt(free_m2 / (3 * args.robots)))
+    lo, hi = min(0.25 * diag, 0.6 * reach), reach
+    # 3 m apart where the map has room for it, closer on crowded maps (never below MIN_SPACING)
+    free_m2 = float((~grid.inflated(radius)).sum()) * grid.resolution ** 2
+    spacing = max(MIN_SPACING, min(3.0, 0.5 * math.sqrt(free_m2 / (3 * args.robots))))
+    capacity = crowd_capacity(grid, radius=radius, spacing=MIN_SPACING, wall_clearance=wall_clearance,
+                              avoid=avoid, avoid_distance=LANE_CLEARANCE, seed=args.seed)
+    too_many = (f"--robots {args.robots}: the map {map_path.name} holds at most {capacity} robots "
+                f"(starts and goals {MIN_SPACING:g} m apart, {wall_clearance:g} m off walls, "
+                f"{LANE_CLEARANCE:g} m off the obstacle lanes)")
+    if args.robots > capacity:
+        raise InvalidRequest(too_many)
+    try:
         tasks = random_tasks(grid, args.robots, seed=args.seed, radius=radius, max_speed=args.max_speed,
-                             spacing=spacing, min_travel=min(0.25 * diag, 0.6 * reach), max_travel=reach,
-                             wall_clearance=ControllerParams().rho0_static + 0.05,
-                             avoid=avoid if len(avoid) else None, avoid_distance=1.2)
+                             spacing=spacing, min_travel=lo, max_travel=hi, wall_clearance=wall_clearance,
+                             avoid=avoid, avoid_distance=LANE_CLEARANCE)
+    except InvalidRequest:
+        raise InvalidRequest(too_many) from None
+    sampler = None
+    if args.tasks == "lifelong":
+        sampler = GoalSampler(grid, radius=radius, wall_clearance=wall_clearance, spacing=MIN_SPACING,
+                              min_travel=lo, max_travel=hi, seed=args.seed + 1, avoid=avoid,
+                              avoid_distance=LANE_CLEARANCE)
+    limit = args.duration + (args.finish if args.tasks == "lifelong" else 0.0)
 
     with contextlib.ExitStack() as stack:
         data_dir = Path(args.data_dir) if args.data_dir else Path(stack.enter_context(
@@ -209,8 +262,11 @@ def _run(args: argparse.Namespace) -> int:
         first = tasks[0]
         http.plan(map_id, (first.robot.x, first.robot.y), first.goal, robot_radius=radius)
         _say(f"lodestar demo: map {map_path.name} ({grid.width} x {grid.height} cells at "
-             f"{grid.resolution:g} m) is {map_id}; {len(tasks)} robots at {args.max_speed:g} m/s, "
-             f"{len(lanes)} moving obstacles at {args.obstacle_speed:g} m/s, time limit {args.duration:g} s")
+             f"{grid.resolution:g} m) is {map_id}; {len(tasks)} robots at {args.max_speed:g} m/s with "
+             f"{args.tasks} random tasks ({lo:.0f}-{hi:.0f} m), {len(lanes)} moving obstacles at "
+             f"{args.obstacle_speed:g} m/s; "
+             + (f"new tasks for {args.duration:g} s, then up to {args.finish:g} s to finish them"
+                if args.tasks == "lifelong" else f"time limit {args.duration:g} s"))
 
         ctx = mp.get_context("spawn")
         stop, go = ctx.Event(), ctx.Event()
@@ -222,13 +278,13 @@ def _run(args: argparse.Namespace) -> int:
                 "name": "demo", "map_file": str(map_path.resolve()),
                 "robots": [{"id": t.robot.id, "start": [t.robot.x, t.robot.y], "goal": list(t.goal),
                             "max_speed": t.robot.max_speed, "radius": t.robot.radius} for t in tasks],
-                "obstacles": [{"id": f"o{k + 1}", "radius": obstacle_radius, "speed": args.obstacle_speed,
+                "obstacles": [{"id": f"o{k + 1}", "radius": OBSTACLE_RADIUS, "speed": args.obstacle_speed,
                                "waypoints": [list(p) for p in lane], "loop": True}
                               for k, lane in enumerate(lanes)],
             }
             obst_proc = ctx.Process(target=run_obstacles_process, name="lodestar-demo-obstacles", kwargs=dict(
                 conf_json={"mode": "client", "connect": [endpoint]}, scenario_doc=scenario_doc, t_go=t_go,
-                go=go, stop=stop, duration=args.duration + 120.0, result_queue=obst_q, source="demo",
+                go=go, stop=stop, duration=limit + 120.0, result_queue=obst_q, source="demo",
                 rate_hz=20.0, ready=obst_ready))
             obst_proc.start()
             stack.callback(stop_child, obst_proc)
@@ -243,7 +299,8 @@ def _run(args: argparse.Namespace) -> int:
         t0 = time.monotonic()
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration, rate_hz=50.0,
                            progress=lambda p: _say(format_progress(p)), progress_every_s=5.0,
-                           wait_controller_s=120.0)
+                           wait_controller_s=120.0, task_mode=args.tasks, goal_sampler=sampler,
+                           finish_s=args.finish)
         wall = time.monotonic() - t0
         stop.set()
         obstacles_out = None
@@ -252,15 +309,17 @@ def _run(args: argparse.Namespace) -> int:
                 obstacles_out = obst_q.get(timeout=10)
     print()
     print(format_table(result))
-    summary = result.summary()
-    _say(f"lodestar demo: {'OK' if result.ok else 'FAILED'}: {summary['reached']}/{len(tasks)} robots "
-         f"arrived, {summary['collided']} collided, in {wall:.1f} s of wall time")
+    s = result.summary()
+    kinds = ", ".join(f"{k} {v}" for k, v in s["collisions"].items())
+    _say(f"lodestar demo: {'OK' if result.ok else 'FAILED'}: {s['reached']}/{len(tasks)} robots finished "
+         f"their tasks, {s['collided']} collided (collisions: {kinds}); {s['tasks_done']} tasks done, "
+         f"{s['tasks_per_minute']:.1f} per minute; {wall:.1f} s of wall time")
     if args.json:
         print(json.dumps(result.to_json()))
     if args.png:
-        _picture(args.png, grid, result, tasks, obstacles_out, obstacle_radius, title=(
-            f"lodestar demo: {result.summary()['reached']}/{len(tasks)} arrived, "
-            f"{result.summary()['collided']} collided, {wall:.0f} s"))
+        _picture(args.png, grid, result, tasks, obstacles_out, OBSTACLE_RADIUS, title=(
+            f"lodestar demo: {len(tasks)} robots, {s['tasks_done']} tasks ({s['tasks_per_minute']:.0f}/min), "
+            f"{s['reached']}/{len(tasks)} finished, {s['collided']} collided, {wall:.0f} s"))
         _say(f"lodestar demo: picture written to {args.png}")
     return 0 if result.ok else 1
 
@@ -282,7 +341,7 @@ def _picture(out: str, grid: Any, result: Any, tasks: list, obstacles: dict | No
             trajectories.append(Polyline(traj.tolist(), color=color, width=2.0, label=rid))
             discs.append(Disc(tuple(traj[-1]), t.robot.radius, color=color, label=rid))
         markers.append(Marker((t.robot.x, t.robot.y), "start", size=4.0))
-        markers.append(Marker(t.goal, "goal", size=4.0))
+        markers.append(Marker(tuple(result.robots[k].goal), "goal", size=4.0))   # its last goal
     if obstacles:
         pos = np.asarray(obstacles["pos"], float)
         for m, oid in enumerate(obstacles["ids"]):

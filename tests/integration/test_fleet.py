@@ -101,7 +101,11 @@ def test_batched_fleet_with_a_diff_drive_robot_reaches_goals(room, router, tmp_p
     assert result.ok, doc
     for r in result.robots:
         assert r.min_clearance > 0          # never touched a wall
-        assert r.max_cmd_gap_s < 10         # commands kept coming (a loose bound, not a timing assertion)
+        # Commands kept coming: after its first command no robot went cmd_timeout (0.5 s) without one, so
+        # none ever stopped by itself, allowing for this process's own scheduling delay as measured in the
+        # run; and it heard at least half the node's 20 Hz over its time to goal.
+        assert r.max_cmd_gap_after_first_s <= 0.5 + result.max_tick_lateness_s, (r, result.summary())
+        assert r.commands >= 0.5 * 20 * r.time_to_goal, r
     assert set(result.trajectories) == {"p1", "p2", "p3"}
     assert all(len(result.paths[rid]) >= 2 for rid in ("p1", "p2", "p3"))
 
@@ -139,3 +143,101 @@ def test_collisions_are_judged_on_ground_truth_without_any_controller(room, rout
     assert not got["c5"].collided and got["c5"].min_clearance > 0
     assert not any(r.reached for r in result.robots) and not result.ok
     assert all(r.state == "none" for r in result.robots)   # no controller answered
+
+
+def test_arrival_needs_the_current_goal_id_and_the_robot_at_its_goal(router):
+    """Issue 13 item 10: statuses without the fleet's goal_id, or 'reached' away from the goal, do not count.
+
+    The test process plays the controller: it reads the goal_ids the fleet sends and answers with forged
+    statuses. f1 sits on its goal but hears 'reached' without a goal_id and with a goal_id it was never sent;
+    f2 hears 'reached' with its own goal_id 3 m from its goal (a re-routed robot); f3 sits on its goal and
+    hears 'reached' with its goal_id: only f3 has arrived.
+    """
+    endpoint, _ = router
+    tasks = [FleetTask(SimRobot("f1", 2.0, 2.0), (2.0, 2.0)),
+             FleetTask(SimRobot("f2", 2.0, 5.0), (5.0, 5.0)),
+             FleetTask(SimRobot("f3", 8.0, 2.0), (8.0, 2.0))]
+    goal_ids: dict[str, str] = {}
+    with zenoh.open(make_config("client", connect=[endpoint])) as session:
+        def on_goal(sample) -> None:
+            goal = P.Goal.decode(sample.payload.to_bytes())
+            goal_ids[P.robot_from_key(str(sample.key_expr), P.GOAL_PREFIX)] = goal.goal_id
+        sub = session.declare_subscriber(P.GOAL_SUB, on_goal)
+        pubs = {rid: session.declare_publisher(P.status_key(rid)) for rid in ("f1", "f2", "f3")}
+        stop = threading.Event()
+
+        def forge() -> None:
+            while not stop.wait(0.1):
+                if len(goal_ids) < 3:
+                    continue
+                pubs["f1"].put(P.Status(time.time(), "reached").encode())
+                pubs["f1"].put(P.Status(time.time(), "reached", goal_id="f1-forged").encode())
+                pubs["f2"].put(P.Status(time.time(), "reached", goal_id=goal_ids["f2"]).encode())
+                pubs["f3"].put(P.Status(time.time(), "reached", goal_id=goal_ids["f3"]).encode())
+
+        th = threading.Thread(target=forge, daemon=True)
+        th.start()
+        try:
+            result = run_fleet(session, tasks, grid=None, map_id=None, duration=3.0, rate_hz=20.0)
+        finally:
+            stop.set()
+            th.join(2)
+            sub.undeclare()
+            for pub in pubs.values():
+                pub.undeclare()
+    assert len(goal_ids) == 3, goal_ids
+    got = {r.id: r for r in result.robots}
+    assert got["f3"].reached and got["f3"].tasks_done == 1
+    assert not got["f1"].reached and got["f1"].state == "none"     # no status it sent was about f1's goal
+    assert not got["f2"].reached and got["f2"].final_distance == pytest.approx(3.0, abs=0.05)
+    assert result.foreign_statuses > 0 and result.rejected_arrivals > 0
+    assert not result.ok
+
+
+def test_a_forged_goal_does_not_make_the_fleet_report_a_robot_reached_elsewhere(room, router, tmp_path):
+    """Issue 13 item 10, live: a goal for robot b from outside the fleet re-routes it; the fleet notices the
+    foreign goal in b's statuses, re-sends b's own goal, and reports b reached only at its own goal."""
+    map_path, grid = room
+    endpoint, session = router
+    tasks = [FleetTask(SimRobot("a", 2.0, 1.5, max_speed=0.8), (2.0, 4.5)),
+             FleetTask(SimRobot("b", 7.0, 4.5, max_speed=0.8), (7.0, 1.5))]
+    forged = P.Goal(9.0, 4.5, radius=0.2, max_speed=0.8).encode()   # no goal_id, as in the issue's probe
+    heard_navigating = threading.Event()
+
+    def on_status(sample) -> None:
+        if P.Status.decode(sample.payload.to_bytes()).state == "navigating":
+            heard_navigating.set()
+
+    sub = session.declare_subscriber(P.status_key("b"), on_status)
+    forger = session.declare_publisher(P.goal_key("b"))
+    stop = threading.Event()
+    forged_count = [0]
+
+    def forge() -> None:
+        if not heard_navigating.wait(60.0):
+            return
+        deadline = time.monotonic() + 2.0    # forge for 2 s once b is under way, then stop
+        while time.monotonic() < deadline and not stop.wait(0.3):
+            forger.put(forged)
+            forged_count[0] += 1
+
+    th = threading.Thread(target=forge, daemon=True)
+    with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
+                                          data_dir=tmp_path, duration=100)), \
+            zenoh.open(make_config("client", connect=[endpoint])) as fleet_session:
+        _wait_for_controller(session)
+        th.start()
+        try:
+            result = run_fleet(fleet_session, tasks, grid=grid, map_id=None, duration=40.0, rate_hz=40.0)
+        finally:
+            stop.set()
+            th.join(5)
+            sub.undeclare()
+            forger.undeclare()
+    assert forged_count[0] > 0, "the forger never ran"
+    got = {r.id: r for r in result.robots}
+    assert result.foreign_statuses > 0, result.summary()   # the fleet saw b working on a goal it never sent
+    for r in result.robots:
+        assert r.reached, r
+        assert r.final_distance <= 0.3, r                      # reached means at its own goal
+    assert got["b"].path_length > 3.0 - 0.1                    # it went somewhere, then came back to its goal
