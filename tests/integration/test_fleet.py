@@ -236,8 +236,8 @@ def test_a_forged_goal_does_not_make_the_fleet_report_a_robot_reached_elsewhere(
             forger.undeclare()
     assert forged_count[0] > 0, "the forger never ran"
     got = {r.id: r for r in result.robots}
-    assert result.foreign_statuses > 0, result.summary()   # the fleet saw b working on a goal it never sent
     for r in result.robots:
         assert r.reached, r
         assert r.final_distance <= 0.3, r                      # reached means at its own goal
+    assert result.foreign_statuses > 0, result.summary()   # the fleet saw b working on a goal it never sent
     assert got["b"].path_length > 3.0 - 0.1                    # it went somewhere, then came back to its goal
