@@ -9,9 +9,11 @@ import httpx
 import numpy as np
 import pytest
 
-from clients.fleet import FleetResult, RobotOutcome, format_table, load_tasks, random_tasks
+from clients.fleet import FleetOptions, FleetResult, FleetRun, RobotOutcome, format_table
+from clients.fleet_tasks import FleetTask, GoalSampler, load_tasks, random_tasks
 from clients.geometry import clearance, pair_separation, sample_free_points
 from clients.http import ServiceClient, ServiceUnavailableError, error_from_body
+from clients.sim_robot import SimRobot
 from planning.errors import InvalidRequest, MapNotFound, NoValidPath
 from planning.grid import OccupancyGrid
 from planning.maps import grid_to_json
@@ -98,6 +100,74 @@ def test_result_json_and_exit_rule():
     json.dumps(doc)
     table = format_table(bad)
     assert "YES" in table and table.splitlines()[0].startswith("robot")
+
+
+def test_lifelong_summary_counts_tasks_per_minute_and_collisions_by_kind():
+    a = RobotOutcome("a", True, False, 3.0, 0.5, 0.2, 0.06, 4.0, "reached", None, 12.0, 20.0, 0.01,
+                     (0.0, 0.0), (1.0, 1.0), tasks_done=4, mean_task_time=7.5)
+    b = RobotOutcome("b", True, True, 3.0, -0.1, -0.05, 0.06, 4.0, "reached", None, 12.0, 20.0, 0.01,
+                     (0.0, 0.0), (1.0, 1.0), tasks_done=2, mean_task_time=9.0,
+                     collisions={"wall": 1, "robot": 0, "obstacle": 2})
+    res = FleetResult((a, b), 30.0, 0, {}, {}, {}, task_mode="lifelong",
+                      collisions={"wall": 1, "robot": 0, "obstacle": 2})
+    s = res.summary()
+    assert s["tasks"] == "lifelong" and s["tasks_done"] == 6 and s["tasks_per_minute"] == 12.0
+    assert s["collisions"] == {"wall": 1, "robot": 0, "obstacle": 2} and s["min_clearance"] == -0.05
+    assert [r["tasks_done"] for r in res.to_json()["robots"]] == [4, 2]
+    table = format_table(res)
+    assert table.splitlines()[0].split()[:4] == ["robot", "tasks", "reached", "task"]
+    assert "YES 1/0/2" in table and "6 tasks done in 30.0 s (12.0 per minute)" in table
+
+
+def test_ground_truth_counts_each_onset_of_contact_by_kind(room):
+    """Kinds: a blocked cell or the map's edge is 'wall', a pair of robots 'robot'; each onset counts once."""
+    tasks = [FleetTask(SimRobot("a", 1.0, 1.0), (1.0, 2.0)), FleetTask(SimRobot("b", 1.0, 3.0), (2.0, 3.0))]
+    run = FleetRun(None, tasks, grid=room, map_id=None, options=FleetOptions(duration=1.0))
+    run.prev_pos = np.array([[1.0, 1.0], [1.0, 3.0]])
+    steps = [[[1.0, 1.0], [1.0, 3.0]],       # apart, clear of walls
+             [[2.0, 2.0], [2.3, 2.0]],       # a and b overlap
+             [[2.0, 2.0], [2.35, 2.0]],      # still: the same contact
+             [[2.0, 2.0], [3.0, 2.0]],       # b inside the wall at x = 2.9..3.1
+             [[2.0, 2.0], [2.2, 2.0]],       # a and b overlap again
+             [[-0.5, 2.0], [5.0, 2.0]]]      # a leaves the map
+    for k, pos in enumerate(steps):
+        run.tick = k
+        run._ground_truth(np.array(pos), now=float(k))
+    assert run.pair_hits == 2
+    assert run.hits.tolist() == [[1, 2, 0], [1, 2, 0]]   # a: the map's edge; b: the wall
+    assert run.collided.all()
+    assert run.min_sep.min() == pytest.approx(0.2 - 0.4)
+
+
+def test_goal_sampler_draws_reachable_spaced_goals_in_range(room):
+    sampler = GoalSampler(room, radius=0.2, wall_clearance=0.2, spacing=1.0, min_travel=2.0, max_travel=4.0,
+                          seed=3)
+    labels = room.components(0.25)
+    others = np.array([[4.5, 2.0], [4.5, 3.0]])
+    for _ in range(20):
+        g = sampler.sample((1.0, 2.0), others)
+        assert 2.0 <= math.dist(g, (1.0, 2.0)) <= 4.0
+        assert min(math.dist(g, o) for o in others) >= 1.0
+        assert clearance(room, np.array([g]))[0] > 0.4 - 1e-9
+        i, j = room.world_to_cell(*g)
+        assert labels[j, i] == labels[*room.world_to_cell(1.0, 2.0)[::-1]] != 0
+    again = GoalSampler(room, radius=0.2, wall_clearance=0.2, spacing=1.0, min_travel=2.0, max_travel=4.0,
+                        seed=3)
+    first = GoalSampler(room, radius=0.2, wall_clearance=0.2, spacing=1.0, min_travel=2.0, max_travel=4.0,
+                        seed=3).sample((1.0, 2.0), others)
+    assert again.sample((1.0, 2.0), others) == first
+    # out of range everywhere: the closest candidate to the range
+    far = GoalSampler(room, radius=0.2, spacing=0.0, min_travel=50.0, seed=0).sample((1.0, 2.0))
+    assert math.dist(far, (1.0, 2.0)) > 4.5
+    with pytest.raises(InvalidRequest, match="no free place"):
+        GoalSampler(room, radius=3.0)
+
+
+def test_lifelong_options_need_a_sampler():
+    with pytest.raises(InvalidRequest, match="lifelong tasks need the map"):
+        FleetOptions(duration=5.0, task_mode="lifelong")
+    with pytest.raises(InvalidRequest, match="tasks must be one of once, lifelong"):
+        FleetOptions(duration=5.0, task_mode="forever")
 
 
 def test_http_client_translates_service_errors_and_reads_grids(room):
