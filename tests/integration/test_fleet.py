@@ -241,3 +241,14 @@ def test_a_forged_goal_does_not_make_the_fleet_report_a_robot_reached_elsewhere(
         assert r.final_distance <= 0.3, r                      # reached means at its own goal
     assert result.foreign_statuses > 0, result.summary()   # the fleet saw b working on a goal it never sent
     assert got["b"].path_length > 3.0 - 0.1                    # it went somewhere, then came back to its goal
+
+
+def test_fleet_cli_lifelong_tasks_need_the_map(tmp_path):
+    goals = tmp_path / "goals.json"
+    goals.write_text(json.dumps({"robots": [{"id": "a", "start": [2.0, 3.0], "goal": [8.0, 3.0]}]}))
+    out = subprocess.run(lodestar_command("fleet", "--goals", str(goals), "--tasks", "lifelong"),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        "lodestar fleet: INVALID_REQUEST: lifelong tasks need the map: give --map-file, or --server with "
+        "--map"]
