@@ -4,7 +4,8 @@ Router (this process), controller node and fleet are separate parts on 127.0.0.1
 controller is a ``lodestar controller`` process, the fleet a ``lodestar fleet`` process whose ground
 truth (clients.fleet) judges every robot's disc against the map (its edge included), the other robots
 and any obstacle track. Half the robots of each aisle drive east, half west, so they meet head-on in
-aisles 2.2 m wide: every robot must arrive and none may touch a rack, a wall or another robot.
+aisles 2.2 m wide: every robot must arrive and none may touch a rack, a wall or another robot (the
+crowd-aisle-swap scenario of the safety layer, live).
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from clients.zenoh_config import free_port, make_config
 pytestmark = pytest.mark.timeout(150)
 
 RES = 0.1
-W, H = 140, 82                                  # 14 m x 8.2 m
+W, H = 180, 82                                  # 18 m x 8.2 m
 AISLES = ((0.1, 2.3), (2.9, 5.1), (5.7, 7.9))    # three two-way aisles 2.2 m wide (y ranges, m)
-RACK_X = (2.0, 12.0)                            # racks between them, open at both ends
+RACK_X = (3.5, 14.5)                            # racks between them, cross aisles at both ends
 
 
 def _rows() -> list[str]:
@@ -40,14 +41,17 @@ def _rows() -> list[str]:
 
 
 def _robots() -> list[dict]:
-    """Per aisle two robots at each end, 1 m apart across the aisle, each bound for the other end."""
+    """Per aisle a column of two robots at each end, on the aisle's centre line, bound for the other end.
+
+    Each column keeps its order (its leader goes farthest), so no robot has to pass one already parked:
+    the only meetings are the head-on ones between the columns, in the 11 m of racks.
+    """
     robots = []
     for a, (y0, y1) in enumerate(AISLES):
-        c = 0.5 * (y0 + y1)
-        for side, dy in enumerate((-0.5, 0.5)):
-            y = round(c + dy, 2)
-            robots.append({"id": f"a{a}e{side}", "start": [2.5, y], "goal": [11.5, y], "max_speed": 0.8})
-            robots.append({"id": f"a{a}w{side}", "start": [11.5, y], "goal": [2.5, y], "max_speed": 0.8})
+        y = round(0.5 * (y0 + y1), 2)
+        for k, (east, west) in enumerate(((1.0, 17.0), (3.0, 15.0))):   # 2 m apart in each column
+            robots.append({"id": f"a{a}e{k}", "start": [east, y], "goal": [east + 14.0, y], "max_speed": 0.8})
+            robots.append({"id": f"a{a}w{k}", "start": [west, y], "goal": [west - 14.0, y], "max_speed": 0.8})
     return robots
 
 
@@ -84,6 +88,6 @@ def test_twelve_robots_swap_two_way_aisles_without_collision(tmp_path):
         assert r["reached"] and not r["collided"], r
         assert r["final_distance"] <= 0.3, r
         assert r["min_clearance"] > 0 and r["min_separation"] > 0, r
-        assert r["path_length"] >= 9.0 - 0.3, r          # drove the length of its aisle
+        assert r["path_length"] >= 14.0 - 0.3, r         # drove the length of its aisle
     assert s["reached"] == len(robots) and s["ok"] is True
     assert out.returncode == 0, out.stderr[-3000:]
