@@ -65,9 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "finishes the one it has (default); once: each robot its one task, --duration the limit")
     p.add_argument("--obstacles", type=int, default=4, help="number of moving obstacles (default 4)")
     p.add_argument("--map", default=None, metavar="FILE", help="map file (default: the bundled warehouse)")
-    p.add_argument("--duration", type=float, default=40.0, metavar="S",
+    p.add_argument("--duration", type=float, default=30.0, metavar="S",
                    help="time during which robots get new tasks (lifelong), or the time limit (once) [s] "
-                   "(default 40)")
+                   "(default 30)")
     p.add_argument("--finish", type=float, default=30.0, metavar="S",
                    help="lifelong: time to finish the current tasks after --duration [s] (default 30)")
     p.add_argument("--png", default="lodestar-demo.png", metavar="OUT",
@@ -222,7 +222,7 @@ def _run(args: argparse.Namespace) -> int:
         raise InvalidRequest(too_many) from None
     sampler = None
     if args.tasks == "lifelong":
-        sampler = GoalSampler(grid, radius=radius, wall_clearance=wall_clearance, spacing=MIN_SPACING,
+        sampler = GoalSampler(grid, radius=radius, wall_clearance=wall_clearance, spacing=spacing,
                               min_travel=lo, max_travel=hi, seed=args.seed + 1, avoid=avoid,
                               avoid_distance=LANE_CLEARANCE)
     limit = args.duration + (args.finish if args.tasks == "lifelong" else 0.0)
