@@ -118,6 +118,9 @@ class RobotOutcome:
     cmd_latency_max_ms : float or None
     commands : int
         Commands it heard.
+    max_cmd_stamp_gap_s : float
+        Longest gap between the controller's own stamps of two commands while
+        it had a goal [s] (the controller's scheduling delay, delivery aside).
     """
 
     id: str
@@ -141,6 +144,7 @@ class RobotOutcome:
     max_cmd_gap_after_first_s: float = 0.0
     cmd_latency_max_ms: float | None = None
     commands: int = 0
+    max_cmd_stamp_gap_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -609,7 +613,7 @@ class FleetRun:
                 tasks_done=done, collisions=dict(zip(COLLISION_KINDS, self.hits[k].tolist(), strict=True)),
                 mean_task_time=float(self.task_time[k] / done) if done else None,
                 max_cmd_gap_after_first_s=float(gaps[k][1]), cmd_latency_max_ms=_percentile(lat, 100),
-                commands=int(sim.cmd_count[k])))
+                commands=int(sim.cmd_count[k]), max_cmd_stamp_gap_s=float(sim.max_cmd_stamp_gap[k])))
         kinds = {"wall": int(self.hits[:, 0].sum()), "robot": self.pair_hits,
                  "obstacle": int(self.hits[:, 2].sum())}
         return FleetResult(tuple(outcomes), end - self.t0, self.dropped + sim.dropped,

@@ -207,6 +207,10 @@ class SimFleet:
         self.max_cmd_gap_after_first = np.zeros(n)
         #: the latest [s] any tick of `run` started against its schedule (scheduling delay of this process)
         self.max_tick_lateness = 0.0
+        #: longest gap [s] between the sender's stamps (``t``) of two commands while active: how far
+        #: apart the controller itself sent them (its own scheduling delay), whatever the delivery did
+        self.max_cmd_stamp_gap = np.zeros(n)
+        self._last_stamp = np.full(n, np.nan)
         self._publishers: list[Any] = []
         self._subscribers: list[Any] = []
         self._pose_pubs: list[Any] = []
@@ -280,6 +284,7 @@ class SimFleet:
             if active and not self._active[n]:
                 self._gap_since[n] = t
                 self._gap_from_cmd[n] = False
+                self._last_stamp[n] = np.nan
             elif not active and self._active[n]:
                 since = self._gap_since[n]
                 if since == since:
@@ -287,6 +292,13 @@ class SimFleet:
                     if self._gap_from_cmd[n]:
                         self.max_cmd_gap_after_first[n] = max(self.max_cmd_gap_after_first[n], t - since)
             self._active[n] = active
+
+    def _note_stamp(self, n: int, stamp: float) -> None:
+        if self._active[n]:
+            last = self._last_stamp[n]
+            if last == last and stamp - last > self.max_cmd_stamp_gap[n]:
+                self.max_cmd_stamp_gap[n] = stamp - last
+            self._last_stamp[n] = stamp
 
     def current_gap(self, robot: str, now: float | None = None, *, after_first: bool = False) -> float:
         """The longest command gap [s] of ``robot`` so far, the running one included.
@@ -333,6 +345,7 @@ class SimFleet:
                         self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=st)
                         self.latencies[n].append(wall - float(b.pose_t[k]))
                         self._note_command(n, recv)
+                        self._note_stamp(n, float(b.t))
                         if self.record:
                             self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
                 else:
@@ -345,6 +358,7 @@ class SimFleet:
                     self.last_cmd[n] = recv
                     self.cmd_count[n] += 1
                     self.cmd_state[n] = c.state
+                    self._note_stamp(n, float(c.t))
                     if c.pose_t is not None:
                         self.latencies[n].append(wall - c.pose_t)
                     if self.record:

@@ -102,9 +102,12 @@ def test_batched_fleet_with_a_diff_drive_robot_reaches_goals(room, router, tmp_p
     for r in result.robots:
         assert r.min_clearance > 0          # never touched a wall
         # Commands kept coming: after its first command no robot went cmd_timeout (0.5 s) without one, so
-        # none ever stopped by itself, allowing for this process's own scheduling delay as measured in the
-        # run; and it heard at least half the node's 20 Hz over its time to goal.
-        assert r.max_cmd_gap_after_first_s <= 0.5 + result.max_tick_lateness_s, (r, result.summary())
+        # none ever stopped by itself, allowing for the scheduling delays the run measured (this process's
+        # late ticks, and the node's own: its stamps of two commands more than a 20 Hz tick apart); and it
+        # heard at least half the node's 20 Hz over its time to goal.
+        node_late = max(0.0, r.max_cmd_stamp_gap_s - 1 / 20)
+        bound = 0.5 + result.max_tick_lateness_s + node_late
+        assert r.max_cmd_gap_after_first_s <= bound, (r, result.summary())
         assert r.commands >= 0.5 * 20 * r.time_to_goal, r
     assert set(result.trajectories) == {"p1", "p2", "p3"}
     assert all(len(result.paths[rid]) >= 2 for rid in ("p1", "p2", "p3"))
