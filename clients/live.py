@@ -344,7 +344,8 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
         goal=np.asarray([r.goal for r in scenario.robots], float), pos=pos, cmd=cmd, att=att,
         track_ids=mids, track_radius=np.asarray([o.radius for o in scenario.obstacles], float),
         track_pos=track_pos, track_start=track_start, state=state,
-        paths=[paths.get(rid, np.zeros((0, 2))) for rid in ids])
+        paths=[paths.get(rid, np.zeros((0, 2))) for rid in ids],
+        safety_changed=np.zeros((T, n), bool))  # the wire carries no safety info; planned length from paths
 
 
 def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapping[str, Any]) -> list[str]:

@@ -12,6 +12,7 @@ robots or the Zenoh loop) that records the same arrays gets the same metrics.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,6 +59,12 @@ class SimLog:
     track_start : ndarray (M,)       time [s] each obstacle started moving (its trigger); NaN if never
     state : ndarray (T, N) int       controller state codes (index into `planning.controller.STATES`)
     paths : list of ndarray (K, 2)   each robot's last waypoint path [m] (for drawing)
+    safety_changed : ndarray (T, N) bool or None
+                                     the safety layer changed the command at that control step
+                                     (``StepOutput.safety_changed``); None: not recorded (counts 0)
+    planned_length : ndarray (N,) or None
+                                     length [m] of each robot's first planned waypoint path (the path
+                                     ratio's denominator); None: taken from ``paths``
     """
 
     t: np.ndarray
@@ -73,11 +80,32 @@ class SimLog:
     track_start: np.ndarray
     state: np.ndarray
     paths: list[np.ndarray] = field(default_factory=list)
+    safety_changed: np.ndarray | None = None
+    planned_length: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class RobotMetrics:
-    """DESIGN section 7's per-robot metrics (distances [m], times [s]; None when not defined)."""
+    """DESIGN section 7's per-robot metrics (distances [m], times [s]; None when not defined).
+
+    Besides DESIGN 7's keys (``id`` .. ``avoidance_distance``):
+
+    Attributes
+    ----------
+    wall_collisions, robot_collisions, obstacle_collisions : int
+        Contacts by kind: each time the robot's disc starts to overlap a blocked
+        cell or the map's outside (wall), another robot's disc (robot) or a
+        scripted obstacle's disc (obstacle). A contact that lasts several
+        samples counts once; touching two robots counts two.
+    left_map : bool
+        The robot's disc reached beyond the map's edge (counted as a wall contact).
+    planned_length : float or None
+        Length [m] of the robot's first planned waypoint path (None: no path).
+    path_ratio : float or None
+        Driven length to the goal over ``planned_length`` (None unless reached).
+    safety_steps : int
+        Control steps in which the safety layer changed the command.
+    """
 
     id: str
     reached: bool
@@ -88,15 +116,28 @@ class RobotMetrics:
     min_clearance: float | None
     response_time: float | None
     avoidance_distance: float | None
+    wall_collisions: int = 0
+    robot_collisions: int = 0
+    obstacle_collisions: int = 0
+    left_map: bool = False
+    planned_length: float | None = None
+    path_ratio: float | None = None
+    safety_steps: int = 0
 
     def to_json(self) -> dict[str, Any]:
+        """DESIGN 7's keys, then ``collisions`` {wall, robot, obstacle}, ``left_map``,
+        ``planned_length``, ``path_ratio`` and ``safety_steps``."""
         def r(x: float | None) -> float | None:
             return None if x is None else round(float(x), 4)
 
         return {"id": self.id, "reached": self.reached, "collided": self.collided,
                 "time_to_goal": r(self.time_to_goal), "path_length": r(self.path_length),
                 "min_separation": r(self.min_separation), "min_clearance": r(self.min_clearance),
-                "response_time": r(self.response_time), "avoidance_distance": r(self.avoidance_distance)}
+                "response_time": r(self.response_time), "avoidance_distance": r(self.avoidance_distance),
+                "collisions": {"wall": self.wall_collisions, "robot": self.robot_collisions,
+                               "obstacle": self.obstacle_collisions},
+                "left_map": self.left_map, "planned_length": r(self.planned_length),
+                "path_ratio": r(self.path_ratio), "safety_steps": self.safety_steps}
 
 
 @dataclass(frozen=True)
@@ -111,6 +152,9 @@ class ScenarioResult:
     final_state : list of str        each robot's controller state at the end
     sim_time : float                 simulated time [s] when the run stopped
     log : SimLog
+    step_cpu_ms : ndarray (S,)       thread CPU time [ms] of each `Controller.step` call of the
+                                     lockstep batch this scenario ran in (one call serves every
+                                     scenario of the batch; run a scenario alone to time it alone)
     """
 
     name: str
@@ -119,6 +163,7 @@ class ScenarioResult:
     final_state: list[str]
     sim_time: float
     log: SimLog = field(repr=False)
+    step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     @property
     def success(self) -> bool:
@@ -270,6 +315,9 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
     T_cmd = np.full((S, n, 2), np.nan)
     T_att = np.full((S, n, 2), np.nan)
     T_state = np.zeros((S, n), np.int64)
+    T_safe = np.zeros((S, n), bool)
+    planned = np.asarray([_polyline_length(ctrl.path(key)) for key in keys], float)
+    step_ms: list[float] = []
     cmd = np.zeros((n, 2))
     codes = np.zeros(n, np.int64)
     moving = np.ones(n, bool)
@@ -305,7 +353,12 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
                                 group=np.concatenate([np.full(len(w.tracks), w.g) for w in tr]))
             else:
                 tracks = Tracks.empty()
+            c0 = time.thread_time()
             out = ctrl.step(t, poses, tracks, every * dt)
+            step_ms.append((time.thread_time() - c0) * 1e3)
+            changed = getattr(out, "safety_changed", None)
+            if changed is not None:
+                T_safe[k, rows] = changed
             codes[rows] = [code_of[s] for s in out.state]
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
@@ -333,11 +386,21 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
             track_radius=np.asarray([o.radius for o in sc.obstacles], float),
             track_pos=w.T_trk[s], track_start=np.asarray([start.get(o, np.nan) for o in w.mids], float),
             state=T_state[s, w.sl], paths=[ctrl.path(key) for key in w.keys],
+            safety_changed=T_safe[s, w.sl], planned_length=planned[w.sl],
         )
         metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
         results.append(ScenarioResult(sc.name, w.mode, metrics,
-                                      [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log))
+                                      [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
+                                      np.asarray(step_ms)))
     return results
+
+
+def _polyline_length(wp: np.ndarray) -> float:
+    """Length [m] of a (K, 2) polyline; NaN for an empty one (no path)."""
+    if len(wp) == 0:
+        return math.nan
+    d = np.diff(np.asarray(wp, float), axis=0)
+    return float(np.hypot(d[:, 0], d[:, 1]).sum())
 
 
 # --------------------------------------------------------------------------- metrics
@@ -406,7 +469,13 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
       jump through a robot between samples), minus both radii.
     - min_clearance: least distance from the robot's disc to a blocked cell's
       square over the samples; None on a map without blocked cells.
-    - collided: min_separation < 0 or min_clearance < 0.
+    - collided: min_separation < 0 or min_clearance < 0, or the disc reached
+      beyond the map's edge (``left_map``: the outside counts as a wall).
+    - wall / robot / obstacle collisions: contact events by kind, each time an
+      overlap starts (walls: at the samples; robots and obstacles: over the
+      segments, as min_separation); every other robot counts, each one apart.
+    - path_ratio: path_length over the first planned path's length, when reached.
+    - safety_steps: control steps whose command the safety layer changed.
     - response_time: from the start of the first obstacle to start moving to
       the first control step at or after it (and before the goal) whose
       command turns more than 5 degrees away from the attraction alone;
@@ -431,9 +500,10 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
         steps = np.diff(p[: k_end + 1], axis=0)
         length = float(np.hypot(steps[:, 0], steps[:, 1]).sum()) if len(steps) else 0.0
 
-        others = [j for j in range(all_pos.shape[1]) if j != m + q]
+        others = np.asarray([j for j in range(all_pos.shape[1]) if j != m + q], np.int64)
         min_sep = None
-        if others and T:
+        n_robot = n_obst = 0
+        if len(others) and T:
             rel = p[:, None, :] - all_pos[:, others]
             if T >= 2:
                 dmin = _segment_min_dist(rel[:-1], rel[1:])
@@ -443,9 +513,20 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
             sep = dmin - all_rad[others][None, :] - log.robot_radius[q]
             if np.isfinite(sep).any():
                 min_sep = float(np.nanmin(sep))
+                starts_ = _onsets(sep < 0)
+                n_obst = int(starts_[others < m].sum())
+                n_robot = int(starts_[others >= m].sum())
         clear = _clearance(scenario.grid, p) - log.robot_radius[q]
         min_clear = float(clear.min()) if np.isfinite(clear).any() else None
-        collided = (min_sep is not None and min_sep < 0) or (min_clear is not None and min_clear < 0)
+        edge = _edge_clearance(scenario.grid, p) - log.robot_radius[q]
+        left_map = bool((edge < 0).any())
+        n_wall = int(_onsets(((clear < 0) | (edge < 0))[:, None])[0]) if T else 0
+        collided = (min_sep is not None and min_sep < 0) or (min_clear is not None and min_clear < 0) or left_map
+        planned = (float(log.planned_length[q]) if log.planned_length is not None
+                   else _polyline_length(log.paths[q]) if q < len(log.paths) else math.nan)
+        planned_out = planned if math.isfinite(planned) else None
+        ratio = length / planned if reached and planned_out and planned > 1e-9 else None
+        safety = int(np.count_nonzero(log.safety_changed[:, q])) if log.safety_changed is not None else 0
 
         resp = avoid = None
         if first is not None:
@@ -463,8 +544,27 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
                 avoid = float(np.hypot(*(p[k0] - log.track_pos[k0, first])))
                 if not math.isfinite(avoid):
                     avoid = None
-        out.append(RobotMetrics(rid, reached, bool(collided), ttg, length, min_sep, min_clear, resp, avoid))
+        out.append(RobotMetrics(rid, reached, bool(collided), ttg, length, min_sep, min_clear, resp, avoid,
+                                n_wall, n_robot, n_obst, left_map, planned_out, ratio, safety))
     return out
+
+
+def _onsets(flag: np.ndarray) -> np.ndarray:
+    """Per column of a (T, J) bool array, how many runs of True it holds (contacts that start)."""
+    if not len(flag):
+        return np.zeros(flag.shape[1:], np.int64)
+    rise = flag.copy()
+    rise[1:] &= ~flag[:-1]
+    return rise.sum(axis=0)
+
+
+def _edge_clearance(grid, pts: np.ndarray) -> np.ndarray:
+    """Distance [m] from world points (P, 2) to the map's edge; negative outside the map."""
+    x0, y0 = grid.origin
+    x1, y1 = x0 + grid.width * grid.resolution, y0 + grid.height * grid.resolution
+    with np.errstate(invalid="ignore"):
+        d = np.minimum(np.minimum(pts[:, 0] - x0, x1 - pts[:, 0]), np.minimum(pts[:, 1] - y0, y1 - pts[:, 1]))
+    return np.where(np.isnan(d), np.inf, d)
 
 
 def max_miss_distance(rel0, obstacle_velocity, robot_speed: float, *, headings: int = 3600) -> float:

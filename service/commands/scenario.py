@@ -4,7 +4,9 @@
 collision, 1 otherwise, 2 for an invalid file or arguments (`InvalidRequest`,
 printed as one line by `service.cli`). ``table3`` runs the Table 3 protocol
 (DESIGN section 7) and the other shipped rows for every controller mode and
-prints them next to the paper's figures, with the regression goals checked.
+prints them next to the paper's figures, with the regression goals checked:
+each mode as published (the safety layer off, ``ControllerParams.safety`` =
+False) and, beside it, the same mode with the layer on.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from planning.controller import MODES
+from planning.controller import MODES, ControllerParams
 from planning.errors import InvalidRequest
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, max_miss_distance, run_scenarios
@@ -41,6 +43,22 @@ TABLE3_FILES = [
     "beyond-bound-0.1-2.0.json", "crossing.json", "multi-obstacle.json", "u-trap.json",
     "narrow-passage.json",
 ]
+
+
+#: The controller has the safety layer (``ControllerParams.safety``).
+HAS_SAFETY = "safety" in {f.name for f in dataclasses.fields(ControllerParams)}
+
+
+def with_layer(sc: Scenario, on: bool) -> Scenario:
+    """``sc`` with the safety layer switched on or off (``controller.params.safety``).
+
+    The paper's rows run with it off: the modes as published.
+    """
+    if not HAS_SAFETY:
+        if on:
+            raise InvalidRequest("this controller has no safety layer")
+        return sc
+    return dataclasses.replace(sc, params={**sc.params, "safety": bool(on)})
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -94,7 +112,8 @@ def _table(rows: list[dict[str, Any]], cols: list[str]) -> str:
 
 
 _RUN_COLS = ["id", "reached", "collided", "time_to_goal", "path_length", "min_separation", "min_clearance",
-             "response_time", "avoidance_distance", "state"]
+             "response_time", "avoidance_distance", "wall", "robot", "obstacle", "path_ratio", "safety_steps",
+             "state"]
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -112,7 +131,8 @@ def _run(args: argparse.Namespace) -> int:
         for sc, r in zip(scs, results, strict=True):
             print(f"{r.name} [{r.mode}] {sc.source}: {'OK' if r.success else 'FAILED'} "
                   f"(simulated {r.sim_time:.1f} s)")
-            rows = [{**m.to_json(), "state": s} for m, s in zip(r.robots, r.final_state, strict=True)]
+            rows = [{**(j := m.to_json()), **j["collisions"], "state": s}
+                    for m, s in zip(r.robots, r.final_state, strict=True)]
             print(_table(rows, _RUN_COLS))
     if args.png:
         for k, (sc, r) in enumerate(zip(scs, results, strict=True)):
@@ -192,53 +212,86 @@ def _head_on(sc: Scenario) -> dict[str, Any] | None:
             "radius_sum": rsum, "best_miss": miss, "feasible": miss >= rsum}
 
 
+def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> dict[str, Any]:
+    m = res.robots[0]
+    info = _head_on(sc)
+    paper = None
+    if not safety and info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
+        paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
+    seps = [x.min_separation for x in res.robots if x.min_separation is not None]
+    return {
+        "scenario": f.removesuffix(".json"), "mode": mode, "safety": safety,
+        "response_time": m.response_time, "avoidance_distance": m.avoidance_distance,
+        "min_separation": min(seps) if seps else None,
+        "min_clearance": m.min_clearance,
+        "collided": any(x.collided for x in res.robots),
+        "reached": all(x.reached for x in res.robots),
+        "time_to_goal": m.time_to_goal,
+        "safety_steps": sum(x.safety_steps for x in res.robots),
+        "state": ",".join(sorted(set(res.final_state))),
+        "paper_response": paper[0] if paper else None, "paper_avoidance": paper[1] if paper else None,
+        "feasible": info["feasible"] if info else None,
+    }
+
+
+def table3_rows(d: Path, *, layer: bool = HAS_SAFETY, files: list[str] | None = None,
+                modes: tuple[str, ...] = MODES) -> list[dict[str, Any]]:
+    """The rows of ``lodestar scenario table3``: every file in every mode with the safety layer off
+    (the paper's modes as published) and, with ``layer``, on; all in as few lockstep batches as
+    possible (the layer's two settings are two batches)."""
+    files = files or TABLE3_FILES
+    scs = [load_scenario(d / f) for f in files]
+    jobs = [(mode, f, with_layer(dataclasses.replace(sc, mode=mode), on), on)
+            for on in ((False, True) if layer else (False,)) for mode in modes
+            for f, sc in zip(files, scs, strict=True)]
+    results = run_scenarios([j[2] for j in jobs])
+    return [_row(f, mode, sc, res, on) for (mode, f, sc, on), res in zip(jobs, results, strict=True)]
+
+
 def _table3(args: argparse.Namespace) -> int:
     d = _scenario_dir(args.dir)
     scs = [load_scenario(d / f) for f in TABLE3_FILES]
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    by: dict[tuple[str, str], dict[str, Any]] = {}
-    # every file in every mode, all in as few lockstep batches as possible
-    jobs = [(mode, f, dataclasses.replace(sc, mode=mode)) for mode in MODES
-            for f, sc in zip(TABLE3_FILES, scs, strict=True)]
-    results = run_scenarios([j[2] for j in jobs])
-    for (mode, f, sc), res in zip(jobs, results, strict=True):
-        m = res.robots[0]
-        info = _head_on(sc)
-        paper = None
-        if info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
-            paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
-        row = {
-            "scenario": f.removesuffix(".json"), "mode": mode,
-            "response_time": m.response_time, "avoidance_distance": m.avoidance_distance,
-            "min_separation": (min(x.min_separation for x in res.robots if x.min_separation is not None)
-                               if any(x.min_separation is not None for x in res.robots) else None),
-            "min_clearance": m.min_clearance,
-            "collided": any(x.collided for x in res.robots),
-            "reached": all(x.reached for x in res.robots),
-            "state": ",".join(sorted(set(res.final_state))),
-            "paper_response": paper[0] if paper else None, "paper_avoidance": paper[1] if paper else None,
-            "feasible": info["feasible"] if info else None,
-        }
-        rows.append(row)
-        by[(row["scenario"], mode)] = row
+    rows = table3_rows(d)
+    by = {(r["scenario"], r["mode"]): r for r in rows if not r["safety"]}
+    on = {(r["scenario"], r["mode"]): r for r in rows if r["safety"]}
     elapsed = time.perf_counter() - t0
-    goals = _goals(by, scs)
+    goals = _goals(by, scs) + (_layer_goals(on) if on else [])
     if args.json:
-        print(json.dumps({"rows": rows, "goals": goals, "seconds": round(elapsed, 2)}, indent=2))
+        print(json.dumps({"rows": rows, "goals": goals, "safety_layer": HAS_SAFETY,
+                          "seconds": round(elapsed, 2)}, indent=2))
     else:
         cols = ["scenario", "mode", "response_time", "avoidance_distance", "paper_response",
-                "paper_avoidance",
-                "min_separation", "collided", "reached", "state", "feasible"]
+                "paper_avoidance", "min_separation", "collided", "reached", "state", "feasible"]
+        side = []
+        for key, r in by.items():
+            row = dict(r)
+            if key in on:
+                o = on[key]
+                row.update({"layer_on_min_sep": o["min_separation"], "layer_on_collided": o["collided"],
+                            "layer_on_reached": o["reached"], "layer_on_steps": o["safety_steps"]})
+            side.append(row)
+        if on:
+            cols += ["layer_on_min_sep", "layer_on_collided", "layer_on_reached", "layer_on_steps"]
         print("Seed paper Table 3 protocol (DESIGN 7) and beyond; paper figures: traditional APF for "
-              "apf/guided,\nimproved APF for elliptic. Times from the obstacle's start [s], distances [m].")
-        print(_table(rows, cols))
+              "apf/guided,\nimproved APF for elliptic. Times from the obstacle's start [s], distances [m]. "
+              "Each mode as published\n(safety layer off)" + (", and beside it with the layer on "
+              "(layer_on_*; steps: control steps the layer changed)." if on else
+              "; this controller has no safety layer."))
+        print(_table(side, cols))
         print()
         for g in goals:
             detail = f"  ({g['detail']})" if g["detail"] else ""
             print(f"{'PASS' if g['ok'] else 'FAIL'}  {g['goal']}{detail}")
         print(f"\n{len(rows)} runs in {elapsed:.1f} s")
     return 0 if all(g["ok"] for g in goals) else 1
+
+
+def _layer_goals(on: dict[tuple[str, str], dict[str, Any]]) -> list[dict[str, Any]]:
+    """With the layer on, no mode collides in a row within the evasion bound."""
+    bad = [f"{s}/{m}" for (s, m), row in on.items() if row["collided"] and row["feasible"] is not False]
+    return [{"goal": "with the safety layer on, no mode collides in a row within the evasion bound",
+             "ok": not bad, "detail": ", ".join(bad)}]
 
 
 def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> list[dict[str, Any]]:

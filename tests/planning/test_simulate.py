@@ -26,6 +26,10 @@ HEAD_ON = PAIRS + [
     "ratio-trap-0.05-1",
 ]
 BEYOND = "beyond-bound-0.1-2.0"
+#: DESIGN 7's per-robot keys (kept) and issue 9's additions
+DESIGN7_KEYS = {"id", "reached", "collided", "time_to_goal", "path_length", "min_separation", "min_clearance",
+                "response_time", "avoidance_distance"}
+NEW_KEYS = {"collisions", "left_map", "planned_length", "path_ratio", "safety_steps"}
 
 
 def load(name: str, **changes):
@@ -95,23 +99,56 @@ def test_metrics_of_a_recorded_run():
     assert m.avoidance_distance == pytest.approx(math.hypot(0.5, 1.0))
 
 
+def test_collisions_by_kind_leaving_the_map_path_ratio_and_safety_steps():
+    # r1 stands at (2, 2); r2 touches it twice (two separate contacts), then drives off the map's edge;
+    # the obstacle passes through r1 once. Empty 10 x 4 m map: no blocked cell, so only the edge is a wall.
+    sc = dataclasses.replace(load_scenario(SMALL), grid=OccupancyGrid(np.zeros((4, 10), bool), resolution=1.0))
+    t = np.arange(7) * 1.0
+    r1 = np.tile([2.0, 2.0], (7, 1))
+    r2 = np.array([[5, 2], [2.3, 2], [5, 2], [7, 2], [2.3, 2], [7, 2], [9.9, 2]], float)
+    trk = np.array([[np.nan, np.nan], [2, 3], [2, 2.1], [2, 1], [2, 0.5], [2, 0.5], [2, 0.5]])
+    safety = np.zeros((7, 2), bool)
+    safety[[2, 4], 0] = True
+    log = SimLog(t=t, robot_ids=["r1", "r2"], robot_radius=np.array([0.2, 0.2]),
+                 goal=np.array([[2.0, 2.0], [9.9, 2.0]]), pos=np.stack([r1, r2], 1),
+                 cmd=np.full((7, 2, 2), np.nan), att=np.full((7, 2, 2), np.nan), track_ids=["o1"],
+                 track_radius=np.array([0.2]), track_pos=trk[:, None, :], track_start=np.array([1.0]),
+                 state=np.zeros((7, 2), np.int64), safety_changed=safety, planned_length=np.array([np.nan, 5.0]))
+    m1, m2 = compute_metrics(sc, log, goal_tolerance=0.05)
+    assert (m1.wall_collisions, m1.robot_collisions, m1.obstacle_collisions) == (0, 2, 1)
+    assert (m2.wall_collisions, m2.robot_collisions, m2.obstacle_collisions) == (1, 2, 0)
+    assert m2.left_map and not m1.left_map and m1.collided and m2.collided
+    assert m1.min_clearance is None  # no blocked cell: the edge is counted apart from min_clearance
+    assert m2.reached and m2.path_length == pytest.approx(2.7 + 2.7 + 2 + 4.7 + 4.7 + 2.9)
+    assert m2.path_ratio == pytest.approx(m2.path_length / 5.0)
+    assert m1.path_ratio is None and m1.planned_length is None  # no path
+    assert (m1.safety_steps, m2.safety_steps) == (2, 0)
+    j = m2.to_json()
+    assert j["collisions"] == {"wall": 1, "robot": 2, "obstacle": 0} and j["left_map"] is True
+    # without the optional arrays (a live log): no safety info counts 0, the planned length from the paths
+    bare = dataclasses.replace(log, safety_changed=None, planned_length=None,
+                               paths=[np.zeros((0, 2)), np.array([[5.0, 2.0], [5.0, 4.0], [9.9, 4.0]])])
+    b1, b2 = compute_metrics(sc, bare, goal_tolerance=0.05)
+    assert (b1.safety_steps, b2.safety_steps) == (0, 0)
+    assert b2.planned_length == pytest.approx(2.0 + 4.9)
+
+
+def test_a_clean_run_counts_no_contacts_and_reports_its_path_ratio():
+    res = run_scenario(load_scenario(SMALL))
+    for m in res.robots:
+        assert (m.wall_collisions, m.robot_collisions, m.obstacle_collisions) == (0, 0, 0) and not m.left_map
+        assert m.planned_length == pytest.approx(10.0, abs=0.5)  # (1, 3) -> (11, 3) past the block
+        assert m.path_ratio == pytest.approx(m.path_length / m.planned_length) and m.path_ratio >= 1.0
+    assert len(res.step_cpu_ms) > 0 and (res.step_cpu_ms >= 0).all()
+
+
 def test_runs_are_deterministic_and_batching_changes_nothing():
     sc = load_scenario(SMALL)
     a = run_scenario(sc).to_json()
     b = run_scenario(sc).to_json()
     assert a == b
     assert set(a) == {"name", "mode", "robots"}
-    assert set(a["robots"][0]) == {
-        "id",
-        "reached",
-        "collided",
-        "time_to_goal",
-        "path_length",
-        "min_separation",
-        "min_clearance",
-        "response_time",
-        "avoidance_distance",
-    }
+    assert set(a["robots"][0]) == DESIGN7_KEYS | NEW_KEYS
     other = dataclasses.replace(sc, name="other")
     batch = run_scenarios([sc, other])
     for x, y in zip(batch[0].robots, a["robots"], strict=True):

@@ -11,6 +11,7 @@ import pytest
 from PIL import Image
 
 from service.cli import main
+from service.commands.scenario import table3_rows
 
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
 FAST = {
@@ -45,6 +46,7 @@ def test_run_prints_design_7_json_and_exits_0(fast, capsys):
     assert out["name"] == "fast head-on" and out["mode"] == "elliptic"
     (r,) = out["robots"]
     assert r["reached"] and not r["collided"] and r["response_time"] is not None
+    # DESIGN 7's keys stay; issue 9 adds collisions by kind, the path ratio and the layer's steps
     assert set(r) == {
         "id",
         "reached",
@@ -55,7 +57,14 @@ def test_run_prints_design_7_json_and_exits_0(fast, capsys):
         "min_clearance",
         "response_time",
         "avoidance_distance",
+        "collisions",
+        "left_map",
+        "planned_length",
+        "path_ratio",
+        "safety_steps",
     }
+    assert r["collisions"] == {"wall": 0, "robot": 0, "obstacle": 0} and r["left_map"] is False
+    assert r["planned_length"] == pytest.approx(12.0) and r["path_ratio"] >= 1.0
 
 
 def test_run_is_deterministic_and_mode_overrides_the_file(fast, capsys):
@@ -108,3 +117,48 @@ def test_missing_file_and_bad_mode_exit_2(tmp_path, capsys):
 def test_table3_needs_its_scenarios(tmp_path, capsys):
     assert main(["scenario", "table3", "--dir", str(tmp_path)]) == 2
     assert "cannot read scenario" in capsys.readouterr().err
+
+
+# -- the README's Table 3, pinned (issue 14) ------------------------------------------------------------
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+#: (file, mode) -> reached, collided, time_to_goal [s], min_separation [m], avoidance_distance [m],
+#: response_time [s]: the paper's rows (safety layer off) from a run of the code on 2026-12-16.
+TABLE3_PINNED = {
+    ("table3-0.1-0.2", "apf"): (True, False, 391.5, 0.4699, 2.3210, 42.5),
+    ("table3-0.1-0.4", "apf"): (True, False, 372.4, 0.0364, 2.2963, 25.5),
+    ("table3-0.1-0.8", "apf"): (True, True, 365.0, -0.1040, 2.2508, 14.2),
+    ("table3-0.125-1.25", "apf"): (True, True, 291.0, -0.1284, 2.2386, 9.3),
+    ("table3-0.1-0.2", "guided"): (True, False, 391.5, 0.4699, 2.3210, 42.5),
+    ("table3-0.1-0.4", "guided"): (True, False, 372.4, 0.0364, 2.2963, 25.5),
+    ("table3-0.1-0.8", "guided"): (True, True, 365.0, -0.1040, 2.2508, 14.2),
+    ("table3-0.125-1.25", "guided"): (True, True, 291.0, -0.1284, 2.2386, 9.3),
+    ("table3-0.1-0.2", "elliptic"): (True, False, 374.9, 1.1422, 3.9976, 36.7),
+    ("table3-0.1-0.4", "elliptic"): (True, False, 368.8, 0.6301, 4.7074, 20.6),
+    ("table3-0.1-0.8", "elliptic"): (True, False, 364.3, 0.2815, 5.6473, 10.4),
+    ("table3-0.125-1.25", "elliptic"): (True, False, 290.7, 0.2107, 6.2077, 6.4),
+    ("table3-0.1-0.2", "predictive"): (True, False, 374.8, 1.1507, 3.9976, 36.7),
+    ("table3-0.1-0.4", "predictive"): (True, False, 368.7, 0.7211, 6.4531, 17.1),
+    ("table3-0.1-0.8", "predictive"): (True, False, 364.4, 0.4412, 11.2218, 4.2),
+    ("table3-0.125-1.25", "predictive"): (True, False, 290.8, 0.4112, 15.0013, 0.0),
+}
+#: Tolerances: a few 0.1 s control steps for times, a centimetre for the closest approach, two for the
+#: avoidance distance (the runs are deterministic: only a change of the control law moves them further).
+TOL = {"time_to_goal": 0.3, "min_separation": 0.01, "avoidance_distance": 0.02, "response_time": 0.15}
+
+
+def test_table3_paper_rows_are_pinned_with_the_layer_off():
+    files = sorted({f"{f}.json" for f, _ in TABLE3_PINNED})
+    rows = table3_rows(SCENARIOS, layer=False, files=files)
+    got = {(r["scenario"], r["mode"]): r for r in rows}
+    assert set(got) == set(TABLE3_PINNED) and not any(r["safety"] for r in rows)
+    moved = []
+    for key, (reached, collided, *values) in TABLE3_PINNED.items():
+        r = got[key]
+        if (r["reached"], r["collided"]) != (reached, collided):
+            moved.append(f"{key}: reached/collided {r['reached']}/{r['collided']}, pinned {reached}/{collided}")
+        for name, want in zip(("time_to_goal", "min_separation", "avoidance_distance", "response_time"), values,
+                              strict=True):
+            if r[name] is None or abs(r[name] - want) > TOL[name]:
+                moved.append(f"{key}: {name} {r[name]} pinned {want} +- {TOL[name]}")
+    assert not moved, "the README's Table 3 moved:\n" + "\n".join(moved)
