@@ -30,6 +30,8 @@ __all__ = [
     "SimLog",
     "compute_metrics",
     "max_miss_distance",
+    "obstacle_contacts",
+    "plan_robot_path",
     "run_scenario",
     "run_scenarios",
 ]
@@ -178,7 +180,9 @@ class ScenarioResult:
 # --------------------------------------------------------------------------- simulation
 
 
-def _plan(grid, start, goal, radius: float, params: ControllerParams) -> np.ndarray:
+def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) -> np.ndarray:
+    """The waypoints [m] (K, 2) the simulator gives a robot: `plan_waypoints` with the controller's
+    ``path_clearance`` added to ``radius`` [m], without it where that finds no path; (0, 2) if none."""
     wp = plan_waypoints(grid, start, goal, robot_radius=radius + params.path_clearance)
     if not wp.ok:
         wp = plan_waypoints(grid, start, goal, robot_radius=radius)
@@ -276,7 +280,7 @@ class _World:
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
-            ctrl.set_path(key, _plan(sc.grid, r.start, r.goal, r.radius, params))
+            ctrl.set_path(key, plan_robot_path(sc.grid, r.start, r.goal, r.radius, params))
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]
@@ -521,7 +525,8 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
         edge = _edge_clearance(scenario.grid, p) - log.robot_radius[q]
         left_map = bool((edge < 0).any())
         n_wall = int(_onsets(((clear < 0) | (edge < 0))[:, None])[0]) if T else 0
-        collided = (min_sep is not None and min_sep < 0) or (min_clear is not None and min_clear < 0) or left_map
+        collided = ((min_sep is not None and min_sep < 0) or (min_clear is not None and min_clear < 0)
+                    or left_map)
         planned = (float(log.planned_length[q]) if log.planned_length is not None
                    else _polyline_length(log.paths[q]) if q < len(log.paths) else math.nan)
         planned_out = planned if math.isfinite(planned) else None
@@ -547,6 +552,24 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
         out.append(RobotMetrics(rid, reached, bool(collided), ttg, length, min_sep, min_clear, resp, avoid,
                                 n_wall, n_robot, n_obst, left_map, planned_out, ratio, safety))
     return out
+
+
+def obstacle_contacts(log: SimLog) -> list[tuple[int, int, int]]:
+    """Every contact of a robot with a scripted obstacle, as (robot index, obstacle index, k): the
+    overlap starts on the segment from sample k to k + 1 (as `compute_metrics` counts them)."""
+    T, m = len(log.t), len(log.track_ids)
+    out: list[tuple[int, int, int]] = []
+    if T < 2 or m == 0:
+        return out
+    for q in range(log.pos.shape[1]):
+        rel = log.pos[:, q, None, :] - log.track_pos
+        with np.errstate(invalid="ignore"):
+            sep = _segment_min_dist(rel[:-1], rel[1:]) - log.track_radius[None, :] - log.robot_radius[q]
+            over = sep < 0
+        rise = over.copy()
+        rise[1:] &= ~over[:-1]
+        out += [(q, int(j), int(k)) for k, j in zip(*np.nonzero(rise), strict=True)]
+    return sorted(out)
 
 
 def _onsets(flag: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ BENCHMARKS = {
     "http": ("bench.http_load", "HTTP /plan throughput, latency and service overhead"),
     "controller": ("bench.controller_step", "time of one controller step for N robots x M tracks"),
     "loop": ("bench.zenoh_loop", "the live Zenoh loop: fleets of 10 to 1000 robots at 20 and 50 Hz"),
+    "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
 }
 
 

@@ -17,46 +17,34 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from planning.grid import OccupancyGrid
 from planning.maps import grid_to_ros
+from planning.warehouse import boxes_grid
 
 RES = 0.1
 WIDTH_M, HEIGHT_M = 40.0, 25.0
 
 
-def _box(occ: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> None:
-    """Mark the cells whose centres lie in [x0, x1) x [y0, y1) [m] occupied."""
-    i0, i1 = round(x0 / RES), round(x1 / RES)
-    j0, j1 = round(y0 / RES), round(y1 / RES)
-    occ[j0:j1, i0:i1] = True
-
-
 def warehouse() -> OccupancyGrid:
-    """The warehouse grid (origin (0, 0), 0.1 m per cell)."""
-    occ = np.zeros((round(HEIGHT_M / RES), round(WIDTH_M / RES)), bool)
+    """The warehouse grid (origin (0, 0), 0.1 m per cell); `planning.warehouse.generate_warehouse`
+    lays out others like it from a seed."""
     wall = 0.3
-    _box(occ, 0, 0, WIDTH_M, wall)
-    _box(occ, 0, HEIGHT_M - wall, WIDTH_M, HEIGHT_M)
-    _box(occ, 0, 0, wall, HEIGHT_M)
-    _box(occ, WIDTH_M - wall, 0, WIDTH_M, HEIGHT_M)
+    boxes = [(0, 0, WIDTH_M, wall), (0, HEIGHT_M - wall, WIDTH_M, HEIGHT_M), (0, 0, wall, HEIGHT_M),
+             (WIDTH_M - wall, 0, WIDTH_M, HEIGHT_M)]
     # racks: x blocks between the left end aisle, two cross aisles and the loading area
     x_blocks = [(3.3, 12.0), (14.5, 22.5), (25.0, 33.7)]
     rack_depth, aisle = 1.0, 2.5
     y = 3.2
     for _ in range(6):
-        for x0, x1 in x_blocks:
-            _box(occ, x0, y, x1, y + rack_depth)
+        boxes += [(x0, y, x1, y + rack_depth) for x0, x1 in x_blocks]
         y += rack_depth + aisle
     # columns between the rack blocks' ends at the main aisles (0.4 m square)
     for x in (12.8, 23.3):
         for yc in (1.6, 23.0):
-            _box(occ, x, yc, x + 0.4, yc + 0.4)
+            boxes.append((x, yc, x + 0.4, yc + 0.4))
     # pallets in the loading area
-    _box(occ, 35.5, 5.0, 36.7, 6.2)
-    _box(occ, 36.5, 17.5, 37.7, 18.7)
-    return OccupancyGrid(occ, RES, (0.0, 0.0))
+    boxes += [(35.5, 5.0, 36.7, 6.2), (36.5, 17.5, 37.7, 18.7)]
+    return boxes_grid(WIDTH_M, HEIGHT_M, RES, boxes)
 
 
 def main() -> None:

@@ -102,7 +102,8 @@ def test_metrics_of_a_recorded_run():
 def test_collisions_by_kind_leaving_the_map_path_ratio_and_safety_steps():
     # r1 stands at (2, 2); r2 touches it twice (two separate contacts), then drives off the map's edge;
     # the obstacle passes through r1 once. Empty 10 x 4 m map: no blocked cell, so only the edge is a wall.
-    sc = dataclasses.replace(load_scenario(SMALL), grid=OccupancyGrid(np.zeros((4, 10), bool), resolution=1.0))
+    empty = OccupancyGrid(np.zeros((4, 10), bool), resolution=1.0)
+    sc = dataclasses.replace(load_scenario(SMALL), grid=empty)
     t = np.arange(7) * 1.0
     r1 = np.tile([2.0, 2.0], (7, 1))
     r2 = np.array([[5, 2], [2.3, 2], [5, 2], [7, 2], [2.3, 2], [7, 2], [9.9, 2]], float)
@@ -113,7 +114,8 @@ def test_collisions_by_kind_leaving_the_map_path_ratio_and_safety_steps():
                  goal=np.array([[2.0, 2.0], [9.9, 2.0]]), pos=np.stack([r1, r2], 1),
                  cmd=np.full((7, 2, 2), np.nan), att=np.full((7, 2, 2), np.nan), track_ids=["o1"],
                  track_radius=np.array([0.2]), track_pos=trk[:, None, :], track_start=np.array([1.0]),
-                 state=np.zeros((7, 2), np.int64), safety_changed=safety, planned_length=np.array([np.nan, 5.0]))
+                 state=np.zeros((7, 2), np.int64), safety_changed=safety,
+                 planned_length=np.array([np.nan, 5.0]))
     m1, m2 = compute_metrics(sc, log, goal_tolerance=0.05)
     assert (m1.wall_collisions, m1.robot_collisions, m1.obstacle_collisions) == (0, 2, 1)
     assert (m2.wall_collisions, m2.robot_collisions, m2.obstacle_collisions) == (1, 2, 0)

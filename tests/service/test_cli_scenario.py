@@ -156,9 +156,10 @@ def test_table3_paper_rows_are_pinned_with_the_layer_off():
     for key, (reached, collided, *values) in TABLE3_PINNED.items():
         r = got[key]
         if (r["reached"], r["collided"]) != (reached, collided):
-            moved.append(f"{key}: reached/collided {r['reached']}/{r['collided']}, pinned {reached}/{collided}")
-        for name, want in zip(("time_to_goal", "min_separation", "avoidance_distance", "response_time"), values,
-                              strict=True):
+            moved.append(f"{key}: reached/collided {r['reached']}/{r['collided']}, "
+                         f"pinned {reached}/{collided}")
+        names = ("time_to_goal", "min_separation", "avoidance_distance", "response_time")
+        for name, want in zip(names, values, strict=True):
             if r[name] is None or abs(r[name] - want) > TOL[name]:
                 moved.append(f"{key}: {name} {r[name]} pinned {want} +- {TOL[name]}")
     assert not moved, "the README's Table 3 moved:\n" + "\n".join(moved)
