@@ -24,12 +24,15 @@ map. Per row: robots that touched a wall (or left the map), another robot, a
 moving obstacle (split into contacts that `planning.simulate.max_miss_distance`
 says no controller could avoid, from the last moment since which the obstacle
 drove straight, and the others), arrived % within the time limit, mean
-time-to-goal over the mean free-flow time (each robot alone on the map, no
-obstacles, same controller, all of them batched in one lockstep run), mean path
+time-to-goal over the mean free-flow time of the arrived robots (each robot
+alone on the map, no obstacles, same controller: for lodestar all of them
+batched in one lockstep run, for RVO2 one run with neighbours off), mean path
 ratio (driven over planned length) of the arrived robots, and the controller's
 CPU time per tick for the whole fleet (median and p99 of ``time.thread_time``;
 RVO2: its ``do_step`` plus the preferred velocities). The time limit of a task
-set is 30 s plus twice its longest free-flow time.
+set is 30 s plus twice its longest free-flow time (with the default controller),
+the same for every controller. Robots that do not arrive are listed by their
+final state (``stuck``: no progress for 10 s, e.g. a deadlock).
 
 Maps: ``warehouse`` (the bundled 40 x 25 m map, 2.5 m two-way aisles),
 ``gen:SEED`` (`planning.warehouse.generate_warehouse`), or a map file (obstacle
@@ -163,14 +166,19 @@ def grid_rectangles(grid: OccupancyGrid) -> list[tuple[float, float, float, floa
     return [(ox + i0 * r, oy + j0 * r, ox + i1 * r, oy + j1 * r) for i0, j0, i1, j1 in rects]
 
 
-def run_rvo2(sc: Scenario, paths: list[np.ndarray], params: ControllerParams) -> tuple[SimLog, np.ndarray]:
-    """Drive ``sc``'s robots with RVO2 along ``paths``; returns the log and the ms per tick."""
+def run_rvo2(sc: Scenario, paths: list[np.ndarray], params: ControllerParams, *,
+             alone: bool = False) -> tuple[SimLog, np.ndarray]:
+    """Drive ``sc``'s robots with RVO2 along ``paths``; returns the log and the ms per tick.
+
+    ``alone``: every robot ignores the others (RVO2's max neighbours 0; give a
+    scenario without obstacles): each one's free flow, all in one run.
+    """
     import pyrvo
 
     n, steps = len(sc.robots), int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
     vmax = max(r.max_speed for r in sc.robots)
     # neighbour distance, max neighbours, time horizon (agents), time horizon (obstacles), radius, speed
-    sim = pyrvo.RVOSimulator(sc.dt, 4.0, 12, 2.0, 1.0, RADIUS, vmax)
+    sim = pyrvo.RVOSimulator(sc.dt, 4.0, 0 if alone else 12, 2.0, 1.0, RADIUS, vmax)
     for x0, y0, x1, y1 in grid_rectangles(sc.grid):
         sim.add_obstacle([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])  # counter-clockwise
     sim.process_obstacles()
@@ -286,6 +294,7 @@ def judge(sc: Scenario, log: SimLog, free_flow: np.ndarray, params: ControllerPa
         "robot_contacts": sum(m.robot_collisions for m in ms) // 2,
         "obstacle_contacts_avoidable": avoid, "obstacle_contacts_unavoidable": unavoid,
         "left_map": sum(m.left_map for m in ms),
+        "arrived": int(arrived.sum()),
         "arrived_pct": 100.0 * arrived.mean() if n else None,
         "ttg_over_free": (float(np.nansum(ttg[both]) / free_flow[both].sum()) if both.any() else None),
         "path_ratio": float(np.mean(ratios)) if ratios else None,
@@ -296,29 +305,36 @@ def judge(sc: Scenario, log: SimLog, free_flow: np.ndarray, params: ControllerPa
     }
 
 
+def _solo(world: World, robots: list[RobotSpec], args: argparse.Namespace, mode: str,
+          safety: bool) -> np.ndarray:
+    """Free-flow time [s] of each robot alone on the map (no obstacles), one lockstep batch; NaN where
+    the robot does not arrive alone."""
+    solo = [make_scenario(world, [r], duration=args.free_limit, obstacles=0, obstacle_speed=0.0, mode=mode,
+                          safety=safety, name=f"solo-{r.id}") for r in robots]
+    res = run_scenarios(solo)
+    return np.array([s.robots[0].time_to_goal if s.robots[0].reached else np.nan for s in res], float)
+
+
 def run_row(world: World, n: int, args: argparse.Namespace, rvo_problem: str | None) -> list[dict[str, Any]]:
-    """Every controller on one map with ``n`` robots."""
+    """Every controller on one map with ``n`` robots: the crowd, and each robot alone (free flow)."""
     params = ControllerParams(mode=args.mode) if args.mode else ControllerParams()
     mode = params.mode
     robots = make_tasks(world, n, args.seed + n, args.speed)
-    # free flow: each robot alone on the map, no obstacles, all in one lockstep batch
-    solo = [make_scenario(world, [r], duration=args.free_limit, obstacles=0, obstacle_speed=0.0, mode=mode,
-                          safety=True, name=f"solo-{r.id}") for r in robots]
-    solo_res = run_scenarios(solo)
-    free = np.array([s.robots[0].time_to_goal if s.robots[0].reached else np.nan for s in solo_res], float)
-    limit = 30.0 + 2.0 * float(np.nanmax(free)) if np.isfinite(free).any() else args.free_limit
-    base = {"map": world.name, "robots": n, "time_limit_s": round(limit, 1),
-            "free_flow_unreached": int((~np.isfinite(free)).sum())}
-    rows = []
     peers = [("lodestar", True), ("layer-off", False)] if HAS_SAFETY else [("layer-off", False)]
+    free = {name: _solo(world, robots, args, mode, safety) for name, safety in peers}
+    ref = free[peers[0][0]]
+    # one time limit for every controller: 30 s + twice the longest free flow of the default controller
+    limit = 30.0 + 2.0 * float(np.nanmax(ref)) if np.isfinite(ref).any() else args.free_limit
+    base = {"map": world.name, "robots": n, "time_limit_s": round(limit, 1)}
+    rows = []
     for name, safety in peers:
         sc = make_scenario(world, robots, duration=limit, obstacles=args.obstacles,
                            obstacle_speed=args.obstacle_speed, mode=mode, safety=safety,
                            name=f"{world.name}-{n}-{name}")
         (res,) = run_scenarios([sc])
-        row = {**base, "controller": name, **judge(sc, res.log, free, params, res.step_cpu_ms)}
-        late = {s for s, m in zip(res.final_state, res.robots, strict=True) if not m.reached}
-        row["not_arrived_states"] = ",".join(sorted(late))
+        row = {**base, "controller": name, **judge(sc, res.log, free[name], params, res.step_cpu_ms)}
+        late = [s for s, m in zip(res.final_state, res.robots, strict=True) if not m.reached]
+        row["not_arrived"] = ",".join(f"{late.count(s)} {s}" for s in sorted(set(late)))
         rows.append(row)
     if args.rvo2:
         if rvo_problem:
@@ -329,14 +345,42 @@ def run_row(world: World, n: int, args: argparse.Namespace, rvo_problem: str | N
                                name=f"{world.name}-{n}-rvo2")
             # the same A* waypoints as the simulator gives (the planner is deterministic)
             paths = [plan_robot_path(world.grid, r.start, r.goal, r.radius, params) for r in robots]
+            empty = dataclasses.replace(sc, obstacles=(), duration=args.free_limit)
+            alone, _ = run_rvo2(empty, paths, params, alone=True)
+            ms_alone = compute_metrics(sc, alone, goal_tolerance=params.goal_tolerance)
+            free_rvo = np.array([m.time_to_goal if m.reached else np.nan for m in ms_alone], float)
             log, ms = run_rvo2(sc, paths, params)
-            rows.append({**base, "controller": "rvo2", **judge(sc, log, free, params, ms)})
+            row = {**base, "controller": "rvo2", **judge(sc, log, free_rvo, params, ms)}
+            row["not_arrived"] = f"{n - row['arrived']} late" if row["arrived"] < n else ""
+            rows.append(row)
     return rows
+
+
+def goals(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Issue 9's goals, judged on the default controller's rows."""
+    own = [r for r in rows if r["controller"] == ("lodestar" if HAS_SAFETY else "layer-off")]
+
+    def where(pred) -> str:
+        return ", ".join(f"{r['map']}/{r['robots']}" for r in own if pred(r))
+
+    bad_c = where(lambda r: r["robots_wall"] or r["robots_robot"])
+    bad_o = where(lambda r: r["robots_obstacle"])
+    bad_a = where(lambda r: r["arrived_pct"] < 99.0)
+    at30 = [r for r in own if r["map"] == "warehouse" and r["robots"] == 30]
+    ttg = ", ".join(f"{r['ttg_over_free']:.2f}" for r in at30 if r["ttg_over_free"] is not None)
+    return [
+        {"goal": "no wall or robot contact in any row", "ok": not bad_c, "detail": bad_c},
+        {"goal": "no avoidable obstacle contact in any row", "ok": not bad_o, "detail": bad_o},
+        {"goal": ">= 99 % arrive within the time limit in every row", "ok": not bad_a, "detail": bad_a},
+        {"goal": "mean time-to-goal <= 1.3 x free flow at 30 robots on the bundled map",
+         "ok": bool(at30) and all(r["ttg_over_free"] is not None and r["ttg_over_free"] <= 1.3 for r in at30),
+         "detail": ttg or "no such row"},
+    ]
 
 
 COLUMNS = ["map", "robots", "controller", "robots_wall", "robots_robot", "robots_obstacle",
            "robots_obstacle_unavoidable", "arrived_pct", "ttg_over_free", "path_ratio", "step_ms_median",
-           "step_ms_p99", "safety_steps", "time_limit_s", "not_arrived_states"]
+           "step_ms_p99", "safety_steps", "time_limit_s", "not_arrived"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -372,9 +416,13 @@ def main(argv: list[str] | None = None) -> int:
              "mean time-to-goal / mean free-flow time;\nstep_ms = controller CPU time per tick, whole fleet"
              + ("" if HAS_SAFETY else "; this controller has no safety layer (layer-off only)")
              + (f"; RVO2 skipped: {rvo_problem}" if rvo_problem else ""))
-    table = format_table(rows, COLUMNS, title=title) + f"\n\n{len(rows)} runs in {elapsed:.0f} s"
+    gs = goals(rows)
+    table = (format_table(rows, COLUMNS, title=title) + "\n\n"
+             + "\n".join(f"{'PASS' if g['ok'] else 'FAIL'}  {g['goal']}"
+                         + (f"  ({g['detail']})" if g["detail"] else "") for g in gs)
+             + f"\n\n{len(rows)} runs in {elapsed:.0f} s")
     emit({"benchmark": "crowd", "safety_layer": HAS_SAFETY, "rvo2": rvo_problem or "pyrvo",
-          "seed": args.seed, "rows": rows, "seconds": round(elapsed, 1)}, table, args.json)
+          "seed": args.seed, "rows": rows, "goals": gs, "seconds": round(elapsed, 1)}, table, args.json)
     return 0
 
 
