@@ -189,6 +189,9 @@ def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) 
     return wp.waypoints if wp.ok else np.zeros((0, 2))
 
 
+_plan = plan_robot_path  # the former private name (tests/planning/test_crowd_scenarios.py imports it)
+
+
 def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResult:
     """Run a scenario deterministically in simulated time.
 
