@@ -296,6 +296,7 @@ def judge(sc: Scenario, log: SimLog, free_flow: np.ndarray, params: ControllerPa
         "left_map": sum(m.left_map for m in ms),
         "arrived": int(arrived.sum()),
         "arrived_pct": 100.0 * arrived.mean() if n else None,
+        "free_flow_unreached": int((~np.isfinite(free_flow)).sum()),
         "ttg_over_free": (float(np.nansum(ttg[both]) / free_flow[both].sum()) if both.any() else None),
         "path_ratio": float(np.mean(ratios)) if ratios else None,
         "safety_steps": sum(m.safety_steps for m in ms),
