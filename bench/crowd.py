@@ -69,7 +69,6 @@ RADIUS = 0.2            # robot radius [m]
 OBSTACLE_RADIUS = 0.3   # [m]
 RVO_MARGIN = 0.01      # [m] added to RVO2's robot radii: its agents may touch exactly (0 m apart)
 DT = 0.05               # simulation step [s]; the controller runs every step (20 Hz, as the node)
-HAS_SAFETY = "safety" in {f.name for f in dataclasses.fields(ControllerParams)}
 
 
 # --------------------------------------------------------------------------- worlds
@@ -137,8 +136,7 @@ def make_scenario(world: World, robots: list[RobotSpec], *, duration: float, obs
     obs = tuple(ObstacleSpec(f"o{k + 1}", OBSTACLE_RADIUS, waypoints=tuple(tuple(p) for p in lane),
                              speed=obstacle_speed, loop=True)
                 for k, lane in enumerate(world.lanes[:obstacles]))
-    params = {"safety": safety} if HAS_SAFETY else {}
-    return Scenario(name, world.grid, DT, duration, mode, 1.0 / DT, params, tuple(robots), obs)
+    return Scenario(name, world.grid, DT, duration, mode, 1.0 / DT, {"safety": safety}, tuple(robots), obs)
 
 
 # --------------------------------------------------------------------------- RVO2 peer
@@ -321,7 +319,7 @@ def run_row(world: World, n: int, args: argparse.Namespace, rvo_problem: str | N
     params = ControllerParams(mode=args.mode) if args.mode else ControllerParams()
     mode = params.mode
     robots = make_tasks(world, n, args.seed + n, args.speed)
-    peers = [("lodestar", True), ("layer-off", False)] if HAS_SAFETY else [("layer-off", False)]
+    peers = [("lodestar", True), ("layer-off", False)]
     free = {name: _solo(world, robots, args, mode, safety) for name, safety in peers}
     ref = free[peers[0][0]]
     # one time limit for every controller: 30 s + twice the longest free flow of the default controller
@@ -359,7 +357,7 @@ def run_row(world: World, n: int, args: argparse.Namespace, rvo_problem: str | N
 
 def goals(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Issue 9's goals, judged on the default controller's rows."""
-    own = [r for r in rows if r["controller"] == ("lodestar" if HAS_SAFETY else "layer-off")]
+    own = [r for r in rows if r["controller"] == "lodestar"]
 
     def where(pred) -> str:
         return ", ".join(f"{r['map']}/{r['robots']}" for r in own if pred(r))
@@ -415,14 +413,13 @@ def main(argv: list[str] | None = None) -> int:
     title = ("Crowds with random tasks and moving obstacles, simulated; robots_* = robots with a contact of "
              "that kind\n(obstacle: avoidable by max_miss_distance; _unavoidable apart); ttg_over_free = "
              "mean time-to-goal / mean free-flow time;\nstep_ms = controller CPU time per tick, whole fleet"
-             + ("" if HAS_SAFETY else "; this controller has no safety layer (layer-off only)")
              + (f"; RVO2 skipped: {rvo_problem}" if rvo_problem else ""))
     gs = goals(rows)
     table = (format_table(rows, COLUMNS, title=title) + "\n\n"
              + "\n".join(f"{'PASS' if g['ok'] else 'FAIL'}  {g['goal']}"
                          + (f"  ({g['detail']})" if g["detail"] else "") for g in gs)
              + f"\n\n{len(rows)} runs in {elapsed:.0f} s")
-    emit({"benchmark": "crowd", "safety_layer": HAS_SAFETY, "rvo2": rvo_problem or "pyrvo",
+    emit({"benchmark": "crowd", "rvo2": rvo_problem or "pyrvo",
           "seed": args.seed, "rows": rows, "goals": gs, "seconds": round(elapsed, 1)}, table, args.json)
     return 0
 

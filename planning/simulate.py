@@ -363,9 +363,7 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
             c0 = time.thread_time()
             out = ctrl.step(t, poses, tracks, every * dt)
             step_ms.append((time.thread_time() - c0) * 1e3)
-            changed = getattr(out, "safety_changed", None)
-            if changed is not None:
-                T_safe[k, rows] = changed
+            T_safe[k, rows] = out.safety_changed
             codes[rows] = [code_of[s] for s in out.state]
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy

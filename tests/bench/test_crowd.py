@@ -19,8 +19,7 @@ def test_tiny_run_reports_every_controller(capsys):
     assert out["benchmark"] == "crowd" and out["machine"]["cpus"] >= 1
     rows = out["rows"]
     names = [r["controller"] for r in rows]
-    assert names[-1] == "rvo2" and "layer-off" in names
-    assert ("lodestar" in names) == out["safety_layer"]
+    assert names == ["lodestar", "layer-off", "rvo2"]
     for r in rows:
         assert r["map"] == "gen:2" and r["robots"] == 3
         if "note" in r:  # pyrvo did not import: said so in its row

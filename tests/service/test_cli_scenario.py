@@ -163,3 +163,12 @@ def test_table3_paper_rows_are_pinned_with_the_layer_off():
             if r[name] is None or abs(r[name] - want) > TOL[name]:
                 moved.append(f"{key}: {name} {r[name]} pinned {want} +- {TOL[name]}")
     assert not moved, "the README's Table 3 moved:\n" + "\n".join(moved)
+
+
+def test_table3_runs_each_mode_with_the_layer_off_and_beside_it_on():
+    rows = table3_rows(SCENARIOS, files=["table3-0.1-0.8.json"], modes=("guided",))
+    off, on = sorted(rows, key=lambda r: r["safety"])
+    assert (off["safety"], on["safety"]) == (False, True)
+    assert off["collided"] and off["safety_steps"] == 0  # the paper's traditional APF fails this pair
+    assert on["safety_steps"] > 0 and on["min_separation"] > off["min_separation"]
+    assert off["paper_avoidance"] == 1.8 and on["paper_avoidance"] is None  # paper figures: layer off only
