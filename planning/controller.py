@@ -30,6 +30,7 @@ import numpy as np
 
 from planning import apf, safety
 from planning.errors import InvalidRequest
+from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.grid import OccupancyGrid
 from planning.kinematics import heading_command
 
@@ -93,6 +94,7 @@ _Z2 = np.zeros((0, 2))
 _Z1 = np.zeros(0)
 #: Above this many robot-obstacle pairs the step culls far pairs with a uniform grid (spatial hash).
 _DENSE_PAIRS = 4096
+_EVADE_TRACKS_ONLY = True
 
 
 # --------------------------------------------------------------------------- parameters
@@ -135,6 +137,20 @@ class ControllerParams:
     escape_gain : float
         Perpendicular escape as a multiple of the repulsion [-] (section 5.4).
         Default 3.0: 1 and 2 left the fastest traps colliding.
+    robot_repulsion : float
+        Gain [-] on eq. 3-7 and the escape for pairs of Lodestar robots while
+        the safety layer is on (it then takes robot pairs reciprocally, ORCA);
+        with the layer off robots repel each other at the paper's full gain,
+        whatever this says. Default 0.0: see docs/crowd-behaviour.md.
+    keep_right : float
+        Sideways speed [fraction of max_speed] towards the right while another
+        robot comes towards this one (`planning.evasion.keep_right`), with the
+        safety layer on. Default 0.3: see docs/crowd-behaviour.md.
+    keep_right_distance : float
+        Oncoming robots farther ahead than this [m] are ignored. Default 6.0.
+    keep_right_gap : float
+        Wanted gap [m] between the discs of two robots passing each other, and
+        kept from the wall on the right. Default 0.3.
     rho_min : float
         Clearance [m] below which the repulsion stops growing. Default 0.02:
         avoids infinities on contact without weakening the field before it.
@@ -175,7 +191,7 @@ class ControllerParams:
     horizon : float
         Predictive mode: longest look-ahead [s] of the time-to-collision
         check (robots fast enough to step aside sooner look less far ahead,
-        see `_horizons`). Default 12.0: the 0.05:1.0 dynamic trap needs the evasion to start
+        see `planning.evasion.horizons`). Default 12.0: the 0.05:1.0 dynamic trap needs the evasion to start
         about 10 m (9.5 s) before contact (`planning.simulate.max_miss_distance`);
         6 s collided there.
     safety_margin : float
@@ -216,6 +232,10 @@ class ControllerParams:
     k2: float = 0.3
     k1: float = 5.0
     escape_gain: float = 3.0
+    robot_repulsion: float = 0.0
+    keep_right: float = 0.3
+    keep_right_distance: float = 6.0
+    keep_right_gap: float = 0.3
     rho_min: float = 0.02
     eta_static: float = 0.01
     rho0_static: float = 0.3
@@ -619,9 +639,12 @@ def _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, out_i,
 
 
 @numba.njit(cache=True, nogil=True)
-def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain,
+def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain, ogain,
                  f_rep, f_esc):  # pragma: no cover - compiled
-    """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels."""
+    """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels.
+
+    ``ogain`` (per obstacle) scales both; 0 skips the obstacle.
+    """
     for q in range(ii.shape[0]):
         i, j = ii[q], jj[q]
         rx = pos[i, 0] - opos[j, 0]
@@ -629,9 +652,9 @@ def _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min,
         dist = math.sqrt(rx * rx + ry * ry)
         rho = dist - rad[i] - orad[j]
         rho0 = apf.rho0_1(rx, ry, ovel[j, 0], ovel[j, 1], k1, b) if ell_r[i] else b
-        if not rho < rho0:
+        if not rho < rho0 or ogain[j] == 0.0:
             continue
-        mag = apf.repulsion_1(rho, rho0, eta, rho_min)
+        mag = apf.repulsion_1(rho, rho0, eta, rho_min) * ogain[j]
         if dist > _EPS:
             f_rep[i, 0] += rx / dist * mag
             f_rep[i, 1] += ry / dist * mag
@@ -779,15 +802,21 @@ def step(
         reach = np.full(len(opos), b) + orad + rmax
         centre = opos
     if any_pred:
-        # Each robot looks ahead for its own horizon H_i (`_horizons`). Anything that can close the
+        # Each robot looks ahead for its own horizon H_i (`horizons`). Anything that can close the
         # gap within it lies within H_i * vmax_i of the obstacle's swept segment [q, q + v H_i]:
         # a circle around the midpoint of [q, q + v max(H)] encloses them all.
-        hor = _horizons(p, rad, vmax)
+        hor = horizons(p, rad, vmax)
         hmax = float(hor.max()) if n else 0.0
         reach_r = float((hor * vmax).max()) if n else 0.0
         mid = opos + ovel * (0.5 * hmax)
         sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
         reach = np.maximum(reach, _norm(mid - centre) + sweep)
+    # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
+    crowd = p.safety
+    if crowd and p.keep_right > 0 and n:
+        near = np.zeros(len(opos))
+        near[m:] = p.keep_right_distance + rad + rmax  # oncoming robots within keep_right_distance
+        reach = np.maximum(reach, _norm(opos - centre) + near)
     ii, jj = _pairs(pos, centre, reach, owner, cull)
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
@@ -797,8 +826,11 @@ def step(
 
     f_rep = np.zeros((n, 2))
     f_esc = np.zeros((n, 2))
+    ogain = np.ones(len(opos))
+    if crowd:  # robot pairs' APF terms get robot_repulsion
+        ogain[m:] = p.robot_repulsion
     _pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, p.k1, p.eta, p.rho_min,
-                 p.escape_gain if elliptic else 0.0, f_rep, f_esc)
+                 p.escape_gain if elliptic else 0.0, ogain, f_rep, f_esc)
     rel = pos[ii] - opos[jj] if any_pred else None
 
     # -- the static map --------------------------------------------------------------
@@ -822,13 +854,22 @@ def step(
     speed = np.minimum(speed, to_goal / max(dt, 1e-6))
     u = force / np.maximum(fmag, _EPS)[:, None] * speed[:, None]
     u[~active] = 0.0
+    if elliptic:
+        avoiding = active & ell_r & ((_norm(f_rep) > 0) | (_norm(f_esc) > 0))
+        u = limit_escape(p, field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
+    if crowd:
+        u = keep_right(p, field, pos, rad, vmax, u, f_att, active, ii, jj, opos, ovel, orad, owner >= 0)
 
     # -- predictive: time-to-collision evasion ----------------------------------------
     threat_robot = np.zeros(n, bool)
     evade_key = st.evade_key.copy()
     evade_side = st.evade_side.copy()
     if any_pred and len(ii):
-        u, threat_robot, evade_key, evade_side = _evade(p, robots, u, f_att, active & pred_r, ii, jj, rel,
+        ei, ej, erel = ii, jj, rel
+        if crowd and _EVADE_TRACKS_ONLY:  # robot pairs are the safety layer's (reciprocal)
+            tk = owner[jj] < 0
+            ei, ej, erel = ii[tk], jj[tk], rel[tk]
+        u, threat_robot, evade_key, evade_side = evade(p, robots, u, f_att, active & pred_r, ei, ej, erel,
                                                          opos, ovel, orad, okey, field, evade_key, evade_side)
 
     # -- safety layer: the closest velocity that stays safe (planning.safety) ---------------------
@@ -872,128 +913,6 @@ def step(
     new_state = ControllerState(anchor_idx, reached, ref_pos, ref_t, stuck, evade_key, evade_side)
     return StepResult(cmd_xy, cmd_vw, code, anchor, new_state, f_att, f_rep, f_esc, f_static,
                       threat_robot, want_replan, safety_changed)
-
-
-def _horizons(p: ControllerParams, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
-    """Look-ahead [s] per robot: ``horizon``, shortened for robots fast enough not to need it.
-
-    Stepping aside by a disc diameter plus the margins takes about
-    L / max_speed (L = 2 (radius + safety_margin)); four times that leaves room
-    for reaction, acceleration and an obstacle faster than the robot. Slow
-    robots (the paper's 0.1 m/s) keep the full horizon; a 0.5 m/s robot looks
-    4.8 s ahead, which keeps big fleets from scoring far, harmless pairs.
-    """
-    need = 4.0 * 2.0 * (radius + p.safety_margin) / np.maximum(vmax, 1e-6)
-    return np.minimum(p.horizon, need)
-
-
-def _evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, field, evade_key, evade_side):
-    """Predictive mode: replace threatened robots' commands by the best-scoring candidate velocity."""
-    n = len(u)
-    R = robots.radius[ii] + orad[jj] + p.safety_margin
-    w = u[ii] - ovel[jj]
-    ww = np.einsum("pk,pk->p", w, w)
-    hor = _horizons(p, robots.radius, robots.max_speed)
-    tca = np.clip(-np.einsum("pk,pk->p", rel, w) / np.maximum(ww, _EPS), 0.0, hor[ii])
-    miss = rel + w * tca[:, None]
-    dmin = _norm(miss)
-    threat_pair = active[ii] & (dmin < R)
-    threat_robot = np.zeros(n, bool)
-    threat_robot[ii[threat_pair]] = True
-    # Commitment ends when the robot has no threat any more.
-    evade_key = np.where(threat_robot, evade_key, -1)
-    evade_side = np.where(threat_robot, evade_side, 0).astype(np.int8)
-    if not threat_pair.any():
-        return u, threat_robot, evade_key, evade_side
-
-    # The most urgent threat of each robot: smallest time to the closest approach.
-    tp = np.flatnonzero(threat_pair)
-    order = np.lexsort((tca[tp], ii[tp]))
-    tp = tp[order]
-    first = np.ones(len(tp), bool)
-    first[1:] = ii[tp][1:] != ii[tp][:-1]
-    urgent = tp[first]
-    ur = ii[urgent]
-    new_commit = evade_key[ur] != okey[jj[urgent]]
-    cross_u = w[urgent, 0] * miss[urgent, 1] - w[urgent, 1] * miss[urgent, 0]
-    # cross < 0: the robot passes with the obstacle on its left, i.e. it keeps right; head-on (0) too.
-    side0 = np.where(cross_u > 1e-9, 1, -1).astype(np.int8)
-    evade_side[ur] = np.where(new_commit, side0, evade_side[ur])
-    evade_key[ur] = okey[jj[urgent]]
-
-    # Candidates for the threatened robots: headings around the attraction, at full and half speed, and zero.
-    tr = np.flatnonzero(threat_robot)
-    base = np.arctan2(f_att[tr, 1], f_att[tr, 0])
-    nd = int(p.n_directions)
-    ang = base[:, None] + np.arange(nd)[None, :] * (2 * np.pi / nd)
-    vm = robots.max_speed[tr][:, None]
-    cand = np.concatenate([
-        np.stack([np.cos(ang) * vm, np.sin(ang) * vm], -1),
-        np.stack([np.cos(ang) * vm * 0.5, np.sin(ang) * vm * 0.5], -1),
-        np.zeros((len(tr), 1, 2)),
-        u[tr][:, None, :],
-    ], axis=1)  # (T, K, 2)
-    K = cand.shape[1]
-    local = np.full(n, -1, np.int64)
-    local[tr] = np.arange(len(tr))
-    sel = local[ii] >= 0
-    pi_, pj = local[ii[sel]], jj[sel]
-    prel = rel[sel]
-    cost = np.zeros((len(tr), K))
-    _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
-                    np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
-                    hor[tr], cost)
-    # Progress towards the anchor, and a little loyalty to the APF command.
-    gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
-    vms = np.maximum(vm, _EPS)
-    cost += (1.0 - np.einsum("tkc,tc->tk", cand, gdir) / vms)
-    cost += 0.2 * np.hypot(*(cand - u[tr][:, None, :]).transpose(2, 0, 1)) / vms
-    if field is not None:
-        for tau in (0.5, 1.0, 2.0):
-            pts = robots.pos[tr][:, None, :] + cand * tau
-            # nearest cell centre, one more half cell of doubt: thousands of look-ups per tick
-            dd = field.distance_at(pts.reshape(-1, 2))
-            clear = dd.reshape(len(tr), K) - field.resolution - robots.radius[tr][:, None]
-            cost += 10.0 * np.maximum(p.safety_margin - clear, 0.0) / max(p.safety_margin, 1e-3)
-    best = np.argmin(cost, axis=1)
-    u = u.copy()
-    u[tr] = cand[np.arange(len(tr)), best]
-    return u, threat_robot, evade_key, evade_side
-
-
-@numba.njit(cache=True, nogil=True)
-def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon,
-                    cost):  # pragma: no cover - compiled
-    # horizon: (T,) look-ahead [s] of each threatened robot
-    """Add each candidate velocity's collision cost against each obstacle pair of its robot.
-
-    Per pair and candidate: the closest approach within the horizon under
-    constant velocities; a shortfall below R (both radii + margin) costs
-    10 x its relative depth + 5 x its urgency (1 - t / horizon); passing a
-    committed obstacle on the other side costs 3.
-    """
-    K = cand.shape[1]
-    for q in range(pi_.shape[0]):
-        t = pi_[q]
-        j = pj[q]
-        rx, ry = prel[q, 0], prel[q, 1]
-        committed = okey[j] == evade_key[t]
-        for k in range(K):
-            wx = cand[t, k, 0] - ovel[j, 0]
-            wy = cand[t, k, 1] - ovel[j, 1]
-            ww = max(wx * wx + wy * wy, _EPS)
-            tk = min(max(-(rx * wx + ry * wy) / ww, 0.0), horizon[t])
-            mx = rx + wx * tk
-            my = ry + wy * tk
-            short = R[q] - math.sqrt(mx * mx + my * my)
-            c = 0.0
-            if short > 0.0:
-                c += 10.0 * short / R[q] + 5.0 * (1.0 - tk / horizon[t])
-            if committed:
-                side = 1 if wx * my - wy * mx > 0.0 else -1
-                if side != evade_side[t]:
-                    c += 3.0
-            cost[t, k] += c
 
 
 # --------------------------------------------------------------------------- the stateful wrapper
