@@ -140,7 +140,8 @@ def test_a_clean_run_counts_no_contacts_and_reports_its_path_ratio():
     for m in res.robots:
         assert (m.wall_collisions, m.robot_collisions, m.obstacle_collisions) == (0, 0, 0) and not m.left_map
         assert m.planned_length == pytest.approx(10.0, abs=0.5)  # (1, 3) -> (11, 3) past the block
-        assert m.path_ratio == pytest.approx(m.path_length / m.planned_length) and m.path_ratio >= 1.0
+        # it stops within the 0.1 m goal tolerance: at least (10 - 0.1) / 10
+        assert m.path_ratio == pytest.approx(m.path_length / m.planned_length) and m.path_ratio >= 0.99 - 1e-9
     assert len(res.step_cpu_ms) > 0 and (res.step_cpu_ms >= 0).all()
 
 
