@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
-from planning.controller import ControllerParams
+from planning.controller import MODES, ControllerParams
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 from planning.scenario import ObstacleScript, ObstacleSpec, RobotSpec, Scenario
@@ -133,9 +133,13 @@ def make_tasks(world: World, n: int, seed: int, speed: float) -> list[RobotSpec]
 
 def make_scenario(world: World, robots: list[RobotSpec], *, duration: float, obstacles: int,
                   obstacle_speed: float, mode: str, safety: bool, name: str) -> Scenario:
+    """The crowd as a `Scenario`: obstacle k patrols lane k mod L (L lanes), the second round of
+    lanes in the opposite direction (from the other end), and so on."""
+    lanes = [world.lanes[k % len(world.lanes)] for k in range(obstacles)] if world.lanes else []
+    lanes = [lane if (k // len(world.lanes)) % 2 == 0 else lane[::-1] for k, lane in enumerate(lanes)]
     obs = tuple(ObstacleSpec(f"o{k + 1}", OBSTACLE_RADIUS, waypoints=tuple(tuple(p) for p in lane),
                              speed=obstacle_speed, loop=True)
-                for k, lane in enumerate(world.lanes[:obstacles]))
+                for k, lane in enumerate(lanes))
     return Scenario(name, world.grid, DT, duration, mode, 1.0 / DT, {"safety": safety}, tuple(robots), obs)
 
 
@@ -324,7 +328,7 @@ def run_row(world: World, n: int, args: argparse.Namespace, rvo_problem: str | N
     ref = free[peers[0][0]]
     # one time limit for every controller: 30 s + twice the longest free flow of the default controller
     limit = 30.0 + 2.0 * float(np.nanmax(ref)) if np.isfinite(ref).any() else args.free_limit
-    base = {"map": world.name, "robots": n, "time_limit_s": round(limit, 1)}
+    base = {"map": world.name, "robots": n, "obstacles": args.obstacles, "time_limit_s": round(limit, 1)}
     rows = []
     for name, safety in peers:
         sc = make_scenario(world, robots, duration=limit, obstacles=args.obstacles,
@@ -391,7 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=0.5, help="robot speed [m/s] (default 0.5)")
     ap.add_argument("--obstacles", type=int, default=4, help="moving obstacles per map (default 4)")
     ap.add_argument("--obstacle-speed", type=float, default=0.5, help="[m/s] (default 0.5)")
-    ap.add_argument("--mode", default=None, help="controller mode (default: the controller's default)")
+    ap.add_argument("--mode", default=None, choices=MODES,
+                    help="controller mode (default: the controller's default)")
     ap.add_argument("--free-limit", type=float, default=300.0,
                     help="time limit [s] of the free-flow runs (default 300)")
     ap.add_argument("--no-rvo2", dest="rvo2", action="store_false", help="skip the RVO2 peer")
