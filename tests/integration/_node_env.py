@@ -48,6 +48,18 @@ def wait_for(pred, timeout: float, step: float = 0.02) -> bool:
     return bool(pred())
 
 
+def wait_for_controller(session: zenoh.Session, timeout_s: float = 60.0) -> None:
+    """Block until a controller's liveliness token is visible (its start-up is not the test's business)."""
+    from clients.protocol import ALIVE_CONTROLLER_SUB
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.liveliness().get(ALIVE_CONTROLLER_SUB, timeout=1.0)):
+            return
+        time.sleep(0.2)
+    raise AssertionError("no controller came up")
+
+
 def routed_publisher(session: zenoh.Session, key: str, timeout: float = 5.0) -> Any:
     """A publisher on ``key`` once the router has told this session that a subscriber matches it."""
     pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -16,6 +18,9 @@ from clients.procs import child_process, controller_command, lodestar_command
 from clients.sim_robot import SimRobot
 from clients.zenoh_config import free_port, make_config
 from planning.maps import grid_from_json
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _node_env import wait_for_controller  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -48,16 +53,6 @@ def router():
         yield endpoint, session
 
 
-def _wait_for_controller(session, timeout_s: float = 60.0) -> None:
-    """Block until a controller's liveliness token is visible (its start-up is not the fleet's business)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if list(session.liveliness().get(P.ALIVE_CONTROLLER_SUB, timeout=1.0)):
-            return
-        time.sleep(0.2)
-    raise AssertionError("no controller came up")
-
-
 def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
     map_path, _ = room
     endpoint, session = router
@@ -68,7 +63,7 @@ def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
     ]}))
     with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
                                           data_dir=tmp_path, duration=100)):
-        _wait_for_controller(session)
+        wait_for_controller(session)
         out = subprocess.run(
             lodestar_command("fleet", "--connect", endpoint, "--goals", str(goals),
                              "--map-file", str(map_path), "--duration", "60", "--json"),
@@ -228,7 +223,7 @@ def test_a_forged_goal_does_not_make_the_fleet_report_a_robot_reached_elsewhere(
     with child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
                                           data_dir=tmp_path, duration=100)), \
             zenoh.open(make_config("client", connect=[endpoint])) as fleet_session:
-        _wait_for_controller(session)
+        wait_for_controller(session)
         th.start()
         try:
             result = run_fleet(fleet_session, tasks, grid=grid, map_id=None, duration=40.0, rate_hz=40.0)

@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
+import sys
+from pathlib import Path
 
 import pytest
 import zenoh
 
-from clients import protocol as P  # noqa: N812
 from clients.procs import child_process, controller_command, lodestar_command
 from clients.zenoh_config import free_port, make_config
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _node_env import wait_for_controller  # noqa: E402
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -55,15 +58,6 @@ def _robots() -> list[dict]:
     return robots
 
 
-def _wait_for_controller(session, timeout_s: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if list(session.liveliness().get(P.ALIVE_CONTROLLER_SUB, timeout=1.0)):
-            return
-        time.sleep(0.2)
-    raise AssertionError("no controller came up")
-
-
 def test_twelve_robots_swap_two_way_aisles_without_collision(tmp_path):
     map_path = tmp_path / "aisles.json"
     map_path.write_text(json.dumps({"resolution": RES, "origin": [0.0, 0.0], "rows": _rows()}))
@@ -74,7 +68,7 @@ def test_twelve_robots_swap_two_way_aisles_without_collision(tmp_path):
     with zenoh.open(make_config("router", listen=[endpoint])) as session, \
             child_process(controller_command([endpoint], rate_hz=20, default_map=str(map_path),
                                              data_dir=tmp_path, duration=140)):
-        _wait_for_controller(session)
+        wait_for_controller(session)
         out = subprocess.run(
             lodestar_command("fleet", "--connect", endpoint, "--goals", str(goals), "--map-file",
                              str(map_path), "--duration", "60", "--rate", "40", "--batched", "--json"),

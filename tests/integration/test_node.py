@@ -26,11 +26,11 @@ from prometheus_client import CollectorRegistry, generate_latest
 
 from clients import protocol as wire
 from clients.zenoh_config import free_port, make_config
-from planning.grid import OccupancyGrid
 from planning.maps import grid_to_json
 from service.node import ControllerNode, NodeOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _node_env import GOAL, START, small_grid, wait_for  # noqa: E402
 from _node_robot import TestRobot, run_robot_process  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
@@ -40,14 +40,6 @@ pytestmark = pytest.mark.timeout(60)
 SPAWN_S = 60.0
 
 
-def small_grid() -> OccupancyGrid:
-    """6 x 4 m at 0.25 m with a wall from the bottom up to y = 2.5 m at x = 3 m."""
-    occ = np.zeros((16, 24), bool)
-    occ[0:10, 12] = True
-    return OccupancyGrid(occ, resolution=0.25)
-
-
-START, GOAL = (1.0, 1.0), (5.0, 1.0)
 
 
 def settings(ep: str, **kw) -> SimpleNamespace:
@@ -71,15 +63,6 @@ def node(endpoint):
         yield n
     finally:
         n.close()
-
-
-def wait_for(pred, timeout: float, step: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
 
 
 def put_routed(session: zenoh.Session, key: str, payload: bytes, timeout: float = 5.0) -> None:
