@@ -33,6 +33,7 @@ from planning.errors import InvalidRequest
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.grid import OccupancyGrid
 from planning.kinematics import heading_command
+from planning.parked import blocked_by_parked
 
 __all__ = [
     "MODES",
@@ -215,7 +216,22 @@ class ControllerParams:
         Predictive mode: candidate headings sampled around the robot [-].
         Default 24 (15 degree steps).
     replan : bool
-        Predictive mode: replan around a blocked stretch when stuck. Default True.
+        Replan around a blocked stretch when stuck: in the predictive mode, and
+        with the safety layer on in every mode with anchors (`planning.parked`).
+        Default True.
+    parked_time : float
+        With the safety layer on: a robot that has made no progress (see
+        ``stuck_distance``) for this long [s] while its disc is within
+        ``parked_gap`` of a robot that is not navigating (parked at its goal,
+        idle, failed) is stuck and replans around it, without waiting for
+        ``stuck_time`` (`planning.parked`). Default 3.0: at 100 robots
+        (`lodestar bench crowd` tasks, seed 1, 3 maps) 2 s: 100/99/100
+        arrived; 3 s: 100/100/100; 5 s: 100/100/100 but the slowest robot
+        192 s (136 s at 3); 10 s (= stuck_time): 100/100/100, mean time to
+        goal +0.4 s. Before any replanning in elliptic: 97/99/98.
+    parked_gap : float
+        ... within this gap [m] between the discs. Default 0.1: such
+        deadlocks settle at the layer's gap (0.01-0.06 m measured).
     replan_radius : float
         Predictive mode: obstacles within this distance [m] of a stuck robot
         and slower than ``replan_speed`` are added as temporary blocked discs.
@@ -277,6 +293,8 @@ class ControllerParams:
     safety_margin: float = 0.1
     n_directions: int = 24
     replan: bool = True
+    parked_time: float = 3.0
+    parked_gap: float = 0.1
     replan_radius: float = 3.0
     replan_speed: float = 0.3
     safety: bool = True
@@ -936,7 +954,12 @@ def step(
     ref_pos = np.where((moved | ~active)[:, None], pos, st.ref_pos)
     ref_t = np.where(moved | ~active, t, st.ref_t)
     stuck = active & (t - ref_t >= p.stuck_time)
-    want_replan = stuck & ~st.stuck & pred_r & p.replan
+    # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
+    replans = (pred_r | (crowd & ~goal_only)) & p.replan
+    if crowd and p.parked_time < p.stuck_time:
+        stuck |= replans & (t - ref_t >= p.parked_time) & blocked_by_parked(pos, rad, active, ii, jj, owner,
+                                                                              p.parked_gap)
+    want_replan = stuck & ~st.stuck & replans
 
     code = np.full(n, _NAV, np.int64)
     code[~has_path] = _IDLE
@@ -963,8 +986,9 @@ class StepOutput:
     state : list of str       each in `STATES`
     anchor_index : ndarray (N,) int  current anchor, index into the robot's path (`Controller.path`)
     anchor : ndarray (N, 2)   current anchor [m]
-    replan : list of str      robots whose path the controller replaced this step (predictive mode,
-        stuck); their new path is `Controller.path`. The node republishes it.
+    replan : list of str      robots whose path the controller replaced this step (stuck: predictive
+        mode, or any mode with anchors with the safety layer on); their new path is
+        `Controller.path`. The node republishes it.
     f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms (diagnostics)
     threat : ndarray (N,) bool  predictive evasion active
     safety_changed : ndarray (N,) bool  the safety layer changed the command this step
@@ -997,7 +1021,8 @@ class Controller:
     params : ControllerParams
     grid : OccupancyGrid, optional
         The static map: its distance field repels robots from walls, and the
-        predictive mode replans on it (via `planning.guidance`) when a robot
+        predictive mode (with the safety layer on: every mode with anchors,
+        `planning.parked`) replans on it (via `planning.guidance`) when a robot
         is stuck. Without a grid there are no walls and no replanning.
     cull : bool, optional
         Passed to `step` (spatial-hash culling of far pairs; default automatic).
