@@ -570,7 +570,8 @@ class StepResult:
     state : ControllerState   to hand to the next step
     f_att, f_rep, f_escape, f_static : ndarray (N, 2)  force terms [attraction units]
     threat : ndarray (N,) bool  predictive: a time-to-collision threat changed the command
-    want_replan : ndarray (N,) bool  predictive: the robot just became stuck
+    want_replan : ndarray (N,) bool  the robot just became stuck and replans (predictive; layer on: every
+        mode with anchors, `planning.parked`)
     safety_changed : ndarray (N,) bool  the safety layer changed the command by more than
         `planning.safety.CHANGED_EPS` this step
     """
