@@ -68,8 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=30.0, metavar="S",
                    help="time during which robots get new tasks (lifelong), or the time limit (once) [s] "
                    "(default 30)")
-    p.add_argument("--finish", type=float, default=30.0, metavar="S",
-                   help="lifelong: time to finish the current tasks after --duration [s] (default 30)")
+    p.add_argument("--finish", type=float, default=60.0, metavar="S",
+                   help="lifelong: time limit to finish the current tasks after --duration [s] (default 60; "
+                        "the run ends as soon as every robot has finished)")
     p.add_argument("--png", default="lodestar-demo.png", metavar="OUT",
                    help="picture of the run (default lodestar-demo.png)")
     p.add_argument("--max-speed", type=float, default=0.8, metavar="M_S",
