@@ -11,6 +11,7 @@ import logging
 import math
 import threading
 import time
+import weakref
 from typing import Any
 
 __all__ = ["NodeMetrics", "RateLimitedLog"]
@@ -21,7 +22,9 @@ log = logging.getLogger("service.node")
 class NodeMetrics:
     """Prometheus metrics, created once per registry and shared by the nodes of a process."""
 
-    _by_registry: dict[int, NodeMetrics] = {}
+    # Keyed by the registry itself, weakly: keyed by id() a new registry could reuse a collected one's id
+    # and be handed metrics registered elsewhere (a test saw an empty /metrics text that way).
+    _by_registry: weakref.WeakKeyDictionary[Any, NodeMetrics] = weakref.WeakKeyDictionary()
     _lock = threading.Lock()
 
     def __init__(self, registry: Any) -> None:
@@ -64,9 +67,9 @@ class NodeMetrics:
             except ImportError:
                 from prometheus_client import REGISTRY as registry  # noqa: N811
         with cls._lock:
-            m = cls._by_registry.get(id(registry))
+            m = cls._by_registry.get(registry)
             if m is None:
-                m = cls._by_registry[id(registry)] = cls(registry)
+                m = cls._by_registry[registry] = cls(registry)
             return m
 
 
