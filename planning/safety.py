@@ -368,6 +368,21 @@ def _lp3(L, nl, n_hard, begin, radius, res, scratch):  # pragma: no cover - comp
         worst = _det(dx, dy, px - res[0], py - res[1])
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _circle_exit(cx, cy, radius):  # pragma: no cover - compiled
+    """Line direction and the smallest change u of the relative velocity out of a disc of ``radius`` [m/s].
+
+    (cx, cy): the relative velocity minus the disc's centre (p / tau, or p / dt in contact); the
+    half-plane's line is tangent to the disc where the ray from its centre through the velocity leaves it.
+    """
+    cl = math.sqrt(cx * cx + cy * cy)
+    if cl < _EPS:
+        cl = _EPS
+    ux, uy = cx / cl, cy / cl
+    s = radius - cl
+    return uy, -ux, s * ux, s * uy
+
+
 @numba.njit(cache=True, nogil=True)
 def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # pragma: no cover - compiled
     """Write line k: the ORCA / VO half-plane against one neighbour.
@@ -402,13 +417,7 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
                    and abs(side) <= _HEAD_ON * math.sqrt(dist2 * ww))
         if dp < 0.0 and dp * dp > R2 * cc and not head_on:
             # nearest boundary point lies on the truncation arc
-            cl = math.sqrt(cc)
-            if cl < _EPS:
-                cl = _EPS
-            ux, uy = cx / cl, cy / cl
-            dirx, diry = uy, -ux
-            s = R * inv - cl
-            gx, gy = s * ux, s * uy
+            dirx, diry, gx, gy = _circle_exit(cx, cy, R * inv)
         else:
             # nearest boundary point lies on a leg of the cone
             leg = math.sqrt(max(dist2 - R2, 0.0))
@@ -424,15 +433,7 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     else:
         # in contact: get out of it within one tick
         inv = 1.0 / dt
-        cx = wx - inv * rx
-        cy = wy - inv * ry
-        cl = math.sqrt(cx * cx + cy * cy)
-        if cl < _EPS:
-            cl = _EPS
-        ux, uy = cx / cl, cy / cl
-        dirx, diry = uy, -ux
-        s = R * inv - cl
-        gx, gy = s * ux, s * uy
+        dirx, diry, gx, gy = _circle_exit(wx - inv * rx, wy - inv * ry, R * inv)
     L[k, 0] = vx + resp * gx
     L[k, 1] = vy + resp * gy
     L[k, 2] = dirx
