@@ -13,6 +13,7 @@ Keys (disjoint prefixes, one kind per prefix)::
     lodestar/goal/{robot}          anyone -> controller      Goal
     lodestar/tracks/{source}       perception -> controller  Tracks
     lodestar/path/{robot}          controller -> viewers     PathMsg (pruned path, world frame)
+    lodestar/plan/{robot}          controller -> viewers     TimedPlan (fleet coordination: path with times)
     lodestar/status/{robot}        controller -> anyone      Status
     lodestar/alive/controller/{node_id}   liveliness token of a controller node
     lodestar/alive/robot/{robot}          liveliness token the controller holds per robot it serves
@@ -49,8 +50,18 @@ Additions to DESIGN section 5 (optional fields, all backward compatible):
 - Both batches have a compact binary form behind a flag (``encode(binary=True)``;
   magic ``LSP1`` / ``LSC1``, numpy rows); a controller answers binary poses
   with binary commands. JSON stays the default and every decoder takes both.
-- States add "planning" (goal known, plan pending: zero commands) and "idle"
-  (the controller's robot without a path) to DESIGN's five.
+- States add "planning" (goal known, plan pending: zero commands), "idle"
+  (the controller's robot without a path) and "waiting" (holding for another
+  robot to clear a passage; ``Status.waiting_for`` names it) to DESIGN's five.
+  The names are `planning.vocabulary.RobotState`.
+- ``Command``: optional ``worker`` (id of the controller worker that sent it),
+  so a robot can follow only the worker that owns it.
+- ``Goal``: optional ``planner`` (a registered global planner's name, e.g.
+  "astar" or "anyangle"; None: the node's default).
+- ``TimedPlan`` on ``lodestar/plan/{robot}``: ``{"t", "map_id", "points":
+  [[x, y, t], ...]}``: the robot's coordinated plan, each point a world
+  position [m] and the controller-clock time [s] the robot is due there; two
+  consecutive points at the same place are a wait.
 
 Restart behaviour: the controller keeps no goals on disk. A robot (or fleet)
 that has an unfinished goal re-publishes it when a controller's liveliness
@@ -84,6 +95,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from planning.vocabulary import Kinematics, RobotState
+
 __all__ = [
     "ALIVE_CONTROLLER_PREFIX",
     "ALIVE_CONTROLLER_SUB",
@@ -102,6 +115,8 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "PATH_PREFIX",
     "PATH_SUB",
+    "PLAN_PREFIX",
+    "PLAN_SUB",
     "POSES_PREFIX",
     "POSES_SUB",
     "POSE_PREFIX",
@@ -120,6 +135,7 @@ __all__ = [
     "Pose",
     "ProtocolError",
     "Status",
+    "TimedPlan",
     "Track",
     "Tracks",
     "alive_controller_key",
@@ -132,6 +148,7 @@ __all__ = [
     "encode_pose",
     "goal_key",
     "path_key",
+    "plan_key",
     "pose_key",
     "poses_key",
     "robot_from_key",
@@ -147,6 +164,7 @@ CMDS_PREFIX = "lodestar/cmds"
 GOAL_PREFIX = "lodestar/goal"
 TRACKS_PREFIX = "lodestar/tracks"
 PATH_PREFIX = "lodestar/path"
+PLAN_PREFIX = "lodestar/plan"
 STATUS_PREFIX = "lodestar/status"
 ALIVE_PREFIX = "lodestar/alive"
 ALIVE_CONTROLLER_PREFIX = "lodestar/alive/controller"
@@ -160,6 +178,7 @@ CMDS_SUB = CMDS_PREFIX + "/*"
 GOAL_SUB = GOAL_PREFIX + "/*"
 TRACKS_SUB = TRACKS_PREFIX + "/*"
 PATH_SUB = PATH_PREFIX + "/*"
+PLAN_SUB = PLAN_PREFIX + "/*"
 STATUS_SUB = STATUS_PREFIX + "/*"
 ALIVE_CONTROLLER_SUB = ALIVE_CONTROLLER_PREFIX + "/*"
 ALIVE_ROBOT_SUB = ALIVE_ROBOT_PREFIX + "/*"
@@ -171,11 +190,12 @@ MAX_MESSAGE_BYTES = 64 * 1024
 #: Largest accepted payload of batched poses/commands, tracks and paths [bytes].
 MAX_BATCH_BYTES = 8 * 1024 * 1024
 
-#: Controller states (DESIGN section 5), plus "planning" (the goal is known, its global plan not yet
-#: done: zero commands meanwhile, no `Status` published) and "idle" (served but without a path).
-STATES = ("navigating", "reached", "stuck", "stale", "failed", "planning", "idle")
+#: Robot states (`planning.vocabulary.RobotState`) in the order of their codes in the binary batch form
+#: (DESIGN section 5's five, then "planning", "idle" and "waiting"; the order is part of the wire format).
+STATES = tuple(RobotState(s) for s in (
+    "navigating", "reached", "stuck", "stale", "failed", "planning", "idle", "waiting"))
 #: Robot kinematics a goal may name.
-KINEMATICS = ("holonomic", "diff-drive")
+KINEMATICS = tuple(Kinematics)
 _REPLIES = ("per_robot", "batched")
 
 _ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -230,6 +250,11 @@ def tracks_key(source: str) -> str:
 def path_key(robot: str) -> str:
     """``lodestar/path/{robot}``."""
     return f"{PATH_PREFIX}/{check_id(robot)}"
+
+
+def plan_key(robot: str) -> str:
+    """``lodestar/plan/{robot}``."""
+    return f"{PLAN_PREFIX}/{check_id(robot)}"
 
 
 def status_key(robot: str) -> str:
@@ -451,6 +476,8 @@ class Command:
         latency measurement on the robot's own clock. Addition to DESIGN 5.
     state : str or None
         The robot's controller state at this tick (one of `STATES`). Addition.
+    worker : str or None
+        Id of the controller worker that sent it (a robot follows only its owner). Addition.
     """
 
     t: float
@@ -461,10 +488,11 @@ class Command:
     seq: int
     pose_t: float | None = None
     state: str | None = None
+    worker: str | None = None
 
     KIND: ClassVar[str] = "cmd"
     _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "vx", "vy", "v", "w", "seq"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"pose_t", "state"})
+    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"pose_t", "state", "worker"})
 
     @property
     def is_zero(self) -> bool:
@@ -478,6 +506,8 @@ class Command:
             d["pose_t"] = self.pose_t
         if self.state is not None:
             d["state"] = self.state
+        if self.worker is not None:
+            d["worker"] = self.worker
         return _dumps(self.KIND, d)
 
     @classmethod
@@ -487,10 +517,12 @@ class Command:
         _check_fields(k, d, cls._REQUIRED, cls._OPTIONAL)
         pose_t = d.get("pose_t")
         state = d.get("state")
+        worker = d.get("worker")
         return cls(_num(k, "t", d["t"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]),
                    _num(k, "v", d["v"]), _num(k, "w", d["w"]), _int(k, "seq", d["seq"]),
                    None if pose_t is None else _num(k, "pose_t", pose_t),
-                   None if state is None else _choice(k, "state", state, STATES))
+                   None if state is None else _choice(k, "state", state, STATES),
+                   None if worker is None else check_id(_str(k, "worker", worker, 64), "worker id"))
 
 
 def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) -> bytes:
@@ -508,7 +540,8 @@ def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) 
 
 
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
-                   pose_t: float | None = None, state: str | None = None) -> bytes:
+                   pose_t: float | None = None, state: str | None = None,
+                   worker: str | None = None) -> bytes:
     """``Command(...).encode()`` without building the object (the node's hot path, same bytes).
 
     Raises
@@ -525,6 +558,8 @@ def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
         out += f',"pose_t":{float(pose_t)!r}'
     if state is not None:
         out += f',"state":"{state}"'
+    if worker is not None:
+        out += f',"worker":"{worker}"'
     return (out + "}").encode()
 
 
@@ -546,6 +581,9 @@ class Goal:
         "holonomic" or "diff-drive"; None: the controller's default. Addition.
     goal_id : str or None
         Free label chosen by the sender, echoed in `Status`. Addition.
+    planner : str or None
+        Name of a registered global planner ("astar", "anyangle", or a plugin's); None: the node's
+        default. Addition.
     """
 
     x: float
@@ -555,11 +593,12 @@ class Goal:
     max_speed: float | None = None
     kinematics: str | None = None
     goal_id: str | None = None
+    planner: str | None = None
 
     KIND: ClassVar[str] = "goal"
     _REQUIRED: ClassVar[frozenset[str]] = frozenset({"x", "y"})
     _OPTIONAL: ClassVar[frozenset[str]] = frozenset(
-        {"map_id", "radius", "max_speed", "kinematics", "goal_id"})
+        {"map_id", "radius", "max_speed", "kinematics", "goal_id", "planner"})
 
     def __post_init__(self) -> None:
         k = self.KIND
@@ -574,16 +613,19 @@ class Goal:
             raise ProtocolError(f"{k}: max_speed {self.max_speed!r} must be within (0, 100] m/s")
         if self.kinematics is not None and self.kinematics not in KINEMATICS:
             raise ProtocolError(f"{k}: kinematics must be one of {', '.join(KINEMATICS)}")
+        if self.planner is not None and _ID_RE.fullmatch(self.planner) is None:
+            raise ProtocolError(f"{k}: bad planner name {self.planner[:80]!r}: expected 1..64 of "
+                                "[A-Za-z0-9_-]")
 
     def same_target(self, other: Goal | None) -> bool:
         """True if ``other`` asks for the same place on the same map with the same robot parameters."""
         return other is not None and (self.x, self.y, self.map_id, self.radius, self.max_speed,
-                                      self.kinematics) == (other.x, other.y, other.map_id, other.radius,
-                                                           other.max_speed, other.kinematics)
+                                      self.kinematics, self.planner) == (
+            other.x, other.y, other.map_id, other.radius, other.max_speed, other.kinematics, other.planner)
 
     def encode(self) -> bytes:
         d: dict[str, Any] = {"x": self.x, "y": self.y}
-        for name in ("map_id", "radius", "max_speed", "kinematics", "goal_id"):
+        for name in ("map_id", "radius", "max_speed", "kinematics", "goal_id", "planner"):
             v = getattr(self, name)
             if v is not None:
                 d[name] = v
@@ -604,6 +646,8 @@ class Goal:
             opt["kinematics"] = _choice(k, "kinematics", d["kinematics"], KINEMATICS)
         if d.get("goal_id") is not None:
             opt["goal_id"] = _str(k, "goal_id", d["goal_id"], 128)
+        if d.get("planner") is not None:
+            opt["planner"] = _str(k, "planner", d["planner"], 64)
         return cls(_num(k, "x", d["x"]), _num(k, "y", d["y"]), **opt)
 
 
@@ -709,6 +753,46 @@ class PathMsg:
 
 
 @dataclass(frozen=True, slots=True)
+class TimedPlan:
+    """A robot's coordinated plan, ``lodestar/plan/{robot}`` (fleet coordination, for viewers).
+
+    Attributes
+    ----------
+    t : float
+        Controller's clock when the plan was made [s].
+    map_id : str
+        Map the plan is on.
+    points : tuple of (float, float, float)
+        ``(x, y, t)``: world frame position [m] and the controller-clock time [s] the robot is due there,
+        in order; two consecutive points at the same position are a wait.
+    """
+
+    t: float
+    map_id: str
+    points: tuple[tuple[float, float, float], ...]
+
+    KIND: ClassVar[str] = "plan"
+    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "map_id", "points"})
+
+    def encode(self) -> bytes:
+        return _dumps(self.KIND, {"t": self.t, "map_id": self.map_id,
+                                  "points": [[float(x), float(y), float(t)] for x, y, t in self.points]})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> TimedPlan:
+        k = cls.KIND
+        d = _loads(k, payload, MAX_BATCH_BYTES)
+        _check_fields(k, d, cls._REQUIRED, frozenset())
+        pts = []
+        for n, p in enumerate(_list(k, "points", d["points"])):
+            row = _list(k, f"points[{n}]", p)
+            if len(row) != 3:
+                raise ProtocolError(f"{k}: points[{n}] must be [x, y, t], got {len(row)} numbers")
+            pts.append(tuple(_num(k, f"points[{n}][{j}]", v) for j, v in enumerate(row)))
+        return cls(_num(k, "t", d["t"]), _str(k, "map_id", d["map_id"], 128), tuple(pts))
+
+
+@dataclass(frozen=True, slots=True)
 class Status:
     """A robot's controller state, ``lodestar/status/{robot}``.
 
@@ -717,7 +801,7 @@ class Status:
     t : float
         Controller's clock [s].
     state : str
-        One of `STATES`: navigating | reached | stuck | stale | failed.
+        One of `STATES` (`planning.vocabulary.RobotState`).
     code : str or None
         With ``failed``: the planner's error code (DESIGN 4, e.g. NO_VALID_PATH).
     detail : str or None
@@ -726,6 +810,8 @@ class Status:
         The goal's ``goal_id``, if it had one.
     distance : float or None
         Straight-line distance to the goal [m].
+    waiting_for : str or None
+        With ``waiting``: the robot this one holds for. Addition.
     """
 
     t: float
@@ -734,14 +820,15 @@ class Status:
     detail: str | None = None
     goal_id: str | None = None
     distance: float | None = None
+    waiting_for: str | None = None
 
     KIND: ClassVar[str] = "status"
     _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "state"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"code", "detail", "goal_id", "distance"})
+    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"code", "detail", "goal_id", "distance", "waiting_for"})
 
     def encode(self) -> bytes:
         d: dict[str, Any] = {"t": self.t, "state": self.state}
-        for name in ("code", "detail", "goal_id", "distance"):
+        for name in ("code", "detail", "goal_id", "distance", "waiting_for"):
             v = getattr(self, name)
             if v is not None:
                 d[name] = v
@@ -756,7 +843,9 @@ class Status:
                    None if d.get("code") is None else _str(k, "code", d["code"], 64),
                    None if d.get("detail") is None else _str(k, "detail", d["detail"], 1024),
                    None if d.get("goal_id") is None else _str(k, "goal_id", d["goal_id"], 128),
-                   None if d.get("distance") is None else _num(k, "distance", d["distance"]))
+                   None if d.get("distance") is None else _num(k, "distance", d["distance"]),
+                   None if d.get("waiting_for") is None
+                   else check_id(_str(k, "waiting_for", d["waiting_for"], 64), "robot id"))
 
 
 def _check_ids(kind: str, ids: Any) -> tuple[str, ...]:
