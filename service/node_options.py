@@ -1,0 +1,130 @@
+"""Options and counters of the controller node (`service.node.ControllerNode`).
+
+`NodeOptions` holds the node's run-time options (rates, timeouts, admission limits, robot defaults; times in
+seconds, lengths in metres), validated on construction; `NodeStats` the plain counters a node keeps (the same
+figures go to Prometheus through `service.node_metrics`), read by tests and benchmarks.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from planning.errors import InvalidRequest
+
+__all__ = ["KINDS", "NodeOptions", "NodeStats"]
+
+#: The kinds of inbound messages the node subscribes to (its counters are keyed by them).
+KINDS = ("pose", "poses", "tracks", "goal")
+
+
+
+@dataclass(frozen=True)
+class NodeOptions:
+    """Run-time options of a `ControllerNode` (all times in seconds).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Tick rate [Hz].
+    pose_timeout_s : float
+        A pose older than this (node's receive clock) makes its robot ``stale``.
+    track_ttl_s : float
+        A track source not heard for this long is dropped.
+    status_period_s : float
+        Each robot's status is re-published at least this often (and on change).
+    forget_after_s : float
+        A robot that sent no pose for this long, whatever its state, is forgotten
+        (publisher and token undeclared).
+    no_pose_timeout_s : float
+        A robot with a goal but no pose this long after the goal is forgotten.
+    max_robots : int
+        Robots served at once (those that have a goal and sent a pose); also the
+        most robots held waiting for their first pose.
+    goal_budget : int
+        Goals a tick takes at most (the rest wait, newest per robot; at most
+        ``10 * goal_budget`` goals of unknown robots wait, more are dropped).
+    watchdog_s : float
+        No tick for this long (at least 3 periods) withdraws the liveliness token.
+    robot_radius : float
+        Default robot radius [m] when a goal does not give one.
+    max_speed : float
+        Default speed limit [m/s].
+    kinematics : str
+        Default kinematics, "holonomic" or "diff-drive".
+    mode : str or None
+        Controller mode of ``planning.controller`` (None: its default).
+    safety : bool
+        The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
+    node_id : str or None
+        Id in the liveliness key (None: a random 12-hex id).
+    """
+
+    rate_hz: float = 20.0
+    pose_timeout_s: float = 0.5
+    track_ttl_s: float = 1.0
+    status_period_s: float = 1.0
+    forget_after_s: float = 60.0
+    no_pose_timeout_s: float = 10.0
+    max_robots: int = 1000
+    goal_budget: int = 200
+    watchdog_s: float = 1.0
+    robot_radius: float = 0.2
+    max_speed: float = 0.5
+    kinematics: str = "holonomic"
+    mode: str | None = None
+    node_id: str | None = None
+    safety: bool = True
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> NodeOptions:
+        """Options from a `service.settings.Settings` (fields it lacks keep their defaults)."""
+        kw = {}
+        for name in cls.__dataclass_fields__:
+            for attr in (name, "controller_" + name):
+                v = getattr(settings, attr, None)
+                if v is not None and not isinstance(v, bool):
+                    kw[name] = v
+                    break
+        if isinstance(getattr(settings, "safety", None), bool):
+            kw["safety"] = settings.safety
+        return cls(**kw)
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "pose_timeout_s", "track_ttl_s", "status_period_s", "forget_after_s",
+                     "no_pose_timeout_s", "watchdog_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("max_robots", "goal_budget"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InvalidRequest(f"{name} must be an integer >= 1, got {v!r}")
+
+
+@dataclass
+class NodeStats:
+    """Plain counters of a node (the same figures go to Prometheus); read them in tests."""
+
+    ticks: int = 0
+    missed: int = 0
+    overruns: int = 0
+    tick_errors: int = 0
+    received: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    dropped: dict[tuple[str, str], int] = field(default_factory=dict)
+    commands: int = 0
+    plans: dict[str, int] = field(default_factory=dict)
+    #: robots forgotten, by reason: no_pose, silent, evicted (waited for a pose behind too many newer goals)
+    forgotten: dict[str, int] = field(default_factory=dict)
+    last_tick_s: float = 0.0
+    max_tick_s: float = 0.0
+    #: Recent ticks as (start [monotonic s], duration [s], lateness [s], ticks skipped before it,
+    #: finished after its period ended) - for benchmarks and tests.
+    tick_log: collections.deque[tuple[float, float, float, int, bool]] = field(
+        default_factory=lambda: collections.deque(maxlen=100_000))
+
+    def dropped_total(self, kind: str | None = None) -> int:
+        return sum(n for (k, _), n in self.dropped.items() if kind is None or k == kind)
+

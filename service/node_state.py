@@ -1,0 +1,155 @@
+"""What the controller node holds per robot and per map, and the plan jobs it runs off the tick thread.
+
+`RobotEntry` is the node's record of one robot (goal, parameters, state, latest pose, declared publisher and
+token); `PlanJob` / `PlanDone` are a global plan's request and answer between the tick thread and the planner
+thread (`run_plan_job` does the planning: A* + pruning of ``planning.guidance``, with the controller's path
+clearance, else with the bare radius, as the simulator plans); `MapControl` is one
+``planning.controller.Controller`` per map with the robots on it. `warm_up` compiles the kernels once before
+the first tick; `grid_id` names a grid loaded from a file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from clients import protocol as wire
+from planning.errors import LodestarError
+from planning.vocabulary import RobotState
+
+__all__ = ["MapControl", "PlanDone", "PlanJob", "RobotEntry", "grid_id", "run_plan_job", "warm_up"]
+
+#: Replans of stuck robots per tick and map (they run on the tick thread, a plan each); the others wait.
+MAX_REPLANS_PER_TICK = 2
+
+
+@dataclass
+class RobotEntry:
+    """The node's record of one robot it holds a goal for (radius [m], max_speed [m/s], pose in the map's
+    world frame ``[x, y, yaw, vx, vy]``, receive times on the node's monotonic clock [s])."""
+
+    id: str
+    goal: wire.Goal
+    map_id: str
+    radius: float
+    max_speed: float
+    kinematics: str
+    generation: int = 0
+    state: str = RobotState.PLANNING
+    code: str | None = None
+    detail: str | None = None
+    planned: bool = False
+    pose: Any = None  # [x, y, yaw, vx, vy] (list or ndarray row)
+    pose_t: float = math.nan
+    pose_rx: float = -math.inf
+    answered_t: float = math.nan
+    fleet: str | None = None
+    publisher: Any = None
+    token: Any = None
+    seq: int = 0
+    status_state: str | None = None
+    status_at: float = -math.inf
+    served: bool = False  # has sent a pose: counts against max_robots, publisher and token declared
+    established: bool = False  # had a path: its later plans go first
+
+
+@dataclass
+class PlanJob:
+    """A global plan to run on the planner thread (start and goal in the map's world frame [m])."""
+
+    robot: str
+    generation: int
+    grid: Callable[[str], Any]  # map_id -> OccupancyGrid (the store's read runs on the planner thread)
+    map_id: str
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    radius: float
+    clearance: float = 0.0
+
+
+@dataclass
+class PlanDone:
+    """A plan's outcome: pruned waypoints [m] and length [m], or an error code and detail."""
+
+    robot: str
+    generation: int
+    map_id: str
+    waypoints: list[tuple[float, float]] | None
+    length: float
+    code: str | None
+    detail: str | None
+    grid: Any = None
+
+
+class MapControl:
+    """One ``planning.controller.Controller`` per map and the robots on it."""
+
+    def __init__(self, grid: Any, params: Any) -> None:
+        from planning import controller as pc
+
+        self.grid = grid
+        self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
+        self.robots: set[str] = set()
+
+    def set_robot(self, r: RobotEntry) -> None:
+        self.ctrl.set_robot(r.id, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics)
+        self.robots.add(r.id)
+
+    def set_path(self, rid: str, waypoints: list[tuple[float, float]]) -> None:
+        self.ctrl.set_path(rid, np.asarray(waypoints, dtype=np.float64))
+
+    def remove(self, rid: str) -> None:
+        if rid in self.robots:
+            self.robots.discard(rid)
+            self.ctrl.remove_robot(rid)
+
+    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
+        return self.ctrl.step(t, poses, tracks, dt)
+
+
+def run_plan_job(job: PlanJob) -> PlanDone:
+    """Plan ``job`` (A* + pruning); planner errors become a `PlanDone` with their code."""
+    from planning import guidance
+    from planning.controller import static_field
+
+    try:
+        grid = job.grid(job.map_id)
+        static_field(grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
+        # as the simulator plans: with the controller's path clearance, else with the bare radius
+        res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
+        if not res.ok and job.clearance > 0:
+            res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius)
+    except LodestarError as exc:
+        return PlanDone(job.robot, job.generation, job.map_id, None, 0.0, exc.code, exc.detail)
+    if not res.ok:
+        return PlanDone(job.robot, job.generation, job.map_id, None, 0.0, res.status,
+                        res.detail or f"planner returned {res.status}")
+    wps = [(float(x), float(y)) for x, y in res.waypoints]
+    return PlanDone(job.robot, job.generation, job.map_id, wps, float(res.length), None, None, grid)
+
+
+def warm_up() -> None:
+    """Import and run the planner and the controller once, so the first goal and tick pay no JIT/import."""
+    from planning.controller import Controller, ControllerParams, Tracks
+    from planning.grid import OccupancyGrid
+    from planning.guidance import plan_waypoints
+
+    g = OccupancyGrid(np.zeros((4, 4), bool))
+    wp = plan_waypoints(g, (0.5, 0.5), (3.5, 2.5), robot_radius=0.0)
+    c = Controller(ControllerParams(), g)
+    c.set_robot("warm", radius=0.2, max_speed=0.5)
+    c.set_path("warm", wp.waypoints)
+    c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
+
+
+
+def grid_id(grid: Any, fallback: str) -> str:
+    try:
+        return str(grid.digest())
+    except Exception:
+        return wire.check_id(fallback.replace(".", "_")[:64] or "default", "map id")
+

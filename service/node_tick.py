@@ -1,0 +1,248 @@
+"""The controller node's tick: the drift-free schedule, one control step per map, commands and statuses out.
+
+`TickMixin` is mixed into `service.node.ControllerNode` (its state is created in the node's ``__init__``):
+tick k starts at ``t0 + k / rate_hz`` on the monotonic clock; late ticks are skipped and counted, never run in
+a burst. Each tick takes the inbox, runs one vectorised ``Controller.step`` per map for all fresh robots and
+publishes one command per robot (or one batched message per fleet that asked for it) and the states (on
+change and every ``status_period_s``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from clients import protocol as wire
+from planning.errors import LodestarError
+from planning.vocabulary import RobotState
+from service.admission import MAX_NEW_ROBOTS_PER_TICK
+from service.node_options import KINDS
+from service.node_state import RobotEntry
+
+__all__ = ["TickMixin"]
+
+log = logging.getLogger("service.node")
+
+_STATE_SET = frozenset(wire.STATES)
+
+
+class TickMixin:
+    """The tick loop, control and publishing of `service.node.ControllerNode` (see the module)."""
+
+    def _tick_loop(self) -> None:
+        period = 1.0 / float(self.options.rate_hz)
+        t0 = time.monotonic()
+        k = 0
+        m = self._metrics
+        beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
+        while not self._stop.is_set():
+            target = t0 + k * period
+            now = time.monotonic()
+            if now < target:
+                if self._stop.wait(target - now):
+                    break
+                now = time.monotonic()
+            late = now - target
+            skipped = 0
+            if late >= period:  # skip the ticks we can no longer run on time
+                skipped = int(late // period)
+                k += skipped
+                self.stats.missed += skipped
+                m.missed.inc(skipped)
+                target = t0 + k * period
+                late = now - target
+            m.lateness.observe(late)
+            beat()
+            self._in_tick = True
+            try:
+                self._tick(now, period, time.time() - (time.monotonic() - target))
+            except Exception as exc:  # the loop never stops
+                self.stats.tick_errors += 1
+                m.errors.inc()
+                self._warn("tick", f"controller tick failed: {exc!r}")
+                log.debug("tick failure", exc_info=True)
+            self._in_tick = False
+            end = time.monotonic()
+            beat()
+            dur = end - now
+            self.stats.ticks += 1
+            self.stats.last_tick_s = dur
+            self.stats.max_tick_s = max(self.stats.max_tick_s, dur)
+            m.ticks.inc()
+            m.tick.observe(dur)
+            overrun = end > target + period
+            if overrun:
+                self.stats.overruns += 1
+                self.stats.missed += 1
+                m.missed.inc()
+            self.stats.tick_log.append((now, dur, late, skipped, overrun))
+            k += 1
+
+    def _tick(self, now: float, dt: float, t_tick: float) -> None:
+        """One tick started at ``now`` (monotonic s); ``t_tick`` is its scheduled start on the wall clock."""
+        hook = self.tick_hook
+        if hook is not None:
+            hook()
+        inbox, ignored = self._take_inbox()
+        goals = self._goals.take(self.options.goal_budget)
+        for kind in KINDS:
+            n = len(goals) if kind == "goal" else len(inbox[kind]) + (ignored if kind == "pose" else 0)
+            if n:
+                self.stats.received[kind] += n
+                self._metrics.received.labels(kind).inc(n)
+        self._ingest_goals(goals, now)
+        self._promotions = MAX_NEW_ROBOTS_PER_TICK
+        self._ingest_poses(inbox["pose"], inbox["poses"])
+        self._ingest_tracks(inbox["tracks"], now)
+        self._apply_plans()
+        self._sweep(now)
+        self._control(now, dt, t_tick)
+
+    def _control(self, now: float, dt: float, t_wall: float) -> None:
+        o = self.options
+        robots = self._robots
+        tracks = self._merged_tracks()
+        zero = [0.0, 0.0, 0.0, 0.0]
+        planning, stale, failed, navigating = (RobotState.PLANNING, RobotState.STALE, RobotState.FAILED,
+                                               RobotState.NAVIGATING)
+        fresh_after = now - o.pose_timeout_s
+        out: dict[str, tuple[list[float], str]] = {}
+        for mid, mc in self._maps.items():
+            poses = {}
+            for rid in mc.robots:
+                r = robots[rid]
+                if r.pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
+                    continue
+                if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
+                    r.state = stale
+                    out[rid] = (zero, stale)
+                    continue
+                poses[rid] = r.pose
+            if not poses:
+                continue
+            try:
+                res = mc.step(now, poses, tracks, dt)
+            except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others
+                self._warn("step", f"controller step on map {mid}: {exc.detail}")
+                self.stats.tick_errors += 1
+                continue
+            for rid in res.replan:  # the controller replanned around a blockage: viewers get the new path
+                wp = mc.ctrl.path(rid)
+                length = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
+                self._put(wire.path_key(rid),
+                              wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
+            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
+                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
+            known = _STATE_SET
+            for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
+                if st not in known:  # a state the wire does not know yet
+                    st = navigating
+                robots[rid].state = st
+                out[rid] = (c, st)
+        # robots waiting for their plan, or failed, get a zero command while they send poses
+        for rid, r in robots.items():
+            if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
+                out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
+        self._send_commands(out, t_wall, now)
+        if now - self._gauges_at >= 1.0:
+            self._gauges_at = now
+            self._update_gauges()
+
+    def _merged_tracks(self) -> Any:
+        from planning.controller import Tracks
+
+        if not self._tracks:
+            return Tracks.empty()
+        rows = np.concatenate([a for a, _, _ in self._tracks.values()])
+        ids = [i for _, ii, _ in self._tracks.values() for i in ii]
+        return Tracks(rows[:, 0:2], rows[:, 2:4], rows[:, 4], ids)
+
+    def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
+        robots = self._robots
+        fleets = self._fleets
+        batches: dict[str, list[str]] = {}
+        status_due = now - self.options.status_period_s
+        encode = wire.encode_command
+        for rid, (c, st) in out.items():
+            r = robots[rid]
+            if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
+                batches.setdefault(r.fleet, []).append(rid)
+                continue
+            r.seq += 1
+            try:
+                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st))
+            except Exception as exc:
+                self._warn("publish", f"publishing a command failed: {exc}")
+            if st != r.status_state or r.status_at < status_due:
+                self._publish_status(r, now)
+        n_out = len(out)
+        for fleet, rids in batches.items():
+            seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
+            payload = wire.encode_batched_commands(
+                t_wall, seq, rids, [out[rid][0] for rid in rids], [robots[rid].pose_t for rid in rids],
+                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
+            self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload)
+            for rid in rids:
+                r = robots[rid]
+                if r.state != r.status_state or r.status_at < status_due:
+                    self._publish_status(r, now)
+        self.stats.commands += n_out
+        self._metrics.commands.inc(n_out)
+
+    def _publish_status(self, r: RobotEntry, now: float, *, force: bool = False) -> None:
+        if r.state == RobotState.PLANNING:
+            return  # the status follows the plan's outcome
+        period = self.options.status_period_s
+        if not force and r.state == r.status_state and now - r.status_at < period:
+            return
+        r.status_state = r.state
+        r.status_at = now
+        dist = None
+        if r.pose is not None:
+            dist = float(math.hypot(r.goal.x - r.pose[0], r.goal.y - r.pose[1]))
+        state = r.state if r.state in wire.STATES else RobotState.NAVIGATING
+        msg = wire.Status(time.time(), state, r.code, r.detail, r.goal.goal_id, dist)
+        self._put(wire.status_key(r.id), msg.encode())
+
+    def _put(self, key: str, payload: bytes) -> None:
+        """One message on ``key`` without a declared publisher (paths and statuses: rare per key)."""
+        s = self._session
+        if s is None:
+            return
+        try:
+            s.put(key, payload)
+        except Exception as exc:
+            self._warn("publish", f"publishing on {key} failed: {exc}")
+
+    def _publish(self, cache: dict[str, Any], key: str, payload: bytes) -> None:
+        s = self._session
+        if s is None:
+            return
+        pub = cache.get(key)
+        try:
+            if pub is None:
+                pub = cache[key] = s.declare_publisher(key)
+            pub.put(payload)
+        except Exception as exc:
+            self._warn("publish", f"publishing on {key} failed: {exc}")
+
+    def _declare_robot(self, r: RobotEntry) -> None:
+        s = self._session
+        if s is None:
+            return
+        r.publisher = s.declare_publisher(wire.cmd_key(r.id))
+        r.token = s.liveliness().declare_token(wire.alive_robot_key(r.id))
+
+    def _update_gauges(self) -> None:
+        counts: dict[str, int] = {}
+        for r in self._robots.values():
+            counts[r.state] = counts.get(r.state, 0) + 1
+        for st in RobotState:  # every state, idle and waiting included
+            self._metrics.robots.labels(st).set(counts.get(st, 0))
+        self._metrics.plan_queue.set(len(self._plans_out))
+        self._metrics.goal_backlog.set(len(self._goals))
+
