@@ -75,6 +75,7 @@ applied in a tick, forgetting), ``service.node_tick`` (the tick loop, control an
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import os
@@ -100,6 +101,7 @@ from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
 from service.node_tick import TickMixin
+from service.sharding import Shard
 from service.watchdog import TickWatchdog
 
 __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
@@ -183,6 +185,13 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._gauges_at = -math.inf
         self._swept_at = -math.inf
         self._note = RateLimitedLog(level=logging.INFO)
+        #: live workers of the group, ownership, other workers' goals (service.sharding)
+        self._shard = Shard(self.node_id, o.workers_group, shelf_size=max(20_000, 10 * o.max_robots))
+        self._shard_version = -1  # the membership version the robots were last dealt under
+        self._alive_sub: Any = None
+        self._foreign = 0  # poses of other workers' robots since the last tick (dropped unread)
+        self._last_tick_start = math.nan
+        self._peer_source = "ctl-" + self.node_id[:60]  # our robots as tracks, for the other workers
 
     # ------------------------------------------------------------------ lifetime
 
@@ -192,9 +201,12 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         connect = list(getattr(s, "zenoh_connect", None) or [])
         listen = list(getattr(s, "zenoh_listen", None) or [])
         cfg_file = getattr(s, "zenoh_config", None)
+        # the lease this session announces: a hung worker is dropped by its router after it (docs/sharding.md)
+        extra = {"transport/link/tx/lease": int(round(1000 * self.options.lease_s))}
         if connect:
-            return make_config("client", connect=connect, config_file=cfg_file)
-        return make_config("router", listen=listen or ["tcp/127.0.0.1:7447"], config_file=cfg_file)
+            return make_config("client", connect=connect, config_file=cfg_file, extra=extra)
+        return make_config("router", listen=listen or ["tcp/127.0.0.1:7447"], config_file=cfg_file,
+                           extra=extra)
 
     def start(self) -> ControllerNode:
         """Open the session, declare subscribers and the liveliness token, start the threads."""
@@ -221,7 +233,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
-            self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+            self._token = s.liveliness().declare_token(self._shard.token_key)
+            self._alive_sub = s.liveliness().declare_subscriber(self._shard.watch_key, self._shard.on_alive,
+                                                                history=True)
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
             self._metrics.healthy.set(1)
             for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop),
@@ -256,6 +270,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             except Exception as exc:  # closing must never raise into a shutdown path
                 log.warning("closing the Zenoh session failed: %s", exc)
         self._subs.clear()
+        self._alive_sub = None
         self._robots.clear()
         self._waiting.clear()
         self._served = 0
@@ -302,21 +317,100 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 "tick_errors": self.stats.tick_errors, "robots": self._served,
                 "waiting_for_pose": len(self._waiting), "max_robots": self.options.max_robots,
                 "plans_pending": len(self._plans_out), "goals_pending": len(self._goals),
-                "stalls": wd.stalls if wd is not None else 0}
+                "stalls": wd.stalls if wd is not None else 0, "workers_group": self._shard.group,
+                "workers": sorted(self._shard.workers()), "commanding": self._shard.active,
+                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf)}
 
     def _on_stall(self, age: float) -> None:
         self._metrics.healthy.set(0)
-        with self._token_lock:
-            token, self._token = self._token, None
-            if token is not None:
-                token.undeclare()
+        self._set_token(False)
 
     def _on_recover(self, age: float) -> None:
-        with self._token_lock:
-            s = self._session
-            if s is not None and self._token is None:
-                self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+        if not self._shard.suspended:  # a suspended worker declares its token when it resumes
+            self._set_token(True)
         self._metrics.healthy.set(1)
+
+    def _set_token(self, declared: bool) -> None:
+        """Declare or withdraw the worker's liveliness token; it commands only while the token is declared."""
+        with self._token_lock:
+            if declared:
+                s = self._session
+                if s is not None and self._token is None:
+                    self._token = s.liveliness().declare_token(self._shard.token_key)
+                self._shard.active = self._token is not None
+            else:
+                self._shard.active = False
+                token, self._token = self._token, None
+                if token is not None:
+                    with contextlib.suppress(Exception):
+                        token.undeclare()
+
+    # ------------------------------------------------------------------ sharding
+
+    @property
+    def suspend_after_s(self) -> float:
+        """A tick loop stalled this long [s] (0.8 lease) may have been replaced: the worker suspends."""
+        return max(0.8 * float(self.options.lease_s), 3.0 / float(self.options.rate_hz))
+
+    def _suspend(self, gap: float) -> None:
+        """The tick loop stalled for ``gap`` s (a hang, SIGSTOP): stop commanding, re-read the membership.
+
+        Another worker may own this worker's robots by now. The token is withdrawn (so a reconnecting
+        session does not re-announce it before the membership is known again) and a thread re-reads the
+        live tokens (`_resume`); until then the worker publishes no command.
+        """
+        sh = self._shard
+        if sh.suspended:
+            return
+        sh.suspended = True
+        self.stats.suspensions += 1
+        self._set_token(False)
+        log.warning("controller tick loop stalled for %.2f s (about the %.1f s lease): commands paused "
+                    "until the workers' membership is read again", gap, self.options.lease_s)
+        th = threading.Thread(target=self._resume, name="lodestar-node-resume", daemon=True)
+        th.start()
+
+    def _resume(self) -> None:
+        """Re-read the group's tokens through a liveliness query, then declare the token and go on."""
+        sh = self._shard
+        give_up = time.monotonic() + float(self.options.lease_s) + 0.5
+        workers: set[str] | None = None
+        while not self._stop.is_set():
+            got = self._query_workers(timeout=0.5)
+            if got is not None and (got - {self.node_id} or time.monotonic() > give_up):
+                workers = got  # another worker answered (the session is back), or we are alone
+                break
+            if self._stop.wait(0.1):
+                return
+        if workers is None:
+            return
+        sh.reset(workers - {self.node_id})
+        sh.suspended = False
+        if self._watchdog is None or self._watchdog.healthy:
+            self._set_token(True)
+        log.info("controller worker %s resumed with %d other live workers", self.node_id,
+                 len(workers - {self.node_id}))
+
+    def _query_workers(self, timeout: float) -> set[str] | None:
+        """Live worker ids of the group by a liveliness query (None if the session failed)."""
+        from service.sharding import parse_alive_key
+
+        s = self._session
+        if s is None:
+            return None
+        out: set[str] = set()
+        try:
+            for reply in s.liveliness().get(self._shard.watch_key, timeout=timeout):
+                ok = getattr(reply, "ok", None)
+                if ok is None:
+                    continue
+                parsed = parse_alive_key(str(ok.key_expr))
+                if parsed is not None and parsed[0] == self._shard.group:
+                    out.add(parsed[1])
+        except Exception as exc:
+            self._warn("membership", f"liveliness query failed: {exc!r}")
+            return None
+        return out
 
     # ------------------------------------------------------------------ maps
 

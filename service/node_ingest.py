@@ -33,10 +33,39 @@ class IngestMixin:
             if got is None:
                 continue
             rid, goal = got
+            if not self._shard.owns(rid):  # another worker's robot: its goal is kept for a takeover
+                self._shard.shelve(rid, goal)
+                continue
+            self._shard.shelf.pop(rid, None)
             r = self._robots.get(rid)
             if r is not None and goal.same_target(r.goal) and r.state != RobotState.FAILED:
                 continue  # re-sent goal (e.g. after a controller restart): nothing to do
             self._accept_goal(rid, goal, r, now)
+
+    def _deal(self, now: float) -> None:
+        """The membership changed: hand over the robots another worker owns now, take over the new own ones.
+
+        A robot handed over is forgotten here (publisher, token, controller slot: this tick sends it no
+        command) and its goal shelved; a robot taken over starts from its shelved goal as a new robot would
+        (planned from its next pose). O(robots) rendezvous weights, once per membership change.
+        """
+        sh = self._shard
+        self._shard_version = sh.version
+        lost = [rid for rid in self._robots if not sh.owns(rid)]
+        for rid in lost:
+            r = self._robots[rid]
+            self._forget(rid, None)
+            sh.shelve(rid, r.goal)
+        gained = [rid for rid in sh.shelf if sh.owns(rid)]
+        for rid in gained:
+            goal = sh.shelf.pop(rid)
+            self._accept_goal(rid, goal, None, now)
+        if lost or gained:
+            h = self.stats.handovers
+            h["lost"] += len(lost)
+            h["gained"] += len(gained)
+            self._note("handover", f"worker {self.node_id}: {len(gained)} robots taken over, {len(lost)} "
+                       f"handed over ({len(sh.workers())} live workers)")
 
     def _accept_goal(self, rid: str, goal: wire.Goal, r: RobotEntry | None, now: float) -> None:
         o = self.options

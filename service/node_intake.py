@@ -65,6 +65,7 @@ class IntakeMixin:
         goals = self._goals
         # batched poses and tracks: keys new to the node are capped per tick (known ones always pass)
         known = {"poses": self._fleets, "tracks": self._tracks}.get(kind)
+        shelf = self._shard.shelf  # robots another worker owns: their poses are dropped unread
 
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
@@ -74,10 +75,15 @@ class IntakeMixin:
             except wire.ProtocolError as exc:
                 self._drop(kind, "bad_key", str(exc))
                 return
+            if kind == "tracks" and ident == self._peer_source:
+                return  # our own robots, echoed
             payload = sample.payload
             n = len(payload)
             if kind == "pose" and ident not in robots:  # no goal for it: checked and counted, never stored
-                self._check_ignored(key, payload, n)
+                if ident in shelf:  # another worker's robot: counted, not even decoded
+                    self._foreign += 1
+                else:
+                    self._check_ignored(key, payload, n)
                 return
             data: bytes | int | tuple = n if n > limit else payload.to_bytes()  # a huge one is never copied
             if kind == "goal":
@@ -153,6 +159,9 @@ class IntakeMixin:
             taken, ignored = self._inbox, self._ignored
             self._inbox = {k: {} for k in KINDS}
             self._ignored = 0
+            foreign = self._foreign  # only the intake thread adds to it: read, then subtract what was read
+            self._foreign -= foreign
+            ignored += foreign
             for k in self._new_keys:
                 self._new_keys[k] = 0
         return taken, ignored

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import collections
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from planning.errors import InvalidRequest
+
+_ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 __all__ = ["KINDS", "NodeOptions", "NodeStats"]
 
@@ -59,7 +62,13 @@ class NodeOptions:
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
     node_id : str or None
-        Id in the liveliness key (None: a random 12-hex id).
+        Worker id, in the liveliness key and in every command (None: a random 12-hex id).
+    workers_group : str
+        Workers group (``""``: the default group). Workers of one group share its robots by rendezvous
+        hashing (``service.sharding``); groups stay apart (the group is in the token key).
+    lease_s : float
+        Zenoh lease announced by the node's session (``transport/link/tx/lease``, default 1 s): a hung
+        worker's token vanishes after it, and its robots are taken over. Overrides a config file's.
     """
 
     rate_hz: float = 20.0
@@ -77,6 +86,8 @@ class NodeOptions:
     mode: str | None = None
     node_id: str | None = None
     safety: bool = True
+    workers_group: str = ""
+    lease_s: float = 1.0
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -94,7 +105,7 @@ class NodeOptions:
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "pose_timeout_s", "track_ttl_s", "status_period_s", "forget_after_s",
-                     "no_pose_timeout_s", "watchdog_s"):
+                     "no_pose_timeout_s", "watchdog_s", "lease_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
@@ -102,6 +113,10 @@ class NodeOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidRequest(f"{name} must be an integer >= 1, got {v!r}")
+        g = self.workers_group
+        if not isinstance(g, str) or (g and not _ID_RE.fullmatch(g)):
+            raise InvalidRequest(f"workers_group must be 1-64 characters of [A-Za-z0-9_-] (or empty), "
+                                 f"got {g!r}")
 
 
 @dataclass
@@ -118,6 +133,10 @@ class NodeStats:
     plans: dict[str, int] = field(default_factory=dict)
     #: robots forgotten, by reason: no_pose, silent, evicted (waited for a pose behind too many newer goals)
     forgotten: dict[str, int] = field(default_factory=dict)
+    #: robots this worker took over (``gained``) or handed to another worker (``lost``) on membership changes
+    handovers: dict[str, int] = field(default_factory=lambda: {"gained": 0, "lost": 0})
+    #: times the worker stopped commanding after its tick loop stalled for about a lease (SIGSTOP, swap)
+    suspensions: int = 0
     last_tick_s: float = 0.0
     max_tick_s: float = 0.0
     #: Recent ticks as (start [monotonic s], duration [s], lateness [s], ticks skipped before it,

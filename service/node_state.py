@@ -94,6 +94,7 @@ class MapControl:
         self.grid = grid
         self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
+        self.peers: set[str] = set()  # other workers' robots, as "~{id}" (ids never hold "~")
 
     def set_robot(self, r: RobotEntry) -> None:
         self.ctrl.set_robot(r.id, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics)
@@ -106,6 +107,28 @@ class MapControl:
         if rid in self.robots:
             self.robots.discard(rid)
             self.ctrl.remove_robot(rid)
+
+    def sync_peers(self, ids: list[str], rows: np.ndarray, max_speed: float) -> dict[str, list[float]]:
+        """Other workers' robots as robots of this controller, without a path (their commands are dropped).
+
+        ``rows`` are ``[x, y, vx, vy, radius]`` (world frame, m and m/s) as their owners published them. So
+        robot pairs across workers are taken as within one worker: reciprocally by the safety layer (each
+        owner takes half), keep-right, robot gains; not as the large elliptic ranges of moving obstacles.
+        Returns their poses for `step`.
+        """
+        ctrl = self.ctrl
+        new = {"~" + i for i in ids}
+        for pid in self.peers - new:
+            ctrl.remove_robot(pid)
+        have = self.peers
+        out = {}
+        for i, row in zip(ids, rows.tolist(), strict=True):
+            pid = "~" + i
+            if pid not in have:
+                ctrl.set_robot(pid, radius=row[4], max_speed=max_speed)
+            out[pid] = [row[0], row[1], 0.0, row[2], row[3]]
+        self.peers = new
+        return out
 
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
         return self.ctrl.step(t, poses, tracks, dt)

@@ -28,6 +28,8 @@ __all__ = ["TickMixin"]
 log = logging.getLogger("service.node")
 
 _STATE_SET = frozenset(wire.STATES)
+#: Track sources named so are other controller workers' robots (``service.sharding``).
+PEER_PREFIX = "ctl-"
 
 
 class TickMixin:
@@ -47,6 +49,10 @@ class TickMixin:
                     break
                 now = time.monotonic()
             late = now - target
+            last = self._last_tick_start
+            self._last_tick_start = now
+            if now - last > self.suspend_after_s:  # stopped for about a lease: maybe replaced meanwhile
+                self._suspend(now - last)
             skipped = 0
             if late >= period:  # skip the ticks we can no longer run on time
                 skipped = int(late // period)
@@ -94,13 +100,16 @@ class TickMixin:
             if n:
                 self.stats.received[kind] += n
                 self._metrics.received.labels(kind).inc(n)
+        if self._shard.version != self._shard_version:
+            self._deal(now)
         self._ingest_goals(goals, now)
         self._promotions = MAX_NEW_ROBOTS_PER_TICK
         self._ingest_poses(inbox["pose"], inbox["poses"])
         self._ingest_tracks(inbox["tracks"], now)
         self._apply_plans()
         self._sweep(now)
-        self._control(now, dt, t_tick)
+        if self._shard.active:  # a worker without its token (stalled, suspended) commands nothing
+            self._control(now, dt, t_tick)
 
     def _control(self, now: float, dt: float, t_wall: float) -> None:
         o = self.options
@@ -111,6 +120,7 @@ class TickMixin:
                                                RobotState.NAVIGATING)
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
+        peer_ids, peer_rows = self._peer_robots()
         for mid, mc in self._maps.items():
             poses = {}
             for rid in mc.robots:
@@ -124,6 +134,8 @@ class TickMixin:
                 poses[rid] = r.pose
             if not poses:
                 continue
+            if peer_ids or mc.peers:
+                poses.update(mc.sync_peers(peer_ids, peer_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt)
             except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others
@@ -139,6 +151,8 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
             known = _STATE_SET
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
+                if rid[0] == "~":  # another worker's robot
+                    continue
                 if st not in known:  # a state the wire does not know yet
                     st = navigating
                 robots[rid].state = st
@@ -148,18 +162,64 @@ class TickMixin:
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
                 out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
         self._send_commands(out, t_wall, now)
+        if self._shard.others():
+            self._publish_peer_tracks(t_wall, fresh_after)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
 
     def _merged_tracks(self) -> Any:
+        """Every source's tracks but the other workers' robots (those are robots: `_peer_robots`)."""
         from planning.controller import Tracks
 
-        if not self._tracks:
+        arrays, ids = [], []
+        for src, (a, ii, _) in self._tracks.items():
+            if not src.startswith(PEER_PREFIX):
+                arrays.append(a)
+                ids.extend(ii)
+        if not ids:
             return Tracks.empty()
-        rows = np.concatenate([a for a, _, _ in self._tracks.values()])
-        ids = [i for _, ii, _ in self._tracks.values() for i in ii]
+        rows = np.concatenate(arrays)
         return Tracks(rows[:, 0:2], rows[:, 2:4], rows[:, 4], ids)
+
+    def _peer_robots(self) -> tuple[list[str], np.ndarray]:
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``) from their last tracks message.
+
+        A robot this worker owns now is left out (just taken over, it may still be in its old owner's
+        last message; a killed worker's message stays until ``track_ttl_s``).
+        """
+        robots = self._robots
+        ids: list[str] = []
+        arrays = []
+        for src, (a, ii, _) in self._tracks.items():
+            if not src.startswith(PEER_PREFIX) or src == self._peer_source:
+                continue
+            n0 = len(src) + 1
+            rids = [i[n0:] for i in ii]
+            keep = [k for k, i in enumerate(rids) if i not in robots]
+            if len(keep) < len(rids):
+                a, rids = a[keep], [rids[k] for k in keep]
+            arrays.append(a)
+            ids.extend(rids)
+        if not ids:
+            return [], np.zeros((0, 5))
+        return ids, np.concatenate(arrays)
+
+    def _publish_peer_tracks(self, t_wall: float, fresh_after: float) -> None:
+        """This worker's robots as tracks on ``lodestar/tracks/ctl-{worker}``, for the other workers.
+
+        A worker's controller sees only its own robots; the other workers' robots reach it as tracked
+        obstacles (position [m], velocity [m/s] as the robot reported it, radius [m]), one message per tick.
+        """
+        parts = []
+        for rid, r in self._robots.items():
+            p = r.pose
+            if p is None or r.pose_rx < fresh_after:
+                continue
+            parts.append(f'{{"id":"{rid}","x":{float(p[0])!r},"y":{float(p[1])!r},"vx":{float(p[3])!r},'
+                         f'"vy":{float(p[4])!r},"radius":{float(r.radius)!r}}}')
+        payload = f'{{"t":{float(t_wall)!r},"tracks":[{",".join(parts)}]}}'.encode()
+        self._publish(self._fleet_pubs, wire.tracks_key(self._peer_source), payload)
 
     def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
         robots = self._robots
@@ -167,6 +227,7 @@ class TickMixin:
         batches: dict[str, list[str]] = {}
         status_due = now - self.options.status_period_s
         encode = wire.encode_command
+        worker = self.node_id
         for rid, (c, st) in out.items():
             r = robots[rid]
             if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
@@ -174,7 +235,7 @@ class TickMixin:
                 continue
             r.seq += 1
             try:
-                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st))
+                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st, worker))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:

@@ -63,7 +63,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=1.0, metavar="S",
                    help="no tick for this long (at least 3 periods) withdraws the liveliness token [s] "
                    "(default 1)")
-    p.add_argument("--node-id", default=None, help="id in lodestar/alive/controller/{id} (default random)")
+    p.add_argument("--id", "--node-id", dest="node_id", default=None, metavar="W",
+                   help="worker id: in lodestar/alive/controller/[{group}/]{id} and in every command "
+                   "(default random)")
+    p.add_argument("--workers-group", default="", metavar="G",
+                   help="workers group: the live workers of a group share its robots by rendezvous hashing "
+                   "of robot ids (docs/sharding.md); groups stay apart (default: the one default group)")
+    p.add_argument("--lease", type=float, default=1.0, metavar="S",
+                   help="Zenoh lease this worker announces [s]: a hung worker's robots are taken over after "
+                   "it (default 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
 
@@ -93,14 +101,16 @@ def _run(args: argparse.Namespace) -> int:
                           kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
-                          watchdog_s=args.watchdog, safety=args.safety)
+                          watchdog_s=args.watchdog, safety=args.safety,
+                          workers_group=args.workers_group, lease_s=args.lease)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     node = ControllerNode(settings, store, options=options)
     try:
         node.start()
-        print(f"lodestar controller {node.node_id}: {args.rate:g} Hz, "
+        group = f", workers group {args.workers_group}" if args.workers_group else ""
+        print(f"lodestar controller {node.node_id}: {args.rate:g} Hz{group}, "
               f"{'connected to ' + ','.join(connect) if connect else 'router on ' + ','.join(args.listen)}, "
               f"default map {node.default_map or '-'}", flush=True)
         stop.wait(args.duration)

@@ -1,0 +1,185 @@
+"""Which robots one controller worker serves: live membership of its group and the goals of the others.
+
+Several controller workers (``lodestar serve``'s node, ``lodestar controller --connect ...``) share a fleet
+with no coordinator. Each declares a liveliness token ``lodestar/alive/controller/[{group}/]{worker}`` (the
+default group ``""`` keeps the one-segment key of a single node) and watches the tokens of its group with a
+liveliness subscriber *with history*, so it sees the same membership as every other worker and every robot
+(``clients.command_filter`` on the robot side). A robot belongs to the worker that
+`clients.ownership.owner` names among the live workers (rendezvous hashing: a worker that joins or leaves
+moves only its own share). One rule, on both sides.
+
+`Shard` holds that view for one worker:
+
+- the live workers of the group (the liveliness callback runs on a Zenoh thread: it only updates a set under
+  a lock and bumps `version`; the tick thread re-deals robots when the version moved);
+- whether the worker is *active*: its token is declared and it has not been suspended (a worker whose tick
+  loop stopped for about a lease, e.g. SIGSTOP, may already have been replaced; it commands nothing until it
+  has re-read the membership, see `service.node`);
+- the *shelf*: the last goal of every robot owned by another worker (goals are rare and small: a few hundred
+  bytes per robot). When an owner vanishes the survivors take its robots over from the shelf at once,
+  without waiting for the robots to re-send their goals (they do too, on every membership change: that
+  second path covers a worker started after the goal). Poses of shelved robots are dropped by key before
+  decoding, so N workers do not each decode every pose. The shelf is bounded (oldest goal out).
+
+Examples
+--------
+>>> s = Shard("w1")
+>>> s.token_key, s.watch_key
+('lodestar/alive/controller/w1', 'lodestar/alive/controller/*')
+>>> s.join("w2"); sorted(s.workers())
+['w1', 'w2']
+>>> owned = [r for r in ("a", "b", "c", "d") if s.owns(r)]
+>>> Shard("w1", "east").token_key
+'lodestar/alive/controller/east/w1'
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from typing import Any
+
+from clients import ownership
+from clients import protocol as wire
+
+__all__ = ["Shard", "alive_key", "parse_alive_key", "watch_key"]
+
+#: Goals of other workers' robots kept per worker by default.
+SHELF_SIZE = 20_000
+
+
+def alive_key(worker: str, group: str = "") -> str:
+    """The liveliness key of ``worker`` in ``group``: ``lodestar/alive/controller/[{group}/]{worker}``."""
+    if not group:
+        return wire.alive_controller_key(worker)
+    group = wire.check_id(group, "workers group")
+    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{group}/{wire.check_id(worker, 'node id')}"
+
+
+def watch_key(group: str = "") -> str:
+    """The key expression of every worker token of ``group`` (one segment per worker, groups apart)."""
+    if not group:
+        return wire.ALIVE_CONTROLLER_SUB
+    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{wire.check_id(group, 'workers group')}/*"
+
+
+def parse_alive_key(key: str) -> tuple[str, str] | None:
+    """``(group, worker)`` of a controller token key, None for anything else (same rule as the robots')."""
+    head = wire.ALIVE_CONTROLLER_PREFIX + "/"
+    if not key.startswith(head):
+        return None
+    parts = key[len(head):].split("/")
+    if len(parts) == 1 and parts[0]:
+        return "", parts[0]
+    if len(parts) == 2 and all(parts):
+        return parts[0], parts[1]
+    return None
+
+
+class Shard:
+    """One worker's view of its group: live workers, the robots it owns, the goals of the others.
+
+    Parameters
+    ----------
+    worker : str
+        This worker's id (``NodeOptions.node_id``).
+    group : str
+        Workers group (``--workers-group``; ``""``: the default group).
+    shelf_size : int
+        Goals of other workers' robots kept at most (oldest out).
+    """
+
+    def __init__(self, worker: str, group: str = "", *, shelf_size: int = SHELF_SIZE) -> None:
+        self.worker = worker
+        self.group = group
+        self.token_key = alive_key(worker, group)
+        self.watch_key = watch_key(group)
+        self._lock = threading.Lock()
+        self._live: set[str] = set()
+        self._version = 0
+        self._owners: dict[str, bool] = {}
+        self._owners_version = -1
+        self._workers_sorted: list[str] = [worker]
+        #: robot -> its last goal (`clients.protocol.Goal`), for robots another worker owns
+        self.shelf: collections.OrderedDict[str, Any] = collections.OrderedDict()
+        self.shelf_size = int(shelf_size)
+        #: False while the worker must not command (its token withdrawn, or suspended after a stall)
+        self.active = True
+        self.suspended = False
+
+    # -- membership (any thread) ------------------------------------------------------
+
+    @property
+    def version(self) -> int:
+        """Bumped on every membership change (read without the lock: an int)."""
+        return self._version
+
+    def on_alive(self, sample: Any) -> None:
+        """Liveliness callback (Zenoh thread): a worker token of any group appeared or vanished."""
+        parsed = parse_alive_key(str(sample.key_expr))
+        if parsed is None or parsed[0] != self.group:
+            return
+        if str(sample.kind).upper().endswith("DELETE"):
+            self.leave(parsed[1])
+        else:
+            self.join(parsed[1])
+
+    def join(self, worker: str) -> None:
+        with self._lock:
+            if worker not in self._live:
+                self._live.add(worker)
+                self._version += 1
+
+    def leave(self, worker: str) -> None:
+        with self._lock:
+            if worker in self._live:
+                self._live.discard(worker)
+                self._version += 1
+
+    def reset(self, workers: set[str]) -> None:
+        """Replace the membership by ``workers`` (re-read after a suspension)."""
+        with self._lock:
+            self._live = set(workers)
+            self._version += 1
+
+    def workers(self) -> frozenset[str]:
+        """The workers robots are dealt among: the live ones and this worker."""
+        with self._lock:
+            return frozenset(self._live | {self.worker})
+
+    def others(self) -> frozenset[str]:
+        """Live workers other than this one."""
+        with self._lock:
+            return frozenset(self._live - {self.worker})
+
+    # -- ownership (tick thread) ------------------------------------------------------
+
+    def owns(self, robot: str) -> bool:
+        """Whether this worker owns ``robot`` under the current membership (cached per version)."""
+        v = self._version
+        if v != self._owners_version:
+            self._owners.clear()
+            self._workers_sorted = sorted(self.workers())
+            self._owners_version = v
+        got = self._owners.get(robot)
+        if got is None:
+            ws = self._workers_sorted
+            got = len(ws) == 1 or ownership.owner(robot, ws, self.group) == self.worker
+            if len(self._owners) > 4 * self.shelf_size:
+                self._owners.clear()
+            self._owners[robot] = got
+        return got
+
+    def owner(self, robot: str) -> str | None:
+        """The owner of ``robot`` among `workers`."""
+        return ownership.owner(robot, self.workers(), self.group)
+
+    # -- the shelf (tick thread; the intake thread only reads membership) ---------------
+
+    def shelve(self, robot: str, goal: Any) -> None:
+        """Keep ``goal`` as ``robot``'s last goal (another worker serves it)."""
+        shelf = self.shelf
+        shelf[robot] = goal
+        shelf.move_to_end(robot)
+        while len(shelf) > self.shelf_size:
+            shelf.popitem(last=False)
