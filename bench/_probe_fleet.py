@@ -223,11 +223,12 @@ class ProbeFleet:
         self._stop.set()
 
     def run(self, duration: float, *, schedule: Sequence[tuple[float, Callable[[], None]]] = (),
-            workers: int = 1, ready_timeout: float = 60.0) -> ProbeResult:
+            workers: int = 1, ready_timeout: float = 60.0, linger_s: float = 1.0) -> ProbeResult:
         """Wait for ``workers`` live workers, send the goals, drive until all arrived or ``duration`` s.
 
         ``schedule``: ``(seconds after the goals, action)`` pairs run on the fleet's thread (e.g. kill a
-        worker); their times are recorded in ``events``.
+        worker); their times are recorded in ``events``. The run goes on at least ``linger_s`` after the
+        last action, arrived or not (the commands robots at their goal still hear show a handover).
         """
         conf = make_config("client", connect=[self.endpoint],
                            extra={"transport/link/tx/lease": int(1000 * self.lease_s)})
@@ -256,6 +257,7 @@ class ProbeFleet:
             wall_touch = np.zeros(n, bool)
             robot_collisions = 0
             send_goals = True
+            last_action = -math.inf
             self.t0 = t0 = time.monotonic()
             k = 0
             while not self._stop.is_set() and time.monotonic() - t0 < duration:
@@ -271,6 +273,7 @@ class ProbeFleet:
                     at, action = pending.pop(0)
                     self.events.append((time.monotonic(), f"action@{at:g}"))
                     action()
+                    last_action = time.monotonic()
                 with self._lock:
                     cmds, self._cmds = self._cmds, []
                     live = set(self._live)
@@ -317,7 +320,7 @@ class ProbeFleet:
                 for j in range(n):
                     p, v = self.pos[j], self.vel[j]
                     pubs[j].put(wire.encode_pose(tw, p[0], p[1], 0.0, v[0], v[1]))
-                if reached.all():
+                if reached.all() and not pending and time.monotonic() - last_action >= linger_s:
                     break
                 k += 1
                 self._stop.wait(max(0.0, t0 + k * period - time.monotonic()))
