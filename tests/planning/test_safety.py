@@ -46,8 +46,8 @@ def run(c: Controller, state: dict, steps: int, *, grid=None, tracks=None, accel
     pos = np.array([state[k][:2] for k in ids], float)
     yaw = np.array([state[k][2] for k in ids], float)
     vel = np.array([state[k][3:5] for k in ids], float)
-    diff = np.array([c._diff[c._slot[k]] for k in ids])
-    vmax = np.array([c._vmax[c._slot[k]] for k in ids])
+    diff = np.array([c.slots["diff_drive"][c.slots.slot(k)] for k in ids])
+    vmax = np.array([c.slots["max_speed"][c.slots.slot(k)] for k in ids])
     track_pos = None if tracks is None else tracks.pos.copy()
     traj, outs = [pos.copy()], []
     for k in range(steps):

@@ -1,0 +1,420 @@
+"""The one control law: `step`, a pure function run as a pipeline of named stages over a `Tick`.
+
+Each stage reads what earlier stages put on the tick and adds its own; the order is `STAGES`:
+
+==============  ==========================================================================================
+``anchors``     advance each robot's anchor along its path, goal reached, attraction (eq. 1-2)
+``obstacles``   tracks plus the other robots as obstacles, and the pairs in range (`planning.control.
+                spatial_hash`)
+``forces``      repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion
+``command``     force -> velocity (saturation, braking), the escape kept off walls, keep-right
+                (`planning.evasion`)
+``evasion``     predictive mode: time-to-collision evasion with a committed side (`planning.evasion`)
+``safety``      the safety layer: the closest safe velocity (`planning.safety`)
+``actuation``   acceleration limit and differential-drive heading control (`planning.kinematics`)
+``progress``    the progress checker, parked-robot deadlocks (`planning.parked`) and the state codes
+==============  ==========================================================================================
+
+The same law runs in the simulator (sim time) and the Zenoh node (real time) through
+`planning.control.controller.Controller`. World frame; metres, m/s, radians, seconds; forces in
+attraction units (`planning.apf`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planning import apf, safety
+from planning.control.batch import RobotBatch, StepResult, Tracks
+from planning.control.field import StaticField
+from planning.control.forces import pair_forces
+from planning.control.modes import MODES, mode_flags
+from planning.control.params import ControllerParams
+from planning.control.spatial_hash import pairs
+from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
+from planning.control.vectors import EPS, norm, within
+from planning.evasion import evade, horizons, keep_right, limit_escape
+from planning.kinematics import heading_command
+from planning.parked import blocked_by_parked
+
+__all__ = ["STAGES", "Tick", "step"]
+
+#: With the safety layer on, the predictive evasion scores candidates against tracks only: the layer
+#: takes robot pairs reciprocally. Scoring robots too, the intersection's mean time to goal rose from
+#: 17.8 s to 19.4 s and random tasks' from 23.3 s to 24.7 s (docs/crowd-behaviour.md).
+EVADE_TRACKS_ONLY = True
+
+
+@dataclass(eq=False)
+class Tick:
+    """The working set of one `step`: its inputs, then what each stage adds (N robots, O = M + N obstacles).
+
+    Inputs: ``p`` (params), ``robots``, ``state``, ``tracks``, ``t``, ``dt`` [s], ``field``, ``cull``.
+    The stages add, in order: anchors (``anchor_idx``, ``anchor``, ``reached``, ``active``, ``f_att``, ...),
+    obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), forces
+    (``f_rep``, ``f_esc``, ``f_static``), the command ``u`` [m/s], evasion (``threat``, ``evade_key``,
+    ``evade_side``), safety (``safety_changed``, ``v_cap``), actuation (``cmd_xy``, ``cmd_vw``) and progress
+    (``code``, ``new_state``, ``want_replan``). A tick lives for one step only: `step` stays pure.
+    """
+
+    p: ControllerParams
+    robots: RobotBatch
+    state: ControllerState
+    tracks: Tracks
+    t: float
+    dt: float
+    field: StaticField | None
+    cull: bool | None
+    n: int = 0
+    pos: Any = None
+    vel: Any = None
+    rad: Any = None
+    vmax: Any = None
+    zeros2: Any = None
+    # mode switches per robot
+    goal_only: Any = None
+    ell_r: Any = None
+    pred_r: Any = None
+    any_ell: bool = False
+    any_pred: bool = False
+    # anchors
+    has_path: Any = None
+    anchor_idx: Any = None
+    anchor: Any = None
+    reached: Any = None
+    to_goal: Any = None
+    active: Any = None
+    f_att: Any = None
+    dist_to_go: Any = None
+    # obstacles
+    m: int = 0
+    opos: Any = None
+    ovel: Any = None
+    orad: Any = None
+    owner: Any = None
+    okey: Any = None
+    ii: Any = None
+    jj: Any = None
+    crowd: bool = False
+    # forces
+    f_rep: Any = None
+    f_esc: Any = None
+    f_static: Any = None
+    rel: Any = None
+    # command and what follows
+    u: Any = None
+    threat: Any = None
+    evade_key: Any = None
+    evade_side: Any = None
+    safety_changed: Any = None
+    v_cap: Any = None
+    cmd_xy: Any = None
+    cmd_vw: Any = None
+    code: Any = None
+    new_state: ControllerState | None = None
+    want_replan: Any = None
+
+
+def anchors(c: Tick) -> None:
+    """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
+    p, robots, n, pos = c.p, c.robots, c.n, c.pos
+    c.has_path = has_path = robots.n_waypoints > 0
+    last = np.maximum(robots.n_waypoints - 1, 0)
+    rows = np.arange(n)
+    anchor_idx = np.minimum(c.state.anchor_index.copy(), last)
+    reached = c.state.reached.copy()
+    mcode = robots.mode if robots.mode is not None else np.full(n, MODES.index(p.mode), np.int64)
+    f_anchors, f_elliptic, f_predictive = mode_flags()
+    c.goal_only = goal_only = ~f_anchors[mcode]
+    c.ell_r = f_elliptic[mcode]
+    c.pred_r = f_predictive[mcode]
+    c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    if not goal_only.all():
+        for _ in range(robots.waypoints.shape[1] if n else 0):
+            a = robots.waypoints[rows, anchor_idx]
+            d = norm(a - pos)
+            adv = has_path & (anchor_idx < last) & (d < p.switch_radius) & ~goal_only
+            if not adv.any():
+                break
+            anchor_idx = anchor_idx + adv
+    c.anchor_idx = anchor_idx = np.where(goal_only, last, anchor_idx)
+    c.anchor = anchor = robots.waypoints[rows, anchor_idx] if n else c.zeros2
+    goal = robots.waypoints[rows, last] if n else c.zeros2
+    remaining = robots.remaining[rows, anchor_idx] if n else np.zeros(0)
+    c.to_goal = norm(goal - pos)
+    reached |= has_path & (c.to_goal <= p.goal_tolerance)
+    c.reached = reached
+    c.active = active = has_path & ~reached & ~robots.failed
+
+    f_att = apf.attraction(pos, anchor, xi=p.xi, d_star=p.d_star, remaining=remaining)
+    f_att[~active] = 0.0
+    c.f_att = f_att
+    c.dist_to_go = norm(anchor - pos) + remaining
+
+
+def obstacles(c: Tick) -> None:
+    """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach."""
+    p, robots, tracks, n, pos, vel, rad, vmax = c.p, c.robots, c.tracks, c.n, c.pos, c.vel, c.rad, c.vmax
+    c.m = m = len(tracks)
+    c.opos = opos = np.concatenate([tracks.pos, pos]) if n else tracks.pos
+    c.ovel = ovel = np.concatenate([tracks.vel, vel]) if n else tracks.vel
+    c.orad = orad = np.concatenate([tracks.radius, rad]) if n else tracks.radius
+    c.owner = owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
+    if c.any_pred:  # side commitments are per obstacle identity; other modes need no keys
+        c.okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
+    b = p.b
+    ospeed = norm(ovel) if len(ovel) else np.zeros(0)
+    rmax = float(rad.max()) if n else 0.0
+    if c.any_ell:
+        # The range of eq. 7 is an ellipse with the obstacle at a focus: semi-major a, centre c
+        # ahead along v. Its circumscribed circle culls 3-7x more pairs than a circle of a(1+e).
+        cc = p.k1 * ospeed
+        reach = np.sqrt(b * b + cc * cc) + orad + rmax
+        centre = opos + ovel * (p.k1 * (ospeed > 0))[:, None]
+    else:
+        reach = np.full(len(opos), b) + orad + rmax
+        centre = opos
+    if c.any_pred:
+        # Each robot looks ahead for its own horizon H_i (`horizons`). Anything that can close the
+        # gap within it lies within H_i * vmax_i of the obstacle's swept segment [q, q + v H_i]:
+        # a circle around the midpoint of [q, q + v max(H)] encloses them all.
+        hor = horizons(p, rad, vmax)
+        hmax = float(hor.max()) if n else 0.0
+        reach_r = float((hor * vmax).max()) if n else 0.0
+        mid = opos + ovel * (0.5 * hmax)
+        sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
+        reach = np.maximum(reach, norm(mid - centre) + sweep)
+    # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
+    c.crowd = crowd = p.safety
+    if crowd and p.keep_right > 0 and n:
+        # keep_right: a moving robot j is oncoming for robots up to keep_right_distance D ahead of it,
+        # within ~45 degrees of its velocity and r_i + r_j + gap of its line: all within 0.74 D + that
+        # of the point D / 2 ahead of it (parked robots are never oncoming).
+        D = p.keep_right_distance
+        mv = np.flatnonzero(ospeed[m:] > 0.05) + m
+        if len(mv):
+            c_kr = opos[mv] + ovel[mv] * (0.5 * D / ospeed[mv])[:, None]
+            r_kr = 0.74 * D + orad[mv] + rmax + p.keep_right_gap
+            reach = reach.copy()
+            reach[mv] = np.maximum(reach[mv], norm(c_kr - centre[mv]) + r_kr)
+    ii, jj = pairs(pos, centre, reach, owner, c.cull)
+    if robots.group is not None or tracks.group is not None:
+        rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
+        tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
+        same = rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
+        ii, jj = ii[same], jj[same]
+    c.ii, c.jj = ii, jj
+
+
+def forces(c: Tick) -> None:
+    """Repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion (eq. 3-4)."""
+    p, n, pos, rad = c.p, c.n, c.pos, c.rad
+    f_rep = np.zeros((n, 2))
+    f_esc = np.zeros((n, 2))
+    ogain = np.ones(len(c.opos))
+    if c.crowd:  # robot pairs' APF terms get robot_repulsion
+        ogain[c.m:] = p.robot_repulsion
+    pair_forces(pos, rad, c.opos, c.ovel, c.orad, c.ii, c.jj, c.ell_r, p.b, p.k1, p.eta, p.rho_min,
+                p.escape_gain if c.any_ell else 0.0, ogain, f_rep, f_esc)
+    c.rel = pos[c.ii] - c.opos[c.jj] if c.any_pred else None
+
+    f_static = c.zeros2.copy()
+    field = c.field
+    if field is not None and n:
+        dd, gg = field.sample(pos)
+        rho_s = dd - 0.5 * field.resolution - rad
+        gn = norm(gg)
+        ms = apf.repulsion_magnitude(rho_s, p.rho0_static, eta=p.eta_static, rho_min=p.rho_min)
+        f_static = gg / np.maximum(gn, EPS)[:, None] * (ms * (gn > 1e-6))[:, None]
+
+    active = c.active
+    f_rep[~active] = 0.0
+    f_esc[~active] = 0.0
+    f_static[~active] = 0.0
+    c.f_rep, c.f_esc, c.f_static = f_rep, f_esc, f_static
+
+
+def command(c: Tick) -> None:
+    """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
+    keep-right (with the safety layer on)."""
+    p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
+    force = f_att + c.f_rep + c.f_esc + c.f_static
+    fmag = norm(force)
+    f_sat = p.xi * np.maximum(np.minimum(p.d_star, c.dist_to_go), 1e-6)
+    speed = vmax * np.minimum(1.0, fmag / f_sat)
+    brake = np.sqrt(2.0 * p.max_accel * np.maximum(c.to_goal - 0.5 * p.goal_tolerance, 0.0))
+    speed = np.minimum(speed, np.maximum(brake, np.minimum(vmax, 0.02)))
+    speed = np.minimum(speed, c.to_goal / max(c.dt, 1e-6))
+    u = force / np.maximum(fmag, EPS)[:, None] * speed[:, None]
+    u[~active] = 0.0
+    if c.any_ell:
+        avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
+        u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
+    if c.crowd:
+        u = keep_right(p, c.field, pos, rad, vmax, u, f_att, active, c.ii, c.jj, c.opos, c.ovel, c.orad,
+                       c.owner >= 0)
+    c.u = u
+
+
+def evasion(c: Tick) -> None:
+    """Predictive mode: time-to-collision evasion with a committed passing side (`planning.evasion.evade`)."""
+    c.threat = np.zeros(c.n, bool)
+    c.evade_key = c.state.evade_key.copy()
+    c.evade_side = c.state.evade_side.copy()
+    if c.any_pred and len(c.ii):
+        ei, ej, erel = c.ii, c.jj, c.rel
+        if c.crowd and EVADE_TRACKS_ONLY:  # robot pairs are the safety layer's (reciprocal)
+            tk = c.owner[c.jj] < 0
+            ei, ej, erel = c.ii[tk], c.jj[tk], c.rel[tk]
+        c.u, c.threat, c.evade_key, c.evade_side = evade(
+            c.p, c.robots, c.u, c.f_att, c.active & c.pred_r, ei, ej, erel, c.opos, c.ovel, c.orad, c.okey,
+            c.field, c.evade_key, c.evade_side)
+
+
+def safety_layer(c: Tick) -> None:
+    """The safety layer: the closest velocity that stays safe (`planning.safety.safe_commands`)."""
+    c.safety_changed, c.v_cap = np.zeros(c.n, bool), None
+    if c.p.safety and c.n:
+        # every robot is served: a parked or idle one (command 0) steps aside from what would hit it
+        served = np.ones(c.n, bool)
+        c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.vel, c.u, served, c.tracks,
+                                                              c.field, c.dt, c.cull)
+
+
+def actuation(c: Tick) -> None:
+    """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
+    p, robots, vel, vmax, u, active = c.p, c.robots, c.vel, c.vmax, c.u, c.active
+    safety_changed, v_cap = c.safety_changed, c.v_cap
+    du = u - vel
+    dn = norm(du)
+    lim = p.max_accel * c.dt
+    cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, EPS))[:, None]
+    cmd_xy[~active & ~safety_changed & (norm(vel) <= lim)] = 0.0
+    cmd_vw = np.zeros((c.n, 2))
+    if robots.diff_drive.any():
+        cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
+        v_now = vel[:, 0] * np.cos(robots.yaw) + vel[:, 1] * np.sin(robots.yaw)
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
+        if v_cap is not None:  # the safe forward speed along the heading; brake at most max_accel
+            capped = np.maximum(np.minimum(cmd_vw[:, 0], v_cap), v_now - lim)
+            safety_changed |= robots.diff_drive & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS)
+            cmd_vw[:, 0] = capped
+        cmd_vw[~active & ~safety_changed] = 0.0
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
+    c.cmd_xy = within(cmd_xy, vmax)
+    c.cmd_vw = cmd_vw
+    c.safety_changed = safety_changed
+
+
+def progress(c: Tick) -> None:
+    """Progress checker (``stuck_distance`` within ``stuck_time``), parked-robot deadlocks, state codes."""
+    p, st, t, pos, active = c.p, c.state, c.t, c.pos, c.active
+    moved = norm(pos - st.ref_pos) >= p.stuck_distance
+    ref_pos = np.where((moved | ~active)[:, None], pos, st.ref_pos)
+    ref_t = np.where(moved | ~active, t, st.ref_t)
+    stuck = active & (t - ref_t >= p.stuck_time)
+    # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
+    replans = (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan
+    if c.crowd and p.parked_time < p.stuck_time:
+        stuck |= replans & (t - ref_t >= p.parked_time) & blocked_by_parked(pos, c.rad, active, c.ii, c.jj,
+                                                                              c.owner, p.parked_gap)
+    c.want_replan = stuck & ~st.stuck & replans
+
+    code = np.full(c.n, NAVIGATING, np.int64)
+    code[~c.has_path] = IDLE
+    code[stuck] = STUCK
+    code[c.reached] = REACHED
+    code[c.robots.failed] = FAILED
+    c.code = code
+    c.new_state = ControllerState(c.anchor_idx, c.reached, ref_pos, ref_t, stuck, c.evade_key, c.evade_side)
+
+
+#: The stages of `step`, in order (name, function of the `Tick`).
+STAGES: tuple[tuple[str, Callable[[Tick], None]], ...] = (
+    ("anchors", anchors),
+    ("obstacles", obstacles),
+    ("forces", forces),
+    ("command", command),
+    ("evasion", evasion),
+    ("safety", safety_layer),
+    ("actuation", actuation),
+    ("progress", progress),
+)
+
+
+def step(
+    params: ControllerParams,
+    robots: RobotBatch,
+    state: ControllerState,
+    tracks: Tracks,
+    *,
+    t: float,
+    dt: float,
+    field: StaticField | None = None,
+    cull: bool | None = None,
+) -> StepResult:
+    """One control step for N robots among M tracks: a pure function of its arguments.
+
+    Parameters
+    ----------
+    params : ControllerParams
+        Gains, ranges, limits and the mode.
+    robots : RobotBatch
+        The robots' measured states and paths (world frame, m, m/s, rad).
+    state : ControllerState
+        Carried from the previous step (`ControllerState.initial` the first time).
+    tracks : Tracks
+        Moving obstacles (M). The robots themselves are added as further
+        obstacles to each other, with their measured velocities.
+    t : float
+        Time of this step [s] (any clock, monotonic).
+    dt : float
+        Time until the next step [s]; scales the acceleration limit.
+    field : StaticField, optional
+        The static map's distance field (`static_field`); None: no walls.
+    cull : bool, optional
+        Find robot-obstacle pairs in range with a uniform-grid spatial hash (True) or test all
+        N x (M + N) pairs densely (False, the benchmark's peer). Default: dense
+        up to 4096 pairs, culled above. The result is the same either way.
+
+    Returns
+    -------
+    StepResult
+        Commands, states, anchors, the next state and the force terms.
+
+    Notes
+    -----
+    Runs `STAGES` in order on one `Tick`. Per robot at q with anchor q_a (the goal in ``apf`` mode):
+    F = F_att (eq. 1-2, capped) + sum of F_rep over obstacles in range
+    (eq. 3-4, rho = centre distance minus both radii; rho0 = b, or the elliptic
+    range of eq. 5-7) + perpendicular escape (section 5.4, elliptic and
+    predictive) + the static map's repulsion (eq. 3-4 on the distance field,
+    normal = its gradient). The command is
+    ``max_speed * F / max(|F|, xi * min(d_star, L))`` (L the distance to go),
+    capped by the braking speed sqrt(2 * max_accel * L) and L / dt, then
+    acceleration-limited. Far robot-obstacle pairs are culled with a uniform-grid
+    spatial hash (compiled with numba), so the cost grows with the pairs in
+    range, not N * M.
+
+    The predictive mode then checks each pair's closest approach under the
+    command (time-to-collision). A robot with a threat within ``horizon``
+    scores candidate velocities (``n_directions`` headings at full and half
+    speed, and standing still) against every obstacle in range and the static
+    map, commits to a passing side for its most urgent threat (the side it is
+    already on; the right when exactly head-on) and keeps it. If no candidate
+    escapes, the least bad one wins, which slows it down or backs it off
+    (yielding).
+    """
+    n = len(robots.pos)
+    vmax = robots.max_speed
+    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, pos=robots.pos,
+             vel=within(robots.vel, vmax),  # a reported speed beyond the limit is not trusted
+             rad=robots.radius, vmax=vmax, zeros2=np.zeros((n, 2)))
+    for _name, stage in STAGES:
+        stage(c)
+    return StepResult(c.cmd_xy, c.cmd_vw, c.code, c.anchor, c.new_state, c.f_att, c.f_rep, c.f_esc,
+                      c.f_static, c.threat, c.want_replan, c.safety_changed)
