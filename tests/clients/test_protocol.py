@@ -197,7 +197,7 @@ def test_track_ids_may_be_integers():
     (j({"t": 1, "ids": ["a"], "poses": [[0] * 5], "reply": "sometimes"}), "'reply' must be one of"),
     (b'{"t": 1, "ids": ["a"], "poses": [[0, 0, 0, 0, 1e999]]}', "not finite"),
     (b"LSP1" + b"\x00" * 3, "malformed"),
-    (wire._BIN_MAGIC + BatchedPoses(1.0, ("a",), np.zeros((1, 5))).encode(binary=True)[4:-8], "header says"),
+    (b"LSP1" + BatchedPoses(1.0, ("a",), np.zeros((1, 5))).encode(binary=True)[4:-8], "header says"),
 ])
 def test_batched_poses_refusals(payload, match):
     with pytest.raises(ProtocolError, match=match):
@@ -243,3 +243,10 @@ def test_any_finite_pose_round_trips(vals):
     p = Pose(*vals)
     assert Pose.decode(p.encode()) == p
     assert Pose.decode(wire.encode_pose(*vals)) == p
+
+
+def test_the_package_exports_every_public_name_it_documents():
+    public = {name for name in dir(wire) if not name.startswith("_")} - {
+        "annotations", "batches", "errors", "keys", "limits", "messages"}
+    assert sorted(wire.__all__) == sorted(public)
+    assert repr(ProtocolError("x")) == "ProtocolError('x')" and ProtocolError.__module__ == "clients.protocol"

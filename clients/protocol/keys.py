@@ -1,0 +1,134 @@
+"""Key expressions of the protocol: prefixes, subscription patterns, identifiers and key builders.
+
+Identifiers (robot, fleet, source, node id) are 1 to 64 characters of
+``[A-Za-z0-9_-]``; anything else in a key is a `ProtocolError`.
+"""
+
+from __future__ import annotations
+
+import re
+
+from clients.protocol.errors import ProtocolError
+
+__all__ = [
+    "ALIVE_CONTROLLER_PREFIX", "ALIVE_CONTROLLER_SUB", "ALIVE_PREFIX", "ALIVE_ROBOT_PREFIX",
+    "ALIVE_ROBOT_SUB",
+    "CMDS_PREFIX", "CMDS_SUB", "CMD_PREFIX", "CMD_SUB", "GOAL_PREFIX", "GOAL_SUB", "MAX_ID_LENGTH",
+    "PATH_PREFIX", "PATH_SUB", "PLAN_PREFIX", "PLAN_SUB", "POSES_PREFIX", "POSES_SUB", "POSE_PREFIX",
+    "POSE_SUB", "PREFIX", "STATUS_PREFIX", "STATUS_SUB", "TRACKS_PREFIX", "TRACKS_SUB",
+    "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "goal_key", "path_key",
+    "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key",
+]
+
+PREFIX = "lodestar"
+POSE_PREFIX = "lodestar/pose"
+POSES_PREFIX = "lodestar/poses"
+CMD_PREFIX = "lodestar/cmd"
+CMDS_PREFIX = "lodestar/cmds"
+GOAL_PREFIX = "lodestar/goal"
+TRACKS_PREFIX = "lodestar/tracks"
+PATH_PREFIX = "lodestar/path"
+PLAN_PREFIX = "lodestar/plan"
+STATUS_PREFIX = "lodestar/status"
+ALIVE_PREFIX = "lodestar/alive"
+ALIVE_CONTROLLER_PREFIX = "lodestar/alive/controller"
+ALIVE_ROBOT_PREFIX = "lodestar/alive/robot"
+
+#: Subscription patterns (one chunk wildcard: ids never contain '/').
+POSE_SUB = POSE_PREFIX + "/*"
+POSES_SUB = POSES_PREFIX + "/*"
+CMD_SUB = CMD_PREFIX + "/*"
+CMDS_SUB = CMDS_PREFIX + "/*"
+GOAL_SUB = GOAL_PREFIX + "/*"
+TRACKS_SUB = TRACKS_PREFIX + "/*"
+PATH_SUB = PATH_PREFIX + "/*"
+PLAN_SUB = PLAN_PREFIX + "/*"
+STATUS_SUB = STATUS_PREFIX + "/*"
+ALIVE_CONTROLLER_SUB = ALIVE_CONTROLLER_PREFIX + "/*"
+ALIVE_ROBOT_SUB = ALIVE_ROBOT_PREFIX + "/*"
+
+#: Longest robot / fleet / source / node id (characters of [A-Za-z0-9_-]).
+MAX_ID_LENGTH = 64
+#: Largest accepted payload of a single-robot message (pose, cmd, goal, status) [bytes].
+
+_ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+# --------------------------------------------------------------------------- keys
+
+
+def check_id(value: str, what: str = "robot id") -> str:
+    """Return ``value`` if it is a valid identifier, else raise `ProtocolError`."""
+    if not isinstance(value, str) or _ID_RE.fullmatch(value) is None:
+        shown = value[:80] if isinstance(value, str) else type(value).__name__
+        raise ProtocolError(f"bad {what} {shown!r}: expected 1..{MAX_ID_LENGTH} characters of [A-Za-z0-9_-]")
+    return value
+
+
+def pose_key(robot: str) -> str:
+    """``lodestar/pose/{robot}``."""
+    return f"{POSE_PREFIX}/{check_id(robot)}"
+
+
+def poses_key(fleet: str) -> str:
+    """``lodestar/poses/{fleet}``."""
+    return f"{POSES_PREFIX}/{check_id(fleet, 'fleet id')}"
+
+
+def cmd_key(robot: str) -> str:
+    """``lodestar/cmd/{robot}``."""
+    return f"{CMD_PREFIX}/{check_id(robot)}"
+
+
+def cmds_key(fleet: str) -> str:
+    """``lodestar/cmds/{fleet}``."""
+    return f"{CMDS_PREFIX}/{check_id(fleet, 'fleet id')}"
+
+
+def goal_key(robot: str) -> str:
+    """``lodestar/goal/{robot}``."""
+    return f"{GOAL_PREFIX}/{check_id(robot)}"
+
+
+def tracks_key(source: str) -> str:
+    """``lodestar/tracks/{source}``."""
+    return f"{TRACKS_PREFIX}/{check_id(source, 'track source id')}"
+
+
+def path_key(robot: str) -> str:
+    """``lodestar/path/{robot}``."""
+    return f"{PATH_PREFIX}/{check_id(robot)}"
+
+
+def plan_key(robot: str) -> str:
+    """``lodestar/plan/{robot}``."""
+    return f"{PLAN_PREFIX}/{check_id(robot)}"
+
+
+def status_key(robot: str) -> str:
+    """``lodestar/status/{robot}``."""
+    return f"{STATUS_PREFIX}/{check_id(robot)}"
+
+
+def alive_controller_key(node_id: str) -> str:
+    """``lodestar/alive/controller/{node_id}``."""
+    return f"{ALIVE_CONTROLLER_PREFIX}/{check_id(node_id, 'node id')}"
+
+
+def alive_robot_key(robot: str) -> str:
+    """``lodestar/alive/robot/{robot}``."""
+    return f"{ALIVE_ROBOT_PREFIX}/{check_id(robot)}"
+
+
+def robot_from_key(key: str, prefix: str) -> str:
+    """The id after ``prefix + '/'`` in ``key`` (robot, fleet or source), validated.
+
+    Raises
+    ------
+    ProtocolError
+        If ``key`` does not start with the prefix or the id is malformed.
+    """
+    key = str(key)
+    head = prefix + "/"
+    if not key.startswith(head):
+        raise ProtocolError(f"key {key[:100]!r} is not under {head!r}")
+    return check_id(key[len(head):], "id in key " + repr(key[:100]))
