@@ -107,7 +107,8 @@ class Worker:
 
 
 def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
-              hang_for: float = 3.0, duration: float = 60.0, rate: float = 20.0, lease: float = 1.0, max_speed: float = 1.0,
+              hang_for: float = 3.0, duration: float = 60.0, rate: float = 20.0, lease: float = 1.0,
+              max_speed: float = 1.0,
               spawn_timeout: float = 90.0, tmp: Path | None = None) -> dict[str, Any]:
     """One fleet run with ``fault`` ("kill", "hang" or "none") on worker w0; returns the figures."""
     if fault not in ("kill", "hang", "none"):
@@ -115,7 +116,8 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     lanes = max(2, min(10, robots // 5))
     width, height = 14.0, 1.5 * 2 + (lanes - 1) * 1.0
     grid = lane_map(width, height)
-    routes = lane_routes(robots, width=width, height=height, spacing=max(1.0, 10.0 / math.ceil(robots / lanes)))
+    spacing = max(1.0, 10.0 / math.ceil(robots / lanes))
+    routes = lane_routes(robots, width=width, height=height, spacing=spacing)
     ep = f"tcp/127.0.0.1:{free_port()}"
     own_tmp = tempfile.TemporaryDirectory() if tmp is None else None
     base = Path(own_tmp.name) if own_tmp is not None else tmp

@@ -172,7 +172,7 @@ def test_workers_share_robots_and_hand_over_within_one_tick(tmp_path):
                 first_new = min(at for at, w in got if w == "wc")
                 late_old = [at for at, w in got if w == owner2[rid] and at > first_new]
                 assert len(late_old) <= 1, (rid, late_old, first_new)  # within one tick of the new owner
-            assert all(w != "we" for _, _, w in fleet.commands())  # the other fleet's worker never commands these
+            assert all(w != "we" for _, _, w in fleet.commands())  # the other fleet's worker: never
             assert nodes[2].health()["workers"] == ["we"] and nodes[2].robot_states() == {}
 
             # wc leaves (closed): its robots go back to their owners under {wa, wb} at once
