@@ -95,6 +95,7 @@ from clients import protocol as wire
 from clients.zenoh_config import make_config
 from planning.errors import LodestarError, MapNotFound
 from service.admission import MAX_NEW_ROBOTS_PER_TICK, GoalIntake, PlanQueue
+from service.map_share import MapCache, MapServer
 from service.node_ingest import IngestMixin
 from service.node_intake import RING, IntakeMixin, Item
 from service.node_metrics import NodeMetrics, RateLimitedLog
@@ -108,6 +109,8 @@ __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
 
 log = logging.getLogger(__name__)
 
+#: How long the planner thread waits for an answer on lodestar/map/{id} [s].
+MAP_FETCH_TIMEOUT_S = 5.0
 _MAP_SUFFIXES = frozenset({".yaml", ".yml", ".map", ".png", ".pgm", ".npy", ".json"})
 
 class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
@@ -191,6 +194,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._alive_sub: Any = None
         self._foreign = 0  # poses of other workers' robots since the last tick (dropped unread)
         self._last_tick_start = math.nan
+        self._fetched = MapCache()  # maps fetched over Zenoh, by id
+        self._map_server: MapServer | None = None
         self._peer_source = "ctl-" + self.node_id[:60]  # our robots as tracks, for the other workers
 
     # ------------------------------------------------------------------ lifetime
@@ -236,6 +241,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             self._token = s.liveliness().declare_token(self._shard.token_key)
             self._alive_sub = s.liveliness().declare_subscriber(self._shard.watch_key, self._shard.on_alive,
                                                                 history=True)
+            if self.store is not None:  # this node's store answers lodestar/map/{id} (service.map_share)
+                self._map_server = MapServer(s, self.store)
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
             self._metrics.healthy.set(1)
             for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop),
@@ -264,6 +271,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         with self._token_lock:
             session, self._session = self._session, None
             self._token = None
+        if self._map_server is not None:
+            self._map_server.close()
+            self._map_server = None
         if session is not None:
             try:
                 session.close()
@@ -438,13 +448,27 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                                 "with MAP_NOT_FOUND until it is uploaded", arg)
 
     def grid(self, map_id: str) -> Any:
-        """The grid of ``map_id`` (store or preloaded); raises `MapNotFound`."""
+        """The grid of ``map_id``: preloaded, from the store, else over Zenoh (``service.map_share``).
+
+        A map fetched over Zenoh stays cached by id, so the worker goes on while the service restarts.
+        Raises `MapNotFound`. Runs on the planner thread (a fetch waits up to ``MAP_FETCH_TIMEOUT_S``).
+        """
         g = self._grids.get(map_id)
         if g is not None:
             return g
-        if self.store is None:
-            raise MapNotFound(f"map {map_id!r} not found (no store)")
-        return self.store.get(map_id)
+        g = self._fetched.get(map_id)
+        if g is not None:
+            return g
+        local: MapNotFound | None = None
+        if self.store is not None:
+            try:
+                return self.store.get(map_id)
+            except MapNotFound as exc:
+                local = exc
+        s = self._session
+        if s is None:
+            raise local or MapNotFound(f"map {map_id!r} not found (no store, no session)")
+        return self._fetched.fetch(s, map_id, MAP_FETCH_TIMEOUT_S)
 
     # ------------------------------------------------------------------ planner thread
 

@@ -18,7 +18,7 @@ BENCHMARKS = {
     "controller": ("bench.controller_step", "time of one controller step for N robots x M tracks"),
     "loop": ("bench.zenoh_loop", "the live Zenoh loop: fleets of 10 to 1000 robots at 20 and 50 Hz"),
     "abuse": ("bench.abuse", "goal, fake-robot and garbage floods against a node while 4 real robots drive"),
-    "failover": ("bench.failover", "a controller worker killed or hung while a sharded 50-robot fleet drives"),
+    "failover": ("bench.failover", "a controller worker killed or hung while a sharded fleet drives"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
 }
 
