@@ -44,7 +44,7 @@ def test_worker_plans_on_a_map_it_fetched_and_keeps_it_while_the_service_is_gone
             with pytest.raises(MapNotFound, match="no one answered"):
                 fetch_map(router, "0" * 24, timeout=1.0)
             robot = TestRobot(ep, "m1", START, GOAL, map_id=map_id).start(60)
-            assert wait_for(lambda: robot.log.paths and "navigating" in robot.log.states, 30), robot.log.states
+            assert wait_for(lambda: robot.log.paths and "navigating" in robot.log.states, 30), robot.log
             robot.stop()
             robot.join(5)
             assert node._fetched.fetched == 1 and server.answered >= 1
