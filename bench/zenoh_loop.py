@@ -67,33 +67,70 @@ def _layout(n: int) -> tuple[np.ndarray, int, int]:
 # --------------------------------------------------------------------------- controller process
 
 
-def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any) -> None:
+class CpuSampler:
+    """This process's CPU time [s] sampled against the monotonic clock every ``every`` s (a thread)."""
+
+    def __init__(self, every: float = 0.25) -> None:
+        self.samples: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._every = every
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            self.samples.append((time.monotonic(), time.process_time()))
+            if self._stop.wait(self._every):
+                self.samples.append((time.monotonic(), time.process_time()))
+                return
+
+    def stop(self) -> list[tuple[float, float]]:
+        self._stop.set()
+        self._thread.join(2)
+        return list(self.samples)
+
+
+def cpu_in(samples: list[tuple[float, float]], t0: float, t1: float) -> float:
+    """CPU seconds spent between monotonic ``t0`` and ``t1``, interpolated from `CpuSampler` samples."""
+    if len(samples) < 2:
+        return math.nan
+    a = np.asarray(samples, dtype=float)
+    return float(np.interp(t1, a[:, 0], a[:, 1]) - np.interp(t0, a[:, 0], a[:, 1]))
+
+
+def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
+                     node_id: str = "bench", listen: bool = True) -> None:
     from planning.grid import OccupancyGrid
     from service.node import ControllerNode, NodeOptions
 
     grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
-    settings = SimpleNamespace(zenoh_listen=[endpoint], zenoh_connect=[], zenoh_config=None,
+    settings = SimpleNamespace(zenoh_listen=[endpoint] if listen else [],
+                               zenoh_connect=[] if listen else [endpoint], zenoh_config=None,
                                default_map="bench")
-    options = NodeOptions(rate_hz=rate, node_id="bench", max_speed=MAX_SPEED)
+    options = NodeOptions(rate_hz=rate, node_id=node_id, max_speed=MAX_SPEED, max_robots=20_000,
+                          goal_budget=2000)
     node = ControllerNode(settings, None, options=options, grids={"bench": grid})
     node.start()
+    cpu = CpuSampler()
     try:
-        out.put(("ready", None))
+        out.put(("ready", node_id))
         stop.wait(600)
     finally:
         node.close()
         s = node.stats
         out.put(("controller", {"tick_log": list(s.tick_log), "dropped": s.dropped_total(),
-                                "errors": s.tick_errors, "commands": s.commands}))
+                                "errors": s.tick_errors, "commands": s.commands, "node_id": node_id,
+                                "cpu": cpu.stop(), "handovers": dict(s.handovers)}))
 
 
 # --------------------------------------------------------------------------- fleet process
 
 
 def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, warmup: float,
-                duration: float, out: Any) -> None:
+                duration: float, out: Any, workers: Any = None) -> None:
     import zenoh
 
+    from clients import ownership
     from clients import protocol as wire
     from clients.zenoh_config import make_config
 
@@ -118,11 +155,13 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     window = [math.inf, math.inf]  # monotonic s, comparable with the controller's tick log (same host)
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(wire.cmds_key("fleet") if batched else wire.CMD_SUB, on_cmd)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            if any(r.ok for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)):
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # every worker is up before the goals go (each hears them all)
+            if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) \
+                    >= len(workers or [1]):
                 break
             time.sleep(0.1)
+        cpu = CpuSampler()
         for i, rid in enumerate(ids):
             s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
                                                 max_speed=MAX_SPEED).encode())
@@ -199,7 +238,9 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     for at, key, b in raw:
         if batched:
             m = wire.BatchedCommands.decode(b)
-            seqs.setdefault(-1, []).append(m.seq)
+            # one batch per worker and tick, each numbered by its worker: gaps are counted per worker
+            w = ownership.owner(m.ids[0], workers) if workers and m.ids else None
+            seqs.setdefault(-1 - (workers.index(w) if w in (workers or []) else 0), []).append(m.seq)
             for rid, pt in zip(m.ids, m.pose_t.tolist(), strict=True):
                 answers.setdefault((index[rid], pt), at)
         else:
@@ -220,7 +261,8 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     got_cmds = sum(len(v) for v in seqs.values())
     expected = sum(max(v) - min(v) + 1 for v in seqs.values() if v)
     out.put(("fleet", {"sent": sent, "answered": answered, "lat": lat, "window": window,
-                       "delivered": got_cmds / expected if expected else 0.0, "served": int(heard.sum())}))
+                       "delivered": got_cmds / expected if expected else 0.0, "served": int(heard.sum()),
+                       "cpu": cpu.stop()}))
 
 
 def run_config(n: int, rate: float, keys: str, *, locked: bool = True, warmup: float = 1.0,

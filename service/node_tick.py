@@ -30,6 +30,33 @@ log = logging.getLogger("service.node")
 _STATE_SET = frozenset(wire.STATES)
 #: Track sources named so are other controller workers' robots (``service.sharding``).
 PEER_PREFIX = "ctl-"
+#: Another worker's robot enters this worker's controller when it is within this of one of its robots [m]
+#: (two 1 m/s robots close 4 m in 2 s: beyond the safety layer's robot horizon and the keep-right range).
+PEER_RANGE_M = 4.0
+
+
+def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
+          reach: float) -> tuple[list[str], np.ndarray]:
+    """The peers (``ids``, rows ``[x, y, ...]``) within about ``reach`` [m] of a robot in ``poses``.
+
+    A uniform grid of cell ``reach``: a peer is kept when one of the 3 x 3 cells around its cell holds one
+    of the robots (every peer within ``reach`` is kept, and some up to 2.9 ``reach`` away). Vectorised.
+    """
+    if not ids or not poses:
+        return [], rows[:0]
+    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64)
+    big = np.int64(1 << 31)
+    oc = np.floor(own / reach).astype(np.int64)
+    occupied = np.unique(oc[:, 0] * big + oc[:, 1])
+    pc = np.floor(rows[:, :2] / reach).astype(np.int64)
+    keep = np.zeros(len(ids), bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            keep |= np.isin((pc[:, 0] + dx) * big + (pc[:, 1] + dy), occupied, assume_unique=False)
+    if keep.all():
+        return ids, rows
+    k = np.flatnonzero(keep)
+    return [ids[i] for i in k.tolist()], rows[k]
 
 
 class TickMixin:
@@ -135,7 +162,8 @@ class TickMixin:
             if not poses:
                 continue
             if peer_ids or mc.peers:
-                poses.update(mc.sync_peers(peer_ids, peer_rows, o.max_speed))
+                near_ids, near_rows = _near(poses, peer_ids, peer_rows, PEER_RANGE_M)
+                poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt)
             except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others

@@ -19,6 +19,7 @@ BENCHMARKS = {
     "loop": ("bench.zenoh_loop", "the live Zenoh loop: fleets of 10 to 1000 robots at 20 and 50 Hz"),
     "abuse": ("bench.abuse", "goal, fake-robot and garbage floods against a node while 4 real robots drive"),
     "failover": ("bench.failover", "a controller worker killed or hung while a sharded fleet drives"),
+    "scale": ("bench.scale", "1-3 sharded controller workers, 1000-5000 robots: latency, CPU per robot"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
 }
 
