@@ -196,6 +196,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._last_tick_start = math.nan
         self._fetched = MapCache()  # maps fetched over Zenoh, by id
         self._map_server: MapServer | None = None
+        self._worker_attachment = self.node_id.encode()  # on every batched commands message
         self._peer_source = "ctl-" + self.node_id[:60]  # our robots as tracks, for the other workers
 
     # ------------------------------------------------------------------ lifetime

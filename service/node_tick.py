@@ -236,8 +236,9 @@ class TickMixin:
     def _publish_peer_tracks(self, t_wall: float, fresh_after: float) -> None:
         """This worker's robots as tracks on ``lodestar/tracks/ctl-{worker}``, for the other workers.
 
-        A worker's controller sees only its own robots; the other workers' robots reach it as tracked
-        obstacles (position [m], velocity [m/s] as the robot reported it, radius [m]), one message per tick.
+        Each worker's controller takes the other workers' robots within `PEER_RANGE_M` of its own as robots
+        without a path (position [m], velocity [m/s] as the robot reported it, radius [m]); one message per
+        tick while another worker of the group is alive.
         """
         parts = []
         for rid, r in self._robots.items():
@@ -274,7 +275,8 @@ class TickMixin:
             payload = wire.encode_batched_commands(
                 t_wall, seq, rids, [out[rid][0] for rid in rids], [robots[rid].pose_t for rid in rids],
                 [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
-            self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload)
+            # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
+            self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)
             for rid in rids:
                 r = robots[rid]
                 if r.state != r.status_state or r.status_at < status_due:
@@ -307,7 +309,8 @@ class TickMixin:
         except Exception as exc:
             self._warn("publish", f"publishing on {key} failed: {exc}")
 
-    def _publish(self, cache: dict[str, Any], key: str, payload: bytes) -> None:
+    def _publish(self, cache: dict[str, Any], key: str, payload: bytes,
+                 attachment: bytes | None = None) -> None:
         s = self._session
         if s is None:
             return
@@ -315,7 +318,7 @@ class TickMixin:
         try:
             if pub is None:
                 pub = cache[key] = s.declare_publisher(key)
-            pub.put(payload)
+            pub.put(payload, attachment=attachment)
         except Exception as exc:
             self._warn("publish", f"publishing on {key} failed: {exc}")
 

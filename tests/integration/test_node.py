@@ -270,8 +270,13 @@ def test_batched_poses_get_batched_commands_echoing_pose_time(node, endpoint):
         return [m for m in list(got) if set(m.ids) == set(ids)]
 
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
-        sub = s.declare_subscriber(wire.cmds_key("f1"), lambda smp: got.append(
-            wire.BatchedCommands.decode(smp.payload.to_bytes())))
+        workers: list[bytes | None] = []  # the worker id rides in the attachment of a batch
+
+        def on_cmds(smp: zenoh.Sample) -> None:
+            workers.append(None if smp.attachment is None else smp.attachment.to_bytes())
+            got.append(wire.BatchedCommands.decode(smp.payload.to_bytes()))
+
+        sub = s.declare_subscriber(wire.cmds_key("f1"), on_cmds)
         for k, rid in enumerate(ids):
             put_routed(s, wire.goal_key(rid), wire.Goal(5.0, 0.5 + k, radius=0.15).encode())
         pub = s.declare_publisher(wire.poses_key("f1"))
@@ -290,6 +295,7 @@ def test_batched_poses_get_batched_commands_echoing_pose_time(node, endpoint):
     seqs = [m.seq for m in got]
     assert seqs == sorted(set(seqs))  # one message per tick, in order (a loaded link may drop one)
     assert all(st in ("planning", "navigating") for m in got for st in m.states)
+    assert workers and set(workers) == {b"testnode"}
 
 
 class Output:
