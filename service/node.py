@@ -242,6 +242,10 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             self._token = s.liveliness().declare_token(self._shard.token_key)
             self._alive_sub = s.liveliness().declare_subscriber(self._shard.watch_key, self._shard.on_alive,
                                                                 history=True)
+            # the membership before the first tick: a worker joining a running group must not take every
+            # robot for the few milliseconds until the subscriber's history arrives
+            for w in self._query_workers(timeout=2.0) or ():
+                self._shard.join(w)
             if self.store is not None:  # this node's store answers lodestar/map/{id} (service.map_share)
                 self._map_server = MapServer(s, self.store)
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
@@ -329,7 +333,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 "waiting_for_pose": len(self._waiting), "max_robots": self.options.max_robots,
                 "plans_pending": len(self._plans_out), "goals_pending": len(self._goals),
                 "stalls": wd.stalls if wd is not None else 0, "workers_group": self._shard.group,
-                "workers": sorted(self._shard.workers()), "commanding": self._shard.active,
+                "workers": sorted(self._shard.workers()),
+                "commanding": self._shard.active and not self._shard.suspended,
                 "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf)}
 
     def _on_stall(self, age: float) -> None:
@@ -337,8 +342,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._set_token(False)
 
     def _on_recover(self, age: float) -> None:
-        if not self._shard.suspended:  # a suspended worker declares its token when it resumes
-            self._set_token(True)
+        self._set_token(True)
         self._metrics.healthy.set(1)
 
     def _set_token(self, declared: bool) -> None:
@@ -360,56 +364,65 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
 
     @property
     def suspend_after_s(self) -> float:
-        """A tick loop stalled this long [s] (0.8 lease) may have been replaced: the worker suspends."""
-        return max(0.8 * float(self.options.lease_s), 3.0 / float(self.options.rate_hz))
+        """A tick loop stalled this long [s] (the lease) may have been replaced: the worker suspends."""
+        return max(float(self.options.lease_s), 3.0 / float(self.options.rate_hz))
 
     def _suspend(self, gap: float) -> None:
-        """The tick loop stalled for ``gap`` s (a hang, SIGSTOP): stop commanding, re-read the membership.
+        """The tick loop stalled for ``gap`` s (a hang, SIGSTOP): pause commands, re-read the membership.
 
-        Another worker may own this worker's robots by now. The token is withdrawn (so a reconnecting
-        session does not re-announce it before the membership is known again) and a thread re-reads the
-        live tokens (`_resume`); until then the worker publishes no command.
+        Its router may have dropped the session meanwhile (no keep-alive for a lease: the whole process was
+        frozen) and another worker taken its robots over. Until a thread (`_resume`) has re-read the live
+        tokens the worker publishes no command. Only when other workers were alive: alone, nobody can
+        have taken over.
         """
         sh = self._shard
-        if sh.suspended:
+        if sh.suspended or not sh.others():
             return
         sh.suspended = True
         self.stats.suspensions += 1
-        self._set_token(False)
-        log.warning("controller tick loop stalled for %.2f s (about the %.1f s lease): commands paused "
-                    "until the workers' membership is read again", gap, self.options.lease_s)
+        log.warning("controller tick loop stalled for %.2f s (the %.1f s lease): commands paused until the "
+                    "workers' membership is read again", gap, self.options.lease_s)
         th = threading.Thread(target=self._resume, name="lodestar-node-resume", daemon=True)
         th.start()
 
     def _resume(self) -> None:
-        """Re-read the group's tokens through a liveliness query, then declare the token and go on."""
+        """Re-read the group's tokens through a liveliness query, then go on with that membership.
+
+        Waits until another worker answers (so the answer comes through the router, the session being
+        back), at most lease + 0.5 s. If the router's answer lacks this worker's own token (it dropped the
+        session), the token is declared again, so the others hand its share back on the same event that
+        makes this worker take it.
+        """
         sh = self._shard
         give_up = time.monotonic() + float(self.options.lease_s) + 0.5
-        workers: set[str] | None = None
+        got: collections.Counter[str] | None = None
         while not self._stop.is_set():
             got = self._query_workers(timeout=0.5)
-            if got is not None and (got - {self.node_id} or time.monotonic() > give_up):
-                workers = got  # another worker answered (the session is back), or we are alone
-                break
+            if got is not None and (set(got) - {self.node_id} or time.monotonic() > give_up):
+                break  # another worker answered (the session is back), or we are alone
+            got = None
             if self._stop.wait(0.1):
                 return
-        if workers is None:
+        if got is None:
             return
-        sh.reset(workers - {self.node_id})
+        if got[self.node_id] < 2:  # the local token answers once, the router's copy once more
+            self._set_token(False)
+            if self._watchdog is None or self._watchdog.healthy:
+                self._set_token(True)
+        others = set(got) - {self.node_id}
+        sh.reset(others)
         sh.suspended = False
-        if self._watchdog is None or self._watchdog.healthy:
-            self._set_token(True)
-        log.info("controller worker %s resumed with %d other live workers", self.node_id,
-                 len(workers - {self.node_id}))
+        log.info("controller worker %s resumed with %d other live workers", self.node_id, len(others))
 
-    def _query_workers(self, timeout: float) -> set[str] | None:
-        """Live worker ids of the group by a liveliness query (None if the session failed)."""
+    def _query_workers(self, timeout: float) -> collections.Counter[str] | None:
+        """Live worker ids of the group by a liveliness query, with how many answers named each (None if
+        the session failed)."""
         from service.sharding import parse_alive_key
 
         s = self._session
         if s is None:
             return None
-        out: set[str] = set()
+        out: collections.Counter[str] = collections.Counter()
         try:
             for reply in s.liveliness().get(self._shard.watch_key, timeout=timeout):
                 ok = getattr(reply, "ok", None)
@@ -417,7 +430,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                     continue
                 parsed = parse_alive_key(str(ok.key_expr))
                 if parsed is not None and parsed[0] == self._shard.group:
-                    out.add(parsed[1])
+                    out[parsed[1]] += 1
         except Exception as exc:
             self._warn("membership", f"liveliness query failed: {exc!r}")
             return None

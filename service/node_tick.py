@@ -135,7 +135,8 @@ class TickMixin:
         self._ingest_tracks(inbox["tracks"], now)
         self._apply_plans()
         self._sweep(now)
-        if self._shard.active:  # a worker without its token (stalled, suspended) commands nothing
+        sh = self._shard
+        if sh.active and not sh.suspended:  # without its token (stalled) or suspended: no command
             self._control(now, dt, t_tick)
 
     def _control(self, now: float, dt: float, t_wall: float) -> None:

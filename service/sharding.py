@@ -12,9 +12,9 @@ moves only its own share). One rule, on both sides.
 
 - the live workers of the group (the liveliness callback runs on a Zenoh thread: it only updates a set under
   a lock and bumps `version`; the tick thread re-deals robots when the version moved);
-- whether the worker is *active*: its token is declared and it has not been suspended (a worker whose tick
-  loop stopped for about a lease, e.g. SIGSTOP, may already have been replaced; it commands nothing until it
-  has re-read the membership, see `service.node`);
+- whether the worker may command: its token is declared (*active*) and it is not *suspended* (a worker
+  whose tick loop stopped for a lease, e.g. SIGSTOP, may already have been replaced; it commands nothing
+  until it has re-read the membership, see `service.node`);
 - the *shelf*: the last goal of every robot owned by another worker (goals are rare and small: a few hundred
   bytes per robot). When an owner vanishes the survivors take its robots over from the shelf at once,
   without waiting for the robots to re-send their goals (they do too, on every membership change: that
@@ -103,8 +103,9 @@ class Shard:
         #: robot -> its last goal (`clients.protocol.Goal`), for robots another worker owns
         self.shelf: collections.OrderedDict[str, Any] = collections.OrderedDict()
         self.shelf_size = int(shelf_size)
-        #: False while the worker must not command (its token withdrawn, or suspended after a stall)
+        #: False while the worker's token is withdrawn (the tick watchdog found the tick stalled)
         self.active = True
+        #: True from a stall of about a lease until the membership was read again
         self.suspended = False
 
     # -- membership (any thread) ------------------------------------------------------
