@@ -11,8 +11,8 @@ For each worker count, fleet size and pose transport it starts, with spawn, on o
 
 Reported per configuration, over the measured window: poses answered, commands delivered, pose-to-command
 latency p50 / p99 [ms], missed deadlines (ticks skipped or late over ticks scheduled, all workers), the
-workers' CPU [s per s], **robots served per worker CPU-second** (robot-seconds in the window over the
-workers' CPU-seconds in it), and the fleet's and the router's own CPU beside them. Goals (issue 12):
+workers' CPU [s per s], **robots served per worker CPU-second** (robot-seconds answered in the window over
+the workers' CPU-seconds in it), and the fleet's and the router's own CPU beside them. Goals (issue 12):
 robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one key each at 20 Hz with p99
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
@@ -118,15 +118,18 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         per_worker.append(round(cw / span, 3))
     lat = np.asarray(f["lat"]) * 1000.0
     p99 = float(np.percentile(lat, 99)) if len(lat) else None
+    answered = f["answered"] / f["sent"] if f["sent"] else 0.0
     row.update({
         "served": f["served"] / n,
-        "answered": f["answered"] / f["sent"] if f["sent"] else 0.0,
+        "answered": answered,
         "delivered": f["delivered"],
         "lat_p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
         "lat_p99_ms": p99,
         "missed": float(missed / scheduled) if scheduled else None,
         "worker_cpu_per_s": per_worker,
-        "robots_per_worker_cpu_s": n * span / cpu_workers if cpu_workers > 0 else None,
+        # robot-seconds actually served (poses answered) per worker CPU-second: a starved worker that skips
+        # ticks serves less, and is not credited for the CPU it did not spend
+        "robots_per_worker_cpu_s": answered * n * span / cpu_workers if cpu_workers > 0 else None,
         "fleet_cpu_per_s": cpu_in(f["cpu"], w0, w1) / span,
         "router_cpu_per_s": cpu_in(got.get("router", {}).get("cpu", []), w0, w1) / span,
     })
