@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from planning.errors import InvalidRequest
 from service.commands.controller import register
 from service.node import ControllerNode, NodeOptions
 from service.settings import Settings
@@ -25,6 +26,7 @@ def run(*args: str) -> subprocess.CompletedProcess:
     (["--rate", "0"], "INVALID_REQUEST: --rate must be > 0 Hz"),
     (["--mode", "fancy", "--listen", "tcp/127.0.0.1:1"], "INVALID_REQUEST: controller mode 'fancy'"),
     (["--listen", "tcp/127.0.0.1:1", "--default-map", "/no/such/map.yaml"], "INVALID_MAP"),
+    (["--listen", "tcp/127.0.0.1:1", "--workers-group", "a/b"], "INVALID_REQUEST: workers_group must be"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(args, message, tmp_path):
     res = run(*args, "--data-dir", str(tmp_path))
@@ -55,3 +57,18 @@ def test_the_safety_layer_switch_reaches_the_controller(tmp_path, monkeypatch):
     parser = sub.choices["controller"]
     assert parser.parse_args([]).safety is True
     assert parser.parse_args(["--no-safety"]).safety is False
+
+
+def test_worker_flags_reach_the_node_options():
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    args = sub.choices["controller"].parse_args(["--id", "w7", "--workers-group", "east", "--lease", "0.5"])
+    assert (args.node_id, args.workers_group, args.lease) == ("w7", "east", 0.5)
+    assert sub.choices["controller"].parse_args(["--node-id", "w8"]).node_id == "w8"  # the old spelling
+    net = SimpleNamespace(zenoh_connect=["tcp/127.0.0.1:1"], zenoh_listen=[], zenoh_config=None, rate_hz=20.0,
+                          default_map=None)
+    node = ControllerNode(net, None, options=NodeOptions(node_id="w7", workers_group="east", lease_s=0.5))
+    assert node.zenoh_config().get_json("transport/link/tx/lease") == "500"
+    assert node.health()["workers_group"] == "east" and node.health()["workers"] == ["w7"]
+    with pytest.raises(InvalidRequest, match="lease_s must be"):
+        NodeOptions(lease_s=0.0)
