@@ -259,7 +259,7 @@ class IngestMixin:
         mc = self._maps.get(r.map_id)
         if mc is not None:
             mc.remove(rid)
-        for ent in (r.publisher, r.token):
+        for ent in (r.publisher, r.status_pub, r.token):
             if ent is not None:
                 with contextlib.suppress(Exception):  # already gone with the session
                     ent.undeclare()

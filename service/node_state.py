@@ -48,7 +48,8 @@ class RobotEntry:
     pose_rx: float = -math.inf
     answered_t: float = math.nan
     fleet: str | None = None
-    publisher: Any = None
+    publisher: Any = None  # declared on lodestar/cmd/{id} while served
+    status_pub: Any = None  # declared on lodestar/status/{id} while served
     token: Any = None
     seq: int = 0
     status_state: str | None = None

@@ -298,7 +298,14 @@ class TickMixin:
             dist = float(math.hypot(r.goal.x - r.pose[0], r.goal.y - r.pose[1]))
         state = r.state if r.state in wire.STATES else RobotState.NAVIGATING
         msg = wire.Status(time.time(), state, r.code, r.detail, r.goal.goal_id, dist)
-        self._put(wire.status_key(r.id), msg.encode())
+        pub = r.status_pub
+        if pub is None:  # not served yet (no pose): a one-off put
+            self._put(wire.status_key(r.id), msg.encode())
+            return
+        try:
+            pub.put(msg.encode())
+        except Exception as exc:
+            self._warn("publish", f"publishing a status failed: {exc}")
 
     def _put(self, key: str, payload: bytes) -> None:
         """One message on ``key`` without a declared publisher (paths and statuses: rare per key)."""
@@ -328,6 +335,7 @@ class TickMixin:
         if s is None:
             return
         r.publisher = s.declare_publisher(wire.cmd_key(r.id))
+        r.status_pub = s.declare_publisher(wire.status_key(r.id))  # a status a second: 4x cheaper declared
         r.token = s.liveliness().declare_token(wire.alive_robot_key(r.id))
 
     def _update_gauges(self) -> None:
