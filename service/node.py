@@ -102,7 +102,7 @@ from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
 from service.node_tick import TickMixin
-from service.sharding import Shard
+from service.sharding import PEERS_PREFIX, PEERS_SUB, Shard
 from service.watchdog import TickWatchdog
 
 __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
@@ -197,7 +197,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._fetched = MapCache()  # maps fetched over Zenoh, by id
         self._map_server: MapServer | None = None
         self._worker_attachment = self.node_id.encode()  # on every batched commands message
-        self._peer_source = "ctl-" + self.node_id[:60]  # our robots as tracks, for the other workers
+        #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
+        self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
+        self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"
 
     # ------------------------------------------------------------------ lifetime
 
@@ -233,7 +235,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         try:
             s = self._session
             for kind, pattern in (("pose", wire.POSE_SUB), ("poses", wire.POSES_SUB),
-                                  ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB)):
+                                  ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
                 ring = max(RING[kind], 2 * self.options.max_robots) if kind == "pose" else RING[kind]
                 sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(ring))
                 self._subs.append((sub, self._make_callback(kind)))

@@ -19,6 +19,7 @@ import zenoh
 from clients import protocol as wire
 from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
+from service.sharding import PEERS_PREFIX, decode_peers
 
 __all__ = ["RING", "IntakeMixin", "Item", "protocol_reason", "trim_heap"]
 
@@ -27,7 +28,7 @@ __all__ = ["RING", "IntakeMixin", "Item", "protocol_reason", "trim_heap"]
 Item = tuple[bytes | int | tuple[str, Any], float]
 #: Samples each subscriber's ring buffer holds (Zenoh drops the oldest beyond: a flood costs bounded memory
 #: and never blocks the session); the intake thread drains them in batches, polling every 0.5 ms when idle.
-RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16}  # pose: at least 2 x max_robots
+RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16, "peers": 16}  # pose: at least 2 x max_robots
 _INTAKE_BATCH = 256
 _INTAKE_IDLE_S = 0.0005
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
@@ -40,6 +41,7 @@ DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
     "poses": (wire.POSES_PREFIX, wire.BatchedPoses.decode),
     "tracks": (wire.TRACKS_PREFIX, wire.Tracks.decode),
     "goal": (wire.GOAL_PREFIX, wire.Goal.decode),
+    "peers": (PEERS_PREFIX, decode_peers),  # other workers' robots (service.sharding)
 }
 
 
@@ -75,7 +77,7 @@ class IntakeMixin:
             except wire.ProtocolError as exc:
                 self._drop(kind, "bad_key", str(exc))
                 return
-            if kind == "tracks" and ident == self._peer_source:
+            if kind == "peers" and ident == self.node_id:
                 return  # our own robots, echoed
             payload = sample.payload
             n = len(payload)

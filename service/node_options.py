@@ -20,7 +20,7 @@ _ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 __all__ = ["KINDS", "NodeOptions", "NodeStats"]
 
 #: The kinds of inbound messages the node subscribes to (its counters are keyed by them).
-KINDS = ("pose", "poses", "tracks", "goal")
+KINDS = ("pose", "poses", "tracks", "goal", "peers")
 
 
 

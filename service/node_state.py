@@ -96,10 +96,14 @@ class MapControl:
         self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
         self.peers: set[str] = set()  # other workers' robots, as "~{id}" (ids never hold "~")
+        self.vmax = 0.0  # the fastest robot's speed limit [m/s] and the largest radius [m] seen on this map
+        self.rmax = 0.0
 
     def set_robot(self, r: RobotEntry) -> None:
         self.ctrl.set_robot(r.id, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics)
         self.robots.add(r.id)
+        self.vmax = max(self.vmax, float(r.max_speed))  # the peers' reach (service.node_tick)
+        self.rmax = max(self.rmax, float(r.radius))
 
     def set_path(self, rid: str, waypoints: list[tuple[float, float]]) -> None:
         self.ctrl.set_path(rid, np.asarray(waypoints, dtype=np.float64))

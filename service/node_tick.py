@@ -22,37 +22,28 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.node_options import KINDS
 from service.node_state import RobotEntry
+from service.sharding import encode_peers
 
 __all__ = ["TickMixin"]
 
 log = logging.getLogger("service.node")
 
 _STATE_SET = frozenset(wire.STATES)
-#: Track sources named so are other controller workers' robots (``service.sharding``).
-PEER_PREFIX = "ctl-"
-#: Another worker's robot enters this worker's controller when it is within this of one of its robots [m]
-#: (two 1 m/s robots close 4 m in 2 s: beyond the safety layer's robot horizon and the keep-right range).
-PEER_RANGE_M = 4.0
+#: Another worker's robot enters this worker's controller when it is within this of one of its robots [m],
+#: plus the distance two robots at the map's top speed close within the safety layer's robot horizon.
+PEER_MARGIN_M = 1.0
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
           reach: float) -> tuple[list[str], np.ndarray]:
-    """The peers (``ids``, rows ``[x, y, ...]``) within about ``reach`` [m] of a robot in ``poses``.
-
-    A uniform grid of cell ``reach``: a peer is kept when one of the 3 x 3 cells around its cell holds one
-    of the robots (every peer within ``reach`` is kept, and some up to 2.9 ``reach`` away). Vectorised.
-    """
+    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses`` (a k-d tree)."""
     if not ids or not poses:
         return [], rows[:0]
+    from scipy.spatial import cKDTree
+
     own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64)
-    big = np.int64(1 << 31)
-    oc = np.floor(own / reach).astype(np.int64)
-    occupied = np.unique(oc[:, 0] * big + oc[:, 1])
-    pc = np.floor(rows[:, :2] / reach).astype(np.int64)
-    keep = np.zeros(len(ids), bool)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            keep |= np.isin((pc[:, 0] + dx) * big + (pc[:, 1] + dy), occupied, assume_unique=False)
+    d, _ = cKDTree(own).query(rows[:, :2], k=1, distance_upper_bound=reach)
+    keep = np.isfinite(d)
     if keep.all():
         return ids, rows
     k = np.flatnonzero(keep)
@@ -133,6 +124,7 @@ class TickMixin:
         self._promotions = MAX_NEW_ROBOTS_PER_TICK
         self._ingest_poses(inbox["pose"], inbox["poses"])
         self._ingest_tracks(inbox["tracks"], now)
+        self._ingest_peers(inbox["peers"], now)
         self._apply_plans()
         self._sweep(now)
         sh = self._shard
@@ -163,7 +155,8 @@ class TickMixin:
             if not poses:
                 continue
             if peer_ids or mc.peers:
-                near_ids, near_rows = _near(poses, peer_ids, peer_rows, PEER_RANGE_M)
+                reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
+                near_ids, near_rows = _near(poses, peer_ids, peer_rows, reach)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt)
@@ -192,64 +185,69 @@ class TickMixin:
                 out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
         self._send_commands(out, t_wall, now)
         if self._shard.others():
-            self._publish_peer_tracks(t_wall, fresh_after)
+            self._publish_peers(t_wall, fresh_after)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
 
     def _merged_tracks(self) -> Any:
-        """Every source's tracks but the other workers' robots (those are robots: `_peer_robots`)."""
+        """Every source's tracks, as one `planning.controller.Tracks`."""
         from planning.controller import Tracks
 
-        arrays, ids = [], []
-        for src, (a, ii, _) in self._tracks.items():
-            if not src.startswith(PEER_PREFIX):
-                arrays.append(a)
-                ids.extend(ii)
-        if not ids:
+        if not self._tracks:
             return Tracks.empty()
-        rows = np.concatenate(arrays)
+        rows = np.concatenate([a for a, _, _ in self._tracks.values()])
+        ids = [i for _, ii, _ in self._tracks.values() for i in ii]
         return Tracks(rows[:, 0:2], rows[:, 2:4], rows[:, 4], ids)
 
-    def _peer_robots(self) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``) from their last tracks message.
+    def _ingest_peers(self, items: dict[str, Any], now: float) -> None:
+        """Other workers' robots from their last ``lodestar/peers/{worker}`` message (expire like tracks)."""
+        for key, (data, rx) in items.items():
+            got = self._decoded("peers", key, data)
+            if got is None:
+                continue
+            worker, (_, ids, rows) = got
+            if worker != self.node_id:
+                self._peers[worker] = (ids, rows, rx)
+        ttl = self.options.track_ttl_s
+        for w in [w for w, (_, _, rx) in self._peers.items() if now - rx > ttl]:
+            del self._peers[w]
 
-        A robot this worker owns now is left out (just taken over, it may still be in its old owner's
-        last message; a killed worker's message stays until ``track_ttl_s``).
+    def _peer_robots(self) -> tuple[list[str], np.ndarray]:
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now.
+
+        A robot just taken over may still be in its old owner's last message (a killed worker's message
+        stays until ``track_ttl_s``).
         """
         robots = self._robots
         ids: list[str] = []
         arrays = []
-        for src, (a, ii, _) in self._tracks.items():
-            if not src.startswith(PEER_PREFIX) or src == self._peer_source:
-                continue
-            n0 = len(src) + 1
-            rids = [i[n0:] for i in ii]
-            keep = [k for k, i in enumerate(rids) if i not in robots]
-            if len(keep) < len(rids):
-                a, rids = a[keep], [rids[k] for k in keep]
-            arrays.append(a)
-            ids.extend(rids)
+        for pids, rows, _ in self._peers.values():
+            keep = [k for k, i in enumerate(pids) if i not in robots]
+            if len(keep) < len(pids):
+                rows, pids = rows[keep], [pids[k] for k in keep]
+            arrays.append(rows)
+            ids.extend(pids)
         if not ids:
             return [], np.zeros((0, 5))
         return ids, np.concatenate(arrays)
 
-    def _publish_peer_tracks(self, t_wall: float, fresh_after: float) -> None:
-        """This worker's robots as tracks on ``lodestar/tracks/ctl-{worker}``, for the other workers.
+    def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
+        """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`).
 
-        Each worker's controller takes the other workers' robots within `PEER_RANGE_M` of its own as robots
-        without a path (position [m], velocity [m/s] as the robot reported it, radius [m]); one message per
-        tick while another worker of the group is alive.
+        Each worker's controller takes the other workers' robots near its own as robots without a path
+        (position [m], velocity [m/s] as the robot reported it, radius [m]); one message per tick while
+        another worker of the group is alive.
         """
-        parts = []
+        ids, rows = [], []
         for rid, r in self._robots.items():
             p = r.pose
             if p is None or r.pose_rx < fresh_after:
                 continue
-            parts.append(f'{{"id":"{rid}","x":{float(p[0])!r},"y":{float(p[1])!r},"vx":{float(p[3])!r},'
-                         f'"vy":{float(p[4])!r},"radius":{float(r.radius)!r}}}')
-        payload = f'{{"t":{float(t_wall)!r},"tracks":[{",".join(parts)}]}}'.encode()
-        self._publish(self._fleet_pubs, wire.tracks_key(self._peer_source), payload)
+            ids.append(rid)
+            rows.append((p[0], p[1], p[3], p[4], r.radius))
+        payload = encode_peers(t_wall, ids, np.asarray(rows, dtype=np.float64).reshape(-1, 5))
+        self._publish(self._fleet_pubs, self._peers_key, payload)
 
     def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
         robots = self._robots

@@ -36,13 +36,57 @@ Examples
 from __future__ import annotations
 
 import collections
+import math
+import re
+import struct
 import threading
 from typing import Any
+
+import numpy as np
 
 from clients import ownership
 from clients import protocol as wire
 
-__all__ = ["Shard", "alive_key", "parse_alive_key", "watch_key"]
+__all__ = ["PEERS_PREFIX", "PEERS_SUB", "Shard", "alive_key", "decode_peers", "encode_peers",
+           "parse_alive_key", "watch_key"]
+
+#: ``lodestar/peers/{worker}``: a worker's robots, once per tick, for the other workers of its group.
+PEERS_PREFIX = "lodestar/peers"
+PEERS_SUB = PEERS_PREFIX + "/*"
+_PEERS_MAGIC = b"LPR1"
+_ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")  # robot ids, as clients.protocol
+_PEERS_HEAD = struct.Struct("<dII")  # t [s, sender's clock], N robots, byte length of the ids
+
+
+def encode_peers(t: float, ids: list[str], rows: np.ndarray) -> bytes:
+    """A worker's robots as one binary message: ``LPR1``, ``<dII`` (t, N, ids length), the ids joined by
+    newlines (UTF-8), then N x 5 little-endian float64 rows ``[x, y, vx, vy, radius]`` (world frame: m,
+    m/s, m). Binary because every worker decodes every other worker's message every tick."""
+    raw = "\n".join(ids).encode()
+    body = np.ascontiguousarray(rows, dtype="<f8").reshape(len(ids), 5)
+    return _PEERS_MAGIC + _PEERS_HEAD.pack(float(t), len(ids), len(raw)) + raw + body.tobytes()
+
+
+def decode_peers(payload: bytes) -> tuple[float, list[str], np.ndarray]:
+    """``(t, ids, rows)`` of an `encode_peers` message; raises `clients.protocol.ProtocolError`."""
+    b = bytes(payload)
+    if b[:4] != _PEERS_MAGIC or len(b) < 4 + _PEERS_HEAD.size:
+        raise wire.ProtocolError("peers: not an LPR1 message")
+    t, n, m = _PEERS_HEAD.unpack_from(b, 4)
+    off = 4 + _PEERS_HEAD.size
+    if len(b) != off + m + 40 * n:
+        raise wire.ProtocolError(f"peers: header says {n} robots and {m} bytes of ids, the message has "
+                                 f"{len(b)} bytes")
+    try:
+        ids = b[off:off + m].decode().split("\n") if n else []
+    except UnicodeDecodeError:
+        raise wire.ProtocolError("peers: ids are not UTF-8") from None
+    if len(ids) != n or any(_ID_RE.fullmatch(i) is None for i in ids):
+        raise wire.ProtocolError("peers: bad robot ids")
+    rows = np.frombuffer(b, dtype="<f8", count=5 * n, offset=off + m).reshape(n, 5).astype(np.float64)
+    if not (math.isfinite(t) and np.isfinite(rows).all() and (rows[:, 4] > 0).all()):
+        raise wire.ProtocolError("peers: a number is not finite (or a radius not > 0)")
+    return t, ids, rows
 
 #: Goals of other workers' robots kept per worker by default.
 SHELF_SIZE = 20_000

@@ -192,3 +192,20 @@ def test_workers_share_robots_and_hand_over_within_one_tick(tmp_path):
             for n in nodes:
                 n.close()
             watch.undeclare()
+
+
+def test_peers_message_round_trips_and_refuses_damage():
+    import numpy as np
+
+    from clients.protocol import ProtocolError
+    from service.sharding import decode_peers, encode_peers
+
+    rows = np.array([[1.0, 2.0, 0.5, 0.0, 0.2], [3.0, 4.0, 0.0, -0.5, 0.25]])
+    t, ids, got = decode_peers(encode_peers(12.5, ["r1", "r2"], rows))
+    assert (t, ids) == (12.5, ["r1", "r2"]) and np.array_equal(got, rows)
+    assert decode_peers(encode_peers(1.0, [], np.zeros((0, 5))))[1] == []
+    good = encode_peers(1.0, ["r1"], rows[:1])
+    bad_radius = encode_peers(1.0, ["r1"], np.array([[1.0, 2.0, 0.0, 0.0, 0.0]]))
+    for damaged in (good[:-1], b"XXXX" + good[4:], bad_radius, good.replace(b"r1", b"r/")):
+        with pytest.raises(ProtocolError):
+            decode_peers(damaged)
