@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -235,7 +236,8 @@ def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
             tuple(sorted(shared.items())))
 
 
-def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list[ScenarioResult]:
+def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
+                  on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -245,6 +247,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
         Controller mode for all of them; by default each scenario's own (a
         batch may mix modes: ``dataclasses.replace(sc, mode=m)`` runs one
         scenario in several modes at once).
+    on_done : callable, optional
+        Called as ``on_done(k)`` when ``k`` more scenarios have finished (for progress bars).
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -263,8 +267,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
         batches.setdefault(_batch_key(sc, sc.controller_params(mode)), []).append(q)
     for members in batches.values():
         batch = [scenarios[q] for q in members]
-        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch]),
-                          strict=True):
+        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch],
+                                              on_done), strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -294,7 +298,8 @@ class _World:
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
+def _run_batch(scs: list[Scenario], modes: list[str],
+               on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
     ctrl = Controller(params, scs[0].grid)
     worlds: list[_World] = []
@@ -336,7 +341,10 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
         for w in live:
             if k >= w.steps:
                 w.done = True
+        n_live = len(live)
         live = [w for w in live if not w.done]
+        if on_done is not None and len(live) < n_live:
+            on_done(n_live - len(live))
         if not live:
             break
         t = k * dt
@@ -379,6 +387,8 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
         cmd[~moving] = 0.0
         pos, yaw, vel = integrate(pos, yaw, vel, cmd, dt, diff_drive=diff, max_speed=vmax,
                                   max_yaw_rate=params.max_yaw_rate)
+    if on_done is not None and live:
+        on_done(len(live))
     results = []
     for w in worlds:
         s = slice(0, w.last + 1)

@@ -17,6 +17,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ from planning.controller import MODES
 from planning.errors import InvalidRequest
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, max_miss_distance, run_scenarios
+from service.progress import interactive, progress
 
 #: The seed paper's Table 3 (response time [s], avoidance distance [m]); None where it reports none.
 PAPER = {
@@ -70,12 +72,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "and obstacle publisher as separate processes; clients.live), same metrics")
     run.add_argument("--png", metavar="OUT", help="draw map, anchors, trajectories and the closest approach "
                      "(several files: OUT-<k>.png)")
+    run.add_argument("--record", metavar="FILE.mcap",
+                     help="write the run as an MCAP recording for Foxglove, in simulated time "
+                     "(several files: FILE-<k>.mcap; docs/foxglove-and-ros2.md)")
     run.set_defaults(func=_run)
     t3 = ss.add_parser("table3", help="the paper's Table 3 for every mode, next to its figures",
                        description="Every speed pair x every mode: response time, avoidance distance, min "
                        "separation, collided, reached, next to the seed paper's figures; plus the dynamic "
                        "trap, higher ratios, a row beyond the evasion bound and the static traps.")
     t3.add_argument("--json", action="store_true", help="print the rows and goals as JSON")
+    t3.add_argument("--png", metavar="OUT", help="draw response time and avoidance distance per speed pair "
+                    "and mode, next to the paper's figures (needs matplotlib)")
     t3.add_argument("--dir", metavar="DIR",
                     help="directory of the scenario files (default: the shipped scenarios/)")
     t3.set_defaults(func=_table3)
@@ -108,14 +115,43 @@ _RUN_COLS = ["id", "reached", "collided", "time_to_goal", "path_length", "min_se
              "state"]
 
 
+def _numbered(path: str, k: int, n: int, suffix: str) -> Path:
+    """``path`` itself for one file, ``stem-k.suffix`` for the k-th of several."""
+    out = Path(path)
+    return out if n == 1 else out.with_name(f"{out.stem}-{k}{out.suffix or suffix}")
+
+
+def _record(scs: list[Scenario], results: list[ScenarioResult], target: str) -> None:
+    from clients.recording import Recorder, RecordingError, record_result
+
+    for k, (sc, r) in enumerate(zip(scs, results, strict=True)):
+        out = _numbered(target, k, len(scs), ".mcap")
+        try:
+            with Recorder(out) as rec:
+                record_result(rec, sc, r)
+        except RecordingError as exc:
+            raise InvalidRequest(str(exc)) from None
+        print(f"wrote {out} ({sum(rec.counts.values())} messages on {len(rec.counts)} channels)",
+              file=sys.stderr)
+
+
 def _run(args: argparse.Namespace) -> int:
     scs = [load_scenario(f) for f in args.files]
+    if args.record and not Path(args.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(args.record).parent)!r} does not exist")
     if args.live:
         from clients.live import run_live
 
-        results = [run_live(f, mode=args.mode) for f in args.files]
+        with progress("live runs", len(args.files), enabled=interactive(args.json)) as advance:
+            results = []
+            for f in args.files:
+                results.append(run_live(f, mode=args.mode))
+                advance()
     else:
-        results = run_scenarios(scs, mode=args.mode)
+        with progress("scenario runs", len(scs), enabled=interactive(args.json) and len(scs) > 1) as advance:
+            results = run_scenarios(scs, mode=args.mode, on_done=advance)
+    if args.record:
+        _record(scs, results, args.record)
     if args.json:
         objs = [r.to_json() for r in results]
         print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
@@ -128,15 +164,24 @@ def _run(args: argparse.Namespace) -> int:
             print(_table(rows, _RUN_COLS))
     if args.png:
         for k, (sc, r) in enumerate(zip(scs, results, strict=True)):
-            out = Path(args.png)
-            if len(scs) > 1:
-                out = out.with_name(f"{out.stem}-{k}{out.suffix or '.png'}")
+            out = _numbered(args.png, k, len(scs), ".png")
             try:
-                out.write_bytes(render_result(sc, r))
+                out.write_bytes(_picture(sc, r))
             except OSError as exc:
                 raise InvalidRequest(f"--png: cannot write {str(out)!r}: {exc.strerror or exc}") from exc
             print(f"wrote {out}", file=sys.stderr)
     return 0 if all(r.success for r in results) else 1
+
+
+def _picture(sc: Scenario, res: ScenarioResult) -> bytes:
+    """The matplotlib figure (`service.plots.scenario_figure`), or without matplotlib the Pillow map."""
+    from service.plots import MissingMatplotlib, scenario_figure
+
+    try:
+        return scenario_figure(sc, res)
+    except MissingMatplotlib as exc:
+        print(f"lodestar scenario: {exc.detail}; drawing the map picture only", file=sys.stderr)
+        return render_result(sc, res)
 
 
 def render_result(sc: Scenario, res: ScenarioResult) -> bytes:
@@ -227,16 +272,17 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
 
 
 def table3_rows(d: Path, *, layer: bool = True, files: list[str] | None = None,
-                modes: tuple[str, ...] = MODES) -> list[dict[str, Any]]:
+                modes: tuple[str, ...] = MODES,
+                on_done: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
     """The rows of ``lodestar scenario table3``: every file in every mode with the safety layer off
     (the paper's modes as published) and, with ``layer``, on; all in as few lockstep batches as
-    possible (the layer's two settings are two batches)."""
+    possible (the layer's two settings are two batches). ``on_done(k)``: k more runs finished."""
     files = files or TABLE3_FILES
     scs = [load_scenario(d / f) for f in files]
     jobs = [(mode, f, with_layer(dataclasses.replace(sc, mode=mode), on), on)
             for on in ((False, True) if layer else (False,)) for mode in modes
             for f, sc in zip(files, scs, strict=True)]
-    results = run_scenarios([j[2] for j in jobs])
+    results = run_scenarios([j[2] for j in jobs], on_done=on_done)
     return [_row(f, mode, sc, res, on) for (mode, f, sc, on), res in zip(jobs, results, strict=True)]
 
 
@@ -244,12 +290,22 @@ def _table3(args: argparse.Namespace) -> int:
     d = _scenario_dir(args.dir)
     scs = [load_scenario(d / f) for f in TABLE3_FILES]
     t0 = time.perf_counter()
-    rows = table3_rows(d)
+    n_runs = len(TABLE3_FILES) * len(MODES) * 2
+    with progress("Table 3 runs", n_runs, enabled=interactive(args.json)) as advance:
+        rows = table3_rows(d, on_done=advance)
     by = {(r["scenario"], r["mode"]): r for r in rows if not r["safety"]}
     on = {(r["scenario"], r["mode"]): r for r in rows if r["safety"]}
     elapsed = time.perf_counter() - t0
     goals = _goals(by, scs)
     layer_bad = _layer_collisions(on)
+    if args.png:
+        from service.plots import table3_figure
+
+        try:
+            Path(args.png).write_bytes(table3_figure(rows))
+        except OSError as exc:
+            raise InvalidRequest(f"--png: cannot write {args.png!r}: {exc.strerror or exc}") from exc
+        print(f"wrote {args.png}", file=sys.stderr)
     if args.json:
         print(json.dumps({"rows": rows, "goals": goals, "layer_on_collisions_within_bound": layer_bad,
                           "seconds": round(elapsed, 2)}, indent=2))
