@@ -178,6 +178,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._session: zenoh.Session | None = None
         self._subs: list[Any] = []
         self._token: Any = None
+        self.ros2: Any = None   # service.node_ros2.Ros2Adapter with options.ros2
         self._warn = RateLimitedLog()
         self._key_ids: dict[str, str] = {}
         self._gauges_at = -math.inf
@@ -222,6 +223,10 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             self._stop.clear()
             self._plans_out.reopen()
             self._token = s.liveliness().declare_token(wire.alive_controller_key(self.node_id))
+            if self.options.ros2:
+                from service.node_ros2 import Ros2Adapter
+
+                self.ros2 = Ros2Adapter(s, kinematics=self.options.kinematics).start()
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
             self._metrics.healthy.set(1)
             for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop),
@@ -247,6 +252,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         for th in self._threads:
             th.join(max(0.0, deadline - time.monotonic()))
         self._threads.clear()
+        if self.ros2 is not None:
+            self.ros2.close()
+            self.ros2 = None
         with self._token_lock:
             session, self._session = self._session, None
             self._token = None

@@ -58,6 +58,8 @@ class NodeOptions:
         Controller mode of ``planning.controller`` (None: its default).
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
+    ros2 : bool
+        Also speak ROS 2 messages (zenoh-bridge-ros2dds keys, `service.node_ros2`). Default False.
     node_id : str or None
         Id in the liveliness key (None: a random 12-hex id).
     """
@@ -77,6 +79,7 @@ class NodeOptions:
     mode: str | None = None
     node_id: str | None = None
     safety: bool = True
+    ros2: bool = False
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -88,8 +91,9 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
-        if isinstance(getattr(settings, "safety", None), bool):
-            kw["safety"] = settings.safety
+        for name in ("safety", "ros2"):
+            if isinstance(getattr(settings, name, None), bool):
+                kw[name] = getattr(settings, name)
         return cls(**kw)
 
     def __post_init__(self) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 from pathlib import Path
@@ -63,9 +64,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=1.0, metavar="S",
                    help="no tick for this long (at least 3 periods) withdraws the liveliness token [s] "
                    "(default 1)")
+    p.add_argument("--ros2", action="store_true", default=_env_flag("LODESTAR_ROS2"),
+                   help="also speak ROS 2 messages over Zenoh in zenoh-bridge-ros2dds's keys: {robot}/odom, "
+                   "{robot}/goal_pose in, {robot}/cmd_vel, {robot}/plan out (also LODESTAR_ROS2=true)")
     p.add_argument("--node-id", default=None, help="id in lodestar/alive/controller/{id} (default random)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
+
+
+def _env_flag(name: str) -> bool:
+    """A boolean environment variable (true/1/yes/on)."""
+    return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")
 
 
 def _open_store(data_dir: Path | None) -> Any:
@@ -93,7 +102,7 @@ def _run(args: argparse.Namespace) -> int:
                           kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
-                          watchdog_s=args.watchdog, safety=args.safety)
+                          watchdog_s=args.watchdog, safety=args.safety, ros2=args.ros2)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -50,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
     z.add_argument("--rate", type=float, metavar="HZ", help="controller rate [Hz] (default 20)")
     z.add_argument("--default-map", metavar="MAP_ID_OR_FILE", help="map the controller uses by default")
+    z.add_argument("--ros2", action="store_true", default=None,
+                   help="the controller also speaks ROS 2 messages (zenoh-bridge-ros2dds keys {robot}/odom, "
+                   "goal_pose in, cmd_vel, plan out; LODESTAR_ROS2; docs/foxglove-and-ros2.md)")
     p.set_defaults(func=_run)
 
 
@@ -61,7 +64,7 @@ def settings_from_args(args: argparse.Namespace):
         "host": args.host, "port": args.port, "data_dir": args.data_dir, "workers": args.workers,
         "max_cells": args.max_cells, "max_body_bytes": args.max_body_bytes, "plan_threads": args.plan_threads,
         "zenoh_listen": args.listen, "zenoh_connect": args.connect, "zenoh_config": args.zenoh_config,
-        "rate_hz": args.rate, "default_map": args.default_map,
+        "rate_hz": args.rate, "default_map": args.default_map, "ros2": args.ros2,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     if args.no_access_log:
