@@ -12,6 +12,7 @@ each worker process.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -178,6 +179,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          prepare=settings.prepare_maps)
         executor = ThreadPoolExecutor(settings.plan_threads, thread_name_prefix="lodestar-plan")
         node = None
+        recording = contextlib.ExitStack()   # --record / --foxglove (clients.recording.live)
         try:
             MAPS_STORED.set_function(store.count)
             _warm_up()
@@ -190,10 +192,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 node = ControllerNode(settings, store)
                 node.start()
                 app.state.node = node
+                from clients.recording.live import node_recording
+
+                recording.enter_context(node_recording(node, store, settings))
             # ---------------------------------------------------------------------------------
             log.info("lodestar service ready: %s", settings.summary())
             yield
         finally:
+            recording.close()
             if node is not None:
                 node.close()
             executor.shutdown(wait=False, cancel_futures=True)

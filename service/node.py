@@ -277,6 +277,11 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self.close()
 
     @property
+    def session(self) -> zenoh.Session | None:
+        """The node's Zenoh session while it runs (recorders and adapters share it)."""
+        return self._session
+
+    @property
     def running(self) -> bool:
         return self._session is not None and any(th.is_alive() for th in self._threads)
 

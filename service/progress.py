@@ -18,7 +18,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 
-__all__ = ["interactive", "progress"]
+__all__ = ["interactive", "progress", "timed_progress"]
 
 
 def interactive(json_output: bool | str | None = False) -> bool:
@@ -75,3 +75,18 @@ def progress(description: str, total: float | None, *, enabled: bool) -> Iterato
                 bar.update(task, advance=n, description=description)
 
         yield advance
+
+
+@contextlib.contextmanager
+def timed_progress(description: str, total_s: float, *,
+                   enabled: bool) -> Iterator[Callable[[float, str], None]]:
+    """A bar over a run's time [s]; yields ``update(elapsed_s, text)`` (``text`` replaces the description)."""
+    with progress(description, total_s, enabled=enabled) as advance:
+        done = [0.0]
+
+        def update(elapsed_s: float, text: str) -> None:
+            step = max(0.0, min(float(elapsed_s), total_s) - done[0])
+            done[0] += step
+            advance(step, description=text)
+
+        yield update

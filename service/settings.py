@@ -81,6 +81,9 @@ class Settings(BaseSettings):
     safety: bool = Field(True, description="the controller's safety layer (planning.safety), in every mode")
     ros2: bool = Field(False, description="the controller also speaks ROS 2 messages over Zenoh "
                        "(zenoh-bridge-ros2dds keys {robot}/odom, goal_pose, cmd_vel, plan)")
+    record: str | None = Field(None, description="record the controller's Zenoh topics to this MCAP file")
+    foxglove: int | None = Field(None, ge=0, le=65535,
+                                 description="serve the controller's topics live to Foxglove on this port")
     # (admission control and health of the node: docs/node-admission.md)
     max_robots: int = Field(1000, ge=1, description="robots the controller serves at once; one more is "
                             "refused with a failed status ROBOT_LIMIT")

@@ -27,6 +27,7 @@ import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -83,7 +84,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1, help="seed of the starts and goals (default 1)")
     p.add_argument("--data-dir", default=None, metavar="DIR",
                    help="the service's store directory (default: a temporary directory, removed at the end)")
-    p.add_argument("--json", action="store_true", help="print the fleet outcomes as JSON after the table")
+    p.add_argument("--json", action="store_true",
+                   help="print the fleet outcomes as JSON on stdout (everything else goes to stderr)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the run's Zenoh topics as MCAP for Foxglove "
+                   "(docs/foxglove-and-ros2.md)")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the run live to Foxglove over its WebSocket protocol on 127.0.0.1:PORT "
+                   "(default 8765)")
     p.set_defaults(func=_run)
 
 
@@ -160,8 +167,12 @@ def _lane_points(lanes, step: float = 0.25):
     return np.concatenate(pts) if pts else np.zeros((0, 2))
 
 
+#: Human-readable output goes to stdout, or to stderr with --json (stdout then holds only the JSON).
+_OUT = {"file": None}
+
+
 def _say(line: str) -> None:
-    print(line, flush=True)
+    print(line, file=_OUT["file"] or sys.stdout, flush=True)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -175,14 +186,19 @@ def _run(args: argparse.Namespace) -> int:
     from clients.http import ServiceClient, ServiceUnavailableError
     from clients.obstacles import run_obstacles_process
     from clients.procs import child_process, lodestar_command, stop_child
+    from clients.recording.live import live_recording
     from clients.zenoh_config import free_port, make_config
     from planning.controller import ControllerParams
     from planning.errors import InvalidRequest
     from planning.maps import load_map
     from service.data import path as bundled_path
+    from service.progress import interactive, timed_progress
 
+    _OUT["file"] = sys.stderr if args.json else None
     if args.robots < 1:
         raise InvalidRequest(f"--robots must be >= 1, got {args.robots}")
+    if args.record and not Path(args.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(args.record).parent)!r} does not exist")
     if args.obstacles < 0:
         raise InvalidRequest(f"--obstacles must be >= 0, got {args.obstacles}")
     if not args.duration > 0:
@@ -295,11 +311,22 @@ def _run(args: argparse.Namespace) -> int:
                 if not obst_proc.is_alive() or time.monotonic() > deadline:
                     raise ServiceUnavailableError("the obstacle publisher did not start (see above)")
         session = stack.enter_context(zenoh.open(make_config("client", connect=[endpoint])))
+        stack.enter_context(live_recording(session, record=args.record, foxglove=args.foxglove, grid=grid,
+                                           default_radius=radius, say=_say))
+        bar = stack.enter_context(timed_progress("demo", limit, enabled=interactive(args.json)))
+        bar_on = interactive(args.json)
+
+        def progress(p: Any) -> None:
+            if bar_on:
+                bar(p.elapsed_s, format_progress(p)[9:])
+            elif not args.json:
+                _say(format_progress(p))
+
         t_go.value = time.time()
         go.set()
         t0 = time.monotonic()
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration, rate_hz=50.0,
-                           progress=lambda p: _say(format_progress(p)), progress_every_s=5.0,
+                           progress=progress, progress_every_s=1.0 if bar_on else 5.0,
                            wait_controller_s=120.0, task_mode=args.tasks, goal_sampler=sampler,
                            finish_s=args.finish)
         wall = time.monotonic() - t0
@@ -308,8 +335,8 @@ def _run(args: argparse.Namespace) -> int:
         if obst_proc is not None:
             with contextlib.suppress(Exception):
                 obstacles_out = obst_q.get(timeout=10)
-    print()
-    print(format_table(result))
+    _say("")
+    _say(format_table(result))
     s = result.summary()
     kinds = ", ".join(f"{k} {v}" for k, v in s["collisions"].items())
     _say(f"lodestar demo: {'OK' if result.ok else 'FAILED'}: {s['reached']}/{len(tasks)} robots finished "

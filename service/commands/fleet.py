@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
+from pathlib import Path
 
 from clients.zenoh_config import add_zenoh_arguments
 
@@ -63,6 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts and goals")
     p.add_argument("--json", action="store_true", help="print the outcomes as one JSON object")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the run's Zenoh topics as MCAP for Foxglove "
+                   "(docs/foxglove-and-ros2.md)")
     add_zenoh_arguments(p)
     p.set_defaults(func=_run)
 
@@ -118,14 +120,21 @@ def _run(args: argparse.Namespace) -> int:
                               spacing=5.0 * max(t.robot.radius for t in tasks), min_travel=diag / 4.0,
                               seed=args.seed + 1)
 
-    def progress(p) -> None:
-        print(format_progress(p), file=sys.stderr, flush=True)
+    from clients.recording.live import live_recording
+    from service.progress import interactive, timed_progress
 
+    if args.record and not Path(args.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(args.record).parent)!r} does not exist")
     try:
         session = zenoh.open(config_from_args(args))
     except Exception as exc:  # zenoh.ZError: no router at the endpoint, bad config
         raise OSError(f"cannot open the Zenoh session: {exc}") from exc
-    with session:
+    total = args.duration + (args.finish if args.tasks == "lifelong" else 0.0)
+    with session, timed_progress("fleet", total, enabled=interactive(args.json)) as bar, \
+            live_recording(session, record=args.record, grid=grid, default_radius=args.radius):
+        def progress(p) -> None:
+            bar(p.elapsed_s, format_progress(p)[9:])
+
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
                            progress=progress, wait_controller_s=10.0, task_mode=args.tasks,

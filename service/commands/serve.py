@@ -14,6 +14,7 @@ it. With one worker the node runs inside the app's lifespan.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -50,6 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
     z.add_argument("--rate", type=float, metavar="HZ", help="controller rate [Hz] (default 20)")
     z.add_argument("--default-map", metavar="MAP_ID_OR_FILE", help="map the controller uses by default")
+    z.add_argument("--record", metavar="FILE.mcap", help="record the controller's Zenoh topics as MCAP for "
+                   "Foxglove until the service stops (LODESTAR_RECORD)")
+    z.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the controller's topics live to Foxglove on 127.0.0.1:PORT (default 8765; "
+                   "LODESTAR_FOXGLOVE)")
     z.add_argument("--ros2", action="store_true", default=None,
                    help="the controller also speaks ROS 2 messages (zenoh-bridge-ros2dds keys {robot}/odom, "
                    "goal_pose in, cmd_vel, plan out; LODESTAR_ROS2; docs/foxglove-and-ros2.md)")
@@ -65,6 +71,7 @@ def settings_from_args(args: argparse.Namespace):
         "max_cells": args.max_cells, "max_body_bytes": args.max_body_bytes, "plan_threads": args.plan_threads,
         "zenoh_listen": args.listen, "zenoh_connect": args.connect, "zenoh_config": args.zenoh_config,
         "rate_hz": args.rate, "default_map": args.default_map, "ros2": args.ros2,
+        "record": args.record, "foxglove": args.foxglove,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     if args.no_access_log:
@@ -120,6 +127,7 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     _export(settings)
     node = store = None
+    recording = contextlib.ExitStack()
     try:
         if settings.controller:
             from service.node import ControllerNode
@@ -128,8 +136,12 @@ def _run(args: argparse.Namespace) -> int:
                              cache_bytes=settings.map_cache_bytes)
             node = ControllerNode(settings, store)
             node.start()
+            from clients.recording.live import node_recording
+
+            recording.enter_context(node_recording(node, store, settings))
         uvicorn.run("service.app:app_from_env", factory=True, workers=settings.workers, **common)
     finally:
+        recording.close()
         if node is not None:
             node.close()
         if store is not None:
