@@ -1,20 +1,25 @@
-"""Shared output for benchmarks: a plain-text table and optional JSON.
+"""Shared output for benchmarks: a plain-text table, optional JSON, progress bars and figures.
 
 Every benchmark takes ``--json [PATH]`` (``-`` or no value: JSON on stdout
 instead of the table) and reports ratios against a peer measured in the same run.
+`progress` draws a bar on stderr only on a terminal and never with ``--json``;
+``--png OUT`` (where a benchmark offers it) writes a matplotlib figure
+(`service.plots.bench_figure`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import platform
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["add_json_argument", "emit", "format_table", "machine_info"]
+__all__ = ["add_json_argument", "add_png_argument", "emit", "format_table", "machine_info", "progress",
+           "write_figure"]
 
 
 def add_json_argument(parser: argparse.ArgumentParser) -> None:
@@ -72,3 +77,28 @@ def emit(result: dict[str, Any], table: str, json_target: str | None) -> None:
         with open(json_target, "w") as f:
             f.write(text + "\n")
         print(f"wrote {json_target}", file=sys.stderr)
+
+
+def add_png_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """Add ``--png OUT``: draw ``what`` with matplotlib (the ``plot`` extra)."""
+    parser.add_argument("--png", metavar="OUT", default=None, help=f"draw {what} (needs matplotlib)")
+
+
+@contextlib.contextmanager
+def progress(description: str, total: float | None, json_target: str | None) -> Iterator[Callable[..., None]]:
+    """A progress bar on stderr (`service.progress`), quiet with ``--json`` or without a terminal."""
+    from service.progress import interactive
+    from service.progress import progress as bar
+
+    with bar(description, total, enabled=interactive(json_target is not None)) as advance:
+        yield advance
+
+
+def write_figure(path: str | None, png: Callable[[], bytes]) -> None:
+    """Write the PNG ``png()`` makes to ``path`` (nothing without a path); the message goes to stderr."""
+    if not path:
+        return
+    data = png()
+    with open(path, "wb") as f:
+        f.write(data)
+    print(f"wrote {path}", file=sys.stderr)

@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from bench._gridgraph import grid_graph
-from bench._report import add_json_argument, emit, format_table
+from bench._report import add_json_argument, add_png_argument, emit, format_table, progress, write_figure
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "movingai"
 MOVINGAI_MAPS = ["maze512-1-0", "random512-10-0", "Berlin_0_256"]
@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-jit", action="store_true", help="skip the cold JIT compile measurement")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     add_json_argument(p)
+    add_png_argument(p, "median time per query against map size (cells), one curve per planner")
     return p
 
 
@@ -266,7 +267,7 @@ def bench_map(prob: dict, rounds: int, pf_limit: int, interleave: str = "block")
 
     pf_qs = set(range(min(pf_limit, len(queries))))
     row = {
-        "map": prob["name"], "queries": len(queries),
+        "map": prob["name"], "queries": len(queries), "cells": int(np.asarray(prob["occ"]).size),
         "lodestar_ms": med("lodestar"), "unprepared_ms": med("unprepared"),
         "pyastar2d_ms": med("pyastar2d"), "scipy_ms": med("scipy"), "pathfinding_ms": med("pathfinding"),
         "lodestar_on_pf_queries_ms": med("lodestar", pf_qs),
@@ -389,9 +390,12 @@ def main(argv: list[str] | None = None) -> int:
 
     warm_s = planning.warmup()
     rows = []
-    for prob in problems(args):
-        print(f"... {prob['name']}", file=sys.stderr, flush=True)
-        rows.append(bench_map(prob, args.rounds, args.pathfinding_limit, args.interleave))
+    probs = list(problems(args))
+    with progress("maps", len(probs), args.json) as advance:
+        for prob in probs:
+            advance(0, description=f"map {prob['name']}")
+            rows.append(bench_map(prob, args.rounds, args.pathfinding_limit, args.interleave))
+            advance()
     jit = {"warmup_this_process_s": warm_s}
     if not args.skip_jit:
         jit.update(measure_cold_jit())
@@ -433,6 +437,19 @@ def main(argv: list[str] | None = None) -> int:
         } for m in memory], title="Peak resident memory planning corner to corner (fresh process, VmHWM)")
     emit({"benchmark": "peers", "rounds": args.rounds, "interleave": args.interleave, "maps": rows,
           "jit": jit, "memory": memory}, table, args.json)
+
+    def figure() -> bytes:
+        from service.plots import bench_figure
+
+        series = {name: ([r["cells"] for r in rows if r.get(key) is not None],
+                         [r[key] for r in rows if r.get(key) is not None])
+                  for name, key in (("lodestar (prepared)", "lodestar_ms"),
+                                    ("lodestar unprepared", "unprepared_ms"), ("pyastar2d", "pyastar2d_ms"),
+                                    ("scipy Dijkstra", "scipy_ms"), ("pathfinding", "pathfinding_ms"))}
+        return bench_figure("Median time per query against map size", series, xlabel="map size [cells]",
+                            ylabel="ms per query", logx=True, logy=True)
+
+    write_figure(args.png, figure)
     return 0
 
 

@@ -31,9 +31,10 @@ import time
 
 import numpy as np
 
-from bench._report import add_json_argument, emit, format_table
+from bench._report import add_json_argument, add_png_argument, emit, format_table, progress, write_figure
 from planning.controller import Controller, ControllerParams, Tracks
 from planning.grid import OccupancyGrid
+from service.plots import bench_figure
 
 DENSE_LIMIT = 3_000_000
 
@@ -86,14 +87,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=0, help="timed steps per cell (default: adaptive, 5-200)")
     ap.add_argument("--seed", type=int, default=1)
     add_json_argument(ap)
+    add_png_argument(ap, "the step time against the number of robots, one curve per track count")
     args = ap.parse_args(argv)
     ns = [int(x) for x in args.n.split(",") if x]
     ms = [int(x) for x in args.m.split(",") if x]
     rng = np.random.default_rng(args.seed)
     grid = make_grid(rng)
     rows = []
-    for n in ns:
-        for m in ms:
+    with progress("controller cells", len(ns) * len(ms), args.json) as advance:
+        for n, m in ((n, m) for n in ns for m in ms):
+            advance(0, description=f"{n} robots x {m} tracks")
             world = make_world(grid, n, m, np.random.default_rng(args.seed + 1000 * n + m))
             probe, _ = time_step(grid, "elliptic", None, *world, 2)
             reps = args.reps or int(np.clip(2000.0 / max(np.median(probe), 1e-3), 5, 200))
@@ -115,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                    "apf_cpu_ms": float(np.median(classic)), "apf_ratio": float(np.median(classic)) / med,
                    "predictive_cpu_ms": float(np.median(pred))}
             rows.append(row)
+            advance()
     cols = ["robots", "tracks", "reps", "cpu_median_ms", "cpu_p99_ms", "wall_median_ms", "wall_p99_ms",
             "off_cpu_median_ms", "off_cpu_p99_ms",
             "dense_cpu_ms", "dense_ratio", "apf_cpu_ms", "apf_ratio", "predictive_cpu_ms"]
@@ -122,6 +126,15 @@ def main(argv: list[str] | None = None) -> int:
                          "1000 x 1000 map; off_*: layer off; ratio = peer / ours (dense: no culling; "
                          "apf: classic mode); cpu = thread CPU time")
     emit({"benchmark": "controller", "map": "1000x1000 @ 0.1 m, 5% blocked", "rows": rows}, table, args.json)
+
+    def curve(m: int, key: str) -> tuple[list, list]:
+        return [r["robots"] for r in rows if r["tracks"] == m], [r[key] for r in rows if r["tracks"] == m]
+
+    series = {f"{m} tracks": curve(m, "cpu_median_ms") for m in ms}
+    series.update({f"{m} tracks, classic apf (peer)": curve(m, "apf_cpu_ms") for m in ms})
+    title = "Controller.step CPU time (elliptic, safety layer on), median"
+    write_figure(args.png, lambda: bench_figure(title, series, xlabel="robots", ylabel="ms per step",
+                                                logx=True, logy=True))
     return 0
 
 

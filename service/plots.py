@@ -115,7 +115,8 @@ def _separation(log: Any) -> np.ndarray:
 
 
 def _run_figure(plt: Any, title: str, grid: tuple[np.ndarray, float, tuple[float, float]], log: Any,
-                paths: Sequence[np.ndarray], starts_goals: Sequence[tuple] | None) -> bytes:
+                paths: Sequence[np.ndarray], starts_goals: Sequence[tuple] | None,
+                speeds: Sequence[tuple[np.ndarray, np.ndarray]] | None = None) -> bytes:
     occ, res, origin = grid
     h, w = occ.shape
     aspect = (h * res) / max(w * res, 1e-9)
@@ -159,7 +160,10 @@ def _run_figure(plt: Any, title: str, grid: tuple[np.ndarray, float, tuple[float
     _legend_outside(ax)
     t = np.asarray(log.t, float)
     axv = fig.add_subplot(gs[1])
-    if len(t) > 1:
+    if speeds is not None:
+        for q, rid in enumerate(log.robot_ids):
+            axv.plot(speeds[q][0], speeds[q][1], color=_color(q), lw=1.0, label=None if many else rid)
+    elif len(t) > 1:
         tm, v = _speed(t, log.pos)
         for q, rid in enumerate(log.robot_ids):
             axv.plot(tm, v[:, q], color=_color(q), lw=1.0, label=None if many else rid)
@@ -207,7 +211,21 @@ def replay_figure(rec: Any, *, title: str = "") -> bytes:
         pts = [[p["position"]["x"], p["position"]["y"]] for p in msgs[-1][1]["poses"]] if msgs else []
         paths.append(np.asarray(pts, float).reshape(-1, 2))
     occ, res, origin = grid_from_message(rec.messages["/lodestar/map"][-1][1])
-    return _run_figure(plt, title or "recording", (occ, res, origin), log, paths, None)
+    t0 = rec.messages["/lodestar/robots"][0][0]
+    speeds = []
+    for rid in log.robot_ids:
+        # speed from each pose's own stamp (the sender's clock), not from the scenes' hold-last samples
+        msgs = rec.messages.get(f"/lodestar/pose/{rid}", [])
+        stamp = np.asarray([m["timestamp"]["sec"] + 1e-9 * m["timestamp"]["nsec"] for _, m in msgs], float)
+        xy = np.asarray([[m["pose"]["position"]["x"], m["pose"]["position"]["y"]] for _, m in msgs],
+                        float).reshape(-1, 1, 2)
+        if len(stamp) > 1:
+            tm, v = _speed(stamp, xy)
+            tm = tm - stamp[0] + (msgs[0][0] - t0) / 1e9     # on the recording's time axis
+            speeds.append((tm, v[:, 0]))
+        else:
+            speeds.append((np.zeros(0), np.zeros(0)))
+    return _run_figure(plt, title or "recording", (occ, res, origin), log, paths, None, speeds)
 
 
 def table3_figure(rows: Sequence[dict[str, Any]]) -> bytes:
