@@ -16,8 +16,8 @@ from clients.recording.channels import schema_bytes, spec
 __all__ = ["Recorder", "RecordingError"]
 
 
-class RecordingError(RuntimeError):
-    """The recording could not be opened (unwritable path, port taken)."""
+class RecordingError(OSError):
+    """The recording could not be opened (unwritable path, port taken): the CLI's one line and exit 2."""
 
 
 class Recorder:

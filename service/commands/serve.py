@@ -19,6 +19,9 @@ import json
 import logging
 import os
 import sys
+from pathlib import Path
+
+from planning.errors import InvalidRequest
 
 __all__ = ["register", "settings_from_args"]
 
@@ -113,6 +116,11 @@ def _run(args: argparse.Namespace) -> int:
     from service.store import MapStore
 
     settings = settings_from_args(args)
+    if settings.record and not Path(settings.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(settings.record).parent)!r} does not exist")
+    if (settings.record or settings.foxglove is not None) and not settings.controller:
+        raise InvalidRequest("--record and --foxglove record the controller node's topics: not with "
+                             "--no-controller (record with lodestar fleet --record instead)")
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
     # Open the store once here: a data directory that cannot be created or written (read-only
