@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from bench._report import add_json_argument, emit, format_table
+from bench._report import add_json_argument, emit, format_table, progress
 from planning.controller import MODES, ControllerParams
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
@@ -413,7 +413,13 @@ def main(argv: list[str] | None = None) -> int:
     worlds = [load_world(s, args.seed) for s in args.maps.split(",") if s]
     rvo_problem = rvo2_available() if args.rvo2 else None
     t0 = time.perf_counter()
-    rows = [row for w in worlds for n in sizes for row in run_row(w, n, args, rvo_problem)]
+    rows = []
+    with progress("crowd rows", len(worlds) * len(sizes), args.json) as advance:
+        for w in worlds:
+            for n in sizes:
+                advance(0, description=f"{n} robots")
+                rows += run_row(w, n, args, rvo_problem)
+                advance()
     elapsed = time.perf_counter() - t0
     title = ("Crowds with random tasks and moving obstacles, simulated; robots_* = robots with a contact of "
              "that kind\n(obstacle: avoidable by max_miss_distance; _unavoidable apart); ttg_over_free = "

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -39,7 +40,9 @@ def finite(v) -> bool:
 
 def test_bench_peers_tiny(tmp_path):
     doc = bench(tmp_path, "peers", "--maps", "Berlin_0_256", "random1000", "--queries", "2", "--rounds", "1",
-                "--pathfinding-limit", "1", "--random-size", "60", "--skip-memory", "--skip-jit")
+                "--pathfinding-limit", "1", "--random-size", "60", "--skip-memory", "--skip-jit",
+                "--png", str(tmp_path / "peers.png"))
+    assert (tmp_path / "peers.png").read_bytes()[:4] == b"\x89PNG"   # time per query against map size
     assert [m["map"] for m in doc["maps"]] == ["Berlin_0_256", "random60-20%-seed2026"]
     for m in doc["maps"]:
         assert m["queries"] == 2
@@ -52,7 +55,9 @@ def test_bench_peers_tiny(tmp_path):
 
 
 def test_bench_controller_tiny(tmp_path):
-    doc = bench(tmp_path, "controller", "--n", "2,5", "--m", "0,3", "--reps", "2")
+    doc = bench(tmp_path, "controller", "--n", "2,5", "--m", "0,3", "--reps", "2",
+                "--png", str(tmp_path / "controller.png"))
+    assert (tmp_path / "controller.png").read_bytes()[:4] == b"\x89PNG"   # step time against robots
     assert [(r["robots"], r["tracks"]) for r in doc["rows"]] == [(2, 0), (2, 3), (5, 0), (5, 3)]
     for r in doc["rows"]:
         assert r["reps"] == 2
@@ -79,3 +84,14 @@ def test_bench_http_tiny(tmp_path):
         for k in ("rps", "latency_p50_ms", "planning_p50_ms", "server_cpu_ms", "planner_cpu_ms"):
             assert finite(r[k]), (k, r)
     assert doc["ratios"] == []  # one worker count: no 2-vs-1 ratio to report
+
+
+def test_bench_json_on_stdout_is_pure_even_with_progress_forced(tmp_path):
+    """``--json -``: stdout is the JSON alone; a forced progress bar stays off with --json (issue 11)."""
+    env = {**os.environ, "LODESTAR_PROGRESS": "1"}
+    argv = [LODESTAR, "bench", "controller", "--n", "2", "--m", "0", "--reps", "2", "--json", "-",
+            "--png", str(tmp_path / "c.png")]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=150, env=env)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["benchmark"] == "controller"
+    assert "controller cells" not in r.stderr and "wrote" in r.stderr
