@@ -115,3 +115,40 @@ def test_foxglove_live_server_advertises_the_channels_to_a_websocket_client():
             assert seen["/lodestar/status/r1"]["schemaName"] == "lodestar.Status"
     finally:
         rec.close()
+
+
+def test_zenoh_topics_reach_a_foxglove_client_live():
+    """`live_recording(foxglove=0)`, what ``--foxglove`` starts: a pose put on Zenoh arrives at a WebSocket
+    client as an advertised channel and a binary messageData frame."""
+    from clients.recording.live import live_recording
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    lines: list[str] = []
+    with zenoh.open(make_config("router", listen=[ep])) as router, \
+            zenoh.open(make_config("client", connect=[ep])) as pub_s, \
+            live_recording(router, foxglove=0, say=lines.append) as zr:
+        port = zr.rec.port
+        assert any(f"ws://127.0.0.1:{port}" in line for line in lines)
+        pub = pub_s.declare_publisher(wire.pose_key("r9"))
+        assert _wait(lambda: pub.matching_status.matching, 10.0)
+        pub.put(wire.encode_pose(1.0, 2.0, 3.0, 0.0, 0.0, 0.0))
+        assert _wait(lambda: zr.rec.counts.get("/lodestar/pose/r9", 0) == 1, 10.0)
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                     open_timeout=10) as ws:
+            chan = None
+            end = time.monotonic() + 10.0
+            while chan is None and time.monotonic() < end:
+                msg = ws.recv(timeout=max(0.1, end - time.monotonic()))
+                if isinstance(msg, str) and (obj := json.loads(msg)).get("op") == "advertise":
+                    chan = next((c for c in obj["channels"] if c["topic"] == "/lodestar/pose/r9"), None)
+            assert chan is not None and chan["schemaName"] == "foxglove.PoseInFrame"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chan["id"]}]}))
+            pub.put(wire.encode_pose(2.0, 2.5, 3.0, 0.0, 0.0, 0.0))
+            data = None
+            end = time.monotonic() + 10.0
+            while data is None and time.monotonic() < end:
+                msg = ws.recv(timeout=max(0.1, end - time.monotonic()))
+                if isinstance(msg, bytes) and msg[0] == 1:          # messageData: op 1, sub id, time, payload
+                    data = json.loads(msg[1 + 4 + 8:])
+            assert data is not None and data["pose"]["position"]["x"] == 2.5
+        pub.undeclare()
