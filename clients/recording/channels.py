@@ -324,6 +324,8 @@ def robots_from_scene(msg: dict[str, Any]) -> dict[str, tuple[float, float, floa
     """``{robot: (x, y, radius)}`` of a `robots_scene` message."""
     out = {}
     for e in msg.get("entities", []):
+        if not e.get("cylinders"):
+            continue   # not a disc entity (another tool's scene on the topic)
         c = e["cylinders"][0]
         p = c["pose"]["position"]
         out[e["id"]] = (float(p["x"]), float(p["y"]), 0.5 * float(c["size"]["x"]))

@@ -35,10 +35,13 @@ class Recording:
         Topic -> ``(log_time [ns], message)`` in log-time order.
     schemas : dict of str to str
         Topic -> schema name.
+    foreign : dict of str to int
+        Topic -> messages not in JSON (another tool's channels in the file), counted, not decoded.
     """
 
     messages: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)
+    foreign: dict[str, int] = field(default_factory=dict)
 
     def topics(self, kind: str) -> list[str]:
         """Recorded topics of a channel kind ("pose", "tracks", ...), sorted."""
@@ -77,7 +80,8 @@ def read_recording(path: str | Path) -> Recording:
             reader = make_reader(f)
             for schema, channel, message in reader.iter_messages(log_time_order=True):
                 if channel.message_encoding != "json":
-                    continue   # a foreign channel: counted by topic, not decoded
+                    rec.foreign[channel.topic] = rec.foreign.get(channel.topic, 0) + 1
+                    continue
                 try:
                     obj = json.loads(message.data)
                 except (UnicodeDecodeError, ValueError) as exc:
@@ -172,11 +176,15 @@ def summarize(rec: Recording) -> dict[str, Any]:
     out: dict[str, Any] = {
         "robots": robots,
         "duration_s": round((rec.end_ns - rec.start_ns) / 1e9, 3),
-        "messages": {t: len(m) for t, m in sorted(rec.messages.items())},
+        "messages": dict(sorted({**{t: len(m) for t, m in rec.messages.items()}, **rec.foreign}.items())),
         "schemas": dict(sorted(rec.schemas.items())),
         "collisions": None,
     }
-    built = rebuild(rec)
+    try:
+        built = rebuild(rec)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise RecordingFormatError(f"cannot rebuild the run: a message lacks a field: {type(exc).__name__}: "
+                                   f"{exc}") from None
     if built is not None:
         sc, log = built
         metrics = compute_metrics(sc, log, goal_tolerance=0.0)

@@ -34,9 +34,9 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         rec = read_recording(args.file)
+        s = summarize(rec)
     except RecordingFormatError as exc:
         raise InvalidRequest(str(exc)) from None
-    s = summarize(rec)
     if args.json:
         print(json.dumps(s, indent=2))
     else:

@@ -38,6 +38,15 @@ CLASH = {
 }
 
 
+@pytest.fixture(scope="module")
+def fast_run(tmp_path_factory):
+    """The FAST scenario and its simulated result, run once for the module."""
+    f = tmp_path_factory.mktemp("fast") / "fast.json"
+    f.write_text(json.dumps(FAST))
+    sc = load_scenario(f)
+    return sc, run_scenario(sc)
+
+
 @pytest.fixture
 def fast(tmp_path: Path) -> Path:
     f = tmp_path / "fast.json"
@@ -63,7 +72,7 @@ def test_grid_cells_are_laid_out_from_the_origin_row_by_row():
     assert m["pose"]["position"] == {"x": 1.0, "y": 2.0, "z": 0.0} and m["frame_id"] == "map"
 
 
-def test_scenario_run_record_writes_foxglove_schemas_in_simulated_time(fast, tmp_path, capsys):
+def test_scenario_run_record_writes_foxglove_schemas_in_simulated_time(fast, fast_run, tmp_path, capsys):
     out = tmp_path / "run.mcap"
     assert main(["scenario", "run", str(fast), "--record", str(out), "--json"]) == 0
     json.loads(capsys.readouterr().out)          # stdout is only the JSON
@@ -84,17 +93,15 @@ def test_scenario_run_record_writes_foxglove_schemas_in_simulated_time(fast, tmp
     assert chans["/lodestar/status/r1"][0] == "lodestar.Status"
     t, pose = first["/lodestar/pose/r1"]
     assert t == 0 and pose["pose"]["position"]["x"] == pytest.approx(1.0)   # simulated time from 0, start
-    sc = load_scenario(fast)
-    res = run_scenario(sc)
+    sc, res = fast_run
     assert summary.statistics.message_end_time == pytest.approx(res.log.t[-1] * 1e9, abs=1e6)
     grid = first["/lodestar/map"][1]
     cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8).reshape(sc.grid.height, sc.grid.width)
     assert ((cells == 100) == sc.grid.occupied).all()
 
 
-def test_replay_summary_agrees_with_the_simulation(fast, tmp_path, capsys):
-    sc = load_scenario(fast)
-    res = run_scenario(sc)
+def test_replay_summary_agrees_with_the_simulation(fast_run, tmp_path, capsys):
+    sc, res = fast_run
     out = tmp_path / "run.mcap"
     with Recorder(out) as rec:
         record_result(rec, sc, res)
@@ -127,18 +134,17 @@ def test_replay_counts_collisions_and_exits_1(tmp_path, capsys):
     assert s["collisions"]["per_robot"]["a"]["robot"] >= 1 and s["collisions"]["total"]["wall"] == 0
 
 
-def test_replay_bad_files_are_one_line_and_exit_2(tmp_path):
+def test_replay_bad_files_are_one_line_and_exit_2(fast_run, tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
     trunc = tmp_path / "trunc.mcap"
-    sc = load_scenario(_write(tmp_path, FAST))
     with Recorder(trunc) as rec:
-        record_result(rec, sc, run_scenario(sc))
+        record_result(rec, *fast_run)
     trunc.write_bytes(trunc.read_bytes()[:300])
     for f in (bad, trunc, tmp_path / "missing.mcap"):
-        p = subprocess.run([LODESTAR, "replay", str(f)], capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2, p.stderr
-        assert len(p.stderr.strip().splitlines()) == 1 and "replay" in p.stderr and p.stdout == ""
+        assert main(["replay", str(f)]) == 2
+        cap = capsys.readouterr()
+        assert len(cap.err.strip().splitlines()) == 1 and "lodestar replay" in cap.err and cap.out == ""
 
 
 def test_record_to_a_missing_directory_is_exit_2(fast, tmp_path, capsys):
@@ -152,24 +158,25 @@ def _write(tmp_path: Path, doc: dict) -> Path:
     return f
 
 
-def test_json_stdout_stays_pure_with_png_record_and_forced_progress(fast, tmp_path):
-    """With --json nothing but the JSON reaches stdout, even with --png, --record and progress forced on."""
-    env = dict(os.environ, LODESTAR_PROGRESS="1")
+def test_json_stdout_stays_pure_and_no_bar_without_a_terminal(fast, tmp_path):
+    """With --json nothing but the JSON reaches stdout, even with --png and --record; without a terminal
+    (pipes here) no progress bar is drawn: stderr holds only the 'wrote' lines."""
+    env = {k: v for k, v in os.environ.items() if k != "LODESTAR_PROGRESS"}
     p = subprocess.run([LODESTAR, "scenario", "run", str(fast), str(fast), "--json", "--png",
                         str(tmp_path / "p.png"), "--record", str(tmp_path / "r.mcap")],
                        capture_output=True, text=True, timeout=120, env=env)
     assert p.returncode == 0, p.stderr
     objs = json.loads(p.stdout)
     assert [o["name"] for o in objs] == ["fast head-on"] * 2
-    assert "wrote" in p.stderr and (tmp_path / "p-1.png").is_file() and (tmp_path / "r-1.mcap").is_file()
+    assert all(line.startswith("wrote ") for line in p.stderr.splitlines()), p.stderr
+    assert (tmp_path / "p-1.png").is_file() and (tmp_path / "r-1.mcap").is_file()
 
 
-def test_progress_bar_goes_to_stderr_when_forced_and_never_without_a_terminal(fast, tmp_path):
-    args = [LODESTAR, "scenario", "run", str(fast), str(fast)]
-    forced = subprocess.run(args, capture_output=True, text=True, timeout=120,
-                            env=dict(os.environ, LODESTAR_PROGRESS="1"))
-    quiet = subprocess.run(args, capture_output=True, text=True, timeout=120,
-                           env={k: v for k, v in os.environ.items() if k != "LODESTAR_PROGRESS"})
-    assert forced.returncode == quiet.returncode == 0
-    assert "scenario runs" in forced.stderr and "scenario runs" not in forced.stdout
-    assert quiet.stderr == "" and forced.stdout == quiet.stdout
+def test_progress_bar_goes_to_stderr_when_forced_but_never_with_json(fast, capsys, monkeypatch):
+    monkeypatch.setenv("LODESTAR_PROGRESS", "1")
+    assert main(["scenario", "run", str(fast), str(fast)]) == 0
+    cap = capsys.readouterr()
+    assert "scenario runs" in cap.err and "scenario runs" not in cap.out
+    assert main(["scenario", "run", str(fast), str(fast), "--json"]) == 0
+    cap = capsys.readouterr()
+    assert "scenario runs" not in cap.err and len(json.loads(cap.out)) == 2
