@@ -66,11 +66,18 @@ def test_fleet_cli_robots_reach_goals_around_a_wall(room, router, tmp_path):
         wait_for_controller(session)
         out = subprocess.run(
             lodestar_command("fleet", "--connect", endpoint, "--goals", str(goals),
-                             "--map-file", str(map_path), "--duration", "60", "--json"),
+                             "--map-file", str(map_path), "--duration", "60", "--json",
+                             "--record", str(tmp_path / "fleet.mcap")),
             capture_output=True, text=True, timeout=90)
     assert out.returncode == 0, out.stdout + out.stderr
     doc = json.loads(out.stdout)
     assert [r["id"] for r in doc["robots"]] == ["a", "b"]
+    # --record (issue 11): the run's topics as MCAP, with the map and both robots, judged collision-free
+    from clients.recording import read_recording, summarize
+
+    rec = summarize(read_recording(tmp_path / "fleet.mcap"))
+    assert rec["robots"] == ["a", "b"] and rec["collisions"]["robots_collided"] == []
+    assert rec["messages"]["/lodestar/map"] == 1 and rec["messages"]["/lodestar/path/a"] >= 1
     for r in doc["robots"]:
         assert set(r) >= {"id", "reached", "collided", "time_to_goal", "min_separation", "max_cmd_gap_s"}
         assert r["reached"] and not r["collided"]
