@@ -55,8 +55,14 @@ def test_bench_peers_tiny(tmp_path):
 
 
 def test_bench_controller_tiny(tmp_path):
-    doc = bench(tmp_path, "controller", "--n", "2,5", "--m", "0,3", "--reps", "2",
-                "--png", str(tmp_path / "controller.png"))
+    # --json - with a progress bar forced on: stdout is the JSON alone, no bar with --json (issue 11)
+    argv = [LODESTAR, "bench", "controller", "--n", "2,5", "--m", "0,3", "--reps", "2", "--json", "-",
+            "--png", str(tmp_path / "controller.png")]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=150,
+                       env={**os.environ, "LODESTAR_PROGRESS": "1"})
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["benchmark"] == "controller" and "controller cells" not in r.stderr and "wrote" in r.stderr
     assert (tmp_path / "controller.png").read_bytes()[:4] == b"\x89PNG"   # step time against robots
     assert [(r["robots"], r["tracks"]) for r in doc["rows"]] == [(2, 0), (2, 3), (5, 0), (5, 3)]
     for r in doc["rows"]:
@@ -85,13 +91,3 @@ def test_bench_http_tiny(tmp_path):
             assert finite(r[k]), (k, r)
     assert doc["ratios"] == []  # one worker count: no 2-vs-1 ratio to report
 
-
-def test_bench_json_on_stdout_is_pure_even_with_progress_forced(tmp_path):
-    """``--json -``: stdout is the JSON alone; a forced progress bar stays off with --json (issue 11)."""
-    env = {**os.environ, "LODESTAR_PROGRESS": "1"}
-    argv = [LODESTAR, "bench", "controller", "--n", "2", "--m", "0", "--reps", "2", "--json", "-",
-            "--png", str(tmp_path / "c.png")]
-    r = subprocess.run(argv, capture_output=True, text=True, timeout=150, env=env)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["benchmark"] == "controller"
-    assert "controller cells" not in r.stderr and "wrote" in r.stderr
