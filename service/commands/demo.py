@@ -318,7 +318,7 @@ def _run(args: argparse.Namespace) -> int:
 
         def progress(p: Any) -> None:
             if bar_on:
-                bar(p.elapsed_s, format_progress(p)[9:])
+                bar(p.elapsed_s, format_progress(p).split("] ", 1)[-1])
             elif not args.json:
                 _say(format_progress(p))
 

@@ -133,7 +133,7 @@ def _run(args: argparse.Namespace) -> int:
     with session, timed_progress("fleet", total, enabled=interactive(args.json)) as bar, \
             live_recording(session, record=args.record, grid=grid, default_radius=args.radius):
         def progress(p) -> None:
-            bar(p.elapsed_s, format_progress(p)[9:])
+            bar(p.elapsed_s, format_progress(p).split("] ", 1)[-1])
 
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
