@@ -55,7 +55,10 @@ class TickMixin:
 
     def _tick_loop(self) -> None:
         period = 1.0 / float(self.options.rate_hz)
-        t0 = time.monotonic()
+        # ticks on wall-clock multiples of the period: the workers of a host (or of NTP-synced hosts) tick in
+        # phase, so a fleet that times its poses just before a tick is early for every worker that owns
+        # some of its robots (drift-free on the monotonic clock from there)
+        t0 = time.monotonic() + (-time.time()) % period
         k = 0
         m = self._metrics
         beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
