@@ -42,6 +42,7 @@ import numpy as np
 import zenoh
 
 from bench._probe_fleet import ProbeFleet, lane_routes
+from bench._report import add_json_argument, emit
 from clients.zenoh_config import free_port, make_config
 from planning.grid import OccupancyGrid
 
@@ -222,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hang-for", type=float, default=3.0, metavar="S")
     p.add_argument("--rate", type=float, default=20.0, metavar="HZ")
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
-    p.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON ('-': stdout)")
+    add_json_argument(p)
     args = p.parse_args(argv)
     if args.robots < 1 or args.workers < 2:
         print("lodestar bench failover: --robots must be >= 1 and --workers >= 2", file=sys.stderr)
@@ -232,20 +233,19 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"lodestar bench failover: unknown fault {bad[0]!r} (kill, hang, none)", file=sys.stderr)
         return 2
+    load_before = os.getloadavg()[0]
     rows = []
     for f in faults:
         rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
                               hang_for=args.hang_for, rate=args.rate, lease=args.lease))
-        print(f"{f}: {json.dumps(rows[-1])}", file=sys.stderr, flush=True)
-    load = os.getloadavg()[0]
-    print(_table(rows))
-    print(f"\nload average before the end: {load:.2f}")
-    if args.json:
-        text = json.dumps({"runs": rows, "load": load}, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text)
+        print(f"  {f}: arrived {rows[-1]['arrived']}/{rows[-1]['robots']}, max_cmd_gap_s after the fault "
+              f"{rows[-1]['max_cmd_gap_after_fault_s']}", file=sys.stderr, flush=True)
+    load = os.getloadavg()
+    table = _table(rows) + (f"\n\nload average (1 min) before the run {load_before:.1f}, "
+                            f"after {load[0]:.1f}, on {os.cpu_count()} CPUs")
+    emit({"benchmark": "failover", "goal": GOALS, "rows": rows, "loadavg_before": load_before,
+          "loadavg_after": list(load), "command": "lodestar bench failover " + " ".join(argv or [])},
+         table, args.json)
     return 0
 
 
