@@ -31,6 +31,11 @@ Item = tuple[bytes | int | tuple[str, Any], float]
 RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16, "peers": 16}  # pose: at least 2 x max_robots
 _INTAKE_BATCH = 256
 _INTAKE_IDLE_S = 0.0005
+#: Idle for this many polls in a row, and the next tick more than `_INTAKE_NEAR_TICK_S` away: poll every
+#: `_INTAKE_SLOW_S` (an idle worker spent 5 % of a core polling every 0.5 ms; fixed cost per worker).
+_INTAKE_IDLE_POLLS = 8
+_INTAKE_SLOW_S = 0.002
+_INTAKE_NEAR_TICK_S = 0.004
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
 _TRIM_EVERY_S = 10.0
 #: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
@@ -116,6 +121,7 @@ class IntakeMixin:
         subs = list(self._subs)
         stop = self._stop
         trimmed_at = time.monotonic()
+        idle = 0
         while not stop.is_set():
             if self._in_tick:  # the tick has the interpreter to itself: samples wait in the rings
                 time.sleep(_INTAKE_IDLE_S)
@@ -135,11 +141,16 @@ class IntakeMixin:
                     except Exception as exc:  # never lose the thread
                         self._warn("intake", f"handling a sample failed: {exc!r}")
             if not got:
+                idle += 1
                 now = time.monotonic()
                 if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
                     trimmed_at = now
                     trim_heap()
-                time.sleep(_INTAKE_IDLE_S)
+                far = self._next_tick_at - now > _INTAKE_NEAR_TICK_S + _INTAKE_SLOW_S
+                slow = idle > _INTAKE_IDLE_POLLS and far
+                time.sleep(_INTAKE_SLOW_S if slow else _INTAKE_IDLE_S)
+            else:
+                idle = 0
 
     def _check_ignored(self, key: str, payload: Any, n: int) -> None:
         """A pose of a robot the node holds no goal for: count it as received, or dropped if malformed."""

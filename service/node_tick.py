@@ -108,6 +108,7 @@ class TickMixin:
                 m.missed.inc()
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
             k += 1
+            self._next_tick_at = t0 + k * period  # the intake thread polls fast just before it
 
     def _tick(self, now: float, dt: float, t_tick: float) -> None:
         """One tick started at ``now`` (monotonic s); ``t_tick`` is its scheduled start on the wall clock."""
