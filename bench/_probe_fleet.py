@@ -97,15 +97,16 @@ class ProbeResult:
     def arrived(self) -> int:
         return sum(math.isfinite(r.reached_at) for r in self.robots.values())
 
-    def gaps_after(self, t: float, robots: Sequence[str] | None = None) -> float:
-        """Longest gap between followed commands spanning or after ``t`` (fleet clock [s])."""
+    def gaps_after(self, t: float, robots: Sequence[str] | None = None, until: float = math.inf) -> float:
+        """Longest gap between followed commands spanning or after ``t``, ending before ``until`` (fleet
+        clock [s])."""
         best = 0.0
         for rid in robots if robots is not None else self.robots:
             r = self.robots[rid]
             end = r.reached_at if math.isfinite(r.reached_at) else math.inf
             f = [x for x in r.followed if x <= end]
             for a, b in zip(f, f[1:], strict=False):
-                if b >= t:
+                if t <= b and a < until:
                     best = max(best, b - a)
         return best
 

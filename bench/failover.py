@@ -43,6 +43,7 @@ import zenoh
 
 from bench._probe_fleet import ProbeFleet, lane_routes
 from bench._report import add_json_argument, emit
+from clients import ownership
 from clients.zenoh_config import free_port, make_config
 from planning.grid import OccupancyGrid
 
@@ -111,9 +112,16 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
               hang_for: float = 3.0, duration: float = 60.0, rate: float = 20.0, lease: float = 1.0,
               max_speed: float = 1.0,
               spawn_timeout: float = 90.0, tmp: Path | None = None) -> dict[str, Any]:
-    """One fleet run with ``fault`` ("kill", "hang" or "none") on worker w0; returns the figures."""
-    if fault not in ("kill", "hang", "none"):
-        raise ValueError(f"unknown fault {fault!r}: expected kill, hang or none")
+    """One fleet run with ``fault`` on worker w0; returns the figures.
+
+    ``fault``: "kill", "hang", "none", or "both" (three workers at least: w0 killed at ``fault_at``, w1 hung
+    1.5 s later and woken ``hang_for`` after that; one fleet run for both faults).
+    """
+    if fault not in ("kill", "hang", "none", "both"):
+        raise ValueError(f"unknown fault {fault!r}: expected kill, hang, both or none")
+    if fault == "both":
+        workers = max(workers, 3)
+    hang_at = fault_at + 1.5 if fault == "both" else fault_at
     lanes = max(2, min(10, robots // 5))
     width, height = 14.0, 1.5 * 2 + (lanes - 1) * 1.0
     grid = lane_map(width, height)
@@ -139,19 +147,27 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
             victim = ws[0]
             marks: dict[str, float] = {}
 
+            sleeper = ws[1] if fault == "both" else victim
+
             def hit() -> None:
                 marks["fault"] = time.monotonic()
-                victim.signal(signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
+                victim.signal(signal.SIGKILL if fault in ("kill", "both") else signal.SIGSTOP)
+
+            def hang() -> None:
+                marks["hang"] = time.monotonic()
+                sleeper.signal(signal.SIGSTOP)
 
             def wake() -> None:
                 marks["wake"] = time.monotonic()
-                victim.signal(signal.SIGCONT)
+                sleeper.signal(signal.SIGCONT)
 
             schedule = []
             if fault != "none":
                 schedule.append((fault_at, hit))
-            if fault == "hang":
-                schedule.append((fault_at + hang_for, wake))
+            if fault == "both":
+                schedule.append((hang_at, hang))
+            if fault in ("hang", "both"):
+                schedule.append((hang_at + hang_for, wake))
             fleet = ProbeFleet(ep, routes, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease)
             res = fleet.run(duration, schedule=schedule, workers=workers)
     finally:
@@ -171,6 +187,14 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         "taken_over": sum(len(r.workers) > 1 for r in res.robots.values()),
         "worker_exit_codes": codes,
     })
+    if fault == "both":  # the kill's gaps end when the hang begins; the hang's robots: w1's after the kill
+        t_hang = marks.get("hang", math.inf)
+        hung = [rid for rid in res.robots if ownership.owner(rid, [w.id for w in ws[1:]]) == "w1"]
+        out.update({
+            "max_cmd_gap_after_kill_s": round(res.gaps_after(t_fault, owned, until=t_hang), 3),
+            "hang_robots": len(hung),
+            "max_cmd_gap_after_hang_s": round(res.gaps_after(t_hang, hung), 3) if hung else None,
+        })
     if "wake" in marks:
         out["max_dual_after_wake_s"] = round(max((_dual_after(r, marks["wake"]) for r in res.robots.values()),
                                                  default=0.0), 3)
@@ -229,9 +253,9 @@ def main(argv: list[str] | None = None) -> int:
         print("lodestar bench failover: --robots must be >= 1 and --workers >= 2", file=sys.stderr)
         return 2
     faults = [f.strip() for f in args.faults.split(",") if f.strip()]
-    bad = [f for f in faults if f not in ("kill", "hang", "none")]
+    bad = [f for f in faults if f not in ("kill", "hang", "none", "both")]
     if bad:
-        print(f"lodestar bench failover: unknown fault {bad[0]!r} (kill, hang, none)", file=sys.stderr)
+        print(f"lodestar bench failover: unknown fault {bad[0]!r} (kill, hang, both, none)", file=sys.stderr)
         return 2
     load_before = os.getloadavg()[0]
     rows = []

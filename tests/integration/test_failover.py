@@ -1,12 +1,13 @@
-"""A worker killed (SIGKILL) or hung (SIGSTOP, then SIGCONT) while a sharded fleet drives.
+"""Worker faults while a sharded fleet drives: one killed (SIGKILL), another hung (SIGSTOP, then SIGCONT).
 
-Two ``lodestar controller`` processes share a fleet of 12 robots (`bench.failover.run_fault`: router in
-this process on a free loopback port, multicast off, 1 s lease; the robots follow only their owner and
-record every command they hear). The benchmark (``lodestar bench failover``) runs the same with 50 robots;
-12 keep this test near 10 s per fault on the shared 2-core box.
+Three ``lodestar controller`` processes share a fleet of 12 robots (`bench.failover.run_fault("both")`:
+router in this process on a free loopback port, multicast off, 1 s lease; the robots follow only their
+owner and record every command they hear): w0 is killed 2 s after the goals, w1 hung 1.5 s later and woken
+2.5 s after that. One fleet run for both faults keeps the test near 20 s on the shared 2-core box; the
+benchmark (``lodestar bench failover``) runs each fault apart with 50 robots and two workers.
 
 Tolerances: the issue's goals (0.5 s after a kill, 1.5 s after a hang with the 1 s lease) plus the longest
-command gap the same run measured before the fault (the machine's own jitter in that run).
+command gap the same run measured before the first fault (the machine's own jitter in that run).
 """
 
 from __future__ import annotations
@@ -18,28 +19,16 @@ from bench.failover import run_fault
 pytestmark = pytest.mark.timeout(240)
 
 
-def _check_common(res: dict) -> None:
+def test_killed_and_hung_workers_robots_are_taken_over_and_the_woken_one_does_not_fight(tmp_path):
+    res = run_fault("both", robots=12, fault_at=2.0, hang_for=2.5, duration=60.0, tmp=tmp_path)
     assert res["arrived"] == res["robots"], res
     assert res["robot_collisions"] == 0 and res["wall_collisions"] == 0, res
-    assert res["victim_robots"] >= 1 and res["taken_over"] == res["victim_robots"], res
-    assert res["worker_exit_codes"]["w1"] == 0, res
-
-
-def test_killed_worker_robots_are_taken_over_at_once(tmp_path):
-    res = run_fault("kill", robots=12, fault_at=2.0, duration=60.0, tmp=tmp_path)
-    _check_common(res)
+    assert res["victim_robots"] >= 1 and res["hang_robots"] >= 1, res
     jitter = res["max_cmd_gap_before_fault_s"]
-    assert res["max_cmd_gap_after_fault_s"] <= 0.5 + jitter, res
-    assert res["robots_dual_over_one_tick"] == 0, res
-    assert res["worker_exit_codes"]["w0"] == -9
-
-
-def test_hung_worker_is_replaced_after_the_lease_and_does_not_fight_when_it_wakes(tmp_path):
-    res = run_fault("hang", robots=12, fault_at=2.0, hang_for=2.5, duration=60.0, tmp=tmp_path)
-    _check_common(res)
-    jitter = res["max_cmd_gap_before_fault_s"]
-    gap = res["max_cmd_gap_after_fault_s"]
+    assert res["max_cmd_gap_after_kill_s"] <= 0.5 + jitter, res  # a dead process's token goes at once
+    gap = res["max_cmd_gap_after_hang_s"]
     assert 0.8 * res["lease_s"] <= gap <= res["lease_s"] + 0.5 + jitter, res  # replaced after the lease
-    # woken up, it takes its share back without two workers commanding one robot for more than a tick
+    # woken up, w1 takes its share back without two workers commanding one robot for more than a tick
     assert res["robots_dual_over_one_tick"] == 0, res
     assert res["max_dual_after_wake_s"] <= 1.5 / res["rate_hz"] + jitter, res
+    assert res["worker_exit_codes"]["w0"] == -9 and res["worker_exit_codes"]["w2"] == 0, res
