@@ -28,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.dependencies import require_token
 from service.errors import install_handlers
 from service.metrics import MAP_CACHE, MAPS_STORED, REQUEST_LATENCY, REQUESTS
-from service.routers import docs, health, maps, paths, plan
+from service.routers import docs, health, live, maps, paths, plan
 from service.settings import Settings, get_settings
 from service.store import MapStore
 
@@ -191,9 +191,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 node.start()
                 app.state.node = node
             # ---------------------------------------------------------------------------------
+            # The live view (service/live_view) joins the Zenoh network this service runs or was told
+            # of; without one it starts at its first viewer (service.routers.live.live_view).
+            app.state.live = None
+            if settings.controller or settings.zenoh_connect:
+                from service.live_view import LiveView
+
+                app.state.live = LiveView(settings).start()
             log.info("lodestar service ready: %s", settings.summary())
             yield
         finally:
+            if getattr(app.state, "live", None) is not None:
+                app.state.live.close()
+                app.state.live = None
             if node is not None:
                 node.close()
             executor.shutdown(wait=False, cancel_futures=True)
@@ -217,6 +227,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.version = app.version
     app.state.started = time.monotonic()
     app.state.node = None
+    app.state.live = None
     install_handlers(app)
     # The token check is part of the routes only when there is a token: without one the service
     # neither pays for it per request nor documents credentials it does not ask for.
@@ -225,6 +236,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router, dependencies=guard)
     app.include_router(health.router)
     docs.install(app)
+    live.install(app)
     app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes,
                        log_requests=settings.access_log)
     if settings.api_token is None:
