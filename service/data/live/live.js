@@ -39,7 +39,11 @@
       r.id.forEach((id, k) => { out[id] = {x: r.x[k], y: r.y[k], state: r.st[k], map: r.map[k]}; });
       return out;
     },
-    toScreen(x, y) { const p = w2s(x, y); return {x: p[0], y: p[1]}; },
+    toScreen(x, y) { const p = w2s(x, y); return {x: p[0], y: p[1]}; },   // canvas pixels
+    toPage(x, y) {   // page pixels
+      const p = w2s(x, y), b = canvas.getBoundingClientRect();
+      return {x: p[0] + b.left, y: p[1] + b.top};
+    },
   };
 
   function rate() {   // frames received per second over the last 2 s
