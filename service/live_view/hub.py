@@ -149,6 +149,7 @@ class LiveView:
         self.error: str | None = None            # why the session is not open, while it is not
         self.frames = 0
         self.late_frames = 0
+        self.skipped = 0                         # frames slow viewers skipped (all viewers)
         self.build_ms_max = 0.0
         self._build_ms_sum = 0.0
         self.session: Any = None
@@ -248,7 +249,7 @@ class LiveView:
         feed = self.feed
         return {"rate_hz": self.rate_hz, "frames": self.frames, "late_frames": self.late_frames,
                 "build_ms_mean": round(self._build_ms_sum / self.frames, 3) if self.frames else None,
-                "build_ms_max": round(self.build_ms_max, 3), "viewers": self.viewers,
+                "build_ms_max": round(self.build_ms_max, 3), "viewers": self.viewers, "skipped": self.skipped,
                 "connected": feed is not None, "error": self.error, "endpoints": self.endpoints,
                 "mode": self.view.mode, "robots": len(self.view.robots),
                 "received": dict(feed.received) if feed else {},
@@ -299,9 +300,10 @@ class LiveView:
             self.view.expire(now)
             return idle_since
         view = self.view
-        frame = orjson.dumps(view.frame(now, time.time())).decode()
-        versions = view.versions()
         prev = self._latest
+        seq = (prev.seq if prev else 0) + 1
+        frame = orjson.dumps({**view.frame(now, time.time()), "seq": seq}).decode()
+        versions = view.versions()
         statics = {}
         for rid, ver in versions.items():  # re-encode only what changed since the last frame
             if prev is not None and prev.versions.get(rid) == ver and rid in prev.statics:
@@ -314,7 +316,7 @@ class LiveView:
         trails = None
         if prev is None or prev.trails_gen < wanted:
             trails = orjson.dumps({"type": "trails", "trails": view.trails()}).decode()
-        pub = Published((prev.seq if prev else 0) + 1, frame, versions, statics,
+        pub = Published(seq, frame, versions, statics,
                         trails if trails is not None else (prev.trails if prev else None),
                         wanted if trails is not None else (prev.trails_gen if prev else 0))
         self._latest = pub
@@ -343,6 +345,7 @@ async def next_frame(view: LiveView, viewer: Viewer, timeout: float) -> Publishe
                 viewer.dropped += skipped
                 if skipped:
                     SKIPPED.inc(skipped)
+                    view.skipped += skipped
             viewer.seq = pub.seq
             return pub
         left = end - viewer.loop.time()

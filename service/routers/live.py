@@ -91,7 +91,8 @@ async def _until_closed(ws: WebSocket) -> None:
 @router.websocket("/live/ws")
 async def live_socket(ws: WebSocket) -> None:
     """Stream the fleet to one viewer (see the module docstring for the messages)."""
-    if not _token_ok(ws):
+    if not _token_ok(ws):  # accepted, then closed: a browser sees the code and reason (a 403 shows as 1006)
+        await ws.accept()
         await ws.close(code=1008, reason="missing or wrong token (give ?token=)")
         return
     live = live_view(ws.app)
