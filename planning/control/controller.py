@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planning.anchors import first_anchor
 from planning.control.batch import Tracks
 from planning.control.field import static_field
 from planning.control.modes import MODES
@@ -169,7 +170,7 @@ class Controller:
         s["failed"][k] = len(wp) == 0
         s.reset(k)
         # The first waypoint is where the robot stood when it was planned: aim at the second.
-        s["anchor_index"][k] = min(1, max(len(wp) - 1, 0))
+        s["anchor_index"][k] = first_anchor(len(wp))
         if len(wp):
             s["waypoints"][k, : len(wp)] = wp
             s["waypoints"][k, len(wp):] = wp[-1]

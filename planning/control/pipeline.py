@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from planning import apf, safety
+from planning.anchors import advance_anchors
 from planning.control.batch import RobotBatch, StepResult, Tracks
 from planning.control.field import StaticField
 from planning.control.forces import pair_forces
@@ -133,15 +134,9 @@ def anchors(c: Tick) -> None:
     c.ell_r = f_elliptic[mcode]
     c.pred_r = f_predictive[mcode]
     c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
-    if not goal_only.all():
-        for _ in range(robots.waypoints.shape[1] if n else 0):
-            a = robots.waypoints[rows, anchor_idx]
-            d = norm(a - pos)
-            adv = has_path & (anchor_idx < last) & (d < p.switch_radius) & ~goal_only
-            if not adv.any():
-                break
-            anchor_idx = anchor_idx + adv
-    c.anchor_idx = anchor_idx = np.where(goal_only, last, anchor_idx)
+    # the one anchor rule, shared with the live view (planning.anchors)
+    c.anchor_idx = anchor_idx = advance_anchors(robots.waypoints, robots.n_waypoints, pos, anchor_idx,
+                                                switch_radius=p.switch_radius, follow=~goal_only)
     c.anchor = anchor = robots.waypoints[rows, anchor_idx] if n else c.zeros2
     goal = robots.waypoints[rows, last] if n else c.zeros2
     remaining = robots.remaining[rows, anchor_idx] if n else np.zeros(0)
