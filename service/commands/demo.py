@@ -239,6 +239,8 @@ def _run(args: argparse.Namespace) -> int:
         serve_log = stack.enter_context(open(log_path, "w"))  # noqa: SIM115 (closed by the stack)
         _say(f"lodestar demo: starting the service on {base} (Zenoh router {endpoint}, store {data_dir})")
         env = dict(os.environ, LODESTAR_CONTROLLER="true")
+        if args.mode:  # the controller runs apart; the service's live view draws that mode's ranges
+            env["LODESTAR_CONTROLLER_MODE"] = args.mode
         serve = stack.enter_context(child_process(
             lodestar_command("serve", "--host", "127.0.0.1", "--port", str(http_port), "--data-dir",
                              str(data_dir), "--listen", endpoint, "--no-access-log",
@@ -257,6 +259,7 @@ def _run(args: argparse.Namespace) -> int:
             serve_log.flush()
             tail = log_path.read_text(errors="replace").strip().splitlines()[-10:]
             raise ServiceUnavailableError("the service did not start:\n  " + "\n  ".join(tail)) from None
+        _say(f"lodestar demo: live view at {base}/ (open it in a browser: it shows the run while it lasts)")
         info = http.upload_map(grid)
         map_id = info["map_id"]
         # one plan first: warms the planner up (its first call compiles) and checks the map is usable
