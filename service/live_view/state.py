@@ -148,6 +148,7 @@ class FleetView:
         self.robots: dict[str, _Robot] = {}
         self.tracks: dict[str, tuple[float, wire.Tracks]] = {}   # source -> (receive time, tracks)
         self._version = 0
+        self._padded: tuple | None = None   # (robots and versions, (N, K, 2) paths, (N,) lengths)
 
     # ------------------------------------------------------------------ intake
 
@@ -222,21 +223,28 @@ class FleetView:
 
     # ------------------------------------------------------------------ output
 
-    def _advance_anchors(self, robots: list[_Robot]) -> None:
-        with_path = [r for r in robots if r.path is not None and len(r.path) and r.pose is not None]
-        if not with_path:
-            return
-        k = max(len(r.path) for r in with_path)
-        wp = np.zeros((len(with_path), k, 2))
-        for n, r in enumerate(with_path):
-            wp[n, : len(r.path)] = r.path
-            wp[n, len(r.path):] = r.path[-1]
-        idx = advance_anchors(wp, np.array([len(r.path) for r in with_path]),
-                              np.array([r.pose[:2] for r in with_path]),
-                              np.array([r.anchor for r in with_path]),
+    def _advance_anchors(self, robots: list[_Robot], pose: np.ndarray) -> np.ndarray:
+        """Advance each anchor (`planning.anchors.advance_anchors`): the (N, 2) anchors [m], NaN for none."""
+        out = np.full((len(robots), 2), np.nan)
+        rows = [n for n, r in enumerate(robots) if r.path is not None and len(r.path) and r.pose is not None]
+        if not rows:
+            return out
+        key = tuple((robots[n].id, robots[n].version) for n in rows)
+        if self._padded is None or self._padded[0] != key:  # rebuilt only when a path changed
+            k = max(len(robots[n].path) for n in rows)
+            wp = np.zeros((len(rows), k, 2))
+            for m, n in enumerate(rows):
+                path = robots[n].path
+                wp[m, : len(path)] = path
+                wp[m, len(path):] = path[-1]
+            self._padded = (key, wp, np.array([len(robots[n].path) for n in rows]))
+        _, wp, nwp = self._padded
+        idx = advance_anchors(wp, nwp, pose[rows, :2], np.array([robots[n].anchor for n in rows]),
                               switch_radius=self.switch_radius, follow=self.anchors)
-        for r, i in zip(with_path, idx.tolist(), strict=True):
-            r.anchor = i
+        for n, i in zip(rows, idx.tolist(), strict=True):
+            robots[n].anchor = i
+        out[rows] = wp[np.arange(len(rows)), idx]
+        return out
 
     def frame(self, now: float, wall: float) -> dict[str, Any]:
         """The dynamic snapshot of one frame, columnar and rounded (mm, mrad, mm/s).
@@ -257,33 +265,23 @@ class FleetView:
             (waiting for), ``px, py`` (where the timed plan has it due now), ``ver``
             (version of its path and plan); ``tracks``: rows ``[id, x, y, vx, vy,
             r, outline]`` with the range outline flattened ``[x0, y0, x1, ...]``.
-            Missing values are None.
+            Missing values are None (numbers: NaN, which the JSON encoder, orjson,
+            writes as null).
         """
         self.expire(now)
-        robots = sorted(self.robots.values(), key=lambda r: r.id)
-        self._advance_anchors(robots)
-        cols: dict[str, list] = {c: [] for c in ("id", "x", "y", "yaw", "v", "r", "st", "ax", "ay", "d", "w",
-                                                  "map", "wf", "px", "py", "ver")}
-        for r in robots:
-            p = r.pose
-            cols["id"].append(r.id)
-            cols["x"].append(None if p is None else round(p[0], 3))
-            cols["y"].append(None if p is None else round(p[1], 3))
-            cols["yaw"].append(None if p is None else round(p[2], 3))
-            cols["v"].append(None if p is None else round(math.hypot(p[3], p[4]), 3))
-            cols["r"].append(r.radius if r.radius is not None else self.default_radius)
-            cols["st"].append(r.state)
-            a = r.path[r.anchor] if r.path is not None and len(r.path) else None
-            cols["ax"].append(None if a is None else round(float(a[0]), 3))
-            cols["ay"].append(None if a is None else round(float(a[1]), 3))
-            cols["d"].append(None if r.distance is None else round(r.distance, 3))
-            cols["w"].append(r.worker)
-            cols["map"].append(r.map_id)
-            cols["wf"].append(r.waiting_for)
-            due = _due(r.plan, wall)
-            cols["px"].append(None if due is None else round(due[0], 3))
-            cols["py"].append(None if due is None else round(due[1], 3))
-            cols["ver"].append(r.version)
+        robots = [self.robots[k] for k in sorted(self.robots)]
+        nan5 = (math.nan,) * 5
+        pose = np.array([r.pose or nan5 for r in robots], float).reshape(-1, 5)
+        anchor = self._advance_anchors(robots, pose)
+        due = np.array([_due(r.plan, wall) or (math.nan, math.nan) for r in robots], float).reshape(-1, 2)
+        nums = np.column_stack([pose[:, :3], np.hypot(pose[:, 3], pose[:, 4]), anchor, due,
+                                [math.nan if r.distance is None else r.distance for r in robots]])
+        x, y, yaw, v, ax, ay, px, py, d = np.round(nums, 3).T.tolist()
+        cols = {"id": [r.id for r in robots], "x": x, "y": y, "yaw": yaw, "v": v,
+                "r": [self.default_radius if r.radius is None else r.radius for r in robots],
+                "st": [r.state for r in robots], "ax": ax, "ay": ay, "d": d, "w": [r.worker for r in robots],
+                "map": [r.map_id for r in robots], "wf": [r.waiting_for for r in robots], "px": px, "py": py,
+                "ver": [r.version for r in robots]}
         return {"type": "frame", "t": round(wall, 3), "robots": cols, "tracks": self._tracks_rows()}
 
     def _tracks_rows(self) -> list[list]:

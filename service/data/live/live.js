@@ -379,7 +379,7 @@
   function drawScale(w, h) {
     const target = 100 / S.view.s;   // metres in about 100 px
     const step = [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500].find((v) => v >= target) || 1000;
-    const len = step * S.view.s, x = w - len - 16, y = h - 14;
+    const len = step * S.view.s, x = w - len - 16, y = 26;   // top right: the legend is bottom left
     ctx.fillStyle = "rgba(255,255,255,0.85)"; ctx.fillRect(x - 6, y - 16, len + 12, 22);
     ctx.strokeStyle = "#222"; ctx.lineWidth = 2;
     ctx.beginPath(); ctx.moveTo(x, y - 4); ctx.lineTo(x, y); ctx.lineTo(x + len, y); ctx.lineTo(x + len, y - 4); ctx.stroke();
@@ -426,7 +426,8 @@
       tr.cells[2].textContent = fmt(r.v[k], 2);
       tr.cells[3].textContent = r.w[k] || "-";
       tr.cells[4].textContent = fmt(r.d[k], 2);
-      tr.cells[5].textContent = r.map[k] ? r.map[k].slice(0, 8) : "-";
+      tr.cells[5].textContent = r.map[k] ? r.map[k].slice(0, 6) : "-";
+      tr.cells[5].title = r.map[k] || "";
     });
     for (const tr of rows.values()) tr.remove();
   }
