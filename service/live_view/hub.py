@@ -192,6 +192,9 @@ class LiveView:
 
         from clients.zenoh_config import make_config
 
+        if not self.endpoints and self.settings.zenoh_config is None:
+            self.error = "no Zenoh endpoint to join (the service has neither --listen nor --connect)"
+            return False
         try:
             conf = make_config("client", connect=self.endpoints, config_file=self.settings.zenoh_config)
             self.session = zenoh.open(conf)

@@ -299,6 +299,11 @@ def test_socket_needs_the_token_when_the_service_has_one(tmp_path):
         assert info.value.rcvd.code == 1008
         assert asyncio.run(attempt("?token=s3cret"))["type"] == "hello"
         assert srv.app.state.live is not None
+        end = time.monotonic() + 10                 # it says why it shows nothing
+        while srv.app.state.live.error is None:
+            assert time.monotonic() < end
+            time.sleep(0.05)
+        assert "no Zenoh endpoint" in srv.app.state.live.error
         base = f"http://{srv.url}"
         assert httpx.get(base + "/", timeout=5).status_code == 200              # the page holds no data
         assert httpx.get(base + "/live/static/live.js", timeout=5).status_code == 200
