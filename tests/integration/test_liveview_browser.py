@@ -224,8 +224,8 @@ def test_live_view_shows_a_moving_fleet_in_chromium(service, tmp_path):
         late_rate = (stats_b["late_frames"] - stats_a["late_frames"]) / (t_b - t_a)
         assert server_rate + late_rate >= 0.9 * stats_b["rate_hz"], (server_rate, late_rate, stats_b)
         assert rate >= 0.8 * min(server_rate, stats_b["rate_hz"]), (rate, server_rate)
-        print(f"live view: page {rate:.1f} frames/s, server {server_rate:.1f} built + {late_rate:.1f} late/s, "
-              f"build {stats_b['build_ms_mean']} ms mean")
+        print(f"live view: page {rate:.1f} frames/s, server {server_rate:.1f} built + {late_rate:.1f} "
+              f"late/s, build {stats_b['build_ms_mean']} ms mean")
 
         # states change over time: every robot arrives
         def arrived():
