@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -149,6 +150,7 @@ class FleetView:
         self.tracks: dict[str, tuple[float, wire.Tracks]] = {}   # source -> (receive time, tracks)
         self._version = 0
         self._padded: tuple | None = None   # (robots and versions, (N, K, 2) paths, (N,) lengths)
+        self._order: tuple[set[str], list[str]] | None = None   # robot ids in natural order (r2 < r10)
 
     # ------------------------------------------------------------------ intake
 
@@ -269,7 +271,9 @@ class FleetView:
             writes as null).
         """
         self.expire(now)
-        robots = [self.robots[k] for k in sorted(self.robots)]
+        if self._order is None or self._order[0] != self.robots.keys():  # re-sorted when robots come or go
+            self._order = (set(self.robots), sorted(self.robots, key=_natural))
+        robots = [self.robots[k] for k in self._order[1]]
         nan5 = (math.nan,) * 5
         pose = np.array([r.pose or nan5 for r in robots], float).reshape(-1, 5)
         anchor = self._advance_anchors(robots, pose)
@@ -314,6 +318,15 @@ class FleetView:
     def trails(self) -> dict[str, list[list[float]]]:
         """Each robot's trail so far, oldest first [m] (a new viewer continues them from the frames)."""
         return {rid: [list(p) for p in r.trail] for rid, r in self.robots.items()}
+
+
+def _natural(rid: str) -> tuple:
+    """Sort key: digits as numbers, so robot2 comes before robot10.
+
+    >>> sorted(["robot10", "robot2", "a"], key=_natural)
+    ['a', 'robot2', 'robot10']
+    """
+    return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", rid))
 
 
 def _due(plan: np.ndarray | None, wall: float) -> tuple[float, float] | None:
