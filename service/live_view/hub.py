@@ -248,9 +248,13 @@ class LiveView:
         return self._latest
 
     def stats(self) -> dict[str, Any]:
-        """Counters for ``GET /live/stats``: frames, rate, build time, viewers, the feed's drops."""
+        """Counters for ``GET /live/stats``: frames, rate, build time, viewers, the feed's drops.
+
+        ``t`` is this process's monotonic clock [s], so that two reads give rates on the server's clock.
+        """
         feed = self.feed
-        return {"rate_hz": self.rate_hz, "frames": self.frames, "late_frames": self.late_frames,
+        return {"t": time.monotonic(), "rate_hz": self.rate_hz, "frames": self.frames,
+                "late_frames": self.late_frames,
                 "build_ms_mean": round(self._build_ms_sum / self.frames, 3) if self.frames else None,
                 "build_ms_max": round(self.build_ms_max, 3), "viewers": self.viewers, "skipped": self.skipped,
                 "connected": feed is not None, "error": self.error, "endpoints": self.endpoints,

@@ -203,7 +203,6 @@ def test_live_view_shows_a_moving_fleet_in_chromium(service, tmp_path):
         pos_b, shot_b = _robots_on_screen(browser), browser.screenshot()
         rate = browser.js("lodestarLive.rate")
         stats_b = httpx.get(base + "/live/stats", timeout=5).json()
-        t_b = time.monotonic()
 
         changed = np.abs(shot_a - shot_b).max(axis=2) > 40
         moved = [rid for rid in ids
@@ -219,9 +218,12 @@ def test_live_view_shows_a_moving_fleet_in_chromium(service, tmp_path):
         assert not changed[cy - 3:cy + 1, cx:cx + 4].any()
         assert shot_a[cy - 2, cx + 2].sum() < 3 * 100, "the map's wall is not drawn where it belongs"
 
-        # the page got every frame the server built, at the server's rate (>= 10 per second on a quiet box)
-        server_rate = (stats_b["frames"] - stats_a["frames"]) / (t_b - t_a)
-        late_rate = (stats_b["late_frames"] - stats_a["late_frames"]) / (t_b - t_a)
+        # the server built a frame at every tick of its 20 Hz schedule, or counted the tick late (drift-free:
+        # +-1 frame over the window), and the page got them (>= 10 per second; 20 on a quiet box)
+        span = stats_b["t"] - stats_a["t"]     # on the server's clock: no HTTP latency in the window
+        assert span >= 1.0
+        server_rate = (stats_b["frames"] - stats_a["frames"]) / span
+        late_rate = (stats_b["late_frames"] - stats_a["late_frames"]) / span
         assert server_rate + late_rate >= 0.9 * stats_b["rate_hz"], (server_rate, late_rate, stats_b)
         assert rate >= 0.8 * min(server_rate, stats_b["rate_hz"]), (rate, server_rate)
         print(f"live view: page {rate:.1f} frames/s, server {server_rate:.1f} built + {late_rate:.1f} "
