@@ -12,6 +12,7 @@ each worker process.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -178,6 +179,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          prepare=settings.prepare_maps)
         executor = ThreadPoolExecutor(settings.plan_threads, thread_name_prefix="lodestar-plan")
         node = None
+        recording = contextlib.ExitStack()   # --record / --foxglove (clients.recording.live)
         try:
             MAPS_STORED.set_function(store.count)
             _warm_up()
@@ -190,6 +192,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 node = ControllerNode(settings, store)
                 node.start()
                 app.state.node = node
+                from clients.recording.live import node_recording
+
+                recording.enter_context(node_recording(node, store, settings))
             # ---------------------------------------------------------------------------------
             # The live view (service/live_view) joins the Zenoh network this service runs or was told
             # of; without one it starts at its first viewer (service.routers.live.live_view).
@@ -204,6 +209,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if getattr(app.state, "live", None) is not None:
                 app.state.live.close()
                 app.state.live = None
+            recording.close()
             if node is not None:
                 node.close()
             executor.shutdown(wait=False, cancel_futures=True)

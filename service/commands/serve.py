@@ -14,10 +14,14 @@ it. With one worker the node runs inside the app's lifespan.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import sys
+from pathlib import Path
+
+from planning.errors import InvalidRequest
 
 __all__ = ["register", "settings_from_args"]
 
@@ -50,6 +54,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     z.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
     z.add_argument("--rate", type=float, metavar="HZ", help="controller rate [Hz] (default 20)")
     z.add_argument("--default-map", metavar="MAP_ID_OR_FILE", help="map the controller uses by default")
+    z.add_argument("--record", metavar="FILE.mcap", help="record the controller's Zenoh topics as MCAP for "
+                   "Foxglove until the service stops (LODESTAR_RECORD)")
+    z.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the controller's topics live to Foxglove on 127.0.0.1:PORT (default 8765; "
+                   "LODESTAR_FOXGLOVE)")
+    z.add_argument("--ros2", action="store_true", default=None,
+                   help="the controller also speaks ROS 2 messages (zenoh-bridge-ros2dds keys {robot}/odom, "
+                   "goal_pose in, cmd_vel, plan out; LODESTAR_ROS2; docs/foxglove-and-ros2.md)")
     p.set_defaults(func=_run)
 
 
@@ -61,7 +73,8 @@ def settings_from_args(args: argparse.Namespace):
         "host": args.host, "port": args.port, "data_dir": args.data_dir, "workers": args.workers,
         "max_cells": args.max_cells, "max_body_bytes": args.max_body_bytes, "plan_threads": args.plan_threads,
         "zenoh_listen": args.listen, "zenoh_connect": args.connect, "zenoh_config": args.zenoh_config,
-        "rate_hz": args.rate, "default_map": args.default_map,
+        "rate_hz": args.rate, "default_map": args.default_map, "ros2": args.ros2,
+        "record": args.record, "foxglove": args.foxglove,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     if args.no_access_log:
@@ -103,6 +116,11 @@ def _run(args: argparse.Namespace) -> int:
     from service.store import MapStore
 
     settings = settings_from_args(args)
+    if settings.record and not Path(settings.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(settings.record).parent)!r} does not exist")
+    if (settings.record or settings.foxglove is not None) and not settings.controller:
+        raise InvalidRequest("--record and --foxglove record the controller node's topics: not with "
+                             "--no-controller (record with lodestar fleet --record instead)")
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
     # Open the store once here: a data directory that cannot be created or written (read-only
@@ -117,6 +135,7 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     _export(settings)
     node = store = None
+    recording = contextlib.ExitStack()
     try:
         if settings.controller:
             from service.node import ControllerNode
@@ -125,8 +144,12 @@ def _run(args: argparse.Namespace) -> int:
                              cache_bytes=settings.map_cache_bytes)
             node = ControllerNode(settings, store)
             node.start()
+            from clients.recording.live import node_recording
+
+            recording.enter_context(node_recording(node, store, settings))
         uvicorn.run("service.app:app_from_env", factory=True, workers=settings.workers, **common)
     finally:
+        recording.close()
         if node is not None:
             node.close()
         if store is not None:
