@@ -8,18 +8,24 @@ ControllerParams, MODES, STATES, Tracks, ...`` keeps working.
 from __future__ import annotations
 
 from planning.control import (
+    DEFAULT_CONTROLLER,
     MODE_REGISTRY,
     MODES,
     STATES,
     Controller,
     ControllerParams,
     ControllerState,
+    LocalController,
     ModeSpec,
     RobotBatch,
     StaticField,
     StepOutput,
     StepResult,
     Tracks,
+    controller_names,
+    make_controller,
+    register_controller,
+    register_mode,
     static_field,
     step,
 )
@@ -27,18 +33,24 @@ from planning.control.spatial_hash import DENSE_PAIRS as _DENSE_PAIRS
 from planning.control.spatial_hash import pairs as _pairs
 
 __all__ = [
+    "DEFAULT_CONTROLLER",
     "MODES",
     "MODE_REGISTRY",
     "STATES",
     "Controller",
     "ControllerParams",
     "ControllerState",
+    "LocalController",
     "ModeSpec",
     "RobotBatch",
     "StaticField",
     "StepOutput",
     "StepResult",
     "Tracks",
+    "controller_names",
+    "make_controller",
+    "register_controller",
+    "register_mode",
     "static_field",
     "step",
 ]

@@ -6,7 +6,7 @@ A scenario is a JSON object::
      "map": {"width": 40, "height": 20, "resolution": 1.0, "origin": [0, 0],
              "rects": [[x0, y0, x1, y1], ...]},          # or "map_file": "path"
      "dt": 0.025, "duration": 600,
-     "controller": {"mode": "elliptic", "rate_hz": 40, "params": {...}},
+     "controller": {"plugin": "improved-apf", "mode": "elliptic", "rate_hz": 40, "params": {...}},
      "robots": [{"id": "r1", "start": [2, 10], "goal": [38, 10],
                  "max_speed": 0.1, "radius": 0.2, "kinematics": "holonomic"}],
      "obstacles": [{"id": "o1", "radius": 0.2, "velocity": [-0.8, 0],
@@ -24,7 +24,8 @@ Readings where DESIGN is silent (also in the README):
   ``id``, ``start``, ``goal``; per obstacle ``id``, ``radius``, one of
   ``start`` / ``spawn`` / ``waypoints`` and one of ``velocity`` /
   (``waypoints`` + ``speed``). Defaults: dt 0.025 s, duration 600 s, mode
-  "elliptic", rate_hz = 1 / dt, robot max_speed 0.5 m/s, radius 0.2 m,
+  "elliptic", plugin "improved-apf" (a local controller by name, `planning.control.make_controller`;
+  docs/plugins.md), rate_hz = 1 / dt, robot max_speed 0.5 m/s, radius 0.2 m,
   kinematics "holonomic", loop false.
 - A trigger's conditions (any of x_ge, x_le, y_ge, y_le on ``robot``'s
   position, t_ge on the time) must all hold at once. Before its trigger an
@@ -47,9 +48,10 @@ from typing import Any
 
 import numpy as np
 
-from planning.controller import MODES, ControllerParams, Tracks
+from planning.controller import DEFAULT_CONTROLLER, MODES, ControllerParams, Tracks, controller_names
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
+from planning.vocabulary import Kinematics
 
 __all__ = [
     "ObstacleScript",
@@ -111,7 +113,7 @@ class RobotSpec:
     goal: tuple[float, float]
     max_speed: float = 0.5
     radius: float = 0.2
-    kinematics: str = "holonomic"
+    kinematics: str = Kinematics.HOLONOMIC.value
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,7 @@ class Scenario:
     obstacles : tuple of ObstacleSpec
     source : str or None     file it was read from
     rects : tuple            the map's rects [m] (for drawing), empty with map_file
+    controller : str         the local controller by name (``controller.plugin``; `make_controller`)
     """
 
     name: str
@@ -166,6 +169,7 @@ class Scenario:
     obstacles: tuple[ObstacleSpec, ...] = ()
     source: str | None = None
     rects: tuple = ()
+    controller: str = DEFAULT_CONTROLLER
 
     def controller_params(self, mode: str | None = None) -> ControllerParams:
         """The `ControllerParams` of this scenario, with ``mode`` overriding the file's."""
@@ -373,10 +377,14 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     if duration / dt > 5_000_000:
         raise InvalidRequest(f"duration: {duration} s at dt {dt} s is more than 5000000 steps")
 
-    mode, rate_hz, params = "elliptic", 1.0 / dt, {}
+    mode, rate_hz, params, plugin = "elliptic", 1.0 / dt, {}, DEFAULT_CONTROLLER
     if v.has("controller"):
         c = _V(v.obj["controller"], "controller")
-        c.allow("mode", "rate_hz", "params")
+        c.allow("plugin", "mode", "rate_hz", "params")
+        plugin = c.string("plugin", DEFAULT_CONTROLLER)
+        if plugin not in controller_names():
+            raise InvalidRequest(f"controller.plugin: unknown controller {plugin!r} "
+                                 f"(known: {', '.join(controller_names())})")
         mode = c.string("mode", "elliptic")
         if mode not in MODES:
             raise InvalidRequest(f"controller.mode: {mode!r} is not one of {', '.join(MODES)}")
@@ -401,8 +409,8 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
         if any(x.id == rid for x in robots):
             raise InvalidRequest(f"robots[{k}].id: duplicate id {rid!r}")
         radius = rv.num("radius", 0.2, positive=True)
-        kin = rv.string("kinematics", "holonomic")
-        if kin not in ("holonomic", "diff-drive"):
+        kin = rv.string("kinematics", Kinematics.HOLONOMIC.value)
+        if kin not in tuple(Kinematics):
             raise InvalidRequest(f"robots[{k}].kinematics: {kin!r} is not 'holonomic' or 'diff-drive'")
         start = rv.point("start", required=True)
         goal = rv.point("goal", required=True)
@@ -472,7 +480,7 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
                                       trigger))
 
     return Scenario(name, grid, dt, duration, mode, rate_hz, params, tuple(robots), tuple(obstacles), src,
-                    rects)
+                    rects, plugin)
 
 
 # --------------------------------------------------------------------------- obstacle motion

@@ -1,8 +1,10 @@
 """Deterministic scenario simulation in simulated time, and the metrics of DESIGN section 7.
 
 `run_scenario` plans every robot with `planning.guidance.plan_waypoints` (the
-planner a live robot gets), drives the very `planning.controller.Controller` the
-Zenoh node uses at the scenario's controller rate, moves robots with
+planner a live robot gets), drives the local controller the scenario names
+(``controller.plugin``, by default the very `planning.controller.Controller` the
+Zenoh node uses; `planning.control.make_controller`) at the scenario's
+controller rate, moves robots with
 `planning.kinematics.integrate` and obstacles with
 `planning.scenario.ObstacleScript`, and records a `SimLog`. `compute_metrics`
 is a separate pure function of a scenario and a log, so a live run (real
@@ -19,10 +21,19 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from planning.controller import STATES, Controller, ControllerParams, Tracks
+from planning.controller import (
+    DEFAULT_CONTROLLER,
+    STATES,
+    ControllerParams,
+    LocalController,
+    Tracks,
+    make_controller,
+)
+from planning.errors import InvalidRequest
 from planning.guidance import plan_waypoints
 from planning.kinematics import integrate
 from planning.scenario import ObstacleScript, Scenario
+from planning.vocabulary import Kinematics, RobotState
 
 __all__ = [
     "RobotMetrics",
@@ -38,6 +49,9 @@ __all__ = [
 
 #: Response: the command turns more than this away from the attraction alone [deg] (DESIGN section 7).
 RESPONSE_DEG = 5.0
+#: State codes of `SimLog.state`: the controller's `STATES`, then the other robot states a plugin
+#: controller may report (`planning.vocabulary.RobotState`).
+SIM_STATES: tuple[str, ...] = STATES + tuple(s.value for s in RobotState if s.value not in STATES)
 
 
 @dataclass
@@ -59,7 +73,8 @@ class SimLog:
     track_radius : ndarray (M,)      [m]
     track_pos : ndarray (T, M, 2)    obstacle positions [m]; NaN while absent
     track_start : ndarray (M,)       time [s] each obstacle started moving (its trigger); NaN if never
-    state : ndarray (T, N) int       controller state codes (index into `planning.controller.STATES`)
+    state : ndarray (T, N) int       controller state codes (index into `SIM_STATES`, which starts with
+                                     `planning.controller.STATES`)
     paths : list of ndarray (K, 2)   each robot's last waypoint path [m] (for drawing)
     safety_changed : ndarray (T, N) bool or None
                                      the safety layer changed the command at that control step
@@ -157,6 +172,7 @@ class ScenarioResult:
     step_cpu_ms : ndarray (S,)       thread CPU time [ms] of each `Controller.step` call of the
                                      lockstep batch this scenario ran in (one call serves every
                                      scenario of the batch; run a scenario alone to time it alone)
+    controller : str                 the local controller that ran (`make_controller`)
     """
 
     name: str
@@ -166,6 +182,7 @@ class ScenarioResult:
     sim_time: float
     log: SimLog = field(repr=False)
     step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    controller: str = DEFAULT_CONTROLLER
 
     @property
     def success(self) -> bool:
@@ -173,8 +190,11 @@ class ScenarioResult:
         return all(r.reached and not r.collided for r in self.robots)
 
     def to_json(self) -> dict[str, Any]:
-        """DESIGN section 7's object: {"name", "mode", "robots": [...]}."""
-        return {"name": self.name, "mode": self.mode, "robots": [r.to_json() for r in self.robots]}
+        """DESIGN section 7's object: {"name", "mode", "robots": [...]}; "controller" too if a plugin ran."""
+        out = {"name": self.name, "mode": self.mode, "robots": [r.to_json() for r in self.robots]}
+        if self.controller != DEFAULT_CONTROLLER:
+            out["controller"] = self.controller
+        return out
 
 
 # --------------------------------------------------------------------------- simulation
@@ -192,7 +212,8 @@ def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) 
 _plan = plan_robot_path  # the former private name (tests/planning/test_crowd_scenarios.py imports it)
 
 
-def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResult:
+def run_scenario(scenario: Scenario, *, mode: str | None = None,
+                 controller: str | None = None) -> ScenarioResult:
     """Run a scenario deterministically in simulated time.
 
     Parameters
@@ -201,6 +222,8 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
         From `planning.scenario.load_scenario`.
     mode : str, optional
         Controller mode overriding the scenario's.
+    controller : str, optional
+        Local controller (`planning.control.make_controller`) overriding the scenario's ``controller``.
 
     Returns
     -------
@@ -225,17 +248,20 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
     >>> res.success, round(res.robots[0].time_to_goal, 2), res.final_state
     (True, 4.6, ['reached'])
     """
-    return run_scenarios([scenario], mode=mode)[0]
+    return run_scenarios([scenario], mode=mode, controller=controller)[0]
 
 
-def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
-    # the mode may differ inside a batch: it is a per-robot setting of the controller
+def _batch_key(sc: Scenario, params: ControllerParams, controller: str, q: int) -> tuple:
+    # the mode may differ inside a batch: it is a per-robot setting of the controller. Only the built-in
+    # controller is known to keep groups apart (`Controller.set_robot`): a plugin runs each scenario alone.
     shared = {k: v for k, v in params.to_dict().items() if k != "mode"}
+    alone = q if controller != DEFAULT_CONTROLLER else -1
     return (sc.dt, max(1, int(round(1.0 / (sc.rate_hz * sc.dt)))), sc.grid.digest(),
-            tuple(sorted(shared.items())))
+            tuple(sorted(shared.items())), controller, alone)
 
 
-def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list[ScenarioResult]:
+def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
+                  controller: str | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -245,6 +271,9 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
         Controller mode for all of them; by default each scenario's own (a
         batch may mix modes: ``dataclasses.replace(sc, mode=m)`` runs one
         scenario in several modes at once).
+    controller : str, optional
+        Local controller for all of them (`planning.control.make_controller`); by default each
+        scenario's own (``controller.plugin``).
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -260,11 +289,12 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
     results: list[ScenarioResult | None] = [None] * len(scenarios)
     batches: dict[tuple, list[int]] = {}
     for q, sc in enumerate(scenarios):
-        batches.setdefault(_batch_key(sc, sc.controller_params(mode)), []).append(q)
-    for members in batches.values():
+        batches.setdefault(_batch_key(sc, sc.controller_params(mode), controller or sc.controller, q),
+                           []).append(q)
+    for key, members in batches.items():
         batch = [scenarios[q] for q in members]
-        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch]),
-                          strict=True):
+        modes = [sc.controller_params(mode).mode for sc in batch]
+        for q, res in zip(members, _run_batch(batch, modes, key[-2]), strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -272,7 +302,7 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
 class _World:
     """One scenario's bookkeeping inside a batch; its robots are rows ``sl`` of the batch arrays."""
 
-    def __init__(self, sc: Scenario, g: int, row: int, ctrl: Controller, params: ControllerParams,
+    def __init__(self, sc: Scenario, g: int, row: int, ctrl: LocalController, params: ControllerParams,
                  mode: str) -> None:
         self.sc, self.g, self.mode = sc, g, mode
         specs = sc.robots
@@ -280,10 +310,12 @@ class _World:
         self.keys = [f"{g}/{r.id}" for r in specs]
         self.n = len(specs)
         self.sl = slice(row, row + self.n)
+        self.planned: dict[str, np.ndarray] = {}
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
-            ctrl.set_path(key, plan_robot_path(sc.grid, r.start, r.goal, r.radius, params))
+            self.planned[key] = plan_robot_path(sc.grid, r.start, r.goal, r.radius, params)
+            ctrl.set_path(key, self.planned[key])
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]
@@ -294,14 +326,20 @@ class _World:
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
+def _run_batch(scs: list[Scenario], modes: list[str], controller: str) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
-    ctrl = Controller(params, scs[0].grid)
+    ctrl = make_controller(controller, params, scs[0].grid)
     worlds: list[_World] = []
     row = 0
     for g, (sc, mode) in enumerate(zip(scs, modes, strict=True)):
         worlds.append(_World(sc, g, row, ctrl, params, mode))
         row += worlds[-1].n
+    planned = {k: wp for w in worlds for k, wp in w.planned.items()}
+    path_of = getattr(ctrl, "path", None)
+
+    def path(key: str) -> np.ndarray:  # the controller's current path (after replanning), if it tells
+        return np.asarray(path_of(key), float).reshape(-1, 2) if path_of is not None else planned[key]
+
     n = row
     specs = [r for sc in scs for r in sc.robots]
     keys = [k for w in worlds for k in w.keys]
@@ -309,10 +347,10 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
     vel = np.zeros((n, 2))
     yaw = np.zeros(n)
     for q, key in enumerate(keys):
-        wp = ctrl.path(key)
+        wp = path(key)
         if len(wp) >= 2:
             yaw[q] = math.atan2(wp[1, 1] - wp[0, 1], wp[1, 0] - wp[0, 0])
-    diff = np.asarray([r.kinematics == "diff-drive" for r in specs])
+    diff = np.asarray([r.kinematics == Kinematics.DIFF_DRIVE for r in specs])
     vmax = np.asarray([r.max_speed for r in specs])
     radius = np.asarray([r.radius for r in specs])
     dt = scs[0].dt
@@ -323,14 +361,15 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
     T_att = np.full((S, n, 2), np.nan)
     T_state = np.zeros((S, n), np.int64)
     T_safe = np.zeros((S, n), bool)
-    planned = np.asarray([_polyline_length(ctrl.path(key)) for key in keys], float)
+    planned_len = np.asarray([_polyline_length(path(key)) for key in keys], float)
     step_ms: list[float] = []
     cmd = np.zeros((n, 2))
     codes = np.zeros(n, np.int64)
     moving = np.ones(n, bool)
     stuck_since = np.full(n, np.inf)
-    code_of = {s: k for k, s in enumerate(STATES)}
-    reached_c, failed_c, stuck_c = code_of["reached"], code_of["failed"], code_of["stuck"]
+    code_of = {s: k for k, s in enumerate(SIM_STATES)}
+    reached_c, failed_c, stuck_c = (code_of[RobotState.REACHED], code_of[RobotState.FAILED],
+                                    code_of[RobotState.STUCK])
     live = list(worlds)
     for k in range(S):
         for w in live:
@@ -364,7 +403,11 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
             out = ctrl.step(t, poses, tracks, every * dt)
             step_ms.append((time.thread_time() - c0) * 1e3)
             T_safe[k, rows] = out.safety_changed
-            codes[rows] = [code_of[s] for s in out.state]
+            try:
+                codes[rows] = [code_of[s] for s in out.state]
+            except KeyError as exc:
+                raise InvalidRequest(f"controller {controller!r} reported the state {exc.args[0]!r}, not "
+                                     f"one of {', '.join(SIM_STATES)}") from None
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
             T_att[k, rows] = out.f_att
@@ -390,13 +433,13 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
             att=T_att[s, w.sl], track_ids=w.mids,
             track_radius=np.asarray([o.radius for o in sc.obstacles], float),
             track_pos=w.T_trk[s], track_start=np.asarray([start.get(o, np.nan) for o in w.mids], float),
-            state=T_state[s, w.sl], paths=[ctrl.path(key) for key in w.keys],
-            safety_changed=T_safe[s, w.sl], planned_length=planned[w.sl],
+            state=T_state[s, w.sl], paths=[path(key) for key in w.keys],
+            safety_changed=T_safe[s, w.sl], planned_length=planned_len[w.sl],
         )
         metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
         results.append(ScenarioResult(sc.name, w.mode, metrics,
-                                      [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
-                                      np.asarray(step_ms)))
+                                      [SIM_STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
+                                      np.asarray(step_ms), controller))
     return results
 
 

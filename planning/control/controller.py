@@ -15,7 +15,7 @@ import numpy as np
 
 from planning.control.batch import Tracks
 from planning.control.field import static_field
-from planning.control.modes import MODES
+from planning.control.modes import mode_code
 from planning.control.params import ControllerParams
 from planning.control.pipeline import step
 from planning.control.slots import RobotSlots
@@ -63,6 +63,28 @@ class StepOutput:
     f_static: np.ndarray
     threat: np.ndarray
     safety_changed: np.ndarray
+
+    @classmethod
+    def of(cls, ids: list[str], cmd_xy: np.ndarray, cmd_vw: np.ndarray | None = None,
+           state: list[str] | None = None, *, replan: list[str] | None = None) -> StepOutput:
+        """A `StepOutput` from commands alone, for controllers without the APF's diagnostics.
+
+        ``cmd_xy`` (N, 2) world velocity [m/s]; ``cmd_vw`` (N, 2) (v [m/s], w [rad/s]) for differential-drive
+        robots (default zeros); ``state`` each in `STATES` (default "navigating"); ``replan`` robots whose
+        path the controller replaced (default none). Anchors, forces and flags are zeros.
+
+        >>> StepOutput.of(["r1"], np.array([[0.1, 0.0]])).state
+        ['navigating']
+        """
+        n = len(ids)
+        cmd_xy = np.asarray(cmd_xy, float).reshape(n, 2)
+        cmd_vw = np.zeros((n, 2)) if cmd_vw is None else np.asarray(cmd_vw, float).reshape(n, 2)
+        state = [STATES[NAVIGATING]] * n if state is None else list(state)
+        if len(state) != n:
+            raise ValueError(f"StepOutput.of: {len(state)} states for {n} robots")
+        z2 = np.zeros((n, 2))
+        return cls(list(ids), cmd_xy, cmd_vw, state, np.zeros(n, np.int64), z2.copy(), list(replan or []),
+                   z2.copy(), z2.copy(), z2.copy(), z2.copy(), np.zeros(n, bool), np.zeros(n, bool))
 
 
 class Controller:
@@ -113,7 +135,7 @@ class Controller:
         self.cull = cull
         self.max_replans = max_replans
         self._replan_last = -1
-        self._default_mode = MODES.index(params.mode)
+        self._default_mode = mode_code(params.mode)
         self.grid = grid
         self.field = static_field(grid) if grid is not None else None
         self.slots = RobotSlots(8)
@@ -127,8 +149,7 @@ class Controller:
         and tracks of different groups never interact (default 0 for all).
         ``mode`` overrides ``params.mode`` for this robot (default: none).
         """
-        if mode is not None and mode not in MODES:
-            raise InvalidRequest(f"controller mode {mode!r} is not one of {', '.join(MODES)}")
+        code = -1 if mode is None else mode_code(mode)  # InvalidRequest naming an unknown mode
         if kinematics not in tuple(Kinematics):
             raise InvalidRequest(f"kinematics {kinematics!r} is not 'holonomic' or 'diff-drive'")
         if not (radius > 0 and math.isfinite(radius)):
@@ -142,7 +163,7 @@ class Controller:
         s["radius"][k], s["max_speed"][k] = float(radius), float(max_speed)
         s["diff_drive"][k] = kinematics == Kinematics.DIFF_DRIVE
         s["group"][k] = int(group)
-        s["mode"][k] = -1 if mode is None else MODES.index(mode)
+        s["mode"][k] = code
 
     def remove_robot(self, robot_id: str) -> None:
         """Forget a robot (no-op if unknown)."""

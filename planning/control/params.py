@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-from planning.control.modes import MODES
+from planning.control.modes import mode_code
 from planning.errors import InvalidRequest
 from planning.vocabulary import Mode
 
@@ -30,7 +30,8 @@ class ControllerParams:
     Attributes
     ----------
     mode : str
-        One of `MODES`. Default "elliptic" (the seed paper's method).
+        One of `planning.control.modes.MODES` (`register_mode` adds more). Default "elliptic" (the
+        seed paper's method).
     xi : float
         Attraction gain [1/s] (eq. 1-2). Default 1.0: the force scale; only
         ratios to eta matter because commands are normalised by xi * d_star.
@@ -218,8 +219,7 @@ class ControllerParams:
     safety_gap_walls: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise InvalidRequest(f"controller mode {self.mode!r} is not one of {', '.join(MODES)}")
+        mode_code(self.mode)  # InvalidRequest naming an unknown mode and the known ones
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("mode", "replan", "safety"):

@@ -32,7 +32,7 @@ from planning import apf, safety
 from planning.control.batch import RobotBatch, StepResult, Tracks
 from planning.control.field import StaticField
 from planning.control.forces import pair_forces
-from planning.control.modes import MODES, mode_flags
+from planning.control.modes import mode_code, mode_flags
 from planning.control.params import ControllerParams
 from planning.control.spatial_hash import pairs
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
@@ -127,7 +127,7 @@ def anchors(c: Tick) -> None:
     rows = np.arange(n)
     anchor_idx = np.minimum(c.state.anchor_index.copy(), last)
     reached = c.state.reached.copy()
-    mcode = robots.mode if robots.mode is not None else np.full(n, MODES.index(p.mode), np.int64)
+    mcode = robots.mode if robots.mode is not None else np.full(n, mode_code(p.mode), np.int64)
     f_anchors, f_elliptic, f_predictive = mode_flags()
     c.goal_only = goal_only = ~f_anchors[mcode]
     c.ell_r = f_elliptic[mcode]

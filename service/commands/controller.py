@@ -16,7 +16,9 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from planning.controller import MODES
 from planning.errors import InvalidRequest
+from planning.vocabulary import Kinematics
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="directory of the service's map store (maps.sqlite3); default: the service's")
     p.add_argument("--default-map", default=None, metavar="ID_OR_FILE",
                    help="map for goals without map_id: a stored map id or a map file")
-    p.add_argument("--mode", default=None, help="controller mode (apf, guided, elliptic, predictive)")
+    p.add_argument("--mode", default=None,
+                   help=f"controller mode ({', '.join(MODES)}, or a plugin mode; default elliptic)")
     p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="the safety layer: commands replaced by the closest velocity safe against walls, "
                    "robots and tracks (default on; --no-safety: the modes as published)")
@@ -50,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default robot radius when a goal gives none [m] (default 0.2)")
     p.add_argument("--max-speed", type=float, default=0.5, metavar="M_S",
                    help="default speed limit when a goal gives none [m/s] (default 0.5)")
-    p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic",
+    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.HOLONOMIC.value,
                    help="default kinematics when a goal gives none")
     p.add_argument("--max-robots", type=int, default=1000, metavar="N",
                    help="robots served at once; one more gets a failed status ROBOT_LIMIT (default 1000)")

@@ -22,10 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from planning.controller import MODES
+from planning.controller import DEFAULT_CONTROLLER, MODES
 from planning.errors import InvalidRequest
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, max_miss_distance, run_scenarios
+from planning.vocabulary import Mode
 
 #: The seed paper's Table 3 (response time [s], avoidance distance [m]); None where it reports none.
 PAPER = {
@@ -63,6 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "1 otherwise, 2 for an invalid file or arguments.")
     run.add_argument("files", nargs="+", metavar="FILE", help="scenario JSON files (DESIGN section 7)")
     run.add_argument("--mode", choices=MODES, help="controller mode overriding the files'")
+    run.add_argument("--controller", metavar="NAME", default=None,
+                     help="local controller overriding the files' controller.plugin (default: the files', "
+                     f"else {DEFAULT_CONTROLLER}; plugins: docs/plugins.md)")
     run.add_argument("--json", action="store_true",
                      help="print DESIGN 7's result object (a list of them for several files)")
     run.add_argument("--live", action="store_true",
@@ -113,15 +117,24 @@ def _run(args: argparse.Namespace) -> int:
     if args.live:
         from clients.live import run_live
 
+        plugged = [sc.source for sc in scs if (args.controller or sc.controller) != DEFAULT_CONTROLLER]
+        if plugged:
+            raise InvalidRequest(f"--live runs the controller node's {DEFAULT_CONTROLLER} controller; "
+                                 f"{plugged[0]} asks for another (run it without --live)")
         results = [run_live(f, mode=args.mode) for f in args.files]
     else:
-        results = run_scenarios(scs, mode=args.mode)
+        if args.controller is not None:
+            from planning.controller import make_controller
+
+            make_controller(args.controller, scs[0].controller_params())  # names an unknown one up front
+        results = run_scenarios(scs, mode=args.mode, controller=args.controller)
     if args.json:
         objs = [r.to_json() for r in results]
         print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
     else:
         for sc, r in zip(scs, results, strict=True):
-            print(f"{r.name} [{r.mode}] {sc.source}: {'OK' if r.success else 'FAILED'} "
+            plugin = f" {r.controller}" if r.controller != DEFAULT_CONTROLLER else ""
+            print(f"{r.name} [{r.mode}{plugin}] {sc.source}: {'OK' if r.success else 'FAILED'} "
                   f"(simulated {r.sim_time:.1f} s)")
             rows = [{**(j := m.to_json()), **j["collisions"], "state": s}
                     for m, s in zip(r.robots, r.final_state, strict=True)]
@@ -227,7 +240,7 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
 
 
 def table3_rows(d: Path, *, layer: bool = True, files: list[str] | None = None,
-                modes: tuple[str, ...] = MODES) -> list[dict[str, Any]]:
+                modes: tuple[str, ...] = tuple(Mode)) -> list[dict[str, Any]]:
     """The rows of ``lodestar scenario table3``: every file in every mode with the safety layer off
     (the paper's modes as published) and, with ``layer``, on; all in as few lockstep batches as
     possible (the layer's two settings are two batches)."""
