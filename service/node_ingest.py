@@ -176,7 +176,7 @@ class IngestMixin:
             r.established = True
             mc = self._maps.get(done.map_id)
             if mc is None:
-                mc = self._maps[done.map_id] = MapControl(done.grid, self._params)
+                mc = self._maps[done.map_id] = MapControl(done.grid, self._params, self.options.controller)
             try:
                 mc.set_robot(r)
                 mc.set_path(r.id, done.waypoints)

@@ -56,6 +56,8 @@ class NodeOptions:
         Default kinematics, "holonomic" or "diff-drive".
     mode : str or None
         Controller mode of ``planning.controller`` (None: its default).
+    controller : str or None
+        Local controller by name (``planning.control.make_controller``, docs/plugins.md; None: improved-apf).
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
     node_id : str or None
@@ -75,6 +77,7 @@ class NodeOptions:
     max_speed: float = 0.5
     kinematics: str = "holonomic"
     mode: str | None = None
+    controller: str | None = None
     node_id: str | None = None
     safety: bool = True
 
@@ -98,6 +101,11 @@ class NodeOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
+        if self.controller is not None:
+            from planning.control import controller_names
+
+            if self.controller not in (known := controller_names()):
+                raise InvalidRequest(f"unknown controller {self.controller!r} (known: {', '.join(known)})")
         for name in ("max_robots", "goal_budget"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

@@ -86,13 +86,14 @@ class PlanDone:
 
 
 class MapControl:
-    """One ``planning.controller.Controller`` per map and the robots on it."""
+    """One local controller per map (``planning.control.make_controller``: by default the improved-APF
+    ``planning.controller.Controller``) and the robots on it."""
 
-    def __init__(self, grid: Any, params: Any) -> None:
-        from planning import controller as pc
+    def __init__(self, grid: Any, params: Any, controller: str | None = None) -> None:
+        from planning.control import make_controller
 
         self.grid = grid
-        self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
+        self.ctrl = make_controller(controller, params, grid, max_replans=MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
 
     def set_robot(self, r: RobotEntry) -> None:

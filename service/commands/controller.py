@@ -42,6 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="map for goals without map_id: a stored map id or a map file")
     p.add_argument("--mode", default=None,
                    help=f"controller mode ({', '.join(MODES)}, or a plugin mode; default elliptic)")
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help="local controller by name (default improved-apf; plugins: docs/plugins.md)")
     p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="the safety layer: commands replaced by the closest velocity safe against walls, "
                    "robots and tracks (default on; --no-safety: the modes as published)")
@@ -93,7 +95,8 @@ def _run(args: argparse.Namespace) -> int:
                                default_map=args.default_map)
     options = NodeOptions(rate_hz=args.rate, pose_timeout_s=args.pose_timeout, track_ttl_s=args.track_ttl,
                           robot_radius=args.robot_radius, max_speed=args.max_speed,
-                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
+                          kinematics=args.kinematics, mode=args.mode, controller=args.controller,
+                          node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
                           watchdog_s=args.watchdog, safety=args.safety)
