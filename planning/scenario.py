@@ -51,7 +51,7 @@ import numpy as np
 from planning.controller import DEFAULT_CONTROLLER, MODES, ControllerParams, Tracks, controller_names
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
-from planning.vocabulary import Kinematics
+from planning.vocabulary import Kinematics, Mode
 
 __all__ = [
     "ObstacleScript",
@@ -377,7 +377,7 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     if duration / dt > 5_000_000:
         raise InvalidRequest(f"duration: {duration} s at dt {dt} s is more than 5000000 steps")
 
-    mode, rate_hz, params, plugin = "elliptic", 1.0 / dt, {}, DEFAULT_CONTROLLER
+    mode, rate_hz, params, plugin = Mode.ELLIPTIC.value, 1.0 / dt, {}, DEFAULT_CONTROLLER
     if v.has("controller"):
         c = _V(v.obj["controller"], "controller")
         c.allow("plugin", "mode", "rate_hz", "params")
@@ -385,7 +385,7 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
         if plugin not in controller_names():
             raise InvalidRequest(f"controller.plugin: unknown controller {plugin!r} "
                                  f"(known: {', '.join(controller_names())})")
-        mode = c.string("mode", "elliptic")
+        mode = c.string("mode", Mode.ELLIPTIC.value)
         if mode not in MODES:
             raise InvalidRequest(f"controller.mode: {mode!r} is not one of {', '.join(MODES)}")
         rate_hz = c.num("rate_hz", 1.0 / dt, positive=True)

@@ -33,6 +33,7 @@ from planning.control.controller import Controller, StepOutput
 from planning.control.params import ControllerParams
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
+from planning.vocabulary import Kinematics
 
 __all__ = [
     "CONTROLLER_ENTRY_POINT_GROUP",
@@ -64,8 +65,8 @@ class LocalController(Protocol):
     ``clear_path(robot_id)``.
     """
 
-    def set_robot(self, robot_id: str, *, radius: float, max_speed: float, kinematics: str = "holonomic",
-                  group: int = 0, mode: str | None = None) -> None:
+    def set_robot(self, robot_id: str, *, radius: float, max_speed: float,
+                  kinematics: str = Kinematics.HOLONOMIC, group: int = 0, mode: str | None = None) -> None:
         """Add or update a robot: disc ``radius`` [m], ``max_speed`` [m/s], kinematics "holonomic" or
         "diff-drive" (`planning.vocabulary.Kinematics`); ``group``: robots of different groups never
         interact; ``mode``: a controller mode for this robot (None: the controller's own)."""

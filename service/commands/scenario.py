@@ -221,8 +221,8 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
     m = res.robots[0]
     info = _head_on(sc)
     paper = None
-    if not safety and info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
-        paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
+    if not safety and info and info["offset"] != 0 and info["pair"] in PAPER and mode != Mode.PREDICTIVE:
+        paper = PAPER[info["pair"]]["traditional" if mode in (Mode.APF, Mode.GUIDED) else "improved"]
     seps = [x.min_separation for x in res.robots if x.min_separation is not None]
     return {
         "scenario": f.removesuffix(".json"), "mode": mode, "safety": safety,
@@ -240,7 +240,7 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
 
 
 def table3_rows(d: Path, *, layer: bool = True, files: list[str] | None = None,
-                modes: tuple[str, ...] = tuple(Mode)) -> list[dict[str, Any]]:
+                modes: tuple[str, ...] = tuple(m.value for m in Mode)) -> list[dict[str, Any]]:
     """The rows of ``lodestar scenario table3``: every file in every mode with the safety layer off
     (the paper's modes as published) and, with ``layer``, on; all in as few lockstep batches as
     possible (the layer's two settings are two batches)."""
@@ -309,12 +309,12 @@ def _layer_collisions(on: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
 def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> list[dict[str, Any]]:
     goals = []
     pairs = ["table3-0.1-0.2", "table3-0.1-0.4", "table3-0.1-0.8", "table3-0.125-1.25"]
-    bad = [p for p in pairs if by[(p, "elliptic")]["collided"]]
+    bad = [p for p in pairs if by[(p, Mode.ELLIPTIC)]["collided"]]
     goals.append({"goal": "elliptic never collides in the paper's four speed pairs", "ok": not bad,
                   "detail": ", ".join(bad)})
     bad = []
     for p in pairs:
-        e, g = by[(p, "elliptic")], by[(p, "guided")]
+        e, g = by[(p, Mode.ELLIPTIC)], by[(p, Mode.GUIDED)]
         if g["response_time"] is None:
             continue  # guided never responds: elliptic is earlier by definition if it does
         earlier = (e["response_time"] is not None and e["response_time"] < g["response_time"]
@@ -323,15 +323,15 @@ def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> li
             bad.append(p)
     goals.append({"goal": "elliptic responds earlier (smaller response time, larger avoidance distance) "
                   "than guided in each pair", "ok": not bad, "detail": ", ".join(bad)})
-    bad = [f"{s}/{m}" for s in ("u-trap", "narrow-passage") for m in ("guided", "elliptic")
+    bad = [f"{s}/{m}" for s in ("u-trap", "narrow-passage") for m in (Mode.GUIDED, Mode.ELLIPTIC)
            if not by[(s, m)]["reached"]]
-    bad += [f"{s}/apf not stuck" for s in ("u-trap", "narrow-passage") if by[(s, "apf")]["reached"]]
+    bad += [f"{s}/apf not stuck" for s in ("u-trap", "narrow-passage") if by[(s, Mode.APF)]["reached"]]
     goals.append({"goal": "guided and elliptic reach the goal in the U-trap and narrow passage, "
                           "where apf is stuck",
                   "ok": not bad, "detail": ", ".join(bad)})
     bad, beyond = [], []
     for (s, m), row in by.items():
-        if m != "predictive":
+        if m != Mode.PREDICTIVE:
             continue
         ok = row["reached"] and not row["collided"]
         if row["feasible"] is False:
