@@ -39,18 +39,6 @@ from planning.simulate import run_scenario
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs" / "plugins.md"
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
-#: A wall from the floor to y = 4 m between start and goal: the path goes over it (the docs' example run).
-WALL = {
-    "name": "over the wall",
-    "map": {"width": 10, "height": 6, "resolution": 0.25, "rects": [[4, 0, 5, 4]]},
-    "dt": 0.05,
-    "duration": 120,
-    "controller": {"plugin": "pursuit", "rate_hz": 20},
-    "robots": [
-        {"id": "r1", "start": [1, 1], "goal": [9, 1], "max_speed": 0.8},
-        {"id": "r2", "start": [1, 5], "goal": [9, 5], "max_speed": 0.5, "kinematics": "diff-drive"},
-    ],
-}
 SUBPROCESS_TIMEOUT = 120
 
 
@@ -59,6 +47,10 @@ def _example(name: str) -> str:
     m = re.search(rf"<!-- example: {re.escape(name)} -->\n```\w*\n(.*?)```", DOCS.read_text(), re.S)
     assert m, f"docs/plugins.md has no example {name}"
     return m.group(1)
+
+
+#: The docs' scenario: a wall from the floor to y = 4 m between start and goal; the path goes over it.
+WALL = json.loads(_example("over-the-wall.json"))
 
 
 @pytest.fixture
