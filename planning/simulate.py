@@ -1,4 +1,4 @@
-"""Deterministic scenario simulation in simulated time, and the metrics of DESIGN section 7.
+"""Deterministic scenario simulation in simulated time, and its metrics (docs/architecture.md section 7).
 
 `run_scenario` plans every robot with `planning.guidance.plan_waypoints` (the
 planner a live robot gets), drives the local controller the scenario names
@@ -47,7 +47,8 @@ __all__ = [
     "run_scenarios",
 ]
 
-#: Response: the command turns more than this away from the attraction alone [deg] (DESIGN section 7).
+#: Response: the command turns more than this away from the attraction alone [deg]
+#: (docs/architecture.md section 7).
 RESPONSE_DEG = 5.0
 #: State codes of `SimLog.state`: the controller's `STATES`, then the other robot states a plugin
 #: controller may report (`planning.vocabulary.RobotState`).
@@ -103,9 +104,9 @@ class SimLog:
 
 @dataclass(frozen=True)
 class RobotMetrics:
-    """DESIGN section 7's per-robot metrics (distances [m], times [s]; None when not defined).
+    """docs/architecture.md section 7's per-robot metrics (distances [m], times [s]; None when not defined).
 
-    Besides DESIGN 7's keys (``id`` .. ``avoidance_distance``):
+    Besides section 7's keys (``id`` .. ``avoidance_distance``):
 
     Attributes
     ----------
@@ -142,7 +143,7 @@ class RobotMetrics:
     safety_steps: int = 0
 
     def to_json(self) -> dict[str, Any]:
-        """DESIGN 7's keys, then ``collisions`` {wall, robot, obstacle}, ``left_map``,
+        """Section 7's keys, then ``collisions`` {wall, robot, obstacle}, ``left_map``,
         ``planned_length``, ``path_ratio`` and ``safety_steps``."""
         def r(x: float | None) -> float | None:
             return None if x is None else round(float(x), 4)
@@ -190,7 +191,8 @@ class ScenarioResult:
         return all(r.reached and not r.collided for r in self.robots)
 
     def to_json(self) -> dict[str, Any]:
-        """DESIGN section 7's object: {"name", "mode", "robots": [...]}; "controller" too if a plugin ran."""
+        """The result object of docs/architecture.md section 7: {"name", "mode", "robots": [...]}; and
+        "controller" when a plugin ran."""
         out = {"name": self.name, "mode": self.mode, "robots": [r.to_json() for r in self.robots]}
         if self.controller != DEFAULT_CONTROLLER:
             out["controller"] = self.controller
@@ -492,7 +494,7 @@ def _clearance(grid, pts: np.ndarray) -> np.ndarray:
 
 
 def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -> list[RobotMetrics]:
-    """DESIGN section 7's metrics of every robot, from a recorded `SimLog`.
+    """docs/architecture.md section 7's metrics of every robot, from a recorded `SimLog`.
 
     Parameters
     ----------

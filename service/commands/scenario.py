@@ -3,7 +3,7 @@
 ``run`` exits 0 when every robot of every file reached its goal without a
 collision, 1 otherwise, 2 for an invalid file or arguments (`InvalidRequest`,
 printed as one line by `service.cli`). ``table3`` runs the Table 3 protocol
-(DESIGN section 7) and the other shipped rows for every controller mode and
+(docs/architecture.md section 7) and the other shipped rows for every controller mode and
 prints them next to the paper's figures, with the regression goals checked:
 each mode as published (the safety layer off, ``ControllerParams.safety`` =
 False) and, beside it, the same mode with the layer on.
@@ -56,19 +56,22 @@ def with_layer(sc: Scenario, on: bool) -> Scenario:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenario", help="run scenario files in simulated time; the paper's Table 3",
-                       description="Deterministic scenario simulation with the APF controller (DESIGN 6-7).")
+                       description="Deterministic scenario simulation with the APF controller "
+                       "(docs/architecture.md sections 6-7).")
     ss = p.add_subparsers(dest="scenario_command", metavar="SUBCOMMAND")
     ss.required = True
     run = ss.add_parser("run", help="run scenario files",
                         description="Exit 0 when every robot reached its goal without collision, "
                         "1 otherwise, 2 for an invalid file or arguments.")
-    run.add_argument("files", nargs="+", metavar="FILE", help="scenario JSON files (DESIGN section 7)")
+    run.add_argument("files", nargs="+", metavar="FILE",
+                     help="scenario JSON files (docs/architecture.md section 7)")
     run.add_argument("--mode", choices=MODES, help="controller mode overriding the files'")
     run.add_argument("--controller", metavar="NAME", default=None,
                      help="local controller overriding the files' controller.plugin (default: the files', "
                      f"else {DEFAULT_CONTROLLER}; plugins: docs/plugins.md)")
     run.add_argument("--json", action="store_true",
-                     help="print DESIGN 7's result object (a list of them for several files)")
+                     help="print the result object of docs/architecture.md section 7 (a list of them for "
+                     "several files)")
     run.add_argument("--live", action="store_true",
                      help="run through the real Zenoh loop in real time (controller node, simulated robots "
                      "and obstacle publisher as separate processes; clients.live), same metrics")
