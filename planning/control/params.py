@@ -182,7 +182,7 @@ class ControllerParams:
         was 0.050 m.
     """
 
-    mode: str = Mode.ELLIPTIC
+    mode: str = Mode.ELLIPTIC.value
     xi: float = 1.0
     d_star: float = 1.0
     eta: float = 10.0
