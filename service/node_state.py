@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as wire
-from planning.errors import LodestarError
+from planning.errors import InvalidRequest, LodestarError
 from planning.vocabulary import RobotState
 
 __all__ = ["MapControl", "PlanDone", "PlanJob", "RobotEntry", "grid_id", "run_plan_job", "warm_up"]
@@ -109,7 +109,13 @@ class MapControl:
             self.ctrl.remove_robot(rid)
 
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
-        return self.ctrl.step(t, poses, tracks, dt)
+        try:
+            return self.ctrl.step(t, poses, tracks, dt)
+        except LodestarError:
+            raise
+        except Exception as exc:  # a plugin's bug costs this map's tick, not every map's
+            name = type(self.ctrl).__name__
+            raise InvalidRequest(f"{name}.step failed: {type(exc).__name__}: {exc}") from exc
 
 
 def run_plan_job(job: PlanJob) -> PlanDone:
