@@ -75,19 +75,32 @@ def _run(cmd: list[str], env: dict, cwd: Path) -> subprocess.CompletedProcess:
 
 def test_the_docs_plugin_runs_through_the_simulator(installed, tmp_path):
     site, env = installed
+    f = tmp_path / "over-the-wall.json"
+    f.write_text(json.dumps(WALL))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**WALL, "controller": {"plugin": "dwb"}}))
     code = f"""
-import json
+import contextlib, io, json
 from planning.control import LocalController, ControllerParams, MODES, controller_names, make_controller
 from planning.scenario import load_scenario
 from planning.simulate import run_scenario
+from service.cli import main
 
-sc = load_scenario({json.dumps(WALL)})
+sc = load_scenario({str(f)!r})
 res = run_scenario(sc)
 c = make_controller("pursuit", ControllerParams())
+cli = {{}}
+for name, argv in (("mode", ["scenario", "run", {str(f)!r}, "--json", "--controller", "improved-apf",
+                             "--mode", "anchored-evasion"]),
+                   ("unknown", ["scenario", "run", {str(bad)!r}])):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    cli[name] = {{"rc": rc, "out": out.getvalue(), "err": err.getvalue()}}
 print(json.dumps({{"result": res.to_json(), "final": res.final_state, "controller": res.controller,
                   "names": controller_names(), "protocol": isinstance(c, LocalController),
                   "type": type(c).__name__, "mode_known": "anchored-evasion" in MODES,
-                  "paths": [p.tolist() for p in res.log.paths]}}))
+                  "paths": [p.tolist() for p in res.log.paths], "cli": cli}}))
 """
     p = _run([sys.executable, "-c", code], env, tmp_path)
     assert p.returncode == 0, p.stderr
@@ -100,7 +113,21 @@ print(json.dumps({{"result": res.to_json(), "final": res.final_state, "controlle
         assert r["reached"] and not r["collided"], r
         assert r["safety_steps"] == 0  # the plugin has no safety layer: this was not Lodestar's controller
         assert 0.95 < r["path_ratio"] < 1.02  # pure pursuit of the planned waypoints
-    assert all(len(p) >= 3 for p in out["paths"][:1])  # the path over the wall has corners
+    assert len(out["paths"][0]) >= 3  # the path over the wall has corners
+
+    # the plugin's mode, chosen on the command line for Lodestar's own controller (its safety layer acts)
+    mode = out["cli"]["mode"]
+    assert mode["rc"] == 0, mode["err"]
+    j = json.loads(mode["out"])
+    assert j["mode"] == "anchored-evasion" and "controller" not in j
+    assert all(r["reached"] and not r["collided"] for r in j["robots"])
+    assert sum(r["safety_steps"] for r in j["robots"]) > 0
+
+    # an unknown name in the file: one line naming it and the known ones, exit 2
+    unknown = out["cli"]["unknown"]
+    assert unknown["rc"] == 2 and unknown["err"].strip().splitlines() == [
+        "lodestar scenario: INVALID_REQUEST: controller.plugin: unknown controller 'dwb' "
+        "(known: improved-apf, pursuit)"]
 
 
 def test_the_docs_plugin_runs_through_lodestar_scenario_run(installed, tmp_path):
@@ -112,24 +139,6 @@ def test_the_docs_plugin_runs_through_lodestar_scenario_run(installed, tmp_path)
     out = json.loads(p.stdout)
     assert out["controller"] == "pursuit" and all(r["reached"] for r in out["robots"])
     assert all(r["safety_steps"] == 0 for r in out["robots"])
-
-    # the plugin's mode, on Lodestar's own controller (which has the safety layer: it changes commands)
-    p = _run([LODESTAR, "scenario", "run", str(f), "--json", "--controller", "improved-apf",
-              "--mode", "anchored-evasion"], env, tmp_path)
-    assert p.returncode == 0, p.stderr
-    out = json.loads(p.stdout)
-    assert out["mode"] == "anchored-evasion" and "controller" not in out
-    assert all(r["reached"] and not r["collided"] for r in out["robots"])
-    assert sum(r["safety_steps"] for r in out["robots"]) > 0
-
-    # an unknown name in the file: one line naming it and the known ones, exit 2
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({**WALL, "controller": {"plugin": "dwb"}}))
-    p = _run([LODESTAR, "scenario", "run", str(bad)], env, tmp_path)
-    assert p.returncode == 2
-    assert p.stderr.strip().splitlines() == [
-        "lodestar scenario: INVALID_REQUEST: controller.plugin: unknown controller 'dwb' "
-        "(known: improved-apf, pursuit)"]
 
 
 # -- in process: the registry and its errors ---------------------------------------------------------
