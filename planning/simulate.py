@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -263,7 +264,8 @@ def _batch_key(sc: Scenario, params: ControllerParams, controller: str, q: int) 
 
 
 def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
-                  controller: str | None = None) -> list[ScenarioResult]:
+                  controller: str | None = None,
+                  on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -276,6 +278,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
     controller : str, optional
         Local controller for all of them (`planning.control.make_controller`); by default each
         scenario's own (``controller.plugin``).
+    on_done : callable, optional
+        Called as ``on_done(k)`` when ``k`` more scenarios have finished (for progress bars).
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -296,7 +300,7 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
     for key, members in batches.items():
         batch = [scenarios[q] for q in members]
         modes = [sc.controller_params(mode).mode for sc in batch]
-        for q, res in zip(members, _run_batch(batch, modes, key[-2]), strict=True):
+        for q, res in zip(members, _run_batch(batch, modes, key[-2], on_done), strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -328,7 +332,8 @@ class _World:
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], modes: list[str], controller: str) -> list[ScenarioResult]:
+def _run_batch(scs: list[Scenario], modes: list[str], controller: str,
+               on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
     ctrl = make_controller(controller, params, scs[0].grid)
     worlds: list[_World] = []
@@ -377,7 +382,10 @@ def _run_batch(scs: list[Scenario], modes: list[str], controller: str) -> list[S
         for w in live:
             if k >= w.steps:
                 w.done = True
+        n_live = len(live)
         live = [w for w in live if not w.done]
+        if on_done is not None and len(live) < n_live:
+            on_done(n_live - len(live))
         if not live:
             break
         t = k * dt
@@ -424,6 +432,8 @@ def _run_batch(scs: list[Scenario], modes: list[str], controller: str) -> list[S
         cmd[~moving] = 0.0
         pos, yaw, vel = integrate(pos, yaw, vel, cmd, dt, diff_drive=diff, max_speed=vmax,
                                   max_yaw_rate=params.max_yaw_rate)
+    if on_done is not None and live:
+        on_done(len(live))
     results = []
     for w in worlds:
         s = slice(0, w.last + 1)
