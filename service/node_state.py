@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as wire
-from planning.errors import LodestarError
+from planning.errors import InvalidRequest, LodestarError
 from planning.vocabulary import RobotState
 
 __all__ = ["MapControl", "PlanDone", "PlanJob", "RobotEntry", "grid_id", "run_plan_job", "warm_up"]
@@ -86,13 +86,14 @@ class PlanDone:
 
 
 class MapControl:
-    """One ``planning.controller.Controller`` per map and the robots on it."""
+    """One local controller per map (``planning.control.make_controller``: by default the improved-APF
+    ``planning.controller.Controller``) and the robots on it."""
 
-    def __init__(self, grid: Any, params: Any) -> None:
-        from planning import controller as pc
+    def __init__(self, grid: Any, params: Any, controller: str | None = None) -> None:
+        from planning.control import make_controller
 
         self.grid = grid
-        self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
+        self.ctrl = make_controller(controller, params, grid, max_replans=MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
 
     def set_robot(self, r: RobotEntry) -> None:
@@ -108,7 +109,13 @@ class MapControl:
             self.ctrl.remove_robot(rid)
 
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
-        return self.ctrl.step(t, poses, tracks, dt)
+        try:
+            return self.ctrl.step(t, poses, tracks, dt)
+        except LodestarError:
+            raise
+        except Exception as exc:  # a plugin's bug costs this map's tick, not every map's
+            name = type(self.ctrl).__name__
+            raise InvalidRequest(f"{name}.step failed: {type(exc).__name__}: {exc}") from exc
 
 
 def run_plan_job(job: PlanJob) -> PlanDone:

@@ -3,7 +3,7 @@
 ``run`` exits 0 when every robot of every file reached its goal without a
 collision, 1 otherwise, 2 for an invalid file or arguments (`InvalidRequest`,
 printed as one line by `service.cli`). ``table3`` runs the Table 3 protocol
-(DESIGN section 7) and the other shipped rows for every controller mode and
+(docs/architecture.md section 7) and the other shipped rows for every controller mode and
 prints them next to the paper's figures, with the regression goals checked:
 each mode as published (the safety layer off, ``ControllerParams.safety`` =
 False) and, beside it, the same mode with the layer on.
@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from planning.controller import MODES
+from planning.controller import DEFAULT_CONTROLLER, MODES
 from planning.errors import InvalidRequest
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, max_miss_distance, run_scenarios
+from planning.vocabulary import Mode
 from service.progress import interactive, progress
 
 #: The seed paper's Table 3 (response time [s], avoidance distance [m]); None where it reports none.
@@ -57,16 +58,22 @@ def with_layer(sc: Scenario, on: bool) -> Scenario:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenario", help="run scenario files in simulated time; the paper's Table 3",
-                       description="Deterministic scenario simulation with the APF controller (DESIGN 6-7).")
+                       description="Deterministic scenario simulation with the APF controller "
+                       "(docs/architecture.md sections 6-7).")
     ss = p.add_subparsers(dest="scenario_command", metavar="SUBCOMMAND")
     ss.required = True
     run = ss.add_parser("run", help="run scenario files",
                         description="Exit 0 when every robot reached its goal without collision, "
                         "1 otherwise, 2 for an invalid file or arguments.")
-    run.add_argument("files", nargs="+", metavar="FILE", help="scenario JSON files (DESIGN section 7)")
+    run.add_argument("files", nargs="+", metavar="FILE",
+                     help="scenario JSON files (docs/architecture.md section 7)")
     run.add_argument("--mode", choices=MODES, help="controller mode overriding the files'")
+    run.add_argument("--controller", metavar="NAME", default=None,
+                     help="local controller overriding the files' controller.plugin (default: the files', "
+                     f"else {DEFAULT_CONTROLLER}; plugins: docs/plugins.md)")
     run.add_argument("--json", action="store_true",
-                     help="print DESIGN 7's result object (a list of them for several files)")
+                     help="print the result object of docs/architecture.md section 7 (a list of them for "
+                     "several files)")
     run.add_argument("--live", action="store_true",
                      help="run through the real Zenoh loop in real time (controller node, simulated robots "
                      "and obstacle publisher as separate processes; clients.live), same metrics")
@@ -142,14 +149,22 @@ def _run(args: argparse.Namespace) -> int:
     if args.live:
         from clients.live import run_live
 
+        plugged = [sc.source for sc in scs if (args.controller or sc.controller) != DEFAULT_CONTROLLER]
+        if plugged:
+            raise InvalidRequest(f"--live runs the controller node's {DEFAULT_CONTROLLER} controller; "
+                                 f"{plugged[0]} asks for another (run it without --live)")
         with progress("live runs", len(args.files), enabled=interactive(args.json)) as advance:
             results = []
             for f in args.files:
                 results.append(run_live(f, mode=args.mode))
                 advance()
     else:
+        if args.controller is not None:
+            from planning.controller import make_controller
+
+            make_controller(args.controller, scs[0].controller_params())  # names an unknown one up front
         with progress("scenario runs", len(scs), enabled=interactive(args.json) and len(scs) > 1) as advance:
-            results = run_scenarios(scs, mode=args.mode, on_done=advance)
+            results = run_scenarios(scs, mode=args.mode, controller=args.controller, on_done=advance)
     if args.record:
         _record(scs, results, args.record)
     if args.json:
@@ -157,7 +172,8 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
     else:
         for sc, r in zip(scs, results, strict=True):
-            print(f"{r.name} [{r.mode}] {sc.source}: {'OK' if r.success else 'FAILED'} "
+            plugin = f" {r.controller}" if r.controller != DEFAULT_CONTROLLER else ""
+            print(f"{r.name} [{r.mode}{plugin}] {sc.source}: {'OK' if r.success else 'FAILED'} "
                   f"(simulated {r.sim_time:.1f} s)")
             rows = [{**(j := m.to_json()), **j["collisions"], "state": s}
                     for m, s in zip(r.robots, r.final_state, strict=True)]
@@ -253,8 +269,8 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
     m = res.robots[0]
     info = _head_on(sc)
     paper = None
-    if not safety and info and info["offset"] != 0 and info["pair"] in PAPER and mode != "predictive":
-        paper = PAPER[info["pair"]]["traditional" if mode in ("apf", "guided") else "improved"]
+    if not safety and info and info["offset"] != 0 and info["pair"] in PAPER and mode != Mode.PREDICTIVE:
+        paper = PAPER[info["pair"]]["traditional" if mode in (Mode.APF, Mode.GUIDED) else "improved"]
     seps = [x.min_separation for x in res.robots if x.min_separation is not None]
     return {
         "scenario": f.removesuffix(".json"), "mode": mode, "safety": safety,
@@ -272,7 +288,7 @@ def _row(f: str, mode: str, sc: Scenario, res: ScenarioResult, safety: bool) -> 
 
 
 def table3_rows(d: Path, *, layer: bool = True, files: list[str] | None = None,
-                modes: tuple[str, ...] = MODES,
+                modes: tuple[str, ...] = tuple(m.value for m in Mode),
                 on_done: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
     """The rows of ``lodestar scenario table3``: every file in every mode with the safety layer off
     (the paper's modes as published) and, with ``layer``, on; all in as few lockstep batches as
@@ -352,12 +368,12 @@ def _layer_collisions(on: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
 def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> list[dict[str, Any]]:
     goals = []
     pairs = ["table3-0.1-0.2", "table3-0.1-0.4", "table3-0.1-0.8", "table3-0.125-1.25"]
-    bad = [p for p in pairs if by[(p, "elliptic")]["collided"]]
+    bad = [p for p in pairs if by[(p, Mode.ELLIPTIC)]["collided"]]
     goals.append({"goal": "elliptic never collides in the paper's four speed pairs", "ok": not bad,
                   "detail": ", ".join(bad)})
     bad = []
     for p in pairs:
-        e, g = by[(p, "elliptic")], by[(p, "guided")]
+        e, g = by[(p, Mode.ELLIPTIC)], by[(p, Mode.GUIDED)]
         if g["response_time"] is None:
             continue  # guided never responds: elliptic is earlier by definition if it does
         earlier = (e["response_time"] is not None and e["response_time"] < g["response_time"]
@@ -366,15 +382,15 @@ def _goals(by: dict[tuple[str, str], dict[str, Any]], scs: list[Scenario]) -> li
             bad.append(p)
     goals.append({"goal": "elliptic responds earlier (smaller response time, larger avoidance distance) "
                   "than guided in each pair", "ok": not bad, "detail": ", ".join(bad)})
-    bad = [f"{s}/{m}" for s in ("u-trap", "narrow-passage") for m in ("guided", "elliptic")
+    bad = [f"{s}/{m}" for s in ("u-trap", "narrow-passage") for m in (Mode.GUIDED, Mode.ELLIPTIC)
            if not by[(s, m)]["reached"]]
-    bad += [f"{s}/apf not stuck" for s in ("u-trap", "narrow-passage") if by[(s, "apf")]["reached"]]
+    bad += [f"{s}/apf not stuck" for s in ("u-trap", "narrow-passage") if by[(s, Mode.APF)]["reached"]]
     goals.append({"goal": "guided and elliptic reach the goal in the U-trap and narrow passage, "
                           "where apf is stuck",
                   "ok": not bad, "detail": ", ".join(bad)})
     bad, beyond = [], []
     for (s, m), row in by.items():
-        if m != "predictive":
+        if m != Mode.PREDICTIVE:
             continue
         ok = row["reached"] and not row["collided"]
         if row["feasible"] is False:
