@@ -191,6 +191,15 @@ def safe_commands(
         tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
         keep &= rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
     ii, jj = ii[keep], jj[keep]
+    # The finder's reach is the batch's widest (fastest robot, largest radius, slowest horizon); cut each
+    # pair to its own, so a robot's constraints depend on it and its neighbour only, never on the other
+    # robots (or the other scenarios) stepped in the same batch.
+    own_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
+    own_reach = own_tau * (np.nan_to_num(ospeed[jj], posinf=0.0) + vmax[ii]) + orad[jj] + rad[ii] \
+        + p.safety_gap_robots
+    d = pos[ii] - opos[jj]
+    near = np.einsum("pk,pk->p", d, d) <= np.minimum(own_reach, 1e6) ** 2
+    ii, jj = ii[near], jj[near]
     order = np.argsort(ii, kind="stable")
     ii, jj = ii[order], jj[order]
     start = np.searchsorted(ii, np.arange(n + 1)).astype(np.int64)
