@@ -2,7 +2,8 @@
 
 This module is the contract a robot-side user installs without FastAPI (DESIGN
 section 5); the controller node, simulated robots, fleets and benchmarks all
-speak it by importing it. Pure Python + numpy, no Zenoh import.
+speak it by importing it. Python, numpy and msgspec; no Zenoh import. The reference
+for users, with the JSON Schema of every message: docs/protocol.md.
 
 Keys (disjoint prefixes, one kind per prefix)::
 
@@ -21,11 +22,16 @@ Keys (disjoint prefixes, one kind per prefix)::
 Identifiers (robot, fleet, source, node id) are 1 to 64 characters of
 ``[A-Za-z0-9_-]``; anything else in a key is a `ProtocolError`.
 
-Messages are JSON objects (compact, UTF-8). ``decode`` is strict: bad JSON,
-a missing or unknown field, a wrong type, a bool where a number belongs, NaN or
-infinite numbers, and a payload larger than the kind's limit
-(`MAX_MESSAGE_BYTES` for one robot's message, `MAX_BATCH_BYTES` for batched
-poses/commands, tracks and paths) each raise `ProtocolError` naming the problem.
+Messages are JSON objects (compact, UTF-8), declared as ``msgspec`` Structs
+whose field types are both their checks and their JSON Schema. ``decode`` is
+strict: bad JSON, a missing or unknown field, a wrong type, a bool where a
+number belongs, NaN or infinite numbers, a bad id, a value out of its bounds,
+and a payload larger than the kind's limit (`MAX_MESSAGE_BYTES` for one robot's
+message, `MAX_BATCH_BYTES` for batched poses/commands, tracks and paths) each
+raise `ProtocolError` naming the field and the problem, with a short stable
+``reason`` code (`REASONS`: bad_json, missing_field, unknown_field, wrong_type,
+not_finite, out_of_range, too_large, bad_id, ...). Each message has one
+encoder (the fast ``encode_*`` functions build the message and share it).
 
 Times ``t`` are seconds (float) on the *sender's* clock. Receivers never compare
 them with their own clock: the controller judges a pose's age on its own
@@ -85,13 +91,24 @@ True
 >>> Pose.decode(b'{"t": 1, "x": NaN, "y": 0, "yaw": 0, "vx": 0, "vy": 0}')
 Traceback (most recent call last):
 ...
-clients.protocol.ProtocolError: pose: NaN is not allowed
+clients.protocol.ProtocolError: pose: NaN is not allowed (JSON is malformed: invalid character (byte 14))
+>>> try:
+...     Pose.decode(b'{"t": 1, "x": true, "y": 0, "yaw": 0, "vx": 0, "vy": 0}')
+... except ProtocolError as exc:
+...     print(exc, "|", exc.reason, "|", exc.field)
+pose: x: expected a number, got bool | wrong_type | x
 """
 
 from __future__ import annotations
 
-from clients.protocol.batches import BatchedCommands, BatchedPoses, encode_batched_commands
-from clients.protocol.errors import ProtocolError
+from clients.protocol.batches import (
+    BatchedCommands,
+    BatchedCommandsJSON,
+    BatchedPoses,
+    BatchedPosesJSON,
+    encode_batched_commands,
+)
+from clients.protocol.errors import REASONS, ProtocolError
 from clients.protocol.keys import (
     ALIVE_CONTROLLER_PREFIX,
     ALIVE_CONTROLLER_SUB,
@@ -104,6 +121,7 @@ from clients.protocol.keys import (
     CMDS_SUB,
     GOAL_PREFIX,
     GOAL_SUB,
+    ID_PATTERN,
     MAX_ID_LENGTH,
     PATH_PREFIX,
     PATH_SUB,
@@ -132,7 +150,7 @@ from clients.protocol.keys import (
     status_key,
     tracks_key,
 )
-from clients.protocol.limits import KINEMATICS, MAX_BATCH_BYTES, MAX_MESSAGE_BYTES, STATES
+from clients.protocol.limits import KINEMATICS, MAX_BATCH_BYTES, MAX_MESSAGE_BYTES, REPLIES, STATES
 from clients.protocol.messages import (
     Command,
     Goal,
@@ -158,6 +176,7 @@ __all__ = [
     "CMD_SUB",
     "GOAL_PREFIX",
     "GOAL_SUB",
+    "ID_PATTERN",
     "KINEMATICS",
     "MAX_BATCH_BYTES",
     "MAX_ID_LENGTH",
@@ -171,13 +190,17 @@ __all__ = [
     "POSE_PREFIX",
     "POSE_SUB",
     "PREFIX",
+    "REASONS",
+    "REPLIES",
     "STATES",
     "STATUS_PREFIX",
     "STATUS_SUB",
     "TRACKS_PREFIX",
     "TRACKS_SUB",
     "BatchedCommands",
+    "BatchedCommandsJSON",
     "BatchedPoses",
+    "BatchedPosesJSON",
     "Command",
     "Goal",
     "PathMsg",

@@ -1,53 +1,83 @@
-"""Many robots in one message: `BatchedPoses` and `BatchedCommands`, in JSON or the binary forms LSP1/LSC1."""
+"""Many robots in one message: `BatchedPoses` and `BatchedCommands`, in JSON or the binary forms LSP1/LSC1.
+
+The JSON forms are the msgspec Structs `BatchedPosesJSON` and `BatchedCommandsJSON` (their field types
+are their checks and their JSON Schema); the public classes hold the rows as numpy arrays and choose the
+form. Every decoder takes both forms, told apart by the 4-byte magic.
+"""
 
 from __future__ import annotations
 
-import json
 import math
+import re
 import struct
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import ClassVar
 
+import msgspec
 import numpy as np
+from msgspec import Struct
 
-from clients.protocol._checks import _check_fields, _choice, _dumps, _int, _list, _loads, _num, _tname
+from clients.protocol._codec import ENCODER, not_finite, refusal, too_large
 from clients.protocol.errors import ProtocolError
 from clients.protocol.keys import _ID_RE
-from clients.protocol.limits import _REPLIES, MAX_BATCH_BYTES, STATES
+from clients.protocol.limits import MAX_BATCH_BYTES, STATES, Reply, RobotId, Seq
+from planning.vocabulary import RobotState
 
-__all__ = ["BatchedCommands", "BatchedPoses", "encode_batched_commands"]
+__all__ = ["BatchedCommands", "BatchedCommandsJSON", "BatchedPoses", "BatchedPosesJSON",
+           "encode_batched_commands"]
 
-def _check_ids(kind: str, ids: Any) -> tuple[str, ...]:
-    _list(kind, "ids", ids)
-    for rid in ids:
-        if type(rid) is not str or _ID_RE.fullmatch(rid) is None:
-            raise ProtocolError(f"{kind}: bad robot id {str(rid)[:80]!r} in 'ids'")
+_BIN_MAGIC = b"LSP1"
+_BIN_CMDS_MAGIC = b"LSC1"
+_STATE_CODE = {s: n for n, s in enumerate(STATES)}
+_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
+# msgspec writes a non-finite float as null; no field of a batch is ever null, and ids and state names
+# never hold ',', '[' or ':', so an unquoted null after one of those is a NaN or an infinity.
+_NULL = re.compile(rb"[,\[:]null")
+
+
+class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    """The JSON form of `BatchedPoses` (``lodestar/poses/{fleet}``)."""
+
+    t: float
+    ids: list[RobotId]
+    poses: list[tuple[float, float, float, float, float]]
+    reply: Reply = "per_robot"
+
+
+class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True):
+    """The JSON form of `BatchedCommands` (``lodestar/cmds/{fleet}``)."""
+
+    t: float
+    seq: Seq
+    ids: list[RobotId]
+    cmds: list[tuple[float, float, float, float]]
+    pose_t: list[float]
+    states: list[RobotState]
+
+
+_POSES = msgspec.json.Decoder(BatchedPosesJSON)
+_CMDS = msgspec.json.Decoder(BatchedCommandsJSON)
+
+
+def _unique(kind: str, ids: list[str]) -> tuple[str, ...]:
     if len(set(ids)) != len(ids):
-        raise ProtocolError(f"{kind}: duplicate robot id in 'ids'")
+        seen: set[str] = set()
+        dup = next(i for i in ids if i in seen or seen.add(i))
+        raise ProtocolError(f"{kind}: ids: duplicate robot id {dup!r}", "duplicate", "ids")
     return tuple(ids)
 
 
-def _rows(kind: str, name: str, rows: Any, n: int, width: int) -> np.ndarray:
-    _list(kind, name, rows)
-    if len(rows) != n:
-        raise ProtocolError(f"{kind}: {name!r} has {len(rows)} rows for {n} ids")
-    for r, row in enumerate(rows):
-        if type(row) is not list or len(row) != width:
-            raise ProtocolError(f"{kind}: {name}[{r}] must be an array of {width} numbers")
-        for v in row:
-            tv = type(v)
-            if tv is not float and tv is not int:
-                raise ProtocolError(f"{kind}: {name}[{r}] must hold numbers, got {_tname(v)}")
-    try:
-        arr = np.array(rows, dtype=np.float64).reshape(n, width)
-    except OverflowError:
-        raise ProtocolError(f"{kind}: {name!r} holds a number too large") from None
-    if not np.isfinite(arr).all():
-        raise ProtocolError(f"{kind}: {name!r} holds a number that is not finite")
-    return arr
+def _binary_ids(kind: str, ids: list[str]) -> tuple[str, ...]:
+    for rid in ids:
+        if _ID_RE.fullmatch(rid) is None:
+            raise ProtocolError(f"{kind}: ids: bad robot id {rid[:80]!r}: expected 1..64 characters of "
+                                "[A-Za-z0-9_-]", "bad_id", "ids")
+    return _unique(kind, ids)
 
 
-_BIN_MAGIC = b"LSP1"
+def _same_length(kind: str, name: str, got: int, n: int) -> None:
+    if got != n:
+        raise ProtocolError(f"{kind}: {name}: {got} rows for {n} ids", "bad_shape", name)
 
 
 @dataclass(frozen=True)
@@ -74,7 +104,7 @@ class BatchedPoses:
     ``encode(binary=True)`` gives a compact binary form (magic ``LSP1``, then a
     little-endian header ``<dIB`` of t, N, reply flag, the ids as UTF-8 joined by
     newlines with a ``<I`` length prefix, then N x 5 float64). `decode` accepts
-    both forms; JSON stays the default.
+    both forms; JSON (`BatchedPosesJSON`) stays the default.
     """
 
     t: float
@@ -84,36 +114,34 @@ class BatchedPoses:
     binary: bool = False
 
     KIND: ClassVar[str] = "poses"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "ids", "poses"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"reply"})
 
     def encode(self, *, binary: bool = False) -> bytes:
+        arr = np.ascontiguousarray(self.poses, dtype="<f8")
+        if not (math.isfinite(self.t) and np.isfinite(arr).all()):
+            raise not_finite(self.KIND)
         if binary:
             ids = "\n".join(self.ids).encode()
-            arr = np.ascontiguousarray(self.poses, dtype="<f8")
-            if not np.isfinite(arr).all():
-                raise ProtocolError("poses: cannot encode a number that is not finite")
             return (_BIN_MAGIC + struct.pack("<dIB", self.t, len(self.ids), self.reply == "batched")
                     + struct.pack("<I", len(ids)) + ids + arr.tobytes())
-        d: dict[str, Any] = {"t": self.t, "ids": list(self.ids), "poses": np.asarray(self.poses).tolist()}
-        if self.reply != "per_robot":
-            d["reply"] = self.reply
-        return _dumps(self.KIND, d)
+        return ENCODER.encode(BatchedPosesJSON(float(self.t), list(self.ids), arr.reshape(-1, 5).tolist(),
+                                               self.reply))
 
     @classmethod
     def decode(cls, payload: bytes) -> BatchedPoses:
+        """The batch in ``payload`` (JSON or binary); raises `ProtocolError` (with ``reason``)."""
         k = cls.KIND
         if len(payload) > MAX_BATCH_BYTES:
-            raise ProtocolError(f"{k}: message of {len(payload)} bytes is larger than the limit of "
-                                f"{MAX_BATCH_BYTES} bytes")
+            raise too_large(k, len(payload), MAX_BATCH_BYTES)
         if bytes(payload[:4]) == _BIN_MAGIC:
             return cls._decode_binary(bytes(payload))
-        d = _loads(k, payload, MAX_BATCH_BYTES)
-        _check_fields(k, d, cls._REQUIRED, cls._OPTIONAL)
-        ids = _check_ids(k, d["ids"])
-        poses = _rows(k, "poses", d["poses"], len(ids), 5)
-        reply = _choice(k, "reply", d.get("reply", "per_robot"), _REPLIES)
-        return cls(_num(k, "t", d["t"]), ids, poses, reply)
+        try:
+            m = _POSES.decode(payload)
+        except _ERRORS as exc:
+            raise refusal(k, exc, payload) from None
+        ids = _unique(k, m.ids)
+        _same_length(k, "poses", len(m.poses), len(ids))
+        poses = np.array(m.poses, dtype=np.float64).reshape(len(ids), 5)
+        return cls(m.t, ids, poses, m.reply)
 
     @classmethod
     def _decode_binary(cls, b: bytes) -> BatchedPoses:
@@ -123,17 +151,18 @@ class BatchedPoses:
             (m,) = struct.unpack_from("<I", b, 17)
             ids_raw = b[21:21 + m]
             if len(ids_raw) != m:
-                raise ProtocolError(f"{k}: truncated ids")
+                raise ProtocolError(f"{k}: truncated ids", "bad_binary")
             ids = ids_raw.decode().split("\n") if m else []
             body = b[21 + m:]
         except (struct.error, UnicodeDecodeError) as exc:
-            raise ProtocolError(f"{k}: malformed: {exc}") from None
+            raise ProtocolError(f"{k}: malformed: {exc}", "bad_binary") from None
         if len(ids) != n or len(body) != 40 * n:
-            raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes")
-        ids_t = _check_ids(k, ids)
+            raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes",
+                                "bad_binary")
+        ids_t = _binary_ids(k, ids)
         arr = np.frombuffer(body, dtype="<f8").reshape(n, 5).astype(np.float64)
         if not (math.isfinite(t) and np.isfinite(arr).all()):
-            raise ProtocolError(f"{k}: a number is not finite")
+            raise ProtocolError(f"{k}: a number is not finite", "not_finite")
         return cls(t, ids_t, arr, "batched" if flag else "per_robot", True)
 
 
@@ -154,7 +183,7 @@ class BatchedCommands:
     pose_t : ndarray of shape (N,), dtype float64
         ``t`` of the pose each row answers (NaN on the wire is not allowed: a
         robot without pose is not in the batch).
-    states : tuple of str
+    states : tuple of RobotState
         Controller state per robot.
     """
 
@@ -166,7 +195,6 @@ class BatchedCommands:
     states: tuple[str, ...] = field(default=())
 
     KIND: ClassVar[str] = "cmds"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "seq", "ids", "cmds", "pose_t", "states"})
 
     def encode(self, *, binary: bool = False) -> bytes:
         return encode_batched_commands(self.t, self.seq, self.ids, np.asarray(self.cmds).tolist(),
@@ -174,26 +202,23 @@ class BatchedCommands:
 
     @classmethod
     def decode(cls, payload: bytes) -> BatchedCommands:
+        """The batch in ``payload`` (JSON or binary); raises `ProtocolError` (with ``reason``)."""
         k = cls.KIND
         if len(payload) > MAX_BATCH_BYTES:
-            raise ProtocolError(f"{k}: message of {len(payload)} bytes is larger than the limit of "
-                                f"{MAX_BATCH_BYTES} bytes")
+            raise too_large(k, len(payload), MAX_BATCH_BYTES)
         if bytes(payload[:4]) == _BIN_CMDS_MAGIC:
             return cls._decode_binary(bytes(payload))
-        d = _loads(k, payload, MAX_BATCH_BYTES)
-        _check_fields(k, d, cls._REQUIRED, frozenset())
-        ids = _check_ids(k, d["ids"])
+        try:
+            m = _CMDS.decode(payload)
+        except _ERRORS as exc:
+            raise refusal(k, exc, payload) from None
+        ids = _unique(k, m.ids)
         n = len(ids)
-        cmds = _rows(k, "cmds", d["cmds"], n, 4)
-        pt = _list(k, "pose_t", d["pose_t"])
-        if len(pt) != n:
-            raise ProtocolError(f"{k}: 'pose_t' has {len(pt)} values for {n} ids")
-        pose_t = np.array([_num(k, "pose_t", v) for v in pt], dtype=np.float64)
-        st = _list(k, "states", d["states"])
-        if len(st) != n:
-            raise ProtocolError(f"{k}: 'states' has {len(st)} values for {n} ids")
-        states = tuple(_choice(k, "states", s, STATES) for s in st)
-        return cls(_num(k, "t", d["t"]), _int(k, "seq", d["seq"]), ids, cmds, pose_t, states)
+        _same_length(k, "cmds", len(m.cmds), n)
+        _same_length(k, "pose_t", len(m.pose_t), n)
+        _same_length(k, "states", len(m.states), n)
+        cmds = np.array(m.cmds, dtype=np.float64).reshape(n, 4)
+        return cls(m.t, m.seq, ids, cmds, np.array(m.pose_t, dtype=np.float64), tuple(m.states))
 
     @classmethod
     def _decode_binary(cls, b: bytes) -> BatchedCommands:
@@ -203,27 +228,23 @@ class BatchedCommands:
             off = 4 + 24
             ids_raw = b[off:off + m]
             if len(ids_raw) != m:
-                raise ProtocolError(f"{k}: truncated ids")
+                raise ProtocolError(f"{k}: truncated ids", "bad_binary")
             ids = ids_raw.decode().split("\n") if m else []
             body = b[off + m:]
         except (struct.error, UnicodeDecodeError) as exc:
-            raise ProtocolError(f"{k}: malformed: {exc}") from None
+            raise ProtocolError(f"{k}: malformed: {exc}", "bad_binary") from None
         if len(ids) != n or len(body) != 41 * n:
-            raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes")
-        ids_t = _check_ids(k, ids)
+            raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes",
+                                "bad_binary")
+        ids_t = _binary_ids(k, ids)
         cmds = np.frombuffer(body, dtype="<f8", count=4 * n).reshape(n, 4).astype(np.float64)
         pose_t = np.frombuffer(body, dtype="<f8", count=n, offset=32 * n).astype(np.float64)
         codes = np.frombuffer(body, dtype=np.uint8, count=n, offset=40 * n)
         if not (math.isfinite(t) and np.isfinite(cmds).all() and np.isfinite(pose_t).all()):
-            raise ProtocolError(f"{k}: a number is not finite")
+            raise ProtocolError(f"{k}: a number is not finite", "not_finite")
         if n and codes.max() >= len(STATES):
-            raise ProtocolError(f"{k}: bad state code {int(codes.max())}")
+            raise ProtocolError(f"{k}: states: bad state code {int(codes.max())}", "bad_value", "states")
         return cls(t, seq, ids_t, cmds, pose_t, tuple(STATES[c] for c in codes.tolist()))
-
-
-_BIN_CMDS_MAGIC = b"LSC1"
-_STATE_CODE = {s: n for n, s in enumerate(STATES)}
-_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...], cmds: list[list[float]],
@@ -232,6 +253,12 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
 
     Parameters
     ----------
+    t : float
+        Controller's clock [s].
+    seq : int
+        Per-fleet sequence number.
+    ids : sequence of str
+        Robot ids.
     cmds : list of [vx, vy, v, w]
         One row per id (m/s, m/s, m/s, rad/s).
     pose_t : list of float
@@ -242,24 +269,23 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         Compact binary form (magic ``LSC1``, little-endian ``<dqII`` header of t,
         seq, N, byte length of the newline-joined UTF-8 ids, the ids, then
         N x 4 float64 commands, N float64 pose times and N uint8 state codes
-        indexing `STATES`); default JSON.
+        indexing `STATES`); default JSON (`BatchedCommandsJSON`).
 
     Raises
     ------
     ProtocolError
-        If a number is not finite.
+        If a number is not finite (reason ``not_finite``).
     """
     if binary:
         raw = "\n".join(ids).encode()
         c = np.asarray(cmds, dtype="<f8").reshape(-1, 4)
         pt = np.asarray(pose_t, dtype="<f8").reshape(-1)
         if not (np.isfinite(c).all() and np.isfinite(pt).all() and math.isfinite(t)):
-            raise ProtocolError("cmds: cannot encode a number that is not finite")
+            raise not_finite("cmds")
         codes = np.fromiter((_STATE_CODE[s] for s in states), np.uint8, len(states))
         return (_BIN_CMDS_MAGIC + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes()
                 + pt.tobytes() + codes.tobytes())
-    try:
-        return _ENCODER.encode({"t": t, "seq": seq, "ids": list(ids), "cmds": cmds, "pose_t": pose_t,
-                                "states": states}).encode()
-    except ValueError as exc:
-        raise ProtocolError(f"cmds: cannot encode: {exc}") from None
+    out = ENCODER.encode(BatchedCommandsJSON(t, seq, list(ids), cmds, pose_t, states))
+    if _NULL.search(out) is not None or not math.isfinite(t):
+        raise not_finite("cmds")
+    return out

@@ -13,7 +13,8 @@ from clients.protocol.errors import ProtocolError
 __all__ = [
     "ALIVE_CONTROLLER_PREFIX", "ALIVE_CONTROLLER_SUB", "ALIVE_PREFIX", "ALIVE_ROBOT_PREFIX",
     "ALIVE_ROBOT_SUB",
-    "CMDS_PREFIX", "CMDS_SUB", "CMD_PREFIX", "CMD_SUB", "GOAL_PREFIX", "GOAL_SUB", "MAX_ID_LENGTH",
+    "CMDS_PREFIX", "CMDS_SUB", "CMD_PREFIX", "CMD_SUB", "GOAL_PREFIX", "GOAL_SUB", "ID_PATTERN",
+    "MAX_ID_LENGTH",
     "PATH_PREFIX", "PATH_SUB", "PLAN_PREFIX", "PLAN_SUB", "POSES_PREFIX", "POSES_SUB", "POSE_PREFIX",
     "POSE_SUB", "PREFIX", "STATUS_PREFIX", "STATUS_SUB", "TRACKS_PREFIX", "TRACKS_SUB",
     "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "goal_key", "path_key",
@@ -51,6 +52,8 @@ ALIVE_ROBOT_SUB = ALIVE_ROBOT_PREFIX + "/*"
 MAX_ID_LENGTH = 64
 #: Largest accepted payload of a single-robot message (pose, cmd, goal, status) [bytes].
 
+#: An identifier, as a regular expression (anchored; the JSON Schema ``pattern`` of id fields).
+ID_PATTERN = "^[A-Za-z0-9_-]{1,64}$"
 _ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 # --------------------------------------------------------------------------- keys
@@ -60,7 +63,8 @@ def check_id(value: str, what: str = "robot id") -> str:
     """Return ``value`` if it is a valid identifier, else raise `ProtocolError`."""
     if not isinstance(value, str) or _ID_RE.fullmatch(value) is None:
         shown = value[:80] if isinstance(value, str) else type(value).__name__
-        raise ProtocolError(f"bad {what} {shown!r}: expected 1..{MAX_ID_LENGTH} characters of [A-Za-z0-9_-]")
+        raise ProtocolError(f"bad {what} {shown!r}: expected 1..{MAX_ID_LENGTH} characters of [A-Za-z0-9_-]",
+                            "bad_id")
     return value
 
 
@@ -130,5 +134,5 @@ def robot_from_key(key: str, prefix: str) -> str:
     key = str(key)
     head = prefix + "/"
     if not key.startswith(head):
-        raise ProtocolError(f"key {key[:100]!r} is not under {head!r}")
+        raise ProtocolError(f"key {key[:100]!r} is not under {head!r}", "bad_value")
     return check_id(key[len(head):], "id in key " + repr(key[:100]))

@@ -1,39 +1,53 @@
-"""The per-robot messages (and tracks, paths, plans) as frozen dataclasses with strict codecs.
+"""The per-robot messages (and tracks, paths, plans) as frozen, strict ``msgspec`` Structs.
 
-`Pose`, `Command` (and the fast encoders `encode_pose`, `encode_command`), `Goal`, `Track`/`Tracks`,
-`PathMsg`, `TimedPlan`, `Status`.
+`Pose`, `Command` (and the fast encoders `encode_pose`, `encode_command`, which build the same Struct
+and share its encoder), `Goal`, `Track`/`Tracks`, `PathMsg`, `TimedPlan`, `Status`.
+
+Each message is a ``msgspec.Struct`` (``frozen``, ``forbid_unknown_fields``, optional fields left out
+when None): its field types are its checks and its JSON Schema (docs/protocol.md). ``decode`` refuses
+with a `ProtocolError` that names the field and carries a ``reason``; ``encode`` refuses numbers that
+are not finite (JSON has no NaN). World frame, metres, seconds, radians throughout.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from clients.protocol._checks import (
-    _check_fields,
-    _choice,
-    _dumps,
-    _finite,
-    _int,
-    _list,
-    _loads,
-    _num,
-    _str,
-    _tname,
-    _xy,
-)
+import msgspec
+from msgspec import Struct
+from msgspec.structs import force_setattr
+
+from clients.protocol._codec import ENCODER, finite, not_finite, refusal, too_large
 from clients.protocol.errors import ProtocolError
-from clients.protocol.keys import _ID_RE, MAX_ID_LENGTH, check_id
-from clients.protocol.limits import _MAP_ID_RE, KINEMATICS, MAX_BATCH_BYTES, MAX_MESSAGE_BYTES, STATES
+from clients.protocol.keys import _ID_RE
+from clients.protocol.limits import (
+    _MAP_ID_RE,
+    KINEMATICS,
+    MAX_BATCH_BYTES,
+    MAX_MESSAGE_BYTES,
+    Code,
+    Detail,
+    GoalId,
+    MapId,
+    MapName,
+    NonNegative,
+    Radius,
+    RobotId,
+    Seq,
+    Speed,
+    TrackId,
+)
+from planning.vocabulary import Kinematics, RobotState
 
 __all__ = ["Command", "Goal", "PathMsg", "Pose", "Status", "TimedPlan", "Track", "Tracks", "encode_command",
            "encode_pose"]
 
+_MSG = {"frozen": True, "forbid_unknown_fields": True, "omit_defaults": True}
+_ValidationError = msgspec.ValidationError
+_DecodeError = msgspec.DecodeError
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
+class Pose(Struct, **_MSG):
     """A robot's pose and velocity, ``lodestar/pose/{robot}``.
 
     Attributes
@@ -56,37 +70,34 @@ class Pose:
     vy: float
 
     KIND: ClassVar[str] = "pose"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "x", "y", "yaw", "vx", "vy"})
 
     def encode(self) -> bytes:
-        return _dumps(self.KIND, {"t": self.t, "x": self.x, "y": self.y, "yaw": self.yaw,
-                                  "vx": self.vx, "vy": self.vy})
+        if not finite(self.t, self.x, self.y, self.yaw, self.vx, self.vy):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> Pose:
-        return cls(*cls.decode_fields(payload))
+        """The pose in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise too_large("pose", len(payload), MAX_MESSAGE_BYTES)
+        try:
+            return _POSE.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("pose", exc, payload) from None
 
     @classmethod
     def decode_fields(cls, payload: bytes) -> tuple[float, float, float, float, float, float]:
-        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode` (no object built)."""
-        k = cls.KIND
-        d = _loads(k, payload, MAX_MESSAGE_BYTES)
-        if d.keys() == cls._REQUIRED:  # the hot path: six plain floats, finite
-            t, x, y, yaw, vx, vy = d["t"], d["x"], d["y"], d["yaw"], d["vx"], d["vy"]
-            if (type(t) is float and type(x) is float and type(y) is float and type(yaw) is float
-                    and type(vx) is float and type(vy) is float and math.isfinite(t + x + y + yaw + vx + vy)):
-                return t, x, y, yaw, vx, vy
-        _check_fields(k, d, cls._REQUIRED, frozenset())
-        return (_num(k, "t", d["t"]), _num(k, "x", d["x"]), _num(k, "y", d["y"]),
-                _num(k, "yaw", d["yaw"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]))
+        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode`."""
+        p = cls.decode(payload)
+        return p.t, p.x, p.y, p.yaw, p.vx, p.vy
 
     def as_row(self) -> list[float]:
         """``[x, y, yaw, vx, vy]``, the row shape of `BatchedPoses` and the controller step."""
         return [self.x, self.y, self.yaw, self.vx, self.vy]
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(Struct, **_MSG):
     """A velocity command, ``lodestar/cmd/{robot}``.
 
     Attributes
@@ -106,7 +117,7 @@ class Command:
     pose_t : float or None
         ``t`` of the pose this command answers (sender's clock of that pose), for
         latency measurement on the robot's own clock. Addition to DESIGN 5.
-    state : str or None
+    state : RobotState or None
         The robot's controller state at this tick (one of `STATES`). Addition.
     worker : str or None
         Id of the controller worker that sent it (a robot follows only its owner). Addition.
@@ -117,14 +128,12 @@ class Command:
     vy: float
     v: float
     w: float
-    seq: int
+    seq: Seq
     pose_t: float | None = None
-    state: str | None = None
-    worker: str | None = None
+    state: RobotState | None = None
+    worker: RobotId | None = None
 
     KIND: ClassVar[str] = "cmd"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "vx", "vy", "v", "w", "seq"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"pose_t", "state", "worker"})
 
     @property
     def is_zero(self) -> bool:
@@ -132,71 +141,51 @@ class Command:
         return self.vx == 0.0 and self.vy == 0.0 and self.v == 0.0 and self.w == 0.0
 
     def encode(self) -> bytes:
-        d: dict[str, Any] = {"t": self.t, "vx": self.vx, "vy": self.vy, "v": self.v, "w": self.w,
-                             "seq": self.seq}
-        if self.pose_t is not None:
-            d["pose_t"] = self.pose_t
-        if self.state is not None:
-            d["state"] = self.state
-        if self.worker is not None:
-            d["worker"] = self.worker
-        return _dumps(self.KIND, d)
+        pt = self.pose_t
+        if not finite(self.t, self.vx, self.vy, self.v, self.w, 0.0 if pt is None else pt):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> Command:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_MESSAGE_BYTES)
-        _check_fields(k, d, cls._REQUIRED, cls._OPTIONAL)
-        pose_t = d.get("pose_t")
-        state = d.get("state")
-        worker = d.get("worker")
-        return cls(_num(k, "t", d["t"]), _num(k, "vx", d["vx"]), _num(k, "vy", d["vy"]),
-                   _num(k, "v", d["v"]), _num(k, "w", d["w"]), _int(k, "seq", d["seq"]),
-                   None if pose_t is None else _num(k, "pose_t", pose_t),
-                   None if state is None else _choice(k, "state", state, STATES),
-                   None if worker is None else check_id(_str(k, "worker", worker, 64), "worker id"))
+        """The command in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise too_large("cmd", len(payload), MAX_MESSAGE_BYTES)
+        try:
+            return _COMMAND.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("cmd", exc, payload) from None
 
 
 def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) -> bytes:
-    """``Pose(...).encode()`` without building the object (same bytes; for fleets of many robots).
+    """``Pose(...).encode()`` without the caller building the object (for fleets of many robots).
 
     Raises
     ------
     ProtocolError
-        If a number is not finite.
+        If a number is not finite (reason ``not_finite``).
     """
-    vals = (float(t), float(x), float(y), float(yaw), float(vx), float(vy))
-    if not math.isfinite(sum(vals)) and not all(math.isfinite(v) for v in vals):
-        raise ProtocolError("pose: cannot encode a number that is not finite")
-    return ('{{"t":{!r},"x":{!r},"y":{!r},"yaw":{!r},"vx":{!r},"vy":{!r}}}'.format(*vals)).encode()
+    return Pose(float(t), float(x), float(y), float(yaw), float(vx), float(vy)).encode()
 
 
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
                    pose_t: float | None = None, state: str | None = None,
                    worker: str | None = None) -> bytes:
-    """``Command(...).encode()`` without building the object (the node's hot path, same bytes).
+    """``Command(...).encode()`` from plain values (the node's hot path); a ``pose_t`` that is not
+    finite is left out.
 
     Raises
     ------
     ProtocolError
-        If a number is not finite.
+        If a velocity or ``t`` is not finite (reason ``not_finite``).
     """
-    if not (math.isfinite(t) and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(v)
-            and math.isfinite(w)):
-        raise ProtocolError("cmd: cannot encode a number that is not finite")
-    out = (f'{{"t":{float(t)!r},"vx":{float(vx)!r},"vy":{float(vy)!r},"v":{float(v)!r},"w":{float(w)!r},'
-           f'"seq":{int(seq)}')
-    if pose_t is not None and math.isfinite(pose_t):
-        out += f',"pose_t":{float(pose_t)!r}'
-    if state is not None:
-        out += f',"state":"{state}"'
-    if worker is not None:
-        out += f',"worker":"{worker}"'
-    return (out + "}").encode()
+    if pose_t is not None and not finite(pose_t):
+        pose_t = None
+    return Command(float(t), float(vx), float(vy), float(v), float(w), int(seq),
+                   None if pose_t is None else float(pose_t), state, worker).encode()
 
 
-@dataclass(frozen=True, slots=True)
-class Goal:
+class Goal(Struct, **_MSG):
     """A navigation goal, ``lodestar/goal/{robot}``.
 
     Attributes
@@ -204,50 +193,55 @@ class Goal:
     x, y : float
         World frame goal position [m].
     map_id : str or None
-        Map of the store to plan on; None: the controller's default map.
+        Map of the store to plan on (1..128 of [A-Za-z0-9_.:-]); None: the controller's default map.
     radius : float or None
-        Robot radius [m] (>= 0); None: the controller's default. Addition to DESIGN 5.
+        Robot radius [m], in [0, 100]; None: the controller's default. Addition to DESIGN 5.
     max_speed : float or None
-        Robot speed limit [m/s] (> 0); None: the controller's default. Addition.
-    kinematics : str or None
+        Robot speed limit [m/s], in (0, 100]; None: the controller's default. Addition.
+    kinematics : Kinematics or None
         "holonomic" or "diff-drive"; None: the controller's default. Addition.
     goal_id : str or None
-        Free label chosen by the sender, echoed in `Status`. Addition.
+        Free label chosen by the sender (up to 128 characters), echoed in `Status`. Addition.
     planner : str or None
         Name of a registered global planner ("astar", "anyangle", or a plugin's); None: the node's
         default. Addition.
+
+    Constructing a Goal checks the same bounds as decoding one (`ProtocolError`).
     """
 
     x: float
     y: float
-    map_id: str | None = None
-    radius: float | None = None
-    max_speed: float | None = None
-    kinematics: str | None = None
-    goal_id: str | None = None
-    planner: str | None = None
+    map_id: MapId | None = None
+    radius: Radius | None = None
+    max_speed: Speed | None = None
+    kinematics: Kinematics | None = None
+    goal_id: GoalId | None = None
+    planner: RobotId | None = None
 
     KIND: ClassVar[str] = "goal"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"x", "y"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset(
-        {"map_id", "radius", "max_speed", "kinematics", "goal_id", "planner"})
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # decoding checked these already; a Goal built in code is checked here
         k = self.KIND
-        _finite(k, "x", self.x)
-        _finite(k, "y", self.y)
-        if self.map_id is not None and _MAP_ID_RE.fullmatch(self.map_id) is None:
-            raise ProtocolError(f"{k}: bad map_id {self.map_id[:80]!r}: expected 1..128 of [A-Za-z0-9_.:-]")
-        if self.radius is not None and not (math.isfinite(self.radius) and 0.0 <= self.radius <= 100.0):
-            raise ProtocolError(f"{k}: radius {self.radius!r} must be within [0, 100] m")
+        if not finite(self.x, self.y):
+            raise ProtocolError(f"{k}: x and y must be finite numbers", "not_finite", "x")
+        mid = self.map_id
+        if mid is not None and (type(mid) is not str or _MAP_ID_RE.fullmatch(mid) is None):
+            raise ProtocolError(f"{k}: map_id: bad map id {str(mid)[:80]!r}: expected 1..128 of "
+                                "[A-Za-z0-9_.:-]", "bad_id", "map_id")
+        r = self.radius
+        if r is not None and not (finite(r) and 0.0 <= r <= 100.0):
+            raise ProtocolError(f"{k}: radius: {r!r} must be within [0, 100] m", "out_of_range", "radius")
         ms = self.max_speed
-        if ms is not None and not (math.isfinite(ms) and 0.0 < ms <= 100.0):
-            raise ProtocolError(f"{k}: max_speed {self.max_speed!r} must be within (0, 100] m/s")
+        if ms is not None and not (finite(ms) and 0.0 < ms <= 100.0):
+            raise ProtocolError(f"{k}: max_speed: {ms!r} must be within (0, 100] m/s", "out_of_range",
+                                "max_speed")
         if self.kinematics is not None and self.kinematics not in KINEMATICS:
-            raise ProtocolError(f"{k}: kinematics must be one of {', '.join(KINEMATICS)}")
-        if self.planner is not None and _ID_RE.fullmatch(self.planner) is None:
-            raise ProtocolError(f"{k}: bad planner name {self.planner[:80]!r}: expected 1..64 of "
-                                "[A-Za-z0-9_-]")
+            raise ProtocolError(f"{k}: kinematics: must be one of {', '.join(KINEMATICS)}", "bad_value",
+                                "kinematics")
+        pl = self.planner
+        if pl is not None and (type(pl) is not str or _ID_RE.fullmatch(pl) is None):
+            raise ProtocolError(f"{k}: planner: bad planner name {str(pl)[:80]!r}: expected 1..64 of "
+                                "[A-Za-z0-9_-]", "bad_id", "planner")
 
     def same_target(self, other: Goal | None) -> bool:
         """True if ``other`` asks for the same place on the same map with the same robot parameters."""
@@ -256,97 +250,77 @@ class Goal:
             other.x, other.y, other.map_id, other.radius, other.max_speed, other.kinematics, other.planner)
 
     def encode(self) -> bytes:
-        d: dict[str, Any] = {"x": self.x, "y": self.y}
-        for name in ("map_id", "radius", "max_speed", "kinematics", "goal_id", "planner"):
-            v = getattr(self, name)
-            if v is not None:
-                d[name] = v
-        return _dumps(self.KIND, d)
+        return ENCODER.encode(self)  # __post_init__ made sure every number is finite
 
     @classmethod
     def decode(cls, payload: bytes) -> Goal:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_MESSAGE_BYTES)
-        _check_fields(k, d, cls._REQUIRED, cls._OPTIONAL)
-        opt = {}
-        if d.get("map_id") is not None:
-            opt["map_id"] = _str(k, "map_id", d["map_id"], 128)
-        for name in ("radius", "max_speed"):
-            if d.get(name) is not None:
-                opt[name] = _num(k, name, d[name])
-        if d.get("kinematics") is not None:
-            opt["kinematics"] = _choice(k, "kinematics", d["kinematics"], KINEMATICS)
-        if d.get("goal_id") is not None:
-            opt["goal_id"] = _str(k, "goal_id", d["goal_id"], 128)
-        if d.get("planner") is not None:
-            opt["planner"] = _str(k, "planner", d["planner"], 64)
-        return cls(_num(k, "x", d["x"]), _num(k, "y", d["y"]), **opt)
+        """The goal in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise too_large("goal", len(payload), MAX_MESSAGE_BYTES)
+        try:
+            return _GOAL.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("goal", exc, payload) from None
 
 
-@dataclass(frozen=True, slots=True)
-class Track:
-    """One tracked moving obstacle: world position [m], velocity [m/s], disc radius [m]."""
+class Track(Struct, frozen=True, forbid_unknown_fields=True):
+    """One tracked moving obstacle: world position [m], velocity [m/s], disc radius [m] (>= 0).
 
-    id: str
+    ``id`` is a string of up to 64 characters; an integer on the wire is accepted and turned into its
+    decimal string by `Tracks.decode`.
+    """
+
+    id: TrackId
     x: float
     y: float
     vx: float
     vy: float
-    radius: float
-
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"id", "x", "y", "vx", "vy", "radius"})
+    radius: NonNegative
 
     def as_dict(self) -> dict[str, Any]:
         return {"id": self.id, "x": self.x, "y": self.y, "vx": self.vx, "vy": self.vy, "radius": self.radius}
 
 
-@dataclass(frozen=True, slots=True)
-class Tracks:
+class Tracks(Struct, frozen=True, forbid_unknown_fields=True):
     """Moving obstacles seen by one source, ``lodestar/tracks/{source}``.
 
-    ``t`` is the source's clock [s]. Track ``id`` is a string (an integer on the
-    wire is accepted and turned into its decimal string); ids are unique per source.
+    ``t`` is the source's clock [s]; ``tracks`` the obstacles, whose ids are unique per source.
     """
 
     t: float
-    tracks: tuple[Track, ...] = ()
+    tracks: tuple[Track, ...]
 
     KIND: ClassVar[str] = "tracks"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "tracks"})
 
     def encode(self) -> bytes:
-        return _dumps(self.KIND, {"t": self.t, "tracks": [tr.as_dict() for tr in self.tracks]})
+        if not finite(self.t, *(v for tr in self.tracks for v in (tr.x, tr.y, tr.vx, tr.vy, tr.radius))):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> Tracks:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_BATCH_BYTES)
-        _check_fields(k, d, cls._REQUIRED, frozenset())
-        items = _list(k, "tracks", d["tracks"])
-        out = []
-        seen = set()
-        for n, item in enumerate(items):
-            kk = f"tracks[{n}]"
-            if type(item) is not dict:
-                raise ProtocolError(f"{k}: {kk} must be an object, got {_tname(item)}")
-            _check_fields(kk, item, Track._REQUIRED, frozenset())
-            tid = item["id"]
-            if type(tid) is int:
-                tid = str(tid)
-            tid = _str(kk, "id", tid, MAX_ID_LENGTH)
-            if tid in seen:
-                raise ProtocolError(f"{k}: duplicate track id {tid!r}")
-            seen.add(tid)
-            radius = _num(kk, "radius", item["radius"])
-            if radius < 0:
-                raise ProtocolError(f"{k}: {kk} radius must be >= 0")
-            out.append(Track(tid, _num(kk, "x", item["x"]), _num(kk, "y", item["y"]),
-                             _num(kk, "vx", item["vx"]), _num(kk, "vy", item["vy"]), radius))
-        return cls(_num(k, "t", d["t"]), tuple(out))
+        """The tracks in ``payload``; raises `ProtocolError` (with ``reason``) if they are not valid."""
+        if len(payload) > MAX_BATCH_BYTES:
+            raise too_large("tracks", len(payload), MAX_BATCH_BYTES)
+        try:
+            msg = _TRACKS.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("tracks", exc, payload) from None
+        tracks = msg.tracks
+        ids = [tr.id for tr in tracks]
+        if int in set(map(type, ids)):  # integer ids: their decimal strings
+            for tr in tracks:
+                if type(tr.id) is int:
+                    force_setattr(tr, "id", str(tr.id))
+            ids = [tr.id for tr in tracks]
+        if len(set(ids)) != len(ids):
+            seen: set[str] = set()
+            dup = next(i for i in ids if i in seen or seen.add(i))
+            raise ProtocolError(f"tracks: duplicate track id {dup!r}", "duplicate", "tracks")
+        return msg
 
 
-@dataclass(frozen=True, slots=True)
-class PathMsg:
+class PathMsg(Struct, frozen=True, forbid_unknown_fields=True):
     """The pruned global path of a robot, ``lodestar/path/{robot}``.
 
     Attributes
@@ -362,30 +336,29 @@ class PathMsg:
     """
 
     t: float
-    map_id: str
+    map_id: MapName
     waypoints: tuple[tuple[float, float], ...]
     length: float
 
     KIND: ClassVar[str] = "path"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "map_id", "waypoints", "length"})
 
     def encode(self) -> bytes:
-        return _dumps(self.KIND, {"t": self.t, "map_id": self.map_id,
-                                  "waypoints": [[float(x), float(y)] for x, y in self.waypoints],
-                                  "length": self.length})
+        if not finite(self.t, self.length, *(v for p in self.waypoints for v in p)):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> PathMsg:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_BATCH_BYTES)
-        _check_fields(k, d, cls._REQUIRED, frozenset())
-        wps = tuple(_xy(k, f"waypoints[{n}]", p) for n, p in enumerate(_list(k, "waypoints", d["waypoints"])))
-        return cls(_num(k, "t", d["t"]), _str(k, "map_id", d["map_id"], 128), wps,
-                   _num(k, "length", d["length"]))
+        """The path in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_BATCH_BYTES:
+            raise too_large("path", len(payload), MAX_BATCH_BYTES)
+        try:
+            return _PATH.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("path", exc, payload) from None
 
 
-@dataclass(frozen=True, slots=True)
-class TimedPlan:
+class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True):
     """A robot's coordinated plan, ``lodestar/plan/{robot}`` (fleet coordination, for viewers).
 
     Attributes
@@ -400,44 +373,40 @@ class TimedPlan:
     """
 
     t: float
-    map_id: str
+    map_id: MapName
     points: tuple[tuple[float, float, float], ...]
 
     KIND: ClassVar[str] = "plan"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "map_id", "points"})
 
     def encode(self) -> bytes:
-        return _dumps(self.KIND, {"t": self.t, "map_id": self.map_id,
-                                  "points": [[float(x), float(y), float(t)] for x, y, t in self.points]})
+        if not finite(self.t, *(v for p in self.points for v in p)):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> TimedPlan:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_BATCH_BYTES)
-        _check_fields(k, d, cls._REQUIRED, frozenset())
-        pts = []
-        for n, p in enumerate(_list(k, "points", d["points"])):
-            row = _list(k, f"points[{n}]", p)
-            if len(row) != 3:
-                raise ProtocolError(f"{k}: points[{n}] must be [x, y, t], got {len(row)} numbers")
-            pts.append(tuple(_num(k, f"points[{n}][{j}]", v) for j, v in enumerate(row)))
-        return cls(_num(k, "t", d["t"]), _str(k, "map_id", d["map_id"], 128), tuple(pts))
+        """The plan in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_BATCH_BYTES:
+            raise too_large("plan", len(payload), MAX_BATCH_BYTES)
+        try:
+            return _PLAN.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("plan", exc, payload) from None
 
 
-@dataclass(frozen=True, slots=True)
-class Status:
+class Status(Struct, **_MSG):
     """A robot's controller state, ``lodestar/status/{robot}``.
 
     Attributes
     ----------
     t : float
         Controller's clock [s].
-    state : str
-        One of `STATES` (`planning.vocabulary.RobotState`).
+    state : RobotState
+        One of `STATES`.
     code : str or None
-        With ``failed``: the planner's error code (DESIGN 4, e.g. NO_VALID_PATH).
+        With ``failed``: the planner's error code (DESIGN 4, e.g. NO_VALID_PATH), up to 64 characters.
     detail : str or None
-        Human-readable reason.
+        Human-readable reason, up to 1024 characters.
     goal_id : str or None
         The goal's ``goal_id``, if it had one.
     distance : float or None
@@ -447,34 +416,35 @@ class Status:
     """
 
     t: float
-    state: str
-    code: str | None = None
-    detail: str | None = None
-    goal_id: str | None = None
+    state: RobotState
+    code: Code | None = None
+    detail: Detail | None = None
+    goal_id: GoalId | None = None
     distance: float | None = None
-    waiting_for: str | None = None
+    waiting_for: RobotId | None = None
 
     KIND: ClassVar[str] = "status"
-    _REQUIRED: ClassVar[frozenset[str]] = frozenset({"t", "state"})
-    _OPTIONAL: ClassVar[frozenset[str]] = frozenset({"code", "detail", "goal_id", "distance", "waiting_for"})
 
     def encode(self) -> bytes:
-        d: dict[str, Any] = {"t": self.t, "state": self.state}
-        for name in ("code", "detail", "goal_id", "distance", "waiting_for"):
-            v = getattr(self, name)
-            if v is not None:
-                d[name] = v
-        return _dumps(self.KIND, d)
+        if not finite(self.t, 0.0 if self.distance is None else self.distance):
+            raise not_finite(self.KIND)
+        return ENCODER.encode(self)
 
     @classmethod
     def decode(cls, payload: bytes) -> Status:
-        k = cls.KIND
-        d = _loads(k, payload, MAX_MESSAGE_BYTES)
-        _check_fields(k, d, cls._REQUIRED, cls._OPTIONAL)
-        return cls(_num(k, "t", d["t"]), _choice(k, "state", d["state"], STATES),
-                   None if d.get("code") is None else _str(k, "code", d["code"], 64),
-                   None if d.get("detail") is None else _str(k, "detail", d["detail"], 1024),
-                   None if d.get("goal_id") is None else _str(k, "goal_id", d["goal_id"], 128),
-                   None if d.get("distance") is None else _num(k, "distance", d["distance"]),
-                   None if d.get("waiting_for") is None
-                   else check_id(_str(k, "waiting_for", d["waiting_for"], 64), "robot id"))
+        """The status in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise too_large("status", len(payload), MAX_MESSAGE_BYTES)
+        try:
+            return _STATUS.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("status", exc, payload) from None
+
+
+_POSE = msgspec.json.Decoder(Pose)
+_COMMAND = msgspec.json.Decoder(Command)
+_GOAL = msgspec.json.Decoder(Goal)
+_TRACKS = msgspec.json.Decoder(Tracks)
+_PATH = msgspec.json.Decoder(PathMsg)
+_PLAN = msgspec.json.Decoder(TimedPlan)
+_STATUS = msgspec.json.Decoder(Status)
