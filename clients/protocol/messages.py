@@ -11,6 +11,7 @@ are not finite (JSON has no NaN). World frame, metres, seconds, radians througho
 
 from __future__ import annotations
 
+from math import isfinite
 from typing import Any, ClassVar
 
 import msgspec
@@ -42,9 +43,12 @@ from planning.vocabulary import Kinematics, RobotState
 __all__ = ["Command", "Goal", "PathMsg", "Pose", "Status", "TimedPlan", "Track", "Tracks", "encode_command",
            "encode_pose"]
 
-_MSG = {"frozen": True, "forbid_unknown_fields": True, "omit_defaults": True}
+# gc=False: the messages hold only numbers, strings and tuples of them, so they can never be part of a
+# reference cycle; untracked, they cost the garbage collector nothing (a 500-track message is 501 objects).
+_MSG = {"frozen": True, "forbid_unknown_fields": True, "omit_defaults": True, "gc": False}
 _ValidationError = msgspec.ValidationError
 _DecodeError = msgspec.DecodeError
+_encode = ENCODER.encode
 
 
 class Pose(Struct, **_MSG):
@@ -88,8 +92,13 @@ class Pose(Struct, **_MSG):
 
     @classmethod
     def decode_fields(cls, payload: bytes) -> tuple[float, float, float, float, float, float]:
-        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode`."""
-        p = cls.decode(payload)
+        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode` (the node's hot path)."""
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise too_large("pose", len(payload), MAX_MESSAGE_BYTES)
+        try:
+            p = _POSE.decode(payload)
+        except (_ValidationError, _DecodeError) as exc:
+            raise refusal("pose", exc, payload) from None
         return p.t, p.x, p.y, p.yaw, p.vx, p.vy
 
     def as_row(self) -> list[float]:
@@ -165,7 +174,10 @@ def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) 
     ProtocolError
         If a number is not finite (reason ``not_finite``).
     """
-    return Pose(float(t), float(x), float(y), float(yaw), float(vx), float(vy)).encode()
+    p = Pose(float(t), float(x), float(y), float(yaw), float(vx), float(vy))
+    if not isfinite(p.t + p.x + p.y + p.yaw + p.vx + p.vy) and not finite(p.t, p.x, p.y, p.yaw, p.vx, p.vy):
+        raise not_finite("pose")
+    return _encode(p)
 
 
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
@@ -179,10 +191,14 @@ def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
     ProtocolError
         If a velocity or ``t`` is not finite (reason ``not_finite``).
     """
-    if pose_t is not None and not finite(pose_t):
-        pose_t = None
-    return Command(float(t), float(vx), float(vy), float(v), float(w), int(seq),
-                   None if pose_t is None else float(pose_t), state, worker).encode()
+    if pose_t is not None:
+        pose_t = float(pose_t)
+        if not isfinite(pose_t):
+            pose_t = None
+    c = Command(float(t), float(vx), float(vy), float(v), float(w), int(seq), pose_t, state, worker)
+    if not isfinite(c.t + c.vx + c.vy + c.v + c.w) and not finite(c.t, c.vx, c.vy, c.v, c.w):
+        raise not_finite("cmd")
+    return _encode(c)
 
 
 class Goal(Struct, **_MSG):
@@ -263,7 +279,7 @@ class Goal(Struct, **_MSG):
             raise refusal("goal", exc, payload) from None
 
 
-class Track(Struct, frozen=True, forbid_unknown_fields=True):
+class Track(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """One tracked moving obstacle: world position [m], velocity [m/s], disc radius [m] (>= 0).
 
     ``id`` is a string of up to 64 characters; an integer on the wire is accepted and turned into its
@@ -281,7 +297,7 @@ class Track(Struct, frozen=True, forbid_unknown_fields=True):
         return {"id": self.id, "x": self.x, "y": self.y, "vx": self.vx, "vy": self.vy, "radius": self.radius}
 
 
-class Tracks(Struct, frozen=True, forbid_unknown_fields=True):
+class Tracks(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """Moving obstacles seen by one source, ``lodestar/tracks/{source}``.
 
     ``t`` is the source's clock [s]; ``tracks`` the obstacles, whose ids are unique per source.
@@ -320,7 +336,7 @@ class Tracks(Struct, frozen=True, forbid_unknown_fields=True):
         return msg
 
 
-class PathMsg(Struct, frozen=True, forbid_unknown_fields=True):
+class PathMsg(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """The pruned global path of a robot, ``lodestar/path/{robot}``.
 
     Attributes
@@ -358,7 +374,7 @@ class PathMsg(Struct, frozen=True, forbid_unknown_fields=True):
             raise refusal("path", exc, payload) from None
 
 
-class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True):
+class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """A robot's coordinated plan, ``lodestar/plan/{robot}`` (fleet coordination, for viewers).
 
     Attributes
