@@ -20,7 +20,7 @@ from clients import protocol as wire
 from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
 
-__all__ = ["RING", "IntakeMixin", "Item", "protocol_reason", "trim_heap"]
+__all__ = ["RING", "IntakeMixin", "Item", "trim_heap"]
 
 #: An inbox entry: the payload, its size in bytes when over the limit, or (id, message) when the
 #: callback decoded it; and the monotonic receive time [s].
@@ -141,7 +141,7 @@ class IntakeMixin:
         try:
             wire.Pose.decode_fields(payload.to_bytes())
         except wire.ProtocolError as exc:
-            self._drop("pose", protocol_reason(str(exc)), f"{key}: {exc}")
+            self._drop("pose", exc.reason, f"{key}: {exc}")
         except Exception as exc:  # a decoder bug must not stop the callback
             self._drop("pose", "invalid", f"{key}: {exc!r}")
         else:
@@ -193,24 +193,10 @@ class IntakeMixin:
         try:
             return ident, decoder(data)
         except wire.ProtocolError as exc:
-            self._drop(kind, protocol_reason(str(exc)), f"{key}: {exc}")
+            self._drop(kind, exc.reason, f"{key}: {exc}")
         except Exception as exc:  # a decoder bug must not stop the tick
             self._drop(kind, "invalid", f"{key}: {exc!r}")
         return None
-
-
-
-def protocol_reason(msg: str) -> str:
-    """Short machine reason for a ProtocolError message (the Prometheus label)."""
-    for needle, reason in (("bad JSON", "bad_json"), ("larger than the limit", "too_large"),
-                           ("missing field", "missing_field"), ("unknown field", "unknown_field"),
-                           ("not finite", "not_finite"), ("NaN", "not_finite"), ("Infinity", "not_finite"),
-                           ("must be", "wrong_type"), ("bad robot id", "bad_id"), ("duplicate", "duplicate"),
-                           ("JSON object", "wrong_type")):
-        if needle in msg:
-            return reason
-    return "invalid"
-
 
 
 def trim_heap() -> None:
