@@ -11,6 +11,7 @@ import math
 import re
 import struct
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import ClassVar
 
 import msgspec
@@ -35,7 +36,7 @@ _ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
 _NULL = re.compile(rb"[,\[:]null")
 
 
-class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True, gc=False):
     """The JSON form of `BatchedPoses` (``lodestar/poses/{fleet}``)."""
 
     t: float
@@ -44,7 +45,7 @@ class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_def
     reply: Reply = "per_robot"
 
 
-class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True):
+class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """The JSON form of `BatchedCommands` (``lodestar/cmds/{fleet}``)."""
 
     t: float
@@ -73,6 +74,11 @@ def _binary_ids(kind: str, ids: list[str]) -> tuple[str, ...]:
             raise ProtocolError(f"{kind}: ids: bad robot id {rid[:80]!r}: expected 1..64 characters of "
                                 "[A-Za-z0-9_-]", "bad_id", "ids")
     return _unique(kind, ids)
+
+
+def _matrix(rows: list[tuple[float, ...]], n: int, width: int) -> np.ndarray:
+    """``rows`` (n tuples of ``width`` floats) as an (n, width) float64 array (fromiter: ~2x np.array)."""
+    return np.fromiter(chain.from_iterable(rows), np.float64, n * width).reshape(n, width)
 
 
 def _same_length(kind: str, name: str, got: int, n: int) -> None:
@@ -140,7 +146,7 @@ class BatchedPoses:
             raise refusal(k, exc, payload) from None
         ids = _unique(k, m.ids)
         _same_length(k, "poses", len(m.poses), len(ids))
-        poses = np.array(m.poses, dtype=np.float64).reshape(len(ids), 5)
+        poses = _matrix(m.poses, len(ids), 5)
         return cls(m.t, ids, poses, m.reply)
 
     @classmethod
@@ -217,7 +223,7 @@ class BatchedCommands:
         _same_length(k, "cmds", len(m.cmds), n)
         _same_length(k, "pose_t", len(m.pose_t), n)
         _same_length(k, "states", len(m.states), n)
-        cmds = np.array(m.cmds, dtype=np.float64).reshape(n, 4)
+        cmds = _matrix(m.cmds, n, 4)
         return cls(m.t, m.seq, ids, cmds, np.array(m.pose_t, dtype=np.float64), tuple(m.states))
 
     @classmethod

@@ -434,6 +434,6 @@ def test_a_pose_is_accepted_exactly_when_the_old_rule_accepts_it(obj):
 
 def test_the_package_exports_every_public_name_it_documents():
     public = {name for name in dir(wire) if not name.startswith("_")} - {
-        "annotations", "batches", "errors", "keys", "limits", "messages"}
+        "annotations", "batches", "errors", "keys", "limits", "messages", "schema"}
     assert sorted(wire.__all__) == sorted(public)
     assert repr(ProtocolError("x")) == "ProtocolError('x')" and ProtocolError.__module__ == "clients.protocol"
