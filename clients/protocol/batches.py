@@ -12,11 +12,11 @@ import re
 import struct
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
 import msgspec
 import numpy as np
-from msgspec import Struct
+from msgspec import Meta, Struct
 
 from clients.protocol._codec import ENCODER, not_finite, refusal, too_large
 from clients.protocol.errors import ProtocolError
@@ -39,21 +39,24 @@ _NULL = re.compile(rb"[,\[:]null")
 class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True, gc=False):
     """The JSON form of `BatchedPoses` (``lodestar/poses/{fleet}``)."""
 
-    t: float
-    ids: list[RobotId]
-    poses: list[tuple[float, float, float, float, float]]
-    reply: Reply = "per_robot"
+    t: Annotated[float, Meta(description="sender's clock for all poses [s]")]
+    ids: Annotated[list[RobotId], Meta(description="robot ids, unique")]
+    poses: Annotated[list[tuple[float, float, float, float, float]],
+                     Meta(description="[x, y, yaw, vx, vy] per id: world frame, m, rad, m/s")]
+    reply: Annotated[Reply, Meta(description="per_robot: a Command per robot; batched: one BatchedCommands "
+                                             "per tick")] = "per_robot"
 
 
 class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """The JSON form of `BatchedCommands` (``lodestar/cmds/{fleet}``)."""
 
-    t: float
-    seq: Seq
-    ids: list[RobotId]
-    cmds: list[tuple[float, float, float, float]]
-    pose_t: list[float]
-    states: list[RobotState]
+    t: Annotated[float, Meta(description="controller's clock [s]")]
+    seq: Annotated[Seq, Meta(description="per-fleet sequence number")]
+    ids: Annotated[list[RobotId], Meta(description="robot ids, unique")]
+    cmds: Annotated[list[tuple[float, float, float, float]],
+                    Meta(description="[vx, vy, v, w] per id: m/s, m/s, m/s, rad/s")]
+    pose_t: Annotated[list[float], Meta(description="t of the pose each row answers [s]")]
+    states: Annotated[list[RobotState], Meta(description="controller state per id")]
 
 
 _POSES = msgspec.json.Decoder(BatchedPosesJSON)

@@ -12,10 +12,10 @@ are not finite (JSON has no NaN). World frame, metres, seconds, radians througho
 from __future__ import annotations
 
 from math import isfinite
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import msgspec
-from msgspec import Struct
+from msgspec import Meta, Struct
 from msgspec.structs import force_setattr
 
 from clients.protocol._codec import ENCODER, finite, not_finite, refusal, too_large
@@ -66,12 +66,12 @@ class Pose(Struct, **_MSG):
         World frame velocity [m/s].
     """
 
-    t: float
-    x: float
-    y: float
-    yaw: float
-    vx: float
-    vy: float
+    t: Annotated[float, Meta(description="sender's clock [s]")]
+    x: Annotated[float, Meta(description="world frame x [m]")]
+    y: Annotated[float, Meta(description="world frame y [m]")]
+    yaw: Annotated[float, Meta(description="heading, counter-clockwise from +x [rad]")]
+    vx: Annotated[float, Meta(description="world frame velocity x [m/s]")]
+    vy: Annotated[float, Meta(description="world frame velocity y [m/s]")]
 
     KIND: ClassVar[str] = "pose"
 
@@ -132,15 +132,16 @@ class Command(Struct, **_MSG):
         Id of the controller worker that sent it (a robot follows only its owner). Addition.
     """
 
-    t: float
-    vx: float
-    vy: float
-    v: float
-    w: float
-    seq: Seq
-    pose_t: float | None = None
-    state: RobotState | None = None
-    worker: RobotId | None = None
+    t: Annotated[float, Meta(description="controller's wall clock at the scheduled start of the tick [s]")]
+    vx: Annotated[float, Meta(description="holonomic command, world frame x [m/s]")]
+    vy: Annotated[float, Meta(description="holonomic command, world frame y [m/s]")]
+    v: Annotated[float, Meta(description="diff-drive forward speed [m/s]")]
+    w: Annotated[float, Meta(description="diff-drive yaw rate, counter-clockwise [rad/s]")]
+    seq: Annotated[Seq, Meta(description="per-robot sequence number, +1 per command")]
+    pose_t: Annotated[float | None,
+                      Meta(description="t of the pose this command answers (that pose's clock) [s]")] = None
+    state: Annotated[RobotState | None, Meta(description="the robot's controller state at this tick")] = None
+    worker: Annotated[RobotId | None, Meta(description="id of the controller worker that sent it")] = None
 
     KIND: ClassVar[str] = "cmd"
 
@@ -225,14 +226,20 @@ class Goal(Struct, **_MSG):
     Constructing a Goal checks the same bounds as decoding one (`ProtocolError`).
     """
 
-    x: float
-    y: float
-    map_id: MapId | None = None
-    radius: Radius | None = None
-    max_speed: Speed | None = None
-    kinematics: Kinematics | None = None
-    goal_id: GoalId | None = None
-    planner: RobotId | None = None
+    x: Annotated[float, Meta(description="world frame goal x [m]")]
+    y: Annotated[float, Meta(description="world frame goal y [m]")]
+    map_id: Annotated[MapId | None,
+                      Meta(description="map to plan on; null: the controller's default map")] = None
+    radius: Annotated[Radius | None,
+                      Meta(description="robot radius [m]; null: the controller's default")] = None
+    max_speed: Annotated[Speed | None,
+                         Meta(description="robot speed limit [m/s]; null: the controller's default")] = None
+    kinematics: Annotated[Kinematics | None,
+                          Meta(description="motion model; null: the controller's default")] = None
+    goal_id: Annotated[GoalId | None,
+                       Meta(description="free label chosen by the sender, echoed in Status")] = None
+    planner: Annotated[RobotId | None,
+                       Meta(description="a registered global planner (astar, anyangle, ...)")] = None
 
     KIND: ClassVar[str] = "goal"
 
@@ -286,12 +293,13 @@ class Track(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     decimal string by `Tracks.decode`.
     """
 
-    id: TrackId
-    x: float
-    y: float
-    vx: float
-    vy: float
-    radius: NonNegative
+    id: Annotated[TrackId,
+                  Meta(description="obstacle id, unique per source (an integer reads as its decimal string)")]
+    x: Annotated[float, Meta(description="world frame x [m]")]
+    y: Annotated[float, Meta(description="world frame y [m]")]
+    vx: Annotated[float, Meta(description="world frame velocity x [m/s]")]
+    vy: Annotated[float, Meta(description="world frame velocity y [m/s]")]
+    radius: Annotated[NonNegative, Meta(description="disc radius [m]")]
 
     def as_dict(self) -> dict[str, Any]:
         return {"id": self.id, "x": self.x, "y": self.y, "vx": self.vx, "vy": self.vy, "radius": self.radius}
@@ -303,8 +311,8 @@ class Tracks(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     ``t`` is the source's clock [s]; ``tracks`` the obstacles, whose ids are unique per source.
     """
 
-    t: float
-    tracks: tuple[Track, ...]
+    t: Annotated[float, Meta(description="the source's clock [s]")]
+    tracks: Annotated[tuple[Track, ...], Meta(description="the obstacles seen")]
 
     KIND: ClassVar[str] = "tracks"
 
@@ -351,10 +359,11 @@ class PathMsg(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
         Sum of segment lengths [m].
     """
 
-    t: float
-    map_id: MapName
-    waypoints: tuple[tuple[float, float], ...]
-    length: float
+    t: Annotated[float, Meta(description="controller's clock [s]")]
+    map_id: Annotated[MapName, Meta(description="map the path was planned on")]
+    waypoints: Annotated[tuple[tuple[float, float], ...],
+                         Meta(description="[x, y] world frame [m], start to goal")]
+    length: Annotated[float, Meta(description="sum of segment lengths [m]")]
 
     KIND: ClassVar[str] = "path"
 
@@ -388,9 +397,10 @@ class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
         in order; two consecutive points at the same position are a wait.
     """
 
-    t: float
-    map_id: MapName
-    points: tuple[tuple[float, float, float], ...]
+    t: Annotated[float, Meta(description="controller's clock when the plan was made [s]")]
+    map_id: Annotated[MapName, Meta(description="map the plan is on")]
+    points: Annotated[tuple[tuple[float, float, float], ...],
+                      Meta(description="[x, y, t]: world frame [m], controller-clock time due [s]")]
 
     KIND: ClassVar[str] = "plan"
 
@@ -431,13 +441,15 @@ class Status(Struct, **_MSG):
         With ``waiting``: the robot this one holds for. Addition.
     """
 
-    t: float
-    state: RobotState
-    code: Code | None = None
-    detail: Detail | None = None
-    goal_id: GoalId | None = None
-    distance: float | None = None
-    waiting_for: RobotId | None = None
+    t: Annotated[float, Meta(description="controller's clock [s]")]
+    state: Annotated[RobotState, Meta(description="the robot's controller state")]
+    code: Annotated[Code | None,
+                    Meta(description="with failed: the planner's error code, e.g. NO_VALID_PATH")] = None
+    detail: Annotated[Detail | None, Meta(description="human-readable reason")] = None
+    goal_id: Annotated[GoalId | None, Meta(description="the goal's goal_id, if it had one")] = None
+    distance: Annotated[float | None, Meta(description="straight-line distance to the goal [m]")] = None
+    waiting_for: Annotated[RobotId | None,
+                           Meta(description="with waiting: the robot this one holds for")] = None
 
     KIND: ClassVar[str] = "status"
 
