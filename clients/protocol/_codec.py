@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -31,6 +32,50 @@ def _enc_hook(obj: Any) -> Any:
 
 #: The one JSON encoder of the protocol (compact UTF-8; numpy scalars and arrays as numbers and lists).
 ENCODER = msgspec.json.Encoder(enc_hook=_enc_hook)
+
+
+def strict_decoder(cls: type, kind: str, limit: int, post: Callable[[Any], Any] | None = None,
+                   doc: str | None = None) -> staticmethod:
+    """The ``decode`` of a message: the byte limit, msgspec's strict decode of ``cls``, then ``post``.
+
+    Parameters
+    ----------
+    cls : type
+        The message Struct.
+    kind : str
+        Its name in errors ("pose").
+    limit : int
+        Largest payload accepted [bytes]; a larger one is refused before it is parsed.
+    post : callable, optional
+        Applied to the decoded message (the checks a type cannot say; its result is returned).
+    doc : str, optional
+        The docstring.
+    """
+    dec = msgspec.json.Decoder(cls).decode
+    errors = (msgspec.ValidationError, msgspec.DecodeError)
+    if post is None:
+        def decode(payload: bytes) -> Any:
+            if len(payload) > limit:
+                raise too_large(kind, len(payload), limit)
+            try:
+                return dec(payload)
+            except errors as exc:
+                raise refusal(kind, exc, payload) from None
+    else:
+        def decode(payload: bytes) -> Any:
+            if len(payload) > limit:
+                raise too_large(kind, len(payload), limit)
+            try:
+                msg = dec(payload)
+            except errors as exc:
+                raise refusal(kind, exc, payload) from None
+            return post(msg)
+    decode.__doc__ = doc or (f"The `{cls.__name__}` in ``payload`` (bytes, bytearray, memoryview or str).\n\n"
+                             f"Raises `ProtocolError` (with ``reason`` and ``field``) if it is not a valid "
+                             f"one, or is larger than {limit} bytes.")
+    decode.__qualname__ = f"{cls.__name__}.decode"
+    decode.__module__ = cls.__module__
+    return staticmethod(decode)
 
 
 def finite(*values: float) -> bool:
@@ -64,8 +109,8 @@ _PATTERNS = {ID_PATTERN: "1..64 characters of [A-Za-z0-9_-]",
 #: field name -> its allowed values, for "not one of" messages
 _CHOICES = {"state": STATES, "states": STATES, "kinematics": KINEMATICS, "reply": REPLIES}
 _EXPECTED_GOT = re.compile(r"Expected `(?P<exp>[^`]+)`, got `(?P<got>[^`]+)`")
-_MISSING = re.compile(r"Object missing required field `(?P<f>[^`]*)`")
-_UNKNOWN = re.compile(r"Object contains unknown field `(?P<f>[^`]*)`")
+_MISSING = re.compile(r"Object missing required field `(?P<f>.*)`", re.S)
+_UNKNOWN = re.compile(r"Object contains unknown field `(?P<f>.*)`", re.S)
 _BOUND = re.compile(r"Expected `(?P<exp>float|int)` (?P<op>[<>]=?) (?P<lim>\S+)")
 _LENGTH = re.compile(r"Expected `(?P<exp>str|array|object)` of length (?P<op>[<>]=?) ?(?P<lim>\d+)")
 _EXACT_LEN = re.compile(r"Expected `array` of length (?P<n>\d+)$")
@@ -112,9 +157,10 @@ def _validation(kind: str, text: str) -> ProtocolError:
     elif (g := _MISSING.fullmatch(msg)) is not None:
         field = _join(path, g["f"])
         detail, reason = f"missing field {g['f']!r}", "missing_field"
-    elif (g := _UNKNOWN.fullmatch(msg)) is not None:
-        field = _join(path, g["f"])
-        detail, reason = f"unknown field {g['f']!r}", "unknown_field"
+    elif (g := _UNKNOWN.fullmatch(msg)) is not None:  # a name the sender chose: shown at most 64 characters
+        name = g["f"][:64]
+        field = _join(path, name)
+        detail, reason = f"unknown field {name!r}", "unknown_field"
     elif msg == "Number out of range":
         detail, reason = "not finite (a number beyond float64 range)", "not_finite"
     elif (g := _BOUND.fullmatch(msg)) is not None:

@@ -11,14 +11,14 @@ are not finite (JSON has no NaN). World frame, metres, seconds, radians througho
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from math import isfinite
 from typing import Annotated, Any, ClassVar
 
-import msgspec
 from msgspec import Meta, Struct
-from msgspec.structs import force_setattr
+from msgspec.structs import astuple, force_setattr
 
-from clients.protocol._codec import ENCODER, finite, not_finite, refusal, too_large
+from clients.protocol._codec import ENCODER, finite, not_finite, strict_decoder
 from clients.protocol.errors import ProtocolError
 from clients.protocol.keys import _ID_RE
 from clients.protocol.limits import (
@@ -46,8 +46,6 @@ __all__ = ["Command", "Goal", "PathMsg", "Pose", "Status", "TimedPlan", "Track",
 # gc=False: the messages hold only numbers, strings and tuples of them, so they can never be part of a
 # reference cycle; untracked, they cost the garbage collector nothing (a 500-track message is 501 objects).
 _MSG = {"frozen": True, "forbid_unknown_fields": True, "omit_defaults": True, "gc": False}
-_ValidationError = msgspec.ValidationError
-_DecodeError = msgspec.DecodeError
 _encode = ENCODER.encode
 
 
@@ -74,32 +72,13 @@ class Pose(Struct, **_MSG):
     vy: Annotated[float, Meta(description="world frame velocity y [m/s]")]
 
     KIND: ClassVar[str] = "pose"
+    decode: ClassVar[Callable[[bytes], Pose]]
+    decode_fields: ClassVar[Callable[[bytes], tuple[float, float, float, float, float, float]]]
 
     def encode(self) -> bytes:
         if not finite(self.t, self.x, self.y, self.yaw, self.vx, self.vy):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
-
-    @classmethod
-    def decode(cls, payload: bytes) -> Pose:
-        """The pose in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise too_large("pose", len(payload), MAX_MESSAGE_BYTES)
-        try:
-            return _POSE.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("pose", exc, payload) from None
-
-    @classmethod
-    def decode_fields(cls, payload: bytes) -> tuple[float, float, float, float, float, float]:
-        """``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `decode` (the node's hot path)."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise too_large("pose", len(payload), MAX_MESSAGE_BYTES)
-        try:
-            p = _POSE.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("pose", exc, payload) from None
-        return p.t, p.x, p.y, p.yaw, p.vx, p.vy
 
     def as_row(self) -> list[float]:
         """``[x, y, yaw, vx, vy]``, the row shape of `BatchedPoses` and the controller step."""
@@ -144,6 +123,7 @@ class Command(Struct, **_MSG):
     worker: Annotated[RobotId | None, Meta(description="id of the controller worker that sent it")] = None
 
     KIND: ClassVar[str] = "cmd"
+    decode: ClassVar[Callable[[bytes], Command]]
 
     @property
     def is_zero(self) -> bool:
@@ -155,16 +135,6 @@ class Command(Struct, **_MSG):
         if not finite(self.t, self.vx, self.vy, self.v, self.w, 0.0 if pt is None else pt):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
-
-    @classmethod
-    def decode(cls, payload: bytes) -> Command:
-        """The command in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise too_large("cmd", len(payload), MAX_MESSAGE_BYTES)
-        try:
-            return _COMMAND.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("cmd", exc, payload) from None
 
 
 def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) -> bytes:
@@ -242,6 +212,7 @@ class Goal(Struct, **_MSG):
                        Meta(description="a registered global planner (astar, anyangle, ...)")] = None
 
     KIND: ClassVar[str] = "goal"
+    decode: ClassVar[Callable[[bytes], Goal]]
 
     def __post_init__(self) -> None:  # decoding checked these already; a Goal built in code is checked here
         k = self.KIND
@@ -275,16 +246,6 @@ class Goal(Struct, **_MSG):
     def encode(self) -> bytes:
         return ENCODER.encode(self)  # __post_init__ made sure every number is finite
 
-    @classmethod
-    def decode(cls, payload: bytes) -> Goal:
-        """The goal in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise too_large("goal", len(payload), MAX_MESSAGE_BYTES)
-        try:
-            return _GOAL.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("goal", exc, payload) from None
-
 
 class Track(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     """One tracked moving obstacle: world position [m], velocity [m/s], disc radius [m] (>= 0).
@@ -315,33 +276,12 @@ class Tracks(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     tracks: Annotated[tuple[Track, ...], Meta(description="the obstacles seen")]
 
     KIND: ClassVar[str] = "tracks"
+    decode: ClassVar[Callable[[bytes], Tracks]]
 
     def encode(self) -> bytes:
         if not finite(self.t, *(v for tr in self.tracks for v in (tr.x, tr.y, tr.vx, tr.vy, tr.radius))):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
-
-    @classmethod
-    def decode(cls, payload: bytes) -> Tracks:
-        """The tracks in ``payload``; raises `ProtocolError` (with ``reason``) if they are not valid."""
-        if len(payload) > MAX_BATCH_BYTES:
-            raise too_large("tracks", len(payload), MAX_BATCH_BYTES)
-        try:
-            msg = _TRACKS.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("tracks", exc, payload) from None
-        tracks = msg.tracks
-        ids = [tr.id for tr in tracks]
-        if int in set(map(type, ids)):  # integer ids: their decimal strings
-            for tr in tracks:
-                if type(tr.id) is int:
-                    force_setattr(tr, "id", str(tr.id))
-            ids = [tr.id for tr in tracks]
-        if len(set(ids)) != len(ids):
-            seen: set[str] = set()
-            dup = next(i for i in ids if i in seen or seen.add(i))
-            raise ProtocolError(f"tracks: duplicate track id {dup!r}", "duplicate", "tracks")
-        return msg
 
 
 class PathMsg(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
@@ -366,21 +306,12 @@ class PathMsg(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
     length: Annotated[float, Meta(description="sum of segment lengths [m]")]
 
     KIND: ClassVar[str] = "path"
+    decode: ClassVar[Callable[[bytes], PathMsg]]
 
     def encode(self) -> bytes:
         if not finite(self.t, self.length, *(v for p in self.waypoints for v in p)):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
-
-    @classmethod
-    def decode(cls, payload: bytes) -> PathMsg:
-        """The path in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_BATCH_BYTES:
-            raise too_large("path", len(payload), MAX_BATCH_BYTES)
-        try:
-            return _PATH.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("path", exc, payload) from None
 
 
 class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
@@ -403,21 +334,12 @@ class TimedPlan(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
                       Meta(description="[x, y, t]: world frame [m], controller-clock time due [s]")]
 
     KIND: ClassVar[str] = "plan"
+    decode: ClassVar[Callable[[bytes], TimedPlan]]
 
     def encode(self) -> bytes:
         if not finite(self.t, *(v for p in self.points for v in p)):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
-
-    @classmethod
-    def decode(cls, payload: bytes) -> TimedPlan:
-        """The plan in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_BATCH_BYTES:
-            raise too_large("plan", len(payload), MAX_BATCH_BYTES)
-        try:
-            return _PLAN.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("plan", exc, payload) from None
 
 
 class Status(Struct, **_MSG):
@@ -452,27 +374,37 @@ class Status(Struct, **_MSG):
                            Meta(description="with waiting: the robot this one holds for")] = None
 
     KIND: ClassVar[str] = "status"
+    decode: ClassVar[Callable[[bytes], Status]]
 
     def encode(self) -> bytes:
         if not finite(self.t, 0.0 if self.distance is None else self.distance):
             raise not_finite(self.KIND)
         return ENCODER.encode(self)
 
-    @classmethod
-    def decode(cls, payload: bytes) -> Status:
-        """The status in ``payload``; raises `ProtocolError` (with ``reason``) if it is not one."""
-        if len(payload) > MAX_MESSAGE_BYTES:
-            raise too_large("status", len(payload), MAX_MESSAGE_BYTES)
-        try:
-            return _STATUS.decode(payload)
-        except (_ValidationError, _DecodeError) as exc:
-            raise refusal("status", exc, payload) from None
+
+def _checked_tracks(msg: Tracks) -> Tracks:
+    """Integer track ids to their decimal strings; refuse a repeated id (what a type cannot say)."""
+    tracks = msg.tracks
+    ids = [tr.id for tr in tracks]
+    if int in set(map(type, ids)):
+        for tr in tracks:
+            if type(tr.id) is int:
+                force_setattr(tr, "id", str(tr.id))
+        ids = [tr.id for tr in tracks]
+    if len(set(ids)) != len(ids):
+        seen: set[str] = set()
+        dup = next(i for i in ids if i in seen or seen.add(i))
+        raise ProtocolError(f"tracks: duplicate track id {dup!r}", "duplicate", "tracks")
+    return msg
 
 
-_POSE = msgspec.json.Decoder(Pose)
-_COMMAND = msgspec.json.Decoder(Command)
-_GOAL = msgspec.json.Decoder(Goal)
-_TRACKS = msgspec.json.Decoder(Tracks)
-_PATH = msgspec.json.Decoder(PathMsg)
-_PLAN = msgspec.json.Decoder(TimedPlan)
-_STATUS = msgspec.json.Decoder(Status)
+# One strict decode per message: byte limit, msgspec decode, reasons (clients.protocol._codec.strict_decoder).
+Pose.decode = strict_decoder(Pose, "pose", MAX_MESSAGE_BYTES)
+Pose.decode_fields = strict_decoder(Pose, "pose", MAX_MESSAGE_BYTES, astuple, doc=(
+    "``(t, x, y, yaw, vx, vy)`` of a pose payload, validated as `Pose.decode` (the node's hot path)."))
+Command.decode = strict_decoder(Command, "cmd", MAX_MESSAGE_BYTES)
+Goal.decode = strict_decoder(Goal, "goal", MAX_MESSAGE_BYTES)
+Tracks.decode = strict_decoder(Tracks, "tracks", MAX_BATCH_BYTES, _checked_tracks)
+PathMsg.decode = strict_decoder(PathMsg, "path", MAX_BATCH_BYTES)
+TimedPlan.decode = strict_decoder(TimedPlan, "plan", MAX_BATCH_BYTES)
+Status.decode = strict_decoder(Status, "status", MAX_MESSAGE_BYTES)

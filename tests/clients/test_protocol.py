@@ -198,6 +198,8 @@ NOT_JSON_CASES = [
 @pytest.mark.parametrize(("payload", "match", "reason", "field"), NOT_JSON_CASES + [
     (j({k: v for k, v in POSE.items() if k != "yaw"}), "pose: missing field 'yaw'", "missing_field", "yaw"),
     (j({**POSE, "z": 0}), "pose: unknown field 'z'", "unknown_field", "z"),
+    (b'{"`": 1}', "pose: unknown field '`'", "unknown_field", "`"),
+    (j({**POSE, "n" * 5000: 0}), "pose: unknown field 'n{64}'$", "unknown_field", "n" * 64),
     (j({**POSE, "x": "1"}), "pose: x: expected a number, got a string", "wrong_type", "x"),
     (j({**POSE, "x": True}), "pose: x: expected a number, got bool", "wrong_type", "x"),
     (j({**POSE, "vy": False}), "pose: vy: expected a number, got bool", "wrong_type", "vy"),
