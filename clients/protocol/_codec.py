@@ -1,8 +1,9 @@
-"""The shared JSON encoder and the translation of msgspec's refusals into `ProtocolError` (private).
+"""The shared JSON encoder, the one strict decode and the translation of msgspec's refusals (private).
 
-Every message decodes with its own ``msgspec.json.Decoder`` (strict: msgspec takes an int where a
-float is declared, and nothing else: no bools, strings or nulls for numbers, no NaN or Infinity
-literals, no number beyond float64 range) and encodes with `ENCODER`. On a refusal `refusal` turns
+Every message decodes through `strict_decoder` (its byte limit, then its own
+``msgspec.json.Decoder``, strict: msgspec takes an int where a float is declared and nothing else:
+no bools, strings or nulls for numbers, no NaN or Infinity literals, no number beyond float64
+range) and encodes with `ENCODER`. On a refusal `refusal` turns
 msgspec's message into ours: the kind, the field path and the problem, plus a reason code from
 `REASONS`. Only the error path pays for the translation.
 """

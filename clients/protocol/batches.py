@@ -14,11 +14,10 @@ from dataclasses import dataclass, field
 from itertools import chain
 from typing import Annotated, ClassVar
 
-import msgspec
 import numpy as np
 from msgspec import Meta, Struct
 
-from clients.protocol._codec import ENCODER, not_finite, refusal, too_large
+from clients.protocol._codec import ENCODER, not_finite, strict_decoder, too_large
 from clients.protocol.errors import ProtocolError
 from clients.protocol.keys import _ID_RE
 from clients.protocol.limits import MAX_BATCH_BYTES, STATES, Reply, RobotId, Seq
@@ -30,7 +29,6 @@ __all__ = ["BatchedCommands", "BatchedCommandsJSON", "BatchedPoses", "BatchedPos
 _BIN_MAGIC = b"LSP1"
 _BIN_CMDS_MAGIC = b"LSC1"
 _STATE_CODE = {s: n for n, s in enumerate(STATES)}
-_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
 # msgspec writes a non-finite float as null; no field of a batch is ever null, and ids and state names
 # never hold ',', '[' or ':', so an unquoted null after one of those is a NaN or an infinity.
 _NULL = re.compile(rb"[,\[:]null")
@@ -59,8 +57,6 @@ class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, gc=Fa
     states: Annotated[list[RobotState], Meta(description="controller state per id")]
 
 
-_POSES = msgspec.json.Decoder(BatchedPosesJSON)
-_CMDS = msgspec.json.Decoder(BatchedCommandsJSON)
 
 
 def _unique(kind: str, ids: list[str]) -> tuple[str, ...]:
@@ -143,14 +139,7 @@ class BatchedPoses:
             raise too_large(k, len(payload), MAX_BATCH_BYTES)
         if bytes(payload[:4]) == _BIN_MAGIC:
             return cls._decode_binary(bytes(payload))
-        try:
-            m = _POSES.decode(payload)
-        except _ERRORS as exc:
-            raise refusal(k, exc, payload) from None
-        ids = _unique(k, m.ids)
-        _same_length(k, "poses", len(m.poses), len(ids))
-        poses = _matrix(m.poses, len(ids), 5)
-        return cls(m.t, ids, poses, m.reply)
+        return _poses_json(payload)
 
     @classmethod
     def _decode_binary(cls, b: bytes) -> BatchedPoses:
@@ -217,17 +206,7 @@ class BatchedCommands:
             raise too_large(k, len(payload), MAX_BATCH_BYTES)
         if bytes(payload[:4]) == _BIN_CMDS_MAGIC:
             return cls._decode_binary(bytes(payload))
-        try:
-            m = _CMDS.decode(payload)
-        except _ERRORS as exc:
-            raise refusal(k, exc, payload) from None
-        ids = _unique(k, m.ids)
-        n = len(ids)
-        _same_length(k, "cmds", len(m.cmds), n)
-        _same_length(k, "pose_t", len(m.pose_t), n)
-        _same_length(k, "states", len(m.states), n)
-        cmds = _matrix(m.cmds, n, 4)
-        return cls(m.t, m.seq, ids, cmds, np.array(m.pose_t, dtype=np.float64), tuple(m.states))
+        return _cmds_json(payload)
 
     @classmethod
     def _decode_binary(cls, b: bytes) -> BatchedCommands:
@@ -254,6 +233,27 @@ class BatchedCommands:
         if n and codes.max() >= len(STATES):
             raise ProtocolError(f"{k}: states: bad state code {int(codes.max())}", "bad_value", "states")
         return cls(t, seq, ids_t, cmds, pose_t, tuple(STATES[c] for c in codes.tolist()))
+
+
+def _poses_from_json(m: BatchedPosesJSON) -> BatchedPoses:
+    ids = _unique("poses", m.ids)
+    _same_length("poses", "poses", len(m.poses), len(ids))
+    return BatchedPoses(m.t, ids, _matrix(m.poses, len(ids), 5), m.reply)
+
+
+def _cmds_from_json(m: BatchedCommandsJSON) -> BatchedCommands:
+    ids = _unique("cmds", m.ids)
+    n = len(ids)
+    _same_length("cmds", "cmds", len(m.cmds), n)
+    _same_length("cmds", "pose_t", len(m.pose_t), n)
+    _same_length("cmds", "states", len(m.states), n)
+    return BatchedCommands(m.t, m.seq, ids, _matrix(m.cmds, n, 4), np.array(m.pose_t, dtype=np.float64),
+                           tuple(m.states))
+
+
+# the JSON forms decode as every message does (clients.protocol._codec.strict_decoder), then become arrays
+_poses_json = strict_decoder(BatchedPosesJSON, "poses", MAX_BATCH_BYTES, _poses_from_json).__func__
+_cmds_json = strict_decoder(BatchedCommandsJSON, "cmds", MAX_BATCH_BYTES, _cmds_from_json).__func__
 
 
 def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...], cmds: list[list[float]],
