@@ -13,9 +13,10 @@ For each case it times, in the same run and interleaved:
   kept below for this comparison only).
 
 ``ratio`` is ours / peer (the goal: at most 1.5 for a pose and for 500 tracks); ``old_x`` is old / ours
-(how many times faster than before). Times are microseconds per call, the best of ``--rounds`` rounds
-of about ``--round-ms`` each (perf_counter, the garbage collector on as in a running node; the columns'
-rounds interleaved): the least disturbed round on a shared machine.
+(how many times faster than before). Times are microseconds of thread CPU time per call
+(``time.thread_time``: what one core spends, not the time the process waits for a core on a shared
+machine), the best of ``--rounds`` rounds of about ``--round-ms`` each, the garbage collector on as
+in a running node, the columns' rounds interleaved.
 
     lodestar bench wire [--round-ms MS] [--rounds R] [--json [PATH]]
 """
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 import timeit
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
@@ -263,8 +265,10 @@ def check_same_values(p: dict[str, bytes]) -> None:
 
 
 def measure(call: Callable[[], Any], number: int) -> float:
-    """One round of ``number`` calls with the garbage collector on, as in a running node [us per call]."""
-    return timeit.Timer(call, setup="import gc; gc.enable()").timeit(number) / number * 1e6
+    """One round of ``number`` calls with the garbage collector on, as in a running node [us of thread CPU
+    time per call: time the process is descheduled on a shared machine does not count]."""
+    timer = timeit.Timer(call, setup="import gc; gc.enable()", timer=time.thread_time)
+    return timer.timeit(number) / number * 1e6
 
 
 def calls_per_round(call: Callable[[], Any], round_s: float) -> int:
@@ -306,8 +310,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = run(args.round_ms, args.rounds)
     cols = ["case", "bytes", "calls", "ours_us", "peer_us", "raw_us", "old_us", "ratio", "old_x", "goal",
             "met"]
-    title = ("wire codec: microseconds per call (best round); ratio = ours / peer (a plain msgspec Struct "
-             "with the same checks); old_x = old json decoder / ours")
+    title = ("wire codec: thread CPU microseconds per call (best round); ratio = ours / peer (a plain "
+             "msgspec Struct with the same checks); old_x = old json decoder / ours")
     emit({"benchmark": "wire", "round_ms": args.round_ms, "rounds": args.rounds, "goal_ratio": GOAL_RATIO,
           "rows": rows}, format_table(rows, cols, title=title), args.json)
     return 0
