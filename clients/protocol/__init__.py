@@ -1,7 +1,7 @@
 """Lodestar's wire protocol over Zenoh: key expressions, messages, strict codecs.
 
-This module is the contract a robot-side user installs without FastAPI (DESIGN
-section 5); the controller node, simulated robots, fleets and benchmarks all
+This module is the contract a robot-side user installs without FastAPI
+(docs/architecture.md section 5); the controller node, simulated robots, fleets and benchmarks all
 speak it by importing it. Python, numpy and msgspec; no Zenoh import. The reference
 for users, with the JSON Schema of every message: docs/protocol.md.
 
@@ -38,7 +38,8 @@ them with their own clock: the controller judges a pose's age on its own
 receive clock (monotonic), and ``Command.pose_t`` echoes the ``t`` of the pose a
 command answers, so a robot measures pose-to-command latency on its own clock.
 
-Additions to DESIGN section 5 (optional fields, all backward compatible):
+Additions to the original design card's section 5 (optional fields, all backward
+compatible; docs/architecture.md lists the departures):
 
 - ``Goal``: optional ``radius`` [m], ``max_speed`` [m/s], ``kinematics``
   ("holonomic" | "diff-drive"): the robot's parameters, else the node's defaults.
@@ -58,7 +59,7 @@ Additions to DESIGN section 5 (optional fields, all backward compatible):
   with binary commands. JSON stays the default and every decoder takes both.
 - States add "planning" (goal known, plan pending: zero commands), "idle"
   (the controller's robot without a path) and "waiting" (holding for another
-  robot to clear a passage; ``Status.waiting_for`` names it) to DESIGN's five.
+  robot to clear a passage; ``Status.waiting_for`` names it) to the design card's five.
   The names are `planning.vocabulary.RobotState`.
 - ``Command``: optional ``worker`` (id of the controller worker that sent it),
   so a robot can follow only the worker that owns it.

@@ -166,7 +166,7 @@ class BatchedPoses:
 
 @dataclass(frozen=True)
 class BatchedCommands:
-    """One tick's commands for the robots of a fleet, ``lodestar/cmds/{fleet}`` (addition to DESIGN 5).
+    """One tick's commands for the robots of a fleet, ``lodestar/cmds/{fleet}`` (an addition).
 
     Attributes
     ----------

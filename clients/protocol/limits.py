@@ -19,7 +19,7 @@ MAX_MESSAGE_BYTES = 64 * 1024
 MAX_BATCH_BYTES = 8 * 1024 * 1024
 
 #: Robot states (`planning.vocabulary.RobotState`) in the order of their codes in the binary batch form
-#: (DESIGN section 5's five, then "planning", "idle" and "waiting"; the order is part of the wire format).
+#: (the design card's five, then "planning", "idle" and "waiting"; the order is part of the wire format).
 STATES = tuple(RobotState(s) for s in (
     "navigating", "reached", "stuck", "stale", "failed", "planning", "idle", "waiting"))
 #: Robot kinematics a goal may name.

@@ -104,7 +104,7 @@ class Command(Struct, **_MSG):
         Per-robot sequence number, +1 per command sent to this robot.
     pose_t : float or None
         ``t`` of the pose this command answers (sender's clock of that pose), for
-        latency measurement on the robot's own clock. Addition to DESIGN 5.
+        latency measurement on the robot's own clock. Addition to the design card.
     state : RobotState or None
         The robot's controller state at this tick (one of `STATES`). Addition.
     worker : str or None
@@ -182,7 +182,7 @@ class Goal(Struct, **_MSG):
     map_id : str or None
         Map of the store to plan on (1..128 of [A-Za-z0-9_.:-]); None: the controller's default map.
     radius : float or None
-        Robot radius [m], in [0, 100]; None: the controller's default. Addition to DESIGN 5.
+        Robot radius [m], in [0, 100]; None: the controller's default. Addition to the design card.
     max_speed : float or None
         Robot speed limit [m/s], in (0, 100]; None: the controller's default. Addition.
     kinematics : Kinematics or None
@@ -352,7 +352,8 @@ class Status(Struct, **_MSG):
     state : RobotState
         One of `STATES`.
     code : str or None
-        With ``failed``: the planner's error code (DESIGN 4, e.g. NO_VALID_PATH), up to 64 characters.
+        With ``failed``: the planner's error code (docs/architecture.md section 4, e.g. NO_VALID_PATH),
+        up to 64 characters.
     detail : str or None
         Human-readable reason, up to 1024 characters.
     goal_id : str or None
