@@ -76,9 +76,11 @@ class Pose(Struct, **_MSG):
     decode_fields: ClassVar[Callable[[bytes], tuple[float, float, float, float, float, float]]]
 
     def encode(self) -> bytes:
-        if not finite(self.t, self.x, self.y, self.yaw, self.vx, self.vy):
+        """Compact JSON; raises `ProtocolError` (``not_finite``) for a number that is not finite."""
+        t, x, y, yaw, vx, vy = self.t, self.x, self.y, self.yaw, self.vx, self.vy
+        if not isfinite(t + x + y + yaw + vx + vy) and not finite(t, x, y, yaw, vx, vy):
             raise not_finite(self.KIND)
-        return ENCODER.encode(self)
+        return _encode(self)
 
     def as_row(self) -> list[float]:
         """``[x, y, yaw, vx, vy]``, the row shape of `BatchedPoses` and the controller step."""
@@ -131,24 +133,25 @@ class Command(Struct, **_MSG):
         return self.vx == 0.0 and self.vy == 0.0 and self.v == 0.0 and self.w == 0.0
 
     def encode(self) -> bytes:
-        pt = self.pose_t
-        if not finite(self.t, self.vx, self.vy, self.v, self.w, 0.0 if pt is None else pt):
+        """Compact JSON, None fields left out; raises `ProtocolError` (``not_finite``) for a number that
+        is not finite."""
+        t, vx, vy, v, w, pt = self.t, self.vx, self.vy, self.v, self.w, self.pose_t
+        if pt is None:
+            pt = 0.0
+        if not isfinite(t + vx + vy + v + w + pt) and not finite(t, vx, vy, v, w, pt):
             raise not_finite(self.KIND)
-        return ENCODER.encode(self)
+        return _encode(self)
 
 
 def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) -> bytes:
-    """``Pose(...).encode()`` without the caller building the object (for fleets of many robots).
+    """``Pose(...).encode()`` from plain numbers (ints, numpy scalars; for fleets of many robots).
 
     Raises
     ------
     ProtocolError
         If a number is not finite (reason ``not_finite``).
     """
-    p = Pose(float(t), float(x), float(y), float(yaw), float(vx), float(vy))
-    if not isfinite(p.t + p.x + p.y + p.yaw + p.vx + p.vy) and not finite(p.t, p.x, p.y, p.yaw, p.vx, p.vy):
-        raise not_finite("pose")
-    return _encode(p)
+    return Pose(float(t), float(x), float(y), float(yaw), float(vx), float(vy)).encode()
 
 
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
@@ -166,10 +169,8 @@ def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
         pose_t = float(pose_t)
         if not isfinite(pose_t):
             pose_t = None
-    c = Command(float(t), float(vx), float(vy), float(v), float(w), int(seq), pose_t, state, worker)
-    if not isfinite(c.t + c.vx + c.vy + c.v + c.w) and not finite(c.t, c.vx, c.vy, c.v, c.w):
-        raise not_finite("cmd")
-    return _encode(c)
+    return Command(float(t), float(vx), float(vy), float(v), float(w), int(seq), pose_t, state,
+                   worker).encode()
 
 
 class Goal(Struct, **_MSG):
