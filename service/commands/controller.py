@@ -17,7 +17,9 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from planning.controller import MODES
 from planning.errors import InvalidRequest
+from planning.vocabulary import Kinematics
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="directory of the service's map store (maps.sqlite3); default: the service's")
     p.add_argument("--default-map", default=None, metavar="ID_OR_FILE",
                    help="map for goals without map_id: a stored map id or a map file")
-    p.add_argument("--mode", default=None, help="controller mode (apf, guided, elliptic, predictive)")
+    p.add_argument("--mode", default=None,
+                   help=f"controller mode ({', '.join(MODES)}, or a plugin mode; default elliptic)")
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help="local controller by name (default improved-apf; plugins: docs/plugins.md)")
     p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="the safety layer: commands replaced by the closest velocity safe against walls, "
                    "robots and tracks (default on; --no-safety: the modes as published)")
@@ -51,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default robot radius when a goal gives none [m] (default 0.2)")
     p.add_argument("--max-speed", type=float, default=0.5, metavar="M_S",
                    help="default speed limit when a goal gives none [m/s] (default 0.5)")
-    p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic",
+    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.HOLONOMIC.value,
                    help="default kinematics when a goal gives none")
     p.add_argument("--max-robots", type=int, default=1000, metavar="N",
                    help="robots served at once; one more gets a failed status ROBOT_LIMIT (default 1000)")
@@ -99,7 +104,8 @@ def _run(args: argparse.Namespace) -> int:
                                default_map=args.default_map)
     options = NodeOptions(rate_hz=args.rate, pose_timeout_s=args.pose_timeout, track_ttl_s=args.track_ttl,
                           robot_radius=args.robot_radius, max_speed=args.max_speed,
-                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
+                          kinematics=args.kinematics, mode=args.mode, controller=args.controller,
+                          node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
                           watchdog_s=args.watchdog, safety=args.safety, ros2=args.ros2)
