@@ -235,3 +235,21 @@ def test_issue4_predictive_reaches_within_the_bound_and_fails_clearly_beyond_it(
             assert res.robots[0].collided and not res.success  # reported, not hidden
         else:
             assert res.success, (name, res.to_json())
+
+
+def test_a_result_does_not_depend_on_the_scenarios_sharing_its_batch():
+    """The safety layer's neighbour reach once took the batch's fastest robot: Table 3's 0.1:0.2 pair in
+    apf mode with the layer on answered 31.9 s in the full table and 39.6 s alone."""
+    import dataclasses
+    from pathlib import Path
+
+    from planning.scenario import load_scenario
+    from planning.simulate import run_scenarios
+
+    root = Path(__file__).resolve().parents[2] / "scenarios"
+    slow, fast = (dataclasses.replace(load_scenario(root / f), mode="apf",
+                                      params={**load_scenario(root / f).params, "safety": True})
+                  for f in ("table3-0.1-0.2.json", "table3-0.125-1.25.json"))
+    alone = run_scenarios([slow])[0].to_json()["robots"][0]
+    shared = run_scenarios([fast, slow])[1].to_json()["robots"][0]
+    assert alone == shared
