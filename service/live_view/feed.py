@@ -134,9 +134,13 @@ class LiveFeed:
         for key, payload in newest.items():
             try:
                 ident = wire.robot_from_key(key, prefix)
+            except wire.ProtocolError as exc:
+                self._drop(kind, "bad_key", f"{key}: {exc}")
+                continue
+            try:
                 msg = decode(payload)
             except wire.ProtocolError as exc:
-                self._drop(kind, _reason(str(exc)), f"{key}: {exc}")
+                self._drop(kind, exc.reason, f"{key}: {exc}")
                 continue
             except Exception as exc:  # a decoder bug must not stop the feed
                 self._drop(kind, "invalid", f"{key}: {exc!r}")
@@ -154,17 +158,6 @@ class LiveFeed:
         self.dropped[(kind, reason)] = self.dropped.get((kind, reason), 0) + 1
         DROPPED.labels(kind, reason).inc()
         self._warn(f"live-{kind}", f"live view dropped a {kind} message ({reason}): {detail[:300]}")
-
-
-def _reason(msg: str) -> str:
-    """A short reason label for a `ProtocolError` message (bounded label values)."""
-    for needle, reason in (("larger than the limit", "too_large"), ("not valid JSON", "bad_json"),
-                           ("identifier", "bad_key"), ("key", "bad_key"), ("missing", "missing_field"),
-                           ("unknown field", "unknown_field"), ("not finite", "not_finite"),
-                           ("NaN", "not_finite")):
-        if needle in msg:
-            return reason
-    return "invalid"
 
 
 def subscription_keys(kinds: Sequence[str]) -> list[str]:
