@@ -69,7 +69,7 @@ from clients.sim_robot import run_fleet_process
 from clients.zenoh_config import free_port, make_config
 from planning.controller import STATES, Controller, Tracks
 from planning.errors import InvalidRequest, LodestarError
-from planning.guidance import plan_waypoints
+from planning.guidance import plan_with_clearance
 from planning.maps import grid_to_json
 from planning.scenario import Scenario, load_scenario
 from planning.simulate import ScenarioResult, SimLog, compute_metrics
@@ -109,9 +109,8 @@ def _initial_yaw(scenario: Scenario, params: Any) -> list[float]:
     for r in scenario.robots:
         yaw = 0.0
         if r.kinematics == "diff-drive":
-            wp = plan_waypoints(scenario.grid, r.start, r.goal, robot_radius=r.radius + params.path_clearance)
-            if not wp.ok:
-                wp = plan_waypoints(scenario.grid, r.start, r.goal, robot_radius=r.radius)
+            wp = plan_with_clearance(scenario.grid, r.start, r.goal, radius=r.radius,
+                                     clearance=params.path_clearance)
             if wp.ok and len(wp.waypoints) >= 2:
                 d = wp.waypoints[1] - wp.waypoints[0]
                 yaw = math.atan2(d[1], d[0])

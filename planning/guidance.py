@@ -1,71 +1,23 @@
-"""Global guidance for the local controller: a pruned A* path as world waypoints.
+"""Global guidance for the local controller: a named global planner's path as world waypoints.
 
-The simulator, the Zenoh controller node and the controller's own replanning
-(predictive mode) all get their anchors here, so a simulated robot and a live
-one follow the same waypoints.
+The simulator, the Zenoh controller node, the HTTP service and the
+controller's own replanning (predictive mode) all get their anchors here, so
+a simulated robot and a live one follow the same waypoints. The planner is
+looked up by name in `planning.planners` ("astar" by default: A* with the
+paper's line-of-sight pruning). `plan_with_clearance` is the one rule by
+which a robot's path is planned: with the controller's path clearance added
+to its radius, else (no path that wide) with the bare radius.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
-from planning.astar import plan
 from planning.grid import OccupancyGrid
-from planning.prune import prune
+from planning.planners import DEFAULT_PLANNER, get_planner
+from planning.waypoints import WaypointPlan, segment_clear
 
-__all__ = ["WaypointPlan", "plan_waypoints", "segment_clear"]
-
-
-@dataclass(frozen=True)
-class WaypointPlan:
-    """Outcome of `plan_waypoints`.
-
-    Attributes
-    ----------
-    status : str
-        "OK" or an error code of DESIGN section 4 (START_OCCUPIED, NO_VALID_PATH, ...).
-    detail : str
-        Why, when status is not "OK".
-    waypoints : ndarray of shape (K, 2)
-        World frame [m], start .. goal; shape (0, 2) unless status is "OK".
-    length : float
-        Length of the waypoint polyline [m].
-    """
-
-    status: str
-    detail: str = ""
-    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    length: float = 0.0
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "OK"
-
-
-def segment_clear(grid: OccupancyGrid, a, b, *, robot_radius: float = 0.0, allow_unknown: bool = False,
-                  blocked: np.ndarray | None = None) -> bool:
-    """True if the world segment a-b [m] stays on free cells of the inflated grid.
-
-    Sampled every quarter cell, both ends included; points off the grid count
-    as blocked.
-
-    >>> g = OccupancyGrid(np.zeros((3, 3), bool))
-    >>> segment_clear(g, (0.5, 0.5), (2.5, 2.5)), segment_clear(g, (0.5, 0.5), (3.5, 0.5))
-    (True, False)
-    """
-    occ = blocked if blocked is not None else grid.inflated(robot_radius, allow_unknown=allow_unknown)
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    n = max(2, int(np.ceil(np.hypot(*(b - a)) / (0.25 * grid.resolution))) + 1)
-    pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
-    cells = grid.world_to_cells(pts)
-    ii, jj = cells[:, 0], cells[:, 1]
-    inside = (ii >= 0) & (ii < grid.width) & (jj >= 0) & (jj < grid.height)
-    if not inside.all():
-        return False
-    return not bool(occ[jj, ii].any())
+__all__ = ["WaypointPlan", "plan_waypoints", "plan_with_clearance", "segment_clear"]
 
 
 def _with_extra(grid: OccupancyGrid, blocked_extra: np.ndarray | None) -> OccupancyGrid:
@@ -101,8 +53,9 @@ def plan_waypoints(
     robot_radius: float,
     allow_unknown: bool = False,
     blocked_extra: np.ndarray | None = None,
+    planner: str | None = None,
 ) -> WaypointPlan:
-    """Plan with A* (`planning.plan`, frame="world"), prune, and return world waypoints.
+    """Plan with the global planner ``planner`` and return world waypoints.
 
     Parameters
     ----------
@@ -118,21 +71,26 @@ def plan_waypoints(
         Extra temporary obstacles as discs (x [m], y [m], radius [m]): every
         cell whose square meets a disc is blocked for this plan only (the
         predictive controller's replanning around a blocked stretch).
+    planner : str, optional
+        A registered planner's name (`planning.planners.planner_names`);
+        default "astar".
 
     Returns
     -------
     WaypointPlan
         Waypoints from the exact start to the exact goal.
 
+    Raises
+    ------
+    InvalidRequest
+        ``planner`` is not registered (the message names the known ones).
+
     Notes
     -----
-    The A* cell path is pruned by line of sight (DESIGN section 3) and its cell
-    centres are converted with ``grid.cells_to_world``. The exact start and goal
-    are always the first and last waypoints: the start cell centre is dropped
-    when the segment from the exact start to the second waypoint is clear on
-    the inflated grid (else it stays as a via point), likewise the goal cell
-    centre against the exact goal. So every leg is collision-free on the
-    inflated grid and the robot is never sent to a cell centre next to its goal.
+    With "astar" the A* cell path is pruned by line of sight (DESIGN section 3)
+    and its cell centres are converted with ``grid.cells_to_world``; the exact
+    start and goal replace the end cells' centres where the legs stay clear
+    (`planning.waypoints.waypoints_from_cells`).
 
     Examples
     --------
@@ -141,35 +99,70 @@ def plan_waypoints(
     >>> wp.status, wp.waypoints.tolist()
     ('OK', [[0.3, 0.3], [4.6, 2.2]])
     """
+    impl = get_planner(planner or DEFAULT_PLANNER)
     g = _with_extra(grid, blocked_extra)
     start = np.asarray(start_xy, float).reshape(2)
     goal = np.asarray(goal_xy, float).reshape(2)
-    res = plan(g, tuple(start), tuple(goal), frame="world", robot_radius=robot_radius,
-               allow_unknown=allow_unknown)
-    if not res.ok:
-        return WaypointPlan(res.status, res.detail)
-    cells = prune(g, res.path, robot_radius, allow_unknown=allow_unknown)
-    pts = g.cells_to_world(np.asarray(cells))
-    occ = g.inflated(robot_radius, allow_unknown=allow_unknown)
+    return impl.plan(g, (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])),
+                     robot_radius=robot_radius, allow_unknown=allow_unknown)
 
-    def clear(a, b) -> bool:
-        return segment_clear(g, a, b, blocked=occ)
 
-    if len(pts) == 1:
-        wps = [start, goal] if not np.allclose(start, goal) else [start]
-        if len(wps) == 2 and not clear(start, goal):
-            wps = [start, pts[0], goal]
-    else:
-        body = list(pts)
-        if clear(start, body[1]):
-            body[0] = start
-        else:
-            body.insert(0, start)
-        if clear(body[-2], goal):
-            body[-1] = goal
-        else:
-            body.append(goal)
-        wps = body
-    arr = np.asarray(wps, float).reshape(-1, 2)
-    length = float(np.hypot(*np.diff(arr, axis=0).T).sum()) if len(arr) > 1 else 0.0
-    return WaypointPlan("OK", "", arr, length)
+def plan_with_clearance(
+    grid: OccupancyGrid,
+    start_xy,
+    goal_xy,
+    *,
+    radius: float,
+    clearance: float,
+    planner: str | None = None,
+    allow_unknown: bool = False,
+    blocked_extra: np.ndarray | None = None,
+) -> WaypointPlan:
+    """A robot's path: planned with ``clearance`` [m] added to ``radius`` [m], else with the bare radius.
+
+    The controller keeps ``ControllerParams.path_clearance`` between the path
+    and the walls so that the wall repulsion does not fight the path; where no
+    path is that wide (a narrow door) the robot still gets one at its bare
+    radius. The simulator, the live runner, the controller node and the
+    controller's replanning all plan through this function.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The static map.
+    start_xy, goal_xy : tuple of float
+        World (x, y) [m].
+    radius : float
+        Robot radius [m].
+    clearance : float
+        Extra margin [m] tried first (>= 0; 0 plans once).
+    planner : str, optional
+        A registered planner's name; default "astar".
+    allow_unknown : bool
+        Treat unknown cells as free.
+    blocked_extra : ndarray of shape (B, 3), optional
+        Temporary obstacle discs, as for `plan_waypoints`.
+
+    Returns
+    -------
+    WaypointPlan
+        The wide plan when it succeeds, else the bare-radius one (its status
+        says why it failed when both do).
+
+    Examples
+    --------
+    A one-cell door (cells of 1 m): no path for a 0.6 m robot with 0.5 m of
+    clearance, one at its bare radius:
+
+    >>> occ = np.zeros((3, 5), bool); occ[[0, 2], 2] = True
+    >>> g = OccupancyGrid(occ)
+    >>> plan_waypoints(g, (0.5, 1.5), (4.5, 1.5), robot_radius=1.1).status
+    'NO_VALID_PATH'
+    >>> plan_with_clearance(g, (0.5, 1.5), (4.5, 1.5), radius=0.6, clearance=0.5).status
+    'OK'
+    """
+    kw = dict(planner=planner, allow_unknown=allow_unknown, blocked_extra=blocked_extra)
+    wp = plan_waypoints(grid, start_xy, goal_xy, robot_radius=radius + clearance, **kw)
+    if not wp.ok and clearance > 0:
+        wp = plan_waypoints(grid, start_xy, goal_xy, robot_radius=radius, **kw)
+    return wp

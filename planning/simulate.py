@@ -1,6 +1,6 @@
 """Deterministic scenario simulation in simulated time, and the metrics of DESIGN section 7.
 
-`run_scenario` plans every robot with `planning.guidance.plan_waypoints` (the
+`run_scenario` plans every robot with `planning.guidance.plan_with_clearance` (the
 planner a live robot gets), drives the very `planning.controller.Controller` the
 Zenoh node uses at the scenario's controller rate, moves robots with
 `planning.kinematics.integrate` and obstacles with
@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from planning.controller import STATES, Controller, ControllerParams, Tracks
-from planning.guidance import plan_waypoints
+from planning.guidance import plan_with_clearance
 from planning.kinematics import integrate
 from planning.scenario import ObstacleScript, Scenario
 
@@ -180,12 +180,13 @@ class ScenarioResult:
 # --------------------------------------------------------------------------- simulation
 
 
-def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) -> np.ndarray:
-    """The waypoints [m] (K, 2) the simulator gives a robot: `plan_waypoints` with the controller's
-    ``path_clearance`` added to ``radius`` [m], without it where that finds no path; (0, 2) if none."""
-    wp = plan_waypoints(grid, start, goal, robot_radius=radius + params.path_clearance)
-    if not wp.ok:
-        wp = plan_waypoints(grid, start, goal, robot_radius=radius)
+def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams,
+                    planner: str | None = None) -> np.ndarray:
+    """The waypoints [m] (K, 2) the simulator gives a robot: `planning.guidance.plan_with_clearance`
+    with the controller's ``path_clearance`` and the global planner ``planner`` (default "astar");
+    (0, 2) if none."""
+    wp = plan_with_clearance(grid, start, goal, radius=radius, clearance=params.path_clearance,
+                             planner=planner)
     return wp.waypoints if wp.ok else np.zeros((0, 2))
 
 
