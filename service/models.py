@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from planning.planners import DEFAULT_PLANNER, planner_names
 
 __all__ = [
     "HealthResponse",
@@ -73,6 +75,11 @@ class _MapRef(BaseModel):
         return self
 
 
+def _planner_choices(schema: dict) -> None:
+    # read when the OpenAPI document is built, so planners installed as plugins are listed too
+    schema["enum"] = planner_names()
+
+
 def _check_cells(frame: str, **points: Pair) -> None:
     if frame == "cell":
         for name, p in points.items():
@@ -96,7 +103,19 @@ class PlanRequest(_MapRef):
     prune: bool = Field(True, description="also answer the line-of-sight pruned path")
     allow_unknown: bool = Field(False, description="treat unknown ('?') cells as free")
     timeout_ms: float | None = Field(None, gt=0, le=1e9,
-                                     description="planning budget [ms] (capped by the server's limit)")
+                                     description="planning budget [ms] (capped by the server's limit; "
+                                                 "only the astar planner keeps it)")
+    planner: str = Field(DEFAULT_PLANNER, min_length=1, max_length=64, json_schema_extra=_planner_choices,
+                         description="global planner: 'astar' (A* then line-of-sight pruning), 'anyangle' "
+                                     "(the exact shortest line-of-sight polyline through cell centres; "
+                                     "small maps only) or an installed plugin's name")
+
+    @field_validator("planner")
+    @classmethod
+    def _known_planner(cls, v: str) -> str:
+        if v != DEFAULT_PLANNER and v not in planner_names():
+            raise ValueError(f"unknown planner {v!r} (known: {', '.join(planner_names())})")
+        return v
 
     @model_validator(mode="after")
     def _cells(self):
@@ -131,7 +150,7 @@ class PlanResponse(BaseModel):
         "status": "OK", "map_id": "3f2a9c4e1b7d0a5c6e8f9a1b", "frame": "cell",
         "path": [[0, 0], [1, 0], [2, 1], [3, 2]], "pruned_path": [[0, 0], [1, 0], [3, 2]],
         "length": 3.828, "pruned_length": 3.236, "turns": 2, "pruned_turns": 1,
-        "expansions": 4, "planning_time_ms": 0.05}]})
+        "expansions": 4, "planning_time_ms": 0.05, "planner": "astar"}]})
 
     status: Literal["OK"] = "OK"
     map_id: str | None = Field(None, description="the stored map planned on (null for an inline map)")
@@ -142,8 +161,10 @@ class PlanResponse(BaseModel):
     pruned_length: float | None
     turns: int
     pruned_turns: int | None
-    expansions: int = Field(description="A* nodes expanded")
+    expansions: int = Field(description="nodes the planner expanded (A*: jump points; anyangle: vertices of "
+                                        "the path)")
     planning_time_ms: float = Field(description="time spent in the planner [ms]")
+    planner: str = Field(DEFAULT_PLANNER, description="the global planner that answered")
 
 
 class PruneResponse(BaseModel):

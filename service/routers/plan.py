@@ -17,6 +17,8 @@ from planning.errors import (
     StartOccupied,
     StartOutsideMap,
 )
+from planning.grid import OccupancyGrid
+from planning.planners import DEFAULT_PLANNER, get_planner
 from service.dependencies import (
     BoundedJSONRoute,
     SettingsDep,
@@ -51,6 +53,8 @@ def raise_for_status(res: PlanResult) -> None:
 
 def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
     grid, map_id = grid_of(req, store, settings)
+    if req.planner != DEFAULT_PLANNER:
+        return _plan_with(req, grid, map_id)
     # No deadline unless asked: a deadline makes the search run in chunks that retake the GIL between
     # them, which costs throughput when many plans run at once; every search ends with its map anyway.
     budget = None if req.timeout_ms is None else min(req.timeout_ms, settings.max_timeout_ms)
@@ -67,7 +71,7 @@ def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
         "path": to_frame(grid, cells, req.frame), "pruned_path": None,
         "length": res.length, "pruned_length": None,
         "turns": path_turns(cells), "pruned_turns": None,
-        "expansions": res.expansions, "planning_time_ms": res.time_ms,
+        "expansions": res.expansions, "planning_time_ms": res.time_ms, "planner": DEFAULT_PLANNER,
     }
     if req.prune:
         kept = np.asarray(prune(grid, res.path, req.robot_radius, allow_unknown=req.allow_unknown), np.int64)
@@ -77,9 +81,43 @@ def _plan(req: PlanRequest, store: MapStore, settings: Settings) -> dict:
     return body
 
 
+def _plan_with(req: PlanRequest, grid: OccupancyGrid, map_id: str | None) -> dict:
+    """A plan by a registered planner other than A*: its waypoints are both ``path`` and ``pruned_path``.
+
+    Start and goal in frame "cell" are their cells' centres. In frame "cell"
+    the waypoints are answered as the cells that hold them and lengths in
+    cells (the waypoint polyline's length [m] over the resolution).
+    """
+    impl = get_planner(req.planner)
+    if req.frame == "cell":
+        start, goal = grid.cells_to_world(np.asarray([req.start, req.goal], np.int64)).tolist()
+    else:
+        start, goal = req.start, req.goal
+    wp = impl.plan(grid, (start[0], start[1]), (goal[0], goal[1]), robot_radius=req.robot_radius,
+                   allow_unknown=req.allow_unknown)
+    PLANS.labels(wp.status).inc()
+    PLANNING_TIME.observe(wp.time_ms / 1e3)
+    if not wp.ok:
+        raise _BY_CODE.get(wp.status, NoValidPath)(wp.detail or wp.status)
+    EXPANSIONS.observe(wp.expansions)
+    if req.frame == "cell":
+        path = grid.world_to_cells(wp.waypoints).tolist()
+        length = wp.length / grid.resolution
+    else:
+        path, length = wp.waypoints.tolist(), wp.length
+    turns = path_turns(path)
+    return {
+        "status": "OK", "map_id": map_id, "frame": req.frame, "path": path,
+        "pruned_path": path if req.prune else None, "length": length,
+        "pruned_length": length if req.prune else None, "turns": turns,
+        "pruned_turns": turns if req.prune else None, "expansions": wp.expansions,
+        "planning_time_ms": wp.time_ms, "planner": req.planner,
+    }
+
+
 @router.post(
     "/plan",
-    summary="Plan a path (A*, 8-connected, no corner cutting) and prune it",
+    summary="Plan a path (A*, 8-connected, no corner cutting, then pruned; or another planner)",
     response_model=PlanResponse,
     responses=responses(400, 401, 404, 408, 413, 422),
 )
@@ -87,10 +125,12 @@ async def plan_route(req: PlanRequest, request: Request, store: StoreDep,
                      settings: SettingsDep):
     """Plan from ``start`` to ``goal`` on a stored (``map_id``) or inline (``map``) map.
 
-    Answers the A* path and, with ``prune`` (default), the line-of-sight pruned
-    path, both in ``frame`` (world paths are cell centres in metres), with
-    their lengths (cells or metres), turns, A* expansions and planning time.
-    Planner failures are errors: START_/GOAL_OUTSIDE_MAP and START_/GOAL_OCCUPIED
+    With ``planner`` "astar" (default) answers the A* path and, with ``prune``
+    (default), the line-of-sight pruned path, both in ``frame`` (world paths
+    are cell centres in metres), with their lengths (cells or metres), turns,
+    A* expansions and planning time.
+    Another ``planner`` ("anyangle", a plugin) answers its waypoints as both
+    paths. Planner failures are errors: START_/GOAL_OUTSIDE_MAP and START_/GOAL_OCCUPIED
     (400), NO_VALID_PATH (422), TIMEOUT (408).
     """
     return json_response(await run_blocking(request, lambda: json_bytes(_plan(req, store, settings))))
