@@ -21,13 +21,26 @@ scheduler's. The second table is immune to that: CPU time of the server
 process(es) per request (from /proc, own servers only) against the CPU time of
 `planning.plan` alone on the same requests, measured in this process.
 
+The third table puts the service beside a peer in the same run: a bare
+FastAPI app (`bare_app`: one ``POST /plan`` route that decodes the JSON body
+and answers pre-encoded bytes, the very body our service gave to the same
+request) on the same server stack (uvicorn, one worker, the same loop and
+HTTP parser). Both serve the same requests in alternating rounds; for each,
+the server process's CPU per request (from /proc) is read, and the planner's
+own CPU (A* + pruning, `planning.plan` + `planning.prune`, measured in this
+process on the same requests) is subtracted from ours. Two maps: den312d
+(short paths, all scenarios) and maze512-1-0 restricted to optimal lengths of
+1000-1500 cells (long answers). Goal: ours outside the planner at most 1.2 x
+the bare app's CPU per request.
+
 The client is a minimal asyncio HTTP/1.1 keep-alive client (one connection per
 simulated client, pre-encoded requests), so it spends a few tens of
 microseconds per request rather than the hundreds a full client library
 would: on a 2-core machine the client shares the cores with the server.
 
     lodestar bench http [--url URL] [--clients 1,8,32] [--requests 1500] [--seconds S]
-                        [--workers 1,2] [--map FILE] [--json [PATH]]
+                        [--workers 1,2] [--map FILE] [--peer-maps short,long] [--peer-rounds 3]
+                        [--peer-clients 8] [--json [PATH]]
 """
 
 from __future__ import annotations
@@ -44,10 +57,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Annotated
 from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
+from fastapi import FastAPI, Header, Request
+from fastapi.responses import Response
+from pydantic import BaseModel
 
 from bench._report import add_json_argument, emit, format_table
 from planning.movingai import load_scenarios
@@ -96,15 +113,16 @@ class _Conn:
                 await self.writer.wait_closed()
 
 
-def _encode(host: str, body: dict, token: str | None) -> bytes:
+def _encode(host: str, body: dict, token: str | None, index: int | None = None) -> bytes:
     data = json.dumps(body, separators=(",", ":")).encode()
     auth = f"Authorization: Bearer {token}\r\n" if token else ""
-    return (f"POST /plan HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n{auth}"
+    tag = f"X-Bench-Index: {index}\r\n" if index is not None else ""
+    return (f"POST /plan HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n{auth}{tag}"
             f"Content-Length: {len(data)}\r\n\r\n").encode() + data
 
 
 async def _load(url: str, requests: list[bytes], clients: int, *, total: int | None,
-                seconds: float | None) -> dict:
+                seconds: float | None, keep: dict[int, bytes] | None = None) -> dict:
     parts = urlsplit(url)
     conns = [_Conn(parts.hostname or "127.0.0.1", parts.port or 80) for _ in range(clients)]
     await asyncio.gather(*(c.open() for c in conns))
@@ -130,6 +148,8 @@ async def _load(url: str, requests: list[bytes], clients: int, *, total: int | N
             latencies.append(dt)
             inside.append(server_ms)
             planning.append(json.loads(body)["planning_time_ms"])
+            if keep is not None:
+                keep[k % len(requests)] = body
 
     t0 = time.perf_counter()
     try:
@@ -200,14 +220,159 @@ def _wait(proc: subprocess.Popen, url: str, log) -> str:
         time.sleep(0.2)
 
 
-def _prepare(url: str, map_path: Path, token: str | None, seed: int) -> tuple[str, list[dict]]:
+# -- the peer: a bare FastAPI app on the same stack -------------------------------------------------
+
+#: Environment variable naming the file of answers `bare_app` serves (a JSON list of strings).
+BODIES_ENV = "LODESTAR_BENCH_BODIES"
+#: Environment variable choosing the peer's kind: "idiomatic" or "minimal".
+BARE_ENV = "LODESTAR_BENCH_BARE"
+#: The peers, in the order of the table.
+BARE_KINDS = ("idiomatic", "minimal")
+
+
+class _BareRequest(BaseModel):
+    """The idiomatic peer's request model: the fields the benchmark sends, plainly typed."""
+
+    map_id: str
+    start: list[float]
+    goal: list[float]
+    frame: str = "cell"
+
+
+def bare_app():
+    """The peer: a FastAPI app whose ``POST /plan`` answers the k-th body of a file, for ``X-Bench-Index: k``.
+
+    The file, named by ``$LODESTAR_BENCH_BODIES`` (a JSON list of strings),
+    holds the bodies our service answered to the same requests, so both
+    servers write the same bytes. ``$LODESTAR_BENCH_BARE`` chooses the peer:
+
+    - ``idiomatic`` (default): the endpoint as a FastAPI user writes it, a
+      pydantic model as the body parameter and a dict returned (FastAPI
+      encodes it: ``jsonable_encoder``, then ``JSONResponse``);
+    - ``minimal``: the body decoded with ``await request.json()`` and the
+      stored bytes returned as they are: what FastAPI + uvicorn cost at least.
+
+    No middleware, no metrics, no thread hop. Started by
+    ``uvicorn --factory bench.http_load:bare_app``.
+    """
+    with open(os.environ[BODIES_ENV], "rb") as f:
+        texts = json.load(f)
+    app = FastAPI()
+    if os.environ.get(BARE_ENV, "idiomatic") == "minimal":
+        bodies = [b.encode() for b in texts]
+
+        @app.post("/plan")
+        async def plan_minimal(request: Request) -> Response:
+            await request.json()
+            return Response(bodies[int(request.headers["x-bench-index"])], media_type="application/json")
+    else:
+        answers = [json.loads(b) for b in texts]
+
+        @app.post("/plan")
+        async def plan_idiomatic(req: _BareRequest, x_bench_index: Annotated[int, Header()]):
+            return answers[x_bench_index]
+
+    @app.get("/healthz")
+    async def healthz() -> Response:
+        return Response(b'{"status":"ok"}', media_type="application/json")
+
+    return app
+
+
+@contextlib.contextmanager
+def _bare_server(bodies_file: str, http: str, kind: str):
+    port = _free_port()
+    cmd = [sys.executable, "-m", "uvicorn", "--factory", "bench.http_load:bare_app", "--host", "127.0.0.1",
+           "--port", str(port), "--workers", "1", "--http", http, "--no-access-log", "--log-level", "warning",
+           "--timeout-graceful-shutdown", "5"]
+    env = {**os.environ, BODIES_ENV: bodies_file, BARE_ENV: kind}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    url = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryFile() as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        try:
+            yield _wait(proc, url, log), proc.pid
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+#: The peer comparison's maps: (label, map file, least and greatest optimal length [cells] of the scenarios).
+PEER_MAPS = {
+    "short": ("den312d", ROOT / "tests" / "data" / "movingai" / "den312d.map", 0.0, float("inf")),
+    "long": ("maze512-1-0, 1000-1500 cells", ROOT / "tests" / "data" / "movingai" / "maze512-1-0.map",
+             1000.0, 1500.0),
+}
+
+
+def _astar_cpu_ms(map_path: Path, bodies: list[dict]) -> float:
+    """CPU [ms] per request of the "astar" planner alone (`planning.plan` then `planning.prune`), here."""
+    from planning import load_map, plan, prune
+
+    grid = load_map(map_path)
+    prune(grid, plan(grid, bodies[0]["start"], bodies[0]["goal"]).path)
+    t0 = time.thread_time()
+    for b in bodies:
+        prune(grid, plan(grid, b["start"], b["goal"], "cell", 0.0).path, 0.0)
+    return (time.thread_time() - t0) * 1e3 / len(bodies)
+
+
+def _peer(key: str, *, n: int, rounds: int, clients: int, warmup: int, seed: int, http: str,
+          plan_threads: int | None) -> dict:
+    """Ours against `bare_app` on one map of `PEER_MAPS`: CPU per request, alternating rounds."""
+    label, map_path, lo, hi = PEER_MAPS[key]
+    with (tempfile.TemporaryDirectory(prefix="lodestar-bench-peer-") as tmp,
+          _server(1, tmp, plan_threads, False, http) as (url, pid)):
+            _, bodies = _prepare(url, map_path, None, seed, lo, hi)
+            bodies = bodies[:max(n, 1)]
+            host = urlsplit(url).netloc
+            raw = [_encode(host, b, None, index=k) for k, b in enumerate(bodies)]
+            answers: dict[int, bytes] = {}
+            _run(_load(url, raw, clients, total=max(warmup, len(raw)), seconds=None, keep=answers))
+            if len(answers) != len(raw):
+                raise RuntimeError(f"{len(raw) - len(answers)} of {len(raw)} requests were not answered 200")
+            bodies_file = os.path.join(tmp, "bodies.json")
+            with open(bodies_file, "w") as f:
+                json.dump([answers[k].decode() for k in range(len(raw))], f)
+            with contextlib.ExitStack() as stack:
+                servers = [("ours", url, pid)]
+                for kind in BARE_KINDS:
+                    u, p = stack.enter_context(_bare_server(bodies_file, http, kind))
+                    _run(_load(u, raw, clients, total=max(warmup, len(raw)), seconds=None))
+                    servers.append((kind, u, p))
+                cpu: dict[str, list[float]] = {name: [] for name, _, _ in servers}
+                for _ in range(rounds):
+                    for name, u, p in servers:
+                        c0 = _cpu_seconds(p)
+                        r = _run(_load(u, raw, clients, total=len(raw), seconds=None))
+                        if r["errors"]:
+                            raise RuntimeError(f"{name}: answers other than 200: {r['errors']}")
+                        cpu[name].append((_cpu_seconds(p) - c0) * 1e3 / max(1, r["requests"]))
+    planner = _astar_cpu_ms(map_path, bodies)
+    med = {name: float(np.median(v)) for name, v in cpu.items()}
+    outside = med["ours"] - planner
+    sizes = [len(b) for b in answers.values()]
+    return {"map": label, "requests": len(raw), "rounds": rounds, "clients": clients,
+            "body_bytes": float(np.mean(sizes)), "ours_cpu_ms": med["ours"], "planner_cpu_ms": planner,
+            "ours_outside_ms": outside, "idiomatic_cpu_ms": med["idiomatic"],
+            "minimal_cpu_ms": med["minimal"],
+            "ratio_idiomatic": outside / med["idiomatic"], "ratio_minimal": outside / med["minimal"],
+            "rounds_ms": cpu}
+
+
+def _prepare(url: str, map_path: Path, token: str | None, seed: int, lo: float = 0.0,
+             hi: float = float("inf")) -> tuple[str, list[dict]]:
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     with httpx.Client(base_url=url, timeout=60, headers=headers) as c:
         r = c.post("/maps", files={"file": (map_path.name, map_path.read_bytes(), "text/plain")})
         r.raise_for_status()
         mid = r.json()["map_id"]
     scen = Path(str(map_path) + ".scen")
-    pairs = [(s.start, s.goal) for s in load_scenarios(scen) if s.start != s.goal]
+    pairs = [(s.start, s.goal) for s in load_scenarios(scen) if s.start != s.goal and lo <= s.optimal <= hi]
     random.Random(seed).shuffle(pairs)
     bodies = [{"map_id": mid, "start": list(s), "goal": list(g), "frame": "cell"} for s, g in pairs]
     return mid, bodies
@@ -280,6 +445,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="the server's HTTP parser (own servers only)")
     p.add_argument("--warmup", type=int, default=300, help="requests before measuring")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--peer-maps", default="short,long",
+                   help="maps of the comparison with a bare FastAPI app: short (den312d), long (maze512, "
+                        "1000-1500 cells); empty: skip it (own servers only)")
+    p.add_argument("--peer-requests", type=int, default=600, help="requests per round of the comparison")
+    p.add_argument("--peer-rounds", type=int, default=3, help="alternating rounds per server")
+    p.add_argument("--peer-clients", type=int, default=8, help="concurrent clients of the comparison")
     add_json_argument(p)
     args = p.parse_args(argv)
     levels = [int(v) for v in args.clients.split(",") if v]
@@ -302,6 +473,14 @@ def main(argv: list[str] | None = None) -> int:
             for r in runs:
                 r["planner_cpu_ms"] = ref
                 r["cpu_overhead_ms"] = r["server_cpu_ms"] - ref
+    peers: list[dict] = []
+    if not args.url:
+        for key in [v for v in args.peer_maps.split(",") if v]:
+            if key not in PEER_MAPS:
+                p.error(f"--peer-maps: unknown map {key!r} (expected {', '.join(PEER_MAPS)})")
+            peers.append(_peer(key, n=args.peer_requests, rounds=args.peer_rounds, clients=args.peer_clients,
+                               warmup=args.warmup, seed=args.seed, http=args.http,
+                               plan_threads=args.plan_threads))
     by = {(r["workers"], r["clients"]): r["rps"] for r in runs}
     ratios = []
     for c in levels:
@@ -317,8 +496,16 @@ def main(argv: list[str] | None = None) -> int:
             title="CPU per request [ms]: whole server process(es), planning.plan alone, the difference")
     if ratios:
         table += "\n\n" + format_table(ratios, title="throughput, 2 workers against 1 (same run)")
+    if peers:
+        table += "\n\n" + format_table(
+            peers, ["map", "requests", "body_bytes", "ours_cpu_ms", "planner_cpu_ms", "ours_outside_ms",
+                    "idiomatic_cpu_ms", "minimal_cpu_ms", "ratio_idiomatic", "ratio_minimal"],
+            title="server CPU per request [ms], one worker each, medians of alternating rounds: ours, the "
+                  "planner alone (A* + pruning), ours outside the planner, bare FastAPI apps answering the "
+                  "same bytes (idiomatic: model in, dict out; minimal: bytes out); ratio = outside / bare")
     table += "\n\ngoals: overhead p50 <= 2 ms and p99 <= 10 ms at 8 clients; 2 workers >= 1.8 x 1 worker"
-    emit({"benchmark": "http", "map": args.map.name, "runs": runs, "ratios": ratios,
+    table += "; ours outside the planner <= 1.2 x the bare (idiomatic) app's CPU per request"
+    emit({"benchmark": "http", "map": args.map.name, "runs": runs, "ratios": ratios, "peers": peers,
           "command": "lodestar bench http " + " ".join(argv or sys.argv[1:])}, table, args.json)
     return 0
 
