@@ -27,8 +27,10 @@ and answers pre-encoded bytes, the very body our service gave to the same
 request) on the same server stack (uvicorn, one worker, the same loop and
 HTTP parser). Both serve the same requests in alternating rounds; for each,
 the server process's CPU per request (from /proc) is read, and the planner's
-own CPU (A* + pruning, `planning.plan` + `planning.prune`, measured in this
-process on the same requests) is subtracted from ours. Two maps: den312d
+own CPU (A* + pruning, `planning.plan` + `planning.prune`, as the service
+reports it per answer in ``Server-Timing: planner-cpu``, its thread's CPU
+clock) is subtracted from ours; ``planner_cpu_here_ms`` is the same work
+timed in this process, a cross-check. Two maps: den312d
 (short paths, all scenarios) and maze512-1-0 restricted to optimal lengths of
 1000-1500 cells (long answers). Goal: ours outside the planner at most 1.2 x
 the bare app's CPU per request.
@@ -84,6 +86,8 @@ class _Conn:
         self.host, self.port = host, port
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
+        #: Sum of the server's ``Server-Timing: planner-cpu`` [ms] over this connection's answers.
+        self.planner_cpu_ms = 0.0
 
     async def open(self) -> None:
         self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
@@ -102,8 +106,11 @@ class _Conn:
                 length = int(line[15:])
                 break
         body = await self.reader.readexactly(length)
-        k = head.lower().find(b"server-timing: app;dur=")
+        low = head.lower()
+        k = low.find(b"server-timing: app;dur=")
         server_ms = float(head[k + 23:head.index(b"\r\n", k)]) if k >= 0 else float("nan")
+        k = low.find(b"planner-cpu;dur=")
+        self.planner_cpu_ms += float(head[k + 16:head.index(b"\r\n", k)]) if k >= 0 else 0.0
         return status, body, server_ms
 
     async def close(self) -> None:
@@ -166,6 +173,7 @@ async def _load(url: str, requests: list[bytes], clients: int, *, total: int | N
 
     return {
         "clients": clients, "requests": len(lat), "errors": errors, "seconds": wall,
+        "server_planner_cpu_ms": sum(c.planner_cpu_ms for c in conns) / max(1, len(lat)),
         "rps": len(lat) / wall if wall > 0 else float("nan"),
         "latency_p50_ms": pct(lat, 50), "latency_p99_ms": pct(lat, 99),
         "planning_p50_ms": pct(plan, 50), "planning_p99_ms": pct(plan, 99),
@@ -301,20 +309,26 @@ def _bare_server(bodies_file: str, http: str, kind: str):
                 proc.wait()
 
 
-#: The peer comparison's maps: (label, map file, least and greatest optimal length [cells] of the scenarios).
+#: The peer comparison's maps: label, map file, least and greatest optimal length [cells] of the scenarios,
+#: and a divisor of ``--peer-requests`` (a long answer costs the idiomatic peer ~7 ms of CPU).
 PEER_MAPS = {
-    "short": ("den312d", ROOT / "tests" / "data" / "movingai" / "den312d.map", 0.0, float("inf")),
+    "short": ("den312d", ROOT / "tests" / "data" / "movingai" / "den312d.map", 0.0, float("inf"), 1),
     "long": ("maze512-1-0, 1000-1500 cells", ROOT / "tests" / "data" / "movingai" / "maze512-1-0.map",
-             1000.0, 1500.0),
+             1000.0, 1500.0, 4),
 }
+
+
+_GRIDS: dict[Path, object] = {}
 
 
 def _astar_cpu_ms(map_path: Path, bodies: list[dict]) -> float:
     """CPU [ms] per request of the "astar" planner alone (`planning.plan` then `planning.prune`), here."""
     from planning import load_map, plan, prune
 
-    grid = load_map(map_path)
-    prune(grid, plan(grid, bodies[0]["start"], bodies[0]["goal"]).path)
+    grid = _GRIDS.get(map_path)
+    if grid is None:
+        grid = _GRIDS[map_path] = load_map(map_path)
+        prune(grid, plan(grid, bodies[0]["start"], bodies[0]["goal"]).path)
     t0 = time.thread_time()
     for b in bodies:
         prune(grid, plan(grid, b["start"], b["goal"], "cell", 0.0).path, 0.0)
@@ -324,11 +338,12 @@ def _astar_cpu_ms(map_path: Path, bodies: list[dict]) -> float:
 def _peer(key: str, *, n: int, rounds: int, clients: int, warmup: int, seed: int, http: str,
           plan_threads: int | None) -> dict:
     """Ours against `bare_app` on one map of `PEER_MAPS`: CPU per request, alternating rounds."""
-    label, map_path, lo, hi = PEER_MAPS[key]
+    label, map_path, lo, hi, share = PEER_MAPS[key]
+    n = max(1, n // share)
     with (tempfile.TemporaryDirectory(prefix="lodestar-bench-peer-") as tmp,
           _server(1, tmp, plan_threads, False, http) as (url, pid)):
             _, bodies = _prepare(url, map_path, None, seed, lo, hi)
-            bodies = bodies[:max(n, 1)]
+            bodies = bodies[:max(n, 1)]  # a round sends n requests, cycling through these
             host = urlsplit(url).netloc
             raw = [_encode(host, b, None, index=k) for k, b in enumerate(bodies)]
             answers: dict[int, bytes] = {}
@@ -345,19 +360,24 @@ def _peer(key: str, *, n: int, rounds: int, clients: int, warmup: int, seed: int
                     _run(_load(u, raw, clients, total=max(warmup, len(raw)), seconds=None))
                     servers.append((kind, u, p))
                 cpu: dict[str, list[float]] = {name: [] for name, _, _ in servers}
+                cpu["planner"], cpu["planner_here"] = [], []
                 for _ in range(rounds):
                     for name, u, p in servers:
                         c0 = _cpu_seconds(p)
-                        r = _run(_load(u, raw, clients, total=len(raw), seconds=None))
+                        r = _run(_load(u, raw, clients, total=n, seconds=None))
                         if r["errors"]:
                             raise RuntimeError(f"{name}: answers other than 200: {r['errors']}")
                         cpu[name].append((_cpu_seconds(p) - c0) * 1e3 / max(1, r["requests"]))
-    planner = _astar_cpu_ms(map_path, bodies)
+                        if name == "ours":
+                            cpu["planner"].append(r["server_planner_cpu_ms"])
+                    cpu["planner_here"].append(_astar_cpu_ms(map_path, bodies))
     med = {name: float(np.median(v)) for name, v in cpu.items()}
+    planner = med["planner"]
     outside = med["ours"] - planner
     sizes = [len(b) for b in answers.values()]
-    return {"map": label, "requests": len(raw), "rounds": rounds, "clients": clients,
+    return {"map": label, "requests": n, "distinct": len(raw), "rounds": rounds, "clients": clients,
             "body_bytes": float(np.mean(sizes)), "ours_cpu_ms": med["ours"], "planner_cpu_ms": planner,
+            "planner_cpu_here_ms": med["planner_here"],
             "ours_outside_ms": outside, "idiomatic_cpu_ms": med["idiomatic"],
             "minimal_cpu_ms": med["minimal"],
             "ratio_idiomatic": outside / med["idiomatic"], "ratio_minimal": outside / med["minimal"],
@@ -438,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", default="1,8,32", help="comma-separated concurrency levels")
     p.add_argument("--requests", type=int, default=1500, help="requests per level (ignored with --seconds)")
     p.add_argument("--seconds", type=float, help="run each level for this long instead")
-    p.add_argument("--workers", default="1,2", help="worker counts to compare (own servers only)")
+    p.add_argument("--workers", default="1,2",
+                   help="worker counts to compare (own servers only; empty: only the peer comparison)")
     p.add_argument("--plan-threads", type=int, help="planning threads per worker (server default: CPUs)")
     p.add_argument("--access-log", action="store_true", help="keep the server's per-request log on")
     p.add_argument("--http", choices=["auto", "h11", "httptools"], default="auto",
@@ -448,8 +469,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--peer-maps", default="short,long",
                    help="maps of the comparison with a bare FastAPI app: short (den312d), long (maze512, "
                         "1000-1500 cells); empty: skip it (own servers only)")
-    p.add_argument("--peer-requests", type=int, default=600, help="requests per round of the comparison")
-    p.add_argument("--peer-rounds", type=int, default=3, help="alternating rounds per server")
+    p.add_argument("--peer-requests", type=int, default=600,
+                   help="requests per server and round of the comparison (CPU time is read in 10 ms ticks)")
+    p.add_argument("--peer-rounds", type=int, default=5, help="alternating rounds per server")
     p.add_argument("--peer-clients", type=int, default=8, help="concurrent clients of the comparison")
     add_json_argument(p)
     args = p.parse_args(argv)
@@ -469,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
                     _, bodies = _prepare(url, args.map, token, args.seed)
                     for r in _measure(url, bodies, token, levels, n, args.seconds, args.warmup, pid):
                         runs.append({"workers": w, **r})
-            ref = _planner_cpu_ms(args.map, bodies[:300])
+            ref = _planner_cpu_ms(args.map, bodies[:300]) if runs else float("nan")
             for r in runs:
                 r["planner_cpu_ms"] = ref
                 r["cpu_overhead_ms"] = r["server_cpu_ms"] - ref

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import hmac
-import json
 from collections.abc import Callable
 from concurrent.futures import Executor
 from typing import Annotated, Any, TypeVar
 
+import orjson
 from fastapi import Depends, Request, Security
 from fastapi.responses import Response
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from planning.errors import InvalidMap, InvalidRequest, Unauthorized
+from planning.errors import InvalidRequest, Unauthorized
 from planning.parsers import parse_json
 from service.errors import BadBody
 from service.settings import Settings
@@ -109,12 +109,12 @@ async def run_blocking(request: Request, fn: Callable[..., T], *args: Any) -> T:
 
 
 def json_bytes(body: object) -> bytes:
-    """Compact JSON, encoded in the planning thread so the event loop does not pay for long paths."""
-    try:
-        return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError as exc:  # inf from a map whose origin + extent overflows float
-        raise InvalidMap(f"the answer holds numbers out of float range (map origin or resolution "
-                         f"too large): {exc}") from exc
+    """Compact JSON by orjson (numpy arrays natively), encoded in the planning thread, off the event loop.
+
+    orjson writes NaN and inf as ``null``: the routes check that their floats
+    are finite before (`service.routers._grids.finite`, ``to_frame``).
+    """
+    return orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def json_response(content: bytes, status_code: int = 200) -> Response:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+from itertools import chain
+
 import numpy as np
 
 from planning import grid_from_json
-from planning.errors import InvalidRequest
+from planning.errors import InvalidMap, InvalidRequest
 from planning.grid import OccupancyGrid
 from service.models import PathRequest, _MapRef
 from service.settings import Settings
@@ -20,15 +23,38 @@ def grid_of(req: _MapRef, store: MapStore, settings: Settings) -> tuple[Occupanc
     return grid, None
 
 
-def to_frame(grid: OccupancyGrid, cells, frame: str) -> list[list[float]]:
-    """Cells (i, j) as a JSON list in ``frame``: the cells themselves, or their centres [m]."""
-    if len(cells) == 0:
-        return []
-    arr = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    if frame == "world":
-        with np.errstate(over="ignore"):  # inf is caught when the answer is encoded (INVALID_MAP)
-            return grid.cells_to_world(arr).tolist()
-    return arr.tolist()
+def cell_array(path) -> np.ndarray:
+    """(K, 2) int64 array of a planner's cell path (a list of (i, j) tuples), without a Python-level walk."""
+    return np.fromiter(chain.from_iterable(path), np.int64, 2 * len(path)).reshape(-1, 2)
+
+
+def to_frame(grid: OccupancyGrid, cells, frame: str) -> np.ndarray:
+    """Cells (i, j) as a (K, 2) array in ``frame``: the cells themselves (int64), or their centres [m].
+
+    The array goes to `service.dependencies.json_bytes` as it is (orjson
+    encodes numpy arrays natively). World centres that overflow float (a map
+    whose origin or resolution is near 1e308) raise `InvalidMap`.
+    """
+    arr = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 2)
+    if frame != "world":
+        return arr
+    with np.errstate(over="ignore"):
+        world = grid.cells_to_world(arr)
+    if not np.isfinite(world).all():
+        raise out_of_range()
+    return world
+
+
+def out_of_range() -> InvalidMap:
+    """The error of an answer holding numbers beyond float range."""
+    return InvalidMap("the answer holds numbers out of float range (map origin or resolution too large)")
+
+
+def finite(value: float) -> float:
+    """``value`` if it is a finite float, else `out_of_range` (JSON has no inf)."""
+    if not math.isfinite(value):
+        raise out_of_range()
+    return value
 
 
 def cells_of(grid: OccupancyGrid, points, frame: str) -> np.ndarray:
