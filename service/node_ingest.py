@@ -83,7 +83,7 @@ class IngestMixin:
     def _submit_plan(self, r: RobotEntry) -> None:
         start = (float(r.pose[0]), float(r.pose[1]))
         job = PlanJob(r.id, r.generation, self.grid, r.map_id, start, (r.goal.x, r.goal.y), r.radius,
-                       self._params.path_clearance)
+                      self._params.path_clearance, r.goal.planner)
         self._plans_out.put(r.id, job, priority=r.established)  # replaces a pending job of the robot
         r.planned = True  # submitted
 

@@ -69,6 +69,7 @@ class PlanJob:
     goal: tuple[float, float]
     radius: float
     clearance: float = 0.0
+    planner: str | None = None  # a registered global planner's name (the goal's); None: "astar"
 
 
 @dataclass
@@ -112,7 +113,10 @@ class MapControl:
 
 
 def run_plan_job(job: PlanJob) -> PlanDone:
-    """Plan ``job`` (A* + pruning); planner errors become a `PlanDone` with their code."""
+    """Plan ``job`` with its global planner (default A* + pruning); errors become a `PlanDone` with a code.
+
+    An unknown planner name is INVALID_REQUEST, its detail naming the known ones.
+    """
     from planning import guidance
     from planning.controller import static_field
 
@@ -120,9 +124,8 @@ def run_plan_job(job: PlanJob) -> PlanDone:
         grid = job.grid(job.map_id)
         static_field(grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
         # as the simulator plans: with the controller's path clearance, else with the bare radius
-        res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
-        if not res.ok and job.clearance > 0:
-            res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius)
+        res = guidance.plan_with_clearance(grid, job.start, job.goal, radius=job.radius,
+                                           clearance=job.clearance, planner=job.planner)
     except LodestarError as exc:
         return PlanDone(job.robot, job.generation, job.map_id, None, 0.0, exc.code, exc.detail)
     if not res.ok:

@@ -235,7 +235,7 @@ class Controller:
                           res.safety_changed)
 
     def _replan(self, rid: str, q: int, idx: np.ndarray, P: np.ndarray, tracks: Tracks, t: float) -> bool:
-        from planning.guidance import plan_waypoints
+        from planning.guidance import plan_waypoints, plan_with_clearance
 
         if self.grid is None:
             return False
@@ -255,9 +255,8 @@ class Controller:
         near = (norm(opos - here) < p.replan_radius) & (norm(ovel) < p.replan_speed)
         discs = np.column_stack([opos[near], orad[near]]) if near.any() else None
         r = float(s["radius"][k])
-        wp = plan_waypoints(self.grid, here, goal, robot_radius=r + p.path_clearance, blocked_extra=discs)
-        if not wp.ok:
-            wp = plan_waypoints(self.grid, here, goal, robot_radius=r, blocked_extra=discs)
+        wp = plan_with_clearance(self.grid, here, goal, radius=r, clearance=p.path_clearance,
+                                 blocked_extra=discs)
         if not wp.ok:
             bare = plan_waypoints(self.grid, here, goal, robot_radius=r)
             if not bare.ok and bare.status == "NO_VALID_PATH":
