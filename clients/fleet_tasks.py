@@ -8,7 +8,6 @@ and `lodestar demo`). World frame, metres (DESIGN section 2).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -22,6 +21,8 @@ from clients.geometry import sample_free_points
 from clients.sim_robot import SimRobot
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
+from planning.parsers import parse_json
+from planning.scenario_schema import TaskFile, decode
 
 __all__ = ["FleetTask", "GoalSampler", "load_tasks", "random_tasks"]
 
@@ -92,43 +93,37 @@ def load_tasks(path: str | os.PathLike, *, limit: int | None = None) -> list[Fle
 
     The file holds ``{"robots": [{"id", "start": [x, y], "goal": [x, y],
     "yaw"?, "kinematics"?, "max_speed"?, "radius"?}, ...]}`` (or just the list),
-    world frame in metres. ``limit`` keeps the first robots only.
+    world frame in metres, checked by the schema `planning.scenario_schema.TaskFile`
+    (docs/scenario-format.md). ``limit`` keeps the first robots only (the rest are not read).
 
     Raises
     ------
     InvalidRequest
         Naming the bad entry or key.
     """
+    where = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise InvalidRequest(f"cannot read goals file {os.fspath(path)!r}: {exc}") from exc
-    items = doc.get("robots") if isinstance(doc, dict) else doc
-    if not isinstance(items, list) or not items:
-        raise InvalidRequest(f"{os.fspath(path)}: expected a non-empty list of robots under 'robots'")
-    allowed = {"id", "start", "goal", "yaw", "kinematics", "max_speed", "radius"}
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise InvalidRequest(f"cannot read goals file {where!r}: {exc.strerror or exc}") from exc
+    doc = parse_json(data, source=where, error=InvalidRequest)
+    if isinstance(doc, list):
+        doc = {"robots": doc}
+    if isinstance(doc, dict) and isinstance(doc.get("robots"), list) and limit is not None:
+        doc = {**doc, "robots": doc["robots"][:limit]}  # the robots left out are not read
+    try:
+        items = decode(doc, TaskFile).robots  # the one schema of task files (planning.scenario_schema)
+    except InvalidRequest as exc:
+        raise InvalidRequest(f"{where}: {exc.detail}") from exc
     tasks = []
-    for k, item in enumerate(items[:limit]):
-        where = f"{os.fspath(path)}: robots[{k}]"
-        if not isinstance(item, dict):
-            raise InvalidRequest(f"{where} must be an object")
-        extra = set(item) - allowed
-        if extra:
-            raise InvalidRequest(f"{where}: unknown key {sorted(extra)[0]!r}")
-        for key in ("start", "goal"):
-            v = item.get(key)
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(c, int | float) for c in v)):
-                raise InvalidRequest(f"{where}: {key!r} must be [x, y] in metres")
+    for k, item in enumerate(items):
         try:
-            robot = SimRobot(str(item.get("id", f"robot{k + 1}")), float(item["start"][0]),
-                             float(item["start"][1]), yaw=float(item.get("yaw", 0.0)),
-                             kinematics=item.get("kinematics", "holonomic"),
-                             max_speed=float(item.get("max_speed", 0.5)),
-                             radius=float(item.get("radius", 0.2)))
+            robot = SimRobot(item.id or f"robot{k + 1}", item.start[0], item.start[1], yaw=item.yaw,
+                             kinematics=item.kinematics, max_speed=item.max_speed, radius=item.radius)
         except (ValueError, P.ProtocolError) as exc:
-            raise InvalidRequest(f"{where}: {exc}") from exc
-        tasks.append(FleetTask(robot, (float(item["goal"][0]), float(item["goal"][1]))))
+            raise InvalidRequest(f"{where}: robots[{k}]: {exc}") from exc
+        tasks.append(FleetTask(robot, item.goal))
     if len({t.robot.id for t in tasks}) != len(tasks):
         raise InvalidRequest(f"{os.fspath(path)}: robot ids must be unique")
     return tasks

@@ -110,7 +110,7 @@ def _initial_yaw(scenario: Scenario, params: Any) -> list[float]:
         yaw = 0.0
         if r.kinematics == "diff-drive":
             wp = plan_with_clearance(scenario.grid, r.start, r.goal, radius=r.radius,
-                                     clearance=params.path_clearance)
+                                     clearance=params.path_clearance, planner=r.planner)
             if wp.ok and len(wp.waypoints) >= 2:
                 d = wp.waypoints[1] - wp.waypoints[0]
                 yaw = math.atan2(d[1], d[0])
@@ -240,7 +240,7 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         # the goals: re-sent until the controller acknowledges each with a status
         goal_ids = {r.id: f"{r.id}-{uuid.uuid4().hex[:6]}" for r in scenario.robots}
         goals = {r.id: P.Goal(float(r.goal[0]), float(r.goal[1]), None, float(r.radius), float(r.max_speed),
-                              r.kinematics, goal_ids[r.id]).encode() for r in scenario.robots}
+                              r.kinematics, goal_ids[r.id], r.planner).encode() for r in scenario.robots}
         pubs = {rid: session.declare_publisher(P.goal_key(rid)) for rid in goals}
         stack.callback(lambda: [p.undeclare() for p in pubs.values()])
         t_go.value = time.time()

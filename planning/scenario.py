@@ -38,7 +38,6 @@ Readings where DESIGN is silent (also in the README):
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -50,6 +49,7 @@ import numpy as np
 from planning.controller import MODES, ControllerParams, Tracks
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
+from planning.scenario_schema import ObstacleSection, ScenarioFile, decode
 
 __all__ = [
     "ObstacleScript",
@@ -112,6 +112,7 @@ class RobotSpec:
     max_speed: float = 0.5
     radius: float = 0.2
     kinematics: str = "holonomic"
+    planner: str | None = None  # a registered global planner's name; None: "astar"
 
 
 @dataclass(frozen=True)
@@ -172,73 +173,7 @@ class Scenario:
         return ControllerParams.from_dict(mode=mode or self.mode, **self.params)
 
 
-# --------------------------------------------------------------------------- validation helpers
-
-
-class _V:
-    """Reads one JSON object, naming every bad key by its path."""
-
-    def __init__(self, obj: Any, path: str) -> None:
-        if not isinstance(obj, dict):
-            raise InvalidRequest(f"{path or 'scenario'}: must be an object, got {type(obj).__name__}")
-        self.obj = obj
-        self.path = path
-
-    def key(self, k: str) -> str:
-        return f"{self.path}.{k}" if self.path else k
-
-    def allow(self, *keys: str) -> None:
-        for k in self.obj:
-            if k not in keys:
-                raise InvalidRequest(f"{self.key(k)}: unknown key")
-
-    def has(self, k: str) -> bool:
-        return k in self.obj
-
-    def need(self, k: str) -> Any:
-        if k not in self.obj:
-            raise InvalidRequest(f"{self.key(k)}: missing required key")
-        return self.obj[k]
-
-    def num(self, k: str, default: float | None = None, *, positive: bool = False, nonneg: bool = False,
-            required: bool = False) -> float | None:
-        if k not in self.obj:
-            if required:
-                raise InvalidRequest(f"{self.key(k)}: missing required key")
-            return default
-        v = self.obj[k]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise InvalidRequest(f"{self.key(k)}: must be a finite number, got {json.dumps(v)}")
-        if positive and v <= 0:
-            raise InvalidRequest(f"{self.key(k)}: must be > 0, got {v}")
-        if nonneg and v < 0:
-            raise InvalidRequest(f"{self.key(k)}: must be >= 0, got {v}")
-        return float(v)
-
-    def point(self, k: str, *, required: bool = False) -> tuple[float, float] | None:
-        if k not in self.obj:
-            if required:
-                raise InvalidRequest(f"{self.key(k)}: missing required key")
-            return None
-        return _point(self.obj[k], self.key(k))
-
-    def string(self, k: str, default: str | None = None, *, required: bool = False) -> str | None:
-        if k not in self.obj:
-            if required:
-                raise InvalidRequest(f"{self.key(k)}: missing required key")
-            return default
-        v = self.obj[k]
-        if not isinstance(v, str) or not v:
-            raise InvalidRequest(f"{self.key(k)}: must be a non-empty string, got {json.dumps(v)}")
-        return v
-
-
-def _point(v: Any, path: str) -> tuple[float, float]:
-    ok = isinstance(v, list | tuple) and len(v) == 2 and all(
-        isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in v)
-    if not ok:
-        raise InvalidRequest(f"{path}: must be [x, y] (two finite numbers), got {json.dumps(v)}")
-    return (float(v[0]), float(v[1]))
+# --------------------------------------------------------------------------- loading
 
 
 def grid_from_rects(width: float, height: float, resolution: float, origin=(0.0, 0.0),
@@ -276,14 +211,13 @@ def grid_from_rects(width: float, height: float, resolution: float, origin=(0.0,
     return OccupancyGrid(occ, resolution=resolution, origin=(ox, oy))
 
 
-def _load_map(v: _V, base: Path | None) -> tuple[OccupancyGrid, tuple]:
-    if v.has("map") and v.has("map_file"):
+def _load_map(f: ScenarioFile, base: Path | None) -> tuple[OccupancyGrid, tuple]:
+    if f.map is not None and f.map_file is not None:
         raise InvalidRequest("map_file: give either map or map_file, not both")
-    if v.has("map_file"):
+    if f.map_file is not None:
         from planning.maps import load_map
 
-        name = v.string("map_file")
-        path = Path(name)
+        path = Path(f.map_file)
         if not path.is_absolute() and base is not None:
             path = base / path
         try:
@@ -292,29 +226,14 @@ def _load_map(v: _V, base: Path | None) -> tuple[OccupancyGrid, tuple]:
             raise InvalidRequest(f"map_file: {exc.detail}") from exc
         except OSError as exc:
             raise InvalidRequest(f"map_file: cannot read {str(path)!r}: {exc.strerror or exc}") from exc
-    if not v.has("map"):
+    m = f.map
+    if m is None:
         raise InvalidRequest("map: missing required key (or give map_file)")
-    m = _V(v.obj["map"], "map")
-    m.allow("width", "height", "resolution", "origin", "rects")
-    width = m.num("width", positive=True, required=True)
-    height = m.num("height", positive=True, required=True)
-    res = m.num("resolution", positive=True, required=True)
-    origin = m.point("origin") or (0.0, 0.0)
-    rects_raw = m.obj.get("rects", [])
-    if not isinstance(rects_raw, list):
-        raise InvalidRequest(f"map.rects: must be a list of [x0, y0, x1, y1], got {json.dumps(rects_raw)}")
-    rects = []
-    for k, r in enumerate(rects_raw):
-        ok = isinstance(r, list) and len(r) == 4 and all(
-            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in r)
-        if not ok:
-            raise InvalidRequest(f"map.rects[{k}]: must be [x0, y0, x1, y1] (four finite numbers), got "
-                                 f"{json.dumps(r)}")
-        rects.append(tuple(float(c) for c in r))
-    cells = math.ceil(width / res) * math.ceil(height / res)
+    cells = math.ceil(m.width / m.resolution) * math.ceil(m.height / m.resolution)
     if cells > 16_000_000:
         raise InvalidRequest(f"map: {cells} cells is more than the 16000000 allowed")
-    return grid_from_rects(width, height, res, origin, rects), tuple(rects)
+    rects = tuple(tuple(r) for r in m.rects)
+    return grid_from_rects(m.width, m.height, m.resolution, m.origin, rects), rects
 
 
 def _check_free(grid: OccupancyGrid, p: tuple[float, float], radius: float, path: str) -> None:
@@ -325,8 +244,69 @@ def _check_free(grid: OccupancyGrid, p: tuple[float, float], radius: float, path
         raise InvalidRequest(f"{path}: {list(p)} is within the robot radius {radius} m of a blocked cell")
 
 
+def _unique(ids: list[str], what: str) -> None:
+    seen: set[str] = set()
+    for k, i in enumerate(ids):
+        if i in seen:
+            raise InvalidRequest(f"{what}[{k}].id: duplicate id {i!r}")
+        seen.add(i)
+
+
+def _controller(f: ScenarioFile) -> tuple[str, float, dict]:
+    c = f.controller
+    if c is None:
+        return "elliptic", 1.0 / f.dt, {}
+    if c.mode not in MODES:
+        raise InvalidRequest(f"controller.mode: {c.mode!r} is not one of {', '.join(MODES)}")
+    try:
+        ControllerParams.from_dict(mode=c.mode, **c.params)
+    except InvalidRequest as exc:
+        raise InvalidRequest(f"controller.params.{exc.detail}") from exc
+    return c.mode, c.rate_hz if c.rate_hz is not None else 1.0 / f.dt, dict(c.params)
+
+
+def _obstacle(k: int, o: ObstacleSection, rids: set[str]) -> ObstacleSpec:
+    """The rules of an obstacle that tie keys together (the schema checked each key alone)."""
+    p = f"obstacles[{k}]"
+    if o.start is not None and o.spawn is not None:
+        raise InvalidRequest(f"{p}.spawn: give either start or spawn, not both")
+    if o.spawn is not None and o.spawn.relative_to not in rids:
+        raise InvalidRequest(f"{p}.spawn.relative_to: no robot {o.spawn.relative_to!r}")
+    if o.velocity is not None and o.waypoints is not None:
+        raise InvalidRequest(f"{p}.waypoints: give either velocity or waypoints, not both")
+    if o.waypoints is not None and o.speed is None:
+        raise InvalidRequest(f"{p}.speed: missing required key (needed by waypoints)")
+    if o.waypoints is None and o.speed is not None:
+        raise InvalidRequest(f"{p}.speed: only valid with waypoints")
+    if o.velocity is None and o.waypoints is None:
+        raise InvalidRequest(f"{p}.velocity: missing required key (or give waypoints and speed)")
+    if o.start is None and o.spawn is None and o.waypoints is None:
+        raise InvalidRequest(f"{p}.start: missing required key (or give spawn)")
+    trigger = None
+    if o.trigger is not None:
+        t = o.trigger
+        conds = {key: getattr(t, key) for key in _TRIGGER_KEYS}
+        if t.robot is not None and t.robot not in rids:
+            raise InvalidRequest(f"{p}.trigger.robot: no robot {t.robot!r}")
+        xy = [key for key in _TRIGGER_KEYS[:4] if conds[key] is not None]
+        if xy and t.robot is None:
+            raise InvalidRequest(f"{p}.trigger.robot: missing required key (needed by {xy[0]})")
+        if all(val is None for val in conds.values()):
+            raise InvalidRequest(f"{p}.trigger: needs one of {', '.join(_TRIGGER_KEYS)}")
+        trigger = Trigger(t.robot, **conds)
+    return ObstacleSpec(o.id, o.radius, o.start, o.spawn.relative_to if o.spawn else None,
+                        o.spawn.offset if o.spawn else (0.0, 0.0), o.velocity, tuple(o.waypoints or ()),
+                        o.speed or 0.0, o.loop, trigger)
+
+
 def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     """Read and validate a scenario from a JSON file path or an already parsed dict.
+
+    The file's structure is checked by the schema of `planning.scenario_schema`
+    (published in docs/scenario-format.md); then what needs the map or ties
+    keys together: start and goal cells free, unique ids, an obstacle's robot
+    references, one of velocity / waypoints, the controller's mode and
+    parameters.
 
     Raises
     ------
@@ -341,8 +321,8 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     ...                     "robots": [{"id": "r1", "start": [1, 2], "goal": [9, 2]}]})
     >>> sc.grid.shape, sc.mode, sc.robots[0].max_speed
     ((8, 20), 'elliptic', 0.5)
-    >>> load_scenario({"name": "x", "map": {"width": 1, "height": 1, "resolution": 1}, "robots": [],
-    ...                "speed": 1})
+    >>> load_scenario({"name": "x", "map": {"width": 4, "height": 1, "resolution": 1}, "speed": 1,
+    ...                "robots": [{"id": "r1", "start": [0.5, 0.5], "goal": [3.5, 0.5]}]})
     Traceback (most recent call last):
     ...
     planning.errors.InvalidRequest: speed: unknown key
@@ -350,129 +330,33 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     base: Path | None = None
     src: str | None = None
     if isinstance(source, Mapping):
-        obj: Any = dict(source)
+        doc: Any = dict(source)
     else:
         path = Path(source)
-        src = str(path)
-        base = path.parent
+        src, base = str(path), path.parent
         try:
-            text = path.read_text()
+            doc = path.read_bytes()
         except OSError as exc:
             raise InvalidRequest(f"cannot read scenario {src!r}: {exc.strerror or exc}") from exc
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            where = f"line {exc.lineno} column {exc.colno}"
-            raise InvalidRequest(f"{src}: not valid JSON: {exc.msg} at {where}") from exc
-    v = _V(obj, "")
-    v.allow("name", "map", "map_file", "dt", "duration", "controller", "robots", "obstacles")
-    name = v.string("name", required=True)
-    grid, rects = _load_map(v, base)
-    dt = v.num("dt", 0.025, positive=True)
-    duration = v.num("duration", 600.0, positive=True)
-    if duration / dt > 5_000_000:
-        raise InvalidRequest(f"duration: {duration} s at dt {dt} s is more than 5000000 steps")
-
-    mode, rate_hz, params = "elliptic", 1.0 / dt, {}
-    if v.has("controller"):
-        c = _V(v.obj["controller"], "controller")
-        c.allow("mode", "rate_hz", "params")
-        mode = c.string("mode", "elliptic")
-        if mode not in MODES:
-            raise InvalidRequest(f"controller.mode: {mode!r} is not one of {', '.join(MODES)}")
-        rate_hz = c.num("rate_hz", 1.0 / dt, positive=True)
-        raw = c.obj.get("params", {})
-        if not isinstance(raw, dict):
-            raise InvalidRequest(f"controller.params: must be an object, got {json.dumps(raw)}")
-        try:
-            ControllerParams.from_dict(mode=mode, **raw)
-        except InvalidRequest as exc:
-            raise InvalidRequest(f"controller.params.{exc.detail}") from exc
-        params = dict(raw)
-
-    robots_raw = v.need("robots")
-    if not isinstance(robots_raw, list) or not robots_raw:
-        raise InvalidRequest(f"robots: must be a non-empty list, got {json.dumps(robots_raw)}")
-    robots: list[RobotSpec] = []
-    for k, r in enumerate(robots_raw):
-        rv = _V(r, f"robots[{k}]")
-        rv.allow("id", "start", "goal", "max_speed", "radius", "kinematics")
-        rid = rv.string("id", required=True)
-        if any(x.id == rid for x in robots):
-            raise InvalidRequest(f"robots[{k}].id: duplicate id {rid!r}")
-        radius = rv.num("radius", 0.2, positive=True)
-        kin = rv.string("kinematics", "holonomic")
-        if kin not in ("holonomic", "diff-drive"):
-            raise InvalidRequest(f"robots[{k}].kinematics: {kin!r} is not 'holonomic' or 'diff-drive'")
-        start = rv.point("start", required=True)
-        goal = rv.point("goal", required=True)
-        _check_free(grid, start, radius, f"robots[{k}].start")
-        _check_free(grid, goal, radius, f"robots[{k}].goal")
-        robots.append(RobotSpec(rid, start, goal, rv.num("max_speed", 0.5, positive=True), radius, kin))
+    f = decode(doc, ScenarioFile, source=src)
+    grid, rects = _load_map(f, base)
+    if f.duration / f.dt > 5_000_000:
+        raise InvalidRequest(f"duration: {f.duration} s at dt {f.dt} s is more than 5000000 steps")
+    mode, rate_hz, params = _controller(f)
+    _unique([r.id for r in f.robots], "robots")
+    robots = []
+    for k, r in enumerate(f.robots):
+        _check_free(grid, r.start, r.radius, f"robots[{k}].start")
+        _check_free(grid, r.goal, r.radius, f"robots[{k}].goal")
+        robots.append(RobotSpec(r.id, r.start, r.goal, r.max_speed, r.radius, r.kinematics, r.planner))
     rids = {r.id for r in robots}
-
-    obs_raw = v.obj.get("obstacles", [])
-    if not isinstance(obs_raw, list):
-        raise InvalidRequest(f"obstacles: must be a list, got {json.dumps(obs_raw)}")
-    obstacles: list[ObstacleSpec] = []
-    for k, o in enumerate(obs_raw):
-        p = f"obstacles[{k}]"
-        ov = _V(o, p)
-        ov.allow("id", "radius", "start", "spawn", "velocity", "waypoints", "speed", "loop", "trigger")
-        oid = ov.string("id", required=True)
-        if any(x.id == oid for x in obstacles) or oid in rids:
-            raise InvalidRequest(f"{p}.id: duplicate id {oid!r}")
-        radius = ov.num("radius", positive=True, required=True)
-        if ov.has("start") and ov.has("spawn"):
-            raise InvalidRequest(f"{p}.spawn: give either start or spawn, not both")
-        start = ov.point("start")
-        rel_to, offset = None, (0.0, 0.0)
-        if ov.has("spawn"):
-            sv = _V(ov.obj["spawn"], f"{p}.spawn")
-            sv.allow("relative_to", "offset")
-            rel_to = sv.string("relative_to", required=True)
-            if rel_to not in rids:
-                raise InvalidRequest(f"{p}.spawn.relative_to: no robot {rel_to!r}")
-            offset = sv.point("offset") or (0.0, 0.0)
-        if ov.has("velocity") and ov.has("waypoints"):
-            raise InvalidRequest(f"{p}.waypoints: give either velocity or waypoints, not both")
-        velocity = ov.point("velocity")
-        wps: tuple[tuple[float, float], ...] = ()
-        speed = 0.0
-        if ov.has("waypoints"):
-            raw = ov.obj["waypoints"]
-            if not isinstance(raw, list) or not raw:
-                raise InvalidRequest(f"{p}.waypoints: must be a non-empty list of [x, y]")
-            wps = tuple(_point(w, f"{p}.waypoints[{q}]") for q, w in enumerate(raw))
-            speed = ov.num("speed", positive=True, required=True)
-        elif ov.has("speed"):
-            raise InvalidRequest(f"{p}.speed: only valid with waypoints")
-        if velocity is None and not wps:
-            raise InvalidRequest(f"{p}.velocity: missing required key (or give waypoints and speed)")
-        if start is None and rel_to is None and not wps:
-            raise InvalidRequest(f"{p}.start: missing required key (or give spawn)")
-        loop = ov.obj.get("loop", False)
-        if not isinstance(loop, bool):
-            raise InvalidRequest(f"{p}.loop: must be true or false, got {json.dumps(loop)}")
-        trigger = None
-        if ov.has("trigger"):
-            tv = _V(ov.obj["trigger"], f"{p}.trigger")
-            tv.allow("robot", *_TRIGGER_KEYS)
-            conds = {key: tv.num(key) for key in _TRIGGER_KEYS}
-            robot = tv.string("robot")
-            if robot is not None and robot not in rids:
-                raise InvalidRequest(f"{p}.trigger.robot: no robot {robot!r}")
-            xy = [key for key in _TRIGGER_KEYS[:4] if conds[key] is not None]
-            if xy and robot is None:
-                raise InvalidRequest(f"{p}.trigger.robot: missing required key (needed by {xy[0]})")
-            if all(val is None for val in conds.values()):
-                raise InvalidRequest(f"{p}.trigger: needs one of {', '.join(_TRIGGER_KEYS)}")
-            trigger = Trigger(robot, **conds)
-        obstacles.append(ObstacleSpec(oid, radius, start, rel_to, offset, velocity, wps, speed, loop,
-                                      trigger))
-
-    return Scenario(name, grid, dt, duration, mode, rate_hz, params, tuple(robots), tuple(obstacles), src,
-                    rects)
+    for k, o in enumerate(f.obstacles):
+        if o.id in rids:
+            raise InvalidRequest(f"obstacles[{k}].id: duplicate id {o.id!r}")
+    _unique([o.id for o in f.obstacles], "obstacles")
+    obstacles = [_obstacle(k, o, rids) for k, o in enumerate(f.obstacles)]
+    return Scenario(f.name, grid, f.dt, f.duration, mode, rate_hz, params, tuple(robots), tuple(obstacles),
+                    src, rects)
 
 
 # --------------------------------------------------------------------------- obstacle motion

@@ -284,7 +284,7 @@ class _World:
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
-            ctrl.set_path(key, plan_robot_path(sc.grid, r.start, r.goal, r.radius, params))
+            ctrl.set_path(key, plan_robot_path(sc.grid, r.start, r.goal, r.radius, params, r.planner))
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]

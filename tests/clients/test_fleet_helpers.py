@@ -71,12 +71,12 @@ def test_goals_file_errors_name_the_entry(tmp_path):
     path.write_text(json.dumps({"robots": [
         {"id": "a", "start": [1, 1], "goal": [5, 3], "kinematics": "diff-drive"},
         {"id": "b", "start": [1, 2], "goal": [5, 2], "speed": 1}]}))
-    with pytest.raises(InvalidRequest, match=r"robots\[1\]: unknown key 'speed'"):
+    with pytest.raises(InvalidRequest, match=r"goals.json: robots\[1\]\.speed: unknown key"):
         load_tasks(path)
     tasks = load_tasks(path, limit=1)
     assert tasks[0].robot.kinematics == "diff-drive" and tasks[0].goal == (5.0, 3.0)
     path.write_text(json.dumps([{"id": "a", "start": [1, 1], "goal": "there"}]))
-    with pytest.raises(InvalidRequest, match=r"'goal' must be \[x, y\]"):
+    with pytest.raises(InvalidRequest, match=r"robots\[0\]\.goal: must be \[x, y\] \(two finite numbers\)"):
         load_tasks(path)
     with pytest.raises(InvalidRequest, match="cannot read goals file"):
         load_tasks(tmp_path / "missing.json")
