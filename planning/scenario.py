@@ -49,6 +49,7 @@ import numpy as np
 from planning.controller import MODES, ControllerParams, Tracks
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
+from planning.planners import planner_names
 from planning.scenario_schema import ObstacleSection, ScenarioFile, decode
 
 __all__ = [
@@ -346,6 +347,9 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     _unique([r.id for r in f.robots], "robots")
     robots = []
     for k, r in enumerate(f.robots):
+        if r.planner is not None and r.planner not in planner_names():
+            raise InvalidRequest(f"robots[{k}].planner: unknown planner {r.planner!r} "
+                                 f"(known: {', '.join(planner_names())})")
         _check_free(grid, r.start, r.radius, f"robots[{k}].start")
         _check_free(grid, r.goal, r.radius, f"robots[{k}].goal")
         robots.append(RobotSpec(r.id, r.start, r.goal, r.max_speed, r.radius, r.kinematics, r.planner))
