@@ -380,7 +380,9 @@ def _peer(key: str, *, n: int, rounds: int, clients: int, warmup: int, seed: int
             "planner_cpu_here_ms": med["planner_here"],
             "ours_outside_ms": outside, "idiomatic_cpu_ms": med["idiomatic"],
             "minimal_cpu_ms": med["minimal"],
-            "ratio_idiomatic": outside / med["idiomatic"], "ratio_minimal": outside / med["minimal"],
+            # CPU time is read in ticks: a tiny run can see none (no ratio then)
+            "ratio_idiomatic": outside / med["idiomatic"] if med["idiomatic"] > 0 else float("nan"),
+            "ratio_minimal": outside / med["minimal"] if med["minimal"] > 0 else float("nan"),
             "rounds_ms": cpu}
 
 

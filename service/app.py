@@ -12,7 +12,6 @@ each worker process.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -21,6 +20,7 @@ from contextlib import asynccontextmanager
 from importlib import metadata
 
 import numpy as np
+import orjson
 from fastapi import Depends, FastAPI
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -79,6 +79,7 @@ class RequestMiddleware:
         self.app = app
         self.max_body_bytes = max_body_bytes
         self.log_requests = log_requests
+        self._children: dict[tuple[str, str, int], tuple] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -127,16 +128,23 @@ class RequestMiddleware:
             dt = time.perf_counter() - t0
             route = scope.get("route")
             endpoint = getattr(route, "path", None) or "unmatched"
-            REQUESTS.labels(endpoint, scope["method"], str(status)).inc()
-            REQUEST_LATENCY.labels(endpoint).observe(dt)
+            key = (endpoint, scope["method"], status)
+            children = self._children.get(key)
+            if children is None:  # one labels() lookup per route, method and status, not per request
+                children = (REQUESTS.labels(endpoint, scope["method"], str(status)),
+                            REQUEST_LATENCY.labels(endpoint))
+                if len(self._children) < 1024:  # bounded, whatever methods clients make up
+                    self._children[key] = children
+            children[0].inc()
+            children[1].observe(dt)
             if self.log_requests and access_log.isEnabledFor(logging.INFO):
                 client = scope.get("client")
-                access_log.info(json.dumps({
+                access_log.info(orjson.dumps({
                     "event": "request", "method": scope["method"], "path": scope["path"],
                     "endpoint": endpoint, "status": status, "ms": round(dt * 1e3, 3),
                     "client": f"{client[0]}:{client[1]}" if client else None,
                     **({"error": error_code[0]} if error_code else {}),
-                }, separators=(",", ":")))
+                }).decode())
 
     async def _refuse(self, send: Send, declared: bytes) -> None:
         if declared.isdigit():
@@ -144,7 +152,7 @@ class RequestMiddleware:
             status, code = 413, "MAP_TOO_LARGE"
         else:
             detail, status, code = "Content-Length is not a number", 400, "INVALID_REQUEST"
-        body = json.dumps({"error": code, "detail": detail}, separators=(",", ":")).encode()
+        body = orjson.dumps({"error": code, "detail": detail})
         await send({"type": "http.response.start", "status": status,
                     "headers": [(b"content-type", b"application/json"),
                                 (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})

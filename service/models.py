@@ -54,7 +54,10 @@ class MapJSON(BaseModel):
     resolution: float = Field(1.0, gt=0, description="cell size [m]")
     origin: Pair = Field([0.0, 0.0],
                                         description="world (x, y) [m] of cell (0, 0)'s lower-left corner")
-    rows: list[Annotated[str, Field(min_length=1, pattern=r"^[.GS@OTW?]+$")]] = Field(min_length=1)
+    # The characters are checked once, by the map parser (`planning.grid_from_json`, which names the row
+    # and column of a bad one); the pattern is documented here, not run a second time per row.
+    rows: list[Annotated[str, Field(min_length=1, json_schema_extra={"pattern": r"^[.GS@OTW?]+$"})]] = Field(
+        min_length=1)
 
     def as_dict(self) -> dict:
         return {"resolution": self.resolution, "origin": list(self.origin), "rows": self.rows}

@@ -72,10 +72,15 @@ def test_bench_loop_tiny(tmp_path):
 
 
 def test_bench_http_tiny(tmp_path):
-    doc = bench(tmp_path, "http", "--workers", "1", "--clients", "1,2", "--requests", "10", "--warmup", "3")
+    doc = bench(tmp_path, "http", "--workers", "1", "--clients", "1,2", "--requests", "10", "--warmup", "3",
+                "--peer-maps", "short", "--peer-requests", "30", "--peer-rounds", "1")
     assert [(r["workers"], r["clients"], r["requests"]) for r in doc["runs"]] == [(1, 1, 10), (1, 2, 10)]
     for r in doc["runs"]:
         assert r["errors"] == {}
         for k in ("rps", "latency_p50_ms", "planning_p50_ms", "server_cpu_ms", "planner_cpu_ms"):
             assert finite(r[k]), (k, r)
     assert doc["ratios"] == []  # one worker count: no 2-vs-1 ratio to report
+    (peer,) = doc["peers"]
+    assert peer["map"] == "den312d" and peer["requests"] == 30
+    for k in ("ours_cpu_ms", "planner_cpu_ms", "idiomatic_cpu_ms", "minimal_cpu_ms", "body_bytes"):
+        assert finite(peer[k]), (k, peer)  # >= 0: 30 requests may take less than one 10 ms CPU tick
