@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -39,7 +40,9 @@ def finite(v) -> bool:
 
 def test_bench_peers_tiny(tmp_path):
     doc = bench(tmp_path, "peers", "--maps", "Berlin_0_256", "random1000", "--queries", "2", "--rounds", "1",
-                "--pathfinding-limit", "1", "--random-size", "60", "--skip-memory", "--skip-jit")
+                "--pathfinding-limit", "1", "--random-size", "60", "--skip-memory", "--skip-jit",
+                "--png", str(tmp_path / "peers.png"))
+    assert (tmp_path / "peers.png").read_bytes()[:4] == b"\x89PNG"   # time per query against map size
     assert [m["map"] for m in doc["maps"]] == ["Berlin_0_256", "random60-20%-seed2026"]
     for m in doc["maps"]:
         assert m["queries"] == 2
@@ -52,7 +55,15 @@ def test_bench_peers_tiny(tmp_path):
 
 
 def test_bench_controller_tiny(tmp_path):
-    doc = bench(tmp_path, "controller", "--n", "2,5", "--m", "0,3", "--reps", "2")
+    # --json - with a progress bar forced on: stdout is the JSON alone, no bar with --json (issue 11)
+    argv = [LODESTAR, "bench", "controller", "--n", "2,5", "--m", "0,3", "--reps", "2", "--json", "-",
+            "--png", str(tmp_path / "controller.png")]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=150,
+                       env={**os.environ, "LODESTAR_PROGRESS": "1"})
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["benchmark"] == "controller" and "controller cells" not in r.stderr and "wrote" in r.stderr
+    assert (tmp_path / "controller.png").read_bytes()[:4] == b"\x89PNG"   # step time against robots
     assert [(r["robots"], r["tracks"]) for r in doc["rows"]] == [(2, 0), (2, 3), (5, 0), (5, 3)]
     for r in doc["rows"]:
         assert r["reps"] == 2
@@ -84,3 +95,4 @@ def test_bench_http_tiny(tmp_path):
     assert peer["map"] == "den312d" and peer["requests"] == 30
     for k in ("ours_cpu_ms", "planner_cpu_ms", "idiomatic_cpu_ms", "minimal_cpu_ms", "body_bytes"):
         assert finite(peer[k]), (k, peer)  # >= 0: 30 requests may take less than one 10 ms CPU tick
+
