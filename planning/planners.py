@@ -218,10 +218,11 @@ def get_planner(name: str | None = None) -> GlobalPlanner:
     >>> get_planner("astar").plan(OccupancyGrid(np.zeros((2, 3), bool)), (0.5, 0.5), (2.5, 1.5),
     ...                           robot_radius=0.0).waypoints.tolist()
     [[0.5, 0.5], [2.5, 1.5]]
-    >>> get_planner("dijkstra")
-    Traceback (most recent call last):
-    ...
-    planning.errors.InvalidRequest: unknown planner 'dijkstra' (known: astar, anyangle)
+    >>> try:
+    ...     get_planner("dijkstra")
+    ... except InvalidRequest as exc:
+    ...     print(exc.detail.split(")")[0])
+    unknown planner 'dijkstra' (known: astar, anyangle
     """
     key = DEFAULT_PLANNER if name is None else name
     with _LOCK:

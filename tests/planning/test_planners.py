@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planning import OccupancyGrid
+from planning import OccupancyGrid, planners
 from planning.errors import InvalidRequest
 from planning.guidance import plan_waypoints, plan_with_clearance, segment_clear
 from planning.planners import (
@@ -93,7 +93,7 @@ def test_plan_with_clearance_falls_back_to_the_bare_radius_only_when_needed():
                                                                    robot_radius=0.9).waypoints)
 
 
-def test_a_registered_planner_is_used_by_plan_waypoints_with_the_extra_discs_applied():
+def test_a_registered_planner_is_used_by_plan_waypoints_with_the_extra_discs_applied(request):
     seen = []
 
     class Straight:
@@ -103,6 +103,8 @@ def test_a_registered_planner_is_used_by_plan_waypoints_with_the_extra_discs_app
             return WaypointPlan("OK", "", pts, float(np.hypot(*(pts[1] - pts[0]))))
 
     register_planner("test-straight", Straight, replace=True)
+    request.addfinalizer(lambda: (planners._FACTORIES.pop("test-straight", None),
+                                  planners._INSTANCES.pop("test-straight", None)))
     g = OccupancyGrid(np.zeros((4, 4), bool))
     wp = plan_waypoints(g, (0.5, 0.5), (3.5, 3.5), robot_radius=0.0, planner="test-straight",
                         blocked_extra=np.array([[2.0, 2.0, 0.3]]))
