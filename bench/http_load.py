@@ -289,24 +289,31 @@ def bare_app():
 
 @contextlib.contextmanager
 def _bare_server(bodies_file: str, http: str, kind: str):
-    port = _free_port()
-    cmd = [sys.executable, "-m", "uvicorn", "--factory", "bench.http_load:bare_app", "--host", "127.0.0.1",
-           "--port", str(port), "--workers", "1", "--http", http, "--no-access-log", "--log-level", "warning",
-           "--timeout-graceful-shutdown", "5"]
     env = {**os.environ, BODIES_ENV: bodies_file, BARE_ENV: kind}
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
-    url = f"http://127.0.0.1:{port}"
-    with tempfile.TemporaryFile() as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-        try:
-            yield _wait(proc, url, log), proc.pid
-        finally:
-            proc.terminate()
+    for attempt in range(3):  # a free port can be taken by another process before uvicorn binds it
+        port = _free_port()
+        cmd = [sys.executable, "-m", "uvicorn", "--factory", "bench.http_load:bare_app", "--host",
+               "127.0.0.1", "--port", str(port), "--workers", "1", "--http", http, "--no-access-log",
+               "--log-level", "warning", "--timeout-graceful-shutdown", "5"]
+        with tempfile.TemporaryFile() as log:
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
             try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+                try:
+                    url = _wait(proc, f"http://127.0.0.1:{port}", log)
+                except RuntimeError as exc:
+                    if "address already in use" in str(exc) and attempt < 2:
+                        continue
+                    raise
+                yield url, proc.pid
+                return
+            finally:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
 
 
 #: The peer comparison's maps: label, map file, least and greatest optimal length [cells] of the scenarios,
