@@ -6,7 +6,7 @@ A scenario is a JSON object::
      "map": {"width": 40, "height": 20, "resolution": 1.0, "origin": [0, 0],
              "rects": [[x0, y0, x1, y1], ...]},          # or "map_file": "path"
      "dt": 0.025, "duration": 600,
-     "controller": {"mode": "elliptic", "rate_hz": 40, "params": {...}},
+     "controller": {"plugin": "improved-apf", "mode": "elliptic", "rate_hz": 40, "params": {...}},
      "robots": [{"id": "r1", "start": [2, 10], "goal": [38, 10],
                  "max_speed": 0.1, "radius": 0.2, "kinematics": "holonomic"}],
      "obstacles": [{"id": "o1", "radius": 0.2, "velocity": [-0.8, 0],
@@ -24,7 +24,8 @@ Readings where DESIGN is silent (also in the README):
   ``id``, ``start``, ``goal``; per obstacle ``id``, ``radius``, one of
   ``start`` / ``spawn`` / ``waypoints`` and one of ``velocity`` /
   (``waypoints`` + ``speed``). Defaults: dt 0.025 s, duration 600 s, mode
-  "elliptic", rate_hz = 1 / dt, robot max_speed 0.5 m/s, radius 0.2 m,
+  "elliptic", plugin "improved-apf" (a local controller by name, `planning.control.make_controller`;
+  docs/plugins.md), rate_hz = 1 / dt, robot max_speed 0.5 m/s, radius 0.2 m,
   kinematics "holonomic", loop false.
 - A trigger's conditions (any of x_ge, x_le, y_ge, y_le on ``robot``'s
   position, t_ge on the time) must all hold at once. Before its trigger an
@@ -46,11 +47,12 @@ from typing import Any
 
 import numpy as np
 
-from planning.controller import MODES, ControllerParams, Tracks
+from planning.controller import DEFAULT_CONTROLLER, MODES, ControllerParams, Tracks, controller_names
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
 from planning.planners import planner_names
 from planning.scenario_schema import ObstacleSection, ScenarioFile, decode
+from planning.vocabulary import Kinematics, Mode
 
 __all__ = [
     "ObstacleScript",
@@ -112,7 +114,7 @@ class RobotSpec:
     goal: tuple[float, float]
     max_speed: float = 0.5
     radius: float = 0.2
-    kinematics: str = "holonomic"
+    kinematics: str = Kinematics.HOLONOMIC.value
     planner: str | None = None  # a registered global planner's name; None: "astar"
 
 
@@ -155,6 +157,7 @@ class Scenario:
     obstacles : tuple of ObstacleSpec
     source : str or None     file it was read from
     rects : tuple            the map's rects [m] (for drawing), empty with map_file
+    controller : str         the local controller by name (``controller.plugin``; `make_controller`)
     """
 
     name: str
@@ -168,6 +171,7 @@ class Scenario:
     obstacles: tuple[ObstacleSpec, ...] = ()
     source: str | None = None
     rects: tuple = ()
+    controller: str = DEFAULT_CONTROLLER
 
     def controller_params(self, mode: str | None = None) -> ControllerParams:
         """The `ControllerParams` of this scenario, with ``mode`` overriding the file's."""
@@ -253,17 +257,21 @@ def _unique(ids: list[str], what: str) -> None:
         seen.add(i)
 
 
-def _controller(f: ScenarioFile) -> tuple[str, float, dict]:
+def _controller(f: ScenarioFile) -> tuple[str, float, dict, str]:
     c = f.controller
     if c is None:
-        return "elliptic", 1.0 / f.dt, {}
+        return Mode.ELLIPTIC.value, 1.0 / f.dt, {}, DEFAULT_CONTROLLER
+    plugin = c.plugin or DEFAULT_CONTROLLER
+    if plugin not in controller_names():
+        raise InvalidRequest(f"controller.plugin: unknown controller {plugin!r} "
+                             f"(known: {', '.join(controller_names())})")
     if c.mode not in MODES:
         raise InvalidRequest(f"controller.mode: {c.mode!r} is not one of {', '.join(MODES)}")
     try:
         ControllerParams.from_dict(mode=c.mode, **c.params)
     except InvalidRequest as exc:
         raise InvalidRequest(f"controller.params.{exc.detail}") from exc
-    return c.mode, c.rate_hz if c.rate_hz is not None else 1.0 / f.dt, dict(c.params)
+    return c.mode, c.rate_hz if c.rate_hz is not None else 1.0 / f.dt, dict(c.params), plugin
 
 
 def _obstacle(k: int, o: ObstacleSection, rids: set[str]) -> ObstacleSpec:
@@ -343,7 +351,7 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     grid, rects = _load_map(f, base)
     if f.duration / f.dt > 5_000_000:
         raise InvalidRequest(f"duration: {f.duration} s at dt {f.dt} s is more than 5000000 steps")
-    mode, rate_hz, params = _controller(f)
+    mode, rate_hz, params, plugin = _controller(f)
     _unique([r.id for r in f.robots], "robots")
     robots = []
     for k, r in enumerate(f.robots):
@@ -360,7 +368,7 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
     _unique([o.id for o in f.obstacles], "obstacles")
     obstacles = [_obstacle(k, o, rids) for k, o in enumerate(f.obstacles)]
     return Scenario(f.name, grid, f.dt, f.duration, mode, rate_hz, params, tuple(robots), tuple(obstacles),
-                    src, rects)
+                    src, rects, plugin)
 
 
 # --------------------------------------------------------------------------- obstacle motion

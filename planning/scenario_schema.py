@@ -73,8 +73,11 @@ class MapSection(msgspec.Struct, **_STRUCT):
 
 
 class ControllerSection(msgspec.Struct, **_STRUCT):
-    """The controller: mode (a registered mode's name), rate and parameter overrides."""
+    """The controller: local controller plugin and mode (registered names), rate, parameter overrides."""
 
+    plugin: Annotated[Name, msgspec.Meta(
+        description="local controller (planning.control.make_controller); default improved-apf")] \
+        | None = None
     mode: Annotated[Name, msgspec.Meta(description="controller mode (planning.control MODES)")] = "elliptic"
     rate_hz: Annotated[Positive, msgspec.Meta(description="controller rate [Hz]; default 1 / dt")] \
         | None = None
