@@ -13,7 +13,6 @@ each worker process.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -22,6 +21,7 @@ from contextlib import asynccontextmanager
 from importlib import metadata
 
 import numpy as np
+import orjson
 from fastapi import Depends, FastAPI
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -29,7 +29,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.dependencies import require_token
 from service.errors import install_handlers
 from service.metrics import MAP_CACHE, MAPS_STORED, REQUEST_LATENCY, REQUESTS
-from service.routers import docs, health, maps, paths, plan
+from service.routers import docs, health, live, maps, paths, plan
 from service.settings import Settings, get_settings
 from service.store import MapStore
 
@@ -80,6 +80,7 @@ class RequestMiddleware:
         self.app = app
         self.max_body_bytes = max_body_bytes
         self.log_requests = log_requests
+        self._children: dict[tuple[str, str, int], tuple] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -128,16 +129,23 @@ class RequestMiddleware:
             dt = time.perf_counter() - t0
             route = scope.get("route")
             endpoint = getattr(route, "path", None) or "unmatched"
-            REQUESTS.labels(endpoint, scope["method"], str(status)).inc()
-            REQUEST_LATENCY.labels(endpoint).observe(dt)
+            key = (endpoint, scope["method"], status)
+            children = self._children.get(key)
+            if children is None:  # one labels() lookup per route, method and status, not per request
+                children = (REQUESTS.labels(endpoint, scope["method"], str(status)),
+                            REQUEST_LATENCY.labels(endpoint))
+                if len(self._children) < 1024:  # bounded, whatever methods clients make up
+                    self._children[key] = children
+            children[0].inc()
+            children[1].observe(dt)
             if self.log_requests and access_log.isEnabledFor(logging.INFO):
                 client = scope.get("client")
-                access_log.info(json.dumps({
+                access_log.info(orjson.dumps({
                     "event": "request", "method": scope["method"], "path": scope["path"],
                     "endpoint": endpoint, "status": status, "ms": round(dt * 1e3, 3),
                     "client": f"{client[0]}:{client[1]}" if client else None,
                     **({"error": error_code[0]} if error_code else {}),
-                }, separators=(",", ":")))
+                }).decode())
 
     async def _refuse(self, send: Send, declared: bytes) -> None:
         if declared.isdigit():
@@ -145,7 +153,7 @@ class RequestMiddleware:
             status, code = 413, "MAP_TOO_LARGE"
         else:
             detail, status, code = "Content-Length is not a number", 400, "INVALID_REQUEST"
-        body = json.dumps({"error": code, "detail": detail}, separators=(",", ":")).encode()
+        body = orjson.dumps({"error": code, "detail": detail})
         await send({"type": "http.response.start", "status": status,
                     "headers": [(b"content-type", b"application/json"),
                                 (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
@@ -196,9 +204,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
                 recording.enter_context(node_recording(node, store, settings))
             # ---------------------------------------------------------------------------------
+            # The live view (service/live_view) joins the Zenoh network this service runs or was told
+            # of; without one it starts at its first viewer (service.routers.live.live_view).
+            app.state.live = None
+            if settings.controller or settings.zenoh_connect:
+                from service.live_view import LiveView
+
+                app.state.live = LiveView(settings).start()
             log.info("lodestar service ready: %s", settings.summary())
             yield
         finally:
+            if getattr(app.state, "live", None) is not None:
+                app.state.live.close()
+                app.state.live = None
             recording.close()
             if node is not None:
                 node.close()
@@ -223,6 +241,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.version = app.version
     app.state.started = time.monotonic()
     app.state.node = None
+    app.state.live = None
     install_handlers(app)
     # The token check is part of the routes only when there is a token: without one the service
     # neither pays for it per request nor documents credentials it does not ask for.
@@ -231,6 +250,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router, dependencies=guard)
     app.include_router(health.router)
     docs.install(app)
+    live.install(app)
     app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes,
                        log_requests=settings.access_log)
     if settings.api_token is None:

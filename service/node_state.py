@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as wire
-from planning.errors import LodestarError
+from planning.errors import InvalidRequest, LodestarError
 from planning.vocabulary import RobotState
 
 __all__ = ["MapControl", "PlanDone", "PlanJob", "RobotEntry", "grid_id", "run_plan_job", "warm_up"]
@@ -70,6 +70,7 @@ class PlanJob:
     goal: tuple[float, float]
     radius: float
     clearance: float = 0.0
+    planner: str | None = None  # a registered global planner's name (the goal's); None: "astar"
 
 
 @dataclass
@@ -87,13 +88,14 @@ class PlanDone:
 
 
 class MapControl:
-    """One ``planning.controller.Controller`` per map and the robots on it."""
+    """One local controller per map (``planning.control.make_controller``: by default the improved-APF
+    ``planning.controller.Controller``) and the robots on it."""
 
-    def __init__(self, grid: Any, params: Any) -> None:
-        from planning import controller as pc
+    def __init__(self, grid: Any, params: Any, controller: str | None = None) -> None:
+        from planning.control import make_controller
 
         self.grid = grid
-        self.ctrl = pc.Controller(params, grid, max_replans=MAX_REPLANS_PER_TICK)
+        self.ctrl = make_controller(controller, params, grid, max_replans=MAX_REPLANS_PER_TICK)
         self.robots: set[str] = set()
         self.peers: set[str] = set()  # other workers' robots, as "~{id}" (ids never hold "~")
         self.vmax = 0.0  # the fastest robot's speed limit [m/s] and the largest radius [m] seen on this map
@@ -136,11 +138,20 @@ class MapControl:
         return out
 
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
-        return self.ctrl.step(t, poses, tracks, dt)
+        try:
+            return self.ctrl.step(t, poses, tracks, dt)
+        except LodestarError:
+            raise
+        except Exception as exc:  # a plugin's bug costs this map's tick, not every map's
+            name = type(self.ctrl).__name__
+            raise InvalidRequest(f"{name}.step failed: {type(exc).__name__}: {exc}") from exc
 
 
 def run_plan_job(job: PlanJob) -> PlanDone:
-    """Plan ``job`` (A* + pruning); planner errors become a `PlanDone` with their code."""
+    """Plan ``job`` with its global planner (default A* + pruning); errors become a `PlanDone` with a code.
+
+    An unknown planner name is INVALID_REQUEST, its detail naming the known ones.
+    """
     from planning import guidance
     from planning.controller import static_field
 
@@ -148,9 +159,8 @@ def run_plan_job(job: PlanJob) -> PlanDone:
         grid = job.grid(job.map_id)
         static_field(grid)  # cached on the grid: the tick thread's Controller(...) then finds it ready
         # as the simulator plans: with the controller's path clearance, else with the bare radius
-        res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius + job.clearance)
-        if not res.ok and job.clearance > 0:
-            res = guidance.plan_waypoints(grid, job.start, job.goal, robot_radius=job.radius)
+        res = guidance.plan_with_clearance(grid, job.start, job.goal, radius=job.radius,
+                                           clearance=job.clearance, planner=job.planner)
     except LodestarError as exc:
         return PlanDone(job.robot, job.generation, job.map_id, None, 0.0, exc.code, exc.detail)
     if not res.ok:
