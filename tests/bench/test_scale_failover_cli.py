@@ -1,0 +1,46 @@
+"""`lodestar bench scale` at a tiny size through the CLI, and both sharding benchmarks' bad arguments.
+
+The failover benchmark's runs are what `tests/integration/test_failover.py` tests
+(`bench.failover.run_fault`); here only its argument handling. No timing is asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench import failover, scale
+
+LODESTAR = str(Path(sys.executable).with_name("lodestar"))
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def test_bench_scale_tiny_two_workers(tmp_path):
+    out = tmp_path / "scale.json"
+    r = subprocess.run([LODESTAR, "bench", "scale", "--robots", "4", "--workers", "2", "--keys",
+                        "batched-bin", "--duration", "0.4", "--warmup", "0.2", "--json", str(out)],
+                       capture_output=True, text=True, timeout=170)
+    assert r.returncode == 0, r.stdout + r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "scale" and len(doc["rows"]) == 1
+    row = doc["rows"][0]
+    assert (row["workers"], row["robots"], row["keys"]) == (2, 4, "batched-bin")
+    assert row["served"] == 1.0 and row["answered"] > 0 and row["delivered"] > 0, row
+    assert len(row["worker_cpu_per_s"]) == 2 and row["robots_per_worker_cpu_s"] > 0
+
+
+@pytest.mark.parametrize("argv", [["--robots", "x"], ["--keys", "smoke-signals"], ["--workers", "0"]])
+def test_bench_scale_refuses_bad_arguments(argv, capsys):
+    assert scale.main(argv) == 2
+    assert "lodestar bench scale:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--faults", "flood"], ["--workers", "1"]])
+def test_bench_failover_refuses_bad_arguments(argv, capsys):
+    assert failover.main(argv) == 2
+    assert "lodestar bench failover:" in capsys.readouterr().err
