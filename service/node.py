@@ -396,6 +396,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             return
         sh.suspended = True
         self.stats.suspensions += 1
+        self._metrics.suspensions.inc()
         log.warning("controller tick loop stalled for %.2f s (the %.1f s lease): commands paused until the "
                     "workers' membership is read again", gap, self.options.lease_s)
         th = threading.Thread(target=self._resume, name="lodestar-node-resume", daemon=True)

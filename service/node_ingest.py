@@ -51,6 +51,7 @@ class IngestMixin:
         """
         sh = self._shard
         self._shard_version = sh.version
+        self._metrics.workers.set(len(sh.workers()))
         lost = [rid for rid in self._robots if not sh.owns(rid)]
         for rid in lost:
             r = self._robots[rid]
@@ -64,6 +65,8 @@ class IngestMixin:
             h = self.stats.handovers
             h["lost"] += len(lost)
             h["gained"] += len(gained)
+            self._metrics.handovers.labels("lost").inc(len(lost))
+            self._metrics.handovers.labels("gained").inc(len(gained))
             self._note("handover", f"worker {self.node_id}: {len(gained)} robots taken over, {len(lost)} "
                        f"handed over ({len(sh.workers())} live workers)")
 

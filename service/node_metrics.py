@@ -58,6 +58,13 @@ class NodeMetrics:
                                 **kw)
         self.goal_backlog = Gauge("lodestar_controller_goal_backlog", "Goals waiting for a tick to take them",
                                   **kw)
+        self.workers = Gauge("lodestar_controller_workers",
+                             "Live controller workers of this worker's group, itself included", **kw)
+        self.handovers = Counter("lodestar_controller_handovers_total",
+                                 "Robots taken over from (gained) or handed to (lost) another worker",
+                                 ["direction"], **kw)
+        self.suspensions = Counter("lodestar_controller_suspensions_total",
+                                   "Times a worker paused its commands after a stall of a lease", **kw)
 
     @classmethod
     def get(cls, registry: Any = None) -> NodeMetrics:

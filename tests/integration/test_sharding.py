@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import pytest
 import zenoh
-from prometheus_client import CollectorRegistry
+from prometheus_client import CollectorRegistry, generate_latest
 
 from clients import ownership
 from clients import protocol as wire
@@ -110,8 +110,10 @@ class _Fleet:
 def _worker(ep: str, wid: str, group: str = "", config: Path | None = None) -> ControllerNode:
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[ep], zenoh_config=config, default_map="small",
                                rate_hz=20.0)
+    registry = CollectorRegistry()
     node = ControllerNode(settings, None, options=NodeOptions(node_id=wid, workers_group=group),
-                          grids={"small": small_grid()}, registry=CollectorRegistry())
+                          grids={"small": small_grid()}, registry=registry)
+    node.test_registry = registry  # read back below
     return node.start()
 
 
@@ -186,6 +188,8 @@ def test_workers_share_robots_and_hand_over_within_one_tick(tmp_path):
             assert sum(n.stats.handovers["lost"] for n in nodes[:2]) >= len(moved)
             assert sum(n.stats.handovers["gained"] for n in nodes[:2]) >= len(moved)
             assert nodes[0].health()["workers"] == ["wa", "wb"]
+            text = generate_latest(nodes[0].test_registry).decode()
+            assert "lodestar_controller_workers 2.0" in text and 'handovers_total{direction="gained"}' in text
         finally:
             if fleet is not None:
                 fleet.close()
