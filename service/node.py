@@ -211,12 +211,16 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         connect = list(getattr(s, "zenoh_connect", None) or [])
         listen = list(getattr(s, "zenoh_listen", None) or [])
         cfg_file = getattr(s, "zenoh_config", None)
-        # the lease this session announces: a hung worker is dropped by its router after it (docs/sharding.md)
-        extra = {"transport/link/tx/lease": int(round(1000 * self.options.lease_s))}
         if connect:
-            return make_config("client", connect=connect, config_file=cfg_file, extra=extra)
-        return make_config("router", listen=listen or ["tcp/127.0.0.1:7447"], config_file=cfg_file,
-                           extra=extra)
+            return make_config("client", connect=connect, config_file=cfg_file)
+        return make_config("router", listen=listen or ["tcp/127.0.0.1:7447"], config_file=cfg_file)
+
+    def session_config(self) -> zenoh.Config:
+        """`zenoh_config` with the worker's lease (``transport/link/tx/lease`` = ``lease_s``, default 1 s):
+        a hung worker is dropped by its router after it and its robots taken over (docs/sharding.md)."""
+        conf = self.zenoh_config()
+        conf.insert_json5("transport/link/tx/lease", str(int(round(1000 * self.options.lease_s))))
+        return conf
 
     def start(self) -> ControllerNode:
         """Open the session, declare subscribers and the liveliness token, start the threads."""
@@ -229,7 +233,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             sys.setswitchinterval(0.001)
 
         self._resolve_default_map()
-        conf = self.zenoh_config()
+        conf = self.session_config()
         try:
             self._session = zenoh.open(conf)
         except Exception as exc:

@@ -67,7 +67,7 @@ def test_worker_flags_reach_the_node_options():
     net = SimpleNamespace(zenoh_connect=["tcp/127.0.0.1:1"], zenoh_listen=[], zenoh_config=None, rate_hz=20.0,
                           default_map=None)
     node = ControllerNode(net, None, options=NodeOptions(node_id="w7", workers_group="east", lease_s=0.5))
-    assert node.zenoh_config().get_json("transport/link/tx/lease") == "500"
+    assert node.session_config().get_json("transport/link/tx/lease") == "500"
     assert node.health()["workers_group"] == "east" and node.health()["workers"] == ["w7"]
     with pytest.raises(InvalidRequest, match="lease_s must be"):
         NodeOptions(lease_s=0.0)
