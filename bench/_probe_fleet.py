@@ -98,15 +98,15 @@ class ProbeResult:
         return sum(math.isfinite(r.reached_at) for r in self.robots.values())
 
     def gaps_after(self, t: float, robots: Sequence[str] | None = None, until: float = math.inf) -> float:
-        """Longest gap between followed commands spanning or after ``t``, ending before ``until`` (fleet
-        clock [s])."""
+        """Longest gap between followed commands that ends at or after ``t`` and at or before ``until``
+        (fleet clock [s]; a gap that spans ``until`` belongs to what happened then)."""
         best = 0.0
         for rid in robots if robots is not None else self.robots:
             r = self.robots[rid]
             end = r.reached_at if math.isfinite(r.reached_at) else math.inf
             f = [x for x in r.followed if x <= end]
             for a, b in zip(f, f[1:], strict=False):
-                if t <= b and a < until:
+                if t <= b <= until:
                     best = max(best, b - a)
         return best
 
