@@ -145,6 +145,8 @@ def test_workers_share_robots_and_hand_over_within_one_tick(tmp_path):
             east.write_text('{"namespace": "east"}')
             nodes += [_worker(ep, "wa"), _worker(ep, "wb"), _worker(ep, "we", group="east", config=east)]
             assert wait_for(lambda: {"wa", "wb"} <= live, 20), live
+            # and each has heard the other (its own liveliness callback may come a little after ours)
+            assert wait_for(lambda: all(n.health()["workers"] == ["wa", "wb"] for n in nodes[:2]), 20)
             fleet = _Fleet(router)
             fleet.thread.start()
             fleet.send_goals()
