@@ -5,7 +5,9 @@ against a controller node it reaches over Zenoh. Each tick is a few named
 steps: send goals (every robot's goal on ``lodestar/goal/{robot}`` with its
 radius, speed limit, kinematics and a fresh ``goal_id``; re-sent while a
 controller has not acknowledged it, and for every unfinished robot when a
-controller's liveliness token appears, so a restarted node resumes the fleet),
+controller's liveliness token appears or vanishes, so a restarted node resumes
+the fleet and the workers that take over a vanished one's robots hear their
+goals), follow only the owning worker's commands (`clients.command_filter`),
 read what was heard (``lodestar/status/*``, ``lodestar/path/*``,
 ``lodestar/tracks/*``), and keep the ground truth.
 
@@ -22,13 +24,16 @@ robots) is counted and answered by re-sending the robot's own goal.
 The ground truth also keeps, per robot: collisions by kind (its disc
 overlapping a blocked cell or leaving the map: ``wall``; another robot of the
 fleet: ``robot``; an obstacle track: ``obstacle``; each onset of contact
-counts once), its least separation and wall clearance, path length, the
-longest time it went without a command while it had a goal, and its
+counts once), its least separation and wall clearance, path length, the time
+from its goal to its first command, the longest time it then went without a
+command while it had a goal, the controller workers that commanded it and the
+longest stretch in which two workers did so in consecutive ticks, and its
 pose-to-command latency.
 
 The outcome JSON (``FleetResult.to_json()``) is the one `lodestar fleet --json`
 prints: ``{"robots": [{"id", "reached", "collided", "tasks_done",
-"collisions", "time_to_goal", "min_separation", "max_cmd_gap_s", ...}],
+"collisions", "time_to_goal", "min_separation", "first_command_s", "max_cmd_gap_s", "workers",
+"max_dual_command_s", ...}],
 "summary": {"reached", "tasks_done", "tasks_per_minute", "collisions", ...}}``.
 """
 
@@ -48,6 +53,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from clients.command_filter import ALIVE_WATCH
 from clients.fleet_tasks import FleetTask, GoalSampler, load_tasks, random_tasks
 from clients.geometry import clearance, pair_separation
 from clients.sim_robot import SimFleet
@@ -91,8 +97,9 @@ class RobotOutcome:
         Least distance from its disc to a blocked cell or the map's edge [m]
         (negative: overlap).
     max_cmd_gap_s : float
-        Longest time without a command while it had a goal [s] (from a goal to
-        its first command included).
+        Longest time between two commands while it had a goal [s] (the time
+        from its goal to the first command is ``first_command_s``); the figure
+        to hold against the robot's command timeout.
     path_length : float
         Distance travelled [m].
     state : str
@@ -113,8 +120,18 @@ class RobotOutcome:
         Onsets of contact by kind (`COLLISION_KINDS`).
     mean_task_time : float or None
         Mean time from a goal to its arrival [s].
-    max_cmd_gap_after_first_s : float
-        Longest time between two commands while it had a goal [s].
+    first_command_s : float or None
+        From its first goal to the first command it followed [s] (planning and
+        route set-up; None: no command).
+    workers : tuple of str
+        Controller workers whose commands it followed, in the order they first
+        did (empty: the controller names none).
+    max_dual_commands : int
+        Longest stretch of commands in which two workers commanded it in
+        consecutive ticks (`clients.command_filter`: 0 for a clean handover, 2
+        for one stray tick of the old owner).
+    max_dual_command_s : float
+        That stretch's duration [s] (one controller period for one stray tick).
     cmd_latency_max_ms : float or None
     commands : int
         Commands it heard.
@@ -141,14 +158,24 @@ class RobotOutcome:
     tasks_done: int = 0
     collisions: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COLLISION_KINDS, 0))
     mean_task_time: float | None = None
-    max_cmd_gap_after_first_s: float = 0.0
     cmd_latency_max_ms: float | None = None
     commands: int = 0
     max_cmd_stamp_gap_s: float = 0.0
+    first_command_s: float | None = None
+    workers: tuple[str, ...] = ()
+    max_dual_commands: int = 0
+    max_dual_command_s: float = 0.0
+
+    @property
+    def max_cmd_gap_after_first_s(self) -> float:
+        """The same as `max_cmd_gap_s` (its name before ``first_command_s`` was reported apart)."""
+        return self.max_cmd_gap_s
 
     def to_json(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["start"], d["goal"], d["collisions"] = list(self.start), list(self.goal), dict(self.collisions)
+        d["workers"] = list(self.workers)
+        d["max_cmd_gap_after_first_s"] = self.max_cmd_gap_s   # the older name, for existing readers
         for k, v in d.items():
             if isinstance(v, float):
                 d[k] = round(v, 4) if math.isfinite(v) else None
@@ -184,6 +211,8 @@ class FleetResult:
     foreign_statuses: int = 0      # statuses about goals this fleet did not send (ignored)
     rejected_arrivals: int = 0     # ``reached`` for its goal_id while the robot was not at its goal
     max_tick_lateness_s: float = 0.0
+    #: commands heard but not followed, by reason (`clients.command_filter.REJECT_REASONS`)
+    ignored_commands: dict[str, int] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -196,6 +225,7 @@ class FleetResult:
         seps = [r.min_separation for r in self.robots if r.min_separation is not None]
         clear = [r.min_clearance for r in self.robots if math.isfinite(r.min_clearance)]
         ttg = [r.time_to_goal for r in self.robots if r.time_to_goal is not None]
+        first = [r.first_command_s for r in self.robots if r.first_command_s is not None]
         tasks = sum(r.tasks_done for r in self.robots)
         return {
             "robots": len(self.robots),
@@ -210,8 +240,13 @@ class FleetResult:
             "max_time_to_goal": round(max(ttg), 3) if ttg else None,
             "min_separation": round(min(seps), 4) if seps else None,
             "min_clearance": round(min(clear), 4) if clear else None,
+            "max_first_command_s": round(max(first), 4) if first else None,
             "max_cmd_gap_s": round(max(r.max_cmd_gap_s for r in self.robots), 4),
-            "max_cmd_gap_after_first_s": round(max(r.max_cmd_gap_after_first_s for r in self.robots), 4),
+            "max_cmd_gap_after_first_s": round(max(r.max_cmd_gap_s for r in self.robots), 4),
+            "workers": sorted({w for r in self.robots for w in r.workers}),
+            "max_dual_commands": max(r.max_dual_commands for r in self.robots),
+            "max_dual_command_s": round(max(r.max_dual_command_s for r in self.robots), 4),
+            "ignored_commands": dict(self.ignored_commands),
             "cmd_latency_p50_ms": round(float(np.median(lat)), 3) if lat else None,
             "cmd_latency_p99_ms": round(max(lat99), 3) if lat99 else None,
             "dropped_commands": self.dropped_commands,
@@ -233,6 +268,7 @@ class _Inbox:
     def __init__(self) -> None:
         self.items: dict[str, tuple[bytes, float]] = {}
         self.controller_appeared = threading.Event()
+        self.membership_changed = threading.Event()   # a controller token appeared or vanished
 
     def store(self, sample: Any) -> None:
         self.items[str(sample.key_expr)] = (sample.payload.to_bytes(), time.monotonic())
@@ -240,6 +276,7 @@ class _Inbox:
     def on_alive(self, sample: Any) -> None:
         if sample.kind == _sample_put():
             self.controller_appeared.set()
+        self.membership_changed.set()
 
     def take(self) -> dict[str, tuple[bytes, float]]:
         out = {}
@@ -297,6 +334,11 @@ class FleetOptions:
         A ``reached`` status counts only while the robot is this close to its
         goal: the controller's goal tolerance (0.1 m by default) plus what a
         robot moves while a status is under way.
+    follow_owner : bool
+        Follow only the owning worker's commands (`clients.command_filter`);
+        False: every command, as before sharded controllers.
+    worker_group : str
+        The controllers' worker group (``""``: the default).
     """
 
     duration: float
@@ -314,6 +356,8 @@ class FleetOptions:
     goal_sampler: GoalSampler | None = None
     finish_s: float = 30.0
     arrive_tolerance: float = 0.3
+    follow_owner: bool = True
+    worker_group: str = ""
 
     def __post_init__(self) -> None:
         if self.task_mode not in TASK_MODES:
@@ -394,8 +438,7 @@ class FleetRun:
         self.goal_pubs = [s.declare_publisher(P.goal_key(rid)) for rid in self.ids]
         alive_sub = None
         try:
-            alive_sub = s.liveliness().declare_subscriber(P.ALIVE_CONTROLLER_SUB, self.inbox.on_alive,
-                                                          history=True)
+            alive_sub = s.liveliness().declare_subscriber(ALIVE_WATCH, self.inbox.on_alive, history=True)
         except Exception as exc:  # liveliness is a convenience here (restarts), not required
             log.debug("no liveliness subscriber: %s", exc)
         try:
@@ -403,8 +446,10 @@ class FleetRun:
                 log.warning("fleet: no controller liveliness token within %.0f s; starting anyway",
                             o.wait_controller_s)
             self.inbox.controller_appeared.clear()
+            self.inbox.membership_changed.clear()
             self.sim = SimFleet(s, self.robots, rate_hz=o.rate_hz, cmd_timeout=o.cmd_timeout,
-                                fleet=self.fleet_id, batched_replies=o.batched)
+                                fleet=self.fleet_id, batched_replies=o.batched, follow_owner=o.follow_owner,
+                                worker_group=o.worker_group)
             self.t0 = self.last_progress = time.monotonic()
             self.prev_pos = self.sim.positions.copy()
             limit = o.duration + (o.finish_s if o.task_mode == "lifelong" else 0.0)
@@ -456,9 +501,9 @@ class FleetRun:
             self.sim.set_active(self.ids[k], True, now=now)
 
     def _send_goals(self, now: float) -> None:
-        """First sends, re-sends of unacknowledged goals, all unfinished ones after a controller start."""
-        if self.inbox.controller_appeared.is_set():
-            self.inbox.controller_appeared.clear()
+        """First sends, re-sends of unacknowledged goals, all unfinished ones after a membership change."""
+        if self.inbox.membership_changed.is_set():
+            self.inbox.membership_changed.clear()
             self.acked[~self.done] = False
             self.t_last_send[~self.done] = -np.inf
         for k in np.flatnonzero(~self.done & ~self.acked & (now - self.t_last_send >= GOAL_RESEND_S)):
@@ -597,23 +642,29 @@ class FleetRun:
         self.traj.append(sim.positions.copy())
         stack = np.stack(self.traj)  # (K, N, 2)
         outcomes = []
+        filt = sim.filter
         for k, r in enumerate(self.robots):
             lat = sim.latencies[k]
             done = int(self.tasks_done[k])
+            dual = filt.dual_command(r.id) if filt is not None else (0, 0.0)
+            first = float(sim.first_command[k])
             outcomes.append(RobotOutcome(
                 id=r.id, reached=bool(self.reached[k]), collided=bool(self.collided[k]),
                 time_to_goal=float(self.ttg[k]) if self.ttg[k] == self.ttg[k] else None,
                 min_separation=float(self.min_sep[k]) if math.isfinite(self.min_sep[k]) else None,
                 min_clearance=float(self.min_clear[k]) if math.isfinite(self.min_clear[k]) else math.inf,
-                max_cmd_gap_s=float(gaps[k][0]), path_length=float(self.travelled[k]), state=self.state[k],
+                max_cmd_gap_s=float(gaps[k][1]), path_length=float(self.travelled[k]), state=self.state[k],
                 code=self.code[k], cmd_latency_ms=_percentile(lat, 50),
                 cmd_latency_p99_ms=_percentile(lat, 99),
                 final_distance=float(math.dist(sim.positions[k], self.goals[k])),
                 start=(r.x, r.y), goal=(float(self.goals[k, 0]), float(self.goals[k, 1])),
                 tasks_done=done, collisions=dict(zip(COLLISION_KINDS, self.hits[k].tolist(), strict=True)),
                 mean_task_time=float(self.task_time[k] / done) if done else None,
-                max_cmd_gap_after_first_s=float(gaps[k][1]), cmd_latency_max_ms=_percentile(lat, 100),
-                commands=int(sim.cmd_count[k]), max_cmd_stamp_gap_s=float(sim.max_cmd_stamp_gap[k])))
+                cmd_latency_max_ms=_percentile(lat, 100),
+                commands=int(sim.cmd_count[k]), max_cmd_stamp_gap_s=float(sim.max_cmd_stamp_gap[k]),
+                first_command_s=first if first == first else None,
+                workers=tuple(filt.commanded_by(r.id)) if filt is not None else (),
+                max_dual_commands=dual[0], max_dual_command_s=dual[1]))
         kinds = {"wall": int(self.hits[:, 0].sum()), "robot": self.pair_hits,
                  "obstacle": int(self.hits[:, 2].sum())}
         return FleetResult(tuple(outcomes), end - self.t0, self.dropped + sim.dropped,
@@ -621,7 +672,8 @@ class FleetRun:
                            {key: np.array(v) for key, v in self.obst_traj.items()},
                            task_mode=self.opt.task_mode, collisions=kinds, foreign_statuses=self.foreign,
                            rejected_arrivals=self.rejected,
-                           max_tick_lateness_s=float(sim.max_tick_lateness))
+                           max_tick_lateness_s=float(sim.max_tick_lateness),
+                           ignored_commands=dict(filt.rejected) if filt is not None else {})
 
 
 def run_fleet(session: Any, tasks: Sequence[FleetTask], *, grid: OccupancyGrid | None, map_id: str | None,
@@ -643,7 +695,7 @@ def format_table(result: FleetResult) -> str:
     """
     lifelong = result.task_mode == "lifelong"
     head = ("robot", "tasks", "reached", "task s" if lifelong else "time s", "path m", "min sep m", "clear m",
-            "collided", "max gap s", "lat p50 ms", "lat p99 ms", "state")
+            "collided", "1st cmd s", "max gap s", "lat p50 ms", "lat p99 ms", "state")
     rows = []
 
     def f(v: float | None, spec: str) -> str:
@@ -654,7 +706,8 @@ def format_table(result: FleetResult) -> str:
         rows.append((r.id, str(r.tasks_done), "yes" if r.reached else "NO",
                      f(r.mean_task_time if lifelong else r.time_to_goal, ".1f"), f(r.path_length, ".1f"),
                      f(r.min_separation, ".2f"), f(r.min_clearance, ".2f"),
-                     f"YES {hits}" if r.collided else "no", f(r.max_cmd_gap_s, ".3f"),
+                     f"YES {hits}" if r.collided else "no", f(r.first_command_s, ".2f"),
+                     f(r.max_cmd_gap_s, ".3f"),
                      f(r.cmd_latency_ms, ".1f"), f(r.cmd_latency_p99_ms, ".1f"),
                      r.state + (f" ({r.code})" if r.code else "")))
     widths = [max(len(h), *(len(row[c]) for row in rows)) for c, h in enumerate(head)]
@@ -672,6 +725,12 @@ def format_table(result: FleetResult) -> str:
                  f"p99 {f(s['cmd_latency_p99_ms'], '.1f')} ms"
                  + (f"; {s['foreign_statuses']} statuses about foreign goals ignored"
                     if s["foreign_statuses"] else ""))
+    ignored = sum(s["ignored_commands"].values())
+    if s["workers"] or ignored:
+        why = ", ".join(f"{k} {v}" for k, v in s["ignored_commands"].items())
+        lines.append(f"workers {', '.join(s['workers']) or '-'}; longest two-worker stretch "
+                     f"{s['max_dual_commands']} commands ({s['max_dual_command_s']:.3f} s); "
+                     f"{ignored} commands not followed ({why})")
     return "\n".join(lines)
 
 

@@ -9,8 +9,16 @@ Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
 message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.
 
-Subscriber callbacks only store the latest payload per key and return; all
-decoding happens in the fleet's own loop (a slow callback stalls the session).
+A robot follows only the commands of the controller worker that owns it
+(`clients.command_filter.CommandFilter`: the live workers are watched through
+their liveliness tokens, the owner is `clients.ownership.owner`, and sequence
+numbers are checked per worker), so a stale, forged or replayed command is
+ignored even without access control; commands without a worker id (older
+controllers) are followed as before.
+
+Subscriber callbacks only queue the payloads per key (the latest few) and
+return; all decoding happens in the fleet's own loop (a slow callback stalls
+the session).
 
 Examples
 --------
@@ -43,11 +51,16 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from clients.command_filter import ALIVE_WATCH, CommandFilter
 from planning.kinematics import integrate
 
 __all__ = ["SimFleet", "SimRobot", "run_fleet_process"]
 
 log = logging.getLogger(__name__)
+
+#: Payloads kept per command key between two ticks (the oldest go first): a forger flooding a robot's
+#: key cannot push the owner's command out unless it sends this many in one robot tick.
+INBOX_DEPTH = 16
 
 
 @dataclass(frozen=True)
@@ -141,6 +154,11 @@ class SimFleet:
         Noise generator seed.
     record : bool, optional
         Keep every tick's true state in `trajectory` (times on the wall clock, s).
+    follow_owner : bool, optional
+        Watch controller liveliness and follow only each robot's owner (default);
+        False: follow every command (the behaviour before sharded controllers).
+    worker_group : str, optional
+        The controllers' worker group (``""``: the default group).
 
     Notes
     -----
@@ -150,7 +168,8 @@ class SimFleet:
 
     def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
-                 pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True) -> None:
+                 pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
+                 follow_owner: bool = True, worker_group: str = "") -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
         ids = [r.id for r in robots]
@@ -193,7 +212,12 @@ class SimFleet:
         self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
-        self._inbox: dict[str, tuple[bytes, float, float]] = {}
+        self._inbox: dict[str, list[tuple[bytes, float, float]]] = {}
+        self._inbox_lock = threading.Lock()
+        #: which commands each robot follows (and who commanded it); None: every command
+        self.filter: CommandFilter | None = CommandFilter(ids, group=worker_group) if follow_owner else None
+        #: per robot: time [s] from becoming active (its goal) to its first command; NaN: none yet
+        self.first_command = np.full(n, np.nan)
         self._pending: collections.deque[tuple[float, float, np.ndarray]] = collections.deque()
         self._drops = _RateLimitedLog()
         # command-gap bookkeeping (written by the callback thread)
@@ -213,6 +237,7 @@ class SimFleet:
         self._last_stamp = np.full(n, np.nan)
         self._publishers: list[Any] = []
         self._subscribers: list[Any] = []
+        self._alive_sub: Any = None
         self._pose_pubs: list[Any] = []
         self._poses_pub: Any = None
 
@@ -228,6 +253,10 @@ class SimFleet:
         else:
             self._pose_pubs = [self.session.declare_publisher(P.pose_key(rid)) for rid in self.ids]
             self._publishers += self._pose_pubs
+        if self.filter is not None:
+            # before the command subscriber, so the workers alive now are known when commands come
+            self._alive_sub = self.session.liveliness().declare_subscriber(
+                ALIVE_WATCH, self.filter.on_alive, history=True)
         if self.batched_replies:
             self._subscribers.append(self.session.declare_subscriber(P.cmds_key(self.fleet), self._on_sample))
         else:
@@ -236,10 +265,11 @@ class SimFleet:
 
     def close(self) -> None:
         """Undeclare everything this fleet declared (the session stays open)."""
-        for ent in self._subscribers + self._publishers:
+        for ent in self._subscribers + self._publishers + ([self._alive_sub] if self._alive_sub else []):
             with contextlib.suppress(Exception):  # already closed with its session
                 ent.undeclare()
         self._subscribers, self._publishers, self._pose_pubs, self._poses_pub = [], [], [], None
+        self._alive_sub = None
 
     def __enter__(self) -> SimFleet:
         return self.open()
@@ -250,14 +280,17 @@ class SimFleet:
     # -- inputs -----------------------------------------------------------------
 
     def _on_sample(self, sample: Any) -> None:
-        # Callback thread: store the latest payload per key, note the gap, return.
-        now = time.monotonic()
+        # Callback thread: queue the payload under its key (the latest INBOX_DEPTH), return.
+        item = (sample.payload.to_bytes(), time.monotonic(), time.time())
         key = str(sample.key_expr)
-        self._inbox[key] = (sample.payload.to_bytes(), now, time.time())
-        if not self.batched_replies:
-            n = self.index.get(key[len(P.CMD_PREFIX) + 1:])
-            if n is not None:
-                self._note_command(n, now)
+        with self._inbox_lock:
+            box = self._inbox.get(key)
+            if box is None:
+                self._inbox[key] = [item]
+            else:
+                box.append(item)
+                if len(box) > INBOX_DEPTH:
+                    del box[0]
 
     def _note_command(self, n: int, now: float) -> None:
         with self._gap_lock:
@@ -269,6 +302,8 @@ class SimFleet:
                         self.max_cmd_gap[n] = gap
                     if self._gap_from_cmd[n] and gap > self.max_cmd_gap_after_first[n]:
                         self.max_cmd_gap_after_first[n] = gap
+                    if not self._gap_from_cmd[n] and self.first_command[n] != self.first_command[n]:
+                        self.first_command[n] = gap
                 self._gap_since[n] = now
                 self._gap_from_cmd[n] = True
 
@@ -327,45 +362,56 @@ class SimFleet:
         if pose_t is not None:
             self.latencies[n].append(time.time() - pose_t)
 
+    def _follows(self, robot: str, worker: str | None, seq: int, t: float, recv: float) -> bool:
+        return self.filter is None or self.filter.accept(robot, worker, seq=seq, t=t, now=recv)
+
     def _drain_inbox(self) -> None:
         if not self._inbox:
             return
-        keys = list(self._inbox)
-        for key in keys:
-            payload, recv, wall = self._inbox.pop(key)
-            try:
-                if self.batched_replies:
-                    b = P.BatchedCommands.decode(payload)
-                    for k, rid in enumerate(b.ids):
-                        n = self.index.get(rid)
-                        if n is None:
-                            continue
-                        vx, vy, v, w = (float(c) for c in b.cmds[k])
-                        st = b.states[k] if k < len(b.states) else None
-                        self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=st)
-                        self.latencies[n].append(wall - float(b.pose_t[k]))
-                        self._note_command(n, recv)
-                        self._note_stamp(n, float(b.t))
-                        if self.record:
-                            self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
-                else:
-                    rid = P.robot_from_key(key, P.CMD_PREFIX)
-                    if rid not in self.index:
-                        continue  # another fleet's robot
-                    c = P.Command.decode(payload)
-                    self.commands[self.index[rid]] = (c.vx, c.vy, c.v, c.w)
-                    n = self.index[rid]
-                    self.last_cmd[n] = recv
-                    self.cmd_count[n] += 1
-                    self.cmd_state[n] = c.state
-                    self._note_stamp(n, float(c.t))
-                    if c.pose_t is not None:
-                        self.latencies[n].append(wall - c.pose_t)
+        with self._inbox_lock:
+            inbox, self._inbox = self._inbox, {}
+        for key, items in inbox.items():
+            for payload, recv, wall in items:
+                self._decode_command(key, payload, recv, wall)
+
+    def _decode_command(self, key: str, payload: bytes, recv: float, wall: float) -> None:
+        try:
+            if self.batched_replies:
+                b = P.BatchedCommands.decode(payload)
+                worker = getattr(b, "worker", None)  # batched commands may name their worker
+                for k, rid in enumerate(b.ids):
+                    n = self.index.get(rid)
+                    if n is None or not self._follows(rid, worker, b.seq, float(b.t), recv):
+                        continue
+                    vx, vy, v, w = (float(c) for c in b.cmds[k])
+                    st = b.states[k] if k < len(b.states) else None
+                    self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=st)
+                    self.latencies[n].append(wall - float(b.pose_t[k]))
+                    self._note_command(n, recv)
+                    self._note_stamp(n, float(b.t))
                     if self.record:
-                        self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
-                                                    math.nan if c.pose_t is None else c.pose_t, c.state))
-            except P.ProtocolError as exc:
-                self._drops.drop("command", exc)
+                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
+            else:
+                rid = P.robot_from_key(key, P.CMD_PREFIX)
+                if rid not in self.index:
+                    return  # another fleet's robot
+                c = P.Command.decode(payload)
+                if not self._follows(rid, c.worker, c.seq, float(c.t), recv):
+                    return
+                n = self.index[rid]
+                self.commands[n] = (c.vx, c.vy, c.v, c.w)
+                self._note_command(n, recv)
+                self.last_cmd[n] = recv
+                self.cmd_count[n] += 1
+                self.cmd_state[n] = c.state
+                self._note_stamp(n, float(c.t))
+                if c.pose_t is not None:
+                    self.latencies[n].append(wall - c.pose_t)
+                if self.record:
+                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
+                                                math.nan if c.pose_t is None else c.pose_t, c.state))
+        except P.ProtocolError as exc:
+            self._drops.drop("command", exc)
 
     @property
     def dropped(self) -> int:

@@ -11,6 +11,8 @@ import pytest
 import zenoh
 
 from clients import protocol as P  # noqa: N812
+from clients.command_filter import CommandFilter, parse_alive_key
+from clients.ownership import owner
 from clients.sim_robot import SimFleet, SimRobot, run_fleet_process
 from clients.zenoh_config import free_port, make_config
 
@@ -186,8 +188,11 @@ class _FakeSession:
     def declare_publisher(self, key: str) -> _FakePublisher:
         return _FakePublisher(key, self.sent)
 
-    def declare_subscriber(self, key: str, callback) -> _FakePublisher:
+    def declare_subscriber(self, key: str, callback, **_kw) -> _FakePublisher:
         return _FakePublisher(key, [])
+
+    def liveliness(self) -> _FakeSession:
+        return self
 
 
 def test_pose_noise_changes_what_is_published_not_the_true_state():
@@ -222,3 +227,124 @@ def test_batched_fleet_sends_one_message_per_tick():
     msg = P.BatchedPoses.decode(session.sent[0][1])
     assert msg.ids == ("b0", "b1", "b2") and msg.reply == "batched" and msg.t == 7.0
     np.testing.assert_array_equal(msg.poses[:, 0], [0.0, 1.0, 2.0])
+
+
+# -- following only the owner -------------------------------------------------------------------------
+
+
+def _two_workers(robot: str = "r1") -> tuple[CommandFilter, str, str]:
+    f = CommandFilter([robot])
+    f.worker_joined("w1")
+    f.worker_joined("w2")
+    own = owner(robot, ["w1", "w2"])
+    return f, own, ({"w1", "w2"} - {own}).pop()
+
+
+def test_filter_follows_the_owner_in_order_and_nothing_else():
+    f, own, other = _two_workers()
+    assert f.accept("r1", own, seq=1, t=100.0, now=0.0)
+    assert not f.accept("r1", other, seq=5, t=100.0, now=0.01)       # alive, not the owner
+    assert not f.accept("r1", "w9", seq=5, t=100.0, now=0.02)        # no such worker alive (forged)
+    assert not f.accept("r1", own, seq=1, t=100.0, now=0.03)         # a replay
+    assert not f.accept("r1", own, seq=0, t=99.0, now=0.04)          # older than the last followed
+    assert f.accept("r1", own, seq=2, t=100.05, now=0.05)
+    assert f.accept("r1", own, seq=1, t=100.10, now=0.10)            # count restarted, later stamp
+    assert f.accept("r1", None, seq=0, t=0.0, now=0.1)               # an older controller: as before
+    assert not f.accept("r9", own, seq=1, t=100.0, now=0.1)          # not our robot
+    assert f.rejected == {"not_live": 1, "not_owner": 1, "stale": 2}
+    assert f.commanded_by("r1") == [own]
+
+
+def test_filter_hands_over_when_the_owner_leaves_and_forgets_its_numbers():
+    f, own, other = _two_workers()
+    assert f.accept("r1", own, seq=10, t=100.0, now=0.0)
+    f.worker_left(own)
+    assert f.owner("r1") == other
+    assert not f.accept("r1", own, seq=11, t=100.05, now=0.05)      # gone: ignored
+    assert f.accept("r1", other, seq=1, t=100.05, now=0.05)
+    f.worker_joined(own)                                             # back, restarted: numbers from 1
+    assert f.owner("r1") == own
+    assert f.accept("r1", own, seq=1, t=100.0, now=0.1)
+    assert f.commanded_by("r1") == [own, other]
+
+
+def test_filter_measures_two_workers_commanding_in_consecutive_ticks():
+    f, a, b = _two_workers()
+    t = 0.0
+    for _ in range(5):                       # a alone
+        f.accept("r1", a, seq=1, t=t, now=t)
+        t += 0.05
+    for _ in range(5):                       # clean handover to b
+        f.accept("r1", b, seq=1, t=t, now=t)
+        t += 0.05
+    assert f.dual_command("r1") == (0, 0.0)
+    f.accept("r1", a, seq=1, t=t, now=t)     # one stray tick of a
+    t += 0.05
+    for _ in range(3):
+        f.accept("r1", b, seq=1, t=t, now=t)
+        t += 0.05
+    n, dur = f.dual_command("r1")
+    assert n == 2 and dur == pytest.approx(0.05)
+    for _ in range(6):                       # a fight: both every tick
+        f.accept("r1", a, seq=1, t=t, now=t)
+        f.accept("r1", b, seq=1, t=t, now=t + 0.01)
+        t += 0.05
+    n, dur = f.dual_command("r1")
+    assert n == 12 and dur == pytest.approx(5 * 0.05 + 0.01)
+
+
+def test_alive_keys_with_and_without_a_group():
+    assert parse_alive_key("lodestar/alive/controller/w1") == ("", "w1")
+    assert parse_alive_key("lodestar/alive/controller/g1/w1") == ("g1", "w1")
+    assert parse_alive_key("lodestar/alive/controller/") is None
+    assert parse_alive_key("lodestar/alive/controller/a/b/c") is None
+    assert parse_alive_key("lodestar/alive/robot/r1") is None
+
+
+def test_fleet_over_zenoh_follows_only_its_owners_commands():
+    """Two live workers, a forger and a replay on loopback: the robot moves only as its owner says."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+
+    def wait_for(pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not pred() and time.monotonic() < end:
+            time.sleep(0.01)
+        return bool(pred())
+
+    with zenoh.open(make_config("router", listen=[endpoint])) as ctrl, \
+            zenoh.open(make_config("client", connect=[endpoint])) as rob:
+        tokens = {w: ctrl.liveliness().declare_token(P.alive_controller_key(w)) for w in ("w1", "w2")}
+        with SimFleet(rob, [SimRobot("r1", 0.0, 0.0, max_speed=1.0)], rate_hz=50.0) as fleet:
+            assert wait_for(lambda: fleet.filter.workers == {"w1", "w2"}, 10), fleet.filter.workers
+            own = fleet.filter.owner("r1")
+            other = ({"w1", "w2"} - {own}).pop()
+            pub = ctrl.declare_publisher(P.cmd_key("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+            assert wait_for(lambda: pub.matching_status.matching, 10)
+
+            def send(worker, seq, vx, t=None):
+                pub.put(P.Command(time.time() if t is None else t, vx, 0.0, 0.0, 0.0, seq, worker=worker)
+                        .encode())
+
+            def settle(pred) -> bool:
+                return wait_for(lambda: (fleet.step(), pred())[1], 5)
+
+            send(own, 1, 0.3)
+            assert settle(lambda: fleet.commands[0, 0] == 0.3)
+            t_old = time.time() - 10.0
+            send(other, 99, -0.9)          # a live worker that does not own r1 (a stale owner)
+            send("forger", 99, -0.9)        # nobody's token
+            send(own, 1, -0.9, t=t_old)     # a replay of an old command
+            send(own, 2, 0.4)
+            assert settle(lambda: fleet.commands[0, 0] == 0.4)
+            assert fleet.filter.rejected == {"not_live": 1, "not_owner": 1, "stale": 1}
+            # the owner's token vanishes: the other worker takes over, the old one is ignored
+            tokens.pop(own).undeclare()
+            assert wait_for(lambda: fleet.filter.workers == {other}, 10)
+            send(own, 3, -0.9)
+            send(other, 1, 0.2)
+            assert settle(lambda: fleet.commands[0, 0] == 0.2)
+            assert fleet.filter.commanded_by("r1") == [own, other]
+            assert fleet.cmd_count[0] == 3
+            for tok in tokens.values():
+                tok.undeclare()
+            pub.undeclare()

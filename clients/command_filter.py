@@ -1,0 +1,227 @@
+"""Which commands a robot follows: only its owner's, in order (the robot side of sharded controllers).
+
+Controller workers declare liveliness tokens under ``lodestar/alive/controller/``;
+every robot watches them (a liveliness subscriber with history) and computes its
+owner among the live workers with `clients.ownership.owner`, the same rule the
+workers use to decide whom they command. A command that names a worker
+(`clients.protocol.Command.worker`) is followed only if
+
+1. that worker is alive (its token is present),
+2. it owns the robot under the live membership, and
+3. it is newer than the last command followed from that worker for that robot:
+   a higher ``seq``, or (a worker that restarted its count, e.g. after it forgot
+   and re-admitted the robot) a later sender stamp ``t``. A replayed command has
+   neither.
+
+So a stale worker (hung, then woken up), a forged sender or a replay is ignored
+even on a network without access control. A command without a worker id (an
+older controller) is followed as before this rule existed.
+
+The filter also keeps, per robot, what the fleet reports
+(``lodestar fleet --json``): the workers that commanded it and the longest
+stretch in which two workers commanded it in consecutive ticks, judged on every
+command *heard* (followed or not), since the point is to see whether two
+workers fought over a robot. A command is *dual* when another worker's command
+arrived between it and the same worker's previous command (at most
+`DUAL_WINDOW_S` before); a stretch is a run of dual commands. A clean handover
+(the old owner stops, the new one starts) has none; one stray tick of the old
+owner after the new one started makes a stretch of two commands lasting one
+controller period (the stray command, and the new owner's next one); two
+workers that keep commanding make a stretch that grows by two commands per tick.
+
+Pure Python (the Zenoh liveliness sample is read through ``key_expr`` and
+``kind`` only); thread-safe, because liveliness callbacks run on Zenoh's thread.
+
+Examples
+--------
+>>> f = CommandFilter(["r1"])
+>>> f.worker_joined("w1"); f.worker_joined("w2")
+>>> w = f.owner("r1")
+>>> other = ({"w1", "w2"} - {w}).pop()
+>>> f.accept("r1", w, seq=1, t=10.0, now=0.0), f.accept("r1", other, seq=1, t=10.0, now=0.0)
+(True, False)
+>>> f.accept("r1", w, seq=1, t=10.0, now=0.05)   # a replay
+False
+>>> f.accept("r1", None, seq=0, t=0.0, now=0.1)  # an older controller without worker ids
+True
+>>> f.rejected
+{'not_live': 0, 'not_owner': 1, 'stale': 1}
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from clients import ownership
+from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+
+__all__ = ["ALIVE_WATCH", "REJECT_REASONS", "CommandFilter", "parse_alive_key"]
+
+#: The liveliness key expression robots watch (every worker, every group).
+ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
+#: Why a command was not followed (`CommandFilter.rejected` counts each).
+REJECT_REASONS = ("not_live", "not_owner", "stale")
+#: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].
+DUAL_WINDOW_S = 0.5
+
+
+def parse_alive_key(key: str) -> tuple[str, str] | None:
+    """``(group, worker)`` of a controller token ``lodestar/alive/controller/[{group}/]{worker}``.
+
+    A key with one segment after the prefix is in the default group ``""``;
+    anything else (not under the prefix, empty or more than two segments) is None.
+    """
+    head = P.ALIVE_CONTROLLER_PREFIX + "/"
+    if not key.startswith(head):
+        return None
+    parts = key[len(head):].split("/")
+    if len(parts) == 1 and parts[0]:
+        return "", parts[0]
+    if len(parts) == 2 and all(parts):
+        return parts[0], parts[1]
+    return None
+
+
+@dataclass
+class _RobotLog:
+    """What one robot heard from workers."""
+
+    last: dict[str, tuple[int, float]] = field(default_factory=dict)   # worker -> (seq, t) followed
+    heard: dict[str, tuple[int, float]] = field(default_factory=dict)  # worker -> (index, arrival [s])
+    n_heard: int = 0
+    commanded_by: list[str] = field(default_factory=list)             # workers followed, first-seen order
+    run: int = 0            # commands in the current stretch with two workers
+    run_start: float = 0.0
+    max_dual_cmds: int = 0  # longest such stretch, in commands
+    max_dual_s: float = 0.0  # ... and its duration [s]
+
+
+class CommandFilter:
+    """Follow only the owning, live worker's newer commands (see the module docstring).
+
+    Parameters
+    ----------
+    robots : iterable of str
+        The robots this process drives.
+    group : str
+        Worker group (``--workers-group`` of the controllers; ``""``: the default).
+    dual_window_s : float
+        Two workers' commands within this many seconds count as consecutive ticks.
+    """
+
+    def __init__(self, robots: Iterable[str], *, group: str = "",
+                 dual_window_s: float = DUAL_WINDOW_S) -> None:
+        self.group = group
+        self.dual_window_s = float(dual_window_s)
+        self._lock = threading.Lock()
+        self._workers: set[str] = set()
+        self._owners: dict[str, str | None] = {}
+        self._logs = {rid: _RobotLog() for rid in robots}
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        #: True once a liveliness sample was seen (membership is being watched)
+        self.watching = False
+
+    # -- membership (Zenoh callback thread) ---------------------------------------
+
+    def on_alive(self, sample: object) -> None:
+        """Liveliness callback: a controller token appeared (PUT) or vanished (DELETE)."""
+        parsed = parse_alive_key(str(sample.key_expr))  # type: ignore[attr-defined]
+        if parsed is None or parsed[0] != self.group:
+            return
+        if str(sample.kind).upper().endswith("DELETE"):  # type: ignore[attr-defined]
+            self.worker_left(parsed[1])
+        else:
+            self.worker_joined(parsed[1])
+
+    def worker_joined(self, worker: str) -> None:
+        with self._lock:
+            self.watching = True
+            if worker not in self._workers:
+                self._workers.add(worker)
+                self._owners.clear()
+
+    def worker_left(self, worker: str) -> None:
+        """``worker``'s token vanished: forget its sequence numbers too (it may come back restarted)."""
+        with self._lock:
+            self.watching = True
+            self._workers.discard(worker)
+            self._owners.clear()
+            for lg in self._logs.values():
+                lg.last.pop(worker, None)
+
+    @property
+    def workers(self) -> frozenset[str]:
+        """Live workers of the group, as last heard."""
+        with self._lock:
+            return frozenset(self._workers)
+
+    def owner(self, robot: str) -> str | None:
+        """The worker that owns ``robot`` under the live membership (None: no worker alive)."""
+        with self._lock:
+            return self._owner(robot)
+
+    def _owner(self, robot: str) -> str | None:
+        if robot not in self._owners:
+            self._owners[robot] = ownership.owner(robot, self._workers, self.group)
+        return self._owners[robot]
+
+    # -- commands -----------------------------------------------------------------
+
+    def accept(self, robot: str, worker: str | None, *, seq: int, t: float, now: float) -> bool:
+        """Whether ``robot`` follows a command from ``worker`` (numbered ``seq``, stamped ``t`` [s]).
+
+        ``now`` is the arrival time (monotonic s), for the two-worker bookkeeping.
+        """
+        if worker is None:
+            return True
+        with self._lock:
+            lg = self._logs.get(robot)
+            if lg is None:
+                return False
+            self._note_heard(lg, worker, now)
+            if worker not in self._workers:
+                reason = "not_live"
+            elif self._owner(robot) != worker:
+                reason = "not_owner"
+            else:
+                last = lg.last.get(worker)
+                if last is not None and seq <= last[0] and t <= last[1]:
+                    reason = "stale"
+                else:
+                    lg.last[worker] = (seq, t)
+                    if worker not in lg.commanded_by:
+                        lg.commanded_by.append(worker)
+                    return True
+            self.rejected[reason] += 1
+            return False
+
+    def _note_heard(self, lg: _RobotLog, worker: str, now: float) -> None:
+        # Dual: another worker's command came between this worker's previous one (a recent one) and this.
+        prev = lg.heard.get(worker)
+        dual = prev is not None and now - prev[1] <= self.dual_window_s and any(
+            w != worker and i > prev[0] for w, (i, _) in lg.heard.items())
+        lg.heard[worker] = (lg.n_heard, now)
+        lg.n_heard += 1
+        if dual:
+            if lg.run == 0:
+                lg.run_start = now
+            lg.run += 1
+            lg.max_dual_cmds = max(lg.max_dual_cmds, lg.run)
+            lg.max_dual_s = max(lg.max_dual_s, now - lg.run_start)
+        else:
+            lg.run = 0
+
+    # -- reports ------------------------------------------------------------------
+
+    def commanded_by(self, robot: str) -> list[str]:
+        """Workers whose commands ``robot`` followed, in the order they first did."""
+        with self._lock:
+            return list(self._logs[robot].commanded_by)
+
+    def dual_command(self, robot: str) -> tuple[int, float]:
+        """Longest stretch in which two workers commanded ``robot``: (commands, seconds)."""
+        with self._lock:
+            lg = self._logs[robot]
+            return lg.max_dual_cmds, lg.max_dual_s
