@@ -56,7 +56,7 @@ from clients import protocol as P  # noqa: N812 (the protocol namespace, as in s
 from clients.command_filter import ALIVE_WATCH
 from clients.fleet_tasks import FleetTask, GoalSampler, load_tasks, random_tasks
 from clients.geometry import clearance, pair_separation
-from clients.sim_robot import SimFleet
+from clients.sim_robot import SimFleet, robot_keys
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 
@@ -432,9 +432,10 @@ class FleetRun:
     def run(self) -> FleetResult:
         """Run until every robot is done or time runs out; the outcomes."""
         o, s = self.opt, self.session
-        subs = [s.declare_subscriber(P.STATUS_SUB, self.inbox.store),
-                s.declare_subscriber(P.TRACKS_SUB, self.inbox.store),
-                s.declare_subscriber(P.PATH_SUB, self.inbox.store)]
+        # per-robot keys for small fleets (a robot under access control hears only its own)
+        subs = [s.declare_subscriber(key, self.inbox.store)
+                for prefix in (P.STATUS_PREFIX, P.PATH_PREFIX) for key in robot_keys(prefix, self.ids)]
+        subs.append(s.declare_subscriber(P.TRACKS_SUB, self.inbox.store))
         self.goal_pubs = [s.declare_publisher(P.goal_key(rid)) for rid in self.ids]
         alive_sub = None
         try:

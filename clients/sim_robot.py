@@ -54,13 +54,24 @@ from clients import protocol as P  # noqa: N812 (the protocol namespace, as in s
 from clients.command_filter import ALIVE_WATCH, CommandFilter
 from planning.kinematics import integrate
 
-__all__ = ["SimFleet", "SimRobot", "run_fleet_process"]
+__all__ = ["PER_ROBOT_KEYS_MAX", "SimFleet", "SimRobot", "robot_keys", "run_fleet_process"]
 
 log = logging.getLogger(__name__)
 
 #: Payloads kept per command key between two ticks (the oldest go first): a forger flooding a robot's
 #: key cannot push the owner's command out unless it sends this many in one robot tick.
 INBOX_DEPTH = 16
+#: Fleets of at most this many robots subscribe to each robot's own keys (``lodestar/cmd/{robot}``), larger
+#: ones to the wildcard (``lodestar/cmd/*``): a robot whose access control lets it hear only its own keys
+#: (`service.secure`) must not declare the wildcard, which the router would refuse.
+PER_ROBOT_KEYS_MAX = 16
+
+
+def robot_keys(prefix: str, ids: Sequence[str]) -> list[str]:
+    """Key expressions to subscribe for ``ids`` under ``prefix``: one per robot, or the wildcard."""
+    if len(ids) <= PER_ROBOT_KEYS_MAX:
+        return [f"{prefix}/{rid}" for rid in ids]
+    return [prefix + "/*"]
 
 
 @dataclass(frozen=True)
@@ -260,7 +271,8 @@ class SimFleet:
         if self.batched_replies:
             self._subscribers.append(self.session.declare_subscriber(P.cmds_key(self.fleet), self._on_sample))
         else:
-            self._subscribers.append(self.session.declare_subscriber(P.CMD_SUB, self._on_sample))
+            self._subscribers += [self.session.declare_subscriber(key, self._on_sample)
+                                  for key in robot_keys(P.CMD_PREFIX, self.ids)]
         return self
 
     def close(self) -> None:
