@@ -8,7 +8,11 @@ scouting *off* unless asked for, so processes find each other only through
 explicit endpoints such as ``tcp/127.0.0.1:7447``.
 
 Values given here override the file's. Every value is inserted as JSON text
-(``insert_json5(key, json.dumps(value))``).
+(``insert_json5(key, json.dumps(value))``). Every command that opens a session
+takes ``--zenoh-config FILE``, or the file named by ``LODESTAR_ZENOH_CONFIG``
+(`config_file_from_env`), e.g. a file written by ``lodestar secure init``.
+`node_config` is the controller node's rule (client of ``--connect``, router
+on ``--listen``, else what the file says).
 
 Examples
 --------
@@ -29,21 +33,31 @@ from typing import Any
 import zenoh
 
 __all__ = [
+    "CONFIG_ENV",
     "DEFAULT_ENDPOINT",
     "MODES",
     "add_zenoh_arguments",
+    "config_file_from_env",
     "config_from_args",
     "free_port",
     "make_config",
+    "node_config",
 ]
 
 #: Where `lodestar serve` listens and everything else connects by default.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
+#: The environment variable naming a Zenoh config file (the default of every ``--zenoh-config``).
+CONFIG_ENV = "LODESTAR_ZENOH_CONFIG"
+
+
+def config_file_from_env() -> str | None:
+    """The file named by ``LODESTAR_ZENOH_CONFIG`` (None when unset or empty)."""
+    return os.environ.get(CONFIG_ENV) or None
 
 
 def make_config(
-    mode: str = "peer",
+    mode: str | None = "peer",
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     config_file: str | os.PathLike[str] | None = None,
@@ -55,10 +69,10 @@ def make_config(
 
     Parameters
     ----------
-    mode : {"peer", "client", "router"}
+    mode : {"peer", "client", "router"} or None
         Zenoh session mode. A client talks only through the router(s) it connects
         to; two peers that only connect to a router do not hear each other unless
-        they also listen.
+        they also listen. None: the file's (peer without a file).
     connect, listen : sequence of str
         Zenoh endpoints, e.g. ``"tcp/127.0.0.1:7447"``. Empty: keep the file's
         (or Zenoh's default).
@@ -79,7 +93,7 @@ def make_config(
     ValueError
         On an unknown mode, or a file or value Zenoh rejects (the message names it).
     """
-    if mode not in MODES:
+    if mode is not None and mode not in MODES:
         raise ValueError(f"unknown Zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
     if config_file is not None:
         try:
@@ -88,7 +102,9 @@ def make_config(
             raise ValueError(f"cannot read Zenoh config file {os.fspath(config_file)!r}: {exc}") from exc
     else:
         conf = zenoh.Config()
-    items: list[tuple[str, Any]] = [("mode", mode), ("scouting/multicast/enabled", bool(multicast))]
+    items: list[tuple[str, Any]] = [("scouting/multicast/enabled", bool(multicast))]
+    if mode is not None or config_file is None:
+        items.insert(0, ("mode", mode or "peer"))
     if connect:
         items.append(("connect/endpoints", list(connect)))
     if listen:
@@ -113,18 +129,45 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, default_mode: str = 
                    f"{', '.join(default_connect) or 'none'})")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on, repeatable")
-    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="Zenoh JSON5 config file")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help=f"Zenoh JSON5 config file, e.g. from lodestar secure init (default: ${CONFIG_ENV}); "
+                   "--mode/--connect/--listen override its values")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
     parser.set_defaults(_zenoh_default_mode=default_mode, _zenoh_default_connect=list(default_connect))
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    """The `zenoh.Config` for arguments added by `add_zenoh_arguments`."""
+    """The `zenoh.Config` for arguments added by `add_zenoh_arguments`.
+
+    With a config file (``--zenoh-config`` or ``LODESTAR_ZENOH_CONFIG``) its mode
+    and endpoints hold unless flags are given; without one, the defaults of
+    `add_zenoh_arguments` apply.
+    """
+    cfg_file = args.zenoh_config or config_file_from_env()
     connect = args.connect
-    if connect is None and not args.listen and args.zenoh_config is None:
+    if connect is None and not args.listen and cfg_file is None:
         connect = getattr(args, "_zenoh_default_connect", [DEFAULT_ENDPOINT])
-    return make_config(args.mode or getattr(args, "_zenoh_default_mode", "client"), connect=connect or (),
-                       listen=args.listen or (), config_file=args.zenoh_config, multicast=args.multicast)
+    mode = args.mode or (None if cfg_file else getattr(args, "_zenoh_default_mode", "client"))
+    return make_config(mode, connect=connect or (), listen=args.listen or (), config_file=cfg_file,
+                       multicast=args.multicast)
+
+
+def node_config(connect: Sequence[str] = (), listen: Sequence[str] = (),
+                config_file: str | os.PathLike[str] | None = None, *,
+                extra: dict[str, Any] | None = None) -> zenoh.Config:
+    """The controller node's `zenoh.Config` (``lodestar serve`` and ``lodestar controller``).
+
+    A client of ``connect`` if given; else a router listening on ``listen`` if
+    given; else, with a config file, the file's mode and endpoints (a file from
+    ``lodestar secure init``: ``router.json5`` listens on TLS, ``controller.json5``
+    connects to it); else a router on `DEFAULT_ENDPOINT`. ``extra`` as in `make_config`.
+    """
+    if connect:
+        return make_config("client", connect=connect, config_file=config_file, extra=extra)
+    if listen or config_file is None:
+        return make_config("router", listen=listen or [DEFAULT_ENDPOINT], config_file=config_file,
+                           extra=extra)
+    return make_config(None, config_file=config_file, extra=extra)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

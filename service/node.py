@@ -91,7 +91,7 @@ import numpy as np
 import zenoh
 
 from clients import protocol as wire
-from clients.zenoh_config import make_config
+from clients.zenoh_config import node_config
 from planning.errors import LodestarError, MapNotFound
 from service.admission import MAX_NEW_ROBOTS_PER_TICK, GoalIntake, PlanQueue
 from service.node_ingest import IngestMixin
@@ -187,14 +187,10 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
     # ------------------------------------------------------------------ lifetime
 
     def zenoh_config(self) -> zenoh.Config:
-        """Router mode listening on ``zenoh_listen``, or client mode when ``zenoh_connect`` is set."""
+        """Client of ``zenoh_connect``, router on ``zenoh_listen``, else the config file's (`node_config`)."""
         s = self.settings
-        connect = list(getattr(s, "zenoh_connect", None) or [])
-        listen = list(getattr(s, "zenoh_listen", None) or [])
-        cfg_file = getattr(s, "zenoh_config", None)
-        if connect:
-            return make_config("client", connect=connect, config_file=cfg_file)
-        return make_config("router", listen=listen or ["tcp/127.0.0.1:7447"], config_file=cfg_file)
+        return node_config(list(getattr(s, "zenoh_connect", None) or []),
+                           list(getattr(s, "zenoh_listen", None) or []), getattr(s, "zenoh_config", None))
 
     def start(self) -> ControllerNode:
         """Open the session, declare subscribers and the liveliness token, start the threads."""

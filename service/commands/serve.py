@@ -8,7 +8,11 @@ With ``--workers N > 1`` uvicorn runs N worker processes, each building the
 app with ``service.app:app_from_env`` from the environment this command
 exports. The controller node then runs once, in this (the supervising)
 process, sharing the SQLite store with the workers; the workers run without
-it. With one worker the node runs inside the app's lifespan.
+it. With one worker the node runs inside the app's lifespan. Metrics: with
+several workers prometheus-client's multiprocess mode is on
+(``PROMETHEUS_MULTIPROC_DIR``, a temporary directory unless given), so one
+``/metrics`` scrape of any worker returns every process's values, the
+node's included (`service.metrics`).
 """
 
 from __future__ import annotations
@@ -17,64 +21,44 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import sys
+import tempfile
+from pathlib import Path
 
 __all__ = ["register", "settings_from_args"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from service.settings import add_arguments
+
     p = sub.add_parser(
         "serve", help="run the HTTP planning service and the Zenoh controller node",
         description="Serve A* planning over HTTP (FastAPI) with an embedded SQLite map store; run the Zenoh "
                     "controller node (with an embedded router unless --connect is given). Every option also "
-                    "reads LODESTAR_<NAME> from the environment (e.g. LODESTAR_DATA_DIR).")
-    p.add_argument("--host", help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, help="TCP port (default 8000)")
-    p.add_argument("--data-dir", help="directory of the map store (default: the user data dir)")
-    p.add_argument("--workers", type=int, help="uvicorn worker processes (default 1)")
+                    "reads LODESTAR_<NAME> from the environment (e.g. LODESTAR_DATA_DIR), the same variables "
+                    "as lodestar controller; flags override them.")
     p.add_argument("--token-env", default="LODESTAR_API_TOKEN", metavar="VAR",
                    help="environment variable holding the API token (default LODESTAR_API_TOKEN); "
                         "when set, requests need 'Authorization: Bearer <token>'")
-    p.add_argument("--max-cells", type=int, help="largest map accepted [cells]")
-    p.add_argument("--max-body-bytes", type=int, help="largest request body [bytes]")
-    p.add_argument("--plan-threads", type=int, help="planning threads per worker (default: CPU count)")
-    p.add_argument("--no-access-log", action="store_true", help="no JSON line per request")
     p.add_argument("--http", choices=["auto", "h11", "httptools"], default="auto",
                    help="uvicorn's HTTP/1.1 parser (auto: httptools when installed)")
-    z = p.add_argument_group("controller node (Zenoh)")
-    z.add_argument("--no-controller", action="store_true", help="serve HTTP only, no controller node")
-    z.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
-    z.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="join the Zenoh network at ENDPOINT (repeatable) instead of an embedded router")
-    z.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
-    z.add_argument("--rate", type=float, metavar="HZ", help="controller rate [Hz] (default 20)")
-    z.add_argument("--default-map", metavar="MAP_ID_OR_FILE", help="map the controller uses by default")
+    add_arguments(p, "serve")
     p.set_defaults(func=_run)
 
 
 def settings_from_args(args: argparse.Namespace):
     """`Settings` from the environment, overridden by the flags that were given."""
-    from service.settings import Settings
+    from service.settings import from_flags, overrides
 
-    flags = {
-        "host": args.host, "port": args.port, "data_dir": args.data_dir, "workers": args.workers,
-        "max_cells": args.max_cells, "max_body_bytes": args.max_body_bytes, "plan_threads": args.plan_threads,
-        "zenoh_listen": args.listen, "zenoh_connect": args.connect, "zenoh_config": args.zenoh_config,
-        "rate_hz": args.rate, "default_map": args.default_map,
-    }
-    overrides = {k: v for k, v in flags.items() if v is not None}
-    if args.no_access_log:
-        overrides["access_log"] = False
+    given = overrides(args, "serve")
     # serve runs the controller unless told not to (create_app's own default is off)
-    if args.no_controller:
-        overrides["controller"] = False
-    elif "LODESTAR_CONTROLLER" not in os.environ:
-        overrides["controller"] = True
+    if "controller" not in given and "LODESTAR_CONTROLLER" not in os.environ:
+        given["controller"] = True
     token = os.environ.get(args.token_env)
     if args.token_env != "LODESTAR_API_TOKEN" or token is not None:
-        overrides["api_token"] = token or None
-    return Settings(**overrides)
+        given["api_token"] = token or None
+    return from_flags(args, "serve", **given)
 
 
 def _export(settings) -> None:
@@ -96,13 +80,46 @@ def _export(settings) -> None:
     os.environ["LODESTAR_CONTROLLER"] = "false"
 
 
+def _multiprocess_metrics(workers: int) -> Path | None:
+    """Turn on prometheus-client's multiprocess mode for ``workers > 1`` (before it is imported).
+
+    ``PROMETHEUS_MULTIPROC_DIR`` given: emptied of old values and used; else a fresh temporary
+    directory (returned, to be removed at exit). One worker: nothing to do (None).
+    """
+    if workers <= 1:
+        return None
+    if "prometheus_client" in sys.modules:  # too late for this process (its values stay its own)
+        logging.getLogger("lodestar.service").warning(
+            "prometheus_client was imported before multiprocess mode was set: the controller node's metrics "
+            "are not in the workers' /metrics")
+    given = os.environ.get("PROMETHEUS_MULTIPROC_DIR")
+    if given:
+        d = Path(given)
+        d.mkdir(parents=True, exist_ok=True)
+        for f in d.glob("*.db"):   # a previous run's values (prometheus-client: wipe between runs)
+            f.unlink(missing_ok=True)
+        return None
+    made = Path(tempfile.mkdtemp(prefix="lodestar-metrics-"))
+    os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(made)
+    return made
+
+
 def _run(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
+    made = _multiprocess_metrics(settings.workers)   # before uvicorn and the app import prometheus_client
+    try:
+        return _serve(args, settings)
+    finally:
+        if made is not None:
+            shutil.rmtree(made, ignore_errors=True)
+
+
+def _serve(args: argparse.Namespace, settings) -> int:
     import uvicorn
 
     from service.app import create_app
     from service.store import MapStore
 
-    settings = settings_from_args(args)
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
     # Open the store once here: a data directory that cannot be created or written (read-only

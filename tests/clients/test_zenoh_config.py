@@ -15,6 +15,7 @@ from clients.zenoh_config import (
     config_from_args,
     free_port,
     make_config,
+    node_config,
 )
 
 
@@ -67,6 +68,41 @@ def test_argparse_helper():
     assert get(conf, "scouting/multicast/enabled") is True
     conf = config_from_args(p.parse_args(["--connect", "tcp/127.0.0.1:6", "--connect", "tcp/127.0.0.1:7"]))
     assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:6", "tcp/127.0.0.1:7"]
+
+
+def _file(tmp_path, mode: str, key: str, endpoint: str):
+    f = tmp_path / f"{mode}.json5"
+    f.write_text(json.dumps({"mode": mode, key: {"endpoints": [endpoint]}}))
+    return f
+
+
+def test_a_config_file_decides_unless_flags_say_otherwise(tmp_path, monkeypatch):
+    client = _file(tmp_path, "client", "connect", "tls/127.0.0.1:9")
+    router = _file(tmp_path, "router", "listen", "tls/127.0.0.1:8")
+    p = argparse.ArgumentParser()
+    add_zenoh_arguments(p)
+    # --zenoh-config alone: the file's mode and endpoints (no default endpoint forced in)
+    conf = config_from_args(p.parse_args(["--zenoh-config", str(client)]))
+    assert get(conf, "mode") == "client" and get(conf, "connect/endpoints") == ["tls/127.0.0.1:9"]
+    # LODESTAR_ZENOH_CONFIG is the default of --zenoh-config
+    monkeypatch.setenv("LODESTAR_ZENOH_CONFIG", str(client))
+    conf = config_from_args(p.parse_args([]))
+    assert get(conf, "connect/endpoints") == ["tls/127.0.0.1:9"]
+    conf = config_from_args(p.parse_args(["--connect", "tcp/127.0.0.1:6"]))
+    assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:6"]
+    monkeypatch.delenv("LODESTAR_ZENOH_CONFIG")
+    # the controller node's rule
+    conf = node_config()
+    assert get(conf, "mode") == "router" and get(conf, "listen/endpoints") == [DEFAULT_ENDPOINT]
+    conf = node_config(config_file=router)
+    assert get(conf, "mode") == "router" and get(conf, "listen/endpoints") == ["tls/127.0.0.1:8"]
+    conf = node_config(config_file=client)
+    assert get(conf, "mode") == "client" and get(conf, "connect/endpoints") == ["tls/127.0.0.1:9"]
+    conf = node_config(connect=["tcp/127.0.0.1:5"], config_file=router)
+    assert get(conf, "mode") == "client" and get(conf, "connect/endpoints") == ["tcp/127.0.0.1:5"]
+    conf = node_config(listen=["tcp/127.0.0.1:4"], config_file=router, extra={"transport/link/tx/lease": 900})
+    assert get(conf, "listen/endpoints") == ["tcp/127.0.0.1:4"]
+    assert get(conf, "transport/link/tx/lease") == 900
 
 
 @pytest.mark.timeout(30)

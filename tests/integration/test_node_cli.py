@@ -11,7 +11,7 @@ import pytest
 
 from service.commands.controller import register
 from service.node import ControllerNode, NodeOptions
-from service.settings import Settings
+from service.settings import Settings, from_flags
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -53,5 +53,31 @@ def test_the_safety_layer_switch_reaches_the_controller(tmp_path, monkeypatch):
     sub = argparse.ArgumentParser().add_subparsers()
     register(sub)
     parser = sub.choices["controller"]
-    assert parser.parse_args([]).safety is True
-    assert parser.parse_args(["--no-safety"]).safety is False
+    # the flag, when given, overrides LODESTAR_SAFETY (still "false" here); not given, the variable holds
+    assert from_flags(parser.parse_args([]), "controller").safety is False
+    assert from_flags(parser.parse_args(["--safety"]), "controller").safety is True
+    assert from_flags(parser.parse_args(["--no-safety"]), "controller").safety is False
+
+
+def test_controller_honours_the_same_variables_as_serve(tmp_path, monkeypatch):
+    """One definition: LODESTAR_* reach lodestar controller as they reach lodestar serve; flags win."""
+    from service.commands.controller import _settings
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    parser = sub.choices["controller"]
+    monkeypatch.setenv("LODESTAR_RATE_HZ", "40")
+    monkeypatch.setenv("LODESTAR_MAX_ROBOTS", "7")
+    monkeypatch.setenv("LODESTAR_DATA_DIR", str(tmp_path))
+    s = _settings(parser.parse_args([]))
+    assert (s.rate_hz, s.max_robots, s.data_dir) == (40.0, 7, tmp_path)
+    assert s.zenoh_connect == ["tcp/127.0.0.1:7447"]    # nothing said where: join the default router
+    o = NodeOptions.from_settings(s)
+    assert (o.rate_hz, o.max_robots) == (40.0, 7)
+    s = _settings(parser.parse_args(["--rate", "25", "--zenoh-config", "x.json5"]))
+    assert s.rate_hz == 25.0 and s.zenoh_connect == [] and s.zenoh_config == "x.json5"
+    monkeypatch.setenv("LODESTAR_ZENOH_CONNECT", '["tcp/10.0.0.1:7447"]')
+    assert _settings(parser.parse_args([])).zenoh_connect == ["tcp/10.0.0.1:7447"]
+    monkeypatch.setenv("LODESTAR_RATE_HZ", "-1")
+    res = run("--data-dir", str(tmp_path))
+    assert res.returncode == 2 and "LODESTAR_RATE_HZ must be > 0 Hz" in res.stderr, res.stderr
