@@ -15,7 +15,7 @@ import sys
 from planning.errors import LodestarError
 
 #: Sub-command modules, in the order ``lodestar --help`` lists them.
-COMMANDS = ["serve", "controller", "demo", "plan", "scenario", "fleet", "bench", "secure"]
+COMMANDS = ["serve", "controller", "demo", "plan", "scenario", "fleet", "bench", "secure", "warmup"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,8 +1,12 @@
 """`lodestar fleet`: N simulated robots in one process against a running controller node.
 
 The robots are real Zenoh clients (`clients.sim_robot.SimFleet`); goals go
-over Zenoh (``lodestar/goal/{robot}``); at the end a per-robot outcome table
-(or ``--json``) is printed. Exit status 0 only if every robot finished its
+over Zenoh (``lodestar/goal/{robot}``); each robot follows only the commands of
+the live controller worker that owns it (`clients.command_filter`); at the end
+a per-robot outcome table (or ``--json``: per robot ``first_command_s``,
+``max_cmd_gap_s`` after the first command, the ``workers`` that commanded it and
+``max_dual_commands``/``max_dual_command_s``, the longest stretch in which two
+workers did so in consecutive ticks) is printed. Exit status 0 only if every robot finished its
 tasks without collision, 1 otherwise, 2 for bad arguments.
 
 Goals are random in the free space of the map (``--goals random``, the
@@ -63,6 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts and goals")
     p.add_argument("--json", action="store_true", help="print the outcomes as one JSON object")
+    p.add_argument("--workers-group", default="", metavar="G",
+                   help="the controller workers' group: each robot follows only the live worker of G that "
+                   "owns it (rendezvous hashing, clients/ownership.py; default: the one default group)")
     add_zenoh_arguments(p)
     p.set_defaults(func=_run)
 
@@ -77,6 +84,10 @@ def _run(args: argparse.Namespace) -> int:
     from planning.errors import InvalidRequest
     from planning.maps import load_map
 
+    if args.workers_group:
+        from clients.protocol import check_id
+
+        check_id(args.workers_group, "workers group")
     if args.robots is not None and args.robots < 1:
         raise InvalidRequest(f"--robots must be >= 1, got {args.robots}")
     if not args.duration > 0:
@@ -129,7 +140,8 @@ def _run(args: argparse.Namespace) -> int:
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
                            progress=progress, wait_controller_s=10.0, task_mode=args.tasks,
-                           goal_sampler=sampler, finish_s=args.finish, arrive_tolerance=args.arrive_tolerance)
+                           goal_sampler=sampler, finish_s=args.finish, arrive_tolerance=args.arrive_tolerance,
+                           worker_group=args.workers_group)
     if args.json:
         print(json.dumps(result.to_json()))
     else:

@@ -1,0 +1,84 @@
+"""`lodestar warmup`: compile every numba kernel into numba's cache once (a container image's build step).
+
+The kernels are compiled with ``cache=True``: the first process that runs one
+writes it to numba's cache (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside the
+sources when writable), and later processes load it instead of compiling (the
+cold start of ``lodestar serve`` was about 16 s of compilation). This command
+runs the planner (A*, pruning, the controller's waypoint planner) and the
+controller in every mode, for both kinematics, with the safety layer, other
+robots and an obstacle track, so the signatures the service uses are all
+compiled. The Dockerfile runs it as the runtime user with ``NUMBA_CACHE_DIR``
+set, so the image starts warm (docs/operations.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+__all__ = ["register", "warm_up_all"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("warmup", help="compile the numba kernels into numba's cache (image build step)",
+                       description="Run the planner and the controller in every mode once, so numba's "
+                       "cache (NUMBA_CACHE_DIR) holds every kernel and later processes start without "
+                       "compiling. Prints the time it took.")
+    p.add_argument("--steps", type=int, default=30, metavar="N",
+                   help="controller steps per mode (default 30)")
+    p.set_defaults(func=_run)
+
+
+def warm_up_all(steps: int = 30) -> dict[str, float]:
+    """Run every kernel once; ``{stage: seconds}`` (compilation, or loading from the cache)."""
+    import numpy as np
+
+    from planning import astar
+    from planning.controller import Controller, ControllerParams, Tracks
+    from planning.grid import OccupancyGrid
+    from planning.guidance import plan_waypoints
+    from planning.prune import prune
+    from planning.vocabulary import Kinematics, Mode
+    from service.node_state import warm_up
+
+    times: dict[str, float] = {}
+    t = time.perf_counter()
+    astar.warmup()
+    warm_up()
+    times["planner"] = time.perf_counter() - t
+    occ = np.zeros((24, 40), bool)
+    occ[0:14, 20] = True                       # a wall with a gap at the top
+    grid = OccupancyGrid(occ, resolution=0.25)
+    prune(grid, astar.plan(grid, (1, 1), (38, 2)).path)
+    starts = {"a": (1.0, 1.0), "b": (1.0, 2.0), "c": (9.0, 1.5)}
+    goals = {"a": (9.0, 1.0), "b": (9.0, 2.5), "c": (1.0, 1.5)}
+    for mode in Mode:
+        t = time.perf_counter()
+        c = Controller(ControllerParams.from_dict(str(mode), safety=True), grid)
+        poses = {}
+        for k, (rid, s) in enumerate(starts.items()):
+            kin = Kinematics.DIFF_DRIVE if k == 2 else Kinematics.HOLONOMIC
+            c.set_robot(rid, radius=0.2, max_speed=0.5, kinematics=str(kin))
+            c.set_path(rid, plan_waypoints(grid, s, goals[rid], robot_radius=0.2).waypoints)
+            poses[rid] = np.array([s[0], s[1], 0.0, 0.0, 0.0])
+        tracks = Tracks(np.array([[5.0, 4.0]]), np.array([[0.0, -0.3]]), np.array([0.3]), ["t1"])
+        dt = 0.05
+        for k in range(steps):
+            out = c.step(k * dt, poses, tracks, dt)
+            for n, rid in enumerate(out.ids):   # holonomic motion is enough to reach every stage
+                v = out.cmd_xy[n]
+                poses[rid][:2] += v * dt
+                poses[rid][3:5] = v
+        times[str(mode)] = time.perf_counter() - t
+    return times
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    t0 = time.perf_counter()
+    times = warm_up_all(args.steps)
+    parts = ", ".join(f"{k} {v:.1f} s" for k, v in times.items())
+    print(f"lodestar warmup: {time.perf_counter() - t0:.1f} s ({parts})", file=sys.stderr)
+    return 0
