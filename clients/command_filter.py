@@ -15,7 +15,9 @@ workers use to decide whom they command. A command that names a worker
 
 So a stale worker (hung, then woken up), a forged sender or a replay is ignored
 even on a network without access control. A command without a worker id (an
-older controller) is followed as before this rule existed.
+older controller) is followed as before this rule existed, until the robot has
+followed one that names its worker: from then on an unnamed command is a forgery
+(a forger would otherwise just leave the worker out) and is ignored.
 
 The filter also keeps, per robot, what the fleet reports
 (``lodestar fleet --json``): the workers that commanded it and the longest
@@ -42,10 +44,10 @@ Examples
 (True, False)
 >>> f.accept("r1", w, seq=1, t=10.0, now=0.05)   # a replay
 False
->>> f.accept("r1", None, seq=0, t=0.0, now=0.1)  # an older controller without worker ids
-True
+>>> f.accept("r1", None, seq=0, t=0.0, now=0.1)  # no worker id, after the owner's: forged
+False
 >>> f.rejected
-{'not_live': 0, 'not_owner': 1, 'stale': 1}
+{'not_live': 0, 'not_owner': 1, 'stale': 1, 'unnamed': 1}
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ __all__ = ["ALIVE_WATCH", "REJECT_REASONS", "CommandFilter", "parse_alive_key"]
 #: The liveliness key expression robots watch (every worker, every group).
 ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
 #: Why a command was not followed (`CommandFilter.rejected` counts each).
-REJECT_REASONS = ("not_live", "not_owner", "stale")
+REJECT_REASONS = ("not_live", "not_owner", "stale", "unnamed")
 #: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].
 DUAL_WINDOW_S = 0.5
 
@@ -92,6 +94,7 @@ class _RobotLog:
     heard: dict[str, tuple[int, float]] = field(default_factory=dict)  # worker -> (index, arrival [s])
     n_heard: int = 0
     commanded_by: list[str] = field(default_factory=list)             # workers followed, first-seen order
+    named: bool = False     # it followed a command that named its worker (unnamed ones are forged now)
     run: int = 0            # commands in the current stretch with two workers
     run_start: float = 0.0
     max_dual_cmds: int = 0  # longest such stretch, in commands
@@ -174,10 +177,13 @@ class CommandFilter:
 
         ``now`` is the arrival time (monotonic s), for the two-worker bookkeeping.
         """
-        if worker is None:
-            return True
         with self._lock:
             lg = self._logs.get(robot)
+            if worker is None:
+                if lg is None or not lg.named:
+                    return True    # an older controller: as before
+                self.rejected["unnamed"] += 1
+                return False
             if lg is None:
                 return False
             self._note_heard(lg, worker, now)
@@ -191,6 +197,7 @@ class CommandFilter:
                     reason = "stale"
                 else:
                     lg.last[worker] = (seq, t)
+                    lg.named = True
                     if worker not in lg.commanded_by:
                         lg.commanded_by.append(worker)
                     return True

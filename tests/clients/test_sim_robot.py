@@ -249,9 +249,11 @@ def test_filter_follows_the_owner_in_order_and_nothing_else():
     assert not f.accept("r1", own, seq=0, t=99.0, now=0.04)          # older than the last followed
     assert f.accept("r1", own, seq=2, t=100.05, now=0.05)
     assert f.accept("r1", own, seq=1, t=100.10, now=0.10)            # count restarted, later stamp
-    assert f.accept("r1", None, seq=0, t=0.0, now=0.1)               # an older controller: as before
+    assert not f.accept("r1", None, seq=9, t=200.0, now=0.1)         # unnamed after a named one: forged
     assert not f.accept("r9", own, seq=1, t=100.0, now=0.1)          # not our robot
-    assert f.rejected == {"not_live": 1, "not_owner": 1, "stale": 2}
+    assert f.rejected == {"not_live": 1, "not_owner": 1, "stale": 2, "unnamed": 1}
+    old = CommandFilter(["r2"])                                       # an older controller: no worker ids
+    assert old.accept("r2", None, seq=1, t=1.0, now=0.0) and old.accept("r2", None, seq=2, t=1.1, now=0.1)
     assert f.commanded_by("r1") == [own]
 
 
@@ -334,9 +336,10 @@ def test_fleet_over_zenoh_follows_only_its_owners_commands():
             send(other, 99, -0.9)          # a live worker that does not own r1 (a stale owner)
             send("forger", 99, -0.9)        # nobody's token
             send(own, 1, -0.9, t=t_old)     # a replay of an old command
+            send(None, 99, -0.9)            # no worker named (a forger leaving it out)
             send(own, 2, 0.4)
             assert settle(lambda: fleet.commands[0, 0] == 0.4)
-            assert fleet.filter.rejected == {"not_live": 1, "not_owner": 1, "stale": 1}
+            assert fleet.filter.rejected == {"not_live": 1, "not_owner": 1, "stale": 1, "unnamed": 1}
             # the owner's token vanishes: the other worker takes over, the old one is ignored
             tokens.pop(own).undeclare()
             assert wait_for(lambda: fleet.filter.workers == {other}, 10)
