@@ -148,8 +148,9 @@ def test_a_robot_cannot_command_or_pose_for_another_robot(bundle):
 def test_the_whole_loop_works_over_tls_with_access_control(bundle):
     """A node behind the secured router (the files as `lodestar serve --zenoh-config` reads them) and a
     simulated robot with its own robot-r1.json5: the goal goes out, commands come back, it arrives."""
-    settings = SimpleNamespace(zenoh_listen=[bundle.endpoint], zenoh_connect=[],
-                               zenoh_config=str(bundle.router), default_map="small", rate_hz=20.0)
+    # no --listen/--connect: the node takes the file's mode and TLS listener (zenoh_config.node_config)
+    settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=str(bundle.router),
+                               default_map="small", rate_hz=20.0)
     node = ControllerNode(settings, None, options=NodeOptions(rate_hz=20.0, node_id="w1"),
                           grids={"small": small_grid()}, registry=CollectorRegistry()).start()
     try:
