@@ -351,3 +351,57 @@ def test_fleet_over_zenoh_follows_only_its_owners_commands():
             for tok in tokens.values():
                 tok.undeclare()
             pub.undeclare()
+
+
+def test_fleet_json_reports_first_command_gaps_workers_and_two_worker_stretches():
+    """`lodestar fleet --json`'s robot-side figures, against two scripted workers on loopback."""
+    from clients.fleet import FleetTask, run_fleet
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    goal_at: list[float] = []
+    with zenoh.open(make_config("router", listen=[endpoint])) as ctrl, \
+            zenoh.open(make_config("client", connect=[endpoint])) as rob:
+        tokens = [ctrl.liveliness().declare_token(P.alive_controller_key(w)) for w in ("w1", "w2")]
+        own = owner("r1", ["w1", "w2"])
+        other = ({"w1", "w2"} - {own}).pop()
+        pub = ctrl.declare_publisher(P.cmd_key("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+        ctrl.declare_subscriber(P.goal_key("r1"), lambda s: goal_at.append(time.monotonic()))
+        stop = threading.Event()
+
+        def workers() -> None:
+            # after the goal: 0.3 s of planning, then the owner at 20 Hz; in the middle, 3 ticks of the
+            # other worker in between (a fight), then a 0.4 s hole in the owner's commands
+            while not goal_at and not stop.is_set():
+                time.sleep(0.005)
+            time.sleep(0.3)
+            seq = {own: 0, other: 0}
+            k = -1
+            while not stop.is_set():   # until the run ends (no gap at its end)
+                k += 1
+                if not 20 <= k < 28:
+                    seq[own] += 1
+                    pub.put(P.Command(time.time(), 0.01, 0.0, 0.0, 0.0, seq[own], worker=own).encode())
+                if 10 <= k < 13:
+                    seq[other] += 1
+                    pub.put(P.Command(time.time(), -0.5, 0.0, 0.0, 0.0, seq[other], worker=other).encode())
+                time.sleep(0.05)
+
+        th = threading.Thread(target=workers, daemon=True)
+        th.start()
+        try:
+            result = run_fleet(rob, [FleetTask(SimRobot("r1", 1.0, 1.0), (5.0, 1.0))], grid=None, map_id=None,
+                               duration=3.0, rate_hz=50.0, goal_delay_s=0.0)
+        finally:
+            stop.set()
+            th.join(5)
+            for tok in tokens:
+                tok.undeclare()
+            pub.undeclare()
+    doc = result.to_json()
+    r = doc["robots"][0]
+    assert r["workers"] == [own]                               # the other worker's commands not followed
+    assert doc["summary"]["ignored_commands"]["not_owner"] == 3
+    assert 0.25 < r["first_command_s"] < 1.0                   # the scripted planning time, late at most
+    assert 0.4 <= r["max_cmd_gap_s"] < 1.2                     # the hole of 8 ticks, not the planning time
+    assert r["max_dual_commands"] >= 5 and r["max_dual_command_s"] > 0.05   # 3 ticks of two workers
+    assert doc["summary"]["max_dual_commands"] == r["max_dual_commands"]
