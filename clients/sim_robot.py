@@ -231,6 +231,7 @@ class SimFleet:
         self.first_command = np.full(n, np.nan)
         self._pending: collections.deque[tuple[float, float, np.ndarray]] = collections.deque()
         self._drops = _RateLimitedLog()
+        self._ignored_logged, self._ignored_log_at = 0, -math.inf
         # command-gap bookkeeping (written by the callback thread)
         self._gap_lock = threading.Lock()
         self._active = np.zeros(n, dtype=bool)
@@ -385,6 +386,14 @@ class SimFleet:
         for key, items in inbox.items():
             for payload, recv, wall in items:
                 self._decode_command(key, payload, recv, wall)
+        if self.filter is not None:
+            ignored = sum(self.filter.rejected.values())
+            if ignored > self._ignored_logged:
+                now = time.monotonic()
+                if now - self._ignored_log_at >= 1.0:   # a warning a second at most, with the counts
+                    self._ignored_log_at, self._ignored_logged = now, ignored
+                    log.warning("ignored %d commands not from the robots' owning workers so far (%s)",
+                                ignored, ", ".join(f"{k} {v}" for k, v in self.filter.rejected.items() if v))
 
     def _decode_command(self, key: str, payload: bytes, recv: float, wall: float) -> None:
         try:
