@@ -223,7 +223,8 @@ class SimFleet:
         self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
-        self._inbox: dict[str, list[tuple[bytes, float, float]]] = {}
+        # key -> [(payload, monotonic rx, wall rx, attachment or None)]
+        self._inbox: dict[str, list[tuple[bytes, float, float, bytes | None]]] = {}
         self._inbox_lock = threading.Lock()
         #: which commands each robot follows (and who commanded it); None: every command
         self.filter: CommandFilter | None = CommandFilter(ids, group=worker_group) if follow_owner else None
@@ -294,7 +295,9 @@ class SimFleet:
 
     def _on_sample(self, sample: Any) -> None:
         # Callback thread: queue the payload under its key (the latest INBOX_DEPTH), return.
-        item = (sample.payload.to_bytes(), time.monotonic(), time.time())
+        att = sample.attachment
+        item = (sample.payload.to_bytes(), time.monotonic(), time.time(),
+                None if att is None else att.to_bytes())
         key = str(sample.key_expr)
         with self._inbox_lock:
             box = self._inbox.get(key)
@@ -384,8 +387,8 @@ class SimFleet:
         with self._inbox_lock:
             inbox, self._inbox = self._inbox, {}
         for key, items in inbox.items():
-            for payload, recv, wall in items:
-                self._decode_command(key, payload, recv, wall)
+            for payload, recv, wall, att in items:
+                self._decode_command(key, payload, recv, wall, att)
         if self.filter is not None:
             ignored = sum(self.filter.rejected.values())
             if ignored > self._ignored_logged:
@@ -395,11 +398,14 @@ class SimFleet:
                     log.warning("ignored %d commands not from the robots' owning workers so far (%s)",
                                 ignored, ", ".join(f"{k} {v}" for k, v in self.filter.rejected.items() if v))
 
-    def _decode_command(self, key: str, payload: bytes, recv: float, wall: float) -> None:
+    def _decode_command(self, key: str, payload: bytes, recv: float, wall: float,
+                        attachment: bytes | None = None) -> None:
         try:
             if self.batched_replies:
                 b = P.BatchedCommands.decode(payload)
-                worker = getattr(b, "worker", None)  # batched commands may name their worker
+                # a batch names its worker in the Zenoh attachment (the batch format has no field for it)
+                worker = None if attachment is None else P.check_id(attachment.decode("utf-8", "replace"),
+                                                                    "worker id")
                 for k, rid in enumerate(b.ids):
                     n = self.index.get(rid)
                     if n is None or not self._follows(rid, worker, b.seq, float(b.t), recv):

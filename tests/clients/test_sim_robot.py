@@ -405,3 +405,41 @@ def test_fleet_json_reports_first_command_gaps_workers_and_two_worker_stretches(
     assert 0.4 <= r["max_cmd_gap_s"] < 1.2                     # the hole of 8 ticks, not the planning time
     assert r["max_dual_commands"] >= 5 and r["max_dual_command_s"] > 0.05   # 3 ticks of two workers
     assert doc["summary"]["max_dual_commands"] == r["max_dual_commands"]
+
+
+def test_batched_fleet_follows_the_worker_named_in_the_attachment():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+
+    def wait_for(pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not pred() and time.monotonic() < end:
+            time.sleep(0.01)
+        return bool(pred())
+
+    robots = [SimRobot("b1", 0.0, 0.0, max_speed=1.0), SimRobot("b2", 1.0, 0.0, max_speed=1.0)]
+    with zenoh.open(make_config("router", listen=[endpoint])) as ctrl, \
+            zenoh.open(make_config("client", connect=[endpoint])) as rob:
+        tokens = [ctrl.liveliness().declare_token(P.alive_controller_key(w)) for w in ("w1", "w2")]
+        with SimFleet(rob, robots, rate_hz=50.0, fleet="f1", batched_replies=True) as fleet:
+            assert wait_for(lambda: fleet.filter.workers == {"w1", "w2"}, 10)
+            pub = ctrl.declare_publisher(P.cmds_key("f1"), congestion_control=zenoh.CongestionControl.BLOCK)
+            assert wait_for(lambda: pub.matching_status.matching, 10)
+
+            def send(worker: str | None, seq: int, vx: float) -> None:
+                rows = np.array([[vx, 0, 0, 0], [vx, 0, 0, 0]])
+                msg = P.BatchedCommands(time.time(), seq, ("b1", "b2"), rows, np.array([time.time()] * 2),
+                                        ("navigating", "navigating"))
+                pub.put(msg.encode(), attachment=None if worker is None else worker.encode())
+
+            for seq, worker in enumerate(("w1", "w2"), start=1):
+                send(worker, seq, 0.1 * seq)
+            assert wait_for(lambda: (fleet.step(), fleet.cmd_count.sum() >= 2)[1], 5)
+            # each robot followed its own owner's row only
+            for n, rid in enumerate(("b1", "b2")):
+                assert fleet.commands[n, 0] == pytest.approx(0.1 if owner(rid, ["w1", "w2"]) == "w1" else 0.2)
+                assert fleet.filter.commanded_by(rid) == [owner(rid, ["w1", "w2"])]
+            send("not/an id", 9, 5.0)                   # a malformed worker id: dropped and counted
+            assert wait_for(lambda: (fleet.step(), fleet.dropped == 1)[1], 5)
+            for tok in tokens:
+                tok.undeclare()
+            pub.undeclare()
