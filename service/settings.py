@@ -148,6 +148,14 @@ class Settings(BaseSettings):
                               "periods) withdraws its liveliness token and makes /healthz answer 503 [s]",
                               json_schema_extra=cli("--watchdog", metavar="S"))
 
+    # (sharded workers: docs/sharding.md; read by NodeOptions.from_settings where the node has them)
+    workers_group: str = Field("", pattern="^[A-Za-z0-9_-]{0,64}$", description="workers group: the live "
+                               "workers of a group share its robots by rendezvous hashing of robot ids; "
+                               "groups stay apart (empty: the one default group)",
+                               json_schema_extra=cli("--workers-group", metavar="G"))
+    lease_s: float = Field(1.0, gt=0, description="Zenoh lease this worker announces [s]: a hung worker's "
+                           "robots are taken over after it", json_schema_extra=cli("--lease", metavar="S"))
+
     # -- metrics of lodestar controller (lodestar serve exports them on /metrics) ----------------------
     metrics_port: int | None = Field(None, ge=0, le=65535, description="serve Prometheus metrics (the "
                                      "node's, process CPU and memory) on this port",
@@ -217,7 +225,7 @@ def add_arguments(parser: argparse.ArgumentParser | Any, command: str) -> None:
         raise ValueError(f"unknown command {command!r}: expected one of {', '.join(COMMANDS)}")
     for name, f, spec in _flag_fields(command):
         default = f.get_default(call_default_factory=True)
-        shown = "none" if default in (None, []) else default
+        shown = "none" if default in (None, [], "") else default
         env = f"LODESTAR_{name.upper()}"
         help_ = f"{f.description or name} (env {env}; default {shown})"
         kind = _scalar(f.annotation)

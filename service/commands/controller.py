@@ -36,7 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "lodestar/status/{robot} at a fixed rate. Runs until interrupted (or --duration). Every option "
         "also reads LODESTAR_<NAME> from the environment, as lodestar serve does; flags override it.")
     add_arguments(p, "controller")
-    p.add_argument("--node-id", default=None, help="id in lodestar/alive/controller/{id} (default random)")
+    p.add_argument("--id", "--node-id", dest="node_id", default=None, metavar="W",
+                   help="worker id: in lodestar/alive/controller/[{group}/]{id} and in every command "
+                   "(default random)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
 
@@ -76,7 +78,8 @@ def _run(args: argparse.Namespace) -> int:
         node.start()
         if settings.metrics_port is not None:
             metrics = serve_metrics(settings.metrics_host, settings.metrics_port)
-        print(f"lodestar controller {node.node_id}: {settings.rate_hz:g} Hz, {_where(settings)}, "
+        group = f", workers group {settings.workers_group}" if settings.workers_group else ""
+        print(f"lodestar controller {node.node_id}: {settings.rate_hz:g} Hz{group}, {_where(settings)}, "
               f"default map {node.default_map or '-'}"
               + (f", metrics on http://{settings.metrics_host}:{metrics.port}/metrics" if metrics else ""),
               flush=True)
