@@ -98,7 +98,7 @@ class Settings(BaseSettings):
 
     # -- controller node (service/node.py, in the service or alone: lodestar controller) -------------
     controller: bool = Field(False, description="run the Zenoh controller node inside the service "
-                             "(lodestar serve: on unless --no-controller or LODESTAR_CONTROLLER)",
+                             "(lodestar serve runs it unless --no-controller or LODESTAR_CONTROLLER=false)",
                              json_schema_extra=cli("--controller", ("serve",)))
     zenoh_listen: list[str] = Field(default_factory=list, description="Zenoh endpoint the embedded router "
                                     "listens on, repeatable (none: the config file's, else "
