@@ -45,9 +45,13 @@ COMMANDS = ("serve", "controller")
 _BOTH = COMMANDS
 
 
-def cli(flag: str, commands: tuple[str, ...] = _BOTH, metavar: str | None = None) -> dict[str, Any]:
-    """``json_schema_extra`` of a field that is also the flag ``flag`` of ``commands``."""
-    return {"cli": {"flag": flag, "commands": list(commands), "metavar": metavar}}
+def cli(flag: str, commands: tuple[str, ...] = _BOTH, metavar: str | None = None,
+        const: Any = None) -> dict[str, Any]:
+    """``json_schema_extra`` of a field that is also the flag ``flag`` of ``commands``.
+
+    ``const``: the flag's value may be left out (``--foxglove`` alone means ``const``).
+    """
+    return {"cli": {"flag": flag, "commands": list(commands), "metavar": metavar, "const": const}}
 
 
 def default_data_dir() -> Path:
@@ -132,6 +136,15 @@ class Settings(BaseSettings):
     safety: bool = Field(True, description="the controller's safety layer (planning.safety) in every mode: "
                          "commands replaced by the closest velocity safe against walls, robots and tracks",
                          json_schema_extra=cli("--safety"))
+    ros2: bool = Field(False, description="the controller also speaks ROS 2 messages over Zenoh "
+                       "(zenoh-bridge-ros2dds keys {robot}/odom, goal_pose in, cmd_vel, plan out; "
+                       "docs/foxglove-and-ros2.md)", json_schema_extra=cli("--ros2"))
+    record: str | None = Field(None, description="record the controller's Zenoh topics as MCAP for Foxglove "
+                               "until the service stops", json_schema_extra=cli("--record", ("serve",),
+                                                                                "FILE.mcap"))
+    foxglove: int | None = Field(None, ge=0, le=65535, description="serve the controller's topics live to "
+                                 "Foxglove on 127.0.0.1:PORT (the flag alone: 8765)",
+                                 json_schema_extra=cli("--foxglove", ("serve",), "PORT", const=8765))
     # (admission control and health of the node: docs/node-admission.md)
     max_robots: int = Field(1000, ge=1, description="robots the controller serves at once; one more is "
                             "refused with a failed status ROBOT_LIMIT",
@@ -239,6 +252,8 @@ def add_arguments(parser: argparse.ArgumentParser | Any, command: str) -> None:
             kw["type"] = kind if kind in (int, float) else str
         if spec.get("metavar"):
             kw["metavar"] = spec["metavar"]
+        if spec.get("const") is not None:
+            kw.update(nargs="?", const=spec["const"])
         parser.add_argument(spec["flag"], **kw)
 
 

@@ -18,6 +18,7 @@ node's included (`service.metrics`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -25,6 +26,8 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
+
+from planning.errors import InvalidRequest
 
 __all__ = ["register", "settings_from_args"]
 
@@ -120,6 +123,11 @@ def _serve(args: argparse.Namespace, settings) -> int:
     from service.app import create_app
     from service.store import MapStore
 
+    if settings.record and not Path(settings.record).resolve().parent.is_dir():
+        raise InvalidRequest(f"--record: directory {str(Path(settings.record).parent)!r} does not exist")
+    if (settings.record or settings.foxglove is not None) and not settings.controller:
+        raise InvalidRequest("--record and --foxglove record the controller node's topics: not with "
+                             "--no-controller (record with lodestar fleet --record instead)")
     for name in ("lodestar.access", "lodestar.service"):
         logging.getLogger(name).setLevel(logging.INFO)
     # Open the store once here: a data directory that cannot be created or written (read-only
@@ -134,6 +142,7 @@ def _serve(args: argparse.Namespace, settings) -> int:
         return 0
     _export(settings)
     node = store = None
+    recording = contextlib.ExitStack()
     try:
         if settings.controller:
             from service.node import ControllerNode
@@ -142,8 +151,12 @@ def _serve(args: argparse.Namespace, settings) -> int:
                              cache_bytes=settings.map_cache_bytes)
             node = ControllerNode(settings, store)
             node.start()
+            from clients.recording.live import node_recording
+
+            recording.enter_context(node_recording(node, store, settings))
         uvicorn.run("service.app:app_from_env", factory=True, workers=settings.workers, **common)
     finally:
+        recording.close()
         if node is not None:
             node.close()
         if store is not None:
