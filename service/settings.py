@@ -131,8 +131,12 @@ class Settings(BaseSettings):
     kinematics: str = Field("holonomic", pattern="^(holonomic|diff-drive)$",
                             description="kinematics when a goal gives none: holonomic or diff-drive",
                             json_schema_extra=cli("--kinematics", metavar="KIND"))
-    controller_mode: str | None = Field(None, description="controller mode: apf, guided, elliptic or "
-                                        "predictive", json_schema_extra=cli("--mode", metavar="MODE"))
+    controller_mode: str | None = Field(None, description="controller mode: apf, guided, elliptic, "
+                                        "predictive or a plugin mode (default elliptic)",
+                                        json_schema_extra=cli("--mode", metavar="MODE"))
+    local_controller: str | None = Field(None, description="local controller by name (default improved-apf; "
+                                         "plugins: docs/plugins.md)",
+                                         json_schema_extra=cli("--controller", ("controller",), "NAME"))
     safety: bool = Field(True, description="the controller's safety layer (planning.safety) in every mode: "
                          "commands replaced by the closest velocity safe against walls, robots and tracks",
                          json_schema_extra=cli("--safety"))

@@ -68,7 +68,8 @@ def _run(args: argparse.Namespace) -> int:
     from service.store import MapStore
 
     settings = _settings(args)
-    options = dataclasses.replace(NodeOptions.from_settings(settings), node_id=args.node_id)
+    options = dataclasses.replace(NodeOptions.from_settings(settings), node_id=args.node_id,
+                                  controller=settings.local_controller)
     store = MapStore(settings.db_path)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
