@@ -31,6 +31,7 @@ from typing import Any
 import orjson
 from prometheus_client import Counter, Gauge
 
+from clients.zenoh_config import DEFAULT_ENDPOINT
 from service.live_view.feed import LiveFeed
 from service.live_view.state import FleetView
 from service.metrics import REGISTRY
@@ -139,7 +140,12 @@ class LiveView:
         self.view = FleetView(self.params, default_radius=float(getattr(settings, "robot_radius", 0.2)),
                               track_ttl_s=float(getattr(settings, "track_ttl_s", 1.0)),
                               forget_after_s=float(getattr(settings, "forget_after_s", 60.0)))
-        self.endpoints = connect_endpoints(settings.zenoh_listen, settings.zenoh_connect)
+        # the service's own node without --listen (or a config file) listens on the default endpoint
+        listen = list(settings.zenoh_listen or [])
+        own_node = getattr(settings, "controller", False) and not getattr(settings, "zenoh_config", None)
+        if not listen and own_node:
+            listen = [DEFAULT_ENDPOINT]
+        self.endpoints = connect_endpoints(listen, settings.zenoh_connect)
         self._lock = threading.Lock()
         self._viewers: set[Viewer] = set()
         self._latest: Published | None = None
