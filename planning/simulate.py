@@ -1,6 +1,6 @@
 """Deterministic scenario simulation in simulated time, and its metrics (docs/architecture.md section 7).
 
-`run_scenario` plans every robot with `planning.guidance.plan_waypoints` (the
+`run_scenario` plans every robot with `planning.guidance.plan_with_clearance` (the
 planner a live robot gets), drives the local controller the scenario names
 (``controller.plugin``, by default the very `planning.controller.Controller` the
 Zenoh node uses; `planning.control.make_controller`) at the scenario's
@@ -31,7 +31,7 @@ from planning.controller import (
     make_controller,
 )
 from planning.errors import InvalidRequest
-from planning.guidance import plan_waypoints
+from planning.guidance import plan_with_clearance
 from planning.kinematics import integrate
 from planning.scenario import ObstacleScript, Scenario
 from planning.vocabulary import Kinematics, RobotState
@@ -203,12 +203,13 @@ class ScenarioResult:
 # --------------------------------------------------------------------------- simulation
 
 
-def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) -> np.ndarray:
-    """The waypoints [m] (K, 2) the simulator gives a robot: `plan_waypoints` with the controller's
-    ``path_clearance`` added to ``radius`` [m], without it where that finds no path; (0, 2) if none."""
-    wp = plan_waypoints(grid, start, goal, robot_radius=radius + params.path_clearance)
-    if not wp.ok:
-        wp = plan_waypoints(grid, start, goal, robot_radius=radius)
+def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams,
+                    planner: str | None = None) -> np.ndarray:
+    """The waypoints [m] (K, 2) the simulator gives a robot: `planning.guidance.plan_with_clearance`
+    with the controller's ``path_clearance`` and the global planner ``planner`` (default "astar");
+    (0, 2) if none."""
+    wp = plan_with_clearance(grid, start, goal, radius=radius, clearance=params.path_clearance,
+                             planner=planner)
     return wp.waypoints if wp.ok else np.zeros((0, 2))
 
 
@@ -320,7 +321,7 @@ class _World:
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
-            self.planned[key] = plan_robot_path(sc.grid, r.start, r.goal, r.radius, params)
+            self.planned[key] = plan_robot_path(sc.grid, r.start, r.goal, r.radius, params, r.planner)
             ctrl.set_path(key, self.planned[key])
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
