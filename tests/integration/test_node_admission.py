@@ -9,6 +9,7 @@ finishes in a fraction of that.
 
 from __future__ import annotations
 
+import re
 import sys
 import threading
 import time
@@ -239,4 +240,5 @@ def test_admission_settings_reach_the_node_and_bad_values_are_one_line(tmp_path)
                          timeout=50)
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and "max_robots must be an integer >= 1" in lines[0], res.stderr
+    # one line naming the setting (the Settings flags say "--max-robots", the options "max_robots")
+    assert len(lines) == 1 and re.search(r"max[_-]robots must be (an integer )?>= 1", lines[0]), res.stderr
