@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 
 from clients import ownership
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from clients.ownership import parse_alive_key
 
 __all__ = ["ALIVE_WATCH", "REJECT_REASONS", "CommandFilter", "parse_alive_key"]
 
@@ -67,23 +68,6 @@ ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
 REJECT_REASONS = ("not_live", "not_owner", "stale", "unnamed")
 #: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].
 DUAL_WINDOW_S = 0.5
-
-
-def parse_alive_key(key: str) -> tuple[str, str] | None:
-    """``(group, worker)`` of a controller token ``lodestar/alive/controller/[{group}/]{worker}``.
-
-    A key with one segment after the prefix is in the default group ``""``;
-    anything else (not under the prefix, empty or more than two segments) is None.
-    """
-    head = P.ALIVE_CONTROLLER_PREFIX + "/"
-    if not key.startswith(head):
-        return None
-    parts = key[len(head):].split("/")
-    if len(parts) == 1 and parts[0]:
-        return "", parts[0]
-    if len(parts) == 2 and all(parts):
-        return parts[0], parts[1]
-    return None
 
 
 @dataclass

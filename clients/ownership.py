@@ -6,6 +6,9 @@ same owner for every robot, with no coordinator; adding or removing a worker mov
 of the robots. Controller workers use it to decide whom they command, robots (simulated robots, fleets) to
 decide whose commands they follow: one rule, one module.
 
+Workers announce themselves with liveliness tokens ``lodestar/alive/controller/[{group}/]{worker}``
+(`alive_key`); the default group ``""`` keeps the one-segment key of a single controller.
+
 The weight of (robot, worker) is the first 8 bytes of BLAKE2b over ``group/worker/robot``, so it is stable
 across processes, machines and Python versions (unlike `hash`). Pure Python, no Zenoh import.
 
@@ -24,7 +27,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from hashlib import blake2b
 
-__all__ = ["owner", "owners", "weight"]
+from clients import protocol as wire
+
+__all__ = ["alive_key", "owner", "owners", "parse_alive_key", "watch_key", "weight"]
 
 
 def weight(robot: str, worker: str, group: str = "") -> int:
@@ -49,3 +54,35 @@ def owners(robots: Iterable[str], workers: Iterable[str], group: str = "") -> di
     if not ws:
         return {}
     return {r: owner(r, ws, group) for r in robots}  # type: ignore[misc]
+
+
+def alive_key(worker: str, group: str = "") -> str:
+    """The liveliness key of ``worker`` in ``group``: ``lodestar/alive/controller/[{group}/]{worker}``."""
+    if not group:
+        return wire.alive_controller_key(worker)
+    group = wire.check_id(group, "workers group")
+    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{group}/{wire.check_id(worker, 'node id')}"
+
+
+def watch_key(group: str = "") -> str:
+    """The key expression of every worker token of ``group`` (one segment per worker, groups apart)."""
+    if not group:
+        return wire.ALIVE_CONTROLLER_SUB
+    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{wire.check_id(group, 'workers group')}/*"
+
+
+def parse_alive_key(key: str) -> tuple[str, str] | None:
+    """``(group, worker)`` of a controller token ``lodestar/alive/controller/[{group}/]{worker}``.
+
+    A key with one segment after the prefix is in the default group ``""``; anything else (not under
+    the prefix, empty, or more than two segments) is None.
+    """
+    head = wire.ALIVE_CONTROLLER_PREFIX + "/"
+    if not key.startswith(head):
+        return None
+    parts = key[len(head):].split("/")
+    if len(parts) == 1 and parts[0]:
+        return "", parts[0]
+    if len(parts) == 2 and all(parts):
+        return parts[0], parts[1]
+    return None

@@ -46,6 +46,7 @@ import numpy as np
 
 from clients import ownership
 from clients import protocol as wire
+from clients.ownership import alive_key, parse_alive_key, watch_key
 
 __all__ = ["PEERS_PREFIX", "PEERS_SUB", "Shard", "alive_key", "decode_peers", "encode_peers",
            "parse_alive_key", "watch_key"]
@@ -90,34 +91,6 @@ def decode_peers(payload: bytes) -> tuple[float, list[str], np.ndarray]:
 
 #: Goals of other workers' robots kept per worker by default.
 SHELF_SIZE = 20_000
-
-
-def alive_key(worker: str, group: str = "") -> str:
-    """The liveliness key of ``worker`` in ``group``: ``lodestar/alive/controller/[{group}/]{worker}``."""
-    if not group:
-        return wire.alive_controller_key(worker)
-    group = wire.check_id(group, "workers group")
-    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{group}/{wire.check_id(worker, 'node id')}"
-
-
-def watch_key(group: str = "") -> str:
-    """The key expression of every worker token of ``group`` (one segment per worker, groups apart)."""
-    if not group:
-        return wire.ALIVE_CONTROLLER_SUB
-    return f"{wire.ALIVE_CONTROLLER_PREFIX}/{wire.check_id(group, 'workers group')}/*"
-
-
-def parse_alive_key(key: str) -> tuple[str, str] | None:
-    """``(group, worker)`` of a controller token key, None for anything else (same rule as the robots')."""
-    head = wire.ALIVE_CONTROLLER_PREFIX + "/"
-    if not key.startswith(head):
-        return None
-    parts = key[len(head):].split("/")
-    if len(parts) == 1 and parts[0]:
-        return "", parts[0]
-    if len(parts) == 2 and all(parts):
-        return parts[0], parts[1]
-    return None
 
 
 class Shard:
