@@ -23,8 +23,10 @@ from planning.controller import STATES, Controller, ControllerParams, Tracks
 from planning.guidance import plan_waypoints
 from planning.kinematics import integrate
 from planning.scenario import ObstacleScript, Scenario
+from planning.vocabulary import Mode, RobotState
 
 __all__ = [
+    "SIM_STATES",
     "RobotMetrics",
     "ScenarioResult",
     "SimLog",
@@ -35,6 +37,9 @@ __all__ = [
     "run_scenario",
     "run_scenarios",
 ]
+
+#: State names of `SimLog.state` codes: the controller's, then "waiting" (held by fleet coordination).
+SIM_STATES: tuple[str, ...] = STATES if RobotState.WAITING in STATES else (*STATES, RobotState.WAITING.value)
 
 #: Response: the command turns more than this away from the attraction alone [deg] (DESIGN section 7).
 RESPONSE_DEG = 5.0
@@ -59,7 +64,8 @@ class SimLog:
     track_radius : ndarray (M,)      [m]
     track_pos : ndarray (T, M, 2)    obstacle positions [m]; NaN while absent
     track_start : ndarray (M,)       time [s] each obstacle started moving (its trigger); NaN if never
-    state : ndarray (T, N) int       controller state codes (index into `planning.controller.STATES`)
+    state : ndarray (T, N) int       state codes (index into `SIM_STATES`: the controller's, or
+                                     "waiting" while fleet coordination holds the robot)
     paths : list of ndarray (K, 2)   each robot's last waypoint path [m] (for drawing)
     safety_changed : ndarray (T, N) bool or None
                                      the safety layer changed the command at that control step
@@ -157,6 +163,9 @@ class ScenarioResult:
     step_cpu_ms : ndarray (S,)       thread CPU time [ms] of each `Controller.step` call of the
                                      lockstep batch this scenario ran in (one call serves every
                                      scenario of the batch; run a scenario alone to time it alone)
+    coordination : dict or None      fleet coordination's figures (`planning.traffic`): thread CPU
+                                     time [ms] of each new goal (``goal_ms``) and of each update
+                                     (``update_ms``), and ``waits`` (robots ever held); None when off
     """
 
     name: str
@@ -166,6 +175,7 @@ class ScenarioResult:
     sim_time: float
     log: SimLog = field(repr=False)
     step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    coordination: dict | None = field(default=None, repr=False)
 
     @property
     def success(self) -> bool:
@@ -192,7 +202,7 @@ def plan_robot_path(grid, start, goal, radius: float, params: ControllerParams) 
 _plan = plan_robot_path  # the former private name (tests/planning/test_crowd_scenarios.py imports it)
 
 
-def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResult:
+def run_scenario(scenario: Scenario, *, mode: str | None = None, coordination: bool = True) -> ScenarioResult:
     """Run a scenario deterministically in simulated time.
 
     Parameters
@@ -201,6 +211,8 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
         From `planning.scenario.load_scenario`.
     mode : str, optional
         Controller mode overriding the scenario's.
+    coordination : bool
+        Fleet traffic coordination (`planning.traffic`) in every mode but ``apf`` (default on).
 
     Returns
     -------
@@ -225,7 +237,7 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None) -> ScenarioResu
     >>> res.success, round(res.robots[0].time_to_goal, 2), res.final_state
     (True, 4.6, ['reached'])
     """
-    return run_scenarios([scenario], mode=mode)[0]
+    return run_scenarios([scenario], mode=mode, coordination=coordination)[0]
 
 
 def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
@@ -235,7 +247,8 @@ def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
             tuple(sorted(shared.items())))
 
 
-def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list[ScenarioResult]:
+def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
+                  coordination: bool = True) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -245,6 +258,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
         Controller mode for all of them; by default each scenario's own (a
         batch may mix modes: ``dataclasses.replace(sc, mode=m)`` runs one
         scenario in several modes at once).
+    coordination : bool
+        Fleet traffic coordination in every mode but ``apf`` (`planning.traffic`; default on).
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -263,8 +278,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None) -> list
         batches.setdefault(_batch_key(sc, sc.controller_params(mode)), []).append(q)
     for members in batches.values():
         batch = [scenarios[q] for q in members]
-        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch]),
-                          strict=True):
+        for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch],
+                                              coordination), strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -273,17 +288,25 @@ class _World:
     """One scenario's bookkeeping inside a batch; its robots are rows ``sl`` of the batch arrays."""
 
     def __init__(self, sc: Scenario, g: int, row: int, ctrl: Controller, params: ControllerParams,
-                 mode: str) -> None:
+                 mode: str, coordination: bool = False) -> None:
         self.sc, self.g, self.mode = sc, g, mode
         specs = sc.robots
         self.ids = [r.id for r in specs]
         self.keys = [f"{g}/{r.id}" for r in specs]
         self.n = len(specs)
         self.sl = slice(row, row + self.n)
+        self.traffic = None
+        self.planned: dict[str, np.ndarray] = {}
+        if coordination and mode != Mode.APF and specs:
+            from planning.traffic.sim import SimTraffic
+
+            self.traffic = SimTraffic(sc.grid, max(r.radius for r in specs), params)
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
-            ctrl.set_path(key, plan_robot_path(sc.grid, r.start, r.goal, r.radius, params))
+            wp = plan_robot_path(sc.grid, r.start, r.goal, r.radius, params)
+            self.planned[key] = wp
+            ctrl.set_path(key, self.traffic.new_goal(r.id, wp, 0.0, r.max_speed) if self.traffic else wp)
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]
@@ -294,13 +317,13 @@ class _World:
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
+def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
     ctrl = Controller(params, scs[0].grid)
     worlds: list[_World] = []
     row = 0
     for g, (sc, mode) in enumerate(zip(scs, modes, strict=True)):
-        worlds.append(_World(sc, g, row, ctrl, params, mode))
+        worlds.append(_World(sc, g, row, ctrl, params, mode, coordination))
         row += worlds[-1].n
     n = row
     specs = [r for sc in scs for r in sc.robots]
@@ -323,13 +346,14 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
     T_att = np.full((S, n, 2), np.nan)
     T_state = np.zeros((S, n), np.int64)
     T_safe = np.zeros((S, n), bool)
-    planned = np.asarray([_polyline_length(ctrl.path(key)) for key in keys], float)
+    planned = np.asarray([_polyline_length(w.planned.get(key, ctrl.path(key))) for w in worlds for key in w.keys],
+                         float)
     step_ms: list[float] = []
     cmd = np.zeros((n, 2))
     codes = np.zeros(n, np.int64)
     moving = np.ones(n, bool)
     stuck_since = np.full(n, np.inf)
-    code_of = {s: k for k, s in enumerate(STATES)}
+    code_of = {s: k for k, s in enumerate(SIM_STATES)}
     reached_c, failed_c, stuck_c = code_of["reached"], code_of["failed"], code_of["stuck"]
     live = list(worlds)
     for k in range(S):
@@ -365,6 +389,9 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
             step_ms.append((time.thread_time() - c0) * 1e3)
             T_safe[k, rows] = out.safety_changed
             codes[rows] = [code_of[s] for s in out.state]
+            for w in live:
+                if w.traffic is not None:
+                    w.traffic.after_step(ctrl, w, t, pos, out, codes, code_of)
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
             T_att[k, rows] = out.f_att
@@ -395,8 +422,8 @@ def _run_batch(scs: list[Scenario], modes: list[str]) -> list[ScenarioResult]:
         )
         metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
         results.append(ScenarioResult(sc.name, w.mode, metrics,
-                                      [STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
-                                      np.asarray(step_ms)))
+                                      [SIM_STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
+                                      np.asarray(step_ms), w.traffic.summary() if w.traffic else None))
     return results
 
 

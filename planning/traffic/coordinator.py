@@ -1,0 +1,492 @@
+"""Fleet traffic coordination: robots take turns in passages too narrow for two (issue 10).
+
+The coordinator sits between the global planner and the local controller. It keeps each robot's full
+route to its goal and hands the controller either that route or, while the robot must wait for its turn
+at a passage, a *hold path*: the route up to just before the passage's mouth, then a leg to a wait
+point beside the mouth, off the passage's axis (`planning.traffic.passages.PassageMap.wait_slots`). The
+controller brings the robot there and holds it; the control law is unchanged. When the robot's turn
+comes it gets its route again.
+
+Method. Each passage is a resource reserved by robots over a time interval (the reservation table of
+prioritized planning on a graph of passages, the resource view of safe-interval planning: Phillips and
+Likhachev, "SIPP: Safe interval path planning for dynamic environments", ICRA 2011), executed the way an
+action-dependency graph executes a multi-robot plan (Hoenig et al., "Persistent and robust execution of
+MAPF schedules in warehouses", RA-L 2019): a robot enters only after every earlier conflicting
+reservation of that passage has been released, whatever the clock says, so delays never turn into
+collisions or deadlocks. Details:
+
+- a route's crossings come from `PassageMap.crossings`; robots on an open floor have none and are left
+  alone (the layer costs nothing there);
+- a robot *requests* its next passage when it is within ``grant_distance`` of the mouth; requests are
+  served first come, first served by request time (so priority rotates with waiting time: a robot that
+  has waited longest goes next, and no robot starves);
+- a request is granted when every robot holding the passage goes the same way (same entry and exit
+  mouths: a convoy) and no earlier request conflicts; a granted robot holds the passage until its
+  centre is ``clear_distance`` past the exit mouth;
+- robots never wait inside a passage for another one: the wide areas between passages hold the wait
+  points, so the waits-for relation only points at robots inside passages, which are moving out: no
+  cycle, no deadlock (a robot whose goal lies inside a passage holds it until it gets a new goal);
+- repair: a granted robot that falls behind its timed plan by ``late_slack`` before entering, while
+  another robot waits, loses its grant and requests again (behind the waiting one); a robot pushed more
+  than ``off_route`` off its route is given a new route (planned from where it is); a controller replan
+  or a new goal replaces the route and its reservations.
+
+`Coordinator.timed_plan` gives each robot's plan with times (``(x, y, t)``, the caller's clock) for
+viewers (``TimedPlan`` on ``lodestar/plan/{robot}``). Pure and single-threaded: the simulator drives it
+in simulated time, the node from one worker thread (`service.coordination`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planning.grid import OccupancyGrid
+from planning.guidance import plan_waypoints, segment_clear
+from planning.traffic.passages import Crossing, PassageMap, passage_map, point_at
+
+__all__ = ["Coordinator", "PathChange", "TrafficParams"]
+
+
+@dataclass(frozen=True)
+class TrafficParams:
+    """Parameters of the coordinator (distances [m], times [s]).
+
+    Attributes
+    ----------
+    margin : float
+        Width beyond two robot diameters that two robots need to pass (0.1 m).
+    grant_distance : float
+        Route distance before a passage's entry at which a robot requests it (3 m: at 0.5 m/s, 6 s
+        ahead, enough to be told to hold before the controller brakes for the wait point).
+    back_off : float or None
+        Where a waiting robot leaves its route: this far before the entry (default r + 0.3 m).
+    clear_distance : float or None
+        How far past the exit mouth a robot's centre must be before the passage is free (default 2 r +
+        0.1 m: its disc is out and the next robot does not meet it at the mouth).
+    late_slack : float
+        A granted robot later than this past its expected entry loses the grant if another waits (8 s).
+    off_route : float
+        A robot farther than this from its route gets a new route (1.5 m).
+    speed_factor : float
+        Nominal speed of the timed plans, as a fraction of each robot's ``max_speed`` (0.8).
+    path_clearance : float
+        Added to the radius when the coordinator plans a repair route (the controller's, 0.1 m).
+    """
+
+    margin: float = 0.1
+    grant_distance: float = 3.0
+    back_off: float | None = None
+    clear_distance: float | None = None
+    late_slack: float = 8.0
+    off_route: float = 1.5
+    speed_factor: float = 0.8
+    path_clearance: float = 0.1
+
+
+@dataclass(frozen=True)
+class PathChange:
+    """A new controller path for one robot (K, 2) [m]; ``hold`` when it ends at a wait point."""
+
+    robot: str
+    path: np.ndarray
+    hold: bool
+
+
+@dataclass
+class _Robot:
+    id: str
+    radius: float
+    speed: float
+    goal: np.ndarray
+    route: np.ndarray
+    cum: np.ndarray
+    crossings: list[Crossing]
+    nxt: int = 0
+    granted: bool = False
+    s: float = 0.0
+    t_req: float | None = None
+    t_grant: float = 0.0
+    eta_grant: float = 0.0
+    slot: tuple[int, int] | None = None
+    hold: bool = False
+    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    hold_point: np.ndarray | None = None
+
+    @property
+    def pending(self) -> Crossing | None:
+        return self.crossings[self.nxt] if self.nxt < len(self.crossings) else None
+
+
+class Coordinator:
+    """Turn-taking in narrow passages for a fleet on one map (see the module docstring).
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The static map.
+    radius : float
+        The fleet's largest robot radius [m] (passages are found for it).
+    params : TrafficParams, optional
+
+    Examples
+    --------
+    Two robots meeting head-on in a 0.9 m corridor: the first to ask goes, the other holds at a wait
+    point beside the mouth, and follows once the first is through.
+
+    >>> from planning.scenario import grid_from_rects
+    >>> g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    >>> co = Coordinator(g, 0.25)
+    >>> a = co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
+    >>> b = co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
+    >>> a.hold, b.hold, co.waiting_for("b")
+    (False, True, 'a')
+    """
+
+    def __init__(self, grid: OccupancyGrid, radius: float, params: TrafficParams | None = None) -> None:
+        self.grid = grid
+        self.params = params or TrafficParams()
+        self.radius = float(radius)
+        self.pm: PassageMap = passage_map(grid, self.radius, margin=self.params.margin)
+        self._robots: dict[str, _Robot] = {}
+        self._holders: dict[int, dict[str, tuple[int, int]]] = {}   # passage -> robot -> direction
+        self._requests: dict[int, dict[str, float]] = {}              # passage -> robot -> t_req
+        self._slots: dict[int, dict[str, int]] = {}                   # mouth -> robot -> slot index
+        self._blocked = grid.inflated(self.radius)
+        r = self.radius
+        self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
+        self.clear_distance = (self.params.clear_distance if self.params.clear_distance is not None
+                               else 2 * r + 0.1)
+
+    # ------------------------------------------------------------------ robots
+    @property
+    def passages(self) -> list[int]:
+        """The map's passage ids."""
+        return list(self.pm.passages)
+
+    def robots(self) -> list[str]:
+        return list(self._robots)
+
+    def set_goal(self, robot: str, route, *, t: float, max_speed: float, radius: float | None = None) -> PathChange:
+        """A robot got a new route (K, 2) [m] from the planner (start .. goal); returns its controller path.
+
+        Drops the robot's old reservations. A route starting inside a passage holds it at once (the
+        robot is already there). ``t`` [s] is the caller's clock.
+        """
+        self.remove(robot)
+        wp = np.asarray(route, float).reshape(-1, 2)
+        rb = _Robot(robot, float(radius or self.radius), float(max_speed), wp[-1].copy() if len(wp) else
+                    np.zeros(2), wp, np.zeros(0), [])
+        self._robots[robot] = rb
+        self._set_route(rb, wp)
+        c = rb.pending
+        if c is not None and c.mouth_in == 0:
+            self._grant(rb, t)
+        self._request_if_near(rb, t)
+        self._serve(t)
+        return self._change(rb, wp[0] if len(wp) else np.zeros(2), force=True)
+
+    def remove(self, robot: str) -> None:
+        """Forget a robot and free whatever it held or asked for."""
+        rb = self._robots.pop(robot, None)
+        if rb is None:
+            return
+        self._drop(rb)
+
+    def on_replan(self, robot: str, path, *, t: float) -> PathChange | None:
+        """The controller replanned a robot (stuck); adopt the new path as its route unless it was holding
+        (then the new path only leads to the same wait point). Keeps a grant whose passage the new route
+        still crosses first, the same way."""
+        rb = self._robots.get(robot)
+        if rb is None or rb.hold:
+            return None
+        return self._reroute(rb, np.asarray(path, float).reshape(-1, 2), t)
+
+    # ------------------------------------------------------------------ the periodic update
+    def update(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
+        """Advance the reservations to time ``t`` [s] given robots' positions (id -> (x, y) [m]).
+
+        Returns the controller paths that changed (released, held again, repaired). Robots without a
+        passage ahead are skipped in O(1).
+        """
+        changes: list[PathChange] = []
+        p = self.params
+        for rb in list(self._robots.values()):
+            c = rb.pending
+            if c is None or rb.id not in positions:
+                continue
+            pos = np.asarray(positions[rb.id], float)[:2]
+            rb.s, dist = self._project(rb, pos)
+            if not rb.hold and dist > p.off_route and not (rb.granted and rb.s >= c.s_in):
+                ch = self._repair(rb, pos, t)
+                if ch is not None:
+                    changes.append(ch)
+                continue
+            if rb.granted:
+                if c.mouth_out != 0 and rb.s > c.s_out + self.clear_distance:
+                    self._release(rb)
+                    rb.nxt += 1
+                    self._request_if_near(rb, t)
+                elif (rb.s < c.s_in and t > rb.t_grant + rb.eta_grant + p.late_slack
+                      and self._conflicting_requests(rb, c)):
+                    self._release(rb)
+                    rb.t_req = t
+                    self._requests.setdefault(c.passage, {})[rb.id] = t
+                    changes.append(self._change(rb, pos, force=True))
+            else:
+                self._request_if_near(rb, t)
+        for rb in self._serve(t):
+            if rb.id in positions:
+                changes.append(self._change(rb, np.asarray(positions[rb.id], float)[:2], force=True))
+        return changes
+
+    # ------------------------------------------------------------------ queries
+    def holding(self, robot: str) -> bool:
+        """True while the robot's controller path ends at a wait point (not at its goal)."""
+        rb = self._robots.get(robot)
+        return bool(rb is not None and rb.hold)
+
+    def waiting(self, robot: str) -> bool:
+        """True while the robot asked for a passage and waits for its turn (state ``waiting``)."""
+        rb = self._robots.get(robot)
+        return bool(rb is not None and rb.hold and rb.t_req is not None)
+
+    def waiting_for(self, robot: str) -> str | None:
+        """The robot this one waits for (one holding its passage the other way, else the earliest
+        conflicting request), or None."""
+        rb = self._robots.get(robot)
+        if rb is None or not rb.hold or rb.t_req is None:
+            return None
+        c = rb.pending
+        if c is None:
+            return None
+        for other, d in self._holders.get(c.passage, {}).items():
+            if not self._compatible(d, c.direction):
+                return other
+        for other, tq in sorted(self._requests.get(c.passage, {}).items(), key=lambda kv: (kv[1], kv[0])):
+            if other != rb.id and (tq, other) < (rb.t_req, rb.id):
+                return other
+        return None
+
+    def holders(self, passage: int) -> dict[str, tuple[int, int]]:
+        """Robots holding a passage now (granted, not yet clear of it), with their directions."""
+        return dict(self._holders.get(passage, {}))
+
+    def route(self, robot: str) -> np.ndarray:
+        """The robot's full route (K, 2) [m] to its goal."""
+        return self._robots[robot].route.copy()
+
+    def crossings(self, robot: str) -> list[Crossing]:
+        """The passages still ahead of the robot (the current one first)."""
+        rb = self._robots[robot]
+        return list(rb.crossings[rb.nxt:])
+
+    def timed_plan(self, robot: str, t: float) -> np.ndarray:
+        """The robot's plan (K, 3) as (x [m], y [m], t [s]) from time ``t``: its route from where it is,
+        at ``speed_factor`` x its max speed, with a stop at the wait point until the estimated end of
+        the conflicting passages ahead of it (the times are estimates; the order is what is kept)."""
+        rb = self._robots.get(robot)
+        if rb is None or len(rb.route) == 0:
+            return np.zeros((0, 3))
+        v = max(rb.speed * self.params.speed_factor, 1e-3)
+        s0 = rb.s
+        keep = rb.cum > s0
+        pts = np.vstack([point_at(rb.route, rb.cum, [s0]), rb.route[keep]])
+        ss = np.concatenate([[s0], rb.cum[keep]])
+        times = t + (ss - s0) / v
+        c = rb.pending
+        if rb.hold and c is not None:
+            wait = self._release_estimate(rb, c, t) - (t + max(c.s_in - s0, 0.0) / v)
+            if wait > 0:
+                times = np.where(ss >= c.s_in - self.back_off, times + wait, times)
+                k = int(np.searchsorted(ss, c.s_in - self.back_off))
+                cut = point_at(rb.route, rb.cum, [max(c.s_in - self.back_off, s0)])[0]
+                tc = t + max(c.s_in - self.back_off - s0, 0.0) / v
+                pts = np.vstack([pts[:k], [cut, cut], pts[k:]])
+                times = np.concatenate([times[:k], [tc, tc + wait], times[k:]])
+        return np.column_stack([pts, times])
+
+    # ------------------------------------------------------------------ internals
+    def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
+        rb.route = wp
+        rb.crossings, rb.cum = self.pm.crossings(wp) if len(wp) else ([], np.zeros(0))
+        rb.nxt, rb.s, rb.granted, rb.t_req = 0, 0.0, False, None
+
+    def _reroute(self, rb: _Robot, wp: np.ndarray, t: float) -> PathChange:
+        old = rb.pending if rb.granted else None
+        old_dir = old.direction if old is not None else None
+        self._drop(rb, keep_slot=False)
+        self._set_route(rb, wp)
+        c = rb.pending
+        if old is not None and c is not None and c.passage == old.passage and (
+                c.mouth_in == 0 or self._compatible(old_dir, c.direction)):
+            self._grant(rb, t)
+        elif c is not None and c.mouth_in == 0:
+            self._grant(rb, t)
+        self._request_if_near(rb, t)
+        self._serve(t)
+        return self._change(rb, wp[0], force=True)
+
+    def _repair(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
+        r = rb.radius
+        wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r + self.params.path_clearance)
+        if not wp.ok:
+            wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r)
+        if not wp.ok:
+            return None
+        return self._reroute(rb, wp.waypoints, t)
+
+    def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
+        for d in self._holders.values():
+            d.pop(rb.id, None)
+        for d in self._requests.values():
+            d.pop(rb.id, None)
+        if not keep_slot:
+            for d in self._slots.values():
+                d.pop(rb.id, None)
+            rb.slot = None
+
+    def _project(self, rb: _Robot, pos: np.ndarray) -> tuple[float, float]:
+        """Arc length [m] of the route point nearest ``pos`` near the last one, and the distance [m]."""
+        wp, cum = rb.route, rb.cum
+        if len(wp) < 2:
+            return 0.0, float(np.hypot(*(pos - wp[0]))) if len(wp) else 0.0
+        a, b = wp[:-1], wp[1:]
+        e = b - a
+        ee = np.einsum("ij,ij->i", e, e)
+        f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        q = a + f[:, None] * e
+        d = np.hypot(*(q - pos).T)
+        s = cum[:-1] + f * np.sqrt(ee)
+        window = (s >= rb.s - 1.0) & (s <= rb.s + 3.0)
+        d_w = np.where(window, d, np.inf)
+        k = int(np.argmin(d_w)) if np.isfinite(d_w).any() else int(np.argmin(d))
+        return float(max(s[k], 0.0)), float(d[k])
+
+    def _request_if_near(self, rb: _Robot, t: float) -> None:
+        c = rb.pending
+        if c is None or rb.granted or rb.t_req is not None:
+            return
+        if c.s_in - rb.s <= self.params.grant_distance:
+            rb.t_req = t
+            self._requests.setdefault(c.passage, {})[rb.id] = t
+
+    @staticmethod
+    def _compatible(a: tuple[int, int], b: tuple[int, int]) -> bool:
+        return a == b and 0 not in a
+
+    def _conflicting_requests(self, rb: _Robot, c: Crossing) -> bool:
+        for other in self._requests.get(c.passage, {}):
+            o = self._robots[other].pending
+            if other != rb.id and o is not None and not self._compatible(o.direction, c.direction):
+                return True
+        return False
+
+    def _grant(self, rb: _Robot, t: float) -> None:
+        c = rb.pending
+        assert c is not None
+        self._requests.get(c.passage, {}).pop(rb.id, None)
+        self._holders.setdefault(c.passage, {})[rb.id] = c.direction
+        rb.granted, rb.t_req, rb.t_grant = True, None, t
+        rb.eta_grant = max(c.s_in - rb.s, 0.0) / max(rb.speed * self.params.speed_factor, 1e-3)
+        if rb.slot is not None:
+            self._slots.get(rb.slot[0], {}).pop(rb.id, None)
+            rb.slot = None
+
+    def _release(self, rb: _Robot) -> None:
+        c = rb.pending
+        if c is not None:
+            self._holders.get(c.passage, {}).pop(rb.id, None)
+        rb.granted = False
+
+    def _serve(self, t: float) -> list[_Robot]:
+        """Grant requests first come, first served per passage; returns the robots just granted."""
+        out = []
+        for p, req in self._requests.items():
+            if not req:
+                continue
+            holders = self._holders.setdefault(p, {})
+            for rid, _tq in sorted(req.items(), key=lambda kv: (kv[1], kv[0])):
+                rb = self._robots[rid]
+                c = rb.pending
+                if c is None:
+                    continue
+                if all(self._compatible(d, c.direction) for d in holders.values()):
+                    self._grant(rb, t)
+                    out.append(rb)
+                else:
+                    break
+        return out
+
+    def _release_estimate(self, rb: _Robot, c: Crossing, t: float) -> float:
+        """When the robots ahead of ``rb`` in passage ``c.passage`` should be through [s]."""
+        end = t
+        for other, d in self._holders.get(c.passage, {}).items():
+            o = self._robots[other]
+            oc = o.pending
+            if oc is None or self._compatible(d, c.direction):
+                continue
+            v = max(o.speed * self.params.speed_factor, 1e-3)
+            end = max(end, t + max(oc.s_out + self.clear_distance - o.s, 0.0) / v)
+        for other, tq in self._requests.get(c.passage, {}).items():
+            if other == rb.id or rb.t_req is None or (tq, other) >= (rb.t_req, rb.id):
+                continue
+            o = self._robots[other]
+            oc = o.pending
+            if oc is not None:
+                v = max(o.speed * self.params.speed_factor, 1e-3)
+                end = max(end, t + (oc.s_out + self.clear_distance - o.s) / v)
+        return end
+
+    def _change(self, rb: _Robot, pos: np.ndarray, force: bool = False) -> PathChange:
+        """Recompute the robot's controller path (to its first passage not granted, else its goal)."""
+        wp, cum = rb.route, rb.cum
+        if len(wp) == 0:
+            rb.path, rb.hold = wp, False
+            return PathChange(rb.id, wp, False)
+        target = None
+        k = rb.nxt + (1 if rb.granted else 0)
+        if k < len(rb.crossings):
+            target = rb.crossings[k]
+        pos = np.asarray(pos, float)
+        s = rb.s
+        if target is None:
+            keep = cum > s + 1e-9
+            path = np.vstack([pos, point_at(wp, cum, [s]), wp[keep]])
+            rb.hold = False
+        else:
+            s_cut = max(target.s_in - self.back_off, 0.0)
+            cut = point_at(wp, cum, [max(s_cut, s)])[0]
+            mid = wp[(cum > s + 1e-9) & (cum < s_cut - 1e-9)]
+            slot = self._slot_for(rb, target, cut)
+            tail = [cut] if slot is None else [cut, slot]
+            if s >= s_cut - 1.0 and slot is not None and segment_clear(self.grid, pos, slot,
+                                                                         blocked=self._blocked):
+                path = np.vstack([pos, slot])   # beside the mouth already: straight to the wait point
+            else:
+                path = np.vstack([pos, point_at(wp, cum, [s]), *([mid] if len(mid) else []), tail])
+            rb.hold = True
+        # drop repeated points (the controller's first anchor is the second waypoint)
+        keep = np.ones(len(path), bool)
+        keep[1:] = np.hypot(*np.diff(path, axis=0).T) > 1e-6
+        path = path[keep]
+        rb.path = path
+        return PathChange(rb.id, path, rb.hold)
+
+    def _slot_for(self, rb: _Robot, c: Crossing, cut: np.ndarray) -> np.ndarray | None:
+        if c.mouth_in == 0:
+            return None
+        slots = self.pm.wait_slots(c.mouth_in)
+        taken = self._slots.setdefault(c.mouth_in, {})
+        if rb.slot is not None and rb.slot[0] == c.mouth_in:
+            return slots[rb.slot[1]]
+        used = set(taken.values())
+        for k, q in enumerate(slots):
+            if k in used:
+                continue
+            if segment_clear(self.grid, cut, q, blocked=self._blocked):
+                taken[rb.id] = k
+                rb.slot = (c.mouth_in, k)
+                return q
+        return None

@@ -1,0 +1,276 @@
+"""Narrow passages of a map: where two robots cannot pass each other, found from the grid's clearance.
+
+A robot of radius r has its centre only where the clearance (distance to the nearest blocked cell's
+square) exceeds r (DESIGN 2's inflation). Two robots can pass side by side only where a disc of radius
+``R = 2 r + margin / 2`` fits in free space (a passage at least two diameters plus ``margin`` wide). The
+**open** set is the union of all such discs, shrunk by r (the centres of robots that stand inside one):
+a morphological opening of free space computed with two Euclidean distance transforms
+(`scipy.ndimage.distance_transform_edt`). The robot-feasible cells outside the open set are **narrow**;
+each 8-connected component of them is a passage, and each cluster of its cells touching the open set is
+one of its **mouths**. A component with one mouth and almost no area is a pocket in a room's corner,
+not a passage, and is dropped.
+
+A robot's route crosses a sequence of passages (`PassageMap.crossings`), each entered by one mouth and
+left by another; two robots in the same passage are compatible when they enter and leave by the same
+mouths (a convoy), otherwise at most one of them may be inside (`planning.traffic.coordinator`).
+
+Everything here is pure (numpy in, numpy out) and computed once per map and radius.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from planning.grid import OccupancyGrid
+from planning.guidance import segment_clear
+
+__all__ = ["Crossing", "PassageMap", "passage_map"]
+
+_EIGHT = np.ones((3, 3), bool)
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """One stretch of a route through a passage.
+
+    Attributes
+    ----------
+    passage : int
+        Passage id (1-based label of `PassageMap.label`).
+    s_in, s_out : float
+        Arc length [m] along the route where its centre enters and leaves the passage.
+    mouth_in, mouth_out : int
+        Mouth ids (labels of `PassageMap.mouth`) it enters and leaves by; 0 when the route starts
+        (``mouth_in``) or ends (``mouth_out``) inside the passage.
+    """
+
+    passage: int
+    s_in: float
+    s_out: float
+    mouth_in: int
+    mouth_out: int
+
+    @property
+    def direction(self) -> tuple[int, int]:
+        """(mouth_in, mouth_out): robots with equal directions may share the passage."""
+        return (self.mouth_in, self.mouth_out)
+
+
+@dataclass
+class PassageMap:
+    """The narrow passages of one grid for robots of one radius (see the module docstring).
+
+    Attributes
+    ----------
+    grid : OccupancyGrid
+    radius : float               robot radius r [m]
+    margin : float               extra width [m] two robots need to pass (R = 2 r + margin / 2)
+    clearance : ndarray (H, W)   distance [m] from each cell centre to the nearest blocked cell's square
+    open : ndarray (H, W) bool   centres of robots that have room to be passed
+    label : ndarray (H, W) int   passage id of each narrow cell, 0 elsewhere
+    mouth : ndarray (H, W) int   mouth id of each mouth cell, 0 elsewhere
+    mouth_passage : dict         mouth id -> passage id
+    passages : list of int       the passage ids (pockets dropped)
+    """
+
+    grid: OccupancyGrid
+    radius: float
+    margin: float
+    clearance: np.ndarray
+    open: np.ndarray
+    label: np.ndarray
+    mouth: np.ndarray
+    mouth_passage: dict[int, int]
+    passages: list[int]
+    _nearest_mouth: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
+    _slots: dict = field(repr=False, default_factory=dict)
+
+    # ------------------------------------------------------------------ queries
+    def cell_label(self, pts: np.ndarray) -> np.ndarray:
+        """Passage id (0: none) at world points (P, 2) [m]; points off the map give 0."""
+        g = self.grid
+        c = g.world_to_cells(np.asarray(pts, float).reshape(-1, 2))
+        ok = (c[:, 0] >= 0) & (c[:, 0] < g.width) & (c[:, 1] >= 0) & (c[:, 1] < g.height)
+        out = np.zeros(len(c), np.int64)
+        out[ok] = self.label[c[ok, 1], c[ok, 0]]
+        return out
+
+    def mouth_at(self, pt) -> int:
+        """The mouth id nearest to world point ``pt`` [m] (the mouth cell there, else the nearest one)."""
+        g = self.grid
+        i, j = g.world_to_cell(float(pt[0]), float(pt[1]))
+        i, j = min(max(i, 0), g.width - 1), min(max(j, 0), g.height - 1)
+        m = int(self.mouth[j, i])
+        if m:
+            return m
+        if self._nearest_mouth is None:
+            if not self.mouth.any():
+                return 0
+            _, idx = ndimage.distance_transform_edt(self.mouth == 0, return_indices=True)
+            self._nearest_mouth = self.mouth[idx[0], idx[1]]
+        return int(self._nearest_mouth[j, i])
+
+    def crossings(self, route: np.ndarray, *, merge_gap: float | None = None) -> tuple[list[Crossing], np.ndarray]:
+        """The passages a route (K, 2) [m] crosses, in order, and its cumulative arc lengths (K,) [m].
+
+        The route is sampled every half cell; a run of samples in one passage is one crossing, and two
+        runs in the same passage less than ``merge_gap`` [m] apart (default 2 r) are merged (a route
+        that grazes the open set inside a passage does not leave it). An empty route has none.
+        """
+        wp = np.asarray(route, float).reshape(-1, 2)
+        if len(wp) == 0:
+            return [], np.zeros(0)
+        seg = np.hypot(*np.diff(wp, axis=0).T) if len(wp) > 1 else np.zeros(0)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        total = float(cum[-1])
+        h = 0.5 * self.grid.resolution
+        s = np.linspace(0.0, total, max(2, int(math.ceil(total / h)) + 1)) if total > 0 else np.zeros(1)
+        pts = point_at(wp, cum, s)
+        lab = self.cell_label(pts)
+        gap = 2.0 * self.radius if merge_gap is None else merge_gap
+        runs: list[list] = []  # [passage, k0, k1]
+        k = 0
+        n = len(s)
+        while k < n:
+            p = int(lab[k])
+            if p == 0:
+                k += 1
+                continue
+            k1 = k
+            while k1 + 1 < n and lab[k1 + 1] == p:
+                k1 += 1
+            if runs and runs[-1][0] == p and s[k] - s[runs[-1][2]] < gap:
+                runs[-1][2] = k1
+            else:
+                runs.append([p, k, k1])
+            k = k1 + 1
+        out = []
+        for p, k0, k1 in runs:
+            m_in = 0 if k0 == 0 else self.mouth_at(pts[k0])
+            m_out = 0 if k1 == n - 1 else self.mouth_at(pts[k1])
+            out.append(Crossing(int(p), float(s[k0]), float(s[k1]), m_in, m_out))
+        return out, cum
+
+    def wait_slots(self, mouth: int) -> np.ndarray:
+        """Wait points (S, 2) [m] outside a mouth, nearest first, off the passage's axis.
+
+        Candidates lie on a lattice ``c + a u + b v`` (c the mouth's centre, u pointing out of the
+        passage, v across it) spaced ``2 r + 0.2`` m, with ``|b| >= `` one spacing so that a robot
+        leaving the passage along its axis passes beside the waiting ones; each must be in the open
+        set with ``r + 0.15`` m of clearance and in straight sight (inflated by r) of the mouth's
+        centre. Cached per mouth.
+        """
+        got = self._slots.get(mouth)
+        if got is not None:
+            return got
+        g = self.grid
+        r = self.radius
+        jj, ii = np.nonzero(self.mouth == mouth)
+        if len(ii) == 0:
+            self._slots[mouth] = np.zeros((0, 2))
+            return self._slots[mouth]
+        cells = g.cells_to_world(np.column_stack([ii, jj]))
+        c = cells.mean(axis=0)
+        p = self.mouth_passage[mouth]
+        pj, pi = np.nonzero(self.label == p)
+        pw = g.cells_to_world(np.column_stack([pi, pj]))
+        near = np.hypot(*(pw - c).T) < 1.5
+        inner = pw[near].mean(axis=0) if near.any() else pw.mean(axis=0)
+        u = c - inner
+        nu = float(np.hypot(*u))
+        u = u / nu if nu > 1e-9 else np.array([1.0, 0.0])
+        v = np.array([-u[1], u[0]])
+        sp = 2.0 * r + 0.2
+        cand = []
+        for a in np.arange(0, 5) * sp + (r + 0.3):
+            for b in (1, -1, 2, -2, 3, -3):
+                cand.append(c + a * u + b * sp * v)
+        cand = np.asarray(cand)
+        cand = cand[np.argsort(np.hypot(*(cand - c).T), kind="stable")]
+        ok = []
+        blocked = g.inflated(r)
+        for q in cand:
+            i, j = g.world_to_cell(*q)
+            if not g.in_bounds(i, j) or not self.open[j, i] or self.clearance[j, i] < r + 0.15:
+                continue
+            if not segment_clear(g, c, q, blocked=blocked):
+                continue
+            ok.append(q)
+        self._slots[mouth] = np.asarray(ok).reshape(-1, 2)
+        return self._slots[mouth]
+
+
+def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points (P, 2) [m] at arc lengths ``s`` (P,) [m] along a polyline ``wp`` (K, 2) with cumulative
+    lengths ``cum`` (K,); clipped to its ends."""
+    s = np.clip(np.asarray(s, float), 0.0, cum[-1] if len(cum) else 0.0)
+    if len(wp) == 1:
+        return np.repeat(wp, len(np.atleast_1d(s)), axis=0)
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(wp) - 2)
+    L = cum[k + 1] - cum[k]
+    f = np.where(L > 0, (s - cum[k]) / np.where(L > 0, L, 1.0), 0.0)
+    return wp[k] + f[:, None] * (wp[k + 1] - wp[k])
+
+
+def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> PassageMap:
+    """The `PassageMap` of ``grid`` for robots of ``radius`` [m] (cached on the grid).
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+    radius : float
+        Robot radius r [m] (the fleet's largest).
+    margin : float
+        Extra width [m] beyond two diameters that two robots need to pass each other.
+
+    Examples
+    --------
+    A 0.9 m corridor between two rooms is one passage with two mouths for 0.25 m robots:
+
+    >>> from planning.scenario import grid_from_rects
+    >>> g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    >>> pm = passage_map(g, 0.25)
+    >>> pm.passages, sorted(pm.mouth_passage.values())
+    ([1], [1, 1])
+    """
+    if not (radius > 0 and math.isfinite(radius)):
+        raise ValueError(f"radius must be > 0 m, got {radius!r}")
+
+    def compute() -> PassageMap:
+        res = grid.resolution
+        clear = grid.distance_field() - 0.5 * res
+        feasible = clear > radius
+        R = 2.0 * radius + 0.5 * margin
+        wide = clear >= R
+        if wide.any():
+            d_wide = ndimage.distance_transform_edt(~wide) * res
+            open_ = feasible & (d_wide <= (R - radius) + 0.5 * res)
+        else:
+            open_ = np.zeros_like(feasible)
+        narrow = feasible & ~open_
+        lab, n = ndimage.label(narrow, structure=_EIGHT)
+        touch = narrow & ndimage.binary_dilation(open_, structure=_EIGHT)
+        mlab, nm = ndimage.label(touch, structure=_EIGHT)
+        mouth_passage: dict[int, int] = {}
+        if nm:
+            idx = ndimage.labeled_comprehension(lab, mlab, np.arange(1, nm + 1), np.max, np.int64, 0)
+            mouth_passage = {int(m): int(p) for m, p in zip(range(1, nm + 1), idx, strict=True)}
+        n_mouths = np.zeros(n + 1, np.int64)
+        for p in mouth_passage.values():
+            n_mouths[p] += 1
+        area = np.bincount(lab.ravel(), minlength=n + 1) * res * res
+        keep = [p for p in range(1, n + 1) if n_mouths[p] >= 2 or area[p] >= 0.5 * (2 * radius) ** 2]
+        drop = np.ones(n + 1, bool)
+        drop[keep] = False
+        drop[0] = True
+        lab[drop[lab]] = 0
+        for m in [m for m, p in mouth_passage.items() if drop[p]]:
+            del mouth_passage[m]
+        mlab[~np.isin(mlab, list(mouth_passage))] = 0
+        return PassageMap(grid, float(radius), float(margin), clear, open_, lab, mlab, mouth_passage, keep)
+
+    return grid.cached(("traffic-passages", round(float(radius), 6), round(float(margin), 6)), compute)
