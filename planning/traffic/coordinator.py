@@ -66,7 +66,8 @@ class TrafficParams:
         How far past the exit mouth a robot's centre must be before the passage is free (default 2 r +
         0.1 m: its disc is out and the next robot does not meet it at the mouth).
     late_slack : float
-        A granted robot later than this past its expected entry loses the grant if another waits (8 s).
+        A granted robot later than this past its expected entry (counting the robots granted before it
+        that still have to enter), more than 1 m before the entry, loses the grant if another waits (10 s).
     off_route : float
         A robot farther than this from its route gets a new route (1.5 m).
     speed_factor : float
@@ -79,7 +80,7 @@ class TrafficParams:
     grant_distance: float = 3.0
     back_off: float | None = None
     clear_distance: float | None = None
-    late_slack: float = 8.0
+    late_slack: float = 10.0
     off_route: float = 1.5
     speed_factor: float = 0.8
     path_clearance: float = 0.1
@@ -228,7 +229,7 @@ class Coordinator:
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in and t > rb.t_grant + rb.eta_grant + p.late_slack
+                elif (rb.s < c.s_in - 1.0 and t > rb.t_grant + rb.eta_grant + p.late_slack
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
                     rb.t_req = t
@@ -387,9 +388,13 @@ class Coordinator:
         c = rb.pending
         assert c is not None
         self._requests.get(c.passage, {}).pop(rb.id, None)
-        self._holders.setdefault(c.passage, {})[rb.id] = c.direction
+        holders = self._holders.setdefault(c.passage, {})
+        # robots granted before it and not yet in enter first, one spacing (2 r + 0.5 m) apart
+        ahead = sum(1 for o in holders if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
+        holders[rb.id] = c.direction
         rb.granted, rb.t_req, rb.t_grant = True, None, t
-        rb.eta_grant = max(c.s_in - rb.s, 0.0) / max(rb.speed * self.params.speed_factor, 1e-3)
+        v = max(rb.speed * self.params.speed_factor, 1e-3)
+        rb.eta_grant = (max(c.s_in - rb.s, 0.0) + ahead * (2 * rb.radius + 0.5)) / v
         if rb.slot is not None:
             self._slots.get(rb.slot[0], {}).pop(rb.id, None)
             rb.slot = None
@@ -407,7 +412,20 @@ class Coordinator:
             if not req:
                 continue
             holders = self._holders.setdefault(p, {})
-            for rid, _tq in sorted(req.items(), key=lambda kv: (kv[1], kv[0])):
+            queue = sorted(req.items(), key=lambda kv: (kv[1], kv[0]))
+            if not holders:
+                # the passage is free: its earliest request opens a turn for every robot waiting to go
+                # the same way (a convoy); later arrivals queue behind the other side's waiting robots
+                head = self._robots[queue[0][0]].pending
+                d = head.direction if head is not None else None
+                for rid, _tq in queue:
+                    rb = self._robots[rid]
+                    c = rb.pending
+                    if c is not None and (rid == queue[0][0] or (d is not None and self._compatible(c.direction, d))):
+                        self._grant(rb, t)
+                        out.append(rb)
+                continue
+            for rid, _tq in queue:  # held: only robots with no earlier conflicting request may join
                 rb = self._robots[rid]
                 c = rb.pending
                 if c is None:
