@@ -113,7 +113,7 @@ class _Robot:
     slot: tuple[int, int] | None = None
     hold: bool = False
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    hold_point: np.ndarray | None = None
+    t_s: float = 0.0
 
     @property
     def pending(self) -> Crossing | None:
@@ -218,7 +218,7 @@ class Coordinator:
             if c is None or rb.id not in positions:
                 continue
             pos = np.asarray(positions[rb.id], float)[:2]
-            rb.s, dist = self._project(rb, pos)
+            rb.s, dist = self._project(rb, pos, t)
             if not rb.hold and dist > p.off_route and not (rb.granted and rb.s >= c.s_in):
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
@@ -313,6 +313,7 @@ class Coordinator:
         rb.route = wp
         rb.crossings, rb.cum = self.pm.crossings(wp) if len(wp) else ([], np.zeros(0))
         rb.nxt, rb.s, rb.granted, rb.t_req = 0, 0.0, False, None
+        rb.t_s = -np.inf
 
     def _reroute(self, rb: _Robot, wp: np.ndarray, t: float) -> PathChange:
         old = rb.pending if rb.granted else None
@@ -348,8 +349,9 @@ class Coordinator:
                 d.pop(rb.id, None)
             rb.slot = None
 
-    def _project(self, rb: _Robot, pos: np.ndarray) -> tuple[float, float]:
-        """Arc length [m] of the route point nearest ``pos`` near the last one, and the distance [m]."""
+    def _project(self, rb: _Robot, pos: np.ndarray, t: float) -> tuple[float, float]:
+        """Arc length [m] of the route point nearest ``pos`` near the last one, and the distance [m]:
+        within 1 m back and as far ahead as the robot could have gone since the last update (+ 3 m)."""
         wp, cum = rb.route, rb.cum
         if len(wp) < 2:
             return 0.0, float(np.hypot(*(pos - wp[0]))) if len(wp) else 0.0
@@ -360,7 +362,9 @@ class Coordinator:
         q = a + f[:, None] * e
         d = np.hypot(*(q - pos).T)
         s = cum[:-1] + f * np.sqrt(ee)
-        window = (s >= rb.s - 1.0) & (s <= rb.s + 3.0)
+        ahead = 3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0)
+        rb.t_s = t
+        window = (s >= rb.s - 1.0) & (s <= rb.s + ahead)
         d_w = np.where(window, d, np.inf)
         k = int(np.argmin(d_w)) if np.isfinite(d_w).any() else int(np.argmin(d))
         return float(max(s[k], 0.0)), float(d[k])
