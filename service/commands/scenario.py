@@ -70,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "and obstacle publisher as separate processes; clients.live), same metrics")
     run.add_argument("--png", metavar="OUT", help="draw map, anchors, trajectories and the closest approach "
                      "(several files: OUT-<k>.png)")
+    run.add_argument("--no-coordination", dest="coordination", action="store_false",
+                     help="turn fleet traffic coordination off (on by default in every mode but apf: robots "
+                     "take turns in passages too narrow for two; docs/traffic.md)")
     run.set_defaults(func=_run)
     t3 = ss.add_parser("table3", help="the paper's Table 3 for every mode, next to its figures",
                        description="Every speed pair x every mode: response time, avoidance distance, min "
@@ -115,7 +118,7 @@ def _run(args: argparse.Namespace) -> int:
 
         results = [run_live(f, mode=args.mode) for f in args.files]
     else:
-        results = run_scenarios(scs, mode=args.mode)
+        results = run_scenarios(scs, mode=args.mode, coordination=args.coordination)
     if args.json:
         objs = [r.to_json() for r in results]
         print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
