@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +38,9 @@ __all__ = [
     "run_scenario",
     "run_scenarios",
 ]
+
+#: ``retask(q, robot_id, t, pos)`` -> next goal (x, y) [m] or None (see `run_scenarios`).
+Retask = Callable[[int, str, float, np.ndarray], "tuple[float, float] | None"]
 
 #: State names of `SimLog.state` codes: the controller's, then "waiting" (held by fleet coordination).
 SIM_STATES: tuple[str, ...] = STATES if RobotState.WAITING in STATES else (*STATES, RobotState.WAITING.value)
@@ -248,7 +252,7 @@ def _batch_key(sc: Scenario, params: ControllerParams) -> tuple:
 
 
 def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
-                  coordination: bool = True) -> list[ScenarioResult]:
+                  coordination: bool = True, retask: Retask | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -260,6 +264,10 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
         scenario in several modes at once).
     coordination : bool
         Fleet traffic coordination in every mode but ``apf`` (`planning.traffic`; default on).
+    retask : callable, optional
+        Lifelong tasks: ``retask(q, robot_id, t, pos)`` is called for every robot that has reached its
+        goal (q the scenario's index, t [s], pos (2,) [m]); a returned (x, y) [m] is its next goal
+        (planned from where it stands), None leaves it parked. Worlds then run to their duration.
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -279,7 +287,7 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
     for members in batches.values():
         batch = [scenarios[q] for q in members]
         for q, res in zip(members, _run_batch(batch, [sc.controller_params(mode).mode for sc in batch],
-                                              coordination), strict=True):
+                                              coordination, retask, members), strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -317,7 +325,8 @@ class _World:
         self.tracks = Tracks.empty()
 
 
-def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False) -> list[ScenarioResult]:
+def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False,
+               retask: Retask | None = None, index: list[int] | None = None) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
     ctrl = Controller(params, scs[0].grid)
     worlds: list[_World] = []
@@ -392,6 +401,10 @@ def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False
             for w in live:
                 if w.traffic is not None:
                     w.traffic.after_step(ctrl, w, t, pos, out, codes, code_of)
+            if retask is not None:
+                for w in live:
+                    _retask(retask, w, index[w.g] if index else w.g, ctrl, params, t, pos, codes, reached_c,
+                            code_of["navigating"], vmax)
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
             T_att[k, rows] = out.f_att
@@ -425,6 +438,23 @@ def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False
                                       [SIM_STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
                                       np.asarray(step_ms), w.traffic.summary() if w.traffic else None))
     return results
+
+
+def _retask(retask: Retask, w: _World, q: int, ctrl: Controller, params: ControllerParams, t: float,
+            pos: np.ndarray, codes: np.ndarray, reached_c: int, nav_c: int, vmax: np.ndarray) -> None:
+    """Give every robot of world ``w`` that has reached its goal the next goal ``retask`` returns."""
+    for k, row in enumerate(range(w.sl.start, w.sl.stop)):
+        if codes[row] != reached_c:
+            continue
+        goal = retask(q, w.ids[k], t, pos[row].copy())
+        if goal is None:
+            continue
+        spec = w.sc.robots[k]
+        wp = plan_robot_path(w.sc.grid, pos[row], goal, spec.radius, params)
+        if w.traffic is not None:
+            wp = w.traffic.new_goal(w.ids[k], wp, t, float(vmax[row]))
+        ctrl.set_path(w.keys[k], wp)
+        codes[row] = nav_c
 
 
 def _polyline_length(wp: np.ndarray) -> float:

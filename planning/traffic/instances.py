@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["corridor_swap", "doors_crossing", "ring_far_side", "warehouse_random", "write_all"]
+__all__ = ["corridor_swap", "doors_crossing", "random_points", "ring_far_side", "warehouse_random", "write_all"]
 
 RADIUS = 0.25
 SPEED = 0.5
@@ -90,38 +90,42 @@ def ring_far_side() -> dict[str, Any]:
     return _scenario("traffic: ring of 0.9 m corridors (6 robots to the far plaza)", w, h, rects, robots, 300)
 
 
-def warehouse_random(n: int, seed: int = 0, *, grid=None, min_gap: float = 1.0) -> dict[str, Any]:
-    """``n`` robots with seeded random starts and goals in the open set of the bundled warehouse (or of
-    ``grid``): starts and goals at least ``min_gap`` m apart, with 0.45 m of clearance."""
-    from planning.maps import load_map
+WAREHOUSE = Path(__file__).resolve().parents[2] / "service" / "data" / "warehouse.yaml"
 
-    if grid is None:
-        grid = load_map(str(Path(__file__).resolve().parents[2] / "service" / "data" / "warehouse.yaml"))
+
+def random_points(grid, n: int, rng: np.random.Generator, *, min_gap: float = 1.0,
+                  clearance: float = RADIUS + 0.2) -> np.ndarray:
+    """Up to ``n`` random points (k, 2) [m] of ``grid`` at least ``min_gap`` m apart, in the open set (never
+    inside a passage: `planning.traffic.passages`), ``clearance`` m from walls, all in the largest
+    connected free area (each reachable from every other)."""
     from planning.traffic.passages import passage_map
 
     pm = passage_map(grid, RADIUS)
-    ok = pm.open & (pm.clearance > RADIUS + 0.2)
-    # stay in the largest connected open area (every goal reachable from every start)
+    ok = pm.open & (pm.clearance > clearance)
     comp = grid.components(RADIUS)
     vals, cnt = np.unique(comp[ok], return_counts=True)
     ok &= comp == vals[np.argmax(cnt)]
     jj, ii = np.nonzero(ok)
     pts = grid.cells_to_world(np.column_stack([ii, jj]))
+    out: list[np.ndarray] = []
+    for q in rng.permutation(len(pts)):
+        if all(math.hypot(*(pts[q] - o)) >= min_gap for o in out):
+            out.append(pts[q])
+            if len(out) == n:
+                break
+    return np.asarray(out).reshape(-1, 2)
+
+
+def warehouse_random(n: int, seed: int = 0, *, min_gap: float = 1.0) -> dict[str, Any]:
+    """``n`` robots with seeded random starts and goals (`random_points`) on the bundled warehouse."""
+    from planning.maps import load_map
+
+    grid = load_map(str(WAREHOUSE))
     rng = np.random.default_rng(seed)
-
-    def draw(k: int) -> np.ndarray:
-        out: list[np.ndarray] = []
-        for q in rng.permutation(len(pts)):
-            if all(math.hypot(*(pts[q] - o)) >= min_gap for o in out):
-                out.append(pts[q])
-                if len(out) == k:
-                    break
-        return np.asarray(out)
-
-    s, g = draw(n), draw(n)
+    s, g = random_points(grid, n, rng, min_gap=min_gap), random_points(grid, n, rng, min_gap=min_gap)
     robots = [_robot(f"r{k:03d}", s[k], g[k]) for k in range(min(len(s), len(g)))]
     return {"name": f"traffic: {n} robots, random goals (warehouse, seed {seed})", "dt": 0.05, "duration": 300,
-            "controller": {"mode": "predictive", "rate_hz": 20}, "robots": robots}
+            "controller": {"mode": "predictive", "rate_hz": 20}, "map_file": str(WAREHOUSE), "robots": robots}
 
 
 def write_all(directory: str | Path) -> list[Path]:

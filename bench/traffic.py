@@ -1,0 +1,286 @@
+"""Fleet traffic (`lodestar bench traffic`): passages one robot wide, random goals, lifelong tasks.
+
+(a) **One-shot** instances (`planning.traffic.instances`, robots r = 0.25 m at 0.5 m/s, predictive mode,
+20 Hz, simulated time): the corridor swap (4 + 4), the two doors (16), the ring (6), and 25, 50 and 100
+robots with seeded random starts and goals on the bundled warehouse. Lodestar runs each with fleet
+coordination on and (passage instances) off: success (all arrive, none collides), makespan and sum of
+costs (sum of times to goal) [s], and the coordination's thread CPU time: per new goal (p99, max) and
+in total (new goals + every update of the run).
+
+Peers in the same run, on the same instances: ``pymapf``'s PIBT (Okumura et al., AIJ 2022) and LaCAM
+(Okumura, AAAI 2023) on the **4-connected cells of the inflated map** at one robot diameter per cell (a
+robot fills a cell, so MAPF's vertex and swap conflicts are our collisions). A coarse cell is free if a
+robot's centre may stand somewhere in it; of the four half-cell offsets of the coarse grid the one with
+the fewest free cells that keeps every start and goal in its own free cell is used (the tightest
+honest grid: a 0.9 m corridor is then one cell wide where the offset allows). Their makespan and sum of
+costs are converted to seconds at the robots' speed (steps x cell / speed); their solve time is wall
+time of ``solve`` (pure Python, as ours).
+
+(b) **Lifelong**: 10, 30 and 60 robots on the bundled warehouse and on a generated warehouse with 0.9 m
+rack aisles (`planning.warehouse.generate_warehouse`, seed 1: every aisle a passage), each robot getting
+a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` simulated seconds
+(default 120; ``--full``: 1800), coordination on and off: tasks per minute, deadlocked robots (no
+progress, i.e. 0.5 m closer to its goal or a task done, for 30 s), contacts (robot-robot and wall).
+
+    lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full] [--json [PATH]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from typing import Any
+
+import numpy as np
+
+from bench._report import add_json_argument, emit, format_table
+from planning.scenario import RobotSpec, Scenario, load_scenario
+from planning.simulate import run_scenarios
+from planning.traffic.instances import (
+    RADIUS,
+    SPEED,
+    corridor_swap,
+    doors_crossing,
+    random_points,
+    ring_far_side,
+    warehouse_random,
+)
+
+ONESHOT = {
+    "corridor 4+4": corridor_swap,
+    "doors 16": doors_crossing,
+    "ring 6": ring_far_side,
+    "warehouse 25": lambda: warehouse_random(25, seed=1),
+    "warehouse 50": lambda: warehouse_random(50, seed=1),
+    "warehouse 100": lambda: warehouse_random(100, seed=1),
+}
+PASSAGE_INSTANCES = ("corridor 4+4", "doors 16", "ring 6")
+PROGRESS_M, DEADLOCK_S = 0.5, 30.0
+
+
+# --------------------------------------------------------------------------- MAPF peer grid
+
+
+def mapf_grid(sc: Scenario, cell: float | None = None):
+    """The coarse 4-connected grid (see the module docstring) and each robot's (start, goal) cell as
+    (row, col); None if no offset keeps starts and goals in distinct free cells."""
+    from scipy import ndimage
+
+    g = sc.grid
+    cell = cell or 2 * RADIUS
+    feasible = ~g.inflated(RADIUS)
+    jj, ii = np.nonzero(feasible)
+    pts = g.cells_to_world(np.column_stack([ii, jj]))
+    best = None
+    for ox in (0.0, cell / 2):
+        for oy in (0.0, cell / 2):
+            x0, y0 = g.origin[0] - ox, g.origin[1] - oy
+            W = int(math.ceil((g.width * g.resolution + ox) / cell))
+            H = int(math.ceil((g.height * g.resolution + oy) / cell))
+            free = np.zeros((H, W), bool)
+            ci = ((pts[:, 0] - x0) // cell).astype(int)
+            cj = ((pts[:, 1] - y0) // cell).astype(int)
+            free[cj, ci] = True
+
+            def at(p, x0=x0, y0=y0):
+                return (int((p[1] - y0) // cell), int((p[0] - x0) // cell))
+
+            starts = [at(r.start) for r in sc.robots]
+            goals = [at(r.goal) for r in sc.robots]
+            if len(set(starts)) < len(starts) or len(set(goals)) < len(goals):
+                continue
+            if not all(free[c] for c in starts + goals):
+                continue
+            lab, _ = ndimage.label(free)
+            if any(lab[s] != lab[t] for s, t in zip(starts, goals, strict=True)):
+                continue
+            if best is None or free.sum() < best[0].sum():
+                best = (free, starts, goals)
+    return best
+
+
+def run_mapf(sc: Scenario, name: str, time_limit: float) -> dict[str, Any]:
+    import pymapf
+
+    got = mapf_grid(sc)
+    row = {"instance": name, "method": name_of(name)}
+    if got is None:
+        return {**row, "success": False, "note": "starts or goals share a coarse cell"}
+    free, starts, goals = got
+    grid = pymapf.GridMap((~free).astype(int))
+    agents = [pymapf.Agent(r.id, s, t) for r, s, t in zip(sc.robots, starts, goals, strict=True)]
+    problem = pymapf.MAPFProblem(grid, agents)
+    solver = pymapf.PIBT(time_limit=time_limit) if name == "pibt" else pymapf.LaCAM(time_limit=time_limit)
+    t0 = time.perf_counter()
+    sol = solver.solve(problem)
+    wall = (time.perf_counter() - t0) * 1e3
+    step_s = 2 * RADIUS / SPEED
+    if sol is None:
+        return {**row, "success": False, "solve_ms": wall}
+    return {**row, "success": bool(sol.is_valid()), "makespan_s": sol.makespan * step_s,
+            "soc_s": sol.sum_of_costs * step_s, "solve_ms": wall}
+
+
+def name_of(method: str) -> str:
+    return {"pibt": "pymapf PIBT", "lacam": "pymapf LaCAM"}.get(method, method)
+
+
+# --------------------------------------------------------------------------- one-shot
+
+
+def oneshot_rows(names: list[str], time_limit: float) -> list[dict[str, Any]]:
+    rows = []
+    for inst in names:
+        sc = load_scenario(ONESHOT[inst]())
+        runs = [("lodestar", True)] + ([("lodestar, no coordination", False)] if inst in PASSAGE_INSTANCES else [])
+        for label, coord in runs:
+            t0 = time.perf_counter()
+            res = run_scenarios([sc], coordination=coord)[0]
+            wall = time.perf_counter() - t0
+            ttg = [m.time_to_goal for m in res.robots if m.time_to_goal is not None]
+            row = {"instance": inst, "method": label, "robots": len(sc.robots),
+                   "arrived": sum(m.reached for m in res.robots),
+                   "collisions": sum(m.wall_collisions + m.robot_collisions for m in res.robots),
+                   "success": res.success, "makespan_s": max(ttg) if len(ttg) == len(res.robots) else None,
+                   "soc_s": float(sum(ttg)) if len(ttg) == len(res.robots) else None, "sim_wall_s": wall}
+            co = res.coordination
+            if co is not None:
+                goal_ms, upd = co["goal_ms"], co["update_ms"]
+                row.update(goal_p99_ms=float(np.percentile(goal_ms, 99)), goal_max_ms=float(goal_ms.max()),
+                           coord_total_ms=float(goal_ms.sum() + upd.sum()), passages=co["passages"],
+                           waited=co["waits"])
+            rows.append(row)
+        for peer in ("pibt", "lacam"):
+            r = run_mapf(sc, peer, time_limit)
+            r["instance"], r["robots"] = inst, len(sc.robots)
+            r["method"] = name_of(peer)
+            rows.append(r)
+    return rows
+
+
+# --------------------------------------------------------------------------- lifelong
+
+
+def lifelong_world(name: str):
+    from planning.maps import load_map
+    from planning.traffic.instances import WAREHOUSE
+    from planning.warehouse import generate_warehouse
+
+    if name == "warehouse":
+        return load_map(str(WAREHOUSE))
+    return generate_warehouse(1, aisle_width=0.9).grid
+
+
+def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -> dict[str, Any]:
+    rng = np.random.default_rng(seed)
+    starts = random_points(grid, n, rng)
+    first = random_points(grid, n, rng)
+    robots = tuple(RobotSpec(f"r{k:03d}", tuple(starts[k]), tuple(first[k]), SPEED, RADIUS) for k in range(n))
+    sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots)
+    pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
+    goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}
+    done: dict[str, int] = {r.id: 0 for r in robots}
+    trng = np.random.default_rng(seed + 2)
+
+    def retask(_q: int, rid: str, t: float, pos: np.ndarray):
+        done[rid] += 1
+        for _ in range(20):
+            g = pool[trng.integers(len(pool))]
+            if math.hypot(*(g - pos)) > 3.0:
+                break
+        goals[rid].append((t, g))
+        return (float(g[0]), float(g[1]))
+
+    t0 = time.perf_counter()
+    res = run_scenarios([sc], coordination=coordination, retask=retask)[0]
+    wall = time.perf_counter() - t0
+    log = res.log
+    dead = 0
+    stride = max(1, int(round(1.0 / sc.dt)))
+    for q, rid in enumerate(log.robot_ids):
+        ts = log.t[::stride]
+        ps = log.pos[::stride, q]
+        gl = goals[rid]
+        gt = np.asarray([g[0] for g in gl])
+        k = np.searchsorted(gt, ts, side="right") - 1
+        gp = np.asarray([g[1] for g in gl])[k]
+        d = np.hypot(*(ps - gp).T)
+        last_t, ref, worst = 0.0, d[0], 0.0
+        for j in range(1, len(ts)):
+            if k[j] != k[j - 1] or d[j] <= ref - PROGRESS_M:   # a task done, or 0.5 m closer
+                worst = max(worst, ts[j] - last_t)
+                last_t, ref = ts[j], d[j]
+        worst = max(worst, ts[-1] - last_t) if d[-1] > 0.3 else worst
+        dead += worst > DEADLOCK_S
+    tasks = sum(done.values())
+    return {"robots": n, "coordination": coordination, "tasks": tasks,
+            "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
+            "deadlocked": dead, "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
+            "wall_contacts": sum(m.wall_collisions for m in res.robots),
+            "min_tasks": min(done.values()), "sim_s": res.sim_time, "wall_s": wall,
+            "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
+                              if res.coordination else None),
+            "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))
+                            if res.coordination else None)}
+
+
+def lifelong_rows(sizes: list[int], duration: float, seed: int) -> list[dict[str, Any]]:
+    rows = []
+    for world in ("warehouse", "narrow 0.9 m aisles"):
+        grid = lifelong_world(world)
+        for n in sizes:
+            for coord in (True, False):
+                rows.append({"map": world, **lifelong_run(grid, n, duration, coord, seed)})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lodestar bench traffic", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", choices=("oneshot", "lifelong"), help="run one part only")
+    ap.add_argument("--instances", default=",".join(ONESHOT),
+                    help=f"one-shot instances, comma-separated (default all: {', '.join(ONESHOT)})")
+    ap.add_argument("--robots", default="10,30,60", help="lifelong fleet sizes (default 10,30,60)")
+    ap.add_argument("--duration", type=float, default=120.0, help="lifelong simulated seconds (default 120)")
+    ap.add_argument("--full", action="store_true", help="lifelong runs of 30 simulated minutes")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--time-limit", type=float, default=60.0, help="peers' solve budget [s] (default 60)")
+    add_json_argument(ap)
+    args = ap.parse_args(argv)
+    names = [s.strip() for s in args.instances.split(",") if s.strip()]
+    bad = [s for s in names if s not in ONESHOT]
+    if bad:
+        ap.error(f"unknown instance {bad[0]!r}; choose from {', '.join(ONESHOT)}")
+    try:
+        sizes = [int(s) for s in args.robots.split(",") if s.strip()]
+    except ValueError:
+        ap.error(f"--robots must be comma-separated integers, got {args.robots!r}")
+    if any(n < 1 for n in sizes) or not (args.duration > 0):
+        ap.error("--robots must be >= 1 and --duration > 0")
+    duration = 1800.0 if args.full else args.duration
+    out: dict[str, Any] = {"duration_s": duration}
+    tables = []
+    if args.only != "lifelong":
+        rows = oneshot_rows(names, args.time_limit)
+        out["oneshot"] = rows
+        tables.append(format_table(rows, ["instance", "method", "robots", "success", "arrived", "collisions",
+                                          "makespan_s", "soc_s", "solve_ms", "goal_p99_ms", "goal_max_ms",
+                                          "coord_total_ms", "waited"],
+                                   title="one-shot instances (lodestar: simulated; peers: MAPF on coarse cells)"))
+    if args.only != "oneshot":
+        rows = lifelong_rows(sizes, duration, args.seed)
+        out["lifelong"] = rows
+        tables.append(format_table(rows, ["map", "robots", "coordination", "tasks_per_min", "tasks", "min_tasks",
+                                          "deadlocked", "robot_contacts", "wall_contacts", "goal_p99_ms",
+                                          "update_p99_ms", "wall_s"],
+                                   title=f"lifelong tasks, {duration:.0f} simulated s"))
+    emit(out, "\n\n".join(tables), args.json)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+
+
+
