@@ -17,10 +17,12 @@ costs are converted to seconds at the robots' speed (steps x cell / speed); thei
 time of ``solve`` (pure Python, as ours).
 
 (b) **Lifelong**: 10, 30 and 60 robots on the bundled warehouse and on a generated warehouse with 0.9 m
-rack aisles (`planning.warehouse.generate_warehouse`, seed 1: every aisle a passage), each robot getting
+rack aisles (`planning.warehouse.generate_warehouse`, seed 1, three cross aisles: every aisle a
+passage 5-15 m long), each robot getting
 a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` simulated seconds
 (default 120; ``--full``: 1800), coordination on and off: tasks per minute, deadlocked robots (no
-progress, i.e. 0.5 m closer to its goal or a task done, for 30 s), contacts (robot-robot and wall).
+progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same not counting the time
+in state ``waiting``, i.e. stuck rather than queued), contacts (robot-robot and wall).
 
     lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full] [--json [PATH]]
 """
@@ -37,7 +39,7 @@ import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
 from planning.scenario import RobotSpec, Scenario, load_scenario
-from planning.simulate import run_scenarios
+from planning.simulate import SIM_STATES, run_scenarios
 from planning.traffic.instances import (
     RADIUS,
     SPEED,
@@ -170,7 +172,7 @@ def lifelong_world(name: str):
 
     if name == "warehouse":
         return load_map(str(WAREHOUSE))
-    return generate_warehouse(1, aisle_width=0.9).grid
+    return generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid
 
 
 def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -> dict[str, Any]:
@@ -197,7 +199,8 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
     res = run_scenarios([sc], coordination=coordination, retask=retask)[0]
     wall = time.perf_counter() - t0
     log = res.log
-    dead = 0
+    dead = dead_nowait = 0
+    waiting_code = SIM_STATES.index("waiting")
     stride = max(1, int(round(1.0 / sc.dt)))
     for q, rid in enumerate(log.robot_ids):
         ts = log.t[::stride]
@@ -207,17 +210,21 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
         k = np.searchsorted(gt, ts, side="right") - 1
         gp = np.asarray([g[1] for g in gl])[k]
         d = np.hypot(*(ps - gp).T)
-        last_t, ref, worst = 0.0, d[0], 0.0
+        waiting = log.state[::stride, q] == waiting_code
+        last_t, ref, worst, worst_nw, nw = 0.0, d[0], 0.0, 0.0, 0.0
         for j in range(1, len(ts)):
+            nw += 0.0 if waiting[j] else ts[j] - ts[j - 1]
             if k[j] != k[j - 1] or d[j] <= ref - PROGRESS_M:   # a task done, or 0.5 m closer
-                worst = max(worst, ts[j] - last_t)
-                last_t, ref = ts[j], d[j]
-        worst = max(worst, ts[-1] - last_t) if d[-1] > 0.3 else worst
+                worst, worst_nw = max(worst, ts[j] - last_t), max(worst_nw, nw)
+                last_t, ref, nw = ts[j], d[j], 0.0
+        if d[-1] > 0.3:
+            worst, worst_nw = max(worst, ts[-1] - last_t), max(worst_nw, nw)
         dead += worst > DEADLOCK_S
+        dead_nowait += worst_nw > DEADLOCK_S
     tasks = sum(done.values())
     return {"robots": n, "coordination": coordination, "tasks": tasks,
             "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
-            "deadlocked": dead, "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
+            "deadlocked": dead, "stuck_not_waiting": dead_nowait, "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
             "min_tasks": min(done.values()), "sim_s": res.sim_time, "wall_s": wall,
             "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
@@ -272,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = lifelong_rows(sizes, duration, args.seed)
         out["lifelong"] = rows
         tables.append(format_table(rows, ["map", "robots", "coordination", "tasks_per_min", "tasks", "min_tasks",
-                                          "deadlocked", "robot_contacts", "wall_contacts", "goal_p99_ms",
+                                          "deadlocked", "stuck_not_waiting", "robot_contacts", "wall_contacts", "goal_p99_ms",
                                           "update_p99_ms", "wall_s"],
                                    title=f"lifelong tasks, {duration:.0f} simulated s"))
     emit(out, "\n\n".join(tables), args.json)

@@ -154,6 +154,7 @@ class Coordinator:
         self._holders: dict[int, dict[str, tuple[int, int]]] = {}   # passage -> robot -> direction
         self._requests: dict[int, dict[str, float]] = {}              # passage -> robot -> t_req
         self._slots: dict[int, dict[str, int]] = {}                   # mouth -> robot -> slot index
+        self._dirty: set[str] = set()   # granted outside `update` (another robot's new goal): path due
         self._blocked = grid.inflated(self.radius)
         r = self.radius
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
@@ -186,11 +187,13 @@ class Coordinator:
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
+        self._dirty.discard(robot)
         return self._change(rb, wp[0] if len(wp) else np.zeros(2), force=True)
 
     def remove(self, robot: str) -> None:
         """Forget a robot and free whatever it held or asked for."""
         rb = self._robots.pop(robot, None)
+        self._dirty.discard(robot)
         if rb is None:
             return
         self._drop(rb)
@@ -237,9 +240,12 @@ class Coordinator:
                     changes.append(self._change(rb, pos, force=True))
             else:
                 self._request_if_near(rb, t)
-        for rb in self._serve(t):
-            if rb.id in positions:
-                changes.append(self._change(rb, np.asarray(positions[rb.id], float)[:2], force=True))
+        self._serve(t)
+        for rid in sorted(self._dirty):
+            rb = self._robots.get(rid)
+            if rb is not None and rid in positions:
+                self._dirty.discard(rid)
+                changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
         return changes
 
     # ------------------------------------------------------------------ queries
@@ -328,6 +334,7 @@ class Coordinator:
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
+        self._dirty.discard(rb.id)
         return self._change(rb, wp[0], force=True)
 
     def _repair(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
@@ -427,6 +434,7 @@ class Coordinator:
                     c = rb.pending
                     if c is not None and (rid == queue[0][0] or (d is not None and self._compatible(c.direction, d))):
                         self._grant(rb, t)
+                        self._dirty.add(rid)
                         out.append(rb)
                 continue
             for rid, _tq in queue:  # held: only robots with no earlier conflicting request may join
@@ -436,6 +444,7 @@ class Coordinator:
                     continue
                 if all(self._compatible(d, c.direction) for d in holders.values()):
                     self._grant(rb, t)
+                    self._dirty.add(rid)
                     out.append(rb)
                 else:
                     break
