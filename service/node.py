@@ -145,6 +145,11 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
 
         # raises InvalidRequest on a bad mode
         self._params = ControllerParams.from_dict(self.options.mode, safety=bool(self.options.safety))
+        from service.coordination import NodeTraffic
+
+        # fleet traffic coordination (planning.traffic) on its own thread, every mode but apf
+        self.traffic = NodeTraffic(path_clearance=self._params.path_clearance,
+                                   enabled=bool(self.options.coordination) and self._params.mode != "apf")
         self._metrics = NodeMetrics.get(registry)
         self._grids: dict[str, Any] = dict(grids or {})
         self.default_map: str | None = None
@@ -230,6 +235,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 th.start()
                 self._threads.append(th)
             self._watchdog.start()
+            self.traffic.start()
         except BaseException:
             self.close()
             raise
@@ -247,6 +253,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         for th in self._threads:
             th.join(max(0.0, deadline - time.monotonic()))
         self._threads.clear()
+        self.traffic.close(max(0.1, deadline - time.monotonic()))
         with self._token_lock:
             session, self._session = self._session, None
             self._token = None

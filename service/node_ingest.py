@@ -179,11 +179,16 @@ class IngestMixin:
                 mc = self._maps[done.map_id] = MapControl(done.grid, self._params)
             try:
                 mc.set_robot(r)
-                mc.set_path(r.id, done.waypoints)
+                if self.traffic.enabled:  # its controller path comes from fleet coordination (service.coordination)
+                    self.traffic.submit_goal(done.map_id, mc.grid, r.id, r.generation, done.waypoints,
+                                             max_speed=r.max_speed, radius=r.radius, t=time.monotonic())
+                else:
+                    mc.set_path(r.id, done.waypoints)
             except LodestarError as exc:
                 self._fail(r, exc.code, exc.detail)
                 continue
-            r.state = RobotState.NAVIGATING
+            if not self.traffic.enabled:
+                r.state = RobotState.NAVIGATING
             self._put(wire.path_key(r.id),
                           wire.PathMsg(time.time(), done.map_id, tuple(done.waypoints), done.length).encode())
             self._publish_status(r, time.monotonic(), force=True)
@@ -230,6 +235,7 @@ class IngestMixin:
         mc = self._maps.get(r.map_id)
         if mc is not None:
             mc.remove(rid)
+        self.traffic.submit_remove(rid)
         for ent in (r.publisher, r.token):
             if ent is not None:
                 with contextlib.suppress(Exception):  # already gone with the session

@@ -58,6 +58,9 @@ class NodeOptions:
         Controller mode of ``planning.controller`` (None: its default).
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
+    coordination : bool
+        Fleet traffic coordination (`planning.traffic`, `service.coordination`) in every mode but apf.
+        Default True.
     node_id : str or None
         Id in the liveliness key (None: a random 12-hex id).
     """
@@ -77,6 +80,7 @@ class NodeOptions:
     mode: str | None = None
     node_id: str | None = None
     safety: bool = True
+    coordination: bool = True
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -88,8 +92,9 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
-        if isinstance(getattr(settings, "safety", None), bool):
-            kw["safety"] = settings.safety
+        for flag in ("safety", "coordination"):
+            if isinstance(getattr(settings, flag, None), bool):
+                kw[flag] = getattr(settings, flag)
         return cls(**kw)
 
     def __post_init__(self) -> None:

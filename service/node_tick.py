@@ -21,6 +21,7 @@ from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.node_options import KINDS
+from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_state import RobotEntry
 
 __all__ = ["TickMixin"]
@@ -111,6 +112,9 @@ class TickMixin:
                                                RobotState.NAVIGATING)
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
+        traffic = self.traffic
+        if traffic.enabled:
+            apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
             poses = {}
             for rid in mc.robots:
@@ -138,9 +142,13 @@ class TickMixin:
             cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
             known = _STATE_SET
+            if traffic.enabled:
+                submit_positions(traffic, mid, mc, now, poses, res)
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if st not in known:  # a state the wire does not know yet
                     st = navigating
+                if traffic.enabled:
+                    st = traffic_state(traffic, rid, st)
                 robots[rid].state = st
                 out[rid] = (c, st)
         # robots waiting for their plan, or failed, get a zero command while they send poses
@@ -205,7 +213,8 @@ class TickMixin:
         if r.pose is not None:
             dist = float(math.hypot(r.goal.x - r.pose[0], r.goal.y - r.pose[1]))
         state = r.state if r.state in wire.STATES else RobotState.NAVIGATING
-        msg = wire.Status(time.time(), state, r.code, r.detail, r.goal.goal_id, dist)
+        waiting_for = self.traffic.waiting_for(r.id)[1] if state == RobotState.WAITING else None
+        msg = wire.Status(time.time(), state, r.code, r.detail, r.goal.goal_id, dist, waiting_for)
         self._put(wire.status_key(r.id), msg.encode())
 
     def _put(self, key: str, payload: bytes) -> None:

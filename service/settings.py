@@ -79,6 +79,8 @@ class Settings(BaseSettings):
                             description="kinematics when a goal gives none")
     controller_mode: str | None = Field(None, description="apf, guided, elliptic or predictive")
     safety: bool = Field(True, description="the controller's safety layer (planning.safety), in every mode")
+    coordination: bool = Field(True, description="fleet traffic coordination (planning.traffic): robots take "
+                               "turns in passages too narrow for two; every mode but apf")
     # (admission control and health of the node: docs/node-admission.md)
     max_robots: int = Field(1000, ge=1, description="robots the controller serves at once; one more is "
                             "refused with a failed status ROBOT_LIMIT")

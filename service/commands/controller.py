@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--default-map", default=None, metavar="ID_OR_FILE",
                    help="map for goals without map_id: a stored map id or a map file")
     p.add_argument("--mode", default=None, help="controller mode (apf, guided, elliptic, predictive)")
+    p.add_argument("--coordination", action=argparse.BooleanOptionalAction, default=True,
+                   help="fleet traffic coordination: robots take turns in passages too narrow for two "
+                   "(default on in every mode but apf; --no-coordination: off; docs/traffic.md)")
     p.add_argument("--safety", action=argparse.BooleanOptionalAction, default=True,
                    help="the safety layer: commands replaced by the closest velocity safe against walls, "
                    "robots and tracks (default on; --no-safety: the modes as published)")
@@ -93,7 +96,7 @@ def _run(args: argparse.Namespace) -> int:
                           kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
-                          watchdog_s=args.watchdog, safety=args.safety)
+                          watchdog_s=args.watchdog, safety=args.safety, coordination=args.coordination)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
