@@ -184,10 +184,12 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
     pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
     goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}
     done: dict[str, int] = {r.id: 0 for r in robots}
+    done_t: list[float] = []
     trng = np.random.default_rng(seed + 2)
 
     def retask(_q: int, rid: str, t: float, pos: np.ndarray):
         done[rid] += 1
+        done_t.append(t)
         for _ in range(20):
             g = pool[trng.integers(len(pool))]
             if math.hypot(*(g - pos)) > 3.0:
@@ -226,7 +228,8 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
             "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
             "deadlocked": dead, "stuck_not_waiting": dead_nowait, "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
-            "min_tasks": min(done.values()), "sim_s": res.sim_time, "wall_s": wall,
+            "min_tasks": min(done.values()),
+            "task_gaps_s": np.diff([0.0, *sorted(done_t), res.sim_time]).tolist(), "sim_s": res.sim_time, "wall_s": wall,
             "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
                               if res.coordination else None),
             "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))

@@ -159,10 +159,11 @@ class PassageMap:
         """Wait points (S, 2) [m] outside a mouth, nearest first, off the passage's axis.
 
         Candidates lie on a lattice ``c + a u + b v`` (c the mouth's centre, u pointing out of the
-        passage, v across it) spaced ``2 r + 0.2`` m, with ``|b| >= `` one spacing so that a robot
-        leaving the passage along its axis passes beside the waiting ones; each must be in the open
-        set with ``r + 0.15`` m of clearance and in straight sight (inflated by r) of the mouth's
-        centre. Cached per mouth.
+        passage, v across it) spaced ``2 r + 0.2`` m, with ``|b| >= 1.5`` spacings (a lane of 2 r +
+        0.6 m stays free along the axis, so that robots leaving the passage get past the waiting ones:
+        slots one spacing off the axis were measured to box an exiting robot in, a deadlock); each
+        must be in the open set with ``r + 0.15`` m of clearance and in straight sight (inflated by r)
+        of the mouth's centre. Cached per mouth.
         """
         got = self._slots.get(mouth)
         if got is not None:
@@ -187,7 +188,7 @@ class PassageMap:
         sp = 2.0 * r + 0.2
         cand = []
         for a in np.arange(0, 5) * sp + (r + 0.3):
-            for b in (1, -1, 2, -2, 3, -3):
+            for b in (1.5, -1.5, 2.5, -2.5, 3.5, -3.5):
                 cand.append(c + a * u + b * sp * v)
         cand = np.asarray(cand)
         cand = cand[np.argsort(np.hypot(*(cand - c).T), kind="stable")]

@@ -82,7 +82,7 @@ def test_wait_slots_are_beside_the_mouth_and_off_the_axis():
     for m in pm.mouth_passage:
         slots = pm.wait_slots(m)
         assert len(slots) >= 4
-        assert (np.abs(slots[:, 1] - 2.0) >= 2 * R + 0.2 - 1e-6).all()      # beside the corridor's axis
+        assert (np.abs(slots[:, 1] - 2.0) >= 2 * R + 0.5).all()            # a free lane along the axis
         assert ((slots[:, 0] < 4.0) | (slots[:, 0] > 10.0)).all()           # outside the corridor
         d = np.hypot(*(slots[:, None] - slots[None]).transpose(2, 0, 1))
         assert (d[np.triu_indices(len(slots), 1)] > 2 * R).all()            # two robots fit in two slots
