@@ -143,7 +143,7 @@ class _Watch:
 def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None = None,
              timeout_s: float | None = None, startup_timeout_s: float = 60.0,
              progress: Callable[[str], None] | None = None, workdir: str | os.PathLike | None = None,
-             timing: dict[str, Any] | None = None) -> ScenarioResult:
+             timing: dict[str, Any] | None = None, coordination: bool = True) -> ScenarioResult:
     """Run a scenario through the live Zenoh loop and measure it like the simulator.
 
     Parameters
@@ -166,6 +166,8 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         between two ticks of the robots' and of the obstacle publisher's
         process after "go" [s]), ``periods`` (their nominal periods [s]) and
         ``slack`` (`measured_slack`). See `punctual`.
+    coordination : bool
+        The controller's fleet traffic coordination (default on; off: ``--no-coordination``).
 
     Returns
     -------
@@ -207,7 +209,8 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         ctrl_log = stack.enter_context(open(work / "controller.log", "w"))  # noqa: SIM115 (closed by the stack)
         stack.enter_context(child_process(
             controller_command([endpoint], rate_hz=scenario.rate_hz, mode=params.mode,
-                               default_map=str(map_file), data_dir=str(work)),
+                               default_map=str(map_file), data_dir=str(work),
+                               extra=() if coordination else ("--no-coordination",)),
             stdout=ctrl_log))
         stop, go = ctx.Event(), ctx.Event()
         t_go = ctx.Value("d", 0.0)

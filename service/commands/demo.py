@@ -80,6 +80,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", default=None, choices=["apf", "guided", "elliptic", "predictive"],
                    help="controller mode; given, the controller runs as its own 'lodestar controller' "
                    "process next to the service (default: the node inside the service, default mode)")
+    p.add_argument("--no-coordination", dest="coordination", action="store_false",
+                   help="turn the controller's fleet traffic coordination off (docs/traffic.md)")
     p.add_argument("--seed", type=int, default=1, help="seed of the starts and goals (default 1)")
     p.add_argument("--data-dir", default=None, metavar="DIR",
                    help="the service's store directory (default: a temporary directory, removed at the end)")
@@ -238,7 +240,8 @@ def _run(args: argparse.Namespace) -> int:
         log_path = data_dir / "serve.log"
         serve_log = stack.enter_context(open(log_path, "w"))  # noqa: SIM115 (closed by the stack)
         _say(f"lodestar demo: starting the service on {base} (Zenoh router {endpoint}, store {data_dir})")
-        env = dict(os.environ, LODESTAR_CONTROLLER="true")
+        env = dict(os.environ, LODESTAR_CONTROLLER="true",
+                   LODESTAR_COORDINATION="true" if args.coordination else "false")
         serve = stack.enter_context(child_process(
             lodestar_command("serve", "--host", "127.0.0.1", "--port", str(http_port), "--data-dir",
                              str(data_dir), "--listen", endpoint, "--no-access-log",
@@ -247,7 +250,8 @@ def _run(args: argparse.Namespace) -> int:
         if args.mode:  # the controller then hosts the router
             stack.enter_context(child_process(
                 lodestar_command("controller", "--listen", endpoint, "--rate", "20", "--mode", args.mode,
-                                 "--data-dir", str(data_dir)),
+                                 "--data-dir", str(data_dir),
+                                 *([] if args.coordination else ["--no-coordination"])),
                 stdout=serve_log, stderr=subprocess.STDOUT))
         http = stack.enter_context(ServiceClient(base, timeout_s=60.0))
         try:

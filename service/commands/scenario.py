@@ -116,7 +116,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.live:
         from clients.live import run_live
 
-        results = [run_live(f, mode=args.mode) for f in args.files]
+        results = [run_live(f, mode=args.mode, coordination=args.coordination) for f in args.files]
     else:
         results = run_scenarios(scs, mode=args.mode, coordination=args.coordination)
     if args.json:
