@@ -2,7 +2,8 @@
 
 (a) **One-shot** instances (`planning.traffic.instances`, robots r = 0.25 m at 0.5 m/s, predictive mode,
 20 Hz, simulated time): the corridor swap (4 + 4), the two doors (16), the ring (6), and 25, 50 and 100
-robots with seeded random starts and goals on the bundled warehouse. Lodestar runs each with fleet
+robots with seeded random starts and goals on the bundled warehouse, and 100 on the warehouse with 0.9 m
+aisles of the lifelong part. Lodestar runs each with fleet
 coordination on and (passage instances) off: success (all arrive, none collides), makespan and sum of
 costs (sum of times to goal) [s], and the coordination's thread CPU time: per new goal (p99, max) and
 in total (new goals + every update of the run).
@@ -24,7 +25,8 @@ a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` 
 progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same not counting the time
 in state ``waiting``, i.e. stuck rather than queued), contacts (robot-robot and wall).
 
-    lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full] [--json [PATH]]
+    lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full]
+                           [--json [PATH]]
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ from __future__ import annotations
 import argparse
 import math
 import time
-
 from typing import Any
 
 import numpy as np
@@ -57,9 +58,21 @@ ONESHOT = {
     "warehouse 25": lambda: warehouse_random(25, seed=1),
     "warehouse 50": lambda: warehouse_random(50, seed=1),
     "warehouse 100": lambda: warehouse_random(100, seed=1),
+    "narrow aisles 100": lambda: narrow_random(100, seed=1),
 }
 PASSAGE_INSTANCES = ("corridor 4+4", "doors 16", "ring 6")
 PROGRESS_M, DEADLOCK_S = 0.5, 30.0
+
+
+def narrow_random(n: int, seed: int) -> Scenario:
+    """``n`` robots with random starts and goals on the lifelong narrow-aisle warehouse (one-shot)."""
+    grid = lifelong_world("narrow")
+    rng = np.random.default_rng(seed)
+    s, g = random_points(grid, n, rng), random_points(grid, n, rng)
+    robots = tuple(RobotSpec(f"r{k:03d}", tuple(s[k]), tuple(g[k]), SPEED, RADIUS)
+                   for k in range(min(len(s), len(g))))
+    return Scenario(f"traffic: {n} robots, random goals (0.9 m aisles)", grid, 0.05, 400.0, "predictive",
+                    20.0, {}, robots)
 
 
 # --------------------------------------------------------------------------- MAPF peer grid
@@ -104,10 +117,12 @@ def mapf_grid(sc: Scenario, cell: float | None = None):
 
 
 def run_mapf(sc: Scenario, name: str, time_limit: float) -> dict[str, Any]:
-    import pymapf
-
-    got = mapf_grid(sc)
     row = {"instance": name, "method": name_of(name)}
+    try:
+        import pymapf
+    except ImportError:
+        return {**row, "success": None, "note": "pymapf is not installed (the bench extra)"}
+    got = mapf_grid(sc)
     if got is None:
         return {**row, "success": False, "note": "starts or goals share a coarse cell"}
     free, starts, goals = got
@@ -135,8 +150,11 @@ def name_of(method: str) -> str:
 def oneshot_rows(names: list[str], time_limit: float) -> list[dict[str, Any]]:
     rows = []
     for inst in names:
-        sc = load_scenario(ONESHOT[inst]())
-        runs = [("lodestar", True)] + ([("lodestar, no coordination", False)] if inst in PASSAGE_INSTANCES else [])
+        made = ONESHOT[inst]()
+        sc = made if isinstance(made, Scenario) else load_scenario(made)
+        runs = [("lodestar", True)]
+        if inst in PASSAGE_INSTANCES:
+            runs.append(("lodestar, no coordination", False))
         for label, coord in runs:
             t0 = time.perf_counter()
             res = run_scenarios([sc], coordination=coord)[0]
@@ -226,10 +244,12 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
     tasks = sum(done.values())
     return {"robots": n, "coordination": coordination, "tasks": tasks,
             "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
-            "deadlocked": dead, "stuck_not_waiting": dead_nowait, "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
+            "deadlocked": dead, "stuck_not_waiting": dead_nowait,
+            "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
             "min_tasks": min(done.values()),
-            "task_gaps_s": np.diff([0.0, *sorted(done_t), res.sim_time]).tolist(), "sim_s": res.sim_time, "wall_s": wall,
+            "task_gaps_s": np.diff([0.0, *sorted(done_t), res.sim_time]).tolist(), "sim_s": res.sim_time,
+            "wall_s": wall,
             "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
                               if res.coordination else None),
             "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))
@@ -277,12 +297,13 @@ def main(argv: list[str] | None = None) -> int:
         tables.append(format_table(rows, ["instance", "method", "robots", "success", "arrived", "collisions",
                                           "makespan_s", "soc_s", "solve_ms", "goal_p99_ms", "goal_max_ms",
                                           "coord_total_ms", "waited"],
-                                   title="one-shot instances (lodestar: simulated; peers: MAPF on coarse cells)"))
+                                   title="one-shot (lodestar: simulated; peers: MAPF, coarse cells)"))
     if args.only != "oneshot":
         rows = lifelong_rows(sizes, duration, args.seed)
         out["lifelong"] = rows
-        tables.append(format_table(rows, ["map", "robots", "coordination", "tasks_per_min", "tasks", "min_tasks",
-                                          "deadlocked", "stuck_not_waiting", "robot_contacts", "wall_contacts", "goal_p99_ms",
+        tables.append(format_table(rows, ["map", "robots", "coordination", "tasks_per_min", "tasks",
+                                          "min_tasks", "deadlocked", "stuck_not_waiting", "robot_contacts",
+                                          "wall_contacts", "goal_p99_ms",
                                           "update_p99_ms", "wall_s"],
                                    title=f"lifelong tasks, {duration:.0f} simulated s"))
     emit(out, "\n\n".join(tables), args.json)

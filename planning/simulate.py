@@ -355,8 +355,8 @@ def _run_batch(scs: list[Scenario], modes: list[str], coordination: bool = False
     T_att = np.full((S, n, 2), np.nan)
     T_state = np.zeros((S, n), np.int64)
     T_safe = np.zeros((S, n), bool)
-    planned = np.asarray([_polyline_length(w.planned.get(key, ctrl.path(key))) for w in worlds for key in w.keys],
-                         float)
+    planned = np.asarray([_polyline_length(w.planned.get(key, ctrl.path(key)))
+                          for w in worlds for key in w.keys], float)
     step_ms: list[float] = []
     cmd = np.zeros((n, 2))
     codes = np.zeros(n, np.int64)

@@ -1,4 +1,4 @@
-"""The controller node's side of fleet traffic coordination: `planning.traffic.Coordinator` on a worker thread.
+"""The controller node's side of fleet traffic coordination: `planning.traffic.Coordinator` on a thread.
 
 The tick thread never waits for it. It hands the worker events through a queue and, each tick, takes the
 answers that are ready:
@@ -104,8 +104,8 @@ class NodeTraffic:
         """Robot positions (id -> [x, y, ...] [m]) on ``map_id`` at time ``t`` [s], and the controller's
         replanned paths (id -> (K, 2) [m])."""
         if self.enabled and map_id in self._maps:
-            self._q.put(("pos", map_id, float(t), {k: (float(v[0]), float(v[1])) for k, v in positions.items()},
-                         dict(replanned or {})))
+            xy = {k: (float(v[0]), float(v[1])) for k, v in positions.items()}
+            self._q.put(("pos", map_id, float(t), xy, dict(replanned or {})))
 
     def submit_remove(self, robot: str) -> None:
         if self.enabled:
@@ -202,8 +202,8 @@ class NodeTraffic:
         changes += co.update(t, mine)
         for ch in changes:
             gen = self._where.get(ch.robot, (map_id, 0))[1]
-            self._out.append(TrafficUpdate(ch.robot, map_id, gen, ch.path, ch.hold, co.timed_plan(ch.robot, t),
-                                           False))
+            plan = co.timed_plan(ch.robot, t)
+            self._out.append(TrafficUpdate(ch.robot, map_id, gen, ch.path, ch.hold, plan, False))
 
     def _snapshot(self) -> None:
         waiting: dict[str, str | None] = {}
@@ -247,7 +247,8 @@ def apply_traffic(node: Any, updates: list[TrafficUpdate]) -> None:
                       wire.TimedPlan(time.monotonic(), u.map_id, tuple(map(tuple, u.plan.tolist()))).encode())
 
 
-def submit_positions(traffic: NodeTraffic, map_id: str, mc: Any, now: float, poses: dict[str, Any], res: Any) -> None:
+def submit_positions(traffic: NodeTraffic, map_id: str, mc: Any, now: float, poses: dict[str, Any],
+                     res: Any) -> None:
     """After a controller step: the map's positions and the controller's replanned paths to the worker."""
     replanned = {rid: mc.ctrl.path(rid) for rid in res.replan}
     traffic.submit_positions(map_id, now, poses, replanned)

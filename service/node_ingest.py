@@ -179,7 +179,7 @@ class IngestMixin:
                 mc = self._maps[done.map_id] = MapControl(done.grid, self._params)
             try:
                 mc.set_robot(r)
-                if self.traffic.enabled:  # its controller path comes from fleet coordination (service.coordination)
+                if self.traffic.enabled:  # its controller path comes from fleet coordination
                     self.traffic.submit_goal(done.map_id, mc.grid, r.id, r.generation, done.waypoints,
                                              max_speed=r.max_speed, radius=r.radius, t=time.monotonic())
                 else:

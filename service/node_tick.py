@@ -20,8 +20,8 @@ from clients import protocol as wire
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
-from service.node_options import KINDS
 from service.coordination import apply_traffic, submit_positions, traffic_state
+from service.node_options import KINDS
 from service.node_state import RobotEntry
 
 __all__ = ["TickMixin"]

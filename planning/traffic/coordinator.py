@@ -170,7 +170,8 @@ class Coordinator:
     def robots(self) -> list[str]:
         return list(self._robots)
 
-    def set_goal(self, robot: str, route, *, t: float, max_speed: float, radius: float | None = None) -> PathChange:
+    def set_goal(self, robot: str, route, *, t: float, max_speed: float,
+                 radius: float | None = None) -> PathChange:
         """A robot got a new route (K, 2) [m] from the planner (start .. goal); returns its controller path.
 
         Drops the robot's old reservations. A route starting inside a passage holds it at once (the
@@ -327,10 +328,9 @@ class Coordinator:
         self._drop(rb, keep_slot=False)
         self._set_route(rb, wp)
         c = rb.pending
-        if old is not None and c is not None and c.passage == old.passage and (
-                c.mouth_in == 0 or self._compatible(old_dir, c.direction)):
-            self._grant(rb, t)
-        elif c is not None and c.mouth_in == 0:
+        keep = (old is not None and c is not None and c.passage == old.passage
+                and self._compatible(old_dir, c.direction))
+        if keep or (c is not None and c.mouth_in == 0):   # same turn, or already inside
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -401,7 +401,8 @@ class Coordinator:
         self._requests.get(c.passage, {}).pop(rb.id, None)
         holders = self._holders.setdefault(c.passage, {})
         # robots granted before it and not yet in enter first, one spacing (2 r + 0.5 m) apart
-        ahead = sum(1 for o in holders if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
+        ahead = sum(1 for o in holders
+                    if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
         holders[rb.id] = c.direction
         rb.granted, rb.t_req, rb.t_grant = True, None, t
         v = max(rb.speed * self.params.speed_factor, 1e-3)
@@ -432,7 +433,8 @@ class Coordinator:
                 for rid, _tq in queue:
                     rb = self._robots[rid]
                     c = rb.pending
-                    if c is not None and (rid == queue[0][0] or (d is not None and self._compatible(c.direction, d))):
+                    same = d is not None and c is not None and self._compatible(c.direction, d)
+                    if c is not None and (rid == queue[0][0] or same):
                         self._grant(rb, t)
                         self._dirty.add(rid)
                         out.append(rb)

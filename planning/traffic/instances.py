@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["corridor_swap", "doors_crossing", "random_points", "ring_far_side", "warehouse_random", "write_all"]
+__all__ = ["corridor_swap", "doors_crossing", "random_points", "ring_far_side", "warehouse_random",
+           "write_all"]
 
 RADIUS = 0.25
 SPEED = 0.5
@@ -124,12 +125,14 @@ def warehouse_random(n: int, seed: int = 0, *, min_gap: float = 1.0) -> dict[str
     rng = np.random.default_rng(seed)
     s, g = random_points(grid, n, rng, min_gap=min_gap), random_points(grid, n, rng, min_gap=min_gap)
     robots = [_robot(f"r{k:03d}", s[k], g[k]) for k in range(min(len(s), len(g)))]
-    return {"name": f"traffic: {n} robots, random goals (warehouse, seed {seed})", "dt": 0.05, "duration": 300,
+    return {"name": f"traffic: {n} robots, random goals (warehouse, seed {seed})", "dt": 0.05,
+            "duration": 300,
             "controller": {"mode": "predictive", "rate_hz": 20}, "map_file": str(WAREHOUSE), "robots": robots}
 
 
 def write_all(directory: str | Path) -> list[Path]:
-    """Write ``traffic-corridor.json``, ``traffic-doors.json`` and ``traffic-ring.json`` into ``directory``."""
+    """Write ``traffic-corridor.json``, ``traffic-doors.json`` and ``traffic-ring.json`` into
+    ``directory``."""
     d = Path(directory)
     out = []
     for name, sc in (("corridor", corridor_swap()), ("doors", doors_crossing()), ("ring", ring_far_side())):

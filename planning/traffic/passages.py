@@ -114,7 +114,8 @@ class PassageMap:
             self._nearest_mouth = self.mouth[idx[0], idx[1]]
         return int(self._nearest_mouth[j, i])
 
-    def crossings(self, route: np.ndarray, *, merge_gap: float | None = None) -> tuple[list[Crossing], np.ndarray]:
+    def crossings(self, route: np.ndarray, *,
+                  merge_gap: float | None = None) -> tuple[list[Crossing], np.ndarray]:
         """The passages a route (K, 2) [m] crosses, in order, and its cumulative arc lengths (K,) [m].
 
         The route is sampled every half cell; a run of samples in one passage is one crossing, and two

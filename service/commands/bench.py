@@ -19,7 +19,7 @@ BENCHMARKS = {
     "loop": ("bench.zenoh_loop", "the live Zenoh loop: fleets of 10 to 1000 robots at 20 and 50 Hz"),
     "abuse": ("bench.abuse", "goal, fake-robot and garbage floods against a node while 4 real robots drive"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
-    "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT and LaCAM peers"),
+    "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT, LaCAM peers"),
 }
 
 
