@@ -1,7 +1,7 @@
 """Fleet coordination over Zenoh: 6 robots swap rooms through a corridor one robot wide, live.
 
 Router (this process), a ``lodestar controller`` process and a ``lodestar fleet`` process on 127.0.0.1 free
-ports (as test_live_crowd). Two 3.5 m rooms are joined by a 3 m corridor 0.9 m wide (robots of 0.25 m: two
+ports (as test_live_crowd). Two 3.5 m rooms are joined by a 2.5 m corridor 0.9 m wide (robots of 0.25 m: two
 would need 1.1 m); three robots in each room go to the other one. The controller's coordination must make
 them take turns: every robot arrives, none touches a wall or another robot (the fleet's ground truth), and
 this process hears statuses ``waiting`` naming the robot waited for, and timed plans on
@@ -29,7 +29,7 @@ from _node_env import wait_for_controller  # noqa: E402
 pytestmark = pytest.mark.timeout(150)
 
 RES = 0.05
-ROOM, CORR, WIDTH = 3.5, 3.0, 0.9
+ROOM, CORR, WIDTH = 3.5, 2.5, 0.9
 W_M, H_M = 2 * ROOM + CORR, 3.5
 
 
