@@ -14,8 +14,9 @@ robot fills a cell, so MAPF's vertex and swap conflicts are our collisions). A c
 robot's centre may stand somewhere in it; of the four half-cell offsets of the coarse grid the one with
 the fewest free cells that keeps every start and goal in its own free cell is used (the tightest
 honest grid: a 0.9 m corridor is then one cell wide where the offset allows). Their makespan and sum of
-costs are converted to seconds at the robots' speed (steps x cell / speed); their solve time is wall
-time of ``solve`` (pure Python, as ours).
+costs are converted to seconds at the robots' speed (steps x cell / speed); their solve time is the
+thread CPU time of ``solve`` (pure Python; ours is thread CPU time too, so the shared machine's load
+does not favour either; wall time is in the JSON).
 
 (b) **Lifelong**: 10, 30 and 60 robots on the bundled warehouse and on a generated warehouse with 0.9 m
 rack aisles (`planning.warehouse.generate_warehouse`, seed 1, three cross aisles: every aisle a
@@ -130,14 +131,14 @@ def run_mapf(sc: Scenario, name: str, time_limit: float) -> dict[str, Any]:
     agents = [pymapf.Agent(r.id, s, t) for r, s, t in zip(sc.robots, starts, goals, strict=True)]
     problem = pymapf.MAPFProblem(grid, agents)
     solver = pymapf.PIBT(time_limit=time_limit) if name == "pibt" else pymapf.LaCAM(time_limit=time_limit)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     sol = solver.solve(problem)
-    wall = (time.perf_counter() - t0) * 1e3
+    cpu, wall = (time.thread_time() - c0) * 1e3, (time.perf_counter() - t0) * 1e3
     step_s = 2 * RADIUS / SPEED
     if sol is None:
-        return {**row, "success": False, "solve_ms": wall}
+        return {**row, "success": False, "solve_ms": cpu, "solve_wall_ms": wall}
     return {**row, "success": bool(sol.is_valid()), "makespan_s": sol.makespan * step_s,
-            "soc_s": sol.sum_of_costs * step_s, "solve_ms": wall}
+            "soc_s": sol.sum_of_costs * step_s, "solve_ms": cpu, "solve_wall_ms": wall}
 
 
 def name_of(method: str) -> str:

@@ -34,6 +34,9 @@ __all__ = ["NodeTraffic", "TrafficUpdate", "apply_traffic", "submit_positions", 
 
 log = logging.getLogger("lodestar.traffic")
 
+#: Positions go to the coordinator at most this often per map [s] (10 Hz: robots move 5 cm at 0.5 m/s).
+POSITION_PERIOD_S = 0.1
+
 
 @dataclass(frozen=True)
 class TrafficUpdate:
@@ -74,6 +77,8 @@ class NodeTraffic:
         #: thread CPU time [ms] of each new goal's coordination (the worker's share), most recent last
         self.goal_ms: collections.deque[float] = collections.deque(maxlen=100_000)
         self.errors = 0
+        #: map id -> when the tick thread last sent its positions (monotonic s; tick thread only)
+        self.sent_at: dict[str, float] = {}
 
     # ------------------------------------------------------------------ lifetime (any thread)
     def start(self) -> NodeTraffic:
@@ -249,7 +254,11 @@ def apply_traffic(node: Any, updates: list[TrafficUpdate]) -> None:
 
 def submit_positions(traffic: NodeTraffic, map_id: str, mc: Any, now: float, poses: dict[str, Any],
                      res: Any) -> None:
-    """After a controller step: the map's positions and the controller's replanned paths to the worker."""
+    """After a controller step: the map's positions and the controller's replanned paths to the worker, at
+    most every `POSITION_PERIOD_S` per map (at once when the controller replanned someone)."""
+    if not res.replan and now - traffic.sent_at.get(map_id, -1e9) < POSITION_PERIOD_S:
+        return
+    traffic.sent_at[map_id] = now
     replanned = {rid: mc.ctrl.path(rid) for rid in res.replan}
     traffic.submit_positions(map_id, now, poses, replanned)
 
