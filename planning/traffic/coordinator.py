@@ -67,7 +67,8 @@ class TrafficParams:
         0.1 m: its disc is out and the next robot does not meet it at the mouth).
     late_slack : float
         A granted robot later than this past its expected entry (counting the robots granted before it
-        that still have to enter), more than 1 m before the entry, loses the grant if another waits (10 s).
+        that still have to enter), more than 1 m before the entry or, nearer, without 0.5 m of progress
+        for as long, loses the grant if another waits (10 s).
     off_route : float
         A robot farther than this from its route gets a new route (1.5 m).
     speed_factor : float
@@ -110,6 +111,8 @@ class _Robot:
     t_req: float | None = None
     t_grant: float = 0.0
     eta_grant: float = 0.0
+    s_progress: float = 0.0    # arc length [m] at the last 0.5 m of progress, and when [s]
+    t_progress: float = 0.0
     slot: tuple[int, int] | None = None
     hold: bool = False
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
@@ -223,6 +226,8 @@ class Coordinator:
                 continue
             pos = np.asarray(positions[rb.id], float)[:2]
             rb.s, dist = self._project(rb, pos, t)
+            if rb.s > rb.s_progress + 0.5:
+                rb.s_progress, rb.t_progress = rb.s, t
             if not rb.hold and dist > p.off_route and not (rb.granted and rb.s >= c.s_in):
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
@@ -233,7 +238,8 @@ class Coordinator:
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in - 1.0 and t > rb.t_grant + rb.eta_grant + p.late_slack
+                elif (rb.s < c.s_in and t > rb.t_grant + rb.eta_grant + p.late_slack
+                      and (rb.s < c.s_in - 1.0 or t - rb.t_progress > p.late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
                     rb.t_req = t
@@ -405,6 +411,7 @@ class Coordinator:
                     if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
         holders[rb.id] = c.direction
         rb.granted, rb.t_req, rb.t_grant = True, None, t
+        rb.s_progress, rb.t_progress = rb.s, t
         v = max(rb.speed * self.params.speed_factor, 1e-3)
         rb.eta_grant = (max(c.s_in - rb.s, 0.0) + ahead * (2 * rb.radius + 0.5)) / v
         if rb.slot is not None:
