@@ -83,7 +83,7 @@ class IngestMixin:
     def _submit_plan(self, r: RobotEntry) -> None:
         start = (float(r.pose[0]), float(r.pose[1]))
         job = PlanJob(r.id, r.generation, self.grid, r.map_id, start, (r.goal.x, r.goal.y), r.radius,
-                       self._params.path_clearance)
+                      self._params.path_clearance, r.goal.planner)
         self._plans_out.put(r.id, job, priority=r.established)  # replaces a pending job of the robot
         r.planned = True  # submitted
 
@@ -176,7 +176,7 @@ class IngestMixin:
             r.established = True
             mc = self._maps.get(done.map_id)
             if mc is None:
-                mc = self._maps[done.map_id] = MapControl(done.grid, self._params)
+                mc = self._maps[done.map_id] = MapControl(done.grid, self._params, self.options.controller)
             try:
                 mc.set_robot(r)
                 if self.traffic.enabled:  # its controller path comes from fleet coordination

@@ -56,11 +56,15 @@ class NodeOptions:
         Default kinematics, "holonomic" or "diff-drive".
     mode : str or None
         Controller mode of ``planning.controller`` (None: its default).
+    controller : str or None
+        Local controller by name (``planning.control.make_controller``, docs/plugins.md; None: improved-apf).
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
     coordination : bool
         Fleet traffic coordination (`planning.traffic`, `service.coordination`) in every mode but apf.
         Default True.
+    ros2 : bool
+        Also speak ROS 2 messages (zenoh-bridge-ros2dds keys, `service.node_ros2`). Default False.
     node_id : str or None
         Id in the liveliness key (None: a random 12-hex id).
     """
@@ -78,9 +82,11 @@ class NodeOptions:
     max_speed: float = 0.5
     kinematics: str = "holonomic"
     mode: str | None = None
+    controller: str | None = None
     node_id: str | None = None
     safety: bool = True
     coordination: bool = True
+    ros2: bool = False
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -92,9 +98,9 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
-        for flag in ("safety", "coordination"):
-            if isinstance(getattr(settings, flag, None), bool):
-                kw[flag] = getattr(settings, flag)
+        for name in ("safety", "ros2", "coordination"):
+            if isinstance(getattr(settings, name, None), bool):
+                kw[name] = getattr(settings, name)
         return cls(**kw)
 
     def __post_init__(self) -> None:
@@ -103,6 +109,11 @@ class NodeOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
+        if self.controller is not None:
+            from planning.control import controller_names
+
+            if self.controller not in (known := controller_names()):
+                raise InvalidRequest(f"unknown controller {self.controller!r} (known: {', '.join(known)})")
         for name in ("max_robots", "goal_budget"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

@@ -54,7 +54,7 @@ class SimTraffic:
         key_of = dict(zip(world.ids, world.keys, strict=True))
         id_of = dict(zip(world.keys, world.ids, strict=True))
         c0 = time.thread_time()
-        for key in out.replan:
+        for key in getattr(out, "replan", ()):
             rid = id_of.get(key)
             if rid is not None:
                 ch = self.co.on_replan(rid, ctrl.path(key), t=t)

@@ -20,6 +20,7 @@ BENCHMARKS = {
     "abuse": ("bench.abuse", "goal, fake-robot and garbage floods against a node while 4 real robots drive"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
     "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT, LaCAM peers"),
+    "wire": ("bench.wire", "protocol decode/encode against a plain msgspec Struct and the old json decoder"),
 }
 
 

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from planning.controller import MODES
 from planning.errors import InvalidRequest
+from planning.vocabulary import Kinematics
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="directory of the service's map store (maps.sqlite3); default: the service's")
     p.add_argument("--default-map", default=None, metavar="ID_OR_FILE",
                    help="map for goals without map_id: a stored map id or a map file")
-    p.add_argument("--mode", default=None, help="controller mode (apf, guided, elliptic, predictive)")
+    p.add_argument("--mode", default=None,
+                   help=f"controller mode ({', '.join(MODES)}, or a plugin mode; default elliptic)")
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help="local controller by name (default improved-apf; plugins: docs/plugins.md)")
     p.add_argument("--coordination", action=argparse.BooleanOptionalAction, default=True,
                    help="fleet traffic coordination: robots take turns in passages too narrow for two "
                    "(default on in every mode but apf; --no-coordination: off; docs/traffic.md)")
@@ -53,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default robot radius when a goal gives none [m] (default 0.2)")
     p.add_argument("--max-speed", type=float, default=0.5, metavar="M_S",
                    help="default speed limit when a goal gives none [m/s] (default 0.5)")
-    p.add_argument("--kinematics", choices=["holonomic", "diff-drive"], default="holonomic",
+    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.HOLONOMIC.value,
                    help="default kinematics when a goal gives none")
     p.add_argument("--max-robots", type=int, default=1000, metavar="N",
                    help="robots served at once; one more gets a failed status ROBOT_LIMIT (default 1000)")
@@ -66,9 +72,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog", type=float, default=1.0, metavar="S",
                    help="no tick for this long (at least 3 periods) withdraws the liveliness token [s] "
                    "(default 1)")
+    p.add_argument("--ros2", action="store_true", default=_env_flag("LODESTAR_ROS2"),
+                   help="also speak ROS 2 messages over Zenoh in zenoh-bridge-ros2dds's keys: {robot}/odom, "
+                   "{robot}/goal_pose in, {robot}/cmd_vel, {robot}/plan out (also LODESTAR_ROS2=true)")
     p.add_argument("--node-id", default=None, help="id in lodestar/alive/controller/{id} (default random)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
+
+
+def _env_flag(name: str) -> bool:
+    """A boolean environment variable (true/1/yes/on)."""
+    return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")
 
 
 def _open_store(data_dir: Path | None) -> Any:
@@ -93,10 +107,12 @@ def _run(args: argparse.Namespace) -> int:
                                default_map=args.default_map)
     options = NodeOptions(rate_hz=args.rate, pose_timeout_s=args.pose_timeout, track_ttl_s=args.track_ttl,
                           robot_radius=args.robot_radius, max_speed=args.max_speed,
-                          kinematics=args.kinematics, mode=args.mode, node_id=args.node_id,
+                          kinematics=args.kinematics, mode=args.mode, controller=args.controller,
+                          node_id=args.node_id,
                           max_robots=args.max_robots, goal_budget=args.goal_budget,
                           no_pose_timeout_s=args.no_pose_timeout, forget_after_s=args.forget_after,
-                          watchdog_s=args.watchdog, safety=args.safety, coordination=args.coordination)
+                          watchdog_s=args.watchdog, safety=args.safety, ros2=args.ros2,
+                          coordination=args.coordination)
     store = _open_store(args.data_dir)
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
