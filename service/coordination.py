@@ -256,10 +256,12 @@ def submit_positions(traffic: NodeTraffic, map_id: str, mc: Any, now: float, pos
                      res: Any) -> None:
     """After a controller step: the map's positions and the controller's replanned paths to the worker, at
     most every `POSITION_PERIOD_S` per map (at once when the controller replanned someone)."""
-    if not res.replan and now - traffic.sent_at.get(map_id, -1e9) < POSITION_PERIOD_S:
+    replan = getattr(res, "replan", ())
+    path_of = getattr(mc.ctrl, "path", None)     # a plugin controller may not say
+    if not replan and now - traffic.sent_at.get(map_id, -1e9) < POSITION_PERIOD_S:
         return
     traffic.sent_at[map_id] = now
-    replanned = {rid: mc.ctrl.path(rid) for rid in res.replan}
+    replanned = {rid: path_of(rid) for rid in replan} if path_of is not None else {}
     traffic.submit_positions(map_id, now, poses, replanned)
 
 
