@@ -140,8 +140,9 @@ class Settings(BaseSettings):
     safety: bool = Field(True, description="the controller's safety layer (planning.safety) in every mode: "
                          "commands replaced by the closest velocity safe against walls, robots and tracks",
                          json_schema_extra=cli("--safety"))
-    coordination: bool = Field(True, description="fleet traffic coordination (planning.traffic) in every mode "
-                               "but apf: robots take turns in passages too narrow for two (docs/traffic.md)",
+    coordination: bool = Field(True, description="fleet traffic coordination (planning.traffic) in every "
+                               "mode but apf: robots take turns in passages too narrow for two "
+                               "(docs/traffic.md)",
                                json_schema_extra=cli("--coordination"))
     ros2: bool = Field(False, description="the controller also speaks ROS 2 messages over Zenoh "
                        "(zenoh-bridge-ros2dds keys {robot}/odom, goal_pose in, cmd_vel, plan out; "
