@@ -65,12 +65,16 @@ PASSAGE_INSTANCES = ("corridor 4+4", "doors 16", "ring 6")
 PROGRESS_M, DEADLOCK_S = 0.5, 30.0
 
 
+def _xy(p) -> tuple[float, float]:
+    return (float(p[0]), float(p[1]))
+
+
 def narrow_random(n: int, seed: int) -> Scenario:
     """``n`` robots with random starts and goals on the lifelong narrow-aisle warehouse (one-shot)."""
     grid = lifelong_world("narrow")
     rng = np.random.default_rng(seed)
     s, g = random_points(grid, n, rng), random_points(grid, n, rng)
-    robots = tuple(RobotSpec(f"r{k:03d}", tuple(s[k]), tuple(g[k]), SPEED, RADIUS)
+    robots = tuple(RobotSpec(f"r{k:03d}", _xy(s[k]), _xy(g[k]), SPEED, RADIUS)
                    for k in range(min(len(s), len(g))))
     return Scenario(f"traffic: {n} robots, random goals (0.9 m aisles)", grid, 0.05, 400.0, "predictive",
                     20.0, {}, robots)
@@ -198,7 +202,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
     rng = np.random.default_rng(seed)
     starts = random_points(grid, n, rng)
     first = random_points(grid, n, rng)
-    robots = tuple(RobotSpec(f"r{k:03d}", tuple(starts[k]), tuple(first[k]), SPEED, RADIUS) for k in range(n))
+    robots = tuple(RobotSpec(f"r{k:03d}", _xy(starts[k]), _xy(first[k]), SPEED, RADIUS) for k in range(n))
     sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots)
     pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
     goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}

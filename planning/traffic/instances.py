@@ -32,8 +32,9 @@ def _walls(w: float, h: float, t: float = 0.2) -> list[list[float]]:
 
 
 def _robot(rid: str, start, goal, speed: float = SPEED) -> dict[str, Any]:
-    return {"id": rid, "start": [round(start[0], 3), round(start[1], 3)],
-            "goal": [round(goal[0], 3), round(goal[1], 3)], "max_speed": speed, "radius": RADIUS}
+    return {"id": rid, "start": [round(float(start[0]), 3), round(float(start[1]), 3)],
+            "goal": [round(float(goal[0]), 3), round(float(goal[1]), 3)], "max_speed": speed,
+            "radius": RADIUS}
 
 
 def _scenario(name: str, w: float, h: float, rects, robots, duration: float) -> dict[str, Any]:
