@@ -34,7 +34,7 @@ from planning.errors import InvalidRequest
 from planning.guidance import plan_with_clearance
 from planning.kinematics import integrate
 from planning.scenario import ObstacleScript, Scenario
-from planning.vocabulary import Kinematics, RobotState
+from planning.vocabulary import Kinematics, Mode, RobotState
 
 __all__ = [
     "RobotMetrics",
@@ -51,6 +51,9 @@ __all__ = [
 #: Response: the command turns more than this away from the attraction alone [deg]
 #: (docs/architecture.md section 7).
 RESPONSE_DEG = 5.0
+#: ``retask(q, robot_id, t, pos)`` -> next goal (x, y) [m] or None (see `run_scenarios`).
+Retask = Callable[[int, str, float, np.ndarray], "tuple[float, float] | None"]
+
 #: State codes of `SimLog.state`: the controller's `STATES`, then the other robot states a plugin
 #: controller may report (`planning.vocabulary.RobotState`).
 SIM_STATES: tuple[str, ...] = STATES + tuple(s.value for s in RobotState if s.value not in STATES)
@@ -175,6 +178,10 @@ class ScenarioResult:
                                      lockstep batch this scenario ran in (one call serves every
                                      scenario of the batch; run a scenario alone to time it alone)
     controller : str                 the local controller that ran (`make_controller`)
+    coordination : dict or None      fleet coordination's figures (`planning.traffic`): thread CPU
+                                     time [ms] of each new goal (``goal_ms``) and of each update
+                                     (``update_ms``), ``waits`` (robots ever held), ``passages``;
+                                     None when off
     """
 
     name: str
@@ -185,6 +192,7 @@ class ScenarioResult:
     log: SimLog = field(repr=False)
     step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     controller: str = DEFAULT_CONTROLLER
+    coordination: dict | None = field(default=None, repr=False)
 
     @property
     def success(self) -> bool:
@@ -217,7 +225,7 @@ _plan = plan_robot_path  # the former private name (tests/planning/test_crowd_sc
 
 
 def run_scenario(scenario: Scenario, *, mode: str | None = None,
-                 controller: str | None = None) -> ScenarioResult:
+                 controller: str | None = None, coordination: bool = True) -> ScenarioResult:
     """Run a scenario deterministically in simulated time.
 
     Parameters
@@ -228,6 +236,8 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None,
         Controller mode overriding the scenario's.
     controller : str, optional
         Local controller (`planning.control.make_controller`) overriding the scenario's ``controller``.
+    coordination : bool
+        Fleet traffic coordination (`planning.traffic`) in every mode but ``apf`` (default on).
 
     Returns
     -------
@@ -252,7 +262,7 @@ def run_scenario(scenario: Scenario, *, mode: str | None = None,
     >>> res.success, round(res.robots[0].time_to_goal, 2), res.final_state
     (True, 4.6, ['reached'])
     """
-    return run_scenarios([scenario], mode=mode, controller=controller)[0]
+    return run_scenarios([scenario], mode=mode, controller=controller, coordination=coordination)[0]
 
 
 def _batch_key(sc: Scenario, params: ControllerParams, controller: str, q: int) -> tuple:
@@ -266,7 +276,8 @@ def _batch_key(sc: Scenario, params: ControllerParams, controller: str, q: int) 
 
 def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
                   controller: str | None = None,
-                  on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
+                  on_done: Callable[[int], None] | None = None, coordination: bool = True,
+                  retask: Retask | None = None) -> list[ScenarioResult]:
     """Run several scenarios; those sharing dt, controller rate, map and parameters run in lockstep.
 
     Parameters
@@ -281,6 +292,12 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
         scenario's own (``controller.plugin``).
     on_done : callable, optional
         Called as ``on_done(k)`` when ``k`` more scenarios have finished (for progress bars).
+    coordination : bool
+        Fleet traffic coordination in every mode but ``apf`` (`planning.traffic`; default on).
+    retask : callable, optional
+        Lifelong tasks: ``retask(q, robot_id, t, pos)`` is called for every robot that has reached its
+        goal (q the scenario's index, t [s], pos (2,) [m]); a returned (x, y) [m] is its next goal
+        (planned from where it stands), None leaves it parked. Worlds then run to their duration.
 
     Each scenario is its own world (a controller ``group``): its robots never
     see another scenario's robots or obstacles, so every result is the one
@@ -301,7 +318,8 @@ def run_scenarios(scenarios: list[Scenario], *, mode: str | None = None,
     for key, members in batches.items():
         batch = [scenarios[q] for q in members]
         modes = [sc.controller_params(mode).mode for sc in batch]
-        for q, res in zip(members, _run_batch(batch, modes, key[-2], on_done), strict=True):
+        for q, res in zip(members, _run_batch(batch, modes, key[-2], on_done, coordination, retask, members),
+                          strict=True):
             results[q] = res
     return [r for r in results if r is not None]
 
@@ -310,7 +328,7 @@ class _World:
     """One scenario's bookkeeping inside a batch; its robots are rows ``sl`` of the batch arrays."""
 
     def __init__(self, sc: Scenario, g: int, row: int, ctrl: LocalController, params: ControllerParams,
-                 mode: str) -> None:
+                 mode: str, coordination: bool = False) -> None:
         self.sc, self.g, self.mode = sc, g, mode
         specs = sc.robots
         self.ids = [r.id for r in specs]
@@ -318,11 +336,17 @@ class _World:
         self.n = len(specs)
         self.sl = slice(row, row + self.n)
         self.planned: dict[str, np.ndarray] = {}
+        self.traffic = None
+        if coordination and mode != Mode.APF and specs:
+            from planning.traffic.sim import SimTraffic
+
+            self.traffic = SimTraffic(sc.grid, max(r.radius for r in specs), params)
         for r, key in zip(specs, self.keys, strict=True):
             ctrl.set_robot(key, radius=r.radius, max_speed=r.max_speed, kinematics=r.kinematics, group=g,
                            mode=mode)
             self.planned[key] = plan_robot_path(sc.grid, r.start, r.goal, r.radius, params, r.planner)
-            ctrl.set_path(key, self.planned[key])
+            wp = self.planned[key]
+            ctrl.set_path(key, self.traffic.new_goal(r.id, wp, 0.0, r.max_speed) if self.traffic else wp)
         self.steps = int(math.floor(sc.duration / sc.dt + 1e-9)) + 1
         self.script = ObstacleScript(sc)
         self.mids = [o.id for o in sc.obstacles]
@@ -334,13 +358,14 @@ class _World:
 
 
 def _run_batch(scs: list[Scenario], modes: list[str], controller: str,
-               on_done: Callable[[int], None] | None = None) -> list[ScenarioResult]:
+               on_done: Callable[[int], None] | None = None, coordination: bool = False,
+               retask: Retask | None = None, index: list[int] | None = None) -> list[ScenarioResult]:
     params = scs[0].controller_params(modes[0])
     ctrl = make_controller(controller, params, scs[0].grid)
     worlds: list[_World] = []
     row = 0
     for g, (sc, mode) in enumerate(zip(scs, modes, strict=True)):
-        worlds.append(_World(sc, g, row, ctrl, params, mode))
+        worlds.append(_World(sc, g, row, ctrl, params, mode, coordination))
         row += worlds[-1].n
     planned = {k: wp for w in worlds for k, wp in w.planned.items()}
     path_of = getattr(ctrl, "path", None)
@@ -419,6 +444,13 @@ def _run_batch(scs: list[Scenario], modes: list[str], controller: str,
             except KeyError as exc:
                 raise InvalidRequest(f"controller {controller!r} reported the state {exc.args[0]!r}, not "
                                      f"one of {', '.join(SIM_STATES)}") from None
+            for w in live:
+                if w.traffic is not None:
+                    w.traffic.after_step(ctrl, w, t, pos, out, codes, code_of)
+            if retask is not None:
+                for w in live:
+                    _retask(retask, w, index[w.g] if index else w.g, ctrl, params, t, pos, codes, reached_c,
+                            code_of[RobotState.NAVIGATING], vmax)
             cmd[rows] = np.where(diff[rows, None], out.cmd_vw, out.cmd_xy)
             T_cmd[k, rows] = out.cmd_xy
             T_att[k, rows] = out.f_att
@@ -452,8 +484,26 @@ def _run_batch(scs: list[Scenario], modes: list[str], controller: str,
         metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
         results.append(ScenarioResult(sc.name, w.mode, metrics,
                                       [SIM_STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
-                                      np.asarray(step_ms), controller))
+                                      np.asarray(step_ms), controller,
+                                      w.traffic.summary() if w.traffic else None))
     return results
+
+
+def _retask(retask: Retask, w: _World, q: int, ctrl: LocalController, params: ControllerParams, t: float,
+            pos: np.ndarray, codes: np.ndarray, reached_c: int, nav_c: int, vmax: np.ndarray) -> None:
+    """Give every robot of world ``w`` that has reached its goal the next goal ``retask`` returns."""
+    for k, row in enumerate(range(w.sl.start, w.sl.stop)):
+        if codes[row] != reached_c:
+            continue
+        goal = retask(q, w.ids[k], t, pos[row].copy())
+        if goal is None:
+            continue
+        spec = w.sc.robots[k]
+        wp = plan_robot_path(w.sc.grid, pos[row], goal, spec.radius, params, spec.planner)
+        if w.traffic is not None:
+            wp = w.traffic.new_goal(w.ids[k], wp, t, float(vmax[row]))
+        ctrl.set_path(w.keys[k], wp)
+        codes[row] = nav_c
 
 
 def _polyline_length(wp: np.ndarray) -> float:

@@ -150,6 +150,11 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
 
         # raises InvalidRequest on a bad mode
         self._params = ControllerParams.from_dict(self.options.mode, safety=bool(self.options.safety))
+        from service.coordination import NodeTraffic
+
+        # fleet traffic coordination (planning.traffic) on its own thread, every mode but apf
+        self.traffic = NodeTraffic(path_clearance=self._params.path_clearance,
+                                   enabled=bool(self.options.coordination) and self._params.mode != "apf")
         self._metrics = NodeMetrics.get(registry)
         self._grids: dict[str, Any] = dict(grids or {})
         self.default_map: str | None = None
@@ -264,6 +269,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 th.start()
                 self._threads.append(th)
             self._watchdog.start()
+            self.traffic.start()
         except BaseException:
             self.close()
             raise
@@ -281,6 +287,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         for th in self._threads:
             th.join(max(0.0, deadline - time.monotonic()))
         self._threads.clear()
+        self.traffic.close(max(0.1, deadline - time.monotonic()))
         if self.ros2 is not None:
             self.ros2.close()
             self.ros2 = None

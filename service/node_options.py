@@ -63,6 +63,9 @@ class NodeOptions:
         Local controller by name (``planning.control.make_controller``, docs/plugins.md; None: improved-apf).
     safety : bool
         The controller's safety layer (``ControllerParams.safety``, `planning.safety`). Default True.
+    coordination : bool
+        Fleet traffic coordination (`planning.traffic`, `service.coordination`) in every mode but apf.
+        Default True.
     ros2 : bool
         Also speak ROS 2 messages (zenoh-bridge-ros2dds keys, `service.node_ros2`). Default False.
     node_id : str or None
@@ -91,6 +94,7 @@ class NodeOptions:
     controller: str | None = None
     node_id: str | None = None
     safety: bool = True
+    coordination: bool = True
     ros2: bool = False
     workers_group: str = ""
     lease_s: float = 1.0
@@ -105,7 +109,7 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
-        for name in ("safety", "ros2"):
+        for name in ("safety", "ros2", "coordination"):
             if isinstance(getattr(settings, name, None), bool):
                 kw[name] = getattr(settings, name)
         return cls(**kw)

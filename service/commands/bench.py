@@ -21,6 +21,7 @@ BENCHMARKS = {
     "failover": ("bench.failover", "a controller worker killed or hung while a sharded fleet drives"),
     "scale": ("bench.scale", "1-3 sharded controller workers, 1000-5000 robots: latency, CPU per robot"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
+    "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT, LaCAM peers"),
     "wire": ("bench.wire", "protocol decode/encode against a plain msgspec Struct and the old json decoder"),
 }
 

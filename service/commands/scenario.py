@@ -79,6 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "and obstacle publisher as separate processes; clients.live), same metrics")
     run.add_argument("--png", metavar="OUT", help="draw map, anchors, trajectories and the closest approach "
                      "(several files: OUT-<k>.png)")
+    run.add_argument("--no-coordination", dest="coordination", action="store_false",
+                     help="turn fleet traffic coordination off (on by default in every mode but apf: robots "
+                     "take turns in passages too narrow for two; docs/traffic.md)")
     run.add_argument("--record", metavar="FILE.mcap",
                      help="write the run as an MCAP recording for Foxglove, in simulated time "
                      "(several files: FILE-<k>.mcap; docs/foxglove-and-ros2.md)")
@@ -156,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
         with progress("live runs", len(args.files), enabled=interactive(args.json)) as advance:
             results = []
             for f in args.files:
-                results.append(run_live(f, mode=args.mode))
+                results.append(run_live(f, mode=args.mode, coordination=args.coordination))
                 advance()
     else:
         if args.controller is not None:
@@ -164,7 +167,8 @@ def _run(args: argparse.Namespace) -> int:
 
             make_controller(args.controller, scs[0].controller_params())  # names an unknown one up front
         with progress("scenario runs", len(scs), enabled=interactive(args.json) and len(scs) > 1) as advance:
-            results = run_scenarios(scs, mode=args.mode, controller=args.controller, on_done=advance)
+            results = run_scenarios(scs, mode=args.mode, controller=args.controller, on_done=advance,
+                                    coordination=args.coordination)
     if args.record:
         _record(scs, results, args.record)
     if args.json:
