@@ -1,4 +1,4 @@
-"""`lodestar bench movingai MAP.map [MAP.map.scen] [--limit N] [--json [PATH]]` (DESIGN section 8).
+"""`lodestar bench movingai MAP.map [MAP.map.scen] [--limit N] [--json [PATH]]` (architecture section 8).
 
 Plans every scenario of a MovingAI map (or, with ``--limit N``, the N with the
 largest optimal length) and compares the planner's length with the file's
@@ -48,7 +48,7 @@ def _landmark_count(grid) -> int:
 
 def run(map_path: str, scen_path: str | None = None, *, limit: int | None = None,
         landmarks: int | None = None, heuristic: str = "euclidean", method: str = "jps") -> dict:
-    """Plan the scenarios and return the DESIGN 8 result dictionary."""
+    """Plan the scenarios and return the docs/architecture.md section 8 result dictionary."""
     scen_file = scen_path or map_path + ".scen"
     grid = load_map(map_path)
     scenarios = load_scenarios(scen_file)

@@ -3,7 +3,7 @@
 `random_tasks` places robots and their first goals in the free space of a map,
 `load_tasks` reads them from a JSON goals file, and `GoalSampler` draws the
 next goal of a robot that arrived (``--tasks lifelong`` of `lodestar fleet`
-and `lodestar demo`). World frame, metres (DESIGN section 2).
+and `lodestar demo`). World frame, metres (docs/architecture.md section 2).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Disc-robot geometry on an occupancy grid: clearance, collisions, free-space sampling.
 
 Shared by the fleet runner (collision bookkeeping in real time) and the demo
-(start and goal placement). World frame, metres (DESIGN section 2).
+(start and goal placement). World frame, metres (docs/architecture.md section 2).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Small HTTP client helpers for the planning service (DESIGN section 4), over httpx.
+"""Small HTTP client helpers for the planning service (docs/architecture.md section 4), over httpx.
 
 Used by the fleet runner and the demo to upload a map, fetch it back for
 random goals, and ask for a plan. The service's error bodies
@@ -40,7 +40,7 @@ _CODE_TO_CLASS: dict[str, type[LodestarError]] = {
 
 
 def error_from_body(body: Any, *, status: int | None = None) -> LodestarError:
-    """The `LodestarError` subclass named by a service error body (DESIGN section 4)."""
+    """The `LodestarError` subclass named by a service error body (docs/architecture.md section 4)."""
     if isinstance(body, dict) and isinstance(body.get("error"), str):
         cls = _CODE_TO_CLASS.get(body["error"], LodestarError)
         err = cls(str(body.get("detail", "")))
@@ -154,7 +154,7 @@ class ServiceClient:
 
     def plan(self, map_id: str, start: tuple[float, float], goal: tuple[float, float], *,
              frame: str = "world", robot_radius: float = 0.0, prune: bool = True) -> dict:
-        """``POST /plan``; returns the service's answer (DESIGN section 4) or raises its error."""
+        """``POST /plan``; returns the service's answer (architecture section 4) or raises its error."""
         return self._request("POST", "/plan", json={
             "map_id": map_id, "start": list(start), "goal": list(goal), "frame": frame,
             "robot_radius": robot_radius, "prune": prune,

@@ -1,6 +1,6 @@
 """The live scenario runner: a scenario file through the real Zenoh loop, in real time.
 
-`run_live` runs a scenario (DESIGN section 7) with every part in its own
+`run_live` runs a scenario (docs/architecture.md section 7) with every part in its own
 process: this process hosts the Zenoh router (router mode on a free loopback
 port) and sends the goals; the controller node is ``lodestar controller`` (a
 subprocess, at the scenario's controller rate and mode, with the scenario's
@@ -455,7 +455,7 @@ def compare(sim: ScenarioResult | Mapping[str, Any], live: ScenarioResult | Mapp
             slack: Mapping[str, float] | None = None) -> list[str]:
     """Disagreements between a simulated and a live run under `TOLERANCES` (empty: they agree).
 
-    Takes `ScenarioResult` objects or their ``to_json()`` objects (DESIGN section 7).
+    Takes `ScenarioResult` objects or their ``to_json()`` objects (docs/architecture.md section 7).
     ``slack`` (robot id -> s, from `measured_slack`) widens the tolerance of
     time_to_goal and response_time by the delays the live run measured, in the
     live-is-later direction only: a live run faster than the simulation by

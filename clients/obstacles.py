@@ -1,6 +1,6 @@
 """The obstacle publisher: a scenario file's moving obstacles as tracks, in real time.
 
-`ObstaclePublisher` plays the obstacles of a scenario (DESIGN section 7) with
+`ObstaclePublisher` plays the obstacles of a scenario (docs/architecture.md section 7) with
 `planning.scenario.ObstacleScript` (the simulator's own obstacle motion:
 constant velocity or waypoints at a speed, triggers, spawns relative to a
 robot) and publishes them as `clients.protocol.Tracks` on

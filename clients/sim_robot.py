@@ -4,7 +4,7 @@ A `SimFleet` integrates each robot's kinematics at its own rate from the
 latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 ``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
 model), publishes its pose with velocity, and stops a robot by itself when no
-command came for ``cmd_timeout`` seconds (DESIGN section 5, safety rules).
+command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules).
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
 message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.

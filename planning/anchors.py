@@ -6,7 +6,7 @@ aims at one waypoint until it comes within the switch radius of it, then at the
 next. This module holds that one rule, over N robots at once, so that the
 controller's step and anything that shows the anchor (the live view) agree.
 
-Frames and units: world frame, metres (DESIGN section 2).
+Frames and units: world frame, metres (docs/architecture.md section 2).
 """
 
 from __future__ import annotations

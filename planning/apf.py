@@ -9,14 +9,14 @@ units": the capped attraction has magnitude ``xi * d_star`` and the controller
 turns a total force into a velocity command by normalising against it (see
 `planning.controller`).
 
-Frames and units: world frame, metres, m/s, radians (DESIGN section 2).
+Frames and units: world frame, metres, m/s, radians (docs/architecture.md section 2).
 
 References
 ----------
 .. [1] The seed paper: global A* with line-of-sight pruning and a local
    artificial potential field with an elliptic repulsive range for moving
    obstacles. Equation numbers below (eq. 1-7, section 5.4) are the paper's;
-   DESIGN section 6 fixes their reading (the minus sign of eq. 1 and the
+   docs/architecture.md section 6 fixes their reading (the minus sign of eq. 1 and the
    a(1 - c^2) of eq. 7 are typos).
 """
 

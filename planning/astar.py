@@ -1,4 +1,4 @@
-"""Grid A*: 8-connected, sqrt(2) diagonals, no corner cutting (DESIGN section 3).
+"""Grid A*: 8-connected, sqrt(2) diagonals, no corner cutting (docs/architecture.md section 3).
 
 `plan` is the public wrapper: it validates the request, answers unreachable
 goals from cached connected components without searching, and turns every
@@ -52,7 +52,7 @@ class PlanResult:
     length : float
         Path length in the frame asked for: cells, or metres for frame="world".
     status : str
-        "OK" or an error code of DESIGN section 4.
+        "OK" or an error code of docs/architecture.md section 4.
     expansions : int
         Nodes taken off the open list (jump points for method="jps").
     time_ms : float
@@ -384,7 +384,7 @@ def plan(
         Frame of ``start``, ``goal`` and of the returned ``length``.
     robot_radius : float
         Robot radius [m]; cells whose centre is within it of a blocked cell
-        centre are blocked (DESIGN section 2).
+        centre are blocked (docs/architecture.md section 2).
     allow_unknown : bool
         Treat unknown cells as free.
     timeout_ms : float, optional

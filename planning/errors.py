@@ -17,7 +17,7 @@
     ├── InvalidRequest             INVALID_REQUEST (bad arguments, bad scenario files)
     └── Unauthorized               UNAUTHORIZED
 
-Each class carries the error ``code`` of DESIGN section 4 (Nav2's planner
+Each class carries the error ``code`` of docs/architecture.md section 4 (Nav2's planner
 names); the message names the offending value. Codes are turned into HTTP
 statuses only at the service's edge.
 """

@@ -7,7 +7,7 @@ robots replace their command by the best of a fan of candidate velocities
 (`evade`), scored by a compiled collision cost (`_collision_cost`), progress
 towards the anchor and the static map.
 
-Frames and units: world frame, metres, m/s, seconds (DESIGN section 2).
+Frames and units: world frame, metres, m/s, seconds (docs/architecture.md section 2).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The occupancy grid: cells, frames, inflation and derived fields.
 
-Conventions (DESIGN section 2): ``occupied[j, i]`` is indexed (row, column);
+Conventions (docs/architecture.md section 2): ``occupied[j, i]`` is indexed (row, column);
 cell ``(i, j)`` is (column, row) = (x, y); row ``j`` grows with world y; the
 world frame is in metres with ``origin`` the lower-left corner of cell (0, 0).
 World/cell conversion lives only here.
@@ -245,7 +245,7 @@ class OccupancyGrid:
         """Cells a disc robot of ``robot_radius`` [m] may not have its centre in.
 
         A cell is free only if its centre is farther than ``robot_radius`` from
-        every blocked cell centre (DESIGN section 2). ``robot_radius`` = 0 gives
+        every blocked cell centre (docs/architecture.md section 2). ``robot_radius`` = 0 gives
         the blocked cells themselves.
         """
         r = float(robot_radius)

@@ -64,7 +64,7 @@ def plan_waypoints(
     start_xy, goal_xy : tuple of float
         World (x, y) [m] of the robot and its goal.
     robot_radius : float
-        Robot radius [m]; the grid is inflated by it (DESIGN section 2).
+        Robot radius [m]; the grid is inflated by it (docs/architecture.md section 2).
     allow_unknown : bool
         Treat unknown cells as free.
     blocked_extra : ndarray of shape (B, 3), optional
@@ -87,7 +87,7 @@ def plan_waypoints(
 
     Notes
     -----
-    With "astar" the A* cell path is pruned by line of sight (DESIGN section 3)
+    With "astar" the A* cell path is pruned by line of sight (docs/architecture.md section 3)
     and its cell centres are converted with ``grid.cells_to_world``; the exact
     start and goal replace the end cells' centres where the legs stay clear
     (`planning.waypoints.waypoints_from_cells`).

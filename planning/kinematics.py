@@ -3,7 +3,7 @@
 Shared by the scenario simulator (`planning.simulate`) and the simulated robots
 of ``clients/``, so a simulated robot moves the same way everywhere.
 
-Frames and units: world frame (DESIGN section 2), positions in metres, yaw in
+Frames and units: world frame (docs/architecture.md section 2), positions in metres, yaw in
 radians counter-clockwise from +x, velocities in m/s, yaw rates in rad/s,
 times in seconds.
 """

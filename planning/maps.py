@@ -2,7 +2,7 @@
 
 Every loader returns an `OccupancyGrid` or raises a `MapError` whose message
 names the problem (`InvalidMap`; `MapTooLarge` when the map has more cells than
-``max_cells``). Conventions follow DESIGN section 2: MovingAI and JSON rows are
+``max_cells``). Conventions follow docs/architecture.md section 2: MovingAI and JSON rows are
 used as they are (row j is the j-th line), images are flipped so that the top
 row of the picture is the highest y.
 
@@ -154,7 +154,7 @@ def parse_movingai(text: str, *, resolution: float = 1.0, origin=(0.0, 0.0), sou
 
 def grid_from_json(obj: Any, *, source: str = "map", max_cells: int = DEFAULT_MAX_CELLS,
                    **overrides) -> OccupancyGrid:
-    """Build a grid from the JSON form of DESIGN section 2.
+    """Build a grid from the JSON form of docs/architecture.md section 2.
 
     Parameters
     ----------
@@ -269,7 +269,7 @@ def load_map(path: str | os.PathLike, *, max_cells: int = DEFAULT_MAX_CELLS, **o
         ``.yaml``/``.yml`` (ROS map_server: YAML + PGM/PNG, Nav2 semantics),
         ``.map`` (MovingAI), ``.png``/``.pgm``/``.ppm``/``.pbm`` (a bare image:
         dark = occupied), ``.npy`` (bool or 0/1 array indexed [j, i]),
-        ``.json`` (DESIGN section 2).
+        ``.json`` (docs/architecture.md section 2).
     max_cells : int
         Largest accepted map, in cells.
     **overrides

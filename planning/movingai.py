@@ -6,7 +6,7 @@ separated by tabs (or any whitespace)::
 
     bucket  map  map_width  map_height  start_x  start_y  goal_x  goal_y  optimal_length
 
-MovingAI cell (x, y) is lodestar cell (i, j) unchanged (DESIGN section 2).
+MovingAI cell (x, y) is lodestar cell (i, j) unchanged (docs/architecture.md section 2).
 The optimal lengths assume 8-connected moves costing 1 and sqrt(2) with no
 corner cutting, the rules of `planning.astar.plan`.
 

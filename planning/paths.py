@@ -1,4 +1,4 @@
-"""Path metrics: length and number of turns (DESIGN section 3)."""
+"""Path metrics: length and number of turns (docs/architecture.md section 3)."""
 
 from __future__ import annotations
 

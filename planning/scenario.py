@@ -1,4 +1,4 @@
-"""Scenario files (DESIGN section 7): the model, its validation, and the obstacles' scripted motion.
+"""Scenario files (architecture section 7): the model, its validation, and the obstacles' scripted motion.
 
 A scenario is a JSON object::
 
@@ -13,7 +13,7 @@ A scenario is a JSON object::
                     "trigger": {"robot": "r1", "x_ge": 8},
                     "spawn": {"relative_to": "r1", "offset": [15, 0.5]}}]}
 
-Readings where DESIGN is silent (also in the README):
+Readings where the contract is silent (also in the README):
 
 - ``map.width`` / ``map.height`` are the world's size in metres; the grid has
   ceil(width / resolution) x ceil(height / resolution) cells. A rect

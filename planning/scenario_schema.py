@@ -1,6 +1,6 @@
 """The one schema of scenario and fleet task files: msgspec Structs, their JSON Schema, key-path errors.
 
-Every structural rule of a scenario file (DESIGN section 7) and of a fleet
+Every structural rule of a scenario file (docs/architecture.md section 7) and of a fleet
 task file (``lodestar fleet --goals FILE``) lives in the Structs below: which
 keys exist, which are required, their types and bounds. `decode` checks a
 document against a Struct in one pass (strict: no unknown keys, no bool for a
@@ -131,7 +131,7 @@ class ObstacleSection(msgspec.Struct, **_STRUCT):
 
 
 class ScenarioFile(msgspec.Struct, **_STRUCT):
-    """A scenario file (DESIGN section 7; docs/scenario-format.md)."""
+    """A scenario file (docs/architecture.md section 7; docs/scenario-format.md)."""
 
     name: Name
     robots: Annotated[list[RobotSection], msgspec.Meta(min_length=1)]

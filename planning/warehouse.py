@@ -4,7 +4,7 @@
 same seed and arguments give the same grid, byte for byte); `boxes_grid`
 rasterises axis-aligned boxes the way the bundled map
 (``service/data/make_warehouse.py``) always has. World frame in metres,
-origin at the lower-left corner of the map, ``occupied[j, i]`` as DESIGN 2.
+origin at the lower-left corner of the map, ``occupied[j, i]`` as docs/architecture.md section 2.
 
 Layout of a generated warehouse (x along the racks):
 

@@ -26,7 +26,7 @@ class WaypointPlan:
     Attributes
     ----------
     status : str
-        "OK" or an error code of DESIGN section 4 (START_OCCUPIED, NO_VALID_PATH, ...).
+        "OK" or an error code of docs/architecture.md section 4 (START_OCCUPIED, NO_VALID_PATH, ...).
     detail : str
         Why, when status is not "OK".
     waypoints : ndarray of shape (K, 2)

@@ -1,7 +1,7 @@
 """Error codes to HTTP statuses, and the handlers that give every error one JSON shape.
 
 Every error body is ``{"error": CODE, "detail": "..."}`` (`ErrorBody`). The
-code comes from the `planning.errors.LodestarError` raised (DESIGN section 4);
+code comes from the `planning.errors.LodestarError` raised (docs/architecture.md section 4);
 its HTTP status from `STATUS`, the one table of this mapping:
 
 ==================  ======  ====================================================
@@ -89,7 +89,7 @@ _DESCRIPTIONS = {
 class ErrorBody(BaseModel):
     """The body of every error response."""
 
-    error: str = Field(description="error code (DESIGN section 4)", examples=["MAP_NOT_FOUND"])
+    error: str = Field(description="error code (docs/architecture.md section 4)", examples=["MAP_NOT_FOUND"])
     detail: str = Field(description="what was wrong, naming the offending value",
                         examples=["no map with id '0123456789abcdef01234567'"])
 

@@ -1,4 +1,4 @@
-"""Request and response bodies of the HTTP API (DESIGN section 4), with examples for /docs.
+"""Request and response bodies of the HTTP API (docs/architecture.md section 4), with examples for /docs.
 
 Frames: ``"cell"`` points are (i, j) = (column, row) integer cells;
 ``"world"`` points are (x, y) in metres. Paths answered in the world frame are
@@ -44,7 +44,7 @@ _EXAMPLE_MAP = {"resolution": 0.5, "origin": [0.0, 0.0], "rows": ["....", ".@@."
 
 
 class MapJSON(BaseModel):
-    """A JSON map (DESIGN section 2): rows[j] is row j, the first string the lowest y.
+    """A JSON map (docs/architecture.md section 2): rows[j] is row j, the first string the lowest y.
 
     Characters: '.', 'G', 'S' free; '@', 'O', 'T', 'W' blocked; '?' unknown.
     """

@@ -2,7 +2,7 @@
 
 `ControllerNode` hosts the local controller of ``planning.controller`` (the one
 control law, shared with the simulator) in real time over the keys of
-``clients.protocol`` (DESIGN section 5). It runs inside `lodestar serve` (the
+``clients.protocol`` (docs/architecture.md section 5). It runs inside `lodestar serve` (the
 service's lifespan starts and closes it) or alone as `lodestar controller`.
 
 Threads

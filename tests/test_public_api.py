@@ -36,7 +36,7 @@ def test_exported_functions_and_classes_are_documented():
 
 
 def test_exported_errors_carry_distinct_design_codes():
-    """DESIGN section 4: every concrete error class has its own upper-case code."""
+    """docs/architecture.md section 4: every concrete error class has its own upper-case code."""
     values = [getattr(planning, n) for n in planning.__all__]
     concrete = [v for v in values
                 if isinstance(v, type) and issubclass(v, errors.LodestarError) and "code" in vars(v)]

@@ -1,7 +1,7 @@
 """Narrow passages of a map: where two robots cannot pass each other, found from the grid's clearance.
 
 A robot of radius r has its centre only where the clearance (distance to the nearest blocked cell's
-square) exceeds r (DESIGN 2's inflation). Two robots can pass side by side only where a disc of radius
+square) exceeds r (inflation, architecture s. 2). Two robots can pass side by side only where a disc of radius
 ``R = 2 r + margin / 2`` fits in free space (a passage at least two diameters plus ``margin`` wide). The
 **open** set is the union of all such discs, shrunk by r (the centres of robots that stand inside one):
 a morphological opening of free space computed with two Euclidean distance transforms

@@ -342,7 +342,7 @@ def _table3(args: argparse.Namespace) -> int:
             side.append(row)
         if on:
             cols += ["layer_on_min_sep", "layer_on_collided", "layer_on_reached", "layer_on_steps"]
-        print("Seed paper Table 3 protocol (DESIGN 7) and beyond; paper figures: traditional APF for "
+        print("Seed paper Table 3 protocol (architecture s. 7), beyond; paper figures: traditional APF for "
               "apf/guided,\nimproved APF for elliptic. Times from the obstacle's start [s], distances [m]. "
               "Each mode as published\n(safety layer off)" + (", and beside it with the layer on "
               "(layer_on_*; steps: control steps the layer changed)." if on else

@@ -42,7 +42,7 @@ _MULTIPART_SCHEMA = {
 _UPLOAD_BODY = {
     "requestBody": {
         "required": True,
-        "description": "A JSON map (DESIGN section 2) or a multipart upload of a map file.",
+        "description": "A JSON map (docs/architecture.md section 2) or a multipart upload of a map file.",
         "content": {
             "application/json": {"schema": {"$ref": "#/components/schemas/MapJSON"}},
             "multipart/form-data": {"schema": _MULTIPART_SCHEMA},
@@ -142,7 +142,7 @@ async def _read_multipart(request: Request, settings: Settings) -> tuple[bytes, 
 async def upload_map(request: Request, store: StoreDep,
                      settings: SettingsDep,
                      name: str | None = Query(None, max_length=200, description="a name for a JSON upload")):
-    """Store a map: a JSON body (DESIGN section 2), or ``multipart/form-data`` with a ``file``.
+    """Store a map: a JSON body (docs/architecture.md section 2), or ``multipart/form-data`` with a ``file``.
 
     Answers 201 with the new map's info, or 200 when the same content was
     already stored (same cells, unknown mask, resolution and origin).

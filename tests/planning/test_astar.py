@@ -1,4 +1,4 @@
-"""plan(): status codes, budgets, frames, inflation, concurrency, warm-up (DESIGN section 3)."""
+"""plan(): status codes, budgets, frames, inflation, concurrency, warm-up (docs/architecture.md section 3)."""
 
 from __future__ import annotations
 

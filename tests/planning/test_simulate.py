@@ -26,9 +26,9 @@ HEAD_ON = PAIRS + [
     "ratio-trap-0.05-1",
 ]
 BEYOND = "beyond-bound-0.1-2.0"
-#: DESIGN 7's per-robot keys (kept) and issue 9's additions
-DESIGN7_KEYS = {"id", "reached", "collided", "time_to_goal", "path_length", "min_separation", "min_clearance",
-                "response_time", "avoidance_distance"}
+#: docs/architecture.md section 7's per-robot keys (kept) and issue 9's additions
+SECTION7_KEYS = {"id", "reached", "collided", "time_to_goal", "path_length", "min_separation",
+                 "min_clearance", "response_time", "avoidance_distance"}
 NEW_KEYS = {"collisions", "left_map", "planned_length", "path_ratio", "safety_steps"}
 
 
@@ -151,7 +151,7 @@ def test_runs_are_deterministic_and_batching_changes_nothing():
     b = run_scenario(sc).to_json()
     assert a == b
     assert set(a) == {"name", "mode", "robots"}
-    assert set(a["robots"][0]) == DESIGN7_KEYS | NEW_KEYS
+    assert set(a["robots"][0]) == SECTION7_KEYS | NEW_KEYS
     # batching changes nothing: every metric, the final states and the whole recorded log, exactly
     other = dataclasses.replace(sc, name="other")
     alone = run_scenario(sc)

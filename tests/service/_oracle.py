@@ -16,7 +16,7 @@ from bench._gridgraph import grid_graph
 
 
 def inflated(blocked: np.ndarray, radius: float, resolution: float = 1.0) -> np.ndarray:
-    """DESIGN section 2: a cell is blocked if its centre is within ``radius`` [m] of a blocked centre."""
+    """Architecture s. 2: a cell is blocked if its centre is within ``radius`` [m] of a blocked centre."""
     if radius <= 0:
         return blocked.copy()
     return blocked | (distance_transform_edt(~blocked) * resolution <= radius)

@@ -46,7 +46,7 @@ def test_run_prints_design_7_json_and_exits_0(fast, capsys):
     assert out["name"] == "fast head-on" and out["mode"] == "elliptic"
     (r,) = out["robots"]
     assert r["reached"] and not r["collided"] and r["response_time"] is not None
-    # DESIGN 7's keys stay; issue 9 adds collisions by kind, the path ratio and the layer's steps
+    # section 7's keys stay; issue 9 adds collisions by kind, the path ratio and the layer's steps
     assert set(r) == {
         "id",
         "reached",
