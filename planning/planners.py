@@ -34,6 +34,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from planning.entry_points import load, unread_entry_points
 from planning.errors import (
     GoalOccupied,
     GoalOutsideMap,
@@ -155,7 +156,6 @@ class AnyAnglePlanner:
 _LOCK = threading.RLock()  # a factory may itself look a planner up
 _FACTORIES: dict[str, Callable[[], GlobalPlanner]] = {"astar": AStarPlanner, "anyangle": AnyAnglePlanner}
 _INSTANCES: dict[str, GlobalPlanner] = {}
-_entry_points_read = False
 
 
 def register_planner(name: str, factory: Callable[[], GlobalPlanner], *, replace: bool = False) -> None:
@@ -174,25 +174,13 @@ def register_planner(name: str, factory: Callable[[], GlobalPlanner], *, replace
 
 
 def _read_entry_points() -> None:
-    global _entry_points_read
-    if _entry_points_read:
-        return
-    _entry_points_read = True
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name in _FACTORIES:
-            log.warning("planner entry point %s = %s ignored: the name is taken", ep.name, ep.value)
-            continue
+    for ep in unread_entry_points(ENTRY_POINT_GROUP, "planner", _FACTORIES):
         _FACTORIES[ep.name] = _lazy(ep)
 
 
 def _lazy(ep: metadata.EntryPoint) -> Callable[[], GlobalPlanner]:
     def factory() -> GlobalPlanner:
-        try:
-            made = ep.load()
-        except Exception as exc:
-            raise InvalidRequest(f"planner {ep.name!r} ({ep.value}) cannot be loaded: "
-                                 f"{type(exc).__name__}: {exc}") from exc
-        return made()
+        return load(ep, "planner")()
 
     return factory
 

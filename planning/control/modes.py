@@ -13,11 +13,11 @@ import logging
 import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, overload
 
 import numpy as np
 
+from planning.entry_points import unread_entry_points
 from planning.errors import InvalidRequest
 from planning.vocabulary import Mode
 
@@ -62,7 +62,6 @@ MODE_REGISTRY: dict[str, ModeSpec] = {
 }
 _LOCK = threading.RLock()
 _flags: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-_entry_points_read = False
 
 
 class _ModeNames(Sequence[str]):
@@ -141,18 +140,10 @@ def _reset_flags() -> None:
 
 
 def _read_entry_points() -> None:
-    global _entry_points_read
     with _LOCK:
-        if _entry_points_read:
-            return
-        _entry_points_read = True
-        for ep in metadata.entry_points(group=MODE_ENTRY_POINT_GROUP):
-            if ep.name in MODE_REGISTRY:
-                log.warning("mode entry point %s = %s ignored: the name is taken", ep.name, ep.value)
-                continue
+        for ep in unread_entry_points(MODE_ENTRY_POINT_GROUP, "mode", MODE_REGISTRY):
             try:
-                spec = ep.load()
-                register_mode(ep.name, spec)
+                register_mode(ep.name, ep.load())
             except Exception as exc:  # a broken plugin must not break Lodestar: named, then skipped
                 log.error("mode entry point %s = %s cannot be loaded: %s: %s", ep.name, ep.value,
                           type(exc).__name__, exc)

@@ -31,6 +31,7 @@ import numpy as np
 from planning.control.batch import Tracks
 from planning.control.controller import Controller, StepOutput
 from planning.control.params import ControllerParams
+from planning.entry_points import load, unread_entry_points
 from planning.errors import InvalidRequest, LodestarError
 from planning.grid import OccupancyGrid
 from planning.vocabulary import Kinematics
@@ -99,7 +100,6 @@ def _improved_apf(params: ControllerParams, grid: OccupancyGrid | None = None, *
 _METHODS = ("set_robot", "set_path", "remove_robot", "step")
 _LOCK = threading.RLock()
 _FACTORIES: dict[str, ControllerFactory] = {DEFAULT_CONTROLLER: _improved_apf}
-_entry_points_read = False
 
 
 def register_controller(name: str, factory: ControllerFactory, *, replace: bool = False) -> None:
@@ -121,14 +121,7 @@ def register_controller(name: str, factory: ControllerFactory, *, replace: bool 
 
 
 def _read_entry_points() -> None:
-    global _entry_points_read
-    if _entry_points_read:
-        return
-    _entry_points_read = True
-    for ep in metadata.entry_points(group=CONTROLLER_ENTRY_POINT_GROUP):
-        if ep.name in _FACTORIES:
-            log.warning("controller entry point %s = %s ignored: the name is taken", ep.name, ep.value)
-            continue
+    for ep in unread_entry_points(CONTROLLER_ENTRY_POINT_GROUP, "controller", _FACTORIES):
         _FACTORIES[ep.name] = _lazy(ep)
 
 
@@ -137,11 +130,7 @@ def _lazy(ep: metadata.EntryPoint) -> ControllerFactory:
 
     def factory(*args: Any, **kw: Any) -> LocalController:
         if not loaded:
-            try:
-                loaded.append(ep.load())
-            except Exception as exc:
-                raise InvalidRequest(f"controller {ep.name!r} ({ep.value}) cannot be loaded: "
-                                     f"{type(exc).__name__}: {exc}") from exc
+            loaded.append(load(ep, "controller"))
         return loaded[0](*args, **kw)
 
     return factory
