@@ -22,6 +22,14 @@ def _fleet(**kw) -> SimFleet:
     return SimFleet(None, robots, rate_hz=20.0, cmd_timeout=0.5, **kw)
 
 
+
+def wait_for(pred, timeout: float) -> bool:
+    """Poll ``pred`` every 10 ms until true or ``timeout`` seconds passed (bounded)."""
+    end = time.monotonic() + timeout
+    while not pred() and time.monotonic() < end:
+        time.sleep(0.01)
+    return bool(pred())
+
 def test_holonomic_robot_follows_its_latest_command():
     f = _fleet()
     f.step(now=0.0)
@@ -307,12 +315,6 @@ def test_fleet_over_zenoh_follows_only_its_owners_commands():
     """Two live workers, a forger and a replay on loopback: the robot moves only as its owner says."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
 
-    def wait_for(pred, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not pred() and time.monotonic() < end:
-            time.sleep(0.01)
-        return bool(pred())
-
     with zenoh.open(make_config("router", listen=[endpoint])) as ctrl, \
             zenoh.open(make_config("client", connect=[endpoint])) as rob:
         tokens = {w: ctrl.liveliness().declare_token(P.alive_controller_key(w)) for w in ("w1", "w2")}
@@ -409,12 +411,6 @@ def test_fleet_json_reports_first_command_gaps_workers_and_two_worker_stretches(
 
 def test_batched_fleet_follows_the_worker_named_in_the_attachment():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-
-    def wait_for(pred, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not pred() and time.monotonic() < end:
-            time.sleep(0.01)
-        return bool(pred())
 
     robots = [SimRobot("b1", 0.0, 0.0, max_speed=1.0), SimRobot("b2", 1.0, 0.0, max_speed=1.0)]
     with zenoh.open(make_config("router", listen=[endpoint])) as ctrl, \
