@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planning.metrics import _segment_min_dist
 from planning.scenario import Scenario, load_scenario
-from planning.simulate import ScenarioResult, _plan, _segment_min_dist, run_scenario
+from planning.simulate import ScenarioResult, plan_robot_path, run_scenario
 
 DIR = Path(__file__).resolve().parents[2] / "scenarios"
 CROWD = ["crowd-aisle-swap", "crowd-intersection", "crowd-circle-swap", "crowd-random-tasks",
@@ -88,7 +89,7 @@ def figures(name: str, sc: Scenario, res: ScenarioResult, wall_s: float) -> Crow
     params = sc.controller_params()
     for q, r in enumerate(res.robots):
         spec = sc.robots[q]  # the path planned at the start (log.paths holds the last one, after replans)
-        wp = _plan(sc.grid, spec.start, spec.goal, spec.radius, params)
+        wp = plan_robot_path(sc.grid, spec.start, spec.goal, spec.radius, params)
         planned = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
         if r.reached and planned > 0:
             ratios.append(r.path_length / planned)
