@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from planning.vocabulary import Mode
+
 __all__ = ["crowd_capacity", "demo_lanes", "register"]
 
 #: Obstacle lanes of the bundled warehouse (world metres): up and down the two cross aisles, the
@@ -78,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="robot speed [m/s] (default 0.8)")
     p.add_argument("--obstacle-speed", type=float, default=0.5, metavar="M_S",
                    help="obstacle speed [m/s] (default 0.5)")
-    p.add_argument("--mode", default=None, choices=["apf", "guided", "elliptic", "predictive"],
+    p.add_argument("--mode", default=None, choices=[m.value for m in Mode],
                    help="controller mode; given, the controller runs as its own 'lodestar controller' "
                    "process next to the service (default: the node inside the service, default mode)")
     p.add_argument("--no-coordination", dest="coordination", action="store_false",
