@@ -119,7 +119,7 @@ def register_mode(name: str, spec: ModeSpec, *, replace: bool = False) -> None:
     Examples
     --------
     >>> register_mode("anchored-predictive", ModeSpec(True, False, True, "anchors + evasion, fixed rho0"))
-    >>> "anchored-predictive" in MODES, mode_flags()[1][mode_code("anchored-predictive")]
+    >>> "anchored-predictive" in MODES, bool(mode_flags()[1][mode_code("anchored-predictive")])
     (True, False)
     >>> _ = MODE_REGISTRY.pop("anchored-predictive"); _reset_flags()
     """
