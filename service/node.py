@@ -76,6 +76,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import gc
 import logging
 import math
 import os
@@ -263,6 +264,11 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 self.ros2 = Ros2Adapter(s, kinematics=self.options.kinematics).start()
             self._watchdog = TickWatchdog(self.stall_limit_s, self._on_stall, self._on_recover)
             self._metrics.healthy.set(1)
+            # Everything made so far (modules, numba dispatchers, maps, the session) goes to the collector's
+            # permanent generation, so its full passes during the loop scan only what the loop allocates: a
+            # full pass over start-up's objects held the tick for up to ~100 ms (1000 robots, binary
+            # batches at 20 Hz: p99 latency 35-120 ms with 1-2.5 % missed ticks, 22-23 ms and none with it).
+            gc.freeze()
             for name, target in (("planner", self._planner_loop), ("tick", self._tick_loop),
                                  ("intake", self._intake_loop)):
                 th = threading.Thread(target=target, name=f"lodestar-node-{name}", daemon=True)
