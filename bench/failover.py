@@ -44,6 +44,7 @@ import zenoh
 from bench._probe_fleet import ProbeFleet, lane_routes
 from bench._report import add_json_argument, emit
 from clients import ownership
+from clients.procs import stop_child
 from clients.zenoh_config import free_port, make_config
 from planning.grid import OccupancyGrid
 
@@ -95,13 +96,8 @@ class Worker:
 
     def stop(self, timeout: float = 15.0) -> int | None:
         if self.proc.poll() is None:
-            self.signal(signal.SIGCONT)
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+            self.signal(signal.SIGCONT)  # a hung (stopped) worker cannot act on SIGTERM
+            stop_child(self.proc, timeout_s=timeout)
         return self.proc.returncode
 
     def text(self) -> str:

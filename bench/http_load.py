@@ -69,6 +69,7 @@ from fastapi.responses import Response
 from pydantic import BaseModel
 
 from bench._report import add_json_argument, emit, format_table
+from clients.procs import stop_child
 from planning.movingai import load_scenarios
 
 __all__ = ["main"]
@@ -206,12 +207,7 @@ def _server(workers: int, data_dir: str, plan_threads: int | None, access_log: b
         try:
             yield _wait(proc, url, log), proc.pid
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_child(proc, timeout_s=20)
 
 
 def _wait(proc: subprocess.Popen, url: str, log) -> str:
@@ -308,12 +304,7 @@ def _bare_server(bodies_file: str, http: str, kind: str):
                 yield url, proc.pid
                 return
             finally:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                stop_child(proc, timeout_s=20)
 
 
 #: The peer comparison's maps: label, map file, least and greatest optimal length [cells] of the scenarios,
