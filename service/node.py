@@ -275,7 +275,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 th.start()
                 self._threads.append(th)
             self._watchdog.start()
-            self.traffic.start()
+            self.traffic.start(self)  # with the group's other workers: one leader's turns (traffic_share)
         except BaseException:
             self.close()
             raise
@@ -364,7 +364,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 "stalls": wd.stalls if wd is not None else 0, "workers_group": self._shard.group,
                 "workers": sorted(self._shard.workers()),
                 "commanding": self._shard.active and not self._shard.suspended,
-                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf)}
+                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf),
+                "traffic": self.traffic.status()}
 
     def _on_stall(self, age: float) -> None:
         self._metrics.healthy.set(0)

@@ -17,8 +17,10 @@ __all__ = [
     "MAX_ID_LENGTH",
     "PATH_PREFIX", "PATH_SUB", "PLAN_PREFIX", "PLAN_SUB", "POSES_PREFIX", "POSES_SUB", "POSE_PREFIX",
     "POSE_SUB", "PREFIX", "STATUS_PREFIX", "STATUS_SUB", "TRACKS_PREFIX", "TRACKS_SUB",
+    "TRAFFIC_LEAD_PREFIX", "TRAFFIC_TURNS_PREFIX",
     "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "goal_key", "path_key",
-    "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key",
+    "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key", "traffic_lead_key",
+    "traffic_turns_key",
 ]
 
 PREFIX = "lodestar"
@@ -34,6 +36,10 @@ STATUS_PREFIX = "lodestar/status"
 ALIVE_PREFIX = "lodestar/alive"
 ALIVE_CONTROLLER_PREFIX = "lodestar/alive/controller"
 ALIVE_ROBOT_PREFIX = "lodestar/alive/robot"
+#: Fleet traffic shared by the controller workers of a group (``service.traffic_share``): routes and
+#: positions to the worker leading the group's turns, and its path changes back to each robot's owner.
+TRAFFIC_LEAD_PREFIX = "lodestar/traffic/lead"
+TRAFFIC_TURNS_PREFIX = "lodestar/traffic/turns"
 
 #: Subscription patterns (one chunk wildcard: ids never contain '/').
 POSE_SUB = POSE_PREFIX + "/*"
@@ -121,6 +127,22 @@ def alive_controller_key(node_id: str) -> str:
 def alive_robot_key(robot: str) -> str:
     """``lodestar/alive/robot/{robot}``."""
     return f"{ALIVE_ROBOT_PREFIX}/{check_id(robot)}"
+
+
+def _worker_key(prefix: str, worker: str, group: str) -> str:
+    head = f"{prefix}/{check_id(group, 'workers group')}" if group else prefix
+    return f"{head}/{check_id(worker, 'node id')}"
+
+
+def traffic_lead_key(leader: str, group: str = "") -> str:
+    """``lodestar/traffic/lead/[{group}/]{leader}``: what the workers of ``group`` tell its traffic leader."""
+    return _worker_key(TRAFFIC_LEAD_PREFIX, leader, group)
+
+
+def traffic_turns_key(worker: str, group: str = "") -> str:
+    """``lodestar/traffic/turns/[{group}/]{worker}``: the traffic leader's path changes for ``worker``'s
+    robots."""
+    return _worker_key(TRAFFIC_TURNS_PREFIX, worker, group)
 
 
 def robot_from_key(key: str, prefix: str) -> str:
