@@ -81,7 +81,8 @@ class NodeTraffic:
         self.enabled = bool(enabled)
         self.params = TrafficParams(path_clearance=path_clearance)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._out: collections.deque[TrafficUpdate] = collections.deque()
+        #: ready paths, and (waiting, holding) snapshots taken in order with them (`take`)
+        self._out: collections.deque[Any] = collections.deque()
         self._cos: dict[str, Coordinator] = {}
         self._waiting: dict[str, str | None] = {}      # snapshot: robots waiting -> the robot they wait for
         self._holding: frozenset[str] = frozenset()
@@ -204,6 +205,9 @@ class NodeTraffic:
         out = []
         while self._out:
             u = self._out.popleft()
+            if type(u) is tuple:  # who waits, as of the updates before it: switched with their paths
+                self._waiting, self._holding = u
+                continue
             if u.robot in self._mine:
                 self._hold_of[u.robot] = u.hold
             out.append(u)
@@ -259,6 +263,7 @@ class NodeTraffic:
         plan is pending as placeholders (generation -1, the route one point where they stand: the leader
         answers nothing for them, but one standing in a passage keeps it until its route comes)."""
         routes = []
+        seen: dict[str, Any] | None = None
         for rid, r in list(node._robots.items()):
             p = r.pose
             rt = self._mine.get(rid)
@@ -266,7 +271,13 @@ class NodeTraffic:
                 q = p if p is not None else rt.route[0]
                 routes.append(msgspec.structs.replace(rt, x=float(q[0]), y=float(q[1]),
                                                       hold=self._hold_of.get(rid, False)))
-            elif p is not None and r.map_id:
+                continue
+            if p is None:  # just taken over (no pose yet): where its old owner last said it was
+                if seen is None:
+                    seen = {i: row for ids, rows, _rx in list(node._peers.values())
+                            for i, row in zip(ids, rows[:, :2].tolist(), strict=True)}
+                p = seen.get(rid)
+            if p is not None and r.map_id:
                 routes.append(share.route_msg(rid, r.map_id, -1, [p[:2], p[:2]], r.max_speed, r.radius, p))
         return LeaderMsg(self.worker, "sync", routes=routes, members=sorted(workers))
 
@@ -287,8 +298,7 @@ class NodeTraffic:
             self._out.append(TrafficUpdate(u.robot, u.map_id, u.generation,
                                            np.asarray(u.path, dtype=np.float64).reshape(-1, 2), u.hold, plan,
                                            u.new_goal))
-        self._waiting = dict(msg.waiting)
-        self._holding = frozenset(msg.holding)
+        self._out.append((dict(msg.waiting), frozenset(msg.holding)))
 
     # ------------------------------------------------------------------ the worker
     def _loop(self) -> None:
@@ -547,14 +557,18 @@ class NodeTraffic:
         pending, self._pending = self._pending, {}
         if not self.leads():
             return  # not the leader (any longer): what it computed is nobody's business
+        if self._collect_until is not None:
+            return  # rebuilding: nothing is decided, and who waits stays as the last leader said
         snaps = self._snapshots()
         mine = snaps.pop(self.worker, ({}, frozenset()))
         self._out.extend(pending.pop(self.worker, ()))
-        self._waiting, self._holding = mine  # replaced whole: the tick thread reads one consistent dict
+        if mine != self._snap_sent.get(self.worker):  # taken by `take` after the paths it goes with
+            self._snap_sent[self.worker] = mine
+            self._out.append(mine)
         if self._share is None:
             return
         now = time.monotonic()
-        for w in set(pending) | set(snaps) | set(self._snap_sent):
+        for w in (set(pending) | set(snaps) | set(self._snap_sent)) - {self.worker}:
             ups = pending.get(w, [])
             snap = snaps.get(w, ({}, frozenset()))
             if not ups and self._snap_sent.get(w) == snap:

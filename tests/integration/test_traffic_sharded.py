@@ -1,0 +1,183 @@
+"""Turns shared across controller workers: robots of different workers through a corridor one robot wide.
+
+Three ``lodestar controller`` processes share a fleet (rendezvous hashing, docs/sharding.md) on a router in
+this process (free loopback port, multicast off, 1 s lease). Two rooms are joined by a corridor 0.9 m wide
+(robots of 0.25 m: two would need 1.1 m); two robots in the west room go east and two in the east room go
+west, the two sides owned by different workers, so only one coordinator that sees both sides can make them
+take turns (`service.traffic_share`: the group's traffic leader). The robots (`bench._probe_fleet`) follow
+only their owner's commands and count contacts against each other and the walls.
+
+Once a robot of one worker is seen waiting for a robot of another (a status ``waiting`` naming it, heard by
+this process), the leader is killed (SIGKILL) with robots in or near the corridor: its robots move to the
+survivors, the next owner of the leader key rebuilds the turns from the survivors' syncs, and every robot
+must still arrive without contact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from bench._probe_fleet import ProbeFleet
+from bench.failover import Worker
+from clients import ownership
+from clients import protocol as wire
+from clients.zenoh_config import free_port, make_config
+from planning.grid import OccupancyGrid
+from planning.maps import grid_to_json
+from service.traffic_share import leader
+
+pytestmark = pytest.mark.timeout(180)
+
+RES = 0.05
+ROOM, CORR, WIDTH, H = 3.5, 2.0, 0.9, 3.5
+W = 2 * ROOM + CORR
+WORKERS = ["w0", "w1", "w2"]
+RADIUS, SPEED = 0.25, 0.5
+
+
+def _grid() -> OccupancyGrid:
+    w, h = round(W / RES), round(H / RES)
+    x = (np.arange(w) + 0.5) * RES
+    y = (np.arange(h) + 0.5) * RES
+    occ = np.zeros((h, w), bool)
+    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
+    in_corr = (x >= ROOM) & (x < ROOM + CORR)
+    off_axis = np.abs(y - H / 2) >= WIDTH / 2
+    occ[np.ix_(off_axis, in_corr)] = True
+    return OccupancyGrid(occ, resolution=RES)
+
+
+def _pick_ids() -> dict[str, str]:
+    """Robot ids (side -> id) such that the west robots belong to the leader and another worker, the east
+    robots to a third: turns must cross workers, and the killed leader has a robot to hand over."""
+    lead = leader(WORKERS)
+    others = [w for w in WORKERS if w != lead]
+    want = {"west0": lead, "west1": others[0], "east0": others[1], "east1": others[1]}
+    out: dict[str, str] = {}
+    k = 0
+    while len(out) < len(want):
+        rid = f"r{k}"
+        k += 1
+        for side, w in want.items():
+            if side not in out and ownership.owner(rid, WORKERS) == w:
+                out[side] = rid
+                break
+    return out
+
+
+class _Worker(Worker):
+    """`bench.failover.Worker` with INFO logs (the traffic leader's rebuild lines)."""
+
+    def __init__(self, endpoint: str, wid: str, map_file, data_dir) -> None:  # noqa: D107 - as Worker
+        cmd = [sys.executable, "-m", "service.cli", "-v", "controller", "--connect", endpoint, "--id", wid,
+               "--default-map", str(map_file), "--data-dir", str(data_dir), "--rate", "20", "--lease", "1",
+               "--duration", "600"]
+        self.id = wid
+        self.proc = subprocess.Popen(cmd, env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True)
+        self.lines = []
+        self._cv = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+
+def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tmp_path):
+    grid = _grid()
+    map_file = tmp_path / "corridor.json"
+    map_file.write_text(json.dumps(grid_to_json(grid)))
+    ids = _pick_ids()
+    ys = (0.7, H - 0.7)  # the rooms' corners; the wait points lie along the walls beside the mouths
+    x0, x1 = 1.2, W - 1.2
+    routes = [(ids["west0"], (x0, ys[0]), (x1, ys[0])), (ids["west1"], (x0, ys[1]), (x1, ys[1])),
+              (ids["east0"], (x1, ys[0]), (x0, ys[0])), (ids["east1"], (x1, ys[1]), (x0, ys[1]))]
+    owner = {rid: ownership.owner(rid, WORKERS) for rid, _, _ in routes}
+    lead = leader(WORKERS)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    waits: list[tuple[float, str, str | None]] = []
+    cv = threading.Condition()
+
+    trace: list = []
+
+    def on_status(sample: zenoh.Sample) -> None:
+        st = wire.Status.decode(sample.payload.to_bytes())
+        trace.append((time.monotonic(), str(sample.key_expr).rsplit("/", 1)[-1], st.state, st.waiting_for))
+        if st.state == "waiting":
+            with cv:
+                waits.append((time.monotonic(), str(sample.key_expr).rsplit("/", 1)[-1], st.waiting_for))
+                cv.notify_all()
+
+    def crossed() -> bool:  # a robot waits for a robot of another worker: the turns are shared
+        return any(f is not None and owner.get(f) not in (None, owner.get(w)) for _, w, f in waits)
+
+    killed: dict[str, float] = {}
+    workers: list[Worker] = []
+    t_start = time.monotonic()
+    try:
+        with zenoh.open(make_config("router", listen=[ep], extra={"transport/link/tx/lease": 1000})) as s:
+            sub = s.declare_subscriber(wire.STATUS_SUB, on_status)
+            workers = [_Worker(ep, w, map_file, tmp_path / "data") for w in WORKERS]
+            for w in workers:
+                assert w.wait_started(90), w.text()[-2000:]
+            by_id = {w.id: w for w in workers}
+            stop = threading.Event()
+
+            def in_corridor() -> list[int]:
+                x = fleet.pos[:, 0].copy()  # the fleet thread's array (replaced whole each step)
+                return np.flatnonzero((x > ROOM + 0.3) & (x < ROOM + CORR - 0.3)).tolist()
+
+            def killer() -> None:  # kill the leader once turns crossed workers and a robot is in the corridor
+                end = time.monotonic() + 100
+                while not stop.is_set() and time.monotonic() < end:
+                    with cv:
+                        ready = crossed()
+                    trace.append((time.monotonic(), "pos", fleet.pos.copy()))
+                    if ready and in_corridor() and "at" not in killed:
+                        killed["at"] = time.monotonic()
+                        killed["inside"] = [routes[k][0] for k in in_corridor()]
+                        by_id[lead].signal(signal.SIGKILL)
+                    stop.wait(0.1)
+
+            fleet = ProbeFleet(ep, routes, grid=grid, rate_hz=20, radius=RADIUS, max_speed=SPEED)
+            th = threading.Thread(target=killer, daemon=True)
+            th.start()
+            res = fleet.run(90.0, workers=len(WORKERS))
+            stop.set()
+            with cv:
+                cv.notify_all()
+            th.join(5)
+            sub.undeclare()
+    finally:
+        codes = {w.id: w.stop() for w in workers}
+    wall = time.monotonic() - t_start
+    summary = res.summary()
+    texts = {w.id: w.text() for w in workers}
+    detail = (summary, waits[-10:], {k: v[-1500:] for k, v in texts.items()})
+    if os.environ.get("XW_DEBUG"):
+        import pickle
+        with open("/tmp/xw_debug.pkl", "wb") as f:
+            pickle.dump({"summary": summary, "waits": waits, "texts": texts, "killed": killed, "t0": fleet.t0,
+                         "records": {k: (r.heard, r.followed, r.workers, r.reached_at, r.goal_sent_at)
+                                     for k, r in res.robots.items()}, "events": res.events,
+                         "owner": owner, "ids": ids, "trace": trace}, f)
+    assert crossed(), detail
+    assert "at" in killed and codes[lead] == -9, (killed, codes)
+    assert res.robot_collisions == 0 and res.wall_collisions == 0, detail
+    assert res.arrived == len(routes), detail
+    assert (np.hypot(*(fleet.pos - fleet.goals).T) < 0.3).all(), (fleet.pos.tolist(), detail)  # and are there
+    # the leader's robot, not there yet, was taken over; the next leader rebuilt the turns from the syncs
+    lead_robot = res.robots[ids["west0"]]
+    if not lead_robot.reached_at < killed["at"]:
+        assert lead_robot.workers[0] == lead and len(lead_robot.workers) == 2, (lead_robot.workers, detail)
+    nxt = leader([w for w in WORKERS if w != lead])
+    assert f"traffic: worker {nxt} rebuilt the turns" in texts[nxt], texts[nxt][-3000:]
+    print(f"wall {wall:.1f} s, fleet {res.duration_s:.1f} s, kill at {killed['at'] - fleet.t0:.1f} s after "
+          f"the goals with {killed['inside']} in the corridor; {summary}")
