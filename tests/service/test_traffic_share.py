@@ -139,8 +139,9 @@ def test_two_workers_share_one_corridor_and_a_new_leader_keeps_the_robot_inside(
         _members(nts, ws)
         assert _wait(lambda: nts[lead]._collect_until is None and nts[lead].rebuilds == 1)
         # robot a (the leader's) goes east, robot b (the other worker's) goes west: head on
-        nts[lead].submit_goal("m", grid, "a", 1, [[2.0, 2.0], [12.0, 2.0]], max_speed=0.5, radius=0.25, t=0.0)
-        nts[other].submit_goal("m", grid, "b", 1, [[12.0, 2.0], [2.0, 2.0]], max_speed=0.5, radius=0.25, t=0.0)
+        kw = {"max_speed": 0.5, "radius": 0.25, "t": 0.0}
+        nts[lead].submit_goal("m", grid, "a", 1, [[2.0, 2.0], [12.0, 2.0]], **kw)
+        nts[other].submit_goal("m", grid, "b", 1, [[12.0, 2.0], [2.0, 2.0]], **kw)
         got: dict[str, dict[str, TrafficUpdate]] = {w: {} for w in ws}
         assert _wait(lambda: (_taken(nts[lead], got[lead]), _taken(nts[other], got[other])) and
                      "a" in got[lead] and "b" in got[other])
