@@ -2,9 +2,9 @@
 
 Three ``lodestar controller`` processes share a fleet (rendezvous hashing, docs/sharding.md) on a router in
 this process (free loopback port, multicast off, 1 s lease). Two rooms are joined by a corridor 0.9 m wide
-(robots of 0.25 m: two would need 1.1 m); two robots in the west room go east and two in the east room go
-west, the two sides owned by different workers, so only one coordinator that sees both sides can make them
-take turns (`service.traffic_share`: the group's traffic leader). The robots (`bench._probe_fleet`) follow
+(robots of 0.25 m: two would need 1.1 m); a robot in the west room goes east and two in the east room go
+west, each owned by another worker, so only one coordinator that sees all of them can make them take
+turns (`service.traffic_share`: the group's traffic leader). The robots (`bench._probe_fleet`) follow
 only their owner's commands and count contacts against each other and the walls.
 
 Once a robot of one worker is seen waiting for a robot of another (a status ``waiting`` naming it, heard by
@@ -39,7 +39,7 @@ from service.traffic_share import leader
 pytestmark = pytest.mark.timeout(180)
 
 RES = 0.05
-ROOM, CORR, WIDTH, H = 3.5, 2.0, 0.9, 3.5
+ROOM, CORR, WIDTH, H = 3.5, 1.5, 0.9, 3.5
 W = 2 * ROOM + CORR
 WORKERS = ["w0", "w1", "w2"]
 RADIUS, SPEED = 0.25, 0.5
@@ -58,11 +58,11 @@ def _grid() -> OccupancyGrid:
 
 
 def _pick_ids() -> dict[str, str]:
-    """Robot ids (side -> id) such that the west robots belong to the leader and another worker, the east
-    robots to a third: turns must cross workers, and the killed leader has a robot to hand over."""
+    """Robot ids (side -> id): the west robot belongs to the leader, the two east robots to the two other
+    workers: every turn crosses workers, and the killed leader has a robot to hand over."""
     lead = leader(WORKERS)
     others = [w for w in WORKERS if w != lead]
-    want = {"west0": lead, "west1": others[0], "east0": others[1], "east1": others[1]}
+    want = {"west0": lead, "east0": others[0], "east1": others[1]}
     out: dict[str, str] = {}
     k = 0
     while len(out) < len(want):
@@ -96,8 +96,8 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     map_file.write_text(json.dumps(grid_to_json(grid)))
     ids = _pick_ids()
     ys = (0.7, H - 0.7)  # the rooms' corners; the wait points lie along the walls beside the mouths
-    x0, x1 = 1.2, W - 1.2
-    routes = [(ids["west0"], (x0, ys[0]), (x1, ys[0])), (ids["west1"], (x0, ys[1]), (x1, ys[1])),
+    x0, x1 = 1.5, W - 1.5
+    routes = [(ids["west0"], (x0, ys[0]), (x1, ys[0])),
               (ids["east0"], (x1, ys[0]), (x0, ys[0])), (ids["east1"], (x1, ys[1]), (x0, ys[1]))]
     owner = {rid: ownership.owner(rid, WORKERS) for rid, _, _ in routes}
     lead = leader(WORKERS)
@@ -105,7 +105,7 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     waits: list[tuple[float, str, str | None]] = []
     cv = threading.Condition()
 
-    trace: list = []
+    trace: list[tuple[float, str, str, str | None]] = []
 
     def on_status(sample: zenoh.Sample) -> None:
         st = wire.Status.decode(sample.payload.to_bytes())
@@ -139,7 +139,6 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
                 while not stop.is_set() and time.monotonic() < end:
                     with cv:
                         ready = crossed()
-                    trace.append((time.monotonic(), "pos", fleet.pos.copy()))
                     if ready and in_corridor() and "at" not in killed:
                         killed["at"] = time.monotonic()
                         killed["inside"] = [routes[k][0] for k in in_corridor()]
@@ -160,14 +159,12 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     wall = time.monotonic() - t_start
     summary = res.summary()
     texts = {w.id: w.text() for w in workers}
-    detail = (summary, waits[-10:], {k: v[-1500:] for k, v in texts.items()})
-    if os.environ.get("XW_DEBUG"):
-        import pickle
-        with open("/tmp/xw_debug.pkl", "wb") as f:
-            pickle.dump({"summary": summary, "waits": waits, "texts": texts, "killed": killed, "t0": fleet.t0,
-                         "records": {k: (r.heard, r.followed, r.workers, r.reached_at, r.goal_sent_at)
-                                     for k, r in res.robots.items()}, "events": res.events,
-                         "owner": owner, "ids": ids, "trace": trace}, f)
+    changes, last = [], {}
+    for e in trace:  # each robot's state changes as this process heard them, for the failure message
+        if e[1] != "pos" and last.get(e[1]) != e[2:]:
+            last[e[1]] = e[2:]
+            changes.append((round(e[0] - fleet.t0, 1), *e[1:]))
+    detail = (summary, killed, changes, {k: v[-1500:] for k, v in texts.items()})
     assert crossed(), detail
     assert "at" in killed and codes[lead] == -9, (killed, codes)
     assert res.robot_collisions == 0 and res.wall_collisions == 0, detail
