@@ -75,6 +75,20 @@ def _pick_ids() -> dict[str, str]:
     return out
 
 
+def _closest_to_walls(grid: OccupancyGrid, samples: list, t0: float, ids: list[str]) -> dict[str, tuple]:
+    """Per robot: its least wall clearance [m] in ``samples``, when [s after the goals] and where."""
+    from planning.controller import static_field
+
+    f = static_field(grid)
+    out: dict[str, tuple] = {}
+    for t, pos in samples:
+        c = f.distance_at(pos) - 0.5 * f.resolution - RADIUS
+        for k, rid in enumerate(ids):
+            if rid not in out or c[k] < out[rid][0]:
+                out[rid] = (round(float(c[k]), 3), round(t - t0, 1), np.round(pos[k], 2).tolist())
+    return out
+
+
 class _Worker(Worker):
     """`bench.failover.Worker` with INFO logs (the traffic leader's rebuild lines)."""
 
@@ -119,6 +133,7 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
         return any(f is not None and owner.get(f) not in (None, owner.get(w)) for _, w, f in waits)
 
     killed: dict[str, float] = {}
+    samples: list[tuple[float, np.ndarray]] = []  # the fleet's positions every 0.1 s
     workers: list[Worker] = []
     t_start = time.monotonic()
     try:
@@ -139,6 +154,7 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
                 while not stop.is_set() and time.monotonic() < end:
                     with cv:
                         ready = crossed()
+                    samples.append((time.monotonic(), fleet.pos.copy()))
                     if ready and in_corridor() and "at" not in killed:
                         killed["at"] = time.monotonic()
                         killed["inside"] = [routes[k][0] for k in in_corridor()]
@@ -164,7 +180,8 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
         if e[1] != "pos" and last.get(e[1]) != e[2:]:
             last[e[1]] = e[2:]
             changes.append((round(e[0] - fleet.t0, 1), *e[1:]))
-    detail = (summary, killed, changes, {k: v[-1500:] for k, v in texts.items()})
+    detail = (summary, killed, _closest_to_walls(grid, samples, fleet.t0, [r[0] for r in routes]), changes,
+              {k: v[-1500:] for k, v in texts.items()})
     assert crossed(), detail
     assert "at" in killed and codes[lead] == -9, (killed, codes)
     assert res.robot_collisions == 0 and res.wall_collisions == 0, detail
