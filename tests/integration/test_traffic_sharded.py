@@ -194,4 +194,4 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     nxt = leader([w for w in WORKERS if w != lead])
     assert f"traffic: worker {nxt} rebuilt the turns" in texts[nxt], texts[nxt][-3000:]
     print(f"wall {wall:.1f} s, fleet {res.duration_s:.1f} s, kill at {killed['at'] - fleet.t0:.1f} s after "
-          f"the goals with {killed['inside']} in the corridor; {summary}")
+          f"the goals with {killed['inside']} in the corridor; {summary}; {changes}")
