@@ -2,11 +2,11 @@
 
 N robots with random goals on the bundled warehouse (routes planned with A* + pruning, radius 0.25 m,
 planned with 0.35 m) are handed to a `service.coordination.NodeTraffic` as one worker's sync after a
-membership change, as a new leader gets them; the figure is the rebuild's wall time on the coordinator
+membership change, as a new leader gets them; the figures are the rebuild's CPU time on the coordinator
 thread (`NodeTraffic.last_rebuild["ms"]`: forget all turns, cut every route at its robot, register every
-robot in rebuild order), the first rebuild apart (it also builds the map's passages), then the median of
-``--repeat`` more. The peer in the same run: one new goal's coordination time (`NodeTraffic.goal_ms`)
-times N, what registering the robots one goal at a time would cost.
+robot in rebuild order) and its wall time, the first rebuild apart (it also builds the map's passages),
+then the median of ``--repeat`` more. The peer in the same run: one new goal's coordination CPU time
+(`NodeTraffic.goal_ms`) times N, what registering the robots one goal at a time would cost.
 
     python -m bench.traffic_rebuild [--robots 100,500] [--repeat 3] [--json out.json]
 """
@@ -65,7 +65,7 @@ def measure(n: int, *, repeat: int = 3, seed: int = 0, timeout: float = 300.0) -
                 if time.monotonic() > end:
                     raise TimeoutError(f"no rebuild of {n} robots within {timeout:g} s")
                 time.sleep(0.01)
-            got.append(float(nt.last_rebuild["ms"]))
+            got.append((float(nt.last_rebuild["ms"]), float(nt.last_rebuild["wall_ms"])))
         # the peer: each robot as a new goal, one at a time
         for rt in routes:
             nt._q.put(("lead", LeaderMsg("w0", "goal", routes=[rt]), None))
@@ -76,8 +76,10 @@ def measure(n: int, *, repeat: int = 3, seed: int = 0, timeout: float = 300.0) -
         per_goal = statistics.median(list(nt.goal_ms)[-n:])
     finally:
         nt.close()
-    return {"robots": n, "first_ms": round(got[0], 1), "rebuild_ms": round(statistics.median(got[1:]), 1),
-            "per_goal_ms": round(per_goal, 2), "goals_x_n_ms": round(per_goal * n, 1)}
+    return {"robots": n, "first_cpu_ms": round(got[0][0], 1),
+            "rebuild_cpu_ms": round(statistics.median(g[0] for g in got[1:]), 1),
+            "rebuild_wall_ms": round(statistics.median(g[1] for g in got[1:]), 1),
+            "per_goal_cpu_ms": round(per_goal, 2), "goals_x_n_cpu_ms": round(per_goal * n, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     if not sizes or min(sizes) < 1 or args.repeat < 1:
         p.error("--robots needs sizes >= 1 and --repeat >= 1")
     rows = [measure(n, repeat=args.repeat) for n in sizes]
-    table = format_table(rows, title="traffic leader rebuild (ms, coordinator thread)")
+    table = format_table(rows, title="traffic leader rebuild (coordinator thread)")
     emit({"rows": rows}, table, args.json)
     return 0
 

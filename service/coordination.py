@@ -487,14 +487,15 @@ class NodeTraffic:
         if missing and now < (self._collect_until or now):
             return
         self._collect_until = None
-        c0 = time.perf_counter()
+        c0, w0 = time.thread_time(), time.perf_counter()
         for co in self._cos.values():
             for rid in co.robots():
                 co.remove(rid)
         self._register(list(self._reg), now)
-        ms = (time.perf_counter() - c0) * 1e3
+        ms = (time.thread_time() - c0) * 1e3
         self.rebuilds += 1
         self.last_rebuild = {"workers": len(members), "robots": len(self._reg), "ms": round(ms, 2),
+                             "wall_ms": round((time.perf_counter() - w0) * 1e3, 2),
                              "waited_ms": round((now - self._collect_from) * 1e3, 1), "missing": missing}
         if len(members) > 1 or missing:
             gone = f"; no sync from {', '.join(missing)}" if missing else ""
