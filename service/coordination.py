@@ -439,6 +439,7 @@ class NodeTraffic:
         """The tick saw a new membership: if this worker leads, hold decisions until every live worker's sync
         is in (then `_maybe_rebuild`); else forget the group's turns (another worker has them)."""
         self._members = workers
+        self._snap_sent.clear()  # who waits for whom goes out again, to everybody, after the change
         if leader != self.worker:
             for co in self._cos.values():
                 for rid in co.robots():

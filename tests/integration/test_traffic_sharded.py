@@ -179,9 +179,13 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     for e in trace:  # each robot's state changes as this process heard them, for the failure message
         if e[1] != "pos" and last.get(e[1]) != e[2:]:
             last[e[1]] = e[2:]
-            changes.append((round(e[0] - fleet.t0, 1), *e[1:]))
-    detail = (summary, killed, _closest_to_walls(grid, samples, fleet.t0, [r[0] for r in routes]), changes,
-              {k: v[-1500:] for k, v in texts.items()})
+            changes.append((round(e[0] - fleet.t0, 1), e[1], str(e[2]), e[3]))
+    detail = "\n".join([
+        f"summary {summary}", f"killed {killed} (fleet t0 {fleet.t0})",
+        f"least wall clearance {_closest_to_walls(grid, samples, fleet.t0, [r[0] for r in routes])}",
+        f"final positions {np.round(fleet.pos, 2).tolist()}", "state changes heard:",
+        *(f"  {c}" for c in changes), *(f"--- {k}\n{v[-2500:]}" for k, v in texts.items())])
+    print(detail)  # shown with the failure (pytest truncates long assertion messages)
     assert crossed(), detail
     assert "at" in killed and codes[lead] == -9, (killed, codes)
     assert res.robot_collisions == 0 and res.wall_collisions == 0, detail
@@ -194,4 +198,4 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
     nxt = leader([w for w in WORKERS if w != lead])
     assert f"traffic: worker {nxt} rebuilt the turns" in texts[nxt], texts[nxt][-3000:]
     print(f"wall {wall:.1f} s, fleet {res.duration_s:.1f} s, kill at {killed['at'] - fleet.t0:.1f} s after "
-          f"the goals with {killed['inside']} in the corridor; {summary}; {changes}")
+          f"the goals with {killed['inside']} in the corridor")
