@@ -106,6 +106,7 @@ class NodeTraffic:
         self._grids: dict[str, Any] = {}
         self._pos: dict[str, tuple[float, float]] = {}     # robot -> latest (x, y) [m]
         self._members: frozenset[str] = frozenset()
+        self._leading = True    # worker thread: it leads as of the last membership it handled (alone: yes)
         self._synced: dict[str, frozenset[str]] = {}       # worker -> the membership its last sync named
         self._collect_until: float | None = None           # decisions held until every sync is in
         self._collect_from = 0.0
@@ -126,6 +127,7 @@ class NodeTraffic:
             if node is not None and getattr(node, "session", None) is not None:
                 self._node = node
                 self.worker = self.leader = node.node_id
+                self._leading = False  # until its first tick has named the leader
                 self._share = TrafficShare(node.session, node.node_id, node._shard.group,
                                            on_lead=self._on_lead, on_turns=self._on_turns,
                                            warn=getattr(node, "_warn", None))
@@ -334,7 +336,7 @@ class NodeTraffic:
                 self._expire_orphans()
                 if self._collect_until is not None:
                     self._maybe_rebuild()
-                elif t_pos is not None:
+                elif t_pos is not None and self._leading:
                     self._update(t_pos)
             except Exception as exc:  # noqa: BLE001
                 self._failed(("update",), exc)
@@ -399,7 +401,7 @@ class NodeTraffic:
         self._orphans.pop(rt.robot, None)
         if old is not None and old[1].map_id != rt.map_id and old[1].map_id in self._cos:
             self._cos[old[1].map_id].remove(rt.robot)
-        if self._collect_until is not None:
+        if not self._deciding():
             return  # registered at the rebuild
         c0 = time.thread_time()
         now = time.monotonic()
@@ -416,7 +418,7 @@ class NodeTraffic:
             return
         self._reg[rt.robot] = (w, rt)
         co = self._cos.get(rt.map_id)
-        if self._collect_until is not None or co is None:
+        if not self._deciding() or co is None:
             return
         now = time.monotonic()
         ch = co.on_replan(rt.robot, np.asarray(rt.route, dtype=np.float64), t=now)
@@ -440,7 +442,8 @@ class NodeTraffic:
         is in (then `_maybe_rebuild`); else forget the group's turns (another worker has them)."""
         self._members = workers
         self._snap_sent.clear()  # who waits for whom goes out again, to everybody, after the change
-        if leader != self.worker:
+        self._leading = leader == self.worker
+        if not self._leading:
             for co in self._cos.values():
                 for rid in co.robots():
                     co.remove(rid)
@@ -469,8 +472,17 @@ class NodeTraffic:
             self._reg[rt.robot] = (w, rt)
             self._pos[rt.robot] = (rt.x, rt.y)
             self._orphans.pop(rt.robot, None)
-        if self._collect_until is None:  # a worker's own membership change: re-register its robots only
-            self._register(sorted(names), time.monotonic())
+        if not self._deciding():
+            return
+        now = time.monotonic()
+        if frozenset(msg.members) != self._members:  # the sender saw a membership this worker has not yet:
+            self._collect_until, self._collect_from = now + share.SYNC_TIMEOUT_S, now  # wait for it (or 1 s)
+            return
+        self._register(sorted(names), now)  # a worker's own view changed: re-register its robots only
+
+    def _deciding(self) -> bool:
+        """This worker leads (as of the last membership it handled) and is not rebuilding."""
+        return self._leading and self._collect_until is None
 
     def _expire_orphans(self) -> None:
         now = time.monotonic()
@@ -557,7 +569,7 @@ class NodeTraffic:
     def _flush(self) -> None:
         """This batch's updates to their owners (own ones to `take`), and who waits for whom."""
         pending, self._pending = self._pending, {}
-        if not self.leads():
+        if not self.leads() or not self._leading:
             return  # not the leader (any longer): what it computed is nobody's business
         if self._collect_until is not None:
             return  # rebuilding: nothing is decided, and who waits stays as the last leader said
