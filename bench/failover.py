@@ -26,6 +26,7 @@ workers' command streams for one robot overlapped and how many robots had an ove
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -48,9 +49,12 @@ from clients.procs import stop_child
 from clients.zenoh_config import free_port, make_config
 from planning.grid import OccupancyGrid
 
-__all__ = ["Worker", "lane_map", "main", "run_fault"]
+__all__ = ["FAULTS", "Child", "Router", "Worker", "cross_routes", "lane_map", "main", "run_fault"]
 
 GOALS = {"kill": 0.5, "hang": 1.5}
+#: the stated bound for the router fault: from the new router up to every robot commanded again [s]
+#: (the clients' longest reconnection period, `clients.zenoh_config.RECONNECT`, 1 s, plus 0.5 s)
+ROUTER_RESUME_GOAL_S = 1.5
 
 
 def lane_map(width: float, height: float, resolution: float = 0.1) -> OccupancyGrid:
@@ -61,17 +65,29 @@ def lane_map(width: float, height: float, resolution: float = 0.1) -> OccupancyG
     return OccupancyGrid(occ, resolution=resolution)
 
 
-class Worker:
-    """A ``lodestar controller`` process (stdout read by a thread, so every wait is bounded)."""
+def cross_routes(n: int, *, seed: int = 0, radius: float = 0.2, min_travel: float = 8.0,
+                 max_travel: float = 16.0) -> tuple[OccupancyGrid, list[tuple[str, tuple[float, float],
+                                                                         tuple[float, float]]]]:
+    """``n`` robots with random starts and goals on the warehouse map (40 x 25 m, aisles), seeded.
 
-    def __init__(self, endpoint: str, wid: str, map_file: Path, data_dir: Path, *, rate: float = 20.0,
-                 group: str = "", lease: float = 1.0, extra: list[str] | None = None) -> None:
-        cmd = [sys.executable, "-m", "service.cli", "controller", "--connect", endpoint, "--id", wid,
-               "--default-map", str(map_file), "--data-dir", str(data_dir), "--rate", str(rate),
-               "--lease", str(lease), "--duration", "3600", *(extra or [])]
-        if group:
-            cmd += ["--workers-group", group]
-        self.id = wid
+    Goals ``min_travel``..``max_travel`` m from the start in a straight line, starts and goals 1 m apart,
+    0.1 m more wall clearance than the disc needs (`clients.fleet_tasks.random_tasks`): the robots' routes
+    cross, so robots owned by different workers meet in the aisles and on the open floor.
+    """
+    from clients.fleet_tasks import random_tasks
+    from planning import load_map
+
+    grid = load_map(Path(__file__).resolve().parents[1] / "service" / "data" / "warehouse.yaml")
+    tasks = random_tasks(grid, n, seed=seed, radius=radius, spacing=1.0, min_travel=min_travel,
+                         max_travel=max_travel, wall_clearance=0.1, prefix="r")
+    return grid, [(f"r{k:03d}", (t.robot.x, t.robot.y), t.goal) for k, t in enumerate(tasks)]
+
+
+class Child:
+    """A child process whose stdout is read by a thread, so every wait is bounded."""
+
+    def __init__(self, cmd: list[str], ready: str) -> None:
+        self.ready = ready
         self.proc = subprocess.Popen(cmd, env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
         self.lines: list[str] = []
@@ -86,8 +102,9 @@ class Worker:
                 self._cv.notify_all()
 
     def wait_started(self, timeout: float) -> bool:
+        """True once a line holds the ready marker (False if the process ended or ``timeout`` s passed)."""
         with self._cv:
-            return self._cv.wait_for(lambda: any(f"lodestar controller {self.id}:" in ln for ln in self.lines)
+            return self._cv.wait_for(lambda: any(self.ready in ln for ln in self.lines)
                                      or self.proc.poll() is not None, timeout) and self.proc.poll() is None
 
     def signal(self, sig: int) -> None:
@@ -104,50 +121,93 @@ class Worker:
         return "".join(self.lines)
 
 
-def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
-              hang_for: float = 3.0, duration: float = 60.0, rate: float = 20.0, lease: float = 1.0,
-              max_speed: float = 1.0,
-              spawn_timeout: float = 90.0, tmp: Path | None = None) -> dict[str, Any]:
-    """One fleet run with ``fault`` on worker w0; returns the figures.
+class Worker(Child):
+    """A ``lodestar controller`` process."""
 
-    ``fault``: "kill", "hang", "none", or "both" (three workers at least: w0 killed at ``fault_at``, w1 hung
-    1.5 s later and woken ``hang_for`` after that; one fleet run for both faults).
+    def __init__(self, endpoint: str, wid: str, map_file: Path, data_dir: Path, *, rate: float = 20.0,
+                 group: str = "", lease: float = 1.0, extra: list[str] | None = None) -> None:
+        cmd = [sys.executable, "-m", "service.cli", "controller", "--connect", endpoint, "--id", wid,
+               "--default-map", str(map_file), "--data-dir", str(data_dir), "--rate", str(rate),
+               "--lease", str(lease), "--duration", "3600", *(extra or [])]
+        if group:
+            cmd += ["--workers-group", group]
+        self.id = wid
+        super().__init__(cmd, f"lodestar controller {wid}:")
+
+
+class Router(Child):
+    """A ``lodestar router`` process listening on ``endpoint``."""
+
+    def __init__(self, endpoint: str, *, lease: float = 1.0) -> None:
+        super().__init__([sys.executable, "-m", "service.cli", "router", "--listen", endpoint, "--lease",
+                          str(lease), "--duration", "3600"], "lodestar router ")
+
+
+FAULTS = ("kill", "hang", "router", "none", "both")
+
+
+def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
+              hang_for: float = 3.0, router_down: float = 1.0, duration: float = 60.0, rate: float = 20.0,
+              lease: float = 1.0, max_speed: float = 1.0, routes: str = "lanes", seed: int = 0,
+              spawn_timeout: float = 90.0, tmp: Path | None = None) -> dict[str, Any]:
+    """One fleet run with ``fault``; returns the figures.
+
+    ``fault``: "kill" or "hang" (on worker w0), "router" (the router, a ``lodestar router`` process, killed
+    with SIGKILL and started again on the same port ``router_down`` s later), "none", or "both" (three
+    workers at least: w0 killed at ``fault_at``, w1 hung 1.5 s later and woken ``hang_for`` after that; one
+    fleet run for both faults). ``routes``: "lanes" (east- and westbound lanes) or "cross" (random goals on
+    a warehouse floor, so robots of different workers meet; seeded by ``seed``).
     """
-    if fault not in ("kill", "hang", "none", "both"):
-        raise ValueError(f"unknown fault {fault!r}: expected kill, hang, both or none")
+    if fault not in FAULTS:
+        raise ValueError(f"unknown fault {fault!r}: expected one of {', '.join(FAULTS)}")
+    if routes not in ("lanes", "cross"):
+        raise ValueError(f"unknown routes {routes!r}: expected lanes or cross")
     if fault == "both":
         workers = max(workers, 3)
     hang_at = fault_at + 1.5 if fault == "both" else fault_at
-    lanes = max(2, min(10, robots // 5))
-    width, height = 14.0, 1.5 * 2 + (lanes - 1) * 1.0
-    grid = lane_map(width, height)
-    spacing = max(1.0, 10.0 / math.ceil(robots / lanes))
-    routes = lane_routes(robots, width=width, height=height, spacing=spacing)
+    if routes == "lanes":
+        lanes = max(2, min(10, robots // 5))
+        width, height = 14.0, 1.5 * 2 + (lanes - 1) * 1.0
+        grid = lane_map(width, height)
+        spacing = max(1.0, 10.0 / math.ceil(robots / lanes))
+        plan = lane_routes(robots, width=width, height=height, spacing=spacing)
+    else:
+        grid, plan = cross_routes(robots, seed=seed)
     ep = f"tcp/127.0.0.1:{free_port()}"
     own_tmp = tempfile.TemporaryDirectory() if tmp is None else None
     base = Path(own_tmp.name) if own_tmp is not None else tmp
     assert base is not None
-    map_file = base / "lanes.json"
+    map_file = base / "map.json"
     from planning.maps import grid_to_json
 
     map_file.write_text(json.dumps(grid_to_json(grid)))
     ws: list[Worker] = []
+    routers: list[Router] = []
+    marks: dict[str, float] = {}
     router_conf = make_config("router", listen=[ep], extra={"transport/link/tx/lease": int(1000 * lease)})
     try:
-        with zenoh.open(router_conf):
+        with contextlib.ExitStack() as stack:
+            if fault == "router":  # a process of its own, to kill and start again
+                routers.append(Router(ep, lease=lease))
+                if not routers[0].wait_started(spawn_timeout):
+                    raise RuntimeError(f"router did not start:\n{routers[0].text()[-2000:]}")
+            else:
+                stack.enter_context(zenoh.open(router_conf))
             ws = [Worker(ep, f"w{k}", map_file, base / "data", rate=rate, lease=lease)
                   for k in range(workers)]
             for w in ws:
                 if not w.wait_started(spawn_timeout):
                     raise RuntimeError(f"worker {w.id} did not start:\n{w.text()[-2000:]}")
             victim = ws[0]
-            marks: dict[str, float] = {}
-
             sleeper = ws[1] if fault == "both" else victim
 
             def hit() -> None:
                 marks["fault"] = time.monotonic()
-                victim.signal(signal.SIGKILL if fault in ("kill", "both") else signal.SIGSTOP)
+                if fault == "router":
+                    routers[-1].signal(signal.SIGKILL)
+                    routers[-1].proc.wait(5.0)
+                else:
+                    victim.signal(signal.SIGKILL if fault in ("kill", "both") else signal.SIGSTOP)
 
             def hang() -> None:
                 marks["hang"] = time.monotonic()
@@ -157,6 +217,17 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
                 marks["wake"] = time.monotonic()
                 sleeper.signal(signal.SIGCONT)
 
+            def restart_router() -> None:  # the ready line is awaited on a thread: the fleet drives on
+                marks["router_start"] = time.monotonic()
+                r = Router(ep, lease=lease)
+                routers.append(r)
+
+                def ready() -> None:
+                    if r.wait_started(spawn_timeout):
+                        marks["router_up"] = time.monotonic()
+
+                threading.Thread(target=ready, daemon=True).start()
+
             schedule = []
             if fault != "none":
                 schedule.append((fault_at, hit))
@@ -164,10 +235,14 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
                 schedule.append((hang_at, hang))
             if fault in ("hang", "both"):
                 schedule.append((hang_at + hang_for, wake))
-            fleet = ProbeFleet(ep, routes, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease)
+            if fault == "router":
+                schedule.append((fault_at + router_down, restart_router))
+            fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease)
             res = fleet.run(duration, schedule=schedule, workers=workers)
     finally:
         codes = {w.id: w.stop() for w in ws}
+        for r in routers:
+            r.stop()
         if own_tmp is not None:
             own_tmp.cleanup()
     out = res.summary()
@@ -175,14 +250,19 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     t_fault = marks.get("fault", math.inf)
     before = ProbeFleetWindow(res, -math.inf, t_fault)
     out.update({
-        "fault": fault, "workers": workers, "rate_hz": rate, "lease_s": lease,
+        "fault": fault, "routes": routes, "workers": workers, "rate_hz": rate, "lease_s": lease,
         "victim_robots": len(owned),
         "max_cmd_gap_before_fault_s": round(before.max_gap(), 3),
-        "max_cmd_gap_after_fault_s": round(res.gaps_after(t_fault, owned), 3) if owned and fault != "none"
-        else None,
+        "max_cmd_gap_after_fault_s": round(res.gaps_after(t_fault, owned), 3) if owned and fault
+        not in ("none", "router") else None,
         "taken_over": sum(len(r.workers) > 1 for r in res.robots.values()),
         "worker_exit_codes": codes,
     })
+    if fault == "router":
+        out.update(_router_figures(res, marks, t_fault))
+        out["membership_after_fault"] = [(round(t - t_fault, 3), what) for t, what in res.events
+                                          if t >= t_fault and not what.startswith("action")]
+        out["worker_log_tail"] = {w.id: w.lines[-5:] for w in ws}
     if fault == "both":  # the kill's gaps end when the hang begins; the hang's robots: w1's after the kill
         t_hang = marks.get("hang", math.inf)
         hung = [rid for rid in res.robots if ownership.owner(rid, [w.id for w in ws[1:]]) == "w1"]
@@ -195,6 +275,30 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         out["max_dual_after_wake_s"] = round(max((_dual_after(r, marks["wake"]) for r in res.robots.values()),
                                                  default=0.0), 3)
     return out
+
+
+def _router_figures(res: Any, marks: dict[str, float], t_fault: float) -> dict[str, Any]:
+    """Router restart: how long the new router took to come up, and from then until each robot that was
+    still driving at the kill had a followed command again (``resume_s``, max and median over robots)."""
+    t_up = marks.get("router_up", math.nan)
+    driving = [r for r in res.robots.values() if not r.reached_at <= t_fault]
+    resumes = []
+    for r in driving:
+        after = [x for x in r.followed if x > t_fault]
+        resumes.append(after[0] - t_up if after and math.isfinite(t_up) else math.inf)
+    finite = [x for x in resumes if math.isfinite(x)]
+    return {
+        "router_down_s": round(t_up - t_fault, 3) if math.isfinite(t_up) else None,
+        "router_start_s": round(t_up - marks["router_start"], 3) if math.isfinite(t_up) else None,
+        "driving_at_fault": len(driving),
+        "resumed": len(finite),
+        "resume_s_max": round(max(resumes), 3) if resumes and len(finite) == len(resumes) else None,
+        "resume_s_median": round(float(np.median(finite)), 3) if finite else None,
+        # the longest gap of any robot across the outage: router down + clients back + first command
+        "max_cmd_gap_after_fault_s": round(res.gaps_after(t_fault), 3),
+        "max_dual_after_restart_s": round(max((_dual_after(r, t_up) for r in res.robots.values()),
+                                              default=0.0), 3) if math.isfinite(t_up) else None,
+    }
 
 
 def _dual_after(rec: Any, t: float) -> float:
@@ -221,16 +325,25 @@ class ProbeFleetWindow:
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    head = ("| fault | robots | arrived | collisions robot / wall | max_cmd_gap_s after fault (goal) | "
+    head = ("| fault | routes | robots | arrived | collisions robot / wall | max_cmd_gap_s after fault (goal) | "
             "before fault | overlap two workers max [s] | robots > 1 tick | taken over |")
-    lines = [head, "|" + "---|" * 9]
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         goal = GOALS.get(r["fault"])
         gap = r["max_cmd_gap_after_fault_s"]
-        lines.append(f"| {r['fault']} | {r['robots']} | {r['arrived']} | {r['robot_collisions']} / "
+        lines.append(f"| {r['fault']} | {r['routes']} | {r['robots']} | {r['arrived']} | {r['robot_collisions']} / "
                      f"{r['wall_collisions']} | {gap if gap is not None else '-'}"
                      f"{f' (<= {goal})' if goal else ''} | {r['max_cmd_gap_before_fault_s']} | "
                      f"{r['max_dual_s']} | {r['robots_dual_over_one_tick']} | {r['taken_over']} |")
+    routers = [r for r in rows if r["fault"] == "router"]
+    if routers:
+        lines += ["", "| router restart | down [s] (kill to new router up) | router start [s] | robots driving | "
+                  f"resumed | resume_s max (goal <= {ROUTER_RESUME_GOAL_S:g}) | median | overlap after restart [s] |",
+                  "|" + "---|" * 8]
+        for r in routers:
+            lines.append(f"| {r['routes']} | {r['router_down_s']} | {r['router_start_s']} | {r['driving_at_fault']} "
+                         f"| {r['resumed']} | {r['resume_s_max']} | {r['resume_s_median']} | "
+                         f"{r['max_dual_after_restart_s']} |")
     return "\n".join(lines)
 
 
@@ -238,9 +351,16 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench failover", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--faults", default="kill,hang", help="comma-separated: kill, hang, none")
+    p.add_argument("--faults", default="kill,hang,router", help="comma-separated: kill, hang, router, both, none")
+    p.add_argument("--routes", default="lanes", help="comma-separated: lanes (east- and westbound lanes), "
+                   "cross (random goals on the warehouse: robots of different workers meet); every fault runs "
+                   "with every one")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cross routes")
     p.add_argument("--fault-at", type=float, default=3.0, metavar="S")
     p.add_argument("--hang-for", type=float, default=3.0, metavar="S")
+    p.add_argument("--router-down", type=float, default=1.0, metavar="S",
+                   help="seconds between killing the router and starting it again")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="longest fleet run")
     p.add_argument("--rate", type=float, default=20.0, metavar="HZ")
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
     add_json_argument(p)
@@ -249,23 +369,36 @@ def main(argv: list[str] | None = None) -> int:
         print("lodestar bench failover: --robots must be >= 1 and --workers >= 2", file=sys.stderr)
         return 2
     faults = [f.strip() for f in args.faults.split(",") if f.strip()]
-    bad = [f for f in faults if f not in ("kill", "hang", "none", "both")]
+    bad = [f for f in faults if f not in FAULTS]
     if bad:
-        print(f"lodestar bench failover: unknown fault {bad[0]!r} (kill, hang, both, none)", file=sys.stderr)
+        print(f"lodestar bench failover: unknown fault {bad[0]!r} ({', '.join(FAULTS)})", file=sys.stderr)
+        return 2
+    routes = [r.strip() for r in args.routes.split(",") if r.strip()]
+    bad = [r for r in routes if r not in ("lanes", "cross")]
+    if bad or not routes:
+        print(f"lodestar bench failover: unknown routes {bad[0] if bad else ''!r} (lanes, cross)", file=sys.stderr)
+        return 2
+    if args.router_down < 0 or args.duration <= 0:
+        print("lodestar bench failover: --router-down must be >= 0 and --duration > 0", file=sys.stderr)
         return 2
     load_before = os.getloadavg()[0]
     rows = []
-    for f in faults:
-        rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
-                              hang_for=args.hang_for, rate=args.rate, lease=args.lease))
-        print(f"  {f}: arrived {rows[-1]['arrived']}/{rows[-1]['robots']}, max_cmd_gap_s after the fault "
-              f"{rows[-1]['max_cmd_gap_after_fault_s']}", file=sys.stderr, flush=True)
+    for rt in routes:
+        for f in faults:
+            rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
+                                  hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
+                                  lease=args.lease, routes=rt, seed=args.seed, duration=args.duration))
+            r = rows[-1]
+            extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
+            print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} / "
+                  f"{r['wall_collisions']}, max_cmd_gap_s after the fault {r['max_cmd_gap_after_fault_s']}{extra}",
+                  file=sys.stderr, flush=True)
     load = os.getloadavg()
     table = _table(rows) + (f"\n\nload average (1 min) before the run {load_before:.1f}, "
                             f"after {load[0]:.1f}, on {os.cpu_count()} CPUs")
-    emit({"benchmark": "failover", "goal": GOALS, "rows": rows, "loadavg_before": load_before,
-          "loadavg_after": list(load), "command": "lodestar bench failover " + " ".join(argv or [])},
-         table, args.json)
+    emit({"benchmark": "failover", "goal": {**GOALS, "router_resume_s": ROUTER_RESUME_GOAL_S}, "rows": rows,
+          "loadavg_before": load_before, "loadavg_after": list(load),
+          "command": "lodestar bench failover " + " ".join(argv or [])}, table, args.json)
     return 0
 
 

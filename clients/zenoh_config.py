@@ -5,7 +5,8 @@ tests all build their `zenoh.Config` here (as zenoh-python's
 ``examples/common/common.py``, minus its bare ``except``): a mode, connect and
 listen endpoints, an optional JSON5 file for anything else, and multicast
 scouting *off* unless asked for, so processes find each other only through
-explicit endpoints such as ``tcp/127.0.0.1:7447``.
+explicit endpoints such as ``tcp/127.0.0.1:7447``, and a quick reconnection
+schedule (`RECONNECT`) so clients are back within a second of a router restart.
 
 Values given here override the file's. Every value is inserted as JSON text
 (``insert_json5(key, json.dumps(value))``). Every command that opens a session
@@ -36,6 +37,7 @@ __all__ = [
     "CONFIG_ENV",
     "DEFAULT_ENDPOINT",
     "MODES",
+    "RECONNECT",
     "add_zenoh_arguments",
     "config_file_from_env",
     "config_from_args",
@@ -49,6 +51,10 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
 #: The environment variable naming a Zenoh config file (the default of every ``--zenoh-config``).
 CONFIG_ENV = "LODESTAR_ZENOH_CONFIG"
+#: ``connect/retry`` unless a config file sets its own: after a lost router, try again after 0.1 s, then
+#: doubling up to 1 s. Zenoh's own schedule grows to several seconds, so a router down for 3.5 s came
+#: back to its clients 3.5 s *after* its restart; with this one within 10 ms (docs/operations.md).
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2.0}
 
 
 def config_file_from_env() -> str | None:
@@ -103,6 +109,8 @@ def make_config(
     else:
         conf = zenoh.Config()
     items: list[tuple[str, Any]] = [("scouting/multicast/enabled", bool(multicast))]
+    if conf.get_json("connect/retry") == "null":
+        items.append(("connect/retry", RECONNECT))
     if mode is not None or config_file is None:
         items.insert(0, ("mode", mode or "peer"))
     if connect:

@@ -8,6 +8,12 @@ benchmark (``lodestar bench failover``) runs each fault apart with 50 robots and
 
 Tolerances: the issue's goals (0.5 s after a kill, 1.5 s after a hang with the 1 s lease) plus the longest
 command gap the same run measured before the first fault (the machine's own jitter in that run).
+
+Router restart: the router is a ``lodestar router`` process, killed (SIGKILL) and started again on the
+same port; the two workers and the fleet are clients that nobody restarts. Bound on the time from the
+new router being up to every robot commanded again: the clients' longest reconnection period
+(`clients.zenoh_config.RECONNECT`, 1 s) plus 0.5 s, plus the jitter measured before the fault. Measured
+0.11-0.14 s (12 robots, load 2-5).
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from __future__ import annotations
 import pytest
 
 from bench.failover import run_fault
+from clients.zenoh_config import RECONNECT
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -32,3 +39,20 @@ def test_killed_and_hung_workers_robots_are_taken_over_and_the_woken_one_does_no
     assert res["robots_dual_over_one_tick"] == 0, res
     assert res["max_dual_after_wake_s"] <= 1.5 / res["rate_hz"] + jitter, res
     assert res["worker_exit_codes"]["w0"] == -9 and res["worker_exit_codes"]["w2"] == 0, res
+
+
+def test_router_restart_clients_reconnect_and_the_loop_resumes(tmp_path):
+    res = run_fault("router", robots=8, fault_at=2.0, router_down=0.5, duration=60.0, tmp=tmp_path)
+    assert res["arrived"] == res["robots"], res
+    assert res["robot_collisions"] == 0 and res["wall_collisions"] == 0, res
+    assert res["driving_at_fault"] >= 1 and res["resumed"] == res["driving_at_fault"], res
+    jitter = res["max_cmd_gap_before_fault_s"]
+    bound = RECONNECT["period_max_ms"] / 1000 + 0.5 + jitter
+    assert res["resume_s_max"] <= bound, res
+    # the whole outage as the robots saw it: the router down, then the reconnection
+    assert res["max_cmd_gap_after_fault_s"] <= res["router_down_s"] + bound, res
+    # both workers came back (their tokens re-declared by the sessions, no one restarted) and share again
+    back = [w for t, w in res["membership_after_fault"] if w.startswith("SampleKind.PUT")]
+    assert set(back) == {"SampleKind.PUT:w0", "SampleKind.PUT:w1"}, res
+    assert res["robots_dual_over_one_tick"] == 0, res
+    assert res["worker_exit_codes"] == {"w0": 0, "w1": 0}, res
