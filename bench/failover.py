@@ -325,25 +325,25 @@ class ProbeFleetWindow:
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    head = ("| fault | routes | robots | arrived | collisions robot / wall | max_cmd_gap_s after fault (goal) | "
-            "before fault | overlap two workers max [s] | robots > 1 tick | taken over |")
+    head = ("| fault | routes | robots | arrived | collisions robot / wall | max_cmd_gap_s after fault "
+            "(goal) | before fault | overlap two workers max [s] | robots > 1 tick | taken over |")
     lines = [head, "|" + "---|" * 10]
     for r in rows:
         goal = GOALS.get(r["fault"])
         gap = r["max_cmd_gap_after_fault_s"]
-        lines.append(f"| {r['fault']} | {r['routes']} | {r['robots']} | {r['arrived']} | {r['robot_collisions']} / "
-                     f"{r['wall_collisions']} | {gap if gap is not None else '-'}"
+        lines.append(f"| {r['fault']} | {r['routes']} | {r['robots']} | {r['arrived']} | "
+                     f"{r['robot_collisions']} / {r['wall_collisions']} | {gap if gap is not None else '-'}"
                      f"{f' (<= {goal})' if goal else ''} | {r['max_cmd_gap_before_fault_s']} | "
                      f"{r['max_dual_s']} | {r['robots_dual_over_one_tick']} | {r['taken_over']} |")
     routers = [r for r in rows if r["fault"] == "router"]
     if routers:
-        lines += ["", "| router restart | down [s] (kill to new router up) | router start [s] | robots driving | "
-                  f"resumed | resume_s max (goal <= {ROUTER_RESUME_GOAL_S:g}) | median | overlap after restart [s] |",
-                  "|" + "---|" * 8]
+        lines += ["", "| router restart | down [s] (kill to new router up) | router start [s] | robots "
+                  f"driving | resumed | resume_s max (goal <= {ROUTER_RESUME_GOAL_S:g}) | median | overlap "
+                  "after restart [s] |", "|" + "---|" * 8]
         for r in routers:
-            lines.append(f"| {r['routes']} | {r['router_down_s']} | {r['router_start_s']} | {r['driving_at_fault']} "
-                         f"| {r['resumed']} | {r['resume_s_max']} | {r['resume_s_median']} | "
-                         f"{r['max_dual_after_restart_s']} |")
+            lines.append(f"| {r['routes']} | {r['router_down_s']} | {r['router_start_s']} | "
+                         f"{r['driving_at_fault']} | {r['resumed']} | {r['resume_s_max']} | "
+                         f"{r['resume_s_median']} | {r['max_dual_after_restart_s']} |")
     return "\n".join(lines)
 
 
@@ -351,10 +351,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench failover", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--faults", default="kill,hang,router", help="comma-separated: kill, hang, router, both, none")
-    p.add_argument("--routes", default="lanes", help="comma-separated: lanes (east- and westbound lanes), "
-                   "cross (random goals on the warehouse: robots of different workers meet); every fault runs "
-                   "with every one")
+    p.add_argument("--faults", default="kill,hang,router",
+                   help="comma-separated: kill, hang, router, both, none")
+    p.add_argument("--routes", default="lanes",
+                   help="comma-separated: lanes (east- and westbound lanes), cross (random goals on the "
+                   "warehouse: robots of different workers meet); every fault runs with every one")
     p.add_argument("--seed", type=int, default=0, help="seed of the cross routes")
     p.add_argument("--fault-at", type=float, default=3.0, metavar="S")
     p.add_argument("--hang-for", type=float, default=3.0, metavar="S")
@@ -376,7 +377,8 @@ def main(argv: list[str] | None = None) -> int:
     routes = [r.strip() for r in args.routes.split(",") if r.strip()]
     bad = [r for r in routes if r not in ("lanes", "cross")]
     if bad or not routes:
-        print(f"lodestar bench failover: unknown routes {bad[0] if bad else ''!r} (lanes, cross)", file=sys.stderr)
+        print(f"lodestar bench failover: unknown routes {bad[0] if bad else ''!r} (lanes, cross)",
+              file=sys.stderr)
         return 2
     if args.router_down < 0 or args.duration <= 0:
         print("lodestar bench failover: --router-down must be >= 0 and --duration > 0", file=sys.stderr)
@@ -390,8 +392,9 @@ def main(argv: list[str] | None = None) -> int:
                                   lease=args.lease, routes=rt, seed=args.seed, duration=args.duration))
             r = rows[-1]
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
-            print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} / "
-                  f"{r['wall_collisions']}, max_cmd_gap_s after the fault {r['max_cmd_gap_after_fault_s']}{extra}",
+            print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} "
+                  f"/ {r['wall_collisions']}, max_cmd_gap_s after the fault {r['max_cmd_gap_after_fault_s']}"
+                  f"{extra}",
                   file=sys.stderr, flush=True)
     load = os.getloadavg()
     table = _table(rows) + (f"\n\nload average (1 min) before the run {load_before:.1f}, "

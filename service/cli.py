@@ -15,7 +15,8 @@ import sys
 from planning.errors import LodestarError
 
 #: Sub-command modules, in the order ``lodestar --help`` lists them.
-COMMANDS = ["serve", "controller", "router", "demo", "plan", "scenario", "replay", "fleet", "bench", "secure", "warmup"]
+COMMANDS = ["serve", "controller", "router", "demo", "plan", "scenario", "replay", "fleet", "bench", "secure",
+            "warmup"]
 
 
 def build_parser() -> argparse.ArgumentParser:

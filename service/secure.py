@@ -39,7 +39,7 @@ password and the traffic off the wire in clear.
 
 Certificates are made with the ``cryptography`` package: an EC P-256 CA valid
 ten years, the router's certificate valid ``days`` (default 825). Pure
-functions plus one writer; no Zenoh import.
+functions plus one writer.
 """
 
 from __future__ import annotations
@@ -49,17 +49,21 @@ import ipaddress
 import json
 import os
 import secrets
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace)
+from clients.zenoh_config import RECONNECT
 
-__all__ = ["ROBOT_USER_PREFIX", "SecureBundle", "access_control", "parse_endpoint", "write_bundle"]
+__all__ = ["FLEET_USER_PREFIX", "ROBOT_USER_PREFIX", "SecureBundle", "access_control", "parse_endpoint",
+           "parse_fleets", "write_bundle"]
 
 #: Zenoh user name of robot ``r``: ``robot-r``.
 ROBOT_USER_PREFIX = "robot-"
+#: Zenoh user name of batched fleet ``f`` (one process publishing ``lodestar/poses/f``): ``fleet-f``.
+FLEET_USER_PREFIX = "fleet-"
 CONTROLLER_USER = "controller"
 SERVICE_USER = "service"
 #: Every message kind Zenoh 1.x access control knows.
@@ -93,8 +97,58 @@ def _is_ip(host: str) -> bool:
     return True
 
 
-def access_control(robots: Sequence[str]) -> dict[str, Any]:
-    """The router's ``access_control`` section for ``robots`` (see the module docstring)."""
+def _subject(sid: str, user: str, mtls: bool) -> dict[str, Any]:
+    """A subject matched by user name and, with mutual TLS, also by the certificate's common name (Zenoh
+    matches a subject when every field it lists matches: the password alone is not enough)."""
+    sub: dict[str, Any] = {"id": sid, "usernames": [user]}
+    if mtls:
+        sub["cert_common_names"] = [user]
+    return sub
+
+
+def _robot_rules(rid: str, robots: Sequence[str], fleet: str | None) -> list[dict[str, Any]]:
+    """The rules of robot ``rid`` (``robots`` = [rid]) or of batched fleet ``fleet`` holding ``robots``."""
+    out = [k for r in robots for k in (P.pose_key(r), P.goal_key(r))]
+    into = [k for r in robots for k in (P.cmd_key(r), P.path_key(r), P.status_key(r), P.plan_key(r))]
+    matching = [*out, P.POSE_PREFIX + "/**", P.GOAL_PREFIX + "/**"]
+    declare = list(into)
+    if fleet is not None:
+        out.append(P.poses_key(fleet))
+        into.append(P.cmds_key(fleet))
+        matching.append(P.POSES_PREFIX + "/**")
+        # a fleet of more than 16 robots subscribes the wildcards (clients.sim_robot.robot_keys); the router
+        # still delivers only what the egress rule allows: its own robots' keys
+        declare = [*into, P.CMD_SUB, P.PATH_SUB, P.STATUS_SUB, P.PLAN_SUB, P.TRACKS_SUB]
+        into = [*into, P.TRACKS_PREFIX + "/**"]  # it may hear obstacle tracks (to draw them), never send one
+    return [
+        # what it publishes, and the controllers' subscriptions to it (``lodestar/pose/*``: a declaration is
+        # allowed only if a rule's key includes the declared key; without them the robot's publishers see no
+        # subscriber and send nothing)
+        {"id": f"{rid}-publish", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": out},
+        {"id": f"{rid}-publish-matching", "permission": "allow", "flows": ["egress"],
+         "messages": ["declare_subscriber"], "key_exprs": matching},
+        # what it hears
+        {"id": f"{rid}-subscribe", "permission": "allow", "flows": ["ingress"],
+         "messages": ["declare_subscriber"], "key_exprs": declare},
+        {"id": f"{rid}-deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+         "key_exprs": into},
+    ]
+
+
+def access_control(robots: Sequence[str], fleets: Mapping[str, Sequence[str]] | None = None, *,
+                   mtls: bool = True) -> dict[str, Any]:
+    """The router's ``access_control`` section (see the module docstring).
+
+    Parameters
+    ----------
+    robots : sequence of str
+        Robot ids, each its own identity ``robot-{id}``.
+    fleets : mapping of str to sequence of str, optional
+        Batched fleets: fleet id -> its robot ids, each fleet one identity ``fleet-{id}``.
+    mtls : bool
+        Subjects match the certificate's common name as well as the user name.
+    """
     alive = [P.ALIVE_CONTROLLER_PREFIX + "/**"]
     rules: list[dict[str, Any]] = [
         {"id": "lodestar-all", "permission": "allow", "flows": ["ingress", "egress"],
@@ -105,31 +159,23 @@ def access_control(robots: Sequence[str]) -> dict[str, Any]:
         {"id": "hear-controllers", "permission": "allow", "flows": ["egress"],
          "messages": ["liveliness_token", "reply"], "key_exprs": alive},
     ]
-    subjects: list[dict[str, Any]] = [{"id": "controllers", "usernames": [CONTROLLER_USER, SERVICE_USER]}]
+    subjects: list[dict[str, Any]] = [_subject("controller", CONTROLLER_USER, mtls),
+                                      _subject("service", SERVICE_USER, mtls)]
     policies: list[dict[str, Any]] = [{"id": "controllers", "rules": ["lodestar-all"],
-                                       "subjects": ["controllers"]}]
-    for rid in robots:
-        P.check_id(rid)
-        out = [P.pose_key(rid), P.goal_key(rid)]
-        into = [P.cmd_key(rid), P.path_key(rid), P.status_key(rid), f"lodestar/plan/{rid}"]
-        own = [
-            # what it publishes, and the controllers' subscriptions to it (``lodestar/pose/*``: a
-            # declaration is allowed only if a rule's key includes the declared key; without them the
-            # robot's publishers see no subscriber and send nothing)
-            {"id": f"{rid}-publish", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": out},
-            {"id": f"{rid}-publish-matching", "permission": "allow", "flows": ["egress"],
-             "messages": ["declare_subscriber"], "key_exprs": [*out, P.POSE_PREFIX + "/**",
-                                                               P.GOAL_PREFIX + "/**"]},
-            # what it hears
-            {"id": f"{rid}-subscribe", "permission": "allow", "flows": ["ingress"],
-             "messages": ["declare_subscriber"], "key_exprs": into},
-            {"id": f"{rid}-deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"],
-             "key_exprs": into},
-        ]
+                                       "subjects": ["controller", "service"]}]
+    members: list[tuple[str, str, list[str], str | None]] = \
+        [(f"robot-{rid}", ROBOT_USER_PREFIX + rid, [rid], None) for rid in robots]
+    members += [(f"fleet-{fid}", FLEET_USER_PREFIX + fid, list(ids), fid)
+                for fid, ids in (fleets or {}).items()]
+    for sid, user, ids, fleet in members:
+        for rid in ids:
+            P.check_id(rid)
+        if fleet is not None:
+            P.check_id(fleet, "fleet id")
+        own = _robot_rules(sid, ids, fleet)
         rules += own
-        subjects.append({"id": f"robot-{rid}", "usernames": [ROBOT_USER_PREFIX + rid]})
-        policies.append({"id": f"robot-{rid}", "subjects": [f"robot-{rid}"],
+        subjects.append(_subject(sid, user, mtls))
+        policies.append({"id": sid, "subjects": [sid],
                          "rules": [r["id"] for r in own] + ["watch-controllers", "hear-controllers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
@@ -160,29 +206,35 @@ def _ca(days: int = 3650) -> tuple[Any, Any]:
     return key, cert
 
 
-def _server_cert(ca_key: Any, ca_cert: Any, hosts: Sequence[str], days: int) -> tuple[Any, Any]:
+def _leaf_cert(ca_key: Any, ca_cert: Any, common_name: str, days: int, *, hosts: Sequence[str] = (),
+               server: bool = False) -> tuple[Any, Any]:
+    """A key and a certificate signed by the CA: a router's (``server``: TLS server and client
+    authentication, ``hosts`` as subject alternative names) or a client's (client authentication only, the
+    role's user name as common name: the router's access control matches it, ``cert_common_names``)."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
     key = ec.generate_private_key(ec.SECP256R1())
-    names: list[x509.GeneralName] = []
-    for h in dict.fromkeys(hosts):
-        names.append(x509.IPAddress(ipaddress.ip_address(h)) if _is_ip(h) else x509.DNSName(h))
     now = dt.datetime.now(dt.UTC)
-    cert = (x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, hosts[0])]))
-            .issuer_name(ca_cert.subject).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
-            .add_extension(x509.SubjectAlternativeName(names), critical=False)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
-            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
-                           critical=False)
-            .sign(ca_key, hashes.SHA256()))
-    return key, cert
+    usage = [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if server \
+        else [ExtendedKeyUsageOID.CLIENT_AUTH]
+    b = (x509.CertificateBuilder()
+         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
+         .issuer_name(ca_cert.subject).public_key(key.public_key())
+         .serial_number(x509.random_serial_number())
+         .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
+         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+         .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+         .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
+                        critical=False))
+    if hosts:
+        names: list[x509.GeneralName] = []
+        for h in dict.fromkeys(hosts):
+            names.append(x509.IPAddress(ipaddress.ip_address(h)) if _is_ip(h) else x509.DNSName(h))
+        b = b.add_extension(x509.SubjectAlternativeName(names), critical=False)
+    return key, b.sign(ca_key, hashes.SHA256())
 
 
 def _pem_cert(cert: Any) -> bytes:
@@ -212,6 +264,8 @@ class SecureBundle:
     service: Path
     robots: dict[str, Path]
     ca: Path
+    fleets: dict[str, Path] = field(default_factory=dict)
+    mtls: bool = True
 
 
 def _write(path: Path, data: bytes | str, mode: int) -> None:
@@ -230,20 +284,52 @@ def _json5(doc: dict[str, Any], title: str) -> str:
     return head + json.dumps(doc, indent=2) + "\n"
 
 
-def _client_doc(endpoint: str, ca: Path, user: str, password: str) -> dict[str, Any]:
+def _client_doc(endpoint: str, ca: Path, user: str, password: str,
+                cert: tuple[Path, Path] | None) -> dict[str, Any]:
+    tls: dict[str, Any] = {"root_ca_certificate": str(ca), "verify_name_on_connect": True}
+    if cert is not None:  # mutual TLS: the client's own certificate and key
+        tls.update({"enable_mtls": True, "connect_certificate": str(cert[0]),
+                    "connect_private_key": str(cert[1])})
     return {
         "mode": "client",
-        "connect": {"endpoints": [endpoint]},
+        # reconnect quickly after a router restart (clients.zenoh_config.RECONNECT)
+        "connect": {"endpoints": [endpoint], "retry": dict(RECONNECT)},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {
-            "link": {"tls": {"root_ca_certificate": str(ca), "verify_name_on_connect": True}},
+            "link": {"tls": tls},
             "auth": {"usrpwd": {"user": user, "password": password}},
         },
     }
 
 
-def write_bundle(directory: str | os.PathLike[str], robots: Sequence[str], *,
-                 endpoint: str = "tls/127.0.0.1:7447", listen: str | None = None, days: int = 825,
+def parse_fleets(specs: Sequence[str]) -> dict[str, list[str]]:
+    """``["east=r1,r2", "west=r3"]`` -> ``{"east": ["r1", "r2"], "west": ["r3"]}``.
+
+    Raises
+    ------
+    ValueError
+        On a spec without ``=``, a bad or repeated fleet id, or a fleet without robots.
+    """
+    out: dict[str, list[str]] = {}
+    for spec in specs:
+        fid, sep, rest = spec.partition("=")
+        fid = fid.strip()
+        ids = [r.strip() for r in rest.split(",") if r.strip()]
+        if not sep or not ids:
+            raise ValueError(f"--fleet must look like FLEET=ROBOT,ROBOT,..., got {spec!r}")
+        try:
+            P.check_id(fid, "fleet id")
+        except P.ProtocolError as exc:
+            raise ValueError(str(exc)) from None
+        if fid in out:
+            raise ValueError(f"fleet {fid!r} given twice")
+        out[fid] = ids
+    return out
+
+
+def write_bundle(directory: str | os.PathLike[str], robots: Sequence[str] = (), *,
+                 fleets: Mapping[str, Sequence[str]] | None = None, endpoint: str = "tls/127.0.0.1:7447",
+                 listen: str | None = None, days: int = 825, mtls: bool = True,
                  force: bool = False) -> SecureBundle:
     """Write the keys, certificates and Zenoh configs of a secured deployment into ``directory``.
 
@@ -253,29 +339,43 @@ def write_bundle(directory: str | os.PathLike[str], robots: Sequence[str], *,
         Created if missing (mode 0700).
     robots : sequence of str
         Robot ids (each gets a user ``robot-{id}`` and a ``robot-{id}.json5``).
+    fleets : mapping of str to sequence of str, optional
+        Batched fleets, fleet id -> robot ids (each gets a user ``fleet-{id}`` and a ``fleet-{id}.json5``:
+        one process publishing ``lodestar/poses/{id}`` for those robots and hearing
+        ``lodestar/cmds/{id}`` and their own keys).
     endpoint : str
         ``tls/HOST:PORT`` clients connect to; HOST goes into the router's certificate.
     listen : str, optional
         Where the router listens (default: the endpoint when HOST is an IP address, else
         ``tls/0.0.0.0:PORT``).
     days : int
-        Validity of the router's certificate [days].
+        Validity of the router's and the clients' certificates [days].
+    mtls : bool
+        Mutual TLS (default): every role gets a client certificate signed by the CA (common name: its user
+        name), the router refuses a client without one, and access control matches certificate and user.
     force : bool
         Overwrite an existing bundle (new CA, new passwords: every client needs its new file).
 
     Raises
     ------
     ValueError
-        On a bad endpoint, robot id, duplicate robot, or an existing bundle without ``force``.
+        On a bad endpoint, robot or fleet id, a robot given twice, or an existing bundle without ``force``.
     """
     host, port = parse_endpoint(endpoint)
     ids = list(robots)
-    if not ids:
-        raise ValueError("give at least one robot id (--robots r1,r2,...)")
-    for rid in ids:
-        P.check_id(rid)
-    if len(set(ids)) != len(ids):
-        raise ValueError("robot ids must be unique")
+    fleets = {f: list(r) for f, r in (fleets or {}).items()}
+    if not ids and not fleets:
+        raise ValueError("give at least one robot id (--robots r1,r2,...) or a fleet (--fleet F=r1,r2)")
+    every = ids + [r for f in fleets.values() for r in f]
+    try:
+        for rid in every:
+            P.check_id(rid)
+        for fid in fleets:
+            P.check_id(fid, "fleet id")
+    except P.ProtocolError as exc:
+        raise ValueError(str(exc)) from None
+    if len(set(every)) != len(every):
+        raise ValueError("robot ids must be unique (in --robots and across --fleet)")
     if listen is not None:
         parse_endpoint(listen)
     d = Path(directory).resolve()
@@ -283,7 +383,7 @@ def write_bundle(directory: str | os.PathLike[str], robots: Sequence[str], *,
     if (d / "router.json5").exists() and not force:
         raise ValueError(f"{d} already holds a bundle (router.json5); pass --force to replace it")
     ca_key, ca_cert = _ca()
-    key, cert = _server_cert(ca_key, ca_cert, [host, "localhost", "127.0.0.1"], days)
+    key, cert = _leaf_cert(ca_key, ca_cert, host, days, hosts=[host, "localhost", "127.0.0.1"], server=True)
     paths = {name: d / name for name in ("ca.pem", "ca-key.pem", "router-cert.pem", "router-key.pem",
                                          "users.txt")}
     _write(paths["ca.pem"], _pem_cert(ca_cert), 0o644)
@@ -292,32 +392,47 @@ def write_bundle(directory: str | os.PathLike[str], robots: Sequence[str], *,
     _write(paths["router-key.pem"], _pem_key(key), 0o600)
     users = {CONTROLLER_USER: secrets.token_urlsafe(24), SERVICE_USER: secrets.token_urlsafe(24)}
     users.update({ROBOT_USER_PREFIX + rid: secrets.token_urlsafe(24) for rid in ids})
+    users.update({FLEET_USER_PREFIX + fid: secrets.token_urlsafe(24) for fid in fleets})
     _write(paths["users.txt"], "".join(f"{u}:{p}\n" for u, p in users.items()), 0o600)
+    client_certs: dict[str, tuple[Path, Path]] = {}
+    if mtls:
+        cdir = d / "clients"
+        cdir.mkdir(mode=0o700, exist_ok=True)
+        for user in users:
+            ckey, ccert = _leaf_cert(ca_key, ca_cert, user, days)
+            pair = client_certs[user] = (cdir / f"{user}-cert.pem", cdir / f"{user}-key.pem")
+            _write(pair[0], _pem_cert(ccert), 0o644)
+            _write(pair[1], _pem_key(ckey), 0o600)
     listen_ep = listen or (endpoint if _is_ip(host) else f"tls/0.0.0.0:{port}")
+    tls: dict[str, Any] = {"listen_certificate": str(paths["router-cert.pem"]),
+                           "listen_private_key": str(paths["router-key.pem"]),
+                           "root_ca_certificate": str(paths["ca.pem"])}
+    if mtls:  # clients must show a certificate signed by the CA
+        tls["enable_mtls"] = True
     router = {
         "mode": "router",
         "listen": {"endpoints": [listen_ep]},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "link": {"tls": {"listen_certificate": str(paths["router-cert.pem"]),
-                             "listen_private_key": str(paths["router-key.pem"]),
-                             "root_ca_certificate": str(paths["ca.pem"])}},
-            "auth": {"usrpwd": {"dictionary_file": str(paths["users.txt"])}},
-        },
-        "access_control": access_control(ids),
+        "transport": {"link": {"tls": tls}, "auth": {"usrpwd": {"dictionary_file": str(paths["users.txt"])}}},
+        "access_control": access_control(ids, fleets, mtls=mtls),
     }
-    _write(d / "router.json5", _json5(router, "Lodestar router (lodestar serve --zenoh-config)"), 0o644)
+    _write(d / "router.json5", _json5(router, "Lodestar router (lodestar serve --zenoh-config, or lodestar "
+                                              "router --zenoh-config)"), 0o644)
     ca = paths["ca.pem"]
-    _write(d / "controller.json5", _json5(_client_doc(endpoint, ca, CONTROLLER_USER, users[CONTROLLER_USER]),
-                                          "Lodestar controller worker (lodestar controller --zenoh-config)"),
-           0o600)
-    _write(d / "service.json5", _json5(_client_doc(endpoint, ca, SERVICE_USER, users[SERVICE_USER]),
-                                       "Lodestar service joining the router (lodestar serve --connect)"),
-           0o600)
-    robot_files = {}
-    for rid in ids:
-        p = robot_files[rid] = d / f"robot-{rid}.json5"
-        user = ROBOT_USER_PREFIX + rid
-        _write(p, _json5(_client_doc(endpoint, ca, user, users[user]), f"Lodestar robot {rid}"), 0o600)
+
+    def client(path: Path, user: str, title: str) -> Path:
+        doc = _client_doc(endpoint, ca, user, users[user], client_certs.get(user))
+        _write(path, _json5(doc, title), 0o600)
+        return path
+
+    client(d / "controller.json5", CONTROLLER_USER, "Lodestar controller worker (lodestar controller "
+                                                    "--zenoh-config)")
+    client(d / "service.json5", SERVICE_USER, "Lodestar service joining the router (lodestar serve "
+                                              "--connect)")
+    robot_files = {rid: client(d / f"robot-{rid}.json5", ROBOT_USER_PREFIX + rid, f"Lodestar robot {rid}")
+                   for rid in ids}
+    fleet_files = {fid: client(d / f"fleet-{fid}.json5", FLEET_USER_PREFIX + fid,
+                               f"Lodestar batched fleet {fid} (robots {', '.join(fleets[fid])})")
+                   for fid in fleets}
     return SecureBundle(d, endpoint, d / "router.json5", d / "controller.json5", d / "service.json5",
-                        robot_files, ca)
+                        robot_files, ca, fleet_files, mtls)

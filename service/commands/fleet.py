@@ -56,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arrive-tolerance", type=float, default=0.3, metavar="M",
                    help="a 'reached' status counts only within this distance of the goal [m] (default 0.3)")
     p.add_argument("--batched", action="store_true", help="batched poses on lodestar/poses/{fleet}")
+    p.add_argument("--fleet-id", default=None, metavar="F",
+                   help="the batched fleet's id (default random; lodestar secure init --fleet F=... "
+                   "names it)")
     p.add_argument("--duration", type=float, default=60.0, metavar="S",
                    help="time limit [s]; lifelong: time during which robots get new goals (default 60)")
     p.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="robot rate [Hz] (default 50)")
@@ -148,6 +151,7 @@ def _run(args: argparse.Namespace) -> int:
 
         result = run_fleet(session, tasks, grid=grid, map_id=map_id, duration=args.duration,
                            rate_hz=args.rate, cmd_timeout=args.cmd_timeout, batched=args.batched,
+                           fleet_id=args.fleet_id,
                            progress=progress, wait_controller_s=10.0, task_mode=args.tasks,
                            goal_sampler=sampler, finish_s=args.finish, arrive_tolerance=args.arrive_tolerance,
                            worker_group=args.workers_group)

@@ -28,14 +28,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Runs until interrupted (or --duration). Without --listen and --zenoh-config it listens on "
         "tcp/127.0.0.1:7447.")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447, or the config file's)")
+                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447, or the config "
+                   "file's)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="another router to mesh with, repeatable")
     p.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="Zenoh JSON5 config file, e.g. router.json5 from lodestar secure init "
                    "(default: $LODESTAR_ZENOH_CONFIG); --listen/--connect override its endpoints")
     p.add_argument("--lease", type=float, default=1.0, metavar="S",
-                   help="Zenoh lease the router announces [s]: clients drop a hung router after it (default 1)")
+                   help="Zenoh lease the router announces [s]: clients drop a hung router after it "
+                   "(default 1)")
     p.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_run)
@@ -52,8 +54,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     cfg_file = args.zenoh_config or config_file_from_env()
     listen = args.listen or ([] if cfg_file else [DEFAULT_ENDPOINT])
+    lease_ms = int(round(1000 * args.lease))
     conf = make_config("router", connect=args.connect or (), listen=listen, config_file=cfg_file,
-                       multicast=args.multicast, extra={"transport/link/tx/lease": int(round(1000 * args.lease))})
+                       multicast=args.multicast, extra={"transport/link/tx/lease": lease_ms})
     stop = threading.Event()
     old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:

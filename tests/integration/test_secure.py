@@ -38,9 +38,11 @@ def bundle(tmp_path):
     """``lodestar secure init`` for robots r1, r2 on a free loopback TLS port; the router open on it."""
     endpoint = f"tls/127.0.0.1:{free_port()}"
     d = tmp_path / "secure"
-    assert cli_main(["secure", "init", str(d), "--robots", "r1,r2", "--endpoint", endpoint]) == 0
+    assert cli_main(["secure", "init", str(d), "--robots", "r1,r2", "--fleet", "east=e1,e2",
+                     "--endpoint", endpoint]) == 0
     yield SimpleNamespace(dir=d, endpoint=endpoint, robot=lambda r: d / f"robot-{r}.json5",
-                          controller=d / "controller.json5", router=d / "router.json5")
+                          controller=d / "controller.json5", router=d / "router.json5",
+                          fleet=lambda f: d / f"fleet-{f}.json5")
 
 
 def _doc(path: Path) -> dict:
@@ -49,13 +51,17 @@ def _doc(path: Path) -> dict:
 
 
 def _open(path: Path, **changes) -> zenoh.Session:
+    """Open the session of a config file with some values changed (``None``: removed)."""
     doc = _doc(path)
     for key, value in changes.items():
         node = doc
         *head, last = key.split("/")
         for part in head:
             node = node[part]
-        node[last] = value
+        if value is None:
+            node.pop(last, None)
+        else:
+            node[last] = value
     return zenoh.open(zenoh.Config.from_json5(json.dumps(doc)))
 
 
@@ -76,24 +82,41 @@ class _Heard:
 def test_init_writes_every_role_with_secrets_private(bundle):
     d = bundle.dir
     names = {p.name for p in d.iterdir()}
+    roles = ("controller", "service", "robot-r1", "robot-r2", "fleet-east")
     assert names == {"ca.pem", "ca-key.pem", "router-cert.pem", "router-key.pem", "users.txt", "router.json5",
-                     "controller.json5", "service.json5", "robot-r1.json5", "robot-r2.json5"}
+                     "controller.json5", "service.json5", "robot-r1.json5", "robot-r2.json5",
+                     "fleet-east.json5", "clients"}
+    pems = {f"{u}-{k}.pem" for u in roles for k in ("cert", "key")}
+    assert {p.name for p in (d / "clients").iterdir()} == pems
     for name in ("ca-key.pem", "router-key.pem", "users.txt", "controller.json5", "service.json5",
-                 "robot-r1.json5", "robot-r2.json5"):
+                 "robot-r1.json5", "robot-r2.json5", "fleet-east.json5",
+                 *(f"clients/{u}-key.pem" for u in roles)):
         assert stat.S_IMODE(os.stat(d / name).st_mode) == 0o600, name
     for name in names:   # every file loads as Zenoh config or is PEM / the users file
         if name.endswith(".json5"):
             zenoh.Config.from_file(str(d / name))
     users = dict(line.split(":", 1) for line in (d / "users.txt").read_text().splitlines())
-    assert set(users) == {"controller", "service", "robot-r1", "robot-r2"}
-    assert len(set(users.values())) == 4 and all(len(p) >= 24 for p in users.values())
+    assert set(users) == set(roles)
+    assert len(set(users.values())) == 5 and all(len(p) >= 24 for p in users.values())
     r1 = _doc(bundle.robot("r1"))
     assert r1["transport"]["auth"]["usrpwd"] == {"user": "robot-r1", "password": users["robot-r1"]}
     assert r1["connect"]["endpoints"] == [bundle.endpoint]
+    # mutual TLS: each role's certificate names it (the router's access control matches the name)
+    from cryptography import x509
+
+    tls = r1["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True
+    assert _doc(bundle.router)["transport"]["link"]["tls"]["enable_mtls"] is True
+    cert = x509.load_pem_x509_certificate(Path(tls["connect_certificate"]).read_bytes())
+    assert cert.subject.rfc4514_string() == "CN=robot-r1"
     # again without --force: refused, nothing replaced
     before = (d / "users.txt").read_text()
     assert cli_main(["secure", "init", str(d), "--robots", "r1"]) == 2
     assert (d / "users.txt").read_text() == before
+    for bad in (["--fleet", "east"], ["--fleet", "east=r1"], ["--fleet", "a b=x"], []):   # no robots
+        robots = ["--robots", "r1"] if bad else []
+        assert cli_main(["secure", "init", str(d / "new"), *robots, *bad]) == 2, bad
+    assert not (d / "new" / "router.json5").exists()
 
 
 def test_wrong_password_is_refused_at_connect(bundle):
@@ -104,6 +127,67 @@ def test_wrong_password_is_refused_at_connect(bundle):
             _open(bundle.robot("r1"), **{"transport/auth/usrpwd/user": None,
                                          "transport/auth/usrpwd/password": None})
         _open(bundle.robot("r1")).close()   # the right one connects
+
+
+def test_mutual_tls_a_client_without_a_certificate_of_the_ca_is_refused(bundle, tmp_path):
+    no_cert = {"transport/link/tls/enable_mtls": None, "transport/link/tls/connect_certificate": None,
+               "transport/link/tls/connect_private_key": None}
+    other = tmp_path / "other"   # a second bundle: another CA
+    assert cli_main(["secure", "init", str(other), "--robots", "r1", "--endpoint", bundle.endpoint]) == 0
+    foreign = {"transport/link/tls/connect_certificate": str(other / "clients/robot-r1-cert.pem"),
+               "transport/link/tls/connect_private_key": str(other / "clients/robot-r1-key.pem")}
+    with zenoh.open(zenoh.Config.from_file(str(bundle.router))), \
+            zenoh.open(zenoh.Config.from_file(str(bundle.controller))) as ctl:
+        for changes in (no_cert, foreign):   # right password, no certificate / one the CA never signed
+            with pytest.raises(Exception, match="(?i)unable to connect"):
+                _open(bundle.robot("r1"), **changes)
+        # r2's certificate with r1's password connects (the CA signed it) but matches no subject: denied
+        at_ctl = _Heard()
+        sub = ctl.declare_subscriber(P.POSE_PREFIX + "/*", at_ctl)
+        pose = P.Pose(time.time(), 1.0, 1.0, 0.0, 0.0, 0.0).encode()
+        d = bundle.dir / "clients"
+        r2_cert = {"transport/link/tls/connect_certificate": str(d / "robot-r2-cert.pem"),
+                   "transport/link/tls/connect_private_key": str(d / "robot-r2-key.pem")}
+        with _open(bundle.robot("r1"), **r2_cert) as mixed, _open(bundle.robot("r2")) as r2:
+            def sent() -> bool:   # positive control: r2 with its own certificate and password gets through
+                mixed.put(P.pose_key("r1"), pose)
+                r2.put(P.pose_key("r2"), pose)
+                return at_ctl.has(P.pose_key("r2"), pose)
+
+            assert wait_for(sent, 10, step=0.1), at_ctl.items
+            time.sleep(0.3)
+            assert not at_ctl.has(P.pose_key("r1"), pose)
+        sub.undeclare()
+
+
+def test_a_batched_fleet_identity_may_use_its_fleet_keys_and_its_robots_only(bundle):
+    with zenoh.open(zenoh.Config.from_file(str(bundle.router))), \
+            zenoh.open(zenoh.Config.from_file(str(bundle.controller))) as ctl, \
+            zenoh.open(zenoh.Config.from_file(str(bundle.fleet("east")))) as fleet:
+        at_ctl, at_fleet = _Heard(), _Heard()
+        subs = [ctl.declare_subscriber("lodestar/**", at_ctl),
+                # lodestar fleet --batched hears its batch; a fleet of more than 16 robots declares cmd/*
+                fleet.declare_subscriber(P.cmds_key("east"), at_fleet),
+                fleet.declare_subscriber(P.CMD_SUB, at_fleet),
+                fleet.declare_subscriber(P.cmds_key("west"), at_fleet)]
+        own = [P.poses_key("east"), P.pose_key("e1"), P.goal_key("e2")]
+        foreign = [P.poses_key("west"), P.pose_key("r1"), P.goal_key("r2"), P.TRACKS_PREFIX + "/evil"]
+        to_fleet = [P.cmds_key("east"), P.cmd_key("e1")]
+        not_to_fleet = [P.cmds_key("west"), P.cmd_key("r1")]
+
+        def deliver() -> bool:
+            for k in foreign + own:
+                fleet.put(k, b"{}")
+            for k in not_to_fleet + to_fleet:
+                ctl.put(k, b"[]")
+            return all(at_ctl.has(k, b"{}") for k in own) and all(at_fleet.has(k, b"[]") for k in to_fleet)
+
+        assert wait_for(deliver, 10, step=0.1), (at_ctl.items, at_fleet.items)
+        time.sleep(0.3)
+        assert not any(at_ctl.has(k, b"{}") for k in foreign), at_ctl.items
+        assert not any(at_fleet.has(k, b"[]") for k in not_to_fleet), at_fleet.items
+        for sub in subs:
+            sub.undeclare()
 
 
 def test_a_robot_cannot_command_or_pose_for_another_robot(bundle):
