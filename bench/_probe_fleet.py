@@ -14,7 +14,7 @@ so the figures do not depend on the filter:
   worker's commands for the robot without a gap over 0.5 s): a clean handover has none, one stray tick of
   the old owner after the new one started is about one period;
 - collisions: robot pairs whose discs overlapped (centre distance below the sum of radii), counted once
-  per contact episode, and robots touching a blocked cell of the map.
+  per contact episode, and robots whose disc overlaps a blocked cell of the map (exact, as `clients.fleet`).
 
 The fleet runs in a thread of the caller (callbacks only store; the loop does the rest). Positions are
 integrated with `planning.kinematics.integrate`; the robot takes a command as its velocity.
@@ -343,10 +343,8 @@ class ProbeFleet:
         return new
 
     def _touching_walls(self) -> np.ndarray:
-        """Robots whose disc reaches into a blocked cell (distance to its centre minus half a cell)."""
-        from planning.controller import static_field
+        """Robots whose disc overlaps a blocked cell (exact distance to the cell squares, the ground truth of
+        `clients.fleet`: `clients.geometry.clearance`)."""
+        from clients.geometry import clearance
 
-        f = static_field(self.grid)
-        if f is None:
-            return np.zeros(len(self.pos), bool)
-        return f.distance_at(self.pos) - 0.5 * f.resolution < self.radius - 1e-6
+        return clearance(self.grid, self.pos, max_range=2 * self.radius + 0.2) < self.radius - 1e-6

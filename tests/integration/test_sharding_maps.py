@@ -3,7 +3,8 @@
 A "service" (a router session in this process with a `MapServer` on a real SQLite `MapStore`) and a worker
 node without any store on a free loopback port; a test robot sends a goal naming the stored map's id. The
 service then goes away (its queryable undeclared, the store closed): the worker still serves a new goal on
-the same map from its cache. Bounded, event-driven waits.
+the same map from its cache. The service then comes back on the same SQLite file: the map is intact and
+answered over Zenoh again. Bounded, event-driven waits.
 """
 
 from __future__ import annotations
@@ -59,7 +60,14 @@ def test_worker_plans_on_a_map_it_fetched_and_keeps_it_while_the_service_is_gone
             back.join(5)
             assert back.log.paths[0].map_id == map_id
             assert node._fetched.fetched == 1
+            # the service comes back on the same file: the stored map is intact and answered again
+            store = MapStore(tmp_path / "maps.sqlite3")
+            server = MapServer(router, store)
+            again = fetch_map(router, map_id, timeout=5.0)
+            assert (again.occupied == small_grid().occupied).all()
+            assert again.resolution == small_grid().resolution
         finally:
             node.close()
             server.close()
+            store.close()
     assert map_key(map_id).endswith(map_id)
