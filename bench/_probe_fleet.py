@@ -129,6 +129,10 @@ class ProbeResult:
         }
 
 
+def _last(workers: list[str]) -> str:
+    return workers[-1] if workers else "-"
+
+
 def _count(items: Any) -> dict[str, int]:
     out: dict[str, int] = {}
     for x in items:
@@ -316,7 +320,12 @@ class ProbeFleet:
                     self.records[self.ids[j]].reached_at = now
                 robot_collisions += self._contacts(in_contact)
                 if self.grid is not None:
-                    wall_touch |= self._touching_walls()
+                    touch = self._touching_walls()
+                    for j in np.flatnonzero(touch & ~wall_touch):
+                        rec = self.records[self.ids[j]]
+                        self.events.append((time.monotonic(), f"wall:{rec.id}({_last(rec.workers)}) at "
+                                            f"{self.pos[j, 0]:.2f},{self.pos[j, 1]:.2f}"))
+                    wall_touch |= touch
                 tw = time.time()
                 for j in range(n):
                     p, v = self.pos[j], self.vel[j]
@@ -337,6 +346,10 @@ class ProbeFleet:
         d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
         i, j = np.nonzero(np.triu(d < 2 * self.radius - 1e-6, 1))
         now = set(zip(i.tolist(), j.tolist(), strict=True))
+        t = time.monotonic()
+        for a, b in sorted(now - in_contact):  # when, who, and whose they were (the last worker followed)
+            ra, rb = self.records[self.ids[a]], self.records[self.ids[b]]
+            self.events.append((t, f"contact:{ra.id}({_last(ra.workers)})-{rb.id}({_last(rb.workers)})"))
         new = len(now - in_contact)
         in_contact.clear()
         in_contact.update(now)

@@ -246,6 +246,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         if own_tmp is not None:
             own_tmp.cleanup()
     out = res.summary()
+    res_t0 = fleet.t0
     owned = [rid for rid, r in res.robots.items() if r.workers and r.workers[0] == "w0"]
     t_fault = marks.get("fault", math.inf)
     before = ProbeFleetWindow(res, -math.inf, t_fault)
@@ -257,6 +258,9 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         not in ("none", "router") else None,
         "taken_over": sum(len(r.workers) > 1 for r in res.robots.values()),
         "worker_exit_codes": codes,
+        # every contact, seconds after the (first) fault: robot(last worker it followed)
+        "contacts": [(round(t - (t_fault if math.isfinite(t_fault) else res_t0), 2), what)
+                     for t, what in res.events if what.startswith(("contact:", "wall:"))],
     })
     if fault == "router":
         out.update(_router_figures(res, marks, t_fault))

@@ -66,8 +66,8 @@ def _run(args: argparse.Namespace) -> int:
             print(f"lodestar router: error: cannot open the router: {exc}", file=sys.stderr)
             return 1
         with session:
-            where = ",".join(listen) if listen else f"as in {cfg_file}"
-            print(f"lodestar router {session.info.zid()}: listening on {where}, lease {args.lease:g} s"
+            where = "on " + ",".join(listen) if listen else f"as {cfg_file} says"
+            print(f"lodestar router {session.info.zid()}: listening {where}, lease {args.lease:g} s"
                   + (f", meshed with {','.join(args.connect)}" if args.connect else ""), flush=True)
             stop.wait(args.duration)
     except KeyboardInterrupt:
