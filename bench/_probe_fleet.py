@@ -178,12 +178,17 @@ class ProbeFleet:
         Workers group whose tokens decide ownership.
     cmd_timeout : float
         A robot stops when its last followed command is older than this [s].
+    margin : float
+        Added to ``radius`` in the goals (the footprint the controller plans and keeps clear for) [m];
+        contacts are judged on ``radius``. The planner inflates centre to centre (a centre may lie just
+        over ``radius`` from a blocked cell's *centre*), so a disc can graze a blocked cell by up to half a
+        cell: half a cell of margin keeps it off.
     """
 
     def __init__(self, endpoint: str, routes: Sequence[tuple[str, tuple[float, float], tuple[float, float]]],
                  *, grid: Any = None, rate_hz: float = 20.0, radius: float = 0.2, max_speed: float = 1.0,
                  group: str = "", cmd_timeout: float = 0.5, goal_tol: float = 0.3,
-                 lease_s: float = 1.0) -> None:
+                 lease_s: float = 1.0, margin: float = 0.0) -> None:
         self.endpoint = endpoint
         self.ids = [r[0] for r in routes]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
@@ -194,6 +199,7 @@ class ProbeFleet:
         self.rate_hz, self.radius, self.max_speed = float(rate_hz), float(radius), float(max_speed)
         self.group, self.cmd_timeout, self.goal_tol = group, float(cmd_timeout), float(goal_tol)
         self.lease_s = float(lease_s)
+        self.margin = float(margin)
         self.records = {rid: RobotRecord(rid) for rid in self.ids}
         self._lock = threading.Lock()
         self._cmds: list[tuple[float, str, bytes]] = []
@@ -250,8 +256,8 @@ class ProbeFleet:
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"{len(self.live_workers())} of {workers} workers came up")
                 time.sleep(0.05)
-            goals = [wire.Goal(float(g[0]), float(g[1]), radius=self.radius, max_speed=self.max_speed,
-                               goal_id=f"g-{rid}").encode()
+            goals = [wire.Goal(float(g[0]), float(g[1]), radius=self.radius + self.margin,
+                               max_speed=self.max_speed, goal_id=f"g-{rid}").encode()
                      for rid, g in zip(self.ids, self.goals, strict=True)]
             period = 1.0 / self.rate_hz
             pending = sorted(schedule, key=lambda e: e[0])

@@ -1,26 +1,34 @@
-"""`lodestar bench failover`: a worker killed or hung while a sharded fleet drives.
+"""`lodestar bench failover`: a worker killed or hung, or the router restarted, while a sharded fleet drives.
 
 Set-up (all on loopback, multicast scouting off, every session with the 1 s lease):
 
-- a Zenoh router in this process on a free port;
+- a Zenoh router on a free port: in this process, or for the ``router`` fault a ``lodestar router``
+  process (`Router`);
 - two (``--workers``) ``lodestar controller --connect ... --id wN`` processes sharing the fleet by rendezvous
   hashing (``service.sharding``);
-- a `bench._probe_fleet.ProbeFleet` of ``--robots`` holonomic robots (0.2 m, 1 m/s) crossing a walled map in
-  east- and westbound lanes, each following only its owner, recording every command it hears.
+- a `bench._probe_fleet.ProbeFleet` of ``--robots`` holonomic robots (0.2 m, 1 m/s), each following only
+  its owner and recording every command it hears, on one of two route sets (``--routes``):
+  ``lanes`` (east- and westbound lanes across a walled map: robots of the two workers pass, never cross)
+  or ``cross`` (random starts and goals 8-16 m apart on the 40 x 25 m warehouse, `cross_routes`: robots
+  of different workers meet in the aisles and on the open floor).
 
 Faults, one run each, at ``--fault-at`` seconds after the goals:
 
 - ``kill``: SIGKILL one worker (its token vanishes within milliseconds);
 - ``hang``: SIGSTOP one worker, SIGCONT it ``--hang-for`` seconds later (its token vanishes after the lease;
-  when it wakes it must not fight the new owners).
+  when it wakes it must not fight the new owners);
+- ``router``: SIGKILL the router, start it again on the same port ``--router-down`` seconds later; the
+  workers and the fleet are clients nobody restarts (they reconnect, `clients.zenoh_config.RECONNECT`).
 
-Reported per fault: robots arrived, robot-robot and wall collisions, ``max_cmd_gap_s`` (longest gap between
-followed commands of any robot, goal >= 0.5 s after a kill and 1.5 s after a hang), the longest time two
-workers' command streams for one robot overlapped and how many robots had an overlap of more than one tick
-(goal: none), and which workers commanded the robots. The peer in the same run: the fleet before the fault
-(the same gaps measured over the seconds before it).
+Reported per fault: robots arrived, robot-robot and wall collisions (each with its time and the robots'
+workers, ``contacts``), ``max_cmd_gap_s`` (longest gap between followed commands of any robot, goal <= 0.5 s
+after a kill and 1.5 s after a hang), the longest time two workers' command streams for one robot
+overlapped and how many robots had an overlap of more than one tick (goal: none), and which workers
+commanded the robots; for the router: how long it was down, and from its restart until every robot that
+was driving had a followed command again (``resume_s``, stated bound `ROUTER_RESUME_GOAL_S`). The peer in
+the same run: the fleet before the fault (the same gaps measured over the seconds before it).
 
-    lodestar bench failover [--robots 50] [--faults kill,hang] [--json out.json]
+    lodestar bench failover [--robots 50] [--faults kill,hang,router] [--routes lanes,cross] [--json out.json]
 """
 
 from __future__ import annotations
@@ -237,7 +245,10 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
                 schedule.append((hang_at + hang_for, wake))
             if fault == "router":
                 schedule.append((fault_at + router_down, restart_router))
-            fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease)
+            # on the warehouse, half a cell of footprint margin (`ProbeFleet`): aisles pass shelves closely
+            margin = 0.5 * grid.resolution if routes == "cross" else 0.0
+            fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease,
+                               margin=margin)
             res = fleet.run(duration, schedule=schedule, workers=workers)
     finally:
         codes = {w.id: w.stop() for w in ws}
