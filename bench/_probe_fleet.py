@@ -51,6 +51,7 @@ class RobotRecord:
     heard: list[tuple[float, str | None]] = field(default_factory=list)  # (arrival, worker) every command
     followed: list[float] = field(default_factory=list)                  # arrivals of followed commands
     workers: list[str] = field(default_factory=list)                     # followed, first-seen order
+    current: str | None = None                                           # the worker followed last
     goal_sent_at: float = math.nan
     reached_at: float = math.nan
     failed: str | None = None
@@ -127,10 +128,6 @@ class ProbeResult:
             "robots_by_workers": _count(",".join(r.workers) for r in rs),
             "duration_s": round(self.duration_s, 2),
         }
-
-
-def _last(workers: list[str]) -> str:
-    return workers[-1] if workers else "-"
 
 
 def _count(items: Any) -> dict[str, int]:
@@ -307,6 +304,7 @@ class ProbeFleet:
                             continue
                         if c.worker not in rec.workers:
                             rec.workers.append(c.worker)
+                        rec.current = c.worker
                     rec.followed.append(at)
                     last_cmd[j] = (c.vx, c.vy)
                     last_at[j] = at
@@ -329,7 +327,7 @@ class ProbeFleet:
                     touch = self._touching_walls()
                     for j in np.flatnonzero(touch & ~wall_touch):
                         rec = self.records[self.ids[j]]
-                        self.events.append((time.monotonic(), f"wall:{rec.id}({_last(rec.workers)}) at "
+                        self.events.append((time.monotonic(), f"wall:{rec.id}({rec.current or '-'}) at "
                                             f"{self.pos[j, 0]:.2f},{self.pos[j, 1]:.2f}"))
                     wall_touch |= touch
                 tw = time.time()
@@ -355,7 +353,7 @@ class ProbeFleet:
         t = time.monotonic()
         for a, b in sorted(now - in_contact):  # when, who, and whose they were (the last worker followed)
             ra, rb = self.records[self.ids[a]], self.records[self.ids[b]]
-            self.events.append((t, f"contact:{ra.id}({_last(ra.workers)})-{rb.id}({_last(rb.workers)})"))
+            self.events.append((t, f"contact:{ra.id}({ra.current or '-'})-{rb.id}({rb.current or '-'})"))
         new = len(now - in_contact)
         in_contact.clear()
         in_contact.update(now)
