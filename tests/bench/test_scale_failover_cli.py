@@ -40,7 +40,8 @@ def test_bench_scale_refuses_bad_arguments(argv, capsys):
     assert "lodestar bench scale:" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["--faults", "flood"], ["--workers", "1"]])
+@pytest.mark.parametrize("argv", [["--faults", "flood"], ["--workers", "1"], ["--routes", "spiral"],
+                                  ["--router-down", "-1"]])
 def test_bench_failover_refuses_bad_arguments(argv, capsys):
     assert failover.main(argv) == 2
     assert "lodestar bench failover:" in capsys.readouterr().err

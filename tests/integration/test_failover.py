@@ -19,6 +19,7 @@ new router being up to every robot commanded again: the clients' longest reconne
 from __future__ import annotations
 
 import pytest
+import zenoh
 
 from bench.failover import run_fault
 from clients.zenoh_config import RECONNECT
@@ -56,3 +57,18 @@ def test_router_restart_clients_reconnect_and_the_loop_resumes(tmp_path):
     assert set(back) == {"SampleKind.PUT:w0", "SampleKind.PUT:w1"}, res
     assert res["robots_dual_over_one_tick"] == 0, res
     assert res["worker_exit_codes"] == {"w0": 0, "w1": 0}, res
+
+
+def test_router_command_listens_stops_and_refuses_a_port_in_use(capsys):
+    from clients.zenoh_config import free_port, make_config
+    from service.cli import main as cli_main
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    assert cli_main(["router", "--listen", ep, "--duration", "0.2"]) == 0
+    assert f"listening on {ep}, lease 1 s" in capsys.readouterr().out
+    with zenoh.open(make_config("router", listen=[ep])):
+        assert cli_main(["router", "--listen", ep, "--duration", "0.2"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("lodestar router: error: cannot open the router") and err.count("\n") == 1, err
+    assert cli_main(["router", "--lease", "0"]) == 2
+    assert "--lease must be > 0" in capsys.readouterr().err
