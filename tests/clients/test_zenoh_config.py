@@ -11,6 +11,7 @@ import zenoh
 
 from clients.zenoh_config import (
     DEFAULT_ENDPOINT,
+    RECONNECT,
     add_zenoh_arguments,
     config_from_args,
     free_port,
@@ -47,6 +48,14 @@ def test_file_is_loaded_first_and_arguments_override_it(tmp_path):
     assert get(conf, "mode") == "peer"
     assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:9"]
     assert get(conf, "transport/link/tx/lease") == 3000
+
+
+def test_quick_reconnection_unless_the_file_sets_its_own(tmp_path):
+    # Zenoh's own schedule grows to seconds: a router restart would reach its clients seconds late
+    assert get(make_config("client", connect=["tcp/127.0.0.1:1"]), "connect/retry") == RECONNECT
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "client", connect: { retry: { period_init_ms: 500, period_max_ms: 8000 } } }')
+    assert get(make_config(None, config_file=f), "connect/retry")["period_max_ms"] == 8000
 
 
 def test_bad_inputs_raise_value_errors_naming_them(tmp_path):
