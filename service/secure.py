@@ -1,6 +1,6 @@
-"""Zenoh security for a Lodestar deployment: user/password authentication, access control and TLS.
+"""Zenoh security for a Lodestar deployment: mutual TLS, user/password authentication, access control.
 
-`write_bundle` writes what ``lodestar secure init DIR --robots r1,r2`` gives:
+`write_bundle` writes what ``lodestar secure init DIR --robots r1,r2 [--fleet F=r3,r4]`` gives:
 
 =====================  ======  ================================================================
 file                   mode    what
@@ -18,10 +18,14 @@ file                   mode    what
 ``service.json5``      0600    for a service that joins the router (``lodestar serve
                                --connect``; user ``service``)
 ``robot-{id}.json5``   0600    one per robot (client, user ``robot-{id}``)
+``fleet-{id}.json5``   0600    one per batched fleet (client, user ``fleet-{id}``)
+``clients/``           0700    ``{user}-cert.pem`` (0644) and ``{user}-key.pem`` (0600) per
+                               role: its client certificate, common name = its user name
 =====================  ======  ================================================================
 
 The access-control rules (`access_control`) are enforced by the router on every
-link (Zenoh 1.x ``access_control``: default deny; subjects by username):
+link (Zenoh 1.x ``access_control``: default deny; subjects by user name and,
+with mutual TLS, the certificate's common name, both required):
 controllers and the service may do anything under ``lodestar/**``; robot ``r``
 may only
 
@@ -31,14 +35,20 @@ may only
 - watch the controllers' liveliness tokens ``lodestar/alive/controller/**`` (to
   follow only its owning worker, `clients.command_filter`).
 
+A batched fleet ``F`` of robots ``R`` may do that for every robot of ``R``, and
+publish ``lodestar/poses/F``, hear ``lodestar/cmds/F`` and obstacle tracks, and
+declare the wildcard subscriptions a large fleet process makes (the router
+still delivers only ``R``'s keys).
+
 So a robot cannot command another robot (only controllers publish
 ``lodestar/cmd/*``), cannot publish another robot's pose or goal, cannot
 inject obstacle tracks and cannot declare a controller token. Identity is the
-Zenoh user name; TLS (server authentication with the local CA) keeps the
-password and the traffic off the wire in clear.
+Zenoh user name and, by default, a client certificate signed by the local CA
+(mutual TLS: the router refuses a client without one); TLS keeps the password
+and the traffic off the wire in clear.
 
 Certificates are made with the ``cryptography`` package: an EC P-256 CA valid
-ten years, the router's certificate valid ``days`` (default 825). Pure
+ten years, the router's and the clients' certificates valid ``days`` (default 825). Pure
 functions plus one writer.
 """
 
