@@ -16,7 +16,7 @@ __all__ = ["register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("secure", help="secure the Zenoh side: users, access control, TLS",
+    p = sub.add_parser("secure", help="secure the Zenoh side: mutual TLS, users, access control",
                        description="Generate what a secured deployment needs (docs/security.md).")
     ssub = p.add_subparsers(dest="secure_command", metavar="ACTION")
     ssub.required = True
@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="where the router listens (default: the endpoint if HOST is an IP address, "
                       "else tls/0.0.0.0:PORT)")
     init.add_argument("--days", type=int, default=825, metavar="N",
-                      help="validity of the router's certificate [days] (default 825)")
+                      help="validity of the router's and the clients' certificates [days] (default 825)")
     init.add_argument("--no-mtls", dest="mtls", action="store_false",
                       help="no client certificates (the router then trusts the password alone); by default "
                       "every role gets a certificate signed by the local CA and the router requires it")

@@ -117,6 +117,14 @@ def test_init_writes_every_role_with_secrets_private(bundle):
         robots = ["--robots", "r1"] if bad else []
         assert cli_main(["secure", "init", str(d / "new"), *robots, *bad]) == 2, bad
     assert not (d / "new" / "router.json5").exists()
+    # --no-mtls: no client certificates, the router does not ask for one, subjects by user name alone
+    plain = d.parent / "plain"
+    assert cli_main(["secure", "init", str(plain), "--robots", "r1", "--no-mtls"]) == 0
+    assert not (plain / "clients").exists()
+    router = _doc(plain / "router.json5")
+    assert "enable_mtls" not in router["transport"]["link"]["tls"]
+    assert all("cert_common_names" not in sub for sub in router["access_control"]["subjects"])
+    assert "connect_certificate" not in _doc(plain / "robot-r1.json5")["transport"]["link"]["tls"]
 
 
 def test_wrong_password_is_refused_at_connect(bundle):
