@@ -98,7 +98,7 @@ from planning.errors import LodestarError, MapNotFound
 from service.admission import MAX_NEW_ROBOTS_PER_TICK, GoalIntake, PlanQueue
 from service.map_share import MapCache, MapServer
 from service.node_ingest import IngestMixin
-from service.node_intake import RING, IntakeMixin, Item
+from service.node_intake import RING, IntakeMixin, Item, PoseSubscriptions
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
@@ -189,6 +189,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._threads: list[threading.Thread] = []
         self._session: zenoh.Session | None = None
         self._subs: list[Any] = []
+        self._poses = PoseSubscriptions(max(RING["pose"], 2 * o.max_robots))  # wildcard alone, per robot else
         self._token: Any = None
         self.ros2: Any = None   # service.node_ros2.Ros2Adapter with options.ros2
         self._warn = RateLimitedLog()
@@ -242,10 +243,10 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             raise OSError(f"cannot open the Zenoh session: {exc}") from exc
         try:
             s = self._session
-            for kind, pattern in (("pose", wire.POSE_SUB), ("poses", wire.POSES_SUB),
-                                  ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
-                ring = max(RING[kind], 2 * self.options.max_robots) if kind == "pose" else RING[kind]
-                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(ring))
+            self._poses.open(s, self._make_callback("pose"))
+            for kind, pattern in (("poses", wire.POSES_SUB), ("tracks", wire.TRACKS_SUB),
+                                  ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
+                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(RING[kind]))
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
@@ -309,6 +310,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             except Exception as exc:  # closing must never raise into a shutdown path
                 log.warning("closing the Zenoh session failed: %s", exc)
         self._subs.clear()
+        self._poses.close()
         self._alive_sub = None
         self._robots.clear()
         self._waiting.clear()
@@ -364,7 +366,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 "stalls": wd.stalls if wd is not None else 0, "workers_group": self._shard.group,
                 "workers": sorted(self._shard.workers()),
                 "commanding": self._shard.active and not self._shard.suspended,
-                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf)}
+                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf),
+                "pose_subscribers": len(self._poses)}
 
     def _on_stall(self, age: float) -> None:
         self._metrics.healthy.set(0)

@@ -52,6 +52,9 @@ class IngestMixin:
         sh = self._shard
         self._shard_version = sh.version
         self._metrics.workers.set(len(sh.workers()))
+        shared = bool(sh.others())
+        if not shared:  # alone: one wildcard hears every robot from now on (node_intake.PoseSubscriptions)
+            self._poses.share(False, ())
         lost = [rid for rid in self._robots if not sh.owns(rid)]
         for rid in lost:
             r = self._robots[rid]
@@ -61,6 +64,8 @@ class IngestMixin:
         for rid in gained:
             goal = sh.shelf.pop(rid)
             self._accept_goal(rid, goal, None, now)
+        if shared:  # one pose subscriber per own robot: the others' poses are routed to their owners only
+            self._poses.share(True, list(self._robots))
         if lost or gained:
             h = self.stats.handovers
             h["lost"] += len(lost)
@@ -82,6 +87,7 @@ class IngestMixin:
             r = RobotEntry(rid, goal, map_id or "", radius, speed, kin)
             self._robots[rid] = r
             self._waiting[rid] = now  # served (publisher, token, commands) from its first pose
+            self._poses.add(rid)  # its pose subscriber, while other workers are alive
         else:
             if rid in self._waiting:
                 self._waiting[rid] = now
@@ -235,6 +241,7 @@ class IngestMixin:
             if at >= expire:
                 break
             self._forget(rid, "no_pose")
+        self._poses.housekeep()  # pose subscribers of forgotten robots, a bounded number a tick
         if now - self._swept_at < 0.25:  # the O(robots) part four times a second
             return
         self._swept_at = now
@@ -261,6 +268,7 @@ class IngestMixin:
         if r is None:
             return
         self._waiting.pop(rid, None)
+        self._poses.remove(rid)
         self._plans_out.discard(rid)
         if r.served:
             self._served -= 1

@@ -5,11 +5,16 @@ each subscriber fills a Zenoh ring buffer (`RING` samples per kind), one intake 
 ticks into the inbox (the newest sample per key, with the node's monotonic receive time [s]), decoding the
 first sample of a key per tick there so the tick rarely decodes; malformed payloads are dropped, counted per
 kind and reason and logged at most once a second. See ``service.node``'s module docstring (Threads).
+
+Single-key poses (``lodestar/pose/{robot}``) come through `PoseSubscriptions`: one wildcard subscriber while
+the worker is alone in its group, one subscriber per robot it holds a goal for while other workers are alive,
+so a worker of N receives only its own robots' poses (docs/sharding.md, "Poses: per-owner subscriptions").
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -21,7 +26,7 @@ from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
 from service.sharding import PEERS_PREFIX, decode_peers
 
-__all__ = ["RING", "IntakeMixin", "Item", "trim_heap"]
+__all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "trim_heap"]
 
 #: An inbox entry: the payload, its size in bytes when over the limit, or (id, message) when the
 #: callback decoded it; and the monotonic receive time [s].
@@ -38,6 +43,12 @@ _INTAKE_SLOW_S = 0.002
 _INTAKE_NEAR_TICK_S = 0.004
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
 _TRIM_EVERY_S = 10.0
+#: The intake thread sweeps the per-robot pose rings at most this often [s] (the tick sweeps them once more
+#: at its start): an empty ring costs ~0.1 us to poll, a sweep of 500 about 50 us (1 % of a core).
+_SWEEP_S = 0.004
+#: Per-robot pose subscribers undeclared per tick at most (an undeclaration costs ~0.1-0.2 ms at 500 held;
+#: the rest wait, their samples unread, so a takeover tick is not held up by hundreds of them).
+_UNDECLARES_PER_TICK = 64
 #: Most keys whose validated id is cached (cleared beyond: a flood of distinct keys costs a re-check).
 _KEY_CACHE = 16_384
 #: kind -> (key prefix, decoder)
@@ -87,8 +98,9 @@ class IntakeMixin:
             payload = sample.payload
             n = len(payload)
             if kind == "pose" and ident not in robots:  # no goal for it: checked and counted, never stored
-                if ident in shelf:  # another worker's robot: counted, not even decoded
-                    self._foreign += 1
+                if ident in shelf:  # another worker's robot (a handover in flight): counted, not decoded
+                    with lock:
+                        self._foreign += 1
                 else:
                     self._check_ignored(key, payload, n)
                 return
@@ -116,17 +128,38 @@ class IntakeMixin:
 
         return on_sample
 
+    @property
+    def _in_tick(self) -> bool:
+        """True while a tick runs (the tick loop sets it); the intake thread waits on ``_tick_over`` then."""
+        return self._in_tick_flag
+
+    @_in_tick.setter
+    def _in_tick(self, value: bool) -> None:
+        over = self.__dict__.get("_tick_over")
+        if over is None:
+            over = self.__dict__["_tick_over"] = threading.Event()
+        self._in_tick_flag = bool(value)
+        if value:
+            over.clear()
+        else:
+            over.set()
+
     def _intake_loop(self) -> None:
         """Drain the subscribers' ring buffers into the inbox (one thread: see the module's Threads)."""
         subs = list(self._subs)
+        poses = self._poses
         stop = self._stop
         trimmed_at = time.monotonic()
         idle = 0
         while not stop.is_set():
-            if self._in_tick:  # the tick has the interpreter to itself: samples wait in the rings
-                time.sleep(_INTAKE_IDLE_S)
+            if self._in_tick_flag:  # the tick has the interpreter to itself: samples wait in the rings
+                self._tick_over.wait(0.05)  # woken when it ends (polling would take the GIL from the tick)
                 continue
-            got = 0
+            try:
+                got = poses.drain(time.monotonic())
+            except Exception as exc:  # never lose the thread
+                got = 0
+                self._warn("intake", f"handling a pose failed: {exc!r}")
             for sub, on_sample in subs:
                 for _ in range(_INTAKE_BATCH):  # a few hundred per kind in turn: no kind starves another
                     try:
@@ -168,13 +201,20 @@ class IntakeMixin:
                 self._ignored += 1
 
     def _take_inbox(self) -> tuple[dict[str, dict[str, Item]], int]:
+        """The tick's inbox (newest sample per key) and the count of ignored poses; resets both.
+
+        Sweeps the per-robot pose rings once more first, so a pose that arrived since the intake thread's
+        last sweep makes this tick (`PoseSubscriptions.drain`)."""
+        try:
+            self._poses.drain(time.monotonic(), force=True)
+        except Exception as exc:  # a pose must not cost the tick
+            self._warn("intake", f"handling a pose failed: {exc!r}")
         with self._lock:
             taken, ignored = self._inbox, self._ignored
             self._inbox = {k: {} for k in KINDS}
             self._ignored = 0
-            foreign = self._foreign  # only the intake thread adds to it: read, then subtract what was read
-            self._foreign -= foreign
-            ignored += foreign
+            ignored += self._foreign
+            self._foreign = 0
             for k in self._new_keys:
                 self._new_keys[k] = 0
         return taken, ignored
@@ -219,6 +259,161 @@ class IntakeMixin:
         except Exception as exc:  # a decoder bug must not stop the tick
             self._drop(kind, "invalid", f"{key}: {exc!r}")
         return None
+
+
+class PoseSubscriptions:
+    """How one worker hears single-key poses ``lodestar/pose/{robot}``: by wildcard alone, per robot shared.
+
+    - *Alone* in its group (the single node, or the last worker standing): one wildcard subscriber
+      ``lodestar/pose/*`` into a ring of ``ring`` samples, drained by the intake thread in batches. Poses of
+      robots without a goal are heard too (validated and counted, never stored), as a single node always did.
+    - *Shared* (other workers alive): one subscriber per robot the worker holds a goal for (its own robots),
+      each into a ring of one sample (the newest pose is all the tick wants), so Zenoh's routing delivers
+      the other workers' robots' poses to them only and this worker never sees them. Subscribers are
+      declared when a goal is accepted or a robot taken over and undeclared when it is forgotten or handed
+      over (`add` / `remove`, tick thread); the intake thread sweeps the rings every `_SWEEP_S` and the tick
+      once more at its start (`sweep`).
+
+    Zenoh's declaration cost grows with the subscribers a session holds (measured with eclipse-zenoh 1.10:
+    ~20 us each up to 100, ~50 us at 500, ~120 us at 1000, ~0.4 ms at 2000), which is why a worker alone keeps
+    the one wildcard: a 2 -> 1 takeover then costs one declaration, not hundreds. Undeclarations are spread
+    over ticks (`_UNDECLARES_PER_TICK`, `housekeep`).
+
+    Parameters
+    ----------
+    ring : int
+        Capacity of the wildcard subscriber's ring (samples).
+    """
+
+    def __init__(self, ring: int) -> None:
+        self.ring = int(ring)
+        self.shared = False
+        self._session: Any = None
+        self._on_sample: Callable[[Any], None] | None = None
+        self._wild: Any = None
+        self._own: dict[str, Any] = {}  # robot -> its subscriber (shared mode)
+        self._snapshot: tuple[Any, ...] = ()  # the intake thread's copy of _own's subscribers
+        self._dirty = False
+        self._lock = threading.Lock()
+        self._retired: list[Any] = []  # subscribers waiting for their undeclaration (housekeep)
+        self._swept_at = 0.0
+
+    def open(self, session: Any, on_sample: Callable[[Any], None]) -> None:
+        """Start alone: the wildcard subscriber (`start` of the node, before the first tick)."""
+        self._session, self._on_sample = session, on_sample
+        self.shared = False
+        self._wild = session.declare_subscriber(wire.POSE_SUB, zenoh.handlers.RingChannel(self.ring))
+
+    def __len__(self) -> int:
+        """Per-robot subscribers held (0 while alone)."""
+        return len(self._own)
+
+    def share(self, shared: bool, robots: Any) -> None:
+        """Switch to per-robot subscribers for ``robots`` (``shared``) or back to the wildcard (tick thread).
+
+        Shared: declares the subscribers still missing for ``robots`` first, then drops the wildcard, so
+        every robot's route exists before the old one goes. Alone: the wildcard first, then the per-robot
+        subscribers are retired.
+        """
+        s = self._session
+        if s is None:
+            return
+        if shared:
+            self.shared = True
+            for rid in robots:
+                self.add(rid)
+            wild, self._wild = self._wild, None
+            if wild is not None:
+                with contextlib.suppress(Exception):
+                    wild.undeclare()
+        elif self.shared or self._wild is None:
+            if self._wild is None:
+                self._wild = s.declare_subscriber(wire.POSE_SUB, zenoh.handlers.RingChannel(self.ring))
+            self.shared = False
+            with self._lock:
+                self._retired.extend(self._own.values())
+                self._own.clear()
+                self._dirty = True
+
+    def add(self, rid: str) -> None:
+        """Hear robot ``rid``'s poses (shared mode; a no-op alone or if already held). Tick thread."""
+        if not self.shared or rid in self._own or self._session is None:
+            return
+        sub = self._session.declare_subscriber(wire.pose_key(rid), zenoh.handlers.RingChannel(1))
+        with self._lock:
+            self._own[rid] = sub
+            self._dirty = True
+
+    def remove(self, rid: str) -> None:
+        """Stop hearing robot ``rid``'s poses (undeclared by a later `housekeep`). Tick thread."""
+        if rid not in self._own:
+            return
+        with self._lock:
+            sub = self._own.pop(rid, None)
+            if sub is not None:
+                self._retired.append(sub)
+                self._dirty = True
+
+    def housekeep(self) -> None:
+        """Undeclare at most `_UNDECLARES_PER_TICK` retired subscribers (tick thread, once a tick)."""
+        if not self._retired:
+            return
+        with self._lock:
+            batch, self._retired = self._retired[:_UNDECLARES_PER_TICK], self._retired[_UNDECLARES_PER_TICK:]
+        for sub in batch:
+            with contextlib.suppress(Exception):  # already gone with the session
+                sub.undeclare()
+
+    def drain(self, now: float, *, force: bool = False) -> int:
+        """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``).
+
+        The wildcard's ring is drained by up to `_INTAKE_BATCH` samples a call; the per-robot rings are swept
+        once each, at most every `_SWEEP_S` unless ``force``.
+        """
+        on_sample = self._on_sample
+        if on_sample is None:
+            return 0
+        got = 0
+        wild = self._wild
+        if wild is not None:
+            for _ in range(_INTAKE_BATCH):
+                try:
+                    sample = wild.try_recv()
+                except Exception:  # undeclared meanwhile
+                    break
+                if sample is None:
+                    break
+                got += 1
+                on_sample(sample)
+        if not self._own and not self._dirty:
+            return got
+        if not force and now - self._swept_at < _SWEEP_S:
+            return got
+        self._swept_at = now
+        if self._dirty:
+            with self._lock:
+                self._snapshot = tuple(self._own.values())
+                self._dirty = False
+        for sub in self._snapshot:
+            try:
+                sample = sub.try_recv()
+            except Exception:  # undeclared meanwhile (retired, or the session closed)
+                continue
+            if sample is not None:
+                got += 1
+                on_sample(sample)
+        return got
+
+    def close(self) -> None:
+        """Forget every subscriber (the session's close undeclares them)."""
+        with self._lock:
+            self._own.clear()
+            self._retired.clear()
+            self._snapshot = ()
+            self._dirty = False
+        self._wild = None
+        self._session = self._on_sample = None
+        self.shared = False
 
 
 def trim_heap() -> None:

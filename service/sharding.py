@@ -55,7 +55,7 @@ __all__ = ["PEERS_PREFIX", "PEERS_SUB", "Shard", "alive_key", "decode_peers", "e
 PEERS_PREFIX = "lodestar/peers"
 PEERS_SUB = PEERS_PREFIX + "/*"
 _PEERS_MAGIC = b"LPR1"
-_ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")  # robot ids, as clients.protocol
+_IDS_RE = re.compile(rb"[A-Za-z0-9_-]{1,64}(?:\n[A-Za-z0-9_-]{1,64})*")  # N of them, newline-joined
 _PEERS_HEAD = struct.Struct("<dII")  # t [s, sender's clock], N robots, byte length of the ids
 
 
@@ -78,11 +78,11 @@ def decode_peers(payload: bytes) -> tuple[float, list[str], np.ndarray]:
     if len(b) != off + m + 40 * n:
         raise wire.ProtocolError(f"peers: header says {n} robots and {m} bytes of ids, the message has "
                                  f"{len(b)} bytes")
-    try:
-        ids = b[off:off + m].decode().split("\n") if n else []
-    except UnicodeDecodeError:
-        raise wire.ProtocolError("peers: ids are not UTF-8") from None
-    if len(ids) != n or any(_ID_RE.fullmatch(i) is None for i in ids):
+    raw = b[off:off + m]
+    if n and _IDS_RE.fullmatch(raw) is None:  # one C pass over all ids (ASCII by the pattern)
+        raise wire.ProtocolError("peers: bad robot ids")
+    ids = raw.decode("ascii").split("\n") if n else []
+    if len(ids) != n:
         raise wire.ProtocolError("peers: bad robot ids")
     rows = np.frombuffer(b, dtype="<f8", count=5 * n, offset=off + m).reshape(n, 5).astype(np.float64)
     if not (math.isfinite(t) and np.isfinite(rows).all() and (rows[:, 4] > 0).all()):

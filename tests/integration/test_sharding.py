@@ -72,6 +72,7 @@ class _Fleet:
         self.pubs = {rid: session.declare_publisher(wire.pose_key(rid)) for rid in ROBOTS}
         self.stop = threading.Event()
         self.resend = threading.Event()
+        self.rounds = 0  # pose rounds published (every robot's pose once)
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -96,6 +97,7 @@ class _Fleet:
             for rid, pub in self.pubs.items():
                 x, y = STARTS[rid]
                 pub.put(wire.encode_pose(t, x, y, 0.0, 0.0, 0.0))
+            self.rounds += 1
 
     def commands(self, since: float = -1.0) -> list[tuple[float, str, str | None]]:
         with self.lock:
@@ -215,3 +217,51 @@ def test_peers_message_round_trips_and_refuses_damage():
     for damaged in (good[:-1], b"XXXX" + good[4:], bad_radius, good.replace(b"r1", b"r/")):
         with pytest.raises(ProtocolError):
             decode_peers(damaged)
+
+
+def test_each_worker_receives_only_its_own_robots_poses_and_the_last_one_hears_all(tmp_path):
+    """Per-owner pose subscriptions (service.node_intake.PoseSubscriptions): with two workers each holds one
+    subscriber per own robot and the poses of the other's robots never reach it (over a window, the two
+    workers together receive at most one copy of each pose sent, where one wildcard each received two); when
+    one worker leaves, the other goes back to the wildcard and serves every robot."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    nodes: list[ControllerNode] = []
+    with zenoh.open(make_config("router", listen=[ep], extra={"transport/link/tx/lease": 1000})) as router:
+        fleet = None
+        try:
+            nodes += [_worker(ep, "wa"), _worker(ep, "wb")]
+            assert wait_for(lambda: all(n.health()["workers"] == ["wa", "wb"] for n in nodes), 20)
+            fleet = _Fleet(router)
+            fleet.thread.start()
+            fleet.send_goals()
+            owners = {rid: ownership.owner(rid, ["wa", "wb"]) for rid in ROBOTS}
+            mine = {w: {r for r, o in owners.items() if o == w} for w in ("wa", "wb")}
+            assert mine["wa"] and mine["wb"]
+
+            def commanded(since: float, want: dict[str, str]) -> bool:
+                got = {(rid, w) for _, rid, w in fleet.commands(since)}
+                return all((rid, w) in got for rid, w in want.items())
+
+            assert wait_for(lambda: commanded(time.monotonic() - 0.1, owners), 20)
+            for n in nodes:
+                h = n.health()
+                assert h["pose_subscribers"] == len(mine[n.node_id]) == len(n.robot_states()), h
+            r0, got0 = fleet.rounds, [n.stats.received["pose"] for n in nodes]
+            assert wait_for(lambda: fleet.rounds >= r0 + 20, 10)
+            r1, got1 = fleet.rounds, [n.stats.received["pose"] for n in nodes]
+            received = sum(b - a for a, b in zip(got0, got1, strict=True))
+            # one copy per pose sent (two rounds of slack for the reads' timing), not two
+            assert 0 < received <= len(ROBOTS) * (r1 - r0 + 2), (received, r1 - r0)
+            assert all(n.stats.dropped_total("pose") == 0 for n in nodes)
+
+            # wb leaves: wa is alone, hears every robot through the wildcard again and commands them all
+            nodes[1].close()
+            t = time.monotonic()
+            assert wait_for(lambda: commanded(t, dict.fromkeys(ROBOTS, "wa")), 10)
+            assert wait_for(lambda: nodes[0].health()["pose_subscribers"] == 0, 5)  # retired, undeclared
+            assert nodes[0].stats.handovers["gained"] >= len(mine["wb"])
+        finally:
+            if fleet is not None:
+                fleet.close()
+            for n in nodes:
+                n.close()
