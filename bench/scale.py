@@ -10,9 +10,12 @@ For each worker count, fleet size and pose transport it starts, with spawn, on o
   one batched binary message per tick.
 
 Reported per configuration, over the measured window: poses answered, commands delivered, pose-to-command
-latency p50 / p99 [ms], missed deadlines (ticks skipped or late over ticks scheduled, all workers), the
-workers' CPU [s per s], **robots served per worker CPU-second** (robot-seconds answered in the window over
-the workers' CPU-seconds in it), and the fleet's and the router's own CPU beside them. Goals (issue 12):
+latency p50 / p99 [ms], missed deadlines (ticks skipped or late over ticks scheduled, all workers), tick
+duration p50 / p99 [ms] (all workers), the
+workers' CPU [s per s], each worker's CPU [ms] per robot-second of its own robots answered, **robots served
+per worker CPU-second** (robot-seconds answered in the window over the workers' CPU-seconds in it) and its
+ratio to one worker (printed 1 -> 2 -> 3 under the table), and the fleet's and the router's own CPU beside
+them. Goals (issue 12):
 robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one key each at 20 Hz with p99
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
@@ -108,14 +111,22 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     missed = scheduled = 0.0
     cpu_workers = 0.0
     per_worker = []
+    durs = []
     for c in got["controller"]:
         ticks = np.asarray(c["tick_log"], dtype=float).reshape(-1, 5)
         sel = ticks[(ticks[:, 0] >= w0) & (ticks[:, 0] < w1)]
+        durs.append(sel[:, 1])
         scheduled += len(sel) + sel[:, 3].sum()
         missed += sel[:, 3].sum() + sel[:, 4].sum()
         cw = cpu_in(c["cpu"], w0, w1)
         cpu_workers += cw
         per_worker.append(round(cw / span, 3))
+    # robots each worker owns (rendezvous over the fleet's ids, as the workers deal them)
+    from clients import ownership
+
+    owned = [0] * workers
+    for i in range(n):
+        owned[ids.index(ownership.owner(f"b{i:04d}", ids))] += 1
     lat = np.asarray(f["lat"]) * 1000.0
     p99 = float(np.percentile(lat, 99)) if len(lat) else None
     answered = f["answered"] / f["sent"] if f["sent"] else 0.0
@@ -126,14 +137,36 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "lat_p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
         "lat_p99_ms": p99,
         "missed": float(missed / scheduled) if scheduled else None,
+        "tick_p50_ms": float(np.percentile(np.concatenate(durs), 50) * 1000.0) if len(durs) else None,
+        "tick_p99_ms": float(np.percentile(np.concatenate(durs), 99) * 1000.0) if len(durs) else None,
         "worker_cpu_per_s": per_worker,
         # robot-seconds actually served (poses answered) per worker CPU-second: a starved worker that skips
         # ticks serves less, and is not credited for the CPU it did not spend
         "robots_per_worker_cpu_s": answered * n * span / cpu_workers if cpu_workers > 0 else None,
+        # the inverse, per worker: its CPU [ms] per robot-second of its own robots answered
+        "owned": owned,
+        "cpu_ms_per_robot_s": [round(1000.0 * c / (answered * k), 3) if answered * k > 0 else None
+                               for c, k in zip(per_worker, owned, strict=True)],
         "fleet_cpu_per_s": cpu_in(f["cpu"], w0, w1) / span,
         "router_cpu_per_s": cpu_in(got.get("router", {}).get("cpu", []), w0, w1) / span,
     })
     return row
+
+
+def ratio_lines(rows: list[dict[str, Any]]) -> str:
+    """One line per fleet size and transport: robots per worker CPU-second from 1 to 3 workers, and the ratios
+    to one worker (the goal: within 10 %)."""
+    out = []
+    for n, keys in dict.fromkeys((r["robots"], r["keys"]) for r in rows):
+        same = sorted((r for r in rows if r["robots"] == n and r["keys"] == keys), key=lambda r: r["workers"])
+        parts = []
+        for r in same:
+            v = r.get("robots_per_worker_cpu_s")
+            ratio = r.get("vs_one_worker")
+            parts.append(f"{r['workers']} workers {v:.0f}" + (f" ({ratio:.2f}x)" if ratio and r["workers"] > 1
+                                                               else "") if v else f"{r['workers']} workers -")
+        out.append(f"robots per worker CPU-second, {n} robots, {keys}: " + " -> ".join(parts))
+    return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,10 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         if base and row.get("robots_per_worker_cpu_s"):
             row["vs_one_worker"] = row["robots_per_worker_cpu_s"] / base["robots_per_worker_cpu_s"]
     cols = ["workers", "robots", "keys", "served", "answered", "delivered", "lat_p50_ms", "lat_p99_ms",
-            "missed", "worker_cpu_per_s", "robots_per_worker_cpu_s", "vs_one_worker", "fleet_cpu_per_s",
-            "router_cpu_per_s"]
+            "missed", "tick_p50_ms", "tick_p99_ms", "worker_cpu_per_s", "cpu_ms_per_robot_s",
+            "robots_per_worker_cpu_s", "vs_one_worker", "fleet_cpu_per_s", "router_cpu_per_s"]
     title = "sharded controller workers (router, workers and fleet in separate processes)"
     table = format_table(rows, cols, title=title)
+    table += "\n" + ratio_lines(rows)
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")
