@@ -355,11 +355,14 @@ class PoseSubscriptions:
                 self._dirty = True
 
     def housekeep(self) -> None:
-        """Undeclare at most `_UNDECLARES_PER_TICK` retired subscribers (tick thread, once a tick)."""
+        """Undeclare `_UNDECLARES_PER_TICK` retired subscribers (tick thread, once a tick); half the backlog
+        when more than 4 x that wait (a goal flood of robots forgotten again must not pile them up)."""
         if not self._retired:
             return
         with self._lock:
-            batch, self._retired = self._retired[:_UNDECLARES_PER_TICK], self._retired[_UNDECLARES_PER_TICK:]
+            k = len(self._retired)
+            k = _UNDECLARES_PER_TICK if k <= 4 * _UNDECLARES_PER_TICK else k // 2
+            batch, self._retired = self._retired[:k], self._retired[k:]
         for sub in batch:
             with contextlib.suppress(Exception):  # already gone with the session
                 sub.undeclare()
