@@ -18,8 +18,9 @@ moves only its own share). One rule, on both sides.
 - the *shelf*: the last goal of every robot owned by another worker (goals are rare and small: a few hundred
   bytes per robot). When an owner vanishes the survivors take its robots over from the shelf at once,
   without waiting for the robots to re-send their goals (they do too, on every membership change: that
-  second path covers a worker started after the goal). Poses of shelved robots are dropped by key before
-  decoding, so N workers do not each decode every pose. The shelf is bounded (oldest goal out).
+  second path covers a worker started after the goal). Poses of shelved robots never reach this worker
+  while other workers are alive: it subscribes to its own robots' pose keys only
+  (``service.node_intake.PoseSubscriptions``). The shelf is bounded (oldest goal out).
 
 Examples
 --------
