@@ -155,6 +155,8 @@ class IngestMixin:
             r = robots.get(rid)
             if r is None or (not r.served and not self._serve(r)):
                 continue  # unknown robot (ignored until it has a goal), or one too many
+            if r.fleet is not None:  # back on its own key: its ring is swept by the intake thread again
+                self._poses.quiet(rid, False)
             r.pose = [x, y, yaw, vx, vy]
             r.pose_t, r.pose_rx, r.fleet = t, rx, None
         for key, (data, rx) in batched.items():
@@ -168,6 +170,8 @@ class IngestMixin:
                 r = robots.get(rid)
                 if r is None or (not r.served and not self._serve(r)):
                     continue
+                if r.fleet is None:  # its poses come batched: its own key's ring is swept by the tick only
+                    self._poses.quiet(rid, True)
                 r.pose = rows[n]
                 r.pose_t, r.pose_rx, r.fleet = bp.t, rx, fleet
                 served += 1

@@ -292,7 +292,9 @@ class PoseSubscriptions:
         self._on_sample: Callable[[Any], None] | None = None
         self._wild: Any = None
         self._own: dict[str, Any] = {}  # robot -> its subscriber (shared mode)
-        self._snapshot: tuple[Any, ...] = ()  # the intake thread's copy of _own's subscribers
+        self._quiet: set[str] = set()  # robots whose poses come batched: rings swept by the tick only
+        self._snapshot: tuple[Any, ...] = ()  # the intake thread's copy of the loud robots' subscribers
+        self._all: tuple[Any, ...] = ()  # and of every robot's (the tick's sweep)
         self._dirty = False
         self._lock = threading.Lock()
         self._retired: list[Any] = []  # subscribers waiting for their undeclaration (housekeep)
@@ -333,6 +335,7 @@ class PoseSubscriptions:
             with self._lock:
                 self._retired.extend(self._own.values())
                 self._own.clear()
+                self._quiet.clear()
                 self._dirty = True
 
     def add(self, rid: str) -> None:
@@ -344,11 +347,24 @@ class PoseSubscriptions:
             self._own[rid] = sub
             self._dirty = True
 
+    def quiet(self, rid: str, quiet: bool) -> None:
+        """``rid``'s poses come batched (``quiet``) or on its own key again: a quiet robot's ring is swept
+        only by the tick (once a tick, ~0.1 us), not every `_SWEEP_S` by the intake thread. Tick thread."""
+        if quiet == (rid in self._quiet) or rid not in self._own:
+            return
+        with self._lock:
+            if quiet:
+                self._quiet.add(rid)
+            else:
+                self._quiet.discard(rid)
+            self._dirty = True
+
     def remove(self, rid: str) -> None:
         """Stop hearing robot ``rid``'s poses (undeclared by a later `housekeep`). Tick thread."""
         if rid not in self._own:
             return
         with self._lock:
+            self._quiet.discard(rid)
             sub = self._own.pop(rid, None)
             if sub is not None:
                 self._retired.append(sub)
@@ -371,7 +387,7 @@ class PoseSubscriptions:
         """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``).
 
         The wildcard's ring is drained by up to `_INTAKE_BATCH` samples a call; the per-robot rings are swept
-        once each, at most every `_SWEEP_S` unless ``force``.
+        once each, at most every `_SWEEP_S` unless ``force`` (those of `quiet` robots only when ``force``).
         """
         on_sample = self._on_sample
         if on_sample is None:
@@ -395,9 +411,11 @@ class PoseSubscriptions:
         self._swept_at = now
         if self._dirty:
             with self._lock:
-                self._snapshot = tuple(self._own.values())
+                quiet = self._quiet
+                self._snapshot = tuple(sub for rid, sub in self._own.items() if rid not in quiet)
+                self._all = tuple(self._own.values())
                 self._dirty = False
-        for sub in self._snapshot:
+        for sub in self._all if force else self._snapshot:
             try:
                 sample = sub.try_recv()
             except Exception:  # undeclared meanwhile (retired, or the session closed)
@@ -411,8 +429,9 @@ class PoseSubscriptions:
         """Forget every subscriber (the session's close undeclares them)."""
         with self._lock:
             self._own.clear()
+            self._quiet.clear()
             self._retired.clear()
-            self._snapshot = ()
+            self._snapshot = self._all = ()
             self._dirty = False
         self._wild = None
         self._session = self._on_sample = None

@@ -60,6 +60,51 @@ def test_shard_owns_its_rendezvous_share_and_only_that():
     assert {r for r in robots if east.owns(r)} != mine_a
 
 
+def test_pose_subscriptions_switch_between_the_wildcard_and_one_per_robot():
+    """`PoseSubscriptions` on a real session (local delivery): the wildcard hears every robot; shared, only
+    the robots added; a quiet robot's ring waits for the tick's sweep; removed ones are undeclared."""
+    from service.node_intake import PoseSubscriptions
+
+    heard: list[str] = []
+    with zenoh.open(make_config("peer", listen=[f"tcp/127.0.0.1:{free_port()}"])) as s:
+        subs = PoseSubscriptions(64)
+        subs.open(s, lambda sample: heard.append(str(sample.key_expr).rsplit("/", 1)[-1]))
+
+        def put_and_drain(robots: list[str]) -> list[str]:
+            """Put each robot's pose, then a marker on the wildcard-or-added key "m": once the marker is
+            heard, every earlier pose that was routed here has been heard too (one session, in order)."""
+            heard.clear()
+            for rid in [*robots, "m"]:
+                s.put(wire.pose_key(rid), wire.encode_pose(time.time(), 0.0, 0.0, 0.0, 0.0, 0.0))
+            end = time.monotonic() + 5.0
+            while "m" not in heard and time.monotonic() < end:
+                subs.drain(time.monotonic() + 1.0, force=True)
+                time.sleep(0.005)
+            assert "m" in heard
+            return sorted(set(heard) - {"m"})
+
+        assert put_and_drain(["a", "b"]) == ["a", "b"] and len(subs) == 0  # alone: the wildcard
+        subs.share(True, ["a", "m"])
+        assert subs.shared and len(subs) == 2
+        assert put_and_drain(["a", "b"]) == ["a"]  # b is another worker's: never received
+        subs.add("b")
+        subs.quiet("b", True)  # b's poses come batched: the intake thread's sweeps skip its ring
+        heard.clear()
+        s.put(wire.pose_key("b"), wire.encode_pose(time.time(), 0.0, 0.0, 0.0, 0.0, 0.0))
+        subs.drain(time.monotonic() + 2.0)
+        assert heard == []
+        subs.drain(time.monotonic() + 3.0, force=True)  # the tick's sweep takes it
+        assert heard == ["b"]
+        subs.remove("a")
+        subs.housekeep()
+        assert len(subs) == 2 and put_and_drain(["a", "b"]) == ["b"]
+        subs.share(False, ())  # alone again: the wildcard, per-robot subscribers retired
+        subs.housekeep()
+        assert not subs.shared and len(subs) == 0
+        assert put_and_drain(["a", "b"]) == ["a", "b"]
+        subs.close()
+
+
 class _Fleet:
     """Standing robots: poses at 20 Hz, goals at start and again when the membership changes (as robots
     do: a worker that joins hears the goals of the robots it takes); every command heard is recorded."""
