@@ -60,6 +60,51 @@ def test_shard_owns_its_rendezvous_share_and_only_that():
     assert {r for r in robots if east.owns(r)} != mine_a
 
 
+def test_pose_subscriptions_switch_between_the_wildcard_and_one_per_robot():
+    """`PoseSubscriptions` on a real session (local delivery): the wildcard hears every robot; shared, only
+    the robots added; a quiet robot's ring waits for the tick's sweep; removed ones are undeclared."""
+    from service.node_intake import PoseSubscriptions
+
+    heard: list[str] = []
+    with zenoh.open(make_config("peer", listen=[f"tcp/127.0.0.1:{free_port()}"])) as s:
+        subs = PoseSubscriptions(64)
+        subs.open(s, lambda sample: heard.append(str(sample.key_expr).rsplit("/", 1)[-1]))
+
+        def put_and_drain(robots: list[str]) -> list[str]:
+            """Put each robot's pose, then a marker on the wildcard-or-added key "m": once the marker is
+            heard, every earlier pose that was routed here has been heard too (one session, in order)."""
+            heard.clear()
+            for rid in [*robots, "m"]:
+                s.put(wire.pose_key(rid), wire.encode_pose(time.time(), 0.0, 0.0, 0.0, 0.0, 0.0))
+            end = time.monotonic() + 5.0
+            while "m" not in heard and time.monotonic() < end:
+                subs.drain(time.monotonic() + 1.0, force=True)
+                time.sleep(0.005)
+            assert "m" in heard
+            return sorted(set(heard) - {"m"})
+
+        assert put_and_drain(["a", "b"]) == ["a", "b"] and len(subs) == 0  # alone: the wildcard
+        subs.share(True, ["a", "m"])
+        assert subs.shared and len(subs) == 2
+        assert put_and_drain(["a", "b"]) == ["a"]  # b is another worker's: never received
+        subs.add("b")
+        subs.quiet("b", True)  # b's poses come batched: the intake thread's sweeps skip its ring
+        heard.clear()
+        s.put(wire.pose_key("b"), wire.encode_pose(time.time(), 0.0, 0.0, 0.0, 0.0, 0.0))
+        subs.drain(time.monotonic() + 2.0)
+        assert heard == []
+        subs.drain(time.monotonic() + 3.0, force=True)  # the tick's sweep takes it
+        assert heard == ["b"]
+        subs.remove("a")
+        subs.housekeep()
+        assert len(subs) == 2 and put_and_drain(["a", "b"]) == ["b"]
+        subs.share(False, ())  # alone again: the wildcard, per-robot subscribers retired
+        subs.housekeep()
+        assert not subs.shared and len(subs) == 0
+        assert put_and_drain(["a", "b"]) == ["a", "b"]
+        subs.close()
+
+
 class _Fleet:
     """Standing robots: poses at 20 Hz, goals at start and again when the membership changes (as robots
     do: a worker that joins hears the goals of the robots it takes); every command heard is recorded."""
@@ -72,6 +117,7 @@ class _Fleet:
         self.pubs = {rid: session.declare_publisher(wire.pose_key(rid)) for rid in ROBOTS}
         self.stop = threading.Event()
         self.resend = threading.Event()
+        self.rounds = 0  # pose rounds published (every robot's pose once)
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -96,6 +142,7 @@ class _Fleet:
             for rid, pub in self.pubs.items():
                 x, y = STARTS[rid]
                 pub.put(wire.encode_pose(t, x, y, 0.0, 0.0, 0.0))
+            self.rounds += 1
 
     def commands(self, since: float = -1.0) -> list[tuple[float, str, str | None]]:
         with self.lock:
@@ -215,3 +262,51 @@ def test_peers_message_round_trips_and_refuses_damage():
     for damaged in (good[:-1], b"XXXX" + good[4:], bad_radius, good.replace(b"r1", b"r/")):
         with pytest.raises(ProtocolError):
             decode_peers(damaged)
+
+
+def test_each_worker_receives_only_its_own_robots_poses_and_the_last_one_hears_all(tmp_path):
+    """Per-owner pose subscriptions (service.node_intake.PoseSubscriptions): with two workers each holds one
+    subscriber per own robot and the poses of the other's robots never reach it (over a window, the two
+    workers together receive at most one copy of each pose sent, where one wildcard each received two); when
+    one worker leaves, the other goes back to the wildcard and serves every robot."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    nodes: list[ControllerNode] = []
+    with zenoh.open(make_config("router", listen=[ep], extra={"transport/link/tx/lease": 1000})) as router:
+        fleet = None
+        try:
+            nodes += [_worker(ep, "wa"), _worker(ep, "wb")]
+            assert wait_for(lambda: all(n.health()["workers"] == ["wa", "wb"] for n in nodes), 20)
+            fleet = _Fleet(router)
+            fleet.thread.start()
+            fleet.send_goals()
+            owners = {rid: ownership.owner(rid, ["wa", "wb"]) for rid in ROBOTS}
+            mine = {w: {r for r, o in owners.items() if o == w} for w in ("wa", "wb")}
+            assert mine["wa"] and mine["wb"]
+
+            def commanded(since: float, want: dict[str, str]) -> bool:
+                got = {(rid, w) for _, rid, w in fleet.commands(since)}
+                return all((rid, w) in got for rid, w in want.items())
+
+            assert wait_for(lambda: commanded(time.monotonic() - 0.1, owners), 20)
+            for n in nodes:
+                h = n.health()
+                assert h["pose_subscribers"] == len(mine[n.node_id]) == len(n.robot_states()), h
+            r0, got0 = fleet.rounds, [n.stats.received["pose"] for n in nodes]
+            assert wait_for(lambda: fleet.rounds >= r0 + 20, 10)
+            r1, got1 = fleet.rounds, [n.stats.received["pose"] for n in nodes]
+            received = sum(b - a for a, b in zip(got0, got1, strict=True))
+            # one copy per pose sent (two rounds of slack for the reads' timing), not two
+            assert 0 < received <= len(ROBOTS) * (r1 - r0 + 2), (received, r1 - r0)
+            assert all(n.stats.dropped_total("pose") == 0 for n in nodes)
+
+            # wb leaves: wa is alone, hears every robot through the wildcard again and commands them all
+            nodes[1].close()
+            t = time.monotonic()
+            assert wait_for(lambda: commanded(t, dict.fromkeys(ROBOTS, "wa")), 10)
+            assert wait_for(lambda: nodes[0].health()["pose_subscribers"] == 0, 5)  # retired, undeclared
+            assert nodes[0].stats.handovers["gained"] >= len(mine["wb"])
+        finally:
+            if fleet is not None:
+                fleet.close()
+            for n in nodes:
+                n.close()
