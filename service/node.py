@@ -208,6 +208,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._worker_attachment = self.node_id.encode()  # on every batched commands message
         #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
         self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
+        self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
+        self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"
 
     # ------------------------------------------------------------------ lifetime
@@ -443,6 +445,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             if self._watchdog is None or self._watchdog.healthy:
                 self._set_token(True)
         others = set(got) - {self.node_id}
+        if others:  # robots handed back to this worker wait until their interim owner has let go
+            self._handback_since = time.monotonic()
+            self._handback_until = self._handback_since + float(self.options.lease_s) + 0.5
         sh.reset(others)
         sh.suspended = False
         log.info("controller worker %s resumed with %d other live workers", self.node_id, len(others))

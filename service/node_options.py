@@ -153,6 +153,8 @@ class NodeStats:
     handovers: dict[str, int] = field(default_factory=lambda: {"gained": 0, "lost": 0})
     #: times the worker stopped commanding after its tick loop stalled for about a lease (SIGSTOP, swap)
     suspensions: int = 0
+    #: commands withheld after a resume while another worker still listed the robot (`_hold_handback`)
+    handback_held: int = 0
     last_tick_s: float = 0.0
     max_tick_s: float = 0.0
     #: Recent ticks as (start [monotonic s], duration [s], lateness [s], ticks skipped before it,

@@ -195,6 +195,8 @@ class TickMixin:
         for rid, r in robots.items():
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
                 out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
+        if self._handback_until:
+            self._hold_handback(out, now)
         self._send_commands(out, t_wall, now)
         if self._shard.others():
             self._publish_peers(t_wall, fresh_after)
@@ -224,6 +226,38 @@ class TickMixin:
         ttl = self.options.track_ttl_s
         for w in [w for w, (_, _, rx) in self._peers.items() if now - rx > ttl]:
             del self._peers[w]
+
+    def _hold_handback(self, out: dict[str, tuple[list[float], str]], now: float) -> None:
+        """After a suspension, withhold commands for robots another worker may still be commanding.
+
+        A worker woken from a hang (`_resume`) may get back robots that a survivor took over meanwhile; the
+        survivor gives them up only at its next tick after it has heard the woken worker's token. So until
+        every other live worker's ``lodestar/peers`` message received after the resume no longer lists a
+        robot, that robot gets no command from this worker (for at most lease + 0.5 s, after which a
+        silent worker counts as gone). The survivor never waits: only the worker that woke up yields, so
+        the two never wait for each other.
+        """
+        if now >= self._handback_until:
+            self._handback_until = 0.0
+            return
+        since = self._handback_since
+        claimed: set[str] = set()
+        pending = False
+        for w in self._shard.others():
+            got = self._peers.get(w)
+            if got is None or got[2] < since:  # no word from w since the resume: it may hold any robot
+                pending = True
+                break
+            claimed.update(got[0])
+        if pending:
+            held = list(out)
+        else:
+            held = [rid for rid in out if rid in claimed]
+            if not held:
+                self._handback_until = 0.0  # every survivor has let go: back to normal
+        for rid in held:
+            del out[rid]
+        self.stats.handback_held += len(held)
 
     def _peer_robots(self) -> tuple[list[str], np.ndarray]:
         """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now.
