@@ -161,7 +161,9 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
                         by_id[lead].signal(signal.SIGKILL)
                     stop.wait(0.1)
 
-            fleet = ProbeFleet(ep, routes, grid=grid, rate_hz=20, radius=RADIUS, max_speed=SPEED)
+            # half a cell of margin in the goals: the planner inflates centre to centre (see ProbeFleet)
+            fleet = ProbeFleet(ep, routes, grid=grid, rate_hz=20, radius=RADIUS, max_speed=SPEED,
+                               margin=RES / 2)
             th = threading.Thread(target=killer, daemon=True)
             th.start()
             res = fleet.run(90.0, workers=len(WORKERS))
