@@ -1,11 +1,12 @@
 """Turns shared across controller workers: robots of different workers through a corridor one robot wide.
 
 Three ``lodestar controller`` processes share a fleet (rendezvous hashing, docs/sharding.md) on a router in
-this process (free loopback port, multicast off, 1 s lease). Two rooms are joined by a corridor 0.9 m wide
-(robots of 0.25 m: two would need 1.1 m); a robot in the west room goes east and two in the east room go
-west, each owned by another worker, so only one coordinator that sees all of them can make them take
-turns (`service.traffic_share`: the group's traffic leader). The robots (`bench._probe_fleet`) follow
-only their owner's commands and count contacts against each other and the walls.
+this process (free loopback port, multicast off, 1 s lease). Two rooms are joined by a corridor 1.0 m wide
+(robots of 0.25 m, planned with half a cell of margin as 0.275 m: two would need 1.2 m); a robot in the
+west room goes east and two in the east room go west, each owned by another worker, so only one
+coordinator that sees all of them can make them take turns (`service.traffic_share`: the group's traffic
+leader). The robots (`bench._probe_fleet`) follow only their owner's commands and count contacts against
+each other and the walls.
 
 Once a robot of one worker is seen waiting for a robot of another (a status ``waiting`` naming it, heard by
 this process), the leader is killed (SIGKILL) with robots in or near the corridor: its robots move to the
@@ -16,19 +17,18 @@ must still arrive without contact.
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
 
 from bench._probe_fleet import ProbeFleet
-from bench.failover import Worker
+from bench.failover import Child
 from clients import ownership
 from clients import protocol as wire
 from clients.zenoh_config import free_port, make_config
@@ -39,7 +39,7 @@ from service.traffic_share import leader
 pytestmark = pytest.mark.timeout(180)
 
 RES = 0.05
-ROOM, CORR, WIDTH, H = 3.5, 1.5, 0.9, 3.5
+ROOM, CORR, WIDTH, H = 3.5, 1.5, 1.0, 3.5
 W = 2 * ROOM + CORR
 WORKERS = ["w0", "w1", "w2"]
 RADIUS, SPEED = 0.25, 0.5
@@ -89,19 +89,14 @@ def _closest_to_walls(grid: OccupancyGrid, samples: list, t0: float, ids: list[s
     return out
 
 
-class _Worker(Worker):
-    """`bench.failover.Worker` with INFO logs (the traffic leader's rebuild lines)."""
+class _Worker(Child):
+    """A ``lodestar -v controller`` process (`bench.failover.Child`): INFO logs show the leader's rebuilds."""
 
-    def __init__(self, endpoint: str, wid: str, map_file, data_dir) -> None:  # noqa: D107 - as Worker
-        cmd = [sys.executable, "-m", "service.cli", "-v", "controller", "--connect", endpoint, "--id", wid,
-               "--default-map", str(map_file), "--data-dir", str(data_dir), "--rate", "20", "--lease", "1",
-               "--duration", "600"]
+    def __init__(self, endpoint: str, wid: str, map_file: Path, data_dir: Path) -> None:
         self.id = wid
-        self.proc = subprocess.Popen(cmd, env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
-        self.lines = []
-        self._cv = threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
+        super().__init__([sys.executable, "-m", "service.cli", "-v", "controller", "--connect", endpoint,
+                          "--id", wid, "--default-map", str(map_file), "--data-dir", str(data_dir), "--rate",
+                          "20", "--lease", "1", "--duration", "600"], f"lodestar controller {wid}:")
 
 
 def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tmp_path):
@@ -134,7 +129,7 @@ def test_robots_of_different_workers_take_turns_and_survive_the_leaders_death(tm
 
     killed: dict[str, float] = {}
     samples: list[tuple[float, np.ndarray]] = []  # the fleet's positions every 0.1 s
-    workers: list[Worker] = []
+    workers: list[_Worker] = []
     t_start = time.monotonic()
     try:
         with zenoh.open(make_config("router", listen=[ep], extra={"transport/link/tx/lease": 1000})) as s:
