@@ -45,6 +45,7 @@ import numpy as np
 from planning.grid import OccupancyGrid
 from planning.guidance import plan_waypoints, segment_clear
 from planning.traffic.passages import Crossing, PassageMap, passage_map, point_at
+from planning.traffic.routing import CLOSED_S, Router, route_time
 
 __all__ = ["Coordinator", "PathChange", "TrafficParams"]
 
@@ -75,6 +76,17 @@ class TrafficParams:
         Nominal speed of the timed plans, as a fraction of each robot's ``max_speed`` (0.8).
     path_clearance : float
         Added to the radius when the coordinator plans a repair route (the controller's, 0.1 m).
+    reroute : bool
+        Congestion-aware routing (`planning.traffic.routing`): a robot whose route waits at a passage
+        takes another way when that is expected to be quicker (default on).
+    reroute_gain : float
+        A new route must be expected to save at least this much time [s] (3 s: no flapping).
+    reroute_period : float
+        How often [s] a robot with a wait ahead looks for a better way again (2 s: queues change).
+    follow_window : float
+        Bounded share of a turn: robots going the way of a passage's current convoy may still join it for
+        this long [s] after the first robot of the other side asked (3 s), then the other side's turn
+        comes (see `Coordinator`).
     """
 
     margin: float = 0.1
@@ -85,6 +97,10 @@ class TrafficParams:
     off_route: float = 1.5
     speed_factor: float = 0.8
     path_clearance: float = 0.1
+    reroute: bool = True
+    reroute_gain: float = 3.0
+    reroute_period: float = 2.0
+    follow_window: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -117,6 +133,7 @@ class _Robot:
     hold: bool = False
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     t_s: float = 0.0
+    t_route: float = -np.inf   # when its route was last looked at for a quicker way [s]
 
     @property
     def pending(self) -> Crossing | None:
@@ -158,11 +175,19 @@ class Coordinator:
         self._requests: dict[int, dict[str, float]] = {}              # passage -> robot -> t_req
         self._slots: dict[int, dict[str, int]] = {}                   # mouth -> robot -> slot index
         self._dirty: set[str] = set()   # granted outside `update` (another robot's new goal): path due
+        self._intruders: dict[str, int] = {}   # robot -> passage it is in without holding it
         self._blocked = grid.inflated(self.radius)
         r = self.radius
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
         self.clear_distance = (self.params.clear_distance if self.params.clear_distance is not None
                                else 2 * r + 0.1)
+        self._mouths: dict[int, list[int]] = {}
+        for m, p in self.pm.mouth_passage.items():
+            self._mouths.setdefault(p, []).append(m)
+        self.router = Router(self.pm, self.params.path_clearance) if self.pm.passages else None
+        area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
+        self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
+        self.reroutes = 0   # routes replaced by a quicker way round a busy passage
 
     # ------------------------------------------------------------------ robots
     @property
@@ -192,7 +217,8 @@ class Coordinator:
         self._request_if_near(rb, t)
         self._serve(t)
         self._dirty.discard(robot)
-        return self._change(rb, wp[0] if len(wp) else np.zeros(2), force=True)
+        start = wp[0] if len(wp) else np.zeros(2)
+        return self._quicker(rb, start, t) or self._change(rb, start, force=True)
 
     def remove(self, robot: str) -> None:
         """Forget a robot and free whatever it held or asked for."""
@@ -204,12 +230,19 @@ class Coordinator:
 
     def on_replan(self, robot: str, path, *, t: float) -> PathChange | None:
         """The controller replanned a robot (stuck); adopt the new path as its route unless it was holding
-        (then the new path only leads to the same wait point). Keeps a grant whose passage the new route
-        still crosses first, the same way."""
+        (then the new path only leads to the same wait point: kept, unless it goes through a passage the
+        robot does not hold, when the robot gets its hold path back). Keeps a grant whose passage the new
+        route still crosses first, the same way."""
         rb = self._robots.get(robot)
-        if rb is None or rb.hold:
+        wp = np.asarray(path, float).reshape(-1, 2)
+        if rb is None or len(wp) == 0:
             return None
-        return self._reroute(rb, np.asarray(path, float).reshape(-1, 2), t)
+        if rb.hold:
+            own = rb.pending.passage if rb.granted and rb.pending is not None else None
+            if all(c.passage == own for c in self.pm.crossings(wp)[0]):
+                return None
+            return self._change(rb, wp[0], force=True)
+        return self._reroute(rb, wp, t)
 
     # ------------------------------------------------------------------ the periodic update
     def update(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
@@ -220,6 +253,7 @@ class Coordinator:
         """
         changes: list[PathChange] = []
         p = self.params
+        self._track_intruders(positions)
         for rb in list(self._robots.values()):
             c = rb.pending
             if c is None or rb.id not in positions:
@@ -238,7 +272,8 @@ class Coordinator:
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in and t > rb.t_grant + rb.eta_grant + p.late_slack
+                elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + p.late_slack
+                      and int(self.pm.cell_label(pos[None])[0]) != c.passage
                       and (rb.s < c.s_in - 1.0 or t - rb.t_progress > p.late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
@@ -247,6 +282,10 @@ class Coordinator:
                     changes.append(self._change(rb, pos, force=True))
             else:
                 self._request_if_near(rb, t)
+                if t - rb.t_route >= p.reroute_period:
+                    ch = self._quicker(rb, pos, t)
+                    if ch is not None:
+                        changes.append(ch)
         self._serve(t)
         for rid in sorted(self._dirty):
             rb = self._robots.get(rid)
@@ -275,7 +314,7 @@ class Coordinator:
         c = rb.pending
         if c is None:
             return None
-        for other, d in self._holders.get(c.passage, {}).items():
+        for other, d in self._held(c.passage).items():
             if not self._compatible(d, c.direction):
                 return other
         for other, tq in sorted(self._requests.get(c.passage, {}).items(), key=lambda kv: (kv[1], kv[0])):
@@ -353,6 +392,7 @@ class Coordinator:
         return self._reroute(rb, wp.waypoints, t)
 
     def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
+        self._intruders.pop(rb.id, None)
         for d in self._holders.values():
             d.pop(rb.id, None)
         for d in self._requests.values():
@@ -430,7 +470,7 @@ class Coordinator:
         for p, req in self._requests.items():
             if not req:
                 continue
-            holders = self._holders.setdefault(p, {})
+            holders = self._held(p)
             queue = sorted(req.items(), key=lambda kv: (kv[1], kv[0]))
             if not holders:
                 # the passage is free: its earliest request opens a turn for every robot waiting to go
@@ -446,18 +486,100 @@ class Coordinator:
                         self._dirty.add(rid)
                         out.append(rb)
                 continue
-            for rid, _tq in queue:  # held: only robots with no earlier conflicting request may join
+            # held: robots going the convoy's way join it, but once a robot of another way has asked,
+            # only for `follow_window` more seconds (the convoy's bounded share); then it is that robot's turn
+            first_other = None
+            for rid, tq in queue:
                 rb = self._robots[rid]
                 c = rb.pending
                 if c is None:
                     continue
-                if all(self._compatible(d, c.direction) for d in holders.values()):
+                if not all(self._compatible(d, c.direction) for d in holders.values()):
+                    first_other = tq if first_other is None else first_other
+                elif first_other is None or t - first_other < self.params.follow_window:
                     self._grant(rb, t)
                     self._dirty.add(rid)
                     out.append(rb)
-                else:
-                    break
         return out
+
+    def _free_at(self, rb: _Robot) -> np.ndarray:
+        """For each mouth id, in how many seconds ``rb`` could enter its passage by it (0: now): after the
+        robots inside that entered by another mouth are through, and after the robots queued on the other
+        side before ``rb`` (first come, first served) have had their turn; `CLOSED_S` while one holds it
+        without end (its goal is inside)."""
+        fa = np.zeros(self.router.n_mouths if self.router else 1)
+        v = max(rb.speed * self.params.speed_factor, 1e-3)
+        for p in set(self._holders) | set(self._requests) | set(self._intruders.values()):
+            held = self._holders.get(p, {})
+            req = self._requests.get(p, {})
+            hold = [(d, self._left(o)) for o, d in held.items() if o != rb.id]
+            hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items() if q == p and o != rb.id]
+            if not hold and not req:
+                continue
+            own = req.get(rb.id)
+            queued = [(self._robots[o].pending, self._left(o)) for o, tq in req.items()
+                      if o != rb.id and (own is None or (tq, o) < (own, rb.id))]
+            for m in self._mouths.get(p, ()):
+                wait = max((left for d, left in hold if d[0] != m or 0 in d), default=0.0)
+                for oc, left in queued:
+                    if oc is not None and oc.mouth_in != m:
+                        ahead = max((lh for d, lh in hold if not self._compatible(d, oc.direction)), default=0.0)
+                        wait = max(wait, ahead + left)
+                fa[m] = wait
+        return fa
+
+    def _held(self, p: int) -> dict[str, tuple[int, int]]:
+        """The robots in passage ``p`` or granted it, with their directions; a robot inside without a
+        grant (pushed in, or driven there by a controller replan) counts as going every way, (0, 0)."""
+        held = self._holders.setdefault(p, {})
+        if p not in self._intruders.values():
+            return held
+        return {**held, **{o: (0, 0) for o, q in self._intruders.items() if q == p}}
+
+    def _track_intruders(self, positions: dict[str, np.ndarray]) -> None:
+        """Note robots whose centre is in a passage they do not hold (a safety net: nobody is granted a
+        passage against them until they are out)."""
+        if not self.pm.passages or not positions:
+            return
+        ids = [rid for rid in positions if rid in self._robots]
+        if not ids:
+            return
+        labs = self.pm.cell_label(np.asarray([np.asarray(positions[r], float)[:2] for r in ids]))
+        for rid, lab in zip(ids, labs.tolist(), strict=True):
+            rb = self._robots[rid]
+            c = rb.pending
+            if lab == 0 or (rb.granted and c is not None and c.passage == lab):
+                self._intruders.pop(rid, None)
+            else:
+                self._intruders[rid] = lab
+
+    def _left(self, robot: str) -> float:
+        """Seconds until ``robot`` is clear of its current passage at its nominal speed."""
+        o = self._robots[robot]
+        oc = o.pending
+        if oc is None:
+            return 0.0
+        if oc.mouth_out == 0:
+            return CLOSED_S
+        return max(oc.s_out + self.clear_distance - o.s, 0.0) / max(o.speed * self.params.speed_factor, 1e-3)
+
+    def _quicker(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
+        """Dynamic rerouting: when the robot's route waits at a passage ahead and another way is expected
+        to be at least ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it."""
+        rb.t_route = t
+        c = rb.pending
+        if self.router is None or not self.params.reroute or c is None or rb.granted or len(rb.cum) < 2:
+            return None
+        fa = self._free_at(rb)
+        v = max(rb.speed * self.params.speed_factor, 1e-3)
+        now = route_time(rb.crossings[rb.nxt:], rb.s, float(rb.cum[-1]), fa, v)
+        if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
+            return None                                  # no wait worth a detour
+        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v)
+        if new is None or new.time_s > now - self.params.reroute_gain:
+            return None
+        self.reroutes += 1
+        return self._reroute(rb, new.waypoints, t)
 
     def _release_estimate(self, rb: _Robot, c: Crossing, t: float) -> float:
         """When the robots ahead of ``rb`` in passage ``c.passage`` should be through [s]."""

@@ -1,0 +1,198 @@
+"""Congestion-aware routing: a robot whose next passage is busy takes another way when that is quicker.
+
+Warehouse people call it *dynamic rerouting*. The cost of a route is its **travel time with waits**:
+driving at the nominal speed v, plus, at every passage it enters, the wait until that passage is free for
+a robot entering by that mouth. The waits come from the coordinator's reservation table
+(`planning.traffic.coordinator`): robots inside the passage the other way and robots already queued on
+the other side (first come, first served: they go first). So the edge costs are **time-dependent**:
+entering a passage at time a costs ``max(a, T_m) - a`` of waiting, where T_m is when the passage becomes
+free for robots entering by mouth m. A time-dependent shortest path with waiting allowed obeys the FIFO
+property (arriving later never lets a robot leave earlier), so a label-setting search stays exact
+(Dreyfus 1969; Kaufman and Smith, "Fastest paths in time-dependent networks", 1993); the same idea is the
+time-dependent routing of fleet traffic managers (ter Mors, Witteveen et al., "Context-aware route
+planning", MATES 2010, who reserve lanes of a graph in time windows) and the congestion-aware costs of
+Cap, Novak et al.'s prioritized planning. We search the **inflated occupancy grid itself** (8-connected
+A*, sqrt(2) diagonals, no corner cutting, the Euclidean heuristic divided by v: admissible) and add the
+wait on every move from an open cell into a mouth cell: the time is ``g`` of the search, so
+``g' = max(g + step / v, T_m)``. The route is then pruned by line of sight (`planning.prune`) like every
+global path.
+
+`Router.route` answers one query in a few milliseconds on a 40 x 25 m map at 0.1 m (numba-compiled
+search); the coordinator asks it only for robots whose next passage is busy (`route_time` of their
+current route includes a wait), so an open floor never pays for it.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from planning.traffic.passages import Crossing, PassageMap
+
+__all__ = ["Route", "Router", "route_time"]
+
+#: The searched wait for a passage held without end (a robot parked at its goal inside it) [s].
+CLOSED_S = 1e6
+
+
+@dataclass(frozen=True)
+class Route:
+    """A route found by `Router.route`.
+
+    Attributes
+    ----------
+    waypoints : ndarray (K, 2)   world (x, y) [m], exact start .. exact goal
+    time_s : float               expected travel time with waits [s] from now
+    """
+
+    waypoints: np.ndarray
+    time_s: float
+
+
+def route_time(crossings: list[Crossing], s_now: float, length: float, free_at: np.ndarray,
+               speed: float) -> float:
+    """Expected time [s] to drive a route from arc length ``s_now`` to its end ``length`` [m] at ``speed``
+    [m/s], waiting at each passage ahead until it is free for its entry mouth (``free_at[mouth]`` [s from
+    now]); the same cost `Router.route` minimises. Crossings the robot is already in cost no wait."""
+    t = 0.0
+    s = s_now
+    for c in crossings:
+        if c.s_in < s_now:          # already inside
+            continue
+        t += max(c.s_in - s, 0.0) / speed
+        s = c.s_in
+        if c.mouth_in > 0:
+            t = max(t, float(free_at[c.mouth_in]))
+    return t + max(length - s, 0.0) / speed
+
+
+class Router:
+    """Time-dependent fastest routes on a map's inflated grid (see the module docstring).
+
+    Parameters
+    ----------
+    pm : PassageMap
+        The map's passages (its grid, radius and mouths).
+    clearance : float
+        Added to the radius when searching (the controller's path clearance [m]); where no route is
+        that wide the bare radius is used, as `planning.guidance.plan_with_clearance` does.
+    """
+
+    def __init__(self, pm: PassageMap, clearance: float = 0.1) -> None:
+        self.pm = pm
+        self.grid = pm.grid
+        self.radii = (pm.radius + max(float(clearance), 0.0), pm.radius)
+        self.narrow = pm.label > 0
+        self.mouth = pm.mouth.astype(np.int32)
+        self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
+
+    def route(self, start, goal, free_at: np.ndarray, speed: float) -> Route | None:
+        """The fastest route from world ``start`` to ``goal`` [m] at ``speed`` [m/s], waiting where needed.
+
+        ``free_at`` (mouths + 1,) holds, for each mouth id, the time [s from now] at which a robot may enter
+        the passage by it (0 when free; `CLOSED_S` or more when it never will be). Returns None when the
+        start or the goal is blocked or no route exists.
+        """
+        from planning.prune import prune
+        from planning.waypoints import waypoints_from_cells
+
+        g = self.grid
+        s_ij, g_ij = g.world_to_cell(*map(float, start[:2])), g.world_to_cell(*map(float, goal[:2]))
+        if not (g.in_bounds(*s_ij) and g.in_bounds(*g_ij)):
+            return None
+        fa = np.asarray(free_at, np.float64)
+        for r in self.radii:
+            blocked = g.inflated(r)
+            si, sj = _nearest_free(blocked, *s_ij)
+            gi, gj = _nearest_free(blocked, *g_ij)
+            if si < 0 or gi < 0:
+                continue
+            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, float(speed), float(g.resolution),
+                                   si, sj, gi, gj)
+            if not np.isfinite(cost) or cost >= CLOSED_S:
+                continue
+            cells = prune(g, list(zip(ii.tolist(), jj.tolist(), strict=True)), r)
+            wp = waypoints_from_cells(g, cells, tuple(start[:2]), tuple(goal[:2]), robot_radius=r)
+            return Route(np.asarray(wp.waypoints, float), float(cost))
+        return None
+
+
+def _nearest_free(blocked: np.ndarray, i: int, j: int, reach: int = 3) -> tuple[int, int]:
+    """The free cell nearest (i, j) within ``reach`` cells, or (-1, -1) (a robot a little too close to a
+    wall still gets a route)."""
+    if not blocked[j, i]:
+        return i, j
+    h, w = blocked.shape
+    best, bd = (-1, -1), math.inf
+    for dj in range(-reach, reach + 1):
+        for di in range(-reach, reach + 1):
+            a, b = i + di, j + dj
+            if 0 <= a < w and 0 <= b < h and not blocked[b, a] and di * di + dj * dj < bd:
+                best, bd = (a, b), di * di + dj * dj
+    return best
+
+
+_DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], np.int64)
+_DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj):  # pragma: no cover - compiled
+    """A* over cells with time costs [s]: a move costs its length / speed; a move from an open cell into a
+    mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell path i, cell path j)."""
+    h, w = blocked.shape
+    n = h * w
+    gs = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    done = np.zeros(n, np.bool_)
+    start, target = sj * w + si, gj * w + gi
+    inv = 1.0 / speed
+    gs[start] = 0.0
+    heap = [(math.hypot(gi - si, gj - sj) * res * inv, start)]
+    diag = math.sqrt(2.0) * res * inv
+    orth = res * inv
+    while len(heap) > 0:
+        _f, u = heapq.heappop(heap)
+        if done[u]:
+            continue
+        done[u] = True
+        if u == target:
+            break
+        ui, uj = u % w, u // w
+        gu = gs[u]
+        for k in range(8):
+            vi, vj = ui + _DI[k], uj + _DJ[k]
+            if vi < 0 or vj < 0 or vi >= w or vj >= h or blocked[vj, vi]:
+                continue
+            if k >= 4:
+                if blocked[uj, vi] or blocked[vj, ui]:
+                    continue
+                ng = gu + diag
+            else:
+                ng = gu + orth
+            m = mouth[vj, vi]
+            if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
+                ng = free_at[m]
+            v = vj * w + vi
+            if ng < gs[v]:
+                gs[v] = ng
+                parent[v] = u
+                heapq.heappush(heap, (ng + math.hypot(gi - vi, gj - vj) * res * inv, v))
+    if not done[target]:
+        return np.inf, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    k = 0
+    u = target
+    while u >= 0:
+        k += 1
+        u = parent[u]
+    ii = np.empty(k, np.int64)
+    jj = np.empty(k, np.int64)
+    u = target
+    for q in range(k - 1, -1, -1):
+        ii[q], jj[q] = u % w, u // w
+        u = parent[u]
+    return gs[target], ii, jj
