@@ -26,10 +26,21 @@ collisions or deadlocks. Details:
 - robots never wait inside a passage for another one: the wide areas between passages hold the wait
   points, so the waits-for relation only points at robots inside passages, which are moving out: no
   cycle, no deadlock (a robot whose goal lies inside a passage holds it until it gets a new goal);
+- bounded share of a turn: while robots of one way hold a passage, robots going the same way join the
+  convoy only while no robot of another way has asked, or for ``follow_window`` seconds after the first
+  one did (default 0); the other side's turn comes once those are through, so no robot starves
+  (tests/planning/test_traffic_routing.py bounds the wait against an endless stream);
+- dynamic rerouting (`planning.traffic.routing`): a robot not yet granted whose route waits at a passage
+  ahead looks, at its new goal and then every ``reroute_period``, for the fastest route with the waits
+  the reservation table predicts (time-dependent costs), and takes it when it saves ``reroute_gain``;
 - repair: a granted robot that falls behind its timed plan by ``late_slack`` before entering, while
-  another robot waits, loses its grant and requests again (behind the waiting one); a robot pushed more
-  than ``off_route`` off its route is given a new route (planned from where it is); a controller replan
-  or a new goal replaces the route and its reservations.
+  another robot waits, loses its grant and requests again (behind the waiting one), unless it is already
+  at the entry; a robot pushed more than ``off_route`` off its route is given a new route (planned from
+  where it is); a controller replan or a new goal replaces the route and its reservations, but a
+  controller replan of a hold path that goes through a passage the robot does not hold is refused;
+- safety net: a robot whose centre is inside a passage it holds no grant for (pushed in by the local
+  layer, or driven there by its controller) counts as a holder going every way until it is out, so
+  nobody is granted that passage against it.
 
 `Coordinator.timed_plan` gives each robot's plan with times (``(x, y, t)``, the caller's clock) for
 viewers (``TimedPlan`` on ``lodestar/plan/{robot}``). Pure and single-threaded: the simulator drives it
@@ -85,8 +96,8 @@ class TrafficParams:
         How often [s] a robot with a wait ahead looks for a better way again (2 s: queues change).
     follow_window : float
         Bounded share of a turn: robots going the way of a passage's current convoy may still join it for
-        this long [s] after the first robot of the other side asked (3 s), then the other side's turn
-        comes (see `Coordinator`).
+        this long [s] after the first robot of the other side asked (default 0: they queue behind it;
+        3 s made the 4 + 4 corridor swap 65 % slower), then the other side's turn comes.
     """
 
     margin: float = 0.1
@@ -100,7 +111,7 @@ class TrafficParams:
     reroute: bool = True
     reroute_gain: float = 3.0
     reroute_period: float = 2.0
-    follow_window: float = 3.0
+    follow_window: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -513,7 +524,8 @@ class Coordinator:
             held = self._holders.get(p, {})
             req = self._requests.get(p, {})
             hold = [(d, self._left(o)) for o, d in held.items() if o != rb.id]
-            hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items() if q == p and o != rb.id]
+            hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items()
+                     if q == p and o != rb.id]
             if not hold and not req:
                 continue
             own = req.get(rb.id)
@@ -523,7 +535,8 @@ class Coordinator:
                 wait = max((left for d, left in hold if d[0] != m or 0 in d), default=0.0)
                 for oc, left in queued:
                     if oc is not None and oc.mouth_in != m:
-                        ahead = max((lh for d, lh in hold if not self._compatible(d, oc.direction)), default=0.0)
+                        ahead = max((lh for d, lh in hold if not self._compatible(d, oc.direction)),
+                                    default=0.0)
                         wait = max(wait, ahead + left)
                 fa[m] = wait
         return fa

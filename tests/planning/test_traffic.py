@@ -141,7 +141,7 @@ def test_no_starvation_a_stream_does_not_overtake_a_waiting_robot():
     co = Coordinator(corridor(), R)
     west_east(co, "a0")
     co.set_goal("b", [[12.5, 2.0], [1.5, 2.0]], t=0.0, max_speed=0.5)      # waits for a0
-    later = west_east(co, "a1", t=5.0, y=1.6)      # same way as a0, after its follow window (3 s)
+    later = west_east(co, "a1", t=1.0, y=1.6)                              # same way as a0, but later
     assert later.hold and co.waiting_for("a1") in {"a0", "b"}
     co.update(30.0, {"a0": np.array([12.5, 2.0]), "b": np.array([11.0, 1.3]), "a1": np.array([2.0, 1.6])})
     assert not co.holding("b") and co.holding("a1")                        # b's turn before a1's

@@ -28,15 +28,17 @@ def test_passage_instances_all_arrive_without_contact(name):
            if not m.reached or m.collided]
     assert not bad, bad
     assert res.coordination is not None and res.coordination["passages"] >= 1
-    # somebody had to wait its turn, and the log says so with the "waiting" state
+    # somebody had to wait its turn, and the log says so with the "waiting" state (on the ring, with two
+    # ways round, rerouting may find every robot a free one: planning.traffic.routing)
     waiting = SIM_STATES.index("waiting")
-    assert res.coordination["waits"] >= 1 and (res.log.state == waiting).any()
+    if name != "ring":
+        assert res.coordination["waits"] >= 1 and (res.log.state == waiting).any()
     # robots never wait inside a passage: every waiting sample is in the open set
     from planning.traffic import passage_map
 
     pm = passage_map(sc.grid, max(r.radius for r in sc.robots))
     k, q = np.nonzero(res.log.state == waiting)
-    assert (pm.cell_label(res.log.pos[k, q]) == 0).mean() > 0.99
+    assert len(k) == 0 or (pm.cell_label(res.log.pos[k, q]) == 0).mean() > 0.99
 
 
 def test_coordination_is_off_in_apf_mode_and_on_request():
