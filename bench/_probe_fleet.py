@@ -14,7 +14,7 @@ so the figures do not depend on the filter:
   worker's commands for the robot without a gap over 0.5 s): a clean handover has none, one stray tick of
   the old owner after the new one started is about one period;
 - collisions: robot pairs whose discs overlapped (centre distance below the sum of radii), counted once
-  per contact episode, and robots touching a blocked cell of the map.
+  per contact episode, and robots whose disc overlaps a blocked cell of the map (exact, as `clients.fleet`).
 
 The fleet runs in a thread of the caller (callbacks only store; the loop does the rest). Positions are
 integrated with `planning.kinematics.integrate`; the robot takes a command as its velocity.
@@ -51,6 +51,7 @@ class RobotRecord:
     heard: list[tuple[float, str | None]] = field(default_factory=list)  # (arrival, worker) every command
     followed: list[float] = field(default_factory=list)                  # arrivals of followed commands
     workers: list[str] = field(default_factory=list)                     # followed, first-seen order
+    current: str | None = None                                           # the worker followed last
     goal_sent_at: float = math.nan
     reached_at: float = math.nan
     failed: str | None = None
@@ -174,12 +175,17 @@ class ProbeFleet:
         Workers group whose tokens decide ownership.
     cmd_timeout : float
         A robot stops when its last followed command is older than this [s].
+    margin : float
+        Added to ``radius`` in the goals (the footprint the controller plans and keeps clear for) [m];
+        contacts are judged on ``radius``. The planner inflates centre to centre (a centre may lie just
+        over ``radius`` from a blocked cell's *centre*), so a disc can graze a blocked cell by up to half a
+        cell: half a cell of margin keeps it off.
     """
 
     def __init__(self, endpoint: str, routes: Sequence[tuple[str, tuple[float, float], tuple[float, float]]],
                  *, grid: Any = None, rate_hz: float = 20.0, radius: float = 0.2, max_speed: float = 1.0,
                  group: str = "", cmd_timeout: float = 0.5, goal_tol: float = 0.3,
-                 lease_s: float = 1.0) -> None:
+                 lease_s: float = 1.0, margin: float = 0.0) -> None:
         self.endpoint = endpoint
         self.ids = [r[0] for r in routes]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
@@ -190,6 +196,7 @@ class ProbeFleet:
         self.rate_hz, self.radius, self.max_speed = float(rate_hz), float(radius), float(max_speed)
         self.group, self.cmd_timeout, self.goal_tol = group, float(cmd_timeout), float(goal_tol)
         self.lease_s = float(lease_s)
+        self.margin = float(margin)
         self.records = {rid: RobotRecord(rid) for rid in self.ids}
         self._lock = threading.Lock()
         self._cmds: list[tuple[float, str, bytes]] = []
@@ -246,8 +253,8 @@ class ProbeFleet:
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"{len(self.live_workers())} of {workers} workers came up")
                 time.sleep(0.05)
-            goals = [wire.Goal(float(g[0]), float(g[1]), radius=self.radius, max_speed=self.max_speed,
-                               goal_id=f"g-{rid}").encode()
+            goals = [wire.Goal(float(g[0]), float(g[1]), radius=self.radius + self.margin,
+                               max_speed=self.max_speed, goal_id=f"g-{rid}").encode()
                      for rid, g in zip(self.ids, self.goals, strict=True)]
             period = 1.0 / self.rate_hz
             pending = sorted(schedule, key=lambda e: e[0])
@@ -297,6 +304,7 @@ class ProbeFleet:
                             continue
                         if c.worker not in rec.workers:
                             rec.workers.append(c.worker)
+                        rec.current = c.worker
                     rec.followed.append(at)
                     last_cmd[j] = (c.vx, c.vy)
                     last_at[j] = at
@@ -316,7 +324,12 @@ class ProbeFleet:
                     self.records[self.ids[j]].reached_at = now
                 robot_collisions += self._contacts(in_contact)
                 if self.grid is not None:
-                    wall_touch |= self._touching_walls()
+                    touch = self._touching_walls()
+                    for j in np.flatnonzero(touch & ~wall_touch):
+                        rec = self.records[self.ids[j]]
+                        self.events.append((time.monotonic(), f"wall:{rec.id}({rec.current or '-'}) at "
+                                            f"{self.pos[j, 0]:.2f},{self.pos[j, 1]:.2f}"))
+                    wall_touch |= touch
                 tw = time.time()
                 for j in range(n):
                     p, v = self.pos[j], self.vel[j]
@@ -337,16 +350,18 @@ class ProbeFleet:
         d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
         i, j = np.nonzero(np.triu(d < 2 * self.radius - 1e-6, 1))
         now = set(zip(i.tolist(), j.tolist(), strict=True))
+        t = time.monotonic()
+        for a, b in sorted(now - in_contact):  # when, who, and whose they were (the last worker followed)
+            ra, rb = self.records[self.ids[a]], self.records[self.ids[b]]
+            self.events.append((t, f"contact:{ra.id}({ra.current or '-'})-{rb.id}({rb.current or '-'})"))
         new = len(now - in_contact)
         in_contact.clear()
         in_contact.update(now)
         return new
 
     def _touching_walls(self) -> np.ndarray:
-        """Robots whose disc reaches into a blocked cell (distance to its centre minus half a cell)."""
-        from planning.controller import static_field
+        """Robots whose disc overlaps a blocked cell (exact distance to the cell squares, the ground truth of
+        `clients.fleet`: `clients.geometry.clearance`)."""
+        from clients.geometry import clearance
 
-        f = static_field(self.grid)
-        if f is None:
-            return np.zeros(len(self.pos), bool)
-        return f.distance_at(self.pos) - 0.5 * f.resolution < self.radius - 1e-6
+        return clearance(self.grid, self.pos, max_range=2 * self.radius + 0.2) < self.radius - 1e-6
