@@ -71,7 +71,29 @@ def warm_up_all(steps: int = 30) -> dict[str, float]:
                 poses[rid][:2] += v * dt
                 poses[rid][3:5] = v
         times[str(mode)] = time.perf_counter() - t
+    t = time.perf_counter()
+    _warm_traffic()
+    times["traffic"] = time.perf_counter() - t
     return times
+
+
+def _warm_traffic() -> None:
+    """Fleet traffic's rerouting search (`planning.traffic.routing`) on two rooms joined by a 0.9 m
+    corridor, the kernel a traffic coordinator compiles on its first rerouted goal."""
+    import numpy as np
+
+    from planning.grid import OccupancyGrid
+    from planning.traffic.passages import passage_map
+    from planning.traffic.routing import Router
+
+    occ = np.zeros((60, 160), bool)             # 6 x 16 m at 0.1 m; corridor y 2.55-3.45 m, x 5-11 m
+    occ[:, 50:110] = True
+    occ[26:34, 50:110] = False
+    occ[[0, -1], :] = True
+    occ[:, [0, -1]] = True
+    pm = passage_map(OccupancyGrid(occ, resolution=0.1), 0.25)
+    router = Router(pm)
+    router.route((2.0, 3.0), (14.0, 3.0), np.zeros(router.n_mouths + 1), 0.5)
 
 
 def _run(args: argparse.Namespace) -> int:
