@@ -252,6 +252,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
+            # the group's traffic messages (service.traffic_share) are subscribed before the token: a worker
+            # that sees this one appear may send it its sync at once
+            self.traffic.start(self)
             self._token = s.liveliness().declare_token(self._shard.token_key)
             self._alive_sub = s.liveliness().declare_subscriber(self._shard.watch_key, self._shard.on_alive,
                                                                 history=True)
@@ -278,7 +281,6 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 th.start()
                 self._threads.append(th)
             self._watchdog.start()
-            self.traffic.start(self)  # with the group's other workers: one leader's turns (traffic_share)
         except BaseException:
             self.close()
             raise
