@@ -22,6 +22,8 @@ BENCHMARKS = {
     "scale": ("bench.scale", "1-3 sharded controller workers, 1000-5000 robots: latency, CPU per robot"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
     "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT, LaCAM peers"),
+    "traffic-rebuild": ("bench.traffic_rebuild", "a new traffic leader's rebuild against one goal at a time"),
+    "zenoh-subs": ("bench.zenoh_subs", "Zenoh: one wildcard pose subscriber against one per owned robot"),
     "wire": ("bench.wire", "protocol decode/encode against a plain msgspec Struct and the old json decoder"),
 }
 
