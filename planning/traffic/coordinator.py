@@ -163,6 +163,8 @@ class Coordinator:
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
         self.clear_distance = (self.params.clear_distance if self.params.clear_distance is not None
                                else 2 * r + 0.1)
+        from planning.traffic.jams import JamRule   # crowd jams on open floor (PIBT's rule), one pure rule
+        self.jams: JamRule | None = JamRule(self)
 
     # ------------------------------------------------------------------ robots
     @property
@@ -253,6 +255,8 @@ class Coordinator:
             if rb is not None and rid in positions:
                 self._dirty.discard(rid)
                 changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
+        if self.jams is not None:
+            changes += self.jams.step(t, positions)
         return changes
 
     # ------------------------------------------------------------------ queries

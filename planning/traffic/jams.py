@@ -1,0 +1,360 @@
+"""Crowd jams on open floor: who steps aside for whom (issue 10).
+
+Passages one robot wide are `planning.traffic.coordinator`'s business. On open floor the local
+controller and the safety layer keep robots apart, but a dense crowd can still lock up: a robot boxed in
+by robots parked at their goals, two groups nose to nose in a cross aisle, a robot pushed off its goal
+by the safety layer and latched "reached" there. None of them is in a passage, so no turn is ever given;
+the controller's own stuck replan (``ControllerParams.stuck_time``) plans around the still robots as
+blocked discs and fails when they wall it in.
+
+The rule here is PIBT's (Okumura et al., "Priority inheritance with backtracking for iterative multi-agent
+path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the continuous controller:
+
+- **progress**: a robot makes progress when it gets ``progress`` (0.5 m) closer to its goal than it has
+  been since its last progress, or moves ``progress`` x 2 from where it was then; a robot more than
+  ``parked_distance`` from its goal without progress for ``jam_time`` (6 s) is **jammed**;
+- **priority**: a jammed robot's priority is the time since its last progress (so it rises while it is
+  stuck and nobody starves: PIBT's rule of priorities that grow until the agent moves); a robot parked
+  at its goal has the lowest priority (PIBT lets agents at their goals be pushed);
+- **waits-for**: a jammed robot waits for the still robots (parked, or without progress for 2 s) whose
+  discs touch the band its path sweeps over the next ``look_ahead`` (2 m);
+- **stepping aside**: in order of priority, each jammed robot's lower-priority blockers that are free to
+  move get a **pocket**: the nearest point, on rings 0.6-2.4 m around the blocker, with room for it
+  (``wall_clearance`` beyond its radius from every wall), reachable in a straight line clear of walls,
+  out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
+  the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
+  there (state ``waiting``, never "reached") until the jammed robot has gone by (``pass_distance``
+  farther from the pocket than it was) or ``hold_time`` (12 s) is over; then it gets its route again,
+  planned from where it is (a parked robot: back to its goal);
+- a jammed robot **nobody** blocks (a controller local minimum, or a robot latched "reached" off its goal)
+  gets its route re-planned from where it is, at most every ``jam_time``.
+
+Robots queued or holding for a passage (the coordinator's turns) and robots in a passage are never sent to
+a pocket; they may be the jammed robot others step aside for. The pockets are checked against the static
+map only: moving obstacles remain the local controller's job (its safety layer still filters every
+command, so a pocket never becomes a contact).
+
+Pure and single-threaded; `Coordinator.update` calls `JamRule.step` after its own turns, so the
+simulator (`planning.traffic.sim`) and the node (`service.coordination`) run the same rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from planning.guidance import plan_waypoints
+from planning.waypoints import segment_clear
+
+if TYPE_CHECKING:
+    from planning.traffic.coordinator import Coordinator, PathChange
+
+__all__ = ["JamParams", "JamRule"]
+
+
+@dataclass(frozen=True)
+class JamParams:
+    """Parameters of the jam rule (distances [m], times [s]).
+
+    Attributes
+    ----------
+    jam_time : float
+        A robot without progress for this long is jammed (6 s: after the controller's parked-robot
+        replan, 3 s, before its stuck replan, 10 s).
+    still_time : float
+        A robot without progress for this long (or parked) may be asked to step aside (2 s): moving
+        robots clear the way by themselves.
+    progress : float
+        Progress: this much closer to the goal (0.5 m, the benchmark's), or twice as far moved.
+    parked_distance : float
+        A robot within this distance of its goal is parked (0.5 m).
+    look_ahead : float
+        Length of the band a jammed robot's path sweeps that its blockers are looked for in (2 m).
+    gap : float
+        Blockers: discs closer than this to the band [m] (0.15).
+    wall_clearance : float
+        A pocket leaves this much beyond the robot's radius to every wall (0.15).
+    pocket_radii : tuple of float
+        Rings searched for a pocket around a blocker (0.6 .. 2.4 m, 16 directions each).
+    pass_distance : float
+        The jammed robot has gone by when it is this much farther from the pocket than when the
+        pocket was given (1.0), or out of sight of it: the blocker returns to its route.
+    hold_time : float
+        Longest hold in a pocket (12 s).
+    period : float
+        The rule runs at most this often (0.5 s); the coordinator's update may run every tick.
+    """
+
+    jam_time: float = 6.0
+    still_time: float = 2.0
+    progress: float = 0.5
+    parked_distance: float = 0.5
+    look_ahead: float = 2.0
+    gap: float = 0.15
+    wall_clearance: float = 0.15
+    pocket_radii: tuple[float, ...] = (0.6, 0.9, 1.2, 1.6, 2.0, 2.4)
+    pass_distance: float = 1.0
+    hold_time: float = 12.0
+    period: float = 0.5
+
+
+@dataclass
+class _Track:
+    """A robot's progress: best distance to its goal [m] and position at the last progress, and when."""
+
+    goal: np.ndarray
+    best: float
+    ref: np.ndarray
+    t: float
+    t_restart: float = -np.inf
+
+
+@dataclass
+class _Aside:
+    """A robot sent to a pocket for ``for_robot``."""
+
+    for_robot: str
+    pocket: np.ndarray
+    d0: float          # the jammed robot's distance to the pocket when it was given [m]
+    t0: float
+    parked: bool
+
+
+class JamRule:
+    """PIBT-style jam resolution on open floor for one coordinator's fleet (see the module docstring).
+
+    Parameters
+    ----------
+    co : Coordinator
+        The coordinator whose robots (routes, goals, holds) the rule reads and changes.
+    params : JamParams, optional
+    """
+
+    def __init__(self, co: Coordinator, params: JamParams | None = None) -> None:
+        self.co = co
+        self.params = params or JamParams()
+        self._track: dict[str, _Track] = {}
+        self._aside: dict[str, _Aside] = {}
+        self._t_last = -np.inf
+        self.asides = 0      # pockets given (counted for the benchmarks)
+        self.restarts = 0    # routes re-planned for jammed robots nobody blocked
+
+    def aside(self, robot: str) -> str | None:
+        """The robot ``robot`` is stepping aside for, or None."""
+        a = self._aside.get(robot)
+        return a.for_robot if a is not None else None
+
+    def forget(self, robot: str) -> None:
+        """Drop a robot's progress and pocket (it got a new goal or left)."""
+        self._track.pop(robot, None)
+        self._aside.pop(robot, None)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
+        """Advance to time ``t`` [s] given the positions (id -> (x, y) [m]); returns the paths changed."""
+        robots = self.co._robots
+        p = self.params
+        for rid in [r for r in self._track if r not in robots]:
+            self.forget(rid)
+        for rid, rb in robots.items():
+            if rid not in positions:
+                continue
+            pos = np.asarray(positions[rid], float)[:2]
+            tr = self._track.get(rid)
+            if tr is None or not np.array_equal(tr.goal, rb.goal):
+                # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
+                self._track[rid] = _Track(rb.goal.copy(), float(np.hypot(*(pos - rb.goal))), pos, t)
+                self._aside.pop(rid, None)
+                continue
+            d = float(np.hypot(*(pos - tr.goal)))
+            if d <= tr.best - p.progress or np.hypot(*(pos - tr.ref)) >= 2 * p.progress:
+                tr.best, tr.ref, tr.t = min(d, tr.best), pos, t
+        if t - self._t_last < p.period:
+            return []
+        self._t_last = t
+        changes = self._release(t, positions)
+        changes += self._resolve(t, positions)
+        return changes
+
+    # ------------------------------------------------------------------ internals
+    def _movable(self, rid: str) -> bool:
+        rb = self.co._robots[rid]
+        return not (rb.granted or rb.t_req is not None or rb.hold or rid in self._aside)
+
+    def _parked(self, rid: str, pos: np.ndarray) -> bool:
+        rb = self.co._robots[rid]
+        return bool(np.hypot(*(pos - rb.goal)) <= self.params.parked_distance)
+
+    def _release(self, t: float, positions) -> list[PathChange]:
+        """Send robots back from their pockets once the robot they made room for has gone by."""
+        p = self.params
+        out = []
+        for rid, a in list(self._aside.items()):
+            rb = self.co._robots.get(rid)
+            if rb is None or rid not in positions:
+                self._aside.pop(rid, None)
+                continue
+            if not rb.hold or rb.granted or rb.t_req is not None:
+                self._aside.pop(rid, None)   # the coordinator took it over (a turn): its path rules
+                continue
+            other = positions.get(a.for_robot)
+            gone = other is None or a.for_robot not in self.co._robots
+            if not gone:
+                d = float(np.hypot(*(np.asarray(other, float)[:2] - a.pocket)))
+                gone = d >= a.d0 + p.pass_distance
+            if gone or t - a.t0 >= p.hold_time:
+                self._aside.pop(rid, None)
+                pos = np.asarray(positions[rid], float)[:2]
+                ch = self._replan(rid, pos, t)
+                if ch is not None:
+                    out.append(ch)
+                    tr = self._track.get(rid)
+                    if tr is not None:
+                        tr.ref, tr.t = pos, t
+        return out
+
+    def _replan(self, rid: str, pos: np.ndarray, t: float) -> PathChange | None:
+        """The robot's route from ``pos`` to its goal (with the controller's clearance if it fits)."""
+        co = self.co
+        rb = co._robots[rid]
+        r = rb.radius
+        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
+        if not wp.ok:
+            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
+        if not wp.ok:
+            return None
+        return co._reroute(rb, wp.waypoints, t)
+
+    def _resolve(self, t: float, positions) -> list[PathChange]:
+        p = self.params
+        co = self.co
+        ids = [rid for rid in co._robots if rid in positions]
+        if len(ids) == 0:
+            return []
+        P = np.asarray([np.asarray(positions[r], float)[:2] for r in ids])
+        R = np.asarray([co._robots[r].radius for r in ids])
+        idle = np.asarray([t - self._track[r].t for r in ids])
+        parked = np.asarray([self._parked(r, P[k]) for k, r in enumerate(ids)])
+        jammed = (~parked) & (idle >= p.jam_time)
+        jammed &= np.asarray([not co._robots[r].hold for r in ids])   # queued for a turn: not a jam
+        if not jammed.any():
+            return []
+        still = parked | (idle >= p.still_time)
+        prio = np.where(parked, -1.0, idle)
+        changes: list[PathChange] = []
+        taken: list[np.ndarray] = [a.pocket for a in self._aside.values()]
+        order = sorted(np.flatnonzero(jammed), key=lambda k: (-prio[k], ids[k]))
+        moved: set[int] = set()
+        for k in order:
+            if k in moved:
+                continue
+            band = self._band(ids[k], P[k])
+            d_band = _dist_to_polyline(P, band)
+            block = (d_band < R + R[k] + p.gap) & still
+            block[k] = False
+            blockers = np.flatnonzero(block)
+            if len(blockers) == 0:
+                tr = self._track[ids[k]]
+                if t - tr.t_restart >= p.jam_time:
+                    tr.t_restart = t
+                    ch = self._replan(ids[k], P[k], t)
+                    if ch is not None:
+                        self.restarts += 1
+                        changes.append(ch)
+                continue
+            for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
+                if b in moved or prio[b] >= prio[k] or not self._movable(ids[b]):
+                    continue
+                q = self._pocket(b, k, P, R, band, taken)
+                if q is None:
+                    continue
+                taken.append(q)
+                moved.add(b)
+                changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b])))
+        return changes
+
+    def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
+        """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
+        rb = self.co._robots[rid]
+        path = rb.path if len(rb.path) >= 2 else rb.route
+        pts = [pos]
+        left = self.params.look_ahead
+        # from the path point nearest the robot on
+        if len(path) >= 2:
+            k0 = int(np.argmin(np.hypot(*(path - pos).T)))
+            k0 = min(k0 + 1, len(path) - 1) if np.hypot(*(path[k0] - pos)) < 0.3 else k0
+            for q in path[k0:]:
+                seg = float(np.hypot(*(q - pts[-1])))
+                if seg >= left:
+                    pts.append(pts[-1] + (q - pts[-1]) * (left / max(seg, 1e-9)))
+                    break
+                pts.append(q)
+                left -= seg
+        return np.asarray(pts)
+
+    def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
+                taken: list[np.ndarray]) -> np.ndarray | None:
+        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
+        p = self.params
+        co = self.co
+        grid = co.grid
+        here = P[b]
+        ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+        cand = np.concatenate([here + r * np.column_stack([np.cos(ang), np.sin(ang)])
+                               for r in p.pocket_radii])
+        df = grid.distance_field()
+        cells = grid.world_to_cells(cand)
+        inside = ((cells[:, 0] >= 0) & (cells[:, 0] < grid.width) & (cells[:, 1] >= 0)
+                  & (cells[:, 1] < grid.height))
+        room = np.zeros(len(cand), bool)
+        ci = cells[inside]
+        room[inside] = df[ci[:, 1], ci[:, 0]] > R[b] + p.wall_clearance
+        label = co.pm.label
+        room[inside] &= label[ci[:, 1], ci[:, 0]] == 0          # never into a passage
+        room &= _dist_to_polyline(cand, band) >= R[b] + R[k] + p.gap + 0.1
+        others = np.delete(P, b, axis=0)
+        r_o = np.delete(R, b)
+        if len(others):
+            dd = np.hypot(*(cand[:, None, :] - others[None, :, :]).transpose(2, 0, 1))
+            room &= (dd >= R[b] + r_o[None, :] + p.gap).all(axis=1)
+        if taken:
+            dt = np.hypot(*(cand[:, None, :] - np.asarray(taken)[None, :, :]).transpose(2, 0, 1))
+            room &= (dt >= 2 * R[b] + p.gap).all(axis=1)
+        d_k = float(np.hypot(*(here - P[k])))
+        room &= np.hypot(*(cand - P[k]).T) >= d_k
+        for j in np.flatnonzero(room)[np.argsort(np.hypot(*(cand[room] - here).T), kind="stable")]:
+            q = cand[j]
+            seg = np.asarray([here, q])
+            if _dist_to_polyline(P[k][None, :], seg)[0] < min(d_k, R[b] + R[k] + p.gap) - 1e-6:
+                continue
+            if segment_clear(grid, here, q, blocked=co._blocked):
+                return q
+        return None
+
+    def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
+              parked: bool) -> PathChange:
+        from planning.traffic.coordinator import PathChange
+
+        rb = self.co._robots[rid]
+        path = np.vstack([pos, q])
+        rb.path, rb.hold = path, True
+        self._aside[rid] = _Aside(for_robot, q.copy(), float(np.hypot(*(p_for - q))), t, parked)
+        self.asides += 1
+        return PathChange(rid, path, True)
+
+
+def _dist_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance [m] from each point (N, 2) to the polyline (M, 2) (a point if M = 1)."""
+    pts = np.asarray(pts, float).reshape(-1, 2)
+    line = np.asarray(line, float).reshape(-1, 2)
+    if len(line) == 1:
+        return np.hypot(*(pts - line[0]).T)
+    a, b = line[:-1], line[1:]
+    e = b - a
+    ee = np.einsum("ij,ij->i", e, e)
+    f = np.einsum("nmj,mj->nm", pts[:, None, :] - a[None], e) / np.where(ee > 0, ee, 1.0)
+    f = np.clip(f, 0.0, 1.0)
+    q = a[None] + f[..., None] * e[None]
+    return np.hypot(*(q - pts[:, None, :]).transpose(2, 0, 1)).min(axis=1)
