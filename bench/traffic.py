@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
-from planning.scenario import RobotSpec, Scenario, load_scenario
+from planning.scenario import ObstacleSpec, RobotSpec, Scenario, load_scenario
 from planning.simulate import SIM_STATES, run_scenarios
 from planning.traffic.instances import (
     RADIUS,
@@ -63,6 +63,7 @@ ONESHOT = {
 }
 PASSAGE_INSTANCES = ("corridor 4+4", "doors 16", "ring 6")
 PROGRESS_M, DEADLOCK_S = 0.5, 30.0
+OBSTACLE_RADIUS, OBSTACLE_SPEED = 0.3, 0.5   # [m], [m/s]: bench.crowd's obstacles
 
 
 def _xy(p) -> tuple[float, float]:
@@ -189,21 +190,47 @@ def oneshot_rows(names: list[str], time_limit: float) -> list[dict[str, Any]]:
 
 
 def lifelong_world(name: str):
+    """The lifelong map: ``warehouse`` (bundled) or the narrow-aisle warehouse (any other name)."""
+    return lifelong_map(name)[0]
+
+
+def lifelong_map(name: str):
+    """(grid, obstacle lanes) of a lifelong map: the demo's four lanes on the bundled warehouse, the
+    generated warehouse's cross-aisle lanes on the narrow one (`planning.warehouse.Warehouse.lanes`)."""
     from planning.maps import load_map
     from planning.traffic.instances import WAREHOUSE
     from planning.warehouse import generate_warehouse
+    from service.commands.demo import WAREHOUSE_LANES
 
     if name == "warehouse":
-        return load_map(str(WAREHOUSE))
-    return generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid
+        return load_map(str(WAREHOUSE)), tuple(WAREHOUSE_LANES)
+    w = generate_warehouse(1, aisle_width=0.9, cross_aisles=3)
+    return w.grid, tuple(w.lanes)
 
 
-def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -> dict[str, Any]:
+def lifelong_obstacles(lanes, k: int, speed: float = OBSTACLE_SPEED) -> tuple[ObstacleSpec, ...]:
+    """``k`` moving obstacles (discs of 0.3 m, ``speed`` [m/s]) walking the aisles: obstacle j patrols
+    lane j mod L back and forth, the second round of lanes the other way (as `bench.crowd`)."""
+    if k and not lanes:
+        raise ValueError("this map has no obstacle lanes")
+    out = []
+    for j in range(k):
+        lane = lanes[j % len(lanes)]
+        lane = lane if (j // len(lanes)) % 2 == 0 else lane[::-1]
+        a, b = (tuple(map(float, q)) for q in lane)
+        out.append(ObstacleSpec(f"o{j + 1}", OBSTACLE_RADIUS, waypoints=(a, b), speed=speed, loop=True))
+    return tuple(out)
+
+
+def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
+                 obstacles: tuple[ObstacleSpec, ...] = ()) -> dict[str, Any]:
+    """One lifelong run: ``n`` robots, a new random goal on every arrival, ``duration`` simulated s, with
+    ``obstacles`` (`lifelong_obstacles`). Returns the row's figures (see the module docstring)."""
     rng = np.random.default_rng(seed)
     starts = random_points(grid, n, rng)
     first = random_points(grid, n, rng)
     robots = tuple(RobotSpec(f"r{k:03d}", _xy(starts[k]), _xy(first[k]), SPEED, RADIUS) for k in range(n))
-    sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots)
+    sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots, tuple(obstacles))
     pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
     goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}
     done: dict[str, int] = {r.id: 0 for r in robots}
@@ -225,6 +252,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
     wall = time.perf_counter() - t0
     log = res.log
     dead = dead_nowait = 0
+    stuck_at: list[dict[str, Any]] = []   # robots stuck outside a queue: who, since when, where
     waiting_code = SIM_STATES.index("waiting")
     stride = max(1, int(round(1.0 / sc.dt)))
     for q, rid in enumerate(log.robot_ids):
@@ -236,38 +264,66 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int) -
         gp = np.asarray([g[1] for g in gl])[k]
         d = np.hypot(*(ps - gp).T)
         waiting = log.state[::stride, q] == waiting_code
-        last_t, ref, worst, worst_nw, nw = 0.0, d[0], 0.0, 0.0, 0.0
+        last_t, ref, worst, worst_nw, nw, where = 0.0, d[0], 0.0, 0.0, 0.0, None
         for j in range(1, len(ts)):
             nw += 0.0 if waiting[j] else ts[j] - ts[j - 1]
             if k[j] != k[j - 1] or d[j] <= ref - PROGRESS_M:   # a task done, or 0.5 m closer
+                if nw > worst_nw:
+                    where = (float(last_t), _xy(ps[j - 1]))
                 worst, worst_nw = max(worst, ts[j] - last_t), max(worst_nw, nw)
                 last_t, ref, nw = ts[j], d[j], 0.0
         if d[-1] > 0.3:
+            if nw > worst_nw:
+                where = (float(last_t), _xy(ps[-1]))
             worst, worst_nw = max(worst, ts[-1] - last_t), max(worst_nw, nw)
         dead += worst > DEADLOCK_S
         dead_nowait += worst_nw > DEADLOCK_S
+        if worst_nw > DEADLOCK_S and where is not None:
+            stuck_at.append({"robot": rid, "since_s": where[0], "stuck_s": float(worst_nw),
+                             "at": [round(v, 2) for v in where[1]]})
     tasks = sum(done.values())
     return {"robots": n, "coordination": coordination, "tasks": tasks,
             "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
-            "deadlocked": dead, "stuck_not_waiting": dead_nowait,
+            "deadlocked": dead, "stuck_not_waiting": dead_nowait, "stuck_at": stuck_at,
             "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
+            **_obstacle_contacts(sc, log),
             "min_tasks": min(done.values()),
             "task_gaps_s": np.diff([0.0, *sorted(done_t), res.sim_time]).tolist(), "sim_s": res.sim_time,
             "wall_s": wall,
             "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
                               if res.coordination else None),
             "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))
-                            if res.coordination else None)}
+                            if res.coordination else None),
+            "asides": res.coordination.get("asides") if res.coordination else None,
+            "restarts": res.coordination.get("restarts") if res.coordination else None}
 
 
-def lifelong_rows(sizes: list[int], duration: float, seed: int) -> list[dict[str, Any]]:
+def _obstacle_contacts(sc: Scenario, log) -> dict[str, int]:
+    """Robot-obstacle contacts, split as `bench.crowd` does: unavoidable when no controller could have
+    escaped the obstacle's last straight run (`bench.crowd.unavoidable`)."""
+    from bench.crowd import unavoidable
+    from planning.metrics import obstacle_contacts
+
+    avoid = unavoid = 0
+    for q, m, k in obstacle_contacts(log) if len(log.track_ids) else ():
+        if unavoidable(log, q, m, k, sc.robots[q].max_speed):
+            unavoid += 1
+        else:
+            avoid += 1
+    return {"obstacle_contacts": avoid, "obstacle_contacts_unavoidable": unavoid}
+
+
+def lifelong_rows(sizes: list[int], duration: float, seed: int, obstacles: int = 0,
+                  maps: tuple[str, ...] = ("warehouse", "narrow 0.9 m aisles")) -> list[dict[str, Any]]:
     rows = []
-    for world in ("warehouse", "narrow 0.9 m aisles"):
-        grid = lifelong_world(world)
+    for world in maps:
+        grid, lanes = lifelong_map(world)
+        obs = lifelong_obstacles(lanes, obstacles)
         for n in sizes:
             for coord in (True, False):
-                rows.append({"map": world, **lifelong_run(grid, n, duration, coord, seed)})
+                rows.append({"map": world, "obstacles": len(obs),
+                             **lifelong_run(grid, n, duration, coord, seed, obs)})
     return rows
 
 
@@ -279,6 +335,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robots", default="10,30,60", help="lifelong fleet sizes (default 10,30,60)")
     ap.add_argument("--duration", type=float, default=120.0, help="lifelong simulated seconds (default 120)")
     ap.add_argument("--full", action="store_true", help="lifelong runs of 30 simulated minutes")
+    ap.add_argument("--obstacles", type=int, default=0,
+                    help="lifelong: moving obstacles walking the aisles (default 0)")
+    ap.add_argument("--maps", default="warehouse,narrow",
+                    help="lifelong maps, comma-separated: warehouse, narrow (default both)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--time-limit", type=float, default=60.0, help="peers' solve budget [s] (default 60)")
     add_json_argument(ap)
@@ -293,6 +353,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--robots must be comma-separated integers, got {args.robots!r}")
     if any(n < 1 for n in sizes) or not (args.duration > 0):
         ap.error("--robots must be >= 1 and --duration > 0")
+    if args.obstacles < 0:
+        ap.error(f"--obstacles must be >= 0, got {args.obstacles}")
+    maps = [m.strip() for m in args.maps.split(",") if m.strip()]
+    if not maps or any(m not in ("warehouse", "narrow") for m in maps):
+        ap.error(f"--maps: choose from warehouse, narrow; got {args.maps!r}")
+    maps = tuple("narrow 0.9 m aisles" if m == "narrow" else m for m in maps)
     duration = 1800.0 if args.full else args.duration
     out: dict[str, Any] = {"duration_s": duration}
     tables = []
@@ -304,11 +370,12 @@ def main(argv: list[str] | None = None) -> int:
                                           "coord_total_ms", "waited"],
                                    title="one-shot (lodestar: simulated; peers: MAPF, coarse cells)"))
     if args.only != "oneshot":
-        rows = lifelong_rows(sizes, duration, args.seed)
+        rows = lifelong_rows(sizes, duration, args.seed, args.obstacles, maps)
         out["lifelong"] = rows
-        tables.append(format_table(rows, ["map", "robots", "coordination", "tasks_per_min", "tasks",
-                                          "min_tasks", "deadlocked", "stuck_not_waiting", "robot_contacts",
-                                          "wall_contacts", "goal_p99_ms",
+        tables.append(format_table(rows, ["map", "robots", "obstacles", "coordination", "tasks_per_min",
+                                          "tasks", "min_tasks", "deadlocked", "stuck_not_waiting",
+                                          "robot_contacts", "wall_contacts", "obstacle_contacts",
+                                          "obstacle_contacts_unavoidable", "asides", "goal_p99_ms",
                                           "update_p99_ms", "wall_s"],
                                    title=f"lifelong tasks, {duration:.0f} simulated s"))
     emit(out, "\n\n".join(tables), args.json)

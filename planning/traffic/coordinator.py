@@ -163,8 +163,8 @@ class Coordinator:
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
         self.clear_distance = (self.params.clear_distance if self.params.clear_distance is not None
                                else 2 * r + 0.1)
-        from planning.traffic.jams import JamRule   # crowd jams on open floor (PIBT's rule), one pure rule
-        self.jams: JamRule | None = JamRule(self)
+        from planning.traffic.jams import JamRule
+        self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
 
     # ------------------------------------------------------------------ robots
     @property

@@ -72,7 +72,11 @@ class SimTraffic:
                 self.waited.add(rid)
 
     def summary(self) -> dict[str, Any]:
-        """``goal_ms`` and ``update_ms`` (arrays of thread CPU ms), ``waits`` (robots ever held) and
-        ``passages`` (how many the map has)."""
+        """``goal_ms`` and ``update_ms`` (arrays of thread CPU ms), ``waits`` (robots ever held),
+        ``passages`` (how many the map has), ``asides`` (pockets the jam rule gave, `planning.traffic.jams`)
+        and ``restarts`` (routes it re-planned for jammed robots nobody blocked)."""
+        jams = self.co.jams
         return {"goal_ms": np.asarray(self.goal_ms), "update_ms": np.asarray(self.update_ms),
-                "waits": len(self.waited), "passages": len(self.co.passages)}
+                "waits": len(self.waited), "passages": len(self.co.passages),
+                "asides": jams.asides if jams is not None else 0,
+                "restarts": jams.restarts if jams is not None else 0}

@@ -1,0 +1,106 @@
+"""Crowd jams on open floor (issue 10, `planning.traffic.jams`): PIBT's rule lifted to the controller.
+
+Unit tests drive a `Coordinator` with positions only (no controller): who is jammed, who steps aside,
+where to, and when it goes back. The lifelong test runs the fleet the way users run it: random tasks,
+two-way aisles, moving obstacles walking the aisles (simulated time, `bench.traffic.lifelong_run`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planning.scenario import grid_from_rects
+from planning.traffic.coordinator import Coordinator
+from planning.traffic.jams import JamParams, _dist_to_polyline
+
+R = 0.25
+
+
+def _open_floor(w: float = 12.0, h: float = 8.0):
+    t = 0.2
+    return grid_from_rects(w, h, 0.05, rects=[[0, 0, w, t], [0, h - t, w, h], [0, 0, t, h], [w - t, 0, w, h]])
+
+
+def _feed(co: Coordinator, pos: dict, t0: float, t1: float, dt: float = 0.5) -> list:
+    out, t = [], t0
+    while t <= t1 + 1e-9:
+        out += co.update(t, pos)
+        t += dt
+    return out
+
+
+def test_a_parked_robot_steps_aside_for_a_jammed_one_and_goes_back():
+    g = _open_floor()
+    co = Coordinator(g, R)
+    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
+    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    jp = JamParams()
+    early = _feed(co, pos, 0.0, jp.jam_time - 1.0)
+    assert early == []                                  # not jammed yet
+    ch = _feed(co, pos, jp.jam_time - 0.5, jp.jam_time + 0.5)
+    assert [c.robot for c in ch] == ["p"] and ch[0].hold
+    pocket = ch[0].path[-1]
+    assert co.holding("p") and co.jams.aside("p") == "a"
+    band = np.array([[2.45, 4.0], [4.45, 4.0]])
+    assert _dist_to_polyline(pocket[None], band)[0] >= 2 * R + jp.gap   # out of a's way
+    assert g.distance_field()[tuple(g.world_to_cells(pocket[None])[0][::-1])] > R + jp.wall_clearance
+    assert np.hypot(*(pocket - pos["a"])) >= np.hypot(*(pos["p"] - pos["a"]))   # not towards a
+    # p reaches its pocket, a drives by: p gets its route back to its goal
+    pos = {"a": np.array([6.0, 4.0]), "p": pocket}
+    back = _feed(co, pos, jp.jam_time + 1.0, jp.jam_time + 2.0)
+    assert [c.robot for c in back] == ["p"] and not back[0].hold
+    assert np.allclose(back[0].path[-1], [3.0, 4.0]) and not co.holding("p")
+
+
+def test_the_longer_jammed_robot_has_priority_and_nobody_else_moves():
+    """Two robots nose to nose: the one jammed longer keeps its way, the other steps aside (PIBT)."""
+    co = Coordinator(_open_floor(), R)
+    co.set_goal("a", [[4.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    _feed(co, {"a": np.array([4.0, 4.0])}, 0.0, 2.0)     # a has stood still 2 s longer
+    co.set_goal("b", [[4.6, 4.0], [1.0, 4.0]], t=2.0, max_speed=0.5)
+    pos = {"a": np.array([4.0, 4.0]), "b": np.array([4.6, 4.0])}
+    ch = _feed(co, pos, 2.5, 9.0)
+    assert [c.robot for c in ch] == ["b"], ch            # b, jammed for less time, makes room
+    assert co.jams.aside("b") == "a" and co.jams.aside("a") is None
+
+
+def test_robots_queued_for_a_passage_are_never_sent_to_a_pocket():
+    """A robot holding at a passage's wait point is the turn table's, not the jam rule's."""
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    co = Coordinator(g, R)
+    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
+    assert b.hold and co.waiting("b")
+    pos = {"a": np.array([3.0, 2.0]), "b": np.asarray(b.path[-1])}
+    _feed(co, pos, 0.0, 20.0)
+    assert co.jams.aside("b") is None and co.waiting("b")
+
+
+def test_a_jammed_robot_nobody_blocks_gets_its_route_again():
+    co = Coordinator(_open_floor(), R)
+    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    pos = {"a": np.array([5.0, 6.5])}                      # pushed off its route, standing still
+    ch = _feed(co, pos, 0.0, 7.0)
+    assert [c.robot for c in ch] == ["a"] and not ch[0].hold
+    assert np.allclose(ch[0].path[0], pos["a"], atol=0.1) and np.allclose(ch[0].path[-1], [10.0, 4.0])
+    assert co.jams.restarts == 1
+
+
+@pytest.mark.parametrize("obstacles", [2])
+def test_lifelong_two_way_aisles_with_moving_obstacles_keep_flowing(obstacles):
+    """16 robots, random tasks, a 24 x 14 m warehouse with two-way 2.5 m aisles, obstacles walking the
+    cross aisles: tasks keep being completed, no contact of any kind, nobody starved or stuck."""
+    from bench.traffic import lifelong_obstacles, lifelong_run
+    from planning.warehouse import generate_warehouse
+
+    w = generate_warehouse(2, width=24, height=14, cross_aisles=1, min_block=3.0)
+    obs = lifelong_obstacles(w.lanes, obstacles)
+    row = lifelong_run(w.grid, 16, 150.0, True, seed=2, obstacles=obs)
+    assert row["robot_contacts"] == 0 and row["wall_contacts"] == 0, row
+    assert row["obstacle_contacts"] == 0 and row["obstacle_contacts_unavoidable"] == 0, row
+    assert row["stuck_not_waiting"] == 0, row["stuck_at"]
+    assert row["min_tasks"] >= 1, row                    # no robot starved
+    assert row["tasks"] >= 30, row
+    assert max(row["task_gaps_s"]) < 30.0, row           # tasks keep being completed
