@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy import ndimage
 
 from planning.guidance import plan_waypoints
 from planning.waypoints import segment_clear
@@ -83,6 +84,10 @@ class JamParams:
         pocket was given (1.0), or out of sight of it: the blocker returns to its route.
     hold_time : float
         Longest hold in a pocket (12 s).
+    passage_distance : float
+        Robots closer than this to a passage (its narrow cells) are neither sent to a pocket nor
+        re-planned, and no pocket is this close to one (1.0): mouths and wait points are the turn
+        table's (`planning.traffic.coordinator`).
     period : float
         The rule runs at most this often (0.5 s); the coordinator's update may run every tick.
     """
@@ -97,6 +102,7 @@ class JamParams:
     pocket_radii: tuple[float, ...] = (0.6, 0.9, 1.2, 1.6, 2.0, 2.4)
     pass_distance: float = 1.0
     hold_time: float = 12.0
+    passage_distance: float = 1.0
     period: float = 0.5
 
 
@@ -138,6 +144,10 @@ class JamRule:
         self._track: dict[str, _Track] = {}
         self._aside: dict[str, _Aside] = {}
         self._t_last = -np.inf
+        label = co.pm.label
+        # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
+        self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution
+                            if (label != 0).any() else np.full(label.shape, np.inf))
         self.asides = 0      # pockets given (counted for the benchmarks)
         self.restarts = 0    # routes re-planned for jammed robots nobody blocked
 
@@ -182,6 +192,15 @@ class JamRule:
     def _movable(self, rid: str) -> bool:
         rb = self.co._robots[rid]
         return not (rb.granted or rb.t_req is not None or rb.hold or rid in self._aside)
+
+    def _off_passages(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) bool: points at least ``passage_distance`` from every passage (off the map: False)."""
+        grid = self.co.grid
+        c = grid.world_to_cells(pts)
+        ok = (c[:, 0] >= 0) & (c[:, 0] < grid.width) & (c[:, 1] >= 0) & (c[:, 1] < grid.height)
+        out = np.zeros(len(c), bool)
+        out[ok] = self._to_passage[c[ok, 1], c[ok, 0]] >= self.params.passage_distance
+        return out
 
     def _parked(self, rid: str, pos: np.ndarray) -> bool:
         rb = self.co._robots[rid]
@@ -242,6 +261,7 @@ class JamRule:
         if not jammed.any():
             return []
         still = parked | (idle >= p.still_time)
+        free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         changes: list[PathChange] = []
         taken: list[np.ndarray] = [a.pocket for a in self._aside.values()]
@@ -257,7 +277,7 @@ class JamRule:
             blockers = np.flatnonzero(block)
             if len(blockers) == 0:
                 tr = self._track[ids[k]]
-                if t - tr.t_restart >= p.jam_time:
+                if free[k] and t - tr.t_restart >= p.jam_time:
                     tr.t_restart = t
                     ch = self._replan(ids[k], P[k], t)
                     if ch is not None:
@@ -265,7 +285,7 @@ class JamRule:
                         changes.append(ch)
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
-                if b in moved or prio[b] >= prio[k] or not self._movable(ids[b]):
+                if b in moved or prio[b] >= prio[k] or not free[b] or not self._movable(ids[b]):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
@@ -311,8 +331,7 @@ class JamRule:
         room = np.zeros(len(cand), bool)
         ci = cells[inside]
         room[inside] = df[ci[:, 1], ci[:, 0]] > R[b] + p.wall_clearance
-        label = co.pm.label
-        room[inside] &= label[ci[:, 1], ci[:, 0]] == 0          # never into a passage
+        room &= self._off_passages(cand)                        # never into or near a passage
         room &= _dist_to_polyline(cand, band) >= R[b] + R[k] + p.gap + 0.1
         others = np.delete(P, b, axis=0)
         r_o = np.delete(R, b)
