@@ -24,10 +24,15 @@ passage 5-15 m long), each robot getting
 a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` simulated seconds
 (default 120; ``--full``: 1800), coordination on and off: tasks per minute, deadlocked robots (no
 progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same not counting the time
-in state ``waiting``, i.e. stuck rather than queued), contacts (robot-robot and wall).
+in state ``waiting``, i.e. stuck rather than queued; ``stuck_at`` in the JSON says who, since when and
+where), contacts (robot-robot and wall), and the pockets the jam rule gave (``asides``,
+`planning.traffic.jams`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m at 0.5 m/s, as
+`bench.crowd`'s) walking the aisles back and forth (the demo's lanes on the bundled warehouse, the cross
+aisles on the narrow one); their contacts with robots are split as `bench.crowd` does into avoidable
+and unavoidable (no controller could have escaped the obstacle's last straight run).
 
     lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full]
-                           [--json [PATH]]
+                           [--obstacles K] [--maps warehouse,narrow] [--json [PATH]]
 """
 
 from __future__ import annotations
