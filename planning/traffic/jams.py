@@ -90,6 +90,8 @@ class JamParams:
         table's (`planning.traffic.coordinator`).
     period : float
         The rule runs at most this often (0.5 s); the coordinator's update may run every tick.
+    restart : bool
+        Re-plan the route of a jammed robot nobody blocks (True).
     """
 
     jam_time: float = 6.0
@@ -104,6 +106,7 @@ class JamParams:
     hold_time: float = 12.0
     passage_distance: float = 1.0
     period: float = 0.5
+    restart: bool = True
 
 
 @dataclass
@@ -166,6 +169,9 @@ class JamRule:
         """Advance to time ``t`` [s] given the positions (id -> (x, y) [m]); returns the paths changed."""
         robots = self.co._robots
         p = self.params
+        if t - self._t_last < p.period:
+            return []
+        self._t_last = t
         for rid in [r for r in self._track if r not in robots]:
             self.forget(rid)
         for rid, rb in robots.items():
@@ -181,9 +187,6 @@ class JamRule:
             d = float(np.hypot(*(pos - tr.goal)))
             if d <= tr.best - p.progress or np.hypot(*(pos - tr.ref)) >= 2 * p.progress:
                 tr.best, tr.ref, tr.t = min(d, tr.best), pos, t
-        if t - self._t_last < p.period:
-            return []
-        self._t_last = t
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
@@ -277,7 +280,7 @@ class JamRule:
             blockers = np.flatnonzero(block)
             if len(blockers) == 0:
                 tr = self._track[ids[k]]
-                if free[k] and t - tr.t_restart >= p.jam_time:
+                if p.restart and free[k] and t - tr.t_restart >= p.jam_time:
                     tr.t_restart = t
                     ch = self._replan(ids[k], P[k], t)
                     if ch is not None:
