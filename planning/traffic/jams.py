@@ -29,10 +29,12 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
 - a jammed robot **nobody** blocks (a controller local minimum, or a robot latched "reached" off its goal)
   gets its route re-planned from where it is, at most every ``jam_time``.
 
-Robots queued or holding for a passage (the coordinator's turns) and robots in a passage are never sent to
-a pocket; they may be the jammed robot others step aside for. The pockets are checked against the static
-map only: moving obstacles remain the local controller's job (its safety layer still filters every
-command, so a pocket never becomes a contact).
+Robots queued, holding or granted for a passage (the coordinator's turns) and robots within
+``passage_distance`` (1 m) of a passage are never sent to a pocket nor re-planned, and no pocket lies that
+close to a passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot
+others step aside for. Pockets are checked against the static map and the robots only: moving obstacles
+remain the local controller's job (its safety layer still filters every command, so a pocket never
+becomes a contact).
 
 Pure and single-threaded; `Coordinator.update` calls `JamRule.step` after its own turns, so the
 simulator (`planning.traffic.sim`) and the node (`service.coordination`) run the same rule.
