@@ -199,6 +199,8 @@ class Coordinator:
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
+        from planning.traffic.jams import JamRule
+        self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
 
     # ------------------------------------------------------------------ robots
     @property
@@ -303,6 +305,8 @@ class Coordinator:
             if rb is not None and rid in positions:
                 self._dirty.discard(rid)
                 changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
+        if self.jams is not None:
+            changes += self.jams.step(t, positions)
         return changes
 
     # ------------------------------------------------------------------ queries
