@@ -206,7 +206,7 @@ class IntakeMixin:
         Sweeps the per-robot pose rings once more first, so a pose that arrived since the intake thread's
         last sweep makes this tick (`PoseSubscriptions.drain`)."""
         try:
-            self._poses.drain(time.monotonic(), force=True)
+            self._poses.drain(time.monotonic(), force=True, wildcard=False)
         except Exception as exc:  # a pose must not cost the tick
             self._warn("intake", f"handling a pose failed: {exc!r}")
         with self._lock:
@@ -383,8 +383,9 @@ class PoseSubscriptions:
             with contextlib.suppress(Exception):  # already gone with the session
                 sub.undeclare()
 
-    def drain(self, now: float, *, force: bool = False) -> int:
-        """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``).
+    def drain(self, now: float, *, force: bool = False, wildcard: bool = True) -> int:
+        """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``,
+        without the ``wildcard``'s ring, which the intake thread drains between ticks).
 
         The wildcard's ring is drained by up to `_INTAKE_BATCH` samples a call; the per-robot rings are swept
         once each, at most every `_SWEEP_S` unless ``force`` (those of `quiet` robots only when ``force``).
@@ -394,7 +395,7 @@ class PoseSubscriptions:
             return 0
         got = 0
         wild = self._wild
-        if wild is not None:
+        if wild is not None and wildcard:
             for _ in range(_INTAKE_BATCH):
                 try:
                     sample = wild.try_recv()
