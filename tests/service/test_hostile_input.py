@@ -24,6 +24,9 @@ BIG_FLOAT = "1" + "0" * 400 + ".5"
 HUGE_INT = "7" * 5000  # past Python's int-from-string limit (4300 digits)
 DEEP_JSON = "[" * 100_000 + "]" * 100_000
 MAX_BODY = 4096
+#: CPU seconds (this process, all threads: the app runs in it over ASGITransport) for one answer. CPU
+#: time, not wall time: a quadratic parse burns it however busy the machine, while a loaded machine
+#: (load 14 measured: 1.67 s of wall for 0.3 s of work) only stretches the wall clock.
 BUDGET_S = 1.0
 
 
@@ -178,16 +181,16 @@ CASES = [
 @pytest.mark.parametrize("name, method, path, kwargs, code, needle", CASES, ids=[c[0] for c in CASES])
 async def test_hostile_input_answers_a_small_4xx_json_error_fast(api, name, method, path, kwargs, code,
                                                                  needle):
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     r = await api.request(method.upper(), path, **kwargs)
-    elapsed = time.perf_counter() - t0
+    elapsed = time.process_time() - t0
     assert 400 <= r.status_code < 500, (r.status_code, r.text[:500])
     assert r.headers["content-type"] == "application/json"
     assert len(r.content) <= MAX_BODY, len(r.content)
     body = r.json()
     assert set(body) == {"error", "detail"} and body["error"] == code, body
     assert needle.lower() in body["detail"].lower(), body
-    assert elapsed < BUDGET_S, f"{name}: {elapsed:.2f} s"
+    assert elapsed < BUDGET_S, f"{name}: {elapsed:.2f} CPU s"
 
 
 async def test_the_service_still_works_after_the_barrage(api):
@@ -212,7 +215,7 @@ def test_error_bodies_are_bounded_whatever_the_detail(detail):
 def test_shown_bounds_any_value():
     from planning.errors import shown
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     nested: list = []
     for _ in range(500):
         nested = [nested, "y" * 1000]
@@ -221,4 +224,4 @@ def test_shown_bounds_any_value():
     for value in values:
         assert len(shown(value)) <= 200
     assert shown(10 ** 4000) == "<an integer of 4001 digits>"
-    assert time.perf_counter() - t0 < BUDGET_S
+    assert time.process_time() - t0 < BUDGET_S
