@@ -37,6 +37,7 @@ SCENARIO = {
 }
 
 
+@pytest.mark.exclusive   # failed beside a second xdist worker at load 5 (min_clearance 0.33 vs 0.67 m)
 def test_live_run_matches_the_simulated_run(tmp_path):
     scenario = load_scenario(SCENARIO)
     sim_result = run_scenario(scenario)
