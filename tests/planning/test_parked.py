@@ -31,24 +31,37 @@ def _scenario(grid, parked, start, goal, **params) -> Scenario:
 MAIN_AISLE = ((27.95, 4.85), (22.55, 8.05), (33.75, 4.55))
 
 
+# The controller's own rule (planning.parked) is tested with fleet coordination off: on, the jam rule
+# (planning.traffic.jams) moves the parked robot aside first (the last test).
 def test_a_passer_gets_past_a_robot_parked_beside_its_path(warehouse):
     sc = _scenario(warehouse, *MAIN_AISLE)
-    res = run_scenario(sc)
+    res = run_scenario(sc, coordination=False)
     parked, passer = res.robots
     assert passer.reached, res.final_state
     assert not parked.collided and not passer.collided
     assert passer.min_separation > 0.0 and passer.min_clearance > 0.0
     # it replanned after parked_time without progress (30.5 s), not after stuck_time (37.4 s)
     p = ControllerParams()
-    late = run_scenario(_scenario(warehouse, *MAIN_AISLE, parked_time=p.stuck_time)).robots[1]
+    late = run_scenario(_scenario(warehouse, *MAIN_AISLE, parked_time=p.stuck_time),
+                        coordination=False).robots[1]
     assert late.reached and passer.time_to_goal < late.time_to_goal - 0.5 * (p.stuck_time - p.parked_time)
 
 
 def test_the_deadlock_is_real_without_replanning(warehouse):
     """The same scene with replanning off: the passer never arrives (the test above can fail)."""
-    res = run_scenario(_scenario(warehouse, *MAIN_AISLE, replan=False))
+    res = run_scenario(_scenario(warehouse, *MAIN_AISLE, replan=False), coordination=False)
     assert not res.robots[1].reached
     assert res.final_state[1] == "stuck"
+
+
+def test_with_coordination_the_jam_rule_moves_the_parked_robot_aside_even_without_replanning(warehouse):
+    """Fleet coordination's jam rule (PIBT's priority: the parked robot yields to the jammed one) clears
+    the scene above without the controller's replan, and the parked robot goes back to its goal."""
+    res = run_scenario(_scenario(warehouse, *MAIN_AISLE, replan=False))
+    parked, passer = res.robots
+    assert passer.reached and not passer.collided and not parked.collided
+    assert res.coordination is not None and res.coordination["asides"] >= 1
+    assert parked.reached
 
 
 def _batch(pos, goals, reached_first: bool) -> tuple[RobotBatch, ControllerState]:
