@@ -22,6 +22,8 @@ BENCHMARKS = {
     "scale": ("bench.scale", "1-3 sharded controller workers, 1000-5000 robots: latency, CPU per robot"),
     "crowd": ("bench.crowd", "crowds of 10-100 robots in warehouses: collisions, arrival, delay, step time"),
     "traffic": ("bench.traffic", "passages one robot wide, random goals, lifelong tasks; PIBT, LaCAM peers"),
+    "traffic-live": ("bench.traffic_live", "the traffic instances and lifelong tasks live over Zenoh, beside "
+                     "the simulator"),
     "wire": ("bench.wire", "protocol decode/encode against a plain msgspec Struct and the old json decoder"),
 }
 

@@ -1,0 +1,439 @@
+"""Fleet traffic live (`lodestar bench traffic-live`): the traffic instances through the real stack.
+
+`lodestar bench traffic` runs the instances of issue 10 in the simulator only (simulated time). This
+benchmark runs the same instances through the live loop, in real time, exactly as ``lodestar scenario run
+--live`` does (`clients.live.run_live`): a Zenoh router in this process on a free loopback port, the
+controller node as a ``lodestar controller`` subprocess (the scenario's map as its default map, its rate and
+mode, fleet coordination on), the robots as a spawned `clients.sim_robot.SimFleet` at 1 / dt, goals over
+Zenoh; the recorded ground truth is measured by the simulator's own `planning.simulate.compute_metrics`.
+Each instance also runs in the simulator (same file, coordination on), and the two rows stand side by side.
+
+(a) **One-shot** (`bench.traffic.ONESHOT`: corridor 4+4, doors 16, ring 6, warehouse 25 / 50 / 100,
+narrow aisles 100; robots r = 0.25 m at 0.5 m/s, predictive mode, 20 Hz): success (every robot arrives,
+none touches a wall or another robot), arrived, makespan and sum of costs [s], contacts (robot pairs,
+walls), the **max command gap** (the longest interval between two fresh commands a robot received between
+its first command and its arrival [s]; 1 / rate in the simulator) and the **first move** (goal sent ->
+first non-zero command, the global plan plus the coordinator's answer [s]). Live rows also carry what the
+run measured of its own punctuality: the node's ticks and **missed ticks** (its own count, printed by
+``lodestar controller`` at exit), the robots' process's longest tick gap, the measured slack
+(`clients.live.measured_slack`), why the run was not punctual (`clients.live.punctual`), and the load
+average before and after.
+
+(b) **Lifelong** (``--only lifelong``): ``lodestar fleet --tasks lifelong`` (a subprocess, batched poses,
+random starts and a new random goal at each arrival) against a ``lodestar controller`` subprocess on the
+0.9 m-aisle warehouse of `bench.traffic.lifelong_world` (or the bundled one, or a map file) for
+``--lifelong-duration`` s of real time: tasks per minute, contacts, the fleet's max command gap, and
+robots that went more than 30 s without progress (0.5 m closer to the goal or a task done, from the
+statuses this process hears: ``distance`` and ``goal_id``), with and without the time in state
+``waiting``; beside it the simulator's `bench.traffic.lifelong_run` of the same map, robot count and
+duration (its own seeded tasks, so the figures compare in kind, not run for run).
+
+    lodestar bench traffic-live [--only oneshot|lifelong] [--instances NAME,...] [--no-sim]
+                                [--lifelong-map narrow|warehouse|FILE] [--lifelong-robots 30]
+                                [--lifelong-duration 120] [--json [PATH]]
+
+Real time: the default set takes about 25 minutes (the instances' makespans, 60-400 s each, plus start-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench._report import add_json_argument, emit, format_table
+from planning.scenario import Scenario, load_scenario
+
+__all__ = ["INSTANCES", "lifelong_live", "main", "measure", "oneshot_live", "scenario_doc", "short_corridor"]
+
+#: ``lodestar controller``'s last line: "lodestar controller: T ticks, M missed deadlines, ..."
+_TICKS_RE = re.compile(r"(\d+) ticks, (\d+) missed deadlines")
+
+#: A robot without progress for this long [s] counts as deadlocked (issue 10), as in `bench.traffic`.
+DEADLOCK_S = 30.0
+PROGRESS_M = 0.5
+
+
+def short_corridor(per_room: int = 1) -> dict[str, Any]:
+    """The smallest instance (for the smoke test, not in the default set): two 3 x 3.5 m rooms joined by
+    a 1.5 m corridor 0.9 m wide (y 1.3-2.2 m), ``per_room`` robots of r = 0.25 m in each room swap rooms."""
+    from planning.traffic.instances import RADIUS, SPEED
+
+    w, h, lo, hi = 7.5, 3.5, 1.3, 2.2
+    rects = [[0, 0, w, 0.2], [0, h - 0.2, w, h], [0, 0, 0.2, h], [w - 0.2, 0, w, h],
+             [3.0, 0, 4.5, lo], [3.0, hi, 4.5, h]]
+    spots = [(2.0, 1.75), (1.0, 0.9), (1.0, 2.6)][:per_room]
+    robots = []
+    for k, (x, y) in enumerate(spots):
+        for rid, s, g in ((f"w{k}", (x, y), (w - x, y)), (f"e{k}", (w - x, y), (x, y))):
+            robots.append({"id": rid, "start": list(s), "goal": list(g), "max_speed": SPEED,
+                           "radius": RADIUS})
+    return {"name": f"traffic: short corridor ({per_room} + {per_room} robots, 1.5 m x 0.9 m)", "dt": 0.05,
+            "duration": 90, "controller": {"mode": "predictive", "rate_hz": 20},
+            "map": {"width": w, "height": h, "resolution": 0.05, "rects": rects}, "robots": robots}
+
+
+def _instances() -> dict[str, Callable[[], Any]]:
+    from bench.traffic import ONESHOT
+
+    return {**ONESHOT, "short corridor 1+1": short_corridor}
+
+
+#: Instance name -> maker (a scenario dict or a `Scenario`); the default set is `bench.traffic.ONESHOT`'s.
+INSTANCES: tuple[str, ...] = ("corridor 4+4", "doors 16", "ring 6", "warehouse 25", "warehouse 50",
+                              "warehouse 100", "narrow aisles 100")
+
+
+def scenario_doc(name: str, work: Path) -> dict[str, Any]:
+    """The scenario JSON object of instance ``name`` (a generated map is written to ``work`` as JSON and
+    referenced by ``map_file``, so the live controller plans on the same cells)."""
+    from planning.maps import grid_to_json
+
+    made = _instances()[name]()
+    if not isinstance(made, Scenario):
+        return made
+    sc = made
+    path = work / (re.sub(r"\W+", "-", name) + "-map.json")
+    path.write_text(json.dumps(grid_to_json(sc.grid)))
+    robots = [{"id": r.id, "start": [float(r.start[0]), float(r.start[1])],
+               "goal": [float(r.goal[0]), float(r.goal[1])], "max_speed": float(r.max_speed),
+               "radius": float(r.radius)} for r in sc.robots]
+    return {"name": sc.name, "dt": sc.dt, "duration": sc.duration,
+            "controller": {"mode": str(sc.mode), "rate_hz": sc.rate_hz}, "map_file": str(path),
+            "robots": robots}
+
+
+# --------------------------------------------------------------------------- measuring a run
+
+
+def measure(res: Any) -> dict[str, Any]:
+    """The figures of one `planning.simulate.ScenarioResult` (simulated or live), measured alike.
+
+    Returns success, arrived, robot-robot contacts (pairs), wall contacts, makespan and sum of costs [s]
+    (None unless all arrived), ``max_cmd_gap_s`` (over robots, the longest interval between two fresh
+    commands from a robot's first command to its arrival or the end [s]) and ``first_move_s`` (over
+    robots, the latest first non-zero command after the goals went out [s])."""
+    ttg = [m.time_to_goal for m in res.robots if m.time_to_goal is not None]
+    lg = res.log
+    gaps, first = [], []
+    for q in range(len(lg.robot_ids)):
+        fresh = np.isfinite(lg.cmd[:, q, 0])
+        reached = res.robots[q].time_to_goal
+        end = len(lg.t) if reached is None else int(np.searchsorted(lg.t, reached, side="right"))
+        ts = lg.t[:end][fresh[:end]]
+        if len(ts) >= 2:
+            gaps.append(float(np.diff(ts).max()))
+        moving = fresh & (np.hypot(np.nan_to_num(lg.cmd[:, q, 0]), np.nan_to_num(lg.cmd[:, q, 1])) > 1e-3)
+        if moving.any():
+            first.append(float(lg.t[int(np.argmax(moving))]))
+    all_in = len(ttg) == len(res.robots)
+    return {"success": bool(res.success), "arrived": sum(m.reached for m in res.robots),
+            "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
+            "wall_contacts": sum(m.wall_collisions for m in res.robots),
+            "makespan_s": max(ttg) if all_in and ttg else None, "soc_s": float(sum(ttg)) if all_in else None,
+            "max_cmd_gap_s": max(gaps) if gaps else None, "first_move_s": max(first) if first else None,
+            "final_states": {str(k): int(v) for k, v in zip(*np.unique(res.final_state, return_counts=True),
+                                                            strict=True)} if len(res.final_state) else {}}
+
+
+def _controller_counts(log_path: Path) -> dict[str, int | None]:
+    """Ticks and missed ticks from ``lodestar controller``'s last line (None if it did not print it)."""
+    try:
+        text = log_path.read_text(errors="replace")
+    except OSError:
+        return {"ticks": None, "missed_ticks": None}
+    found = _TICKS_RE.findall(text)
+    if not found:
+        return {"ticks": None, "missed_ticks": None}
+    ticks, missed = (int(v) for v in found[-1])
+    return {"ticks": ticks, "missed_ticks": missed}
+
+
+def _load() -> float:
+    return round(os.getloadavg()[0], 2)
+
+
+# --------------------------------------------------------------------------- one-shot
+
+
+def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = lambda s: None,
+                 ) -> list[dict[str, Any]]:
+    """Rows for instance ``name``: the simulator's (if ``sim``) and the live run's (see the module
+    docstring). Raises `clients.live.LiveError` if a live process does not come up."""
+    from clients.live import measured_slack, punctual, run_live
+    from planning.simulate import run_scenarios
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="lodestar-traffic-live-") as tmp:
+        work = Path(tmp)
+        doc = scenario_doc(name, work)
+        sc = load_scenario(doc)
+        if sim:
+            t0 = time.perf_counter()
+            res = run_scenarios([sc], coordination=True)[0]
+            rows.append({"instance": name, "run": "simulated", "robots": len(sc.robots), **measure(res),
+                         "wall_s": round(time.perf_counter() - t0, 1)})
+            say(f"{name}: simulated {rows[-1]['arrived']}/{len(sc.robots)} arrived")
+        timing: dict[str, Any] = {}
+        load0, t0 = _load(), time.perf_counter()
+        live = run_live(doc, workdir=work, timing=timing, coordination=True, progress=say)
+        wall = time.perf_counter() - t0
+        counts = _controller_counts(work / "controller.log")
+        slack = timing.get("slack", measured_slack(sc, live))
+        rows.append({"instance": name, "run": "live", "robots": len(sc.robots), **measure(live),
+                     **counts, "robot_tick_gap_max_s": timing.get("robot_gap_max"),
+                     "slack_max_s": max(slack.values()) if slack else 0.0, "not_punctual": punctual(timing),
+                     "load_before": load0, "load_after": _load(), "wall_s": round(wall, 1)})
+        say(f"{name}: live {rows[-1]['arrived']}/{len(sc.robots)} arrived, missed ticks "
+            f"{counts['missed_ticks']}")
+    return rows
+
+
+# --------------------------------------------------------------------------- lifelong
+
+
+class _Progress:
+    """Per robot, the longest time without progress, from the statuses (``distance``, ``goal_id``)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.robots: dict[str, dict[str, Any]] = {}
+        self.waits: dict[str, int] = {}
+
+    def on_status(self, sample: Any) -> None:
+        from clients import protocol as P  # noqa: N812
+
+        try:
+            st = P.Status.decode(bytes(sample.payload.to_bytes()))
+        except P.ProtocolError:
+            return
+        rid = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.feed(rid, time.monotonic(), st.state, st.goal_id, st.distance)
+
+    def feed(self, rid: str, now: float, state: str, goal_id: str | None, distance: float | None) -> None:
+        """One status of ``rid`` received at ``now`` [monotonic s]."""
+        with self.lock:
+            r = self.robots.get(rid)
+            if r is None:
+                r = self.robots[rid] = {"goal": goal_id, "ref": distance, "since": now, "last": now,
+                                        "nowait": 0.0, "worst": 0.0, "worst_nowait": 0.0, "state": state}
+            prev = r["state"]
+            if prev not in ("waiting", "reached"):   # queued for a turn, or parked at its goal: not stuck
+                r["nowait"] += now - r["last"]
+            r["last"], r["state"] = now, state
+            if state == "waiting":
+                self.waits[rid] = self.waits.get(rid, 0) + 1
+            if prev == "reached":   # parked until now: a new stretch starts here
+                r["goal"], r["ref"], r["since"], r["nowait"] = goal_id, distance, now, 0.0
+                return
+            progressed = goal_id != r["goal"] or state == "reached" or (
+                distance is not None and r["ref"] is not None and distance <= r["ref"] - PROGRESS_M)
+            if r["ref"] is None:
+                r["ref"] = distance
+            if progressed:
+                r["worst"] = max(r["worst"], now - r["since"])
+                r["worst_nowait"] = max(r["worst_nowait"], r["nowait"])
+                r["goal"], r["ref"], r["since"], r["nowait"] = goal_id, distance, now, 0.0
+
+    def summary(self, now: float) -> dict[str, Any]:
+        with self.lock:
+            worst, nowait = [], []
+            for r in self.robots.values():
+                open_ = r["state"] != "reached"          # the stretch still running at the end counts too
+                worst.append(max(r["worst"], now - r["since"] if open_ else 0.0))
+                tail = now - r["last"] if r["state"] != "waiting" else 0.0
+                nowait.append(max(r["worst_nowait"], r["nowait"] + tail if open_ else 0.0))
+            return {"robots_heard": len(self.robots),
+                    "deadlocked": int(sum(w > DEADLOCK_S for w in worst)),
+                    "stuck_not_waiting": int(sum(w > DEADLOCK_S for w in nowait)),
+                    "longest_without_progress_s": round(max(worst), 1) if worst else None,
+                    "robots_that_waited": len(self.waits)}
+
+
+def _lifelong_grid(name: str) -> Any:
+    from bench.traffic import lifelong_world
+    from planning.maps import load_map
+
+    if name in ("narrow", "warehouse"):
+        return lifelong_world(name)
+    return load_map(name)
+
+
+def lifelong_live(map_name: str, robots: int, duration: float, *, finish: float = 30.0, seed: int = 0,
+                  sim: bool = True, say: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
+    """Rows of ``lodestar fleet --tasks lifelong`` live and (``sim``) the simulator's lifelong run."""
+    import zenoh
+
+    from clients import protocol as P  # noqa: N812
+    from clients.procs import child_process, controller_command, lodestar_command
+    from clients.zenoh_config import free_port, make_config
+    from planning.maps import grid_to_json
+    from planning.traffic.instances import RADIUS, SPEED
+
+    grid = _lifelong_grid(map_name)
+    label = {"narrow": "narrow 0.9 m aisles"}.get(map_name, map_name)
+    rows = []
+    if sim:
+        from bench.traffic import lifelong_run
+
+        t0 = time.perf_counter()
+        s = lifelong_run(grid, robots, duration, True, seed)
+        rows.append({"map": label, "run": "simulated", "robots": robots, "duration_s": duration,
+                     "tasks": s["tasks"], "tasks_per_min": round(s["tasks_per_min"], 1),
+                     "robot_contacts": s["robot_contacts"], "wall_contacts": s["wall_contacts"],
+                     "deadlocked": int(s["deadlocked"]), "stuck_not_waiting": int(s["stuck_not_waiting"]),
+                     "min_tasks": s["min_tasks"], "max_cmd_gap_s": 0.05,
+                     "wall_s": round(time.perf_counter() - t0, 1)})
+        say(f"lifelong {label} {robots}: simulated {rows[-1]['tasks_per_min']} tasks/min")
+    with tempfile.TemporaryDirectory(prefix="lodestar-traffic-lifelong-") as tmp:
+        work = Path(tmp)
+        map_file = work / "map.json"
+        map_file.write_text(json.dumps(grid_to_json(grid)))
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        watch = _Progress()
+        load0 = _load()
+        fleet_argv = lodestar_command(
+            "fleet", "--connect", endpoint, "--map-file", str(map_file), "--robots", str(robots),
+            "--goals", "random", "--tasks", "lifelong", "--duration", repr(float(duration)),
+            "--finish", repr(float(finish)), "--rate", "20", "--radius", repr(RADIUS),
+            "--max-speed", repr(SPEED), "--seed", str(seed), "--batched", "--json")
+        with open(work / "controller.log", "w") as ctrl_log, \
+                zenoh.open(make_config("router", listen=[endpoint])) as session:
+            sub = session.declare_subscriber(P.STATUS_SUB, watch.on_status)
+            try:
+                with child_process(controller_command([endpoint], rate_hz=20, mode="predictive",
+                                                      default_map=str(map_file), data_dir=work),
+                                   stdout=ctrl_log):
+                    _wait_for_controller(session, 60.0)
+                    say(f"lifelong {label} {robots}: live, fleet for {duration:g} s + {finish:g} s")
+                    t0 = time.perf_counter()
+                    out = subprocess.run(fleet_argv, capture_output=True, text=True,
+                                         timeout=duration + finish + 120, stdin=subprocess.DEVNULL)
+                    wall = time.perf_counter() - t0
+                    stall = watch.summary(time.monotonic())
+            finally:
+                sub.undeclare()
+        counts = _controller_counts(work / "controller.log")
+        try:
+            doc = json.loads(out.stdout)
+        except ValueError:
+            raise RuntimeError(f"lodestar fleet gave no JSON (exit {out.returncode}): "
+                               f"{out.stderr.strip()[-400:]}") from None
+        fs = doc["summary"]
+        tasks = [r.get("tasks_done", 0) for r in doc["robots"]]
+        rows.append({"map": label, "run": "live", "robots": robots, "duration_s": duration,
+                     "tasks": fs["tasks_done"], "tasks_per_min": fs["tasks_per_minute"],
+                     "robot_contacts": fs["collisions"]["robot"], "wall_contacts": fs["collisions"]["wall"],
+                     **stall, "min_tasks": min(tasks) if tasks else None,
+                     "max_cmd_gap_s": fs["max_cmd_gap_s"],
+                     "cmd_latency_p99_ms": fs.get("cmd_latency_p99_ms"),
+                     "contact_robots": [r["id"] for r in doc["robots"] if r.get("collided")],
+                     "dropped_commands": fs.get("dropped_commands"), **counts,
+                     "fleet_exit": out.returncode, "load_before": load0, "load_after": _load(),
+                     "wall_s": round(wall, 1)})
+        say(f"lifelong {label} {robots}: live {fs['tasks_per_minute']} tasks/min, missed ticks "
+            f"{counts['missed_ticks']}")
+    return rows
+
+
+def _wait_for_controller(session: Any, timeout_s: float) -> None:
+    from clients import protocol as P  # noqa: N812
+    from clients.live import LiveError
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if list(session.liveliness().get(P.ALIVE_CONTROLLER_SUB, timeout=1.0)):
+            return
+        time.sleep(0.2)
+    raise LiveError(f"the controller node did not come up within {timeout_s:g} s")
+
+
+# --------------------------------------------------------------------------- CLI
+
+_ONESHOT_COLS = ["instance", "run", "robots", "success", "arrived", "robot_contacts", "wall_contacts",
+                 "makespan_s", "soc_s", "max_cmd_gap_s", "first_move_s", "missed_ticks", "ticks",
+                 "robot_tick_gap_max_s", "load_before", "load_after", "wall_s"]
+_LIFELONG_COLS = ["map", "run", "robots", "duration_s", "tasks_per_min", "tasks", "min_tasks",
+                  "robot_contacts", "wall_contacts", "deadlocked", "stuck_not_waiting",
+                  "longest_without_progress_s", "max_cmd_gap_s", "missed_ticks", "ticks", "load_before",
+                  "load_after"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="lodestar bench traffic-live", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--only", choices=["oneshot", "lifelong"], default=None, help="run one part only")
+    p.add_argument("--instances", default=",".join(INSTANCES), metavar="NAME,...",
+                   help=f"one-shot instances (default all of: {', '.join(INSTANCES)}; "
+                   "also: short corridor 1+1)")
+    p.add_argument("--no-sim", dest="sim", action="store_false", help="skip the simulator's rows")
+    p.add_argument("--lifelong-map", default="narrow", metavar="narrow|warehouse|FILE",
+                   help="lifelong map (default narrow: the 0.9 m-aisle warehouse of bench traffic)")
+    p.add_argument("--lifelong-robots", type=int, default=30, metavar="N",
+                   help="lifelong robots (default 30)")
+    p.add_argument("--lifelong-duration", type=float, default=120.0, metavar="S",
+                   help="lifelong time with new goals [s] (default 120), then --lifelong-finish to finish")
+    p.add_argument("--lifelong-finish", type=float, default=30.0, metavar="S", help="default 30 s")
+    p.add_argument("--seed", type=int, default=0, help="seed of the lifelong tasks (default 0)")
+    add_json_argument(p)
+    args = p.parse_args(argv)
+    known = _instances()
+    names = [n.strip() for n in args.instances.split(",") if n.strip()]
+    bad = [n for n in names if n not in known]
+    if bad:
+        print(f"lodestar bench traffic-live: unknown instance {bad[0]!r} (known: {', '.join(known)})",
+              file=sys.stderr)
+        return 2
+    if args.lifelong_robots < 1 or not args.lifelong_duration > 0 or not args.lifelong_finish >= 0:
+        print("lodestar bench traffic-live: --lifelong-robots must be >= 1, --lifelong-duration > 0 and "
+              "--lifelong-finish >= 0", file=sys.stderr)
+        return 2
+    if args.lifelong_map not in ("narrow", "warehouse") and not Path(args.lifelong_map).is_file():
+        print(f"lodestar bench traffic-live: --lifelong-map: no such file {args.lifelong_map!r}",
+              file=sys.stderr)
+        return 2
+
+    def say(line: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')} load {_load()}] {line}", file=sys.stderr, flush=True)
+
+    started, load0 = time.perf_counter(), _load()
+    oneshot, lifelong, errors = [], [], []
+    if args.only in (None, "oneshot"):
+        for n in names:
+            try:
+                oneshot += oneshot_live(n, sim=args.sim, say=say)
+            except Exception as exc:  # noqa: BLE001 - one instance's failure is reported, the rest still run
+                errors.append(f"{n}: {exc}")
+                say(f"{n}: {exc}")
+    if args.only in (None, "lifelong"):
+        try:
+            lifelong = lifelong_live(args.lifelong_map, args.lifelong_robots, args.lifelong_duration,
+                                     finish=args.lifelong_finish, seed=args.seed, sim=args.sim, say=say)
+        except Exception as exc:  # noqa: BLE001
+            errors.append(f"lifelong: {exc}")
+            say(f"lifelong: {exc}")
+    parts = []
+    if oneshot:
+        parts.append(format_table(oneshot, _ONESHOT_COLS, "One-shot, simulated and live (times [s])"))
+    if lifelong:
+        parts.append(format_table(lifelong, _LIFELONG_COLS, "Lifelong: lodestar fleet --tasks lifelong"))
+    parts += [f"ERROR {e}" for e in errors]
+    emit({"benchmark": "traffic-live", "oneshot": oneshot, "lifelong": lifelong, "errors": errors,
+          "load_before": load0, "load_after": _load(), "loadavg_end": [round(v, 2) for v in os.getloadavg()],
+          "seconds": round(time.perf_counter() - started, 1)}, "\n\n".join(parts), args.json)
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

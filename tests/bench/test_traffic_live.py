@@ -1,0 +1,74 @@
+"""`lodestar bench traffic-live`: the smallest instance through the real stack, and its stall bookkeeping.
+
+The smoke run is the console script end to end (router in the bench process, ``lodestar controller`` and the
+spawned robots, ~20 s of real time for 1 + 1 robots through a 1.5 m corridor 0.9 m wide): both robots take
+turns and arrive in the simulator and live, none touches anything, and the live row carries the node's own
+tick counts and the load. No timing is asserted beyond what the run itself measured.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.traffic_live import DEADLOCK_S, _Progress
+
+LODESTAR = str(Path(sys.executable).with_name("lodestar"))
+
+
+@pytest.mark.timeout(150)
+def test_smallest_instance_simulated_and_live(tmp_path):
+    out = tmp_path / "live.json"
+    r = subprocess.run([LODESTAR, "bench", "traffic-live", "--only", "oneshot", "--instances",
+                        "short corridor 1+1", "--json", str(out)], capture_output=True, text=True,
+                       timeout=140)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["benchmark"] == "traffic-live" and doc["errors"] == [] and doc["lifelong"] == []
+    sim, live = doc["oneshot"]
+    assert (sim["run"], live["run"]) == ("simulated", "live")
+    for row in (sim, live):
+        assert row["instance"] == "short corridor 1+1" and row["robots"] == 2
+        assert row["success"] and row["arrived"] == 2, row
+        assert row["robot_contacts"] == 0 and row["wall_contacts"] == 0, row
+        assert row["makespan_s"] > 0 and row["soc_s"] >= row["makespan_s"], row
+    assert sim["max_cmd_gap_s"] == pytest.approx(0.05, abs=1e-6)   # one command per simulated step
+    # live: at least one period between commands; the node counted its ticks, the run its load
+    assert live["max_cmd_gap_s"] >= 0.04 and live["first_move_s"] is not None, live
+    assert live["ticks"] > 0 and 0 <= live["missed_ticks"] <= live["ticks"], live
+    assert live["load_before"] >= 0 and live["load_after"] >= 0
+    assert live["robot_tick_gap_max_s"] > 0
+    assert "short corridor 1+1" in r.stdout and "live" in r.stdout   # the table
+
+
+def test_unknown_instance_is_one_line_and_exit_2():
+    r = subprocess.run([LODESTAR, "bench", "traffic-live", "--instances", "nowhere 9"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "nowhere 9" in r.stderr
+
+
+def test_stall_bookkeeping_from_statuses():
+    p = _Progress()
+    p.feed("a", 0.0, "navigating", "g1", 10.0)
+    p.feed("a", 20.0, "navigating", "g1", 9.8)        # 0.2 m: not progress
+    p.feed("a", 35.0, "navigating", "g1", 9.4)        # 0.6 m closer after 35 s: a stall of 35 s
+    p.feed("b", 0.0, "navigating", "h1", 8.0)
+    p.feed("b", 1.0, "waiting", "h1", 8.0)
+    p.feed("b", 39.0, "navigating", "h1", 8.0)        # 38 s queued for a turn
+    p.feed("b", 41.0, "navigating", "h1", 7.0)
+    p.feed("c", 0.0, "navigating", "k1", 5.0)
+    p.feed("c", 10.0, "reached", "k1", 0.1)           # arrived: parked, never stalled
+    p.feed("c", 50.0, "reached", "k1", 0.1)
+    p.feed("d", 0.0, "navigating", "m1", 5.0)
+    p.feed("d", 25.0, "navigating", "m2", 12.0)       # a new goal counts as progress
+    s = p.summary(60.0)
+    assert s["robots_heard"] == 4
+    # a: 35 s; b: 41 s, of which 3 s not waiting; d: 35 s open at the end (25 -> 60)
+    assert s["deadlocked"] == 3 and s["stuck_not_waiting"] == 2
+    assert s["longest_without_progress_s"] == pytest.approx(41.0) and s["robots_that_waited"] == 1
+    assert DEADLOCK_S == 30.0
