@@ -22,7 +22,8 @@ average before and after.
 (b) **Lifelong** (``--only lifelong``): ``lodestar fleet --tasks lifelong`` (a subprocess, batched poses,
 random starts and a new random goal at each arrival) against a ``lodestar controller`` subprocess on the
 0.9 m-aisle warehouse of `bench.traffic.lifelong_world` (or the bundled one, or a map file) for
-``--lifelong-duration`` s of real time: tasks per minute, contacts, the fleet's max command gap, and
+``--lifelong-duration`` s of real time: tasks per minute (goals reached within the duration, from the
+statuses; the fleet's own count over duration + finish beside it), contacts, the fleet's max command gap, and
 robots that went more than 30 s without progress (0.5 m closer to the goal or a task done, from the
 statuses this process hears: ``distance`` and ``goal_id``), with and without the time in state
 ``waiting``; beside it the simulator's `bench.traffic.lifelong_run` of the same map, robot count and
@@ -210,6 +211,9 @@ class _Progress:
         self.lock = threading.Lock()
         self.robots: dict[str, dict[str, Any]] = {}
         self.waits: dict[str, int] = {}
+        #: (robot, goal_id) -> when its "reached" status was first heard [monotonic s]
+        self.arrivals: dict[tuple[str, str | None], float] = {}
+        self.first: float | None = None
 
     def on_status(self, sample: Any) -> None:
         from clients import protocol as P  # noqa: N812
@@ -224,6 +228,10 @@ class _Progress:
     def feed(self, rid: str, now: float, state: str, goal_id: str | None, distance: float | None) -> None:
         """One status of ``rid`` received at ``now`` [monotonic s]."""
         with self.lock:
+            if self.first is None:
+                self.first = now
+            if state == "reached":
+                self.arrivals.setdefault((rid, goal_id), now)
             r = self.robots.get(rid)
             if r is None:
                 r = self.robots[rid] = {"goal": goal_id, "ref": distance, "since": now, "last": now,
@@ -245,6 +253,11 @@ class _Progress:
                 r["worst"] = max(r["worst"], now - r["since"])
                 r["worst_nowait"] = max(r["worst_nowait"], r["nowait"])
                 r["goal"], r["ref"], r["since"], r["nowait"] = goal_id, distance, now, 0.0
+
+    def arrived_within(self, seconds: float) -> int:
+        """Goals reached within ``seconds`` of the first status heard."""
+        with self.lock:
+            return 0 if self.first is None else sum(t - self.first <= seconds for t in self.arrivals.values())
 
     def summary(self, now: float) -> dict[str, Any]:
         with self.lock:
@@ -322,6 +335,7 @@ def lifelong_live(map_name: str, robots: int, duration: float, *, finish: float 
                                          timeout=duration + finish + 120, stdin=subprocess.DEVNULL)
                     wall = time.perf_counter() - t0
                     stall = watch.summary(time.monotonic())
+                    in_window = watch.arrived_within(duration)
             finally:
                 sub.undeclare()
         counts = _controller_counts(work / "controller.log")
@@ -333,7 +347,8 @@ def lifelong_live(map_name: str, robots: int, duration: float, *, finish: float 
         fs = doc["summary"]
         tasks = [r.get("tasks_done", 0) for r in doc["robots"]]
         rows.append({"map": label, "run": "live", "robots": robots, "duration_s": duration,
-                     "tasks": fs["tasks_done"], "tasks_per_min": fs["tasks_per_minute"],
+                     "tasks": in_window, "tasks_per_min": round(60.0 * in_window / duration, 1),
+                     "fleet_tasks_done": fs["tasks_done"], "fleet_tasks_per_minute": fs["tasks_per_minute"],
                      "robot_contacts": fs["collisions"]["robot"], "wall_contacts": fs["collisions"]["wall"],
                      **stall, "min_tasks": min(tasks) if tasks else None,
                      "max_cmd_gap_s": fs["max_cmd_gap_s"],
@@ -342,7 +357,7 @@ def lifelong_live(map_name: str, robots: int, duration: float, *, finish: float 
                      "dropped_commands": fs.get("dropped_commands"), **counts,
                      "fleet_exit": out.returncode, "load_before": load0, "load_after": _load(),
                      "wall_s": round(wall, 1)})
-        say(f"lifelong {label} {robots}: live {fs['tasks_per_minute']} tasks/min, missed ticks "
+        say(f"lifelong {label} {robots}: live {rows[-1]['tasks_per_min']} tasks/min, missed ticks "
             f"{counts['missed_ticks']}")
     return rows
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.traffic_live import DEADLOCK_S, _Progress
+from bench.traffic_live import _Progress
 
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
 
@@ -71,4 +71,4 @@ def test_stall_bookkeeping_from_statuses():
     # a: 35 s; b: 41 s, of which 3 s not waiting; d: 35 s open at the end (25 -> 60)
     assert s["deadlocked"] == 3 and s["stuck_not_waiting"] == 2
     assert s["longest_without_progress_s"] == pytest.approx(41.0) and s["robots_that_waited"] == 1
-    assert DEADLOCK_S == 30.0
+    assert p.arrived_within(30.0) == 1 and p.arrived_within(5.0) == 0   # c's one arrival, at 10 s
