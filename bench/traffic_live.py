@@ -188,7 +188,10 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
             say(f"{name}: simulated {rows[-1]['arrived']}/{len(sc.robots)} arrived")
         timing: dict[str, Any] = {}
         load0, t0 = _load(), time.perf_counter()
-        live = run_live(doc, workdir=work, timing=timing, coordination=True, progress=say)
+        # no attraction replay: response_time is not reported here, and the replay (one single-robot step
+        # per command) took minutes after a 50-robot run
+        live = run_live(doc, workdir=work, timing=timing, coordination=True, progress=say,
+                        replay_attraction=False)
         wall = time.perf_counter() - t0
         counts = _controller_counts(work / "controller.log")
         slack = timing.get("slack", measured_slack(sc, live))
@@ -427,7 +430,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.only in (None, "oneshot"):
         for n in names:
             try:
-                oneshot += oneshot_live(n, sim=args.sim, say=say)
+                got = oneshot_live(n, sim=args.sim, say=say)
+                oneshot += got
+                for row in got:   # every row as soon as it is measured (a long run may be cut short)
+                    say("row " + json.dumps(row, default=float))
             except Exception as exc:  # noqa: BLE001 - one instance's failure is reported, the rest still run
                 errors.append(f"{n}: {exc}")
                 say(f"{n}: {exc}")
@@ -435,6 +441,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             lifelong = lifelong_live(args.lifelong_map, args.lifelong_robots, args.lifelong_duration,
                                      finish=args.lifelong_finish, seed=args.seed, sim=args.sim, say=say)
+            for row in lifelong:
+                say("row " + json.dumps(row, default=float))
         except Exception as exc:  # noqa: BLE001
             errors.append(f"lifelong: {exc}")
             say(f"lifelong: {exc}")

@@ -142,7 +142,8 @@ class _Watch:
 def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None = None,
              timeout_s: float | None = None, startup_timeout_s: float = 60.0,
              progress: Callable[[str], None] | None = None, workdir: str | os.PathLike | None = None,
-             timing: dict[str, Any] | None = None, coordination: bool = True) -> ScenarioResult:
+             timing: dict[str, Any] | None = None, coordination: bool = True,
+             replay_attraction: bool = True) -> ScenarioResult:
     """Run a scenario through the live Zenoh loop and measure it like the simulator.
 
     Parameters
@@ -167,6 +168,10 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         ``slack`` (`measured_slack`). See `punctual`.
     coordination : bool
         The controller's fleet traffic coordination (default on; off: ``--no-coordination``).
+    replay_attraction : bool
+        Reconstruct ``SimLog.att`` (for response_time) by replaying every command's pose through a
+        `Controller` (default). Off: ``att`` stays NaN and response_time None; for fleets, where the
+        replay (one single-robot step per command) costs minutes after the run.
 
     Returns
     -------
@@ -295,7 +300,7 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
             with contextlib.suppress(P.ProtocolError):
                 paths[key.rsplit("/", 1)[-1]] = np.asarray(P.PathMsg.decode(payloads[0]).waypoints, float)
         final = [states.get(r.id, "idle") for r in scenario.robots]
-    simlog = _merge(scenario, params, robots_out, obst_out, float(t_go.value), paths)
+    simlog = _merge(scenario, params, robots_out, obst_out, float(t_go.value), paths, replay_attraction)
     metrics = compute_metrics(scenario, simlog, goal_tolerance=params.goal_tolerance)
     final = [s if s in STATES else "navigating" for s in final]
     result = ScenarioResult(scenario.name, params.mode, metrics, final, float(simlog.t[-1]) if len(simlog.t)
@@ -337,7 +342,7 @@ def punctual(timing: Mapping[str, Any]) -> list[str]:
 
 
 def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_go: float,
-           paths: dict[str, np.ndarray]) -> SimLog:
+           paths: dict[str, np.ndarray], replay: bool = True) -> SimLog:
     """The `SimLog` of a live run: robot ticks after "go" as samples, everything else put onto them."""
     ids = [r.id for r in scenario.robots]
     col = [robots_out["ids"].index(rid) for rid in ids]
@@ -378,13 +383,14 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
         if not entries:
             continue
         # Replay the poses each command answered through the same controller, for the attraction alone.
-        replay = Controller(params, scenario.grid)
+        replayer = Controller(params, scenario.grid) if replay else None
         spec = scenario.robots[q]
-        replay.set_robot(rid, radius=spec.radius, max_speed=spec.max_speed, kinematics=spec.kinematics)
         path = paths.get(rid)
-        if path is not None and len(path):
-            replay.set_path(rid, path)
-        by_stamp = {float(w): rows[k, q] for k, w in enumerate(walls)}
+        if replayer is not None:
+            replayer.set_robot(rid, radius=spec.radius, max_speed=spec.max_speed, kinematics=spec.kinematics)
+            if path is not None and len(path):
+                replayer.set_path(rid, path)
+        by_stamp = {float(w): rows[k, q] for k, w in enumerate(walls)} if replay else {}
         dt_ctrl = 1.0 / scenario.rate_hz
         code = code_of["navigating"]
         for wall, vx, vy, _v, _w, pose_t, st in entries:
@@ -393,8 +399,8 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
                 continue
             cmd[k, q] = (vx, vy)
             pose = by_stamp.get(float(pose_t))
-            if pose is not None and path is not None and len(path):
-                out = replay.step(float(pose_t) - t_go, {rid: pose}, Tracks.empty(), dt_ctrl)
+            if replayer is not None and pose is not None and path is not None and len(path):
+                out = replayer.step(float(pose_t) - t_go, {rid: pose}, Tracks.empty(), dt_ctrl)
                 att[k, q] = out.f_att[0]
             code = code_of.get(st, code) if st else code
             state[k:, q] = code
