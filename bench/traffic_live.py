@@ -148,6 +148,41 @@ def measure(res: Any) -> dict[str, Any]:
                                                             strict=True)} if len(res.final_state) else {}}
 
 
+def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, Any]]:
+    """Every wall contact's onset (clearance < 0, as `planning.metrics`) in run ``res`` of ``sc``, at most
+    ``limit``: robot, time [s], depth [m] and duration [s], speed [m/s], whether it is inside a passage,
+    the age of the robot's newest command [s] and the largest gap between fresh commands in the 2 s before."""
+    from planning.metrics import _clearance
+    from planning.traffic.passages import passage_map
+
+    lg = res.log
+    pm = passage_map(sc.grid, float(lg.robot_radius.max()))
+    out = []
+    for q, rid in enumerate(lg.robot_ids):
+        p = lg.pos[:, q]
+        clear = _clearance(sc.grid, p) - lg.robot_radius[q]
+        c = clear < 0
+        ft = lg.t[np.isfinite(lg.cmd[:, q, 0])]
+        for k in np.flatnonzero(c[1:] & ~c[:-1]) + 1:
+            t = float(lg.t[k])
+            end = k
+            while end < len(c) - 1 and c[end]:
+                end += 1
+            j = int(np.searchsorted(ft, t, side="right")) - 1
+            before = ft[(ft >= t - 2.0) & (ft <= t)]
+            i, jj = sc.grid.world_to_cells(p[k:k + 1])[0]
+            inside = 0 <= jj < pm.label.shape[0] and 0 <= i < pm.label.shape[1] and pm.label[jj, i] > 0
+            dt = max(float(lg.t[k] - lg.t[k - 1]), 1e-6)
+            out.append({"robot": rid, "t_s": round(t, 2), "depth_m": round(float(-clear[k:end + 1].min()), 3),
+                        "duration_s": round(float(lg.t[end] - t), 2),
+                        "speed_m_s": round(float(np.hypot(*(p[k] - p[k - 1])) / dt), 2),
+                        "in_passage": bool(inside),
+                        "cmd_age_s": round(t - float(ft[j]), 3) if j >= 0 else None,
+                        "max_cmd_gap_2s": round(float(np.diff(before).max()), 3) if len(before) > 1
+                        else None})
+    return sorted(out, key=lambda o: o["t_s"])[:limit]
+
+
 def _controller_counts(log_path: Path) -> dict[str, int | None]:
     """Ticks and missed ticks from ``lodestar controller``'s last line (None if it did not print it)."""
     try:
@@ -195,9 +230,14 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
         wall = time.perf_counter() - t0
         counts = _controller_counts(work / "controller.log")
         slack = timing.get("slack", measured_slack(sc, live))
+        ft = [np.diff(live.log.t[np.isfinite(live.log.cmd[:, q, 0])]) for q in range(len(sc.robots))]
+        gaps = np.concatenate(ft) if ft else np.zeros(0)
         rows.append({"instance": name, "run": "live", "robots": len(sc.robots), **measure(live),
                      **counts, "robot_tick_gap_max_s": timing.get("robot_gap_max"),
                      "slack_max_s": max(slack.values()) if slack else 0.0, "not_punctual": punctual(timing),
+                     "cmd_gap_p99_s": float(np.percentile(gaps, 99)) if len(gaps) else None,
+                     "cmd_gaps_over_0_25_s": int((gaps > 0.25).sum()), "cmd_gaps": int(len(gaps)),
+                     "wall_contact_onsets": contact_onsets(sc, live),
                      "load_before": load0, "load_after": _load(), "wall_s": round(wall, 1)})
         say(f"{name}: live {rows[-1]['arrived']}/{len(sc.robots)} arrived, missed ticks "
             f"{counts['missed_ticks']}")

@@ -42,6 +42,7 @@ def test_smallest_instance_simulated_and_live(tmp_path):
     assert live["ticks"] > 0 and 0 <= live["missed_ticks"] <= live["ticks"], live
     assert live["load_before"] >= 0 and live["load_after"] >= 0
     assert live["robot_tick_gap_max_s"] > 0
+    assert live["wall_contact_onsets"] == [] and live["cmd_gaps"] > 100 > live["cmd_gaps_over_0_25_s"], live
     assert "short corridor 1+1" in r.stdout and "live" in r.stdout   # the table
 
 
