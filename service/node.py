@@ -98,7 +98,7 @@ from planning.errors import LodestarError, MapNotFound
 from service.admission import MAX_NEW_ROBOTS_PER_TICK, GoalIntake, PlanQueue
 from service.map_share import MapCache, MapServer
 from service.node_ingest import IngestMixin
-from service.node_intake import RING, IntakeMixin, Item
+from service.node_intake import RING, IntakeMixin, Item, PoseSubscriptions
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
@@ -189,6 +189,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._threads: list[threading.Thread] = []
         self._session: zenoh.Session | None = None
         self._subs: list[Any] = []
+        self._poses = PoseSubscriptions(max(RING["pose"], 2 * o.max_robots))  # wildcard alone, per robot else
         self._token: Any = None
         self.ros2: Any = None   # service.node_ros2.Ros2Adapter with options.ros2
         self._warn = RateLimitedLog()
@@ -207,6 +208,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._worker_attachment = self.node_id.encode()  # on every batched commands message
         #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
         self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
+        self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
+        self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"
 
     # ------------------------------------------------------------------ lifetime
@@ -242,13 +245,16 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             raise OSError(f"cannot open the Zenoh session: {exc}") from exc
         try:
             s = self._session
-            for kind, pattern in (("pose", wire.POSE_SUB), ("poses", wire.POSES_SUB),
-                                  ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
-                ring = max(RING[kind], 2 * self.options.max_robots) if kind == "pose" else RING[kind]
-                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(ring))
+            self._poses.open(s, self._make_callback("pose"))
+            for kind, pattern in (("poses", wire.POSES_SUB), ("tracks", wire.TRACKS_SUB),
+                                  ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
+                sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(RING[kind]))
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()
             self._plans_out.reopen()
+            # the group's traffic messages (service.traffic_share) are subscribed before the token: a worker
+            # that sees this one appear may send it its sync at once
+            self.traffic.start(self)
             self._token = s.liveliness().declare_token(self._shard.token_key)
             self._alive_sub = s.liveliness().declare_subscriber(self._shard.watch_key, self._shard.on_alive,
                                                                 history=True)
@@ -275,7 +281,6 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 th.start()
                 self._threads.append(th)
             self._watchdog.start()
-            self.traffic.start()
         except BaseException:
             self.close()
             raise
@@ -309,6 +314,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             except Exception as exc:  # closing must never raise into a shutdown path
                 log.warning("closing the Zenoh session failed: %s", exc)
         self._subs.clear()
+        self._poses.close()
         self._alive_sub = None
         self._robots.clear()
         self._waiting.clear()
@@ -364,7 +370,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
                 "stalls": wd.stalls if wd is not None else 0, "workers_group": self._shard.group,
                 "workers": sorted(self._shard.workers()),
                 "commanding": self._shard.active and not self._shard.suspended,
-                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf)}
+                "suspended": self._shard.suspended, "other_workers_robots": len(self._shard.shelf),
+                "pose_subscribers": len(self._poses), "traffic": self.traffic.status()}
 
     def _on_stall(self, age: float) -> None:
         self._metrics.healthy.set(0)
@@ -440,6 +447,9 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
             if self._watchdog is None or self._watchdog.healthy:
                 self._set_token(True)
         others = set(got) - {self.node_id}
+        if others:  # robots handed back to this worker wait until their interim owner has let go
+            self._handback_since = time.monotonic()
+            self._handback_until = self._handback_since + float(self.options.lease_s) + 0.5
         sh.reset(others)
         sh.suspended = False
         log.info("controller worker %s resumed with %d other live workers", self.node_id, len(others))
