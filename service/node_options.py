@@ -73,6 +73,12 @@ class NodeOptions:
     workers_group : str
         Workers group (``""``: the default group). Workers of one group share its robots by rendezvous
         hashing (``service.sharding``); groups stay apart (the group is in the token key).
+    predict_poses : bool
+        Latency compensation: each pose advanced at its reported velocity to when the tick's command acts
+        (`planning.control.latency`; docs/safety.md, "Live latency").
+    command_delay_s : float
+        Expected time from a command's publication until it acts on the robot [s] (hop, the robot's wait for
+        its next control cycle), added to the pose's age and the node's tick time in that prediction.
     lease_s : float
         Zenoh lease announced by the node's session (``transport/link/tx/lease``, default 1 s): a hung
         worker's token vanishes after it, and its robots are taken over. Overrides a config file's.
@@ -98,6 +104,8 @@ class NodeOptions:
     ros2: bool = False
     workers_group: str = ""
     lease_s: float = 1.0
+    predict_poses: bool = True
+    command_delay_s: float = 0.025
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -109,7 +117,7 @@ class NodeOptions:
                 if v is not None and not isinstance(v, bool):
                     kw[name] = v
                     break
-        for name in ("safety", "ros2", "coordination"):
+        for name in ("safety", "ros2", "coordination", "predict_poses"):
             if isinstance(getattr(settings, name, None), bool):
                 kw[name] = getattr(settings, name)
         return cls(**kw)
@@ -120,6 +128,10 @@ class NodeOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidRequest(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.command_delay_s, (int, float)) and math.isfinite(self.command_delay_s)
+                and 0.0 <= self.command_delay_s <= 1.0):
+            raise InvalidRequest(f"command_delay_s must be a number in [0, 1] s, "
+                                 f"got {self.command_delay_s!r}")
         if self.controller is not None:
             from planning.control import controller_names
 
@@ -157,6 +169,10 @@ class NodeStats:
     handback_held: int = 0
     last_tick_s: float = 0.0
     max_tick_s: float = 0.0
+    #: latency compensation (`TickMixin._predict`): poses predicted, sum and largest horizon [s]
+    predictions: int = 0
+    prediction_sum_s: float = 0.0
+    prediction_max_s: float = 0.0
     #: Recent ticks as (start [monotonic s], duration [s], lateness [s], ticks skipped before it,
     #: finished after its period ended) - for benchmarks and tests.
     tick_log: collections.deque[tuple[float, float, float, int, bool]] = field(

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as wire
+from planning.control.latency import predict_poses
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
@@ -162,6 +163,8 @@ class TickMixin:
                 poses[rid] = r.pose
             if not poses:
                 continue
+            if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
+                self._predict(poses, now)
             if peer_ids or mc.peers:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 near_ids, near_rows = _near(poses, peer_ids, peer_rows, reach)
@@ -203,6 +206,27 @@ class TickMixin:
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
+
+    def _predict(self, poses: dict[str, Any], now: float) -> None:
+        """Each pose in ``poses`` advanced to when this tick's command acts (`planning.control.latency`).
+
+        Horizon per robot: the pose's age since receipt (``now`` - its receive time, monotonic s), plus the
+        previous tick's duration (the compute before the commands go out), plus ``command_delay_s`` (the hop
+        to the robot and its wait for its next control cycle). The received poses are not changed.
+        """
+        ids = list(poses)
+        robots = self._robots
+        rows = np.asarray([poses[i] for i in ids], dtype=np.float64).reshape(-1, 5)
+        age = now - np.asarray([robots[i].pose_rx for i in ids], dtype=np.float64)
+        o = self.options
+        delay = min(float(self.stats.last_tick_s), 1.0 / o.rate_hz) + o.command_delay_s
+        pred = predict_poses(rows, age, delay)
+        h = np.clip(age + delay, 0.0, None)
+        self.stats.prediction_max_s = max(self.stats.prediction_max_s, float(h.max()))
+        self.stats.prediction_sum_s += float(h.sum())
+        self.stats.predictions += len(ids)
+        for i, row in zip(ids, pred.tolist(), strict=True):
+            poses[i] = row
 
     def _merged_tracks(self) -> Any:
         """Every source's tracks, as one `planning.controller.Tracks`."""

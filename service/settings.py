@@ -144,6 +144,13 @@ class Settings(BaseSettings):
                                "mode but apf: robots take turns in passages too narrow for two "
                                "(docs/traffic.md)",
                                json_schema_extra=cli("--coordination"))
+    predict_poses: bool = Field(True, description="latency compensation: the controller advances each "
+                                "robot's pose at its reported velocity to when its command acts (pose age "
+                                "+ tick time + command delay; docs/safety.md)",
+                                json_schema_extra=cli("--predict-poses"))
+    command_delay_s: float = Field(0.025, ge=0, le=1, description="expected time from a command's "
+                                   "publication until it acts on the robot, in that prediction [s]",
+                                   json_schema_extra=cli("--command-delay", metavar="S"))
     ros2: bool = Field(False, description="the controller also speaks ROS 2 messages over Zenoh "
                        "(zenoh-bridge-ros2dds keys {robot}/odom, goal_pose in, cmd_vel, plan out; "
                        "docs/foxglove-and-ros2.md)", json_schema_extra=cli("--ros2"))

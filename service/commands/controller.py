@@ -96,4 +96,8 @@ def _run(args: argparse.Namespace) -> int:
     s = node.stats
     print(f"lodestar controller: {s.ticks} ticks, {s.missed} missed deadlines, {s.commands} commands, "
           f"{s.dropped_total()} dropped messages", flush=True)
+    if s.predictions:
+        mean_ms = s.prediction_sum_s / s.predictions * 1e3
+        print(f"lodestar controller: poses predicted {mean_ms:.1f} ms ahead on average, at most "
+              f"{s.prediction_max_s * 1e3:.1f} ms (latency compensation)", flush=True)
     return 0
