@@ -60,6 +60,8 @@ __all__ = ["INSTANCES", "lifelong_live", "main", "measure", "oneshot_live", "sce
 
 #: ``lodestar controller``'s last line: "lodestar controller: T ticks, M missed deadlines, ..."
 _TICKS_RE = re.compile(r"(\d+) ticks, (\d+) missed deadlines")
+#: The node's latency compensation (`planning.control.latency`): mean and largest prediction horizon [ms].
+_PRED_RE = re.compile(r"poses predicted ([\d.]+) ms ahead on average, at most ([\d.]+) ms")
 
 #: A robot without progress for this long [s] counts as deadlocked (issue 10), as in `bench.traffic`.
 DEADLOCK_S = 30.0
@@ -183,17 +185,23 @@ def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, An
     return sorted(out, key=lambda o: o["t_s"])[:limit]
 
 
-def _controller_counts(log_path: Path) -> dict[str, int | None]:
-    """Ticks and missed ticks from ``lodestar controller``'s last line (None if it did not print it)."""
+def _controller_counts(log_path: Path) -> dict[str, Any]:
+    """Ticks and missed ticks from ``lodestar controller``'s last lines, and its latency compensation's mean
+    and largest prediction horizon [ms] (None where it did not print them; no prediction line with
+    ``LODESTAR_PREDICT_POSES=false``)."""
+    out: dict[str, Any] = {"ticks": None, "missed_ticks": None, "prediction_mean_ms": None,
+                           "prediction_max_ms": None}
     try:
         text = log_path.read_text(errors="replace")
     except OSError:
-        return {"ticks": None, "missed_ticks": None}
+        return out
     found = _TICKS_RE.findall(text)
-    if not found:
-        return {"ticks": None, "missed_ticks": None}
-    ticks, missed = (int(v) for v in found[-1])
-    return {"ticks": ticks, "missed_ticks": missed}
+    if found:
+        out["ticks"], out["missed_ticks"] = (int(v) for v in found[-1])
+    pred = _PRED_RE.findall(text)
+    if pred:
+        out["prediction_mean_ms"], out["prediction_max_ms"] = (float(v) for v in pred[-1])
+    return out
 
 
 def _load() -> float:

@@ -102,6 +102,12 @@ def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
     assert node.robot_states().get("r1") in ("reached", "stale")
     assert node.stats.plans.get("OK") == 1
     assert node.stats.dropped_total() == 0
+    # latency compensation: every pose the controller stepped on was predicted, by at least the command
+    # delay and, on average, by at most it plus the tick time and a pose's wait in the inbox (a period each)
+    s, o = node.stats, node.options
+    assert s.predictions > 20
+    mean_h = s.prediction_sum_s / s.predictions
+    assert o.command_delay_s <= mean_h <= o.command_delay_s + 3.0 / o.rate_hz, (mean_h, s.prediction_max_s)
 
 
 def test_path_goes_around_the_wall_and_tokens_are_declared(node, endpoint):
