@@ -187,8 +187,8 @@ def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, An
 
 def _controller_counts(log_path: Path) -> dict[str, Any]:
     """Ticks and missed ticks from ``lodestar controller``'s last lines, and its latency compensation's mean
-    and largest prediction horizon [ms] (None where it did not print them; no prediction line with
-    ``LODESTAR_PREDICT_POSES=false``)."""
+    and largest prediction horizon [ms] (None where it did not print them; the prediction line only with
+    ``LODESTAR_PREDICT_POSES=true``)."""
     out: dict[str, Any] = {"ticks": None, "missed_ticks": None, "prediction_mean_ms": None,
                            "prediction_max_ms": None}
     try:

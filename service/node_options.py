@@ -75,7 +75,8 @@ class NodeOptions:
         hashing (``service.sharding``); groups stay apart (the group is in the token key).
     predict_poses : bool
         Latency compensation: each pose advanced at its reported velocity to when the tick's command acts
-        (`planning.control.latency`; docs/safety.md, "Live latency").
+        (`planning.control.latency`; docs/safety.md, "Live latency"). Off by default: measured live it
+        removed no contact the uncompensated node had and left 4 of 100 robots unarrived (twice).
     command_delay_s : float
         Expected time from a command's publication until it acts on the robot [s] (hop, the robot's wait for
         its next control cycle), added to the pose's age and the node's tick time in that prediction.
@@ -104,7 +105,7 @@ class NodeOptions:
     ros2: bool = False
     workers_group: str = ""
     lease_s: float = 1.0
-    predict_poses: bool = True
+    predict_poses: bool = False
     command_delay_s: float = 0.025
 
     @classmethod

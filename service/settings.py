@@ -144,9 +144,9 @@ class Settings(BaseSettings):
                                "mode but apf: robots take turns in passages too narrow for two "
                                "(docs/traffic.md)",
                                json_schema_extra=cli("--coordination"))
-    predict_poses: bool = Field(True, description="latency compensation: the controller advances each "
-                                "robot's pose at its reported velocity to when its command acts (pose age "
-                                "+ tick time + command delay; docs/safety.md)",
+    predict_poses: bool = Field(False, description="latency compensation (experimental): the controller "
+                                "advances each robot's pose at its reported velocity to when its command "
+                                "acts (pose age + tick time + command delay; docs/safety.md)",
                                 json_schema_extra=cli("--predict-poses"))
     command_delay_s: float = Field(0.025, ge=0, le=1, description="expected time from a command's "
                                    "publication until it acts on the robot, in that prediction [s]",

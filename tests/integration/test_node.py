@@ -55,8 +55,10 @@ def endpoint() -> str:
 
 
 @pytest.fixture
-def node(endpoint):
-    n = ControllerNode(settings(endpoint), None, options=NodeOptions(rate_hz=20.0, node_id="testnode"),
+def node(endpoint, request):
+    extra = getattr(request, "param", {})  # NodeOptions overrides (indirect parametrisation)
+    opts = NodeOptions(rate_hz=20.0, node_id="testnode", **extra)
+    n = ControllerNode(settings(endpoint), None, options=opts,
                        grids={"small": small_grid()}, registry=CollectorRegistry())
     n.start()
     try:
@@ -82,6 +84,7 @@ def put_routed(session: zenoh.Session, key: str, payload: bytes, timeout: float 
 
 
 @pytest.mark.timeout(SPAWN_S + 30 + 60)
+@pytest.mark.parametrize("node", [{"predict_poses": True}], indirect=True)
 def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
     ctx = mp.get_context("spawn")
     out, ready = ctx.Queue(), ctx.Event()
@@ -102,8 +105,9 @@ def test_robot_in_its_own_process_reaches_its_goal(node, endpoint, tmp_path):
     assert node.robot_states().get("r1") in ("reached", "stale")
     assert node.stats.plans.get("OK") == 1
     assert node.stats.dropped_total() == 0
-    # latency compensation: every pose the controller stepped on was predicted, by at least the command
-    # delay and, on average, by at most it plus the tick time and a pose's wait in the inbox (a period each)
+    # latency compensation (on here): every pose the controller stepped on was predicted, by at least the
+    # command delay and, on average, by at most it plus the tick time and a pose's wait in the inbox (a
+    # period each)
     s, o = node.stats, node.options
     assert s.predictions > 20
     mean_h = s.prediction_sum_s / s.predictions
