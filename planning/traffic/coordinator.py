@@ -199,8 +199,10 @@ class Coordinator:
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
+        from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
         self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
+        self.intrusions = IntrusionRule(self)       # robots inside a passage without a turn
 
     # ------------------------------------------------------------------ robots
     @property
@@ -225,7 +227,7 @@ class Coordinator:
         self._robots[robot] = rb
         self._set_route(rb, wp)
         c = rb.pending
-        if c is not None and c.mouth_in == 0:
+        if c is not None and c.mouth_in == 0 and self._free_inside(rb, c.passage):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -237,6 +239,7 @@ class Coordinator:
         """Forget a robot and free whatever it held or asked for."""
         rb = self._robots.pop(robot, None)
         self._dirty.discard(robot)
+        self.intrusions.forget(robot)
         if rb is None:
             return
         self._drop(rb)
@@ -250,10 +253,14 @@ class Coordinator:
         wp = np.asarray(path, float).reshape(-1, 2)
         if rb is None or len(wp) == 0:
             return None
+        if self.intrusions.backing_out(robot):
+            return None        # the controller's new way to the same wait point beside the mouth
         if rb.hold:
             own = rb.pending.passage if rb.granted and rb.pending is not None else None
             if all(c.passage == own for c in self.pm.crossings(wp)[0]):
                 return None
+            if self._project(rb, wp[0], t)[1] > 0.5:   # off its route: a hold path from here would cut
+                return self._repair(rb, wp[0], t) or self._change(rb, wp[0], force=True)   # corners
             return self._change(rb, wp[0], force=True)
         return self._reroute(rb, wp, t)
 
@@ -267,15 +274,17 @@ class Coordinator:
         changes: list[PathChange] = []
         p = self.params
         self._track_intruders(positions)
+        changes += self.intrusions.step(t, positions)
         for rb in list(self._robots.values()):
             c = rb.pending
-            if c is None or rb.id not in positions:
+            if c is None or rb.id not in positions or self.intrusions.backing_out(rb.id):
                 continue
             pos = np.asarray(positions[rb.id], float)[:2]
             rb.s, dist = self._project(rb, pos, t)
             if rb.s > rb.s_progress + 0.5:
                 rb.s_progress, rb.t_progress = rb.s, t
-            if not rb.hold and dist > p.off_route and not (rb.granted and rb.s >= c.s_in):
+            inside = rb.granted and int(self.pm.cell_label(pos[None])[0]) == c.passage
+            if not rb.hold and dist > p.off_route and not inside:
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
                     changes.append(ch)
@@ -390,7 +399,7 @@ class Coordinator:
         c = rb.pending
         keep = (old is not None and c is not None and c.passage == old.passage
                 and self._compatible(old_dir, c.direction))
-        if keep or (c is not None and c.mouth_in == 0):   # same turn, or already inside
+        if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c.passage)):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -544,6 +553,11 @@ class Coordinator:
                         wait = max(wait, ahead + left)
                 fa[m] = wait
         return fa
+
+    def _free_inside(self, rb: _Robot, p: int) -> bool:
+        """True when no other robot holds passage ``p`` or is inside it (a robot starting inside may take
+        it at once; otherwise `planning.traffic.intrusions` reserves it or backs the robot out)."""
+        return not any(o != rb.id for o in self._held(p))
 
     def _held(self, p: int) -> dict[str, tuple[int, int]]:
         """The robots in passage ``p`` or granted it, with their directions; a robot inside without a

@@ -1,0 +1,234 @@
+"""Robots inside a passage they hold no turn for: reserve it for them, or back them out (issue 10).
+
+`planning.traffic.coordinator` hands the controller paths that stop before every passage not granted,
+but the robot is driven by a potential field, not by a rail: the local layer can push a robot standing
+beside a mouth into the passage (a convoy leaving it, a crowd at the mouth), and a robot pushed off its
+route can be drawn by its attractive force down a passage parallel to the one it was granted (measured:
+narrow-aisle map, 60 robots, seed 1, r023 granted aisle 29 was pushed 1.7 m aside at the mouth and
+followed aisle 25 west, head-on into r057 granted aisle 25: a permanent deadlock from t = 212 s). Robots
+that start inside a passage (one-shot instances) are in the same position. Counting such a robot as a
+holder going every way (`Coordinator._held`) keeps new grants away, but not robots already granted.
+
+The rule, run by `Coordinator.update` before the turns are advanced, for every robot whose centre is in
+a passage p it holds no grant for (an **intruder**):
+
+- **p is free** (no robot granted p is inside it): p is reserved for the intruder at once. Robots
+  granted p that have not yet entered lose the grant and queue again at the head of p's queue (their
+  original grant time is their request time), so they are held at their mouths; the intruder's route is
+  re-planned from where it is (it starts inside p, so p is its first crossing, entered by "mouth 0", a
+  direction compatible with no other: it is alone in p) and granted.
+- **p is occupied** by a robot granted it: the intruder **backs out** by the mouth it is nearer to than
+  every such robot (it is ahead of them that way: the lane is free), to a wait point beside that mouth
+  (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds there while a
+  robot granted p still leaves p by that mouth (at most ``BACKOUT_HOLD_S``), then its route is re-planned
+  from where it is and it asks for its turns like every robot.
+
+So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
+(the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
+be). Every route the rule plans is a full route to the goal, so its crossings are computed from the path
+the controller actually gets.
+
+Pure and single-threaded, like the coordinator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from planning.guidance import plan_waypoints
+
+if TYPE_CHECKING:
+    from planning.traffic.coordinator import Coordinator, PathChange, _Robot
+
+__all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
+
+#: Longest hold [s] at the wait point after backing out of a passage.
+BACKOUT_HOLD_S = 30.0
+
+
+@dataclass
+class _Backout:
+    passage: int
+    mouth: int
+    target: np.ndarray
+    t0: float
+
+
+class IntrusionRule:
+    """Reserve-or-back-out for robots inside a passage without a turn (see the module docstring).
+
+    Parameters
+    ----------
+    co : Coordinator
+        The coordinator whose robots, holders and requests the rule reads and changes.
+    """
+
+    def __init__(self, co: Coordinator) -> None:
+        self.co = co
+        self._backout: dict[str, _Backout] = {}
+        self._mouth_xy: dict[int, np.ndarray] = {}
+        self.reserved = 0     # passages reserved for a robot found inside without a turn
+        self.backouts = 0     # robots sent back out of a passage occupied by its holders
+
+    def backing_out(self, robot: str) -> bool:
+        """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
+        return robot in self._backout
+
+    def forget(self, robot: str) -> None:
+        self._backout.pop(robot, None)
+
+    def backout_path(self, robot: str) -> np.ndarray | None:
+        """The path of a robot backing out, or None."""
+        b = self._backout.get(robot)
+        return None if b is None else self.co._robots[robot].path
+
+    # ------------------------------------------------------------------ the step
+    def step(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
+        """Handle the intruders found by `Coordinator._track_intruders`; returns the paths changed."""
+        co = self.co
+        changes: list[PathChange] = []
+        for rid in [r for r in self._backout if r not in co._robots]:
+            self._backout.pop(rid, None)
+        # robots backing out: release them once out and the lane is clear
+        for rid, b in list(self._backout.items()):
+            if rid not in positions:
+                continue
+            pos = np.asarray(positions[rid], float)[:2]
+            inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
+            if inside:
+                continue
+            leaving = any(o != rid and (d[1] == b.mouth or 0 in d)
+                          for o, d in co._held(b.passage).items())
+            if leaving and t - b.t0 < BACKOUT_HOLD_S:
+                continue
+            self._backout.pop(rid, None)
+            ch = self._replan(co._robots[rid], pos, t)
+            if ch is not None:
+                changes.append(ch)
+        # new intruders (sorted: two found in one free passage, the first gets it, the other backs out)
+        for rid in sorted(co._intruders):
+            if rid in self._backout or rid not in positions:
+                continue
+            p = co._intruders[rid]
+            rb = co._robots[rid]
+            pos = np.asarray(positions[rid], float)[:2]
+            inside = self._inside_holders(p, positions, exclude=rid)
+            if not inside:
+                ch = self._reserve(rb, p, pos, t, positions)
+                if ch is not None:
+                    changes.append(ch)
+                    continue
+            ch = self._back_out(rb, p, pos, t, positions, inside)
+            if ch is not None:
+                changes.append(ch)
+        return changes
+
+    # ------------------------------------------------------------------ internals
+    def _inside_holders(self, p: int, positions, exclude: str) -> list[str]:
+        """Robots granted passage ``p`` whose centre is inside it."""
+        co = self.co
+        out = []
+        for o in co._holders.get(p, {}):
+            if (o != exclude and o in positions
+                    and int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0]) == p):
+                out.append(o)
+        return out
+
+    def _reserve(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions) -> PathChange | None:
+        co = self.co
+        r = rb.radius
+        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
+        if not wp.ok:
+            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
+        if not wp.ok:
+            return None
+        route = wp.waypoints
+        cr, _ = co.pm.crossings(route)
+        if not cr or cr[0].passage != p or cr[0].mouth_in != 0:
+            return None          # the plan does not start inside p: back out instead
+        # robots granted p but not yet inside: back to the head of the queue, held at their mouths
+        for o in list(co._holders.get(p, {})):
+            if o == rb.id:
+                continue
+            ob = co._robots[o]
+            co._release(ob)
+            ob.t_req = ob.t_grant
+            co._requests.setdefault(p, {})[o] = ob.t_grant
+            if o in positions:
+                co._dirty.add(o)
+        co._drop(rb)
+        co._set_route(rb, route)
+        co._grant(rb, t)          # its first crossing, p, entered by mouth 0: alone in it
+        self.reserved += 1
+        return co._change(rb, pos, force=True)
+
+    def _mouth_centre(self, m: int) -> np.ndarray:
+        got = self._mouth_xy.get(m)
+        if got is None:
+            g = self.co.grid
+            jj, ii = np.nonzero(self.co.pm.mouth == m)
+            got = g.cells_to_world(np.column_stack([ii, jj])).mean(axis=0)
+            self._mouth_xy[m] = got
+        return got
+
+    def _back_out(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
+                  inside: list[str]) -> PathChange | None:
+        from planning.traffic.coordinator import PathChange
+
+        co = self.co
+        mouths = co._mouths.get(p, [])
+        if not mouths:
+            return None
+        d_me = {m: float(np.hypot(*(pos - self._mouth_centre(m)))) for m in mouths}
+        ok = [m for m in mouths
+              if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - self._mouth_centre(m))))
+                     for o in inside)]
+        m = min(ok or mouths, key=lambda k: d_me[k])
+        target = self._slot(rb, m)
+        wp = plan_waypoints(co.grid, pos, target, robot_radius=rb.radius)
+        c = self._mouth_centre(m)
+        path = np.asarray(wp.waypoints, float) if wp.ok else np.vstack([pos, c, target])
+        co._drop(rb, keep_slot=True)
+        rb.granted, rb.t_req = False, None
+        rb.path, rb.hold = path, True
+        self._backout[rb.id] = _Backout(p, m, target, t)
+        self.backouts += 1
+        return PathChange(rb.id, path, True)
+
+    def _slot(self, rb: _Robot, m: int) -> np.ndarray:
+        """A free wait point beside mouth ``m`` (registered in the coordinator's slot table), else a point
+        just outside the mouth."""
+        co = self.co
+        slots = co.pm.wait_slots(m)
+        taken = co._slots.setdefault(m, {})
+        if rb.slot is not None and rb.slot[0] == m and rb.slot[1] < len(slots):
+            return slots[rb.slot[1]]
+        for d in co._slots.values():
+            d.pop(rb.id, None)
+        used = set(taken.values())
+        for k, q in enumerate(slots):
+            if k not in used:
+                taken[rb.id] = k
+                rb.slot = (m, k)
+                return q
+        rb.slot = None
+        c = self._mouth_centre(m)
+        p = co.pm.mouth_passage[m]
+        pj, pi = np.nonzero(co.pm.label == p)
+        inner = co.grid.cells_to_world(np.column_stack([pi, pj])).mean(axis=0)
+        u = c - inner
+        u = u / max(float(np.hypot(*u)), 1e-9)
+        return c + u * (2 * rb.radius + 0.3)
+
+    def _replan(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
+        co = self.co
+        r = rb.radius
+        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
+        if not wp.ok:
+            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
+        if not wp.ok:
+            return None
+        return co._reroute(rb, wp.waypoints, t)

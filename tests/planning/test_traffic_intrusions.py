@@ -1,0 +1,85 @@
+"""Robots inside a passage they hold no turn for (`planning.traffic.intrusions`, issue 10).
+
+The permanent deadlock measured on the narrow-aisle map (60 robots, seed 1): r023, granted aisle 29, was
+pushed off its route at the mouth and its potential field drew it down the parallel aisle 25, head-on
+into r057 granted aisle 25. Here the same on two parallel 0.9 m corridors between two rooms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from planning.scenario import RobotSpec, Scenario, grid_from_rects
+from planning.simulate import run_scenario
+from planning.traffic import Coordinator
+
+# two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
+RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]
+NORTH, SOUTH = 5.0, 2.0
+
+
+def grid():
+    return grid_from_rects(14, 7, 0.05, rects=RECTS)
+
+
+def setup():
+    co = Coordinator(grid(), 0.25)
+    co.jams = None
+    # "a" goes east through the south corridor, "b" west through the north one (they never meet)
+    a = co.set_goal("a", [[2.0, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[12.0, NORTH], [2.0, NORTH]], t=0.0, max_speed=0.5)
+    assert not a.hold and not b.hold
+    south = co.pm.cell_label(np.array([[7.0, SOUTH]]))[0]
+    north = co.pm.cell_label(np.array([[7.0, NORTH]]))[0]
+    assert co.holders(south) == {"a": co.crossings("a")[0].direction}
+    return co, int(south), int(north)
+
+
+def test_a_robot_drawn_into_an_occupied_passage_backs_out_and_the_holder_keeps_it():
+    co, south, north = setup()
+    # a is inside the south corridor; b, granted the north one, was pushed into the south one's east end
+    co.update(1.0, {"a": np.array([6.0, SOUTH]), "b": np.array([9.6, SOUTH])})
+    changes = {c.robot: c for c in co.update(1.5, {"a": np.array([6.2, SOUTH]),
+                                                     "b": np.array([9.6, SOUTH])})}
+    assert "a" in co.holders(south) and "b" not in co.holders(south)
+    assert "b" not in co.holders(north)          # its old grant is given up
+    assert co.intrusions.backing_out("b")
+    path = co._robots["b"].path if "b" not in changes else changes["b"].path
+    end = path[-1]
+    assert end[0] > 10.0 and co.pm.cell_label(end[None])[0] == 0    # out by the east mouth, off the aisle
+    # nobody is granted the south corridor against a while b is inside it
+    c = co.set_goal("c", [[12.0, SOUTH], [2.0, SOUTH]], t=2.0, max_speed=0.5)
+    assert c.hold and "c" not in co.holders(south)
+    # once out and a through, b gets a route again and asks for its turns
+    co.update(20.0, {"a": np.array([12.0, SOUTH]), "b": end, "c": np.array([12.0, SOUTH])})
+    co.update(21.0, {"a": np.array([12.0, SOUTH]), "b": end, "c": np.array([12.0, SOUTH])})
+    assert not co.intrusions.backing_out("b")
+    assert np.allclose(co.route("b")[-1], [2.0, NORTH])
+
+
+def test_a_robot_found_in_a_free_passage_gets_it_and_oncoming_robots_are_held():
+    co, south, north = setup()
+    # a is granted the south corridor but still in the west room; b is found inside its east end
+    changes = {c.robot: c for c in co.update(1.0, {"a": np.array([3.0, SOUTH]),
+                                                     "b": np.array([9.6, SOUTH])})}
+    assert set(co.holders(south)) == {"b"} and co.intrusions.reserved == 1
+    assert "b" not in co.holders(north)
+    assert co.crossings("b")[0].passage == south and co.crossings("b")[0].mouth_in == 0
+    assert changes["a"].hold and co.waiting("a") and co.waiting_for("a") == "b"
+
+
+def test_two_robots_starting_head_on_in_one_corridor_both_arrive():
+    # both start inside the south corridor facing each other; before, each was granted it at once
+    g = grid_from_rects(14, 7, 0.05, rects=RECTS[:1] + [[4, 2.45, 10, 7]])
+    robots = (RobotSpec("a", (5.0, SOUTH), (12.5, SOUTH), 0.5, 0.25),
+              RobotSpec("b", (9.0, SOUTH), (1.5, SOUTH), 0.5, 0.25))
+    sc = Scenario("head-on inside", g, 0.05, 90.0, "predictive", 20.0, {}, robots, ())
+    res = run_scenario(sc)
+    bad = [(m.id, m.reached, m.wall_collisions, m.robot_collisions) for m in res.robots
+           if not m.reached or m.collided]
+    assert not bad, bad
+    assert res.coordination is not None
+    off = run_scenario(replace(sc, duration=40.0), coordination=False)   # the instance is a real one
+    assert not all(m.reached for m in off.robots)
