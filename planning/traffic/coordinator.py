@@ -227,7 +227,7 @@ class Coordinator:
         self._robots[robot] = rb
         self._set_route(rb, wp)
         c = rb.pending
-        if c is not None and c.mouth_in == 0 and self._free_inside(rb, c.passage):
+        if c is not None and c.mouth_in == 0 and self._free_inside(rb, c):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -399,7 +399,7 @@ class Coordinator:
         c = rb.pending
         keep = (old is not None and c is not None and c.passage == old.passage
                 and self._compatible(old_dir, c.direction))
-        if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c.passage)):
+        if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c)):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -554,10 +554,11 @@ class Coordinator:
                 fa[m] = wait
         return fa
 
-    def _free_inside(self, rb: _Robot, p: int) -> bool:
-        """True when no other robot holds passage ``p`` or is inside it (a robot starting inside may take
-        it at once; otherwise `planning.traffic.intrusions` reserves it or backs the robot out)."""
-        return not any(o != rb.id for o in self._held(p))
+    def _free_inside(self, rb: _Robot, c: Crossing) -> bool:
+        """True when every other robot holding ``c``'s passage or inside it leaves by ``c``'s exit mouth (a
+        robot starting inside may then take it at once; otherwise `planning.traffic.intrusions` reserves
+        it or backs the robot out)."""
+        return all(o == rb.id or (d[1] == c.mouth_out != 0) for o, d in self._held(c.passage).items())
 
     def _held(self, p: int) -> dict[str, tuple[int, int]]:
         """The robots in passage ``p`` or granted it, with their directions; a robot inside without a

@@ -21,7 +21,8 @@ a passage p it holds no grant for (an **intruder**):
   every such robot (it is ahead of them that way: the lane is free), to a wait point beside that mouth
   (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds there while a
   robot granted p still leaves p by that mouth (at most ``BACKOUT_HOLD_S``), then its route is re-planned
-  from where it is and it asks for its turns like every robot.
+  from where it is and it asks for its turns like every robot (keeping the place in the queue it had, if
+  it had asked before).
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -55,6 +56,7 @@ class _Backout:
     mouth: int
     target: np.ndarray
     t0: float
+    t_req: float | None   # when it had asked for its turn before (kept: it does not lose its place)
 
 
 class IntrusionRule:
@@ -100,14 +102,19 @@ class IntrusionRule:
             inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
             if inside:
                 continue
-            leaving = any(o != rid and (d[1] == b.mouth or 0 in d)
+            leaving = any(o != rid and (d[1] == b.mouth or d == (0, 0))
                           for o, d in co._held(b.passage).items())
             if leaving and t - b.t0 < BACKOUT_HOLD_S:
                 continue
             self._backout.pop(rid, None)
-            ch = self._replan(co._robots[rid], pos, t)
+            rb = co._robots[rid]
+            ch = self._replan(rb, pos, t)
             if ch is not None:
                 changes.append(ch)
+            c = rb.pending
+            if b.t_req is not None and rb.t_req is not None and c is not None and b.t_req < rb.t_req:
+                rb.t_req = b.t_req
+                co._requests.setdefault(c.passage, {})[rid] = b.t_req
         # new intruders (sorted: two found in one free passage, the first gets it, the other backs out)
         for rid in sorted(co._intruders):
             if rid in self._backout or rid not in positions:
@@ -116,11 +123,10 @@ class IntrusionRule:
             rb = co._robots[rid]
             pos = np.asarray(positions[rid], float)[:2]
             inside = self._inside_holders(p, positions, exclude=rid)
-            if not inside:
-                ch = self._reserve(rb, p, pos, t, positions)
-                if ch is not None:
-                    changes.append(ch)
-                    continue
+            ch = self._reserve(rb, p, pos, t, positions, inside)
+            if ch is not None:
+                changes.append(ch)
+                continue
             ch = self._back_out(rb, p, pos, t, positions, inside)
             if ch is not None:
                 changes.append(ch)
@@ -137,7 +143,11 @@ class IntrusionRule:
                 out.append(o)
         return out
 
-    def _reserve(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions) -> PathChange | None:
+    def _reserve(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
+                 inside: list[str]) -> PathChange | None:
+        """Grant ``p`` to the intruder on a route planned from where it is, when no robot granted ``p`` is
+        inside, or every one inside leaves by the mouth the new route leaves by (it follows them out);
+        robots granted ``p`` outside it that would leave by another mouth queue again. None: back out."""
         co = self.co
         r = rb.radius
         wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
@@ -149,9 +159,13 @@ class IntrusionRule:
         cr, _ = co.pm.crossings(route)
         if not cr or cr[0].passage != p or cr[0].mouth_in != 0:
             return None          # the plan does not start inside p: back out instead
-        # robots granted p but not yet inside: back to the head of the queue, held at their mouths
-        for o in list(co._holders.get(p, {})):
-            if o == rb.id:
+        out = cr[0].mouth_out
+        held = co._holders.get(p, {})
+        if any(held[o][1] != out or out == 0 for o in inside):
+            return None          # head-on with a robot inside that holds p: back out
+        # robots granted p but not yet inside (and going elsewhere): back to the head of the queue
+        for o in list(held):
+            if o == rb.id or o in inside or held[o][1] == out:
                 continue
             ob = co._robots[o]
             co._release(ob)
@@ -191,10 +205,11 @@ class IntrusionRule:
         wp = plan_waypoints(co.grid, pos, target, robot_radius=rb.radius)
         c = self._mouth_centre(m)
         path = np.asarray(wp.waypoints, float) if wp.ok else np.vstack([pos, c, target])
+        t_req = rb.t_req if rb.t_req is not None else (rb.t_grant if rb.granted else None)
         co._drop(rb, keep_slot=True)
         rb.granted, rb.t_req = False, None
         rb.path, rb.hold = path, True
-        self._backout[rb.id] = _Backout(p, m, target, t)
+        self._backout[rb.id] = _Backout(p, m, target, t, t_req)
         self.backouts += 1
         return PathChange(rb.id, path, True)
 

@@ -83,3 +83,17 @@ def test_two_robots_starting_head_on_in_one_corridor_both_arrive():
     assert res.coordination is not None
     off = run_scenario(replace(sc, duration=40.0), coordination=False)   # the instance is a real one
     assert not all(m.reached for m in off.robots)
+
+
+def test_robots_starting_inside_one_corridor_the_same_way_form_a_convoy_not_a_backout():
+    co = Coordinator(grid(), 0.25)
+    co.jams = None
+    co.set_goal("a", [[7.0, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[5.5, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    c = co.set_goal("c", [[9.0, SOUTH], [2.0, SOUTH]], t=0.0, max_speed=0.5)   # head-on with a
+    south = int(co.pm.cell_label(np.array([[7.0, SOUTH]]))[0])
+    assert set(co.holders(south)) == {"a", "b"} and not b.hold
+    assert c.hold and "c" not in co.holders(south)
+    co.update(0.5, {"a": np.array([7.0, SOUTH]), "b": np.array([5.5, SOUTH]), "c": np.array([9.0, SOUTH])})
+    assert co.intrusions.backing_out("c") and not co.intrusions.backing_out("b")
+    assert co._robots["c"].path[-1][0] > 10.0      # out by the east mouth, the one it is nearer than a
