@@ -24,6 +24,11 @@ a passage p it holds no grant for (an **intruder**):
   from where it is and it asks for its turns like every robot (keeping the place in the queue it had, if
   it had asked before).
 
+- **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot inside
+  the passage is about to leave, while it is within ``MOUTH_GOAL_M`` of its own goal (parked at a goal
+  beside the mouth, or arriving there: the case where the local layer pushes it in, and one the jam rule
+  leaves alone so near a passage) steps aside to a wait point beside that mouth the same way.
+
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
 be). Every route the rule plans is a full route to the goal, so its crossings are computed from the path
@@ -48,6 +53,8 @@ __all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
 
 #: Longest hold [s] at the wait point after backing out of a passage.
 BACKOUT_HOLD_S = 30.0
+#: Robots this near their goal [m] standing in front of a mouth step aside for robots leaving by it.
+MOUTH_GOAL_M = 1.0
 
 
 @dataclass
@@ -74,6 +81,7 @@ class IntrusionRule:
         self._mouth_xy: dict[int, np.ndarray] = {}
         self.reserved = 0     # passages reserved for a robot found inside without a turn
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
+        self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -130,7 +138,7 @@ class IntrusionRule:
             ch = self._back_out(rb, p, pos, t, positions, inside)
             if ch is not None:
                 changes.append(ch)
-        return changes
+        return changes + self._clear_mouths(t, positions)
 
     # ------------------------------------------------------------------ internals
     def _inside_holders(self, p: int, positions, exclude: str) -> list[str]:
@@ -190,17 +198,56 @@ class IntrusionRule:
 
     def _back_out(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
                   inside: list[str]) -> PathChange | None:
-        from planning.traffic.coordinator import PathChange
-
-        co = self.co
-        mouths = co._mouths.get(p, [])
+        """Send the intruder out of ``p`` by the mouth it is nearer to than every robot in ``inside``."""
+        mouths = self.co._mouths.get(p, [])
         if not mouths:
             return None
         d_me = {m: float(np.hypot(*(pos - self._mouth_centre(m)))) for m in mouths}
         ok = [m for m in mouths
               if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - self._mouth_centre(m))))
                      for o in inside)]
-        m = min(ok or mouths, key=lambda k: d_me[k])
+        return self._aside(rb, p, min(ok or mouths, key=lambda k: d_me[k]), pos, t)
+
+    def _clear_mouths(self, t: float, positions) -> list[PathChange]:
+        """Robots standing in the lane in front of a mouth by which a robot inside the passage is about to
+        leave, near their own goal (parked, or arriving: the jam rule leaves robots that near a passage
+        alone), step aside to a wait point beside the mouth until the robots leaving by it are out."""
+        co = self.co
+        lanes = []   # (passage, mouth) with a holder inside leaving by it
+        for p, held in co._holders.items():
+            for o, d in held.items():
+                if d[1] != 0 and o in positions and int(co.pm.cell_label(
+                        np.asarray(positions[o], float)[None, :2])[0]) == p:
+                    lanes.append((p, d[1]))
+        if not lanes:
+            return []
+        ids = [r for r in co._robots if r in positions and r not in self._backout]
+        if not ids:
+            return []
+        P = np.asarray([np.asarray(positions[r], float)[:2] for r in ids])
+        G = np.asarray([co._robots[r].goal for r in ids])
+        lab = co.pm.cell_label(P)
+        near_goal = np.hypot(*(P - G).T) < MOUTH_GOAL_M
+        out = []
+        for p, m in dict.fromkeys(lanes):
+            held = co._holders.get(p, {})
+            d = np.hypot(*(P - self._mouth_centre(m)).T)
+            for k in np.flatnonzero((d < 2 * co.radius + 0.3) & (lab == 0) & near_goal):
+                rb = co._robots[ids[k]]
+                if ids[k] in held or rb.hold or ids[k] in self._backout:
+                    continue
+                ch = self._aside(rb, p, m, P[k], t)
+                if ch is not None:
+                    self.cleared += 1
+                    out.append(ch)
+        return out
+
+    def _aside(self, rb: _Robot, p: int, m: int, pos: np.ndarray, t: float) -> PathChange | None:
+        """Send ``rb`` to a wait point beside mouth ``m`` of passage ``p``; it holds there while robots
+        leave ``p`` by ``m``."""
+        from planning.traffic.coordinator import PathChange
+
+        co = self.co
         target = self._slot(rb, m)
         wp = plan_waypoints(co.grid, pos, target, robot_radius=rb.radius)
         c = self._mouth_centre(m)
@@ -210,7 +257,7 @@ class IntrusionRule:
         rb.granted, rb.t_req = False, None
         rb.path, rb.hold = path, True
         self._backout[rb.id] = _Backout(p, m, target, t, t_req)
-        self.backouts += 1
+        self.backouts += 1 if int(co.pm.cell_label(pos[None])[0]) == p else 0
         return PathChange(rb.id, path, True)
 
     def _slot(self, rb: _Robot, m: int) -> np.ndarray:

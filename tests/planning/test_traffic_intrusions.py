@@ -97,3 +97,23 @@ def test_robots_starting_inside_one_corridor_the_same_way_form_a_convoy_not_a_ba
     co.update(0.5, {"a": np.array([7.0, SOUTH]), "b": np.array([5.5, SOUTH]), "c": np.array([9.0, SOUTH])})
     assert co.intrusions.backing_out("c") and not co.intrusions.backing_out("b")
     assert co._robots["c"].path[-1][0] > 10.0      # out by the east mouth, the one it is nearer than a
+
+
+def test_a_robot_parked_in_front_of_a_mouth_steps_aside_for_robots_leaving_by_it():
+    co, south, _north = setup()
+    east = co.crossings("a")[0].mouth_out
+    m = co.intrusions._mouth_centre(east)
+    goal = m + np.array([0.4, 0.0])          # its goal is in the lane in front of the east mouth
+    co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
+    pos = {"a": np.array([6.0, SOUTH]), "b": np.array([12.0, NORTH]), "p": goal}
+    co.update(1.0, {**pos, "a": np.array([3.0, SOUTH])})     # a not inside yet: p stays
+    assert not co.intrusions.backing_out("p")
+    co.update(2.0, pos)                                       # a inside, leaving by the east mouth
+    assert co.intrusions.backing_out("p") and co.holding("p")
+    end = co._robots["p"].path[-1]
+    assert np.hypot(*(end - m)) > 2 * 0.25 + 0.3 and co.pm.cell_label(end[None])[0] == 0
+    co.update(3.0, {**pos, "p": end})
+    assert co.intrusions.backing_out("p")                     # a still in: p holds beside the mouth
+    co.update(30.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})
+    co.update(31.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})
+    assert not co.intrusions.backing_out("p") and np.allclose(co.route("p")[-1], goal)
