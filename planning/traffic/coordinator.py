@@ -22,7 +22,8 @@ collisions or deadlocks. Details:
   has waited longest goes next, and no robot starves);
 - a request is granted when every robot holding the passage goes the same way (same entry and exit
   mouths: a convoy) and no earlier request conflicts; a granted robot holds the passage until its
-  centre is ``clear_distance`` past the exit mouth;
+  centre is ``clear_distance`` past the exit mouth, or it is at the end of its route outside the
+  passage (a goal just past the mouth: it must not hold the passage while parked there);
 - robots never wait inside a passage for another one: the wide areas between passages hold the wait
   points, so the waits-for relation only points at robots inside passages, which are moving out: no
   cycle, no deadlock (a robot whose goal lies inside a passage holds it until it gets a new goal);
@@ -290,7 +291,9 @@ class Coordinator:
                     changes.append(ch)
                 continue
             if rb.granted:
-                if c.mouth_out != 0 and rb.s > c.s_out + self.clear_distance:
+                # through: clear of the exit, or parked at a goal just past it (outside the passage)
+                if c.mouth_out != 0 and (rb.s > c.s_out + self.clear_distance or (
+                        rb.s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)

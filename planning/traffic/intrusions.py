@@ -20,14 +20,15 @@ a passage p it holds no grant for (an **intruder**):
 - **p is occupied** by a robot granted it: the intruder **backs out** by the mouth it is nearer to than
   every such robot (it is ahead of them that way: the lane is free), to a wait point beside that mouth
   (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds there while a
-  robot granted p still leaves p by that mouth (at most ``BACKOUT_HOLD_S``), then its route is re-planned
+  robot granted p still uses that mouth (at most ``BACKOUT_HOLD_S``), then its route is re-planned
   from where it is and it asks for its turns like every robot (keeping the place in the queue it had, if
   it had asked before).
 
-- **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot inside
-  the passage is about to leave, while it is within ``MOUTH_GOAL_M`` of its own goal (parked at a goal
-  beside the mouth, or arriving there: the case where the local layer pushes it in, and one the jam rule
-  leaves alone so near a passage) steps aside to a wait point beside that mouth the same way.
+- **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot granted
+  the passage is about to leave it (it is inside) or enter it (it is not yet), while it is within
+  ``MOUTH_GOAL_M`` of its own goal (parked at a goal beside the mouth, or arriving there: the case where
+  the local layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a
+  wait point beside that mouth the same way.
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -51,8 +52,8 @@ if TYPE_CHECKING:
 
 __all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
 
-#: Longest hold [s] at the wait point after backing out of a passage.
-BACKOUT_HOLD_S = 30.0
+#: Longest hold [s] at the wait point after backing out of a passage or stepping off a mouth's lane.
+BACKOUT_HOLD_S = 20.0
 #: Robots this near their goal [m] standing in front of a mouth step aside for robots leaving by it.
 MOUTH_GOAL_M = 1.0
 
@@ -110,9 +111,8 @@ class IntrusionRule:
             inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
             if inside:
                 continue
-            leaving = any(o != rid and (d[1] == b.mouth or d == (0, 0))
-                          for o, d in co._held(b.passage).items())
-            if leaving and t - b.t0 < BACKOUT_HOLD_S:
+            using = any(o != rid and (b.mouth in d or d == (0, 0)) for o, d in co._held(b.passage).items())
+            if using and t - b.t0 < BACKOUT_HOLD_S:
                 continue
             self._backout.pop(rid, None)
             rb = co._robots[rid]
@@ -209,16 +209,20 @@ class IntrusionRule:
         return self._aside(rb, p, min(ok or mouths, key=lambda k: d_me[k]), pos, t)
 
     def _clear_mouths(self, t: float, positions) -> list[PathChange]:
-        """Robots standing in the lane in front of a mouth by which a robot inside the passage is about to
-        leave, near their own goal (parked, or arriving: the jam rule leaves robots that near a passage
-        alone), step aside to a wait point beside the mouth until the robots leaving by it are out."""
+        """Robots standing in the lane in front of a mouth by which a robot granted the passage is about
+        to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
+        near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
-        lanes = []   # (passage, mouth) with a holder inside leaving by it
+        lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         for p, held in co._holders.items():
             for o, d in held.items():
-                if d[1] != 0 and o in positions and int(co.pm.cell_label(
-                        np.asarray(positions[o], float)[None, :2])[0]) == p:
-                    lanes.append((p, d[1]))
+                if o not in positions:
+                    continue
+                if int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0]) == p:
+                    if d[1] != 0:
+                        lanes.append((p, d[1]))
+                elif d[0] != 0:
+                    lanes.append((p, d[0]))
         if not lanes:
             return []
         ids = [r for r in co._robots if r in positions and r not in self._backout]

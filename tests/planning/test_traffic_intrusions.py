@@ -117,3 +117,18 @@ def test_a_robot_parked_in_front_of_a_mouth_steps_aside_for_robots_leaving_by_it
     co.update(30.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})
     co.update(31.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})
     assert not co.intrusions.backing_out("p") and np.allclose(co.route("p")[-1], goal)
+
+
+def test_a_robot_parked_just_past_the_exit_mouth_releases_the_passage():
+    co = Coordinator(grid(), 0.25)
+    co.jams = None
+    south = int(co.pm.cell_label(np.array([[7.0, SOUTH]]))[0])
+    co.set_goal("a", [[2.0, SOUTH], [10.3, SOUTH]], t=0.0, max_speed=0.5)   # goal 0.3 m past the exit
+    c = co.crossings("a")[0]
+    assert c.mouth_out != 0 and c.s_out + co.clear_distance > co._robots["a"].cum[-1]
+    co.update(1.0, {"a": np.array([7.0, SOUTH])})
+    assert "a" in co.holders(south)
+    co.update(20.0, {"a": np.array([10.3, SOUTH])})
+    assert co.holders(south) == {}      # before: held while parked there, and the passage never freed
+    b = co.set_goal("b", [[12.0, SOUTH], [2.0, SOUTH]], t=21.0, max_speed=0.5)
+    assert "b" in co.holders(south) or not b.hold
