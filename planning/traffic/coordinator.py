@@ -41,7 +41,9 @@ collisions or deadlocks. Details:
   controller replan of a hold path that goes through a passage the robot does not hold is refused;
 - safety net: a robot whose centre is inside a passage it holds no grant for (pushed in by the local
   layer, or driven there by its controller) counts as a holder going every way until it is out, so
-  nobody is granted that passage against it.
+  nobody is granted that passage against it; `planning.traffic.intrusions` then reserves the passage
+  for it (robots granted it outside are held at their mouths) or, when a robot holding it is inside,
+  backs it out beside the mouth, and clears the lane in front of a mouth in use of robots parked there.
 
 `Coordinator.timed_plan` gives each robot's plan with times (``(x, y, t)``, the caller's clock) for
 viewers (``TimedPlan`` on ``lodestar/plan/{robot}``). Pure and single-threaded: the simulator drives it
