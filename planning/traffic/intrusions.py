@@ -18,11 +18,12 @@ a passage p it holds no grant for (an **intruder**):
   re-planned from where it is (it starts inside p, so p is its first crossing, entered by "mouth 0", a
   direction compatible with no other: it is alone in p) and granted.
 - **p is occupied** by a robot granted it: the intruder **backs out** by the mouth it is nearer to than
-  every such robot (it is ahead of them that way: the lane is free), to a wait point beside that mouth
-  (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds there while a
-  robot granted p still uses that mouth (at most ``BACKOUT_HOLD_S``), then its route is re-planned
-  from where it is and it asks for its turns like every robot (keeping the place in the queue it had, if
-  it had asked before).
+  every such robot (it is ahead of them that way: the lane is free; robots granted p still outside that
+  would enter by that mouth behind it queue again, so they do not push it back in), to a wait point
+  beside that mouth (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds
+  there while a robot granted p still uses that mouth (at most ``BACKOUT_HOLD_S``), then its route is
+  re-planned from where it is and it asks for its turns like every robot (keeping the place in the
+  queue it had, if it had asked before).
 
 - **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot granted
   the passage is about to leave it (it is inside) or enter it (it is not yet), while it is within
@@ -172,15 +173,7 @@ class IntrusionRule:
         if any(held[o][1] != out or out == 0 for o in inside):
             return None          # head-on with a robot inside that holds p: back out
         # robots granted p but not yet inside (and going elsewhere): back to the head of the queue
-        for o in list(held):
-            if o == rb.id or o in inside or held[o][1] == out:
-                continue
-            ob = co._robots[o]
-            co._release(ob)
-            ob.t_req = ob.t_grant
-            co._requests.setdefault(p, {})[o] = ob.t_grant
-            if o in positions:
-                co._dirty.add(o)
+        self._requeue(p, [o for o in held if o != rb.id and o not in inside and held[o][1] != out], positions)
         co._drop(rb)
         co._set_route(rb, route)
         co._grant(rb, t)          # its first crossing, p, entered by mouth 0: alone in it
@@ -199,14 +192,31 @@ class IntrusionRule:
     def _back_out(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
                   inside: list[str]) -> PathChange | None:
         """Send the intruder out of ``p`` by the mouth it is nearer to than every robot in ``inside``."""
-        mouths = self.co._mouths.get(p, [])
+        co = self.co
+        mouths = co._mouths.get(p, [])
         if not mouths:
             return None
         d_me = {m: float(np.hypot(*(pos - self._mouth_centre(m)))) for m in mouths}
         ok = [m for m in mouths
               if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - self._mouth_centre(m))))
                      for o in inside)]
-        return self._aside(rb, p, min(ok or mouths, key=lambda k: d_me[k]), pos, t)
+        m = min(ok or mouths, key=lambda k: d_me[k])
+        # robots granted p that would enter by that mouth behind it would push it back in: they queue again
+        held = co._holders.get(p, {})
+        self._requeue(p, [o for o in held if o not in inside and held[o][0] == m], positions)
+        return self._aside(rb, p, m, pos, t)
+
+    def _requeue(self, p: int, robots: list[str], positions) -> None:
+        """Take passage ``p``'s grant from ``robots`` (not inside it): they queue again at the head (their
+        grant time is their request time) and get their hold paths at the coordinator's next look."""
+        co = self.co
+        for o in robots:
+            ob = co._robots[o]
+            co._release(ob)
+            ob.t_req = ob.t_grant
+            co._requests.setdefault(p, {})[o] = ob.t_grant
+            if o in positions:
+                co._dirty.add(o)
 
     def _clear_mouths(self, t: float, positions) -> list[PathChange]:
         """Robots standing in the lane in front of a mouth by which a robot granted the passage is about
@@ -258,6 +268,8 @@ class IntrusionRule:
         path = np.asarray(wp.waypoints, float) if wp.ok else np.vstack([pos, c, target])
         t_req = rb.t_req if rb.t_req is not None else (rb.t_grant if rb.granted else None)
         co._drop(rb, keep_slot=True)
+        if int(co.pm.cell_label(pos[None])[0]) == p:
+            co._intruders[rb.id] = p      # still inside: nobody is granted p against it (`_held`)
         rb.granted, rb.t_req = False, None
         rb.path, rb.hold = path, True
         self._backout[rb.id] = _Backout(p, m, target, t, t_req)

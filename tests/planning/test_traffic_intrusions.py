@@ -132,3 +132,17 @@ def test_a_robot_parked_just_past_the_exit_mouth_releases_the_passage():
     assert co.holders(south) == {}      # before: held while parked there, and the passage never freed
     b = co.set_goal("b", [[12.0, SOUTH], [2.0, SOUTH]], t=21.0, max_speed=0.5)
     assert "b" in co.holders(south) or not b.hold
+
+
+def test_robots_about_to_enter_behind_a_robot_backing_out_queue_again():
+    co, south, _north = setup()
+    e = co.set_goal("e", [[2.5, SOUTH + 0.6], [12.0, SOUTH]], t=0.1, max_speed=0.5)   # a's convoy
+    assert not e.hold and "e" in co.holders(south)
+    # x, going nowhere through the corridor, was pushed into its west end behind a
+    co.set_goal("x", [[3.5, SOUTH + 1.0], [2.0, SOUTH + 1.0]], t=0.2, max_speed=0.5)
+    pos = {"a": np.array([7.0, SOUTH]), "b": np.array([12.0, NORTH]), "e": np.array([3.0, SOUTH + 0.6]),
+           "x": np.array([4.6, SOUTH])}
+    changes = {c.robot: c for c in co.update(1.0, pos)}
+    assert co.intrusions.backing_out("x") and co._robots["x"].path[-1][0] < 4.0   # out west, behind a
+    assert "e" not in co.holders(south) and co.waiting("e") and changes["e"].hold
+    assert "a" in co.holders(south)
