@@ -30,8 +30,8 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   gets its route re-planned from where it is, at most every ``jam_time``.
 
 Robots queued, holding or granted for a passage (the coordinator's turns) and robots within
-``passage_distance`` (1 m) of a passage are never sent to a pocket nor re-planned, and no pocket lies that
-close to a passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot
+``passage_distance`` (0.6 m) of a passage are never sent to a pocket nor re-planned, and no pocket lies
+that close to a passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot
 others step aside for. Pockets are checked against the static map and the robots only: moving obstacles
 remain the local controller's job (its safety layer still filters every command, so a pocket never
 becomes a contact).
@@ -88,8 +88,9 @@ class JamParams:
         Longest hold in a pocket (12 s).
     passage_distance : float
         Robots closer than this to a passage (its narrow cells) are neither sent to a pocket nor
-        re-planned, and no pocket is this close to one (1.0): mouths and wait points are the turn
-        table's (`planning.traffic.coordinator`).
+        re-planned, and no pocket is this close to one (0.6; 1.0 left robots near a mouth boxed in:
+        narrow-aisle one-shot 99/100, or 100/100 in 160 s; 100/100 in 111 s with 0.6): mouths and wait
+        points are the turn table's (`planning.traffic.coordinator`).
     period : float
         The rule runs at most this often (0.5 s); the coordinator's update may run every tick.
     restart : bool
@@ -106,7 +107,7 @@ class JamParams:
     pocket_radii: tuple[float, ...] = (0.6, 0.9, 1.2, 1.6, 2.0, 2.4)
     pass_distance: float = 1.0
     hold_time: float = 12.0
-    passage_distance: float = 1.0
+    passage_distance: float = 0.6
     period: float = 0.5
     restart: bool = True
 
