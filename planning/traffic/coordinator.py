@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
-from planning.guidance import plan_waypoints, segment_clear
+from planning.guidance import plan_with_clearance, segment_clear
 from planning.traffic.passages import Crossing, PassageMap, passage_map, point_at
 from planning.traffic.routing import CLOSED_S, Router, route_time
 
@@ -411,14 +411,16 @@ class Coordinator:
         self._dirty.discard(rb.id)
         return self._change(rb, wp[0], force=True)
 
+    def _route_from(self, rb: _Robot, pos: np.ndarray) -> np.ndarray | None:
+        """``rb``'s route (K, 2) [m] from ``pos`` to its goal, with the controller's clearance where it
+        fits (`planning.guidance.plan_with_clearance`), or None when there is none."""
+        wp = plan_with_clearance(self.grid, pos, rb.goal, radius=rb.radius,
+                                 clearance=self.params.path_clearance)
+        return wp.waypoints if wp.ok else None
+
     def _repair(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
-        r = rb.radius
-        wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r + self.params.path_clearance)
-        if not wp.ok:
-            wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r)
-        if not wp.ok:
-            return None
-        return self._reroute(rb, wp.waypoints, t)
+        route = self._route_from(rb, pos)
+        return None if route is None else self._reroute(rb, route, t)
 
     def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
         self._intruders.pop(rb.id, None)

@@ -158,13 +158,9 @@ class IntrusionRule:
         inside, or every one inside leaves by the mouth the new route leaves by (it follows them out);
         robots granted ``p`` outside it that would leave by another mouth queue again. None: back out."""
         co = self.co
-        r = rb.radius
-        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
-        if not wp.ok:
-            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
-        if not wp.ok:
+        route = co._route_from(rb, pos)
+        if route is None:
             return None
-        route = wp.waypoints
         cr, _ = co.pm.crossings(route)
         if not cr or cr[0].passage != p or cr[0].mouth_in != 0:
             return None          # the plan does not start inside p: back out instead
@@ -302,11 +298,4 @@ class IntrusionRule:
         return c + u * (2 * rb.radius + 0.3)
 
     def _replan(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
-        co = self.co
-        r = rb.radius
-        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
-        if not wp.ok:
-            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
-        if not wp.ok:
-            return None
-        return co._reroute(rb, wp.waypoints, t)
+        return self.co._repair(rb, pos, t)

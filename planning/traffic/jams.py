@@ -48,7 +48,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import ndimage
 
-from planning.guidance import plan_waypoints
 from planning.waypoints import segment_clear
 
 if TYPE_CHECKING:
@@ -242,15 +241,7 @@ class JamRule:
 
     def _replan(self, rid: str, pos: np.ndarray, t: float) -> PathChange | None:
         """The robot's route from ``pos`` to its goal (with the controller's clearance if it fits)."""
-        co = self.co
-        rb = co._robots[rid]
-        r = rb.radius
-        wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r + co.params.path_clearance)
-        if not wp.ok:
-            wp = plan_waypoints(co.grid, pos, rb.goal, robot_radius=r)
-        if not wp.ok:
-            return None
-        return co._reroute(rb, wp.waypoints, t)
+        return self.co._repair(self.co._robots[rid], pos, t)
 
     def _resolve(self, t: float, positions) -> list[PathChange]:
         p = self.params
