@@ -22,7 +22,8 @@ collisions or deadlocks. Details:
   has waited longest goes next, and no robot starves);
 - a request is granted when every robot holding the passage goes the same way (same entry and exit
   mouths: a convoy) and no earlier request conflicts; a granted robot holds the passage until its
-  centre is ``clear_distance`` past the exit mouth;
+  centre is ``clear_distance`` past the exit mouth, or it is at the end of its route outside the
+  passage (a goal just past the mouth: it must not hold the passage while parked there);
 - robots never wait inside a passage for another one: the wide areas between passages hold the wait
   points, so the waits-for relation only points at robots inside passages, which are moving out: no
   cycle, no deadlock (a robot whose goal lies inside a passage holds it until it gets a new goal);
@@ -40,7 +41,9 @@ collisions or deadlocks. Details:
   controller replan of a hold path that goes through a passage the robot does not hold is refused;
 - safety net: a robot whose centre is inside a passage it holds no grant for (pushed in by the local
   layer, or driven there by its controller) counts as a holder going every way until it is out, so
-  nobody is granted that passage against it.
+  nobody is granted that passage against it; `planning.traffic.intrusions` then reserves the passage
+  for it (robots granted it outside are held at their mouths) or, when a robot holding it is inside,
+  backs it out beside the mouth, and clears the lane in front of a mouth in use of robots parked there.
 
 `Coordinator.timed_plan` gives each robot's plan with times (``(x, y, t)``, the caller's clock) for
 viewers (``TimedPlan`` on ``lodestar/plan/{robot}``). Pure and single-threaded: the simulator drives it
@@ -54,7 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
-from planning.guidance import plan_waypoints, segment_clear
+from planning.guidance import plan_with_clearance, segment_clear
 from planning.traffic.passages import Crossing, PassageMap, passage_map, point_at
 from planning.traffic.routing import CLOSED_S, Router, route_time
 
@@ -199,8 +202,10 @@ class Coordinator:
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
+        from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
         self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
+        self.intrusions = IntrusionRule(self)       # robots inside a passage without a turn
 
     # ------------------------------------------------------------------ robots
     @property
@@ -225,7 +230,7 @@ class Coordinator:
         self._robots[robot] = rb
         self._set_route(rb, wp)
         c = rb.pending
-        if c is not None and c.mouth_in == 0:
+        if c is not None and c.mouth_in == 0 and self._free_inside(rb, c):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
@@ -237,6 +242,7 @@ class Coordinator:
         """Forget a robot and free whatever it held or asked for."""
         rb = self._robots.pop(robot, None)
         self._dirty.discard(robot)
+        self.intrusions.forget(robot)
         if rb is None:
             return
         self._drop(rb)
@@ -250,10 +256,14 @@ class Coordinator:
         wp = np.asarray(path, float).reshape(-1, 2)
         if rb is None or len(wp) == 0:
             return None
+        if self.intrusions.backing_out(robot):
+            return None        # the controller's new way to the same wait point beside the mouth
         if rb.hold:
             own = rb.pending.passage if rb.granted and rb.pending is not None else None
             if all(c.passage == own for c in self.pm.crossings(wp)[0]):
                 return None
+            if self._project(rb, wp[0], t)[1] > 0.5:   # off its route: a hold path from here would cut
+                return self._repair(rb, wp[0], t) or self._change(rb, wp[0], force=True)   # corners
             return self._change(rb, wp[0], force=True)
         return self._reroute(rb, wp, t)
 
@@ -267,21 +277,25 @@ class Coordinator:
         changes: list[PathChange] = []
         p = self.params
         self._track_intruders(positions)
+        changes += self.intrusions.step(t, positions)
         for rb in list(self._robots.values()):
             c = rb.pending
-            if c is None or rb.id not in positions:
+            if c is None or rb.id not in positions or self.intrusions.backing_out(rb.id):
                 continue
             pos = np.asarray(positions[rb.id], float)[:2]
             rb.s, dist = self._project(rb, pos, t)
             if rb.s > rb.s_progress + 0.5:
                 rb.s_progress, rb.t_progress = rb.s, t
-            if not rb.hold and dist > p.off_route and not (rb.granted and rb.s >= c.s_in):
+            inside = rb.granted and int(self.pm.cell_label(pos[None])[0]) == c.passage
+            if not rb.hold and dist > p.off_route and not inside:
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
                     changes.append(ch)
                 continue
             if rb.granted:
-                if c.mouth_out != 0 and rb.s > c.s_out + self.clear_distance:
+                # through: clear of the exit, or parked at a goal just past it (outside the passage)
+                if c.mouth_out != 0 and (rb.s > c.s_out + self.clear_distance or (
+                        rb.s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)
@@ -390,21 +404,23 @@ class Coordinator:
         c = rb.pending
         keep = (old is not None and c is not None and c.passage == old.passage
                 and self._compatible(old_dir, c.direction))
-        if keep or (c is not None and c.mouth_in == 0):   # same turn, or already inside
+        if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c)):
             self._grant(rb, t)
         self._request_if_near(rb, t)
         self._serve(t)
         self._dirty.discard(rb.id)
         return self._change(rb, wp[0], force=True)
 
+    def _route_from(self, rb: _Robot, pos: np.ndarray) -> np.ndarray | None:
+        """``rb``'s route (K, 2) [m] from ``pos`` to its goal, with the controller's clearance where it
+        fits (`planning.guidance.plan_with_clearance`), or None when there is none."""
+        wp = plan_with_clearance(self.grid, pos, rb.goal, radius=rb.radius,
+                                 clearance=self.params.path_clearance)
+        return wp.waypoints if wp.ok else None
+
     def _repair(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
-        r = rb.radius
-        wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r + self.params.path_clearance)
-        if not wp.ok:
-            wp = plan_waypoints(self.grid, pos, rb.goal, robot_radius=r)
-        if not wp.ok:
-            return None
-        return self._reroute(rb, wp.waypoints, t)
+        route = self._route_from(rb, pos)
+        return None if route is None else self._reroute(rb, route, t)
 
     def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
         self._intruders.pop(rb.id, None)
@@ -544,6 +560,12 @@ class Coordinator:
                         wait = max(wait, ahead + left)
                 fa[m] = wait
         return fa
+
+    def _free_inside(self, rb: _Robot, c: Crossing) -> bool:
+        """True when every other robot holding ``c``'s passage or inside it leaves by ``c``'s exit mouth (a
+        robot starting inside may then take it at once; otherwise `planning.traffic.intrusions` reserves
+        it or backs the robot out)."""
+        return all(o == rb.id or (d[1] == c.mouth_out != 0) for o, d in self._held(c.passage).items())
 
     def _held(self, p: int) -> dict[str, tuple[int, int]]:
         """The robots in passage ``p`` or granted it, with their directions; a robot inside without a
