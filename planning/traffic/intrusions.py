@@ -80,7 +80,6 @@ class IntrusionRule:
     def __init__(self, co: Coordinator) -> None:
         self.co = co
         self._backout: dict[str, _Backout] = {}
-        self._mouth_xy: dict[int, np.ndarray] = {}
         self.reserved = 0     # passages reserved for a robot found inside without a turn
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
@@ -176,15 +175,6 @@ class IntrusionRule:
         self.reserved += 1
         return co._change(rb, pos, force=True)
 
-    def _mouth_centre(self, m: int) -> np.ndarray:
-        got = self._mouth_xy.get(m)
-        if got is None:
-            g = self.co.grid
-            jj, ii = np.nonzero(self.co.pm.mouth == m)
-            got = g.cells_to_world(np.column_stack([ii, jj])).mean(axis=0)
-            self._mouth_xy[m] = got
-        return got
-
     def _back_out(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
                   inside: list[str]) -> PathChange | None:
         """Send the intruder out of ``p`` by the mouth it is nearer to than every robot in ``inside``."""
@@ -192,9 +182,10 @@ class IntrusionRule:
         mouths = co._mouths.get(p, [])
         if not mouths:
             return None
-        d_me = {m: float(np.hypot(*(pos - self._mouth_centre(m)))) for m in mouths}
+        centre = self.co.pm.mouth_centre
+        d_me = {m: float(np.hypot(*(pos - centre(m)))) for m in mouths}
         ok = [m for m in mouths
-              if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - self._mouth_centre(m))))
+              if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - centre(m))))
                      for o in inside)]
         m = min(ok or mouths, key=lambda k: d_me[k])
         # robots granted p that would enter by that mouth behind it would push it back in: they queue again
@@ -241,7 +232,7 @@ class IntrusionRule:
         out = []
         for p, m in dict.fromkeys(lanes):
             held = co._holders.get(p, {})
-            d = np.hypot(*(P - self._mouth_centre(m)).T)
+            d = np.hypot(*(P - self.co.pm.mouth_centre(m)).T)
             for k in np.flatnonzero((d < 2 * co.radius + 0.3) & (lab == 0) & near_goal):
                 rb = co._robots[ids[k]]
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
@@ -260,7 +251,7 @@ class IntrusionRule:
         co = self.co
         target = self._slot(rb, m)
         wp = plan_waypoints(co.grid, pos, target, robot_radius=rb.radius)
-        c = self._mouth_centre(m)
+        c = self.co.pm.mouth_centre(m)
         path = np.asarray(wp.waypoints, float) if wp.ok else np.vstack([pos, c, target])
         t_req = rb.t_req if rb.t_req is not None else (rb.t_grant if rb.granted else None)
         co._drop(rb, keep_slot=True)
@@ -289,7 +280,7 @@ class IntrusionRule:
                 rb.slot = (m, k)
                 return q
         rb.slot = None
-        c = self._mouth_centre(m)
+        c = self.co.pm.mouth_centre(m)
         p = co.pm.mouth_passage[m]
         pj, pi = np.nonzero(co.pm.label == p)
         inner = co.grid.cells_to_world(np.column_stack([pi, pj])).mean(axis=0)

@@ -88,6 +88,7 @@ class PassageMap:
     passages: list[int]
     _nearest_mouth: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
     _slots: dict = field(repr=False, default_factory=dict)
+    _centres: dict = field(repr=False, default_factory=dict)
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
@@ -156,6 +157,16 @@ class PassageMap:
             out.append(Crossing(int(p), float(s[k0]), float(s[k1]), m_in, m_out))
         return out, cum
 
+    def mouth_centre(self, mouth: int) -> np.ndarray:
+        """The centre (2,) [m] of a mouth's cells (cached; NaN for a mouth id without cells)."""
+        got = self._centres.get(mouth)
+        if got is None:
+            jj, ii = np.nonzero(self.mouth == mouth)
+            got = (self.grid.cells_to_world(np.column_stack([ii, jj])).mean(axis=0) if len(ii)
+                   else np.full(2, np.nan))
+            self._centres[mouth] = got
+        return got
+
     def wait_slots(self, mouth: int) -> np.ndarray:
         """Wait points (S, 2) [m] outside a mouth, nearest first, off the passage's axis.
 
@@ -171,12 +182,10 @@ class PassageMap:
             return got
         g = self.grid
         r = self.radius
-        jj, ii = np.nonzero(self.mouth == mouth)
-        if len(ii) == 0:
+        c = self.mouth_centre(mouth)
+        if not np.isfinite(c).all():  # no such mouth
             self._slots[mouth] = np.zeros((0, 2))
             return self._slots[mouth]
-        cells = g.cells_to_world(np.column_stack([ii, jj]))
-        c = cells.mean(axis=0)
         p = self.mouth_passage[mouth]
         pj, pi = np.nonzero(self.label == p)
         pw = g.cells_to_world(np.column_stack([pi, pj]))

@@ -102,7 +102,7 @@ def test_robots_starting_inside_one_corridor_the_same_way_form_a_convoy_not_a_ba
 def test_a_robot_parked_in_front_of_a_mouth_steps_aside_for_robots_leaving_by_it():
     co, south, _north = setup()
     east = co.crossings("a")[0].mouth_out
-    m = co.intrusions._mouth_centre(east)
+    m = co.pm.mouth_centre(east)
     goal = m + np.array([0.4, 0.0])          # its goal is in the lane in front of the east mouth
     co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
     pos = {"a": np.array([6.0, SOUTH]), "b": np.array([12.0, NORTH]), "p": goal}
