@@ -251,12 +251,8 @@ class NodeTraffic:
         if now - self._peers_at < POSITION_PERIOD_S:
             return
         self._peers_at = now
-        robots = node._robots
-        xy = {}
-        for ids, rows, _rx in list(node._peers.values()):
-            for rid, row in zip(ids, rows[:, :2].tolist(), strict=True):
-                if rid not in robots:
-                    xy[rid] = (row[0], row[1])
+        ids, rows = node._peer_robots()  # the other workers' robots, but those this worker owns now
+        xy = {rid: (row[0], row[1]) for rid, row in zip(ids, rows[:, :2].tolist(), strict=True)}
         if xy:
             self._q.put(("pos", now, xy))
 
