@@ -310,7 +310,9 @@ class FleetOptions:
     cmd_timeout : float
         A robot with no command for this long stops by itself.
     batched : bool
-        Batched poses on ``lodestar/poses/{fleet}`` and batched commands back.
+        Batched poses and batched commands back on ``lodestar/cmds/{fleet}``: one batch per owning
+        worker on ``lodestar/poses/{fleet}/[{group}/]{worker}`` (`clients.owner_batches`; with
+        ``shared_batch`` or without ``follow_owner``: one for all on ``lodestar/poses/{fleet}``).
     fleet_id : str or None
         The batched fleet's id (default: a random one).
     progress : callable, optional
@@ -340,6 +342,9 @@ class FleetOptions:
         False: every command, as before sharded controllers.
     worker_group : str
         The controllers' worker group (``""``: the default).
+    shared_batch : bool
+        Batched: one batch for every worker on ``lodestar/poses/{fleet}`` (controllers older than
+        per-owner batches) instead of one per owning worker.
     """
 
     duration: float
@@ -359,6 +364,7 @@ class FleetOptions:
     arrive_tolerance: float = 0.3
     follow_owner: bool = True
     worker_group: str = ""
+    shared_batch: bool = False
 
     def __post_init__(self) -> None:
         if self.task_mode not in TASK_MODES:
@@ -451,7 +457,7 @@ class FleetRun:
             self.inbox.membership_changed.clear()
             self.sim = SimFleet(s, self.robots, rate_hz=o.rate_hz, cmd_timeout=o.cmd_timeout,
                                 fleet=self.fleet_id, batched_replies=o.batched, follow_owner=o.follow_owner,
-                                worker_group=o.worker_group)
+                                worker_group=o.worker_group, per_owner_batches=not o.shared_batch)
             self.t0 = self.last_progress = time.monotonic()
             self.prev_pos = self.sim.positions.copy()
             limit = o.duration + (o.finish_s if o.task_mode == "lifelong" else 0.0)

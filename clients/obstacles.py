@@ -73,7 +73,7 @@ class ObstaclePublisher:
         if self.session is not None and self._pub is None:
             self._pub = self.session.declare_publisher(P.tracks_key(self.source))
             self._subs = [self.session.declare_subscriber(P.POSE_SUB, self._on_sample),
-                          self.session.declare_subscriber(P.POSES_SUB, self._on_sample)]
+                          self.session.declare_subscriber(P.POSES_ALL_SUB, self._on_sample)]  # per-owner too
         return self
 
     def close(self) -> None:

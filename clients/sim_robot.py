@@ -6,7 +6,9 @@ latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 model), publishes its pose with velocity, and stops a robot by itself when no
 command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules).
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
-message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
+message per tick: one per owning controller worker
+(``lodestar/poses/{fleet}/[{group}/]{worker}``, `clients.owner_batches`) while the fleet follows owners and
+a worker is alive, else ``lodestar/poses/{fleet}``. Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.
 
 A robot follows only the commands of the controller worker that owns it
@@ -52,6 +54,7 @@ import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
 from clients.command_filter import ALIVE_WATCH, CommandFilter
+from clients.owner_batches import OwnerBatchPublisher
 from planning.kinematics import integrate
 
 __all__ = ["PER_ROBOT_KEYS_MAX", "SimFleet", "SimRobot", "robot_keys", "run_fleet_process"]
@@ -150,8 +153,10 @@ class SimFleet:
     cmd_timeout : float, optional
         A robot with no command for this long [s] stops by itself.
     fleet : str, optional
-        With a fleet id, poses are batched on ``lodestar/poses/{fleet}``; else one
-        declared publisher per robot on ``lodestar/pose/{robot}``.
+        With a fleet id, poses are batched: one batch per owning worker (with
+        ``follow_owner`` and ``per_owner_batches``, `clients.owner_batches`), else
+        one on ``lodestar/poses/{fleet}``; without, one declared publisher per
+        robot on ``lodestar/pose/{robot}``.
     batched_replies : bool, optional
         With ``fleet``: ask the controller for one ``lodestar/cmds/{fleet}``
         message per tick instead of one command per robot.
@@ -170,6 +175,9 @@ class SimFleet:
         False: follow every command (the behaviour before sharded controllers).
     worker_group : str, optional
         The controllers' worker group (``""``: the default group).
+    per_owner_batches : bool, optional
+        With ``fleet`` and ``follow_owner``: each live worker gets only its own
+        robots' poses (default); False: one batch for all on ``lodestar/poses/{fleet}``.
 
     Notes
     -----
@@ -180,7 +188,7 @@ class SimFleet:
     def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
                  pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
-                 follow_owner: bool = True, worker_group: str = "") -> None:
+                 follow_owner: bool = True, worker_group: str = "", per_owner_batches: bool = True) -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
         ids = [r.id for r in robots]
@@ -253,6 +261,9 @@ class SimFleet:
         self._alive_sub: Any = None
         self._pose_pubs: list[Any] = []
         self._poses_pub: Any = None
+        self._owner_pub: OwnerBatchPublisher | None = None
+        self._per_owner = bool(per_owner_batches and follow_owner and fleet)
+        self._group = worker_group
 
     # -- lifetime ---------------------------------------------------------------
 
@@ -260,7 +271,9 @@ class SimFleet:
         """Declare publishers and subscribers (no-op without a session)."""
         if self.session is None or self._subscribers:
             return self
-        if self.fleet is not None:
+        if self._per_owner:
+            self._owner_pub = OwnerBatchPublisher(self.session, self.fleet, self.ids, group=self._group)
+        elif self.fleet is not None:
             self._poses_pub = self.session.declare_publisher(P.poses_key(self.fleet))
             self._publishers.append(self._poses_pub)
         else:
@@ -283,6 +296,9 @@ class SimFleet:
             with contextlib.suppress(Exception):  # already closed with its session
                 ent.undeclare()
         self._subscribers, self._publishers, self._pose_pubs, self._poses_pub = [], [], [], None
+        if self._owner_pub is not None:
+            self._owner_pub.close()
+            self._owner_pub = None
         self._alive_sub = None
 
     def __enter__(self) -> SimFleet:
@@ -488,6 +504,10 @@ class SimFleet:
         self.positions, self.yaw, self.velocities = state.pos, state.yaw, state.vel
 
     def _publish(self, stamp: float, rows: np.ndarray) -> None:
+        if self._owner_pub is not None:
+            self._owner_pub.publish(stamp, rows, self.filter.workers, now=time.monotonic(),
+                                    reply="batched" if self.batched_replies else "per_robot")
+            return
         if self._poses_pub is not None:
             msg = P.BatchedPoses(stamp, self.ids, rows, "batched" if self.batched_replies else "per_robot")
             self._poses_pub.put(msg.encode())

@@ -246,8 +246,10 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         try:
             s = self._session
             self._poses.open(s, self._make_callback("pose"))
-            for kind, pattern in (("poses", wire.POSES_SUB), ("tracks", wire.TRACKS_SUB),
-                                  ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
+            # batches: shared ones, and the per-owner ones of this worker (clients.owner_batches)
+            for kind, pattern in (("poses", wire.POSES_SUB),
+                                  ("poses", wire.owner_poses_sub(self.node_id, self._shard.group)),
+                                  ("tracks", wire.TRACKS_SUB), ("goal", wire.GOAL_SUB), ("peers", PEERS_SUB)):
                 sub = s.declare_subscriber(pattern, zenoh.handlers.RingChannel(RING[kind]))
                 self._subs.append((sub, self._make_callback(kind)))
             self._stop.clear()

@@ -36,7 +36,9 @@ may only
   follow only its owning worker, `clients.command_filter`).
 
 A batched fleet ``F`` of robots ``R`` may do that for every robot of ``R``, and
-publish ``lodestar/poses/F``, hear ``lodestar/cmds/F`` and obstacle tracks, and
+publish ``lodestar/poses/F`` and its per-owner batches ``lodestar/poses/F/**``
+(``lodestar/poses/F/[{group}/]{worker}``, `clients.owner_batches`), hear
+``lodestar/cmds/F`` and obstacle tracks, and
 declare the wildcard subscriptions a large fleet process makes (the router
 still delivers only ``R``'s keys).
 
@@ -123,7 +125,8 @@ def _robot_rules(rid: str, robots: Sequence[str], fleet: str | None) -> list[dic
     matching = [*out, P.POSE_PREFIX + "/**", P.GOAL_PREFIX + "/**"]
     declare = list(into)
     if fleet is not None:
-        out.append(P.poses_key(fleet))
+        # its batch for every worker, and one per owning worker (lodestar/poses/F/[{group}/]{worker})
+        out += [P.poses_key(fleet), P.poses_key(fleet) + "/**"]
         into.append(P.cmds_key(fleet))
         matching.append(P.POSES_PREFIX + "/**")
         # a fleet of more than 16 robots subscribes the wildcards (clients.sim_robot.robot_keys); the router

@@ -9,6 +9,7 @@ Keys (disjoint prefixes, one kind per prefix)::
 
     lodestar/pose/{robot}          robot -> controller       Pose
     lodestar/poses/{fleet}         fleet -> controller       BatchedPoses
+    lodestar/poses/{fleet}/[{group}/]{worker}   fleet -> that worker   BatchedPoses of the robots it owns
     lodestar/cmd/{robot}           controller -> robot       Command
     lodestar/cmds/{fleet}          controller -> fleet       BatchedCommands (addition, see below)
     lodestar/goal/{robot}          anyone -> controller      Goal
@@ -52,6 +53,11 @@ compatible; docs/architecture.md lists the departures):
   ``lodestar/cmds/{fleet}`` per tick instead of one ``Command`` per robot (a
   sender that owns all robots of the batch gets one message back);
   the default ``"per_robot"`` answers on ``lodestar/cmd/{robot}``.
+  A fleet that watches the controllers' liveliness sends each worker only the
+  rows of the robots it owns, on ``lodestar/poses/{fleet}/[{group}/]{worker}``
+  (`owner_poses_key`; same message; each worker answers its share on
+  ``lodestar/cmds/{fleet}``); ``lodestar/poses/**`` (`POSES_ALL_SUB`) hears every
+  batch, `fleet_from_poses_key` reads the fleet from either key.
 - ``BatchedCommands``: ``{"t", "seq", "ids", "cmds": [[vx, vy, v, w], ...],
   "pose_t": [...], "states": [...]}``.
 - Both batches have a compact binary form behind a flag (``encode(binary=True)``;
@@ -131,6 +137,7 @@ from clients.protocol.keys import (
     POSE_PREFIX,
     POSE_SUB,
     POSES_PREFIX,
+    POSES_ALL_SUB,
     POSES_SUB,
     PREFIX,
     STATUS_PREFIX,
@@ -147,6 +154,9 @@ from clients.protocol.keys import (
     plan_key,
     pose_key,
     poses_key,
+    owner_poses_key,
+    owner_poses_sub,
+    fleet_from_poses_key,
     robot_from_key,
     status_key,
     tracks_key,
@@ -187,6 +197,7 @@ __all__ = [
     "PLAN_PREFIX",
     "PLAN_SUB",
     "POSES_PREFIX",
+    "POSES_ALL_SUB",
     "POSES_SUB",
     "POSE_PREFIX",
     "POSE_SUB",
@@ -224,6 +235,9 @@ __all__ = [
     "plan_key",
     "pose_key",
     "poses_key",
+    "owner_poses_key",
+    "owner_poses_sub",
+    "fleet_from_poses_key",
     "robot_from_key",
     "status_key",
     "tracks_key",

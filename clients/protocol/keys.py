@@ -15,11 +15,12 @@ __all__ = [
     "ALIVE_ROBOT_SUB",
     "CMDS_PREFIX", "CMDS_SUB", "CMD_PREFIX", "CMD_SUB", "GOAL_PREFIX", "GOAL_SUB", "ID_PATTERN",
     "MAX_ID_LENGTH",
-    "PATH_PREFIX", "PATH_SUB", "PLAN_PREFIX", "PLAN_SUB", "POSES_PREFIX", "POSES_SUB", "POSE_PREFIX",
+    "PATH_PREFIX", "PATH_SUB", "PLAN_PREFIX", "PLAN_SUB", "POSES_ALL_SUB", "POSES_PREFIX", "POSES_SUB",
+    "POSE_PREFIX",
     "POSE_SUB", "PREFIX", "STATUS_PREFIX", "STATUS_SUB", "TRACKS_PREFIX", "TRACKS_SUB",
     "TRAFFIC_LEAD_PREFIX", "TRAFFIC_TURNS_PREFIX",
-    "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "goal_key", "path_key",
-    "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key", "traffic_lead_key",
+    "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "fleet_from_poses_key",
+    "goal_key", "owner_poses_key", "owner_poses_sub", "path_key", "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key", "traffic_lead_key",
     "traffic_turns_key",
 ]
 
@@ -44,6 +45,9 @@ TRAFFIC_TURNS_PREFIX = "lodestar/traffic/turns"
 #: Subscription patterns (one chunk wildcard: ids never contain '/').
 POSE_SUB = POSE_PREFIX + "/*"
 POSES_SUB = POSES_PREFIX + "/*"
+#: Every batch of poses, the per-owner ones (``lodestar/poses/{fleet}/[{group}/]{worker}``) too: for observers
+#: (views, recorders, obstacle feeds); a controller worker hears `POSES_SUB` and its own `owner_poses_sub`.
+POSES_ALL_SUB = POSES_PREFIX + "/**"
 CMD_SUB = CMD_PREFIX + "/*"
 CMDS_SUB = CMDS_PREFIX + "/*"
 GOAL_SUB = GOAL_PREFIX + "/*"
@@ -82,6 +86,42 @@ def pose_key(robot: str) -> str:
 def poses_key(fleet: str) -> str:
     """``lodestar/poses/{fleet}``."""
     return f"{POSES_PREFIX}/{check_id(fleet, 'fleet id')}"
+
+
+def owner_poses_key(fleet: str, worker: str, group: str = "") -> str:
+    """``lodestar/poses/{fleet}/[{group}/]{worker}``: the rows of ``fleet``'s robots that ``worker`` owns.
+
+    A batched fleet that watches the controllers' liveliness sends each live worker of its group only the
+    robots it owns (`clients.ownership.owner`), on this key, which that worker alone subscribes to
+    (`owner_poses_sub`); docs/sharding.md, "Batched fleets".
+    """
+    return _worker_key(f"{POSES_PREFIX}/{check_id(fleet, 'fleet id')}", worker, group)
+
+
+def owner_poses_sub(worker: str, group: str = "") -> str:
+    """``lodestar/poses/*/[{group}/]{worker}``: every fleet's per-owner batch for ``worker`` of ``group``."""
+    return _worker_key(POSES_PREFIX + "/*", worker, group)
+
+
+def fleet_from_poses_key(key: str) -> str:
+    """The fleet id of a batch key: ``lodestar/poses/{fleet}`` or ``lodestar/poses/{fleet}/[{group}/]{worker}``.
+
+    Raises
+    ------
+    ProtocolError
+        If ``key`` is not under ``lodestar/poses/``, has more than three segments after it, or any of
+        them is malformed.
+    """
+    key = str(key)
+    head = POSES_PREFIX + "/"
+    if not key.startswith(head):
+        raise ProtocolError(f"key {key[:100]!r} is not under {head!r}", "bad_value")
+    parts = key[len(head):].split("/")
+    if len(parts) > 3:
+        raise ProtocolError(f"key {key[:100]!r}: expected {head}{{fleet}}[/[{{group}}/]{{worker}}]", "bad_value")
+    for part in parts[1:]:
+        check_id(part, "worker or group id in key " + repr(key[:100]))
+    return check_id(parts[0], "id in key " + repr(key[:100]))
 
 
 def cmd_key(robot: str) -> str:

@@ -40,7 +40,7 @@ __all__ = ["ZenohRecorder", "live_recording", "node_recording"]
 
 log = logging.getLogger("lodestar.recording")
 
-_SUBS = (wire.POSE_SUB, wire.POSES_SUB, wire.CMD_SUB, wire.CMDS_SUB, wire.GOAL_SUB, wire.TRACKS_SUB,
+_SUBS = (wire.POSE_SUB, wire.POSES_ALL_SUB, wire.CMD_SUB, wire.CMDS_SUB, wire.GOAL_SUB, wire.TRACKS_SUB,
          wire.PATH_SUB, wire.PLAN_SUB, wire.STATUS_SUB)
 
 

@@ -55,7 +55,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lifelong: time to finish the current tasks after --duration [s] (default 30)")
     p.add_argument("--arrive-tolerance", type=float, default=0.3, metavar="M",
                    help="a 'reached' status counts only within this distance of the goal [m] (default 0.3)")
-    p.add_argument("--batched", action="store_true", help="batched poses on lodestar/poses/{fleet}")
+    p.add_argument("--batched", action="store_true",
+                   help="batched poses: one batch per owning controller worker on "
+                   "lodestar/poses/{fleet}/{worker} (docs/sharding.md, batched fleets), batched commands back")
+    p.add_argument("--shared-batch", action="store_true",
+                   help="with --batched: one batch for all workers on lodestar/poses/{fleet} (controllers "
+                   "older than per-owner batches)")
     p.add_argument("--fleet-id", default=None, metavar="F",
                    help="the batched fleet's id (default random; lodestar secure init --fleet F=... "
                    "names it)")
@@ -154,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
                            fleet_id=args.fleet_id,
                            progress=progress, wait_controller_s=10.0, task_mode=args.tasks,
                            goal_sampler=sampler, finish_s=args.finish, arrive_tolerance=args.arrive_tolerance,
-                           worker_group=args.workers_group)
+                           worker_group=args.workers_group, shared_batch=args.shared_batch)
     if args.json:
         print(json.dumps(result.to_json()))
     else:

@@ -40,7 +40,7 @@ _KINDS: dict[str, tuple[str, str, Callable[[bytes], Any]]] = {
     "goal": (wire.GOAL_SUB, wire.GOAL_PREFIX, wire.Goal.decode),
     "tracks": (wire.TRACKS_SUB, wire.TRACKS_PREFIX, wire.Tracks.decode),
     "pose": (wire.POSE_SUB, wire.POSE_PREFIX, wire.Pose.decode_fields),
-    "poses": (wire.POSES_SUB, wire.POSES_PREFIX, wire.BatchedPoses.decode),
+    "poses": (wire.POSES_ALL_SUB, wire.POSES_PREFIX, wire.BatchedPoses.decode),  # per-owner batches too
     "cmd": (wire.CMD_SUB, wire.CMD_PREFIX, wire.Command.decode),
 }
 LOW_RATE = ("path", "plan", "status", "goal", "tracks")
@@ -133,7 +133,8 @@ class LiveFeed:
         v = self.view
         for key, payload in newest.items():
             try:
-                ident = wire.robot_from_key(key, prefix)
+                ident = (wire.fleet_from_poses_key(key) if kind == "poses"
+                         else wire.robot_from_key(key, prefix))
             except wire.ProtocolError as exc:
                 self._drop(kind, "bad_key", f"{key}: {exc}")
                 continue

@@ -178,8 +178,11 @@ def test_a_batched_fleet_identity_may_use_its_fleet_keys_and_its_robots_only(bun
                 fleet.declare_subscriber(P.cmds_key("east"), at_fleet),
                 fleet.declare_subscriber(P.CMD_SUB, at_fleet),
                 fleet.declare_subscriber(P.cmds_key("west"), at_fleet)]
-        own = [P.poses_key("east"), P.pose_key("e1"), P.goal_key("e2")]
-        foreign = [P.poses_key("west"), P.pose_key("r1"), P.goal_key("r2"), P.TRACKS_PREFIX + "/evil"]
+        # its batch for all workers and its per-owner batches (clients.owner_batches), in a group or not
+        own = [P.poses_key("east"), P.owner_poses_key("east", "w1"), P.owner_poses_key("east", "w2", "g"),
+               P.pose_key("e1"), P.goal_key("e2")]
+        foreign = [P.poses_key("west"), P.owner_poses_key("west", "w1"), P.pose_key("r1"), P.goal_key("r2"),
+                   P.TRACKS_PREFIX + "/evil"]
         to_fleet = [P.cmds_key("east"), P.cmd_key("e1")]
         not_to_fleet = [P.cmds_key("west"), P.cmd_key("r1")]
 
