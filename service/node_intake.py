@@ -233,7 +233,8 @@ class IntakeMixin:
         """The id in ``key`` (validated once per key, then cached); raises `ProtocolError`."""
         ident = self._key_ids.get(key)
         if ident is None:
-            ident = (wire.fleet_from_poses_key(key) if prefix == wire.POSES_PREFIX  # shared or per-owner batch
+            # a batch's key is shared (lodestar/poses/{fleet}) or per owner (.../{fleet}/[{group}/]{worker})
+            ident = (wire.fleet_from_poses_key(key) if prefix == wire.POSES_PREFIX
                      else wire.robot_from_key(key, prefix))
             if len(self._key_ids) > _KEY_CACHE:  # bounded: a flood of distinct keys cannot grow it forever
                 self._key_ids.clear()

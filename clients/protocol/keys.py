@@ -20,8 +20,8 @@ __all__ = [
     "POSE_SUB", "PREFIX", "STATUS_PREFIX", "STATUS_SUB", "TRACKS_PREFIX", "TRACKS_SUB",
     "TRAFFIC_LEAD_PREFIX", "TRAFFIC_TURNS_PREFIX",
     "alive_controller_key", "alive_robot_key", "check_id", "cmd_key", "cmds_key", "fleet_from_poses_key",
-    "goal_key", "owner_poses_key", "owner_poses_sub", "path_key", "plan_key", "pose_key", "poses_key", "robot_from_key", "status_key", "tracks_key", "traffic_lead_key",
-    "traffic_turns_key",
+    "goal_key", "owner_poses_key", "owner_poses_sub", "path_key", "plan_key", "pose_key", "poses_key",
+    "robot_from_key", "status_key", "tracks_key", "traffic_lead_key", "traffic_turns_key",
 ]
 
 PREFIX = "lodestar"
@@ -104,7 +104,7 @@ def owner_poses_sub(worker: str, group: str = "") -> str:
 
 
 def fleet_from_poses_key(key: str) -> str:
-    """The fleet id of a batch key: ``lodestar/poses/{fleet}`` or ``lodestar/poses/{fleet}/[{group}/]{worker}``.
+    """The fleet of a batch key, ``lodestar/poses/{fleet}`` or ``lodestar/poses/{fleet}/[{group}/]{worker}``.
 
     Raises
     ------
@@ -118,7 +118,8 @@ def fleet_from_poses_key(key: str) -> str:
         raise ProtocolError(f"key {key[:100]!r} is not under {head!r}", "bad_value")
     parts = key[len(head):].split("/")
     if len(parts) > 3:
-        raise ProtocolError(f"key {key[:100]!r}: expected {head}{{fleet}}[/[{{group}}/]{{worker}}]", "bad_value")
+        raise ProtocolError(f"key {key[:100]!r}: expected {head}{{fleet}}[/[{{group}}/]{{worker}}]",
+                            "bad_value")
     for part in parts[1:]:
         check_id(part, "worker or group id in key " + repr(key[:100]))
     return check_id(parts[0], "id in key " + repr(key[:100]))

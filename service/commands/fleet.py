@@ -57,7 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a 'reached' status counts only within this distance of the goal [m] (default 0.3)")
     p.add_argument("--batched", action="store_true",
                    help="batched poses: one batch per owning controller worker on "
-                   "lodestar/poses/{fleet}/{worker} (docs/sharding.md, batched fleets), batched commands back")
+                   "lodestar/poses/{fleet}/{worker} (docs/sharding.md, batched fleets), batched commands "
+                   "back")
     p.add_argument("--shared-batch", action="store_true",
                    help="with --batched: one batch for all workers on lodestar/poses/{fleet} (controllers "
                    "older than per-owner batches)")
