@@ -6,8 +6,10 @@ For each worker count, fleet size and pose transport it starts, with spawn, on o
   not charged to one of the workers);
 - W controller worker processes (`service.node.ControllerNode` in client mode, ids ``w0..``), sharing the
   robots by rendezvous hashing of robot ids (``service.sharding``);
-- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks), one key per robot or
-  one batched binary message per tick.
+- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks), one key per robot,
+  one batched binary message per owning worker and tick (``batched-bin``, `clients.owner_batches`: each worker
+  receives only its robots), or one batched binary message for every worker (``batched-bin-shared``, as
+  before per-owner batches: every worker receives and decodes the whole fleet).
 
 Reported per configuration, over the measured window: poses answered, commands delivered, pose-to-command
 latency p50 / p99 [ms], missed deadlines (ticks skipped or late over ticks scheduled, all workers), tick
@@ -38,6 +40,7 @@ from bench._report import add_json_argument, emit, format_table
 from bench.zenoh_loop import (
     LP99_GOAL_MS,
     MISSED_GOAL,
+    SERVE_S_PER_ROBOT,
     CpuSampler,
     _controller_proc,
     _fleet_proc,
@@ -88,7 +91,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                             args=(ep, n, rate, keys, True, warmup, duration, q), kwargs={"workers": ids})
         fleet.start()
         procs.append(fleet)
-        kind, got["fleet"] = q.get(timeout=240 + duration)
+        kind, got["fleet"] = q.get(timeout=240 + duration + SERVE_S_PER_ROBOT * n)
         stop.set()
         for _ in range(workers + 1):
             kind, val = q.get(timeout=60)
@@ -174,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", default="1000,5000", help="fleet sizes (default 1000,5000)")
     p.add_argument("--workers", default="1,2,3", help="worker counts (default 1,2,3)")
     p.add_argument("--keys", default="per-robot,batched-bin",
-                   help="transports: per-robot, batched (JSON), batched-bin (default per-robot,batched-bin)")
+                   help="transports: per-robot, batched (JSON), batched-bin (binary; both one batch per "
+                   "owning worker), batched-shared, batched-bin-shared (one batch for all workers) "
+                   "(default per-robot,batched-bin)")
     p.add_argument("--rate", type=float, default=20.0, help="tick rate [Hz] (default 20)")
     p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
@@ -187,10 +192,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lodestar bench scale: {exc}", file=sys.stderr)
         return 2
     keys = [k for k in args.keys.split(",") if k]
-    bad = [k for k in keys if k not in ("per-robot", "batched", "batched-bin")]
+    bad = [k for k in keys if k not in ("per-robot", "batched", "batched-bin", "batched-shared",
+                                        "batched-bin-shared")]
     if bad or not sizes or not counts or min(sizes + counts) < 1:
         print("lodestar bench scale: --robots and --workers take positive integers, --keys per-robot, "
-              "batched, batched-bin", file=sys.stderr)
+              "batched, batched-bin, batched-shared, batched-bin-shared", file=sys.stderr)
         return 2
     load_before = os.getloadavg()[0]
     rows = []

@@ -53,6 +53,9 @@ GOAL_AHEAD_M = 30.0
 MAX_SPEED = 0.5
 LP99_GOAL_MS = 25.0
 MISSED_GOAL = 0.001
+#: The fleet waits up to 90 s plus this much per robot [s] for every robot to be served (commanded) before
+#: measuring anyway: workers plan every robot first (5000 robots on a loaded 2-core box: minutes).
+SERVE_S_PER_ROBOT = 0.03
 
 
 def _layout(n: int) -> tuple[np.ndarray, int, int]:
@@ -132,10 +135,15 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
 
     from clients import ownership
     from clients import protocol as wire
+    from clients.command_filter import ALIVE_WATCH, CommandFilter
+    from clients.owner_batches import OwnerBatchPublisher
     from clients.zenoh_config import make_config
 
     batched = keys != "per-robot"
-    binary = keys == "batched-bin"
+    binary = keys.startswith("batched-bin")
+    # per-owner batches (clients.owner_batches, the workers learnt from their liveliness tokens) unless
+    # "-shared": one batch for every worker on lodestar/poses/fleet, as before per-owner batches
+    per_owner = batched and not keys.endswith("-shared")
     ids = [f"b{i:04d}" for i in range(n)]
     index = {rid: i for i, rid in enumerate(ids)}
     pos, _, _ = _layout(n)
@@ -166,12 +174,15 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
                                                 max_speed=MAX_SPEED).encode())
         pubs = [] if batched else [s.declare_publisher(wire.pose_key(rid)) for rid in ids]
-        bpub = s.declare_publisher(wire.poses_key("fleet")) if batched else None
+        bpub = s.declare_publisher(wire.poses_key("fleet")) if batched and not per_owner else None
+        members = CommandFilter(ids)  # only its membership is used: the live workers, as robots see them
+        alive = s.liveliness().declare_subscriber(ALIVE_WATCH, members.on_alive, history=True)
+        opub = OwnerBatchPublisher(s, "fleet", ids) if per_owner else None
         tick_phase: float | None = None
         pub_dur = 0.0
         t_next = time.time()
         stop_at = math.inf
-        give_up = time.monotonic() + 90
+        give_up = time.monotonic() + 90 + SERVE_S_PER_ROBOT * n  # 5000 robots: planning them takes a while
         while time.monotonic() < stop_at:
             mono = time.monotonic()
             # ---- commands: keep them all for the analysis, apply the newest per robot
@@ -182,7 +193,8 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             newest: dict[str, bytes] = {}
             for _, key, b in got:
                 newest[key] = b
-            for key, b in newest.items():
+            # batched: every worker's batch (each answers its own robots on the one key), in arrival order
+            for key, b in [(k, b) for _, k, b in got] if batched else newest.items():
                 if batched:
                     m = wire.BatchedCommands.decode(b)
                     rows = [index[r] for r in m.ids]
@@ -218,7 +230,11 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 continue
             pos += vel * period
             t0 = time.time()
-            if batched:
+            if opub is not None:
+                opub.publish(t0, np.column_stack([pos, np.zeros(n), vel]), members.workers,
+                             now=time.monotonic(), reply="batched", binary=binary)
+                ts = np.full(n, t0)
+            elif batched:
                 bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
                                            "batched").encode(binary=binary))
                 ts = np.full(n, t0)
@@ -231,6 +247,9 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             if window[0] <= time.monotonic() < window[1]:
                 sent_t.append(ts)
         sub.undeclare()
+        alive.undeclare()
+        if opub is not None:
+            opub.close()
 
     # ---- analysis: first answer of every pose sent in the window; gaps in sequence numbers
     answers: dict[tuple[int, float], float] = {}
