@@ -85,6 +85,54 @@ def test_batch_keys_name_the_fleet_and_refuse_bad_ones():
             wire.fleet_from_poses_key(bad)
 
 
+class _Recorder:
+    """A stand-in session: records every put per key, and which publishers were undeclared."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+        self.undeclared: list[str] = []
+
+    def declare_publisher(self, key: str) -> SimpleNamespace:
+        return SimpleNamespace(put=lambda payload: self.sent.append((key, payload)),
+                               undeclare=lambda: self.undeclared.append(key))
+
+    def declare_subscriber(self, key: str, callback, **_kw) -> SimpleNamespace:
+        return SimpleNamespace(undeclare=lambda: None)
+
+    def liveliness(self) -> _Recorder:
+        return self
+
+
+def test_a_sim_fleet_publishes_one_batch_per_owner_and_the_shared_one_without_workers():
+    session = _Recorder()
+    robots = [SimRobot(f"b{k}", float(k), 0.0) for k in range(40)]
+    with SimFleet(session, robots, fleet="f1", batched_replies=True) as f:
+        f.step(now=0.0, wall=7.0)  # no worker heard yet: the one shared batch
+        assert [k for k, _ in session.sent] == [wire.poses_key("f1")]
+        f.filter.worker_joined("wa")
+        f.filter.worker_joined("wb")
+        session.sent.clear()
+        f.step(now=0.05, wall=7.05)
+        got = {k: wire.BatchedPoses.decode(b) for k, b in session.sent}
+        owners = ownership.owners(f.ids, ["wa", "wb"])
+        assert {k: m.ids for k, m in got.items()} == {
+            wire.owner_poses_key("f1", w): tuple(r for r in f.ids if owners[r] == w) for w in ("wa", "wb")}
+        m = got[wire.owner_poses_key("f1", "wa")]
+        assert m.reply == "batched" and m.t == 7.05
+        np.testing.assert_array_equal(m.poses[:, 0], [float(r[1:]) for r in m.ids])  # each row its robot's
+        f.filter.worker_left("wb")  # wb's publisher goes, wa gets every robot
+        session.sent.clear()
+        f.step(now=0.10, wall=7.10)
+        assert [(k, wire.BatchedPoses.decode(b).ids) for k, b in session.sent] == \
+            [(wire.owner_poses_key("f1", "wa"), f.ids)]
+        assert wire.owner_poses_key("f1", "wb") in session.undeclared
+    with SimFleet(session, robots, fleet="f2", per_owner_batches=False) as f:  # --shared-batch
+        f.filter.worker_joined("wa")
+        session.sent.clear()
+        f.step(now=0.0, wall=8.0)
+        assert [k for k, _ in session.sent] == [wire.poses_key("f2")]
+
+
 class _Spy:
     """Every batch of poses heard on ``lodestar/poses/**``: (monotonic arrival, key, robot ids)."""
 
