@@ -31,6 +31,8 @@ MESSAGES: tuple[tuple[str, str, type, str, int, str], ...] = (
     ("lodestar/pose/{robot}", "robot -> controller", Pose, "Pose", MAX_MESSAGE_BYTES, ""),
     ("lodestar/poses/{fleet}", "fleet -> controller", BatchedPosesJSON, "BatchedPoses", MAX_BATCH_BYTES,
      "or binary LSP1"),
+    ("lodestar/poses/{fleet}/[{group}/]{worker}", "fleet -> that worker", BatchedPosesJSON, "BatchedPoses",
+     MAX_BATCH_BYTES, "or binary LSP1; the rows of the robots it owns (docs/sharding.md, batched fleets)"),
     ("lodestar/cmd/{robot}", "controller -> robot", Command, "Command", MAX_MESSAGE_BYTES, ""),
     ("lodestar/cmds/{fleet}", "controller -> fleet", BatchedCommandsJSON, "BatchedCommands", MAX_BATCH_BYTES,
      "or binary LSC1"),
