@@ -32,7 +32,9 @@ answers a pose one transport hop old), by the robots' and the controller's
 ticks not being phase-locked, and by the plan taking a few milliseconds
 before the robots move.
 
-Those tolerances hold for a run whose processes were scheduled on time. On a
+Those tolerances hold for a run whose processes were scheduled on time (and
+`clients.live_replay.replay_timed` replays any run under its own measured
+timing, which the live run then matches within centimetres whatever the load). On a
 busy machine a run also differs by the time its parts were held up, and the
 run measures that itself: `measured_slack` (the time a robot went without a
 fresh command beyond two periods, a pure delay that `compare` adds to
@@ -63,6 +65,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
+from clients.live_replay import replay_timed
 from clients.obstacles import run_obstacles_process
 from clients.procs import child_process, controller_command, stop_child
 from clients.sim_robot import run_fleet_process
@@ -165,7 +168,10 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         ``robot_gap_max`` and ``obstacle_gap_max`` (the longest interval
         between two ticks of the robots' and of the obstacle publisher's
         process after "go" [s]), ``periods`` (their nominal periods [s]) and
-        ``slack`` (`measured_slack`). See `punctual`.
+        ``slack`` (`measured_slack`), ``pose_age_max`` (the oldest pose a command answered, at its
+        arrival [s]), ``replay`` (the `ScenarioResult` of this run replayed in simulated time under its
+        own measured timing, `clients.live_replay.replay_timed`) and ``replay_deviation_m`` (the
+        largest distance between a live and a replayed robot position [m]). See `punctual`.
     coordination : bool
         The controller's fleet traffic coordination (default on; off: ``--no-coordination``).
     replay_attraction : bool
@@ -312,6 +318,18 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
                       obstacle_gap_max=float(np.diff(ow).max()) if len(ow) > 1 else 0.0,
                       periods={"robots": float(scenario.dt), "controller": 1.0 / float(scenario.rate_hz)},
                       slack=measured_slack(scenario, result))
+        path_msgs = {key.rsplit("/", 1)[-1]: msgs for key, msgs in watch.paths.items()}
+        _, pos = replay_timed(scenario, params, robots_out, obst_out, float(t_go.value), path_msgs,
+                              cmd_timeout=CMD_TIMEOUT_S,
+                              first=_first_sample(np.asarray(robots_out["t"], float), float(t_go.value)))
+        replay_log = SimLog(**{**simlog.__dict__, "pos": pos})
+        replay_metrics = compute_metrics(scenario, replay_log, goal_tolerance=params.goal_tolerance)
+        timing["replay"] = ScenarioResult(scenario.name, params.mode, replay_metrics, final, result.sim_time,
+                                          replay_log)
+        timing["replay_deviation_m"] = float(np.hypot(*(pos - simlog.pos).T).max()) if len(pos) else 0.0
+        ages = [wall - pose_t for entries in robots_out["commands"] for wall, *_, pose_t, _st, _t in entries
+                if wall >= float(t_go.value) and np.isfinite(pose_t)]
+        timing["pose_age_max"] = float(max(ages, default=0.0))
     return result
 
 
@@ -341,6 +359,12 @@ def punctual(timing: Mapping[str, Any]) -> list[str]:
     return why
 
 
+def _first_sample(walls: np.ndarray, t_go: float) -> int:
+    """Index of the robots' tick just before "go" (their state at t = 0)."""
+    keep = walls >= t_go
+    return max(int(np.argmax(keep)) - 1, 0) if keep.any() else 0
+
+
 def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_go: float,
            paths: dict[str, np.ndarray], replay: bool = True) -> SimLog:
     """The `SimLog` of a live run: robot ticks after "go" as samples, everything else put onto them."""
@@ -348,9 +372,7 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
     col = [robots_out["ids"].index(rid) for rid in ids]
     walls = np.asarray(robots_out["t"], float)
     rows = np.asarray(robots_out["states"], float).reshape(len(walls), -1, 5)[:, col]
-    keep = walls >= t_go
-    # the sample just before "go" is the robots' state at t = 0
-    first = max(int(np.argmax(keep)) - 1, 0) if keep.any() else 0
+    first = _first_sample(walls, t_go)
     walls, rows = walls[first:], rows[first:]
     t = walls - t_go
     T, n = len(t), len(ids)
@@ -393,7 +415,7 @@ def _merge(scenario: Scenario, params: Any, robots_out: dict, obst_out: dict, t_
         by_stamp = {float(w): rows[k, q] for k, w in enumerate(walls)} if replay else {}
         dt_ctrl = 1.0 / scenario.rate_hz
         code = code_of["navigating"]
-        for wall, vx, vy, _v, _w, pose_t, st in entries:
+        for wall, vx, vy, _v, _w, pose_t, st, *_ in entries:
             k = int(np.searchsorted(walls, wall, side="left"))
             if k >= T or wall < t_go:
                 continue

@@ -61,6 +61,7 @@ class ObstaclePublisher:
         self.times: list[float] = []             # script time [s] of each recorded tick
         self.walls: list[float] = []             # wall clock [s] of each recorded tick
         self.positions: list[np.ndarray] = []    # (M, 2) per tick, NaN while absent
+        self.velocities: list[np.ndarray] = []   # (M, 2) per tick [m/s], as published; NaN while absent
         self.dropped = 0
         self._inbox: dict[str, bytes] = {}
         self._pub: Any = None
@@ -127,11 +128,14 @@ class ObstaclePublisher:
             self._pub.put(msg.encode())
         if self.record:
             rows = np.full((len(self.ids), 2), np.nan)
-            for oid, p in zip(tr.ids, tr.pos, strict=True):
+            vels = np.full((len(self.ids), 2), np.nan)
+            for oid, p, v in zip(tr.ids, tr.pos, tr.vel, strict=True):
                 rows[self._index[oid]] = p
+                vels[self._index[oid]] = v
             self.times.append(float(t))
             self.walls.append(stamp)
             self.positions.append(rows)
+            self.velocities.append(vels)
         return msg
 
     def run(self, *, t_go_wall: float, duration: float, stop: Callable[[], bool] | None = None) -> None:
@@ -180,5 +184,6 @@ def run_obstacles_process(conf_json: dict, scenario_doc: Any, *, t_go: Any, go: 
         if go.is_set():
             pub.run(t_go_wall=float(t_go.value), duration=duration, stop=stop.is_set)
         result_queue.put({"ids": pub.ids, "t": pub.times, "wall": pub.walls,
-                          "pos": [p.tolist() for p in pub.positions], "start_time": pub.script.start_time,
+                          "pos": [p.tolist() for p in pub.positions],
+                          "vel": [v.tolist() for v in pub.velocities], "start_time": pub.script.start_time,
                           "dropped": pub.dropped})

@@ -219,7 +219,8 @@ class SimFleet:
         self.cmd_state: list[str | None] = [None] * n
         self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
         self.trajectory: list[tuple[float, np.ndarray]] = []        # (wall t, rows [x, y, yaw, vx, vy])
-        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state)
+        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state,
+        #: the sender's stamp t)
         self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
@@ -417,7 +418,7 @@ class SimFleet:
                     self._note_command(n, recv)
                     self._note_stamp(n, float(b.t))
                     if self.record:
-                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
+                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st, float(b.t)))
             else:
                 rid = P.robot_from_key(key, P.CMD_PREFIX)
                 if rid not in self.index:
@@ -435,8 +436,8 @@ class SimFleet:
                 if c.pose_t is not None:
                     self.latencies[n].append(wall - c.pose_t)
                 if self.record:
-                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
-                                                math.nan if c.pose_t is None else c.pose_t, c.state))
+                    pose_t = math.nan if c.pose_t is None else c.pose_t
+                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w, pose_t, c.state, float(c.t)))
         except P.ProtocolError as exc:
             self._drops.drop("command", exc)
 

@@ -150,15 +150,16 @@ def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
             assert [p.t for p in got] == sorted({p.t for p in got})
             moving = [p for p in got if p.vx > 0.4]
             assert moving, "the robot never moved at the commanded speed"
-            first_stop = next(k for k, p in enumerate(got) if p.t > moving[0].t and p.vx == 0.0)
+            # the stop after the last command (a sender held up longer than cmd_timeout on a busy machine
+            # makes the robot stop and go again before: that is the same rule, judged below at the end)
+            first_stop = next(k for k, p in enumerate(got) if p.t > moving[-1].t and p.vx == 0.0)
             stopped = got[first_stop:]
             # every pose after the stop: still, in one place (no command came any more)
             assert all(p.vx == 0.0 and p.vy == 0.0 for p in stopped)
             assert len({(p.x, p.y) for p in stopped}) == 1, "the robot kept moving without commands"
             # it stopped by its timeout, never before: the last command arrived after it was sent, and the
             # robot drove on for more than cmd_timeout after its arrival
-            if got[first_stop].t > last_sent:
-                assert got[first_stop].t - last_sent > cmd_timeout - 0.005
+            assert got[first_stop].t - last_sent > cmd_timeout - 0.005
             assert stopped[-1].x - 1.0 >= 0.5 * cmd_timeout  # it did travel before stopping
         finally:
             stop.set()

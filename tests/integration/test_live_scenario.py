@@ -1,9 +1,10 @@
 """The live loop (`clients.live.run_live`: real Zenoh, real time) agrees with the simulated-time run.
 
 The live run measures its own punctuality (`clients.live.measured_slack`,
-`clients.live.punctual`): a controller or transport held up by the scheduler
-is a pure delay, added to the time tolerances; a run whose robot or obstacle
-process was itself held up no longer measures the loop, and is repeated once
+`clients.live.punctual`) and is replayed in simulated time under exactly the
+timing it measured (`clients.live_replay.replay_timed`). The replay must
+always agree: it checks the loop computes the law. The simulated-time run must
+agree when the run was on schedule; a run off schedule is repeated once
 (never a run that disagreed while on time). See docs/testing.md.
 """
 
@@ -37,32 +38,63 @@ SCENARIO = {
 }
 
 
+def _on_schedule(timing: dict) -> list[str]:
+    """Why a run was off schedule (empty: on schedule).
+
+    A robot or obstacle process held up (`punctual`), more than one controller period of
+    measured slack, or a command answering a pose more than four periods old.
+    """
+    period = timing["periods"]["controller"]
+    late = {rid: round(s, 3) for rid, s in timing["slack"].items() if s > period}
+    why = [f"commands late by {late} s (more than one period, {period:g} s)"] if late else []
+    if timing["pose_age_max"] > 4 * period:
+        why.append(f"a command answered a pose {timing['pose_age_max']:.3f} s old (more than 4 periods)")
+    return punctual(timing) + why
+
+
 @pytest.mark.exclusive   # failed beside a second xdist worker at load 5 (min_clearance 0.33 vs 0.67 m)
 def test_live_run_matches_the_simulated_run(tmp_path):
+    """The live loop computes the simulated law, and on schedule it also matches the simulated run.
+
+    1. Always (whatever the machine's load): the live run agrees with its replay under its own
+       measured timing (`clients.live_replay.replay_timed`: the same robot model and controller at
+       the live instants), within `TOLERANCES`, no robot position further than 0.25 m from its
+       replay (measured: 1 mm to 6 cm at load 10-12). A wrong frame or parameter, a codec error or a
+       stale track in the node fails this; a late scheduler does not.
+    2. When the run was on schedule (`_on_schedule`): it agrees with the simulated-time run too.
+       An evasion beside a wall is sensitive to late commands (measured: 0.05 s of slack and a few
+       stale poses ended 0.55 m closer to the wall and 2 s later, and the replay ended there too), so
+       a run off schedule is repeated once and then judged by 1 alone.
+    """
     scenario = load_scenario(SCENARIO)
     sim_result = run_scenario(scenario)
     sim = sim_result.to_json()
     assert sim["robots"][0]["reached"] and not sim["robots"][0]["collided"]
     runs = []
-    for attempt in range(2):  # a second run only after a measured hold-up of a robot or obstacle process
+    for attempt in range(2):  # a second run only after a run off schedule
         work = tmp_path / f"run{attempt}"
         work.mkdir()
         timing: dict = {}
         live_result = run_live(SCENARIO, workdir=work, timing=timing)
+        law = compare(timing["replay"], live_result)
+        assert law == [] and timing["replay_deviation_m"] <= TOLERANCES["path_length"][0], (
+            law, timing["replay_deviation_m"], live_result.to_json(), timing["replay"].to_json())
+        off = _on_schedule(timing)
         problems = compare(sim_result, live_result, slack=timing["slack"])
-        held_up = punctual(timing)
-        runs.append((problems, held_up, timing))
-        if not problems or not held_up:
+        runs.append((problems, off, timing["slack"], timing["pose_age_max"], timing["replay_deviation_m"]))
+        if not off:
             break
-        warnings.warn(f"live run {attempt + 1} measured a hold-up and is repeated: {held_up}; {problems}",
-                      stacklevel=1)
-    assert problems == [], (runs, sim, live_result.to_json(), TOLERANCES)
+        warnings.warn(f"live run {attempt + 1} was off schedule and is judged against its replay only: "
+                      f"{off}; against the simulated run: {problems or 'agrees'}", stacklevel=1)
+    if not off:
+        assert problems == [], (runs, sim, live_result.to_json(), TOLERANCES)
     live = live_result.to_json()
     assert live["name"] == sim["name"] and live["mode"] == sim["mode"]
     assert set(live["robots"][0]) == set(sim["robots"][0])
-    assert live_result.success == sim_result.success and live_result.final_state == ["reached"]
-    # the live run is a real run, not a copy of the simulation
+    assert live_result.final_state == ["reached"] and live["robots"][0]["reached"]
+    # the live run is a real run, not a copy of the simulation or of the replay
     assert live["robots"][0]["time_to_goal"] != sim["robots"][0]["time_to_goal"]
+    assert timing["replay_deviation_m"] > 0
     assert timing["robot_gap_max"] > 0 and timing["obstacle_gap_max"] > 0
 
 
