@@ -169,15 +169,18 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         between two ticks of the robots' and of the obstacle publisher's
         process after "go" [s]), ``periods`` (their nominal periods [s]) and
         ``slack`` (`measured_slack`), ``pose_age_max`` (the oldest pose a command answered, at its
-        arrival [s]), ``replay`` (the `ScenarioResult` of this run replayed in simulated time under its
-        own measured timing, `clients.live_replay.replay_timed`) and ``replay_deviation_m`` (the
-        largest distance between a live and a replayed robot position [m]). See `punctual`.
+        arrival [s]) and, with ``replay_attraction``, ``replay`` (the `ScenarioResult` of this run
+        replayed in simulated time under its own measured timing, `clients.live_replay.replay_timed`)
+        and ``replay_deviation_m`` (the largest distance between a live and a replayed robot position
+        [m]). See `punctual`.
     coordination : bool
         The controller's fleet traffic coordination (default on; off: ``--no-coordination``).
     replay_attraction : bool
         Reconstruct ``SimLog.att`` (for response_time) by replaying every command's pose through a
-        `Controller` (default). Off: ``att`` stays NaN and response_time None; for fleets, where the
-        replay (one single-robot step per command) costs minutes after the run.
+        `Controller`, and with ``timing`` replay the run under its own timing (default). Off: ``att``
+        stays NaN, response_time None and ``timing`` has no replay; for fleets, where the replay (one
+        single-robot step per command) costs minutes after the run, and the traffic layer's path changes
+        (not replayed) take part.
 
     Returns
     -------
@@ -318,6 +321,10 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
                       obstacle_gap_max=float(np.diff(ow).max()) if len(ow) > 1 else 0.0,
                       periods={"robots": float(scenario.dt), "controller": 1.0 / float(scenario.rate_hz)},
                       slack=measured_slack(scenario, result))
+        ages = [wall - pose_t for entries in robots_out["commands"] for wall, *_, pose_t, _st, _t in entries
+                if wall >= float(t_go.value) and np.isfinite(pose_t)]
+        timing["pose_age_max"] = float(max(ages, default=0.0))
+    if timing is not None and replay_attraction:
         path_msgs = {key.rsplit("/", 1)[-1]: msgs for key, msgs in watch.paths.items()}
         _, pos = replay_timed(scenario, params, robots_out, obst_out, float(t_go.value), path_msgs,
                               cmd_timeout=CMD_TIMEOUT_S,
@@ -327,9 +334,6 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         timing["replay"] = ScenarioResult(scenario.name, params.mode, replay_metrics, final, result.sim_time,
                                           replay_log)
         timing["replay_deviation_m"] = float(np.hypot(*(pos - simlog.pos).T).max()) if len(pos) else 0.0
-        ages = [wall - pose_t for entries in robots_out["commands"] for wall, *_, pose_t, _st, _t in entries
-                if wall >= float(t_go.value) and np.isfinite(pose_t)]
-        timing["pose_age_max"] = float(max(ages, default=0.0))
     return result
 
 
