@@ -9,7 +9,9 @@ rate (20, 50 Hz) it starts, with spawn:
 - a fleet process (a lean load generator, not the full simulated fleet): a Zenoh
   client with N holonomic robots on a lattice 4 m apart, each sent a goal 30 m
   ahead; it publishes every robot's pose at the controller's rate and applies
-  the commands it gets back.
+  the commands it gets back. Batched, it sends one batch per owning worker
+  (`clients.owner_batches`; ``batched-shared`` / ``batched-bin-shared``: one
+  for all on ``lodestar/poses/fleet``, as before).
 
 Poses carry their send time ``t``; every command echoes the ``pose_t`` it
 answers, so the fleet measures pose-to-command latency on its own clock (the
