@@ -1,0 +1,136 @@
+"""Route keeping of `planning.traffic.coordinator`: where a robot is along its route, and new routes.
+
+- tracking: a robot's position is projected on its route near where it was (`Repairs._project`), which
+  gives its arc length (progress toward the passages ahead) and its distance from the route;
+- repairs: a robot pushed more than ``off_route`` off its route is given a new route planned from where
+  it is (`planning.guidance.plan_with_clearance`); a controller replan replaces the route and its
+  reservations (`Repairs.on_replan`), but a replan of a hold path through a passage the robot does not
+  hold is refused;
+- dynamic rerouting (`planning.traffic.routing`): a robot not yet granted whose route waits at a passage
+  ahead takes the fastest route with the waits the reservation table predicts when it saves
+  ``reroute_gain`` (`Repairs._quicker`).
+
+`Repairs` is a mixin of `planning.traffic.coordinator.Coordinator`.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from planning.guidance import plan_with_clearance
+from planning.traffic.routing import route_time
+
+if TYPE_CHECKING:
+    from planning.grid import OccupancyGrid
+    from planning.traffic.coordinator import TrafficParams, _Robot
+    from planning.traffic.hold_paths import PathChange
+    from planning.traffic.intrusions import IntrusionRule
+    from planning.traffic.passages import PassageMap
+    from planning.traffic.routing import Router
+
+__all__ = ["Repairs"]
+
+
+class Repairs:
+    """Route tracking, repairs and rerouting (a mixin of `Coordinator`; see the module docstring)."""
+
+    grid: OccupancyGrid
+    params: TrafficParams
+    pm: PassageMap
+    router: Router | None
+    reroutes: int
+    intrusions: IntrusionRule
+    _robots: dict[str, _Robot]
+    _dirty: set[str]
+
+    def on_replan(self, robot: str, path, *, t: float) -> PathChange | None:
+        """The controller replanned a robot (stuck); adopt the new path as its route unless it was holding
+        (then the new path only leads to the same wait point: kept, unless it goes through a passage the
+        robot does not hold, when the robot gets its hold path back). Keeps a grant whose passage the new
+        route still crosses first, the same way."""
+        rb = self._robots.get(robot)
+        wp = np.asarray(path, float).reshape(-1, 2)
+        if rb is None or len(wp) == 0:
+            return None
+        if self.intrusions.backing_out(robot):
+            return None        # the controller's new way to the same wait point beside the mouth
+        if rb.hold:
+            own = rb.pending.passage if rb.granted and rb.pending is not None else None
+            if all(c.passage == own for c in self.pm.crossings(wp)[0]):
+                return None
+            if self._project(rb, wp[0], t)[1] > 0.5:   # off its route: a hold path from here would cut
+                return self._repair(rb, wp[0], t) or self._change(rb, wp[0], force=True)   # corners
+            return self._change(rb, wp[0], force=True)
+        return self._reroute(rb, wp, t)
+
+    def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
+        rb.route = wp
+        rb.crossings, rb.cum = self.pm.crossings(wp) if len(wp) else ([], np.zeros(0))
+        rb.nxt, rb.s, rb.granted, rb.t_req = 0, 0.0, False, None
+        rb.t_s = -np.inf
+
+    def _project(self, rb: _Robot, pos: np.ndarray, t: float) -> tuple[float, float]:
+        """Arc length [m] of the route point nearest ``pos`` near the last one, and the distance [m]:
+        within 1 m back and as far ahead as the robot could have gone since the last update (+ 3 m)."""
+        wp, cum = rb.route, rb.cum
+        if len(wp) < 2:
+            return 0.0, float(np.hypot(*(pos - wp[0]))) if len(wp) else 0.0
+        a, b = wp[:-1], wp[1:]
+        e = b - a
+        ee = np.einsum("ij,ij->i", e, e)
+        f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        q = a + f[:, None] * e
+        d = np.hypot(*(q - pos).T)
+        s = cum[:-1] + f * np.sqrt(ee)
+        ahead = 3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0)
+        rb.t_s = t
+        window = (s >= rb.s - 1.0) & (s <= rb.s + ahead)
+        d_w = np.where(window, d, np.inf)
+        k = int(np.argmin(d_w)) if np.isfinite(d_w).any() else int(np.argmin(d))
+        return float(max(s[k], 0.0)), float(d[k])
+
+    def _reroute(self, rb: _Robot, wp: np.ndarray, t: float) -> PathChange:
+        old = rb.pending if rb.granted else None
+        old_dir = old.direction if old is not None else None
+        self._drop(rb, keep_slot=False)
+        self._set_route(rb, wp)
+        c = rb.pending
+        keep = (old is not None and c is not None and c.passage == old.passage
+                and self._compatible(old_dir, c.direction))
+        if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c)):
+            self._grant(rb, t)
+        self._request_if_near(rb, t)
+        self._serve(t)
+        self._dirty.discard(rb.id)
+        return self._change(rb, wp[0], force=True)
+
+    def _route_from(self, rb: _Robot, pos: np.ndarray) -> np.ndarray | None:
+        """``rb``'s route (K, 2) [m] from ``pos`` to its goal, with the controller's clearance where it
+        fits (`planning.guidance.plan_with_clearance`), or None when there is none."""
+        wp = plan_with_clearance(self.grid, pos, rb.goal, radius=rb.radius,
+                                 clearance=self.params.path_clearance)
+        return wp.waypoints if wp.ok else None
+
+    def _repair(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
+        route = self._route_from(rb, pos)
+        return None if route is None else self._reroute(rb, route, t)
+
+    def _quicker(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
+        """Dynamic rerouting: when the robot's route waits at a passage ahead and another way is expected
+        to be at least ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it."""
+        rb.t_route = t
+        c = rb.pending
+        if self.router is None or not self.params.reroute or c is None or rb.granted or len(rb.cum) < 2:
+            return None
+        fa = self._free_at(rb)
+        v = max(rb.speed * self.params.speed_factor, 1e-3)
+        now = route_time(rb.crossings[rb.nxt:], rb.s, float(rb.cum[-1]), fa, v)
+        if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
+            return None                                  # no wait worth a detour
+        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v)
+        if new is None or new.time_s > now - self.params.reroute_gain:
+            return None
+        self.reroutes += 1
+        return self._reroute(rb, new.waypoints, t)
