@@ -189,6 +189,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._slots: dict[int, dict[str, int]] = {}                   # mouth -> robot -> slot index
         self._dirty: set[str] = set()   # granted outside `update` (another robot's new goal): path due
         self._intruders: dict[str, int] = {}   # robot -> passage it is in without holding it
+        self._labels: dict[str, int] = {}      # robot -> passage its centre is in (0: none), this update
+        self._points: tuple = ({}, {}, np.zeros((0, 2)))   # this update's positions as an array
         self._blocked = grid.inflated(self.radius)
         r = self.radius
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
@@ -265,7 +267,10 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             rb.s, dist = self._project(rb, pos, t)
             if rb.s > rb.s_progress + 0.5:
                 rb.s_progress, rb.t_progress = rb.s, t
-            inside = rb.granted and int(self.pm.cell_label(pos[None])[0]) == c.passage
+            lab = self._labels.get(rb.id)
+            if lab is None:
+                lab = int(self.pm.cell_label(pos[None])[0])
+            inside = rb.granted and lab == c.passage
             if not rb.hold and dist > p.off_route and not inside:
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
@@ -279,7 +284,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                     rb.nxt += 1
                     self._request_if_near(rb, t)
                 elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + p.late_slack
-                      and int(self.pm.cell_label(pos[None])[0]) != c.passage
+                      and lab != c.passage
                       and (rb.s < c.s_in - 1.0 or t - rb.t_progress > p.late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
@@ -300,6 +305,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                 changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
         if self.jams is not None:
             changes += self.jams.step(t, positions)
+        self._labels, self._points = {}, ({}, {}, np.zeros((0, 2)))   # this update's only
         return changes
 
     # ------------------------------------------------------------------ queries

@@ -211,29 +211,47 @@ class IntrusionRule:
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
+        labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
         for p, held in co._holders.items():
             for o, d in held.items():
                 if o not in positions:
                     continue
-                if int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0]) == p:
+                lo = labels.get(o)
+                if lo is None:
+                    lo = int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0])
+                if lo == p:
                     if d[1] != 0:
                         lanes.append((p, d[1]))
                 elif d[0] != 0:
                     lanes.append((p, d[0]))
         if not lanes:
             return []
-        ids = [r for r in co._robots if r in positions and r not in self._backout]
+        reach = 2 * co.radius + 0.3
+        src, row, pts = co._points        # this update's positions: only robots near a mouth matter
+        if src is positions and len(pts):
+            names = list(row)
+            near_any = {names[k] for k in np.flatnonzero(co.pm.near_mouths(pts, reach)).tolist()}
+            ids = [r for r in co._robots if r in near_any and r not in self._backout] if near_any else []
+        else:
+            ids = [r for r in co._robots if r in positions and r not in self._backout]
         if not ids:
             return []
-        P = np.asarray([np.asarray(positions[r], float)[:2] for r in ids])
+        P = co.points(positions, ids)
         G = np.asarray([co._robots[r].goal for r in ids])
-        lab = co.pm.cell_label(P)
-        near_goal = np.hypot(*(P - G).T) < MOUTH_GOAL_M
+        lab = (np.asarray([labels[r] for r in ids]) if all(r in labels for r in ids)
+               else co.pm.cell_label(P))
+        cand = np.flatnonzero((lab == 0) & (np.hypot(*(P - G).T) < MOUTH_GOAL_M))
+        if not len(cand):
+            return []
+        lanes = list(dict.fromkeys(lanes))
+        C = np.asarray([co.pm.mouth_centre(m) for _p, m in lanes])   # (L, 2): every lane at once
+        Q = P[cand]
+        near = np.hypot(Q[None, :, 0] - C[:, None, 0], Q[None, :, 1] - C[:, None, 1]) < reach
         out = []
-        for p, m in dict.fromkeys(lanes):
+        for li in np.flatnonzero(near.any(axis=1)):
+            p, m = lanes[li]
             held = co._holders.get(p, {})
-            d = np.hypot(*(P - self.co.pm.mouth_centre(m)).T)
-            for k in np.flatnonzero((d < 2 * co.radius + 0.3) & (lab == 0) & near_goal):
+            for k in cand[near[li]]:
                 rb = co._robots[ids[k]]
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -89,16 +90,47 @@ class PassageMap:
     _nearest_mouth: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
     _slots: dict = field(repr=False, default_factory=dict)
     _centres: dict = field(repr=False, default_factory=dict)
+    _zones: dict = field(repr=False, default_factory=dict)
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
         """Passage id (0: none) at world points (P, 2) [m]; points off the map give 0."""
         g = self.grid
-        c = g.world_to_cells(np.asarray(pts, float).reshape(-1, 2))
-        ok = (c[:, 0] >= 0) & (c[:, 0] < g.width) & (c[:, 1] >= 0) & (c[:, 1] < g.height)
-        out = np.zeros(len(c), np.int64)
-        out[ok] = self.label[c[ok, 1], c[ok, 0]]
-        return out
+        if len(pts) == 1 and len(pts[0]) == 2:     # one point (the common call): no array arithmetic
+            i, j = g.world_to_cell(float(pts[0][0]), float(pts[0][1]))
+            ok = 0 <= i < g.width and 0 <= j < g.height
+            return np.array([self.label[j, i] if ok else 0], np.int64)
+        return _labels_at(self.label, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
+                          np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2)), 0)
+
+    def near_mouths(self, pts: np.ndarray, distance: float) -> np.ndarray:
+        """A conservative test (P,) bool of world points (P, 2) [m] closer than ``distance`` [m] to some
+        mouth's centre (`mouth_centre`): False only for points that are not (a cell mask widened by half
+        a cell's diagonal, cached per distance; points off the grid give True). Cheap prefilter of
+        exact distance tests."""
+        key = round(float(distance), 9)
+        zone = self._zones.get(key)
+        if zone is None:
+            g = self.grid
+            zone = np.zeros(self.label.shape, np.int64)
+            reach = float(distance) + g.resolution * 0.7072
+            n = int(math.ceil(reach / g.resolution)) + 1
+            for m in self.mouth_passage:
+                c = self.mouth_centre(m)
+                if not np.all(np.isfinite(c)):
+                    continue
+                i0, j0 = g.world_to_cell(float(c[0]), float(c[1]))
+                jj, ii = np.mgrid[max(j0 - n, 0):min(j0 + n + 1, g.height),
+                                  max(i0 - n, 0):min(i0 + n + 1, g.width)]
+                if not ii.size:
+                    continue
+                w = g.cells_to_world(np.column_stack([ii.ravel(), jj.ravel()]))
+                inside = np.hypot(*(w - c).T) < reach
+                zone[jj.ravel()[inside], ii.ravel()[inside]] = 1
+            self._zones[key] = zone
+        g = self.grid
+        return _labels_at(zone, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
+                          np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2)), 1) > 0
 
     def mouth_at(self, pt) -> int:
         """The mouth id nearest to world point ``pt`` [m] (the mouth cell there, else the nearest one)."""
@@ -285,3 +317,21 @@ def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> P
         return PassageMap(grid, float(radius), float(margin), clear, open_, lab, mlab, mouth_passage, keep)
 
     return grid.cached(("traffic-passages", round(float(radius), 6), round(float(margin), 6)), compute)
+
+
+@numba.njit(cache=True, nogil=True)
+def _labels_at(label, ox, oy, res, pts, outside):  # pragma: no cover - compiled
+    """``label`` (H, W) at world points (P, 2) [m] of a grid with origin (ox, oy) and cell ``res`` [m];
+    ``outside`` off the grid. The cell of a point as `planning.grid.OccupancyGrid.world_to_cells` finds
+    it."""
+    h, w = label.shape
+    out = np.full(pts.shape[0], outside, np.int64)
+    for k in range(pts.shape[0]):
+        ci = (pts[k, 0] - ox) / res
+        cj = (pts[k, 1] - oy) / res
+        if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
+            continue
+        i, j = math.floor(ci), math.floor(cj)
+        if 0 <= i < w and 0 <= j < h:
+            out[k] = label[j, i]
+    return out

@@ -15,8 +15,10 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from planning.guidance import plan_with_clearance
@@ -77,19 +79,10 @@ class Repairs:
         wp, cum = rb.route, rb.cum
         if len(wp) < 2:
             return 0.0, float(np.hypot(*(pos - wp[0]))) if len(wp) else 0.0
-        a, b = wp[:-1], wp[1:]
-        e = b - a
-        ee = np.einsum("ij,ij->i", e, e)
-        f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
-        q = a + f[:, None] * e
-        d = np.hypot(*(q - pos).T)
-        s = cum[:-1] + f * np.sqrt(ee)
         ahead = 3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0)
         rb.t_s = t
-        window = (s >= rb.s - 1.0) & (s <= rb.s + ahead)
-        d_w = np.where(window, d, np.inf)
-        k = int(np.argmin(d_w)) if np.isfinite(d_w).any() else int(np.argmin(d))
-        return float(max(s[k], 0.0)), float(d[k])
+        s, d = _project_on(wp, cum, float(pos[0]), float(pos[1]), rb.s, ahead)
+        return s, d
 
     def _reroute(self, rb: _Robot, wp: np.ndarray, t: float) -> PathChange:
         old = rb.pending if rb.granted else None
@@ -134,3 +127,28 @@ class Repairs:
             return None
         self.reroutes += 1
         return self._reroute(rb, new.waypoints, t)
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_on(wp, cum, px, py, s_prev, ahead):  # pragma: no cover - compiled
+    """The point of polyline ``wp`` (K >= 2, 2) [m] (cumulative arc lengths ``cum``) nearest (px, py) among
+    those with arc length in [s_prev - 1, s_prev + ahead] (all of them when none is): (its arc length
+    clipped at 0, its distance) [m]. One pass over the segments, first minimum on ties, the same float
+    operations as the numpy form it replaces (a projection per segment, clipped to the segment)."""
+    best_w, k_w, best = math.inf, -1, math.inf
+    s_best_w = s_best = 0.0
+    for k in range(wp.shape[0] - 1):
+        ax, ay = wp[k, 0], wp[k, 1]
+        ex, ey = wp[k + 1, 0] - ax, wp[k + 1, 1] - ay
+        ee = ex * ex + ey * ey
+        f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
+        f = min(max(f, 0.0), 1.0)
+        d = math.hypot(ax + f * ex - px, ay + f * ey - py)
+        s = cum[k] + f * math.sqrt(ee)
+        if d < best:
+            best, s_best = d, s
+        if s >= s_prev - 1.0 and s <= s_prev + ahead and d < best_w:
+            best_w, k_w, s_best_w = d, k, s
+    if k_w >= 0:
+        return max(s_best_w, 0.0), best_w
+    return max(s_best, 0.0), best

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from planning.traffic.passages import PassageMap
     from planning.traffic.routing import Router
 
-__all__ = ["TurnTable"]
+__all__ = ["TurnTable", "positions_array"]
 
 
 class TurnTable:
@@ -45,6 +45,8 @@ class TurnTable:
     _intruders: dict[str, int]
     _mouths: dict[int, list[int]]
     _length: dict[int, float]
+    _labels: dict[str, int]
+    _points: tuple[dict, dict[str, int], np.ndarray]
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -153,20 +155,39 @@ class TurnTable:
 
     def _track_intruders(self, positions: dict[str, np.ndarray]) -> None:
         """Note robots whose centre is in a passage they do not hold (a safety net: nobody is granted a
-        passage against them until they are out)."""
+        passage against them until they are out). Keeps, for the rest of the update, each robot's
+        passage id in ``_labels`` (robot -> id, 0 outside passages) and its position in ``_points``
+        (`TurnTable.points`)."""
+        self._labels = {}
+        self._points = (positions, {}, np.zeros((0, 2)))
         if not self.pm.passages or not positions:
             return
         ids = [rid for rid in positions if rid in self._robots]
         if not ids:
             return
-        labs = self.pm.cell_label(np.asarray([np.asarray(positions[r], float)[:2] for r in ids]))
-        for rid, lab in zip(ids, labs.tolist(), strict=True):
+        pts = positions_array(positions, ids)
+        self._points = (positions, {r: k for k, r in enumerate(ids)}, pts)
+        labs = self.pm.cell_label(pts).tolist()
+        self._labels = dict(zip(ids, labs, strict=True))
+        for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
+            del self._intruders[rid]             # out of every passage
+        for rid, lab in zip(ids, labs, strict=True):
+            if lab == 0:
+                continue
             rb = self._robots[rid]
             c = rb.pending
-            if lab == 0 or (rb.granted and c is not None and c.passage == lab):
+            if rb.granted and c is not None and c.passage == lab:
                 self._intruders.pop(rid, None)
             else:
                 self._intruders[rid] = lab
+
+    def points(self, positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
+        """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
+        update's (no second conversion of the dict)."""
+        src, row, pts = self._points
+        if src is positions and all(r in row for r in ids):
+            return pts[[row[r] for r in ids]]
+        return positions_array(positions, ids)
 
     def _left(self, robot: str) -> float:
         """Seconds until ``robot`` is clear of its current passage at its nominal speed."""
@@ -225,3 +246,11 @@ class TurnTable:
                 v = max(o.speed * self.params.speed_factor, 1e-3)
                 end = max(end, t + (oc.s_out + self.clear_distance - o.s) / v)
         return end
+
+
+def positions_array(positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
+    """The (x, y) [m] of robots ``ids`` from ``positions`` (id -> (x, y[, ...])) as one (N, 2) array."""
+    try:
+        return np.asarray([positions[r] for r in ids], float)[:, :2]
+    except ValueError:      # rows of different lengths
+        return np.asarray([np.asarray(positions[r], float)[:2] for r in ids])
