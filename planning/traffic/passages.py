@@ -112,7 +112,7 @@ class PassageMap:
         zone = self._zones.get(key)
         if zone is None:
             g = self.grid
-            zone = np.zeros(self.label.shape, np.int64)
+            zone = np.zeros(self.label.shape, self.label.dtype)   # one compiled lookup for both
             reach = float(distance) + g.resolution * 0.7072
             n = int(math.ceil(reach / g.resolution)) + 1
             for m in self.mouth_passage:

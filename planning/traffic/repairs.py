@@ -122,7 +122,7 @@ class Repairs:
         now = route_time(rb.crossings[rb.nxt:], rb.s, float(rb.cum[-1]), fa, v)
         if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
             return None                                  # no wait worth a detour
-        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v)
+        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v, limit=now - self.params.reroute_gain)
         if new is None or new.time_s > now - self.params.reroute_gain:
             return None
         self.reroutes += 1

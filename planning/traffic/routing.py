@@ -90,12 +90,17 @@ class Router:
         self.mouth = pm.mouth.astype(np.int32)
         self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
 
-    def route(self, start, goal, free_at: np.ndarray, speed: float) -> Route | None:
+    def route(self, start, goal, free_at: np.ndarray, speed: float, *,
+              limit: float = math.inf) -> Route | None:
         """The fastest route from world ``start`` to ``goal`` [m] at ``speed`` [m/s], waiting where needed.
 
         ``free_at`` (mouths + 1,) holds, for each mouth id, the time [s from now] at which a robot may enter
         the passage by it (0 when free; `CLOSED_S` or more when it never will be). Returns None when the
-        start or the goal is blocked or no route exists.
+        start or the goal is blocked or no route exists, and when the route it would return takes longer
+        than ``limit`` [s]: the search then stops as soon as every open label exceeds it (A* pops labels in
+        order of cost plus an admissible, consistent heuristic), which a caller that would reject a slower
+        route need not wait for. The limit is applied where it cannot change which radius answers: the
+        start and goal connected at the first radius and no mouth closed for good.
         """
         from planning.prune import prune
         from planning.waypoints import waypoints_from_cells
@@ -105,14 +110,23 @@ class Router:
         if not (g.in_bounds(*s_ij) and g.in_bounds(*g_ij)):
             return None
         fa = np.asarray(free_at, np.float64)
-        for r in self.radii:
+        for k, r in enumerate(self.radii):
             blocked = g.inflated(r)
             si, sj = _nearest_free(blocked, *s_ij)
             gi, gj = _nearest_free(blocked, *g_ij)
             if si < 0 or gi < 0:
                 continue
+            cut = math.inf
+            if k == 0 and math.isfinite(limit) and float(fa.max(initial=0.0)) < CLOSED_S / 2:
+                comp = g.components(r)
+                if comp[sj, si] == comp[gj, gi] != 0:
+                    # a route exists at this radius and costs below CLOSED_S (waits < CLOSED_S / 2, driving
+                    # far less): the answer is this radius's, so a search cut at the limit decides it
+                    cut = float(limit) * (1.0 + 1e-9) + 1e-6   # above any rounding of the labels
             cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, float(speed), float(g.resolution),
-                                   si, sj, gi, gj)
+                                   si, sj, gi, gj, cut)
+            if math.isfinite(cut) and not np.isfinite(cost):
+                return None                      # slower than the limit
             if not np.isfinite(cost) or cost >= CLOSED_S:
                 continue
             cells = prune(g, list(zip(ii.tolist(), jj.tolist(), strict=True)), r)
@@ -141,9 +155,11 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj):  # pragma: no cover - compiled
+def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit):  # pragma: no cover
     """A* over cells with time costs [s]: a move costs its length / speed; a move from an open cell into a
-    mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell path i, cell path j)."""
+    mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell path i, cell path j), or
+    (inf, empty, empty) when there is none or the smallest open label exceeds ``limit`` [s] (inf: no
+    limit; the heuristic, straight-line time, is consistent, so the goal would cost more)."""
     h, w = blocked.shape
     n = h * w
     gs = np.full(n, np.inf)
@@ -157,6 +173,8 @@ def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj):  # pra
     orth = res * inv
     while len(heap) > 0:
         _f, u = heapq.heappop(heap)
+        if _f > limit:
+            break
         if done[u]:
             continue
         done[u] = True

@@ -78,11 +78,12 @@ def warm_up_all(steps: int = 30) -> dict[str, float]:
 
 
 def _warm_traffic() -> None:
-    """Fleet traffic's rerouting search (`planning.traffic.routing`) on two rooms joined by a 0.9 m
-    corridor, the kernel a traffic coordinator compiles on its first rerouted goal."""
+    """Fleet traffic's kernels on two rooms joined by a 0.9 m corridor: the rerouting search
+    (`planning.traffic.routing`) and the coordinator's route projection and passage labels."""
     import numpy as np
 
     from planning.grid import OccupancyGrid
+    from planning.traffic.coordinator import Coordinator
     from planning.traffic.passages import passage_map
     from planning.traffic.routing import Router
 
@@ -91,9 +92,13 @@ def _warm_traffic() -> None:
     occ[26:34, 50:110] = False
     occ[[0, -1], :] = True
     occ[:, [0, -1]] = True
-    pm = passage_map(OccupancyGrid(occ, resolution=0.1), 0.25)
+    grid = OccupancyGrid(occ, resolution=0.1)
+    pm = passage_map(grid, 0.25)
     router = Router(pm)
     router.route((2.0, 3.0), (14.0, 3.0), np.zeros(router.n_mouths + 1), 0.5)
+    co = Coordinator(grid, 0.25)      # the coordinator's own kernels (route projection, passage labels)
+    co.set_goal("a", [[2.0, 3.0], [14.0, 3.0]], t=0.0, max_speed=0.5)
+    co.update(0.1, {"a": np.array([2.1, 3.0])})
 
 
 def _run(args: argparse.Namespace) -> int:

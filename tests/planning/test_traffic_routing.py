@@ -35,6 +35,26 @@ def passage_at(co: Coordinator, x: float, y: float) -> int:
 # --------------------------------------------------------------------------- the router
 
 
+def test_router_limit_cuts_a_search_only_when_the_route_would_be_slower():
+    """``limit``: the same route when it is within the limit; None when the fastest is slower (the search
+    stops early); with a mouth closed for good the limit is not applied (the bare radius may answer)."""
+    pm = passage_map(two_corridors(), R)
+    ro = Router(pm)
+    s, g = np.array([2.0, 2.0]), np.array([12.0, 2.0])
+    busy = np.zeros(ro.n_mouths)
+    busy[pm.mouth_at([3.9, 2.0])] = 60.0
+    full = ro.route(s, g, busy, V)
+    assert full is not None
+    same = ro.route(s, g, busy, V, limit=full.time_s + 0.01)
+    assert same is not None and same.time_s == full.time_s
+    assert np.array_equal(same.waypoints, full.waypoints)
+    assert ro.route(s, g, busy, V, limit=full.time_s - 0.5) is None
+    closed = np.full(ro.n_mouths, CLOSED_S)
+    assert ro.route(s, g, closed, V, limit=1.0) is None       # no route at all, limit or not
+
+
+
+
 def test_router_takes_the_shortest_way_when_free_and_goes_round_a_closed_passage():
     pm = passage_map(two_corridors(), R)
     assert len(pm.passages) == 2
