@@ -26,10 +26,14 @@ at most 25 ms and under 0.1 % missed ticks with 2 workers.
 from __future__ import annotations
 
 import argparse
+import gc
 import multiprocessing as mp
 import os
 import queue
 import sys
+import threading
+import time
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -37,9 +41,9 @@ import numpy as np
 from bench._report import add_json_argument, emit, format_table
 from bench.zenoh_loop import (
     LP99_GOAL_MS,
+    MAX_SPEED,
     MISSED_GOAL,
     CpuSampler,
-    _controller_proc,
     _fleet_proc,
     _layout,
     cpu_in,
@@ -60,6 +64,126 @@ def _router_proc(endpoint: str, out: Any, stop: Any) -> None:
         out.put(("router", {"cpu": cpu.stop()}))
 
 
+class ThreadCpu:
+    """CPU [s] of each of this process's threads, sampled against the monotonic clock every ``every`` s.
+
+    Python threads are named by their ``threading`` name (``lodestar-node-tick``, ``-intake``, ``-planner``,
+    ``lodestar-traffic``, ...); the others (Zenoh's runtime threads) are summed as ``zenoh``. Linux only
+    (``/proc/self/task``); elsewhere no samples.
+    """
+
+    def __init__(self, every: float = 0.25) -> None:
+        self.samples: list[tuple[float, dict[str, float]]] = []
+        self._stop = threading.Event()
+        self._every = every
+        self._hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self._thread = threading.Thread(target=self._run, name="bench-thread-cpu", daemon=True)
+        self._thread.start()
+
+    def sample(self) -> dict[str, float]:
+        names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+        row: dict[str, float] = {}
+        try:
+            tids = os.listdir("/proc/self/task")
+        except OSError:
+            return row
+        for tid in tids:
+            try:
+                with open(f"/proc/self/task/{tid}/stat") as fh:
+                    f = fh.read().rsplit(")", 1)[1].split()
+            except OSError:  # ended meanwhile
+                continue
+            name = names.get(int(tid), "zenoh")
+            row[name] = row.get(name, 0.0) + (int(f[11]) + int(f[12])) / self._hz
+        return row
+
+    def _run(self) -> None:
+        while True:
+            self.samples.append((time.monotonic(), self.sample()))
+            if self._stop.wait(self._every):
+                self.samples.append((time.monotonic(), self.sample()))
+                return
+
+    def stop(self) -> list[tuple[float, dict[str, float]]]:
+        self._stop.set()
+        self._thread.join(2)
+        return list(self.samples)
+
+
+def thread_cpu_in(samples: list[tuple[float, dict[str, float]]], t0: float, t1: float) -> dict[str, float]:
+    """CPU [s/s] of each thread between monotonic ``t0`` and ``t1`` (the `ThreadCpu` samples nearest)."""
+    if len(samples) < 2:
+        return {}
+    a = min(samples, key=lambda r: abs(r[0] - t0))
+    b = min(samples, key=lambda r: abs(r[0] - t1))
+    span = b[0] - a[0]
+    if span <= 0:
+        return {}
+    return {k: round((v - a[1].get(k, 0.0)) / span, 4) for k, v in b[1].items()}
+
+
+def _box_busy() -> float:
+    """CPU seconds the whole machine spent busy (every core, every process) since boot (``/proc/stat``)."""
+    try:
+        with open("/proc/stat") as fh:
+            f = [int(x) for x in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return float("nan")
+    idle = f[3] + (f[4] if len(f) > 4 else 0)  # idle + iowait
+    return (sum(f[:8]) - idle) / (os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100)
+
+
+class BoxCpu(CpuSampler):
+    """The machine's busy CPU [s] (all processes) sampled like `CpuSampler` (this process's)."""
+
+    def _run(self) -> None:
+        while True:
+            self.samples.append((time.monotonic(), _box_busy()))
+            if self._stop.wait(self._every):
+                self.samples.append((time.monotonic(), _box_busy()))
+                return
+
+
+def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
+                 node_id: str) -> None:
+    """One controller worker (client of the router), as `bench.zenoh_loop`'s, reporting besides its tick log
+    the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s)."""
+    from planning.grid import OccupancyGrid
+    from service.node import ControllerNode, NodeOptions
+
+    grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
+    settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[endpoint], zenoh_config=None,
+                               default_map="bench")
+    options = NodeOptions(rate_hz=rate, node_id=node_id, max_speed=MAX_SPEED, max_robots=20_000,
+                          goal_budget=2000)
+    pauses: list[tuple[float, float, int]] = []  # (start, duration [s], generation)
+    started = [0.0]
+
+    def on_gc(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter()
+        else:
+            pauses.append((time.monotonic(), time.perf_counter() - started[0], int(info["generation"])))
+
+    gc.callbacks.append(on_gc)
+    node = ControllerNode(settings, None, options=options, grids={"bench": grid})
+    node.start()
+    cpu = CpuSampler()
+    threads = ThreadCpu()
+    try:
+        out.put(("ready", node_id))
+        stop.wait(600)
+    finally:
+        node.close()
+        gc.callbacks.remove(on_gc)
+        s = node.stats
+        out.put(("controller", {"tick_log": list(s.tick_log),
+                                "tick_cpu": list(getattr(node, "tick_cpu_log", ())),
+                                "dropped": s.dropped_total(), "errors": s.tick_errors, "commands": s.commands,
+                                "node_id": node_id, "cpu": cpu.stop(), "threads": threads.stop(),
+                                "gc": pauses, "leads": node.traffic.leads()}))
+
+
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
               duration: float = 4.0) -> dict[str, Any]:
     """One configuration in fresh spawned processes; returns its table row."""
@@ -78,17 +202,18 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     try:
         q.get(timeout=60)
         for wid in ids:
-            p = ctx.Process(target=_controller_proc, args=(ep, rate, width, height, q, stop),
-                            kwargs={"node_id": wid, "listen": False}, daemon=True)
+            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid), daemon=True)
             p.start()
             procs.append(p)
         for _ in ids:
             q.get(timeout=90)
+        box = BoxCpu()
         fleet = ctx.Process(target=_fleet_proc, daemon=True,
                             args=(ep, n, rate, keys, True, warmup, duration, q), kwargs={"workers": ids})
         fleet.start()
         procs.append(fleet)
         kind, got["fleet"] = q.get(timeout=240 + duration)
+        got["box"] = box.stop()
         stop.set()
         for _ in range(workers + 1):
             kind, val = q.get(timeout=60)
@@ -112,15 +237,40 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     cpu_workers = 0.0
     per_worker = []
     durs = []
+    tick_cpu = []
+    bound = 0.0  # missed ticks whose tick thread's own CPU filled the period: the code's, not the machine's
+    threads = []
+    gc_max = []
+    gc_total = []
+    got["controller"].sort(key=lambda c: c["node_id"])
+    period = 1.0 / rate
     for c in got["controller"]:
         ticks = np.asarray(c["tick_log"], dtype=float).reshape(-1, 5)
-        sel = ticks[(ticks[:, 0] >= w0) & (ticks[:, 0] < w1)]
+        cpu_t = np.asarray(c.get("tick_cpu", ()), dtype=float).reshape(-1, 2)
+        inside = (ticks[:, 0] >= w0) & (ticks[:, 0] < w1)
+        sel = ticks[inside]
         durs.append(sel[:, 1])
         scheduled += len(sel) + sel[:, 3].sum()
         missed += sel[:, 3].sum() + sel[:, 4].sum()
+        if len(cpu_t) == len(ticks) and len(ticks):
+            tick_cpu.append(cpu_t[inside, 1])
+            # an overrun tick, or the tick before a skip, that used at least 0.8 of the period on its own
+            prev = np.concatenate([[0.0], cpu_t[:-1, 1]])[inside]
+            own = cpu_t[inside, 1]
+            bound += float(((own >= 0.8 * period) * sel[:, 4]).sum()
+                           + ((prev >= 0.8 * period) * sel[:, 3]).sum())
         cw = cpu_in(c["cpu"], w0, w1)
         cpu_workers += cw
         per_worker.append(round(cw / span, 3))
+        th = thread_cpu_in(c.get("threads", []), w0, w1)
+        main = {"tick": th.pop("lodestar-node-tick", 0.0), "intake": th.pop("lodestar-node-intake", 0.0),
+                "traffic": th.pop("lodestar-traffic", 0.0), "zenoh": th.pop("zenoh", 0.0)}
+        main["other"] = round(sum(th.values()), 4)
+        threads.append(main)
+        gp = [d for t, d, _ in c.get("gc", ()) if w0 <= t < w1]
+        gc_max.append(round(1000.0 * max(gp, default=0.0), 2))
+        gc_total.append(round(1000.0 * sum(gp) / span, 2))
+    box_cpu = cpu_in(got.get("box", []), w0, w1) / span
     # robots each worker owns (rendezvous over the fleet's ids, as the workers deal them)
     from clients import ownership
 
@@ -149,7 +299,19 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                                for c, k in zip(per_worker, owned, strict=True)],
         "fleet_cpu_per_s": cpu_in(f["cpu"], w0, w1) / span,
         "router_cpu_per_s": cpu_in(got.get("router", {}).get("cpu", []), w0, w1) / span,
+        # where the workers' time went: the tick thread's own CPU per tick, the missed ticks that CPU
+        # explains, each worker's threads [CPU s/s], the collector's pauses [ms], the machine's CPU beside
+        "tick_cpu_p50_ms": float(np.percentile(np.concatenate(tick_cpu), 50) * 1000.0) if tick_cpu else None,
+        "tick_cpu_p99_ms": float(np.percentile(np.concatenate(tick_cpu), 99) * 1000.0) if tick_cpu else None,
+        "missed_cpu_bound": float(bound / missed) if missed and tick_cpu else (0.0 if tick_cpu else None),
+        "threads_cpu_per_s": threads,
+        "gc_max_ms": gc_max,
+        "gc_ms_per_s": gc_total,
+        "leader": [c.get("leads") for c in got["controller"]].index(True)
+        if any(c.get("leads") for c in got["controller"]) else None,
+        "box_cpu_per_s": box_cpu,
     })
+    row["others_cpu_per_s"] = box_cpu - cpu_workers / span - row["fleet_cpu_per_s"] - row["router_cpu_per_s"]
     return row
 
 
@@ -214,6 +376,15 @@ def main(argv: list[str] | None = None) -> int:
     title = "sharded controller workers (router, workers and fleet in separate processes)"
     table = format_table(rows, cols, title=title)
     table += "\n" + ratio_lines(rows)
+    for r in rows:  # each worker's threads, one column per thread kind
+        for th in r.get("threads_cpu_per_s") or []:
+            for name, v in th.items():
+                r.setdefault(f"{name}_cpu_per_s", []).append(v)
+    where = ["workers", "robots", "keys", "missed", "missed_cpu_bound", "tick_cpu_p50_ms", "tick_cpu_p99_ms",
+             "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
+             "gc_max_ms", "leader", "box_cpu_per_s", "others_cpu_per_s"]
+    table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
+                                   "the machine's CPU [cores busy] and the part of it not ours)")
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")

@@ -9,6 +9,7 @@ change and every ``status_period_s``).
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import time
@@ -64,6 +65,10 @@ class TickMixin:
         k = 0
         m = self._metrics
         beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
+        # the tick thread's own CPU [s] per tick beside `stats.tick_log` (start, CPU): a tick long on the
+        # wall clock but short in CPU waited for a core or the interpreter (bench/scale.py, docs/sharding.md)
+        cpu_log = self.tick_cpu_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
             now = time.monotonic()
@@ -87,6 +92,7 @@ class TickMixin:
             m.lateness.observe(late)
             beat()
             self._in_tick = True
+            c0 = cpu()
             try:
                 self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
@@ -94,8 +100,9 @@ class TickMixin:
                 m.errors.inc()
                 self._warn("tick", f"controller tick failed: {exc!r}")
                 log.debug("tick failure", exc_info=True)
+            c1 = cpu()
+            end = time.monotonic()  # before the intake thread is woken (it takes the interpreter at once)
             self._in_tick = False
-            end = time.monotonic()
             beat()
             dur = end - now
             self.stats.ticks += 1
@@ -109,6 +116,7 @@ class TickMixin:
                 self.stats.missed += 1
                 m.missed.inc()
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
+            cpu_log.append((now, c1 - c0))
             k += 1
             self._next_tick_at = t0 + k * period  # the intake thread polls fast just before it
 
