@@ -52,11 +52,18 @@ from bench.zenoh_loop import (
 __all__ = ["main", "run_scale"]
 
 
-def _router_proc(endpoint: str, out: Any, stop: Any) -> None:
+def _renice(nice: int | None) -> None:
+    """This process at scheduler nice value ``nice`` (None: unchanged; below 0 needs CAP_SYS_NICE)."""
+    if nice is not None:
+        os.setpriority(os.PRIO_PROCESS, 0, int(nice))
+
+
+def _router_proc(endpoint: str, out: Any, stop: Any, nice: int | None = None) -> None:
     import zenoh
 
     from clients.zenoh_config import make_config
 
+    _renice(nice)
     with zenoh.open(make_config("router", listen=[endpoint], extra={"transport/link/tx/lease": 1000})):
         cpu = CpuSampler()
         out.put(("ready", "router"))
@@ -145,12 +152,13 @@ class BoxCpu(CpuSampler):
 
 
 def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
-                 node_id: str) -> None:
+                 node_id: str, nice: int | None = None) -> None:
     """One controller worker (client of the router), as `bench.zenoh_loop`'s, reporting besides its tick log
     the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s)."""
     from planning.grid import OccupancyGrid
     from service.node import ControllerNode, NodeOptions
 
+    _renice(nice)
     grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[endpoint], zenoh_config=None,
                                default_map="bench")
@@ -184,9 +192,18 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
                                 "gc": pauses, "leads": node.traffic.leads()}))
 
 
+def _niced_fleet_proc(nice: int | None, *args: Any, **kwargs: Any) -> None:
+    _renice(nice)
+    _fleet_proc(*args, **kwargs)
+
+
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
-              duration: float = 4.0) -> dict[str, Any]:
-    """One configuration in fresh spawned processes; returns its table row."""
+              duration: float = 4.0, nice: int | None = None) -> dict[str, Any]:
+    """One configuration in fresh spawned processes; returns its table row.
+
+    ``nice``: the router, workers and fleet run at this scheduler nice value (an experiment: below the other
+    processes' 0, they get the cores first, which shows how much of a miss rate the machine's other load is).
+    """
     from clients.zenoh_config import free_port
 
     ctx = mp.get_context("spawn")
@@ -195,21 +212,23 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     q = ctx.Queue()
     stop = ctx.Event()
     ids = [f"w{k}" for k in range(workers)]
-    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "rate_hz": rate}
-    procs = [ctx.Process(target=_router_proc, args=(ep, q, stop), daemon=True)]
+    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "rate_hz": rate, "nice": nice}
+    procs = [ctx.Process(target=_router_proc, args=(ep, q, stop, nice), daemon=True)]
     procs[0].start()
     got: dict[str, Any] = {"controller": []}
     try:
         q.get(timeout=60)
         for wid in ids:
-            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid), daemon=True)
+            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice),
+                            daemon=True)
             p.start()
             procs.append(p)
         for _ in ids:
             q.get(timeout=90)
         box = BoxCpu()
-        fleet = ctx.Process(target=_fleet_proc, daemon=True,
-                            args=(ep, n, rate, keys, True, warmup, duration, q), kwargs={"workers": ids})
+        fleet = ctx.Process(target=_niced_fleet_proc, daemon=True,
+                            args=(nice, ep, n, rate, keys, True, warmup, duration, q),
+                            kwargs={"workers": ids})
         fleet.start()
         procs.append(fleet)
         kind, got["fleet"] = q.get(timeout=240 + duration)
@@ -242,6 +261,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     threads = []
     gc_max = []
     gc_total = []
+    gc_full = []
     got["controller"].sort(key=lambda c: c["node_id"])
     period = 1.0 / rate
     for c in got["controller"]:
@@ -270,6 +290,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         gp = [d for t, d, _ in c.get("gc", ()) if w0 <= t < w1]
         gc_max.append(round(1000.0 * max(gp, default=0.0), 2))
         gc_total.append(round(1000.0 * sum(gp) / span, 2))
+        gc_full.append(sum(1 for t, _, g in c.get("gc", ()) if w0 <= t < w1 and g == 2))
     box_cpu = cpu_in(got.get("box", []), w0, w1) / span
     # robots each worker owns (rendezvous over the fleet's ids, as the workers deal them)
     from clients import ownership
@@ -307,6 +328,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "threads_cpu_per_s": threads,
         "gc_max_ms": gc_max,
         "gc_ms_per_s": gc_total,
+        "gc_full": gc_full,
         "leader": [c.get("leads") for c in got["controller"]].index(True)
         if any(c.get("leads") for c in got["controller"]) else None,
         "box_cpu_per_s": box_cpu,
@@ -340,6 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=20.0, help="tick rate [Hz] (default 20)")
     p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
+    p.add_argument("--nice", type=int, default=None,
+                   help="run the router, workers and fleet at this nice value (an experiment: -10 puts them "
+                        "ahead of the machine's other processes; below 0 needs root)")
     add_json_argument(p)
     args = p.parse_args(argv)
     try:
@@ -354,12 +379,21 @@ def main(argv: list[str] | None = None) -> int:
         print("lodestar bench scale: --robots and --workers take positive integers, --keys per-robot, "
               "batched, batched-bin", file=sys.stderr)
         return 2
+    if args.nice is not None:
+        try:
+            _renice(os.getpriority(os.PRIO_PROCESS, 0))  # may this user set priorities at all
+            if args.nice < 0 and os.geteuid() != 0:
+                raise PermissionError("a negative --nice needs root (CAP_SYS_NICE)")
+        except (OSError, AttributeError) as exc:
+            print(f"lodestar bench scale: --nice {args.nice}: {exc}", file=sys.stderr)
+            return 2
     load_before = os.getloadavg()[0]
     rows = []
     for kind in keys:
         for n in sizes:
             for w in counts:
-                row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup, duration=args.duration)
+                row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup, duration=args.duration,
+                                nice=args.nice)
                 rows.append(row)
                 print(f"  {w} workers, {n} robots, {kind}: p99 {row.get('lat_p99_ms')} ms, missed "
                       f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
@@ -382,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
     where = ["workers", "robots", "keys", "missed", "missed_cpu_bound", "tick_cpu_p50_ms", "tick_cpu_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
-             "gc_max_ms", "leader", "box_cpu_per_s", "others_cpu_per_s"]
+             "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
                                    "the machine's CPU [cores busy] and the part of it not ours)")
     load = os.getloadavg()

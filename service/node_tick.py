@@ -19,6 +19,7 @@ import numpy as np
 
 from clients import protocol as wire
 from planning.control.latency import predict_poses
+from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
@@ -39,17 +40,21 @@ PEER_MARGIN_M = 1.0
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
           reach: float) -> tuple[list[str], np.ndarray]:
-    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses`` (a k-d tree)."""
+    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
+
+    The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
+    the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    """
     if not ids or not poses:
         return [], rows[:0]
-    from scipy.spatial import cKDTree
-
-    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64)
-    d, _ = cKDTree(own).query(rows[:, :2], k=1, distance_upper_bound=reach)
-    keep = np.isfinite(d)
-    if keep.all():
+    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64).reshape(-1, 2)
+    ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
+                  np.full(len(own), -1, dtype=np.int64), None)
+    if len(ii) == 0:
+        return [], rows[:0]
+    k = np.unique(ii)
+    if len(k) == len(ids):
         return ids, rows
-    k = np.flatnonzero(keep)
     return [ids[i] for i in k.tolist()], rows[k]
 
 
@@ -156,6 +161,7 @@ class TickMixin:
         out: dict[str, tuple[list[float], str]] = {}
         peer_ids, peer_rows = self._peer_robots()
         traffic = self.traffic
+        to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
@@ -192,7 +198,7 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:
-                submit_positions(traffic, mid, mc, now, poses, res)
+                to_traffic.append((mid, mc, poses, res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -211,6 +217,11 @@ class TickMixin:
         self._send_commands(out, t_wall, now)
         if self._shard.others():
             self._publish_peers(t_wall, fresh_after)
+        # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
+        # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
+        # at 500-1000 robots); its answer is applied at a later tick's start either way
+        for mid, mc, poses, res in to_traffic:
+            submit_positions(traffic, mid, mc, now, poses, res)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()

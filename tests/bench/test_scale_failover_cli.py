@@ -32,6 +32,12 @@ def test_bench_scale_tiny_two_workers(tmp_path):
     assert (row["workers"], row["robots"], row["keys"]) == (2, 4, "batched-bin")
     assert row["served"] == 1.0 and row["answered"] > 0 and row["delivered"] > 0, row
     assert len(row["worker_cpu_per_s"]) == 2 and row["robots_per_worker_cpu_s"] > 0
+    # where the time went: each worker's tick thread ran and used CPU; the machine was busy at least as
+    # much as the benchmark's own processes (whose sum is part of it)
+    assert [th["tick"] > 0 for th in row["threads_cpu_per_s"]] == [True, True], row["threads_cpu_per_s"]
+    assert row["tick_cpu_p50_ms"] > 0 and 0.0 <= row["missed_cpu_bound"] <= 1.0
+    assert row["box_cpu_per_s"] > 0 and len(row["gc_max_ms"]) == 2 and row["leader"] in (0, 1)
+    assert "where the time went" in r.stdout
 
 
 @pytest.mark.parametrize("argv", [["--robots", "x"], ["--keys", "smoke-signals"], ["--workers", "0"]])
