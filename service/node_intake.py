@@ -37,22 +37,15 @@ RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16, "peers": 16}  # p
 _INTAKE_BATCH = 256
 _INTAKE_IDLE_S = 0.0005
 #: Idle for this many polls in a row, and the next tick more than `_INTAKE_NEAR_TICK_S` away: poll every
-#: `_INTAKE_SLOW_S` (an idle worker spent 5 % of a core polling every 0.5 ms, 2.5-3.3 % every 2 ms with 15
-#: robots: a fixed cost each worker adds; at 4 ms a ring of `RING` poses holds 50 ms of 1000 robots at 20 Hz
-#: and every pose is still decoded before the tick by the fast polls of its last few ms).
+#: `_INTAKE_SLOW_S` (an idle worker spent 5 % of a core polling every 0.5 ms; fixed cost per worker).
 _INTAKE_IDLE_POLLS = 8
-_INTAKE_SLOW_S = 0.004
+_INTAKE_SLOW_S = 0.002
 _INTAKE_NEAR_TICK_S = 0.004
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
 _TRIM_EVERY_S = 10.0
 #: The intake thread sweeps the per-robot pose rings at most this often [s] (the tick sweeps them once more
-#: at its start): an empty ring costs ~0.1-0.3 us to poll, a sweep of 500 about 50-150 us.
+#: at its start): an empty ring costs ~0.1 us to poll, a sweep of 500 about 50 us (1 % of a core).
 _SWEEP_S = 0.004
-#: A sweep that found nothing doubles the gap to the next one, up to this [s], except in the last
-#: `_INTAKE_NEAR_TICK_S` before a tick (there the gap is `_SWEEP_S`); one that found a pose resets it. Robots
-#: that publish once a tick, just before it, left most of the 12 sweeps of a 50 ms period empty, a cost each
-#: added worker pays again; 8 ms keeps a burst of poses decoded off the tick within 8 ms of its arrival.
-_SWEEP_MAX_S = 0.008
 #: Per-robot pose subscribers undeclared per tick at most (an undeclaration costs ~0.1-0.2 ms at 500 held;
 #: the rest wait, their samples unread, so a takeover tick is not held up by hundreds of them).
 _UNDECLARES_PER_TICK = 64
@@ -163,8 +156,7 @@ class IntakeMixin:
                 self._tick_over.wait(0.05)  # woken when it ends (polling would take the GIL from the tick)
                 continue
             try:
-                now = time.monotonic()
-                got = poses.drain(now, near_tick=self._next_tick_at - now < _INTAKE_NEAR_TICK_S)
+                got = poses.drain(time.monotonic())
             except Exception as exc:  # never lose the thread
                 got = 0
                 self._warn("intake", f"handling a pose failed: {exc!r}")
@@ -307,9 +299,6 @@ class PoseSubscriptions:
         self._lock = threading.Lock()
         self._retired: list[Any] = []  # subscribers waiting for their undeclaration (housekeep)
         self._swept_at = 0.0
-        self._sweep_gap = _SWEEP_S  # the intake thread's gap between sweeps [s] (backs off while empty)
-        self.sweeps = 0  # sweeps of the per-robot rings, and those that found nothing (observability, tests)
-        self.empty_sweeps = 0
 
     def open(self, session: Any, on_sample: Callable[[Any], None]) -> None:
         """Start alone: the wildcard subscriber (`start` of the node, before the first tick)."""
@@ -394,14 +383,12 @@ class PoseSubscriptions:
             with contextlib.suppress(Exception):  # already gone with the session
                 sub.undeclare()
 
-    def drain(self, now: float, *, force: bool = False, wildcard: bool = True, near_tick: bool = True) -> int:
+    def drain(self, now: float, *, force: bool = False, wildcard: bool = True) -> int:
         """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``,
         without the ``wildcard``'s ring, which the intake thread drains between ticks).
 
         The wildcard's ring is drained by up to `_INTAKE_BATCH` samples a call; the per-robot rings are swept
-        once each, at most every `_SWEEP_S` unless ``force`` (those of `quiet` robots only when ``force``);
-        not ``near_tick`` (a tick more than `_INTAKE_NEAR_TICK_S` away), a sweep that found nothing doubles
-        the gap to the next, up to `_SWEEP_MAX_S`.
+        once each, at most every `_SWEEP_S` unless ``force`` (those of `quiet` robots only when ``force``).
         """
         on_sample = self._on_sample
         if on_sample is None:
@@ -420,10 +407,9 @@ class PoseSubscriptions:
                 on_sample(sample)
         if not self._own and not self._dirty:
             return got
-        if not force and now - self._swept_at < (_SWEEP_S if near_tick else self._sweep_gap):
+        if not force and now - self._swept_at < _SWEEP_S:
             return got
         self._swept_at = now
-        before = got
         if self._dirty:
             with self._lock:
                 quiet = self._quiet
@@ -438,13 +424,6 @@ class PoseSubscriptions:
             if sample is not None:
                 got += 1
                 on_sample(sample)
-        if not force:
-            self.sweeps += 1
-            if got == before:
-                self.empty_sweeps += 1
-                self._sweep_gap = min(2.0 * self._sweep_gap, _SWEEP_MAX_S)
-            else:
-                self._sweep_gap = _SWEEP_S
         return got
 
     def close(self) -> None:

@@ -105,43 +105,6 @@ def test_pose_subscriptions_switch_between_the_wildcard_and_one_per_robot():
         subs.close()
 
 
-def test_pose_subscriptions_back_off_empty_sweeps_but_not_near_a_tick():
-    """The intake thread's sweeps of per-robot rings: one that finds nothing doubles the gap to the next (up
-    to `_SWEEP_MAX_S`), except in the last few ms before a tick; one that finds a pose resets the gap."""
-    from service import node_intake
-    from service.node_intake import PoseSubscriptions
-
-    heard: list[str] = []
-    with zenoh.open(make_config("peer", listen=[f"tcp/127.0.0.1:{free_port()}"])) as s:
-        subs = PoseSubscriptions(64)
-        subs.open(s, lambda sample: heard.append(str(sample.key_expr).rsplit("/", 1)[-1]))
-        subs.share(True, ["a", "b"])
-        base, top = node_intake._SWEEP_S, node_intake._SWEEP_MAX_S
-        t = 100.0
-        subs.drain(t, near_tick=False)  # empty: the next gap doubles
-        assert (subs.sweeps, subs.empty_sweeps) == (1, 1)
-        subs.drain(t + 1.5 * base, near_tick=False)  # within the doubled gap: no sweep
-        assert subs.sweeps == 1
-        subs.drain(t + 1.5 * base, near_tick=True)  # but a tick is near: swept at the base gap
-        assert subs.sweeps == 2
-        t += 1.5 * base
-        for _ in range(6):  # the gap never grows beyond the cap
-            t += 1.01 * top
-            subs.drain(t, near_tick=False)
-        assert subs.sweeps == 8 and subs.empty_sweeps == 8
-        s.put(wire.pose_key("a"), wire.encode_pose(time.time(), 0.0, 0.0, 0.0, 0.0, 0.0))
-        end = time.monotonic() + 5.0
-        while not heard and time.monotonic() < end:  # each sweep is empty until the pose is routed
-            t += 1.01 * top
-            subs.drain(t, near_tick=False)
-            time.sleep(0.005)
-        assert heard == ["a"]
-        swept = subs.sweeps
-        subs.drain(t + 1.5 * base, near_tick=False)  # it found one: back to the base gap
-        assert subs.sweeps == swept + 1
-        subs.close()
-
-
 class _Fleet:
     """Standing robots: poses at 20 Hz, goals at start and again when the membership changes (as robots
     do: a worker that joins hears the goals of the robots it takes); every command heard is recorded."""
