@@ -19,8 +19,13 @@ them. Goals (issue 12):
 robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one key each at 20 Hz with p99
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
+A second table says where the time went: per worker the tick thread's own CPU per tick (p50 / p99 [ms]),
+the share of missed ticks that CPU explains (a tick that used 0.8 of the period or more), each thread's CPU
+[s/s] (tick, intake, traffic coordination, Zenoh's threads, other), the collector's longest pause and full
+collections, and the machine's busy CPU [cores] with the part of it that is not the benchmark's.
+
     lodestar bench scale [--robots 1000,5000] [--workers 1,2,3] [--keys per-robot,batched-bin]
-                         [--json out.json]
+                         [--nice N] [--json out.json]
 """
 
 from __future__ import annotations
