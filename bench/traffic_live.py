@@ -31,7 +31,7 @@ duration (its own seeded tasks, so the figures compare in kind, not run for run)
 
     lodestar bench traffic-live [--only oneshot|lifelong] [--instances NAME,...] [--no-sim]
                                 [--lifelong-map narrow|warehouse|FILE] [--lifelong-robots 30]
-                                [--lifelong-duration 120] [--json [PATH]]
+                                [--lifelong-duration 120] [--save DIR] [--json [PATH]]
 
 Real time: the default set takes about 25 minutes (the instances' makespans, 60-400 s each, plus start-up).
 """
@@ -56,10 +56,14 @@ import numpy as np
 from bench._report import add_json_argument, emit, format_table
 from planning.scenario import Scenario, load_scenario
 
-__all__ = ["INSTANCES", "lifelong_live", "main", "measure", "oneshot_live", "scenario_doc", "short_corridor"]
+__all__ = ["INSTANCES", "contact_onsets", "lifelong_live", "main", "measure", "oneshot_live",
+           "robot_contact_onsets", "save_log", "scenario_doc", "short_corridor"]
 
 #: ``lodestar controller``'s last line: "lodestar controller: T ticks, M missed deadlines, ..."
 _TICKS_RE = re.compile(r"(\d+) ticks, (\d+) missed deadlines")
+#: Its tick timing line: interval between tick starts and tick duration, p50 / p99 / max [ms].
+_TIMING_RE = re.compile(r"tick interval p50 ([\d.]+) p99 ([\d.]+) max ([\d.]+) ms, "
+                        r"tick duration p50 ([\d.]+) p99 ([\d.]+) max ([\d.]+) ms")
 #: The node's latency compensation (`planning.control.latency`): mean and largest prediction horizon [ms].
 _PRED_RE = re.compile(r"poses predicted ([\d.]+) ms ahead on average, at most ([\d.]+) ms")
 
@@ -185,12 +189,51 @@ def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, An
     return sorted(out, key=lambda o: o["t_s"])[:limit]
 
 
+def robot_contact_onsets(res: Any, limit: int = 50) -> list[dict[str, Any]]:
+    """Every robot-robot contact's onset (centre distance below the sum of the radii, as `planning.metrics`)
+    in run ``res``, at most ``limit``: the pair, time [s], depth [m], duration [s], both robots' speeds
+    [m/s] and controller states at the onset."""
+    from planning.simulate import SIM_STATES
+
+    lg = res.log
+    p, r = lg.pos, lg.robot_radius
+    out = []
+    n = len(lg.robot_ids)
+    for a in range(n):
+        d = np.hypot(*(p[:, a + 1:] - p[:, a:a + 1]).transpose(2, 0, 1))   # (T, n - a - 1)
+        c = d < (r[a] + r[a + 1:])[None, :]
+        for k, j in zip(*np.nonzero(c[1:] & ~c[:-1]), strict=True):
+            k, b = int(k) + 1, a + 1 + int(j)
+            end = k
+            while end < len(c) - 1 and c[end, j]:
+                end += 1
+            dt = max(float(lg.t[k] - lg.t[k - 1]), 1e-6)
+            sp = [round(float(np.hypot(*(p[k, q] - p[k - 1, q])) / dt), 2) for q in (a, b)]
+            st = [SIM_STATES[int(lg.state[k, q])] if lg.state is not None else None for q in (a, b)]
+            out.append({"robots": [lg.robot_ids[a], lg.robot_ids[b]], "t_s": round(float(lg.t[k]), 2),
+                        "depth_m": round(float((r[a] + r[b] - d[k:end + 1, j]).max()), 3),
+                        "duration_s": round(float(lg.t[end] - lg.t[k]), 2), "speeds_m_s": sp, "states": st})
+    return sorted(out, key=lambda o: o["t_s"])[:limit]
+
+
+def save_log(path: Path, res: Any) -> None:
+    """Write the run's log to ``path`` (.npz: t, pos, cmd, state, goal, robot_ids, robot_radius,
+    final_state), for a post-mortem (`numpy.load`)."""
+    lg = res.log
+    np.savez_compressed(path, t=lg.t, pos=lg.pos, cmd=lg.cmd, state=lg.state, goal=lg.goal,
+                        robot_ids=np.asarray(lg.robot_ids), robot_radius=lg.robot_radius,
+                        final_state=np.asarray(res.final_state))
+
+
 def _controller_counts(log_path: Path) -> dict[str, Any]:
-    """Ticks and missed ticks from ``lodestar controller``'s last lines, and its latency compensation's mean
+    """Ticks and missed ticks from ``lodestar controller``'s last lines, its tick timing (the interval between
+    tick starts and the tick's duration, p50 / p99 / max [ms]), and its latency compensation's mean
     and largest prediction horizon [ms] (None where it did not print them; the prediction line only with
     ``LODESTAR_PREDICT_POSES=true``)."""
+    keys = ("tick_interval_p50_ms", "tick_interval_p99_ms", "tick_interval_max_ms", "tick_p50_ms",
+            "tick_p99_ms", "tick_max_ms")
     out: dict[str, Any] = {"ticks": None, "missed_ticks": None, "prediction_mean_ms": None,
-                           "prediction_max_ms": None}
+                           "prediction_max_ms": None, **dict.fromkeys(keys)}
     try:
         text = log_path.read_text(errors="replace")
     except OSError:
@@ -198,6 +241,9 @@ def _controller_counts(log_path: Path) -> dict[str, Any]:
     found = _TICKS_RE.findall(text)
     if found:
         out["ticks"], out["missed_ticks"] = (int(v) for v in found[-1])
+    timing = _TIMING_RE.findall(text)
+    if timing:
+        out.update(zip(keys, (float(v) for v in timing[-1]), strict=True))
     pred = _PRED_RE.findall(text)
     if pred:
         out["prediction_mean_ms"], out["prediction_max_ms"] = (float(v) for v in pred[-1])
@@ -212,9 +258,10 @@ def _load() -> float:
 
 
 def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = lambda s: None,
-                 ) -> list[dict[str, Any]]:
+                 save: Path | None = None) -> list[dict[str, Any]]:
     """Rows for instance ``name``: the simulator's (if ``sim``) and the live run's (see the module
-    docstring). Raises `clients.live.LiveError` if a live process does not come up."""
+    docstring); with ``save`` (a directory) the live run's log (`save_log`), the scenario and the
+    controller's log go there. Raises `clients.live.LiveError` if a live process does not come up."""
     from clients.live import measured_slack, punctual, run_live
     from planning.simulate import run_scenarios
 
@@ -246,9 +293,22 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
                      "cmd_gap_p99_s": float(np.percentile(gaps, 99)) if len(gaps) else None,
                      "cmd_gaps_over_0_25_s": int((gaps > 0.25).sum()), "cmd_gaps": int(len(gaps)),
                      "wall_contact_onsets": contact_onsets(sc, live),
+                     "robot_contact_onsets": robot_contact_onsets(live),
                      "load_before": load0, "load_after": _load(), "wall_s": round(wall, 1)})
         say(f"{name}: live {rows[-1]['arrived']}/{len(sc.robots)} arrived, missed ticks "
             f"{counts['missed_ticks']}")
+        if save is not None:
+            save.mkdir(parents=True, exist_ok=True)
+            stem = re.sub(r"\W+", "-", name) + time.strftime("-%H%M%S")
+            save_log(save / f"{stem}.npz", live)
+            if "map_file" in doc:   # the map next to it (the work directory goes)
+                kept = save / f"{stem}-map.json"
+                kept.write_text(Path(doc["map_file"]).read_text())
+                doc = {**doc, "map_file": str(kept)}
+            (save / f"{stem}.json").write_text(json.dumps(doc))
+            ctrl = (work / "controller.log").read_text(errors="replace")
+            (save / f"{stem}-controller.log").write_text(ctrl)
+            rows[-1]["saved"] = str(save / f"{stem}.npz")
     return rows
 
 
@@ -429,7 +489,8 @@ def _wait_for_controller(session: Any, timeout_s: float) -> None:
 
 _ONESHOT_COLS = ["instance", "run", "robots", "success", "arrived", "robot_contacts", "wall_contacts",
                  "makespan_s", "soc_s", "max_cmd_gap_s", "first_move_s", "missed_ticks", "ticks",
-                 "robot_tick_gap_max_s", "load_before", "load_after", "wall_s"]
+                 "tick_interval_p99_ms", "tick_p99_ms", "robot_tick_gap_max_s", "load_before", "load_after",
+                 "wall_s"]
 _LIFELONG_COLS = ["map", "run", "robots", "duration_s", "tasks_per_min", "tasks", "min_tasks",
                   "robot_contacts", "wall_contacts", "deadlocked", "stuck_not_waiting",
                   "longest_without_progress_s", "max_cmd_gap_s", "missed_ticks", "ticks", "load_before",
@@ -452,6 +513,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="lifelong time with new goals [s] (default 120), then --lifelong-finish to finish")
     p.add_argument("--lifelong-finish", type=float, default=30.0, metavar="S", help="default 30 s")
     p.add_argument("--seed", type=int, default=0, help="seed of the lifelong tasks (default 0)")
+    p.add_argument("--save", type=Path, default=None, metavar="DIR",
+                   help="keep each one-shot live run in DIR: its log (.npz), scenario (.json, and its map) "
+                   "and the controller's log")
     add_json_argument(p)
     args = p.parse_args(argv)
     known = _instances()
@@ -478,7 +542,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only in (None, "oneshot"):
         for n in names:
             try:
-                got = oneshot_live(n, sim=args.sim, say=say)
+                got = oneshot_live(n, sim=args.sim, say=say, save=args.save)
                 oneshot += got
                 for row in got:   # every row as soon as it is measured (a long run may be cut short)
                     say("row " + json.dumps(row, default=float))

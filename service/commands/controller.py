@@ -96,6 +96,15 @@ def _run(args: argparse.Namespace) -> int:
     s = node.stats
     print(f"lodestar controller: {s.ticks} ticks, {s.missed} missed deadlines, {s.commands} commands, "
           f"{s.dropped_total()} dropped messages", flush=True)
+    if len(s.tick_log) > 1:   # tick timing, for benchmarks that run the node as a process
+        import numpy as np
+
+        log_ = np.asarray(s.tick_log, dtype=float)
+        gap, dur = np.diff(log_[:, 0]) * 1e3, log_[:, 1] * 1e3
+        print(f"lodestar controller: tick interval p50 {np.percentile(gap, 50):.1f} p99 "
+              f"{np.percentile(gap, 99):.1f} max {gap.max():.1f} ms, tick duration p50 "
+              f"{np.percentile(dur, 50):.1f} p99 {np.percentile(dur, 99):.1f} max {dur.max():.1f} ms",
+              flush=True)
     if s.predictions:
         mean_ms = s.prediction_sum_s / s.predictions * 1e3
         print(f"lodestar controller: poses predicted {mean_ms:.1f} ms ahead on average, at most "
