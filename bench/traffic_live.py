@@ -301,7 +301,7 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
             save.mkdir(parents=True, exist_ok=True)
             stem = re.sub(r"\W+", "-", name) + time.strftime("-%H%M%S")
             save_log(save / f"{stem}.npz", live)
-            if "map_file" in doc:   # the map next to it (the work directory goes)
+            if "map_file" in doc and Path(doc["map_file"]).parent == work:   # generated: kept (work goes)
                 kept = save / f"{stem}-map.json"
                 kept.write_text(Path(doc["map_file"]).read_text())
                 doc = {**doc, "map_file": str(kept)}

@@ -105,6 +105,9 @@ def _run(args: argparse.Namespace) -> int:
               f"{np.percentile(gap, 99):.1f} max {gap.max():.1f} ms, tick duration p50 "
               f"{np.percentile(dur, 50):.1f} p99 {np.percentile(dur, 99):.1f} max {dur.max():.1f} ms",
               flush=True)
+        slow = np.argsort(dur)[::-1][:3]
+        print("lodestar controller: slowest ticks " + ", ".join(
+            f"{dur[k]:.0f} ms at +{log_[k, 0] - log_[0, 0]:.1f} s" for k in slow), flush=True)
     if s.predictions:
         mean_ms = s.prediction_sum_s / s.predictions * 1e3
         print(f"lodestar controller: poses predicted {mean_ms:.1f} ms ahead on average, at most "

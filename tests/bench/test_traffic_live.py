@@ -12,10 +12,12 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
-from bench.traffic_live import _Progress
+from bench.traffic_live import _controller_counts, _Progress, robot_contact_onsets, save_log
 
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
 
@@ -43,6 +45,10 @@ def test_smallest_instance_simulated_and_live(tmp_path):
     assert live["load_before"] >= 0 and live["load_after"] >= 0
     assert live["robot_tick_gap_max_s"] > 0
     assert live["wall_contact_onsets"] == [] and live["cmd_gaps"] > 100 > live["cmd_gaps_over_0_25_s"], live
+    # the node's tick timing (printed by lodestar controller at exit): ticks skip, never burst
+    assert live["tick_interval_p50_ms"] >= 0.9 * 50.0, live
+    assert 0 < live["tick_p50_ms"] <= live["tick_p99_ms"] <= live["tick_max_ms"], live
+    assert live["robot_contact_onsets"] == []
     assert "short corridor 1+1" in r.stdout and "live" in r.stdout   # the table
 
 
@@ -73,3 +79,48 @@ def test_stall_bookkeeping_from_statuses():
     assert s["deadlocked"] == 3 and s["stuck_not_waiting"] == 2
     assert s["longest_without_progress_s"] == pytest.approx(41.0) and s["robots_that_waited"] == 1
     assert p.arrived_within(30.0) == 1 and p.arrived_within(5.0) == 0   # c's one arrival, at 10 s
+
+
+def _fake_run(pos: np.ndarray, radius: float = 0.25) -> SimpleNamespace:
+    t = np.arange(len(pos)) * 0.05
+    n = pos.shape[1]
+    log = SimpleNamespace(t=t, pos=pos, cmd=np.zeros_like(pos), state=np.zeros((len(t), n), int),
+                          goal=pos[-1], robot_ids=[f"r{k}" for k in range(n)],
+                          robot_radius=np.full(n, radius))
+    return SimpleNamespace(log=log, final_state=np.array(["reached"] * n))
+
+
+def test_robot_contact_onsets_pairs_depth_and_duration(tmp_path):
+    # r0 stands at the origin, r1 drives through it along x at 1 m/s, r2 stays 5 m away
+    x = np.linspace(-2.0, 2.0, 81)                     # 0.05 s samples, 0.05 m apart
+    pos = np.zeros((81, 3, 2))
+    pos[:, 1, 0], pos[:, 1, 1] = x, 0.3                # closest 0.3 m < 0.5 m: contact 0.2 m deep
+    pos[:, 2] = (5.0, 5.0)
+    got = robot_contact_onsets(_fake_run(pos))
+    assert len(got) == 1, got
+    (o,) = got
+    assert o["robots"] == ["r0", "r1"] and o["depth_m"] == pytest.approx(0.2, abs=1e-6)
+    inside = np.hypot(x, 0.3) < 0.5                    # |x| < 0.4 m: 0.8 s at 1 m/s
+    assert o["t_s"] == pytest.approx(float(np.arange(81)[inside][0] * 0.05))
+    assert o["duration_s"] == pytest.approx((inside.sum()) * 0.05, abs=0.051)
+    assert o["speeds_m_s"] == [0.0, pytest.approx(1.0)]
+    pos[:, 1, 1] = 0.6                                 # never closer than 0.6 m: none
+    assert robot_contact_onsets(_fake_run(pos)) == []
+    save_log(tmp_path / "run.npz", _fake_run(pos))     # the post-mortem file holds the trajectories
+    back = np.load(tmp_path / "run.npz")
+    assert back["pos"].shape == (81, 3, 2) and list(back["robot_ids"]) == ["r0", "r1", "r2"]
+
+
+def test_controller_counts_reads_ticks_and_tick_timing(tmp_path):
+    log = tmp_path / "controller.log"
+    log.write_text("lodestar controller abc: 20 Hz\n"
+                   "lodestar controller: 2099 ticks, 30 missed deadlines, 104900 commands, 0 dropped "
+                   "messages\n"
+                   "lodestar controller: tick interval p50 50.0 p99 73.0 max 269.6 ms, tick duration p50 3.9 "
+                   "p99 29.2 max 269.6 ms\n")
+    c = _controller_counts(log)
+    assert (c["ticks"], c["missed_ticks"]) == (2099, 30)
+    got = (c["tick_interval_p50_ms"], c["tick_interval_p99_ms"], c["tick_interval_max_ms"])
+    assert got == (50.0, 73.0, 269.6)
+    assert (c["tick_p50_ms"], c["tick_p99_ms"], c["tick_max_ms"]) == (3.9, 29.2, 269.6)
+    assert _controller_counts(tmp_path / "missing.log")["tick_p99_ms"] is None
