@@ -157,19 +157,35 @@ def measure(res: Any) -> dict[str, Any]:
 def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, Any]]:
     """Every wall contact's onset (clearance < 0, as `planning.metrics`) in run ``res`` of ``sc``, at most
     ``limit``: robot, time [s], depth [m] and duration [s], speed [m/s], whether it is inside a passage,
-    the age of the robot's newest command [s] and the largest gap between fresh commands in the 2 s before."""
+    the age of the robot's newest command [s], the largest gap between fresh commands in the 2 s before, and
+    ``over_wall_bound_2s``: of the fresh commands in those 2 s, how many approached the nearest wall
+    (along the clearance gradient at the robot's true position) faster than the safety layer's wall rule
+    allows at that position (`planning.safety.wall_speed` with the default ``max_accel`` and
+    ``safety_gap_walls``, one tick of hold): the node computed them on a pose older than the one they acted
+    at."""
+    from planning.controller import ControllerParams
     from planning.metrics import _clearance
+    from planning.safety import wall_speed
     from planning.traffic.passages import passage_map
 
     lg = res.log
     pm = passage_map(sc.grid, float(lg.robot_radius.max()))
+    cp, hold, e = ControllerParams(), float(sc.dt), 0.5 * sc.grid.resolution
     out = []
     for q, rid in enumerate(lg.robot_ids):
         p = lg.pos[:, q]
         clear = _clearance(sc.grid, p) - lg.robot_radius[q]
         c = clear < 0
-        ft = lg.t[np.isfinite(lg.cmd[:, q, 0])]
+        fresh = np.isfinite(lg.cmd[:, q, 0])
+        ft = lg.t[fresh]
         for k in np.flatnonzero(c[1:] & ~c[:-1]) + 1:
+            win = np.flatnonzero(fresh & (lg.t >= lg.t[k] - 2.0) & (lg.t <= lg.t[k]))
+            pw = p[win]
+            grad = np.stack([_clearance(sc.grid, pw + d) - _clearance(sc.grid, pw - d)
+                             for d in ([e, 0.0], [0.0, e])], axis=1) / (2.0 * e)
+            approach = -(lg.cmd[win, q] * grad).sum(axis=1)
+            bound = wall_speed(clear[win] - cp.safety_gap_walls, cp.max_accel, hold)
+            over = int((approach > bound + 1e-3).sum())
             t = float(lg.t[k])
             end = k
             while end < len(c) - 1 and c[end]:
@@ -185,7 +201,7 @@ def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, An
                         "in_passage": bool(inside),
                         "cmd_age_s": round(t - float(ft[j]), 3) if j >= 0 else None,
                         "max_cmd_gap_2s": round(float(np.diff(before).max()), 3) if len(before) > 1
-                        else None})
+                        else None, "over_wall_bound_2s": f"{over}/{len(win)}"})
     return sorted(out, key=lambda o: o["t_s"])[:limit]
 
 
