@@ -17,7 +17,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bench.traffic_live import _controller_counts, _Progress, robot_contact_onsets, save_log
+from bench.traffic_live import _controller_counts, _Progress, contact_onsets, robot_contact_onsets, save_log
+from planning.scenario import load_scenario
 
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
 
@@ -124,3 +125,20 @@ def test_controller_counts_reads_ticks_and_tick_timing(tmp_path):
     assert got == (50.0, 73.0, 269.6)
     assert (c["tick_p50_ms"], c["tick_p99_ms"], c["tick_max_ms"]) == (3.9, 29.2, 269.6)
     assert _controller_counts(tmp_path / "missing.log")["tick_p99_ms"] is None
+
+
+def test_wall_contact_onset_counts_commands_over_the_wall_rule():
+    sc = load_scenario({"name": "wall", "dt": 0.05, "map": {"width": 4, "height": 2, "resolution": 0.05,
+                                                             "rects": [[3.0, 0.0, 4.0, 2.0]]},
+                        "robots": [{"id": "r0", "start": [1.0, 1.0], "goal": [2.5, 1.0]}]})
+    x = 1.0 + 0.025 * np.arange(80)                   # 0.5 m/s towards the wall at x = 3 m, into it
+    pos = np.stack([x, np.ones_like(x)], axis=1)[:, None, :]
+    run = _fake_run(pos)
+    run.log.cmd[:, 0] = (0.5, 0.0)
+    (o,) = contact_onsets(sc, run)
+    assert o["robot"] == "r0" and o["t_s"] == pytest.approx(float(np.argmax(x > 2.75)) * 0.05)
+    over, n = (int(v) for v in o["over_wall_bound_2s"].split("/"))
+    assert n in (40, 41) and 0 < over < n, o          # 2 s of commands; full speed is too fast near the wall
+    run.log.cmd[:] = np.nan                           # no fresh command: nothing to judge
+    (o,) = contact_onsets(sc, run)
+    assert o["over_wall_bound_2s"] == "0/0" and o["cmd_age_s"] is None
