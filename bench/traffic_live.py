@@ -57,7 +57,7 @@ from bench._report import add_json_argument, emit, format_table
 from planning.scenario import Scenario, load_scenario
 
 __all__ = ["INSTANCES", "contact_onsets", "lifelong_live", "main", "measure", "oneshot_live",
-           "robot_contact_onsets", "save_log", "scenario_doc", "short_corridor"]
+           "coordinator_replay", "robot_contact_onsets", "save_log", "scenario_doc", "short_corridor"]
 
 #: ``lodestar controller``'s last line: "lodestar controller: T ticks, M missed deadlines, ..."
 _TICKS_RE = re.compile(r"(\d+) ticks, (\d+) missed deadlines")
@@ -501,6 +501,73 @@ def _wait_for_controller(session: Any, timeout_s: float) -> None:
     raise LiveError(f"the controller node did not come up within {timeout_s:g} s")
 
 
+# --------------------------------------------------------------------------- the coordinator beside a tick
+
+
+def coordinator_replay(stem: Path, period_s: float = 0.05, alone_s: float = 5.0) -> dict[str, Any]:
+    """Does a `planning.traffic.Coordinator` on its own thread hold a tick thread up?
+
+    Replays a run kept by ``--save`` (``stem``.npz and ``stem``.json): every robot's global plan, its
+    ``set_goal``, then ``update`` every 0.1 s with the recorded positions (as the node's worker does, but as
+    fast as it goes: the worst case), while a ticker at ``period_s`` on another thread measures how late it
+    wakes; the same ticker alone for ``alone_s`` first. Returns the replay's wall and CPU time [s] and the two
+    ticker lateness distributions (p50 / p99 / max [ms])."""
+    from planning import guidance
+    from planning.traffic import Coordinator, TrafficParams
+
+    d = np.load(stem.with_suffix(".npz"))
+    sc = load_scenario(json.loads(stem.with_suffix(".json").read_text()))
+    ids, t, pos = [str(v) for v in d["robot_ids"]], d["t"], d["pos"]
+    routes = {r.id: np.asarray(guidance.plan_with_clearance(sc.grid, tuple(r.start), tuple(r.goal),
+                                                            radius=r.radius, clearance=0.1).waypoints, float)
+              for r in sc.robots}
+
+    def ticker(until: Callable[[], bool], out: list[float]) -> None:
+        k, t0 = 1, time.perf_counter()
+        while not until():
+            target = t0 + k * period_s
+            time.sleep(max(0.0, target - time.perf_counter()))
+            out.append(time.perf_counter() - target)
+            k += 1
+
+    def dist(a: list[float]) -> dict[str, float]:
+        return {"p50_ms": round(float(np.percentile(a, 50)) * 1e3, 1),
+                "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 1), "max_ms": round(max(a) * 1e3, 1),
+                "ticks": len(a)}
+
+    alone: list[float] = []
+    end = time.perf_counter() + alone_s
+    ticker(lambda: time.perf_counter() >= end, alone)
+    beside: list[float] = []
+    done = threading.Event()
+    cpu: list[float] = []
+
+    def coordinate() -> None:
+        try:
+            co = Coordinator(sc.grid, float(d["robot_radius"].max()), TrafficParams())
+            c0 = time.thread_time()
+            for r in sc.robots:
+                co.set_goal(r.id, routes[r.id], t=0.0, max_speed=float(r.max_speed), radius=float(r.radius))
+            for tt in np.arange(0.1, float(t[-1]), 0.1):
+                k = int(np.searchsorted(t, tt))
+                co.update(float(tt), {rid: pos[k, q] for q, rid in enumerate(ids)})
+            cpu.append(time.thread_time() - c0)
+        finally:
+            done.set()
+
+    tk = threading.Thread(target=ticker, args=(done.is_set, beside), daemon=True)
+    w0 = time.perf_counter()
+    th = threading.Thread(target=coordinate, daemon=True)
+    tk.start()
+    th.start()
+    th.join()
+    tk.join()
+    return {"run": stem.name, "robots": len(ids), "run_s": round(float(t[-1]), 1),
+            "replay_wall_s": round(time.perf_counter() - w0, 2),
+            "replay_cpu_s": round(cpu[0], 2) if cpu else None,
+            "ticker_alone": dist(alone), "ticker_beside_coordinator": dist(beside), "load": _load()}
+
+
 # --------------------------------------------------------------------------- CLI
 
 _ONESHOT_COLS = ["instance", "run", "robots", "success", "arrived", "robot_contacts", "wall_contacts",
@@ -532,8 +599,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--save", type=Path, default=None, metavar="DIR",
                    help="keep each one-shot live run in DIR: its log (.npz), scenario (.json, and its map) "
                    "and the controller's log")
+    p.add_argument("--coordinator-replay", type=Path, default=None, metavar="RUN",
+                   help="only replay a run kept by --save (RUN: its path without .npz) through a Coordinator "
+                   "on a thread beside a 20 Hz ticker, and report how late the ticker wakes")
     add_json_argument(p)
     args = p.parse_args(argv)
+    if args.coordinator_replay is not None:
+        stem = args.coordinator_replay
+        stem = stem.with_suffix("") if stem.suffix == ".npz" else stem
+        if not stem.with_suffix(".npz").is_file() or not stem.with_suffix(".json").is_file():
+            print(f"lodestar bench traffic-live: --coordinator-replay: no {stem}.npz and .json (from --save)",
+                  file=sys.stderr)
+            return 2
+        got = coordinator_replay(stem)
+        text = (f"{got['run']}: {got['robots']} robots, {got['run_s']} s replayed in "
+                f"{got['replay_wall_s']} s ({got['replay_cpu_s']} s CPU); 20 Hz ticker lateness alone "
+                f"{got['ticker_alone']}, beside the coordinator {got['ticker_beside_coordinator']} "
+                f"(load {got['load']})")
+        emit({"benchmark": "traffic-live coordinator replay", **got}, text, args.json)
+        return 0
     known = _instances()
     names = [n.strip() for n in args.instances.split(",") if n.strip()]
     bad = [n for n in names if n not in known]

@@ -17,7 +17,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bench.traffic_live import _controller_counts, _Progress, contact_onsets, robot_contact_onsets, save_log
+from bench.traffic_live import (
+    _controller_counts,
+    _Progress,
+    contact_onsets,
+    coordinator_replay,
+    robot_contact_onsets,
+    save_log,
+)
 from planning.scenario import load_scenario
 
 LODESTAR = str(Path(sys.executable).with_name("lodestar"))
@@ -27,8 +34,8 @@ LODESTAR = str(Path(sys.executable).with_name("lodestar"))
 def test_smallest_instance_simulated_and_live(tmp_path):
     out = tmp_path / "live.json"
     r = subprocess.run([LODESTAR, "bench", "traffic-live", "--only", "oneshot", "--instances",
-                        "short corridor 1+1", "--json", str(out)], capture_output=True, text=True,
-                       timeout=140)
+                        "short corridor 1+1", "--save", str(tmp_path / "runs"), "--json", str(out)],
+                       capture_output=True, text=True, timeout=140)
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     doc = json.loads(out.read_text())
     assert doc["benchmark"] == "traffic-live" and doc["errors"] == [] and doc["lifelong"] == []
@@ -51,6 +58,12 @@ def test_smallest_instance_simulated_and_live(tmp_path):
     assert 0 < live["tick_p50_ms"] <= live["tick_p99_ms"] <= live["tick_max_ms"], live
     assert live["robot_contact_onsets"] == []
     assert "short corridor 1+1" in r.stdout and "live" in r.stdout   # the table
+    # the kept run replays through a coordinator beside a ticker (the tick-interference check)
+    saved = Path(live["saved"])
+    assert saved.is_file() and (tmp_path / "runs" / (saved.stem + "-controller.log")).is_file()
+    got = coordinator_replay(saved.with_suffix(""), alone_s=0.5)
+    assert got["robots"] == 2 and got["replay_cpu_s"] > 0 and got["ticker_alone"]["ticks"] >= 5, got
+    assert got["ticker_beside_coordinator"]["ticks"] >= 1 and got["ticker_alone"]["max_ms"] >= 0, got
 
 
 def test_unknown_instance_is_one_line_and_exit_2():
