@@ -305,6 +305,7 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
         gaps = np.concatenate(ft) if ft else np.zeros(0)
         rows.append({"instance": name, "run": "live", "robots": len(sc.robots), **measure(live),
                      **counts, "robot_tick_gap_max_s": timing.get("robot_gap_max"),
+                     "pose_age_max_s": timing.get("pose_age_max"),
                      "slack_max_s": max(slack.values()) if slack else 0.0, "not_punctual": punctual(timing),
                      "cmd_gap_p99_s": float(np.percentile(gaps, 99)) if len(gaps) else None,
                      "cmd_gaps_over_0_25_s": int((gaps > 0.25).sum()), "cmd_gaps": int(len(gaps)),
