@@ -32,6 +32,7 @@ duration (its own seeded tasks, so the figures compare in kind, not run for run)
     lodestar bench traffic-live [--only oneshot|lifelong] [--instances NAME,...] [--no-sim]
                                 [--lifelong-map narrow|warehouse|FILE] [--lifelong-robots 30]
                                 [--lifelong-duration 120] [--save DIR] [--json [PATH]]
+    lodestar bench traffic-live --coordinator-replay DIR/RUN    # a kept run through a Coordinator
 
 Real time: the default set takes about 25 minutes (the instances' makespans, 60-400 s each, plus start-up).
 """
