@@ -15,10 +15,15 @@ where u is the mode's command (the preferred velocity) and the half-planes are
 - **walls**: every blocked boundary cell (and the ring of cells just outside
   the map) within braking reach of the robot, whose nearest point lies at
   distance d in direction n: ``v . n <= b(d - r - safety_gap_walls)`` with
-  ``b(D)^2 / (2 max_accel) + b dt = D``: at that approach speed the robot,
-  holding the command for one tick and then braking, stops before its disc
-  touches the cell. The half-plane through the cell's nearest point excludes
-  the whole (convex) cell, so a robot at a corner or in a corridor gets every
+  ``b(D)^2 / (2 max_accel) + b T = D``: at that approach speed the robot,
+  holding the command for T and then braking, stops before its disc
+  touches the cell. T is the time the command is really in force measured
+  from the pose it answers: one tick ``dt`` plus the robot's ``pose_age``
+  (`RobotBatch.pose_age`: how old the pose was at the tick, plus the
+  expected delivery to the robot; the Zenoh node measures it, the simulator
+  has none, T = dt), and with an old pose the braking deceleration shrinks
+  to max_accel dt / T (`wall_speed`). The half-plane through the cell's
+  nearest point excludes the whole (convex) cell, so a robot at a corner or in a corridor gets every
   wall it needs, not only the nearest;
 - **other Lodestar robots**: ORCA half-planes (van den Berg, Guy, Lin,
   Manocha, "Reciprocal n-body collision avoidance", ISRR 2011) over the
@@ -83,26 +88,41 @@ _RECOVER_S = 0.5
 _EPS = 1e-9
 #: Longest horizon [s] a slow robot is given (`_pair_horizon`).
 _LONGEST_S = 10.0
+#: Longest pose age [s] the wall rule budgets (`RobotBatch.pose_age`; the node calls a pose stale sooner).
+_MAX_AGE_S = 1.0
 #: Share of the gap between discs that the layer already treats as contact.
 _CONTACT_SHARE = 0.2
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
 _HEAD_ON = 0.1
 
 
-def wall_speed(D: np.ndarray | float, max_accel: float, dt: float) -> np.ndarray:
+def wall_speed(D: np.ndarray | float, max_accel: float, dt: float,
+               age: np.ndarray | float = 0.0) -> np.ndarray:
     """Largest approach speed [m/s] towards a wall at free distance ``D`` [m] that still stops in time.
 
-    Solves ``b^2 / (2 a) + b dt = D`` for b >= 0 with a = `WALL_BRAKE` *
-    ``max_accel`` [m/s^2] (hold the command for one tick of ``dt`` [s], then
-    brake at a); for D < 0 (inside the gap) it is D / 0.5 s: move away, gently.
+    Solves ``b^2 / (2 a) + b T = D`` for b >= 0 with T = ``dt`` + ``age``
+    [s] and a = `WALL_BRAKE` * ``max_accel`` * ``dt`` / T [m/s^2]: the
+    command is in force for one tick of ``dt`` after it acts, and ``age``
+    (the age of the pose it was computed on at the tick, plus its delivery;
+    0 in the simulator) before that; then the robot brakes, and each later
+    command, computed on a pose as old, can take only ``max_accel`` * ``dt``
+    off the velocity that pose reported, the velocity of T before: the
+    deceleration shrinks by dt / T. For D < 0 (inside the gap) it is
+    D / 0.5 s: move away, gently. The same rule as the compiled `_walls`
+    (`_wall_b`); with ``age`` 0 exactly the rule without it.
 
     >>> a = 1.0 / WALL_BRAKE
     >>> round(float(wall_speed(0.125 + 0.025, a, 0.05)), 6)
     0.5
+    >>> round(float(wall_speed(0.25 + 0.05, a, 0.05, age=0.05)), 6)  # held 0.1 s, braked at half: 0.3 m
+    0.5
     """
     D = np.asarray(D, float)
     a = max(float(max_accel) * WALL_BRAKE, 1e-9)
-    pos = a * (-dt + np.sqrt(dt * dt + 2.0 * np.maximum(D, 0.0) / a))
+    age = np.asarray(age, float)
+    hold = dt + age
+    a = np.where(age > 0.0, a * dt / hold, a)
+    pos = a * (-hold + np.sqrt(hold * hold + 2.0 * np.maximum(D, 0.0) / a))
     return np.where(D >= 0.0, pos, D / max(_RECOVER_S, dt))
 
 
@@ -220,6 +240,10 @@ def safe_commands(
         res = 1.0
         has_field = False
 
+    # how long each command is in force before the next one, counted from the pose it answers (the wall rule)
+    age = getattr(robots, "pose_age", None)
+    age = np.zeros(n) if age is None else np.ascontiguousarray(np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S),
+                                                                float).reshape(n)
     out = np.ascontiguousarray(u, float).copy()
     cap = np.full(n, np.inf)
     nmax = int(np.max(np.diff(start))) if n else 0
@@ -230,7 +254,7 @@ def safe_commands(
            np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
            resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots),
            np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
-           float(p.max_accel), float(dt), nmax, out, cap, changed)
+           float(p.max_accel), float(dt), age, nmax, out, cap, changed)
     return out, (cap if any_diff else None), changed
 
 
@@ -449,18 +473,27 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     L[k, 3] = diry
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _wall_b(D, amax, dt, hold):  # pragma: no cover - compiled
+    """`wall_speed` for one wall: ``b^2 / (2 amax) + b hold = D`` (D >= 0), else D / `_RECOVER_S`."""
+    if D >= 0.0:
+        return amax * (-hold + math.sqrt(hold * hold + 2.0 * D / amax))
+    return D / max(_RECOVER_S, dt)
+
+
 @numba.njit(cache=True, nogil=True)
-def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, wd):  # pragma: no cover - compiled
+def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, hold, wd):  # pragma: no cover - compiled
     """Write wall half-planes from line k0 on; returns the line count after them.
 
     Every blocked cell with a free 4-neighbour (and the ring of cells just
     outside the map) whose square comes within braking reach gives
     v . n <= b(d - r - gap), n and d the direction and distance of the
-    square's nearest point; ``amax`` is the braking deceleration [m/s^2].
+    square's nearest point; ``amax`` is the braking deceleration [m/s^2],
+    ``hold`` [s] the time the command is in force from the pose (`_wall_b`).
     ``wd`` (MAX, 3) is scratch: (d, nx, ny).
     """
     H, W = dist.shape
-    reach = r + gap + vmax * vmax / (2.0 * amax) + vmax * dt + 0.5 * res
+    reach = r + gap + vmax * vmax / (2.0 * amax) + vmax * hold + 0.5 * res
     ci = int(math.floor((x - ox) / res))
     cj = int(math.floor((y - oy) / res))
     edge = min(x - ox, y - oy, ox + W * res - x, oy + H * res - y)
@@ -517,15 +550,14 @@ def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, wd):  # pragm
     k = k0
     for q in range(cnt):
         D = wd[q, 0] - r - gap
-        b = amax * (-dt + math.sqrt(dt * dt + 2.0 * D / amax)) if D >= 0.0 else D / max(_RECOVER_S, dt)
-        _halfplane(L, k, wd[q, 1], wd[q, 2], b)
+        _halfplane(L, k, wd[q, 1], wd[q, 2], _wall_b(D, amax, dt, hold))
         k += 1
     return k
 
 
 @numba.njit(cache=True, nogil=True)
 def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r,
-           dist, ox, oy, res, has_field, gap_w, amax, dt, nmax, out, cap, changed):  # pragma: no cover
+           dist, ox, oy, res, has_field, gap_w, amax, dt, age, nmax, out, cap, changed):  # pragma: no cover
     n = pos.shape[0]
     size = _ACCEL_SIDES + _MAX_WALLS + nmax + 1
     L = np.empty((size, 4))
@@ -551,7 +583,12 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
                 nl += 1
         n_hard = nl
         if has_field:
-            nl = _walls(L, nl, x, y, rad[i], vmax[i], dist, ox, oy, res, gap_w, abrake, dt, wd)
+            if age[i] > 0.0:  # the pose is old: held longer, and braked on (`wall_speed`)
+                hold = dt + age[i]
+                ab = abrake * dt / hold
+            else:
+                hold, ab = dt, abrake
+            nl = _walls(L, nl, x, y, rad[i], vmax[i], dist, ox, oy, res, gap_w, ab, dt, hold, wd)
         n_wall = nl
         for q in range(start[i], start[i + 1]):
             j = jj[q]

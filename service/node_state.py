@@ -10,6 +10,7 @@ the first tick; `grid_id` names a grid loaded from a file.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -96,6 +97,8 @@ class MapControl:
 
         self.grid = grid
         self.ctrl = make_controller(controller, params, grid, max_replans=MAX_REPLANS_PER_TICK)
+        # a plugin's step may not take the poses' ages (planning.control.Controller.step does)
+        self.takes_age = "pose_age" in inspect.signature(self.ctrl.step).parameters
         self.robots: set[str] = set()
         self.peers: set[str] = set()  # other workers' robots, as "~{id}" (ids never hold "~")
         self.vmax = 0.0  # the fastest robot's speed limit [m/s] and the largest radius [m] seen on this map
@@ -137,8 +140,11 @@ class MapControl:
         self.peers = new
         return out
 
-    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float) -> Any:
+    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float,
+             pose_age: dict[str, float] | None = None) -> Any:
         try:
+            if pose_age and self.takes_age:
+                return self.ctrl.step(t, poses, tracks, dt, pose_age=pose_age)
             return self.ctrl.step(t, poses, tracks, dt)
         except LodestarError:
             raise

@@ -179,12 +179,15 @@ class TickMixin:
                 continue
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)
+                ages = None  # the poses are advanced to when the commands act
+            else:  # the wall rule budgets each command's time in force from its pose (docs/safety.md)
+                ages = self._pose_ages(poses, now)
             if peer_ids or mc.peers:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 near_ids, near_rows = _near(poses, peer_ids, peer_rows, reach)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
-                res = mc.step(now, poses, tracks, dt)
+                res = mc.step(now, poses, tracks, dt, ages)
             except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others
                 self._warn("step", f"controller step on map {mid}: {exc.detail}")
                 self.stats.tick_errors += 1
@@ -226,6 +229,20 @@ class TickMixin:
             self._gauges_at = now
             self._update_gauges()
 
+    def _delivery_s(self) -> float:
+        """Expected time [s] from this tick's start until its commands act: the previous tick's duration
+        (the compute before they go out, at most a period) plus ``command_delay_s`` (the hop to the robot
+        and its wait for its next control cycle)."""
+        o = self.options
+        return min(float(self.stats.last_tick_s), 1.0 / o.rate_hz) + o.command_delay_s
+
+    def _pose_ages(self, poses: dict[str, Any], now: float) -> dict[str, float]:
+        """Per robot in ``poses``: how long before its command acts its pose was received [s] (``now`` - the
+        receive time, monotonic, plus `_delivery_s`): `planning.control.batch.RobotBatch.pose_age`."""
+        robots = self._robots
+        late = now + self._delivery_s()
+        return {rid: late - robots[rid].pose_rx for rid in poses}
+
     def _predict(self, poses: dict[str, Any], now: float) -> None:
         """Each pose in ``poses`` advanced to when this tick's command acts (`planning.control.latency`).
 
@@ -237,8 +254,7 @@ class TickMixin:
         robots = self._robots
         rows = np.asarray([poses[i] for i in ids], dtype=np.float64).reshape(-1, 5)
         age = now - np.asarray([robots[i].pose_rx for i in ids], dtype=np.float64)
-        o = self.options
-        delay = min(float(self.stats.last_tick_s), 1.0 / o.rate_hz) + o.command_delay_s
+        delay = self._delivery_s()
         pred = predict_poses(rows, age, delay)
         h = np.clip(age + delay, 0.0, None)
         self.stats.prediction_max_s = max(self.stats.prediction_max_s, float(h.max()))

@@ -83,6 +83,9 @@ class RobotBatch:
         different groups never interact (None: all in group 0)
     mode : ndarray (N,) int64, optional  per-robot mode, an index into `MODES` (None: params.mode
         for all); lets one step serve worlds run in different modes
+    pose_age : ndarray (N,), optional  how long before the command acts [s] the pose was taken: its age at
+        the tick plus the command's expected delivery (the Zenoh node measures it; None: 0, the simulator).
+        The safety layer's wall rule budgets it (`planning.safety.wall_speed`); measured each tick, not stored
 
     The fields declared with `planning.control.state.slot` are what `planning.control.slots.RobotSlots`
     stores per robot between ticks (its ``mode`` column holds -1 for "params.mode").
@@ -101,6 +104,7 @@ class RobotBatch:
     key: np.ndarray = slot(-1, np.int64)
     group: np.ndarray | None = slot(0, np.int64, default=None)
     mode: np.ndarray | None = slot(-1, np.int64, default=None)
+    pose_age: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

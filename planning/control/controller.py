@@ -214,12 +214,13 @@ class Controller:
         return s["waypoints"][k, : s["n_waypoints"][k]].copy()
 
     # -- the tick ------------------------------------------------------------------------
-    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Tracks, dt: float) -> StepOutput:
+    def step(self, t: float, poses: dict[str, np.ndarray], tracks: Tracks, dt: float,
+             pose_age: dict[str, float] | None = None) -> StepOutput:
         """Commands for the robots in ``poses`` (id -> [x, y, yaw, vx, vy], world m, rad, m/s).
 
         Robots without a pose this tick are skipped (and are no obstacle to the
         others); unknown ids raise `InvalidRequest`. ``dt`` [s] is the time to
-        the next tick.
+        the next tick; ``pose_age`` (id -> s, missing ids 0) as `RobotBatch.pose_age`.
         """
         s = self.slots
         ids = list(poses)
@@ -227,7 +228,8 @@ class Controller:
         n = len(ids)
         P = np.asarray(list(poses.values()), float).reshape(n, 5) if n else np.zeros((0, 5))
         state = s.gather(idx, P[:, :2], t)
-        batch = s.batch(idx, P, self._default_mode)
+        age = np.fromiter((pose_age.get(i, 0.0) for i in ids), float, n) if pose_age else None
+        batch = s.batch(idx, P, self._default_mode, age)
         res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field, cull=self.cull)
         s.scatter(idx, res.state)
         replanned: list[str] = []

@@ -135,11 +135,13 @@ class RobotSlots:
             if s.reset:
                 self.cols[name][k] = s.fill
 
-    def batch(self, idx: np.ndarray, poses: np.ndarray, default_mode: int) -> RobotBatch:
-        """The `RobotBatch` of slots ``idx`` with poses (N, 5) [x, y, yaw, vx, vy]; mode -1: the default."""
+    def batch(self, idx: np.ndarray, poses: np.ndarray, default_mode: int,
+              pose_age: np.ndarray | None = None) -> RobotBatch:
+        """The `RobotBatch` of slots ``idx`` with poses (N, 5) [x, y, yaw, vx, vy]; mode -1: the default;
+        ``pose_age`` (N,) [s] as `RobotBatch.pose_age`."""
         cols = {name: self.cols[name][idx] for name in _ROBOT}
         cols["mode"] = np.where(cols["mode"] < 0, default_mode, cols["mode"])
-        return RobotBatch(pos=poses[:, :2], vel=poses[:, 3:5], yaw=poses[:, 2], **cols)
+        return RobotBatch(pos=poses[:, :2], vel=poses[:, 3:5], yaw=poses[:, 2], pose_age=pose_age, **cols)
 
     def gather(self, idx: np.ndarray, pos: np.ndarray, t: float) -> ControllerState:
         """The carried state of slots ``idx``; rows never stepped (NaN ``ref_pos``) start at ``pos``, t."""
