@@ -11,13 +11,20 @@ The rule here is PIBT's (Okumura et al., "Priority inheritance with backtracking
 path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the continuous controller:
 
 - **progress**: a robot makes progress when it gets ``progress`` (0.5 m) closer to its goal than it has
-  been since its last progress, or moves ``progress`` x 2 from where it was then; a robot more than
-  ``parked_distance`` from its goal without progress for ``jam_time`` (6 s) is **jammed**;
+  been since its last progress, straight or along its route (`route_left`: a detour round a rack is
+  progress, being pushed back is not); a robot more than ``parked_distance`` from its goal without
+  progress for ``jam_time`` (6 s) is **jammed**;
 - **priority**: a jammed robot's priority is the time since its last progress (so it rises while it is
   stuck and nobody starves: PIBT's rule of priorities that grow until the agent moves); a robot parked
   at its goal has the lowest priority (PIBT lets agents at their goals be pushed);
 - **waits-for**: a jammed robot waits for the still robots (parked, or without progress for 2 s) whose
-  discs touch the band its path sweeps over the next ``look_ahead`` (2 m);
+  discs touch the band its path sweeps over the next ``look_ahead`` (2 m), and for the robots in that
+  band driving at it (``approach``, 0.1 m/s): on open floor the local controller of a robot met head-on
+  by one driving its way can back away ahead of it for as long as the other keeps coming (measured:
+  bundled warehouse, 60 robots, seed 1, r000 backed 5.6 m along an aisle ahead of r005 for 15 s, 35 s
+  without progress, and r030 6 m ahead of r023: the two 30 s stalls of the 30-minute run; it moved, so
+  it never counted as jammed while progress was "moved 1 m", and the robot pushing it, moving, never
+  as a blocker);
 - **stepping aside**: in order of priority, each jammed robot's lower-priority blockers that are free to
   move get a **pocket**: the nearest point, on rings 0.6-2.4 m around the blocker, with room for it
   (``wall_clearance`` beyond its radius from every wall), reachable in a straight line clear of walls,
@@ -30,11 +37,14 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   gets its route re-planned from where it is, at most every ``jam_time``.
 
 Robots queued, holding or granted for a passage (the coordinator's turns) and robots within
-``passage_distance`` (0.6 m) of a passage are never sent to a pocket nor re-planned, and no pocket lies
-that close to a passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot
-others step aside for. Pockets are checked against the static map and the robots only: moving obstacles
-remain the local controller's job (its safety layer still filters every command, so a pocket never
-becomes a contact).
+``passage_distance`` (0.6 m) of a passage are never sent to a pocket, and no pocket lies that close to a
+passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot others step
+aside for. A robot waiting at a wait point (queued, in a pocket, backing out) is never jammed; one granted
+its passage and on its way to the wait point of a later one can be, and is re-planned like any when
+nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
+passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
+are checked against the static map and the robots only: moving obstacles remain the local controller's
+job (its safety layer still filters every command, so a pocket never becomes a contact).
 
 Pure and single-threaded; `Coordinator.update` calls `JamRule.step` after its own turns, so the
 simulator (`planning.traffic.sim`) and the node (`service.coordination`) run the same rule.
@@ -69,7 +79,7 @@ class JamParams:
         A robot without progress for this long (or parked) may be asked to step aside (2 s): moving
         robots clear the way by themselves.
     progress : float
-        Progress: this much closer to the goal (0.5 m, the benchmark's), or twice as far moved.
+        Progress: this much closer to the goal (0.5 m, the benchmark's), straight or along the route.
     parked_distance : float
         A robot within this distance of its goal is parked (0.5 m).
     look_ahead : float
@@ -94,6 +104,9 @@ class JamParams:
         The rule runs at most this often (0.5 s); the coordinator's update may run every tick.
     restart : bool
         Re-plan the route of a jammed robot nobody blocks (True).
+    approach : float
+        A moving robot in a jammed robot's band that comes at it at least this fast [m/s] (0.1) blocks
+        it like a still one (it pushes it back: see the module docstring).
     """
 
     jam_time: float = 6.0
@@ -109,6 +122,7 @@ class JamParams:
     passage_distance: float = 0.6
     period: float = 0.5
     restart: bool = True
+    approach: float = 0.1
 
 
 @dataclass
@@ -120,6 +134,9 @@ class _Track:
     ref: np.ndarray
     t: float
     t_restart: float = -np.inf
+    route: np.ndarray | None = None   # the route ``left`` was measured on (a new one: measured afresh)
+    left: float = np.inf              # least route length left to the goal since the last progress [m]
+    last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
 
 
 @dataclass
@@ -149,6 +166,7 @@ class JamRule:
         self._track: dict[str, _Track] = {}
         self._aside: dict[str, _Aside] = {}
         self._t_last = -np.inf
+        self._last: dict[str, np.ndarray] = {}   # positions at the previous step (approach test)
         label = co.pm.label
         # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
         self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution
@@ -165,6 +183,7 @@ class JamRule:
         """Drop a robot's progress and pocket (it got a new goal or left)."""
         self._track.pop(robot, None)
         self._aside.pop(robot, None)
+        self._last.pop(robot, None)
 
     # ------------------------------------------------------------------ the step
     def step(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
@@ -181,19 +200,34 @@ class JamRule:
                 continue
             pos = np.asarray(positions[rid], float)[:2]
             tr = self._track.get(rid)
+            self._last[rid] = tr.last if tr is not None and tr.last is not None else pos
             if tr is None or not np.array_equal(tr.goal, rb.goal):
                 # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
-                self._track[rid] = _Track(rb.goal.copy(), float(np.hypot(*(pos - rb.goal))), pos, t)
+                self._track[rid] = _Track(rb.goal.copy(), float(np.hypot(*(pos - rb.goal))), pos, t,
+                                          route=rb.route, left=route_left(rb.route, pos), last=pos)
                 self._aside.pop(rid, None)
                 continue
+            tr.last = pos
             d = float(np.hypot(*(pos - tr.goal)))
-            if d <= tr.best - p.progress or np.hypot(*(pos - tr.ref)) >= 2 * p.progress:
-                tr.best, tr.ref, tr.t = min(d, tr.best), pos, t
+            left = route_left(rb.route, pos)
+            if tr.route is not rb.route:          # re-planned: measured on the new route from here on
+                tr.route, tr.left = rb.route, left
+            if d <= tr.best - p.progress or left <= tr.left - p.progress:
+                tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
 
     # ------------------------------------------------------------------ internals
+    @staticmethod
+    def _may_jam(rb) -> bool:
+        """A robot may be jammed unless its path ends at a wait point because it waits: queued for a turn,
+        in a pocket, backing out. One granted its passage whose path ends at the wait point of a later one
+        is on its way and may be jammed like any (measured: narrow map, 60 robots, seed 1, r011, granted
+        aisle 38, pushed off its mouth round the rack to the other mouth, stood there 15 s, then drove
+        into the aisle and out again: 34 s without progress)."""
+        return not rb.hold or (rb.granted and rb.t_req is None)
+
     def _movable(self, rid: str) -> bool:
         rb = self.co._robots[rid]
         return not (rb.granted or rb.t_req is not None or rb.hold or rid in self._aside)
@@ -254,10 +288,12 @@ class JamRule:
         idle = np.asarray([t - self._track[r].t for r in ids])
         parked = np.asarray([self._parked(r, P[k]) for k, r in enumerate(ids)])
         jammed = (~parked) & (idle >= p.jam_time)
-        jammed &= np.asarray([not co._robots[r].hold for r in ids])   # queued for a turn: not a jam
+        jammed &= np.asarray([self._may_jam(co._robots[r]) for r in ids])
         if not jammed.any():
             return []
         still = parked | (idle >= p.still_time)
+        # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
+        step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         changes: list[PathChange] = []
@@ -269,7 +305,9 @@ class JamRule:
                 continue
             band = self._band(ids[k], P[k])
             d_band = _dist_to_polyline(P, band)
-            block = (d_band < R + R[k] + p.gap) & still
+            to_k = P[k] - P
+            towards = np.einsum("ij,ij->i", step, to_k) / np.maximum(np.hypot(*to_k.T), 1e-9)
+            block = (d_band < R + R[k] + p.gap) & (still | (towards >= p.approach * p.period))
             block[k] = False
             blockers = np.flatnonzero(block)
             if len(blockers) == 0:
@@ -374,3 +412,19 @@ def _dist_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
     f = np.clip(f, 0.0, 1.0)
     q = a[None] + f[..., None] * e[None]
     return np.hypot(*(q - pts[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+
+
+def route_left(route: np.ndarray, pos: np.ndarray) -> float:
+    """Length [m] of ``route`` (K, 2) [m] from the point on it nearest ``pos`` (2,) [m] to its end; the
+    straight distance to its end for a route of one point, inf for an empty one."""
+    route = np.asarray(route, float).reshape(-1, 2)
+    if len(route) == 0:
+        return float("inf")
+    if len(route) == 1:
+        return float(np.hypot(*(pos - route[0])))
+    a, e = route[:-1], np.diff(route, axis=0)
+    seg = np.hypot(*e.T)
+    f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(seg > 0, seg * seg, 1.0), 0.0, 1.0)
+    d = np.hypot(*(a + f[:, None] * e - pos).T)
+    j = int(np.argmin(d))
+    return float(seg[j] * (1.0 - f[j]) + seg[j + 1:].sum())

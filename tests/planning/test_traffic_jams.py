@@ -12,7 +12,7 @@ import pytest
 
 from planning.scenario import grid_from_rects
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.jams import JamParams, _dist_to_polyline
+from planning.traffic.jams import JamParams, _dist_to_polyline, route_left
 
 R = 0.25
 
@@ -91,6 +91,73 @@ def test_a_jammed_robot_nobody_blocks_gets_its_route_again():
     assert [c.robot for c in ch] == ["a"] and not ch[0].hold
     assert np.allclose(ch[0].path[0], pos["a"], atol=0.1) and np.allclose(ch[0].path[-1], [10.0, 4.0])
     assert co.jams.restarts == 1
+
+
+def test_a_robot_pushed_back_by_an_oncoming_one_is_jammed_and_the_pusher_steps_aside():
+    """Cut from `lifelong_run(lifelong_world("warehouse"), 60, 1800, True, 1)`: r000, given a goal back
+    west, met r005 driving east in the same aisle; its controller backed away ahead of r005 for 15 s (5.6
+    m, 35 s without progress) until r005 parked. Moving, it never counted as jammed (progress was "moved
+    1 m"), and r005, moving, never as a blocker. Now progress is along the route (or straight to the
+    goal): the pushed robot is jammed after ``jam_time`` and the robot driving at it steps aside."""
+    co = Coordinator(_open_floor(16.0), R)
+    co.set_goal("a", [[4.0, 4.0], [1.0, 4.0]], t=0.0, max_speed=0.5)      # a wants to go west
+    co.set_goal("b", [[3.4, 4.0], [14.0, 4.0]], t=0.0, max_speed=0.5)     # b drives east, into a
+    jp = JamParams()
+    ch, t = [], 0.0
+    while not ch and t <= jp.jam_time + 2.0:
+        pos = {"b": np.array([3.4 + 0.5 * t, 4.0]), "a": np.array([4.0 + 0.5 * t, 4.0])}  # a pushed east
+        ch = co.update(t, pos)
+        t += 0.5
+    assert [c.robot for c in ch] == ["b"] and ch[0].hold, ch
+    assert t - 0.5 >= jp.jam_time                       # not before a is jammed
+    assert co.jams.aside("b") == "a" and co.jams.aside("a") is None
+    pocket = ch[0].path[-1]
+    band = np.array([pos["a"], pos["a"] - [2.0, 0.0]])  # a's way west
+    assert _dist_to_polyline(pocket[None], band)[0] >= 2 * R + jp.gap
+
+
+def test_a_granted_robot_jammed_beside_the_far_mouth_is_replanned_and_frees_the_passage():
+    """Cut from `lifelong_run(lifelong_world("narrow"), 60, 1800, True, 1)`: r011, granted aisle 38 and
+    holding for aisle 36 beyond it, was pushed off the entry mouth, drove round the rack to the exit mouth
+    and stood there (its route still ran through the aisle): 34 s without progress, the run's only
+    stall. Its path ends at a wait point, and the jam rule skipped every such robot as queued; now only
+    robots that wait (queued, in a pocket, backing out) are skipped, so it is re-planned from where it
+    stands and its route no longer crosses the aisle (the grant is freed)."""
+    w, h, t = 30.0, 10.0, 0.2
+    g = grid_from_rects(w, h, 0.05, rects=[[0, 0, w, t], [0, h - t, w, h], [0, 0, t, h], [w - t, 0, w, h],
+                                           [8, 2, 12, 4.55], [8, 5.45, 12, 8],        # corridor 1
+                                           [18, 2, 22, 4.55], [18, 5.45, 22, 8]])     # corridor 2
+    co = Coordinator(g, R)
+    first, second = co.passages
+    ch = co.set_goal("a", [[6.0, 5.0], [28.0, 5.0]], t=0.0, max_speed=0.5)
+    assert ch.hold and "a" in co.holders(first) and not co.waiting("a")   # granted 1, held before 2
+    pos = {"a": np.array([12.5, 6.1])}            # beside corridor 1's exit, never went through it
+    jp = JamParams()
+    early = _feed(co, pos, 0.5, jp.jam_time - 0.5)
+    assert early == [] and "a" in co.holders(first)
+    ch = _feed(co, pos, jp.jam_time, jp.jam_time + 1.0)
+    assert [c.robot for c in ch] == ["a"] and co.jams.restarts == 1
+    assert np.allclose(ch[0].path[0], pos["a"], atol=0.1)
+    assert co.holders(first) == {} and [c.passage for c in co.crossings("a")] == [second]
+
+
+def test_robots_waiting_for_a_turn_are_never_jammed():
+    """The other side of the rule above: a robot queued at a wait point stands still by design."""
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    co = Coordinator(g, R)
+    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
+    assert co.waiting("b")
+    out = _feed(co, {"a": np.array([5.0, 2.0]), "b": np.asarray(b.path[-1])}, 0.0, 9.0)
+    assert "b" not in [c.robot for c in out] and co.jams.restarts == 0 and co.waiting("b")
+
+
+def test_route_left_is_measured_along_the_route():
+    route = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]])
+    assert route_left(route, np.array([1.0, 0.5])) == pytest.approx(6.0)
+    assert route_left(route, np.array([5.0, 2.0])) == pytest.approx(1.0)
+    assert route_left(route[:1], np.array([3.0, 4.0])) == pytest.approx(5.0)
+    assert route_left(np.zeros((0, 2)), np.zeros(2)) == np.inf
 
 
 @pytest.mark.parametrize("obstacles", [2])
