@@ -24,8 +24,9 @@ passage 5-15 m long), each robot getting
 a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` simulated seconds
 (default 120; ``--full``: 1800), coordination on and off: tasks per minute, deadlocked robots (no
 progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same not counting the time
-in state ``waiting``, i.e. stuck rather than queued; ``stuck_at`` in the JSON says who, since when and
-where), contacts (robot-robot and wall), and the pockets the jam rule gave (``asides``,
+in state ``waiting``, i.e. stuck rather than queued; the table's ``stalled`` column says who, for how long
+and since when, ``stalls`` and ``stuck_at`` in the JSON also where), contacts (robot-robot and wall),
+and the pockets the jam rule gave (``asides``,
 `planning.traffic.jams`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m at 0.5 m/s, as
 `bench.crowd`'s) walking the aisles back and forth (the demo's lanes on the bundled warehouse, the cross
 aisles on the narrow one); their contacts with robots are split as `bench.crowd` does into avoidable
@@ -258,6 +259,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
     log = res.log
     dead = dead_nowait = 0
     stuck_at: list[dict[str, Any]] = []   # robots stuck outside a queue: who, since when, where
+    stalls: list[dict[str, Any]] = []     # the same for the windows with waits included (deadlocked)
     waiting_code = SIM_STATES.index("waiting")
     stride = max(1, int(round(1.0 / sc.dt)))
     for q, rid in enumerate(log.robot_ids):
@@ -269,27 +271,36 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
         gp = np.asarray([g[1] for g in gl])[k]
         d = np.hypot(*(ps - gp).T)
         waiting = log.state[::stride, q] == waiting_code
-        last_t, ref, worst, worst_nw, nw, where = 0.0, d[0], 0.0, 0.0, 0.0, None
+        last_t, ref, worst, worst_nw, nw, where, where_w = 0.0, d[0], 0.0, 0.0, 0.0, None, None
         for j in range(1, len(ts)):
             nw += 0.0 if waiting[j] else ts[j] - ts[j - 1]
             if k[j] != k[j - 1] or d[j] <= ref - PROGRESS_M:   # a task done, or 0.5 m closer
                 if nw > worst_nw:
                     where = (float(last_t), _xy(ps[j - 1]))
+                if ts[j] - last_t > worst:
+                    where_w = (float(last_t), _xy(ps[j - 1]))
                 worst, worst_nw = max(worst, ts[j] - last_t), max(worst_nw, nw)
                 last_t, ref, nw = ts[j], d[j], 0.0
         if d[-1] > 0.3:
             if nw > worst_nw:
                 where = (float(last_t), _xy(ps[-1]))
+            if ts[-1] - last_t > worst:
+                where_w = (float(last_t), _xy(ps[-1]))
             worst, worst_nw = max(worst, ts[-1] - last_t), max(worst_nw, nw)
         dead += worst > DEADLOCK_S
         dead_nowait += worst_nw > DEADLOCK_S
         if worst_nw > DEADLOCK_S and where is not None:
             stuck_at.append({"robot": rid, "since_s": where[0], "stuck_s": float(worst_nw),
                              "at": [round(v, 2) for v in where[1]]})
+        if worst > DEADLOCK_S and where_w is not None:
+            stalls.append({"robot": rid, "since_s": where_w[0], "stalled_s": float(worst),
+                           "at": [round(v, 2) for v in where_w[1]]})
     tasks = sum(done.values())
     return {"robots": n, "coordination": coordination, "tasks": tasks,
             "tasks_per_min": tasks / (res.sim_time / 60.0) if res.sim_time else 0.0,
-            "deadlocked": dead, "stuck_not_waiting": dead_nowait, "stuck_at": stuck_at,
+            "deadlocked": dead, "stuck_not_waiting": dead_nowait, "stuck_at": stuck_at, "stalls": stalls,
+            "stalled": ", ".join(f"{s['robot']} {s['stalled_s']:.0f} s from {s['since_s']:.0f} s"
+                                 for s in stalls) or "-",
             "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
             **_obstacle_contacts(sc, log),
@@ -381,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
                                           "tasks", "min_tasks", "deadlocked", "stuck_not_waiting",
                                           "robot_contacts", "wall_contacts", "obstacle_contacts",
                                           "obstacle_contacts_unavoidable", "asides", "goal_p99_ms",
-                                          "update_p99_ms", "wall_s"],
+                                          "update_p99_ms", "wall_s", "stalled"],
                                    title=f"lifelong tasks, {duration:.0f} simulated s"))
     emit(out, "\n\n".join(tables), args.json)
     return 0
