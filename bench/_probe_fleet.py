@@ -185,7 +185,7 @@ class ProbeFleet:
     def __init__(self, endpoint: str, routes: Sequence[tuple[str, tuple[float, float], tuple[float, float]]],
                  *, grid: Any = None, rate_hz: float = 20.0, radius: float = 0.2, max_speed: float = 1.0,
                  group: str = "", cmd_timeout: float = 0.5, goal_tol: float = 0.3,
-                 lease_s: float = 1.0, margin: float = 0.0) -> None:
+                 lease_s: float = 1.0, margin: float = 0.0, trace: bool = False) -> None:
         self.endpoint = endpoint
         self.ids = [r[0] for r in routes]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
@@ -205,6 +205,10 @@ class ProbeFleet:
         self._stop = threading.Event()
         self.events: list[tuple[float, str]] = []
         self.t0 = math.nan
+        #: with ``trace``: one row per step, ``(t, pos, vel, cmd applied, age of the last followed command)``
+        #: (fleet clock [s], arrays of N x 2 / N): the ground truth beside a recording of the wire
+        self.trace: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = \
+            [] if trace else None
 
     def live_workers(self) -> frozenset[str]:
         with self._lock:
@@ -317,6 +321,8 @@ class ProbeFleet:
                 cmd = np.where((now - last_at < self.cmd_timeout)[:, None], last_cmd, 0.0)
                 st = integrate(self.pos, np.zeros(n), self.vel, cmd, period, max_speed=self.max_speed)
                 self.pos, self.vel = st[0], st[2]
+                if self.trace is not None:
+                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), now - last_at))
                 # arrival also by distance (the status may say "reached" only a tick later)
                 close = np.hypot(*(self.pos - self.goals).T) < self.goal_tol
                 for j in np.flatnonzero(close & ~reached & (np.hypot(*self.vel.T) < 0.05)):

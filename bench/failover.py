@@ -50,6 +50,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from bench._contact_trace import WireRecorder, pair_traces, wall_traces
+from bench._contact_trace import summary as trace_summary
 from bench._probe_fleet import ProbeFleet, lane_routes
 from bench._report import add_json_argument, emit
 from clients import ownership
@@ -157,14 +159,16 @@ FAULTS = ("kill", "hang", "router", "none", "both")
 def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
               hang_for: float = 3.0, router_down: float = 1.0, duration: float = 60.0, rate: float = 20.0,
               lease: float = 1.0, max_speed: float = 1.0, routes: str = "lanes", seed: int = 0,
-              spawn_timeout: float = 90.0, tmp: Path | None = None) -> dict[str, Any]:
+              spawn_timeout: float = 90.0, tmp: Path | None = None, trace: bool = False) -> dict[str, Any]:
     """One fleet run with ``fault``; returns the figures.
 
     ``fault``: "kill" or "hang" (on worker w0), "router" (the router, a ``lodestar router`` process, killed
     with SIGKILL and started again on the same port ``router_down`` s later), "none", or "both" (three
     workers at least: w0 killed at ``fault_at``, w1 hung 1.5 s later and woken ``hang_for`` after that; one
     fleet run for both faults). ``routes``: "lanes" (east- and westbound lanes) or "cross" (random goals on
-    a warehouse floor, so robots of different workers meet; seeded by ``seed``).
+    a warehouse floor, so robots of different workers meet; seeded by ``seed``). ``trace``: record the wire
+    (`bench._contact_trace`) and return, under ``traces``, each robot-robot contact's last second step by
+    step (what each worker believed about the other robot, how old and how wrong, the commands).
     """
     if fault not in FAULTS:
         raise ValueError(f"unknown fault {fault!r}: expected one of {', '.join(FAULTS)}")
@@ -192,6 +196,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     ws: list[Worker] = []
     routers: list[Router] = []
     marks: dict[str, float] = {}
+    recorder: WireRecorder | None = None
     router_conf = make_config("router", listen=[ep], extra={"transport/link/tx/lease": int(1000 * lease)})
     try:
         with contextlib.ExitStack() as stack:
@@ -248,7 +253,8 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
             # on the warehouse, half a cell of footprint margin (`ProbeFleet`): aisles pass shelves closely
             margin = 0.5 * grid.resolution if routes == "cross" else 0.0
             fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease,
-                               margin=margin)
+                               margin=margin, trace=trace)
+            recorder = stack.enter_context(WireRecorder(ep, lease)) if trace else None
             res = fleet.run(duration, schedule=schedule, workers=workers)
     finally:
         codes = {w.id: w.stop() for w in ws}
@@ -273,6 +279,13 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         "contacts": [(round(t - (t_fault if math.isfinite(t_fault) else res_t0), 2), what)
                      for t, what in res.events if what.startswith(("contact:", "wall:"))],
     })
+    if recorder is not None:
+        out["traces"] = pair_traces(fleet, recorder)
+        out["wall_traces"] = wall_traces(fleet)
+        out["trace_summary"] = trace_summary(out["traces"])
+        out["trace_summary"]["walls"] = [(w["t"], w["robot"], w["max_cmd_age_s"]) for w in out["wall_traces"]]
+        out["membership"] = [(round(t - res_t0, 3), what) for t, what in res.events
+                             if not what.startswith(("action", "contact:", "wall:"))]
     if fault == "router":
         out.update(_router_figures(res, marks, t_fault))
         out["membership_after_fault"] = [(round(t - t_fault, 3), what) for t, what in res.events
@@ -379,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="longest fleet run")
     p.add_argument("--rate", type=float, default=20.0, metavar="HZ")
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
+    p.add_argument("--trace", action="store_true",
+                   help="record the wire and put each robot contact's last second, tick by tick, in the JSON")
     add_json_argument(p)
     args = p.parse_args(argv)
     if args.robots < 1 or args.workers < 2:
@@ -404,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
         for f in faults:
             rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
                                   hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
-                                  lease=args.lease, routes=rt, seed=args.seed, duration=args.duration))
+                                  lease=args.lease, routes=rt, seed=args.seed, duration=args.duration,
+                                  trace=args.trace))
             r = rows[-1]
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
             print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} "

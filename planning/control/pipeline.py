@@ -42,19 +42,25 @@ from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
 
-__all__ = ["STAGES", "Tick", "step"]
+__all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "step", "velocity_reference"]
 
 #: With the safety layer on, the predictive evasion scores candidates against tracks only: the layer
 #: takes robot pairs reciprocally. Scoring robots too, the intersection's mean time to goal rose from
 #: 17.8 s to 19.4 s and random tasks' from 23.3 s to 24.7 s (docs/crowd-behaviour.md).
 EVADE_TRACKS_ONLY = True
+#: The acceleration limit and the safety layer start from the robot's last command instead of its measured
+#: velocity while the two differ by at most this many ticks of acceleration (`velocity_reference`).
+CMD_LAG_TICKS = 3.0
+#: ... and while that command is at most this many ticks old.
+CMD_FRESH_TICKS = 4.0
 
 
 @dataclass(eq=False)
 class Tick:
     """The working set of one `step`: its inputs, then what each stage adds (N robots, O = M + N obstacles).
 
-    Inputs: ``p`` (params), ``robots``, ``state``, ``tracks``, ``t``, ``dt`` [s], ``field``, ``cull``.
+    Inputs: ``p`` (params), ``robots``, ``state``, ``tracks``, ``t``, ``dt`` [s], ``field``, ``cull``;
+    ``vel`` (measured) and ``v_ref`` (`velocity_reference`: what the robot drives now).
     The stages add, in order: anchors (``anchor_idx``, ``anchor``, ``reached``, ``active``, ``f_att``, ...),
     obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), forces
     (``f_rep``, ``f_esc``, ``f_static``), the command ``u`` [m/s], evasion (``threat``, ``evade_key``,
@@ -73,6 +79,7 @@ class Tick:
     n: int = 0
     pos: Any = None
     vel: Any = None
+    v_ref: Any = None
     rad: Any = None
     vmax: Any = None
     zeros2: Any = None
@@ -276,13 +283,13 @@ def safety_layer(c: Tick) -> None:
     if c.p.safety and c.n:
         # every robot is served: a parked or idle one (command 0) steps aside from what would hit it
         served = np.ones(c.n, bool)
-        c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.vel, c.u, served, c.tracks,
+        c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, c.tracks,
                                                               c.field, c.dt, c.cull)
 
 
 def actuation(c: Tick) -> None:
     """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
-    p, robots, vel, vmax, u, active = c.p, c.robots, c.vel, c.vmax, c.u, c.active
+    p, robots, vel, vmax, u, active = c.p, c.robots, c.v_ref, c.vmax, c.u, c.active
     safety_changed, v_cap = c.safety_changed, c.v_cap
     du = u - vel
     dn = norm(du)
@@ -325,7 +332,43 @@ def progress(c: Tick) -> None:
     code[c.reached] = REACHED
     code[c.robots.failed] = FAILED
     c.code = code
-    c.new_state = ControllerState(c.anchor_idx, c.reached, ref_pos, ref_t, stuck, c.evade_key, c.evade_side)
+    # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
+    sent = c.cmd_xy.copy()
+    dd = c.robots.diff_drive
+    if dd.any():
+        yaw = c.robots.yaw[dd]
+        sent[dd] = c.cmd_vw[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
+    c.new_state = ControllerState(c.anchor_idx, c.reached, ref_pos, ref_t, stuck, c.evade_key, c.evade_side,
+                                  sent, np.full(c.n, float(t)))
+
+
+def velocity_reference(p: ControllerParams, robots: RobotBatch, state: ControllerState, vel: np.ndarray,
+                       t: float, dt: float) -> np.ndarray:
+    """The velocity [m/s, world] each robot drives now, from which this tick's command may change by
+    ``max_accel * dt`` (the actuation stage) and which the safety layer takes as its current velocity.
+
+    A robot's measured velocity lags what it was told: the pose it reported left before the last command
+    (or the last two, when the command of a long tick arrives after the robot's next control cycle)
+    reached it. Anchoring the acceleration limit on that lagging measurement repeats the old step instead
+    of adding a new one: with two ticks of lag a robot braking for a wall slows at half ``max_accel``
+    (the command alternates between two values), below the ``WALL_BRAKE * max_accel`` the wall
+    half-planes count on, and a disc reaches the wall (`bench failover --routes cross`, docs/sharding.md).
+    So, as the open-loop feedback of ROS 2 Nav2's velocity smoother does, the reference is the robot's
+    last command while it is fresh (at most `CMD_FRESH_TICKS` ticks old) and consistent with the
+    measurement (within `CMD_LAG_TICKS` ticks of acceleration: the robot follows it, only late); else
+    (no command yet, a robot that stopped on its own or was pushed, a robot without a path: another
+    worker's robot, whose commands are not ours) the measurement. In the simulator, where a robot drives
+    exactly its command, both are the same.
+    """
+    prev = state.cmd
+    if len(prev) == 0:
+        return vel
+    ok = robots.n_waypoints > 0
+    ok &= np.isfinite(prev).all(axis=1) & (t - state.cmd_t <= CMD_FRESH_TICKS * dt + 1e-9)
+    ok &= norm(np.nan_to_num(prev) - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
+    if not ok.any():
+        return vel
+    return np.where(ok[:, None], within(np.nan_to_num(prev), robots.max_speed), vel)
 
 
 #: The stages of `step`, in order (name, function of the `Tick`).
@@ -406,8 +449,9 @@ def step(
     """
     n = len(robots.pos)
     vmax = robots.max_speed
-    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, pos=robots.pos,
-             vel=within(robots.vel, vmax),  # a reported speed beyond the limit is not trusted
+    vel = within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
+    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, pos=robots.pos, vel=vel,
+             v_ref=velocity_reference(params, robots, state, vel, t, dt),
              rad=robots.radius, vmax=vmax, zeros2=np.zeros((n, 2)))
     for _name, stage in STAGES:
         stage(c)

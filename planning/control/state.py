@@ -67,6 +67,9 @@ class ControllerState:
     stuck : ndarray (N,) bool
     evade_key : ndarray (N,) int64    predictive: key of the obstacle the side is committed against (-1 none)
     evade_side : ndarray (N,) int8    predictive: committed side, -1 pass right, +1 pass left
+    cmd : ndarray (N, 2)              the world velocity [m/s] this step last commanded (0 until ``cmd_t``);
+                                      kept across new paths (a new path does not change what the robot drives)
+    cmd_t : ndarray (N,)              time [s] of that command (-inf: none)
     """
 
     anchor_index: np.ndarray = slot(0, np.int64, reset=True)
@@ -76,6 +79,8 @@ class ControllerState:
     stuck: np.ndarray = slot(False, bool, reset=True)
     evade_key: np.ndarray = slot(-1, np.int64, reset=True)
     evade_side: np.ndarray = slot(0, np.int8, reset=True)
+    cmd: np.ndarray = slot(0.0, float, (2,))
+    cmd_t: np.ndarray = slot(-np.inf, float)
 
     @classmethod
     def initial(cls, pos: np.ndarray, t: float) -> ControllerState:
