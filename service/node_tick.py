@@ -23,6 +23,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
+from service.node_peers import others_rows, own_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -146,7 +147,8 @@ class TickMixin:
                                                RobotState.NAVIGATING)
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
-        peer_ids, peer_rows = self._peer_robots()
+        delay = (min(float(self.stats.last_tick_s), dt) + o.command_delay_s) if o.predict_poses else 0.0
+        peer_ids, peer_rows = self._peer_robots(now, delay)  # aged as own robots are (service.node_peers)
         traffic = self.traffic
         if traffic.enabled:
             apply_traffic(self, traffic.take())
@@ -283,41 +285,17 @@ class TickMixin:
             del out[rid]
         self.stats.handback_held += len(held)
 
-    def _peer_robots(self) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now.
-
-        A robot just taken over may still be in its old owner's last message (a killed worker's message
-        stays until ``track_ttl_s``).
-        """
-        robots = self._robots
-        ids: list[str] = []
-        arrays = []
-        for pids, rows, _ in self._peers.values():
-            keep = [k for k, i in enumerate(pids) if i not in robots]
-            if len(keep) < len(pids):
-                rows, pids = rows[keep], [pids[k] for k in keep]
-            arrays.append(rows)
-            ids.extend(pids)
-        if not ids:
-            return [], np.zeros((0, 5))
-        return ids, np.concatenate(arrays)
+    def _peer_robots(self, now: float | None = None, delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now; with
+        ``now``, advanced to it (+ ``delay_s``): `service.node_peers.others_rows`."""
+        return others_rows(self._peers, self._robots, now, delay_s)
 
     def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
-        """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`).
-
-        Each worker's controller takes the other workers' robots near its own as robots without a path
-        (position [m], velocity [m/s] as the robot reported it, radius [m]); one message per tick while
-        another worker of the group is alive.
-        """
-        ids, rows = [], []
-        for rid, r in self._robots.items():
-            p = r.pose
-            if p is None or r.pose_rx < fresh_after:
-                continue
-            ids.append(rid)
-            rows.append((p[0], p[1], p[3], p[4], r.radius))
-        payload = encode_peers(t_wall, ids, np.asarray(rows, dtype=np.float64).reshape(-1, 5))
-        self._publish(self._fleet_pubs, self._peers_key, payload)
+        """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
+        each position advanced to the moment of publishing (`service.node_peers.own_rows`); one message per
+        tick while another worker of the group is alive."""
+        ids, rows = own_rows(self._robots, fresh_after, time.monotonic())
+        self._publish(self._fleet_pubs, self._peers_key, encode_peers(t_wall, ids, rows))
 
     def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
         robots = self._robots

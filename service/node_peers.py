@@ -1,0 +1,90 @@
+"""The other workers' robots in a worker's tick: what goes out on ``lodestar/peers/{worker}`` and what
+comes in, each position brought to the moment it is used.
+
+Each worker publishes its robots once per tick (`service.sharding.encode_peers`) and takes the other workers'
+robots near its own into its controller as robots without a path (`service.node_tick`). A row used as it was
+received is old: the owner's pose had waited in its inbox up to a tick, the message goes out at the end of the
+owner's tick, and the receiver uses it at its *next* tick. Measured in ``lodestar bench failover --routes
+cross --trace`` (docs/sharding.md): a worker's view of the other worker's robot was 0.10 s old (up to 0.22 s),
+0.10 m (up to 0.15 m) behind it at 1 m/s, while its own robots' poses were at most one tick old: two robots of
+different workers closing at 1 m/s each saw each other 0.1 m further than they were, the whole 2 x 0.05 m
+footprint margin of the run, and touched.
+
+So both ends age the rows with the one latency rule, `planning.control.latency.predict_poses` (constant
+velocity, capped at `planning.control.latency.MAX_HORIZON_S`), each on its own monotonic clock (no clock
+sync between machines):
+
+- `own_rows`: the owner advances each pose by its age at the moment of publishing (now - its receive time);
+  a row is then the robot's position when the message leaves;
+- `others_rows`: the receiver advances each row by the time since the message arrived (the transport hop,
+  sub-millisecond on a host, a few ms on a LAN, is not counted), plus ``delay_s``: the horizon its own robots
+  get (``command_delay_s`` and the tick's compute, with ``--predict-poses``; 0 without).
+
+Frames and units: world frame; m, m/s, s (monotonic).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from planning.control.latency import predict_poses
+
+__all__ = ["aged", "others_rows", "own_rows"]
+
+
+def aged(rows: np.ndarray, age_s: np.ndarray | float) -> np.ndarray:
+    """Peers rows ``[x, y, vx, vy, radius]`` (N, 5) advanced at their velocity by ``age_s`` [s] (capped)."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+    if not len(rows):
+        return rows
+    poses = np.column_stack([rows[:, 0:2], np.zeros(len(rows)), rows[:, 2:4]])
+    out = rows.copy()
+    out[:, 0:2] = predict_poses(poses, age_s, 0.0)[:, 0:2]
+    return out
+
+
+def own_rows(robots: Mapping[str, Any], fresh_after: float, now: float) -> tuple[list[str], np.ndarray]:
+    """This worker's robots with a fresh pose (received after ``fresh_after``), each advanced to ``now``.
+
+    ``robots``: id -> entry with ``pose`` ``[x, y, yaw, vx, vy]``, ``pose_rx`` (monotonic receive time [s])
+    and ``radius`` [m]. Returns ids and rows ``[x, y, vx, vy, radius]`` for `service.sharding.encode_peers`.
+    """
+    ids: list[str] = []
+    rows: list[tuple[float, float, float, float, float]] = []
+    rx: list[float] = []
+    for rid, r in robots.items():
+        p = r.pose
+        if p is None or r.pose_rx < fresh_after:
+            continue
+        ids.append(rid)
+        rows.append((p[0], p[1], p[3], p[4], r.radius))
+        rx.append(r.pose_rx)
+    arr = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+    return ids, aged(arr, now - np.asarray(rx, dtype=np.float64))
+
+
+def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any, now: float | None = None,
+                delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
+    """The other workers' robots (ids, rows ``[x, y, vx, vy, radius]``) but those in ``own``.
+
+    ``peers``: worker -> (ids, rows, monotonic arrival [s]) of its last message. A robot just taken over
+    may still be in its old owner's last message (a killed worker's message stays until ``track_ttl_s``):
+    ``own`` (ids this worker serves) drops it. With ``now`` the rows are advanced to ``now`` + ``delay_s``
+    (see the module); without, returned as received.
+    """
+    ids: list[str] = []
+    arrays = []
+    for pids, rows, rx in list(peers.values()):
+        keep = [k for k, i in enumerate(pids) if i not in own]
+        if len(keep) < len(pids):
+            rows, pids = rows[keep], [pids[k] for k in keep]
+        if now is not None and len(pids):
+            rows = aged(rows, max(now - rx, 0.0) + delay_s)
+        arrays.append(rows)
+        ids.extend(pids)
+    if not ids:
+        return [], np.zeros((0, 5))
+    return ids, np.concatenate(arrays)
