@@ -4,8 +4,9 @@
 publishes its pose on ``lodestar/pose/{robot}``, follows only commands from the worker that owns it under
 the live membership (``lodestar/alive/controller/[{group}/]*`` watched with history, `clients.ownership`:
 the rule the workers use), re-sends its goal whenever the membership changes, and stops when it has no
-fresh command. Every command *heard* is recorded (arrival on the fleet's monotonic clock [s], worker id),
-so the figures do not depend on the filter:
+fresh command (holding its last one `clients.command_filter.STALE_HOLD_S`, then braking on its own:
+`clients.command_filter.stale_scale`). Every command *heard* is recorded (arrival on the fleet's
+monotonic clock [s], worker id), so the figures do not depend on the filter:
 
 - ``first_command_s``: goal sent to first followed command [s];
 - ``max_cmd_gap_s``: longest gap between followed commands after the first, until the robot arrived [s];
@@ -34,6 +35,7 @@ import zenoh
 
 from clients import ownership
 from clients import protocol as wire
+from clients.command_filter import stale_scale
 from clients.zenoh_config import make_config
 from planning.kinematics import integrate
 from service.sharding import parse_alive_key, watch_key
@@ -174,7 +176,8 @@ class ProbeFleet:
     group : str
         Workers group whose tokens decide ownership.
     cmd_timeout : float
-        A robot stops when its last followed command is older than this [s].
+        A robot has stopped when its last followed command is older than this [s] (it brakes from
+        `clients.command_filter.STALE_HOLD_S` on).
     margin : float
         Added to ``radius`` in the goals (the footprint the controller plans and keeps clear for) [m];
         contacts are judged on ``radius``. The planner inflates centre to centre (a centre may lie just
@@ -318,7 +321,9 @@ class ProbeFleet:
                     elif c.state == "failed":
                         rec.failed = "failed"
                 now = time.monotonic()
-                cmd = np.where((now - last_at < self.cmd_timeout)[:, None], last_cmd, 0.0)
+                # no fresh command: hold it briefly, then brake, stopped by cmd_timeout (as clients.sim_robot)
+                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), now - last_at,
+                                             timeout_s=self.cmd_timeout)[:, None]
                 st = integrate(self.pos, np.zeros(n), self.vel, cmd, period, max_speed=self.max_speed)
                 self.pos, self.vel = st[0], st[2]
                 if self.trace is not None:

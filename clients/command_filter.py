@@ -34,6 +34,18 @@ workers that keep commanding make a stretch that grows by two commands per tick.
 Pure Python (the Zenoh liveliness sample is read through ``key_expr`` and
 ``kind`` only); thread-safe, because liveliness callbacks run on Zenoh's thread.
 
+What a robot does when no command comes (`stale_scale`, the simulated robots'
+cmd_vel timeout, `clients.sim_robot` and `bench._probe_fleet`): it keeps its
+last command for `STALE_HOLD_S`, then brakes on its own at `STALE_DECEL` along
+it, and has stopped by ``cmd_timeout``. The controller's wall rule counts on a
+command held for about a tick and then braking (`planning.safety.wall_speed`);
+a robot that coasts at full speed on its last command until the timeout, as
+these robots did, runs up to ``cmd_timeout x speed`` (0.5 m at 1 m/s) past
+what the controller planned for whenever commands pause (a failover, a router
+restart, a starved worker). Real bases behave alike (e.g. ROS 2 Nav2's
+velocity smoother ramps to zero at its deceleration limits after its
+``velocity_timeout``).
+
 Examples
 --------
 >>> f = CommandFilter(["r1"])
@@ -56,16 +68,44 @@ import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from clients import ownership
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
 from clients.ownership import parse_alive_key
 
-__all__ = ["ALIVE_WATCH", "REJECT_REASONS", "CommandFilter", "parse_alive_key"]
+__all__ = ["ALIVE_WATCH", "REJECT_REASONS", "STALE_DECEL", "STALE_HOLD_S", "CommandFilter", "parse_alive_key",
+           "stale_scale"]
 
 #: The liveliness key expression robots watch (every worker, every group).
 ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
 #: Why a command was not followed (`CommandFilter.rejected` counts each).
 REJECT_REASONS = ("not_live", "not_owner", "stale", "unnamed")
+#: A robot drives its last command unchanged for this long [s] (three ticks at 20 Hz, jitter included) ...
+STALE_HOLD_S = 0.15
+#: ... then brakes along it at this deceleration [m/s^2] (the controller's default ``max_accel``).
+STALE_DECEL = 1.0
+
+
+def stale_scale(speed: np.ndarray, age_s: np.ndarray, *, timeout_s: float, hold_s: float = STALE_HOLD_S,
+                decel: float = STALE_DECEL) -> np.ndarray:
+    """Factor in [0, 1] on each robot's last command (N,) when that command is ``age_s`` old [s].
+
+    1 while ``age_s <= hold_s``; then the command's ``speed`` [m/s] less ``decel * (age_s - hold_s)``, as a
+    share of ``speed``; 0 from ``timeout_s`` on (and for commands never received: ``age_s`` inf). Multiply
+    the whole command row by it (a differential-drive ``(v, w)`` keeps its curvature).
+
+    >>> stale_scale(np.array([1.0, 1.0, 1.0, 1.0]), np.array([0.05, 0.25, 0.6, np.inf]), timeout_s=0.5)
+    array([1. , 0.9, 0. , 0. ])
+    """
+    speed = np.abs(np.asarray(speed, dtype=np.float64))
+    age = np.asarray(age_s, dtype=np.float64)
+    left = np.maximum(speed - decel * np.maximum(age - hold_s, 0.0), 0.0)
+    scale = np.where(speed > 0.0, left / np.maximum(speed, 1e-12), 0.0)
+    scale = np.where(age <= hold_s, 1.0, scale)
+    return np.where(np.isfinite(age) & (age <= timeout_s), scale, 0.0)
+
+
 #: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].
 DUAL_WINDOW_S = 0.5
 

@@ -4,7 +4,9 @@ A `SimFleet` integrates each robot's kinematics at its own rate from the
 latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 ``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
 model), publishes its pose with velocity, and stops a robot by itself when no
-command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules).
+command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules); with
+``stale_hold_s`` it brakes on its own once its last command is that old
+(`clients.command_filter.stale_scale`).
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
 message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.
@@ -51,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
-from clients.command_filter import ALIVE_WATCH, CommandFilter
+from clients.command_filter import ALIVE_WATCH, CommandFilter, stale_scale
 from planning.kinematics import integrate
 
 __all__ = ["PER_ROBOT_KEYS_MAX", "SimFleet", "SimRobot", "robot_keys", "run_fleet_process"]
@@ -149,6 +151,11 @@ class SimFleet:
         Integration and publication rate [Hz].
     cmd_timeout : float, optional
         A robot with no command for this long [s] stops by itself.
+    stale_hold_s : float, optional
+        A robot drives its last command unchanged this long [s], then brakes along it at
+        `clients.command_filter.STALE_DECEL` (stopped by ``cmd_timeout`` at the latest); None (default):
+        it drives it unchanged until ``cmd_timeout``. `clients.command_filter.STALE_HOLD_S` is what the
+        failover benchmark's robots do.
     fleet : str, optional
         With a fleet id, poses are batched on ``lodestar/poses/{fleet}``; else one
         declared publisher per robot on ``lodestar/pose/{robot}``.
@@ -180,7 +187,8 @@ class SimFleet:
     def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
                  pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
-                 follow_owner: bool = True, worker_group: str = "") -> None:
+                 follow_owner: bool = True, worker_group: str = "",
+                 stale_hold_s: float | None = None) -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
         ids = [r.id for r in robots]
@@ -198,6 +206,7 @@ class SimFleet:
         self.index = {rid: n for n, rid in enumerate(ids)}
         self.rate_hz = float(rate_hz)
         self.cmd_timeout = float(cmd_timeout)
+        self.stale_hold_s = self.cmd_timeout if stale_hold_s is None else float(stale_hold_s)
         self.fleet = fleet
         self.batched_replies = bool(batched_replies and fleet)
         self.pose_noise = float(pose_noise)
@@ -460,7 +469,10 @@ class SimFleet:
         self._last_step = t
         self._drain_inbox()
         cmd = self.commands.copy()
-        cmd[t - self.last_cmd > self.cmd_timeout] = 0.0
+        # no fresh command: hold it (for stale_hold_s, then brake on its own), stopped by cmd_timeout
+        speed = np.where(self.holonomic, np.hypot(cmd[:, 0], cmd[:, 1]), np.abs(cmd[:, 2]))
+        cmd *= stale_scale(speed, t - self.last_cmd, timeout_s=self.cmd_timeout,
+                           hold_s=self.stale_hold_s)[:, None]
         if dt > 0:
             self._integrate(cmd, dt)
         wall = time.time() if wall is None else wall
