@@ -266,6 +266,7 @@ class ProbeFleet:
             period = 1.0 / self.rate_hz
             pending = sorted(schedule, key=lambda e: e[0])
             last_cmd = np.zeros((n, 2))
+            backlog: list[tuple[float, str, bytes]] = []  # commands heard, not yet due (see ``ts`` below)
             last_at = np.full(n, -math.inf)
             reached = np.zeros(n, bool)
             in_contact: set[tuple[int, int]] = set()
@@ -289,9 +290,16 @@ class ProbeFleet:
                     self.events.append((time.monotonic(), f"action@{at:g}"))
                     action()
                     last_action = time.monotonic()
+                # this step's time on the robots' clock: a late fleet thread (a starved box) catches up step
+                # by step, each step one period of motion, so commands and the stale-command rule go by it:
+                # a command counts from the first step at or after its arrival
+                ts = t0 + k * period
                 with self._lock:
-                    cmds, self._cmds = self._cmds, []
+                    backlog.extend(self._cmds)
+                    self._cmds = []
                     live = set(self._live)
+                cmds = [c for c in backlog if c[0] <= ts]
+                backlog = [c for c in backlog if c[0] > ts]
                 owners: dict[str, str | None] = {}
                 for at, key, payload in cmds:
                     try:
@@ -322,12 +330,12 @@ class ProbeFleet:
                         rec.failed = "failed"
                 now = time.monotonic()
                 # no fresh command: hold it briefly, then brake, stopped by cmd_timeout (as clients.sim_robot)
-                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), now - last_at,
+                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), ts - last_at,
                                              timeout_s=self.cmd_timeout)[:, None]
                 st = integrate(self.pos, np.zeros(n), self.vel, cmd, period, max_speed=self.max_speed)
                 self.pos, self.vel = st[0], st[2]
                 if self.trace is not None:
-                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), now - last_at))
+                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), ts - last_at))
                 # arrival also by distance (the status may say "reached" only a tick later)
                 close = np.hypot(*(self.pos - self.goals).T) < self.goal_tol
                 for j in np.flatnonzero(close & ~reached & (np.hypot(*self.vel.T) < 0.05)):
