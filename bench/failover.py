@@ -28,7 +28,12 @@ commanded the robots; for the router: how long it was down, and from its restart
 was driving had a followed command again (``resume_s``, stated bound `ROUTER_RESUME_GOAL_S`). The peer in
 the same run: the fleet before the fault (the same gaps measured over the seconds before it).
 
-    lodestar bench failover [--robots 50] [--faults kill,hang,router] [--routes lanes,cross] [--json out.json]
+``--trace`` records the wire (`bench._contact_trace`) and adds each contact's last second, step by step, to
+the JSON (``traces``, ``wall_traces``, ``trace_summary``, ``membership``); ``--predict-poses`` runs the
+workers with latency compensation.
+
+    lodestar bench failover [--robots 50] [--faults kill,hang,router] [--routes lanes,cross] [--trace]
+                            [--predict-poses] [--json out.json]
 """
 
 from __future__ import annotations
@@ -159,7 +164,8 @@ FAULTS = ("kill", "hang", "router", "none", "both")
 def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
               hang_for: float = 3.0, router_down: float = 1.0, duration: float = 60.0, rate: float = 20.0,
               lease: float = 1.0, max_speed: float = 1.0, routes: str = "lanes", seed: int = 0,
-              spawn_timeout: float = 90.0, tmp: Path | None = None, trace: bool = False) -> dict[str, Any]:
+              spawn_timeout: float = 90.0, tmp: Path | None = None, trace: bool = False,
+              worker_args: list[str] | None = None) -> dict[str, Any]:
     """One fleet run with ``fault``; returns the figures.
 
     ``fault``: "kill" or "hang" (on worker w0), "router" (the router, a ``lodestar router`` process, killed
@@ -169,6 +175,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     a warehouse floor, so robots of different workers meet; seeded by ``seed``). ``trace``: record the wire
     (`bench._contact_trace`) and return, under ``traces``, each robot-robot contact's last second step by
     step (what each worker believed about the other robot, how old and how wrong, the commands).
+    ``worker_args``: extra ``lodestar controller`` flags (e.g. ``["--predict-poses"]``).
     """
     if fault not in FAULTS:
         raise ValueError(f"unknown fault {fault!r}: expected one of {', '.join(FAULTS)}")
@@ -206,7 +213,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
                     raise RuntimeError(f"router did not start:\n{routers[0].text()[-2000:]}")
             else:
                 stack.enter_context(zenoh.open(router_conf))
-            ws = [Worker(ep, f"w{k}", map_file, base / "data", rate=rate, lease=lease)
+            ws = [Worker(ep, f"w{k}", map_file, base / "data", rate=rate, lease=lease, extra=worker_args)
                   for k in range(workers)]
             for w in ws:
                 if not w.wait_started(spawn_timeout):
@@ -269,6 +276,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     before = ProbeFleetWindow(res, -math.inf, t_fault)
     out.update({
         "fault": fault, "routes": routes, "workers": workers, "rate_hz": rate, "lease_s": lease,
+        "worker_args": worker_args or [],
         "victim_robots": len(owned),
         "max_cmd_gap_before_fault_s": round(before.max_gap(), 3),
         "max_cmd_gap_after_fault_s": round(res.gaps_after(t_fault, owned), 3) if owned and fault
@@ -392,6 +400,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="longest fleet run")
     p.add_argument("--rate", type=float, default=20.0, metavar="HZ")
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
+    p.add_argument("--predict-poses", action="store_true",
+                   help="run the workers with --predict-poses (latency compensation, docs/safety.md)")
     p.add_argument("--trace", action="store_true",
                    help="record the wire and put each robot contact's last second, tick by tick, in the JSON")
     add_json_argument(p)
@@ -420,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
                                   hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
                                   lease=args.lease, routes=rt, seed=args.seed, duration=args.duration,
-                                  trace=args.trace))
+                                  trace=args.trace,
+                                  worker_args=["--predict-poses"] if args.predict_poses else None))
             r = rows[-1]
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
             print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} "
