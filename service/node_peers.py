@@ -32,7 +32,7 @@ import numpy as np
 
 from planning.control.latency import predict_poses
 
-__all__ = ["aged", "others_rows", "own_rows"]
+__all__ = ["aged", "others_rows", "own_rows", "waiting_rows"]
 
 
 def aged(rows: np.ndarray, age_s: np.ndarray | float) -> np.ndarray:
@@ -88,3 +88,34 @@ def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: A
     if not ids:
         return [], np.zeros((0, 5))
     return ids, np.concatenate(arrays)
+
+
+def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now: float,
+                 horizon_s: float | None = None) -> dict[str, tuple[list[str], np.ndarray]]:
+    """This worker's robots that its controller does not step (state in ``states``: a plan pending, a
+    failed goal), with a fresh pose, per map id: ids and rows ``[x, y, vx, vy, radius]``.
+
+    Such a robot gets zero commands and stops where it is; it must stay an obstacle for the robots that
+    drive, exactly as another worker's robot (a robot without a path in the controller). Without this, a
+    robot a worker had just taken over (its plan pending after a kill or a hang) was in no controller at
+    all: its old owner was gone, and its new one neither stepped it nor took it from the peers messages
+    (it owns it). Traced in ``bench failover --routes cross`` (hang): a robot driven into such a one.
+    ``horizon_s``: advance them by their age since receipt plus this [s] (the node's pose prediction);
+    None: as received, as the driving robots' poses without prediction.
+    """
+    out: dict[str, tuple[list[str], list[tuple[float, ...]], list[float]]] = {}
+    for rid, r in robots.items():
+        p = r.pose
+        if p is None or r.state not in states or r.pose_rx < fresh_after:
+            continue
+        ids, rows, rx = out.setdefault(r.map_id, ([], [], []))
+        ids.append(rid)
+        rows.append((p[0], p[1], p[3], p[4], r.radius))
+        rx.append(r.pose_rx)
+    res = {}
+    for mid, (ids, rows, rx) in out.items():
+        arr = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+        if horizon_s is not None:
+            arr = aged(arr, now - np.asarray(rx, dtype=np.float64) + horizon_s)
+        res[mid] = (ids, arr)
+    return res

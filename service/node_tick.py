@@ -23,7 +23,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import others_rows, own_rows
+from service.node_peers import others_rows, own_rows, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -149,6 +149,9 @@ class TickMixin:
         out: dict[str, tuple[list[float], str]] = {}
         delay = (min(float(self.stats.last_tick_s), dt) + o.command_delay_s) if o.predict_poses else 0.0
         peer_ids, peer_rows = self._peer_robots(now, delay)  # aged as own robots are (service.node_peers)
+        # own robots not stepped (plan pending, failed) stay obstacles, as other workers' robots are
+        waiting = waiting_rows(robots, fresh_after, (planning, failed), now,
+                               delay if o.predict_poses else None)
         traffic = self.traffic
         if traffic.enabled:
             apply_traffic(self, traffic.take())
@@ -167,9 +170,12 @@ class TickMixin:
                 continue
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)
-            if peer_ids or mc.peers:
+            w_ids, w_rows = waiting.get(mid, ((), None))
+            if peer_ids or mc.peers or w_ids:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
-                near_ids, near_rows = _near(poses, peer_ids, peer_rows, reach)
+                ids, rows = (peer_ids, peer_rows) if not w_ids else (
+                    [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
+                near_ids, near_rows = _near(poses, ids, rows, reach)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt)

@@ -62,3 +62,20 @@ def test_an_old_message_is_advanced_by_the_cap_only() -> None:
     rows = np.array([[0.0, 0.0, 1.0, 0.0, 0.2]])
     np.testing.assert_allclose(aged(rows, 5.0)[0, :2], [MAX_HORIZON_S, 0.0])
     np.testing.assert_allclose(aged(rows, -1.0)[0, :2], [0.0, 0.0])
+
+
+def test_own_robots_waiting_for_a_plan_stay_obstacles() -> None:
+    """A robot taken over (its plan pending) or failed is in no controller otherwise (issue 12)."""
+    from service.node_peers import waiting_rows
+
+    def robot(state: str, rx: float = 9.9, map_id: str = "m") -> SimpleNamespace:
+        return SimpleNamespace(pose=[1.0, 2.0, 0.0, 0.5, 0.0], pose_rx=rx, radius=0.25, state=state,
+                               map_id=map_id)
+
+    robots = {"a": robot("planning"), "b": robot("navigating"), "c": robot("failed", map_id="n"),
+              "d": robot("planning", rx=9.0)}
+    got = waiting_rows(robots, 9.5, ("planning", "failed"), now=10.0)
+    assert set(got) == {"m", "n"} and got["m"][0] == ["a"] and got["n"][0] == ["c"]
+    np.testing.assert_allclose(got["m"][1], [[1.0, 2.0, 0.5, 0.0, 0.25]])
+    pred = waiting_rows(robots, 9.5, ("planning",), now=10.0, horizon_s=0.04)
+    np.testing.assert_allclose(pred["m"][1][0, :2], [1.0 + 0.5 * 0.14, 2.0])
