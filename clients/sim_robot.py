@@ -8,7 +8,9 @@ command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety
 ``stale_hold_s`` it brakes on its own once its last command is that old
 (`clients.command_filter.stale_scale`).
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
-message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
+message per tick: one per owning controller worker
+(``lodestar/poses/{fleet}/[{group}/]{worker}``, `clients.owner_batches`) while the fleet follows owners and
+a worker is alive, else ``lodestar/poses/{fleet}``. Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.
 
 A robot follows only the commands of the controller worker that owns it
@@ -54,6 +56,7 @@ import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
 from clients.command_filter import ALIVE_WATCH, CommandFilter, stale_scale
+from clients.owner_batches import OwnerBatchPublisher
 from planning.kinematics import integrate
 
 __all__ = ["PER_ROBOT_KEYS_MAX", "SimFleet", "SimRobot", "robot_keys", "run_fleet_process"]
@@ -157,8 +160,10 @@ class SimFleet:
         it drives it unchanged until ``cmd_timeout``. `clients.command_filter.STALE_HOLD_S` is what the
         failover benchmark's robots do.
     fleet : str, optional
-        With a fleet id, poses are batched on ``lodestar/poses/{fleet}``; else one
-        declared publisher per robot on ``lodestar/pose/{robot}``.
+        With a fleet id, poses are batched: one batch per owning worker (with
+        ``follow_owner`` and ``per_owner_batches``, `clients.owner_batches`), else
+        one on ``lodestar/poses/{fleet}``; without, one declared publisher per
+        robot on ``lodestar/pose/{robot}``.
     batched_replies : bool, optional
         With ``fleet``: ask the controller for one ``lodestar/cmds/{fleet}``
         message per tick instead of one command per robot.
@@ -177,6 +182,9 @@ class SimFleet:
         False: follow every command (the behaviour before sharded controllers).
     worker_group : str, optional
         The controllers' worker group (``""``: the default group).
+    per_owner_batches : bool, optional
+        With ``fleet`` and ``follow_owner``: each live worker gets only its own
+        robots' poses (default); False: one batch for all on ``lodestar/poses/{fleet}``.
 
     Notes
     -----
@@ -187,7 +195,7 @@ class SimFleet:
     def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
                  pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
-                 follow_owner: bool = True, worker_group: str = "",
+                 follow_owner: bool = True, worker_group: str = "", per_owner_batches: bool = True,
                  stale_hold_s: float | None = None) -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
@@ -228,7 +236,8 @@ class SimFleet:
         self.cmd_state: list[str | None] = [None] * n
         self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
         self.trajectory: list[tuple[float, np.ndarray]] = []        # (wall t, rows [x, y, yaw, vx, vy])
-        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state)
+        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state,
+        #: the sender's stamp t)
         self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
@@ -262,6 +271,9 @@ class SimFleet:
         self._alive_sub: Any = None
         self._pose_pubs: list[Any] = []
         self._poses_pub: Any = None
+        self._owner_pub: OwnerBatchPublisher | None = None
+        self._per_owner = bool(per_owner_batches and follow_owner and fleet)
+        self._group = worker_group
 
     # -- lifetime ---------------------------------------------------------------
 
@@ -269,7 +281,9 @@ class SimFleet:
         """Declare publishers and subscribers (no-op without a session)."""
         if self.session is None or self._subscribers:
             return self
-        if self.fleet is not None:
+        if self._per_owner:
+            self._owner_pub = OwnerBatchPublisher(self.session, self.fleet, self.ids, group=self._group)
+        elif self.fleet is not None:
             self._poses_pub = self.session.declare_publisher(P.poses_key(self.fleet))
             self._publishers.append(self._poses_pub)
         else:
@@ -292,6 +306,9 @@ class SimFleet:
             with contextlib.suppress(Exception):  # already closed with its session
                 ent.undeclare()
         self._subscribers, self._publishers, self._pose_pubs, self._poses_pub = [], [], [], None
+        if self._owner_pub is not None:
+            self._owner_pub.close()
+            self._owner_pub = None
         self._alive_sub = None
 
     def __enter__(self) -> SimFleet:
@@ -426,7 +443,7 @@ class SimFleet:
                     self._note_command(n, recv)
                     self._note_stamp(n, float(b.t))
                     if self.record:
-                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
+                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st, float(b.t)))
             else:
                 rid = P.robot_from_key(key, P.CMD_PREFIX)
                 if rid not in self.index:
@@ -444,8 +461,8 @@ class SimFleet:
                 if c.pose_t is not None:
                     self.latencies[n].append(wall - c.pose_t)
                 if self.record:
-                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
-                                                math.nan if c.pose_t is None else c.pose_t, c.state))
+                    pose_t = math.nan if c.pose_t is None else c.pose_t
+                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w, pose_t, c.state, float(c.t)))
         except P.ProtocolError as exc:
             self._drops.drop("command", exc)
 
@@ -500,6 +517,10 @@ class SimFleet:
         self.positions, self.yaw, self.velocities = state.pos, state.yaw, state.vel
 
     def _publish(self, stamp: float, rows: np.ndarray) -> None:
+        if self._owner_pub is not None:
+            self._owner_pub.publish(stamp, rows, self.filter.workers, now=time.monotonic(),
+                                    reply="batched" if self.batched_replies else "per_robot")
+            return
         if self._poses_pub is not None:
             msg = P.BatchedPoses(stamp, self.ids, rows, "batched" if self.batched_replies else "per_robot")
             self._poses_pub.put(msg.encode())

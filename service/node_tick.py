@@ -9,6 +9,7 @@ change and every ``status_period_s``).
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import time
@@ -18,6 +19,7 @@ import numpy as np
 
 from clients import protocol as wire
 from planning.control.latency import predict_poses
+from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
@@ -39,17 +41,21 @@ PEER_MARGIN_M = 1.0
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
           reach: float) -> tuple[list[str], np.ndarray]:
-    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses`` (a k-d tree)."""
+    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
+
+    The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
+    the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    """
     if not ids or not poses:
         return [], rows[:0]
-    from scipy.spatial import cKDTree
-
-    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64)
-    d, _ = cKDTree(own).query(rows[:, :2], k=1, distance_upper_bound=reach)
-    keep = np.isfinite(d)
-    if keep.all():
+    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64).reshape(-1, 2)
+    ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
+                  np.full(len(own), -1, dtype=np.int64), None)
+    if len(ii) == 0:
+        return [], rows[:0]
+    k = np.unique(ii)
+    if len(k) == len(ids):
         return ids, rows
-    k = np.flatnonzero(keep)
     return [ids[i] for i in k.tolist()], rows[k]
 
 
@@ -65,6 +71,10 @@ class TickMixin:
         k = 0
         m = self._metrics
         beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
+        # the tick thread's own CPU [s] per tick beside `stats.tick_log` (start, CPU): a tick long on the
+        # wall clock but short in CPU waited for a core or the interpreter (bench/scale.py, docs/sharding.md)
+        cpu_log = self.tick_cpu_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
             now = time.monotonic()
@@ -88,6 +98,7 @@ class TickMixin:
             m.lateness.observe(late)
             beat()
             self._in_tick = True
+            c0 = cpu()
             try:
                 self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
@@ -95,8 +106,9 @@ class TickMixin:
                 m.errors.inc()
                 self._warn("tick", f"controller tick failed: {exc!r}")
                 log.debug("tick failure", exc_info=True)
+            c1 = cpu()
+            end = time.monotonic()  # before the intake thread is woken (it takes the interpreter at once)
             self._in_tick = False
-            end = time.monotonic()
             beat()
             dur = end - now
             self.stats.ticks += 1
@@ -110,6 +122,7 @@ class TickMixin:
                 self.stats.missed += 1
                 m.missed.inc()
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
+            cpu_log.append((now, c1 - c0))
             k += 1
             self._next_tick_at = t0 + k * period  # the intake thread polls fast just before it
 
@@ -153,6 +166,7 @@ class TickMixin:
         waiting = waiting_rows(robots, fresh_after, (planning, failed), now,
                                delay if o.predict_poses else None)
         traffic = self.traffic
+        to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
@@ -192,7 +206,7 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:
-                submit_positions(traffic, mid, mc, now, poses, res)
+                to_traffic.append((mid, mc, poses, res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -211,6 +225,11 @@ class TickMixin:
         self._send_commands(out, t_wall, now)
         if self._shard.others():
             self._publish_peers(t_wall, fresh_after)
+        # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
+        # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
+        # at 500-1000 robots); its answer is applied at a later tick's start either way
+        for mid, mc, poses, res in to_traffic:
+            submit_positions(traffic, mid, mc, now, poses, res)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
