@@ -4,8 +4,9 @@
 publishes its pose on ``lodestar/pose/{robot}``, follows only commands from the worker that owns it under
 the live membership (``lodestar/alive/controller/[{group}/]*`` watched with history, `clients.ownership`:
 the rule the workers use), re-sends its goal whenever the membership changes, and stops when it has no
-fresh command. Every command *heard* is recorded (arrival on the fleet's monotonic clock [s], worker id),
-so the figures do not depend on the filter:
+fresh command (holding its last one `clients.command_filter.STALE_HOLD_S`, then braking on its own:
+`clients.command_filter.stale_scale`). Every command *heard* is recorded (arrival on the fleet's
+monotonic clock [s], worker id), so the figures do not depend on the filter:
 
 - ``first_command_s``: goal sent to first followed command [s];
 - ``max_cmd_gap_s``: longest gap between followed commands after the first, until the robot arrived [s];
@@ -34,6 +35,7 @@ import zenoh
 
 from clients import ownership
 from clients import protocol as wire
+from clients.command_filter import stale_scale
 from clients.zenoh_config import make_config
 from planning.kinematics import integrate
 from service.sharding import parse_alive_key, watch_key
@@ -174,7 +176,8 @@ class ProbeFleet:
     group : str
         Workers group whose tokens decide ownership.
     cmd_timeout : float
-        A robot stops when its last followed command is older than this [s].
+        A robot has stopped when its last followed command is older than this [s] (it brakes from
+        `clients.command_filter.STALE_HOLD_S` on).
     margin : float
         Added to ``radius`` in the goals (the footprint the controller plans and keeps clear for) [m];
         contacts are judged on ``radius``. The planner inflates centre to centre (a centre may lie just
@@ -185,7 +188,7 @@ class ProbeFleet:
     def __init__(self, endpoint: str, routes: Sequence[tuple[str, tuple[float, float], tuple[float, float]]],
                  *, grid: Any = None, rate_hz: float = 20.0, radius: float = 0.2, max_speed: float = 1.0,
                  group: str = "", cmd_timeout: float = 0.5, goal_tol: float = 0.3,
-                 lease_s: float = 1.0, margin: float = 0.0) -> None:
+                 lease_s: float = 1.0, margin: float = 0.0, trace: bool = False) -> None:
         self.endpoint = endpoint
         self.ids = [r[0] for r in routes]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
@@ -205,6 +208,10 @@ class ProbeFleet:
         self._stop = threading.Event()
         self.events: list[tuple[float, str]] = []
         self.t0 = math.nan
+        #: with ``trace``: one row per step, ``(t, pos, vel, cmd applied, age of the last followed command)``
+        #: (fleet clock [s], arrays of N x 2 / N): the ground truth beside a recording of the wire
+        self.trace: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = \
+            [] if trace else None
 
     def live_workers(self) -> frozenset[str]:
         with self._lock:
@@ -259,6 +266,7 @@ class ProbeFleet:
             period = 1.0 / self.rate_hz
             pending = sorted(schedule, key=lambda e: e[0])
             last_cmd = np.zeros((n, 2))
+            backlog: list[tuple[float, str, bytes]] = []  # commands heard, not yet due (see ``ts`` below)
             last_at = np.full(n, -math.inf)
             reached = np.zeros(n, bool)
             in_contact: set[tuple[int, int]] = set()
@@ -282,9 +290,16 @@ class ProbeFleet:
                     self.events.append((time.monotonic(), f"action@{at:g}"))
                     action()
                     last_action = time.monotonic()
+                # this step's time on the robots' clock: a late fleet thread (a starved box) catches up step
+                # by step, each step one period of motion, so commands and the stale-command rule go by it:
+                # a command counts from the first step at or after its arrival
+                ts = t0 + k * period
                 with self._lock:
-                    cmds, self._cmds = self._cmds, []
+                    backlog.extend(self._cmds)
+                    self._cmds = []
                     live = set(self._live)
+                cmds = [c for c in backlog if c[0] <= ts]
+                backlog = [c for c in backlog if c[0] > ts]
                 owners: dict[str, str | None] = {}
                 for at, key, payload in cmds:
                     try:
@@ -314,9 +329,13 @@ class ProbeFleet:
                     elif c.state == "failed":
                         rec.failed = "failed"
                 now = time.monotonic()
-                cmd = np.where((now - last_at < self.cmd_timeout)[:, None], last_cmd, 0.0)
+                # no fresh command: hold it briefly, then brake, stopped by cmd_timeout (as clients.sim_robot)
+                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), ts - last_at,
+                                             timeout_s=self.cmd_timeout)[:, None]
                 st = integrate(self.pos, np.zeros(n), self.vel, cmd, period, max_speed=self.max_speed)
                 self.pos, self.vel = st[0], st[2]
+                if self.trace is not None:
+                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), ts - last_at))
                 # arrival also by distance (the status may say "reached" only a tick later)
                 close = np.hypot(*(self.pos - self.goals).T) < self.goal_tol
                 for j in np.flatnonzero(close & ~reached & (np.hypot(*self.vel.T) < 0.05)):
