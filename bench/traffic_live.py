@@ -31,7 +31,8 @@ duration (its own seeded tasks, so the figures compare in kind, not run for run)
 
     lodestar bench traffic-live [--only oneshot|lifelong] [--instances NAME,...] [--no-sim]
                                 [--lifelong-map narrow|warehouse|FILE] [--lifelong-robots 30]
-                                [--lifelong-duration 120] [--json [PATH]]
+                                [--lifelong-duration 120] [--save DIR] [--json [PATH]]
+    lodestar bench traffic-live --coordinator-replay DIR/RUN    # a kept run through a Coordinator
 
 Real time: the default set takes about 25 minutes (the instances' makespans, 60-400 s each, plus start-up).
 """
@@ -56,10 +57,14 @@ import numpy as np
 from bench._report import add_json_argument, emit, format_table
 from planning.scenario import Scenario, load_scenario
 
-__all__ = ["INSTANCES", "lifelong_live", "main", "measure", "oneshot_live", "scenario_doc", "short_corridor"]
+__all__ = ["INSTANCES", "contact_onsets", "lifelong_live", "main", "measure", "oneshot_live",
+           "coordinator_replay", "robot_contact_onsets", "save_log", "scenario_doc", "short_corridor"]
 
 #: ``lodestar controller``'s last line: "lodestar controller: T ticks, M missed deadlines, ..."
 _TICKS_RE = re.compile(r"(\d+) ticks, (\d+) missed deadlines")
+#: Its tick timing line: interval between tick starts and tick duration, p50 / p99 / max [ms].
+_TIMING_RE = re.compile(r"tick interval p50 ([\d.]+) p99 ([\d.]+) max ([\d.]+) ms, "
+                        r"tick duration p50 ([\d.]+) p99 ([\d.]+) max ([\d.]+) ms")
 #: The node's latency compensation (`planning.control.latency`): mean and largest prediction horizon [ms].
 _PRED_RE = re.compile(r"poses predicted ([\d.]+) ms ahead on average, at most ([\d.]+) ms")
 
@@ -153,19 +158,35 @@ def measure(res: Any) -> dict[str, Any]:
 def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, Any]]:
     """Every wall contact's onset (clearance < 0, as `planning.metrics`) in run ``res`` of ``sc``, at most
     ``limit``: robot, time [s], depth [m] and duration [s], speed [m/s], whether it is inside a passage,
-    the age of the robot's newest command [s] and the largest gap between fresh commands in the 2 s before."""
+    the age of the robot's newest command [s], the largest gap between fresh commands in the 2 s before, and
+    ``over_wall_bound_2s``: of the fresh commands in those 2 s, how many approached the nearest wall
+    (along the clearance gradient at the robot's true position) faster than the safety layer's wall rule
+    allows at that position (`planning.safety.wall_speed` with the default ``max_accel`` and
+    ``safety_gap_walls``, one tick of hold): the node computed them on a pose older than the one they acted
+    at."""
+    from planning.controller import ControllerParams
     from planning.metrics import _clearance
+    from planning.safety import wall_speed
     from planning.traffic.passages import passage_map
 
     lg = res.log
     pm = passage_map(sc.grid, float(lg.robot_radius.max()))
+    cp, hold, e = ControllerParams(), float(sc.dt), 0.5 * sc.grid.resolution
     out = []
     for q, rid in enumerate(lg.robot_ids):
         p = lg.pos[:, q]
         clear = _clearance(sc.grid, p) - lg.robot_radius[q]
         c = clear < 0
-        ft = lg.t[np.isfinite(lg.cmd[:, q, 0])]
+        fresh = np.isfinite(lg.cmd[:, q, 0])
+        ft = lg.t[fresh]
         for k in np.flatnonzero(c[1:] & ~c[:-1]) + 1:
+            win = np.flatnonzero(fresh & (lg.t >= lg.t[k] - 2.0) & (lg.t <= lg.t[k]))
+            pw = p[win]
+            grad = np.stack([_clearance(sc.grid, pw + d) - _clearance(sc.grid, pw - d)
+                             for d in ([e, 0.0], [0.0, e])], axis=1) / (2.0 * e)
+            approach = -(lg.cmd[win, q] * grad).sum(axis=1)
+            bound = wall_speed(clear[win] - cp.safety_gap_walls, cp.max_accel, hold)
+            over = int((approach > bound + 1e-3).sum())
             t = float(lg.t[k])
             end = k
             while end < len(c) - 1 and c[end]:
@@ -181,16 +202,55 @@ def contact_onsets(sc: Scenario, res: Any, limit: int = 50) -> list[dict[str, An
                         "in_passage": bool(inside),
                         "cmd_age_s": round(t - float(ft[j]), 3) if j >= 0 else None,
                         "max_cmd_gap_2s": round(float(np.diff(before).max()), 3) if len(before) > 1
-                        else None})
+                        else None, "over_wall_bound_2s": f"{over}/{len(win)}"})
     return sorted(out, key=lambda o: o["t_s"])[:limit]
 
 
+def robot_contact_onsets(res: Any, limit: int = 50) -> list[dict[str, Any]]:
+    """Every robot-robot contact's onset (centre distance below the sum of the radii, as `planning.metrics`)
+    in run ``res``, at most ``limit``: the pair, time [s], depth [m], duration [s], both robots' speeds
+    [m/s] and controller states at the onset."""
+    from planning.simulate import SIM_STATES
+
+    lg = res.log
+    p, r = lg.pos, lg.robot_radius
+    out = []
+    n = len(lg.robot_ids)
+    for a in range(n):
+        d = np.hypot(*(p[:, a + 1:] - p[:, a:a + 1]).transpose(2, 0, 1))   # (T, n - a - 1)
+        c = d < (r[a] + r[a + 1:])[None, :]
+        for k, j in zip(*np.nonzero(c[1:] & ~c[:-1]), strict=True):
+            k, b = int(k) + 1, a + 1 + int(j)
+            end = k
+            while end < len(c) - 1 and c[end, j]:
+                end += 1
+            dt = max(float(lg.t[k] - lg.t[k - 1]), 1e-6)
+            sp = [round(float(np.hypot(*(p[k, q] - p[k - 1, q])) / dt), 2) for q in (a, b)]
+            st = [SIM_STATES[int(lg.state[k, q])] if lg.state is not None else None for q in (a, b)]
+            out.append({"robots": [lg.robot_ids[a], lg.robot_ids[b]], "t_s": round(float(lg.t[k]), 2),
+                        "depth_m": round(float((r[a] + r[b] - d[k:end + 1, j]).max()), 3),
+                        "duration_s": round(float(lg.t[end] - lg.t[k]), 2), "speeds_m_s": sp, "states": st})
+    return sorted(out, key=lambda o: o["t_s"])[:limit]
+
+
+def save_log(path: Path, res: Any) -> None:
+    """Write the run's log to ``path`` (.npz: t, pos, cmd, state, goal, robot_ids, robot_radius,
+    final_state), for a post-mortem (`numpy.load`)."""
+    lg = res.log
+    np.savez_compressed(path, t=lg.t, pos=lg.pos, cmd=lg.cmd, state=lg.state, goal=lg.goal,
+                        robot_ids=np.asarray(lg.robot_ids), robot_radius=lg.robot_radius,
+                        final_state=np.asarray(res.final_state))
+
+
 def _controller_counts(log_path: Path) -> dict[str, Any]:
-    """Ticks and missed ticks from ``lodestar controller``'s last lines, and its latency compensation's mean
+    """Ticks and missed ticks from ``lodestar controller``'s last lines, its tick timing (the interval between
+    tick starts and the tick's duration, p50 / p99 / max [ms]), and its latency compensation's mean
     and largest prediction horizon [ms] (None where it did not print them; the prediction line only with
     ``LODESTAR_PREDICT_POSES=true``)."""
+    keys = ("tick_interval_p50_ms", "tick_interval_p99_ms", "tick_interval_max_ms", "tick_p50_ms",
+            "tick_p99_ms", "tick_max_ms")
     out: dict[str, Any] = {"ticks": None, "missed_ticks": None, "prediction_mean_ms": None,
-                           "prediction_max_ms": None}
+                           "prediction_max_ms": None, **dict.fromkeys(keys)}
     try:
         text = log_path.read_text(errors="replace")
     except OSError:
@@ -198,6 +258,9 @@ def _controller_counts(log_path: Path) -> dict[str, Any]:
     found = _TICKS_RE.findall(text)
     if found:
         out["ticks"], out["missed_ticks"] = (int(v) for v in found[-1])
+    timing = _TIMING_RE.findall(text)
+    if timing:
+        out.update(zip(keys, (float(v) for v in timing[-1]), strict=True))
     pred = _PRED_RE.findall(text)
     if pred:
         out["prediction_mean_ms"], out["prediction_max_ms"] = (float(v) for v in pred[-1])
@@ -212,9 +275,10 @@ def _load() -> float:
 
 
 def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = lambda s: None,
-                 ) -> list[dict[str, Any]]:
+                 save: Path | None = None) -> list[dict[str, Any]]:
     """Rows for instance ``name``: the simulator's (if ``sim``) and the live run's (see the module
-    docstring). Raises `clients.live.LiveError` if a live process does not come up."""
+    docstring); with ``save`` (a directory) the live run's log (`save_log`), the scenario and the
+    controller's log go there. Raises `clients.live.LiveError` if a live process does not come up."""
     from clients.live import measured_slack, punctual, run_live
     from planning.simulate import run_scenarios
 
@@ -242,13 +306,27 @@ def oneshot_live(name: str, *, sim: bool = True, say: Callable[[str], None] = la
         gaps = np.concatenate(ft) if ft else np.zeros(0)
         rows.append({"instance": name, "run": "live", "robots": len(sc.robots), **measure(live),
                      **counts, "robot_tick_gap_max_s": timing.get("robot_gap_max"),
+                     "pose_age_max_s": timing.get("pose_age_max"),
                      "slack_max_s": max(slack.values()) if slack else 0.0, "not_punctual": punctual(timing),
                      "cmd_gap_p99_s": float(np.percentile(gaps, 99)) if len(gaps) else None,
                      "cmd_gaps_over_0_25_s": int((gaps > 0.25).sum()), "cmd_gaps": int(len(gaps)),
                      "wall_contact_onsets": contact_onsets(sc, live),
+                     "robot_contact_onsets": robot_contact_onsets(live),
                      "load_before": load0, "load_after": _load(), "wall_s": round(wall, 1)})
         say(f"{name}: live {rows[-1]['arrived']}/{len(sc.robots)} arrived, missed ticks "
             f"{counts['missed_ticks']}")
+        if save is not None:
+            save.mkdir(parents=True, exist_ok=True)
+            stem = re.sub(r"\W+", "-", name) + time.strftime("-%H%M%S")
+            save_log(save / f"{stem}.npz", live)
+            if "map_file" in doc and Path(doc["map_file"]).parent == work:   # generated: kept (work goes)
+                kept = save / f"{stem}-map.json"
+                kept.write_text(Path(doc["map_file"]).read_text())
+                doc = {**doc, "map_file": str(kept)}
+            (save / f"{stem}.json").write_text(json.dumps(doc))
+            ctrl = (work / "controller.log").read_text(errors="replace")
+            (save / f"{stem}-controller.log").write_text(ctrl)
+            rows[-1]["saved"] = str(save / f"{stem}.npz")
     return rows
 
 
@@ -425,11 +503,79 @@ def _wait_for_controller(session: Any, timeout_s: float) -> None:
     raise LiveError(f"the controller node did not come up within {timeout_s:g} s")
 
 
+# --------------------------------------------------------------------------- the coordinator beside a tick
+
+
+def coordinator_replay(stem: Path, period_s: float = 0.05, alone_s: float = 5.0) -> dict[str, Any]:
+    """Does a `planning.traffic.Coordinator` on its own thread hold a tick thread up?
+
+    Replays a run kept by ``--save`` (``stem``.npz and ``stem``.json): every robot's global plan, its
+    ``set_goal``, then ``update`` every 0.1 s with the recorded positions (as the node's worker does, but as
+    fast as it goes: the worst case), while a ticker at ``period_s`` on another thread measures how late it
+    wakes; the same ticker alone for ``alone_s`` first. Returns the replay's wall and CPU time [s] and the two
+    ticker lateness distributions (p50 / p99 / max [ms])."""
+    from planning import guidance
+    from planning.traffic import Coordinator, TrafficParams
+
+    d = np.load(stem.with_suffix(".npz"))
+    sc = load_scenario(json.loads(stem.with_suffix(".json").read_text()))
+    ids, t, pos = [str(v) for v in d["robot_ids"]], d["t"], d["pos"]
+    routes = {r.id: np.asarray(guidance.plan_with_clearance(sc.grid, tuple(r.start), tuple(r.goal),
+                                                            radius=r.radius, clearance=0.1).waypoints, float)
+              for r in sc.robots}
+
+    def ticker(until: Callable[[], bool], out: list[float]) -> None:
+        k, t0 = 1, time.perf_counter()
+        while not until():
+            target = t0 + k * period_s
+            time.sleep(max(0.0, target - time.perf_counter()))
+            out.append(time.perf_counter() - target)
+            k += 1
+
+    def dist(a: list[float]) -> dict[str, float]:
+        return {"p50_ms": round(float(np.percentile(a, 50)) * 1e3, 1),
+                "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 1), "max_ms": round(max(a) * 1e3, 1),
+                "ticks": len(a)}
+
+    alone: list[float] = []
+    end = time.perf_counter() + alone_s
+    ticker(lambda: time.perf_counter() >= end, alone)
+    beside: list[float] = []
+    done = threading.Event()
+    cpu: list[float] = []
+
+    def coordinate() -> None:
+        try:
+            co = Coordinator(sc.grid, float(d["robot_radius"].max()), TrafficParams())
+            c0 = time.thread_time()
+            for r in sc.robots:
+                co.set_goal(r.id, routes[r.id], t=0.0, max_speed=float(r.max_speed), radius=float(r.radius))
+            for tt in np.arange(0.1, float(t[-1]), 0.1):
+                k = int(np.searchsorted(t, tt))
+                co.update(float(tt), {rid: pos[k, q] for q, rid in enumerate(ids)})
+            cpu.append(time.thread_time() - c0)
+        finally:
+            done.set()
+
+    tk = threading.Thread(target=ticker, args=(done.is_set, beside), daemon=True)
+    w0 = time.perf_counter()
+    th = threading.Thread(target=coordinate, daemon=True)
+    tk.start()
+    th.start()
+    th.join()
+    tk.join()
+    return {"run": stem.name, "robots": len(ids), "run_s": round(float(t[-1]), 1),
+            "replay_wall_s": round(time.perf_counter() - w0, 2),
+            "replay_cpu_s": round(cpu[0], 2) if cpu else None,
+            "ticker_alone": dist(alone), "ticker_beside_coordinator": dist(beside), "load": _load()}
+
+
 # --------------------------------------------------------------------------- CLI
 
 _ONESHOT_COLS = ["instance", "run", "robots", "success", "arrived", "robot_contacts", "wall_contacts",
                  "makespan_s", "soc_s", "max_cmd_gap_s", "first_move_s", "missed_ticks", "ticks",
-                 "robot_tick_gap_max_s", "load_before", "load_after", "wall_s"]
+                 "tick_interval_p99_ms", "tick_p99_ms", "robot_tick_gap_max_s", "load_before", "load_after",
+                 "wall_s"]
 _LIFELONG_COLS = ["map", "run", "robots", "duration_s", "tasks_per_min", "tasks", "min_tasks",
                   "robot_contacts", "wall_contacts", "deadlocked", "stuck_not_waiting",
                   "longest_without_progress_s", "max_cmd_gap_s", "missed_ticks", "ticks", "load_before",
@@ -452,8 +598,28 @@ def main(argv: list[str] | None = None) -> int:
                    help="lifelong time with new goals [s] (default 120), then --lifelong-finish to finish")
     p.add_argument("--lifelong-finish", type=float, default=30.0, metavar="S", help="default 30 s")
     p.add_argument("--seed", type=int, default=0, help="seed of the lifelong tasks (default 0)")
+    p.add_argument("--save", type=Path, default=None, metavar="DIR",
+                   help="keep each one-shot live run in DIR: its log (.npz), scenario (.json, and its map) "
+                   "and the controller's log")
+    p.add_argument("--coordinator-replay", type=Path, default=None, metavar="RUN",
+                   help="only replay a run kept by --save (RUN: its path without .npz) through a Coordinator "
+                   "on a thread beside a 20 Hz ticker, and report how late the ticker wakes")
     add_json_argument(p)
     args = p.parse_args(argv)
+    if args.coordinator_replay is not None:
+        stem = args.coordinator_replay
+        stem = stem.with_suffix("") if stem.suffix == ".npz" else stem
+        if not stem.with_suffix(".npz").is_file() or not stem.with_suffix(".json").is_file():
+            print(f"lodestar bench traffic-live: --coordinator-replay: no {stem}.npz and .json (from --save)",
+                  file=sys.stderr)
+            return 2
+        got = coordinator_replay(stem)
+        text = (f"{got['run']}: {got['robots']} robots, {got['run_s']} s replayed in "
+                f"{got['replay_wall_s']} s ({got['replay_cpu_s']} s CPU); 20 Hz ticker lateness alone "
+                f"{got['ticker_alone']}, beside the coordinator {got['ticker_beside_coordinator']} "
+                f"(load {got['load']})")
+        emit({"benchmark": "traffic-live coordinator replay", **got}, text, args.json)
+        return 0
     known = _instances()
     names = [n.strip() for n in args.instances.split(",") if n.strip()]
     bad = [n for n in names if n not in known]
@@ -478,7 +644,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only in (None, "oneshot"):
         for n in names:
             try:
-                got = oneshot_live(n, sim=args.sim, say=say)
+                got = oneshot_live(n, sim=args.sim, say=say, save=args.save)
                 oneshot += got
                 for row in got:   # every row as soon as it is measured (a long run may be cut short)
                     say("row " + json.dumps(row, default=float))

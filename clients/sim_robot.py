@@ -4,9 +4,13 @@ A `SimFleet` integrates each robot's kinematics at its own rate from the
 latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 ``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
 model), publishes its pose with velocity, and stops a robot by itself when no
-command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules).
+command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules); with
+``stale_hold_s`` it brakes on its own once its last command is that old
+(`clients.command_filter.stale_scale`).
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
-message per tick (``lodestar/poses/{fleet}``). Optional Gaussian pose noise
+message per tick: one per owning controller worker
+(``lodestar/poses/{fleet}/[{group}/]{worker}``, `clients.owner_batches`) while the fleet follows owners and
+a worker is alive, else ``lodestar/poses/{fleet}``. Optional Gaussian pose noise
 and a fixed publication latency let tests exercise a less ideal robot.
 
 A robot follows only the commands of the controller worker that owns it
@@ -51,7 +55,8 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
-from clients.command_filter import ALIVE_WATCH, CommandFilter
+from clients.command_filter import ALIVE_WATCH, CommandFilter, stale_scale
+from clients.owner_batches import OwnerBatchPublisher
 from planning.kinematics import integrate
 
 __all__ = ["PER_ROBOT_KEYS_MAX", "SimFleet", "SimRobot", "robot_keys", "run_fleet_process"]
@@ -149,9 +154,16 @@ class SimFleet:
         Integration and publication rate [Hz].
     cmd_timeout : float, optional
         A robot with no command for this long [s] stops by itself.
+    stale_hold_s : float, optional
+        A robot drives its last command unchanged this long [s], then brakes along it at
+        `clients.command_filter.STALE_DECEL` (stopped by ``cmd_timeout`` at the latest); None (default):
+        it drives it unchanged until ``cmd_timeout``. `clients.command_filter.STALE_HOLD_S` is what the
+        failover benchmark's robots do.
     fleet : str, optional
-        With a fleet id, poses are batched on ``lodestar/poses/{fleet}``; else one
-        declared publisher per robot on ``lodestar/pose/{robot}``.
+        With a fleet id, poses are batched: one batch per owning worker (with
+        ``follow_owner`` and ``per_owner_batches``, `clients.owner_batches`), else
+        one on ``lodestar/poses/{fleet}``; without, one declared publisher per
+        robot on ``lodestar/pose/{robot}``.
     batched_replies : bool, optional
         With ``fleet``: ask the controller for one ``lodestar/cmds/{fleet}``
         message per tick instead of one command per robot.
@@ -170,6 +182,9 @@ class SimFleet:
         False: follow every command (the behaviour before sharded controllers).
     worker_group : str, optional
         The controllers' worker group (``""``: the default group).
+    per_owner_batches : bool, optional
+        With ``fleet`` and ``follow_owner``: each live worker gets only its own
+        robots' poses (default); False: one batch for all on ``lodestar/poses/{fleet}``.
 
     Notes
     -----
@@ -180,7 +195,8 @@ class SimFleet:
     def __init__(self, session: Any, robots: Sequence[SimRobot], *, rate_hz: float = 50.0,
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
                  pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
-                 follow_owner: bool = True, worker_group: str = "") -> None:
+                 follow_owner: bool = True, worker_group: str = "", per_owner_batches: bool = True,
+                 stale_hold_s: float | None = None) -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
         ids = [r.id for r in robots]
@@ -198,6 +214,7 @@ class SimFleet:
         self.index = {rid: n for n, rid in enumerate(ids)}
         self.rate_hz = float(rate_hz)
         self.cmd_timeout = float(cmd_timeout)
+        self.stale_hold_s = self.cmd_timeout if stale_hold_s is None else float(stale_hold_s)
         self.fleet = fleet
         self.batched_replies = bool(batched_replies and fleet)
         self.pose_noise = float(pose_noise)
@@ -219,7 +236,8 @@ class SimFleet:
         self.cmd_state: list[str | None] = [None] * n
         self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
         self.trajectory: list[tuple[float, np.ndarray]] = []        # (wall t, rows [x, y, yaw, vx, vy])
-        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state)
+        #: with ``record``: per robot, every command heard as (wall t, vx, vy, v, w, pose_t or NaN, state,
+        #: the sender's stamp t)
         self.command_log: list[list[tuple]] = [[] for _ in range(n)]
         self._rng = np.random.default_rng(seed)
         self._last_step: float | None = None
@@ -253,6 +271,9 @@ class SimFleet:
         self._alive_sub: Any = None
         self._pose_pubs: list[Any] = []
         self._poses_pub: Any = None
+        self._owner_pub: OwnerBatchPublisher | None = None
+        self._per_owner = bool(per_owner_batches and follow_owner and fleet)
+        self._group = worker_group
 
     # -- lifetime ---------------------------------------------------------------
 
@@ -260,7 +281,9 @@ class SimFleet:
         """Declare publishers and subscribers (no-op without a session)."""
         if self.session is None or self._subscribers:
             return self
-        if self.fleet is not None:
+        if self._per_owner:
+            self._owner_pub = OwnerBatchPublisher(self.session, self.fleet, self.ids, group=self._group)
+        elif self.fleet is not None:
             self._poses_pub = self.session.declare_publisher(P.poses_key(self.fleet))
             self._publishers.append(self._poses_pub)
         else:
@@ -283,6 +306,9 @@ class SimFleet:
             with contextlib.suppress(Exception):  # already closed with its session
                 ent.undeclare()
         self._subscribers, self._publishers, self._pose_pubs, self._poses_pub = [], [], [], None
+        if self._owner_pub is not None:
+            self._owner_pub.close()
+            self._owner_pub = None
         self._alive_sub = None
 
     def __enter__(self) -> SimFleet:
@@ -417,7 +443,7 @@ class SimFleet:
                     self._note_command(n, recv)
                     self._note_stamp(n, float(b.t))
                     if self.record:
-                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st))
+                        self.command_log[n].append((wall, vx, vy, v, w, float(b.pose_t[k]), st, float(b.t)))
             else:
                 rid = P.robot_from_key(key, P.CMD_PREFIX)
                 if rid not in self.index:
@@ -435,8 +461,8 @@ class SimFleet:
                 if c.pose_t is not None:
                     self.latencies[n].append(wall - c.pose_t)
                 if self.record:
-                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w,
-                                                math.nan if c.pose_t is None else c.pose_t, c.state))
+                    pose_t = math.nan if c.pose_t is None else c.pose_t
+                    self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w, pose_t, c.state, float(c.t)))
         except P.ProtocolError as exc:
             self._drops.drop("command", exc)
 
@@ -460,7 +486,10 @@ class SimFleet:
         self._last_step = t
         self._drain_inbox()
         cmd = self.commands.copy()
-        cmd[t - self.last_cmd > self.cmd_timeout] = 0.0
+        # no fresh command: hold it (for stale_hold_s, then brake on its own), stopped by cmd_timeout
+        speed = np.where(self.holonomic, np.hypot(cmd[:, 0], cmd[:, 1]), np.abs(cmd[:, 2]))
+        cmd *= stale_scale(speed, t - self.last_cmd, timeout_s=self.cmd_timeout,
+                           hold_s=self.stale_hold_s)[:, None]
         if dt > 0:
             self._integrate(cmd, dt)
         wall = time.time() if wall is None else wall
@@ -488,6 +517,10 @@ class SimFleet:
         self.positions, self.yaw, self.velocities = state.pos, state.yaw, state.vel
 
     def _publish(self, stamp: float, rows: np.ndarray) -> None:
+        if self._owner_pub is not None:
+            self._owner_pub.publish(stamp, rows, self.filter.workers, now=time.monotonic(),
+                                    reply="batched" if self.batched_replies else "per_robot")
+            return
         if self._poses_pub is not None:
             msg = P.BatchedPoses(stamp, self.ids, rows, "batched" if self.batched_replies else "per_robot")
             self._poses_pub.put(msg.encode())

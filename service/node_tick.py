@@ -9,6 +9,7 @@ change and every ``status_period_s``).
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import time
@@ -18,11 +19,13 @@ import numpy as np
 
 from clients import protocol as wire
 from planning.control.latency import predict_poses
+from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
+from service.node_peers import others_rows, own_rows, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -38,17 +41,21 @@ PEER_MARGIN_M = 1.0
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
           reach: float) -> tuple[list[str], np.ndarray]:
-    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses`` (a k-d tree)."""
+    """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
+
+    The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
+    the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    """
     if not ids or not poses:
         return [], rows[:0]
-    from scipy.spatial import cKDTree
-
-    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64)
-    d, _ = cKDTree(own).query(rows[:, :2], k=1, distance_upper_bound=reach)
-    keep = np.isfinite(d)
-    if keep.all():
+    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64).reshape(-1, 2)
+    ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
+                  np.full(len(own), -1, dtype=np.int64), None)
+    if len(ii) == 0:
+        return [], rows[:0]
+    k = np.unique(ii)
+    if len(k) == len(ids):
         return ids, rows
-    k = np.flatnonzero(keep)
     return [ids[i] for i in k.tolist()], rows[k]
 
 
@@ -64,6 +71,10 @@ class TickMixin:
         k = 0
         m = self._metrics
         beat = self._watchdog.beat if self._watchdog is not None else (lambda: None)
+        # the tick thread's own CPU [s] per tick beside `stats.tick_log` (start, CPU): a tick long on the
+        # wall clock but short in CPU waited for a core or the interpreter (bench/scale.py, docs/sharding.md)
+        cpu_log = self.tick_cpu_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
             now = time.monotonic()
@@ -87,6 +98,7 @@ class TickMixin:
             m.lateness.observe(late)
             beat()
             self._in_tick = True
+            c0 = cpu()
             try:
                 self._tick(now, period, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
@@ -94,8 +106,9 @@ class TickMixin:
                 m.errors.inc()
                 self._warn("tick", f"controller tick failed: {exc!r}")
                 log.debug("tick failure", exc_info=True)
+            c1 = cpu()
+            end = time.monotonic()  # before the intake thread is woken (it takes the interpreter at once)
             self._in_tick = False
-            end = time.monotonic()
             beat()
             dur = end - now
             self.stats.ticks += 1
@@ -109,6 +122,7 @@ class TickMixin:
                 self.stats.missed += 1
                 m.missed.inc()
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
+            cpu_log.append((now, c1 - c0))
             k += 1
             self._next_tick_at = t0 + k * period  # the intake thread polls fast just before it
 
@@ -146,8 +160,13 @@ class TickMixin:
                                                RobotState.NAVIGATING)
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
-        peer_ids, peer_rows = self._peer_robots()
+        delay = (min(float(self.stats.last_tick_s), dt) + o.command_delay_s) if o.predict_poses else 0.0
+        peer_ids, peer_rows = self._peer_robots(now, delay)  # aged as own robots are (service.node_peers)
+        # own robots not stepped (plan pending, failed) stay obstacles, as other workers' robots are
+        waiting = waiting_rows(robots, fresh_after, (planning, failed), now,
+                               delay if o.predict_poses else None)
         traffic = self.traffic
+        to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
@@ -165,9 +184,12 @@ class TickMixin:
                 continue
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)
-            if peer_ids or mc.peers:
+            w_ids, w_rows = waiting.get(mid, ((), None))
+            if peer_ids or mc.peers or w_ids:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
-                near_ids, near_rows = _near(poses, peer_ids, peer_rows, reach)
+                ids, rows = (peer_ids, peer_rows) if not w_ids else (
+                    [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
+                near_ids, near_rows = _near(poses, ids, rows, reach)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt)
@@ -184,7 +206,7 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:
-                submit_positions(traffic, mid, mc, now, poses, res)
+                to_traffic.append((mid, mc, poses, res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -203,6 +225,11 @@ class TickMixin:
         self._send_commands(out, t_wall, now)
         if self._shard.others():
             self._publish_peers(t_wall, fresh_after)
+        # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
+        # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
+        # at 500-1000 robots); its answer is applied at a later tick's start either way
+        for mid, mc, poses, res in to_traffic:
+            submit_positions(traffic, mid, mc, now, poses, res)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
@@ -283,41 +310,17 @@ class TickMixin:
             del out[rid]
         self.stats.handback_held += len(held)
 
-    def _peer_robots(self) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now.
-
-        A robot just taken over may still be in its old owner's last message (a killed worker's message
-        stays until ``track_ttl_s``).
-        """
-        robots = self._robots
-        ids: list[str] = []
-        arrays = []
-        for pids, rows, _ in self._peers.values():
-            keep = [k for k, i in enumerate(pids) if i not in robots]
-            if len(keep) < len(pids):
-                rows, pids = rows[keep], [pids[k] for k in keep]
-            arrays.append(rows)
-            ids.extend(pids)
-        if not ids:
-            return [], np.zeros((0, 5))
-        return ids, np.concatenate(arrays)
+    def _peer_robots(self, now: float | None = None, delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now; with
+        ``now``, advanced to it (+ ``delay_s``): `service.node_peers.others_rows`."""
+        return others_rows(self._peers, self._robots, now, delay_s)
 
     def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
-        """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`).
-
-        Each worker's controller takes the other workers' robots near its own as robots without a path
-        (position [m], velocity [m/s] as the robot reported it, radius [m]); one message per tick while
-        another worker of the group is alive.
-        """
-        ids, rows = [], []
-        for rid, r in self._robots.items():
-            p = r.pose
-            if p is None or r.pose_rx < fresh_after:
-                continue
-            ids.append(rid)
-            rows.append((p[0], p[1], p[3], p[4], r.radius))
-        payload = encode_peers(t_wall, ids, np.asarray(rows, dtype=np.float64).reshape(-1, 5))
-        self._publish(self._fleet_pubs, self._peers_key, payload)
+        """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
+        each position advanced to the moment of publishing (`service.node_peers.own_rows`); one message per
+        tick while another worker of the group is alive."""
+        ids, rows = own_rows(self._robots, fresh_after, time.monotonic())
+        self._publish(self._fleet_pubs, self._peers_key, encode_peers(t_wall, ids, rows))
 
     def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
         robots = self._robots
