@@ -52,9 +52,11 @@ simulator (`planning.traffic.sim`) and the node (`service.coordination`) run the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -417,14 +419,31 @@ def _dist_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
 def route_left(route: np.ndarray, pos: np.ndarray) -> float:
     """Length [m] of ``route`` (K, 2) [m] from the point on it nearest ``pos`` (2,) [m] to its end; the
     straight distance to its end for a route of one point, inf for an empty one."""
-    route = np.asarray(route, float).reshape(-1, 2)
+    route = np.ascontiguousarray(route, dtype=np.float64).reshape(-1, 2)
     if len(route) == 0:
         return float("inf")
-    if len(route) == 1:
-        return float(np.hypot(*(pos - route[0])))
-    a, e = route[:-1], np.diff(route, axis=0)
-    seg = np.hypot(*e.T)
-    f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(seg > 0, seg * seg, 1.0), 0.0, 1.0)
-    d = np.hypot(*(a + f[:, None] * e - pos).T)
-    j = int(np.argmin(d))
-    return float(seg[j] * (1.0 - f[j]) + seg[j + 1:].sum())
+    p = np.asarray(pos, dtype=np.float64)
+    return float(_route_left(route, float(p[0]), float(p[1])))
+
+
+@numba.njit(cache=True, nogil=True)
+def _route_left(route, px, py):  # pragma: no cover - compiled
+    """`route_left`'s kernel: the nearest point of the polyline, then the length from it to the end."""
+    k = route.shape[0]
+    if k == 1:
+        return math.hypot(px - route[0, 0], py - route[0, 1])
+    best, best_j, best_f = math.inf, 0, 0.0
+    for j in range(k - 1):
+        ax, ay = route[j, 0], route[j, 1]
+        ex, ey = route[j + 1, 0] - ax, route[j + 1, 1] - ay
+        ss = ex * ex + ey * ey
+        f = ((px - ax) * ex + (py - ay) * ey) / ss if ss > 0.0 else 0.0
+        f = min(max(f, 0.0), 1.0)
+        d = math.hypot(ax + f * ex - px, ay + f * ey - py)
+        if d < best:
+            best, best_j, best_f = d, j, f
+    left = math.hypot(route[best_j + 1, 0] - route[best_j, 0], route[best_j + 1, 1] - route[best_j, 1]) * (
+        1.0 - best_f)
+    for j in range(best_j + 1, k - 1):
+        left += math.hypot(route[j + 1, 0] - route[j, 0], route[j + 1, 1] - route[j, 1])
+    return left
