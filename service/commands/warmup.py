@@ -79,11 +79,13 @@ def warm_up_all(steps: int = 30) -> dict[str, float]:
 
 def _warm_traffic() -> None:
     """Fleet traffic's kernels on two rooms joined by a 0.9 m corridor: the rerouting search
-    (`planning.traffic.routing`) and the coordinator's route projection and passage labels."""
+    (`planning.traffic.routing`), the coordinator's route projection and passage labels, and the jam
+    rule's progress along a route (`planning.traffic.jams.route_left`)."""
     import numpy as np
 
     from planning.grid import OccupancyGrid
     from planning.traffic.coordinator import Coordinator
+    from planning.traffic.jams import route_left
     from planning.traffic.passages import passage_map
     from planning.traffic.routing import Router
 
@@ -99,6 +101,7 @@ def _warm_traffic() -> None:
     co = Coordinator(grid, 0.25)      # the coordinator's own kernels (route projection, passage labels)
     co.set_goal("a", [[2.0, 3.0], [14.0, 3.0]], t=0.0, max_speed=0.5)
     co.update(0.1, {"a": np.array([2.1, 3.0])})
+    route_left(np.array([[2.0, 3.0], [14.0, 3.0]]), np.array([2.1, 3.0]))
 
 
 def _run(args: argparse.Namespace) -> int:
