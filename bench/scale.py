@@ -79,7 +79,7 @@ def _router_proc(endpoint: str, out: Any, stop: Any, nice: int | None = None) ->
         out.put(("router", {"cpu": cpu.stop()}))
 
 
-class ThreadCpu:
+class ThreadCpu(CpuSampler):
     """CPU [s] of each of this process's threads, sampled against the monotonic clock every ``every`` s.
 
     Python threads are named by their ``threading`` name (``lodestar-node-tick``, ``-intake``, ``-planner``,
@@ -88,12 +88,8 @@ class ThreadCpu:
     """
 
     def __init__(self, every: float = 0.25) -> None:
-        self.samples: list[tuple[float, dict[str, float]]] = []
-        self._stop = threading.Event()
-        self._every = every
         self._hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-        self._thread = threading.Thread(target=self._run, name="bench-thread-cpu", daemon=True)
-        self._thread.start()
+        super().__init__(every)
 
     def sample(self) -> dict[str, float]:
         names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
@@ -111,18 +107,6 @@ class ThreadCpu:
             name = names.get(int(tid), "zenoh")
             row[name] = row.get(name, 0.0) + (int(f[11]) + int(f[12])) / self._hz
         return row
-
-    def _run(self) -> None:
-        while True:
-            self.samples.append((time.monotonic(), self.sample()))
-            if self._stop.wait(self._every):
-                self.samples.append((time.monotonic(), self.sample()))
-                return
-
-    def stop(self) -> list[tuple[float, dict[str, float]]]:
-        self._stop.set()
-        self._thread.join(2)
-        return list(self.samples)
 
 
 def thread_cpu_in(samples: list[tuple[float, dict[str, float]]], t0: float, t1: float) -> dict[str, float]:
@@ -151,12 +135,8 @@ def _box_busy() -> float:
 class BoxCpu(CpuSampler):
     """The machine's busy CPU [s] (all processes) sampled like `CpuSampler` (this process's)."""
 
-    def _run(self) -> None:
-        while True:
-            self.samples.append((time.monotonic(), _box_busy()))
-            if self._stop.wait(self._every):
-                self.samples.append((time.monotonic(), _box_busy()))
-                return
+    def sample(self) -> float:
+        return _box_busy()
 
 
 def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,

@@ -73,23 +73,30 @@ def _layout(n: int) -> tuple[np.ndarray, int, int]:
 
 
 class CpuSampler:
-    """This process's CPU time [s] sampled against the monotonic clock every ``every`` s (a thread)."""
+    """This process's CPU time [s] sampled against the monotonic clock every ``every`` s (a thread).
+
+    Subclasses sample something else by overriding `sample` (`bench.scale.ThreadCpu`, `bench.scale.BoxCpu`).
+    """
 
     def __init__(self, every: float = 0.25) -> None:
-        self.samples: list[tuple[float, float]] = []
+        self.samples: list[tuple[float, Any]] = []
         self._stop = threading.Event()
         self._every = every
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread = threading.Thread(target=self._run, name="bench-cpu-sampler", daemon=True)
         self._thread.start()
+
+    def sample(self) -> Any:
+        """One sample: this process's CPU time [s]."""
+        return time.process_time()
 
     def _run(self) -> None:
         while True:
-            self.samples.append((time.monotonic(), time.process_time()))
+            self.samples.append((time.monotonic(), self.sample()))
             if self._stop.wait(self._every):
-                self.samples.append((time.monotonic(), time.process_time()))
+                self.samples.append((time.monotonic(), self.sample()))
                 return
 
-    def stop(self) -> list[tuple[float, float]]:
+    def stop(self) -> list[tuple[float, Any]]:
         self._stop.set()
         self._thread.join(2)
         return list(self.samples)
