@@ -44,12 +44,18 @@ def least_gap(late_ticks: int, budget: bool, steps: int = 200) -> float:
     return least
 
 
-@pytest.mark.parametrize("late_ticks", [1, 2, 3])  # 50-150 ms: what the node sees live (docs/safety.md)
+@pytest.mark.parametrize("late_ticks", [4, 6])  # 0.2 and 0.3 s: a loaded node (docs/safety.md)
 def test_a_command_on_an_old_pose_stops_short_of_the_corner_when_its_age_is_budgeted(late_ticks):
-    # one tick of hold from an old pose: into the wall (13-470 mm with the rule that ignored the age)
+    # one tick of hold from an old pose: into the wall (0.12 and 0.49 m with the rule that ignored the age)
     assert least_gap(late_ticks, budget=False) < 0.0
     # it settles at the wall gap, touching neither wall
     assert least_gap(late_ticks, budget=True) == pytest.approx(ControllerParams().safety_gap_walls, abs=0.01)
+
+
+def test_a_shorter_lag_keeps_the_whole_gap_only_with_the_age():
+    gap = ControllerParams().safety_gap_walls
+    assert least_gap(3, budget=False) < gap - 0.025  # 0.15 s: 29 mm into the gap without it
+    assert least_gap(3, budget=True) == pytest.approx(gap, abs=0.003)
 
 
 def test_no_age_is_the_simulators_rule_bit_for_bit():
