@@ -19,7 +19,7 @@ law the node runs), at exactly the live instants:
 * every controller tick that reached a robot is recomputed at its live
   stamp, from the *replayed* pose at the live ``pose_t`` it answered and the
   obstacle positions the publisher had sent by then, with the path the node
-  had published by then;
+  had published by then and the pose's age as the node's wall rule counts it;
 * its command takes effect at the robot tick at which the live command
   arrived.
 
@@ -56,7 +56,7 @@ _NO_STEP = frozenset({RobotState.STALE, RobotState.PLANNING, RobotState.FAILED})
 
 def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any], obst_out: Mapping[str, Any],
                  t_go: float, path_msgs: Mapping[str, Sequence[bytes]], *, cmd_timeout: float,
-                 first: int) -> tuple[np.ndarray, np.ndarray]:
+                 first: int, command_delay_s: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
     """Robot positions of the live run re-simulated under its own measured schedule.
 
     Parameters
@@ -80,6 +80,12 @@ def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any],
         The robots' command timeout [s] (a robot without a fresh command stops after it).
     first : int
         Index of the first robot tick of the run (the one just before "go").
+    command_delay_s : float
+        The node's ``NodeOptions.command_delay_s`` [s] (its default): with the tick's stamp, the pose's
+        stamp and the command's arrival it gives each recomputed step the pose age the node's wall rule
+        used (`planning.control.batch.RobotBatch.pose_age`: from the pose's receipt until the command
+        acts, here the tick's start minus the pose's stamp, plus the tick's compute and hop up to a
+        period, plus this delay).
 
     Returns
     -------
@@ -133,12 +139,14 @@ def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any],
         while j < len(order) and all(p in replayed for _, _, p, _ in ticks[order[j]]):
             stamp = order[j]
             poses = {ids[q]: replayed[p][q] for _, q, p, held in ticks[stamp] if held is None}
+            ages = {ids[q]: max(stamp - p, 0.0) + min(max(wall - stamp, 0.0), dt_ctrl) + command_delay_s
+                    for wall, q, p, held in ticks[stamp] if held is None}
             cmd = {}
             if poses:
                 for rid in poses:
                     _set_path(ctrl, rid, paths.get(rid, []), stamp, current_path)
                 seen_by = max(stamp, *(p for _, _, p, _ in ticks[stamp]))
-                res = ctrl.step(stamp - t_go, poses, _tracks_at(*obstacles, seen_by), dt_ctrl)
+                res = ctrl.step(stamp - t_go, poses, _tracks_at(*obstacles, seen_by), dt_ctrl, pose_age=ages)
                 cmd = {rid: np.concatenate([res.cmd_xy[i], res.cmd_vw[i]]) for i, rid in enumerate(res.ids)}
             pending.extend((wall, q, cmd[ids[q]] if held is None else held)
                            for wall, q, _, held in ticks[stamp])
