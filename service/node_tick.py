@@ -160,7 +160,7 @@ class TickMixin:
                                                RobotState.NAVIGATING)
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
-        delay = (min(float(self.stats.last_tick_s), dt) + o.command_delay_s) if o.predict_poses else 0.0
+        delay = self._delivery_s() if o.predict_poses else 0.0
         peer_ids, peer_rows = self._peer_robots(now, delay)  # aged as own robots are (service.node_peers)
         # own robots not stepped (plan pending, failed) stay obstacles, as other workers' robots are
         waiting = waiting_rows(robots, fresh_after, (planning, failed), now,
