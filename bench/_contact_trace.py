@@ -166,9 +166,15 @@ def summary(traces: list[dict[str, Any]]) -> dict[str, Any]:
     return {"contacts": len(traces), "different_workers": sum(
         len(set(t["workers"].values())) > 1 for t in traces), "each": out}
 
+def _r(x: float) -> float | None:
+    return round(float(x), 3) if np.isfinite(x) else None
+
+
 def wall_traces(fleet: Any, *, before_s: float = 1.0) -> list[dict[str, Any]]:
     """One trace per wall contact: the robot's steps in the ``before_s`` s before it (``dt``, position,
-    velocity, the command it applied and that command's age [s]: how long it had been coasting on it)."""
+    velocity, the command it applied and that command's age [s]: how long it had been coasting on it; with the
+    horizon rule, ``pose_age_s``: how old the pose it answered was when it arrived, ``hold_left_s``: how long
+    it was still to be held unchanged, negative once the robot brakes on its own)."""
     tr = fleet.trace or []
     if not tr:
         return []
@@ -182,7 +188,9 @@ def wall_traces(fleet: Any, *, before_s: float = 1.0) -> list[dict[str, Any]]:
         k1 = int(np.searchsorted(times, tc, side="right"))
         k0 = int(np.searchsorted(times, tc - before_s))
         rows = [{"dt": round(float(times[k] - tc), 3), "pos": np.round(tr[k][1][i], 3).tolist(),
-                 "vel": np.round(tr[k][2][i], 2).tolist(), "cmd_age_s": round(float(tr[k][4][i]), 3)}
+                 "vel": np.round(tr[k][2][i], 2).tolist(), "cmd_age_s": round(float(tr[k][4][i]), 3),
+                 **({"pose_age_s": _r(tr[k][5][i]), "hold_left_s": _r(tr[k][6][i])}
+                    if len(tr[k]) > 6 else {})}
                 for k in range(k0, k1)]
         out.append({"t": round(float(tc - fleet.t0), 3), "robot": rid, "worker": fleet.records[rid].current,
                     "max_cmd_age_s": max((r["cmd_age_s"] for r in rows), default=None), "rows": rows})

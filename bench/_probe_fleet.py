@@ -4,9 +4,10 @@
 publishes its pose on ``lodestar/pose/{robot}``, follows only commands from the worker that owns it under
 the live membership (``lodestar/alive/controller/[{group}/]*`` watched with history, `clients.ownership`:
 the rule the workers use), re-sends its goal whenever the membership changes, and stops when it has no
-fresh command (holding its last one `clients.command_filter.STALE_HOLD_S`, then braking on its own:
-`clients.command_filter.stale_scale`). Every command *heard* is recorded (arrival on the fleet's
-monotonic clock [s], worker id), so the figures do not depend on the filter:
+fresh command (holding its last one until its validity horizon, ``pose_t + hold_s``, or
+`clients.command_filter.STALE_HOLD_S` after its arrival for a command without one, then braking on its own:
+`clients.command_filter.command_hold`, `clients.command_filter.stale_scale`). Every command *heard* is
+recorded (arrival on the fleet's monotonic clock [s], worker id), so the figures do not depend on the filter:
 
 - ``first_command_s``: goal sent to first followed command [s];
 - ``max_cmd_gap_s``: longest gap between followed commands after the first, until the robot arrived [s];
@@ -35,7 +36,7 @@ import zenoh
 
 from clients import ownership
 from clients import protocol as wire
-from clients.command_filter import stale_scale
+from clients.command_filter import command_hold, stale_scale
 from clients.zenoh_config import make_config
 from planning.kinematics import integrate
 from service.sharding import parse_alive_key, watch_key
@@ -208,10 +209,14 @@ class ProbeFleet:
         self._stop = threading.Event()
         self.events: list[tuple[float, str]] = []
         self.t0 = math.nan
-        #: with ``trace``: one row per step, ``(t, pos, vel, cmd applied, age of the last followed command)``
-        #: (fleet clock [s], arrays of N x 2 / N): the ground truth beside a recording of the wire
-        self.trace: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = \
-            [] if trace else None
+        #: with ``trace``: one row per step, ``(t, pos, vel, cmd applied, age of the last followed command,
+        #: age at its arrival of the pose it answered, its hold left at this step)`` (fleet clock [s],
+        #: arrays of N x 2 / N): the ground truth beside a recording of the wire
+        self.trace: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                               np.ndarray]] | None = [] if trace else None
+        #: followed commands whose horizon had passed on arrival / all followed, and the steps braked on a
+        #: passed horizon while no newer command had come (the robot-side rule at work)
+        self.horizon_stats = {"late_on_arrival": 0, "followed": 0, "braked_steps": 0, "with_horizon": 0}
 
     def live_workers(self) -> frozenset[str]:
         with self._lock:
@@ -268,6 +273,10 @@ class ProbeFleet:
             last_cmd = np.zeros((n, 2))
             backlog: list[tuple[float, str, bytes]] = []  # commands heard, not yet due (see ``ts`` below)
             last_at = np.full(n, -math.inf)
+            hold = np.full(n, math.inf)   # per robot: how long after last_at its command is held [s]
+            decel = np.ones(n)            # ... and braked at after that [m/s^2] (`command_hold`)
+            pose_age = np.full(n, math.nan)  # age at arrival of the pose the last command answered [s]
+            stamp_ts: dict[float, float] = {}  # pose stamp (wall clock) -> its step (fleet clock)
             reached = np.zeros(n, bool)
             in_contact: set[tuple[int, int]] = set()
             wall_touch = np.zeros(n, bool)
@@ -323,6 +332,17 @@ class ProbeFleet:
                     rec.followed.append(at)
                     last_cmd[j] = (c.vx, c.vy)
                     last_at[j] = at
+                    # its validity horizon on the robot's clock, from the step that sent the pose it answers
+                    sent = stamp_ts.get(c.pose_t, math.nan) if c.pose_t is not None else math.nan
+                    h, dcl = command_hold(at, sent, math.nan if c.hold_s is None else c.hold_s,
+                                          math.nan if c.brake is None else c.brake)
+                    hold[j], decel[j] = float(h), float(dcl)
+                    pose_age[j] = at - sent
+                    st = self.horizon_stats
+                    st["followed"] += 1
+                    if c.hold_s is not None and sent == sent:
+                        st["with_horizon"] += 1
+                        st["late_on_arrival"] += int(h < 0.0)
                     if c.state == "reached" and not reached[j]:
                         reached[j] = True
                         rec.reached_at = at
@@ -330,12 +350,18 @@ class ProbeFleet:
                         rec.failed = "failed"
                 now = time.monotonic()
                 # no fresh command: hold it briefly, then brake, stopped by cmd_timeout (as clients.sim_robot)
-                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), ts - last_at,
-                                             timeout_s=self.cmd_timeout)[:, None]
+                age = ts - last_at
+                cmd = last_cmd * stale_scale(np.hypot(*last_cmd.T), age, timeout_s=self.cmd_timeout,
+                                             hold_s=hold, decel=decel)[:, None]
+                self.horizon_stats["braked_steps"] += int(np.count_nonzero(
+                    (age > hold) & (age <= self.cmd_timeout) & (np.hypot(*last_cmd.T) > 0.0)))
                 st = integrate(self.pos, np.zeros(n), self.vel, cmd, period, max_speed=self.max_speed)
                 self.pos, self.vel = st[0], st[2]
                 if self.trace is not None:
-                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), ts - last_at))
+                    with np.errstate(invalid="ignore"):  # inf - inf: never commanded
+                        left = hold - age
+                    self.trace.append((now, self.pos.copy(), self.vel.copy(), cmd.copy(), age,
+                                       pose_age.copy(), left))
                 # arrival also by distance (the status may say "reached" only a tick later)
                 close = np.hypot(*(self.pos - self.goals).T) < self.goal_tol
                 for j in np.flatnonzero(close & ~reached & (np.hypot(*self.vel.T) < 0.05)):
@@ -350,6 +376,9 @@ class ProbeFleet:
                                             f"{self.pos[j, 0]:.2f},{self.pos[j, 1]:.2f}"))
                     wall_touch |= touch
                 tw = time.time()
+                stamp_ts[tw] = ts
+                if len(stamp_ts) > 4 * self.rate_hz:  # the last few seconds of stamps are plenty
+                    del stamp_ts[next(iter(stamp_ts))]
                 for j in range(n):
                     p, v = self.pos[j], self.vel[j]
                     pubs[j].put(wire.encode_pose(tw, p[0], p[1], 0.0, v[0], v[1]))

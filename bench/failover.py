@@ -18,7 +18,11 @@ Faults, one run each, at ``--fault-at`` seconds after the goals:
 - ``hang``: SIGSTOP one worker, SIGCONT it ``--hang-for`` seconds later (its token vanishes after the lease;
   when it wakes it must not fight the new owners);
 - ``router``: SIGKILL the router, start it again on the same port ``--router-down`` seconds later; the
-  workers and the fleet are clients nobody restarts (they reconnect, `clients.zenoh_config.RECONNECT`).
+  workers and the fleet are clients nobody restarts (they reconnect, `clients.zenoh_config.RECONNECT`);
+- ``stall``: a starved worker, made on purpose: SIGSTOP one worker for ``--stall-for`` seconds (well under
+  the lease: nobody takes its robots over), ``--stalls`` times, every ``--stall-every`` seconds. Its robots
+  hear nothing meanwhile, and the commands of a tick the stop caught midway arrive that much late: what a
+  worker on a box at load 8-18 did now and then (docs/sharding.md "Crossing crowds"), on any box.
 
 Reported per fault: robots arrived, robot-robot and wall collisions (each with its time and the robots'
 workers, ``contacts``), ``max_cmd_gap_s`` (longest gap between followed commands of any robot, goal <= 0.5 s
@@ -158,21 +162,24 @@ class Router(Child):
                           str(lease), "--duration", "3600"], "lodestar router ")
 
 
-FAULTS = ("kill", "hang", "router", "none", "both")
+FAULTS = ("kill", "hang", "router", "none", "both", "stall")
 
 
 def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float = 3.0,
               hang_for: float = 3.0, router_down: float = 1.0, duration: float = 60.0, rate: float = 20.0,
               lease: float = 1.0, max_speed: float = 1.0, routes: str = "lanes", seed: int = 0,
               spawn_timeout: float = 90.0, tmp: Path | None = None, trace: bool = False,
-              worker_args: list[str] | None = None) -> dict[str, Any]:
+              worker_args: list[str] | None = None, stall_for: float = 0.4, stall_every: float = 1.5,
+              stalls: int = 10) -> dict[str, Any]:
     """One fleet run with ``fault``; returns the figures.
 
     ``fault``: "kill" or "hang" (on worker w0), "router" (the router, a ``lodestar router`` process, killed
     with SIGKILL and started again on the same port ``router_down`` s later), "none", or "both" (three
     workers at least: w0 killed at ``fault_at``, w1 hung 1.5 s later and woken ``hang_for`` after that; one
-    fleet run for both faults). ``routes``: "lanes" (east- and westbound lanes) or "cross" (random goals on
-    a warehouse floor, so robots of different workers meet; seeded by ``seed``). ``trace``: record the wire
+    fleet run for both faults), or "stall" (w0 stopped ``stall_for`` s, ``stalls`` times, one every
+    ``stall_every`` s from ``fault_at``: a starved worker). ``routes``: "lanes" (east- and westbound lanes)
+    or "cross" (random goals on a warehouse floor, so robots of different workers meet; seeded by
+    ``seed``). ``trace``: record the wire
     (`bench._contact_trace`) and return, under ``traces``, each robot-robot contact's last second step by
     step (what each worker believed about the other robot, how old and how wrong, the commands).
     ``worker_args``: extra ``lodestar controller`` flags (e.g. ``["--predict-poses"]``).
@@ -257,6 +264,11 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
                 schedule.append((hang_at + hang_for, wake))
             if fault == "router":
                 schedule.append((fault_at + router_down, restart_router))
+            if fault == "stall":  # a starved worker: short stops, each well under the lease
+                for k in range(stalls):
+                    at = fault_at + k * stall_every
+                    schedule += [(at, lambda: victim.signal(signal.SIGSTOP)),
+                                 (at + stall_for, lambda: victim.signal(signal.SIGCONT))]
             # on the warehouse, half a cell of footprint margin (`ProbeFleet`): aisles pass shelves closely
             margin = 0.5 * grid.resolution if routes == "cross" else 0.0
             fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease,
@@ -276,6 +288,8 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     before = ProbeFleetWindow(res, -math.inf, t_fault)
     out.update({
         "fault": fault, "routes": routes, "workers": workers, "rate_hz": rate, "lease_s": lease,
+        **({"stall_for_s": stall_for, "stall_every_s": stall_every, "stalls": stalls}
+           if fault == "stall" else {}),
         "worker_args": worker_args or [],
         "victim_robots": len(owned),
         "max_cmd_gap_before_fault_s": round(before.max_gap(), 3),
@@ -283,6 +297,8 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         not in ("none", "router") else None,
         "taken_over": sum(len(r.workers) > 1 for r in res.robots.values()),
         "worker_exit_codes": codes,
+        # the robots' validity-horizon rule at work (`clients.command_filter.command_hold`)
+        "horizon": dict(fleet.horizon_stats),
         # every contact, seconds after the (first) fault: robot(last worker it followed)
         "contacts": [(round(t - (t_fault if math.isfinite(t_fault) else res_t0), 2), what)
                      for t, what in res.events if what.startswith(("contact:", "wall:"))],
@@ -388,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--faults", default="kill,hang,router",
-                   help="comma-separated: kill, hang, router, both, none")
+                   help="comma-separated: kill, hang, router, both, none, stall")
     p.add_argument("--routes", default="lanes",
                    help="comma-separated: lanes (east- and westbound lanes), cross (random goals on the "
                    "warehouse: robots of different workers meet); every fault runs with every one")
@@ -397,6 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hang-for", type=float, default=3.0, metavar="S")
     p.add_argument("--router-down", type=float, default=1.0, metavar="S",
                    help="seconds between killing the router and starting it again")
+    p.add_argument("--stall-for", type=float, default=0.4, metavar="S",
+                   help="stall: how long each stop of the worker lasts (under the lease)")
+    p.add_argument("--stall-every", type=float, default=1.5, metavar="S", help="stall: one stop every S s")
+    p.add_argument("--stalls", type=int, default=10, help="stall: how many stops")
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="longest fleet run")
     p.add_argument("--rate", type=float, default=20.0, metavar="HZ")
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
@@ -423,6 +443,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.router_down < 0 or args.duration <= 0:
         print("lodestar bench failover: --router-down must be >= 0 and --duration > 0", file=sys.stderr)
         return 2
+    if not (0 < args.stall_for < args.lease and args.stall_every > args.stall_for and args.stalls >= 1):
+        print("lodestar bench failover: --stall-for must be in (0, --lease), --stall-every > --stall-for and "
+              "--stalls >= 1", file=sys.stderr)
+        return 2
     load_before = os.getloadavg()[0]
     rows = []
     for rt in routes:
@@ -430,7 +454,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
                                   hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
                                   lease=args.lease, routes=rt, seed=args.seed, duration=args.duration,
-                                  trace=args.trace,
+                                  trace=args.trace, stall_for=args.stall_for, stall_every=args.stall_every,
+                                  stalls=args.stalls,
                                   worker_args=["--predict-poses"] if args.predict_poses else None))
             r = rows[-1]
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")

@@ -34,17 +34,31 @@ workers that keep commanding make a stretch that grows by two commands per tick.
 Pure Python (the Zenoh liveliness sample is read through ``key_expr`` and
 ``kind`` only); thread-safe, because liveliness callbacks run on Zenoh's thread.
 
-What a robot does when no command comes (`stale_scale`, the simulated robots'
-cmd_vel timeout, `clients.sim_robot` and `bench._probe_fleet`): it keeps its
-last command for `STALE_HOLD_S`, then brakes on its own at `STALE_DECEL` along
-it, and has stopped by ``cmd_timeout``. The controller's wall rule counts on a
-command held for about a tick and then braking (`planning.safety.wall_speed`);
-a robot that coasts at full speed on its last command until the timeout, as
-these robots did, runs up to ``cmd_timeout x speed`` (0.5 m at 1 m/s) past
-what the controller planned for whenever commands pause (a failover, a router
-restart, a starved worker). Real bases behave alike (e.g. ROS 2 Nav2's
-velocity smoother ramps to zero at its deceleration limits after its
-``velocity_timeout``).
+What a robot does when no command comes (`stale_scale` with `command_hold`, the
+simulated robots' cmd_vel timeout, `clients.sim_robot` and `bench._probe_fleet`):
+it keeps its last command unchanged for a while, then brakes on its own along it,
+and has stopped by ``cmd_timeout``. How long, and how hard:
+
+- a command that carries its **validity horizon** (`clients.protocol.Command`
+  ``hold_s`` and ``brake``, from the controller's safety layer,
+  `planning.safety.command_horizon`) is driven unchanged until ``pose_t + hold_s``
+  on the robot's own clock (``pose_t``: the stamp of the pose it answers, which
+  the robot itself wrote, so no clock sync), then braked at
+  ``max(brake, STALE_DECEL)``: the time in force and the deceleration the wall
+  rule counted on when it bounded the command (`planning.safety.wall_speed`).
+  A command that arrives after its horizon (computed before a worker stalled,
+  sent after) is braked from the moment it arrives, as far as the time since
+  the horizon says;
+- a command without one (an older controller) is held `STALE_HOLD_S` after its
+  arrival (``SimFleet``: its ``stale_hold_s``), then braked at `STALE_DECEL`, as
+  before the horizon existed.
+
+A robot that coasts at full speed on its last command until the timeout runs up
+to ``cmd_timeout x speed`` (0.5 m at 1 m/s) past what the controller planned for
+whenever commands pause (a failover, a router restart, a starved worker). Real
+bases behave alike (ROS 2 Nav2's velocity smoother ramps to zero at its
+deceleration limits after its ``velocity_timeout``; a base's cmd_vel timeout),
+except that here the controller says, per command, how long it is safe.
 
 Examples
 --------
@@ -74,8 +88,8 @@ from clients import ownership
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
 from clients.ownership import parse_alive_key
 
-__all__ = ["ALIVE_WATCH", "REJECT_REASONS", "STALE_DECEL", "STALE_HOLD_S", "CommandFilter", "parse_alive_key",
-           "stale_scale"]
+__all__ = ["ALIVE_WATCH", "REJECT_REASONS", "STALE_DECEL", "STALE_HOLD_S", "CommandFilter", "command_hold",
+           "parse_alive_key", "stale_scale"]
 
 #: The liveliness key expression robots watch (every worker, every group).
 ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
@@ -87,23 +101,62 @@ STALE_HOLD_S = 0.15
 STALE_DECEL = 1.0
 
 
-def stale_scale(speed: np.ndarray, age_s: np.ndarray, *, timeout_s: float, hold_s: float = STALE_HOLD_S,
-                decel: float = STALE_DECEL) -> np.ndarray:
+def stale_scale(speed: np.ndarray, age_s: np.ndarray, *, timeout_s: float,
+                hold_s: np.ndarray | float = STALE_HOLD_S,
+                decel: np.ndarray | float = STALE_DECEL) -> np.ndarray:
     """Factor in [0, 1] on each robot's last command (N,) when that command is ``age_s`` old [s].
 
-    1 while ``age_s <= hold_s``; then the command's ``speed`` [m/s] less ``decel * (age_s - hold_s)``, as a
-    share of ``speed``; 0 from ``timeout_s`` on (and for commands never received: ``age_s`` inf). Multiply
-    the whole command row by it (a differential-drive ``(v, w)`` keeps its curvature).
+    ``age_s`` counts from the command's arrival. 1 while ``age_s <= hold_s``; then the command's ``speed``
+    [m/s] less ``decel * (age_s - hold_s)`` [m/s^2], as a share of ``speed``; 0 from ``timeout_s`` on (and
+    for commands never received: ``age_s`` inf). ``hold_s`` and ``decel`` are scalars or one per robot
+    (`command_hold`); a negative ``hold_s`` (a command that arrived after its horizon) brakes it from its
+    arrival as if braking had begun ``-hold_s`` before. Multiply the whole command row by it (a
+    differential-drive ``(v, w)`` keeps its curvature).
 
     >>> stale_scale(np.array([1.0, 1.0, 1.0, 1.0]), np.array([0.05, 0.25, 0.6, np.inf]), timeout_s=0.5)
     array([1. , 0.9, 0. , 0. ])
+    >>> stale_scale(np.array([1.0]), np.array([0.0]), timeout_s=0.5, hold_s=np.array([-0.2]))  # late
+    array([0.8])
     """
     speed = np.abs(np.asarray(speed, dtype=np.float64))
     age = np.asarray(age_s, dtype=np.float64)
-    left = np.maximum(speed - decel * np.maximum(age - hold_s, 0.0), 0.0)
+    hold = np.asarray(hold_s, dtype=np.float64)
+    with np.errstate(invalid="ignore"):  # inf - inf: never commanded (0 below)
+        over = np.nan_to_num(np.maximum(age - hold, 0.0), nan=np.inf)
+    left = np.maximum(speed - np.asarray(decel, dtype=np.float64) * over, 0.0)
     scale = np.where(speed > 0.0, left / np.maximum(speed, 1e-12), 0.0)
-    scale = np.where(age <= hold_s, 1.0, scale)
+    scale = np.where(age <= hold, 1.0, scale)
     return np.where(np.isfinite(age) & (age <= timeout_s), scale, 0.0)
+
+
+def command_hold(received: np.ndarray | float, pose_t: np.ndarray | float, hold_s: np.ndarray | float,
+                 brake: np.ndarray | float, *, default_hold_s: float = STALE_HOLD_S,
+                 decel: float = STALE_DECEL) -> tuple[np.ndarray, np.ndarray]:
+    """How long after its arrival a robot drives each command unchanged [s], and how hard it brakes then.
+
+    The robot side of the controller's validity horizon (`planning.safety.command_horizon`, carried by
+    `clients.protocol.Command` as ``hold_s`` / ``brake``): a command answering the pose stamped ``pose_t``
+    is safe unchanged until ``pose_t + hold_s``; after that the safety layer counted on braking at
+    ``brake`` [m/s^2]. ``received`` and ``pose_t`` are on the robot's own clock (it stamped the pose) [s].
+
+    Returns ``(hold, decel)`` for `stale_scale`: ``hold = pose_t + hold_s - received`` (negative for a
+    command that arrived after its horizon) and ``max(brake, decel)`` (the robot brakes at least as hard
+    as the rule assumed, and at its own rate where that is harder); where ``hold_s``, ``brake`` or
+    ``pose_t`` is NaN (an older controller: no horizon), ``default_hold_s`` after arrival and ``decel``,
+    as before the horizon existed.
+
+    >>> command_hold(10.10, 10.0, 0.125, 0.26)    # arrived 0.1 s after its pose: 25 ms left, then 1 m/s^2
+    (array(0.025), array(1.))
+    >>> command_hold(10.10, float("nan"), float("nan"), float("nan"))   # no horizon: as before
+    (array(0.15), array(1.))
+    """
+    rx = np.asarray(received, dtype=np.float64)
+    pt = np.asarray(pose_t, dtype=np.float64)
+    hs = np.asarray(hold_s, dtype=np.float64)
+    br = np.asarray(brake, dtype=np.float64)
+    has = np.isfinite(pt) & np.isfinite(hs) & np.isfinite(br)
+    hold = np.where(has, pt + np.where(has, hs, 0.0) - rx, float(default_hold_s))
+    return hold, np.where(has, np.maximum(np.where(has, br, 0.0), float(decel)), float(decel))
 
 
 #: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].

@@ -4,9 +4,11 @@ A `SimFleet` integrates each robot's kinematics at its own rate from the
 latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 ``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
 model), publishes its pose with velocity, and stops a robot by itself when no
-command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules); with
-``stale_hold_s`` it brakes on its own once its last command is that old
-(`clients.command_filter.stale_scale`).
+command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules). A command that
+carries its validity horizon (`clients.protocol.Command` ``hold_s``, ``brake``: the controller's safety
+layer says how long it is safe) is driven unchanged until ``pose_t + hold_s`` on the fleet's clock, then
+braked along it (`clients.command_filter.command_hold`, `clients.command_filter.stale_scale`); one without
+is held ``stale_hold_s`` after its arrival (default: until ``cmd_timeout``), as before.
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
 message per tick: one per owning controller worker
 (``lodestar/poses/{fleet}/[{group}/]{worker}``, `clients.owner_batches`) while the fleet follows owners and
@@ -55,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
-from clients.command_filter import ALIVE_WATCH, CommandFilter, stale_scale
+from clients.command_filter import ALIVE_WATCH, STALE_DECEL, CommandFilter, command_hold, stale_scale
 from clients.owner_batches import OwnerBatchPublisher
 from planning.kinematics import integrate
 
@@ -155,10 +157,13 @@ class SimFleet:
     cmd_timeout : float, optional
         A robot with no command for this long [s] stops by itself.
     stale_hold_s : float, optional
-        A robot drives its last command unchanged this long [s], then brakes along it at
-        `clients.command_filter.STALE_DECEL` (stopped by ``cmd_timeout`` at the latest); None (default):
-        it drives it unchanged until ``cmd_timeout``. `clients.command_filter.STALE_HOLD_S` is what the
-        failover benchmark's robots do.
+        For commands without a validity horizon (older controllers): a robot drives its last command
+        unchanged this long [s], then brakes along it at `clients.command_filter.STALE_DECEL` (stopped by
+        ``cmd_timeout`` at the latest); None (default): it drives it unchanged until ``cmd_timeout``.
+        `clients.command_filter.STALE_HOLD_S` is what the failover benchmark's robots do. Commands with
+        a horizon (``hold_s``) are held until it, whatever this says.
+    use_horizon : bool, optional
+        Follow the commands' validity horizons (default); False: ignore them (the rule before it).
     fleet : str, optional
         With a fleet id, poses are batched: one batch per owning worker (with
         ``follow_owner`` and ``per_owner_batches``, `clients.owner_batches`), else
@@ -196,7 +201,7 @@ class SimFleet:
                  cmd_timeout: float = 0.5, fleet: str | None = None, batched_replies: bool = False,
                  pose_noise: float = 0.0, latency_s: float = 0.0, seed: int = 0, record: bool = True,
                  follow_owner: bool = True, worker_group: str = "", per_owner_batches: bool = True,
-                 stale_hold_s: float | None = None) -> None:
+                 stale_hold_s: float | None = None, use_horizon: bool = True) -> None:
         if not robots:
             raise ValueError("a fleet needs at least one robot")
         ids = [r.id for r in robots]
@@ -215,6 +220,7 @@ class SimFleet:
         self.rate_hz = float(rate_hz)
         self.cmd_timeout = float(cmd_timeout)
         self.stale_hold_s = self.cmd_timeout if stale_hold_s is None else float(stale_hold_s)
+        self.use_horizon = bool(use_horizon)
         self.fleet = fleet
         self.batched_replies = bool(batched_replies and fleet)
         self.pose_noise = float(pose_noise)
@@ -232,6 +238,12 @@ class SimFleet:
         #: latest command per robot, rows [vx, vy, v, w] (m/s, m/s, m/s, rad/s)
         self.commands = np.zeros((n, 4))
         self.last_cmd = np.full(n, -np.inf)     # monotonic receive time of the latest command
+        #: per robot: how long after `last_cmd` its command is held unchanged [s], and the braking after it
+        #: [m/s^2] (`clients.command_filter.command_hold`: its validity horizon, or ``stale_hold_s``)
+        self.cmd_hold = np.full(n, self.stale_hold_s)
+        self.cmd_decel = np.full(n, STALE_DECEL)
+        #: commands followed that came with a horizon, and of those the ones that arrived after it
+        self.horizon_counts = {"with_horizon": 0, "late_on_arrival": 0}
         self.cmd_count = np.zeros(n, dtype=np.int64)
         self.cmd_state: list[str | None] = [None] * n
         self.latencies: list[list[float]] = [[] for _ in range(n)]  # pose-to-command [s]
@@ -399,6 +411,7 @@ class SimFleet:
         t = time.monotonic() if now is None else now
         self.commands[n] = (vx, vy, v, w)
         self.last_cmd[n] = t
+        self.cmd_hold[n], self.cmd_decel[n] = self.stale_hold_s, STALE_DECEL
         self.cmd_count[n] += 1
         self.cmd_state[n] = state
         if pose_t is not None:
@@ -455,6 +468,7 @@ class SimFleet:
                 self.commands[n] = (c.vx, c.vy, c.v, c.w)
                 self._note_command(n, recv)
                 self.last_cmd[n] = recv
+                self._set_hold(n, c, wall)
                 self.cmd_count[n] += 1
                 self.cmd_state[n] = c.state
                 self._note_stamp(n, float(c.t))
@@ -465,6 +479,17 @@ class SimFleet:
                     self.command_log[n].append((wall, c.vx, c.vy, c.v, c.w, pose_t, c.state, float(c.t)))
         except P.ProtocolError as exc:
             self._drops.drop("command", exc)
+
+    def _set_hold(self, n: int, c: Any, wall: float) -> None:
+        """Robot ``n``'s hold after its command ``c`` arrived at ``wall`` (its clock, as the pose stamps)."""
+        if self.use_horizon and c.hold_s is not None and c.pose_t is not None:
+            h, d = command_hold(wall, c.pose_t, c.hold_s, c.brake if c.brake is not None else math.nan,
+                                default_hold_s=self.stale_hold_s)
+            self.cmd_hold[n], self.cmd_decel[n] = float(h), float(d)
+            self.horizon_counts["with_horizon"] += 1
+            self.horizon_counts["late_on_arrival"] += int(h < 0.0)
+        else:
+            self.cmd_hold[n], self.cmd_decel[n] = self.stale_hold_s, STALE_DECEL
 
     @property
     def dropped(self) -> int:
@@ -486,10 +511,10 @@ class SimFleet:
         self._last_step = t
         self._drain_inbox()
         cmd = self.commands.copy()
-        # no fresh command: hold it (for stale_hold_s, then brake on its own), stopped by cmd_timeout
+        # no fresh command: hold it (until its horizon, or stale_hold_s; then brake), stopped by cmd_timeout
         speed = np.where(self.holonomic, np.hypot(cmd[:, 0], cmd[:, 1]), np.abs(cmd[:, 2]))
         cmd *= stale_scale(speed, t - self.last_cmd, timeout_s=self.cmd_timeout,
-                           hold_s=self.stale_hold_s)[:, None]
+                           hold_s=self.cmd_hold, decel=self.cmd_decel)[:, None]
         if dt > 0:
             self._integrate(cmd, dt)
         wall = time.time() if wall is None else wall
@@ -588,4 +613,5 @@ def run_fleet_process(conf_json: dict, robots: Sequence[dict], *, duration: floa
                 "cmd_count": sim.cmd_count.tolist(),
                 "commands": sim.command_log,
                 "dropped": sim.dropped,
+                "horizon": dict(sim.horizon_counts),
             })

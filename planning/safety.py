@@ -71,7 +71,7 @@ import planning.controller as _controller  # `_pairs`: the step's spatial-hash p
 if TYPE_CHECKING:
     from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
 
-__all__ = ["CHANGED_EPS", "WALL_BRAKE", "safe_commands", "wall_speed"]
+__all__ = ["CHANGED_EPS", "WALL_BRAKE", "command_horizon", "safe_commands", "wall_speed"]
 
 #: A command counts as changed by the layer when it moved by more than this [m/s].
 CHANGED_EPS = 1e-3
@@ -118,12 +118,35 @@ def wall_speed(D: np.ndarray | float, max_accel: float, dt: float,
     0.5
     """
     D = np.asarray(D, float)
-    a = max(float(max_accel) * WALL_BRAKE, 1e-9)
-    age = np.asarray(age, float)
-    hold = dt + age
-    a = np.where(age > 0.0, a * dt / hold, a)
+    hold, a = command_horizon(dt, max_accel, age)
     pos = a * (-hold + np.sqrt(hold * hold + 2.0 * np.maximum(D, 0.0) / a))
     return np.where(D >= 0.0, pos, D / max(_RECOVER_S, dt))
+
+
+def command_horizon(dt: float, max_accel: float,
+                    age: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """How long a command is safe for, and the braking the wall rule counts on after: its validity horizon.
+
+    The budget `wall_speed` bounds a command with: it is in force for ``hold`` = ``dt`` + ``age`` [s]
+    counted from the pose it answers (``age``: that pose's age at the tick plus the command's delivery,
+    [s], clipped to [0, `_MAX_AGE_S`] as the compiled rule does; 0 in the simulator), then the robot
+    brakes at ``brake`` = `WALL_BRAKE` * ``max_accel`` * ``dt`` / ``hold`` [m/s^2] (at age 0 exactly
+    `WALL_BRAKE` * ``max_accel``). Driven longer than ``hold`` without a newer command, or braked more
+    gently, the command may reach a wall the rule kept it from. The robot-robot rule (ORCA, half the
+    avoidance each) needs no longer one: it counts on the other robot's next command a tick later, so the
+    wall rule's ``hold`` bounds both. The controller node sends both with each command
+    (`clients.protocol.Command` ``hold_s``, ``brake``); the robot side drives the command unchanged until
+    ``pose_t + hold`` on its own clock and then brakes at least at ``brake``
+    (`clients.command_filter.command_hold`), as a base's cmd_vel timeout, but per command.
+
+    >>> h, b = command_horizon(0.05, 1.0, 0.05)
+    >>> float(h), round(float(b), 4)
+    (0.1, 0.3266)
+    """
+    age = np.clip(np.nan_to_num(np.asarray(age, float)), 0.0, _MAX_AGE_S)
+    hold = dt + age
+    a = max(float(max_accel) * WALL_BRAKE, 1e-9)
+    return hold, np.where(age > 0.0, a * dt / hold, a)
 
 
 def safe_commands(

@@ -21,6 +21,7 @@ from clients import protocol as wire
 from planning.control.latency import predict_poses
 from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
+from planning.safety import command_horizon
 from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
@@ -182,11 +183,10 @@ class TickMixin:
                 poses[rid] = r.pose
             if not poses:
                 continue
+            # the wall rule budgets each command's time in force from its pose (docs/safety.md)
+            ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
-                self._predict(poses, now)
-                ages = None  # the poses are advanced to when the commands act
-            else:  # the wall rule budgets each command's time in force from its pose (docs/safety.md)
-                ages = self._pose_ages(poses, now)
+                self._predict(poses, now)  # the poses are advanced to when the commands act: no age
             w_ids, w_rows = waiting.get(mid, ((), None))
             if peer_ids or mc.peers or w_ids:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
@@ -195,7 +195,7 @@ class TickMixin:
                 near_ids, near_rows = _near(poses, ids, rows, reach)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
-                res = mc.step(now, poses, tracks, dt, ages)
+                res = mc.step(now, poses, tracks, dt, None if o.predict_poses else ages)
             except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others
                 self._warn("step", f"controller step on map {mid}: {exc.detail}")
                 self.stats.tick_errors += 1
@@ -206,7 +206,8 @@ class TickMixin:
                 self._put(wire.path_key(rid),
                               wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
             cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
-                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)], axis=1).tolist()
+                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2),
+                                   *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:
                 to_traffic.append((mid, mc, poses, res))
@@ -236,6 +237,19 @@ class TickMixin:
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
+
+    def _horizons(self, mc: Any, ids: Any, ages: dict[str, float], dt: float) -> list[np.ndarray]:
+        """Columns ``[hold_s, brake]`` (N, 1) each, for `Command`: how long after its pose each command is
+        safe unchanged and the braking counted on after (`planning.safety.command_horizon`, from the ages
+        the wall rule used; with ``predict_poses`` the rule saw age 0, so it brakes at the full rate); none
+        without the built-in controller's safety layer (a plugin's commands were bounded by no such rule)."""
+        if not (self._params.safety and mc.takes_age):
+            return []
+        age = np.fromiter((ages.get(r, 0.0) for r in ids), np.float64, len(ids))
+        hold, brake = command_horizon(dt, self._params.max_accel, age)
+        if self.options.predict_poses:
+            brake = np.full_like(age, float(command_horizon(dt, self._params.max_accel)[1]))
+        return [hold[:, None], brake[:, None]]
 
     def _delivery_s(self) -> float:
         """Expected time [s] from this tick's start until its commands act: the previous tick's duration
@@ -351,8 +365,8 @@ class TickMixin:
                 batches.setdefault(r.fleet, []).append(rid)
                 continue
             r.seq += 1
-            try:
-                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st, worker))
+            try:  # c[4:6]: the command's validity horizon (hold_s, brake), when the safety layer bounded it
+                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st, worker, *c[4:6]))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:
@@ -361,7 +375,7 @@ class TickMixin:
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
             payload = wire.encode_batched_commands(
-                t_wall, seq, rids, [out[rid][0] for rid in rids], [robots[rid].pose_t for rid in rids],
+                t_wall, seq, rids, [out[rid][0][:4] for rid in rids], [robots[rid].pose_t for rid in rids],
                 [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
             # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
             self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)

@@ -11,6 +11,7 @@ are not finite (JSON has no NaN). World frame, metres, seconds, radians througho
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from math import isfinite
 from typing import Annotated, Any, ClassVar
@@ -111,6 +112,16 @@ class Command(Struct, **_MSG):
         The robot's controller state at this tick (one of `STATES`). Addition.
     worker : str or None
         Id of the controller worker that sent it (a robot follows only its owner). Addition.
+    hold_s : float or None
+        Validity horizon [s]: the command is safe to drive unchanged until ``pose_t + hold_s`` on the
+        robot's clock (the time in force the safety layer's wall rule bounded it with, counted from the
+        pose it answers: a tick plus that pose's age and the delivery, `planning.safety.command_horizon`);
+        with no newer command by then the robot brakes along it at ``brake`` or harder
+        (`clients.command_filter.command_hold`). None: no horizon (older controllers; the robot's own
+        cmd_vel timeout applies). Addition.
+    brake : float or None
+        Deceleration [m/s^2] the safety layer counted on once ``hold_s`` has passed (sent with
+        ``hold_s``). Addition.
     """
 
     t: Annotated[float, Meta(description="controller's wall clock at the scheduled start of the tick [s]")]
@@ -123,6 +134,11 @@ class Command(Struct, **_MSG):
                       Meta(description="t of the pose this command answers (that pose's clock) [s]")] = None
     state: Annotated[RobotState | None, Meta(description="the robot's controller state at this tick")] = None
     worker: Annotated[RobotId | None, Meta(description="id of the controller worker that sent it")] = None
+    hold_s: Annotated[NonNegative | None,
+                      Meta(description="safe unchanged until pose_t + hold_s on the robot's clock, then "
+                           "brake [s]")] = None
+    brake: Annotated[NonNegative | None,
+                     Meta(description="deceleration counted on once hold_s has passed [m/s^2]")] = None
 
     KIND: ClassVar[str] = "cmd"
     decode: ClassVar[Callable[[bytes], Command]]
@@ -138,7 +154,8 @@ class Command(Struct, **_MSG):
         t, vx, vy, v, w, pt = self.t, self.vx, self.vy, self.v, self.w, self.pose_t
         if pt is None:
             pt = 0.0
-        if not isfinite(t + vx + vy + v + w + pt) and not finite(t, vx, vy, v, w, pt):
+        hs = (self.hold_s or 0.0) + (self.brake or 0.0)
+        if not isfinite(t + vx + vy + v + w + pt + hs) and not finite(t, vx, vy, v, w, pt, hs):
             raise not_finite(self.KIND)
         return _encode(self)
 
@@ -156,9 +173,11 @@ def encode_pose(t: float, x: float, y: float, yaw: float, vx: float, vy: float) 
 
 def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
                    pose_t: float | None = None, state: str | None = None,
-                   worker: str | None = None) -> bytes:
+                   worker: str | None = None, hold_s: float | None = None,
+                   brake: float | None = None) -> bytes:
     """``Command(...).encode()`` from plain values (the node's hot path); a ``pose_t`` that is not
-    finite is left out.
+    finite is left out, and so is the horizon (``hold_s``, ``brake``) without a ``pose_t`` or when
+    either is not finite (it counts from the pose).
 
     Raises
     ------
@@ -169,8 +188,14 @@ def encode_command(t: float, vx: float, vy: float, v: float, w: float, seq: int,
         pose_t = float(pose_t)
         if not isfinite(pose_t):
             pose_t = None
+    if hold_s is not None:
+        hold_s, brake = float(hold_s), float(brake) if brake is not None else math.nan
+        if pose_t is None or not isfinite(hold_s + brake) or hold_s < 0.0 or brake < 0.0:
+            hold_s = brake = None
+    else:
+        brake = None
     return Command(float(t), float(vx), float(vy), float(v), float(w), int(seq), pose_t, state,
-                   worker).encode()
+                   worker, hold_s, brake).encode()
 
 
 class Goal(Struct, **_MSG):
