@@ -179,6 +179,9 @@ class ProbeFleet:
     cmd_timeout : float
         A robot has stopped when its last followed command is older than this [s] (it brakes from
         `clients.command_filter.STALE_HOLD_S` on).
+    use_horizon : bool
+        Follow the commands' validity horizons (default); False: hold every command
+        `clients.command_filter.STALE_HOLD_S` after its arrival (the rule before the horizon).
     margin : float
         Added to ``radius`` in the goals (the footprint the controller plans and keeps clear for) [m];
         contacts are judged on ``radius``. The planner inflates centre to centre (a centre may lie just
@@ -189,7 +192,8 @@ class ProbeFleet:
     def __init__(self, endpoint: str, routes: Sequence[tuple[str, tuple[float, float], tuple[float, float]]],
                  *, grid: Any = None, rate_hz: float = 20.0, radius: float = 0.2, max_speed: float = 1.0,
                  group: str = "", cmd_timeout: float = 0.5, goal_tol: float = 0.3,
-                 lease_s: float = 1.0, margin: float = 0.0, trace: bool = False) -> None:
+                 lease_s: float = 1.0, margin: float = 0.0, trace: bool = False,
+                 use_horizon: bool = True) -> None:
         self.endpoint = endpoint
         self.ids = [r[0] for r in routes]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
@@ -201,6 +205,7 @@ class ProbeFleet:
         self.group, self.cmd_timeout, self.goal_tol = group, float(cmd_timeout), float(goal_tol)
         self.lease_s = float(lease_s)
         self.margin = float(margin)
+        self.use_horizon = bool(use_horizon)
         self.records = {rid: RobotRecord(rid) for rid in self.ids}
         self._lock = threading.Lock()
         self._cmds: list[tuple[float, str, bytes]] = []
@@ -334,8 +339,9 @@ class ProbeFleet:
                     last_at[j] = at
                     # its validity horizon on the robot's clock, from the step that sent the pose it answers
                     sent = stamp_ts.get(c.pose_t, math.nan) if c.pose_t is not None else math.nan
-                    h, dcl = command_hold(at, sent, math.nan if c.hold_s is None else c.hold_s,
-                                          math.nan if c.brake is None else c.brake)
+                    use = self.use_horizon and c.hold_s is not None and c.brake is not None
+                    h, dcl = command_hold(at, sent, c.hold_s if use else math.nan,
+                                          c.brake if use else math.nan)
                     hold[j], decel[j] = float(h), float(dcl)
                     pose_age[j] = at - sent
                     st = self.horizon_stats

@@ -32,6 +32,8 @@ commanded the robots; for the router: how long it was down, and from its restart
 was driving had a followed command again (``resume_s``, stated bound `ROUTER_RESUME_GOAL_S`). The peer in
 the same run: the fleet before the fault (the same gaps measured over the seconds before it).
 
+``--no-horizon`` makes the robots ignore the commands' validity horizons (``Command.hold_s``: each command
+held `clients.command_filter.STALE_HOLD_S` after its arrival, as before them), the peer of the same code.
 ``--trace`` records the wire (`bench._contact_trace`) and adds each contact's last second, step by step, to
 the JSON (``traces``, ``wall_traces``, ``trace_summary``, ``membership``); ``--predict-poses`` runs the
 workers with latency compensation.
@@ -170,7 +172,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
               lease: float = 1.0, max_speed: float = 1.0, routes: str = "lanes", seed: int = 0,
               spawn_timeout: float = 90.0, tmp: Path | None = None, trace: bool = False,
               worker_args: list[str] | None = None, stall_for: float = 0.4, stall_every: float = 1.5,
-              stalls: int = 10) -> dict[str, Any]:
+              stalls: int = 10, use_horizon: bool = True) -> dict[str, Any]:
     """One fleet run with ``fault``; returns the figures.
 
     ``fault``: "kill" or "hang" (on worker w0), "router" (the router, a ``lodestar router`` process, killed
@@ -182,7 +184,8 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
     ``seed``). ``trace``: record the wire
     (`bench._contact_trace`) and return, under ``traces``, each robot-robot contact's last second step by
     step (what each worker believed about the other robot, how old and how wrong, the commands).
-    ``worker_args``: extra ``lodestar controller`` flags (e.g. ``["--predict-poses"]``).
+    ``worker_args``: extra ``lodestar controller`` flags (e.g. ``["--predict-poses"]``). ``use_horizon``:
+    False makes the robots ignore the commands' validity horizons (the rule before them).
     """
     if fault not in FAULTS:
         raise ValueError(f"unknown fault {fault!r}: expected one of {', '.join(FAULTS)}")
@@ -272,7 +275,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
             # on the warehouse, half a cell of footprint margin (`ProbeFleet`): aisles pass shelves closely
             margin = 0.5 * grid.resolution if routes == "cross" else 0.0
             fleet = ProbeFleet(ep, plan, grid=grid, rate_hz=rate, max_speed=max_speed, lease_s=lease,
-                               margin=margin, trace=trace)
+                               margin=margin, trace=trace, use_horizon=use_horizon)
             recorder = stack.enter_context(WireRecorder(ep, lease)) if trace else None
             res = fleet.run(duration, schedule=schedule, workers=workers)
     finally:
@@ -290,7 +293,7 @@ def run_fault(fault: str, *, robots: int = 50, workers: int = 2, fault_at: float
         "fault": fault, "routes": routes, "workers": workers, "rate_hz": rate, "lease_s": lease,
         **({"stall_for_s": stall_for, "stall_every_s": stall_every, "stalls": stalls}
            if fault == "stall" else {}),
-        "worker_args": worker_args or [],
+        "worker_args": worker_args or [], "use_horizon": use_horizon,
         "victim_robots": len(owned),
         "max_cmd_gap_before_fault_s": round(before.max_gap(), 3),
         "max_cmd_gap_after_fault_s": round(res.gaps_after(t_fault, owned), 3) if owned and fault
@@ -422,6 +425,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lease", type=float, default=1.0, metavar="S")
     p.add_argument("--predict-poses", action="store_true",
                    help="run the workers with --predict-poses (latency compensation, docs/safety.md)")
+    p.add_argument("--no-horizon", action="store_true",
+                   help="the robots ignore the commands' validity horizons (hold_s): each command held "
+                   "0.15 s after its arrival, then braked at 1 m/s^2 (the rule before them), for comparison")
     p.add_argument("--trace", action="store_true",
                    help="record the wire and put each robot contact's last second, tick by tick, in the JSON")
     add_json_argument(p)
@@ -455,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
                                   hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
                                   lease=args.lease, routes=rt, seed=args.seed, duration=args.duration,
                                   trace=args.trace, stall_for=args.stall_for, stall_every=args.stall_every,
-                                  stalls=args.stalls,
+                                  stalls=args.stalls, use_horizon=not args.no_horizon,
                                   worker_args=["--predict-poses"] if args.predict_poses else None))
             r = rows[-1]
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
