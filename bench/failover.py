@@ -457,6 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for rt in routes:
         for f in faults:
+            load_f = os.getloadavg()[0]
             rows.append(run_fault(f, robots=args.robots, workers=args.workers, fault_at=args.fault_at,
                                   hang_for=args.hang_for, router_down=args.router_down, rate=args.rate,
                                   lease=args.lease, routes=rt, seed=args.seed, duration=args.duration,
@@ -464,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
                                   stalls=args.stalls, use_horizon=not args.no_horizon,
                                   worker_args=["--predict-poses"] if args.predict_poses else None))
             r = rows[-1]
+            r["loadavg"] = [round(load_f, 2), round(os.getloadavg()[0], 2)]  # this run's, 1 min, before/after
             extra = (f", resume_s max {r['resume_s_max']}" if f == "router" else "")
             print(f"  {f} ({rt}): arrived {r['arrived']}/{r['robots']}, collisions {r['robot_collisions']} "
                   f"/ {r['wall_collisions']}, max_cmd_gap_s after the fault {r['max_cmd_gap_after_fault_s']}"
