@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
+from planning.traffic._kernels import Packed, project_many
 from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
@@ -191,6 +192,9 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._intruders: dict[str, int] = {}   # robot -> passage it is in without holding it
         self._labels: dict[str, int] = {}      # robot -> passage its centre is in (0: none), this update
         self._points: tuple = ({}, {}, np.zeros((0, 2)))   # this update's positions as an array
+        self._lab_arr = np.zeros(0, np.int64)              # and their passage ids (`_labels`, as rows)
+        self._packed = Packed()                            # the routes projected on, kept between updates
+        self._jam_packed = Packed()                        # the routes the jam rule measures progress on
         self._blocked = grid.inflated(self.radius)
         r = self.radius
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
@@ -259,33 +263,43 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         p = self.params
         self._track_intruders(positions)
         changes += self.intrusions.step(t, positions)
-        for rb in list(self._robots.values()):
-            c = rb.pending
-            if c is None or rb.id not in positions or self.intrusions.backing_out(rb.id):
-                continue
-            pos = np.asarray(positions[rb.id], float)[:2]
-            rb.s, dist = self._project(rb, pos, t)
+        backing_out = self.intrusions.backing_out
+        # robots with a passage ahead (nothing done below changes another robot's route, position along
+        # it or backing out, so the set and their projections are computed for all of them at once)
+        todo = [rb for rb in self._robots.values()
+                if rb.nxt < len(rb.crossings) and rb.id in positions and not backing_out(rb.id)]
+        if not todo:
+            self._serve(t)
+            return self._finish(t, positions, changes)
+        pts = self.points(positions, [rb.id for rb in todo])
+        proj = self._project_all(todo, pts, t)
+        off_route, late_slack, clear = p.off_route, p.late_slack, self.clear_distance
+        labels = self._labels
+        for k, rb in enumerate(todo):
+            c = rb.crossings[rb.nxt]
+            pos = pts[k]
+            rb.s, dist = proj[k]
             if rb.s > rb.s_progress + 0.5:
                 rb.s_progress, rb.t_progress = rb.s, t
-            lab = self._labels.get(rb.id)
+            lab = labels.get(rb.id)
             if lab is None:
                 lab = int(self.pm.cell_label(pos[None])[0])
             inside = rb.granted and lab == c.passage
-            if not rb.hold and dist > p.off_route and not inside:
+            if not rb.hold and dist > off_route and not inside:
                 ch = self._repair(rb, pos, t)
                 if ch is not None:
                     changes.append(ch)
                 continue
             if rb.granted:
                 # through: clear of the exit, or parked at a goal just past it (outside the passage)
-                if c.mouth_out != 0 and (rb.s > c.s_out + self.clear_distance or (
+                if c.mouth_out != 0 and (rb.s > c.s_out + clear or (
                         rb.s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + p.late_slack
+                elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
                       and lab != c.passage
-                      and (rb.s < c.s_in - 1.0 or t - rb.t_progress > p.late_slack)
+                      and (rb.s < c.s_in - 1.0 or t - rb.t_progress > late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
                     rb.t_req = t
@@ -298,6 +312,11 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                     if ch is not None:
                         changes.append(ch)
         self._serve(t)
+        return self._finish(t, positions, changes)
+
+    def _finish(self, t: float, positions: dict[str, np.ndarray],
+                changes: list[PathChange]) -> list[PathChange]:
+        """The end of `update`: paths of robots granted by others' changes, then the jam rule."""
         for rid in sorted(self._dirty):
             rb = self._robots.get(rid)
             if rb is not None and rid in positions:
@@ -306,7 +325,32 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         if self.jams is not None:
             changes += self.jams.step(t, positions)
         self._labels, self._points = {}, ({}, {}, np.zeros((0, 2)))   # this update's only
+        self._lab_arr = np.zeros(0, np.int64)
         return changes
+
+    def _project_all(self, robots: list[_Robot], pts: np.ndarray, t: float) -> list[tuple[float, float]]:
+        """`Repairs._project` of each robot at its point (rows of ``pts`` [m]) in one compiled call:
+        (arc length, distance) [m] per robot."""
+        out: list = [None] * len(robots)
+        rows, lines, cums, s_prev, ahead = [], [], [], [], []
+        for k, rb in enumerate(robots):
+            wp = rb.route
+            if len(wp) < 2:
+                out[k] = (0.0, float(np.hypot(*(pts[k] - wp[0]))) if len(wp) else 0.0)
+                continue
+            rows.append(k)
+            lines.append(wp)
+            cums.append(rb.cum)
+            s_prev.append(rb.s)
+            ahead.append(3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0))
+            rb.t_s = t
+        if rows:
+            flat, cum, off = self._packed(lines, cums)
+            s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), np.asarray(rows, np.int64),
+                                np.asarray(s_prev, np.float64), np.asarray(ahead, np.float64))
+            for k, sk, dk in zip(rows, s.tolist(), d.tolist(), strict=True):
+                out[k] = (sk, dk)
+        return out
 
     # ------------------------------------------------------------------ queries
     def holding(self, robot: str) -> bool:

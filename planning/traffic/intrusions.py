@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
+from planning.traffic._kernels import MouthCandidates
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -83,6 +84,7 @@ class IntrusionRule:
         self.reserved = 0     # passages reserved for a robot found inside without a turn
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
+        self._candidates = MouthCandidates()
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -227,20 +229,8 @@ class IntrusionRule:
         if not lanes:
             return []
         reach = 2 * co.radius + 0.3
-        src, row, pts = co._points        # this update's positions: only robots near a mouth matter
-        if src is positions and len(pts):
-            names = list(row)
-            near_any = {names[k] for k in np.flatnonzero(co.pm.near_mouths(pts, reach)).tolist()}
-            ids = [r for r in co._robots if r in near_any and r not in self._backout] if near_any else []
-        else:
-            ids = [r for r in co._robots if r in positions and r not in self._backout]
-        if not ids:
-            return []
-        P = co.points(positions, ids)
-        G = np.asarray([co._robots[r].goal for r in ids])
-        lab = (np.asarray([labels[r] for r in ids]) if all(r in labels for r in ids)
-               else co.pm.cell_label(P))
-        cand = np.flatnonzero((lab == 0) & (np.hypot(*(P - G).T) < MOUTH_GOAL_M))
+        ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
+        cand = np.arange(len(ids))                                  # their goal, outside every passage
         if not len(cand):
             return []
         lanes = list(dict.fromkeys(lanes))

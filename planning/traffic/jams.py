@@ -197,21 +197,20 @@ class JamRule:
         self._t_last = t
         for rid in [r for r in self._track if r not in robots]:
             self.forget(rid)
-        for rid, rb in robots.items():
-            if rid not in positions:
-                continue
-            pos = np.asarray(positions[rid], float)[:2]
+        from planning.traffic._kernels import goal_progress
+        ids, P, D, L, same = goal_progress(self.co, positions, self._track)   # every robot at once
+        for k, rid in enumerate(ids):
+            rb = robots[rid]
+            pos = P[k]
             tr = self._track.get(rid)
             self._last[rid] = tr.last if tr is not None and tr.last is not None else pos
-            if tr is None or not np.array_equal(tr.goal, rb.goal):
+            if tr is None or not same[k]:
                 # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
-                self._track[rid] = _Track(rb.goal.copy(), float(np.hypot(*(pos - rb.goal))), pos, t,
-                                          route=rb.route, left=route_left(rb.route, pos), last=pos)
+                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos)
                 self._aside.pop(rid, None)
                 continue
             tr.last = pos
-            d = float(np.hypot(*(pos - tr.goal)))
-            left = route_left(rb.route, pos)
+            d, left = D[k], L[k]
             if tr.route is not rb.route:          # re-planned: measured on the new route from here on
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
@@ -285,10 +284,11 @@ class JamRule:
         ids = [rid for rid in co._robots if rid in positions]
         if len(ids) == 0:
             return []
-        P = np.asarray([np.asarray(positions[r], float)[:2] for r in ids])
+        P = co.points(positions, ids).copy()
         R = np.asarray([co._robots[r].radius for r in ids])
         idle = np.asarray([t - self._track[r].t for r in ids])
-        parked = np.asarray([self._parked(r, P[k]) for k, r in enumerate(ids)])
+        G = np.asarray([co._robots[r].goal for r in ids])
+        parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
         jammed = (~parked) & (idle >= p.jam_time)
         jammed &= np.asarray([self._may_jam(co._robots[r]) for r in ids])
         if not jammed.any():

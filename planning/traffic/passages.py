@@ -91,6 +91,8 @@ class PassageMap:
     _slots: dict = field(repr=False, default_factory=dict)
     _centres: dict = field(repr=False, default_factory=dict)
     _zones: dict = field(repr=False, default_factory=dict)
+    _boxes: list | None = field(repr=False, default=None)
+    _mouth_boxes: list | None = field(repr=False, default=None)
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
@@ -102,6 +104,15 @@ class PassageMap:
             return np.array([self.label[j, i] if ok else 0], np.int64)
         return _labels_at(self.label, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
                           np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2)), 0)
+
+    def mouth_zone(self, distance: float) -> np.ndarray:
+        """The cell mask (H, W) of `near_mouths` for ``distance`` [m] (1 near some mouth; cached)."""
+        key = round(float(distance), 9)
+        zone = self._zones.get(key)
+        if zone is None:
+            self.near_mouths(np.zeros((0, 2)), distance)
+            zone = self._zones[key]
+        return zone
 
     def near_mouths(self, pts: np.ndarray, distance: float) -> np.ndarray:
         """A conservative test (P,) bool of world points (P, 2) [m] closer than ``distance`` [m] to some
@@ -115,18 +126,11 @@ class PassageMap:
             zone = np.zeros(self.label.shape, self.label.dtype)   # one compiled lookup for both
             reach = float(distance) + g.resolution * 0.7072
             n = int(math.ceil(reach / g.resolution)) + 1
-            for m in self.mouth_passage:
-                c = self.mouth_centre(m)
-                if not np.all(np.isfinite(c)):
-                    continue
-                i0, j0 = g.world_to_cell(float(c[0]), float(c[1]))
-                jj, ii = np.mgrid[max(j0 - n, 0):min(j0 + n + 1, g.height),
-                                  max(i0 - n, 0):min(i0 + n + 1, g.width)]
-                if not ii.size:
-                    continue
-                w = g.cells_to_world(np.column_stack([ii.ravel(), jj.ravel()]))
-                inside = np.hypot(*(w - c).T) < reach
-                zone[jj.ravel()[inside], ii.ravel()[inside]] = 1
+            cs = [c for m in self.mouth_passage if np.all(np.isfinite(c := self.mouth_centre(m)))]
+            if cs:   # every cell centre closer than ``reach`` to a mouth's centre (compiled, per map)
+                ij = np.asarray([g.world_to_cell(float(c[0]), float(c[1])) for c in cs], np.int64)
+                _zone_fill(zone, np.asarray(cs, np.float64), ij, n, float(g.origin[0]), float(g.origin[1]),
+                           float(g.resolution), reach)
             self._zones[key] = zone
         g = self.grid
         return _labels_at(zone, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
@@ -189,11 +193,31 @@ class PassageMap:
             out.append(Crossing(int(p), float(s[k0]), float(s[k1]), m_in, m_out))
         return out, cum
 
+    def passage_cells(self, passage: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns of a passage's cells, as ``np.nonzero(label == passage)`` orders them
+        (found in the passage's bounding box; the boxes of all passages computed once)."""
+        if self._boxes is None:
+            self._boxes = ndimage.find_objects(self.label)
+        k = int(passage) - 1
+        box = self._boxes[k] if 0 <= k < len(self._boxes) else None
+        if box is None:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        jj, ii = np.nonzero(self.label[box] == passage)
+        return jj + box[0].start, ii + box[1].start
+
     def mouth_centre(self, mouth: int) -> np.ndarray:
         """The centre (2,) [m] of a mouth's cells (cached; NaN for a mouth id without cells)."""
         got = self._centres.get(mouth)
         if got is None:
-            jj, ii = np.nonzero(self.mouth == mouth)
+            if self._mouth_boxes is None:
+                self._mouth_boxes = ndimage.find_objects(self.mouth)
+            k = int(mouth) - 1
+            box = self._mouth_boxes[k] if 0 <= k < len(self._mouth_boxes) else None
+            if box is None:
+                jj = ii = np.zeros(0, np.int64)
+            else:   # the mouth's cells in its bounding box, in the order of a scan of the whole grid
+                jj, ii = np.nonzero(self.mouth[box] == mouth)
+                jj, ii = jj + box[0].start, ii + box[1].start
             got = (self.grid.cells_to_world(np.column_stack([ii, jj])).mean(axis=0) if len(ii)
                    else np.full(2, np.nan))
             self._centres[mouth] = got
@@ -219,7 +243,7 @@ class PassageMap:
             self._slots[mouth] = np.zeros((0, 2))
             return self._slots[mouth]
         p = self.mouth_passage[mouth]
-        pj, pi = np.nonzero(self.label == p)
+        pj, pi = self.passage_cells(p)
         pw = g.cells_to_world(np.column_stack([pi, pj]))
         near = np.hypot(*(pw - c).T) < 1.5
         inner = pw[near].mean(axis=0) if near.any() else pw.mean(axis=0)
@@ -335,3 +359,20 @@ def _labels_at(label, ox, oy, res, pts, outside):  # pragma: no cover - compiled
         if 0 <= i < w and 0 <= j < h:
             out[k] = label[j, i]
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _zone_fill(zone, centres, ij, n, ox, oy, res, reach):  # pragma: no cover - compiled
+    """Set ``zone`` (H, W) to 1 at every cell whose centre is closer than ``reach`` [m] to a centre (M, 2)
+    [m], searched within ``n`` cells of its cell ``ij`` (M, 2) = (i, j); the cell centres as
+    `planning.grid.OccupancyGrid.cells_to_world` computes them."""
+    h, w = zone.shape
+    for m in range(centres.shape[0]):
+        cx, cy = centres[m, 0], centres[m, 1]
+        i0, j0 = ij[m, 0], ij[m, 1]
+        for j in range(max(j0 - n, 0), min(j0 + n + 1, h)):
+            wy = oy + (j + 0.5) * res
+            for i in range(max(i0 - n, 0), min(i0 + n + 1, w)):
+                wx = ox + (i + 0.5) * res
+                if math.hypot(wx - cx, wy - cy) < reach:
+                    zone[j, i] = 1

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from planning.traffic._kernels import PositionTable
 from planning.traffic.coordinator import Coordinator, TrafficParams
 
 __all__ = ["SimTraffic"]
@@ -61,7 +62,7 @@ class SimTraffic:
                 if ch is not None:
                     ctrl.set_path(key, ch.path)
         rows = range(world.sl.start, world.sl.stop)
-        positions = {rid: pos[q] for rid, q in zip(world.ids, rows, strict=True)}
+        positions = PositionTable(world.ids, pos[world.sl])   # a dict that also holds the array
         for ch in self.co.update(t, positions):
             ctrl.set_path(key_of[ch.robot], ch.path)
         self.update_ms.append((time.thread_time() - c0) * 1e3)

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planning.traffic._kernels import PositionTable
 from planning.traffic.passages import Crossing
 from planning.traffic.routing import CLOSED_S
 
@@ -47,6 +48,7 @@ class TurnTable:
     _length: dict[int, float]
     _labels: dict[str, int]
     _points: tuple[dict, dict[str, int], np.ndarray]
+    _lab_arr: np.ndarray
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -160,6 +162,7 @@ class TurnTable:
         (`TurnTable.points`)."""
         self._labels = {}
         self._points = (positions, {}, np.zeros((0, 2)))
+        self._lab_arr = np.zeros(0, np.int64)     # ``_labels`` as an array, in the rows of ``_points``
         if not self.pm.passages or not positions:
             return
         ids = [rid for rid in positions if rid in self._robots]
@@ -167,13 +170,14 @@ class TurnTable:
             return
         pts = positions_array(positions, ids)
         self._points = (positions, {r: k for k, r in enumerate(ids)}, pts)
-        labs = self.pm.cell_label(pts).tolist()
+        lab_arr = self.pm.cell_label(pts)
+        self._lab_arr = lab_arr
+        labs = lab_arr.tolist()
         self._labels = dict(zip(ids, labs, strict=True))
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
-        for rid, lab in zip(ids, labs, strict=True):
-            if lab == 0:
-                continue
+        for k in np.flatnonzero(lab_arr).tolist():
+            rid, lab = ids[k], labs[k]
             rb = self._robots[rid]
             c = rb.pending
             if rb.granted and c is not None and c.passage == lab:
@@ -249,7 +253,10 @@ class TurnTable:
 
 
 def positions_array(positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
-    """The (x, y) [m] of robots ``ids`` from ``positions`` (id -> (x, y[, ...])) as one (N, 2) array."""
+    """The (x, y) [m] of robots ``ids`` from ``positions`` (id -> (x, y[, ...])) as one (N, 2) array (no
+    conversion when ``positions`` is a `planning.traffic._kernels.PositionTable` of exactly ``ids``)."""
+    if isinstance(positions, PositionTable) and len(ids) == len(positions.ids) and ids == positions.ids:
+        return positions.xy
     try:
         return np.asarray([positions[r] for r in ids], float)[:, :2]
     except ValueError:      # rows of different lengths

@@ -1,0 +1,214 @@
+"""Compiled kernels and batch helpers of `planning.traffic`: one call over all robots, not one per robot.
+
+The coordinator's update runs at the controller's rate (20 Hz in the simulator) for the whole fleet, so
+per-robot Python calls are its cost (docs/traffic.md "Coordination CPU"). The kernels here run the same
+float operations as the one-robot forms they batch (`planning.traffic.repairs._project_on`,
+`planning.traffic.jams._route_left`, called from here), so every result is bit-identical:
+
+- `PositionTable`: a positions dict (robot id -> (x, y) [m]) that also holds the positions as one
+  (N, 2) array, so the coordinator never converts the dict back to an array;
+- `pack`: several polylines as one flat array with offsets (the input of the batch kernels);
+- `project_many`: the route projection of `Repairs._project` for many robots;
+- `route_left_many`: `planning.traffic.jams.route_left` for many robots;
+
+Everything is pure: numpy in, numpy out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from planning.traffic.jams import _route_left
+from planning.traffic.repairs import _project_on
+
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "pack", "project_many",
+           "route_left_many"]
+
+
+class PositionTable(dict):
+    """Robot id -> (x, y) [m] row views of one (N, 2) array ``xy`` (a dict, so every reader of a
+    positions dict takes it as one).
+
+    Parameters
+    ----------
+    ids : sequence of str
+        Robot ids, one per row of ``xy``.
+    xy : ndarray (N, 2) or (N, >2)
+        Positions [m] (only the first two columns are read).
+    """
+
+    __slots__ = ("ids", "xy")
+
+    def __init__(self, ids, xy: np.ndarray) -> None:
+        xy = np.asarray(xy, float)
+        super().__init__(zip(ids, xy, strict=True))
+        self.ids = list(ids)
+        self.xy = xy[:, :2]
+
+
+def pack(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Polylines (K_i, 2) as one (sum K_i, 2) float array and offsets (n + 1,) int64."""
+    off = np.zeros(len(lines) + 1, np.int64)
+    if lines:
+        np.cumsum([len(w) for w in lines], out=off[1:])
+        flat = np.ascontiguousarray(np.concatenate(lines).reshape(-1, 2), dtype=np.float64)
+    else:
+        flat = np.zeros((0, 2))
+    return flat, off
+
+
+class Packed:
+    """`pack` of the same polylines kept between calls: packed again only when one of them is another
+    array than last time (routes change at a new goal, a repair or a reroute, not every update)."""
+
+    def __init__(self) -> None:
+        self._key: tuple = ()
+        self._keep: tuple = ()     # the arrays the key's ids belong to (alive while cached: ids unique)
+        self._out: tuple = ()
+
+    def __call__(self, *columns: list[np.ndarray]) -> tuple:
+        """For each list of arrays (all lists of one length, arrays of one list packed together): the
+        packed array, then the offsets (of the first list)."""
+        keep = tuple(a for col in columns for a in col)
+        key = tuple(map(id, keep))
+        if key != self._key:
+            flat, off = pack(columns[0])
+            rest = [np.ascontiguousarray(np.concatenate(col), dtype=np.float64) if col else np.zeros(0)
+                    for col in columns[1:]]
+            self._key, self._keep, self._out = key, keep, (flat, *rest, off)
+        return self._out
+
+
+@numba.njit(cache=True, nogil=True)
+def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - compiled
+    """`planning.traffic.repairs._project_on` for robot k on route ``wp[off[k]:off[k + 1]]`` (K >= 2) with
+    cumulative lengths ``cum`` (packed the same way), point ``pts[rows[k]]`` [m], previous arc length
+    ``s_prev[k]`` and window ``ahead[k]`` [m]: (s, d) arrays [m]."""
+    n = rows.shape[0]
+    s = np.empty(n)
+    d = np.empty(n)
+    for k in range(n):
+        a, b = off[k], off[k + 1]
+        q = rows[k]
+        s[k], d[k] = _project_on(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead[k])
+    return s, d
+
+
+@numba.njit(cache=True, nogil=True)
+def _route_left_many(wp, off, pts):  # pragma: no cover - compiled
+    n = pts.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        a, b = off[k], off[k + 1]
+        out[k] = np.inf if b == a else _route_left(wp[a:b], pts[k, 0], pts[k, 1])
+    return out
+
+
+def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | None = None) -> np.ndarray:
+    """`planning.traffic.jams.route_left` of each route (K_i, 2) [m] from point ``pts[i]`` [m], (N,);
+    ``packed`` keeps the packed routes between calls."""
+    if not routes:
+        return np.zeros(0)
+    routes = [r if r.dtype == np.float64 and r.ndim == 2 else np.asarray(r, np.float64).reshape(-1, 2)
+              for r in routes]
+    flat, off = (packed or Packed())(routes)
+    return _route_left_many(flat, off, np.asarray(pts, np.float64).reshape(-1, 2))
+
+
+def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndarray, list[float], list[float],
+                                                                np.ndarray]:
+    """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
+    coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
+    the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
+    was measured for (N,) bool)."""
+    robots = co._robots
+    ids = [rid for rid in robots if rid in positions]
+    if not ids:
+        return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
+    P = np.array(co.points(positions, ids), dtype=np.float64)
+    rbs = [robots[r] for r in ids]
+    G = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
+    D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
+    L = route_left_many([rb.route for rb in rbs], P, co._jam_packed).tolist()
+    nan = np.full(2, np.nan)
+    T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None and np.shape(tr.goal) == (2,) else nan
+                    for r in ids], np.float64)
+    return ids, P, D, L, (T == G).all(axis=1)
+
+
+class MouthCandidates:
+    """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths` (robots outside every
+    passage, within ``goal_m`` of their goal and closer than ``reach`` to some mouth), found without a
+    pass over the whole fleet each update: only robots whose goal is within ``reach + goal_m`` of a mouth
+    can be one (`PassageMap.near_mouths`, conservative), and that list is kept until a robot gets a new
+    goal or leaves. The same robots, in the same order (the coordinator's), as the pass over all."""
+
+    def __init__(self) -> None:
+        self._key: tuple = ()
+        self._keep: tuple = ()      # the robots the key's ids belong to (alive while cached: ids unique)
+        self._pre: list[str] = []
+
+    def __call__(self, co, positions: dict, reach: float, goal_m: float,
+                 exclude: dict) -> tuple[list[str], np.ndarray]:
+        """(ids, positions (M, 2) [m]) of the candidates, in ``co._robots`` order, ``exclude`` left out."""
+        src, row, pts = co._points          # this update's positions (`TurnTable._track_intruders`)
+        if src is not positions or not len(pts) or len(co._lab_arr) != len(pts):
+            return self._slow(co, positions, reach, goal_m, exclude)
+        robots = co._robots
+        rbs = [robots[r] for r in row]
+        key = tuple(map(id, rbs))
+        if key != self._key:
+            self._key, self._keep = key, tuple(rbs)
+            self._goals = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
+        pm, g = co.pm, co.grid
+        zone = pm.mouth_zone(reach)
+        ok = _mouth_mask(np.ascontiguousarray(pts, np.float64), self._goals, co._lab_arr, zone,
+                         float(g.origin[0]), float(g.origin[1]), float(g.resolution), float(goal_m))
+        hit = np.flatnonzero(ok).tolist()
+        if not hit:
+            return [], np.zeros((0, 2))
+        names = list(row)
+        got = {names[k]: k for k in hit if names[k] not in exclude}
+        if not got:
+            return [], np.zeros((0, 2))
+        ids = [r for r in robots if r in got] if len(got) > 1 else list(got)
+        return ids, pts[[got[r] for r in ids]]
+
+    @staticmethod
+    def _slow(co, positions: dict, reach: float, goal_m: float,
+              exclude: dict) -> tuple[list[str], np.ndarray]:
+        ids = [r for r in co._robots if r in positions and r not in exclude]
+        if not ids:
+            return [], np.zeros((0, 2))
+        P = co.points(positions, ids)
+        G = np.asarray([co._robots[r].goal for r in ids], np.float64).reshape(-1, 2)
+        labels = co._labels
+        lab = (np.asarray([labels[r] for r in ids]) if all(r in labels for r in ids)
+               else co.pm.cell_label(P))
+        rows = np.flatnonzero(co.pm.near_mouths(P, reach) & (lab == 0) & (np.hypot(*(P - G).T) < goal_m))
+        return [ids[k] for k in rows.tolist()], P[rows]
+
+
+@numba.njit(cache=True, nogil=True)
+def _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m):  # pragma: no cover - compiled
+    """(N,) bool: point k outside every passage (``lab[k] == 0``), in the cell mask ``zone`` (off the grid:
+    True, as `PassageMap.near_mouths`) and closer than ``goal_m`` [m] to ``goals[k]``."""
+    h, w = zone.shape
+    out = np.zeros(pts.shape[0], np.bool_)
+    for k in range(pts.shape[0]):
+        if lab[k] != 0:
+            continue
+        if not math.hypot(pts[k, 0] - goals[k, 0], pts[k, 1] - goals[k, 1]) < goal_m:
+            continue
+        ci = (pts[k, 0] - ox) / res
+        cj = (pts[k, 1] - oy) / res
+        z = True
+        if math.isfinite(ci) and math.isfinite(cj) and abs(ci) <= 2.0**62 and abs(cj) <= 2.0**62:
+            i, j = math.floor(ci), math.floor(cj)
+            if 0 <= i < w and 0 <= j < h:
+                z = zone[j, i] > 0
+        out[k] = z
+    return out
