@@ -160,6 +160,8 @@ def name_of(method: str) -> str:
 
 
 def oneshot_rows(names: list[str], time_limit: float) -> list[dict[str, Any]]:
+    from service.commands.warmup import _warm_traffic
+    _warm_traffic()      # the coordinator's kernels, as the node's start-up does: no compile is counted
     rows = []
     for inst in names:
         made = ONESHOT[inst]()

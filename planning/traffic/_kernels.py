@@ -141,7 +141,8 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
 
 class MouthCandidates:
     """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths` (robots outside every
-    passage, within ``goal_m`` of their goal and closer than ``reach`` to some mouth), found without a
+    passage, not holding, within ``goal_m`` of their goal and closer than ``reach`` to some mouth: the
+    rule skips holding ones anyway, and none of its lanes can make one hold before its turn), found without a
     pass over the whole fleet each update: only robots whose goal is within ``reach + goal_m`` of a mouth
     can be one (`PassageMap.near_mouths`, conservative), and that list is kept until a robot gets a new
     goal or leaves. The same robots, in the same order (the coordinator's), as the pass over all."""
@@ -171,7 +172,7 @@ class MouthCandidates:
         if not hit:
             return [], np.zeros((0, 2))
         names = list(row)
-        got = {names[k]: k for k in hit if names[k] not in exclude}
+        got = {names[k]: k for k in hit if names[k] not in exclude and not robots[names[k]].hold}
         if not got:
             return [], np.zeros((0, 2))
         ids = [r for r in robots if r in got] if len(got) > 1 else list(got)
@@ -180,7 +181,7 @@ class MouthCandidates:
     @staticmethod
     def _slow(co, positions: dict, reach: float, goal_m: float,
               exclude: dict) -> tuple[list[str], np.ndarray]:
-        ids = [r for r in co._robots if r in positions and r not in exclude]
+        ids = [r for r in co._robots if r in positions and r not in exclude and not co._robots[r].hold]
         if not ids:
             return [], np.zeros((0, 2))
         P = co.points(positions, ids)
@@ -212,3 +213,23 @@ def _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m):  # pragma: no cover
                 z = zone[j, i] > 0
         out[k] = z
     return out
+
+
+def warm_kernels() -> None:
+    """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
+    inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
+    from planning.grid import OccupancyGrid
+    from planning.traffic.passages import _labels_at, _zone_fill, segments_clear
+
+    wp = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    cum = np.array([0.0, 1.0, 2.0])
+    flat, off = pack([wp])
+    pts = np.array([[0.5, 0.1]])
+    project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
+    _route_left_many(flat, off, pts)
+    zone = np.zeros((4, 4), np.int64)
+    _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
+    _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)
+    _mouth_mask(pts, pts, np.zeros(1, np.int64), zone, 0.0, 0.0, 0.1, 1.0)
+    grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
+    segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

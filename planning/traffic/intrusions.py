@@ -110,7 +110,8 @@ class IntrusionRule:
             if rid not in positions:
                 continue
             pos = np.asarray(positions[rid], float)[:2]
-            inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
+            lab = co._labels.get(rid)     # this update's passage ids (`Coordinator._track_intruders`)
+            inside = (lab if lab is not None else int(co.pm.cell_label(pos[None])[0])) == b.passage
             if inside:
                 continue
             using = any(o != rid and (b.mouth in d or d == (0, 0)) for o, d in co._held(b.passage).items())
@@ -212,6 +213,10 @@ class IntrusionRule:
         to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
+        reach = 2 * co.radius + 0.3
+        ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
+        if not ids:                                                 # their goal, outside every passage,
+            return []                                               # not holding
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
         for p, held in co._holders.items():
@@ -228,11 +233,7 @@ class IntrusionRule:
                     lanes.append((p, d[0]))
         if not lanes:
             return []
-        reach = 2 * co.radius + 0.3
-        ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
-        cand = np.arange(len(ids))                                  # their goal, outside every passage
-        if not len(cand):
-            return []
+        cand = np.arange(len(ids))
         lanes = list(dict.fromkeys(lanes))
         C = np.asarray([co.pm.mouth_centre(m) for _p, m in lanes])   # (L, 2): every lane at once
         Q = P[cand]

@@ -27,7 +27,6 @@ import numpy as np
 from scipy import ndimage
 
 from planning.grid import OccupancyGrid
-from planning.guidance import segment_clear
 
 __all__ = ["Crossing", "PassageMap", "passage_map"]
 
@@ -264,11 +263,21 @@ class PassageMap:
             i, j = g.world_to_cell(*q)
             if not g.in_bounds(i, j) or not self.open[j, i] or self.clearance[j, i] < r + 0.15:
                 continue
-            if not segment_clear(g, c, q, blocked=blocked):
-                continue
             ok.append(q)
-        self._slots[mouth] = np.asarray(ok).reshape(-1, 2)
+        ok = np.asarray(ok, np.float64).reshape(-1, 2)
+        if len(ok):   # in sight of the mouth's centre (`planning.guidance.segment_clear`, all at once)
+            ok = ok[segments_clear(g, c, ok, blocked)]
+        self._slots[mouth] = ok
         return self._slots[mouth]
+
+
+def segments_clear(grid: OccupancyGrid, a, b: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+    """`planning.guidance.segment_clear` of the segments from ``a`` (2,) [m] to each of ``b`` (S, 2) [m] on
+    the inflated grid ``blocked``, in one compiled call: (S,) bool. The same samples (every quarter cell,
+    both ends, as `numpy.linspace` spaces them) and cells, so the same answers."""
+    b = np.ascontiguousarray(b, np.float64).reshape(-1, 2)
+    return _segments_clear(np.ascontiguousarray(blocked), float(grid.origin[0]), float(grid.origin[1]),
+                           float(grid.resolution), float(a[0]), float(a[1]), b)
 
 
 def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -376,3 +385,28 @@ def _zone_fill(zone, centres, ij, n, ox, oy, res, reach):  # pragma: no cover - 
                 wx = ox + (i + 0.5) * res
                 if math.hypot(wx - cx, wy - cy) < reach:
                     zone[j, i] = 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _segments_clear(occ, ox, oy, res, ax, ay, b):  # pragma: no cover - compiled
+    """`segments_clear`'s kernel: `planning.waypoints.segment_clear`'s float operations per segment."""
+    h, w = occ.shape
+    out = np.zeros(b.shape[0], np.bool_)
+    for k in range(b.shape[0]):
+        dx, dy = b[k, 0] - ax, b[k, 1] - ay
+        n = max(2, int(math.ceil(math.hypot(dx, dy) / (0.25 * res))) + 1)
+        step = 1.0 / (n - 1)
+        ok = True
+        for q in range(n):
+            f = 1.0 if q == n - 1 else q * step + 0.0
+            ci = math.floor(((ax + f * dx) - ox) / res)
+            cj = math.floor(((ay + f * dy) - oy) / res)
+            if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
+                ok = False
+                break
+            i, j = int(ci), int(cj)
+            if i < 0 or i >= w or j < 0 or j >= h or occ[j, i]:
+                ok = False
+                break
+        out[k] = ok
+    return out

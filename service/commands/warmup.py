@@ -102,6 +102,8 @@ def _warm_traffic() -> None:
     co.set_goal("a", [[2.0, 3.0], [14.0, 3.0]], t=0.0, max_speed=0.5)
     co.update(0.1, {"a": np.array([2.1, 3.0])})
     route_left(np.array([[2.0, 3.0], [14.0, 3.0]]), np.array([2.1, 3.0]))
+    from planning.traffic._kernels import warm_kernels
+    warm_kernels()      # the update's batch kernels (route projection, progress, mouth lanes, wait slots)
 
 
 def _run(args: argparse.Namespace) -> int:
