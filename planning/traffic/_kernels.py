@@ -140,17 +140,16 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
 
 
 class MouthCandidates:
-    """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths` (robots outside every
-    passage, not holding, within ``goal_m`` of their goal and closer than ``reach`` to some mouth: the
-    rule skips holding ones anyway, and none of its lanes can make one hold before its turn), found without a
-    pass over the whole fleet each update: only robots whose goal is within ``reach + goal_m`` of a mouth
-    can be one (`PassageMap.near_mouths`, conservative), and that list is kept until a robot gets a new
-    goal or leaves. The same robots, in the same order (the coordinator's), as the pass over all."""
+    """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths`: outside every passage, not
+    holding (the rule skips those), within ``goal_m`` of their goal and closer than ``reach`` to some
+    mouth (`PassageMap.near_mouths`' cell mask), found in one compiled pass over this update's positions
+    with the goals kept as an array while the robots stay the same (`Coordinator.version`). The same
+    robots, in the same (the coordinator's) order, as a pass over every robot."""
 
     def __init__(self) -> None:
-        self._key: tuple = ()
-        self._keep: tuple = ()      # the robots the key's ids belong to (alive while cached: ids unique)
-        self._pre: list[str] = []
+        self._key = -1              # the coordinator's robot version the goals are of
+        self._keep: dict = {}       # the row table (robot -> row) they are in
+        self._goals = np.zeros((0, 2))
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -159,11 +158,9 @@ class MouthCandidates:
         if src is not positions or not len(pts) or len(co._lab_arr) != len(pts):
             return self._slow(co, positions, reach, goal_m, exclude)
         robots = co._robots
-        rbs = [robots[r] for r in row]
-        key = tuple(map(id, rbs))
-        if key != self._key:
-            self._key, self._keep = key, tuple(rbs)
-            self._goals = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
+        if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
+            self._key, self._keep = co.version, row
+            self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
         pm, g = co.pm, co.grid
         zone = pm.mouth_zone(reach)
         ok = _mouth_mask(np.ascontiguousarray(pts, np.float64), self._goals, co._lab_arr, zone,

@@ -194,6 +194,9 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._points: tuple = ({}, {}, np.zeros((0, 2)))   # this update's positions as an array
         self._lab_arr = np.zeros(0, np.int64)              # and their passage ids (`_labels`, as rows)
         self._packed = Packed()                            # the routes projected on, kept between updates
+        self._row_ids: list[str] | None = None             # the robots of the rows of ``_points``, and
+        self._row: dict[str, int] = {}                     # robot -> row (kept while the robots are)
+        self.version = 0                                   # +1 whenever a robot is added or removed
         self._jam_packed = Packed()                        # the routes the jam rule measures progress on
         self._blocked = grid.inflated(self.radius)
         r = self.radius
@@ -233,6 +236,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         rb = _Robot(robot, float(radius or self.radius), float(max_speed), wp[-1].copy() if len(wp) else
                     np.zeros(2), wp, np.zeros(0), [])
         self._robots[robot] = rb
+        self.version += 1
         self._set_route(rb, wp)
         c = rb.pending
         if c is not None and c.mouth_in == 0 and self._free_inside(rb, c):
@@ -246,6 +250,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
     def remove(self, robot: str) -> None:
         """Forget a robot and free whatever it held or asked for."""
         rb = self._robots.pop(robot, None)
+        self.version += 1
         self._dirty.discard(robot)
         self.intrusions.forget(robot)
         if rb is None:

@@ -16,8 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planning.guidance import segment_clear
-from planning.traffic.passages import Crossing, point_at
+from planning.traffic.passages import Crossing, point_at, segments_clear
 
 if TYPE_CHECKING:
     from planning.grid import OccupancyGrid
@@ -94,8 +93,8 @@ class HoldPaths:
             mid = wp[(cum > s + 1e-9) & (cum < s_cut - 1e-9)]
             slot = self._slot_for(rb, target, cut)
             tail = [cut] if slot is None else [cut, slot]
-            if s >= s_cut - 1.0 and slot is not None and segment_clear(self.grid, pos, slot,
-                                                                         blocked=self._blocked):
+            if s >= s_cut - 1.0 and slot is not None and segments_clear(self.grid, pos, slot[None],
+                                                                          self._blocked)[0]:
                 path = np.vstack([pos, slot])   # beside the mouth already: straight to the wait point
             else:
                 path = np.vstack([pos, point_at(wp, cum, [s]), *([mid] if len(mid) else []), tail])
@@ -115,11 +114,13 @@ class HoldPaths:
         if rb.slot is not None and rb.slot[0] == c.mouth_in:
             return slots[rb.slot[1]]
         used = set(taken.values())
-        for k, q in enumerate(slots):
-            if k in used:
-                continue
-            if segment_clear(self.grid, cut, q, blocked=self._blocked):
+        free = [k for k in range(len(slots)) if k not in used]
+        if not free:
+            return None
+        clear = segments_clear(self.grid, cut, slots[free], self._blocked)   # all at once, compiled
+        for k, ok in zip(free, clear.tolist(), strict=True):
+            if ok:
                 taken[rb.id] = k
                 rb.slot = (c.mouth_in, k)
-                return q
+                return slots[k]
         return None

@@ -49,6 +49,8 @@ class TurnTable:
     _labels: dict[str, int]
     _points: tuple[dict, dict[str, int], np.ndarray]
     _lab_arr: np.ndarray
+    _row_ids: list[str] | None
+    _row: dict[str, int]
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -169,7 +171,9 @@ class TurnTable:
         if not ids:
             return
         pts = positions_array(positions, ids)
-        self._points = (positions, {r: k for k, r in enumerate(ids)}, pts)
+        if ids != self._row_ids:          # the same robots as last update: the same row table
+            self._row_ids, self._row = ids, {r: k for k, r in enumerate(ids)}
+        self._points = (positions, self._row, pts)
         lab_arr = self.pm.cell_label(pts)
         self._lab_arr = lab_arr
         labs = lab_arr.tolist()

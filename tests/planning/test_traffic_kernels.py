@@ -1,0 +1,118 @@
+"""The coordinator's batch kernels (`planning.traffic._kernels`) give exactly what the one-robot forms do."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planning.grid import OccupancyGrid
+from planning.guidance import segment_clear
+from planning.scenario import grid_from_rects
+from planning.traffic._kernels import Packed, PositionTable, pack, project_many, route_left_many
+from planning.traffic.coordinator import Coordinator
+from planning.traffic.jams import route_left
+from planning.traffic.passages import passage_map, segments_clear
+from planning.traffic.repairs import _project_on
+from planning.traffic.turns import positions_array
+
+
+def _routes(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(1, 8))
+        wp = np.cumsum(rng.normal(0.0, 2.0, (k, 2)), axis=0)
+        if k > 2 and rng.random() < 0.3:
+            wp[1] = wp[0]                      # a zero-length segment
+        out.append(wp)
+    return out
+
+
+def test_project_many_equals_one_robot_projection() -> None:
+    rng = np.random.default_rng(3)
+    routes = [r for r in _routes(rng, 200) if len(r) >= 2]
+    cums = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r, axis=0).T))]) for r in routes]
+    pts = rng.normal(0.0, 4.0, (len(routes), 2))
+    s_prev = rng.uniform(0.0, 5.0, len(routes))
+    ahead = rng.uniform(0.5, 6.0, len(routes))
+    flat, off = pack(routes)
+    s, d = project_many(flat, np.concatenate(cums), off, pts, np.arange(len(routes)), s_prev, ahead)
+    for k, (wp, cum) in enumerate(zip(routes, cums, strict=True)):
+        assert (s[k], d[k]) == _project_on(wp, cum, pts[k, 0], pts[k, 1], s_prev[k], ahead[k])
+
+
+def test_route_left_many_equals_route_left() -> None:
+    rng = np.random.default_rng(4)
+    routes = _routes(rng, 200) + [np.zeros((0, 2))]
+    pts = rng.normal(0.0, 4.0, (len(routes), 2))
+    packed = Packed()
+    got = route_left_many(routes, pts, packed)
+    assert got.tolist() == [route_left(r, p) for r, p in zip(routes, pts, strict=True)]
+    again = route_left_many(routes, pts + 0.5, packed)           # the same routes: packed once
+    assert again.tolist() == [route_left(r, p + 0.5) for r, p in zip(routes, pts, strict=True)]
+
+
+def test_packed_repacks_when_a_route_changes() -> None:
+    a, b = np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 1.0], [2.0, 1.0], [2.0, 3.0]])
+    packed = Packed()
+    flat, off = packed([a, b])
+    assert off.tolist() == [0, 2, 5] and np.array_equal(flat, np.vstack([a, b]))
+    c = np.array([[5.0, 5.0], [6.0, 5.0]])
+    flat, off = packed([a, c])
+    assert off.tolist() == [0, 2, 4] and np.array_equal(flat, np.vstack([a, c]))
+
+
+def test_segments_clear_equals_segment_clear() -> None:
+    rng = np.random.default_rng(5)
+    occ = rng.random((40, 60)) < 0.08
+    grid = OccupancyGrid(occ, resolution=0.1, origin=(-1.3, 0.7))
+    blocked = grid.inflated(0.1)
+    for _ in range(20):
+        a = rng.uniform([-1.5, 0.5], [5.0, 5.0])
+        b = rng.uniform([-1.5, 0.5], [5.0, 5.0], (30, 2))
+        b[0] = a                                                   # a segment of length 0
+        got = segments_clear(grid, a, b, blocked)
+        assert got.tolist() == [segment_clear(grid, a, q, blocked=blocked) for q in b]
+
+
+def test_mouth_zone_and_passage_cells_match_the_full_scans() -> None:
+    g = grid_from_rects(14, 6, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 3.55], [4, 4.45, 10, 6]])
+    pm = passage_map(g, 0.25)
+    assert len(pm.passages) == 2
+    for p in pm.passages:
+        jj, ii = np.nonzero(pm.label == p)
+        got = pm.passage_cells(p)
+        assert np.array_equal(got[0], jj) and np.array_equal(got[1], ii)
+    zone = pm.mouth_zone(0.8)
+    cells = np.argwhere(np.ones(pm.label.shape, bool))              # (j, i)
+    w = g.cells_to_world(cells[:, ::-1])
+    near = np.zeros(len(w), bool)
+    for m in pm.mouth_passage:
+        near |= np.hypot(*(w - pm.mouth_centre(m)).T) < 0.8 + 0.1 * 0.7072
+    assert np.array_equal(zone.ravel() > 0, near)
+
+
+def test_position_table_is_a_positions_dict_with_its_array() -> None:
+    xy = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    pt = PositionTable(["a", "b", "c"], xy)
+    assert dict(pt).keys() == {"a", "b", "c"} and pt["b"].tolist() == [3.0, 4.0]
+    assert positions_array(pt, ["a", "b", "c"]) is pt.xy
+    assert positions_array(pt, ["c", "a"]).tolist() == [[5.0, 6.0], [1.0, 2.0]]
+
+
+def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
+    """Two robots meet head-on in a 0.9 m corridor; the updates give the same paths either way."""
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    runs = []
+    for use in (False, True):
+        co = Coordinator(g, 0.25)
+        co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
+        co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
+        xy = np.array([[2.0, 2.0], [12.0, 2.0]])
+        out = []
+        for k in range(1, 200):
+            t = 0.1 * k
+            xy = xy + np.array([[0.05, 0.0], [0.0, 0.0]]) * (xy[0, 0] < 11.5)
+            pos = PositionTable(["a", "b"], xy) if use else {"a": xy[0], "b": xy[1]}
+            out.append([(c.robot, c.path.tolist(), c.hold) for c in co.update(t, pos)])
+        runs.append(out)
+    assert runs[0] == runs[1]
+    assert any(out for out in runs[0])
