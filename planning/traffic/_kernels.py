@@ -24,8 +24,8 @@ import numpy as np
 from planning.traffic.jams import _route_left
 from planning.traffic.repairs import _project_on
 
-__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "pack", "project_many",
-           "route_left_many"]
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "lane_hits", "pack",
+           "project_many", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
@@ -134,8 +134,8 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
     L = route_left_many([rb.route for rb in rbs], P, co._jam_packed).tolist()
     nan = np.full(2, np.nan)
-    T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None and np.shape(tr.goal) == (2,) else nan
-                    for r in ids], np.float64)
+    T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
+                   np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
     return ids, P, D, L, (T == G).all(axis=1)
 
 
@@ -150,6 +150,10 @@ class MouthCandidates:
         self._key = -1              # the coordinator's robot version the goals are of
         self._keep: dict = {}       # the row table (robot -> row) they are in
         self._goals = np.zeros((0, 2))
+        self._names_of: dict | None = None   # the row table ``_names`` lists, and the robots' ranks
+        self._names: list[str] = []
+        self._rank_of = -1
+        self._rank: dict[str, int] = {}
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -168,11 +172,18 @@ class MouthCandidates:
         hit = np.flatnonzero(ok).tolist()
         if not hit:
             return [], np.zeros((0, 2))
-        names = list(row)
+        if self._names_of is not row:
+            self._names_of, self._names = row, list(row)
+        names = self._names
         got = {names[k]: k for k in hit if names[k] not in exclude and not robots[names[k]].hold}
         if not got:
             return [], np.zeros((0, 2))
-        ids = [r for r in robots if r in got] if len(got) > 1 else list(got)
+        if len(got) == 1:
+            ids = list(got)
+        else:                              # in the coordinator's order of robots
+            if self._rank_of != co.version:
+                self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(robots)}
+            ids = sorted(got, key=self._rank.__getitem__)
         return ids, pts[[got[r] for r in ids]]
 
     @staticmethod
@@ -188,6 +199,20 @@ class MouthCandidates:
                else co.pm.cell_label(P))
         rows = np.flatnonzero(co.pm.near_mouths(P, reach) & (lab == 0) & (np.hypot(*(P - G).T) < goal_m))
         return [ids[k] for k in rows.tolist()], P[rows]
+
+
+def lane_hits(centres: list[np.ndarray], pts: np.ndarray, reach: float) -> list[tuple[int, list[int]]]:
+    """For each mouth centre (2,) [m] that some point of ``pts`` (M, 2) [m] is closer than ``reach`` [m]
+    to: (its index, the indices of those points, ascending). Few lanes and few points: plain floats
+    (``math.hypot`` is the C ``hypot`` that ``numpy.hypot`` calls, so the same comparisons)."""
+    Q = np.asarray(pts, np.float64).reshape(-1, 2).tolist()
+    out = []
+    for li, c in enumerate(centres):
+        cx, cy = float(c[0]), float(c[1])
+        near = [k for k, (qx, qy) in enumerate(Q) if math.hypot(qx - cx, qy - cy) < reach]
+        if near:
+            out.append((li, near))
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

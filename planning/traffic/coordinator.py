@@ -336,6 +336,19 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
     def _project_all(self, robots: list[_Robot], pts: np.ndarray, t: float) -> list[tuple[float, float]]:
         """`Repairs._project` of each robot at its point (rows of ``pts`` [m]) in one compiled call:
         (arc length, distance) [m] per robot."""
+        if not all(len(rb.route) >= 2 for rb in robots):
+            return self._project_some(robots, pts, t)
+        n = len(robots)
+        s_prev = np.fromiter((rb.s for rb in robots), np.float64, n)
+        ahead = np.fromiter((3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0) for rb in robots), np.float64, n)
+        for rb in robots:
+            rb.t_s = t
+        flat, cum, off = self._packed([rb.route for rb in robots], [rb.cum for rb in robots])
+        s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), np.arange(n), s_prev, ahead)
+        return list(zip(s.tolist(), d.tolist(), strict=True))
+
+    def _project_some(self, robots: list[_Robot], pts: np.ndarray, t: float) -> list[tuple[float, float]]:
+        """`_project_all` when some routes have fewer than two points."""
         out: list = [None] * len(robots)
         rows, lines, cums, s_prev, ahead = [], [], [], [], []
         for k, rb in enumerate(robots):

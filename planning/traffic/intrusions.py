@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
-from planning.traffic._kernels import MouthCandidates
+from planning.traffic._kernels import MouthCandidates, lane_hits
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -213,6 +213,8 @@ class IntrusionRule:
         to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
+        if not any(co._holders.values()):
+            return []                     # no lane in use
         reach = 2 * co.radius + 0.3
         ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
         if not ids:                                                 # their goal, outside every passage,
@@ -233,16 +235,12 @@ class IntrusionRule:
                     lanes.append((p, d[0]))
         if not lanes:
             return []
-        cand = np.arange(len(ids))
         lanes = list(dict.fromkeys(lanes))
-        C = np.asarray([co.pm.mouth_centre(m) for _p, m in lanes])   # (L, 2): every lane at once
-        Q = P[cand]
-        near = np.hypot(Q[None, :, 0] - C[:, None, 0], Q[None, :, 1] - C[:, None, 1]) < reach
         out = []
-        for li in np.flatnonzero(near.any(axis=1)):
+        for li, near in lane_hits([co.pm.mouth_centre(m) for _p, m in lanes], P, reach):   # every lane
             p, m = lanes[li]
             held = co._holders.get(p, {})
-            for k in cand[near[li]]:
+            for k in near:
                 rb = co._robots[ids[k]]
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue
