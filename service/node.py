@@ -177,7 +177,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._new_keys = dict.fromkeys(("poses", "tracks"), 0)  # keys new to the node this tick
         self._promotions = MAX_NEW_ROBOTS_PER_TICK  # robots a tick may still start serving
         self._in_tick = False  # the intake thread pauses while a tick runs
-        self._next_tick_at = 0.0  # monotonic start of the next tick (the intake polls fast before it)
+        self._next_tick_at = 0.0  # monotonic start of the next tick (the intake wakes a few times before it)
+        self._drain_lock = threading.Lock()  # one pass over the rings at a time (intake thread or tick)
         self._ignored = 0  # poses of unknown robots since the last tick (discarded in the callback)
         self._drop_lock = threading.Lock()
         #: Called at the start of every tick (tests use it to stall the tick deterministically).

@@ -26,21 +26,25 @@ from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
 from service.sharding import PEERS_PREFIX, decode_peers
 
-__all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "trim_heap"]
+__all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "intake_sleep", "trim_heap"]
 
 #: An inbox entry: the payload, its size in bytes when over the limit, or (id, message) when the
 #: callback decoded it; and the monotonic receive time [s].
 Item = tuple[bytes | int | tuple[str, Any], float]
 #: Samples each subscriber's ring buffer holds (Zenoh drops the oldest beyond: a flood costs bounded memory
-#: and never blocks the session); the intake thread drains them in batches, polling every 0.5 ms when idle.
+#: and never blocks the session); the intake thread drains them in batches at its wakes (`_INTAKE_WAKES_S`),
+#: and the tick once more at its start.
 RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16, "peers": 16}  # pose: at least 2 x max_robots
 _INTAKE_BATCH = 256
-_INTAKE_IDLE_S = 0.0005
-#: Idle for this many polls in a row, and the next tick more than `_INTAKE_NEAR_TICK_S` away: poll every
-#: `_INTAKE_SLOW_S` (an idle worker spent 5 % of a core polling every 0.5 ms; fixed cost per worker).
-_INTAKE_IDLE_POLLS = 8
-_INTAKE_SLOW_S = 0.002
-_INTAKE_NEAR_TICK_S = 0.004
+#: When the rings are empty the intake thread sleeps until the next of these instants before the next tick
+#: [s] (and once in the middle of the period): samples that arrive for a tick are decoded off the tick, a
+#: few wakes a period instead of polling. It polled every 0.5 ms near a tick and 2 ms away from it before:
+#: 0.033 CPU s/s per worker with nothing to do, a third of a worker's fixed cost (docs/sharding.md). A
+#: sample that arrives after the last wake is taken by the tick's own drain at its start (`_take_inbox`), so
+#: no sample waits for a later tick.
+_INTAKE_WAKES_S = (0.006, 0.003, 0.001)
+#: The sleep when the tick's schedule is unknown or behind (before the first tick, a stalled tick) [s].
+_INTAKE_FALLBACK_S = 0.005
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
 _TRIM_EVERY_S = 10.0
 #: The intake thread sweeps the per-robot pose rings at most this often [s] (the tick sweeps them once more
@@ -146,26 +150,41 @@ class IntakeMixin:
 
     def _intake_loop(self) -> None:
         """Drain the subscribers' ring buffers into the inbox (one thread: see the module's Threads)."""
-        subs = list(self._subs)
-        poses = self._poses
         stop = self._stop
         trimmed_at = time.monotonic()
-        idle = 0
+        period = 1.0 / float(self.options.rate_hz)
         while not stop.is_set():
             if self._in_tick_flag:  # the tick has the interpreter to itself: samples wait in the rings
                 self._tick_over.wait(0.05)  # woken when it ends (polling would take the GIL from the tick)
                 continue
+            got = self._drain_rings()
+            if got < 0:  # undeclared while closing
+                return
+            if got:
+                continue
+            now = time.monotonic()
+            if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
+                trimmed_at = now
+                trim_heap()
+            stop.wait(intake_sleep(self._next_tick_at - time.monotonic(), period))
+
+    def _drain_rings(self, *, tick: bool = False) -> int:
+        """One pass over every ring (up to `_INTAKE_BATCH` samples each) into the inbox; returns the samples
+        handled, -1 once the subscribers are gone. ``tick``: the tick's pass at its start (every per-robot
+        ring swept, `PoseSubscriptions.drain` ``force``). One pass at a time (the intake thread's and the
+        tick's never interleave, so the newest sample of a key stays the newest)."""
+        got = 0
+        with self._drain_lock:
             try:
-                got = poses.drain(time.monotonic())
-            except Exception as exc:  # never lose the thread
-                got = 0
+                got = self._poses.drain(time.monotonic(), force=tick)
+            except Exception as exc:  # never lose the thread, never cost the tick
                 self._warn("intake", f"handling a pose failed: {exc!r}")
-            for sub, on_sample in subs:
+            for sub, on_sample in self._subs:
                 for _ in range(_INTAKE_BATCH):  # a few hundred per kind in turn: no kind starves another
                     try:
                         sample = sub.try_recv()
                     except Exception:  # undeclared while closing
-                        return
+                        return -1
                     if sample is None:
                         break
                     got += 1
@@ -173,17 +192,7 @@ class IntakeMixin:
                         on_sample(sample)
                     except Exception as exc:  # never lose the thread
                         self._warn("intake", f"handling a sample failed: {exc!r}")
-            if not got:
-                idle += 1
-                now = time.monotonic()
-                if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
-                    trimmed_at = now
-                    trim_heap()
-                far = self._next_tick_at - now > _INTAKE_NEAR_TICK_S + _INTAKE_SLOW_S
-                slow = idle > _INTAKE_IDLE_POLLS and far
-                time.sleep(_INTAKE_SLOW_S if slow else _INTAKE_IDLE_S)
-            else:
-                idle = 0
+        return got
 
     def _check_ignored(self, key: str, payload: Any, n: int) -> None:
         """A pose of a robot the node holds no goal for: count it as received, or dropped if malformed."""
@@ -203,12 +212,9 @@ class IntakeMixin:
     def _take_inbox(self) -> tuple[dict[str, dict[str, Item]], int]:
         """The tick's inbox (newest sample per key) and the count of ignored poses; resets both.
 
-        Sweeps the per-robot pose rings once more first, so a pose that arrived since the intake thread's
-        last sweep makes this tick (`PoseSubscriptions.drain`)."""
-        try:
-            self._poses.drain(time.monotonic(), force=True, wildcard=False)
-        except Exception as exc:  # a pose must not cost the tick
-            self._warn("intake", f"handling a pose failed: {exc!r}")
+        Drains every ring once more first (`_drain_rings`), so a sample that arrived since the intake
+        thread's last wake makes this tick."""
+        self._drain_rings(tick=True)
         with self._lock:
             taken, ignored = self._inbox, self._ignored
             self._inbox = {k: {} for k in KINDS}
@@ -386,8 +392,8 @@ class PoseSubscriptions:
                 sub.undeclare()
 
     def drain(self, now: float, *, force: bool = False, wildcard: bool = True) -> int:
-        """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``,
-        without the ``wildcard``'s ring, which the intake thread drains between ticks).
+        """Hand pending pose samples to the callback; returns how many (intake thread; the tick: ``force``;
+        ``wildcard`` False: the per-robot rings only).
 
         The wildcard's ring is drained by up to `_INTAKE_BATCH` samples a call; the per-robot rings are swept
         once each, at most every `_SWEEP_S` unless ``force`` (those of `quiet` robots only when ``force``).
@@ -439,6 +445,22 @@ class PoseSubscriptions:
         self._wild = None
         self._session = self._on_sample = None
         self.shared = False
+
+
+def intake_sleep(to_tick: float, period: float) -> float:
+    """How long the idle intake thread sleeps [s] when the next tick starts in ``to_tick`` [s] (``period``
+    [s] apart): until the next of `_INTAKE_WAKES_S` before it, or the middle of the period, whichever is
+    first (at least 0.2 ms); `_INTAKE_FALLBACK_S` when the schedule is unknown or behind.
+
+    >>> [round(intake_sleep(t, 0.05), 4) for t in (0.04, 0.02, 0.005, 0.0015, 0.0005, -1.0)]
+    [0.015, 0.014, 0.002, 0.0005, 0.0007, 0.005]
+    """
+    if to_tick <= 0.0 or to_tick > 2.0 * period:
+        return _INTAKE_FALLBACK_S
+    for before in (0.5 * period, *_INTAKE_WAKES_S):
+        if to_tick - before > 0.0002:
+            return to_tick - before
+    return to_tick + 0.0002  # just after the tick started: parked on ``_tick_over`` from then
 
 
 def trim_heap() -> None:

@@ -124,7 +124,7 @@ class TickMixin:
             self.stats.tick_log.append((now, dur, late, skipped, overrun))
             cpu_log.append((now, c1 - c0))
             k += 1
-            self._next_tick_at = t0 + k * period  # the intake thread polls fast just before it
+            self._next_tick_at = t0 + k * period  # the intake thread wakes a few times before it
 
     def _tick(self, now: float, dt: float, t_tick: float) -> None:
         """One tick started at ``now`` (monotonic s); ``t_tick`` is its scheduled start on the wall clock."""
