@@ -37,7 +37,7 @@ from planning.control.modes import mode_code, mode_flags
 from planning.control.params import ControllerParams
 from planning.control.spatial_hash import pairs
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
-from planning.control.vectors import EPS, norm, within
+from planning.control.vectors import EPS, finite, norm, within
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
@@ -365,10 +365,11 @@ def velocity_reference(p: ControllerParams, robots: RobotBatch, state: Controlle
         return vel
     ok = robots.n_waypoints > 0
     ok &= np.isfinite(prev).all(axis=1) & (t - state.cmd_t <= CMD_FRESH_TICKS * dt + 1e-9)
-    ok &= norm(np.nan_to_num(prev) - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
+    prev = finite(prev)
+    ok &= norm(prev - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
     if not ok.any():
         return vel
-    return np.where(ok[:, None], within(np.nan_to_num(prev), robots.max_speed), vel)
+    return np.where(ok[:, None], within(prev, robots.max_speed), vel)
 
 
 #: The stages of `step`, in order (name, function of the `Tick`).

@@ -36,7 +36,8 @@ def _grid_pairs(pos, centre, reach, owner):
     """Pairs via a uniform grid over the robots (cell = median reach), scanned by each obstacle's circle."""
     lo = pos.min(axis=0)
     hi = pos.max(axis=0)
-    h = max(float(np.median(reach)), 0.25)
+    # one reach for all (robots of one radius): its median without np.median's ~60 us
+    h = max(float(reach[0]) if (reach == reach[0]).all() else float(np.median(reach)), 0.25)
     # at most ~4 cells per robot, so sparse fleets on huge maps do not allocate huge grids
     span = np.maximum(hi - lo, 1e-9)
     h = max(h, float(np.sqrt(span[0] * span[1] / (4.0 * len(pos)))))
