@@ -43,13 +43,18 @@ _INTAKE_BATCH = 256
 #: sample that arrives after the last wake is taken by the tick's own drain at its start (`_take_inbox`), so
 #: no sample waits for a later tick.
 _INTAKE_WAKES_S = (0.006, 0.003, 0.001)
+#: The wakes while poses come on one key per robot (more than `_INTAKE_BUSY` samples in the last period):
+#: every millisecond of the last 8 before a tick, so the tick finds them decoded as when it polled.
+_INTAKE_WAKES_BUSY_S = (0.008, 0.007, 0.006, 0.005, 0.004, 0.003, 0.002, 0.001)
+_INTAKE_BUSY = 32
 #: The sleep when the tick's schedule is unknown or behind (before the first tick, a stalled tick) [s].
 _INTAKE_FALLBACK_S = 0.005
 #: The C heap is trimmed this often [s] (glibc keeps freed memory, e.g. a flood's buffers, otherwise).
 _TRIM_EVERY_S = 10.0
 #: The intake thread sweeps the per-robot pose rings at most this often [s] (the tick sweeps them once more
-#: at its start): an empty ring costs ~0.1 us to poll, a sweep of 500 about 50 us (1 % of a core).
-_SWEEP_S = 0.004
+#: at its start): an empty ring costs ~0.1 us to poll, a sweep of 500 about 50 us; at most one sweep per wake
+#: (`_INTAKE_WAKES_BUSY_S`) while samples keep coming.
+_SWEEP_S = 0.001
 #: Per-robot pose subscribers undeclared per tick at most (an undeclaration costs ~0.1-0.2 ms at 500 held;
 #: the rest wait, their samples unread, so a takeover tick is not held up by hundreds of them).
 _UNDECLARES_PER_TICK = 64
@@ -153,6 +158,7 @@ class IntakeMixin:
         stop = self._stop
         trimmed_at = time.monotonic()
         period = 1.0 / float(self.options.rate_hz)
+        handled, busy, tick_at = 0, True, self._next_tick_at
         while not stop.is_set():
             if self._in_tick_flag:  # the tick has the interpreter to itself: samples wait in the rings
                 self._tick_over.wait(0.05)  # woken when it ends (polling would take the GIL from the tick)
@@ -160,13 +166,17 @@ class IntakeMixin:
             got = self._drain_rings()
             if got < 0:  # undeclared while closing
                 return
+            handled += got
+            if tick_at != self._next_tick_at:  # a tick ran: how busy was the period before it
+                tick_at = self._next_tick_at
+                busy, handled = handled > _INTAKE_BUSY, 0
             if got:
                 continue
             now = time.monotonic()
             if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
                 trimmed_at = now
                 trim_heap()
-            stop.wait(intake_sleep(self._next_tick_at - time.monotonic(), period))
+            stop.wait(intake_sleep(self._next_tick_at - time.monotonic(), period, busy))
 
     def _drain_rings(self, *, tick: bool = False) -> int:
         """One pass over every ring (up to `_INTAKE_BATCH` samples each) into the inbox; returns the samples
@@ -447,17 +457,20 @@ class PoseSubscriptions:
         self.shared = False
 
 
-def intake_sleep(to_tick: float, period: float) -> float:
+def intake_sleep(to_tick: float, period: float, busy: bool = False) -> float:
     """How long the idle intake thread sleeps [s] when the next tick starts in ``to_tick`` [s] (``period``
-    [s] apart): until the next of `_INTAKE_WAKES_S` before it, or the middle of the period, whichever is
-    first (at least 0.2 ms); `_INTAKE_FALLBACK_S` when the schedule is unknown or behind.
+    [s] apart): until the next of `_INTAKE_WAKES_S` (``busy``: `_INTAKE_WAKES_BUSY_S`) before it, or the
+    middle of the period, whichever is first (at least 0.2 ms); `_INTAKE_FALLBACK_S` when the schedule is
+    unknown or behind.
 
     >>> [round(intake_sleep(t, 0.05), 4) for t in (0.04, 0.02, 0.005, 0.0015, 0.0005, -1.0)]
     [0.015, 0.014, 0.002, 0.0005, 0.0007, 0.005]
+    >>> round(intake_sleep(0.0055, 0.05, busy=True), 4)
+    0.0005
     """
     if to_tick <= 0.0 or to_tick > 2.0 * period:
         return _INTAKE_FALLBACK_S
-    for before in (0.5 * period, *_INTAKE_WAKES_S):
+    for before in (0.5 * period, *(_INTAKE_WAKES_BUSY_S if busy else _INTAKE_WAKES_S)):
         if to_tick - before > 0.0002:
             return to_tick - before
     return to_tick + 0.0002  # just after the tick started: parked on ``_tick_over`` from then

@@ -161,10 +161,7 @@ class TickMixin:
         fresh_after = now - o.pose_timeout_s
         out: dict[str, tuple[list[float], str]] = {}
         delay = self._delivery_s() if o.predict_poses else 0.0
-        peer_ids, peer_rows = self._peer_robots(now, delay)  # aged as own robots are (service.node_peers)
-        # own robots not stepped (plan pending, failed) stay obstacles, as other workers' robots are
-        waiting = waiting_rows(robots, fresh_after, (planning, failed), now,
-                               delay if o.predict_poses else None)
+        others: list[Any] = []  # other workers' robots and own robots not stepped: built at the first map
         traffic = self.traffic
         to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
@@ -187,6 +184,12 @@ class TickMixin:
                 ages = None  # the poses are advanced to when the commands act
             else:  # the wall rule budgets each command's time in force from its pose (docs/safety.md)
                 ages = self._pose_ages(poses, now)
+            if not others:  # peers aged as own robots are (service.node_peers); own robots not stepped (plan
+                # pending, failed) stay obstacles, as other workers' robots are
+                others[:] = [*self._peer_robots(now, delay),
+                             waiting_rows(robots, fresh_after, (planning, failed), now,
+                                          delay if o.predict_poses else None)]
+            peer_ids, peer_rows, waiting = others
             w_ids, w_rows = waiting.get(mid, ((), None))
             if peer_ids or mc.peers or w_ids:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
