@@ -341,6 +341,24 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A worker's CPU as a line in its share: per transport and worker count, the least-squares fit of each
+    worker's CPU [s/s] against the robots it owns over every run (``intercept_cpu_per_s``: what a worker
+    pays whatever its share, its fixed cost; ``slope_ms_per_robot_s``: CPU [ms] per second per robot it
+    owns). Only where the shares span at least 50 robots (``lodestar bench scale --robots 100,500,1000``)."""
+    out = []
+    for keys, w in dict.fromkeys((r["keys"], r["workers"]) for r in rows):
+        pts = [(k, c) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
+               for k, c in zip(r.get("owned") or (), r.get("worker_cpu_per_s") or (), strict=False)]
+        if len(pts) < 2 or max(k for k, _ in pts) - min(k for k, _ in pts) < 50:
+            continue
+        slope, icpt = np.polyfit([k for k, _ in pts], [c for _, c in pts], 1)
+        out.append({"keys": keys, "workers": w, "points": len(pts), "robots": [min(k for k, _ in pts),
+                    max(k for k, _ in pts)], "intercept_cpu_per_s": round(float(icpt), 4),
+                    "slope_ms_per_robot_s": round(1000.0 * float(slope), 4)})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench scale", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="1000,5000", help="fleet sizes (default 1000,5000)")
@@ -410,11 +428,16 @@ def main(argv: list[str] | None = None) -> int:
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
                                    "the machine's CPU [cores busy] and the part of it not ours)")
+    fits = cost_fits(rows)
+    for f in fits:
+        table += (f"\nworker CPU against its share, {f['keys']}, {f['workers']} workers: "
+                  f"{f['intercept_cpu_per_s']:.3f} CPU s/s + {f['slope_ms_per_robot_s']:.3f} ms/s per robot "
+                  f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)")
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")
     emit({"benchmark": "scale", "goal": {"lat_p99_ms": LP99_GOAL_MS, "missed": MISSED_GOAL, "ratio": 0.9},
-          "rows": rows, "loadavg_before": load_before, "loadavg_after": list(load),
+          "rows": rows, "cost_fits": fits, "loadavg_before": load_before, "loadavg_after": list(load),
           "command": "lodestar bench scale " + " ".join(argv or [])}, table, args.json)
     return 0
 
