@@ -88,6 +88,7 @@ class IntakeMixin:
         limit = wire.MAX_MESSAGE_BYTES if kind in ("pose", "goal") else wire.MAX_BATCH_BYTES
         prefix, decoder = DECODERS[kind]
         key_id = self._key_id
+        key_ids = self._key_ids  # the validated ids, cached per key (_key_id): looked up inline first
         robots = self._robots
         goals = self._goals
         # batched poses and tracks: keys new to the node are capped per tick (known ones always pass)
@@ -97,11 +98,13 @@ class IntakeMixin:
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
             key = str(sample.key_expr)
-            try:
-                ident = key_id(key, prefix)
-            except wire.ProtocolError as exc:
-                self._drop(kind, "bad_key", str(exc))
-                return
+            ident = key_ids.get(key)
+            if ident is None:
+                try:
+                    ident = key_id(key, prefix)
+                except wire.ProtocolError as exc:
+                    self._drop(kind, "bad_key", str(exc))
+                    return
             if kind == "peers" and ident == self.node_id:
                 return  # our own robots, echoed
             payload = sample.payload
@@ -122,8 +125,10 @@ class IntakeMixin:
                     self._drop("goal", "backlog_full", f"{key}: {len(goals)} goals wait for the node already")
                 return
             if type(data) is bytes and key not in self._inbox[kind]:
-                with contextlib.suppress(Exception):  # if bad, the tick decodes it again and counts the drop
-                    data = (ident, decoder(data))
+                try:  # noqa: SIM105 - if bad, the tick decodes it again and counts the drop (no `suppress`: a
+                    data = (ident, decoder(data))  # context manager per sample costs ~0.5 us)
+                except Exception:
+                    pass
             refused = False
             with lock:
                 box = self._inbox[kind]
