@@ -353,9 +353,18 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if len(pts) < 2 or max(k for k, _ in pts) - min(k for k, _ in pts) < 50:
             continue
         slope, icpt = np.polyfit([k for k, _ in pts], [c for _, c in pts], 1)
-        out.append({"keys": keys, "workers": w, "points": len(pts), "robots": [min(k for k, _ in pts),
-                    max(k for k, _ in pts)], "intercept_cpu_per_s": round(float(icpt), 4),
-                    "slope_ms_per_robot_s": round(1000.0 * float(slope), 4)})
+        fit = {"keys": keys, "workers": w, "points": len(pts), "robots": [min(k for k, _ in pts),
+               max(k for k, _ in pts)], "intercept_cpu_per_s": round(float(icpt), 4),
+               "slope_ms_per_robot_s": round(1000.0 * float(slope), 4)}
+        # the tick thread's CPU per tick (p50) against the robots per worker: CPU used, not CPU-seconds in
+        # the window, so a worker starved of a core (missed ticks) does not bend the line
+        tk = [(r["robots"] / w, r["tick_cpu_p50_ms"]) for r in rows
+              if r["keys"] == keys and r["workers"] == w and r.get("tick_cpu_p50_ms") is not None]
+        if len(tk) >= 2 and len({k for k, _ in tk}) >= 2:
+            b, a = np.polyfit([k for k, _ in tk], [c for _, c in tk], 1)
+            fit.update({"tick_intercept_ms": round(float(a), 3),
+                        "tick_slope_us_per_robot": round(1000.0 * float(b), 3)})
+        out.append(fit)
     return out
 
 
@@ -432,7 +441,9 @@ def main(argv: list[str] | None = None) -> int:
     for f in fits:
         table += (f"\nworker CPU against its share, {f['keys']}, {f['workers']} workers: "
                   f"{f['intercept_cpu_per_s']:.3f} CPU s/s + {f['slope_ms_per_robot_s']:.3f} ms/s per robot "
-                  f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)")
+                  f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)"
+                  + (f"; tick thread {f['tick_intercept_ms']:.2f} ms + {f['tick_slope_us_per_robot']:.2f} "
+                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else ""))
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")
