@@ -9,8 +9,9 @@ Threads
 -------
 - Each subscriber hands its samples to a Zenoh ring buffer (``_RING``: a few
   thousand per kind; beyond, Zenoh drops the oldest), so Zenoh's threads never
-  run Python. One intake thread drains the rings between ticks (it pauses while
-  a tick runs, so the tick never waits for the interpreter behind a flood) and
+  run Python. One intake thread drains the rings between ticks, at a few instants
+  before each (``service.node_intake``; the tick drains them once more at its start;
+  it pauses while a tick runs, so the tick never waits for the interpreter behind a flood) and
   keeps the latest sample per key (with the node's monotonic receive time)
   under a lock; the first sample of a key since the last tick is decoded there
   (bounded: 64 KiB per robot message), later ones are only stored, so a flood
