@@ -9,8 +9,9 @@ Threads
 -------
 - Each subscriber hands its samples to a Zenoh ring buffer (``_RING``: a few
   thousand per kind; beyond, Zenoh drops the oldest), so Zenoh's threads never
-  run Python. One intake thread drains the rings between ticks (it pauses while
-  a tick runs, so the tick never waits for the interpreter behind a flood) and
+  run Python. One intake thread drains the rings between ticks, at a few instants
+  before each (``service.node_intake``; the tick drains them once more at its start;
+  it pauses while a tick runs, so the tick never waits for the interpreter behind a flood) and
   keeps the latest sample per key (with the node's monotonic receive time)
   under a lock; the first sample of a key since the last tick is decoded there
   (bounded: 64 KiB per robot message), later ones are only stored, so a flood
@@ -177,7 +178,8 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._new_keys = dict.fromkeys(("poses", "tracks"), 0)  # keys new to the node this tick
         self._promotions = MAX_NEW_ROBOTS_PER_TICK  # robots a tick may still start serving
         self._in_tick = False  # the intake thread pauses while a tick runs
-        self._next_tick_at = 0.0  # monotonic start of the next tick (the intake polls fast before it)
+        self._next_tick_at = 0.0  # monotonic start of the next tick (the intake wakes a few times before it)
+        self._drain_lock = threading.Lock()  # one pass over the rings at a time (intake thread or tick)
         self._ignored = 0  # poses of unknown robots since the last tick (discarded in the callback)
         self._drop_lock = threading.Lock()
         #: Called at the start of every tick (tests use it to stall the tick deterministically).
