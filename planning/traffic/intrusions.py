@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
+from planning.traffic._kernels import MouthCandidates, lane_hits
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -83,6 +84,7 @@ class IntrusionRule:
         self.reserved = 0     # passages reserved for a robot found inside without a turn
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
+        self._candidates = MouthCandidates()
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -108,7 +110,8 @@ class IntrusionRule:
             if rid not in positions:
                 continue
             pos = np.asarray(positions[rid], float)[:2]
-            inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
+            lab = co._labels.get(rid)     # this update's passage ids (`Coordinator._track_intruders`)
+            inside = (lab if lab is not None else int(co.pm.cell_label(pos[None])[0])) == b.passage
             if inside:
                 continue
             using = any(o != rid and (b.mouth in d or d == (0, 0)) for o, d in co._held(b.passage).items())
@@ -210,6 +213,12 @@ class IntrusionRule:
         to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
+        if not any(co._holders.values()):
+            return []                     # no lane in use
+        reach = 2 * co.radius + 0.3
+        ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
+        if not ids:                                                 # their goal, outside every passage,
+            return []                                               # not holding
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
         for p, held in co._holders.items():
@@ -226,32 +235,12 @@ class IntrusionRule:
                     lanes.append((p, d[0]))
         if not lanes:
             return []
-        reach = 2 * co.radius + 0.3
-        src, row, pts = co._points        # this update's positions: only robots near a mouth matter
-        if src is positions and len(pts):
-            names = list(row)
-            near_any = {names[k] for k in np.flatnonzero(co.pm.near_mouths(pts, reach)).tolist()}
-            ids = [r for r in co._robots if r in near_any and r not in self._backout] if near_any else []
-        else:
-            ids = [r for r in co._robots if r in positions and r not in self._backout]
-        if not ids:
-            return []
-        P = co.points(positions, ids)
-        G = np.asarray([co._robots[r].goal for r in ids])
-        lab = (np.asarray([labels[r] for r in ids]) if all(r in labels for r in ids)
-               else co.pm.cell_label(P))
-        cand = np.flatnonzero((lab == 0) & (np.hypot(*(P - G).T) < MOUTH_GOAL_M))
-        if not len(cand):
-            return []
         lanes = list(dict.fromkeys(lanes))
-        C = np.asarray([co.pm.mouth_centre(m) for _p, m in lanes])   # (L, 2): every lane at once
-        Q = P[cand]
-        near = np.hypot(Q[None, :, 0] - C[:, None, 0], Q[None, :, 1] - C[:, None, 1]) < reach
         out = []
-        for li in np.flatnonzero(near.any(axis=1)):
+        for li, near in lane_hits([co.pm.mouth_centre(m) for _p, m in lanes], P, reach):   # every lane
             p, m = lanes[li]
             held = co._holders.get(p, {})
-            for k in cand[near[li]]:
+            for k in near:
                 rb = co._robots[ids[k]]
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue
