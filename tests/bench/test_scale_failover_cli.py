@@ -47,7 +47,7 @@ def test_bench_scale_refuses_bad_arguments(argv, capsys):
 
 
 @pytest.mark.parametrize("argv", [["--faults", "flood"], ["--workers", "1"], ["--routes", "spiral"],
-                                  ["--router-down", "-1"]])
+                                  ["--router-down", "-1"], ["--stall-for", "1.5"], ["--stalls", "0"]])
 def test_bench_failover_refuses_bad_arguments(argv, capsys):
     assert failover.main(argv) == 2
     assert "lodestar bench failover:" in capsys.readouterr().err
