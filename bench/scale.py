@@ -46,16 +46,8 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
-from bench.zenoh_loop import (
-    LP99_GOAL_MS,
-    MAX_SPEED,
-    MISSED_GOAL,
-    SERVE_S_PER_ROBOT,
-    CpuSampler,
-    _fleet_proc,
-    _layout,
-    cpu_in,
-)
+from bench.fleet_emulator import auto_processes, run_emulators
+from bench.zenoh_loop import LP99_GOAL_MS, MAX_SPEED, MISSED_GOAL, CpuSampler, _layout, cpu_in
 
 __all__ = ["main", "run_scale"]
 
@@ -180,13 +172,8 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
                                 "gc": pauses, "leads": node.traffic.leads()}))
 
 
-def _niced_fleet_proc(nice: int | None, *args: Any, **kwargs: Any) -> None:
-    _renice(nice)
-    _fleet_proc(*args, **kwargs)
-
-
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
-              duration: float = 4.0, nice: int | None = None) -> dict[str, Any]:
+              duration: float = 4.0, nice: int | None = None, emulators: int | None = None) -> dict[str, Any]:
     """One configuration in fresh spawned processes; returns its table row.
 
     ``nice``: the router, workers and fleet run at this scheduler nice value (an experiment: below the other
@@ -214,12 +201,10 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         for _ in ids:
             q.get(timeout=90)
         box = BoxCpu()
-        fleet = ctx.Process(target=_niced_fleet_proc, daemon=True,
-                            args=(nice, ep, n, rate, keys, True, warmup, duration, q),
-                            kwargs={"workers": ids})
-        fleet.start()
-        procs.append(fleet)
-        kind, got["fleet"] = q.get(timeout=240 + duration + SERVE_S_PER_ROBOT * n)
+        k = emulators or auto_processes(n, rate, keys)
+        row["emulators"] = k
+        got["fleet"] = run_emulators(ctx, ep, n, rate, keys, processes=k, workers=ids, warmup=warmup,
+                                     duration=duration, procs=procs, nice=nice)
         got["box"] = box.stop()
         stop.set()
         for _ in range(workers + 1):
@@ -228,8 +213,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                 got["controller"].append(val)
             else:
                 got[kind] = val
-    except queue.Empty:
-        return {**row, "error": "timeout"}
+    except (queue.Empty, TimeoutError) as exc:
+        return {**row, "error": f"timeout: {exc}" if str(exc) else "timeout"}
     finally:
         stop.set()
         for proc in procs:
@@ -306,7 +291,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "owned": owned,
         "cpu_ms_per_robot_s": [round(1000.0 * c / (answered * k), 3) if answered * k > 0 else None
                                for c, k in zip(per_worker, owned, strict=True)],
-        "fleet_cpu_per_s": cpu_in(f["cpu"], w0, w1) / span,
+        "fleet_cpu_per_s": f["cpu_per_s"],
+        "emulator_processes": f["per_process"],
         "router_cpu_per_s": cpu_in(got.get("router", {}).get("cpu", []), w0, w1) / span,
         # where the workers' time went: the tick thread's own CPU per tick, the missed ticks that CPU
         # explains, each worker's threads [CPU s/s], the collector's pauses [ms], the machine's CPU beside
@@ -341,6 +327,33 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def emulator_lines(rows: list[dict[str, Any]]) -> str:
+    """Per configuration, each fleet emulator process: robots, CPU [s/s], publications made over those due,
+    the p99 of its publications' start lateness and duration [ms] (one out of CPU publishes late or less)."""
+    out = ["fleet emulator processes (robots, CPU s/s, published/due, late p99 ms, publish p99 ms):"]
+    for r in rows:
+        parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e['published']:.2f}, {e['late_p99_ms']}, "
+                 f"{e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
+        head = f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}: "
+        out.append(head + (" | ".join(parts) or "-"))
+    return "\n".join(out)
+
+
+def _publish_paths(n: int, rate: float, argv: list[str] | None, json_out: Any) -> int:
+    from bench.publish_paths import run_paths
+
+    load_before = os.getloadavg()[0]
+    rows = run_paths(n, rate)
+    load = os.getloadavg()
+    cols = ["path", "robots", "rate_hz", "puts_per_cpu_s", "cpu_per_s", "main_thread_share", "received"]
+    table = format_table(rows, cols, title="per-robot publish paths (one publisher process, paced)")
+    table += f"\nload average (1 min) before {load_before:.1f}, after {load[0]:.1f}, on {os.cpu_count()} CPUs"
+    emit({"benchmark": "scale-publish-paths", "rows": rows, "loadavg_before": load_before,
+          "loadavg_after": list(load), "command": "lodestar bench scale " + " ".join(argv or [])}, table,
+         json_out)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench scale", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="1000,5000", help="fleet sizes (default 1000,5000)")
@@ -355,6 +368,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nice", type=int, default=None,
                    help="run the router, workers and fleet at this nice value (an experiment: -10 puts them "
                         "ahead of the machine's other processes; below 0 needs root)")
+    p.add_argument("--emulators", type=int, default=None,
+                   help="fleet emulator processes (bench.fleet_emulator; default: per-robot keys "
+                        "ceil(2 x robots x rate / 40000) up to the CPU count, batched 1)")
+    p.add_argument("--publish-paths", action="store_true",
+                   help="instead: measure zenoh-python's per-robot publish paths (puts per CPU-second, "
+                        "bench.publish_paths) for the first --robots size")
     add_json_argument(p)
     args = p.parse_args(argv)
     try:
@@ -363,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"lodestar bench scale: {exc}", file=sys.stderr)
         return 2
+    if args.emulators is not None and args.emulators < 1:
+        print("lodestar bench scale: --emulators takes a positive integer", file=sys.stderr)
+        return 2
+    if args.publish_paths:
+        n = 2500 if args.robots == p.get_default("robots") else sizes[0]  # an emulator's share of 5000
+        return _publish_paths(n, args.rate, argv, args.json)
     keys = [k for k in args.keys.split(",") if k]
     bad = [k for k in keys if k not in ("per-robot", "batched", "batched-bin", "batched-shared",
                                         "batched-bin-shared")]
@@ -384,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in sizes:
             for w in counts:
                 row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup, duration=args.duration,
-                                nice=args.nice)
+                                nice=args.nice, emulators=args.emulators)
                 rows.append(row)
                 print(f"  {w} workers, {n} robots, {kind}: p99 {row.get('lat_p99_ms')} ms, missed "
                       f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
@@ -397,10 +422,11 @@ def main(argv: list[str] | None = None) -> int:
             row["vs_one_worker"] = row["robots_per_worker_cpu_s"] / base["robots_per_worker_cpu_s"]
     cols = ["workers", "robots", "keys", "served", "answered", "delivered", "lat_p50_ms", "lat_p99_ms",
             "missed", "tick_p50_ms", "tick_p99_ms", "worker_cpu_per_s", "cpu_ms_per_robot_s",
-            "robots_per_worker_cpu_s", "vs_one_worker", "fleet_cpu_per_s", "router_cpu_per_s"]
+            "robots_per_worker_cpu_s", "vs_one_worker", "emulators", "fleet_cpu_per_s", "router_cpu_per_s"]
     title = "sharded controller workers (router, workers and fleet in separate processes)"
     table = format_table(rows, cols, title=title)
     table += "\n" + ratio_lines(rows)
+    table += "\n\n" + emulator_lines(rows)
     for r in rows:  # each worker's threads, one column per thread kind
         for th in r.get("threads_cpu_per_s") or []:
             for name, v in th.items():

@@ -1,0 +1,345 @@
+"""The benchmarks' fleet emulator split over K spawned processes: 5000 robots on one key each at 20 Hz.
+
+One Python process cannot publish 5000 per-robot poses and take 5000 commands at 20 Hz (200 000 Zenoh
+messages a second). `run_emulators` starts K emulator processes with the ``spawn`` start method, each its own
+Zenoh session in client mode to the benchmark's router; each publishes the poses of its share of the robots
+and answers (applies) their commands. It is a load generator with its own measurement, so it lives in
+``bench/`` beside `bench.zenoh_loop` (whose one-process fleet it generalises), not in ``clients/``, which
+holds what a user's fleet runs.
+
+Robots: ids ``b0000 .. b{n-1}`` (``b{i:04d}``), the same ids and lattice as `bench.zenoh_loop`. Process k of
+K emulates robot i iff ``i % K == k`` (`shard`): a stable rule (a robot's process depends only on its index
+and K), balanced to one robot, and blind to ownership, so every process carries about 1/K of every worker's
+robots.
+
+Per robot keys: each process declares one publisher ``lodestar/pose/{robot}`` and one subscriber
+``lodestar/cmd/{robot}`` per robot it emulates, so Zenoh delivers each command to one process only (a
+wildcard would make each of the K processes receive and drop the other (K - 1)/K). Poses go out on the
+cheapest path `bench.publish_paths` measured: declared publishers, one stamp per publication, plain floats,
+the protocol's msgspec JSON encoder on the `Pose` Struct. Batched: process k is fleet ``fleet{k}``
+(``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
+own ``lodestar/cmds/{fleet}``.
+
+Each process phase-locks to the ticks as `bench.zenoh_loop` does (the workers tick on wall-clock multiples
+of the period, so one phase serves every worker).
+
+The measurement window is common: each process reports when all its robots have been commanded; the parent
+sets ``[w0, w1)`` (monotonic s: one clock for every process of the host) to ``warmup`` s after the last of
+them (or after the give-up time) and writes it to a shared array every process reads. A pose counts in the
+window if it was sent in it. Merge of the K results (`merge`), with ``s_k`` poses sent in the window by
+process k, ``a_k`` of them answered, ``L_k`` their latencies (first command echoing the pose's ``t``, minus
+``t``, both on the host's wall clock), ``g_k`` commands received and ``e_k`` expected from the sequence
+numbers (per robot, or per fleet and worker for batches: ``max - min + 1``), ``C_k(t)`` the process's CPU
+time:
+
+- answered = sum a_k / sum s_k;
+- latency p50 / p99 = the percentiles of the union L_1 + ... + L_K (pose by pose; never a mean of the K
+  p99s);
+- delivered = sum g_k / sum e_k;
+- emulator CPU [s/s] = sum_k (C_k(w1) - C_k(w0)) / (w1 - w0) (every thread of every process; C_k
+  interpolated between its 0.25 s samples);
+- per process, beside it: its CPU [s/s], publications made in the window over ``rate x (w1 - w0)``, and the
+  p99 of how late a publication started after its scheduled time [ms]: a process out of CPU publishes late
+  or fewer times.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from bench.zenoh_loop import GOAL_AHEAD_M, MAX_SPEED, SERVE_S_PER_ROBOT, CpuSampler, _layout, cpu_in
+
+__all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
+
+#: Per-robot messages (poses out plus commands in) `auto_processes` gives one emulator process per second.
+MESSAGES_PER_PROCESS_S = 40_000
+
+
+def robot_ids(n: int) -> list[str]:
+    """The benchmark fleet's robot ids ``b0000 ..`` (as `bench.zenoh_loop` and the workers' ownership)."""
+    return [f"b{i:04d}" for i in range(n)]
+
+
+def shard(n: int, k: int, processes: int) -> np.ndarray:
+    """Indices of the robots that emulator process ``k`` of ``processes`` emulates (``i % K == k``)."""
+    if not 0 <= k < processes:
+        raise ValueError(f"emulator process {k} is not one of 0..{processes - 1}")
+    return np.arange(k, n, processes)
+
+
+def auto_processes(n: int, rate: float, keys: str, cpus: int | None = None) -> int:
+    """How many emulator processes to start: batched, one; per robot keys, enough that each carries at most
+    `MESSAGES_PER_PROCESS_S` messages (2 per robot and tick), and at most the machine's CPU count (a process
+    beyond that buys no CPU)."""
+    if keys != "per-robot":
+        return 1
+    import os
+
+    want = math.ceil(2.0 * n * rate / MESSAGES_PER_PROCESS_S)
+    return max(1, min(want, cpus or os.cpu_count() or 1, n))
+
+
+def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, keys: str, locked: bool,
+                   window: Any, out: Any, workers: Sequence[str], nice: int | None = None) -> None:
+    """Emulator process k, robots ``shard(n, k, processes)``: puts ("served", k, t), then its figures."""
+    import os
+
+    import zenoh
+
+    from clients import protocol as wire
+    from clients.command_filter import ALIVE_WATCH, CommandFilter
+    from clients.owner_batches import OwnerBatchPublisher
+    from clients.zenoh_config import make_config
+
+    if nice is not None:
+        os.setpriority(os.PRIO_PROCESS, 0, int(nice))
+    batched = keys != "per-robot"
+    binary = keys.startswith("batched-bin")
+    per_owner = batched and not keys.endswith("-shared")
+    fleet = "fleet" if processes == 1 else f"fleet{k}"
+    mine = shard(n, k, processes)
+    m = len(mine)
+    all_ids = robot_ids(n)
+    ids = [all_ids[i] for i in mine]
+    index = {rid: j for j, rid in enumerate(ids)}
+    pos = _layout(n)[0][mine].copy()
+    vel = np.zeros((m, 2))
+    period = 1.0 / rate
+    inbox: list[tuple[float, int, bytes]] = []  # (arrival, local robot index or -1 for a batch, payload)
+    encode = _pose_encoder()
+
+    sent_t: list[float] = []  # per publication in the window: its stamp (every robot's pose t)
+    raw: list[tuple[float, int, bytes]] = []
+    heard = np.zeros(m, bool)
+    late: list[float] = []
+    pub_s: list[float] = []
+    rounds = 0
+    served_at: float | None = None
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        subs = []
+        if batched:
+            subs.append(s.declare_subscriber(
+                wire.cmds_key(fleet), lambda smp: inbox.append((time.time(), -1, smp.payload.to_bytes()))))
+        else:
+            for j, rid in enumerate(ids):
+                subs.append(s.declare_subscriber(
+                    wire.cmd_key(rid),
+                    lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes()))))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # every worker is up before the goals go (each hears them all)
+            if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) \
+                    >= len(workers or [1]):
+                break
+            time.sleep(0.1)
+        cpu = CpuSampler()
+        for j, rid in enumerate(ids):
+            s.put(wire.goal_key(rid), wire.Goal(float(pos[j, 0]), float(pos[j, 1] + GOAL_AHEAD_M), radius=0.2,
+                                                max_speed=MAX_SPEED).encode())
+        pubs = [] if batched else [s.declare_publisher(wire.pose_key(rid)) for rid in ids]
+        bpub = s.declare_publisher(wire.poses_key(fleet)) if batched and not per_owner else None
+        members = CommandFilter(ids)  # only its membership is used: the live workers, as robots see them
+        alive = s.liveliness().declare_subscriber(ALIVE_WATCH, members.on_alive, history=True)
+        opub = OwnerBatchPublisher(s, fleet, ids) if per_owner else None
+        tick_phase: float | None = None
+        pub_dur = 0.0
+        t_next = time.time()
+        give_up = time.monotonic() + 90 + SERVE_S_PER_ROBOT * n
+        while True:
+            mono = time.monotonic()
+            w0, w1 = window[0], window[1]
+            if mono >= w1 + 0.5:  # trailing commands collected
+                break
+            # ---- commands: kept from the window's start for the analysis, the newest per robot applied
+            got = inbox[:len(inbox)]
+            del inbox[:len(got)]
+            if mono >= w0:
+                raw.extend(got)
+            t_cmd = None
+            for _, j, b in got:
+                if j < 0:
+                    c = wire.BatchedCommands.decode(b)
+                    rows = [index[r] for r in c.ids]
+                    vel[rows] = c.cmds[:, 0:2]
+                    heard[rows] = True
+                    t_cmd = c.t
+                else:
+                    c = wire.Command.decode(b)
+                    vel[j] = (c.vx, c.vy)
+                    heard[j] = True
+                    t_cmd = c.t
+            if locked and t_cmd is not None:
+                tick_phase = t_cmd % period
+            if served_at is None and (heard.all() or mono > give_up):
+                served_at = mono
+                out.put(("served", k, mono))
+            # ---- next publication: phase-locked to the ticks, or on its own schedule
+            now = time.time()
+            if locked and tick_phase is not None:
+                lead = pub_dur + max(0.002, 0.15 * period)
+                t_next = now - (now % period) + (tick_phase - lead) % period
+                while t_next <= now + 0.3 * period:
+                    t_next += period
+            else:
+                while t_next <= now:
+                    t_next += period
+            time.sleep(max(0.0, t_next - time.time()))
+            if time.monotonic() >= w1:
+                continue
+            pos += vel * period
+            t0 = time.time()
+            if opub is not None:
+                opub.publish(t0, np.column_stack([pos, np.zeros(m), vel]), members.workers,
+                             now=time.monotonic(), reply="batched", binary=binary)
+            elif batched:
+                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(m), vel]),
+                                           "batched").encode(binary=binary))
+            else:
+                # the cheapest per-robot path measured (bench.publish_paths): declared publishers, one
+                # stamp per publication, plain floats, one msgspec encode per robot
+                rows = np.column_stack([pos, vel]).tolist()
+                for p, (x, y, vx, vy) in zip(pubs, rows, strict=True):
+                    p.put(encode(t0, x, y, vx, vy))
+            t1 = time.time()
+            pub_dur = 0.8 * pub_dur + 0.2 * (t1 - t0)
+            mono = time.monotonic()
+            if w0 <= mono < w1:
+                sent_t.append(t0)
+                rounds += 1
+                late.append(max(0.0, t0 - t_next))
+                pub_s.append(t1 - t0)
+        for sub in subs:
+            sub.undeclare()
+        alive.undeclare()
+        if opub is not None:
+            opub.close()
+    out.put(("emulator", k, _analyse(raw, sent_t, ids, index, heard, cpu.stop(), rounds, late, pub_s,
+                                              list(workers))))
+
+
+def _pose_encoder() -> Any:
+    """``(t, x, y, vx, vy) -> bytes`` of a `clients.protocol.Pose` (yaw 0), the protocol's JSON, without the
+    finiteness check (the emulator's numbers are finite)."""
+    from clients import protocol as wire
+    from clients.protocol._codec import ENCODER
+
+    enc, pose = ENCODER.encode, wire.Pose
+    return lambda t, x, y, vx, vy: enc(pose(t, x, y, 0.0, vx, vy))
+
+
+def _analyse(raw: list[tuple[float, int, bytes]], sent_t: list[float], ids: list[str], index: dict[str, int],
+             heard: np.ndarray, cpu: list, rounds: int, late: list[float], pub_s: list[float],
+             workers: list[str]) -> dict[str, Any]:
+    """One process's figures: first answer of every pose sent in the window, sequence gaps (per robot, or per
+    worker for the batches: each worker numbers its batches to a fleet; the owner of a batch's first row)."""
+    from clients import ownership
+    from clients import protocol as wire
+
+    answers: dict[tuple[int, float], float] = {}
+    seqs: dict[Any, list[int]] = {}
+    for at, j, b in raw:
+        if j < 0:
+            c = wire.BatchedCommands.decode(b)
+            w = ownership.owner(c.ids[0], workers) if workers and c.ids else ""
+            seqs.setdefault(("batch", w), []).append(c.seq)
+            for rid, pt in zip(c.ids, c.pose_t.tolist(), strict=True):
+                answers.setdefault((index[rid], pt), at)
+        else:
+            c = wire.Command.decode(b)
+            seqs.setdefault(j, []).append(c.seq)
+            if c.pose_t is not None:
+                answers.setdefault((j, c.pose_t), at)
+    lat = []
+    sent = answered = 0
+    for t in sent_t:
+        for j in range(len(ids)):
+            sent += 1
+            at = answers.get((j, t))
+            if at is not None:
+                answered += 1
+                lat.append(at - t)
+    return {"sent": sent, "answered": answered, "lat": lat, "robots": len(ids), "served": int(heard.sum()),
+            "got": sum(len(v) for v in seqs.values()),
+            "expected": sum(max(v) - min(v) + 1 for v in seqs.values() if v),
+            "cpu": cpu, "rounds": rounds, "late": late, "pub_s": pub_s}
+
+
+def merge(parts: list[dict[str, Any]], window: tuple[float, float], rate: float) -> dict[str, Any]:
+    """The K processes' results as one fleet's (the formulas in the module docstring)."""
+    w0, w1 = window
+    span = w1 - w0
+    sent = sum(p["sent"] for p in parts)
+    got = sum(p["got"] for p in parts)
+    expected = sum(p["expected"] for p in parts)
+    cpus = [cpu_in(p["cpu"], w0, w1) / span for p in parts]
+    return {
+        "sent": sent, "answered": sum(p["answered"] for p in parts),
+        "lat": [x for p in parts for x in p["lat"]],
+        "served": sum(p["served"] for p in parts),
+        "delivered": got / expected if expected else 0.0,
+        "window": [w0, w1],
+        "cpu_per_s": float(sum(cpus)),
+        "per_process": [{"robots": p["robots"], "cpu_per_s": round(c, 3),
+                         "published": round(p["rounds"] / (rate * span), 3),
+                         "late_p99_ms": round(1000.0 * float(np.percentile(p["late"], 99)), 1) if p["late"]
+                         else None,
+                         "publish_p99_ms": round(1000.0 * float(np.percentile(p["pub_s"], 99)), 1)
+                         if p["pub_s"] else None}
+                        for p, c in zip(parts, cpus, strict=True)],
+    }
+
+
+def run_emulators(ctx: Any, endpoint: str, n: int, rate: float, keys: str, *, processes: int,
+                  workers: Sequence[str], locked: bool = True, warmup: float = 1.0, duration: float = 4.0,
+                  procs: list | None = None, timeout: float | None = None,
+                  nice: int | None = None) -> dict[str, Any]:
+    """Emulate ``n`` robots in ``processes`` spawned processes against the router at ``endpoint``; returns the
+    merged figures (`merge`). Raises `TimeoutError` if a process does not report in time.
+
+    ``ctx``: the ``spawn`` multiprocessing context; ``procs``: a list the started processes are appended to
+    (the caller joins them); ``workers``: the worker ids the emulators wait for (liveliness) before sending
+    goals; ``nice``: the processes' scheduler nice value (None: unchanged).
+    """
+    if processes < 1:
+        raise ValueError("processes must be at least 1")
+    out = ctx.Queue()
+    window = ctx.Array("d", [math.inf, math.inf], lock=False)
+    started = []
+    for k in range(processes):
+        p = ctx.Process(target=_emulator_proc, daemon=True,
+                        args=(endpoint, n, k, processes, rate, keys, locked, window, out, list(workers),
+                              nice))
+        p.start()
+        started.append(p)
+    if procs is not None:
+        procs.extend(started)
+    limit = timeout if timeout is not None else 240 + duration + SERVE_S_PER_ROBOT * n
+    end = time.monotonic() + limit
+    served: list[float] = []
+    parts: dict[int, dict[str, Any]] = {}
+    try:
+        while len(served) < processes:
+            kind, k, val = out.get(timeout=max(0.1, end - time.monotonic()))
+            if kind == "served":
+                served.append(val)
+        w0 = max(served) + warmup
+        window[0], window[1] = w0, w0 + duration  # w0 first: a reader seeing w1 finite sees w0 too
+        while len(parts) < processes:
+            kind, k, val = out.get(timeout=max(0.1, end + duration - time.monotonic()))
+            if kind == "emulator":
+                parts[k] = val
+    except queue.Empty:
+        raise TimeoutError(f"emulator processes: {len(served)} served, {len(parts)} of {processes} "
+                           "reported in time") from None
+    finally:
+        if len(parts) < processes:  # let every process leave its loop
+            now = time.monotonic()
+            window[0], window[1] = min(window[0], now), min(window[1], now)
+    return merge([parts[k] for k in range(processes)], (window[0], window[1]), rate)
+
+
