@@ -1,11 +1,12 @@
 """The benchmarks' fleet emulator split over K spawned processes: 5000 robots on one key each at 20 Hz.
 
 One Python process cannot publish 5000 per-robot poses and take 5000 commands at 20 Hz (200 000 Zenoh
-messages a second). `run_emulators` starts K emulator processes with the ``spawn`` start method, each its own
-Zenoh session in client mode to the benchmark's router; each publishes the poses of its share of the robots
-and answers (applies) their commands. It is a load generator with its own measurement, so it lives in
-``bench/`` beside `bench.zenoh_loop` (whose one-process fleet it generalises), not in ``clients/``, which
-holds what a user's fleet runs.
+messages a second, about 1.3 CPU-seconds a second on the cheapest paths measured here). `run_emulators`
+starts K emulator processes with the ``spawn`` start method, each its own Zenoh session in client mode to
+the benchmark's router; each publishes the poses of its share of the robots and answers (applies) their
+commands. It is a load generator with its own measurement, so it lives in ``bench/`` beside
+`bench.zenoh_loop` (whose one-process fleet it generalises), not in ``clients/``, which holds what a user's
+fleet runs.
 
 Robots: ids ``b0000 .. b{n-1}`` (``b{i:04d}``), the same ids and lattice as `bench.zenoh_loop`. Process k of
 K emulates robot i iff ``i % K == k`` (`shard`): a stable rule (a robot's process depends only on its index
@@ -16,7 +17,9 @@ Per robot keys: each process declares one publisher ``lodestar/pose/{robot}`` an
 ``lodestar/cmd/{robot}`` per robot it emulates, so Zenoh delivers each command to one process only (a
 wildcard would make each of the K processes receive and drop the other (K - 1)/K). Poses go out on the
 cheapest path `bench.publish_paths` measured: declared publishers, one stamp per publication, plain floats,
-the protocol's msgspec JSON encoder on the `Pose` Struct. Batched: process k is fleet ``fleet{k}``
+the protocol's msgspec JSON encoder on the `Pose` Struct; commands come in through direct callbacks
+(``zenoh.handlers.Callback(..., indirect=False)``, stamped on arrival; not a Python thread per subscriber,
+nor a channel, whose drain would stamp them late). Batched: process k is fleet ``fleet{k}``
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
 own ``lodestar/cmds/{fleet}``.
 
@@ -57,8 +60,10 @@ from bench.zenoh_loop import GOAL_AHEAD_M, MAX_SPEED, SERVE_S_PER_ROBOT, CpuSamp
 
 __all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
 
-#: Per-robot messages (poses out plus commands in) `auto_processes` gives one emulator process per second.
-MESSAGES_PER_PROCESS_S = 40_000
+#: Per-robot messages (poses out plus commands in) `auto_processes` gives one emulator process per second:
+#: about half of what one core did here on the chosen paths (`bench.publish_paths`: some 300 000 puts and
+#: 100 000 commands received per CPU-second), so a process keeps its 20 Hz with headroom.
+MESSAGES_PER_PROCESS_S = 60_000
 
 
 def robot_ids(n: int) -> list[str]:
@@ -126,11 +131,11 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
         if batched:
             subs.append(s.declare_subscriber(
                 wire.cmds_key(fleet), lambda smp: inbox.append((time.time(), -1, smp.payload.to_bytes()))))
-        else:
+        else:  # direct callbacks (on Zenoh's thread): the default runs each subscriber's in its own Python
+            # thread, 3-4x the CPU per command at 1000 subscribers (bench.publish_paths)
             for j, rid in enumerate(ids):
-                subs.append(s.declare_subscriber(
-                    wire.cmd_key(rid),
-                    lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes()))))
+                subs.append(s.declare_subscriber(wire.cmd_key(rid), zenoh.handlers.Callback(
+                    lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes())), indirect=False)))
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # every worker is up before the goals go (each hears them all)
             if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) \

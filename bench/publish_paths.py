@@ -1,4 +1,4 @@
-"""The per-robot publish paths of zenoh-python: poses per CPU-second, for the fleet emulator's choice.
+"""The per-robot publish and receive paths of zenoh-python: messages per CPU-second, for the fleet emulator.
 
 `lodestar bench scale --publish-paths [--robots N] [--json]` (the first fleet size; default 2500, an emulator
 process's share of 5000) starts with spawn a router, a sink (one client subscribed to ``lodestar/pose/*``,
@@ -18,6 +18,19 @@ Paths (the bytes on the wire are the protocol's JSON `clients.protocol.Pose`, ex
   finiteness check (`bench.fleet_emulator`'s path);
 - ``publisher, msgpack``: the same Struct as msgspec MessagePack (binary, 20 bytes shorter): for comparison
   only, no controller decodes a binary per-robot pose (only batches have a binary form, LSP1).
+
+Then the commands' way back: a process publishes N robots' `Command` at 20 Hz on ``lodestar/cmd/{robot}``,
+and a fresh receiver process per path takes them for a few seconds (decoding each): received per CPU-second
+of the receiver (all threads):
+
+- ``subscriber per robot, callback``: zenoh-python's default `Callback` (``indirect=True``: each subscriber's
+  callback runs in its own Python thread);
+- ``subscriber per robot, direct callback``: ``Callback(f, indirect=False)``, run on Zenoh's thread (the
+  emulator's choice);
+- ``subscriber per robot, channel``: the default FIFO channels, drained by the main loop each period (a
+  command is stamped when drained, up to a period late);
+- ``one wildcard, callback``: ``lodestar/cmd/*``, one subscriber (each emulator process would receive
+  every robot's commands, K times the traffic).
 """
 
 from __future__ import annotations
@@ -30,6 +43,8 @@ import numpy as np
 
 PATHS = ("session.put", "publisher, numpy scalars", "publisher, floats", "publisher, Struct",
          "publisher, msgpack")
+RECEIVE = ("subscriber per robot, callback", "subscriber per robot, direct callback",
+           "subscriber per robot, channel", "one wildcard, callback")
 
 
 def _router(endpoint: str, ready: Any, stop: Any) -> None:
@@ -110,9 +125,102 @@ def _publisher(endpoint: str, path: str, n: int, rate: float, seconds: float, ou
     out.put({"path": path, "puts": puts, "cpu_s": cpu, "main_s": main})
 
 
+def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any) -> None:
+    import zenoh
+
+    from clients import protocol as wire
+    from clients.zenoh_config import make_config
+
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        pubs = [s.declare_publisher(wire.cmd_key(f"b{i:04d}")) for i in range(n)]
+        ready.set()
+        seq, period = 0, 1.0 / rate
+        t_next = time.time()
+        while not stop.is_set():
+            seq += 1
+            t = time.time()
+            for p in pubs:
+                p.put(wire.encode_command(t, 0.1, 0.2, 0.0, 0.0, seq, pose_t=t, state="navigating",
+                                          worker="w0"))
+            t_next += period
+            time.sleep(max(0.0, t_next - time.time()))
+
+
+def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out: Any) -> None:
+    import zenoh
+
+    from clients import protocol as wire
+    from clients.zenoh_config import make_config
+
+    inbox: list[tuple[float, Any, bytes]] = []
+    with zenoh.open(make_config("client", connect=[endpoint])) as s:
+        subs = []
+        keys = [wire.cmd_key(f"b{j:04d}") for j in range(n)]
+        if path == "subscriber per robot, callback":
+            subs = [s.declare_subscriber(k, lambda smp, j=j: inbox.append(
+                (time.time(), j, smp.payload.to_bytes()))) for j, k in enumerate(keys)]
+        elif path == "subscriber per robot, direct callback":
+            subs = [s.declare_subscriber(k, zenoh.handlers.Callback(
+                lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes())), indirect=False))
+                for j, k in enumerate(keys)]
+        elif path == "subscriber per robot, channel":
+            subs = [s.declare_subscriber(k) for k in keys]
+        else:
+            subs = [s.declare_subscriber(wire.CMD_SUB, lambda smp: inbox.append(
+                (time.time(), str(smp.key_expr), smp.payload.to_bytes())))]
+        time.sleep(1.0)  # declarations reach the router
+        drain = path == "subscriber per robot, channel"
+        c0, got = time.process_time(), 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if drain:
+                now = time.time()
+                for j, sub in enumerate(subs):
+                    while (smp := sub.try_recv()) is not None:
+                        inbox.append((now, j, smp.payload.to_bytes()))
+            batch = inbox[:len(inbox)]
+            del inbox[:len(batch)]
+            for _, _, b in batch:
+                wire.Command.decode(b)
+            got += len(batch)
+            time.sleep(1.0 / rate)
+        cpu = time.process_time() - c0
+        for sub in subs:
+            sub.undeclare()
+    out.put({"path": path, "got": got, "cpu_s": cpu})
+
+
+def run_receive(endpoint: str, ctx: Any, n: int, rate: float, seconds: float,
+                paths: tuple[str, ...] = RECEIVE) -> list[dict[str, Any]]:
+    """One row per receive path: ``received_per_cpu_s`` (all threads), ``received`` (of those sent)."""
+    stop, ready = ctx.Event(), ctx.Event()
+    cmd = ctx.Process(target=_commander, args=(endpoint, n, rate, ready, stop), daemon=True)
+    cmd.start()
+    rows = []
+    try:
+        ready.wait(60)
+        for path in paths:
+            q = ctx.Queue()
+            p = ctx.Process(target=_receiver, args=(endpoint, path, n, rate, seconds, q), daemon=True)
+            p.start()
+            r = q.get(timeout=120 + 4 * seconds)
+            p.join(15)
+            rows.append({"path": path, "robots": n, "rate_hz": rate,
+                         "received_per_cpu_s": round(r["got"] / r["cpu_s"]) if r["cpu_s"] > 0 else None,
+                         "cpu_per_s": round(r["cpu_s"] / seconds, 3),
+                         "received": round(r["got"] / (n * rate * seconds), 3)})
+    finally:
+        stop.set()
+        cmd.join(10)
+        if cmd.is_alive():
+            cmd.kill()
+    return rows
+
+
 def run_paths(n: int = 2500, rate: float = 20.0, seconds: float = 3.0,
-              paths: tuple[str, ...] = PATHS) -> list[dict[str, Any]]:
-    """One row per path: ``puts_per_cpu_s`` (all threads), ``main_thread_share``, ``received``."""
+              paths: tuple[str, ...] = PATHS, receive: tuple[str, ...] = RECEIVE) -> list[dict[str, Any]]:
+    """One row per publish path (``puts_per_cpu_s`` of all threads, ``main_thread_share``, ``received``),
+    then one per receive path (`run_receive`)."""
     from clients.zenoh_config import free_port
 
     ctx = mp.get_context("spawn")
@@ -141,6 +249,7 @@ def run_paths(n: int = 2500, rate: float = 20.0, seconds: float = 3.0,
                          "cpu_per_s": round(r["cpu_s"] / seconds, 3),
                          "main_thread_share": round(r["main_s"] / r["cpu_s"], 2) if r["cpu_s"] > 0 else None,
                          "received": round(count.value / r["puts"], 4) if r["puts"] else None})
+        rows += run_receive(ep, ctx, n, rate, seconds, receive)
     finally:
         stop.set()
         for h in helpers:

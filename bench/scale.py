@@ -346,7 +346,11 @@ def _publish_paths(n: int, rate: float, argv: list[str] | None, json_out: Any) -
     rows = run_paths(n, rate)
     load = os.getloadavg()
     cols = ["path", "robots", "rate_hz", "puts_per_cpu_s", "cpu_per_s", "main_thread_share", "received"]
-    table = format_table(rows, cols, title="per-robot publish paths (one publisher process, paced)")
+    table = format_table([r for r in rows if "puts_per_cpu_s" in r], cols,
+                         title="per-robot publish paths (one publisher process, paced)")
+    cols = ["path", "robots", "rate_hz", "received_per_cpu_s", "cpu_per_s", "received"]
+    table += "\n\n" + format_table([r for r in rows if "received_per_cpu_s" in r], cols,
+                                   title="per-robot command receive paths (one receiver process)")
     table += f"\nload average (1 min) before {load_before:.1f}, after {load[0]:.1f}, on {os.cpu_count()} CPUs"
     emit({"benchmark": "scale-publish-paths", "rows": rows, "loadavg_before": load_before,
           "loadavg_after": list(load), "command": "lodestar bench scale " + " ".join(argv or [])}, table,

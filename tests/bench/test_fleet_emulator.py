@@ -28,7 +28,8 @@ def test_auto_processes():
     assert fe.auto_processes(5000, 20.0, "batched-bin") == 1
     assert fe.auto_processes(100, 20.0, "per-robot", cpus=2) == 1
     assert fe.auto_processes(5000, 20.0, "per-robot", cpus=2) == 2
-    assert fe.auto_processes(5000, 20.0, "per-robot", cpus=64) == 5
+    assert fe.auto_processes(5000, 20.0, "per-robot", cpus=64) == 4
+    assert fe.auto_processes(1000, 20.0, "per-robot", cpus=64) == 1
 
 
 def _part(lat, sent, got, expected, cpu_rate, robots):
