@@ -19,9 +19,9 @@ Paths (the bytes on the wire are the protocol's JSON `clients.protocol.Pose`, ex
 - ``publisher, msgpack``: the same Struct as msgspec MessagePack (binary, 20 bytes shorter): for comparison
   only, no controller decodes a binary per-robot pose (only batches have a binary form, LSP1).
 
-Then the commands' way back: a process publishes N robots' `Command` at 20 Hz on ``lodestar/cmd/{robot}``,
-and a fresh receiver process per path takes them for a few seconds (decoding each): received per CPU-second
-of the receiver (all threads):
+Then the commands' way back: a process publishes ``min(N, 500)`` robots' `Command` at 20 Hz on
+``lodestar/cmd/{robot}``, and a fresh receiver process per path takes them for a few seconds (decoding
+each): received per CPU-second of the receiver (all threads):
 
 - ``subscriber per robot, callback``: zenoh-python's default `Callback` (``indirect=True``: each subscriber's
   callback runs in its own Python thread);
@@ -43,6 +43,9 @@ import numpy as np
 
 PATHS = ("session.put", "publisher, numpy scalars", "publisher, floats", "publisher, Struct",
          "publisher, msgpack")
+#: Robots of the receive paths: zenoh-python's default callbacks start a Python thread per subscriber, so
+#: thousands of them load the shared machine (2500 took the load average to 500 here); 500 show the cost.
+RECEIVE_ROBOTS = 500
 RECEIVE = ("subscriber per robot, callback", "subscriber per robot, direct callback",
            "subscriber per robot, channel", "one wildcard, callback")
 
@@ -249,7 +252,7 @@ def run_paths(n: int = 2500, rate: float = 20.0, seconds: float = 3.0,
                          "cpu_per_s": round(r["cpu_s"] / seconds, 3),
                          "main_thread_share": round(r["main_s"] / r["cpu_s"], 2) if r["cpu_s"] > 0 else None,
                          "received": round(count.value / r["puts"], 4) if r["puts"] else None})
-        rows += run_receive(ep, ctx, n, rate, seconds, receive)
+        rows += run_receive(ep, ctx, min(n, RECEIVE_ROBOTS), rate, seconds, receive)
     finally:
         stop.set()
         for h in helpers:
