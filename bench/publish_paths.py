@@ -128,7 +128,7 @@ def _publisher(endpoint: str, path: str, n: int, rate: float, seconds: float, ou
     out.put({"path": path, "puts": puts, "cpu_s": cpu, "main_s": main})
 
 
-def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any) -> None:
+def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any, sent: Any) -> None:
     import zenoh
 
     from clients import protocol as wire
@@ -145,11 +145,12 @@ def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any) -> Non
             for p in pubs:
                 p.put(wire.encode_command(t, 0.1, 0.2, 0.0, 0.0, seq, pose_t=t, state="navigating",
                                           worker="w0"))
-            t_next += period
+            sent.value += n
+            t_next = max(t_next + period, time.time())  # late (a loaded box): no burst to catch up
             time.sleep(max(0.0, t_next - time.time()))
 
 
-def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out: Any) -> None:
+def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out: Any, sent: Any) -> None:
     import zenoh
 
     from clients import protocol as wire
@@ -173,7 +174,7 @@ def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out
                 (time.time(), str(smp.key_expr), smp.payload.to_bytes())))]
         time.sleep(1.0)  # declarations reach the router
         drain = path == "subscriber per robot, channel"
-        c0, got = time.process_time(), 0
+        c0, got, s0 = time.process_time(), 0, sent.value
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if drain:
@@ -187,31 +188,33 @@ def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out
                 wire.Command.decode(b)
             got += len(batch)
             time.sleep(1.0 / rate)
-        cpu = time.process_time() - c0
+        cpu, s1 = time.process_time() - c0, sent.value
         for sub in subs:
             sub.undeclare()
-    out.put({"path": path, "got": got, "cpu_s": cpu})
+    out.put({"path": path, "got": got, "cpu_s": cpu, "sent": s1 - s0})
 
 
 def run_receive(endpoint: str, ctx: Any, n: int, rate: float, seconds: float,
                 paths: tuple[str, ...] = RECEIVE) -> list[dict[str, Any]]:
     """One row per receive path: ``received_per_cpu_s`` (all threads), ``received`` (of those sent)."""
     stop, ready = ctx.Event(), ctx.Event()
-    cmd = ctx.Process(target=_commander, args=(endpoint, n, rate, ready, stop), daemon=True)
+    sent = ctx.Value("q", 0, lock=False)  # one writer
+    cmd = ctx.Process(target=_commander, args=(endpoint, n, rate, ready, stop, sent), daemon=True)
     cmd.start()
     rows = []
     try:
         ready.wait(60)
         for path in paths:
             q = ctx.Queue()
-            p = ctx.Process(target=_receiver, args=(endpoint, path, n, rate, seconds, q), daemon=True)
+            p = ctx.Process(target=_receiver, args=(endpoint, path, n, rate, seconds, q, sent), daemon=True)
             p.start()
             r = q.get(timeout=120 + 4 * seconds)
             p.join(15)
             rows.append({"path": path, "robots": n, "rate_hz": rate,
                          "received_per_cpu_s": round(r["got"] / r["cpu_s"]) if r["cpu_s"] > 0 else None,
                          "cpu_per_s": round(r["cpu_s"] / seconds, 3),
-                         "received": round(r["got"] / (n * rate * seconds), 3)})
+                         # of the commands sent while it measured (a few in flight at either end)
+                         "received": round(r["got"] / r["sent"], 3) if r["sent"] else None})
     finally:
         stop.set()
         cmd.join(10)
