@@ -146,8 +146,10 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     from clients import protocol as wire
     from clients.command_filter import ALIVE_WATCH, CommandFilter
     from clients.owner_batches import OwnerBatchPublisher
+    from clients.protocol._codec import ENCODER
     from clients.zenoh_config import make_config
 
+    encode, pose = ENCODER.encode, wire.Pose
     batched = keys != "per-robot"
     binary = keys.startswith("batched-bin")
     # per-owner batches (clients.owner_batches, the workers learnt from their liveliness tokens) unless
@@ -247,11 +249,10 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
                                            "batched").encode(binary=binary))
                 ts = np.full(n, t0)
-            else:
-                ts = np.empty(n)
-                for i in range(n):
-                    ts[i] = t = time.time()
-                    pubs[i].put(wire.encode_pose(t, pos[i, 0], pos[i, 1], 0.0, vel[i, 0], vel[i, 1]))
+            else:  # the cheapest per-robot path (bench.publish_paths): one stamp, floats, the Struct encoder
+                ts = np.full(n, t0)
+                for p, (x, y, vx, vy) in zip(pubs, np.column_stack([pos, vel]).tolist(), strict=True):
+                    p.put(encode(pose(t0, x, y, 0.0, vx, vy)))
             pub_dur = 0.8 * pub_dur + 0.2 * (time.time() - t0)
             if window[0] <= time.monotonic() < window[1]:
                 sent_t.append(ts)
