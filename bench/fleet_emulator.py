@@ -16,8 +16,8 @@ robots.
 Per robot keys: each process declares one publisher ``lodestar/pose/{robot}`` and one subscriber
 ``lodestar/cmd/{robot}`` per robot it emulates, so Zenoh delivers each command to one process only (a
 wildcard would make each of the K processes receive and drop the other (K - 1)/K). Poses go out on the
-cheapest path `bench.publish_paths` measured: declared publishers, one stamp per publication, plain floats,
-the protocol's msgspec JSON encoder on the `Pose` Struct; commands come in through direct callbacks
+cheapest path `bench.publish_paths` measured: declared publishers, plain floats, the protocol's msgspec JSON
+encoder on the `Pose` Struct, each pose stamped as it goes out; commands come in through direct callbacks
 (``zenoh.handlers.Callback(..., indirect=False)``, stamped on arrival; not a Python thread per subscriber,
 nor a channel, whose drain would stamp them late). Batched: process k is fleet ``fleet{k}``
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
@@ -117,9 +117,9 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
     vel = np.zeros((m, 2))
     period = 1.0 / rate
     inbox: list[tuple[float, int, bytes]] = []  # (arrival, local robot index or -1 for a batch, payload)
-    encode = _pose_encoder()
+    encode, clock = _pose_encoder(), time.time
 
-    sent_t: list[float] = []  # per publication in the window: its stamp (every robot's pose t)
+    sent_t: list[Any] = []  # per publication in the window: its stamp (batches) or every robot's (an array)
     raw: list[tuple[float, int, bytes]] = []
     heard = np.zeros(m, bool)
     late: list[float] = []
@@ -205,16 +205,19 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
                 bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(m), vel]),
                                            "batched").encode(binary=binary))
             else:
-                # the cheapest per-robot path measured (bench.publish_paths): declared publishers, one
-                # stamp per publication, plain floats, one msgspec encode per robot
+                # the cheapest per-robot path measured (bench.publish_paths): declared publishers, plain
+                # floats, one msgspec encode per robot; each pose stamped as it goes out, so its latency is
+                # not charged the robots published before it in this round
+                stamps = []
                 rows = np.column_stack([pos, vel]).tolist()
                 for p, (x, y, vx, vy) in zip(pubs, rows, strict=True):
-                    p.put(encode(t0, x, y, vx, vy))
+                    stamps.append(t := clock())
+                    p.put(encode(t, x, y, vx, vy))
             t1 = time.time()
             pub_dur = 0.8 * pub_dur + 0.2 * (t1 - t0)
             mono = time.monotonic()
             if w0 <= mono < w1:
-                sent_t.append(t0)
+                sent_t.append(t0 if batched else np.asarray(stamps))
                 rounds += 1
                 late.append(max(0.0, t0 - t_next))
                 pub_s.append(t1 - t0)
@@ -237,7 +240,7 @@ def _pose_encoder() -> Any:
     return lambda t, x, y, vx, vy: enc(pose(t, x, y, 0.0, vx, vy))
 
 
-def _analyse(raw: list[tuple[float, int, bytes]], sent_t: list[float], ids: list[str], index: dict[str, int],
+def _analyse(raw: list[tuple[float, int, bytes]], sent_t: list[Any], ids: list[str], index: dict[str, int],
              heard: np.ndarray, cpu: list, rounds: int, late: list[float], pub_s: list[float],
              workers: list[str]) -> dict[str, Any]:
     """One process's figures: first answer of every pose sent in the window, sequence gaps (per robot, or per
@@ -261,8 +264,9 @@ def _analyse(raw: list[tuple[float, int, bytes]], sent_t: list[float], ids: list
                 answers.setdefault((j, c.pose_t), at)
     lat = []
     sent = answered = 0
-    for t in sent_t:
-        for j in range(len(ids)):
+    for stamp in sent_t:
+        ts = stamp.tolist() if isinstance(stamp, np.ndarray) else [stamp] * len(ids)
+        for j, t in enumerate(ts):
             sent += 1
             at = answers.get((j, t))
             if at is not None:

@@ -15,7 +15,7 @@ Paths (the bytes on the wire are the protocol's JSON `clients.protocol.Pose`, ex
 - ``publisher, floats``: declared publishers, one stamp per publication, rows as Python floats (``tolist``),
   ``encode_pose``;
 - ``publisher, Struct``: the same, the `Pose` Struct encoded by the protocol's msgspec encoder without the
-  finiteness check (`bench.fleet_emulator`'s path);
+  finiteness check, each pose stamped as it goes out (`bench.fleet_emulator`'s path);
 - ``publisher, msgpack``: the same Struct as msgspec MessagePack (binary, 20 bytes shorter): for comparison
   only, no controller decodes a binary per-robot pose (only batches have a binary form, LSP1).
 
@@ -117,7 +117,7 @@ def _publisher(endpoint: str, path: str, n: int, rate: float, seconds: float, ou
                         p.put(encode_pose(t0, x, y, 0.0, vx, vy))
                 elif path == "publisher, Struct":
                     for p, (x, y, vx, vy) in zip(pubs, rows, strict=True):
-                        p.put(enc(pose(t0, x, y, 0.0, vx, vy)))
+                        p.put(enc(pose(time.time(), x, y, 0.0, vx, vy)))
                 else:
                     for p, (x, y, vx, vy) in zip(pubs, rows, strict=True):
                         p.put(menc(pose(t0, x, y, 0.0, vx, vy)))

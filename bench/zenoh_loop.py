@@ -149,7 +149,7 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     from clients.protocol._codec import ENCODER
     from clients.zenoh_config import make_config
 
-    encode, pose = ENCODER.encode, wire.Pose
+    encode, pose, clock = ENCODER.encode, wire.Pose, time.time
     batched = keys != "per-robot"
     binary = keys.startswith("batched-bin")
     # per-owner batches (clients.owner_batches, the workers learnt from their liveliness tokens) unless
@@ -249,10 +249,13 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
                                            "batched").encode(binary=binary))
                 ts = np.full(n, t0)
-            else:  # the cheapest per-robot path (bench.publish_paths): one stamp, floats, the Struct encoder
-                ts = np.full(n, t0)
+            else:  # the cheapest per-robot path (bench.publish_paths): floats, the Struct encoder; each pose
+                # stamped as it goes out (latency is not charged the robots published before it)
+                stamps = []
                 for p, (x, y, vx, vy) in zip(pubs, np.column_stack([pos, vel]).tolist(), strict=True):
-                    p.put(encode(pose(t0, x, y, 0.0, vx, vy)))
+                    stamps.append(t := clock())
+                    p.put(encode(pose(t, x, y, 0.0, vx, vy)))
+                ts = np.asarray(stamps)
             pub_dur = 0.8 * pub_dur + 0.2 * (time.time() - t0)
             if window[0] <= time.monotonic() < window[1]:
                 sent_t.append(ts)
