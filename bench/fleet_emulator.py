@@ -24,7 +24,8 @@ nor a channel, whose drain would stamp them late). Batched: process k is fleet `
 own ``lodestar/cmds/{fleet}``.
 
 Each process phase-locks to the ticks as `bench.zenoh_loop` does (the workers tick on wall-clock multiples
-of the period, so one phase serves every worker).
+of the period, so one phase serves every worker). Until the window is set it publishes every
+`SERVE_EVERY`-th period only (serving: the workers plan every robot first).
 
 The measurement window is common: each process reports when all its robots have been commanded; the parent
 sets ``[w0, w1)`` (monotonic s: one clock for every process of the host) to ``warmup`` s after the last of
@@ -64,6 +65,10 @@ __all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
 #: about half of what one core did here on the chosen paths (`bench.publish_paths`: some 300 000 puts and
 #: 100 000 commands received per CPU-second), so a process keeps its 20 Hz with headroom.
 MESSAGES_PER_PROCESS_S = 60_000
+#: Until the window is set (every robot of every process commanded once, or the give-up time), a process
+#: publishes every SERVE_EVERY-th period only (5 Hz at 20 Hz, under the workers' 0.5 s pose timeout), so the
+#: workers plan and admit a 5000-robot fleet with CPU to spare instead of taking 100 000 poses a second.
+SERVE_EVERY = 4
 
 
 def robot_ids(n: int) -> list[str]:
@@ -153,6 +158,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
         opub = OwnerBatchPublisher(s, fleet, ids) if per_owner else None
         tick_phase: float | None = None
         pub_dur = 0.0
+        loops = 0
         t_next = time.time()
         give_up = time.monotonic() + 90 + SERVE_S_PER_ROBOT * n
         while True:
@@ -194,9 +200,10 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
                 while t_next <= now:
                     t_next += period
             time.sleep(max(0.0, t_next - time.time()))
-            if time.monotonic() >= w1:
+            loops += 1
+            if time.monotonic() >= w1 or (w0 == math.inf and loops % SERVE_EVERY):
                 continue
-            pos += vel * period
+            pos += vel * period * (SERVE_EVERY if w0 == math.inf else 1)
             t0 = time.time()
             if opub is not None:
                 opub.publish(t0, np.column_stack([pos, np.zeros(m), vel]), members.workers,
