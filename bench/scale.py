@@ -358,6 +358,33 @@ def _publish_paths(n: int, rate: float, argv: list[str] | None, json_out: Any) -
     return 0
 
 
+def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A worker's CPU as a line in its share: per transport and worker count, the least-squares fit of each
+    worker's CPU [s/s] against the robots it owns over every run (``intercept_cpu_per_s``: what a worker
+    pays whatever its share, its fixed cost; ``slope_ms_per_robot_s``: CPU [ms] per second per robot it
+    owns). Only where the shares span at least 50 robots (``lodestar bench scale --robots 100,500,1000``)."""
+    out = []
+    for keys, w in dict.fromkeys((r["keys"], r["workers"]) for r in rows):
+        pts = [(k, c) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
+               for k, c in zip(r.get("owned") or (), r.get("worker_cpu_per_s") or (), strict=False)]
+        if len(pts) < 2 or max(k for k, _ in pts) - min(k for k, _ in pts) < 50:
+            continue
+        slope, icpt = np.polyfit([k for k, _ in pts], [c for _, c in pts], 1)
+        fit = {"keys": keys, "workers": w, "points": len(pts), "robots": [min(k for k, _ in pts),
+               max(k for k, _ in pts)], "intercept_cpu_per_s": round(float(icpt), 4),
+               "slope_ms_per_robot_s": round(1000.0 * float(slope), 4)}
+        # the tick thread's CPU per tick (p50) against the robots per worker: CPU used, not CPU-seconds in
+        # the window, so a worker starved of a core (missed ticks) does not bend the line
+        tk = [(r["robots"] / w, r["tick_cpu_p50_ms"]) for r in rows
+              if r["keys"] == keys and r["workers"] == w and r.get("tick_cpu_p50_ms") is not None]
+        if len(tk) >= 2 and len({k for k, _ in tk}) >= 2:
+            b, a = np.polyfit([k for k, _ in tk], [c for _, c in tk], 1)
+            fit.update({"tick_intercept_ms": round(float(a), 3),
+                        "tick_slope_us_per_robot": round(1000.0 * float(b), 3)})
+        out.append(fit)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="lodestar bench scale", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="1000,5000", help="fleet sizes (default 1000,5000)")
@@ -440,11 +467,18 @@ def main(argv: list[str] | None = None) -> int:
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
                                    "the machine's CPU [cores busy] and the part of it not ours)")
+    fits = cost_fits(rows)
+    for f in fits:
+        table += (f"\nworker CPU against its share, {f['keys']}, {f['workers']} workers: "
+                  f"{f['intercept_cpu_per_s']:.3f} CPU s/s + {f['slope_ms_per_robot_s']:.3f} ms/s per robot "
+                  f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)"
+                  + (f"; tick thread {f['tick_intercept_ms']:.2f} ms + {f['tick_slope_us_per_robot']:.2f} "
+                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else ""))
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")
     emit({"benchmark": "scale", "goal": {"lat_p99_ms": LP99_GOAL_MS, "missed": MISSED_GOAL, "ratio": 0.9},
-          "rows": rows, "loadavg_before": load_before, "loadavg_after": list(load),
+          "rows": rows, "cost_fits": fits, "loadavg_before": load_before, "loadavg_after": list(load),
           "command": "lodestar bench scale " + " ".join(argv or [])}, table, args.json)
     return 0
 
