@@ -27,13 +27,17 @@ progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same n
 in state ``waiting``, i.e. stuck rather than queued; the table's ``stalled`` column says who, for how long
 and since when, ``stalls`` and ``stuck_at`` in the JSON also where), contacts (robot-robot and wall),
 and the pockets the jam rule gave (``asides``,
-`planning.traffic.jams`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m at 0.5 m/s, as
+`planning.traffic.jams`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m, as
 `bench.crowd`'s) walking the aisles back and forth (the demo's lanes on the bundled warehouse, the cross
-aisles on the narrow one); their contacts with robots are split as `bench.crowd` does into avoidable
-and unavoidable (no controller could have escaped the obstacle's last straight run).
+aisles on the narrow one, all 2.5 m wide), both ways, never stopping, at ``--obstacle-speed`` (default
+spread over 0.5-1.5 m/s, walking people; see `lifelong_obstacles` for what is and is not modelled,
+docs/obstacles.md). Their contacts with robots are split into avoidable (the robot drove into the
+obstacle) and unavoidable (it stood still, or no controller could have escaped the obstacle's last
+straight run; `_obstacle_contacts`).
 
     lodestar bench traffic [--only oneshot|lifelong] [--robots 10,30,60] [--duration 120] [--full]
-                           [--obstacles K] [--maps warehouse,narrow] [--json [PATH]]
+                           [--obstacles K] [--obstacle-speed LO[,HI]] [--maps warehouse,narrow]
+                           [--json [PATH]]
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -214,18 +219,50 @@ def lifelong_map(name: str):
     return w.grid, tuple(w.lanes)
 
 
-def lifelong_obstacles(lanes, k: int, speed: float = OBSTACLE_SPEED) -> tuple[ObstacleSpec, ...]:
-    """``k`` moving obstacles (discs of 0.3 m, ``speed`` [m/s]) walking the aisles: obstacle j patrols
-    lane j mod L back and forth, the second round of lanes the other way (as `bench.crowd`)."""
+def lifelong_obstacles(lanes, k: int, speed: float | tuple[float, float] = OBSTACLE_SPEED
+                       ) -> tuple[ObstacleSpec, ...]:
+    """``k`` moving obstacles (discs of 0.3 m) walking the aisles: obstacle j patrols lane j mod L back and
+    forth, the second round of lanes the other way (as `bench.crowd`).
+
+    ``speed`` [m/s]: one speed for all, or (lo, hi): the k speeds evenly spread over [lo, hi] (people walk
+    0.5-1.5 m/s), obstacle j getting the j-th. Obstacles never stop: they turn at the lane's ends (the
+    lanes are the maps' 2.5 m cross and end aisles; they never enter a 0.9 m rack aisle, where a parked
+    forklift would be a blockage no coordinator passes: a map change, not a moving obstacle).
+    `lifelong_run` moves each one's start along its lane clear of the robots' starts (`clear_start`).
+    """
     if k and not lanes:
         raise ValueError("this map has no obstacle lanes")
+    lo, hi = (float(speed), float(speed)) if np.isscalar(speed) else (float(speed[0]), float(speed[1]))
+    if not (0 < lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"obstacle speed must be > 0 with lo <= hi, got {speed!r}")
+    speeds = np.linspace(lo, hi, k) if k > 1 else np.full(k, lo)
     out = []
     for j in range(k):
         lane = lanes[j % len(lanes)]
         lane = lane if (j // len(lanes)) % 2 == 0 else lane[::-1]
         a, b = (tuple(map(float, q)) for q in lane)
-        out.append(ObstacleSpec(f"o{j + 1}", OBSTACLE_RADIUS, waypoints=(a, b), speed=speed, loop=True))
+        out.append(ObstacleSpec(f"o{j + 1}", OBSTACLE_RADIUS, waypoints=(a, b), speed=float(speeds[j]),
+                                loop=True))
     return tuple(out)
+
+
+def clear_start(o: ObstacleSpec, starts: np.ndarray, gap: float = 0.3) -> ObstacleSpec:
+    """``o`` (a lane walker of `lifelong_obstacles`) starting at the first point of its lane, in 0.1 m
+    steps, whose disc is ``gap`` [m] clear of every robot at ``starts`` (P, 2) [m]: so no run begins
+    with a contact (a robot placed on a lane's end was struck at t = 0, counted "unavoidable"). From a
+    point part-way along a -> b it walks on to b, then b <-> a as before. Unchanged if the lane's first
+    point is clear (or no point is)."""
+    if not len(starts) or len(o.waypoints) != 2 or o.start is not None:
+        return o
+    pa, pb = (np.asarray(w, float) for w in o.waypoints)
+    steps = max(int(np.hypot(*(pb - pa)) / 0.1), 1)
+    for s in np.linspace(0.0, 1.0, steps + 1):
+        p = pa + s * (pb - pa)
+        if np.hypot(*(np.asarray(starts, float) - p).T).min() > o.radius + RADIUS + gap:
+            if s == 0.0:
+                return o
+            return replace(o, start=(float(p[0]), float(p[1])), waypoints=(o.waypoints[1], o.waypoints[0]))
+    return o
 
 
 def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
@@ -236,7 +273,8 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
     starts = random_points(grid, n, rng)
     first = random_points(grid, n, rng)
     robots = tuple(RobotSpec(f"r{k:03d}", _xy(starts[k]), _xy(first[k]), SPEED, RADIUS) for k in range(n))
-    sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots, tuple(obstacles))
+    obstacles = tuple(clear_start(o, starts) for o in obstacles)
+    sc = Scenario(f"lifelong {n}", grid, 0.05, duration, "predictive", 20.0, {}, robots, obstacles)
     pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
     goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}
     done: dict[str, int] = {r.id: 0 for r in robots}
@@ -315,15 +353,39 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "restarts": res.coordination.get("restarts") if res.coordination else None}
 
 
+#: A robot moving towards an obstacle faster than this [m/s] at a contact's onset drove into it.
+DROVE_IN = 0.05
+
+
+def robot_closing_speed(log, q: int, m: int, k: int) -> float:
+    """How fast [m/s] robot ``q`` itself moved towards obstacle ``m`` over the samples k - 1 .. k + 1
+    around the onset of their contact (`planning.metrics.obstacle_contacts`): the robot's velocity
+    along the line from it to the obstacle's centre; <= 0 if it stood or backed away."""
+    k0, k1 = max(k - 1, 0), min(k + 1, len(log.t) - 1)
+    if k1 <= k0:
+        return 0.0
+    v = (log.pos[k1, q] - log.pos[k0, q]) / (log.t[k1] - log.t[k0])
+    rel = log.track_pos[k, m] - log.pos[k, q]
+    d = float(np.hypot(*rel))
+    return float(v @ rel / d) if d > 1e-9 else float(np.hypot(*v))
+
+
 def _obstacle_contacts(sc: Scenario, log) -> dict[str, int]:
-    """Robot-obstacle contacts, split as `bench.crowd` does: unavoidable when no controller could have
-    escaped the obstacle's last straight run (`bench.crowd.unavoidable`)."""
+    """Robot-obstacle contacts, avoidable or not: a robot that drove into the obstacle (moved towards it
+    faster than `DROVE_IN` at the onset) could have avoided it, whatever the obstacle did; one struck
+    while standing or backing away could not if it stood still (the obstacle drove into it) or no
+    controller could have escaped the obstacle's last straight run (`bench.crowd.unavoidable`: the
+    kinematic evasion bound, which ignores walls)."""
     from bench.crowd import unavoidable
     from planning.metrics import obstacle_contacts
 
     avoid = unavoid = 0
     for q, m, k in obstacle_contacts(log) if len(log.track_ids) else ():
-        if unavoidable(log, q, m, k, sc.robots[q].max_speed):
+        closing = robot_closing_speed(log, q, m, k)
+        k0, k1 = max(k - 1, 0), min(k + 1, len(log.t) - 1)
+        moved = float(np.hypot(*(log.pos[k1, q] - log.pos[k0, q]))) if k1 > k0 else 0.0
+        still = k1 > k0 and moved <= DROVE_IN * (log.t[k1] - log.t[k0])
+        if closing <= DROVE_IN and (still or unavoidable(log, q, m, k, sc.robots[q].max_speed)):
             unavoid += 1
         else:
             avoid += 1
@@ -331,11 +393,12 @@ def _obstacle_contacts(sc: Scenario, log) -> dict[str, int]:
 
 
 def lifelong_rows(sizes: list[int], duration: float, seed: int, obstacles: int = 0,
-                  maps: tuple[str, ...] = ("warehouse", "narrow 0.9 m aisles")) -> list[dict[str, Any]]:
+                  maps: tuple[str, ...] = ("warehouse", "narrow 0.9 m aisles"),
+                  obstacle_speed: float | tuple[float, float] = OBSTACLE_SPEED) -> list[dict[str, Any]]:
     rows = []
     for world in maps:
         grid, lanes = lifelong_map(world)
-        obs = lifelong_obstacles(lanes, obstacles)
+        obs = lifelong_obstacles(lanes, obstacles, obstacle_speed)
         for n in sizes:
             for coord in (True, False):
                 rows.append({"map": world, "obstacles": len(obs),
@@ -353,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--full", action="store_true", help="lifelong runs of 30 simulated minutes")
     ap.add_argument("--obstacles", type=int, default=0,
                     help="lifelong: moving obstacles walking the aisles (default 0)")
+    ap.add_argument("--obstacle-speed", default="0.5,1.5", metavar="LO[,HI]",
+                    help="lifelong obstacles' speeds [m/s]: one, or a range the K obstacles are spread "
+                         "over (default 0.5,1.5: walking people)")
     ap.add_argument("--maps", default="warehouse,narrow",
                     help="lifelong maps, comma-separated: warehouse, narrow (default both)")
     ap.add_argument("--seed", type=int, default=1)
@@ -371,6 +437,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--robots must be >= 1 and --duration > 0")
     if args.obstacles < 0:
         ap.error(f"--obstacles must be >= 0, got {args.obstacles}")
+    try:
+        ospeed = tuple(float(v) for v in args.obstacle_speed.split(","))
+    except ValueError:
+        ospeed = ()
+    if (len(ospeed) not in (1, 2) or not all(math.isfinite(v) and v > 0 for v in ospeed)
+            or ospeed[0] > ospeed[-1]):
+        ap.error(f"--obstacle-speed must be LO or LO,HI in m/s (0 < LO <= HI), got {args.obstacle_speed!r}")
+    ospeed = (ospeed[0], ospeed[-1])
     maps = [m.strip() for m in args.maps.split(",") if m.strip()]
     if not maps or any(m not in ("warehouse", "narrow") for m in maps):
         ap.error(f"--maps: choose from warehouse, narrow; got {args.maps!r}")
@@ -386,8 +460,9 @@ def main(argv: list[str] | None = None) -> int:
                                           "coord_total_ms", "waited"],
                                    title="one-shot (lodestar: simulated; peers: MAPF, coarse cells)"))
     if args.only != "oneshot":
-        rows = lifelong_rows(sizes, duration, args.seed, args.obstacles, maps)
+        rows = lifelong_rows(sizes, duration, args.seed, args.obstacles, maps, ospeed)
         out["lifelong"] = rows
+        out["obstacle_speed"] = list(ospeed)
         tables.append(format_table(rows, ["map", "robots", "obstacles", "coordination", "tasks_per_min",
                                           "tasks", "min_tasks", "deadlocked", "stuck_not_waiting",
                                           "robot_contacts", "wall_contacts", "obstacle_contacts",

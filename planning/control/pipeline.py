@@ -220,8 +220,10 @@ def forces(c: Tick) -> None:
     ogain = np.ones(len(c.opos))
     if c.crowd:  # robot pairs' APF terms get robot_repulsion
         ogain[c.m:] = p.robot_repulsion
+    # with the layer on, a robot beside a track's lane yields instead of racing it (`planning.control.forces`)
     pair_forces(pos, rad, c.opos, c.ovel, c.orad, c.ii, c.jj, c.ell_r, p.b, p.k1, p.eta, p.rho_min,
-                p.escape_gain if c.any_ell else 0.0, ogain, f_rep, f_esc)
+                p.escape_gain if c.any_ell else 0.0, ogain, f_rep, f_esc,
+                p.safety_margin if c.crowd else -1.0, c.m)
     c.rel = pos[c.ii] - c.opos[c.jj] if c.any_pred else None
 
     f_static = c.zeros2.copy()
