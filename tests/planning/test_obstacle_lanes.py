@@ -114,3 +114,12 @@ def test_obstacle_model_speeds_both_ways_and_clear_starts():
     assert R_ROBOT + R_OBST + 0.3 < gap < R_ROBOT + R_OBST + 0.3 + 0.11
     assert moved.waypoints == o.waypoints[::-1]
     assert clear_start(o, np.asarray([[30.0, 1.0]])) is o     # clear already: unchanged
+
+
+@pytest.mark.parametrize("bad", ["x", "0", "1.5,0.5", "0.5,1,2", "-1"])
+def test_bench_rejects_a_bad_obstacle_speed(bad, capsys):
+    from bench.traffic import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--only", "lifelong", "--obstacles", "2", "--obstacle-speed", bad])
+    assert e.value.code == 2 and "--obstacle-speed" in capsys.readouterr().err
