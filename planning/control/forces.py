@@ -33,7 +33,9 @@ def pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, 
     """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels.
 
     ``ogain`` (per obstacle) scales both; 0 skips the obstacle. Obstacles ``j < lane_obstacles`` get the
-    lane rule of the module docstring with ``lane_gap`` [m] (negative: off, the paper's law).
+    lane rule of the module docstring with ``lane_gap`` [m] (negative: off, the paper's law) on robots
+    with eq. 7's elliptic range (``ell_r``: elliptic and predictive modes; the circle of apf and guided
+    has no forward stretch).
     """
     for q in range(ii.shape[0]):
         i, j = ii[q], jj[q]
@@ -47,7 +49,7 @@ def pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, 
         mag = apf.repulsion_1(rho, rho0, eta, rho_min) * ogain[j]
         if dist > _EPS:
             fx, fy = rx / dist * mag, ry / dist * mag
-            if lane_gap >= 0.0 and j < lane_obstacles:
+            if lane_gap >= 0.0 and j < lane_obstacles and ell_r[i]:
                 fx, fy = _beside_lane(rx, ry, ovel[j, 0], ovel[j, 1], rad[i] + orad[j] + lane_gap, fx, fy)
             f_rep[i, 0] += fx
             f_rep[i, 1] += fy

@@ -15,12 +15,12 @@ from planning.simulate import run_scenarios
 R_ROBOT, R_OBST = 0.25, 0.3
 
 
-def _forces(rel, vel, lane_gap):
+def _forces(rel, vel, lane_gap, elliptic=True):
     """(f_rep, f_esc) of one obstacle at the origin moving at ``vel`` on a robot at ``rel`` (elliptic)."""
     p = ControllerParams()
     f_rep, f_esc = np.zeros((1, 2)), np.zeros((1, 2))
     pair_forces(np.asarray([rel], float), np.asarray([R_ROBOT]), np.zeros((1, 2)), np.asarray([vel], float),
-                np.asarray([R_OBST]), np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1, bool),
+                np.asarray([R_OBST]), np.zeros(1, np.int64), np.zeros(1, np.int64), np.full(1, elliptic),
                 p.b, p.k1, p.eta, p.rho_min, p.escape_gain, np.ones(1), f_rep, f_esc, lane_gap, 1)
     return f_rep[0], f_esc[0]
 
@@ -41,6 +41,9 @@ def test_beside_a_lane_the_repulsion_loses_its_forward_part_only():
     paper_b, _ = _forces((-0.7, -0.2), vel, -1.0)
     rule_b, _ = _forces((-0.7, -0.2), vel, 0.1)
     assert np.array_equal(paper_b, rule_b) and paper_b[1] < 0
+    # the circle of apf / guided (no forward stretch): the paper's law
+    assert np.array_equal(_forces((-0.9, 0.4), vel, -1.0, False)[0], _forces((-0.9, 0.4), vel, 0.1, False)[0])
+    assert _forces((-0.9, 0.4), vel, -1.0, False)[0][1] > 0
 
 
 def test_a_robot_beside_an_obstacles_lane_yields_instead_of_racing_it():
