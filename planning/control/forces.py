@@ -9,12 +9,8 @@ that gap) that forward part only makes it run ahead of the obstacle, and an obst
 keeps it in range: a robot evading to a wall beside a 0.5 m/s obstacle raced it 18 m up the bundled
 warehouse's west aisle and back (`lodestar bench traffic --obstacles 4`, 60 robots; docs/obstacles.md).
 There the repulsion's component along the obstacle's velocity, where it points forward, is dropped:
-the robot keeps the sideways part (and the escape) and yields in place. The same holds in the lane
-when the obstacle is faster than the robot: running ahead of a 0.8-1.5 m/s walker at 0.5 m/s only
-lets it catch the robot from behind (the 161 contacts of the narrow map's 1800 s run with walkers at
-0.5-1.5 m/s), so the robot is left the sideways push that takes it out of the lane. Otherwise, in the
-lane (a head-on meeting with an obstacle it can outrun) eq. 3-7 apply unchanged. The range itself
-(eq. 5-7) stays the paper's.
+the robot keeps the sideways part (and the escape) and yields in place; in the lane (a head-on meeting)
+eq. 3-7 apply unchanged. The range itself (eq. 5-7) stays the paper's.
 
 World frame, metres, m/s; forces in attraction units (`planning.apf`).
 """
@@ -33,14 +29,13 @@ __all__ = ["pair_forces"]
 
 @numba.njit(cache=True, nogil=True)
 def pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, gain, ogain,
-                f_rep, f_esc, lane_gap, lane_obstacles, vmax):  # pragma: no cover - compiled
+                f_rep, f_esc, lane_gap=-1.0, lane_obstacles=0):  # pragma: no cover - compiled
     """Sum eq. 3-7 and the section 5.4 escape over the pairs, with `planning.apf`'s scalar kernels.
 
     ``ogain`` (per obstacle) scales both; 0 skips the obstacle. Obstacles ``j < lane_obstacles`` get the
     lane rule of the module docstring with ``lane_gap`` [m] (negative: off, the paper's law) on robots
     with eq. 7's elliptic range (``ell_r``: elliptic and predictive modes; the circle of apf and guided
-    has no forward stretch). ``vmax`` (N,) [m/s]: the robots' top speeds (an obstacle faster than the
-    robot loses its forward part in the lane too).
+    has no forward stretch).
     """
     for q in range(ii.shape[0]):
         i, j = ii[q], jj[q]
@@ -55,8 +50,7 @@ def pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, 
         if dist > _EPS:
             fx, fy = rx / dist * mag, ry / dist * mag
             if lane_gap >= 0.0 and j < lane_obstacles and ell_r[i]:
-                fx, fy = _beside_lane(rx, ry, ovel[j, 0], ovel[j, 1], rad[i] + orad[j] + lane_gap, vmax[i],
-                                      fx, fy)
+                fx, fy = _beside_lane(rx, ry, ovel[j, 0], ovel[j, 1], rad[i] + orad[j] + lane_gap, fx, fy)
             f_rep[i, 0] += fx
             f_rep[i, 1] += fy
         else:
@@ -69,15 +63,14 @@ def pair_forces(pos, rad, opos, ovel, orad, ii, jj, ell_r, b, k1, eta, rho_min, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _beside_lane(rx, ry, vx, vy, clear, vmax, fx, fy):  # pragma: no cover - compiled
+def _beside_lane(rx, ry, vx, vy, clear, fx, fy):  # pragma: no cover - compiled
     """The repulsion (fx, fy) of an obstacle moving at (vx, vy) on a robot at rel (rx, ry) [m], without its
-    forward part (along v) when the robot is more than ``clear`` [m] off the obstacle's line of travel,
-    or the obstacle is faster than the robot's ``vmax`` [m/s] (it cannot be outrun)."""
+    forward part (along v) when the robot is more than ``clear`` [m] off the obstacle's line of travel."""
     speed = math.sqrt(vx * vx + vy * vy)
     if speed <= 1e-9:
         return fx, fy
     dx, dy = vx / speed, vy / speed
-    if abs(rx * dy - ry * dx) < clear and speed <= vmax + 1e-9:
+    if abs(rx * dy - ry * dx) < clear:
         return fx, fy
     ahead = fx * dx + fy * dy
     if ahead <= 0.0:

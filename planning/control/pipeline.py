@@ -223,7 +223,7 @@ def forces(c: Tick) -> None:
     # with the layer on, a robot beside a track's lane yields instead of racing it (`planning.control.forces`)
     pair_forces(pos, rad, c.opos, c.ovel, c.orad, c.ii, c.jj, c.ell_r, p.b, p.k1, p.eta, p.rho_min,
                 p.escape_gain if c.any_ell else 0.0, ogain, f_rep, f_esc,
-                p.safety_margin if c.crowd else -1.0, c.m, c.vmax)
+                p.safety_margin if c.crowd else -1.0, c.m)
     c.rel = pos[c.ii] - c.opos[c.jj] if c.any_pred else None
 
     f_static = c.zeros2.copy()

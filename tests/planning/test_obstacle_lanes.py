@@ -15,14 +15,13 @@ from planning.simulate import run_scenarios
 R_ROBOT, R_OBST = 0.25, 0.3
 
 
-def _forces(rel, vel, lane_gap, elliptic=True, vmax=0.5):
+def _forces(rel, vel, lane_gap, elliptic=True):
     """(f_rep, f_esc) of one obstacle at the origin moving at ``vel`` on a robot at ``rel`` (elliptic)."""
     p = ControllerParams()
     f_rep, f_esc = np.zeros((1, 2)), np.zeros((1, 2))
     pair_forces(np.asarray([rel], float), np.asarray([R_ROBOT]), np.zeros((1, 2)), np.asarray([vel], float),
                 np.asarray([R_OBST]), np.zeros(1, np.int64), np.zeros(1, np.int64), np.full(1, elliptic),
-                p.b, p.k1, p.eta, p.rho_min, p.escape_gain, np.ones(1), f_rep, f_esc, lane_gap, 1,
-                np.full(1, vmax))
+                p.b, p.k1, p.eta, p.rho_min, p.escape_gain, np.ones(1), f_rep, f_esc, lane_gap, 1)
     return f_rep[0], f_esc[0]
 
 
@@ -38,10 +37,6 @@ def test_beside_a_lane_the_repulsion_loses_its_forward_part_only():
     paper_in, _ = _forces((-0.4, 1.0), vel, -1.0)
     rule_in, _ = _forces((-0.4, 1.0), vel, 0.1)
     assert np.array_equal(paper_in, rule_in) and rule_in[1] > 0
-    # ... unless the obstacle is faster than the robot: it cannot be outrun, only left
-    fast_paper, _ = _forces((-0.4, 1.0), (0.0, 1.2), -1.0)
-    fast_rule, _ = _forces((-0.4, 1.0), (0.0, 1.2), 0.1)
-    assert fast_paper[1] > 0 and fast_rule[1] == 0.0 and fast_rule[0] == fast_paper[0]
     # behind the obstacle the repulsion points backwards: unchanged
     paper_b, _ = _forces((-0.7, -0.2), vel, -1.0)
     rule_b, _ = _forces((-0.7, -0.2), vel, 0.1)
