@@ -203,6 +203,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
+        self.refused = 0    # controller re-plans refused as detours (`Repairs._detour`)
         from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
         self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)

@@ -21,9 +21,11 @@ a passage p it holds no grant for (an **intruder**):
   every such robot (it is ahead of them that way: the lane is free; robots granted p still outside that
   would enter by that mouth behind it queue again, so they do not push it back in), to a wait point
   beside that mouth (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds
-  there while a robot granted p still uses that mouth (at most ``BACKOUT_HOLD_S``), then its route is
-  re-planned from where it is and it asks for its turns like every robot (keeping the place in the
-  queue it had, if it had asked before).
+  there while a robot still has to pass that mouth (one inside p leaving by it, one granted p about to
+  enter by it; at most ``BACKOUT_HOLD_S``), then its route is re-planned from where it is, it takes
+  another way if the reservation table says that is quicker than queueing there (dynamic rerouting),
+  and it asks for its turns like every robot (keeping the place in the queue it had, if it had asked
+  before). While it backs out, a controller re-plan that leads through another passage is refused.
 
 - **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot granted
   the passage is about to leave it (it is inside) or enter it (it is not yet), while it is within
@@ -53,8 +55,10 @@ if TYPE_CHECKING:
 
 __all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
 
-#: Longest hold [s] at the wait point after backing out of a passage or stepping off a mouth's lane.
-BACKOUT_HOLD_S = 20.0
+#: Longest hold [s] at the wait point after backing out of a passage or stepping off a mouth's lane; the
+#: hold ends sooner, as soon as no robot has to pass that mouth (`IntrusionRule._mouth_busy`). 20 s before:
+#: with a queue behind it, a hold that long made 30 s without progress certain.
+BACKOUT_HOLD_S = 10.0
 #: Robots this near their goal [m] standing in front of a mouth step aside for robots leaving by it.
 MOUTH_GOAL_M = 1.0
 
@@ -91,6 +95,26 @@ class IntrusionRule:
     def forget(self, robot: str) -> None:
         self._backout.pop(robot, None)
 
+    def judge_replan(self, robot: str, path: np.ndarray) -> PathChange | None:
+        """A controller re-plan (``path`` (K, 2) [m]) of a robot backing out: None (keep it: the controller's
+        own way to the same wait point) unless it crosses a passage other than the way out of the one it
+        is backing out of (measured: narrow map, 60 robots, seed 2, r047 backing out of an aisle mouth got
+        a stuck re-plan that led through the whole 12 m aisle and back, 79 s without progress); then its
+        back-out path again, planned from where it is."""
+        from planning.traffic.coordinator import PathChange
+
+        b = self._backout.get(robot)
+        wp = np.asarray(path, float).reshape(-1, 2)
+        if b is None or len(wp) == 0:
+            return None
+        cr = self.co.pm.crossings(wp)[0]
+        if all(c.passage == b.passage and c.mouth_in == 0 and c.mouth_out == b.mouth for c in cr):
+            return None
+        rb = self.co._robots[robot]
+        again = plan_waypoints(self.co.grid, wp[0], b.target, robot_radius=rb.radius)
+        rb.path = np.asarray(again.waypoints, float) if again.ok else np.vstack([wp[0], b.target])
+        return PathChange(robot, rb.path, True)
+
     def backout_path(self, robot: str) -> np.ndarray | None:
         """The path of a robot backing out, or None."""
         b = self._backout.get(robot)
@@ -111,18 +135,20 @@ class IntrusionRule:
             inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
             if inside:
                 continue
-            using = any(o != rid and (b.mouth in d or d == (0, 0)) for o, d in co._held(b.passage).items())
-            if using and t - b.t0 < BACKOUT_HOLD_S:
+            if self._mouth_busy(b, rid, positions) and t - b.t0 < BACKOUT_HOLD_S:
                 continue
             self._backout.pop(rid, None)
             rb = co._robots[rid]
             ch = self._replan(rb, pos, t)
-            if ch is not None:
-                changes.append(ch)
             c = rb.pending
             if b.t_req is not None and rb.t_req is not None and c is not None and b.t_req < rb.t_req:
                 rb.t_req = b.t_req
                 co._requests.setdefault(c.passage, {})[rid] = b.t_req
+            # the way it was backed out of may still be busy: take another when the reservation table
+            # says it is quicker, rather than queue at that mouth (`Repairs._quicker`)
+            ch = co._quicker(rb, pos, t) or ch
+            if ch is not None:
+                changes.append(ch)
         # new intruders (sorted: two found in one free passage, the first gets it, the other backs out)
         for rid in sorted(co._intruders):
             if rid in self._backout or rid not in positions:
@@ -141,6 +167,30 @@ class IntrusionRule:
         return changes + self._clear_mouths(t, positions)
 
     # ------------------------------------------------------------------ internals
+    def _mouth_busy(self, b: _Backout, rid: str, positions) -> bool:
+        """True while a robot still has to pass the mouth ``rid`` backed out by: one inside the passage
+        that leaves by it (or an intruder there, going any way), or one granted the passage that enters by
+        it and is within ``2 r + 1`` m of it, not yet in. The hold ends as soon as that is over, not after
+        a fixed time (measured: narrow map, 60 robots, seed 1, r027 and r034 held the full 20 s while the
+        aisle's holders had long left that mouth, 34-46 s without progress)."""
+        co = self.co
+        p, m = b.passage, b.mouth
+        centre = co.pm.mouth_centre(m)
+        reach = 2 * co.radius + 1.0
+        for o, d in co._held(p).items():
+            if o == rid or o not in positions:
+                continue
+            q = np.asarray(positions[o], float)[:2]
+            lab = co._labels.get(o)
+            if lab is None:
+                lab = int(co.pm.cell_label(q[None])[0])
+            if lab == p:
+                if d[1] == m or d == (0, 0):
+                    return True
+            elif d[0] == m and float(np.hypot(*(q - centre))) < reach:
+                return True
+        return False
+
     def _inside_holders(self, p: int, positions, exclude: str) -> list[str]:
         """Robots granted passage ``p`` whose centre is inside it."""
         co = self.co

@@ -5,7 +5,8 @@
 - repairs: a robot pushed more than ``off_route`` off its route is given a new route planned from where
   it is (`planning.guidance.plan_with_clearance`); a controller replan replaces the route and its
   reservations (`Repairs.on_replan`), but a replan of a hold path through a passage the robot does not
-  hold is refused;
+  hold is refused, and so is one that detours through passages the route does not cross, many times
+  longer than the route left (`Repairs._detour`);
 - dynamic rerouting (`planning.traffic.routing`): a robot not yet granted whose route waits at a passage
   ahead takes the fastest route with the waits the reservation table predicts when it saves
   ``reroute_gain`` (`Repairs._quicker`).
@@ -22,6 +23,7 @@ import numba
 import numpy as np
 
 from planning.guidance import plan_with_clearance
+from planning.traffic.jams import route_left
 from planning.traffic.routing import route_time
 
 if TYPE_CHECKING:
@@ -32,7 +34,11 @@ if TYPE_CHECKING:
     from planning.traffic.passages import PassageMap
     from planning.traffic.routing import Router
 
-__all__ = ["Repairs"]
+__all__ = ["DETOUR_FACTOR", "DETOUR_M", "Repairs"]
+
+#: A controller re-plan through a passage the route does not cross is refused when it is longer than
+#: ``DETOUR_FACTOR`` x the route left + ``DETOUR_M`` [m] (`Repairs._detour`).
+DETOUR_FACTOR, DETOUR_M = 2.0, 4.0
 
 
 class Repairs:
@@ -43,6 +49,7 @@ class Repairs:
     pm: PassageMap
     router: Router | None
     reroutes: int
+    refused: int
     intrusions: IntrusionRule
     _robots: dict[str, _Robot]
     _dirty: set[str]
@@ -50,14 +57,17 @@ class Repairs:
     def on_replan(self, robot: str, path, *, t: float) -> PathChange | None:
         """The controller replanned a robot (stuck); adopt the new path as its route unless it was holding
         (then the new path only leads to the same wait point: kept, unless it goes through a passage the
-        robot does not hold, when the robot gets its hold path back). Keeps a grant whose passage the new
+        robot does not hold, when the robot gets its hold path back), it is backing out of a passage
+        (`IntrusionRule.judge_replan`), or the new path is a long detour through other passages
+        (`Repairs._detour`: refused, the robot gets its path again). Keeps a grant whose passage the new
         route still crosses first, the same way."""
         rb = self._robots.get(robot)
         wp = np.asarray(path, float).reshape(-1, 2)
         if rb is None or len(wp) == 0:
             return None
         if self.intrusions.backing_out(robot):
-            return None        # the controller's new way to the same wait point beside the mouth
+            # the controller's new way to the same wait point beside the mouth, unless through a passage
+            return self.intrusions.judge_replan(robot, wp)
         if rb.hold:
             own = rb.pending.passage if rb.granted and rb.pending is not None else None
             if all(c.passage == own for c in self.pm.crossings(wp)[0]):
@@ -65,7 +75,30 @@ class Repairs:
             if self._project(rb, wp[0], t)[1] > 0.5:   # off its route: a hold path from here would cut
                 return self._repair(rb, wp[0], t) or self._change(rb, wp[0], force=True)   # corners
             return self._change(rb, wp[0], force=True)
+        if self._detour(rb, wp):
+            self.refused += 1
+            return self._change(rb, wp[0], force=True)      # its coordinated path again
         return self._reroute(rb, wp, t)
+
+    def _detour(self, rb: _Robot, wp: np.ndarray) -> bool:
+        """True when a controller re-plan ``wp`` (K, 2) [m] goes through a passage the robot's route does not
+        cross ahead (or the one it is in, the other way) and is more than ``DETOUR_FACTOR`` times the route
+        it has left plus ``DETOUR_M``: the controller plans round the robots standing in its way as walls,
+        so a robot held up at a passage's exit for a few seconds by the robots waiting there would turn
+        round and take the aisle the other way and another one back (measured: narrow map, 60 robots,
+        seed 2, r011 inside aisle 24 it held, 1.9 m from its goal beyond the exit: a 26.9 m re-plan back
+        west through aisles 24 and 28, adopted as its route: 72 s without progress). Such a re-plan is
+        refused; the robots in its way are the turn table's and the intrusion rule's to move."""
+        if len(wp) < 2:
+            return False
+        ahead = {c.direction for c in rb.crossings[rb.nxt:]} | {
+            (0, c.mouth_out) for c in rb.crossings[rb.nxt:rb.nxt + 1]}   # the one it is in, from inside
+        new = self.pm.crossings(wp)[0]
+        if all(c.direction in ahead for c in new):
+            return False
+        left = route_left(rb.route, wp[0])
+        length = float(np.hypot(*np.diff(wp, axis=0).T).sum())
+        return length > DETOUR_FACTOR * left + DETOUR_M
 
     def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
         rb.route = wp

@@ -1,0 +1,110 @@
+"""The 30 s stalls of the 30-minute narrow-aisle lifelong runs (issue 10), each cut out as a scene.
+
+Measured with `bench.traffic.lifelong_run(lifelong_world("narrow"), 60, 1800, True, seed)` (the bench
+names each stalled robot, how long and from when; the simulator is deterministic, so each moment was
+traced robot by robot). Here the same moments on two rooms joined by two parallel 0.9 m corridors,
+driving the `Coordinator` with positions only (no controller), as the other traffic unit tests do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planning.scenario import grid_from_rects
+from planning.traffic import Coordinator
+from planning.traffic.intrusions import BACKOUT_HOLD_S
+
+# two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
+RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]
+NORTH, SOUTH = 5.0, 2.0
+R = 0.25
+
+
+def _co() -> tuple[Coordinator, int, int]:
+    co = Coordinator(grid_from_rects(14, 7, 0.05, rects=RECTS), R)
+    co.jams = None
+    south = int(co.pm.cell_label(np.array([[7.0, SOUTH]]))[0])
+    north = int(co.pm.cell_label(np.array([[7.0, NORTH]]))[0])
+    return co, south, north
+
+
+def _length(wp) -> float:
+    wp = np.asarray(wp, float)
+    return float(np.hypot(*np.diff(wp, axis=0).T).sum())
+
+
+def test_a_stuck_replan_back_through_the_aisle_and_round_another_is_refused():
+    """Seed 2, r011 (72 s from 887 s): granted aisle 24 eastward, inside it at the exit 1.9 m from its
+    goal, held up 8 s by robots waiting at that mouth; the controller's stuck re-plan (round the standing
+    robots as walls) led 26.9 m back west through aisle 24 and round through aisle 28, and the coordinator
+    adopted it as the robot's route. Now a re-plan through passages the route does not cross, many times
+    the route left, is refused: the robot keeps its grant, its direction and its path to the goal."""
+    co, south, north = _co()
+    goal = np.array([11.6, SOUTH])
+    co.set_goal("a", [[2.0, SOUTH], goal], t=0.0, max_speed=0.5)
+    way = co.crossings("a")[0].direction
+    assert co.holders(south) == {"a": way}
+    here = np.array([9.6, SOUTH])                            # inside, at the exit
+    co.update(1.0, {"a": here})
+    replan = [here, [3.0, SOUTH], [3.0, NORTH], [11.0, NORTH], goal]   # back west, round the north one
+    assert _length(replan) > 20.0
+    ch = co.on_replan("a", replan, t=9.0)
+    assert ch is not None and not ch.hold and np.allclose(ch.path[-1], goal)
+    assert _length(ch.path) < 3.0                              # straight on out of the exit
+    assert co.holders(south) == {"a": way} and north not in {c.passage for c in co.crossings("a")}
+    assert co.refused == 1
+    # a short way round on open floor is still the controller's to take
+    co.set_goal("b", [[11.0, 6.0], [13.0, 6.0]], t=10.0, max_speed=0.5)
+    ch = co.on_replan("b", [[11.0, 6.0], [12.0, 6.6], [13.0, 6.0]], t=12.0)
+    assert np.allclose(co.route("b")[1], [12.0, 6.6]) and co.refused == 1
+
+
+def test_a_robot_backing_out_keeps_its_way_out_when_the_controller_replans_through_the_aisle():
+    """Seed 2, r047 (79 s from 1391 s) and r002 (60 s from 1523 s): near its goal in front of an aisle's
+    mouth, stepped aside for a holder leaving by it, pushed into the mouth; the controller's stuck re-plan
+    to the wait point led through the whole 12 m aisle and another one back, and the coordinator left the
+    controller's path alone ("the same wait point another way"). Now it gets its back-out path again."""
+    co, south, north = _co()
+    co.set_goal("a", [[2.0, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    east = co.crossings("a")[0].mouth_out
+    m = co.pm.mouth_centre(east)
+    goal = m + np.array([0.4, 0.0])
+    co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
+    pos = {"a": np.array([6.0, SOUTH]), "p": goal}
+    co.update(1.0, pos)
+    assert co.intrusions.backing_out("p")
+    target = co._robots["p"].path[-1]
+    here = m - np.array([0.3, 0.0])                            # pushed into the mouth
+    replan = [here, [3.0, SOUTH], [3.0, NORTH], [11.0, NORTH], target]
+    ch = co.on_replan("p", replan, t=5.0)
+    assert ch is not None and ch.hold and np.allclose(ch.path[-1], target)
+    assert _length(ch.path) < 3.0 and co.pm.crossings(ch.path)[0][0].mouth_out == east
+    assert co.intrusions.backing_out("p")
+    # a re-plan that only leaves by the same mouth is the controller's own way out: kept
+    assert co.on_replan("p", [here, m + [0.2, 0.3], target], t=6.0) is None
+
+
+def test_a_hold_after_backing_out_ends_once_nobody_has_to_pass_that_mouth():
+    """Seed 1, r027 and r034 (46 and 34 s), seed 2, r033 (39 s, cleared off a mouth twice): stepped aside
+    beside a mouth, they held the full ``BACKOUT_HOLD_S`` (then 20 s) while any robot granted the aisle
+    had that mouth in its direction, though the robot leaving by it had long gone. Now the hold lasts while
+    a robot still has to pass that mouth (inside, leaving by it; or about to enter by it)."""
+    co, south, _north = _co()
+    co.set_goal("a", [[2.0, SOUTH], [12.5, SOUTH]], t=0.0, max_speed=0.5)
+    co.set_goal("e", [[2.5, SOUTH + 0.6], [12.0, SOUTH]], t=0.1, max_speed=0.5)   # a's convoy
+    assert {"a", "e"} <= set(co.holders(south))
+    east = co.crossings("a")[0].mouth_out
+    m = co.pm.mouth_centre(east)
+    goal = m + np.array([0.4, 0.0])
+    co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.2, max_speed=0.5)
+    pos = {"a": np.array([6.0, SOUTH]), "e": np.array([2.5, SOUTH + 0.6]), "p": goal}
+    co.update(1.0, pos)
+    assert co.intrusions.backing_out("p")
+    slot = co._robots["p"].path[-1]
+    pos["p"] = slot
+    co.update(3.0, {**pos, "a": np.array([9.0, SOUTH])})
+    assert co.intrusions.backing_out("p")                     # a still has to come out by that mouth
+    co.update(4.0, {**pos, "a": np.array([11.2, SOUTH])})     # a is out; e has not even entered
+    assert not co.intrusions.backing_out("p") and not co.holding("p")
+    assert np.allclose(co.route("p")[-1], goal)
+    assert 4.0 - 1.0 < BACKOUT_HOLD_S <= 10.0
