@@ -27,7 +27,8 @@ progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same n
 in state ``waiting``, i.e. stuck rather than queued; the table's ``stalled`` column says who, for how long
 and since when, ``stalls`` and ``stuck_at`` in the JSON also where), contacts (robot-robot and wall),
 and the pockets the jam rule gave (``asides``,
-`planning.traffic.jams`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m at 0.5 m/s, as
+`planning.traffic.jams`; JSON ``refused``: controller re-plans refused as detours,
+`planning.traffic.repairs`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m at 0.5 m/s, as
 `bench.crowd`'s) walking the aisles back and forth (the demo's lanes on the bundled warehouse, the cross
 aisles on the narrow one); their contacts with robots are split as `bench.crowd` does into avoidable
 and unavoidable (no controller could have escaped the obstacle's last straight run).
@@ -312,7 +313,8 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))
                             if res.coordination else None),
             "asides": res.coordination.get("asides") if res.coordination else None,
-            "restarts": res.coordination.get("restarts") if res.coordination else None}
+            "restarts": res.coordination.get("restarts") if res.coordination else None,
+            "refused": res.coordination.get("refused") if res.coordination else None}
 
 
 def _obstacle_contacts(sc: Scenario, log) -> dict[str, int]:

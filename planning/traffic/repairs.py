@@ -118,8 +118,14 @@ class Repairs:
         return s, d
 
     def _reroute(self, rb: _Robot, wp: np.ndarray, t: float) -> PathChange:
+        """Replace ``rb``'s route by ``wp`` (K, 2) [m]: keeps a grant whose passage the new route crosses
+        first the same way, and the place in the queue of a robot that had asked for the passage the new
+        route still meets first: a robot pushed off its route by robots coming out of the passage (a
+        repair) or re-planned while it waits is not sent behind the robots that asked after it, so the
+        first-come rule bounds its wait (a new request each time let a stream of later robots go first)."""
         old = rb.pending if rb.granted else None
         old_dir = old.direction if old is not None else None
+        asked = (rb.pending.passage, rb.t_req) if rb.t_req is not None and rb.pending is not None else None
         self._drop(rb, keep_slot=False)
         self._set_route(rb, wp)
         c = rb.pending
@@ -127,6 +133,9 @@ class Repairs:
                 and self._compatible(old_dir, c.direction))
         if keep or (c is not None and c.mouth_in == 0 and self._free_inside(rb, c)):
             self._grant(rb, t)
+        elif asked is not None and c is not None and c.passage == asked[0]:
+            rb.t_req = asked[1]
+            self._requests.setdefault(c.passage, {})[rb.id] = asked[1]
         self._request_if_near(rb, t)
         self._serve(t)
         self._dirty.discard(rb.id)

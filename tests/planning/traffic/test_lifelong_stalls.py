@@ -108,3 +108,24 @@ def test_a_hold_after_backing_out_ends_once_nobody_has_to_pass_that_mouth():
     assert not co.intrusions.backing_out("p") and not co.holding("p")
     assert np.allclose(co.route("p")[-1], goal)
     assert 4.0 - 1.0 < BACKOUT_HOLD_S <= 10.0
+
+
+def test_a_queued_robot_re_planned_off_its_route_keeps_its_place_in_the_queue():
+    """Seed 1, r031 (32 s from 579 s) and the robots of the crowds at the wait points: a queued robot
+    pushed off its route whose controller re-planned was given a new route, and with it a new request
+    behind every robot that had asked since, so a stream the other way kept going first. Now it keeps its
+    request time: robots that asked after it wait for its turn (first come, first served, no starvation)."""
+    co, south, _north = _co()
+    co.router = None                      # no way round: the scene is the queue at one corridor
+    co.set_goal("a", [[2.0, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[11.5, SOUTH], [2.0, SOUTH]], t=0.5, max_speed=0.5)
+    assert b.hold and co.waiting("b") and co.waiting_for("b") == "a"
+    co.update(1.0, {"a": np.array([5.0, SOUTH]), "b": np.asarray(b.path[-1])})
+    c = co.set_goal("c", [[2.5, SOUTH + 0.6], [3.5, SOUTH], [12.0, SOUTH]], t=2.0, max_speed=0.5)
+    assert c.hold and co.waiting("c") and "c" not in co.holders(south)   # a's way, asked after b
+    here = np.asarray(b.path[-1]) - [0.0, 0.6]               # pushed off its route in the crowd
+    ch = co.on_replan("b", [here, [10.6, SOUTH], [2.0, SOUTH]], t=9.0)
+    assert ch is not None and co.waiting("b") and co._robots["b"].t_req == 0.5
+    # a comes out: b's turn comes before c's
+    co.update(20.0, {"a": np.array([12.0, SOUTH]), "b": here, "c": np.array([2.5, SOUTH + 0.6])})
+    assert "b" in co.holders(south) and "c" not in co.holders(south)
