@@ -134,6 +134,9 @@ class IntrusionRule:
             pos = np.asarray(positions[rid], float)[:2]
             inside = int(co.pm.cell_label(pos[None])[0]) == b.passage
             if inside:
+                ch = self._turn_out(rid, b, pos, t, positions)
+                if ch is not None:
+                    changes.append(ch)
                 continue
             if self._mouth_busy(b, rid, positions) and t - b.t0 < BACKOUT_HOLD_S:
                 continue
@@ -190,6 +193,34 @@ class IntrusionRule:
             elif d[0] == m and float(np.hypot(*(q - centre))) < reach:
                 return True
         return False
+
+    def _turn_out(self, rid: str, b: _Backout, pos: np.ndarray, t: float, positions) -> PathChange | None:
+        """A robot backing out (or stepping off a mouth) that is inside the passage with a robot granted it
+        between it and the mouth it was sent to cannot get out that way: it is driven ahead of them the
+        other way instead. Backs it out by the mouth it is nearer to than every robot inside, when that is
+        another mouth; None otherwise (measured: narrow map, 60 robots, seed 2, r041 stepped aside beside
+        the mouth of aisle 36, was pushed in by robots entering there and, sent back to that mouth, was
+        pushed 12 m through the aisle at 0.1 m/s ahead of them: 154 s without progress)."""
+        co = self.co
+        inside = self._inside_holders(b.passage, positions, exclude=rid)
+        if not inside:
+            return None
+        centre = co.pm.mouth_centre
+        d_of = {o: np.asarray(positions[o], float)[:2] for o in inside}
+        me = float(np.hypot(*(pos - centre(b.mouth))))
+        if all(float(np.hypot(*(q - centre(b.mouth)))) > me for q in d_of.values()):
+            return None                           # its way out is clear
+        other = [m for m in co._mouths.get(b.passage, []) if m != b.mouth
+                 and all(float(np.hypot(*(pos - centre(m)))) < float(np.hypot(*(q - centre(m))))
+                         for q in d_of.values())]
+        if not other:
+            return None
+        rb = co._robots[rid]
+        ch = self._back_out(rb, b.passage, pos, t, positions, inside)
+        nb = self._backout.get(rid)
+        if nb is not None:
+            nb.t_req = b.t_req                    # its place in the queue, if it had one
+        return ch
 
     def _inside_holders(self, p: int, positions, exclude: str) -> list[str]:
         """Robots granted passage ``p`` whose centre is inside it."""

@@ -129,3 +129,26 @@ def test_a_queued_robot_re_planned_off_its_route_keeps_its_place_in_the_queue():
     # a comes out: b's turn comes before c's
     co.update(20.0, {"a": np.array([12.0, SOUTH]), "b": here, "c": np.array([2.5, SOUTH + 0.6])})
     assert "b" in co.holders(south) and "c" not in co.holders(south)
+
+
+def test_a_robot_pushed_into_the_aisle_while_stepping_aside_goes_out_ahead_of_the_robots_entering():
+    """Seed 2 with the fixes above, r041 (154 s from 1316 s): near its goal beside the mouth of aisle 36,
+    it stepped aside for robots entering there, was pushed in by them and, sent back to that mouth against
+    them, was pushed the whole 12 m aisle at 0.1 m/s. Now, inside with a robot granted the aisle between it
+    and that mouth, it backs out by the other mouth, ahead of them."""
+    co, south, _north = _co()
+    co.router = None
+    w = co.set_goal("w", [[12.0, SOUTH], [2.0, SOUTH]], t=0.0, max_speed=0.5)   # westward, granted
+    assert not w.hold and "w" in co.holders(south)
+    east = co.crossings("w")[0].mouth_in
+    m = co.pm.mouth_centre(east)
+    goal = m + np.array([0.4, 0.0])
+    co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
+    co.update(1.0, {"w": m + [0.8, 0.0], "p": goal})            # w about to enter by p's mouth
+    assert co.intrusions.backing_out("p") and co._robots["p"].path[-1][0] > 10.0
+    pos = {"w": np.array([9.6, SOUTH]), "p": np.array([9.0, SOUTH])}   # both in, w behind p
+    ch = {c.robot: c for c in co.update(2.0, pos)}
+    assert "p" in ch and ch["p"].hold and ch["p"].path[-1][0] < 4.0   # out west, ahead of w
+    assert co.intrusions.backing_out("p") and "w" in co.holders(south)
+    again = co.update(2.5, {"w": np.array([9.0, SOUTH]), "p": np.array([8.4, SOUTH])})
+    assert "p" not in {c.robot for c in again}                     # once, not at every update
