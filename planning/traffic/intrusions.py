@@ -25,7 +25,9 @@ a passage p it holds no grant for (an **intruder**):
   enter by it; at most ``BACKOUT_HOLD_S``), then its route is re-planned from where it is, it takes
   another way if the reservation table says that is quicker than queueing there (dynamic rerouting),
   and it asks for its turns like every robot (keeping the place in the queue it had, if it had asked
-  before). While it backs out, a controller re-plan that leads through another passage is refused.
+  before). While it backs out, a controller re-plan that leads through another passage is refused, and
+  a robot found inside with a holder between it and that mouth (pushed in by robots entering there)
+  backs out by the other mouth instead, ahead of them.
 
 - **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot granted
   the passage is about to leave it (it is inside) or enter it (it is not yet), while it is within
