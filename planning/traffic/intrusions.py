@@ -21,7 +21,7 @@ a passage p it holds no grant for (an **intruder**):
   every such robot (it is ahead of them that way: the lane is free; robots granted p still outside that
   would enter by that mouth behind it queue again, so they do not push it back in), to a wait point
   beside that mouth (`PassageMap.wait_slots`: off the axis, so the robots leaving p get past). It holds
-  there while a robot still has to pass that mouth (one inside p leaving by it, one granted p about to
+  there while a robot still has to pass that mouth (one inside p leaving by it, one granted p that will
   enter by it; at most ``BACKOUT_HOLD_S``), then its route is re-planned from where it is, it takes
   another way if the reservation table says that is quicker than queueing there (dynamic rerouting),
   and it asks for its turns like every robot (keeping the place in the queue it had, if it had asked
@@ -175,13 +175,12 @@ class IntrusionRule:
     def _mouth_busy(self, b: _Backout, rid: str, positions) -> bool:
         """True while a robot still has to pass the mouth ``rid`` backed out by: one inside the passage
         that leaves by it (or an intruder there, going any way), or one granted the passage that enters by
-        it and is within ``2 r + 1`` m of it, not yet in. The hold ends as soon as that is over, not after
-        a fixed time (measured: narrow map, 60 robots, seed 1, r027 and r034 held the full 20 s while the
-        aisle's holders had long left that mouth, 34-46 s without progress)."""
+        it, not yet in (the lanes `_clear_mouths` clears: a robot released while one is in use would be
+        sent aside again at the next update). The hold ends as soon as that is over, not after a fixed
+        time (measured: narrow map, 60 robots, seed 2, r033, near its goal in front of two mouths, held the
+        full 20 s twice, 1347-1387 s: 39 s without progress)."""
         co = self.co
         p, m = b.passage, b.mouth
-        centre = co.pm.mouth_centre(m)
-        reach = 2 * co.radius + 1.0
         for o, d in co._held(p).items():
             if o == rid or o not in positions:
                 continue
@@ -192,7 +191,7 @@ class IntrusionRule:
             if lab == p:
                 if d[1] == m or d == (0, 0):
                     return True
-            elif d[0] == m and float(np.hypot(*(q - centre))) < reach:
+            elif d[0] == m:
                 return True
         return False
 

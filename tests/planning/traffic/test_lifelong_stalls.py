@@ -152,3 +152,22 @@ def test_a_robot_pushed_into_the_aisle_while_stepping_aside_goes_out_ahead_of_th
     assert co.intrusions.backing_out("p") and "w" in co.holders(south)
     again = co.update(2.5, {"w": np.array([9.0, SOUTH]), "p": np.array([8.4, SOUTH])})
     assert "p" not in {c.robot for c in again}                     # once, not at every update
+
+
+def test_a_robot_stepping_aside_for_a_robot_about_to_enter_holds_once_not_at_every_update():
+    """The release and the clearing of a mouth's lane agree: a robot beside a mouth by which a granted
+    robot will enter holds until it is in, and is not sent aside again and released at every update
+    (a first version released it when the entering robot was more than 1.5 m away and `_clear_mouths`
+    sent it aside at the next update: 624 back-outs in the seed-2 run against 182)."""
+    co, south, _north = _co()
+    co.router = None
+    co.set_goal("w", [[12.6, SOUTH], [2.0, SOUTH]], t=0.0, max_speed=0.5)        # westward, granted
+    east = co.crossings("w")[0].mouth_in
+    goal = co.pm.mouth_centre(east) + np.array([0.4, 0.0])
+    co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
+    changed = []
+    for k in range(8):                                           # w still 2.6 m out, slow to come
+        changed += [c.robot for c in co.update(1.0 + 0.5 * k, {"w": np.array([12.6, SOUTH]), "p": goal})]
+    assert co.intrusions.backing_out("p") and changed.count("p") == 1
+    co.update(6.0, {"w": np.array([8.0, SOUTH]), "p": goal})     # w is in, leaving west: p goes back
+    assert not co.intrusions.backing_out("p") and np.allclose(co.route("p")[-1], goal)
