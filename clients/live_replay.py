@@ -21,7 +21,9 @@ law the node runs), at exactly the live instants:
   obstacle positions the publisher had sent by then, with the path the node
   had published by then and the pose's age as the node's wall rule counts it;
 * its command takes effect at the robot tick at which the live command
-  arrived.
+  arrived, with the validity horizon the node gave it
+  (`planning.safety.command_horizon` of that pose age): the robot drives it
+  until the horizon, then brakes, as the live robot did.
 
 Commands the node sent without a control step (state stale, planning or
 failed: zeros, decided by its wall-clock timeouts) are applied as they were.
@@ -44,6 +46,7 @@ import numpy as np
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
 from clients.sim_robot import SimFleet, SimRobot
 from planning.controller import Controller, Tracks
+from planning.safety import command_horizon
 from planning.scenario import Scenario
 from planning.vocabulary import RobotState
 
@@ -148,13 +151,21 @@ def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any],
                 seen_by = max(stamp, *(p for _, _, p, _ in ticks[stamp]))
                 res = ctrl.step(stamp - t_go, poses, _tracks_at(*obstacles, seen_by), dt_ctrl, pose_age=ages)
                 cmd = {rid: np.concatenate([res.cmd_xy[i], res.cmd_vw[i]]) for i, rid in enumerate(res.ids)}
-            pending.extend((wall, q, cmd[ids[q]] if held is None else held)
-                           for wall, q, _, held in ticks[stamp])
+            # a stepped command carried the validity horizon the node's safety layer gave it (its
+            # `_horizons`: the wall rule's budget for that pose's age); a held one none
+            horizon = {}
+            if params.safety:
+                for rid, age in ages.items():
+                    hold, brake = command_horizon(dt_ctrl, params.max_accel, age)
+                    horizon[rid] = (float(hold), float(brake))
+            pending.extend((wall, q, cmd[ids[q]], (p, *horizon[ids[q]]) if ids[q] in horizon else None)
+                           if held is None else (wall, q, held, None)
+                           for wall, q, p, held in ticks[stamp])
             j += 1
         pending.sort(key=lambda e: e[0])
         while pending and pending[0][0] <= w:    # commands the live robot had heard by this tick
-            _, q, c = pending.pop(0)
-            fleet.apply_command(ids[q], vx=c[0], vy=c[1], v=c[2], w=c[3], now=w)
+            _, q, c, horizon = pending.pop(0)
+            fleet.apply_command(ids[q], vx=c[0], vy=c[1], v=c[2], w=c[3], now=w, horizon=horizon)
         fleet.step(now=w, wall=w)
         replayed[float(w)] = np.column_stack([fleet.positions, fleet.yaw, fleet.velocities])
         out[k] = fleet.positions

@@ -52,7 +52,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -126,6 +126,14 @@ class SimRobot:
                 raise ValueError(f"robot {self.id}: {name} must be finite")
         if self.max_speed <= 0 or self.radius < 0:
             raise ValueError(f"robot {self.id}: max_speed must be > 0 and radius >= 0")
+
+
+class _Horizon(NamedTuple):
+    """A command's validity horizon as `SimFleet._set_hold` reads it off a `clients.protocol.Command`."""
+
+    pose_t: float
+    hold_s: float
+    brake: float
 
 
 class _RateLimitedLog:
@@ -405,13 +413,21 @@ class SimFleet:
             return float(max(done, running))
 
     def apply_command(self, robot: str, *, vx: float, vy: float, v: float, w: float, now: float | None = None,
-                      pose_t: float | None = None, state: str | None = None) -> None:
-        """Set ``robot``'s latest command (m/s, m/s, m/s, rad/s) received at ``now`` (monotonic s)."""
+                      pose_t: float | None = None, state: str | None = None,
+                      horizon: tuple[float, float, float] | None = None) -> None:
+        """Set ``robot``'s latest command (m/s, m/s, m/s, rad/s) received at ``now`` (monotonic s).
+
+        ``horizon``: ``(pose stamp, hold_s, brake)`` of a command that carried its validity horizon, the
+        stamp on the clock of ``now`` (`_set_hold`, as for a command heard over Zenoh); None: held
+        ``stale_hold_s``."""
         n = self.index[robot]
         t = time.monotonic() if now is None else now
         self.commands[n] = (vx, vy, v, w)
         self.last_cmd[n] = t
-        self.cmd_hold[n], self.cmd_decel[n] = self.stale_hold_s, STALE_DECEL
+        if horizon is None:
+            self.cmd_hold[n], self.cmd_decel[n] = self.stale_hold_s, STALE_DECEL
+        else:
+            self._set_hold(n, _Horizon(*horizon), t)
         self.cmd_count[n] += 1
         self.cmd_state[n] = state
         if pose_t is not None:
