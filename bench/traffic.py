@@ -281,10 +281,17 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
     pool = random_points(grid, 400, np.random.default_rng(seed + 1), min_gap=0.5)
     goals: dict[str, list[tuple[float, np.ndarray]]] = {r.id: [(0.0, np.asarray(r.goal))] for r in robots}
     done: dict[str, int] = {r.id: 0 for r in robots}
+    false_arrivals: dict[str, int] = {r.id: 0 for r in robots}
     done_t: list[float] = []
     trng = np.random.default_rng(seed + 2)
 
     def retask(_q: int, rid: str, t: float, pos: np.ndarray):
+        if math.hypot(*(goals[rid][-1][1] - pos)) > ARRIVED_M:
+            # the controller said "reached" away from the task's goal (the end of a path the coordinator
+            # gave it): not a task done; the same goal again (measured: robots released at their wait
+            # point had been counted done and given a new goal, 42 "tasks" in the corridor test for 16)
+            false_arrivals[rid] += 1
+            return tuple(map(float, goals[rid][-1][1]))
         done[rid] += 1
         done_t.append(t)
         for _ in range(20):
@@ -345,7 +352,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "robot_contacts": sum(m.robot_collisions for m in res.robots) // 2,
             "wall_contacts": sum(m.wall_collisions for m in res.robots),
             **_obstacle_contacts(sc, log),
-            "min_tasks": min(done.values()),
+            "min_tasks": min(done.values()), "false_arrivals": sum(false_arrivals.values()),
             "task_gaps_s": np.diff([0.0, *sorted(done_t), res.sim_time]).tolist(), "sim_s": res.sim_time,
             "wall_s": wall,
             "update_p99_ms": (float(np.percentile(res.coordination["update_ms"], 99))
@@ -355,6 +362,11 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "asides": res.coordination.get("asides") if res.coordination else None,
             "restarts": res.coordination.get("restarts") if res.coordination else None,
             "refused": res.coordination.get("refused") if res.coordination else None}
+
+
+#: A task is done when the controller says "reached" within this of the task's goal [m] (its goal
+#: tolerance is 0.1 m; the stall check below also counts 0.3 m as there).
+ARRIVED_M = 0.3
 
 
 #: A robot moving towards an obstacle faster than this [m/s] at a contact's onset drove into it.

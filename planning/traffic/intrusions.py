@@ -64,6 +64,8 @@ __all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
 BACKOUT_HOLD_S = 10.0
 #: Robots this near their goal [m] standing in front of a mouth step aside for robots leaving by it.
 MOUTH_GOAL_M = 1.0
+#: A robot this near its goal [m] is parked at it (`_clear_mouths`: it may step aside again).
+ARRIVED_M = 0.3
 
 
 @dataclass
@@ -91,6 +93,7 @@ class IntrusionRule:
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
         self._candidates = MouthCandidates()
+        self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -98,6 +101,7 @@ class IntrusionRule:
 
     def forget(self, robot: str) -> None:
         self._backout.pop(robot, None)
+        self._stepped.pop(robot, None)
 
     def judge_replan(self, robot: str, path: np.ndarray) -> PathChange | None:
         """A controller re-plan (``path`` (K, 2) [m]) of a robot backing out: None (keep it: the controller's
@@ -326,9 +330,19 @@ class IntrusionRule:
                 rb = co._robots[ids[k]]
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue
+                goal = (float(rb.route[-1][0]), float(rb.route[-1][1])) if len(rb.route) else None
+                if (goal is not None and self._stepped.get(ids[k]) == goal
+                        and float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) > ARRIVED_M):
+                    # it stepped aside once for this goal already: it may arrive (then, parked, it steps
+                    # aside again). Sent aside on every approach, a robot whose goal is in a busy mouth's
+                    # lane never arrives (measured: 5 robots swapping through a corridor, r003's goal
+                    # 0.3 m off the mouth, sent aside 7 times in 47 s)
+                    continue
                 ch = self._aside(rb, p, m, P[k], t)
                 if ch is not None:
                     self.cleared += 1
+                    if goal is not None:
+                        self._stepped[ids[k]] = goal
                     out.append(ch)
         return out
 

@@ -63,14 +63,21 @@ class SimTraffic:
                     ctrl.set_path(key, ch.path)
         rows = range(world.sl.start, world.sl.stop)
         positions = PositionTable(world.ids, pos[world.sl])   # a dict that also holds the array
+        moved = set()
         for ch in self.co.update(t, positions):
             ctrl.set_path(key_of[ch.robot], ch.path)
+            moved.add(ch.robot)
         self.update_ms.append((time.thread_time() - c0) * 1e3)
-        reached, waiting = code_of["reached"], code_of["waiting"]
+        reached, waiting, navigating = code_of["reached"], code_of["waiting"], code_of["navigating"]
         for rid, q in zip(world.ids, rows, strict=True):
             if self.co.holding(rid) and (self.co.waiting(rid) or codes[q] == reached):
                 codes[q] = waiting
                 self.waited.add(rid)
+            elif rid in moved and codes[q] == reached:
+                # released at its wait point this update: the step said "reached" (the end of its hold
+                # path), the new path is its route on (measured: narrow aisles 100, r037 released at
+                # 111.5 s as the last other robot arrived, and the run ended with it 6.6 m from its goal)
+                codes[q] = navigating
 
     def summary(self) -> dict[str, Any]:
         """``goal_ms`` and ``update_ms`` (arrays of thread CPU ms), ``waits`` (robots ever held),
