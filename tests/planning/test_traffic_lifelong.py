@@ -19,6 +19,7 @@ def test_lifelong_tasks_through_a_corridor_keep_flowing():
     row = lifelong_run(grid, 5, 150.0, True, seed=3)
     assert row["robot_contacts"] == 0 and row["wall_contacts"] == 0, row
     assert row["stuck_not_waiting"] == 0, row          # nobody stuck outside a queue
+    assert row["false_arrivals"] == 0, row             # no "reached" away from a goal (a released hold)
     assert row["min_tasks"] >= 2, row                  # no robot starved
     assert row["tasks"] >= 15, row
     assert max(row["task_gaps_s"]) < 40.0, row          # tasks keep being completed
