@@ -30,6 +30,9 @@ where u is the mode's command (the preferred velocity) and the half-planes are
   horizon ``safety_tau_robots``, each robot taking half the avoidance (the
   step serves every robot, so parked ones yield too); inside the gap each
   takes all of it and may close only halfway to contact over the horizon;
+- **robot contact** (the wall rule for a pair, `_contact_line`): within braking reach of another
+  robot, ``v . n <= v_now . n + resp (b(D) - (v_now - w) . n)``, D the free distance between the
+  discs and b the wall rule's speed: two robots that both keep it stop before they touch;
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility.
@@ -41,9 +44,13 @@ violates one, the new optimum lies on that constraint's line (a 1-D problem).
 Where no velocity satisfies every half-plane, the least-violating one (the
 smallest largest violation, in m/s) within the speed and acceleration limits
 is taken (``linearProgram3``'s idea): the acceleration polygon stays hard,
-walls stay hard while they can be met with it, the rest is relaxed; where
-not even the walls can be met, the least-violating velocity for the walls
-alone (braking) wins over the robots and tracks. A robot
+walls and then the robot contact rule stay hard while they can be met with
+it, the rest (ORCA lines and tracks) is relaxed; where the contact rule cannot
+be met, the least-violating velocity for it alone wins, and where not even the
+walls can be met, the least-violating velocity for the walls alone (braking).
+So a track in contact, whose half-plane asks for a change of metres per second,
+can no longer make the program relax every robot pair up to that violation and
+push a robot into another (docs/obstacles.md). A robot
 whose acceleration-limited command already satisfies every half-plane is left
 alone after one dot product per constraint.
 
@@ -275,7 +282,7 @@ def safe_commands(
            np.ascontiguousarray(robots.diff_drive, np.bool_), np.ascontiguousarray(robots.yaw, float),
            np.ascontiguousarray(active, np.bool_), start, np.ascontiguousarray(jj, np.int64),
            np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
-           resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots),
+           resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots), m,
            np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
            float(p.max_accel), float(dt), age, nmax, out, cap, changed)
     return out, (cap if any_diff else None), changed
@@ -496,6 +503,32 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     L[k, 3] = diry
 
 
+@numba.njit(cache=True, nogil=True)
+def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  # pragma: no cover - compiled
+    """Write line k, the robot-robot contact rule, if it can bind; returns the line count after it.
+
+    The wall rule applied to a pair: the two robots may close at most at ``c = b(D)``, the speed
+    from which they still stop before contact (`_wall_b`: held for ``hold`` [s], then braked), D
+    [m] the free distance d - Rc (inside it, c = D / `_RECOVER_S` < 0: open it). ``resp`` (0.5 when
+    the neighbour drives, 1 when it is parked) is each robot's share, as in ORCA, and a pair that both
+    brake closes at ``ab / resp``: ``v . n <= v_now . n + resp (c - (v_now - w) . n)``, n the unit
+    vector towards the neighbour. (rx, ry): neighbour minus robot position [m]; (vx, vy), (wx, wy):
+    the robots' velocities [m/s]; ``ab`` [m/s^2] the robot's braking. It is written only where some
+    velocity within ``vmax`` breaks it, so it costs nothing away from a neighbour.
+    """
+    d = math.sqrt(rx * rx + ry * ry)
+    if d < _EPS:
+        return k
+    nx, ny = rx / d, ry / d
+    c = _wall_b(d - Rc, ab, dt, hold)
+    vn = vx * nx + vy * ny
+    b = vn + resp * (c - (vn - (wx * nx + wy * ny)))
+    if b >= vmax:
+        return k
+    _halfplane(L, k, nx, ny, b)
+    return k + 1
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _wall_b(D, amax, dt, hold):  # pragma: no cover - compiled
     """`wall_speed` for one wall: ``b^2 / (2 amax) + b hold = D`` (D >= 0), else D / `_RECOVER_S`."""
@@ -579,10 +612,10 @@ def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, hold, wd):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r,
+def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r, m,
            dist, ox, oy, res, has_field, gap_w, amax, dt, age, nmax, out, cap, changed):  # pragma: no cover
     n = pos.shape[0]
-    size = _ACCEL_SIDES + _MAX_WALLS + nmax + 1
+    size = _ACCEL_SIDES + _MAX_WALLS + 2 * nmax + 1
     L = np.empty((size, 4))
     scratch = np.empty((size, 4))
     wd = np.empty((_MAX_WALLS, 3))
@@ -605,14 +638,20 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
                 _halfplane(L, nl, nx, ny, vx * nx + vy * ny + inner)
                 nl += 1
         n_hard = nl
+        if age[i] > 0.0:  # the pose is old: held longer, and braked on (`wall_speed`)
+            hold = dt + age[i]
+            ab = abrake * dt / hold
+        else:
+            hold, ab = dt, abrake
         if has_field:
-            if age[i] > 0.0:  # the pose is old: held longer, and braked on (`wall_speed`)
-                hold = dt + age[i]
-                ab = abrake * dt / hold
-            else:
-                hold, ab = dt, abrake
             nl = _walls(L, nl, x, y, rad[i], vmax[i], dist, ox, oy, res, gap_w, ab, dt, hold, wd)
         n_wall = nl
+        for q in range(start[i], start[i + 1]):
+            if jj[q] >= m:
+                nl = _contact_line(L, nl, opos[jj[q], 0] - x, opos[jj[q], 1] - y, vx, vy, ovel[jj[q], 0],
+                                   ovel[jj[q], 1], rad[i] + orad[jj[q]] + _CONTACT_SHARE * gap_r, resp[q],
+                                   vmax[i], ab, dt, hold)
+        n_pair = nl
         for q in range(start[i], start[i + 1]):
             j = jj[q]
             # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
@@ -639,8 +678,10 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             vm = vmax[i]
             got = _lp2(L, nl, vm, u[i, 0], u[i, 1], False, r2)
             if got < nl:
-                if got >= n_wall:  # walls stay hard while they can be met; the rest is relaxed
-                    _lp3(L, nl, n_wall, got, vm, r2, scratch)
+                if got >= n_pair:  # walls and robot contact stay hard while they can be met; the rest relaxed
+                    _lp3(L, nl, n_pair, got, vm, r2, scratch)
+                elif got >= n_wall:  # robots pressing in: the least-violating velocity for contact alone
+                    _lp3(L, n_pair, n_wall, got, vm, r2, scratch)
                 else:  # not even the walls can be met: the least-violating velocity for the walls alone
                     _lp3(L, n_wall, n_hard, got, vm, r2, scratch)
             out[i, 0], out[i, 1] = r2[0], r2[1]
