@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.zenoh_loop import GOAL_AHEAD_M, MAX_SPEED, SERVE_S_PER_ROBOT, CpuSampler, _layout, cpu_in
+from bench.zenoh_loop import SERVE_S_PER_ROBOT, CpuSampler, _layout, cpu_in, send_goals, wait_for_workers
 
 __all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
 
@@ -141,16 +141,9 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
             for j, rid in enumerate(ids):
                 subs.append(s.declare_subscriber(wire.cmd_key(rid), zenoh.handlers.Callback(
                     lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes())), indirect=False)))
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # every worker is up before the goals go (each hears them all)
-            if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) \
-                    >= len(workers or [1]):
-                break
-            time.sleep(0.1)
+        wait_for_workers(s, len(workers or [1]))
         cpu = CpuSampler()
-        for j, rid in enumerate(ids):
-            s.put(wire.goal_key(rid), wire.Goal(float(pos[j, 0]), float(pos[j, 1] + GOAL_AHEAD_M), radius=0.2,
-                                                max_speed=MAX_SPEED).encode())
+        send_goals(s, ids, pos)
         pubs = [] if batched else [s.declare_publisher(wire.pose_key(rid)) for rid in ids]
         bpub = s.declare_publisher(wire.poses_key(fleet)) if batched and not per_owner else None
         members = CommandFilter(ids)  # only its membership is used: the live workers, as robots see them

@@ -41,6 +41,7 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from types import SimpleNamespace
 from typing import Any
 
@@ -110,6 +111,27 @@ def cpu_in(samples: list[tuple[float, float]], t0: float, t1: float) -> float:
     return float(np.interp(t1, a[:, 0], a[:, 1]) - np.interp(t0, a[:, 0], a[:, 1]))
 
 
+def wait_for_workers(s: Any, n: int, timeout: float = 60.0) -> None:
+    """Wait (at most ``timeout`` s) until ``n`` controller tokens are alive on session ``s``: every worker
+    is up before the goals go (each hears them all)."""
+    from clients import protocol as wire
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) >= n:
+            return
+        time.sleep(0.1)
+
+
+def send_goals(s: Any, ids: Sequence[str], pos: np.ndarray) -> None:
+    """Give each robot ``ids[i]`` (at ``pos[i]`` [m], world frame) a goal ``GOAL_AHEAD_M`` ahead in y."""
+    from clients import protocol as wire
+
+    for i, rid in enumerate(ids):
+        s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
+                                            max_speed=MAX_SPEED).encode())
+
+
 def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
                      node_id: str = "bench", listen: bool = True) -> None:
     from planning.grid import OccupancyGrid
@@ -174,16 +196,9 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     window = [math.inf, math.inf]  # monotonic s, comparable with the controller's tick log (same host)
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         sub = s.declare_subscriber(wire.cmds_key("fleet") if batched else wire.CMD_SUB, on_cmd)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # every worker is up before the goals go (each hears them all)
-            if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) \
-                    >= len(workers or [1]):
-                break
-            time.sleep(0.1)
+        wait_for_workers(s, len(workers or [1]))
         cpu = CpuSampler()
-        for i, rid in enumerate(ids):
-            s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
-                                                max_speed=MAX_SPEED).encode())
+        send_goals(s, ids, pos)
         pubs = [] if batched else [s.declare_publisher(wire.pose_key(rid)) for rid in ids]
         bpub = s.declare_publisher(wire.poses_key("fleet")) if batched and not per_owner else None
         members = CommandFilter(ids)  # only its membership is used: the live workers, as robots see them
