@@ -57,7 +57,15 @@ from typing import Any
 
 import numpy as np
 
-from bench.zenoh_loop import SERVE_S_PER_ROBOT, CpuSampler, _layout, cpu_in, send_goals, wait_for_workers
+from bench.zenoh_loop import (
+    SERVE_S_PER_ROBOT,
+    CpuSampler,
+    _layout,
+    cpu_in,
+    next_publication,
+    send_goals,
+    wait_for_workers,
+)
 
 __all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
 
@@ -183,15 +191,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
                 served_at = mono
                 out.put(("served", k, mono))
             # ---- next publication: phase-locked to the ticks, or on its own schedule
-            now = time.time()
-            if locked and tick_phase is not None:
-                lead = pub_dur + max(0.002, 0.15 * period)
-                t_next = now - (now % period) + (tick_phase - lead) % period
-                while t_next <= now + 0.3 * period:
-                    t_next += period
-            else:
-                while t_next <= now:
-                    t_next += period
+            t_next = next_publication(time.time(), t_next, period, tick_phase if locked else None, pub_dur)
             time.sleep(max(0.0, t_next - time.time()))
             loops += 1
             if time.monotonic() >= w1 or (w0 == math.inf and loops % SERVE_EVERY):

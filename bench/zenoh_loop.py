@@ -111,6 +111,22 @@ def cpu_in(samples: list[tuple[float, float]], t0: float, t1: float) -> float:
     return float(np.interp(t1, a[:, 0], a[:, 1]) - np.interp(t0, a[:, 0], a[:, 1]))
 
 
+def next_publication(now: float, t_next: float, period: float, tick_phase: float | None,
+                     pub_dur: float) -> float:
+    """Wall time [s] of the fleet's next pose publication after ``now``: phase-locked ``pub_dur`` plus a
+    margin before the controller's tick (its phase ``tick_phase`` in [0, ``period``), learnt from its
+    commands' stamps), or, with no phase, the next of its own schedule ``t_next + k * period``."""
+    if tick_phase is not None:
+        lead = pub_dur + max(0.002, 0.15 * period)
+        t_next = now - (now % period) + (tick_phase - lead) % period
+        while t_next <= now + 0.3 * period:
+            t_next += period
+        return t_next
+    while t_next <= now:
+        t_next += period
+    return t_next
+
+
 def wait_for_workers(s: Any, n: int, timeout: float = 60.0) -> None:
     """Wait (at most ``timeout`` s) until ``n`` controller tokens are alive on session ``s``: every worker
     is up before the goals go (each hears them all)."""
@@ -242,15 +258,7 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             if mono >= window[1] and stop_at == math.inf:
                 stop_at = mono + 0.5  # collect trailing commands, publish no more
             # ---- next publication: phase-locked to the ticks, or on its own schedule
-            now = time.time()
-            if locked and tick_phase is not None:
-                lead = pub_dur + max(0.002, 0.15 * period)
-                t_next = now - (now % period) + (tick_phase - lead) % period
-                while t_next <= now + 0.3 * period:
-                    t_next += period
-            else:
-                while t_next <= now:
-                    t_next += period
+            t_next = next_publication(time.time(), t_next, period, tick_phase if locked else None, pub_dur)
             time.sleep(max(0.0, t_next - time.time()))
             if stop_at != math.inf:
                 continue
