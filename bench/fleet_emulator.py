@@ -61,6 +61,7 @@ from bench.zenoh_loop import (
     SERVE_S_PER_ROBOT,
     CpuSampler,
     _layout,
+    answer_stats,
     cpu_in,
     next_publication,
     send_goals,
@@ -243,39 +244,10 @@ def _pose_encoder() -> Any:
 def _analyse(raw: list[tuple[float, int, bytes]], sent_t: list[Any], ids: list[str], index: dict[str, int],
              heard: np.ndarray, cpu: list, rounds: int, late: list[float], pub_s: list[float],
              workers: list[str]) -> dict[str, Any]:
-    """One process's figures: first answer of every pose sent in the window, sequence gaps (per robot, or per
-    worker for the batches: each worker numbers its batches to a fleet; the owner of a batch's first row)."""
-    from clients import ownership
-    from clients import protocol as wire
-
-    answers: dict[tuple[int, float], float] = {}
-    seqs: dict[Any, list[int]] = {}
-    for at, j, b in raw:
-        if j < 0:
-            c = wire.BatchedCommands.decode(b)
-            w = ownership.owner(c.ids[0], workers) if workers and c.ids else ""
-            seqs.setdefault(("batch", w), []).append(c.seq)
-            for rid, pt in zip(c.ids, c.pose_t.tolist(), strict=True):
-                answers.setdefault((index[rid], pt), at)
-        else:
-            c = wire.Command.decode(b)
-            seqs.setdefault(j, []).append(c.seq)
-            if c.pose_t is not None:
-                answers.setdefault((j, c.pose_t), at)
-    lat = []
-    sent = answered = 0
-    for stamp in sent_t:
-        ts = stamp.tolist() if isinstance(stamp, np.ndarray) else [stamp] * len(ids)
-        for j, t in enumerate(ts):
-            sent += 1
-            at = answers.get((j, t))
-            if at is not None:
-                answered += 1
-                lat.append(at - t)
-    return {"sent": sent, "answered": answered, "lat": lat, "robots": len(ids), "served": int(heard.sum()),
-            "got": sum(len(v) for v in seqs.values()),
-            "expected": sum(max(v) - min(v) + 1 for v in seqs.values() if v),
-            "cpu": cpu, "rounds": rounds, "late": late, "pub_s": pub_s}
+    """One process's figures (`bench.zenoh_loop.answer_stats`: the first answer of every pose sent in the
+    window, sequence gaps per robot, or per worker for the batches), with its CPU and publishing."""
+    return {**answer_stats(raw, sent_t, len(ids), index, workers), "robots": len(ids),
+            "served": int(heard.sum()), "cpu": cpu, "rounds": rounds, "late": late, "pub_s": pub_s}
 
 
 def merge(parts: list[dict[str, Any]], window: tuple[float, float], rate: float) -> dict[str, Any]:

@@ -148,6 +148,48 @@ def send_goals(s: Any, ids: Sequence[str], pos: np.ndarray) -> None:
                                             max_speed=MAX_SPEED).encode())
 
 
+def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any], n: int,
+                 index: dict[str, int], workers: Sequence[str] | None) -> dict[str, Any]:
+    """The first answer of every pose a fleet of ``n`` robots sent, and the gaps in the commands' numbers.
+
+    ``raw``: every command heard, ``(arrival wall [s], robot row, payload)``, row -1 for a
+    `clients.protocol.BatchedCommands` (its rows by ``index``, robot id -> row); ``sent_t``: per
+    publication, every robot's pose stamp (an (n,) array) or one stamp for all. Sequence numbers are
+    checked per robot, and per worker for batches (each worker numbers its batches to a fleet; a batch's
+    worker is the owner of its first row among ``workers``). Returns ``sent``, ``answered``, ``lat``
+    (answer latencies [s]), ``got`` and ``expected`` (commands heard, and the count without gaps).
+    """
+    from clients import ownership
+    from clients import protocol as wire
+
+    answers: dict[tuple[int, float], float] = {}
+    seqs: dict[Any, list[int]] = {}
+    for at, j, b in raw:
+        if j < 0:
+            c = wire.BatchedCommands.decode(b)
+            w = ownership.owner(c.ids[0], workers) if workers and c.ids else ""
+            seqs.setdefault(("batch", w), []).append(c.seq)
+            for rid, pt in zip(c.ids, c.pose_t.tolist(), strict=True):
+                answers.setdefault((index[rid], pt), at)
+        else:
+            c = wire.Command.decode(b)
+            seqs.setdefault(j, []).append(c.seq)
+            if c.pose_t is not None:
+                answers.setdefault((j, c.pose_t), at)
+    lat = []
+    sent = answered = 0
+    for stamp in sent_t:
+        ts = stamp.tolist() if isinstance(stamp, np.ndarray) else [stamp] * n
+        for j, t in enumerate(ts):
+            sent += 1
+            at = answers.get((j, t))
+            if at is not None:
+                answered += 1
+                lat.append(at - t)
+    return {"sent": sent, "answered": answered, "lat": lat, "got": sum(len(v) for v in seqs.values()),
+            "expected": sum(max(v) - min(v) + 1 for v in seqs.values() if v)}
+
+
 def _controller_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
                      node_id: str = "bench", listen: bool = True) -> None:
     from planning.grid import OccupancyGrid
@@ -180,7 +222,6 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 duration: float, out: Any, workers: Any = None) -> None:
     import zenoh
 
-    from clients import ownership
     from clients import protocol as wire
     from clients.command_filter import ALIVE_WATCH, CommandFilter
     from clients.owner_batches import OwnerBatchPublisher
@@ -288,33 +329,11 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             opub.close()
 
     # ---- analysis: first answer of every pose sent in the window; gaps in sequence numbers
-    answers: dict[tuple[int, float], float] = {}
-    seqs: dict[int, list[int]] = {}
-    for at, key, b in raw:
-        if batched:
-            m = wire.BatchedCommands.decode(b)
-            # one batch per worker and tick, each numbered by its worker: gaps are counted per worker
-            w = ownership.owner(m.ids[0], workers) if workers and m.ids else None
-            seqs.setdefault(-1 - (workers.index(w) if w in (workers or []) else 0), []).append(m.seq)
-            for rid, pt in zip(m.ids, m.pose_t.tolist(), strict=True):
-                answers.setdefault((index[rid], pt), at)
-        else:
-            r = index[wire.robot_from_key(key, wire.CMD_PREFIX)]
-            c = wire.Command.decode(b)
-            seqs.setdefault(r, []).append(c.seq)
-            if c.pose_t is not None:
-                answers.setdefault((r, c.pose_t), at)
-    lat = []
-    sent = answered = 0
-    for ts in sent_t:
-        for r, t in enumerate(ts.tolist()):
-            sent += 1
-            at = answers.get((r, t))
-            if at is not None:
-                answered += 1
-                lat.append(at - t)
-    got_cmds = sum(len(v) for v in seqs.values())
-    expected = sum(max(v) - min(v) + 1 for v in seqs.values() if v)
+    rows = [(at, -1 if batched else index[wire.robot_from_key(key, wire.CMD_PREFIX)], b)
+            for at, key, b in raw]
+    st = answer_stats(rows, sent_t, n, index, workers)
+    sent, answered, lat = st["sent"], st["answered"], st["lat"]
+    got_cmds, expected = st["got"], st["expected"]
     out.put(("fleet", {"sent": sent, "answered": answered, "lat": lat, "window": window,
                        "delivered": got_cmds / expected if expected else 0.0, "served": int(heard.sum()),
                        "cpu": cpu.stop()}))
