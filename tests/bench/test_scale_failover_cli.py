@@ -21,9 +21,11 @@ pytestmark = pytest.mark.timeout(180)
 
 
 def test_bench_scale_tiny_two_workers(tmp_path):
+    # 1.5 s measured: thread CPU is read in 10 ms clock ticks, and a tick thread serving 2 robots uses
+    # ~10-16 ms in 0.4 s (it read 0 in 2 of 6 runs there)
     out = tmp_path / "scale.json"
     r = subprocess.run([LODESTAR, "bench", "scale", "--robots", "4", "--workers", "2", "--keys",
-                        "batched-bin", "--duration", "0.4", "--warmup", "0.2", "--json", str(out)],
+                        "batched-bin", "--duration", "1.5", "--warmup", "0.2", "--json", str(out)],
                        capture_output=True, text=True, timeout=170)
     assert r.returncode == 0, r.stdout + r.stderr
     doc = json.loads(out.read_text())
