@@ -62,6 +62,7 @@ from bench.zenoh_loop import (
     CpuSampler,
     _layout,
     answer_stats,
+    apply_reply,
     cpu_in,
     next_publication,
     send_goals,
@@ -175,17 +176,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
                 raw.extend(got)
             t_cmd = None
             for _, j, b in got:
-                if j < 0:
-                    c = wire.BatchedCommands.decode(b)
-                    rows = [index[r] for r in c.ids]
-                    vel[rows] = c.cmds[:, 0:2]
-                    heard[rows] = True
-                    t_cmd = c.t
-                else:
-                    c = wire.Command.decode(b)
-                    vel[j] = (c.vx, c.vy)
-                    heard[j] = True
-                    t_cmd = c.t
+                t_cmd = apply_reply(b, j, index, vel, heard)
             if locked and t_cmd is not None:
                 tick_phase = t_cmd % period
             if served_at is None and (heard.all() or mono > give_up):

@@ -148,6 +148,24 @@ def send_goals(s: Any, ids: Sequence[str], pos: np.ndarray) -> None:
                                             max_speed=MAX_SPEED).encode())
 
 
+def apply_reply(payload: bytes, row: int, index: dict[str, int], vel: np.ndarray, heard: np.ndarray) -> float:
+    """Apply one command reply to the emulated robots: a `clients.protocol.Command` for robot ``row``, or for
+    ``row`` -1 a `clients.protocol.BatchedCommands` (its robots' rows by ``index``); sets their velocity
+    ``vel`` (N, 2) [m/s, world frame] and marks them ``heard``. Returns the reply's tick stamp ``t`` [s]."""
+    from clients import protocol as wire
+
+    if row < 0:
+        m = wire.BatchedCommands.decode(payload)
+        rows = [index[r] for r in m.ids]
+        vel[rows] = m.cmds[:, 0:2]
+        heard[rows] = True
+        return float(m.t)
+    c = wire.Command.decode(payload)
+    vel[row] = (c.vx, c.vy)
+    heard[row] = True
+    return float(c.t)
+
+
 def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any], n: int,
                  index: dict[str, int], workers: Sequence[str] | None) -> dict[str, Any]:
     """The first answer of every pose a fleet of ``n`` robots sent, and the gaps in the commands' numbers.
@@ -278,18 +296,8 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 newest[key] = b
             # batched: every worker's batch (each answers its own robots on the one key), in arrival order
             for key, b in [(k, b) for _, k, b in got] if batched else newest.items():
-                if batched:
-                    m = wire.BatchedCommands.decode(b)
-                    rows = [index[r] for r in m.ids]
-                    vel[rows] = m.cmds[:, 0:2]
-                    heard[rows] = True
-                    t_cmd = m.t
-                else:
-                    r = index[wire.robot_from_key(key, wire.CMD_PREFIX)]
-                    c = wire.Command.decode(b)
-                    vel[r] = (c.vx, c.vy)
-                    heard[r] = True
-                    t_cmd = c.t
+                t_cmd = apply_reply(b, -1 if batched else index[wire.robot_from_key(key, wire.CMD_PREFIX)],
+                                    index, vel, heard)
                 if locked:
                     tick_phase = t_cmd % period
             # ---- measurement window: starts `warmup` s after every robot was served
