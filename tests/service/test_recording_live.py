@@ -143,11 +143,16 @@ def test_zenoh_topics_reach_a_foxglove_client_live():
                     chan = next((c for c in obj["channels"] if c["topic"] == "/lodestar/pose/r9"), None)
             assert chan is not None and chan["schemaName"] == "foxglove.PoseInFrame"
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chan["id"]}]}))
-            pub.put(wire.encode_pose(2.0, 2.5, 3.0, 0.0, 0.0, 0.0))
+            # the server takes the subscription on its own thread: a pose put before that reaches no client
+            # (CI, once: nothing in 10 s), so the same pose is put again every 0.5 s until one arrives
             data = None
             end = time.monotonic() + 10.0
             while data is None and time.monotonic() < end:
-                msg = ws.recv(timeout=max(0.1, end - time.monotonic()))
+                pub.put(wire.encode_pose(2.0, 2.5, 3.0, 0.0, 0.0, 0.0))
+                try:
+                    msg = ws.recv(timeout=min(0.5, max(0.1, end - time.monotonic())))
+                except TimeoutError:
+                    continue
                 if isinstance(msg, bytes) and msg[0] == 1:          # messageData: op 1, sub id, time, payload
                     data = json.loads(msg[1 + 4 + 8:])
             assert data is not None and data["pose"]["position"]["x"] == 2.5
