@@ -185,14 +185,17 @@ def test_socket_streams_paths_frames_and_ranges_from_zenoh(tmp_path, router):
             assert time.monotonic() < end
             time.sleep(0.02)
         pub.put(P.PathMsg(time.time(), "map-a", path, 5.6).encode())
-        session.put(P.status_key("r1"), P.Status(1.0, "navigating", distance=5.1).encode())
-        session.put(P.goal_key("r1"), P.Goal(6.0, 4.0, radius=0.35).encode())
         plan = ((1.0, 2.0, time.time() - 1.0), (6.0, 4.0, time.time() + 30.0))
-        session.put(P.plan_key("r1"), P.TimedPlan(time.time(), "map-a", plan).encode())
         end = time.monotonic() + 10
+        put_at = -1.0
         while not (live.view.robots.get("r1") and live.view.robots["r1"].plan is not None
                    and live.view.robots["r1"].radius == 0.35):
             assert time.monotonic() < end
+            if time.monotonic() - put_at >= 0.5:   # again every 0.5 s: a put before the view's subscribers
+                put_at = time.monotonic()           # matched reaches nobody (CI timed out once)
+                session.put(P.status_key("r1"), P.Status(1.0, "navigating", distance=5.1).encode())
+                session.put(P.goal_key("r1"), P.Goal(6.0, 4.0, radius=0.35).encode())
+                session.put(P.plan_key("r1"), P.TimedPlan(time.time(), "map-a", plan).encode())
             time.sleep(0.05)
 
         async def watch():
