@@ -326,15 +326,36 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
         timing["pose_age_max"] = float(max(ages, default=0.0))
     if timing is not None and replay_attraction:
         path_msgs = {key.rsplit("/", 1)[-1]: msgs for key, msgs in watch.paths.items()}
-        _, pos = replay_timed(scenario, params, robots_out, obst_out, float(t_go.value), path_msgs,
-                              cmd_timeout=CMD_TIMEOUT_S,
-                              first=_first_sample(np.asarray(robots_out["t"], float), float(t_go.value)))
-        replay_log = SimLog(**{**simlog.__dict__, "pos": pos})
+        t_rep, pos = replay_timed(scenario, params, robots_out, obst_out, float(t_go.value), path_msgs,
+                                  cmd_timeout=CMD_TIMEOUT_S,
+                                  first=_first_sample(np.asarray(robots_out["t"], float), float(t_go.value)))
+        replay_log = _extended(simlog, t_rep, pos)
         replay_metrics = compute_metrics(scenario, replay_log, goal_tolerance=params.goal_tolerance)
-        timing["replay"] = ScenarioResult(scenario.name, params.mode, replay_metrics, final, result.sim_time,
-                                          replay_log)
-        timing["replay_deviation_m"] = float(np.hypot(*(pos - simlog.pos).T).max()) if len(pos) else 0.0
+        timing["replay"] = ScenarioResult(scenario.name, params.mode, replay_metrics, final,
+                                          float(t_rep[-1]) if len(t_rep) else 0.0, replay_log)
+        # the deviation over the live samples (the replay's settling ticks have no live peer)
+        n = len(simlog.t)
+        timing["replay_deviation_m"] = float(np.hypot(*(pos[:n] - simlog.pos).T).max()) if n else 0.0
     return result
+
+
+def _extended(log: SimLog, t: np.ndarray, pos: np.ndarray) -> SimLog:
+    """``log`` with the replayed positions ``pos`` and the replay's settling ticks past its end.
+
+    The settling samples (``t`` beyond ``log.t``) have no command or attraction (NaN), keep the last
+    state and see no obstacle (NaN: the publisher's log had ended)."""
+    extra = len(t) - len(log.t)
+
+    def pad(a: np.ndarray | None, fill: Any) -> np.ndarray | None:
+        if a is None or extra == 0:
+            return a
+        tail = (np.repeat(a[-1:], extra, axis=0) if fill is None
+                else np.full((extra, *a.shape[1:]), fill, a.dtype))
+        return np.concatenate([a, tail])
+
+    return SimLog(**{**log.__dict__, "t": np.asarray(t, float), "pos": pos, "cmd": pad(log.cmd, np.nan),
+                     "att": pad(log.att, np.nan), "track_pos": pad(log.track_pos, np.nan),
+                     "state": pad(log.state, None), "safety_changed": pad(log.safety_changed, False)})
 
 
 #: A robot process tick later than this [s] integrates less than the time that passed

@@ -59,7 +59,8 @@ _NO_STEP = frozenset({RobotState.STALE, RobotState.PLANNING, RobotState.FAILED})
 
 def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any], obst_out: Mapping[str, Any],
                  t_go: float, path_msgs: Mapping[str, Sequence[bytes]], *, cmd_timeout: float,
-                 first: int, command_delay_s: float = 0.025) -> tuple[np.ndarray, np.ndarray]:
+                 first: int, command_delay_s: float = 0.025, settle_s: float = 3.0
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Robot positions of the live run re-simulated under its own measured schedule.
 
     Parameters
@@ -89,12 +90,21 @@ def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any],
         used (`planning.control.batch.RobotBatch.pose_age`: from the pose's receipt until the command
         acts, here the tick's start minus the pose's stamp, plus the tick's compute and hop up to a
         period, plus this delay).
+    settle_s : float
+        The live run stops once its robots have arrived; a replay a little slower than live has not
+        quite arrived by then. Robots the replay has not brought within ``params.goal_tolerance`` of
+        their goals by the last live tick go on for at most this long [s] on the nominal schedule (a
+        robot tick every ``scenario.dt``, a control step every controller period from the replayed
+        pose, its command acting at once with the pose age ``command_delay_s``, the obstacles of the
+        publisher's last message), so that arrival is judged on where the replay was going rather
+        than where the live log stopped. 0: stop with the live log.
 
     Returns
     -------
-    t : ndarray (T,)
-        Sample times [s] from "go" (the live robot ticks from ``first``).
-    pos : ndarray (T, N, 2)
+    t : ndarray (T + S,)
+        Sample times [s] from "go": the live robot ticks from ``first``, then the S settling ticks
+        (none when the replay had arrived where the live log stops).
+    pos : ndarray (T + S, N, 2)
         Replayed positions [m], world frame, robots in the scenario's order.
     """
     ids = [r.id for r in scenario.robots]
@@ -169,7 +179,38 @@ def replay_timed(scenario: Scenario, params: Any, robots_out: Mapping[str, Any],
         fleet.step(now=w, wall=w)
         replayed[float(w)] = np.column_stack([fleet.positions, fleet.yaw, fleet.velocities])
         out[k] = fleet.positions
-    return walls - t_go, out
+    tail_t, tail = _settle(scenario, params, ctrl, fleet, obstacles, float(walls[-1]) if len(walls) else t_go,
+                           t_go, dt_ctrl, command_delay_s, settle_s)
+    return np.concatenate([walls - t_go, tail_t]), np.concatenate([out, tail])
+
+
+def _settle(scenario: Scenario, params: Any, ctrl: Controller, fleet: SimFleet, obstacles: tuple, w: float,
+            t_go: float, dt_ctrl: float, command_delay_s: float, settle_s: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """`replay_timed`'s settling ticks: (times from "go" [s], positions (S, N, 2) [m])."""
+    ids = [r.id for r in scenario.robots]
+    goals = np.asarray([r.goal for r in scenario.robots], float)
+    period = float(scenario.dt)
+    times: list[float] = []
+    rows: list[np.ndarray] = []
+    end, next_step = w + settle_s, w
+    while w + period <= end + 1e-9 and (np.hypot(*(fleet.positions - goals).T) > params.goal_tolerance).any():
+        w += period
+        if w >= next_step - 1e-9:
+            poses = {rid: np.concatenate([fleet.positions[q], [fleet.yaw[q]], fleet.velocities[q]])
+                     for q, rid in enumerate(ids)}
+            res = ctrl.step(w - t_go, poses, _tracks_at(*obstacles, w), dt_ctrl,
+                            pose_age=dict.fromkeys(ids, command_delay_s))
+            hold, brake = command_horizon(dt_ctrl, params.max_accel, command_delay_s)
+            for i, rid in enumerate(res.ids):
+                fleet.apply_command(rid, vx=res.cmd_xy[i, 0], vy=res.cmd_xy[i, 1], v=res.cmd_vw[i, 0],
+                                    w=res.cmd_vw[i, 1], now=w,
+                                    horizon=(w, float(hold), float(brake)) if params.safety else None)
+            next_step += dt_ctrl
+        fleet.step(now=w, wall=w)
+        times.append(w - t_go)
+        rows.append(fleet.positions.copy())
+    return np.asarray(times, float), np.asarray(rows, float).reshape(-1, len(ids), 2)
 
 
 def _set_path(ctrl: Controller, rid: str, msgs: list, stamp: float, current: dict[str, float]) -> None:
