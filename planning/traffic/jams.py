@@ -33,14 +33,21 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   there (state ``waiting``, never "reached") until the jammed robot has gone by (``pass_distance``
   farther from the pocket than it was) or ``hold_time`` (12 s) is over; then it gets its route again,
   planned from where it is (a parked robot: back to its goal);
+- **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
+  not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
+  stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
+  priority (PIBT's priority inheritance), and the jammed robot is the one asked to step aside if the
+  two meet again (measured: narrow map, 60 robots, seed 1, r049 sent to a pocket for r040 at 301 s and
+  again at 313 s, in a crowd between rack ends);
 - a jammed robot **nobody** blocks (a controller local minimum, or a robot latched "reached" off its goal)
   gets its route re-planned from where it is, at most every ``jam_time``.
 
 Robots queued, holding or granted for a passage (the coordinator's turns) and robots within
 ``passage_distance`` (0.6 m) of a passage are never sent to a pocket, and no pocket lies that close to a
 passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot others step
-aside for. A robot waiting at a wait point (queued, in a pocket, backing out) is never jammed; one granted
-its passage and on its way to the wait point of a later one can be, and is re-planned like any when
+aside for. A robot that waits by design (it asked for its turn, it is in a pocket, it backs out of a
+passage) is never jammed; one on its way to a wait point that has not asked yet, or granted its passage
+and on its way to the wait point of a later one, can be, and is re-planned like any when
 nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
 passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
 are checked against the static map and the robots only: moving obstacles remain the local controller's
@@ -109,6 +116,11 @@ class JamParams:
     approach : float
         A moving robot in a jammed robot's band that comes at it at least this fast [m/s] (0.1) blocks
         it like a still one (it pushes it back: see the module docstring).
+    memory : float
+        A robot released from its pocket at ``hold_time`` with the jammed robot still not gone by is not
+        sent to a pocket for that robot again for this long [s] (60), unless the jammed robot made
+        progress since: it goes first instead (it inherits the jammed robot's priority). Without it the
+        same robot was sent aside and released every 13 s for as long as the other stayed jammed.
     """
 
     jam_time: float = 6.0
@@ -125,6 +137,7 @@ class JamParams:
     period: float = 0.5
     restart: bool = True
     approach: float = 0.1
+    memory: float = 60.0
 
 
 @dataclass
@@ -169,6 +182,8 @@ class JamRule:
         self._aside: dict[str, _Aside] = {}
         self._t_last = -np.inf
         self._last: dict[str, np.ndarray] = {}   # positions at the previous step (approach test)
+        # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
+        self._went: dict[str, tuple[str, float]] = {}
         label = co.pm.label
         # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
         self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution
@@ -186,6 +201,9 @@ class JamRule:
         self._track.pop(robot, None)
         self._aside.pop(robot, None)
         self._last.pop(robot, None)
+        self._went.pop(robot, None)
+        for rid in [r for r, (k, _t) in self._went.items() if k == robot]:
+            self._went.pop(rid, None)
 
     # ------------------------------------------------------------------ the step
     def step(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
@@ -220,14 +238,17 @@ class JamRule:
         return changes
 
     # ------------------------------------------------------------------ internals
-    @staticmethod
-    def _may_jam(rb) -> bool:
-        """A robot may be jammed unless its path ends at a wait point because it waits: queued for a turn,
-        in a pocket, backing out. One granted its passage whose path ends at the wait point of a later one
-        is on its way and may be jammed like any (measured: narrow map, 60 robots, seed 1, r011, granted
-        aisle 38, pushed off its mouth round the rack to the other mouth, stood there 15 s, then drove
-        into the aisle and out again: 34 s without progress)."""
-        return not rb.hold or (rb.granted and rb.t_req is None)
+    def _may_jam(self, rid: str) -> bool:
+        """A robot may be jammed unless it waits by design: queued for a turn (it asked), in a pocket,
+        backing out of a passage or holding beside its mouth afterwards. A robot whose path ends at a
+        wait point but that has not asked for its turn yet (more than ``grant_distance`` from the mouth)
+        is on its way there, and one granted its passage whose path ends at the wait point of a later one
+        is on its way too: both may be jammed like any (measured: narrow map, 60 robots, seed 2, r040
+        with a hold path for aisle 17, not yet asking, pushed back 3 m along the cross aisle by robots
+        coming the other way, 38 s without progress, never jammed; seed 1, r011, granted aisle 38, pushed
+        off its mouth round the rack to the other mouth: 34 s)."""
+        rb = self.co._robots[rid]
+        return not (rb.t_req is not None or rid in self._aside or self.co.intrusions.backing_out(rid))
 
     def _movable(self, rid: str) -> bool:
         rb = self.co._robots[rid]
@@ -265,6 +286,8 @@ class JamRule:
                 gone = d >= a.d0 + p.pass_distance
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
+                if not gone:
+                    self._went[rid] = (a.for_robot, t)   # in vain: not sent aside for it again (`_resolve`)
                 pos = np.asarray(positions[rid], float)[:2]
                 ch = self._replan(rid, pos, t)
                 if ch is not None:
@@ -290,7 +313,7 @@ class JamRule:
         G = np.asarray([co._robots[r].goal for r in ids])
         parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
         jammed = (~parked) & (idle >= p.jam_time)
-        jammed &= np.asarray([self._may_jam(co._robots[r]) for r in ids])
+        jammed &= np.asarray([self._may_jam(r) for r in ids])
         if not jammed.any():
             return []
         still = parked | (idle >= p.still_time)
@@ -298,6 +321,17 @@ class JamRule:
         step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
+        row = {r: k for k, r in enumerate(ids)}
+        went = {}                     # robot row -> the row of the jammed robot it stepped aside for in vain
+        for rid, (other, t_went) in list(self._went.items()):
+            tr = self._track.get(other)
+            if t - t_went > p.memory or tr is None or tr.t > t_went or rid not in row or other not in row:
+                self._went.pop(rid, None)   # forgotten, or the jammed robot got on since: free to move
+                continue
+            went[row[rid]] = row[other]
+        for b, k in went.items():     # the jam's other party goes first: it inherits the priority (a
+            if not parked[b]:         # parked one just stays where it is)
+                prio[b] = max(prio[b], prio[k] + 1.0)
         changes: list[PathChange] = []
         taken: list[np.ndarray] = [a.pocket for a in self._aside.values()]
         order = sorted(np.flatnonzero(jammed), key=lambda k: (-prio[k], ids[k]))
@@ -322,7 +356,8 @@ class JamRule:
                         changes.append(ch)
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
-                if b in moved or prio[b] >= prio[k] or not free[b] or not self._movable(ids[b]):
+                if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
+                        or not self._movable(ids[b])):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
