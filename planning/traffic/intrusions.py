@@ -66,6 +66,11 @@ BACKOUT_HOLD_S = 10.0
 MOUTH_GOAL_M = 1.0
 #: A robot this near its goal [m] is parked at it (`_clear_mouths`: it may step aside again).
 ARRIVED_M = 0.3
+#: ... once it has stood there this long [s]: a robot that has just come within `ARRIVED_M` is still
+#: arriving (its controller says "reached" at 0.1 m). Cleared again the moment it came within 0.3 m, a
+#: robot whose goal lies in a busy mouth's lane never arrived (measured: narrow map, 60 robots, seed 1,
+#: r048 sent aside 8 times in 115 s, 120 s without a task).
+PARKED_S = 2.0
 
 
 @dataclass
@@ -94,6 +99,7 @@ class IntrusionRule:
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
         self._candidates = MouthCandidates()
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
+        self._parked: dict[str, float] = {}   # robot that stepped aside -> since when within ARRIVED_M [s]
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -102,6 +108,7 @@ class IntrusionRule:
     def forget(self, robot: str) -> None:
         self._backout.pop(robot, None)
         self._stepped.pop(robot, None)
+        self._parked.pop(robot, None)
 
     def judge_replan(self, robot: str, path: np.ndarray) -> PathChange | None:
         """A controller re-plan (``path`` (K, 2) [m]) of a robot backing out: None (keep it: the controller's
@@ -331,13 +338,17 @@ class IntrusionRule:
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue
                 goal = (float(rb.route[-1][0]), float(rb.route[-1][1])) if len(rb.route) else None
-                if (goal is not None and self._stepped.get(ids[k]) == goal
-                        and float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) > ARRIVED_M):
-                    # it stepped aside once for this goal already: it may arrive (then, parked, it steps
-                    # aside again). Sent aside on every approach, a robot whose goal is in a busy mouth's
-                    # lane never arrives (measured: 5 robots swapping through a corridor, r003's goal
-                    # 0.3 m off the mouth, sent aside 7 times in 47 s)
-                    continue
+                if goal is not None and self._stepped.get(ids[k]) == goal:
+                    # it stepped aside once for this goal already: it may arrive (then, parked for
+                    # `PARKED_S`, it steps aside again). Sent aside on every approach, a robot whose goal
+                    # is in a busy mouth's lane never arrives (measured: 5 robots swapping through a
+                    # corridor, r003's goal 0.3 m off the mouth, sent aside 7 times in 47 s)
+                    if float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) > ARRIVED_M:
+                        self._parked.pop(ids[k], None)
+                        continue
+                    if t - self._parked.setdefault(ids[k], t) < PARKED_S:
+                        continue
+                self._parked.pop(ids[k], None)
                 ch = self._aside(rb, p, m, P[k], t)
                 if ch is not None:
                     self.cleared += 1

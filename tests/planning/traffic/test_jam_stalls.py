@@ -82,3 +82,36 @@ def test_a_robot_released_from_a_pocket_in_vain_is_not_sent_back_for_the_same_ja
     b_again = [x for x in pockets[1:] if x[1] == "b"]
     assert b_again == [], pockets                      # released in vain: not again for a (turns alternate)
     assert ("a", "b") in [x[1:] for x in pockets]      # b goes first: a steps aside for it
+
+
+def test_a_robot_that_stepped_off_a_mouth_for_its_goal_is_not_cleared_again_while_it_arrives():
+    """Narrow map, seed 1, r048 (120 s from 192 s): its goal in the lane in front of the mouth of aisle
+    16, it was sent off the lane 8 times in 115 s (`IntrusionRule._clear_mouths`): having stepped aside
+    once, it was cleared again the moment it came back within 0.3 m of its goal, before its controller
+    said "reached" (0.1 m), so it never arrived. Now it is cleared again only once parked there for
+    ``PARKED_S``."""
+    from planning.traffic.intrusions import ARRIVED_M, PARKED_S
+
+    co = Coordinator(grid_from_rects(14, 7, 0.05, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4.55],
+                                                         [4, 5.45, 10, 7]]), R)
+    co.jams = None
+    co.set_goal("a", [[2.0, SOUTH], [12.0, SOUTH]], t=0.0, max_speed=0.5)
+    east = co.crossings("a")[0].mouth_out
+    m = co.pm.mouth_centre(east)
+    goal = m + np.array([0.4, 0.0])                # p's goal is in the lane in front of the east mouth
+    co.set_goal("p", [goal + [0.8, 0.0], goal], t=0.0, max_speed=0.5)
+    co.update(1.0, {"a": np.array([6.0, SOUTH]), "p": goal})       # a inside, leaving by that mouth
+    assert co.intrusions.backing_out("p")
+    end = co._robots["p"].path[-1]
+    co.update(20.0, {"a": np.array([12.0, SOUTH]), "p": end})      # a is out: p goes back to its goal
+    assert not co.intrusions.backing_out("p") and np.allclose(co.route("p")[-1], goal)
+    co.set_goal("c", [[2.0, SOUTH], [12.5, SOUTH]], t=21.0, max_speed=0.5)   # the next one through
+    near = goal + np.array([0.2, 0.0])             # p arriving, within ARRIVED_M, c inside
+    assert np.hypot(*(near - goal)) <= ARRIVED_M
+    t = 22.0
+    while t < 22.0 + PARKED_S - 0.25:
+        co.update(t, {"a": np.array([12.0, SOUTH]), "c": np.array([6.0, SOUTH]), "p": near})
+        assert not co.intrusions.backing_out("p"), t          # it may arrive
+        t += 0.5
+    co.update(22.0 + PARKED_S + 0.5, {"a": np.array([12.0, SOUTH]), "c": np.array([6.0, SOUTH]), "p": near})
+    assert co.intrusions.backing_out("p")                     # parked there: it steps aside again
