@@ -152,7 +152,6 @@ class _Track:
     route: np.ndarray | None = None   # the route ``left`` was measured on (a new one: measured afresh)
     left: float = np.inf              # least route length left to the goal since the last progress [m]
     last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
-    t_prog: float | None = None       # its last real progress [s] (priority): a pocket does not reset it
 
 
 @dataclass
@@ -225,8 +224,7 @@ class JamRule:
             self._last[rid] = tr.last if tr is not None and tr.last is not None else pos
             if tr is None or not same[k]:
                 # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
-                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos,
-                                          t_prog=t)
+                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos)
                 self._aside.pop(rid, None)
                 continue
             tr.last = pos
@@ -235,7 +233,6 @@ class JamRule:
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
                 tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
-                tr.t_prog = t
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
@@ -297,9 +294,7 @@ class JamRule:
                     out.append(ch)
                     tr = self._track.get(rid)
                     if tr is not None:
-                        # not jammed the moment it drives off (its jam clock restarts), but its priority
-                        # still counts the time since its last progress (`_resolve`)
-                        tr.ref, tr.t, tr.t_restart = pos, t, t
+                        tr.ref, tr.t = pos, t
         return out
 
     def _replan(self, rid: str, pos: np.ndarray, t: float) -> PathChange | None:
@@ -325,13 +320,7 @@ class JamRule:
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
         step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
         free = self._off_passages(P)
-        # priority: time since the last real progress, the time spent in pockets included (PIBT: a robot
-        # that gave way has waited; measured: bundled warehouse, 60 robots, seed 1, 30 min, 6 of the 7
-        # robots with a 30 s window were sent to pockets 2-3 times in it, each time for another robot:
-        # released, their priority restarted at 0 and they were the lowest again)
-        since = np.asarray([t - (self._track[r].t_prog if self._track[r].t_prog is not None
-                                 else self._track[r].t) for r in ids])
-        prio = np.where(parked, -1.0, np.maximum(idle, since))
+        prio = np.where(parked, -1.0, idle)
         row = {r: k for k, r in enumerate(ids)}
         went = {}                     # robot row -> the row of the jammed robot it stepped aside for in vain
         for rid, (other, t_went) in list(self._went.items()):

@@ -115,34 +115,3 @@ def test_a_robot_that_stepped_off_a_mouth_for_its_goal_is_not_cleared_again_whil
         t += 0.5
     co.update(22.0 + PARKED_S + 0.5, {"a": np.array([12.0, SOUTH]), "c": np.array([6.0, SOUTH]), "p": near})
     assert co.intrusions.backing_out("p")                     # parked there: it steps aside again
-
-
-def test_a_robot_that_gave_way_keeps_its_priority_against_the_next_jammed_robot():
-    """Bundled warehouse, seed 1, 30 min: 6 of the 7 robots with a 30 s window (r027 49 s from 1130 s,
-    sent to pockets for r055, r024 and r016 in turn; r032, r044, r046, r052, r053) were sent aside two or
-    three times in the window, each time for another jammed robot: released from a pocket, a robot's
-    priority (time since its last progress) restarted at 0, so it was the lowest again. Now a pocket
-    restarts only its jam clock: its priority still counts the time since it last made progress."""
-    co = Coordinator(_open_floor(), R)
-    co.set_goal("a", [[2.45, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
-    co.set_goal("b", [[3.0, 4.0], [0.8, 1.0]], t=0.0, max_speed=0.5)       # b on its way, stuck
-    co.set_goal("c", [[2.0, 4.6], [10.0, 4.0]], t=0.0, max_speed=0.5)     # c: b in its way too
-    pos = {"a": np.array([2.45, 4.0])}
-    t, log = 0.0, []
-    while t <= 22.0:
-        if t >= 1.0:
-            pos.setdefault("b", np.array([3.0, 4.0]))
-        if t >= 3.0:
-            pos.setdefault("c", np.array([2.0, 4.6]))
-        for ch in co.update(t, pos):
-            log.append((t, ch.robot, co.jams.aside(ch.robot)))
-            if co.jams.aside(ch.robot) is not None:
-                pos[ch.robot] = np.asarray(ch.path[-1])
-                if ch.robot == "b":
-                    pos["a"] = np.array([5.5, 4.0])            # a drives by: b is released
-            elif ch.robot == "b":
-                pos["b"] = np.array([3.0, 4.0])                # back, still stuck, in c's way
-        t += 0.5
-    asides = [(r, f) for _t, r, f in log if f is not None]
-    assert asides[0] == ("b", "a"), log                          # b gave way to a once
-    assert ("b", "c") not in asides, log                         # not again, for c: it waited longer
