@@ -81,6 +81,20 @@ class ControllerParams:
         kept from the wall on the right. Default 0.5: at 0.3 and 0.15 random
         tasks took 24.7 s (23.3 s) and aisle passes were closer (0.33, 0.19 m);
         0.7 leaves no room in a 2.2 m aisle (passes back at 0.06 m).
+    sightline : bool
+        With the safety layer on and a static map: a robot whose straight line to its anchor is blocked
+        (pushed back behind a rack end after its anchor had advanced round it) aims at the first point in
+        sight back along its path instead (`planning.control.sightline`, docs/crowd.md). Default True:
+        60 robots, 30 min on the bundled warehouse without coordination, see docs/crowd.md.
+    sightline_clearance : float
+        ... blocked: the line comes closer than this [m] to a blocked cell. Default 0.05 (the safety
+        layer's wall gap): a line grazing a rack corner the disc can still slide round stays in sight.
+    give_way : bool
+        With the safety layer on: a robot that is pushing another robot backwards (the other moving away
+        from it while its attraction points back, within ``give_way_gap``) drops the part of its command
+        towards it (`planning.control.giveway`, docs/crowd.md). Default True: see docs/crowd.md.
+    give_way_gap : float
+        ... within this gap [m] between the discs. Default 0.3: the layer's pushes run at gaps of 0.05-0.1 m.
     rho_min : float
         Clearance [m] below which the repulsion stops growing. Default 0.02:
         avoids infinities on contact without weakening the field before it.
@@ -193,6 +207,10 @@ class ControllerParams:
     keep_right: float = 0.3
     keep_right_distance: float = 6.0
     keep_right_gap: float = 0.5
+    sightline: bool = True
+    sightline_clearance: float = 0.05
+    give_way: bool = True
+    give_way_gap: float = 0.3
     rho_min: float = 0.02
     eta_static: float = 0.01
     rho0_static: float = 0.3
@@ -222,14 +240,14 @@ class ControllerParams:
         mode_code(self.mode)  # InvalidRequest naming an unknown mode and the known ones
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("mode", "replan", "safety"):
+            if f.name in ("mode", "replan", "safety", "sightline", "give_way"):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise InvalidRequest(f"controller parameter {f.name} must be a finite number, got {v!r}")
             if v < 0 or (v == 0 and f.name in _POSITIVE):
                 op = ">" if f.name in _POSITIVE else ">="
                 raise InvalidRequest(f"controller parameter {f.name} must be {op} 0, got {v!r}")
-        for name in ("replan", "safety"):
+        for name in ("replan", "safety", "sightline", "give_way"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest(
                     f"controller parameter {name} must be true or false, got {getattr(self, name)!r}")

@@ -4,12 +4,16 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
 
 ==============  ==========================================================================================
 ``anchors``     advance each robot's anchor along its path, goal reached, attraction (eq. 1-2)
+``sightline``   an anchor hidden behind a wall: aim at the first point in sight back along the path
+                (`planning.control.sightline`)
 ``obstacles``   tracks plus the other robots as obstacles, and the pairs in range (`planning.control.
                 spatial_hash`)
 ``forces``      repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion
 ``command``     force -> velocity (saturation, braking), the escape kept off walls, keep-right
                 (`planning.evasion`)
 ``evasion``     predictive mode: time-to-collision evasion with a committed side (`planning.evasion`)
+``give_way``    a robot pushing another backwards drops its command's part towards it
+                (`planning.control.giveway`)
 ``safety``      the safety layer: the closest safe velocity (`planning.safety`)
 ``actuation``   acceleration limit and differential-drive heading control (`planning.kinematics`)
 ``progress``    the progress checker, parked-robot deadlocks (`planning.parked`) and the state codes
@@ -33,8 +37,10 @@ from planning.anchors import advance_anchors
 from planning.control.batch import RobotBatch, StepResult, Tracks
 from planning.control.field import StaticField
 from planning.control.forces import pair_forces
+from planning.control.giveway import give_way
 from planning.control.modes import mode_code, mode_flags
 from planning.control.params import ControllerParams
+from planning.control.sightline import sightline
 from planning.control.spatial_hash import pairs
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
 from planning.control.vectors import EPS, finite, norm, within
@@ -62,9 +68,11 @@ class Tick:
     Inputs: ``p`` (params), ``robots``, ``state``, ``tracks``, ``t``, ``dt`` [s], ``field``, ``cull``;
     ``vel`` (measured) and ``v_ref`` (`velocity_reference`: what the robot drives now).
     The stages add, in order: anchors (``anchor_idx``, ``anchor``, ``reached``, ``active``, ``f_att``, ...),
+    sightline (``aim``, ``out_of_sight``; it may re-aim ``f_att`` and ``dist_to_go``),
     obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), forces
     (``f_rep``, ``f_esc``, ``f_static``), the command ``u`` [m/s], evasion (``threat``, ``evade_key``,
-    ``evade_side``), safety (``safety_changed``, ``v_cap``), actuation (``cmd_xy``, ``cmd_vw``) and progress
+    ``evade_side``), give_way (``giving_way``), safety (``safety_changed``, ``v_cap``), actuation
+    (``cmd_xy``, ``cmd_vw``) and progress
     (``code``, ``new_state``, ``want_replan``). A tick lives for one step only: `step` stays pure.
     """
 
@@ -98,6 +106,9 @@ class Tick:
     active: Any = None
     f_att: Any = None
     dist_to_go: Any = None
+    # sightline
+    aim: Any = None
+    out_of_sight: Any = None
     # obstacles
     m: int = 0
     opos: Any = None
@@ -118,6 +129,7 @@ class Tick:
     threat: Any = None
     evade_key: Any = None
     evade_side: Any = None
+    giving_way: Any = None
     safety_changed: Any = None
     v_cap: Any = None
     cmd_xy: Any = None
@@ -377,10 +389,12 @@ def velocity_reference(p: ControllerParams, robots: RobotBatch, state: Controlle
 #: The stages of `step`, in order (name, function of the `Tick`).
 STAGES: tuple[tuple[str, Callable[[Tick], None]], ...] = (
     ("anchors", anchors),
+    ("sightline", sightline),
     ("obstacles", obstacles),
     ("forces", forces),
     ("command", command),
     ("evasion", evasion),
+    ("give_way", give_way),
     ("safety", safety_layer),
     ("actuation", actuation),
     ("progress", progress),
