@@ -1,4 +1,4 @@
-"""Give way instead of pushing: a robot does not drive on into a robot it is pushing backwards.
+"""Give way to the right instead of pushing: a robot does not drive on into a robot it carries backwards.
 
 The safety layer (`planning.safety`) takes robot pairs reciprocally, ORCA-style (van den Berg, Guy, Lin and
 Manocha, "Reciprocal n-body collision avoidance", ISRR 2011): each robot's half-plane is built around the
@@ -14,11 +14,13 @@ of their cross aisle at a rack end, until their 30 s without progress.
 
 The rule, per robot pair (i, j) in range, both navigating: j is within ``give_way_gap`` of i (between the
 discs), i's command closes on j, j's measured velocity moves it away from i faster than `AWAY_SPEED` and
-j's attraction points back towards i (within `AGAINST_COS` of the line of centres): i is pushing j. Then i's
-command loses its component towards j (its sideways part stays, so the keep-right bias,
-`planning.evasion.keep_right`, still moves it to its lane). j stops being carried, the two meet face to
-face, the layer and keep-right take them past each other where the aisle has room; where it has none the
-pair stands, and the progress checker's replanning (`planning.parked`) or the fleet coordination decides.
+j's attraction points back towards i (within `AGAINST_COS` of the line of centres): i is pushing j. Then the
+component of i's command towards j is turned to i's right of the line of centres (same speed; its other
+sideways part stays): i steps aside and passes j on its right, the passing side of the keep-right bias
+(`planning.evasion.keep_right`) and of the traffic rule, and j is no longer carried. Where a wall or
+another robot is on i's right, the safety layer stops that part and the pair stands; the progress checker's
+replanning (`planning.parked`) or the fleet coordination decides. Dropping the part instead of turning it
+left such pairs standing face to face (docs/crowd.md: more 30 s stalls than without the stage).
 Stateless: nothing is kept between ticks.
 
 A stage of `planning.control.pipeline.step` (``give_way``, before ``safety``): the one control law of the
@@ -77,7 +79,8 @@ def pushing(pos: np.ndarray, rad: np.ndarray, u: np.ndarray, vel: np.ndarray, f_
 
 
 def give_way(c: Tick) -> None:
-    """The ``give_way`` stage: a robot pushing another backwards loses its command's part towards it.
+    """The ``give_way`` stage: a robot pushing another backwards turns its command's part towards it to its
+    right.
 
     Reads ``u``, ``f_att``, ``active``, the pairs ``ii``, ``jj`` and ``owner``; replaces ``u`` of the robots
     that give way and sets ``giving_way`` (N,) bool.
@@ -107,6 +110,9 @@ def give_way(c: Tick) -> None:
         q = q[closing[q] > 0.0]
         if not len(q):
             break
-        u[i[q]] -= closing[q, None] * e[q]
+        # the part towards j turns to i's right of the line of centres: i steps aside and passes j on
+        # its right (the passing side of keep_right and of the traffic rule), instead of carrying j
+        right = np.stack([e[q, 1], -e[q, 0]], axis=1)
+        u[i[q]] += closing[q, None] * (right - e[q])
     c.u = u
     c.giving_way[i] = True

@@ -91,8 +91,9 @@ class ControllerParams:
         layer's wall gap): a line grazing a rack corner the disc can still slide round stays in sight.
     give_way : bool
         With the safety layer on: a robot that is pushing another robot backwards (the other moving away
-        from it while its attraction points back, within ``give_way_gap``) drops the part of its command
-        towards it (`planning.control.giveway`, docs/crowd.md). Default True: see docs/crowd.md.
+        from it while its attraction points back, within ``give_way_gap``) turns the part of its command
+        towards it to its right: it passes instead of pushing (`planning.control.giveway`, docs/crowd.md).
+        Default True: see docs/crowd.md.
     give_way_gap : float
         ... within this gap [m] between the discs. Default 0.3: the layer's pushes run at gaps of 0.05-0.1 m.
     rho_min : float

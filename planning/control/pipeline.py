@@ -12,7 +12,7 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
 ``command``     force -> velocity (saturation, braking), the escape kept off walls, keep-right
                 (`planning.evasion`)
 ``evasion``     predictive mode: time-to-collision evasion with a committed side (`planning.evasion`)
-``give_way``    a robot pushing another backwards drops its command's part towards it
+``give_way``    a robot pushing another backwards turns its command's part towards it to its right
                 (`planning.control.giveway`)
 ``safety``      the safety layer: the closest safe velocity (`planning.safety`)
 ``actuation``   acceleration limit and differential-drive heading control (`planning.kinematics`)

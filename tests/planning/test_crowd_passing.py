@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from planning.controller import ControllerParams, ControllerState, RobotBatch, Tracks, static_field, step
 from planning.control.giveway import give_way, pushing
 from planning.control.sightline import in_sight
+from planning.controller import ControllerParams, ControllerState, RobotBatch, Tracks, static_field, step
 from planning.maps import load_map
 from planning.scenario import RobotSpec, Scenario, grid_from_rects
 from planning.simulate import plan_robot_path, run_scenario
@@ -36,10 +36,11 @@ def _batch(pos, paths, vel=None) -> RobotBatch:
         wp[q, :len(w)], wp[q, len(w):] = w, w[-1]
         seg = np.hypot(*np.diff(w, axis=0).T)
         rem[q, :len(w)] = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
-    return RobotBatch(pos=np.asarray(pos, float), vel=np.zeros((n, 2)) if vel is None else np.asarray(vel, float),
-                      yaw=np.zeros(n), radius=np.full(n, 0.25), max_speed=np.full(n, 0.5),
-                      diff_drive=np.zeros(n, bool), waypoints=wp, n_waypoints=np.array([len(w) for w in paths]),
-                      remaining=rem, failed=np.zeros(n, bool), key=np.arange(n, dtype=np.int64))
+    vel = np.zeros((n, 2)) if vel is None else np.asarray(vel, float)
+    return RobotBatch(pos=np.asarray(pos, float), vel=vel, yaw=np.zeros(n), radius=np.full(n, 0.25),
+                      max_speed=np.full(n, 0.5), diff_drive=np.zeros(n, bool), waypoints=wp,
+                      n_waypoints=np.array([len(w) for w in paths]), remaining=rem, failed=np.zeros(n, bool),
+                      key=np.arange(n, dtype=np.int64))
 
 
 def _drive(params, field, pos, path, anchor: int, seconds: float) -> np.ndarray:
@@ -116,7 +117,7 @@ def test_pushing_is_a_robot_carried_backwards_against_its_attraction():
     assert got.tolist() == [True, False, False, False]
 
 
-def test_give_way_drops_only_the_part_towards_the_pushed_robot():
+def test_give_way_turns_the_part_towards_the_pushed_robot_to_the_right():
     pos = np.array([[0.0, 0.0], [0.55, 0.0]])
     u = np.array([[0.4, -0.2], [0.4, 0.0]])                     # robot 0 drives on and a little right
     c = SimpleNamespace(p=P, n=2, pos=pos, rad=np.full(2, 0.25), u=u.copy(), vel=u.copy(),
@@ -124,7 +125,8 @@ def test_give_way_drops_only_the_part_towards_the_pushed_robot():
                         ii=np.array([0, 1]), jj=np.array([1, 0]) + 3, owner=np.array([-1, -1, -1, 0, 1]))
     give_way(c)
     assert c.giving_way.tolist() == [True, False]
-    assert np.allclose(c.u[0], [0.0, -0.2]) and np.allclose(c.u[1], u[1])
+    # the 0.4 m/s towards robot 1 (+x) now goes to robot 0's right of the line of centres (-y)
+    assert np.allclose(c.u[0], [0.0, -0.6]) and np.allclose(c.u[1], u[1])
     off = SimpleNamespace(**{**vars(c), "p": dataclasses.replace(P, give_way=False), "u": u.copy()})
     give_way(off)
     assert not off.giving_way.any() and np.array_equal(off.u, u)
@@ -138,8 +140,44 @@ def test_two_robots_head_on_in_a_two_way_aisle_pass_promptly_without_contact(wid
     grid = grid_from_rects(L, 6.0, 0.1, (0, 0), [(0, 0, L, 3 - width / 2), (0, 3 + width / 2, L, 6)])
     robots = (RobotSpec("east", (1.0, 3.0), (11.0, 3.0), 0.5, 0.25),
               RobotSpec("west", (11.0, 3.0), (1.0, 3.0), 0.5, 0.25))
-    res = run_scenario(Scenario("head-on", grid, DT, 40.0, "predictive", 20.0, {}, robots), coordination=False)
+    sc = Scenario("head-on", grid, DT, 40.0, "predictive", 20.0, {}, robots)
+    res = run_scenario(sc, coordination=False)
     for m in res.robots:
         assert m.reached and not m.collided, (m.id, res.final_state)
         assert m.time_to_goal < 1.1 * 10.0 / 0.5
         assert m.min_separation > 0.0 and m.min_clearance > 0.0
+
+
+def _drive_all(params, field, pos, paths, vel, seconds: float) -> np.ndarray:
+    """Robots in closed loop (each drives exactly its command): positions (T, N, 2)."""
+    batch = _batch(pos, paths, vel)
+    st = ControllerState.initial(batch.pos, 0.0)
+    out = [batch.pos.copy()]
+    for k in range(int(round(seconds / DT))):
+        res = step(params, batch, st, Tracks.empty(), t=k * DT, dt=DT, field=field)
+        st = res.state
+        batch = dataclasses.replace(batch, pos=batch.pos + res.cmd_xy * DT, vel=res.cmd_xy)
+        out.append(batch.pos.copy())
+    return np.asarray(out)
+
+
+# `lifelong_run(warehouse, 60, 1800, coordination=False, seed=1)`, r025 from 1404 s: pushed out of its cross
+# aisle into a 2 m two-way aisle, it stood in front of r050, which drove east side by side with r030 (on
+# r050's right): the safety layer kept r025 moving east ahead of r050 at 0.5 m/s, 11 m down the aisle
+# against its attraction. The scene in a straight 2 m aisle: robot 1 wants west and is being carried east.
+AISLE_PUSH = ([(5.0, 3.35), (5.55, 3.35), (5.0, 2.75)],
+              [[(5.0, 3.35), (18.0, 3.35)], [(5.55, 3.35), (1.0, 3.35)], [(5.0, 2.75), (18.0, 2.75)]],
+              [(0.5, 0.0), (0.5, 0.0), (0.5, 0.0)])
+
+
+def test_a_robot_carried_down_a_two_way_aisle_is_let_past():
+    f = static_field(grid_from_rects(20, 6, 0.1, (0, 0), [(0, 0, 20, 2.0), (0, 4.0, 20, 6)]))
+    off = _drive_all(dataclasses.replace(P, give_way=False), f, *AISLE_PUSH, 20.0)
+    on = _drive_all(P, f, *AISLE_PUSH, 20.0)
+    assert off[-1, 1, 0] > 12.0                     # without the stage: carried 7+ m the wrong way
+    assert on[:, 1, 0].max() < 6.0                  # with it: let past at once ...
+    assert on[-1, 1, 0] < 2.0                       # ... and at its goal's end of the aisle in 20 s
+    assert on[-1, 0, 0] > 14.0 and on[-1, 2, 0] > 14.0
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert (np.hypot(*(on[:, a] - on[:, b]).T) - 0.5).min() > 0.0     # no contact
+    assert (f.distance_at(on.reshape(-1, 2)) - 0.05 - 0.25).min() > 0.0    # nor with a wall
