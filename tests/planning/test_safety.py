@@ -211,7 +211,8 @@ def corner_grid():
 
 def test_robot_driven_into_a_wall_corner_stops_short_of_both_walls():
     grid = corner_grid()
-    c = Controller(ControllerParams(mode="guided", eta_static=0.0), grid)
+    # driven at the walls on purpose: no sightline stage re-aiming it at its path in front of them
+    c = Controller(ControllerParams(mode="guided", eta_static=0.0, sightline=False), grid)
     c.set_robot("r", radius=0.2, max_speed=0.5)
     c.set_path("r", np.array([[1.5, 1.5], [-1.0, -1.0]]))  # the goal lies beyond the corner
     traj, outs = run(c, {"r": pose(1.2, 1.2, 0, -0.35, -0.35)}, 120, grid=grid)
