@@ -23,9 +23,13 @@ replanning (`planning.parked`) or the fleet coordination decides. Dropping the p
 left such pairs standing face to face (docs/crowd.md: more 30 s stalls than without the stage).
 Stateless: nothing is kept between ticks.
 
+**Off by default** (``ControllerParams.give_way``): in the 30-minute lifelong runs it removed the carried
+robots but not the stalls, which moved to crowds at rack ends, and with fleet coordination on it added
+30 s stalls (docs/crowd.md has the figures). It stays for scenes like the tested one and for measurement.
+
 A stage of `planning.control.pipeline.step` (``give_way``, before ``safety``): the one control law of the
-simulator and the Zenoh node; only with the safety layer on (where robots do not repel each other,
-``robot_repulsion`` 0). Vectorised over the pairs. World frame; metres, m/s.
+simulator and the Zenoh node; only with ``give_way`` and the safety layer on (where robots do not repel each
+other, ``robot_repulsion`` 0). Vectorised over the pairs. World frame; metres, m/s.
 """
 
 from __future__ import annotations

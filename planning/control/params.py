@@ -93,7 +93,9 @@ class ControllerParams:
         With the safety layer on: a robot that is pushing another robot backwards (the other moving away
         from it while its attraction points back, within ``give_way_gap``) turns the part of its command
         towards it to its right: it passes instead of pushing (`planning.control.giveway`, docs/crowd.md).
-        Default True: see docs/crowd.md.
+        Default False: without coordination it cut the 30 s stalls of seed 2 (6 -> 2 robots, 30 min, 60
+        robots, bundled warehouse) but not seed 1's (1 -> 5); with coordination it added stalls (seed 1:
+        4 -> 11 robots; narrow map 14 on main -> 23).
     give_way_gap : float
         ... within this gap [m] between the discs. Default 0.3: the layer's pushes run at gaps of 0.05-0.1 m.
     rho_min : float
@@ -210,7 +212,7 @@ class ControllerParams:
     keep_right_gap: float = 0.5
     sightline: bool = True
     sightline_clearance: float = 0.05
-    give_way: bool = True
+    give_way: bool = False
     give_way_gap: float = 0.3
     rho_min: float = 0.02
     eta_static: float = 0.01

@@ -1,5 +1,6 @@
-"""Robots meeting in two-way aisles and at rack ends (issue 10, docs/crowd.md): the ``sightline`` and
-``give_way`` stages of the control law, and two robots passing head-on in aisles 1.6-2 m wide."""
+"""Robots meeting in two-way aisles and at rack ends (issue 10, docs/crowd.md): the ``sightline`` stage of
+the control law (on by default), the ``give_way`` stage (off by default), and two robots passing head-on in
+aisles 1.6-2 m wide (both defaults)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from service.data import path as bundled_path
 
 DT = 0.05
 P = ControllerParams(mode="predictive")
+GIVE_WAY = dataclasses.replace(P, give_way=True)   # off by default (docs/crowd.md)
 
 
 @pytest.fixture(scope="module")
@@ -120,14 +122,14 @@ def test_pushing_is_a_robot_carried_backwards_against_its_attraction():
 def test_give_way_turns_the_part_towards_the_pushed_robot_to_the_right():
     pos = np.array([[0.0, 0.0], [0.55, 0.0]])
     u = np.array([[0.4, -0.2], [0.4, 0.0]])                     # robot 0 drives on and a little right
-    c = SimpleNamespace(p=P, n=2, pos=pos, rad=np.full(2, 0.25), u=u.copy(), vel=u.copy(),
+    c = SimpleNamespace(p=GIVE_WAY, n=2, pos=pos, rad=np.full(2, 0.25), u=u.copy(), vel=u.copy(),
                         f_att=np.array([[1.0, 0.0], [-1.0, 0.0]]), active=np.ones(2, bool),
                         ii=np.array([0, 1]), jj=np.array([1, 0]) + 3, owner=np.array([-1, -1, -1, 0, 1]))
     give_way(c)
     assert c.giving_way.tolist() == [True, False]
     # the 0.4 m/s towards robot 1 (+x) now goes to robot 0's right of the line of centres (-y)
     assert np.allclose(c.u[0], [0.0, -0.6]) and np.allclose(c.u[1], u[1])
-    off = SimpleNamespace(**{**vars(c), "p": dataclasses.replace(P, give_way=False), "u": u.copy()})
+    off = SimpleNamespace(**{**vars(c), "p": P, "u": u.copy()})
     give_way(off)
     assert not off.giving_way.any() and np.array_equal(off.u, u)
 
@@ -172,8 +174,8 @@ AISLE_PUSH = ([(5.0, 3.35), (5.55, 3.35), (5.0, 2.75)],
 
 def test_a_robot_carried_down_a_two_way_aisle_is_let_past():
     f = static_field(grid_from_rects(20, 6, 0.1, (0, 0), [(0, 0, 20, 2.0), (0, 4.0, 20, 6)]))
-    off = _drive_all(dataclasses.replace(P, give_way=False), f, *AISLE_PUSH, 20.0)
-    on = _drive_all(P, f, *AISLE_PUSH, 20.0)
+    off = _drive_all(P, f, *AISLE_PUSH, 20.0)
+    on = _drive_all(GIVE_WAY, f, *AISLE_PUSH, 20.0)
     assert off[-1, 1, 0] > 12.0                     # without the stage: carried 7+ m the wrong way
     assert on[:, 1, 0].max() < 6.0                  # with it: let past at once ...
     assert on[-1, 1, 0] < 2.0                       # ... and at its goal's end of the aisle in 20 s

@@ -28,7 +28,8 @@ def least_gap(late_ticks: int, budget: bool, steps: int = 200) -> float:
     delivery) and is held for one tick; ``budget``: the step is told that age (`Controller.step`'s
     ``pose_age``)."""
     grid = corner_grid()
-    c = Controller(ControllerParams(mode="guided", eta_static=0.0, max_accel=1.0), grid)
+    # driven at the walls on purpose: no sightline stage re-aiming it at its path in front of them
+    c = Controller(ControllerParams(mode="guided", eta_static=0.0, max_accel=1.0, sightline=False), grid)
     c.set_robot("r", radius=RADIUS, max_speed=1.0)
     c.set_path("r", np.array([[2.5, 2.5], [-1.0, -1.0]]))  # the goal lies beyond the corner
     pos, yaw, vel = np.array([[2.2, 2.2]]), np.zeros(1), np.array([[-0.7, -0.7]])
