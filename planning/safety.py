@@ -74,6 +74,7 @@ import numba
 import numpy as np
 
 import planning.controller as _controller  # `_pairs`: the step's spatial-hash pair finding (imported lazily)
+from planning.safety_lines import _EPS, _RECOVER_S, _contact_line, _det, _halfplane, _vo_line, _wall_b
 
 if TYPE_CHECKING:
     from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
@@ -90,17 +91,12 @@ _MAX_WALLS = 48
 #: inscribed in the acceleration disc reaches cos(pi / 8) of it, and braking towards two perpendicular walls
 #: at once (a corner) leaves 1 / sqrt(2) of that to each.
 WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
-#: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
-_RECOVER_S = 0.5
-_EPS = 1e-9
 #: Longest horizon [s] a slow robot is given (`_pair_horizon`).
 _LONGEST_S = 10.0
 #: Longest pose age [s] the wall rule budgets (`RobotBatch.pose_age`; the node calls a pose stale sooner).
 _MAX_AGE_S = 1.0
 #: Share of the gap between discs that the layer already treats as contact.
 _CONTACT_SHARE = 0.2
-#: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
-_HEAD_ON = 0.1
 
 
 def wall_speed(D: np.ndarray | float, max_accel: float, dt: float,
@@ -300,21 +296,7 @@ def _pair_horizon(tau: np.ndarray, R: np.ndarray, vmax: np.ndarray | float) -> n
 
 # --------------------------------------------------------------------------- compiled kernels
 # A line k is row k of an (K, 4) array: a point (x, y) and a unit direction (dx, dy); the feasible
-# side is on its left: det(d, p - v) <= 0.
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _det(ax, ay, bx, by):  # pragma: no cover - compiled
-    return ax * by - ay * bx
-
-
-@numba.njit(cache=True, nogil=True)
-def _halfplane(L, k, nx, ny, b):  # pragma: no cover - compiled
-    """Write line k as the half-plane v . n <= b (n a unit vector)."""
-    L[k, 0] = b * nx
-    L[k, 1] = b * ny
-    L[k, 2] = -ny
-    L[k, 3] = nx
+# side is on its left: det(d, p - v) <= 0. The neighbours' lines are `planning.safety_lines`.
 
 
 @numba.njit(cache=True, nogil=True)
@@ -429,112 +411,6 @@ def _lp3(L, nl, n_hard, begin, radius, res, scratch):  # pragma: no cover - comp
         if _lp2(scratch, k, radius, -dy, dx, True, res) < k:
             res[0], res[1] = keep[0], keep[1]  # rounding only: the old result is feasible there
         worst = _det(dx, dy, px - res[0], py - res[1])
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _circle_exit(cx, cy, radius):  # pragma: no cover - compiled
-    """Line direction and the smallest change u of the relative velocity out of a disc of ``radius`` [m/s].
-
-    (cx, cy): the relative velocity minus the disc's centre (p / tau, or p / dt in contact); the
-    half-plane's line is tangent to the disc where the ray from its centre through the velocity leaves it.
-    """
-    cl = math.sqrt(cx * cx + cy * cy)
-    if cl < _EPS:
-        cl = _EPS
-    ux, uy = cx / cl, cy / cl
-    s = radius - cl
-    return uy, -ux, s * ux, s * uy
-
-
-@numba.njit(cache=True, nogil=True)
-def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # pragma: no cover - compiled
-    """Write line k: the ORCA / VO half-plane against one neighbour.
-
-    (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
-    neighbour velocity [m/s]; R: combined radius with the gap (R_contact:
-    without); the robot takes
-    ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
-    """
-    dist2 = rx * rx + ry * ry
-    if dist2 <= R * R:
-        resp = 1.0  # inside the gap the other may be pinned (by a wall, its own limits): all of it, each
-    if R_contact * R_contact < dist2 <= R * R:
-        # inside the gap but not in contact: no closer than halfway to contact within the horizon
-        R = 0.5 * (R_contact + math.sqrt(dist2))
-    R2 = R * R
-    if dist2 > R2:
-        inv = 1.0 / tau
-        # relative velocity seen from the centre of the truncation disc at p / tau
-        cx = wx - inv * rx
-        cy = wy - inv * ry
-        cc = cx * cx + cy * cy
-        dp = cx * rx + cy * ry
-        side = _det(rx, ry, cx, cy)
-        # (nearly) head-on: the nearest boundary point would be on the arc, straight behind, and two robots
-        # braking straight at each other deadlock. Both take the right leg instead: still a supporting
-        # line of the (convex) truncated cone, so still safe, and the same choice in both robots' frames.
-        # (side = det(r, w): the test is on the relative velocity w itself; a pair at rest, w = 0,
-        # is not head-on: taking the leg through the current velocity there froze whole crowds)
-        ww = wx * wx + wy * wy
-        head_on = (ww > 1e-6 and wx * rx + wy * ry > 0.0
-                   and abs(side) <= _HEAD_ON * math.sqrt(dist2 * ww))
-        if dp < 0.0 and dp * dp > R2 * cc and not head_on:
-            # nearest boundary point lies on the truncation arc
-            dirx, diry, gx, gy = _circle_exit(cx, cy, R * inv)
-        else:
-            # nearest boundary point lies on a leg of the cone
-            leg = math.sqrt(max(dist2 - R2, 0.0))
-            if side > 0.0 and not head_on:
-                dirx = (rx * leg - ry * R) / dist2
-                diry = (rx * R + ry * leg) / dist2
-            else:
-                dirx = -(rx * leg + ry * R) / dist2
-                diry = -(-rx * R + ry * leg) / dist2
-            dp2 = wx * dirx + wy * diry
-            gx = dp2 * dirx - wx
-            gy = dp2 * diry - wy
-    else:
-        # in contact: get out of it within one tick
-        inv = 1.0 / dt
-        dirx, diry, gx, gy = _circle_exit(wx - inv * rx, wy - inv * ry, R * inv)
-    L[k, 0] = vx + resp * gx
-    L[k, 1] = vy + resp * gy
-    L[k, 2] = dirx
-    L[k, 3] = diry
-
-
-@numba.njit(cache=True, nogil=True)
-def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  # pragma: no cover - compiled
-    """Write line k, the robot-robot contact rule, if it can bind; returns the line count after it.
-
-    The wall rule applied to a pair: the two robots may close at most at ``c = b(D)``, the speed
-    from which they still stop before contact (`_wall_b`: held for ``hold`` [s], then braked), D
-    [m] the free distance d - Rc (inside it, c = D / `_RECOVER_S` < 0: open it). ``resp`` (0.5 when
-    the neighbour drives, 1 when it is parked) is each robot's share, as in ORCA, and a pair that both
-    brake closes at ``ab / resp``: ``v . n <= v_now . n + resp (c - (v_now - w) . n)``, n the unit
-    vector towards the neighbour. (rx, ry): neighbour minus robot position [m]; (vx, vy), (wx, wy):
-    the robots' velocities [m/s]; ``ab`` [m/s^2] the robot's braking. It is written only where some
-    velocity within ``vmax`` breaks it, so it costs nothing away from a neighbour.
-    """
-    d = math.sqrt(rx * rx + ry * ry)
-    if d < _EPS:
-        return k
-    nx, ny = rx / d, ry / d
-    c = _wall_b(d - Rc, ab, dt, hold)
-    vn = vx * nx + vy * ny
-    b = vn + resp * (c - (vn - (wx * nx + wy * ny)))
-    if b >= vmax:
-        return k
-    _halfplane(L, k, nx, ny, b)
-    return k + 1
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _wall_b(D, amax, dt, hold):  # pragma: no cover - compiled
-    """`wall_speed` for one wall: ``b^2 / (2 amax) + b hold = D`` (D >= 0), else D / `_RECOVER_S`."""
-    if D >= 0.0:
-        return amax * (-hold + math.sqrt(hold * hold + 2.0 * D / amax))
-    return D / max(_RECOVER_S, dt)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -1,0 +1,161 @@
+"""The safety layer's neighbour half-planes: velocity obstacles of robots and tracks, and the contact rule.
+
+`planning.safety` solves, per robot, a 2-D program over half-planes; this module writes the rows that
+come from a neighbour (the walls' rows are `planning.safety._walls`). A line k is row k of an (K, 4)
+array: a point (x, y) and a unit direction (dx, dy); the feasible side is on its left:
+det(d, p - v) <= 0.
+
+- `_vo_line`: the truncated velocity obstacle (Fiorini and Shiller, "Motion planning in dynamic
+  environments using velocity obstacles", IJRR 17(7), 1998) of a neighbour over a horizon tau, as ORCA's
+  half-plane (van den Berg, Guy, Lin, Manocha, "Reciprocal n-body collision avoidance", ISRR 2011): the
+  robot takes ``resp`` of the smallest change of the relative velocity out of it (0.5 against a driving
+  robot; 1 against a parked robot or a track, a non-reactive agent).
+- **Tracks: pass on your own side, never cut across in front** (``side`` of `_vo_line`). ORCA's line
+  is the one through the *nearest* point of the VO's boundary. Against a track that is the leg on the
+  side the relative velocity happens to point, or the truncation arc; for a walker faster than the robot
+  both go wrong (docs/obstacles.md "Robots raced the walkers"): a robot beside a lane, moving a little
+  towards it, got the leg that crosses the walker's path ahead of it (the head-on rule also sent a robot
+  overtaken from behind to its right leg, across the lane), and a robot ahead of the walker in its lane
+  got the arc, "close slower", i.e. outrun it, which a 0.5 m/s robot cannot do against 1.5 m/s. So while a
+  track closes and the relative velocity lies in its cone, the line is the leg on the robot's own side of
+  the track's line of travel: the robot steps out of the walker's lane on the side it is on, or waits
+  beside it and crosses behind. A leg is a supporting line of the whole (convex) cone, so the half-plane
+  still excludes the truncated VO: safe, only more demanding than the nearest one.
+- `_contact_line`: the wall rule applied to a robot pair (docs/obstacles.md "A walker pushed one robot
+  into another").
+
+World frame; metres, m/s, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+__all__: list[str] = []
+
+_EPS = 1e-9
+#: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
+_RECOVER_S = 0.5
+#: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
+_HEAD_ON = 0.1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _det(ax, ay, bx, by):  # pragma: no cover - compiled
+    return ax * by - ay * bx
+
+
+@numba.njit(cache=True, nogil=True)
+def _halfplane(L, k, nx, ny, b):  # pragma: no cover - compiled
+    """Write line k as the half-plane v . n <= b (n a unit vector)."""
+    L[k, 0] = b * nx
+    L[k, 1] = b * ny
+    L[k, 2] = -ny
+    L[k, 3] = nx
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _circle_exit(cx, cy, radius):  # pragma: no cover - compiled
+    """Line direction and the smallest change u of the relative velocity out of a disc of ``radius`` [m/s].
+
+    (cx, cy): the relative velocity minus the disc's centre (p / tau, or p / dt in contact); the
+    half-plane's line is tangent to the disc where the ray from its centre through the velocity leaves it.
+    """
+    cl = math.sqrt(cx * cx + cy * cy)
+    if cl < _EPS:
+        cl = _EPS
+    ux, uy = cx / cl, cy / cl
+    s = radius - cl
+    return uy, -ux, s * ux, s * uy
+
+
+@numba.njit(cache=True, nogil=True)
+def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # pragma: no cover - compiled
+    """Write line k: the ORCA / VO half-plane against one neighbour.
+
+    (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
+    neighbour velocity [m/s]; R: combined radius with the gap (R_contact:
+    without); the robot takes
+    ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
+    """
+    dist2 = rx * rx + ry * ry
+    if dist2 <= R * R:
+        resp = 1.0  # inside the gap the other may be pinned (by a wall, its own limits): all of it, each
+    if R_contact * R_contact < dist2 <= R * R:
+        # inside the gap but not in contact: no closer than halfway to contact within the horizon
+        R = 0.5 * (R_contact + math.sqrt(dist2))
+    R2 = R * R
+    if dist2 > R2:
+        inv = 1.0 / tau
+        # relative velocity seen from the centre of the truncation disc at p / tau
+        cx = wx - inv * rx
+        cy = wy - inv * ry
+        cc = cx * cx + cy * cy
+        dp = cx * rx + cy * ry
+        side = _det(rx, ry, cx, cy)
+        # (nearly) head-on: the nearest boundary point would be on the arc, straight behind, and two robots
+        # braking straight at each other deadlock. Both take the right leg instead: still a supporting
+        # line of the (convex) truncated cone, so still safe, and the same choice in both robots' frames.
+        # (side = det(r, w): the test is on the relative velocity w itself; a pair at rest, w = 0,
+        # is not head-on: taking the leg through the current velocity there froze whole crowds)
+        ww = wx * wx + wy * wy
+        head_on = (ww > 1e-6 and wx * rx + wy * ry > 0.0
+                   and abs(side) <= _HEAD_ON * math.sqrt(dist2 * ww))
+        if dp < 0.0 and dp * dp > R2 * cc and not head_on:
+            # nearest boundary point lies on the truncation arc
+            dirx, diry, gx, gy = _circle_exit(cx, cy, R * inv)
+        else:
+            # nearest boundary point lies on a leg of the cone
+            leg = math.sqrt(max(dist2 - R2, 0.0))
+            if side > 0.0 and not head_on:
+                dirx = (rx * leg - ry * R) / dist2
+                diry = (rx * R + ry * leg) / dist2
+            else:
+                dirx = -(rx * leg + ry * R) / dist2
+                diry = -(-rx * R + ry * leg) / dist2
+            dp2 = wx * dirx + wy * diry
+            gx = dp2 * dirx - wx
+            gy = dp2 * diry - wy
+    else:
+        # in contact: get out of it within one tick
+        inv = 1.0 / dt
+        dirx, diry, gx, gy = _circle_exit(wx - inv * rx, wy - inv * ry, R * inv)
+    L[k, 0] = vx + resp * gx
+    L[k, 1] = vy + resp * gy
+    L[k, 2] = dirx
+    L[k, 3] = diry
+
+
+@numba.njit(cache=True, nogil=True)
+def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  # pragma: no cover - compiled
+    """Write line k, the robot-robot contact rule, if it can bind; returns the line count after it.
+
+    The wall rule applied to a pair: the two robots may close at most at ``c = b(D)``, the speed
+    from which they still stop before contact (`_wall_b`: held for ``hold`` [s], then braked), D
+    [m] the free distance d - Rc (inside it, c = D / `_RECOVER_S` < 0: open it). ``resp`` (0.5 when
+    the neighbour drives, 1 when it is parked) is each robot's share, as in ORCA, and a pair that both
+    brake closes at ``ab / resp``: ``v . n <= v_now . n + resp (c - (v_now - w) . n)``, n the unit
+    vector towards the neighbour. (rx, ry): neighbour minus robot position [m]; (vx, vy), (wx, wy):
+    the robots' velocities [m/s]; ``ab`` [m/s^2] the robot's braking. It is written only where some
+    velocity within ``vmax`` breaks it, so it costs nothing away from a neighbour.
+    """
+    d = math.sqrt(rx * rx + ry * ry)
+    if d < _EPS:
+        return k
+    nx, ny = rx / d, ry / d
+    c = _wall_b(d - Rc, ab, dt, hold)
+    vn = vx * nx + vy * ny
+    b = vn + resp * (c - (vn - (wx * nx + wy * ny)))
+    if b >= vmax:
+        return k
+    _halfplane(L, k, nx, ny, b)
+    return k + 1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _wall_b(D, amax, dt, hold):  # pragma: no cover - compiled
+    """`wall_speed` for one wall: ``b^2 / (2 amax) + b hold = D`` (D >= 0), else D / `_RECOVER_S`."""
+    if D >= 0.0:
+        return amax * (-hold + math.sqrt(hold * hold + 2.0 * D / amax))
+    return D / max(_RECOVER_S, dt)
