@@ -35,7 +35,8 @@ where u is the mode's command (the preferred velocity) and the half-planes are
   discs and b the wall rule's speed: two robots that both keep it stop before they touch;
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
-  responsibility.
+  responsibility; head-on or within the horizon of a collision, its leg on the robot's own side of
+  the track's line of travel, never across it in front of the track (`planning.safety_lines`).
 
 The program is solved by an incremental randomised-style 2-D linear program
 in the manner of RVO2's ``linearProgram1/2/3`` (written here from the paper's
@@ -74,7 +75,16 @@ import numba
 import numpy as np
 
 import planning.controller as _controller  # `_pairs`: the step's spatial-hash pair finding (imported lazily)
-from planning.safety_lines import _EPS, _RECOVER_S, _contact_line, _det, _halfplane, _vo_line, _wall_b
+from planning.safety_lines import (
+    _EPS,
+    _RECOVER_S,
+    _contact_line,
+    _det,
+    _halfplane,
+    _vo_line,
+    _wall_b,
+    track_side,
+)
 
 if TYPE_CHECKING:
     from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
@@ -532,8 +542,10 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             j = jj[q]
             # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
             R0 = rad[i] + orad[j] + _CONTACT_SHARE * gap_r
-            _vo_line(L, nl, opos[j, 0] - x, opos[j, 1] - y, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0,
-                     tau[q], dt, resp[q], vx, vy)
+            rx, ry = opos[j, 0] - x, opos[j, 1] - y
+            side = track_side(rx, ry, ovel[j, 0], ovel[j, 1]) if j < m else 0.0  # tracks: pass on own side
+            _vo_line(L, nl, rx, ry, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0, tau[q], dt, resp[q],
+                     vx, vy, side)
             nl += 1
         if nl == n_hard:
             continue

@@ -10,7 +10,7 @@ det(d, p - v) <= 0.
   half-plane (van den Berg, Guy, Lin, Manocha, "Reciprocal n-body collision avoidance", ISRR 2011): the
   robot takes ``resp`` of the smallest change of the relative velocity out of it (0.5 against a driving
   robot; 1 against a parked robot or a track, a non-reactive agent).
-- **Tracks: pass on your own side, never cut across in front** (``side`` of `_vo_line`). ORCA's line
+- **Tracks: pass on your own side, never cut across in front** (``own`` of `_vo_line`). ORCA's line
   is the one through the *nearest* point of the VO's boundary. Against a track that is the leg on the
   side the relative velocity happens to point, or the truncation arc; for a walker faster than the robot
   both go wrong (docs/obstacles.md "Robots raced the walkers"): a robot beside a lane, moving a little
@@ -71,13 +71,16 @@ def _circle_exit(cx, cy, radius):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # pragma: no cover - compiled
+def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy, own=0.0):  # pragma: no cover
     """Write line k: the ORCA / VO half-plane against one neighbour.
 
     (rx, ry): neighbour minus robot position [m]; (wx, wy): robot minus
     neighbour velocity [m/s]; R: combined radius with the gap (R_contact:
     without); the robot takes
     ``resp`` of the avoidance (0.5 reciprocal, 1 full) from its velocity (vx, vy).
+    ``own`` (a track: `track_side`; 0 for a robot): where the relative velocity meets the VO within
+    ``tau`` (time to collision) or is head-on, the line is the leg that passes the track on that side
+    (> 0: the leg rotated counter-clockwise from the line of centres), not the nearest boundary.
     """
     dist2 = rx * rx + ry * ry
     if dist2 <= R * R:
@@ -102,7 +105,25 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
         ww = wx * wx + wy * wy
         head_on = (ww > 1e-6 and wx * rx + wy * ry > 0.0
                    and abs(side) <= _HEAD_ON * math.sqrt(dist2 * ww))
-        if dp < 0.0 and dp * dp > R2 * cc and not head_on:
+        forced = False
+        if own != 0.0:
+            # a track: head-on, or a collision within the horizon (time to collision <= tau), takes the leg
+            # on the robot's own side of the track's line of travel (module docstring)
+            wr = wx * rx + wy * ry
+            disc = wr * wr - ww * (dist2 - R2)
+            forced = head_on or (wr > 0.0 and disc >= 0.0 and wr - math.sqrt(disc) <= tau * ww)
+        if forced:
+            leg = math.sqrt(max(dist2 - R2, 0.0))
+            if own > 0.0:
+                dirx = (rx * leg - ry * R) / dist2
+                diry = (rx * R + ry * leg) / dist2
+            else:
+                dirx = -(rx * leg + ry * R) / dist2
+                diry = -(-rx * R + ry * leg) / dist2
+            dp2 = wx * dirx + wy * diry
+            gx = dp2 * dirx - wx
+            gy = dp2 * diry - wy
+        elif dp < 0.0 and dp * dp > R2 * cc and not head_on:
             # nearest boundary point lies on the truncation arc
             dirx, diry, gx, gy = _circle_exit(cx, cy, R * inv)
         else:
@@ -125,6 +146,22 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy):  # prag
     L[k, 1] = vy + resp * gy
     L[k, 2] = dirx
     L[k, 3] = diry
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def track_side(rx, ry, ox, oy):  # pragma: no cover - compiled
+    """The leg of `_vo_line` that keeps a robot on its own side of a track's line of travel: +1, -1, or 0
+    (the track stands, or the robot is on its line).
+
+    (rx, ry): track minus robot position [m]; (ox, oy): the track's velocity [m/s]. The robot's offset
+    from the line is e = -r + (r . o) o / |o|^2; the relative velocity turns towards e (passing the
+    track on the robot's side) along the leg rotated counter-clockwise from r when det(r, e) > 0, and
+    det(r, e) = (r . o) det(r, o) / |o|^2.
+    """
+    s = (rx * ox + ry * oy) * _det(rx, ry, ox, oy)
+    if ox * ox + oy * oy <= 1e-4 or abs(s) <= _EPS:
+        return 0.0
+    return 1.0 if s > 0.0 else -1.0
 
 
 @numba.njit(cache=True, nogil=True)
