@@ -49,7 +49,7 @@ import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
 
-__all__ = ["main", "run_config"]
+__all__ = ["apply_reply", "held_velocity", "main", "run_config"]
 
 SPACING_M = 4.0
 GOAL_AHEAD_M = 30.0
@@ -148,22 +148,55 @@ def send_goals(s: Any, ids: Sequence[str], pos: np.ndarray) -> None:
                                             max_speed=MAX_SPEED).encode())
 
 
-def apply_reply(payload: bytes, row: int, index: dict[str, int], vel: np.ndarray, heard: np.ndarray) -> float:
+def apply_reply(payload: bytes, row: int, index: dict[str, int], vel: np.ndarray, heard: np.ndarray,
+                horizon: np.ndarray | None = None, at: float | None = None) -> float:
     """Apply one command reply to the emulated robots: a `clients.protocol.Command` for robot ``row``, or for
     ``row`` -1 a `clients.protocol.BatchedCommands` (its robots' rows by ``index``); sets their velocity
-    ``vel`` (N, 2) [m/s, world frame] and marks them ``heard``. Returns the reply's tick stamp ``t`` [s]."""
+    ``vel`` (N, 2) [m/s, world frame] and marks them ``heard``. Returns the reply's tick stamp ``t`` [s].
+
+    ``horizon`` (N, 3), with the reply's arrival ``at`` (wall clock, as the poses' stamps [s]): per robot
+    ``[arrival, hold, decel]`` of its command's validity horizon (`clients.command_filter.command_hold`:
+    held until ``arrival + hold``, then braked at ``decel``), ``hold`` NaN for a command without one (held
+    unchanged, the old rule); `held_velocity` applies it."""
     from clients import protocol as wire
+    from clients.command_filter import command_hold
 
     if row < 0:
         m = wire.BatchedCommands.decode(payload)
         rows = [index[r] for r in m.ids]
         vel[rows] = m.cmds[:, 0:2]
         heard[rows] = True
+        if horizon is not None:
+            horizon[rows, 0] = at
+            if m.hold_s is None:
+                horizon[rows, 1] = np.nan
+            else:
+                hold, decel = command_hold(at, m.pose_t, m.hold_s, m.brake)
+                horizon[rows, 1] = np.where(np.isnan(m.hold_s), np.nan, hold)
+                horizon[rows, 2] = decel
         return float(m.t)
     c = wire.Command.decode(payload)
     vel[row] = (c.vx, c.vy)
     heard[row] = True
+    if horizon is not None:
+        has = c.hold_s is not None and c.brake is not None and c.pose_t is not None
+        hold, decel = command_hold(at, c.pose_t, c.hold_s, c.brake) if has else (math.nan, math.nan)
+        horizon[row] = (at, hold, decel)
     return float(c.t)
+
+
+def held_velocity(vel: np.ndarray, horizon: np.ndarray, now: float) -> np.ndarray:
+    """The velocities (N, 2) [m/s] the robots drive at ``now`` (wall clock [s]): each command ``vel`` held to
+    its validity horizon, then braked along it (`clients.command_filter.stale_scale`; ``horizon`` as
+    `apply_reply` fills it); a command without a horizon is held unchanged (no timeout in this lean fleet)."""
+    from clients.command_filter import stale_scale
+
+    has = np.isfinite(horizon[:, 1])
+    if not has.any():
+        return vel
+    scale = stale_scale(np.hypot(vel[:, 0], vel[:, 1]), now - horizon[:, 0], timeout_s=math.inf,
+                        hold_s=np.where(has, horizon[:, 1], 0.0), decel=np.where(has, horizon[:, 2], 1.0))
+    return vel * np.where(has, scale, 1.0)[:, None]
 
 
 def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any], n: int,
@@ -256,6 +289,7 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
     index = {rid: i for i, rid in enumerate(ids)}
     pos, _, _ = _layout(n)
     vel = np.zeros((n, 2))
+    horizon = np.full((n, 3), np.nan)  # per robot [arrival, hold, decel] of its command (apply_reply)
     period = 1.0 / rate
     lock = threading.Lock()
     inbox: list[list[tuple[float, str, bytes]]] = [[]]
@@ -291,13 +325,13 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 got, inbox[0] = inbox[0], []
             if mono >= window[0]:
                 raw.extend(got)
-            newest: dict[str, bytes] = {}
-            for _, key, b in got:
-                newest[key] = b
+            newest: dict[str, tuple[float, bytes]] = {}
+            for at, key, b in got:
+                newest[key] = (at, b)
             # batched: every worker's batch (each answers its own robots on the one key), in arrival order
-            for key, b in [(k, b) for _, k, b in got] if batched else newest.items():
+            for key, (at, b) in [(k, (a, b)) for a, k, b in got] if batched else newest.items():
                 t_cmd = apply_reply(b, -1 if batched else index[wire.robot_from_key(key, wire.CMD_PREFIX)],
-                                    index, vel, heard)
+                                    index, vel, heard, horizon, at)
                 if locked:
                     tick_phase = t_cmd % period
             # ---- measurement window: starts `warmup` s after every robot was served
@@ -311,20 +345,21 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
             time.sleep(max(0.0, t_next - time.time()))
             if stop_at != math.inf:
                 continue
-            pos += vel * period
+            drive = held_velocity(vel, horizon, time.time())  # the commands, braked past their horizon
+            pos += drive * period
             t0 = time.time()
             if opub is not None:
-                opub.publish(t0, np.column_stack([pos, np.zeros(n), vel]), members.workers,
+                opub.publish(t0, np.column_stack([pos, np.zeros(n), drive]), members.workers,
                              now=time.monotonic(), reply="batched", binary=binary)
                 ts = np.full(n, t0)
             elif batched:
-                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), vel]),
+                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(n), drive]),
                                            "batched").encode(binary=binary))
                 ts = np.full(n, t0)
             else:  # the cheapest per-robot path (bench.publish_paths): floats, the Struct encoder; each pose
                 # stamped as it goes out (latency is not charged the robots published before it)
                 stamps = []
-                for p, (x, y, vx, vy) in zip(pubs, np.column_stack([pos, vel]).tolist(), strict=True):
+                for p, (x, y, vx, vy) in zip(pubs, np.column_stack([pos, drive]).tolist(), strict=True):
                     stamps.append(t := clock())
                     p.put(encode(pose(t, x, y, 0.0, vx, vy)))
                 ts = np.asarray(stamps)

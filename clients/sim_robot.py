@@ -5,10 +5,11 @@ latest command it heard (holonomic ``(vx, vy)`` or differential-drive
 ``(v, w)``, with `planning.kinematics.integrate`, the simulator's own motion
 model), publishes its pose with velocity, and stops a robot by itself when no
 command came for ``cmd_timeout`` seconds (docs/architecture.md section 5, safety rules). A command that
-carries its validity horizon (`clients.protocol.Command` ``hold_s``, ``brake``: the controller's safety
-layer says how long it is safe) is driven unchanged until ``pose_t + hold_s`` on the fleet's clock, then
-braked along it (`clients.command_filter.command_hold`, `clients.command_filter.stale_scale`); one without
-is held ``stale_hold_s`` after its arrival (default: until ``cmd_timeout``), as before.
+carries its validity horizon (`clients.protocol.Command` ``hold_s``, ``brake``, or a row's of a
+`clients.protocol.BatchedCommands`: the controller's safety layer says how long it is safe) is driven
+unchanged until ``pose_t + hold_s`` on the fleet's clock, then braked along it
+(`clients.command_filter.command_hold`, `clients.command_filter.stale_scale`); one without is held
+``stale_hold_s`` after its arrival (default: until ``cmd_timeout``), as before.
 Poses go one key per robot (``lodestar/pose/{robot}``) or batched in one
 message per tick: one per owning controller worker
 (``lodestar/poses/{fleet}/[{group}/]{worker}``, `clients.owner_batches`) while the fleet follows owners and
@@ -458,9 +459,12 @@ class SimFleet:
         try:
             if self.batched_replies:
                 b = P.BatchedCommands.decode(payload)
-                # a batch names its worker in the Zenoh attachment (the batch format has no field for it)
+                # a batch names its worker in the Zenoh attachment (the batch format has no field for it);
+                # each row's horizon (`BatchedCommands.hold_s`, ``brake``) is held as a `Command`'s
                 worker = None if attachment is None else P.check_id(attachment.decode("utf-8", "replace"),
                                                                     "worker id")
+                hold = None if b.hold_s is None else b.hold_s.tolist()
+                brake = None if b.brake is None else b.brake.tolist()
                 for k, rid in enumerate(b.ids):
                     n = self.index.get(rid)
                     if n is None or not self._follows(rid, worker, b.seq, float(b.t), recv):
@@ -468,6 +472,8 @@ class SimFleet:
                     vx, vy, v, w = (float(c) for c in b.cmds[k])
                     st = b.states[k] if k < len(b.states) else None
                     self.apply_command(rid, vx=vx, vy=vy, v=v, w=w, now=recv, state=st)
+                    if hold is not None and hold[k] == hold[k]:  # the row's validity horizon, as a Command's
+                        self._set_hold(n, _Horizon(float(b.pose_t[k]), hold[k], brake[k]), wall)
                     self.latencies[n].append(wall - float(b.pose_t[k]))
                     self._note_command(n, recv)
                     self._note_stamp(n, float(b.t))

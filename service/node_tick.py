@@ -377,9 +377,17 @@ class TickMixin:
         n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
+            rows = [out[rid][0] for rid in rids]
+            # each row's validity horizon (hold_s, brake: c[4:6], as on per-robot commands), NaN where the
+            # safety layer did not bound it (zero commands, a plugin's map); none at all: the old format
+            nan2 = (np.nan, np.nan)
+            horizon = ([c[4:6] if len(c) > 4 else nan2 for c in rows]
+                       if any(len(c) > 4 for c in rows) else None)
             payload = wire.encode_batched_commands(
-                t_wall, seq, rids, [out[rid][0][:4] for rid in rids], [robots[rid].pose_t for rid in rids],
-                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
+                t_wall, seq, rids, [c[:4] for c in rows], [robots[rid].pose_t for rid in rids],
+                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary",
+                hold_s=None if horizon is None else [h[0] for h in horizon],
+                brake=None if horizon is None else [h[1] for h in horizon])
             # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
             self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)
             for rid in rids:

@@ -59,7 +59,9 @@ compatible; docs/architecture.md lists the departures):
   ``lodestar/cmds/{fleet}``); ``lodestar/poses/**`` (`POSES_ALL_SUB`) hears every
   batch, `fleet_from_poses_key` reads the fleet from either key.
 - ``BatchedCommands``: ``{"t", "seq", "ids", "cmds": [[vx, vy, v, w], ...],
-  "pose_t": [...], "states": [...]}``.
+  "pose_t": [...], "states": [...], "hold_s"?: [...], "brake"?: [...]}``: the last two
+  are each row's validity horizon as a ``Command``'s (null: none for that row; left
+  out, and binary ``LSC1``, when no row has one; binary ``LSC2`` with them).
 - Both batches have a compact binary form behind a flag (``encode(binary=True)``;
   magic ``LSP1`` / ``LSC1``, numpy rows); a controller answers binary poses
   with binary commands. JSON stays the default and every decoder takes both.

@@ -20,7 +20,7 @@ from msgspec import Meta, Struct
 from clients.protocol._codec import ENCODER, not_finite, strict_decoder, too_large
 from clients.protocol.errors import ProtocolError
 from clients.protocol.keys import _ID_RE
-from clients.protocol.limits import MAX_BATCH_BYTES, STATES, Reply, RobotId, Seq
+from clients.protocol.limits import MAX_BATCH_BYTES, STATES, NonNegative, Reply, RobotId, Seq
 from planning.vocabulary import RobotState
 
 __all__ = ["BatchedCommands", "BatchedCommandsJSON", "BatchedPoses", "BatchedPosesJSON",
@@ -28,6 +28,7 @@ __all__ = ["BatchedCommands", "BatchedCommandsJSON", "BatchedPoses", "BatchedPos
 
 _BIN_MAGIC = b"LSP1"
 _BIN_CMDS_MAGIC = b"LSC1"
+_BIN_CMDS_HORIZON_MAGIC = b"LSC2"  # LSC1 and the rows' validity horizon (hold_s, brake)
 _STATE_CODE = {s: n for n, s in enumerate(STATES)}
 # msgspec writes a non-finite float as null; no field of a batch is ever null, and ids and state names
 # never hold ',', '[' or ':', so an unquoted null after one of those is a NaN or an infinity.
@@ -45,7 +46,7 @@ class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_def
                                              "per tick")] = "per_robot"
 
 
-class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, gc=False):
+class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True, gc=False):
     """The JSON form of `BatchedCommands` (``lodestar/cmds/{fleet}``)."""
 
     t: Annotated[float, Meta(description="controller's clock [s]")]
@@ -55,9 +56,12 @@ class BatchedCommandsJSON(Struct, frozen=True, forbid_unknown_fields=True, gc=Fa
                     Meta(description="[vx, vy, v, w] per id: m/s, m/s, m/s, rad/s")]
     pose_t: Annotated[list[float], Meta(description="t of the pose each row answers [s]")]
     states: Annotated[list[RobotState], Meta(description="controller state per id")]
-
-
-
+    hold_s: Annotated[list[NonNegative | None] | None,
+                      Meta(description="per id: safe unchanged until pose_t + hold_s on the robot's clock, "
+                           "then brake [s]; null: no horizon for that row")] = None
+    brake: Annotated[list[NonNegative | None] | None,
+                     Meta(description="per id: deceleration counted on once hold_s has passed [m/s^2]; "
+                          "null with a null hold_s")] = None
 
 def _unique(kind: str, ids: list[str]) -> tuple[str, ...]:
     if len(set(ids)) != len(ids):
@@ -183,6 +187,16 @@ class BatchedCommands:
         robot without pose is not in the batch).
     states : tuple of RobotState
         Controller state per robot.
+    hold_s : ndarray of shape (N,), dtype float64, or None
+        Each row's validity horizon [s], as `clients.protocol.Command` ``hold_s``: the
+        command is safe unchanged until ``pose_t + hold_s`` on the robot's clock, then
+        the robot brakes along it at ``brake`` or harder
+        (`clients.command_filter.command_hold`). NaN: no horizon for that row (a
+        zero command of a robot still planning, a plugin controller's map); None: no
+        row has one (older controllers, ``--no-safety``). Addition.
+    brake : ndarray of shape (N,), dtype float64, or None
+        Deceleration [m/s^2] the safety layer counted on once ``hold_s`` has passed;
+        NaN exactly where ``hold_s`` is. Addition.
     """
 
     t: float
@@ -191,12 +205,18 @@ class BatchedCommands:
     cmds: np.ndarray
     pose_t: np.ndarray
     states: tuple[str, ...] = field(default=())
+    hold_s: np.ndarray | None = None
+    brake: np.ndarray | None = None
 
     KIND: ClassVar[str] = "cmds"
 
     def encode(self, *, binary: bool = False) -> bytes:
+        horizon = None if self.hold_s is None else (np.asarray(self.hold_s).tolist(),
+                                                     np.asarray(self.brake).tolist())
         return encode_batched_commands(self.t, self.seq, self.ids, np.asarray(self.cmds).tolist(),
-                                       np.asarray(self.pose_t).tolist(), list(self.states), binary=binary)
+                                       np.asarray(self.pose_t).tolist(), list(self.states), binary=binary,
+                                       hold_s=None if horizon is None else horizon[0],
+                                       brake=None if horizon is None else horizon[1])
 
     @classmethod
     def decode(cls, payload: bytes) -> BatchedCommands:
@@ -204,13 +224,15 @@ class BatchedCommands:
         k = cls.KIND
         if len(payload) > MAX_BATCH_BYTES:
             raise too_large(k, len(payload), MAX_BATCH_BYTES)
-        if bytes(payload[:4]) == _BIN_CMDS_MAGIC:
-            return cls._decode_binary(bytes(payload))
+        magic = bytes(payload[:4])
+        if magic in (_BIN_CMDS_MAGIC, _BIN_CMDS_HORIZON_MAGIC):
+            return cls._decode_binary(bytes(payload), magic == _BIN_CMDS_HORIZON_MAGIC)
         return _cmds_json(payload)
 
     @classmethod
-    def _decode_binary(cls, b: bytes) -> BatchedCommands:
+    def _decode_binary(cls, b: bytes, horizon: bool = False) -> BatchedCommands:
         k = cls.KIND + " (binary)"
+        width = 57 if horizon else 41  # bytes a row: 4 + 1 (+ 2) float64 and a state code
         try:
             t, seq, n, m = struct.unpack_from("<dqII", b, 4)
             off = 4 + 24
@@ -221,7 +243,7 @@ class BatchedCommands:
             body = b[off + m:]
         except (struct.error, UnicodeDecodeError) as exc:
             raise ProtocolError(f"{k}: malformed: {exc}", "bad_binary") from None
-        if len(ids) != n or len(body) != 41 * n:
+        if len(ids) != n or len(body) != width * n:
             raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes",
                                 "bad_binary")
         ids_t = _binary_ids(k, ids)
@@ -232,7 +254,12 @@ class BatchedCommands:
             raise ProtocolError(f"{k}: a number is not finite", "not_finite")
         if n and codes.max() >= len(STATES):
             raise ProtocolError(f"{k}: states: bad state code {int(codes.max())}", "bad_value", "states")
-        return cls(t, seq, ids_t, cmds, pose_t, tuple(STATES[c] for c in codes.tolist()))
+        hold = brake = None
+        if horizon:
+            hold = np.frombuffer(body, dtype="<f8", count=n, offset=41 * n).astype(np.float64)
+            brake = np.frombuffer(body, dtype="<f8", count=n, offset=49 * n).astype(np.float64)
+            _check_horizon(k, hold, brake)
+        return cls(t, seq, ids_t, cmds, pose_t, tuple(STATES[c] for c in codes.tolist()), hold, brake)
 
 
 def _poses_from_json(m: BatchedPosesJSON) -> BatchedPoses:
@@ -247,8 +274,31 @@ def _cmds_from_json(m: BatchedCommandsJSON) -> BatchedCommands:
     _same_length("cmds", "cmds", len(m.cmds), n)
     _same_length("cmds", "pose_t", len(m.pose_t), n)
     _same_length("cmds", "states", len(m.states), n)
+    hold = brake = None
+    if m.hold_s is not None or m.brake is not None:
+        if m.hold_s is None or m.brake is None:
+            raise ProtocolError("cmds: hold_s and brake come together", "bad_value",
+                                "brake" if m.brake is None else "hold_s")
+        _same_length("cmds", "hold_s", len(m.hold_s), n)
+        _same_length("cmds", "brake", len(m.brake), n)
+        nan = math.nan
+        hold = np.array([nan if h is None else h for h in m.hold_s], dtype=np.float64)
+        brake = np.array([nan if b is None else b for b in m.brake], dtype=np.float64)
+        _check_horizon("cmds", hold, brake)
     return BatchedCommands(m.t, m.seq, ids, _matrix(m.cmds, n, 4), np.array(m.pose_t, dtype=np.float64),
-                           tuple(m.states))
+                           tuple(m.states), hold, brake)
+
+
+def _check_horizon(kind: str, hold: np.ndarray, brake: np.ndarray) -> None:
+    """Refuse a horizon that is not ``NaN`` (none) in both columns or finite and >= 0 in both."""
+    none = np.isnan(hold)
+    if not np.array_equal(none, np.isnan(brake)):
+        raise ProtocolError(f"{kind}: hold_s and brake: a row has one without the other", "bad_value",
+                            "brake")
+    if not (np.isfinite(hold[~none]).all() and np.isfinite(brake[~none]).all()):
+        raise ProtocolError(f"{kind}: hold_s or brake: a number is not finite", "not_finite")
+    if (hold[~none] < 0.0).any() or (brake[~none] < 0.0).any():
+        raise ProtocolError(f"{kind}: hold_s and brake: expected numbers >= 0.0", "bad_value", "hold_s")
 
 
 # the JSON forms decode as every message does (clients.protocol._codec.strict_decoder), then become arrays
@@ -257,7 +307,8 @@ _cmds_json = strict_decoder(BatchedCommandsJSON, "cmds", MAX_BATCH_BYTES, _cmds_
 
 
 def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...], cmds: list[list[float]],
-                            pose_t: list[float], states: list[str], *, binary: bool = False) -> bytes:
+                            pose_t: list[float], states: list[str], *, binary: bool = False,
+                            hold_s: list[float] | None = None, brake: list[float] | None = None) -> bytes:
     """The bytes of a `BatchedCommands` from plain lists (the node's hot path).
 
     Parameters
@@ -278,13 +329,31 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         Compact binary form (magic ``LSC1``, little-endian ``<dqII`` header of t,
         seq, N, byte length of the newline-joined UTF-8 ids, the ids, then
         N x 4 float64 commands, N float64 pose times and N uint8 state codes
-        indexing `STATES`); default JSON (`BatchedCommandsJSON`).
+        indexing `STATES`; with a horizon magic ``LSC2`` and then N float64
+        ``hold_s`` and N float64 ``brake``, NaN for a row without); default JSON
+        (`BatchedCommandsJSON`, ``null`` for a row without).
+    hold_s, brake : list of float, optional
+        Each row's validity horizon [s] and the braking counted on after it
+        [m/s^2] (`BatchedCommands`), NaN in both for a row without one. Without
+        them (or with NaN in every row) the batch is written as before the
+        addition (no field, ``LSC1``), which older decoders read.
 
     Raises
     ------
     ProtocolError
-        If a number is not finite (reason ``not_finite``).
+        If a number is not finite (reason ``not_finite``), or a horizon is
+        negative or comes without its braking (``bad_value``).
     """
+    hb = None
+    if hold_s is not None:
+        if brake is None:
+            raise ProtocolError("cmds: hold_s and brake come together", "bad_value", "brake")
+        hb = np.asarray(hold_s, dtype="<f8").reshape(-1), np.asarray(brake, dtype="<f8").reshape(-1)
+        _same_length("cmds", "hold_s", len(hb[0]), len(ids))
+        _same_length("cmds", "brake", len(hb[1]), len(ids))
+        _check_horizon("cmds", *hb)
+        if np.isnan(hb[0]).all():
+            hb = None
     if binary:
         raw = "\n".join(ids).encode()
         c = np.asarray(cmds, dtype="<f8").reshape(-1, 4)
@@ -292,9 +361,17 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         if not (np.isfinite(c).all() and np.isfinite(pt).all() and math.isfinite(t)):
             raise not_finite("cmds")
         codes = np.fromiter((_STATE_CODE[s] for s in states), np.uint8, len(states))
-        return (_BIN_CMDS_MAGIC + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes()
-                + pt.tobytes() + codes.tobytes())
-    out = ENCODER.encode(BatchedCommandsJSON(t, seq, list(ids), cmds, pose_t, states))
-    if _NULL.search(out) is not None or not math.isfinite(t):
+        head = _BIN_CMDS_MAGIC if hb is None else _BIN_CMDS_HORIZON_MAGIC
+        out = (head + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes() + pt.tobytes()
+               + codes.tobytes())
+        return out if hb is None else out + hb[0].tobytes() + hb[1].tobytes()
+    if hb is None:
+        out = ENCODER.encode(BatchedCommandsJSON(t, seq, list(ids), cmds, pose_t, states))
+        end = len(out)
+    else:  # null is a row without a horizon there (checked above), so the scan for non-finite stops before
+        h, b = ([None if v != v else v for v in col.tolist()] for col in hb)
+        out = ENCODER.encode(BatchedCommandsJSON(t, seq, list(ids), cmds, pose_t, states, h, b))
+        end = out.rfind(b',"hold_s":')
+    if _NULL.search(out, 0, end) is not None or not math.isfinite(t):
         raise not_finite("cmds")
     return out
