@@ -377,17 +377,18 @@ class TickMixin:
         n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
+            # rows [vx, vy, v, w, hold_s, brake]: each command's validity horizon as on per-robot commands,
+            # NaN where the safety layer did not bound it (zero commands, a plugin's map: 4 columns)
             rows = [out[rid][0] for rid in rids]
-            # each row's validity horizon (hold_s, brake: c[4:6], as on per-robot commands), NaN where the
-            # safety layer did not bound it (zero commands, a plugin's map); none at all: the old format
-            nan2 = (np.nan, np.nan)
-            horizon = ([c[4:6] if len(c) > 4 else nan2 for c in rows]
-                       if any(len(c) > 4 for c in rows) else None)
+            try:
+                m = np.array(rows, dtype=np.float64)  # (N, 6), or (N, 4) without any horizon
+            except ValueError:  # rows of both widths
+                m = np.array([c if len(c) > 4 else [*c, np.nan, np.nan] for c in rows], dtype=np.float64)
+            horizon = m.shape[1] > 4
             payload = wire.encode_batched_commands(
-                t_wall, seq, rids, [c[:4] for c in rows], [robots[rid].pose_t for rid in rids],
+                t_wall, seq, rids, m[:, :4], [robots[rid].pose_t for rid in rids],
                 [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary",
-                hold_s=None if horizon is None else [h[0] for h in horizon],
-                brake=None if horizon is None else [h[1] for h in horizon])
+                hold_s=m[:, 4] if horizon else None, brake=m[:, 5] if horizon else None)
             # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
             self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)
             for rid in rids:

@@ -291,6 +291,8 @@ def _cmds_from_json(m: BatchedCommandsJSON) -> BatchedCommands:
 
 def _check_horizon(kind: str, hold: np.ndarray, brake: np.ndarray) -> None:
     """Refuse a horizon that is not ``NaN`` (none) in both columns or finite and >= 0 in both."""
+    if len(hold) and hold.min() >= 0.0 and brake.min() >= 0.0 and hold.max() < math.inf > brake.max():
+        return  # every row has one (the common batch; a NaN makes min and max NaN, which compares False)
     none = np.isnan(hold)
     if not np.array_equal(none, np.isnan(brake)):
         raise ProtocolError(f"{kind}: hold_s and brake: a row has one without the other", "bad_value",
@@ -306,10 +308,11 @@ _poses_json = strict_decoder(BatchedPosesJSON, "poses", MAX_BATCH_BYTES, _poses_
 _cmds_json = strict_decoder(BatchedCommandsJSON, "cmds", MAX_BATCH_BYTES, _cmds_from_json).__func__
 
 
-def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...], cmds: list[list[float]],
-                            pose_t: list[float], states: list[str], *, binary: bool = False,
-                            hold_s: list[float] | None = None, brake: list[float] | None = None) -> bytes:
-    """The bytes of a `BatchedCommands` from plain lists (the node's hot path).
+def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...],
+                            cmds: list[list[float]] | np.ndarray, pose_t: list[float], states: list[str], *,
+                            binary: bool = False, hold_s: list[float] | np.ndarray | None = None,
+                            brake: list[float] | np.ndarray | None = None) -> bytes:
+    """The bytes of a `BatchedCommands` from plain lists or arrays (the node's hot path).
 
     Parameters
     ----------
@@ -319,7 +322,7 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         Per-fleet sequence number.
     ids : sequence of str
         Robot ids.
-    cmds : list of [vx, vy, v, w]
+    cmds : list of [vx, vy, v, w], or ndarray of shape (N, 4)
         One row per id (m/s, m/s, m/s, rad/s).
     pose_t : list of float
         ``t`` of the pose each row answers.
@@ -352,7 +355,7 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         _same_length("cmds", "hold_s", len(hb[0]), len(ids))
         _same_length("cmds", "brake", len(hb[1]), len(ids))
         _check_horizon("cmds", *hb)
-        if np.isnan(hb[0]).all():
+        if len(hb[0]) == 0 or np.isnan(hb[0][0]) and np.isnan(hb[0]).all():
             hb = None
     if binary:
         raw = "\n".join(ids).encode()
@@ -365,6 +368,8 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         out = (head + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes() + pt.tobytes()
                + codes.tobytes())
         return out if hb is None else out + hb[0].tobytes() + hb[1].tobytes()
+    if isinstance(cmds, np.ndarray):
+        cmds = cmds.tolist()
     if hb is None:
         out = ENCODER.encode(BatchedCommandsJSON(t, seq, list(ids), cmds, pose_t, states))
         end = len(out)
