@@ -64,6 +64,7 @@ from bench.zenoh_loop import (
     answer_stats,
     apply_reply,
     cpu_in,
+    held_velocity,
     next_publication,
     send_goals,
     wait_for_workers,
@@ -130,6 +131,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
     index = {rid: j for j, rid in enumerate(ids)}
     pos = _layout(n)[0][mine].copy()
     vel = np.zeros((m, 2))
+    horizon = np.full((m, 3), np.nan)  # each robot's command's validity horizon (apply_reply)
     period = 1.0 / rate
     inbox: list[tuple[float, int, bytes]] = []  # (arrival, local robot index or -1 for a batch, payload)
     encode, clock = _pose_encoder(), time.time
@@ -175,8 +177,8 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
             if mono >= w0:
                 raw.extend(got)
             t_cmd = None
-            for _, j, b in got:
-                t_cmd = apply_reply(b, j, index, vel, heard)
+            for at, j, b in got:
+                t_cmd = apply_reply(b, j, index, vel, heard, horizon, at)
             if locked and t_cmd is not None:
                 tick_phase = t_cmd % period
             if served_at is None and (heard.all() or mono > give_up):
@@ -188,20 +190,21 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
             loops += 1
             if time.monotonic() >= w1 or (w0 == math.inf and loops % SERVE_EVERY):
                 continue
-            pos += vel * period * (SERVE_EVERY if w0 == math.inf else 1)
+            drive = held_velocity(vel, horizon, time.time())  # the commands, braked past their horizon
+            pos += drive * period * (SERVE_EVERY if w0 == math.inf else 1)
             t0 = time.time()
             if opub is not None:
-                opub.publish(t0, np.column_stack([pos, np.zeros(m), vel]), members.workers,
+                opub.publish(t0, np.column_stack([pos, np.zeros(m), drive]), members.workers,
                              now=time.monotonic(), reply="batched", binary=binary)
             elif batched:
-                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(m), vel]),
+                bpub.put(wire.BatchedPoses(t0, tuple(ids), np.column_stack([pos, np.zeros(m), drive]),
                                            "batched").encode(binary=binary))
             else:
                 # the cheapest per-robot path measured (bench.publish_paths): declared publishers, plain
                 # floats, one msgspec encode per robot; each pose stamped as it goes out, so its latency is
                 # not charged the robots published before it in this round
                 stamps = []
-                rows = np.column_stack([pos, vel]).tolist()
+                rows = np.column_stack([pos, drive]).tolist()
                 for p, (x, y, vx, vy) in zip(pubs, rows, strict=True):
                     stamps.append(t := clock())
                     p.put(encode(t, x, y, vx, vy))
