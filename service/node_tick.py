@@ -10,6 +10,7 @@ change and every ``status_period_s``).
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import time
@@ -380,10 +381,11 @@ class TickMixin:
             # rows [vx, vy, v, w, hold_s, brake]: each command's validity horizon as on per-robot commands,
             # NaN where the safety layer did not bound it (zero commands, a plugin's map: 4 columns)
             rows = [out[rid][0] for rid in rids]
-            try:
-                m = np.array(rows, dtype=np.float64)  # (N, 6), or (N, 4) without any horizon
-            except ValueError:  # rows of both widths
-                m = np.array([c if len(c) > 4 else [*c, np.nan, np.nan] for c in rows], dtype=np.float64)
+            widths = set(map(len, rows))
+            if len(widths) > 1:  # rows of both widths
+                rows = [c if len(c) > 4 else [*c, np.nan, np.nan] for c in rows]
+            w = max(widths)  # (N, 6), or (N, 4) without any horizon; fromiter: ~1.3x np.array
+            m = np.fromiter(itertools.chain.from_iterable(rows), np.float64, len(rows) * w).reshape(-1, w)
             horizon = m.shape[1] > 4
             payload = wire.encode_batched_commands(
                 t_wall, seq, rids, m[:, :4], [robots[rid].pose_t for rid in rids],

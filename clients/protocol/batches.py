@@ -363,10 +363,10 @@ def encode_batched_commands(t: float, seq: int, ids: list[str] | tuple[str, ...]
         pt = np.asarray(pose_t, dtype="<f8").reshape(-1)
         if not (np.isfinite(c).all() and np.isfinite(pt).all() and math.isfinite(t)):
             raise not_finite("cmds")
-        codes = np.fromiter((_STATE_CODE[s] for s in states), np.uint8, len(states))
+        codes = bytes(map(_STATE_CODE.__getitem__, states))  # ~1.5x np.fromiter of a generator
         head = _BIN_CMDS_MAGIC if hb is None else _BIN_CMDS_HORIZON_MAGIC
         out = (head + struct.pack("<dqII", t, seq, len(ids), len(raw)) + raw + c.tobytes() + pt.tobytes()
-               + codes.tobytes())
+               + codes)
         return out if hb is None else out + hb[0].tobytes() + hb[1].tobytes()
     if isinstance(cmds, np.ndarray):
         cmds = cmds.tolist()
