@@ -19,7 +19,7 @@ from msgspec import Meta, Struct
 
 from clients.protocol._codec import ENCODER, not_finite, strict_decoder, too_large
 from clients.protocol.errors import ProtocolError
-from clients.protocol.keys import _ID_RE
+from clients.protocol.keys import _ID_RE, ID_PATTERN
 from clients.protocol.limits import MAX_BATCH_BYTES, STATES, NonNegative, Reply, RobotId, Seq
 from planning.vocabulary import RobotState
 
@@ -33,6 +33,9 @@ _STATE_CODE = {s: n for n, s in enumerate(STATES)}
 # msgspec writes a non-finite float as null; no field of a batch is ever null, and ids and state names
 # never hold ',', '[' or ':', so an unquoted null after one of those is a NaN or an infinity.
 _NULL = re.compile(rb"[,\[:]null")
+#: Newline-joined robot ids (the binary forms' id block), each as `clients.protocol.keys` ``ID_PATTERN``.
+_ID_CLASS = ID_PATTERN.strip("^$")
+_IDS_RE = re.compile(rf"(?:{_ID_CLASS}\n)*{_ID_CLASS}")
 
 
 class BatchedPosesJSON(Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True, gc=False):
@@ -71,11 +74,14 @@ def _unique(kind: str, ids: list[str]) -> tuple[str, ...]:
     return tuple(ids)
 
 
-def _binary_ids(kind: str, ids: list[str]) -> tuple[str, ...]:
-    for rid in ids:
-        if _ID_RE.fullmatch(rid) is None:
-            raise ProtocolError(f"{kind}: ids: bad robot id {rid[:80]!r}: expected 1..64 characters of "
-                                "[A-Za-z0-9_-]", "bad_id", "ids")
+def _binary_ids(kind: str, ids: list[str], joined: str | None = None) -> tuple[str, ...]:
+    """``ids`` checked (each 1..64 of [A-Za-z0-9_-], unique); ``joined``: the same ids joined by newlines, as
+    on the wire, checked by one regex pass (4-5x a match per id: 1000 ids in ~0.1 ms instead of 0.46)."""
+    if joined is None or _IDS_RE.fullmatch(joined) is None:
+        for rid in ids:
+            if _ID_RE.fullmatch(rid) is None:
+                raise ProtocolError(f"{kind}: ids: bad robot id {rid[:80]!r}: expected 1..64 characters of "
+                                    "[A-Za-z0-9_-]", "bad_id", "ids")
     return _unique(kind, ids)
 
 
@@ -154,14 +160,15 @@ class BatchedPoses:
             ids_raw = b[21:21 + m]
             if len(ids_raw) != m:
                 raise ProtocolError(f"{k}: truncated ids", "bad_binary")
-            ids = ids_raw.decode().split("\n") if m else []
+            joined = ids_raw.decode()
+            ids = joined.split("\n") if m else []
             body = b[21 + m:]
         except (struct.error, UnicodeDecodeError) as exc:
             raise ProtocolError(f"{k}: malformed: {exc}", "bad_binary") from None
         if len(ids) != n or len(body) != 40 * n:
             raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes",
                                 "bad_binary")
-        ids_t = _binary_ids(k, ids)
+        ids_t = _binary_ids(k, ids, joined)
         arr = np.frombuffer(body, dtype="<f8").reshape(n, 5).astype(np.float64)
         if not (math.isfinite(t) and np.isfinite(arr).all()):
             raise ProtocolError(f"{k}: a number is not finite", "not_finite")
@@ -239,14 +246,15 @@ class BatchedCommands:
             ids_raw = b[off:off + m]
             if len(ids_raw) != m:
                 raise ProtocolError(f"{k}: truncated ids", "bad_binary")
-            ids = ids_raw.decode().split("\n") if m else []
+            joined = ids_raw.decode()
+            ids = joined.split("\n") if m else []
             body = b[off + m:]
         except (struct.error, UnicodeDecodeError) as exc:
             raise ProtocolError(f"{k}: malformed: {exc}", "bad_binary") from None
         if len(ids) != n or len(body) != width * n:
             raise ProtocolError(f"{k}: header says {n} robots, body has {len(ids)} ids and {len(body)} bytes",
                                 "bad_binary")
-        ids_t = _binary_ids(k, ids)
+        ids_t = _binary_ids(k, ids, joined)
         cmds = np.frombuffer(body, dtype="<f8", count=4 * n).reshape(n, 4).astype(np.float64)
         pose_t = np.frombuffer(body, dtype="<f8", count=n, offset=32 * n).astype(np.float64)
         codes = np.frombuffer(body, dtype=np.uint8, count=n, offset=40 * n)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import struct
 import threading
 import time
 from types import SimpleNamespace
@@ -224,3 +225,19 @@ def test_the_node_s_batched_reply_carries_the_horizon_of_each_commanded_row():
     # rows of robots still planning (zero commands) carry none
     assert all(math.isnan(h) for m in got if m.hold_s is not None
                for h, st in zip(m.hold_s.tolist(), m.states, strict=True) if st == "planning")
+
+
+@pytest.mark.parametrize("ids", [["a", "b c"], ["a", ""], ["x" * 65], ["é"], ["ok", "b\n"]])
+def test_binary_ids_checked_in_one_pass_still_name_the_bad_one(ids):
+    # the id block is checked by one regex over the joined ids (clients.protocol.batches._IDS_RE); a bad one
+    # falls back to the per-id check, which names it
+    raw = "\n".join(ids).encode()
+    n = len(raw.split(b"\n"))
+    payload = (b"LSP1" + struct.pack("<dIB", 1.0, n, 1) + struct.pack("<I", len(raw)) + raw
+               + np.zeros((n, 5)).tobytes())
+    with pytest.raises(P.ProtocolError) as e:
+        P.BatchedPoses.decode(payload)
+    assert e.value.reason == "bad_id" and "bad robot id" in str(e.value)
+    good = tuple(f"r-{k}_{'z' * 60}" for k in range(3))
+    back = P.BatchedPoses.decode(P.BatchedPoses(1.0, good, np.zeros((3, 5)), "batched").encode(binary=True))
+    assert back.ids == good
