@@ -13,11 +13,13 @@ import collections
 import logging
 import math
 import time
+from math import isfinite
 from typing import Any
 
 import numpy as np
 
 from clients import protocol as wire
+from clients.protocol._codec import ENCODER
 from planning.control.latency import predict_poses
 from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
@@ -30,7 +32,7 @@ from service.node_peers import others_rows, own_rows, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
-__all__ = ["TickMixin"]
+__all__ = ["TickMixin", "command_payload"]
 
 log = logging.getLogger("service.node")
 
@@ -38,6 +40,7 @@ _STATE_SET = frozenset(wire.STATES)
 #: Another worker's robot enters this worker's controller when it is within this of one of its robots [m],
 #: plus the distance two robots at the map's top speed close within the safety layer's robot horizon.
 PEER_MARGIN_M = 1.0
+_encode = ENCODER.encode
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
@@ -58,6 +61,30 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     if len(k) == len(ids):
         return ids, rows
     return [ids[i] for i in k.tolist()], rows[k]
+
+
+def command_payload(t: float, c: list[float], seq: int, pose_t: float, state: str, worker: str | None) -> bytes:
+    """The bytes of one `clients.protocol.Command`: exactly ``wire.encode_command(t, *c[:4], seq, pose_t,
+    state, worker, *c[4:6])`` (the test compares them), built with msgspec's encoder in one pass.
+
+    ``c`` is ``[vx, vy, v, w]`` [m/s, rad/s] or ``[vx, vy, v, w, hold_s, brake]`` [s, m/s^2] as Python
+    floats, ``t`` [s] a Python float. A ``pose_t`` that is not finite is left out, so is a horizon without a
+    ``pose_t`` or with a part not finite or negative; a velocity that is not finite goes the checked way
+    (`clients.protocol.encode_command` raises `ProtocolError` ``not_finite``). The checked way costs 3.5 us
+    a command against 1.6 here (500 commands a tick, docs/sharding.md "Where a worker's time goes").
+    """
+    vx, vy, v, w = c[0], c[1], c[2], c[3]
+    if not isfinite(t + vx + vy + v + w):
+        return wire.encode_command(t, vx, vy, v, w, seq, pose_t, state, worker, *c[4:6])
+    pt = float(pose_t)
+    hold = brake = None
+    if not isfinite(pt):
+        pt = None
+    elif len(c) > 4:
+        hold, brake = c[4], c[5]
+        if not (isfinite(hold + brake) and hold >= 0.0 and brake >= 0.0):
+            hold = brake = None
+    return _encode(wire.Command(t, vx, vy, v, w, seq, pt, state, worker, hold, brake))
 
 
 class TickMixin:
@@ -360,8 +387,10 @@ class TickMixin:
         fleets = self._fleets
         batches: dict[str, list[str]] = {}
         status_due = now - self.options.status_period_s
-        encode = wire.encode_command
+        encode = command_payload
         worker = self.node_id
+        t_wall = float(t_wall)
+        due = []  # statuses go after every command is out: they are not what a robot waits for
         for rid, (c, st) in out.items():
             r = robots[rid]
             if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
@@ -369,11 +398,13 @@ class TickMixin:
                 continue
             r.seq += 1
             try:  # c[4:6]: the command's validity horizon (hold_s, brake), when the safety layer bounded it
-                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st, worker, *c[4:6]))
+                r.publisher.put(encode(t_wall, c, r.seq, r.pose_t, st, worker))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:
-                self._publish_status(r, now)
+                due.append(r)
+        for r in due:
+            self._publish_status(r, now)
         n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1

@@ -1,0 +1,55 @@
+"""The tick's command bytes (`service.node_tick.command_payload`): exactly what `clients.protocol.
+encode_command` gives, horizon and non-finite rules included (docs/sharding.md, "Where a worker's time goes")."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from clients import protocol as wire
+from clients.protocol.errors import ProtocolError
+from planning.vocabulary import RobotState
+from service.node_tick import command_payload
+
+SPECIAL = [0.0, -0.0, 1e-300, -2.5e-7, 1e17, math.nan, math.inf, -math.inf, -0.3]
+
+
+def _checked(t, c, seq, pose_t, state, worker):
+    return wire.encode_command(t, c[0], c[1], c[2], c[3], seq, pose_t, state, worker, *c[4:6])
+
+
+def test_command_bytes_equal_the_checked_encoder_on_random_and_special_values():
+    rng = np.random.default_rng(3)
+    states = [*RobotState, "navigating", None]
+    seen_horizon = seen_dropped = 0
+    for k in range(4000):
+        c = rng.normal(0, 0.5, 6).tolist()
+        if k % 3:  # special values in the horizon and pose_t, finite velocities
+            c[4] = SPECIAL[rng.integers(len(SPECIAL))]
+            c[5] = SPECIAL[rng.integers(len(SPECIAL))]
+        if k % 4 == 0:
+            c = c[:4]  # no horizon: a zero command or a plugin controller's
+        pose_t = SPECIAL[rng.integers(len(SPECIAL))] if k % 5 == 0 else 1.7e9 + rng.uniform(0, 1e3)
+        t = 1.7e9 + rng.uniform(0, 1e3)
+        st = states[k % len(states)]
+        worker = None if k % 7 == 0 else f"w{k % 3}"
+        got = command_payload(t, c, k, pose_t, st, worker)
+        assert got == _checked(t, c, k, pose_t, st, worker)
+        cmd = wire.Command.decode(got)
+        seen_horizon += cmd.hold_s is not None
+        seen_dropped += len(c) > 4 and cmd.hold_s is None
+    assert seen_horizon > 500 and seen_dropped > 500  # both branches of the horizon rule ran
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_velocity_that_is_not_finite_raises_as_the_checked_encoder_does(bad):
+    for i in range(4):
+        c = [0.1, 0.2, 0.0, 0.0, 0.3, 1.0]
+        c[i] = bad
+        with pytest.raises(ProtocolError) as e:
+            command_payload(1.7e9, c, 1, 1.7e9, RobotState.NAVIGATING, "w0")
+        with pytest.raises(ProtocolError) as e2:
+            _checked(1.7e9, c, 1, 1.7e9, RobotState.NAVIGATING, "w0")
+        assert e.value.reason == e2.value.reason == "not_finite"
