@@ -22,6 +22,8 @@ robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
 A second table says where the time went: per worker the tick thread's own CPU per tick (p50 / p99 [ms]),
+how long after its start a tick put its first per-robot command and how long the puts took (``to_cmds``,
+``cmds``, p50 / p99 [ms], wall clock: a pose's latency is the fleet's lead before the tick plus these),
 the share of missed ticks that CPU explains (a tick that used 0.8 of the period or more), each thread's CPU
 [s/s] (tick, intake, traffic coordination, Zenoh's threads, other), the collector's longest pause and full
 collections, and the machine's busy CPU [cores] with the part of it that is not the benchmark's.
@@ -167,9 +169,19 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
         s = node.stats
         out.put(("controller", {"tick_log": list(s.tick_log),
                                 "tick_cpu": list(getattr(node, "tick_cpu_log", ())),
+                                "send": list(getattr(node, "send_log", ())),
                                 "dropped": s.dropped_total(), "errors": s.tick_errors, "commands": s.commands,
                                 "node_id": node_id, "cpu": cpu.stop(), "threads": threads.stop(),
                                 "gc": pauses, "leads": node.traffic.leads()}))
+
+
+def _spread(name: str, parts: list[np.ndarray]) -> dict[str, float | None]:
+    """``{name}_p50_ms`` and ``{name}_p99_ms`` of the durations [s] in ``parts`` (None without any)."""
+    x = np.concatenate(parts) if parts else np.zeros(0)
+    if not len(x):
+        return {f"{name}_p50_ms": None, f"{name}_p99_ms": None}
+    return {f"{name}_p50_ms": float(np.percentile(x, 50) * 1000.0),
+            f"{name}_p99_ms": float(np.percentile(x, 99) * 1000.0)}
 
 
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
@@ -230,6 +242,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     per_worker = []
     durs = []
     tick_cpu = []
+    to_cmds, cmds_dur = [], []  # per tick: its start -> its first per-robot command put, first -> last put
     bound = 0.0  # missed ticks whose tick thread's own CPU filled the period: the code's, not the machine's
     threads = []
     gc_max = []
@@ -252,6 +265,10 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
             own = cpu_t[inside, 1]
             bound += float(((own >= 0.8 * period) * sel[:, 4]).sum()
                            + ((prev >= 0.8 * period) * sel[:, 3]).sum())
+        send = np.asarray(c.get("send", ()), dtype=float).reshape(-1, 3)
+        send = send[(send[:, 0] >= w0) & (send[:, 0] < w1)]
+        to_cmds.append(send[:, 1] - send[:, 0])
+        cmds_dur.append(send[:, 2] - send[:, 1])
         cw = cpu_in(c["cpu"], w0, w1)
         cpu_workers += cw
         per_worker.append(round(cw / span, 3))
@@ -299,6 +316,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "tick_cpu_p50_ms": float(np.percentile(np.concatenate(tick_cpu), 50) * 1000.0) if tick_cpu else None,
         "tick_cpu_p99_ms": float(np.percentile(np.concatenate(tick_cpu), 99) * 1000.0) if tick_cpu else None,
         "missed_cpu_bound": float(bound / missed) if missed and tick_cpu else (0.0 if tick_cpu else None),
+        # a pose's latency: the fleet's lead before the tick, then these (wall clock, all workers' ticks)
+        **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur),
         "threads_cpu_per_s": threads,
         "gc_max_ms": gc_max,
         "gc_ms_per_s": gc_total,
@@ -463,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, v in th.items():
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
     where = ["workers", "robots", "keys", "missed", "missed_cpu_bound", "tick_cpu_p50_ms", "tick_cpu_p99_ms",
+             "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "

@@ -63,7 +63,8 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     return [ids[i] for i in k.tolist()], rows[k]
 
 
-def command_payload(t: float, c: list[float], seq: int, pose_t: float, state: str, worker: str | None) -> bytes:
+def command_payload(t: float, c: list[float], seq: int, pose_t: float, state: str | None,
+                    worker: str | None) -> bytes:
     """The bytes of one `clients.protocol.Command`: exactly ``wire.encode_command(t, *c[:4], seq, pose_t,
     state, worker, *c[4:6])`` (the test compares them), built with msgspec's encoder in one pass.
 
@@ -102,6 +103,9 @@ class TickMixin:
         # the tick thread's own CPU [s] per tick beside `stats.tick_log` (start, CPU): a tick long on the
         # wall clock but short in CPU waited for a core or the interpreter (bench/scale.py, docs/sharding.md)
         cpu_log = self.tick_cpu_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        # and when its per-robot commands went out: (start, first put, last put) [s, monotonic], where a
+        # pose's latency goes (bench/scale.py "where the time went", docs/sharding.md)
+        self.send_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
         cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
@@ -391,6 +395,7 @@ class TickMixin:
         worker = self.node_id
         t_wall = float(t_wall)
         due = []  # statuses go after every command is out: they are not what a robot waits for
+        t_first = time.monotonic()
         for rid, (c, st) in out.items():
             r = robots[rid]
             if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
@@ -403,6 +408,9 @@ class TickMixin:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:
                 due.append(r)
+        send_log = getattr(self, "send_log", None)
+        if send_log is not None:
+            send_log.append((now, t_first, time.monotonic()))
         for r in due:
             self._publish_status(r, now)
         n_out = len(out)

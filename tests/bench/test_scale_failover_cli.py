@@ -38,6 +38,8 @@ def test_bench_scale_tiny_two_workers(tmp_path):
     # much as the benchmark's own processes (whose sum is part of it)
     assert [th["tick"] > 0 for th in row["threads_cpu_per_s"]] == [True, True], row["threads_cpu_per_s"]
     assert row["tick_cpu_p50_ms"] > 0 and 0.0 <= row["missed_cpu_bound"] <= 1.0
+    # and when each tick's commands went out: after its start, the puts taking no negative time
+    assert 0.0 <= row["to_cmds_p50_ms"] <= row["to_cmds_p99_ms"] and row["cmds_p50_ms"] >= 0.0, row
     assert row["box_cpu_per_s"] > 0 and len(row["gc_max_ms"]) == 2 and row["leader"] in (0, 1)
     assert "where the time went" in r.stdout
 

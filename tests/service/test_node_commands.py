@@ -1,5 +1,6 @@
 """The tick's command bytes (`service.node_tick.command_payload`): exactly what `clients.protocol.
-encode_command` gives, horizon and non-finite rules included (docs/sharding.md, "Where a worker's time goes")."""
+encode_command` gives, horizon and non-finite rules included (docs/sharding.md, "Where a worker's time
+goes")."""
 
 from __future__ import annotations
 
