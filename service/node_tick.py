@@ -13,6 +13,7 @@ import collections
 import logging
 import math
 import time
+from itertools import repeat
 from math import isfinite
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from clients import protocol as wire
 from clients.protocol._codec import ENCODER
+from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
 from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
@@ -52,7 +54,7 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     """
     if not ids or not poses:
         return [], rows[:0]
-    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64).reshape(-1, 2)
+    own = rows_array(poses.values(), 5)[:, :2]  # the rows are [x, y, yaw, vx, vy]
     ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
                   np.full(len(own), -1, dtype=np.int64), None)
     if len(ii) == 0:
@@ -279,7 +281,7 @@ class TickMixin:
         without the built-in controller's safety layer (a plugin's commands were bounded by no such rule)."""
         if not (self._params.safety and mc.takes_age):
             return []
-        age = np.fromiter((ages.get(r, 0.0) for r in ids), np.float64, len(ids))
+        age = np.fromiter(map(ages.get, ids, repeat(0.0)), np.float64, len(ids))
         hold, brake = command_horizon(dt, self._params.max_accel, age)
         if self.options.predict_poses:
             brake = np.full_like(age, float(command_horizon(dt, self._params.max_accel)[1]))

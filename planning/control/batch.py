@@ -6,13 +6,17 @@ World frame, metres, m/s, radians, seconds; N robots, M tracks, paths padded to 
 
 from __future__ import annotations
 
+import functools
+import struct
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
 from planning.control.state import ControllerState, slot
 
-__all__ = ["RobotBatch", "StepResult", "Tracks"]
+__all__ = ["RobotBatch", "StepResult", "Tracks", "rows_array"]
 
 
 @dataclass
@@ -138,3 +142,29 @@ class StepResult:
     threat: np.ndarray
     want_replan: np.ndarray
     safety_changed: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _packer(count: int) -> struct.Struct:
+    return struct.Struct(f"={count}d")
+
+
+def rows_array(rows: Iterable[Sequence[float]], width: int) -> np.ndarray:
+    """Rows of ``width`` numbers each (lists, tuples or 1-d arrays of one pose, one robot: any unit) as one
+    float64 array (N, width): exactly ``np.asarray(list(rows), float).reshape(N, width)``.
+
+    The Zenoh node's and the controller's per-tick conversion of N robots' rows: numpy converts a list of
+    lists element by element (about 0.5 us a row of 5 at 500 robots); packing the flattened numbers into the
+    array's buffer in one C call takes a third of that. Anything else (rows that are arrays, a row of another
+    length, a number that is not a float) goes numpy's way, and raises as numpy does.
+    """
+    rows = rows if isinstance(rows, list) else list(rows)
+    n = len(rows)
+    if n and type(rows[0]) in (list, tuple) and set(map(len, rows)) == {width}:  # arrays: numpy's way
+        out = np.empty((n, width), np.float64)
+        try:
+            _packer(n * width).pack_into(out, 0, *chain.from_iterable(rows))
+            return out
+        except (struct.error, TypeError):
+            pass
+    return np.asarray(rows, float).reshape(n, width)

@@ -10,11 +10,12 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from itertools import repeat
 
 import numpy as np
 
 from planning.anchors import first_anchor
-from planning.control.batch import Tracks
+from planning.control.batch import Tracks, rows_array
 from planning.control.field import static_field
 from planning.control.modes import mode_code
 from planning.control.params import ControllerParams
@@ -226,9 +227,9 @@ class Controller:
         ids = list(poses)
         idx = s.index(ids)
         n = len(ids)
-        P = np.asarray(list(poses.values()), float).reshape(n, 5) if n else np.zeros((0, 5))
+        P = rows_array(poses.values(), 5) if n else np.zeros((0, 5))  # = np.asarray(..., float)
         state = s.gather(idx, P[:, :2], t)
-        age = np.fromiter((pose_age.get(i, 0.0) for i in ids), float, n) if pose_age else None
+        age = np.fromiter(map(pose_age.get, ids, repeat(0.0)), float, n) if pose_age else None
         batch = s.batch(idx, P, self._default_mode, age)
         res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field, cull=self.cull)
         s.scatter(idx, res.state)
