@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
 
 __all__ = ["aged", "others_rows", "own_rows", "waiting_rows"]
@@ -62,7 +63,7 @@ def own_rows(robots: Mapping[str, Any], fresh_after: float, now: float) -> tuple
         ids.append(rid)
         rows.append((p[0], p[1], p[3], p[4], r.radius))
         rx.append(r.pose_rx)
-    arr = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+    arr = rows_array(rows, 5) if rows else np.zeros((0, 5))
     return ids, aged(arr, now - np.asarray(rx, dtype=np.float64))
 
 
