@@ -149,15 +149,24 @@ def test_the_image_commands_run_directly_and_metrics_aggregate_over_workers(tmp_
             wm = httpx.get(f"http://127.0.0.1:{metrics_port}/metrics", timeout=5).text
             assert _metric(wm, "lodestar_controller_ticks_total")[0] > 0
             assert _metric(wm, "process_cpu_seconds_total") and _metric(wm, "process_resident_memory_bytes")
-        # one scrape sees every uvicorn worker's requests and the supervising process's controller node
-        n = 24
-        for _ in range(n):
-            with httpx.Client(base_url=base, timeout=5) as c:   # a new connection each: both workers answer
+        # one scrape sees every uvicorn worker's requests and the supervising process's controller node.
+        # Which worker accepts a new connection is the kernel's choice: on a loaded machine one worker can
+        # take the first few dozen (CI: 24 of 24): requests go on, a new connection each, until both served.
+        n = 0
+
+        def pids() -> set[str]:
+            text = httpx.get(base + "/metrics", timeout=5).text
+            return set(re.findall(r'process_resident_memory_bytes\{pid="(\d+)"\}', text))
+
+        deadline = time.monotonic() + 60
+        while n < 24 or (len(pids()) < 3 and time.monotonic() < deadline):
+            with httpx.Client(base_url=base, timeout=5) as c:
                 assert c.get("/maps").status_code == 200
+            n += 1
         for _ in range(4):
             text = httpx.get(base + "/metrics", timeout=5).text
             assert sum(_metric(text, "lodestar_http_requests_total", endpoint="/maps", method="GET")) == n
             assert _metric(text, "lodestar_controller_ticks_total")[0] > 0
-            pids = {m for m in re.findall(r'process_resident_memory_bytes\{pid="(\d+)"\}', text)}
-            assert len(pids) >= 3, text   # the supervisor (node) and two workers
+            seen = set(re.findall(r'process_resident_memory_bytes\{pid="(\d+)"\}', text))
+            assert len(seen) >= 3, (n, text)   # the supervisor (node) and two workers
             time.sleep(0.1)
