@@ -65,23 +65,24 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     return [ids[i] for i in k.tolist()], rows[k]
 
 
-def command_payload(t: float, c: list[float], seq: int, pose_t: float, state: str | None,
+def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
                     worker: str | None) -> bytes:
     """The bytes of one `clients.protocol.Command`: exactly ``wire.encode_command(t, *c[:4], seq, pose_t,
     state, worker, *c[4:6])`` (the test compares them), built with msgspec's encoder in one pass.
 
     ``c`` is ``[vx, vy, v, w]`` [m/s, rad/s] or ``[vx, vy, v, w, hold_s, brake]`` [s, m/s^2] as Python
-    floats, ``t`` [s] a Python float. A ``pose_t`` that is not finite is left out, so is a horizon without a
-    ``pose_t`` or with a part not finite or negative; a velocity that is not finite goes the checked way
-    (`clients.protocol.encode_command` raises `ProtocolError` ``not_finite``). The checked way costs 3.5 us
-    a command against 1.6 here (500 commands a tick, docs/sharding.md "Where a worker's time goes").
+    floats, ``t`` [s] a Python float. A ``pose_t`` that is None or not finite is left out, so is a horizon
+    without a ``pose_t`` or with a part not finite or negative; a velocity that is not finite goes the
+    checked way (`clients.protocol.encode_command` raises `ProtocolError` ``not_finite``). The checked way
+    costs 3.5 us a command against 1.6 here (500 commands a tick, docs/sharding.md "Where a worker's time
+    goes").
     """
     vx, vy, v, w = c[0], c[1], c[2], c[3]
     if not isfinite(t + vx + vy + v + w):
         return wire.encode_command(t, vx, vy, v, w, seq, pose_t, state, worker, *c[4:6])
-    pt = float(pose_t)
+    pt = None if pose_t is None else float(pose_t)
     hold = brake = None
-    if not isfinite(pt):
+    if pt is None or not isfinite(pt):
         pt = None
     elif len(c) > 4:
         hold, brake = c[4], c[5]

@@ -33,6 +33,8 @@ def test_command_bytes_equal_the_checked_encoder_on_random_and_special_values():
         if k % 4 == 0:
             c = c[:4]  # no horizon: a zero command or a plugin controller's
         pose_t = SPECIAL[rng.integers(len(SPECIAL))] if k % 5 == 0 else 1.7e9 + rng.uniform(0, 1e3)
+        if k % 11 == 0:
+            pose_t = None  # no pose answered
         t = 1.7e9 + rng.uniform(0, 1e3)
         st = states[k % len(states)]
         worker = None if k % 7 == 0 else f"w{k % 3}"
