@@ -154,9 +154,10 @@ def rows_array(rows: Iterable[Sequence[float]], width: int) -> np.ndarray:
     float64 array (N, width): exactly ``np.asarray(list(rows), float).reshape(N, width)``.
 
     The Zenoh node's and the controller's per-tick conversion of N robots' rows: numpy converts a list of
-    lists element by element (about 0.5 us a row of 5 at 500 robots); packing the flattened numbers into the
-    array's buffer in one C call takes a third of that. Anything else (rows that are arrays, a row of another
-    length, a number that is not a float) goes numpy's way, and raises as numpy does.
+    lists element by element (191 us for 506 rows of 5); packing the flattened numbers into the array's
+    buffer in one C call takes about half of that (97 us; docs/sharding.md "Where a worker's time goes").
+    Anything else (rows that are arrays, a row of another length, a number that is not a float) goes
+    numpy's way, and raises as numpy does.
     """
     rows = rows if isinstance(rows, list) else list(rows)
     n = len(rows)
