@@ -25,6 +25,11 @@ det(d, p - v) <= 0.
   into another").
 
 World frame; metres, m/s, seconds.
+
+These kernels are compiled into `planning.safety._solve`, and numba's on-disk cache (``cache=True``)
+keys ``_solve`` on safety.py's own source stamp only. After editing this file, touch
+``planning/safety.py`` (or delete its ``__pycache__/safety.*.nb[ic]``), or a cached ``_solve`` keeps
+running the old lines.
 """
 
 from __future__ import annotations
