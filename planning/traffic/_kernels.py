@@ -68,6 +68,7 @@ class Packed:
         self._key: tuple = ()
         self._keep: tuple = ()     # the arrays the key's ids belong to (alive while cached: ids unique)
         self._out: tuple = ()
+        self._given: object = None  # the caller's key of the last `keyed` call
 
     def __call__(self, *columns: list[np.ndarray]) -> tuple:
         """For each list of arrays (all lists of one length, arrays of one list packed together): the
@@ -75,10 +76,20 @@ class Packed:
         keep = tuple(a for col in columns for a in col)
         key = tuple(map(id, keep))
         if key != self._key:
+            self._given = None
             flat, off = pack(columns[0])
             rest = [np.ascontiguousarray(np.concatenate(col), dtype=np.float64) if col else np.zeros(0)
                     for col in columns[1:]]
             self._key, self._keep, self._out = key, keep, (flat, *rest, off)
+        return self._out
+
+    def keyed(self, key: tuple, columns) -> tuple:
+        """As a call on ``columns()`` (a function returning the lists of arrays), packed again only when
+        ``key`` differs from the last call's: the caller's word that equal keys mean the same arrays (no
+        per-array check; `planning.traffic.coordinator.Coordinator` keys on its robots and ``epoch``)."""
+        if key != self._given:
+            self._given = key
+            return self(*columns())      # packed again only if some array is another one
         return self._out
 
 
@@ -125,14 +136,26 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
     the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
     was measured for (N,) bool)."""
     robots = co._robots
-    ids = [rid for rid in robots if rid in positions]
+    # the robots, their records and goals stay while the robots and the positions' rows do (goals change
+    # only with a new goal: `Coordinator.version`)
+    src = positions.ids if isinstance(positions, PositionTable) else None
+    cache = co._progress
+    if src is not None and cache and cache[0] == (co.version, src):
+        ids, rbs, G = cache[1:]
+    else:
+        ids = [rid for rid in robots if rid in positions]
+        rbs = [robots[r] for r in ids]
+        G = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
+        co._progress = ((co.version, list(src)), ids, rbs, G) if src is not None else ()
     if not ids:
         return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
     P = np.array(co.points(positions, ids), dtype=np.float64)
-    rbs = [robots[r] for r in ids]
-    G = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
-    L = route_left_many([rb.route for rb in rbs], P, co._jam_packed).tolist()
+    # the routes are the same arrays while the robots and `Coordinator.epoch` are
+    flat, off = co._jam_packed.keyed((co.version, co.epoch, tuple(ids)), lambda: ([
+        r if r.dtype == np.float64 and r.ndim == 2 else np.asarray(r, np.float64).reshape(-1, 2)
+        for r in (rb.route for rb in rbs)],))
+    L = _route_left_many(flat, off, P).tolist()
     nan = np.full(2, np.nan)
     T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
                    np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
@@ -154,6 +177,10 @@ class MouthCandidates:
         self._names: list[str] = []
         self._rank_of = -1
         self._rank: dict[str, int] = {}
+        self._zone_of: tuple = ()            # (reach, passage map) of ``_zone``, and the grid's geometry
+        self._zone = np.zeros((0, 0), np.int64)
+        self._geo = (0.0, 0.0, 1.0)
+        self._centres = np.zeros((0, 2))
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -185,6 +212,52 @@ class MouthCandidates:
                 self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(robots)}
             ids = sorted(got, key=self._rank.__getitem__)
         return ids, pts[[got[r] for r in ids]]
+
+    def near_lanes(self, co, positions: dict, reach: float, goal_m: float, exclude: dict,
+                   mouths: list[int]) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
+        """The candidates (as a call) that are closer than ``reach`` [m] to the centre of some lane's mouth
+        (ids ``mouths``, `PassageMap.mouth_centre`), their positions (M, 2) [m], and `lane_hits` over them:
+        the same lanes, in order, and the same robots per lane, in the coordinator's order, found in one
+        compiled pass (the candidates no lane is near are left out: nothing is done with them)."""
+        src, row, pts = co._points
+        if src is not positions or not len(pts) or len(co._lab_arr) != len(pts):
+            ids, P = self._slow(co, positions, reach, goal_m, exclude)
+            return ids, P, (lane_hits([co.pm.mouth_centre(m) for m in mouths], P, reach) if ids else [])
+        robots = co._robots
+        if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
+            self._key, self._keep = co.version, row
+            self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
+        if not self._zone_of or self._zone_of[0] != reach or self._zone_of[1] is not co.pm:
+            g = co.grid
+            self._zone_of, self._zone = (reach, co.pm), co.pm.mouth_zone(reach)
+            self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
+            self._centres = np.zeros((max(co.pm.mouth_passage, default=0) + 1, 2))   # mouth id -> centre
+            for m in co.pm.mouth_passage:
+                self._centres[m] = co.pm.mouth_centre(m)
+        C = self._centres[mouths]
+        ox, oy, res = self._geo
+        rows_a, hit = _mouth_lanes(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
+                                   self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
+                                   float(reach))
+        if not len(rows_a):
+            return [], np.zeros((0, 2)), []
+        rows = rows_a.tolist()
+        at = {k: q for q, k in enumerate(rows)}       # row -> its row of ``hit``
+        if self._names_of is not row:
+            self._names_of, self._names = row, list(row)
+        names = self._names
+        got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
+        if not got:
+            return [], np.zeros((0, 2)), []
+        if len(got) == 1:
+            ids = list(got)
+        else:                              # in the coordinator's order of robots
+            if self._rank_of != co.version:
+                self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(robots)}
+            ids = sorted(got, key=self._rank.__getitem__)
+        sel = [got[r] for r in ids]
+        H = hit[[at[k] for k in sel]].T.tolist()
+        return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
 
     @staticmethod
     def _slow(co, positions: dict, reach: float, goal_m: float,
@@ -237,6 +310,28 @@ def _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m):  # pragma: no cover
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  # pragma: no cover
+    """The rows k (M,) of the points that pass `_mouth_mask` and are closer than ``reach`` [m] to some
+    centre (L, 2) [m], ascending, and (M, L) bool: closer to centre l (the distance `lane_hits` compares)."""
+    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m)
+    n, nl = pts.shape[0], centres.shape[0]
+    hit = np.zeros((n, nl), np.bool_)
+    rows = np.zeros(n, np.int64)
+    m = 0
+    for k in range(n):
+        if ok[k]:
+            anyhit = False
+            for li in range(nl):
+                h = math.hypot(pts[k, 0] - centres[li, 0], pts[k, 1] - centres[li, 1]) < reach
+                hit[m, li] = h
+                anyhit = anyhit or h
+            if anyhit:
+                rows[m] = k
+                m += 1
+    return rows[:m], hit[:m]
+
+
 def warm_kernels() -> None:
     """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
     inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
@@ -253,5 +348,6 @@ def warm_kernels() -> None:
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)
     _mouth_mask(pts, pts, np.zeros(1, np.int64), zone, 0.0, 0.0, 0.1, 1.0)
+    _mouth_lanes(pts, pts, np.zeros(1, np.int64), zone, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

@@ -196,8 +196,13 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._packed = Packed()                            # the routes projected on, kept between updates
         self._row_ids: list[str] | None = None             # the robots of the rows of ``_points``, and
         self._row: dict[str, int] = {}                     # robot -> row (kept while the robots are)
+        self._row_src: tuple = ()                          # (positions' ids, version) ``_row_ids`` is of
         self.version = 0                                   # +1 whenever a robot is added or removed
+        self.epoch = 0                                     # +1 whenever a route or its next crossing changes
+        self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``
+        self._ahead: list[_Robot] = []                     # the robots with a passage ahead, in order
         self._jam_packed = Packed()                        # the routes the jam rule measures progress on
+        self._progress: tuple = ()                         # the jam rule's robots and goals (`goal_progress`)
         self._blocked = grid.inflated(self.radius)
         r = self.radius
         self.back_off = self.params.back_off if self.params.back_off is not None else r + 0.3
@@ -269,19 +274,25 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         p = self.params
         self._track_intruders(positions)
         changes += self.intrusions.step(t, positions)
-        backing_out = self.intrusions.backing_out
+        backing = self.intrusions._backout      # robots backing out (`IntrusionRule.backing_out`)
         # robots with a passage ahead (nothing done below changes another robot's route, position along
         # it or backing out, so the set and their projections are computed for all of them at once)
-        todo = [rb for rb in self._robots.values()
-                if rb.nxt < len(rb.crossings) and rb.id in positions and not backing_out(rb.id)]
+        ahead = self._with_passage_ahead()
+        if backing:
+            todo = [rb for rb in ahead if rb.id in positions and rb.id not in backing]
+        else:
+            todo = [rb for rb in ahead if rb.id in positions]
         if not todo:
             self._serve(t)
             return self._finish(t, positions, changes)
-        pts = self.points(positions, [rb.id for rb in todo])
-        proj = self._project_all(todo, pts, t)
+        ids = [rb.id for rb in todo]
+        pts = self.points(positions, ids)
+        proj = self._project_all(todo, pts, t, ids)
         off_route, late_slack, clear = p.off_route, p.late_slack, self.clear_distance
+        grant_distance, reroute_period = p.grant_distance, p.reroute_period
         labels = self._labels
         for k, rb in enumerate(todo):
+            rb.t_s = t                  # projected at ``t`` (`_project_all`)
             c = rb.crossings[rb.nxt]
             pos = pts[k]
             rb.s, dist = proj[k]
@@ -302,6 +313,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                         rb.s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
+                    self.epoch += 1
                     self._request_if_near(rb, t)
                 elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
                       and lab != c.passage
@@ -312,8 +324,10 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                     self._requests.setdefault(c.passage, {})[rb.id] = t
                     changes.append(self._change(rb, pos, force=True))
             else:
-                self._request_if_near(rb, t)
-                if t - rb.t_route >= p.reroute_period:
+                if rb.t_req is None and c.s_in - rb.s <= grant_distance:    # `_request_if_near`
+                    rb.t_req = t
+                    self._requests.setdefault(c.passage, {})[rb.id] = t
+                if t - rb.t_route >= reroute_period:
                     ch = self._quicker(rb, pos, t)
                     if ch is not None:
                         changes.append(ch)
@@ -334,18 +348,37 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._lab_arr = np.zeros(0, np.int64)
         return changes
 
-    def _project_all(self, robots: list[_Robot], pts: np.ndarray, t: float) -> list[tuple[float, float]]:
-        """`Repairs._project` of each robot at its point (rows of ``pts`` [m]) in one compiled call:
-        (arc length, distance) [m] per robot."""
-        if not all(len(rb.route) >= 2 for rb in robots):
-            return self._project_some(robots, pts, t)
-        n = len(robots)
-        s_prev = np.fromiter((rb.s for rb in robots), np.float64, n)
-        ahead = np.fromiter((3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0) for rb in robots), np.float64, n)
+    def _with_passage_ahead(self) -> list[_Robot]:
+        """The robots whose route has a passage ahead, in the order of ``_robots`` (kept until a robot is
+        added or removed, a route is replaced or a passage is left behind: ``version`` and ``epoch``)."""
+        key = (self.version, self.epoch)
+        if key != self._ahead_key:
+            self._ahead_key = key
+            self._ahead = [rb for rb in self._robots.values() if rb.nxt < len(rb.crossings)]
+        return self._ahead
+
+    def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
+        """`Repairs._set_route`, counted in ``epoch`` (the caches of routes and of `_with_passage_ahead`)."""
+        super()._set_route(rb, wp)
+        self.epoch += 1
+
+    def _project_all(self, robots: list[_Robot], pts: np.ndarray, t: float,
+                     ids: list[str]) -> list[tuple[float, float]]:
+        """`Repairs._project` of each robot (ids ``ids``) at its point (rows of ``pts`` [m]) in one compiled
+        call: (arc length, distance) [m] per robot."""
+        s_prev, ahead = [], []
         for rb in robots:
-            rb.t_s = t
-        flat, cum, off = self._packed([rb.route for rb in robots], [rb.cum for rb in robots])
-        s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), np.arange(n), s_prev, ahead)
+            if len(rb.route) < 2:
+                return self._project_some(robots, pts, t)
+            s_prev.append(rb.s)
+            ahead.append(3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0))
+        n = len(robots)     # (the caller sets each robot's ``t_s``)
+        # the routes are the same arrays while the robots (``ids``), ``version`` and ``epoch`` are
+        key = (self.version, self.epoch, tuple(ids))
+        flat, cum, off = self._packed.keyed(key, lambda: ([rb.route for rb in robots],
+                                                          [rb.cum for rb in robots]))
+        s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), np.arange(n),
+                            np.array(s_prev, np.float64), np.array(ahead, np.float64))
         return list(zip(s.tolist(), d.tolist(), strict=True))
 
     def _project_some(self, robots: list[_Robot], pts: np.ndarray, t: float) -> list[tuple[float, float]]:

@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
-from planning.traffic._kernels import MouthCandidates, lane_hits
+from planning.traffic._kernels import MouthCandidates
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -302,9 +302,6 @@ class IntrusionRule:
         if not any(co._holders.values()):
             return []                     # no lane in use
         reach = 2 * co.radius + 0.3
-        ids, P = self._candidates(co, positions, reach, MOUTH_GOAL_M, self._backout)   # near a mouth and
-        if not ids:                                                 # their goal, outside every passage,
-            return []                                               # not holding
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
         for p, held in co._holders.items():
@@ -323,7 +320,10 @@ class IntrusionRule:
             return []
         lanes = list(dict.fromkeys(lanes))
         out = []
-        for li, near in lane_hits([co.pm.mouth_centre(m) for _p, m in lanes], P, reach):   # every lane
+        # robots near a mouth and their goal, outside every passage, not holding, near a lane (compiled)
+        ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
+                                                   [m for _p, m in lanes])
+        for li, near in hits:   # every lane
             p, m = lanes[li]
             held = co._holders.get(p, {})
             for k in near:

@@ -51,6 +51,8 @@ class TurnTable:
     _lab_arr: np.ndarray
     _row_ids: list[str] | None
     _row: dict[str, int]
+    _row_src: tuple
+    version: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -167,12 +169,19 @@ class TurnTable:
         self._lab_arr = np.zeros(0, np.int64)     # ``_labels`` as an array, in the rows of ``_points``
         if not self.pm.passages or not positions:
             return
-        ids = [rid for rid in positions if rid in self._robots]
+        src = positions.ids if isinstance(positions, PositionTable) else None
+        if src is not None and self._row_ids is not None and self._row_src == (src, self.version):
+            ids = self._row_ids           # the same robots as last update, and the same positions' rows
+        else:
+            ids = [rid for rid in positions if rid in self._robots]
+            self._row_src = ()
         if not ids:
             return
         pts = positions_array(positions, ids)
         if ids != self._row_ids:          # the same robots as last update: the same row table
             self._row_ids, self._row = ids, {r: k for k, r in enumerate(ids)}
+        if src is not None and not self._row_src:
+            self._row_src = (list(src), self.version)
         self._points = (positions, self._row, pts)
         lab_arr = self.pm.cell_label(pts)
         self._lab_arr = lab_arr
@@ -193,8 +202,11 @@ class TurnTable:
         """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
         update's (no second conversion of the dict)."""
         src, row, pts = self._points
-        if src is positions and all(r in row for r in ids):
-            return pts[[row[r] for r in ids]]
+        if src is positions:
+            if ids == self._row_ids and len(pts) == len(ids):
+                return pts.copy()         # every robot, in the rows' order
+            if all(r in row for r in ids):
+                return pts[[row[r] for r in ids]]
         return positions_array(positions, ids)
 
     def _left(self, robot: str) -> float:
