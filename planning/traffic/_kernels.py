@@ -95,8 +95,8 @@ class Packed:
 
 @numba.njit(cache=True, nogil=True)
 def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - compiled
-    """`planning.traffic.repairs._project_on` for robot k on route ``wp[off[k]:off[k + 1]]`` (K >= 2) with
-    cumulative lengths ``cum`` (packed the same way), point ``pts[rows[k]]`` [m], previous arc length
+    """`planning.traffic.repairs._project_on` (as `_project_window`) for robot k on route
+    ``wp[off[k]:off[k + 1]]`` (K >= 2) with cumulative lengths ``cum`` (packed the same way), point ``pts[rows[k]]`` [m], previous arc length
     ``s_prev[k]`` and window ``ahead[k]`` [m]: (s, d) arrays [m]."""
     n = rows.shape[0]
     s = np.empty(n)
@@ -104,8 +104,40 @@ def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - 
     for k in range(n):
         a, b = off[k], off[k + 1]
         q = rows[k]
-        s[k], d[k] = _project_on(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead[k])
+        s[k], d[k] = _project_window(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead[k])
     return s, d
+
+
+_WINDOW_MARGIN = 1e-6   # [m] far above the rounding of a segment's arc lengths (ulps of metres)
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_window(wp, cum, px, py, s_prev, ahead):  # pragma: no cover - compiled
+    """`planning.traffic.repairs._project_on`, bit for bit, looking first only at the segments whose arc
+    lengths [cum[k], cum[k + 1]] meet the window [s_prev - 1, s_prev + ahead] (widened by
+    ``_WINDOW_MARGIN``: a segment's projection lies within its arc lengths, so no other can be the
+    window's), in the same order with the same float operations; the whole route only when none
+    qualifies (then the nearest point of all, as `_project_on`)."""
+    lo, hi = s_prev - 1.0 - _WINDOW_MARGIN, s_prev + ahead + _WINDOW_MARGIN
+    best_w, k_w = math.inf, -1
+    s_best_w = 0.0
+    for k in range(wp.shape[0] - 1):
+        if cum[k + 1] < lo:
+            continue
+        if cum[k] > hi:
+            break
+        ax, ay = wp[k, 0], wp[k, 1]
+        ex, ey = wp[k + 1, 0] - ax, wp[k + 1, 1] - ay
+        ee = ex * ex + ey * ey
+        f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
+        f = min(max(f, 0.0), 1.0)
+        d = math.hypot(ax + f * ex - px, ay + f * ey - py)
+        s = cum[k] + f * math.sqrt(ee)
+        if s >= s_prev - 1.0 and s <= s_prev + ahead and d < best_w:
+            best_w, k_w, s_best_w = d, k, s
+    if k_w >= 0:
+        return max(s_best_w, 0.0), best_w
+    return _project_on(wp, cum, px, py, s_prev, ahead)
 
 
 @numba.njit(cache=True, nogil=True)

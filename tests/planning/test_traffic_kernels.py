@@ -116,3 +116,25 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
         runs.append(out)
     assert runs[0] == runs[1]
     assert any(out for out in runs[0])
+
+
+def test_windowed_projection_equals_full_scan_at_window_edges() -> None:
+    """`_project_window` skips the segments outside the window: the same (s, d) as `_project_on` also when
+    the window starts or ends exactly at a waypoint's arc length, for points on, beside and far from
+    long routes (where the skip matters), with zero-length segments and an infinite window."""
+    from planning.traffic._kernels import _project_window
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        k = int(rng.integers(2, 60))
+        wp = np.cumsum(rng.normal(0.0, 1.0, (k, 2)), axis=0)
+        if k > 3:
+            wp[2] = wp[1]
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+        j = int(rng.integers(0, k))
+        cases = [(cum[j] + 1.0, 2.0), (cum[j] - 2.0, float(cum[-1])), (cum[j], 0.0), (cum[j] + 1.0, np.inf),
+                 (float(rng.uniform(-3.0, cum[-1] + 3.0)), float(rng.uniform(0.0, 5.0)))]
+        for q in (wp[j], wp[j] + rng.normal(0.0, 0.3, 2), rng.normal(0.0, 20.0, 2)):
+            for s_prev, ahead in cases:
+                got = _project_window(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
+                assert got == _project_on(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
