@@ -213,6 +213,8 @@ class MouthCandidates:
         self._zone = np.zeros((0, 0), np.int64)
         self._geo = (0.0, 0.0, 1.0)
         self._centres = np.zeros((0, 2))
+        self._lane_mouths: list[int] = []    # the mouths of the last call's lanes, and their centres
+        self._lane_centres = np.zeros((0, 2))
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -266,7 +268,10 @@ class MouthCandidates:
             self._centres = np.zeros((max(co.pm.mouth_passage, default=0) + 1, 2))   # mouth id -> centre
             for m in co.pm.mouth_passage:
                 self._centres[m] = co.pm.mouth_centre(m)
-        C = self._centres[mouths]
+            self._lane_mouths = []
+        if mouths != self._lane_mouths:      # the lanes in use change with grants and releases only
+            self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
+        C = self._lane_centres
         ox, oy, res = self._geo
         rows_a, hit = _mouth_lanes(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
                                    self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
@@ -375,6 +380,7 @@ def warm_kernels() -> None:
     flat, off = pack([wp])
     pts = np.array([[0.5, 0.1]])
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
+    _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)

@@ -194,6 +194,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._points: tuple = ({}, {}, np.zeros((0, 2)))   # this update's positions as an array
         self._lab_arr = np.zeros(0, np.int64)              # and their passage ids (`_labels`, as rows)
         self._packed = Packed()                            # the routes projected on, kept between updates
+        self._rows = np.arange(0)                          # 0 .. n - 1 for `project_many`
         self._row_ids: list[str] | None = None             # the robots of the rows of ``_points``, and
         self._row: dict[str, int] = {}                     # robot -> row (kept while the robots are)
         self._row_src: tuple = ()                          # (positions' ids, version) ``_row_ids`` is of
@@ -377,7 +378,9 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         key = (self.version, self.epoch, tuple(ids))
         flat, cum, off = self._packed.keyed(key, lambda: ([rb.route for rb in robots],
                                                           [rb.cum for rb in robots]))
-        s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), np.arange(n),
+        if len(self._rows) != n:
+            self._rows = np.arange(n)
+        s, d = project_many(flat, cum, off, np.asarray(pts, np.float64), self._rows,
                             np.array(s_prev, np.float64), np.array(ahead, np.float64))
         return list(zip(s.tolist(), d.tolist(), strict=True))
 

@@ -170,21 +170,18 @@ class PassageMap:
         lab = self.cell_label(pts)
         gap = 2.0 * self.radius if merge_gap is None else merge_gap
         runs: list[list] = []  # [passage, k0, k1]
-        k = 0
         n = len(s)
-        while k < n:
-            p = int(lab[k])
+        # the maximal runs of equal labels (the samples' floats as Python floats: the same values)
+        cut = (np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist()
+        labs, sv = lab.tolist(), s.tolist()
+        for k, k1 in zip([0, *cut], [c - 1 for c in cut] + [n - 1], strict=True):
+            p = labs[k]
             if p == 0:
-                k += 1
                 continue
-            k1 = k
-            while k1 + 1 < n and lab[k1 + 1] == p:
-                k1 += 1
-            if runs and runs[-1][0] == p and s[k] - s[runs[-1][2]] < gap:
+            if runs and runs[-1][0] == p and sv[k] - sv[runs[-1][2]] < gap:
                 runs[-1][2] = k1
             else:
                 runs.append([p, k, k1])
-            k = k1 + 1
         out = []
         for p, k0, k1 in runs:
             m_in = 0 if k0 == 0 else self.mouth_at(pts[k0])

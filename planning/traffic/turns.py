@@ -226,23 +226,33 @@ class TurnTable:
         without end (its goal is inside)."""
         fa = np.zeros(self.router.n_mouths if self.router else 1)
         v = max(rb.speed * self.params.speed_factor, 1e-3)
-        for p in set(self._holders) | set(self._requests) | set(self._intruders.values()):
+        # passages somebody holds, asked for or is in (each writes only its own mouths: any order)
+        busy = {p for p, h in self._holders.items() if h}
+        busy.update(p for p, q in self._requests.items() if q)
+        inside = set(self._intruders.values())
+        busy.update(inside)
+        for p in busy:
             held = self._holders.get(p, {})
             req = self._requests.get(p, {})
             hold = [(d, self._left(o)) for o, d in held.items() if o != rb.id]
-            hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items()
-                     if q == p and o != rb.id]
+            if p in inside:
+                hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items()
+                         if q == p and o != rb.id]
             if not hold and not req:
                 continue
             own = req.get(rb.id)
             queued = [(self._robots[o].pending, self._left(o)) for o, tq in req.items()
                       if o != rb.id and (own is None or (tq, o) < (own, rb.id))]
+            ahead_of: dict[tuple[int, int], float] = {}   # direction -> the longest hold against it
             for m in self._mouths.get(p, ()):
                 wait = max((left for d, left in hold if d[0] != m or 0 in d), default=0.0)
                 for oc, left in queued:
                     if oc is not None and oc.mouth_in != m:
-                        ahead = max((lh for d, lh in hold if not self._compatible(d, oc.direction)),
-                                    default=0.0)
+                        way = oc.direction
+                        ahead = ahead_of.get(way)
+                        if ahead is None:     # (`_compatible`, inlined)
+                            ahead = ahead_of[way] = max(
+                                (lh for d, lh in hold if not (d == way and 0 not in d)), default=0.0)
                         wait = max(wait, ahead + left)
                 fa[m] = wait
         return fa
