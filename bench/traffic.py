@@ -5,8 +5,10 @@
 robots with seeded random starts and goals on the bundled warehouse, and 100 on the warehouse with 0.9 m
 aisles of the lifelong part. Lodestar runs each with fleet
 coordination on and (passage instances) off: success (all arrive, none collides), makespan and sum of
-costs (sum of times to goal) [s], and the coordination's thread CPU time: per new goal (p99, max) and
-in total (new goals + every update of the run).
+costs (sum of times to goal) [s], and the coordination's thread CPU time: per new goal (p99, max), in
+total (new goals + every update of the run; ``coord_vs_lacam``: that total over LaCAM's solve), per
+update (``update_mean_ms``, ``update_p99_ms`` in the JSON) and per simulated second of the run
+(``coord_ms_per_sim_s``: comparable whatever the makespan).
 
 Peers in the same run, on the same instances: ``pymapf``'s PIBT (Okumura et al., AIJ 2022) and LaCAM
 (Okumura, AAAI 2023) on the **4-connected cells of the inflated map** at one robot diameter per cell (a
@@ -188,15 +190,27 @@ def oneshot_rows(names: list[str], time_limit: float) -> list[dict[str, Any]]:
             co = res.coordination
             if co is not None:
                 goal_ms, upd = co["goal_ms"], co["update_ms"]
+                total = float(goal_ms.sum() + upd.sum())
+                # per update and per simulated second of coordination: comparable whatever the makespan
+                # (the coordinator is fed at the controller's rate, `rate_hz`, until the run ends)
+                sim_s = len(upd) / sc.rate_hz if len(upd) else None
                 row.update(goal_p99_ms=float(np.percentile(goal_ms, 99)), goal_max_ms=float(goal_ms.max()),
-                           coord_total_ms=float(goal_ms.sum() + upd.sum()), passages=co["passages"],
+                           coord_total_ms=total, updates=len(upd),
+                           update_mean_ms=float(upd.mean()) if len(upd) else None,
+                           update_p99_ms=float(np.percentile(upd, 99)) if len(upd) else None,
+                           coord_ms_per_sim_s=total / sim_s if sim_s else None, passages=co["passages"],
                            waited=co["waits"])
             rows.append(row)
+        first = len(rows) - len(runs)
         for peer in ("pibt", "lacam"):
             r = run_mapf(sc, peer, time_limit)
             r["instance"], r["robots"] = inst, len(sc.robots)
             r["method"] = name_of(peer)
             rows.append(r)
+        lacam = rows[-1].get("solve_ms")
+        for row in rows[first:first + len(runs)]:   # the goal: coordination CPU below LaCAM's solve
+            if row.get("coord_total_ms") is not None and lacam:
+                row["coord_vs_lacam"] = row["coord_total_ms"] / lacam
     return rows
 
 
@@ -473,7 +487,8 @@ def main(argv: list[str] | None = None) -> int:
         out["oneshot"] = rows
         tables.append(format_table(rows, ["instance", "method", "robots", "success", "arrived", "collisions",
                                           "makespan_s", "soc_s", "solve_ms", "goal_p99_ms", "goal_max_ms",
-                                          "coord_total_ms", "waited"],
+                                          "coord_total_ms", "coord_vs_lacam", "updates", "update_mean_ms",
+                                          "coord_ms_per_sim_s", "waited"],
                                    title="one-shot (lodestar: simulated; peers: MAPF, coarse cells)"))
     if args.only != "oneshot":
         rows = lifelong_rows(sizes, duration, args.seed, args.obstacles, maps, ospeed)

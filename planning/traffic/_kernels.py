@@ -96,8 +96,9 @@ class Packed:
 @numba.njit(cache=True, nogil=True)
 def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - compiled
     """`planning.traffic.repairs._project_on` (as `_project_window`) for robot k on route
-    ``wp[off[k]:off[k + 1]]`` (K >= 2) with cumulative lengths ``cum`` (packed the same way), point ``pts[rows[k]]`` [m], previous arc length
-    ``s_prev[k]`` and window ``ahead[k]`` [m]: (s, d) arrays [m]."""
+    ``wp[off[k]:off[k + 1]]`` (K >= 2) with cumulative lengths ``cum`` (packed the same way), point
+    ``pts[rows[k]]`` [m], previous arc length ``s_prev[k]`` and window ``ahead[k]`` [m]: (s, d) arrays
+    [m]."""
     n = rows.shape[0]
     s = np.empty(n)
     d = np.empty(n)

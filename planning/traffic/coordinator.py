@@ -198,6 +198,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._row_ids: list[str] | None = None             # the robots of the rows of ``_points``, and
         self._row: dict[str, int] = {}                     # robot -> row (kept while the robots are)
         self._row_src: tuple = ()                          # (positions' ids, version) ``_row_ids`` is of
+        self._lab_keys: list[str] | None = None            # the row ids ``_lab_dict`` has (`_labels`)
+        self._lab_dict: dict[str, int] = {}
         self.version = 0                                   # +1 whenever a robot is added or removed
         self.epoch = 0                                     # +1 whenever a route or its next crossing changes
         self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``

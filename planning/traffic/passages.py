@@ -92,6 +92,7 @@ class PassageMap:
     _zones: dict = field(repr=False, default_factory=dict)
     _boxes: list | None = field(repr=False, default=None)
     _mouth_boxes: list | None = field(repr=False, default=None)
+    _geo: tuple | None = field(repr=False, default=None)   # the grid's origin x, y and resolution [m]
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
@@ -101,8 +102,12 @@ class PassageMap:
             i, j = g.world_to_cell(float(pts[0][0]), float(pts[0][1]))
             ok = 0 <= i < g.width and 0 <= j < g.height
             return np.array([self.label[j, i] if ok else 0], np.int64)
-        return _labels_at(self.label, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
-                          np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2)), 0)
+        if self._geo is None:
+            self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
+        if not (isinstance(pts, np.ndarray) and pts.dtype == np.float64 and pts.ndim == 2
+                and pts.shape[1] == 2 and pts.flags.c_contiguous):
+            pts = np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2))
+        return _labels_at(self.label, *self._geo, pts, 0)
 
     def mouth_zone(self, distance: float) -> np.ndarray:
         """The cell mask (H, W) of `near_mouths` for ``distance`` [m] (1 near some mouth; cached)."""

@@ -52,6 +52,8 @@ class TurnTable:
     _row_ids: list[str] | None
     _row: dict[str, int]
     _row_src: tuple
+    _lab_keys: list[str] | None
+    _lab_dict: dict[str, int]
     version: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
@@ -186,7 +188,10 @@ class TurnTable:
         lab_arr = self.pm.cell_label(pts)
         self._lab_arr = lab_arr
         labs = lab_arr.tolist()
-        self._labels = dict(zip(ids, labs, strict=True))
+        if self._lab_keys is not self._row_ids:    # a dict of these robots, its values set every update
+            self._lab_keys, self._lab_dict = self._row_ids, dict.fromkeys(self._row_ids, 0)
+        self._lab_dict.update(zip(ids, labs, strict=True))
+        self._labels = self._lab_dict
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
         for k in np.flatnonzero(lab_arr).tolist():
