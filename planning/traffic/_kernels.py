@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from planning.traffic.jams import _route_left
+from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
 
 __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "lane_hits", "pack",
@@ -264,7 +265,7 @@ class MouthCandidates:
             self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
         if not self._zone_of or self._zone_of[0] != reach or self._zone_of[1] is not co.pm:
             g = co.grid
-            self._zone_of, self._zone = (reach, co.pm), co.pm.mouth_zone(reach)
+            self._zone_of, self._zone = (reach, co.pm), compact_labels(co.pm.mouth_zone(reach))
             self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
             self._centres = np.zeros((max(co.pm.mouth_passage, default=0) + 1, 2))   # mouth id -> centre
             for m in co.pm.mouth_passage:
@@ -388,5 +389,8 @@ def warm_kernels() -> None:
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)
     _mouth_mask(pts, pts, np.zeros(1, np.int64), zone, 0.0, 0.0, 0.1, 1.0)
     _mouth_lanes(pts, pts, np.zeros(1, np.int64), zone, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
+    small = compact_labels(zone)                      # the per-update lookups' int8 grids
+    _labels_at(small, 0.0, 0.0, 0.1, pts, 0)
+    _mouth_lanes(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

@@ -68,7 +68,7 @@ from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
 from planning.traffic.routing import Router
-from planning.traffic.turns import TurnTable
+from planning.traffic.turns import NO_LABELS, NO_POINTS, TurnTable
 
 __all__ = ["Coordinator", "PathChange", "TrafficParams"]
 
@@ -347,8 +347,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                 changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
         if self.jams is not None:
             changes += self.jams.step(t, positions)
-        self._labels, self._points = {}, ({}, {}, np.zeros((0, 2)))   # this update's only
-        self._lab_arr = np.zeros(0, np.int64)
+        self._labels, self._points = {}, ({}, {}, NO_POINTS)   # this update's only
+        self._lab_arr = NO_LABELS
         return changes
 
     def _with_passage_ahead(self) -> list[_Robot]:
@@ -374,7 +374,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             if len(rb.route) < 2:
                 return self._project_some(robots, pts, t)
             s_prev.append(rb.s)
-            ahead.append(3.0 + 1.5 * rb.speed * max(t - rb.t_s, 0.0))
+            dt = t - rb.t_s
+            ahead.append(3.0 + 1.5 * rb.speed * (0.0 if dt < 0.0 else dt))   # max(dt, 0.0), inlined
         n = len(robots)     # (the caller sets each robot's ``t_s``)
         # the routes are the same arrays while the robots (``ids``), ``version`` and ``epoch`` are
         key = (self.version, self.epoch, tuple(ids))

@@ -93,6 +93,7 @@ class PassageMap:
     _boxes: list | None = field(repr=False, default=None)
     _mouth_boxes: list | None = field(repr=False, default=None)
     _geo: tuple | None = field(repr=False, default=None)   # the grid's origin x, y and resolution [m]
+    _label_small: np.ndarray | None = field(repr=False, default=None)   # ``label`` as int8 (`compact_labels`)
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
@@ -104,10 +105,11 @@ class PassageMap:
             return np.array([self.label[j, i] if ok else 0], np.int64)
         if self._geo is None:
             self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
+            self._label_small = compact_labels(self.label)
         if not (isinstance(pts, np.ndarray) and pts.dtype == np.float64 and pts.ndim == 2
                 and pts.shape[1] == 2 and pts.flags.c_contiguous):
             pts = np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2))
-        return _labels_at(self.label, *self._geo, pts, 0)
+        return _labels_at(self._label_small, *self._geo, pts, 0)
 
     def mouth_zone(self, distance: float) -> np.ndarray:
         """The cell mask (H, W) of `near_mouths` for ``distance`` [m] (1 near some mouth; cached)."""
@@ -352,6 +354,14 @@ def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> P
         return PassageMap(grid, float(radius), float(margin), clear, open_, lab, mlab, mouth_passage, keep)
 
     return grid.cached(("traffic-passages", round(float(radius), 6), round(float(margin), 6)), compute)
+
+
+def compact_labels(label: np.ndarray) -> np.ndarray:
+    """``label`` (H, W) as int8 when its values fit (the same values; an eighth of the memory, so the
+    per-update lookups of a whole fleet's cells stay in cache), else as it is."""
+    if label.size and int(label.min()) >= -128 and int(label.max()) <= 127:
+        return np.ascontiguousarray(label, dtype=np.int8)
+    return label
 
 
 @numba.njit(cache=True, nogil=True)

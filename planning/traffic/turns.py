@@ -31,6 +31,13 @@ if TYPE_CHECKING:
 
 __all__ = ["TurnTable", "positions_array"]
 
+# the empty positions and labels of ``_points`` and ``_lab_arr`` between updates (read only: shared, so
+# that no update allocates them)
+NO_POINTS = np.zeros((0, 2))
+NO_POINTS.flags.writeable = False
+NO_LABELS = np.zeros(0, np.int64)
+NO_LABELS.flags.writeable = False
+
 
 class TurnTable:
     """Requests, grants and releases of passages (a mixin of `Coordinator`; see the module docstring)."""
@@ -167,8 +174,8 @@ class TurnTable:
         passage id in ``_labels`` (robot -> id, 0 outside passages) and its position in ``_points``
         (`TurnTable.points`)."""
         self._labels = {}
-        self._points = (positions, {}, np.zeros((0, 2)))
-        self._lab_arr = np.zeros(0, np.int64)     # ``_labels`` as an array, in the rows of ``_points``
+        self._points = (positions, {}, NO_POINTS)
+        self._lab_arr = NO_LABELS                 # ``_labels`` as an array, in the rows of ``_points``
         if not self.pm.passages or not positions:
             return
         src = positions.ids if isinstance(positions, PositionTable) else None
@@ -210,8 +217,10 @@ class TurnTable:
         if src is positions:
             if ids == self._row_ids and len(pts) == len(ids):
                 return pts.copy()         # every robot, in the rows' order
-            if all(r in row for r in ids):
+            try:
                 return pts[[row[r] for r in ids]]
+            except KeyError:              # a robot not in this update's rows
+                pass
         return positions_array(positions, ids)
 
     def _left(self, robot: str) -> float:
