@@ -87,7 +87,8 @@ class Packed:
     def keyed(self, key: tuple, columns) -> tuple:
         """As a call on ``columns()`` (a function returning the lists of arrays), packed again only when
         ``key`` differs from the last call's: the caller's word that equal keys mean the same arrays (no
-        per-array check; `planning.traffic.coordinator.Coordinator` keys on its robots and ``epoch``)."""
+        per-array check; `planning.traffic.coordinator.Coordinator` keys on its robots and
+        ``route_epoch``)."""
         if key != self._given:
             self._given = key
             return self(*columns())      # packed again only if some array is another one
@@ -185,8 +186,8 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
     P = np.array(co.points(positions, ids), dtype=np.float64)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
-    # the routes are the same arrays while the robots and `Coordinator.epoch` are
-    flat, off = co._jam_packed.keyed((co.version, co.epoch, tuple(ids)), lambda: ([
+    # the routes are the same arrays while the robots and `Coordinator.route_epoch` are
+    flat, off = co._jam_packed.keyed((co.version, co.route_epoch, tuple(ids)), lambda: ([
         r if r.dtype == np.float64 and r.ndim == 2 else np.asarray(r, np.float64).reshape(-1, 2)
         for r in (rb.route for rb in rbs)],))
     L = _route_left_many(flat, off, P).tolist()

@@ -126,7 +126,7 @@ class TrafficParams:
     follow_window: float = 0.0
 
 
-@dataclass
+@dataclass(slots=True)    # slots: compact records, quicker attribute access (the update reads them all)
 class _Robot:
     id: str
     radius: float
@@ -202,6 +202,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._lab_dict: dict[str, int] = {}
         self.version = 0                                   # +1 whenever a robot is added or removed
         self.epoch = 0                                     # +1 whenever a route or its next crossing changes
+        self.route_epoch = 0                               # +1 whenever a route changes
         self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``
         self._ahead: list[_Robot] = []                     # the robots with a passage ahead, in order
         self._jam_packed = Packed()                        # the routes the jam rule measures progress on
@@ -361,9 +362,11 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         return self._ahead
 
     def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
-        """`Repairs._set_route`, counted in ``epoch`` (the caches of routes and of `_with_passage_ahead`)."""
+        """`Repairs._set_route`, counted in ``epoch`` and ``route_epoch`` (the caches of
+        `_with_passage_ahead` and of the packed routes)."""
         super()._set_route(rb, wp)
         self.epoch += 1
+        self.route_epoch += 1
 
     def _project_all(self, robots: list[_Robot], pts: np.ndarray, t: float,
                      ids: list[str]) -> list[tuple[float, float]]:
@@ -377,8 +380,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             dt = t - rb.t_s
             ahead.append(3.0 + 1.5 * rb.speed * (0.0 if dt < 0.0 else dt))   # max(dt, 0.0), inlined
         n = len(robots)     # (the caller sets each robot's ``t_s``)
-        # the routes are the same arrays while the robots (``ids``), ``version`` and ``epoch`` are
-        key = (self.version, self.epoch, tuple(ids))
+        # the routes are the same arrays while the robots (``ids``), ``version`` and ``route_epoch`` are
+        key = (self.version, self.route_epoch, tuple(ids))
         flat, cum, off = self._packed.keyed(key, lambda: ([rb.route for rb in robots],
                                                           [rb.cum for rb in robots]))
         if len(self._rows) != n:

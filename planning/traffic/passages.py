@@ -33,7 +33,7 @@ __all__ = ["Crossing", "PassageMap", "passage_map"]
 _EIGHT = np.ones((3, 3), bool)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Crossing:
     """One stretch of a route through a passage.
 
