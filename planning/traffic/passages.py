@@ -287,6 +287,8 @@ def segments_clear(grid: OccupancyGrid, a, b: np.ndarray, blocked: np.ndarray) -
 def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Points (P, 2) [m] at arc lengths ``s`` (P,) [m] along a polyline ``wp`` (K, 2) with cumulative
     lengths ``cum`` (K,); clipped to its ends."""
+    if type(s) is list and len(s) == 1 and len(wp) >= 2:
+        return _point_at_one(wp, cum, float(s[0]))
     s = np.clip(np.asarray(s, float), 0.0, cum[-1] if len(cum) else 0.0)
     if len(wp) == 1:
         return np.repeat(wp, len(np.atleast_1d(s)), axis=0)
@@ -294,6 +296,19 @@ def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     L = cum[k + 1] - cum[k]
     f = np.where(L > 0, (s - cum[k]) / np.where(L > 0, L, 1.0), 0.0)
     return wp[k] + f[:, None] * (wp[k + 1] - wp[k])
+
+
+def _point_at_one(wp: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
+    """`point_at` of one arc length (a route of two points or more), on Python floats: the same
+    operations (clip, search, interpolation), (1, 2)."""
+    end = float(cum[-1])
+    s = min(max(s, 0.0), end)            # np.clip's, NaN kept
+    k = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(wp) - 2)
+    c0, c1 = float(cum[k]), float(cum[k + 1])
+    L = c1 - c0
+    f = (s - c0) / L if L > 0 else 0.0
+    (ax, ay), (bx, by) = wp[k].tolist(), wp[k + 1].tolist()
+    return np.array([[ax + f * (bx - ax), ay + f * (by - ay)]])
 
 
 def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> PassageMap:

@@ -138,3 +138,22 @@ def test_windowed_projection_equals_full_scan_at_window_edges() -> None:
             for s_prev, ahead in cases:
                 got = _project_window(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
                 assert got == _project_on(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
+
+
+def test_point_at_of_one_arc_length_equals_the_array_form() -> None:
+    """`point_at` of a one-element list (the hold paths' call, on Python floats) gives what the array form
+    gives: inside, at waypoints, past the ends, on zero-length segments, NaN and infinities."""
+    from planning.traffic.passages import point_at
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        k = int(rng.integers(2, 10))
+        wp = np.cumsum(rng.normal(0.0, 1.0, (k, 2)), axis=0)
+        if rng.random() < 0.3:
+            wp[1] = wp[0]
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+        at = (float(rng.uniform(-1.0, cum[-1] + 1.0)), float(cum[int(rng.integers(0, k))]))
+        for s in (*at, np.nan, np.inf, -np.inf, 0.0):
+            one, arr = point_at(wp, cum, [s]), point_at(wp, cum, np.array([s]))
+            assert one.shape == arr.shape == (1, 2)
+            assert np.array_equal(one, arr, equal_nan=True)
