@@ -30,8 +30,9 @@ __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "lane_
 
 
 class PositionTable(dict):
-    """Robot id -> (x, y) [m] row views of one (N, 2) array ``xy`` (a dict, so every reader of a
-    positions dict takes it as one).
+    """Robot id -> (x, y) [m] of one (N, 2) array ``xy`` (a dict, so every reader of a positions dict
+    takes it as one), the values as lists of Python floats (``xy.tolist()``: the same numbers, built in
+    one C call; row views cost a numpy object each, and every reader takes ``np.asarray(v, float)``).
 
     Parameters
     ----------
@@ -45,7 +46,7 @@ class PositionTable(dict):
 
     def __init__(self, ids, xy: np.ndarray) -> None:
         xy = np.asarray(xy, float)
-        super().__init__(zip(ids, xy, strict=True))
+        super().__init__(zip(ids, xy[:, :2].tolist(), strict=True))
         self.ids = list(ids)
         self.xy = xy[:, :2]
 

@@ -93,7 +93,7 @@ def test_mouth_zone_and_passage_cells_match_the_full_scans() -> None:
 def test_position_table_is_a_positions_dict_with_its_array() -> None:
     xy = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
     pt = PositionTable(["a", "b", "c"], xy)
-    assert dict(pt).keys() == {"a", "b", "c"} and pt["b"].tolist() == [3.0, 4.0]
+    assert dict(pt).keys() == {"a", "b", "c"} and list(pt["b"]) == [3.0, 4.0]
     assert positions_array(pt, ["a", "b", "c"]) is pt.xy
     assert positions_array(pt, ["c", "a"]).tolist() == [[5.0, 6.0], [1.0, 2.0]]
 
