@@ -10,6 +10,7 @@ change and every ``status_period_s``).
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import time
@@ -419,9 +420,19 @@ class TickMixin:
         n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
+            # rows [vx, vy, v, w, hold_s, brake]: each command's validity horizon as on per-robot commands,
+            # NaN where the safety layer did not bound it (zero commands, a plugin's map: 4 columns)
+            rows = [out[rid][0] for rid in rids]
+            widths = set(map(len, rows))
+            if len(widths) > 1:  # rows of both widths
+                rows = [c if len(c) > 4 else [*c, np.nan, np.nan] for c in rows]
+            w = max(widths)  # (N, 6), or (N, 4) without any horizon; fromiter: ~1.3x np.array
+            m = np.fromiter(itertools.chain.from_iterable(rows), np.float64, len(rows) * w).reshape(-1, w)
+            horizon = m.shape[1] > 4
             payload = wire.encode_batched_commands(
-                t_wall, seq, rids, [out[rid][0][:4] for rid in rids], [robots[rid].pose_t for rid in rids],
-                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
+                t_wall, seq, rids, m[:, :4], [robots[rid].pose_t for rid in rids],
+                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary",
+                hold_s=m[:, 4] if horizon else None, brake=m[:, 5] if horizon else None)
             # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
             self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)
             for rid in rids:
