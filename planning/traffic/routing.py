@@ -89,6 +89,15 @@ class Router:
         self.narrow = pm.label > 0
         self.mouth = pm.mouth.astype(np.int32)
         self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
+        self._buf: tuple = ()         # the search's per-cell arrays, kept clean between searches
+        self._clean = False
+
+    def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cost [s] = inf, parent = -1, done = False) per cell, (n,): `_search` leaves them so (it resets
+        the cells it touched), so they are allocated once, not per search (3 x n elements)."""
+        if not self._clean or not self._buf or len(self._buf[0]) != n:
+            self._buf = (np.full(n, np.inf), np.full(n, -1, np.int64), np.zeros(n, np.bool_))
+        return self._buf
 
     def route(self, start, goal, free_at: np.ndarray, speed: float, *,
               limit: float = math.inf) -> Route | None:
@@ -123,8 +132,11 @@ class Router:
                     # a route exists at this radius and costs below CLOSED_S (waits < CLOSED_S / 2, driving
                     # far less): the answer is this radius's, so a search cut at the limit decides it
                     cut = float(limit) * (1.0 + 1e-9) + 1e-6   # above any rounding of the labels
+            gs, parent, done = self._buffers(blocked.size)
+            self._clean = False           # (a search that did not return leaves them dirty)
             cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, float(speed), float(g.resolution),
-                                   si, sj, gi, gj, cut)
+                                   si, sj, gi, gj, cut, gs, parent, done)
+            self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
             if not np.isfinite(cost) or cost >= CLOSED_S:
@@ -155,18 +167,18 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit):  # pragma: no cover
+def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit, gs, parent,
+            done):  # pragma: no cover - compiled
     """A* over cells with time costs [s]: a move costs its length / speed; a move from an open cell into a
     mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell path i, cell path j), or
     (inf, empty, empty) when there is none or the smallest open label exceeds ``limit`` [s] (inf: no
-    limit; the heuristic, straight-line time, is consistent, so the goal would cost more)."""
+    limit; the heuristic, straight-line time, is consistent, so the goal would cost more). ``gs``,
+    ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False and left so (the cells
+    it touched are reset before it returns; `Router._buffers`)."""
     h, w = blocked.shape
-    n = h * w
-    gs = np.full(n, np.inf)
-    parent = np.full(n, -1, np.int64)
-    done = np.zeros(n, np.bool_)
     start, target = sj * w + si, gj * w + gi
     inv = 1.0 / speed
+    touched = [start]
     gs[start] = 0.0
     heap = [(math.hypot(gi - si, gj - sj) * res * inv, start)]
     diag = math.sqrt(2.0) * res * inv
@@ -197,10 +209,13 @@ def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit):
                 ng = free_at[m]
             v = vj * w + vi
             if ng < gs[v]:
+                if gs[v] == np.inf:
+                    touched.append(v)
                 gs[v] = ng
                 parent[v] = u
                 heapq.heappush(heap, (ng + math.hypot(gi - vi, gj - vj) * res * inv, v))
     if not done[target]:
+        _reset(touched, gs, parent, done)
         return np.inf, np.zeros(0, np.int64), np.zeros(0, np.int64)
     k = 0
     u = target
@@ -213,4 +228,15 @@ def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit):
     for q in range(k - 1, -1, -1):
         ii[q], jj[q] = u % w, u // w
         u = parent[u]
-    return gs[target], ii, jj
+    cost = gs[target]
+    _reset(touched, gs, parent, done)
+    return cost, ii, jj
+
+
+@numba.njit(cache=True, nogil=True)
+def _reset(touched, gs, parent, done):  # pragma: no cover - compiled
+    """`_search`'s work arrays back to inf, -1, False at the cells it touched."""
+    for v in touched:
+        gs[v] = np.inf
+        parent[v] = -1
+        done[v] = False
