@@ -7,9 +7,13 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
 
 - `PositionTable`: a positions dict (robot id -> (x, y) [m]) that also holds the positions as one
   (N, 2) array, so the coordinator never converts the dict back to an array;
-- `pack`: several polylines as one flat array with offsets (the input of the batch kernels);
-- `project_many`: the route projection of `Repairs._project` for many robots;
+- `pack`, `Packed`: several polylines as one flat array with offsets (the input of the batch kernels),
+  kept between calls while the polylines are;
+- `project_many`: the route projection of `Repairs._project` for many robots, each looking first only
+  at the segments that meet its window (`_project_window`, bit-identical to the full scan);
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
+- `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
+  near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
 
 Everything is pure: numpy in, numpy out.
 """
