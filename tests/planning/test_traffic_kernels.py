@@ -93,7 +93,7 @@ def test_mouth_zone_and_passage_cells_match_the_full_scans() -> None:
 def test_position_table_is_a_positions_dict_with_its_array() -> None:
     xy = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
     pt = PositionTable(["a", "b", "c"], xy)
-    assert dict(pt).keys() == {"a", "b", "c"} and pt["b"].tolist() == [3.0, 4.0]
+    assert dict(pt).keys() == {"a", "b", "c"} and list(pt["b"]) == [3.0, 4.0]
     assert positions_array(pt, ["a", "b", "c"]) is pt.xy
     assert positions_array(pt, ["c", "a"]).tolist() == [[5.0, 6.0], [1.0, 2.0]]
 
@@ -116,3 +116,44 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
         runs.append(out)
     assert runs[0] == runs[1]
     assert any(out for out in runs[0])
+
+
+def test_windowed_projection_equals_full_scan_at_window_edges() -> None:
+    """`_project_window` skips the segments outside the window: the same (s, d) as `_project_on` also when
+    the window starts or ends exactly at a waypoint's arc length, for points on, beside and far from
+    long routes (where the skip matters), with zero-length segments and an infinite window."""
+    from planning.traffic._kernels import _project_window
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        k = int(rng.integers(2, 60))
+        wp = np.cumsum(rng.normal(0.0, 1.0, (k, 2)), axis=0)
+        if k > 3:
+            wp[2] = wp[1]
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+        j = int(rng.integers(0, k))
+        cases = [(cum[j] + 1.0, 2.0), (cum[j] - 2.0, float(cum[-1])), (cum[j], 0.0), (cum[j] + 1.0, np.inf),
+                 (float(rng.uniform(-3.0, cum[-1] + 3.0)), float(rng.uniform(0.0, 5.0)))]
+        for q in (wp[j], wp[j] + rng.normal(0.0, 0.3, 2), rng.normal(0.0, 20.0, 2)):
+            for s_prev, ahead in cases:
+                got = _project_window(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
+                assert got == _project_on(wp, cum, float(q[0]), float(q[1]), float(s_prev), float(ahead))
+
+
+def test_point_at_of_one_arc_length_equals_the_array_form() -> None:
+    """`point_at` of a one-element list (the hold paths' call, on Python floats) gives what the array form
+    gives: inside, at waypoints, past the ends, on zero-length segments, NaN and infinities."""
+    from planning.traffic.passages import point_at
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        k = int(rng.integers(2, 10))
+        wp = np.cumsum(rng.normal(0.0, 1.0, (k, 2)), axis=0)
+        if rng.random() < 0.3:
+            wp[1] = wp[0]
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+        at = (float(rng.uniform(-1.0, cum[-1] + 1.0)), float(cum[int(rng.integers(0, k))]))
+        for s in (*at, np.nan, np.inf, -np.inf, 0.0):
+            one, arr = point_at(wp, cum, [s]), point_at(wp, cum, np.array([s]))
+            assert one.shape == arr.shape == (1, 2)
+            assert np.array_equal(one, arr, equal_nan=True)
