@@ -10,14 +10,19 @@ change and every ``status_period_s``).
 from __future__ import annotations
 
 import collections
+import itertools
 import logging
 import math
 import time
+from itertools import repeat
+from math import isfinite
 from typing import Any
 
 import numpy as np
 
 from clients import protocol as wire
+from clients.protocol._codec import ENCODER
+from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
 from planning.control.spatial_hash import pairs
 from planning.errors import LodestarError
@@ -30,7 +35,7 @@ from service.node_peers import others_rows, own_rows, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
-__all__ = ["TickMixin"]
+__all__ = ["TickMixin", "command_payload"]
 
 log = logging.getLogger("service.node")
 
@@ -38,6 +43,7 @@ _STATE_SET = frozenset(wire.STATES)
 #: Another worker's robot enters this worker's controller when it is within this of one of its robots [m],
 #: plus the distance two robots at the map's top speed close within the safety layer's robot horizon.
 PEER_MARGIN_M = 1.0
+_encode = ENCODER.encode
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
@@ -49,7 +55,7 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     """
     if not ids or not poses:
         return [], rows[:0]
-    own = np.asarray([p[:2] for p in poses.values()], dtype=np.float64).reshape(-1, 2)
+    own = rows_array(poses.values(), 5)[:, :2]  # the rows are [x, y, yaw, vx, vy]
     ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
                   np.full(len(own), -1, dtype=np.int64), None)
     if len(ii) == 0:
@@ -58,6 +64,32 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     if len(k) == len(ids):
         return ids, rows
     return [ids[i] for i in k.tolist()], rows[k]
+
+
+def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
+                    worker: str | None) -> bytes:
+    """The bytes of one `clients.protocol.Command`: exactly ``wire.encode_command(t, *c[:4], seq, pose_t,
+    state, worker, *c[4:6])`` (the test compares them), built with msgspec's encoder in one pass.
+
+    ``c`` is ``[vx, vy, v, w]`` [m/s, rad/s] or ``[vx, vy, v, w, hold_s, brake]`` [s, m/s^2] as Python
+    floats, ``t`` [s] a Python float. A ``pose_t`` that is None or not finite is left out, so is a horizon
+    without a ``pose_t`` or with a part not finite or negative; a velocity that is not finite goes the
+    checked way (`clients.protocol.encode_command` raises `ProtocolError` ``not_finite``). The checked way
+    costs 3.5 us a command against 1.6 here (500 commands a tick, docs/sharding.md "Where a worker's time
+    goes").
+    """
+    vx, vy, v, w = c[0], c[1], c[2], c[3]
+    if not isfinite(t + vx + vy + v + w):
+        return wire.encode_command(t, vx, vy, v, w, seq, pose_t, state, worker, *c[4:6])
+    pt = None if pose_t is None else float(pose_t)
+    hold = brake = None
+    if pt is None or not isfinite(pt):
+        pt = None
+    elif len(c) > 4:
+        hold, brake = c[4], c[5]
+        if not (isfinite(hold + brake) and hold >= 0.0 and brake >= 0.0):
+            hold = brake = None
+    return _encode(wire.Command(t, vx, vy, v, w, seq, pt, state, worker, hold, brake))
 
 
 class TickMixin:
@@ -75,6 +107,9 @@ class TickMixin:
         # the tick thread's own CPU [s] per tick beside `stats.tick_log` (start, CPU): a tick long on the
         # wall clock but short in CPU waited for a core or the interpreter (bench/scale.py, docs/sharding.md)
         cpu_log = self.tick_cpu_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        # and when its per-robot commands went out: (start, first put, last put) [s, monotonic], where a
+        # pose's latency goes (bench/scale.py "where the time went", docs/sharding.md)
+        self.send_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
         cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
@@ -248,7 +283,7 @@ class TickMixin:
         without the built-in controller's safety layer (a plugin's commands were bounded by no such rule)."""
         if not (self._params.safety and mc.takes_age):
             return []
-        age = np.fromiter((ages.get(r, 0.0) for r in ids), np.float64, len(ids))
+        age = np.fromiter(map(ages.get, ids, repeat(0.0)), np.float64, len(ids))
         hold, brake = command_horizon(dt, self._params.max_accel, age)
         if self.options.predict_poses:
             brake = np.full_like(age, float(command_horizon(dt, self._params.max_accel)[1]))
@@ -360,8 +395,11 @@ class TickMixin:
         fleets = self._fleets
         batches: dict[str, list[str]] = {}
         status_due = now - self.options.status_period_s
-        encode = wire.encode_command
+        encode = command_payload
         worker = self.node_id
+        t_wall = float(t_wall)
+        due = []  # statuses go after every command is out: they are not what a robot waits for
+        t_first = time.monotonic()
         for rid, (c, st) in out.items():
             r = robots[rid]
             if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
@@ -369,17 +407,32 @@ class TickMixin:
                 continue
             r.seq += 1
             try:  # c[4:6]: the command's validity horizon (hold_s, brake), when the safety layer bounded it
-                r.publisher.put(encode(t_wall, c[0], c[1], c[2], c[3], r.seq, r.pose_t, st, worker, *c[4:6]))
+                r.publisher.put(encode(t_wall, c, r.seq, r.pose_t, st, worker))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:
-                self._publish_status(r, now)
+                due.append(r)
+        send_log = getattr(self, "send_log", None)
+        if send_log is not None:
+            send_log.append((now, t_first, time.monotonic()))
+        for r in due:
+            self._publish_status(r, now)
         n_out = len(out)
         for fleet, rids in batches.items():
             seq = self._fleet_seq[fleet] = self._fleet_seq.get(fleet, 0) + 1
+            # rows [vx, vy, v, w, hold_s, brake]: each command's validity horizon as on per-robot commands,
+            # NaN where the safety layer did not bound it (zero commands, a plugin's map: 4 columns)
+            rows = [out[rid][0] for rid in rids]
+            widths = set(map(len, rows))
+            if len(widths) > 1:  # rows of both widths
+                rows = [c if len(c) > 4 else [*c, np.nan, np.nan] for c in rows]
+            w = max(widths)  # (N, 6), or (N, 4) without any horizon; fromiter: ~1.3x np.array
+            m = np.fromiter(itertools.chain.from_iterable(rows), np.float64, len(rows) * w).reshape(-1, w)
+            horizon = m.shape[1] > 4
             payload = wire.encode_batched_commands(
-                t_wall, seq, rids, [out[rid][0][:4] for rid in rids], [robots[rid].pose_t for rid in rids],
-                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary")
+                t_wall, seq, rids, m[:, :4], [robots[rid].pose_t for rid in rids],
+                [out[rid][1] for rid in rids], binary=fleets[fleet] == "batched-binary",
+                hold_s=m[:, 4] if horizon else None, brake=m[:, 5] if horizon else None)
             # the worker id rides in the Zenoh attachment (the batch format is unchanged): docs/sharding.md
             self._publish(self._fleet_pubs, wire.cmds_key(fleet), payload, self._worker_attachment)
             for rid in rids:

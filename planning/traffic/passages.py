@@ -33,7 +33,7 @@ __all__ = ["Crossing", "PassageMap", "passage_map"]
 _EIGHT = np.ones((3, 3), bool)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Crossing:
     """One stretch of a route through a passage.
 
@@ -92,6 +92,8 @@ class PassageMap:
     _zones: dict = field(repr=False, default_factory=dict)
     _boxes: list | None = field(repr=False, default=None)
     _mouth_boxes: list | None = field(repr=False, default=None)
+    _geo: tuple | None = field(repr=False, default=None)   # the grid's origin x, y and resolution [m]
+    _label_small: np.ndarray | None = field(repr=False, default=None)   # ``label`` as int8 (`compact_labels`)
 
     # ------------------------------------------------------------------ queries
     def cell_label(self, pts: np.ndarray) -> np.ndarray:
@@ -101,8 +103,13 @@ class PassageMap:
             i, j = g.world_to_cell(float(pts[0][0]), float(pts[0][1]))
             ok = 0 <= i < g.width and 0 <= j < g.height
             return np.array([self.label[j, i] if ok else 0], np.int64)
-        return _labels_at(self.label, float(g.origin[0]), float(g.origin[1]), float(g.resolution),
-                          np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2)), 0)
+        if self._geo is None:
+            self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
+            self._label_small = compact_labels(self.label)
+        if not (isinstance(pts, np.ndarray) and pts.dtype == np.float64 and pts.ndim == 2
+                and pts.shape[1] == 2 and pts.flags.c_contiguous):
+            pts = np.ascontiguousarray(np.asarray(pts, float).reshape(-1, 2))
+        return _labels_at(self._label_small, *self._geo, pts, 0)
 
     def mouth_zone(self, distance: float) -> np.ndarray:
         """The cell mask (H, W) of `near_mouths` for ``distance`` [m] (1 near some mouth; cached)."""
@@ -170,21 +177,18 @@ class PassageMap:
         lab = self.cell_label(pts)
         gap = 2.0 * self.radius if merge_gap is None else merge_gap
         runs: list[list] = []  # [passage, k0, k1]
-        k = 0
         n = len(s)
-        while k < n:
-            p = int(lab[k])
+        # the maximal runs of equal labels (the samples' floats as Python floats: the same values)
+        cut = (np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist()
+        labs, sv = lab.tolist(), s.tolist()
+        for k, k1 in zip([0, *cut], [c - 1 for c in cut] + [n - 1], strict=True):
+            p = labs[k]
             if p == 0:
-                k += 1
                 continue
-            k1 = k
-            while k1 + 1 < n and lab[k1 + 1] == p:
-                k1 += 1
-            if runs and runs[-1][0] == p and s[k] - s[runs[-1][2]] < gap:
+            if runs and runs[-1][0] == p and sv[k] - sv[runs[-1][2]] < gap:
                 runs[-1][2] = k1
             else:
                 runs.append([p, k, k1])
-            k = k1 + 1
         out = []
         for p, k0, k1 in runs:
             m_in = 0 if k0 == 0 else self.mouth_at(pts[k0])
@@ -283,6 +287,8 @@ def segments_clear(grid: OccupancyGrid, a, b: np.ndarray, blocked: np.ndarray) -
 def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Points (P, 2) [m] at arc lengths ``s`` (P,) [m] along a polyline ``wp`` (K, 2) with cumulative
     lengths ``cum`` (K,); clipped to its ends."""
+    if type(s) is list and len(s) == 1 and len(wp) >= 2:
+        return _point_at_one(wp, cum, float(s[0]))
     s = np.clip(np.asarray(s, float), 0.0, cum[-1] if len(cum) else 0.0)
     if len(wp) == 1:
         return np.repeat(wp, len(np.atleast_1d(s)), axis=0)
@@ -290,6 +296,19 @@ def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     L = cum[k + 1] - cum[k]
     f = np.where(L > 0, (s - cum[k]) / np.where(L > 0, L, 1.0), 0.0)
     return wp[k] + f[:, None] * (wp[k + 1] - wp[k])
+
+
+def _point_at_one(wp: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
+    """`point_at` of one arc length (a route of two points or more), on Python floats: the same
+    operations (clip, search, interpolation), (1, 2)."""
+    end = float(cum[-1])
+    s = min(max(s, 0.0), end)            # np.clip's, NaN kept
+    k = min(max(int(np.searchsorted(cum, s, side="right")) - 1, 0), len(wp) - 2)
+    c0, c1 = float(cum[k]), float(cum[k + 1])
+    L = c1 - c0
+    f = (s - c0) / L if L > 0 else 0.0
+    (ax, ay), (bx, by) = wp[k].tolist(), wp[k + 1].tolist()
+    return np.array([[ax + f * (bx - ax), ay + f * (by - ay)]])
 
 
 def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> PassageMap:
@@ -350,6 +369,14 @@ def passage_map(grid: OccupancyGrid, radius: float, *, margin: float = 0.1) -> P
         return PassageMap(grid, float(radius), float(margin), clear, open_, lab, mlab, mouth_passage, keep)
 
     return grid.cached(("traffic-passages", round(float(radius), 6), round(float(margin), 6)), compute)
+
+
+def compact_labels(label: np.ndarray) -> np.ndarray:
+    """``label`` (H, W) as int8 when its values fit (the same values; an eighth of the memory, so the
+    per-update lookups of a whole fleet's cells stay in cache), else as it is."""
+    if label.size and int(label.min()) >= -128 and int(label.max()) <= 127:
+        return np.ascontiguousarray(label, dtype=np.int8)
+    return label
 
 
 @numba.njit(cache=True, nogil=True)

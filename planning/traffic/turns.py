@@ -31,6 +31,13 @@ if TYPE_CHECKING:
 
 __all__ = ["TurnTable", "positions_array"]
 
+# the empty positions and labels of ``_points`` and ``_lab_arr`` between updates (read only: shared, so
+# that no update allocates them)
+NO_POINTS = np.zeros((0, 2))
+NO_POINTS.flags.writeable = False
+NO_LABELS = np.zeros(0, np.int64)
+NO_LABELS.flags.writeable = False
+
 
 class TurnTable:
     """Requests, grants and releases of passages (a mixin of `Coordinator`; see the module docstring)."""
@@ -51,6 +58,10 @@ class TurnTable:
     _lab_arr: np.ndarray
     _row_ids: list[str] | None
     _row: dict[str, int]
+    _row_src: tuple
+    _lab_keys: list[str] | None
+    _lab_dict: dict[str, int]
+    version: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -163,21 +174,31 @@ class TurnTable:
         passage id in ``_labels`` (robot -> id, 0 outside passages) and its position in ``_points``
         (`TurnTable.points`)."""
         self._labels = {}
-        self._points = (positions, {}, np.zeros((0, 2)))
-        self._lab_arr = np.zeros(0, np.int64)     # ``_labels`` as an array, in the rows of ``_points``
+        self._points = (positions, {}, NO_POINTS)
+        self._lab_arr = NO_LABELS                 # ``_labels`` as an array, in the rows of ``_points``
         if not self.pm.passages or not positions:
             return
-        ids = [rid for rid in positions if rid in self._robots]
+        src = positions.ids if isinstance(positions, PositionTable) else None
+        if src is not None and self._row_ids is not None and self._row_src == (src, self.version):
+            ids = self._row_ids           # the same robots as last update, and the same positions' rows
+        else:
+            ids = [rid for rid in positions if rid in self._robots]
+            self._row_src = ()
         if not ids:
             return
         pts = positions_array(positions, ids)
         if ids != self._row_ids:          # the same robots as last update: the same row table
             self._row_ids, self._row = ids, {r: k for k, r in enumerate(ids)}
+        if src is not None and not self._row_src:
+            self._row_src = (list(src), self.version)
         self._points = (positions, self._row, pts)
         lab_arr = self.pm.cell_label(pts)
         self._lab_arr = lab_arr
         labs = lab_arr.tolist()
-        self._labels = dict(zip(ids, labs, strict=True))
+        if self._lab_keys is not self._row_ids:    # a dict of these robots, its values set every update
+            self._lab_keys, self._lab_dict = self._row_ids, dict.fromkeys(self._row_ids, 0)
+        self._lab_dict.update(zip(ids, labs, strict=True))
+        self._labels = self._lab_dict
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
         for k in np.flatnonzero(lab_arr).tolist():
@@ -193,8 +214,13 @@ class TurnTable:
         """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
         update's (no second conversion of the dict)."""
         src, row, pts = self._points
-        if src is positions and all(r in row for r in ids):
-            return pts[[row[r] for r in ids]]
+        if src is positions:
+            if ids == self._row_ids and len(pts) == len(ids):
+                return pts.copy()         # every robot, in the rows' order
+            try:
+                return pts[[row[r] for r in ids]]
+            except KeyError:              # a robot not in this update's rows
+                pass
         return positions_array(positions, ids)
 
     def _left(self, robot: str) -> float:
@@ -214,23 +240,33 @@ class TurnTable:
         without end (its goal is inside)."""
         fa = np.zeros(self.router.n_mouths if self.router else 1)
         v = max(rb.speed * self.params.speed_factor, 1e-3)
-        for p in set(self._holders) | set(self._requests) | set(self._intruders.values()):
+        # passages somebody holds, asked for or is in (each writes only its own mouths: any order)
+        busy = {p for p, h in self._holders.items() if h}
+        busy.update(p for p, q in self._requests.items() if q)
+        inside = set(self._intruders.values())
+        busy.update(inside)
+        for p in busy:
             held = self._holders.get(p, {})
             req = self._requests.get(p, {})
             hold = [(d, self._left(o)) for o, d in held.items() if o != rb.id]
-            hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items()
-                     if q == p and o != rb.id]
+            if p in inside:
+                hold += [((0, 0), self._length[p] / v) for o, q in self._intruders.items()
+                         if q == p and o != rb.id]
             if not hold and not req:
                 continue
             own = req.get(rb.id)
             queued = [(self._robots[o].pending, self._left(o)) for o, tq in req.items()
                       if o != rb.id and (own is None or (tq, o) < (own, rb.id))]
+            ahead_of: dict[tuple[int, int], float] = {}   # direction -> the longest hold against it
             for m in self._mouths.get(p, ()):
                 wait = max((left for d, left in hold if d[0] != m or 0 in d), default=0.0)
                 for oc, left in queued:
                     if oc is not None and oc.mouth_in != m:
-                        ahead = max((lh for d, lh in hold if not self._compatible(d, oc.direction)),
-                                    default=0.0)
+                        way = oc.direction
+                        ahead = ahead_of.get(way)
+                        if ahead is None:     # (`_compatible`, inlined)
+                            ahead = ahead_of[way] = max(
+                                (lh for d, lh in hold if not (d == way and 0 not in d)), default=0.0)
                         wait = max(wait, ahead + left)
                 fa[m] = wait
         return fa
