@@ -124,9 +124,11 @@ class TurnTable:
                 continue
             holders = self._held(p)
             queue = sorted(req.items(), key=lambda kv: (kv[1], kv[0]))
-            if not holders:
-                # the passage is free: its earliest request opens a turn for every robot waiting to go
-                # the same way (a convoy); later arrivals queue behind the other side's waiting robots
+            if not holders.keys() - {queue[0][0]}:
+                # the passage is free (or held only by its earliest requester: a robot asking from inside,
+                # where it was pushed or backed out to, counts as going every way and must not wait for
+                # itself): its earliest request opens a turn for every robot waiting to go the same way (a
+                # convoy); later arrivals queue behind the other side's waiting robots
                 head = self._robots[queue[0][0]].pending
                 d = head.direction if head is not None else None
                 for rid, _tq in queue:
@@ -146,7 +148,7 @@ class TurnTable:
                 c = rb.pending
                 if c is None:
                     continue
-                if not all(self._compatible(d, c.direction) for d in holders.values()):
+                if not all(self._compatible(d, c.direction) for o, d in holders.items() if o != rid):
                     first_other = tq if first_other is None else first_other
                 elif first_other is None or t - first_other < self.params.follow_window:
                     self._grant(rb, t)

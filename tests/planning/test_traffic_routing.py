@@ -221,3 +221,27 @@ def test_a_hold_path_is_never_replanned_through_a_passage_it_does_not_hold():
     assert ch is not None and ch.hold and not co.pm.crossings(ch.path)[0]
     # a replan that stays in the room is kept
     assert co.on_replan("b", [[11.0, 2.5], [11.2, 1.0]], t=1.5) is None
+
+
+def test_a_robot_asking_from_inside_a_passage_does_not_wait_for_itself():
+    """Found with walkers (narrow map, 30 min): r035, inside an aisle without a turn, asked for that aisle
+    and waited 229 s for itself, its own intrusion counting as a robot going every way (`TurnTable._held`)."""
+    co = Coordinator(corridor(), R, TrafficParams(reroute=False))
+    co.jams = None
+    co.set_goal("a", lower(1.5, 12.5), t=0.0, max_speed=0.5)
+    x = co.set_goal("x", lower(12.5, 1.5), t=0.0, max_speed=0.5)
+    p = co.passages[0]
+    assert x.hold and co.waiting_for("x") == "a" and "x" in co._requests[p]
+    co.remove("a")
+    co._intruders["x"] = p          # x was pushed into the corridor while it waited for its turn
+    co._serve(1.0)
+    assert "x" in co.holders(p) and not co.waiting_for("x")
+    # another robot's intrusion still blocks it
+    co2 = Coordinator(corridor(), R, TrafficParams(reroute=False))
+    co2.jams = None
+    co2.set_goal("a", lower(1.5, 12.5), t=0.0, max_speed=0.5)
+    co2.set_goal("x", lower(12.5, 1.5), t=0.0, max_speed=0.5)
+    co2.remove("a")
+    co2._intruders["y"] = p
+    co2._serve(1.0)
+    assert "x" not in co2.holders(p)
