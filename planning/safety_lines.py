@@ -75,6 +75,22 @@ def _circle_exit(cx, cy, radius):  # pragma: no cover - compiled
     return uy, -ux, s * ux, s * uy
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _leg(rx, ry, wx, wy, R, dist2, left):  # pragma: no cover - compiled
+    """A leg of the velocity obstacle's cone (apex 0, axis the relative position r, half-angle asin(R/|r|)):
+    its unit direction (the left leg when ``left``, else the right one, walking the leg outwards) and the
+    smallest change of the relative velocity w onto it, (dirx, diry, gx, gy)."""
+    leg = math.sqrt(max(dist2 - R * R, 0.0))
+    if left:
+        dirx = (rx * leg - ry * R) / dist2
+        diry = (rx * R + ry * leg) / dist2
+    else:
+        dirx = -(rx * leg + ry * R) / dist2
+        diry = -(-rx * R + ry * leg) / dist2
+    dp2 = wx * dirx + wy * diry
+    return dirx, diry, dp2 * dirx - wx, dp2 * diry - wy
+
+
 @numba.njit(cache=True, nogil=True)
 def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy, own=0.0):  # pragma: no cover
     """Write line k: the ORCA / VO half-plane against one neighbour.
@@ -118,31 +134,13 @@ def _vo_line(L, k, rx, ry, wx, wy, R, R_contact, tau, dt, resp, vx, vy, own=0.0)
             disc = wr * wr - ww * (dist2 - R2)
             forced = head_on or (wr > 0.0 and disc >= 0.0 and wr - math.sqrt(disc) <= tau * ww)
         if forced:
-            leg = math.sqrt(max(dist2 - R2, 0.0))
-            if own > 0.0:
-                dirx = (rx * leg - ry * R) / dist2
-                diry = (rx * R + ry * leg) / dist2
-            else:
-                dirx = -(rx * leg + ry * R) / dist2
-                diry = -(-rx * R + ry * leg) / dist2
-            dp2 = wx * dirx + wy * diry
-            gx = dp2 * dirx - wx
-            gy = dp2 * diry - wy
+            dirx, diry, gx, gy = _leg(rx, ry, wx, wy, R, dist2, own > 0.0)
         elif dp < 0.0 and dp * dp > R2 * cc and not head_on:
             # nearest boundary point lies on the truncation arc
             dirx, diry, gx, gy = _circle_exit(cx, cy, R * inv)
         else:
             # nearest boundary point lies on a leg of the cone
-            leg = math.sqrt(max(dist2 - R2, 0.0))
-            if side > 0.0 and not head_on:
-                dirx = (rx * leg - ry * R) / dist2
-                diry = (rx * R + ry * leg) / dist2
-            else:
-                dirx = -(rx * leg + ry * R) / dist2
-                diry = -(-rx * R + ry * leg) / dist2
-            dp2 = wx * dirx + wy * diry
-            gx = dp2 * dirx - wx
-            gy = dp2 * diry - wy
+            dirx, diry, gx, gy = _leg(rx, ry, wx, wy, R, dist2, side > 0.0 and not head_on)
     else:
         # in contact: get out of it within one tick
         inv = 1.0 / dt

@@ -247,13 +247,16 @@ class MouthCandidates:
         got = {names[k]: k for k in hit if names[k] not in exclude and not robots[names[k]].hold}
         if not got:
             return [], np.zeros((0, 2))
-        if len(got) == 1:
-            ids = list(got)
-        else:                              # in the coordinator's order of robots
-            if self._rank_of != co.version:
-                self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(robots)}
-            ids = sorted(got, key=self._rank.__getitem__)
+        ids = self._in_order(co, got)
         return ids, pts[[got[r] for r in ids]]
+
+    def _in_order(self, co, got: dict) -> list[str]:
+        """The robot ids of ``got`` in the coordinator's order of robots."""
+        if len(got) == 1:
+            return list(got)
+        if self._rank_of != co.version:
+            self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(co._robots)}
+        return sorted(got, key=self._rank.__getitem__)
 
     def near_lanes(self, co, positions: dict, reach: float, goal_m: float, exclude: dict,
                    mouths: list[int]) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
@@ -294,12 +297,7 @@ class MouthCandidates:
         got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
         if not got:
             return [], np.zeros((0, 2)), []
-        if len(got) == 1:
-            ids = list(got)
-        else:                              # in the coordinator's order of robots
-            if self._rank_of != co.version:
-                self._rank_of, self._rank = co.version, {r: k for k, r in enumerate(robots)}
-            ids = sorted(got, key=self._rank.__getitem__)
+        ids = self._in_order(co, got)
         sel = [got[r] for r in ids]
         H = hit[[at[k] for k in sel]].T.tolist()
         return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
