@@ -31,8 +31,10 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
   there (state ``waiting``, never "reached") until the jammed robot has gone by (``pass_distance``
-  farther from the pocket than it was) or ``hold_time`` (12 s) is over; then it gets its route again,
-  planned from where it is (a parked robot: back to its goal);
+  farther from the pocket than it was) or ``hold_time`` (6 s) is over; then it gets its route again,
+  planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
+  ``rest`` (30 s) unless parked: a pocket costs the robot sent there time, and on open floor the rule
+  must not cost more than it saves;
 - **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
   not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
   stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
@@ -103,7 +105,9 @@ class JamParams:
         The jammed robot has gone by when it is this much farther from the pocket than when the
         pocket was given (1.0), or out of sight of it: the blocker returns to its route.
     hold_time : float
-        Longest hold in a pocket (12 s).
+        Longest hold in a pocket (6 s; 12 s held robots that stepped aside in vain twice as long: with 6
+        s and ``rest`` the bundled warehouse, 60 robots, 600 s, went 78.3 / 79.2 -> 80.8 / 79.5 tasks/min,
+        seeds 1 / 2, against 78.9 / 79.1 without coordination; docs/traffic.md).
     passage_distance : float
         Robots closer than this to a passage (its narrow cells) are neither sent to a pocket nor
         re-planned, and no pocket is this close to one (0.6; 1.0 left robots near a mouth boxed in:
@@ -121,6 +125,12 @@ class JamParams:
         sent to a pocket for that robot again for this long [s] (60), unless the jammed robot made
         progress since: it goes first instead (it inherits the jammed robot's priority). Without it the
         same robot was sent aside and released every 13 s for as long as the other stayed jammed.
+    rest : float
+        A robot back from a pocket is not sent to another one for this long [s] (30) unless it is parked
+        at its goal: each pocket costs the robot sent there its drive and its hold, and its progress
+        clock restarts on release, so it had the lowest priority again and was the first sent aside for
+        the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
+        pockets within 40 s of the same robot's previous one).
     """
 
     jam_time: float = 6.0
@@ -132,12 +142,13 @@ class JamParams:
     wall_clearance: float = 0.15
     pocket_radii: tuple[float, ...] = (0.6, 0.9, 1.2, 1.6, 2.0, 2.4)
     pass_distance: float = 1.0
-    hold_time: float = 12.0
+    hold_time: float = 6.0
     passage_distance: float = 0.6
     period: float = 0.5
     restart: bool = True
     approach: float = 0.1
     memory: float = 60.0
+    rest: float = 30.0
 
 
 @dataclass
@@ -184,12 +195,15 @@ class JamRule:
         self._last: dict[str, np.ndarray] = {}   # positions at the previous step (approach test)
         # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
         self._went: dict[str, tuple[str, float]] = {}
+        self._back: dict[str, float] = {}   # robot -> when it last came back from a pocket [s] (``rest``)
         label = co.pm.label
         # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
         self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution
                             if (label != 0).any() else np.full(label.shape, np.inf))
         self.asides = 0      # pockets given (counted for the benchmarks)
         self.restarts = 0    # routes re-planned for jammed robots nobody blocked
+        self.released = 0    # robots sent back from a pocket once the jammed robot went by
+        self.in_vain = 0     # robots sent back at ``hold_time`` with the jammed robot still there
 
     def aside(self, robot: str) -> str | None:
         """The robot ``robot`` is stepping aside for, or None."""
@@ -202,6 +216,7 @@ class JamRule:
         self._aside.pop(robot, None)
         self._last.pop(robot, None)
         self._went.pop(robot, None)
+        self._back.pop(robot, None)
         for rid in [r for r, (k, _t) in self._went.items() if k == robot]:
             self._went.pop(rid, None)
 
@@ -286,6 +301,9 @@ class JamRule:
                 gone = d >= a.d0 + p.pass_distance
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
+                self._back[rid] = t
+                self.released += gone
+                self.in_vain += not gone
                 if not gone:
                     self._went[rid] = (a.for_robot, t)   # in vain: not sent aside for it again (`_resolve`)
                 pos = np.asarray(positions[rid], float)[:2]
@@ -357,6 +375,7 @@ class JamRule:
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
                 if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
+                        or (not parked[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)

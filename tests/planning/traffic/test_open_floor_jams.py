@@ -1,0 +1,86 @@
+"""The jam rule on open floor must not cost more than it saves (issue 10, `planning.traffic.jams`).
+
+Bundled warehouse, 60 robots, 600 simulated s: the rule sent robots that were merely still (not parked)
+to pockets 90 times, 12 of them within 40 s of the same robot's previous pocket (robots sent 4-7 times):
+a release restarts the robot's progress clock, so it had the lowest priority again and was the first
+asked to step aside for the next jammed robot. A robot back from a pocket now rests (``rest``) before
+it is sent to another one, unless it is parked at its goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planning.scenario import grid_from_rects
+from planning.traffic.coordinator import Coordinator
+from planning.traffic.jams import JamParams, JamRule
+
+R = 0.25
+
+
+def _open_floor(w: float = 12.0, h: float = 8.0):
+    t = 0.2
+    return grid_from_rects(w, h, 0.05, rects=[[0, 0, w, t], [0, h - t, w, h], [0, 0, t, h], [w - t, 0, w, h]])
+
+
+def _pockets_for_c(params: JamParams) -> tuple[float, list[tuple[float, str, str]]]:
+    """a (east) and b (west) nose to nose, c waiting north of them for b's spot: b steps aside for a,
+    a goes by, b comes back to its spot and stands there. Returns when b was released and every pocket
+    given after that (time, robot, for whom)."""
+    co = Coordinator(_open_floor(), R)
+    co.jams = JamRule(co, params)
+    co.set_goal("a", [[2.45, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("b", [[3.0, 4.0], [1.0, 4.0]], t=1.0, max_speed=0.5)
+    co.set_goal("c", [[3.0, 5.0], [3.0, 1.0]], t=1.0, max_speed=0.5)      # b is in c's way south
+    pos = {"a": np.array([2.45, 4.0]), "b": np.array([3.0, 4.0]), "c": np.array([3.0, 5.0])}
+    t_back, after = None, []
+    t = 0.0
+    while t <= 60.0:
+        now = pos if t >= 1.0 else {"a": pos["a"]}
+        for ch in co.update(t, now):
+            who = co.jams.aside(ch.robot)
+            if who is not None:
+                if t_back is not None:
+                    after.append((t, ch.robot, who))
+                pos[ch.robot] = np.asarray(ch.path[-1])          # it drives to its pocket
+            elif ch.robot == "b" and t_back is None:
+                t_back = t
+                pos["b"] = np.array([3.0, 4.0])                  # back in c's way, and stands there
+        if co.jams.aside("b") == "a" and pos["a"][0] < 9.0:
+            pos["a"] = np.array([9.0, 4.0])                      # a drives by while b is aside
+        t += 0.5
+    assert t_back is not None, "b was never sent aside for a and released"
+    return t_back, after
+
+
+def test_a_robot_back_from_a_pocket_rests_before_it_is_sent_to_another():
+    jp = JamParams()
+    t_back, after = _pockets_for_c(jp)
+    b_again = [x for x in after if x[1] == "b"]
+    assert all(t >= t_back + jp.rest for t, _r, _f in b_again), (t_back, after)
+    assert b_again and b_again[0][2] == "c", (t_back, after)   # after its rest it makes room for c
+    # the same jam without a rest: b is sent to a pocket for c as soon as it stands still again
+    t0, after0 = _pockets_for_c(JamParams(rest=0.0))
+    b0 = [x for x in after0 if x[1] == "b"]
+    assert b0 and b0[0][0] < t0 + jp.jam_time and b0[0][2] == "c", (t0, after0)
+
+
+def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
+    """A pocket held in vain costs the robot in it ``hold_time`` (6 s, 12 s before) plus the drive."""
+    co = Coordinator(_open_floor(), R)
+    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
+    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    jp = co.jams.params
+    t, t_sent, t_back = 0.0, None, None
+    while t <= 30.0 and t_back is None:
+        for ch in co.update(t, pos):
+            if ch.robot == "p" and co.jams.aside("p") == "a":
+                t_sent = t
+                pos["p"] = np.asarray(ch.path[-1])                  # a never gets by (it stays jammed)
+            elif ch.robot == "p" and t_sent is not None:
+                t_back = t
+        t += 0.5
+    assert t_sent is not None and t_back is not None
+    assert t_back - t_sent <= jp.hold_time + jp.period + 1e-9 and jp.hold_time <= 6.0
+    assert co.jams.in_vain == 1 and co.jams.released == 0
