@@ -14,6 +14,8 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
 - `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
+- `jam_blockers`: the jam rule's blockers of one jammed robot (`planning.traffic.jams.JamRule._resolve`:
+  distance to its band, approach, still), one compiled pass over the fleet;
 
 Everything is pure: numpy in, numpy out.
 """
@@ -29,7 +31,7 @@ from planning.traffic.jams import _route_left
 from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
 
-__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "lane_hits", "pack",
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_blockers", "lane_hits", "pack",
            "project_many", "route_left_many", "warm_kernels"]
 
 
@@ -375,6 +377,47 @@ def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  #
     return rows[:m], hit[:m]
 
 
+@numba.njit(cache=True, nogil=True)
+def jam_blockers(P, R, step, still, band, k, gap, toward):  # pragma: no cover - compiled
+    """Rows (ascending) of the robots blocking jammed robot row ``k`` (`planning.traffic.jams.JamRule`
+    ``._resolve``, its float operations):
+    disc ``R[b]`` [m] at ``P[b]`` (N, 2) [m] closer than ``R[b] + R[k] + gap``
+    to the polyline ``band`` (M, 2) [m] (`planning.traffic.jams._dist_to_polyline`), and still
+    (``still[b]``) or moving at it by at least ``toward`` [m] since the rule's last step (``step`` (N, 2)
+    [m], projected on the direction to robot k); robot k itself left out."""
+    n, m = P.shape[0], band.shape[0]
+    out = np.zeros(n, np.int64)
+    c = 0
+    kx, ky = P[k, 0], P[k, 1]
+    for b in range(n):
+        if b == k:
+            continue
+        px, py = P[b, 0], P[b, 1]
+        if m == 1:
+            d = math.hypot(px - band[0, 0], py - band[0, 1])
+        else:
+            d = math.inf
+            for j in range(m - 1):
+                ax, ay = band[j, 0], band[j, 1]
+                ex, ey = band[j + 1, 0] - ax, band[j + 1, 1] - ay
+                ee = ex * ex + ey * ey
+                f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
+                f = min(max(f, 0.0), 1.0)
+                dj = math.hypot(ax + f * ex - px, ay + f * ey - py)
+                if dj < d or dj != dj:
+                    d = dj
+        if not d < R[b] + R[k] + gap:
+            continue
+        if not still[b]:
+            tx, ty = kx - px, ky - py
+            w = (step[b, 0] * tx + step[b, 1] * ty) / max(math.hypot(tx, ty), 1e-9)
+            if not w >= toward:
+                continue
+        out[c] = b
+        c += 1
+    return out[:c]
+
+
 def warm_kernels() -> None:
     """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
     inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
@@ -388,6 +431,9 @@ def warm_kernels() -> None:
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
     _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
+    two, still = np.vstack([pts, pts]), np.ones(2, np.bool_)
+    jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp, 0, 0.15, 0.05)       # a band, one point
+    jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp[:1], 0, 0.15, 0.05)
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)

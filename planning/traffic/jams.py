@@ -302,20 +302,24 @@ class JamRule:
         return self.co._repair(self.co._robots[rid], pos, t)
 
     def _resolve(self, t: float, positions) -> list[PathChange]:
+        from planning.traffic._kernels import jam_blockers
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
         if len(ids) == 0:
             return []
-        P = co.points(positions, ids).copy()
-        R = np.asarray([co._robots[r].radius for r in ids])
         idle = np.asarray([t - self._track[r].t for r in ids])
+        if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
+            return []
+        P = co.points(positions, ids).copy()
         G = np.asarray([co._robots[r].goal for r in ids])
         parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
         jammed = (~parked) & (idle >= p.jam_time)
-        jammed &= np.asarray([self._may_jam(r) for r in ids])
+        maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
+        jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
         if not jammed.any():
             return []
+        R = np.asarray([co._robots[r].radius for r in ids])
         still = parked | (idle >= p.still_time)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
         step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
@@ -340,12 +344,8 @@ class JamRule:
             if k in moved:
                 continue
             band = self._band(ids[k], P[k])
-            d_band = _dist_to_polyline(P, band)
-            to_k = P[k] - P
-            towards = np.einsum("ij,ij->i", step, to_k) / np.maximum(np.hypot(*to_k.T), 1e-9)
-            block = (d_band < R + R[k] + p.gap) & (still | (towards >= p.approach * p.period))
-            block[k] = False
-            blockers = np.flatnonzero(block)
+            # near the band, and still or driving at robot k (`_kernels.jam_blockers`: one compiled pass)
+            blockers = jam_blockers(P, R, step, still, band, k, p.gap, p.approach * p.period)
             if len(blockers) == 0:
                 tr = self._track[ids[k]]
                 if p.restart and free[k] and t - tr.t_restart >= p.jam_time:
