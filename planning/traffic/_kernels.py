@@ -16,23 +16,26 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
 - `jam_blockers`: the jam rule's blockers of one jammed robot (`planning.traffic.jams.JamRule._resolve`:
   distance to its band, approach, still), one compiled pass over the fleet;
+- `pocket_pick`: the jam rule's pocket for one blocker (`planning.traffic.jams.JamRule._pocket`: every
+  candidate's tests, their order and the straight-line checks), one compiled call;
 
 Everything is pure: numpy in, numpy out.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
 import numpy as np
 
 from planning.traffic.jams import _route_left
-from planning.traffic.passages import compact_labels
+from planning.traffic.passages import _segments_clear, compact_labels
 from planning.traffic.repairs import _project_on
 
 __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_blockers", "lane_hits", "pack",
-           "project_many", "route_left_many", "warm_kernels"]
+           "pocket_offsets", "pocket_pick", "project_many", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
@@ -418,6 +421,104 @@ def jam_blockers(P, R, step, still, band, k, gap, toward):  # pragma: no cover -
     return out[:c]
 
 
+@numba.njit(cache=True, nogil=True)
+def _cell_at(x, y, ox, oy, res, w, h):  # pragma: no cover - compiled
+    """`planning.grid.OccupancyGrid.world_to_cells` of one point and its inside test: (i, j), or (-1, -1)."""
+    ci = math.floor((x - ox) / res)
+    cj = math.floor((y - oy) / res)
+    if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
+        return -1, -1
+    i, j = int(ci), int(cj)
+    if i < 0 or i >= w or j < 0 or j >= h:
+        return -1, -1
+    return i, j
+
+
+@numba.njit(cache=True, nogil=True)
+def _to_segment(px, py, ax, ay, bx, by):  # pragma: no cover - compiled
+    """`planning.traffic.jams._dist_to_polyline` of one point to one segment (its float operations)."""
+    ex, ey = bx - ax, by - ay
+    ee = ex * ex + ey * ey
+    f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
+    f = min(max(f, 0.0), 1.0)
+    return math.hypot(ax + f * ex - px, ay + f * ey - py)
+
+
+@functools.lru_cache(maxsize=8)
+def pocket_offsets(radii: tuple[float, ...]) -> np.ndarray:
+    """The jam rule's pocket candidates around a blocker at the origin (`planning.traffic.jams.JamRule
+    ._pocket`): 16 directions on each ring of ``radii`` [m], ring by ring, (16 len(radii), 2) [m]."""
+    ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    out = np.concatenate([r * np.column_stack([np.cos(ang), np.sin(ang)]) for r in radii])
+    out.flags.writeable = False
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, oy, res, wall_clearance,
+                passage_distance, gap):  # pragma: no cover - compiled
+    """`planning.traffic.jams.JamRule._pocket`, with its float operations and order: the index into
+    ``offsets`` (C, 2) [m] (the rings' points around the blocker, ring by ring) of the pocket for blocker
+    row ``b`` out of the way of jammed robot row ``k`` (positions ``P`` (N, 2) [m], radii ``R`` (N,) [m],
+    the jammed robot's band (M, 2) [m], pockets already given ``taken`` (T, 2) [m]), or -1: on the grid,
+    ``wall_clearance`` beyond the radius from walls (``df``, `planning.grid.OccupancyGrid.distance_field`),
+    ``passage_distance`` from passages (``to_passage``, per cell [m]), clear of the band, of every other
+    robot and pocket, no nearer robot k, nearest first (a stable order), the straight line there
+    not passing robot k and clear on the inflated grid ``blocked`` (`passages.segments_clear`)."""
+    h, w = df.shape
+    hx, hy = P[b, 0], P[b, 1]
+    kx, ky = P[k, 0], P[k, 1]
+    nc, m = offsets.shape[0], band.shape[0]
+    d_k = math.hypot(hx - kx, hy - ky)
+    wall = R[b] + wall_clearance
+    clear_band = R[b] + R[k] + gap + 0.1
+    apart = 2 * R[b] + gap
+    ok = np.zeros(nc, np.int64)
+    dist = np.zeros(nc)
+    no = 0
+    for j in range(nc):
+        cx, cy = hx + offsets[j, 0], hy + offsets[j, 1]
+        ci, cj = _cell_at(cx, cy, ox, oy, res, w, h)
+        if ci < 0 or not df[cj, ci] > wall or not to_passage[cj, ci] >= passage_distance:
+            continue
+        if m == 1:
+            db = math.hypot(cx - band[0, 0], cy - band[0, 1])
+        else:
+            db = math.inf
+            for q in range(m - 1):
+                dq = _to_segment(cx, cy, band[q, 0], band[q, 1], band[q + 1, 0], band[q + 1, 1])
+                if dq < db or dq != dq:
+                    db = dq
+        if not db >= clear_band:
+            continue
+        good = True
+        for o in range(P.shape[0]):
+            if o != b and not math.hypot(cx - P[o, 0], cy - P[o, 1]) >= R[b] + R[o] + gap:
+                good = False
+                break
+        if good:
+            for o in range(taken.shape[0]):
+                if not math.hypot(cx - taken[o, 0], cy - taken[o, 1]) >= apart:
+                    good = False
+                    break
+        if not good or not math.hypot(cx - kx, cy - ky) >= d_k:
+            continue
+        ok[no] = j
+        dist[no] = math.hypot(cx - hx, cy - hy)
+        no += 1
+    near = min(d_k, R[b] + R[k] + gap) - 1e-6
+    seg = np.zeros((1, 2))
+    for q in np.argsort(dist[:no], kind="mergesort"):
+        j = ok[q]
+        cx, cy = hx + offsets[j, 0], hy + offsets[j, 1]
+        if _to_segment(kx, ky, hx, hy, cx, cy) < near:
+            continue
+        seg[0, 0], seg[0, 1] = cx, cy
+        if _segments_clear(blocked, ox, oy, res, hx, hy, seg)[0]:
+            return j
+    return -1
+
+
 def warm_kernels() -> None:
     """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
     inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
@@ -434,6 +535,12 @@ def warm_kernels() -> None:
     two, still = np.vstack([pts, pts]), np.ones(2, np.bool_)
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp, 0, 0.15, 0.05)       # a band, one point
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp[:1], 0, 0.15, 0.05)
+    free = np.full((4, 4), np.inf)
+    offs = pocket_offsets((0.6,))                    # read-only, as `JamRule._pocket` passes it
+    pocket_pick(offs, two, np.ones(2), 0, 1, wp, np.zeros((0, 2)), free, free, np.zeros((4, 4), np.bool_),
+                0.0, 0.0, 0.1, 0.15, 0.6, 0.15)
+    pocket_pick(offs, two, np.ones(2), 0, 1, wp[:1], wp, free, free, np.zeros((4, 4), np.bool_),
+                0.0, 0.0, 0.1, 0.15, 0.6, 0.15)
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)

@@ -67,8 +67,6 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from planning.waypoints import segment_clear
-
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange
 
@@ -389,40 +387,15 @@ class JamRule:
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
                 taken: list[np.ndarray]) -> np.ndarray | None:
         """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
-        p = self.params
-        co = self.co
-        grid = co.grid
-        here = P[b]
-        ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
-        cand = np.concatenate([here + r * np.column_stack([np.cos(ang), np.sin(ang)])
-                               for r in p.pocket_radii])
-        df = grid.distance_field()
-        cells = grid.world_to_cells(cand)
-        inside = ((cells[:, 0] >= 0) & (cells[:, 0] < grid.width) & (cells[:, 1] >= 0)
-                  & (cells[:, 1] < grid.height))
-        room = np.zeros(len(cand), bool)
-        ci = cells[inside]
-        room[inside] = df[ci[:, 1], ci[:, 0]] > R[b] + p.wall_clearance
-        room &= self._off_passages(cand)                        # never into or near a passage
-        room &= _dist_to_polyline(cand, band) >= R[b] + R[k] + p.gap + 0.1
-        others = np.delete(P, b, axis=0)
-        r_o = np.delete(R, b)
-        if len(others):
-            dd = np.hypot(*(cand[:, None, :] - others[None, :, :]).transpose(2, 0, 1))
-            room &= (dd >= R[b] + r_o[None, :] + p.gap).all(axis=1)
-        if taken:
-            dt = np.hypot(*(cand[:, None, :] - np.asarray(taken)[None, :, :]).transpose(2, 0, 1))
-            room &= (dt >= 2 * R[b] + p.gap).all(axis=1)
-        d_k = float(np.hypot(*(here - P[k])))
-        room &= np.hypot(*(cand - P[k]).T) >= d_k
-        for j in np.flatnonzero(room)[np.argsort(np.hypot(*(cand[room] - here).T), kind="stable")]:
-            q = cand[j]
-            seg = np.asarray([here, q])
-            if _dist_to_polyline(P[k][None, :], seg)[0] < min(d_k, R[b] + R[k] + p.gap) - 1e-6:
-                continue
-            if segment_clear(grid, here, q, blocked=co._blocked):
-                return q
-        return None
+        from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
+        p, co = self.params, self.co
+        g = co.grid
+        offs = pocket_offsets(tuple(p.pocket_radii))
+        j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
+                        g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
+                        float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
+                        p.passage_distance, p.gap)
+        return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
               parked: bool) -> PathChange:

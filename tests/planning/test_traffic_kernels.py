@@ -7,9 +7,9 @@ import numpy as np
 from planning.grid import OccupancyGrid
 from planning.guidance import segment_clear
 from planning.scenario import grid_from_rects
-from planning.traffic._kernels import Packed, PositionTable, pack, project_many, route_left_many
+from planning.traffic._kernels import Packed, PositionTable, jam_blockers, pack, project_many, route_left_many
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.jams import route_left
+from planning.traffic.jams import _dist_to_polyline, route_left
 from planning.traffic.passages import passage_map, segments_clear
 from planning.traffic.repairs import _project_on
 from planning.traffic.turns import positions_array
@@ -157,3 +157,71 @@ def test_point_at_of_one_arc_length_equals_the_array_form() -> None:
             one, arr = point_at(wp, cum, [s]), point_at(wp, cum, np.array([s]))
             assert one.shape == arr.shape == (1, 2)
             assert np.array_equal(one, arr, equal_nan=True)
+
+
+def _pocket_numpy(rule, b, k, P, R, band, taken):
+    """`JamRule._pocket` as it was written in numpy (the reference of `_kernels.pocket_pick`)."""
+    p, co = rule.params, rule.co
+    grid = co.grid
+    here = P[b]
+    ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    cand = np.concatenate([here + r * np.column_stack([np.cos(ang), np.sin(ang)]) for r in p.pocket_radii])
+    df = grid.distance_field()
+    cells = grid.world_to_cells(cand)
+    inside = ((cells[:, 0] >= 0) & (cells[:, 0] < grid.width) & (cells[:, 1] >= 0)
+              & (cells[:, 1] < grid.height))
+    room = np.zeros(len(cand), bool)
+    ci = cells[inside]
+    room[inside] = df[ci[:, 1], ci[:, 0]] > R[b] + p.wall_clearance
+    room &= rule._off_passages(cand)
+    room &= _dist_to_polyline(cand, band) >= R[b] + R[k] + p.gap + 0.1
+    others, r_o = np.delete(P, b, axis=0), np.delete(R, b)
+    dd = np.hypot(*(cand[:, None, :] - others[None, :, :]).transpose(2, 0, 1))
+    room &= (dd >= R[b] + r_o[None, :] + p.gap).all(axis=1)
+    if taken:
+        dt = np.hypot(*(cand[:, None, :] - np.asarray(taken)[None, :, :]).transpose(2, 0, 1))
+        room &= (dt >= 2 * R[b] + p.gap).all(axis=1)
+    d_k = float(np.hypot(*(here - P[k])))
+    room &= np.hypot(*(cand - P[k]).T) >= d_k
+    for j in np.flatnonzero(room)[np.argsort(np.hypot(*(cand[room] - here).T), kind="stable")]:
+        q = cand[j]
+        if _dist_to_polyline(P[k][None, :], np.asarray([here, q]))[0] < min(d_k, R[b] + R[k] + p.gap) - 1e-6:
+            continue
+        if segment_clear(grid, here, q, blocked=co._blocked):
+            return q
+    return None
+
+
+def test_jam_kernels_equal_the_numpy_forms() -> None:
+    """`jam_blockers` and `pocket_pick` (via `JamRule._pocket`) against the numpy forms they replace, on
+    random crowds in a map with racks and a passage (pockets found, refused, and near every threshold)."""
+    g = grid_from_rects(16, 10, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4], [2, 6, 3, 9], [11, 6, 14, 7]])
+    co = Coordinator(g, 0.25)
+    rule = co.jams
+    p = rule.params
+    rng = np.random.default_rng(11)
+    found = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 30))
+        P = rng.uniform([0.3, 0.3], [15.7, 9.7], (n, 2))
+        R = rng.choice([0.25, 0.3], n)
+        step = rng.normal(0.0, 0.08, (n, 2))
+        still = rng.random(n) < 0.5
+        k = int(rng.integers(n))
+        band = np.vstack([P[k], P[k] + np.cumsum(rng.normal(0.0, 0.8, (int(rng.integers(0, 4)), 2)), axis=0)])
+        d_band = _dist_to_polyline(P, band)
+        to_k = P[k] - P
+        towards = np.einsum("ij,ij->i", step, to_k) / np.maximum(np.hypot(*to_k.T), 1e-9)
+        block = (d_band < R + R[k] + p.gap) & (still | (towards >= p.approach * p.period))
+        block[k] = False
+        assert jam_blockers(P, R, step, still, band, k, p.gap, p.approach * p.period).tolist() == \
+            np.flatnonzero(block).tolist()
+        taken = [P[int(rng.integers(n))] + rng.normal(0.0, 1.0, 2) for _ in range(int(rng.integers(0, 3)))]
+        for b in range(n):
+            if b == k:
+                continue
+            want = _pocket_numpy(rule, b, k, P, R, band, taken)
+            got = rule._pocket(b, k, P, R, band, taken)
+            assert (want is None and got is None) or (got is not None and want.tolist() == got.tolist())
+            found += want is not None
+    assert found > 100
