@@ -16,6 +16,8 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
 - `jam_blockers`: the jam rule's blockers of one jammed robot (`planning.traffic.jams.JamRule._resolve`:
   distance to its band, approach, still), one compiled pass over the fleet;
+- `jam_band`, `off_passages`: the jam rule's band of a jammed robot's path and its "far from every
+  passage" test (`JamRule._band`, `JamRule._off_passages`), compiled;
 - `pocket_pick`: the jam rule's pocket for one blocker (`planning.traffic.jams.JamRule._pocket`: every
   candidate's tests, their order and the straight-line checks), one compiled call;
 
@@ -34,8 +36,9 @@ from planning.traffic.jams import _route_left
 from planning.traffic.passages import _segments_clear, compact_labels
 from planning.traffic.repairs import _project_on
 
-__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_blockers", "lane_hits", "pack",
-           "pocket_offsets", "pocket_pick", "project_many", "route_left_many", "warm_kernels"]
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_band", "jam_blockers",
+           "lane_hits", "off_passages", "pack", "pocket_offsets", "pocket_pick", "project_many",
+           "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
@@ -444,6 +447,53 @@ def _to_segment(px, py, ax, ay, bx, by):  # pragma: no cover - compiled
     return math.hypot(ax + f * ex - px, ay + f * ey - py)
 
 
+@numba.njit(cache=True, nogil=True)
+def off_passages(to_passage, ox, oy, res, pts, dist):  # pragma: no cover - compiled
+    """`planning.traffic.jams.JamRule._off_passages`: (N,) bool, point ``pts[k]`` [m] on a cell whose
+    distance to the nearest passage cell ``to_passage`` [m] is at least ``dist`` [m] (off the grid: False)."""
+    h, w = to_passage.shape
+    out = np.zeros(pts.shape[0], np.bool_)
+    for k in range(pts.shape[0]):
+        i, j = _cell_at(pts[k, 0], pts[k, 1], ox, oy, res, w, h)
+        if i >= 0:
+            out[k] = to_passage[j, i] >= dist
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def jam_band(path, px, py, look_ahead):  # pragma: no cover - compiled
+    """`planning.traffic.jams.JamRule._band` (its float operations): the first ``look_ahead`` [m] of the
+    polyline ``path`` (K, 2) [m] from the robot at (``px``, ``py``) [m], from the path point nearest it
+    on (the next one when that is within 0.3 m), (M, 2) [m] starting at the robot; only the robot's
+    point for a path of fewer than two points."""
+    n = path.shape[0]
+    out = np.empty((n + 1, 2))
+    out[0, 0], out[0, 1] = px, py
+    m = 1
+    if n >= 2:
+        best, k0 = math.inf, 0
+        for i in range(n):
+            d = math.hypot(path[i, 0] - px, path[i, 1] - py)
+            if d < best:
+                best, k0 = d, i
+        if math.hypot(path[k0, 0] - px, path[k0, 1] - py) < 0.3:
+            k0 = min(k0 + 1, n - 1)
+        left, lx, ly = look_ahead, px, py
+        for i in range(k0, n):
+            qx, qy = path[i, 0], path[i, 1]
+            seg = math.hypot(qx - lx, qy - ly)
+            if seg >= left:
+                f = left / max(seg, 1e-9)
+                out[m, 0], out[m, 1] = lx + (qx - lx) * f, ly + (qy - ly) * f
+                m += 1
+                break
+            out[m, 0], out[m, 1] = qx, qy
+            m += 1
+            left -= seg
+            lx, ly = qx, qy
+    return out[:m]
+
+
 @functools.lru_cache(maxsize=8)
 def pocket_offsets(radii: tuple[float, ...]) -> np.ndarray:
     """The jam rule's pocket candidates around a blocker at the origin (`planning.traffic.jams.JamRule
@@ -536,6 +586,8 @@ def warm_kernels() -> None:
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp, 0, 0.15, 0.05)       # a band, one point
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp[:1], 0, 0.15, 0.05)
     free = np.full((4, 4), np.inf)
+    off_passages(free, 0.0, 0.0, 0.1, pts, 0.6)
+    jam_band(wp, 0.5, 0.1, 2.0)
     offs = pocket_offsets((0.6,))                    # read-only, as `JamRule._pocket` passes it
     pocket_pick(offs, two, np.ones(2), 0, 1, wp, np.zeros((0, 2)), free, free, np.zeros((4, 4), np.bool_),
                 0.0, 0.0, 0.1, 0.15, 0.6, 0.15)

@@ -254,12 +254,10 @@ class JamRule:
 
     def _off_passages(self, pts: np.ndarray) -> np.ndarray:
         """(N,) bool: points at least ``passage_distance`` from every passage (off the map: False)."""
-        grid = self.co.grid
-        c = grid.world_to_cells(pts)
-        ok = (c[:, 0] >= 0) & (c[:, 0] < grid.width) & (c[:, 1] >= 0) & (c[:, 1] < grid.height)
-        out = np.zeros(len(c), bool)
-        out[ok] = self._to_passage[c[ok, 1], c[ok, 0]] >= self.params.passage_distance
-        return out
+        from planning.traffic._kernels import off_passages  # compiled, the same cells and test
+        g, q = self.co.grid, np.ascontiguousarray(pts, np.float64).reshape(-1, 2)
+        return off_passages(self._to_passage, float(g.origin[0]), float(g.origin[1]), float(g.resolution), q,
+                            self.params.passage_distance)
 
     def _parked(self, rid: str, pos: np.ndarray) -> bool:
         rb = self.co._robots[rid]
@@ -367,22 +365,11 @@ class JamRule:
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
+        from planning.traffic._kernels import jam_band  # compiled, the same float operations
         rb = self.co._robots[rid]
         path = rb.path if len(rb.path) >= 2 else rb.route
-        pts = [pos]
-        left = self.params.look_ahead
-        # from the path point nearest the robot on
-        if len(path) >= 2:
-            k0 = int(np.argmin(np.hypot(*(path - pos).T)))
-            k0 = min(k0 + 1, len(path) - 1) if np.hypot(*(path[k0] - pos)) < 0.3 else k0
-            for q in path[k0:]:
-                seg = float(np.hypot(*(q - pts[-1])))
-                if seg >= left:
-                    pts.append(pts[-1] + (q - pts[-1]) * (left / max(seg, 1e-9)))
-                    break
-                pts.append(q)
-                left -= seg
-        return np.asarray(pts)
+        return jam_band(np.ascontiguousarray(path, np.float64).reshape(-1, 2), float(pos[0]), float(pos[1]),
+                        self.params.look_ahead)
 
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
                 taken: list[np.ndarray]) -> np.ndarray | None:

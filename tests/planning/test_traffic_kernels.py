@@ -7,7 +7,15 @@ import numpy as np
 from planning.grid import OccupancyGrid
 from planning.guidance import segment_clear
 from planning.scenario import grid_from_rects
-from planning.traffic._kernels import Packed, PositionTable, jam_blockers, pack, project_many, route_left_many
+from planning.traffic._kernels import (
+    Packed,
+    PositionTable,
+    jam_band,
+    jam_blockers,
+    pack,
+    project_many,
+    route_left_many,
+)
 from planning.traffic.coordinator import Coordinator
 from planning.traffic.jams import _dist_to_polyline, route_left
 from planning.traffic.passages import passage_map, segments_clear
@@ -159,6 +167,31 @@ def test_point_at_of_one_arc_length_equals_the_array_form() -> None:
             assert np.array_equal(one, arr, equal_nan=True)
 
 
+def _off_passages_numpy(rule, pts):
+    grid = rule.co.grid
+    c = grid.world_to_cells(pts)
+    ok = (c[:, 0] >= 0) & (c[:, 0] < grid.width) & (c[:, 1] >= 0) & (c[:, 1] < grid.height)
+    out = np.zeros(len(c), bool)
+    out[ok] = rule._to_passage[c[ok, 1], c[ok, 0]] >= rule.params.passage_distance
+    return out
+
+
+def _band_numpy(path, pos, look_ahead):
+    pts = [pos]
+    left = look_ahead
+    if len(path) >= 2:
+        k0 = int(np.argmin(np.hypot(*(path - pos).T)))
+        k0 = min(k0 + 1, len(path) - 1) if np.hypot(*(path[k0] - pos)) < 0.3 else k0
+        for q in path[k0:]:
+            seg = float(np.hypot(*(q - pts[-1])))
+            if seg >= left:
+                pts.append(pts[-1] + (q - pts[-1]) * (left / max(seg, 1e-9)))
+                break
+            pts.append(q)
+            left -= seg
+    return np.asarray(pts)
+
+
 def _pocket_numpy(rule, b, k, P, R, band, taken):
     """`JamRule._pocket` as it was written in numpy (the reference of `_kernels.pocket_pick`)."""
     p, co = rule.params, rule.co
@@ -193,8 +226,8 @@ def _pocket_numpy(rule, b, k, P, R, band, taken):
 
 
 def test_jam_kernels_equal_the_numpy_forms() -> None:
-    """`jam_blockers` and `pocket_pick` (via `JamRule._pocket`) against the numpy forms they replace, on
-    random crowds in a map with racks and a passage (pockets found, refused, and near every threshold)."""
+    """`jam_band`, `off_passages`, `jam_blockers` and `pocket_pick` (via `JamRule`) against the numpy forms
+    they replace, on random crowds in a map with racks and a passage (pockets found and refused)."""
     g = grid_from_rects(16, 10, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4], [2, 6, 3, 9], [11, 6, 14, 7]])
     co = Coordinator(g, 0.25)
     rule = co.jams
@@ -209,6 +242,12 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
         still = rng.random(n) < 0.5
         k = int(rng.integers(n))
         band = np.vstack([P[k], P[k] + np.cumsum(rng.normal(0.0, 0.8, (int(rng.integers(0, 4)), 2)), axis=0)])
+        path = np.vstack([P[k] + rng.normal(0.0, 0.2, 2),
+                          P[k] + np.cumsum(rng.normal(0.0, 0.8, (int(rng.integers(0, 6)), 2)), axis=0)])
+        assert jam_band(path, P[k, 0], P[k, 1], p.look_ahead).tolist() == \
+            _band_numpy(path, P[k], p.look_ahead).tolist()
+        off = np.vstack([P, rng.uniform(-1.0, 17.0, (20, 2))])
+        assert rule._off_passages(off).tolist() == _off_passages_numpy(rule, off).tolist()
         d_band = _dist_to_polyline(P, band)
         to_k = P[k] - P
         towards = np.einsum("ij,ij->i", step, to_k) / np.maximum(np.hypot(*to_k.T), 1e-9)
