@@ -37,8 +37,8 @@ from planning.traffic.passages import _segments_clear, compact_labels
 from planning.traffic.repairs import _project_on
 
 __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_band", "jam_blockers",
-           "lane_hits", "off_passages", "pack", "pocket_offsets", "pocket_pick", "project_many",
-           "route_left_many", "warm_kernels"]
+           "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets", "pocket_pick",
+           "project_many", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
@@ -189,12 +189,13 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
     src = positions.ids if isinstance(positions, PositionTable) else None
     cache = co._progress
     if src is not None and cache and cache[0] == (co.version, src):
-        ids, rbs, G = cache[1:]
+        ids, rbs, G = cache[1:4]
     else:
         ids = [rid for rid in robots if rid in positions]
         rbs = [robots[r] for r in ids]
         G = np.asarray([rb.goal for rb in rbs], np.float64).reshape(-1, 2)
-        co._progress = ((co.version, list(src)), ids, rbs, G) if src is not None else ()
+        R = np.asarray([rb.radius for rb in rbs], np.float64)
+        co._progress = ((co.version, list(src)), ids, rbs, G, R) if src is not None else ()
     if not ids:
         return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
     P = np.array(co.points(positions, ids), dtype=np.float64)
@@ -208,6 +209,27 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
     T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
                    np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
     return ids, P, D, L, (T == G).all(axis=1)
+
+
+def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Goals (N, 2) [m] and radii (N,) [m] of robots ``ids`` of coordinator ``co`` (the jam rule's
+    `JamRule._resolve`): `goal_progress`'s arrays of this step when they are of the same robots and
+    robot version (goals and radii change only with `Coordinator.set_goal`), else built afresh."""
+    cache = co._progress
+    if cache and cache[0][0] == co.version and cache[1] == ids:
+        return cache[3], cache[4]
+    robots = co._robots
+    return (np.asarray([robots[r].goal for r in ids], np.float64).reshape(-1, 2),
+            np.asarray([robots[r].radius for r in ids], np.float64))
+
+
+def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
+    """(N, 2) [m]: ``P[k]`` less ``last[ids[k]]`` (the position at the jam rule's previous step; ``P[k]``
+    itself for a robot without one: no motion)."""
+    got = [last.get(r) for r in ids]
+    if any(g is None for g in got):
+        got = [P[k] if g is None else g for k, g in enumerate(got)]
+    return P - np.asarray(got)
 
 
 class MouthCandidates:

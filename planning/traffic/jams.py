@@ -298,7 +298,7 @@ class JamRule:
         return self.co._repair(self.co._robots[rid], pos, t)
 
     def _resolve(self, t: float, positions) -> list[PathChange]:
-        from planning.traffic._kernels import jam_blockers
+        from planning.traffic._kernels import jam_blockers, jam_rows, last_moves
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
@@ -308,17 +308,16 @@ class JamRule:
         if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
             return []
         P = co.points(positions, ids).copy()
-        G = np.asarray([co._robots[r].goal for r in ids])
+        G, R = jam_rows(co, ids)             # goals and radii (kept while the robots are the same)
         parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
         jammed = (~parked) & (idle >= p.jam_time)
         maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
         jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
         if not jammed.any():
             return []
-        R = np.asarray([co._robots[r].radius for r in ids])
         still = parked | (idle >= p.still_time)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
-        step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
+        step = last_moves(self._last, ids, P)
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         row = {r: k for k, r in enumerate(ids)}
