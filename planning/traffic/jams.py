@@ -69,8 +69,6 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from planning.waypoints import segment_clear
-
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange
 
@@ -271,12 +269,10 @@ class JamRule:
 
     def _off_passages(self, pts: np.ndarray) -> np.ndarray:
         """(N,) bool: points at least ``passage_distance`` from every passage (off the map: False)."""
-        grid = self.co.grid
-        c = grid.world_to_cells(pts)
-        ok = (c[:, 0] >= 0) & (c[:, 0] < grid.width) & (c[:, 1] >= 0) & (c[:, 1] < grid.height)
-        out = np.zeros(len(c), bool)
-        out[ok] = self._to_passage[c[ok, 1], c[ok, 0]] >= self.params.passage_distance
-        return out
+        from planning.traffic._kernels import off_passages  # compiled, the same cells and test
+        g, q = self.co.grid, np.ascontiguousarray(pts, np.float64).reshape(-1, 2)
+        return off_passages(self._to_passage, float(g.origin[0]), float(g.origin[1]), float(g.resolution), q,
+                            self.params.passage_distance)
 
     def _parked(self, rid: str, pos: np.ndarray) -> bool:
         rb = self.co._robots[rid]
@@ -320,23 +316,26 @@ class JamRule:
         return self.co._repair(self.co._robots[rid], pos, t)
 
     def _resolve(self, t: float, positions) -> list[PathChange]:
+        from planning.traffic._kernels import jam_blockers, jam_rows, last_moves
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
         if len(ids) == 0:
             return []
-        P = co.points(positions, ids).copy()
-        R = np.asarray([co._robots[r].radius for r in ids])
         idle = np.asarray([t - self._track[r].t for r in ids])
-        G = np.asarray([co._robots[r].goal for r in ids])
+        if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
+            return []
+        P = co.points(positions, ids).copy()
+        G, R = jam_rows(co, ids)             # goals and radii (kept while the robots are the same)
         parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
         jammed = (~parked) & (idle >= p.jam_time)
-        jammed &= np.asarray([self._may_jam(r) for r in ids])
+        maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
+        jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
         if not jammed.any():
             return []
         still = parked | (idle >= p.still_time)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
-        step = P - np.asarray([self._last.get(r, P[k]) for k, r in enumerate(ids)])
+        step = last_moves(self._last, ids, P)
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         row = {r: k for k, r in enumerate(ids)}
@@ -358,12 +357,8 @@ class JamRule:
             if k in moved:
                 continue
             band = self._band(ids[k], P[k])
-            d_band = _dist_to_polyline(P, band)
-            to_k = P[k] - P
-            towards = np.einsum("ij,ij->i", step, to_k) / np.maximum(np.hypot(*to_k.T), 1e-9)
-            block = (d_band < R + R[k] + p.gap) & (still | (towards >= p.approach * p.period))
-            block[k] = False
-            blockers = np.flatnonzero(block)
+            # near the band, and still or driving at robot k (`_kernels.jam_blockers`: one compiled pass)
+            blockers = jam_blockers(P, R, step, still, band, k, p.gap, p.approach * p.period)
             if len(blockers) == 0:
                 tr = self._track[ids[k]]
                 if p.restart and free[k] and t - tr.t_restart >= p.jam_time:
@@ -388,60 +383,24 @@ class JamRule:
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
+        from planning.traffic._kernels import jam_band  # compiled, the same float operations
         rb = self.co._robots[rid]
         path = rb.path if len(rb.path) >= 2 else rb.route
-        pts = [pos]
-        left = self.params.look_ahead
-        # from the path point nearest the robot on
-        if len(path) >= 2:
-            k0 = int(np.argmin(np.hypot(*(path - pos).T)))
-            k0 = min(k0 + 1, len(path) - 1) if np.hypot(*(path[k0] - pos)) < 0.3 else k0
-            for q in path[k0:]:
-                seg = float(np.hypot(*(q - pts[-1])))
-                if seg >= left:
-                    pts.append(pts[-1] + (q - pts[-1]) * (left / max(seg, 1e-9)))
-                    break
-                pts.append(q)
-                left -= seg
-        return np.asarray(pts)
+        return jam_band(np.ascontiguousarray(path, np.float64).reshape(-1, 2), float(pos[0]), float(pos[1]),
+                        self.params.look_ahead)
 
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
                 taken: list[np.ndarray]) -> np.ndarray | None:
         """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
-        p = self.params
-        co = self.co
-        grid = co.grid
-        here = P[b]
-        ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
-        cand = np.concatenate([here + r * np.column_stack([np.cos(ang), np.sin(ang)])
-                               for r in p.pocket_radii])
-        df = grid.distance_field()
-        cells = grid.world_to_cells(cand)
-        inside = ((cells[:, 0] >= 0) & (cells[:, 0] < grid.width) & (cells[:, 1] >= 0)
-                  & (cells[:, 1] < grid.height))
-        room = np.zeros(len(cand), bool)
-        ci = cells[inside]
-        room[inside] = df[ci[:, 1], ci[:, 0]] > R[b] + p.wall_clearance
-        room &= self._off_passages(cand)                        # never into or near a passage
-        room &= _dist_to_polyline(cand, band) >= R[b] + R[k] + p.gap + 0.1
-        others = np.delete(P, b, axis=0)
-        r_o = np.delete(R, b)
-        if len(others):
-            dd = np.hypot(*(cand[:, None, :] - others[None, :, :]).transpose(2, 0, 1))
-            room &= (dd >= R[b] + r_o[None, :] + p.gap).all(axis=1)
-        if taken:
-            dt = np.hypot(*(cand[:, None, :] - np.asarray(taken)[None, :, :]).transpose(2, 0, 1))
-            room &= (dt >= 2 * R[b] + p.gap).all(axis=1)
-        d_k = float(np.hypot(*(here - P[k])))
-        room &= np.hypot(*(cand - P[k]).T) >= d_k
-        for j in np.flatnonzero(room)[np.argsort(np.hypot(*(cand[room] - here).T), kind="stable")]:
-            q = cand[j]
-            seg = np.asarray([here, q])
-            if _dist_to_polyline(P[k][None, :], seg)[0] < min(d_k, R[b] + R[k] + p.gap) - 1e-6:
-                continue
-            if segment_clear(grid, here, q, blocked=co._blocked):
-                return q
-        return None
+        from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
+        p, co = self.params, self.co
+        g = co.grid
+        offs = pocket_offsets(tuple(p.pocket_radii))
+        j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
+                        g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
+                        float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
+                        p.passage_distance, p.gap)
+        return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
               parked: bool) -> PathChange:
