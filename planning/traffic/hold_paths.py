@@ -23,14 +23,7 @@ if TYPE_CHECKING:
     from planning.traffic.coordinator import TrafficParams, _Robot
     from planning.traffic.passages import PassageMap
 
-__all__ = ["CROWD_CAP", "CROWD_RADIUS", "SLOT_GAP", "HoldPaths", "PathChange"]
-
-#: Two robots' wait points are at least two radii plus this apart [m] (centre to centre).
-SLOT_GAP = 0.15
-#: A wait point with this many other robots' wait points within `CROWD_RADIUS` [m] is crowded: the
-#: next one further out is taken instead (measured on the narrow map's cross aisles, docs/traffic.md).
-CROWD_CAP = 2
-CROWD_RADIUS = 1.5
+__all__ = ["HoldPaths", "PathChange"]
 
 
 @dataclass(frozen=True)
@@ -114,53 +107,20 @@ class HoldPaths:
         return PathChange(rb.id, path, rb.hold)
 
     def _slot_for(self, rb: _Robot, c: Crossing, cut: np.ndarray) -> np.ndarray | None:
-        """A free wait point beside the mouth ``c`` enters by (registered in ``_slots``), else None.
-
-        Free means: not another robot's, at least two radii + ``SLOT_GAP`` [m] from every other
-        robot's wait point at any mouth, and in sight of ``cut``. (The slot tables are per mouth, but the
-        wait points of the two mouths facing each other across a 2.5 m cross aisle between rack ends lie
-        0.04 m apart, and those of neighbouring mouths along it 0.2 m apart: before, two robots were
-        given the same spot.) Among the free ones, the first (nearest the mouth) with fewer than
-        ``CROWD_CAP`` other robots' wait points within ``CROWD_RADIUS`` [m]; if every one is that
-        crowded, the least crowded (a cap on the robots waiting in one cross aisle).
-        """
         if c.mouth_in == 0:
             return None
         slots = self.pm.wait_slots(c.mouth_in)
+        taken = self._slots.setdefault(c.mouth_in, {})
         if rb.slot is not None and rb.slot[0] == c.mouth_in:
             return slots[rb.slot[1]]
-        k = self._pick_slot(rb, c.mouth_in, cut)
-        return None if k is None else slots[k]
-
-    def _pick_slot(self, rb: _Robot, mouth: int, sight: np.ndarray | None) -> int | None:
-        """Register and return the index of the wait point `_slot_for` describes beside ``mouth`` (in
-        sight of ``sight`` (2,) [m] unless None), or None if none is free. Also the intrusion rule's
-        choice for robots it clears off a mouth (`planning.traffic.intrusions`)."""
-        slots = self.pm.wait_slots(mouth)
-        taken = self._slots.setdefault(mouth, {})
         used = set(taken.values())
-        free = np.asarray([k for k in range(len(slots)) if k not in used], np.int64)
-        if not len(free):
+        free = [k for k in range(len(slots)) if k not in used]
+        if not free:
             return None
-        others = self._wait_points(rb.id)
-        crowd = np.zeros(len(free), np.int64)
-        if len(others):
-            d = np.hypot(slots[free, None, 0] - others[None, :, 0], slots[free, None, 1] - others[None, :, 1])
-            keep = d.min(axis=1) >= 2.0 * rb.radius + SLOT_GAP
-            free, crowd = free[keep], (d[keep] < CROWD_RADIUS).sum(axis=1)
-        if sight is not None and len(free):
-            clear = segments_clear(self.grid, sight, slots[free], self._blocked)   # all at once, compiled
-            free, crowd = free[clear], crowd[clear]
-        if not len(free):
-            return None
-        below = np.flatnonzero(crowd < CROWD_CAP)
-        k = int(free[below[0]] if len(below) else free[np.argmin(crowd)])   # argmin: the first least
-        taken[rb.id] = k
-        rb.slot = (mouth, k)
-        return k
-
-    def _wait_points(self, robot: str) -> np.ndarray:
-        """Every other robot's registered wait point (K, 2) [m], all mouths."""
-        pts = [self.pm.wait_slots(m)[k] for m, d in self._slots.items() for rid, k in d.items()
-               if rid != robot]
-        return np.asarray(pts, np.float64).reshape(-1, 2)
+        clear = segments_clear(self.grid, cut, slots[free], self._blocked)   # all at once, compiled
+        for k, ok in zip(free, clear.tolist(), strict=True):
+            if ok:
+                taken[rb.id] = k
+                rb.slot = (c.mouth_in, k)
+                return slots[k]
+        return None

@@ -382,13 +382,17 @@ class IntrusionRule:
         just outside the mouth."""
         co = self.co
         slots = co.pm.wait_slots(m)
+        taken = co._slots.setdefault(m, {})
         if rb.slot is not None and rb.slot[0] == m and rb.slot[1] < len(slots):
             return slots[rb.slot[1]]
         for d in co._slots.values():
             d.pop(rb.id, None)
-        k = co._pick_slot(rb, m, None)   # apart from every other wait point, off crowded ones
-        if k is not None:
-            return slots[k]
+        used = set(taken.values())
+        for k, q in enumerate(slots):
+            if k not in used:
+                taken[rb.id] = k
+                rb.slot = (m, k)
+                return q
         rb.slot = None
         c = self.co.pm.mouth_centre(m)
         p = co.pm.mouth_passage[m]
