@@ -426,12 +426,7 @@ def jam_blockers(P, R, step, still, band, k, gap, toward):  # pragma: no cover -
         else:
             d = math.inf
             for j in range(m - 1):
-                ax, ay = band[j, 0], band[j, 1]
-                ex, ey = band[j + 1, 0] - ax, band[j + 1, 1] - ay
-                ee = ex * ex + ey * ey
-                f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
-                f = min(max(f, 0.0), 1.0)
-                dj = math.hypot(ax + f * ex - px, ay + f * ey - py)
+                dj = _to_segment(px, py, band[j, 0], band[j, 1], band[j + 1, 0], band[j + 1, 1])
                 if dj < d or dj != dj:
                     d = dj
         if not d < R[b] + R[k] + gap:
