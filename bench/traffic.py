@@ -29,7 +29,8 @@ progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same n
 in state ``waiting``, i.e. stuck rather than queued; the table's ``stalled`` column says who, for how long
 and since when, ``stalls`` and ``stuck_at`` in the JSON also where), contacts (robot-robot and wall),
 and the pockets the jam rule gave (``asides``,
-`planning.traffic.jams`; JSON ``refused``: controller re-plans refused as detours,
+`planning.traffic.jams`; ``released``: of them ended once the jammed robot had gone by, ``in_vain``: at
+the rule's ``hold_time`` with it still there; JSON ``refused``: controller re-plans refused as detours,
 `planning.traffic.repairs`). ``--obstacles K`` adds K moving obstacles (discs of 0.3 m, as
 `bench.crowd`'s) walking the aisles back and forth (the demo's lanes on the bundled warehouse, the cross
 aisles on the narrow one, all 2.5 m wide), both ways, never stopping, at ``--obstacle-speed`` (default
@@ -374,6 +375,8 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "goal_p99_ms": (float(np.percentile(res.coordination["goal_ms"], 99))
                             if res.coordination else None),
             "asides": res.coordination.get("asides") if res.coordination else None,
+            "released": res.coordination.get("released") if res.coordination else None,
+            "in_vain": res.coordination.get("in_vain") if res.coordination else None,
             "restarts": res.coordination.get("restarts") if res.coordination else None,
             "refused": res.coordination.get("refused") if res.coordination else None}
 
@@ -497,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
         tables.append(format_table(rows, ["map", "robots", "obstacles", "coordination", "tasks_per_min",
                                           "tasks", "min_tasks", "deadlocked", "stuck_not_waiting",
                                           "robot_contacts", "wall_contacts", "obstacle_contacts",
-                                          "obstacle_contacts_unavoidable", "asides", "goal_p99_ms",
+                                          "obstacle_contacts_unavoidable", "asides", "released", "in_vain",
+                                          "goal_p99_ms",
                                           "update_p99_ms", "wall_s", "stalled"],
                                    title=f"lifelong tasks, {duration:.0f} simulated s"))
     emit(out, "\n\n".join(tables), args.json)

@@ -82,10 +82,13 @@ class SimTraffic:
     def summary(self) -> dict[str, Any]:
         """``goal_ms`` and ``update_ms`` (arrays of thread CPU ms), ``waits`` (robots ever held),
         ``passages`` (how many the map has), ``asides`` (pockets the jam rule gave, `planning.traffic.jams`),
-        ``restarts`` (routes it re-planned for jammed robots nobody blocked) and ``refused`` (controller
-        stuck re-plans refused as detours through other passages, `planning.traffic.repairs`)."""
+        ``released`` and ``in_vain`` (robots it sent back from a pocket once the jammed robot had gone by,
+        and at ``hold_time`` with that robot still there), ``restarts`` (routes it re-planned for jammed
+        robots nobody blocked) and ``refused`` (controller stuck re-plans refused as detours through other
+        passages, `planning.traffic.repairs`)."""
         jams = self.co.jams
         return {"goal_ms": np.asarray(self.goal_ms), "update_ms": np.asarray(self.update_ms),
                 "waits": len(self.waited), "passages": len(self.co.passages),
                 "asides": jams.asides if jams is not None else 0,
+                **{k: getattr(jams, k) if jams is not None else 0 for k in ("released", "in_vain")},
                 "restarts": jams.restarts if jams is not None else 0, "refused": self.co.refused}

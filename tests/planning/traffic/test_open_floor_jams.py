@@ -84,3 +84,30 @@ def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
     assert t_sent is not None and t_back is not None
     assert t_back - t_sent <= jp.hold_time + jp.period + 1e-9 and jp.hold_time <= 6.0
     assert co.jams.in_vain == 1 and co.jams.released == 0
+
+
+def test_the_simulators_summary_counts_pockets_released_and_in_vain():
+    """`SimTraffic.summary` (what `lodestar bench traffic`'s lifelong table shows) reports the jam rule's
+    ``released`` and ``in_vain`` beside ``asides``: one pocket held in vain, then one the jammed robot
+    got by."""
+    from planning.control import ControllerParams
+    from planning.traffic.sim import SimTraffic
+
+    st = SimTraffic(_open_floor(), R, ControllerParams())
+    co = st.co
+    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
+    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    t, sent = 0.0, 0
+    while t <= 120.0 and co.jams.released == 0:
+        for ch in co.update(t, pos):
+            if co.jams.aside(ch.robot) == "a":
+                sent += 1
+                pos["p"] = np.asarray(ch.path[-1])
+                if sent == 2:
+                    pos["a"] = np.array([6.0, 4.0])                 # the second time, a gets by
+            elif ch.robot == "p":
+                pos["p"] = np.array([3.0, 4.0])                     # back to its goal, in a's way again
+        t += 0.5
+    s = st.summary()
+    assert (s["asides"], s["in_vain"], s["released"]) == (2, 1, 1), (s["asides"], s["in_vain"], s["released"])
