@@ -31,9 +31,10 @@ a passage p it holds no grant for (an **intruder**):
 
 - **in front of a mouth**: a robot standing within ``2 r + 0.3`` m of a mouth by which a robot granted
   the passage is about to leave it (it is inside) or enter it (it is not yet), while it is within
-  ``MOUTH_GOAL_M`` of its own goal (parked at a goal beside the mouth, or arriving there: the case where
-  the local layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a
-  wait point beside that mouth the same way.
+  ``MOUTH_GOAL_M`` of its own goal and that goal lies in the lane too (within ``2 r + 0.3`` m plus its
+  radius of the mouth: parked at a goal beside the mouth, or arriving there: the case where the local
+  layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a wait point
+  beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it.
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -326,6 +327,7 @@ class IntrusionRule:
         if not lanes:
             return []
         lanes = list(dict.fromkeys(lanes))
+        centre = [co.pm.mouth_centre(m) for _p, m in lanes]
         out = []
         # robots near a mouth and their goal, outside every passage, not holding, near a lane (compiled)
         ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
@@ -338,6 +340,12 @@ class IntrusionRule:
                 if ids[k] in held or rb.hold or ids[k] in self._backout:
                     continue
                 goal = (float(rb.route[-1][0]), float(rb.route[-1][1])) if len(rb.route) else None
+                if goal is not None and float(np.hypot(goal[0] - centre[li][0],
+                                                       goal[1] - centre[li][1])) > reach + rb.radius:
+                    # its goal is beyond the lane: it drives on out of it (measured: narrow map, 60
+                    # robots, seed 2, r014 cleared 1.0 m short of a goal 1.18 m from the mouth drove over
+                    # its goal to the wait point and went 33 s without a task)
+                    continue
                 if goal is not None and self._stepped.get(ids[k]) == goal:
                     # it stepped aside once for this goal already: it may arrive (then, parked for
                     # `PARKED_S`, it steps aside again). Sent aside on every approach, a robot whose goal
