@@ -30,11 +30,12 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   (``wall_clearance`` beyond its radius from every wall), reachable in a straight line clear of walls,
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
-  there (state ``waiting``, never "reached") until the jammed robot has gone by (``pass_distance``
-  farther from the pocket than it was) or ``hold_time`` (6 s) is over; then it gets its route again,
+  there (state ``waiting``, never "reached") until the jammed robot has gone by (past the spot the
+  blocker stood on, along the way its band led, or ``pass_distance`` farther from the pocket than it
+  was) or ``hold_time`` (6 s) is over; then it gets its route again,
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
-  ``rest`` (30 s) unless parked: a pocket costs the robot sent there time, and on open floor the rule
-  must not cost more than it saves;
+  ``rest`` (30 s) unless it stands at its goal (``at_goal``): a pocket costs the robot sent there time,
+  and on open floor the rule must not cost more than it saves;
 - **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
   not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
   stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
@@ -123,9 +124,17 @@ class JamParams:
         sent to a pocket for that robot again for this long [s] (60), unless the jammed robot made
         progress since: it goes first instead (it inherits the jammed robot's priority). Without it the
         same robot was sent aside and released every 13 s for as long as the other stayed jammed.
+    at_goal : float
+        A robot this near its goal [m] (0.15: the controller's arrival tolerance, 0.1, and a margin) is at
+        it: the only one sent to another pocket before its ``rest``. One farther but within
+        ``parked_distance`` is parked (lowest priority, never jammed) but still arriving: in a lifelong
+        fleet every robot that arrives gets its next task at once, so the robots parked on open floor are
+        all arriving ones (measured: bundled warehouse, 60 robots, 30 min, seed 2, r009 short of its goal
+        at a crossing, sent to pockets for r010, r020 and r030 at 893.5, 903.5 and 914.5 s: 49 s without a
+        task).
     rest : float
-        A robot back from a pocket is not sent to another one for this long [s] (30) unless it is parked
-        at its goal: each pocket costs the robot sent there its drive and its hold, and its progress
+        A robot back from a pocket is not sent to another one for this long [s] (30) unless it is at its
+        goal (``at_goal``): each pocket costs the robot sent there its drive and its hold, and its progress
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
@@ -147,6 +156,7 @@ class JamParams:
     approach: float = 0.1
     memory: float = 60.0
     rest: float = 30.0
+    at_goal: float = 0.15
 
 
 @dataclass
@@ -172,6 +182,8 @@ class _Aside:
     d0: float          # the jammed robot's distance to the pocket when it was given [m]
     t0: float
     parked: bool
+    spot: np.ndarray | None = None   # where the robot stood [m] ...
+    way: np.ndarray | None = None    # ... and the unit direction of the jammed robot's band then
 
 
 class JamRule:
@@ -293,8 +305,14 @@ class JamRule:
             other = positions.get(a.for_robot)
             gone = other is None or a.for_robot not in self.co._robots
             if not gone:
-                d = float(np.hypot(*(np.asarray(other, float)[:2] - a.pocket)))
-                gone = d >= a.d0 + p.pass_distance
+                q = np.asarray(other, float)[:2]
+                d = float(np.hypot(*(q - a.pocket)))
+                # farther from the pocket, or past the spot the robot made room on (a pocket beside the
+                # jammed robot's way is nearest to it as it drives by: measured, bundled warehouse, 60
+                # robots, 30 min, seed 2, 198 of 295 pockets held to ``hold_time``, and in 184 of them
+                # the jammed robot had made progress, 2.0 m driven at the median)
+                gone = d >= a.d0 + p.pass_distance or (
+                    a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
                 self._back[rid] = t
@@ -327,7 +345,9 @@ class JamRule:
             return []
         P = co.points(positions, ids).copy()
         G, R = jam_rows(co, ids)             # goals and radii (kept while the robots are the same)
-        parked = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) <= p.parked_distance   # `_parked`, at once
+        to_goal = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1])
+        parked = to_goal <= p.parked_distance   # `_parked`, at once
+        at_goal = to_goal <= p.at_goal          # parked and arrived: may be moved again before ``rest``
         jammed = (~parked) & (idle >= p.jam_time)
         maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
         jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
@@ -370,7 +390,7 @@ class JamRule:
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
                 if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
-                        or (not parked[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
+                        or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
@@ -378,7 +398,7 @@ class JamRule:
                     continue
                 taken.append(q)
                 moved.add(b)
-                changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b])))
+                changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b]), band))
         return changes
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
@@ -403,13 +423,21 @@ class JamRule:
         return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
-              parked: bool) -> PathChange:
+              parked: bool, band: np.ndarray | None = None) -> PathChange:
+        """Send robot ``rid`` (at ``pos``) to pocket ``q`` for ``for_robot`` (at ``p_for``, its band
+        ``band`` (M, 2) [m]: the way it goes, for the test of `_release`)."""
         from planning.traffic.coordinator import PathChange
 
         rb = self.co._robots[rid]
         path = np.vstack([pos, q])
         rb.path, rb.hold = path, True
-        self._aside[rid] = _Aside(for_robot, q.copy(), float(np.hypot(*(p_for - q))), t, parked)
+        way = None
+        if band is not None and len(band) >= 2:
+            e = np.asarray(band[-1], float) - np.asarray(band[0], float)
+            n = float(np.hypot(*e))
+            way = e / n if n > 1e-9 else None
+        self._aside[rid] = _Aside(for_robot, q.copy(), float(np.hypot(*(p_for - q))), t, parked,
+                                  np.asarray(pos, float).copy(), way)
         self.asides += 1
         return PathChange(rid, path, True)
 

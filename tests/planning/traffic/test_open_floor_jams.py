@@ -111,3 +111,75 @@ def test_the_simulators_summary_counts_pockets_released_and_in_vain():
         t += 0.5
     s = st.summary()
     assert (s["asides"], s["in_vain"], s["released"]) == (2, 1, 1), (s["asides"], s["in_vain"], s["released"])
+
+
+def _arriving_b_pockets(params: JamParams, off: float) -> tuple[float, list[tuple[float, str, str]]]:
+    """`_pockets_for_c`'s jam with b ``off`` metres short of its goal (within ``parked_distance``): b
+    stands in a's way and in c's; b steps aside for a, a goes by, b comes back to where it stood."""
+    co = Coordinator(_open_floor(), R)
+    co.jams = JamRule(co, params)
+    co.set_goal("a", [[2.45, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("b", [[3.0, 4.0], [3.0 - off, 4.0]], t=1.0, max_speed=0.5)
+    co.set_goal("c", [[3.0, 5.0], [3.0, 1.0]], t=1.0, max_speed=0.5)
+    pos = {"a": np.array([2.45, 4.0]), "b": np.array([3.0, 4.0]), "c": np.array([3.0, 5.0])}
+    t_back, after, t = None, [], 0.0
+    while t <= 60.0:
+        now = pos if t >= 1.0 else {"a": pos["a"]}
+        for ch in co.update(t, now):
+            who = co.jams.aside(ch.robot)
+            if who is not None:
+                if t_back is not None:
+                    after.append((t, ch.robot, who))
+                pos[ch.robot] = np.asarray(ch.path[-1])
+            elif ch.robot == "b" and t_back is None:
+                t_back = t
+                pos["b"] = np.array([3.0, 4.0])
+        if co.jams.aside("b") == "a" and pos["a"][0] < 9.0:
+            pos["a"] = np.array([9.0, 4.0])
+        t += 0.5
+    assert t_back is not None, "b was never sent aside for a and released"
+    return t_back, after
+
+
+def test_a_robot_arriving_at_its_goal_rests_like_any_and_one_at_it_does_not():
+    """Only a robot at its goal (``at_goal``) is sent to another pocket before its rest. One within
+    ``parked_distance`` but not there yet is still arriving: on open floor in a lifelong run every robot
+    that arrives gets its next task at once, so the robots "parked" there are all arriving ones (measured:
+    bundled warehouse, 60 robots, 30 min, seed 2, r009 0.3-0.5 m short of its goal at a crossing, sent to
+    pockets for r010, r020 and r030 at 893.5, 903.5 and 914.5 s: 49 s without a task)."""
+    jp = JamParams()
+    t_back, after = _arriving_b_pockets(jp, 0.3)
+    b_again = [x for x in after if x[1] == "b"]
+    assert b_again and all(t >= t_back + jp.rest for t, _r, _f in b_again), (t_back, after)
+    t0, after0 = _arriving_b_pockets(jp, 0.05)          # at its goal: it may be moved again at once
+    b0 = [x for x in after0 if x[1] == "b"]
+    assert b0 and b0[0][0] < t0 + jp.jam_time and b0[0][2] == "c", (t0, after0)
+
+
+def test_a_robot_in_a_pocket_is_released_once_the_jammed_robot_is_past_where_it_stood():
+    """The jammed robot has gone by once it is past the spot its blocker stood on (along its way), not
+    only once it is ``pass_distance`` farther from the pocket than it was: a pocket beside its way is
+    nearest when it drives by, so that test ended the hold at ``hold_time`` and counted it in vain
+    (measured: bundled warehouse, 60 robots, 30 min, seed 2: 198 of 295 pockets "in vain", and in 184 of
+    them the jammed robot had made progress during the hold, 2.0 m driven at the median)."""
+    co = Coordinator(_open_floor(), R)
+    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
+    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
+    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    jp = co.jams.params
+    t, t_sent, t_back = 0.0, None, None
+    while t <= 30.0 and t_back is None:
+        for ch in co.update(t, pos):
+            if ch.robot == "p" and co.jams.aside("p") == "a":
+                t_sent = t
+                pos["p"] = np.asarray(ch.path[-1])
+            elif ch.robot == "p" and t_sent is not None:
+                t_back = t
+        if t_sent is not None:
+            pos["a"] = pos["a"] + np.array([0.5 * 0.5, 0.0])     # a drives east at 0.5 m/s
+        t += 0.5
+    assert t_sent is not None and t_back is not None
+    x_back = 2.45 + 0.25 * (t_back - t_sent) / 0.5
+    assert t_back - t_sent < jp.hold_time - 1.0, (t_sent, t_back, x_back)   # not held to the end
+    assert x_back >= 3.0 + 2 * R, (t_sent, t_back, x_back)                 # a was past p's spot
+    assert co.jams.released == 1 and co.jams.in_vain == 0
