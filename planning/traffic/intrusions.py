@@ -34,7 +34,8 @@ a passage p it holds no grant for (an **intruder**):
   ``MOUTH_GOAL_M`` of its own goal and that goal lies in the lane too (within ``2 r + 0.3`` m plus its
   radius of the mouth: parked at a goal beside the mouth, or arriving there: the case where the local
   layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a wait point
-  beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it.
+  beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it; one within
+  ``ARRIVING_M`` of its goal is arriving and steps aside only once it has stood there ``PARKED_S``.
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -72,6 +73,11 @@ ARRIVED_M = 0.3
 #: robot whose goal lies in a busy mouth's lane never arrived (measured: narrow map, 60 robots, seed 1,
 #: r048 sent aside 8 times in 115 s, 120 s without a task).
 PARKED_S = 2.0
+#: A robot this near its goal [m] that has not stepped aside for it yet is arriving: like one that has, it
+#: is cleared off a mouth's lane only once it has stood there `PARKED_S` (measured: narrow map, 60 robots,
+#: seed 2, r020 cleared 0.43 m and r046 0.1-0.3 m short of their goals drove past them to wait points:
+#: 34 and 35 s without a task).
+ARRIVING_M = 0.5
 
 
 @dataclass
@@ -346,12 +352,16 @@ class IntrusionRule:
                     # robots, seed 2, r014 cleared 1.0 m short of a goal 1.18 m from the mouth drove over
                     # its goal to the wait point and went 33 s without a task)
                     continue
-                if goal is not None and self._stepped.get(ids[k]) == goal:
-                    # it stepped aside once for this goal already: it may arrive (then, parked for
-                    # `PARKED_S`, it steps aside again). Sent aside on every approach, a robot whose goal
-                    # is in a busy mouth's lane never arrives (measured: 5 robots swapping through a
-                    # corridor, r003's goal 0.3 m off the mouth, sent aside 7 times in 47 s)
-                    if float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) > ARRIVED_M:
+                d_goal = (float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) if goal is not None
+                          else np.inf)
+                stepped = goal is not None and self._stepped.get(ids[k]) == goal
+                if stepped or d_goal <= ARRIVING_M:
+                    # it stepped aside once for this goal already, or it is arriving (`ARRIVING_M`):
+                    # it may arrive (then, parked for `PARKED_S`, it steps aside). Sent aside on every
+                    # approach, a robot whose goal is in a busy mouth's lane never arrives (measured: 5
+                    # robots swapping through a corridor, r003's goal 0.3 m off the mouth, sent aside 7
+                    # times in 47 s)
+                    if stepped and d_goal > ARRIVED_M:
                         self._parked.pop(ids[k], None)
                         continue
                     if t - self._parked.setdefault(ids[k], t) < PARKED_S:

@@ -14,6 +14,7 @@ import numpy as np
 from planning.scenario import RobotSpec, Scenario, grid_from_rects
 from planning.simulate import run_scenario
 from planning.traffic import Coordinator
+from planning.traffic.intrusions import PARKED_S
 
 # two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
 RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]
@@ -109,10 +110,12 @@ def test_a_robot_parked_in_front_of_a_mouth_steps_aside_for_robots_leaving_by_it
     co.update(1.0, {**pos, "a": np.array([3.0, SOUTH])})     # a not inside yet: p stays
     assert not co.intrusions.backing_out("p")
     co.update(2.0, pos)                                       # a inside, leaving by the east mouth
+    assert not co.intrusions.backing_out("p")                 # p may be arriving (`ARRIVING_M`) ...
+    co.update(2.5 + PARKED_S, pos)                            # ... it stood there `PARKED_S`: it steps aside
     assert co.intrusions.backing_out("p") and co.holding("p")
     end = co._robots["p"].path[-1]
     assert np.hypot(*(end - m)) > 2 * 0.25 + 0.3 and co.pm.cell_label(end[None])[0] == 0
-    co.update(3.0, {**pos, "p": end})
+    co.update(3.5 + PARKED_S, {**pos, "p": end})
     assert co.intrusions.backing_out("p")                     # a still in: p holds beside the mouth
     co.update(30.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})
     co.update(31.0, {**pos, "a": np.array([12.0, SOUTH]), "p": end})

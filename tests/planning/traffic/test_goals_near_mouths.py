@@ -20,7 +20,8 @@ R = 0.25
 
 
 
-def _scene(goal_off: float) -> tuple[Coordinator, np.ndarray, np.ndarray]:
+def _scene(goal_off: float, start_off: tuple[float, float] = (0.6, 0.4)) -> tuple[Coordinator, np.ndarray,
+                                                                             np.ndarray]:
     """A robot ``a`` inside the south aisle leaving it by its east mouth; ``p`` 0.6 m east of that mouth
     on its way to a goal ``goal_off`` metres east of it. Returns the coordinator, the mouth's centre and
     p's goal."""
@@ -32,7 +33,7 @@ def _scene(goal_off: float) -> tuple[Coordinator, np.ndarray, np.ndarray]:
     east = co.crossings("a")[0].mouth_out
     m = co.pm.mouth_centre(east)
     goal = m + np.array([goal_off, 0.0])
-    start = m + np.array([0.6, 0.4])
+    start = m + np.array(start_off)
     co.set_goal("p", [start, goal], t=0.0, max_speed=0.5)
     co.update(1.0, {"a": np.array([6.0, y]), "p": start})      # a inside, leaving by that mouth
     return co, m, goal
@@ -47,6 +48,33 @@ def test_a_robot_whose_goal_is_beyond_the_mouths_lane_is_not_cleared_off_it_on_i
 
 
 def test_a_robot_whose_goal_is_in_the_mouths_lane_is_cleared_off_it():
-    co, m, goal = _scene(0.5)                                   # it would stand in the lane: it steps aside
+    co, m, goal = _scene(0.5, (0.0, 0.7))                       # it would stand in the lane: it steps aside
     assert co.intrusions.backing_out("p")
     assert not np.allclose(co._robots["p"].path[-1], goal)
+
+
+def test_a_robot_arriving_at_its_goal_in_a_mouths_lane_may_arrive_before_it_is_cleared():
+    """Narrow map, 60 robots, 30 min, seed 2 (the code with the test above): r020 cleared off the lane of
+    a mouth of aisle 18 0.43 m from its goal (36.25, 10.75) drove past it (0.14 m) to the wait point: 34
+    s without a task; r046 the same 0.1-0.3 m from its goal (23.95, 5.25): 35 s. Within ``ARRIVING_M`` of
+    its goal a robot is arriving: it is cleared only once it has stood there for ``PARKED_S`` (in a
+    lifelong fleet it has its next task by then), as a robot that stepped aside once already is."""
+    from planning.traffic.intrusions import ARRIVING_M, PARKED_S
+
+    co = Coordinator(grid_from_rects(14, 7, 0.05, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4.55],
+                                                         [4, 5.45, 10, 7]]), R)
+    co.jams = None
+    y = 2.0
+    co.set_goal("a", [[2.0, y], [12.0, y]], t=0.0, max_speed=0.5)
+    m = co.pm.mouth_centre(co.crossings("a")[0].mouth_out)
+    goal = m + np.array([0.5, 0.0])
+    near = goal + np.array([0.0, 0.4])                          # 0.4 m short, in the lane
+    assert np.hypot(*(near - goal)) <= ARRIVING_M and np.hypot(*(near - m)) < 2 * R + 0.3
+    co.set_goal("p", [near, goal], t=0.0, max_speed=0.5)
+    t = 1.0
+    while t < 1.0 + PARKED_S - 0.25:
+        co.update(t, {"a": np.array([6.0, y]), "p": near})      # a inside, leaving by that mouth
+        assert not co.intrusions.backing_out("p"), t             # it may arrive
+        t += 0.5
+    co.update(1.0 + PARKED_S + 0.5, {"a": np.array([6.5, y]), "p": near})
+    assert co.intrusions.backing_out("p")                        # it stood there: it steps aside now

@@ -101,6 +101,7 @@ def test_a_robot_that_stepped_off_a_mouth_for_its_goal_is_not_cleared_again_whil
     goal = m + np.array([0.4, 0.0])                # p's goal is in the lane in front of the east mouth
     co.set_goal("p", [goal + [0.8, 0.0], goal], t=0.0, max_speed=0.5)
     co.update(1.0, {"a": np.array([6.0, SOUTH]), "p": goal})       # a inside, leaving by that mouth
+    co.update(1.5 + PARKED_S, {"a": np.array([6.0, SOUTH]), "p": goal})   # parked there `PARKED_S`
     assert co.intrusions.backing_out("p")
     end = co._robots["p"].path[-1]
     co.update(20.0, {"a": np.array([12.0, SOUTH]), "p": end})      # a is out: p goes back to its goal

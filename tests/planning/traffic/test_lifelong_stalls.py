@@ -12,7 +12,7 @@ import numpy as np
 
 from planning.scenario import grid_from_rects
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import BACKOUT_HOLD_S
+from planning.traffic.intrusions import BACKOUT_HOLD_S, PARKED_S
 
 # two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
 RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]
@@ -72,6 +72,7 @@ def test_a_robot_backing_out_keeps_its_way_out_when_the_controller_replans_throu
     co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
     pos = {"a": np.array([6.0, SOUTH]), "p": goal}
     co.update(1.0, pos)
+    co.update(1.5 + PARKED_S, pos)                             # parked at its goal `PARKED_S`
     assert co.intrusions.backing_out("p")
     target = co._robots["p"].path[-1]
     here = m - np.array([0.3, 0.0])                            # pushed into the mouth
@@ -98,16 +99,18 @@ def test_a_hold_after_backing_out_ends_once_nobody_has_to_pass_that_mouth():
     goal = m + np.array([0.4, 0.0])
     co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.2, max_speed=0.5)
     pos = {"a": np.array([6.0, SOUTH]), "e": np.array([2.5, SOUTH + 0.6]), "p": goal}
+    t0 = 1.5 + PARKED_S                                        # parked at its goal `PARKED_S`: it steps aside
     co.update(1.0, pos)
+    co.update(t0, pos)
     assert co.intrusions.backing_out("p")
     slot = co._robots["p"].path[-1]
     pos["p"] = slot
-    co.update(3.0, {**pos, "a": np.array([9.0, SOUTH])})
+    co.update(t0 + 2.0, {**pos, "a": np.array([9.0, SOUTH])})
     assert co.intrusions.backing_out("p")                     # a still has to come out by that mouth
-    co.update(4.0, {**pos, "a": np.array([11.2, SOUTH])})     # a is out; e has not even entered
+    co.update(t0 + 3.0, {**pos, "a": np.array([11.2, SOUTH])})   # a is out; e has not even entered
     assert not co.intrusions.backing_out("p") and not co.holding("p")
     assert np.allclose(co.route("p")[-1], goal)
-    assert 4.0 - 1.0 < BACKOUT_HOLD_S <= 10.0
+    assert 3.0 < BACKOUT_HOLD_S <= 10.0
 
 
 def test_a_queued_robot_re_planned_off_its_route_keeps_its_place_in_the_queue():
@@ -145,12 +148,13 @@ def test_a_robot_pushed_into_the_aisle_while_stepping_aside_goes_out_ahead_of_th
     goal = m + np.array([0.4, 0.0])
     co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
     co.update(1.0, {"w": m + [0.8, 0.0], "p": goal})            # w about to enter by p's mouth
+    co.update(1.5 + PARKED_S, {"w": m + [0.8, 0.0], "p": goal})  # p parked there `PARKED_S`
     assert co.intrusions.backing_out("p") and co._robots["p"].path[-1][0] > 10.0
     pos = {"w": np.array([9.6, SOUTH]), "p": np.array([9.0, SOUTH])}   # both in, w behind p
-    ch = {c.robot: c for c in co.update(2.0, pos)}
+    ch = {c.robot: c for c in co.update(2.5 + PARKED_S, pos)}
     assert "p" in ch and ch["p"].hold and ch["p"].path[-1][0] < 4.0   # out west, ahead of w
     assert co.intrusions.backing_out("p") and "w" in co.holders(south)
-    again = co.update(2.5, {"w": np.array([9.0, SOUTH]), "p": np.array([8.4, SOUTH])})
+    again = co.update(3.0 + PARKED_S, {"w": np.array([9.0, SOUTH]), "p": np.array([8.4, SOUTH])})
     assert "p" not in {c.robot for c in again}                     # once, not at every update
 
 
