@@ -23,8 +23,13 @@ nor a channel, whose drain would stamp them late). Batched: process k is fleet `
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
 own ``lodestar/cmds/{fleet}``.
 
-Each process phase-locks to the ticks as `bench.zenoh_loop` does (the workers tick on wall-clock multiples
-of the period, so one phase serves every worker). Until the window is set it publishes every
+With ``phase="locked"`` (the default) each process phase-locks to the ticks as `bench.zenoh_loop` does (the
+workers tick on wall-clock multiples of the period, so one phase serves every worker): each pose waits only
+the fleet's lead before a tick. With ``phase="random"`` each robot publishes at its own random phase, steady
+at the rate (`PhaseSchedule`; batched, each process's batch at a random phase of its own), as the robots of a
+real fleet do on their own clocks: a pose then waits up to a period for a once-a-period tick (uniformly:
+p99 0.99 of a period), or up to a sub-period with ``--subticks K`` (`service.node_tick`). Until the window
+is set it publishes every
 `SERVE_EVERY`-th period only (serving: the workers plan every robot first).
 
 The measurement window is common: each process reports when all its robots have been commanded; the parent
@@ -70,7 +75,7 @@ from bench.zenoh_loop import (
     wait_for_workers,
 )
 
-__all__ = ["auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
+__all__ = ["PHASES", "PhaseSchedule", "auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
 
 #: Per-robot messages (poses out plus commands in) `auto_processes` gives one emulator process per second:
 #: about half of what one core did here on the chosen paths (`bench.publish_paths`: some 300 000 puts and
@@ -80,6 +85,41 @@ MESSAGES_PER_PROCESS_S = 60_000
 #: publishes every SERVE_EVERY-th period only (5 Hz at 20 Hz, under the workers' 0.5 s pose timeout), so the
 #: workers plan and admit a 5000-robot fleet with CPU to spare instead of taking 100 000 poses a second.
 SERVE_EVERY = 4
+#: The fleet's publication phases: ``locked`` to the workers' ticks (every pose just before a tick, the
+#: latency a fleet that knows the ticks sees), or ``random`` (`PhaseSchedule`: what a real fleet sees).
+PHASES = ("locked", "random")
+
+
+class PhaseSchedule:
+    """Publication times of ``m`` robots at one rate, each at its own random phase (a fleet not phase-locked
+    to the workers' ticks: each robot on its own clock, as a real fleet).
+
+    Robot ``i`` publishes at ``start + phase_i + j * period`` (wall clock [s], ``phase_i`` uniform in
+    ``[0, period)`` on a grid of ``quantum`` [s], seeded: the process wakes once a millisecond, not once a
+    robot; each pose is stamped as it goes out), steady: a publication made late moves no later one (a robot
+    more than a period behind skips the slots it missed). ``rounds[i]``: publications taken so far.
+    """
+
+    def __init__(self, m: int, period: float, *, seed: int = 0, start: float | None = None,
+                 quantum: float = 0.001) -> None:
+        rng = np.random.default_rng(seed)
+        t = time.time() if start is None else start
+        self.period = float(period)
+        slots = max(1, int(round(period / quantum)))
+        self.due = (t - t % period + period) + rng.integers(0, slots, m) * (period / slots)
+        self.rounds = np.zeros(m, np.int64)
+
+    def take(self, now: float, early: float = 2e-4) -> tuple[np.ndarray, float, float]:
+        """The robots due by ``now`` (+ ``early`` [s]): their indices, the earliest of their due times, and
+        the next due time of any robot once they are taken [s]."""
+        sel = np.flatnonzero(self.due <= now + early)
+        first = math.nan
+        if len(sel):
+            d = self.due[sel]
+            first = float(d.min())
+            self.due[sel] = d + self.period * np.maximum(np.floor((now - d) / self.period) + 1.0, 1.0)
+            self.rounds[sel] += 1
+        return sel, first, float(self.due.min())
 
 
 def robot_ids(n: int) -> list[str]:
@@ -106,7 +146,7 @@ def auto_processes(n: int, rate: float, keys: str, cpus: int | None = None) -> i
     return max(1, min(want, cpus or os.cpu_count() or 1, n))
 
 
-def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, keys: str, locked: bool,
+def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, keys: str, phase: str,
                    window: Any, out: Any, workers: Sequence[str], nice: int | None = None) -> None:
     """Emulator process k, robots ``shard(n, k, processes)``: puts ("served", k, t), then its figures."""
     import os
@@ -123,6 +163,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
     batched = keys != "per-robot"
     binary = keys.startswith("batched-bin")
     per_owner = batched and not keys.endswith("-shared")
+    locked = phase == "locked"
     fleet = "fleet" if processes == 1 else f"fleet{k}"
     mine = shard(n, k, processes)
     m = len(mine)
@@ -166,6 +207,8 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
         loops = 0
         t_next = time.time()
         give_up = time.monotonic() + 90 + SERVE_S_PER_ROBOT * n
+        # random phases: each robot its own (batched: the process's batch one of its own), steady at the rate
+        sched = PhaseSchedule(1 if batched else m, period, seed=k) if not locked else None
         while True:
             mono = time.monotonic()
             w0, w1 = window[0], window[1]
@@ -184,9 +227,38 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
             if served_at is None and (heard.all() or mono > give_up):
                 served_at = mono
                 out.put(("served", k, mono))
-            # ---- next publication: phase-locked to the ticks, or on its own schedule
-            t_next = next_publication(time.time(), t_next, period, tick_phase if locked else None, pub_dur)
-            time.sleep(max(0.0, t_next - time.time()))
+            if sched is not None:  # random phases: the robots (or the batch) due now
+                sel, t_due, t_next = sched.take(time.time())
+                if not len(sel):
+                    time.sleep(min(max(0.0, t_next - time.time()), 0.005))
+                    continue
+                t_next = t_due
+            if sched is not None and not batched:
+                if time.monotonic() >= w1:
+                    continue
+                if w0 == math.inf:  # serving: every SERVE_EVERY-th of each robot's publications
+                    sel = sel[sched.rounds[sel] % SERVE_EVERY == 1]
+                    if not len(sel):
+                        continue
+                t0 = time.time()
+                drive = held_velocity(vel[sel], horizon[sel], t0)  # braked past their horizon
+                pos[sel] += drive * period * (SERVE_EVERY if w0 == math.inf else 1)
+                stamps = []
+                for j, (x, y, vx, vy) in zip(sel.tolist(), np.column_stack([pos[sel], drive]).tolist(),
+                                             strict=True):
+                    stamps.append(t := clock())
+                    pubs[j].put(encode(t, x, y, vx, vy))
+                t1 = time.time()
+                if w0 <= time.monotonic() < w1:
+                    sent_t.append((sel, np.asarray(stamps)))
+                    rounds += len(sel) / m
+                    late.append(max(0.0, t0 - t_next))
+                    pub_s.append(t1 - t0)
+                continue
+            if sched is None:  # ---- next publication: phase-locked to the ticks, or on its own schedule
+                t_next = next_publication(time.time(), t_next, period, tick_phase if locked else None,
+                                          pub_dur)
+                time.sleep(max(0.0, t_next - time.time()))
             loops += 1
             if time.monotonic() >= w1 or (w0 == math.inf and loops % SERVE_EVERY):
                 continue
@@ -270,7 +342,7 @@ def merge(parts: list[dict[str, Any]], window: tuple[float, float], rate: float)
 
 
 def run_emulators(ctx: Any, endpoint: str, n: int, rate: float, keys: str, *, processes: int,
-                  workers: Sequence[str], locked: bool = True, warmup: float = 1.0, duration: float = 4.0,
+                  workers: Sequence[str], phase: str = "locked", warmup: float = 1.0, duration: float = 4.0,
                   procs: list | None = None, timeout: float | None = None,
                   nice: int | None = None) -> dict[str, Any]:
     """Emulate ``n`` robots in ``processes`` spawned processes against the router at ``endpoint``; returns the
@@ -282,12 +354,14 @@ def run_emulators(ctx: Any, endpoint: str, n: int, rate: float, keys: str, *, pr
     """
     if processes < 1:
         raise ValueError("processes must be at least 1")
+    if phase not in PHASES:
+        raise ValueError(f"phase must be one of {', '.join(PHASES)}, got {phase!r}")
     out = ctx.Queue()
     window = ctx.Array("d", [math.inf, math.inf], lock=False)
     started = []
     for k in range(processes):
         p = ctx.Process(target=_emulator_proc, daemon=True,
-                        args=(endpoint, n, k, processes, rate, keys, locked, window, out, list(workers),
+                        args=(endpoint, n, k, processes, rate, keys, phase, window, out, list(workers),
                               nice))
         p.start()
         started.append(p)

@@ -6,7 +6,8 @@ For each worker count, fleet size and pose transport it starts, with spawn, on o
   not charged to one of the workers);
 - W controller worker processes (`service.node.ControllerNode` in client mode, ids ``w0..``), sharing the
   robots by rendezvous hashing of robot ids (``service.sharding``);
-- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks), one key per robot,
+- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks, or each robot at its
+  own random phase with ``--phase random``), one key per robot,
   one batched binary message per owning worker and tick (``batched-bin``, `clients.owner_batches`: each worker
   receives only its robots), or one batched binary message for every worker (``batched-bin-shared``, as
   before per-owner batches: every worker receives and decodes the whole fleet).
@@ -29,7 +30,11 @@ the share of missed ticks that CPU explains (a tick that used 0.8 of the period 
 collections, and the machine's busy CPU [cores] with the part of it that is not the benchmark's.
 
     lodestar bench scale [--robots 1000,5000] [--workers 1,2,3] [--keys per-robot,batched-bin]
-                         [--nice N] [--json out.json]
+                         [--phase locked,random] [--subticks 1,2,4] [--nice N] [--json out.json]
+
+``--phase random`` gives each emulated robot its own publication phase (`bench.fleet_emulator.PhaseSchedule`,
+as a real fleet: a pose waits up to a tick period), ``--subticks K`` runs the workers with K sub-period ticks
+(`service.node_tick`); the tables have a row per phase and K (the phases alternate within each K).
 """
 
 from __future__ import annotations
@@ -134,7 +139,7 @@ class BoxCpu(CpuSampler):
 
 
 def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
-                 node_id: str, nice: int | None = None) -> None:
+                 node_id: str, nice: int | None = None, subticks: int = 1) -> None:
     """One controller worker (client of the router), as `bench.zenoh_loop`'s, reporting besides its tick log
     the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s)."""
     from planning.grid import OccupancyGrid
@@ -145,7 +150,7 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[endpoint], zenoh_config=None,
                                default_map="bench")
     options = NodeOptions(rate_hz=rate, node_id=node_id, max_speed=MAX_SPEED, max_robots=20_000,
-                          goal_budget=2000)
+                          goal_budget=2000, subticks=subticks)
     pauses: list[tuple[float, float, int]] = []  # (start, duration [s], generation)
     started = [0.0]
 
@@ -185,8 +190,12 @@ def _spread(name: str, parts: list[np.ndarray]) -> dict[str, float | None]:
 
 
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
-              duration: float = 4.0, nice: int | None = None, emulators: int | None = None) -> dict[str, Any]:
+              duration: float = 4.0, nice: int | None = None, emulators: int | None = None,
+              phase: str = "locked", subticks: int = 1) -> dict[str, Any]:
     """One configuration in fresh spawned processes; returns its table row.
+
+    ``phase``: the fleet's publication phases (`bench.fleet_emulator.PHASES`: ``locked`` to the ticks, or
+    ``random``, each robot its own); ``subticks``: the workers' sub-period ticks (`NodeOptions.subticks`).
 
     ``nice``: the router, workers and fleet run at this scheduler nice value (an experiment: below the other
     processes' 0, they get the cores first, which shows how much of a miss rate the machine's other load is).
@@ -199,14 +208,15 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     q = ctx.Queue()
     stop = ctx.Event()
     ids = [f"w{k}" for k in range(workers)]
-    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "rate_hz": rate, "nice": nice}
+    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "phase": phase,
+                           "subticks": subticks, "rate_hz": rate, "nice": nice}
     procs = [ctx.Process(target=_router_proc, args=(ep, q, stop, nice), daemon=True)]
     procs[0].start()
     got: dict[str, Any] = {"controller": []}
     try:
         q.get(timeout=60)
         for wid in ids:
-            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice),
+            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice, subticks),
                             daemon=True)
             p.start()
             procs.append(p)
@@ -216,7 +226,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         k = emulators or auto_processes(n, rate, keys)
         row["emulators"] = k
         got["fleet"] = run_emulators(ctx, ep, n, rate, keys, processes=k, workers=ids, warmup=warmup,
-                                     duration=duration, procs=procs, nice=nice)
+                                     duration=duration, procs=procs, nice=nice, phase=phase)
         got["box"] = box.stop()
         stop.set()
         for _ in range(workers + 1):
@@ -249,7 +259,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     gc_total = []
     gc_full = []
     got["controller"].sort(key=lambda c: c["node_id"])
-    period = 1.0 / rate
+    period = 1.0 / (rate * subticks)  # the workers' tick period (a sub-period with sub-ticks)
     for c in got["controller"]:
         ticks = np.asarray(c["tick_log"], dtype=float).reshape(-1, 5)
         cpu_t = np.asarray(c.get("tick_cpu", ()), dtype=float).reshape(-1, 2)
@@ -334,15 +344,19 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
     """One line per fleet size and transport: robots per worker CPU-second from 1 to 3 workers, and the ratios
     to one worker (the goal: within 10 %)."""
     out = []
-    for n, keys in dict.fromkeys((r["robots"], r["keys"]) for r in rows):
-        same = sorted((r for r in rows if r["robots"] == n and r["keys"] == keys), key=lambda r: r["workers"])
+    for n, keys, phase, sk in dict.fromkeys((r["robots"], r["keys"], r.get("phase", "locked"),
+                                             r.get("subticks", 1)) for r in rows):
+        same = sorted((r for r in rows if r["robots"] == n and r["keys"] == keys
+                       and r.get("phase", "locked") == phase and r.get("subticks", 1) == sk),
+                      key=lambda r: r["workers"])
+        label = f"{keys}" + (f", {phase}, K={sk}" if (phase, sk) != ("locked", 1) else "")
         parts = []
         for r in same:
             v = r.get("robots_per_worker_cpu_s")
             ratio = r.get("vs_one_worker")
             parts.append(f"{r['workers']} workers {v:.0f}" + (f" ({ratio:.2f}x)" if ratio and r["workers"] > 1
                                                                else "") if v else f"{r['workers']} workers -")
-        out.append(f"robots per worker CPU-second, {n} robots, {keys}: " + " -> ".join(parts))
+        out.append(f"robots per worker CPU-second, {n} robots, {label}: " + " -> ".join(parts))
     return "\n".join(out)
 
 
@@ -353,7 +367,8 @@ def emulator_lines(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e['published']:.2f}, {e['late_p99_ms']}, "
                  f"{e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
-        head = f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}: "
+        head = (f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}, {r.get('phase', 'locked')}, "
+                f"K={r.get('subticks', 1)}: ")
         out.append(head + (" | ".join(parts) or "-"))
     return "\n".join(out)
 
@@ -415,6 +430,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=20.0, help="tick rate [Hz] (default 20)")
     p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
+    p.add_argument("--phase", default="locked",
+                   help="the fleet's publication phases, comma-separated: locked (every pose just before the "
+                        "workers' tick) and/or random (each robot its own phase, as a real fleet) "
+                        "(default locked)")
+    p.add_argument("--subticks", default="1",
+                   help="the workers' sub-period ticks per control period, comma-separated, 1-8 (default 1)")
     p.add_argument("--nice", type=int, default=None,
                    help="run the router, workers and fleet at this nice value (an experiment: -10 puts them "
                         "ahead of the machine's other processes; below 0 needs root)")
@@ -429,8 +450,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sizes = [int(x) for x in args.robots.split(",") if x]
         counts = [int(x) for x in args.workers.split(",") if x]
+        subticks = [int(x) for x in args.subticks.split(",") if x]
     except ValueError as exc:
         print(f"lodestar bench scale: {exc}", file=sys.stderr)
+        return 2
+    phases = [x for x in args.phase.split(",") if x]
+    from bench.fleet_emulator import PHASES
+    from service.node_options import MAX_SUBTICKS
+
+    if not phases or any(x not in PHASES for x in phases):
+        print(f"lodestar bench scale: --phase takes {' and/or '.join(PHASES)}, got {args.phase!r}",
+              file=sys.stderr)
+        return 2
+    if not subticks or any(not 1 <= k <= MAX_SUBTICKS for k in subticks):
+        print(f"lodestar bench scale: --subticks takes integers 1-{MAX_SUBTICKS}, got {args.subticks!r}",
+              file=sys.stderr)
         return 2
     if args.emulators is not None and args.emulators < 1:
         print("lodestar bench scale: --emulators takes a positive integer", file=sys.stderr)
@@ -458,19 +492,26 @@ def main(argv: list[str] | None = None) -> int:
     for kind in keys:
         for n in sizes:
             for w in counts:
-                row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup, duration=args.duration,
-                                nice=args.nice, emulators=args.emulators)
-                rows.append(row)
-                print(f"  {w} workers, {n} robots, {kind}: p99 {row.get('lat_p99_ms')} ms, missed "
-                      f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
-                      file=sys.stderr)
+                for sk in subticks:  # the phases alternate within each K, the K within each size
+                    for phase in phases:
+                        row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup,
+                                        duration=args.duration, nice=args.nice, emulators=args.emulators,
+                                        phase=phase, subticks=sk)
+                        row["loadavg"] = round(os.getloadavg()[0], 1)
+                        rows.append(row)
+                        print(f"  {w} workers, {n} robots, {kind}, {phase}, K={sk}: p50/p99 "
+                              f"{row.get('lat_p50_ms')}/{row.get('lat_p99_ms')} ms, missed "
+                              f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
+                              file=sys.stderr)
     # coordination cost: robots per worker CPU-second relative to one worker, same size and transport
     for row in rows:
         base = next((r for r in rows if r["workers"] == 1 and r["robots"] == row["robots"]
-                     and r["keys"] == row["keys"] and r.get("robots_per_worker_cpu_s")), None)
+                     and r["keys"] == row["keys"] and r["phase"] == row["phase"]
+                     and r["subticks"] == row["subticks"] and r.get("robots_per_worker_cpu_s")), None)
         if base and row.get("robots_per_worker_cpu_s"):
             row["vs_one_worker"] = row["robots_per_worker_cpu_s"] / base["robots_per_worker_cpu_s"]
-    cols = ["workers", "robots", "keys", "served", "answered", "delivered", "lat_p50_ms", "lat_p99_ms",
+    cols = ["workers", "robots", "keys", "phase", "subticks", "served", "answered", "delivered", "lat_p50_ms",
+            "lat_p99_ms",
             "missed", "tick_p50_ms", "tick_p99_ms", "worker_cpu_per_s", "cpu_ms_per_robot_s",
             "robots_per_worker_cpu_s", "vs_one_worker", "emulators", "fleet_cpu_per_s", "router_cpu_per_s"]
     title = "sharded controller workers (router, workers and fleet in separate processes)"
@@ -481,7 +522,8 @@ def main(argv: list[str] | None = None) -> int:
         for th in r.get("threads_cpu_per_s") or []:
             for name, v in th.items():
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
-    where = ["workers", "robots", "keys", "missed", "missed_cpu_bound", "tick_cpu_p50_ms", "tick_cpu_p99_ms",
+    where = ["workers", "robots", "keys", "phase", "subticks", "loadavg", "missed", "missed_cpu_bound",
+             "tick_cpu_p50_ms", "tick_cpu_p99_ms",
              "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]

@@ -205,7 +205,8 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
 
     ``raw``: every command heard, ``(arrival wall [s], robot row, payload)``, row -1 for a
     `clients.protocol.BatchedCommands` (its rows by ``index``, robot id -> row); ``sent_t``: per
-    publication, every robot's pose stamp (an (n,) array) or one stamp for all. Sequence numbers are
+    publication, every robot's pose stamp (an (n,) array), one stamp for all, or ``(rows, stamps)`` (two
+    arrays) for a publication of some robots only (`bench.fleet_emulator.PhaseSchedule`). Sequence numbers are
     checked per robot, and per worker for batches (each worker numbers its batches to a fleet; a batch's
     worker is the owner of its first row among ``workers``). Returns ``sent``, ``answered``, ``lat``
     (answer latencies [s]), ``got`` and ``expected`` (commands heard, and the count without gaps).
@@ -230,8 +231,12 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
     lat = []
     sent = answered = 0
     for stamp in sent_t:
-        ts = stamp.tolist() if isinstance(stamp, np.ndarray) else [stamp] * n
-        for j, t in enumerate(ts):
+        if isinstance(stamp, tuple):  # some robots only (each its own phase): (rows, their stamps)
+            pairs_ = zip(stamp[0].tolist(), stamp[1].tolist(), strict=True)
+        else:
+            ts = stamp.tolist() if isinstance(stamp, np.ndarray) else [stamp] * n
+            pairs_ = enumerate(ts)
+        for j, t in pairs_:
             sent += 1
             at = answers.get((j, t))
             if at is not None:

@@ -18,7 +18,8 @@ Threads
   costs one parse per key and tick.
 - One planner thread turns goals into pruned global paths (A* + pruning of
   ``planning.guidance``) so a long plan never delays a tick.
-- One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz``;
+- One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz`` (with
+  ``subticks`` K > 1 at ``t0 + k / (K rate_hz)``, each sub-tick stepping the robots with a new pose);
   a tick that starts more than one period late skips the ticks it missed (they
   are counted as missed deadlines, never run in a burst), as is a tick that
   ends after its period. Each tick takes the newest samples, runs one
@@ -213,6 +214,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
         self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"
+        self._peers_at = -math.inf  # when the last peers message went out (once a period with sub-ticks)
 
     # ------------------------------------------------------------------ lifetime
 

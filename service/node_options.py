@@ -17,10 +17,12 @@ from planning.errors import InvalidRequest
 
 _ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
-__all__ = ["KINDS", "NodeOptions", "NodeStats"]
+__all__ = ["KINDS", "MAX_SUBTICKS", "NodeOptions", "NodeStats"]
 
 #: The kinds of inbound messages the node subscribes to (its counters are keyed by them).
 KINDS = ("pose", "poses", "tracks", "goal", "peers")
+#: The most sub-period ticks per control period (`NodeOptions.subticks`): each pays the tick's fixed cost.
+MAX_SUBTICKS = 8
 
 
 
@@ -83,6 +85,11 @@ class NodeOptions:
     lease_s : float
         Zenoh lease announced by the node's session (``transport/link/tx/lease``, default 1 s): a hung
         worker's token vanishes after it, and its robots are taken over. Overrides a config file's.
+    subticks : int
+        Sub-period ticks per control period (1-8, default 1): the tick loop runs at ``subticks x rate_hz``
+        and each sub-tick steps only the robots whose pose is new since their last command, at most at the
+        control rate each (`service.node_tick`), so a pose waits at most a sub-period instead of a period.
+        1 is the once-a-period tick, every fresh robot stepped every tick.
     """
 
     rate_hz: float = 20.0
@@ -107,6 +114,7 @@ class NodeOptions:
     lease_s: float = 1.0
     predict_poses: bool = False
     command_delay_s: float = 0.025
+    subticks: int = 1
 
     @classmethod
     def from_settings(cls, settings: Any) -> NodeOptions:
@@ -142,6 +150,9 @@ class NodeOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidRequest(f"{name} must be an integer >= 1, got {v!r}")
+        k = self.subticks
+        if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= MAX_SUBTICKS):
+            raise InvalidRequest(f"subticks must be an integer in 1..{MAX_SUBTICKS}, got {k!r}")
         g = self.workers_group
         if not isinstance(g, str) or (g and not _ID_RE.fullmatch(g)):
             raise InvalidRequest(f"workers_group must be 1-64 characters of [A-Za-z0-9_-] (or empty), "

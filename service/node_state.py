@@ -48,6 +48,10 @@ class RobotEntry:
     pose_t: float = math.nan
     pose_rx: float = -math.inf
     answered_t: float = math.nan
+    #: sub-period ticks (`service.node_tick`): the receive time of the pose last stepped [monotonic s], and
+    #: the robot's theoretical next step time (GCRA; a step at most once a control period on average)
+    stepped_rx: float = -math.inf
+    step_tat: float = -math.inf
     fleet: str | None = None
     publisher: Any = None  # declared on lodestar/cmd/{id} while served
     status_pub: Any = None  # declared on lodestar/status/{id} while served

@@ -5,6 +5,15 @@ tick k starts at ``t0 + k / rate_hz`` on the monotonic clock; late ticks are ski
 a burst. Each tick takes the inbox, runs one vectorised ``Controller.step`` per map for all fresh robots and
 publishes one command per robot (or one batched message per fleet that asked for it) and the states (on
 change and every ``status_period_s``).
+
+Sub-period ticks (``NodeOptions.subticks`` K > 1, docs/sharding.md "Sub-period ticks"): the loop runs at
+``K x rate_hz`` and each sub-tick steps only the robots whose pose is new since their last command, each at
+most once a control period on average (`TickMixin._due`); the map's other robots with a fresh pose enter that
+step as obstacles with their latest poses advanced to the sub-tick (`_resting`), as other workers' robots
+do. The control law is unchanged: the same step with the control period as ``dt`` (a command is in force
+until the robot's next one, a period later), the wall rule's ages from the poses' receipt as before, so a
+command's validity horizon ``hold_s`` is a period plus its pose's (shorter) wait. The peers message goes out
+once a control period. A pose then waits at most a sub-period for its step instead of a period.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import others_rows, own_rows, waiting_rows
+from service.node_peers import aged, others_rows, own_rows, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -66,6 +75,16 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     return [ids[i] for i in k.tolist()], rows[k]
 
 
+def _resting(rest: list[RobotEntry], now: float, horizon_s: float) -> tuple[list[str], np.ndarray]:
+    """Own robots not stepped at this sub-tick (`TickMixin._control`) as the peers rows the controller takes
+    (ids, ``[x, y, vx, vy, radius]``, world frame, m, m/s): each pose advanced at its velocity by its age
+    since receipt (``now`` - its receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers'
+    robots are (`service.node_peers.aged`)."""
+    rows = rows_array([(p[0], p[1], p[3], p[4], r.radius) for r in rest for p in (r.pose,)], 5)
+    age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
+    return [r.id for r in rest], aged(rows, age)
+
+
 def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
                     worker: str | None) -> bytes:
     """The bytes of one `clients.protocol.Command`: exactly ``wire.encode_command(t, *c[:4], seq, pose_t,
@@ -96,7 +115,10 @@ class TickMixin:
     """The tick loop, control and publishing of `service.node.ControllerNode` (see the module)."""
 
     def _tick_loop(self) -> None:
-        period = 1.0 / float(self.options.rate_hz)
+        control = 1.0 / float(self.options.rate_hz)  # the control period: the control law's dt
+        # with sub-period ticks the loop runs K times a control period (`_control`: each robot stepped at the
+        # first sub-tick after its pose, at most once a control period on average)
+        period = control / self._subticks
         # ticks on wall-clock multiples of the period: the workers of a host (or of NTP-synced hosts) tick in
         # phase, so a fleet that times its poses just before a tick is early for every worker that owns
         # some of its robots (drift-free on the monotonic clock from there)
@@ -136,7 +158,7 @@ class TickMixin:
             self._in_tick = True
             c0 = cpu()
             try:
-                self._tick(now, period, time.time() - (time.monotonic() - target))
+                self._tick(now, control, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
                 self.stats.tick_errors += 1
                 m.errors.inc()
@@ -187,9 +209,17 @@ class TickMixin:
         if sh.active and not sh.suspended:  # without its token (stalled) or suspended: no command
             self._control(now, dt, t_tick)
 
+    @property
+    def _subticks(self) -> int:
+        """Sub-period ticks per control period (`NodeOptions.subticks`; 1: one tick a period)."""
+        return int(getattr(self.options, "subticks", 1))
+
     def _control(self, now: float, dt: float, t_wall: float) -> None:
         o = self.options
         robots = self._robots
+        # sub-period ticks: only robots with a new pose, each at most once a control period (`_due`); the
+        # others of the map are obstacles with their latest poses (`_resting`), as other workers' robots are
+        sub = self._subticks > 1
         tracks = self._merged_tracks()
         zero = [0.0, 0.0, 0.0, 0.0]
         planning, stale, failed, navigating = (RobotState.PLANNING, RobotState.STALE, RobotState.FAILED,
@@ -204,17 +234,30 @@ class TickMixin:
             apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
             poses = {}
+            rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
             for rid in mc.robots:
                 r = robots[rid]
                 if r.pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
                     continue
                 if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = stale
+                    if sub:  # at the control rate (no new pose to answer)
+                        if now < r.step_tat - 0.5 * dt:
+                            continue
+                        r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
+                    continue
+                if sub and not self._due(r, now, dt):
+                    rest.append(r)
                     continue
                 poses[rid] = r.pose
             if not poses:
                 continue
+            if sub:
+                for rid in poses:
+                    r = robots[rid]
+                    r.stepped_rx = r.pose_rx
+                    r.step_tat = max(r.step_tat, now) + dt
             # the wall rule budgets each command's time in force from its pose (docs/safety.md)
             ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
@@ -226,6 +269,10 @@ class TickMixin:
                                           delay if o.predict_poses else None)]
             peer_ids, peer_rows, waiting = others
             w_ids, w_rows = waiting.get(mid, ((), None))
+            if rest:
+                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0)
+                w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
+                                                                  np.concatenate([w_rows, r_rows]))
             if peer_ids or mc.peers or w_ids:
                 reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
@@ -247,8 +294,9 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2),
                                    *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
             known = _STATE_SET
-            if traffic.enabled:
-                to_traffic.append((mid, mc, poses, res))
+            if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
+                to_traffic.append((mid, mc, poses if not rest else {**{r.id: r.pose for r in rest}, **poses},
+                                   res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -261,11 +309,20 @@ class TickMixin:
         # robots waiting for their plan, or failed, get a zero command while they send poses
         for rid, r in robots.items():
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
+                if sub:  # one per pose (a stale one's at the control rate)
+                    if r.pose_rx >= fresh_after and not self._due(r, now, dt):
+                        continue
+                    if r.pose_rx < fresh_after and now < r.step_tat - 0.5 * dt:
+                        continue
+                    r.stepped_rx = r.pose_rx
+                    r.step_tat = max(r.step_tat, now) + dt
                 out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
         if self._handback_until:
             self._hold_handback(out, now)
         self._send_commands(out, t_wall, now)
-        if self._shard.others():
+        # the peers message once a control period (sub-ticks: at the first one of a period's)
+        if self._shard.others() and (not sub or now - self._peers_at >= dt - 0.5 * dt / self._subticks):
+            self._peers_at = now
             self._publish_peers(t_wall, fresh_after)
         # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
         # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
@@ -275,6 +332,19 @@ class TickMixin:
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
+
+    @staticmethod
+    def _due(r: RobotEntry, now: float, dt: float) -> bool:
+        """With sub-period ticks: is robot ``r`` stepped at the sub-tick starting ``now`` [monotonic s]?
+
+        When its pose is new since its last command, and its step conforms to one step per control period
+        ``dt`` [s]: the generic cell rate algorithm's virtual scheduling (ITU-T Rec. I.371; ATM Forum
+        Traffic Management 4.0, 1996), theoretical time ``step_tat``, tolerance half a period. A robot
+        publishing at the control rate at any phase is stepped at the first sub-tick after each pose
+        (its poses' spacing varies by at most a sub-period around ``dt``); one publishing faster gets one
+        command per period in the long run, and two no closer than half a period.
+        """
+        return r.pose_rx > r.stepped_rx and now >= r.step_tat - 0.5 * dt
 
     def _horizons(self, mc: Any, ids: Any, ages: dict[str, float], dt: float) -> list[np.ndarray]:
         """Columns ``[hold_s, brake]`` (N, 1) each, for `Command`: how long after its pose each command is

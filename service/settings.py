@@ -183,6 +183,11 @@ class Settings(BaseSettings):
                                json_schema_extra=cli("--workers-group", metavar="G"))
     lease_s: float = Field(1.0, gt=0, description="Zenoh lease this worker announces [s]: a hung worker's "
                            "robots are taken over after it", json_schema_extra=cli("--lease", metavar="S"))
+    subticks: int = Field(1, ge=1, le=8, description="sub-period ticks per control period: each steps "
+                          "only the robots with a new pose, so a pose waits at most 1/(K x rate) for its "
+                          "command; every robot still one command per pose at the control rate "
+                          "(docs/sharding.md \"Sub-period ticks\")",
+                          json_schema_extra=cli("--subticks", metavar="K"))
 
     # -- metrics of lodestar controller (lodestar serve exports them on /metrics) ----------------------
     metrics_port: int | None = Field(None, ge=0, le=65535, description="serve Prometheus metrics (the "
