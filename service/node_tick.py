@@ -53,6 +53,11 @@ _STATE_SET = frozenset(wire.STATES)
 #: plus the distance two robots at the map's top speed close within the safety layer's robot horizon.
 PEER_MARGIN_M = 1.0
 _encode = ENCODER.encode
+#: Sub-period ticks: a robot's step may come this fraction of a control period before its theoretical time
+#: (`TickMixin._due`). Over half a period, so a robot at the control rate whose poses land at either side
+#: of a sub-tick's start (a sub-period apart, at K = 2 half a period, plus its clock's jitter) is never held
+#: back; under one, so the long-run rate stays one command per period and two are 0.4 period apart at least.
+STEP_TOLERANCE = 0.6
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
@@ -75,14 +80,21 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     return [ids[i] for i in k.tolist()], rows[k]
 
 
-def _resting(rest: list[RobotEntry], now: float, horizon_s: float) -> tuple[list[str], np.ndarray]:
+def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[str, Any], reach: float,
+             vmax: float) -> tuple[list[str], np.ndarray]:
     """Own robots not stepped at this sub-tick (`TickMixin._control`) as the peers rows the controller takes
-    (ids, ``[x, y, vx, vy, radius]``, world frame, m, m/s): each pose advanced at its velocity by its age
-    since receipt (``now`` - its receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers'
-    robots are (`service.node_peers.aged`)."""
+    (ids, ``[x, y, vx, vy, radius]``, world frame, m, m/s): those within ``reach`` [m] of a robot in
+    ``poses`` (the stepped ones), each pose advanced at its velocity by its age since receipt (``now`` - its
+    receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers' robots are
+    (`service.node_peers.aged`). Only the near ones are aged: the search runs on the received positions with
+    ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age."""
     rows = rows_array([(p[0], p[1], p[3], p[4], r.radius) for r in rest for p in (r.pose,)], 5)
     age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
-    return [r.id for r in rest], aged(rows, age)
+    ids = [r.id for r in rest]
+    near, _ = _near(poses, list(range(len(ids))), rows, reach + vmax * max(float(age.max()), 0.0))
+    if len(near) < len(ids):
+        ids, rows, age = [ids[i] for i in near], rows[near], age[near]
+    return ids, aged(rows, age)
 
 
 def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
@@ -242,7 +254,7 @@ class TickMixin:
                 if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = stale
                     if sub:  # at the control rate (no new pose to answer)
-                        if now < r.step_tat - 0.5 * dt:
+                        if now < r.step_tat - STEP_TOLERANCE * dt:
                             continue
                         r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
@@ -269,12 +281,13 @@ class TickMixin:
                                           delay if o.predict_poses else None)]
             peer_ids, peer_rows, waiting = others
             w_ids, w_rows = waiting.get(mid, ((), None))
+            reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
             if rest:
-                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0)
-                w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
-                                                                  np.concatenate([w_rows, r_rows]))
+                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
+                if r_ids:
+                    w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
+                                                                      np.concatenate([w_rows, r_rows]))
             if peer_ids or mc.peers or w_ids:
-                reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
                 near_ids, near_rows = _near(poses, ids, rows, reach)
@@ -312,7 +325,7 @@ class TickMixin:
                 if sub:  # one per pose (a stale one's at the control rate)
                     if r.pose_rx >= fresh_after and not self._due(r, now, dt):
                         continue
-                    if r.pose_rx < fresh_after and now < r.step_tat - 0.5 * dt:
+                    if r.pose_rx < fresh_after and now < r.step_tat - STEP_TOLERANCE * dt:
                         continue
                     r.stepped_rx = r.pose_rx
                     r.step_tat = max(r.step_tat, now) + dt
@@ -339,12 +352,12 @@ class TickMixin:
 
         When its pose is new since its last command, and its step conforms to one step per control period
         ``dt`` [s]: the generic cell rate algorithm's virtual scheduling (ITU-T Rec. I.371; ATM Forum
-        Traffic Management 4.0, 1996), theoretical time ``step_tat``, tolerance half a period. A robot
-        publishing at the control rate at any phase is stepped at the first sub-tick after each pose
-        (its poses' spacing varies by at most a sub-period around ``dt``); one publishing faster gets one
-        command per period in the long run, and two no closer than half a period.
+        Traffic Management 4.0, 1996), theoretical time ``step_tat``, tolerance `STEP_TOLERANCE` periods. A
+        robot publishing at the control rate at any phase is stepped at the first sub-tick after each pose
+        (its steps' spacing varies by at most a sub-period around ``dt``); one publishing faster gets one
+        command per period in the long run, and two no closer than 0.4 period.
         """
-        return r.pose_rx > r.stepped_rx and now >= r.step_tat - 0.5 * dt
+        return r.pose_rx > r.stepped_rx and now >= r.step_tat - STEP_TOLERANCE * dt
 
     def _horizons(self, mc: Any, ids: Any, ages: dict[str, float], dt: float) -> list[np.ndarray]:
         """Columns ``[hold_s, brake]`` (N, 1) each, for `Command`: how long after its pose each command is
