@@ -23,8 +23,10 @@ robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
 A second table says where the time went: per worker the tick thread's own CPU per tick (p50 / p99 [ms]),
-how long after its start a tick put its first per-robot command and how long the puts took (``to_cmds``,
-``cmds``, p50 / p99 [ms], wall clock: a pose's latency is the fleet's lead before the tick plus these),
+how long the poses a tick stepped had waited in the worker (their age since receipt: ``wait_mean``, over
+every pose, ``wait_max_p99``, the p99 over ticks of a tick's largest [ms]), how long after its start a tick
+put its first per-robot command and how long the puts took (``to_cmds``, ``cmds``, p50 / p99 [ms], wall
+clock: a pose's latency is the fleet's lead before the tick, or its wait, plus these),
 the share of missed ticks that CPU explains (a tick that used 0.8 of the period or more), each thread's CPU
 [s/s] (tick, intake, traffic coordination, Zenoh's threads, other), the collector's longest pause and full
 collections, and the machine's busy CPU [cores] with the part of it that is not the benchmark's.
@@ -175,6 +177,7 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
         out.put(("controller", {"tick_log": list(s.tick_log),
                                 "tick_cpu": list(getattr(node, "tick_cpu_log", ())),
                                 "send": list(getattr(node, "send_log", ())),
+                                "wait": list(getattr(node, "wait_log", ())),
                                 "dropped": s.dropped_total(), "errors": s.tick_errors, "commands": s.commands,
                                 "node_id": node_id, "cpu": cpu.stop(), "threads": threads.stop(),
                                 "gc": pauses, "leads": node.traffic.leads()}))
@@ -187,6 +190,17 @@ def _spread(name: str, parts: list[np.ndarray]) -> dict[str, float | None]:
         return {f"{name}_p50_ms": None, f"{name}_p99_ms": None}
     return {f"{name}_p50_ms": float(np.percentile(x, 50) * 1000.0),
             f"{name}_p99_ms": float(np.percentile(x, 99) * 1000.0)}
+
+
+def _waits(parts: list[np.ndarray]) -> dict[str, float | None]:
+    """The poses' wait in the workers (their age since receipt when stepped; rows (tick start, mean, max [s],
+    poses) per tick): ``wait_mean_ms``, over every pose, and ``wait_max_p99_ms``, the p99 over ticks of a
+    tick's largest."""
+    x = np.concatenate(parts) if parts else np.zeros((0, 4))
+    if not len(x) or x[:, 3].sum() <= 0:
+        return {"wait_mean_ms": None, "wait_max_p99_ms": None}
+    return {"wait_mean_ms": float(1000.0 * (x[:, 1] * x[:, 3]).sum() / x[:, 3].sum()),
+            "wait_max_p99_ms": float(1000.0 * np.percentile(x[:, 2], 99))}
 
 
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
@@ -253,6 +267,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     durs = []
     tick_cpu = []
     to_cmds, cmds_dur = [], []  # per tick: its start -> its first per-robot command put, first -> last put
+    waits = []  # per tick: the stepped poses' mean and largest age since receipt [s], and how many
     bound = 0.0  # missed ticks whose tick thread's own CPU filled the period: the code's, not the machine's
     threads = []
     gc_max = []
@@ -277,6 +292,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                            + ((prev >= 0.8 * period) * sel[:, 3]).sum())
         send = np.asarray(c.get("send", ()), dtype=float).reshape(-1, 3)
         send = send[(send[:, 0] >= w0) & (send[:, 0] < w1)]
+        wl = np.asarray(c.get("wait", ()), dtype=float).reshape(-1, 4)
+        waits.append(wl[(wl[:, 0] >= w0) & (wl[:, 0] < w1)])
         to_cmds.append(send[:, 1] - send[:, 0])
         cmds_dur.append(send[:, 2] - send[:, 1])
         cw = cpu_in(c["cpu"], w0, w1)
@@ -327,7 +344,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "tick_cpu_p99_ms": float(np.percentile(np.concatenate(tick_cpu), 99) * 1000.0) if tick_cpu else None,
         "missed_cpu_bound": float(bound / missed) if missed and tick_cpu else (0.0 if tick_cpu else None),
         # a pose's latency: the fleet's lead before the tick, then these (wall clock, all workers' ticks)
-        **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur),
+        **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur), **_waits(waits),
         "threads_cpu_per_s": threads,
         "gc_max_ms": gc_max,
         "gc_ms_per_s": gc_total,
@@ -523,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, v in th.items():
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
     where = ["workers", "robots", "keys", "phase", "subticks", "loadavg", "missed", "missed_cpu_bound",
-             "tick_cpu_p50_ms", "tick_cpu_p99_ms",
+             "tick_cpu_p50_ms", "tick_cpu_p99_ms", "wait_mean_ms", "wait_max_p99_ms",
              "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]

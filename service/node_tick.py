@@ -144,6 +144,10 @@ class TickMixin:
         # and when its per-robot commands went out: (start, first put, last put) [s, monotonic], where a
         # pose's latency goes (bench/scale.py "where the time went", docs/sharding.md)
         self.send_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        # and the age of the poses it stepped since their receipt (the wait in the node, for a pose new at the
+        # tick): (start, mean, max [s], poses) per tick and map that stepped any (docs/sharding.md "Sub-period
+        # ticks": sub-ticks shorten it from up to a period to up to a sub-period)
+        self.wait_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
         cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
@@ -270,6 +274,11 @@ class TickMixin:
                     r = robots[rid]
                     r.stepped_rx = r.pose_rx
                     r.step_tat = max(r.step_tat, now) + dt
+            wait_log = getattr(self, "wait_log", None)
+            if wait_log is not None:
+                rx = np.fromiter((robots[rid].pose_rx for rid in poses), np.float64, len(poses))
+                w = now - rx
+                wait_log.append((now, float(w.mean()), float(w.max()), len(w)))
             # the wall rule budgets each command's time in force from its pose (docs/safety.md)
             ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
