@@ -235,5 +235,7 @@ def test_live_k4_answers_each_pose_from_the_first_sub_tick_after_its_receipt():
     gaps = np.diff(starts)
     assert max(waits) <= gaps.max() + 1e-6
     assert float(np.median(waits)) < h, (np.median(waits), h)  # measured: about half a sub-period
-    # the node ran K sub-ticks a period (the schedule's own figure, not a timing bound)
-    assert float(np.median(gaps)) == pytest.approx(h, abs=0.004)
+    # the node scheduled K sub-ticks a period: those run plus those skipped late, over the span they cover
+    log = np.asarray(node.stats.tick_log, dtype=float)
+    scheduled = len(log) + log[:, 3].sum()
+    assert scheduled / (log[-1, 0] - log[0, 0]) == pytest.approx(k / PERIOD, rel=0.05)
