@@ -10,7 +10,6 @@ arrival whatever the batch said, enters the wall); the bench loop's reply handli
 
 from __future__ import annotations
 
-import bisect
 import math
 import struct
 import threading
@@ -20,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import zenoh
+from _wall_drive import STEP, drive_at_wall  # tests/clients (on sys.path under pytest)
 from prometheus_client import CollectorRegistry
 
 from bench.zenoh_loop import apply_reply, held_velocity
@@ -28,10 +28,9 @@ from clients.command_filter import STALE_DECEL, STALE_HOLD_S, command_hold
 from clients.sim_robot import SimFleet, SimRobot
 from clients.zenoh_config import free_port, make_config
 from planning.grid import OccupancyGrid
-from planning.safety import command_horizon, wall_speed
+from planning.safety import command_horizon
 from service.node import ControllerNode, NodeOptions
 
-DT, STEP, HOP, DELAY = 0.05, 0.01, 0.01, 0.025   # as tests/clients/test_command_horizon.py
 NAN = math.nan
 
 
@@ -80,48 +79,14 @@ def test_bad_horizons_are_refused(payload, reason):
 
 # ------------------------------------------------------------------- a batched fleet against the wall
 
-def _drive_at_wall(fleet: SimFleet, *, max_accel: float, stall_at: float, stall_for: float,
-                   wall_x: float = 3.0, v_max: float = 1.0, t_end: float = 4.0) -> float:
-    """Least free distance [m] between robot r1's centre and the wall; its commands come batched with a
-    second robot's planning row (zero command, no horizon), binary."""
-    k_tick, pending, stamps, xs, vs = 1, [], [], [], []
-    last, last_t, seq, least = v_max, 0.0, 0, math.inf
-    wall0 = 1000.0
-    fleet.commands[0] = (v_max, 0.0, 0.0, 0.0)
-    fleet.last_cmd[0] = 0.0
-    fleet.velocities[0] = (v_max, 0.0)
-    for k in range(int(t_end / STEP)):
-        t = k * STEP
-        fleet.step(now=t, wall=wall0 + t)
-        stamps.append(wall0 + t)
-        xs.append(float(fleet.positions[0, 0]))
-        vs.append(float(fleet.velocities[0, 0]))
-        least = min(least, wall_x - float(fleet.positions[0, 0]))
-        tick = k_tick * DT
-        if t + 1e-9 >= tick:
-            k_tick += 1
-            stalled = stall_at <= tick < stall_at + stall_for
-            first = stalled and tick - stall_at < DT - 1e-9
-            if not stalled or first:
-                j = bisect.bisect_right(stamps, wall0 + tick - HOP + 1e-9) - 1
-                stamp, x, v = stamps[j], xs[j], vs[j]
-                age = (wall0 + tick) - stamp + DELAY
-                b = float(wall_speed(wall_x - x, max_accel, DT, age))
-                fresh = tick - last_t <= 4 * DT + 1e-9 and abs(last - v) <= 3 * max_accel * DT + 1e-9
-                ref = last if fresh else v
-                last = cmd = float(np.clip(min(v_max, b), ref - max_accel * DT, ref + max_accel * DT))
-                last_t = tick
-                hold_s, brake = command_horizon(DT, max_accel, age)
-                seq += 1
-                at = (stall_at + stall_for if first else tick) + HOP
-                pending.append((at, P.encode_batched_commands(
-                    wall0 + tick, seq, ["r1", "r2"], [[cmd, 0.0, 0.0, 0.0], [0.0] * 4], [stamp, stamp],
-                    ["navigating", "planning"], binary=True, hold_s=[float(hold_s), NAN],
-                    brake=[float(brake), NAN])))
-        for at, payload in [p for p in pending if p[0] <= t + STEP - 1e-9]:
-            pending.remove((at, payload))
-            fleet._decode_command(P.cmds_key("f"), payload, at, wall0 + at)
-    return least
+def _drive_at_wall(fleet: SimFleet, **kw) -> float:
+    """Robot r1's commands come batched with a second robot's planning row (zero command, no horizon),
+    binary."""
+    def encode(t, cmd, seq, pose_t, hold_s, brake):
+        return P.encode_batched_commands(t, seq, ["r1", "r2"], [[cmd, 0.0, 0.0, 0.0], [0.0] * 4],
+                                         [pose_t, pose_t], ["navigating", "planning"], binary=True,
+                                         hold_s=[hold_s, NAN], brake=[brake, NAN])
+    return drive_at_wall(fleet, encode, P.cmds_key("f"), t_end=4.0, **kw)
 
 
 def _fleet(**kw) -> SimFleet:
