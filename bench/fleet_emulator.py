@@ -224,8 +224,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
                 t_cmd = apply_reply(b, j, index, vel, heard, horizon, at)
             if locked and t_cmd is not None and tick_phase is None:
                 # locked once: the workers tick on wall-clock multiples of their (sub-)period, so one phase
-                # holds; followed command by command, sub-ticks (K phases a period) made it jump from one
-                # sub-tick's phase to another's and the fleet skip publications (0.6 of them made at K = 2-4)
+                # holds; followed command by command, it would move between a period's K sub-tick phases
                 tick_phase = t_cmd % period
             if served_at is None and (heard.all() or mono > give_up):
                 served_at = mono
