@@ -57,3 +57,17 @@ def test_answer_stats_counts_publications_of_some_robots():
 def test_bench_scale_refuses_a_bad_phase_or_subticks(argv, capsys):
     assert scale.main(["--robots", "4", *argv]) == 2
     assert "lodestar bench scale:" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(150)
+def test_a_random_phase_fleet_against_workers_with_sub_ticks():
+    """A real run (router, one worker at K = 2, one emulator process of robots at random phases): every robot
+    commanded, the poses answered, the rows say which phase and K, and the workers' wait is reported."""
+    row = scale.run_scale(20, 1, "per-robot", warmup=0.3, duration=1.0, emulators=1, phase="random",
+                          subticks=2)
+    assert "error" not in row, row
+    assert row["phase"] == "random" and row["subticks"] == 2
+    assert row["served"] == 1.0 and row["answered"] > 0.5, row
+    assert row["emulator_processes"][0]["published"] > 0.5, row
+    assert row["wait_mean_ms"] is not None and row["wait_max_p99_ms"] is not None
+    assert row["lat_p99_ms"] is not None and row["lat_p99_ms"] > 0
