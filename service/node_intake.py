@@ -26,7 +26,7 @@ from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
 from service.sharding import PEERS_PREFIX, decode_peers
 
-__all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "intake_sleep", "trim_heap"]
+__all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "arrival", "intake_sleep", "trim_heap"]
 
 #: An inbox entry: the payload, its size in bytes when over the limit, or (id, message) when the
 #: callback decoded it; and the monotonic receive time [s].
@@ -36,15 +36,19 @@ Item = tuple[bytes | int | tuple[str, Any], float]
 #: and the tick once more at its start.
 RING = {"pose": 1024, "goal": 1024, "poses": 16, "tracks": 16, "peers": 16}  # pose: at least 2 x max_robots
 _INTAKE_BATCH = 256
-#: When the rings are empty the intake thread sleeps until the next of these instants before the next tick
-#: [s] (and once in the middle of the period): samples that arrive for a tick are decoded off the tick, a
-#: few wakes a period instead of polling. It polled every 0.5 ms near a tick and 2 ms away from it before:
-#: 0.033 CPU s/s per worker with nothing to do, a third of a worker's fixed cost (docs/sharding.md). A
-#: sample that arrives after the last wake is taken by the tick's own drain at its start (`_take_inbox`), so
-#: no sample waits for a later tick.
-_INTAKE_WAKES_S = (0.006, 0.003, 0.001)
+#: When the rings are empty and few samples come (batched fleets, goals, tracks, peers, a few robots on
+#: their own keys) the intake thread wakes once a period, this long before the next tick [s]: samples
+#: that arrive for a tick are decoded off the tick, and a sample that arrives after the wake is taken by the
+#: tick's own drain at its start (`_take_inbox`), so no sample waits for a later tick. A wake costs the
+#: thread 40-90 us of CPU on this box whatever it finds (the sleep and the wake-up themselves:
+#: ``threading.Event.wait`` 45 us at 1 ms, 88 us at 50 ms, unloaded), so it woke 6 times a period before
+#: (after the tick, mid-period, 6, 3 and 1 ms before the tick, just after its start): 0.008-0.011 CPU s/s
+#: per worker with nothing to do. A sample's receive time does not depend on the wakes: it is taken from
+#: the router's timestamp (`arrival`).
+_INTAKE_WAKES_S = (0.003,)
 #: The wakes while poses come on one key per robot (more than `_INTAKE_BUSY` samples in the last period):
-#: every millisecond of the last 8 before a tick, so the tick finds them decoded as when it polled.
+#: mid-period, then every millisecond of the last 8 before a tick, so the tick finds them decoded as when it
+#: polled.
 _INTAKE_WAKES_BUSY_S = (0.008, 0.007, 0.006, 0.005, 0.004, 0.003, 0.002, 0.001)
 _INTAKE_BUSY = 32
 #: The sleep when the tick's schedule is unknown or behind (before the first tick, a stalled tick) [s].
@@ -73,6 +77,9 @@ DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
 class IntakeMixin:
     """Callbacks, the intake thread and decoding of `service.node.ControllerNode` (see the module)."""
 
+    #: single poses take their arrival from the router's stamp (`arrival`): while the intake is not busy
+    _stamp_poses = False
+
     def _make_callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         """The callback of ``kind``: keep the newest sample per key; decode it if it is the tick's first.
 
@@ -95,8 +102,16 @@ class IntakeMixin:
         known = {"poses": self._fleets, "tracks": self._tracks}.get(kind)
         shelf = self._shard.shelf  # robots another worker owns: their poses are dropped unread
 
+        # batches, tracks and peers (a few a tick) take their arrival from the router's stamp, single poses
+        # while few come (`_stamp_poses`); goals need no receive time
+        stamped = kind in ("poses", "tracks", "peers")
+        if "_drain_start" not in self.__dict__:  # before the first pass: nothing came before the subscriber
+            self._drain_start = self._drain_lo = mono()
+
         def on_sample(sample: zenoh.Sample) -> None:
             rx = mono()
+            if stamped or self._stamp_poses:
+                rx = arrival(sample, rx, self._drain_lo)
             key = str(sample.key_expr)
             ident = key_ids.get(key)
             if ident is None:
@@ -175,13 +190,18 @@ class IntakeMixin:
             if tick_at != self._next_tick_at:  # a tick ran: how busy was the period before it
                 tick_at = self._next_tick_at
                 busy, handled = handled > _INTAKE_BUSY, 0
+                # a few poses on their own keys: one wake a period, each pose's time from its stamp; many:
+                # the busy wakes keep the receive times close (~2 us a pose saved, 20 000 a second)
+                self._stamp_poses = not busy
             if got:
                 continue
             now = time.monotonic()
             if now - trimmed_at >= _TRIM_EVERY_S:  # idle, between ticks
                 trimmed_at = now
                 trim_heap()
-            stop.wait(intake_sleep(self._next_tick_at - time.monotonic(), period, busy))
+            # a plain sleep: ~50 us of CPU a wake against ~95 us for ``Event.wait`` (which makes and takes a
+            # lock each time); a stop is seen within one sleep (at most a period)
+            time.sleep(intake_sleep(self._next_tick_at - time.monotonic(), period, busy))
 
     def _drain_rings(self, *, tick: bool = False) -> int:
         """One pass over every ring (up to `_INTAKE_BATCH` samples each) into the inbox; returns the samples
@@ -190,6 +210,9 @@ class IntakeMixin:
         tick's never interleave, so the newest sample of a key stays the newest)."""
         got = 0
         with self._drain_lock:
+            start = time.monotonic()
+            self._drain_lo = self._drain_start  # what is in a ring now arrived after the last pass began
+            self._drain_start = start
             try:
                 got = self._poses.drain(time.monotonic(), force=tick)
             except Exception as exc:  # never lose the thread, never cost the tick
@@ -464,21 +487,56 @@ class PoseSubscriptions:
 
 def intake_sleep(to_tick: float, period: float, busy: bool = False) -> float:
     """How long the idle intake thread sleeps [s] when the next tick starts in ``to_tick`` [s] (``period``
-    [s] apart): until the next of `_INTAKE_WAKES_S` (``busy``: `_INTAKE_WAKES_BUSY_S`) before it, or the
-    middle of the period, whichever is first (at least 0.2 ms); `_INTAKE_FALLBACK_S` when the schedule is
-    unknown or behind.
+    [s] apart): until the next of `_INTAKE_WAKES_S` before it, else that instant before the tick after it
+    (at least 0.2 ms); ``busy``: until the middle of the period or the next of `_INTAKE_WAKES_BUSY_S`, then
+    just after the tick's start (parked while it runs). `_INTAKE_FALLBACK_S` when the schedule is unknown or
+    behind.
 
-    >>> [round(intake_sleep(t, 0.05), 4) for t in (0.04, 0.02, 0.005, 0.0015, 0.0005, -1.0)]
-    [0.015, 0.014, 0.002, 0.0005, 0.0007, 0.005]
-    >>> round(intake_sleep(0.0055, 0.05, busy=True), 4)
-    0.0005
+    >>> [round(intake_sleep(t, 0.05), 4) for t in (0.04, 0.02, 0.005, 0.0031, 0.0015, -1.0)]
+    [0.037, 0.017, 0.002, 0.0501, 0.0485, 0.005]
+    >>> [round(intake_sleep(t, 0.05, busy=True), 4) for t in (0.04, 0.0055, 0.0005)]
+    [0.015, 0.0005, 0.0007]
     """
     if to_tick <= 0.0 or to_tick > 2.0 * period:
         return _INTAKE_FALLBACK_S
-    for before in (0.5 * period, *(_INTAKE_WAKES_BUSY_S if busy else _INTAKE_WAKES_S)):
+    befores = (0.5 * period, *_INTAKE_WAKES_BUSY_S) if busy else _INTAKE_WAKES_S
+    for before in befores:
         if to_tick - before > 0.0002:
             return to_tick - before
+    if not busy:  # woken for this tick already: the next wake is before the tick after it
+        return to_tick + period - _INTAKE_WAKES_S[0]
     return to_tick + 0.0002  # just after the tick started: parked on ``_tick_over`` from then
+
+
+def arrival(sample: Any, rx: float, lo: float) -> float:
+    """A sample's arrival on the monotonic clock [s], found in a ring at ``rx`` after a pass over the rings
+    that began at ``lo`` (so it arrived in ``(lo, rx]``).
+
+    The router that routed it stamped it (Zenoh's routers add a timestamp to every sample without one, on
+    their wall clock); ``rx`` minus the sample's age on this host's wall clock, clipped to ``[lo, rx]``, so
+    a router on a host whose clock is off (or a sample without a timestamp) gives at worst the pass's time,
+    what the receive time was before. The router's stamp is taken before its hop to this worker (on one
+    host tens of microseconds): the age it gives is that much longer, never shorter.
+
+    >>> from types import SimpleNamespace as NS
+    >>> from datetime import datetime, timezone
+    >>> import time
+    >>> ts = NS(get_time=lambda: datetime.fromtimestamp(time.time() - 0.004, timezone.utc))
+    >>> round(10.0 - arrival(NS(timestamp=ts), 10.0, 9.99), 3)
+    0.004
+    >>> arrival(NS(timestamp=ts), 10.0, 9.998), arrival(NS(timestamp=None), 10.0, 9.9)
+    (9.998, 10.0)
+    """
+    ts = sample.timestamp
+    if ts is None:
+        return rx
+    try:
+        age = time.time() - ts.get_time().timestamp()
+    except (AttributeError, ValueError, OverflowError):  # not a Zenoh timestamp: the pass's time
+        return rx
+    if age <= 0.0:  # the router's clock ahead of this host's
+        return rx
+    return max(rx - age, lo)
 
 
 def trim_heap() -> None:

@@ -22,7 +22,7 @@ from service.node_intake import _INTAKE_FALLBACK_S, _INTAKE_WAKES_BUSY_S, _INTAK
 @pytest.mark.parametrize("busy", [False, True])
 def test_the_idle_intake_wakes_at_its_instants_before_the_tick(busy):
     period = 0.05
-    wakes = _INTAKE_WAKES_BUSY_S if busy else _INTAKE_WAKES_S
+    wakes = (0.5 * period, *_INTAKE_WAKES_BUSY_S) if busy else _INTAKE_WAKES_S
     to_tick, seen = period, []
     for _ in range(50):  # follow the thread's sleeps from one tick to the next
         d = intake_sleep(to_tick, period, busy)
@@ -31,7 +31,10 @@ def test_the_idle_intake_wakes_at_its_instants_before_the_tick(busy):
         seen.append(round(to_tick, 6))
         if to_tick < 0:
             break
-    assert seen == [round(w, 6) for w in (0.5 * period, *wakes)] + [-0.0002]  # then parked in the tick
+    if busy:  # mid-period, every ms of the last 8, then parked in the tick
+        assert seen == [round(w, 6) for w in wakes] + [-0.0002]
+    else:  # one wake a period, 3 ms before the tick, then the same instant before the next one
+        assert seen == [round(w, 6) for w in wakes] + [round(wakes[0] - period, 6)]
     assert intake_sleep(-0.01, period, busy) == _INTAKE_FALLBACK_S  # a tick behind its schedule
     assert intake_sleep(3.0, period, busy) == _INTAKE_FALLBACK_S  # no schedule yet
 
@@ -73,3 +76,34 @@ def test_the_tick_alone_takes_goals_and_poses_without_the_intake_thread():
             assert node.stats.received["goal"] >= 1
     finally:
         node.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_sample_left_in_its_ring_keeps_its_arrival_time():
+    """The intake thread wakes once a period: a sample read from its ring 40 ms after it came keeps the time
+    it came (the router's stamp), clipped to the interval since the previous pass over the rings."""
+    from service.node_intake import arrival
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    client = make_config("client", connect=[ep])
+    with zenoh.open(make_config("router", listen=[ep])), zenoh.open(client) as a, zenoh.open(client) as b:
+        sub = b.declare_subscriber("lodestar/test/*", zenoh.handlers.RingChannel(4))
+        pub = a.declare_publisher("lodestar/test/x")
+        deadline = time.monotonic() + 20.0
+        while not pub.matching_status.matching:
+            assert time.monotonic() < deadline, "the subscriber never matched"
+            time.sleep(0.01)
+        lo = time.monotonic()
+        pub.put(b"x")
+        sent = time.monotonic()
+        time.sleep(0.04)
+        sample = None
+        while sample is None and time.monotonic() < deadline:
+            sample = sub.try_recv()
+        rx = time.monotonic()
+        assert sample is not None and sample.timestamp is not None  # the router stamped it
+        got = arrival(sample, rx, lo)
+        assert lo <= got <= rx
+        # it came within the hop of the put (a loaded box: the hop can take a few ms), not when it was read
+        assert got - sent < 0.5 * (rx - sent), (got - sent, rx - sent)
+        assert arrival(sample, rx, rx - 0.001) == rx - 0.001  # never before the previous pass
