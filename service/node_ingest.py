@@ -9,6 +9,7 @@ lists, and forgets robots without a pose (see ``service.node``'s module docstrin
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import time
 
@@ -26,6 +27,12 @@ __all__ = ["IngestMixin"]
 
 class IngestMixin:
     """Ingestion, planning hand-off and forgetting of `service.node.ControllerNode` (see the module)."""
+
+    #: when the robots were last re-dealt (monotonic [s]): the peers message goes out every tick for a while
+    #: after (`service.node_peers.peers_due`)
+    _dealt_at = -math.inf
+    #: when this worker's last peers message went out (monotonic [s])
+    _peers_at = -math.inf
 
     def _ingest_goals(self, items: list[tuple[str, Item]], now: float) -> None:
         for key, (data, _rx) in items:
@@ -51,6 +58,7 @@ class IngestMixin:
         """
         sh = self._shard
         self._shard_version = sh.version
+        self._dealt_at = now
         self._metrics.workers.set(len(sh.workers()))
         shared = bool(sh.others())
         if not shared:  # alone: one wildcard hears every robot from now on (node_intake.PoseSubscriptions)

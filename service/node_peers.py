@@ -20,6 +20,16 @@ sync between machines):
   sub-millisecond on a host, a few ms on a LAN, is not counted), plus ``delay_s``: the horizon its own robots
   get (``command_delay_s`` and the tick's compute, with ``--predict-poses``; 0 without).
 
+Because both ends age the rows, a worker publishes its message at most every `PEERS_PERIOD_S` (0.1 s: every
+other tick at 20 Hz), not every tick (`peers_due`): a row a tick older is still advanced to the moment it is
+used, and what the constant-velocity rule misses over that extra tick is the robot's acceleration and turn,
+``a dt^2 / 2`` and ``v w dt^2 / 2``: 1.3 mm at 1 m/s^2 and 0.9 mm at 1 m/s turning at 0.75 rad/s, for 0.05 s.
+Each message costs its sender the rows and the encoding (0.45 ms a tick at 333 robots, measured live) and
+every receiver Zenoh's delivery and the decoding; halving them halves what the exchange adds per worker
+(docs/sharding.md "A worker's fixed cost"). After a membership change every worker publishes every tick for
+`PEERS_EAGER_S`: a worker woken from a hang waits for the survivors' messages before it commands
+(`service.node_tick.TickMixin._hold_handback`), and a new traffic leader for positions.
+
 Frames and units: world frame; m, m/s, s (monotonic).
 """
 
@@ -33,7 +43,28 @@ import numpy as np
 from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
 
-__all__ = ["aged", "others_rows", "own_rows", "waiting_rows"]
+__all__ = ["PEERS_EAGER_S", "PEERS_PERIOD_S", "aged", "others_rows", "own_rows", "peers_due",
+           "waiting_rows"]
+
+
+#: A worker's ``lodestar/peers/{worker}`` message goes out at most this often [s] (`peers_due`).
+PEERS_PERIOD_S = 0.1
+#: ... and at every tick for this long after a membership change [s].
+PEERS_EAGER_S = 1.0
+
+
+def peers_due(now: float, sent_at: float, tick_s: float, changed_at: float) -> bool:
+    """Whether a worker publishes its peers message at the tick starting at ``now`` (monotonic [s]): its last
+    one went out at ``sent_at``, ticks are ``tick_s`` [s] apart, the membership last changed at
+    ``changed_at``. Every `PEERS_PERIOD_S` (half a tick early counts: tick jitter never skips two), every
+    tick within `PEERS_EAGER_S` of a change.
+
+    >>> [peers_due(t, 0.0, 0.05, -9.0) for t in (0.05, 0.0999, 0.1, 0.15)]
+    [False, True, True, True]
+    >>> peers_due(0.05, 0.0, 0.05, 0.0), peers_due(0.02, 0.0, 0.01, -9.0), peers_due(0.095, 0.0, 0.01, -9.0)
+    (True, False, True)
+    """
+    return now - changed_at < PEERS_EAGER_S or now - sent_at >= PEERS_PERIOD_S - 0.5 * tick_s
 
 
 def aged(rows: np.ndarray, age_s: np.ndarray | float) -> np.ndarray:
@@ -74,21 +105,28 @@ def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: A
     ``peers``: worker -> (ids, rows, monotonic arrival [s]) of its last message. A robot just taken over
     may still be in its old owner's last message (a killed worker's message stays until ``track_ttl_s``):
     ``own`` (ids this worker serves) drops it. With ``now`` the rows are advanced to ``now`` + ``delay_s``
-    (see the module); without, returned as received.
+    (see the module), all messages' rows in one `aged` call; without, returned as received (a new array).
     """
     ids: list[str] = []
     arrays = []
+    ages = []
+    contains = own.__contains__
     for pids, rows, rx in list(peers.values()):
-        keep = [k for k, i in enumerate(pids) if i not in own]
-        if len(keep) < len(pids):
+        if any(map(contains, pids)):  # rare (a takeover in flight): the C loop first, the filter only then
+            keep = [k for k, i in enumerate(pids) if i not in own]
             rows, pids = rows[keep], [pids[k] for k in keep]
-        if now is not None and len(pids):
-            rows = aged(rows, max(now - rx, 0.0) + delay_s)
+        if not pids:
+            continue
         arrays.append(rows)
         ids.extend(pids)
+        if now is not None:
+            ages.append(np.full(len(pids), max(now - rx, 0.0) + delay_s))
     if not ids:
         return [], np.zeros((0, 5))
-    return ids, np.concatenate(arrays)
+    if now is None:
+        return ids, np.concatenate(arrays)
+    rows = arrays[0] if len(arrays) == 1 else np.concatenate(arrays)  # aged() makes the new array
+    return ids, aged(rows, ages[0] if len(ages) == 1 else np.concatenate(ages))
 
 
 def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now: float,

@@ -31,7 +31,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import others_rows, own_rows, waiting_rows
+from service.node_peers import others_rows, own_rows, peers_due, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -265,7 +265,8 @@ class TickMixin:
         if self._handback_until:
             self._hold_handback(out, now)
         self._send_commands(out, t_wall, now)
-        if self._shard.others():
+        if self._shard.others() and peers_due(now, self._peers_at, dt, self._dealt_at):  # every 0.1 s
+            self._peers_at = now
             self._publish_peers(t_wall, fresh_after)
         # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
         # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
@@ -379,9 +380,10 @@ class TickMixin:
         self.stats.handback_held += len(held)
 
     def _peer_robots(self, now: float | None = None, delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now; with
-        ``now``, advanced to it (+ ``delay_s``): `service.node_peers.others_rows`."""
-        return others_rows(self._peers, self._robots, now, delay_s)
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now,
+        advanced to ``now`` (monotonic [s]; None: the present) + ``delay_s``: `service.node_peers.others_rows`
+        (the messages come every 0.1 s, `peers_due`)."""
+        return others_rows(self._peers, self._robots, time.monotonic() if now is None else now, delay_s)
 
     def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
         """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
