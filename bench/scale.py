@@ -381,7 +381,9 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """A worker's CPU as a line in its share: per transport and worker count, the least-squares fit of each
     worker's CPU [s/s] against the robots it owns over every run (``intercept_cpu_per_s``: what a worker
     pays whatever its share, its fixed cost; ``slope_ms_per_robot_s``: CPU [ms] per second per robot it
-    owns). Only where the shares span at least 50 robots (``lodestar bench scale --robots 100,500,1000``)."""
+    owns), and the same line for each of its threads (``threads``: tick, intake, traffic, zenoh, other ->
+    [intercept, slope]). Only where the shares span at least 50 robots (``lodestar bench scale --robots
+    100,500,1000``)."""
     out = []
     for keys, w in dict.fromkeys((r["keys"], r["workers"]) for r in rows):
         pts = [(k, c) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
@@ -400,6 +402,15 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             b, a = np.polyfit([k for k, _ in tk], [c for _, c in tk], 1)
             fit.update({"tick_intercept_ms": round(float(a), 3),
                         "tick_slope_us_per_robot": round(1000.0 * float(b), 3)})
+        # the same line per thread of the worker (tick, intake, traffic, zenoh, other): where the intercept is
+        th = [(k, t) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
+              for k, t in zip(r.get("owned") or (), r.get("threads_cpu_per_s") or (), strict=False)]
+        if len(th) >= 2 and len({k for k, _ in th}) >= 2:
+            parts = {}
+            for name in th[0][1]:
+                b, a = np.polyfit([k for k, _ in th], [t.get(name, 0.0) for _, t in th], 1)
+                parts[name] = [round(float(a), 4), round(1000.0 * float(b), 4)]
+            fit["threads"] = parts  # thread -> [intercept CPU s/s, slope ms/s per robot]
         out.append(fit)
     return out
 
@@ -493,7 +504,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f['intercept_cpu_per_s']:.3f} CPU s/s + {f['slope_ms_per_robot_s']:.3f} ms/s per robot "
                   f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)"
                   + (f"; tick thread {f['tick_intercept_ms']:.2f} ms + {f['tick_slope_us_per_robot']:.2f} "
-                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else ""))
+                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else "")
+                  + ("; by thread [CPU s/s + ms/s per robot]: " + ", ".join(
+                      f"{k} {a:.4f} + {b:.4f}" for k, (a, b) in f["threads"].items())
+                     if "threads" in f else ""))
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")

@@ -1,0 +1,32 @@
+"""`bench.scale.cost_fits`: a worker's CPU as a line in its share, as a whole and by thread."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.scale import cost_fits
+
+
+def _row(robots: int, owned: list[int], fixed: dict[str, float], per_robot_ms: dict[str, float]) -> dict:
+    threads = [{k: fixed[k] + per_robot_ms[k] * n / 1000.0 for k in fixed} for n in owned]
+    return {"keys": "batched-bin", "workers": 1, "robots": robots, "owned": owned,
+            "worker_cpu_per_s": [sum(t.values()) for t in threads], "threads_cpu_per_s": threads,
+            "tick_cpu_p50_ms": 1.5 + 0.006 * robots}
+
+
+def test_the_fit_recovers_each_threads_fixed_cost_and_slope() -> None:
+    fixed = {"tick": 0.03, "intake": 0.004, "zenoh": 0.003, "traffic": 0.0, "other": 0.001}
+    slope = {"tick": 0.12, "intake": 0.01, "zenoh": 0.01, "traffic": 0.0, "other": 0.0}
+    rows = [_row(n, [n], fixed, slope) for n in (100, 500, 1000)]
+    (fit,) = cost_fits(rows)
+    assert fit["intercept_cpu_per_s"] == pytest.approx(sum(fixed.values()), abs=1e-4)
+    assert fit["slope_ms_per_robot_s"] == pytest.approx(sum(slope.values()), abs=1e-4)
+    assert fit["tick_intercept_ms"] == pytest.approx(1.5)
+    assert fit["tick_slope_us_per_robot"] == pytest.approx(6.0)
+    for name in fixed:
+        assert fit["threads"][name] == pytest.approx([fixed[name], slope[name]], abs=1e-4)
+
+
+def test_no_fit_without_shares_50_robots_apart() -> None:
+    rows = [_row(n, [n], {"tick": 0.01}, {"tick": 0.1}) for n in (100, 120)]
+    assert cost_fits(rows) == []
