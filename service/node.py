@@ -102,6 +102,7 @@ from service.node_ingest import IngestMixin
 from service.node_intake import RING, IntakeMixin, Item, PoseSubscriptions
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
+from service.node_peers import NearPeers
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
 from service.node_tick import TickMixin
 from service.sharding import PEERS_PREFIX, PEERS_SUB, Shard
@@ -210,6 +211,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._worker_attachment = self.node_id.encode()  # on every batched commands message
         #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
         self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
+        self._near_peers = NearPeers()  # which of them may be near (service.node_peers)
         self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
         self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"

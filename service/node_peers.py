@@ -41,16 +41,22 @@ from typing import Any
 import numpy as np
 
 from planning.control.batch import rows_array
-from planning.control.latency import predict_poses
+from planning.control.latency import MAX_HORIZON_S, predict_poses
+from planning.control.spatial_hash import pairs
 
-__all__ = ["PEERS_EAGER_S", "PEERS_PERIOD_S", "aged", "others_rows", "own_rows", "peers_due",
-           "waiting_rows"]
+__all__ = ["NEAR_HOLD_S", "PEERS_EAGER_S", "PEERS_PERIOD_S", "NearPeers", "aged", "others_rows", "own_rows",
+           "peers_due", "waiting_rows"]
 
 
 #: A worker's ``lodestar/peers/{worker}`` message goes out at most this often [s] (`peers_due`).
 PEERS_PERIOD_S = 0.1
 #: ... and at every tick for this long after a membership change [s].
 PEERS_EAGER_S = 1.0
+#: `NearPeers` looks over all the other workers' rows again at least this often [s] (and at every new message
+#: or change of this worker's robots), with the margin two robots can close in that time
+NEAR_HOLD_S = 0.15
+#: ... plus this much for a pose's noise between two of a robot's poses [m]
+NEAR_SLACK_M = 0.25
 
 
 def peers_due(now: float, sent_at: float, tick_s: float, changed_at: float) -> bool:
@@ -158,3 +164,64 @@ def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now
             arr = aged(arr, now - np.asarray(rx, dtype=np.float64) + horizon_s)
         res[mid] = (ids, arr)
     return res
+
+
+class NearPeers:
+    """The other workers' robots that may be within ``reach`` of this worker's robots on one map, kept
+    between the ticks of one set of peers messages (one per map id).
+
+    A tick needs the peers rows within ``reach`` [m] of its robots, each advanced to the tick (`others_rows`,
+    then the pair finder in `service.node_tick`). Aging every row and searching all of them each tick cost
+    0.7 ms a tick at 667 peers (live, 3 workers of 1000 robots) though messages come every 0.1 s and few
+    peers are near. `rows` looks over all rows only when a message or this worker's robots changed, or
+    `NEAR_HOLD_S` passed, keeping as candidates the rows within ``reach`` plus what the two can close by the
+    next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
+    worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S` (and twice the cap with ``predicted``
+    poses) and `NEAR_SLACK_M`. Only the candidates are aged and searched at each tick; the result, in order
+    and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
+    that jumps further is seen at the next look, at most `NEAR_HOLD_S` later).
+    """
+
+    def __init__(self) -> None:
+        self._cache: dict[str, tuple[Any, frozenset[str], float, dict[str, np.ndarray]]] = {}
+
+    def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
+             now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
+             predicted: bool = False) -> tuple[list[str], np.ndarray]:
+        """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
+        with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
+        the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
+        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`."""
+        if not peers or not poses:
+            self._cache.pop(mid, None)
+            return [], np.zeros((0, 5))
+        key = tuple((w, rx) for w, (_, _, rx) in peers.items())
+        got = self._cache.get(mid)
+        if got is None or got[0] != key or now > got[2] or got[1] != poses.keys():
+            got = self._look(key, peers, now, poses, reach, vmax, predicted)
+            self._cache[mid] = got
+        sel = got[3]
+        keep = {}
+        for w, (ids, rows, rx) in peers.items():
+            k = sel.get(w)
+            if k is not None and len(k):
+                keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],
+                           rows if len(k) == len(ids) else rows[k], rx)
+        return others_rows(keep, own, now, delay_s)
+
+    @staticmethod
+    def _look(key: Any, peers: Mapping[str, tuple[list[str], np.ndarray, float]], now: float,
+              poses: Mapping[str, Any], reach: float, vmax: float,
+              predicted: bool) -> tuple[Any, frozenset[str], float, dict[str, np.ndarray]]:
+        own_xy = rows_array(poses.values(), 5)[:, :2]
+        travel = vmax * (NEAR_HOLD_S + (2.0 * MAX_HORIZON_S if predicted else 0.0)) + NEAR_SLACK_M
+        nil = np.full(len(own_xy), -1, dtype=np.int64)
+        sel = {}
+        for w, (ids, rows, _rx) in peers.items():
+            if not len(ids):
+                continue
+            advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
+            ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
+                          np.full(len(own_xy), float(reach + advance + travel)), nil, None)
+            sel[w] = np.unique(ii)
+        return key, frozenset(poses), now + NEAR_HOLD_S, sel

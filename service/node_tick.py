@@ -219,15 +219,16 @@ class TickMixin:
             ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
-            if not others:  # peers aged as own robots are (service.node_peers); own robots not stepped (plan
-                # pending, failed) stay obstacles, as other workers' robots are
-                others[:] = [*self._peer_robots(now, delay),
-                             waiting_rows(robots, fresh_after, (planning, failed), now,
+            if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
+                # robots are
+                others[:] = [waiting_rows(robots, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
-            peer_ids, peer_rows, waiting = others
-            w_ids, w_rows = waiting.get(mid, ((), None))
+            w_ids, w_rows = others[0].get(mid, ((), None))
+            reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
+            # peers that may be near, aged as own robots are (service.node_peers.NearPeers)
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, poses, reach,
+                                                        mc.vmax, o.predict_poses)
             if peer_ids or mc.peers or w_ids:
-                reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
                 near_ids, near_rows = _near(poses, ids, rows, reach)

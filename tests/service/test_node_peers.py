@@ -79,3 +79,45 @@ def test_own_robots_waiting_for_a_plan_stay_obstacles() -> None:
     np.testing.assert_allclose(got["m"][1], [[1.0, 2.0, 0.5, 0.0, 0.25]])
     pred = waiting_rows(robots, 9.5, ("planning",), now=10.0, horizon_s=0.04)
     np.testing.assert_allclose(pred["m"][1][0, :2], [1.0 + 0.5 * 0.14, 2.0])
+
+
+def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick() -> None:
+    """`NearPeers` looks over all rows only at a new message (or every NEAR_HOLD_S); in between it ages and
+    searches its candidates only. Robots moving at up to 1 m/s (turning, speeding up, crossing each other),
+    messages every 0.1 s, ticks every 0.05 s: each tick's near peers (ids, order and rows) are exactly the
+    whole search's."""
+    from service.node_peers import NearPeers
+    from service.node_tick import _near
+
+    rng = np.random.default_rng(7)
+    n_own, n_peer, vmax, reach = 60, 120, 1.0, 3.4
+    own_xy = rng.uniform(0, 40, (n_own, 2))
+    peer_xy = rng.uniform(0, 40, (n_peer, 2))
+    own_v = rng.uniform(-0.7, 0.7, (n_own, 2))
+    peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
+    near = NearPeers()
+    peers: dict = {}
+    seen = looks = 0
+    for k in range(120):
+        now = 100.0 + 0.05 * k
+        turn = rng.uniform(-0.3, 0.3, (n_own, 2))  # velocity changes tick by tick, speeds capped at vmax
+        own_v = np.clip(own_v + turn * 0.05, -vmax / np.sqrt(2), vmax / np.sqrt(2))
+        peer_v = np.clip(peer_v + rng.uniform(-0.3, 0.3, (n_peer, 2)) * 0.05, -vmax / np.sqrt(2),
+                         vmax / np.sqrt(2))
+        own_xy = own_xy + own_v * 0.05
+        peer_xy = peer_xy + peer_v * 0.05
+        if k % 2 == 0:  # a message from each of two other workers every 0.1 s
+            rows = np.column_stack([peer_xy, peer_v, np.full(n_peer, 0.2)])
+            ids = [f"p{i}" for i in range(n_peer)]
+            peers = {"w1": (ids[::2], rows[::2].copy(), now - 0.01), "w2": (ids[1::2], rows[1::2].copy(),
+                                                                           now - 0.02)}
+        poses = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
+        before = near._cache.get("m")
+        got_ids, got_rows = _near(poses, *near.rows("m", peers, {}, now, 0.03, poses, reach, vmax), reach)
+        looks += near._cache.get("m") is not before
+        want_ids, want_rows = _near(poses, *others_rows(peers, {}, now, 0.03), reach)
+        assert got_ids == want_ids
+        np.testing.assert_array_equal(got_rows, want_rows)
+        seen += len(want_ids)
+    assert seen > 100  # the robots did meet
+    assert looks <= 61  # one look per message (and the first): not one per tick
