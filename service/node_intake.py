@@ -513,10 +513,11 @@ def arrival(sample: Any, rx: float, lo: float) -> float:
     that began at ``lo`` (so it arrived in ``(lo, rx]``).
 
     The router that routed it stamped it (Zenoh's routers add a timestamp to every sample without one, on
-    their wall clock); ``rx`` minus the sample's age on this host's wall clock, clipped to ``[lo, rx]``, so
-    a router on a host whose clock is off (or a sample without a timestamp) gives at worst the pass's time,
-    what the receive time was before. The router's stamp is taken before its hop to this worker (on one
-    host tens of microseconds): the age it gives is that much longer, never shorter.
+    their wall clock): ``rx`` minus the sample's age on this host's wall clock. A stamp that cannot be
+    right (from the future, or from before ``lo``: that router's clock is off this host's) or none gives
+    ``rx``, what the receive time was before. The router's stamp is taken before its hop to this worker (on
+    one host tens of microseconds): the age it gives is that much longer, never shorter. A router whose
+    clock is behind by less than the time since the pass makes the age that much longer too.
 
     >>> from types import SimpleNamespace as NS
     >>> from datetime import datetime, timezone
@@ -525,7 +526,7 @@ def arrival(sample: Any, rx: float, lo: float) -> float:
     >>> round(10.0 - arrival(NS(timestamp=ts), 10.0, 9.99), 3)
     0.004
     >>> arrival(NS(timestamp=ts), 10.0, 9.998), arrival(NS(timestamp=None), 10.0, 9.9)
-    (9.998, 10.0)
+    (10.0, 10.0)
     """
     ts = sample.timestamp
     if ts is None:
@@ -534,9 +535,9 @@ def arrival(sample: Any, rx: float, lo: float) -> float:
         age = time.time() - ts.get_time().timestamp()
     except (AttributeError, ValueError, OverflowError):  # not a Zenoh timestamp: the pass's time
         return rx
-    if age <= 0.0:  # the router's clock ahead of this host's
+    if age <= 0.0 or rx - age < lo:  # the router's clock ahead of this host's, or behind by more than a pass
         return rx
-    return max(rx - age, lo)
+    return rx - age
 
 
 def trim_heap() -> None:

@@ -81,7 +81,8 @@ def test_the_tick_alone_takes_goals_and_poses_without_the_intake_thread():
 @pytest.mark.timeout(60)
 def test_a_sample_left_in_its_ring_keeps_its_arrival_time():
     """The intake thread wakes once a period: a sample read from its ring 40 ms after it came keeps the time
-    it came (the router's stamp), clipped to the interval since the previous pass over the rings."""
+    it came (the router's stamp); a stamp from before the previous pass over the rings (a router's clock
+    off this host's) gives the read's time, as before."""
     from service.node_intake import arrival
 
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -106,4 +107,4 @@ def test_a_sample_left_in_its_ring_keeps_its_arrival_time():
         assert lo <= got <= rx
         # it came within the hop of the put (a loaded box: the hop can take a few ms), not when it was read
         assert got - sent < 0.5 * (rx - sent), (got - sent, rx - sent)
-        assert arrival(sample, rx, rx - 0.001) == rx - 0.001  # never before the previous pass
+        assert arrival(sample, rx, rx - 0.001) == rx  # not after the previous pass: the clocks disagree
