@@ -20,6 +20,16 @@ sync between machines):
   sub-millisecond on a host, a few ms on a LAN, is not counted), plus ``delay_s``: the horizon its own robots
   get (``command_delay_s`` and the tick's compute, with ``--predict-poses``; 0 without).
 
+Because both ends age the rows, a worker publishes its message at most every `PEERS_PERIOD_S` (0.1 s: every
+other tick at 20 Hz), not every tick (`peers_due`): a row a tick older is still advanced to the moment it is
+used, and what the constant-velocity rule misses over that extra tick is the robot's acceleration and turn,
+``a dt^2 / 2`` and ``v w dt^2 / 2``: 1.3 mm at 1 m/s^2 and 0.9 mm at 1 m/s turning at 0.75 rad/s, for 0.05 s.
+Each message costs its sender the rows and the encoding (0.45 ms a tick at 333 robots, measured live) and
+every receiver Zenoh's delivery and the decoding; halving them halves what the exchange adds per worker
+(docs/sharding.md "A worker's fixed cost"). After a membership change every worker publishes every tick for
+`PEERS_EAGER_S`: a worker woken from a hang waits for the survivors' messages before it commands
+(`service.node_tick.TickMixin._hold_handback`), and a new traffic leader for positions.
+
 Frames and units: world frame; m, m/s, s (monotonic).
 """
 
@@ -31,9 +41,36 @@ from typing import Any
 import numpy as np
 
 from planning.control.batch import rows_array
-from planning.control.latency import predict_poses
+from planning.control.latency import MAX_HORIZON_S, predict_poses
+from planning.control.spatial_hash import pairs
 
-__all__ = ["aged", "others_rows", "own_rows", "waiting_rows"]
+__all__ = ["NEAR_HOLD_S", "PEERS_EAGER_S", "PEERS_PERIOD_S", "NearPeers", "aged", "others_rows", "own_rows",
+           "peers_due", "waiting_rows"]
+
+
+#: A worker's ``lodestar/peers/{worker}`` message goes out at most this often [s] (`peers_due`).
+PEERS_PERIOD_S = 0.1
+#: ... and at every tick for this long after a membership change [s].
+PEERS_EAGER_S = 1.0
+#: `NearPeers` looks over all the other workers' rows again at least this often [s] (and at every new message
+#: or change of this worker's robots), with the margin two robots can close in that time
+NEAR_HOLD_S = 0.15
+#: ... plus this much for a pose's noise between two of a robot's poses [m]
+NEAR_SLACK_M = 0.25
+
+
+def peers_due(now: float, sent_at: float, tick_s: float, changed_at: float) -> bool:
+    """Whether a worker publishes its peers message at the tick starting at ``now`` (monotonic [s]): its last
+    one went out at ``sent_at``, ticks are ``tick_s`` [s] apart, the membership last changed at
+    ``changed_at``. Every `PEERS_PERIOD_S` (half a tick early counts: tick jitter never skips two), every
+    tick within `PEERS_EAGER_S` of a change.
+
+    >>> [peers_due(t, 0.0, 0.05, -9.0) for t in (0.05, 0.0999, 0.1, 0.15)]
+    [False, True, True, True]
+    >>> peers_due(0.05, 0.0, 0.05, 0.0), peers_due(0.02, 0.0, 0.01, -9.0), peers_due(0.095, 0.0, 0.01, -9.0)
+    (True, False, True)
+    """
+    return now - changed_at < PEERS_EAGER_S or now - sent_at >= PEERS_PERIOD_S - 0.5 * tick_s
 
 
 def aged(rows: np.ndarray, age_s: np.ndarray | float) -> np.ndarray:
@@ -74,21 +111,28 @@ def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: A
     ``peers``: worker -> (ids, rows, monotonic arrival [s]) of its last message. A robot just taken over
     may still be in its old owner's last message (a killed worker's message stays until ``track_ttl_s``):
     ``own`` (ids this worker serves) drops it. With ``now`` the rows are advanced to ``now`` + ``delay_s``
-    (see the module); without, returned as received.
+    (see the module), all messages' rows in one `aged` call; without, returned as received (a new array).
     """
     ids: list[str] = []
     arrays = []
+    ages = []
+    contains = own.__contains__
     for pids, rows, rx in list(peers.values()):
-        keep = [k for k, i in enumerate(pids) if i not in own]
-        if len(keep) < len(pids):
+        if any(map(contains, pids)):  # rare (a takeover in flight): the C loop first, the filter only then
+            keep = [k for k, i in enumerate(pids) if i not in own]
             rows, pids = rows[keep], [pids[k] for k in keep]
-        if now is not None and len(pids):
-            rows = aged(rows, max(now - rx, 0.0) + delay_s)
+        if not pids:
+            continue
         arrays.append(rows)
         ids.extend(pids)
+        if now is not None:
+            ages.append(np.full(len(pids), max(now - rx, 0.0) + delay_s))
     if not ids:
         return [], np.zeros((0, 5))
-    return ids, np.concatenate(arrays)
+    if now is None:
+        return ids, np.concatenate(arrays)
+    rows = arrays[0] if len(arrays) == 1 else np.concatenate(arrays)  # aged() makes the new array
+    return ids, aged(rows, ages[0] if len(ages) == 1 else np.concatenate(ages))
 
 
 def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now: float,
@@ -120,3 +164,64 @@ def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now
             arr = aged(arr, now - np.asarray(rx, dtype=np.float64) + horizon_s)
         res[mid] = (ids, arr)
     return res
+
+
+class NearPeers:
+    """The other workers' robots that may be within ``reach`` of this worker's robots on one map, kept
+    between the ticks of one set of peers messages (one per map id).
+
+    A tick needs the peers rows within ``reach`` [m] of its robots, each advanced to the tick (`others_rows`,
+    then the pair finder in `service.node_tick`). Aging every row and searching all of them each tick cost
+    0.7 ms a tick at 667 peers (live, 3 workers of 1000 robots) though messages come every 0.1 s and few
+    peers are near. `rows` looks over all rows only when a message or this worker's robots changed, or
+    `NEAR_HOLD_S` passed, keeping as candidates the rows within ``reach`` plus what the two can close by the
+    next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
+    worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S` (and twice the cap with ``predicted``
+    poses) and `NEAR_SLACK_M`. Only the candidates are aged and searched at each tick; the result, in order
+    and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
+    that jumps further is seen at the next look, at most `NEAR_HOLD_S` later).
+    """
+
+    def __init__(self) -> None:
+        self._cache: dict[str, tuple[Any, frozenset[str], float, dict[str, np.ndarray]]] = {}
+
+    def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
+             now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
+             predicted: bool = False) -> tuple[list[str], np.ndarray]:
+        """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
+        with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
+        the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
+        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`."""
+        if not peers or not poses:
+            self._cache.pop(mid, None)
+            return [], np.zeros((0, 5))
+        key = tuple((w, rx) for w, (_, _, rx) in peers.items())
+        got = self._cache.get(mid)
+        if got is None or got[0] != key or now > got[2] or got[1] != poses.keys():
+            got = self._look(key, peers, now, poses, reach, vmax, predicted)
+            self._cache[mid] = got
+        sel = got[3]
+        keep = {}
+        for w, (ids, rows, rx) in peers.items():
+            k = sel.get(w)
+            if k is not None and len(k):
+                keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],
+                           rows if len(k) == len(ids) else rows[k], rx)
+        return others_rows(keep, own, now, delay_s)
+
+    @staticmethod
+    def _look(key: Any, peers: Mapping[str, tuple[list[str], np.ndarray, float]], now: float,
+              poses: Mapping[str, Any], reach: float, vmax: float,
+              predicted: bool) -> tuple[Any, frozenset[str], float, dict[str, np.ndarray]]:
+        own_xy = rows_array(poses.values(), 5)[:, :2]
+        travel = vmax * (NEAR_HOLD_S + (2.0 * MAX_HORIZON_S if predicted else 0.0)) + NEAR_SLACK_M
+        nil = np.full(len(own_xy), -1, dtype=np.int64)
+        sel = {}
+        for w, (ids, rows, _rx) in peers.items():
+            if not len(ids):
+                continue
+            advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
+            ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
+                          np.full(len(own_xy), float(reach + advance + travel)), nil, None)
+            sel[w] = np.unique(ii)
+        return key, frozenset(poses), now + NEAR_HOLD_S, sel

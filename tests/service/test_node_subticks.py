@@ -97,6 +97,7 @@ def _in_process_node(k: int, robots: dict[str, tuple[float, float]]) -> tuple[Co
                                                               coordination=False),
                           grids={"m": grid}, registry=CollectorRegistry())
     node._resolve_default_map()
+    node._drain_start = node._drain_lo = -PERIOD  # the intake's pass times, set at start() otherwise
     node._ingest_goals([(wire.goal_key(r), (wire.Goal(x + 6.0, y, goal_id="g").encode(), -PERIOD))
                         for r, (x, y) in robots.items()], -PERIOD)
     for r, (x, y) in robots.items():  # a period before the test's poses
