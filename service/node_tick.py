@@ -5,6 +5,15 @@ tick k starts at ``t0 + k / rate_hz`` on the monotonic clock; late ticks are ski
 a burst. Each tick takes the inbox, runs one vectorised ``Controller.step`` per map for all fresh robots and
 publishes one command per robot (or one batched message per fleet that asked for it) and the states (on
 change and every ``status_period_s``).
+
+Sub-period ticks (``NodeOptions.subticks`` K > 1, docs/sharding.md "Sub-period ticks"): the loop runs at
+``K x rate_hz`` and each sub-tick steps only the robots whose pose is new since their last command, each at
+most once a control period on average (`TickMixin._due`); the map's other robots with a fresh pose enter that
+step as obstacles with their latest poses advanced to the sub-tick (`_resting`), as other workers' robots
+do. The control law is unchanged: the same step with the control period as ``dt`` (a command is in force
+until the robot's next one, a period later), the wall rule's ages from the poses' receipt as before, so a
+command's validity horizon ``hold_s`` is a period plus its pose's (shorter) wait. The peers message goes out
+once a control period. A pose then waits at most a sub-period for its step instead of a period.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import others_rows, own_rows, waiting_rows
+from service.node_peers import aged, others_rows, own_rows, peers_due, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -44,6 +53,11 @@ _STATE_SET = frozenset(wire.STATES)
 #: plus the distance two robots at the map's top speed close within the safety layer's robot horizon.
 PEER_MARGIN_M = 1.0
 _encode = ENCODER.encode
+#: Sub-period ticks: a robot's step may come this fraction of a control period before its theoretical time
+#: (`TickMixin._due`). Over half a period, so a robot at the control rate whose poses land at either side
+#: of a sub-tick's start (a sub-period apart, at K = 2 half a period, plus its clock's jitter) is never held
+#: back; under one, so the long-run rate stays one command per period and two are 0.4 period apart at least.
+STEP_TOLERANCE = 0.6
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
@@ -64,6 +78,23 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     if len(k) == len(ids):
         return ids, rows
     return [ids[i] for i in k.tolist()], rows[k]
+
+
+def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[str, Any], reach: float,
+             vmax: float) -> tuple[list[str], np.ndarray]:
+    """Own robots not stepped at this sub-tick (`TickMixin._control`) as the peers rows the controller takes
+    (ids, ``[x, y, vx, vy, radius]``, world frame, m, m/s): those within ``reach`` [m] of a robot in
+    ``poses`` (the stepped ones), each pose advanced at its velocity by its age since receipt (``now`` - its
+    receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers' robots are
+    (`service.node_peers.aged`). Only the near ones are aged: the search runs on the received positions with
+    ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age."""
+    rows = rows_array([(p[0], p[1], p[3], p[4], r.radius) for r in rest for p in (r.pose,)], 5)
+    age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
+    ids = [r.id for r in rest]
+    near, _ = _near(poses, list(range(len(ids))), rows, reach + vmax * max(float(age.max()), 0.0))
+    if len(near) < len(ids):
+        ids, rows, age = [ids[i] for i in near], rows[near], age[near]
+    return ids, aged(rows, age)
 
 
 def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
@@ -96,7 +127,10 @@ class TickMixin:
     """The tick loop, control and publishing of `service.node.ControllerNode` (see the module)."""
 
     def _tick_loop(self) -> None:
-        period = 1.0 / float(self.options.rate_hz)
+        control = 1.0 / float(self.options.rate_hz)  # the control period: the control law's dt
+        # with sub-period ticks the loop runs K times a control period (`_control`: each robot stepped at the
+        # first sub-tick after its pose, at most once a control period on average)
+        period = control / self._subticks
         # ticks on wall-clock multiples of the period: the workers of a host (or of NTP-synced hosts) tick in
         # phase, so a fleet that times its poses just before a tick is early for every worker that owns
         # some of its robots (drift-free on the monotonic clock from there)
@@ -110,6 +144,10 @@ class TickMixin:
         # and when its per-robot commands went out: (start, first put, last put) [s, monotonic], where a
         # pose's latency goes (bench/scale.py "where the time went", docs/sharding.md)
         self.send_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
+        # and the age of the poses it stepped since their receipt (the wait in the node, for a pose new at the
+        # tick): (start, mean, max [s], poses) per tick and map that stepped any (docs/sharding.md "Sub-period
+        # ticks": sub-ticks shorten it from up to a period to up to a sub-period)
+        self.wait_log = collections.deque(maxlen=self.stats.tick_log.maxlen)
         cpu = time.thread_time
         while not self._stop.is_set():
             target = t0 + k * period
@@ -136,7 +174,7 @@ class TickMixin:
             self._in_tick = True
             c0 = cpu()
             try:
-                self._tick(now, period, time.time() - (time.monotonic() - target))
+                self._tick(now, control, time.time() - (time.monotonic() - target))
             except Exception as exc:  # the loop never stops
                 self.stats.tick_errors += 1
                 m.errors.inc()
@@ -187,9 +225,17 @@ class TickMixin:
         if sh.active and not sh.suspended:  # without its token (stalled) or suspended: no command
             self._control(now, dt, t_tick)
 
+    @property
+    def _subticks(self) -> int:
+        """Sub-period ticks per control period (`NodeOptions.subticks`; 1: one tick a period)."""
+        return int(getattr(self.options, "subticks", 1))
+
     def _control(self, now: float, dt: float, t_wall: float) -> None:
         o = self.options
         robots = self._robots
+        # sub-period ticks: only robots with a new pose, each at most once a control period (`_due`); the
+        # others of the map are obstacles with their latest poses (`_resting`), as other workers' robots are
+        sub = self._subticks > 1
         tracks = self._merged_tracks()
         zero = [0.0, 0.0, 0.0, 0.0]
         planning, stale, failed, navigating = (RobotState.PLANNING, RobotState.STALE, RobotState.FAILED,
@@ -204,30 +250,54 @@ class TickMixin:
             apply_traffic(self, traffic.take())
         for mid, mc in self._maps.items():
             poses = {}
+            rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
             for rid in mc.robots:
                 r = robots[rid]
                 if r.pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
                     continue
                 if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = stale
+                    if sub:  # at the control rate (no new pose to answer)
+                        if now < r.step_tat - STEP_TOLERANCE * dt:
+                            continue
+                        r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
+                    continue
+                if sub and not self._due(r, now, dt):
+                    rest.append(r)
                     continue
                 poses[rid] = r.pose
             if not poses:
                 continue
+            if sub:
+                for rid in poses:
+                    r = robots[rid]
+                    r.stepped_rx = r.pose_rx
+                    r.step_tat = max(r.step_tat, now) + dt
+            wait_log = getattr(self, "wait_log", None)
+            if wait_log is not None:
+                rx = np.fromiter((robots[rid].pose_rx for rid in poses), np.float64, len(poses))
+                w = now - rx
+                wait_log.append((now, float(w.mean()), float(w.max()), len(w)))
             # the wall rule budgets each command's time in force from its pose (docs/safety.md)
             ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
-            if not others:  # peers aged as own robots are (service.node_peers); own robots not stepped (plan
-                # pending, failed) stay obstacles, as other workers' robots are
-                others[:] = [*self._peer_robots(now, delay),
-                             waiting_rows(robots, fresh_after, (planning, failed), now,
+            if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
+                # robots are
+                others[:] = [waiting_rows(robots, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
-            peer_ids, peer_rows, waiting = others
-            w_ids, w_rows = waiting.get(mid, ((), None))
+            w_ids, w_rows = others[0].get(mid, ((), None))
+            reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
+            # peers that may be near, aged as own robots are (service.node_peers.NearPeers)
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, poses, reach,
+                                                        mc.vmax, o.predict_poses)
+            if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
+                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
+                if r_ids:
+                    w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
+                                                                      np.concatenate([w_rows, r_rows]))
             if peer_ids or mc.peers or w_ids:
-                reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
                 near_ids, near_rows = _near(poses, ids, rows, reach)
@@ -247,8 +317,9 @@ class TickMixin:
                                    np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2),
                                    *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
             known = _STATE_SET
-            if traffic.enabled:
-                to_traffic.append((mid, mc, poses, res))
+            if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
+                to_traffic.append((mid, mc, poses if not rest else {**{r.id: r.pose for r in rest}, **poses},
+                                   res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -261,11 +332,20 @@ class TickMixin:
         # robots waiting for their plan, or failed, get a zero command while they send poses
         for rid, r in robots.items():
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
+                if sub:  # one per pose (a stale one's at the control rate)
+                    if r.pose_rx >= fresh_after and not self._due(r, now, dt):
+                        continue
+                    if r.pose_rx < fresh_after and now < r.step_tat - STEP_TOLERANCE * dt:
+                        continue
+                    r.stepped_rx = r.pose_rx
+                    r.step_tat = max(r.step_tat, now) + dt
                 out[rid] = (zero, stale if r.pose_rx < fresh_after else r.state)
         if self._handback_until:
             self._hold_handback(out, now)
         self._send_commands(out, t_wall, now)
-        if self._shard.others():
+        # every 0.1 s (`dt / K`: the ticks are sub-ticks apart)
+        if self._shard.others() and peers_due(now, self._peers_at, dt / self._subticks, self._dealt_at):
+            self._peers_at = now
             self._publish_peers(t_wall, fresh_after)
         # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
         # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
@@ -275,6 +355,19 @@ class TickMixin:
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()
+
+    @staticmethod
+    def _due(r: RobotEntry, now: float, dt: float) -> bool:
+        """With sub-period ticks: is robot ``r`` stepped at the sub-tick starting ``now`` [monotonic s]?
+
+        When its pose is new since its last command, and its step conforms to one step per control period
+        ``dt`` [s]: the generic cell rate algorithm's virtual scheduling (ITU-T Rec. I.371; ATM Forum
+        Traffic Management 4.0, 1996), theoretical time ``step_tat``, tolerance `STEP_TOLERANCE` periods. A
+        robot publishing at the control rate at any phase is stepped at the first sub-tick after each pose
+        (its steps' spacing varies by at most a sub-period around ``dt``); one publishing faster gets one
+        command per period in the long run, and two no closer than 0.4 period.
+        """
+        return r.pose_rx > r.stepped_rx and now >= r.step_tat - STEP_TOLERANCE * dt
 
     def _horizons(self, mc: Any, ids: Any, ages: dict[str, float], dt: float) -> list[np.ndarray]:
         """Columns ``[hold_s, brake]`` (N, 1) each, for `Command`: how long after its pose each command is
@@ -379,9 +472,10 @@ class TickMixin:
         self.stats.handback_held += len(held)
 
     def _peer_robots(self, now: float | None = None, delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now; with
-        ``now``, advanced to it (+ ``delay_s``): `service.node_peers.others_rows`."""
-        return others_rows(self._peers, self._robots, now, delay_s)
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now,
+        advanced to ``now`` (monotonic [s]; None: the present) + ``delay_s``: `service.node_peers.others_rows`
+        (the messages come every 0.1 s, `peers_due`)."""
+        return others_rows(self._peers, self._robots, time.monotonic() if now is None else now, delay_s)
 
     def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
         """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
