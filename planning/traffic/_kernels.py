@@ -9,6 +9,7 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
   (N, 2) array, so the coordinator never converts the dict back to an array;
 - `pack`, `Packed`: several polylines as one flat array with offsets (the input of the batch kernels),
   kept between calls while the polylines are;
+- `project_rows`: the same with each robot's window computed in the kernel (`Coordinator.update`);
 - `project_many`: the route projection of `Repairs._project` for many robots, each looking first only
   at the segments that meet its window (`_project_window`, bit-identical to the full scan);
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
@@ -38,13 +39,19 @@ from planning.traffic.repairs import _project_on
 
 __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_band", "jam_blockers",
            "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets", "pocket_pick",
-           "project_many", "route_left_many", "warm_kernels"]
+           "project_many", "project_rows", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
     """Robot id -> (x, y) [m] of one (N, 2) array ``xy`` (a dict, so every reader of a positions dict
-    takes it as one), the values as lists of Python floats (``xy.tolist()``: the same numbers, built in
-    one C call; row views cost a numpy object each, and every reader takes ``np.asarray(v, float)``).
+    takes it as one: ``in``, iteration over the ids, ``[id]``, ``get``, ``items``, ``values``).
+
+    The table copies the positions once (``xy``, C-contiguous float64: later changes to the caller's array
+    do not reach it) and holds each robot's row number; ``[id]`` and ``get`` give the row of ``xy`` (a (2,)
+    view). Building it costs one array copy and one dict copy (the id -> row table of the last ids
+    given is kept), not a Python float per coordinate: the simulator builds one for every coordinator
+    update, inside the timed call. Every reader takes ``np.asarray(value, float)``, the same numbers as
+    from a list of floats. ``dict(table)`` gives the row numbers.
 
     Parameters
     ----------
@@ -55,12 +62,37 @@ class PositionTable(dict):
     """
 
     __slots__ = ("ids", "xy")
+    _rows_of: tuple = ((), {})    # the last ids given (a copy) and their id -> row table
 
     def __init__(self, ids, xy: np.ndarray) -> None:
-        xy = np.asarray(xy, float)
-        super().__init__(zip(ids, xy[:, :2].tolist(), strict=True))
-        self.ids = list(ids)
-        self.xy = xy[:, :2]
+        key = ids if isinstance(ids, list) else list(ids)
+        xy = np.array(np.asarray(xy, float)[:, :2], dtype=np.float64, order="C")
+        if len(key) != len(xy):
+            raise ValueError(f"PositionTable: {len(key)} ids for {len(xy)} positions")
+        last = PositionTable._rows_of
+        if last[0] == key:
+            rows = last[1]
+        else:
+            rows = {r: k for k, r in enumerate(key)}
+            PositionTable._rows_of = (list(key), rows)
+        super().__init__(rows)
+        self.ids = list(key)
+        self.xy = xy
+
+    def __getitem__(self, robot: str) -> np.ndarray:
+        return self.xy[dict.__getitem__(self, robot)]
+
+    def get(self, robot: str, default=None):
+        k = dict.get(self, robot)
+        return default if k is None else self.xy[k]
+
+    def values(self) -> list[np.ndarray]:
+        xy = self.xy
+        return [xy[k] for k in dict.values(self)]
+
+    def items(self) -> list[tuple[str, np.ndarray]]:
+        xy = self.xy
+        return [(r, xy[k]) for r, k in dict.items(self)]
 
 
 def pack(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -121,6 +153,23 @@ def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - 
         a, b = off[k], off[k + 1]
         q = rows[k]
         s[k], d[k] = _project_window(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead[k])
+    return s, d
+
+
+@numba.njit(cache=True, nogil=True)
+def project_rows(wp, cum, off, pts, rows, s_prev, t_s, speed, t):  # pragma: no cover - compiled
+    """`project_many` with each robot's window computed here as `Coordinator._project_all` does in Python,
+    the same float operations: ``3.0 + 1.5 * speed[k] * max(t - t_s[k], 0)`` [m] (``t_s[k]``: when robot
+    k was last projected [s], -inf for never; ``speed[k]`` [m/s])."""
+    n = rows.shape[0]
+    s = np.empty(n)
+    d = np.empty(n)
+    for k in range(n):
+        a, b = off[k], off[k + 1]
+        q = rows[k]
+        dt = t - t_s[k]
+        ahead = 3.0 + 1.5 * speed[k] * (0.0 if dt < 0.0 else dt)
+        s[k], d[k] = _project_window(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead)
     return s, d
 
 
@@ -597,6 +646,8 @@ def warm_kernels() -> None:
     flat, off = pack([wp])
     pts = np.array([[0.5, 0.1]])
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
+    project_rows(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.full(1, -np.inf), np.ones(1),
+                 0.5)
     _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
     two, still = np.vstack([pts, pts]), np.ones(2, np.bool_)

@@ -63,7 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
-from planning.traffic._kernels import Packed, project_many
+from planning.traffic._kernels import Packed, project_many, project_rows
 from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
@@ -154,6 +154,19 @@ class _Robot:
         return self.crossings[self.nxt] if self.nxt < len(self.crossings) else None
 
 
+class _Rows:
+    """Row ``k`` of ``xy[rows]`` on demand (a copy), without gathering every row: `Coordinator.update`
+    reads a robot's point only when it acts on it."""
+
+    __slots__ = ("xy", "rows")
+
+    def __init__(self, xy: np.ndarray, rows: np.ndarray) -> None:
+        self.xy, self.rows = xy, rows
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return self.xy[self.rows[k]].copy()
+
+
 class Coordinator(TurnTable, HoldPaths, Repairs):
     """Turn-taking in narrow passages for a fleet on one map (see the module docstring).
 
@@ -205,6 +218,9 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self.route_epoch = 0                               # +1 whenever a route changes
         self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``
         self._ahead: list[_Robot] = []                     # the robots with a passage ahead, in order
+        self._todo_key: tuple = ()                         # the key of `_todo_rows`' lists, and they
+        self._todo_val: tuple = ()
+        self._todo_more: tuple = ()                        # (speeds, any route of < 2 points) of them
         self._jam_packed = Packed()                        # the routes the jam rule measures progress on
         self._progress: tuple = ()                         # the jam rule's robots and goals (`goal_progress`)
         self._blocked = grid.inflated(self.radius)
@@ -281,33 +297,41 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         backing = self.intrusions._backout      # robots backing out (`IntrusionRule.backing_out`)
         # robots with a passage ahead (nothing done below changes another robot's route, position along
         # it or backing out, so the set and their projections are computed for all of them at once)
-        ahead = self._with_passage_ahead()
-        if backing:
-            todo = [rb for rb in ahead if rb.id in positions and rb.id not in backing]
+        fast = self._todo_rows(positions, backing)
+        if fast is not None:     # the update's rows: no gather, the projection in one call on them
+            todo, ids, rows, xy = fast
+            if not todo:
+                self._serve(t)
+                return self._finish(t, positions, changes)
+            proj = self._project_rows(todo, xy, rows, t)
+            pts = _Rows(xy, rows)
         else:
-            todo = [rb for rb in ahead if rb.id in positions]
-        if not todo:
-            self._serve(t)
-            return self._finish(t, positions, changes)
-        ids = [rb.id for rb in todo]
-        pts = self.points(positions, ids)
-        proj = self._project_all(todo, pts, t, ids)
+            ahead = self._with_passage_ahead()
+            if backing:
+                todo = [rb for rb in ahead if rb.id in positions and rb.id not in backing]
+            else:
+                todo = [rb for rb in ahead if rb.id in positions]
+            if not todo:
+                self._serve(t)
+                return self._finish(t, positions, changes)
+            ids = [rb.id for rb in todo]
+            pts = self.points(positions, ids)
+            proj = self._project_all(todo, pts, t, ids)
         off_route, late_slack, clear = p.off_route, p.late_slack, self.clear_distance
         grant_distance, reroute_period = p.grant_distance, p.reroute_period
         labels = self._labels
         for k, rb in enumerate(todo):
             rb.t_s = t                  # projected at ``t`` (`_project_all`)
             c = rb.crossings[rb.nxt]
-            pos = pts[k]
             rb.s, dist = proj[k]
             if rb.s > rb.s_progress + 0.5:
                 rb.s_progress, rb.t_progress = rb.s, t
             lab = labels.get(rb.id)
             if lab is None:
-                lab = int(self.pm.cell_label(pos[None])[0])
+                lab = int(self.pm.cell_label(pts[k][None])[0])
             inside = rb.granted and lab == c.passage
             if not rb.hold and dist > off_route and not inside:
-                ch = self._repair(rb, pos, t)
+                ch = self._repair(rb, pts[k], t)
                 if ch is not None:
                     changes.append(ch)
                 continue
@@ -326,13 +350,13 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                     self._release(rb)
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
-                    changes.append(self._change(rb, pos, force=True))
+                    changes.append(self._change(rb, pts[k], force=True))
             else:
                 if rb.t_req is None and c.s_in - rb.s <= grant_distance:    # `_request_if_near`
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
                 if t - rb.t_route >= reroute_period:
-                    ch = self._quicker(rb, pos, t)
+                    ch = self._quicker(rb, pts[k], t)
                     if ch is not None:
                         changes.append(ch)
         self._serve(t)
@@ -360,6 +384,43 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             self._ahead_key = key
             self._ahead = [rb for rb in self._robots.values() if rb.nxt < len(rb.crossings)]
         return self._ahead
+
+    def _todo_rows(self, positions, backing: dict) -> tuple | None:
+        """The update's robots with a passage ahead (`_with_passage_ahead`, less those backing out), their
+        ids, their rows (int64) in this update's positions array and that array, kept between updates
+        while the robots, their routes and next crossings (``version``, ``epoch``), the positions' rows
+        (`TurnTable._track_intruders`' row table) and the robots backing out are the same; None when this
+        update's positions are not the tracked array (then `update` takes the general path)."""
+        src, row, xy = self._points
+        if src is not positions or not len(xy) or len(row) != len(xy):
+            return None
+        key = (self.version, self.epoch, tuple(backing) if backing else ())
+        kept = self._todo_key
+        if kept and kept[0] == key and kept[1] is row:
+            return self._todo_val + (xy,)
+        todo = [rb for rb in self._with_passage_ahead() if rb.id in row and rb.id not in backing]
+        ids = [rb.id for rb in todo]
+        rows = np.asarray([row[r] for r in ids], np.int64)
+        speed = np.asarray([rb.speed for rb in todo], np.float64)
+        short = any(len(rb.route) < 2 for rb in todo)
+        self._todo_key = (key, row)
+        self._todo_val = (todo, ids, rows)
+        self._todo_more = (speed, short)
+        return todo, ids, rows, xy
+
+    def _project_rows(self, todo: list[_Robot], xy: np.ndarray, rows: np.ndarray,
+                      t: float) -> list[tuple[float, float]]:
+        """`_project_all` of the robots ``todo`` at rows ``rows`` of this update's positions ``xy`` (N, 2)
+        [m]: the window (3 m + 1.5 x speed x time since the last projection) computed in the kernel
+        (`_kernels.project_rows`, the same float operations), no gather of the points."""
+        speed, short = self._todo_more
+        if short:
+            return self._project_some(todo, xy[rows], t)
+        key = (self.version, self.route_epoch, self._todo_key)
+        flat, cum, off = self._packed.keyed(key, lambda: ([rb.route for rb in todo], [rb.cum for rb in todo]))
+        s, d = project_rows(flat, cum, off, xy, rows, np.array([rb.s for rb in todo], np.float64),
+                            np.array([rb.t_s for rb in todo], np.float64), speed, float(t))
+        return list(zip(s.tolist(), d.tolist(), strict=True))
 
     def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
         """`Repairs._set_route`, counted in ``epoch`` and ``route_epoch`` (the caches of

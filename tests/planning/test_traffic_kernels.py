@@ -14,6 +14,7 @@ from planning.traffic._kernels import (
     jam_blockers,
     pack,
     project_many,
+    project_rows,
     route_left_many,
 )
 from planning.traffic.coordinator import Coordinator
@@ -45,6 +46,29 @@ def test_project_many_equals_one_robot_projection() -> None:
     s, d = project_many(flat, np.concatenate(cums), off, pts, np.arange(len(routes)), s_prev, ahead)
     for k, (wp, cum) in enumerate(zip(routes, cums, strict=True)):
         assert (s[k], d[k]) == _project_on(wp, cum, pts[k, 0], pts[k, 1], s_prev[k], ahead[k])
+
+
+def test_project_rows_equals_the_python_window() -> None:
+    """`project_rows` computes each window as `Coordinator._project_all` does in Python (also for a robot
+    never projected, ``t_s = -inf``, and one projected after ``t``), on rows picked out of a larger array."""
+    rng = np.random.default_rng(8)
+    routes = [r for r in _routes(rng, 200) if len(r) >= 2]
+    n = len(routes)
+    cums = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r, axis=0).T))]) for r in routes]
+    xy = rng.normal(0.0, 4.0, (2 * n, 2))
+    rows = rng.permutation(2 * n)[:n].astype(np.int64)
+    s_prev = rng.uniform(0.0, 5.0, n)
+    t = 12.3
+    t_s = t - rng.uniform(-0.2, 1.0, n)
+    t_s[::7] = -np.inf
+    speed = rng.uniform(0.2, 1.5, n)
+    flat, off = pack(routes)
+    s, d = project_rows(flat, np.concatenate(cums), off, xy, rows, s_prev, t_s, speed, t)
+    for k in range(n):
+        dt = t - float(t_s[k])
+        ahead = 3.0 + 1.5 * float(speed[k]) * (0.0 if dt < 0.0 else dt)
+        q = rows[k]
+        assert (s[k], d[k]) == _project_on(routes[k], cums[k], xy[q, 0], xy[q, 1], s_prev[k], ahead)
 
 
 def test_route_left_many_equals_route_left() -> None:
@@ -102,6 +126,16 @@ def test_position_table_is_a_positions_dict_with_its_array() -> None:
     xy = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
     pt = PositionTable(["a", "b", "c"], xy)
     assert dict(pt).keys() == {"a", "b", "c"} and list(pt["b"]) == [3.0, 4.0]
+    assert "b" in pt and "d" not in pt and pt.get("d") is None and pt.get("d", 1) == 1
+    assert pt.get("c").tolist() == [5.0, 6.0] and [v.tolist() for v in pt.values()] == xy.tolist()
+    assert [(r, v.tolist()) for r, v in pt.items()] == [("a", [1.0, 2.0]), ("b", [3.0, 4.0]),
+                                                          ("c", [5.0, 6.0])]
+    xy[0] = 9.0                                  # a copy: the caller's later changes do not reach it
+    assert pt["a"].tolist() == [1.0, 2.0]
+    again = PositionTable(["a", "b", "c"], np.column_stack([xy, np.zeros(3)]))   # ids as before, 3 columns
+    assert again["a"].tolist() == [9.0, 9.0] and again.xy.shape == (3, 2) and again.xy.flags.c_contiguous
+    other = PositionTable(("c", "a"), xy[:2])
+    assert other["c"].tolist() == [9.0, 9.0] and list(other) == ["c", "a"] and other.ids == ["c", "a"]
     assert positions_array(pt, ["a", "b", "c"]) is pt.xy
     assert positions_array(pt, ["c", "a"]).tolist() == [[5.0, 6.0], [1.0, 2.0]]
 
