@@ -157,19 +157,22 @@ def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True)
-def project_rows(wp, cum, off, pts, rows, s_prev, t_s, speed, t):  # pragma: no cover - compiled
-    """`project_many` with each robot's window computed here as `Coordinator._project_all` does in Python,
-    the same float operations: ``3.0 + 1.5 * speed[k] * max(t - t_s[k], 0)`` [m] (``t_s[k]``: when robot
-    k was last projected [s], -inf for never; ``speed[k]`` [m/s])."""
+def project_rows(wp, cum, lo, hi, clo, pts, rows, s_prev, t_s, speed, t):  # pragma: no cover - compiled
+    """`project_many` for robot k on route ``wp[lo[k]:hi[k]]`` (K >= 2) with arc lengths ``cum[clo[k]:clo[k]
+    + K]`` (`Coordinator.routes_packed`: every robot's route, the robots' slices of it), with each robot's
+    window computed here as `Coordinator._project_all` does in Python, the same float operations: ``3.0 +
+    1.5 * speed[k] * max(t - t_s[k], 0)`` [m] (``t_s[k]``: when robot k was last projected [s], -inf for
+    never; ``speed[k]`` [m/s])."""
     n = rows.shape[0]
     s = np.empty(n)
     d = np.empty(n)
     for k in range(n):
-        a, b = off[k], off[k + 1]
+        a, b = lo[k], hi[k]
+        c = clo[k]
         q = rows[k]
         dt = t - t_s[k]
         ahead = 3.0 + 1.5 * speed[k] * (0.0 if dt < 0.0 else dt)
-        s[k], d[k] = _project_window(wp[a:b], cum[a:b], pts[q, 0], pts[q, 1], s_prev[k], ahead)
+        s[k], d[k] = _project_window(wp[a:b], cum[c:c + (b - a)], pts[q, 0], pts[q, 1], s_prev[k], ahead)
     return s, d
 
 
@@ -215,6 +218,17 @@ def _route_left_many(wp, off, pts):  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _route_left_rows(wp, lo, hi, pts):  # pragma: no cover - compiled
+    """`_route_left_many` on the slices ``wp[lo[k]:hi[k]]`` of one packed array (inf for an empty one)."""
+    n = pts.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        a, b = lo[k], hi[k]
+        out[k] = np.inf if b == a else _route_left(wp[a:b], pts[k, 0], pts[k, 1])
+    return out
+
+
 def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | None = None) -> np.ndarray:
     """`planning.traffic.jams.route_left` of each route (K_i, 2) [m] from point ``pts[i]`` [m], (N,);
     ``packed`` keeps the packed routes between calls."""
@@ -249,11 +263,13 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
     P = np.array(co.points(positions, ids), dtype=np.float64)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
-    # the routes are the same arrays while the robots and `Coordinator.route_epoch` are
-    flat, off = co._jam_packed.keyed((co.version, co.route_epoch, tuple(ids)), lambda: ([
-        r if r.dtype == np.float64 and r.ndim == 2 else np.asarray(r, np.float64).reshape(-1, 2)
-        for r in (rb.route for rb in rbs)],))
-    L = _route_left_many(flat, off, P).tolist()
+    # every robot's route packed once per route change (`Coordinator.routes_packed`), these robots' slices
+    flat, off, _cum, _coff, at = co.routes_packed()
+    kept = co._progress_off
+    if not kept or kept[0] != co._allp_key or kept[1] is not ids:
+        ks = np.asarray([at[r] for r in ids], np.int64)
+        kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
+    L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
     nan = np.full(2, np.nan)
     T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
                    np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
@@ -646,10 +662,11 @@ def warm_kernels() -> None:
     flat, off = pack([wp])
     pts = np.array([[0.5, 0.1]])
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
-    project_rows(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.full(1, -np.inf), np.ones(1),
-                 0.5)
+    project_rows(flat, cum, off[:1], off[1:], off[:1], pts, np.zeros(1, np.int64), np.zeros(1),
+                 np.full(1, -np.inf), np.ones(1), 0.5)
     _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
+    _route_left_rows(flat, off[:1], off[1:], pts)
     two, still = np.vstack([pts, pts]), np.ones(2, np.bool_)
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp, 0, 0.15, 0.05)       # a band, one point
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp[:1], 0, 0.15, 0.05)

@@ -63,7 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
-from planning.traffic._kernels import Packed, project_many, project_rows
+from planning.traffic._kernels import Packed, pack, project_many, project_rows
 from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
@@ -221,7 +221,11 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._todo_key: tuple = ()                         # the key of `_todo_rows`' lists, and they
         self._todo_val: tuple = ()
         self._todo_more: tuple = ()                        # (speeds, any route of < 2 points) of them
-        self._jam_packed = Packed()                        # the routes the jam rule measures progress on
+        self._todo_off_key: tuple = ()                     # and their slices of `routes_packed`
+        self._todo_off: tuple = ()
+        self._allp_key: tuple = ()                         # (version, route_epoch) of `routes_packed`
+        self._allp: tuple = ()
+        self._progress_off: tuple = ()                     # the jam rule's robots' slices of `routes_packed`
         self._progress: tuple = ()                         # the jam rule's robots and goals (`goal_progress`)
         self._blocked = grid.inflated(self.radius)
         r = self.radius
@@ -416,11 +420,35 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         speed, short = self._todo_more
         if short:
             return self._project_some(todo, xy[rows], t)
-        key = (self.version, self.route_epoch, self._todo_key)
-        flat, cum, off = self._packed.keyed(key, lambda: ([rb.route for rb in todo], [rb.cum for rb in todo]))
-        s, d = project_rows(flat, cum, off, xy, rows, np.array([rb.s for rb in todo], np.float64),
+        key = (self.route_epoch, self._todo_key)
+        if key != self._todo_off_key:     # the robots' slices of every route packed (`routes_packed`)
+            flat, off, cum, coff, at = self.routes_packed()
+            ks = np.asarray([at[rb.id] for rb in todo], np.int64)
+            self._todo_off_key, self._todo_off = key, (off[ks], off[ks + 1], coff[ks])
+        flat, _off, cum, _coff, _at = self._allp
+        lo, hi, clo = self._todo_off
+        s, d = project_rows(flat, cum, lo, hi, clo, xy, rows, np.array([rb.s for rb in todo], np.float64),
                             np.array([rb.t_s for rb in todo], np.float64), speed, float(t))
         return list(zip(s.tolist(), d.tolist(), strict=True))
+
+    def routes_packed(self) -> tuple:
+        """Every robot's route and cumulative arc lengths packed (`_kernels.pack`): (routes (sum K, 2) [m],
+        offsets (n + 1,), arc lengths (sum K',) [m], their offsets (n + 1,), robot -> index), in the order
+        of ``_robots``; kept while ``version`` and ``route_epoch`` are (packed again at a route change, not
+        when a robot's set of passages ahead changes)."""
+        key = (self.version, self.route_epoch)
+        if key != self._allp_key:
+            rbs = list(self._robots.values())
+            flat, off = pack([rb.route if rb.route.dtype == np.float64 and rb.route.ndim == 2
+                              else np.asarray(rb.route, np.float64).reshape(-1, 2) for rb in rbs])
+            coff = np.zeros(len(rbs) + 1, np.int64)
+            if rbs:
+                np.cumsum([len(rb.cum) for rb in rbs], out=coff[1:])
+            cum = (np.ascontiguousarray(np.concatenate([rb.cum for rb in rbs]), dtype=np.float64) if rbs
+                   else np.zeros(0))
+            self._allp_key = key
+            self._allp = (flat, off, cum, coff, {rb.id: k for k, rb in enumerate(rbs)})
+        return self._allp
 
     def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
         """`Repairs._set_route`, counted in ``epoch`` and ``route_epoch`` (the caches of

@@ -63,7 +63,8 @@ def test_project_rows_equals_the_python_window() -> None:
     t_s[::7] = -np.inf
     speed = rng.uniform(0.2, 1.5, n)
     flat, off = pack(routes)
-    s, d = project_rows(flat, np.concatenate(cums), off, xy, rows, s_prev, t_s, speed, t)
+    lo, hi = off[:-1], off[1:]            # routes and arc lengths have the same offsets here
+    s, d = project_rows(flat, np.concatenate(cums), lo, hi, lo, xy, rows, s_prev, t_s, speed, t)
     for k in range(n):
         dt = t - float(t_s[k])
         ahead = 3.0 + 1.5 * float(speed[k]) * (0.0 if dt < 0.0 else dt)
