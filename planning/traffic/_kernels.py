@@ -291,10 +291,13 @@ def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
 def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
     """(N, 2) [m]: ``P[k]`` less ``last[ids[k]]`` (the position at the jam rule's previous step; ``P[k]``
     itself for a robot without one: no motion)."""
-    got = [last.get(r) for r in ids]
+    got = list(map(last.get, ids))
     if any(g is None for g in got):
         got = [P[k] if g is None else g for k, g in enumerate(got)]
-    return P - np.asarray(got)
+    if not got:
+        return P - np.zeros((0, 2))
+    # the (2,) rows joined in one pass (what ``np.asarray(got)`` gives, without its walk over the sequences)
+    return P - np.concatenate(got).reshape(len(got), -1)
 
 
 class MouthCandidates:

@@ -299,3 +299,19 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
             assert (want is None and got is None) or (got is not None and want.tolist() == got.tolist())
             found += want is not None
     assert found > 100
+
+
+def test_last_moves_equals_the_stacked_difference() -> None:
+    """`last_moves`: each position less the one at the jam rule's previous step (none: no motion)."""
+    from planning.traffic._kernels import last_moves
+
+    rng = np.random.default_rng(12)
+    P = rng.normal(0.0, 5.0, (30, 2))
+    ids = [f"r{k}" for k in range(30)]
+    last = {r: rng.normal(0.0, 5.0, 2) for r in ids[::2]}
+    got = last_moves(last, ids, P)
+    want = P - np.asarray([last.get(r, P[k]) for k, r in enumerate(ids)])
+    assert got.shape == (30, 2) and np.array_equal(got, want)
+    full = {r: P[k] + 0.25 for k, r in enumerate(ids)}
+    assert np.array_equal(last_moves(full, ids, P), P - np.asarray([full[r] for r in ids]))
+    assert last_moves({}, [], np.zeros((0, 2))).shape == (0, 2)
