@@ -213,6 +213,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._row_src: tuple = ()                          # (positions' ids, version) ``_row_ids`` is of
         self._lab_keys: list[str] | None = None            # the row ids ``_lab_dict`` has (`_labels`)
         self._lab_dict: dict[str, int] = {}
+        self._lab_list: list[int] | None = None            # the labels ``_lab_dict`` holds, in row order
         self.version = 0                                   # +1 whenever a robot is added or removed
         self.epoch = 0                                     # +1 whenever a route or its next crossing changes
         self.route_epoch = 0                               # +1 whenever a route changes
@@ -327,9 +328,10 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         for k, rb in enumerate(todo):
             rb.t_s = t                  # projected at ``t`` (`_project_all`)
             c = rb.crossings[rb.nxt]
-            rb.s, dist = proj[k]
-            if rb.s > rb.s_progress + 0.5:
-                rb.s_progress, rb.t_progress = rb.s, t
+            s, dist = proj[k]
+            rb.s = s
+            if s > rb.s_progress + 0.5:
+                rb.s_progress, rb.t_progress = s, t
             lab = labels.get(rb.id)
             if lab is None:
                 lab = int(self.pm.cell_label(pts[k][None])[0])
@@ -341,22 +343,22 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                 continue
             if rb.granted:
                 # through: clear of the exit, or parked at a goal just past it (outside the passage)
-                if c.mouth_out != 0 and (rb.s > c.s_out + clear or (
-                        rb.s >= rb.cum[-1] - 0.1 and not inside)):
+                if c.mouth_out != 0 and (s > c.s_out + clear or (
+                        s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
                     self.epoch += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
+                elif (s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
                       and lab != c.passage
-                      and (rb.s < c.s_in - 1.0 or t - rb.t_progress > late_slack)
+                      and (s < c.s_in - 1.0 or t - rb.t_progress > late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
                     changes.append(self._change(rb, pts[k], force=True))
             else:
-                if rb.t_req is None and c.s_in - rb.s <= grant_distance:    # `_request_if_near`
+                if rb.t_req is None and c.s_in - s <= grant_distance:    # `_request_if_near`
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
                 if t - rb.t_route >= reroute_period:

@@ -61,6 +61,7 @@ class TurnTable:
     _row_src: tuple
     _lab_keys: list[str] | None
     _lab_dict: dict[str, int]
+    _lab_list: list[int] | None
     version: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
@@ -199,7 +200,10 @@ class TurnTable:
         labs = lab_arr.tolist()
         if self._lab_keys is not self._row_ids:    # a dict of these robots, its values set every update
             self._lab_keys, self._lab_dict = self._row_ids, dict.fromkeys(self._row_ids, 0)
-        self._lab_dict.update(zip(ids, labs, strict=True))
+            self._lab_list = None
+        if labs != self._lab_list:                 # (robots seldom cross a passage's edge: mostly equal)
+            self._lab_dict.update(zip(ids, labs, strict=True))
+            self._lab_list = labs
         self._labels = self._lab_dict
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
