@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 
 import numba
 import numpy as np
@@ -241,11 +242,11 @@ def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | 
 
 
 def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndarray, list[float], list[float],
-                                                                np.ndarray]:
+                                                                list[bool]]:
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
     the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
-    was measured for (N,) bool)."""
+    was measured for (N bools))."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)
@@ -260,7 +261,7 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         R = np.asarray([rb.radius for rb in rbs], np.float64)
         co._progress = ((co.version, list(src)), ids, rbs, G, R) if src is not None else ()
     if not ids:
-        return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
+        return ids, np.zeros((0, 2)), [], [], []
     P = np.array(co.points(positions, ids), dtype=np.float64)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
     # every robot's route packed once per route change (`Coordinator.routes_packed`), these robots' slices
@@ -270,10 +271,18 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         ks = np.asarray([at[r] for r in ids], np.int64)
         kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
     L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
+    # the "same goal" test changes only with the goals (``G``, rebuilt with the robots) or the tracks (a
+    # track's goal is set when it is made: `planning.traffic.jams._Track`), so it is kept while both are
+    trk = list(map(tracks.get, ids))
+    kept = co._same_goal
+    if kept and kept[0] is G and all(map(operator.is_, kept[1], trk)):
+        return ids, P, D, L, kept[2]
     nan = np.full(2, np.nan)
-    T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
+    T = np.asarray([tr.goal if tr is not None else nan for tr in trk],
                    np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
-    return ids, P, D, L, (T == G).all(axis=1)
+    same = (T == G).all(axis=1).tolist()
+    co._same_goal = (G, trk, same)
+    return ids, P, D, L, same
 
 
 def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
