@@ -158,23 +158,23 @@ def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True)
-def project_rows(wp, cum, lo, hi, clo, pts, rows, s_prev, t_s, speed, t):  # pragma: no cover - compiled
+def project_rows(wp, cum, lo, hi, clo, pts, rows, s_prev, t_s, speed, t, out):  # pragma: no cover - compiled
     """`project_many` for robot k on route ``wp[lo[k]:hi[k]]`` (K >= 2) with arc lengths ``cum[clo[k]:clo[k]
     + K]`` (`Coordinator.routes_packed`: every robot's route, the robots' slices of it), with each robot's
     window computed here as `Coordinator._project_all` does in Python, the same float operations: ``3.0 +
     1.5 * speed[k] * max(t - t_s[k], 0)`` [m] (``t_s[k]``: when robot k was last projected [s], -inf for
-    never; ``speed[k]`` [m/s])."""
+    never; ``speed[k]`` [m/s]). Writes (s, d) [m] of robot k into ``out[k]`` ((n, 2): no array returned,
+    none boxed)."""
     n = rows.shape[0]
-    s = np.empty(n)
-    d = np.empty(n)
     for k in range(n):
         a, b = lo[k], hi[k]
         c = clo[k]
         q = rows[k]
         dt = t - t_s[k]
         ahead = 3.0 + 1.5 * speed[k] * (0.0 if dt < 0.0 else dt)
-        s[k], d[k] = _project_window(wp[a:b], cum[c:c + (b - a)], pts[q, 0], pts[q, 1], s_prev[k], ahead)
-    return s, d
+        out[k, 0], out[k, 1] = _project_window(wp[a:b], cum[c:c + (b - a)], pts[q, 0], pts[q, 1], s_prev[k],
+                                               ahead)
+    return n
 
 
 _WINDOW_MARGIN = 1e-6   # [m] far above the rounding of a segment's arc lengths (ulps of metres)
@@ -330,6 +330,8 @@ class MouthCandidates:
         self._centres = np.zeros((0, 2))
         self._lane_mouths: list[int] = []    # the mouths of the last call's lanes, and their centres
         self._lane_centres = np.zeros((0, 2))
+        self._buf_rows = np.zeros(0, np.int64)          # `_mouth_lanes_into`'s outputs, kept between calls
+        self._buf_hit = np.zeros((0, 0), np.bool_)
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -391,12 +393,17 @@ class MouthCandidates:
             self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
         C = self._lane_centres
         ox, oy, res = self._geo
-        rows_a, hit = _mouth_lanes(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
-                                   self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
-                                   float(reach))
-        if not len(rows_a):
+        n, nl = len(pts), len(C)
+        if self._buf_rows.shape[0] < n or self._buf_hit.shape != (max(n, self._buf_rows.shape[0]), nl):
+            self._buf_rows = np.zeros(max(n, self._buf_rows.shape[0]), np.int64)
+            self._buf_hit = np.zeros((self._buf_rows.shape[0], nl), np.bool_)
+        m = _mouth_lanes_into(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
+                              self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
+                              float(reach), self._buf_rows, self._buf_hit)
+        if not m:
             return [], np.zeros((0, 2)), []
-        rows = rows_a.tolist()
+        rows = self._buf_rows[:m].tolist()
+        hit = self._buf_hit[:m]
         at = {k: q for q, k in enumerate(rows)}       # row -> its row of ``hit``
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
@@ -464,10 +471,21 @@ def _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m):  # pragma: no cover
 def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  # pragma: no cover
     """The rows k (M,) of the points that pass `_mouth_mask` and are closer than ``reach`` [m] to some
     centre (L, 2) [m], ascending, and (M, L) bool: closer to centre l (the distance `lane_hits` compares)."""
-    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m)
     n, nl = pts.shape[0], centres.shape[0]
     hit = np.zeros((n, nl), np.bool_)
     rows = np.zeros(n, np.int64)
+    m = _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach, rows, hit)
+    return rows[:m], hit[:m]
+
+
+@numba.njit(cache=True, nogil=True)
+def _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach, rows,
+                      hit):  # pragma: no cover - compiled
+    """`_mouth_lanes` written into ``rows`` (>= N,) and ``hit`` (>= N, L) (their first M rows; the rest
+    left as it was); returns M. No array is returned, so a call boxes none (numba's boxing of a returned
+    array costs a microsecond or more, several calls an update)."""
+    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m)
+    n, nl = pts.shape[0], centres.shape[0]
     m = 0
     for k in range(n):
         if ok[k]:
@@ -479,7 +497,7 @@ def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  #
             if anyhit:
                 rows[m] = k
                 m += 1
-    return rows[:m], hit[:m]
+    return m
 
 
 @numba.njit(cache=True, nogil=True)
@@ -675,7 +693,7 @@ def warm_kernels() -> None:
     pts = np.array([[0.5, 0.1]])
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
     project_rows(flat, cum, off[:1], off[1:], off[:1], pts, np.zeros(1, np.int64), np.zeros(1),
-                 np.full(1, -np.inf), np.ones(1), 0.5)
+                 np.full(1, -np.inf), np.ones(1), 0.5, np.zeros((1, 2)))
     _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
     _route_left_rows(flat, off[:1], off[1:], pts)
@@ -698,5 +716,7 @@ def warm_kernels() -> None:
     small = compact_labels(zone)                      # the per-update lookups' int8 grids
     _labels_at(small, 0.0, 0.0, 0.1, pts, 0)
     _mouth_lanes(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
+    _mouth_lanes_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
+                      np.zeros(1, np.int64), np.zeros((1, 1), np.bool_))
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

@@ -416,7 +416,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         return todo, ids, rows, xy
 
     def _project_rows(self, todo: list[_Robot], xy: np.ndarray, rows: np.ndarray,
-                      t: float) -> list[tuple[float, float]]:
+                      t: float) -> list:
         """`_project_all` of the robots ``todo`` at rows ``rows`` of this update's positions ``xy`` (N, 2)
         [m]: the window (3 m + 1.5 x speed x time since the last projection) computed in the kernel
         (`_kernels.project_rows`, the same float operations), no gather of the points."""
@@ -427,12 +427,12 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         if key != self._todo_off_key:     # the robots' slices of every route packed (`routes_packed`)
             flat, off, cum, coff, at = self.routes_packed()
             ks = np.asarray([at[rb.id] for rb in todo], np.int64)
-            self._todo_off_key, self._todo_off = key, (off[ks], off[ks + 1], coff[ks])
+            self._todo_off_key, self._todo_off = key, (off[ks], off[ks + 1], coff[ks], np.zeros((len(ks), 2)))
         flat, _off, cum, _coff, _at = self._allp
-        lo, hi, clo = self._todo_off
-        s, d = project_rows(flat, cum, lo, hi, clo, xy, rows, np.array([rb.s for rb in todo], np.float64),
-                            np.array([rb.t_s for rb in todo], np.float64), speed, float(t))
-        return list(zip(s.tolist(), d.tolist(), strict=True))
+        lo, hi, clo, out = self._todo_off
+        project_rows(flat, cum, lo, hi, clo, xy, rows, np.array([rb.s for rb in todo], np.float64),
+                     np.array([rb.t_s for rb in todo], np.float64), speed, float(t), out)
+        return out.tolist()          # [s, d] per robot
 
     def routes_packed(self) -> tuple:
         """Every robot's route and cumulative arc lengths packed (`_kernels.pack`): (routes (sum K, 2) [m],

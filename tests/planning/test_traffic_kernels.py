@@ -64,7 +64,9 @@ def test_project_rows_equals_the_python_window() -> None:
     speed = rng.uniform(0.2, 1.5, n)
     flat, off = pack(routes)
     lo, hi = off[:-1], off[1:]            # routes and arc lengths have the same offsets here
-    s, d = project_rows(flat, np.concatenate(cums), lo, hi, lo, xy, rows, s_prev, t_s, speed, t)
+    out = np.full((n, 2), np.nan)
+    assert project_rows(flat, np.concatenate(cums), lo, hi, lo, xy, rows, s_prev, t_s, speed, t, out) == n
+    s, d = out[:, 0], out[:, 1]
     for k in range(n):
         dt = t - float(t_s[k])
         ahead = 3.0 + 1.5 * float(speed[k]) * (0.0 if dt < 0.0 else dt)
@@ -339,3 +341,21 @@ def test_goal_progress_same_goal_follows_tracks_and_goals() -> None:
     assert goal_progress(co, pos, tracks)[4] == [True, False]           # (the rows: "b" then "a" now)
     tracks["a"] = _Track(np.array([3.0, 2.0]), 10.0, np.zeros(2), 0.0)
     assert goal_progress(co, pos, tracks)[4] == [True, True]
+
+
+def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
+    """`_mouth_lanes_into` on buffers left dirty by an earlier call gives `_mouth_lanes`' rows and hits."""
+    from planning.traffic._kernels import _mouth_lanes, _mouth_lanes_into
+
+    rng = np.random.default_rng(13)
+    zone = (rng.random((40, 60)) < 0.5).astype(np.int8)
+    rows_b, hit_b = np.full(80, 7, np.int64), np.ones((80, 3), np.bool_)     # dirty
+    for _ in range(5):
+        pts = rng.uniform(-0.5, 6.5, (60, 2))
+        goals = pts + rng.normal(0.0, 0.8, (60, 2))
+        lab = (rng.random(60) < 0.2).astype(np.int64)
+        centres = rng.uniform(0.0, 6.0, (3, 2))
+        rows, hit = _mouth_lanes(pts, goals, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5)
+        m = _mouth_lanes_into(pts, goals, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5, rows_b, hit_b)
+        assert m == len(rows) > 0
+        assert np.array_equal(rows_b[:m], rows) and np.array_equal(hit_b[:m], hit)
