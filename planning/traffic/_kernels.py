@@ -28,6 +28,7 @@ Everything is pure: numpy in, numpy out.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import operator
 
@@ -301,7 +302,7 @@ def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
     """(N, 2) [m]: ``P[k]`` less ``last[ids[k]]`` (the position at the jam rule's previous step; ``P[k]``
     itself for a robot without one: no motion)."""
     got = list(map(last.get, ids))
-    if any(g is None for g in got):
+    if any(map(operator.is_, got, itertools.repeat(None))):     # (a robot without one; in C, not a generator)
         got = [P[k] if g is None else g for k, g in enumerate(got)]
     if not got:
         return P - np.zeros((0, 2))
