@@ -207,14 +207,15 @@ class TurnTable:
         self._labels = self._lab_dict
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
+        robots, intruders = self._robots, self._intruders
         for k in np.flatnonzero(lab_arr).tolist():
             rid, lab = ids[k], labs[k]
-            rb = self._robots[rid]
-            c = rb.pending
-            if rb.granted and c is not None and c.passage == lab:
-                self._intruders.pop(rid, None)
+            rb = robots[rid]
+            # granted the passage it is in (`_Robot.pending`, inlined: read only for granted robots)
+            if rb.granted and rb.nxt < len(rb.crossings) and rb.crossings[rb.nxt].passage == lab:
+                intruders.pop(rid, None)
             else:
-                self._intruders[rid] = lab
+                intruders[rid] = lab
 
     def points(self, positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
         """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
