@@ -401,6 +401,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         src, row, xy = self._points
         if src is not positions or not len(xy) or len(row) != len(xy):
             return None
+        if not (xy.flags.c_contiguous and xy.dtype == np.float64):   # (x, y, heading) rows: the kernels'
+            xy = np.ascontiguousarray(xy, np.float64)                  # one compiled layout
         key = (self.version, self.epoch, tuple(backing) if backing else ())
         kept = self._todo_key
         if kept and kept[0] == key and kept[1] is row:

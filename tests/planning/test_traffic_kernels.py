@@ -147,7 +147,7 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
     """Two robots meet head-on in a 0.9 m corridor; the updates give the same paths either way."""
     g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
     runs = []
-    for use in (False, True):
+    for use in (False, True, "heading"):
         co = Coordinator(g, 0.25)
         co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
         co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
@@ -156,10 +156,13 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
         for k in range(1, 200):
             t = 0.1 * k
             xy = xy + np.array([[0.05, 0.0], [0.0, 0.0]]) * (xy[0, 0] < 11.5)
-            pos = PositionTable(["a", "b"], xy) if use else {"a": xy[0], "b": xy[1]}
+            if use == "heading":       # (x, y, heading) rows, as a node may hold them
+                pos = {"a": np.append(xy[0], 0.3), "b": np.append(xy[1], -1.0)}
+            else:
+                pos = PositionTable(["a", "b"], xy) if use else {"a": xy[0], "b": xy[1]}
             out.append([(c.robot, c.path.tolist(), c.hold) for c in co.update(t, pos)])
         runs.append(out)
-    assert runs[0] == runs[1]
+    assert runs[0] == runs[1] == runs[2]
     assert any(out for out in runs[0])
 
 
