@@ -39,9 +39,9 @@ from planning.traffic.jams import _route_left
 from planning.traffic.passages import _segments_clear, compact_labels
 from planning.traffic.repairs import _project_on
 
-__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_band", "jam_blockers",
-           "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets", "pocket_pick",
-           "project_many", "project_rows", "route_left_many", "warm_kernels"]
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "holder_entries", "jam_band",
+           "jam_blockers", "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets",
+           "pocket_pick", "project_many", "project_rows", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
@@ -430,6 +430,18 @@ class MouthCandidates:
                else co.pm.cell_label(P))
         rows = np.flatnonzero(co.pm.near_mouths(P, reach) & (lab == 0) & (np.hypot(*(P - G).T) < goal_m))
         return [ids[k] for k in rows.tolist()], P[rows]
+
+
+def holder_entries(co) -> list[tuple[int, str, tuple[int, int]]]:
+    """Every (passage, robot, direction) of coordinator ``co``'s holders table (``co._holders``), in its
+    iteration order, kept while ``co.holders_epoch`` is (grants, releases and drops count it,
+    `planning.traffic.turns`): the intrusion rule's lanes read them every update, and the table has an
+    entry, mostly empty, for every passage ever asked about (a walk over it touched them all)."""
+    kept = co._holder_entries
+    if kept[0] != co.holders_epoch:
+        kept = co._holder_entries = (co.holders_epoch, [(p, o, d) for p, held in co._holders.items()
+                                                        for o, d in held.items()])
+    return kept[1]
 
 
 def lane_hits(centres: list[np.ndarray], pts: np.ndarray, reach: float) -> list[tuple[int, list[int]]]:

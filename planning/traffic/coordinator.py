@@ -217,6 +217,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self.version = 0                                   # +1 whenever a robot is added or removed
         self.epoch = 0                                     # +1 whenever a route or its next crossing changes
         self.route_epoch = 0                               # +1 whenever a route changes
+        self.holders_epoch = 0                             # +1 whenever ``_holders`` changes (turns.py)
+        self._holder_entries: tuple = (-1, [])             # its entries at an epoch (`holder_entries`)
         self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``
         self._ahead: list[_Robot] = []                     # the robots with a passage ahead, in order
         self._todo_key: tuple = ()                         # the key of `_todo_rows`' lists, and they

@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
-from planning.traffic._kernels import MouthCandidates
+from planning.traffic._kernels import MouthCandidates, holder_entries
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -306,23 +306,23 @@ class IntrusionRule:
         to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
-        if not any(co._holders.values()):
+        entries = holder_entries(co)      # (passage, robot, direction) of every holder, in table order
+        if not entries:
             return []                     # no lane in use
         reach = 2 * co.radius + 0.3
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
-        for p, held in co._holders.items():
-            for o, d in held.items():
-                if o not in positions:
-                    continue
-                lo = labels.get(o)
-                if lo is None:
-                    lo = int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0])
-                if lo == p:
-                    if d[1] != 0:
-                        lanes.append((p, d[1]))
-                elif d[0] != 0:
-                    lanes.append((p, d[0]))
+        for p, o, d in entries:
+            if o not in positions:
+                continue
+            lo = labels.get(o)
+            if lo is None:
+                lo = int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0])
+            if lo == p:
+                if d[1] != 0:
+                    lanes.append((p, d[1]))
+            elif d[0] != 0:
+                lanes.append((p, d[0]))
         if not lanes:
             return []
         lanes = list(dict.fromkeys(lanes))

@@ -63,6 +63,7 @@ class TurnTable:
     _lab_dict: dict[str, int]
     _lab_list: list[int] | None
     version: int
+    holders_epoch: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -92,6 +93,7 @@ class TurnTable:
         ahead = sum(1 for o in holders
                     if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
         holders[rb.id] = c.direction
+        self.holders_epoch += 1
         rb.granted, rb.t_req, rb.t_grant = True, None, t
         rb.s_progress, rb.t_progress = rb.s, t
         v = max(rb.speed * self.params.speed_factor, 1e-3)
@@ -104,12 +106,14 @@ class TurnTable:
         c = rb.pending
         if c is not None:
             self._holders.get(c.passage, {}).pop(rb.id, None)
+            self.holders_epoch += 1
         rb.granted = False
 
     def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
         self._intruders.pop(rb.id, None)
         for d in self._holders.values():
             d.pop(rb.id, None)
+        self.holders_epoch += 1
         for d in self._requests.values():
             d.pop(rb.id, None)
         if not keep_slot:
