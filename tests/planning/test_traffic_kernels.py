@@ -362,3 +362,23 @@ def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
         m = _mouth_lanes_into(pts, goals, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5, rows_b, hit_b)
         assert m == len(rows) > 0
         assert np.array_equal(rows_b[:m], rows) and np.array_equal(hit_b[:m], hit)
+
+
+def test_holder_entries_follow_grants_releases_and_drops() -> None:
+    """`holder_entries` is the holders table walked in order, after every grant, release and new goal."""
+    from planning.traffic._kernels import holder_entries
+
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    co = Coordinator(g, 0.25)
+
+    def walked() -> list:
+        return [(p, o, d) for p, held in co._holders.items() for o, d in held.items()]
+
+    assert holder_entries(co) == walked() == []
+    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)      # granted at once
+    co.set_goal("c", [[2.5, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)      # the same way: a convoy
+    assert holder_entries(co) == walked() and len(walked()) == 2
+    co.set_goal("a", [[2.0, 2.0], [1.0, 2.0]], t=1.0, max_speed=0.5)       # a new goal: "a" dropped
+    assert holder_entries(co) == walked() and [o for _p, o, _d in walked()] == ["c"]
+    co.remove("c")
+    assert holder_entries(co) == walked() == []
