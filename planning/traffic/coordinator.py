@@ -33,7 +33,9 @@ collisions or deadlocks. Details:
   (tests/planning/test_traffic_routing.py bounds the wait against an endless stream);
 - dynamic rerouting (`planning.traffic.routing`): a robot not yet granted whose route waits at a passage
   ahead looks, at its new goal and then every ``reroute_period``, for the fastest route with the waits
-  the reservation table predicts (time-dependent costs), and takes it when it saves ``reroute_gain``;
+  the reservation table predicts (time-dependent costs) and the time crowds on the open floor add
+  (`planning.traffic.routing.CrowdField`, rebuilt from the positions every second; a new goal is priced
+  against crowds even without a passage ahead), and takes it when it saves ``reroute_gain``;
 - repair: a granted robot that falls behind its timed plan by ``late_slack`` before entering, while
   another robot waits, loses its grant and requests again (behind the waiting one), unless it is already
   at the entry; a robot pushed more than ``off_route`` off its route is given a new route (planned from
@@ -67,7 +69,7 @@ from planning.traffic._kernels import Packed, project_many
 from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
-from planning.traffic.routing import Router
+from planning.traffic.routing import CrowdField, Router
 from planning.traffic.turns import NO_LABELS, NO_POINTS, TurnTable
 
 __all__ = ["Coordinator", "PathChange", "TrafficParams"]
@@ -106,6 +108,9 @@ class TrafficParams:
         A new route must be expected to save at least this much time [s] (3 s: no flapping).
     reroute_period : float
         How often [s] a robot with a wait ahead looks for a better way again (2 s: queues change).
+    crowd_weight : float
+        Crowds on the open floor cost time in routing (`planning.traffic.routing.CrowdField`): a crowd of
+        rho robots/m^2 multiplies driving time by 1 + crowd_weight x rho [m^2] (2.0; 0: off).
     follow_window : float
         Bounded share of a turn: robots going the way of a passage's current convoy may still join it for
         this long [s] after the first robot of the other side asked (default 0: they queue behind it;
@@ -123,6 +128,7 @@ class TrafficParams:
     reroute: bool = True
     reroute_gain: float = 3.0
     reroute_period: float = 2.0
+    crowd_weight: float = 2.0
     follow_window: float = 0.0
 
 
@@ -216,6 +222,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         for m, p in self.pm.mouth_passage.items():
             self._mouths.setdefault(p, []).append(m)
         self.router = Router(self.pm, self.params.path_clearance) if self.pm.passages else None
+        self.crowd = (CrowdField(self.pm, self.params.crowd_weight)
+                      if self.router is not None and self.params.crowd_weight > 0 else None)
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
@@ -276,6 +284,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         """
         changes: list[PathChange] = []
         p = self.params
+        if self.crowd is not None:
+            self.crowd.update(t, positions)
         self._track_intruders(positions)
         changes += self.intrusions.step(t, positions)
         backing = self.intrusions._backout      # robots backing out (`IntrusionRule.backing_out`)

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from planning.traffic.hold_paths import PathChange
     from planning.traffic.intrusions import IntrusionRule
     from planning.traffic.passages import PassageMap
-    from planning.traffic.routing import Router
+    from planning.traffic.routing import CrowdField, Router
 
 __all__ = ["DETOUR_FACTOR", "DETOUR_M", "Repairs"]
 
@@ -48,6 +48,7 @@ class Repairs:
     params: TrafficParams
     pm: PassageMap
     router: Router | None
+    crowd: CrowdField | None
     reroutes: int
     refused: int
     intrusions: IntrusionRule
@@ -153,18 +154,23 @@ class Repairs:
         return None if route is None else self._reroute(rb, route, t)
 
     def _quicker(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
-        """Dynamic rerouting: when the robot's route waits at a passage ahead and another way is expected
-        to be at least ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it."""
+        """Dynamic rerouting: when the robot's route waits at a passage ahead or crosses a crowd
+        (`planning.traffic.routing.CrowdField`) and another way is expected to be at least
+        ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it."""
         rb.t_route = t
-        c = rb.pending
-        if self.router is None or not self.params.reroute or c is None or rb.granted or len(rb.cum) < 2:
+        c, crowd = rb.pending, self.crowd
+        if (self.router is None or not self.params.reroute or (c is None and crowd is None) or rb.granted
+                or len(rb.cum) < 2):
             return None
         fa = self._free_at(rb)
         v = max(rb.speed * self.params.speed_factor, 1e-3)
         now = route_time(rb.crossings[rb.nxt:], rb.s, float(rb.cum[-1]), fa, v)
+        if crowd is not None:
+            now += crowd.along(rb.route, rb.cum, rb.s, v)
         if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
-            return None                                  # no wait worth a detour
-        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v, limit=now - self.params.reroute_gain)
+            return None                                  # no wait or crowd worth a detour
+        new = self.router.route(np.asarray(pos, float), rb.goal, fa, v, limit=now - self.params.reroute_gain,
+                                crowd=None if crowd is None else crowd.factor)
         if new is None or new.time_s > now - self.params.reroute_gain:
             return None
         self.reroutes += 1

@@ -17,9 +17,25 @@ wait on every move from an open cell into a mouth cell: the time is ``g`` of the
 ``g' = max(g + step / v, T_m)``. The route is then pruned by line of sight (`planning.prune`) like every
 global path.
 
+**Crowds on the open floor** (`CrowdField`): a wide aisle that every route crosses fills up (the narrow
+map's middle cross aisle held 10.5 robots on average, up to 20), and robots there slow each other down,
+stand in each other's way and block each other's wait points, which no wait at a mouth accounts for. So
+open cells also cost the time a crowd adds: a move of length l into an open cell c costs
+``l / v * (1 + w * rho(c))``, where rho(c) [robots/m^2] is the density of robots around c (their
+positions, counted on 0.5 m cells and averaged over a 2.5 m square of free floor) and w [m^2] the
+weight: the travel time in a crowd of density rho is that at speed ``v / (1 + w rho)``, the linear
+speed-density law of traffic flow (Greenshields 1935) written as a time factor. The added cost is
+non-negative and constant during a search, so the Euclidean time heuristic stays admissible and the
+search exact. It is the congestion-avoiding guide path of lifelong MAPF (Chen, Harabor, Li and Stuckey,
+"Traffic flow optimisation for lifelong multi-agent path finding", AAAI 2024: edge costs grow with the
+agents using them) and the multiplicative per-vertex congestion penalty of Kato, Okumura et al.
+("Congestion mitigation path planning for large-scale multi-agent navigation in dense environments",
+RA-L 2025), taken from the robots' positions and charged on the grid's open cells. Narrow cells keep
+their exact waits and no crowd term.
+
 `Router.route` answers one query in a few milliseconds on a 40 x 25 m map at 0.1 m (numba-compiled
 search); the coordinator asks it only for robots whose next passage is busy (`route_time` of their
-current route includes a wait), so an open floor never pays for it.
+current route includes a wait, or its new route a crowd), so an empty open floor never pays for it.
 """
 
 from __future__ import annotations
@@ -33,7 +49,7 @@ import numpy as np
 
 from planning.traffic.passages import Crossing, PassageMap
 
-__all__ = ["Route", "Router", "route_time"]
+__all__ = ["CrowdField", "Route", "Router", "route_time"]
 
 #: The searched wait for a passage held without end (a robot parked at its goal inside it) [s].
 CLOSED_S = 1e6
@@ -89,6 +105,7 @@ class Router:
         self.narrow = pm.label > 0
         self.mouth = pm.mouth.astype(np.int32)
         self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
+        self._no_crowd = np.zeros(pm.label.shape, np.float64)
         self._buf: tuple = ()         # the search's per-cell arrays, kept clean between searches
         self._clean = False
 
@@ -100,7 +117,7 @@ class Router:
         return self._buf
 
     def route(self, start, goal, free_at: np.ndarray, speed: float, *,
-              limit: float = math.inf) -> Route | None:
+              limit: float = math.inf, crowd: np.ndarray | None = None) -> Route | None:
         """The fastest route from world ``start`` to ``goal`` [m] at ``speed`` [m/s], waiting where needed.
 
         ``free_at`` (mouths + 1,) holds, for each mouth id, the time [s from now] at which a robot may enter
@@ -109,7 +126,9 @@ class Router:
         than ``limit`` [s]: the search then stops as soon as every open label exceeds it (A* pops labels in
         order of cost plus an admissible, consistent heuristic), which a caller that would reject a slower
         route need not wait for. The limit is applied where it cannot change which radius answers: the
-        start and goal connected at the first radius and no mouth closed for good.
+        start and goal connected at the first radius and no mouth closed for good. ``crowd`` (H, W), the
+        grid's shape: the time factor w * rho of `CrowdField.factor` per cell (a move into cell c costs
+        ``(1 + crowd[c])`` times its driving time; None: no crowd).
         """
         from planning.prune import prune
         from planning.waypoints import waypoints_from_cells
@@ -119,6 +138,8 @@ class Router:
         if not (g.in_bounds(*s_ij) and g.in_bounds(*g_ij)):
             return None
         fa = np.asarray(free_at, np.float64)
+        if crowd is None:
+            crowd = self._no_crowd
         for k, r in enumerate(self.radii):
             blocked = g.inflated(r)
             si, sj = _nearest_free(blocked, *s_ij)
@@ -134,8 +155,8 @@ class Router:
                     cut = float(limit) * (1.0 + 1e-9) + 1e-6   # above any rounding of the labels
             gs, parent, done = self._buffers(blocked.size)
             self._clean = False           # (a search that did not return leaves them dirty)
-            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, float(speed), float(g.resolution),
-                                   si, sj, gi, gj, cut, gs, parent, done)
+            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, float(speed),
+                                   float(g.resolution), si, sj, gi, gj, cut, gs, parent, done)
             self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
@@ -145,6 +166,99 @@ class Router:
             wp = waypoints_from_cells(g, cells, tuple(start[:2]), tuple(goal[:2]), robot_radius=r)
             return Route(np.asarray(wp.waypoints, float), float(cost))
         return None
+
+
+class CrowdField:
+    """The density of robots on a map's open floor as a travel-time factor per cell (module docstring).
+
+    ``factor`` (H, W) holds w * rho [1] per grid cell: rho [robots/m^2] is the number of robots counted on
+    ``cell``-sized squares, summed over a square of ``window`` x ``window`` of them around the cell and
+    divided by the free floor in that square; 0 in narrow cells (passages keep their waits instead) and
+    wherever no robot is near. Rebuilt from the positions at most every ``period`` [s] (`update`): about
+    1 ms for 60 robots on a 40 x 25 m map at 0.1 m.
+
+    Parameters
+    ----------
+    pm : PassageMap
+        The map's passages (its grid and narrow cells).
+    weight : float
+        w [m^2]: a crowd of rho robots/m^2 multiplies the driving time by 1 + w rho (> 0).
+    cell : float
+        The squares robots are counted on [m] (rounded to whole grid cells).
+    window : int
+        The side of the averaging square, in squares (odd; 5 x 0.5 m: a 2.5 m cross aisle's width).
+    period : float
+        The least time [s] between two rebuilds.
+    """
+
+    def __init__(self, pm: PassageMap, weight: float = 2.0, cell: float = 0.5, window: int = 5,
+                 period: float = 1.0) -> None:
+        if not (weight > 0 and math.isfinite(weight)):
+            raise ValueError(f"crowd weight must be a finite number > 0 [m^2], got {weight!r}")
+        if window < 1 or window % 2 == 0:
+            raise ValueError(f"crowd window must be an odd number of squares >= 1, got {window!r}")
+        g = pm.grid
+        self.grid, self.weight, self.window, self.period = g, float(weight), int(window), float(period)
+        self.k = max(1, int(round(cell / g.resolution)))
+        h, w = pm.label.shape
+        self.coarse = (-(-h // self.k), -(-w // self.k))
+        free = np.zeros((self.coarse[0] * self.k, self.coarse[1] * self.k))
+        free[:h, :w] = ~np.asarray(g.occupied, bool)
+        area = free.reshape(self.coarse[0], self.k, self.coarse[1], self.k).sum(axis=(1, 3))
+        area = _box(area * g.resolution ** 2, self.window)
+        self._inv_area = self.weight / np.maximum(area, (self.k * g.resolution) ** 2)   # w / free m^2
+        self._open = ~(pm.label > 0)
+        self.factor = np.zeros((h, w))
+        self.t = -math.inf
+
+    def update(self, t: float, positions) -> bool:
+        """Rebuild ``factor`` from robots' positions (id -> (x, y) [m], or a `PositionTable`) unless the
+        last rebuild is less than ``period`` old at time ``t`` [s]; True when it was rebuilt."""
+        if t - self.t < self.period:
+            return False
+        self.t = t
+        xy = getattr(positions, "xy", None)
+        if xy is None:
+            xy = np.asarray(list(positions.values()), float).reshape(-1, 2)
+        g, (ch, cw), k = self.grid, self.coarse, self.k
+        c = np.floor((np.asarray(xy, float)[:, :2] - np.asarray(g.origin)) / (g.resolution * k))
+        ok = np.isfinite(c).all(axis=1)
+        c = c[ok].astype(np.int64)
+        ok = (c[:, 0] >= 0) & (c[:, 0] < cw) & (c[:, 1] >= 0) & (c[:, 1] < ch)
+        counts = np.bincount(c[ok, 1] * cw + c[ok, 0], minlength=ch * cw).reshape(ch, cw).astype(float)
+        f = _box(counts, self.window) * self._inv_area
+        h, w = self.factor.shape
+        self.factor = np.repeat(np.repeat(f, k, axis=0), k, axis=1)[:h, :w] * self._open
+        return True
+
+    def along(self, route: np.ndarray, cum: np.ndarray, s_now: float, speed: float) -> float:
+        """The time [s] the crowd adds to driving ``route`` (K, 2) [m] (arc lengths ``cum`` (K,) [m]) from
+        ``s_now`` to its end at ``speed`` [m/s]: the factor sampled every grid cell along it (the cost
+        `Router.route` charges its cells, on the polyline)."""
+        length = float(cum[-1]) if len(cum) else 0.0
+        res = self.grid.resolution
+        if length - s_now <= 0.0:
+            return 0.0
+        s = np.arange(max(s_now, 0.0) + 0.5 * res, length, res)
+        if len(s) == 0:
+            return 0.0
+        x = np.interp(s, cum, route[:, 0])
+        y = np.interp(s, cum, route[:, 1])
+        i = np.floor((x - self.grid.origin[0]) / res).astype(np.int64)
+        j = np.floor((y - self.grid.origin[1]) / res).astype(np.int64)
+        h, w = self.factor.shape
+        np.clip(i, 0, w - 1, out=i)
+        np.clip(j, 0, h - 1, out=j)
+        return float(self.factor[j, i].sum()) * res / speed
+
+
+def _box(a: np.ndarray, n: int) -> np.ndarray:
+    """The sums of ``a`` (H, W) over n x n squares centred on each element (zeros outside), (H, W)."""
+    r = n // 2
+    c = np.zeros((a.shape[0] + 2 * r + 1, a.shape[1] + 2 * r + 1))
+    c[r + 1:r + 1 + a.shape[0], r + 1:r + 1 + a.shape[1]] = a
+    c = c.cumsum(axis=0).cumsum(axis=1)
+    return c[n:, n:] - c[:-n, n:] - c[n:, :-n] + c[:-n, :-n]
 
 
 def _nearest_free(blocked: np.ndarray, i: int, j: int, reach: int = 3) -> tuple[int, int]:
@@ -167,12 +281,13 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit, gs, parent,
+def _search(blocked, mouth, narrow, free_at, crowd, speed, res, si, sj, gi, gj, limit, gs, parent,
             done):  # pragma: no cover - compiled
-    """A* over cells with time costs [s]: a move costs its length / speed; a move from an open cell into a
-    mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell path i, cell path j), or
-    (inf, empty, empty) when there is none or the smallest open label exceeds ``limit`` [s] (inf: no
-    limit; the heuristic, straight-line time, is consistent, so the goal would cost more). ``gs``,
+    """A* over cells with time costs [s]: a move into cell c costs its length / speed x (1 + crowd[c])
+    (crowd >= 0); a move from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time
+    to the goal, cell path i, cell path j), or (inf, empty, empty) when there is none or the smallest
+    open label exceeds ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent,
+    so the goal would cost more). ``gs``,
     ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False and left so (the cells
     it touched are reset before it returns; `Router._buffers`)."""
     h, w = blocked.shape
@@ -201,9 +316,9 @@ def _search(blocked, mouth, narrow, free_at, speed, res, si, sj, gi, gj, limit, 
             if k >= 4:
                 if blocked[uj, vi] or blocked[vj, ui]:
                     continue
-                ng = gu + diag
+                ng = gu + diag * (1.0 + crowd[vj, vi])
             else:
-                ng = gu + orth
+                ng = gu + orth * (1.0 + crowd[vj, vi])
             m = mouth[vj, vi]
             if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
                 ng = free_at[m]
