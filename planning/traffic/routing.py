@@ -218,8 +218,8 @@ class CrowdField:
             return False
         self.t = t
         xy = getattr(positions, "xy", None)
-        if xy is None:
-            xy = np.asarray(list(positions.values()), float).reshape(-1, 2)
+        if xy is None:     # (values may carry a heading after x, y)
+            xy = np.asarray([np.asarray(v, float)[:2] for v in positions.values()]).reshape(-1, 2)
         g, (ch, cw), k = self.grid, self.coarse, self.k
         c = np.floor((np.asarray(xy, float)[:, :2] - np.asarray(g.origin)) / (g.resolution * k))
         ok = np.isfinite(c).all(axis=1)

@@ -69,6 +69,11 @@ def test_the_field_is_a_density_on_the_open_floor_only():
     low = at(10.0, 10.5)
     assert not f.update(0.5, crowd(10.5, 8))    # within the period: kept
     assert f.update(1.0, crowd(10.5, 8)) and at(10.0, 10.5) > low
+    before = f.factor.copy()
+    poses = {k: np.array([*p, 0.5]) for k, p in crowd(10.5, 8).items()}     # (x, y, heading): the same
+    assert f.update(2.0, poses)
+    np.testing.assert_array_equal(f.factor, before)
+    assert f.update(3.0, {}) and not f.factor.any()                            # nobody: no crowd
     with pytest.raises(ValueError, match="crowd weight"):
         CrowdField(pm, weight=0.0)
     with pytest.raises(ValueError, match="odd"):
