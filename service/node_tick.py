@@ -31,7 +31,7 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import others_rows, own_rows, waiting_rows
+from service.node_peers import others_rows, own_rows, peers_due, waiting_rows
 from service.node_state import RobotEntry
 from service.sharding import encode_peers
 
@@ -219,15 +219,16 @@ class TickMixin:
             ages = self._pose_ages(poses, now)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
-            if not others:  # peers aged as own robots are (service.node_peers); own robots not stepped (plan
-                # pending, failed) stay obstacles, as other workers' robots are
-                others[:] = [*self._peer_robots(now, delay),
-                             waiting_rows(robots, fresh_after, (planning, failed), now,
+            if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
+                # robots are
+                others[:] = [waiting_rows(robots, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
-            peer_ids, peer_rows, waiting = others
-            w_ids, w_rows = waiting.get(mid, ((), None))
+            w_ids, w_rows = others[0].get(mid, ((), None))
+            reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
+            # peers that may be near, aged as own robots are (service.node_peers.NearPeers)
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, poses, reach,
+                                                        mc.vmax, o.predict_poses)
             if peer_ids or mc.peers or w_ids:
-                reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
                 near_ids, near_rows = _near(poses, ids, rows, reach)
@@ -265,7 +266,8 @@ class TickMixin:
         if self._handback_until:
             self._hold_handback(out, now)
         self._send_commands(out, t_wall, now)
-        if self._shard.others():
+        if self._shard.others() and peers_due(now, self._peers_at, dt, self._dealt_at):  # every 0.1 s
+            self._peers_at = now
             self._publish_peers(t_wall, fresh_after)
         # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
         # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
@@ -379,9 +381,10 @@ class TickMixin:
         self.stats.handback_held += len(held)
 
     def _peer_robots(self, now: float | None = None, delay_s: float = 0.0) -> tuple[list[str], np.ndarray]:
-        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now; with
-        ``now``, advanced to it (+ ``delay_s``): `service.node_peers.others_rows`."""
-        return others_rows(self._peers, self._robots, now, delay_s)
+        """Other workers' robots (ids, rows ``[x, y, vx, vy, radius]``), but those this worker owns now,
+        advanced to ``now`` (monotonic [s]; None: the present) + ``delay_s``: `service.node_peers.others_rows`
+        (the messages come every 0.1 s, `peers_due`)."""
+        return others_rows(self._peers, self._robots, time.monotonic() if now is None else now, delay_s)
 
     def _publish_peers(self, t_wall: float, fresh_after: float) -> None:
         """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
