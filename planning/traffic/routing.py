@@ -105,7 +105,7 @@ class Router:
         self.narrow = pm.label > 0
         self.mouth = pm.mouth.astype(np.int32)
         self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
-        self._no_crowd = np.zeros(pm.label.shape, np.float64)
+        self._no_crowd: np.ndarray | None = None   # zeros (H, W), made at the first search without a crowd
         self._buf: tuple = ()         # the search's per-cell arrays, kept clean between searches
         self._clean = False
 
@@ -139,7 +139,12 @@ class Router:
             return None
         fa = np.asarray(free_at, np.float64)
         if crowd is None:
+            if self._no_crowd is None:
+                self._no_crowd = np.zeros(self.mouth.shape, np.float64)
             crowd = self._no_crowd
+        elif np.shape(crowd) != self.mouth.shape or np.asarray(crowd).dtype != np.float64:
+            raise ValueError(f"crowd must be a float64 array of the grid's shape {self.mouth.shape}, got "
+                             f"{np.asarray(crowd).dtype} {np.shape(crowd)}")
         for k, r in enumerate(self.radii):
             blocked = g.inflated(r)
             si, sj = _nearest_free(blocked, *s_ij)

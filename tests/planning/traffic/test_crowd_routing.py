@@ -94,6 +94,8 @@ def test_of_two_equal_ways_the_router_takes_the_one_without_a_crowd():
         r = router.route(np.array(START), np.array(GOAL), fa, V, crowd=f.factor)
         assert r is not None and side(r.waypoints) == free
         assert r.time_s == pytest.approx(plain.time_s, rel=0.05)     # the free way costs its driving
+    with pytest.raises(ValueError, match="grid's shape"):
+        router.route(np.array(START), np.array(GOAL), fa, V, crowd=np.zeros((3, 3)))
 
 
 # --------------------------------------------------------------------------- the coordinator
