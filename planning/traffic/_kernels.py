@@ -23,6 +23,11 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
   candidate's tests, their order and the straight-line checks), one compiled call;
 
 Everything is pure: numpy in, numpy out.
+
+The kernels here compile `planning.traffic.repairs._project_on`, `planning.traffic.jams._route_left` and
+`planning.traffic.passages._segments_clear` into themselves, and numba's on-disk cache (``cache=True``)
+keys them on this file's source stamp only: after editing one of those three, touch this file (or delete
+its ``__pycache__/_kernels.*.nb[ic]``), or the cached kernels keep running the old lines.
 """
 
 from __future__ import annotations
