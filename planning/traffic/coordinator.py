@@ -33,7 +33,9 @@ collisions or deadlocks. Details:
   (tests/planning/test_traffic_routing.py bounds the wait against an endless stream);
 - dynamic rerouting (`planning.traffic.routing`): a robot not yet granted whose route waits at a passage
   ahead looks, at its new goal and then every ``reroute_period``, for the fastest route with the waits
-  the reservation table predicts (time-dependent costs), and takes it when it saves ``reroute_gain``;
+  the reservation table predicts (time-dependent costs) and the time crowds on the open floor add
+  (`planning.traffic.routing.CrowdField`, rebuilt from the positions every second; a new goal is priced
+  against crowds even without a passage ahead), and takes it when it saves ``reroute_gain``;
 - repair: a granted robot that falls behind its timed plan by ``late_slack`` before entering, while
   another robot waits, loses its grant and requests again (behind the waiting one), unless it is already
   at the entry; a robot pushed more than ``off_route`` off its route is given a new route (planned from
@@ -63,11 +65,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planning.grid import OccupancyGrid
-from planning.traffic._kernels import Packed, project_many
+from planning.traffic._kernels import Packed, pack, project_many, project_rows
 from planning.traffic.hold_paths import HoldPaths, PathChange
 from planning.traffic.passages import Crossing, PassageMap, passage_map
 from planning.traffic.repairs import Repairs
-from planning.traffic.routing import Router
+from planning.traffic.routing import CrowdField, Router
 from planning.traffic.turns import NO_LABELS, NO_POINTS, TurnTable
 
 __all__ = ["Coordinator", "PathChange", "TrafficParams"]
@@ -106,6 +108,9 @@ class TrafficParams:
         A new route must be expected to save at least this much time [s] (3 s: no flapping).
     reroute_period : float
         How often [s] a robot with a wait ahead looks for a better way again (2 s: queues change).
+    crowd_weight : float
+        Crowds on the open floor cost time in routing (`planning.traffic.routing.CrowdField`): a crowd of
+        rho robots/m^2 multiplies driving time by 1 + crowd_weight x rho [m^2] (2.0; 0: off).
     follow_window : float
         Bounded share of a turn: robots going the way of a passage's current convoy may still join it for
         this long [s] after the first robot of the other side asked (default 0: they queue behind it;
@@ -123,6 +128,7 @@ class TrafficParams:
     reroute: bool = True
     reroute_gain: float = 3.0
     reroute_period: float = 2.0
+    crowd_weight: float = 2.0
     follow_window: float = 0.0
 
 
@@ -152,6 +158,19 @@ class _Robot:
     @property
     def pending(self) -> Crossing | None:
         return self.crossings[self.nxt] if self.nxt < len(self.crossings) else None
+
+
+class _Rows:
+    """Row ``k`` of ``xy[rows]`` on demand (a copy), without gathering every row: `Coordinator.update`
+    reads a robot's point only when it acts on it."""
+
+    __slots__ = ("xy", "rows")
+
+    def __init__(self, xy: np.ndarray, rows: np.ndarray) -> None:
+        self.xy, self.rows = xy, rows
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return self.xy[self.rows[k]].copy()
 
 
 class Coordinator(TurnTable, HoldPaths, Repairs):
@@ -200,12 +219,23 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._row_src: tuple = ()                          # (positions' ids, version) ``_row_ids`` is of
         self._lab_keys: list[str] | None = None            # the row ids ``_lab_dict`` has (`_labels`)
         self._lab_dict: dict[str, int] = {}
+        self._lab_list: list[int] | None = None            # the labels ``_lab_dict`` holds, in row order
         self.version = 0                                   # +1 whenever a robot is added or removed
         self.epoch = 0                                     # +1 whenever a route or its next crossing changes
         self.route_epoch = 0                               # +1 whenever a route changes
+        self.holders_epoch = 0                             # +1 whenever ``_holders`` changes (turns.py)
+        self._holder_entries: tuple = (-1, [])             # its entries at an epoch (`holder_entries`)
         self._ahead_key: tuple = ()                        # (version, epoch) of ``_ahead``
         self._ahead: list[_Robot] = []                     # the robots with a passage ahead, in order
-        self._jam_packed = Packed()                        # the routes the jam rule measures progress on
+        self._todo_key: tuple = ()                         # the key of `_todo_rows`' lists, and they
+        self._todo_val: tuple = ()
+        self._todo_more: tuple = ()                        # (speeds, any route of < 2 points) of them
+        self._todo_off_key: tuple = ()                     # and their slices of `routes_packed`
+        self._todo_off: tuple = ()
+        self._allp_key: tuple = ()                         # (version, route_epoch) of `routes_packed`
+        self._allp: tuple = ()
+        self._progress_off: tuple = ()                     # the jam rule's robots' slices of `routes_packed`
+        self._same_goal: tuple = ()                        # and its "same goal" test (`goal_progress`)
         self._progress: tuple = ()                         # the jam rule's robots and goals (`goal_progress`)
         self._blocked = grid.inflated(self.radius)
         r = self.radius
@@ -216,6 +246,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         for m, p in self.pm.mouth_passage.items():
             self._mouths.setdefault(p, []).append(m)
         self.router = Router(self.pm, self.params.path_clearance) if self.pm.passages else None
+        self.crowd = (CrowdField(self.pm, self.params.crowd_weight)
+                      if self.router is not None and self.params.crowd_weight > 0 else None)
         area = np.bincount(self.pm.label.ravel()) * grid.resolution ** 2
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
@@ -276,63 +308,74 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         """
         changes: list[PathChange] = []
         p = self.params
+        if self.crowd is not None:
+            self.crowd.update(t, positions)
         self._track_intruders(positions)
         changes += self.intrusions.step(t, positions)
         backing = self.intrusions._backout      # robots backing out (`IntrusionRule.backing_out`)
         # robots with a passage ahead (nothing done below changes another robot's route, position along
         # it or backing out, so the set and their projections are computed for all of them at once)
-        ahead = self._with_passage_ahead()
-        if backing:
-            todo = [rb for rb in ahead if rb.id in positions and rb.id not in backing]
+        fast = self._todo_rows(positions, backing)
+        if fast is not None:     # the update's rows: no gather, the projection in one call on them
+            todo, ids, rows, xy = fast
+            if not todo:
+                self._serve(t)
+                return self._finish(t, positions, changes)
+            proj = self._project_rows(todo, xy, rows, t)
+            pts = _Rows(xy, rows)
         else:
-            todo = [rb for rb in ahead if rb.id in positions]
-        if not todo:
-            self._serve(t)
-            return self._finish(t, positions, changes)
-        ids = [rb.id for rb in todo]
-        pts = self.points(positions, ids)
-        proj = self._project_all(todo, pts, t, ids)
+            ahead = self._with_passage_ahead()
+            if backing:
+                todo = [rb for rb in ahead if rb.id in positions and rb.id not in backing]
+            else:
+                todo = [rb for rb in ahead if rb.id in positions]
+            if not todo:
+                self._serve(t)
+                return self._finish(t, positions, changes)
+            ids = [rb.id for rb in todo]
+            pts = self.points(positions, ids)
+            proj = self._project_all(todo, pts, t, ids)
         off_route, late_slack, clear = p.off_route, p.late_slack, self.clear_distance
         grant_distance, reroute_period = p.grant_distance, p.reroute_period
         labels = self._labels
         for k, rb in enumerate(todo):
             rb.t_s = t                  # projected at ``t`` (`_project_all`)
             c = rb.crossings[rb.nxt]
-            pos = pts[k]
-            rb.s, dist = proj[k]
-            if rb.s > rb.s_progress + 0.5:
-                rb.s_progress, rb.t_progress = rb.s, t
+            s, dist = proj[k]
+            rb.s = s
+            if s > rb.s_progress + 0.5:
+                rb.s_progress, rb.t_progress = s, t
             lab = labels.get(rb.id)
             if lab is None:
-                lab = int(self.pm.cell_label(pos[None])[0])
+                lab = int(self.pm.cell_label(pts[k][None])[0])
             inside = rb.granted and lab == c.passage
             if not rb.hold and dist > off_route and not inside:
-                ch = self._repair(rb, pos, t)
+                ch = self._repair(rb, pts[k], t)
                 if ch is not None:
                     changes.append(ch)
                 continue
             if rb.granted:
                 # through: clear of the exit, or parked at a goal just past it (outside the passage)
-                if c.mouth_out != 0 and (rb.s > c.s_out + clear or (
-                        rb.s >= rb.cum[-1] - 0.1 and not inside)):
+                if c.mouth_out != 0 and (s > c.s_out + clear or (
+                        s >= rb.cum[-1] - 0.1 and not inside)):
                     self._release(rb)
                     rb.nxt += 1
                     self.epoch += 1
                     self._request_if_near(rb, t)
-                elif (rb.s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
+                elif (s < c.s_in - rb.radius and t > rb.t_grant + rb.eta_grant + late_slack
                       and lab != c.passage
-                      and (rb.s < c.s_in - 1.0 or t - rb.t_progress > late_slack)
+                      and (s < c.s_in - 1.0 or t - rb.t_progress > late_slack)
                       and self._conflicting_requests(rb, c)):
                     self._release(rb)
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
-                    changes.append(self._change(rb, pos, force=True))
+                    changes.append(self._change(rb, pts[k], force=True))
             else:
-                if rb.t_req is None and c.s_in - rb.s <= grant_distance:    # `_request_if_near`
+                if rb.t_req is None and c.s_in - s <= grant_distance:    # `_request_if_near`
                     rb.t_req = t
                     self._requests.setdefault(c.passage, {})[rb.id] = t
                 if t - rb.t_route >= reroute_period:
-                    ch = self._quicker(rb, pos, t)
+                    ch = self._quicker(rb, pts[k], t)
                     if ch is not None:
                         changes.append(ch)
         self._serve(t)
@@ -360,6 +403,69 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             self._ahead_key = key
             self._ahead = [rb for rb in self._robots.values() if rb.nxt < len(rb.crossings)]
         return self._ahead
+
+    def _todo_rows(self, positions, backing: dict) -> tuple | None:
+        """The update's robots with a passage ahead (`_with_passage_ahead`, less those backing out), their
+        ids, their rows (int64) in this update's positions array and that array, kept between updates
+        while the robots, their routes and next crossings (``version``, ``epoch``), the positions' rows
+        (`TurnTable._track_intruders`' row table) and the robots backing out are the same; None when this
+        update's positions are not the tracked array (then `update` takes the general path)."""
+        src, row, xy = self._points
+        if src is not positions or not len(xy) or len(row) != len(xy):
+            return None
+        if not (xy.flags.c_contiguous and xy.dtype == np.float64):   # (x, y, heading) rows: the kernels'
+            xy = np.ascontiguousarray(xy, np.float64)                  # one compiled layout
+        key = (self.version, self.epoch, tuple(backing) if backing else ())
+        kept = self._todo_key
+        if kept and kept[0] == key and kept[1] is row:
+            return self._todo_val + (xy,)
+        todo = [rb for rb in self._with_passage_ahead() if rb.id in row and rb.id not in backing]
+        ids = [rb.id for rb in todo]
+        rows = np.asarray([row[r] for r in ids], np.int64)
+        speed = np.asarray([rb.speed for rb in todo], np.float64)
+        short = any(len(rb.route) < 2 for rb in todo)
+        self._todo_key = (key, row)
+        self._todo_val = (todo, ids, rows)
+        self._todo_more = (speed, short)
+        return todo, ids, rows, xy
+
+    def _project_rows(self, todo: list[_Robot], xy: np.ndarray, rows: np.ndarray,
+                      t: float) -> list:
+        """`_project_all` of the robots ``todo`` at rows ``rows`` of this update's positions ``xy`` (N, 2)
+        [m]: the window (3 m + 1.5 x speed x time since the last projection) computed in the kernel
+        (`_kernels.project_rows`, the same float operations), no gather of the points."""
+        speed, short = self._todo_more
+        if short:
+            return self._project_some(todo, xy[rows], t)
+        key = (self.route_epoch, self._todo_key)
+        if key != self._todo_off_key:     # the robots' slices of every route packed (`routes_packed`)
+            flat, off, cum, coff, at = self.routes_packed()
+            ks = np.asarray([at[rb.id] for rb in todo], np.int64)
+            self._todo_off_key, self._todo_off = key, (off[ks], off[ks + 1], coff[ks], np.zeros((len(ks), 2)))
+        flat, _off, cum, _coff, _at = self._allp
+        lo, hi, clo, out = self._todo_off
+        project_rows(flat, cum, lo, hi, clo, xy, rows, np.array([rb.s for rb in todo], np.float64),
+                     np.array([rb.t_s for rb in todo], np.float64), speed, float(t), out)
+        return out.tolist()          # [s, d] per robot
+
+    def routes_packed(self) -> tuple:
+        """Every robot's route and cumulative arc lengths packed (`_kernels.pack`): (routes (sum K, 2) [m],
+        offsets (n + 1,), arc lengths (sum K',) [m], their offsets (n + 1,), robot -> index), in the order
+        of ``_robots``; kept while ``version`` and ``route_epoch`` are (packed again at a route change, not
+        when a robot's set of passages ahead changes)."""
+        key = (self.version, self.route_epoch)
+        if key != self._allp_key:
+            rbs = list(self._robots.values())
+            flat, off = pack([rb.route if rb.route.dtype == np.float64 and rb.route.ndim == 2
+                              else np.asarray(rb.route, np.float64).reshape(-1, 2) for rb in rbs])
+            coff = np.zeros(len(rbs) + 1, np.int64)
+            if rbs:
+                np.cumsum([len(rb.cum) for rb in rbs], out=coff[1:])
+            cum = (np.ascontiguousarray(np.concatenate([rb.cum for rb in rbs]), dtype=np.float64) if rbs
+                   else np.zeros(0))
+            self._allp_key = key
+            self._allp = (flat, off, cum, coff, {rb.id: k for k, rb in enumerate(rbs)})
+        return self._allp
 
     def _set_route(self, rb: _Robot, wp: np.ndarray) -> None:
         """`Repairs._set_route`, counted in ``epoch`` and ``route_epoch`` (the caches of

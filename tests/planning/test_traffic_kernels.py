@@ -14,6 +14,7 @@ from planning.traffic._kernels import (
     jam_blockers,
     pack,
     project_many,
+    project_rows,
     route_left_many,
 )
 from planning.traffic.coordinator import Coordinator
@@ -45,6 +46,32 @@ def test_project_many_equals_one_robot_projection() -> None:
     s, d = project_many(flat, np.concatenate(cums), off, pts, np.arange(len(routes)), s_prev, ahead)
     for k, (wp, cum) in enumerate(zip(routes, cums, strict=True)):
         assert (s[k], d[k]) == _project_on(wp, cum, pts[k, 0], pts[k, 1], s_prev[k], ahead[k])
+
+
+def test_project_rows_equals_the_python_window() -> None:
+    """`project_rows` computes each window as `Coordinator._project_all` does in Python (also for a robot
+    never projected, ``t_s = -inf``, and one projected after ``t``), on rows picked out of a larger array."""
+    rng = np.random.default_rng(8)
+    routes = [r for r in _routes(rng, 200) if len(r) >= 2]
+    n = len(routes)
+    cums = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r, axis=0).T))]) for r in routes]
+    xy = rng.normal(0.0, 4.0, (2 * n, 2))
+    rows = rng.permutation(2 * n)[:n].astype(np.int64)
+    s_prev = rng.uniform(0.0, 5.0, n)
+    t = 12.3
+    t_s = t - rng.uniform(-0.2, 1.0, n)
+    t_s[::7] = -np.inf
+    speed = rng.uniform(0.2, 1.5, n)
+    flat, off = pack(routes)
+    lo, hi = off[:-1], off[1:]            # routes and arc lengths have the same offsets here
+    out = np.full((n, 2), np.nan)
+    assert project_rows(flat, np.concatenate(cums), lo, hi, lo, xy, rows, s_prev, t_s, speed, t, out) == n
+    s, d = out[:, 0], out[:, 1]
+    for k in range(n):
+        dt = t - float(t_s[k])
+        ahead = 3.0 + 1.5 * float(speed[k]) * (0.0 if dt < 0.0 else dt)
+        q = rows[k]
+        assert (s[k], d[k]) == _project_on(routes[k], cums[k], xy[q, 0], xy[q, 1], s_prev[k], ahead)
 
 
 def test_route_left_many_equals_route_left() -> None:
@@ -102,6 +129,16 @@ def test_position_table_is_a_positions_dict_with_its_array() -> None:
     xy = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
     pt = PositionTable(["a", "b", "c"], xy)
     assert dict(pt).keys() == {"a", "b", "c"} and list(pt["b"]) == [3.0, 4.0]
+    assert "b" in pt and "d" not in pt and pt.get("d") is None and pt.get("d", 1) == 1
+    assert pt.get("c").tolist() == [5.0, 6.0] and [v.tolist() for v in pt.values()] == xy.tolist()
+    assert [(r, v.tolist()) for r, v in pt.items()] == [("a", [1.0, 2.0]), ("b", [3.0, 4.0]),
+                                                          ("c", [5.0, 6.0])]
+    xy[0] = 9.0                                  # a copy: the caller's later changes do not reach it
+    assert pt["a"].tolist() == [1.0, 2.0]
+    again = PositionTable(["a", "b", "c"], np.column_stack([xy, np.zeros(3)]))   # ids as before, 3 columns
+    assert again["a"].tolist() == [9.0, 9.0] and again.xy.shape == (3, 2) and again.xy.flags.c_contiguous
+    other = PositionTable(("c", "a"), xy[:2])
+    assert other["c"].tolist() == [9.0, 9.0] and list(other) == ["c", "a"] and other.ids == ["c", "a"]
     assert positions_array(pt, ["a", "b", "c"]) is pt.xy
     assert positions_array(pt, ["c", "a"]).tolist() == [[5.0, 6.0], [1.0, 2.0]]
 
@@ -110,7 +147,7 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
     """Two robots meet head-on in a 0.9 m corridor; the updates give the same paths either way."""
     g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
     runs = []
-    for use in (False, True):
+    for use in (False, True, "heading"):
         co = Coordinator(g, 0.25)
         co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
         co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
@@ -119,10 +156,13 @@ def test_coordinator_update_same_with_a_dict_or_a_table() -> None:
         for k in range(1, 200):
             t = 0.1 * k
             xy = xy + np.array([[0.05, 0.0], [0.0, 0.0]]) * (xy[0, 0] < 11.5)
-            pos = PositionTable(["a", "b"], xy) if use else {"a": xy[0], "b": xy[1]}
+            if use == "heading":       # (x, y, heading) rows, as a node may hold them
+                pos = {"a": np.append(xy[0], 0.3), "b": np.append(xy[1], -1.0)}
+            else:
+                pos = PositionTable(["a", "b"], xy) if use else {"a": xy[0], "b": xy[1]}
             out.append([(c.robot, c.path.tolist(), c.hold) for c in co.update(t, pos)])
         runs.append(out)
-    assert runs[0] == runs[1]
+    assert runs[0] == runs[1] == runs[2]
     assert any(out for out in runs[0])
 
 
@@ -264,3 +304,81 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
             assert (want is None and got is None) or (got is not None and want.tolist() == got.tolist())
             found += want is not None
     assert found > 100
+
+
+def test_last_moves_equals_the_stacked_difference() -> None:
+    """`last_moves`: each position less the one at the jam rule's previous step (none: no motion)."""
+    from planning.traffic._kernels import last_moves
+
+    rng = np.random.default_rng(12)
+    P = rng.normal(0.0, 5.0, (30, 2))
+    ids = [f"r{k}" for k in range(30)]
+    last = {r: rng.normal(0.0, 5.0, 2) for r in ids[::2]}
+    got = last_moves(last, ids, P)
+    want = P - np.asarray([last.get(r, P[k]) for k, r in enumerate(ids)])
+    assert got.shape == (30, 2) and np.array_equal(got, want)
+    full = {r: P[k] + 0.25 for k, r in enumerate(ids)}
+    assert np.array_equal(last_moves(full, ids, P), P - np.asarray([full[r] for r in ids]))
+    assert last_moves({}, [], np.zeros((0, 2))).shape == (0, 2)
+
+
+def test_goal_progress_same_goal_follows_tracks_and_goals() -> None:
+    """The jam rule's "same goal" test (`goal_progress`, kept between steps) changes when a track is made
+    for another goal or a robot gets a new goal, as the test on fresh arrays does."""
+    from planning.traffic._kernels import goal_progress
+    from planning.traffic.jams import _Track
+
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    co = Coordinator(g, 0.25)
+    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
+    co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
+    pos = PositionTable(["a", "b"], np.array([[2.0, 2.0], [12.0, 2.0]]))
+    tracks = {"a": _Track(np.array([12.0, 2.0]), 10.0, np.zeros(2), 0.0)}
+    assert goal_progress(co, pos, tracks)[4] == [True, False]
+    assert goal_progress(co, pos, tracks)[4] == [True, False]          # kept
+    tracks["b"] = _Track(np.array([2.0, 2.0]), 10.0, np.zeros(2), 0.0)
+    assert goal_progress(co, pos, tracks)[4] == [True, True]
+    tracks["a"] = _Track(np.array([1.0, 2.0]), 10.0, np.zeros(2), 0.0)
+    assert goal_progress(co, pos, tracks)[4] == [False, True]
+    co.set_goal("a", [[2.0, 2.0], [3.0, 2.0]], t=1.0, max_speed=0.5)    # a new goal: the robots' goals anew
+    assert goal_progress(co, pos, tracks)[4] == [True, False]           # (the rows: "b" then "a" now)
+    tracks["a"] = _Track(np.array([3.0, 2.0]), 10.0, np.zeros(2), 0.0)
+    assert goal_progress(co, pos, tracks)[4] == [True, True]
+
+
+def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
+    """`_mouth_lanes_into` on buffers left dirty by an earlier call gives `_mouth_lanes`' rows and hits."""
+    from planning.traffic._kernels import _mouth_lanes, _mouth_lanes_into
+
+    rng = np.random.default_rng(13)
+    zone = (rng.random((40, 60)) < 0.5).astype(np.int8)
+    rows_b, hit_b = np.full(80, 7, np.int64), np.ones((80, 3), np.bool_)     # dirty
+    for _ in range(5):
+        pts = rng.uniform(-0.5, 6.5, (60, 2))
+        goals = pts + rng.normal(0.0, 0.8, (60, 2))
+        lab = (rng.random(60) < 0.2).astype(np.int64)
+        centres = rng.uniform(0.0, 6.0, (3, 2))
+        rows, hit = _mouth_lanes(pts, goals, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5)
+        m = _mouth_lanes_into(pts, goals, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5, rows_b, hit_b)
+        assert m == len(rows) > 0
+        assert np.array_equal(rows_b[:m], rows) and np.array_equal(hit_b[:m], hit)
+
+
+def test_holder_entries_follow_grants_releases_and_drops() -> None:
+    """`holder_entries` is the holders table walked in order, after every grant, release and new goal."""
+    from planning.traffic._kernels import holder_entries
+
+    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
+    co = Coordinator(g, 0.25)
+
+    def walked() -> list:
+        return [(p, o, d) for p, held in co._holders.items() for o, d in held.items()]
+
+    assert holder_entries(co) == walked() == []
+    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)      # granted at once
+    co.set_goal("c", [[2.5, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)      # the same way: a convoy
+    assert holder_entries(co) == walked() and len(walked()) == 2
+    co.set_goal("a", [[2.0, 2.0], [1.0, 2.0]], t=1.0, max_speed=0.5)       # a new goal: "a" dropped
+    assert holder_entries(co) == walked() and [o for _p, o, _d in walked()] == ["c"]
+    co.remove("c")
+    assert holder_entries(co) == walked() == []
