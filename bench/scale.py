@@ -6,7 +6,8 @@ For each worker count, fleet size and pose transport it starts, with spawn, on o
   not charged to one of the workers);
 - W controller worker processes (`service.node.ControllerNode` in client mode, ids ``w0..``), sharing the
   robots by rendezvous hashing of robot ids (``service.sharding``);
-- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks), one key per robot,
+- the lean load-generating fleet of ``bench.zenoh_loop`` (phase-locked to the ticks, or each robot at its
+  own random phase with ``--phase random``), one key per robot,
   one batched binary message per owning worker and tick (``batched-bin``, `clients.owner_batches`: each worker
   receives only its robots), or one batched binary message for every worker (``batched-bin-shared``, as
   before per-owner batches: every worker receives and decodes the whole fleet).
@@ -22,14 +23,20 @@ robots per worker CPU-second within 10 % from 1 to 3 workers; 1000 robots on one
 at most 25 ms and under 0.1 % missed ticks with 2 workers.
 
 A second table says where the time went: per worker the tick thread's own CPU per tick (p50 / p99 [ms]),
-how long after its start a tick put its first per-robot command and how long the puts took (``to_cmds``,
-``cmds``, p50 / p99 [ms], wall clock: a pose's latency is the fleet's lead before the tick plus these),
+how long the poses a tick stepped had waited in the worker (their age since receipt: ``wait_mean``, over
+every pose, ``wait_max_p99``, the p99 over ticks of a tick's largest [ms]), how long after its start a tick
+put its first per-robot command and how long the puts took (``to_cmds``, ``cmds``, p50 / p99 [ms], wall
+clock: a pose's latency is the fleet's lead before the tick, or its wait, plus these),
 the share of missed ticks that CPU explains (a tick that used 0.8 of the period or more), each thread's CPU
 [s/s] (tick, intake, traffic coordination, Zenoh's threads, other), the collector's longest pause and full
 collections, and the machine's busy CPU [cores] with the part of it that is not the benchmark's.
 
     lodestar bench scale [--robots 1000,5000] [--workers 1,2,3] [--keys per-robot,batched-bin]
-                         [--nice N] [--json out.json]
+                         [--phase locked,random] [--subticks 1,2,4] [--nice N] [--json out.json]
+
+``--phase random`` gives each emulated robot its own publication phase (`bench.fleet_emulator.PhaseSchedule`,
+as a real fleet: a pose waits up to a tick period), ``--subticks K`` runs the workers with K sub-period ticks
+(`service.node_tick`); the tables have a row per phase and K (the phases alternate within each K).
 """
 
 from __future__ import annotations
@@ -134,7 +141,7 @@ class BoxCpu(CpuSampler):
 
 
 def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
-                 node_id: str, nice: int | None = None) -> None:
+                 node_id: str, nice: int | None = None, subticks: int = 1) -> None:
     """One controller worker (client of the router), as `bench.zenoh_loop`'s, reporting besides its tick log
     the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s)."""
     from planning.grid import OccupancyGrid
@@ -145,7 +152,7 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[endpoint], zenoh_config=None,
                                default_map="bench")
     options = NodeOptions(rate_hz=rate, node_id=node_id, max_speed=MAX_SPEED, max_robots=20_000,
-                          goal_budget=2000)
+                          goal_budget=2000, subticks=subticks)
     pauses: list[tuple[float, float, int]] = []  # (start, duration [s], generation)
     started = [0.0]
 
@@ -170,6 +177,7 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
         out.put(("controller", {"tick_log": list(s.tick_log),
                                 "tick_cpu": list(getattr(node, "tick_cpu_log", ())),
                                 "send": list(getattr(node, "send_log", ())),
+                                "wait": list(getattr(node, "wait_log", ())),
                                 "dropped": s.dropped_total(), "errors": s.tick_errors, "commands": s.commands,
                                 "node_id": node_id, "cpu": cpu.stop(), "threads": threads.stop(),
                                 "gc": pauses, "leads": node.traffic.leads()}))
@@ -184,9 +192,24 @@ def _spread(name: str, parts: list[np.ndarray]) -> dict[str, float | None]:
             f"{name}_p99_ms": float(np.percentile(x, 99) * 1000.0)}
 
 
+def _waits(parts: list[np.ndarray]) -> dict[str, float | None]:
+    """The poses' wait in the workers (their age since receipt when stepped; rows (tick start, mean, max [s],
+    poses) per tick): ``wait_mean_ms``, over every pose, and ``wait_max_p99_ms``, the p99 over ticks of a
+    tick's largest."""
+    x = np.concatenate(parts) if parts else np.zeros((0, 4))
+    if not len(x) or x[:, 3].sum() <= 0:
+        return {"wait_mean_ms": None, "wait_max_p99_ms": None}
+    return {"wait_mean_ms": float(1000.0 * (x[:, 1] * x[:, 3]).sum() / x[:, 3].sum()),
+            "wait_max_p99_ms": float(1000.0 * np.percentile(x[:, 2], 99))}
+
+
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
-              duration: float = 4.0, nice: int | None = None, emulators: int | None = None) -> dict[str, Any]:
+              duration: float = 4.0, nice: int | None = None, emulators: int | None = None,
+              phase: str = "locked", subticks: int = 1) -> dict[str, Any]:
     """One configuration in fresh spawned processes; returns its table row.
+
+    ``phase``: the fleet's publication phases (`bench.fleet_emulator.PHASES`: ``locked`` to the ticks, or
+    ``random``, each robot its own); ``subticks``: the workers' sub-period ticks (`NodeOptions.subticks`).
 
     ``nice``: the router, workers and fleet run at this scheduler nice value (an experiment: below the other
     processes' 0, they get the cores first, which shows how much of a miss rate the machine's other load is).
@@ -199,14 +222,15 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     q = ctx.Queue()
     stop = ctx.Event()
     ids = [f"w{k}" for k in range(workers)]
-    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "rate_hz": rate, "nice": nice}
+    row: dict[str, Any] = {"workers": workers, "robots": n, "keys": keys, "phase": phase,
+                           "subticks": subticks, "rate_hz": rate, "nice": nice}
     procs = [ctx.Process(target=_router_proc, args=(ep, q, stop, nice), daemon=True)]
     procs[0].start()
     got: dict[str, Any] = {"controller": []}
     try:
         q.get(timeout=60)
         for wid in ids:
-            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice),
+            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice, subticks),
                             daemon=True)
             p.start()
             procs.append(p)
@@ -216,7 +240,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         k = emulators or auto_processes(n, rate, keys)
         row["emulators"] = k
         got["fleet"] = run_emulators(ctx, ep, n, rate, keys, processes=k, workers=ids, warmup=warmup,
-                                     duration=duration, procs=procs, nice=nice)
+                                     duration=duration, procs=procs, nice=nice, phase=phase)
         got["box"] = box.stop()
         stop.set()
         for _ in range(workers + 1):
@@ -243,13 +267,14 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     durs = []
     tick_cpu = []
     to_cmds, cmds_dur = [], []  # per tick: its start -> its first per-robot command put, first -> last put
+    waits = []  # per tick: the stepped poses' mean and largest age since receipt [s], and how many
     bound = 0.0  # missed ticks whose tick thread's own CPU filled the period: the code's, not the machine's
     threads = []
     gc_max = []
     gc_total = []
     gc_full = []
     got["controller"].sort(key=lambda c: c["node_id"])
-    period = 1.0 / rate
+    period = 1.0 / (rate * subticks)  # the workers' tick period (a sub-period with sub-ticks)
     for c in got["controller"]:
         ticks = np.asarray(c["tick_log"], dtype=float).reshape(-1, 5)
         cpu_t = np.asarray(c.get("tick_cpu", ()), dtype=float).reshape(-1, 2)
@@ -267,6 +292,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                            + ((prev >= 0.8 * period) * sel[:, 3]).sum())
         send = np.asarray(c.get("send", ()), dtype=float).reshape(-1, 3)
         send = send[(send[:, 0] >= w0) & (send[:, 0] < w1)]
+        wl = np.asarray(c.get("wait", ()), dtype=float).reshape(-1, 4)
+        waits.append(wl[(wl[:, 0] >= w0) & (wl[:, 0] < w1)])
         to_cmds.append(send[:, 1] - send[:, 0])
         cmds_dur.append(send[:, 2] - send[:, 1])
         cw = cpu_in(c["cpu"], w0, w1)
@@ -317,7 +344,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "tick_cpu_p99_ms": float(np.percentile(np.concatenate(tick_cpu), 99) * 1000.0) if tick_cpu else None,
         "missed_cpu_bound": float(bound / missed) if missed and tick_cpu else (0.0 if tick_cpu else None),
         # a pose's latency: the fleet's lead before the tick, then these (wall clock, all workers' ticks)
-        **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur),
+        **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur), **_waits(waits),
         "threads_cpu_per_s": threads,
         "gc_max_ms": gc_max,
         "gc_ms_per_s": gc_total,
@@ -334,15 +361,19 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
     """One line per fleet size and transport: robots per worker CPU-second from 1 to 3 workers, and the ratios
     to one worker (the goal: within 10 %)."""
     out = []
-    for n, keys in dict.fromkeys((r["robots"], r["keys"]) for r in rows):
-        same = sorted((r for r in rows if r["robots"] == n and r["keys"] == keys), key=lambda r: r["workers"])
+    for n, keys, phase, sk in dict.fromkeys((r["robots"], r["keys"], r.get("phase", "locked"),
+                                             r.get("subticks", 1)) for r in rows):
+        same = sorted((r for r in rows if r["robots"] == n and r["keys"] == keys
+                       and r.get("phase", "locked") == phase and r.get("subticks", 1) == sk),
+                      key=lambda r: r["workers"])
+        label = f"{keys}" + (f", {phase}, K={sk}" if (phase, sk) != ("locked", 1) else "")
         parts = []
         for r in same:
             v = r.get("robots_per_worker_cpu_s")
             ratio = r.get("vs_one_worker")
             parts.append(f"{r['workers']} workers {v:.0f}" + (f" ({ratio:.2f}x)" if ratio and r["workers"] > 1
                                                                else "") if v else f"{r['workers']} workers -")
-        out.append(f"robots per worker CPU-second, {n} robots, {keys}: " + " -> ".join(parts))
+        out.append(f"robots per worker CPU-second, {n} robots, {label}: " + " -> ".join(parts))
     return "\n".join(out)
 
 
@@ -353,7 +384,8 @@ def emulator_lines(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e['published']:.2f}, {e['late_p99_ms']}, "
                  f"{e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
-        head = f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}: "
+        head = (f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}, {r.get('phase', 'locked')}, "
+                f"K={r.get('subticks', 1)}: ")
         out.append(head + (" | ".join(parts) or "-"))
     return "\n".join(out)
 
@@ -381,7 +413,9 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """A worker's CPU as a line in its share: per transport and worker count, the least-squares fit of each
     worker's CPU [s/s] against the robots it owns over every run (``intercept_cpu_per_s``: what a worker
     pays whatever its share, its fixed cost; ``slope_ms_per_robot_s``: CPU [ms] per second per robot it
-    owns). Only where the shares span at least 50 robots (``lodestar bench scale --robots 100,500,1000``)."""
+    owns), and the same line for each of its threads (``threads``: tick, intake, traffic, zenoh, other ->
+    [intercept, slope]). Only where the shares span at least 50 robots (``lodestar bench scale --robots
+    100,500,1000``)."""
     out = []
     for keys, w in dict.fromkeys((r["keys"], r["workers"]) for r in rows):
         pts = [(k, c) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
@@ -400,6 +434,15 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             b, a = np.polyfit([k for k, _ in tk], [c for _, c in tk], 1)
             fit.update({"tick_intercept_ms": round(float(a), 3),
                         "tick_slope_us_per_robot": round(1000.0 * float(b), 3)})
+        # the same line per thread of the worker (tick, intake, traffic, zenoh, other): where the intercept is
+        th = [(k, t) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
+              for k, t in zip(r.get("owned") or (), r.get("threads_cpu_per_s") or (), strict=False)]
+        if len(th) >= 2 and len({k for k, _ in th}) >= 2:
+            parts = {}
+            for name in th[0][1]:
+                b, a = np.polyfit([k for k, _ in th], [t.get(name, 0.0) for _, t in th], 1)
+                parts[name] = [round(float(a), 4), round(1000.0 * float(b), 4)]
+            fit["threads"] = parts  # thread -> [intercept CPU s/s, slope ms/s per robot]
         out.append(fit)
     return out
 
@@ -415,6 +458,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=20.0, help="tick rate [Hz] (default 20)")
     p.add_argument("--duration", type=float, default=4.0, help="measured seconds per run (default 4)")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds after all are served (default 1)")
+    p.add_argument("--phase", default="locked",
+                   help="the fleet's publication phases, comma-separated: locked (every pose just before the "
+                        "workers' tick) and/or random (each robot its own phase, as a real fleet) "
+                        "(default locked)")
+    p.add_argument("--subticks", default="1",
+                   help="the workers' sub-period ticks per control period, comma-separated, 1-8 (default 1)")
     p.add_argument("--nice", type=int, default=None,
                    help="run the router, workers and fleet at this nice value (an experiment: -10 puts them "
                         "ahead of the machine's other processes; below 0 needs root)")
@@ -429,8 +478,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sizes = [int(x) for x in args.robots.split(",") if x]
         counts = [int(x) for x in args.workers.split(",") if x]
+        subticks = [int(x) for x in args.subticks.split(",") if x]
     except ValueError as exc:
         print(f"lodestar bench scale: {exc}", file=sys.stderr)
+        return 2
+    phases = [x for x in args.phase.split(",") if x]
+    from bench.fleet_emulator import PHASES
+    from service.node_options import MAX_SUBTICKS
+
+    if not phases or any(x not in PHASES for x in phases):
+        print(f"lodestar bench scale: --phase takes {' and/or '.join(PHASES)}, got {args.phase!r}",
+              file=sys.stderr)
+        return 2
+    if not subticks or any(not 1 <= k <= MAX_SUBTICKS for k in subticks):
+        print(f"lodestar bench scale: --subticks takes integers 1-{MAX_SUBTICKS}, got {args.subticks!r}",
+              file=sys.stderr)
         return 2
     if args.emulators is not None and args.emulators < 1:
         print("lodestar bench scale: --emulators takes a positive integer", file=sys.stderr)
@@ -458,19 +520,26 @@ def main(argv: list[str] | None = None) -> int:
     for kind in keys:
         for n in sizes:
             for w in counts:
-                row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup, duration=args.duration,
-                                nice=args.nice, emulators=args.emulators)
-                rows.append(row)
-                print(f"  {w} workers, {n} robots, {kind}: p99 {row.get('lat_p99_ms')} ms, missed "
-                      f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
-                      file=sys.stderr)
+                for sk in subticks:  # the phases alternate within each K, the K within each size
+                    for phase in phases:
+                        row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup,
+                                        duration=args.duration, nice=args.nice, emulators=args.emulators,
+                                        phase=phase, subticks=sk)
+                        row["loadavg"] = round(os.getloadavg()[0], 1)
+                        rows.append(row)
+                        print(f"  {w} workers, {n} robots, {kind}, {phase}, K={sk}: p50/p99 "
+                              f"{row.get('lat_p50_ms')}/{row.get('lat_p99_ms')} ms, missed "
+                              f"{row.get('missed')}, robots/CPU-s {row.get('robots_per_worker_cpu_s')}",
+                              file=sys.stderr)
     # coordination cost: robots per worker CPU-second relative to one worker, same size and transport
     for row in rows:
         base = next((r for r in rows if r["workers"] == 1 and r["robots"] == row["robots"]
-                     and r["keys"] == row["keys"] and r.get("robots_per_worker_cpu_s")), None)
+                     and r["keys"] == row["keys"] and r["phase"] == row["phase"]
+                     and r["subticks"] == row["subticks"] and r.get("robots_per_worker_cpu_s")), None)
         if base and row.get("robots_per_worker_cpu_s"):
             row["vs_one_worker"] = row["robots_per_worker_cpu_s"] / base["robots_per_worker_cpu_s"]
-    cols = ["workers", "robots", "keys", "served", "answered", "delivered", "lat_p50_ms", "lat_p99_ms",
+    cols = ["workers", "robots", "keys", "phase", "subticks", "served", "answered", "delivered", "lat_p50_ms",
+            "lat_p99_ms",
             "missed", "tick_p50_ms", "tick_p99_ms", "worker_cpu_per_s", "cpu_ms_per_robot_s",
             "robots_per_worker_cpu_s", "vs_one_worker", "emulators", "fleet_cpu_per_s", "router_cpu_per_s"]
     title = "sharded controller workers (router, workers and fleet in separate processes)"
@@ -481,7 +550,8 @@ def main(argv: list[str] | None = None) -> int:
         for th in r.get("threads_cpu_per_s") or []:
             for name, v in th.items():
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
-    where = ["workers", "robots", "keys", "missed", "missed_cpu_bound", "tick_cpu_p50_ms", "tick_cpu_p99_ms",
+    where = ["workers", "robots", "keys", "phase", "subticks", "loadavg", "missed", "missed_cpu_bound",
+             "tick_cpu_p50_ms", "tick_cpu_p99_ms", "wait_mean_ms", "wait_max_p99_ms",
              "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
@@ -493,7 +563,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{f['intercept_cpu_per_s']:.3f} CPU s/s + {f['slope_ms_per_robot_s']:.3f} ms/s per robot "
                   f"({f['points']} workers' runs, {f['robots'][0]}-{f['robots'][1]} robots each)"
                   + (f"; tick thread {f['tick_intercept_ms']:.2f} ms + {f['tick_slope_us_per_robot']:.2f} "
-                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else ""))
+                     "us per robot a tick (p50)" if "tick_intercept_ms" in f else "")
+                  + ("; by thread [CPU s/s + ms/s per robot]: " + ", ".join(
+                      f"{k} {a:.4f} + {b:.4f}" for k, (a, b) in f["threads"].items())
+                     if "threads" in f else ""))
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")

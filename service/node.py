@@ -18,7 +18,8 @@ Threads
   costs one parse per key and tick.
 - One planner thread turns goals into pruned global paths (A* + pruning of
   ``planning.guidance``) so a long plan never delays a tick.
-- One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz``;
+- One tick thread runs a drift-free schedule: tick k starts at ``t0 + k / rate_hz`` (with
+  ``subticks`` K > 1 at ``t0 + k / (K rate_hz)``, each sub-tick stepping the robots with a new pose);
   a tick that starts more than one period late skips the ticks it missed (they
   are counted as missed deadlines, never run in a burst), as is a tick that
   ends after its period. Each tick takes the newest samples, runs one
@@ -102,6 +103,7 @@ from service.node_ingest import IngestMixin
 from service.node_intake import RING, IntakeMixin, Item, PoseSubscriptions
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
+from service.node_peers import NearPeers
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
 from service.node_tick import TickMixin
 from service.sharding import PEERS_PREFIX, PEERS_SUB, Shard
@@ -210,6 +212,7 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         self._worker_attachment = self.node_id.encode()  # on every batched commands message
         #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
         self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
+        self._near_peers = NearPeers()  # which of them may be near (service.node_peers)
         self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
         self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"
