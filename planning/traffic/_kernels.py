@@ -9,42 +9,52 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
   (N, 2) array, so the coordinator never converts the dict back to an array;
 - `pack`, `Packed`: several polylines as one flat array with offsets (the input of the batch kernels),
   kept between calls while the polylines are;
+- `project_rows`: the same with each robot's window computed in the kernel (`Coordinator.update`);
 - `project_many`: the route projection of `Repairs._project` for many robots, each looking first only
   at the segments that meet its window (`_project_window`, bit-identical to the full scan);
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
 - `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
-- `jam_blockers`: the jam rule's blockers of one jammed robot (`planning.traffic.jams.JamRule._resolve`:
-  distance to its band, approach, still), one compiled pass over the fleet;
-- `jam_band`, `off_passages`: the jam rule's band of a jammed robot's path and its "far from every
-  passage" test (`JamRule._band`, `JamRule._off_passages`), compiled;
-- `pocket_pick`: the jam rule's pocket for one blocker (`planning.traffic.jams.JamRule._pocket`: every
-  candidate's tests, their order and the straight-line checks), one compiled call;
+- `jam_blockers`, `jam_band`, `off_passages`, `pocket_pick`, `pocket_offsets`: the jam rule's kernels
+  (`planning.traffic._jam_kernels`, re-exported here);
 
 Everything is pure: numpy in, numpy out.
+
+The kernels here compile `planning.traffic.repairs._project_on` and `planning.traffic.jams._route_left`
+into themselves, and numba's on-disk cache (``cache=True``) keys them on this file's source stamp only:
+after editing one of those two, touch this file (or delete its ``__pycache__/_kernels.*.nb[ic]``), or the
+cached kernels keep running the old lines.
 """
 
 from __future__ import annotations
 
-import functools
+import itertools
 import math
+import operator
 
 import numba
 import numpy as np
 
+from planning.traffic._jam_kernels import jam_band, jam_blockers, off_passages, pocket_offsets, pocket_pick
 from planning.traffic.jams import _route_left
-from planning.traffic.passages import _segments_clear, compact_labels
+from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
 
-__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "jam_band", "jam_blockers",
-           "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets", "pocket_pick",
-           "project_many", "route_left_many", "warm_kernels"]
+__all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "holder_entries", "jam_band",
+           "jam_blockers", "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets",
+           "pocket_pick", "project_many", "project_rows", "route_left_many", "warm_kernels"]
 
 
 class PositionTable(dict):
     """Robot id -> (x, y) [m] of one (N, 2) array ``xy`` (a dict, so every reader of a positions dict
-    takes it as one), the values as lists of Python floats (``xy.tolist()``: the same numbers, built in
-    one C call; row views cost a numpy object each, and every reader takes ``np.asarray(v, float)``).
+    takes it as one: ``in``, iteration over the ids, ``[id]``, ``get``, ``items``, ``values``).
+
+    The table copies the positions once (``xy``, C-contiguous float64: later changes to the caller's array
+    do not reach it) and holds each robot's row number; ``[id]`` and ``get`` give the row of ``xy`` (a (2,)
+    view). Building it costs one array copy and one dict copy (the id -> row table of the last ids
+    given is kept), not a Python float per coordinate: the simulator builds one for every coordinator
+    update, inside the timed call. Every reader takes ``np.asarray(value, float)``, the same numbers as
+    from a list of floats. ``dict(table)`` gives the row numbers.
 
     Parameters
     ----------
@@ -55,12 +65,37 @@ class PositionTable(dict):
     """
 
     __slots__ = ("ids", "xy")
+    _rows_of: tuple = ((), {})    # the last ids given (a copy) and their id -> row table
 
     def __init__(self, ids, xy: np.ndarray) -> None:
-        xy = np.asarray(xy, float)
-        super().__init__(zip(ids, xy[:, :2].tolist(), strict=True))
-        self.ids = list(ids)
-        self.xy = xy[:, :2]
+        key = ids if isinstance(ids, list) else list(ids)
+        xy = np.array(np.asarray(xy, float)[:, :2], dtype=np.float64, order="C")
+        if len(key) != len(xy):
+            raise ValueError(f"PositionTable: {len(key)} ids for {len(xy)} positions")
+        last = PositionTable._rows_of
+        if last[0] == key:
+            rows = last[1]
+        else:
+            rows = {r: k for k, r in enumerate(key)}
+            PositionTable._rows_of = (list(key), rows)
+        super().__init__(rows)
+        self.ids = list(key)
+        self.xy = xy
+
+    def __getitem__(self, robot: str) -> np.ndarray:
+        return self.xy[dict.__getitem__(self, robot)]
+
+    def get(self, robot: str, default=None):
+        k = dict.get(self, robot)
+        return default if k is None else self.xy[k]
+
+    def values(self) -> list[np.ndarray]:
+        xy = self.xy
+        return [xy[k] for k in dict.values(self)]
+
+    def items(self) -> list[tuple[str, np.ndarray]]:
+        xy = self.xy
+        return [(r, xy[k]) for r, k in dict.items(self)]
 
 
 def pack(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -124,6 +159,26 @@ def project_many(wp, cum, off, pts, rows, s_prev, ahead):  # pragma: no cover - 
     return s, d
 
 
+@numba.njit(cache=True, nogil=True)
+def project_rows(wp, cum, lo, hi, clo, pts, rows, s_prev, t_s, speed, t, out):  # pragma: no cover - compiled
+    """`project_many` for robot k on route ``wp[lo[k]:hi[k]]`` (K >= 2) with arc lengths ``cum[clo[k]:clo[k]
+    + K]`` (`Coordinator.routes_packed`: every robot's route, the robots' slices of it), with each robot's
+    window computed here as `Coordinator._project_all` does in Python, the same float operations: ``3.0 +
+    1.5 * speed[k] * max(t - t_s[k], 0)`` [m] (``t_s[k]``: when robot k was last projected [s], -inf for
+    never; ``speed[k]`` [m/s]). Writes (s, d) [m] of robot k into ``out[k]`` ((n, 2): no array returned,
+    none boxed)."""
+    n = rows.shape[0]
+    for k in range(n):
+        a, b = lo[k], hi[k]
+        c = clo[k]
+        q = rows[k]
+        dt = t - t_s[k]
+        ahead = 3.0 + 1.5 * speed[k] * (0.0 if dt < 0.0 else dt)
+        out[k, 0], out[k, 1] = _project_window(wp[a:b], cum[c:c + (b - a)], pts[q, 0], pts[q, 1], s_prev[k],
+                                               ahead)
+    return n
+
+
 _WINDOW_MARGIN = 1e-6   # [m] far above the rounding of a segment's arc lengths (ulps of metres)
 
 
@@ -166,6 +221,17 @@ def _route_left_many(wp, off, pts):  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _route_left_rows(wp, lo, hi, pts):  # pragma: no cover - compiled
+    """`_route_left_many` on the slices ``wp[lo[k]:hi[k]]`` of one packed array (inf for an empty one)."""
+    n = pts.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        a, b = lo[k], hi[k]
+        out[k] = np.inf if b == a else _route_left(wp[a:b], pts[k, 0], pts[k, 1])
+    return out
+
+
 def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | None = None) -> np.ndarray:
     """`planning.traffic.jams.route_left` of each route (K_i, 2) [m] from point ``pts[i]`` [m], (N,);
     ``packed`` keeps the packed routes between calls."""
@@ -178,11 +244,11 @@ def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | 
 
 
 def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndarray, list[float], list[float],
-                                                                np.ndarray]:
+                                                                list[bool]]:
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
     the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
-    was measured for (N,) bool)."""
+    was measured for (N bools))."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)
@@ -197,18 +263,28 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         R = np.asarray([rb.radius for rb in rbs], np.float64)
         co._progress = ((co.version, list(src)), ids, rbs, G, R) if src is not None else ()
     if not ids:
-        return ids, np.zeros((0, 2)), [], [], np.zeros(0, bool)
+        return ids, np.zeros((0, 2)), [], [], []
     P = np.array(co.points(positions, ids), dtype=np.float64)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
-    # the routes are the same arrays while the robots and `Coordinator.route_epoch` are
-    flat, off = co._jam_packed.keyed((co.version, co.route_epoch, tuple(ids)), lambda: ([
-        r if r.dtype == np.float64 and r.ndim == 2 else np.asarray(r, np.float64).reshape(-1, 2)
-        for r in (rb.route for rb in rbs)],))
-    L = _route_left_many(flat, off, P).tolist()
+    # every robot's route packed once per route change (`Coordinator.routes_packed`), these robots' slices
+    flat, off, _cum, _coff, at = co.routes_packed()
+    kept = co._progress_off
+    if not kept or kept[0] != co._allp_key or kept[1] is not ids:
+        ks = np.asarray([at[r] for r in ids], np.int64)
+        kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
+    L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
+    # the "same goal" test changes only with the goals (``G``, rebuilt with the robots) or the tracks (a
+    # track's goal is set when it is made: `planning.traffic.jams._Track`), so it is kept while both are
+    trk = list(map(tracks.get, ids))
+    kept = co._same_goal
+    if kept and kept[0] is G and all(map(operator.is_, kept[1], trk)):
+        return ids, P, D, L, kept[2]
     nan = np.full(2, np.nan)
-    T = np.asarray([tr.goal if (tr := tracks.get(r)) is not None else nan for r in ids],
+    T = np.asarray([tr.goal if tr is not None else nan for tr in trk],
                    np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
-    return ids, P, D, L, (T == G).all(axis=1)
+    same = (T == G).all(axis=1).tolist()
+    co._same_goal = (G, trk, same)
+    return ids, P, D, L, same
 
 
 def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -226,10 +302,13 @@ def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
 def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
     """(N, 2) [m]: ``P[k]`` less ``last[ids[k]]`` (the position at the jam rule's previous step; ``P[k]``
     itself for a robot without one: no motion)."""
-    got = [last.get(r) for r in ids]
-    if any(g is None for g in got):
+    got = list(map(last.get, ids))
+    if any(map(operator.is_, got, itertools.repeat(None))):     # (a robot without one; in C, not a generator)
         got = [P[k] if g is None else g for k, g in enumerate(got)]
-    return P - np.asarray(got)
+    if not got:
+        return P - np.zeros((0, 2))
+    # the (2,) rows joined in one pass (what ``np.asarray(got)`` gives, without its walk over the sequences)
+    return P - np.concatenate(got).reshape(len(got), -1)
 
 
 class MouthCandidates:
@@ -253,6 +332,8 @@ class MouthCandidates:
         self._centres = np.zeros((0, 2))
         self._lane_mouths: list[int] = []    # the mouths of the last call's lanes, and their centres
         self._lane_centres = np.zeros((0, 2))
+        self._buf_rows = np.zeros(0, np.int64)          # `_mouth_lanes_into`'s outputs, kept between calls
+        self._buf_hit = np.zeros((0, 0), np.bool_)
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -314,12 +395,17 @@ class MouthCandidates:
             self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
         C = self._lane_centres
         ox, oy, res = self._geo
-        rows_a, hit = _mouth_lanes(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
-                                   self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
-                                   float(reach))
-        if not len(rows_a):
+        n, nl = len(pts), len(C)
+        if self._buf_rows.shape[0] < n or self._buf_hit.shape != (max(n, self._buf_rows.shape[0]), nl):
+            self._buf_rows = np.zeros(max(n, self._buf_rows.shape[0]), np.int64)
+            self._buf_hit = np.zeros((self._buf_rows.shape[0], nl), np.bool_)
+        m = _mouth_lanes_into(pts if pts.flags.c_contiguous else np.ascontiguousarray(pts, np.float64),
+                              self._goals, co._lab_arr, self._zone, ox, oy, res, float(goal_m), C,
+                              float(reach), self._buf_rows, self._buf_hit)
+        if not m:
             return [], np.zeros((0, 2)), []
-        rows = rows_a.tolist()
+        rows = self._buf_rows[:m].tolist()
+        hit = self._buf_hit[:m]
         at = {k: q for q, k in enumerate(rows)}       # row -> its row of ``hit``
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
@@ -345,6 +431,18 @@ class MouthCandidates:
                else co.pm.cell_label(P))
         rows = np.flatnonzero(co.pm.near_mouths(P, reach) & (lab == 0) & (np.hypot(*(P - G).T) < goal_m))
         return [ids[k] for k in rows.tolist()], P[rows]
+
+
+def holder_entries(co) -> list[tuple[int, str, tuple[int, int]]]:
+    """Every (passage, robot, direction) of coordinator ``co``'s holders table (``co._holders``), in its
+    iteration order, kept while ``co.holders_epoch`` is (grants, releases and drops count it,
+    `planning.traffic.turns`): the intrusion rule's lanes read them every update, and the table has an
+    entry, mostly empty, for every passage ever asked about (a walk over it touched them all)."""
+    kept = co._holder_entries
+    if kept[0] != co.holders_epoch:
+        kept = co._holder_entries = (co.holders_epoch, [(p, o, d) for p, held in co._holders.items()
+                                                        for o, d in held.items()])
+    return kept[1]
 
 
 def lane_hits(centres: list[np.ndarray], pts: np.ndarray, reach: float) -> list[tuple[int, list[int]]]:
@@ -387,10 +485,21 @@ def _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m):  # pragma: no cover
 def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  # pragma: no cover
     """The rows k (M,) of the points that pass `_mouth_mask` and are closer than ``reach`` [m] to some
     centre (L, 2) [m], ascending, and (M, L) bool: closer to centre l (the distance `lane_hits` compares)."""
-    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m)
     n, nl = pts.shape[0], centres.shape[0]
     hit = np.zeros((n, nl), np.bool_)
     rows = np.zeros(n, np.int64)
+    m = _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach, rows, hit)
+    return rows[:m], hit[:m]
+
+
+@numba.njit(cache=True, nogil=True)
+def _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach, rows,
+                      hit):  # pragma: no cover - compiled
+    """`_mouth_lanes` written into ``rows`` (>= N,) and ``hit`` (>= N, L) (their first M rows; the rest
+    left as it was); returns M. No array is returned, so a call boxes none (numba's boxing of a returned
+    array costs a microsecond or more, several calls an update)."""
+    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, goal_m)
+    n, nl = pts.shape[0], centres.shape[0]
     m = 0
     for k in range(n):
         if ok[k]:
@@ -402,188 +511,7 @@ def _mouth_lanes(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach):  #
             if anyhit:
                 rows[m] = k
                 m += 1
-    return rows[:m], hit[:m]
-
-
-@numba.njit(cache=True, nogil=True)
-def jam_blockers(P, R, step, still, band, k, gap, toward):  # pragma: no cover - compiled
-    """Rows (ascending) of the robots blocking jammed robot row ``k`` (`planning.traffic.jams.JamRule`
-    ``._resolve``, its float operations):
-    disc ``R[b]`` [m] at ``P[b]`` (N, 2) [m] closer than ``R[b] + R[k] + gap``
-    to the polyline ``band`` (M, 2) [m] (`planning.traffic.jams._dist_to_polyline`), and still
-    (``still[b]``) or moving at it by at least ``toward`` [m] since the rule's last step (``step`` (N, 2)
-    [m], projected on the direction to robot k); robot k itself left out."""
-    n, m = P.shape[0], band.shape[0]
-    out = np.zeros(n, np.int64)
-    c = 0
-    kx, ky = P[k, 0], P[k, 1]
-    for b in range(n):
-        if b == k:
-            continue
-        px, py = P[b, 0], P[b, 1]
-        if m == 1:
-            d = math.hypot(px - band[0, 0], py - band[0, 1])
-        else:
-            d = math.inf
-            for j in range(m - 1):
-                dj = _to_segment(px, py, band[j, 0], band[j, 1], band[j + 1, 0], band[j + 1, 1])
-                if dj < d or dj != dj:
-                    d = dj
-        if not d < R[b] + R[k] + gap:
-            continue
-        if not still[b]:
-            tx, ty = kx - px, ky - py
-            w = (step[b, 0] * tx + step[b, 1] * ty) / max(math.hypot(tx, ty), 1e-9)
-            if not w >= toward:
-                continue
-        out[c] = b
-        c += 1
-    return out[:c]
-
-
-@numba.njit(cache=True, nogil=True)
-def _cell_at(x, y, ox, oy, res, w, h):  # pragma: no cover - compiled
-    """`planning.grid.OccupancyGrid.world_to_cells` of one point and its inside test: (i, j), or (-1, -1)."""
-    ci = math.floor((x - ox) / res)
-    cj = math.floor((y - oy) / res)
-    if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
-        return -1, -1
-    i, j = int(ci), int(cj)
-    if i < 0 or i >= w or j < 0 or j >= h:
-        return -1, -1
-    return i, j
-
-
-@numba.njit(cache=True, nogil=True)
-def _to_segment(px, py, ax, ay, bx, by):  # pragma: no cover - compiled
-    """`planning.traffic.jams._dist_to_polyline` of one point to one segment (its float operations)."""
-    ex, ey = bx - ax, by - ay
-    ee = ex * ex + ey * ey
-    f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
-    f = min(max(f, 0.0), 1.0)
-    return math.hypot(ax + f * ex - px, ay + f * ey - py)
-
-
-@numba.njit(cache=True, nogil=True)
-def off_passages(to_passage, ox, oy, res, pts, dist):  # pragma: no cover - compiled
-    """`planning.traffic.jams.JamRule._off_passages`: (N,) bool, point ``pts[k]`` [m] on a cell whose
-    distance to the nearest passage cell ``to_passage`` [m] is at least ``dist`` [m] (off the grid: False)."""
-    h, w = to_passage.shape
-    out = np.zeros(pts.shape[0], np.bool_)
-    for k in range(pts.shape[0]):
-        i, j = _cell_at(pts[k, 0], pts[k, 1], ox, oy, res, w, h)
-        if i >= 0:
-            out[k] = to_passage[j, i] >= dist
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def jam_band(path, px, py, look_ahead):  # pragma: no cover - compiled
-    """`planning.traffic.jams.JamRule._band` (its float operations): the first ``look_ahead`` [m] of the
-    polyline ``path`` (K, 2) [m] from the robot at (``px``, ``py``) [m], from the path point nearest it
-    on (the next one when that is within 0.3 m), (M, 2) [m] starting at the robot; only the robot's
-    point for a path of fewer than two points."""
-    n = path.shape[0]
-    out = np.empty((n + 1, 2))
-    out[0, 0], out[0, 1] = px, py
-    m = 1
-    if n >= 2:
-        best, k0 = math.inf, 0
-        for i in range(n):
-            d = math.hypot(path[i, 0] - px, path[i, 1] - py)
-            if d < best:
-                best, k0 = d, i
-        if math.hypot(path[k0, 0] - px, path[k0, 1] - py) < 0.3:
-            k0 = min(k0 + 1, n - 1)
-        left, lx, ly = look_ahead, px, py
-        for i in range(k0, n):
-            qx, qy = path[i, 0], path[i, 1]
-            seg = math.hypot(qx - lx, qy - ly)
-            if seg >= left:
-                f = left / max(seg, 1e-9)
-                out[m, 0], out[m, 1] = lx + (qx - lx) * f, ly + (qy - ly) * f
-                m += 1
-                break
-            out[m, 0], out[m, 1] = qx, qy
-            m += 1
-            left -= seg
-            lx, ly = qx, qy
-    return out[:m]
-
-
-@functools.lru_cache(maxsize=8)
-def pocket_offsets(radii: tuple[float, ...]) -> np.ndarray:
-    """The jam rule's pocket candidates around a blocker at the origin (`planning.traffic.jams.JamRule
-    ._pocket`): 16 directions on each ring of ``radii`` [m], ring by ring, (16 len(radii), 2) [m]."""
-    ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
-    out = np.concatenate([r * np.column_stack([np.cos(ang), np.sin(ang)]) for r in radii])
-    out.flags.writeable = False
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, oy, res, wall_clearance,
-                passage_distance, gap):  # pragma: no cover - compiled
-    """`planning.traffic.jams.JamRule._pocket`, with its float operations and order: the index into
-    ``offsets`` (C, 2) [m] (the rings' points around the blocker, ring by ring) of the pocket for blocker
-    row ``b`` out of the way of jammed robot row ``k`` (positions ``P`` (N, 2) [m], radii ``R`` (N,) [m],
-    the jammed robot's band (M, 2) [m], pockets already given ``taken`` (T, 2) [m]), or -1: on the grid,
-    ``wall_clearance`` beyond the radius from walls (``df``, `planning.grid.OccupancyGrid.distance_field`),
-    ``passage_distance`` from passages (``to_passage``, per cell [m]), clear of the band, of every other
-    robot and pocket, no nearer robot k, nearest first (a stable order), the straight line there
-    not passing robot k and clear on the inflated grid ``blocked`` (`passages.segments_clear`)."""
-    h, w = df.shape
-    hx, hy = P[b, 0], P[b, 1]
-    kx, ky = P[k, 0], P[k, 1]
-    nc, m = offsets.shape[0], band.shape[0]
-    d_k = math.hypot(hx - kx, hy - ky)
-    wall = R[b] + wall_clearance
-    clear_band = R[b] + R[k] + gap + 0.1
-    apart = 2 * R[b] + gap
-    ok = np.zeros(nc, np.int64)
-    dist = np.zeros(nc)
-    no = 0
-    for j in range(nc):
-        cx, cy = hx + offsets[j, 0], hy + offsets[j, 1]
-        ci, cj = _cell_at(cx, cy, ox, oy, res, w, h)
-        if ci < 0 or not df[cj, ci] > wall or not to_passage[cj, ci] >= passage_distance:
-            continue
-        if m == 1:
-            db = math.hypot(cx - band[0, 0], cy - band[0, 1])
-        else:
-            db = math.inf
-            for q in range(m - 1):
-                dq = _to_segment(cx, cy, band[q, 0], band[q, 1], band[q + 1, 0], band[q + 1, 1])
-                if dq < db or dq != dq:
-                    db = dq
-        if not db >= clear_band:
-            continue
-        good = True
-        for o in range(P.shape[0]):
-            if o != b and not math.hypot(cx - P[o, 0], cy - P[o, 1]) >= R[b] + R[o] + gap:
-                good = False
-                break
-        if good:
-            for o in range(taken.shape[0]):
-                if not math.hypot(cx - taken[o, 0], cy - taken[o, 1]) >= apart:
-                    good = False
-                    break
-        if not good or not math.hypot(cx - kx, cy - ky) >= d_k:
-            continue
-        ok[no] = j
-        dist[no] = math.hypot(cx - hx, cy - hy)
-        no += 1
-    near = min(d_k, R[b] + R[k] + gap) - 1e-6
-    seg = np.zeros((1, 2))
-    for q in np.argsort(dist[:no], kind="mergesort"):
-        j = ok[q]
-        cx, cy = hx + offsets[j, 0], hy + offsets[j, 1]
-        if _to_segment(kx, ky, hx, hy, cx, cy) < near:
-            continue
-        seg[0, 0], seg[0, 1] = cx, cy
-        if _segments_clear(blocked, ox, oy, res, hx, hy, seg)[0]:
-            return j
-    return -1
+    return m
 
 
 def warm_kernels() -> None:
@@ -597,8 +525,11 @@ def warm_kernels() -> None:
     flat, off = pack([wp])
     pts = np.array([[0.5, 0.1]])
     project_many(flat, cum, off, pts, np.zeros(1, np.int64), np.zeros(1), np.ones(1))
+    project_rows(flat, cum, off[:1], off[1:], off[:1], pts, np.zeros(1, np.int64), np.zeros(1),
+                 np.full(1, -np.inf), np.ones(1), 0.5, np.zeros((1, 2)))
     _project_on(wp, cum, 0.5, 0.1, 0.0, 1.0)        # one robot's (`Repairs._project`, controller replans)
     _route_left_many(flat, off, pts)
+    _route_left_rows(flat, off[:1], off[1:], pts)
     two, still = np.vstack([pts, pts]), np.ones(2, np.bool_)
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp, 0, 0.15, 0.05)       # a band, one point
     jam_blockers(two, np.ones(2), np.zeros((2, 2)), still, wp[:1], 0, 0.15, 0.05)
@@ -618,5 +549,7 @@ def warm_kernels() -> None:
     small = compact_labels(zone)                      # the per-update lookups' int8 grids
     _labels_at(small, 0.0, 0.0, 0.1, pts, 0)
     _mouth_lanes(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
+    _mouth_lanes_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
+                      np.zeros(1, np.int64), np.zeros((1, 1), np.bool_))
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

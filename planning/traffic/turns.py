@@ -61,7 +61,9 @@ class TurnTable:
     _row_src: tuple
     _lab_keys: list[str] | None
     _lab_dict: dict[str, int]
+    _lab_list: list[int] | None
     version: int
+    holders_epoch: int
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -91,6 +93,7 @@ class TurnTable:
         ahead = sum(1 for o in holders
                     if (oc := self._robots[o].pending) is not None and self._robots[o].s < oc.s_in)
         holders[rb.id] = c.direction
+        self.holders_epoch += 1
         rb.granted, rb.t_req, rb.t_grant = True, None, t
         rb.s_progress, rb.t_progress = rb.s, t
         v = max(rb.speed * self.params.speed_factor, 1e-3)
@@ -103,12 +106,14 @@ class TurnTable:
         c = rb.pending
         if c is not None:
             self._holders.get(c.passage, {}).pop(rb.id, None)
+            self.holders_epoch += 1
         rb.granted = False
 
     def _drop(self, rb: _Robot, keep_slot: bool = False) -> None:
         self._intruders.pop(rb.id, None)
         for d in self._holders.values():
             d.pop(rb.id, None)
+        self.holders_epoch += 1
         for d in self._requests.values():
             d.pop(rb.id, None)
         if not keep_slot:
@@ -199,18 +204,22 @@ class TurnTable:
         labs = lab_arr.tolist()
         if self._lab_keys is not self._row_ids:    # a dict of these robots, its values set every update
             self._lab_keys, self._lab_dict = self._row_ids, dict.fromkeys(self._row_ids, 0)
-        self._lab_dict.update(zip(ids, labs, strict=True))
+            self._lab_list = None
+        if labs != self._lab_list:                 # (robots seldom cross a passage's edge: mostly equal)
+            self._lab_dict.update(zip(ids, labs, strict=True))
+            self._lab_list = labs
         self._labels = self._lab_dict
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
+        robots, intruders = self._robots, self._intruders
         for k in np.flatnonzero(lab_arr).tolist():
             rid, lab = ids[k], labs[k]
-            rb = self._robots[rid]
-            c = rb.pending
-            if rb.granted and c is not None and c.passage == lab:
-                self._intruders.pop(rid, None)
+            rb = robots[rid]
+            # granted the passage it is in (`_Robot.pending`, inlined: read only for granted robots)
+            if rb.granted and rb.nxt < len(rb.crossings) and rb.crossings[rb.nxt].passage == lab:
+                intruders.pop(rid, None)
             else:
-                self._intruders[rid] = lab
+                intruders[rid] = lab
 
     def points(self, positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
         """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
