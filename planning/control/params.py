@@ -82,14 +82,13 @@ class ControllerParams:
         tasks took 24.7 s (23.3 s) and aisle passes were closer (0.33, 0.19 m);
         0.7 leaves no room in a 2.2 m aisle (passes back at 0.06 m).
     sightline : bool
-        With the safety layer on and a static map: a robot whose straight line to its anchor crosses a
-        blocked cell (pushed back behind a rack end after its anchor had advanced round it) aims at the
-        first point in sight back along its path instead (`planning.control.sightline`, docs/crowd.md).
-        A line that only grazes a corner stays in sight (`sightline.HIDDEN_CLEARANCE`). Default True:
+        With the safety layer on and a static map: a robot whose straight line to its anchor is blocked
+        (pushed back behind a rack end after its anchor had advanced round it) aims at the first point in
+        sight back along its path instead (`planning.control.sightline`, docs/crowd.md). Default True:
         60 robots, 30 min on the bundled warehouse without coordination, see docs/crowd.md.
     sightline_clearance : float
-        ... in sight: a candidate point's line keeps at least this [m] from every blocked cell. Default
-        0.05 (the safety layer's wall gap).
+        ... blocked: the line comes closer than this [m] to a blocked cell. Default 0.05 (the safety
+        layer's wall gap): a line grazing a rack corner the disc can still slide round stays in sight.
     give_way : bool
         With the safety layer on: a robot that is pushing another robot backwards (the other moving away
         from it while its attraction points back, within ``give_way_gap``) turns the part of its command
