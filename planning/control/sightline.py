@@ -12,11 +12,10 @@ pointed into a rack.
 
 The remedy is the carrot of path tracking: pure pursuit (Coulter, "Implementation of the pure pursuit path
 tracking algorithm", CMU-RI-TR-92-01, 1992) and Nav2's regulated pure pursuit aim at a point *on the path*
-the robot can drive to, never through a wall. Here, for a robot whose straight line to its anchor
-crosses a blocked cell (`HIDDEN_CLEARANCE`), the attraction (eq. 1-2, same gains and cap) aims instead at the
-first point in sight walking back along its path from the anchor, in sight meaning a line that keeps
-``sightline_clearance`` from every blocked cell: points at 3/4, 1/2, 1/4 and 0 of each of the last
-`BACK_SEGMENTS` segments. It retraces its path to where the corner is in sight, then rounds
+the robot can drive to, never through a wall. Here, for a robot whose straight line to its anchor comes
+within ``sightline_clearance`` of a blocked cell, the attraction (eq. 1-2, same gains and cap) aims instead
+at the first point in sight walking back along its path from the anchor: points at 3/4, 1/2, 1/4 and 0 of
+each of the last `BACK_SEGMENTS` segments. It retraces its path to where the corner is in sight, then rounds
 it. The anchor index itself is not changed (the robot is back on its anchor as soon as it is in sight),
 nothing is kept between ticks, and a robot with no point in sight keeps its anchor (the progress checker
 and its replanning take over, `planning.parked`).
@@ -42,20 +41,12 @@ if TYPE_CHECKING:
     from planning.control.field import StaticField
     from planning.control.pipeline import Tick
 
-__all__ = ["BACK_SEGMENTS", "FRACTIONS", "HIDDEN_CLEARANCE", "in_sight", "sightline"]
+__all__ = ["BACK_SEGMENTS", "FRACTIONS", "in_sight", "sightline"]
 
 #: Path segments walked back from the anchor for a point in sight.
 BACK_SEGMENTS = 3
 #: Points tried on each segment, as fractions from its start waypoint (1 would be its end: tried before).
 FRACTIONS = (0.75, 0.5, 0.25, 0.0)
-#: An anchor is hidden when the line to it comes closer than this [m] to a blocked cell: 0, i.e. the line
-#: crosses one. A line that only grazes a corner on the free side leaves the disc to slide round it (the
-#: wall's repulsion and the safety layer take the normal part); only a line through the wall slides it the
-#: wrong way. With ``sightline_clearance`` (0.05 m) here, robots at a door's mouth whose line grazed the
-#: jamb were sent back up to 2 m along their path (the first candidate in sight, 3/4 of a long segment),
-#: away from the door, and 4 of the 16 robots of the doors instance without coordination gridlocked in the
-#: door (docs/crowd.md "Grazing a door's jamb").
-HIDDEN_CLEARANCE = 0.0
 
 
 def in_sight(field: StaticField, pos: np.ndarray, target: np.ndarray, clearance: float) -> np.ndarray:
@@ -123,7 +114,7 @@ def sightline(c: Tick) -> None:
     cand = np.flatnonzero(follow)
     if not len(cand):
         return
-    hidden = cand[~in_sight(field, c.pos[cand], c.anchor[cand], HIDDEN_CLEARANCE)]
+    hidden = cand[~in_sight(field, c.pos[cand], c.anchor[cand], p.sightline_clearance)]
     if not len(hidden):
         return
     robots = c.robots

@@ -5,7 +5,6 @@ aisles 1.6-2 m wide (both defaults)."""
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,7 +14,7 @@ from planning.control.giveway import give_way, pushing
 from planning.control.sightline import in_sight
 from planning.controller import ControllerParams, ControllerState, RobotBatch, Tracks, static_field, step
 from planning.maps import load_map
-from planning.scenario import RobotSpec, Scenario, grid_from_rects, load_scenario
+from planning.scenario import RobotSpec, Scenario, grid_from_rects
 from planning.simulate import plan_robot_path, run_scenario
 from service.data import path as bundled_path
 
@@ -184,25 +183,3 @@ def test_a_robot_carried_down_a_two_way_aisle_is_let_past():
     for a, b in ((0, 1), (0, 2), (1, 2)):
         assert (np.hypot(*(on[:, a] - on[:, b]).T) - 0.5).min() > 0.0     # no contact
     assert (f.distance_at(on.reshape(-1, 2)) - 0.05 - 0.25).min() > 0.0    # nor with a wall
-
-
-# `lodestar scenario run scenarios/traffic-doors.json --no-coordination` (docs/crowd.md "Grazing a door's
-# jamb"): w6 at 17.75 s, just south-west of the upper door's south jamb (9.8, 9.5), its anchor through the
-# door. The line to the anchor passes 0.04 m from the jamb: the disc slides round it. With 0.05 m counting as
-# hidden, the stage sent it 2 m back along its path (aim (8.57, 10.46)), away from the door, and 4 of the 16
-# robots gridlocked in that door.
-JAMB_POS = (9.49, 9.42)
-JAMB_PATH = [(3.0, 12.5), (10.42, 9.78), (17.0, 1.5)]
-
-
-def test_a_line_grazing_a_door_jamb_keeps_the_anchor():
-    grid = load_scenario(Path(__file__).parents[2] / "scenarios" / "traffic-doors.json").grid
-    f = static_field(grid)
-    pos = np.asarray([JAMB_POS])
-    anchor = np.asarray([JAMB_PATH[1]])
-    assert not in_sight(f, pos, anchor, 0.05)[0] and in_sight(f, pos, anchor, 0.0)[0]   # a graze
-    batch = _batch([JAMB_POS], [JAMB_PATH])
-    st = dataclasses.replace(ControllerState.initial(batch.pos, 0.0), anchor_index=np.array([1]))
-    a = step(P, batch, st, Tracks.empty(), t=0.0, dt=DT, field=f).f_att[0]
-    to_anchor = (anchor[0] - pos[0]) / np.hypot(*(anchor[0] - pos[0]))
-    assert a @ to_anchor / np.hypot(*a) > 0.99                    # still aimed through the door
