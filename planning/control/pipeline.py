@@ -245,7 +245,13 @@ def forces(c: Tick) -> None:
         rho_s = dd - 0.5 * field.resolution - rad
         gn = norm(gg)
         ms = apf.repulsion_magnitude(rho_s, p.rho0_static, eta=p.eta_static, rho_min=p.rho_min)
-        f_static = gg / np.maximum(gn, EPS)[:, None] * (ms * (gn > 1e-6))[:, None]
+        # fades to 0 within rho0_static of the goal (the goal-distance factor of Ge and Cui, "New
+        # potential functions for mobile robot path planning", IEEE T-RA 2000, against goals not reachable
+        # with obstacles nearby): the goal is a free point, but between two rack ends the walls' pushes
+        # balanced the attraction 0.12 m short of it, outside ``goal_tolerance``, so the robot never
+        # arrived (measured: narrow-aisle map, goal (24.45, 18.15) 0.07 m from an aisle's mouth)
+        fade = np.minimum(c.to_goal / p.rho0_static, 1.0)
+        f_static = gg / np.maximum(gn, EPS)[:, None] * (ms * fade * (gn > 1e-6))[:, None]
 
     active = c.active
     f_rep[~active] = 0.0

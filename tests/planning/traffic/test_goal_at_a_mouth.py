@@ -1,0 +1,37 @@
+"""A goal at a passage's mouth between two rack ends is reached (issue 10; the controller's static field).
+
+Narrow-aisle map, 60 robots, 30 min, seed 1 (main at c514929): 5 robots had 30 s windows of 37-76 s at
+(24.2-24.7, 18.1-18.3), all with the goal (24.45, 18.15), 0.07 m west of the west mouth of aisle 33
+(24.52, 18.15). Traced, the robot stood 0.12 m short of that goal, "navigating", for 15 s with nobody
+near: the static map's repulsion from the two rack ends balanced the attraction outside the controller's
+``goal_tolerance`` (0.1 m), so it never arrived, stood in the mouth's lane and was cleared off it
+(`planning.traffic.intrusions`) whenever the aisle was used, and the next robot sent to that goal
+queued behind it. A lone robot without coordination stopped there too (0.118 m), so no coordinator rule
+could make the goal reachable: the static repulsion now fades within ``rho0_static`` of the goal
+(`planning.control.pipeline.forces`). Of the bench's 400 task points of that run this was the only one a
+lone robot did not reach (docs/traffic.md, "The goal at aisle 33's mouth").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.traffic import RADIUS, SPEED, lifelong_world
+from planning.scenario import RobotSpec, Scenario
+from planning.simulate import run_scenarios
+
+GOAL = (24.45, 18.15)
+
+
+@pytest.mark.parametrize("coordination", [False, True])
+@pytest.mark.parametrize("start", [(22.6, 16.5), (22.6, 19.5)])
+def test_a_robot_reaches_a_goal_between_two_rack_ends_at_an_aisles_mouth(start, coordination):
+    grid = lifelong_world("narrow")
+    sc = Scenario("goal at a mouth", grid, 0.05, 20.0, "predictive", 20.0, {},
+                  (RobotSpec("r0", start, GOAL, SPEED, RADIUS),), ())
+    res = run_scenarios([sc], coordination=coordination)[0]
+    d = np.hypot(*(res.log.pos[:, 0] - np.asarray(GOAL)).T)
+    assert res.robots[0].reached, f"stopped {d[-1]:.3f} m from the goal"
+    assert d[-1] <= 0.1 + 1e-9
+    assert res.robots[0].wall_collisions == 0
