@@ -170,7 +170,7 @@ class Repairs:
         if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
             return None                                  # no wait or crowd worth a detour
         new = self.router.route(np.asarray(pos, float), rb.goal, fa, v, limit=now - self.params.reroute_gain,
-                                crowd=None if crowd is None else crowd.factor)
+                                crowd=crowd)
         if new is None or new.time_s > now - self.params.reroute_gain:
             return None
         self.reroutes += 1

@@ -54,6 +54,9 @@ __all__ = ["CrowdField", "Route", "Router", "route_time"]
 #: The searched wait for a passage held without end (a robot parked at its goal inside it) [s].
 CLOSED_S = 1e6
 
+#: Landmarks of the bound that cuts searches with a limit (`Router.landmarks`).
+LANDMARKS = 8
+
 
 @dataclass(frozen=True)
 class Route:
@@ -105,9 +108,54 @@ class Router:
         self.narrow = pm.label > 0
         self.mouth = pm.mouth.astype(np.int32)
         self.n_mouths = (max(pm.mouth_passage) if pm.mouth_passage else 0) + 1
-        self._no_crowd: np.ndarray | None = None   # zeros (H, W), made at the first search without a crowd
+        self._no_crowd: np.ndarray | None = None   # zeros (H, W), made at the first search
+        self._no_mask: np.ndarray | None = None    # False (H, W): no cell without a crowd term
         self._buf: tuple = ()         # the search's per-cell arrays, kept clean between searches
         self._clean = False
+        self._lm: np.ndarray | None = None   # (H * W, L) landmark distances [cells] at the first radius
+        self.pruned_searches = 0      # searches given the landmark bound (a limit at the first radius)
+        self.skipped = 0              # of them, answered None by the bound at the start (no search)
+
+    def bound(self, a: int, b: int, speed: float) -> float:
+        """A lower bound [s] on the time from cell ``a`` to cell ``b`` (flat indices j * W + i) at the first
+        radius: the larger of the straight line's and the landmarks' (`landmarks`) driving time at
+        ``speed`` [m/s], less 1e-7 s (what `_search` uses to cut; waits and crowds only add)."""
+        lm = self.landmarks()
+        w = self.mouth.shape[1]
+        d = math.hypot(a % w - b % w, a // w - b // w)
+        if len(lm):
+            x, y = lm[a], lm[b]
+            ok = np.isfinite(x) & np.isfinite(y)
+            if ok.any():
+                d = max(d, float(np.abs(x[ok] - y[ok]).max()))
+        return d * float(self.grid.resolution) / float(speed) - 1e-7
+
+    def landmarks(self) -> np.ndarray:
+        """(H * W, L) exact path lengths [cells] from `LANDMARKS` cells to every cell on the grid inflated
+        by the first radius (inf where unreachable), landmarks chosen farthest first in the largest
+        component, as `planning.prepare` does; made at the first search that has a limit and kept (a
+        Dijkstra over the map per landmark). They give the ALT bound |d(L, c) - d(L, goal)| on the
+        driving left from c (Goldberg and Harrelson, SODA 2005), with which `_search` drops the labels
+        that cannot reach the goal within the caller's limit."""
+        if self._lm is None:
+            from planning import _jps
+            g, r = self.grid, self.radii[0]
+            h, w = self.mouth.shape
+            free = _jps.pad_free(g.inflated(r))
+            comp = g.components(r)
+            counts = np.bincount(comp.ravel())
+            counts[0] = 0
+            rows = []
+            if counts.max(initial=0) >= 2:
+                jj, ii = np.nonzero(comp == int(np.argmax(counts)))
+                far = _jps.distances(free, w + 2, (jj[0] + 1) * (w + 2) + ii[0] + 1)
+                nearest = np.where(np.isfinite(far), far, -1.0)
+                for _ in range(LANDMARKS):
+                    d = _jps.distances(free, w + 2, int(np.argmax(nearest)))
+                    rows.append(d.reshape(h + 2, w + 2)[1:-1, 1:-1].ravel())
+                    nearest = np.minimum(nearest, np.where(np.isfinite(d), d, -1.0))
+            self._lm = np.ascontiguousarray(np.asarray(rows, np.float64).reshape(len(rows), h * w).T)
+        return self._lm
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(cost [s] = inf, parent = -1, done = False) per cell, (n,): `_search` leaves them so (it resets
@@ -117,7 +165,7 @@ class Router:
         return self._buf
 
     def route(self, start, goal, free_at: np.ndarray, speed: float, *,
-              limit: float = math.inf, crowd: np.ndarray | None = None) -> Route | None:
+              limit: float = math.inf, crowd: np.ndarray | CrowdField | None = None) -> Route | None:
         """The fastest route from world ``start`` to ``goal`` [m] at ``speed`` [m/s], waiting where needed.
 
         ``free_at`` (mouths + 1,) holds, for each mouth id, the time [s from now] at which a robot may enter
@@ -128,7 +176,8 @@ class Router:
         route need not wait for. The limit is applied where it cannot change which radius answers: the
         start and goal connected at the first radius and no mouth closed for good. ``crowd`` (H, W), the
         grid's shape: the time factor w * rho of `CrowdField.factor` per cell (a move into cell c costs
-        ``(1 + crowd[c])`` times its driving time; None: no crowd).
+        ``(1 + crowd[c])`` times its driving time; None: no crowd), or the `CrowdField` itself: the same
+        costs read from its coarse squares (no full-resolution array is made).
         """
         from planning.prune import prune
         from planning.waypoints import waypoints_from_cells
@@ -138,10 +187,16 @@ class Router:
         if not (g.in_bounds(*s_ij) and g.in_bounds(*g_ij)):
             return None
         fa = np.asarray(free_at, np.float64)
+        if self._no_crowd is None:
+            self._no_crowd = np.zeros(self.mouth.shape, np.float64)
+            self._no_mask = np.zeros(self.mouth.shape, np.bool_)
+        ck, cmask = 1, self._no_mask
         if crowd is None:
-            if self._no_crowd is None:
-                self._no_crowd = np.zeros(self.mouth.shape, np.float64)
             crowd = self._no_crowd
+        elif isinstance(crowd, CrowdField):
+            if crowd.factor_shape != self.mouth.shape:
+                raise ValueError(f"crowd field of shape {crowd.factor_shape}, the grid's is {self.mouth.shape}")
+            crowd, ck, cmask = crowd.coarse_factor, crowd.k, crowd.narrow
         elif np.shape(crowd) != self.mouth.shape or np.asarray(crowd).dtype != np.float64:
             raise ValueError(f"crowd must be a float64 array of the grid's shape {self.mouth.shape}, got "
                              f"{np.asarray(crowd).dtype} {np.shape(crowd)}")
@@ -159,9 +214,16 @@ class Router:
                     # far less): the answer is this radius's, so a search cut at the limit decides it
                     cut = float(limit) * (1.0 + 1e-9) + 1e-6   # above any rounding of the labels
             gs, parent, done = self._buffers(blocked.size)
+            lm = _NO_LM
+            if math.isfinite(cut):
+                lm = self.landmarks()
+                self.pruned_searches += 1
+                if self.bound(si + sj * blocked.shape[1], gi + gj * blocked.shape[1], speed) > cut:
+                    self.skipped += 1            # even the driving time alone exceeds the limit: the
+                    return None                  # search would push nothing (`_search`'s cut)
             self._clean = False           # (a search that did not return leaves them dirty)
-            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, float(speed),
-                                   float(g.resolution), si, sj, gi, gj, cut, gs, parent, done)
+            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, ck, cmask, float(speed),
+                                   float(g.resolution), si, sj, gi, gj, cut, gs, parent, done, lm)
             self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
@@ -213,8 +275,23 @@ class CrowdField:
         area = _box(area * g.resolution ** 2, self.window)
         self._inv_area = self.weight / np.maximum(area, (self.k * g.resolution) ** 2)   # w / free m^2
         self._open = ~(pm.label > 0)
-        self.factor = np.zeros((h, w))
+        self.narrow = np.ascontiguousarray(pm.label > 0)
+        self.factor_shape = (h, w)
+        #: w * rho [1] per counting square (coarse (H', W')); a grid cell's factor is its square's, 0 where
+        #: narrow (`factor`)
+        self.coarse_factor = np.zeros(self.coarse)
+        self._factor: np.ndarray | None = None
         self.t = -math.inf
+
+    @property
+    def factor(self) -> np.ndarray:
+        """(H, W) w * rho [1] per grid cell: its counting square's `coarse_factor`, 0 in narrow cells;
+        made from the squares when asked for (the router and `along` read the squares directly)."""
+        if self._factor is None:
+            h, w = self.factor_shape
+            k = self.k
+            self._factor = np.repeat(np.repeat(self.coarse_factor, k, axis=0), k, axis=1)[:h, :w] * self._open
+        return self._factor
 
     def update(self, t: float, positions) -> bool:
         """Rebuild ``factor`` from robots' positions (id -> (x, y) [m], or a `PositionTable`) unless the
@@ -231,9 +308,8 @@ class CrowdField:
         c = c[ok].astype(np.int64)
         ok = (c[:, 0] >= 0) & (c[:, 0] < cw) & (c[:, 1] >= 0) & (c[:, 1] < ch)
         counts = np.bincount(c[ok, 1] * cw + c[ok, 0], minlength=ch * cw).reshape(ch, cw).astype(float)
-        f = _box(counts, self.window) * self._inv_area
-        h, w = self.factor.shape
-        self.factor = np.repeat(np.repeat(f, k, axis=0), k, axis=1)[:h, :w] * self._open
+        self.coarse_factor = _box(counts, self.window) * self._inv_area
+        self._factor = None
         return True
 
     def along(self, route: np.ndarray, cum: np.ndarray, s_now: float, speed: float) -> float:
@@ -251,10 +327,13 @@ class CrowdField:
         y = np.interp(s, cum, route[:, 1])
         i = np.floor((x - self.grid.origin[0]) / res).astype(np.int64)
         j = np.floor((y - self.grid.origin[1]) / res).astype(np.int64)
-        h, w = self.factor.shape
+        h, w = self.factor_shape
         np.clip(i, 0, w - 1, out=i)
         np.clip(j, 0, h - 1, out=j)
-        return float(self.factor[j, i].sum()) * res / speed
+        k = self.k
+        # factor[j, i] without the full array: the square's value, 0.0 where narrow (f * 1.0, f * 0.0)
+        f = np.where(self._open[j, i], self.coarse_factor[j // k, i // k], 0.0)
+        return float(f.sum()) * res / speed
 
 
 def _box(a: np.ndarray, n: int) -> np.ndarray:
@@ -282,22 +361,35 @@ def _nearest_free(blocked: np.ndarray, i: int, j: int, reach: int = 3) -> tuple[
 
 
 _DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], np.int64)
+_NO_LM = np.zeros((1, 0), np.float64)
 _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(blocked, mouth, narrow, free_at, crowd, speed, res, si, sj, gi, gj, limit, gs, parent,
-            done):  # pragma: no cover - compiled
-    """A* over cells with time costs [s]: a move into cell c costs its length / speed x (1 + crowd[c])
-    (crowd >= 0); a move from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time
+def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, sj, gi, gj, limit, gs,
+            parent, done, lm):  # pragma: no cover - compiled
+    """A* over cells with time costs [s]: a move into cell c = (i, j) costs its length / speed x
+    (1 + crowd[j // ck, i // ck]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time
     to the goal, cell path i, cell path j), or (inf, empty, empty) when there is none or the smallest
     open label exceeds ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent,
     so the goal would cost more). ``gs``,
     ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False and left so (the cells
-    it touched are reset before it returns; `Router._buffers`)."""
+    it touched are reset before it returns; `Router._buffers`).
+
+    ``lm`` (H * W, L): landmark path lengths [cells] (`Router.landmarks`; L = 0: none), used only when
+    ``limit`` is finite: a move whose label plus the ALT bound on the driving left exceeds ``limit`` is
+    not made. That changes nothing the search returns: every cell of a route within the limit, and every
+    cell that could be its parent, has label + bound <= limit (the bound is admissible and consistent,
+    every move costs at least its driving time), and those cells are popped in the same order (the
+    heap's key, label + Euclidean heuristic, is untouched), so the same labels and parents come out."""
     h, w = blocked.shape
     start, target = sj * w + si, gj * w + gi
     inv = 1.0 / speed
+    n_lm = lm.shape[1] if limit < np.inf else 0
+    lm_t = np.empty(n_lm)
+    for q in range(n_lm):
+        lm_t[q] = lm[target, q]
+    lm_scale = res * inv
     touched = [start]
     gs[start] = 0.0
     heap = [(math.hypot(gi - si, gj - sj) * res * inv, start)]
@@ -321,13 +413,21 @@ def _search(blocked, mouth, narrow, free_at, crowd, speed, res, si, sj, gi, gj, 
             if k >= 4:
                 if blocked[uj, vi] or blocked[vj, ui]:
                     continue
-                ng = gu + diag * (1.0 + crowd[vj, vi])
+                ng = gu + diag * (1.0 + (0.0 if cmask[vj, vi] else crowd[vj // ck, vi // ck]))
             else:
-                ng = gu + orth * (1.0 + crowd[vj, vi])
+                ng = gu + orth * (1.0 + (0.0 if cmask[vj, vi] else crowd[vj // ck, vi // ck]))
             m = mouth[vj, vi]
             if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
                 ng = free_at[m]
             v = vj * w + vi
+            if n_lm > 0 and ng < gs[v]:
+                hb = 0.0
+                for q in range(n_lm):
+                    a, b = lm[v, q], lm_t[q]
+                    if a < np.inf and b < np.inf and abs(a - b) > hb:
+                        hb = abs(a - b)
+                if ng + hb * lm_scale - 1e-7 > limit:
+                    continue
             if ng < gs[v]:
                 if gs[v] == np.inf:
                     touched.append(v)
