@@ -195,7 +195,8 @@ class Router:
             crowd = self._no_crowd
         elif isinstance(crowd, CrowdField):
             if crowd.factor_shape != self.mouth.shape:
-                raise ValueError(f"crowd field of shape {crowd.factor_shape}, the grid's is {self.mouth.shape}")
+                raise ValueError(f"crowd field of shape {crowd.factor_shape}, the grid's is "
+                                 f"{self.mouth.shape}")
             crowd, ck, cmask = crowd.coarse_factor, crowd.k, crowd.narrow
         elif np.shape(crowd) != self.mouth.shape or np.asarray(crowd).dtype != np.float64:
             raise ValueError(f"crowd must be a float64 array of the grid's shape {self.mouth.shape}, got "
@@ -369,12 +370,12 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, sj, gi, gj, limit, gs,
             parent, done, lm):  # pragma: no cover - compiled
     """A* over cells with time costs [s]: a move into cell c = (i, j) costs its length / speed x
-    (1 + crowd[j // ck, i // ck]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time
-    to the goal, cell path i, cell path j), or (inf, empty, empty) when there is none or the smallest
-    open label exceeds ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent,
-    so the goal would cost more). ``gs``,
-    ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False and left so (the cells
-    it touched are reset before it returns; `Router._buffers`).
+    (1 + crowd[j // ck, i // ck]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move
+    from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell
+    path i, cell path j), or (inf, empty, empty) when there is none or the smallest open label exceeds
+    ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent, so the goal would
+    cost more). ``gs``, ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False
+    and left so (the cells it touched are reset before it returns; `Router._buffers`).
 
     ``lm`` (H * W, L): landmark path lengths [cells] (`Router.landmarks`; L = 0: none), used only when
     ``limit`` is finite: a move whose label plus the ALT bound on the driving left exceeds ``limit`` is
