@@ -55,7 +55,10 @@ __all__ = ["CrowdField", "Route", "Router", "route_time"]
 CLOSED_S = 1e6
 
 #: Landmarks of the bound that cuts searches with a limit (`Router.landmarks`).
-LANDMARKS = 8
+LANDMARKS = 4
+
+#: Taken off a landmark bound [cells] to cover the float32 rounding of the stored distances (< 1e-4).
+LM_MARGIN = 1e-3
 
 
 @dataclass(frozen=True)
@@ -118,8 +121,9 @@ class Router:
 
     def bound(self, a: int, b: int, speed: float) -> float:
         """A lower bound [s] on the time from cell ``a`` to cell ``b`` (flat indices j * W + i) at the first
-        radius: the larger of the straight line's and the landmarks' (`landmarks`) driving time at
-        ``speed`` [m/s], less 1e-7 s (what `_search` uses to cut; waits and crowds only add)."""
+        radius: the larger of the straight line's and the landmarks' (`landmarks`, less `LM_MARGIN`)
+        driving time at ``speed`` [m/s], less 1e-7 s (what `_search` uses to cut; waits and crowds only
+        add)."""
         lm = self.landmarks()
         w = self.mouth.shape[1]
         d = math.hypot(a % w - b % w, a // w - b // w)
@@ -127,11 +131,12 @@ class Router:
             x, y = lm[a], lm[b]
             ok = np.isfinite(x) & np.isfinite(y)
             if ok.any():
-                d = max(d, float(np.abs(x[ok] - y[ok]).max()))
+                d = max(d, float(np.abs(x[ok].astype(float) - y[ok]).max()) - LM_MARGIN)
         return d * float(self.grid.resolution) / float(speed) - 1e-7
 
     def landmarks(self) -> np.ndarray:
-        """(H * W, L) exact path lengths [cells] from `LANDMARKS` cells to every cell on the grid inflated
+        """(H * W, L) path lengths [cells] (float32: 1.6 MB on a 40 x 25 m map at 0.1 m; exact, then rounded
+        by less than `LM_MARGIN`) from `LANDMARKS` cells to every cell on the grid inflated
         by the first radius (inf where unreachable), landmarks chosen farthest first in the largest
         component, as `planning.prepare` does; made at the first search that has a limit and kept (a
         Dijkstra over the map per landmark). They give the ALT bound |d(L, c) - d(L, goal)| on the
@@ -154,7 +159,7 @@ class Router:
                     d = _jps.distances(free, w + 2, int(np.argmax(nearest)))
                     rows.append(d.reshape(h + 2, w + 2)[1:-1, 1:-1].ravel())
                     nearest = np.minimum(nearest, np.where(np.isfinite(d), d, -1.0))
-            self._lm = np.ascontiguousarray(np.asarray(rows, np.float64).reshape(len(rows), h * w).T)
+            self._lm = np.ascontiguousarray(np.asarray(rows, np.float32).reshape(len(rows), h * w).T)
         return self._lm
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -362,7 +367,7 @@ def _nearest_free(blocked: np.ndarray, i: int, j: int, reach: int = 3) -> tuple[
 
 
 _DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], np.int64)
-_NO_LM = np.zeros((1, 0), np.float64)
+_NO_LM = np.zeros((1, 0), np.float32)
 _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
@@ -378,11 +383,13 @@ def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, s
     and left so (the cells it touched are reset before it returns; `Router._buffers`).
 
     ``lm`` (H * W, L): landmark path lengths [cells] (`Router.landmarks`; L = 0: none), used only when
-    ``limit`` is finite: a move whose label plus the ALT bound on the driving left exceeds ``limit`` is
-    not made. That changes nothing the search returns: every cell of a route within the limit, and every
-    cell that could be its parent, has label + bound <= limit (the bound is admissible and consistent,
-    every move costs at least its driving time), and those cells are popped in the same order (the
-    heap's key, label + Euclidean heuristic, is untouched), so the same labels and parents come out."""
+    ``limit`` is finite: a move whose label plus the ALT bound on the driving left (less `LM_MARGIN`)
+    exceeds ``limit`` is not made. That changes nothing the search returns: every cell of a route within
+    the limit, and every cell that gives one of them its label first, and so on back, has label + bound
+    <= the route's time <= limit (the bound is admissible, every move costs at least its driving time),
+    and those cells are popped in the same order (the heap's key, label + Euclidean heuristic, is
+    untouched), so the same labels and parents come out; a route over the limit is not returned either
+    way."""
     h, w = blocked.shape
     start, target = sj * w + si, gj * w + gi
     inv = 1.0 / speed
@@ -424,10 +431,10 @@ def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, s
             if n_lm > 0 and ng < gs[v]:
                 hb = 0.0
                 for q in range(n_lm):
-                    a, b = lm[v, q], lm_t[q]
+                    a, b = np.float64(lm[v, q]), lm_t[q]
                     if a < np.inf and b < np.inf and abs(a - b) > hb:
                         hb = abs(a - b)
-                if ng + hb * lm_scale - 1e-7 > limit:
+                if ng + (hb - 1e-3) * lm_scale - 1e-7 > limit:   # (LM_MARGIN)
                     continue
             if ng < gs[v]:
                 if gs[v] == np.inf:
