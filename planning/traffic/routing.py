@@ -195,14 +195,15 @@ class Router:
         if self._no_crowd is None:
             self._no_crowd = np.zeros(self.mouth.shape, np.float64)
             self._no_mask = np.zeros(self.mouth.shape, np.bool_)
-        ck, cmask = 1, self._no_mask
+            self._ident = tuple(np.arange(n, dtype=np.int64) for n in self.mouth.shape)
+        (rows, cols), cmask = self._ident, self._no_mask
         if crowd is None:
             crowd = self._no_crowd
         elif isinstance(crowd, CrowdField):
             if crowd.factor_shape != self.mouth.shape:
                 raise ValueError(f"crowd field of shape {crowd.factor_shape}, the grid's is "
                                  f"{self.mouth.shape}")
-            crowd, ck, cmask = crowd.coarse_factor, crowd.k, crowd.narrow
+            crowd, (rows, cols), cmask = crowd.coarse_factor, crowd.square_of, crowd.narrow
         elif np.shape(crowd) != self.mouth.shape or np.asarray(crowd).dtype != np.float64:
             raise ValueError(f"crowd must be a float64 array of the grid's shape {self.mouth.shape}, got "
                              f"{np.asarray(crowd).dtype} {np.shape(crowd)}")
@@ -228,8 +229,9 @@ class Router:
                     self.skipped += 1            # even the driving time alone exceeds the limit: the
                     return None                  # search would push nothing (`_search`'s cut)
             self._clean = False           # (a search that did not return leaves them dirty)
-            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, ck, cmask, float(speed),
-                                   float(g.resolution), si, sj, gi, gj, cut, gs, parent, done, lm)
+            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, rows, cols, cmask,
+                                   float(speed), float(g.resolution), si, sj, gi, gj, cut, gs, parent, done,
+                                   lm)
             self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
@@ -283,6 +285,8 @@ class CrowdField:
         self._open = ~(pm.label > 0)
         self.narrow = np.ascontiguousarray(pm.label > 0)
         self.factor_shape = (h, w)
+        #: the counting square's row of each grid row (H,) and column of each grid column (W,)
+        self.square_of = (np.arange(h, dtype=np.int64) // self.k, np.arange(w, dtype=np.int64) // self.k)
         #: w * rho [1] per counting square (coarse (H', W')); a grid cell's factor is its square's, 0 where
         #: narrow (`factor`)
         self.coarse_factor = np.zeros(self.coarse)
@@ -372,10 +376,10 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, sj, gi, gj, limit, gs,
-            parent, done, lm):  # pragma: no cover - compiled
+def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, res, si, sj, gi, gj, limit,
+            gs, parent, done, lm):  # pragma: no cover - compiled
     """A* over cells with time costs [s]: a move into cell c = (i, j) costs its length / speed x
-    (1 + crowd[j // ck, i // ck]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move
+    (1 + crowd[rows[j], cols[i]]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move
     from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell
     path i, cell path j), or (inf, empty, empty) when there is none or the smallest open label exceeds
     ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent, so the goal would
@@ -421,9 +425,9 @@ def _search(blocked, mouth, narrow, free_at, crowd, ck, cmask, speed, res, si, s
             if k >= 4:
                 if blocked[uj, vi] or blocked[vj, ui]:
                     continue
-                ng = gu + diag * (1.0 + (0.0 if cmask[vj, vi] else crowd[vj // ck, vi // ck]))
+                ng = gu + diag * (1.0 + (0.0 if cmask[vj, vi] else crowd[rows[vj], cols[vi]]))
             else:
-                ng = gu + orth * (1.0 + (0.0 if cmask[vj, vi] else crowd[vj // ck, vi // ck]))
+                ng = gu + orth * (1.0 + (0.0 if cmask[vj, vi] else crowd[rows[vj], cols[vi]]))
             m = mouth[vj, vi]
             if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
                 ng = free_at[m]
