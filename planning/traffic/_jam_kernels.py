@@ -44,14 +44,7 @@ def jam_blockers(P, R, step, still, band, k, gap, toward):  # pragma: no cover -
         if b == k:
             continue
         px, py = P[b, 0], P[b, 1]
-        if m == 1:
-            d = math.hypot(px - band[0, 0], py - band[0, 1])
-        else:
-            d = math.inf
-            for j in range(m - 1):
-                dj = _to_segment(px, py, band[j, 0], band[j, 1], band[j + 1, 0], band[j + 1, 1])
-                if dj < d or dj != dj:
-                    d = dj
+        d = _to_band(px, py, band, m)
         if not d < R[b] + R[k] + gap:
             continue
         if not still[b]:
@@ -85,6 +78,20 @@ def _to_segment(px, py, ax, ay, bx, by):  # pragma: no cover - compiled
     f = ((px - ax) * ex + (py - ay) * ey) / (ee if ee > 0 else 1.0)
     f = min(max(f, 0.0), 1.0)
     return math.hypot(ax + f * ex - px, ay + f * ey - py)
+
+
+@numba.njit(cache=True, nogil=True)
+def _to_band(px, py, band, m):  # pragma: no cover - compiled
+    """Distance [m] from (px, py) to the polyline of the first ``m`` points of ``band`` (the point itself
+    when ``m`` is 1); a NaN segment distance propagates, as the callers' loops did."""
+    if m == 1:
+        return math.hypot(px - band[0, 0], py - band[0, 1])
+    d = math.inf
+    for j in range(m - 1):
+        dj = _to_segment(px, py, band[j, 0], band[j, 1], band[j + 1, 0], band[j + 1, 1])
+        if dj < d or dj != dj:
+            d = dj
+    return d
 
 
 @numba.njit(cache=True, nogil=True)
@@ -171,14 +178,7 @@ def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, o
         ci, cj = _cell_at(cx, cy, ox, oy, res, w, h)
         if ci < 0 or not df[cj, ci] > wall or not to_passage[cj, ci] >= passage_distance:
             continue
-        if m == 1:
-            db = math.hypot(cx - band[0, 0], cy - band[0, 1])
-        else:
-            db = math.inf
-            for q in range(m - 1):
-                dq = _to_segment(cx, cy, band[q, 0], band[q, 1], band[q + 1, 0], band[q + 1, 1])
-                if dq < db or dq != dq:
-                    db = dq
+        db = _to_band(cx, cy, band, m)
         if not db >= clear_band:
             continue
         good = True

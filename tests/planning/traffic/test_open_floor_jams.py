@@ -65,12 +65,17 @@ def test_a_robot_back_from_a_pocket_rests_before_it_is_sent_to_another():
     assert b0 and b0[0][0] < t0 + jp.jam_time and b0[0][2] == "c", (t0, after0)
 
 
-def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
-    """A pocket held in vain costs the robot in it ``hold_time`` (6 s, 12 s before) plus the drive."""
+def _parked_in_the_way() -> tuple[Coordinator, dict[str, np.ndarray]]:
+    """Robot a on its way east along y = 4 m; robot p parked at its goal 0.55 m ahead, in a's way."""
     co = Coordinator(_open_floor(), R)
     co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
-    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
-    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)
+    return co, {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+
+
+def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
+    """A pocket held in vain costs the robot in it ``hold_time`` (6 s, 12 s before) plus the drive."""
+    co, pos = _parked_in_the_way()
     jp = co.jams.params
     t, t_sent, t_back = 0.0, None, None
     while t <= 30.0 and t_back is None:
@@ -162,10 +167,7 @@ def test_a_robot_in_a_pocket_is_released_once_the_jammed_robot_is_past_where_it_
     nearest when it drives by, so that test ended the hold at ``hold_time`` and counted it in vain
     (measured: bundled warehouse, 60 robots, 30 min, seed 2: 198 of 295 pockets "in vain", and in 184 of
     them the jammed robot had made progress during the hold, 2.0 m driven at the median)."""
-    co = Coordinator(_open_floor(), R)
-    co.set_goal("a", [[2.0, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
-    co.set_goal("p", [[3.0, 4.0], [3.0, 4.0]], t=0.0, max_speed=0.5)     # parked at its goal, in a's way
-    pos = {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
+    co, pos = _parked_in_the_way()
     jp = co.jams.params
     t, t_sent, t_back = 0.0, None, None
     while t <= 30.0 and t_back is None:
