@@ -250,7 +250,8 @@ def forces(c: Tick) -> None:
         # with obstacles nearby): the goal is a free point, but between two rack ends the walls' pushes
         # balanced the attraction 0.12 m short of it, outside ``goal_tolerance``, so the robot never
         # arrived (measured: narrow-aisle map, goal (24.45, 18.15) 0.07 m from an aisle's mouth)
-        fade = np.minimum(c.to_goal / p.rho0_static, 1.0)
+        # (no fade without a static range: ms is 0 there, and 0 / 0 at the goal would be NaN)
+        fade = np.minimum(c.to_goal / p.rho0_static, 1.0) if p.rho0_static > 0 else 1.0
         f_static = gg / np.maximum(gn, EPS)[:, None] * (ms * fade * (gn > 1e-6))[:, None]
 
     active = c.active

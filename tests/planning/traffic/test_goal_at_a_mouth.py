@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from bench.traffic import RADIUS, SPEED, lifelong_world
-from planning.scenario import RobotSpec, Scenario
+from planning.controller import ControllerParams, ControllerState, RobotBatch, Tracks, static_field, step
+from planning.scenario import RobotSpec, Scenario, grid_from_rects
 from planning.simulate import run_scenarios
 
 GOAL = (24.45, 18.15)
@@ -35,3 +36,18 @@ def test_a_robot_reaches_a_goal_between_two_rack_ends_at_an_aisles_mouth(start, 
     assert res.robots[0].reached, f"stopped {d[-1]:.3f} m from the goal"
     assert d[-1] <= 0.1 + 1e-9
     assert res.robots[0].wall_collisions == 0
+
+
+def test_the_fade_is_finite_without_a_static_range_at_the_goal():
+    # rho0_static = 0 (no wall repulsion) is a valid setting: a robot standing on its goal then divided 0 / 0
+    f = static_field(grid_from_rects(10, 6, 0.1, (0, 0), [(4, 0, 5, 4)]))
+    goal = np.array([[3.6, 2.0]])
+    batch = RobotBatch(pos=goal.copy(), vel=np.zeros((1, 2)), yaw=np.zeros(1), radius=np.full(1, RADIUS),
+                       max_speed=np.full(1, SPEED), diff_drive=np.zeros(1, bool),
+                       waypoints=np.repeat(goal[:, None, :], 2, axis=1), n_waypoints=np.full(1, 2),
+                       remaining=np.zeros((1, 2)), failed=np.zeros(1, bool), key=np.arange(1))
+    params = ControllerParams(mode="predictive", rho0_static=0.0)
+    with np.errstate(invalid="raise", divide="raise"):
+        res = step(params, batch, ControllerState.initial(batch.pos, 0.0), Tracks.empty(), t=0.0, dt=0.05,
+                   field=f)
+    assert np.isfinite(res.f_static).all() and np.isfinite(res.cmd_xy).all()
