@@ -23,14 +23,15 @@ def _open_floor(w: float = 12.0, h: float = 8.0):
     return grid_from_rects(w, h, 0.05, rects=[[0, 0, w, t], [0, h - t, w, h], [0, 0, t, h], [w - t, 0, w, h]])
 
 
-def _pockets_for_c(params: JamParams) -> tuple[float, list[tuple[float, str, str]]]:
-    """a (east) and b (west) nose to nose, c waiting north of them for b's spot: b steps aside for a,
-    a goes by, b comes back to its spot and stands there. Returns when b was released and every pocket
-    given after that (time, robot, for whom)."""
+def _pockets_for_c(params: JamParams, b_goal: tuple[float, float] = (1.0, 4.0),
+                   ) -> tuple[float, list[tuple[float, str, str]]]:
+    """a (east) and b (west, bound for ``b_goal``) nose to nose, c waiting north of them for b's spot: b
+    steps aside for a, a goes by, b comes back to its spot and stands there. Returns when b was released and
+    every pocket given after that (time, robot, for whom)."""
     co = Coordinator(_open_floor(), R)
     co.jams = JamRule(co, params)
     co.set_goal("a", [[2.45, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
-    co.set_goal("b", [[3.0, 4.0], [1.0, 4.0]], t=1.0, max_speed=0.5)
+    co.set_goal("b", [[3.0, 4.0], list(b_goal)], t=1.0, max_speed=0.5)
     co.set_goal("c", [[3.0, 5.0], [3.0, 1.0]], t=1.0, max_speed=0.5)      # b is in c's way south
     pos = {"a": np.array([2.45, 4.0]), "b": np.array([3.0, 4.0]), "c": np.array([3.0, 5.0])}
     t_back, after = None, []
@@ -121,29 +122,7 @@ def test_the_simulators_summary_counts_pockets_released_and_in_vain():
 def _arriving_b_pockets(params: JamParams, off: float) -> tuple[float, list[tuple[float, str, str]]]:
     """`_pockets_for_c`'s jam with b ``off`` metres short of its goal (within ``parked_distance``): b
     stands in a's way and in c's; b steps aside for a, a goes by, b comes back to where it stood."""
-    co = Coordinator(_open_floor(), R)
-    co.jams = JamRule(co, params)
-    co.set_goal("a", [[2.45, 4.0], [10.0, 4.0]], t=0.0, max_speed=0.5)
-    co.set_goal("b", [[3.0, 4.0], [3.0 - off, 4.0]], t=1.0, max_speed=0.5)
-    co.set_goal("c", [[3.0, 5.0], [3.0, 1.0]], t=1.0, max_speed=0.5)
-    pos = {"a": np.array([2.45, 4.0]), "b": np.array([3.0, 4.0]), "c": np.array([3.0, 5.0])}
-    t_back, after, t = None, [], 0.0
-    while t <= 60.0:
-        now = pos if t >= 1.0 else {"a": pos["a"]}
-        for ch in co.update(t, now):
-            who = co.jams.aside(ch.robot)
-            if who is not None:
-                if t_back is not None:
-                    after.append((t, ch.robot, who))
-                pos[ch.robot] = np.asarray(ch.path[-1])
-            elif ch.robot == "b" and t_back is None:
-                t_back = t
-                pos["b"] = np.array([3.0, 4.0])
-        if co.jams.aside("b") == "a" and pos["a"][0] < 9.0:
-            pos["a"] = np.array([9.0, 4.0])
-        t += 0.5
-    assert t_back is not None, "b was never sent aside for a and released"
-    return t_back, after
+    return _pockets_for_c(params, b_goal=(3.0 - off, 4.0))
 
 
 def test_a_robot_arriving_at_its_goal_rests_like_any_and_one_at_it_does_not():
