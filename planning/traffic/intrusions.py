@@ -36,6 +36,11 @@ a passage p it holds no grant for (an **intruder**):
   layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a wait point
   beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it; one within
   ``ARRIVING_M`` of its goal is arriving and steps aside only once it has stood there ``PARKED_S``.
+- **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
+  nothing) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
+  wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
+  for it while it waits for them to clear its way (the jam rule neither moves nor re-plans a robot that
+  near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone.
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -58,7 +63,7 @@ from planning.traffic._kernels import MouthCandidates, holder_entries
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
 
-__all__ = ["BACKOUT_HOLD_S", "IntrusionRule"]
+__all__ = ["BACKOUT_HOLD_S", "LANE_MOVED_M", "LANE_STUCK_S", "IntrusionRule"]
 
 #: Longest hold [s] at the wait point after backing out of a passage or stepping off a mouth's lane; the
 #: hold ends sooner, as soon as no robot has to pass that mouth (`IntrusionRule._mouth_busy`). 20 s before:
@@ -78,6 +83,15 @@ PARKED_S = 2.0
 #: seed 2, r020 cleared 0.43 m and r046 0.1-0.3 m short of their goals drove past them to wait points:
 #: 34 and 35 s without a task).
 ARRIVING_M = 0.5
+#: A robot in the lane in front of a mouth in use that has moved less than `LANE_MOVED_M` [m] for this
+#: long [s] steps aside, whatever its goal (measured: narrow map, 60 robots, 30 min, seed 1, r016 leaving
+#: aisle 30 for a goal south of it stood 0.3 m in front of the east mouth of aisle 26 from 1446 to 1476
+#: s while r006 and r049, granted aisle 26, stood 0.4-0.8 m behind it waiting to enter; r016 was boxed in
+#: by them and by r002, whose goal r049 stood on: 34-41 s without a task for r002, r006 and r049).
+#: Shorter than the jam rule's ``jam_time`` (6 s), longer than a robot's pause in a crossing stream.
+LANE_STUCK_S = 3.0
+#: ... moved less than this [m] since it was first seen stopped in the lane (`LANE_STUCK_S`).
+LANE_MOVED_M = 0.3
 
 
 @dataclass
@@ -104,7 +118,10 @@ class IntrusionRule:
         self.reserved = 0     # passages reserved for a robot found inside without a turn
         self.backouts = 0     # robots sent back out of a passage occupied by its holders
         self.cleared = 0      # robots near their goal sent off the lane in front of a mouth
+        self.unstuck = 0      # robots stopped in the lane in front of a mouth in use sent off it
         self._candidates = MouthCandidates()
+        self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
+        self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
         self._parked: dict[str, float] = {}   # robot that stepped aside -> since when within ARRIVED_M [s]
 
@@ -116,6 +133,7 @@ class IntrusionRule:
         self._backout.pop(robot, None)
         self._stepped.pop(robot, None)
         self._parked.pop(robot, None)
+        self._still.pop(robot, None)
 
     def judge_replan(self, robot: str, path: np.ndarray) -> PathChange | None:
         """A controller re-plan (``path`` (K, 2) [m]) of a robot backing out: None (keep it: the controller's
@@ -315,6 +333,7 @@ class IntrusionRule:
         co = self.co
         entries = holder_entries(co)      # (passage, robot, direction) of every holder, in table order
         if not entries:
+            self._still.clear()
             return []                     # no lane in use
         reach = 2 * co.radius + 0.3
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
@@ -331,6 +350,7 @@ class IntrusionRule:
             elif d[0] != 0:
                 lanes.append((p, d[0]))
         if not lanes:
+            self._still.clear()
             return []
         lanes = list(dict.fromkeys(lanes))
         centre = [co.pm.mouth_centre(m) for _p, m in lanes]
@@ -373,6 +393,44 @@ class IntrusionRule:
                     if goal is not None:
                         self._stepped[ids[k]] = goal
                     out.append(ch)
+        return out + self._clear_stuck(t, positions, lanes, reach)
+
+    def _clear_stuck(self, t: float, positions, lanes: list[tuple[int, int]],
+                     reach: float) -> list[PathChange]:
+        """Robots stopped in the lane in front of a mouth in use (``lanes``: (passage, mouth) pairs, within
+        ``reach`` [m] of the mouth's centre) for `LANE_STUCK_S`, farther than ``MOUTH_GOAL_M`` from their
+        goal (nearer ones are the rule above's), not holding and not granted that passage, step aside to a
+        wait point beside the mouth (`_aside`; released as a back-out is, `_mouth_busy`). A robot's clock
+        starts when it is first seen in a lane and restarts when it has moved `LANE_MOVED_M`."""
+        co = self.co
+        ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
+                                                        [m for _p, m in lanes])
+        out: list[PathChange] = []
+        seen: set[str] = set()
+        for li, near in hits:
+            p, m = lanes[li]
+            held = co._holders.get(p, {})
+            for k in near:
+                rid = ids[k]
+                rb = co._robots[rid]
+                if rid in seen or rid in held or rb.hold or rb.granted or rid in self._backout:
+                    continue              # (granted another passage: the turn table's)
+                if len(rb.route) and float(np.hypot(*(P[k] - rb.route[-1]))) <= MOUTH_GOAL_M:
+                    continue              # near its goal: `_clear_mouths`' own rule
+                seen.add(rid)
+                q = np.asarray(P[k], float)
+                got = self._still.get(rid)
+                if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
+                    self._still[rid] = (q.copy(), t)
+                    continue
+                if t - got[1] < LANE_STUCK_S:
+                    continue
+                ch = self._aside(rb, p, m, q, t)
+                if ch is not None:
+                    self.unstuck += 1
+                    out.append(ch)
+        for rid in [r for r in self._still if r not in seen]:
+            del self._still[rid]          # out of every lane, or moved on: its clock starts again there
         return out
 
     def _aside(self, rb: _Robot, p: int, m: int, pos: np.ndarray, t: float) -> PathChange | None:
