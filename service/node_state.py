@@ -131,16 +131,19 @@ class MapControl:
         Returns their poses for `step`.
         """
         ctrl = self.ctrl
-        new = {"~" + i for i in ids}
-        for pid in self.peers - new:
-            ctrl.remove_robot(pid)
+        pids = ["~" + i for i in ids]
+        new = set(pids)
         have = self.peers
-        out = {}
-        for i, row in zip(ids, rows.tolist(), strict=True):
-            pid = "~" + i
-            if pid not in have:
-                ctrl.set_robot(pid, radius=row[4], max_speed=max_speed)
-            out[pid] = [row[0], row[1], 0.0, row[2], row[3]]
+        fresh = [k for k, pid in enumerate(pids) if pid not in have]
+        bulk = getattr(ctrl, "set_obstacle_robots", None)  # the built-in controller: slots kept, no churn
+        if bulk is not None:
+            bulk([pids[k] for k in fresh], rows[fresh, 4], max_speed)
+        else:
+            for pid in have - new:
+                ctrl.remove_robot(pid)
+            for k in fresh:
+                ctrl.set_robot(pids[k], radius=float(rows[k, 4]), max_speed=max_speed)
+        out = {pid: [row[0], row[1], 0.0, row[2], row[3]] for pid, row in zip(pids, rows.tolist(), strict=True)}
         self.peers = new
         return out
 

@@ -167,6 +167,33 @@ class Controller:
         s["group"][k] = int(group)
         s["mode"][k] = code
 
+    def set_obstacle_robots(self, ids: list[str], radius: np.ndarray, max_speed: float) -> None:
+        """Robots that are only obstacles to the others (no path: other workers' robots, a worker's resting
+        ones), each started afresh as `set_robot` starts a new one (holonomic, group 0, the default mode):
+        disc ``radius`` (N,) [m], ``max_speed`` [m/s].
+
+        Their slots stay between calls (a robot without a pose in a step is no obstacle), so a set that
+        changes at every step (sub-period ticks, `service.node_tick`) allocates nothing: the same state as
+        removing each robot and adding it again, in one assignment per column.
+        """
+        radius = np.asarray(radius, dtype=np.float64).reshape(-1)
+        if len(radius) != len(ids):
+            raise ValueError(f"set_obstacle_robots: {len(radius)} radii for {len(ids)} robots")
+        if not len(ids):
+            return
+        bad = ~(np.isfinite(radius) & (radius > 0))
+        if bad.any():
+            raise InvalidRequest(f"radius must be > 0 m, got {float(radius[np.argmax(bad)])!r}")
+        if not (max_speed > 0 and math.isfinite(max_speed)):
+            raise InvalidRequest(f"max_speed must be > 0 m/s, got {max_speed!r}")
+        s = self.slots
+        idx = s.refill(ids)
+        s["key"][idx] = [hash(("robot", r)) for r in ids]
+        s["radius"][idx], s["max_speed"][idx] = radius, float(max_speed)
+        s["diff_drive"][idx] = False
+        s["group"][idx] = 0
+        s["mode"][idx] = -1
+
     def remove_robot(self, robot_id: str) -> None:
         """Forget a robot (no-op if unknown)."""
         self.slots.remove(robot_id)

@@ -94,6 +94,15 @@ class RobotSlots:
             self.cols[name][k] = s.fill
         return k, True
 
+    def refill(self, ids: list[str]) -> np.ndarray:
+        """Slots (N,) of ``ids``, each filled as a new robot's (allocated where unknown): `add` for many at
+        once, in one assignment per column whatever their number."""
+        slot = self._slot
+        idx = np.fromiter((slot[r] if r in slot else self.add(r)[0] for r in ids), np.int64, len(ids))
+        for name, s in self._specs.items():
+            self.cols[name][idx] = s.fill
+        return idx
+
     def remove(self, robot_id: str) -> None:
         """Free the slot of ``robot_id`` (no-op if unknown)."""
         k = self._slot.pop(robot_id, None)

@@ -1,0 +1,261 @@
+"""A worker's CPU per tick in process: one `service.node.ControllerNode`'s own ``_tick`` driven without Zenoh.
+
+`lodestar bench controller --tick` (docs/sharding.md "A tick's fixed part, cut"). The robots stand on the
+scale bench's lattice (`bench.zenoh_loop._layout`: 4 m apart, goals 30 m ahead in y, 0.5 m/s), each sends one
+pose a control period on its own key (phase-locked at K = 1, each at its own seeded phase with K sub-ticks), and
+its pose follows its commands (the node's commands, caught at the publishers, move it: a closed loop, so the
+controller sees robots driving, turning and meeting). ``--peers`` puts another worker's robots on a second
+lattice between them (rows refreshed every 0.1 s, as the peers message comes). Measured with
+``time.thread_time`` around each ``_tick`` (the tick thread's CPU; no other thread runs) and around its phases
+(`PHASES`: the node's methods, timed by wrapping them on the instance).
+
+Per robot count and K it reports the CPU per tick (sub-tick) and per control period, p50 and mean, and the
+phases' shares; over two robot counts the line ``cpu = fixed + per_robot x robots`` per tick (its intercept is
+what a tick pays whatever its share). ``digest`` is the sha256 of every command's bytes in order (a change
+that must be bit-identical keeps it; the poses follow the commands, so one differing bit changes every later
+byte), ``step_digest`` the sha256 of `Controller.step`'s outputs over ``STEP_DIGEST_STEPS`` steps on the
+lattice with noisy poses and crowds (`step_digest`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PHASES", "run_tick", "step_digest"]
+
+PERIOD = 0.05
+#: Node methods timed as the tick's phases (name -> attribute on the node)
+PHASES = {"inbox": "_take_inbox", "poses_in": "_ingest_poses", "peers_near": "_near_peers.rows",
+          "step": "step", "commands_out": "_send_commands", "ages": "_pose_ages", "horizons": "_horizons"}
+STEP_DIGEST_STEPS = 200
+#: ticks before the measured run that admit and plan every robot (50 admitted a tick)
+SETUP_TICKS = 30
+
+
+class _Catch:
+    """A command publisher that keeps the payloads (bytes, in order)."""
+
+    def __init__(self, log: list, rid: str) -> None:
+        self.log, self.rid = log, rid
+
+    def put(self, payload: bytes, **kw: Any) -> None:
+        self.log.append((self.rid, payload))
+
+
+class _Timer:
+    """Thread CPU [s] of the calls of one wrapped callable, summed since the last `take`."""
+
+    def __init__(self, fn: Any) -> None:
+        self.fn, self.total = fn, 0.0
+
+    def __call__(self, *a: Any, **kw: Any) -> Any:
+        c0 = time.thread_time()
+        try:
+            return self.fn(*a, **kw)
+        finally:
+            self.total += time.thread_time() - c0
+
+    def take(self) -> float:
+        t, self.total = self.total, 0.0
+        return t
+
+
+def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]:
+    """A node (not started: no session) with ``n`` lattice robots planned and served at their start, its
+    command publishers caught into ``log`` (those of the set-up ticks are not kept)."""
+    from prometheus_client import CollectorRegistry
+
+    from bench.zenoh_loop import GOAL_AHEAD_M, MAX_SPEED, _layout
+    from clients import protocol as wire
+    from planning.grid import OccupancyGrid
+    from service.node import ControllerNode, NodeOptions
+    from service.node_state import run_plan_job
+
+    pos, width, height = _layout(n)
+    grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
+    settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=None, default_map="bench")
+    node = ControllerNode(settings, None, options=NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=subticks,
+                                                              coordination=False, max_speed=MAX_SPEED,
+                                                              max_robots=20_000, goal_budget=20_000),
+                          grids={"bench": grid}, registry=CollectorRegistry())
+    node._resolve_default_map()
+    t0 = -SETUP_TICKS * PERIOD
+    node._drain_start = node._drain_lo = t0
+    ids = [f"r{k:05d}" for k in range(n)]
+    node._ingest_goals([(wire.goal_key(r), (wire.Goal(float(pos[k, 0]), float(pos[k, 1] + GOAL_AHEAD_M),
+                                                      radius=0.2, max_speed=MAX_SPEED, goal_id="g").encode(),
+                                            t0)) for k, r in enumerate(ids)], t0)
+    for i in range(SETUP_TICKS):  # robots are admitted a few per tick (service.admission), then planned
+        t = t0 + i * PERIOD
+        for k, r in enumerate(ids):
+            node._inbox["pose"][wire.pose_key(r)] = (wire.Pose(t, float(pos[k, 0]), float(pos[k, 1]), 0.0,
+                                                               0.0, 0.0).encode(), t)
+        for r in node._robots.values():
+            r.publisher = _Catch([], r.id)
+        node._tick(t, PERIOD, t)
+        while len(node._plans_out):
+            node._plans_done.put(run_plan_job(node._plans_out.get(timeout=0.0)))
+    return node, pos.astype(np.float64), ids
+
+
+def _wrap(node: Any) -> dict[str, _Timer]:
+    timers = {}
+    for name, attr in PHASES.items():
+        if attr == "step":
+            mc = next(iter(node._maps.values()))
+            timers[name] = mc.step = _Timer(mc.step)
+        elif "." in attr:
+            owner_name, meth = attr.split(".")
+            owner = getattr(node, owner_name)
+            t = timers[name] = _Timer(getattr(owner, meth))
+            setattr(owner, meth, t)
+        else:
+            t = timers[name] = _Timer(getattr(node, attr))
+            setattr(node, attr, t)
+    return timers
+
+
+def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed: int = 1,
+             warmup: int = 10) -> dict[str, Any]:
+    """``periods`` control periods of one worker with ``n`` robots at K = ``subticks`` (see the module).
+
+    Returns the CPU per tick [ms] (p50, mean) and per period, the phases' mean CPU per tick [ms] and the
+    commands' ``digest``. The first ``warmup`` periods are driven but not measured (compiles, caches).
+    """
+    from clients import protocol as wire
+
+    rng = np.random.default_rng(seed)
+    log: list[tuple[str, bytes]] = []
+    node, pos, ids = _node(n, subticks, log)
+    for r in node._robots.values():
+        r.publisher = _Catch(log, r.id)
+    keys = [wire.pose_key(r) for r in ids]
+    xy = pos.copy()
+    vel = np.zeros_like(xy)
+    yaw = np.zeros(n)
+    phase = np.zeros(n) if subticks == 1 else rng.uniform(0.0, PERIOD, n)
+    noise = rng.normal(0.0, 0.005, (periods + warmup + 1, n, 2))
+    sent = np.zeros(n, np.int64)  # poses sent per robot
+    peer_rows = None
+    if peers:
+        from bench.zenoh_loop import _layout
+
+        ppos, _, _ = _layout(peers)
+        peer_rows = np.column_stack([ppos + 2.0, np.zeros((peers, 1)), np.full((peers, 1), 0.3),
+                                     np.full((peers, 1), 0.2)])
+        peer_ids = [f"p{k:05d}" for k in range(peers)]
+    h = PERIOD / subticks
+    timers: dict[str, _Timer] = {}
+    cpu_ticks: list[float] = []
+    phase_sum = {name: 0.0 for name in PHASES}
+    for j in range(1, (periods + warmup) * subticks + 1):
+        now = j * h
+        if j == warmup * subticks + 1:
+            timers = _wrap(node)
+        due = np.flatnonzero(phase + sent * PERIOD <= now - 1e-12)
+        if len(due):
+            p = sent[due] % (periods + warmup + 1)
+            xy[due] += vel[due] * PERIOD + noise[p, due]
+            for k in due.tolist():
+                t = float(phase[k] + sent[k] * PERIOD)
+                node._inbox["pose"][keys[k]] = (wire.Pose(t, float(xy[k, 0]), float(xy[k, 1]), float(yaw[k]),
+                                                          float(vel[k, 0]), float(vel[k, 1])).encode(), t)
+            sent[due] += 1
+        if peer_rows is not None and j % max(1, 2 * subticks) == 1:
+            peer_rows[:, 1] += 0.3 * PERIOD * 2
+            node._peers["w1"] = (peer_ids, peer_rows.copy(), now)
+        for r in node._robots.values():  # robots served since (promoted a few per tick): caught too
+            if r.publisher is None:
+                r.publisher = _Catch(log, r.id)
+        mark = len(log)
+        c0 = time.thread_time()
+        node._tick(now, PERIOD, now)
+        c1 = time.thread_time()
+        if timers:
+            cpu_ticks.append((c1 - c0) * 1e3)
+            for name, t in timers.items():
+                phase_sum[name] += t.take() * 1e3
+        for rid, payload in log[mark:]:  # the robot moves at its command until its next pose
+            c = wire.Command.decode(payload)
+            k = int(rid[1:])
+            vel[k] = (c.vx, c.vy)
+    ticks = len(cpu_ticks)
+    digest = hashlib.sha256(b"".join(p for _, p in log)).hexdigest()
+    node.close()
+    return {"robots": n, "subticks": subticks, "peers": peers, "ticks": ticks, "commands": len(log),
+            "cpu_tick_p50_ms": float(np.median(cpu_ticks)), "cpu_tick_mean_ms": float(np.mean(cpu_ticks)),
+            "cpu_period_ms": float(np.sum(cpu_ticks)) / periods,
+            **{f"{name}_ms": v / ticks for name, v in phase_sum.items()},
+            "digest": digest}
+
+
+def fixed_and_per_robot(rows: list[dict[str, Any]], key: str = "cpu_tick_p50_ms") -> list[dict[str, Any]]:
+    """Per K (and peers), the line ``key = fixed + per_robot x robots`` through the rows' robot counts
+    (least squares: fixed [ms], per robot [us])."""
+    out = []
+    for k, pe in sorted({(r["subticks"], r["peers"]) for r in rows}):
+        sel = [r for r in rows if r["subticks"] == k and r["peers"] == pe]
+        if len({r["robots"] for r in sel}) < 2:
+            continue
+        x = np.array([r["robots"] for r in sel], float)
+        fits = {"subticks": k, "peers": pe}
+        for col in (key, *[f"{name}_ms" for name in PHASES]):
+            b, a = np.polyfit(x, np.array([r[col] for r in sel]), 1)
+            fits[f"{col.removesuffix('_ms')}_fixed_ms"] = float(a)
+            fits[f"{col.removesuffix('_ms')}_per_robot_us"] = float(b) * 1e3
+        out.append(fits)
+    return out
+
+
+def step_digest(n: int = 500, steps: int = STEP_DIGEST_STEPS, seed: int = 3) -> dict[str, Any]:
+    """The sha256 of ``steps`` `Controller.step` outputs (commands, diff-drive commands, states, anchors,
+    force terms, threat and safety flags, replans) for ``n`` lattice robots, elliptic mode, safety layer on:
+    noisy poses, every 7th step the robots crowded into half the spacing, tracks every other step, rows
+    alternately arrays and lists, a tenth of the robots diff-drive; and the step's CPU [ms] p50."""
+    from bench.zenoh_loop import GOAL_AHEAD_M, _layout
+    from planning.controller import Controller, ControllerParams, Tracks
+    from planning.grid import OccupancyGrid
+
+    rng = np.random.default_rng(seed)
+    pos, width, height = _layout(n)
+    occ = np.zeros((height, width), bool)
+    occ[height // 2, 2: width // 3] = True  # one wall: the static field matters
+    grid = OccupancyGrid(occ, resolution=1.0)
+    c = Controller(ControllerParams(mode="elliptic"), grid)
+    ids = [f"r{k}" for k in range(n)]
+    for k, r in enumerate(ids):
+        c.set_robot(r, radius=0.2, max_speed=0.5, kinematics="diff-drive" if k % 10 == 0 else "holonomic")
+        c.set_path(r, np.array([pos[k], pos[k] + [0.0, GOAL_AHEAD_M / 2], pos[k] + [3.0, GOAL_AHEAD_M]]))
+    h = hashlib.sha256()
+    xy = pos.astype(float).copy()
+    vel = np.zeros_like(xy)
+    cpu = []
+    for s in range(steps):
+        p = xy + rng.normal(0.0, 0.02, xy.shape)
+        if s % 7 == 3:
+            p = pos[0] + (p - pos[0]) * 0.5
+        yaw = np.arctan2(vel[:, 1], vel[:, 0] + 1e-9)
+        rows = np.column_stack([p, yaw, vel])
+        poses = {r: (rows[k] if s % 2 else rows[k].tolist()) for k, r in enumerate(ids)}
+        if s % 2:
+            m = 20
+            tr = Tracks(rng.uniform(0, width, (m, 2)), rng.uniform(-1, 1, (m, 2)), np.full(m, 0.3),
+                        [f"t{i}" for i in range(m)])
+        else:
+            tr = Tracks.empty()
+        age = {r: 0.01 * (k % 5) for k, r in enumerate(ids)} if s % 3 else None
+        c0 = time.thread_time()
+        out = c.step(0.05 * s, poses, tr, 0.05, age)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        for a in (out.cmd_xy, out.cmd_vw, out.anchor_index, out.anchor, out.f_att, out.f_rep, out.f_escape,
+                  out.f_static, out.threat, out.safety_changed):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(repr((out.ids, out.state, out.replan)).encode())
+        vel = np.asarray(out.cmd_xy, float)
+        xy = xy + vel * 0.05
+    return {"robots": n, "steps": steps, "step_digest": h.hexdigest(), "step_cpu_p50_ms": float(np.median(cpu))}
