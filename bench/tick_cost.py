@@ -103,6 +103,23 @@ def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]
     return node, pos.astype(np.float64), ids
 
 
+def _wrap_stages() -> tuple[dict[str, _Timer], Any]:
+    """The controller step's stages (`planning.control.pipeline.STAGES`) and the pure step itself timed (the
+    step's part outside them: the `Tick`'s set-up and the `StepResult`); returns the timers and an undo."""
+    from planning.control import controller as controller_mod
+    from planning.control import pipeline
+
+    old_stages, old_step = pipeline.STAGES, controller_mod.step
+    timers = {f"stage_{name}": _Timer(fn) for name, fn in old_stages}
+    pipeline.STAGES = tuple((name, timers[f"stage_{name}"]) for name, _ in old_stages)
+    timers["pure_step"] = controller_mod.step = _Timer(old_step)
+
+    def undo() -> None:
+        pipeline.STAGES, controller_mod.step = old_stages, old_step
+
+    return timers, undo
+
+
 def _wrap(node: Any) -> dict[str, _Timer]:
     timers = {}
     for name, attr in PHASES.items():
@@ -121,11 +138,13 @@ def _wrap(node: Any) -> dict[str, _Timer]:
 
 
 def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed: int = 1,
-             warmup: int = 10) -> dict[str, Any]:
+             warmup: int = 10, stages: bool = True) -> dict[str, Any]:
     """``periods`` control periods of one worker with ``n`` robots at K = ``subticks`` (see the module).
 
     Returns the CPU per tick [ms] (p50, mean) and per period, the phases' mean CPU per tick [ms] and the
-    commands' ``digest``. The first ``warmup`` periods are driven but not measured (compiles, caches).
+    commands' ``digest``. The first ``warmup`` periods are driven but not measured (compiles, caches). With
+    ``stages`` the controller step is split too: its pipeline stages (``stage_*``), the pure step's own part
+    (``pure_step``: the `Tick` and the `StepResult`) and ``gather_scatter`` (`Controller.step` around it).
     """
     from clients import protocol as wire
 
@@ -152,11 +171,15 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
     h = PERIOD / subticks
     timers: dict[str, _Timer] = {}
     cpu_ticks: list[float] = []
-    phase_sum = {name: 0.0 for name in PHASES}
+    phase_sum: dict[str, float] = {}
+    undo = None
     for j in range(1, (periods + warmup) * subticks + 1):
         now = j * h
         if j == warmup * subticks + 1:
             timers = _wrap(node)
+            if stages:
+                more, undo = _wrap_stages()
+                timers.update(more)
         due = np.flatnonzero(phase + sent * PERIOD <= now - 1e-12)
         if len(due):
             p = sent[due] % (periods + warmup + 1)
@@ -179,12 +202,17 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
         if timers:
             cpu_ticks.append((c1 - c0) * 1e3)
             for name, t in timers.items():
-                phase_sum[name] += t.take() * 1e3
+                phase_sum[name] = phase_sum.get(name, 0.0) + t.take() * 1e3
         for rid, payload in log[mark:]:  # the robot moves at its command until its next pose
             c = wire.Command.decode(payload)
             k = int(rid[1:])
             vel[k] = (c.vx, c.vy)
+    if undo is not None:
+        undo()
     ticks = len(cpu_ticks)
+    if stages:  # Controller.step around the pure step: gather, batch, scatter, the StepOutput
+        phase_sum["gather_scatter"] = phase_sum["step"] - phase_sum["pure_step"]
+        phase_sum["pure_step"] -= sum(v for k, v in phase_sum.items() if k.startswith("stage_"))
     digest = hashlib.sha256(b"".join(p for _, p in log)).hexdigest()
     node.close()
     return {"robots": n, "subticks": subticks, "peers": peers, "ticks": ticks, "commands": len(log),

@@ -18,22 +18,77 @@ DENSE_PAIRS = 4096
 
 def pairs(pos: np.ndarray, centre: np.ndarray, reach: np.ndarray, owner: np.ndarray,
           cull: bool | None) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-obstacle pairs (i, j) with robot i within reach[j] [m] of centre[j]; self-pairs removed."""
+    """Robot-obstacle pairs (i, j) with robot i within reach[j] [m] of centre[j]; self-pairs removed.
+
+    ``pos`` (N, 2) robots, ``centre`` (M, 2) obstacles [m, world frame], ``reach`` (M,) [m], ``owner`` (M,)
+    the robot each obstacle is (-1: none). Dense (every pair, ordered by i then j) up to `DENSE_PAIRS` pairs
+    or with ``cull`` False, else the uniform grid (ordered by j, then by cell); one compiled call either way
+    (`_dense_pairs`, `_grid_pairs_kernel`: the few numpy calls of the set-up cost more than the search on
+    small batches, docs/sharding.md "A tick's fixed part, cut").
+    """
     n, m = len(pos), len(centre)
     if n == 0 or m == 0:
         e = np.zeros(0, np.int64)
         return e, e
+    pos, centre = np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(centre, np.float64)
+    reach, owner = np.ascontiguousarray(reach, np.float64), np.ascontiguousarray(owner, np.int64)
     if cull is False or (cull is None and n * m <= DENSE_PAIRS):
-        ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
-        d = pos[ii] - centre[jj]
-        keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
-        return ii[keep], jj[keep]
-    return _grid_pairs(np.ascontiguousarray(pos), np.ascontiguousarray(centre), np.ascontiguousarray(reach),
-                       np.ascontiguousarray(owner))
+        return _dense_pairs(pos, centre, reach, owner)
+    return _grid_pairs_kernel(pos, centre, reach, owner)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dense_pairs(pos, centre, reach, owner):  # pragma: no cover - compiled
+    # every pair, in the order (i, j) of the dense numpy test it replaces: d.d <= reach^2, owner != i
+    n, m = pos.shape[0], centre.shape[0]
+    ii = np.empty(n * m, np.int64)
+    jj = np.empty(n * m, np.int64)
+    k = 0
+    for i in range(n):
+        for j in range(m):
+            dx = pos[i, 0] - centre[j, 0]
+            dy = pos[i, 1] - centre[j, 1]
+            r = reach[j]
+            if dx * dx + dy * dy <= r * r and owner[j] != i:
+                ii[k] = i
+                jj[k] = j
+                k += 1
+    return ii[:k], jj[:k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_pairs_kernel(pos, centre, reach, owner):  # pragma: no cover - compiled
+    # `_grid_pairs` in one compiled call: the same cell size, grid and scan, so the same pairs in the same order
+    n = pos.shape[0]
+    lo0, lo1, hi0, hi1 = pos[0, 0], pos[0, 1], pos[0, 0], pos[0, 1]
+    for i in range(1, n):
+        lo0, lo1 = min(lo0, pos[i, 0]), min(lo1, pos[i, 1])
+        hi0, hi1 = max(hi0, pos[i, 0]), max(hi1, pos[i, 1])
+    uniform = True
+    for j in range(1, reach.shape[0]):
+        if reach[j] != reach[0]:
+            uniform = False
+            break
+    h = reach[0] if uniform else np.median(reach)
+    h = max(h, 0.25)
+    s0, s1 = max(hi0 - lo0, 1e-9), max(hi1 - lo1, 1e-9)
+    h = max(h, np.sqrt(s0 * s1 / (4.0 * n)))
+    nx = int(s0 // h) + 1
+    ny = int(s1 // h) + 1
+    start, members = _bin(pos, lo0, lo1, h, nx, ny)
+    cap = 16 * (centre.shape[0] + n)
+    while True:
+        ii = np.empty(cap, np.int64)
+        jj = np.empty(cap, np.int64)
+        k = _scan(pos, centre, reach, owner, lo0, lo1, h, nx, ny, start, members, ii, jj)
+        if k <= cap:
+            return ii[:k], jj[:k]
+        cap = k
 
 
 def _grid_pairs(pos, centre, reach, owner):
-    """Pairs via a uniform grid over the robots (cell = median reach), scanned by each obstacle's circle."""
+    """Pairs via a uniform grid over the robots (cell = median reach), scanned by each obstacle's circle (the
+    numpy set-up that `_grid_pairs_kernel` compiles; kept as its reference in the tests)."""
     lo = pos.min(axis=0)
     hi = pos.max(axis=0)
     # one reach for all (robots of one radius): its median without np.median's ~60 us
@@ -53,6 +108,15 @@ def _grid_pairs(pos, centre, reach, owner):
         if k <= cap:
             return ii[:k], jj[:k]
         cap = k  # the first pass counted them all: the second fits exactly
+
+
+def _dense_reference(pos, centre, reach, owner):
+    """The dense numpy test `_dense_pairs` compiles (kept as its reference in the tests)."""
+    n, m = len(pos), len(centre)
+    ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
+    d = pos[ii] - centre[jj]
+    keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
+    return ii[keep], jj[keep]
 
 
 @numba.njit(cache=True, nogil=True)
