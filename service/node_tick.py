@@ -248,25 +248,28 @@ class TickMixin:
         to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
+        tol = STEP_TOLERANCE * dt  # `_due`'s tolerance, inline in the scan below (one per robot and sub-tick)
         for mid, mc in self._maps.items():
             poses = {}
             rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
             for rid in mc.robots:
                 r = robots[rid]
-                if r.pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
+                pose = r.pose
+                if pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
                     continue
-                if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
+                rx = r.pose_rx
+                if rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = stale
                     if sub:  # at the control rate (no new pose to answer)
-                        if now < r.step_tat - STEP_TOLERANCE * dt:
+                        if now < r.step_tat - tol:
                             continue
                         r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
                     continue
-                if sub and not self._due(r, now, dt):
+                if sub and not (rx > r.stepped_rx and now >= r.step_tat - tol):  # not `_due`
                     rest.append(r)
                     continue
-                poses[rid] = r.pose
+                poses[rid] = pose
             if not poses:
                 continue
             if sub:

@@ -98,7 +98,10 @@ class RobotSlots:
         """Slots (N,) of ``ids``, each filled as a new robot's (allocated where unknown): `add` for many at
         once, in one assignment per column whatever their number."""
         slot = self._slot
-        idx = np.fromiter((slot[r] if r in slot else self.add(r)[0] for r in ids), np.int64, len(ids))
+        try:  # all known (the same robots come and go): the C loop
+            idx = np.fromiter(map(slot.__getitem__, ids), np.int64, len(ids))
+        except KeyError:
+            idx = np.fromiter((slot[r] if r in slot else self.add(r)[0] for r in ids), np.int64, len(ids))
         for name, s in self._specs.items():
             self.cols[name][idx] = s.fill
         return idx
@@ -130,7 +133,7 @@ class RobotSlots:
         if ids == self._last_ids and self.version == self._last_version:
             return self._last_idx
         try:
-            idx = np.fromiter((self._slot[k] for k in ids), np.int64, len(ids))
+            idx = np.fromiter(map(self._slot.__getitem__, ids), np.int64, len(ids))
         except KeyError:
             bad = next(k for k in ids if k not in self._slot)
             raise InvalidRequest(f"pose for unknown robot {bad!r}") from None
