@@ -292,8 +292,12 @@ class TickMixin:
                                           delay if o.predict_poses else None)]
             w_ids, w_rows = others[0].get(mid, ((), None))
             reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
-            # peers that may be near, aged as own robots are (service.node_peers.NearPeers)
-            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, poses, reach,
+            # peers that may be near, aged as own robots are (service.node_peers.NearPeers); at sub-ticks near
+            # any robot of the map with a fresh pose, stepped or resting, a set that changes only when one
+            # goes stale or fresh (the stepped ones change every sub-tick: each would look over every row
+            # again); `_near` below keeps those near the stepped ones, in the same order
+            fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses, reach,
                                                         mc.vmax, o.predict_poses)
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
                 r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
@@ -321,8 +325,7 @@ class TickMixin:
                                    *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
-                to_traffic.append((mid, mc, poses if not rest else {**{r.id: r.pose for r in rest}, **poses},
-                                   res))
+                to_traffic.append((mid, mc, fresh_poses, res))
             for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
