@@ -22,6 +22,14 @@ tracks at random positions with velocities up to 1 m/s. Seeded: every run
 measures the same worlds.
 
     lodestar bench controller [--n 10,100,1000,5000] [--m 0,100,500] [--reps R] [--json [PATH]]
+
+``--tick`` times instead one worker's whole tick in process (`bench.tick_cost`: the node's own ``_tick``, no
+Zenoh, the scale bench's lattice, another worker's robots as peers): thread CPU per tick and per sub-tick
+(``--subticks``), split by phase and by the step's stages, the line fixed + per robot over ``--robots``, and
+the sha256 of the commands' bytes and of 200 `Controller.step` outputs (a change meant to be bit-identical
+keeps both; run with ``PYTHONHASHSEED=0``: robots' keys are Python hashes):
+
+    lodestar bench controller --tick [--robots 50,500] [--subticks 1,4] [--peers same|N] [--periods 60] [--json]
 """
 
 from __future__ import annotations
@@ -80,8 +88,53 @@ def time_step(grid, mode: str, cull: bool | None, start, goal, poses, tracks, re
     return wall, cpu
 
 
+def tick_main(args: argparse.Namespace) -> int:
+    """``--tick``: one worker's tick in process (`bench.tick_cost`)."""
+    import os
+
+    from bench.tick_cost import PHASES, fixed_and_per_robot, run_tick, step_digest
+
+    robots = [int(x) for x in args.robots.split(",") if x]
+    ks = [int(x) for x in args.subticks.split(",") if x]
+    rows = []
+    with progress("tick cells", len(robots) * len(ks), args.json) as advance:
+        for k in ks:
+            for n in robots:
+                advance(0, description=f"{n} robots, K = {k}")
+                peers = n if args.peers == "same" else int(args.peers)
+                rows.append(run_tick(n, k, periods=args.periods, peers=peers, seed=args.seed))
+                advance()
+    digests = [step_digest(n) for n in (90, 500)]
+    phases = [f"{name}_ms" for name in PHASES]
+    stages = sorted({c for r in rows for c in r if c.startswith("stage_")}, key=list(rows[0]).index)
+    cols = ["robots", "peers", "subticks", "ticks", "cpu_tick_p50_ms", "cpu_period_ms",
+            *phases, "gather_scatter_ms", "pure_step_ms", *stages, "digest"]
+    table = format_table([{**r, "digest": r["digest"][:16]} for r in rows], cols,
+                         title="One worker's _tick in process (thread CPU per tick [ms]; phases and the step's "
+                         "stages: mean per tick)")
+    fits = fixed_and_per_robot(rows)
+    fit_cols = ["subticks", "cpu_tick_p50_fixed_ms", "cpu_tick_p50_per_robot_us",
+                *[f"{name}_fixed_ms" for name in (*PHASES, "gather_scatter")]]
+    if fits:
+        table += "\n\n" + format_table(fits, fit_cols, title="CPU per tick = fixed + per robot x robots "
+                                         "(least squares over the robot counts)")
+    table += "\n\n" + "\n".join(f"Controller.step x {d['steps']} at {d['robots']} robots: sha256 "
+                                 f"{d['step_digest']} (step CPU p50 {d['step_cpu_p50_ms']:.2f} ms)" for d in digests)
+    if os.environ.get("PYTHONHASHSEED") != "0":
+        table += "\n(PYTHONHASHSEED is not 0: the commands' digests differ from run to run)"
+    emit({"benchmark": "controller-tick", "rows": rows, "fits": fits, "step_digests": digests}, table, args.json)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lodestar bench controller", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tick", action="store_true",
+                    help="time one worker's whole tick in process instead (bench.tick_cost)")
+    ap.add_argument("--robots", default="50,500", help="--tick: the worker's robot counts, comma-separated")
+    ap.add_argument("--subticks", default="1,4", help="--tick: sub-ticks per control period, comma-separated")
+    ap.add_argument("--peers", default="same",
+                    help="--tick: another worker's robots among them ('same': as many as the worker's)")
+    ap.add_argument("--periods", type=int, default=60, help="--tick: measured control periods per cell")
     ap.add_argument("--n", default="10,100,1000,5000", help="robot counts, comma-separated")
     ap.add_argument("--m", default="0,100,500", help="track counts, comma-separated")
     ap.add_argument("--reps", type=int, default=0, help="timed steps per cell (default: adaptive, 5-200)")
@@ -89,6 +142,17 @@ def main(argv: list[str] | None = None) -> int:
     add_json_argument(ap)
     add_png_argument(ap, "the step time against the number of robots, one curve per track count")
     args = ap.parse_args(argv)
+    if args.tick:
+        try:
+            robots = [int(x) for x in args.robots.split(",") if x]
+            ks = [int(x) for x in args.subticks.split(",") if x]
+            peers = None if args.peers == "same" else int(args.peers)
+        except ValueError:
+            ap.error("--robots, --subticks and --peers take integers (--peers also 'same')")
+        if not robots or min(robots) < 1 or not ks or min(ks) < 1 or max(ks) > 8 or (peers or 0) < 0 \
+                or args.periods < 1:
+            ap.error("--robots must be >= 1, --subticks in 1..8, --peers >= 0, --periods >= 1")
+        return tick_main(args)
     ns = [int(x) for x in args.n.split(",") if x]
     ms = [int(x) for x in args.m.split(",") if x]
     rng = np.random.default_rng(args.seed)

@@ -223,16 +223,19 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
 
 
 def fixed_and_per_robot(rows: list[dict[str, Any]], key: str = "cpu_tick_p50_ms") -> list[dict[str, Any]]:
-    """Per K (and peers), the line ``key = fixed + per_robot x robots`` through the rows' robot counts
-    (least squares: fixed [ms], per robot [us])."""
+    """Per K, the line ``key = fixed + per_robot x robots`` through the rows' robot counts (least squares:
+    fixed [ms], per robot [us]; a robot counts with its share of the peers, so with ``peers`` equal to the
+    robots "per robot" is one own robot and one other worker's), and the same for each phase."""
     out = []
-    for k, pe in sorted({(r["subticks"], r["peers"]) for r in rows}):
-        sel = [r for r in rows if r["subticks"] == k and r["peers"] == pe]
+    for k in sorted({r["subticks"] for r in rows}):
+        sel = [r for r in rows if r["subticks"] == k]
         if len({r["robots"] for r in sel}) < 2:
             continue
         x = np.array([r["robots"] for r in sel], float)
-        fits = {"subticks": k, "peers": pe}
-        for col in (key, *[f"{name}_ms" for name in PHASES]):
+        fits: dict[str, Any] = {"subticks": k}
+        for col in (key, *[f"{name}_ms" for name in PHASES], "gather_scatter_ms"):
+            if not all(col in r for r in sel):
+                continue
             b, a = np.polyfit(x, np.array([r[col] for r in sel]), 1)
             fits[f"{col.removesuffix('_ms')}_fixed_ms"] = float(a)
             fits[f"{col.removesuffix('_ms')}_per_robot_us"] = float(b) * 1e3
