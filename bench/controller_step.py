@@ -29,7 +29,8 @@ Zenoh, the scale bench's lattice, another worker's robots as peers): thread CPU 
 the sha256 of the commands' bytes and of 200 `Controller.step` outputs (a change meant to be bit-identical
 keeps both; run with ``PYTHONHASHSEED=0``: robots' keys are Python hashes):
 
-    lodestar bench controller --tick [--robots 50,500] [--subticks 1,4] [--peers same|N] [--periods 60] [--json]
+    lodestar bench controller --tick [--robots 50,500] [--subticks 1,4] [--peers same|N] [--periods 60]
+                                     [--digest-robots 90,500] [--json]
 """
 
 from __future__ import annotations
@@ -104,13 +105,14 @@ def tick_main(args: argparse.Namespace) -> int:
                 peers = n if args.peers == "same" else int(args.peers)
                 rows.append(run_tick(n, k, periods=args.periods, peers=peers, seed=args.seed))
                 advance()
-    digests = [step_digest(n) for n in (90, 500)]
+    digests = [step_digest(int(n)) for n in args.digest_robots.split(",") if n and int(n) > 0]
     phases = [f"{name}_ms" for name in PHASES]
     stages = sorted({c for r in rows for c in r if c.startswith("stage_")}, key=list(rows[0]).index)
     cols = ["robots", "peers", "subticks", "ticks", "cpu_tick_p50_ms", "cpu_period_ms",
             *phases, "gather_scatter_ms", "pure_step_ms", *stages, "digest"]
     table = format_table([{**r, "digest": r["digest"][:16]} for r in rows], cols,
-                         title="One worker's _tick in process (thread CPU per tick [ms]; phases and the step's "
+                         title="One worker's _tick in process (thread CPU per tick [ms]; phases and the "
+                         "step's "
                          "stages: mean per tick)")
     fits = fixed_and_per_robot(rows)
     fit_cols = ["subticks", "cpu_tick_p50_fixed_ms", "cpu_tick_p50_per_robot_us",
@@ -119,10 +121,12 @@ def tick_main(args: argparse.Namespace) -> int:
         table += "\n\n" + format_table(fits, fit_cols, title="CPU per tick = fixed + per robot x robots "
                                          "(least squares over the robot counts)")
     table += "\n\n" + "\n".join(f"Controller.step x {d['steps']} at {d['robots']} robots: sha256 "
-                                 f"{d['step_digest']} (step CPU p50 {d['step_cpu_p50_ms']:.2f} ms)" for d in digests)
+                                 f"{d['step_digest']} (step CPU p50 {d['step_cpu_p50_ms']:.2f} ms)"
+                                 for d in digests)
     if os.environ.get("PYTHONHASHSEED") != "0":
         table += "\n(PYTHONHASHSEED is not 0: the commands' digests differ from run to run)"
-    emit({"benchmark": "controller-tick", "rows": rows, "fits": fits, "step_digests": digests}, table, args.json)
+    emit({"benchmark": "controller-tick", "rows": rows, "fits": fits, "step_digests": digests}, table,
+         args.json)
     return 0
 
 
@@ -135,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peers", default="same",
                     help="--tick: another worker's robots among them ('same': as many as the worker's)")
     ap.add_argument("--periods", type=int, default=60, help="--tick: measured control periods per cell")
+    ap.add_argument("--digest-robots", default="90,500",
+                    help="--tick: robot counts of the Controller.step digests (200 steps each; 0: none)")
     ap.add_argument("--n", default="10,100,1000,5000", help="robot counts, comma-separated")
     ap.add_argument("--m", default="0,100,500", help="track counts, comma-separated")
     ap.add_argument("--reps", type=int, default=0, help="timed steps per cell (default: adaptive, 5-200)")

@@ -2,7 +2,8 @@
 
 `lodestar bench controller --tick` (docs/sharding.md "A tick's fixed part, cut"). The robots stand on the
 scale bench's lattice (`bench.zenoh_loop._layout`: 4 m apart, goals 30 m ahead in y, 0.5 m/s), each sends one
-pose a control period on its own key (phase-locked at K = 1, each at its own seeded phase with K sub-ticks), and
+pose a control period on its own key (phase-locked at K = 1, each at its own seeded phase with K sub-ticks),
+and
 its pose follows its commands (the node's commands, caught at the publishers, move it: a closed loop, so the
 controller sees robots driving, turning and meeting). ``--peers`` puts another worker's robots on a second
 lattice between them (rows refreshed every 0.1 s, as the peers message comes). Measured with
@@ -79,10 +80,10 @@ def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]
     pos, width, height = _layout(n)
     grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=None, default_map="bench")
-    node = ControllerNode(settings, None, options=NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=subticks,
-                                                              coordination=False, max_speed=MAX_SPEED,
-                                                              max_robots=20_000, goal_budget=20_000),
-                          grids={"bench": grid}, registry=CollectorRegistry())
+    options = NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=subticks, coordination=False,
+                          max_speed=MAX_SPEED, max_robots=20_000, goal_budget=20_000)
+    node = ControllerNode(settings, None, options=options, grids={"bench": grid},
+                          registry=CollectorRegistry())
     node._resolve_default_map()
     t0 = -SETUP_TICKS * PERIOD
     node._drain_start = node._drain_lo = t0
@@ -289,4 +290,5 @@ def step_digest(n: int = 500, steps: int = STEP_DIGEST_STEPS, seed: int = 3) -> 
         h.update(repr((out.ids, out.state, out.replan)).encode())
         vel = np.asarray(out.cmd_xy, float)
         xy = xy + vel * 0.05
-    return {"robots": n, "steps": steps, "step_digest": h.hexdigest(), "step_cpu_p50_ms": float(np.median(cpu))}
+    return {"robots": n, "steps": steps, "step_digest": h.hexdigest(),
+            "step_cpu_p50_ms": float(np.median(cpu))}

@@ -143,7 +143,8 @@ class MapControl:
                 ctrl.remove_robot(pid)
             for k in fresh:
                 ctrl.set_robot(pids[k], radius=float(rows[k, 4]), max_speed=max_speed)
-        out = {pid: [row[0], row[1], 0.0, row[2], row[3]] for pid, row in zip(pids, rows.tolist(), strict=True)}
+        out = {pid: [row[0], row[1], 0.0, row[2], row[3]]
+               for pid, row in zip(pids, rows.tolist(), strict=True)}
         self.peers = new
         return out
 

@@ -297,8 +297,8 @@ class TickMixin:
             # goes stale or fresh (the stepped ones change every sub-tick: each would look over every row
             # again); `_near` below keeps those near the stepped ones, in the same order
             fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
-            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses, reach,
-                                                        mc.vmax, o.predict_poses)
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses,
+                                                        reach, mc.vmax, o.predict_poses)
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
                 r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
                 if r_ids:

@@ -58,7 +58,7 @@ def _dense_pairs(pos, centre, reach, owner):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def _grid_pairs_kernel(pos, centre, reach, owner):  # pragma: no cover - compiled
-    # `_grid_pairs` in one compiled call: the same cell size, grid and scan, so the same pairs in the same order
+    # `_grid_pairs` in one compiled call: the same cell size, grid and scan, so the same pairs, same order
     n = pos.shape[0]
     lo0, lo1, hi0, hi1 = pos[0, 0], pos[0, 1], pos[0, 0], pos[0, 1]
     for i in range(1, n):

@@ -1,0 +1,57 @@
+"""The pair finder's compiled set-up (`planning.control.spatial_hash`): the same pairs, in the same order, as
+the numpy code it replaced (`_dense_reference`, `_grid_pairs`), on random scenes with pairs exactly at their
+reach, robots that are obstacles themselves, one reach or many."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planning.control.spatial_hash import (
+    _dense_pairs,
+    _dense_reference,
+    _grid_pairs,
+    _grid_pairs_kernel,
+    pairs,
+)
+
+
+def _scene(rng: np.random.Generator, n: int, m: int, uniform: bool):
+    pos = np.round(rng.uniform(0, 20, (n, 2)), 1)  # a 0.1 m lattice: many pairs exactly at the reach
+    centre = np.round(rng.uniform(0, 20, (m, 2)), 1)
+    centre[: min(n, m) // 2] = pos[: min(n, m) // 2]  # some obstacles are the robots themselves
+    reach = np.full(m, 1.5) if uniform else np.round(rng.uniform(0.1, 3.0, m), 1)
+    owner = np.full(m, -1, np.int64)
+    owner[: min(n, m) // 2] = np.arange(min(n, m) // 2)
+    return pos, centre, reach, owner
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+@pytest.mark.parametrize("n, m", [(1, 1), (3, 40), (60, 60), (400, 250), (7, 2000)])
+def test_the_compiled_pairs_are_the_numpy_ones_in_order(n, m, uniform):
+    rng = np.random.default_rng(n * 1000 + m + uniform)
+    for _ in range(5):
+        scene = _scene(rng, n, m, uniform)
+        for got, want in ((_dense_pairs(*scene), _dense_reference(*scene)),
+                          (_grid_pairs_kernel(*scene), _grid_pairs(*scene))):
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+            assert got[0].dtype == want[0].dtype == np.int64
+
+
+def test_culled_and_dense_find_the_same_pairs_and_bad_layouts_are_taken():
+    rng = np.random.default_rng(5)
+    pos, centre, reach, owner = _scene(rng, 300, 200, False)
+    dense = pairs(pos, centre, reach, owner, False)
+    grid = pairs(pos, centre, reach, owner, True)
+    assert len(dense[0]) > 100
+    assert set(zip(*map(np.ndarray.tolist, dense), strict=True)) == set(zip(*map(np.ndarray.tolist, grid),
+                                                                             strict=True))
+    strided = np.zeros((300, 4))
+    strided[:, ::2] = pos  # a column view (not contiguous) gives the same pairs; float32 is taken as float64
+    np.testing.assert_array_equal(pairs(strided[:, ::2], centre, reach, owner, True)[0], grid[0])
+    p32 = pos.astype(np.float32)
+    np.testing.assert_array_equal(pairs(p32, centre, reach, owner, True)[0],
+                                  pairs(p32.astype(np.float64), centre, reach, owner, True)[0])
+    e = pairs(np.zeros((0, 2)), centre, reach, owner, None)
+    assert e[0].shape == e[1].shape == (0,)
