@@ -20,6 +20,7 @@ lattice with noisy poses and crowds (`step_digest`).
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import time
 from types import SimpleNamespace
@@ -85,6 +86,8 @@ def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]
     node = ControllerNode(settings, None, options=options, grids={"bench": grid},
                           registry=CollectorRegistry())
     node._resolve_default_map()
+    node.wait_log = collections.deque(maxlen=node.stats.tick_log.maxlen)  # as the tick loop keeps them
+    node.send_log = collections.deque(maxlen=node.stats.tick_log.maxlen)
     t0 = -SETUP_TICKS * PERIOD
     node._drain_start = node._drain_lo = t0
     ids = [f"r{k:05d}" for k in range(n)]

@@ -143,8 +143,10 @@ class MapControl:
                 ctrl.remove_robot(pid)
             for k in fresh:
                 ctrl.set_robot(pids[k], radius=float(rows[k, 4]), max_speed=max_speed)
-        out = {pid: [row[0], row[1], 0.0, row[2], row[3]]
-               for pid, row in zip(pids, rows.tolist(), strict=True)}
+        # poses [x, y, yaw 0, vx, vy]: one array, one tolist (the same Python floats as row by row)
+        poses = np.zeros((len(pids), 5))
+        poses[:, 0:2], poses[:, 3:5] = rows[:, 0:2], rows[:, 2:4]
+        out = dict(zip(pids, poses.tolist(), strict=True))
         self.peers = new
         return out
 

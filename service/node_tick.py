@@ -88,7 +88,10 @@ def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[s
     receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers' robots are
     (`service.node_peers.aged`). Only the near ones are aged: the search runs on the received positions with
     ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age."""
-    rows = rows_array([(p[0], p[1], p[3], p[4], r.radius) for r in rest for p in (r.pose,)], 5)
+    pose = rows_array([r.pose for r in rest], 5)  # [x, y, yaw, vx, vy]: one pack, then the columns
+    rows = np.empty((len(rest), 5))
+    rows[:, 0:2], rows[:, 2:4] = pose[:, 0:2], pose[:, 3:5]
+    rows[:, 4] = np.fromiter((r.radius for r in rest), np.float64, len(rest))
     age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
     ids = [r.id for r in rest]
     near, _ = _near(poses, list(range(len(ids))), rows, reach + vmax * max(float(age.max()), 0.0))
@@ -304,6 +307,7 @@ class TickMixin:
                 if r_ids:
                     w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
                                                                       np.concatenate([w_rows, r_rows]))
+            own_ids = list(poses)  # the controller's rows for them come first, the obstacles' after
             if peer_ids or mc.peers or w_ids:
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
@@ -320,13 +324,17 @@ class TickMixin:
                 length = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
                 self._put(wire.path_key(rid),
                               wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
-            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
-                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2),
-                                   *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
+            # commands for this worker's robots only: the obstacles' rows (other workers', resting) are cut
+            # before the horizons and the lists, when they come after them (they do from the built-in
+            # controller; a plugin's result in another order goes the whole way)
+            m = len(own_ids) if res.ids[:len(own_ids)] == own_ids else len(res.ids)
+            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2)[:m],
+                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)[:m],
+                                   *self._horizons(mc, res.ids[:m], ages, dt)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
                 to_traffic.append((mid, mc, fresh_poses, res))
-            for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
+            for rid, c, st in zip(res.ids[:m], cmds, res.state[:m], strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
                 if st not in known:  # a state the wire does not know yet
