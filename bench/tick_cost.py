@@ -151,6 +151,7 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
     (``pure_step``: the `Tick` and the `StepResult`) and ``gather_scatter`` (`Controller.step` around it).
     """
     from clients import protocol as wire
+    from service.node_state import run_plan_job
 
     rng = np.random.default_rng(seed)
     log: list[tuple[str, bytes]] = []
@@ -199,10 +200,18 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
         for r in node._robots.values():  # robots served since (promoted a few per tick): caught too
             if r.publisher is None:
                 r.publisher = _Catch(log, r.id)
+        if j % (5 * subticks) == 0:  # now and then two robots get a new goal: a plan pending, then driving
+            regoal = rng.choice(n, size=min(2, n), replace=False)
+            node._ingest_goals([(wire.goal_key(ids[k]), (wire.Goal(float(xy[k, 0] + 1.0), float(xy[k, 1] + 5.0),
+                                                                   radius=0.2, max_speed=0.5,
+                                                                   goal_id=f"g{j}").encode(), now))
+                                for k in regoal.tolist()], now)
         mark = len(log)
         c0 = time.thread_time()
         node._tick(now, PERIOD, now)
         c1 = time.thread_time()
+        while len(node._plans_out):  # planned at once (the node's planner threads, outside the tick)
+            node._plans_done.put(run_plan_job(node._plans_out.get(timeout=0.0)))
         if timers:
             cpu_ticks.append((c1 - c0) * 1e3)
             for name, t in timers.items():

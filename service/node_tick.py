@@ -251,6 +251,10 @@ class TickMixin:
         to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
+        # robots with a plan pending or a failed goal, in order: the controller does not step them (obstacles
+        # for the others, zero commands below); one pass here instead of two over every robot. Only the
+        # step's results change states before the end, and a robot they change is commanded by them.
+        held = {rid: r for rid, r in robots.items() if r.state == planning or r.state == failed}
         tol = STEP_TOLERANCE * dt  # `_due`'s tolerance, inline in the scan below (one per robot and sub-tick)
         for mid, mc in self._maps.items():
             poses = {}
@@ -291,7 +295,7 @@ class TickMixin:
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
             if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
                 # robots are
-                others[:] = [waiting_rows(robots, fresh_after, (planning, failed), now,
+                others[:] = [waiting_rows(held, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
             w_ids, w_rows = others[0].get(mid, ((), None))
             reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
@@ -344,7 +348,7 @@ class TickMixin:
                 robots[rid].state = st
                 out[rid] = (c, st)
         # robots waiting for their plan, or failed, get a zero command while they send poses
-        for rid, r in robots.items():
+        for rid, r in held.items():
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
                 if sub:  # one per pose (a stale one's at the control rate)
                     if r.pose_rx >= fresh_after and not self._due(r, now, dt):
