@@ -202,9 +202,11 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
                 r.publisher = _Catch(log, r.id)
         if j % (5 * subticks) == 0:  # now and then two robots get a new goal: a plan pending, then driving
             regoal = rng.choice(n, size=min(2, n), replace=False)
-            goals = [(wire.goal_key(ids[k]), (wire.Goal(float(xy[k, 0] + 1.0), float(xy[k, 1] + 5.0),
-                                                        radius=0.2, max_speed=0.5, goal_id=f"g{j}").encode(), now))
-                     for k in regoal.tolist()]
+            goals = []
+            for k in regoal.tolist():
+                g = wire.Goal(float(xy[k, 0] + 1.0), float(xy[k, 1] + 5.0), radius=0.2, max_speed=0.5,
+                              goal_id=f"g{j}")
+                goals.append((wire.goal_key(ids[k]), (g.encode(), now)))
             node._ingest_goals(goals, now)
         mark = len(log)
         c0 = time.thread_time()
