@@ -282,9 +282,9 @@ class Controller:
                     anchor[q] = s["waypoints"][idx[q], 0]
                 elif s["failed"][idx[q]]:
                     codes[q] = FAILED
-        return StepOutput(ids, res.cmd_xy, res.cmd_vw, [STATES[c] for c in codes], anchor_index, anchor,
-                          replanned, res.f_att, res.f_rep, res.f_escape, res.f_static, res.threat,
-                          res.safety_changed)
+        states = list(map(STATES.__getitem__, codes.tolist()))  # Python ints index the tuple fastest
+        return StepOutput(ids, res.cmd_xy, res.cmd_vw, states, anchor_index, anchor, replanned, res.f_att,
+                          res.f_rep, res.f_escape, res.f_static, res.threat, res.safety_changed)
 
     def _replan(self, rid: str, q: int, idx: np.ndarray, P: np.ndarray, tracks: Tracks, t: float) -> bool:
         from planning.guidance import plan_waypoints, plan_with_clearance
