@@ -198,8 +198,9 @@ def warm_up() -> None:
     c.set_robot("warm", radius=0.2, max_speed=0.5)
     c.set_path("warm", wp.waypoints)
     c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
-    from planning.control.spatial_hash import pairs  # its grid path too (many robots), compiled or loaded once
+    from planning.control.spatial_hash import pairs
 
+    # the pair finder's grid path too (many robots): compiled, or loaded from the cache, here once
     pairs(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2), np.full(2, -1, np.int64), True)
 
 
