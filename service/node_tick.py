@@ -60,16 +60,18 @@ _encode = ENCODER.encode
 STEP_TOLERANCE = 0.6
 
 
-def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
-          reach: float) -> tuple[list[str], np.ndarray]:
+def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray, reach: float,
+          own: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
     """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
 
     The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
     the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    ``own``: the positions of ``poses`` (N, 2) [m] when the caller packed them already (`_stepped_xy`).
     """
     if not ids or not poses:
         return [], rows[:0]
-    own = rows_array(poses.values(), 5)[:, :2]  # the rows are [x, y, yaw, vx, vy]
+    if own is None:
+        own = _stepped_xy(poses)
     ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
                   np.full(len(own), -1, dtype=np.int64), None)
     if len(ii) == 0:
@@ -80,24 +82,36 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray,
     return [ids[i] for i in k.tolist()], rows[k]
 
 
+def _stepped_xy(poses: dict[str, Any]) -> np.ndarray:
+    """The positions (N, 2) [m, world] of ``poses`` (id -> ``[x, y, yaw, vx, vy]``), contiguous float64."""
+    return np.ascontiguousarray(rows_array(poses.values(), 5)[:, :2])
+
+
 def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[str, Any], reach: float,
-             vmax: float) -> tuple[list[str], np.ndarray]:
+             vmax: float, fresh_after: float, own: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
     """Own robots not stepped at this sub-tick (`TickMixin._control`) as the peers rows the controller takes
     (ids, ``[x, y, vx, vy, radius]``, world frame, m, m/s): those within ``reach`` [m] of a robot in
-    ``poses`` (the stepped ones), each pose advanced at its velocity by its age since receipt (``now`` - its
-    receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers' robots are
-    (`service.node_peers.aged`). Only the near ones are aged: the search runs on the received positions with
-    ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age."""
-    pose = rows_array([r.pose for r in rest], 5)  # [x, y, yaw, vx, vy]: one pack, then the columns
-    rows = np.empty((len(rest), 5))
+    ``poses`` (the stepped ones; ``own``: their positions (N, 2) when packed already), each pose advanced at
+    its velocity by its age since receipt (``now`` - its receive time, monotonic [s]) plus ``horizon_s`` [s],
+    as other workers' robots are (`service.node_peers.aged`).
+
+    A pre-filter for the caller's exact search on the aged rows (`_near` at ``reach``): the search runs on
+    the received positions alone, ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age a fresh
+    pose can have (received after ``fresh_after``, monotonic [s]); only the robots it finds are packed and
+    aged. On the scale bench's lattice (4 m apart, reach 3.4 m) it finds none at most sub-ticks, so a
+    sub-tick pays one pack of the resting robots' positions and one compiled search.
+    """
+    xy = rows_array([r.pose for r in rest], 5)[:, :2]  # [x, y, yaw, vx, vy]: one pack, positions only
+    grow = vmax * max(now - fresh_after + horizon_s, 0.0)
+    near, _ = _near(poses, rest, xy, reach + grow, own)
+    if not near:
+        return [], np.zeros((0, 5))
+    pose = rows_array([r.pose for r in near], 5)
+    rows = np.empty((len(near), 5))
     rows[:, 0:2], rows[:, 2:4] = pose[:, 0:2], pose[:, 3:5]
-    rows[:, 4] = np.fromiter((r.radius for r in rest), np.float64, len(rest))
-    age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
-    ids = [r.id for r in rest]
-    near, _ = _near(poses, list(range(len(ids))), rows, reach + vmax * max(float(age.max()), 0.0))
-    if len(near) < len(ids):
-        ids, rows, age = [ids[i] for i in near], rows[near], age[near]
-    return ids, aged(rows, age)
+    rows[:, 4] = np.fromiter((r.radius for r in near), np.float64, len(near))
+    age = now - np.fromiter((r.pose_rx for r in near), np.float64, len(near)) + horizon_s
+    return [r.id for r in near], aged(rows, age)
 
 
 def command_payload(t: float, c: list[float], seq: int, pose_t: float | None, state: str | None,
@@ -306,8 +320,11 @@ class TickMixin:
             fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
             peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses,
                                                         reach, mc.vmax, o.predict_poses)
+            own_xy = None  # the stepped positions, packed once for the resting robots' search and the peers'
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
-                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
+                own_xy = _stepped_xy(poses)
+                r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax,
+                                         fresh_after, own_xy)
                 if r_ids:
                     w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
                                                                       np.concatenate([w_rows, r_rows]))
@@ -315,7 +332,7 @@ class TickMixin:
             if peer_ids or mc.peers or w_ids:
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
-                near_ids, near_rows = _near(poses, ids, rows, reach)
+                near_ids, near_rows = _near(poses, ids, rows, reach, own_xy)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt, None if o.predict_poses else ages)
