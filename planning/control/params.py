@@ -121,6 +121,11 @@ class ControllerParams:
     goal_tolerance : float
         The goal is reached within this distance [m] (Nav2's xy tolerance is
         0.25 m; we use 0.1 m for the 0.2 m radius robots of the paper).
+    track_goal_tolerance : float
+        With the safety layer on: a robot inside a moving obstacle's repulsive range (eq. 5-7) has reached
+        its goal within this distance [m] (`planning.control.arrival`, docs/obstacles.md). Default 0.25
+        (Nav2's xy goal tolerance): a walker's far-reaching range held robots 0.11-0.25 m off goals in
+        its lane for 30-67 s. At most ``goal_tolerance``: off.
     max_accel : float
         Limit on the change of the commanded velocity [m/s^2]. Default 1.0:
         typical of small indoor robots; brakes from 1 m/s in 1 s.
@@ -220,6 +225,7 @@ class ControllerParams:
     path_clearance: float = 0.1
     switch_radius: float = 0.5
     goal_tolerance: float = 0.1
+    track_goal_tolerance: float = 0.25
     max_accel: float = 1.0
     k_heading: float = 2.0
     max_yaw_rate: float = 1.5

@@ -8,6 +8,8 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
                 (`planning.control.sightline`)
 ``obstacles``   tracks plus the other robots as obstacles, and the pairs in range (`planning.control.
                 spatial_hash`)
+``arrival``     a robot held just off its goal by a moving obstacle's repulsion has arrived
+                (`planning.control.arrival`)
 ``forces``      repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion
 ``command``     force -> velocity (saturation, braking), the escape kept off walls, keep-right
                 (`planning.evasion`)
@@ -34,6 +36,7 @@ import numpy as np
 
 from planning import apf, safety
 from planning.anchors import advance_anchors
+from planning.control.arrival import arrival
 from planning.control.batch import RobotBatch, StepResult, Tracks
 from planning.control.field import StaticField
 from planning.control.forces import pair_forces
@@ -69,7 +72,8 @@ class Tick:
     ``vel`` (measured) and ``v_ref`` (`velocity_reference`: what the robot drives now).
     The stages add, in order: anchors (``anchor_idx``, ``anchor``, ``reached``, ``active``, ``f_att``, ...),
     sightline (``aim``, ``out_of_sight``; it may re-aim ``f_att`` and ``dist_to_go``),
-    obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), forces
+    obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), arrival (it may set
+    ``reached`` and clear ``active``), forces
     (``f_rep``, ``f_esc``, ``f_static``), the command ``u`` [m/s], evasion (``threat``, ``evade_key``,
     ``evade_side``), give_way (``giving_way``), safety (``safety_changed``, ``v_cap``), actuation
     (``cmd_xy``, ``cmd_vw``) and progress
@@ -398,6 +402,7 @@ STAGES: tuple[tuple[str, Callable[[Tick], None]], ...] = (
     ("anchors", anchors),
     ("sightline", sightline),
     ("obstacles", obstacles),
+    ("arrival", arrival),
     ("forces", forces),
     ("command", command),
     ("evasion", evasion),
