@@ -11,15 +11,17 @@ a walkers' lane"): 9 of the run's 21 windows of 30 s without progress were robot
 goal, 1-7.5 s of each window within 0.25 m of it (r040: 0.11-0.12 m for a second, a walker 6 m away).
 
 The rule: a navigating robot within ``track_goal_tolerance`` of its goal (default 0.25 m, the xy goal
-tolerance of ROS 2 Nav2's ``SimpleGoalChecker``) that is inside a moving obstacle's repulsive range
-(rho < rho0 of eq. 5-7 for the elliptic and predictive modes, b for the classic ones) has reached its goal.
+tolerance of ROS 2 Nav2's ``SimpleGoalChecker``), inside a moving obstacle's repulsive range (rho < rho0
+of eq. 5-7 for the elliptic and predictive modes, b for the classic ones) and whose total force (eq. 1-7
+and the walls') no longer points towards its goal (held or pushed off it) has reached its goal. A robot
+still closing on its goal goes on to ``goal_tolerance`` as before.
 It then parks there like any robot on its goal (command 0, the safety layer still stepping it aside from
 whatever would hit it, `planning.safety`), and the repulsion cannot push it off any more. Robots are not
 counted (only tracks, the owner -1 obstacles), so without moving obstacles nothing changes; nor with the
 safety layer off (the paper's modes as published).
 
-A stage of `planning.control.pipeline.step` (``arrival``, after ``obstacles``, before ``forces``, which
-then gives the arrived robots no force): the one control law of the simulator and the Zenoh node.
+A stage of `planning.control.pipeline.step` (``arrival``, after ``forces``, before ``command``, which then
+gives the arrived robots no command): the one control law of the simulator and the Zenoh node.
 Stateless (the state's ``reached`` keeps it, as for any arrival); vectorised over the robot-track pairs.
 World frame, metres, m/s.
 """
@@ -38,10 +40,10 @@ if TYPE_CHECKING:
 __all__ = ["arrival", "held_off_goal"]
 
 
-def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, active: np.ndarray,
-                  elliptic: np.ndarray, ii: np.ndarray, jj: np.ndarray, opos: np.ndarray, ovel: np.ndarray,
-                  orad: np.ndarray, owner: np.ndarray, *, tolerance: float, k1: float,
-                  b: float) -> np.ndarray:
+def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, goal: np.ndarray,
+                  force: np.ndarray, active: np.ndarray, elliptic: np.ndarray, ii: np.ndarray, jj: np.ndarray,
+                  opos: np.ndarray, ovel: np.ndarray, orad: np.ndarray, owner: np.ndarray, *,
+                  tolerance: float, k1: float, b: float) -> np.ndarray:
     """Which robots are within ``tolerance`` of their goal and inside a moving obstacle's repulsive range.
 
     Parameters
@@ -50,6 +52,8 @@ def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, active:
         Robot positions [m].
     rad, to_goal : ndarray (N,)
         Radii and distances to the goal (the path's last waypoint) [m].
+    goal, force : ndarray (N, 2)
+        The goals [m]; each robot's total force (attraction, repulsion, escape, walls; any scale).
     active, elliptic : ndarray (N,) bool
         Navigating robots; robots with eq. 7's elliptic range (else the fixed range ``b``).
     ii, jj : ndarray (P,) int
@@ -67,7 +71,8 @@ def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, active:
     -------
     ndarray (N,) bool
     """
-    near = active & (to_goal <= tolerance)
+    closing = np.einsum("nk,nk->n", force, goal - pos) > 0.0
+    near = active & (to_goal <= tolerance) & ~closing
     out = np.zeros(len(pos), bool)
     if not near.any() or not len(ii):
         return out
@@ -85,17 +90,23 @@ def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, active:
 def arrival(c: Tick) -> None:
     """The ``arrival`` stage: robots held just off their goal by a moving obstacle have reached it.
 
-    Reads ``active``, ``to_goal``, ``ell_r`` and the pairs; sets ``reached`` and clears ``active`` and
-    ``f_att`` of the robots that arrive so (the forces and the command then leave them parked).
+    Reads ``active``, ``to_goal``, ``ell_r``, the pairs and the forces; sets ``reached`` and clears
+    ``active`` and the forces of the robots that arrive so (the command then leaves them parked).
     """
     p = c.p
     if not (p.safety and c.m and c.n) or p.track_goal_tolerance <= p.goal_tolerance:
         return
-    held = held_off_goal(c.pos, c.rad, c.to_goal, c.active, c.ell_r, c.ii, c.jj, c.opos, c.ovel, c.orad,
-                         c.owner, tolerance=p.track_goal_tolerance, k1=p.k1, b=p.b)
+    n = c.n
+    rows = np.arange(n)
+    goal = c.robots.waypoints[rows, np.maximum(c.robots.n_waypoints - 1, 0)]
+    force = c.f_att + c.f_rep + c.f_esc + c.f_static
+    held = held_off_goal(c.pos, c.rad, c.to_goal, goal, force, c.active, c.ell_r, c.ii, c.jj, c.opos, c.ovel,
+                         c.orad, c.owner, tolerance=p.track_goal_tolerance, k1=p.k1, b=p.b)
     if not held.any():
         return
     c.reached = c.reached | held
     c.active = c.active & ~held
-    c.f_att = c.f_att.copy()
-    c.f_att[held] = 0.0
+    for name in ("f_att", "f_rep", "f_esc", "f_static"):
+        f = getattr(c, name).copy()
+        f[held] = 0.0
+        setattr(c, name, f)

@@ -8,9 +8,9 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
                 (`planning.control.sightline`)
 ``obstacles``   tracks plus the other robots as obstacles, and the pairs in range (`planning.control.
                 spatial_hash`)
+``forces``      repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion
 ``arrival``     a robot held just off its goal by a moving obstacle's repulsion has arrived
                 (`planning.control.arrival`)
-``forces``      repulsion and escape of the pairs (eq. 3-7, section 5.4) and the static map's repulsion
 ``command``     force -> velocity (saturation, braking), the escape kept off walls, keep-right
                 (`planning.evasion`)
 ``evasion``     predictive mode: time-to-collision evasion with a committed side (`planning.evasion`)
@@ -72,11 +72,10 @@ class Tick:
     ``vel`` (measured) and ``v_ref`` (`velocity_reference`: what the robot drives now).
     The stages add, in order: anchors (``anchor_idx``, ``anchor``, ``reached``, ``active``, ``f_att``, ...),
     sightline (``aim``, ``out_of_sight``; it may re-aim ``f_att`` and ``dist_to_go``),
-    obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), arrival (it may set
-    ``reached`` and clear ``active``), forces
-    (``f_rep``, ``f_esc``, ``f_static``), the command ``u`` [m/s], evasion (``threat``, ``evade_key``,
-    ``evade_side``), give_way (``giving_way``), safety (``safety_changed``, ``v_cap``), actuation
-    (``cmd_xy``, ``cmd_vw``) and progress
+    obstacles (``opos``, ``ovel``, ``orad``, ``owner``, ``okey``, pairs ``ii``, ``jj``), forces
+    (``f_rep``, ``f_esc``, ``f_static``), arrival (it may set ``reached`` and clear ``active``), the
+    command ``u`` [m/s], evasion (``threat``, ``evade_key``, ``evade_side``), give_way (``giving_way``),
+    safety (``safety_changed``, ``v_cap``), actuation (``cmd_xy``, ``cmd_vw``) and progress
     (``code``, ``new_state``, ``want_replan``). A tick lives for one step only: `step` stays pure.
     """
 
@@ -402,8 +401,8 @@ STAGES: tuple[tuple[str, Callable[[Tick], None]], ...] = (
     ("anchors", anchors),
     ("sightline", sightline),
     ("obstacles", obstacles),
-    ("arrival", arrival),
     ("forces", forces),
+    ("arrival", arrival),
     ("command", command),
     ("evasion", evasion),
     ("give_way", give_way),

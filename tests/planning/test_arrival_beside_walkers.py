@@ -42,7 +42,7 @@ def _scene(grid, **params):
 
 def test_a_robot_held_off_its_goal_by_walkers_arrives_and_stays(grid):
     res, t_arrive, to_goal, gap = _scene(grid)
-    assert t_arrive is not None and t_arrive < 1.0
+    assert t_arrive is not None and t_arrive < 2.0       # main: 14.7 s
     k = int(round(t_arrive / 0.05))
     assert to_goal[k:].max() <= 0.25              # parked: the walkers no longer push it off
     assert gap.min() > 0.0                        # both walkers pass it (the layer keeps it clear)
@@ -58,20 +58,25 @@ def test_without_the_rule_the_walkers_drive_it_off_its_goal(grid):
     assert to_goal.max() > 1.5                    # driven 1.5 m and more off its goal
 
 
-def _held(pos, goal_d, opos, ovel, owner, tolerance=0.25, elliptic=True):
+def _held(pos, goal_d, opos, ovel, owner, tolerance=0.25, elliptic=True, force=(-1.0, 0.0)):
+    # the goal lies +x of each robot; the force points -x (pushed off it) unless told
     n, o = len(pos), len(opos)
     ii = np.repeat(np.arange(n), o)
     jj = np.tile(np.arange(o), n)
-    return held_off_goal(np.asarray(pos, float), np.full(n, 0.25), np.asarray(goal_d, float),
+    pos = np.asarray(pos, float)
+    goal = pos + np.asarray(goal_d, float)[:, None] * [1.0, 0.0]
+    return held_off_goal(pos, np.full(n, 0.25), np.asarray(goal_d, float), goal, np.tile(force, (n, 1)),
                          np.ones(n, bool), np.full(n, elliptic), ii, jj, np.asarray(opos, float),
                          np.asarray(ovel, float), np.full(o, 0.3), np.asarray(owner), tolerance=tolerance,
                          k1=5.0, b=3.0)
 
 
-def test_held_needs_a_track_in_range_and_the_goal_within_the_tolerance():
+def test_held_needs_a_track_in_range_the_goal_within_the_tolerance_and_no_headway():
     pos = [[0.0, 0.0]]
     ahead = [[0.0, -6.0]]                          # a walker 6 m away coming at 1.5 m/s
     assert _held(pos, [0.2], ahead, [[0.0, 1.5]], [-1]).tolist() == [True]
+    assert _held(pos, [0.2], ahead, [[0.0, 1.5]], [-1], force=(0.3, 0.5)).tolist() == [False]  # closing
+    assert _held(pos, [0.2], ahead, [[0.0, 1.5]], [-1], force=(0.0, 0.5)).tolist() == [True]   # sideways
     assert _held(pos, [0.3], ahead, [[0.0, 1.5]], [-1]).tolist() == [False]     # beyond the tolerance
     assert _held(pos, [0.2], ahead, [[0.0, -1.5]], [-1]).tolist() == [False]    # walking away: out of range
     assert _held(pos, [0.2], ahead, [[0.0, 0.0]], [-1]).tolist() == [False]     # standing 6 m off: > b
