@@ -122,10 +122,11 @@ class ControllerParams:
         The goal is reached within this distance [m] (Nav2's xy tolerance is
         0.25 m; we use 0.1 m for the 0.2 m radius robots of the paper).
     track_goal_tolerance : float
-        With the safety layer on: a robot inside a moving obstacle's repulsive range (eq. 5-7) has reached
-        its goal within this distance [m] (`planning.control.arrival`, docs/obstacles.md). Default 0.25
-        (Nav2's xy goal tolerance): a walker's far-reaching range held robots 0.11-0.25 m off goals in
-        its lane for 30-67 s. At most ``goal_tolerance``: off.
+        With the safety layer on: a robot inside a moving obstacle's repulsive range (eq. 5-7) whose force
+        no longer points towards its goal (held or pushed off it) has reached its goal within this
+        distance [m] (`planning.control.arrival`, docs/obstacles.md). Default 0.25 (Nav2's xy goal
+        tolerance): walkers' far-reaching ranges held robots 0.11-0.25 m off goals in or beside their
+        lanes, then drove them off, for 30-67 s. At most ``goal_tolerance``: off.
     max_accel : float
         Limit on the change of the commanded velocity [m/s^2]. Default 1.0:
         typical of small indoor robots; brakes from 1 m/s in 1 s.
