@@ -177,7 +177,8 @@ def _clearance(grid, pts: np.ndarray) -> np.ndarray:
     return best
 
 
-def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -> list[RobotMetrics]:
+def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float,
+                    reached_tolerance: float | None = None) -> list[RobotMetrics]:
     """docs/architecture.md section 7's metrics of every robot, from a recorded `SimLog`.
 
     Parameters
@@ -188,6 +189,10 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
         The recorded run (simulated or live).
     goal_tolerance : float
         Distance [m] to the goal that counts as reached.
+    reached_tolerance : float, optional
+        A sample at which the controller reported "reached" (``log.state``) within this distance [m] of
+        the goal also counts: the arrival beside a walker (`planning.control.arrival`, within
+        ``ControllerParams.track_goal_tolerance``). None: ``goal_tolerance`` only.
 
     Returns
     -------
@@ -227,7 +232,12 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float) -
     for q, rid in enumerate(log.robot_ids):
         p = pos[:, q]
         dg = np.hypot(*(p - log.goal[q]).T)
-        hit = np.flatnonzero(dg <= goal_tolerance + 1e-9)
+        ok = dg <= goal_tolerance + 1e-9
+        if reached_tolerance is not None and reached_tolerance > goal_tolerance and log.state is not None:
+            from planning.control.state import REACHED
+
+            ok |= (log.state[:, q] == REACHED) & (dg <= reached_tolerance + 1e-9)
+        hit = np.flatnonzero(ok)
         reached = len(hit) > 0
         k_end = int(hit[0]) if reached else T - 1
         ttg = float(log.t[k_end]) if reached else None

@@ -381,7 +381,8 @@ def _run_batch(scs: list[Scenario], modes: list[str], controller: str,
             state=T_state[s, w.sl], paths=[path(key) for key in w.keys],
             safety_changed=T_safe[s, w.sl], planned_length=planned_len[w.sl],
         )
-        metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance)
+        metrics = compute_metrics(sc, log, goal_tolerance=params.goal_tolerance,
+                                  reached_tolerance=params.track_goal_tolerance if params.safety else None)
         results.append(ScenarioResult(sc.name, w.mode, metrics,
                                       [SIM_STATES[c] for c in T_state[w.last, w.sl]], float(w.last * dt), log,
                                       np.asarray(step_ms), controller,

@@ -48,6 +48,8 @@ def test_a_robot_held_off_its_goal_by_walkers_arrives_and_stays(grid):
     assert gap.min() > 0.0                        # both walkers pass it (the layer keeps it clear)
     assert res.log.t[-1] >= 29.9                  # ... over the whole 30 s
     assert all(m.obstacle_collisions == 0 and m.wall_collisions == 0 for m in res.robots)
+    # the scenario metrics count the arrival (within track_goal_tolerance, state "reached")
+    assert res.robots[0].reached and res.robots[0].time_to_goal == pytest.approx(t_arrive)
 
 
 def test_without_the_rule_the_walkers_drive_it_off_its_goal(grid):
