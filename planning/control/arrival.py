@@ -6,9 +6,10 @@ centre ``k1 * |v|`` ahead (eq. 5-7; 7.5 m for a person at 1.5 m/s with the defau
 goal lies in or beside a walkers' lane is then balanced a few centimetres outside ``goal_tolerance``
 (0.1 m) by a walker still 4-7 m away, and before it settles the next walker pushes it further off: it
 dances round its goal and never arrives. Measured in `lodestar bench traffic --only lifelong --robots 60
---duration 600 --obstacles 8 --maps narrow` (seed 1, coordination on, docs/obstacles.md "Arriving beside
-a walkers' lane"): 9 of the run's 21 windows of 30 s without progress were robots within 0.1-2 m of their
-goal, 1-7.5 s of each window within 0.25 m of it (r040: 0.11-0.12 m for a second, a walker 6 m away).
+--duration 600 --obstacles 8 --maps narrow` (seed 1, coordination on, docs/obstacles.md "Walker runs' 30 s
+windows, classified"): 8 of the run's 21 windows of 30 s without progress were robots within 2 m (median)
+of their goal, 1-7.5 s of each window within 0.25 m of it (r040: 0.11-0.12 m for a second, a walker 6 m
+away).
 
 The rule: a navigating robot within ``track_goal_tolerance`` of its goal (default 0.25 m, the xy goal
 tolerance of ROS 2 Nav2's ``SimpleGoalChecker``), inside a moving obstacle's repulsive range (rho < rho0

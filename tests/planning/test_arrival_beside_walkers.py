@@ -1,7 +1,7 @@
 """A robot held just off its goal by a walker's repulsion has arrived (`planning.control.arrival`).
 
 The scene is cut from `lodestar bench traffic --only lifelong --robots 60 --duration 600 --obstacles 8
---maps narrow` (seed 1, coordination on; docs/obstacles.md "Arriving beside a walkers' lane"): at 36.0 s
+--maps narrow` (seed 1, coordination on; docs/obstacles.md "Walker runs' 30 s windows, classified"): at 36.0 s
 r040 was 0.34 m from its goal (9.45, 10.45), 0.6 m east of the cross aisle x = 8.95, with walkers o2
 (0.64 m/s) and o6 (1.21 m/s) coming north up that aisle 6.4 and 7.1 m away. It came to 0.11 m of its goal,
 was held there, then driven off it and did not arrive for 33 s.
