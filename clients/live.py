@@ -310,7 +310,9 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
                 paths[key.rsplit("/", 1)[-1]] = np.asarray(P.PathMsg.decode(payloads[0]).waypoints, float)
         final = [states.get(r.id, "idle") for r in scenario.robots]
     simlog = _merge(scenario, params, robots_out, obst_out, float(t_go.value), paths, replay_attraction)
-    metrics = compute_metrics(scenario, simlog, goal_tolerance=params.goal_tolerance)
+    reached_tol = params.track_goal_tolerance if params.safety else None  # as the simulator (arrival)
+    metrics = compute_metrics(scenario, simlog, goal_tolerance=params.goal_tolerance,
+                              reached_tolerance=reached_tol)
     final = [s if s in STATES else "navigating" for s in final]
     result = ScenarioResult(scenario.name, params.mode, metrics, final, float(simlog.t[-1]) if len(simlog.t)
                             else 0.0, simlog)
@@ -330,7 +332,8 @@ def run_live(source: str | os.PathLike | Mapping[str, Any], *, mode: str | None 
                                   cmd_timeout=CMD_TIMEOUT_S,
                                   first=_first_sample(np.asarray(robots_out["t"], float), float(t_go.value)))
         replay_log = _extended(simlog, t_rep, pos)
-        replay_metrics = compute_metrics(scenario, replay_log, goal_tolerance=params.goal_tolerance)
+        replay_metrics = compute_metrics(scenario, replay_log, goal_tolerance=params.goal_tolerance,
+                                         reached_tolerance=reached_tol)
         timing["replay"] = ScenarioResult(scenario.name, params.mode, replay_metrics, final,
                                           float(t_rep[-1]) if len(t_rep) else 0.0, replay_log)
         # the deviation over the live samples (the replay's settling ticks have no live peer)
