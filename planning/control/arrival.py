@@ -97,8 +97,9 @@ def arrival(c: Tick) -> None:
     p = c.p
     if not (p.safety and c.m and c.n) or p.track_goal_tolerance <= p.goal_tolerance:
         return
-    n = c.n
-    rows = np.arange(n)
+    if not (c.active & (c.to_goal <= p.track_goal_tolerance)).any():  # the common tick: nobody near a goal
+        return
+    rows = np.arange(c.n)
     goal = c.robots.waypoints[rows, np.maximum(c.robots.n_waypoints - 1, 0)]
     force = c.f_att + c.f_rep + c.f_esc + c.f_static
     held = held_off_goal(c.pos, c.rad, c.to_goal, goal, force, c.active, c.ell_r, c.ii, c.jj, c.opos, c.ovel,
