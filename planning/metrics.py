@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from planning.control.state import REACHED
 from planning.scenario import Scenario
 
 __all__ = ["RESPONSE_DEG", "RobotMetrics", "SimLog", "compute_metrics", "max_miss_distance",
@@ -234,8 +235,6 @@ def compute_metrics(scenario: Scenario, log: SimLog, *, goal_tolerance: float,
         dg = np.hypot(*(p - log.goal[q]).T)
         ok = dg <= goal_tolerance + 1e-9
         if reached_tolerance is not None and reached_tolerance > goal_tolerance and log.state is not None:
-            from planning.control.state import REACHED
-
             ok |= (log.state[:, q] == REACHED) & (dg <= reached_tolerance + 1e-9)
         hit = np.flatnonzero(ok)
         reached = len(hit) > 0
