@@ -40,7 +40,6 @@ current route includes a wait, or its new route a crowd), so an empty open floor
 
 from __future__ import annotations
 
-import heapq
 import math
 from dataclasses import dataclass
 
@@ -162,11 +161,14 @@ class Router:
             self._lm = np.ascontiguousarray(np.asarray(rows, np.float32).reshape(len(rows), h * w).T)
         return self._lm
 
-    def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(cost [s] = inf, parent = -1, done = False) per cell, (n,): `_search` leaves them so (it resets
-        the cells it touched), so they are allocated once, not per search (3 x n elements)."""
+    def _buffers(self, n: int) -> tuple:
+        """The search's per-cell work arrays, (n,) each: cost [s] = inf, parent = -1, done = False, heap
+        position = -1, and the heap's keys, cells and the touched cells (contents unused); `_search`
+        leaves the first four so (it resets the cells it touched), so they are allocated once, not per
+        search (7 x n elements)."""
         if not self._clean or not self._buf or len(self._buf[0]) != n:
-            self._buf = (np.full(n, np.inf), np.full(n, -1, np.int64), np.zeros(n, np.bool_))
+            self._buf = (np.full(n, np.inf), np.full(n, -1, np.int64), np.zeros(n, np.bool_),
+                         np.full(n, -1, np.int64), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64))
         return self._buf
 
     def route(self, start, goal, free_at: np.ndarray, speed: float, *,
@@ -220,7 +222,7 @@ class Router:
                     # a route exists at this radius and costs below CLOSED_S (waits < CLOSED_S / 2, driving
                     # far less): the answer is this radius's, so a search cut at the limit decides it
                     cut = float(limit) * (1.0 + 1e-9) + 1e-6   # above any rounding of the labels
-            gs, parent, done = self._buffers(blocked.size)
+            work = self._buffers(blocked.size)
             lm = _NO_LM
             if math.isfinite(cut):
                 lm = self.landmarks()
@@ -230,8 +232,7 @@ class Router:
                     return None                  # search would push nothing (`_search`'s cut)
             self._clean = False           # (a search that did not return leaves them dirty)
             cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, rows, cols, cmask,
-                                   float(speed), float(g.resolution), si, sj, gi, gj, cut, gs, parent, done,
-                                   lm)
+                                   float(speed), float(g.resolution), si, sj, gi, gj, cut, lm, *work)
             self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
@@ -375,16 +376,55 @@ _NO_LM = np.zeros((1, 0), np.float32)
 _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _before(fa, va, fb, vb):  # pragma: no cover - compiled
+    """(fa, va) < (fb, vb), lexicographic: the order `heapq` gives ``(key, cell)`` tuples."""
+    return fa < fb or (fa == fb and va < vb)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sift_up(hf, hv, hpos, k):  # pragma: no cover - compiled
+    """Move heap entry ``k`` (key ``hf[k]``, cell ``hv[k]``) up to its place; ``hpos`` [cell] follows."""
+    f, v = hf[k], hv[k]
+    while k > 0:
+        p = (k - 1) >> 1
+        if not _before(f, v, hf[p], hv[p]):
+            break
+        hf[k], hv[k] = hf[p], hv[p]
+        hpos[hv[k]] = k
+        k = p
+    hf[k], hv[k] = f, v
+    hpos[v] = k
+
+
+@numba.njit(cache=True, nogil=True)
+def _sift_down(hf, hv, hpos, k, n):  # pragma: no cover - compiled
+    """Move heap entry ``k`` down to its place in a heap of ``n`` entries; ``hpos`` [cell] follows."""
+    f, v = hf[k], hv[k]
+    while True:
+        c = 2 * k + 1
+        if c >= n:
+            break
+        if c + 1 < n and _before(hf[c + 1], hv[c + 1], hf[c], hv[c]):
+            c += 1
+        if not _before(hf[c], hv[c], f, v):
+            break
+        hf[k], hv[k] = hf[c], hv[c]
+        hpos[hv[k]] = k
+        k = c
+    hf[k], hv[k] = f, v
+    hpos[v] = k
+
+
 @numba.njit(cache=True, nogil=True)
 def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, res, si, sj, gi, gj, limit,
-            gs, parent, done, lm):  # pragma: no cover - compiled
+            lm, gs, parent, done, hpos, hf, hv, touched):  # pragma: no cover - compiled
     """A* over cells with time costs [s]: a move into cell c = (i, j) costs its length / speed x
     (1 + crowd[rows[j], cols[i]]), or its length / speed where ``cmask[j, i]`` (crowd >= 0); a move
     from an open cell into a mouth cell m waits until ``free_at[m]``. Returns (time to the goal, cell
     path i, cell path j), or (inf, empty, empty) when there is none or the smallest open label exceeds
     ``limit`` [s] (inf: no limit; the heuristic, straight-line time, is consistent, so the goal would
-    cost more). ``gs``, ``parent``, ``done`` (H * W,): per-cell work arrays, given as inf, -1, False
-    and left so (the cells it touched are reset before it returns; `Router._buffers`).
+    cost more).
 
     ``lm`` (H * W, L): landmark path lengths [cells] (`Router.landmarks`; L = 0: none), used only when
     ``limit`` is finite: a move whose label plus the ALT bound on the driving left (less `LM_MARGIN`)
@@ -393,7 +433,19 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
     <= the route's time <= limit (the bound is admissible, every move costs at least its driving time),
     and those cells are popped in the same order (the heap's key, label + Euclidean heuristic, is
     untouched), so the same labels and parents come out; a route over the limit is not returned either
-    way."""
+    way.
+
+    The open list is a binary heap on arrays with one entry per cell, its key lowered in place when the
+    cell's label improves (``hpos``: a cell's entry, -1 none), ordered by (key, cell) as `heapq` orders
+    the ``(key, cell)`` tuples of a heap with an entry per label: the entries that are not stale come out
+    in the same order (each cell's is its smallest key), so the labels, parents and route are those of
+    the lazy-deletion form, at about 0.6 of its time (no tuple per push, no stale pops). A label lowered
+    for a cell already expanded (a rounding of the labels: the heuristic is consistent) is recorded, as
+    in that form, but not queued (there it is pushed and popped stale).
+
+    ``gs``, ``parent``, ``done``, ``hpos`` (H * W,): per-cell work arrays, given as inf, -1, False, -1
+    and left so (the cells it touched are reset before it returns; `Router._buffers`); ``hf``, ``hv``,
+    ``touched`` (H * W,): the heap's keys and cells and the cells given a label (contents unused)."""
     h, w = blocked.shape
     start, target = sj * w + si, gj * w + gi
     inv = 1.0 / speed
@@ -402,17 +454,22 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
     for q in range(n_lm):
         lm_t[q] = lm[target, q]
     lm_scale = res * inv
-    touched = [start]
+    touched[0] = start
+    nt = 1
     gs[start] = 0.0
-    heap = [(math.hypot(gi - si, gj - sj) * res * inv, start)]
+    hf[0], hv[0], hpos[start] = math.hypot(gi - si, gj - sj) * res * inv, start, 0
+    n = 1
     diag = math.sqrt(2.0) * res * inv
     orth = res * inv
-    while len(heap) > 0:
-        _f, u = heapq.heappop(heap)
-        if _f > limit:
+    while n > 0:
+        if hf[0] > limit:
             break
-        if done[u]:
-            continue
+        u = hv[0]
+        hpos[u] = -1
+        n -= 1
+        if n > 0:
+            hf[0], hv[0] = hf[n], hv[n]
+            _sift_down(hf, hv, hpos, 0, n)
         done[u] = True
         if u == target:
             break
@@ -432,7 +489,9 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
             if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
                 ng = free_at[m]
             v = vj * w + vi
-            if n_lm > 0 and ng < gs[v]:
+            if not ng < gs[v]:
+                continue
+            if n_lm > 0:
                 hb = 0.0
                 for q in range(n_lm):
                     a, b = np.float64(lm[v, q]), lm_t[q]
@@ -440,35 +499,40 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
                         hb = abs(a - b)
                 if ng + (hb - 1e-3) * lm_scale - 1e-7 > limit:   # (LM_MARGIN)
                     continue
-            if ng < gs[v]:
-                if gs[v] == np.inf:
-                    touched.append(v)
-                gs[v] = ng
-                parent[v] = u
-                heapq.heappush(heap, (ng + math.hypot(gi - vi, gj - vj) * res * inv, v))
-    if not done[target]:
-        _reset(touched, gs, parent, done)
-        return np.inf, np.zeros(0, np.int64), np.zeros(0, np.int64)
+            if gs[v] == np.inf:
+                touched[nt] = v
+                nt += 1
+            gs[v] = ng
+            parent[v] = u
+            if done[v]:
+                continue
+            fv = ng + math.hypot(gi - vi, gj - vj) * res * inv
+            kv = hpos[v]
+            if kv < 0:
+                hf[n], hv[n] = fv, v
+                n += 1
+                _sift_up(hf, hv, hpos, n - 1)
+            else:
+                hf[kv] = fv        # lower: only up
+                _sift_up(hf, hv, hpos, kv)
+    for q in range(n):
+        hpos[hv[q]] = -1
+    cost = gs[target] if done[target] else np.inf
     k = 0
-    u = target
-    while u >= 0:
-        k += 1
-        u = parent[u]
+    if done[target]:
+        u = target
+        while u >= 0:
+            k += 1
+            u = parent[u]
     ii = np.empty(k, np.int64)
     jj = np.empty(k, np.int64)
     u = target
     for q in range(k - 1, -1, -1):
         ii[q], jj[q] = u % w, u // w
         u = parent[u]
-    cost = gs[target]
-    _reset(touched, gs, parent, done)
+    for q in range(nt):
+        x = touched[q]
+        gs[x] = np.inf
+        parent[x] = -1
+        done[x] = False
     return cost, ii, jj
-
-
-@numba.njit(cache=True, nogil=True)
-def _reset(touched, gs, parent, done):  # pragma: no cover - compiled
-    """`_search`'s work arrays back to inf, -1, False at the cells it touched."""
-    for v in touched:
-        gs[v] = np.inf
-        parent[v] = -1
-        done[v] = False
