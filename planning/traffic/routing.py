@@ -117,6 +117,7 @@ class Router:
         self._lm: np.ndarray | None = None   # (H * W, L) landmark distances [cells] at the first radius
         self.pruned_searches = 0      # searches given the landmark bound (a limit at the first radius)
         self.skipped = 0              # of them, answered None by the bound at the start (no search)
+        self.landmarks()              # a table of the map's, made with it (not in the first limited search)
 
     def bound(self, a: int, b: int, speed: float) -> float:
         """A lower bound [s] on the time from cell ``a`` to cell ``b`` (flat indices j * W + i) at the first
@@ -137,8 +138,9 @@ class Router:
         """(H * W, L) path lengths [cells] (float32: 1.6 MB on a 40 x 25 m map at 0.1 m; exact, then rounded
         by less than `LM_MARGIN`) from `LANDMARKS` cells to every cell on the grid inflated
         by the first radius (inf where unreachable), landmarks chosen farthest first in the largest
-        component, as `planning.prepare` does; made at the first search that has a limit and kept (a
-        Dijkstra over the map per landmark). They give the ALT bound |d(L, c) - d(L, goal)| on the
+        component, as `planning.prepare` does; made when the router is (a Dijkstra over the map per
+        landmark, ~40 ms on a 40 x 25 m map at 0.1 m: with the passage map, once per map, not in the first
+        update that searches with a limit) and kept. They give the ALT bound |d(L, c) - d(L, goal)| on the
         driving left from c (Goldberg and Harrelson, SODA 2005), with which `_search` drops the labels
         that cannot reach the goal within the caller's limit."""
         if self._lm is None:
