@@ -108,6 +108,12 @@ class TrafficParams:
         A new route must be expected to save at least this much time [s] (3 s: no flapping).
     reroute_period : float
         How often [s] a robot with a wait ahead looks for a better way again (2 s: queues change).
+    relook_on_delay : bool
+        A robot that kept its route at a look for a quicker way looks again (every ``reroute_period``)
+        only once the delay on that route, its waits and crowd time beyond driving it, has grown since
+        (default on: 39 of the 195 searches of the narrow-100 one-shot skipped; off: a look every
+        period while the delay exceeds ``reroute_gain``, as before; docs/traffic.md, "Coordination CPU
+        of the narrow one-shot, seventh pass").
     crowd_weight : float
         Crowds on the open floor cost time in routing (`planning.traffic.routing.CrowdField`): a crowd of
         rho robots/m^2 multiplies driving time by 1 + crowd_weight x rho [m^2] (2.0; 0: off).
@@ -128,6 +134,7 @@ class TrafficParams:
     reroute: bool = True
     reroute_gain: float = 3.0
     reroute_period: float = 2.0
+    relook_on_delay: bool = True
     crowd_weight: float = 2.0
     follow_window: float = 0.0
 
@@ -154,6 +161,7 @@ class _Robot:
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     t_s: float = 0.0
     t_route: float = -np.inf   # when its route was last looked at for a quicker way [s]
+    look: tuple = ()           # (route, its delay [s]) at its last search for a quicker way (`_quicker`)
 
     @property
     def pending(self) -> Crossing | None:

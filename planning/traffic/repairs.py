@@ -156,7 +156,10 @@ class Repairs:
     def _quicker(self, rb: _Robot, pos: np.ndarray, t: float) -> PathChange | None:
         """Dynamic rerouting: when the robot's route waits at a passage ahead or crosses a crowd
         (`planning.traffic.routing.CrowdField`) and another way is expected to be at least
-        ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it."""
+        ``reroute_gain`` seconds quicker (`planning.traffic.routing`), take it. With
+        ``relook_on_delay``, a robot that kept its route at its last search looks again only once the
+        delay on that route (its waits and crowd time beyond driving it, [s]) is larger than it was
+        then: the search is skipped while the route it found no quicker way round is not slower."""
         rb.t_route = t
         c, crowd = rb.pending, self.crowd
         if (self.router is None or not self.params.reroute or (c is None and crowd is None) or rb.granted
@@ -167,8 +170,13 @@ class Repairs:
         now = route_time(rb.crossings[rb.nxt:], rb.s, float(rb.cum[-1]), fa, v)
         if crowd is not None:
             now += crowd.along(rb.route, rb.cum, rb.s, v)
-        if now <= (rb.cum[-1] - rb.s) / v + self.params.reroute_gain:
+        drive = (rb.cum[-1] - rb.s) / v
+        if now <= drive + self.params.reroute_gain:
             return None                                  # no wait or crowd worth a detour
+        delay = now - drive                              # the waits and the crowd's time ahead [s]
+        if self.params.relook_on_delay and rb.look and rb.look[0] is rb.route and delay <= rb.look[1]:
+            return None          # the route it kept at its last look, delayed no more since: no search
+        rb.look = (rb.route, delay)
         new = self.router.route(np.asarray(pos, float), rb.goal, fa, v, limit=now - self.params.reroute_gain,
                                 crowd=crowd)
         if new is None or new.time_s > now - self.params.reroute_gain:

@@ -245,3 +245,25 @@ def test_a_robot_asking_from_inside_a_passage_does_not_wait_for_itself():
     co2._intruders["y"] = p
     co2._serve(1.0)
     assert "x" not in co2.holders(p)
+
+
+@pytest.mark.parametrize("relook", [True, False])
+def test_a_robot_that_kept_its_route_looks_again_only_once_its_delay_grew(relook):
+    """b queues for the lower corridor behind a while c holds the upper one: its look at the new goal
+    searches and keeps the route; with ``relook_on_delay`` a periodic look searches again only when the
+    delay on its route grew: at 2 s (the crowd field's first rebuild adds the crowd round b), not at 4 s
+    (a got on: a shorter wait, the same crowd), at 6 s (a pushed back west: a longer wait); without it,
+    every period."""
+    co = Coordinator(two_corridors(), R, TrafficParams(reroute_period=2.0, relook_on_delay=relook))
+    searches = []
+    route = co.router.route
+    co.router.route = lambda *a, **k: searches.append(a[3]) or route(*a, **k)
+    co.set_goal("a", lower(1.5, 12.5), t=0.0, max_speed=0.5)
+    co.set_goal("c", [[1.5, 5.0], [3.5, 5.0], [10.5, 5.0], [12.5, 5.0]], t=0.0, max_speed=0.5)
+    co.set_goal("b", lower(12.5, 1.5), t=0.0, max_speed=0.5)
+    assert co.waiting("b") and len(searches) == 1 and co.reroutes == 0
+    pos = {"a": np.array([1.5, 2.0]), "c": np.array([1.5, 5.0]), "b": np.array([12.5, 2.0])}
+    for t, xa in ((2.0, 2.0), (4.0, 2.5), (6.0, 1.6)):      # a on its way, then pushed back west
+        co.update(t, {**pos, "a": np.array([xa, 2.0])})
+    assert co.reroutes == 0 and [c.passage for c in co.crossings("b")] == [passage_at(co, 7.0, 2.0)]
+    assert len(searches) == (3 if relook else 4)
