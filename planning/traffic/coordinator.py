@@ -111,9 +111,10 @@ class TrafficParams:
     relook_on_delay : bool
         A robot that kept its route at a look for a quicker way looks again (every ``reroute_period``)
         only once the delay on that route, its waits and crowd time beyond driving it, has grown since
-        (default on: 39 of the 195 searches of the narrow-100 one-shot skipped; off: a look every
-        period while the delay exceeds ``reroute_gain``, as before; docs/traffic.md, "Coordination CPU
-        of the narrow one-shot, seventh pass").
+        (default off: a look every period while the delay exceeds ``reroute_gain``; on, 39 of the 195
+        searches of the narrow-100 one-shot are skipped, but the 30-minute narrow run of seed 2 had two
+        robots with a 30 s window where it had none: docs/traffic.md, "Coordination CPU of the narrow
+        one-shot, seventh pass").
     crowd_weight : float
         Crowds on the open floor cost time in routing (`planning.traffic.routing.CrowdField`): a crowd of
         rho robots/m^2 multiplies driving time by 1 + crowd_weight x rho [m^2] (2.0; 0: off).
@@ -134,7 +135,7 @@ class TrafficParams:
     reroute: bool = True
     reroute_gain: float = 3.0
     reroute_period: float = 2.0
-    relook_on_delay: bool = True
+    relook_on_delay: bool = False
     crowd_weight: float = 2.0
     follow_window: float = 0.0
 
