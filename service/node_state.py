@@ -131,16 +131,22 @@ class MapControl:
         Returns their poses for `step`.
         """
         ctrl = self.ctrl
-        new = {"~" + i for i in ids}
-        for pid in self.peers - new:
-            ctrl.remove_robot(pid)
+        pids = ["~" + i for i in ids]
+        new = set(pids)
         have = self.peers
-        out = {}
-        for i, row in zip(ids, rows.tolist(), strict=True):
-            pid = "~" + i
-            if pid not in have:
-                ctrl.set_robot(pid, radius=row[4], max_speed=max_speed)
-            out[pid] = [row[0], row[1], 0.0, row[2], row[3]]
+        fresh = [k for k, pid in enumerate(pids) if pid not in have]
+        bulk = getattr(ctrl, "set_obstacle_robots", None)  # the built-in controller: slots kept, no churn
+        if bulk is not None:
+            bulk([pids[k] for k in fresh], rows[fresh, 4], max_speed)
+        else:
+            for pid in have - new:
+                ctrl.remove_robot(pid)
+            for k in fresh:
+                ctrl.set_robot(pids[k], radius=float(rows[k, 4]), max_speed=max_speed)
+        # poses [x, y, yaw 0, vx, vy]: one array, one tolist (the same Python floats as row by row)
+        poses = np.zeros((len(pids), 5))
+        poses[:, 0:2], poses[:, 3:5] = rows[:, 0:2], rows[:, 2:4]
+        out = dict(zip(pids, poses.tolist(), strict=True))
         self.peers = new
         return out
 
@@ -192,6 +198,10 @@ def warm_up() -> None:
     c.set_robot("warm", radius=0.2, max_speed=0.5)
     c.set_path("warm", wp.waypoints)
     c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
+    from planning.control.spatial_hash import pairs
+
+    # the pair finder's grid path too (many robots): compiled, or loaded from the cache, here once
+    pairs(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2), np.full(2, -1, np.int64), True)
 
 
 
