@@ -40,7 +40,8 @@ a passage p it holds no grant for (an **intruder**):
   nothing) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
   wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
   for it while it waits for them to clear its way (the jam rule neither moves nor re-plans a robot that
-  near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone.
+  near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone,
+  and a robot is sent only to a wait point whose way there passes no holder of the passage.
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -423,7 +424,7 @@ class IntrusionRule:
                 if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
                     self._still[rid] = (q.copy(), t)
                     continue
-                if t - got[1] < LANE_STUCK_S:
+                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions):
                     continue
                 ch = self._aside(rb, p, m, q, t)
                 if ch is not None:
@@ -432,6 +433,37 @@ class IntrusionRule:
         for rid in [r for r in self._still if r not in seen]:
             del self._still[rid]          # out of every lane, or moved on: its clock starts again there
         return out
+
+    def _slot_clear_of(self, rb: _Robot, p: int, m: int, pos: np.ndarray, positions) -> bool:
+        """Register for ``rb`` (at ``pos`` [m]) the first free wait point of mouth ``m`` whose straight way
+        from ``pos`` passes no robot holding passage ``p`` closer than ``2 r + 0.05`` m (a robot sent to a
+        wait point behind the robot entering was pushed into the passage ahead of it and through it:
+        narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s); False when there is
+        none (it is not sent)."""
+        co = self.co
+        slots = co.pm.wait_slots(m)
+        taken = co._slots.setdefault(m, {})
+        used = {k for r, k in taken.items() if r != rb.id}
+        others = [np.asarray(positions[o], float)[:2] for o in co._holders.get(p, {}) if o in positions]
+        lim = 2 * co.radius + 0.05
+        for k, q in enumerate(slots):
+            if k in used:
+                continue
+            e = q - pos
+            L2 = float(e @ e)
+            ok = True
+            for o in others:
+                f = 0.0 if L2 <= 1e-12 else min(max(float((o - pos) @ e) / L2, 0.0), 1.0)
+                if float(np.hypot(*(pos + f * e - o))) < lim:
+                    ok = False
+                    break
+            if ok:
+                for d in co._slots.values():
+                    d.pop(rb.id, None)
+                taken[rb.id] = k
+                rb.slot = (m, k)
+                return True
+        return False
 
     def _aside(self, rb: _Robot, p: int, m: int, pos: np.ndarray, t: float) -> PathChange | None:
         """Send ``rb`` to a wait point beside mouth ``m`` of passage ``p``; it holds there while robots
