@@ -64,3 +64,19 @@ def test_a_robot_driving_through_the_lane_of_a_mouth_in_use_is_left_alone():
         assert not co.intrusions.backing_out("x"), t
         t, q = t + 0.5, q + step if np.hypot(*(q - MOUTH)) < 0.8 else q
     assert np.allclose(co._robots["x"].path[-1], X_GOAL)
+
+
+def test_a_robot_stopped_in_a_lane_is_not_sent_past_the_robot_entering():
+    """The first version sent a robot to the mouth's first free wait point, behind the robot about to enter
+    (narrow map, 60 robots, 30 min, seed 1: r038 was pushed into aisle 13 ahead of r033 and through it, 34
+    s): a wait point whose straight way passes a holder of the passage is skipped."""
+    co, mouth = _scene()
+    a_at, x_at = np.array([36.4, 13.95]), np.array([35.9, 14.55])   # a between x and the first wait point
+    slots = co.pm.wait_slots(mouth)
+    t = 0.5
+    while t < 1.0 + LANE_STUCK_S + 0.5:
+        co.update(t, {"a": a_at, "x": x_at})
+        t += 0.5
+    assert co.intrusions.backing_out("x")
+    end = co._robots["x"].path[-1]
+    assert not np.allclose(end, slots[0]) and np.min(np.hypot(*(slots - end).T)) < 1e-9
