@@ -10,9 +10,9 @@
 Each runs the same float operations as the numpy form it replaces (bit-identical results,
 `tests/planning/test_traffic_kernels.py`). Re-exported by `planning.traffic._kernels` (the jam rule
 imports them from there) and compiled in its `warm_kernels`. `pocket_pick` compiles
-`planning.traffic.passages._segments_clear` and `planning.traffic.jams._route_left` into itself, and
-numba's on-disk cache keys it on this file's source stamp only: after editing either function, touch this
-file (or delete its ``__pycache__/_jam_kernels.*.nb[ic]``).
+`planning.traffic.passages._segments_clear` into itself, and numba's on-disk cache keys it on this file's
+source stamp only: after editing that function, touch this file (or delete its
+``__pycache__/_jam_kernels.*.nb[ic]``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import math
 import numba
 import numpy as np
 
-from planning.traffic.jams import _route_left
 from planning.traffic.passages import _segments_clear
 
 __all__ = ["jam_band", "jam_blockers", "off_passages", "pocket_offsets", "pocket_pick"]
@@ -154,7 +153,7 @@ def pocket_offsets(radii: tuple[float, ...]) -> np.ndarray:
 
 @numba.njit(cache=True, nogil=True)
 def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, oy, res, wall_clearance,
-                passage_distance, gap, route=None):  # pragma: no cover - compiled
+                passage_distance, gap):  # pragma: no cover - compiled
     """`planning.traffic.jams.JamRule._pocket`, with its float operations and order: the index into
     ``offsets`` (C, 2) [m] (the rings' points around the blocker, ring by ring) of the pocket for blocker
     row ``b`` out of the way of jammed robot row ``k`` (positions ``P`` (N, 2) [m], radii ``R`` (N,) [m],
@@ -162,12 +161,7 @@ def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, o
     ``wall_clearance`` beyond the radius from walls (``df``, `planning.grid.OccupancyGrid.distance_field`),
     ``passage_distance`` from passages (``to_passage``, per cell [m]), clear of the band, of every other
     robot and pocket, no nearer robot k, nearest first (a stable order), the straight line there
-    not passing robot k and clear on the inflated grid ``blocked`` (`passages.segments_clear`).
-
-    With the blocker's ``route`` (K, 2) [m] (K >= 1), the candidates are ordered by the length of the way
-    to its goal through each, instead: the drive there plus the route left from there
-    (`planning.traffic.jams.route_left`), so a pocket ahead along its own route comes first (stepping
-    aside is progress) and one behind it last."""
+    not passing robot k and clear on the inflated grid ``blocked`` (`passages.segments_clear`)."""
     h, w = df.shape
     hx, hy = P[b, 0], P[b, 1]
     kx, ky = P[k, 0], P[k, 1]
@@ -201,8 +195,6 @@ def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, o
             continue
         ok[no] = j
         dist[no] = math.hypot(cx - hx, cy - hy)
-        if route is not None and route.shape[0] >= 1:
-            dist[no] += _route_left(route, cx, cy)
         no += 1
     near = min(d_k, R[b] + R[k] + gap) - 1e-6
     seg = np.zeros((1, 2))

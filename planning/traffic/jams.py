@@ -138,14 +138,6 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
-    along_route : bool
-        Order a blocker's admissible pockets by the way to its goal through each (the drive there plus
-        its route left from there) rather than by the drive alone (True): a pocket ahead along its own
-        route is progress for it, one behind it costs it the way back (`_jam_kernels.pocket_pick`).
-    release_on_progress : bool
-        A robot in a pocket also goes back to its route as soon as the robot it made room for has made
-        progress since (True): that robot is no longer jammed, and PIBT's push lasts one step (an agent
-        pushed aside is free again at the next step); the rule asks again if it jams again.
     """
 
     jam_time: float = 6.0
@@ -165,8 +157,6 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
-    along_route: bool = True
-    release_on_progress: bool = True
 
 
 @dataclass
@@ -323,11 +313,6 @@ class JamRule:
                 # the jammed robot had made progress, 2.0 m driven at the median)
                 gone = d >= a.d0 + p.pass_distance or (
                     a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
-                if p.release_on_progress and not gone:
-                    # the robot made room for got on (its progress clock restarted after the pocket was
-                    # given): no longer jammed, so the pocket has done its work
-                    tk = self._track.get(a.for_robot)
-                    gone = tk is not None and tk.t > a.t0
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
                 self._back[rid] = t
@@ -408,8 +393,7 @@ class JamRule:
                         or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
                     continue
-                route = co._robots[ids[b]].route if p.along_route else None
-                q = self._pocket(b, k, P, R, band, taken, route)
+                q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
                     continue
                 taken.append(q)
@@ -426,10 +410,8 @@ class JamRule:
                         self.params.look_ahead)
 
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
-                taken: list[np.ndarray], route: np.ndarray | None = None) -> np.ndarray | None:
-        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``; given the
-        blocker's ``route`` (K, 2) [m], the admissible pocket on the shortest way to its goal instead
-        (``JamParams.along_route``)."""
+                taken: list[np.ndarray]) -> np.ndarray | None:
+        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
         from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
         p, co = self.params, self.co
         g = co.grid
@@ -437,9 +419,7 @@ class JamRule:
         j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
                         g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
                         float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
-                        p.passage_distance, p.gap,
-                        None if route is None or len(route) == 0
-                        else np.ascontiguousarray(route, np.float64).reshape(-1, 2))
+                        p.passage_distance, p.gap)
         return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,

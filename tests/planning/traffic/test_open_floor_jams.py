@@ -145,10 +145,8 @@ def test_a_robot_in_a_pocket_is_released_once_the_jammed_robot_is_past_where_it_
     only once it is ``pass_distance`` farther from the pocket than it was: a pocket beside its way is
     nearest when it drives by, so that test ended the hold at ``hold_time`` and counted it in vain
     (measured: bundled warehouse, 60 robots, 30 min, seed 2: 198 of 295 pockets "in vain", and in 184 of
-    them the jammed robot had made progress during the hold, 2.0 m driven at the median). This test
-    alone, without ``release_on_progress`` (which ends the hold sooner here: `test_open_floor_pockets`)."""
+    them the jammed robot had made progress during the hold, 2.0 m driven at the median)."""
     co, pos = _parked_in_the_way()
-    co.jams = JamRule(co, JamParams(release_on_progress=False))
     jp = co.jams.params
     t, t_sent, t_back = 0.0, None, None
     while t <= 30.0 and t_back is None:
