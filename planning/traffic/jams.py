@@ -26,8 +26,7 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   it never counted as jammed while progress was "moved 1 m", and the robot pushing it, moving, never
   as a blocker);
 - **stepping aside**: in order of priority, each jammed robot's lower-priority blockers that are free to
-  move (a moving one only when the jammed robot is in its own way too: ``moving_mutual_only``) get a
-  **pocket**: the nearest point, on rings 0.6-2.4 m around the blocker, with room for it
+  move get a **pocket**: the nearest point, on rings 0.6-2.4 m around the blocker, with room for it
   (``wall_clearance`` beyond its radius from every wall), reachable in a straight line clear of walls,
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
@@ -139,13 +138,6 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
-    moving_mutual_only : bool
-        A blocker that is not still (it made progress within ``still_time``: it counts as a blocker
-        because it drives at the jammed robot, ``approach``) is sent to a pocket only when the jammed
-        robot lies in the band of its own path too, each in the other's way (True): one whose way passes
-        the jammed robot by clears the band by itself (bundled warehouse, 60 robots, 30 min, seeds 3 and
-        4: 137 of 546 pockets, 706 robot-seconds, went to such robots; docs/traffic.md, "Coordination on
-        an open floor").
     """
 
     jam_time: float = 6.0
@@ -165,7 +157,6 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
-    moving_mutual_only: bool = True
 
 
 @dataclass
@@ -402,9 +393,6 @@ class JamRule:
                         or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
                     continue
-                if (p.moving_mutual_only and not still[b]
-                        and not self._in_band_of(ids[b], P[b], P[k], R[b] + R[k] + p.gap)):
-                    continue   # it moves and its own way passes robot k by: a crowd that clears by itself
                 q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
                     continue
@@ -412,10 +400,6 @@ class JamRule:
                 moved.add(b)
                 changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b]), band))
         return changes
-
-    def _in_band_of(self, rid: str, pos: np.ndarray, q: np.ndarray, within: float) -> bool:
-        """Point ``q`` (2,) [m] lies within ``within`` [m] of the band robot ``rid`` (at ``pos``) sweeps."""
-        return bool(_dist_to_polyline(np.asarray(q, float)[None, :], self._band(rid, pos))[0] < within)
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
