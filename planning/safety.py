@@ -46,7 +46,12 @@ Where no velocity satisfies every half-plane, the least-violating one (the
 smallest largest violation, in m/s) within the speed and acceleration limits
 is taken (``linearProgram3``'s idea): the acceleration polygon stays hard,
 walls and then the robot contact rule stay hard while they can be met with
-it, the rest (ORCA lines and tracks) is relaxed; where the contact rule cannot
+it, then the tracks' half-planes while every one of them can be met too, so
+only the robots' ORCA lines are relaxed (a person does not give way; two
+robots both can: docs/obstacles.md "A walker's line before the robots'");
+where a track cannot be met, the tracks and the ORCA lines are relaxed
+together (relaxing the tracks alone pushed a robot into a boxed-in one,
+tests/planning/test_safety_walker_push.py); where the contact rule cannot
 be met, the least-violating velocity for it alone wins, and where not even the
 walls can be met, the least-violating velocity for the walls alone (braking).
 So a track in contact, whose half-plane asks for a change of metres per second,
@@ -538,15 +543,21 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
                                    ovel[jj[q], 1], rad[i] + orad[jj[q]] + _CONTACT_SHARE * gap_r, resp[q],
                                    vmax[i], ab, dt, hold)
         n_pair = nl
-        for q in range(start[i], start[i + 1]):
-            j = jj[q]
-            # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
-            R0 = rad[i] + orad[j] + _CONTACT_SHARE * gap_r
-            rx, ry = opos[j, 0] - x, opos[j, 1] - y
-            side = track_side(rx, ry, ovel[j, 0], ovel[j, 1]) if j < m else 0.0  # tracks: pass on own side
-            _vo_line(L, nl, rx, ry, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0, tau[q], dt, resp[q],
-                     vx, vy, side)
-            nl += 1
+        # tracks' lines first, then the robots' ORCA lines: a person does not give way, a robot can
+        for tr in range(2):
+            for q in range(start[i], start[i + 1]):
+                j = jj[q]
+                if (j < m) != (tr == 0):
+                    continue
+                # "contact" a fifth of the gap early: relaxed (least-violating) answers eat into the gap
+                R0 = rad[i] + orad[j] + _CONTACT_SHARE * gap_r
+                rx, ry = opos[j, 0] - x, opos[j, 1] - y
+                side = track_side(rx, ry, ovel[j, 0], ovel[j, 1]) if j < m else 0.0  # tracks: own side
+                _vo_line(L, nl, rx, ry, vx - ovel[j, 0], vy - ovel[j, 1], R0 + gap_r, R0, tau[q], dt, resp[q],
+                         vx, vy, side)
+                nl += 1
+            if tr == 0:
+                n_track = nl
         if nl == n_hard:
             continue
         # the command the step would give without the layer: u, acceleration-limited
@@ -566,7 +577,9 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             vm = vmax[i]
             got = _lp2(L, nl, vm, u[i, 0], u[i, 1], False, r2)
             if got < nl:
-                if got >= n_pair:  # walls and robot contact stay hard while they can be met; the rest relaxed
+                if got >= n_track:  # the tracks met too: only the robots' ORCA lines give way (people don't)
+                    _lp3(L, nl, n_track, got, vm, r2, scratch)
+                elif got >= n_pair:  # walls and robot contact stay hard while they can be; the rest relaxed
                     _lp3(L, nl, n_pair, got, vm, r2, scratch)
                 elif got >= n_wall:  # robots pressing in: the least-violating velocity for contact alone
                     _lp3(L, n_pair, n_wall, got, vm, r2, scratch)
