@@ -88,7 +88,10 @@ def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[s
     receive time, monotonic [s]) plus ``horizon_s`` [s], as other workers' robots are
     (`service.node_peers.aged`). Only the near ones are aged: the search runs on the received positions with
     ``reach`` grown by how far ``vmax`` [m/s] goes in the oldest age."""
-    rows = rows_array([(p[0], p[1], p[3], p[4], r.radius) for r in rest for p in (r.pose,)], 5)
+    pose = rows_array([r.pose for r in rest], 5)  # [x, y, yaw, vx, vy]: one pack, then the columns
+    rows = np.empty((len(rest), 5))
+    rows[:, 0:2], rows[:, 2:4] = pose[:, 0:2], pose[:, 3:5]
+    rows[:, 4] = np.fromiter((r.radius for r in rest), np.float64, len(rest))
     age = now - np.fromiter((r.pose_rx for r in rest), np.float64, len(rest)) + horizon_s
     ids = [r.id for r in rest]
     near, _ = _near(poses, list(range(len(ids))), rows, reach + vmax * max(float(age.max()), 0.0))
@@ -248,25 +251,32 @@ class TickMixin:
         to_traffic = []  # (map, control, poses, step result): handed to the coordinator once commands are out
         if traffic.enabled:
             apply_traffic(self, traffic.take())
+        # robots with a plan pending or a failed goal, in order: the controller does not step them (obstacles
+        # for the others, zero commands below); one pass here instead of two over every robot. Only the
+        # step's results change states before the end, and a robot they change is commanded by them.
+        held = {rid: r for rid, r in robots.items() if r.state == planning or r.state == failed}
+        tol = STEP_TOLERANCE * dt  # `_due`'s tolerance, inline in the scan below (one per robot and sub-tick)
         for mid, mc in self._maps.items():
             poses = {}
             rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
             for rid in mc.robots:
                 r = robots[rid]
-                if r.pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
+                pose = r.pose
+                if pose is None or r.state == planning:  # a new goal's plan is pending: zeros below
                     continue
-                if r.pose_rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
+                rx = r.pose_rx
+                if rx < fresh_after:  # stale: zero commands until forgotten (_sweep)
                     r.state = stale
                     if sub:  # at the control rate (no new pose to answer)
-                        if now < r.step_tat - STEP_TOLERANCE * dt:
+                        if now < r.step_tat - tol:
                             continue
                         r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
                     continue
-                if sub and not self._due(r, now, dt):
+                if sub and not (rx > r.stepped_rx and now >= r.step_tat - tol):  # not `_due`
                     rest.append(r)
                     continue
-                poses[rid] = r.pose
+                poses[rid] = pose
             if not poses:
                 continue
             if sub:
@@ -285,18 +295,23 @@ class TickMixin:
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
             if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
                 # robots are
-                others[:] = [waiting_rows(robots, fresh_after, (planning, failed), now,
+                others[:] = [waiting_rows(held, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
             w_ids, w_rows = others[0].get(mid, ((), None))
             reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
-            # peers that may be near, aged as own robots are (service.node_peers.NearPeers)
-            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, poses, reach,
-                                                        mc.vmax, o.predict_poses)
+            # peers that may be near, aged as own robots are (service.node_peers.NearPeers); at sub-ticks near
+            # any robot of the map with a fresh pose, stepped or resting, a set that changes only when one
+            # goes stale or fresh (the stepped ones change every sub-tick: each would look over every row
+            # again); `_near` below keeps those near the stepped ones, in the same order
+            fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
+            peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses,
+                                                        reach, mc.vmax, o.predict_poses)
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
                 r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax)
                 if r_ids:
                     w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
                                                                       np.concatenate([w_rows, r_rows]))
+            own_ids = list(poses)  # the controller's rows for them come first, the obstacles' after
             if peer_ids or mc.peers or w_ids:
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
@@ -313,14 +328,17 @@ class TickMixin:
                 length = float(np.hypot(*np.diff(wp, axis=0).T).sum()) if len(wp) > 1 else 0.0
                 self._put(wire.path_key(rid),
                               wire.PathMsg(t_wall, mid, tuple(map(tuple, wp.tolist())), length).encode())
-            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2),
-                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2),
-                                   *self._horizons(mc, res.ids, ages, dt)], axis=1).tolist()
+            # commands for this worker's robots only: the obstacles' rows (other workers', resting) are cut
+            # before the horizons and the lists, when they come after them (they do from the built-in
+            # controller; a plugin's result in another order goes the whole way)
+            m = len(own_ids) if res.ids[:len(own_ids)] == own_ids else len(res.ids)
+            cmds = np.concatenate([np.asarray(res.cmd_xy, dtype=np.float64).reshape(-1, 2)[:m],
+                                   np.asarray(res.cmd_vw, dtype=np.float64).reshape(-1, 2)[:m],
+                                   *self._horizons(mc, res.ids[:m], ages, dt)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
-                to_traffic.append((mid, mc, poses if not rest else {**{r.id: r.pose for r in rest}, **poses},
-                                   res))
-            for rid, c, st in zip(res.ids, cmds, res.state, strict=True):
+                to_traffic.append((mid, mc, fresh_poses, res))
+            for rid, c, st in zip(res.ids[:m], cmds, res.state[:m], strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
                 if st not in known:  # a state the wire does not know yet
@@ -330,7 +348,7 @@ class TickMixin:
                 robots[rid].state = st
                 out[rid] = (c, st)
         # robots waiting for their plan, or failed, get a zero command while they send poses
-        for rid, r in robots.items():
+        for rid, r in held.items():
             if r.pose is not None and (r.state == planning or r.state == failed) and rid not in out:
                 if sub:  # one per pose (a stale one's at the control rate)
                     if r.pose_rx >= fresh_after and not self._due(r, now, dt):
