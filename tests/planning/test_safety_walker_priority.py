@@ -13,13 +13,8 @@ the robots' ORCA lines together, and balanced the walker against r033's ORCA lin
 from __future__ import annotations
 
 import numpy as np
+from _safety_replay import RADIUS, closest_robots, replay  # tests/planning (on sys.path under pytest)
 
-from planning import safety
-from planning.controller import ControllerParams, RobotBatch, Tracks, static_field
-from planning.warehouse import generate_warehouse
-
-DT = 0.05
-RADIUS = 0.25
 #: every robot within 2.5 m of r016 at 771.3 s: x, y [m], vx, vy [m/s] (the layer's input), ux, uy [m/s]
 #: its mode's command
 SCENE = np.array([
@@ -38,43 +33,13 @@ WALKERS = np.array([(23.25, 12.972, 0.0, 0.7857), (23.25, 7.364, 0.0, 1.3571)])
 O7 = 1
 
 
-def replay(seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Close the loop on the safety layer alone: each robot keeps its mode command, the layer makes it
-    safe, the step's acceleration limit applies (holonomic robots), the robot drives it (the simulator's
-    integration) and the walkers walk on. Returns robot positions (T, N, 2) and walker positions (T, 2, 2)."""
-    grid = generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid  # bench.traffic's narrow map
-    field = static_field(grid)
-    p = ControllerParams(mode="predictive")
-    n = len(SCENE)
-    pos, vel, u = SCENE[:, :2].copy(), SCENE[:, 2:4].copy(), SCENE[:, 4:6].copy()
-    wpos = WALKERS[:, :2].copy()
-    traj, wtraj = [pos.copy()], [wpos.copy()]
-    lim = p.max_accel * DT
-    for _ in range(int(round(seconds / DT))):
-        robots = RobotBatch(pos, vel, np.zeros(n), radius=np.full(n, RADIUS), max_speed=np.full(n, 0.5),
-                            diff_drive=np.zeros(n, bool), waypoints=np.zeros((n, 1, 2)),
-                            n_waypoints=np.zeros(n, np.int64), remaining=np.zeros((n, 1)),
-                            failed=np.zeros(n, bool), key=np.arange(n))
-        tracks = Tracks(wpos.copy(), WALKERS[:, 2:].copy(), np.full(2, 0.3), ["o3", "o7"])
-        cmd, _, _ = safety.safe_commands(p, robots, vel, u, np.ones(n, bool), tracks, field, DT)
-        du = cmd - vel
-        dn = np.hypot(du[:, 0], du[:, 1])
-        vel = vel + du * np.minimum(1.0, lim / np.maximum(dn, 1e-12))[:, None]
-        pos = pos + vel * DT
-        wpos = wpos + WALKERS[:, 2:] * DT
-        traj.append(pos.copy())
-        wtraj.append(wpos.copy())
-    return np.array(traj), np.array(wtraj)
 
 
 def test_a_robot_leaving_a_walkers_lane_is_not_held_in_it_by_a_neighbours_orca_line():
-    traj, walkers = replay(3.0)
+    traj, walkers = replay(SCENE, WALKERS, ["o3", "o7"], 3.0, accel=True)
     clearance = np.hypot(*(traj[:, R016] - walkers[:, O7]).T) - RADIUS - 0.3
     assert clearance.min() > 0.0, f"walker o7 touched r016: {clearance.min():.3f} m"
     # the walker did come by (the scene is the one that went wrong, not a quieter one)
     assert clearance.min() < 0.15
-    d = traj[:, :, None, :] - traj[:, None, :, :]
-    dist = np.hypot(d[..., 0], d[..., 1])
-    n = traj.shape[1]
-    dist[:, np.arange(n), np.arange(n)] = np.inf
-    assert dist.min() >= 2 * RADIUS, f"robots touched: {dist.min():.3f} m between centres"
+    closest = closest_robots(traj)
+    assert closest >= 2 * RADIUS, f"robots touched: {closest:.3f} m between centres"

@@ -11,13 +11,8 @@ that violation, and the pair touched 0.75 s later (0.375 m between centres, radi
 from __future__ import annotations
 
 import numpy as np
+from _safety_replay import RADIUS, closest_robots, replay  # tests/planning (on sys.path under pytest)
 
-from planning import safety
-from planning.controller import ControllerParams, RobotBatch, Tracks, static_field
-from planning.warehouse import generate_warehouse
-
-DT = 0.05
-RADIUS = 0.25
 #: every robot within 2.5 m of r037 at 164.5 s: x, y [m], vx, vy [m/s] measured, ux, uy [m/s] its command
 SCENE = np.array([
     (29.313, 4.823, +0.317, -0.136, +0.500, -0.009),  # r028
@@ -31,39 +26,12 @@ SCENE = np.array([
 WALKERS = np.array([(30.25, 6.552, 0.0, 0.9286), (30.25, 10.1, 0.0, -1.5)])
 
 
-def replay(seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Close the loop on the safety layer alone: each robot keeps its mode command, the layer makes it
-    safe, the robot drives the safe command (holonomic, the simulator's integration), the walkers walk
-    on. Returns robot positions (T, N, 2) and walker positions (T, 2, 2)."""
-    grid = generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid  # bench.traffic's narrow map
-    field = static_field(grid)
-    p = ControllerParams(mode="predictive")
-    n = len(SCENE)
-    pos, vel, u = SCENE[:, :2].copy(), SCENE[:, 2:4].copy(), SCENE[:, 4:6].copy()
-    wpos = WALKERS[:, :2].copy()
-    traj, wtraj = [pos.copy()], [wpos.copy()]
-    for _ in range(int(round(seconds / DT))):
-        robots = RobotBatch(pos, vel, np.zeros(n), radius=np.full(n, RADIUS), max_speed=np.full(n, 0.5),
-                            diff_drive=np.zeros(n, bool), waypoints=np.zeros((n, 1, 2)),
-                            n_waypoints=np.zeros(n, np.int64), remaining=np.zeros((n, 1)),
-                            failed=np.zeros(n, bool), key=np.arange(n))
-        tracks = Tracks(wpos.copy(), WALKERS[:, 2:].copy(), np.full(2, 0.3), ["o4", "o8"])
-        cmd, _, _ = safety.safe_commands(p, robots, vel, u, np.ones(n, bool), tracks, field, DT)
-        vel = cmd
-        pos = pos + vel * DT
-        wpos = wpos + WALKERS[:, 2:] * DT
-        traj.append(pos.copy())
-        wtraj.append(wpos.copy())
-    return np.array(traj), np.array(wtraj)
 
 
 def test_a_walker_catching_a_robot_does_not_push_it_into_another():
-    traj, walkers = replay(2.0)
-    d = traj[:, :, None, :] - traj[:, None, :, :]
-    dist = np.hypot(d[..., 0], d[..., 1])
-    n = traj.shape[1]
-    dist[:, np.arange(n), np.arange(n)] = np.inf
-    assert dist.min() >= 2 * RADIUS, f"robots touched: {dist.min():.3f} m between centres"
+    traj, walkers = replay(SCENE, WALKERS, ["o4", "o8"], 2.0, accel=False)
+    closest = closest_robots(traj)
+    assert closest >= 2 * RADIUS, f"robots touched: {closest:.3f} m between centres"
     # the walker did catch r037 (the scene is the one that went wrong, not a quieter one)
     w = np.hypot(*(traj[:, 1] - walkers[:, 0]).T)
     assert w.min() < RADIUS + 0.3 + 0.05
