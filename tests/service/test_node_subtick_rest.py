@@ -13,17 +13,13 @@ resolution and sending its pose once a control period at its own phase:
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
-from prometheus_client import CollectorRegistry
+from _subtick_node import in_process_node  # tests/service (on sys.path under pytest)
 
 from clients import protocol as wire
-from planning.grid import OccupancyGrid
 from service import node_tick
-from service.node import ControllerNode, NodeOptions
-from service.node_state import run_plan_job
+from service.node import ControllerNode
 
 PERIOD = 0.05
 RADIUS = 0.2
@@ -33,36 +29,9 @@ DT_SIM = 0.001
 STARTS = {"a": (3.0, 10.0), "b": (11.0, 10.02)}  # 8 m apart, head-on (2 cm off the line)
 
 
-class _Catch:
-    def __init__(self, log: list, rid: str) -> None:
-        self.log, self.rid = log, rid
-
-    def put(self, payload: bytes, **kw) -> None:
-        self.log.append((self.rid, wire.Command.decode(payload)))
-
-
 def _node(k: int) -> tuple[ControllerNode, list]:
     """A node (not started) at K = ``k`` serving "a" and "b", each with its goal at the other's start."""
-    grid = OccupancyGrid(np.zeros((40, 40), bool), resolution=0.5)  # 20 m x 20 m, open
-    settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=None, default_map="m")
-    node = ControllerNode(settings, None, options=NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=k,
-                                                              coordination=False),
-                          grids={"m": grid}, registry=CollectorRegistry())
-    node._resolve_default_map()
-    node._drain_start = node._drain_lo = -PERIOD
-    goals = {"a": STARTS["b"], "b": STARTS["a"]}
-    node._ingest_goals([(wire.goal_key(r), (wire.Goal(gx, gy, radius=RADIUS, max_speed=SPEED,
-                                                      goal_id="g").encode(), -PERIOD))
-                        for r, (gx, gy) in goals.items()], -PERIOD)
-    for r, (x, y) in STARTS.items():
-        node._inbox["pose"][wire.pose_key(r)] = (wire.Pose(-PERIOD, x, y, 0.0, 0.0, 0.0).encode(), -PERIOD)
-    node._tick(-PERIOD, PERIOD, -PERIOD)
-    while len(node._plans_out):
-        node._plans_done.put(run_plan_job(node._plans_out.get(timeout=0.0)))
-    log: list = []
-    for r in node._robots.values():
-        r.publisher = _Catch(log, r.id)
-    return node, log
+    return in_process_node(k, STARTS, {"a": STARTS["b"], "b": STARTS["a"]}, radius=RADIUS, max_speed=SPEED)
 
 
 def _head_on(k: int, phases: dict[str, float], seconds: float) -> dict:

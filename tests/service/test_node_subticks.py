@@ -19,6 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import zenoh
+from _subtick_node import in_process_node  # tests/service (on sys.path under pytest)
 from prometheus_client import CollectorRegistry
 
 from clients import protocol as wire
@@ -26,7 +27,6 @@ from clients.zenoh_config import free_port, make_config
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 from service.node import ControllerNode, NodeOptions
-from service.node_state import run_plan_job
 from service.node_tick import STEP_TOLERANCE, TickMixin
 from service.settings import Settings
 
@@ -80,35 +80,10 @@ def test_a_faster_robot_gets_one_command_per_control_period():
     assert len(steps) >= 4.0 / PERIOD - 2  # and no fewer
 
 
-class _Catch:
-    def __init__(self, log: list, rid: str) -> None:
-        self.log, self.rid = log, rid
-
-    def put(self, payload: bytes, **kw) -> None:
-        self.log.append((self.rid, wire.Command.decode(payload)))
-
-
 def _in_process_node(k: int, robots: dict[str, tuple[float, float]]) -> tuple[ControllerNode, list]:
-    """A node (not started: no session) with ``robots`` (id -> start) planned and served, its command
-    publishers caught."""
-    grid = OccupancyGrid(np.zeros((40, 40), bool), resolution=0.5)
-    settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=None, default_map="m")
-    node = ControllerNode(settings, None, options=NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=k,
-                                                              coordination=False),
-                          grids={"m": grid}, registry=CollectorRegistry())
-    node._resolve_default_map()
-    node._drain_start = node._drain_lo = -PERIOD  # the intake's pass times, set at start() otherwise
-    node._ingest_goals([(wire.goal_key(r), (wire.Goal(x + 6.0, y, goal_id="g").encode(), -PERIOD))
-                        for r, (x, y) in robots.items()], -PERIOD)
-    for r, (x, y) in robots.items():  # a period before the test's poses
-        node._inbox["pose"][wire.pose_key(r)] = (wire.Pose(-PERIOD, x, y, 0.0, 0.0, 0.0).encode(), -PERIOD)
-    node._tick(-PERIOD, PERIOD, -PERIOD)
-    while len(node._plans_out):
-        node._plans_done.put(run_plan_job(node._plans_out.get(timeout=0.0)))
-    log: list = []
-    for r in node._robots.values():
-        r.publisher = _Catch(log, r.id)
-    return node, log
+    """A node (not started: no session) with ``robots`` (id -> start) planned and served, each robot's goal
+    6 m east of its start, its command publishers caught."""
+    return in_process_node(k, robots, {r: (x + 6.0, y) for r, (x, y) in robots.items()})
 
 
 def _drive(node: ControllerNode, k: int, phases: dict[str, float], periods: int) -> list[tuple[float, float]]:
