@@ -74,20 +74,30 @@ def _parked_in_the_way() -> tuple[Coordinator, dict[str, np.ndarray]]:
     return co, {"a": np.array([2.45, 4.0]), "p": np.array([3.0, 4.0])}
 
 
-def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
-    """A pocket held in vain costs the robot in it ``hold_time`` (6 s, 12 s before) plus the drive."""
-    co, pos = _parked_in_the_way()
-    jp = co.jams.params
+def _pocket_for_a(co, pos: dict, a_speed: float) -> tuple[float, float]:
+    """Update ``co`` every 0.5 s for up to 30 s: "p" drives at once to the pocket it is sent to for "a",
+    and "a" drives east at ``a_speed`` [m/s] once "p" is sent. Returns when "p" was sent and when it was
+    given its route back [s]."""
     t, t_sent, t_back = 0.0, None, None
     while t <= 30.0 and t_back is None:
         for ch in co.update(t, pos):
             if ch.robot == "p" and co.jams.aside("p") == "a":
                 t_sent = t
-                pos["p"] = np.asarray(ch.path[-1])                  # a never gets by (it stays jammed)
+                pos["p"] = np.asarray(ch.path[-1])
             elif ch.robot == "p" and t_sent is not None:
                 t_back = t
+        if t_sent is not None:
+            pos["a"] = pos["a"] + np.array([a_speed * 0.5, 0.0])
         t += 0.5
     assert t_sent is not None and t_back is not None
+    return t_sent, t_back
+
+
+def test_a_robot_in_a_pocket_in_vain_is_back_on_its_route_after_hold_time():
+    """A pocket held in vain costs the robot in it ``hold_time`` (6 s, 12 s before) plus the drive."""
+    co, pos = _parked_in_the_way()
+    jp = co.jams.params
+    t_sent, t_back = _pocket_for_a(co, pos, a_speed=0.0)                # a never gets by (it stays jammed)
     assert t_back - t_sent <= jp.hold_time + jp.period + 1e-9 and jp.hold_time <= 6.0
     assert co.jams.in_vain == 1 and co.jams.released == 0
 
@@ -148,18 +158,7 @@ def test_a_robot_in_a_pocket_is_released_once_the_jammed_robot_is_past_where_it_
     them the jammed robot had made progress during the hold, 2.0 m driven at the median)."""
     co, pos = _parked_in_the_way()
     jp = co.jams.params
-    t, t_sent, t_back = 0.0, None, None
-    while t <= 30.0 and t_back is None:
-        for ch in co.update(t, pos):
-            if ch.robot == "p" and co.jams.aside("p") == "a":
-                t_sent = t
-                pos["p"] = np.asarray(ch.path[-1])
-            elif ch.robot == "p" and t_sent is not None:
-                t_back = t
-        if t_sent is not None:
-            pos["a"] = pos["a"] + np.array([0.5 * 0.5, 0.0])     # a drives east at 0.5 m/s
-        t += 0.5
-    assert t_sent is not None and t_back is not None
+    t_sent, t_back = _pocket_for_a(co, pos, a_speed=0.5)                # a drives east at 0.5 m/s
     x_back = 2.45 + 0.25 * (t_back - t_sent) / 0.5
     assert t_back - t_sent < jp.hold_time - 1.0, (t_sent, t_back, x_back)   # not held to the end
     assert x_back >= 3.0 + 2 * R, (t_sent, t_back, x_back)                 # a was past p's spot
