@@ -58,7 +58,8 @@ def _dense_pairs(pos, centre, reach, owner):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def _grid_pairs_kernel(pos, centre, reach, owner):  # pragma: no cover - compiled
-    # `_grid_pairs` in one compiled call: the same cell size, grid and scan, so the same pairs, same order
+    # the numpy set-up it replaced (tests/planning/test_spatial_hash.py keeps it as the reference) in one
+    # compiled call: the same cell size, grid and scan, so the same pairs, in the same order
     n = pos.shape[0]
     lo0, lo1, hi0, hi1 = pos[0, 0], pos[0, 1], pos[0, 0], pos[0, 1]
     for i in range(1, n):
@@ -75,48 +76,23 @@ def _grid_pairs_kernel(pos, centre, reach, owner):  # pragma: no cover - compile
     h = max(h, np.sqrt(s0 * s1 / (4.0 * n)))
     nx = int(s0 // h) + 1
     ny = int(s1 // h) + 1
-    start, members = _bin(pos, lo0, lo1, h, nx, ny)
-    cap = 16 * (centre.shape[0] + n)
-    while True:
-        ii = np.empty(cap, np.int64)
-        jj = np.empty(cap, np.int64)
-        k = _scan(pos, centre, reach, owner, lo0, lo1, h, nx, ny, start, members, ii, jj)
-        if k <= cap:
-            return ii[:k], jj[:k]
-        cap = k
+    return _collect(pos, centre, reach, owner, lo0, lo1, h, nx, ny)
 
 
-def _grid_pairs(pos, centre, reach, owner):
-    """Pairs via a uniform grid over the robots (cell = median reach), scanned by each obstacle's circle (the
-    numpy set-up that `_grid_pairs_kernel` compiles; kept as its reference in the tests)."""
-    lo = pos.min(axis=0)
-    hi = pos.max(axis=0)
-    # one reach for all (robots of one radius): its median without np.median's ~60 us
-    h = max(float(reach[0]) if (reach == reach[0]).all() else float(np.median(reach)), 0.25)
-    # at most ~4 cells per robot, so sparse fleets on huge maps do not allocate huge grids
-    span = np.maximum(hi - lo, 1e-9)
-    h = max(h, float(np.sqrt(span[0] * span[1] / (4.0 * len(pos)))))
-    nx = int(span[0] // h) + 1
-    ny = int(span[1] // h) + 1
-    x0, y0 = float(lo[0]), float(lo[1])
+@numba.njit(cache=True, nogil=True)
+def _collect(pos, centre, reach, owner, x0, y0, h, nx, ny):  # pragma: no cover - compiled
+    """The pairs of the grid of cell ``h`` [m], ``nx`` x ``ny`` cells from (``x0``, ``y0``): binned, then
+    scanned by each obstacle's circle into arrays sized 16 per robot and obstacle, scanned again into the
+    exact size when they did not fit (the first pass counted them all)."""
     start, members = _bin(pos, x0, y0, h, nx, ny)
-    cap = 16 * (len(centre) + len(pos))
+    cap = 16 * (centre.shape[0] + pos.shape[0])
     while True:
         ii = np.empty(cap, np.int64)
         jj = np.empty(cap, np.int64)
         k = _scan(pos, centre, reach, owner, x0, y0, h, nx, ny, start, members, ii, jj)
         if k <= cap:
             return ii[:k], jj[:k]
-        cap = k  # the first pass counted them all: the second fits exactly
-
-
-def _dense_reference(pos, centre, reach, owner):
-    """The dense numpy test `_dense_pairs` compiles (kept as its reference in the tests)."""
-    n, m = len(pos), len(centre)
-    ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
-    d = pos[ii] - centre[jj]
-    keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
-    return ii[keep], jj[keep]
+        cap = k
 
 
 @numba.njit(cache=True, nogil=True)

@@ -7,13 +7,29 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planning.control.spatial_hash import (
-    _dense_pairs,
-    _dense_reference,
-    _grid_pairs,
-    _grid_pairs_kernel,
-    pairs,
-)
+from planning.control.spatial_hash import _collect, _dense_pairs, _grid_pairs_kernel, pairs
+
+
+def _dense_reference(pos, centre, reach, owner):
+    """The dense numpy test that `_dense_pairs` compiles."""
+    n, m = len(pos), len(centre)
+    ii, jj = np.divmod(np.arange(n * m, dtype=np.int64), m)
+    d = pos[ii] - centre[jj]
+    keep = (np.einsum("pk,pk->p", d, d) <= reach[jj] ** 2) & (owner[jj] != ii)
+    return ii[keep], jj[keep]
+
+
+def _grid_pairs(pos, centre, reach, owner):
+    """The numpy set-up of the uniform grid (cell = median reach, at most ~4 cells per robot) that
+    `_grid_pairs_kernel` compiles, then the same compiled binning and scan."""
+    lo = pos.min(axis=0)
+    hi = pos.max(axis=0)
+    h = max(float(reach[0]) if (reach == reach[0]).all() else float(np.median(reach)), 0.25)
+    span = np.maximum(hi - lo, 1e-9)
+    h = max(h, float(np.sqrt(span[0] * span[1] / (4.0 * len(pos)))))
+    nx = int(span[0] // h) + 1
+    ny = int(span[1] // h) + 1
+    return _collect(pos, centre, reach, owner, float(lo[0]), float(lo[1]), h, nx, ny)
 
 
 def _scene(rng: np.random.Generator, n: int, m: int, uniform: bool):
