@@ -188,6 +188,7 @@ def run_plan_job(job: PlanJob) -> PlanDone:
 
 def warm_up() -> None:
     """Import and run the planner and the controller once, so the first goal and tick pay no JIT/import."""
+    from planning.control.spatial_hash import pairs
     from planning.controller import Controller, ControllerParams, Tracks
     from planning.grid import OccupancyGrid
     from planning.guidance import plan_waypoints
@@ -198,8 +199,6 @@ def warm_up() -> None:
     c.set_robot("warm", radius=0.2, max_speed=0.5)
     c.set_path("warm", wp.waypoints)
     c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
-    from planning.control.spatial_hash import pairs
-
     # the pair finder's grid path too (many robots): compiled, or loaded from the cache, here once
     pairs(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2), np.full(2, -1, np.int64), True)
 

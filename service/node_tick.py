@@ -269,7 +269,7 @@ class TickMixin:
         # for the others, zero commands below); one pass here instead of two over every robot. Only the
         # step's results change states before the end, and a robot they change is commanded by them.
         held = {rid: r for rid, r in robots.items() if r.state == planning or r.state == failed}
-        tol = STEP_TOLERANCE * dt  # `_due`'s tolerance, inline in the scan below (one per robot and sub-tick)
+        tol = STEP_TOLERANCE * dt
         for mid, mc in self._maps.items():
             poses = {}
             rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
@@ -287,7 +287,7 @@ class TickMixin:
                         r.step_tat = max(r.step_tat, now) + dt
                     out[rid] = (zero, stale)
                     continue
-                if sub and not (rx > r.stepped_rx and now >= r.step_tat - tol):  # not `_due`
+                if sub and not self._due(r, now, dt):
                     rest.append(r)
                     continue
                 poses[rid] = pose
