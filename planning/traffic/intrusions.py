@@ -35,7 +35,9 @@ a passage p it holds no grant for (an **intruder**):
   radius of the mouth: parked at a goal beside the mouth, or arriving there: the case where the local
   layer pushes it in, and one the jam rule leaves alone so near a passage), steps aside to a wait point
   beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it; one within
-  ``ARRIVING_M`` of its goal is arriving and steps aside only once it has stood there ``PARKED_S``.
+  ``ARRIVING_M`` of its goal is arriving and steps aside only once it has been there ``PARKED_S`` without
+  a break; so does one that reaches its goal before any robot using the mouth reaches the mouth (first
+  come, first served at the lane as at a passage), after the time it needs to drive there.
 - **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
   nothing) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
   wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
@@ -124,7 +126,8 @@ class IntrusionRule:
         self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
         self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
-        self._parked: dict[str, float] = {}   # robot that stepped aside -> since when within ARRIVED_M [s]
+        # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s]): `_clear_mouths`
+        self._parked: dict[str, tuple[float, float]] = {}
 
     def backing_out(self, robot: str) -> bool:
         """True while ``robot`` is being backed out of a passage (or holds beside it afterwards)."""
@@ -335,6 +338,7 @@ class IntrusionRule:
         entries = holder_entries(co)      # (passage, robot, direction) of every holder, in table order
         if not entries:
             self._still.clear()
+            self._parked.clear()
             return []                     # no lane in use
         reach = 2 * co.radius + 0.3
         lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
@@ -352,10 +356,12 @@ class IntrusionRule:
                 lanes.append((p, d[0]))
         if not lanes:
             self._still.clear()
+            self._parked.clear()
             return []
         lanes = list(dict.fromkeys(lanes))
         centre = [co.pm.mouth_centre(m) for _p, m in lanes]
         out = []
+        arriving: set[str] = set()    # robots whose arrival clock (``_parked``) runs at this update
         # robots near a mouth and their goal, outside every passage, not holding, near a lane (compiled)
         ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
                                                    [m for _p, m in lanes])
@@ -376,16 +382,25 @@ class IntrusionRule:
                 d_goal = (float(np.hypot(P[k][0] - goal[0], P[k][1] - goal[1])) if goal is not None
                           else np.inf)
                 stepped = goal is not None and self._stepped.get(ids[k]) == goal
-                if stepped or d_goal <= ARRIVING_M:
-                    # it stepped aside once for this goal already, or it is arriving (`ARRIVING_M`):
-                    # it may arrive (then, parked for `PARKED_S`, it steps aside). Sent aside on every
+                first = (not stepped and ARRIVING_M < d_goal < np.inf
+                         and self._first_at(rb, d_goal, p, m, centre[li], positions))
+                if stepped or d_goal <= ARRIVING_M or first:
+                    # it stepped aside once for this goal already, it is arriving (`ARRIVING_M`), or it
+                    # is at its goal before any robot using the mouth is at the mouth (`_first_at`): it
+                    # may arrive (then, parked for `PARKED_S`, it steps aside). Sent aside on every
                     # approach, a robot whose goal is in a busy mouth's lane never arrives (measured: 5
                     # robots swapping through a corridor, r003's goal 0.3 m off the mouth, sent aside 7
                     # times in 47 s)
                     if stepped and d_goal > ARRIVED_M:
                         self._parked.pop(ids[k], None)
                         continue
-                    if t - self._parked.setdefault(ids[k], t) < PARKED_S:
+                    arriving.add(ids[k])
+                    # its clock: since it has been arriving without a break (a clock left from an
+                    # earlier approach cleared a robot 0.33 m from its goal at once: `_parked` below);
+                    # one first at the lane also gets the time to drive to its goal
+                    t0, limit = self._parked.setdefault(ids[k], (t, PARKED_S + (
+                        d_goal / max(rb.speed * co.params.speed_factor, 1e-3) if first else 0.0)))
+                    if t - t0 < limit:
                         continue
                 self._parked.pop(ids[k], None)
                 ch = self._aside(rb, p, m, P[k], t)
@@ -394,7 +409,41 @@ class IntrusionRule:
                     if goal is not None:
                         self._stepped[ids[k]] = goal
                     out.append(ch)
+        for rid in [r for r in self._parked if r not in arriving]:
+            del self._parked[rid]     # out of the lanes, pushed off its goal, or lanes free: it starts again
         return out + self._clear_stuck(t, positions, lanes, reach)
+
+    def _first_at(self, rb: _Robot, d_goal: float, p: int, m: int, c: np.ndarray, positions) -> bool:
+        """True when ``rb``, ``d_goal`` [m] from its goal in the lane of mouth ``m`` (centre ``c`` [m]) of
+        passage ``p``, is there before every robot about to use that mouth is within a robot's diameter of
+        it: ``(d_goal + 2 r) / v < d / v'`` for each robot granted ``p`` that enters by ``m`` (not yet
+        inside) or is inside and leaves by it (or is inside without a turn), ``d`` its straight distance
+        to the mouth (a lower bound of its way), speeds at ``speed_factor`` of their maxima.
+
+        The lane is a resource like a passage: of two robots that need it, the first there goes first,
+        the order the executed dependency graph of Hoenig et al. (RA-L 2019) keeps. Sent aside while it is
+        ahead, a robot turns back into the way of the robot it steps aside for (measured: narrow map, 60
+        robots, 30 min, seed 1, r033 0.76 m from its goal 0.07 m off the west mouth of aisle 33, r057
+        granted the aisle 1.45 m from that mouth: sent to a wait point, it was pushed into the aisle by
+        r057, backed out by the far mouth ahead of it and came back through the aisle, 38 s)."""
+        co = self.co
+        f = co.params.speed_factor
+        mine = (d_goal + 2 * co.radius) / max(rb.speed * f, 1e-3)
+        labels = co._labels
+        for o, d in co._held(p).items():
+            if o == rb.id or o not in positions:
+                continue
+            q = np.asarray(positions[o], float)[:2]
+            lo = labels.get(o)
+            if lo is None:
+                lo = int(co.pm.cell_label(q[None])[0])
+            if not ((lo == p and (d[1] == m or d == (0, 0))) or (lo != p and d[0] == m)):
+                continue                  # it does not use that mouth next
+            ob = co._robots.get(o)
+            v = max((ob.speed if ob is not None else rb.speed) * f, 1e-3)
+            if float(np.hypot(q[0] - c[0], q[1] - c[1])) / v <= mine:
+                return False
+        return True
 
     def _clear_stuck(self, t: float, positions, lanes: list[tuple[int, int]],
                      reach: float) -> list[PathChange]:

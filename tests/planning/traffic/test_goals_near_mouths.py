@@ -20,11 +20,11 @@ R = 0.25
 
 
 
-def _scene(goal_off: float, start_off: tuple[float, float] = (0.6, 0.4)) -> tuple[Coordinator, np.ndarray,
-                                                                             np.ndarray]:
-    """A robot ``a`` inside the south aisle leaving it by its east mouth; ``p`` 0.6 m east of that mouth
-    on its way to a goal ``goal_off`` metres east of it. Returns the coordinator, the mouth's centre and
-    p's goal."""
+def _scene(goal_off: float, start_off: tuple[float, float] = (0.6, 0.4),
+           a_x: float = 6.0) -> tuple[Coordinator, np.ndarray, np.ndarray]:
+    """A robot ``a`` inside the south aisle at x = ``a_x`` [m] leaving it by its east mouth (x = 10 m);
+    ``p`` 0.6 m east of that mouth on its way to a goal ``goal_off`` metres east of it. Returns the
+    coordinator, the mouth's centre and p's goal."""
     co = Coordinator(grid_from_rects(14, 7, 0.05, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4.55],
                                                          [4, 5.45, 10, 7]]), R)
     co.jams = None
@@ -35,7 +35,7 @@ def _scene(goal_off: float, start_off: tuple[float, float] = (0.6, 0.4)) -> tupl
     goal = m + np.array([goal_off, 0.0])
     start = m + np.array(start_off)
     co.set_goal("p", [start, goal], t=0.0, max_speed=0.5)
-    co.update(1.0, {"a": np.array([6.0, y]), "p": start})      # a inside, leaving by that mouth
+    co.update(1.0, {"a": np.array([a_x, y]), "p": start})      # a inside, leaving by that mouth
     return co, m, goal
 
 
@@ -48,7 +48,8 @@ def test_a_robot_whose_goal_is_beyond_the_mouths_lane_is_not_cleared_off_it_on_i
 
 
 def test_a_robot_whose_goal_is_in_the_mouths_lane_is_cleared_off_it():
-    co, m, goal = _scene(0.5, (0.0, 0.7))                       # it would stand in the lane: it steps aside
+    # it would stand in the lane, and a is nearer the mouth than p its goal (0.86 m): it steps aside
+    co, m, goal = _scene(0.5, (0.0, 0.7), a_x=9.3)
     assert co.intrusions.backing_out("p")
     assert not np.allclose(co._robots["p"].path[-1], goal)
 
