@@ -126,7 +126,7 @@ class IntrusionRule:
         self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
         self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
-        # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s]): `_clear_mouths`
+        # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s])
         self._parked: dict[str, tuple[float, float]] = {}
 
     def backing_out(self, robot: str) -> bool:
