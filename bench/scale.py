@@ -140,10 +140,23 @@ class BoxCpu(CpuSampler):
         return _box_busy()
 
 
+class PartsCpu(CpuSampler):
+    """The tick thread's CPU [s] by part of the tick (`bench.tick_cost.PartTimers` totals), sampled like
+    `ThreadCpu`."""
+
+    def __init__(self, timers: Any, every: float = 0.25) -> None:
+        self._timers = timers
+        super().__init__(every)
+
+    def sample(self) -> dict[str, float]:
+        return dict(self._timers.totals)
+
+
 def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, stop: Any,
-                 node_id: str, nice: int | None = None, subticks: int = 1) -> None:
+                 node_id: str, nice: int | None = None, subticks: int = 1, parts: bool = False) -> None:
     """One controller worker (client of the router), as `bench.zenoh_loop`'s, reporting besides its tick log
-    the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s)."""
+    the tick thread's CPU per tick, every thread's CPU and the collector's pauses (monotonic s); with
+    ``parts`` the tick thread's CPU by part of the tick (`bench.tick_cost.PARTS`)."""
     from planning.grid import OccupancyGrid
     from service.node import ControllerNode, NodeOptions
 
@@ -164,9 +177,15 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
 
     gc.callbacks.append(on_gc)
     node = ControllerNode(settings, None, options=options, grids={"bench": grid})
+    timers = None
+    if parts:
+        from bench.tick_cost import PartTimers
+
+        timers = PartTimers("lodestar-node-tick").install(node)
     node.start()
     cpu = CpuSampler()
     threads = ThreadCpu()
+    part_cpu = PartsCpu(timers) if timers is not None else None
     try:
         out.put(("ready", node_id))
         stop.wait(600)
@@ -180,6 +199,7 @@ def _worker_proc(endpoint: str, rate: float, width: int, height: int, out: Any, 
                                 "wait": list(getattr(node, "wait_log", ())),
                                 "dropped": s.dropped_total(), "errors": s.tick_errors, "commands": s.commands,
                                 "node_id": node_id, "cpu": cpu.stop(), "threads": threads.stop(),
+                                "parts": part_cpu.stop() if part_cpu is not None else [],
                                 "gc": pauses, "leads": node.traffic.leads()}))
 
 
@@ -205,7 +225,7 @@ def _waits(parts: list[np.ndarray]) -> dict[str, float | None]:
 
 def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: float = 1.0,
               duration: float = 4.0, nice: int | None = None, emulators: int | None = None,
-              phase: str = "locked", subticks: int = 1) -> dict[str, Any]:
+              phase: str = "locked", subticks: int = 1, parts: bool = False) -> dict[str, Any]:
     """One configuration in fresh spawned processes; returns its table row.
 
     ``phase``: the fleet's publication phases (`bench.fleet_emulator.PHASES`: ``locked`` to the ticks, or
@@ -213,6 +233,9 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
 
     ``nice``: the router, workers and fleet run at this scheduler nice value (an experiment: below the other
     processes' 0, they get the cores first, which shows how much of a miss rate the machine's other load is).
+    ``parts``: each worker's tick thread CPU [s/s] by part of the tick (``parts_cpu_per_s``, one dict per
+    worker: `bench.tick_cost.PARTS`, each part's own time, and ``rest``: the tick thread's CPU outside them,
+    the tick loop's own included).
     """
     from clients.zenoh_config import free_port
 
@@ -230,8 +253,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     try:
         q.get(timeout=60)
         for wid in ids:
-            p = ctx.Process(target=_worker_proc, args=(ep, rate, width, height, q, stop, wid, nice, subticks),
-                            daemon=True)
+            p = ctx.Process(target=_worker_proc,
+                            args=(ep, rate, width, height, q, stop, wid, nice, subticks, parts), daemon=True)
             p.start()
             procs.append(p)
         for _ in ids:
@@ -270,6 +293,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     waits = []  # per tick: the stepped poses' mean and largest age since receipt [s], and how many
     bound = 0.0  # missed ticks whose tick thread's own CPU filled the period: the code's, not the machine's
     threads = []
+    part_cpu: list[dict[str, float]] = []
     gc_max = []
     gc_total = []
     gc_full = []
@@ -304,6 +328,10 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
                 "traffic": th.pop("lodestar-traffic", 0.0), "zenoh": th.pop("zenoh", 0.0)}
         main["other"] = round(sum(th.values()), 4)
         threads.append(main)
+        if c.get("parts"):
+            pc = thread_cpu_in(c["parts"], w0, w1)
+            pc["rest"] = round(main["tick"] - sum(pc.values()), 4)  # 10 ms clock ticks: about +-0.003
+            part_cpu.append(pc)
         gp = [d for t, d, _ in c.get("gc", ()) if w0 <= t < w1]
         gc_max.append(round(1000.0 * max(gp, default=0.0), 2))
         gc_total.append(round(1000.0 * sum(gp) / span, 2))
@@ -346,6 +374,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         # a pose's latency: the fleet's lead before the tick, then these (wall clock, all workers' ticks)
         **_spread("to_cmds", to_cmds), **_spread("cmds", cmds_dur), **_waits(waits),
         "threads_cpu_per_s": threads,
+        **({"parts_cpu_per_s": part_cpu} if part_cpu else {}),
         "gc_max_ms": gc_max,
         "gc_ms_per_s": gc_total,
         "gc_full": gc_full,
@@ -388,6 +417,26 @@ def emulator_lines(rows: list[dict[str, Any]]) -> str:
                 f"K={r.get('subticks', 1)}: ")
         out.append(head + (" | ".join(parts) or "-"))
     return "\n".join(out)
+
+
+def parts_table(rows: list[dict[str, Any]]) -> str:
+    """With ``--parts``: per configuration, the tick thread's CPU by part of the tick, summed over the
+    workers [ms/s] (what the fleet pays for each part; a part paid once per worker grows with the count),
+    the parts under 0.5 ms/s in every row left out."""
+    sel = [r for r in rows if r.get("parts_cpu_per_s")]
+    if not sel:
+        return ""
+    names = [k for k in sel[0]["parts_cpu_per_s"][0]
+             if any(sum(p.get(k, 0.0) for p in r["parts_cpu_per_s"]) >= 0.0005 for r in sel)]
+    out = []
+    for r in sel:
+        row = {"workers": r["workers"], "robots": r["robots"], "keys": r["keys"],
+               "tick": round(1000.0 * sum(t["tick"] for t in r["threads_cpu_per_s"]), 1)}
+        for k in names:
+            row[k] = round(1000.0 * sum(p.get(k, 0.0) for p in r["parts_cpu_per_s"]), 1)
+        out.append(row)
+    return format_table(out, ["workers", "robots", "keys", "tick", *names],
+                        title="the tick thread's CPU by part, all workers together [ms/s] (--parts)")
 
 
 def _publish_paths(n: int, rate: float, argv: list[str] | None, json_out: Any) -> int:
@@ -443,6 +492,14 @@ def cost_fits(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 b, a = np.polyfit([k for k, _ in th], [t.get(name, 0.0) for _, t in th], 1)
                 parts[name] = [round(float(a), 4), round(1000.0 * float(b), 4)]
             fit["threads"] = parts  # thread -> [intercept CPU s/s, slope ms/s per robot]
+        # and per part of the tick (`--parts`): which parts a worker pays whatever its share
+        pp = [(k, t) for r in rows if r["keys"] == keys and r["workers"] == w and not r.get("error")
+              for k, t in zip(r.get("owned") or (), r.get("parts_cpu_per_s") or (), strict=False)]
+        if len(pp) >= 2 and len({k for k, _ in pp}) >= 2:
+            fit["parts"] = {}
+            for name in pp[0][1]:
+                b, a = np.polyfit([k for k, _ in pp], [t.get(name, 0.0) for _, t in pp], 1)
+                fit["parts"][name] = [round(float(a), 4), round(1000.0 * float(b), 4)]
         out.append(fit)
     return out
 
@@ -473,6 +530,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--publish-paths", action="store_true",
                    help="instead: measure zenoh-python's per-robot publish paths (puts per CPU-second, "
                         "bench.publish_paths) for the first --robots size")
+    p.add_argument("--parts", action="store_true",
+                   help="time each worker's tick by part (bench.tick_cost.PARTS: poses in, peers out / in / "
+                        "near, the controller step, commands out, statuses, ...; ~1 us a part a tick)")
     add_json_argument(p)
     args = p.parse_args(argv)
     try:
@@ -524,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
                     for phase in phases:
                         row = run_scale(n, w, kind, rate=args.rate, warmup=args.warmup,
                                         duration=args.duration, nice=args.nice, emulators=args.emulators,
-                                        phase=phase, subticks=sk)
+                                        phase=phase, subticks=sk, parts=args.parts)
                         row["loadavg"] = round(os.getloadavg()[0], 1)
                         rows.append(row)
                         print(f"  {w} workers, {n} robots, {kind}, {phase}, K={sk}: p50/p99 "
@@ -557,6 +617,8 @@ def main(argv: list[str] | None = None) -> int:
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
                                    "the machine's CPU [cores busy] and the part of it not ours)")
+    if args.parts:
+        table += "\n\n" + parts_table(rows)
     fits = cost_fits(rows)
     for f in fits:
         table += (f"\nworker CPU against its share, {f['keys']}, {f['workers']} workers: "
@@ -566,7 +628,10 @@ def main(argv: list[str] | None = None) -> int:
                      "us per robot a tick (p50)" if "tick_intercept_ms" in f else "")
                   + ("; by thread [CPU s/s + ms/s per robot]: " + ", ".join(
                       f"{k} {a:.4f} + {b:.4f}" for k, (a, b) in f["threads"].items())
-                     if "threads" in f else ""))
+                     if "threads" in f else "")
+                  + ("; by part [CPU s/s + ms/s per robot]: " + ", ".join(
+                      f"{k} {a:.4f} + {b:.4f}" for k, (a, b) in f["parts"].items() if abs(a) + abs(b) > 1e-3)
+                     if "parts" in f else ""))
     load = os.getloadavg()
     table += (f"\nload average (1 min) before the run {load_before:.1f}, after {load[0]:.1f}, "
               f"on {os.cpu_count()} CPUs")

@@ -28,12 +28,36 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PHASES", "run_tick", "step_digest"]
+__all__ = ["PARTS", "PHASES", "PartTimers", "run_tick", "step_digest"]
 
 PERIOD = 0.05
 #: Node methods timed as the tick's phases (name -> attribute on the node)
 PHASES = {"inbox": "_take_inbox", "poses_in": "_ingest_poses", "peers_near": "_near_peers.rows",
           "step": "step", "commands_out": "_send_commands", "ages": "_pose_ages", "horizons": "_horizons"}
+#: A live worker's tick by part (`PartTimers`; ``lodestar bench scale --parts`` and `run_tick`'s ``parts``):
+#: name -> what is timed: a node method (``_name``), a method of a node attribute (``attr.method``), a class
+#: method (``module:Class.method``) or a module function the tick calls by its module (``module:function``).
+#: Each part counts its own CPU (self time): a part called inside another (statuses inside commands out,
+#: the peers rows and their encoding inside peers out, the batch encoding inside commands out) is taken out
+#: of the outer one, so the parts and ``rest`` (the tick's CPU outside every part) add up to the tick.
+PARTS = {
+    "inbox": "_take_inbox",                      # the tick's drain of the rings (goals, poses, batches)
+    "goals_in": "_ingest_goals", "poses_in": "_ingest_poses", "tracks_in": "_ingest_tracks",
+    "peers_in": "_ingest_peers",                 # the other workers' messages decoded
+    "plans": "_apply_plans", "sweep": "_sweep",
+    "peers_near": "_near_peers.rows",            # candidates kept between looks, aged (node_peers.NearPeers)
+    "peers_search": "service.node_tick:_near",   # the exact search of the candidates near own robots
+    "peers_sync": "service.node_state:MapControl.sync_peers",  # obstacle rows into the controller
+    "resting": "service.node_tick:_resting", "ages": "_pose_ages", "horizons": "_horizons",
+    "step": "service.node_state:MapControl.step",  # Controller.step (the map's controller)
+    "commands_out": "_send_commands",            # per-robot encode + put; the batches' rows and put
+    "statuses": "_publish_status",
+    "batch_encode": "clients.protocol:encode_batched_commands",
+    "peers_out": "_publish_peers", "peers_rows": "service.node_tick:own_rows",
+    "peers_encode": "service.node_tick:encode_peers",
+    "traffic_in": "service.node_tick:apply_traffic", "traffic_out": "service.node_tick:submit_positions",
+    "gauges": "_update_gauges",
+}
 STEP_DIGEST_STEPS = 200
 #: ticks before the measured run that admit and plan every robot (50 admitted a tick)
 SETUP_TICKS = 30
@@ -67,9 +91,96 @@ class _Timer:
         return t
 
 
-def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]:
+class PartTimers:
+    """Thread CPU [s] of a node's tick by part (`PARTS`), each part's own time (see `PARTS`).
+
+    `install` wraps the parts on a node (instance attributes; class methods and module functions in their
+    modules, for this process); ``thread``: count only calls made on the thread of that name (live: the
+    tick thread, ``lodestar-node-tick``; the intake thread drains rings too); None: every call. ``totals``
+    is read without a lock (a sampler reads floats; a sample may be one call behind). `uninstall` undoes.
+    Cost: two ``time.thread_time`` calls and a name look-up per call, about 1 us, some 20 calls a tick.
+    """
+
+    def __init__(self, thread: str | None = None) -> None:
+        self.thread = thread
+        self.totals: dict[str, float] = dict.fromkeys(PARTS, 0.0)
+        self._stack: list[list[float]] = []  # per active part: [CPU of the parts called inside it]
+        self._undo: list[tuple[Any, str, Any]] = []
+
+    def _wrap(self, name: str, fn: Any) -> Any:
+        import functools
+        import threading
+
+        totals, stack, want, clock = self.totals, self._stack, self.thread, time.thread_time
+        current = threading.current_thread
+
+        @functools.wraps(fn)
+        def timed(*a: Any, **kw: Any) -> Any:
+            if want is not None and current().name != want:
+                return fn(*a, **kw)
+            inner = [0.0]
+            stack.append(inner)
+            c0 = clock()
+            try:
+                return fn(*a, **kw)
+            finally:
+                d = clock() - c0
+                stack.pop()
+                totals[name] += d - inner[0]
+                if stack:
+                    stack[-1][0] += d
+
+        return timed
+
+    def install(self, node: Any) -> PartTimers:
+        import importlib
+
+        for name, where in PARTS.items():
+            if ":" in where:
+                mod_name, attr = where.split(":")
+                owner: Any = importlib.import_module(mod_name)
+                if "." in attr:
+                    cls, attr = attr.split(".")
+                    owner = getattr(owner, cls)
+            elif "." in where:
+                owner_name, attr = where.split(".")
+                owner = getattr(node, owner_name)
+            else:
+                owner, attr = node, where
+            old = owner.__dict__.get(attr) if isinstance(owner, type) else getattr(owner, attr)
+            if old is None:  # a class attribute inherited: wrap the bound look-up's function
+                old = getattr(owner, attr)
+            self._undo.append((owner, attr, owner.__dict__.get(attr, _MISSING)
+                               if hasattr(owner, "__dict__") else _MISSING))
+            setattr(owner, attr, self._wrap(name, old))
+        return self
+
+    def uninstall(self) -> None:
+        for owner, attr, old in reversed(self._undo):
+            if old is _MISSING:
+                delattr(owner, attr)
+            else:
+                setattr(owner, attr, old)
+        self._undo.clear()
+
+    def take(self) -> dict[str, float]:
+        """The totals since the last `take` [s], and zero them."""
+        out = dict(self.totals)
+        for k in self.totals:
+            self.totals[k] = 0.0
+        return out
+
+
+_MISSING = object()
+
+
+def _node(n: int, subticks: int, log: list, workers: int = 1,
+          batched: bool = False) -> tuple[Any, np.ndarray, list[str]]:
     """A node (not started: no session) with ``n`` lattice robots planned and served at their start, its
-    command publishers caught into ``log`` (those of the set-up ticks are not kept)."""
+    command publishers caught into ``log`` (those of the set-up ticks are not kept). With ``workers`` > 1
+    it is worker ``w0`` of ``w0 ... w{workers-1}`` (all of them in its membership) and its robots those of
+    the ``n`` it owns (`clients.ownership.owner`); ``batched``: their poses come in one binary batch per
+    tick (fleet ``fleet0``, per-owner key) and the commands go back in one batch."""
     from prometheus_client import CollectorRegistry
 
     from bench.zenoh_loop import GOAL_AHEAD_M, MAX_SPEED, _layout
@@ -79,6 +190,13 @@ def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]
     from service.node_state import run_plan_job
 
     pos, width, height = _layout(n)
+    ids = [f"r{k:05d}" for k in range(n)]
+    if workers > 1:
+        from clients.ownership import owner
+
+        wids = [f"w{k}" for k in range(workers)]
+        mine = [k for k, r in enumerate(ids) if owner(r, wids) == "w0"]
+        pos, ids = pos[mine], [ids[k] for k in mine]
     grid = OccupancyGrid(np.zeros((height, width), bool), resolution=1.0)
     settings = SimpleNamespace(zenoh_listen=[], zenoh_connect=[], zenoh_config=None, default_map="bench")
     options = NodeOptions(rate_hz=1 / PERIOD, node_id="w0", subticks=subticks, coordination=False,
@@ -90,15 +208,21 @@ def _node(n: int, subticks: int, log: list) -> tuple[Any, np.ndarray, list[str]]
     node.send_log = collections.deque(maxlen=node.stats.tick_log.maxlen)
     t0 = -SETUP_TICKS * PERIOD
     node._drain_start = node._drain_lo = t0
-    ids = [f"r{k:05d}" for k in range(n)]
+    for k in range(1, workers):
+        node._shard.join(f"w{k}")
     node._ingest_goals([(wire.goal_key(r), (wire.Goal(float(pos[k, 0]), float(pos[k, 1] + GOAL_AHEAD_M),
                                                       radius=0.2, max_speed=MAX_SPEED, goal_id="g").encode(),
                                             t0)) for k, r in enumerate(ids)], t0)
     for i in range(SETUP_TICKS):  # robots are admitted a few per tick (service.admission), then planned
         t = t0 + i * PERIOD
-        for k, r in enumerate(ids):
-            node._inbox["pose"][wire.pose_key(r)] = (wire.Pose(t, float(pos[k, 0]), float(pos[k, 1]), 0.0,
-                                                               0.0, 0.0).encode(), t)
+        if batched:
+            rows = np.column_stack([pos, np.zeros((len(ids), 3))]).astype(np.float64)
+            node._inbox["poses"][wire.owner_poses_key("fleet0", "w0")] = (
+                wire.BatchedPoses(t, tuple(ids), rows, reply="batched").encode(binary=True), t)
+        else:
+            for k, r in enumerate(ids):
+                node._inbox["pose"][wire.pose_key(r)] = (wire.Pose(t, float(pos[k, 0]), float(pos[k, 1]),
+                                                                   0.0, 0.0, 0.0).encode(), t)
         for r in node._robots.values():
             r.publisher = _Catch([], r.id)
         node._tick(t, PERIOD, t)
@@ -142,26 +266,61 @@ def _wrap(node: Any) -> dict[str, _Timer]:
 
 
 def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed: int = 1,
-             warmup: int = 10, stages: bool = True) -> dict[str, Any]:
+             warmup: int = 10, stages: bool = True, *, workers: int = 1, keys: str = "per-robot",
+             parts: bool = False) -> dict[str, Any]:
     """``periods`` control periods of one worker with ``n`` robots at K = ``subticks`` (see the module).
 
     Returns the CPU per tick [ms] (p50, mean) and per period, the phases' mean CPU per tick [ms] and the
     commands' ``digest``. The first ``warmup`` periods are driven but not measured (compiles, caches). With
     ``stages`` the controller step is split too: its pipeline stages (``stage_*``), the pure step's own part
     (``pure_step``: the `Tick` and the `StepResult`) and ``gather_scatter`` (`Controller.step` around it).
+
+    A worker of a fleet (``workers`` > 1): ``n`` is the fleet, on one lattice; the worker is ``w0`` and steps
+    the robots it owns, each other worker's robots come as that worker's binary peers message through the
+    inbox every 0.1 s (decoded by the tick, as live: worker k's at the ticks of parity k, so with 3 workers
+    one arrives every tick), and the worker's own message goes out every 0.1 s (encoded, not sent).
+    ``keys``: ``per-robot`` (a pose per robot on its own key, a command per robot) or ``batched-bin`` (the
+    own robots' poses in one binary batch per period on the per-owner key, the commands in one binary batch:
+    its bytes make the digest). ``parts``: the tick by part (`PARTS`, each part's own CPU per tick [ms] as
+    ``part_*_ms``, and ``part_rest_ms``); with ``parts`` the phases and stages are not timed (one set of
+    wrappers at a time).
     """
     from clients import protocol as wire
     from service.node_state import run_plan_job
+    from service.sharding import encode_peers
 
+    batched = keys == "batched-bin"
+    if keys not in ("per-robot", "batched-bin"):
+        raise ValueError(f"keys: per-robot or batched-bin, got {keys!r}")
     rng = np.random.default_rng(seed)
     log: list[tuple[str, bytes]] = []
-    node, pos, ids = _node(n, subticks, log)
+    node, pos, ids = _node(n, subticks, log, workers, batched)
+    fleet = n
+    n = len(ids)
+    index = {r: k for k, r in enumerate(ids)}
     for r in node._robots.values():
         r.publisher = _Catch(log, r.id)
-    keys = [wire.pose_key(r) for r in ids]
+    if batched:  # the batch's put (no session): caught, in order
+        def publish(cache: Any, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+            if key.startswith(wire.CMDS_PREFIX):
+                log.append((key, payload))
+        node._publish = publish
+    keys_ = [wire.pose_key(r) for r in ids]
     xy = pos.copy()
     vel = np.zeros_like(xy)
     yaw = np.zeros(n)
+    other_msgs: list[tuple[str, list[str], np.ndarray]] = []
+    if workers > 1:  # the other workers' robots: their share of the same lattice, driving as the own ones
+        from bench.zenoh_loop import _layout
+        from clients.ownership import owner
+
+        fpos, _, _ = _layout(fleet)
+        wids = [f"w{k}" for k in range(workers)]
+        for w in wids[1:]:
+            sel = [k for k in range(fleet) if owner(f"r{k:05d}", wids) == w]
+            rows = np.column_stack([fpos[sel].astype(np.float64), np.zeros((len(sel), 2)),
+                                    np.full((len(sel), 1), 0.2)])
+            other_msgs.append((w, [f"r{k:05d}" for k in sel], rows))
     phase = np.zeros(n) if subticks == 1 else rng.uniform(0.0, PERIOD, n)
     noise = rng.normal(0.0, 0.005, (periods + warmup + 1, n, 2))
     sent = np.zeros(n, np.int64)  # poses sent per robot
@@ -174,13 +333,17 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
                                      np.full((peers, 1), 0.2)])
         peer_ids = [f"p{k:05d}" for k in range(peers)]
     h = PERIOD / subticks
+    part_timers = PartTimers() if parts else None
     timers: dict[str, _Timer] = {}
     cpu_ticks: list[float] = []
     phase_sum: dict[str, float] = {}
     undo = None
     for j in range(1, (periods + warmup) * subticks + 1):
         now = j * h
-        if j == warmup * subticks + 1:
+        if j == warmup * subticks + 1 and part_timers is not None:
+            part_timers.install(node)
+            timers = {"_parts": _Timer(lambda: None)}  # measured ticks from here
+        elif j == warmup * subticks + 1:
             timers = _wrap(node)
             if stages:
                 more, undo = _wrap_stages()
@@ -189,14 +352,27 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
         if len(due):
             p = sent[due] % (periods + warmup + 1)
             xy[due] += vel[due] * PERIOD + noise[p, due]
-            for k in due.tolist():
-                t = float(phase[k] + sent[k] * PERIOD)
-                node._inbox["pose"][keys[k]] = (wire.Pose(t, float(xy[k, 0]), float(xy[k, 1]), float(yaw[k]),
-                                                          float(vel[k, 0]), float(vel[k, 1])).encode(), t)
+            if batched:  # one batch of every robot due (phase-locked at K = 1: all of them)
+                t = float(phase[due[0]] + sent[due[0]] * PERIOD)
+                rows = np.column_stack([xy[due], yaw[due], vel[due]])
+                node._inbox["poses"][wire.owner_poses_key("fleet0", "w0")] = (
+                    wire.BatchedPoses(t, tuple(ids[k] for k in due.tolist()), rows,
+                                      reply="batched").encode(binary=True), t)
+            else:
+                for k in due.tolist():
+                    t = float(phase[k] + sent[k] * PERIOD)
+                    node._inbox["pose"][keys_[k]] = (wire.Pose(t, float(xy[k, 0]), float(xy[k, 1]),
+                                                               float(yaw[k]), float(vel[k, 0]),
+                                                               float(vel[k, 1])).encode(), t)
             sent[due] += 1
         if peer_rows is not None and j % max(1, 2 * subticks) == 1:
             peer_rows[:, 1] += 0.3 * PERIOD * 2
             node._peers["w1"] = (peer_ids, peer_rows.copy(), now)
+        for q, (w, pids, prow) in enumerate(other_msgs, start=1):  # every 0.1 s, worker q at parity q
+            if (j // subticks) % 2 == q % 2 and j % subticks == 0:
+                prow[:, 2:4] = v_mean = vel.mean(axis=0) if n else 0.0  # driving as this worker's robots do
+                prow[:, 0:2] += v_mean * 2 * PERIOD
+                node._inbox["peers"][f"lodestar/peers/{w}"] = (encode_peers(now, pids, prow), now)
         for r in node._robots.values():  # robots served since (promoted a few per tick): caught too
             if r.publisher is None:
                 r.publisher = _Catch(log, r.id)
@@ -209,6 +385,8 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
                 goals.append((wire.goal_key(ids[k]), (g.encode(), now)))
             node._ingest_goals(goals, now)
         mark = len(log)
+        if part_timers is not None:
+            part_timers.take()  # the harness's own calls (new goals) are no part of a tick
         c0 = time.thread_time()
         node._tick(now, PERIOD, now)
         c1 = time.thread_time()
@@ -218,19 +396,33 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
             cpu_ticks.append((c1 - c0) * 1e3)
             for name, t in timers.items():
                 phase_sum[name] = phase_sum.get(name, 0.0) + t.take() * 1e3
+            if part_timers is not None:
+                for name, v in part_timers.take().items():
+                    phase_sum[f"part_{name}"] = phase_sum.get(f"part_{name}", 0.0) + v * 1e3
         for rid, payload in log[mark:]:  # the robot moves at its command until its next pose
+            if batched:
+                bc = wire.BatchedCommands.decode(payload)
+                kk = [index[r] for r in bc.ids]
+                vel[kk] = np.asarray(bc.cmds, np.float64)[:, :2]
+                continue
             c = wire.Command.decode(payload)
-            k = int(rid[1:])
-            vel[k] = (c.vx, c.vy)
+            vel[index[rid]] = (c.vx, c.vy)
     if undo is not None:
         undo()
+    if part_timers is not None:
+        part_timers.uninstall()
+        phase_sum.pop("_parts", None)
+        phase_sum["part_rest"] = float(np.sum(cpu_ticks)) - sum(v for k, v in phase_sum.items()
+                                                                 if k.startswith("part_"))
+        stages = False
     ticks = len(cpu_ticks)
     if stages:  # Controller.step around the pure step: gather, batch, scatter, the StepOutput
         phase_sum["gather_scatter"] = phase_sum["step"] - phase_sum["pure_step"]
         phase_sum["pure_step"] -= sum(v for k, v in phase_sum.items() if k.startswith("stage_"))
     digest = hashlib.sha256(b"".join(p for _, p in log)).hexdigest()
     node.close()
-    return {"robots": n, "subticks": subticks, "peers": peers, "ticks": ticks, "commands": len(log),
+    return {"robots": n, "fleet": fleet, "workers": workers, "keys": keys, "subticks": subticks,
+            "peers": peers, "ticks": ticks, "commands": len(log),
             "cpu_tick_p50_ms": float(np.median(cpu_ticks)), "cpu_tick_mean_ms": float(np.mean(cpu_ticks)),
             "cpu_period_ms": float(np.sum(cpu_ticks)) / periods,
             **{f"{name}_ms": v / ticks for name, v in phase_sum.items()},

@@ -89,19 +89,20 @@ def own_rows(robots: Mapping[str, Any], fresh_after: float, now: float) -> tuple
 
     ``robots``: id -> entry with ``pose`` ``[x, y, yaw, vx, vy]``, ``pose_rx`` (monotonic receive time [s])
     and ``radius`` [m]. Returns ids and rows ``[x, y, vx, vy, radius]`` for `service.sharding.encode_peers`.
+    One pass picks the robots, then their poses, radii and receive times are packed column-wise (one C call
+    each: 0.5 -> 0.15 ms at 333 robots, docs/sharding.md "The peers exchange, cut").
     """
-    ids: list[str] = []
-    rows: list[tuple[float, float, float, float, float]] = []
-    rx: list[float] = []
-    for rid, r in robots.items():
-        p = r.pose
-        if p is None or r.pose_rx < fresh_after:
-            continue
-        ids.append(rid)
-        rows.append((p[0], p[1], p[3], p[4], r.radius))
-        rx.append(r.pose_rx)
-    arr = rows_array(rows, 5) if rows else np.zeros((0, 5))
-    return ids, aged(arr, now - np.asarray(rx, dtype=np.float64))
+    sel = [(rid, r) for rid, r in robots.items() if r.pose is not None and r.pose_rx >= fresh_after]
+    if not sel:
+        return [], aged(np.zeros((0, 5)), np.zeros(0))
+    n = len(sel)
+    pose = rows_array([r.pose for _, r in sel], 5)
+    rows = np.empty((n, 5))
+    rows[:, 0:2] = pose[:, 0:2]
+    rows[:, 2:4] = pose[:, 3:5]
+    rows[:, 4] = np.fromiter((r.radius for _, r in sel), np.float64, n)
+    rx = np.fromiter((r.pose_rx for _, r in sel), np.float64, n)
+    return [rid for rid, _ in sel], aged(rows, now - rx)
 
 
 def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any, now: float | None = None,
@@ -183,7 +184,9 @@ class NearPeers:
     """
 
     def __init__(self) -> None:
-        self._cache: dict[str, tuple[Any, frozenset[str], float, dict[str, np.ndarray]]] = {}
+        # per map id: the own robots' ids of the last look, and per worker (its message's arrival, when its
+        # look expires [monotonic s], the indices of its candidate rows)
+        self._cache: dict[str, tuple[frozenset[str], dict[str, tuple[float, float, np.ndarray]]]] = {}
 
     def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
              now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
@@ -191,37 +194,48 @@ class NearPeers:
         """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
         with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
         the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
-        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`."""
+        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`.
+
+        Each worker's rows are looked over on their own: at a new message from that worker, after
+        `NEAR_HOLD_S` since its last look, or when this worker's robots on the map changed (then all). With
+        three workers a message comes about every tick (the others publish at ticks of either parity), and
+        only the new one's rows are looked over, not every worker's (docs/sharding.md "The peers exchange,
+        cut"); the candidates are each worker's rows within the margin of its look, as before.
+        """
         if not peers or not poses:
             self._cache.pop(mid, None)
             return [], np.zeros((0, 5))
-        key = tuple((w, rx) for w, (_, _, rx) in peers.items())
         got = self._cache.get(mid)
-        if got is None or got[0] != key or now > got[2] or got[1] != poses.keys():
-            got = self._look(key, peers, now, poses, reach, vmax, predicted)
+        if got is None or got[0] != poses.keys():
+            got = (frozenset(poses), {})
             self._cache[mid] = got
-        sel = got[3]
+        looks = got[1]
+        own_xy = None
         keep = {}
         for w, (ids, rows, rx) in peers.items():
-            k = sel.get(w)
-            if k is not None and len(k):
+            look = looks.get(w)
+            if look is None or look[0] != rx or now > look[1]:
+                if own_xy is None:
+                    own_xy = rows_array(poses.values(), 5)[:, :2]
+                look = looks[w] = (rx, now + NEAR_HOLD_S, self._look(rows, own_xy, reach, vmax, predicted))
+            k = look[2]
+            if len(k):
                 keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],
                            rows if len(k) == len(ids) else rows[k], rx)
+        if len(looks) > len(peers):  # a worker gone: its look goes too
+            for w in [w for w in looks if w not in peers]:
+                del looks[w]
         return others_rows(keep, own, now, delay_s)
 
     @staticmethod
-    def _look(key: Any, peers: Mapping[str, tuple[list[str], np.ndarray, float]], now: float,
-              poses: Mapping[str, Any], reach: float, vmax: float,
-              predicted: bool) -> tuple[Any, frozenset[str], float, dict[str, np.ndarray]]:
-        own_xy = rows_array(poses.values(), 5)[:, :2]
+    def _look(rows: np.ndarray, own_xy: np.ndarray, reach: float, vmax: float, predicted: bool) -> np.ndarray:
+        """Indices of the ``rows`` (one worker's message) that may come within ``reach`` [m] of a robot at
+        ``own_xy`` (N, 2) before the next look (see the class)."""
+        if not len(rows):
+            return np.zeros(0, np.int64)
         travel = vmax * (NEAR_HOLD_S + (2.0 * MAX_HORIZON_S if predicted else 0.0)) + NEAR_SLACK_M
-        nil = np.full(len(own_xy), -1, dtype=np.int64)
-        sel = {}
-        for w, (ids, rows, _rx) in peers.items():
-            if not len(ids):
-                continue
-            advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
-            ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
-                          np.full(len(own_xy), float(reach + advance + travel)), nil, None)
-            sel[w] = np.unique(ii)
-        return key, frozenset(poses), now + NEAR_HOLD_S, sel
+        advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
+        ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
+                      np.full(len(own_xy), float(reach + advance + travel)),
+                      np.full(len(own_xy), -1, dtype=np.int64), None)
+        return np.unique(ii)

@@ -81,7 +81,17 @@ def test_own_robots_waiting_for_a_plan_stay_obstacles() -> None:
     np.testing.assert_allclose(pred["m"][1][0, :2], [1.0 + 0.5 * 0.14, 2.0])
 
 
-def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick() -> None:
+def _count_looks(monkeypatch) -> list:
+    """Each call of the pair finder by `NearPeers` (one per look at one worker's rows) appended to a list."""
+    from service import node_peers
+
+    calls: list = []
+    real = node_peers.pairs
+    monkeypatch.setattr(node_peers, "pairs", lambda *a: calls.append(1) or real(*a))
+    return calls
+
+
+def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick(monkeypatch) -> None:
     """`NearPeers` looks over all rows only at a new message (or every NEAR_HOLD_S); in between it ages and
     searches its candidates only. Robots moving at up to 1 m/s (turning, speeding up, crossing each other),
     messages every 0.1 s, ticks every 0.05 s: each tick's near peers (ids, order and rows) are exactly the
@@ -96,6 +106,7 @@ def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick() -> None:
     own_v = rng.uniform(-0.7, 0.7, (n_own, 2))
     peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
     near = NearPeers()
+    calls = _count_looks(monkeypatch)
     peers: dict = {}
     seen = looks = 0
     for k in range(120):
@@ -112,12 +123,50 @@ def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick() -> None:
             peers = {"w1": (ids[::2], rows[::2].copy(), now - 0.01), "w2": (ids[1::2], rows[1::2].copy(),
                                                                            now - 0.02)}
         poses = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
-        before = near._cache.get("m")
         got_ids, got_rows = _near(poses, *near.rows("m", peers, {}, now, 0.03, poses, reach, vmax), reach)
-        looks += near._cache.get("m") is not before
+        looks = len(calls)
         want_ids, want_rows = _near(poses, *others_rows(peers, {}, now, 0.03), reach)
         assert got_ids == want_ids
         np.testing.assert_array_equal(got_rows, want_rows)
         seen += len(want_ids)
     assert seen > 100  # the robots did meet
-    assert looks <= 61  # one look per message (and the first): not one per tick
+    assert looks <= 2 * 61  # one look per message of each worker (and the first): not one per tick
+
+
+def test_near_peers_looks_over_only_the_worker_whose_message_is_new(monkeypatch) -> None:
+    """Two other workers publishing at ticks of either parity (as three workers do when they started at
+    different ticks): each tick brings one new message, and only its rows are looked over (the old cache
+    looked over every worker's rows at every new message: two looks a tick); the near peers are the whole
+    search's at every tick."""
+    from service.node_peers import NEAR_HOLD_S, NearPeers
+    from service.node_tick import _near
+
+    rng = np.random.default_rng(11)
+    n_own, n_peer, vmax, reach = 50, 100, 1.0, 3.4
+    own_xy = rng.uniform(0, 30, (n_own, 2))
+    peer_xy = rng.uniform(0, 30, (n_peer, 2))
+    own_v = rng.uniform(-0.7, 0.7, (n_own, 2))
+    peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
+    ids = [f"p{i}" for i in range(n_peer)]
+    near = NearPeers()
+    calls = _count_looks(monkeypatch)
+    peers: dict = {}
+    seen = 0
+    ticks = 80
+    for k in range(ticks):
+        now = 50.0 + 0.05 * k
+        own_xy = own_xy + own_v * 0.05
+        peer_xy = peer_xy + peer_v * 0.05
+        rows = np.column_stack([peer_xy, peer_v, np.full(n_peer, 0.2)])
+        w = "w1" if k % 2 == 0 else "w2"  # w1 at even ticks, w2 at odd ones, each every 0.1 s
+        sl = slice(0, None, 2) if w == "w1" else slice(1, None, 2)
+        peers = {**peers, w: (ids[sl], rows[sl].copy(), now - 0.005)}
+        poses = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
+        got_ids, got_rows = _near(poses, *near.rows("m", peers, {}, now, 0.0, poses, reach, vmax), reach)
+        want_ids, want_rows = _near(poses, *others_rows(peers, {}, now, 0.0), reach)
+        assert got_ids == want_ids
+        np.testing.assert_array_equal(got_rows, want_rows)
+        seen += len(want_ids)
+    assert seen > 50
+    assert NEAR_HOLD_S > 0.1  # a worker's look outlives the tick between its messages
+    assert len(calls) <= ticks + 1  # one look a tick (the new message's worker), not two

@@ -11,7 +11,7 @@ from service.node_peers import NearPeers, others_rows
 from service.node_tick import _near
 
 
-def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search():
+def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search(monkeypatch):
     rng = np.random.default_rng(3)
     n_own, n_peer, vmax, reach, k = 80, 120, 1.0, 3.4, 4
     own_xy = rng.uniform(0, 40, (n_own, 2))
@@ -20,6 +20,11 @@ def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search():
     peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
     phase = rng.integers(0, k, n_own)  # each robot stepped at one sub-tick of the period
     near = NearPeers()
+    from service import node_peers
+
+    calls: list = []
+    real = node_peers.pairs
+    monkeypatch.setattr(node_peers, "pairs", lambda *a: calls.append(1) or real(*a))
     seen = looks = messages = 0
     for j in range(160):
         now = 100.0 + 0.05 / k * j
@@ -32,9 +37,8 @@ def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search():
             messages += 1
         fresh = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
         stepped = {r: p for i, (r, p) in enumerate(fresh.items()) if phase[i] == j % k}
-        before = near._cache.get("m")
         got_ids, got_rows = _near(stepped, *near.rows("m", peers, {}, now, 0.03, fresh, reach, vmax), reach)
-        looks += near._cache.get("m") is not before
+        looks = len(calls)
         want_ids, want_rows = _near(stepped, *others_rows(peers, {}, now, 0.03), reach)
         assert got_ids == want_ids
         np.testing.assert_array_equal(got_rows, want_rows)
