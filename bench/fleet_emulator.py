@@ -329,6 +329,8 @@ def merge(parts: list[dict[str, Any]], window: tuple[float, float], rate: float)
     return {
         "sent": sent, "answered": sum(p["answered"] for p in parts),
         "lat": [x for p in parts for x in p["lat"]],
+        "lat_to_tick": [x for p in parts for x in p.get("lat_to_tick", ())],
+        "lat_from_tick": [x for p in parts for x in p.get("lat_from_tick", ())],
         "served": sum(p["served"] for p in parts),
         "delivered": got / expected if expected else 0.0,
         "window": [w0, w1],

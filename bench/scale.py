@@ -345,6 +345,19 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         owned[ids.index(ownership.owner(f"b{i:04d}", ids))] += 1
     lat = np.asarray(f["lat"]) * 1000.0
     p99 = float(np.percentile(lat, 99)) if len(lat) else None
+    # where a pose's latency goes: before the answering tick's scheduled start (the fleet's lead, or a tick
+    # missed) and after it (the worker's tick to the put, the router, the fleet's receive); and, for the
+    # poses at or over the p99, the two parts' means (which one the tail is)
+    to_t = np.asarray(f.get("lat_to_tick", ()), dtype=float) * 1000.0
+    from_t = np.asarray(f.get("lat_from_tick", ()), dtype=float) * 1000.0
+    split: dict[str, float | None] = {}
+    if len(to_t) == len(lat) and len(lat):
+        tail = lat >= p99
+        split = {"to_tick_p50_ms": float(np.percentile(to_t, 50)),
+                 "to_tick_p99_ms": float(np.percentile(to_t, 99)),
+                 "from_tick_p50_ms": float(np.percentile(from_t, 50)),
+                 "from_tick_p99_ms": float(np.percentile(from_t, 99)),
+                 "tail_to_tick_ms": float(to_t[tail].mean()), "tail_from_tick_ms": float(from_t[tail].mean())}
     answered = f["answered"] / f["sent"] if f["sent"] else 0.0
     row.update({
         "served": f["served"] / n,
@@ -352,6 +365,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         "delivered": f["delivered"],
         "lat_p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
         "lat_p99_ms": p99,
+        **split,
         "missed": float(missed / scheduled) if scheduled else None,
         "tick_p50_ms": float(np.percentile(np.concatenate(durs), 50) * 1000.0) if len(durs) else None,
         "tick_p99_ms": float(np.percentile(np.concatenate(durs), 99) * 1000.0) if len(durs) else None,
@@ -611,7 +625,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, v in th.items():
                 r.setdefault(f"{name}_cpu_per_s", []).append(v)
     where = ["workers", "robots", "keys", "phase", "subticks", "loadavg", "missed", "missed_cpu_bound",
-             "tick_cpu_p50_ms", "tick_cpu_p99_ms", "wait_mean_ms", "wait_max_p99_ms",
+             "tick_cpu_p50_ms", "tick_cpu_p99_ms", "wait_mean_ms", "wait_max_p99_ms", "to_tick_p50_ms",
+             "to_tick_p99_ms", "from_tick_p50_ms", "from_tick_p99_ms", "tail_to_tick_ms", "tail_from_tick_ms",
              "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
              "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]

@@ -209,12 +209,15 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
     arrays) for a publication of some robots only (`bench.fleet_emulator.PhaseSchedule`). Sequence numbers are
     checked per robot, and per worker for batches (each worker numbers its batches to a fleet; a batch's
     worker is the owner of its first row among ``workers``). Returns ``sent``, ``answered``, ``lat``
-    (answer latencies [s]), ``got`` and ``expected`` (commands heard, and the count without gaps).
+    (answer latencies [s]), ``got`` and ``expected`` (commands heard, and the count without gaps), and
+    each latency split at the answering tick's scheduled start (the command's ``t``, wall clock):
+    ``lat_to_tick`` (pose stamp -> that start: the fleet's lead, or a tick missed) and ``lat_from_tick``
+    (that start -> the command's arrival: the worker's tick to the put, the router, the fleet's receive).
     """
     from clients import ownership
     from clients import protocol as wire
 
-    answers: dict[tuple[int, float], float] = {}
+    answers: dict[tuple[int, float], tuple[float, float]] = {}  # (row, pose t) -> (arrival, command t)
     seqs: dict[Any, list[int]] = {}
     for at, j, b in raw:
         if j < 0:
@@ -222,13 +225,14 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
             w = ownership.owner(c.ids[0], workers) if workers and c.ids else ""
             seqs.setdefault(("batch", w), []).append(c.seq)
             for rid, pt in zip(c.ids, c.pose_t.tolist(), strict=True):
-                answers.setdefault((index[rid], pt), at)
+                answers.setdefault((index[rid], pt), (at, c.t))
         else:
             c = wire.Command.decode(b)
             seqs.setdefault(j, []).append(c.seq)
             if c.pose_t is not None:
-                answers.setdefault((j, c.pose_t), at)
+                answers.setdefault((j, c.pose_t), (at, c.t))
     lat = []
+    to_tick, from_tick = [], []
     sent = answered = 0
     for stamp in sent_t:
         if isinstance(stamp, tuple):  # some robots only (each its own phase): (rows, their stamps)
@@ -238,11 +242,14 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
             pairs_ = enumerate(ts)
         for j, t in pairs_:
             sent += 1
-            at = answers.get((j, t))
-            if at is not None:
+            got = answers.get((j, t))
+            if got is not None:
                 answered += 1
-                lat.append(at - t)
-    return {"sent": sent, "answered": answered, "lat": lat, "got": sum(len(v) for v in seqs.values()),
+                lat.append(got[0] - t)
+                to_tick.append(got[1] - t)
+                from_tick.append(got[0] - got[1])
+    return {"sent": sent, "answered": answered, "lat": lat, "lat_to_tick": to_tick,
+            "lat_from_tick": from_tick, "got": sum(len(v) for v in seqs.values()),
             "expected": sum(max(v) - min(v) + 1 for v in seqs.values() if v)}
 
 

@@ -35,7 +35,7 @@ Frames and units: world frame; m, m/s, s (monotonic).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -89,20 +89,19 @@ def own_rows(robots: Mapping[str, Any], fresh_after: float, now: float) -> tuple
 
     ``robots``: id -> entry with ``pose`` ``[x, y, yaw, vx, vy]``, ``pose_rx`` (monotonic receive time [s])
     and ``radius`` [m]. Returns ids and rows ``[x, y, vx, vy, radius]`` for `service.sharding.encode_peers`.
-    One pass picks the robots, then their poses, radii and receive times are packed column-wise (one C call
-    each: 0.5 -> 0.15 ms at 333 robots, docs/sharding.md "The peers exchange, cut").
     """
-    sel = [(rid, r) for rid, r in robots.items() if r.pose is not None and r.pose_rx >= fresh_after]
-    if not sel:
-        return [], aged(np.zeros((0, 5)), np.zeros(0))
-    n = len(sel)
-    pose = rows_array([r.pose for _, r in sel], 5)
-    rows = np.empty((n, 5))
-    rows[:, 0:2] = pose[:, 0:2]
-    rows[:, 2:4] = pose[:, 3:5]
-    rows[:, 4] = np.fromiter((r.radius for _, r in sel), np.float64, n)
-    rx = np.fromiter((r.pose_rx for _, r in sel), np.float64, n)
-    return [rid for rid, _ in sel], aged(rows, now - rx)
+    ids: list[str] = []
+    rows: list[tuple[float, float, float, float, float]] = []
+    rx: list[float] = []
+    for rid, r in robots.items():
+        p = r.pose
+        if p is None or r.pose_rx < fresh_after:
+            continue
+        ids.append(rid)
+        rows.append((p[0], p[1], p[3], p[4], r.radius))
+        rx.append(r.pose_rx)
+    arr = rows_array(rows, 5) if rows else np.zeros((0, 5))
+    return ids, aged(arr, now - np.asarray(rx, dtype=np.float64))
 
 
 def others_rows(peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any, now: float | None = None,
@@ -190,11 +189,13 @@ class NearPeers:
 
     def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
              now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
-             predicted: bool = False) -> tuple[list[str], np.ndarray]:
+             predicted: bool = False, own_xy: Callable[[], np.ndarray] | None = None,
+             ) -> tuple[list[str], np.ndarray]:
         """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
         with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
         the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
-        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`.
+        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`; ``own_xy``: gives
+        the positions of ``poses`` (N, 2) when asked (the tick packs them once for this and its own search).
 
         Each worker's rows are looked over on their own: at a new message from that worker, after
         `NEAR_HOLD_S` since its last look, or when this worker's robots on the map changed (then all). With
@@ -210,14 +211,14 @@ class NearPeers:
             got = (frozenset(poses), {})
             self._cache[mid] = got
         looks = got[1]
-        own_xy = None
+        xy = None
         keep = {}
         for w, (ids, rows, rx) in peers.items():
             look = looks.get(w)
             if look is None or look[0] != rx or now > look[1]:
-                if own_xy is None:
-                    own_xy = rows_array(poses.values(), 5)[:, :2]
-                look = looks[w] = (rx, now + NEAR_HOLD_S, self._look(rows, own_xy, reach, vmax, predicted))
+                if xy is None:
+                    xy = own_xy() if own_xy is not None else rows_array(poses.values(), 5)[:, :2]
+                look = looks[w] = (rx, now + NEAR_HOLD_S, self._look(rows, xy, reach, vmax, predicted))
             k = look[2]
             if len(k):
                 keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],

@@ -87,6 +87,22 @@ def _stepped_xy(poses: dict[str, Any]) -> np.ndarray:
     return np.ascontiguousarray(rows_array(poses.values(), 5)[:, :2])
 
 
+class _Packed:
+    """`_stepped_xy` of one tick's ``poses``, packed at the first call and kept: the peers' look
+    (`service.node_peers.NearPeers`) and the exact search (`_near`) both want them, and one pack of a
+    worker's poses costs 0.1-0.15 ms at 330 robots (docs/sharding.md "The peers exchange, cut")."""
+
+    __slots__ = ("poses", "xy")
+
+    def __init__(self, poses: dict[str, Any]) -> None:
+        self.poses, self.xy = poses, None
+
+    def __call__(self) -> np.ndarray:
+        if self.xy is None:
+            self.xy = _stepped_xy(self.poses)
+        return self.xy
+
+
 def _resting(rest: list[RobotEntry], now: float, horizon_s: float, poses: dict[str, Any], reach: float,
              vmax: float, fresh_after: float, own: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
     """Own robots not stepped at this sub-tick (`TickMixin._control`) as the peers rows the controller takes
@@ -318,13 +334,13 @@ class TickMixin:
             # goes stale or fresh (the stepped ones change every sub-tick: each would look over every row
             # again); `_near` below keeps those near the stepped ones, in the same order
             fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
+            packed = _Packed(poses)  # the stepped positions, packed once when a search needs them
             peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses,
-                                                        reach, mc.vmax, o.predict_poses)
-            own_xy = None  # the stepped positions, packed once for the resting robots' search and the peers'
+                                                        reach, mc.vmax, o.predict_poses,
+                                                        packed if not rest else None)
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
-                own_xy = _stepped_xy(poses)
                 r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax,
-                                         fresh_after, own_xy)
+                                         fresh_after, packed())
                 if r_ids:
                     w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
                                                                       np.concatenate([w_rows, r_rows]))
@@ -332,7 +348,7 @@ class TickMixin:
             if peer_ids or mc.peers or w_ids:
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
-                near_ids, near_rows = _near(poses, ids, rows, reach, own_xy)
+                near_ids, near_rows = _near(poses, ids, rows, reach, packed() if ids else None)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
             try:
                 res = mc.step(now, poses, tracks, dt, None if o.predict_poses else ages)

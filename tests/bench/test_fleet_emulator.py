@@ -65,3 +65,19 @@ def test_two_processes_every_robot_answered():
     assert all(p["published"] > 0 and p["cpu_per_s"] > 0 for p in per), per
     assert row["fleet_cpu_per_s"] == pytest.approx(sum(p["cpu_per_s"] for p in per), abs=0.01)
     assert row["lat_p99_ms"] is not None and row["lat_p99_ms"] > 0
+
+
+def test_a_latency_is_split_at_the_answering_ticks_start():
+    """`bench.zenoh_loop.answer_stats`: each answered pose's latency = (command t - pose t) + (arrival -
+    command t), the tick's scheduled start being the command's ``t``; a pose that missed a tick waits the
+    extra period before it, not after."""
+    from bench.zenoh_loop import answer_stats
+    from clients import protocol as wire
+
+    raw = [(10.020, 0, wire.encode_command(10.010, 0.1, 0.0, 0.1, 0.0, 1, 10.0025)),   # lead 7.5 ms
+           (10.068, 1, wire.encode_command(10.060, 0.1, 0.0, 0.1, 0.0, 1, 10.005))]   # missed one tick
+    got = answer_stats(raw, [np.array([10.0025, 10.005])], 2, {"a": 0, "b": 1}, None)
+    assert got["answered"] == 2
+    np.testing.assert_allclose(got["lat_to_tick"], [0.0075, 0.055], atol=1e-9)
+    np.testing.assert_allclose(got["lat_from_tick"], [0.010, 0.008], atol=1e-9)
+    np.testing.assert_allclose(np.add(got["lat_to_tick"], got["lat_from_tick"]), got["lat"], atol=1e-12)

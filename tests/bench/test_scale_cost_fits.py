@@ -30,3 +30,15 @@ def test_the_fit_recovers_each_threads_fixed_cost_and_slope() -> None:
 def test_no_fit_without_shares_50_robots_apart() -> None:
     rows = [_row(n, [n], {"tick": 0.01}, {"tick": 0.1}) for n in (100, 120)]
     assert cost_fits(rows) == []
+
+
+def test_the_fit_splits_the_tick_by_part() -> None:
+    """With ``--parts`` rows, each part of the tick gets its line too (the peers exchange paid per worker)."""
+    fixed = {"tick": 0.03}
+    rows = [_row(n, [n], fixed, {"tick": 0.12}) for n in (100, 500, 1000)]
+    for r in rows:
+        n = r["owned"][0]
+        r["parts_cpu_per_s"] = [{"peers_near": 0.004, "step": 0.01 + 0.05 * n / 1000.0}]
+    (fit,) = cost_fits(rows)
+    assert fit["parts"]["peers_near"] == pytest.approx([0.004, 0.0], abs=1e-4)
+    assert fit["parts"]["step"] == pytest.approx([0.01, 0.05], abs=1e-4)

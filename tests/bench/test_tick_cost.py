@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from bench.controller_step import main
 from bench.tick_cost import fixed_and_per_robot, run_tick
 
@@ -37,3 +39,49 @@ def test_the_cli_reports_json_and_refuses_bad_counts(capsys, tmp_path):
     except SystemExit as exc:
         assert exc.code == 2
     assert "--subticks in 1..8" in capsys.readouterr().err
+
+
+def test_a_worker_of_three_pays_the_peers_exchange_and_its_parts_add_up():
+    """`run_tick(workers=3, parts=True)`: worker w0 of a 30-robot fleet steps its own share only, decodes the
+    other two workers' messages and sends its own; its parts (each one's own CPU) and ``rest`` add up to the
+    tick's CPU; batched and per-robot replies are both caught (a digest each, reproducible)."""
+    for keys in ("batched-bin", "per-robot"):
+        a = run_tick(30, 1, periods=6, warmup=2, workers=3, keys=keys, parts=True)
+        b = run_tick(30, 1, periods=6, warmup=2, workers=3, keys=keys, parts=True)
+        assert a["digest"] == b["digest"] and 0 < a["robots"] < 30 and a["fleet"] == 30
+        assert a["part_peers_in_ms"] > 0 and a["part_peers_out_ms"] > 0 and a["part_step_ms"] > 0
+        parts = sum(v for k, v in a.items() if k.startswith("part_"))
+        assert parts == pytest.approx(a["cpu_tick_mean_ms"], rel=1e-6)
+        assert a["part_rest_ms"] >= 0
+    alone = run_tick(30, 1, periods=4, warmup=2, workers=1, keys="batched-bin", parts=True)
+    assert alone["robots"] == 30 and alone["part_peers_out_ms"] == 0 and alone["part_peers_rows_ms"] == 0
+
+
+def test_part_timers_count_each_parts_own_time():
+    """A part called inside another is taken out of the outer one (statuses inside commands out)."""
+    import time
+
+    from bench.tick_cost import PartTimers
+
+    def spin(s: float) -> None:
+        t0 = time.thread_time()
+        while time.thread_time() - t0 < s:
+            pass
+
+    class Node:
+        def _send_commands(self) -> None:
+            spin(0.02)
+            self._publish_status()
+
+        def _publish_status(self) -> None:
+            spin(0.03)
+
+    node = Node()
+    pt = PartTimers()
+    for name, attr in (("commands_out", "_send_commands"), ("statuses", "_publish_status")):
+        setattr(node, attr, pt._wrap(name, getattr(node, attr)))
+    node._send_commands()
+    got = pt.take()
+    assert got["statuses"] == pytest.approx(0.03, abs=0.01)
+    assert got["commands_out"] == pytest.approx(0.02, abs=0.01)
+    assert pt.take()["statuses"] == 0.0
