@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from _waits import wait_for  # tests/_waits.py (tests/ on sys.path under pytest)
 
 from clients import protocol as P  # noqa: N812
 from clients.command_filter import CommandFilter, parse_alive_key
@@ -23,12 +24,6 @@ def _fleet(**kw) -> SimFleet:
 
 
 
-def wait_for(pred, timeout: float) -> bool:
-    """Poll ``pred`` every 10 ms until true or ``timeout`` seconds passed (bounded)."""
-    end = time.monotonic() + timeout
-    while not pred() and time.monotonic() < end:
-        time.sleep(0.01)
-    return bool(pred())
 
 def test_holonomic_robot_follows_its_latest_command():
     f = _fleet()
@@ -116,12 +111,6 @@ def test_spawned_robot_publishes_poses_and_stops_when_commands_stop():
     def heard() -> list[P.Pose]:
         with lock:
             return list(poses)
-
-    def wait_for(pred, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not pred() and time.monotonic() < end:
-            time.sleep(0.02)
-        return bool(pred())
 
     with zenoh.open(make_config("router", listen=[endpoint])) as session:
         sub = session.declare_subscriber(P.pose_key("r1"), on_pose)

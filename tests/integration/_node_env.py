@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
+from _waits import wait_for  # noqa: F401  (tests/ is on sys.path under pytest; re-exported for the node tests)
 from prometheus_client import CollectorRegistry
 
 from clients.zenoh_config import free_port
@@ -36,16 +37,6 @@ def start_node(ep: str, **options: Any) -> ControllerNode:
     node = ControllerNode(settings, None, options=NodeOptions(**{"rate_hz": 20.0, **options}),
                           grids={"small": grid, "slow": grid}, registry=CollectorRegistry())
     return node.start()
-
-
-def wait_for(pred, timeout: float, step: float = 0.02) -> bool:
-    """Poll ``pred`` until true or ``timeout`` seconds passed (bounded)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return bool(pred())
 
 
 def wait_for_controller(session: zenoh.Session, timeout_s: float = 60.0) -> None:

@@ -28,6 +28,7 @@ import httpx
 import numpy as np
 import pytest
 import zenoh
+from _waits import wait_for  # tests/_waits.py (tests/ on sys.path under pytest)
 from PIL import Image
 
 from clients.fleet import FleetTask, run_fleet
@@ -118,17 +119,6 @@ class DevTools:
         with contextlib.suppress(Exception):
             self._stack.close()
         stop_child(self.proc)
-
-
-def wait_for(pred, timeout: float, step: float = 0.1):
-    """Poll ``pred`` until it returns something truthy (that value) or ``timeout`` seconds passed (None)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    return None
 
 
 @pytest.fixture()

@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from _waits import wait_for  # tests/_waits.py (tests/ on sys.path under pytest)
 from websockets.sync.client import connect
 
 from clients import protocol as wire
@@ -24,15 +25,6 @@ from planning.grid import OccupancyGrid
 pytestmark = pytest.mark.timeout(60)
 
 
-def _wait(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
-
-
 def test_zenoh_topics_become_channels_with_their_messages(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     grid = OccupancyGrid(np.zeros((8, 12), bool), resolution=0.5)
@@ -43,7 +35,7 @@ def test_zenoh_topics_become_channels_with_their_messages(tmp_path):
         zr = ZenohRecorder(router, rec, grid=grid, scene_hz=20.0).start()
         try:
             pub = pub_s.declare_publisher(wire.pose_key("r1"))
-            assert _wait(lambda: pub.matching_status.matching, 10.0)
+            assert wait_for(lambda: pub.matching_status.matching, 10.0)
             for k in range(10):
                 pub.put(wire.encode_pose(float(k), 1.0 + 0.1 * k, 2.0, 0.0, 1.0, 0.0))
                 time.sleep(0.02)
@@ -57,9 +49,9 @@ def test_zenoh_topics_become_channels_with_their_messages(tmp_path):
                       .encode())
             pub_s.put(wire.goal_key("r1"), b"{not json")           # dropped and counted, recording goes on
             pub_s.put(wire.status_key("r1"), wire.Status(2.0, "reached").encode())
-            assert _wait(lambda: rec.counts.get("/lodestar/status/r1", 0) == 2, 10.0), rec.counts
-            assert _wait(lambda: zr.bad == 1, 5.0)
-            assert _wait(lambda: rec.counts.get("/lodestar/robots", 0) >= 2, 5.0)
+            assert wait_for(lambda: rec.counts.get("/lodestar/status/r1", 0) == 2, 10.0), rec.counts
+            assert wait_for(lambda: zr.bad == 1, 5.0)
+            assert wait_for(lambda: rec.counts.get("/lodestar/robots", 0) >= 2, 5.0)
         finally:
             zr.close()
             rec.close()
@@ -130,9 +122,9 @@ def test_zenoh_topics_reach_a_foxglove_client_live():
         port = zr.rec.port
         assert any(f"ws://127.0.0.1:{port}" in line for line in lines)
         pub = pub_s.declare_publisher(wire.pose_key("r9"))
-        assert _wait(lambda: pub.matching_status.matching, 10.0)
+        assert wait_for(lambda: pub.matching_status.matching, 10.0)
         pub.put(wire.encode_pose(1.0, 2.0, 3.0, 0.0, 0.0, 0.0))
-        assert _wait(lambda: zr.rec.counts.get("/lodestar/pose/r9", 0) == 1, 10.0)
+        assert wait_for(lambda: zr.rec.counts.get("/lodestar/pose/r9", 0) == 1, 10.0)
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
                      open_timeout=10) as ws:
             chan = None

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from _waits import wait_for  # tests/_waits.py (tests/ on sys.path under pytest)
 
 from clients import ownership
 from clients.protocol import ProtocolError
@@ -90,13 +91,8 @@ def _corridor():
     return grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
 
 
-def _wait(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
+def _wait(pred):
+    return wait_for(pred, 10.0, 0.01)
 
 
 def _group(wire: _Wire, workers: list[str]) -> dict[str, NodeTraffic]:
