@@ -42,3 +42,20 @@ def test_the_fit_splits_the_tick_by_part() -> None:
     (fit,) = cost_fits(rows)
     assert fit["parts"]["peers_near"] == pytest.approx([0.004, 0.0], abs=1e-4)
     assert fit["parts"]["step"] == pytest.approx([0.01, 0.05], abs=1e-4)
+
+
+def test_the_parts_table_sums_each_part_over_the_workers() -> None:
+    """`bench.scale.parts_table`: a part's column is its CPU summed over the workers [ms/s]; parts under
+    0.5 ms/s in every row are left out."""
+    from bench.scale import parts_table
+
+    rows = [{"workers": 2, "robots": 100, "keys": "batched-bin",
+             "threads_cpu_per_s": [{"tick": 0.05}, {"tick": 0.04}],
+             "parts_cpu_per_s": [{"step": 0.02, "peers_near": 0.003, "gauges": 0.0001},
+                                 {"step": 0.01, "peers_near": 0.002, "gauges": 0.0001}]}]
+    table = parts_table(rows)
+    head, _, line = table.splitlines()[1:4]
+    assert "peers_near" in head and "gauges" not in head
+    assert line.split()[:3] == ["2", "100", "batched-bin"]
+    assert [float(x) for x in line.split()[3:]] == [90.0, 30.0, 5.0]  # tick, step, peers_near
+    assert parts_table([{"workers": 1}]) == ""
