@@ -432,7 +432,8 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
 def fixed_and_per_robot(rows: list[dict[str, Any]], key: str = "cpu_tick_p50_ms") -> list[dict[str, Any]]:
     """Per K, the line ``key = fixed + per_robot x robots`` through the rows' robot counts (least squares:
     fixed [ms], per robot [us]; a robot counts with its share of the peers, so with ``peers`` equal to the
-    robots "per robot" is one own robot and one other worker's), and the same for each phase."""
+    robots "per robot" is one own robot and one other worker's), and the same for each phase (and each
+    part of `PARTS`, ``part_*``, from runs with ``parts``)."""
     out = []
     for k in sorted({r["subticks"] for r in rows}):
         sel = [r for r in rows if r["subticks"] == k]
@@ -440,7 +441,8 @@ def fixed_and_per_robot(rows: list[dict[str, Any]], key: str = "cpu_tick_p50_ms"
             continue
         x = np.array([r["robots"] for r in sel], float)
         fits: dict[str, Any] = {"subticks": k}
-        for col in (key, *[f"{name}_ms" for name in PHASES], "gather_scatter_ms"):
+        parts = [c for c in sel[0] if c.startswith("part_")]  # run_tick(parts=True): each part's line
+        for col in (key, *[f"{name}_ms" for name in PHASES], "gather_scatter_ms", *parts):
             if not all(col in r for r in sel):
                 continue
             b, a = np.polyfit(x, np.array([r[col] for r in sel]), 1)
