@@ -173,9 +173,9 @@ class NearPeers:
     A tick needs the peers rows within ``reach`` [m] of its robots, each advanced to the tick (`others_rows`,
     then the pair finder in `service.node_tick`). Aging every row and searching all of them each tick cost
     0.7 ms a tick at 667 peers (live, 3 workers of 1000 robots) though messages come every 0.1 s and few
-    peers are near. `rows` looks over all rows only when a message or this worker's robots changed, or
-    `NEAR_HOLD_S` passed, keeping as candidates the rows within ``reach`` plus what the two can close by the
-    next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
+    peers are near. `rows` looks over a worker's rows only when its message or this worker's robots changed,
+    or `NEAR_HOLD_S` passed since that worker's last look, keeping as candidates the rows within ``reach``
+    plus what the two can close by the next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
     worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S` (and twice the cap with ``predicted``
     poses) and `NEAR_SLACK_M`. Only the candidates are aged and searched at each tick; the result, in order
     and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
@@ -200,8 +200,8 @@ class NearPeers:
         Each worker's rows are looked over on their own: at a new message from that worker, after
         `NEAR_HOLD_S` since its last look, or when this worker's robots on the map changed (then all). With
         three workers a message comes about every tick (the others publish at ticks of either parity), and
-        only the new one's rows are looked over, not every worker's (docs/sharding.md "The peers exchange,
-        cut"); the candidates are each worker's rows within the margin of its look, as before.
+        only the new one's rows are looked over, not every worker's (docs/sharding.md "A live worker's CPU
+        by part"); the candidates are each worker's rows within the margin of its look, as before.
         """
         if not peers or not poses:
             self._cache.pop(mid, None)

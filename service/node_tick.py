@@ -90,7 +90,7 @@ def _stepped_xy(poses: dict[str, Any]) -> np.ndarray:
 class _Packed:
     """`_stepped_xy` of one tick's ``poses``, packed at the first call and kept: the peers' look
     (`service.node_peers.NearPeers`) and the exact search (`_near`) both want them, and one pack of a
-    worker's poses costs 0.1-0.15 ms at 330 robots (docs/sharding.md "The peers exchange, cut")."""
+    worker's poses costs 0.1-0.15 ms at 330 robots (docs/sharding.md "A live worker's CPU by part")."""
 
     __slots__ = ("poses", "xy")
 
