@@ -175,10 +175,10 @@ class NearPeers:
     0.7 ms a tick at 667 peers (live, 3 workers of 1000 robots) though messages come every 0.1 s and few
     peers are near. `rows` looks over a worker's rows only when its message or this worker's robots changed,
     or `NEAR_HOLD_S` passed since that worker's last look, keeping as candidates the rows within ``reach``
-    plus what the two can close by the next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
-    worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S` (and twice the cap with ``predicted``
-    poses) and `NEAR_SLACK_M`. Only the candidates are aged and searched at each tick; the result, in order
-    and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
+    plus what the two can close by the next look: the row's own advance (at most its speed x
+    `MAX_HORIZON_S`, the cap of `aged`), this worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S`
+    (and twice the cap with ``predicted`` poses) and `NEAR_SLACK_M`. Only the candidates are aged and
+    searched at each tick; the result, in order and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
     that jumps further is seen at the next look, at most `NEAR_HOLD_S` later).
     """
 
