@@ -178,8 +178,9 @@ class NearPeers:
     plus what the two can close by the next look: the row's own advance (at most its speed x
     `MAX_HORIZON_S`, the cap of `aged`), this worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S`
     (and twice the cap with ``predicted`` poses) and `NEAR_SLACK_M`. Only the candidates are aged and
-    searched at each tick; the result, in order and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
-    that jumps further is seen at the next look, at most `NEAR_HOLD_S` later).
+    searched at each tick; the result, in order and values, is what the whole search gives, as long as no
+    robot moves faster than that (a robot's pose that jumps further is seen at the next look, at most
+    `NEAR_HOLD_S` later).
     """
 
     def __init__(self) -> None:
