@@ -261,10 +261,12 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
         self.refused = 0    # controller re-plans refused as detours (`Repairs._detour`)
+        from planning.traffic.goals import GoalRule
         from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
         self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
         self.intrusions = IntrusionRule(self)       # robots inside a passage without a turn
+        self.goals = GoalRule(self)                 # one robot per goal, the others wait beside it
 
     # ------------------------------------------------------------------ robots
     @property
@@ -296,7 +298,8 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._serve(t)
         self._dirty.discard(robot)
         start = wp[0] if len(wp) else np.zeros(2)
-        return self._quicker(rb, start, t) or self._change(rb, start, force=True)
+        ch = self._quicker(rb, start, t) or self._change(rb, start, force=True)
+        return self.goals.claim(rb, t, start) or ch    # its wait spot when another robot has its goal
 
     def remove(self, robot: str) -> None:
         """Forget a robot and free whatever it held or asked for."""
@@ -304,6 +307,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self.version += 1
         self._dirty.discard(robot)
         self.intrusions.forget(robot)
+        self.goals.forget(robot)
         if rb is None:
             return
         self._drop(rb)
@@ -400,6 +404,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
                 changes.append(self._change(rb, np.asarray(positions[rid], float)[:2], force=True))
         if self.jams is not None:
             changes += self.jams.step(t, positions)
+        changes += self.goals.step(t, positions)
         self._labels, self._points = {}, ({}, {}, NO_POINTS)   # this update's only
         self._lab_arr = NO_LABELS
         return changes
@@ -535,16 +540,20 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         return bool(rb is not None and rb.hold)
 
     def waiting(self, robot: str) -> bool:
-        """True while the robot asked for a passage and waits for its turn (state ``waiting``)."""
+        """True while the robot asked for a passage and waits for its turn, or waits beside its goal for
+        the robot that has it (`planning.traffic.goals`): state ``waiting``."""
         rb = self._robots.get(robot)
-        return bool(rb is not None and rb.hold and rb.t_req is not None)
+        return bool(rb is not None and rb.hold and (rb.t_req is not None
+                                                    or self.goals.waiting_for(robot) is not None))
 
     def waiting_for(self, robot: str) -> str | None:
         """The robot this one waits for (one holding its passage the other way, else the earliest
-        conflicting request), or None."""
+        conflicting request, else the one that has its goal: `planning.traffic.goals`), or None."""
         rb = self._robots.get(robot)
-        if rb is None or not rb.hold or rb.t_req is None:
+        if rb is None or not rb.hold:
             return None
+        if rb.t_req is None:
+            return self.goals.waiting_for(robot)
         c = rb.pending
         if c is None:
             return None

@@ -273,7 +273,8 @@ class JamRule:
         coming the other way, 38 s without progress, never jammed; seed 1, r011, granted aisle 38, pushed
         off its mouth round the rack to the other mouth: 34 s)."""
         rb = self.co._robots[rid]
-        return not (rb.t_req is not None or rid in self._aside or self.co.intrusions.backing_out(rid))
+        return not (rb.t_req is not None or rid in self._aside or self.co.intrusions.backing_out(rid)
+                    or self.co.goals.waiting_for(rid) is not None)   # beside a goal another robot has
 
     def _movable(self, rid: str) -> bool:
         rb = self.co._robots[rid]

@@ -84,11 +84,13 @@ class SimTraffic:
         ``passages`` (how many the map has), ``asides`` (pockets the jam rule gave, `planning.traffic.jams`),
         ``released`` and ``in_vain`` (robots it sent back from a pocket once the jammed robot had gone by,
         and at ``hold_time`` with that robot still there), ``restarts`` (routes it re-planned for jammed
-        robots nobody blocked) and ``refused`` (controller stuck re-plans refused as detours through other
-        passages, `planning.traffic.repairs`)."""
+        robots nobody blocked), ``refused`` (controller stuck re-plans refused as detours through other
+        passages, `planning.traffic.repairs`) and goal reservation's figures (`GoalRule.summary`:
+        ``goal_shared``, ``goal_holds``, ``goal_no_spot``, ``goal_waited_s``)."""
         jams = self.co.jams
         return {"goal_ms": np.asarray(self.goal_ms), "update_ms": np.asarray(self.update_ms),
                 "waits": len(self.waited), "passages": len(self.co.passages),
                 "asides": jams.asides if jams is not None else 0,
                 **{k: getattr(jams, k) if jams is not None else 0 for k in ("released", "in_vain")},
-                "restarts": jams.restarts if jams is not None else 0, "refused": self.co.refused}
+                "restarts": jams.restarts if jams is not None else 0, "refused": self.co.refused,
+                **self.co.goals.summary()}
