@@ -14,23 +14,28 @@ a navigation graph:
 
 - **a claim**: every robot's goal is a claim on the disc of radius ``2 r + margin`` round it; two claims
   *conflict* when their goals are closer than that (the two robots cannot stand at both at once);
-- **the order**: when a claim first meets a conflicting one, each of the two that is not already in a
-  conflict gets a key, its estimated arrival time then (``t`` + route length left / (``speed_factor`` x
-  max speed)): a robot standing at its goal has the key ``t`` and goes first, otherwise the nearer
-  (earlier) one. Keys are frozen while a robot's claim is in any conflict and dropped once it is in none,
-  so the order of two conflicting claims never changes while they conflict: the rule cannot flip-flop.
-  Ties are broken by robot id: the order is strict and total;
-- **waiting**: a robot whose claim conflicts with one of a smaller key is held at a **wait spot** near its
-  goal: the nearest point, on rings ``spot_radii`` round the goal, with room for it (``wall_clearance``
-  beyond its radius from every wall), at least ``passage_distance`` from every passage (never in a lane one
-  robot wide, never on a mouth's wait points), at least ``2 r + gap`` from every other robot's goal (a path
-  end) and from every other wait spot and wait point in use, off the last ``tail`` metres of the route of
-  the robot it waits for (its way in), in a straight line clear of walls to the goal (its way in when its
-  turn comes) and to the point where it leaves its route (``spot_radii[-1]`` + 0.5 m of route before the
+- **the order: first come, first served at the goal's approach**: a robot with a conflicting claim gets
+  a key when it is within ``zone`` (3.5 m) of route length of its goal: the time it was first seen there
+  and a counter (when a conflict forms, the robots already within ``zone`` are counted before the
+  newcomer, so a robot standing at its goal always goes first). Keys are frozen while a robot's claim is
+  in any conflict and dropped once it is in none, so the order of two conflicting robots never changes
+  while they conflict: the rule cannot flip-flop, and the order is strict and total. A robot farther than
+  ``zone`` waits for nobody and holds nobody up: an estimate of who arrives first made farther out was
+  measured wrong too often (the first version keyed robots by estimated arrival when the conflict formed:
+  bundled warehouse, 60 robots, 30 min, seed 1, holds of up to 89 s, 3 robots with a 30 s window where
+  main had none, robots waiting near a goal for one delayed far away, which on main arrived second and
+  fought nobody);
+- **waiting**: a robot with a key whose claim conflicts with one of a smaller key is held at a **wait spot**
+  near its goal: the nearest point, on rings ``spot_radii`` round the goal, with room for it
+  (``wall_clearance`` beyond its radius from every wall), at least ``passage_distance`` from every passage
+  (never in a lane one robot wide, never on a mouth's wait points), at least ``2 r + gap`` from every other
+  robot's goal (a path end) and from every other wait spot and wait point in use, off the last ``tail``
+  metres of the route of the robot it waits for (its way in), in a straight line clear of walls to the goal
+  (its way in when its turn comes) and to the point where it leaves its route (``zone`` of route before the
   goal, or where it is), the one of least detour from there to the goal, nearer the goal on a tie (a queue
-  in front of the spot). Its controller path is its route up to that
-  point, then the spot; state ``waiting`` with ``waiting_for`` the robot with the smallest key it conflicts
-  with (`Coordinator.waiting_for`, ``Status.waiting_for`` on the wire);
+  in front of the spot). Its controller path is its route up to that point, then the spot; state ``waiting``
+  with ``waiting_for`` the robot with the smallest key it conflicts with (`Coordinator.waiting_for`,
+  ``Status.waiting_for`` on the wire);
 - **release**: as soon as no conflicting claim of a smaller key is left (the holder got its next task or
   gave its goal up, or left the fleet), the robot gets its way to its goal again: straight from where it
   is when that is clear of walls, else a route planned from there;
@@ -90,6 +95,9 @@ class GoalParams:
     tail : float
         A wait spot keeps ``2 r + gap`` off the last ``tail`` metres of the route of the robot it waits
         for (2.0: its way in).
+    zone : float
+        A robot with a conflicting claim joins the goal's queue (gets its key) within this route length
+        of its goal [m] (3.5: ``spot_radii[-1]`` + 0.5, where it leaves its route for its wait spot).
     period : float
         The rule runs at most this often (0.25 s) unless a claim changed.
     """
@@ -101,6 +109,7 @@ class GoalParams:
     passage_distance: float = 0.6
     gap: float = 0.15
     tail: float = 2.0
+    zone: float = 3.5
     period: float = 0.25
 
 
@@ -108,7 +117,7 @@ class GoalParams:
 class _Claim:
     goal: np.ndarray
     t: float                          # when the goal was set [s]
-    key: tuple[float, str] | None = None   # (estimated arrival [s], id) while in a conflict, else None
+    key: tuple[float, int] | None = None   # (when seen within ``zone`` [s], counter): in a conflict only
 
 
 @dataclass(slots=True)
@@ -139,6 +148,7 @@ class GoalRule:
         self._t_last = -np.inf
         self._t = 0.0                            # the last update's time [s] (waits ended by `forget`)
         self._changed = False                    # a claim changed since the last step
+        self._count = 0                          # the keys' second field: a strict order at equal times
         self._to_passage: np.ndarray | None = None
         a = np.linspace(0.0, 2 * np.pi, self.params.directions, endpoint=False)
         self._offs = np.concatenate([np.column_stack([r * np.cos(a), r * np.sin(a)])
@@ -154,8 +164,9 @@ class GoalRule:
         w = self._wait.get(robot)
         return w.holder if w is not None else None
 
-    def key(self, robot: str) -> tuple[float, str] | None:
-        """The robot's place in the order of its conflicts (estimated arrival [s], id), or None."""
+    def key(self, robot: str) -> tuple[float, int] | None:
+        """The robot's place in its goal's queue (when it was first seen within ``zone`` [s], a counter),
+        or None (no conflict, or not within ``zone`` yet)."""
         c = self._claims.get(robot)
         return c.key if c is not None else None
 
@@ -166,7 +177,8 @@ class GoalRule:
     # ------------------------------------------------------------------ claims
     def claim(self, rb: _Robot, t: float, pos: np.ndarray) -> PathChange | None:
         """The robot ``rb`` got a new goal (its route set, from ``pos`` (2,) [m]) at ``t`` [s]: record its
-        claim, give keys to a new conflict, and return its hold path when it must wait (else None)."""
+        claim, queue the conflicting robots already near their goals, and return its hold path when it
+        must wait (else None)."""
         self.forget(rb.id)
         goal = np.asarray(rb.goal, float)
         if len(rb.route) == 0 or int(self.co.pm.cell_label(goal[None])[0]) != 0:
@@ -178,13 +190,12 @@ class GoalRule:
             return None
         self.shared += 1
         self._near[rb.id] = set(near)
-        left = float(rb.cum[-1]) if len(rb.cum) else 0.0
-        self._claims[rb.id].key = (t + left / self._speed(rb), rb.id)
-        for other in near:
+        for other in near:            # robots already near their goals first: they came first
             self._near.setdefault(other, set()).add(rb.id)
-            oc = self._claims[other]
-            if oc.key is None:
-                oc.key = (t + self._left(other) / self._speed(self.co._robots[other]), other)
+            if self._claims[other].key is None and self._left(other) <= self.params.zone:
+                self._enter(other, t)
+        if (float(rb.cum[-1]) if len(rb.cum) else 0.0) <= self.params.zone:
+            self._enter(rb.id, t)
         if self._blockers(rb.id) and rb.pending is None:
             return self._hold(rb, np.asarray(pos, float)[:2], t)
         return None
@@ -226,11 +237,19 @@ class GoalRule:
             if rb is None or rid not in positions:
                 self._wait.pop(rid, None)
                 continue
+            if rb.pending is not None:        # a new route through a passage: the turn table's now
+                self.waited.append(max(t - self._wait.pop(rid).t0, 0.0))
+                continue
             if not self._blockers(rid):
                 ch = self._release(rb, np.asarray(positions[rid], float)[:2], t)
                 if ch is not None:
                     out.append(ch)
-        for rid in sorted(self._near, key=lambda r: self._claims[r].key):
+        zone = self.params.zone
+        for rid in sorted(self._near):        # robots coming within ``zone`` join their goal's queue
+            if self._claims[rid].key is None and rid in positions and self._left(rid) <= zone:
+                self._enter(rid, t)
+        for rid in sorted((r for r in self._near if self._claims[r].key is not None),
+                          key=lambda r: self._claims[r].key):
             rb = robots.get(rid)
             if rb is None or rid not in positions or rb.pending is not None or self._busy(rid):
                 continue
@@ -248,8 +267,9 @@ class GoalRule:
         return out
 
     # ------------------------------------------------------------------ internals
-    def _speed(self, rb: _Robot) -> float:
-        return max(rb.speed * self.co.params.speed_factor, 1e-3)
+    def _enter(self, robot: str, t: float) -> None:
+        self._count += 1
+        self._claims[robot].key = (float(t), self._count)
 
     def _left(self, robot: str) -> float:
         """Route length [m] the robot has left to its goal (from its last known position)."""
@@ -273,7 +293,10 @@ class GoalRule:
         if not near:
             return []
         k = self._claims[robot].key
-        return sorted((o for o in near if self._claims[o].key < k), key=lambda o: self._claims[o].key)
+        if k is None:
+            return []
+        return sorted((o for o in near if self._claims[o].key is not None and self._claims[o].key < k),
+                      key=lambda o: self._claims[o].key)
 
     def _busy(self, robot: str) -> bool:
         """Another rule moves the robot now: stepping aside for a jam, or backing out of a passage."""
@@ -291,7 +314,7 @@ class GoalRule:
         route, cum = rb.route, rb.cum
         L = float(cum[-1]) if len(cum) else 0.0
         s_pos = L - min(route_left(route, pos), L)
-        s_cut = max(L - self.params.spot_radii[-1] - 0.5, s_pos)
+        s_cut = max(L - self.params.zone, s_pos)
         cut = point_at(route, cum, [s_cut])[0] if len(route) >= 2 else pos
         spot = w.spot if w is not None else self._spot(rb, pos, cut, blockers)
         if spot is None:

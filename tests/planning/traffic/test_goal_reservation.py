@@ -29,17 +29,19 @@ def _drive(co: Coordinator, pos: dict, t: float) -> list:
 
 def test_two_robots_one_goal_the_first_arrives_the_second_waits_beside_then_arrives_after_it_leaves():
     co = _open()
-    a = co.set_goal("a", [[4.0, 5.0], G], t=0.0, max_speed=0.5)       # 4 m away: first
-    b = co.set_goal("b", [[14.0, 5.0], G], t=0.0, max_speed=0.5)      # 6 m away: second
-    assert not a.hold and b.hold
+    a = co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)       # 3 m away: at the goal's approach
+    b = co.set_goal("b", [[14.0, 5.0], G], t=0.0, max_speed=0.5)      # 6 m away: drives on for now
+    assert not a.hold and not b.hold and co.goals.key("a") is not None and co.goals.key("b") is None
+    assert _drive(co, {"a": (6.0, 5.0), "b": (12.0, 5.0)}, 2.0) == []
+    ch = _drive(co, {"a": (7.0, 5.0), "b": (11.2, 5.0)}, 4.0)         # b comes within 3.5 m: it queues
+    assert [c.robot for c in ch] == ["b"] and ch[0].hold
     assert co.waiting("b") and co.waiting_for("b") == "a" and not co.waiting("a")
-    spot = b.path[-1]
-    d_goal = float(np.hypot(*(spot - G)))
-    assert d_goal >= 2 * R + co.goals.params.margin           # beside the goal, off its disc
+    spot = ch[0].path[-1]
+    assert float(np.hypot(*(spot - G))) >= 2 * R + co.goals.params.margin   # beside the goal, off its disc
     assert spot[0] > G[0]                                      # on b's side: no crossing of a's way in
     # a drives in and stands at its goal; b stands at its spot and keeps waiting
-    for k, x in enumerate(np.linspace(4.0, 8.0, 9)):
-        assert _drive(co, {"a": (x, 5.0), "b": spot}, 0.5 + k) == []
+    for k, x in enumerate(np.linspace(7.0, 8.0, 5)):
+        assert _drive(co, {"a": (x, 5.0), "b": spot}, 4.5 + k) == []
         assert co.waiting_for("b") == "a"
     # a's next task: b is released to its goal straight from the spot
     co.set_goal("a", [G, [2.0, 2.0]], t=10.0, max_speed=0.5)
@@ -47,23 +49,28 @@ def test_two_robots_one_goal_the_first_arrives_the_second_waits_beside_then_arri
     assert [c.robot for c in ch] == ["b"] and not ch[0].hold
     np.testing.assert_allclose(ch[0].path[-1], G)
     assert not co.waiting("b") and co.waiting_for("b") is None
-    assert co.goals.summary()["goal_holds"] == 1 and co.goals.waited == [10.1]
+    assert co.goals.summary()["goal_holds"] == 1
+    np.testing.assert_allclose(co.goals.waited, [10.1 - 4.0])
 
 
-def test_a_robot_standing_at_its_goal_keeps_it_against_a_nearer_newcomer():
+def test_a_robot_standing_at_its_goal_keeps_it_and_a_far_one_holds_nobody_up():
     co = _open()
     co.set_goal("a", [[2.0, 5.0], G], t=0.0, max_speed=0.5)
-    _drive(co, {"a": G}, 20.0)                                # a arrived (its estimate was 15 s)
-    b = co.set_goal("b", [[9.0, 5.0], G], t=20.0, max_speed=0.5)
+    _drive(co, {"a": G}, 20.0)                                # a stands at its goal
+    b = co.set_goal("b", [[9.0, 5.0], G], t=20.0, max_speed=0.5)     # 1 m away: queued behind a
     assert b.hold and co.waiting_for("b") == "a"
-    assert co.goals.key("a")[0] == 20.0                        # standing at it: no time left
+    assert co.goals.key("a") < co.goals.key("b")
+    # a far robot with a goal near c's: c, near, goes first and is not held for it
+    c = co.set_goal("c", [[15.0, 9.0], [3.0, 2.0]], t=20.0, max_speed=0.5)
+    d = co.set_goal("d", [[4.0, 2.0], [3.0, 2.2]], t=20.0, max_speed=0.5)
+    assert not c.hold and not d.hold and co.goals.key("c") is None and co.goals.key("d") is not None
 
 
 def test_three_robots_one_goal_queue_in_order_and_never_wait_in_a_cycle():
     co = _open()
-    starts = {"a": [5.0, 5.0], "b": [12.0, 5.0], "c": [8.0, 9.5]}   # 3, 4 and 4.5 m away
+    starts = {"a": [5.5, 5.0], "b": [11.0, 5.0], "c": [8.0, 8.2]}   # 2.5, 3 and 3.2 m away
     paths = {r: co.set_goal(r, [s, G], t=0.0, max_speed=0.5) for r, s in starts.items()}
-    assert not paths["a"].hold and paths["b"].hold
+    assert not paths["a"].hold and paths["b"].hold and paths["c"].hold
     pos = {r: (p.path[-1] if p.hold else np.asarray(starts[r])) for r, p in paths.items()}
     _drive(co, pos, 0.5)
     assert co.waiting_for("b") == "a" and co.waiting_for("c") == "a"
@@ -87,12 +94,12 @@ def test_three_robots_one_goal_queue_in_order_and_never_wait_in_a_cycle():
 
 def test_a_goal_freed_by_a_new_goal_releases_the_waiting_robot_before_the_holder_arrives():
     co = _open()
-    co.set_goal("a", [[4.0, 5.0], G], t=0.0, max_speed=0.5)
-    b = co.set_goal("b", [[14.0, 5.0], G], t=0.0, max_speed=0.5)
+    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[11.0, 5.0], G], t=0.0, max_speed=0.5)
     assert b.hold
-    _drive(co, {"a": (5.0, 5.0), "b": b.path[-1]}, 1.0)
-    co.set_goal("a", [[5.0, 5.0], [5.0, 1.0]], t=2.0, max_speed=0.5)   # a gives its goal up
-    ch = _drive(co, {"a": (5.0, 5.0), "b": b.path[-1]}, 2.1)
+    _drive(co, {"a": (5.5, 5.0), "b": b.path[-1]}, 1.0)
+    co.set_goal("a", [[5.5, 5.0], [5.0, 1.0]], t=2.0, max_speed=0.5)   # a gives its goal up
+    ch = _drive(co, {"a": (5.5, 5.0), "b": b.path[-1]}, 2.1)
     assert [c.robot for c in ch] == ["b"] and not ch[0].hold
     assert co.goals.conflicts("b") == set() and co.goals.key("b") is None   # no conflict left: no key
 
@@ -109,9 +116,9 @@ def test_the_wait_spot_keeps_off_walls_passages_and_other_goals():
     # a 0.9 m corridor (a passage) runs east of the goal; a third robot's goal lies on b's side
     g = grid_from_rects(16, 10, 0.1, rects=[[9.5, 0, 16, 4.55], [9.5, 5.45, 16, 10]])
     co = Coordinator(g, R)
-    co.set_goal("a", [[4.0, 5.0], G], t=0.0, max_speed=0.5)
+    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)
     co.set_goal("c", [[2.0, 8.0], G + [0.0, 1.0]], t=0.0, max_speed=0.5)
-    b = co.set_goal("b", [[8.0, 9.0], G], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[8.0, 8.0], G], t=0.0, max_speed=0.5)
     assert b.hold
     spot = b.path[-1]
     assert co.goals._passage_distance()[tuple(g.world_to_cells(spot[None])[0][::-1])] >= 0.6
