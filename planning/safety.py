@@ -243,8 +243,16 @@ def safe_commands(
     reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
     sel = np.flatnonzero(ok)  # a neighbour with a non-finite state is no constraint (and no crash)
-    ii, jj = _controller._pairs(pos, np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6), owner[sel],
-                                cull)
+    if active.all():
+        ii, jj = _controller._pairs(pos, np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
+                                    owner[sel], cull)
+    else:  # only the served robots look for neighbours: per robot the same pairs, in the same order (by j)
+        srv = np.flatnonzero(active)
+        local = np.full(m + n, -1, np.int64)
+        local[m + srv] = np.arange(len(srv))
+        ii, jj = _controller._pairs(pos[srv], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
+                                    local[sel], cull)
+        ii = srv[ii]
     jj = sel[jj]
     keep = active[ii]
     if robots.group is not None or tracks.group is not None:
@@ -267,7 +275,8 @@ def safe_commands(
     # robot neighbours that drive share the avoidance; tracks and parked robots do not move for us
     resp = np.ones(len(jj))
     rob = jj >= m
-    resp[rob] = np.where(active[jj[rob] - m], 0.5, 1.0)
+    oo = getattr(robots, "obstacle_only", None)  # an obstacle-only row is not served, yet drives: reciprocal
+    resp[rob] = np.where((active if oo is None else active | oo)[jj[rob] - m], 0.5, 1.0)
     pair_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
 
     if field is not None:

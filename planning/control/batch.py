@@ -87,6 +87,11 @@ class RobotBatch:
         different groups never interact (None: all in group 0)
     mode : ndarray (N,) int64, optional  per-robot mode, an index into `MODES` (None: params.mode
         for all); lets one step serve worlds run in different modes
+    obstacle_only : ndarray (N,) bool, optional  rows that are only obstacles to the others (other workers'
+        robots, a worker's resting ones: `planning.control.controller.Controller.set_obstacle_robots`): the
+        step takes their position, velocity and radius into the other rows' obstacles and safety constraints
+        (reciprocally, as a robot's) and computes nothing of their own; their command is zero, their carried
+        state passes through unchanged (None: none)
     pose_age : ndarray (N,), optional  how long before the command acts [s] the pose was taken: its age at
         the tick plus the command's expected delivery (the Zenoh node measures it; None: 0, the simulator).
         The safety layer's wall rule budgets it (`planning.safety.wall_speed`); measured each tick, not stored
@@ -108,6 +113,7 @@ class RobotBatch:
     key: np.ndarray = slot(-1, np.int64)
     group: np.ndarray | None = slot(0, np.int64, default=None)
     mode: np.ndarray | None = slot(-1, np.int64, default=None)
+    obstacle_only: np.ndarray | None = slot(False, bool, default=None)
     pose_age: np.ndarray | None = None
 
 

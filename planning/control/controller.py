@@ -19,7 +19,7 @@ from planning.control.batch import Tracks, rows_array
 from planning.control.field import static_field
 from planning.control.modes import mode_code
 from planning.control.params import ControllerParams
-from planning.control.pipeline import step
+from planning.control.pipeline import served_rows, step
 from planning.control.slots import RobotSlots
 from planning.control.state import FAILED, NAVIGATING, STATES
 from planning.control.vectors import norm
@@ -166,6 +166,7 @@ class Controller:
         s["diff_drive"][k] = kinematics == Kinematics.DIFF_DRIVE
         s["group"][k] = int(group)
         s["mode"][k] = code
+        s["obstacle_only"][k] = False
 
     def set_obstacle_robots(self, ids: list[str], radius: np.ndarray, max_speed: float) -> None:
         """Robots that are only obstacles to the others (no path: other workers' robots, a worker's resting
@@ -175,6 +176,11 @@ class Controller:
         Their slots stay between calls (a robot without a pose in a step is no obstacle), so a set that
         changes at every step (sub-period ticks, `service.node_tick`) allocates nothing: the same state as
         removing each robot and adding it again, in one assignment per column.
+
+        The step takes them as obstacles only (`RobotBatch.obstacle_only`): their position, velocity and
+        radius in the other robots' obstacles and safety constraints, reciprocally as a robot's; no anchors,
+        forces, command, safety program, actuation or progress of their own (their command is zero, state
+        "idle"). `set_robot` makes one a robot again.
         """
         radius = np.asarray(radius, dtype=np.float64).reshape(-1)
         if len(radius) != len(ids):
@@ -193,6 +199,7 @@ class Controller:
         s["diff_drive"][idx] = False
         s["group"][idx] = 0
         s["mode"][idx] = -1
+        s["obstacle_only"][idx] = True  # `RobotBatch.obstacle_only`: no row of its own in the step
 
     def remove_robot(self, robot_id: str) -> None:
         """Forget a robot (no-op if unknown)."""
@@ -255,11 +262,12 @@ class Controller:
         idx = s.index(ids)
         n = len(ids)
         P = rows_array(poses.values(), 5) if n else np.zeros((0, 5))  # = np.asarray(..., float)
-        state = s.gather(idx, P[:, :2], t)
         age = np.fromiter(map(pose_age.get, ids, repeat(0.0)), float, n) if pose_age else None
         batch = s.batch(idx, P, self._default_mode, age)
+        rows = served_rows(batch)  # obstacle-only rows: their state is neither started nor stored
+        state = s.gather(idx, P[:, :2], t, rows)
         res = step(self.params, batch, state, tracks, t=t, dt=dt, field=self.field, cull=self.cull)
-        s.scatter(idx, res.state)
+        s.scatter(idx, res.state, rows)
         replanned: list[str] = []
         codes = res.state_code
         anchor_index, anchor = res.state.anchor_index, res.anchor

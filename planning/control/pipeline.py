@@ -51,7 +51,8 @@ from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
 
-__all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "step", "velocity_reference"]
+__all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "every", "own", "served_rows", "step",
+           "velocity_reference"]
 
 #: With the safety layer on, the predictive evasion scores candidates against tracks only: the layer
 #: takes robot pairs reciprocally. Scoring robots too, the intersection's mean time to goal rose from
@@ -88,6 +89,9 @@ class Tick:
     field: StaticField | None
     cull: bool | None
     n: int = 0
+    #: the rows the step answers (`served_rows`): None (every row), a slice (a prefix) or indices; the others
+    #: are obstacle-only (`RobotBatch.obstacle_only`): obstacles to the served rows, nothing of their own
+    rows: Any = None
     pos: Any = None
     vel: Any = None
     v_ref: Any = None
@@ -142,35 +146,67 @@ class Tick:
     want_replan: Any = None
 
 
+def served_rows(robots: RobotBatch) -> slice | np.ndarray | None:
+    """The rows of ``robots`` a step answers: None when every row is served, else the rows that are not
+    `RobotBatch.obstacle_only`, as a slice when they come first (the node's order: its own robots, then the
+    other workers' and the resting ones) or as indices."""
+    obs = robots.obstacle_only
+    if obs is None or not obs.any():
+        return None
+    sv = np.flatnonzero(~obs)
+    return slice(0, len(sv)) if not len(sv) or sv[-1] == len(sv) - 1 else sv
+
+
+def own(c: Tick, a: np.ndarray) -> np.ndarray:
+    """The served rows of a per-row array (``a`` itself when every row is served; a view of a prefix)."""
+    return a if c.rows is None else a[c.rows]
+
+
+def every(c: Tick, a: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+    """The served rows' values ``a`` as a per-row array of every row: ``base``'s value (a copy) or zero in the
+    obstacle-only rows, which no stage reads for a served robot (their state passes through unchanged)."""
+    if c.rows is None:
+        return a
+    out = np.zeros((c.n, *a.shape[1:]), a.dtype) if base is None else base.copy()
+    out[c.rows] = a
+    return out
+
+
 def anchors(c: Tick) -> None:
     """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
-    p, robots, n, pos = c.p, c.robots, c.n, c.pos
-    c.has_path = has_path = robots.n_waypoints > 0
-    last = np.maximum(robots.n_waypoints - 1, 0)
-    rows = np.arange(n)
-    anchor_idx = np.minimum(c.state.anchor_index.copy(), last)
-    reached = c.state.reached.copy()
+    p, robots, n, st = c.p, c.robots, c.n, c.state
+    # the mode switches of every row: an obstacle-only row's mode widens the obstacles' reach as before
     mcode = robots.mode if robots.mode is not None else np.full(n, mode_code(p.mode), np.int64)
     f_anchors, f_elliptic, f_predictive = mode_flags()
     c.goal_only = goal_only = ~f_anchors[mcode]
     c.ell_r = f_elliptic[mcode]
     c.pred_r = f_predictive[mcode]
     c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged)
+    pos, wp, nwp = own(c, c.pos), own(c, robots.waypoints), own(c, robots.n_waypoints)
+    ns = len(pos)
+    has_path = nwp > 0
+    last = np.maximum(nwp - 1, 0)
+    rows = np.arange(ns)
+    anchor_idx = np.minimum(own(c, st.anchor_index).copy(), last)
+    reached = own(c, st.reached).copy()
     # the one anchor rule, shared with the live view (planning.anchors)
-    c.anchor_idx = anchor_idx = advance_anchors(robots.waypoints, robots.n_waypoints, pos, anchor_idx,
-                                                switch_radius=p.switch_radius, follow=~goal_only)
-    c.anchor = anchor = robots.waypoints[rows, anchor_idx] if n else c.zeros2
-    goal = robots.waypoints[rows, last] if n else c.zeros2
-    remaining = robots.remaining[rows, anchor_idx] if n else np.zeros(0)
-    c.to_goal = norm(goal - pos)
-    reached |= has_path & (c.to_goal <= p.goal_tolerance)
-    c.reached = reached
-    c.active = active = has_path & ~reached & ~robots.failed
+    anchor_idx = advance_anchors(wp, nwp, pos, anchor_idx, switch_radius=p.switch_radius,
+                                 follow=~own(c, goal_only))
+    anchor = wp[rows, anchor_idx] if ns else np.zeros((0, 2))
+    goal = wp[rows, last] if ns else np.zeros((0, 2))
+    remaining = own(c, robots.remaining)[rows, anchor_idx] if ns else np.zeros(0)
+    to_goal = norm(goal - pos)
+    reached |= has_path & (to_goal <= p.goal_tolerance)
+    active = has_path & ~reached & ~own(c, robots.failed)
 
     f_att = apf.attraction(pos, anchor, xi=p.xi, d_star=p.d_star, remaining=remaining)
     f_att[~active] = 0.0
-    c.f_att = f_att
-    c.dist_to_go = norm(anchor - pos) + remaining
+    dist_to_go = norm(anchor - pos) + remaining
+    c.has_path, c.active = every(c, has_path), every(c, active)
+    c.anchor_idx, c.reached = every(c, anchor_idx, st.anchor_index), every(c, reached, st.reached)
+    c.anchor, c.to_goal, c.f_att, c.dist_to_go = every(c, anchor), every(c, to_goal), every(c, f_att), \
+        every(c, dist_to_go)
 
 
 def obstacles(c: Tick) -> None:
@@ -218,7 +254,14 @@ def obstacles(c: Tick) -> None:
             r_kr = 0.74 * D + orad[mv] + rmax + p.keep_right_gap
             reach = reach.copy()
             reach[mv] = np.maximum(reach[mv], norm(c_kr - centre[mv]) + r_kr)
-    ii, jj = pairs(pos, centre, reach, owner, c.cull)
+    if c.rows is None:
+        ii, jj = pairs(pos, centre, reach, owner, c.cull)
+    else:  # only the served rows look for their obstacles: per row the same pairs, in the same order (by j)
+        sv = np.arange(n)[c.rows]
+        local = np.full(len(owner), -1, np.int64)
+        local[m + sv] = np.arange(len(sv))
+        ii, jj = pairs(pos[c.rows], centre, reach, local, c.cull)
+        ii = sv[ii]
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
         tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
@@ -244,8 +287,8 @@ def forces(c: Tick) -> None:
     f_static = c.zeros2.copy()
     field = c.field
     if field is not None and n:
-        dd, gg = field.sample(pos)
-        rho_s = dd - 0.5 * field.resolution - rad
+        dd, gg = field.sample(own(c, pos))
+        rho_s = dd - 0.5 * field.resolution - own(c, rad)
         gn = norm(gg)
         ms = apf.repulsion_magnitude(rho_s, p.rho0_static, eta=p.eta_static, rho_min=p.rho_min)
         # fades to 0 within rho0_static of the goal (the goal-distance factor of Ge and Cui, "New
@@ -254,8 +297,8 @@ def forces(c: Tick) -> None:
         # balanced the attraction 0.12 m short of it, outside ``goal_tolerance``, so the robot never
         # arrived (measured: narrow-aisle map, goal (24.45, 18.15) 0.07 m from an aisle's mouth)
         # (no fade without a static range: ms is 0 there, and 0 / 0 at the goal would be NaN)
-        fade = np.minimum(c.to_goal / p.rho0_static, 1.0) if p.rho0_static > 0 else 1.0
-        f_static = gg / np.maximum(gn, EPS)[:, None] * (ms * fade * (gn > 1e-6))[:, None]
+        fade = np.minimum(own(c, c.to_goal) / p.rho0_static, 1.0) if p.rho0_static > 0 else 1.0
+        f_static = every(c, gg / np.maximum(gn, EPS)[:, None] * (ms * fade * (gn > 1e-6))[:, None])
 
     active = c.active
     f_rep[~active] = 0.0
@@ -268,15 +311,17 @@ def command(c: Tick) -> None:
     """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
     keep-right (with the safety layer on)."""
     p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
-    force = f_att + c.f_rep + c.f_esc + c.f_static
+    force = own(c, f_att) + own(c, c.f_rep) + own(c, c.f_esc) + own(c, c.f_static)  # served rows only
     fmag = norm(force)
-    f_sat = p.xi * np.maximum(np.minimum(p.d_star, c.dist_to_go), 1e-6)
-    speed = vmax * np.minimum(1.0, fmag / f_sat)
-    brake = np.sqrt(2.0 * p.max_accel * np.maximum(c.to_goal - 0.5 * p.goal_tolerance, 0.0))
-    speed = np.minimum(speed, np.maximum(brake, np.minimum(vmax, 0.02)))
-    speed = np.minimum(speed, c.to_goal / max(c.dt, 1e-6))
+    vm, to_goal = own(c, vmax), own(c, c.to_goal)
+    f_sat = p.xi * np.maximum(np.minimum(p.d_star, own(c, c.dist_to_go)), 1e-6)
+    speed = vm * np.minimum(1.0, fmag / f_sat)
+    brake = np.sqrt(2.0 * p.max_accel * np.maximum(to_goal - 0.5 * p.goal_tolerance, 0.0))
+    speed = np.minimum(speed, np.maximum(brake, np.minimum(vm, 0.02)))
+    speed = np.minimum(speed, to_goal / max(c.dt, 1e-6))
     u = force / np.maximum(fmag, EPS)[:, None] * speed[:, None]
-    u[~active] = 0.0
+    u[~own(c, active)] = 0.0
+    u = every(c, u)
     if c.any_ell:
         avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
         u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
@@ -305,65 +350,74 @@ def safety_layer(c: Tick) -> None:
     """The safety layer: the closest velocity that stays safe (`planning.safety.safe_commands`)."""
     c.safety_changed, c.v_cap = np.zeros(c.n, bool), None
     if c.p.safety and c.n:
-        # every robot is served: a parked or idle one (command 0) steps aside from what would hit it
-        served = np.ones(c.n, bool)
+        # every robot is served: a parked or idle one (command 0) steps aside from what would hit it; an
+        # obstacle-only row is not (its command is dropped), its neighbours still take it reciprocally
+        served = np.ones(c.n, bool) if c.rows is None else ~c.robots.obstacle_only
         c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, c.tracks,
                                                               c.field, c.dt, c.cull)
 
 
 def actuation(c: Tick) -> None:
     """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
-    p, robots, vel, vmax, u, active = c.p, c.robots, c.v_ref, c.vmax, c.u, c.active
-    safety_changed, v_cap = c.safety_changed, c.v_cap
+    p, robots = c.p, c.robots
+    # served rows only: an obstacle-only row's command is dropped (zero), it was not served by the layer
+    vel, vmax, u, active = own(c, c.v_ref), own(c, c.vmax), own(c, c.u), own(c, c.active)
+    safety_changed, v_cap = own(c, c.safety_changed), c.v_cap
     du = u - vel
     dn = norm(du)
     lim = p.max_accel * c.dt
     cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, EPS))[:, None]
     cmd_xy[~active & ~safety_changed & (norm(vel) <= lim)] = 0.0
-    cmd_vw = np.zeros((c.n, 2))
-    if robots.diff_drive.any():
-        cmd_vw = heading_command(u, robots.yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
-        v_now = vel[:, 0] * np.cos(robots.yaw) + vel[:, 1] * np.sin(robots.yaw)
+    cmd_vw = np.zeros((len(u), 2))
+    dd = own(c, robots.diff_drive)
+    if dd.any():
+        yaw = own(c, robots.yaw)
+        cmd_vw = heading_command(u, yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
+        v_now = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
         if v_cap is not None:  # the safe forward speed along the heading; brake at most max_accel
-            capped = np.maximum(np.minimum(cmd_vw[:, 0], v_cap), v_now - lim)
-            safety_changed |= robots.diff_drive & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS)
+            capped = np.maximum(np.minimum(cmd_vw[:, 0], own(c, v_cap)), v_now - lim)
+            safety_changed = safety_changed | (dd & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS))
             cmd_vw[:, 0] = capped
         cmd_vw[~active & ~safety_changed] = 0.0
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
-    c.cmd_xy = within(cmd_xy, vmax)
-    c.cmd_vw = cmd_vw
-    c.safety_changed = safety_changed
+    c.cmd_xy = every(c, within(cmd_xy, vmax))
+    c.cmd_vw = every(c, cmd_vw)
+    c.safety_changed = every(c, safety_changed)
 
 
 def progress(c: Tick) -> None:
     """Progress checker (``stuck_distance`` within ``stuck_time``), parked-robot deadlocks, state codes."""
-    p, st, t, pos, active = c.p, c.state, c.t, c.pos, c.active
-    moved = norm(pos - st.ref_pos) >= p.stuck_distance
-    ref_pos = np.where((moved | ~active)[:, None], pos, st.ref_pos)
-    ref_t = np.where(moved | ~active, t, st.ref_t)
+    p, st, t, robots = c.p, c.state, c.t, c.robots
+    # served rows only; an obstacle-only row's state passes through unchanged (`every`'s base)
+    pos, active, st_ref_pos = own(c, c.pos), own(c, c.active), own(c, st.ref_pos)
+    moved = norm(pos - st_ref_pos) >= p.stuck_distance
+    ref_pos = np.where((moved | ~active)[:, None], pos, st_ref_pos)
+    ref_t = np.where(moved | ~active, t, own(c, st.ref_t))
     stuck = active & (t - ref_t >= p.stuck_time)
     # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
-    replans = (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan
+    replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
     if c.crowd and p.parked_time < p.stuck_time:
-        stuck |= replans & (t - ref_t >= p.parked_time) & blocked_by_parked(pos, c.rad, active, c.ii, c.jj,
-                                                                              c.owner, p.parked_gap)
-    c.want_replan = stuck & ~st.stuck & replans
+        stuck |= replans & (t - ref_t >= p.parked_time) & own(c, blocked_by_parked(
+            c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap))
+    c.want_replan = every(c, stuck & ~own(c, st.stuck) & replans)
 
-    code = np.full(c.n, NAVIGATING, np.int64)
-    code[~c.has_path] = IDLE
+    code = np.full(len(pos), NAVIGATING, np.int64)
+    code[~own(c, c.has_path)] = IDLE
     code[stuck] = STUCK
-    code[c.reached] = REACHED
-    code[c.robots.failed] = FAILED
-    c.code = code
+    code[own(c, c.reached)] = REACHED
+    code[own(c, robots.failed)] = FAILED
+    c.code = every(c, code) if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))
     # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
-    sent = c.cmd_xy.copy()
-    dd = c.robots.diff_drive
+    sent = own(c, c.cmd_xy).copy()
+    dd = own(c, robots.diff_drive)
     if dd.any():
-        yaw = c.robots.yaw[dd]
-        sent[dd] = c.cmd_vw[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
-    c.new_state = ControllerState(c.anchor_idx, c.reached, ref_pos, ref_t, stuck, c.evade_key, c.evade_side,
-                                  sent, np.full(c.n, float(t)))
+        yaw = own(c, robots.yaw)[dd]
+        sent[dd] = own(c, c.cmd_vw)[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
+    cmd_t = np.full(len(pos), float(t))
+    c.new_state = ControllerState(c.anchor_idx, c.reached, every(c, ref_pos, st.ref_pos),
+                                  every(c, ref_t, st.ref_t), every(c, stuck, st.stuck), c.evade_key,
+                                  c.evade_side, every(c, sent, st.cmd), every(c, cmd_t, st.cmd_t))
 
 
 def velocity_reference(p: ControllerParams, robots: RobotBatch, state: ControllerState, vel: np.ndarray,
@@ -388,6 +442,8 @@ def velocity_reference(p: ControllerParams, robots: RobotBatch, state: Controlle
     if len(prev) == 0:
         return vel
     ok = robots.n_waypoints > 0
+    if robots.obstacle_only is not None:  # an obstacle-only row: its commands are not this step's
+        ok &= ~robots.obstacle_only
     ok &= np.isfinite(prev).all(axis=1) & (t - state.cmd_t <= CMD_FRESH_TICKS * dt + 1e-9)
     prev = finite(prev)
     ok &= norm(prev - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
@@ -478,7 +534,8 @@ def step(
     n = len(robots.pos)
     vmax = robots.max_speed
     vel = within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
-    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, pos=robots.pos, vel=vel,
+    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, rows=served_rows(robots), pos=robots.pos,
+             vel=vel,
              v_ref=velocity_reference(params, robots, state, vel, t, dt),
              rad=robots.radius, vmax=vmax, zeros2=np.zeros((n, 2)))
     for _name, stage in STAGES:

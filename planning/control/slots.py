@@ -155,18 +155,30 @@ class RobotSlots:
         cols["mode"] = np.where(cols["mode"] < 0, default_mode, cols["mode"])
         return RobotBatch(pos=poses[:, :2], vel=poses[:, 3:5], yaw=poses[:, 2], pose_age=pose_age, **cols)
 
-    def gather(self, idx: np.ndarray, pos: np.ndarray, t: float) -> ControllerState:
-        """The carried state of slots ``idx``; rows never stepped (NaN ``ref_pos``) start at ``pos``, t."""
-        fresh = np.isnan(self.cols["ref_pos"][idx, 0])
+    def gather(self, idx: np.ndarray, pos: np.ndarray, t: float, rows: Any = None) -> ControllerState:
+        """The carried state of slots ``idx``; rows never stepped (NaN ``ref_pos``) start at ``pos``, t.
+
+        ``rows`` (a slice or indices into ``idx``; None: all) are the rows the step serves
+        (`planning.control.pipeline.served_rows`): only they are started; the others' state is gathered as
+        stored (the step passes it through unread)."""
+        sel = idx if rows is None else idx[rows]
+        fresh = np.isnan(self.cols["ref_pos"][sel, 0])
         if fresh.any():
+            p = pos if rows is None else pos[rows]
             for name, s in _STATE.items():
                 if s.initial == "pos":
-                    self.cols[name][idx[fresh]] = pos[fresh]
+                    self.cols[name][sel[fresh]] = p[fresh]
                 elif s.initial == "t":
-                    self.cols[name][idx[fresh]] = t
+                    self.cols[name][sel[fresh]] = t
         return ControllerState(**{name: self.cols[name][idx] for name in _STATE})
 
-    def scatter(self, idx: np.ndarray, state: ControllerState) -> None:
-        """Store ``state`` (rows in the order of ``idx``) into slots ``idx``."""
+    def scatter(self, idx: np.ndarray, state: ControllerState, rows: Any = None) -> None:
+        """Store ``state`` (rows in the order of ``idx``) into slots ``idx``; with ``rows`` (as `gather`'s)
+        only those rows."""
+        if rows is None:
+            for name in _STATE:
+                self.cols[name][idx] = getattr(state, name)
+            return
+        sel = idx[rows]
         for name in _STATE:
-            self.cols[name][idx] = getattr(state, name)
+            self.cols[name][sel] = getattr(state, name)[rows]

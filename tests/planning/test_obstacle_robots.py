@@ -1,14 +1,21 @@
 """`Controller.set_obstacle_robots`: robots that are only obstacles (other workers' robots, a worker's resting
 ones) keep their slots between steps, and the steps are bit for bit those of removing each one and adding it
-again with `set_robot` (what the node did before)."""
+again with `set_robot` (what the node did before) for the robots the step serves; the obstacle-only rows
+themselves get nothing of their own (`RobotBatch.obstacle_only`: zero command, "idle", state not stored;
+tests/planning/test_obstacle_only.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from planning.control.batch import RobotBatch
+from planning.control.state import slot_specs
 from planning.controller import Controller, ControllerParams, Tracks
 from planning.errors import InvalidRequest
+
+#: what a robot is (radius, speed, key, ...), stored per slot; the carried state and the flag differ by design
+_ROBOT_COLS = [name for name in slot_specs(RobotBatch) if name != "obstacle_only"]
 
 
 def _outputs(bulk: bool) -> tuple[list[bytes], list[bytes]]:
@@ -38,13 +45,14 @@ def _outputs(bulk: bool) -> tuple[list[bytes], list[bytes]]:
                 c.set_robot(p, radius=radius[p], max_speed=0.5)
         have = set(present)
         slots.append(b"".join(np.ascontiguousarray(col[c.slots.slot(p)]).tobytes()
-                              for p in present for col in c.slots.cols.values()))
+                              for p in present for col in map(c.slots.cols.get, _ROBOT_COLS)))
         poses = {r: [*xy[k], 0.0, 0.0, 0.0] for k, r in enumerate(own)}
         poses.update({p: [*opos[int(p[2:])], 0.0, 0.1, 0.0] for p in present})
         res = c.step(0.05 * s, poses, Tracks.empty(), 0.05)
-        out.append(b"".join(np.ascontiguousarray(a).tobytes() for a in (res.cmd_xy, res.cmd_vw, res.anchor,
-                                                                         res.f_rep, res.safety_changed))
-                   + repr(res.state).encode())
+        k = len(own)  # the served robots' rows
+        out.append(b"".join(np.ascontiguousarray(a[:k]).tobytes() for a in (
+            res.cmd_xy, res.cmd_vw, res.anchor, res.f_rep, res.safety_changed))
+                   + repr(res.state[:k]).encode())
         xy = xy + np.asarray(res.cmd_xy)[: len(own)] * 0.05
     return out, slots
 
