@@ -90,8 +90,9 @@ class RobotBatch:
     obstacle_only : ndarray (N,) bool, optional  rows that are only obstacles to the others (other workers'
         robots, a worker's resting ones: `planning.control.controller.Controller.set_obstacle_robots`): the
         step takes their position, velocity and radius into the other rows' obstacles and safety constraints
-        (reciprocally, as a robot's) and computes nothing of their own; their command is zero, their carried
-        state passes through unchanged (None: none)
+        (reciprocally, as a robot's) and no answer of their own: they look for no pairs and get no safety
+        program; from `planning.control.pipeline.OWN_ROWS_MIN` of them on no anchors, forces, command,
+        actuation or progress either (zero command, their carried state passes through) (None: none)
     pose_age : ndarray (N,), optional  how long before the command acts [s] the pose was taken: its age at
         the tick plus the command's expected delivery (the Zenoh node measures it; None: 0, the simulator).
         The safety layer's wall rule budgets it (`planning.safety.wall_speed`); measured each tick, not stored

@@ -178,9 +178,10 @@ class Controller:
         removing each robot and adding it again, in one assignment per column.
 
         The step takes them as obstacles only (`RobotBatch.obstacle_only`): their position, velocity and
-        radius in the other robots' obstacles and safety constraints, reciprocally as a robot's; no anchors,
-        forces, command, safety program, actuation or progress of their own (their command is zero, state
-        "idle"). `set_robot` makes one a robot again.
+        radius in the other robots' obstacles and safety constraints, reciprocally as a robot's; no pair
+        search or safety program of their own, and from `planning.control.pipeline.OWN_ROWS_MIN` of them on
+        no anchors, forces, command, actuation, progress or stored state either (command zero, "idle").
+        Their rows of the output are no answers. `set_robot` makes one a robot again.
         """
         radius = np.asarray(radius, dtype=np.float64).reshape(-1)
         if len(radius) != len(ids):

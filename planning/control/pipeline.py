@@ -21,6 +21,14 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
 ``progress``    the progress checker, parked-robot deadlocks (`planning.parked`) and the state codes
 ==============  ==========================================================================================
 
+Obstacle-only rows (`RobotBatch.obstacle_only`: other workers' robots, a worker's resting ones) are obstacles
+and nothing else: their position, velocity and radius enter the obstacles (and the safety layer's neighbours,
+reciprocally as a robot's), but only the served rows look for pairs and get a safety program, and from
+`OWN_ROWS_MIN` such rows on the stages compute anchors, the static field, the command, actuation and progress
+for the served rows alone (`served_rows`, `own`, `every`): an obstacle-only row then gets a zero command,
+"idle", and its state passes through. Every served row's values are bit for bit those of the same rows
+stepped as full robots without a path (docs/sharding.md "Obstacle-only rows").
+
 The same law runs in the simulator (sim time) and the Zenoh node (real time) through
 `planning.control.controller.Controller`. World frame; metres, m/s, radians, seconds; forces in
 attraction units (`planning.apf`).
@@ -63,6 +71,13 @@ EVADE_TRACKS_ONLY = True
 CMD_LAG_TICKS = 3.0
 #: ... and while that command is at most this many ticks old.
 CMD_FRESH_TICKS = 4.0
+#: From this many obstacle-only rows on (`RobotBatch.obstacle_only`) the per-row stages compute the served
+#: rows alone (`served_rows`); below it every row, with the same results for the served rows: a numpy call on
+#: a few dozen rows costs what it costs on a few, so taking the served rows out and back (`own`, `every`:
+#: ~60 us a step) cost more than it saved (12 served + 31 obstacle-only rows: step 0.74 -> 0.82 ms; at
+#: 125 + 330 it saves, docs/sharding.md "Obstacle-only rows"). The pair searches and the safety program skip
+#: them always.
+OWN_ROWS_MIN = 128
 
 
 @dataclass(eq=False)
@@ -89,9 +104,11 @@ class Tick:
     field: StaticField | None
     cull: bool | None
     n: int = 0
-    #: the rows the step answers (`served_rows`): None (every row), a slice (a prefix) or indices; the others
-    #: are obstacle-only (`RobotBatch.obstacle_only`): obstacles to the served rows, nothing of their own
+    #: the rows the per-row stages compute (`served_rows`): None (every row), a slice (a prefix) or indices;
+    #: the others are obstacle-only (`RobotBatch.obstacle_only`): obstacles to the served rows, nothing else
     rows: Any = None
+    #: the served rows' indices when any row is obstacle-only (they alone look for pairs), else None
+    sv: Any = None
     pos: Any = None
     vel: Any = None
     v_ref: Any = None
@@ -147,13 +164,15 @@ class Tick:
 
 
 def served_rows(robots: RobotBatch) -> slice | np.ndarray | None:
-    """The rows of ``robots`` a step answers: None when every row is served, else the rows that are not
-    `RobotBatch.obstacle_only`, as a slice when they come first (the node's order: its own robots, then the
-    other workers' and the resting ones) or as indices."""
+    """The rows of ``robots`` the per-row stages compute: None for every row (no obstacle-only row, or fewer
+    than `OWN_ROWS_MIN`), else the rows that are not `RobotBatch.obstacle_only`, as a slice when they come
+    first (the node's order: its own robots, then the other workers' and the resting ones) or as indices."""
     obs = robots.obstacle_only
-    if obs is None or not obs.any():
+    if obs is None or len(obs) < OWN_ROWS_MIN:
         return None
     sv = np.flatnonzero(~obs)
+    if len(obs) - len(sv) < OWN_ROWS_MIN:
+        return None
     return slice(0, len(sv)) if not len(sv) or sv[-1] == len(sv) - 1 else sv
 
 
@@ -254,13 +273,13 @@ def obstacles(c: Tick) -> None:
             r_kr = 0.74 * D + orad[mv] + rmax + p.keep_right_gap
             reach = reach.copy()
             reach[mv] = np.maximum(reach[mv], norm(c_kr - centre[mv]) + r_kr)
-    if c.rows is None:
+    sv = c.sv
+    if sv is None:
         ii, jj = pairs(pos, centre, reach, owner, c.cull)
     else:  # only the served rows look for their obstacles: per row the same pairs, in the same order (by j)
-        sv = np.arange(n)[c.rows]
         local = np.full(len(owner), -1, np.int64)
         local[m + sv] = np.arange(len(sv))
-        ii, jj = pairs(pos[c.rows], centre, reach, local, c.cull)
+        ii, jj = pairs(pos[sv], centre, reach, local, c.cull)
         ii = sv[ii]
     if robots.group is not None or tracks.group is not None:
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
@@ -352,7 +371,7 @@ def safety_layer(c: Tick) -> None:
     if c.p.safety and c.n:
         # every robot is served: a parked or idle one (command 0) steps aside from what would hit it; an
         # obstacle-only row is not (its command is dropped), its neighbours still take it reciprocally
-        served = np.ones(c.n, bool) if c.rows is None else ~c.robots.obstacle_only
+        served = np.ones(c.n, bool) if c.sv is None else ~c.robots.obstacle_only
         c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, c.tracks,
                                                               c.field, c.dt, c.cull)
 
@@ -534,8 +553,10 @@ def step(
     n = len(robots.pos)
     vmax = robots.max_speed
     vel = within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
-    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, rows=served_rows(robots), pos=robots.pos,
-             vel=vel,
+    obs = robots.obstacle_only
+    sv = np.flatnonzero(~obs) if obs is not None and obs.any() else None
+    c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, rows=served_rows(robots), sv=sv,
+             pos=robots.pos, vel=vel,
              v_ref=velocity_reference(params, robots, state, vel, t, dt),
              rad=robots.radius, vmax=vmax, zeros2=np.zeros((n, 2)))
     for _name, stage in STAGES:

@@ -7,7 +7,8 @@ robots closing head-on, each stepped at its own sub-tick with the other as an ob
 without contact exactly as with full rows; and the rows' own stages do not run: the pair finders and the
 anchor rule see only the served rows, and an obstacle-only row whose own fields are poisoned with NaN (path,
 carried command, state) gets a zero command, "idle", its stored state untouched, and no NaN reaches a served
-robot."""
+robot (from `OWN_ROWS_MIN` obstacle-only rows on; below it the pair finders and the safety program still skip
+them)."""
 
 from __future__ import annotations
 
@@ -86,7 +87,9 @@ def _served_outputs(bulk: bool, order: str, steps: int = 40) -> list[bytes]:
 
 
 @pytest.mark.parametrize("order", ["own-first", "interleaved"])
-def test_served_robots_step_as_with_full_rows(order):
+@pytest.mark.parametrize("own_rows_min", [1, pipeline.OWN_ROWS_MIN])  # per-row stages on served rows / all
+def test_served_robots_step_as_with_full_rows(order, own_rows_min, monkeypatch):
+    monkeypatch.setattr(pipeline, "OWN_ROWS_MIN", own_rows_min)
     assert _served_outputs(True, order) == _served_outputs(False, order)
 
 
@@ -125,7 +128,8 @@ def _head_on(bulk: bool) -> tuple[float, np.ndarray, list[np.ndarray]]:
     return least, np.array([xy["a"], xy["b"]]), cmds
 
 
-def test_head_on_at_subticks_passes_as_with_full_rows():
+def test_head_on_at_subticks_passes_as_with_full_rows(monkeypatch):
+    monkeypatch.setattr(pipeline, "OWN_ROWS_MIN", 1)  # one obstacle-only row: the served rows alone
     least, end, cmds = _head_on(True)
     ref_least, ref_end, ref_cmds = _head_on(False)
     assert np.array_equal(np.array(cmds), np.array(ref_cmds))  # bit for bit the full rows' commands
@@ -134,9 +138,12 @@ def test_head_on_at_subticks_passes_as_with_full_rows():
     assert end[0, 0] > 7.0 and end[1, 0] < 1.0  # both passed and arrived near their goals
 
 
-def test_obstacle_only_rows_own_stages_do_not_run(monkeypatch):
-    c, own, xy, others, opos = _pair(True, n=10, m=14)
-    ref, *_ = _pair(False, n=10, m=14)
+@pytest.mark.parametrize("n, m", [(10, 14), (20, pipeline.OWN_ROWS_MIN)])
+def test_obstacle_only_rows_own_stages_do_not_run(n, m, monkeypatch):
+    if m < pipeline.OWN_ROWS_MIN:
+        monkeypatch.setattr(pipeline, "OWN_ROWS_MIN", 1)
+    c, own, xy, others, opos = _pair(True, n=n, m=m)
+    ref, *_ = _pair(False, n=n, m=m)
     s = c.slots
     poisoned = s.index(others)
     # the rows' own fields, which only their own stages read: a path of NaN, a NaN command, a far anchor
@@ -192,3 +199,18 @@ def test_set_robot_makes_an_obstacle_only_robot_a_robot_again():
     c.set_path("~x", np.array([[0.0, 0.0], [5.0, 0.0]]))
     res = c.step(0.0, {"~x": [0.0, 0.0, 0.0, 0.0, 0.0]}, Tracks.empty(), 0.05)
     assert res.state == ["navigating"] and res.cmd_xy[0, 0] > 0.0
+
+
+def test_few_obstacle_only_rows_skip_the_pair_searches_only(monkeypatch):
+    c, own, xy, others, opos = _pair(True, n=10, m=14)  # fewer than OWN_ROWS_MIN: per-row stages over all
+    assert len(others) < pipeline.OWN_ROWS_MIN
+    seen: dict[str, list[int]] = {"pairs": [], "safety_pairs": [], "anchors": []}
+    for name, mod, attr in (("pairs", pipeline, "pairs"), ("safety_pairs", safety._controller, "_pairs"),
+                            ("anchors", pipeline, "advance_anchors")):
+        real = getattr(mod, attr)
+        monkeypatch.setattr(mod, attr, lambda pos, *a, _r=real, _n=name, **k: (seen[_n].append(len(pos)),
+                                                                              _r(pos, *a, **k))[1])
+    poses = {**{r: [*xy[k], 0.0, 0.0, 0.0] for k, r in enumerate(own)},
+             **{p: [*opos[k], 0.0, 0.2, 0.0] for k, p in enumerate(others)}}
+    c.step(0.0, poses, Tracks.empty(), 0.05)
+    assert seen == {"pairs": [len(own)], "safety_pairs": [len(own)], "anchors": [len(own) + len(others)]}
