@@ -243,11 +243,12 @@ def safe_commands(
     reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
     owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
     sel = np.flatnonzero(ok)  # a neighbour with a non-finite state is no constraint (and no crash)
-    if active.all():
-        ii, jj = _controller._pairs(pos, np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
+    srv = None if active.all() else np.flatnonzero(active)
+    if srv is None or srv[-1] == len(srv) - 1:  # all, or the served first: they look with their own indices
+        k = n if srv is None else len(srv)
+        ii, jj = _controller._pairs(pos[:k], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
                                     owner[sel], cull)
     else:  # only the served robots look for neighbours: per robot the same pairs, in the same order (by j)
-        srv = np.flatnonzero(active)
         local = np.full(m + n, -1, np.int64)
         local[m + srv] = np.arange(len(srv))
         ii, jj = _controller._pairs(pos[srv], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),

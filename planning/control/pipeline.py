@@ -107,7 +107,8 @@ class Tick:
     #: the rows the per-row stages compute (`served_rows`): None (every row), a slice (a prefix) or indices;
     #: the others are obstacle-only (`RobotBatch.obstacle_only`): obstacles to the served rows, nothing else
     rows: Any = None
-    #: the served rows' indices when any row is obstacle-only (they alone look for pairs), else None
+    #: when any row is obstacle-only, the served rows (they alone look for pairs): their count when they come
+    #: first (the node's order), else their indices; None when every row is served
     sv: Any = None
     pos: Any = None
     vel: Any = None
@@ -276,6 +277,8 @@ def obstacles(c: Tick) -> None:
     sv = c.sv
     if sv is None:
         ii, jj = pairs(pos, centre, reach, owner, c.cull)
+    elif isinstance(sv, int):  # the served rows first: only they look, with their own indices
+        ii, jj = pairs(pos[:sv], centre, reach, owner, c.cull)
     else:  # only the served rows look for their obstacles: per row the same pairs, in the same order (by j)
         local = np.full(len(owner), -1, np.int64)
         local[m + sv] = np.arange(len(sv))
@@ -555,6 +558,8 @@ def step(
     vel = within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
     obs = robots.obstacle_only
     sv = np.flatnonzero(~obs) if obs is not None and obs.any() else None
+    if sv is not None and (not len(sv) or sv[-1] == len(sv) - 1):
+        sv = len(sv)
     c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, rows=served_rows(robots), sv=sv,
              pos=robots.pos, vel=vel,
              v_ref=velocity_reference(params, robots, state, vel, t, dt),
