@@ -35,7 +35,7 @@ Frames and units: world frame; m, m/s, s (monotonic).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -173,55 +173,71 @@ class NearPeers:
     A tick needs the peers rows within ``reach`` [m] of its robots, each advanced to the tick (`others_rows`,
     then the pair finder in `service.node_tick`). Aging every row and searching all of them each tick cost
     0.7 ms a tick at 667 peers (live, 3 workers of 1000 robots) though messages come every 0.1 s and few
-    peers are near. `rows` looks over all rows only when a message or this worker's robots changed, or
-    `NEAR_HOLD_S` passed, keeping as candidates the rows within ``reach`` plus what the two can close by the
-    next look: the row's own advance (at most its speed x `MAX_HORIZON_S`, the cap of `aged`), this
-    worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S` (and twice the cap with ``predicted``
-    poses) and `NEAR_SLACK_M`. Only the candidates are aged and searched at each tick; the result, in order
-    and values, is what the whole search gives, as long as no robot moves faster than that (a robot's pose
-    that jumps further is seen at the next look, at most `NEAR_HOLD_S` later).
+    peers are near. `rows` looks over a worker's rows only when its message or this worker's robots changed,
+    or `NEAR_HOLD_S` passed since that worker's last look, keeping as candidates the rows within ``reach``
+    plus what the two can close by the next look: the row's own advance (at most its speed x
+    `MAX_HORIZON_S`, the cap of `aged`), this worker's robot's travel at ``vmax`` [m/s] over `NEAR_HOLD_S`
+    (and twice the cap with ``predicted`` poses) and `NEAR_SLACK_M`. Only the candidates are aged and
+    searched at each tick; the result, in order and values, is what the whole search gives, as long as no
+    robot moves faster than that (a robot's pose that jumps further is seen at the next look, at most
+    `NEAR_HOLD_S` later).
     """
 
     def __init__(self) -> None:
-        self._cache: dict[str, tuple[Any, frozenset[str], float, dict[str, np.ndarray]]] = {}
+        # per map id: the own robots' ids of the last look, and per worker (its message's arrival, when its
+        # look expires [monotonic s], the indices of its candidate rows)
+        self._cache: dict[str, tuple[frozenset[str], dict[str, tuple[float, float, np.ndarray]]]] = {}
 
     def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
              now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
-             predicted: bool = False) -> tuple[list[str], np.ndarray]:
+             predicted: bool = False, own_xy: Callable[[], np.ndarray] | None = None,
+             ) -> tuple[list[str], np.ndarray]:
         """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
         with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
         the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
-        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`."""
+        robot of the map, ``predicted``: ``poses`` are advanced by up to `MAX_HORIZON_S`; ``own_xy``: gives
+        the positions of ``poses`` (N, 2) when asked (the tick packs them once for this and its own search).
+
+        Each worker's rows are looked over on their own: at a new message from that worker, after
+        `NEAR_HOLD_S` since its last look, or when this worker's robots on the map changed (then all). With
+        three workers a message comes about every tick (the others publish at ticks of either parity), and
+        only the new one's rows are looked over, not every worker's (docs/sharding.md "A live worker's CPU
+        by part"); the candidates are each worker's rows within the margin of its look, as before.
+        """
         if not peers or not poses:
             self._cache.pop(mid, None)
             return [], np.zeros((0, 5))
-        key = tuple((w, rx) for w, (_, _, rx) in peers.items())
         got = self._cache.get(mid)
-        if got is None or got[0] != key or now > got[2] or got[1] != poses.keys():
-            got = self._look(key, peers, now, poses, reach, vmax, predicted)
+        if got is None or got[0] != poses.keys():
+            got = (frozenset(poses), {})
             self._cache[mid] = got
-        sel = got[3]
+        looks = got[1]
+        xy = None
         keep = {}
         for w, (ids, rows, rx) in peers.items():
-            k = sel.get(w)
-            if k is not None and len(k):
+            look = looks.get(w)
+            if look is None or look[0] != rx or now > look[1]:
+                if xy is None:
+                    xy = own_xy() if own_xy is not None else rows_array(poses.values(), 5)[:, :2]
+                look = looks[w] = (rx, now + NEAR_HOLD_S, self._look(rows, xy, reach, vmax, predicted))
+            k = look[2]
+            if len(k):
                 keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],
                            rows if len(k) == len(ids) else rows[k], rx)
+        if len(looks) > len(peers):  # a worker gone: its look goes too
+            for w in [w for w in looks if w not in peers]:
+                del looks[w]
         return others_rows(keep, own, now, delay_s)
 
     @staticmethod
-    def _look(key: Any, peers: Mapping[str, tuple[list[str], np.ndarray, float]], now: float,
-              poses: Mapping[str, Any], reach: float, vmax: float,
-              predicted: bool) -> tuple[Any, frozenset[str], float, dict[str, np.ndarray]]:
-        own_xy = rows_array(poses.values(), 5)[:, :2]
+    def _look(rows: np.ndarray, own_xy: np.ndarray, reach: float, vmax: float, predicted: bool) -> np.ndarray:
+        """Indices of the ``rows`` (one worker's message) that may come within ``reach`` [m] of a robot at
+        ``own_xy`` (N, 2) before the next look (see the class)."""
+        if not len(rows):
+            return np.zeros(0, np.int64)
         travel = vmax * (NEAR_HOLD_S + (2.0 * MAX_HORIZON_S if predicted else 0.0)) + NEAR_SLACK_M
-        nil = np.full(len(own_xy), -1, dtype=np.int64)
-        sel = {}
-        for w, (ids, rows, _rx) in peers.items():
-            if not len(ids):
-                continue
-            advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
-            ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
-                          np.full(len(own_xy), float(reach + advance + travel)), nil, None)
-            sel[w] = np.unique(ii)
-        return key, frozenset(poses), now + NEAR_HOLD_S, sel
+        advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
+        ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
+                      np.full(len(own_xy), float(reach + advance + travel)),
+                      np.full(len(own_xy), -1, dtype=np.int64), None)
+        return np.unique(ii)
