@@ -429,7 +429,7 @@ def progress(c: Tick) -> None:
     code[stuck] = STUCK
     code[own(c, c.reached)] = REACHED
     code[own(c, robots.failed)] = FAILED
-    c.code = every(c, code) if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))
+    c.code = code if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))  # theirs: idle
     # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
     sent = own(c, c.cmd_xy).copy()
     dd = own(c, robots.diff_drive)
