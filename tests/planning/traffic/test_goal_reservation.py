@@ -157,3 +157,17 @@ def test_two_robots_sent_to_one_goal_in_the_narrow_warehouse_take_it_in_turn():
     gap = np.hypot(*(res.log.pos[:, 0] - res.log.pos[:, 1]).T)
     assert gap.min() > 2 * RADIUS + 0.3
     assert sum(m.robot_collisions + m.wall_collisions for m in res.robots) == 0
+
+
+def test_a_robot_waiting_beside_a_goal_is_never_jammed_or_replanned():
+    # the jam rule re-plans a robot without progress for ``jam_time`` (6 s) that nobody blocks: a robot
+    # waiting at its spot has none by design and must keep its wait (`JamRule._may_jam`)
+    co = _open()
+    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)
+    b = co.set_goal("b", [[11.0, 5.0], G], t=0.0, max_speed=0.5)
+    spot = b.path[-1]
+    for k in range(60):                                        # 30 s, a short of its goal the whole time
+        ch = _drive(co, {"a": (6.0, 5.0), "b": spot}, 0.5 * (k + 1))
+        assert "b" not in [c.robot for c in ch]
+    assert co.waiting_for("b") == "a"
+    np.testing.assert_allclose(co._robots["b"].path[-1], spot)
