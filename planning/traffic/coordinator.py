@@ -55,7 +55,8 @@ Modules: this one holds the robots' records, the public API and the periodic upd
 `planning.traffic.turns` the reservation table (requests, grants, releases, predicted waits),
 `planning.traffic.hold_paths` the controller paths (hold paths to wait points, timed plans),
 `planning.traffic.repairs` route tracking, repairs and rerouting; `planning.traffic.intrusions` and
-`planning.traffic.jams` the rules for robots inside a passage without a turn and for crowd jams.
+`planning.traffic.jams` the rules for robots inside a passage without a turn and for crowd jams;
+`planning.traffic.goals` goal reservation (one robot per goal, the others wait beside it).
 """
 
 from __future__ import annotations
