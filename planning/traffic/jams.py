@@ -52,7 +52,11 @@ aside for. A robot that waits by design (it asked for its turn, it is in a pocke
 passage) is never jammed; one on its way to a wait point that has not asked yet, or granted its passage
 and on its way to the wait point of a later one, can be, and is re-planned like any when
 nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
-passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
+passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. The jam
+clock stands still while a robot waits by design: its progress restarts at every step of the wait (measured:
+narrow map, 60 robots, 30 min, robots re-planned by this rule 0.05-0.45 s after a grant that ended a queue,
+or after the release of a back-out hold, because the clock had run through the wait; the re-plan dropped or
+re-routed the turn just given, docs/traffic.md "The jam clock"). Pockets
 are checked against the static map and the robots only: moving obstacles remain the local controller's
 job (its safety layer still filters every command, so a pocket never becomes a contact).
 
@@ -258,6 +262,11 @@ class JamRule:
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
                 tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
+            elif not self._may_jam(rid):
+                # waiting by design (queued for its turn, backing out, in a pocket, beside a taken goal):
+                # the jam clock counts only time the robot was free to move, and progress is measured from
+                # where the wait leaves it (a back-out drives it away from its goal on purpose)
+                tr.best, tr.left, tr.ref, tr.t = d, left, pos, t
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
