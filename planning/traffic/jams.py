@@ -52,13 +52,7 @@ aside for. A robot that waits by design (it asked for its turn, it is in a pocke
 passage) is never jammed; one on its way to a wait point that has not asked yet, or granted its passage
 and on its way to the wait point of a later one, can be, and is re-planned like any when
 nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
-passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. The jam
-clock stands still while a robot waits by design: it is jammed only after ``jam_time`` without progress
-since its wait's last step, progress counted from where the wait left it (its stillness and priority, the
-time since its last progress, run on as before) (measured:
-narrow map, 60 robots, 30 min, robots re-planned by this rule 0.05-0.45 s after a grant that ended a queue,
-or after the release of a back-out hold, because the clock had run through the wait; the re-plan dropped or
-re-routed the turn just given, docs/traffic.md "The jam clock"). Pockets
+passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
 are checked against the static map and the robots only: moving obstacles remain the local controller's
 job (its safety layer still filters every command, so a pocket never becomes a contact).
 
@@ -177,7 +171,6 @@ class _Track:
     route: np.ndarray | None = None   # the route ``left`` was measured on (a new one: measured afresh)
     left: float = np.inf              # least route length left to the goal since the last progress [m]
     last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
-    t_wait: float = -np.inf           # the last step it waited by design (`JamRule._may_jam` False) [s]
 
 
 @dataclass
@@ -265,12 +258,6 @@ class JamRule:
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
                 tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
-            elif not self._may_jam(rid):
-                # waiting by design (queued for its turn, backing out, in a pocket, beside a taken goal):
-                # the jam clock counts only time the robot was free to move, and progress is measured from
-                # where the wait leaves it (a back-out drives it away from its goal on purpose). Its
-                # stillness (``tr.t``: a blocker, its priority) is left as it was.
-                tr.best, tr.left, tr.t_wait = d, left, t
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
@@ -355,17 +342,14 @@ class JamRule:
         if len(ids) == 0:
             return []
         idle = np.asarray([t - self._track[r].t for r in ids])
-        # the jam clock: time without progress since the robot last waited by design (only time it was free
-        # to move counts; ``idle`` stays its stillness and priority)
-        free_for = np.asarray([t - max(self._track[r].t, self._track[r].t_wait) for r in ids])
-        if not (free_for >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
+        if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
             return []
         P = co.points(positions, ids).copy()
         G, R = jam_rows(co, ids)             # goals and radii (kept while the robots are the same)
         to_goal = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1])
         parked = to_goal <= p.parked_distance   # `_parked`, at once
         at_goal = to_goal <= p.at_goal          # parked and arrived: may be moved again before ``rest``
-        jammed = (~parked) & (free_for >= p.jam_time)
+        jammed = (~parked) & (idle >= p.jam_time)
         maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
         jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
         if not jammed.any():
