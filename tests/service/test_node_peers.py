@@ -91,6 +91,14 @@ def _count_looks(monkeypatch) -> list:
     return calls
 
 
+def _scatter(rng: np.random.Generator, n_own: int, n_peer: int, size: float):
+    """Own and other workers' robots uniform on a ``size`` m square, velocities up to 0.7 m/s a component:
+    (own_xy, peer_xy, own_v, peer_v), in the order the draws were made before this helper."""
+    own_xy = rng.uniform(0, size, (n_own, 2))
+    peer_xy = rng.uniform(0, size, (n_peer, 2))
+    return own_xy, peer_xy, rng.uniform(-0.7, 0.7, (n_own, 2)), rng.uniform(-0.7, 0.7, (n_peer, 2))
+
+
 def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick(monkeypatch) -> None:
     """`NearPeers` looks over all rows only at a new message (or every NEAR_HOLD_S); in between it ages and
     searches its candidates only. Robots moving at up to 1 m/s (turning, speeding up, crossing each other),
@@ -101,10 +109,7 @@ def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick(monkeypatch) 
 
     rng = np.random.default_rng(7)
     n_own, n_peer, vmax, reach = 60, 120, 1.0, 3.4
-    own_xy = rng.uniform(0, 40, (n_own, 2))
-    peer_xy = rng.uniform(0, 40, (n_peer, 2))
-    own_v = rng.uniform(-0.7, 0.7, (n_own, 2))
-    peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
+    own_xy, peer_xy, own_v, peer_v = _scatter(rng, n_own, n_peer, 40.0)
     near = NearPeers()
     calls = _count_looks(monkeypatch)
     peers: dict = {}
@@ -143,10 +148,7 @@ def test_near_peers_looks_over_only_the_worker_whose_message_is_new(monkeypatch)
 
     rng = np.random.default_rng(11)
     n_own, n_peer, vmax, reach = 50, 100, 1.0, 3.4
-    own_xy = rng.uniform(0, 30, (n_own, 2))
-    peer_xy = rng.uniform(0, 30, (n_peer, 2))
-    own_v = rng.uniform(-0.7, 0.7, (n_own, 2))
-    peer_v = rng.uniform(-0.7, 0.7, (n_peer, 2))
+    own_xy, peer_xy, own_v, peer_v = _scatter(rng, n_own, n_peer, 30.0)
     ids = [f"p{i}" for i in range(n_peer)]
     near = NearPeers()
     calls = _count_looks(monkeypatch)
