@@ -62,7 +62,8 @@ def test_the_reference_is_the_measurement_when_the_robot_did_not_follow() -> Non
 
     n = 4
     p = ControllerParams()
-    robots = SimpleNamespace(max_speed=np.ones(n), n_waypoints=np.array([2, 2, 2, 0]))  # what it reads
+    robots = SimpleNamespace(max_speed=np.ones(n), n_waypoints=np.array([2, 2, 2, 0]),
+                              obstacle_only=None)  # what it reads
     st = ControllerState.initial(np.zeros((n, 2)), 0.0)
     lim = CMD_LAG_TICKS * p.max_accel * DT
     prev = np.array([[0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [0.5, 0.0]])
