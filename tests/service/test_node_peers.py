@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _near_check import near_as_whole_search  # tests/service (on sys.path under pytest)
 
 from planning.control.latency import MAX_HORIZON_S
 from service.node_peers import aged, others_rows, own_rows
@@ -105,7 +106,6 @@ def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick(monkeypatch) 
     messages every 0.1 s, ticks every 0.05 s: each tick's near peers (ids, order and rows) are exactly the
     whole search's."""
     from service.node_peers import NearPeers
-    from service.node_tick import _near
 
     rng = np.random.default_rng(7)
     n_own, n_peer, vmax, reach = 60, 120, 1.0, 3.4
@@ -128,12 +128,8 @@ def test_near_peers_gives_what_the_whole_search_gives_tick_by_tick(monkeypatch) 
             peers = {"w1": (ids[::2], rows[::2].copy(), now - 0.01), "w2": (ids[1::2], rows[1::2].copy(),
                                                                            now - 0.02)}
         poses = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
-        got_ids, got_rows = _near(poses, *near.rows("m", peers, {}, now, 0.03, poses, reach, vmax), reach)
+        seen += near_as_whole_search(near, poses, poses, peers, now, 0.03, reach, vmax)
         looks = len(calls)
-        want_ids, want_rows = _near(poses, *others_rows(peers, {}, now, 0.03), reach)
-        assert got_ids == want_ids
-        np.testing.assert_array_equal(got_rows, want_rows)
-        seen += len(want_ids)
     assert seen > 100  # the robots did meet
     assert looks <= 2 * 61  # one look per message of each worker (and the first): not one per tick
 
@@ -144,7 +140,6 @@ def test_near_peers_looks_over_only_the_worker_whose_message_is_new(monkeypatch)
     looked over every worker's rows at every new message: two looks a tick); the near peers are the whole
     search's at every tick."""
     from service.node_peers import NEAR_HOLD_S, NearPeers
-    from service.node_tick import _near
 
     rng = np.random.default_rng(11)
     n_own, n_peer, vmax, reach = 50, 100, 1.0, 3.4
@@ -164,11 +159,7 @@ def test_near_peers_looks_over_only_the_worker_whose_message_is_new(monkeypatch)
         sl = slice(0, None, 2) if w == "w1" else slice(1, None, 2)
         peers = {**peers, w: (ids[sl], rows[sl].copy(), now - 0.005)}
         poses = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
-        got_ids, got_rows = _near(poses, *near.rows("m", peers, {}, now, 0.0, poses, reach, vmax), reach)
-        want_ids, want_rows = _near(poses, *others_rows(peers, {}, now, 0.0), reach)
-        assert got_ids == want_ids
-        np.testing.assert_array_equal(got_rows, want_rows)
-        seen += len(want_ids)
+        seen += near_as_whole_search(near, poses, poses, peers, now, 0.0, reach, vmax)
     assert seen > 50
     assert NEAR_HOLD_S > 0.1  # a worker's look outlives the tick between its messages
     assert len(calls) <= ticks + 1  # one look a tick (the new message's worker), not two

@@ -6,9 +6,9 @@ sub-tick's result (ids, order, rows) is the whole search's, with one look per me
 from __future__ import annotations
 
 import numpy as np
+from _near_check import near_as_whole_search  # tests/service (on sys.path under pytest)
 
-from service.node_peers import NearPeers, others_rows
-from service.node_tick import _near
+from service.node_peers import NearPeers
 
 
 def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search(monkeypatch):
@@ -37,11 +37,7 @@ def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search(mo
             messages += 1
         fresh = {f"o{i}": [*own_xy[i], 0.0, *own_v[i]] for i in range(n_own)}
         stepped = {r: p for i, (r, p) in enumerate(fresh.items()) if phase[i] == j % k}
-        got_ids, got_rows = _near(stepped, *near.rows("m", peers, {}, now, 0.03, fresh, reach, vmax), reach)
+        seen += near_as_whole_search(near, stepped, fresh, peers, now, 0.03, reach, vmax)
         looks = len(calls)
-        want_ids, want_rows = _near(stepped, *others_rows(peers, {}, now, 0.03), reach)
-        assert got_ids == want_ids
-        np.testing.assert_array_equal(got_rows, want_rows)
-        seen += len(want_ids)
     assert seen > 100
     assert looks <= 2 * messages  # a message and the hold (0.15 s) between two: not one look per sub-tick
