@@ -37,7 +37,9 @@ a passage p it holds no grant for (an **intruder**):
   beside that mouth the same way. A robot whose goal lies beyond the lane drives on out of it; one within
   ``ARRIVING_M`` of its goal is arriving and steps aside only once it has been there ``PARKED_S`` without
   a break; so does one that reaches its goal before any robot using the mouth reaches the mouth (first
-  come, first served at the lane as at a passage), after the time it needs to drive there.
+  come, first served at the lane as at a passage), after the time it needs to drive there. It is sent
+  only to a wait point whose straight way passes no holder of the passage (`_slot_clear_of`); while there
+  is none it stays where it is going.
 - **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
   nothing) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
   wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
@@ -402,6 +404,16 @@ class IntrusionRule:
                         d_goal / max(rb.speed * co.params.speed_factor, 1e-3) if first else 0.0)))
                     if t - t0 < limit:
                         continue
+                if not self._slot_clear_of(rb, p, m, P[k], positions):
+                    # every free wait point's way passes a robot holding the passage: it stays on its way
+                    # to its goal, looked at again at the next update, its clock kept. Sent across the
+                    # holder's way, it turns into it, is pushed into the passage ahead of it and backed
+                    # out by the far mouth (`_turn_out`), the passage's length and back (measured: narrow
+                    # map, 60 robots, 30 min, seed 3, r037 0.55 m from its goal east of aisle 16 sent to
+                    # a wait point 0.2 m from r033's way, 66 s; seed 2, r025 at aisle 4 and r014, 66 s)
+                    if ids[k] in self._parked:
+                        arriving.add(ids[k])
+                    continue
                 self._parked.pop(ids[k], None)
                 ch = self._aside(rb, p, m, P[k], t)
                 if ch is not None:
@@ -487,8 +499,8 @@ class IntrusionRule:
         """Register for ``rb`` (at ``pos`` [m]) the first free wait point of mouth ``m`` whose straight way
         from ``pos`` passes no robot holding passage ``p`` closer than ``2 r + 0.05`` m (a robot sent to a
         wait point behind the robot entering was pushed into the passage ahead of it and through it:
-        narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s); False when there is
-        none (it is not sent)."""
+        narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s; the same for
+        `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent)."""
         co = self.co
         slots = co.pm.wait_slots(m)
         taken = co._slots.setdefault(m, {})

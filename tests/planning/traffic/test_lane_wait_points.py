@@ -1,0 +1,79 @@
+"""A robot near its goal in the lane of a mouth in use is sent only to a wait point whose way is clear (issue
+10, `IntrusionRule._clear_mouths`).
+
+Narrow-aisle map, 60 robots, 30 min, seed 3 (`bench.traffic.lifelong_run(lifelong_world("narrow"), 60, 1800,
+True, 3)`, main 3480b8c; docs/traffic.md, "The far mouth's turn-outs"): r037 66 s from 281 s. Its goal
+(22.85, 10.45) lies 0.87 m east of the east mouth of aisle 16; 0.55 m from it at 281.1 s, with r041 and r033
+granted the aisle westward closing in on the mouth from the north-east and the south-east, the lane rule sent
+it at once (not first at the lane) to the wait point (23.23, 9.5), a straight way 0.2 m from r033. It turned
+into r033's way, was pushed into the aisle ahead of r041 and r033 at 282.5 s, and `_turn_out` backed it out
+by the west mouth ahead of them: 13 m through the aisle and 13 m back. A wait point is now chosen, as
+`_clear_stuck` chooses it, only when its straight way passes no robot holding the passage; when none is, the
+robot is not sent and is looked at again at the next update.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench.traffic import lifelong_world
+from planning.traffic import Coordinator
+
+R = 0.25
+WORLD = lifelong_world("narrow")
+MOUTH = np.array([21.98, 10.55])          # the east mouth of aisle 16 (y = 10.55 m), as the map's
+A_AT = np.array([22.98, 10.95])           # r041 at 281.0 s, granted aisle 16 westward
+B_AT = np.array([23.03, 9.82])            # r033, the same
+X_AT = np.array([22.40, 10.77])           # r037, 0.55 m from its goal
+X_GOAL = np.array([22.85, 10.45])
+
+
+def _scene(holders: dict[str, np.ndarray]) -> Coordinator:
+    co = Coordinator(WORLD, R)
+    co.jams = None                        # the lane rule alone
+    for rid, at in holders.items():
+        co.set_goal(rid, [at, [22.3, 10.55], [10.0, 10.55], [9.0, 10.55]], t=0.0, max_speed=0.5)
+        c = co.crossings(rid)[0]
+        assert np.hypot(*(co.pm.mouth_centre(c.mouth_in) - MOUTH)) < 0.05    # the map is the bench's
+    co.set_goal("x", [X_AT, X_GOAL], t=0.0, max_speed=0.5)
+    assert not co.crossings("x")
+    return co
+
+
+def _passes(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> float:
+    """The distance [m] of point ``q`` from segment ``a``-``b``."""
+    e = b - a
+    f = min(max(float((q - a) @ e) / float(e @ e), 0.0), 1.0)
+    return float(np.hypot(*(a + f * e - q)))
+
+
+def test_a_robot_near_its_goal_is_not_sent_across_the_robots_entering():
+    co = _scene({"a": A_AT, "b": B_AT})
+    co.update(0.05, {"a": A_AT, "b": B_AT, "x": X_AT})
+    p = co.crossings("a")[0].passage
+    assert {"a", "b"} <= set(co.holders(p))           # both granted, about to enter by the east mouth
+    # a and b close in on the mouth at 0.3 m/s, x stands 0.55 m from its goal (not first at the lane)
+    t, va, vb = 0.05, (MOUTH - A_AT) / np.hypot(*(MOUTH - A_AT)) * 0.3, (MOUTH - B_AT) / np.hypot(*(
+        MOUTH - B_AT)) * 0.3
+    while t < 2.0:
+        t += 0.1
+        pa, pb = A_AT + va * (t - 0.05), B_AT + vb * (t - 0.05)
+        co.update(t, {"a": pa, "b": pb, "x": X_AT})
+        if co.intrusions.backing_out("x"):            # sent aside: its way there passes neither holder
+            end = co._robots["x"].path[-1]
+            assert min(_passes(X_AT, end, pa), _passes(X_AT, end, pb)) >= 2 * R + 0.05, t
+            break
+    else:
+        assert np.allclose(co._robots["x"].path[-1], X_GOAL)   # not sent: it keeps its goal
+
+
+def test_a_robot_near_its_goal_still_steps_aside_when_a_wait_points_way_is_clear():
+    co = _scene({"a": A_AT})                          # only the robot from the north-east
+    t = 0.0
+    while not co.intrusions.backing_out("x") and t < 10.0:    # both stand still: x steps aside in time
+        t += 0.25
+        co.update(t, {"a": A_AT, "x": X_AT})
+    assert co.intrusions.backing_out("x"), t
+    end = co._robots["x"].path[-1]
+    assert np.min(np.hypot(*(co.pm.wait_slots(co.crossings("a")[0].mouth_in) - end).T)) < 1e-9
+    assert _passes(X_AT, end, A_AT) >= 2 * R + 0.05
