@@ -31,6 +31,7 @@ from __future__ import annotations
 import itertools
 import math
 import operator
+from collections.abc import Container
 
 import numba
 import numpy as np
@@ -370,14 +371,15 @@ class MouthCandidates:
         return sorted(got, key=self._rank.__getitem__)
 
     def near_lanes(self, co, positions: dict, reach: float, goal_m: float, exclude: dict,
-                   mouths: list[int]) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
+                   mouths: list[int], held_ok: Container[str] = (),
+                   ) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
         """The candidates (as a call) that are closer than ``reach`` [m] to the centre of some lane's mouth
         (ids ``mouths``, `PassageMap.mouth_centre`), their positions (M, 2) [m], and `lane_hits` over them:
         the same lanes, in order, and the same robots per lane, in the coordinator's order, found in one
         compiled pass (the candidates no lane is near are left out: nothing is done with them)."""
         src, row, pts = co._points
         if src is not positions or not len(pts) or len(co._lab_arr) != len(pts):
-            ids, P = self._slow(co, positions, reach, goal_m, exclude)
+            ids, P = self._slow(co, positions, reach, goal_m, exclude, held_ok)
             return ids, P, (lane_hits([co.pm.mouth_centre(m) for m in mouths], P, reach) if ids else [])
         robots = co._robots
         if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
@@ -410,7 +412,8 @@ class MouthCandidates:
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
         names = self._names
-        got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
+        got = {names[k]: k for k in rows if names[k] not in exclude
+               and (not robots[names[k]].hold or names[k] in held_ok)}
         if not got:
             return [], np.zeros((0, 2)), []
         ids = self._in_order(co, got)
@@ -420,8 +423,9 @@ class MouthCandidates:
 
     @staticmethod
     def _slow(co, positions: dict, reach: float, goal_m: float,
-              exclude: dict) -> tuple[list[str], np.ndarray]:
-        ids = [r for r in co._robots if r in positions and r not in exclude and not co._robots[r].hold]
+              exclude: dict, held_ok: Container[str] = ()) -> tuple[list[str], np.ndarray]:
+        ids = [r for r in co._robots if r in positions and r not in exclude
+               and (not co._robots[r].hold or r in held_ok)]
         if not ids:
             return [], np.zeros((0, 2))
         P = co.points(positions, ids)

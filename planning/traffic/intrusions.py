@@ -465,8 +465,9 @@ class IntrusionRule:
         wait point beside the mouth (`_aside`; released as a back-out is, `_mouth_busy`). A robot's clock
         starts when it is first seen in a lane and restarts when it has moved `LANE_MOVED_M`."""
         co = self.co
+        at_goal = co.goals._wait      # robots held near a goal another robot has (`GoalRule._hold`)
         ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
-                                                        [m for _p, m in lanes])
+                                                        [m for _p, m in lanes], at_goal)
         out: list[PathChange] = []
         seen: set[str] = set()
         for li, near in hits:
@@ -475,7 +476,8 @@ class IntrusionRule:
             for k in near:
                 rid = ids[k]
                 rb = co._robots[rid]
-                if rid in seen or rid in held or rb.hold or rb.granted or rid in self._backout:
+                if (rid in seen or rid in held or (rb.hold and rid not in at_goal) or rb.granted
+                        or rid in self._backout or co.goals._busy(rid)):
                     continue              # (granted another passage: the turn table's)
                 if len(rb.route) and float(np.hypot(*(P[k] - rb.route[-1]))) <= MOUTH_GOAL_M:
                     continue              # near its goal: `_clear_mouths`' own rule
