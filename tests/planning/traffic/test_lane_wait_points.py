@@ -77,3 +77,34 @@ def test_a_robot_near_its_goal_still_steps_aside_when_a_wait_points_way_is_clear
     end = co._robots["x"].path[-1]
     assert np.min(np.hypot(*(co.pm.wait_slots(co.crossings("a")[0].mouth_in) - end).T)) < 1e-9
     assert _passes(X_AT, end, A_AT) >= 2 * R + 0.05
+
+
+def test_a_robot_held_near_a_goal_stopped_in_the_lane_of_the_robot_it_waits_for_steps_aside():
+    """Narrow map, 60 robots, 30 min, seed 1, on the first commit of this change: r040, held by goal
+    reservation for r058 (their goals 0.51 m apart north of the east mouth of aisle 30), was pushed from its
+    wait spot into that mouth's lane while r058, granted the aisle, was leaving by it: r058 stopped 0.1 m
+    inside, r040 waited for it, and the lane rules left r040 alone (a robot with a hold path): r030, r040
+    and r058 went 73-80 s without progress, two more behind them. A robot held near a goal now counts, like
+    any other stopped there, as stuck in the lane."""
+    co = Coordinator(WORLD, R)
+    co.jams = None
+    a_at, a_goal = np.array([35.45, 16.28]), np.array([36.25, 17.35])      # r058 at 1700 s, inside
+    x_at, x_goal = np.array([36.14, 16.34]), np.array([36.35, 17.85])      # r040, in front of the mouth
+    co.set_goal("a", [a_at, [36.0, 16.28], a_goal], t=0.0, max_speed=0.5)
+    co.set_goal("x", [[36.4, 14.0], x_goal], t=0.0, max_speed=0.5)
+    pos = {"a": a_at, "x": np.array([36.4, 14.5])}
+    t = 0.0
+    while co.waiting_for("x") != "a" and t < 3.0:        # x comes up behind a's goal: held for a
+        t += 0.25
+        co.update(t, pos)
+    assert co.waiting_for("x") == "a"
+    p = co.pm.label[tuple(co.grid.world_to_cell(*a_at))[::-1]]
+    assert "a" in co.holders(int(p)) and co.crossings("a") and co.crossings("a")[0].mouth_in == 0
+    pos["x"] = x_at                                      # pushed off its wait spot into the mouth's lane
+    t0 = t
+    while not co.intrusions.backing_out("x") and t < t0 + 10.0:
+        t += 0.25
+        co.update(t, pos)
+    assert co.intrusions.backing_out("x"), t             # it steps aside for a, in bounded time
+    end = co._robots["x"].path[-1]
+    assert _passes(x_at, end, a_at) >= 2 * R + 0.05
