@@ -41,7 +41,8 @@ a passage p it holds no grant for (an **intruder**):
   only to a wait point whose straight way passes no holder of the passage (`_slot_clear_of`); while there
   is none it stays where it is going.
 - **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
-  nothing) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
+  nothing; or held near a goal another robot has, `planning.traffic.goals`, pushed off its wait spot into
+  the lane) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
   wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
   for it while it waits for them to clear its way (the jam rule neither moves nor re-plans a robot that
   near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone,
@@ -463,7 +464,12 @@ class IntrusionRule:
         ``reach`` [m] of the mouth's centre) for `LANE_STUCK_S`, farther than ``MOUTH_GOAL_M`` from their
         goal (nearer ones are the rule above's), not holding and not granted that passage, step aside to a
         wait point beside the mouth (`_aside`; released as a back-out is, `_mouth_busy`). A robot's clock
-        starts when it is first seen in a lane and restarts when it has moved `LANE_MOVED_M`."""
+        starts when it is first seen in a lane and restarts when it has moved `LANE_MOVED_M`. Robots held
+        near a goal by goal reservation (`GoalRule._hold`: a hold path) count too: pushed off its wait
+        spot into the lane of the robot it waits for, such a robot blocks it, a cycle of waits no rule
+        broke (measured: narrow map, 60 robots, 30 min, seed 1, with the wait-point rule above: r040
+        held for r058 stood 0.5 m in front of the east mouth of aisle 30, r058 stopped 0.1 m inside:
+        r030, r040, r058 73-80 s without progress)."""
         co = self.co
         at_goal = co.goals._wait      # robots held near a goal another robot has (`GoalRule._hold`)
         ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
