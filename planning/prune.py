@@ -19,7 +19,7 @@ import numpy as np
 from planning.errors import InvalidRequest
 from planning.grid import OccupancyGrid
 
-__all__ = ["PRUNE_METHODS", "invalid_waypoints", "line_of_sight", "prune"]
+__all__ = ["PRUNE_METHODS", "invalid_waypoints", "line_of_sight", "prune", "prune_arrays"]
 
 PruneMethod = Literal["greedy", "farthest", "shortest"]
 
@@ -264,6 +264,18 @@ def prune(grid: OccupancyGrid, path: Sequence[tuple[int, int]], robot_radius: fl
     blocked = grid.inflated(robot_radius, allow_unknown=allow_unknown)
     keep = _KERNELS[method](blocked, np.ascontiguousarray(cells[:, 0]), np.ascontiguousarray(cells[:, 1]))
     return [out[k] for k in keep]
+
+
+def prune_arrays(blocked: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> list[tuple[int, int]]:
+    """`prune` (``"greedy"``) of a cell path given as two int64 arrays (K,) of on-grid cells (i, j), on the
+    inflated grid ``blocked`` (H, W) bool: the same kept cells, without the checks and conversions of a
+    sequence of tuples (for a caller whose cells come from a search on that grid,
+    `planning.traffic.routing`)."""
+    il, jl = ii.tolist(), jj.tolist()
+    if len(il) <= 2:
+        return list(zip(il, jl, strict=True))
+    keep = _prune_greedy(blocked, np.ascontiguousarray(ii, np.int64), np.ascontiguousarray(jj, np.int64))
+    return [(il[k], jl[k]) for k in keep.tolist()]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -334,6 +334,7 @@ class MouthCandidates:
         self._lane_centres = np.zeros((0, 2))
         self._buf_rows = np.zeros(0, np.int64)          # `_mouth_lanes_into`'s outputs, kept between calls
         self._buf_hit = np.zeros((0, 0), np.bool_)
+        self._buf_near = np.zeros(0, np.bool_)
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -383,16 +384,7 @@ class MouthCandidates:
         if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
             self._key, self._keep = co.version, row
             self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
-        if not self._zone_of or self._zone_of[0] != reach or self._zone_of[1] is not co.pm:
-            g = co.grid
-            self._zone_of, self._zone = (reach, co.pm), compact_labels(co.pm.mouth_zone(reach))
-            self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
-            self._centres = np.zeros((max(co.pm.mouth_passage, default=0) + 1, 2))   # mouth id -> centre
-            for m in co.pm.mouth_passage:
-                self._centres[m] = co.pm.mouth_centre(m)
-            self._lane_mouths = []
-        if mouths != self._lane_mouths:      # the lanes in use change with grants and releases only
-            self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
+        self._lane_setup(co, reach, mouths)
         C = self._lane_centres
         ox, oy, res = self._geo
         n, nl = len(pts), len(C)
@@ -417,6 +409,71 @@ class MouthCandidates:
         sel = [got[r] for r in ids]
         H = hit[[at[k] for k in sel]].T.tolist()
         return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
+
+    def lanes_found(self, co, positions: dict, reach: float, near_m: float,
+                    mouths: list[int]) -> tuple | None:
+        """The compiled pass of `near_lanes` at any distance from the goal (``goal_m`` = inf), once for both
+        of the intrusion rule's lane tests, with each row's goal test at ``near_m`` [m] (the comparison
+        `_mouth_mask` makes): (positions (N, 2), rows (M,) list, hits (M, L) bool, near (M,) list, the row
+        table), read by `pick`; None when this update's positions are not the tracked array (then
+        `near_lanes` takes its general path). The rows within ``near_m`` are those a pass at ``goal_m`` =
+        ``near_m`` finds (a finite distance below ``near_m`` is below inf), with the same hits."""
+        src, row, pts = co._points
+        if src is not positions or not len(pts) or len(co._lab_arr) != len(pts):
+            return None
+        robots = co._robots
+        if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
+            self._key, self._keep = co.version, row
+            self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
+        self._lane_setup(co, reach, mouths)
+        ox, oy, res = self._geo
+        n, nl = len(pts), len(self._lane_centres)
+        if self._buf_rows.shape[0] < n or self._buf_hit.shape != (max(n, self._buf_rows.shape[0]), nl):
+            self._buf_rows = np.zeros(max(n, self._buf_rows.shape[0]), np.int64)
+            self._buf_hit = np.zeros((self._buf_rows.shape[0], nl), np.bool_)
+            self._buf_near = np.zeros(self._buf_rows.shape[0], np.bool_)
+        if not pts.flags.c_contiguous:
+            pts = np.ascontiguousarray(pts, np.float64)
+        m = _mouth_lanes_near_into(pts, self._goals, co._lab_arr, self._zone, ox, oy, res, float(near_m),
+                                   self._lane_centres, float(reach), self._buf_rows, self._buf_hit,
+                                   self._buf_near)
+        if not m:
+            return pts, [], self._buf_hit[:0], [], row
+        return pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].copy(), self._buf_near[:m].tolist(), row
+
+    def pick(self, co, found: tuple, exclude: dict,
+             near_only: bool) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
+        """`near_lanes`' answer from a pass of `lanes_found`: at ``goal_m`` = its ``near_m`` when
+        ``near_only``, else at any distance; ``exclude`` and robots holding left out as they are now."""
+        pts, rows, hit, near, row = found
+        if near_only:
+            rows = [k for k, nr in zip(rows, near, strict=True) if nr]
+        if not rows:
+            return [], np.zeros((0, 2)), []
+        at = {k: q for q, k in enumerate(found[1])}    # row -> its row of ``hit``
+        if self._names_of is not row:
+            self._names_of, self._names = row, list(row)
+        names, robots = self._names, co._robots
+        got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
+        if not got:
+            return [], np.zeros((0, 2)), []
+        ids = self._in_order(co, got)
+        sel = [got[r] for r in ids]
+        H = hit[[at[k] for k in sel]].T.tolist()
+        return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
+
+    def _lane_setup(self, co, reach: float, mouths: list[int]) -> None:
+        """The mouth zone at ``reach``, the grid's geometry, the mouth centres and the lanes' centres."""
+        if not self._zone_of or self._zone_of[0] != reach or self._zone_of[1] is not co.pm:
+            g = co.grid
+            self._zone_of, self._zone = (reach, co.pm), compact_labels(co.pm.mouth_zone(reach))
+            self._geo = (float(g.origin[0]), float(g.origin[1]), float(g.resolution))
+            self._centres = np.zeros((max(co.pm.mouth_passage, default=0) + 1, 2))   # mouth id -> centre
+            for m in co.pm.mouth_passage:
+                self._centres[m] = co.pm.mouth_centre(m)
+            self._lane_mouths = []
+        if mouths != self._lane_mouths:      # the lanes in use change with grants and releases only
+            self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
 
     @staticmethod
     def _slow(co, positions: dict, reach: float, goal_m: float,
@@ -514,6 +571,18 @@ def _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach
     return m
 
 
+@numba.njit(cache=True, nogil=True)
+def _mouth_lanes_near_into(pts, goals, lab, zone, ox, oy, res, near_m, centres, reach, rows, hit,
+                           near):  # pragma: no cover - compiled
+    """`_mouth_lanes_into` at ``goal_m`` = inf, and ``near[q]``: row ``rows[q]`` closer than ``near_m`` [m]
+    to its goal (`_mouth_mask`'s comparison, the same float operations); returns M."""
+    m = _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, np.inf, centres, reach, rows, hit)
+    for q in range(m):
+        k = rows[q]
+        near[q] = math.hypot(pts[k, 0] - goals[k, 0], pts[k, 1] - goals[k, 1]) < near_m
+    return m
+
+
 def warm_kernels() -> None:
     """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
     inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
@@ -551,5 +620,7 @@ def warm_kernels() -> None:
     _mouth_lanes(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
     _mouth_lanes_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
                       np.zeros(1, np.int64), np.zeros((1, 1), np.bool_))
+    _mouth_lanes_near_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
+                           np.zeros(1, np.int64), np.zeros((1, 1), np.bool_), np.zeros(1, np.bool_))
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

@@ -124,6 +124,7 @@ class IntrusionRule:
         self.unstuck = 0      # robots stopped in the lane in front of a mouth in use sent off it
         self._candidates = MouthCandidates()
         self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
+        self._lanes_kept: tuple = ()   # (holders epoch, rows, labels, the lanes in use) (`_clear_mouths`)
         self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
         # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s])
@@ -335,36 +336,35 @@ class IntrusionRule:
         to leave or enter it, near their own goal (parked, or arriving: the jam rule leaves robots that
         near a passage alone), step aside to a wait point beside the mouth while robots use it."""
         co = self.co
-        entries = holder_entries(co)      # (passage, robot, direction) of every holder, in table order
-        if not entries:
-            self._still.clear()
-            self._parked.clear()
-            return []                     # no lane in use
         reach = 2 * co.radius + 0.3
-        lanes = []   # (passage, mouth) a holder is about to use: its exit once inside, else its entry
         labels = co._labels   # this update's passage ids of the robots (`Coordinator._track_intruders`)
-        for p, o, d in entries:
-            if o not in positions:
-                continue
-            lo = labels.get(o)
-            if lo is None:
-                lo = int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0])
-            if lo == p:
-                if d[1] != 0:
-                    lanes.append((p, d[1]))
-            elif d[0] != 0:
-                lanes.append((p, d[0]))
+        # the lanes are kept while the holders (``holders_epoch``), the robots' rows and their labels are
+        # the same objects (`TurnTable._track_intruders` keeps the labels' list while no label changes)
+        src, row, _pts = co._points
+        lab_list = co._lab_list
+        kept = self._lanes_kept
+        if (kept and kept[0] == co.holders_epoch and kept[1] is row and kept[2] is lab_list
+                and lab_list is not None and src is positions and labels is co._lab_dict):
+            lanes, centre, mouths = kept[3]
+        else:
+            lanes, centre, mouths = self._lanes(positions, labels)
+            self._lanes_kept = ((co.holders_epoch, row, lab_list, (lanes, centre, mouths))
+                                if lab_list is not None and src is positions and labels is co._lab_dict
+                                else ())
         if not lanes:
             self._still.clear()
             self._parked.clear()
-            return []
-        lanes = list(dict.fromkeys(lanes))
-        centre = [co.pm.mouth_centre(m) for _p, m in lanes]
+            return []                     # no lane in use
         out = []
         arriving: set[str] = set()    # robots whose arrival clock (``_parked``) runs at this update
         # robots near a mouth and their goal, outside every passage, not holding, near a lane (compiled)
-        ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
-                                                   [m for _p, m in lanes])
+        # one compiled pass for this rule and `_clear_stuck`'s (any goal distance, each row's goal test)
+        found = self._lane_candidates.lanes_found(co, positions, reach, MOUTH_GOAL_M, mouths)
+        if found is None:
+            ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
+                                                       mouths)
+        else:
+            ids, P, hits = self._lane_candidates.pick(co, found, self._backout, True)
         for li, near in hits:   # every lane
             p, m = lanes[li]
             held = co._holders.get(p, {})
@@ -411,7 +411,26 @@ class IntrusionRule:
                     out.append(ch)
         for rid in [r for r in self._parked if r not in arriving]:
             del self._parked[rid]     # out of the lanes, pushed off its goal, or lanes free: it starts again
-        return out + self._clear_stuck(t, positions, lanes, reach)
+        return out + self._clear_stuck(t, positions, lanes, reach, found)
+
+    def _lanes(self, positions, labels: dict) -> tuple[list[tuple[int, int]], list[np.ndarray], list[int]]:
+        """The lanes in use: (passage, mouth) pairs a holder is about to use (its exit once inside, else
+        its entry), in the holders table's order without repeats, their mouths' centres [m] and mouths."""
+        co = self.co
+        lanes = []
+        for p, o, d in holder_entries(co):   # (passage, robot, direction) of every holder, in table order
+            if o not in positions:
+                continue
+            lo = labels.get(o)
+            if lo is None:
+                lo = int(co.pm.cell_label(np.asarray(positions[o], float)[None, :2])[0])
+            if lo == p:
+                if d[1] != 0:
+                    lanes.append((p, d[1]))
+            elif d[0] != 0:
+                lanes.append((p, d[0]))
+        lanes = list(dict.fromkeys(lanes))
+        return lanes, [co.pm.mouth_centre(m) for _p, m in lanes], [m for _p, m in lanes]
 
     def _first_at(self, rb: _Robot, d_goal: float, p: int, m: int, c: np.ndarray, positions) -> bool:
         """True when ``rb``, ``d_goal`` [m] from its goal in the lane of mouth ``m`` (centre ``c`` [m]) of
@@ -446,15 +465,18 @@ class IntrusionRule:
         return True
 
     def _clear_stuck(self, t: float, positions, lanes: list[tuple[int, int]],
-                     reach: float) -> list[PathChange]:
+                     reach: float, found: tuple | None = None) -> list[PathChange]:
         """Robots stopped in the lane in front of a mouth in use (``lanes``: (passage, mouth) pairs, within
         ``reach`` [m] of the mouth's centre) for `LANE_STUCK_S`, farther than ``MOUTH_GOAL_M`` from their
         goal (nearer ones are the rule above's), not holding and not granted that passage, step aside to a
         wait point beside the mouth (`_aside`; released as a back-out is, `_mouth_busy`). A robot's clock
         starts when it is first seen in a lane and restarts when it has moved `LANE_MOVED_M`."""
         co = self.co
-        ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
-                                                        [m for _p, m in lanes])
+        if found is None:
+            ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
+                                                            [m for _p, m in lanes])
+        else:      # `_clear_mouths`' pass (`MouthCandidates.lanes_found`), robots sent aside since left out
+            ids, P, hits = self._lane_candidates.pick(co, found, self._backout, False)
         out: list[PathChange] = []
         seen: set[str] = set()
         for li, near in hits:

@@ -188,7 +188,7 @@ class Router:
         ``(1 + crowd[c])`` times its driving time; None: no crowd), or the `CrowdField` itself: the same
         costs read from its coarse squares (no full-resolution array is made).
         """
-        from planning.prune import prune
+        from planning.prune import prune_arrays
         from planning.waypoints import waypoints_from_cells
 
         g = self.grid
@@ -240,7 +240,7 @@ class Router:
                 return None                      # slower than the limit
             if not np.isfinite(cost) or cost >= CLOSED_S:
                 continue
-            cells = prune(g, list(zip(ii.tolist(), jj.tolist(), strict=True)), r)
+            cells = prune_arrays(blocked, ii, jj)     # `prune` of the search's on-grid cells
             wp = waypoints_from_cells(g, cells, tuple(start[:2]), tuple(goal[:2]), robot_radius=r)
             return Route(np.asarray(wp.waypoints, float), float(cost))
         return None
