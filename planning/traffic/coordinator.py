@@ -219,6 +219,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._slots: dict[int, dict[str, int]] = {}                   # mouth -> robot -> slot index
         self._dirty: set[str] = set()   # granted outside `update` (another robot's new goal): path due
         self._intruders: dict[str, int] = {}   # robot -> passage it is in without holding it
+        self._intruders_kept: tuple = ()       # its copy as `_track_intruders` left it, and the key of that
         self._labels: dict[str, int] = {}      # robot -> passage its centre is in (0: none), this update
         self._points: tuple = ({}, {}, np.zeros((0, 2)))   # this update's positions as an array
         self._lab_arr = np.zeros(0, np.int64)              # and their passage ids (`_labels`, as rows)

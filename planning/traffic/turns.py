@@ -64,6 +64,7 @@ class TurnTable:
     _lab_list: list[int] | None
     version: int
     holders_epoch: int
+    _intruders_kept: tuple
 
     def _request_if_near(self, rb: _Robot, t: float) -> None:
         c = rb.pending
@@ -209,9 +210,17 @@ class TurnTable:
             self._lab_dict.update(zip(ids, labs, strict=True))
             self._lab_list = labs
         self._labels = self._lab_dict
+        # the intruders as this pass left them, with the same labels, robots, routes, next crossings and
+        # grants (``version``, ``epoch``, ``holders_epoch``): the pass would change nothing
+        key = (self.version, self.epoch, self.holders_epoch)
+        kept = self._intruders_kept
+        if (kept and kept[0] == key and kept[1] is self._row and kept[2] is self._lab_list
+                and kept[3] == self._intruders):
+            return
         for rid in [r for r in self._intruders if not self._labels.get(r, 1)]:
             del self._intruders[rid]             # out of every passage
         robots, intruders = self._robots, self._intruders
+        self._intruders_kept = (key, self._row, self._lab_list, None)
         for k in np.flatnonzero(lab_arr).tolist():
             rid, lab = ids[k], labs[k]
             rb = robots[rid]
@@ -220,6 +229,7 @@ class TurnTable:
                 intruders.pop(rid, None)
             else:
                 intruders[rid] = lab
+        self._intruders_kept = self._intruders_kept[:3] + (dict(intruders),)
 
     def points(self, positions: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
         """The (x, y) [m] of robots ``ids`` (N, 2), from this update's array when ``positions`` is the
