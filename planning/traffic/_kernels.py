@@ -396,19 +396,7 @@ class MouthCandidates:
                               float(reach), self._buf_rows, self._buf_hit)
         if not m:
             return [], np.zeros((0, 2)), []
-        rows = self._buf_rows[:m].tolist()
-        hit = self._buf_hit[:m]
-        at = {k: q for q, k in enumerate(rows)}       # row -> its row of ``hit``
-        if self._names_of is not row:
-            self._names_of, self._names = row, list(row)
-        names = self._names
-        got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
-        if not got:
-            return [], np.zeros((0, 2)), []
-        ids = self._in_order(co, got)
-        sel = [got[r] for r in ids]
-        H = hit[[at[k] for k in sel]].T.tolist()
-        return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
+        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m], (), row), exclude, False)
 
     def lanes_found(self, co, positions: dict, reach: float, near_m: float,
                     mouths: list[int]) -> tuple | None:
