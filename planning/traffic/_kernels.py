@@ -429,10 +429,11 @@ class MouthCandidates:
             return pts, [], self._buf_hit[:0], [], row
         return pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].copy(), self._buf_near[:m].tolist(), row
 
-    def pick(self, co, found: tuple, exclude: dict,
-             near_only: bool) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
+    def pick(self, co, found: tuple, exclude: dict, near_only: bool,
+             held_ok=()) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
         """`near_lanes`' answer from a pass of `lanes_found`: at ``goal_m`` = its ``near_m`` when
-        ``near_only``, else at any distance; ``exclude`` and robots holding left out as they are now."""
+        ``near_only``, else at any distance; ``exclude`` and robots holding (but those in ``held_ok``) left
+        out as they are now."""
         pts, rows, hit, near, row = found
         if near_only:
             rows = [k for k, nr in zip(rows, near, strict=True) if nr]
@@ -442,7 +443,8 @@ class MouthCandidates:
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
         names, robots = self._names, co._robots
-        got = {names[k]: k for k in rows if names[k] not in exclude and not robots[names[k]].hold}
+        got = {names[k]: k for k in rows if names[k] not in exclude
+               and (not robots[names[k]].hold or names[k] in held_ok)}
         if not got:
             return [], np.zeros((0, 2)), []
         ids = self._in_order(co, got)
