@@ -43,18 +43,26 @@ from typing import Any
 import numpy as np
 
 from planning import apf, safety
-from planning.anchors import advance_anchors
 from planning.control.arrival import arrival
 from planning.control.batch import RobotBatch, StepResult, Tracks
 from planning.control.field import StaticField
 from planning.control.forces import pair_forces
+from planning.control.fused import (
+    actuation_kernel,
+    anchors_kernel,
+    command_kernel,
+    obstacles_kernel,
+    progress_kernel,
+    reference_kernel,
+    within_kernel,
+)
 from planning.control.giveway import give_way
 from planning.control.modes import mode_code, mode_flags
 from planning.control.params import ControllerParams
 from planning.control.sightline import sightline
 from planning.control.spatial_hash import pairs
-from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
-from planning.control.vectors import EPS, finite, norm, within
+from planning.control.state import IDLE, ControllerState
+from planning.control.vectors import EPS, norm
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
@@ -177,6 +185,18 @@ def served_rows(robots: RobotBatch) -> slice | np.ndarray | None:
     return slice(0, len(sv)) if not len(sv) or sv[-1] == len(sv) - 1 else sv
 
 
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.float64)
+
+
+def _i64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.int64)
+
+
+def _b(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, np.bool_)
+
+
 def own(c: Tick, a: np.ndarray) -> np.ndarray:
     """The served rows of a per-row array (``a`` itself when every row is served; a view of a prefix)."""
     return a if c.rows is None else a[c.rows]
@@ -202,27 +222,13 @@ def anchors(c: Tick) -> None:
     c.ell_r = f_elliptic[mcode]
     c.pred_r = f_predictive[mcode]
     c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
-    # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged)
-    pos, wp, nwp = own(c, c.pos), own(c, robots.waypoints), own(c, robots.n_waypoints)
-    ns = len(pos)
-    has_path = nwp > 0
-    last = np.maximum(nwp - 1, 0)
-    rows = np.arange(ns)
-    anchor_idx = np.minimum(own(c, st.anchor_index).copy(), last)
-    reached = own(c, st.reached).copy()
-    # the one anchor rule, shared with the live view (planning.anchors)
-    anchor_idx = advance_anchors(wp, nwp, pos, anchor_idx, switch_radius=p.switch_radius,
-                                 follow=~own(c, goal_only))
-    anchor = wp[rows, anchor_idx] if ns else np.zeros((0, 2))
-    goal = wp[rows, last] if ns else np.zeros((0, 2))
-    remaining = own(c, robots.remaining)[rows, anchor_idx] if ns else np.zeros(0)
-    to_goal = norm(goal - pos)
-    reached |= has_path & (to_goal <= p.goal_tolerance)
-    active = has_path & ~reached & ~own(c, robots.failed)
-
-    f_att = apf.attraction(pos, anchor, xi=p.xi, d_star=p.d_star, remaining=remaining)
-    f_att[~active] = 0.0
-    dist_to_go = norm(anchor - pos) + remaining
+    # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged): one
+    # compiled loop, the arithmetic of `planning.anchors.advance_anchors` and `planning.apf.attraction`
+    has_path, anchor_idx, anchor, reached, to_goal, active, f_att, dist_to_go = anchors_kernel(
+        _f64(own(c, robots.waypoints)), _i64(own(c, robots.n_waypoints)), _f64(own(c, c.pos)),
+        _i64(own(c, st.anchor_index)), _b(own(c, st.reached)), _f64(own(c, robots.remaining)),
+        _b(own(c, robots.failed)), _b(~own(c, goal_only)), float(p.switch_radius), float(p.goal_tolerance),
+        float(p.xi), float(p.d_star))
     c.has_path, c.active = every(c, has_path), every(c, active)
     c.anchor_idx, c.reached = every(c, anchor_idx, st.anchor_index), every(c, reached, st.reached)
     c.anchor, c.to_goal, c.f_att, c.dist_to_go = every(c, anchor), every(c, to_goal), every(c, f_att), \
@@ -231,12 +237,30 @@ def anchors(c: Tick) -> None:
 
 def obstacles(c: Tick) -> None:
     """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach."""
+    p, tracks, n, pos, vel, rad = c.p, c.tracks, c.n, c.pos, c.vel, c.rad
+    c.m = len(tracks)
+    # with the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right
+    c.crowd = crowd = p.safety
+    if not c.any_pred:  # one compiled call: the arithmetic below (`planning.control.fused.obstacles_kernel`)
+        c.opos, c.ovel, c.orad, c.owner, centre, reach = obstacles_kernel(
+            _f64(tracks.pos), _f64(tracks.vel), _f64(tracks.radius), _f64(pos), _f64(vel), _f64(rad),
+            c.any_ell, float(p.k1), float(p.b), bool(crowd and p.keep_right > 0 and n),
+            float(p.keep_right_distance), float(p.keep_right_gap))
+        _pairs_of(c, centre, reach)
+    else:
+        _obstacles_numpy(c)
+
+
+def _obstacles_numpy(c: Tick) -> None:
+    """`obstacles` in numpy, every mode: the predictive mode's path, and `obstacles_kernel`'s reference
+    (tests/planning/test_fused_stages.py)."""
     p, robots, tracks, n, pos, vel, rad, vmax = c.p, c.robots, c.tracks, c.n, c.pos, c.vel, c.rad, c.vmax
     c.m = m = len(tracks)
+    c.crowd = crowd = p.safety
     c.opos = opos = np.concatenate([tracks.pos, pos]) if n else tracks.pos
     c.ovel = ovel = np.concatenate([tracks.vel, vel]) if n else tracks.vel
     c.orad = orad = np.concatenate([tracks.radius, rad]) if n else tracks.radius
-    c.owner = owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
+    c.owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
     if c.any_pred:  # side commitments are per obstacle identity; other modes need no keys
         c.okey = np.concatenate([np.asarray([hash(s) for s in tracks.ids], np.int64).reshape(m), robots.key])
     b = p.b
@@ -261,8 +285,6 @@ def obstacles(c: Tick) -> None:
         mid = opos + ovel * (0.5 * hmax)
         sweep = np.minimum(0.5 * hmax * ospeed + reach_r, 30.0) + orad + rmax
         reach = np.maximum(reach, norm(mid - centre) + sweep)
-    # With the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right.
-    c.crowd = crowd = p.safety
     if crowd and p.keep_right > 0 and n:
         # keep_right: a moving robot j is oncoming for robots up to keep_right_distance D ahead of it,
         # within ~45 degrees of its velocity and r_i + r_j + gap of its line: all within 0.74 D + that
@@ -274,6 +296,13 @@ def obstacles(c: Tick) -> None:
             r_kr = 0.74 * D + orad[mv] + rmax + p.keep_right_gap
             reach = reach.copy()
             reach[mv] = np.maximum(reach[mv], norm(c_kr - centre[mv]) + r_kr)
+    _pairs_of(c, centre, reach)
+
+
+def _pairs_of(c: Tick, centre: np.ndarray, reach: np.ndarray) -> None:
+    """The robot-obstacle pairs ``c.ii``, ``c.jj`` within ``reach`` (O,) [m] of the obstacles' ``centre``
+    (O, 2), looked for by the served rows only, of the same group."""
+    robots, tracks, n, m, pos, owner = c.robots, c.tracks, c.n, c.m, c.pos, c.owner
     sv = c.sv
     if sv is None:
         ii, jj = pairs(pos, centre, reach, owner, c.cull)
@@ -333,17 +362,11 @@ def command(c: Tick) -> None:
     """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
     keep-right (with the safety layer on)."""
     p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
-    force = own(c, f_att) + own(c, c.f_rep) + own(c, c.f_esc) + own(c, c.f_static)  # served rows only
-    fmag = norm(force)
-    vm, to_goal = own(c, vmax), own(c, c.to_goal)
-    f_sat = p.xi * np.maximum(np.minimum(p.d_star, own(c, c.dist_to_go)), 1e-6)
-    speed = vm * np.minimum(1.0, fmag / f_sat)
-    brake = np.sqrt(2.0 * p.max_accel * np.maximum(to_goal - 0.5 * p.goal_tolerance, 0.0))
-    speed = np.minimum(speed, np.maximum(brake, np.minimum(vm, 0.02)))
-    speed = np.minimum(speed, to_goal / max(c.dt, 1e-6))
-    u = force / np.maximum(fmag, EPS)[:, None] * speed[:, None]
-    u[~own(c, active)] = 0.0
-    u = every(c, u)
+    # served rows only, one compiled loop (`planning.control.fused.command_kernel`)
+    u = every(c, command_kernel(_f64(own(c, f_att)), _f64(own(c, c.f_rep)), _f64(own(c, c.f_esc)),
+                                _f64(own(c, c.f_static)), _f64(own(c, vmax)), _f64(own(c, c.to_goal)),
+                                _f64(own(c, c.dist_to_go)), _b(own(c, active)), float(p.xi), float(p.d_star),
+                                float(p.max_accel), float(p.goal_tolerance), float(c.dt)))
     if c.any_ell:
         avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
         u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
@@ -385,11 +408,9 @@ def actuation(c: Tick) -> None:
     # served rows only: an obstacle-only row's command is dropped (zero), it was not served by the layer
     vel, vmax, u, active = own(c, c.v_ref), own(c, c.vmax), own(c, c.u), own(c, c.active)
     safety_changed, v_cap = own(c, c.safety_changed), c.v_cap
-    du = u - vel
-    dn = norm(du)
     lim = p.max_accel * c.dt
-    cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, EPS))[:, None]
-    cmd_xy[~active & ~safety_changed & (norm(vel) <= lim)] = 0.0
+    # the limited command within max_speed, one compiled loop (`planning.control.fused.actuation_kernel`)
+    cmd_xy = actuation_kernel(_f64(vel), _f64(u), _f64(vmax), _b(active), _b(safety_changed), float(lim))
     cmd_vw = np.zeros((len(u), 2))
     dd = own(c, robots.diff_drive)
     if dd.any():
@@ -403,7 +424,7 @@ def actuation(c: Tick) -> None:
             cmd_vw[:, 0] = capped
         cmd_vw[~active & ~safety_changed] = 0.0
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
-    c.cmd_xy = every(c, within(cmd_xy, vmax))
+    c.cmd_xy = every(c, cmd_xy)
     c.cmd_vw = every(c, cmd_vw)
     c.safety_changed = every(c, safety_changed)
 
@@ -412,23 +433,19 @@ def progress(c: Tick) -> None:
     """Progress checker (``stuck_distance`` within ``stuck_time``), parked-robot deadlocks, state codes."""
     p, st, t, robots = c.p, c.state, c.t, c.robots
     # served rows only; an obstacle-only row's state passes through unchanged (`every`'s base)
-    pos, active, st_ref_pos = own(c, c.pos), own(c, c.active), own(c, st.ref_pos)
-    moved = norm(pos - st_ref_pos) >= p.stuck_distance
-    ref_pos = np.where((moved | ~active)[:, None], pos, st_ref_pos)
-    ref_t = np.where(moved | ~active, t, own(c, st.ref_t))
-    stuck = active & (t - ref_t >= p.stuck_time)
+    pos = own(c, c.pos)
     # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
     replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
-    if c.crowd and p.parked_time < p.stuck_time:
-        stuck |= replans & (t - ref_t >= p.parked_time) & own(c, blocked_by_parked(
-            c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap))
-    c.want_replan = every(c, stuck & ~own(c, st.stuck) & replans)
-
-    code = np.full(len(pos), NAVIGATING, np.int64)
-    code[~own(c, c.has_path)] = IDLE
-    code[stuck] = STUCK
-    code[own(c, c.reached)] = REACHED
-    code[own(c, robots.failed)] = FAILED
+    parked = bool(c.crowd and p.parked_time < p.stuck_time)
+    blocked = own(c, blocked_by_parked(c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap)) if parked \
+        else replans
+    # one compiled loop (`planning.control.fused.progress_kernel`)
+    ref_pos, ref_t, stuck, want, code = progress_kernel(
+        _f64(pos), _b(own(c, c.active)), _f64(own(c, st.ref_pos)), _f64(own(c, st.ref_t)),
+        _b(own(c, st.stuck)), _b(replans), _b(blocked), _b(own(c, c.has_path)), _b(own(c, c.reached)),
+        _b(own(c, robots.failed)),
+        float(t), float(p.stuck_distance), float(p.stuck_time), float(p.parked_time), parked)
+    c.want_replan = every(c, want)
     c.code = code if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))  # theirs: idle
     # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
     sent = own(c, c.cmd_xy).copy()
@@ -463,15 +480,14 @@ def velocity_reference(p: ControllerParams, robots: RobotBatch, state: Controlle
     prev = state.cmd
     if len(prev) == 0:
         return vel
-    ok = robots.n_waypoints > 0
+    served = robots.n_waypoints > 0
     if robots.obstacle_only is not None:  # an obstacle-only row: its commands are not this step's
-        ok &= ~robots.obstacle_only
-    ok &= np.isfinite(prev).all(axis=1) & (t - state.cmd_t <= CMD_FRESH_TICKS * dt + 1e-9)
-    prev = finite(prev)
-    ok &= norm(prev - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
-    if not ok.any():
-        return vel
-    return np.where(ok[:, None], within(prev, robots.max_speed), vel)
+        served &= ~robots.obstacle_only
+    # one compiled loop (`planning.control.fused.reference_kernel`)
+    fresh_s, lag = CMD_FRESH_TICKS * dt + 1e-9, CMD_LAG_TICKS * p.max_accel * dt + 1e-9
+    ref, taken = reference_kernel(_f64(prev), _f64(state.cmd_t), _f64(vel), _f64(robots.max_speed),
+                                  _b(served), float(t), fresh_s, lag)
+    return ref if taken else vel
 
 
 #: The stages of `step`, in order (name, function of the `Tick`).
@@ -555,7 +571,7 @@ def step(
     """
     n = len(robots.pos)
     vmax = robots.max_speed
-    vel = within(robots.vel, vmax)  # a reported speed beyond the limit is not trusted
+    vel = within_kernel(_f64(robots.vel), _f64(vmax))  # a reported speed beyond the limit is not trusted
     obs = robots.obstacle_only
     sv = np.flatnonzero(~obs) if obs is not None and obs.any() else None
     if sv is not None and (not len(sv) or sv[-1] == len(sv) - 1):

@@ -156,7 +156,7 @@ def test_obstacle_only_rows_own_stages_do_not_run(n, m, monkeypatch):
     s["ref_pos"][poisoned] = np.nan
     seen: dict[str, list[int]] = {"pairs": [], "safety_pairs": [], "anchors": []}
     real_pairs, real_safety = pipeline.pairs, safety._controller._pairs
-    real_anchors = pipeline.advance_anchors
+    real_anchors = pipeline.anchors_kernel  # the anchor rule, compiled (planning.control.fused)
 
     def count(name, f):
         def wrapped(pos, *a, **k):
@@ -166,7 +166,7 @@ def test_obstacle_only_rows_own_stages_do_not_run(n, m, monkeypatch):
 
     monkeypatch.setattr(pipeline, "pairs", count("pairs", real_pairs))
     monkeypatch.setattr(safety._controller, "_pairs", count("safety_pairs", real_safety))
-    monkeypatch.setattr(pipeline, "advance_anchors", count("anchors", real_anchors))
+    monkeypatch.setattr(pipeline, "anchors_kernel", count("anchors", real_anchors))
     before = {name: col[poisoned].copy() for name, col in s.cols.items()}
     ovel = np.tile([0.3, -0.2], (len(others), 1))
     for step in range(5):
@@ -206,7 +206,7 @@ def test_few_obstacle_only_rows_skip_the_pair_searches_only(monkeypatch):
     assert len(others) < pipeline.OWN_ROWS_MIN
     seen: dict[str, list[int]] = {"pairs": [], "safety_pairs": [], "anchors": []}
     for name, mod, attr in (("pairs", pipeline, "pairs"), ("safety_pairs", safety._controller, "_pairs"),
-                            ("anchors", pipeline, "advance_anchors")):
+                            ("anchors", pipeline, "anchors_kernel")):
         real = getattr(mod, attr)
         monkeypatch.setattr(mod, attr, lambda pos, *a, _r=real, _n=name, **k: (seen[_n].append(len(pos)),
                                                                               _r(pos, *a, **k))[1])

@@ -1,0 +1,243 @@
+"""The compiled stages (planning/control/fused.py, planning/safety.py `_neighbours`) against the numpy code
+they replaced: `pipeline.step` bit for bit on random scenes (docs/sharding.md "fixedcost").
+
+The references are the stages as they were (numpy, before the kernels): `pipeline.step` with them in
+`pipeline.STAGES` must give the same `StepResult`, every array byte for byte, as with the compiled ones, over
+closed-loop steps of random crowds (walls, tracks, groups, reached and failed robots, paths of 0-6
+waypoints, NaN and out-of-range velocities and commands, diff-drive robots, obstacle-only rows on either side
+of `OWN_ROWS_MIN`, the apf, elliptic and predictive modes). On the old code the kernels do not exist.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.step_replay import compare
+from planning import apf, safety
+from planning.anchors import advance_anchors
+from planning.control import pipeline
+from planning.control.batch import RobotBatch, Tracks
+from planning.control.field import static_field
+from planning.control.modes import mode_code, mode_flags
+from planning.control.params import ControllerParams
+from planning.control.pipeline import CMD_FRESH_TICKS, CMD_LAG_TICKS, Tick, every, own
+from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
+from planning.control.vectors import EPS, finite, norm, within
+from planning.evasion import keep_right, limit_escape
+from planning.grid import OccupancyGrid
+from planning.kinematics import heading_command
+from planning.parked import blocked_by_parked
+
+
+def _anchors_ref(c: Tick) -> None:
+    """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
+    p, robots, n, st = c.p, c.robots, c.n, c.state
+    # the mode switches of every row: an obstacle-only row's mode widens the obstacles' reach as before
+    mcode = robots.mode if robots.mode is not None else np.full(n, mode_code(p.mode), np.int64)
+    f_anchors, f_elliptic, f_predictive = mode_flags()
+    c.goal_only = goal_only = ~f_anchors[mcode]
+    c.ell_r = f_elliptic[mcode]
+    c.pred_r = f_predictive[mcode]
+    c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged)
+    pos, wp, nwp = own(c, c.pos), own(c, robots.waypoints), own(c, robots.n_waypoints)
+    ns = len(pos)
+    has_path = nwp > 0
+    last = np.maximum(nwp - 1, 0)
+    rows = np.arange(ns)
+    anchor_idx = np.minimum(own(c, st.anchor_index).copy(), last)
+    reached = own(c, st.reached).copy()
+    # the one anchor rule, shared with the live view (planning.anchors)
+    anchor_idx = advance_anchors(wp, nwp, pos, anchor_idx, switch_radius=p.switch_radius,
+                                 follow=~own(c, goal_only))
+    anchor = wp[rows, anchor_idx] if ns else np.zeros((0, 2))
+    goal = wp[rows, last] if ns else np.zeros((0, 2))
+    remaining = own(c, robots.remaining)[rows, anchor_idx] if ns else np.zeros(0)
+    to_goal = norm(goal - pos)
+    reached |= has_path & (to_goal <= p.goal_tolerance)
+    active = has_path & ~reached & ~own(c, robots.failed)
+
+    f_att = apf.attraction(pos, anchor, xi=p.xi, d_star=p.d_star, remaining=remaining)
+    f_att[~active] = 0.0
+    dist_to_go = norm(anchor - pos) + remaining
+    c.has_path, c.active = every(c, has_path), every(c, active)
+    c.anchor_idx, c.reached = every(c, anchor_idx, st.anchor_index), every(c, reached, st.reached)
+    c.anchor, c.to_goal, c.f_att, c.dist_to_go = every(c, anchor), every(c, to_goal), every(c, f_att), \
+        every(c, dist_to_go)
+
+
+def _command_ref(c: Tick) -> None:
+    """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
+    keep-right (with the safety layer on)."""
+    p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
+    force = own(c, f_att) + own(c, c.f_rep) + own(c, c.f_esc) + own(c, c.f_static)  # served rows only
+    fmag = norm(force)
+    vm, to_goal = own(c, vmax), own(c, c.to_goal)
+    f_sat = p.xi * np.maximum(np.minimum(p.d_star, own(c, c.dist_to_go)), 1e-6)
+    speed = vm * np.minimum(1.0, fmag / f_sat)
+    brake = np.sqrt(2.0 * p.max_accel * np.maximum(to_goal - 0.5 * p.goal_tolerance, 0.0))
+    speed = np.minimum(speed, np.maximum(brake, np.minimum(vm, 0.02)))
+    speed = np.minimum(speed, to_goal / max(c.dt, 1e-6))
+    u = force / np.maximum(fmag, EPS)[:, None] * speed[:, None]
+    u[~own(c, active)] = 0.0
+    u = every(c, u)
+    if c.any_ell:
+        avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
+        u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
+    if c.crowd:
+        u = keep_right(p, c.field, pos, rad, vmax, u, f_att, active, c.ii, c.jj, c.opos, c.ovel, c.orad,
+                       c.owner >= 0)
+    c.u = u
+
+
+def _actuation_ref(c: Tick) -> None:
+    """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
+    p, robots = c.p, c.robots
+    # served rows only: an obstacle-only row's command is dropped (zero), it was not served by the layer
+    vel, vmax, u, active = own(c, c.v_ref), own(c, c.vmax), own(c, c.u), own(c, c.active)
+    safety_changed, v_cap = own(c, c.safety_changed), c.v_cap
+    du = u - vel
+    dn = norm(du)
+    lim = p.max_accel * c.dt
+    cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, EPS))[:, None]
+    cmd_xy[~active & ~safety_changed & (norm(vel) <= lim)] = 0.0
+    cmd_vw = np.zeros((len(u), 2))
+    dd = own(c, robots.diff_drive)
+    if dd.any():
+        yaw = own(c, robots.yaw)
+        cmd_vw = heading_command(u, yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
+        v_now = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
+        if v_cap is not None:  # the safe forward speed along the heading; brake at most max_accel
+            capped = np.maximum(np.minimum(cmd_vw[:, 0], own(c, v_cap)), v_now - lim)
+            safety_changed = safety_changed | (dd & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS))
+            cmd_vw[:, 0] = capped
+        cmd_vw[~active & ~safety_changed] = 0.0
+        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
+    c.cmd_xy = every(c, within(cmd_xy, vmax))
+    c.cmd_vw = every(c, cmd_vw)
+    c.safety_changed = every(c, safety_changed)
+
+
+def _progress_ref(c: Tick) -> None:
+    """Progress checker (``stuck_distance`` within ``stuck_time``), parked-robot deadlocks, state codes."""
+    p, st, t, robots = c.p, c.state, c.t, c.robots
+    # served rows only; an obstacle-only row's state passes through unchanged (`every`'s base)
+    pos, active, st_ref_pos = own(c, c.pos), own(c, c.active), own(c, st.ref_pos)
+    moved = norm(pos - st_ref_pos) >= p.stuck_distance
+    ref_pos = np.where((moved | ~active)[:, None], pos, st_ref_pos)
+    ref_t = np.where(moved | ~active, t, own(c, st.ref_t))
+    stuck = active & (t - ref_t >= p.stuck_time)
+    # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
+    replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
+    if c.crowd and p.parked_time < p.stuck_time:
+        stuck |= replans & (t - ref_t >= p.parked_time) & own(c, blocked_by_parked(
+            c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap))
+    c.want_replan = every(c, stuck & ~own(c, st.stuck) & replans)
+
+    code = np.full(len(pos), NAVIGATING, np.int64)
+    code[~own(c, c.has_path)] = IDLE
+    code[stuck] = STUCK
+    code[own(c, c.reached)] = REACHED
+    code[own(c, robots.failed)] = FAILED
+    c.code = code if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))  # theirs: idle
+    # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
+    sent = own(c, c.cmd_xy).copy()
+    dd = own(c, robots.diff_drive)
+    if dd.any():
+        yaw = own(c, robots.yaw)[dd]
+        sent[dd] = own(c, c.cmd_vw)[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
+    cmd_t = np.full(len(pos), float(t))
+    c.new_state = ControllerState(c.anchor_idx, c.reached, every(c, ref_pos, st.ref_pos),
+                                  every(c, ref_t, st.ref_t), every(c, stuck, st.stuck), c.evade_key,
+                                  c.evade_side, every(c, sent, st.cmd), every(c, cmd_t, st.cmd_t))
+
+
+def _velocity_reference_ref(p: ControllerParams, robots: RobotBatch, state: ControllerState, vel: np.ndarray,
+                       t: float, dt: float) -> np.ndarray:
+    """Main's `velocity_reference` (numpy)."""
+    prev = state.cmd
+    if len(prev) == 0:
+        return vel
+    ok = robots.n_waypoints > 0
+    if robots.obstacle_only is not None:  # an obstacle-only row: its commands are not this step's
+        ok &= ~robots.obstacle_only
+    ok &= np.isfinite(prev).all(axis=1) & (t - state.cmd_t <= CMD_FRESH_TICKS * dt + 1e-9)
+    prev = finite(prev)
+    ok &= norm(prev - vel) <= CMD_LAG_TICKS * p.max_accel * dt + 1e-9
+    if not ok.any():
+        return vel
+    return np.where(ok[:, None], within(prev, robots.max_speed), vel)
+
+
+
+def _reference_stages() -> tuple:
+    ref = {"anchors": _anchors_ref, "obstacles": pipeline._obstacles_numpy, "command": _command_ref,
+           "actuation": _actuation_ref, "progress": _progress_ref}
+    return tuple((name, ref.get(name, f)) for name, f in pipeline.STAGES)
+
+
+def _numpy_step(monkeypatch: pytest.MonkeyPatch, *a, **kw):
+    with monkeypatch.context() as mp:
+        mp.setattr(pipeline, "STAGES", _reference_stages())
+        mp.setattr(pipeline, "velocity_reference", _velocity_reference_ref)
+        mp.setattr(pipeline, "within_kernel", within)
+        mp.setattr(safety, "safe_commands", safety._safe_commands_numpy)
+        return pipeline.step(*a, **kw)
+
+
+def _field():
+    occ = np.zeros((60, 60), bool)
+    occ[:, :2] = occ[:, -2:] = occ[:2, :] = occ[-2:, :] = True
+    occ[25:35, 28:31] = True  # a pillar
+    return static_field(OccupancyGrid(occ, resolution=0.1, origin=(0.0, 0.0)))
+
+
+def _scene(rng: np.random.Generator, n: int, m: int, k: int = 6, obs_only: int = 0, groups: bool = False):
+    pos = rng.uniform(0.4, 5.6, (n, 2))
+    vel = rng.normal(0.0, 0.3, (n, 2))
+    vel[rng.random(n) < 0.05] = np.nan
+    vel[rng.random(n) < 0.05] *= 10.0  # beyond max_speed
+    nwp = rng.integers(0, k + 1, n)
+    wp = pos[:, None, :] + np.cumsum(rng.normal(0.0, 0.8, (n, k, 2)), axis=1)
+    seg = np.hypot(*np.diff(wp, axis=1).transpose(2, 0, 1))
+    remaining = np.concatenate([np.cumsum(seg[:, ::-1], axis=1)[:, ::-1], np.zeros((n, 1))], axis=1)
+    oo = np.zeros(n, bool)
+    if obs_only:
+        oo[rng.choice(n, obs_only, replace=False)] = True
+        nwp[oo] = 0
+    robots = RobotBatch(pos, vel, rng.uniform(-3, 3, n), radius=rng.choice([0.2, 0.25, 0.3], n),
+                        max_speed=rng.choice([0.3, 0.5, 1.0], n), diff_drive=rng.random(n) < 0.2,
+                        waypoints=wp, n_waypoints=nwp, remaining=remaining, failed=rng.random(n) < 0.05,
+                        key=np.arange(n),
+                        group=rng.integers(0, 2, n) if groups else None,
+                        pose_age=np.where(rng.random(n) < 0.1, np.nan, rng.uniform(0.0, 0.3, n)),
+                        obstacle_only=oo if obs_only else None)
+    tracks = Tracks(rng.uniform(0.4, 5.6, (m, 2)), rng.normal(0.0, 0.6, (m, 2)), 0.3,
+                    group=rng.integers(0, 2, m) if groups else None)
+    return robots, tracks, ControllerState.initial(pos, 0.0)
+
+
+@pytest.mark.parametrize("mode", ["apf", "elliptic", "predictive"])
+@pytest.mark.parametrize("n,m,obs_only,groups", [(0, 2, 0, False), (1, 0, 0, False), (12, 3, 0, False),
+                                                 (60, 5, 20, True), (300, 4, 140, False)])
+def test_compiled_stages_match_numpy(monkeypatch: pytest.MonkeyPatch, mode: str, n: int, m: int,
+                                     obs_only: int, groups: bool) -> None:
+    rng = np.random.default_rng(n * 7 + m + len(mode))
+    p = ControllerParams(mode=mode)
+    field = _field()
+    robots, tracks, state = _scene(rng, n, m, obs_only=obs_only, groups=groups)
+    steps = 0
+    for k in range(6):  # closed loop: each step's state is the next one's (stuck, reached, commands)
+        t = 0.05 * k + (3.0 if k == 4 else 0.0)  # a jump: the progress checker's stuck and parked times
+        a = (p, robots, state, tracks)
+        kw = dict(t=t, dt=0.05, field=field if k % 2 == 0 else None)
+        ref = _numpy_step(monkeypatch, *a, **kw)
+        new = pipeline.step(*a, **kw)
+        assert compare(ref, new) is None, (k, compare(ref, new))
+        state = new.state
+        pos = robots.pos + 0.05 * np.nan_to_num(new.cmd_xy)
+        robots = RobotBatch(**{**robots.__dict__, "pos": pos, "vel": new.cmd_xy})
+        steps += 1
+    assert steps == 6
