@@ -161,7 +161,10 @@ def command_horizon(dt: float, max_accel: float,
     >>> float(h), round(float(b), 4)
     (0.1, 0.3266)
     """
-    age = np.clip(np.nan_to_num(np.asarray(age, float)), 0.0, _MAX_AGE_S)
+    age = np.asarray(age, float)
+    # np.clip(np.nan_to_num(age), 0, _MAX_AGE_S), compiled for an array (`_clip_age`, a tick's fixed cost)
+    age = _clip_age(np.ascontiguousarray(age).reshape(-1)).reshape(age.shape) if age.ndim else \
+        np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S)
     hold = dt + age
     a = max(float(max_accel) * WALL_BRAKE, 1e-9)
     return hold, np.where(age > 0.0, a * dt / hold, a)

@@ -21,6 +21,7 @@ Frames and units: world frame; metres, m/s, seconds.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["MAX_HORIZON_S", "predict_poses"]
@@ -72,7 +73,28 @@ def predict_poses(poses: np.ndarray, age_s: np.ndarray | float, delay_s: float,
         else np.asarray(age_s, dtype=np.float64)
     if age.shape != (len(p),):
         raise ValueError(f"age_s must be a number or have shape ({len(p)},), got {age.shape}")
-    h = np.clip(np.nan_to_num(age, nan=0.0) + delay_s, 0.0, max_horizon_s)
+    # one compiled loop: the arithmetic of np.clip(np.nan_to_num(age, nan=0.0) + delay_s, 0, cap) and
+    # out[:, 0:2] += p[:, 3:5] * h, bit for bit (tests/planning/test_latency.py)
+    return _advance(np.ascontiguousarray(p), np.ascontiguousarray(age), float(delay_s), float(max_horizon_s))
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(p, age, delay, cap):  # pragma: no cover - compiled
+    """Rows ``[x, y, yaw, vx, vy]`` (N, 5) advanced by ``h = clip(age + delay, 0, cap)`` [s] each (a NaN age
+    counts 0, an infinite one the largest float of its sign, as ``np.nan_to_num``)."""
     out = p.copy()
-    out[:, 0:2] += p[:, 3:5] * h[:, None]
+    big = 1.7976931348623157e308
+    for i in range(p.shape[0]):
+        a = age[i]
+        if a != a:
+            a = 0.0
+        elif a == np.inf:
+            a = big
+        elif a == -np.inf:
+            a = -big
+        h = a + delay
+        h = h if (h >= 0.0 or h != h) else 0.0  # np.clip: maximum, then minimum
+        h = h if (h <= cap or h != h) else cap
+        out[i, 0] = p[i, 0] + p[i, 3] * h
+        out[i, 1] = p[i, 1] + p[i, 4] * h
     return out

@@ -241,3 +241,25 @@ def test_compiled_stages_match_numpy(monkeypatch: pytest.MonkeyPatch, mode: str,
         robots = RobotBatch(**{**robots.__dict__, "pos": pos, "vel": new.cmd_xy})
         steps += 1
     assert steps == 6
+
+
+def test_compiled_pose_prediction_and_command_horizon_match_numpy() -> None:
+    from planning.control.latency import MAX_HORIZON_S, predict_poses
+
+    rng = np.random.default_rng(5)
+    p = rng.normal(0.0, 3.0, (400, 5))
+    age = rng.uniform(-0.5, 1.5, 400)
+    age[:6] = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e308]
+    for delay in (0.0, 0.03, 0.3):
+        h = np.clip(np.nan_to_num(age, nan=0.0) + delay, 0.0, MAX_HORIZON_S)
+        want = p.copy()
+        want[:, 0:2] += p[:, 3:5] * h[:, None]
+        assert predict_poses(p, age, delay).tobytes() == want.tobytes()
+        same = predict_poses(p, np.full(400, 0.07), delay)
+        assert predict_poses(p, 0.07, delay).tobytes() == same.tobytes()
+    for dt, a in ((0.05, 1.0), (0.0125, 0.6)):
+        hold, brake = safety.command_horizon(dt, a, age)
+        ref_age = np.clip(np.nan_to_num(age), 0.0, safety._MAX_AGE_S)
+        aa = max(a * safety.WALL_BRAKE, 1e-9)
+        assert hold.tobytes() == (dt + ref_age).tobytes()
+        assert brake.tobytes() == np.where(ref_age > 0.0, aa * dt / (dt + ref_age), aa).tobytes()
