@@ -268,17 +268,7 @@ def safe_commands(
     return out, (cap if diff.any() else None), changed
 
 
-def _safe_commands_numpy(
-    params: ControllerParams,
-    robots: RobotBatch,
-    vel: np.ndarray,
-    u: np.ndarray,
-    active: np.ndarray,
-    tracks: Tracks,
-    field: StaticField | None,
-    dt: float,
-    cull: bool | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+def _safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=None):  # noqa: ANN001
     """`safe_commands` in numpy around the same kernels: the reference `_neighbours` and `_neighbour_pairs`
     must match bit for bit (tests/planning/test_safety_kernels.py)."""
     p = params
@@ -442,17 +432,14 @@ def _neighbours(pos, vel, rad, vmax, active, tpos, tvel, trad, tau_o, tau_r, gap
         vmin = _fmin(vmin, vmax[i])
         rmax = _fmax(rmax, rad[i])
     local = np.full(n, -1, np.int64)  # a served robot's index among the served (the finder's robots)
+    look = np.empty(n, np.int64)
     k = 0
     for i in range(n):
         if active[i]:
             local[i] = k
-            k += 1
-    look = np.empty(k, np.int64)
-    k = 0
-    for i in range(n):
-        if active[i]:
             look[k] = i
             k += 1
+    look = look[:k]
     sel = np.empty(o, np.int64)
     ns = 0
     for j in range(o):  # a neighbour with a non-finite state is no constraint (and no crash)

@@ -212,16 +212,23 @@ def every(c: Tick, a: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def anchors(c: Tick) -> None:
-    """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
-    p, robots, n, st = c.p, c.robots, c.n, c.state
-    # the mode switches of every row: an obstacle-only row's mode widens the obstacles' reach as before
-    mcode = robots.mode if robots.mode is not None else np.full(n, mode_code(p.mode), np.int64)
+def modes(c: Tick) -> np.ndarray:
+    """The mode switches of every row (``c.goal_only``, ``ell_r``, ``pred_r``, ``any_ell``, ``any_pred``; an
+    obstacle-only row's mode widens the obstacles' reach as before); returns ``c.goal_only``."""
+    p, robots = c.p, c.robots
+    mcode = robots.mode if robots.mode is not None else np.full(c.n, mode_code(p.mode), np.int64)
     f_anchors, f_elliptic, f_predictive = mode_flags()
     c.goal_only = goal_only = ~f_anchors[mcode]
     c.ell_r = f_elliptic[mcode]
     c.pred_r = f_predictive[mcode]
     c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    return goal_only
+
+
+def anchors(c: Tick) -> None:
+    """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
+    p, robots, st = c.p, c.robots, c.state
+    goal_only = modes(c)
     # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged): one
     # compiled loop, the arithmetic of `planning.anchors.advance_anchors` and `planning.apf.attraction`
     has_path, anchor_idx, anchor, reached, to_goal, active, f_att, dist_to_go = anchors_kernel(
@@ -361,19 +368,26 @@ def forces(c: Tick) -> None:
 def command(c: Tick) -> None:
     """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
     keep-right (with the safety layer on)."""
-    p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
+    p, vmax, active, f_att = c.p, c.vmax, c.active, c.f_att
     # served rows only, one compiled loop (`planning.control.fused.command_kernel`)
     u = every(c, command_kernel(_f64(own(c, f_att)), _f64(own(c, c.f_rep)), _f64(own(c, c.f_esc)),
                                 _f64(own(c, c.f_static)), _f64(own(c, vmax)), _f64(own(c, c.to_goal)),
                                 _f64(own(c, c.dist_to_go)), _b(own(c, active)), float(p.xi), float(p.d_star),
                                 float(p.max_accel), float(p.goal_tolerance), float(c.dt)))
+    c.u = steer(c, u)
+
+
+def steer(c: Tick, u: np.ndarray) -> np.ndarray:
+    """The mode command ``u`` (N, 2) [m/s] with the escape kept off walls (elliptic modes) and keep-right
+    (the safety layer on): the command stage's end."""
+    p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
     if c.any_ell:
         avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
         u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
     if c.crowd:
         u = keep_right(p, c.field, pos, rad, vmax, u, f_att, active, c.ii, c.jj, c.opos, c.ovel, c.orad,
                        c.owner >= 0)
-    c.u = u
+    return u
 
 
 def evasion(c: Tick) -> None:
@@ -404,13 +418,26 @@ def safety_layer(c: Tick) -> None:
 
 def actuation(c: Tick) -> None:
     """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
-    p, robots = c.p, c.robots
+    p = c.p
     # served rows only: an obstacle-only row's command is dropped (zero), it was not served by the layer
     vel, vmax, u, active = own(c, c.v_ref), own(c, c.vmax), own(c, c.u), own(c, c.active)
     safety_changed, v_cap = own(c, c.safety_changed), c.v_cap
     lim = p.max_accel * c.dt
     # the limited command within max_speed, one compiled loop (`planning.control.fused.actuation_kernel`)
     cmd_xy = actuation_kernel(_f64(vel), _f64(u), _f64(vmax), _b(active), _b(safety_changed), float(lim))
+    cmd_vw, safety_changed = heading(c, vel, vmax, u, active, safety_changed, v_cap, lim)
+    c.cmd_xy = every(c, cmd_xy)
+    c.cmd_vw = every(c, cmd_vw)
+    c.safety_changed = every(c, safety_changed)
+
+
+def heading(c: Tick, vel: np.ndarray, vmax: np.ndarray, u: np.ndarray, active: np.ndarray,
+            safety_changed: np.ndarray, v_cap: np.ndarray | None,
+            lim: float) -> tuple[np.ndarray, np.ndarray]:
+    """The served rows' differential-drive commands (N, 2) ``[v, w]`` [m/s, rad/s] (zero for holonomic
+    robots) for their commands ``u``, within ``lim`` [m/s] of their forward speed now, capped by the layer's
+    safe speed ``v_cap`` (all rows, or None); returns them and ``safety_changed`` with the cap's changes."""
+    p, robots = c.p, c.robots
     cmd_vw = np.zeros((len(u), 2))
     dd = own(c, robots.diff_drive)
     if dd.any():
@@ -424,9 +451,7 @@ def actuation(c: Tick) -> None:
             cmd_vw[:, 0] = capped
         cmd_vw[~active & ~safety_changed] = 0.0
         cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
-    c.cmd_xy = every(c, cmd_xy)
-    c.cmd_vw = every(c, cmd_vw)
-    c.safety_changed = every(c, safety_changed)
+    return cmd_vw, safety_changed
 
 
 def progress(c: Tick) -> None:
@@ -446,6 +471,14 @@ def progress(c: Tick) -> None:
         _b(own(c, robots.failed)),
         float(t), float(p.stuck_distance), float(p.stuck_time), float(p.parked_time), parked)
     c.want_replan = every(c, want)
+    new_state(c, code, ref_pos, ref_t, stuck)
+
+
+def new_state(c: Tick, code: np.ndarray, ref_pos: np.ndarray, ref_t: np.ndarray, stuck: np.ndarray) -> None:
+    """The progress stage's end: the state codes (N,) ``c.code`` and the carried state ``c.new_state`` from
+    the served rows' codes, reference poses [m] and times [s] and stuck flags (an obstacle-only row: idle,
+    its state passed through), with the command each robot is told to drive."""
+    st, robots, t = c.state, c.robots, c.t
     c.code = code if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))  # theirs: idle
     # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
     sent = own(c, c.cmd_xy).copy()
@@ -453,7 +486,7 @@ def progress(c: Tick) -> None:
     if dd.any():
         yaw = own(c, robots.yaw)[dd]
         sent[dd] = own(c, c.cmd_vw)[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
-    cmd_t = np.full(len(pos), float(t))
+    cmd_t = np.full(len(code), float(t))
     c.new_state = ControllerState(c.anchor_idx, c.reached, every(c, ref_pos, st.ref_pos),
                                   every(c, ref_t, st.ref_t), every(c, stuck, st.stuck), c.evade_key,
                                   c.evade_side, every(c, sent, st.cmd), every(c, cmd_t, st.cmd_t))

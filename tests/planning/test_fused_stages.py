@@ -19,27 +19,18 @@ from planning.anchors import advance_anchors
 from planning.control import pipeline
 from planning.control.batch import RobotBatch, Tracks
 from planning.control.field import static_field
-from planning.control.modes import mode_code, mode_flags
 from planning.control.params import ControllerParams
 from planning.control.pipeline import CMD_FRESH_TICKS, CMD_LAG_TICKS, Tick, every, own
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
 from planning.control.vectors import EPS, finite, norm, within
-from planning.evasion import keep_right, limit_escape
 from planning.grid import OccupancyGrid
-from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
 
 
 def _anchors_ref(c: Tick) -> None:
     """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
-    p, robots, n, st = c.p, c.robots, c.n, c.state
-    # the mode switches of every row: an obstacle-only row's mode widens the obstacles' reach as before
-    mcode = robots.mode if robots.mode is not None else np.full(n, mode_code(p.mode), np.int64)
-    f_anchors, f_elliptic, f_predictive = mode_flags()
-    c.goal_only = goal_only = ~f_anchors[mcode]
-    c.ell_r = f_elliptic[mcode]
-    c.pred_r = f_predictive[mcode]
-    c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    p, robots, st = c.p, c.robots, c.state
+    goal_only = pipeline.modes(c)  # unchanged
     # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged)
     pos, wp, nwp = own(c, c.pos), own(c, robots.waypoints), own(c, robots.n_waypoints)
     ns = len(pos)
@@ -70,7 +61,7 @@ def _anchors_ref(c: Tick) -> None:
 def _command_ref(c: Tick) -> None:
     """The APF command: ``max_speed * F / max(|F|, xi * min(d_star, L))``, braking, escape off walls,
     keep-right (with the safety layer on)."""
-    p, pos, rad, vmax, active, f_att = c.p, c.pos, c.rad, c.vmax, c.active, c.f_att
+    p, vmax, active, f_att = c.p, c.vmax, c.active, c.f_att
     force = own(c, f_att) + own(c, c.f_rep) + own(c, c.f_esc) + own(c, c.f_static)  # served rows only
     fmag = norm(force)
     vm, to_goal = own(c, vmax), own(c, c.to_goal)
@@ -82,18 +73,12 @@ def _command_ref(c: Tick) -> None:
     u = force / np.maximum(fmag, EPS)[:, None] * speed[:, None]
     u[~own(c, active)] = 0.0
     u = every(c, u)
-    if c.any_ell:
-        avoiding = active & c.ell_r & ((norm(c.f_rep) > 0) | (norm(c.f_esc) > 0))
-        u = limit_escape(p, c.field, pos, rad, vmax, u, f_att, avoiding)  # the escape respects walls
-    if c.crowd:
-        u = keep_right(p, c.field, pos, rad, vmax, u, f_att, active, c.ii, c.jj, c.opos, c.ovel, c.orad,
-                       c.owner >= 0)
-    c.u = u
+    c.u = pipeline.steer(c, u)  # the stage's end, unchanged
 
 
 def _actuation_ref(c: Tick) -> None:
     """Acceleration limit (``max_accel``) and, for differential-drive robots, the heading command."""
-    p, robots = c.p, c.robots
+    p = c.p
     # served rows only: an obstacle-only row's command is dropped (zero), it was not served by the layer
     vel, vmax, u, active = own(c, c.v_ref), own(c, c.vmax), own(c, c.u), own(c, c.active)
     safety_changed, v_cap = own(c, c.safety_changed), c.v_cap
@@ -102,19 +87,7 @@ def _actuation_ref(c: Tick) -> None:
     lim = p.max_accel * c.dt
     cmd_xy = vel + du * np.minimum(1.0, lim / np.maximum(dn, EPS))[:, None]
     cmd_xy[~active & ~safety_changed & (norm(vel) <= lim)] = 0.0
-    cmd_vw = np.zeros((len(u), 2))
-    dd = own(c, robots.diff_drive)
-    if dd.any():
-        yaw = own(c, robots.yaw)
-        cmd_vw = heading_command(u, yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
-        v_now = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
-        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], v_now - lim, v_now + lim)
-        if v_cap is not None:  # the safe forward speed along the heading; brake at most max_accel
-            capped = np.maximum(np.minimum(cmd_vw[:, 0], own(c, v_cap)), v_now - lim)
-            safety_changed = safety_changed | (dd & (cmd_vw[:, 0] - capped > safety.CHANGED_EPS))
-            cmd_vw[:, 0] = capped
-        cmd_vw[~active & ~safety_changed] = 0.0
-        cmd_vw[:, 0] = np.clip(cmd_vw[:, 0], -vmax, vmax)
+    cmd_vw, safety_changed = pipeline.heading(c, vel, vmax, u, active, safety_changed, v_cap, lim)
     c.cmd_xy = every(c, within(cmd_xy, vmax))
     c.cmd_vw = every(c, cmd_vw)
     c.safety_changed = every(c, safety_changed)
@@ -141,17 +114,7 @@ def _progress_ref(c: Tick) -> None:
     code[stuck] = STUCK
     code[own(c, c.reached)] = REACHED
     code[own(c, robots.failed)] = FAILED
-    c.code = code if c.rows is None else every(c, code, np.full(c.n, IDLE, np.int64))  # theirs: idle
-    # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
-    sent = own(c, c.cmd_xy).copy()
-    dd = own(c, robots.diff_drive)
-    if dd.any():
-        yaw = own(c, robots.yaw)[dd]
-        sent[dd] = own(c, c.cmd_vw)[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
-    cmd_t = np.full(len(pos), float(t))
-    c.new_state = ControllerState(c.anchor_idx, c.reached, every(c, ref_pos, st.ref_pos),
-                                  every(c, ref_t, st.ref_t), every(c, stuck, st.stuck), c.evade_key,
-                                  c.evade_side, every(c, sent, st.cmd), every(c, cmd_t, st.cmd_t))
+    pipeline.new_state(c, code, ref_pos, ref_t, stuck)  # the stage's end, unchanged
 
 
 def _velocity_reference_ref(p: ControllerParams, robots: RobotBatch, state: ControllerState, vel: np.ndarray,
