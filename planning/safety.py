@@ -225,8 +225,9 @@ def safe_commands(
     if n == 0 or not active.any():
         any_diff = bool(robots.diff_drive.any()) if n else False
         return u, (np.full(n, np.inf) if any_diff else None), np.zeros(n, bool)
-    # the same arithmetic as `_safe_commands_numpy` in three compiled calls around the pair finder (its many
-    # small numpy calls were most of a small batch's safety stage: docs/sharding.md "fixedcost")
+    # the arithmetic of the numpy reference (tests/planning/_safety_numpy.py) in three compiled calls round
+    # the pair finder (its many small numpy calls were most of a small batch's safety stage: docs/sharding.md
+    # "fixedcost")
     m, f64 = len(tracks), np.float64
     pos = np.ascontiguousarray(robots.pos, f64)
     vel = np.ascontiguousarray(vel, f64)
@@ -266,101 +267,6 @@ def safe_commands(
            active, start, jj, opos, ovel, orad, resp, pair_tau, gap, m, dist, float(ox), float(oy), res,
            has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed)
     return out, (cap if diff.any() else None), changed
-
-
-def _safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=None):  # noqa: ANN001
-    """`safe_commands` in numpy around the same kernels: the reference `_neighbours` and `_neighbour_pairs`
-    must match bit for bit (tests/planning/test_safety_kernels.py)."""
-    p = params
-    n = len(robots.pos)
-    changed = np.zeros(n, bool)
-    any_diff = bool(robots.diff_drive.any()) if n else False
-    v_cap = np.full(n, np.inf) if any_diff else None
-    if n == 0 or not active.any():
-        return u, v_cap, changed
-    pos = np.ascontiguousarray(robots.pos, float)
-    rad, vmax = robots.radius, robots.max_speed
-    m = len(tracks)
-    vmax_all = float(vmax.max())
-    rmax = float(rad.max())
-
-    # -- neighbours: tracks and the other robots, culled by the step's pair finder -----------
-    opos = np.concatenate([tracks.pos, pos])
-    ovel = np.concatenate([tracks.vel, vel])
-    orad = np.concatenate([tracks.radius, rad])
-    ok = np.isfinite(opos).all(axis=1) & np.isfinite(ovel).all(axis=1)
-    tspeed = np.hypot(tracks.vel[:, 0], tracks.vel[:, 1]) if m else np.zeros(0)
-    tau = np.concatenate([np.full(m, p.safety_tau_obstacles), np.full(n, p.safety_tau_robots)])
-    ospeed = np.concatenate([tspeed, vmax])
-    # slow robots look further ahead (`_pair_horizon`): the longest horizon any robot may use per obstacle
-    tau_long = _pair_horizon(tau, rmax + orad + p.safety_gap_robots, float(vmax.min()))
-    reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
-    owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
-    sel = np.flatnonzero(ok)  # a neighbour with a non-finite state is no constraint (and no crash)
-    srv = None if active.all() else np.flatnonzero(active)
-    if srv is None or srv[-1] == len(srv) - 1:  # all, or the served first: they look with their own indices
-        k = n if srv is None else len(srv)
-        ii, jj = _controller._pairs(pos[:k], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
-                                    owner[sel], cull)
-    else:  # only the served robots look for neighbours: per robot the same pairs, in the same order (by j)
-        local = np.full(m + n, -1, np.int64)
-        local[m + srv] = np.arange(len(srv))
-        ii, jj = _controller._pairs(pos[srv], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
-                                    local[sel], cull)
-        ii = srv[ii]
-    jj = sel[jj]
-    keep = active[ii]
-    if robots.group is not None or tracks.group is not None:
-        rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
-        tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
-        keep &= rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
-    ii, jj = ii[keep], jj[keep]
-    # The finder's reach is the batch's widest (fastest robot, largest radius, slowest horizon); cut each
-    # pair to its own, so a robot's constraints depend on it and its neighbour only, never on the other
-    # robots (or the other scenarios) stepped in the same batch.
-    own_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
-    own_reach = own_tau * (np.nan_to_num(ospeed[jj], posinf=0.0) + vmax[ii]) + orad[jj] + rad[ii] \
-        + p.safety_gap_robots
-    d = pos[ii] - opos[jj]
-    near = np.einsum("pk,pk->p", d, d) <= np.minimum(own_reach, 1e6) ** 2
-    ii, jj = ii[near], jj[near]
-    order = np.argsort(ii, kind="stable")
-    ii, jj = ii[order], jj[order]
-    start = np.searchsorted(ii, np.arange(n + 1)).astype(np.int64)
-    # robot neighbours that drive share the avoidance; tracks and parked robots do not move for us
-    resp = np.ones(len(jj))
-    rob = jj >= m
-    oo = getattr(robots, "obstacle_only", None)  # an obstacle-only row is not served, yet drives: reciprocal
-    resp[rob] = np.where((active if oo is None else active | oo)[jj[rob] - m], 0.5, 1.0)
-    pair_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
-
-    if field is not None:
-        dist = field.dist
-        ox, oy = field.origin
-        res = float(field.resolution)
-        has_field = True
-    else:
-        dist = np.zeros((1, 1))
-        ox = oy = 0.0
-        res = 1.0
-        has_field = False
-
-    # how long each command is in force before the next one, counted from the pose it answers (the wall rule)
-    age = getattr(robots, "pose_age", None)
-    age = np.zeros(n) if age is None else np.ascontiguousarray(np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S),
-                                                                float).reshape(n)
-    out = np.ascontiguousarray(u, float).copy()
-    cap = np.full(n, np.inf)
-    nmax = int(np.max(np.diff(start))) if n else 0
-    _solve(pos, np.ascontiguousarray(vel, float), np.ascontiguousarray(u, float),
-           np.ascontiguousarray(rad, float), np.ascontiguousarray(vmax, float),
-           np.ascontiguousarray(robots.diff_drive, np.bool_), np.ascontiguousarray(robots.yaw, float),
-           np.ascontiguousarray(active, np.bool_), start, np.ascontiguousarray(jj, np.int64),
-           np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
-           resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots), m,
-           np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
-           float(p.max_accel), float(dt), age, nmax, out, cap, changed)
-    return out, (cap if any_diff else None), changed
 
 
 #: The field of a batch without walls (`_solve` reads none of it then).
@@ -404,9 +310,10 @@ def _clip_age(age):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True)
 def _neighbours(pos, vel, rad, vmax, active, tpos, tvel, trad, tau_o, tau_r, gap):  # pragma: no cover
     """The layer's neighbours (M tracks, then the N robots) and the pair finder's input, as
-    `_safe_commands_numpy` builds them: ``opos``, ``ovel``, ``orad``, ``tau``, ``ospeed`` (M + N), the finite
-    ones ``sel`` with their ``centre``, ``reach`` (capped at 1e6) and ``owner`` (the served robot each is, by
-    its index among the served, -1: none), and the served robots ``look``."""
+    the numpy reference (tests/planning/_safety_numpy.py) builds them: ``opos``, ``ovel``, ``orad``, ``tau``,
+    ``ospeed`` (M + N), the finite ones ``sel`` with their ``centre``, ``reach`` (capped at 1e6) and
+    ``owner`` (the served robot each is, by its index among the served, -1: none), and the served robots
+    ``look``."""
     n, m = pos.shape[0], tpos.shape[0]
     o = m + n
     opos = np.empty((o, 2))
@@ -469,8 +376,8 @@ def _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau, ospeed,
     """The finder's pairs (served robot ``look[ii]``, neighbour ``sel[jj]``) of the same group (``rgroup``
     (N), ``tgroup`` (M): the worlds stepped side by side) cut to each pair's own reach,
     ordered by robot (stably: by neighbour within a robot, as the finder gives them per robot), as
-    `_safe_commands_numpy`: ``start`` (N + 1), ``jj``, ``resp`` (0.5: a robot that drives shares the
-    avoidance), the pairs' horizons and the most pairs of a robot."""
+    the numpy reference (tests/planning/_safety_numpy.py): ``start`` (N + 1), ``jj``, ``resp`` (0.5: a robot
+    that drives shares the avoidance), the pairs' horizons and the most pairs of a robot."""
     n, p = pos.shape[0], ii.shape[0]
     gi = np.empty(p, np.int64)
     gj = np.empty(p, np.int64)

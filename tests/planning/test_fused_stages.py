@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _safety_numpy import safe_commands_numpy
 
 from bench.step_replay import compare
 from planning import apf, safety
@@ -146,7 +147,7 @@ def _numpy_step(monkeypatch: pytest.MonkeyPatch, *a, **kw):
         mp.setattr(pipeline, "STAGES", _reference_stages())
         mp.setattr(pipeline, "velocity_reference", _velocity_reference_ref)
         mp.setattr(pipeline, "within_kernel", within)
-        mp.setattr(safety, "safe_commands", safety._safe_commands_numpy)
+        mp.setattr(safety, "safe_commands", safe_commands_numpy)
         return pipeline.step(*a, **kw)
 
 
