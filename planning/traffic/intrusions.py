@@ -410,8 +410,8 @@ class IntrusionRule:
                     # to its goal, looked at again at the next update, its clock kept. Sent across the
                     # holder's way, it turns into it, is pushed into the passage ahead of it and backed
                     # out by the far mouth (`_turn_out`), the passage's length and back (measured: narrow
-                    # map, 60 robots, 30 min, seed 3, r037 0.55 m from its goal east of aisle 16 sent to
-                    # a wait point 0.2 m from r033's way, 66 s; seed 2, r025 at aisle 4 and r014, 66 s)
+                    # map, 60 robots, 30 min, seed 3, r037 0.55 m from its goal east of aisle 16 sent
+                    # to a wait point whose way passed through r033, 66 s; seed 2, r025 and r014, 66 s)
                     if ids[k] in self._parked:
                         arriving.add(ids[k])
                     continue

@@ -5,11 +5,11 @@ Narrow-aisle map, 60 robots, 30 min, seed 3 (`bench.traffic.lifelong_run(lifelon
 True, 3)`, main 3480b8c; docs/traffic.md, "The far mouth's turn-outs"): r037 66 s from 281 s. Its goal
 (22.85, 10.45) lies 0.87 m east of the east mouth of aisle 16; 0.55 m from it at 281.1 s, with r041 and r033
 granted the aisle westward closing in on the mouth from the north-east and the south-east, the lane rule sent
-it at once (not first at the lane) to the wait point (23.23, 9.5), a straight way 0.2 m from r033. It turned
-into r033's way, was pushed into the aisle ahead of r041 and r033 at 282.5 s, and `_turn_out` backed it out
-by the west mouth ahead of them: 13 m through the aisle and 13 m back. A wait point is now chosen, as
-`_clear_stuck` chooses it, only when its straight way passes no robot holding the passage; when none is, the
-robot is not sent and is looked at again at the next update.
+it at once (not first at the lane) to the wait point (23.23, 9.5), a straight way through r033 (0.01 m from
+it). It turned into r033's way, was pushed into the aisle ahead of r041 and r033 at 282.5 s, and `_turn_out`
+backed it out by the west mouth ahead of them: 13 m through the aisle and 13 m back. A wait point is now
+chosen, as `_clear_stuck` chooses it, only when its straight way passes no robot holding the passage; when
+none is, the robot is not sent and is looked at again at the next update.
 """
 
 from __future__ import annotations
