@@ -138,13 +138,6 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
-    idle_release : float
-        A pocket whose jammed robot has not moved ``idle_move`` from where it stood this long [s] after the
-        pocket was given ends there, in vain (3; 0: off): the pocket freed nobody (bundled warehouse, 60
-        robots, 30 min, seed 2: 99 of 312 pockets held the whole ``hold_time`` in vain, 594 of 1377
-        robot-seconds in pockets; the jammed robots a pocket freed had moved 0.55-1.5 m 3 s after it).
-    idle_move : float
-        See ``idle_release`` [m] (0.25).
     """
 
     jam_time: float = 6.0
@@ -164,8 +157,6 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
-    idle_release: float = 3.0
-    idle_move: float = 0.25
 
 
 @dataclass
@@ -193,7 +184,6 @@ class _Aside:
     parked: bool
     spot: np.ndarray | None = None   # where the robot stood [m] ...
     way: np.ndarray | None = None    # ... and the unit direction of the jammed robot's band then
-    at: np.ndarray | None = None     # where the jammed robot stood when the pocket was given [m]
 
 
 class JamRule:
@@ -324,9 +314,7 @@ class JamRule:
                 # the jammed robot had made progress, 2.0 m driven at the median)
                 gone = d >= a.d0 + p.pass_distance or (
                     a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
-            idle = (not gone and p.idle_release > 0 and t - a.t0 >= p.idle_release and a.at is not None
-                    and float(np.hypot(*(q - a.at))) < p.idle_move)
-            if gone or idle or t - a.t0 >= p.hold_time:
+            if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
                 self._back[rid] = t
                 self.released += gone
@@ -450,7 +438,7 @@ class JamRule:
             n = float(np.hypot(*e))
             way = e / n if n > 1e-9 else None
         self._aside[rid] = _Aside(for_robot, q.copy(), float(np.hypot(*(p_for - q))), t, parked,
-                                  np.asarray(pos, float).copy(), way, np.asarray(p_for, float)[:2].copy())
+                                  np.asarray(pos, float).copy(), way)
         self.asides += 1
         return PathChange(rid, path, True)
 
