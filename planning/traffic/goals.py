@@ -67,15 +67,12 @@ import numpy as np
 from scipy import ndimage
 
 from planning.traffic.jams import route_left
-from planning.traffic.passages import point_at, segments_clear
+from planning.traffic.passages import segments_clear
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
 
-__all__ = ["SPOT_MOVE_S", "GoalParams", "GoalRule"]
-
-#: A robot's wait spot is moved out of its holder's way in at most this often [s] (`GoalRule._move_spot`).
-SPOT_MOVE_S = 3.0
+__all__ = ["GoalParams", "GoalRule"]
 
 
 @dataclass(frozen=True)
@@ -135,7 +132,6 @@ class _Wait:
     holder: str          # the robot it waits for (smallest key it conflicts with)
     spot: np.ndarray     # its wait spot (2,) [m]
     t0: float            # since when [s]
-    t_spot: float = -np.inf   # when its spot was last moved out of its holder's way [s]
 
 
 class GoalRule:
@@ -167,7 +163,6 @@ class GoalRule:
         self.shared = 0        # conflicts met (a claim conflicting with another on arrival)
         self.holds = 0         # robots sent to a wait spot
         self.no_spot = 0       # robots that should have waited and found no free spot
-        self.moved = 0         # wait spots moved out of a holder's way in (`_move_spot`)
         self.waited: list[float] = []   # how long each hold lasted [s] (ended ones)
 
     # ------------------------------------------------------------------ queries
@@ -273,13 +268,11 @@ class GoalRule:
             if not b:
                 continue
             w = self._wait.get(rid)
-            pos = np.asarray(positions[rid], float)[:2]
             if w is not None:
                 w.holder = b[0]
-                if (rb.hold and len(rb.path) and np.array_equal(rb.path[-1], w.spot)
-                        and not self._move_spot(rb, w, b, pos, t, positions)):
-                    continue          # at or on its way to its spot (and not in its holder's way)
-            ch = self._hold(rb, pos, t)
+                if rb.hold and len(rb.path) and np.array_equal(rb.path[-1], w.spot):
+                    continue          # at or on its way to its spot
+            ch = self._hold(rb, np.asarray(positions[rid], float)[:2], t)
             if ch is not None:
                 out.append(ch)
         return out
@@ -321,39 +314,6 @@ class GoalRule:
             return []
         return sorted((o for o in near if self._claims[o].key is not None and self._claims[o].key < k),
                       key=lambda o: self._claims[o].key)
-
-    def _move_spot(self, rb: _Robot, w: _Wait, blockers: list[str], pos: np.ndarray, t: float,
-                   positions) -> bool:
-        """Move ``rb``'s wait spot ``w`` when it now lies in the way in of the robot it waits for: within
-        ``2 r + gap`` of the last ``tail`` metres of its route, or of the straight line from where that robot
-        is to the goal once it is within ``zone``. The spot was chosen off the holder's way in, but a holder
-        pushed off it (walkers, a jam, a repair) comes back another way, and the robot at its spot then
-        stands between it and the goal (measured: narrow map, 60 robots, 8 walkers, seed 1, r001 waited 42 s
-        at its spot 1 m south of the goal r047 had; r047, pushed south of it, circled it 40 s: 78 s without
-        progress). At most once every `SPOT_MOVE_S`; True when it got a new spot (None found: it stays)."""
-        if t - w.t_spot < SPOT_MOVE_S:
-            return False
-        ob = self.co._robots.get(w.holder)
-        q = positions.get(w.holder)
-        if ob is None or q is None:
-            return False
-        keep = 2 * self.co.radius + self.params.gap
-        line = np.vstack([np.asarray(q, float)[:2], np.asarray(ob.goal, float)])
-        near = self._left(w.holder) <= self.params.zone
-        tail = self.params.tail
-        on_tail = len(ob.route) >= 2 and _dist_to_tail(w.spot[None], ob.route, ob.cum, tail)[0] < keep
-        if not on_tail and not (near and _dist_to_line(w.spot[None], line)[0] < keep):
-            return False
-        route, cum = rb.route, rb.cum
-        L = float(cum[-1]) if len(cum) else 0.0
-        s_cut = max(L - self.params.zone, L - min(route_left(route, pos), L))
-        cut = point_at(route, cum, [s_cut])[0] if len(route) >= 2 else pos
-        new = self._spot(rb, pos, cut, blockers, lines=[line] if near else [])
-        if new is None or np.array_equal(new, w.spot):
-            return False
-        w.spot, w.t_spot = new, t
-        self.moved += 1
-        return True
 
     def _busy(self, robot: str) -> bool:
         """Another rule moves the robot now: stepping aside for a jam, or backing out of a passage."""
@@ -406,10 +366,8 @@ class GoalRule:
             return PathChange(rb.id, path, False)
         return self.co._repair(rb, pos, t)
 
-    def _spot(self, rb: _Robot, pos: np.ndarray, cut: np.ndarray, blockers: list[str],
-              lines: list[np.ndarray] = ()) -> np.ndarray | None:
-        """The nearest free wait spot (2,) [m] round ``rb``'s goal (see the module docstring), or None; also
-        ``2 r + gap`` off each segment of ``lines`` ((2, 2) [m]: a holder's straight way in, `_move_spot`)."""
+    def _spot(self, rb: _Robot, pos: np.ndarray, cut: np.ndarray, blockers: list[str]) -> np.ndarray | None:
+        """The nearest free wait spot (2,) [m] round ``rb``'s goal (see the module docstring), or None."""
         p, co = self.params, self.co
         g = co.grid
         goal = np.asarray(rb.goal, float)
@@ -434,9 +392,6 @@ class GoalRule:
             ob = co._robots.get(b)
             if ob is not None and len(ob.route) >= 2 and ok.any():
                 ok &= _dist_to_tail(Q, ob.route, ob.cum, p.tail) >= keep
-        for seg in lines:
-            if ok.any():
-                ok &= _dist_to_line(Q, seg) >= keep
         idx = np.flatnonzero(ok)
         if not len(idx):
             return None
@@ -471,14 +426,6 @@ class GoalRule:
         ``goal_waited_s`` (each ended hold [s])."""
         return {"goal_shared": self.shared, "goal_holds": self.holds, "goal_no_spot": self.no_spot,
                 "goal_waited_s": list(self.waited)}
-
-
-def _dist_to_line(Q: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Distance [m] from each point (N, 2) to the segment ``seg`` (2, 2)."""
-    e = seg[1] - seg[0]
-    ee = float(e @ e)
-    f = np.clip(((Q - seg[0]) @ e) / ee, 0.0, 1.0) if ee > 0 else np.zeros(len(Q))
-    return np.hypot(*(seg[0] + f[:, None] * e - Q).T)
 
 
 def _dist_to_tail(Q: np.ndarray, route: np.ndarray, cum: np.ndarray, tail: float) -> np.ndarray:

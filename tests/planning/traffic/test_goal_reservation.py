@@ -207,27 +207,3 @@ def test_a_first_robot_driven_far_off_its_goal_leaves_the_queue_and_the_next_one
     assert co.goals.key("a") > co.goals.key("b")
     assert [c.robot for c in ch] == ["a"] and ch[0].hold and co.waiting_for("a") == "b"
     assert not co.waiting("b")
-
-
-def test_a_wait_spot_in_the_way_in_of_a_holder_pushed_round_it_moves_out_of_its_way():
-    # the walkers' window (narrow map, 60 robots, 8 walkers, seed 1, on the branch's first rule): r001
-    # waited at its spot 1 m south of the goal r047 had; r047, pushed south of it, circled it for 40 s
-    # (78 s without progress for r047, 42 s for r001). Here a is pushed round b to b's far side.
-    co = _open()
-    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)
-    b = co.set_goal("b", [[11.0, 5.0], G], t=0.0, max_speed=0.5)
-    spot = b.path[-1]
-    u = (spot - G) / np.hypot(*(spot - G))
-    pos_a = spot + 0.9 * u                        # beyond b's spot, on the line to the goal; within zone
-    assert float(np.hypot(*(pos_a - G))) < co.goals.params.zone
-    ch = _drive(co, {"a": pos_a, "b": spot}, 2.0)
-    assert [c.robot for c in ch] == ["b"] and ch[0].hold and co.waiting_for("b") == "a"
-    new = ch[0].path[-1]
-    keep = 2 * R + co.goals.params.gap
-    e = G - pos_a
-    f = np.clip((new - pos_a) @ e / (e @ e), 0.0, 1.0)
-    assert float(np.hypot(*(pos_a + f * e - new))) >= keep      # off a's straight way in
-    assert float(np.hypot(*(new - G))) >= 2 * R + co.goals.params.margin
-    # it stays there (no new move within 3 s, none needed after)
-    assert _drive(co, {"a": pos_a, "b": new}, 2.5) == []
-    assert _drive(co, {"a": pos_a, "b": new}, 6.0) == []
