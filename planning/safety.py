@@ -161,7 +161,10 @@ def command_horizon(dt: float, max_accel: float,
     >>> float(h), round(float(b), 4)
     (0.1, 0.3266)
     """
-    age = np.clip(np.nan_to_num(np.asarray(age, float)), 0.0, _MAX_AGE_S)
+    age = np.asarray(age, float)
+    # np.clip(np.nan_to_num(age), 0, _MAX_AGE_S), compiled for an array (`_clip_age`, a tick's fixed cost)
+    age = _clip_age(np.ascontiguousarray(age).reshape(-1)).reshape(age.shape) if age.ndim else \
+        np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S)
     hold = dt + age
     a = max(float(max_accel) * WALL_BRAKE, 1e-9)
     return hold, np.where(age > 0.0, a * dt / hold, a)
@@ -219,94 +222,201 @@ def safe_commands(
     """
     p = params
     n = len(robots.pos)
-    changed = np.zeros(n, bool)
-    any_diff = bool(robots.diff_drive.any()) if n else False
-    v_cap = np.full(n, np.inf) if any_diff else None
     if n == 0 or not active.any():
-        return u, v_cap, changed
-    pos = np.ascontiguousarray(robots.pos, float)
-    rad, vmax = robots.radius, robots.max_speed
-    m = len(tracks)
-    vmax_all = float(vmax.max())
-    rmax = float(rad.max())
-
-    # -- neighbours: tracks and the other robots, culled by the step's pair finder -----------
-    opos = np.concatenate([tracks.pos, pos])
-    ovel = np.concatenate([tracks.vel, vel])
-    orad = np.concatenate([tracks.radius, rad])
-    ok = np.isfinite(opos).all(axis=1) & np.isfinite(ovel).all(axis=1)
-    tspeed = np.hypot(tracks.vel[:, 0], tracks.vel[:, 1]) if m else np.zeros(0)
-    tau = np.concatenate([np.full(m, p.safety_tau_obstacles), np.full(n, p.safety_tau_robots)])
-    ospeed = np.concatenate([tspeed, vmax])
-    # slow robots look further ahead (`_pair_horizon`): the longest horizon any robot may use per obstacle
-    tau_long = _pair_horizon(tau, rmax + orad + p.safety_gap_robots, float(vmax.min()))
-    reach = tau_long * (np.nan_to_num(ospeed, posinf=0.0) + vmax_all) + orad + rmax + p.safety_gap_robots
-    owner = np.concatenate([np.full(m, -1, np.int64), np.arange(n, dtype=np.int64)])
-    sel = np.flatnonzero(ok)  # a neighbour with a non-finite state is no constraint (and no crash)
-    srv = None if active.all() else np.flatnonzero(active)
-    if srv is None or srv[-1] == len(srv) - 1:  # all, or the served first: they look with their own indices
-        k = n if srv is None else len(srv)
-        ii, jj = _controller._pairs(pos[:k], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
-                                    owner[sel], cull)
-    else:  # only the served robots look for neighbours: per robot the same pairs, in the same order (by j)
-        local = np.full(m + n, -1, np.int64)
-        local[m + srv] = np.arange(len(srv))
-        ii, jj = _controller._pairs(pos[srv], np.ascontiguousarray(opos[sel]), np.minimum(reach[sel], 1e6),
-                                    local[sel], cull)
-        ii = srv[ii]
-    jj = sel[jj]
-    keep = active[ii]
-    if robots.group is not None or tracks.group is not None:
-        rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
-        tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
-        keep &= rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
-    ii, jj = ii[keep], jj[keep]
-    # The finder's reach is the batch's widest (fastest robot, largest radius, slowest horizon); cut each
-    # pair to its own, so a robot's constraints depend on it and its neighbour only, never on the other
-    # robots (or the other scenarios) stepped in the same batch.
-    own_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
-    own_reach = own_tau * (np.nan_to_num(ospeed[jj], posinf=0.0) + vmax[ii]) + orad[jj] + rad[ii] \
-        + p.safety_gap_robots
-    d = pos[ii] - opos[jj]
-    near = np.einsum("pk,pk->p", d, d) <= np.minimum(own_reach, 1e6) ** 2
-    ii, jj = ii[near], jj[near]
-    order = np.argsort(ii, kind="stable")
-    ii, jj = ii[order], jj[order]
-    start = np.searchsorted(ii, np.arange(n + 1)).astype(np.int64)
-    # robot neighbours that drive share the avoidance; tracks and parked robots do not move for us
-    resp = np.ones(len(jj))
-    rob = jj >= m
+        any_diff = bool(robots.diff_drive.any()) if n else False
+        return u, (np.full(n, np.inf) if any_diff else None), np.zeros(n, bool)
+    # the arithmetic of the numpy reference (tests/planning/_safety_numpy.py) in three compiled calls round
+    # the pair finder (its many small numpy calls were most of a small batch's safety stage: docs/sharding.md
+    # "fixedcost")
+    m, f64 = len(tracks), np.float64
+    pos = np.ascontiguousarray(robots.pos, f64)
+    vel = np.ascontiguousarray(vel, f64)
+    rad, vmax = np.ascontiguousarray(robots.radius, f64), np.ascontiguousarray(robots.max_speed, f64)
+    active = np.ascontiguousarray(active, np.bool_)
+    tpos, tvel = np.ascontiguousarray(tracks.pos, f64), np.ascontiguousarray(tracks.vel, f64)
+    trad = np.ascontiguousarray(tracks.radius, f64)
+    gap = float(p.safety_gap_robots)
+    opos, ovel, orad, tau, ospeed, sel, centre, reach, owner, look = _neighbours(
+        pos, vel, rad, vmax, active, tpos, tvel, trad, float(p.safety_tau_obstacles),
+        float(p.safety_tau_robots), gap)
+    if len(look) == n:
+        ii, jj = _controller._pairs(pos, centre, reach, owner, cull)
+    else:
+        ii, jj = _controller._pairs(pos[look], centre, reach, owner, cull)
     oo = getattr(robots, "obstacle_only", None)  # an obstacle-only row is not served, yet drives: reciprocal
-    resp[rob] = np.where((active if oo is None else active | oo)[jj[rob] - m], 0.5, 1.0)
-    pair_tau = _pair_horizon(tau[jj], rad[ii] + orad[jj] + p.safety_gap_robots, vmax[ii])
-
+    drives = active if oo is None else active | oo
+    rgroup = np.zeros(n, np.int64) if robots.group is None else np.ascontiguousarray(robots.group, np.int64)
+    tgroup = np.zeros(m, np.int64) if tracks.group is None else np.ascontiguousarray(tracks.group, np.int64)
+    start, jj, resp, pair_tau, nmax = _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau,
+                                                       ospeed, drives, m, gap, rgroup, tgroup)
     if field is not None:
-        dist = field.dist
+        dist = np.ascontiguousarray(field.dist, f64)
         ox, oy = field.origin
         res = float(field.resolution)
         has_field = True
     else:
-        dist = np.zeros((1, 1))
-        ox = oy = 0.0
-        res = 1.0
-        has_field = False
-
+        dist, ox, oy, res, has_field = _NO_FIELD, 0.0, 0.0, 1.0, False
     # how long each command is in force before the next one, counted from the pose it answers (the wall rule)
     age = getattr(robots, "pose_age", None)
-    age = np.zeros(n) if age is None else np.ascontiguousarray(np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S),
-                                                                float).reshape(n)
-    out = np.ascontiguousarray(u, float).copy()
+    age = np.zeros(n) if age is None else _clip_age(np.ascontiguousarray(age, f64).reshape(n))
+    out = np.array(u, f64, order="C")
     cap = np.full(n, np.inf)
-    nmax = int(np.max(np.diff(start))) if n else 0
-    _solve(pos, np.ascontiguousarray(vel, float), np.ascontiguousarray(u, float),
-           np.ascontiguousarray(rad, float), np.ascontiguousarray(vmax, float),
-           np.ascontiguousarray(robots.diff_drive, np.bool_), np.ascontiguousarray(robots.yaw, float),
-           np.ascontiguousarray(active, np.bool_), start, np.ascontiguousarray(jj, np.int64),
-           np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
-           resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots), m,
-           np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
-           float(p.max_accel), float(dt), age, nmax, out, cap, changed)
-    return out, (cap if any_diff else None), changed
+    changed = np.zeros(n, bool)
+    diff = np.ascontiguousarray(robots.diff_drive, np.bool_)
+    _solve(pos, vel, np.ascontiguousarray(u, f64), rad, vmax, diff, np.ascontiguousarray(robots.yaw, f64),
+           active, start, jj, opos, ovel, orad, resp, pair_tau, gap, m, dist, float(ox), float(oy), res,
+           has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed)
+    return out, (cap if diff.any() else None), changed
+
+
+#: The field of a batch without walls (`_solve` reads none of it then).
+_NO_FIELD = np.zeros((1, 1))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fmax(a, b):  # pragma: no cover - compiled
+    """``np.maximum`` of two floats (NaN if either is)."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fmin(a, b):  # pragma: no cover - compiled
+    """``np.minimum`` of two floats (NaN if either is)."""
+    return a if (a <= b or a != a) else b
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _speed0(s):  # pragma: no cover - compiled
+    """``np.nan_to_num(s, posinf=0.0)`` of one float."""
+    if s != s or s == np.inf:
+        return 0.0
+    if s == -np.inf:
+        return -1.7976931348623157e308
+    return s
+
+
+@numba.njit(cache=True, nogil=True)
+def _clip_age(age):  # pragma: no cover - compiled
+    """``np.clip(np.nan_to_num(age), 0.0, _MAX_AGE_S)`` [s]."""
+    out = np.empty(age.shape[0])
+    for i in range(age.shape[0]):
+        a = age[i]
+        if a != a:
+            a = 0.0
+        out[i] = _fmin(_fmax(a, 0.0), _MAX_AGE_S)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _neighbours(pos, vel, rad, vmax, active, tpos, tvel, trad, tau_o, tau_r, gap):  # pragma: no cover
+    """The layer's neighbours (M tracks, then the N robots) and the pair finder's input, as
+    the numpy reference (tests/planning/_safety_numpy.py) builds them: ``opos``, ``ovel``, ``orad``, ``tau``,
+    ``ospeed`` (M + N), the finite ones ``sel`` with their ``centre``, ``reach`` (capped at 1e6) and
+    ``owner`` (the served robot each is, by its index among the served, -1: none), and the served robots
+    ``look``."""
+    n, m = pos.shape[0], tpos.shape[0]
+    o = m + n
+    opos = np.empty((o, 2))
+    ovel = np.empty((o, 2))
+    orad = np.empty(o)
+    tau = np.empty(o)
+    ospeed = np.empty(o)
+    for j in range(m):
+        opos[j, 0], opos[j, 1] = tpos[j, 0], tpos[j, 1]
+        ovel[j, 0], ovel[j, 1] = tvel[j, 0], tvel[j, 1]
+        orad[j] = trad[j]
+        tau[j] = tau_o
+        ospeed[j] = np.hypot(tvel[j, 0], tvel[j, 1])
+    vmax_all, vmin, rmax = vmax[0], vmax[0], rad[0]
+    for i in range(n):
+        j = m + i
+        opos[j, 0], opos[j, 1] = pos[i, 0], pos[i, 1]
+        ovel[j, 0], ovel[j, 1] = vel[i, 0], vel[i, 1]
+        orad[j] = rad[i]
+        tau[j] = tau_r
+        ospeed[j] = vmax[i]
+        vmax_all = _fmax(vmax_all, vmax[i])
+        vmin = _fmin(vmin, vmax[i])
+        rmax = _fmax(rmax, rad[i])
+    local = np.full(n, -1, np.int64)  # a served robot's index among the served (the finder's robots)
+    look = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        if active[i]:
+            local[i] = k
+            look[k] = i
+            k += 1
+    look = look[:k]
+    sel = np.empty(o, np.int64)
+    ns = 0
+    for j in range(o):  # a neighbour with a non-finite state is no constraint (and no crash)
+        if (np.isfinite(opos[j, 0]) and np.isfinite(opos[j, 1]) and np.isfinite(ovel[j, 0])
+                and np.isfinite(ovel[j, 1])):
+            sel[ns] = j
+            ns += 1
+    sel = sel[:ns]
+    centre = np.empty((ns, 2))
+    reach = np.empty(ns)
+    owner = np.empty(ns, np.int64)
+    vm = _fmax(vmin, 1e-6)
+    for q in range(ns):
+        j = sel[q]
+        # slow robots look further ahead (`_pair_horizon`): the longest horizon any robot may use
+        tl = _fmax(tau[j], _fmin(2.0 * (rmax + orad[j] + gap) / vm, _LONGEST_S))
+        r = tl * (_speed0(ospeed[j]) + vmax_all) + orad[j] + rmax + gap
+        centre[q, 0], centre[q, 1] = opos[j, 0], opos[j, 1]
+        reach[q] = _fmin(r, 1e6)
+        owner[q] = -1 if j < m else local[j - m]
+    return opos, ovel, orad, tau, ospeed, sel, centre, reach, owner, look
+
+
+@numba.njit(cache=True, nogil=True)
+def _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau, ospeed, drives, m, gap, rgroup,
+                     tgroup):  # pragma: no cover - compiled
+    """The finder's pairs (served robot ``look[ii]``, neighbour ``sel[jj]``) of the same group (``rgroup``
+    (N), ``tgroup`` (M): the worlds stepped side by side) cut to each pair's own reach,
+    ordered by robot (stably: by neighbour within a robot, as the finder gives them per robot), as
+    the numpy reference (tests/planning/_safety_numpy.py): ``start`` (N + 1), ``jj``, ``resp`` (0.5: a robot
+    that drives shares the avoidance), the pairs' horizons and the most pairs of a robot."""
+    n, p = pos.shape[0], ii.shape[0]
+    gi = np.empty(p, np.int64)
+    gj = np.empty(p, np.int64)
+    gt = np.empty(p)
+    count = np.zeros(n + 1, np.int64)
+    k = 0
+    for q in range(p):
+        i, j = look[ii[q]], sel[jj[q]]
+        if rgroup[i] != (tgroup[j] if j < m else rgroup[j - m]):
+            continue
+        # the finder's reach is the batch's widest; each pair's own (its robot's and neighbour's)
+        own_tau = _fmax(tau[j], _fmin(2.0 * (rad[i] + orad[j] + gap) / _fmax(vmax[i], 1e-6), _LONGEST_S))
+        own_reach = own_tau * (_speed0(ospeed[j]) + vmax[i]) + orad[j] + rad[i] + gap
+        dx = pos[i, 0] - opos[j, 0]
+        dy = pos[i, 1] - opos[j, 1]
+        r = _fmin(own_reach, 1e6)
+        if dx * dx + dy * dy <= r * r:
+            gi[k], gj[k], gt[k] = i, j, own_tau
+            count[i + 1] += 1
+            k += 1
+    start = np.empty(n + 1, np.int64)
+    start[0] = 0
+    nmax = 0
+    for i in range(n):
+        start[i + 1] = start[i] + count[i + 1]
+        nmax = max(nmax, count[i + 1])
+    fill = start[:n].copy()
+    out_j = np.empty(k, np.int64)
+    resp = np.empty(k)
+    tau_p = np.empty(k)
+    for q in range(k):  # a stable counting sort by robot
+        i = gi[q]
+        s = fill[i]
+        fill[i] += 1
+        j = gj[q]
+        out_j[s] = j
+        tau_p[s] = gt[q]
+        resp[s] = 1.0 if j < m else (0.5 if drives[j - m] else 1.0)
+    return start, out_j, resp, tau_p, nmax
 
 
 def _pair_horizon(tau: np.ndarray, R: np.ndarray, vmax: np.ndarray | float) -> np.ndarray:
