@@ -15,15 +15,12 @@ a navigation graph:
 - **a claim**: every robot's goal is a claim on the disc of radius ``2 r + margin`` round it; two claims
   *conflict* when their goals are closer than that (the two robots cannot stand at both at once);
 - **the order: first come, first served at the goal's approach**: a robot with a conflicting claim gets
-  a key when it is within ``zone`` (3.5 m) of route length of its goal (never counted less than its
-  straight distance: a robot pushed off its route projects onto the route's end): the time it was first
-  seen there and a counter (when a conflict forms, the robots already within ``zone`` are counted before
-  the newcomer, so a robot standing at its goal always goes first). Keys are frozen while a robot's claim
-  is in any conflict and dropped once it is in none, or once the robot is driven more than ``zone +
-  leave`` (4.5 m) from its goal (pushed off, backed out of a passage, re-routed: it joins the queue again
-  at the back when it comes back), so the order of two conflicting robots near their goal never changes:
-  the rule cannot flip-flop, and the order is strict and total. A robot farther than ``zone`` waits for
-  nobody and holds nobody up: an estimate of who arrives first made farther out was
+  a key when it is within ``zone`` (3.5 m) of route length of its goal: the time it was first seen there
+  and a counter (when a conflict forms, the robots already within ``zone`` are counted before the
+  newcomer, so a robot standing at its goal always goes first). Keys are frozen while a robot's claim is
+  in any conflict and dropped once it is in none, so the order of two conflicting robots never changes
+  while they conflict: the rule cannot flip-flop, and the order is strict and total. A robot farther than
+  ``zone`` waits for nobody and holds nobody up: an estimate of who arrives first made farther out was
   measured wrong too often (the first version keyed robots by estimated arrival when the conflict formed:
   bundled warehouse, 60 robots, 30 min, seed 1, holds of up to 89 s, 3 robots with a 30 s window where
   main had none, robots waiting near a goal for one delayed far away, which on main arrived second and
@@ -101,9 +98,6 @@ class GoalParams:
     zone : float
         A robot with a conflicting claim joins the goal's queue (gets its key) within this route length
         of its goal [m] (3.5: ``spot_radii[-1]`` + 0.5, where it leaves its route for its wait spot).
-    leave : float
-        A robot with a key driven more than ``zone + leave`` [m] from its goal (1.0) leaves the queue: its
-        key is dropped, and it joins again, at the back, when it comes within ``zone`` once more.
     period : float
         The rule runs at most this often (0.25 s) unless a claim changed.
     """
@@ -116,7 +110,6 @@ class GoalParams:
     gap: float = 0.15
     tail: float = 2.0
     zone: float = 3.5
-    leave: float = 1.0
     period: float = 0.25
 
 
@@ -239,10 +232,6 @@ class GoalRule:
         self._t_last, self._changed = t, False
         robots = self.co._robots
         out: list[PathChange] = []
-        far = self.params.zone + self.params.leave
-        for rid in sorted(self._near):        # driven far off its goal: out of the queue (`leave`)
-            if self._claims[rid].key is not None and rid in positions and self._left(rid) > far:
-                self._claims[rid].key = None
         for rid in list(self._wait):          # released: nobody before it any more
             rb = robots.get(rid)
             if rb is None or rid not in positions:
@@ -283,18 +272,12 @@ class GoalRule:
         self._claims[robot].key = (float(t), self._count)
 
     def _left(self, robot: str) -> float:
-        """Route length [m] the robot has left to its goal (from its last known position), never less than
-        its straight distance to the goal: a robot pushed far off its route is nearest the route's last
-        point, where `route_left` is 0 (measured: narrow map, 60 robots, 8 walkers, seed 2, r009 driven
-        8.6 m from its goal through an aisle by the intrusion rule got the first key of its goal's queue
-        at 39.8 s with ``route_left`` 0; r024 and r031 waited beside the goal for it 55 and 40 s)."""
+        """Route length [m] the robot has left to its goal (from its last known position)."""
         rb = self.co._robots[robot]
         pos = self._positions.get(robot) if self._positions is not None else None
         if pos is None:
             return float(rb.cum[-1] - rb.s) if len(rb.cum) else 0.0
-        q = np.asarray(pos, float)[:2]
-        straight = float(np.hypot(q[0] - rb.goal[0], q[1] - rb.goal[1]))
-        return max(route_left(rb.route, q), straight)
+        return route_left(rb.route, np.asarray(pos, float)[:2])
 
     def _conflicting(self, goal: np.ndarray) -> list[str]:
         if not self._claims:

@@ -171,39 +171,3 @@ def test_a_robot_waiting_beside_a_goal_is_never_jammed_or_replanned():
         assert "b" not in [c.robot for c in ch]
     assert co.waiting_for("b") == "a"
     np.testing.assert_allclose(co._robots["b"].path[-1], spot)
-
-
-def test_a_robot_pushed_past_its_goal_off_its_route_is_not_first_in_the_queue():
-    # the walkers' window on main (narrow map, 60 robots, 8 walkers, seed 2): r009, driven 8.6 m from its
-    # goal through an aisle by the intrusion rule, was nearest its route's last point, so its route left
-    # (`route_left`) was 0: it got the first key of its goal's queue, and r024 and r031 waited beside the
-    # goal for it 55 and 40 s. Here a's route comes from the west; a stands 6 m east of its goal.
-    co = _open()
-    co.set_goal("a", [[2.0, 2.0], [2.0, 5.0], G], t=0.0, max_speed=0.5)
-    _drive(co, {"a": (14.0, 5.0)}, 10.0)
-    b = co.set_goal("b", [[8.0, 8.0], G + [0.0, 0.3]], t=10.0, max_speed=0.5)   # 2.7 m away
-    assert co.goals.conflicts("b") == {"a"}
-    assert co.goals.key("a") is None and co.goals.key("b") is not None
-    assert not b.hold and not co.waiting("b")
-    assert _drive(co, {"a": (14.0, 5.0), "b": (8.0, 7.0)}, 10.5) == []
-
-
-def test_a_first_robot_driven_far_off_its_goal_leaves_the_queue_and_the_next_one_goes():
-    co = _open()
-    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)       # 3 m away: the first key
-    b = co.set_goal("b", [[11.0, 5.0], G], t=0.0, max_speed=0.5)
-    assert b.hold and co.waiting_for("b") == "a"
-    spot = b.path[-1]
-    far = 3.5 + 1.0                                            # GoalParams' zone + leave
-    # a is driven 5.4 m off (pushed, backed out of a passage, re-routed): beyond zone + leave
-    pos_a = (5.0, 9.5)
-    assert float(np.hypot(*(np.asarray(pos_a) - G))) > far
-    ch = _drive(co, {"a": pos_a, "b": spot}, 2.0)
-    assert [c.robot for c in ch] == ["b"] and not ch[0].hold
-    np.testing.assert_allclose(ch[0].path[-1], G)
-    assert co.goals.key("a") is None and not co.waiting("b")
-    # a comes back within the zone: it queues again, behind b, which keeps its way in
-    ch = _drive(co, {"a": (6.0, 5.5), "b": (8.5, 5.0)}, 4.0)
-    assert co.goals.key("a") > co.goals.key("b")
-    assert [c.robot for c in ch] == ["a"] and ch[0].hold and co.waiting_for("a") == "b"
-    assert not co.waiting("b")
