@@ -188,10 +188,12 @@ def run_plan_job(job: PlanJob) -> PlanDone:
 
 def warm_up() -> None:
     """Import and run the planner and the controller once, so the first goal and tick pay no JIT/import."""
+    from planning.control.latency import predict_poses
     from planning.control.spatial_hash import pairs
     from planning.controller import Controller, ControllerParams, Tracks
     from planning.grid import OccupancyGrid
     from planning.guidance import plan_waypoints
+    from planning.safety import command_horizon
 
     g = OccupancyGrid(np.zeros((4, 4), bool))
     wp = plan_waypoints(g, (0.5, 0.5), (3.5, 2.5), robot_radius=0.0)
@@ -201,6 +203,10 @@ def warm_up() -> None:
     c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
     # the pair finder's grid path too (many robots): compiled, or loaded from the cache, here once
     pairs(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2), np.full(2, -1, np.int64), True)
+    # and the tick's own compiled parts outside the step: the poses' aging and the commands' horizons (the
+    # first live tick of the narrow 100-robot instance took 573 ms, 13 ticks missed, compiling `_clip_age`)
+    predict_poses(np.zeros((2, 5)), np.full(2, 0.01), 0.01)
+    command_horizon(0.05, 1.0, np.full(2, 0.01))
 
 
 
