@@ -88,28 +88,20 @@ def parse_json(data: bytes | str, *, source: str = "JSON",
         raise error(f"{source}: not valid JSON: {_clip(str(exc))}") from exc
 
 
-def _yaml_loader():
-    """A `yaml.SafeLoader` subclass for map YAML: no anchors or aliases, nesting at most `MAX_YAML_DEPTH`."""
+def _yaml_loaders():
+    """The event loader and the document loader for map YAML: libyaml's C ones where PyYAML has them.
+
+    The pure-Python parser spends about 0.3 CPU s on a 45 kB flow sequence;
+    libyaml's about 0.05 s. The C composer cannot be hooked, so the bounds
+    (no anchors or aliases, nesting at most `MAX_YAML_DEPTH`) are checked on
+    the event stream first, by `_check_yaml_events`, and the document is
+    composed only when they hold.
+    """
     import yaml
 
-    class MapYamlLoader(yaml.SafeLoader):
-        depth = 0
+    base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-        def compose_node(self, parent, index):
-            event = self.peek_event()
-            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-                raise yaml.composer.ComposerError(
-                    None, None, "anchors and aliases (&name, *name) are not allowed in a map YAML",
-                    event.start_mark)
-            if self.depth >= MAX_YAML_DEPTH:
-                raise yaml.composer.ComposerError(
-                    None, None, f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
-            self.depth += 1
-            try:
-                return super().compose_node(parent, index)
-            finally:
-                self.depth -= 1
-
+    class MapYamlLoader(base):
         def construct_yaml_int(self, node):
             try:
                 return super().construct_yaml_int(node)
@@ -117,7 +109,40 @@ def _yaml_loader():
                 return self.construct_scalar(node)
 
     MapYamlLoader.add_constructor("tag:yaml.org,2002:int", MapYamlLoader.construct_yaml_int)
-    return MapYamlLoader
+    return base, MapYamlLoader
+
+
+def _check_yaml_events(yaml_text: str, loader) -> None:
+    """Raise `yaml.composer.ComposerError` at the first anchor, alias or level past `MAX_YAML_DEPTH`.
+
+    Reads the event stream lazily, so a 5000-deep document stops near level
+    17 (libyaml's scanner, reading ahead, may stop it first at its own limit
+    of 1000 levels: named the same way).
+    """
+    import yaml
+
+    def refuse(problem: str, mark) -> yaml.composer.ComposerError:
+        return yaml.composer.ComposerError(None, None, problem, mark)
+
+    depth = 0
+    try:
+        for event in yaml.parse(yaml_text, Loader=loader):
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                raise refuse("anchors and aliases (&name, *name) are not allowed in a map YAML",
+                             event.start_mark)
+            if isinstance(event, yaml.CollectionStartEvent):
+                depth += 1
+                if depth > MAX_YAML_DEPTH:
+                    raise refuse(f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
+    except yaml.composer.ComposerError:
+        raise
+    except yaml.YAMLError as exc:
+        if "nesting depth" not in str(exc):
+            raise
+        mark = getattr(exc, "problem_mark", None)
+        raise refuse(f"nested deeper than {MAX_YAML_DEPTH} levels", mark) from exc
 
 
 def parse_yaml(yaml_text: str, source: str) -> Any:
@@ -141,7 +166,9 @@ def parse_yaml(yaml_text: str, source: str) -> Any:
         raise InvalidMap(f"{source}: a ROS map YAML of {len(yaml_text)} characters is over the limit of "
                          f"{MAX_YAML_BYTES}")
     try:
-        return yaml.load(yaml_text, Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
+        events, document = _yaml_loaders()
+        _check_yaml_events(yaml_text, events)
+        return yaml.load(yaml_text, Loader=document)  # noqa: S506 - a (C)SafeLoader subclass
     except yaml.YAMLError as exc:
         raise InvalidMap(f"{source}: not valid YAML: {_clip(str(exc))}") from exc
     except (ValueError, RecursionError) as exc:  # e.g. an integer of more than 4300 digits
