@@ -19,11 +19,7 @@ a navigation graph:
   and a counter (when a conflict forms, the robots already within ``zone`` are counted before the
   newcomer, so a robot standing at its goal always goes first). Keys are frozen while a robot's claim is
   in any conflict and dropped once it is in none, so the order of two conflicting robots never changes
-  while they conflict: the rule cannot flip-flop, and the order is strict and total. One exception, for a
-  queue held up: a holder another robot waits for that stands more than ``zone + leave`` (4.5 m) from its
-  goal in a straight line gives its key up (pushed past its goal, backed out of a passage, re-routed: its
-  route's nearest point can be the route's end, where its way left counts 0) and queues again at the back
-  once within ``zone`` in a straight line too; keys nobody waits behind never change. A robot farther than
+  while they conflict: the rule cannot flip-flop, and the order is strict and total. A robot farther than
   ``zone`` waits for nobody and holds nobody up: an estimate of who arrives first made farther out was
   measured wrong too often (the first version keyed robots by estimated arrival when the conflict formed:
   bundled warehouse, 60 robots, 30 min, seed 1, holds of up to 89 s, 3 robots with a 30 s window where

@@ -86,7 +86,7 @@ class SimTraffic:
         and at ``hold_time`` with that robot still there), ``restarts`` (routes it re-planned for jammed
         robots nobody blocked), ``refused`` (controller stuck re-plans refused as detours through other
         passages, `planning.traffic.repairs`) and goal reservation's figures (`GoalRule.summary`:
-        ``goal_shared``, ``goal_holds``, ``goal_no_spot``, ``goal_waited_s``, ``goal_left_queue``)."""
+        ``goal_shared``, ``goal_holds``, ``goal_no_spot``, ``goal_waited_s``)."""
         jams = self.co.jams
         return {"goal_ms": np.asarray(self.goal_ms), "update_ms": np.asarray(self.update_ms),
                 "waits": len(self.waited), "passages": len(self.co.passages),
