@@ -98,10 +98,6 @@ class GoalParams:
     zone : float
         A robot with a conflicting claim joins the goal's queue (gets its key) within this route length
         of its goal [m] (3.5: ``spot_radii[-1]`` + 0.5, where it leaves its route for its wait spot).
-    leave : float
-        A robot another robot waits for, standing more than ``zone + leave`` [m] in a straight line from
-        its goal (1.0: 4.5 m), gives its key up (`GoalRule.step`); it queues again, at the back, once
-        its way left and its straight distance are both within ``zone``.
     period : float
         The rule runs at most this often (0.25 s) unless a claim changed.
     """
@@ -114,7 +110,6 @@ class GoalParams:
     gap: float = 0.15
     tail: float = 2.0
     zone: float = 3.5
-    leave: float = 1.0
     period: float = 0.25
 
 
@@ -162,8 +157,6 @@ class GoalRule:
         self.holds = 0         # robots sent to a wait spot
         self.no_spot = 0       # robots that should have waited and found no free spot
         self.waited: list[float] = []   # how long each hold lasted [s] (ended ones)
-        self._left_queue: set[str] = set()   # robots that gave their key up (`leave`) and did not queue again
-        self.left_queue: list[float] = []   # when a holder gave its key up (`leave`) [s]
 
     # ------------------------------------------------------------------ queries
     def waiting_for(self, robot: str) -> str | None:
@@ -199,7 +192,7 @@ class GoalRule:
         self._near[rb.id] = set(near)
         for other in near:            # robots already near their goals first: they came first
             self._near.setdefault(other, set()).add(rb.id)
-            if self._claims[other].key is None and self._in_zone(other):
+            if self._claims[other].key is None and self._left(other) <= self.params.zone:
                 self._enter(other, t)
         if (float(rb.cum[-1]) if len(rb.cum) else 0.0) <= self.params.zone:
             self._enter(rb.id, t)
@@ -212,7 +205,6 @@ class GoalRule:
         keys."""
         c = self._claims.pop(robot, None)
         w = self._wait.pop(robot, None)
-        self._left_queue.discard(robot)
         if w is not None:
             self.waited.append(max(self._t - w.t0, 0.0))
         if c is None:
@@ -240,7 +232,6 @@ class GoalRule:
         self._t_last, self._changed = t, False
         robots = self.co._robots
         out: list[PathChange] = []
-        self._leave(t, positions)
         for rid in list(self._wait):          # released: nobody before it any more
             rb = robots.get(rid)
             if rb is None or rid not in positions:
@@ -253,8 +244,9 @@ class GoalRule:
                 ch = self._release(rb, np.asarray(positions[rid], float)[:2], t)
                 if ch is not None:
                     out.append(ch)
+        zone = self.params.zone
         for rid in sorted(self._near):        # robots coming within ``zone`` join their goal's queue
-            if self._claims[rid].key is None and rid in positions and self._in_zone(rid):
+            if self._claims[rid].key is None and rid in positions and self._left(rid) <= zone:
                 self._enter(rid, t)
         for rid in sorted((r for r in self._near if self._claims[r].key is not None),
                           key=lambda r: self._claims[r].key):
@@ -278,40 +270,6 @@ class GoalRule:
     def _enter(self, robot: str, t: float) -> None:
         self._count += 1
         self._claims[robot].key = (float(t), self._count)
-        self._left_queue.discard(robot)
-
-    def _leave(self, t: float, positions) -> None:
-        """Holders driven far off their goal give their key up (``leave``): only a robot another robot
-        waits for, standing more than ``zone + leave`` [m] in a straight line (a lower bound of its way
-        left) from its goal. Its route's nearest point can be the route's last one although it stands
-        far past the goal (pushed through an aisle, backed out, re-routed), so its way left counted 0
-        and it kept the queue's first key (narrow map, 60 robots, 8 walkers, seed 2: r024 and r031
-        waited beside their goal 55 and 40 s for r009 8.6 m off). A holder nobody waits for keeps its
-        key, so the rule changes nothing where no queue is held up."""
-        if not self._wait:
-            return
-        far = self.params.zone + self.params.leave
-        for rid in sorted({w.holder for w in self._wait.values()}):
-            c = self._claims.get(rid)
-            if c is None or c.key is None or rid not in positions or self._straight(rid) <= far:
-                continue
-            c.key = None
-            self._left_queue.add(rid)
-            self.left_queue.append(float(t))
-
-    def _in_zone(self, robot: str) -> bool:
-        """The robot may join its goal's queue: its way left within ``zone`` (a robot that gave its key
-        up, `_leave`, its straight distance too)."""
-        zone = self.params.zone
-        return self._left(robot) <= zone and (robot not in self._left_queue or self._straight(robot) <= zone)
-
-    def _straight(self, robot: str) -> float:
-        """Straight distance [m] from the robot's last known position to its goal (0 when unknown)."""
-        pos = self._positions.get(robot) if self._positions is not None else None
-        if pos is None:
-            return 0.0
-        g = self._claims[robot].goal
-        return float(np.hypot(float(pos[0]) - g[0], float(pos[1]) - g[1]))
 
     def _left(self, robot: str) -> float:
         """Route length [m] the robot has left to its goal (from its last known position)."""
@@ -448,10 +406,9 @@ class GoalRule:
 
     def summary(self) -> dict:
         """``goal_shared`` (conflicts met), ``goal_holds`` (robots sent to a wait spot), ``goal_no_spot``,
-        ``goal_waited_s`` (each ended hold [s]), ``goal_left_queue`` (holders that gave their key up,
-        ``leave``)."""
+        ``goal_waited_s`` (each ended hold [s])."""
         return {"goal_shared": self.shared, "goal_holds": self.holds, "goal_no_spot": self.no_spot,
-                "goal_waited_s": list(self.waited), "goal_left_queue": len(self.left_queue)}
+                "goal_waited_s": list(self.waited)}
 
 
 def _dist_to_tail(Q: np.ndarray, route: np.ndarray, cum: np.ndarray, tail: float) -> np.ndarray:

@@ -171,36 +171,3 @@ def test_a_robot_waiting_beside_a_goal_is_never_jammed_or_replanned():
         assert "b" not in [c.robot for c in ch]
     assert co.waiting_for("b") == "a"
     np.testing.assert_allclose(co._robots["b"].path[-1], spot)
-
-
-def test_a_holder_pushed_far_past_its_goal_gives_its_key_up_to_the_robot_waiting_for_it():
-    # the walkers' window on main (narrow map, 60 robots, 8 walkers, seed 2): r009, driven 8.6 m from its
-    # goal through an aisle by the intrusion rule, was nearest its route's last point, so its way left
-    # (`route_left`) was 0 and it kept the first key of its goal's queue; r024 and r031 waited beside the
-    # goal for it 55 and 40 s. Here a's route comes from the west and a stands 6 m east of its goal.
-    co = _open()
-    co.set_goal("a", [[2.0, 2.0], [2.0, 5.0], G], t=0.0, max_speed=0.5)
-    _drive(co, {"a": (14.0, 5.0)}, 10.0)
-    b = co.set_goal("b", [[8.0, 8.0], G + [0.0, 0.3]], t=10.0, max_speed=0.5)   # 2.7 m away
-    assert b.hold and co.waiting_for("b") == "a"                   # a's way left counts 0: first key
-    ch = _drive(co, {"a": (14.0, 5.0), "b": b.path[-1]}, 10.5)
-    assert [c.robot for c in ch] == ["b"] and not ch[0].hold       # released straight to its goal
-    np.testing.assert_allclose(ch[0].path[-1], G + [0.0, 0.3])
-    assert co.goals.key("a") is None and not co.waiting("b")
-    assert co.goals.summary()["goal_left_queue"] == 1
-    # a, back within the zone in a straight line, queues again behind b, which keeps its way in
-    ch = _drive(co, {"a": (10.5, 5.0), "b": G + [0.0, 0.5]}, 12.0)
-    assert co.goals.key("a") > co.goals.key("b")
-    assert [c.robot for c in ch] == ["a"] and ch[0].hold and co.waiting_for("a") == "b"
-    assert not co.waiting("b")
-
-
-def test_a_holder_far_off_keeps_its_key_while_nobody_waits_for_it():
-    # the rule acts only on a queue held up: without a robot waiting the keys are main's
-    co = _open()
-    co.set_goal("a", [[5.0, 5.0], G], t=0.0, max_speed=0.5)       # 3 m away: the first key
-    co.set_goal("c", [[8.0, 9.8], G + [0.0, 0.3]], t=0.0, max_speed=0.5)   # 4.5 m of route: no key yet
-    key = co.goals.key("a")
-    assert key is not None and co.goals.key("c") is None and not co.waiting("c")
-    _drive(co, {"a": (5.0, 9.9), "c": (8.0, 9.8)}, 2.0)             # a driven 5.8 m off
-    assert co.goals.key("a") == key and co.goals.summary()["goal_left_queue"] == 0
