@@ -3,17 +3,25 @@
 The seed paper's guided method uses the pruned A* waypoints as successive
 attraction anchors (section 3.2, eq. 1-2 with q_a the current anchor): a robot
 aims at one waypoint until it comes within the switch radius of it, then at the
-next. This module holds that one rule, over N robots at once, so that the
-controller's step and anything that shows the anchor (the live view) agree.
+next. This module holds that one rule, compiled (`anchor_after`, one robot), so
+that the controller's step (`planning.control.fused.anchors_kernel`) and
+anything that shows the anchor (the live view, `advance_anchors` over N robots)
+agree bit for bit.
 
 Frames and units: world frame, metres (docs/architecture.md section 2).
+
+`anchor_after` is compiled into `planning.control.fused.anchors_kernel`, and numba's on-disk cache
+(``cache=True``) keys that kernel on fused.py's own source stamp only. After editing this rule, touch
+``planning/control/fused.py`` (or delete its ``__pycache__/fused.*.nb[ic]``), or a cached kernel keeps
+running the old rule.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-__all__ = ["advance_anchors", "first_anchor"]
+__all__ = ["advance_anchors", "anchor_after", "first_anchor"]
 
 
 def first_anchor(n_waypoints: int) -> int:
@@ -66,19 +74,35 @@ def advance_anchors(waypoints: np.ndarray, n_waypoints: np.ndarray, pos: np.ndar
     [3]
     """
     n = len(pos)
-    nwp = np.asarray(n_waypoints, np.int64).reshape(n)
-    last = np.maximum(nwp - 1, 0)
-    idx = np.minimum(np.asarray(index, np.int64).reshape(n).copy(), last)
-    goal_only = ~np.broadcast_to(np.asarray(follow, bool), (n,))
-    if n == 0:
-        return idx
-    has_path = nwp > 0
-    rows = np.arange(n)
-    if not goal_only.all():
-        for _ in range(waypoints.shape[1]):
-            d = waypoints[rows, idx] - pos
-            adv = has_path & (idx < last) & (np.hypot(d[:, 0], d[:, 1]) < switch_radius) & ~goal_only
-            if not adv.any():
-                break
-            idx = idx + adv
-    return np.where(goal_only, last, idx)
+    return _advance_kernel(np.ascontiguousarray(waypoints, np.float64),
+                           np.ascontiguousarray(np.asarray(n_waypoints).reshape(n), np.int64),
+                           np.ascontiguousarray(pos, np.float64).reshape(n, 2),
+                           np.ascontiguousarray(np.asarray(index).reshape(n), np.int64),
+                           np.ascontiguousarray(np.broadcast_to(np.asarray(follow, bool), (n,))),
+                           float(switch_radius))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def anchor_after(wp, nwp, pos, index, follow, switch_radius, i):  # pragma: no cover - compiled
+    """Robot ``i``'s anchor index after the advance: ``index[i]`` clipped to its last waypoint, then past
+    every waypoint of ``wp[i]`` (N, K, 2) [m] it is closer than ``switch_radius`` [m] to (``pos[i]`` [m]),
+    never beyond the last (``nwp[i] - 1``; 0 without a path); the last when not ``follow[i]``. The one
+    anchor rule (`advance_anchors`, `planning.control.fused.anchors_kernel`)."""
+    last = max(nwp[i] - 1, 0)
+    idx = min(index[i], last)
+    if not follow[i]:
+        return last
+    while nwp[i] > 0 and idx < last and np.hypot(wp[i, idx, 0] - pos[i, 0], wp[i, idx, 1] - pos[i, 1]) \
+            < switch_radius:
+        idx += 1
+    return idx
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance_kernel(wp, nwp, pos, index, follow, switch_radius):  # pragma: no cover - compiled
+    """`anchor_after` of every robot: the (N,) int64 anchor indices."""
+    n = pos.shape[0]
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = anchor_after(wp, nwp, pos, index, follow, switch_radius, i)
+    return out

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from planning.anchors import anchor_after
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK
 
 __all__ = ["actuation_kernel", "anchors_kernel", "command_kernel", "obstacles_kernel", "progress_kernel",
@@ -29,10 +30,10 @@ def anchors_kernel(wp, nwp, pos, index, reached0, remaining, failed, follow, swi
 
     ``wp`` (N, K, 2) paths [m], ``nwp`` (N,) their lengths, ``pos`` (N, 2) [m], ``index`` (N,) the carried
     anchors, ``reached0`` (N,) the carried flag, ``remaining`` (N, K) [m] path length after each waypoint,
-    ``failed`` (N,), ``follow`` (N,) robots that follow the waypoints (the others aim at the goal). As
-    `planning.anchors.advance_anchors` (advance while within ``switch_radius`` [m]), then the goal reached
-    within ``goal_tolerance`` [m], the active robots and the attraction (`planning.apf.attraction`, gain
-    ``xi`` [1/s], conic beyond ``d_star`` [m]; 0 for inactive robots). Returns has_path, anchor_idx,
+    ``failed`` (N,), ``follow`` (N,) robots that follow the waypoints (the others aim at the goal). The
+    anchor rule, `planning.anchors.anchor_after` (advance while within ``switch_radius`` [m]), then the goal
+    reached within ``goal_tolerance`` [m], the active robots and the attraction (`planning.apf.attraction`,
+    gain ``xi`` [1/s], conic beyond ``d_star`` [m]; 0 for inactive robots). Returns has_path, anchor_idx,
     anchor (N, 2), reached, to_goal [m], active, f_att (N, 2), dist_to_go [m]."""
     n = pos.shape[0]
     has_path = np.empty(n, np.bool_)
@@ -46,13 +47,7 @@ def anchors_kernel(wp, nwp, pos, index, reached0, remaining, failed, follow, swi
     for i in range(n):
         hp = nwp[i] > 0
         last = max(nwp[i] - 1, 0)
-        idx = min(index[i], last)
-        if follow[i]:
-            while hp and idx < last and np.hypot(wp[i, idx, 0] - pos[i, 0], wp[i, idx, 1] - pos[i, 1]) \
-                    < switch_radius:
-                idx += 1
-        else:
-            idx = last
+        idx = anchor_after(wp, nwp, pos, index, follow, switch_radius, i)
         ax, ay = wp[i, idx, 0], wp[i, idx, 1]
         tg = np.hypot(wp[i, last, 0] - pos[i, 0], wp[i, last, 1] - pos[i, 1])
         r = reached0[i] or (hp and tg <= goal_tolerance)

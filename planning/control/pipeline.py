@@ -230,7 +230,7 @@ def anchors(c: Tick) -> None:
     p, robots, st = c.p, c.robots, c.state
     goal_only = modes(c)
     # the rest for the served rows only (`own`; obstacle-only rows: no path, inactive, state unchanged): one
-    # compiled loop, the arithmetic of `planning.anchors.advance_anchors` and `planning.apf.attraction`
+    # compiled loop, the anchor rule (`planning.anchors.anchor_after`) and the arithmetic of `apf.attraction`
     has_path, anchor_idx, anchor, reached, to_goal, active, f_att, dist_to_go = anchors_kernel(
         _f64(own(c, robots.waypoints)), _i64(own(c, robots.n_waypoints)), _f64(own(c, c.pos)),
         _i64(own(c, st.anchor_index)), _b(own(c, st.reached)), _f64(own(c, robots.remaining)),

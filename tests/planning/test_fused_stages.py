@@ -1,5 +1,5 @@
-"""The compiled stages (planning/control/fused.py, planning/safety.py `_neighbours`) against the numpy code
-they replaced: `pipeline.step` bit for bit on random scenes (docs/sharding.md "fixedcost").
+"""The compiled stages (planning/control/fused.py, planning/safety_pairs.py `_neighbours`) against the numpy
+code they replaced: `pipeline.step` bit for bit on random scenes (docs/sharding.md "fixedcost").
 
 The references are the stages as they were (numpy, before the kernels): `pipeline.step` with them in
 `pipeline.STAGES` must give the same `StepResult`, every array byte for byte, as with the compiled ones, over
@@ -28,6 +28,29 @@ from planning.grid import OccupancyGrid
 from planning.parked import blocked_by_parked
 
 
+def _advance_numpy(waypoints: np.ndarray, n_waypoints: np.ndarray, pos: np.ndarray, index: np.ndarray, *,
+                   switch_radius: float, follow: np.ndarray | bool = True) -> np.ndarray:
+    """The anchor rule as numpy (`planning.anchors.advance_anchors` before it called the compiled
+    `anchor_after`): advance past every waypoint within ``switch_radius``; the last for goal-only robots."""
+    n = len(pos)
+    nwp = np.asarray(n_waypoints, np.int64).reshape(n)
+    last = np.maximum(nwp - 1, 0)
+    idx = np.minimum(np.asarray(index, np.int64).reshape(n).copy(), last)
+    goal_only = ~np.broadcast_to(np.asarray(follow, bool), (n,))
+    if n == 0:
+        return idx
+    has_path = nwp > 0
+    rows = np.arange(n)
+    if not goal_only.all():
+        for _ in range(waypoints.shape[1]):
+            d = waypoints[rows, idx] - pos
+            adv = has_path & (idx < last) & (np.hypot(d[:, 0], d[:, 1]) < switch_radius) & ~goal_only
+            if not adv.any():
+                break
+            idx = idx + adv
+    return np.where(goal_only, last, idx)
+
+
 def _anchors_ref(c: Tick) -> None:
     """Anchors and goals: advance along the path within ``switch_radius``; reached; attraction (eq. 1-2)."""
     p, robots, st = c.p, c.robots, c.state
@@ -40,9 +63,9 @@ def _anchors_ref(c: Tick) -> None:
     rows = np.arange(ns)
     anchor_idx = np.minimum(own(c, st.anchor_index).copy(), last)
     reached = own(c, st.reached).copy()
-    # the one anchor rule, shared with the live view (planning.anchors)
-    anchor_idx = advance_anchors(wp, nwp, pos, anchor_idx, switch_radius=p.switch_radius,
-                                 follow=~own(c, goal_only))
+    # the anchor rule as numpy (the compiled one, planning.anchors.anchor_after, is the kernel's)
+    anchor_idx = _advance_numpy(wp, nwp, pos, anchor_idx, switch_radius=p.switch_radius,
+                                follow=~own(c, goal_only))
     anchor = wp[rows, anchor_idx] if ns else np.zeros((0, 2))
     goal = wp[rows, last] if ns else np.zeros((0, 2))
     remaining = own(c, robots.remaining)[rows, anchor_idx] if ns else np.zeros(0)
@@ -227,3 +250,22 @@ def test_compiled_pose_prediction_and_command_horizon_match_numpy() -> None:
         aa = max(a * safety.WALL_BRAKE, 1e-9)
         assert hold.tobytes() == (dt + ref_age).tobytes()
         assert brake.tobytes() == np.where(ref_age > 0.0, aa * dt / (dt + ref_age), aa).tobytes()
+
+
+@pytest.mark.parametrize("n,k", [(0, 0), (1, 1), (40, 6), (300, 12)])
+def test_advance_anchors_matches_numpy(n: int, k: int) -> None:
+    """The live view's call of the anchor rule (`advance_anchors`, the compiled `anchor_after` over N robots)
+    gives the numpy rule's indices: paths of 0-k waypoints closer and further than the radius, NaN poses,
+    carried indices beyond the path, robots that follow and goal-only ones, a scalar ``follow``."""
+    rng = np.random.default_rng(n + k)
+    pos = rng.uniform(0.0, 3.0, (n, 2))
+    pos[rng.random(n) < 0.05] = np.nan
+    wp = pos[:, None, :] + np.cumsum(rng.normal(0.0, 0.3, (n, max(k, 1), 2)), axis=1)[:, :k]
+    nwp = rng.integers(0, k + 1, n)
+    index = rng.integers(0, k + 2, n)
+    follow = rng.random(n) < 0.8
+    for radius in (0.05, 0.5, 2.0):
+        for f in (follow, True, False):
+            ref = _advance_numpy(wp, nwp, pos, index, switch_radius=radius, follow=f)
+            got = advance_anchors(wp, nwp, pos, index, switch_radius=radius, follow=f)
+            assert got.dtype == ref.dtype == np.int64 and got.tobytes() == ref.tobytes()
