@@ -1,4 +1,4 @@
-"""The safety layer's neighbour search in numpy: the reference of `planning.safety`'s compiled form.
+"""The safety layer's neighbour search in numpy: the reference of `planning.safety_pairs`' compiled kernels.
 
 `safe_commands` builds the layer's neighbours and pairs in two compiled calls (docs/sharding.md
 "fixedcost"); this is the numpy code they replaced, kept as the test oracle they must match bit for bit.
@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 import planning.controller as _controller
-from planning.safety import _MAX_AGE_S, _pair_horizon, _solve
+from planning.safety import _solve
+from planning.safety_pairs import _MAX_AGE_S, _pair_horizon
 
 
 def safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=None):  # noqa: ANN001

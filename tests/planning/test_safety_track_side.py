@@ -17,7 +17,7 @@ from planning.safety_lines import _det, _vo_line, track_side
 
 R_ROBOT, R_OBST = 0.25, 0.3
 #: the layer's combined radius for a track (radii, a fifth of the gap as contact) and the pair horizon
-#: (`planning.safety._pair_horizon`: 2 (r_i + r_o + gap) / max_speed = 2.4 s)
+#: (`planning.safety_pairs._pair_horizon`: 2 (r_i + r_o + gap) / max_speed = 2.4 s)
 R0 = R_ROBOT + R_OBST + 0.2 * 0.05
 TAU = 2.0 * (R_ROBOT + R_OBST + 0.05) / 0.5
 
