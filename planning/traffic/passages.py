@@ -173,7 +173,7 @@ class PassageMap:
         total = float(cum[-1])
         h = 0.5 * self.grid.resolution
         s = np.linspace(0.0, total, max(2, int(math.ceil(total / h)) + 1)) if total > 0 else np.zeros(1)
-        pts = point_at(wp, cum, s)
+        pts = _points_along(wp, cum, s) if len(wp) >= 2 else point_at(wp, cum, s)
         lab = self.cell_label(pts)
         gap = 2.0 * self.radius if merge_gap is None else merge_gap
         runs: list[list] = []  # [passage, k0, k1]
@@ -296,6 +296,29 @@ def point_at(wp: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     L = cum[k + 1] - cum[k]
     f = np.where(L > 0, (s - cum[k]) / np.where(L > 0, L, 1.0), 0.0)
     return wp[k] + f[:, None] * (wp[k + 1] - wp[k])
+
+
+@numba.njit(cache=True, nogil=True)
+def _points_along(wp, cum, s):  # pragma: no cover - compiled
+    """`point_at` of arc lengths ``s`` (P,) sorted ascending along a polyline ``wp`` (K >= 2, 2) [m]
+    (cumulative lengths ``cum`` (K,), non-decreasing), compiled: the same operations per point (the clip
+    to [0, cum[-1]], the segment ``searchsorted(cum, s, "right") - 1`` clipped to [0, K - 2], found by
+    walking on since ``s`` ascends, and the interpolation ``a + f (b - a)``), (P, 2)."""
+    n, kmax = s.shape[0], wp.shape[0] - 2
+    end = cum[wp.shape[0] - 1]
+    out = np.empty((n, 2))
+    k = 0            # the last index with cum[k] <= x (searchsorted "right" - 1), before the clip
+    for q in range(n):
+        x = min(max(s[q], 0.0), end)
+        while k + 1 < cum.shape[0] and cum[k + 1] <= x:
+            k += 1
+        kk = min(k, kmax)
+        c0 = cum[kk]
+        L = cum[kk + 1] - c0
+        f = (x - c0) / L if L > 0 else 0.0
+        out[q, 0] = wp[kk, 0] + f * (wp[kk + 1, 0] - wp[kk, 0])
+        out[q, 1] = wp[kk, 1] + f * (wp[kk + 1, 1] - wp[kk, 1])
+    return out
 
 
 def _point_at_one(wp: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
