@@ -197,3 +197,24 @@ def test_kept_values_follow_changes_the_labels_do_not_show() -> None:
         assert list(cos[0]._intruders.items()) == [("c", 1)]
         assert seen[-2] == seen[-1]
     assert seen[0] == [(1, 2)] and seen[-1] == [(1, 1)]
+
+
+def test_compiled_route_samples_equal_point_at() -> None:
+    """`passages._points_along` (the compiled samples of `PassageMap.crossings`) gives `point_at`'s points
+    bit for bit: random polylines with repeated points (zero-length segments), the crossings' half-cell
+    samples and sorted arc lengths before the start, past the end and on the vertices."""
+    from planning.traffic.passages import _points_along, point_at
+
+    rng = np.random.default_rng(11)
+    for q in range(60):
+        wp = rng.uniform(0.0, 40.0, (int(rng.integers(2, 9)), 2))     # a map's coordinates [m]
+        if q % 3 == 0:
+            wp = np.repeat(wp, rng.integers(1, 3, len(wp)), axis=0)     # repeated points
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
+        total = float(cum[-1])
+        grids = [np.linspace(0.0, total, max(2, int(np.ceil(total / 0.05)) + 1)) if total > 0 else np.zeros(1),
+                 np.sort(np.concatenate([rng.uniform(-1.0, total + 1.0, 30), cum]))]
+        for s in grids:
+            want = point_at(wp, cum, s)
+            got = _points_along(wp, cum, np.ascontiguousarray(s))
+            assert got.shape == want.shape and np.array_equal(got, want)
