@@ -212,8 +212,8 @@ def test_compiled_route_samples_equal_point_at() -> None:
             wp = np.repeat(wp, rng.integers(1, 3, len(wp)), axis=0)     # repeated points
         cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(wp, axis=0).T))])
         total = float(cum[-1])
-        grids = [np.linspace(0.0, total, max(2, int(np.ceil(total / 0.05)) + 1)) if total > 0 else np.zeros(1),
-                 np.sort(np.concatenate([rng.uniform(-1.0, total + 1.0, 30), cum]))]
+        half_cells = np.linspace(0.0, total, max(2, int(np.ceil(total / 0.05)) + 1))
+        grids = [half_cells, np.sort(np.concatenate([rng.uniform(-1.0, total + 1.0, 30), cum]))]
         for s in grids:
             want = point_at(wp, cum, s)
             got = _points_along(wp, cum, np.ascontiguousarray(s))
