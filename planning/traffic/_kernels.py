@@ -452,10 +452,8 @@ class MouthCandidates:
             return [], np.zeros((0, 2)), []
         ids = self._in_order(co, got)
         sel = [got[r] for r in ids]
-        H = hit[[at[k] for k in sel]]
-        # each lane with a hit and its hit rows of ``sel``, ascending (the nonzeros of its column)
-        return ids, pts[sel], [(li, np.flatnonzero(H[:, li]).tolist())
-                               for li in np.flatnonzero(H.any(axis=0)).tolist()]
+        H = hit[[at[k] for k in sel]].T.tolist()
+        return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
 
     def _lane_setup(self, co, reach: float, mouths: list[int]) -> None:
         """The mouth zone at ``reach``, the grid's geometry, the mouth centres and the lanes' centres."""

@@ -493,9 +493,6 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
             v = vj * w + vi
             if not ng < gs[v]:
                 continue
-            fv = ng + math.hypot(gi - vi, gj - vj) * res * inv
-            if fv > limit and not done[v]:
-                continue         # its key exceeds the limit: never popped before the search stops
             if n_lm > 0:
                 hb = 0.0
                 for q in range(n_lm):
@@ -511,6 +508,7 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
             parent[v] = u
             if done[v]:
                 continue
+            fv = ng + math.hypot(gi - vi, gj - vj) * res * inv
             kv = hpos[v]
             if kv < 0:
                 hf[n], hv[n] = fv, v
