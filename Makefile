@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(VENV)/bin/lodestar demo
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist worksteal --durations=25
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

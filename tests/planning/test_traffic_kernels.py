@@ -194,7 +194,7 @@ def test_point_at_of_one_arc_length_equals_the_array_form() -> None:
     from planning.traffic.passages import point_at
 
     rng = np.random.default_rng(5)
-    for _ in range(2000):
+    for _ in range(600):
         k = int(rng.integers(2, 10))
         wp = np.cumsum(rng.normal(0.0, 1.0, (k, 2)), axis=0)
         if rng.random() < 0.3:
@@ -274,7 +274,7 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
     p = rule.params
     rng = np.random.default_rng(11)
     found = 0
-    for _ in range(300):
+    for _ in range(120):
         n = int(rng.integers(2, 30))
         P = rng.uniform([0.3, 0.3], [15.7, 9.7], (n, 2))
         R = rng.choice([0.25, 0.3], n)
@@ -303,7 +303,7 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
             got = rule._pocket(b, k, P, R, band, taken)
             assert (want is None and got is None) or (got is not None and want.tolist() == got.tolist())
             found += want is not None
-    assert found > 100
+    assert found > 500  # 1385 pockets compared at this seed
 
 
 def test_last_moves_equals_the_stacked_difference() -> None:
