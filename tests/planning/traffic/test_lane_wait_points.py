@@ -108,3 +108,40 @@ def test_a_robot_held_near_a_goal_stopped_in_the_lane_of_the_robot_it_waits_for_
     assert co.intrusions.backing_out("x"), t             # it steps aside for a, in bounded time
     end = co._robots["x"].path[-1]
     assert _passes(x_at, end, a_at) >= 2 * R + 0.05
+
+
+def test_a_robot_stopped_in_the_lane_with_a_holder_pressed_against_it_steps_aside_away_from_it():
+    """Narrow map, 60 robots, 30 min, seed 1 (main 5008bad; docs/traffic.md, "A holder pressed against the
+    robot in the lane"): r057 stood 15 s (1221-1236 s) 0.2 m in front of the west mouth of aisle 21 with
+    r059, granted the aisle eastward, 0.51 m from it (touching) and r016, granted it too, 0.6 m west of it.
+    Every wait point's way starts at r057's centre, so every way passed r059 closer than ``2 r + 0.05`` at
+    its start and no wait point was chosen: r057 stayed, r059 and r016 waited behind it, and r026, whose
+    goal lies beside that mouth, went 32 s without progress. A holder the way does not close in on (beside
+    or behind the robot) no longer blocks it."""
+    co = Coordinator(WORLD, R)
+    co.jams = None                        # the lane rule alone
+    mouth = np.array([24.52, 12.45])      # the west mouth of aisle 21 (y = 12.45 m), as the map's
+    a_at = np.array([24.23, 12.75])       # r059 at 1225 s, granted aisle 21 eastward
+    b_at = np.array([23.74, 12.38])       # r016, the same
+    x_at = np.array([24.31, 12.24])       # r057, stopped in front of the mouth
+    for rid, at in (("a", a_at), ("b", b_at)):
+        co.set_goal(rid, [at, [24.4, 12.45], [28.0, 12.45], [30.5, 12.45]], t=0.0, max_speed=0.5)
+        c = co.crossings(rid)[0]
+        assert np.hypot(*(co.pm.mouth_centre(c.mouth_in) - mouth)) < 0.05    # the map is the bench's
+    co.set_goal("x", [x_at, [23.25, 9.0]], t=0.0, max_speed=0.5)             # a goal down cross aisle B
+    assert not co.crossings("x")
+    pos = {"a": a_at, "b": b_at, "x": x_at}
+    co.update(0.05, pos)
+    p = co.crossings("a")[0].passage
+    assert {"a", "b"} <= set(co.holders(p))           # both granted, about to enter by the west mouth
+    assert np.hypot(*(x_at - a_at)) < 2 * R + 0.05    # a touches x
+    t = 0.05
+    while not co.intrusions.backing_out("x") and t < 10.0:   # everyone stands still: x steps aside
+        t += 0.25
+        co.update(t, pos)
+    assert co.intrusions.backing_out("x"), t
+    end = co._robots["x"].path[-1]
+    for q in (a_at, b_at):       # its way there closes in on neither holder closer than 2 r + 0.05
+        e = end - x_at
+        f = float((q - x_at) @ e) / float(e @ e)
+        assert f <= 0.0 or _passes(x_at, end, q) >= 2 * R + 0.05
