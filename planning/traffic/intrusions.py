@@ -530,21 +530,13 @@ class IntrusionRule:
         from ``pos`` passes no robot holding passage ``p`` closer than ``2 r + 0.05`` m (a robot sent to a
         wait point behind the robot entering was pushed into the passage ahead of it and through it:
         narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s; the same for
-        `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent).
-
-        Only a holder the way closes in on counts (its nearest point on the way lies ahead of ``pos``), or
-        one overlapping the robot's disc (closer than ``2 r``: in a scene only, the safety layer keeps
-        discs apart): one beside or behind it is passed by no way leading off from it. Counted at its present
-        distance, a holder touching the robot (0.5 m) blocked every way, so a robot stopped in a lane with
-        the holders pressed against it was never sent and they never got in (measured: narrow map, 60
-        robots, 30 min, seed 1, r057 held for a goal in front of the west mouth of aisle 21 with r059,
-        granted it, 0.51 m from it: 15 s, and r026 32 s without progress)."""
+        `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent)."""
         co = self.co
         slots = co.pm.wait_slots(m)
         taken = co._slots.setdefault(m, {})
         used = {k for r, k in taken.items() if r != rb.id}
         others = [np.asarray(positions[o], float)[:2] for o in co._holders.get(p, {}) if o in positions]
-        lim, touch = 2 * co.radius + 0.05, 2 * co.radius
+        lim = 2 * co.radius + 0.05
         for k, q in enumerate(slots):
             if k in used:
                 continue
@@ -553,8 +545,7 @@ class IntrusionRule:
             ok = True
             for o in others:
                 f = 0.0 if L2 <= 1e-12 else min(max(float((o - pos) @ e) / L2, 0.0), 1.0)
-                dist = float(np.hypot(*(pos + f * e - o)))
-                if dist < lim and (f > 0.0 or dist < touch):
+                if float(np.hypot(*(pos + f * e - o))) < lim:
                     ok = False
                     break
             if ok:
