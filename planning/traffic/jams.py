@@ -145,9 +145,6 @@ class JamParams:
         none and keeps going (True). Parked and still blockers are unchanged. Measured (issue 10): 70-75 %
         of pocket time on the bundled warehouse is such driving blockers, and both 30 s windows of seeds
         1-6 began with a robot driving on its way sent back along it (docs/traffic.md, "pockets").
-    forward_strict : bool
-        With ``forward``: no pocket at all when the only admissible ones are behind (False: then the
-        nearest of those, as before).
     """
 
     jam_time: float = 6.0
@@ -168,7 +165,6 @@ class JamParams:
     rest: float = 30.0
     at_goal: float = 0.15
     forward: bool = True
-    forward_strict: bool = False
 
 
 @dataclass
@@ -444,17 +440,13 @@ class JamRule:
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
-        tried = [np.ascontiguousarray(offs[offs @ way >= -1e-9])] if way is not None else []  # not back
-        if way is None or not p.forward_strict:
-            tried.append(offs)
-        for cand in tried:
-            j = pocket_pick(cand, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
-                            g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
-                            float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
-                            p.passage_distance, p.gap)
-            if j >= 0:
-                return P[b] + cand[j]
-        return None
+        if way is not None:
+            offs = np.ascontiguousarray(offs[offs @ way >= -1e-9])   # not back along its own route
+        j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
+                        g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
+                        float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
+                        p.passage_distance, p.gap)
+        return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
               parked: bool, band: np.ndarray | None = None) -> PathChange:
