@@ -138,13 +138,6 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
-    forward : bool
-        A blocker that is driving and making progress (not still: progress within ``still_time``) is
-        given no pocket behind it along its own route (an offset with a negative component along the
-        route's direction at its position, `JamRule._route_way`): it gets one to the side or ahead, or
-        none and keeps going (True). Parked and still blockers are unchanged. Measured (issue 10): 70-75 %
-        of pocket time on the bundled warehouse is such driving blockers, and both 30 s windows of seeds
-        1-6 began with a robot driving on its way sent back along it (docs/traffic.md, "pockets").
     """
 
     jam_time: float = 6.0
@@ -164,7 +157,6 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
-    forward: bool = True
 
 
 @dataclass
@@ -402,8 +394,7 @@ class JamRule:
                         or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
                     continue
-                way = self._route_way(ids[b], P[b]) if p.forward and not still[b] else None
-                q = self._pocket(b, k, P, R, band, taken, way)
+                q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
                     continue
                 taken.append(q)
@@ -419,29 +410,13 @@ class JamRule:
         return jam_band(np.ascontiguousarray(path, np.float64).reshape(-1, 2), float(pos[0]), float(pos[1]),
                         self.params.look_ahead)
 
-    def _route_way(self, rid: str, pos: np.ndarray) -> np.ndarray | None:
-        """Unit direction (2,) of the robot's route at ``pos`` [m] (map frame): towards the route's point
-        1 m on from the one nearest it (`jam_band`'s rule); None on a route of fewer than two points."""
-        from planning.traffic._kernels import jam_band
-        route = np.ascontiguousarray(self.co._robots[rid].route, np.float64).reshape(-1, 2)
-        if len(route) < 2:
-            return None
-        ahead = jam_band(route, float(pos[0]), float(pos[1]), 1.0)
-        e = ahead[-1] - ahead[0]
-        n = float(np.hypot(*e))
-        return e / n if n > 1e-9 else None
-
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
-                taken: list[np.ndarray], way: np.ndarray | None = None) -> np.ndarray | None:
-        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``; with
-        ``way`` (the blocker's route direction, unit (2,)) none behind it along that direction
-        (``JamParams.forward``)."""
+                taken: list[np.ndarray]) -> np.ndarray | None:
+        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
         from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
-        if way is not None:
-            offs = np.ascontiguousarray(offs[offs @ way >= -1e-9])   # not back along its own route
         j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
                         g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
                         float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
