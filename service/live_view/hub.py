@@ -33,7 +33,7 @@ from prometheus_client import Counter, Gauge
 
 from clients.zenoh_config import DEFAULT_ENDPOINT
 from service.live_view.feed import LiveFeed
-from service.live_view.state import FleetView
+from service.live_view.state import FleetView, warm_up
 from service.metrics import REGISTRY
 
 __all__ = ["IDLE_HZ", "RATE_HZ", "LiveView", "Published", "Viewer", "connect_endpoints"]
@@ -271,6 +271,7 @@ class LiveView:
     # ------------------------------------------------------------------ the frame thread
 
     def _run(self) -> None:
+        warm_up()   # the compiled anchor rule, before the first frame rather than inside it
         next_open = 0.0
         idle_since: float | None = None
         k, t0, period = 0, time.monotonic(), 1.0 / self.rate_hz

@@ -35,7 +35,7 @@ from clients import protocol as wire
 from planning import apf
 from planning.anchors import advance_anchors, first_anchor
 
-__all__ = ["RANGE_POINTS", "TRAIL_POINTS", "TRAIL_STEP", "FleetView", "range_outline"]
+__all__ = ["RANGE_POINTS", "TRAIL_POINTS", "TRAIL_STEP", "FleetView", "range_outline", "warm_up"]
 
 #: Points of each obstacle's range outline.
 RANGE_POINTS = 36
@@ -115,6 +115,14 @@ class _Robot:
     plan: np.ndarray | None = None                # (P, 3): x, y, controller wall time
     version: int = 0                              # of path and plan, from `FleetView._version`
     trail: collections.deque = field(default_factory=lambda: collections.deque(maxlen=TRAIL_POINTS))
+
+
+def warm_up() -> None:
+    """Compile the anchor rule `advance_anchors` (numba), or load it from numba's cache, on a one-robot input.
+
+    A view's first frame would otherwise pay it: 1.6 CPU s cold, about 0.5 s from the cache.
+    """
+    advance_anchors(np.zeros((1, 2, 2)), np.array([2]), np.zeros((1, 2)), np.array([1]), switch_radius=0.5)
 
 
 class FleetView:
