@@ -286,9 +286,8 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
     wrappers at a time).
     """
     from clients import protocol as wire
-    from service.node_peers import select_sections
     from service.node_state import run_plan_job
-    from service.sharding import PeersSections, decode_peers_full, encode_peers
+    from service.sharding import encode_peers
 
     batched = keys == "batched-bin"
     if keys not in ("per-robot", "batched-bin"):
@@ -301,14 +300,11 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
     index = {r: k for k, r in enumerate(ids)}
     for r in node._robots.values():
         r.publisher = _Catch(log, r.id)
-    own_msg: list[Any] = []  # the worker's last peers message, decoded: the others pick their rows against it
-
-    def publish(cache: Any, key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        if batched and key.startswith(wire.CMDS_PREFIX):  # the batch's put (no session): caught, in order
-            log.append((key, payload))
-        elif key == node._peers_key:
-            own_msg[:] = [decode_peers_full(payload)]
-    node._publish = publish
+    if batched:  # the batch's put (no session): caught, in order
+        def publish(cache: Any, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+            if key.startswith(wire.CMDS_PREFIX):
+                log.append((key, payload))
+        node._publish = publish
     keys_ = [wire.pose_key(r) for r in ids]
     xy = pos.copy()
     vel = np.zeros_like(xy)
@@ -376,12 +372,7 @@ def run_tick(n: int, subticks: int = 1, periods: int = 60, peers: int = 0, seed:
             if (j // subticks) % 2 == q % 2 and j % subticks == 0:
                 prow[:, 2:4] = v_mean = vel.mean(axis=0) if n else 0.0  # driving as this worker's robots do
                 prow[:, 0:2] += v_mean * 2 * PERIOD
-                extra = None
-                if own_msg and own_msg[0][3] is not None:  # as live: each picks its rows for w0 (LPR2)
-                    t0, _, rows0, ex0 = own_msg[0]
-                    pick = select_sections(prow, {"w0": (t0, rows0[:, :2], ex0.reach, ex0.vmax)})
-                    extra = PeersSections(ex0.reach, ex0.vmax, pick)
-                node._inbox["peers"][f"lodestar/peers/{w}"] = (encode_peers(now, pids, prow, extra), now)
+                node._inbox["peers"][f"lodestar/peers/{w}"] = (encode_peers(now, pids, prow), now)
         for r in node._robots.values():  # robots served since (promoted a few per tick): caught too
             if r.publisher is None:
                 r.publisher = _Catch(log, r.id)

@@ -103,10 +103,10 @@ from service.node_ingest import IngestMixin
 from service.node_intake import RING, IntakeMixin, Item, PoseSubscriptions
 from service.node_metrics import NodeMetrics, RateLimitedLog
 from service.node_options import KINDS, NodeOptions, NodeStats
-from service.node_peers import NearPeers, SentLog
+from service.node_peers import NearPeers
 from service.node_state import MapControl, PlanDone, PlanJob, RobotEntry, grid_id, run_plan_job, warm_up
 from service.node_tick import TickMixin
-from service.sharding import PEERS_PREFIX, PEERS_SUB, PeersSections, Shard
+from service.sharding import PEERS_PREFIX, PEERS_SUB, Shard
 from service.watchdog import TickWatchdog
 
 __all__ = ["ControllerNode", "NodeOptions", "NodeStats"]
@@ -213,9 +213,6 @@ class ControllerNode(IntakeMixin, IngestMixin, TickMixin):
         #: other workers' robots: worker -> (ids, rows [x, y, vx, vy, radius], receive time [monotonic s])
         self._peers: dict[str, tuple[list[str], np.ndarray, float]] = {}
         self._near_peers = NearPeers()  # which of them may be near (service.node_peers)
-        #: worker -> the ``t`` of its last message and its trailer (the section it picked for this worker)
-        self._peer_meta: dict[str, tuple[float, PeersSections | None]] = {}
-        self._peers_sent = SentLog()  # this worker's last messages, for the sections picked against them
         self._handback_since = 0.0  # after a resume: commands wait for the survivors' word (_hold_handback)
         self._handback_until = 0.0
         self._peers_key = f"{PEERS_PREFIX}/{self.node_id}"

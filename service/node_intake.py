@@ -24,7 +24,7 @@ import zenoh
 from clients import protocol as wire
 from service.admission import MAX_NEW_KEYS_PER_TICK
 from service.node_options import KINDS
-from service.sharding import PEERS_PREFIX, decode_peers_full
+from service.sharding import PEERS_PREFIX, decode_peers
 
 __all__ = ["RING", "IntakeMixin", "Item", "PoseSubscriptions", "arrival", "intake_sleep", "trim_heap"]
 
@@ -70,7 +70,7 @@ DECODERS: dict[str, tuple[str, Callable[[bytes], Any]]] = {
     "poses": (wire.POSES_PREFIX, wire.BatchedPoses.decode),
     "tracks": (wire.TRACKS_PREFIX, wire.Tracks.decode),
     "goal": (wire.GOAL_PREFIX, wire.Goal.decode),
-    "peers": (PEERS_PREFIX, decode_peers_full),  # other workers' robots and their picks (service.sharding)
+    "peers": (PEERS_PREFIX, decode_peers),  # other workers' robots (service.sharding)
 }
 
 

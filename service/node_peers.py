@@ -35,7 +35,6 @@ Frames and units: world frame; m, m/s, s (monotonic).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -45,8 +44,8 @@ from planning.control.batch import rows_array
 from planning.control.latency import MAX_HORIZON_S, predict_poses
 from planning.control.spatial_hash import pairs
 
-__all__ = ["NEAR_HOLD_S", "PEERS_EAGER_S", "PEERS_PERIOD_S", "SECTION_S", "NearPeers", "SentLog", "aged",
-           "others_rows", "own_rows", "peers_due", "section_rows", "select_sections", "waiting_rows"]
+__all__ = ["NEAR_HOLD_S", "PEERS_EAGER_S", "PEERS_PERIOD_S", "NearPeers", "aged", "others_rows", "own_rows",
+           "peers_due", "waiting_rows"]
 
 
 #: A worker's ``lodestar/peers/{worker}`` message goes out at most this often [s] (`peers_due`).
@@ -58,12 +57,6 @@ PEERS_EAGER_S = 1.0
 NEAR_HOLD_S = 0.15
 #: ... plus this much for a pose's noise between two of a robot's poses [m]
 NEAR_SLACK_M = 0.25
-#: A sender's section for a receiver (`select_sections`) holds while the receiver's message it was picked
-#: against is at most this old [s] at the receiver's use (its tick plus its prediction horizon): the pick's
-#: margin is what the two robots can drive in it (`section_rows` checks, else the whole look)
-SECTION_S = 0.3
-#: `SentLog` keeps this many of the worker's last messages
-SENT_KEEP = 8
 
 
 def peers_due(now: float, sent_at: float, tick_s: float, changed_at: float) -> bool:
@@ -173,69 +166,6 @@ def waiting_rows(robots: Mapping[str, Any], fresh_after: float, states: Any, now
     return res
 
 
-class SentLog:
-    """This worker's last peers messages (`SENT_KEEP`): their ``t`` (the wall clock it wrote, the stamp a
-    peer's section echoes) -> (ids in it, monotonic publish time [s])."""
-
-    def __init__(self) -> None:
-        self._sent: dict[float, tuple[frozenset[str], float]] = {}
-
-    def add(self, t: float, ids: list[str], now: float) -> None:
-        """Record a message with ``t`` and ``ids`` published at ``now`` (monotonic [s])."""
-        self._sent[float(t)] = (frozenset(ids), now)
-        if len(self._sent) > SENT_KEEP:
-            del self._sent[next(iter(self._sent))]
-
-    def get(self, t: float) -> tuple[frozenset[str], float] | None:
-        return self._sent.get(t)
-
-
-def select_sections(rows: np.ndarray, peers: Mapping[str, tuple[float, np.ndarray, float, float]]
-                    ) -> dict[str, tuple[float, np.ndarray]]:
-    """For each peer, the indices of this worker's ``rows`` (``[x, y, vx, vy, radius]``, as published) that
-    may come within that peer's reach of one of its robots while the peer may use them.
-
-    ``peers``: worker -> (its last message's ``t``, its robots' positions (M, 2) [m], its ``reach`` [m] and
-    ``vmax`` [m/s], from its `service.sharding.PeersSections`). A row is picked for a peer when it is within
-    ``reach + vmax x SECTION_S + u x min(SECTION_S, MAX_HORIZON_S) + NEAR_SLACK_M`` of one of the peer's
-    positions, ``u`` the fastest row's speed: the peer's robot drives at most ``vmax`` and a row is advanced
-    at its own velocity (`aged`, capped) for at most `SECTION_S` after the peer's message (the receiver
-    checks that bound, `section_rows`). One compiled pair search for all peers. Returns worker -> (``t``,
-    sorted indices).
-    """
-    empty = np.zeros(0, np.int64)
-    ws = list(peers)
-    if not ws or not len(rows):
-        return {w: (peers[w][0], empty) for w in ws}
-    xy = [peers[w][1] for w in ws]
-    sizes = [len(a) for a in xy]
-    advance = math.sqrt(float((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * min(SECTION_S, MAX_HORIZON_S)
-    radius = np.repeat([peers[w][2] + peers[w][3] * SECTION_S + advance + NEAR_SLACK_M for w in ws], sizes)
-    ii, jj = pairs(rows[:, :2], xy[0] if len(xy) == 1 else np.concatenate(xy), radius,
-                   np.full(len(radius), -1, dtype=np.int64), None)
-    if not len(ii):
-        return {w: (peers[w][0], empty) for w in ws}
-    if len(ws) == 1:
-        return {ws[0]: (peers[ws[0]][0], np.unique(ii))}
-    of = np.searchsorted(np.cumsum(sizes), jj, side="right")  # the peer of each pair
-    return {w: (peers[w][0], np.unique(ii[of == k])) for k, w in enumerate(ws)}
-
-
-def section_rows(section: tuple[float, np.ndarray] | None, sent: SentLog, poses: Mapping[str, Any],
-                 now: float, delay_s: float) -> np.ndarray | None:
-    """The row indices of a peer's message picked for this worker (its ``section``: the ``t`` of this
-    worker's message it was picked against, the indices), if the pick holds for ``poses`` (this tick's
-    robots of a map) at ``now`` + ``delay_s`` (monotonic [s]): every one of them was in that message and it
-    went out at most `SECTION_S` before. None: the pick does not hold, the caller looks at every row.
-    """
-    if section is None:
-        return None
-    got = sent.get(section[0])
-    if got is None or now + delay_s - got[1] > SECTION_S or not poses.keys() <= got[0]:
-        return None
-    return section[1]
-
-
 class NearPeers:
     """The other workers' robots that may be within ``reach`` of this worker's robots on one map, kept
     between the ticks of one set of peers messages (one per map id).
@@ -261,7 +191,7 @@ class NearPeers:
     def rows(self, mid: str, peers: Mapping[str, tuple[list[str], np.ndarray, float]], own: Any,
              now: float, delay_s: float, poses: Mapping[str, Any], reach: float, vmax: float,
              predicted: bool = False, own_xy: Callable[[], np.ndarray] | None = None,
-             sections: Mapping[str, np.ndarray] | None = None) -> tuple[list[str], np.ndarray]:
+             ) -> tuple[list[str], np.ndarray]:
         """Candidate peers of map ``mid`` (ids, rows ``[x, y, vx, vy, radius]`` advanced as `others_rows`
         with ``now``, ``delay_s``): ``peers`` and ``own`` as `others_rows`, ``poses`` this tick's robots of
         the map (id -> ``[x, y, ...]``, world m), ``reach`` [m] the search's, ``vmax`` [m/s] the fastest
@@ -273,10 +203,6 @@ class NearPeers:
         three workers a message comes about every tick (the others publish at ticks of either parity), and
         only the new one's rows are looked over, not every worker's (docs/sharding.md "A live worker's CPU
         by part"); the candidates are each worker's rows within the margin of its look, as before.
-
-        ``sections``: worker -> the indices of its rows it picked for this worker (`section_rows`, checked
-        for this tick): those are the candidates, without a look (the sender's pick, `select_sections`,
-        has the margin the look would add, for the time the check allows).
         """
         if not peers or not poses:
             self._cache.pop(mid, None)
@@ -289,12 +215,6 @@ class NearPeers:
         xy = None
         keep = {}
         for w, (ids, rows, rx) in peers.items():
-            k = sections.get(w) if sections else None
-            if k is not None:  # the sender's pick for this tick
-                if len(k):
-                    keep[w] = (ids if len(k) == len(ids) else [ids[i] for i in k.tolist()],
-                               rows if len(k) == len(ids) else rows[k], rx)
-                continue
             look = looks.get(w)
             if look is None or look[0] != rx or now > look[1]:
                 if xy is None:

@@ -40,17 +40,9 @@ from planning.vocabulary import RobotState
 from service.admission import MAX_NEW_ROBOTS_PER_TICK
 from service.coordination import apply_traffic, submit_positions, traffic_state
 from service.node_options import KINDS
-from service.node_peers import (
-    aged,
-    others_rows,
-    own_rows,
-    peers_due,
-    section_rows,
-    select_sections,
-    waiting_rows,
-)
-from service.node_state import MapControl, RobotEntry
-from service.sharding import PeersSections, encode_peers
+from service.node_peers import aged, others_rows, own_rows, peers_due, waiting_rows
+from service.node_state import RobotEntry
+from service.sharding import encode_peers
 
 __all__ = ["TickMixin", "command_payload"]
 
@@ -336,22 +328,16 @@ class TickMixin:
                 others[:] = [waiting_rows(held, fresh_after, (planning, failed), now,
                                           delay if o.predict_poses else None)]
             w_ids, w_rows = others[0].get(mid, ((), None))
-            reach = self._peer_reach(mc)
+            reach = 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
             # peers that may be near, aged as own robots are (service.node_peers.NearPeers); at sub-ticks near
             # any robot of the map with a fresh pose, stepped or resting, a set that changes only when one
             # goes stale or fresh (the stepped ones change every sub-tick: each would look over every row
             # again); `_near` below keeps those near the stepped ones, in the same order
             fresh_poses = poses if not rest else {**{r.id: r.pose for r in rest}, **poses}
             packed = _Packed(poses)  # the stepped positions, packed once when a search needs them
-            picks = {}  # the senders' sections for this worker that hold for this tick (service.node_peers)
-            for w, (_, extra) in self._peer_meta.items():
-                k = section_rows(extra.sections.get(self.node_id) if extra is not None else None,
-                                 self._peers_sent, fresh_poses, now, delay)
-                if k is not None:
-                    picks[w] = k
             peer_ids, peer_rows = self._near_peers.rows(mid, self._peers, robots, now, delay, fresh_poses,
                                                         reach, mc.vmax, o.predict_poses,
-                                                        packed if not rest else None, picks)
+                                                        packed if not rest else None)
             if rest:  # sub-ticks: the map's robots not stepped now are obstacles too
                 r_ids, r_rows = _resting(rest, now, delay if o.predict_poses else 0.0, poses, reach, mc.vmax,
                                          fresh_after, packed())
@@ -497,14 +483,12 @@ class TickMixin:
             got = self._decoded("peers", key, data)
             if got is None:
                 continue
-            worker, (t, ids, rows, extra) = got
+            worker, (_, ids, rows) = got
             if worker != self.node_id:
                 self._peers[worker] = (ids, rows, rx)
-                self._peer_meta[worker] = (t, extra)
         ttl = self.options.track_ttl_s
         for w in [w for w, (_, _, rx) in self._peers.items() if now - rx > ttl]:
             del self._peers[w]
-            self._peer_meta.pop(w, None)
 
     def _hold_handback(self, out: dict[str, tuple[list[float], str]], now: float) -> None:
         """After a suspension, withhold commands for robots another worker may still be commanding.
@@ -548,22 +532,8 @@ class TickMixin:
         """This worker's robots on ``lodestar/peers/{worker}`` (binary, `service.sharding.encode_peers`),
         each position advanced to the moment of publishing (`service.node_peers.own_rows`); one message per
         tick while another worker of the group is alive."""
-        mono = time.monotonic()
-        ids, rows = own_rows(self._robots, fresh_after, mono)
-        maps = list(self._maps.values())
-        reach = max((self._peer_reach(mc) for mc in maps), default=0.0)
-        vmax = max((mc.vmax for mc in maps), default=0.0)
-        picks = {w: (t, self._peers[w][1][:, :2], extra.reach, extra.vmax)
-                 for w, (t, extra) in self._peer_meta.items() if extra is not None and w in self._peers}
-        extra = PeersSections(reach, vmax, select_sections(rows, picks))
-        self._peers_sent.add(t_wall, ids, mono)
-        self._publish(self._fleet_pubs, self._peers_key, encode_peers(t_wall, ids, rows, extra))
-
-    def _peer_reach(self, mc: MapControl) -> float:
-        """How far [m] from a robot of map ``mc`` another worker's robot is taken into its controller:
-        twice the map's top speed over the safety layer's robot horizon, twice its largest radius, and
-        `PEER_MARGIN_M`."""
-        return 2.0 * mc.vmax * self._params.safety_tau_robots + 2.0 * mc.rmax + PEER_MARGIN_M
+        ids, rows = own_rows(self._robots, fresh_after, time.monotonic())
+        self._publish(self._fleet_pubs, self._peers_key, encode_peers(t_wall, ids, rows))
 
     def _send_commands(self, out: dict[str, tuple[list[float], str]], t_wall: float, now: float) -> None:
         robots = self._robots

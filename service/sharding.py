@@ -41,7 +41,7 @@ import math
 import re
 import struct
 import threading
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -49,8 +49,8 @@ from clients import ownership
 from clients import protocol as wire
 from clients.ownership import alive_key, parse_alive_key, watch_key
 
-__all__ = ["PEERS_PREFIX", "PEERS_SUB", "PeersSections", "Shard", "alive_key", "decode_peers",
-           "decode_peers_full", "encode_peers", "parse_alive_key", "watch_key"]
+__all__ = ["PEERS_PREFIX", "PEERS_SUB", "Shard", "alive_key", "decode_peers", "encode_peers",
+           "parse_alive_key", "watch_key"]
 
 #: ``lodestar/peers/{worker}``: a worker's robots, once per tick, for the other workers of its group.
 PEERS_PREFIX = "lodestar/peers"
@@ -60,67 +60,23 @@ _IDS_RE = re.compile(rb"[A-Za-z0-9_-]{1,64}(?:\n[A-Za-z0-9_-]{1,64})*")  # N of 
 _PEERS_HEAD = struct.Struct("<dII")  # t [s, sender's clock], N robots, byte length of the ids
 
 
-_PEERS2_MAGIC = b"LPR2"
-_SECTIONS_HEAD = struct.Struct("<ddI")  # the sender's reach [m] and top speed [m/s], number of sections
-_SECTION_HEAD = struct.Struct("<HdI")  # receiver id's byte length, the receiver's message t it used, K rows
-_WORKER_RE = re.compile(rb"[A-Za-z0-9_.-]{1,128}")
-
-
-class PeersSections(NamedTuple):
-    """The LPR2 trailer of a peers message: what its receivers need to pick the sender's rows near theirs.
-
-    ``reach`` [m], ``vmax`` [m/s]: the sender's own search reach and fastest robot (over its maps), which its
-    peers use to pick their rows for it (`service.node_peers.select_sections`); ``sections``: receiver id ->
-    (the ``t`` of that receiver's message the pick was made against, the indices of the rows (sorted,
-    int64) that may come within the receiver's reach, `service.node_peers.SECTION_S`)."""
-
-    reach: float
-    vmax: float
-    sections: dict[str, tuple[float, np.ndarray]]
-
-
-def encode_peers(t: float, ids: list[str], rows: np.ndarray, extra: PeersSections | None = None) -> bytes:
+def encode_peers(t: float, ids: list[str], rows: np.ndarray) -> bytes:
     """A worker's robots as one binary message: ``LPR1``, ``<dII`` (t, N, ids length), the ids joined by
     newlines (UTF-8), then N x 5 little-endian float64 rows ``[x, y, vx, vy, radius]`` (world frame: m,
-    m/s, m). Binary because every worker decodes every other worker's message every tick.
-
-    With ``extra`` the magic is ``LPR2`` and the same body is followed by the sections (`PeersSections`):
-    ``<ddI`` (reach, vmax, S), then per section ``<HdI`` (receiver id length, its message's t, K), the
-    receiver id and K little-endian uint32 row indices. Every row stays in the message (the traffic leader,
-    a woken worker's hand-back and a takeover's placeholders read all of them); a receiver's controller
-    looks only at its section's."""
+    m/s, m). Binary because every worker decodes every other worker's message every tick."""
     raw = "\n".join(ids).encode()
     body = np.ascontiguousarray(rows, dtype="<f8").reshape(len(ids), 5)
-    head = _PEERS_HEAD.pack(float(t), len(ids), len(raw)) + raw + body.tobytes()
-    if extra is None:
-        return _PEERS_MAGIC + head
-    parts = [_PEERS2_MAGIC, head,
-             _SECTIONS_HEAD.pack(float(extra.reach), float(extra.vmax), len(extra.sections))]
-    for w, (stamp, idx) in extra.sections.items():
-        wb = w.encode()
-        parts += [_SECTION_HEAD.pack(len(wb), float(stamp), len(idx)), wb,
-                  np.ascontiguousarray(idx, dtype="<u4").tobytes()]
-    return b"".join(parts)
+    return _PEERS_MAGIC + _PEERS_HEAD.pack(float(t), len(ids), len(raw)) + raw + body.tobytes()
 
 
 def decode_peers(payload: bytes) -> tuple[float, list[str], np.ndarray]:
-    """``(t, ids, rows)`` of an `encode_peers` message (either magic); raises
-    `clients.protocol.ProtocolError`."""
-    return decode_peers_full(payload)[:3]
-
-
-def decode_peers_full(payload: bytes) -> tuple[float, list[str], np.ndarray, PeersSections | None]:
-    """``(t, ids, rows, sections)`` of an `encode_peers` message (sections None for ``LPR1``); raises
-    `clients.protocol.ProtocolError` (every section's indices must be in range and increasing)."""
+    """``(t, ids, rows)`` of an `encode_peers` message; raises `clients.protocol.ProtocolError`."""
     b = bytes(payload)
-    magic = b[:4]
-    if (magic != _PEERS_MAGIC and magic != _PEERS2_MAGIC) or len(b) < 4 + _PEERS_HEAD.size:
-        raise wire.ProtocolError("peers: not an LPR1 or LPR2 message")
+    if b[:4] != _PEERS_MAGIC or len(b) < 4 + _PEERS_HEAD.size:
+        raise wire.ProtocolError("peers: not an LPR1 message")
     t, n, m = _PEERS_HEAD.unpack_from(b, 4)
     off = 4 + _PEERS_HEAD.size
-    end = off + m + 40 * n
-    short = len(b) < end + _SECTIONS_HEAD.size if magic == _PEERS2_MAGIC else len(b) != end
-    if short:
+    if len(b) != off + m + 40 * n:
         raise wire.ProtocolError(f"peers: header says {n} robots and {m} bytes of ids, the message has "
                                  f"{len(b)} bytes")
     raw = b[off:off + m]
@@ -132,31 +88,7 @@ def decode_peers_full(payload: bytes) -> tuple[float, list[str], np.ndarray, Pee
     rows = np.frombuffer(b, dtype="<f8", count=5 * n, offset=off + m).reshape(n, 5).astype(np.float64)
     if not (math.isfinite(t) and np.isfinite(rows).all() and (rows[:, 4] > 0).all()):
         raise wire.ProtocolError("peers: a number is not finite (or a radius not > 0)")
-    if magic == _PEERS_MAGIC:
-        return t, ids, rows, None
-    reach, vmax, k = _SECTIONS_HEAD.unpack_from(b, end)
-    if not (math.isfinite(reach) and math.isfinite(vmax) and reach >= 0 and vmax >= 0):
-        raise wire.ProtocolError("peers: bad reach or speed")
-    off = end + _SECTIONS_HEAD.size
-    sections: dict[str, tuple[float, np.ndarray]] = {}
-    for _ in range(k):
-        if len(b) < off + _SECTION_HEAD.size:
-            raise wire.ProtocolError("peers: a section is cut short")
-        lw, stamp, kk = _SECTION_HEAD.unpack_from(b, off)
-        off += _SECTION_HEAD.size
-        wb = b[off:off + lw]
-        off += lw
-        if _WORKER_RE.fullmatch(wb) is None or len(b) < off + 4 * kk or not math.isfinite(stamp):
-            raise wire.ProtocolError("peers: a bad section")
-        idx = np.frombuffer(b, dtype="<u4", count=kk, offset=off).astype(np.int64)
-        off += 4 * kk
-        if kk and (idx[-1] >= n or (kk > 1 and (np.diff(idx) <= 0).any())):
-            raise wire.ProtocolError("peers: a section's rows out of range or not increasing")
-        sections[wb.decode("ascii")] = (stamp, idx)
-    if off != len(b):
-        raise wire.ProtocolError("peers: bytes after the sections")
-    return t, ids, rows, PeersSections(reach, vmax, sections)
-
+    return t, ids, rows
 
 #: Goals of other workers' robots kept per worker by default.
 SHELF_SIZE = 20_000
