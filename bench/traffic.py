@@ -23,7 +23,8 @@ does not favour either; wall time is in the JSON).
 (b) **Lifelong**: 10, 30 and 60 robots on the bundled warehouse and on a generated warehouse with 0.9 m
 rack aisles (`planning.warehouse.generate_warehouse`, seed 1, three cross aisles: every aisle a
 passage 5-15 m long), each robot getting
-a new random goal (in the open, seeded) whenever it arrives, for ``--duration`` simulated seconds
+a new random goal (in the open, seeded, from its own random stream: robot k's n-th goal is the same
+with coordination on and off, common random numbers) whenever it arrives, for ``--duration`` simulated seconds
 (default 120; ``--full``: 1800), coordination on and off: tasks per minute, deadlocked robots (no
 progress, i.e. 0.5 m closer to its goal or a task done, for 30 s; and the same not counting the time
 in state ``waiting``, i.e. stuck rather than queued; the table's ``stalled`` column says who, for how long
@@ -283,6 +284,31 @@ def clear_start(o: ObstacleSpec, starts: np.ndarray, gap: float = 0.3) -> Obstac
     return o
 
 
+class GoalStreams:
+    """The lifelong runs' goals: one seeded random stream per robot (common random numbers).
+
+    Robot k's n-th goal is the same draw whatever the other robots do, so the runs of a seed with
+    coordination on and off give every robot the same tasks in the same order (one stream drawn in
+    arrival order gave the two runs different goals, and moved the mean route per task by 0.3-1.1 %, as
+    much as the gap being measured: docs/traffic.md, "Where coordination loses time on the open
+    warehouse"). A draw within ``min_travel`` [m] of the robot is drawn again, up to 20 times.
+    """
+
+    def __init__(self, pool: np.ndarray, robot_ids: list[str], seed: int, min_travel: float = 3.0) -> None:
+        self.pool = np.asarray(pool, float)
+        self.min_travel = float(min_travel)
+        self._rng = {rid: np.random.default_rng([seed, k]) for k, rid in enumerate(robot_ids)}
+
+    def next(self, robot: str, pos: np.ndarray) -> np.ndarray:
+        """Robot ``robot``'s next goal (x, y) [m, map frame], at ``pos`` now."""
+        rng = self._rng[robot]
+        for _ in range(20):
+            g = self.pool[rng.integers(len(self.pool))]
+            if math.hypot(*(g - pos)) > self.min_travel:
+                break
+        return g
+
+
 def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
                  obstacles: tuple[ObstacleSpec, ...] = ()) -> dict[str, Any]:
     """One lifelong run: ``n`` robots, a new random goal on every arrival, ``duration`` simulated s, with
@@ -298,7 +324,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
     done: dict[str, int] = {r.id: 0 for r in robots}
     false_arrivals: dict[str, int] = {r.id: 0 for r in robots}
     done_t: list[float] = []
-    trng = np.random.default_rng(seed + 2)
+    draws = GoalStreams(pool, [r.id for r in robots], seed + 2)
 
     def retask(_q: int, rid: str, t: float, pos: np.ndarray):
         if math.hypot(*(goals[rid][-1][1] - pos)) > ARRIVED_M:
@@ -309,10 +335,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             return tuple(map(float, goals[rid][-1][1]))
         done[rid] += 1
         done_t.append(t)
-        for _ in range(20):
-            g = pool[trng.integers(len(pool))]
-            if math.hypot(*(g - pos)) > 3.0:
-                break
+        g = draws.next(rid, pos)
         goals[rid].append((t, g))
         return (float(g[0]), float(g[1]))
 

@@ -23,3 +23,24 @@ def test_lifelong_tasks_through_a_corridor_keep_flowing():
     assert row["min_tasks"] >= 2, row                  # no robot starved
     assert row["tasks"] >= 15, row
     assert max(row["task_gaps_s"]) < 40.0, row          # tasks keep being completed
+
+
+def test_each_robot_draws_the_same_goals_whoever_arrives_first():
+    """Common random numbers: robot k's n-th goal does not depend on the order robots arrive in, so a
+    seed's runs with and without coordination give every robot the same tasks
+    (`bench.traffic.GoalStreams`)."""
+    import numpy as np
+
+    from bench.traffic import GoalStreams
+
+    pool = np.random.default_rng(0).uniform(0.0, 40.0, (400, 2))
+    ids = [f"r{k:03d}" for k in range(6)]
+    here = np.array([20.0, 20.0])
+    a, b = GoalStreams(pool, ids, seed=3), GoalStreams(pool, ids, seed=3)
+    in_turn = {rid: [a.next(rid, here).tolist() for _ in range(5)] for rid in ids}
+    shuffled: dict[str, list] = {rid: [] for rid in ids}
+    for rid in np.random.default_rng(1).permutation(ids * 5):
+        shuffled[str(rid)].append(b.next(str(rid), here).tolist())
+    assert shuffled == in_turn
+    assert len({tuple(g[0]) for g in in_turn.values()}) == len(ids)   # the robots' streams differ
+    assert all(np.hypot(*(np.array(g) - here)) > 3.0 for gs in in_turn.values() for g in gs)
