@@ -401,6 +401,7 @@ def lifelong_run(grid, n: int, duration: float, coordination: bool, seed: int,
             "released": res.coordination.get("released") if res.coordination else None,
             "in_vain": res.coordination.get("in_vain") if res.coordination else None,
             "restarts": res.coordination.get("restarts") if res.coordination else None,
+            "walker_held": res.coordination.get("walker_held") if res.coordination else None,
             "refused": res.coordination.get("refused") if res.coordination else None}
 
 

@@ -5,7 +5,9 @@ answers that are ready:
 
 - `NodeTraffic.submit_goal` when a robot's global plan is done (the robot stays in ``planning``, zero
   command, until the coordinator's answer arrives: a few milliseconds, the next tick or the one after);
-- `NodeTraffic.submit_positions` after each controller step with the map's robot positions, and
+- `NodeTraffic.submit_positions` after each controller step with the map's robot positions and the
+  moving-obstacle tracks the controllers were given (the coordinator's jam rule reads them:
+  `planning.traffic.walkers`), and
   `NodeTraffic.submit_replan` with the paths the controller replanned (the worker keeps only the latest
   positions);
 - `NodeTraffic.submit_remove` when the node forgets a robot.
@@ -105,6 +107,7 @@ class NodeTraffic:
         self._reg: dict[str, tuple[str, RouteMsg]] = {}   # robot -> (its owner, its route)
         self._grids: dict[str, Any] = {}
         self._pos: dict[str, tuple[float, float]] = {}     # robot -> latest (x, y) [m]
+        self._tracks: Any = None                           # the latest moving-obstacle tracks (None: none)
         self._members: frozenset[str] = frozenset()
         self._leading = True    # worker thread: it leads as of the last membership it handled (alone: yes)
         self._synced: dict[str, frozenset[str]] = {}       # worker -> the membership its last sync named
@@ -181,17 +184,18 @@ class NodeTraffic:
         self._to_leader(LeaderMsg(self.worker, "replan", routes=[rt]))
 
     def submit_positions(self, map_id: str, t: float, positions: dict[str, Any],
-                         replanned: dict[str, np.ndarray] | None = None) -> None:
-        """Robot positions (id -> [x, y, ...] [m]) on ``map_id`` at time ``t`` [s], and the controller's
-        replanned paths (id -> (K, 2) [m]). Positions matter only on the leader (the others' reach it
-        through ``lodestar/peers``)."""
+                         replanned: dict[str, np.ndarray] | None = None, tracks: Any = None) -> None:
+        """Robot positions (id -> [x, y, ...] [m]) on ``map_id`` at time ``t`` [s], the controller's
+        replanned paths (id -> (K, 2) [m]) and the moving-obstacle tracks of that step (a
+        `planning.control.batch.Tracks`, world frame; None: none). Positions and tracks matter only on the
+        leader (the others' positions reach it through ``lodestar/peers``; their tracks are its own)."""
         if not self.enabled:
             return
         for rid, path in (replanned or {}).items():
             self.submit_replan(map_id, rid, path)
         if self.leads():
             xy = {k: (float(v[0]), float(v[1])) for k, v in positions.items() if k[:1] != "~"}
-            self._q.put(("pos", float(t), xy))
+            self._q.put(("pos", float(t), xy, tracks))
 
     def submit_remove(self, robot: str) -> None:
         if self.enabled:
@@ -320,6 +324,8 @@ class NodeTraffic:
                         reg = self._reg
                         self._pos.update({k: v for k, v in b[2].items() if k in reg})
                         t_pos = b[1] if t_pos is None else max(t_pos, b[1])
+                        if len(b) > 3:   # the tick's own (the peers' positions come without tracks)
+                            self._tracks = b[3]
                     elif b[0] == "lead":
                         self._lead(b[1], b[2])
                     elif b[0] == "members":
@@ -552,7 +558,7 @@ class NodeTraffic:
             mine = {rid: np.asarray(pos[rid]) for rid in co.robots() if rid in pos}
             if not mine:
                 continue
-            for ch in co.update(t, mine):
+            for ch in co.update(t, mine, self._tracks):
                 w, rt = self._reg.get(ch.robot, (self.worker, None))
                 if rt is None or rt.generation < 0:
                     continue
@@ -639,16 +645,17 @@ def apply_traffic(node: Any, updates: list[TrafficUpdate]) -> None:
 
 
 def submit_positions(traffic: NodeTraffic, map_id: str, mc: Any, now: float, poses: dict[str, Any],
-                     res: Any) -> None:
-    """After a controller step: the map's positions and the controller's replanned paths to the worker, at
-    most every `POSITION_PERIOD_S` per map (at once when the controller replanned someone)."""
+                     res: Any, tracks: Any = None) -> None:
+    """After a controller step: the map's positions, the controller's replanned paths and the step's
+    moving-obstacle ``tracks`` to the worker, at most every `POSITION_PERIOD_S` per map (at once when the
+    controller replanned someone)."""
     replan = getattr(res, "replan", ())
     path_of = getattr(mc.ctrl, "path", None)     # a plugin controller may not say
     if not replan and now - traffic.sent_at.get(map_id, -1e9) < POSITION_PERIOD_S:
         return
     traffic.sent_at[map_id] = now
     replanned = {rid: path_of(rid) for rid in replan} if path_of is not None else {}
-    traffic.submit_positions(map_id, now, poses, replanned)
+    traffic.submit_positions(map_id, now, poses, replanned, tracks)
 
 
 def traffic_state(traffic: NodeTraffic, robot: str, state: str) -> str:

@@ -370,7 +370,7 @@ class TickMixin:
                                    *self._horizons(mc, res.ids[:m], ages, dt)], axis=1).tolist()
             known = _STATE_SET
             if traffic.enabled:  # every fresh robot of the map (sub-ticks: the resting ones too)
-                to_traffic.append((mid, mc, fresh_poses, res))
+                to_traffic.append((mid, mc, fresh_poses, res, tracks))
             for rid, c, st in zip(res.ids[:m], cmds, res.state[:m], strict=True):
                 if rid[0] == "~":  # another worker's robot
                     continue
@@ -401,8 +401,8 @@ class TickMixin:
         # only now the positions go to the coordination thread: woken earlier, it took the interpreter from
         # the tick thread during the commands' puts (the traffic leader's thread: 2.6-12 ms of CPU a tick
         # at 500-1000 robots); its answer is applied at a later tick's start either way
-        for mid, mc, poses, res in to_traffic:
-            submit_positions(traffic, mid, mc, now, poses, res)
+        for mid, mc, poses, res, trk in to_traffic:
+            submit_positions(traffic, mid, mc, now, poses, res, trk)
         if now - self._gauges_at >= 1.0:
             self._gauges_at = now
             self._update_gauges()

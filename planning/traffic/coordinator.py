@@ -62,6 +62,7 @@ Modules: this one holds the robots' records, the public API and the periodic upd
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -263,6 +264,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._length = {p: float(area[p]) / (2 * r) for p in self.pm.passages}   # rough length [m]
         self.reroutes = 0   # routes replaced by a quicker way round a busy passage
         self.refused = 0    # controller re-plans refused as detours (`Repairs._detour`)
+        self.obstacles: Any = None   # this update's moving-obstacle tracks (`update`; None: none)
         from planning.traffic.goals import GoalRule
         from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
@@ -315,12 +317,15 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._drop(rb)
 
     # ------------------------------------------------------------------ the periodic update
-    def update(self, t: float, positions: dict[str, np.ndarray]) -> list[PathChange]:
-        """Advance the reservations to time ``t`` [s] given robots' positions (id -> (x, y) [m]).
+    def update(self, t: float, positions: dict[str, np.ndarray], obstacles: Any = None) -> list[PathChange]:
+        """Advance the reservations to time ``t`` [s] given robots' positions (id -> (x, y) [m]) and the
+        moving obstacles' tracks at ``t`` (``obstacles``: a `planning.control.batch.Tracks`, world frame,
+        the ones the controllers are given; None or empty: none, and every rule runs as without them).
 
         Returns the controller paths that changed (released, held again, repaired). Robots without a
-        passage ahead are skipped in O(1).
+        passage ahead are skipped in O(1). The jam rule reads the tracks (`planning.traffic.walkers`).
         """
+        self.obstacles = obstacles if obstacles is not None and len(obstacles) else None
         changes: list[PathChange] = []
         p = self.params
         if self.crowd is not None:

@@ -53,8 +53,17 @@ passage) is never jammed; one on its way to a wait point that has not asked yet,
 and on its way to the wait point of a later one, can be, and is re-planned like any when
 nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
 passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
-are checked against the static map and the robots only: moving obstacles remain the local controller's
-job (its safety layer still filters every command, so a pocket never becomes a contact).
+are checked against the static map and the robots, and, when the coordinator is given the moving-obstacle
+tracks (`Coordinator.update`'s ``obstacles``), against the way each walker sweeps over the next seconds
+(`planning.traffic.walkers`); the local controller still avoids them (its safety layer filters every
+command, so a pocket never becomes a contact).
+
+**Walkers** (with the tracks only): a robot a walker's way comes near (``WalkerParams.near``) is held up,
+not jammed: its progress clock does not run while it is. A jammed robot whose band a walker's way
+crosses, or one of whose blockers a walker holds up, is held up too: nobody is sent to a pocket for it
+and its route is not re-planned (measured without the tracks: bundled warehouse, 60 robots, 8 walkers,
+600 s, 3.7 times the pockets a second of the runs without walkers, 8 times the restarts, 41-47 % of the
+pockets in vain; docs/obstacles.md).
 
 Pure and single-threaded; `Coordinator.update` calls `JamRule.step` after its own turns, so the
 simulator (`planning.traffic.sim`) and the node (`service.coordination`) run the same rule.
@@ -69,6 +78,8 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 from scipy import ndimage
+
+from planning.traffic.walkers import WalkerParams, near_ways, to_ways, ways
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange
@@ -157,6 +168,7 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
+    walkers: WalkerParams = WalkerParams()
 
 
 @dataclass
@@ -171,6 +183,7 @@ class _Track:
     route: np.ndarray | None = None   # the route ``left`` was measured on (a new one: measured afresh)
     left: float = np.inf              # least route length left to the goal since the last progress [m]
     last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
+    held: float = 0.0                 # seconds held up by a walker since the last progress (clock stopped)
 
 
 @dataclass
@@ -214,6 +227,9 @@ class JamRule:
         self.restarts = 0    # routes re-planned for jammed robots nobody blocked
         self.released = 0    # robots sent back from a pocket once the jammed robot went by
         self.in_vain = 0     # robots sent back at ``hold_time`` with the jammed robot still there
+        self.walker_held = 0  # jammed robots left alone because a walker held them or their blocker up
+        self._ways: tuple[np.ndarray, np.ndarray] | None = None   # this step's walker ways (None: no tracks)
+        self._dt = 0.0       # time since the rule's previous step [s]
 
     def aside(self, robot: str) -> str | None:
         """The robot ``robot`` is stepping aside for, or None."""
@@ -237,11 +253,15 @@ class JamRule:
         p = self.params
         if t - self._t_last < p.period:
             return []
+        self._dt = t - self._t_last if math.isfinite(self._t_last) else 0.0
         self._t_last = t
+        obs = self.co.obstacles
+        self._ways = ways(obs, p.walkers) if obs is not None and len(obs) else None
         for rid in [r for r in self._track if r not in robots]:
             self.forget(rid)
         from planning.traffic._kernels import goal_progress
         ids, P, D, L, same = goal_progress(self.co, positions, self._track)   # every robot at once
+        held = self._near_walker(ids, P)
         for k, rid in enumerate(ids):
             rb = robots[rid]
             pos = P[k]
@@ -258,6 +278,9 @@ class JamRule:
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
                 tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
+                tr.held = 0.0
+            elif held is not None and held[k]:
+                tr.held += self._dt          # a walker holds it up: its clock stands still
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
@@ -286,6 +309,16 @@ class JamRule:
         g, q = self.co.grid, np.ascontiguousarray(pts, np.float64).reshape(-1, 2)
         return off_passages(self._to_passage, float(g.origin[0]), float(g.origin[1]), float(g.resolution), q,
                             self.params.passage_distance)
+
+    def _near_walker(self, ids: list[str], P: np.ndarray, R: np.ndarray | None = None) -> np.ndarray | None:
+        """(N,) bool: robots ``ids`` at ``P`` (N, 2) [m] a walker's way comes near (`walkers.near_ways`);
+        None without tracks."""
+        if self._ways is None:
+            return None
+        if R is None:
+            from planning.traffic._kernels import jam_rows
+            R = jam_rows(self.co, ids)[1]
+        return near_ways(P, R, *self._ways, self.params.walkers.near)
 
     def _parked(self, rid: str, pos: np.ndarray) -> bool:
         rb = self.co._robots[rid]
@@ -327,7 +360,7 @@ class JamRule:
                     out.append(ch)
                     tr = self._track.get(rid)
                     if tr is not None:
-                        tr.ref, tr.t = pos, t
+                        tr.ref, tr.t, tr.held = pos, t, 0.0
         return out
 
     def _replan(self, rid: str, pos: np.ndarray, t: float) -> PathChange | None:
@@ -341,7 +374,7 @@ class JamRule:
         ids = [rid for rid in co._robots if rid in positions]
         if len(ids) == 0:
             return []
-        idle = np.asarray([t - self._track[r].t for r in ids])
+        idle = np.asarray([t - self._track[r].t - self._track[r].held for r in ids])
         if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
             return []
         P = co.points(positions, ids).copy()
@@ -355,6 +388,7 @@ class JamRule:
         if not jammed.any():
             return []
         still = parked | (idle >= p.still_time)
+        held = self._near_walker(ids, P, R)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
         step = last_moves(self._last, ids, P)
         free = self._off_passages(P)
@@ -380,6 +414,12 @@ class JamRule:
             band = self._band(ids[k], P[k])
             # near the band, and still or driving at robot k (`_kernels.jam_blockers`: one compiled pass)
             blockers = jam_blockers(P, R, step, still, band, k, p.gap, p.approach * p.period)
+            if held is not None and (held[k] or held[blockers].any()
+                                     or to_ways(band, *self._ways) < R[k] + p.gap):
+                if not held[k]:          # its clock was stopped in `step` when a walker is near it
+                    self._track[ids[k]].held += self._dt
+                self.walker_held += 1
+                continue
             if len(blockers) == 0:
                 tr = self._track[ids[k]]
                 if p.restart and free[k] and t - tr.t_restart >= p.jam_time:
@@ -417,6 +457,8 @@ class JamRule:
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
+        if self._ways is not None:        # the walkers' ways as discs to keep clear of, like robots'
+            P, R = np.vstack([P, self._ways[0]]), np.concatenate([R, self._ways[1]])
         j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
                         g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
                         float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,

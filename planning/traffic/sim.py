@@ -50,7 +50,8 @@ class SimTraffic:
 
         ``world`` has ``ids``, ``keys`` (controller ids) and ``sl`` (its rows of ``pos`` and ``codes``);
         robots the coordinator holds get the code of "waiting" once they ask for their turn (or reach
-        the wait point), never "reached".
+        the wait point), never "reached". The world's moving-obstacle ``tracks`` (those its robots'
+        controllers were given this step) go to the coordinator with the positions, as in the node.
         """
         key_of = dict(zip(world.ids, world.keys, strict=True))
         id_of = dict(zip(world.keys, world.ids, strict=True))
@@ -64,7 +65,7 @@ class SimTraffic:
         rows = range(world.sl.start, world.sl.stop)
         positions = PositionTable(world.ids, pos[world.sl])   # a dict that also holds the array
         moved = set()
-        for ch in self.co.update(t, positions):
+        for ch in self.co.update(t, positions, getattr(world, "tracks", None)):   # the controller's tracks
             ctrl.set_path(key_of[ch.robot], ch.path)
             moved.add(ch.robot)
         self.update_ms.append((time.thread_time() - c0) * 1e3)
@@ -84,7 +85,8 @@ class SimTraffic:
         ``passages`` (how many the map has), ``asides`` (pockets the jam rule gave, `planning.traffic.jams`),
         ``released`` and ``in_vain`` (robots it sent back from a pocket once the jammed robot had gone by,
         and at ``hold_time`` with that robot still there), ``restarts`` (routes it re-planned for jammed
-        robots nobody blocked), ``refused`` (controller stuck re-plans refused as detours through other
+        robots nobody blocked), ``walker_held`` (jammed robots it left alone because a walker held them or
+        their blocker up), ``refused`` (controller stuck re-plans refused as detours through other
         passages, `planning.traffic.repairs`) and goal reservation's figures (`GoalRule.summary`:
         ``goal_shared``, ``goal_holds``, ``goal_no_spot``, ``goal_waited_s``)."""
         jams = self.co.jams
@@ -93,4 +95,5 @@ class SimTraffic:
                 "asides": jams.asides if jams is not None else 0,
                 **{k: getattr(jams, k) if jams is not None else 0 for k in ("released", "in_vain")},
                 "restarts": jams.restarts if jams is not None else 0, "refused": self.co.refused,
+                "walker_held": jams.walker_held if jams is not None else 0,
                 **self.co.goals.summary()}
