@@ -35,7 +35,8 @@ SCENE = {
 #: the walkers at 15.0 s: o6 beside r009, the others at least 8 m off
 WALKERS = Tracks(np.array([[13.25, 8.7], [23.75, 16.3], [1.8, 9.5], [34.6, 15.5], [13.25, 16.3], [23.75, 8.7],
                            [1.8, 15.5], [34.6, 9.5]]),
-                 np.array([[0, 0.5], [0, -0.5], [0, 0.5], [0, -0.5], [0, -0.5], [0, 0.5], [0, -0.5], [0, 0.5]]),
+                 np.array([[0, 0.5], [0, -0.5], [0, 0.5], [0, -0.5], [0, -0.5], [0, 0.5], [0, -0.5],
+                           [0, 0.5]]),
                  np.full(8, 0.3), [f"o{k}" for k in range(1, 9)])
 
 
@@ -82,7 +83,7 @@ def test_a_robot_a_walker_holds_up_is_not_jammed():
     jams = st.co.jams
     for_r009 = [r for r in SCENE if jams.aside(r) == "r009"]
     assert not for_r009, f"sent to a pocket for r009, whom the walker holds up: {for_r009}"
-    assert not [k for k, _ in ctrl.set if k == "r009"], "r009's route was re-planned while the walker held it up"
+    assert not [k for k, _ in ctrl.set if k == "r009"], "r009 re-planned while the walker held it up"
     assert jams.walker_held > 0
 
 
