@@ -37,19 +37,20 @@ class WalkerParams:
     Attributes
     ----------
     horizon : float
-        A track's way is where its disc goes over this long at its velocity (3 s: a walker at 1.5 m/s
-        sweeps 4.5 m, the length of a pocket's drive and the first half of its hold).
+        A track's way is where its disc goes over this long at its velocity (5 s: the controller's k1 of
+        eq. 5-7, so the way reaches the centre of the walker's repulsive range, ``k1 * |v|`` ahead: 2.5 m
+        at 0.5 m/s, 7.5 m at 1.5 m/s; the controller yields to the walker in there).
     step : float
         Spacing of the discs along a way (0.25 m: under the robots' radius, so the sampled way covers
         the swept one within a few centimetres).
     near : float
-        A robot whose disc comes this close to a way's disc is held up by that walker (0.5 m: the
-        controller slows for a walker well before that, the safety layer at 0.1 m).
+        A robot whose disc comes this close to a way's disc is held up by that walker (1.0 m: beside the
+        way, within the repulsive range's half-width for a walker at 0.5 m/s).
     """
 
-    horizon: float = 3.0
+    horizon: float = 5.0
     step: float = 0.25
-    near: float = 0.5
+    near: float = 1.0
 
 
 def ways(obstacles: Any, params: WalkerParams) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,9 @@ import numpy as np
 from bench.traffic import lifelong_world
 from planning.control.batch import Tracks
 from planning.controller import ControllerParams
+from planning.traffic.jams import JamParams, JamRule
 from planning.traffic.sim import SimTraffic
+from planning.traffic.walkers import WalkerParams
 
 R = 0.25
 WORLD = lifelong_world("warehouse")
@@ -55,12 +57,15 @@ class _Ctrl:
         self.set.append((key, self.paths[key]))
 
 
-def _run(tracks: Tracks, scene: dict, first: str, until: float = 9.0) -> tuple[SimTraffic, _Ctrl]:
+def _run(tracks: Tracks, scene: dict, first: str, until: float = 9.0,
+         params: JamParams | None = None) -> tuple[SimTraffic, _Ctrl]:
     """The robots of ``scene`` standing still, ``first`` from t = 0 and the others from 2 s (their progress
     clocks start when the rule first sees them: ``first`` is jammed first, the others are still robots of
     lower priority, as in the cut), the rule stepped every 0.5 s with ``tracks`` (the same snapshot each
     step: the walkers stay where the cut found them)."""
     st = SimTraffic(WORLD, R, ControllerParams())
+    if params is not None:
+        st.co.jams = JamRule(st.co, params)
     ctrl = _Ctrl()
     ids = list(scene)
     pos = np.array([scene[r][0] for r in ids], float)
@@ -84,7 +89,7 @@ def test_a_robot_a_walker_holds_up_is_not_jammed():
     for_r009 = [r for r in SCENE if jams.aside(r) == "r009"]
     assert not for_r009, f"sent to a pocket for r009, whom the walker holds up: {for_r009}"
     assert not [k for k, _ in ctrl.set if k == "r009"], "r009 re-planned while the walker held it up"
-    assert jams.walker_held > 0
+    assert jams._track["r009"].held > 0     # its progress clock stood still while the walker was by
 
 
 def test_without_the_walkers_the_same_robots_are_a_jam():
@@ -99,15 +104,17 @@ def test_without_the_walkers_the_same_robots_are_a_jam():
 def test_a_pocket_is_not_given_inside_a_walkers_way():
     """a jammed northbound on the warehouse's east floor with b still in its band; a walker 1.2 m east of
     them walks north: the way it sweeps holds the pocket 0.9 m east of b (the rule's first choice without
-    tracks), not b or a themselves."""
+    tracks). With a ``near`` under the walker's gap to a and b (it holds neither up) b still steps aside,
+    out of the way."""
     scene = {"a": ([37.5, 10.0], [[37.5, 16.0]]), "b": ([37.5, 10.7], [[37.5, 10.7]])}
     walker = Tracks(np.array([[38.7, 9.0]]), np.array([[0.0, 0.5]]), np.array([0.3]), ["w"])
     W = walker.pos[0] + np.linspace(0.0, 3.0, 13)[:, None] * walker.vel[0]   # where it walks in 3 s
     gap = lambda q: float((np.hypot(*(W - q).T) - 0.3 - R).min())   # noqa: E731
-    assert min(gap(scene["a"][0]), gap(scene["b"][0])) > 0.5          # it holds neither a nor b up
+    near = min(gap(scene["a"][0]), gap(scene["b"][0])) - 0.05         # it holds neither a nor b up
+    jp = JamParams(walkers=WalkerParams(near=near, horizon=3.0))
     pockets = {}
     for name, tracks in (("without", Tracks.empty()), ("with", walker)):
-        st, ctrl = _run(tracks, scene, "a", until=7.0)
+        st, ctrl = _run(tracks, scene, "a", until=7.0, params=jp)
         got = [p[-1] for k, p in ctrl.set if k == "b" and st.co.jams.aside("b") == "a"]
         assert got, f"b was not sent aside for a ({name} the walker)"
         pockets[name] = got[-1]
