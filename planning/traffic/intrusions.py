@@ -109,6 +109,28 @@ class _Backout:
     t_req: float | None   # when it had asked for its turn before (kept: it does not lose its place)
 
 
+class _OnTheWay:
+    """The robots with a hold path `IntrusionRule._clear_stuck` still looks at: held near a goal another
+    robot has (``at_goal``, `GoalRule._wait`), or on their way to the wait point of a passage they have
+    not asked for yet (a hold path, no request, no grant, not in a jam pocket). Such a robot stopped in
+    the lane of another passage's mouth blocks its holders like any (measured: narrow map, 60 robots, 30
+    min, seed 2, main 68c1d12, r057 16 s in front of the east mouth of aisle 28, on its way to a wait point
+    of aisle 21, with r007 and r027 granted aisle 28 behind it: 42 and 32 s without progress)."""
+
+    __slots__ = ("at_goal", "co")
+
+    def __init__(self, co: Coordinator, at_goal) -> None:
+        self.co, self.at_goal = co, at_goal
+
+    def __contains__(self, rid: object) -> bool:
+        if rid in self.at_goal:
+            return True
+        rb = self.co._robots.get(rid)
+        jams = self.co.jams
+        return (rb is not None and rb.hold and rb.t_req is None and not rb.granted
+                and (jams is None or jams.aside(rid) is None))
+
+
 class IntrusionRule:
     """Reserve-or-back-out for robots inside a passage without a turn (see the module docstring).
 
@@ -209,11 +231,12 @@ class IntrusionRule:
             rb = co._robots[rid]
             pos = np.asarray(positions[rid], float)[:2]
             inside = self._inside_holders(p, positions, exclude=rid)
-            ch = self._reserve(rb, p, pos, t, positions, inside)
+            leaving = self._leaving(p, rid)
+            ch = self._reserve(rb, p, pos, t, positions, inside, leaving)
             if ch is not None:
                 changes.append(ch)
                 continue
-            ch = self._back_out(rb, p, pos, t, positions, inside)
+            ch = self._back_out(rb, p, pos, t, positions, inside + list(leaving))
             if ch is not None:
                 changes.append(ch)
         return changes + self._clear_mouths(t, positions)
@@ -280,11 +303,26 @@ class IntrusionRule:
                 out.append(o)
         return out
 
+    def _leaving(self, p: int, exclude: str) -> dict[str, int]:
+        """Robots backing out of passage ``p`` (or stepping off one of its mouths) whose centre is inside it
+        at this update (`Coordinator._track_intruders`' labels), with the mouth each goes out by."""
+        labels = self.co._labels
+        return {o: b.mouth for o, b in self._backout.items()
+                if o != exclude and b.passage == p and labels.get(o) == p}
+
     def _reserve(self, rb: _Robot, p: int, pos: np.ndarray, t: float, positions,
-                 inside: list[str]) -> PathChange | None:
+                 inside: list[str], leaving: dict[str, int] | None = None) -> PathChange | None:
         """Grant ``p`` to the intruder on a route planned from where it is, when no robot granted ``p`` is
-        inside, or every one inside leaves by the mouth the new route leaves by (it follows them out);
-        robots granted ``p`` outside it that would leave by another mouth queue again. None: back out."""
+        inside, or every one inside leaves by the mouth the new route leaves by (it follows them out), and
+        no robot backing out of ``p`` from inside it (``leaving``: robot -> its mouth, `_leaving`) leaves by
+        another mouth the intruder is nearer to than it (it would have to pass the intruder); robots granted
+        ``p`` outside it that would leave by another mouth queue again. None: back out.
+
+        A robot backing out holds no grant, so the holders alone do not show it; reserved against it, the
+        intruder drove head-on into it (measured: narrow map, 60 robots, 30 min, seed 1, r015 pushed into
+        the west mouth of aisle 16 at 860 s backed out by that mouth; r013, pushed in 0.5 m behind it 2 s
+        later, got the aisle eastward: nose to nose for 10 s, then r015 was turned out by the far mouth
+        ahead of r013, 12 m through the aisle and round: 60 s without progress)."""
         co = self.co
         route = co._route_from(rb, pos)
         if route is None:
@@ -296,6 +334,12 @@ class IntrusionRule:
         held = co._holders.get(p, {})
         if any(held[o][1] != out or out == 0 for o in inside):
             return None          # head-on with a robot inside that holds p: back out
+        if leaving:
+            centre = co.pm.mouth_centre
+            for o, m in leaving.items():    # backing out by another mouth, the intruder on its way there
+                c = centre(m)
+                if m != out and float(np.hypot(*(pos - c))) < float(np.hypot(*(positions[o][:2] - c))):
+                    return None  # head-on with a robot backing out of p: back out ahead of it
         # robots granted p but not yet inside (and going elsewhere): back to the head of the queue
         self._requeue(p, [o for o in held if o != rb.id and o not in inside and held[o][1] != out], positions)
         co._drop(rb)
@@ -491,11 +535,12 @@ class IntrusionRule:
         r030, r040, r058 73-80 s without progress)."""
         co = self.co
         at_goal = co.goals._wait      # robots held near a goal another robot has (`GoalRule._hold`)
+        held_ok = _OnTheWay(co, at_goal)   # and robots on their way to another passage's wait point
         if found is None:
             ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
-                                                            [m for _p, m in lanes], at_goal)
+                                                            [m for _p, m in lanes], held_ok)
         else:      # `_clear_mouths`' pass (`MouthCandidates.lanes_found`), robots sent aside since left out
-            ids, P, hits = self._lane_candidates.pick(co, found, self._backout, False, at_goal)
+            ids, P, hits = self._lane_candidates.pick(co, found, self._backout, False, held_ok)
         out: list[PathChange] = []
         seen: set[str] = set()
         for li, near in hits:
@@ -504,7 +549,7 @@ class IntrusionRule:
             for k in near:
                 rid = ids[k]
                 rb = co._robots[rid]
-                if (rid in seen or rid in held or (rb.hold and rid not in at_goal) or rb.granted
+                if (rid in seen or rid in held or (rb.hold and rid not in held_ok) or rb.granted
                         or rid in self._backout or co.goals._busy(rid)):
                     continue              # (granted another passage: the turn table's)
                 if len(rb.route) and float(np.hypot(*(P[k] - rb.route[-1]))) <= MOUTH_GOAL_M:
@@ -515,7 +560,7 @@ class IntrusionRule:
                 if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
                     self._still[rid] = (q.copy(), t)
                     continue
-                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions):
+                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions, True):
                     continue
                 ch = self._aside(rb, p, m, q, t)
                 if ch is not None:
@@ -525,18 +570,29 @@ class IntrusionRule:
             del self._still[rid]          # out of every lane, or moved on: its clock starts again there
         return out
 
-    def _slot_clear_of(self, rb: _Robot, p: int, m: int, pos: np.ndarray, positions) -> bool:
+    def _slot_clear_of(self, rb: _Robot, p: int, m: int, pos: np.ndarray, positions,
+                       stuck: bool = False) -> bool:
         """Register for ``rb`` (at ``pos`` [m]) the first free wait point of mouth ``m`` whose straight way
         from ``pos`` passes no robot holding passage ``p`` closer than ``2 r + 0.05`` m (a robot sent to a
         wait point behind the robot entering was pushed into the passage ahead of it and through it:
         narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s; the same for
-        `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent)."""
+        `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent).
+
+        For a robot that has stood in the lane `LANE_STUCK_S` (``stuck``, `_clear_stuck`) a holder counts only
+        where the way closes in on it (its nearest point on the way lies ahead of ``pos``), or where it
+        overlaps the robot's disc (closer than ``2 r``): the way leading off from a holder pressed against
+        the robot passes it at its present distance and moves away. Counted there, it blocked every way,
+        and the robot and the holders behind it waited for each other (measured: narrow map, 60 robots,
+        30 min, seed 2, main 68c1d12, r057 on its way to a wait point of aisle 21 stood 16 s in front of
+        the east mouth of aisle 28 with r007, granted the aisle, 0.51-0.56 m from it: r007 and r027 42 and
+        32 s without progress). Only in a standing knot: a robot arriving at its goal (`_clear_mouths`)
+        keeps the strict test, so it is not sent off beside a holder that is driving past it."""
         co = self.co
         slots = co.pm.wait_slots(m)
         taken = co._slots.setdefault(m, {})
         used = {k for r, k in taken.items() if r != rb.id}
         others = [np.asarray(positions[o], float)[:2] for o in co._holders.get(p, {}) if o in positions]
-        lim = 2 * co.radius + 0.05
+        lim, touch = 2 * co.radius + 0.05, 2 * co.radius
         for k, q in enumerate(slots):
             if k in used:
                 continue
@@ -545,7 +601,8 @@ class IntrusionRule:
             ok = True
             for o in others:
                 f = 0.0 if L2 <= 1e-12 else min(max(float((o - pos) @ e) / L2, 0.0), 1.0)
-                if float(np.hypot(*(pos + f * e - o))) < lim:
+                d = float(np.hypot(*(pos + f * e - o)))
+                if d < lim and (not stuck or f > 0.0 or d < touch):
                     ok = False
                     break
             if ok:
