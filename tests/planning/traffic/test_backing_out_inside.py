@@ -22,7 +22,7 @@ WEST, EAST = np.array([10.22, 10.55]), np.array([21.98, 10.55])    # aisle 16's 
 
 
 def _scene() -> tuple[Coordinator, int, dict]:
-    """h granted aisle 16 eastward and inside, 4 m in; x pushed in at the west mouth behind it, backing out."""
+    """h granted aisle 16 eastward, 4 m inside; x pushed in at the west mouth behind it, backing out."""
     co = Coordinator(WORLD, R)
     h_out = np.array([9.3, 10.55])
     co.set_goal("h", [h_out, [21.5, 10.55], [23.27, 11.6], [30.0, 11.6]], t=0.0, max_speed=0.5)
@@ -42,7 +42,7 @@ def _scene() -> tuple[Coordinator, int, dict]:
 
 def test_a_robot_pushed_in_behind_one_backing_out_is_not_granted_the_passage_against_it():
     co, p, pos = _scene()
-    pos["a"] = np.array([10.3, 10.56])        # r013 at 862.25 s: 0.5 m behind x, its route east through the aisle
+    pos["a"] = np.array([10.3, 10.56])        # r013 at 862.25 s, 0.5 m behind x, going east
     co.set_goal("a", [pos["a"], [21.5, 10.55], [23.27, 11.6], [30.0, 11.6]], t=0.15, max_speed=0.5)
     t = 0.15
     while t < 2.0:
