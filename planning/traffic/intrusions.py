@@ -12,7 +12,8 @@ holder going every way (`Coordinator._held`) keeps new grants away, but not robo
 The rule, run by `Coordinator.update` before the turns are advanced, for every robot whose centre is in
 a passage p it holds no grant for (an **intruder**):
 
-- **p is free** (no robot granted p is inside it): p is reserved for the intruder at once. Robots
+- **p is free** (no robot granted p is inside it, and no robot backing out of p from inside would
+  have to pass the intruder to leave by its mouth): p is reserved for the intruder at once. Robots
   granted p that have not yet entered lose the grant and queue again at the head of p's queue (their
   original grant time is their request time), so they are held at their mouths; the intruder's route is
   re-planned from where it is (it starts inside p, so p is its first crossing, entered by "mouth 0", a
@@ -42,11 +43,13 @@ a passage p it holds no grant for (an **intruder**):
   is none it stays where it is going.
 - **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
   nothing; or held near a goal another robot has, `planning.traffic.goals`, pushed off its wait spot into
-  the lane) that has moved less than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
+  the lane; or on its way to the wait point of a passage it has not asked for yet) that has moved less
+  than ``LANE_MOVED_M`` for ``LANE_STUCK_S`` steps aside the same way,
   wherever its goal is: it stands where the passage's holders must go by and has stopped, so they wait
   for it while it waits for them to clear its way (the jam rule neither moves nor re-plans a robot that
   near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone,
-  and a robot is sent only to a wait point whose way there passes no holder of the passage.
+  and a robot is sent only to a wait point whose way there passes no holder of the passage (a holder
+  pressed against it blocks only the ways that close in on it: `_slot_clear_of`).
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
