@@ -157,6 +157,7 @@ class JamParams:
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
+    cycle_rest: bool = True
 
 
 @dataclass
@@ -391,8 +392,11 @@ class JamRule:
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
                 if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
-                        or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
+                    continue
+                if (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest
+                        and not (p.cycle_rest and still[b]
+                                 and self._blocks(ids, k, b, P, R, step, still))):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
@@ -401,6 +405,16 @@ class JamRule:
                 moved.add(b)
                 changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b]), band))
         return changes
+
+    def _blocks(self, ids: list[str], k: int, b: int, P: np.ndarray, R: np.ndarray, step: np.ndarray,
+                still: np.ndarray) -> bool:
+        """Robot row ``k`` is one of robot row ``b``'s blockers (`_resolve`'s test from ``b``'s side: near
+        the band of ``b``'s own path, and still or driving at it): with ``b`` among ``k``'s blockers the
+        two stand in each other's way, a cycle of two."""
+        from planning.traffic._kernels import jam_blockers
+        band = self._band(ids[b], P[b])
+        p = self.params
+        return bool((jam_blockers(P, R, step, still, band, b, p.gap, p.approach * p.period) == k).any())
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
