@@ -34,8 +34,10 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   blocker stood on, along the way its band led, or ``pass_distance`` farther from the pocket than it
   was) or ``hold_time`` (6 s) is over; then it gets its route again,
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
-  ``rest`` (30 s) unless it stands at its goal (``at_goal``): a pocket costs the robot sent there time,
-  and on open floor the rule must not cost more than it saves;
+  ``rest`` (30 s) unless it stands at its goal (``at_goal``) or stands still in a cycle of two with the
+  jammed robot (each among the other's blockers, ``cycle_rest``: PIBT's lower-priority agent of a conflict
+  moves): a pocket costs the robot sent there time, and on open floor the rule must not cost more than it
+  saves;
 - **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
   not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
   stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
@@ -138,6 +140,12 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
+    cycle_rest : bool
+        ``rest`` does not apply to a still blocker (``still_time`` without progress) that the jammed robot
+        blocks in turn (it is one of the blocker's own blockers: a cycle of two), True. Such a robot loses
+        nothing to a pocket, and with both robots back from a pocket neither could be moved: bundled
+        warehouse, 60 robots, 30 min, seed 4, r001 and r031 nose to nose 10 s (312-322 s) with the rule
+        inert, the run's two 30 s windows (`tests/planning/traffic/test_open_floor_cycles.py`).
     """
 
     jam_time: float = 6.0
