@@ -422,7 +422,24 @@ class JamRule:
         from planning.traffic._kernels import jam_blockers
         band = self._band(ids[b], P[b])
         p = self.params
-        return bool((jam_blockers(P, R, step, still, band, b, p.gap, p.approach * p.period) == k).any())
+        if not (jam_blockers(P, R, step, still, band, b, p.gap, p.approach * p.period) == k).any():
+            return False
+        # head-on: each ahead of the other along its own route (touching discs are always in each other's
+        # band, which starts at the robot)
+        wk, wb = self._way(ids[k], P[k]), self._way(ids[b], P[b])
+        return bool(np.dot(P[b] - P[k], wk) > 0.0 and np.dot(P[k] - P[b], wb) > 0.0)
+
+    def _way(self, rid: str, pos: np.ndarray) -> np.ndarray:
+        """Unit direction of the segment of the robot's route nearest ``pos`` (zero for a route of one point)."""
+        wp = np.asarray(self.co._robots[rid].route, float).reshape(-1, 2)
+        if len(wp) < 2:
+            return np.zeros(2)
+        a, e = wp[:-1], np.diff(wp, axis=0)
+        ee = np.einsum("ij,ij->i", e, e)
+        f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        j = int(np.argmin(np.hypot(*(a + f[:, None] * e - pos).T)))
+        n = float(np.hypot(*e[j]))
+        return e[j] / n if n > 1e-9 else np.zeros(2)
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
