@@ -48,6 +48,8 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
+from clients import protocol as wire
+from clients.command_filter import command_hold, command_hold_one, stale_scale
 
 __all__ = ["apply_reply", "held_velocity", "main", "run_config"]
 
@@ -130,8 +132,6 @@ def next_publication(now: float, t_next: float, period: float, tick_phase: float
 def wait_for_workers(s: Any, n: int, timeout: float = 60.0) -> None:
     """Wait (at most ``timeout`` s) until ``n`` controller tokens are alive on session ``s``: every worker
     is up before the goals go (each hears them all)."""
-    from clients import protocol as wire
-
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if sum(r.ok is not None for r in s.liveliness().get(wire.ALIVE_CONTROLLER_SUB, timeout=1.0)) >= n:
@@ -141,8 +141,6 @@ def wait_for_workers(s: Any, n: int, timeout: float = 60.0) -> None:
 
 def send_goals(s: Any, ids: Sequence[str], pos: np.ndarray) -> None:
     """Give each robot ``ids[i]`` (at ``pos[i]`` [m], world frame) a goal ``GOAL_AHEAD_M`` ahead in y."""
-    from clients import protocol as wire
-
     for i, rid in enumerate(ids):
         s.put(wire.goal_key(rid), wire.Goal(float(pos[i, 0]), float(pos[i, 1] + GOAL_AHEAD_M), radius=0.2,
                                             max_speed=MAX_SPEED).encode())
@@ -158,9 +156,6 @@ def apply_reply(payload: bytes, row: int, index: dict[str, int], vel: np.ndarray
     ``[arrival, hold, decel]`` of its command's validity horizon (`clients.command_filter.command_hold`:
     held until ``arrival + hold``, then braked at ``decel``), ``hold`` NaN for a command without one (held
     unchanged, the old rule); `held_velocity` applies it."""
-    from clients import protocol as wire
-    from clients.command_filter import command_hold
-
     if row < 0:
         m = wire.BatchedCommands.decode(payload)
         rows = [index[r] for r in m.ids]
@@ -178,9 +173,9 @@ def apply_reply(payload: bytes, row: int, index: dict[str, int], vel: np.ndarray
     c = wire.Command.decode(payload)
     vel[row] = (c.vx, c.vy)
     heard[row] = True
-    if horizon is not None:
+    if horizon is not None:  # one command: Python floats (command_hold's 0-d numpy: ~20 us a command)
         has = c.hold_s is not None and c.brake is not None and c.pose_t is not None
-        hold, decel = command_hold(at, c.pose_t, c.hold_s, c.brake) if has else (math.nan, math.nan)
+        hold, decel = command_hold_one(at, c.pose_t, c.hold_s, c.brake) if has else (math.nan, math.nan)
         horizon[row] = (at, hold, decel)
     return float(c.t)
 
@@ -189,8 +184,6 @@ def held_velocity(vel: np.ndarray, horizon: np.ndarray, now: float) -> np.ndarra
     """The velocities (N, 2) [m/s] the robots drive at ``now`` (wall clock [s]): each command ``vel`` held to
     its validity horizon, then braked along it (`clients.command_filter.stale_scale`; ``horizon`` as
     `apply_reply` fills it); a command without a horizon is held unchanged (no timeout in this lean fleet)."""
-    from clients.command_filter import stale_scale
-
     has = np.isfinite(horizon[:, 1])
     if not has.any():
         return vel
@@ -215,7 +208,6 @@ def answer_stats(raw: Sequence[tuple[float, int, bytes]], sent_t: Sequence[Any],
     (that start -> the command's arrival: the worker's tick to the put, the router, the fleet's receive).
     """
     from clients import ownership
-    from clients import protocol as wire
 
     answers: dict[tuple[int, float], tuple[float, float]] = {}  # (row, pose t) -> (arrival, command t)
     seqs: dict[Any, list[int]] = {}
@@ -285,7 +277,6 @@ def _fleet_proc(endpoint: str, n: int, rate: float, keys: str, locked: bool, war
                 duration: float, out: Any, workers: Any = None) -> None:
     import zenoh
 
-    from clients import protocol as wire
     from clients.command_filter import ALIVE_WATCH, CommandFilter
     from clients.owner_batches import OwnerBatchPublisher
     from clients.protocol._codec import ENCODER

@@ -81,6 +81,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from math import isfinite
 
 import numpy as np
 
@@ -89,7 +90,7 @@ from clients import protocol as P  # noqa: N812 (the protocol namespace, as in s
 from clients.ownership import parse_alive_key
 
 __all__ = ["ALIVE_WATCH", "REJECT_REASONS", "STALE_DECEL", "STALE_HOLD_S", "CommandFilter", "command_hold",
-           "parse_alive_key", "stale_scale"]
+           "command_hold_one", "parse_alive_key", "stale_scale"]
 
 #: The liveliness key expression robots watch (every worker, every group).
 ALIVE_WATCH = P.ALIVE_CONTROLLER_PREFIX + "/**"
@@ -157,6 +158,27 @@ def command_hold(received: np.ndarray | float, pose_t: np.ndarray | float, hold_
     has = np.isfinite(pt) & np.isfinite(hs) & np.isfinite(br)
     hold = np.where(has, pt + np.where(has, hs, 0.0) - rx, float(default_hold_s))
     return hold, np.where(has, np.maximum(np.where(has, br, 0.0), float(decel)), float(decel))
+
+
+def command_hold_one(received: float, pose_t: float, hold_s: float, brake: float, *,
+                     default_hold_s: float = STALE_HOLD_S, decel: float = STALE_DECEL) -> tuple[float, float]:
+    """`command_hold` of one command, in Python floats: ``(hold [s], decel [m/s^2])``, bit for bit its
+    values (the same float64 operations in the same order: ``(pose_t + hold_s) - received``, and
+    ``max(brake, decel)`` taking ``decel`` where they are equal, as ``np.maximum`` does: -0.0 and 0.0).
+
+    For a robot (or a fleet emulator) that applies its commands one at a time: `command_hold` on scalars
+    makes a dozen 0-d numpy calls, ~20 us a command here (`bench.fleet_emulator`: 500 robots at 20 Hz,
+    0.2-0.3 CPU s/s); this is ~0.3 us.
+
+    >>> command_hold_one(10.10, 10.0, 0.125, 0.26)
+    (0.025000000000000355, 1.0)
+    >>> command_hold_one(10.10, float("nan"), float("nan"), float("nan"))
+    (0.15, 1.0)
+    """
+    rx, pt, hs, br, d = float(received), float(pose_t), float(hold_s), float(brake), float(decel)
+    if isfinite(pt) and isfinite(hs) and isfinite(br):
+        return pt + hs - rx, (br if br > d else d)
+    return float(default_hold_s), d
 
 
 #: A command counts as a worker's next tick (for the two-worker bookkeeping) within this of its previous [s].
