@@ -1,11 +1,11 @@
 """One command's validity horizon in Python floats (`clients.command_filter.command_hold_one`), issue 12.
 
-The fleet emulator of the scale bench (`bench.fleet_emulator`, through `bench.zenoh_loop.apply_reply`) applies
-every per-robot command as it comes: 500 robots a process at 20 Hz. `command_hold` on one command's scalars
-is a dozen 0-d numpy calls (~20 us a command, 0.4 CPU s/s a process with the rest of `apply_reply`: the bench's
-own load, on the 2 cores the workers it measures need). `command_hold_one` is the same rule in floats: its
-values must be `command_hold`'s bit for bit, NaN, infinities, signed zeros and ties included, and
-`apply_reply` must fill each robot's ``[arrival, hold, decel]`` row with them without the numpy rule.
+The fleet emulator of the scale bench (`bench.fleet_emulator`, through `bench.zenoh_loop.apply_reply`)
+applies every per-robot command as it comes: 500 robots a process at 20 Hz. `command_hold` on one command's
+scalars is a dozen 0-d numpy calls (~20 us a command, 0.4 CPU s/s a process with the rest of `apply_reply`:
+the bench's own load, on the 2 cores the workers it measures need). `command_hold_one` is the same rule in
+floats: its values must be `command_hold`'s bit for bit, NaN, infinities, signed zeros and ties included,
+and `apply_reply` must fill each robot's ``[arrival, hold, decel]`` row with them without the numpy rule.
 """
 
 from __future__ import annotations
