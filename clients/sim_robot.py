@@ -58,7 +58,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from clients import protocol as P  # noqa: N812 (the protocol namespace, as in service.node)
-from clients.command_filter import ALIVE_WATCH, STALE_DECEL, CommandFilter, command_hold, stale_scale
+from clients.command_filter import ALIVE_WATCH, STALE_DECEL, CommandFilter, command_hold_one, stale_scale
 from clients.owner_batches import OwnerBatchPublisher
 from planning.kinematics import integrate
 
@@ -505,9 +505,9 @@ class SimFleet:
     def _set_hold(self, n: int, c: Any, wall: float) -> None:
         """Robot ``n``'s hold after its command ``c`` arrived at ``wall`` (its clock, as the pose stamps)."""
         if self.use_horizon and c.hold_s is not None and c.pose_t is not None:
-            h, d = command_hold(wall, c.pose_t, c.hold_s, c.brake if c.brake is not None else math.nan,
-                                default_hold_s=self.stale_hold_s)
-            self.cmd_hold[n], self.cmd_decel[n] = float(h), float(d)
+            h, d = command_hold_one(wall, c.pose_t, c.hold_s, c.brake if c.brake is not None else math.nan,
+                                    default_hold_s=self.stale_hold_s)  # command_hold in floats
+            self.cmd_hold[n], self.cmd_decel[n] = h, d
             self.horizon_counts["with_horizon"] += 1
             self.horizon_counts["late_on_arrival"] += int(h < 0.0)
         else:
