@@ -290,7 +290,7 @@ class GoalStreams:
     Robot k's n-th goal is the same draw whatever the other robots do, so the runs of a seed with
     coordination on and off give every robot the same tasks in the same order (one stream drawn in
     arrival order gave the two runs different goals, and moved the mean route per task by 0.3-1.1 %, as
-    much as the gap being measured: docs/traffic.md, "Where coordination loses time on the open
+    much as the gap being measured: docs/traffic-rounds.md, "Where coordination loses time on the open
     warehouse"). A draw within ``min_travel`` [m] of the robot is drawn again, up to 20 times.
     """
 

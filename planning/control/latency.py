@@ -6,7 +6,7 @@ it is given are the robots' positions when its command starts to act, as they ar
 after it was measured, waits up to one tick in the node's inbox, and the command computed from it reaches the
 robot a compute time and a hop later, where it acts from the robot's next control cycle: meanwhile the robot
 keeps moving under its previous command. With two robots closing at 2 x 0.4 m/s, 50-100 ms of that is
-40-80 mm, more than the safety layer's 0.05 m gaps (docs/traffic.md, "Live").
+40-80 mm, more than the safety layer's 0.05 m gaps (docs/traffic-rounds.md, "Live").
 
 `predict_poses` is the classic dead-time compensation (the prediction step of a Smith predictor, O. J. M.
 Smith, "Closer control of loops with dead time", Chem. Eng. Progress 53, 1957): each pose is advanced at the

@@ -1,7 +1,7 @@
 """Compiled kernels and batch helpers of `planning.traffic`: one call over all robots, not one per robot.
 
 The coordinator's update runs at the controller's rate (20 Hz in the simulator) for the whole fleet, so
-per-robot Python calls are its cost (docs/traffic.md "Coordination CPU"). The kernels here run the same
+per-robot Python calls are its cost (docs/traffic-rounds.md "Coordination CPU"). The kernels here run the same
 float operations as the one-robot forms they batch (`planning.traffic.repairs._project_on`,
 `planning.traffic.jams._route_left`, called from here), so every result is bit-identical:
 

@@ -115,7 +115,7 @@ class TrafficParams:
         only once the delay on that route, its waits and crowd time beyond driving it, has grown since
         (default off: a look every period while the delay exceeds ``reroute_gain``; on, 39 of the 195
         searches of the narrow-100 one-shot are skipped, but the 30-minute narrow run of seed 2 had two
-        robots with a 30 s window where it had none: docs/traffic.md, "Coordination CPU of the narrow
+        robots with a 30 s window where it had none: docs/traffic-rounds.md, "Coordination CPU of the narrow
         one-shot, seventh pass").
     crowd_weight : float
         Crowds on the open floor cost time in routing (`planning.traffic.routing.CrowdField`): a crowd of

@@ -117,7 +117,7 @@ class JamParams:
     hold_time : float
         Longest hold in a pocket (6 s; 12 s held robots that stepped aside in vain twice as long: with 6
         s and ``rest`` the bundled warehouse, 60 robots, 600 s, went 78.3 / 79.2 -> 80.8 / 79.5 tasks/min,
-        seeds 1 / 2, against 78.9 / 79.1 without coordination; docs/traffic.md).
+        seeds 1 / 2, against 78.9 / 79.1 without coordination; docs/traffic-rounds.md).
     passage_distance : float
         Robots closer than this to a passage (its narrow cells) are neither sent to a pocket nor
         re-planned, and no pocket is this close to one (0.6; 1.0 left robots near a mouth boxed in:

@@ -173,7 +173,8 @@ def test_lifelong_two_way_aisles_with_moving_obstacles_keep_flowing(obstacles):
     assert row["robot_contacts"] == 0 and row["wall_contacts"] == 0, row
     assert row["obstacle_contacts"] == 0 and row["obstacle_contacts_unavoidable"] == 0, row
     # no robot starved: nobody goes 60 s without progress outside a queue (30 s stalls remain where a
-    # robot meets an obstacle head-on in an aisle and the controller flees ahead of it: docs/traffic.md)
+    # robot meets an obstacle head-on in an aisle and the controller flees ahead of it:
+    # docs/traffic-rounds.md)
     assert all(s["stuck_s"] < 60.0 for s in row["stuck_at"]), row["stuck_at"]
     assert row["min_tasks"] >= 2, row
     assert row["tasks"] >= 30, row

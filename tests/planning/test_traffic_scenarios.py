@@ -3,7 +3,8 @@
 The three shipped instances (``scenarios/traffic-*.json``, robots of 0.25 m in predictive mode): two rooms
 joined by a 10 m corridor 0.9 m wide (4 + 4 robots swap rooms), a wall with two 1 m doors (16 robots
 cross both ways), a ring of 0.9 m corridors (6 robots to the far plaza). Without coordination the corridor
-swap ends with every robot stuck (docs/traffic.md); that run takes 190 simulated seconds and is measured
+swap ends with every robot stuck (docs/traffic-rounds.md); that run takes 190 simulated seconds and
+is measured
 by ``lodestar bench traffic``, not here.
 """
 

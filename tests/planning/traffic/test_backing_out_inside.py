@@ -1,7 +1,8 @@
 """A robot pushed into a passage while another backs out of it (issue 10, `IntrusionRule._reserve`).
 
 A 30 s window of the 30-minute, 60-robot narrow-map run (`bench.traffic.lifelong_run(lifelong_map(
-"narrow 0.9 m aisles")[0], 60, 1800, True, 1)`, main 68c1d12), cut from a trace of the run (docs/traffic.md,
+"narrow 0.9 m aisles")[0], 60, 1800, True, 1)`, main 68c1d12), cut from a trace of the run
+(docs/traffic-rounds.md,
 "A robot pushed into a passage behind one backing out of it"): r015, driving south past the west mouth of
 aisle 16, was pushed into it at 860 s by r013 and r034 entering and backed out by that mouth; at 862.25 s
 r013, pushed in 0.5 m behind it, was found inside and the aisle reserved for it eastward: nose to nose for

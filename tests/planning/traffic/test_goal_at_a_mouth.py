@@ -9,7 +9,7 @@ near: the static map's repulsion from the two rack ends balanced the attraction 
 queued behind it. A lone robot without coordination stopped there too (0.118 m), so no coordinator rule
 could make the goal reachable: the static repulsion now fades within ``rho0_static`` of the goal
 (`planning.control.pipeline.forces`). Of the bench's 400 task points of that run this was the only one a
-lone robot did not reach (docs/traffic.md, "The goal at aisle 33's mouth").
+lone robot did not reach (docs/traffic-rounds.md, "The goal at aisle 33's mouth").
 """
 
 from __future__ import annotations

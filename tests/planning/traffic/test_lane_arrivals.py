@@ -1,7 +1,8 @@
 """Robots arriving at a goal in the lane of a mouth in use (issue 10, `IntrusionRule._clear_mouths`).
 
 Two 30 s windows of the 30-minute, 60-robot narrow-map runs (`bench.traffic.lifelong_run(lifelong_world(
-"narrow"), 60, 1800, True, seed)`, main 492284e), both cut from traces of the runs (docs/traffic.md, "The
+"narrow"), 60, 1800, True, seed)`, main 492284e), both cut from traces of the runs
+(docs/traffic-rounds.md, "The
 last windows of the narrow map"):
 
 - seed 1, r033 38 s from 462 s: 0.76 m from its goal (24.45, 18.15), 0.07 m off the west mouth of aisle

@@ -2,7 +2,7 @@
 10, `IntrusionRule._clear_mouths`).
 
 Narrow-aisle map, 60 robots, 30 min, seed 3 (`bench.traffic.lifelong_run(lifelong_world("narrow"), 60, 1800,
-True, 3)`, main 3480b8c; docs/traffic.md, "The far mouth's turn-outs"): r037 66 s from 281 s. Its goal
+True, 3)`, main 3480b8c; docs/traffic-rounds.md, "The far mouth's turn-outs"): r037 66 s from 281 s. Its goal
 (22.85, 10.45) lies 0.87 m east of the east mouth of aisle 16; 0.55 m from it at 281.1 s, with r041 and r033
 granted the aisle westward closing in on the mouth from the north-east and the south-east, the lane rule sent
 it at once (not first at the lane) to the wait point (23.23, 9.5), a straight way through r033 (0.01 m from

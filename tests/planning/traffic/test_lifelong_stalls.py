@@ -148,7 +148,8 @@ def test_a_robot_pushed_into_the_aisle_while_stepping_aside_goes_out_ahead_of_th
     goal = m + np.array([0.4, 0.0])
     co.set_goal("p", [goal + [0.2, 0.0], goal], t=0.0, max_speed=0.5)
     # w about to enter by p's mouth, 1.2 m behind p (0.4 m behind it, every wait point's way passed w: p is
-    # not sent across it since the lane rule's wait-point check, docs/traffic.md "The far mouth's turn-outs")
+    # not sent across it since the lane rule's wait-point check, docs/traffic-rounds.md "The far
+    # mouth's turn-outs")
     co.update(1.0, {"w": m + [1.6, 0.0], "p": goal})
     co.update(1.5 + PARKED_S, {"w": m + [1.6, 0.0], "p": goal})  # p parked there `PARKED_S`
     assert co.intrusions.backing_out("p") and co._robots["p"].path[-1][0] > 10.0

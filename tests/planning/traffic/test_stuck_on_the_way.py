@@ -2,7 +2,8 @@
 `IntrusionRule._clear_stuck`, `IntrusionRule._slot_clear_of`).
 
 A 30 s window of the 30-minute, 60-robot narrow-map run (`bench.traffic.lifelong_run(lifelong_map(
-"narrow 0.9 m aisles")[0], 60, 1800, True, 2)`, main 68c1d12), cut from a trace of the run (docs/traffic.md,
+"narrow 0.9 m aisles")[0], 60, 1800, True, 2)`, main 68c1d12), cut from a trace of the run
+(docs/traffic-rounds.md,
 "A robot pushed into a passage behind one backing out of it"): r057, re-routed by aisle 21 and on its way
 to a wait point of that aisle's west mouth (a hold path, no request yet), stood 0.2 m in front of the east
 mouth of aisle 28 from 860 to 876 s, with r007, granted aisle 28 westward, pressed 0.51-0.56 m against it
