@@ -107,7 +107,7 @@ class NodeTraffic:
         self._reg: dict[str, tuple[str, RouteMsg]] = {}   # robot -> (its owner, its route)
         self._grids: dict[str, Any] = {}
         self._pos: dict[str, tuple[float, float]] = {}     # robot -> latest (x, y) [m]
-        self._tracks: Any = None                           # the latest moving-obstacle tracks (None: none)
+        self._tracks: dict[str, Any] = {}                  # map -> its latest moving-obstacle tracks
         self._members: frozenset[str] = frozenset()
         self._leading = True    # worker thread: it leads as of the last membership it handled (alone: yes)
         self._synced: dict[str, frozenset[str]] = {}       # worker -> the membership its last sync named
@@ -195,7 +195,7 @@ class NodeTraffic:
             self.submit_replan(map_id, rid, path)
         if self.leads():
             xy = {k: (float(v[0]), float(v[1])) for k, v in positions.items() if k[:1] != "~"}
-            self._q.put(("pos", float(t), xy, tracks))
+            self._q.put(("pos", float(t), xy, map_id, tracks))
 
     def submit_remove(self, robot: str) -> None:
         if self.enabled:
@@ -324,8 +324,8 @@ class NodeTraffic:
                         reg = self._reg
                         self._pos.update({k: v for k, v in b[2].items() if k in reg})
                         t_pos = b[1] if t_pos is None else max(t_pos, b[1])
-                        if len(b) > 3:   # the tick's own (the peers' positions come without tracks)
-                            self._tracks = b[3]
+                        if len(b) > 3:   # the tick's own, per map (the peers' positions come without tracks)
+                            self._tracks[b[3]] = b[4]
                     elif b[0] == "lead":
                         self._lead(b[1], b[2])
                     elif b[0] == "members":
@@ -558,7 +558,7 @@ class NodeTraffic:
             mine = {rid: np.asarray(pos[rid]) for rid in co.robots() if rid in pos}
             if not mine:
                 continue
-            for ch in co.update(t, mine, self._tracks):
+            for ch in co.update(t, mine, self._tracks.get(map_id)):
                 w, rt = self._reg.get(ch.robot, (self.worker, None))
                 if rt is None or rt.generation < 0:
                     continue
