@@ -26,7 +26,8 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   it never counted as jammed while progress was "moved 1 m", and the robot pushing it, moving, never
   as a blocker);
 - **stepping aside**: in order of priority, each jammed robot's lower-priority blockers that are free to
-  move get a **pocket**: the nearest point, on rings 0.6-2.4 m around the blocker, with room for it
+  move get a **pocket**: the point on rings 0.6-2.4 m around the blocker on the shortest way to its own
+  goal (the drive there plus its route left from there, ``along_route``), with room for it
   (``wall_clearance`` beyond its radius from every wall), reachable in a straight line clear of walls,
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
@@ -149,6 +150,15 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
+    along_route : bool
+        Of a blocker's admissible pockets take the one on the shortest way to its own goal (the drive
+        there plus its route left from there, `route_left`) rather than the nearest (True): a pocket
+        behind it along its route costs it the way back, one beside or ahead of it little or nothing
+        (PIBT's pushed agent takes its best free neighbour by its own distance to its goal). Measured:
+        bundled warehouse, 60 robots, 600 s, seeds 1-6, per-robot goal streams: a task in which its robot
+        was sent to a pocket took 4.7-7.7 s longer than the same task without coordination with the
+        nearest pocket; 467.5 tasks/min summed (1 robot with a 30 s window) against 463.8 (5) with the
+        nearest pocket and 467.1 (10) without coordination (docs/traffic-rounds.md, whfloor3).
     """
 
     jam_time: float = 6.0
@@ -169,6 +179,7 @@ class JamParams:
     rest: float = 30.0
     at_goal: float = 0.15
     walkers: WalkerParams = WalkerParams()
+    along_route: bool = True
 
 
 @dataclass
@@ -230,6 +241,7 @@ class JamRule:
         self.walker_held = 0  # jammed robots left alone because a walker held them or their blocker up
         self._ways: tuple[np.ndarray, np.ndarray] | None = None   # this step's walker ways (None: no tracks)
         self._dt = 0.0       # time since the rule's previous step [s]
+        self._ids: list[str] | None = None   # `_resolve`'s robot rows
 
     def aside(self, robot: str) -> str | None:
         """The robot ``robot`` is stepping aside for, or None."""
@@ -372,6 +384,7 @@ class JamRule:
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
+        self._ids = ids                      # the rows of this step's arrays (`_pocket`)
         if len(ids) == 0:
             return []
         idle = np.asarray([t - self._track[r].t - self._track[r].held for r in ids])
@@ -452,18 +465,30 @@ class JamRule:
 
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
                 taken: list[np.ndarray]) -> np.ndarray | None:
-        """The nearest admissible pocket for robot row ``b`` out of the way of robot row ``k``."""
+        """The admissible pocket for robot row ``b`` out of the way of robot row ``k``: on the shortest way
+        to its goal (``along_route``), else the nearest; None if there is none."""
         from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
         if self._ways is not None:        # the walkers' ways as discs to keep clear of, like robots'
             P, R = np.vstack([P, self._ways[0]]), np.concatenate([R, self._ways[1]])
-        j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
-                        g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
-                        float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
-                        p.passage_distance, p.gap)
-        return None if j < 0 else P[b] + offs[j]
+        args = (P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2), g.distance_field(),
+                self._to_passage, np.ascontiguousarray(co._blocked), float(g.origin[0]), float(g.origin[1]),
+                float(g.resolution), p.wall_clearance, p.passage_distance, p.gap)
+        route = co._robots[self._ids[b]].route if p.along_route and self._ids is not None else None
+        if route is None or len(route) == 0:
+            j = pocket_pick(offs, *args)
+            return None if j < 0 else P[b] + offs[j]
+        # the way to its goal through each candidate: the drive there plus the route left from there;
+        # each candidate's tests are its own, so the first admissible one in this order is the cheapest
+        rt = np.ascontiguousarray(route, np.float64).reshape(-1, 2)
+        Q = P[b] + offs
+        cost = np.hypot(offs[:, 0], offs[:, 1]) + np.array([_route_left(rt, x, y) for x, y in Q])
+        for j in np.argsort(cost, kind="mergesort"):
+            if pocket_pick(offs[j:j + 1], *args) == 0:
+                return Q[j].copy()
+        return None
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
               parked: bool, band: np.ndarray | None = None) -> PathChange:

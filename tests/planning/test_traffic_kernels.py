@@ -18,7 +18,7 @@ from planning.traffic._kernels import (
     route_left_many,
 )
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.jams import _dist_to_polyline, route_left
+from planning.traffic.jams import JamParams, JamRule, _dist_to_polyline, route_left
 from planning.traffic.passages import passage_map, segments_clear
 from planning.traffic.repairs import _project_on
 from planning.traffic.turns import positions_array
@@ -270,7 +270,7 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
     they replace, on random crowds in a map with racks and a passage (pockets found and refused)."""
     g = grid_from_rects(16, 10, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4], [2, 6, 3, 9], [11, 6, 14, 7]])
     co = Coordinator(g, 0.25)
-    rule = co.jams
+    rule = co.jams = JamRule(co, JamParams(along_route=False))   # the nearest pocket: the kernel's order
     p = rule.params
     rng = np.random.default_rng(11)
     found = 0
