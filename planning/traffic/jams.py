@@ -34,8 +34,10 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   blocker stood on, along the way its band led, or ``pass_distance`` farther from the pocket than it
   was) or ``hold_time`` (6 s) is over; then it gets its route again,
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
-  ``rest`` (30 s) unless it stands at its goal (``at_goal``): a pocket costs the robot sent there time,
-  and on open floor the rule must not cost more than it saves;
+  ``rest`` (30 s) unless it stands at its goal (``at_goal``) or stands still head-on in a cycle of two
+  with the jammed robot (each among the other's blockers, ``cycle_rest``: PIBT's lower-priority agent of
+  a conflict moves): a pocket costs the robot sent there time, and on open floor the rule must not cost
+  more than it saves;
 - **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
   not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
   stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
@@ -149,6 +151,13 @@ class JamParams:
         clock restarts on release, so it had the lowest priority again and was the first sent aside for
         the next jammed robot (bundled warehouse, 60 robots, 600 s: robots sent 4-7 times, 12 of 90
         pockets within 40 s of the same robot's previous one).
+    cycle_rest : bool
+        ``rest`` does not apply to a still blocker (``still_time`` without progress) that the jammed robot
+        blocks in turn, head-on (it is one of the blocker's own blockers and each is ahead of the other
+        along its own route: a cycle of two), True. Such a robot loses
+        nothing to a pocket, and with both robots back from a pocket neither could be moved: bundled
+        warehouse, 60 robots, 30 min, seed 4, r001 and r031 nose to nose 10 s (312-322 s) with the rule
+        inert, the run's two 30 s windows (`tests/planning/traffic/test_open_floor_cycles.py`).
     """
 
     jam_time: float = 6.0
@@ -169,6 +178,7 @@ class JamParams:
     rest: float = 30.0
     at_goal: float = 0.15
     walkers: WalkerParams = WalkerParams()
+    cycle_rest: bool = True
 
 
 @dataclass
@@ -431,8 +441,11 @@ class JamRule:
                 continue
             for b in sorted(blockers, key=lambda b: np.hypot(*(P[b] - P[k]))):
                 if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
-                        or (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest)
                         or not self._movable(ids[b])):
+                    continue
+                if (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest
+                        and not (p.cycle_rest and still[b]
+                                 and self._blocks(ids, k, b, P, R, step, still))):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
                 if q is None:
@@ -441,6 +454,34 @@ class JamRule:
                 moved.add(b)
                 changes.append(self._send(ids[b], ids[k], P[b], q, P[k], t, bool(parked[b]), band))
         return changes
+
+    def _blocks(self, ids: list[str], k: int, b: int, P: np.ndarray, R: np.ndarray, step: np.ndarray,
+                still: np.ndarray) -> bool:
+        """Robot row ``k`` is one of robot row ``b``'s blockers (`_resolve`'s test from ``b``'s side: near
+        the band of ``b``'s own path, and still or driving at it): with ``b`` among ``k``'s blockers the
+        two stand in each other's way, a cycle of two."""
+        from planning.traffic._kernels import jam_blockers
+        band = self._band(ids[b], P[b])
+        p = self.params
+        if not (jam_blockers(P, R, step, still, band, b, p.gap, p.approach * p.period) == k).any():
+            return False
+        # head-on: each ahead of the other along its own route (touching discs are always in each other's
+        # band, which starts at the robot)
+        wk, wb = self._way(ids[k], P[k]), self._way(ids[b], P[b])
+        return bool(np.dot(P[b] - P[k], wk) > 0.0 and np.dot(P[k] - P[b], wb) > 0.0)
+
+    def _way(self, rid: str, pos: np.ndarray) -> np.ndarray:
+        """Unit direction of the segment of the robot's route nearest ``pos`` [m] (zero for a route of one
+        point)."""
+        wp = np.asarray(self.co._robots[rid].route, float).reshape(-1, 2)
+        if len(wp) < 2:
+            return np.zeros(2)
+        a, e = wp[:-1], np.diff(wp, axis=0)
+        ee = np.einsum("ij,ij->i", e, e)
+        f = np.clip(np.einsum("ij,ij->i", pos - a, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        j = int(np.argmin(np.hypot(*(a + f[:, None] * e - pos).T)))
+        n = float(np.hypot(*e[j]))
+        return e[j] / n if n > 1e-9 else np.zeros(2)
 
     def _band(self, rid: str, pos: np.ndarray) -> np.ndarray:
         """The first ``look_ahead`` metres of the robot's controller path from ``pos`` (M, 2) [m]."""
