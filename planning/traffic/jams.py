@@ -229,6 +229,7 @@ class JamRule:
         # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
         self._went: dict[str, tuple[str, float]] = {}
         self._back: dict[str, float] = {}   # robot -> when it last came back from a pocket [s] (``rest``)
+        self._vain: dict[str, str] = {}     # robot -> whom its last pocket was held for in vain (``cycle_rest``)
         label = co.pm.label
         # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
         self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution
@@ -253,6 +254,7 @@ class JamRule:
         self._last.pop(robot, None)
         self._went.pop(robot, None)
         self._back.pop(robot, None)
+        self._vain.pop(robot, None)
         for rid in [r for r, (k, _t) in self._went.items() if k == robot]:
             self._went.pop(rid, None)
 
@@ -364,6 +366,9 @@ class JamRule:
                 self.in_vain += not gone
                 if not gone:
                     self._went[rid] = (a.for_robot, t)   # in vain: not sent aside for it again (`_resolve`)
+                    self._vain[rid] = a.for_robot
+                else:
+                    self._vain.pop(rid, None)
                 pos = np.asarray(positions[rid], float)[:2]
                 ch = self._replan(rid, pos, t)
                 if ch is not None:
@@ -444,7 +449,7 @@ class JamRule:
                         or not self._movable(ids[b])):
                     continue
                 if (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest
-                        and not (p.cycle_rest and still[b]
+                        and not (p.cycle_rest and still[b] and self._vain.get(ids[b]) != ids[k]
                                  and self._blocks(ids, k, b, P, R, step, still))):
                     continue
                 q = self._pocket(b, k, P, R, band, taken)
