@@ -36,8 +36,8 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
   ``rest`` (30 s) unless it stands at its goal (``at_goal``) or stands still head-on in a cycle of two
   with the jammed robot (each among the other's blockers, ``cycle_rest``: PIBT's lower-priority agent of
-  a conflict moves): a pocket costs the robot sent there time, and on open floor the rule must not cost
-  more than it saves;
+  a conflict moves) and its last pocket was not held in vain for that very robot: a pocket costs the
+  robot sent there time, and on open floor the rule must not cost more than it saves;
 - **no pocket twice in vain**: a robot released at ``hold_time`` with the jammed robot still there is
   not sent aside for that robot again (for ``memory``, 60 s, or until that robot makes progress):
   stepping aside did not help, so the jam's other party goes first, inheriting the jammed robot's
@@ -157,7 +157,10 @@ class JamParams:
         along its own route: a cycle of two), True. Such a robot loses
         nothing to a pocket, and with both robots back from a pocket neither could be moved: bundled
         warehouse, 60 robots, 30 min, seed 4, r001 and r031 nose to nose 10 s (312-322 s) with the rule
-        inert, the run's two 30 s windows (`tests/planning/traffic/test_open_floor_cycles.py`).
+        inert, the run's two 30 s windows (`tests/planning/traffic/test_open_floor_cycles.py`). Never for
+        the robot the blocker's last pocket was held in vain for, whatever that robot's progress since (no
+        pocket twice in vain: its own pocket drive is progress and clears ``memory``'s record; the
+        narrow one-shot scene of `tests/planning/traffic/test_jam_stalls.py`).
     """
 
     jam_time: float = 6.0
@@ -229,7 +232,7 @@ class JamRule:
         # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
         self._went: dict[str, tuple[str, float]] = {}
         self._back: dict[str, float] = {}   # robot -> when it last came back from a pocket [s] (``rest``)
-        self._vain: dict[str, str] = {}     # robot -> whom its last pocket was held for in vain (``cycle_rest``)
+        self._vain: dict[str, str] = {}     # robot -> whom its last pocket was in vain for (``cycle_rest``)
         label = co.pm.label
         # distance [m] from each cell to the nearest passage cell (inf on a map without passages)
         self._to_passage = (ndimage.distance_transform_edt(label == 0) * co.grid.resolution

@@ -30,15 +30,18 @@ P031, ROUTE031 = (23.12, 7.91), [[24.42, 6.82], [24.45, 6.85], [19.65, 9.85], [1
 WAY031 = np.array([-4.8, 3.0]) / np.hypot(4.8, 3.0)       # the direction of r031's route there
 
 
-def _nose_to_nose(params: JamParams) -> list[tuple[float, str, str]]:
+def _nose_to_nose(params: JamParams, vain: dict[str, str] | None = None) -> list[tuple[float, str, str]]:
     """The two robots standing where they stood from 303 s (r001's progress clock: 3 s older, as in the
-    run), r031 back from a pocket at 301 s and r001 at 306 s; updates every 0.5 s from 306 s to 330 s.
-    Returns every pocket given (time, robot, for whom)."""
+    run), r031 back from a pocket at 301 s and r001 at 306 s (held in vain for ``vain``'s robots, robot ->
+    for whom; in the run for others: r031's for r022, r001's for r047); updates every 0.5 s from 306 s to
+    330 s. Returns every pocket given (time, robot, for whom)."""
     co = Coordinator(lifelong_map("warehouse")[0], R)
     co.jams = JamRule(co, params)
     co.set_goal("r001", ROUTE001, t=303.0, max_speed=0.5)
     co.set_goal("r031", ROUTE031, t=306.0, max_speed=0.5)
     co.jams._back.update({"r031": 301.0, "r001": 306.0})   # both back from a pocket held in vain
+    if vain:
+        co.jams._vain.update(vain)
     pos = {"r001": np.array(P001), "r031": np.array(P031)}
     sent = []
     for k in range(int((330.0 - 303.0) / 0.5) + 1):
@@ -59,6 +62,17 @@ def test_the_lower_priority_robot_of_a_jammed_pair_steps_aside_while_resting():
     assert t <= 303.0 + jp.jam_time + jp.period, sent        # as soon as r001 is jammed
     # main's rule: both rest, nobody is sent anywhere until r031's rest is over (331 s)
     assert _nose_to_nose(JamParams(cycle_rest=False)) == []
+
+
+def test_no_exception_for_the_robot_the_last_pocket_was_held_in_vain_for():
+    """No pocket twice in vain (`test_jam_stalls.py`'s narrow one-shot scene): had r031's pocket at 301 s
+    been held in vain for r001 itself, stepping aside for r001 did not help, and the exception does not
+    send r031 aside for it again during its rest, whatever r001's progress since (r001's own pocket drive
+    counts as progress and clears the rule's 60 s memory of the jam). Nobody is sent, as without the
+    exception."""
+    assert _nose_to_nose(JamParams(), vain={"r031": "r001"}) == []
+    # ... while a pocket held in vain for another robot does not stop it
+    assert [x[1:] for x in _nose_to_nose(JamParams(), vain={"r031": "r022"})][:1] == [("r031", "r001")]
 
 
 def _driving_at(params: JamParams) -> list[tuple[float, str, str]]:
