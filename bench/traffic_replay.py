@@ -6,9 +6,10 @@ replans, the 20 Hz updates). A speed-up of that code must not change what the co
 script checks it call by call:
 
 - ``record`` runs one-shot instances (`bench.traffic.ONESHOT`) in the simulator with a `Coordinator` that
-  logs each outer call: its inputs (route or path, clock, the update's ids and (N, 2) positions [m]) and
-  its outputs (every path change: robot, ``hold`` and a SHA-1 of the path's float64 bytes; and
-  ``holding``, ``waiting`` and ``waiting_for`` of every robot after the call), pickled to one file each;
+  logs each outer call: its inputs (route or path, clock, the update's ids, (N, 2) positions [m] and the
+  moving obstacles' tracks, if any) and its outputs (every path change: robot, ``hold`` and a SHA-1 of
+  the path's float64 bytes; and ``holding``, ``waiting`` and ``waiting_for`` of every robot after the
+  call), pickled to one file each;
 - ``replay`` feeds a recording's inputs to a new coordinator of the code on ``PYTHONPATH`` and compares
   every output with the recorded one (prints the number of differences and the first few), and times the
   calls (thread CPU [ms], best of ``--repeat``);
@@ -86,10 +87,11 @@ def _recording_class(log: list, base):
             entry = ("replan", robot, np.array(path, float), float(t))
             return self._outer(entry, lambda: super(Recording, self).on_replan(robot, path, t=t))
 
-        def update(self, t, positions):
+        def update(self, t, positions, obstacles=None):
             ids, xy = _positions_of(positions)
-            entry = ("update", float(t), ids, xy)
-            return self._outer(entry, lambda: super(Recording, self).update(t, positions))
+            tracks = obstacles if obstacles is not None and len(obstacles) else None
+            entry = ("update", float(t), ids, xy, tracks)
+            return self._outer(entry, lambda: super(Recording, self).update(t, positions, obstacles))
 
     return Recording
 
@@ -163,8 +165,9 @@ def replay(rec: dict[str, Any], repeat: int = 1) -> tuple[list[tuple], float]:
                 out = [co.on_replan(robot, path, t=t)]
             else:
                 _, t, ids, xy = call[:4]
+                tracks = call[4] if len(call) > 6 else None     # recordings before the tracks: none
                 c0 = time.thread_time()
-                out = co.update(t, PositionTable(ids, xy))
+                out = co.update(t, PositionTable(ids, xy), tracks)
             cpu += time.thread_time() - c0
             outs.append((_digest(out), _state(co)))
         best = min(best, cpu * 1e3)
