@@ -398,15 +398,15 @@ class MouthCandidates:
                               float(reach), self._buf_rows, self._buf_hit)
         if not m:
             return [], np.zeros((0, 2)), []
-        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m], (), row), exclude, False,
+        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), (), row), exclude, False,
                          held_ok)
 
     def lanes_found(self, co, positions: dict, reach: float, near_m: float,
                     mouths: list[int]) -> tuple | None:
         """The compiled pass of `near_lanes` at any distance from the goal (``goal_m`` = inf), once for both
         of the intrusion rule's lane tests, with each row's goal test at ``near_m`` [m] (the comparison
-        `_mouth_mask` makes): (positions (N, 2), rows (M,) list, hits (M, L) bool, near (M,) list, the row
-        table), read by `pick`; None when this update's positions are not the tracked array (then
+        `_mouth_mask` makes): (positions (N, 2), rows (M,) list, hits (M, L) bools as lists, near (M,) list,
+        the row table), read by `pick`; None when this update's positions are not the tracked array (then
         `near_lanes` takes its general path). The rows within ``near_m`` are those a pass at ``goal_m`` =
         ``near_m`` finds (a finite distance below ``near_m`` is below inf), with the same hits."""
         src, row, pts = co._points
@@ -429,31 +429,38 @@ class MouthCandidates:
                                    self._lane_centres, float(reach), self._buf_rows, self._buf_hit,
                                    self._buf_near)
         if not m:
-            return pts, [], self._buf_hit[:0], [], row
-        return pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].copy(), self._buf_near[:m].tolist(), row
+            return pts, [], [], [], row
+        return pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), self._buf_near[:m].tolist(), row
 
     def pick(self, co, found: tuple, exclude: dict, near_only: bool,
              held_ok=()) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
         """`near_lanes`' answer from a pass of `lanes_found`: at ``goal_m`` = its ``near_m`` when
         ``near_only``, else at any distance; ``exclude`` and robots holding (but those in ``held_ok``) left
         out as they are now."""
-        pts, rows, hit, near, row = found
+        pts, found_rows, hit, near, row = found
         if near_only:
-            rows = [k for k, nr in zip(rows, near, strict=True) if nr]
-        if not rows:
-            return [], np.zeros((0, 2)), []
-        at = {k: q for q, k in enumerate(found[1])}    # row -> its row of ``hit``
+            qs = [q for q, nr in enumerate(near) if nr]
+            if not qs:
+                return [], np.zeros((0, 2)), []
+        else:
+            qs = range(len(found_rows))
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
         names, robots = self._names, co._robots
-        got = {names[k]: k for k in rows if names[k] not in exclude
-               and (not robots[names[k]].hold or names[k] in held_ok)}
+        got = {}                  # robot -> its row of ``hit``, in the rows' order
+        for q in qs:
+            r = names[found_rows[q]]
+            if r not in exclude and (not robots[r].hold or r in held_ok):
+                got[r] = q
         if not got:
             return [], np.zeros((0, 2)), []
         ids = self._in_order(co, got)
-        sel = [got[r] for r in ids]
-        H = hit[[at[k] for k in sel]].T.tolist()
-        return ids, pts[sel], [(li, [k for k, h in enumerate(hl) if h]) for li, hl in enumerate(H) if any(hl)]
+        lanes: dict[int, list[int]] = {}     # lane -> the robots (indices into ``ids``) it is near
+        for k, r in enumerate(ids):
+            for li, h in enumerate(hit[got[r]]):
+                if h:
+                    lanes.setdefault(li, []).append(k)
+        return ids, pts[[found_rows[got[r]] for r in ids]], sorted(lanes.items())
 
     def _lane_setup(self, co, reach: float, mouths: list[int]) -> None:
         """The mouth zone at ``reach``, the grid's geometry, the mouth centres and the lanes' centres."""
