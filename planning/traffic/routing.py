@@ -113,6 +113,7 @@ class Router:
         self._no_crowd: np.ndarray | None = None   # zeros (H, W), made at the first search
         self._no_mask: np.ndarray | None = None    # False (H, W): no cell without a crowd term
         self._buf: tuple = ()         # the search's per-cell arrays, kept clean between searches
+        self._packed: dict = {}       # (id(blocked), id(cmask)) -> (blocked, cmask, `_pack_cells`)
         self._clean = False
         self._lm: np.ndarray | None = None   # (H * W, L) landmark distances [cells] at the first radius
         self.pruned_searches = 0      # searches given the landmark bound (a limit at the first radius)
@@ -162,6 +163,18 @@ class Router:
                     nearest = np.minimum(nearest, np.where(np.isfinite(d), d, -1.0))
             self._lm = np.ascontiguousarray(np.asarray(rows, np.float32).reshape(len(rows), h * w).T)
         return self._lm
+
+    def _cells(self, blocked: np.ndarray, cmask: np.ndarray) -> np.ndarray:
+        """The grid's cells for `_search_cells` (`_pack_cells` of ``blocked``, the mouths, the narrow cells
+        and ``cmask``), kept per (``blocked``, ``cmask``) object (the grid's cached inflation at each
+        radius, the crowd field's mask or none): made once, not per search."""
+        got = self._packed.get((id(blocked), id(cmask)))
+        if got is None or got[0] is not blocked or got[1] is not cmask:
+            if len(self._packed) >= 8:
+                self._packed.clear()
+            got = (blocked, cmask, _pack_cells(blocked, self.mouth, self.narrow, cmask))
+            self._packed[(id(blocked), id(cmask))] = got
+        return got[2]
 
     def _buffers(self, n: int) -> tuple:
         """The search's per-cell work arrays, (n,) each: cost [s] = inf, parent = -1, done = False, heap
@@ -233,8 +246,8 @@ class Router:
                     self.skipped += 1            # even the driving time alone exceeds the limit: the
                     return None                  # search would push nothing (`_search`'s cut)
             self._clean = False           # (a search that did not return leaves them dirty)
-            cost, ii, jj = _search(blocked, self.mouth, self.narrow, fa, crowd, rows, cols, cmask,
-                                   float(speed), float(g.resolution), si, sj, gi, gj, cut, lm, *work)
+            cost, ii, jj = _search_cells(self._cells(blocked, cmask), *blocked.shape, fa, crowd, rows, cols,
+                                         float(speed), float(g.resolution), si, sj, gi, gj, cut, lm, *work)
             self._clean = True
             if math.isfinite(cut) and not np.isfinite(cost):
                 return None                      # slower than the limit
@@ -374,6 +387,7 @@ def _nearest_free(blocked: np.ndarray, i: int, j: int, reach: int = 3) -> tuple[
 
 
 _DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], np.int64)
+_BLOCKED, _NARROW, _NO_CROWD, _MOUTH_SHIFT = 1, 2, 4, 3     # `_pack_cells`' bits
 _NO_LM = np.zeros((1, 0), np.float32)
 _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], np.int64)
 
@@ -447,8 +461,35 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
 
     ``gs``, ``parent``, ``done``, ``hpos`` (H * W,): per-cell work arrays, given as inf, -1, False, -1
     and left so (the cells it touched are reset before it returns; `Router._buffers`); ``hf``, ``hv``,
-    ``touched`` (H * W,): the heap's keys and cells and the cells given a label (contents unused)."""
+    ``touched`` (H * W,): the heap's keys and cells and the cells given a label (contents unused).
+
+    This form packs the four cell arrays (`_pack_cells`) and runs `_search_cells`; `Router.route` keeps the
+    packed cells per map and calls that directly."""
     h, w = blocked.shape
+    return _search_cells(_pack_cells(blocked, mouth, narrow, cmask), h, w, free_at, crowd, rows, cols, speed,
+                         res, si, sj, gi, gj, limit, lm, gs, parent, done, hpos, hf, hv, touched)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_cells(blocked, mouth, narrow, cmask):  # pragma: no cover - compiled
+    """The four (H, W) cell arrays `_search` reads, packed into one (H * W,) int32 per cell: `_BLOCKED`,
+    `_NARROW`, `_NO_CROWD` (``cmask``) bits and the mouth id from bit `_MOUTH_SHIFT` (one memory read per
+    neighbour instead of four)."""
+    h, w = blocked.shape
+    out = np.empty(h * w, np.int32)
+    for j in range(h):
+        for i in range(w):
+            out[j * w + i] = ((_BLOCKED if blocked[j, i] else 0) | (_NARROW if narrow[j, i] else 0)
+                              | (_NO_CROWD if cmask[j, i] else 0) | (np.int32(mouth[j, i]) << _MOUTH_SHIFT))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _search_cells(cells, h, w, free_at, crowd, rows, cols, speed, res, si, sj, gi, gj, limit,
+                  lm, gs, parent, done, hpos, hf, hv, touched):  # pragma: no cover - compiled
+    """`_search` on the grid's cells packed by `_pack_cells` (``cells`` (H * W,), the grid H x W): the same
+    operations in the same order, each neighbour's blocked, narrow, crowd-mask and mouth read from one
+    int32."""
     start, target = sj * w + si, gj * w + gi
     inv = 1.0 / speed
     n_lm = lm.shape[1] if limit < np.inf else 0
@@ -477,20 +518,24 @@ def _search(blocked, mouth, narrow, free_at, crowd, rows, cols, cmask, speed, re
             break
         ui, uj = u % w, u // w
         gu = gs[u]
+        from_open = (cells[u] & _NARROW) == 0
         for k in range(8):
             vi, vj = ui + _DI[k], uj + _DJ[k]
-            if vi < 0 or vj < 0 or vi >= w or vj >= h or blocked[vj, vi]:
+            if vi < 0 or vj < 0 or vi >= w or vj >= h:
+                continue
+            v = vj * w + vi
+            cv = cells[v]
+            if cv & _BLOCKED:
                 continue
             if k >= 4:
-                if blocked[uj, vi] or blocked[vj, ui]:
+                if (cells[uj * w + vi] & _BLOCKED) or (cells[vj * w + ui] & _BLOCKED):
                     continue
-                ng = gu + diag * (1.0 + (0.0 if cmask[vj, vi] else crowd[rows[vj], cols[vi]]))
+                ng = gu + diag * (1.0 + (0.0 if cv & _NO_CROWD else crowd[rows[vj], cols[vi]]))
             else:
-                ng = gu + orth * (1.0 + (0.0 if cmask[vj, vi] else crowd[rows[vj], cols[vi]]))
-            m = mouth[vj, vi]
-            if m > 0 and not narrow[uj, ui] and free_at[m] > ng:
+                ng = gu + orth * (1.0 + (0.0 if cv & _NO_CROWD else crowd[rows[vj], cols[vi]]))
+            m = cv >> _MOUTH_SHIFT
+            if m > 0 and from_open and free_at[m] > ng:
                 ng = free_at[m]
-            v = vj * w + vi
             if not ng < gs[v]:
                 continue
             if n_lm > 0:
