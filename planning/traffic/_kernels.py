@@ -398,8 +398,8 @@ class MouthCandidates:
                               float(reach), self._buf_rows, self._buf_hit)
         if not m:
             return [], np.zeros((0, 2)), []
-        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), (), row), exclude, False,
-                         held_ok)
+        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), (), row), exclude,
+                         False, held_ok)
 
     def lanes_found(self, co, positions: dict, reach: float, near_m: float,
                     mouths: list[int]) -> tuple | None:
