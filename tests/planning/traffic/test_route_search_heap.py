@@ -11,7 +11,7 @@ import numpy as np
 
 from planning.scenario import grid_from_rects
 from planning.traffic import passage_map
-from planning.traffic.routing import _DI, _DJ, _NO_LM, CrowdField, Router, _search
+from planning.traffic.routing import _DI, _DJ, _NO_LM, CrowdField, Router, _pack_cells, _search
 
 R = 0.25
 
@@ -116,3 +116,36 @@ def test_the_array_heap_search_equals_the_heapq_search() -> None:
             compared += 1
             found += math.isfinite(want[0])
     assert compared > 60 and found > 40
+
+
+def test_the_router_searches_its_own_packed_cells_for_each_radius_and_crowd_mask() -> None:
+    """`Router.route` searches the cells `_pack_cells` packs (blocked, narrow, crowd mask and mouth id of
+    every cell, decoded back here), kept per (inflation, crowd mask): a route without a crowd and one with
+    the crowd field's mask, in turn, each get their own, and each route equals a fresh router's."""
+    from planning.traffic.routing import _BLOCKED, _MOUTH_SHIFT, _NARROW, _NO_CROWD
+
+    g = grid_from_rects(12, 7, 0.1, rects=[[2, 1, 2.6, 5], [4.5, 2, 5.1, 7], [7, 0, 7.6, 4],
+                                           [8.5, 2.5, 11, 3.05], [8.5, 3.95, 11, 6]])
+    pm = passage_map(g, R, margin=0.1)
+    router = Router(pm)
+    field = CrowdField(pm)
+    field.update(0.0, {f"c{k}": p for k, p in enumerate(np.random.default_rng(5).uniform((0, 0), (12, 7),
+                                                                                          (12, 2)))})
+    fa = np.zeros(router.n_mouths)
+    for crowd in (None, field, None, field):
+        a = router.route((1.0, 1.0), (11.5, 6.5), fa, 0.4, limit=60.0, crowd=crowd)
+        b = Router(pm).route((1.0, 1.0), (11.5, 6.5), fa, 0.4, limit=60.0, crowd=crowd)
+        assert a is not None and b is not None
+        assert a.time_s == b.time_s and np.array_equal(a.waypoints, b.waypoints)
+    blocked = g.inflated(router.radii[0])
+    masks = (router._no_mask, field.narrow)
+    assert len(router._packed) == 2
+    for cmask in masks:
+        cells = router._cells(blocked, cmask).reshape(blocked.shape)
+        assert np.array_equal(cells, _pack_cells(blocked, router.mouth, router.narrow, cmask).reshape(
+            blocked.shape))
+        assert np.array_equal((cells & _BLOCKED) != 0, blocked)
+        assert np.array_equal((cells & _NARROW) != 0, router.narrow)
+        assert np.array_equal((cells & _NO_CROWD) != 0, cmask)
+        assert np.array_equal(cells >> _MOUTH_SHIFT, router.mouth)
+    assert field.narrow.any() and not np.array_equal(*[router._cells(blocked, m) for m in masks])
