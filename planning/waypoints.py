@@ -10,8 +10,10 @@ any-angle planner end their paths the same way.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from planning.grid import OccupancyGrid
@@ -66,6 +68,16 @@ def segment_clear(grid: OccupancyGrid, a, b, *, robot_radius: float = 0.0, allow
     occ = blocked if blocked is not None else grid.inflated(robot_radius, allow_unknown=allow_unknown)
     a = np.asarray(a, float)
     b = np.asarray(b, float)
+    if a.shape == b.shape == (2,) and np.isfinite(a).all() and np.isfinite(b).all():
+        o, res = grid.origin, float(grid.resolution)   # compiled, the same samples and cells
+        return bool(_segments_clear(np.ascontiguousarray(occ), float(o[0]), float(o[1]), res,
+                                    float(a[0]), float(a[1]), b.reshape(1, 2))[0])
+    return _segment_clear_numpy(grid, occ, a, b)
+
+
+def _segment_clear_numpy(grid: OccupancyGrid, occ: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """`segment_clear` in numpy on the inflated grid ``occ``: the samples, cells and test `_segments_clear`
+    compiles (the form for points that are not finite, and the reference of its tests)."""
     n = max(2, int(np.ceil(np.hypot(*(b - a)) / (0.25 * grid.resolution))) + 1)
     pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
     cells = grid.world_to_cells(pts)
@@ -76,7 +88,32 @@ def segment_clear(grid: OccupancyGrid, a, b, *, robot_radius: float = 0.0, allow
     return not bool(occ[jj, ii].any())
 
 
-
+@numba.njit(cache=True, nogil=True)
+def _segments_clear(occ, ox, oy, res, ax, ay, b):  # pragma: no cover - compiled
+    """`segment_clear` of the segments from (``ax``, ``ay``) to each of ``b`` (S, 2) [m] on the inflated grid
+    ``occ`` (origin (``ox``, ``oy``), cell ``res`` [m]), compiled: `_segment_clear_numpy`'s float operations
+    per segment (the samples as `numpy.linspace` spaces them, the cells as `OccupancyGrid.world_to_cells`
+    finds them), (S,) bool. Also the kernel of `planning.traffic.passages.segments_clear`."""
+    h, w = occ.shape
+    out = np.zeros(b.shape[0], np.bool_)
+    for k in range(b.shape[0]):
+        dx, dy = b[k, 0] - ax, b[k, 1] - ay
+        n = max(2, int(math.ceil(math.hypot(dx, dy) / (0.25 * res))) + 1)
+        step = 1.0 / (n - 1)
+        ok = True
+        for q in range(n):
+            f = 1.0 if q == n - 1 else q * step + 0.0
+            ci = math.floor(((ax + f * dx) - ox) / res)
+            cj = math.floor(((ay + f * dy) - oy) / res)
+            if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
+                ok = False
+                break
+            i, j = int(ci), int(cj)
+            if i < 0 or i >= w or j < 0 or j >= h or occ[j, i]:
+                ok = False
+                break
+        out[k] = ok
+    return out
 
 
 def waypoints_from_cells(grid: OccupancyGrid, cells, start_xy, goal_xy, *, robot_radius: float,

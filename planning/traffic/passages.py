@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from planning.grid import OccupancyGrid
+from planning.waypoints import _segments_clear
 
 __all__ = ["Crossing", "PassageMap", "passage_map"]
 
@@ -435,28 +436,3 @@ def _zone_fill(zone, centres, ij, n, ox, oy, res, reach):  # pragma: no cover - 
                 wx = ox + (i + 0.5) * res
                 if math.hypot(wx - cx, wy - cy) < reach:
                     zone[j, i] = 1
-
-
-@numba.njit(cache=True, nogil=True)
-def _segments_clear(occ, ox, oy, res, ax, ay, b):  # pragma: no cover - compiled
-    """`segments_clear`'s kernel: `planning.waypoints.segment_clear`'s float operations per segment."""
-    h, w = occ.shape
-    out = np.zeros(b.shape[0], np.bool_)
-    for k in range(b.shape[0]):
-        dx, dy = b[k, 0] - ax, b[k, 1] - ay
-        n = max(2, int(math.ceil(math.hypot(dx, dy) / (0.25 * res))) + 1)
-        step = 1.0 / (n - 1)
-        ok = True
-        for q in range(n):
-            f = 1.0 if q == n - 1 else q * step + 0.0
-            ci = math.floor(((ax + f * dx) - ox) / res)
-            cj = math.floor(((ay + f * dy) - oy) / res)
-            if not (math.isfinite(ci) and math.isfinite(cj)) or abs(ci) > 2.0**62 or abs(cj) > 2.0**62:
-                ok = False
-                break
-            i, j = int(ci), int(cj)
-            if i < 0 or i >= w or j < 0 or j >= h or occ[j, i]:
-                ok = False
-                break
-        out[k] = ok
-    return out

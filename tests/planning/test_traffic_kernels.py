@@ -22,6 +22,7 @@ from planning.traffic.jams import _dist_to_polyline, route_left
 from planning.traffic.passages import passage_map, segments_clear
 from planning.traffic.repairs import _project_on
 from planning.traffic.turns import positions_array
+from planning.waypoints import _segment_clear_numpy
 
 
 def _routes(rng: np.random.Generator, n: int) -> list[np.ndarray]:
@@ -105,7 +106,8 @@ def test_segments_clear_equals_segment_clear() -> None:
         b = rng.uniform([-1.5, 0.5], [5.0, 5.0], (30, 2))
         b[0] = a                                                   # a segment of length 0
         got = segments_clear(grid, a, b, blocked)
-        assert got.tolist() == [segment_clear(grid, a, q, blocked=blocked) for q in b]
+        assert got.tolist() == [_segment_clear_numpy(grid, blocked, a, q) for q in b]
+        assert got.tolist() == [segment_clear(grid, a, q, blocked=blocked) for q in b]   # (compiled)
 
 
 def test_mouth_zone_and_passage_cells_match_the_full_scans() -> None:
