@@ -19,7 +19,7 @@ from clients import protocol as wire
 from planning.errors import LodestarError
 from planning.vocabulary import RobotState
 from service.admission import MAX_FORGETS_PER_SWEEP, MAX_PLANS_PER_TICK, MAX_TRACK_SOURCES, MAX_TRACKS
-from service.node_intake import Item
+from service.node_intake import DECODERS, Item
 from service.node_state import MapControl, PlanJob, RobotEntry
 
 __all__ = ["IngestMixin"]
@@ -155,8 +155,18 @@ class IngestMixin:
 
     def _ingest_poses(self, single: dict[str, Item], batched: dict[str, Item]) -> None:
         robots = self._robots
+        decoded, key_ids, decode = self._decoded, self._key_ids, DECODERS["pose"][1]
         for key, (data, rx) in single.items():
-            got = self._decoded("pose", key, data)
+            # the common cases inline, as `_decoded` takes them: decoded by the intake (a tuple), or the
+            # bytes of a key whose id is cached; anything else (a new key, a drop to count) goes its way
+            if type(data) is tuple:
+                got = data
+            else:
+                ident = key_ids.get(key) if type(data) is bytes else None
+                try:
+                    got = (ident, decode(data)) if ident is not None else decoded("pose", key, data)
+                except Exception:  # refused: decoded again there, and the drop counted
+                    got = decoded("pose", key, data)
             if got is None:
                 continue
             rid, (t, x, y, yaw, vx, vy) = got

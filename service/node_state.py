@@ -102,7 +102,11 @@ class MapControl:
         self.grid = grid
         self.ctrl = make_controller(controller, params, grid, max_replans=MAX_REPLANS_PER_TICK)
         # a plugin's step may not take the poses' ages (planning.control.Controller.step does)
-        self.takes_age = "pose_age" in inspect.signature(self.ctrl.step).parameters
+        params = inspect.signature(self.ctrl.step).parameters
+        self.takes_age = "pose_age" in params
+        self.takes_rows = "rows" in params  # the poses packed by the node (planning.control.Controller.step)
+        #: `sync_peers`' last poses of the peers rows, (M, 5) [x, y, 0, vx, vy], in its dict's order
+        self.peer_poses = np.zeros((0, 5))
         self.robots: set[str] = set()
         self.peers: set[str] = set()  # other workers' robots, as "~{id}" (ids never hold "~")
         self.vmax = 0.0  # the fastest robot's speed limit [m/s] and the largest radius [m] seen on this map
@@ -148,14 +152,18 @@ class MapControl:
         poses[:, 0:2], poses[:, 3:5] = rows[:, 0:2], rows[:, 2:4]
         out = dict(zip(pids, poses.tolist(), strict=True))
         self.peers = new
+        self.peer_poses = poses if len(out) == len(pids) else None  # an id twice: the dict has fewer
         return out
 
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Any, dt: float,
-             pose_age: dict[str, float] | None = None) -> Any:
+             pose_age: dict[str, float] | None = None, rows: np.ndarray | None = None) -> Any:
+        """The controller's step; ``rows``: ``poses``' values packed (float64 (N, 5), in order), passed on
+        to a controller that takes them (else dropped: it packs the poses itself)."""
         try:
+            kw = {"rows": rows} if rows is not None and self.takes_rows else {}
             if pose_age and self.takes_age:
-                return self.ctrl.step(t, poses, tracks, dt, pose_age=pose_age)
-            return self.ctrl.step(t, poses, tracks, dt)
+                return self.ctrl.step(t, poses, tracks, dt, pose_age=pose_age, **kw)
+            return self.ctrl.step(t, poses, tracks, dt, **kw)
         except LodestarError:
             raise
         except Exception as exc:  # a plugin's bug costs this map's tick, not every map's

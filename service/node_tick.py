@@ -88,18 +88,25 @@ def _stepped_xy(poses: dict[str, Any]) -> np.ndarray:
 
 
 class _Packed:
-    """`_stepped_xy` of one tick's ``poses``, packed at the first call and kept: the peers' look
-    (`service.node_peers.NearPeers`) and the exact search (`_near`) both want them, and one pack of a
-    worker's poses costs 0.1-0.15 ms at 330 robots (docs/sharding.md "A live worker's CPU by part")."""
+    """One tick's ``poses`` packed once and kept: `rows` (N, 5) for the controller's step, and (the call)
+    `_stepped_xy`'s positions for the peers' look (`service.node_peers.NearPeers`) and the exact search
+    (`_near`); one pack of a worker's poses costs 0.1-0.15 ms at 330 robots (docs/sharding.md "A live
+    worker's CPU by part"), and the step packed them a second time (docs/sharding.md, scale4)."""
 
-    __slots__ = ("poses", "xy")
+    __slots__ = ("full", "poses", "xy")
 
     def __init__(self, poses: dict[str, Any]) -> None:
-        self.poses, self.xy = poses, None
+        self.poses, self.full, self.xy = poses, None, None
+
+    def rows(self) -> np.ndarray:
+        """``rows_array(poses.values(), 5)``, of the poses at the first call (the dict may grow after)."""
+        if self.full is None:
+            self.full = rows_array(self.poses.values(), 5)
+        return self.full
 
     def __call__(self) -> np.ndarray:
         if self.xy is None:
-            self.xy = _stepped_xy(self.poses)
+            self.xy = np.ascontiguousarray(self.rows()[:, :2])  # = _stepped_xy(poses)
         return self.xy
 
 
@@ -288,6 +295,7 @@ class TickMixin:
         tol = STEP_TOLERANCE * dt
         for mid, mc in self._maps.items():
             poses = {}
+            rxs = []  # the stepped poses' receive times, in their order (the wait log and the ages)
             rest: list[RobotEntry] = []  # sub-ticks: own robots with a fresh pose not stepped at this one
             for rid in mc.robots:
                 r = robots[rid]
@@ -307,6 +315,7 @@ class TickMixin:
                     rest.append(r)
                     continue
                 poses[rid] = pose
+                rxs.append(rx)
             if not poses:
                 continue
             if sub:
@@ -314,13 +323,13 @@ class TickMixin:
                     r = robots[rid]
                     r.stepped_rx = r.pose_rx
                     r.step_tat = max(r.step_tat, now) + dt
+            rx = np.array(rxs, np.float64)
             wait_log = getattr(self, "wait_log", None)
             if wait_log is not None:
-                rx = np.fromiter((robots[rid].pose_rx for rid in poses), np.float64, len(poses))
                 w = now - rx
                 wait_log.append((now, float(w.mean()), float(w.max()), len(w)))
             # the wall rule budgets each command's time in force from its pose (docs/safety.md)
-            ages = self._pose_ages(poses, now)
+            ages = self._pose_ages(poses, now, rx)
             if o.predict_poses:  # latency compensation (planning.control.latency, docs/safety.md)
                 self._predict(poses, now)  # the poses are advanced to when the commands act: no age
             if not others:  # own robots not stepped (plan pending, failed) stay obstacles, as other workers'
@@ -345,13 +354,18 @@ class TickMixin:
                     w_ids, w_rows = (r_ids, r_rows) if not w_ids else ([*w_ids, *r_ids],
                                                                       np.concatenate([w_rows, r_rows]))
             own_ids = list(poses)  # the controller's rows for them come first, the obstacles' after
+            step_rows = packed.rows()  # packed before the obstacles join the dict: the step's own rows
             if peer_ids or mc.peers or w_ids:
                 ids, rows = (peer_ids, peer_rows) if not w_ids else (
                     [*peer_ids, *w_ids], np.concatenate([peer_rows, w_rows]))
                 near_ids, near_rows = _near(poses, ids, rows, reach, packed() if ids else None)
                 poses.update(mc.sync_peers(near_ids, near_rows, o.max_speed))
+                pp = mc.peer_poses  # their rows as the dict's values, packed (None: not in step with it)
+                step_rows = None if pp is None else np.concatenate([step_rows, pp]) if len(pp) else step_rows
+            if step_rows is not None and len(step_rows) != len(poses):
+                step_rows = None  # the controller packs the dict itself
             try:
-                res = mc.step(now, poses, tracks, dt, None if o.predict_poses else ages)
+                res = mc.step(now, poses, tracks, dt, None if o.predict_poses else ages, rows=step_rows)
             except LodestarError as exc:  # e.g. a robot the controller refuses: fail it, keep the others
                 self._warn("step", f"controller step on map {mid}: {exc.detail}")
                 self.stats.tick_errors += 1
@@ -440,11 +454,15 @@ class TickMixin:
         o = self.options
         return min(float(self.stats.last_tick_s), 1.0 / o.rate_hz) + o.command_delay_s
 
-    def _pose_ages(self, poses: dict[str, Any], now: float) -> dict[str, float]:
+    def _pose_ages(self, poses: dict[str, Any], now: float, rx: np.ndarray | None = None) -> dict[str, float]:
         """Per robot in ``poses``: how long before its command acts its pose was received [s] (``now`` - the
-        receive time, monotonic, plus `_delivery_s`): `planning.control.batch.RobotBatch.pose_age`."""
-        robots = self._robots
+        receive time, monotonic, plus `_delivery_s`): `planning.control.batch.RobotBatch.pose_age`. ``rx``:
+        the receive times of ``poses`` in order (float64), when the caller has them (one subtraction in
+        numpy, the same doubles as per robot)."""
         late = now + self._delivery_s()
+        if rx is not None and len(rx) == len(poses):
+            return dict(zip(poses, (late - rx).tolist(), strict=True))
+        robots = self._robots
         return {rid: late - robots[rid].pose_rx for rid in poses}
 
     def _predict(self, poses: dict[str, Any], now: float) -> None:
@@ -544,15 +562,24 @@ class TickMixin:
         worker = self.node_id
         t_wall = float(t_wall)
         due = []  # statuses go after every command is out: they are not what a robot waits for
+        command = wire.Command
         t_first = time.monotonic()
         for rid, (c, st) in out.items():
             r = robots[rid]
             if r.fleet is not None and fleets.get(r.fleet, "per_robot") != "per_robot":
                 batches.setdefault(r.fleet, []).append(rid)
                 continue
-            r.seq += 1
+            r.seq = seq = r.seq + 1
+            pt = r.pose_t
             try:  # c[4:6]: the command's validity horizon (hold_s, brake), when the safety layer bounded it
-                r.publisher.put(encode(t_wall, c, r.seq, r.pose_t, st, worker))
+                # the common case inline (a horizon, a float pose_t, every number finite: the sum is finite
+                # only then), the same Command `command_payload` builds there; anything else goes its way
+                if (len(c) == 6 and type(pt) is float and c[4] >= 0.0 and c[5] >= 0.0
+                        and isfinite(t_wall + c[0] + c[1] + c[2] + c[3] + pt + c[4] + c[5])):
+                    r.publisher.put(_encode(command(t_wall, c[0], c[1], c[2], c[3], seq, pt, st, worker,
+                                                    c[4], c[5])))
+                else:
+                    r.publisher.put(encode(t_wall, c, seq, pt, st, worker))
             except Exception as exc:
                 self._warn("publish", f"publishing a command failed: {exc}")
             if st != r.status_state or r.status_at < status_due:

@@ -251,18 +251,24 @@ class Controller:
 
     # -- the tick ------------------------------------------------------------------------
     def step(self, t: float, poses: dict[str, np.ndarray], tracks: Tracks, dt: float,
-             pose_age: dict[str, float] | None = None) -> StepOutput:
+             pose_age: dict[str, float] | None = None, rows: np.ndarray | None = None) -> StepOutput:
         """Commands for the robots in ``poses`` (id -> [x, y, yaw, vx, vy], world m, rad, m/s).
 
         Robots without a pose this tick are skipped (and are no obstacle to the
         others); unknown ids raise `InvalidRequest`. ``dt`` [s] is the time to
         the next tick; ``pose_age`` (id -> s, missing ids 0) as `RobotBatch.pose_age`.
+        ``rows``: ``poses``' values packed already by the caller (float64 (N, 5), in ``poses``' order,
+        ``rows_array(poses.values(), 5)``'s numbers; the node packs its robots once a tick for its own
+        searches too); None: packed here.
         """
         s = self.slots
         ids = list(poses)
         idx = s.index(ids)
         n = len(ids)
-        P = rows_array(poses.values(), 5) if n else np.zeros((0, 5))  # = np.asarray(..., float)
+        if rows is not None and rows.shape == (n, 5) and rows.dtype == np.float64:
+            P = rows
+        else:
+            P = rows_array(poses.values(), 5) if n else np.zeros((0, 5))  # = np.asarray(..., float)
         age = np.fromiter(map(pose_age.get, ids, repeat(0.0)), float, n) if pose_age else None
         batch = s.batch(idx, P, self._default_mode, age)
         rows = served_rows(batch)  # obstacle-only rows: their state is neither started nor stored

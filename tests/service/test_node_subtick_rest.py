@@ -45,9 +45,9 @@ def _head_on(k: int, phases: dict[str, float], seconds: float) -> dict:
     def spy(mc):  # the map's controller is made when the first plan is applied (the first tick below)
         step = mc.step
 
-        def stepped(t, poses, tracks, dt, pose_age=None):
+        def stepped(t, poses, tracks, dt, pose_age=None, **kw):
             seen.append(({r for r in poses if r[0] != "~"}, {r for r in poses if r[0] == "~"}))
-            return step(t, poses, tracks, dt, pose_age)
+            return step(t, poses, tracks, dt, pose_age, **kw)
 
         mc.step = stepped
 
