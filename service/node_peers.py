@@ -91,16 +91,22 @@ def own_rows(robots: Mapping[str, Any], fresh_after: float, now: float) -> tuple
     and ``radius`` [m]. Returns ids and rows ``[x, y, vx, vy, radius]`` for `service.sharding.encode_peers`.
     """
     ids: list[str] = []
-    rows: list[tuple[float, float, float, float, float]] = []
+    poses: list[Any] = []  # [x, y, yaw, vx, vy] each, packed once below (a batch's rows are array rows)
     rx: list[float] = []
+    rad: list[float] = []
     for rid, r in robots.items():
         p = r.pose
         if p is None or r.pose_rx < fresh_after:
             continue
         ids.append(rid)
-        rows.append((p[0], p[1], p[3], p[4], r.radius))
+        poses.append(p)
         rx.append(r.pose_rx)
-    arr = rows_array(rows, 5) if rows else np.zeros((0, 5))
+        rad.append(r.radius)
+    if not ids:
+        return ids, aged(np.zeros((0, 5)), now - np.asarray(rx, dtype=np.float64))
+    p = rows_array(poses, 5)
+    arr = np.empty((len(ids), 5))
+    arr[:, 0:2], arr[:, 2:4], arr[:, 4] = p[:, 0:2], p[:, 3:5], rad
     return ids, aged(arr, now - np.asarray(rx, dtype=np.float64))
 
 

@@ -163,3 +163,27 @@ def test_near_peers_looks_over_only_the_worker_whose_message_is_new(monkeypatch)
     assert seen > 50
     assert NEAR_HOLD_S > 0.1  # a worker's look outlives the tick between its messages
     assert len(calls) <= ticks + 1  # one look a tick (the new message's worker), not two
+
+
+def test_own_rows_are_each_robots_pose_radius_and_age_packed_as_row_by_row() -> None:
+    """`own_rows` packs the fresh robots' poses in one call (lists, or a batch's array rows): the same
+    doubles as row by row (the old loop), stale and pose-less robots left out (docs/sharding.md scale4)."""
+    from planning.control.batch import rows_array
+
+    rng = np.random.default_rng(4)
+    batch = rng.normal(0, 3, (40, 5))
+    robots = {}
+    for k in range(120):
+        pose = batch[k % 40] if k % 3 == 0 else rng.normal(0, 3, 5).tolist()
+        if k % 17 == 0:
+            pose = None
+        robots[f"r{k}"] = SimpleNamespace(pose=pose, pose_rx=float(rng.uniform(0, 1)),
+                                          radius=[0.2, 0.35, 1][k % 3])
+    ids, rows = own_rows(robots, fresh_after=0.3, now=1.25)
+    want = [(rid, r) for rid, r in robots.items() if r.pose is not None and r.pose_rx >= 0.3]
+    ref = rows_array([(r.pose[0], r.pose[1], r.pose[3], r.pose[4], r.radius) for _, r in want], 5)
+    ref = aged(ref, 1.25 - np.array([r.pose_rx for _, r in want]))
+    assert ids == [rid for rid, _ in want] and 40 < len(ids) < 120
+    assert rows.dtype == np.float64 and rows.tobytes() == ref.tobytes()
+    none_ids, none_rows = own_rows(robots, fresh_after=5.0, now=1.25)
+    assert none_ids == [] and none_rows.shape == (0, 5)
