@@ -49,7 +49,7 @@ a passage p it holds no grant for (an **intruder**):
   for it while it waits for them to clear its way (the jam rule neither moves nor re-plans a robot that
   near a passage), a cycle of waits outside every passage. Robots driving through a lane are left alone,
   and a robot is sent only to a wait point whose way there passes no holder of the passage (a holder
-  pressed against it blocks only the ways that close in on it: `_slot_clear_of`).
+  pressed against it, both still, blocks only the ways that close in on it: `_slot_clear_of`).
 
 So the waits-for relation keeps pointing only at robots that hold a passage and are inside it, moving out
 (the coordinator's no-deadlock argument, now also for robots the local layer put where they should not
@@ -154,6 +154,7 @@ class IntrusionRule:
         self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
         self._lanes_kept: tuple = ()   # (holders epoch, rows, labels, the lanes in use) (`_clear_mouths`)
         self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
+        self._held_still: dict[str, tuple[np.ndarray, float]] = {}   # holder of a lane in use -> the same
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
         # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s])
         self._parked: dict[str, tuple[float, float]] = {}
@@ -167,6 +168,7 @@ class IntrusionRule:
         self._stepped.pop(robot, None)
         self._parked.pop(robot, None)
         self._still.pop(robot, None)
+        self._held_still.pop(robot, None)
 
     def judge_replan(self, robot: str, path: np.ndarray) -> PathChange | None:
         """A controller re-plan (``path`` (K, 2) [m]) of a robot backing out: None (keep it: the controller's
@@ -403,6 +405,7 @@ class IntrusionRule:
                                 else ())
         if not lanes:
             self._still.clear()
+            self._held_still.clear()
             self._parked.clear()
             return []                     # no lane in use
         out = []
@@ -546,6 +549,7 @@ class IntrusionRule:
             ids, P, hits = self._lane_candidates.pick(co, found, self._backout, False, held_ok)
         out: list[PathChange] = []
         seen: set[str] = set()
+        still = self._holders_still(t, positions, lanes) if hits else set()
         for li, near in hits:
             p, m = lanes[li]
             held = co._holders.get(p, {})
@@ -563,7 +567,7 @@ class IntrusionRule:
                 if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
                     self._still[rid] = (q.copy(), t)
                     continue
-                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions, True):
+                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions, still):
                     continue
                 ch = self._aside(rb, p, m, q, t)
                 if ch is not None:
@@ -573,28 +577,57 @@ class IntrusionRule:
             del self._still[rid]          # out of every lane, or moved on: its clock starts again there
         return out
 
+    def _holders_still(self, t: float, positions, lanes: list[tuple[int, int]]) -> set[str]:
+        """The holders of the passages of ``lanes`` that have moved less than `LANE_MOVED_M` for
+        `LANE_STUCK_S` (each one's clock as `_clear_stuck`'s: kept in ``_held_still``, restarted when it
+        has moved that far; dropped when it holds none of them)."""
+        co = self.co
+        seen: set[str] = set()
+        out: set[str] = set()
+        for p in dict.fromkeys(p for p, _m in lanes):
+            for o in co._holders.get(p, {}):
+                if o in seen or o not in positions:
+                    continue
+                seen.add(o)
+                q = np.asarray(positions[o], float)[:2]
+                got = self._held_still.get(o)
+                if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
+                    self._held_still[o] = (q.copy(), t)
+                elif t - got[1] >= LANE_STUCK_S:
+                    out.add(o)
+        for o in [r for r in self._held_still if r not in seen]:
+            del self._held_still[o]
+        return out
+
     def _slot_clear_of(self, rb: _Robot, p: int, m: int, pos: np.ndarray, positions,
-                       stuck: bool = False) -> bool:
+                       stuck: set[str] | None = None) -> bool:
         """Register for ``rb`` (at ``pos`` [m]) the first free wait point of mouth ``m`` whose straight way
         from ``pos`` passes no robot holding passage ``p`` closer than ``2 r + 0.05`` m (a robot sent to a
         wait point behind the robot entering was pushed into the passage ahead of it and through it:
         narrow map, 60 robots, seed 1, the first version of `_clear_stuck`, r038 34 s; the same for
         `_clear_mouths`, seeds 2 and 3, r025 and r037 66 s); False when there is none (it is not sent).
 
-        For a robot that has stood in the lane `LANE_STUCK_S` (``stuck``, `_clear_stuck`) a holder counts only
-        where the way closes in on it (its nearest point on the way lies ahead of ``pos``), or where it
-        overlaps the robot's disc (closer than ``2 r``): the way leading off from a holder pressed against
-        the robot passes it at its present distance and moves away. Counted there, it blocked every way,
+        For a robot that has stood in the lane `LANE_STUCK_S` (`_clear_stuck`) a holder that has stood
+        still as long (in ``stuck``: `_holders_still`) counts only where the way closes in on it (its
+        nearest point on the way lies ahead of ``pos``), or where it overlaps the robot's disc (closer
+        than ``2 r``): the way leading off from a holder pressed against the robot passes it at its
+        present distance and moves away. Counted there, it blocked every way,
         and the robot and the holders behind it waited for each other (measured: narrow map, 60 robots,
         30 min, seed 2, main 68c1d12, r057 on its way to a wait point of aisle 21 stood 16 s in front of
         the east mouth of aisle 28 with r007, granted the aisle, 0.51-0.56 m from it: r007 and r027 42 and
         32 s without progress). Only in a standing knot: a robot arriving at its goal (`_clear_mouths`)
-        keeps the strict test, so it is not sent off beside a holder that is driving past it."""
+        keeps the strict test, so it is not sent off beside a holder that is driving past it, and so does a
+        robot stuck against a holder that still moves (measured: narrow map, 60 robots, 30 min, seed 3,
+        main 61568ec, r010 stood 3 s in front of the east mouth of aisle 27 with r032, granted the aisle,
+        pushing past it 0.55 m away: sent to a wait point away from r032, it was pushed into the aisle
+        ahead of r032 and went on through it, 34 s without progress)."""
         co = self.co
         slots = co.pm.wait_slots(m)
         taken = co._slots.setdefault(m, {})
         used = {k for r, k in taken.items() if r != rb.id}
-        others = [np.asarray(positions[o], float)[:2] for o in co._holders.get(p, {}) if o in positions]
+        still = stuck or ()
+        others = [(np.asarray(positions[o], float)[:2], o in still) for o in co._holders.get(p, {})
+                  if o in positions]
         lim, touch = 2 * co.radius + 0.05, 2 * co.radius
         for k, q in enumerate(slots):
             if k in used:
@@ -602,10 +635,10 @@ class IntrusionRule:
             e = q - pos
             L2 = float(e @ e)
             ok = True
-            for o in others:
+            for o, relaxed in others:
                 f = 0.0 if L2 <= 1e-12 else min(max(float((o - pos) @ e) / L2, 0.0), 1.0)
                 d = float(np.hypot(*(pos + f * e - o)))
-                if d < lim and (not stuck or f > 0.0 or d < touch):
+                if d < lim and (not relaxed or f > 0.0 or d < touch):
                     ok = False
                     break
             if ok:

@@ -45,18 +45,19 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
 - a jammed robot **nobody** blocks (a controller local minimum, or a robot latched "reached" off its goal)
   gets its route re-planned from where it is, at most every ``jam_time``.
 
-Robots queued, holding or granted for a passage (the coordinator's turns) and robots within
-``passage_distance`` (0.6 m) of a passage are never sent to a pocket, and no pocket lies that close to a
-passage: mouths and wait points stay the turn table's. Such robots may be the jammed robot others step
-aside for. A robot that waits by design (it asked for its turn, it is in a pocket, it backs out of a
-passage) is never jammed; one on its way to a wait point that has not asked yet, or granted its passage
-and on its way to the wait point of a later one, can be, and is re-planned like any when
-nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still crosses that
-passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned. Pockets
-are checked against the static map and the robots, and, when the coordinator is given the moving-obstacle
-tracks (`Coordinator.update`'s ``obstacles``), against the way each walker sweeps over the next seconds
-(`planning.traffic.walkers`); the local controller still avoids them (its safety layer filters every
-command, so a pocket never becomes a contact).
+Robots queued or granted for a passage (the coordinator's turns), backing out of one or held beside a
+goal another robot has, and robots within ``passage_distance`` (0.6 m) of a passage are never sent to a
+pocket (one on its way to a wait point it has not asked for yet may be: `JamRule._movable`), and no
+pocket lies that close to a passage: mouths and wait points stay the turn table's. Such robots may be the
+jammed robot others step aside for. A robot that waits by design (it asked for its turn, it is in a
+pocket, it backs out of a passage) is never jammed; one on its way to a wait point that has not asked
+yet, or granted its passage and on its way to the wait point of a later one, can be, and is re-planned
+like any when nobody blocks it (the coordinator's `_reroute` keeps the grant if the new route still
+crosses that passage first, the same way); nobody within ``passage_distance`` of a passage is re-planned.
+Pockets are checked against the static map and the robots, and, when the coordinator is given the
+moving-obstacle tracks (`Coordinator.update`'s ``obstacles``), against the way each walker sweeps over
+the next seconds (`planning.traffic.walkers`); the local controller still avoids them (its safety layer
+filters every command, so a pocket never becomes a contact).
 
 **Walkers** (with the tracks only): a robot a walker's way comes near (``WalkerParams.near``) is held up,
 not jammed: its progress clock does not run while it is. A jammed robot whose band a walker's way
@@ -300,8 +301,17 @@ class JamRule:
                     or self.co.goals.waiting_for(rid) is not None)   # beside a goal another robot has
 
     def _movable(self, rid: str) -> bool:
+        """A robot may be sent to a pocket unless it holds or asked for a turn, is in a pocket, backs out
+        of a passage or holds beside a goal another robot has. A robot whose path ends at the wait point
+        of a passage it has not asked for yet (a hold path, no request) is on its way there and may be
+        moved like any, as it may be jammed (`_may_jam`) (measured: narrow map, 60 robots, 30 min, seed 3,
+        main 61568ec, r009 on its way to a wait point of aisle 36 and r043 nose to nose 0.55 m apart on
+        open floor for 36 s: r043 jammed, r009 never moved)."""
         rb = self.co._robots[rid]
-        return not (rb.granted or rb.t_req is not None or rb.hold or rid in self._aside)
+        if rb.granted or rb.t_req is not None or rid in self._aside:
+            return False
+        return not rb.hold or not (self.co.intrusions.backing_out(rid)
+                                   or self.co.goals.waiting_for(rid) is not None)
 
     def _off_passages(self, pts: np.ndarray) -> np.ndarray:
         """(N,) bool: points at least ``passage_distance`` from every passage (off the map: False)."""

@@ -66,3 +66,39 @@ def test_a_robot_arriving_at_its_goal_keeps_the_strict_way_test():
         t += 0.05
         co.update(t, {"h": H_AT, "x": X_AT})
         assert not co.intrusions.backing_out("x"), t
+
+
+X_010 = np.array([7.98, 16.09])           # seed 3, r010 at 1065 s, 0.33 m from the east mouth of aisle 27
+
+
+def test_a_robot_stuck_against_a_holder_that_still_moves_keeps_the_strict_way_test():
+    """Seed 3 (main 61568ec, narrowwin2's trace): r010, driving south past the east mouth of aisle 27
+    (mouth 52, (7.68, 16.25)), stood 3 s in its lane while r032, granted the aisle westward, pushed past it
+    0.51-0.56 m away; `_clear_stuck` sent it to a wait point north-east, away from r032 (the relaxed way
+    test), and it was pushed into the aisle ahead of r032 and went on through it: 34 s without progress.
+    Here the holder circles r010 0.53 m from it at 0.15 m/s for 4.3 s (it moves `LANE_MOVED_M` in less
+    than `LANE_STUCK_S`), on the side away from the wait points, then stops: r010 stays while it moves
+    (every way passes it closer than ``2 r + 0.05``), and steps aside once both have stood still."""
+    co = Coordinator(WORLD, R)
+    a0, a1, v, rad = np.radians(-30.0), np.radians(-100.0), 0.15, 0.53
+    t_stop = (a0 - a1) * rad / v
+
+    def h_at(t: float) -> np.ndarray:
+        a = a0 - min(t, t_stop) * v / rad
+        return X_010 + rad * np.array([np.cos(a), np.sin(a)])
+
+    co.set_goal("h", [h_at(0.0), [7.68, 16.25], [3.32, 16.25], [2.75, 24.15]], t=0.0, max_speed=0.5)
+    c = co.crossings("h")[0]
+    assert c.passage == 27 and np.hypot(*(co.pm.mouth_centre(c.mouth_in) - [7.68, 16.25])) < 0.05
+    co.set_goal("x", [X_010, [8.2, 15.0], [8.2, 2.0], [5.25, 0.85]], t=0.0, max_speed=0.5)
+    assert co.crossings("x") == []
+    t = 0.0
+    while not co.intrusions.backing_out("x") and t < 12.0:
+        t = round(t + 0.05, 2)
+        co.update(t, {"h": h_at(t), "x": X_010})
+        if t < 1.0:
+            assert "h" in co.holders(27) and not co._robots["x"].hold
+    assert co.intrusions.backing_out("x"), t
+    assert t >= t_stop + LANE_STUCK_S - 1.0, (t, t_stop)     # not while the holder moved
+    end = co._robots["x"].path[-1]
+    assert np.min(np.hypot(*(co.pm.wait_slots(c.mouth_in) - end).T)) < 1e-9
