@@ -210,15 +210,6 @@ class IntrusionRule:
             lab = co._labels.get(rid)     # this update's passage ids (`Coordinator._track_intruders`)
             inside = (lab if lab is not None else int(co.pm.cell_label(pos[None])[0])) == b.passage
             if inside:
-                # pushed in while stepping aside (`_clear_mouths`, `_clear_stuck`): like an intruder's
-                # (`_back_out`), the grants of the robots that would enter by its mouth behind it are
-                # taken, or they push it through the passage (measured: narrow map, 60 robots, seed 3,
-                # r005 pushed into aisle 8 at 752 s, r035 and r009 entered behind it: 83 s)
-                held = co._holders.get(b.passage, {})
-                entering = [o for o, d in held.items() if d[0] == b.mouth and o != rid]
-                if entering:
-                    ins = self._inside_holders(b.passage, positions, exclude=rid)
-                    self._requeue(b.passage, [o for o in entering if o not in ins], positions)
                 ch = self._turn_out(rid, b, pos, t, positions)
                 if ch is not None:
                     changes.append(ch)
