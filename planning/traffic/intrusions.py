@@ -134,6 +134,17 @@ class _OnTheWay:
                 and (jams is None or jams.aside(rid) is None))
 
 
+def _stood_still(clocks: dict[str, tuple[np.ndarray, float]], rid: str, q: np.ndarray, t: float) -> bool:
+    """Whether robot ``rid``, at ``q`` (2,) [m] at time ``t`` [s], has moved less than `LANE_MOVED_M` for
+    `LANE_STUCK_S`: its clock in ``clocks`` (where, since when) starts when it is first seen and restarts
+    when it has moved that far (then False)."""
+    got = clocks.get(rid)
+    if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
+        clocks[rid] = (q.copy(), t)
+        return False
+    return t - got[1] >= LANE_STUCK_S
+
+
 class IntrusionRule:
     """Reserve-or-back-out for robots inside a passage without a turn (see the module docstring).
 
@@ -563,11 +574,8 @@ class IntrusionRule:
                     continue              # near its goal: `_clear_mouths`' own rule
                 seen.add(rid)
                 q = np.asarray(P[k], float)
-                got = self._still.get(rid)
-                if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
-                    self._still[rid] = (q.copy(), t)
-                    continue
-                if t - got[1] < LANE_STUCK_S or not self._slot_clear_of(rb, p, m, q, positions, still):
+                if not _stood_still(self._still, rid, q, t) or not self._slot_clear_of(rb, p, m, q, positions,
+                                                                                        still):
                     continue
                 ch = self._aside(rb, p, m, q, t)
                 if ch is not None:
@@ -579,8 +587,8 @@ class IntrusionRule:
 
     def _holders_still(self, t: float, positions, lanes: list[tuple[int, int]]) -> set[str]:
         """The holders of the passages of ``lanes`` that have moved less than `LANE_MOVED_M` for
-        `LANE_STUCK_S` (each one's clock as `_clear_stuck`'s: kept in ``_held_still``, restarted when it
-        has moved that far; dropped when it holds none of them)."""
+        `LANE_STUCK_S` (`_stood_still`, as `_clear_stuck`'s robots; each one's clock kept in
+        ``_held_still``, dropped when it holds none of them)."""
         co = self.co
         seen: set[str] = set()
         out: set[str] = set()
@@ -589,11 +597,7 @@ class IntrusionRule:
                 if o in seen or o not in positions:
                     continue
                 seen.add(o)
-                q = np.asarray(positions[o], float)[:2]
-                got = self._held_still.get(o)
-                if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
-                    self._held_still[o] = (q.copy(), t)
-                elif t - got[1] >= LANE_STUCK_S:
+                if _stood_still(self._held_still, o, np.asarray(positions[o], float)[:2], t):
                     out.add(o)
         for o in [r for r in self._held_still if r not in seen]:
             del self._held_still[o]
