@@ -10,7 +10,7 @@
 Each runs the same float operations as the numpy form it replaces (bit-identical results,
 `tests/planning/test_traffic_kernels.py`). Re-exported by `planning.traffic._kernels` (the jam rule
 imports them from there) and compiled in its `warm_kernels`. `pocket_pick` compiles
-`planning.traffic.passages._segments_clear` into itself, and numba's on-disk cache keys it on this file's
+`planning.waypoints._segments_clear` into itself, and numba's on-disk cache keys it on this file's
 source stamp only: after editing that function, touch this file (or delete its
 ``__pycache__/_jam_kernels.*.nb[ic]``).
 """
@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-from planning.traffic.passages import _segments_clear
+from planning.waypoints import _segments_clear
 
 __all__ = ["jam_band", "jam_blockers", "off_passages", "pocket_offsets", "pocket_pick"]
 
@@ -153,15 +153,16 @@ def pocket_offsets(radii: tuple[float, ...]) -> np.ndarray:
 
 @numba.njit(cache=True, nogil=True)
 def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, oy, res, wall_clearance,
-                passage_distance, gap):  # pragma: no cover - compiled
+                passage_distance, gap, cost):  # pragma: no cover - compiled
     """`planning.traffic.jams.JamRule._pocket`, with its float operations and order: the index into
     ``offsets`` (C, 2) [m] (the rings' points around the blocker, ring by ring) of the pocket for blocker
     row ``b`` out of the way of jammed robot row ``k`` (positions ``P`` (N, 2) [m], radii ``R`` (N,) [m],
     the jammed robot's band (M, 2) [m], pockets already given ``taken`` (T, 2) [m]), or -1: on the grid,
     ``wall_clearance`` beyond the radius from walls (``df``, `planning.grid.OccupancyGrid.distance_field`),
     ``passage_distance`` from passages (``to_passage``, per cell [m]), clear of the band, of every other
-    robot and pocket, no nearer robot k, nearest first (a stable order), the straight line there
-    not passing robot k and clear on the inflated grid ``blocked`` (`passages.segments_clear`)."""
+    robot and pocket, no nearer robot k, nearest first (a stable order; or, with ``cost`` (C,) given, the
+    cheapest by it first: `JamParams.along_route`; empty: none), the straight line there not passing robot
+    k and clear on the inflated grid ``blocked`` (`passages.segments_clear`)."""
     h, w = df.shape
     hx, hy = P[b, 0], P[b, 1]
     kx, ky = P[k, 0], P[k, 1]
@@ -194,7 +195,7 @@ def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, o
         if not good or not math.hypot(cx - kx, cy - ky) >= d_k:
             continue
         ok[no] = j
-        dist[no] = math.hypot(cx - hx, cy - hy)
+        dist[no] = math.hypot(cx - hx, cy - hy) if cost.shape[0] == 0 else cost[j]
         no += 1
     near = min(d_k, R[b] + R[k] + gap) - 1e-6
     seg = np.zeros((1, 2))

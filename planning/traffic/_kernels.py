@@ -608,9 +608,9 @@ def warm_kernels() -> None:
     jam_band(wp, 0.5, 0.1, 2.0)
     offs = pocket_offsets((0.6,))                    # read-only, as `JamRule._pocket` passes it
     pocket_pick(offs, two, np.ones(2), 0, 1, wp, np.zeros((0, 2)), free, free, np.zeros((4, 4), np.bool_),
-                0.0, 0.0, 0.1, 0.15, 0.6, 0.15)
+                0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.zeros(0))
     pocket_pick(offs, two, np.ones(2), 0, 1, wp[:1], wp, free, free, np.zeros((4, 4), np.bool_),
-                0.0, 0.0, 0.1, 0.15, 0.6, 0.15)
+                0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.ones(len(offs)))
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)

@@ -90,6 +90,9 @@ if TYPE_CHECKING:
 
 __all__ = ["JamParams", "JamRule"]
 
+#: `pocket_pick`'s ``cost`` for the nearest pocket first (no cost given: the distance from the blocker)
+_NEAREST = np.zeros(0)
+
 
 @dataclass(frozen=True)
 class JamParams:
@@ -256,7 +259,6 @@ class JamRule:
         self.walker_held = 0  # jammed robots left alone because a walker held them or their blocker up
         self._ways: tuple[np.ndarray, np.ndarray] | None = None   # this step's walker ways (None: no tracks)
         self._dt = 0.0       # time since the rule's previous step [s]
-        self._ids: list[str] | None = None   # `_resolve`'s robot rows
 
     def aside(self, robot: str) -> str | None:
         """The robot ``robot`` is stepping aside for, or None."""
@@ -412,7 +414,6 @@ class JamRule:
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
-        self._ids = ids                      # the rows of this step's arrays (`_pocket`)
         if len(ids) == 0:
             return []
         idle = np.asarray([t - self._track[r].t - self._track[r].held for r in ids])
@@ -478,7 +479,7 @@ class JamRule:
                         and not (p.cycle_rest and still[b] and self._vain.get(ids[b]) != ids[k]
                                  and self._blocks(ids, k, b, P, R, step, still))):
                     continue
-                q = self._pocket(b, k, P, R, band, taken)
+                q = self._pocket(b, k, P, R, band, taken, co._robots[ids[b]].route)
                 if q is None:
                     continue
                 taken.append(q)
@@ -523,31 +524,27 @@ class JamRule:
                         self.params.look_ahead)
 
     def _pocket(self, b: int, k: int, P: np.ndarray, R: np.ndarray, band: np.ndarray,
-                taken: list[np.ndarray]) -> np.ndarray | None:
+                taken: list[np.ndarray], route: np.ndarray | None = None) -> np.ndarray | None:
         """The admissible pocket for robot row ``b`` out of the way of robot row ``k``: on the shortest way
-        to its goal (``along_route``), else the nearest; None if there is none."""
+        along ``route`` (the blocker's, (K, 2) [m]) to its goal (``along_route``), else the nearest; None if
+        there is none."""
         from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
         if self._ways is not None:        # the walkers' ways as discs to keep clear of, like robots'
             P, R = np.vstack([P, self._ways[0]]), np.concatenate([R, self._ways[1]])
-        args = (P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2), g.distance_field(),
-                self._to_passage, np.ascontiguousarray(co._blocked), float(g.origin[0]), float(g.origin[1]),
-                float(g.resolution), p.wall_clearance, p.passage_distance, p.gap)
-        route = co._robots[self._ids[b]].route if p.along_route and self._ids is not None else None
-        if route is None or len(route) == 0:
-            j = pocket_pick(offs, *args)
-            return None if j < 0 else P[b] + offs[j]
-        # the way to its goal through each candidate: the drive there plus the route left from there;
-        # each candidate's tests are its own, so the first admissible one in this order is the cheapest
-        rt = np.ascontiguousarray(route, np.float64).reshape(-1, 2)
-        Q = P[b] + offs
-        cost = np.hypot(offs[:, 0], offs[:, 1]) + np.array([_route_left(rt, x, y) for x, y in Q])
-        for j in np.argsort(cost, kind="mergesort"):
-            if pocket_pick(offs[j:j + 1], *args) == 0:
-                return Q[j].copy()
-        return None
+        cost = _NEAREST
+        if p.along_route and route is not None and len(route):
+            # the way to its goal through each candidate: the drive there plus the route left from there
+            rt = np.ascontiguousarray(route, np.float64).reshape(-1, 2)
+            left = [_route_left(rt, x, y) for x, y in P[b] + offs]
+            cost = np.hypot(offs[:, 0], offs[:, 1]) + np.array(left)
+        j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
+                        g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
+                        float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
+                        p.passage_distance, p.gap, cost)
+        return None if j < 0 else P[b] + offs[j]
 
     def _send(self, rid: str, for_robot: str, pos: np.ndarray, q: np.ndarray, p_for: np.ndarray, t: float,
               parked: bool, band: np.ndarray | None = None) -> PathChange:
