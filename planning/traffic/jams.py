@@ -176,12 +176,19 @@ class JamParams:
         pocket twice in vain: its own pocket drive is progress and clears ``memory``'s record; the
         narrow one-shot scene of `tests/planning/traffic/test_jam_stalls.py`).
     release_clear : bool
-        A robot in a pocket goes back to its route as soon as it is out of the jammed robot's way for good
-        (`JamRule._clear`): the jammed robot's disc is past the spot it stood on along the jammed robot's own
-        route, or its own way on (its disc and the first ``look_ahead`` of its route from where it is) keeps
-        a disc and ``gap`` clear of the jammed robot's band, beside the tests of ``pass_distance``. Not the
-        jammed robot's progress alone (openfloor's ``release_on_progress``, tried: blockers released back
-        into the crowd): a robot released by this test does not drive back into the band it left.
+        A robot in a pocket goes back to its route as soon as its own way on (its disc and the first
+        ``look_ahead`` of its route from where it is) keeps a disc and ``gap`` clear of the jammed robot's
+        band (`JamRule._clear`), beside the tests of ``pass_distance``: going back it does not get in that
+        robot's way again. Not the jammed robot's progress alone (openfloor's ``release_on_progress``,
+        tried: blockers released back into the crowd). False: tried, not kept (bundled warehouse, 60
+        robots, 600 s, seeds 1-6, with ``release_past``: 20 % less time in pockets, half the in-vain
+        pockets, no more tasks; docs/traffic-rounds.md, whfloor4).
+    release_past : bool
+        A robot in a pocket goes back to its route as soon as the jammed robot's disc is past the spot it
+        stood on along the jammed robot's own route (`route_left`), False (tried, see ``release_clear``).
+    leaving : bool
+        No pocket for a blocker (not parked) driving away from the jammed robot at ``approach`` or more
+        since the rule's last step: the jam clears by itself. False (tried, not kept: whfloor4).
     """
 
     jam_time: float = 6.0
@@ -205,6 +212,7 @@ class JamParams:
     along_route: bool = True
     cycle_rest: bool = True
     release_clear: bool = False
+    release_past: bool = False
     leaving: bool = False
 
 
@@ -395,7 +403,7 @@ class JamRule:
                 # the jammed robot had made progress, 2.0 m driven at the median)
                 gone = d >= a.d0 + p.pass_distance or (
                     a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
-                if not gone and p.release_clear:
+                if not gone and (p.release_clear or p.release_past):
                     gone = self._clear(rid, a, np.asarray(positions[rid], float)[:2], q)
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
@@ -425,12 +433,12 @@ class JamRule:
         co, p = self.co, self.params
         r2 = 2 * co.radius + p.gap
         rk = co._robots[a.for_robot]
-        if a.spot is not None and len(rk.route) and (
+        if p.release_past and a.spot is not None and len(rk.route) and (
                 route_left(rk.route, q) <= route_left(rk.route, a.spot) - r2):
             return True
         from planning.traffic._kernels import jam_band
         route = np.ascontiguousarray(co._robots[rid].route, np.float64).reshape(-1, 2)
-        if len(route) < 2:
+        if not p.release_clear or len(route) < 2:
             return False
         # `jam_band` starts from the route's point nearest ``pos``: the route's vertices may be metres apart
         mine = jam_band(_dense(route, 0.1), float(pos[0]), float(pos[1]), p.look_ahead)
