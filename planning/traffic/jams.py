@@ -175,20 +175,14 @@ class JamParams:
         the robot the blocker's last pocket was held in vain for, whatever that robot's progress since (no
         pocket twice in vain: its own pocket drive is progress and clears ``memory``'s record; the
         narrow one-shot scene of `tests/planning/traffic/test_jam_stalls.py`).
-    release_clear : bool
-        A robot in a pocket goes back to its route as soon as its own way on (its disc and the first
-        ``look_ahead`` of its route from where it is) keeps a disc and ``gap`` clear of the jammed robot's
-        band (`JamRule._clear`), beside the tests of ``pass_distance``: going back it does not get in that
-        robot's way again. Not the jammed robot's progress alone (openfloor's ``release_on_progress``,
-        tried: blockers released back into the crowd). False: tried, not kept (bundled warehouse, 60
-        robots, 600 s, seeds 1-6, with ``release_past``: 20 % less time in pockets, half the in-vain
-        pockets, no more tasks; docs/traffic-rounds.md, whfloor4).
     release_past : bool
         A robot in a pocket goes back to its route as soon as the jammed robot's disc is past the spot it
-        stood on along the jammed robot's own route (`route_left`), False (tried, see ``release_clear``).
-    leaving : bool
-        No pocket for a blocker (not parked) driving away from the jammed robot at ``approach`` or more
-        since the rule's last step: the jam clears by itself. False (tried, not kept: whfloor4).
+        stood on along the jammed robot's own route (its `route_left` a disc and ``gap`` below that of the
+        spot), beside the tests of ``pass_distance`` (True). Those measure the way past the spot along the
+        jammed robot's band as it was when the pocket was given, a straight line: a jammed robot that turns
+        just past the spot was not counted by, and its blocker held to ``hold_time`` (whfloor4: bundled
+        warehouse, 60 robots, 600 s, seeds 1-6, per-robot goal streams: 223 of 592 pockets held in vain
+        without it, 135 of 588 with it; docs/traffic-rounds.md).
     """
 
     jam_time: float = 6.0
@@ -211,9 +205,7 @@ class JamParams:
     walkers: WalkerParams = WalkerParams()
     along_route: bool = True
     cycle_rest: bool = True
-    release_clear: bool = False
-    release_past: bool = False
-    leaving: bool = False
+    release_past: bool = True
 
 
 @dataclass
@@ -403,8 +395,10 @@ class JamRule:
                 # the jammed robot had made progress, 2.0 m driven at the median)
                 gone = d >= a.d0 + p.pass_distance or (
                     a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
-                if not gone and (p.release_clear or p.release_past):
-                    gone = self._clear(rid, a, np.asarray(positions[rid], float)[:2], q)
+                if not gone and p.release_past and a.spot is not None:
+                    rk = self.co._robots[a.for_robot]
+                    gone = len(rk.route) > 0 and (route_left(rk.route, q) <= route_left(rk.route, a.spot)
+                                                  - (2 * self.co.radius + p.gap))
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
                 self._back[rid] = t
@@ -423,26 +417,6 @@ class JamRule:
                     if tr is not None:
                         tr.ref, tr.t, tr.held = pos, t, 0.0
         return out
-
-    def _clear(self, rid: str, a: _Aside, pos: np.ndarray, q: np.ndarray) -> bool:
-        """``release_clear``'s two tests of a robot ``rid`` at ``pos`` [m] stepping aside (``a``) for one at
-        ``q`` [m]: the jammed robot's disc is past the spot ``rid`` stood on along the jammed robot's own
-        route, or ``rid``'s way on (its disc at ``pos`` and the first ``look_ahead`` of its route from
-        there) stays a disc and ``gap`` clear of the jammed robot's band (its disc and the first
-        ``look_ahead`` of its path): going back to its route it does not get in that robot's way again."""
-        co, p = self.co, self.params
-        r2 = 2 * co.radius + p.gap
-        rk = co._robots[a.for_robot]
-        if p.release_past and a.spot is not None and len(rk.route) and (
-                route_left(rk.route, q) <= route_left(rk.route, a.spot) - r2):
-            return True
-        from planning.traffic._kernels import jam_band
-        route = np.ascontiguousarray(co._robots[rid].route, np.float64).reshape(-1, 2)
-        if not p.release_clear or len(route) < 2:
-            return False
-        # `jam_band` starts from the route's point nearest ``pos``: the route's vertices may be metres apart
-        mine = jam_band(_dense(route, 0.1), float(pos[0]), float(pos[1]), p.look_ahead)
-        return bool(_dist_to_polyline(_dense(mine, 0.1), self._band(a.for_robot, q)).min() >= r2)
 
     def _replan(self, rid: str, pos: np.ndarray, t: float) -> PathChange | None:
         """The robot's route from ``pos`` to its goal (with the controller's clearance if it fits)."""
@@ -514,9 +488,6 @@ class JamRule:
                 if (b in moved or prio[b] >= prio[k] or went.get(b) == k or not free[b]
                         or not self._movable(ids[b])):
                     continue
-                if p.leaving and not parked[b] and float(np.dot(step[b], P[b] - P[k])) >= (
-                        p.approach * p.period * float(np.hypot(*(P[b] - P[k])))):
-                    continue     # driving away from robot k: the jam clears by itself
                 if (not at_goal[b] and t - self._back.get(ids[b], -np.inf) < p.rest
                         and not (p.cycle_rest and still[b] and self._vain.get(ids[b]) != ids[k]
                                  and self._blocks(ids, k, b, P, R, step, still))):
@@ -606,16 +577,6 @@ class JamRule:
                                   np.asarray(pos, float).copy(), way)
         self.asides += 1
         return PathChange(rid, path, True)
-
-
-def _dense(line: np.ndarray, step: float) -> np.ndarray:
-    """The polyline ``line`` (M, 2) [m] sampled every ``step`` [m] or less along it, its ends included."""
-    line = np.asarray(line, float).reshape(-1, 2)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(line, axis=0).T))])
-    if len(line) < 2 or s[-1] <= 0.0:
-        return line[:1]
-    u = np.linspace(0.0, s[-1], int(np.ceil(s[-1] / step)) + 1)
-    return np.column_stack([np.interp(u, s, line[:, 0]), np.interp(u, s, line[:, 1])])
 
 
 def _dist_to_polyline(pts: np.ndarray, line: np.ndarray) -> np.ndarray:
