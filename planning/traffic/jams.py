@@ -32,8 +32,9 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
   there (state ``waiting``, never "reached") until the jammed robot has gone by (past the spot the
-  blocker stood on, along the way its band led, or ``pass_distance`` farther from the pocket than it
-  was) or ``hold_time`` (6 s) is over; then it gets its route again,
+  blocker stood on, along the way its band led or along its own route (``release_past``), or
+  ``pass_distance`` farther from the pocket than it was) or ``hold_time`` (6 s) is over; then it gets its
+  route again,
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
   ``rest`` (30 s) unless it stands at its goal (``at_goal``) or stands still head-on in a cycle of two
   with the jammed robot (each among the other's blockers, ``cycle_rest``: PIBT's lower-priority agent of
