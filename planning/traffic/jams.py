@@ -32,9 +32,8 @@ path finding", Artificial Intelligence 310, 2022), lifted from grid steps to the
   out of the jammed robot's band, clear of every other robot and of every other pocket, and not taking
   the blocker nearer the jammed robot. The blocker's controller path becomes (here, pocket) and it holds
   there (state ``waiting``, never "reached") until the jammed robot has gone by (past the spot the
-  blocker stood on, along the way its band led or along its own route (``release_past``), or
-  ``pass_distance`` farther from the pocket than it was) or ``hold_time`` (6 s) is over; then it gets its
-  route again,
+  blocker stood on, along the way its band led, or ``pass_distance`` farther from the pocket than it
+  was) or ``hold_time`` (6 s) is over; then it gets its route again,
   planned from where it is (a parked robot: back to its goal), and is not sent to another pocket for
   ``rest`` (30 s) unless it stands at its goal (``at_goal``) or stands still head-on in a cycle of two
   with the jammed robot (each among the other's blockers, ``cycle_rest``: PIBT's lower-priority agent of
@@ -176,14 +175,6 @@ class JamParams:
         the robot the blocker's last pocket was held in vain for, whatever that robot's progress since (no
         pocket twice in vain: its own pocket drive is progress and clears ``memory``'s record; the
         narrow one-shot scene of `tests/planning/traffic/test_jam_stalls.py`).
-    release_past : bool
-        A robot in a pocket goes back to its route as soon as the jammed robot's disc is past the spot it
-        stood on along the jammed robot's own route (its `route_left` a disc and ``gap`` below that of the
-        spot), beside the tests of ``pass_distance`` (True). Those measure the way past the spot along the
-        jammed robot's band as it was when the pocket was given, a straight line: a jammed robot that turns
-        just past the spot was not counted by, and its blocker held to ``hold_time`` (whfloor4: bundled
-        warehouse, 60 robots, 600 s, seeds 1-6, per-robot goal streams: 223 of 592 pockets held in vain
-        without it, 135 of 588 with it; docs/traffic-rounds.md).
     """
 
     jam_time: float = 6.0
@@ -206,7 +197,6 @@ class JamParams:
     walkers: WalkerParams = WalkerParams()
     along_route: bool = True
     cycle_rest: bool = True
-    release_past: bool = True
 
 
 @dataclass
@@ -396,10 +386,6 @@ class JamRule:
                 # the jammed robot had made progress, 2.0 m driven at the median)
                 gone = d >= a.d0 + p.pass_distance or (
                     a.way is not None and float(np.dot(q - a.spot, a.way)) >= 2 * self.co.radius + p.gap)
-                if not gone and p.release_past and a.spot is not None:
-                    rk = self.co._robots[a.for_robot]
-                    gone = len(rk.route) > 0 and (route_left(rk.route, q) <= route_left(rk.route, a.spot)
-                                                  - (2 * self.co.radius + p.gap))
             if gone or t - a.t0 >= p.hold_time:
                 self._aside.pop(rid, None)
                 self._back[rid] = t
