@@ -26,9 +26,10 @@ EAST_WAY = [[21.5, 6.75], [23.23, 7.8]]    # on through the aisle and out east
 X_GOAL = np.array([9.55, 6.65])
 
 
-def _convoy() -> tuple[Coordinator, int, dict[str, np.ndarray]]:
-    """749.5 s: h (r032) inside going east; a (r035) from the south and b (r009) from the north granted the
-    aisle, to enter by the west mouth; x (r005) at its goal in the mouth's lane; w (r051) passing north."""
+def _convoy(**at: np.ndarray) -> tuple[Coordinator, int, dict[str, np.ndarray]]:
+    """749.7 s: h (r032) inside going east; a (r035) from the south and b (r009) from the north granted the
+    aisle, to enter by the west mouth; x (r005) 0.41 m from its goal in the mouth's lane, pushed there by w
+    (r051) passing north-east beside it (the run's positions)."""
     co = Coordinator(WORLD, R)
     h0 = np.array([9.3, 6.75])
     co.set_goal("h", [h0, *EAST_WAY], t=0.0, max_speed=0.5)
@@ -36,8 +37,8 @@ def _convoy() -> tuple[Coordinator, int, dict[str, np.ndarray]]:
     assert np.hypot(*(co.pm.mouth_centre(c.mouth_in) - WEST)) < 0.1      # the map is the bench's
     assert np.hypot(*(co.pm.mouth_centre(c.mouth_out) - EAST)) < 0.1
     co.update(0.05, {"h": h0})
-    pos = {"h": np.array([13.4, 6.75]), "a": np.array([9.71, 4.72]), "b": np.array([9.46, 7.98]),
-           "x": np.array([9.6, 6.67]), "w": np.array([9.36, 6.60])}
+    pos = {"h": np.array([13.33, 6.74]), "a": np.array([9.72, 4.82]), "b": np.array([9.45, 7.92]),
+           "x": np.array([9.96, 6.73]), "w": np.array([9.41, 6.65]), **at}
     for r in "ab":
         co.set_goal(r, [pos[r], [9.75, 6.75], *EAST_WAY], t=0.1, max_speed=0.5)
     co.set_goal("x", [pos["x"], X_GOAL], t=0.1, max_speed=0.5)
@@ -47,7 +48,7 @@ def _convoy() -> tuple[Coordinator, int, dict[str, np.ndarray]]:
 
 def test_a_robot_pushed_in_follows_the_holders_ahead_out_by_the_far_mouth():
     co, p, pos = _convoy()
-    co.intrusions._slot_clear_of = lambda *a, **k: True     # sent aside as on main (the way tested below)
+    co.intrusions._slot_clear_of = lambda *a, **k: True     # sent aside as on the old code (see below)
     t = 0.1
     while not co.intrusions.backing_out("x") and t < 5.0:
         t = round(t + 0.05, 2)
@@ -66,3 +67,28 @@ def test_a_robot_pushed_in_follows_the_holders_ahead_out_by_the_far_mouth():
     assert b is not None and b.passage == p
     # out ahead of a, following h: by the east mouth (on the old code, held to the west mouth until h left)
     assert np.hypot(*(co.pm.mouth_centre(b.mouth) - EAST)) < 0.1, co.pm.mouth_centre(b.mouth)
+
+
+def _sent_to(co: Coordinator, pos: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The wait point x is sent to by the lane rule within 5 s of updates (positions kept), or None."""
+    t = 0.1
+    while t < 5.0:
+        t = round(t + 0.05, 2)
+        co.update(t, pos)
+        b = co.intrusions._backout.get("x")
+        if b is not None:
+            return b.target
+    return None
+
+
+def test_a_robot_in_the_lane_is_not_sent_across_the_way_of_a_holder_driving_to_the_mouth():
+    co, p, pos = _convoy()
+    # 749.7 s on the old code: x sent to (8.97, 5.70), 1.43 m south-west, a way a, 1.99 m from the mouth,
+    # drives into within the 3.6 s x needs for it (no slot's way is clear of a's and b's)
+    assert _sent_to(co, pos) is None
+    assert {"a", "b"} <= co.holders(p).keys()
+    assert not co.intrusions.backing_out("x")
+    # the same lane, a and b granted 0.5 m farther from the mouth: x steps aside to the nearest wait point
+    co, p, pos = _convoy(a=np.array([9.72, 4.3]), b=np.array([9.45, 8.6]))
+    q = _sent_to(co, pos)
+    assert q is not None and np.hypot(*(q - [8.97, 5.70])) < 0.05, q
