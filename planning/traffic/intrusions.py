@@ -39,9 +39,8 @@ a passage p it holds no grant for (an **intruder**):
   ``ARRIVING_M`` of its goal is arriving and steps aside only once it has been there ``PARKED_S`` without
   a break; so does one that reaches its goal before any robot using the mouth reaches the mouth (first
   come, first served at the lane as at a passage), after the time it needs to drive there. It is sent
-  only to a wait point whose straight way passes no holder of the passage, nor the stretch a holder not
-  yet inside drives to the mouth while it drives there (`_slot_clear_of`); while there is none it stays
-  where it is going.
+  only to a wait point whose straight way passes no holder of the passage (`_slot_clear_of`); while there
+  is none it stays where it is going.
 - **stuck in front of a mouth**: any other robot in such a lane (not holding, not queued, granted
   nothing; or held near a goal another robot has, `planning.traffic.goals`, pushed off its wait spot into
   the lane; or on its way to the wait point of a passage it has not asked for yet) that has moved less
@@ -144,25 +143,6 @@ def _stood_still(clocks: dict[str, tuple[np.ndarray, float]], rid: str, q: np.nd
         clocks[rid] = (q.copy(), t)
         return False
     return t - got[1] >= LANE_STUCK_S
-
-
-def _segments_apart(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:
-    """Least distance [m] between the segments ``a0``-``a1`` and ``b0``-``b1`` (each point (2,) [m]): 0 where
-    they cross, else the least of the four end points' distances to the other segment."""
-    def to_seg(x: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> float:
-        e = s1 - s0
-        ee = float(e @ e)
-        f = 0.0 if ee <= 1e-12 else min(max(float((x - s0) @ e) / ee, 0.0), 1.0)
-        return float(np.hypot(*(s0 + f * e - x)))
-
-    ea, eb, w = a1 - a0, b1 - b0, b0 - a0
-    den = float(ea[0] * eb[1] - ea[1] * eb[0])
-    if abs(den) > 1e-12:
-        s = float(w[0] * eb[1] - w[1] * eb[0]) / den
-        r = float(w[0] * ea[1] - w[1] * ea[0]) / den
-        if 0.0 <= s <= 1.0 and 0.0 <= r <= 1.0:
-            return 0.0
-    return min(to_seg(a0, b0, b1), to_seg(a1, b0, b1), to_seg(b0, a0, a1), to_seg(b1, a0, a1))
 
 
 class IntrusionRule:
@@ -655,55 +635,25 @@ class IntrusionRule:
         robot stuck against a holder that still moves (measured: narrow map, 60 robots, 30 min, seed 3,
         main 61568ec, r010 stood 3 s in front of the east mouth of aisle 27 with r032, granted the aisle,
         pushing past it 0.55 m away: sent to a wait point away from r032, it was pushed into the aisle
-        ahead of r032 and went on through it, 34 s without progress).
-
-        A holder not yet inside that enters by ``m`` is tested not where it stands but along the stretch
-        of its straight way to the mouth it covers while the robot drives to the wait point (both at
-        ``speed_factor`` of their maxima): where it stood, the way was clear, and it drove across it
-        (measured: narrow map, 60 robots, 30 min, seed 3, main 171bf07, r005 at its goal 0.25 m in front
-        of the west mouth of aisle 8 sent to (8.97, 5.70) with r035, granted the aisle, 2 m south of the
-        mouth driving north into that way: pushed into the aisle ahead of r035 and r009, 83 s without
-        progress): a conflict check over the robot's time to the wait point, at the robots' nominal speeds."""
+        ahead of r032 and went on through it, 34 s without progress)."""
         co = self.co
         slots = co.pm.wait_slots(m)
         taken = co._slots.setdefault(m, {})
         used = {k for r, k in taken.items() if r != rb.id}
         still = stuck or ()
-        # each holder: where it stands, whether it is relaxed (``stuck``), and, for one not yet inside that
-        # enters by mouth m, its unit way to the mouth, the length of that way [m] and its speed [m/s]
-        c = co.pm.mouth_centre(m)
-        f_v = co.params.speed_factor
-        others = []
-        for o, (m_in, _m_out) in co._holders.get(p, {}).items():
-            if o not in positions:
-                continue
-            at = np.asarray(positions[o], float)[:2]
-            lo = co._labels.get(o)
-            if lo is None:
-                lo = int(co.pm.cell_label(at[None])[0])
-            to = c - at
-            n = float(np.hypot(*to))
-            ob = co._robots.get(o)
-            if lo != p and m_in == m and n > 1e-9 and o not in still and ob is not None:
-                others.append((at, False, to / n, n, ob.speed * f_v))
-            else:
-                others.append((at, o in still, None, 0.0, 0.0))
+        others = [(np.asarray(positions[o], float)[:2], o in still) for o in co._holders.get(p, {})
+                  if o in positions]
         lim, touch = 2 * co.radius + 0.05, 2 * co.radius
-        v_me = max(rb.speed * f_v, 1e-3)
         for k, q in enumerate(slots):
             if k in used:
                 continue
             e = q - pos
             L2 = float(e @ e)
             ok = True
-            for o, relaxed, u, n, v in others:
+            for o, relaxed in others:
                 f = 0.0 if L2 <= 1e-12 else min(max(float((o - pos) @ e) / L2, 0.0), 1.0)
                 d = float(np.hypot(*(pos + f * e - o)))
                 if d < lim and (not relaxed or f > 0.0 or d < touch):
-                    ok = False
-                    break
-                # a holder driving to the mouth: the stretch it covers while the robot drives to q
-                if u is not None and _segments_apart(pos, q, o, o + u * min(v * np.sqrt(L2) / v_me, n)) < lim:
                     ok = False
                     break
             if ok:

@@ -1,5 +1,4 @@
-"""A robot stepping off a mouth's lane and pushed into the passage (issue 10, `IntrusionRule._turn_out`,
-`IntrusionRule._slot_clear_of`).
+"""A robot stepping off a mouth's lane and pushed into the passage (issue 10, `IntrusionRule._turn_out`).
 
 A 30 s window of the 30-minute, 60-robot narrow-map run (`bench.traffic.lifelong_run(lifelong_map(
 "narrow 0.9 m aisles")[0], 60, 1800, True, 3)`, main 171bf07), cut from a trace of the run
@@ -26,7 +25,7 @@ EAST_WAY = [[21.5, 6.75], [23.23, 7.8]]    # on through the aisle and out east
 X_GOAL = np.array([9.55, 6.65])
 
 
-def _convoy(**at: np.ndarray) -> tuple[Coordinator, int, dict[str, np.ndarray]]:
+def _convoy() -> tuple[Coordinator, int, dict[str, np.ndarray]]:
     """749.7 s: h (r032) inside going east; a (r035) from the south and b (r009) from the north granted the
     aisle, to enter by the west mouth; x (r005) 0.41 m from its goal in the mouth's lane, pushed there by w
     (r051) passing north-east beside it (the run's positions)."""
@@ -38,7 +37,7 @@ def _convoy(**at: np.ndarray) -> tuple[Coordinator, int, dict[str, np.ndarray]]:
     assert np.hypot(*(co.pm.mouth_centre(c.mouth_out) - EAST)) < 0.1
     co.update(0.05, {"h": h0})
     pos = {"h": np.array([13.33, 6.74]), "a": np.array([9.72, 4.82]), "b": np.array([9.45, 7.92]),
-           "x": np.array([9.96, 6.73]), "w": np.array([9.41, 6.65]), **at}
+           "x": np.array([9.96, 6.73]), "w": np.array([9.41, 6.65])}
     for r in "ab":
         co.set_goal(r, [pos[r], [9.75, 6.75], *EAST_WAY], t=0.1, max_speed=0.5)
     co.set_goal("x", [pos["x"], X_GOAL], t=0.1, max_speed=0.5)
@@ -48,13 +47,21 @@ def _convoy(**at: np.ndarray) -> tuple[Coordinator, int, dict[str, np.ndarray]]:
 
 def test_a_robot_pushed_in_follows_the_holders_ahead_out_by_the_far_mouth():
     co, p, pos = _convoy()
-    co.intrusions._slot_clear_of = lambda *a, **k: True     # sent aside as on the old code (see below)
     t = 0.1
     while not co.intrusions.backing_out("x") and t < 5.0:
         t = round(t + 0.05, 2)
         co.update(t, pos)
     assert co.intrusions.backing_out("x"), t
     assert {"a", "b"} <= co.holders(p).keys()
+    # 752.2 s: x pushed into the aisle, a and b not yet in: its way back out west is clear, it keeps it
+    pos.update(x=np.array([10.45, 6.73]), a=np.array([9.70, 5.98]), b=np.array([9.39, 7.42]),
+               h=np.array([14.47, 6.75]))
+    t_in = t
+    while t < t_in + 0.5:
+        t = round(t + 0.05, 2)
+        co.update(t, pos)
+    b = co.intrusions._backout.get("x")
+    assert b is not None and np.hypot(*(co.pm.mouth_centre(b.mouth) - WEST)) < 0.1
     # 759.7 s: x pushed 0.6 m into the aisle, a entered behind it (at the mouth), h ahead driving out east
     pos.update(x=np.array([10.82, 6.74]), a=np.array([10.30, 6.75]), h=np.array([17.9, 6.75]),
                b=np.array([9.75, 6.2]))
@@ -68,27 +75,3 @@ def test_a_robot_pushed_in_follows_the_holders_ahead_out_by_the_far_mouth():
     # out ahead of a, following h: by the east mouth (on the old code, held to the west mouth until h left)
     assert np.hypot(*(co.pm.mouth_centre(b.mouth) - EAST)) < 0.1, co.pm.mouth_centre(b.mouth)
 
-
-def _sent_to(co: Coordinator, pos: dict[str, np.ndarray]) -> np.ndarray | None:
-    """The wait point x is sent to by the lane rule within 5 s of updates (positions kept), or None."""
-    t = 0.1
-    while t < 5.0:
-        t = round(t + 0.05, 2)
-        co.update(t, pos)
-        b = co.intrusions._backout.get("x")
-        if b is not None:
-            return b.target
-    return None
-
-
-def test_a_robot_in_the_lane_is_not_sent_across_the_way_of_a_holder_driving_to_the_mouth():
-    co, p, pos = _convoy()
-    # 749.7 s on the old code: x sent to (8.97, 5.70), 1.43 m south-west, a way a, 1.99 m from the mouth,
-    # drives into within the 3.6 s x needs for it (no slot's way is clear of a's and b's)
-    assert _sent_to(co, pos) is None
-    assert {"a", "b"} <= co.holders(p).keys()
-    assert not co.intrusions.backing_out("x")
-    # the same lane, a and b granted 0.5 m farther from the mouth: x steps aside to the nearest wait point
-    co, p, pos = _convoy(a=np.array([9.72, 4.3]), b=np.array([9.45, 8.6]))
-    q = _sent_to(co, pos)
-    assert q is not None and np.hypot(*(q - [8.97, 5.70])) < 0.05, q
