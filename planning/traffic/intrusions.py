@@ -284,33 +284,26 @@ class IntrusionRule:
     def _turn_out(self, rid: str, b: _Backout, pos: np.ndarray, t: float, positions) -> PathChange | None:
         """A robot backing out (or stepping off a mouth) that is inside the passage with a robot granted it
         between it and the mouth it was sent to cannot get out that way: it is driven ahead of them the
-        other way instead. Backs it out by the mouth it is nearer to than every robot inside that leaves
-        by another mouth (those leaving by it, ahead, it follows out, as `_reserve` lets an intruder), when
-        that is another mouth; None otherwise (measured: narrow map, 60 robots, seed 2, r041 stepped aside
-        beside the mouth of aisle 36, was pushed in by robots entering there and, sent back to that mouth,
-        was pushed 12 m through the aisle at 0.1 m/s ahead of them: 154 s without progress). Counted
-        against the far mouth, the holders ahead of it driving out there kept it in front of the ones
-        pushing it (measured: narrow map, 60 robots, 30 min, seed 3, main 171bf07, r005 pushed east through
-        aisle 8 at 0.1 m/s for 9 s while r032 and r011, ahead, drove out east: 83 s without progress)."""
+        other way instead. Backs it out by the mouth it is nearer to than every robot inside, when that is
+        another mouth; None otherwise (measured: narrow map, 60 robots, seed 2, r041 stepped aside beside
+        the mouth of aisle 36, was pushed in by robots entering there and, sent back to that mouth, was
+        pushed 12 m through the aisle at 0.1 m/s ahead of them: 154 s without progress)."""
         co = self.co
         inside = self._inside_holders(b.passage, positions, exclude=rid)
         if not inside:
             return None
         centre = co.pm.mouth_centre
-        held = co._holders.get(b.passage, {})
-        d_of = [(np.asarray(positions[o], float)[:2], held[o][1]) for o in inside]
-
-        def ahead_of_all(m: int) -> bool:   # nearer mouth m than every robot inside leaving by another
-            me = float(np.hypot(*(pos - centre(m))))
-            return all(me < float(np.hypot(*(q - centre(m)))) for q, out in d_of if out != m)
-
-        if ahead_of_all(b.mouth):
+        d_of = {o: np.asarray(positions[o], float)[:2] for o in inside}
+        me = float(np.hypot(*(pos - centre(b.mouth))))
+        if all(float(np.hypot(*(q - centre(b.mouth)))) > me for q in d_of.values()):
             return None                           # its way out is clear
-        other = [m for m in co._mouths.get(b.passage, []) if m != b.mouth and ahead_of_all(m)]
+        other = [m for m in co._mouths.get(b.passage, []) if m != b.mouth
+                 and all(float(np.hypot(*(pos - centre(m)))) < float(np.hypot(*(q - centre(m))))
+                         for q in d_of.values())]
         if not other:
             return None
-        m = min(other, key=lambda k: float(np.hypot(*(pos - centre(k)))))
-        ch = self._out_by(co._robots[rid], b.passage, m, pos, t, positions, inside)
+        rb = co._robots[rid]
+        ch = self._back_out(rb, b.passage, pos, t, positions, inside)
         nb = self._backout.get(rid)
         if nb is not None:
             nb.t_req = b.t_req                    # its place in the queue, if it had one
@@ -383,13 +376,9 @@ class IntrusionRule:
         ok = [m for m in mouths
               if all(d_me[m] < float(np.hypot(*(np.asarray(positions[o], float)[:2] - centre(m))))
                      for o in inside)]
-        return self._out_by(rb, p, min(ok or mouths, key=lambda k: d_me[k]), pos, t, positions, inside)
-
-    def _out_by(self, rb: _Robot, p: int, m: int, pos: np.ndarray, t: float, positions,
-                inside: list[str]) -> PathChange | None:
-        """Send ``rb`` out of ``p`` by mouth ``m`` to a wait point beside it; the robots granted ``p`` not in
-        ``inside`` that would enter by ``m`` behind it would push it back in: they queue again."""
-        held = self.co._holders.get(p, {})
+        m = min(ok or mouths, key=lambda k: d_me[k])
+        # robots granted p that would enter by that mouth behind it would push it back in: they queue again
+        held = co._holders.get(p, {})
         self._requeue(p, [o for o in held if o not in inside and held[o][0] == m], positions)
         return self._aside(rb, p, m, pos, t)
 
