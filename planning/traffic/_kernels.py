@@ -15,6 +15,7 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
 - `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
+- `stood_still_rows`: the intrusion rule's stood-still clocks of many robots (`_StillClocks`);
 - `jam_blockers`, `jam_band`, `off_passages`, `pocket_pick`, `pocket_offsets`: the jam rule's kernels
   (`planning.traffic._jam_kernels`, re-exported here);
 
@@ -584,6 +585,26 @@ def _mouth_lanes_near_into(pts, goals, lab, zone, ox, oy, res, near_m, centres, 
     return m
 
 
+@numba.njit(cache=True, nogil=True)
+def stood_still_rows(pts, prow, slot, at, since, on, t, moved_m, stuck_s, out):  # pragma: no cover
+    """`planning.traffic.intrusions._stood_still` for robots at rows ``prow`` of ``pts`` (N, 2) [m] whose
+    clocks are at ``slot`` of ``at`` (where, (M, 2) [m]), ``since`` [s] and ``on`` (the clock runs):
+    ``out[k]`` True when robot k has moved less than ``moved_m`` for ``stuck_s``; a robot without a
+    clock, or that has moved that far, starts its clock at ``t``; afterwards only these robots' clocks
+    run. The same float operations as the one-robot form (the distance by ``hypot``)."""
+    runs = np.zeros(len(on), np.bool_)
+    for k in range(len(prow)):
+        r, j = prow[k], slot[k]
+        x, y = pts[r, 0], pts[r, 1]
+        if not on[j] or np.hypot(x - at[j, 0], y - at[j, 1]) >= moved_m:
+            at[j, 0], at[j, 1], since[j] = x, y, t
+            out[k] = False
+        else:
+            out[k] = t - since[j] >= stuck_s
+        runs[j] = True
+    on[:] = runs
+
+
 def warm_kernels() -> None:
     """Compile (or load from numba's on-disk cache) every kernel of the coordinator's update on tiny
     inputs, so that no compile lands in a tick (`service.commands.warmup`)."""
@@ -623,5 +644,7 @@ def warm_kernels() -> None:
                       np.zeros(1, np.int64), np.zeros((1, 1), np.bool_))
     _mouth_lanes_near_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
                            np.zeros(1, np.int64), np.zeros((1, 1), np.bool_), np.zeros(1, np.bool_))
+    stood_still_rows(pts, np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros((1, 2)), np.zeros(1),
+                     np.zeros(1, np.bool_), 0.0, 0.3, 3.0, np.zeros(1, np.bool_))
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)
     segments_clear(grid, (0.05, 0.05), np.array([[0.35, 0.35]]), np.zeros((4, 4), bool))

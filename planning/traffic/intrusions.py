@@ -67,7 +67,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planning.guidance import plan_waypoints
-from planning.traffic._kernels import MouthCandidates, holder_entries
+from planning.traffic._kernels import MouthCandidates, holder_entries, stood_still_rows
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -145,6 +145,55 @@ def _stood_still(clocks: dict[str, tuple[np.ndarray, float]], rid: str, q: np.nd
     return t - got[1] >= LANE_STUCK_S
 
 
+class _StillClocks:
+    """`_stood_still`'s clocks of many robots at once, as arrays (the holders' clocks, `_holders_still`):
+    each robot's slot keeps where its clock started [m] and since when [s]; `stood_still` runs the same
+    test (`planning.traffic._kernels.stood_still_rows`, the same float operations) for all the robots it
+    is given and drops every other robot's clock. A robot keeps its slot once seen (one per robot id);
+    `pop` and `clear` drop clocks, as a dict's would."""
+
+    __slots__ = ("_at", "_on", "_since", "_slot")
+
+    def __init__(self) -> None:
+        self._slot: dict[str, int] = {}
+        self._at = np.zeros((16, 2))
+        self._since = np.zeros(16)
+        self._on = np.zeros(16, np.bool_)     # the slot's clock runs
+
+    def __contains__(self, rid: object) -> bool:
+        k = self._slot.get(rid)
+        return k is not None and bool(self._on[k])
+
+    def pop(self, rid: str, default: object = None) -> object:
+        k = self._slot.get(rid)
+        if k is not None:
+            self._on[k] = False
+        return default
+
+    def clear(self) -> None:
+        self._on[:] = False
+
+    def slots(self, ids: list[str]) -> np.ndarray:
+        """The slots (int64) of robots ``ids``, new ones made."""
+        slot = self._slot
+        rows = [slot.setdefault(o, len(slot)) for o in ids]
+        if len(slot) > len(self._on):
+            n = 2 * len(slot)
+            self._at = np.concatenate([self._at, np.zeros((n - len(self._at), 2))])
+            self._since = np.concatenate([self._since, np.zeros(n - len(self._since))])
+            self._on = np.concatenate([self._on, np.zeros(n - len(self._on), np.bool_)])
+        return np.array(rows, np.int64)
+
+    def stood_still(self, pts: np.ndarray, prow: np.ndarray, slots: np.ndarray, t: float) -> list[int]:
+        """The robots at rows ``prow`` (int64) of ``pts`` (N, 2) [m] at time ``t`` [s], with clocks
+        ``slots`` (`slots`; distinct): the indices of those that have moved less than `LANE_MOVED_M` for
+        `LANE_STUCK_S` (`_stood_still` for each); afterwards only their clocks run."""
+        out = np.zeros(len(prow), np.bool_)
+        stood_still_rows(pts, prow, slots, self._at, self._since, self._on, float(t), LANE_MOVED_M,
+                         LANE_STUCK_S, out)
+        return np.flatnonzero(out).tolist()
+
+
 class IntrusionRule:
     """Reserve-or-back-out for robots inside a passage without a turn (see the module docstring).
 
@@ -165,7 +214,8 @@ class IntrusionRule:
         self._lane_candidates = MouthCandidates()   # any goal (`_clear_stuck`), its own cached rows
         self._lanes_kept: tuple = ()   # (holders epoch, rows, labels, the lanes in use) (`_clear_mouths`)
         self._still: dict[str, tuple[np.ndarray, float]] = {}   # robot in a lane -> (where, since when)
-        self._held_still: dict[str, tuple[np.ndarray, float]] = {}   # holder of a lane in use -> the same
+        self._held_still = _StillClocks()   # the holders of the lanes in use: the same clocks
+        self._held_kept: tuple = ()    # (holders epoch, lanes, rows, the holders' ids, rows, slots)
         self._stepped: dict[str, tuple[float, float]] = {}   # robot -> the goal it stepped aside once for
         # robot arriving at a goal in a busy lane -> (since when [s], how long it may take [s])
         self._parked: dict[str, tuple[float, float]] = {}
@@ -587,21 +637,34 @@ class IntrusionRule:
 
     def _holders_still(self, t: float, positions, lanes: list[tuple[int, int]]) -> set[str]:
         """The holders of the passages of ``lanes`` that have moved less than `LANE_MOVED_M` for
-        `LANE_STUCK_S` (`_stood_still`, as `_clear_stuck`'s robots; each one's clock kept in
-        ``_held_still``, dropped when it holds none of them)."""
+        `LANE_STUCK_S` (`_stood_still`, as `_clear_stuck`'s robots, all at once: `_StillClocks`; each
+        one's clock kept in ``_held_still``, dropped when it holds none of them). The holders, their
+        rows and clocks are kept while the holders (``holders_epoch``), the lanes' list and the
+        positions' rows are the same objects."""
         co = self.co
-        seen: set[str] = set()
-        out: set[str] = set()
-        for p in dict.fromkeys(p for p, _m in lanes):
-            for o in co._holders.get(p, {}):
-                if o in seen or o not in positions:
-                    continue
-                seen.add(o)
-                if _stood_still(self._held_still, o, np.asarray(positions[o], float)[:2], t):
-                    out.add(o)
-        for o in [r for r in self._held_still if r not in seen]:
-            del self._held_still[o]
-        return out
+        src, row, pts = co._points
+        kept = self._held_kept
+        if (kept and kept[0] == co.holders_epoch and kept[1] is lanes and kept[2] is row
+                and src is positions):
+            ids, prow, slots = kept[3]
+        else:
+            held: dict[str, None] = {}
+            for p in dict.fromkeys(p for p, _m in lanes):
+                h = co._holders.get(p)
+                if h:
+                    held.update(dict.fromkeys(h))
+            ids = [o for o in held if o in positions]
+            slots = self._held_still.slots(ids)
+            if src is positions and len(row) == len(pts) and all(o in row for o in ids):
+                prow = np.array([row[o] for o in ids], np.int64)
+                self._held_kept = (co.holders_epoch, lanes, row, (ids, prow, slots))
+            else:
+                prow = np.arange(len(ids), dtype=np.int64)
+                pts = np.array([np.asarray(positions[o], float)[:2] for o in ids], np.float64).reshape(-1, 2)
+                self._held_kept = ()
+        if not (pts.flags.c_contiguous and pts.dtype == np.float64):
+            pts = np.ascontiguousarray(pts, np.float64)
+        return {ids[k] for k in self._held_still.stood_still(pts, prow, slots, t)}
 
     def _slot_clear_of(self, rb: _Robot, p: int, m: int, pos: np.ndarray, positions,
                        stuck: set[str] | None = None) -> bool:

@@ -10,7 +10,7 @@ from planning.prune import prune, prune_arrays
 from planning.scenario import grid_from_rects
 from planning.traffic._kernels import MouthCandidates, PositionTable
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.intrusions import MOUTH_GOAL_M
+from planning.traffic.intrusions import LANE_MOVED_M, MOUTH_GOAL_M, _StillClocks, _stood_still
 
 CORRIDOR = dict(rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])    # a 0.9 m corridor, mouths at x 3.95, 10.05
 
@@ -218,3 +218,39 @@ def test_compiled_route_samples_equal_point_at() -> None:
             want = point_at(wp, cum, s)
             got = _points_along(wp, cum, np.ascontiguousarray(s))
             assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_holders_clocks_equal_the_one_robot_clock() -> None:
+    """`_StillClocks` (the holders' stood-still clocks, all at once, compiled) gives at every step the robots
+    `_stood_still` finds with one dict clock per robot, clocks dropped for robots not given, popped or
+    cleared; moves of exactly `LANE_MOVED_M` and waits of exactly `LANE_STUCK_S` included."""
+    rng = np.random.default_rng(3)
+    names = [f"r{k}" for k in range(12)]
+    xy = rng.uniform(0.0, 5.0, (len(names), 2))
+    xy[:3, 0] = 0.0                              # r0-r2 step between x 0 and x LANE_MOVED_M only
+    clocks, ref = _StillClocks(), {}
+    found = stuck = 0
+    t = 0.0
+    for k in range(600):
+        t = t + 0.25 if k % 7 else t + 3.0       # waits of exactly LANE_STUCK_S now and then
+        step = rng.random(len(names))
+        step[:3] += 0.15
+        xy[step < 0.15] += rng.normal(0.0, 0.2, (int((step < 0.15).sum()), 2))
+        xy[:3][step[:3] > 0.9, 0] = LANE_MOVED_M - xy[:3][step[:3] > 0.9, 0]   # x 0 <-> exactly the distance
+        ids = [names[j] for j in rng.permutation(len(names))[:int(rng.integers(0, len(names) + 1))]]
+        if k % 50 == 49:
+            clocks.clear()
+            ref.clear()
+        if k % 13 == 5 and ids:
+            clocks.pop(ids[0])
+            ref.pop(ids[0], None)
+        rows = np.array([names.index(o) for o in ids], np.int64)
+        got = {ids[j] for j in clocks.stood_still(xy, rows, clocks.slots(ids), t)}
+        want = {o for o in ids if _stood_still(ref, o, xy[names.index(o)].copy(), t)}
+        for o in [r for r in ref if r not in ids]:
+            del ref[o]
+        assert got == want
+        assert all((o in clocks) == (o in ref) for o in names)
+        found += bool(want)
+        stuck += len(want)
+    assert found > 50 and stuck > 100             # robots stood still often enough to be found
