@@ -150,7 +150,7 @@ class _StillClocks:
     each robot's slot keeps where its clock started [m] and since when [s]; `stood_still` runs the same
     test (`planning.traffic._kernels.stood_still_rows`, the same float operations) for all the robots it
     is given and drops every other robot's clock. A robot keeps its slot once seen (one per robot id);
-    `pop` and `clear` drop clocks, as a dict's would."""
+    `pop` and `clear` drop clocks, as the dict's did."""
 
     __slots__ = ("_at", "_on", "_since", "_slot")
 
@@ -164,13 +164,14 @@ class _StillClocks:
         k = self._slot.get(rid)
         return k is not None and bool(self._on[k])
 
-    def pop(self, rid: str, default: object = None) -> object:
+    def pop(self, rid: str, default: None = None) -> None:
+        """Drop robot ``rid``'s clock (if it runs); returns None (no caller reads the clock)."""
         k = self._slot.get(rid)
         if k is not None:
             self._on[k] = False
-        return default
 
     def clear(self) -> None:
+        """Drop every clock."""
         self._on[:] = False
 
     def slots(self, ids: list[str]) -> np.ndarray:
