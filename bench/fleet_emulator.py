@@ -8,18 +8,21 @@ commands. It is a load generator with its own measurement, so it lives in ``benc
 `bench.zenoh_loop` (whose one-process fleet it generalises), not in ``clients/``, which holds what a user's
 fleet runs.
 
-Robots: ids ``b0000 .. b{n-1}`` (``b{i:04d}``), the same ids and lattice as `bench.zenoh_loop`. Process k of
-K emulates robot i iff ``i % K == k`` (`shard`): a stable rule (a robot's process depends only on its index
-and K), balanced to one robot, and blind to ownership, so every process carries about 1/K of every worker's
-robots.
+Robots: robot i at the lattice point i of `bench.zenoh_loop`. Process k of K emulates robot i iff
+``i % K == k`` (`shard`): a stable rule (a robot's process depends only on its index and K), balanced to one
+robot, and blind to ownership (rendezvous hashing of the ids), so every process carries about 1/K of every
+worker's robots. Ids (`robot_ids`): batched ``b{i:04d}`` as `bench.zenoh_loop`; one key per robot
+``e{k}-b{i:04d}``, the process's number first, so one key expression (`cmd_expr`) matches its robots' command
+keys and no other process's.
 
-Per robot keys: each process declares one publisher ``lodestar/pose/{robot}`` and one subscriber
-``lodestar/cmd/{robot}`` per robot it emulates, so Zenoh delivers each command to one process only (a
-wildcard would make each of the K processes receive and drop the other (K - 1)/K). Poses go out on the
-cheapest path `bench.publish_paths` measured: declared publishers, plain floats, the protocol's msgspec JSON
-encoder on the `Pose` Struct, each pose stamped as it goes out; commands come in through direct callbacks
-(``zenoh.handlers.Callback(..., indirect=False)``, stamped on arrival; not a Python thread per subscriber,
-nor a channel, whose drain would stamp them late). Batched: process k is fleet ``fleet{k}``
+Per robot keys: each process declares one publisher ``lodestar/pose/{robot}`` per robot it emulates, and one
+subscriber on ``lodestar/cmd/e{k}-$*`` (`CommandInbox`): each robot's commands still come on its own key
+``lodestar/cmd/{robot}``, Zenoh delivers each to one process only, and the workers' side is as for any fleet.
+Poses go out on the cheapest path `bench.publish_paths` measured: declared publishers, plain floats, the
+protocol's msgspec JSON encoder on the `Pose` Struct, each pose stamped as it goes out; commands come in
+through the subscriber's FIFO, drained by one thread that stamps each as it takes it (~5-7 us of CPU a
+command, against ~17-27 for the per-key direct callbacks used before: docs/sharding.md, scale5). Batched:
+process k is fleet ``fleet{k}``
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
 own ``lodestar/cmds/{fleet}``.
 
@@ -75,7 +78,8 @@ from bench.zenoh_loop import (
     wait_for_workers,
 )
 
-__all__ = ["PHASES", "PhaseSchedule", "auto_processes", "merge", "robot_ids", "run_emulators", "shard"]
+__all__ = ["PHASES", "CommandInbox", "PhaseSchedule", "auto_processes", "cmd_expr", "merge", "robot_ids",
+           "run_emulators", "shard"]
 
 #: Per-robot messages (poses out plus commands in) `auto_processes` gives one emulator process per second:
 #: about half of what one core did here on the chosen paths (`bench.publish_paths`: some 300 000 puts and
@@ -122,9 +126,77 @@ class PhaseSchedule:
         return sel, first, float(self.due.min())
 
 
-def robot_ids(n: int) -> list[str]:
-    """The benchmark fleet's robot ids ``b0000 ..`` (as `bench.zenoh_loop` and the workers' ownership)."""
-    return [f"b{i:04d}" for i in range(n)]
+def robot_ids(n: int, processes: int | None = None) -> list[str]:
+    """The benchmark fleet's robot ids, by robot index: ``b0000 ..`` (``b{i:04d}``, as `bench.zenoh_loop`;
+    batched fleets), or with ``processes`` K (one key per robot) ``e{k}-b{i:04d}`` with ``k = i % K`` the
+    robot's emulator process (`shard`), so `cmd_expr` (k) matches that process's robots' command keys and no
+    other's."""
+    if processes is None:
+        return [f"b{i:04d}" for i in range(n)]
+    return [f"e{i % processes}-b{i:04d}" for i in range(n)]
+
+
+def cmd_expr(k: int) -> str:
+    """The key expression of emulator process ``k``'s robots' commands, ``lodestar/cmd/e{k}-$*`` (`robot_ids`
+    with processes: ``e1-$*`` is not matched by ``e10-b0001``, whose third character is not ``-``)."""
+    from clients.protocol import CMD_PREFIX
+
+    return f"{CMD_PREFIX}/e{int(k)}-$*"
+
+
+class CommandInbox:
+    """One emulator process's commands in (one key per robot): one subscriber on `cmd_expr` (k) into a Zenoh
+    FIFO channel, drained by one Python thread that blocks in ``recv`` and takes whatever else has queued
+    with ``try_recv``; each command appended to ``inbox`` as ``(arrival, robot row, payload)``, its arrival
+    stamped (``time.time()``) as the thread takes it from the FIFO: when the emulator's Python first sees it,
+    as a direct callback's stamp was. Each robot still receives its own commands on its own key
+    ``lodestar/cmd/{robot}``: the subscriber only matches this process's robots, and the workers put exactly
+    as before.
+
+    Why: 500 per-key direct callbacks (``zenoh.handlers.Callback(..., indirect=False)``) cost ~17-27 us of CPU
+    a command (Zenoh's thread taking the GIL once a command); one wildcard direct callback the same; the FIFO
+    drained by a thread ~5-7 us (docs/sharding.md, scale5). The thread ends when the session closes (its
+    ``recv`` raises): the subscriber is not undeclared while the thread waits in ``recv`` (zenoh-python
+    refuses: "Already borrowed").
+    """
+
+    #: FIFO capacity [samples]: periods of 500 commands; a full FIFO holds Zenoh's thread back (no drop).
+    CAPACITY = 8192
+
+    def __init__(self, session: Any, k: int, ids: Sequence[str], inbox: list) -> None:
+        import threading
+
+        import zenoh
+
+        from clients import protocol as wire
+
+        rows = {wire.cmd_key(rid): j for j, rid in enumerate(ids)}
+        self.sub = session.declare_subscriber(cmd_expr(k), zenoh.handlers.FifoChannel(self.CAPACITY))
+        self.foreign = 0  # commands on a key of the prefix that is not one of this process's robots
+        self._thread = threading.Thread(target=self._drain, args=(rows, inbox), daemon=True,
+                                        name="lodestar-emulator-cmds")
+        self._thread.start()
+
+    def _drain(self, rows: dict[str, int], inbox: list) -> None:
+        import zenoh
+
+        recv, try_recv, clock, add = self.sub.recv, self.sub.try_recv, time.time, inbox.append
+        try:
+            while True:
+                smp = recv()
+                while smp is not None:
+                    j = rows.get(str(smp.key_expr))
+                    if j is None:
+                        self.foreign += 1
+                    else:
+                        add((clock(), j, smp.payload.to_bytes()))
+                    smp = try_recv()
+        except zenoh.ZError:  # the session closed: the channel is empty and closed
+            return
+
+    def join(self, timeout: float) -> None:
+        """Wait for the draining thread (after the session closed) [s]."""
+        self._thread.join(timeout)
 
 
 def shard(n: int, k: int, processes: int) -> np.ndarray:
@@ -167,7 +239,7 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
     fleet = "fleet" if processes == 1 else f"fleet{k}"
     mine = shard(n, k, processes)
     m = len(mine)
-    all_ids = robot_ids(n)
+    all_ids = robot_ids(n, None if batched else processes)
     ids = [all_ids[i] for i in mine]
     index = {rid: j for j, rid in enumerate(ids)}
     pos = _layout(n)[0][mine].copy()
@@ -189,11 +261,8 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
         if batched:
             subs.append(s.declare_subscriber(
                 wire.cmds_key(fleet), lambda smp: inbox.append((time.time(), -1, smp.payload.to_bytes()))))
-        else:  # direct callbacks (on Zenoh's thread): the default runs each subscriber's in its own Python
-            # thread, 3-4x the CPU per command at 1000 subscribers (bench.publish_paths)
-            for j, rid in enumerate(ids):
-                subs.append(s.declare_subscriber(wire.cmd_key(rid), zenoh.handlers.Callback(
-                    lambda smp, j=j: inbox.append((time.time(), j, smp.payload.to_bytes())), indirect=False)))
+        else:  # one subscriber on the process's own prefix, its FIFO drained by one thread (CommandInbox)
+            cmd_in = CommandInbox(s, k, ids, inbox)
         wait_for_workers(s, len(workers or [1]))
         cpu = CpuSampler()
         send_goals(s, ids, pos)
@@ -295,6 +364,8 @@ def _emulator_proc(endpoint: str, n: int, k: int, processes: int, rate: float, k
         alive.undeclare()
         if opub is not None:
             opub.close()
+    if not batched:  # the session closed: its FIFO with it, so the draining thread has left recv
+        cmd_in.join(5.0)
     out.put(("emulator", k, _analyse(raw, sent_t, ids, index, heard, cpu.stop(), rounds, late, pub_s,
                                               list(workers))))
 

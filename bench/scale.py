@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
-from bench.fleet_emulator import auto_processes, run_emulators
+from bench.fleet_emulator import auto_processes, robot_ids, run_emulators
 from bench.zenoh_loop import LP99_GOAL_MS, MAX_SPEED, MISSED_GOAL, CpuSampler, _layout, cpu_in
 
 __all__ = ["main", "run_scale"]
@@ -341,8 +341,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     from clients import ownership
 
     owned = [0] * workers
-    for i in range(n):
-        owned[ids.index(ownership.owner(f"b{i:04d}", ids))] += 1
+    for rid in robot_ids(n, row["emulators"] if keys == "per-robot" else None):
+        owned[ids.index(ownership.owner(rid, ids))] += 1
     lat = np.asarray(f["lat"]) * 1000.0
     p99 = float(np.percentile(lat, 99)) if len(lat) else None
     # where a pose's latency goes: before the answering tick's scheduled start (the fleet's lead, or a tick
