@@ -30,7 +30,12 @@ each): received per CPU-second of the receiver (all threads):
 - ``subscriber per robot, channel``: the default FIFO channels, drained by the main loop each period (a
   command is stamped when drained, up to a period late);
 - ``one wildcard, callback``: ``lodestar/cmd/*``, one subscriber (each emulator process would receive
-  every robot's commands, K times the traffic).
+  every robot's commands, K times the traffic);
+- ``own prefix, FIFO and thread``: `bench.fleet_emulator.CommandInbox`, the emulator's path: one subscriber
+  on the process's own ``lodestar/cmd/e0-$*`` into a FIFO, drained by one thread stamping each command.
+
+The commands go to the ids of emulator process 0 of 2 (`bench.fleet_emulator.robot_ids`: ``e0-b0000``,
+``e0-b0002``, ..), on their own keys, for every path.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ PATHS = ("session.put", "publisher, numpy scalars", "publisher, floats", "publis
 #: thousands of them load the shared machine (2500 took the load average to 500 here); 500 show the cost.
 RECEIVE_ROBOTS = 500
 RECEIVE = ("subscriber per robot, callback", "subscriber per robot, direct callback",
-           "subscriber per robot, channel", "one wildcard, callback")
+           "subscriber per robot, channel", "one wildcard, callback", "own prefix, FIFO and thread")
 
 
 def _router(endpoint: str, ready: Any, stop: Any) -> None:
@@ -131,11 +136,12 @@ def _publisher(endpoint: str, path: str, n: int, rate: float, seconds: float, ou
 def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any, sent: Any) -> None:
     import zenoh
 
+    from bench.fleet_emulator import robot_ids
     from clients import protocol as wire
     from clients.zenoh_config import make_config
 
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
-        pubs = [s.declare_publisher(wire.cmd_key(f"b{i:04d}")) for i in range(n)]
+        pubs = [s.declare_publisher(wire.cmd_key(rid)) for rid in robot_ids(2 * n, 2)[0::2]]
         ready.set()
         seq, period = 0, 1.0 / rate
         t_next = time.time()
@@ -153,13 +159,15 @@ def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any, sent: 
 def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out: Any, sent: Any) -> None:
     import zenoh
 
+    from bench.fleet_emulator import CommandInbox, robot_ids
     from clients import protocol as wire
     from clients.zenoh_config import make_config
 
     inbox: list[tuple[float, Any, bytes]] = []
     with zenoh.open(make_config("client", connect=[endpoint])) as s:
         subs = []
-        keys = [wire.cmd_key(f"b{j:04d}") for j in range(n)]
+        ids = robot_ids(2 * n, 2)[0::2]
+        keys = [wire.cmd_key(rid) for rid in ids]
         if path == "subscriber per robot, callback":
             subs = [s.declare_subscriber(k, lambda smp, j=j: inbox.append(
                 (time.time(), j, smp.payload.to_bytes()))) for j, k in enumerate(keys)]
@@ -169,6 +177,8 @@ def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out
                 for j, k in enumerate(keys)]
         elif path == "subscriber per robot, channel":
             subs = [s.declare_subscriber(k) for k in keys]
+        elif path == "own prefix, FIFO and thread":
+            CommandInbox(s, 0, ids, inbox)  # its thread ends with the session
         else:
             subs = [s.declare_subscriber(wire.CMD_SUB, lambda smp: inbox.append(
                 (time.time(), str(smp.key_expr), smp.payload.to_bytes())))]
