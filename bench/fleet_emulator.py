@@ -50,9 +50,10 @@ time:
 - delivered = sum g_k / sum e_k;
 - emulator CPU [s/s] = sum_k (C_k(w1) - C_k(w0)) / (w1 - w0) (every thread of every process; C_k
   interpolated between its 0.25 s samples);
-- per process, beside it: its CPU [s/s], publications made in the window over ``rate x (w1 - w0)``, and the
-  p99 of how late a publication started after its scheduled time [ms]: a process out of CPU publishes late
-  or fewer times.
+- per process, beside it: its CPU [s/s], its CPU per message of the window (``us_per_msg``: poses sent plus
+  commands received, so runs answered more or less compare) with both counts, publications made in the
+  window over ``rate x (w1 - w0)``, and the p99 of how late a publication started after its scheduled time
+  [ms]: a process out of CPU publishes late or fewer times.
 """
 
 from __future__ import annotations
@@ -407,6 +408,11 @@ def merge(parts: list[dict[str, Any]], window: tuple[float, float], rate: float)
         "window": [w0, w1],
         "cpu_per_s": float(sum(cpus)),
         "per_process": [{"robots": p["robots"], "cpu_per_s": round(c, 3),
+                         # CPU per message of the window (poses sent, commands received) [us]: comparable
+                         # between runs that published or were answered more or less
+                         "us_per_msg": round(1e6 * c * span / (p["sent"] + p["got"]), 2)
+                         if p["sent"] + p["got"] else None,
+                         "poses": p["sent"], "cmds": p["got"],
                          "published": round(p["rounds"] / (rate * span), 3),
                          "late_p99_ms": round(1000.0 * float(np.percentile(p["late"], 99)), 1) if p["late"]
                          else None,

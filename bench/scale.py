@@ -421,12 +421,14 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
 
 
 def emulator_lines(rows: list[dict[str, Any]]) -> str:
-    """Per configuration, each fleet emulator process: robots, CPU [s/s], publications made over those due,
-    the p99 of its publications' start lateness and duration [ms] (one out of CPU publishes late or less)."""
-    out = ["fleet emulator processes (robots, CPU s/s, published/due, late p99 ms, publish p99 ms):"]
+    """Per configuration, each fleet emulator process: robots, CPU [s/s], CPU per message [us] (poses sent
+    and commands received), publications made over those due, the p99 of its publications' start lateness
+    and duration [ms] (one out of CPU publishes late or less)."""
+    out = ["fleet emulator processes (robots, CPU s/s, us/message, published/due, late p99 ms, "
+           "publish p99 ms):"]
     for r in rows:
-        parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e['published']:.2f}, {e['late_p99_ms']}, "
-                 f"{e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
+        parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e.get('us_per_msg')}, {e['published']:.2f}, "
+                 f"{e['late_p99_ms']}, {e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
         head = (f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}, {r.get('phase', 'locked')}, "
                 f"K={r.get('subticks', 1)}: ")
         out.append(head + (" | ".join(parts) or "-"))

@@ -51,6 +51,9 @@ def test_merge_pools_samples_and_sums_cpu():
     assert m["cpu_per_s"] == pytest.approx(0.75)
     assert [p["robots"] for p in m["per_process"]] == [3, 4]
     assert m["per_process"][0]["published"] == pytest.approx(1.0)
+    # CPU per message: 0.5 s/s over the 2 s window for 12 poses sent and 11 commands received
+    assert m["per_process"][0]["us_per_msg"] == pytest.approx(1e6 * 1.0 / 23, abs=0.01)
+    assert (m["per_process"][1]["poses"], m["per_process"][1]["cmds"]) == (1000, 989)
 
 
 @pytest.mark.timeout(150)
