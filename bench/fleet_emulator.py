@@ -20,8 +20,9 @@ subscriber on ``lodestar/cmd/e{k}-$*`` (`CommandInbox`): each robot's commands s
 ``lodestar/cmd/{robot}``, Zenoh delivers each to one process only, and the workers' side is as for any fleet.
 Poses go out on the cheapest path `bench.publish_paths` measured: declared publishers, plain floats, the
 protocol's msgspec JSON encoder on the `Pose` Struct, each pose stamped as it goes out; commands come in
-through the subscriber's FIFO, drained by one thread that stamps each as it takes it (~5-7 us of CPU a
-command, against ~17-27 for the per-key direct callbacks used before: docs/sharding.md, scale5). Batched:
+through the subscriber's FIFO, drained by one thread that stamps each as it takes it (in isolation ~5-7 us
+of CPU a command against ~13-18 for the per-key direct callbacks used before; in the running emulator the
+process's CPU per message fell ~20 %: docs/sharding.md, scale5). Batched:
 process k is fleet ``fleet{k}``
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
 own ``lodestar/cmds/{fleet}``.
@@ -154,11 +155,11 @@ class CommandInbox:
     ``lodestar/cmd/{robot}``: the subscriber only matches this process's robots, and the workers put exactly
     as before.
 
-    Why: 500 per-key direct callbacks (``zenoh.handlers.Callback(..., indirect=False)``) cost ~17-27 us of CPU
-    a command (Zenoh's thread taking the GIL once a command); one wildcard direct callback the same; the FIFO
-    drained by a thread ~5-7 us (docs/sharding.md, scale5). The thread ends when the session closes (its
-    ``recv`` raises): the subscriber is not undeclared while the thread waits in ``recv`` (zenoh-python
-    refuses: "Already borrowed").
+    Why: 500 per-key direct callbacks (``zenoh.handlers.Callback(..., indirect=False)``) cost ~13-18 us of CPU
+    a command in isolation (Zenoh's thread taking the GIL once a command); one wildcard direct callback the
+    same; the FIFO drained by a thread ~5-7 us (docs/sharding.md, scale5). The thread ends when the session
+    closes (its ``recv`` raises): the subscriber is not undeclared while the thread waits in ``recv``
+    (zenoh-python refuses: "Already borrowed").
     """
 
     #: FIFO capacity [samples]: periods of 500 commands; a full FIFO holds Zenoh's thread back (no drop).
