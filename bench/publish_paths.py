@@ -32,7 +32,8 @@ each): received per CPU-second of the receiver (all threads):
 - ``one wildcard, callback``: ``lodestar/cmd/*``, one subscriber (each emulator process would receive
   every robot's commands, K times the traffic);
 - ``own prefix, FIFO and thread``: `bench.fleet_emulator.CommandInbox`, the emulator's path: one subscriber
-  on the process's own ``lodestar/cmd/e0-$*`` into a FIFO, drained by one thread stamping each command.
+  on the process's own ``lodestar/cmd/e0-$*`` into a FIFO, drained by one thread stamping each command;
+- ``own prefix, callback``: the same expression with zenoh-python's default callback (its own Python thread).
 
 The commands go to the ids of emulator process 0 of 2 (`bench.fleet_emulator.robot_ids`: ``e0-b0000``,
 ``e0-b0002``, ..), on their own keys, for every path.
@@ -52,7 +53,8 @@ PATHS = ("session.put", "publisher, numpy scalars", "publisher, floats", "publis
 #: thousands of them load the shared machine (2500 took the load average to 500 here); 500 show the cost.
 RECEIVE_ROBOTS = 500
 RECEIVE = ("subscriber per robot, callback", "subscriber per robot, direct callback",
-           "subscriber per robot, channel", "one wildcard, callback", "own prefix, FIFO and thread")
+           "subscriber per robot, channel", "one wildcard, callback", "own prefix, FIFO and thread",
+           "own prefix, callback")
 
 
 def _router(endpoint: str, ready: Any, stop: Any) -> None:
@@ -159,7 +161,7 @@ def _commander(endpoint: str, n: int, rate: float, ready: Any, stop: Any, sent: 
 def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out: Any, sent: Any) -> None:
     import zenoh
 
-    from bench.fleet_emulator import CommandInbox, robot_ids
+    from bench.fleet_emulator import CommandInbox, cmd_expr, robot_ids
     from clients import protocol as wire
     from clients.zenoh_config import make_config
 
@@ -179,6 +181,10 @@ def _receiver(endpoint: str, path: str, n: int, rate: float, seconds: float, out
             subs = [s.declare_subscriber(k) for k in keys]
         elif path == "own prefix, FIFO and thread":
             CommandInbox(s, 0, ids, inbox)  # its thread ends with the session
+        elif path == "own prefix, callback":
+            rows = {k: j for j, k in enumerate(keys)}
+            subs = [s.declare_subscriber(cmd_expr(0), lambda smp: inbox.append(
+                (time.time(), rows.get(str(smp.key_expr)), smp.payload.to_bytes())))]
         else:
             subs = [s.declare_subscriber(wire.CMD_SUB, lambda smp: inbox.append(
                 (time.time(), str(smp.key_expr), smp.payload.to_bytes())))]
