@@ -22,7 +22,7 @@ Poses go out on the cheapest path `bench.publish_paths` measured: declared publi
 protocol's msgspec JSON encoder on the `Pose` Struct, each pose stamped as it goes out; commands come in
 through the subscriber's FIFO, drained by one thread that stamps each as it takes it (in isolation ~5-7 us
 of CPU a command against ~13-18 for the per-key direct callbacks used before; in the running emulator the
-process's CPU per message fell ~20 %: docs/sharding.md, scale5). Batched:
+process's CPU per message fell ~20-45 %: docs/sharding.md, scale5). Batched:
 process k is fleet ``fleet{k}``
 (``fleet`` when K = 1) with per-owner batches (`clients.owner_batches`); the workers answer each fleet on its
 own ``lodestar/cmds/{fleet}``.
