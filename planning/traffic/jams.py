@@ -137,14 +137,6 @@ class JamParams:
     approach : float
         A moving robot in a jammed robot's band that comes at it at least this fast [m/s] (0.1) blocks
         it like a still one (it pushes it back: see the module docstring).
-    approach_reach : float
-        A robot driving at a jammed robot (``approach``, not still) blocks it only once its centre is this
-        near the jammed robot's [m] (1.2: about 0.7 m between the discs); farther along the band it has not
-        reached it yet and is not sent to a pocket (measured: bundled warehouse, 60 robots, main 171bf07,
-        seeds 2, 4, 5, 6, 400-1000 s traced: of 81 pockets given to moving blockers, 31 at 1.2 m or more
-        from the jammed robot, 22 of them held to ``hold_time`` in vain, against 15 of 50 nearer; seed 5's
-        r018, driving its route 2.3 m from r059, held 6 s in vain: its 32 s window; docs/traffic-rounds.md,
-        whwin4).
     memory : float
         A robot released from its pocket at ``hold_time`` with the jammed robot still not gone by is not
         sent to a pocket for that robot again for this long [s] (60), unless the jammed robot made
@@ -199,7 +191,6 @@ class JamParams:
     period: float = 0.5
     restart: bool = True
     approach: float = 0.1
-    approach_reach: float = 1.2
     memory: float = 60.0
     rest: float = 30.0
     at_goal: float = 0.15
@@ -465,9 +456,6 @@ class JamRule:
             band = self._band(ids[k], P[k])
             # near the band, and still or driving at robot k (`_kernels.jam_blockers`: one compiled pass)
             blockers = jam_blockers(P, R, step, still, band, k, p.gap, p.approach * p.period)
-            if len(blockers):     # one driving at it blocks it once it is near (``approach_reach``)
-                near = still[blockers] | (np.hypot(*(P[blockers] - P[k]).T) < p.approach_reach)
-                blockers = blockers[near]
             if held is not None and (held[k] or held[blockers].any()
                                      or to_ways(band, *self._ways) < R[k] + p.gap):
                 if not held[k]:          # its clock was stopped in `step` when a walker is near it
