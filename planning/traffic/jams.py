@@ -175,11 +175,6 @@ class JamParams:
         the robot the blocker's last pocket was held in vain for, whatever that robot's progress since (no
         pocket twice in vain: its own pocket drive is progress and clears ``memory``'s record; the
         narrow one-shot scene of `tests/planning/traffic/test_jam_stalls.py`).
-    escalate : float
-        A robot whose straight distance to its goal has not shrunk by ``progress`` for this long [s] is
-        jammed after ``jam_time`` / 2 without progress (inf: never; tried, not kept, docs/traffic-rounds.md,
-        whwin4): the bench's 30 s window counts the straight distance, so a robot on a detour round a rack
-        has used up much of it before a jam of ``jam_time`` is acted on.
     """
 
     jam_time: float = 6.0
@@ -202,7 +197,6 @@ class JamParams:
     walkers: WalkerParams = WalkerParams()
     along_route: bool = True
     cycle_rest: bool = True
-    escalate: float = np.inf
 
 
 @dataclass
@@ -218,8 +212,6 @@ class _Track:
     left: float = np.inf              # least route length left to the goal since the last progress [m]
     last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
     held: float = 0.0                 # seconds held up by a walker since the last progress (clock stopped)
-    line: float = np.inf              # least straight distance to the goal at a straight progress [m]
-    t_line: float = -np.inf           # ... and when (``escalate``)
 
 
 @dataclass
@@ -307,14 +299,11 @@ class JamRule:
             self._last[rid] = tr.last if tr is not None and tr.last is not None else pos
             if tr is None or not same[k]:
                 # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
-                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos,
-                                          line=D[k], t_line=t)
+                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos)
                 self._aside.pop(rid, None)
                 continue
             tr.last = pos
             d, left = D[k], L[k]
-            if d <= tr.line - p.progress:         # straight progress (the bench's window clock)
-                tr.line, tr.t_line = d, t
             if tr.route is not rb.route:          # re-planned: measured on the new route from here on
                 tr.route, tr.left = rb.route, left
             if d <= tr.best - p.progress or left <= tr.left - p.progress:
@@ -428,18 +417,14 @@ class JamRule:
         if len(ids) == 0:
             return []
         idle = np.asarray([t - self._track[r].t - self._track[r].held for r in ids])
-        jam_at = np.full(len(ids), p.jam_time)
-        if np.isfinite(p.escalate):          # far from its goal for long: helped sooner
-            line = np.asarray([t - self._track[r].t_line for r in ids])
-            jam_at[line >= p.escalate] = p.jam_time / 2
-        if not (idle >= jam_at).any():       # nobody's clock at the threshold: nobody jammed
+        if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
             return []
         P = co.points(positions, ids).copy()
         G, R = jam_rows(co, ids)             # goals and radii (kept while the robots are the same)
         to_goal = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1])
         parked = to_goal <= p.parked_distance   # `_parked`, at once
         at_goal = to_goal <= p.at_goal          # parked and arrived: may be moved again before ``rest``
-        jammed = (~parked) & (idle >= jam_at)
+        jammed = (~parked) & (idle >= p.jam_time)
         maybe = np.flatnonzero(jammed)       # `_may_jam` only where it can matter
         jammed[maybe] = [self._may_jam(ids[k]) for k in maybe.tolist()]
         if not jammed.any():
