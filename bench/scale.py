@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
-from bench.fleet_emulator import auto_processes, run_emulators
+from bench.fleet_emulator import auto_processes, robot_ids, run_emulators
 from bench.zenoh_loop import LP99_GOAL_MS, MAX_SPEED, MISSED_GOAL, CpuSampler, _layout, cpu_in
 
 __all__ = ["main", "run_scale"]
@@ -341,8 +341,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     from clients import ownership
 
     owned = [0] * workers
-    for i in range(n):
-        owned[ids.index(ownership.owner(f"b{i:04d}", ids))] += 1
+    for rid in robot_ids(n, row["emulators"] if keys == "per-robot" else None):
+        owned[ids.index(ownership.owner(rid, ids))] += 1
     lat = np.asarray(f["lat"]) * 1000.0
     p99 = float(np.percentile(lat, 99)) if len(lat) else None
     # where a pose's latency goes: before the answering tick's scheduled start (the fleet's lead, or a tick
@@ -421,12 +421,14 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
 
 
 def emulator_lines(rows: list[dict[str, Any]]) -> str:
-    """Per configuration, each fleet emulator process: robots, CPU [s/s], publications made over those due,
-    the p99 of its publications' start lateness and duration [ms] (one out of CPU publishes late or less)."""
-    out = ["fleet emulator processes (robots, CPU s/s, published/due, late p99 ms, publish p99 ms):"]
+    """Per configuration, each fleet emulator process: robots, CPU [s/s], CPU per message [us] (poses sent
+    and commands received), publications made over those due, the p99 of its publications' start lateness
+    and duration [ms] (one out of CPU publishes late or less)."""
+    out = ["fleet emulator processes (robots, CPU s/s, us/message, published/due, late p99 ms, "
+           "publish p99 ms):"]
     for r in rows:
-        parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e['published']:.2f}, {e['late_p99_ms']}, "
-                 f"{e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
+        parts = [f"{e['robots']} r, {e['cpu_per_s']:.2f}, {e.get('us_per_msg')}, {e['published']:.2f}, "
+                 f"{e['late_p99_ms']}, {e['publish_p99_ms']}" for e in r.get("emulator_processes") or []]
         head = (f"  {r['workers']} workers, {r['robots']} robots, {r['keys']}, {r.get('phase', 'locked')}, "
                 f"K={r.get('subticks', 1)}: ")
         out.append(head + (" | ".join(parts) or "-"))
