@@ -528,7 +528,11 @@ class JamRule:
         """The admissible pocket for robot row ``b`` out of the way of robot row ``k``: on the shortest way
         along ``route`` (the blocker's, (K, 2) [m]) to its goal (``along_route``), else the nearest; None if
         there is none."""
-        from planning.traffic._kernels import pocket_offsets, pocket_pick  # one compiled call, same tests
+        from planning.traffic._kernels import (  # one compiled call each, the same tests
+            _route_left_rows,
+            pocket_offsets,
+            pocket_pick,
+        )
         p, co = self.params, self.co
         g = co.grid
         offs = pocket_offsets(tuple(p.pocket_radii))
@@ -538,8 +542,9 @@ class JamRule:
         if p.along_route and route is not None and len(route):
             # the way to its goal through each candidate: the drive there plus the route left from there
             rt = np.ascontiguousarray(route, np.float64).reshape(-1, 2)
-            left = [_route_left(rt, x, y) for x, y in P[b] + offs]
-            cost = np.hypot(offs[:, 0], offs[:, 1]) + np.array(left)
+            n = len(offs)
+            left = _route_left_rows(rt, np.zeros(n, np.int64), np.full(n, len(rt), np.int64), P[b] + offs)
+            cost = np.hypot(offs[:, 0], offs[:, 1]) + left
         j = pocket_pick(offs, P, R, b, k, band, np.asarray(taken, np.float64).reshape(-1, 2),
                         g.distance_field(), self._to_passage, np.ascontiguousarray(co._blocked),
                         float(g.origin[0]), float(g.origin[1]), float(g.resolution), p.wall_clearance,
