@@ -25,6 +25,10 @@ _EPS = 1e-12
 #: crossing at the intersection kept right too: 17.9 s mean time to goal against 16.9 s with the layer of
 #: h/safety 26fe536; with its 0455ff1 both give the same (17.6 and 17.8 s), the narrower rule is kept.
 _ONCOMING = 0.7
+#: `evade`: a track slower than this [m/s] stands (no line of travel; `planning.safety_lines.track_side`'s)
+_MOVING = 0.01
+#: `evade`: a robot nearer a track's line than this [m] is on it (no own side)
+_ON_LINE = 1e-3
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -264,8 +268,45 @@ def horizons(p, radius: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     return np.minimum(p.horizon, need)
 
 
-def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, field, evade_key, evade_side):
-    """Predictive mode: replace threatened robots' commands by the best-scoring candidate velocity."""
+def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, field, evade_key, evade_side,
+          is_track: np.ndarray | None = None):
+    """Predictive mode: replace threatened robots' commands by the best-scoring candidate velocity.
+
+    A threatened robot commits to passing its most urgent threat on one side (``evade_key``, ``evade_side``:
+    +1 with the obstacle on its right, -1 on its left, from the command's miss vector when the commitment
+    starts); a candidate that passes the committed obstacle on the other side costs 3 (`_collision_cost`).
+
+    **A track passes on the robot's own side of its line of travel** (``is_track``, per obstacle; None: no
+    obstacle is a track). The miss vector's side was the relative velocity's, and against a walker faster
+    than the robot it lay across the walker's line in front of it (docs/obstacles.md "Walker contacts on
+    the per-robot goal draw, traced": r005 x o8, r001 x o7). So for a committed track that moves (above
+    0.01 m/s) with the robot off its line, the side is the safety layer's own side: "pass on your own side,
+    never cut across in front" (`planning.safety_lines`, whose leg `track_side` picks of the velocity
+    obstacle of Fiorini and Shiller, IJRR 1998; docs/obstacles.md "Robots raced the walkers"). Here each
+    candidate's path is known, so the rule is tested on it directly (under constant velocities, as the
+    collision cost): a candidate whose relative path crosses the track's line of travel ahead of the track
+    within the horizon costs what passing a committed obstacle on the wrong side costs (3). Stepping away,
+    waiting beside the line and crossing it behind the track cost nothing, and so does any candidate once
+    the track has gone by (`track_side`'s sign, meant for a track still coming, would then pick the leg in
+    front of it). A standing track, or a robot on its line (no own side), keeps the committed side; robots
+    as threats keep it too.
+
+    Parameters
+    ----------
+    p : ControllerParams
+    robots : the fleet (``radius``, ``max_speed``, ``pos``)
+    u, f_att : ndarray (N, 2)            commands [m/s], attraction
+    active : ndarray (N,) bool           robots that may evade
+    ii, jj : ndarray (P,)                robot-obstacle pairs in range; rel (P, 2) robot minus obstacle [m]
+    opos, ovel, orad, okey : ndarray     every obstacle's position [m], velocity [m/s], radius [m], identity
+    field : StaticField or None
+    evade_key, evade_side : ndarray (N,) the commitments of the last tick
+    is_track : ndarray (len(opos),) bool or None
+
+    Returns
+    -------
+    (u, threat_robot, evade_key, evade_side)
+    """
     n = len(u)
     R = robots.radius[ii] + orad[jj] + p.safety_margin
     w = u[ii] - ovel[jj]
@@ -317,9 +358,10 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     pi_, pj = local[ii[sel]], jj[sel]
     prel = rel[sel]
     cost = np.zeros((len(tr), K))
+    own = np.zeros(len(ovel), np.bool_) if is_track is None else _own_side_tracks(ovel, is_track)
     _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
                     np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
-                    hor[tr], cost)
+                    hor[tr], own, cost)
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -342,16 +384,25 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     return u, threat_robot, evade_key, evade_side
 
 
+def _own_side_tracks(ovel: np.ndarray, is_track: np.ndarray) -> np.ndarray:
+    """Obstacles passed on the robot's own side of their line of travel: the tracks that move (`evade`)."""
+    return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > _MOVING ** 2)
+
+
 @numba.njit(cache=True, nogil=True)
-def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon,
+def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side,
                     cost):  # pragma: no cover - compiled
-    # horizon: (T,) look-ahead [s] of each threatened robot
+    # horizon: (T,) look-ahead [s] of each threatened robot; own_side: (J,) obstacles passed on own side
     """Add each candidate velocity's collision cost against each obstacle pair of its robot.
 
     Per pair and candidate: the closest approach within the horizon under
     constant velocities; a shortfall below R (both radii + margin) costs
     10 x its relative depth + 5 x its urgency (1 - t / horizon); passing a
-    committed obstacle on the other side costs 3.
+    committed obstacle on the other side costs 3. For a committed track of
+    ``own_side`` with the robot off its line, the other side is across the
+    track's line of travel ahead of it: the relative path d + w t (d robot
+    minus track) meets the line, det(o, d + w t) = 0, at 0 < t <= horizon
+    with (d + w t) . o > 0 (`evade`).
     """
     K = cand.shape[1]
     for q in range(pi_.shape[0]):
@@ -359,6 +410,9 @@ def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, h
         j = pj[q]
         rx, ry = prel[q, 0], prel[q, 1]
         committed = okey[j] == evade_key[t]
+        ox, oy = ovel[j, 0], ovel[j, 1]
+        off = ox * ry - oy * rx  # det(o, d): |o| times the robot's offset from the track's line
+        own = committed and own_side[j] and abs(off) > _ON_LINE * math.sqrt(ox * ox + oy * oy)
         for k in range(K):
             wx = cand[t, k, 0] - ovel[j, 0]
             wy = cand[t, k, 1] - ovel[j, 1]
@@ -370,7 +424,13 @@ def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, h
             c = 0.0
             if short > 0.0:
                 c += 10.0 * short / R[q] + 5.0 * (1.0 - tk / horizon[t])
-            if committed:
+            if own:
+                dow = ox * wy - oy * wx  # det(o, w) = det(o, candidate): how fast it closes on the line
+                if dow != 0.0:
+                    tc = -off / dow
+                    if 0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0:
+                        c += 3.0  # crosses the track's line ahead of it
+            elif committed:
                 side = 1 if wx * my - wy * mx > 0.0 else -1
                 if side != evade_side[t]:
                     c += 3.0

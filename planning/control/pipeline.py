@@ -402,7 +402,7 @@ def evasion(c: Tick) -> None:
             ei, ej, erel = c.ii[tk], c.jj[tk], c.rel[tk]
         c.u, c.threat, c.evade_key, c.evade_side = evade(
             c.p, c.robots, c.u, c.f_att, c.active & c.pred_r, ei, ej, erel, c.opos, c.ovel, c.orad, c.okey,
-            c.field, c.evade_key, c.evade_side)
+            c.field, c.evade_key, c.evade_side, is_track=c.owner < 0)
 
 
 def safety_layer(c: Tick) -> None:
