@@ -277,19 +277,19 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     starts); a candidate that passes the committed obstacle on the other side costs 3 (`_collision_cost`).
 
     **A track passes on the robot's own side of its line of travel** (``is_track``, per obstacle; None: no
-    obstacle is a track). The miss vector's side was the relative velocity's, and against a walker faster
+    obstacle is a track). The miss vector's side is the relative velocity's, and against a walker faster
     than the robot it lay across the walker's line in front of it (docs/obstacles.md "Walker contacts on
     the per-robot goal draw, traced": r005 x o8, r001 x o7). So for a committed track that moves (above
-    0.01 m/s) with the robot off its line, the side is the safety layer's own side: "pass on your own side,
-    never cut across in front" (`planning.safety_lines`, whose leg `track_side` picks of the velocity
-    obstacle of Fiorini and Shiller, IJRR 1998; docs/obstacles.md "Robots raced the walkers"). Here each
-    candidate's path is known, so the rule is tested on it directly (under constant velocities, as the
-    collision cost): a candidate whose relative path crosses the track's line of travel ahead of the track
-    within the horizon costs what passing a committed obstacle on the wrong side costs (3). Stepping away,
-    waiting beside the line and crossing it behind the track cost nothing, and so does any candidate once
-    the track has gone by (`track_side`'s sign, meant for a track still coming, would then pick the leg in
-    front of it). A standing track, or a robot on its line (no own side), keeps the committed side; robots
-    as threats keep it too.
+    0.01 m/s), with the robot off its line, the side is the safety layer's: pass on your own side, never
+    cut across in front (`planning.safety_lines`, the own-side leg of the velocity obstacle, Fiorini and
+    Shiller, IJRR 1998; docs/obstacles.md "Robots cut across fast walkers' paths"). Each candidate's path
+    is known here, so the rule is tested on it (constant velocities, as the collision cost): a candidate
+    whose relative path crosses the track's line of travel ahead of the track within the horizon costs
+    what passing a committed obstacle on the wrong side costs (3). Stepping away, waiting beside the line
+    and crossing it behind the track cost nothing, and so does every candidate once the track has gone by
+    (there `track_side`'s sign, made for a track still coming, would pick the leg in front of it). A
+    standing track, or a robot on its line (no own side), keeps the committed side; robots as threats
+    keep it too.
 
     Parameters
     ----------
