@@ -203,6 +203,11 @@ class ControllerParams:
         braking distance comes on top). Default 0.05: robots driven at a
         wall settle at it; the least wall clearance over every crowd run
         was 0.050 m.
+    safety_track_turns : bool
+        Every stage's prediction of a track heading at a wall includes its
+        return after turning round before the wall (`planning.track_turns`:
+        an image track walking back along its line). Default True: walkers
+        turn round at their lanes' ends (docs/obstacles.md, laneend).
     """
 
     mode: str = Mode.ELLIPTIC.value
@@ -245,19 +250,20 @@ class ControllerParams:
     safety_tau_obstacles: float = 2.0
     safety_gap_robots: float = 0.05
     safety_gap_walls: float = 0.05
+    safety_track_turns: bool = True
 
     def __post_init__(self) -> None:
         mode_code(self.mode)  # InvalidRequest naming an unknown mode and the known ones
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("mode", "replan", "safety", "sightline", "give_way"):
+            if f.name in ("mode", "replan", "safety", "sightline", "give_way", "safety_track_turns"):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise InvalidRequest(f"controller parameter {f.name} must be a finite number, got {v!r}")
             if v < 0 or (v == 0 and f.name in _POSITIVE):
                 op = ">" if f.name in _POSITIVE else ">="
                 raise InvalidRequest(f"controller parameter {f.name} must be {op} 0, got {v!r}")
-        for name in ("replan", "safety", "sightline", "give_way"):
+        for name in ("replan", "safety", "sightline", "give_way", "safety_track_turns"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest(
                     f"controller parameter {name} must be true or false, got {getattr(self, name)!r}")

@@ -66,6 +66,7 @@ from planning.control.vectors import EPS, norm
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
+from planning.track_turns import with_turns
 
 __all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "every", "own", "served_rows", "step",
            "velocity_reference"]
@@ -243,7 +244,13 @@ def anchors(c: Tick) -> None:
 
 
 def obstacles(c: Tick) -> None:
-    """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach."""
+    """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach.
+
+    The tracks' prediction is prepared here, once, for every later stage (the modes' ranges, the evasion, the
+    safety layer): with ``safety_track_turns`` a track heading at a wall gets the image of its return after
+    turning round before it (`planning.track_turns.with_turns`)."""
+    if c.p.safety and c.p.safety_track_turns:
+        c.tracks = with_turns(c.tracks, c.field, c.p.safety_tau_obstacles)
     p, tracks, n, pos, vel, rad = c.p, c.tracks, c.n, c.pos, c.vel, c.rad
     c.m = len(tracks)
     # with the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right

@@ -1,0 +1,128 @@
+"""Tracks' prediction against the map: a track heading at a wall turns round before it, so guard its return.
+
+Every stage that predicts a track (the elliptic and predictive modes' ranges, the evasion's threat test, the
+safety layer's velocity obstacles, `planning.safety_lines`) extends it at constant velocity. A walker does
+not walk through a wall: where its straight run meets one, it stops or turns round there, and a robot
+that follows it towards the wall, or crosses behind it there, is in the way of its return, which the
+constant-velocity prediction never shows (docs/obstacles.md "A walker turning round at a lane's end").
+A robot cannot know a walker's lane, but it knows the map, so the prediction is made map-aware in one place
+(`with_turns`, called where the step prepares its obstacles, `planning.control.pipeline.obstacles`): each
+track whose straight run meets a blocked cell (or the map's edge) within reach gets an *image*, a second
+track that walks back along the same line, as the track would after turning round at `TURN_REACH` before
+the wall. The image is the method of images (the reflection of a moving source at a wall, here of its
+straight run): placed 2 s ahead of the track along its velocity, s the track's distance to that turning
+point, moving at the track's velocity reversed, it is exactly where the turned track would be at every
+time after the turn; before it, it lies between the turning point and the wall, where the track itself is
+heading (its place is clipped at the wall, so it never starts behind it, in the next aisle). Where the
+track is already within `TURN_REACH` of the wall the image starts at the track: it may turn round now.
+Every stage then treats the image as one more track: the safety layer keeps its velocity obstacle
+(with the image's own-side leg, the same line of travel), the evasion scores candidates against it, the
+modes' repulsion sees it.
+
+This is map-aware pedestrian prediction in its simplest form: a constant-velocity model constrained by
+the environment (the static map bounds where a person can go: Kitani, Ziebart, Bagnell, Hebert, "Activity
+forecasting", ECCV 2012; the survey of Rudenko, Palmieri, Herman, Kitani, Gavrila, Arras, "Human motion
+trajectory prediction: a survey", IJRR 39(8), 2020, files such models as physics-based with map
+constraints). The image is the method of images (a source reflected at a boundary), applied to the
+track's straight run; the robot then guards against the turned track as a velocity obstacle (Fiorini and
+Shiller, IJRR 1998), as against any track.
+
+World frame; metres, m/s, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+from planning.control.batch import Tracks
+
+if TYPE_CHECKING:
+    from planning.control.field import StaticField
+
+__all__ = ["IMAGE_SUFFIX", "TURN_REACH", "with_turns"]
+
+#: A track heading at a wall is assumed to turn round this far [m] before its disc would touch it (the
+#: bench's walkers turn 0.7-1.5 m before the end wall of their lane: docs/obstacles.md; a nearer turn is
+#: met early, which is safe; a farther one late).
+TURN_REACH = 1.5
+#: A track slower than this [m/s] is standing: no image.
+MIN_SPEED = 0.05
+#: An image's track id: the track's own, with this suffix (the evasion commits a side per id).
+IMAGE_SUFFIX = "~turn"
+
+
+@numba.njit(cache=True, nogil=True)
+def _images(tpos, tvel, trad, dist, ox, oy, res, horizon, reach):  # pragma: no cover - compiled
+    """The images of the tracks (M) whose straight run meets a blocked cell within ``reach`` + speed *
+    ``horizon`` [m]: their track's index, position (K, 2) [m] and velocity (K, 2) [m/s] (`with_turns`).
+
+    ``dist`` (H, W): the distance field [m] (each cell centre to the nearest blocked cell centre, 0 on a
+    blocked cell), lower-left corner (ox, oy), ``res`` [m / cell]; outside the map counts as blocked. The
+    run is marched by sphere tracing on the field: each step is the free distance the field guarantees
+    (the cell-centre distance less a cell diagonal and the disc), at least half a cell.
+    """
+    m = tpos.shape[0]
+    H, W = dist.shape
+    src = np.empty(m, np.int64)
+    ipos = np.empty((m, 2))
+    ivel = np.empty((m, 2))
+    k = 0
+    diag = math.sqrt(2.0) * res
+    for j in range(m):
+        px, py, vx, vy = tpos[j, 0], tpos[j, 1], tvel[j, 0], tvel[j, 1]
+        s = math.sqrt(vx * vx + vy * vy)
+        if not (s >= MIN_SPEED and math.isfinite(s) and math.isfinite(px) and math.isfinite(py)):
+            continue
+        ux, uy = vx / s, vy / s
+        look = reach + s * horizon
+        hit = -1.0
+        a = 0.0
+        while a <= look:
+            ci = int(math.floor((px + ux * a - ox) / res))
+            cj = int(math.floor((py + uy * a - oy) / res))
+            if ci < 0 or ci >= W or cj < 0 or cj >= H:
+                hit = a  # the map's edge is a wall
+                break
+            free = dist[cj, ci] - trad[j]
+            if free <= 0.5 * res:  # the disc touches the blocked cell nearest this cell
+                hit = a
+                break
+            a += max(free - diag, 0.5 * res)
+        if hit < 0.0:
+            continue
+        ahead = min(max(2.0 * (hit - reach), 0.0), hit)  # the turned track's mirror, clipped at the wall
+        src[k] = j
+        ipos[k, 0], ipos[k, 1] = px + ux * ahead, py + uy * ahead
+        ivel[k, 0], ivel[k, 1] = -vx, -vy
+        k += 1
+    return src[:k], ipos[:k], ivel[:k]
+
+
+def with_turns(tracks: Tracks, field: StaticField | None, horizon: float,
+               reach: float = TURN_REACH) -> Tracks:
+    """``tracks`` and, after them, the image of each track that meets a wall ahead (module docstring).
+
+    A track at (x, y) [m] moving at v [m/s] whose disc would touch a blocked cell after a straight run of
+    D [m], with D <= ``reach`` + |v| ``horizon`` (its turn, ``reach`` before the wall, falls within the
+    ``horizon`` [s]), gets an image at (x, y) + min(2 max(D - ``reach``, 0), D) v / |v|, moving at -v, with
+    the track's radius and group and the id ``id + IMAGE_SUFFIX``. ``tracks`` itself is returned when
+    there is no field, no track or no image (so a run without walkers is unchanged).
+    """
+    m = len(tracks)
+    if field is None or m == 0:
+        return tracks
+    f64 = np.float64
+    src, ipos, ivel = _images(np.ascontiguousarray(tracks.pos, f64), np.ascontiguousarray(tracks.vel, f64),
+                              np.ascontiguousarray(tracks.radius, f64), np.ascontiguousarray(field.dist, f64),
+                              float(field.origin[0]), float(field.origin[1]), float(field.resolution),
+                              float(horizon), float(reach))
+    if not len(src):
+        return tracks
+    ids = list(tracks.ids) + [tracks.ids[j] + IMAGE_SUFFIX for j in src]
+    group = None if tracks.group is None else np.concatenate([tracks.group, tracks.group[src]])
+    return Tracks(np.concatenate([tracks.pos, ipos]), np.concatenate([tracks.vel, ivel]),
+                  np.concatenate([tracks.radius, tracks.radius[src]]), ids, group)
