@@ -244,13 +244,7 @@ def anchors(c: Tick) -> None:
 
 
 def obstacles(c: Tick) -> None:
-    """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach.
-
-    The tracks' prediction is prepared here, once, for every later stage (the modes' ranges, the evasion, the
-    safety layer): with ``safety_track_turns`` a track heading at a wall gets the image of its return after
-    turning round before it (`planning.track_turns.with_turns`)."""
-    if c.p.safety and c.p.safety_track_turns:
-        c.tracks = with_turns(c.tracks, c.field, c.p.safety_tau_obstacles)
+    """Dynamic obstacles (tracks plus the other robots) and the robot-obstacle pairs within reach."""
     p, tracks, n, pos, vel, rad = c.p, c.tracks, c.n, c.pos, c.vel, c.rad
     c.m = len(tracks)
     # with the safety layer on it takes robot pairs reciprocally (ORCA); the mode command keeps right
@@ -419,7 +413,8 @@ def safety_layer(c: Tick) -> None:
         # every robot is served: a parked or idle one (command 0) steps aside from what would hit it; an
         # obstacle-only row is not (its command is dropped), its neighbours still take it reciprocally
         served = np.ones(c.n, bool) if c.sv is None else ~c.robots.obstacle_only
-        c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, c.tracks,
+        tracks = with_turns(c.tracks, c.field, c.p.safety_tau_obstacles) if c.p.safety_track_turns else c.tracks
+        c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, tracks,
                                                               c.field, c.dt, c.cull)
 
 
