@@ -4,20 +4,25 @@ Every stage that predicts a track (the elliptic and predictive modes' ranges, th
 safety layer's velocity obstacles, `planning.safety_lines`) extends it at constant velocity. A walker does
 not walk through a wall: where its straight run meets one, it stops or turns round there, and a robot
 that follows it towards the wall, or crosses behind it there, is in the way of its return, which the
-constant-velocity prediction never shows (docs/obstacles.md "A walker turning round at a lane's end").
-A robot cannot know a walker's lane, but it knows the map, so the prediction is made map-aware in one place
-(`with_turns`, called where the step prepares its obstacles, `planning.control.pipeline.obstacles`): each
-track whose straight run meets a blocked cell (or the map's edge) within reach gets an *image*, a second
-track that walks back along the same line, as the track would after turning round at `TURN_REACH` before
-the wall. The image is the method of images (the reflection of a moving source at a wall, here of its
-straight run): placed 2 s ahead of the track along its velocity, s the track's distance to that turning
-point, moving at the track's velocity reversed, it is exactly where the turned track would be at every
-time after the turn; before it, it lies between the turning point and the wall, where the track itself is
-heading (its place is clipped at the wall, so it never starts behind it, in the next aisle). Where the
-track is already within `TURN_REACH` of the wall the image starts at the track: it may turn round now.
-Every stage then treats the image as one more track: the safety layer keeps its velocity obstacle
-(with the image's own-side leg, the same line of travel), the evasion scores candidates against it, the
-modes' repulsion sees it.
+constant-velocity prediction never shows (docs/obstacles.md, the section "(laneend)").
+A robot cannot know a walker's lane, but it knows the map, so the safety layer's prediction is made
+map-aware (`with_turns`, called by the step's safety stage, `planning.control.pipeline.safety_layer`, on the
+tracks it hands `planning.safety.safe_commands`): each track whose straight run meets a blocked cell (or the
+map's edge) within reach gets an *image*, a second track that walks back along the same line, as the track
+would after turning round `TURN_REACH` before the wall. The image is the method of images (a source
+reflected at a boundary, here the track's straight run at its turning point): placed 2 s ahead of the
+track along its velocity, s the track's distance to that turning point, moving at the track's velocity
+reversed, it is exactly where the turned track would be at every time after the turn; before it, it lies
+between the turning point and the wall, where the track itself is heading (its place is clipped at the
+wall, so it never starts behind it, in the next aisle). Where the track is already within `TURN_REACH` of
+the wall the image starts at the track: it may turn round now. The layer takes the image as one more track:
+its velocity obstacle over ``safety_tau_obstacles``, hard as a track's, with the own-side leg of the same
+line of travel (`planning.safety_lines.track_side`).
+
+Only the layer (a 2 s horizon) sees the images. Given to every stage (the obstacles stage's tracks, so the
+modes' repulsion and the 12 s evasion too), they walked back up the whole lane in the evasion's horizon and
+the robots crossing a lane mid-way held for them: 19 robots with a 30 s window in the first 460 s of
+``runw.py warehouse 1 0`` against main's 9, and 5 with the layer alone (docs/obstacles.md, laneend).
 
 This is map-aware pedestrian prediction in its simplest form: a constant-velocity model constrained by
 the environment (the static map bounds where a person can go: Kitani, Ziebart, Bagnell, Hebert, "Activity

@@ -204,10 +204,11 @@ class ControllerParams:
         wall settle at it; the least wall clearance over every crowd run
         was 0.050 m.
     safety_track_turns : bool
-        Every stage's prediction of a track heading at a wall includes its
-        return after turning round before the wall (`planning.track_turns`:
-        an image track walking back along its line). Default True: walkers
-        turn round at their lanes' ends (docs/obstacles.md, laneend).
+        Safety layer: a track heading at a wall is also guarded against
+        its return after turning round before the wall
+        (`planning.track_turns`: an image track walking back along its
+        line). Default True: walkers turn round at their lanes' ends
+        (docs/obstacles.md, laneend).
     """
 
     mode: str = Mode.ELLIPTIC.value

@@ -16,7 +16,8 @@ Each stage reads what earlier stages put on the tick and adds its own; the order
 ``evasion``     predictive mode: time-to-collision evasion with a committed side (`planning.evasion`)
 ``give_way``    a robot pushing another backwards turns its command's part towards it to its right
                 (`planning.control.giveway`)
-``safety``      the safety layer: the closest safe velocity (`planning.safety`)
+``safety``      the safety layer: the closest safe velocity (`planning.safety`), against the tracks and
+                their returns from a wall ahead (`planning.track_turns`)
 ``actuation``   acceleration limit and differential-drive heading control (`planning.kinematics`)
 ``progress``    the progress checker, parked-robot deadlocks (`planning.parked`) and the state codes
 ==============  ==========================================================================================
@@ -413,7 +414,10 @@ def safety_layer(c: Tick) -> None:
         # every robot is served: a parked or idle one (command 0) steps aside from what would hit it; an
         # obstacle-only row is not (its command is dropped), its neighbours still take it reciprocally
         served = np.ones(c.n, bool) if c.sv is None else ~c.robots.obstacle_only
-        tracks = with_turns(c.tracks, c.field, c.p.safety_tau_obstacles) if c.p.safety_track_turns else c.tracks
+        # a track heading at a wall is also guarded against its return after turning round (the layer only)
+        tracks = c.tracks
+        if c.p.safety_track_turns:
+            tracks = with_turns(tracks, c.field, c.p.safety_tau_obstacles)
         c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, tracks,
                                                               c.field, c.dt, c.cull)
 

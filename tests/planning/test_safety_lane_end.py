@@ -1,4 +1,4 @@
-"""A walker turning round at its lane's end: every stage predicts its return (`planning.track_turns`).
+"""A walker turning round at its lane's end: the safety layer guards its return (`planning.track_turns`).
 
 Cut from the walker run ``runw.py warehouse 1 0 1800`` (60 robots, 8 walkers at 0.5-1.5 m/s, coordination
 off, main 5668d73; docs/obstacles.md "Walker contacts on the per-robot goal draw, traced", contact r036 x o8
