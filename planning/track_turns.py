@@ -23,6 +23,9 @@ Only the layer (a 2 s horizon) sees the images. Given to every stage (the obstac
 modes' repulsion and the 12 s evasion too), they walked back up the whole lane in the evasion's horizon and
 the robots crossing a lane mid-way held for them: 19 robots with a 30 s window in the first 460 s of
 ``runw.py warehouse 1 0`` against main's 9, and 5 with the layer alone (docs/obstacles.md, laneend).
+Off by default (`ControllerParams.safety_track_turns`): on, the seed-1 runs lost their lane-end contacts but
+narrow with coordination got three at its lanes' north ends (a robot ahead of the walker there, boxed between
+the walker and its image).
 
 This is map-aware pedestrian prediction in its simplest form: a constant-velocity model constrained by
 the environment (the static map bounds where a person can go: Kitani, Ziebart, Bagnell, Hebert, "Activity

@@ -207,7 +207,8 @@ class ControllerParams:
         Safety layer: a track heading at a wall is also guarded against
         its return after turning round before the wall
         (`planning.track_turns`: an image track walking back along its
-        line). Default True: walkers turn round at their lanes' ends
+        line). Default False: it removed the lane-end contacts of the seed-1
+        walker runs but brought three at the narrow map's lane ends
         (docs/obstacles.md, laneend).
     """
 
@@ -251,7 +252,7 @@ class ControllerParams:
     safety_tau_obstacles: float = 2.0
     safety_gap_robots: float = 0.05
     safety_gap_walls: float = 0.05
-    safety_track_turns: bool = True
+    safety_track_turns: bool = False
 
     def __post_init__(self) -> None:
         mode_code(self.mode)  # InvalidRequest naming an unknown mode and the known ones

@@ -44,7 +44,7 @@ def _scene(grid, **params):
 
 
 def test_a_robot_behind_a_walker_at_its_lanes_end_keeps_clear_of_its_return(grid):
-    res, gap, t_goal = _scene(grid)
+    res, gap, t_goal = _scene(grid, safety_track_turns=True)
     assert gap.min() > 0.0, f"the walker touched the robot: {gap.min():.3f} m"
     assert res.robots[0].obstacle_collisions == 0 and res.robots[0].wall_collisions == 0
     assert gap.min() < 0.2                           # the walker did come back by it
