@@ -49,18 +49,9 @@ walls and then the robot contact rule stay hard while they can be met with
 it, then the tracks' half-planes while every one of them can be met too, so
 only the robots' ORCA lines are relaxed (a person does not give way; two
 robots both can: docs/obstacles.md "A walker's line before the robots'");
-where a track cannot be met, the robot first brakes towards it (`_brake_lines`:
-for each track whose line cannot be met with the walls and the contact rule,
-``v . n <= max(v_now . n - a, c, 0)``, n the unit vector to the track, a the
-acceleration polygon's inner radius, c the least closing the harder lines
-leave; a robot not closing may not start to), these brake lines stay hard
-below the walls and the contact rule, and then the tracks and the ORCA lines
-are relaxed together within them (relaxing the tracks alone pushed a robot
-into a boxed-in one, tests/planning/test_safety_walker_push.py; the
-least-violating step alone moved one tick's acceleration along the track
-line's normal and never braked the closing, so a robot pushed towards a
-walker by its neighbours drove into it, tests/planning/test_safety_walker_brake.py);
-where the contact rule cannot
+where a track cannot be met, the tracks and the ORCA lines are relaxed
+together (relaxing the tracks alone pushed a robot into a boxed-in one,
+tests/planning/test_safety_walker_push.py); where the contact rule cannot
 be met, the least-violating velocity for it alone wins, and where not even the
 walls can be met, the least-violating velocity for the walls alone (braking).
 So a track in contact, whose half-plane asks for a change of metres per second,
@@ -118,8 +109,6 @@ _MAX_WALLS = 48
 WALL_BRAKE = math.cos(math.pi / _ACCEL_SIDES) / math.sqrt(2.0)
 #: Share of the gap between discs that the layer already treats as contact.
 _CONTACT_SHARE = 0.2
-#: Slack [m/s] above the least closing the hard lines leave, so a brake line never leaves a single point.
-_BRAKE_TOL = 1e-4
 
 
 def wall_speed(D: np.ndarray | float, max_accel: float, dt: float,
@@ -475,53 +464,12 @@ def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, hold, wd):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _brake_lines(L, n_pair, B, x, y, vx, vy, opos, jj, lo, hi, m, brake, vm, ux, uy, scratch,
-                 res):  # pragma: no cover - compiled
-    """Write from line ``n_pair`` of B a brake line for each track whose line cannot be met; returns how many.
-
-    L holds the hard lines 0..n_pair-1 (acceleration polygon, walls, contact rule), then the tracks' lines
-    in the order of the pairs ``jj[lo:hi]`` (tracks: j < m). A track's line cannot be met when no velocity
-    meets it together with the hard lines (`_lp2`). Its brake line takes up to ``brake`` [m/s] off the
-    robot's velocity (vx, vy) towards the track's position (x, y the robot's), down to zero, as far as the
-    hard lines and the brake lines before it allow: ``v . n <= max(v_now . n - brake, c, 0)``, n the unit
-    vector to the track and c the least ``v . n`` they leave (plus `_BRAKE_TOL`); a robot not closing may
-    not start to. ``brake`` [m/s]: the acceleration polygon's inner radius (one tick's braking, all of it).
-    ``scratch`` (rows n_pair + tracks) and ``res`` (2,) are work space.
-    """
-    nb = 0
-    k = n_pair
-    for q in range(lo, hi):
-        j = jj[q]
-        if j >= m:
-            continue
-        scratch[:n_pair] = L[:n_pair]
-        scratch[n_pair] = L[k]
-        k += 1
-        if _lp2(scratch, n_pair + 1, vm, ux, uy, False, res) > n_pair:
-            continue  # met with the hard lines: it is the other tracks or the robots that conflict
-        rx, ry = opos[j, 0] - x, opos[j, 1] - y
-        d = math.sqrt(rx * rx + ry * ry)
-        if d < _EPS:
-            continue
-        nx, ny = rx / d, ry / d
-        # the least closing the hard lines and the earlier brake lines leave: the point farthest along -n
-        scratch[n_pair:n_pair + nb] = B[n_pair:n_pair + nb]
-        if _lp2(scratch, n_pair + nb, vm, -nx, -ny, True, res) < n_pair + nb:
-            continue  # rounding only: the earlier lines are feasible
-        b = max(vx * nx + vy * ny - brake, res[0] * nx + res[1] * ny + _BRAKE_TOL, 0.0)
-        _halfplane(B, n_pair + nb, nx, ny, b)
-        nb += 1
-    return nb
-
-
-@numba.njit(cache=True, nogil=True)
 def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r, m,
            dist, ox, oy, res, has_field, gap_w, amax, dt, age, nmax, out, cap, changed):  # pragma: no cover
     n = pos.shape[0]
     size = _ACCEL_SIDES + _MAX_WALLS + 2 * nmax + 1
     L = np.empty((size, 4))
-    scratch = np.empty((size + nmax, 4))
-    L2 = np.empty((size + nmax, 4))  # the lines with the brake lines ranked in (`_brake_lines`)
+    scratch = np.empty((size, 4))
     wd = np.empty((_MAX_WALLS, 3))
     r2 = np.empty(2)
     lim = amax * dt
@@ -592,17 +540,8 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             if got < nl:
                 if got >= n_track:  # the tracks met too: only the robots' ORCA lines give way (people don't)
                     _lp3(L, nl, n_track, got, vm, r2, scratch)
-                elif got >= n_pair:  # a track cannot be met: brake towards it first, then the rest relaxed
-                    nb = _brake_lines(L, n_pair, L2, x, y, vx, vy, opos, jj, start[i], start[i + 1], m,
-                                      inner, vm, u[i, 0], u[i, 1], scratch, r2)
-                    L2[:n_pair] = L[:n_pair]
-                    L2[n_pair + nb:nl + nb] = L[n_pair:nl]
-                    got2 = _lp2(L2, nl + nb, vm, u[i, 0], u[i, 1], False, r2)
-                    if got2 >= n_pair + nb:  # walls, contact and braking met: tracks and ORCA relaxed
-                        _lp3(L2, nl + nb, n_pair + nb, got2, vm, r2, scratch)
-                    else:  # rounding only (the brake lines are met by construction): as without them
-                        _lp2(L, nl, vm, u[i, 0], u[i, 1], False, r2)
-                        _lp3(L, nl, n_pair, got, vm, r2, scratch)
+                elif got >= n_pair:  # walls and robot contact stay hard while they can be; the rest relaxed
+                    _lp3(L, nl, n_pair, got, vm, r2, scratch)
                 elif got >= n_wall:  # robots pressing in: the least-violating velocity for contact alone
                     _lp3(L, n_pair, n_wall, got, vm, r2, scratch)
                 else:  # not even the walls can be met: the least-violating velocity for the walls alone

@@ -18,17 +18,12 @@ RADIUS = 0.25
 
 
 def replay(scene: np.ndarray, walkers: np.ndarray, names: list[str], seconds: float, *,
-           accel: bool, grid: np.ndarray | None = None,
-           driven: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+           accel: bool) -> tuple[np.ndarray, np.ndarray]:
     """Robot positions (T, N, 2) and walker positions (T, W, 2) [m] over ``seconds``.
 
     ``scene`` rows are x, y [m], vx, vy [m/s] (the layer's input), ux, uy [m/s] (the mode's command);
-    ``walkers`` rows x, y [m], vx, vy [m/s]; ``names`` the walkers' track ids. ``grid``: the map
-    (default bench.traffic's narrow one); ``driven`` (N,) of bool: the robots that drive the layer's
-    command (default all); the others drive on at their measured velocity, as neighbours that do not
-    give way."""
-    if grid is None:
-        grid = generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid  # bench.traffic's narrow map
+    ``walkers`` rows x, y [m], vx, vy [m/s]; ``names`` the walkers' track ids."""
+    grid = generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid  # bench.traffic's narrow map
     field = static_field(grid)
     p = ControllerParams(mode="predictive")
     n = len(scene)
@@ -43,8 +38,6 @@ def replay(scene: np.ndarray, walkers: np.ndarray, names: list[str], seconds: fl
                             failed=np.zeros(n, bool), key=np.arange(n))
         tracks = Tracks(wpos.copy(), walkers[:, 2:].copy(), np.full(len(walkers), 0.3), names)
         cmd, _, _ = safety.safe_commands(p, robots, vel, u, np.ones(n, bool), tracks, field, DT)
-        if driven is not None:
-            cmd = np.where(driven[:, None], cmd, vel)
         if accel:
             du = cmd - vel
             dn = np.hypot(du[:, 0], du[:, 1])
