@@ -245,12 +245,12 @@ def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | 
     return _route_left_many(flat, off, np.asarray(pts, np.float64).reshape(-1, 2))
 
 
-def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndarray, list[float], list[float],
-                                                                list[bool]]:
+def goal_progress(co, positions: dict, tracks: dict | None) -> tuple[list[str], np.ndarray, list[float],
+                                                                       list[float], list[bool] | None]:
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
     the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
-    was measured for (N bools))."""
+    was measured for (N bools; None when ``tracks`` is None))."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)
@@ -275,6 +275,8 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         ks = np.asarray([at[r] for r in ids], np.int64)
         kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
     L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
+    if tracks is None:     # (the caller tests the goals itself: `planning.traffic.jams._Tracks`)
+        return ids, P, D, L, None
     # the "same goal" test changes only with the goals (``G``, rebuilt with the robots) or the tracks (a
     # track's goal is set when it is made: `planning.traffic.jams._Track`), so it is kept while both are
     trk = list(map(tracks.get, ids))

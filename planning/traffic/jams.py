@@ -214,6 +214,115 @@ class _Track:
     held: float = 0.0                 # seconds held up by a walker since the last progress (clock stopped)
 
 
+class _Tracks:
+    """Every robot's `_Track` as arrays, one slot per robot id (kept for the robot's life: a new goal makes
+    a new track in the same slot), so that `JamRule.step` measures the whole fleet's progress in a few
+    array operations instead of a Python loop over its tracks. A mapping robot -> track for the rest of
+    the rule (`get`, ``[]``, `pop`, iteration over the robots with a track): the track given is a
+    `_TrackView` that reads and writes the arrays."""
+
+    __slots__ = ("slot", "ids", "has", "goal", "best", "ref", "t", "t_restart", "route", "left", "last",
+                 "held", "_rows_key", "_rows")
+
+    def __init__(self) -> None:
+        self.slot: dict[str, int] = {}     # robot -> its slot
+        self.ids: list[str] = []           # slot -> robot
+        self.has = np.zeros(0, np.bool_)   # the slot's robot has a track
+        self.goal, self.ref, self.last = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
+        self.best, self.t, self.t_restart = np.zeros(0), np.zeros(0), np.zeros(0)
+        self.left, self.held = np.zeros(0), np.zeros(0)
+        self.route: list = []
+        self._rows_key: tuple = ()         # (the robots' list, how many slots) of ``_rows``
+        self._rows = np.zeros(0, np.int64)
+
+    def rows(self, ids: list[str]) -> np.ndarray:
+        """The slots (N,) int64 of robots ``ids`` (new robots get one, without a track), kept while
+        ``ids`` is the same list object and no slot was added."""
+        key = self._rows_key
+        if key and key[0] is ids and key[1] == len(self.ids):
+            return self._rows
+        new = [r for r in ids if r not in self.slot]
+        if new:
+            n0, n = len(self.ids), len(self.ids) + len(new)
+            for k, r in enumerate(new):
+                self.slot[r] = n0 + k
+            self.ids += new
+            self.route += [None] * len(new)
+            grow = n - n0
+            self.has = np.concatenate([self.has, np.zeros(grow, np.bool_)])
+            for name in ("goal", "ref", "last"):
+                setattr(self, name, np.concatenate([getattr(self, name), np.zeros((grow, 2))]))
+            for name in ("best", "t", "left", "held"):
+                setattr(self, name, np.concatenate([getattr(self, name), np.zeros(grow)]))
+            self.t_restart = np.concatenate([self.t_restart, np.full(grow, -np.inf)])
+        self._rows = np.asarray([self.slot[r] for r in ids], np.int64)
+        self._rows_key = (ids, len(self.ids))
+        return self._rows
+
+    def get(self, robot: str, default=None):
+        k = self.slot.get(robot)
+        return _TrackView(self, k) if k is not None and self.has[k] else default
+
+    def __getitem__(self, robot: str) -> _TrackView:
+        got = self.get(robot)
+        if got is None:
+            raise KeyError(robot)
+        return got
+
+    def __contains__(self, robot: str) -> bool:
+        k = self.slot.get(robot)
+        return k is not None and bool(self.has[k])
+
+    def __iter__(self):
+        has = self.has
+        return iter([r for r, k in self.slot.items() if has[k]])
+
+    def pop(self, robot: str, default=None):
+        got = self.get(robot)
+        if got is None:
+            return default
+        self.has[got.k] = False
+        self.route[got.k] = None
+        return got
+
+
+def _field(name: str, pair: bool = False):
+    def get(self):
+        v = getattr(self.store, name)[self.k]
+        return v if pair else float(v)
+
+    def put(self, value) -> None:
+        getattr(self.store, name)[self.k] = value
+
+    return property(get, put)
+
+
+class _TrackView:
+    """One robot's track in a `_Tracks` (the fields of `_Track`; the (2,) ones as views of the arrays)."""
+
+    __slots__ = ("store", "k")
+
+    def __init__(self, store: _Tracks, k: int) -> None:
+        self.store, self.k = store, k
+
+    goal = _field("goal", True)
+    ref = _field("ref", True)
+    last = _field("last", True)
+    best = _field("best")
+    t = _field("t")
+    t_restart = _field("t_restart")
+    left = _field("left")
+    held = _field("held")
+
+    @property
+    def route(self):
+        return self.store.route[self.k]
+
+    @route.setter
+    def route(self, value) -> None:
+        self.store.route[self.k] = value
+
+
 @dataclass
 class _Aside:
     """A robot sent to a pocket for ``for_robot``."""
@@ -240,10 +349,11 @@ class JamRule:
     def __init__(self, co: Coordinator, params: JamParams | None = None) -> None:
         self.co = co
         self.params = params or JamParams()
-        self._track: dict[str, _Track] = {}
+        self._track = _Tracks()
         self._aside: dict[str, _Aside] = {}
         self._t_last = -np.inf
-        self._last: dict[str, np.ndarray] = {}   # positions at the previous step (approach test)
+        # this step's robots, their track slots and positions at the previous step (approach test)
+        self._stepped: tuple = ([], np.zeros(0, np.int64), np.zeros((0, 2)))
         # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
         self._went: dict[str, tuple[str, float]] = {}
         self._back: dict[str, float] = {}   # robot -> when it last came back from a pocket [s] (``rest``)
@@ -269,7 +379,6 @@ class JamRule:
         """Drop a robot's progress and pocket (it got a new goal or left)."""
         self._track.pop(robot, None)
         self._aside.pop(robot, None)
-        self._last.pop(robot, None)
         self._went.pop(robot, None)
         self._back.pop(robot, None)
         self._vain.pop(robot, None)
@@ -290,32 +399,54 @@ class JamRule:
         for rid in [r for r in self._track if r not in robots]:
             self.forget(rid)
         from planning.traffic._kernels import goal_progress
-        ids, P, D, L, same = goal_progress(self.co, positions, self._track)   # every robot at once
-        held = self._near_walker(ids, P)
-        for k, rid in enumerate(ids):
-            rb = robots[rid]
-            pos = P[k]
-            tr = self._track.get(rid)
-            self._last[rid] = tr.last if tr is not None and tr.last is not None else pos
-            if tr is None or not same[k]:
-                # a new goal (`Coordinator.set_goal`; pockets and replans keep it): progress starts over
-                self._track[rid] = _Track(rb.goal.copy(), D[k], pos, t, route=rb.route, left=L[k], last=pos)
-                self._aside.pop(rid, None)
-                continue
-            tr.last = pos
-            d, left = D[k], L[k]
-            if tr.route is not rb.route:          # re-planned: measured on the new route from here on
-                tr.route, tr.left = rb.route, left
-            if d <= tr.best - p.progress or left <= tr.left - p.progress:
-                tr.best, tr.left, tr.ref, tr.t = min(d, tr.best), min(left, tr.left), pos, t
-                tr.held = 0.0
-            elif held is not None and held[k]:
-                tr.held += self._dt          # a walker holds it up: its clock stands still
+        ids, P, D, L, _ = goal_progress(self.co, positions, None)   # every robot at once
+        self._progress_of(t, ids, P, D, L, self._near_walker(ids, P))
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
         return changes
 
     # ------------------------------------------------------------------ internals
+    def _progress_of(self, t: float, ids: list[str], P: np.ndarray, D: list[float], L: list[float],
+                     held: np.ndarray | None) -> None:
+        """Measure the progress of robots ``ids`` at ``P`` (N, 2) [m] (straight distances ``D`` and route
+        lengths ``L`` to their goals [m]) on their tracks, at once on the arrays (`_Tracks`): a robot
+        without a track, or whose goal is not its track's (a new goal: `Coordinator.set_goal`; pockets and
+        replans keep it), starts one (progress starts over, its pocket is dropped); a re-planned route is
+        measured from here on; a robot ``progress`` nearer its goal (straight or along its route) than its
+        best since its last progress has made progress now; else a robot a walker holds up (``held``) has
+        its clock stand still. Keeps each robot's position at the previous step (``_stepped``: motion,
+        who approaches) and the tracks' slots."""
+        from planning.traffic._kernels import jam_rows
+        T, robots, p = self._track, self.co._robots, self.params
+        ks = T.rows(ids)
+        has = T.has[ks]
+        G = jam_rows(self.co, ids)[0]
+        same = has & (T.goal[ks] == G).all(axis=1)
+        self._stepped = (ids, ks, np.where(has[:, None], T.last[ks], P))   # where they were last step
+        Dr, Lr = np.asarray(D, np.float64), np.asarray(L, np.float64)
+        routes = T.route
+        for k, (j, rid) in enumerate(zip(ks.tolist(), ids, strict=True)):
+            route = robots[rid].route
+            if routes[j] is not route:        # re-planned (or new): measured on this route from here on
+                routes[j] = route
+                T.left[j] = Lr[k]
+        for k in np.flatnonzero(~same).tolist():
+            self._aside.pop(ids[k], None)     # a new track: its pocket is dropped
+        new = ks[~same]
+        T.goal[new] = G[~same]
+        T.best[new], T.ref[new], T.t[new] = Dr[~same], P[~same], t
+        T.t_restart[new], T.left[new], T.held[new] = -np.inf, Lr[~same], 0.0
+        T.has[new] = True
+        best, left = T.best[ks], T.left[ks]
+        prog = same & ((Dr <= best - p.progress) | (Lr <= left - p.progress))
+        on = ks[prog]
+        T.best[on] = np.where(best[prog] < Dr[prog], best[prog], Dr[prog])   # min(d, best), as Python's
+        T.left[on] = np.where(left[prog] < Lr[prog], left[prog], Lr[prog])
+        T.ref[on], T.t[on], T.held[on] = P[prog], t, 0.0
+        if held is not None:
+            T.held[ks[same & ~prog & np.asarray(held, np.bool_)]] += self._dt   # its clock stands still
+        T.last[ks] = P
+
     def _may_jam(self, rid: str) -> bool:
         """A robot may be jammed unless it waits by design: queued for a turn (it asked), in a pocket,
         backing out of a passage or holding beside its mouth afterwards. A robot whose path ends at a
@@ -416,7 +547,10 @@ class JamRule:
         ids = [rid for rid in co._robots if rid in positions]
         if len(ids) == 0:
             return []
-        idle = np.asarray([t - self._track[r].t - self._track[r].held for r in ids])
+        s_ids, ks, last = self._stepped     # (`step` measured these robots just before)
+        if ids != s_ids:
+            ks, last = self._track.rows(ids), None
+        idle = t - self._track.t[ks] - self._track.held[ks]
         if not (idle >= p.jam_time).any():   # nobody's clock at the threshold: nobody jammed
             return []
         P = co.points(positions, ids).copy()
@@ -432,7 +566,7 @@ class JamRule:
         still = parked | (idle >= p.still_time)
         held = self._near_walker(ids, P, R)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
-        step = last_moves(self._last, ids, P)
+        step = P - last if last is not None else last_moves({}, ids, P)
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         row = {r: k for k, r in enumerate(ids)}
