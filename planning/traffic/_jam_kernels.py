@@ -5,7 +5,9 @@
 - `jam_band`, `off_passages`: the band of a jammed robot's path and the "far from every passage" test
   (`JamRule._band`, `JamRule._off_passages`);
 - `pocket_pick`: the pocket for one blocker (`JamRule._pocket`: every candidate's tests, their order and
-  the straight-line checks), one compiled call; `pocket_offsets` its candidates.
+  the straight-line checks), one compiled call; `pocket_offsets` its candidates;
+- `track_progress`: every robot's progress on its track (`JamRule._progress_of`, the arrays of
+  `planning.traffic.jams._Tracks`), one compiled pass over the fleet.
 
 Each runs the same float operations as the numpy form it replaces (bit-identical results,
 `tests/planning/test_traffic_kernels.py`). Re-exported by `planning.traffic._kernels` (the jam rule
@@ -25,7 +27,7 @@ import numpy as np
 
 from planning.waypoints import _segments_clear
 
-__all__ = ["jam_band", "jam_blockers", "off_passages", "pocket_offsets", "pocket_pick"]
+__all__ = ["jam_band", "jam_blockers", "off_passages", "pocket_offsets", "pocket_pick", "track_progress"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -208,3 +210,43 @@ def pocket_pick(offsets, P, R, b, k, band, taken, df, to_passage, blocked, ox, o
         if _segments_clear(blocked, ox, oy, res, hx, hy, seg)[0]:
             return j
     return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def track_progress(ks, has, goal, best, left, t_at, held_s, t_restart, ref, last, G, P, D, L, held, use_held,
+                   t, dt, progress, prev, new):  # pragma: no cover - compiled
+    """`planning.traffic.jams.JamRule._progress_of` on the track arrays (slot ``ks[k]`` of robot k): the
+    position at the previous step into ``prev[k]`` (the track's last, or ``P[k]`` without a track); a
+    robot without a track or with another goal than its track's (``G[k]``, compared as ``==``) starts one
+    (best ``D[k]``, least route length ``L[k]``, clock ``t``, nothing held); else progress when ``D[k] <=
+    best - progress`` or ``L[k] <= left - progress`` (best and left then their ``min`` with the new
+    values, as Python's ``min(new, old)``: the old one only when smaller), or ``dt`` more held time when
+    ``use_held`` and ``held[k]``; then the track's last position is ``P[k]``. ``new[k]``: robot k's track
+    was started; returns how many were. The same float operations as the loop over records it
+    replaces."""
+    started = 0
+    for k in range(ks.shape[0]):
+        j = ks[k]
+        px, py = P[k, 0], P[k, 1]
+        if has[j]:
+            prev[k, 0], prev[k, 1] = last[j, 0], last[j, 1]
+        else:
+            prev[k, 0], prev[k, 1] = px, py
+        new[k] = not (has[j] and goal[j, 0] == G[k, 0] and goal[j, 1] == G[k, 1])
+        if new[k]:
+            goal[j, 0], goal[j, 1] = G[k, 0], G[k, 1]
+            best[j], left[j], t_at[j], t_restart[j], held_s[j] = D[k], L[k], t, -np.inf, 0.0
+            ref[j, 0], ref[j, 1] = px, py
+            has[j] = True
+            started += 1
+        else:
+            b, lf = best[j], left[j]
+            if D[k] <= b - progress or L[k] <= lf - progress:
+                best[j] = b if b < D[k] else D[k]
+                left[j] = lf if lf < L[k] else L[k]
+                ref[j, 0], ref[j, 1] = px, py
+                t_at[j], held_s[j] = t, 0.0
+            elif use_held and held[k]:
+                held_s[j] += dt
+        last[j, 0], last[j, 1] = px, py
+    return started

@@ -37,7 +37,14 @@ from collections.abc import Container
 import numba
 import numpy as np
 
-from planning.traffic._jam_kernels import jam_band, jam_blockers, off_passages, pocket_offsets, pocket_pick
+from planning.traffic._jam_kernels import (
+    jam_band,
+    jam_blockers,
+    off_passages,
+    pocket_offsets,
+    pocket_pick,
+    track_progress,
+)
 from planning.traffic.jams import _route_left
 from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
@@ -634,6 +641,10 @@ def warm_kernels() -> None:
                 0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.zeros(0))
     pocket_pick(offs, two, np.ones(2), 0, 1, wp[:1], wp, free, free, np.zeros((4, 4), np.bool_),
                 0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.ones(len(offs)))
+    one, no = np.zeros(1, np.int64), np.zeros(1, np.bool_)
+    f1, f2 = np.zeros(1), np.zeros((1, 2))
+    track_progress(one, no, f2, f1, f1, f1, f1, f1, f2, f2, pts, pts, f1, f1, no, False, 0.0, 0.5, 0.5,
+                   np.zeros((1, 2)), np.zeros(1, np.bool_))     # (the jam rule's progress on its tracks)
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)

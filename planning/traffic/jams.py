@@ -222,7 +222,7 @@ class _Tracks:
     `_TrackView` that reads and writes the arrays."""
 
     __slots__ = ("slot", "ids", "has", "goal", "best", "ref", "t", "t_restart", "route", "left", "last",
-                 "held", "_rows_key", "_rows")
+                 "held", "popped", "_rows_key", "_rows")
 
     def __init__(self) -> None:
         self.slot: dict[str, int] = {}     # robot -> its slot
@@ -232,6 +232,7 @@ class _Tracks:
         self.best, self.t, self.t_restart = np.zeros(0), np.zeros(0), np.zeros(0)
         self.left, self.held = np.zeros(0), np.zeros(0)
         self.route: list = []
+        self.popped = 0                    # tracks dropped so far (their routes with them)
         self._rows_key: tuple = ()         # (the robots' list, how many slots) of ``_rows``
         self._rows = np.zeros(0, np.int64)
 
@@ -283,6 +284,7 @@ class _Tracks:
             return default
         self.has[got.k] = False
         self.route[got.k] = None
+        self.popped += 1
         return got
 
 
@@ -354,6 +356,7 @@ class JamRule:
         self._t_last = -np.inf
         # this step's robots, their track slots and positions at the previous step (approach test)
         self._stepped: tuple = ([], np.zeros(0, np.int64), np.zeros((0, 2)))
+        self._routes_key: tuple = ()   # what the tracks' routes were last checked at (`_progress_of`)
         # robot -> (the jammed robot it stepped aside for in vain, when released): it goes first now
         self._went: dict[str, tuple[str, float]] = {}
         self._back: dict[str, float] = {}   # robot -> when it last came back from a pocket [s] (``rest``)
@@ -416,36 +419,30 @@ class JamRule:
         best since its last progress has made progress now; else a robot a walker holds up (``held``) has
         its clock stand still. Keeps each robot's position at the previous step (``_stepped``: motion,
         who approaches) and the tracks' slots."""
-        from planning.traffic._kernels import jam_rows
-        T, robots, p = self._track, self.co._robots, self.params
+        from planning.traffic._kernels import jam_rows, track_progress
+        T, co, p = self._track, self.co, self.params
         ks = T.rows(ids)
-        has = T.has[ks]
-        G = jam_rows(self.co, ids)[0]
-        same = has & (T.goal[ks] == G).all(axis=1)
-        self._stepped = (ids, ks, np.where(has[:, None], T.last[ks], P))   # where they were last step
-        Dr, Lr = np.asarray(D, np.float64), np.asarray(L, np.float64)
-        routes = T.route
-        for k, (j, rid) in enumerate(zip(ks.tolist(), ids, strict=True)):
-            route = robots[rid].route
-            if routes[j] is not route:        # re-planned (or new): measured on this route from here on
-                routes[j] = route
-                T.left[j] = Lr[k]
-        for k in np.flatnonzero(~same).tolist():
-            self._aside.pop(ids[k], None)     # a new track: its pocket is dropped
-        new = ks[~same]
-        T.goal[new] = G[~same]
-        T.best[new], T.ref[new], T.t[new] = Dr[~same], P[~same], t
-        T.t_restart[new], T.left[new], T.held[new] = -np.inf, Lr[~same], 0.0
-        T.has[new] = True
-        best, left = T.best[ks], T.left[ks]
-        prog = same & ((Dr <= best - p.progress) | (Lr <= left - p.progress))
-        on = ks[prog]
-        T.best[on] = np.where(best[prog] < Dr[prog], best[prog], Dr[prog])   # min(d, best), as Python's
-        T.left[on] = np.where(left[prog] < Lr[prog], left[prog], Lr[prog])
-        T.ref[on], T.t[on], T.held[on] = P[prog], t, 0.0
-        if held is not None:
-            T.held[ks[same & ~prog & np.asarray(held, np.bool_)]] += self._dt   # its clock stands still
-        T.last[ks] = P
+        # re-planned (or new) routes: measured on this route from here on. A route changes only with
+        # ``route_epoch`` (`Coordinator._set_route`) or a new robot record (``version``), a track's with
+        # `_Tracks.pop`: the check is skipped while none of them changed since the last one
+        key = (co.version, co.route_epoch, ids, len(T.ids), T.popped)
+        if key != self._routes_key:
+            self._routes_key = key
+            routes, robots, left = T.route, co._robots, T.left
+            for k, (j, rid) in enumerate(zip(ks.tolist(), ids, strict=True)):
+                route = robots[rid].route
+                if routes[j] is not route:
+                    routes[j] = route
+                    left[j] = L[k]
+        G = jam_rows(co, ids)[0]
+        prev, new = np.empty((len(ids), 2)), np.empty(len(ids), np.bool_)
+        if track_progress(ks, T.has, T.goal, T.best, T.left, T.t, T.held, T.t_restart, T.ref, T.last, G,
+                          P if P.flags.c_contiguous else np.ascontiguousarray(P), np.asarray(D, np.float64),
+                          np.asarray(L, np.float64), held if held is not None else new, held is not None,
+                          float(t), float(self._dt), float(p.progress), prev, new):
+            for k in np.flatnonzero(new).tolist():
+                self._aside.pop(ids[k], None)     # a new track: its pocket is dropped
+        self._stepped = (ids, ks, prev)
 
     def _may_jam(self, rid: str) -> bool:
         """A robot may be jammed unless it waits by design: queued for a turn (it asked), in a pocket,
