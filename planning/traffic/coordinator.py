@@ -45,7 +45,8 @@ collisions or deadlocks. Details:
   layer, or driven there by its controller) counts as a holder going every way until it is out, so
   nobody is granted that passage against it; `planning.traffic.intrusions` then reserves the passage
   for it (robots granted it outside are held at their mouths) or, when a robot holding it is inside,
-  backs it out beside the mouth, and clears the lane in front of a mouth in use of robots parked there.
+  backs it out beside the mouth; `planning.traffic.lanes` clears the lane in front of a mouth in use of
+  robots parked or stopped there.
 
 `Coordinator.timed_plan` gives each robot's plan with times (``(x, y, t)``, the caller's clock) for
 viewers (``TimedPlan`` on ``lodestar/plan/{robot}``). Pure and single-threaded: the simulator drives it
@@ -54,8 +55,9 @@ in simulated time, the node from one worker thread (`service.coordination`).
 Modules: this one holds the robots' records, the public API and the periodic update;
 `planning.traffic.turns` the reservation table (requests, grants, releases, predicted waits),
 `planning.traffic.hold_paths` the controller paths (hold paths to wait points, timed plans),
-`planning.traffic.repairs` route tracking, repairs and rerouting; `planning.traffic.intrusions` and
-`planning.traffic.jams` the rules for robots inside a passage without a turn and for crowd jams;
+`planning.traffic.repairs` route tracking, repairs and rerouting; `planning.traffic.intrusions`,
+`planning.traffic.lanes` and `planning.traffic.jams` the rules for robots inside a passage without a
+turn, for robots in the lane in front of a mouth in use and for crowd jams;
 `planning.traffic.goals` goal reservation (one robot per goal, the others wait beside it).
 """
 
@@ -268,8 +270,10 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         from planning.traffic.goals import GoalRule
         from planning.traffic.intrusions import IntrusionRule
         from planning.traffic.jams import JamRule
+        from planning.traffic.lanes import LaneRule
         self.jams: JamRule | None = JamRule(self)   # crowd jams on open floor (PIBT's rule; None: off)
         self.intrusions = IntrusionRule(self)       # robots inside a passage without a turn
+        self.lanes = LaneRule(self, self.intrusions)   # robots in front of a mouth in use step aside
         self.goals = GoalRule(self)                 # one robot per goal, the others wait beside it
 
     # ------------------------------------------------------------------ robots
@@ -311,6 +315,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self.version += 1
         self._dirty.discard(robot)
         self.intrusions.forget(robot)
+        self.lanes.forget(robot)
         self.goals.forget(robot)
         if rb is None:
             return
@@ -332,6 +337,7 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
             self.crowd.update(t, positions)
         self._track_intruders(positions)
         changes += self.intrusions.step(t, positions)
+        changes += self.lanes.step(t, positions)
         backing = self.intrusions._backout      # robots backing out (`IntrusionRule.backing_out`)
         # robots with a passage ahead (nothing done below changes another robot's route, position along
         # it or backing out, so the set and their projections are computed for all of them at once)

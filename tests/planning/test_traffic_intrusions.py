@@ -14,7 +14,7 @@ import numpy as np
 from planning.scenario import RobotSpec, Scenario, grid_from_rects
 from planning.simulate import run_scenario
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import PARKED_S
+from planning.traffic.lanes import PARKED_S
 
 # two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
 RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]

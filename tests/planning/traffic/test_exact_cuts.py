@@ -10,7 +10,7 @@ from planning.prune import prune, prune_arrays
 from planning.scenario import grid_from_rects
 from planning.traffic._kernels import MouthCandidates, PositionTable
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.intrusions import LANE_MOVED_M, MOUTH_GOAL_M, _StillClocks, _stood_still
+from planning.traffic.lanes import LANE_MOVED_M, MOUTH_GOAL_M, _StillClocks, _stood_still
 
 CORRIDOR = dict(rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])    # a 0.9 m corridor, mouths at x 3.95, 10.05
 
@@ -32,7 +32,7 @@ def test_one_lane_pass_gives_both_lane_rules_their_robots() -> None:
         start = rng.uniform([2.8, 1.0], [4.0, 3.0])
         goal = start + rng.normal(0.0, 0.8, 2) if rng.random() < 0.5 else np.array([0.5, 0.5])
         co.set_goal(r, [start, goal], t=0.0, max_speed=0.5)
-    rule = co.intrusions
+    rule = co.lanes
     reach = 2 * co.radius + 0.3
     seen = [0, 0]
     for k in range(40):
@@ -72,7 +72,7 @@ def test_kept_lanes_and_intruders_equal_a_fresh_pass() -> None:
     intruded = 0
     lanes: list = [[], []]
     for q, co in enumerate(cos):
-        original = type(co.intrusions)._clear_mouths
+        original = type(co.lanes)._clear_mouths
 
         def clear_mouths(self, t, positions, original=original, q=q, co=co):
             fresh = self._lanes(positions, co._labels)[0]     # the lanes at the start of the call
@@ -80,7 +80,7 @@ def test_kept_lanes_and_intruders_equal_a_fresh_pass() -> None:
             lanes[q].append(self._lanes_kept[3][0] if q == 0 and self._lanes_kept else fresh)
             return out
 
-        co.intrusions._clear_mouths = clear_mouths.__get__(co.intrusions)
+        co.lanes._clear_mouths = clear_mouths.__get__(co.lanes)
     for k in range(1, 500):
         t = 0.05 * k
         for q, r in enumerate(ids):      # drive each robot along its controller path at 0.4 m/s
@@ -90,8 +90,8 @@ def test_kept_lanes_and_intruders_equal_a_fresh_pass() -> None:
             xy[q] += d / n * min(0.02, n) if n > 1e-9 else 0.0
         if k % 60 == 30:                 # pushed into the corridor (an intruder)
             xy[int(rng.integers(len(ids)))] = [rng.uniform(4.3, 9.7), 2.0]
-        before = (cos[0]._intruders_kept, cos[0].intrusions._lanes_kept)
-        cos[1]._intruders_kept, cos[1].intrusions._lanes_kept = (), ()
+        before = (cos[0]._intruders_kept, cos[0].lanes._lanes_kept)
+        cos[1]._intruders_kept, cos[1].lanes._lanes_kept = (), ()
         out = [[(c.robot, c.path.tolist(), c.hold) for c in co.update(t, PositionTable(ids, xy))]
                for co in cos]
         assert out[0] == out[1]
@@ -99,7 +99,7 @@ def test_kept_lanes_and_intruders_equal_a_fresh_pass() -> None:
         intruded += bool(cos[1]._intruders)
         assert lanes[0][-1:] == lanes[1][-1:]
         kept_used[0] += before[0] is cos[0]._intruders_kept
-        kept_used[1] += bool(before[1]) and before[1] is cos[0].intrusions._lanes_kept
+        kept_used[1] += bool(before[1]) and before[1] is cos[0].lanes._lanes_kept
     assert intruded > 10 and any(lanes[1])              # intruders and lanes in use were met
     assert kept_used[0] > 100 and kept_used[1] > 100    # both kept values were used
 
@@ -171,7 +171,7 @@ def test_kept_values_follow_changes_the_labels_do_not_show() -> None:
         co.set_goal("c", [[2.0, 3.0], [2.5, 3.2]], t=0.0, max_speed=0.5)    # c's route is elsewhere
     seen = []
     for co in cos:
-        rule, original = co.intrusions, type(co.intrusions)._clear_mouths
+        rule, original = co.lanes, type(co.lanes)._clear_mouths
 
         def clear_mouths(self, t, positions, original=original, co=co):
             out = original(self, t, positions)
@@ -189,7 +189,7 @@ def test_kept_values_follow_changes_the_labels_do_not_show() -> None:
         if k == 6:
             for co in cos:          # c's entry dropped between updates
                 co._intruders.pop("c", None)
-        cos[1]._intruders_kept, cos[1].intrusions._lanes_kept = (), ()
+        cos[1]._intruders_kept, cos[1].lanes._lanes_kept = (), ()
         out = [[(c.robot, c.path.tolist(), c.hold) for c in co.update(0.05 * k, PositionTable(ids, xy))]
                for co in cos]
         assert out[0] == out[1]

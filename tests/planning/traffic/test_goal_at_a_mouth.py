@@ -5,7 +5,7 @@ Narrow-aisle map, 60 robots, 30 min, seed 1 (main at c514929): 5 robots had 30 s
 (24.52, 18.15). Traced, the robot stood 0.12 m short of that goal, "navigating", for 15 s with nobody
 near: the static map's repulsion from the two rack ends balanced the attraction outside the controller's
 ``goal_tolerance`` (0.1 m), so it never arrived, stood in the mouth's lane and was cleared off it
-(`planning.traffic.intrusions`) whenever the aisle was used, and the next robot sent to that goal
+(`planning.traffic.lanes`) whenever the aisle was used, and the next robot sent to that goal
 queued behind it. A lone robot without coordination stopped there too (0.118 m), so no coordinator rule
 could make the goal reachable: the static repulsion now fades within ``rho0_static`` of the goal
 (`planning.control.pipeline.forces`). Of the bench's 400 task points of that run this was the only one a

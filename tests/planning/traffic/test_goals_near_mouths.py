@@ -1,8 +1,8 @@
-"""Robots arriving at goals near a passage's mouth (issue 10, `planning.traffic.intrusions`).
+"""Robots arriving at goals near a passage's mouth (issue 10, `planning.traffic.lanes`).
 
 Narrow-aisle map, 60 robots, 30 min, seed 2, r014 (33 s from 1522 s, the run's only 30 s window): 1.0 m
 from its goal (22.85, 19.25), 0.77 m from the mouth of aisle 36 (21.98, 20.05) that a robot was about to
-use, it was sent off that mouth's lane to a wait point (`IntrusionRule._clear_mouths`), drove over its
+use, it was sent off that mouth's lane to a wait point (`LaneRule._clear_mouths`), drove over its
 goal on the way there (0.04 m from it at 1523 s, but its path ended at the wait point, so it never
 arrived), waited, came back, and was boxed in at the mouth by the robot granted it. Its goal was 1.18 m
 from the mouth: outside the lane (``2 r + 0.3`` = 0.8 m), so once there it would have stood in nobody's
@@ -60,7 +60,7 @@ def test_a_robot_arriving_at_its_goal_in_a_mouths_lane_may_arrive_before_it_is_c
     s without a task; r046 the same 0.1-0.3 m from its goal (23.95, 5.25): 35 s. Within ``ARRIVING_M`` of
     its goal a robot is arriving: it is cleared only once it has stood there for ``PARKED_S`` (in a
     lifelong fleet it has its next task by then), as a robot that stepped aside once already is."""
-    from planning.traffic.intrusions import ARRIVING_M, PARKED_S
+    from planning.traffic.lanes import ARRIVING_M, PARKED_S
 
     co = Coordinator(grid_from_rects(14, 7, 0.05, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4.55],
                                                          [4, 5.45, 10, 7]]), R)

@@ -86,11 +86,11 @@ def test_a_robot_released_from_a_pocket_in_vain_is_not_sent_back_for_the_same_ja
 
 def test_a_robot_that_stepped_off_a_mouth_for_its_goal_is_not_cleared_again_while_it_arrives():
     """Narrow map, seed 1, r048 (120 s from 192 s): its goal in the lane in front of the mouth of aisle
-    16, it was sent off the lane 8 times in 115 s (`IntrusionRule._clear_mouths`): having stepped aside
+    16, it was sent off the lane 8 times in 115 s (`LaneRule._clear_mouths`): having stepped aside
     once, it was cleared again the moment it came back within 0.3 m of its goal, before its controller
     said "reached" (0.1 m), so it never arrived. Now it is cleared again only once parked there for
     ``PARKED_S``."""
-    from planning.traffic.intrusions import ARRIVED_M, PARKED_S
+    from planning.traffic.lanes import ARRIVED_M, PARKED_S
 
     co = Coordinator(grid_from_rects(14, 7, 0.05, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4.55],
                                                          [4, 5.45, 10, 7]]), R)

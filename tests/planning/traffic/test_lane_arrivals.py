@@ -1,4 +1,4 @@
-"""Robots arriving at a goal in the lane of a mouth in use (issue 10, `IntrusionRule._clear_mouths`).
+"""Robots arriving at a goal in the lane of a mouth in use (issue 10, `LaneRule._clear_mouths`).
 
 Two 30 s windows of the 30-minute, 60-robot narrow-map runs (`bench.traffic.lifelong_run(lifelong_world(
 "narrow"), 60, 1800, True, seed)`, main 492284e), both cut from traces of the runs
@@ -23,7 +23,7 @@ import numpy as np
 
 from bench.traffic import lifelong_world
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import PARKED_S
+from planning.traffic.lanes import PARKED_S
 
 R = 0.25
 WORLD = lifelong_world("narrow")

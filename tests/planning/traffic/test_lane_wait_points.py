@@ -1,5 +1,5 @@
 """A robot near its goal in the lane of a mouth in use is sent only to a wait point whose way is clear (issue
-10, `IntrusionRule._clear_mouths`).
+10, `LaneRule._clear_mouths`).
 
 Narrow-aisle map, 60 robots, 30 min, seed 3 (`bench.traffic.lifelong_run(lifelong_world("narrow"), 60, 1800,
 True, 3)`, main 3480b8c; docs/traffic-rounds.md, "The far mouth's turn-outs"): r037 66 s from 281 s. Its goal

@@ -12,7 +12,8 @@ import numpy as np
 
 from planning.scenario import grid_from_rects
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import BACKOUT_HOLD_S, PARKED_S
+from planning.traffic.intrusions import BACKOUT_HOLD_S
+from planning.traffic.lanes import PARKED_S
 
 # two rooms (x < 4, x > 10) joined by two corridors 0.9 m wide: y in (1.55, 2.45) and (4.55, 5.45)
 RECTS = [[4, 0, 10, 1.55], [4, 2.45, 10, 4.55], [4, 5.45, 10, 7]]

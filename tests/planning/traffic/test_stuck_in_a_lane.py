@@ -1,5 +1,5 @@
 """A robot stopped in front of a mouth that robots granted the passage must enter by (issue 10,
-`planning.traffic.intrusions.IntrusionRule._clear_stuck`).
+`planning.traffic.lanes.LaneRule._clear_stuck`).
 
 Narrow-aisle map, 60 robots, 30 min, seed 1 (`bench.traffic.lifelong_run(lifelong_world("narrow"), 60,
 1800, True, 1)`): r016, out of aisle 30 for a goal south of it, (37.25, 10.45), stood 0.3 m in front of
@@ -16,7 +16,7 @@ import numpy as np
 
 from bench.traffic import lifelong_world
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import LANE_MOVED_M, LANE_STUCK_S
+from planning.traffic.lanes import LANE_MOVED_M, LANE_STUCK_S
 
 R = 0.25
 MOUTH = np.array([35.68, 14.35])          # the east mouth of aisle 26 (y = 14.35 m), as the map's

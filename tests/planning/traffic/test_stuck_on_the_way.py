@@ -1,5 +1,5 @@
 """A robot on its way to a wait point, stopped in the lane of another passage's mouth (issue 10,
-`IntrusionRule._clear_stuck`, `IntrusionRule._slot_clear_of`).
+`LaneRule._clear_stuck`, `LaneRule._slot_clear_of`).
 
 A 30 s window of the 30-minute, 60-robot narrow-map run (`bench.traffic.lifelong_run(lifelong_map(
 "narrow 0.9 m aisles")[0], 60, 1800, True, 2)`, main 68c1d12), cut from a trace of the run
@@ -18,7 +18,7 @@ import numpy as np
 
 from bench.traffic import lifelong_world
 from planning.traffic import Coordinator
-from planning.traffic.intrusions import LANE_STUCK_S
+from planning.traffic.lanes import LANE_STUCK_S
 
 R = 0.25
 WORLD = lifelong_world("narrow")
