@@ -15,7 +15,7 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
 - `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
-- `stood_still_rows`: the intrusion rule's stood-still clocks of many robots (`_StillClocks`);
+- `stood_still_rows`: the lane rule's stood-still clocks of many robots (`_StillClocks`);
 - `jam_blockers`, `jam_band`, `off_passages`, `pocket_pick`, `pocket_offsets`: the jam rule's kernels
   (`planning.traffic._jam_kernels`, re-exported here);
 
@@ -314,7 +314,7 @@ def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
 
 
 class MouthCandidates:
-    """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths`: outside every passage, not
+    """The robots of `planning.traffic.lanes.LaneRule._clear_mouths`: outside every passage, not
     holding (the rule skips those), within ``goal_m`` of their goal and closer than ``reach`` to some
     mouth (`PassageMap.near_mouths`' cell mask), found in one compiled pass over this update's positions
     with the goals kept as an array while the robots stay the same (`Coordinator.version`). The same
@@ -587,7 +587,7 @@ def _mouth_lanes_near_into(pts, goals, lab, zone, ox, oy, res, near_m, centres, 
 
 @numba.njit(cache=True, nogil=True)
 def stood_still_rows(pts, prow, slot, at, since, on, t, moved_m, stuck_s, out):  # pragma: no cover
-    """`planning.traffic.intrusions._stood_still` for robots at rows ``prow`` of ``pts`` (N, 2) [m] whose
+    """`planning.traffic.lanes._stood_still` for robots at rows ``prow`` of ``pts`` (N, 2) [m] whose
     clocks are at ``slot`` of ``at`` (where, (M, 2) [m]), ``since`` [s] and ``on`` (the clock runs):
     ``out[k]`` True when robot k has moved less than ``moved_m`` for ``stuck_s``; a robot without a
     clock, or that has moved that far, starts its clock at ``t``; afterwards only these robots' clocks
