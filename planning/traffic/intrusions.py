@@ -44,6 +44,7 @@ Pure and single-threaded, like the coordinator.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -177,21 +178,25 @@ class IntrusionRule:
         would be sent aside again at the next update). The hold ends as soon as that is over, not after a
         fixed time (measured: narrow map, 60 robots, seed 2, r033, near its goal in front of two mouths,
         held the full 20 s twice, 1347-1387 s: 39 s without progress)."""
+        return any(True for _o, _q in self.mouth_users(b.passage, b.mouth, positions, rid))
+
+    def mouth_users(self, p: int, m: int, positions, exclude: str) -> Iterator[tuple[str, np.ndarray]]:
+        """The robots about to use mouth ``m`` of passage ``p`` next, ``exclude`` left out, each with its
+        position (2,) [m], in the order of `Coordinator._held`: inside ``p`` and leaving by ``m`` (or inside
+        without a turn, going any way), or granted ``p`` and entering by ``m``, not yet in. Inside or not
+        by this update's labels (`Coordinator._track_intruders`). The robots a back-out waits for
+        (`_mouth_busy`) and a robot first at a lane must be ahead of (`LaneRule._first_at`)."""
         co = self.co
-        p, m = b.passage, b.mouth
+        labels = co._labels
         for o, d in co._held(p).items():
-            if o == rid or o not in positions:
+            if o == exclude or o not in positions:
                 continue
             q = np.asarray(positions[o], float)[:2]
-            lab = co._labels.get(o)
+            lab = labels.get(o)
             if lab is None:
                 lab = int(co.pm.cell_label(q[None])[0])
-            if lab == p:
-                if d[1] == m or d == (0, 0):
-                    return True
-            elif d[0] == m:
-                return True
-        return False
+            if (d[1] == m or d == (0, 0)) if lab == p else d[0] == m:
+                yield o, q
 
     def _turn_out(self, rid: str, b: _Backout, pos: np.ndarray, t: float, positions) -> PathChange | None:
         """A robot backing out (or stepping off a mouth) that is inside the passage with a robot granted it

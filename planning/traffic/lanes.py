@@ -329,16 +329,7 @@ class LaneRule:
         co = self.co
         f = co.params.speed_factor
         mine = (d_goal + 2 * co.radius) / max(rb.speed * f, 1e-3)
-        labels = co._labels
-        for o, d in co._held(p).items():
-            if o == rb.id or o not in positions:
-                continue
-            q = np.asarray(positions[o], float)[:2]
-            lo = labels.get(o)
-            if lo is None:
-                lo = int(co.pm.cell_label(q[None])[0])
-            if not ((lo == p and (d[1] == m or d == (0, 0))) or (lo != p and d[0] == m)):
-                continue                  # it does not use that mouth next
+        for o, q in self.intrusions.mouth_users(p, m, positions, rb.id):
             ob = co._robots.get(o)
             v = max((ob.speed if ob is not None else rb.speed) * f, 1e-3)
             if float(np.hypot(q[0] - c[0], q[1] - c[1])) / v <= mine:
