@@ -15,7 +15,7 @@ float operations as the one-robot forms they batch (`planning.traffic.repairs._p
 - `route_left_many`: `planning.traffic.jams.route_left` for many robots;
 - `MouthCandidates`: the intrusion rule's robots in front of a mouth in use, with the lanes they are
   near (`MouthCandidates.near_lanes`, one compiled pass `_mouth_lanes`);
-- `stood_still_rows`: the intrusion rule's stood-still clocks of many robots (`_StillClocks`);
+- `stood_still_rows`: the lane rule's stood-still clocks of many robots (`_StillClocks`);
 - `jam_blockers`, `jam_band`, `off_passages`, `pocket_pick`, `pocket_offsets`: the jam rule's kernels
   (`planning.traffic._jam_kernels`, re-exported here);
 
@@ -37,7 +37,14 @@ from collections.abc import Container
 import numba
 import numpy as np
 
-from planning.traffic._jam_kernels import jam_band, jam_blockers, off_passages, pocket_offsets, pocket_pick
+from planning.traffic._jam_kernels import (
+    jam_band,
+    jam_blockers,
+    off_passages,
+    pocket_offsets,
+    pocket_pick,
+    track_progress,
+)
 from planning.traffic.jams import _route_left
 from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
@@ -245,12 +252,12 @@ def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | 
     return _route_left_many(flat, off, np.asarray(pts, np.float64).reshape(-1, 2))
 
 
-def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndarray, list[float], list[float],
-                                                                list[bool]]:
+def goal_progress(co, positions: dict, tracks: dict | None) -> tuple[list[str], np.ndarray, list[float],
+                                                                       list[float], list[bool] | None]:
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
     the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
-    was measured for (N bools))."""
+    was measured for (N bools; None when ``tracks`` is None))."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)
@@ -275,6 +282,8 @@ def goal_progress(co, positions: dict, tracks: dict) -> tuple[list[str], np.ndar
         ks = np.asarray([at[r] for r in ids], np.int64)
         kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
     L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
+    if tracks is None:     # (the caller tests the goals itself: `planning.traffic.jams._Tracks`)
+        return ids, P, D, L, None
     # the "same goal" test changes only with the goals (``G``, rebuilt with the robots) or the tracks (a
     # track's goal is set when it is made: `planning.traffic.jams._Track`), so it is kept while both are
     trk = list(map(tracks.get, ids))
@@ -314,7 +323,7 @@ def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
 
 
 class MouthCandidates:
-    """The robots of `planning.traffic.intrusions.IntrusionRule._clear_mouths`: outside every passage, not
+    """The robots of `planning.traffic.lanes.LaneRule._clear_mouths`: outside every passage, not
     holding (the rule skips those), within ``goal_m`` of their goal and closer than ``reach`` to some
     mouth (`PassageMap.near_mouths`' cell mask), found in one compiled pass over this update's positions
     with the goals kept as an array while the robots stay the same (`Coordinator.version`). The same
@@ -587,7 +596,7 @@ def _mouth_lanes_near_into(pts, goals, lab, zone, ox, oy, res, near_m, centres, 
 
 @numba.njit(cache=True, nogil=True)
 def stood_still_rows(pts, prow, slot, at, since, on, t, moved_m, stuck_s, out):  # pragma: no cover
-    """`planning.traffic.intrusions._stood_still` for robots at rows ``prow`` of ``pts`` (N, 2) [m] whose
+    """`planning.traffic.lanes._stood_still` for robots at rows ``prow`` of ``pts`` (N, 2) [m] whose
     clocks are at ``slot`` of ``at`` (where, (M, 2) [m]), ``since`` [s] and ``on`` (the clock runs):
     ``out[k]`` True when robot k has moved less than ``moved_m`` for ``stuck_s``; a robot without a
     clock, or that has moved that far, starts its clock at ``t``; afterwards only these robots' clocks
@@ -632,6 +641,10 @@ def warm_kernels() -> None:
                 0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.zeros(0))
     pocket_pick(offs, two, np.ones(2), 0, 1, wp[:1], wp, free, free, np.zeros((4, 4), np.bool_),
                 0.0, 0.0, 0.1, 0.15, 0.6, 0.15, np.ones(len(offs)))
+    one, no = np.zeros(1, np.int64), np.zeros(1, np.bool_)
+    f1, f2 = np.zeros(1), np.zeros((1, 2))
+    track_progress(one, no, f2, f1, f1, f1, f1, f1, f2, f2, pts, pts, f1, f1, no, False, 0.0, 0.5, 0.5,
+                   np.zeros((1, 2)), np.zeros(1, np.bool_))     # (the jam rule's progress on its tracks)
     zone = np.zeros((4, 4), np.int64)
     _zone_fill(zone, np.array([[0.2, 0.2]]), np.zeros((1, 2), np.int64), 2, 0.0, 0.0, 0.1, 0.3)
     _labels_at(zone, 0.0, 0.0, 0.1, pts, 1)
