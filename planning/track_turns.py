@@ -13,11 +13,11 @@ would after turning round `TURN_REACH` before the wall. The image is the method 
 reflected at a boundary, here the track's straight run at its turning point): placed 2 s ahead of the
 track along its velocity (s the track's distance to that turning point: twice that distance), moving at
 the track's velocity reversed, it is exactly where the turned track would be at every time after the turn;
-before it, it lies between the turning point and the wall, where the track itself is heading (its place is clipped at the
-wall, so it never starts behind it, in the next aisle). Where the track is already within `TURN_REACH` of
-the wall the image starts at the track: it may turn round now. The layer takes the image as one more track:
-its velocity obstacle over ``safety_tau_obstacles``, hard as a track's, with the own-side leg of the same
-line of travel (`planning.safety_lines.track_side`).
+before it, it lies between the turning point and the wall, where the track itself is heading (its place is
+clipped at the wall, so it never starts behind it, in the next aisle). Where the track is already within
+`TURN_REACH` of the wall the image starts at the track: it may turn round now. The layer takes the image as
+one more track: its velocity obstacle over ``safety_tau_obstacles``, hard as a track's, with the own-side
+leg of the same line of travel (`planning.safety_lines.track_side`).
 
 Only the layer (a 2 s horizon) sees the images. Given to every stage (the obstacles stage's tracks, so the
 modes' repulsion and the 12 s evasion too), they walked back up the whole lane in the evasion's horizon and
