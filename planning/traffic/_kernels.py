@@ -29,9 +29,7 @@ cached kernels keep running the old lines.
 
 from __future__ import annotations
 
-import itertools
 import math
-import operator
 from collections.abc import Container
 
 import numba
@@ -50,7 +48,7 @@ from planning.traffic.passages import compact_labels
 from planning.traffic.repairs import _project_on
 
 __all__ = ["MouthCandidates", "Packed", "PositionTable", "goal_progress", "holder_entries", "jam_band",
-           "jam_blockers", "jam_rows", "lane_hits", "last_moves", "off_passages", "pack", "pocket_offsets",
+           "jam_blockers", "jam_rows", "lane_hits", "off_passages", "pack", "pocket_offsets",
            "pocket_pick", "project_many", "project_rows", "route_left_many", "warm_kernels"]
 
 
@@ -252,12 +250,11 @@ def route_left_many(routes: list[np.ndarray], pts: np.ndarray, packed: Packed | 
     return _route_left_many(flat, off, np.asarray(pts, np.float64).reshape(-1, 2))
 
 
-def goal_progress(co, positions: dict, tracks: dict | None) -> tuple[list[str], np.ndarray, list[float],
-                                                                       list[float], list[bool] | None]:
+def goal_progress(co, positions: dict) -> tuple[list[str], np.ndarray, list[float], list[float]]:
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
-    the goal [m], `planning.traffic.jams.route_left` [m], whether the goal equals the one ``tracks[id]``
-    was measured for (N bools; None when ``tracks`` is None))."""
+    the goal [m], `planning.traffic.jams.route_left` [m]). Whether a robot's goal is still its track's is
+    the jam rule's own test (`planning.traffic.jams._Tracks`, `track_progress`)."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)
@@ -272,7 +269,7 @@ def goal_progress(co, positions: dict, tracks: dict | None) -> tuple[list[str], 
         R = np.asarray([rb.radius for rb in rbs], np.float64)
         co._progress = ((co.version, list(src)), ids, rbs, G, R) if src is not None else ()
     if not ids:
-        return ids, np.zeros((0, 2)), [], [], []
+        return ids, np.zeros((0, 2)), [], []
     P = np.array(co.points(positions, ids), dtype=np.float64)
     D = np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]).tolist()
     # every robot's route packed once per route change (`Coordinator.routes_packed`), these robots' slices
@@ -282,20 +279,7 @@ def goal_progress(co, positions: dict, tracks: dict | None) -> tuple[list[str], 
         ks = np.asarray([at[r] for r in ids], np.int64)
         kept = co._progress_off = (co._allp_key, ids, off[ks], off[ks + 1])
     L = _route_left_rows(flat, kept[2], kept[3], P).tolist()
-    if tracks is None:     # (the caller tests the goals itself: `planning.traffic.jams._Tracks`)
-        return ids, P, D, L, None
-    # the "same goal" test changes only with the goals (``G``, rebuilt with the robots) or the tracks (a
-    # track's goal is set when it is made: `planning.traffic.jams._Track`), so it is kept while both are
-    trk = list(map(tracks.get, ids))
-    kept = co._same_goal
-    if kept and kept[0] is G and all(map(operator.is_, kept[1], trk)):
-        return ids, P, D, L, kept[2]
-    nan = np.full(2, np.nan)
-    T = np.asarray([tr.goal if tr is not None else nan for tr in trk],
-                   np.float64).reshape(-1, 2)    # goals are (2,) (`Coordinator.set_goal`)
-    same = (T == G).all(axis=1).tolist()
-    co._same_goal = (G, trk, same)
-    return ids, P, D, L, same
+    return ids, P, D, L
 
 
 def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -308,18 +292,6 @@ def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
     robots = co._robots
     return (np.asarray([robots[r].goal for r in ids], np.float64).reshape(-1, 2),
             np.asarray([robots[r].radius for r in ids], np.float64))
-
-
-def last_moves(last: dict, ids: list[str], P: np.ndarray) -> np.ndarray:
-    """(N, 2) [m]: ``P[k]`` less ``last[ids[k]]`` (the position at the jam rule's previous step; ``P[k]``
-    itself for a robot without one: no motion)."""
-    got = list(map(last.get, ids))
-    if any(map(operator.is_, got, itertools.repeat(None))):     # (a robot without one; in C, not a generator)
-        got = [P[k] if g is None else g for k, g in enumerate(got)]
-    if not got:
-        return P - np.zeros((0, 2))
-    # the (2,) rows joined in one pass (what ``np.asarray(got)`` gives, without its walk over the sequences)
-    return P - np.concatenate(got).reshape(len(got), -1)
 
 
 class MouthCandidates:

@@ -249,7 +249,6 @@ class Coordinator(TurnTable, HoldPaths, Repairs):
         self._allp_key: tuple = ()                         # (version, route_epoch) of `routes_packed`
         self._allp: tuple = ()
         self._progress_off: tuple = ()                     # the jam rule's robots' slices of `routes_packed`
-        self._same_goal: tuple = ()                        # and its "same goal" test (`goal_progress`)
         self._progress: tuple = ()                         # the jam rule's robots and goals (`goal_progress`)
         self._blocked = grid.inflated(self.radius)
         r = self.radius

@@ -199,24 +199,9 @@ class JamParams:
     cycle_rest: bool = True
 
 
-@dataclass
-class _Track:
-    """A robot's progress: best distance to its goal [m] and position at the last progress, and when."""
-
-    goal: np.ndarray
-    best: float
-    ref: np.ndarray
-    t: float
-    t_restart: float = -np.inf
-    route: np.ndarray | None = None   # the route ``left`` was measured on (a new one: measured afresh)
-    left: float = np.inf              # least route length left to the goal since the last progress [m]
-    last: np.ndarray | None = None    # position at the rule's previous step (motion: who approaches)
-    held: float = 0.0                 # seconds held up by a walker since the last progress (clock stopped)
-
-
 class _Tracks:
-    """Every robot's `_Track` as arrays, one slot per robot id (kept for the robot's life: a new goal makes
-    a new track in the same slot), so that `JamRule.step` measures the whole fleet's progress in a few
+    """Every robot's progress track as arrays, one slot per robot id (kept for the robot's life: a new goal
+    makes a new track in the same slot), so that `JamRule.step` measures the whole fleet's progress in a few
     array operations instead of a Python loop over its tracks. A mapping robot -> track for the rest of
     the rule (`get`, ``[]``, `pop`, iteration over the robots with a track): the track given is a
     `_TrackView` that reads and writes the arrays."""
@@ -228,10 +213,16 @@ class _Tracks:
         self.slot: dict[str, int] = {}     # robot -> its slot
         self.ids: list[str] = []           # slot -> robot
         self.has = np.zeros(0, np.bool_)   # the slot's robot has a track
+        # the track's goal [m], position at its last progress [m] and at the rule's previous step (motion:
+        # who approaches) [m]
         self.goal, self.ref, self.last = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
+        # best straight distance to the goal since the last progress [m], when that was and when the robot
+        # was last re-planned for a jam [s]
         self.best, self.t, self.t_restart = np.zeros(0), np.zeros(0), np.zeros(0)
+        # least route length left to the goal since the last progress [m]; seconds held up by a walker
+        # since then (its clock stopped)
         self.left, self.held = np.zeros(0), np.zeros(0)
-        self.route: list = []
+        self.route: list = []              # the route ``left`` was measured on (a new one: measured afresh)
         self.popped = 0                    # tracks dropped so far (their routes with them)
         self._rows_key: tuple = ()         # (the robots' list, how many slots) of ``_rows``
         self._rows = np.zeros(0, np.int64)
@@ -300,7 +291,7 @@ def _field(name: str, pair: bool = False):
 
 
 class _TrackView:
-    """One robot's track in a `_Tracks` (the fields of `_Track`; the (2,) ones as views of the arrays)."""
+    """One robot's track in a `_Tracks` (its fields; the (2,) ones as views of the arrays)."""
 
     __slots__ = ("store", "k")
 
@@ -402,7 +393,7 @@ class JamRule:
         for rid in [r for r in self._track if r not in robots]:
             self.forget(rid)
         from planning.traffic._kernels import goal_progress
-        ids, P, D, L, _ = goal_progress(self.co, positions, None)   # every robot at once
+        ids, P, D, L = goal_progress(self.co, positions)   # every robot at once
         self._progress_of(t, ids, P, D, L, self._near_walker(ids, P))
         changes = self._release(t, positions)
         changes += self._resolve(t, positions)
@@ -538,7 +529,7 @@ class JamRule:
         return self.co._repair(self.co._robots[rid], pos, t)
 
     def _resolve(self, t: float, positions) -> list[PathChange]:
-        from planning.traffic._kernels import jam_blockers, jam_rows, last_moves
+        from planning.traffic._kernels import jam_blockers, jam_rows
         p = self.params
         co = self.co
         ids = [rid for rid in co._robots if rid in positions]
@@ -563,7 +554,7 @@ class JamRule:
         still = parked | (idle >= p.still_time)
         held = self._near_walker(ids, P, R)
         # motion since the rule's previous step [m]: a robot driving at a jammed one pushes it back
-        step = P - last if last is not None else last_moves({}, ids, P)
+        step = P - last if last is not None else np.zeros_like(P)   # no previous step: no motion
         free = self._off_passages(P)
         prio = np.where(parked, -1.0, idle)
         row = {r: k for k, r in enumerate(ids)}

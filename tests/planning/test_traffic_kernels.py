@@ -308,46 +308,6 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
     assert found > 500  # 1385 pockets compared at this seed
 
 
-def test_last_moves_equals_the_stacked_difference() -> None:
-    """`last_moves`: each position less the one at the jam rule's previous step (none: no motion)."""
-    from planning.traffic._kernels import last_moves
-
-    rng = np.random.default_rng(12)
-    P = rng.normal(0.0, 5.0, (30, 2))
-    ids = [f"r{k}" for k in range(30)]
-    last = {r: rng.normal(0.0, 5.0, 2) for r in ids[::2]}
-    got = last_moves(last, ids, P)
-    want = P - np.asarray([last.get(r, P[k]) for k, r in enumerate(ids)])
-    assert got.shape == (30, 2) and np.array_equal(got, want)
-    full = {r: P[k] + 0.25 for k, r in enumerate(ids)}
-    assert np.array_equal(last_moves(full, ids, P), P - np.asarray([full[r] for r in ids]))
-    assert last_moves({}, [], np.zeros((0, 2))).shape == (0, 2)
-
-
-def test_goal_progress_same_goal_follows_tracks_and_goals() -> None:
-    """The jam rule's "same goal" test (`goal_progress`, kept between steps) changes when a track is made
-    for another goal or a robot gets a new goal, as the test on fresh arrays does."""
-    from planning.traffic._kernels import goal_progress
-    from planning.traffic.jams import _Track
-
-    g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
-    co = Coordinator(g, 0.25)
-    co.set_goal("a", [[2.0, 2.0], [12.0, 2.0]], t=0.0, max_speed=0.5)
-    co.set_goal("b", [[12.0, 2.0], [2.0, 2.0]], t=0.0, max_speed=0.5)
-    pos = PositionTable(["a", "b"], np.array([[2.0, 2.0], [12.0, 2.0]]))
-    tracks = {"a": _Track(np.array([12.0, 2.0]), 10.0, np.zeros(2), 0.0)}
-    assert goal_progress(co, pos, tracks)[4] == [True, False]
-    assert goal_progress(co, pos, tracks)[4] == [True, False]          # kept
-    tracks["b"] = _Track(np.array([2.0, 2.0]), 10.0, np.zeros(2), 0.0)
-    assert goal_progress(co, pos, tracks)[4] == [True, True]
-    tracks["a"] = _Track(np.array([1.0, 2.0]), 10.0, np.zeros(2), 0.0)
-    assert goal_progress(co, pos, tracks)[4] == [False, True]
-    co.set_goal("a", [[2.0, 2.0], [3.0, 2.0]], t=1.0, max_speed=0.5)    # a new goal: the robots' goals anew
-    assert goal_progress(co, pos, tracks)[4] == [True, False]           # (the rows: "b" then "a" now)
-    tracks["a"] = _Track(np.array([3.0, 2.0]), 10.0, np.zeros(2), 0.0)
-    assert goal_progress(co, pos, tracks)[4] == [True, True]
-
-
 def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
     """`_mouth_lanes_into` on buffers left dirty by an earlier call gives `_mouth_lanes`' rows and hits."""
     from planning.traffic._kernels import _mouth_lanes, _mouth_lanes_into

@@ -4,18 +4,35 @@ same tracks, step by step, as the per-robot loop over `_Track` records they repl
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from planning.scenario import grid_from_rects
 from planning.traffic._kernels import PositionTable, goal_progress
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.jams import _Track
+
+
+@dataclass
+class _Track:
+    """A robot's progress as the jam rule kept it before the arrays (main 5668d73)."""
+
+    goal: np.ndarray
+    best: float
+    ref: np.ndarray
+    t: float
+    t_restart: float = -np.inf
+    route: np.ndarray | None = None
+    left: float = np.inf
+    last: np.ndarray | None = None
+    held: float = 0.0
 
 
 def _loop(co, tracks: dict, last: dict, aside: set, t: float, ids, P, D, L, held, dt: float) -> None:
     """The per-robot loop of `JamRule.step` before the arrays (main 5668d73), on ``_Track`` records."""
     progress = co.jams.params.progress
-    same = goal_progress(co, PositionTable(ids, P), tracks)[4]
+    # its "same goal" test: the robot's goal equals its track's
+    same = [rid in tracks and bool((tracks[rid].goal == co._robots[rid].goal).all()) for rid in ids]
     for k, rid in enumerate(ids):
         rb = co._robots[rid]
         pos = P[k]
@@ -71,7 +88,7 @@ def test_track_arrays_equal_the_per_robot_loop() -> None:
         move = rng.choice([0.0, progress, 0.3, 0.7], len(ids))
         P = P + move[:, None] * np.array([1.0, 0.0]) * rng.choice([-1.0, 1.0], len(ids))[:, None]
         pos = PositionTable(list(ids), P.copy())
-        got_ids, Pg, D, L, _ = goal_progress(co, pos, None)
+        got_ids, Pg, D, L = goal_progress(co, pos)
         D = [float(round(d * 2) / 2) if rng.random() < 0.3 else d for d in D]   # ties at 0.5 m steps
         held = rng.random(len(ids)) < 0.2 if step % 3 else None
         jams._dt = dt
