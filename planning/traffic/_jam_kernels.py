@@ -7,7 +7,7 @@
 - `pocket_pick`: the pocket for one blocker (`JamRule._pocket`: every candidate's tests, their order and
   the straight-line checks), one compiled call; `pocket_offsets` its candidates;
 - `track_progress`: every robot's progress on its track (`JamRule._progress_of`, the arrays of
-  `planning.traffic.jams._Tracks`), one compiled pass over the fleet.
+  `planning.traffic.jam_tracks.ProgressTracks`), one compiled pass over the fleet.
 
 Each runs the same float operations as the numpy form it replaces (bit-identical results,
 `tests/planning/test_traffic_kernels.py`). Re-exported by `planning.traffic._kernels` (the jam rule

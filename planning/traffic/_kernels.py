@@ -254,7 +254,7 @@ def goal_progress(co, positions: dict) -> tuple[list[str], np.ndarray, list[floa
     """The jam rule's per-robot measures (`planning.traffic.jams.JamRule.step`) for every robot of
     coordinator ``co`` in ``positions``, at once: (ids, positions (N, 2) [m] (a copy), straight distance to
     the goal [m], `planning.traffic.jams.route_left` [m]). Whether a robot's goal is still its track's is
-    the jam rule's own test (`planning.traffic.jams._Tracks`, `track_progress`)."""
+    the jam rule's own test (`planning.traffic.jam_tracks.ProgressTracks`, `track_progress`)."""
     robots = co._robots
     # the robots, their records and goals stay while the robots and the positions' rows do (goals change
     # only with a new goal: `Coordinator.version`)

@@ -1,6 +1,6 @@
-"""The jam rule's progress tracks as arrays (`planning.traffic.jams._Tracks`, `JamRule._progress_of`): the
-same tracks, step by step, as the per-robot loop over `_Track` records they replace (docs/traffic-rounds.md,
-"Coordination CPU of the narrow one-shot, thirteenth pass")."""
+"""The jam rule's progress tracks as arrays (`planning.traffic.jam_tracks.ProgressTracks`,
+`JamRule._progress_of`): the same tracks, step by step, as the per-robot loop over `_Track` records they
+replace (docs/traffic-rounds.md, "Coordination CPU of the narrow one-shot, thirteenth pass")."""
 
 from __future__ import annotations
 
