@@ -17,6 +17,8 @@ import math
 import numba
 import numpy as np
 
+from planning.safety_lines import STANDING_SPEED
+
 __all__ = ["evade", "horizons", "keep_right", "limit_escape", "room_along"]
 
 _EPS = 1e-12
@@ -25,8 +27,6 @@ _EPS = 1e-12
 #: crossing at the intersection kept right too: 17.9 s mean time to goal against 16.9 s with the layer of
 #: h/safety 26fe536; with its 0455ff1 both give the same (17.6 and 17.8 s), the narrower rule is kept.
 _ONCOMING = 0.7
-#: `evade`: a track slower than this [m/s] stands (no line of travel; `planning.safety_lines.track_side`'s)
-_MOVING = 0.01
 #: `evade`: a robot nearer a track's line than this [m] is on it (no own side)
 _ON_LINE = 1e-3
 
@@ -386,7 +386,7 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
 
 def _own_side_tracks(ovel: np.ndarray, is_track: np.ndarray) -> np.ndarray:
     """Obstacles passed on the robot's own side of their line of travel: the tracks that move (`evade`)."""
-    return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > _MOVING ** 2)
+    return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > STANDING_SPEED ** 2)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -38,9 +38,12 @@ import math
 
 import numba
 
-__all__: list[str] = []
+__all__ = ["STANDING_SPEED"]
 
 _EPS = 1e-9
+#: A track slower than this [m/s] stands: it has no line of travel, so no own side (`track_side`;
+#: `planning.evasion.evade` the same)
+STANDING_SPEED = 0.01
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
@@ -162,7 +165,7 @@ def track_side(rx, ry, ox, oy):  # pragma: no cover - compiled
     det(r, e) = (r . o) det(r, o) / |o|^2.
     """
     s = (rx * ox + ry * oy) * _det(rx, ry, ox, oy)
-    if ox * ox + oy * oy <= 1e-4 or abs(s) <= _EPS:
+    if ox * ox + oy * oy <= STANDING_SPEED * STANDING_SPEED or abs(s) <= _EPS:
         return 0.0
     return 1.0 if s > 0.0 else -1.0
 
