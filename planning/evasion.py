@@ -361,7 +361,8 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     own = np.zeros(len(ovel), np.bool_) if is_track is None else _own_side_tracks(ovel, is_track)
     _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
                     np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
-                    hor[tr], own, cost)
+                    hor[tr], own, cost, vel0=robots.vel[tr], max_accel=p.max_accel,
+                    t_margin=robots.max_speed[tr] / max(p.max_accel, _EPS))
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -389,9 +390,57 @@ def _own_side_tracks(ovel: np.ndarray, is_track: np.ndarray) -> np.ndarray:
     return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > STANDING_SPEED ** 2)
 
 
+def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, cost,
+                    vel0=None, max_accel=math.inf, t_margin=None) -> None:
+    """`_collision_kernel` (below) with the robots' velocities now ``vel0`` (T, 2) [m/s] (None: each robot
+    already at the candidate's velocity), ``max_accel`` [m/s^2] and the crossings' time margin ``t_margin``
+    (T,) [s] (None: 0)."""
+    T = cand.shape[0]
+    v0 = np.zeros((T, 2)) if vel0 is None else np.ascontiguousarray(vel0, float).reshape(T, 2)
+    lag = vel0 is not None
+    tm = np.zeros(T) if t_margin is None else np.ascontiguousarray(np.broadcast_to(t_margin, (T,)), float)
+    _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, v0, lag,
+                      float(max_accel), tm, cost)
+
+
 @numba.njit(cache=True, nogil=True)
-def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side,
-                    cost):  # pragma: no cover - compiled
+def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm):  # pragma: no cover - compiled
+    """True when a robot crossing a track's line ahead of it clears the crossing before the track gets there.
+
+    The robot (``rx, ry`` from the track [m], velocity now ``v0`` [m/s]) turns to the candidate velocity
+    ``v`` at ``amax`` [m/s^2] (``lag``; else it drives ``v`` from now) and keeps it; the track keeps its
+    velocity ``o``. Along the track's line (unit u = o / |o|, offset n = det(u, d) from it) the robot is in
+    the track's band while |n| < R, from t_in to t_out; its place ahead of the track is s(t) = u . d(t). The
+    crossing is spared when s >= R at t_in and at t_out + ``tm`` (s is linear in t after the turn), i.e.
+    the robot's footprint has left the band, R (both radii and the margin) past the line, before the track
+    comes within R of it, ``tm`` [s] earlier: the time-to-conflict test of a velocity obstacle truncated at
+    that time (Fiorini and Shiller, IJRR 1998; the time horizon of ORCA, van den Berg et al. 2011), or a
+    gap a crossing is accepted in.
+    """
+    so = math.sqrt(ox * ox + oy * oy)
+    ux, uy = ox / so, oy / so
+    n0 = ux * ry - uy * rx
+    sg = 1.0 if n0 > 0.0 else -1.0
+    # the turn from v0 to v at amax lags the robot's place behind v t by (v - v0) T_turn / 2
+    lx, ly = 0.0, 0.0
+    if lag and amax > 0.0:
+        dvx, dvy = vx - v0x, vy - v0y
+        tt = math.sqrt(dvx * dvx + dvy * dvy) / amax
+        lx, ly = 0.5 * dvx * tt, 0.5 * dvy * tt
+    q = -sg * (ux * vy - uy * vx)  # the speed towards and across the line [m/s]
+    if q <= 1e-9:
+        return False
+    ql = -sg * (ux * ly - uy * lx)  # [m] the turn's lag across the line
+    t_in = max((abs(n0) - R + ql) / q, 0.0)
+    t_out = (abs(n0) + R + ql) / q
+    s0 = ux * rx + uy * ry - (ux * lx + uy * ly)
+    ds = ux * vx + uy * vy - so  # the robot's along-line speed relative to the track
+    return s0 + ds * t_in >= R and s0 + ds * (t_out + tm) >= R
+
+
+@numba.njit(cache=True, nogil=True)
+def _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, vel0, lag,
+                      amax, t_margin, cost):  # pragma: no cover - compiled
     # horizon: (T,) look-ahead [s] of each threatened robot; own_side: (J,) obstacles passed on own side
     """Add each candidate velocity's collision cost against each obstacle pair of its robot.
 
@@ -428,8 +477,10 @@ def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, h
                 dow = ox * wy - oy * wx  # det(o, w) = det(o, candidate): how fast it closes on the line
                 if dow != 0.0:
                     tc = -off / dow
-                    if 0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0:
-                        c += 3.0  # crosses the track's line ahead of it
+                    if (0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0
+                            and not _clears_ahead(rx, ry, ox, oy, cand[t, k, 0], cand[t, k, 1], vel0[t, 0],
+                                                  vel0[t, 1], lag, amax, R[q], t_margin[t])):
+                        c += 3.0  # crosses the track's line ahead of it, and the track would meet it there
             elif committed:
                 side = 1 if wx * my - wy * mx > 0.0 else -1
                 if side != evade_side[t]:
