@@ -362,7 +362,8 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
                     np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
                     hor[tr], own, cost, vel0=robots.vel[tr], max_accel=p.max_accel,
-                    t_margin=robots.max_speed[tr] / max(p.max_accel, _EPS))
+                    t_margin=2.0 * robots.max_speed[tr] / max(p.max_accel, _EPS),
+                    room=_room_ahead(p, field, robots, tr, cand, hor) if own.any() else None)
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -390,21 +391,35 @@ def _own_side_tracks(ovel: np.ndarray, is_track: np.ndarray) -> np.ndarray:
     return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > STANDING_SPEED ** 2)
 
 
+def _room_ahead(p, field, robots, tr: np.ndarray, cand: np.ndarray, hor: np.ndarray) -> np.ndarray | None:
+    """Free distance [m] along each candidate (T, K) of robots ``tr`` keeping ``safety_margin`` from walls,
+    looked for as far as the candidate goes within the horizon (`room_along`); None without walls."""
+    if field is None:
+        return None
+    T, K = cand.shape[:2]
+    sp = np.hypot(cand[..., 0], cand[..., 1]).reshape(-1)
+    dirs = cand.reshape(-1, 2) / np.maximum(sp, _EPS)[:, None]
+    reach = float((robots.max_speed[tr] * hor[tr]).max())
+    return room_along(field, np.repeat(robots.pos[tr], K, axis=0), dirs, np.repeat(robots.radius[tr], K),
+                      margin=p.safety_margin, reach=reach, iters=12).reshape(T, K)
+
+
 def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, cost,
-                    vel0=None, max_accel=math.inf, t_margin=None) -> None:
+                    vel0=None, max_accel=math.inf, t_margin=None, room=None) -> None:
     """`_collision_kernel` (below) with the robots' velocities now ``vel0`` (T, 2) [m/s] (None: each robot
-    already at the candidate's velocity), ``max_accel`` [m/s^2] and the crossings' time margin ``t_margin``
-    (T,) [s] (None: 0)."""
-    T = cand.shape[0]
+    already at the candidate's velocity), ``max_accel`` [m/s^2], the crossings' time margin ``t_margin``
+    (T,) [s] (None: 0) and the walls' room along each candidate ``room`` (T, K) [m] (None: no walls)."""
+    T, K = cand.shape[:2]
     v0 = np.zeros((T, 2)) if vel0 is None else np.ascontiguousarray(vel0, float).reshape(T, 2)
     lag = vel0 is not None
     tm = np.zeros(T) if t_margin is None else np.ascontiguousarray(np.broadcast_to(t_margin, (T,)), float)
+    free = np.full((T, K), np.inf) if room is None else np.ascontiguousarray(room, float).reshape(T, K)
     _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, v0, lag,
-                      float(max_accel), tm, cost)
+                      float(max_accel), tm, free, cost)
 
 
 @numba.njit(cache=True, nogil=True)
-def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm):  # pragma: no cover - compiled
+def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm, room):  # pragma: no cover - compiled
     """True when a robot crossing a track's line ahead of it clears the crossing before the track gets there.
 
     The robot (``rx, ry`` from the track [m], velocity now ``v0`` [m/s]) turns to the candidate velocity
@@ -428,8 +443,8 @@ def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm):  # pragma
         tt = math.sqrt(dvx * dvx + dvy * dvy) / amax
         lx, ly = 0.5 * dvx * tt, 0.5 * dvy * tt
     q = -sg * (ux * vy - uy * vx)  # the speed towards and across the line [m/s]
-    if q <= 1e-9:
-        return False
+    if q <= 1e-9 or room * q < (abs(n0) + R) * math.sqrt(vx * vx + vy * vy):
+        return False  # the walls leave no room to get out of the band on the far side
     ql = -sg * (ux * ly - uy * lx)  # [m] the turn's lag across the line
     t_in = max((abs(n0) - R + ql) / q, 0.0)
     t_out = (abs(n0) + R + ql) / q
@@ -440,7 +455,7 @@ def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm):  # pragma
 
 @numba.njit(cache=True, nogil=True)
 def _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, vel0, lag,
-                      amax, t_margin, cost):  # pragma: no cover - compiled
+                      amax, t_margin, room, cost):  # pragma: no cover - compiled
     # horizon: (T,) look-ahead [s] of each threatened robot; own_side: (J,) obstacles passed on own side
     """Add each candidate velocity's collision cost against each obstacle pair of its robot.
 
@@ -479,7 +494,7 @@ def _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side,
                     tc = -off / dow
                     if (0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0
                             and not _clears_ahead(rx, ry, ox, oy, cand[t, k, 0], cand[t, k, 1], vel0[t, 0],
-                                                  vel0[t, 1], lag, amax, R[q], t_margin[t])):
+                                                  vel0[t, 1], lag, amax, R[q], t_margin[t], room[t, k])):
                         c += 3.0  # crosses the track's line ahead of it, and the track would meet it there
             elif committed:
                 side = 1 if wx * my - wy * mx > 0.0 else -1
