@@ -124,7 +124,7 @@ def test_the_robot_crosses_ahead_of_a_far_slow_walker_instead_of_waiting_for_it(
     assert r.obstacle_collisions == 0 and r.wall_collisions == 0
     assert np.nanmin(gap) > 0.25, np.nanmin(gap)
     x, y, wy = log.pos[:, 0, 0], log.pos[:, 0, 1], log.track_pos[:, 0, 1]
-    across = x > 23.75 + R_ROBOT + R_OBST                                 # the robot's footprint past the line
+    across = x > 23.75 + R_ROBOT + R_OBST                                # the robot's footprint past the line
     assert across.any()
     k = int(np.argmax(across))
     # main (3e5fd0b): the robot waits west of the line (x 22.8) from 7 s to 14 s, till the walker has gone
