@@ -285,8 +285,11 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     Shiller, IJRR 1998; docs/obstacles.md "Robots cut across fast walkers' paths"). Each candidate's path
     is known here, so the rule is tested on it (constant velocities, as the collision cost): a candidate
     whose relative path crosses the track's line of travel ahead of the track within the horizon costs
-    what passing a committed obstacle on the wrong side costs (3). Stepping away, waiting beside the line
-    and crossing it behind the track cost nothing, and so does every candidate once the track has gone by
+    what passing a committed obstacle on the wrong side costs (3), unless the robot clears the crossing
+    first (`_clears_ahead`: its footprint out of the track's band on the far side, the walls leaving room
+    for it, before the track gets within reach, with twice the robot's stopping time to spare). Stepping
+    away, waiting beside the line and crossing it behind the track cost nothing, and so does every
+    candidate once the track has gone by
     (there `track_side`'s sign, made for a track still coming, would pick the leg in front of it). A
     standing track, or a robot on its line (no own side), keeps the committed side; robots as threats
     keep it too.
@@ -429,8 +432,12 @@ def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm, room):  # 
     crossing is spared when s >= R at t_in and at t_out + ``tm`` (s is linear in t after the turn), i.e.
     the robot's footprint has left the band, R (both radii and the margin) past the line, before the track
     comes within R of it, ``tm`` [s] earlier: the time-to-conflict test of a velocity obstacle truncated at
-    that time (Fiorini and Shiller, IJRR 1998; the time horizon of ORCA, van den Berg et al. 2011), or a
-    gap a crossing is accepted in.
+    that time (Fiorini and Shiller, IJRR 1998; the time horizon of ORCA, van den Berg et al. 2011), or the
+    gap a crossing is accepted in; and when the walls leave ``room`` [m] along v for the way out of the band
+    ((|n| + R) |v| / its speed across the line). `evade` gives ``tm`` = 2 max_speed / max_accel (1 s for the
+    bench's robots): a halt midway, braking and starting again. Without the room a robot crossing towards
+    a wall stopped in the band (warehouse s1, r007 x o8), and with ``tm`` the stopping time once a crossing
+    spared with 0.6 s was turned along the band by its neighbours (r015 x o6).
     """
     so = math.sqrt(ox * ox + oy * oy)
     ux, uy = ox / so, oy / so
