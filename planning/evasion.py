@@ -285,11 +285,8 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     Shiller, IJRR 1998; docs/obstacles.md "Robots cut across fast walkers' paths"). Each candidate's path
     is known here, so the rule is tested on it (constant velocities, as the collision cost): a candidate
     whose relative path crosses the track's line of travel ahead of the track within the horizon costs
-    what passing a committed obstacle on the wrong side costs (3), unless the robot clears the crossing
-    first (`_clears_ahead`: its footprint out of the track's band on the far side, the walls leaving room
-    for it, before the track gets within reach, with twice the robot's stopping time to spare). Stepping
-    away, waiting beside the line and crossing it behind the track cost nothing, and so does every
-    candidate once the track has gone by
+    what passing a committed obstacle on the wrong side costs (3). Stepping away, waiting beside the line
+    and crossing it behind the track cost nothing, and so does every candidate once the track has gone by
     (there `track_side`'s sign, made for a track still coming, would pick the leg in front of it). A
     standing track, or a robot on its line (no own side), keeps the committed side; robots as threats
     keep it too.
@@ -364,9 +361,7 @@ def evade(p, robots, u, f_att, active, ii, jj, rel, opos, ovel, orad, okey, fiel
     own = np.zeros(len(ovel), np.bool_) if is_track is None else _own_side_tracks(ovel, is_track)
     _collision_cost(np.ascontiguousarray(cand), pi_, pj, np.ascontiguousarray(prel), R[sel],
                     np.ascontiguousarray(ovel), okey, evade_key[tr], evade_side[tr].astype(np.int64),
-                    hor[tr], own, cost, vel0=robots.vel[tr], max_accel=p.max_accel,
-                    t_margin=2.0 * robots.max_speed[tr] / max(p.max_accel, _EPS),
-                    room=_room_ahead(p, field, robots, tr, cand, hor) if own.any() else None)
+                    hor[tr], own, cost)
     # Progress towards the anchor, and a little loyalty to the APF command.
     gdir = f_att[tr] / np.maximum(_norm(f_att[tr]), _EPS)[:, None]
     vms = np.maximum(vm, _EPS)
@@ -394,75 +389,9 @@ def _own_side_tracks(ovel: np.ndarray, is_track: np.ndarray) -> np.ndarray:
     return np.asarray(is_track, np.bool_) & (np.einsum("jk,jk->j", ovel, ovel) > STANDING_SPEED ** 2)
 
 
-def _room_ahead(p, field, robots, tr: np.ndarray, cand: np.ndarray, hor: np.ndarray) -> np.ndarray | None:
-    """Free distance [m] along each candidate (T, K) of robots ``tr`` keeping ``safety_margin`` from walls,
-    looked for as far as the candidate goes within the horizon (`room_along`); None without walls."""
-    if field is None:
-        return None
-    T, K = cand.shape[:2]
-    sp = np.hypot(cand[..., 0], cand[..., 1]).reshape(-1)
-    dirs = cand.reshape(-1, 2) / np.maximum(sp, _EPS)[:, None]
-    reach = float((robots.max_speed[tr] * hor[tr]).max())
-    return room_along(field, np.repeat(robots.pos[tr], K, axis=0), dirs, np.repeat(robots.radius[tr], K),
-                      margin=p.safety_margin, reach=reach, iters=12).reshape(T, K)
-
-
-def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, cost,
-                    vel0=None, max_accel=math.inf, t_margin=None, room=None) -> None:
-    """`_collision_kernel` (below) with the robots' velocities now ``vel0`` (T, 2) [m/s] (None: each robot
-    already at the candidate's velocity), ``max_accel`` [m/s^2], the crossings' time margin ``t_margin``
-    (T,) [s] (None: 0) and the walls' room along each candidate ``room`` (T, K) [m] (None: no walls)."""
-    T, K = cand.shape[:2]
-    v0 = np.zeros((T, 2)) if vel0 is None else np.ascontiguousarray(vel0, float).reshape(T, 2)
-    lag = vel0 is not None
-    tm = np.zeros(T) if t_margin is None else np.ascontiguousarray(np.broadcast_to(t_margin, (T,)), float)
-    free = np.full((T, K), np.inf) if room is None else np.ascontiguousarray(room, float).reshape(T, K)
-    _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, v0, lag,
-                      float(max_accel), tm, free, cost)
-
-
 @numba.njit(cache=True, nogil=True)
-def _clears_ahead(rx, ry, ox, oy, vx, vy, v0x, v0y, lag, amax, R, tm, room):  # pragma: no cover - compiled
-    """True when a robot crossing a track's line ahead of it clears the crossing before the track gets there.
-
-    The robot (``rx, ry`` from the track [m], velocity now ``v0`` [m/s]) turns to the candidate velocity
-    ``v`` at ``amax`` [m/s^2] (``lag``; else it drives ``v`` from now) and keeps it; the track keeps its
-    velocity ``o``. Along the track's line (unit u = o / |o|, offset n = det(u, d) from it) the robot is in
-    the track's band while |n| < R, from t_in to t_out; its place ahead of the track is s(t) = u . d(t). The
-    crossing is spared when s >= R at t_in and at t_out + ``tm`` (s is linear in t after the turn), i.e.
-    the robot's footprint has left the band, R (both radii and the margin) past the line, before the track
-    comes within R of it, ``tm`` [s] earlier: the time-to-conflict test of a velocity obstacle truncated at
-    that time (Fiorini and Shiller, IJRR 1998; the time horizon of ORCA, van den Berg et al. 2011), or the
-    gap a crossing is accepted in; and when the walls leave ``room`` [m] along v for the way out of the band
-    ((|n| + R) |v| / its speed across the line). `evade` gives ``tm`` = 2 max_speed / max_accel (1 s for the
-    bench's robots): a halt midway, braking and starting again. Without the room a robot crossing towards
-    a wall stopped in the band (warehouse s1, r007 x o8), and with ``tm`` the stopping time once a crossing
-    spared with 0.6 s was turned along the band by its neighbours (r015 x o6).
-    """
-    so = math.sqrt(ox * ox + oy * oy)
-    ux, uy = ox / so, oy / so
-    n0 = ux * ry - uy * rx
-    sg = 1.0 if n0 > 0.0 else -1.0
-    # the turn from v0 to v at amax lags the robot's place behind v t by (v - v0) T_turn / 2
-    lx, ly = 0.0, 0.0
-    if lag and amax > 0.0:
-        dvx, dvy = vx - v0x, vy - v0y
-        tt = math.sqrt(dvx * dvx + dvy * dvy) / amax
-        lx, ly = 0.5 * dvx * tt, 0.5 * dvy * tt
-    q = -sg * (ux * vy - uy * vx)  # the speed towards and across the line [m/s]
-    if q <= 1e-9 or room * q < (abs(n0) + R) * math.sqrt(vx * vx + vy * vy):
-        return False  # the walls leave no room to get out of the band on the far side
-    ql = -sg * (ux * ly - uy * lx)  # [m] the turn's lag across the line
-    t_in = max((abs(n0) - R + ql) / q, 0.0)
-    t_out = (abs(n0) + R + ql) / q
-    s0 = ux * rx + uy * ry - (ux * lx + uy * ly)
-    ds = ux * vx + uy * vy - so  # the robot's along-line speed relative to the track
-    return s0 + ds * t_in >= R and s0 + ds * (t_out + tm) >= R
-
-
-@numba.njit(cache=True, nogil=True)
-def _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side, vel0, lag,
-                      amax, t_margin, room, cost):  # pragma: no cover - compiled
+def _collision_cost(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side, horizon, own_side,
+                    cost):  # pragma: no cover - compiled
     # horizon: (T,) look-ahead [s] of each threatened robot; own_side: (J,) obstacles passed on own side
     """Add each candidate velocity's collision cost against each obstacle pair of its robot.
 
@@ -499,10 +428,8 @@ def _collision_kernel(cand, pi_, pj, prel, R, ovel, okey, evade_key, evade_side,
                 dow = ox * wy - oy * wx  # det(o, w) = det(o, candidate): how fast it closes on the line
                 if dow != 0.0:
                     tc = -off / dow
-                    if (0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0
-                            and not _clears_ahead(rx, ry, ox, oy, cand[t, k, 0], cand[t, k, 1], vel0[t, 0],
-                                                  vel0[t, 1], lag, amax, R[q], t_margin[t], room[t, k])):
-                        c += 3.0  # crosses the track's line ahead of it, and the track would meet it there
+                    if 0.0 < tc <= horizon[t] and (rx + wx * tc) * ox + (ry + wy * tc) * oy > 0.0:
+                        c += 3.0  # crosses the track's line ahead of it
             elif committed:
                 side = 1 if wx * my - wy * mx > 0.0 else -1
                 if side != evade_side[t]:

@@ -23,16 +23,15 @@ from planning.evasion import _collision_cost
 R_ROBOT, R_OBST = 0.25, 0.3
 
 
-def _side_cost(cand, rel, ovel, side, own, horizon=4.8, **kw):
+def _side_cost(cand, rel, ovel, side, own, horizon=4.8):
     """The side part of `_collision_cost` for candidates ``cand`` (K, 2) of one robot against one obstacle
-    (``rel`` robot minus obstacle [m], ``ovel`` [m/s]) committed on ``side``: committed minus not; ``kw``
-    the robot's velocity now, its acceleration and the crossing's time margin."""
+    (``rel`` robot minus obstacle [m], ``ovel`` [m/s]) committed on ``side``: committed minus not."""
     def cost(key):
         out = np.zeros((1, len(cand)))
         _collision_cost(np.asarray(cand, float)[None], np.zeros(1, np.int64), np.zeros(1, np.int64),
                         np.asarray([rel], float), np.asarray([0.6]), np.asarray([ovel], float),
                         np.asarray([7], np.int64), np.asarray([key], np.int64), np.asarray([side], np.int64),
-                        np.asarray([horizon]), np.asarray([own]), out, **kw)
+                        np.asarray([horizon]), np.asarray([own]), out)
         return out[0]
     return list(cost(7) - cost(8))
 
@@ -95,41 +94,3 @@ def test_r001_waits_beside_the_cross_aisle_instead_of_crossing_in_front_of_the_w
     # back into the corner at the lane's end; the new: r001 waits east of the aisle (0.9 m off; 1.2 m gap)
     assert coming.any() and off[coming].min() > R_ROBOT + R_OBST, off[coming].min()
     assert np.nanmin(gap) > 0.25, np.nanmin(gap)
-
-
-def test_a_crossing_the_robot_clears_before_the_track_gets_there_is_spared():
-    # the robot 0.7 m east of a walker's line crosses west at 0.5 m/s: its footprint is out of the band
-    # (R = 0.6 m past the line) after 2.6 s, 3.1 s with its stopping time (0.5 s at 1 m/s^2) to spare
-    west, o, tm = (-0.5, 0.0), (0.0, 0.5), dict(t_margin=np.asarray([0.5]))
-    # a slow walker (0.5 m/s) 8 m off is 6.45 m off then: spared; 2 m off, 0.45 m (below R): priced
-    assert _side_cost([west], (0.7, 8.0), o, side=-1, own=True, **tm) == [0.0]
-    assert _side_cost([west], (0.7, 2.0), o, side=-1, own=True, **tm) == [3.0]
-    # session 15's case (1.4 m/s, 4 m off): it would have passed the robot by then: priced still
-    assert _side_cost([west], (0.7, 4.0), (0.0, 1.4), side=-1, own=True, **tm) == [3.0]
-    # from standstill at 1 m/s^2 the robot lags 0.125 m behind: 2.2 m off leaves 0.65 m driving west
-    # already, 0.525 m from standstill
-    moving, still = dict(vel0=np.asarray([west]), **tm), dict(vel0=np.zeros((1, 2)), **tm)
-    assert _side_cost([west], (0.7, 2.2), o, side=-1, own=True, max_accel=1.0, **moving) == [0.0]
-    assert _side_cost([west], (0.7, 2.2), o, side=-1, own=True, max_accel=1.0, **still) == [3.0]
-
-
-def test_the_robot_crosses_ahead_of_a_far_slow_walker_instead_of_waiting_for_it():
-    # warehouse: r020's place west of the cross aisle x = 23.75 (walker run, seed 1, coordination on), its
-    # goal up the aisle on the far side; a walker at 0.5 m/s comes south down the aisle from 8.4 m away
-    south = ((23.75, 1.2), (23.75, 23.8))
-    goal = (24.5, 16.0)
-    res, log, gap = _scene("warehouse", [("r020", (22.46, 11.57), goal)], ("o1", (23.75, 20.0), south, 0.5),
-                           20.0)
-    r = res.robots[0]
-    assert r.obstacle_collisions == 0 and r.wall_collisions == 0
-    assert np.nanmin(gap) > 0.25, np.nanmin(gap)
-    x, y, wy = log.pos[:, 0, 0], log.pos[:, 0, 1], log.track_pos[:, 0, 1]
-    across = x > 23.75 + R_ROBOT + R_OBST                                # the robot's footprint past the line
-    assert across.any()
-    k = int(np.argmax(across))
-    # main (3e5fd0b): the robot waits west of the line (x 22.8) from 7 s to 14 s, till the walker has gone
-    # by, crosses behind it at 19 s (the walker 5 m south of it) and reaches its goal then; now it crosses at
-    # 6.7 s with the walker 2.6 m north of it, and arrives at 15.4 s
-    assert wy[k] > y[k] + 2.0, (log.t[k], y[k], wy[k])
-    arrived = np.hypot(x - goal[0], y - goal[1]) < 0.3
-    assert arrived.any() and log.t[int(np.argmax(arrived))] < 17.0
