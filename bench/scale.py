@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import math
 import multiprocessing as mp
 import os
 import queue
@@ -56,7 +57,7 @@ import numpy as np
 
 from bench._report import add_json_argument, emit, format_table
 from bench.fleet_emulator import auto_processes, robot_ids, run_emulators
-from bench.zenoh_loop import LP99_GOAL_MS, MAX_SPEED, MISSED_GOAL, CpuSampler, _layout, cpu_in
+from bench.zenoh_loop import LP99_GOAL_MS, MAX_SPEED, MISSED_GOAL, SAMPLER_THREAD, CpuSampler, _layout, cpu_in
 
 __all__ = ["main", "run_scale"]
 
@@ -100,9 +101,12 @@ class ThreadCpu(CpuSampler):
         except OSError:
             return row
         for tid in tids:
-            try:
-                with open(f"/proc/self/task/{tid}/stat") as fh:
-                    f = fh.read().rsplit(")", 1)[1].split()
+            try:  # os.read of the bytes: ~3x cheaper than a text-mode open() (the sampler runs in the worker)
+                fd = os.open(f"/proc/self/task/{tid}/stat", os.O_RDONLY)
+                try:
+                    f = os.read(fd, 4096).rsplit(b")", 1)[1].split()
+                finally:
+                    os.close(fd)
             except OSError:  # ended meanwhile
                 continue
             name = names.get(int(tid), "zenoh")
@@ -285,7 +289,7 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
     w0, w1 = f["window"]
     span = w1 - w0
     missed = scheduled = 0.0
-    cpu_workers = 0.0
+    cpu_workers = cpu_gross = 0.0  # the workers' CPU [s] in the window without and with the bench's samplers
     per_worker = []
     durs = []
     tick_cpu = []
@@ -321,11 +325,17 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         to_cmds.append(send[:, 1] - send[:, 0])
         cmds_dur.append(send[:, 2] - send[:, 1])
         cw = cpu_in(c["cpu"], w0, w1)
+        th = thread_cpu_in(c.get("threads", []), w0, w1)
+        # the bench's own samplers in the worker's process (`ThreadCpu` reads every thread's /proc entry
+        # four times a second: ~0.3 ms a sample at 30 threads, docs/sharding.md scale6) are not the worker's
+        sampler = th.pop(SAMPLER_THREAD, 0.0) * span
+        cpu_gross += cw
+        cw -= sampler if math.isfinite(cw) else 0.0
         cpu_workers += cw
         per_worker.append(round(cw / span, 3))
-        th = thread_cpu_in(c.get("threads", []), w0, w1)
         main = {"tick": th.pop("lodestar-node-tick", 0.0), "intake": th.pop("lodestar-node-intake", 0.0),
-                "traffic": th.pop("lodestar-traffic", 0.0), "zenoh": th.pop("zenoh", 0.0)}
+                "traffic": th.pop("lodestar-traffic", 0.0), "zenoh": th.pop("zenoh", 0.0),
+                "bench": round(sampler / span, 4)}
         main["other"] = round(sum(th.values()), 4)
         threads.append(main)
         if c.get("parts"):
@@ -373,6 +383,8 @@ def run_scale(n: int, workers: int, keys: str, *, rate: float = 20.0, warmup: fl
         # robot-seconds actually served (poses answered) per worker CPU-second: a starved worker that skips
         # ticks serves less, and is not credited for the CPU it did not spend
         "robots_per_worker_cpu_s": answered * n * span / cpu_workers if cpu_workers > 0 else None,
+        # the same with the bench's samplers counted as the worker's (the figure before scale6)
+        "robots_per_worker_cpu_s_gross": answered * n * span / cpu_gross if cpu_gross > 0 else None,
         # the inverse, per worker: its CPU [ms] per robot-second of its own robots answered
         "owned": owned,
         "cpu_ms_per_robot_s": [round(1000.0 * c / (answered * k), 3) if answered * k > 0 else None
@@ -413,9 +425,10 @@ def ratio_lines(rows: list[dict[str, Any]]) -> str:
         parts = []
         for r in same:
             v = r.get("robots_per_worker_cpu_s")
-            ratio = r.get("vs_one_worker")
-            parts.append(f"{r['workers']} workers {v:.0f}" + (f" ({ratio:.2f}x)" if ratio and r["workers"] > 1
-                                                               else "") if v else f"{r['workers']} workers -")
+            ratio, gross = r.get("vs_one_worker"), r.get("vs_one_worker_gross")
+            more = f"; {gross:.2f}x with the bench's samplers" if gross else ""
+            tail = f" ({ratio:.2f}x{more})" if ratio and r["workers"] > 1 else ""
+            parts.append(f"{r['workers']} workers {v:.0f}{tail}" if v else f"{r['workers']} workers -")
         out.append(f"robots per worker CPU-second, {n} robots, {label}: " + " -> ".join(parts))
     return "\n".join(out)
 
@@ -614,10 +627,14 @@ def main(argv: list[str] | None = None) -> int:
                      and r["subticks"] == row["subticks"] and r.get("robots_per_worker_cpu_s")), None)
         if base and row.get("robots_per_worker_cpu_s"):
             row["vs_one_worker"] = row["robots_per_worker_cpu_s"] / base["robots_per_worker_cpu_s"]
+        if base and row.get("robots_per_worker_cpu_s_gross") and base.get("robots_per_worker_cpu_s_gross"):
+            row["vs_one_worker_gross"] = (row["robots_per_worker_cpu_s_gross"]
+                                          / base["robots_per_worker_cpu_s_gross"])
     cols = ["workers", "robots", "keys", "phase", "subticks", "served", "answered", "delivered", "lat_p50_ms",
             "lat_p99_ms",
             "missed", "tick_p50_ms", "tick_p99_ms", "worker_cpu_per_s", "cpu_ms_per_robot_s",
-            "robots_per_worker_cpu_s", "vs_one_worker", "emulators", "fleet_cpu_per_s", "router_cpu_per_s"]
+            "robots_per_worker_cpu_s", "vs_one_worker", "vs_one_worker_gross", "emulators", "fleet_cpu_per_s",
+            "router_cpu_per_s"]
     title = "sharded controller workers (router, workers and fleet in separate processes)"
     table = format_table(rows, cols, title=title)
     table += "\n" + ratio_lines(rows)
@@ -631,7 +648,7 @@ def main(argv: list[str] | None = None) -> int:
              "to_tick_p99_ms", "from_tick_p50_ms", "from_tick_p99_ms", "tail_to_tick_ms", "tail_from_tick_ms",
              "to_cmds_p50_ms", "to_cmds_p99_ms", "cmds_p50_ms", "cmds_p99_ms",
              "tick_cpu_per_s", "intake_cpu_per_s", "traffic_cpu_per_s", "zenoh_cpu_per_s", "other_cpu_per_s",
-             "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
+             "bench_cpu_per_s", "gc_max_ms", "gc_full", "leader", "box_cpu_per_s", "others_cpu_per_s"]
     table += "\n\n" + format_table(rows, where, title="where the time went (per worker: CPU s/s by thread; "
                                    "the machine's CPU [cores busy] and the part of it not ours)")
     if args.parts:

@@ -75,6 +75,11 @@ def _layout(n: int) -> tuple[np.ndarray, int, int]:
 # --------------------------------------------------------------------------- controller process
 
 
+#: The name of every `CpuSampler`'s thread (`bench.scale` takes their CPU out of a worker's: the bench's, not
+#: the worker's)
+SAMPLER_THREAD = "bench-cpu-sampler"
+
+
 class CpuSampler:
     """This process's CPU time [s] sampled against the monotonic clock every ``every`` s (a thread).
 
@@ -85,7 +90,7 @@ class CpuSampler:
         self.samples: list[tuple[float, Any]] = []
         self._stop = threading.Event()
         self._every = every
-        self._thread = threading.Thread(target=self._run, name="bench-cpu-sampler", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=SAMPLER_THREAD, daemon=True)
         self._thread.start()
 
     def sample(self) -> Any:

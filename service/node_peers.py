@@ -42,7 +42,7 @@ import numpy as np
 
 from planning.control.batch import rows_array
 from planning.control.latency import MAX_HORIZON_S, predict_poses
-from planning.control.spatial_hash import pairs
+from planning.control.spatial_hash import near_rows
 
 __all__ = ["NEAR_HOLD_S", "PEERS_EAGER_S", "PEERS_PERIOD_S", "NearPeers", "aged", "others_rows", "own_rows",
            "peers_due", "waiting_rows"]
@@ -243,7 +243,5 @@ class NearPeers:
             return np.zeros(0, np.int64)
         travel = vmax * (NEAR_HOLD_S + (2.0 * MAX_HORIZON_S if predicted else 0.0)) + NEAR_SLACK_M
         advance = float(np.sqrt((rows[:, 2] ** 2 + rows[:, 3] ** 2).max())) * MAX_HORIZON_S
-        ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own_xy,
-                      np.full(len(own_xy), float(reach + advance + travel)),
-                      np.full(len(own_xy), -1, dtype=np.int64), None)
-        return np.unique(ii)
+        # one compiled call: the rows with one of own_xy in range (was the pairs, then np.unique of them)
+        return near_rows(rows, own_xy, float(reach + advance + travel))

@@ -33,7 +33,7 @@ from clients import protocol as wire
 from clients.protocol._codec import ENCODER
 from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
-from planning.control.spatial_hash import pairs
+from planning.control.spatial_hash import near_rows
 from planning.errors import LodestarError
 from planning.safety import command_horizon
 from planning.vocabulary import RobotState
@@ -64,19 +64,17 @@ def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray, reach: float,
           own: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
     """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
 
-    The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
-    the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    The pair finder's grid, asked only which peers have a robot in range (`planning.control.spatial_hash.
+    near_rows`: one compiled call, the cost growing with the peers near a robot, not peers x robots).
     ``own``: the positions of ``poses`` (N, 2) [m] when the caller packed them already (`_stepped_xy`).
     """
     if not ids or not poses:
         return [], rows[:0]
     if own is None:
         own = _stepped_xy(poses)
-    ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
-                  np.full(len(own), -1, dtype=np.int64), None)
-    if len(ii) == 0:
+    k = near_rows(rows, own, reach)  # the rows with a robot in range, ascending (one compiled call)
+    if len(k) == 0:
         return [], rows[:0]
-    k = np.unique(ii)
     if len(k) == len(ids):
         return ids, rows
     return [ids[i] for i in k.tolist()], rows[k]

@@ -2,7 +2,8 @@
 (compiled with numba) above `DENSE_PAIRS`, so the cost grows with the pairs in range, not N x M.
 
 Positions in the world frame [m]. The control step, the safety layer and the evasion share this one
-pair finder.
+pair finder. `near_rows` asks the grid a smaller question: which rows have any centre within one reach (the
+Zenoh node's look over the other workers' robots, `service.node_peers.NearPeers`, and its exact search).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["DENSE_PAIRS", "pairs"]
+__all__ = ["DENSE_PAIRS", "near_rows", "pairs"]
 
 #: Above this many robot-obstacle pairs the step culls far pairs with a uniform grid (spatial hash).
 DENSE_PAIRS = 4096
@@ -35,6 +36,92 @@ def pairs(pos: np.ndarray, centre: np.ndarray, reach: np.ndarray, owner: np.ndar
     if cull is False or (cull is None and n * m <= DENSE_PAIRS):
         return _dense_pairs(pos, centre, reach, owner)
     return _grid_pairs_kernel(pos, centre, reach, owner)
+
+
+def near_rows(rows: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """Indices (ascending, int64) of the ``rows`` whose position ``rows[:, 0:2]`` is within ``reach`` [m]
+    of some ``centre`` (M, 2) [m, world frame]: exactly ``np.unique(pairs(rows[:, :2], centre,
+    np.full(M, reach), np.full(M, -1), None)[0])``, the same test ``dx * dx + dy * dy <= reach * reach``
+    with ``dx = row - centre``, in one compiled call (`_near_rows`: a grid over the centres, each row's
+    search stopping at its first centre in range). ``rows`` (N, >= 2), any further columns ignored;
+    ``reach`` >= 0 (NaN or negative: no row).
+
+    The node's look at another worker's message searched every pair in range with `pairs` and kept the
+    distinct rows (`np.unique`): four numpy calls around the search and every pair written out, for a
+    question with one bit per row (docs/sharding.md, scale6).
+    """
+    rows = np.ascontiguousarray(rows, np.float64)
+    centre = np.ascontiguousarray(centre, np.float64)
+    if rows.ndim != 2 or rows.shape[1] < 2 or centre.ndim != 2 or centre.shape[1] != 2:
+        raise ValueError(f"rows (N, >= 2) and centre (M, 2), got {rows.shape} and {centre.shape}")
+    reach = float(reach)
+    if len(rows) == 0 or len(centre) == 0 or not reach >= 0.0:  # NaN or negative: nothing is in range
+        return np.zeros(0, np.int64)
+    return _near_rows(rows, centre, reach)
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_rows(rows, centre, reach):  # pragma: no cover - compiled
+    n, m = rows.shape[0], centre.shape[0]
+    hit = np.zeros(n, np.bool_)
+    r2 = reach * reach
+    if reach == np.inf or n * m <= DENSE_PAIRS:
+        # every pair until the first in range (an infinite reach: every finite distance is)
+        for i in range(n):
+            for j in range(m):
+                dx = rows[i, 0] - centre[j, 0]
+                dy = rows[i, 1] - centre[j, 1]
+                if dx * dx + dy * dy <= r2:
+                    hit[i] = True
+                    break
+    else:
+        # a grid over the finite centres (a centre or row not finite is in range of nothing finite)
+        keep = np.empty(m, np.int64)
+        k = 0
+        for j in range(m):
+            if centre[j, 0] - centre[j, 0] == 0.0 and centre[j, 1] - centre[j, 1] == 0.0:
+                keep[k] = j
+                k += 1
+        if k == 0:
+            return np.zeros(0, np.int64)
+        pts = np.empty((k, 2), np.float64)
+        for q in range(k):
+            pts[q, 0], pts[q, 1] = centre[keep[q], 0], centre[keep[q], 1]
+        lo0, lo1, hi0, hi1 = pts[0, 0], pts[0, 1], pts[0, 0], pts[0, 1]
+        for q in range(1, k):
+            lo0, lo1 = min(lo0, pts[q, 0]), min(lo1, pts[q, 1])
+            hi0, hi1 = max(hi0, pts[q, 0]), max(hi1, pts[q, 1])
+        s0, s1 = max(hi0 - lo0, 1e-9), max(hi1 - lo1, 1e-9)
+        h = max(reach, 0.25, np.sqrt(s0 * s1 / (4.0 * k)))
+        nx = int(s0 // h) + 1
+        ny = int(s1 // h) + 1
+        start, members = _bin(pts, lo0, lo1, h, nx, ny)
+        for i in range(n):
+            x, y = rows[i, 0], rows[i, 1]
+            # not finite, or outside the centres' box grown by the reach: no centre is in range
+            if not (x + reach >= lo0 and x - reach <= hi0 and y + reach >= lo1 and y - reach <= hi1):
+                continue
+            cx0 = max(int((x - reach - lo0) // h), 0)
+            cx1 = min(int((x + reach - lo0) // h), nx - 1)
+            cy0 = max(int((y - reach - lo1) // h), 0)
+            cy1 = min(int((y + reach - lo1) // h), ny - 1)
+            found = False
+            for cy in range(cy0, cy1 + 1):
+                for cx in range(cx0, cx1 + 1):
+                    c = cy * nx + cx
+                    for q in range(start[c], start[c + 1]):
+                        j = members[q]
+                        dx = x - pts[j, 0]
+                        dy = y - pts[j, 1]
+                        if dx * dx + dy * dy <= r2:
+                            found = True
+                            break
+                    if found:
+                        break
+                if found:
+                    break
+            hit[i] = found
+    return np.flatnonzero(hit)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -37,6 +37,9 @@ def test_bench_scale_tiny_two_workers(tmp_path):
     # where the time went: each worker's tick thread ran and used CPU; the machine was busy at least as
     # much as the benchmark's own processes (whose sum is part of it)
     assert [th["tick"] > 0 for th in row["threads_cpu_per_s"]] == [True, True], row["threads_cpu_per_s"]
+    # the bench's samplers in each worker's process are counted apart, not as the worker's CPU (scale6)
+    assert all(th["bench"] >= 0.0 for th in row["threads_cpu_per_s"]), row["threads_cpu_per_s"]
+    assert row["robots_per_worker_cpu_s"] >= row["robots_per_worker_cpu_s_gross"] > 0
     assert row["tick_cpu_p50_ms"] > 0 and 0.0 <= row["missed_cpu_bound"] <= 1.0
     # and when each tick's commands went out: after its start, the puts taking no negative time
     assert 0.0 <= row["to_cmds_p50_ms"] <= row["to_cmds_p99_ms"] and row["cmds_p50_ms"] >= 0.0, row

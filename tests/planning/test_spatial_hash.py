@@ -1,13 +1,21 @@
 """The pair finder's compiled set-up (`planning.control.spatial_hash`): the same pairs, in the same order, as
 the numpy code it replaced (`_dense_reference`, `_grid_pairs`), on random scenes with pairs exactly at their
-reach, robots that are obstacles themselves, one reach or many."""
+reach, robots that are obstacles themselves, one reach or many; and `near_rows`, the rows with any centre in
+range, exactly the distinct robots of the dense pairs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from planning.control.spatial_hash import _collect, _dense_pairs, _grid_pairs_kernel, pairs
+from planning.control.spatial_hash import (
+    DENSE_PAIRS,
+    _collect,
+    _dense_pairs,
+    _grid_pairs_kernel,
+    near_rows,
+    pairs,
+)
 
 
 def _dense_reference(pos, centre, reach, owner):
@@ -71,3 +79,33 @@ def test_culled_and_dense_find_the_same_pairs_and_bad_layouts_are_taken():
                                   pairs(p32.astype(np.float64), centre, reach, owner, True)[0])
     e = pairs(np.zeros((0, 2)), centre, reach, owner, None)
     assert e[0].shape == e[1].shape == (0,)
+
+
+@pytest.mark.parametrize("n, m", [(1, 1), (5, 30), (60, 60), (333, 327), (2000, 7), (7, 2000)])
+def test_near_rows_are_the_distinct_rows_of_the_dense_pairs(n, m):
+    """`near_rows` (the node's look over another worker's rows, scale6) against ``np.unique`` of the dense
+    pairs: on a 0.1 m lattice (rows exactly at the reach), with rows and centres at NaN or +-inf, reaches
+    of 0, 0.35, 1.5, 4, 40 m and infinity, on 5 m to 500 m squares; both the dense and the grid branch
+    (``n x m`` above `DENSE_PAIRS`)."""
+    rng = np.random.default_rng(n * 7 + m)
+    grid_seen = 0
+    for k in range(12):
+        size = (5.0, 50.0, 500.0)[k % 3]
+        rows = np.round(rng.uniform(0, size, (n, 5)), 1)
+        centre = np.round(rng.uniform(0, size, (m, 2)), 1)
+        if k % 4 == 1:  # coordinates that are not finite on both sides
+            rows[rng.integers(0, n, 2), rng.integers(0, 2, 2)] = (np.nan, np.inf)
+            centre[rng.integers(0, m, 2), rng.integers(0, 2, 2)] = (-np.inf, np.nan)
+        reach = (0.0, 0.35, 1.5, 4.0, 40.0, np.inf)[k % 6]
+        ii, _ = _dense_pairs(np.ascontiguousarray(rows[:, :2]), centre, np.full(m, reach),
+                             np.full(m, -1, np.int64))
+        got = near_rows(rows, centre, reach)
+        np.testing.assert_array_equal(got, np.unique(ii))
+        assert got.dtype == np.int64
+        grid_seen += n * m > DENSE_PAIRS and np.isfinite(reach) and len(got) > 0
+    assert grid_seen or n * m <= DENSE_PAIRS
+    assert near_rows(np.zeros((0, 5)), np.zeros((3, 2)), 1.0).shape == (0,)
+    assert near_rows(np.zeros((3, 5)), np.zeros((3, 2)), np.nan).shape == (0,)
+    assert near_rows(np.zeros((3, 2)), np.zeros((3, 2)), -1.0).shape == (0,)
+    with pytest.raises(ValueError):
+        near_rows(np.zeros((3, 1)), np.zeros((3, 2)), 1.0)

@@ -83,12 +83,12 @@ def test_own_robots_waiting_for_a_plan_stay_obstacles() -> None:
 
 
 def _count_looks(monkeypatch) -> list:
-    """Each call of the pair finder by `NearPeers` (one per look at one worker's rows) appended to a list."""
+    """Each call of the grid search by `NearPeers` (one per look at one worker's rows) appended to a list."""
     from service import node_peers
 
     calls: list = []
-    real = node_peers.pairs
-    monkeypatch.setattr(node_peers, "pairs", lambda *a: calls.append(1) or real(*a))
+    real = node_peers.near_rows
+    monkeypatch.setattr(node_peers, "near_rows", lambda *a: calls.append(1) or real(*a))
     return calls
 
 

@@ -23,8 +23,8 @@ def test_near_peers_over_the_fresh_robots_give_each_sub_tick_the_whole_search(mo
     from service import node_peers
 
     calls: list = []
-    real = node_peers.pairs
-    monkeypatch.setattr(node_peers, "pairs", lambda *a: calls.append(1) or real(*a))
+    real = node_peers.near_rows
+    monkeypatch.setattr(node_peers, "near_rows", lambda *a: calls.append(1) or real(*a))
     seen = looks = messages = 0
     for j in range(160):
         now = 100.0 + 0.05 / k * j
