@@ -86,7 +86,8 @@ class ThreadCpu(CpuSampler):
 
     Python threads are named by their ``threading`` name (``lodestar-node-tick``, ``-intake``, ``-planner``,
     ``lodestar-traffic``, ...); the others (Zenoh's runtime threads) are summed as ``zenoh``. Linux only
-    (``/proc/self/task``); elsewhere no samples.
+    (``/proc/self/task``); elsewhere no samples. The bench's samplers are ``SAMPLER_THREAD``, this one's own
+    thread (`sample` runs on it) by ``time.thread_time``: `run_scale` takes them out of the worker's CPU.
     """
 
     def __init__(self, every: float = 0.25) -> None:
@@ -100,7 +101,11 @@ class ThreadCpu(CpuSampler):
             tids = os.listdir("/proc/self/task")
         except OSError:
             return row
+        me = threading.get_native_id()  # this sampler's own CPU to the nanosecond, not in 10 ms clock ticks:
+        row[SAMPLER_THREAD] = time.thread_time()  # what bench.scale takes out of the worker's CPU
         for tid in tids:
+            if int(tid) == me:
+                continue
             try:  # os.read of the bytes: ~3x cheaper than a text-mode open() (the sampler runs in the worker)
                 fd = os.open(f"/proc/self/task/{tid}/stat", os.O_RDONLY)
                 try:

@@ -51,7 +51,8 @@ def test_thread_cpu_names_each_thread_and_reads_what_the_text_read_did():
         sampler.stop()
     hz = os.sysconf("SC_CLK_TCK")
     assert got["lodestar-node-tick"] > 0  # the busy thread, by its name
-    assert SAMPLER_THREAD in got  # the sampler's own thread, by the name bench.scale takes out
+    assert got[SAMPLER_THREAD] > 0  # the samplers' threads, by the name bench.scale takes out (its own
+    # CPU from time.thread_time: a sample at ~30 threads costs ~0.3-0.5 ms, under one 10 ms clock tick)
     # the same clock ticks as the text read, between a read before and one after
     tick_id = busy.native_id
     assert before[tick_id] / hz <= got["lodestar-node-tick"] <= after[tick_id] / hz
