@@ -58,6 +58,8 @@ _encode = ENCODER.encode
 #: of a sub-tick's start (a sub-period apart, at K = 2 half a period, plus its clock's jitter) is never held
 #: back; under one, so the long-run rate stays one command per period and two are 0.4 period apart at least.
 STEP_TOLERANCE = 0.6
+#: The tick loop sleeps until its next tick in steps of at most this [s] (`close` waits this long at most)
+TICK_SLEEP_STEP_S = 0.1
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray, reach: float,
@@ -191,9 +193,14 @@ class TickMixin:
             target = t0 + k * period
             now = time.monotonic()
             if now < target:
-                if self._stop.wait(target - now):
+                # a plain sleep, in steps of at most `TICK_SLEEP_STEP_S` (a stop is seen within one):
+                # ~44 us of the thread's CPU at 40 ms against ~76 us for ``Event.wait``, which makes and
+                # takes a lock each time; once a tick, every tick of every worker (docs/sharding.md scale6)
+                while now < target and not self._stop.is_set():
+                    time.sleep(min(target - now, TICK_SLEEP_STEP_S))
+                    now = time.monotonic()
+                if self._stop.is_set():
                     break
-                now = time.monotonic()
             late = now - target
             last = self._last_tick_start
             self._last_tick_start = now
