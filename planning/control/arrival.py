@@ -75,10 +75,10 @@ def held_off_goal(pos: np.ndarray, rad: np.ndarray, to_goal: np.ndarray, goal: n
     closing = np.einsum("nk,nk->n", force, goal - pos) > 0.0
     near = active & (to_goal <= tolerance) & ~closing
     out = np.zeros(len(pos), bool)
-    if not near.any() or not len(ii):
+    if not np.count_nonzero(near) or not len(ii):
         return out
     sel = (owner[jj] < 0) & near[ii]
-    if not sel.any():
+    if not np.count_nonzero(sel):
         return out
     i, j = ii[sel], jj[sel]
     rel = pos[i] - opos[j]
@@ -97,14 +97,14 @@ def arrival(c: Tick) -> None:
     p = c.p
     if not (p.safety and c.m and c.n) or p.track_goal_tolerance <= p.goal_tolerance:
         return
-    if not (c.active & (c.to_goal <= p.track_goal_tolerance)).any():  # the common tick: nobody near a goal
+    if not np.count_nonzero(c.active & (c.to_goal <= p.track_goal_tolerance)):  # the common tick: nobody near a goal
         return
     rows = np.arange(c.n)
     goal = c.robots.waypoints[rows, np.maximum(c.robots.n_waypoints - 1, 0)]
     force = c.f_att + c.f_rep + c.f_esc + c.f_static
     held = held_off_goal(c.pos, c.rad, c.to_goal, goal, force, c.active, c.ell_r, c.ii, c.jj, c.opos, c.ovel,
                          c.orad, c.owner, tolerance=p.track_goal_tolerance, k1=p.k1, b=p.b)
-    if not held.any():
+    if not np.count_nonzero(held):
         return
     c.reached = c.reached | held
     c.active = c.active & ~held

@@ -17,7 +17,8 @@ import numpy as np
 from planning.anchors import anchor_after
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK
 
-__all__ = ["actuation_kernel", "anchors_kernel", "command_kernel", "obstacles_kernel", "progress_kernel",
+__all__ = ["actuation_kernel", "anchors_kernel", "command_kernel", "obstacles_kernel", "parked_kernel",
+           "progress_kernel",
            "reference_kernel", "within_kernel"]
 
 _EPS = 1e-12  # planning.apf._EPS
@@ -176,6 +177,23 @@ def actuation_kernel(vel, u, vmax, active, safety_changed, lim):  # pragma: no c
             out[i, 0], out[i, 1] = cx * scale, cy * scale
         else:
             out[i, 0], out[i, 1] = 0.0, 0.0
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def parked_kernel(pos, rad, active, ii, jj, owner, gap):  # pragma: no cover - compiled
+    """`planning.parked.blocked_by_parked`: which of N robots (``pos`` (N, 2) [m], ``rad`` (N,) [m]) are
+    ``active`` and within ``gap`` [m] (disc to disc) of a robot that is not, over the step's candidate pairs
+    ``ii``, ``jj`` (``owner`` (M + N,): the robot each obstacle is, -1 a track), the same distance
+    ``hypot(dx, dy) - r_i - r_j`` as its numpy: one call for its dozen small numpy calls."""
+    out = np.zeros(pos.shape[0], np.bool_)
+    for k in range(ii.shape[0]):
+        i, j = ii[k], owner[jj[k]]
+        if j < 0 or not active[i] or active[j]:
+            continue
+        d = np.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]) - rad[i] - rad[j]
+        if d <= gap:
+            out[i] = True
     return out
 
 

@@ -94,11 +94,11 @@ def give_way(c: Tick) -> None:
     if not (p.give_way and p.safety) or not n or not len(c.ii):
         return
     rob = c.owner[c.jj] >= 0
-    if not rob.any():
+    if not np.count_nonzero(rob):
         return
     i, j = c.ii[rob], c.owner[c.jj[rob]]
     push = pushing(c.pos, c.rad, c.u, c.vel, c.f_att, c.active, i, j, p.give_way_gap)
-    if not push.any():
+    if not np.count_nonzero(push):
         return
     i, j = i[push], j[push]
     rel = c.pos[j] - c.pos[i]

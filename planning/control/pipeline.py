@@ -53,6 +53,7 @@ from planning.control.fused import (
     anchors_kernel,
     command_kernel,
     obstacles_kernel,
+    parked_kernel,
     progress_kernel,
     reference_kernel,
     within_kernel,
@@ -66,7 +67,6 @@ from planning.control.state import IDLE, ControllerState
 from planning.control.vectors import EPS, norm
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
-from planning.parked import blocked_by_parked
 from planning.track_turns import with_turns
 
 __all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "every", "own", "served_rows", "step",
@@ -223,7 +223,7 @@ def modes(c: Tick) -> np.ndarray:
     c.goal_only = goal_only = ~f_anchors[mcode]
     c.ell_r = f_elliptic[mcode]
     c.pred_r = f_predictive[mcode]
-    c.any_ell, c.any_pred = bool(c.ell_r.any()), bool(c.pred_r.any())
+    c.any_ell, c.any_pred = bool(np.count_nonzero(c.ell_r)), bool(np.count_nonzero(c.pred_r))
     return goal_only
 
 
@@ -361,9 +361,11 @@ def forces(c: Tick) -> None:
         f_static = every(c, gg / np.maximum(gn, EPS)[:, None] * (ms * fade * (gn > 1e-6))[:, None])
 
     active = c.active
-    f_rep[~active] = 0.0
-    f_esc[~active] = 0.0
-    f_static[~active] = 0.0
+    if np.count_nonzero(active) < n:  # the common tick: every robot navigating, nothing to clear
+        idle = ~active
+        f_rep[idle] = 0.0
+        f_esc[idle] = 0.0
+        f_static[idle] = 0.0
     c.f_rep, c.f_esc, c.f_static = f_rep, f_esc, f_static
 
 
@@ -446,7 +448,7 @@ def heading(c: Tick, vel: np.ndarray, vmax: np.ndarray, u: np.ndarray, active: n
     p, robots = c.p, c.robots
     cmd_vw = np.zeros((len(u), 2))
     dd = own(c, robots.diff_drive)
-    if dd.any():
+    if np.count_nonzero(dd):
         yaw = own(c, robots.yaw)
         cmd_vw = heading_command(u, yaw, k_heading=p.k_heading, max_yaw_rate=p.max_yaw_rate)
         v_now = vel[:, 0] * np.cos(yaw) + vel[:, 1] * np.sin(yaw)
@@ -468,8 +470,9 @@ def progress(c: Tick) -> None:
     # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
     replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
     parked = bool(c.crowd and p.parked_time < p.stuck_time)
-    blocked = own(c, blocked_by_parked(c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap)) if parked \
-        else replans
+    # `planning.parked.blocked_by_parked` in one compiled loop (`planning.control.fused.parked_kernel`)
+    blocked = own(c, parked_kernel(_f64(c.pos), _f64(c.rad), _b(c.active), _i64(c.ii), _i64(c.jj),
+                                   _i64(c.owner), float(p.parked_gap))) if parked else replans
     # one compiled loop (`planning.control.fused.progress_kernel`)
     ref_pos, ref_t, stuck, want, code = progress_kernel(
         _f64(pos), _b(own(c, c.active)), _f64(own(c, st.ref_pos)), _f64(own(c, st.ref_t)),
@@ -489,7 +492,7 @@ def new_state(c: Tick, code: np.ndarray, ref_pos: np.ndarray, ref_t: np.ndarray,
     # what the robot is told to drive: the world velocity (diff-drive: v along the current heading)
     sent = own(c, c.cmd_xy).copy()
     dd = own(c, robots.diff_drive)
-    if dd.any():
+    if np.count_nonzero(dd):
         yaw = own(c, robots.yaw)[dd]
         sent[dd] = own(c, c.cmd_vw)[dd, 0:1] * np.column_stack([np.cos(yaw), np.sin(yaw)])
     cmd_t = np.full(len(code), float(t))
@@ -612,7 +615,7 @@ def step(
     vmax = robots.max_speed
     vel = within_kernel(_f64(robots.vel), _f64(vmax))  # a reported speed beyond the limit is not trusted
     obs = robots.obstacle_only
-    sv = np.flatnonzero(~obs) if obs is not None and obs.any() else None
+    sv = np.flatnonzero(~obs) if obs is not None and np.count_nonzero(obs) else None
     if sv is not None and (not len(sv) or sv[-1] == len(sv) - 1):
         sv = len(sv)
     c = Tick(params, robots, state, tracks, t, dt, field, cull, n=n, rows=served_rows(robots), sv=sv,

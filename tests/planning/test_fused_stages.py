@@ -269,3 +269,36 @@ def test_advance_anchors_matches_numpy(n: int, k: int) -> None:
             ref = _advance_numpy(wp, nwp, pos, index, switch_radius=radius, follow=f)
             got = advance_anchors(wp, nwp, pos, index, switch_radius=radius, follow=f)
             assert got.dtype == ref.dtype == np.int64 and got.tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("n,m", [(0, 0), (1, 2), (30, 4), (200, 10)])
+def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
+    """The progress stage's compiled parked test (`fused.parked_kernel`) gives `planning.parked.blocked_by_parked`
+    for every robot: discs touching, just within and just beyond the gap, NaN positions, tracks among the
+    obstacles, robots active and parked, pairs in any order and repeated (floor)."""
+    from planning.control.fused import parked_kernel
+
+    rng = np.random.default_rng(n + m)
+    pos = rng.uniform(0.0, 3.0, (n, 2))
+    if n > 1:
+        pos[1] = pos[0] + [0.5, 0.0]  # radii 0.2 + 0.2: a gap of exactly 0.1
+        pos[rng.random(n) < 0.05] = np.nan
+    rad = rng.choice([0.2, 0.25], n)
+    if n > 1:
+        rad[:2] = 0.2
+    active = rng.random(n) < 0.6
+    if n > 1:
+        active[:2] = True, False
+    owner = np.concatenate([np.full(m, -1), np.arange(n)]).astype(np.int64)
+    k = 4 * n
+    ii = rng.integers(0, max(n, 1), k) if n else np.zeros(0, np.int64)
+    jj = rng.integers(0, n + m, k) if n else np.zeros(0, np.int64)
+    if n > 1:
+        ii, jj = np.concatenate([[0], ii]), np.concatenate([[m + 1], jj])
+    hits = 0
+    for gap in (0.0, 0.1, 0.1 - 1e-12, 0.3, np.inf):
+        want = blocked_by_parked(pos, rad, active, ii, jj, owner, gap)
+        got = parked_kernel(pos, rad, active, ii.astype(np.int64), jj.astype(np.int64), owner, gap)
+        assert got.tobytes() == want.tobytes()
+        hits += int(want.sum())
+    assert n < 2 or hits > 0  # the scenes do touch
