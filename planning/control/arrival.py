@@ -97,7 +97,8 @@ def arrival(c: Tick) -> None:
     p = c.p
     if not (p.safety and c.m and c.n) or p.track_goal_tolerance <= p.goal_tolerance:
         return
-    if not np.count_nonzero(c.active & (c.to_goal <= p.track_goal_tolerance)):  # the common tick: nobody near a goal
+    # the common tick: nobody near a goal
+    if not np.count_nonzero(c.active & (c.to_goal <= p.track_goal_tolerance)):
         return
     rows = np.arange(c.n)
     goal = c.robots.waypoints[rows, np.maximum(c.robots.n_waypoints - 1, 0)]

@@ -273,9 +273,10 @@ def test_advance_anchors_matches_numpy(n: int, k: int) -> None:
 
 @pytest.mark.parametrize("n,m", [(0, 0), (1, 2), (30, 4), (200, 10)])
 def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
-    """The progress stage's compiled parked test (`fused.parked_kernel`) gives `planning.parked.blocked_by_parked`
-    for every robot: discs touching, just within and just beyond the gap, NaN positions, tracks among the
-    obstacles, robots active and parked, pairs in any order and repeated (floor)."""
+    """The progress stage's compiled parked test (`fused.parked_kernel`) gives
+    `planning.parked.blocked_by_parked` for every robot: discs touching, just within and just beyond the gap,
+    NaN positions, tracks among the obstacles, robots active and parked, pairs in any order and repeated
+    (floor)."""
     from planning.control.fused import parked_kernel
 
     rng = np.random.default_rng(n + m)
