@@ -278,7 +278,7 @@ class Controller:
         replanned: list[str] = []
         codes = res.state_code
         anchor_index, anchor = res.state.anchor_index, res.anchor
-        if res.want_replan.any():
+        if np.count_nonzero(res.want_replan):
             codes, anchor_index, anchor = codes.copy(), anchor_index.copy(), anchor.copy()
             asking = np.flatnonzero(res.want_replan)
             limit = self.max_replans

@@ -163,7 +163,7 @@ class RobotSlots:
         stored (the step passes it through unread)."""
         sel = idx if rows is None else idx[rows]
         fresh = np.isnan(self.cols["ref_pos"][sel, 0])
-        if fresh.any():
+        if np.count_nonzero(fresh):
             p = pos if rows is None else pos[rows]
             for name, s in _STATE.items():
                 if s.initial == "pos":
