@@ -198,12 +198,15 @@ def parked_kernel(pos, rad, active, ii, jj, owner, gap):  # pragma: no cover - c
 
 
 @numba.njit(cache=True, nogil=True)
-def progress_kernel(pos, active, ref_pos0, ref_t0, stuck0, replans, blocked, has_path, reached, failed, t,
-                    stuck_distance, stuck_time, parked_time, parked):  # pragma: no cover - compiled
+def progress_kernel(pos, active, ref_pos0, ref_t0, stuck0, pred_r, goal_only, crowd, replan, blocked,
+                    has_path, reached, failed, t, stuck_distance, stuck_time, parked_time,
+                    parked):  # pragma: no cover - compiled
     """The progress checker of N robots, as the numpy of `planning.control.pipeline.progress`: the
     reference pose and time (moved ``stuck_distance`` [m] since, or inactive: now), stuck (active and not
     moved for ``stuck_time`` [s]; with ``parked``, a replanning robot ``blocked`` by a parked one for
-    ``parked_time``), who wants a replan, the state codes (`planning.control.state`)."""
+    ``parked_time``; ``blocked`` is read only then), who wants a replan (a robot replans with ``replan`` in
+    the predictive mode ``pred_r``, or with the layer on, ``crowd``, in a mode with anchors, not
+    ``goal_only``), the state codes (`planning.control.state`)."""
     n = pos.shape[0]
     ref_pos = np.empty((n, 2))
     ref_t = np.empty(n)
@@ -211,6 +214,7 @@ def progress_kernel(pos, active, ref_pos0, ref_t0, stuck0, replans, blocked, has
     want = np.empty(n, np.bool_)
     code = np.empty(n, np.int64)
     for i in range(n):
+        replans = (pred_r[i] or (crowd and not goal_only[i])) and replan
         moved = np.hypot(pos[i, 0] - ref_pos0[i, 0], pos[i, 1] - ref_pos0[i, 1]) >= stuck_distance
         if moved or not active[i]:
             ref_pos[i, 0], ref_pos[i, 1], rt = pos[i, 0], pos[i, 1], t
@@ -219,9 +223,9 @@ def progress_kernel(pos, active, ref_pos0, ref_t0, stuck0, replans, blocked, has
         ref_t[i] = rt
         s = active[i] and (t - rt >= stuck_time)
         if parked:
-            s = s or (replans[i] and (t - rt >= parked_time) and blocked[i])
+            s = s or (replans and (t - rt >= parked_time) and blocked[i])
         stuck[i] = s
-        want[i] = s and not stuck0[i] and replans[i]
+        want[i] = s and not stuck0[i] and replans
         k = NAVIGATING if has_path[i] else IDLE
         if s:
             k = STUCK

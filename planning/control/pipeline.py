@@ -187,16 +187,23 @@ def served_rows(robots: RobotBatch) -> slice | np.ndarray | None:
     return slice(0, len(sv)) if not len(sv) or sv[-1] == len(sv) - 1 else sv
 
 
+# the kernels' arguments as C arrays of one dtype each (one compiled signature); ~73 a step, so the names are
+# bound once (0.22 -> 0.15 us a call on small arrays, docs/sharding.md "floor")
+_asc, _F64, _I64, _BOOL = np.ascontiguousarray, np.float64, np.int64, np.bool_
+#: ``blocked`` when the parked test is off (the progress kernel reads it only when on)
+_NO_ROWS = np.zeros(0, np.bool_)
+
+
 def _f64(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, np.float64)
+    return _asc(a, _F64)
 
 
 def _i64(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, np.int64)
+    return _asc(a, _I64)
 
 
 def _b(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, np.bool_)
+    return _asc(a, _BOOL)
 
 
 def own(c: Tick, a: np.ndarray) -> np.ndarray:
@@ -467,17 +474,17 @@ def progress(c: Tick) -> None:
     p, st, t, robots = c.p, c.state, c.t, c.robots
     # served rows only; an obstacle-only row's state passes through unchanged (`every`'s base)
     pos = own(c, c.pos)
-    # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
-    replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
+    # with the layer on, every mode with anchors replans when stuck (the kernel's ``replans``: predictive, or
+    # crowd and not goal-only, and ``p.replan``), and sooner beside a parked robot
     parked = bool(c.crowd and p.parked_time < p.stuck_time)
     # `planning.parked.blocked_by_parked` in one compiled loop (`planning.control.fused.parked_kernel`)
     blocked = own(c, parked_kernel(_f64(c.pos), _f64(c.rad), _b(c.active), _i64(c.ii), _i64(c.jj),
-                                   _i64(c.owner), float(p.parked_gap))) if parked else replans
+                                   _i64(c.owner), float(p.parked_gap))) if parked else _NO_ROWS
     # one compiled loop (`planning.control.fused.progress_kernel`)
     ref_pos, ref_t, stuck, want, code = progress_kernel(
         _f64(pos), _b(own(c, c.active)), _f64(own(c, st.ref_pos)), _f64(own(c, st.ref_t)),
-        _b(own(c, st.stuck)), _b(replans), _b(blocked), _b(own(c, c.has_path)), _b(own(c, c.reached)),
-        _b(own(c, robots.failed)),
+        _b(own(c, st.stuck)), _b(own(c, c.pred_r)), _b(own(c, c.goal_only)), bool(c.crowd), bool(p.replan),
+        _b(blocked), _b(own(c, c.has_path)), _b(own(c, c.reached)), _b(own(c, robots.failed)),
         float(t), float(p.stuck_distance), float(p.stuck_time), float(p.parked_time), parked)
     c.want_replan = every(c, want)
     new_state(c, code, ref_pos, ref_t, stuck)
