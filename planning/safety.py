@@ -91,6 +91,7 @@ from planning.safety_lines import (
     track_side,
 )
 from planning.safety_pairs import _MAX_AGE_S, _clip_age, _neighbour_pairs, _neighbours
+from planning.track_turns import image_pairs
 
 if TYPE_CHECKING:
     from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
@@ -177,6 +178,7 @@ def safe_commands(
     field: StaticField | None,
     dt: float,
     cull: bool | None = None,
+    turn_src: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """The closest safe velocity to each robot's command (the safety stage of `planning.controller.step`).
 
@@ -202,6 +204,10 @@ def safe_commands(
         Time to the next tick [s].
     cull : bool, optional
         Passed to the step's pair finder (`planning.controller._pairs`).
+    turn_src : ndarray of shape (K,) of int, optional
+        The last K tracks are lane-end images (`planning.track_turns.turn_images`), image k standing
+        for track ``turn_src[k]``: a robot ahead of that track has no pair with its image
+        (`planning.track_turns.image_pairs`).
 
     Returns
     -------
@@ -246,6 +252,8 @@ def safe_commands(
     tgroup = np.zeros(m, np.int64) if tracks.group is None else np.ascontiguousarray(tracks.group, np.int64)
     start, jj, resp, pair_tau, nmax = _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau,
                                                        ospeed, drives, m, gap, rgroup, tgroup)
+    if turn_src is not None and len(turn_src):
+        start, jj, resp, pair_tau, nmax = image_pairs(pos, start, jj, resp, pair_tau, m, turn_src, tpos, tvel)
     if field is not None:
         dist = np.ascontiguousarray(field.dist, f64)
         ox, oy = field.origin

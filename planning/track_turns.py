@@ -51,7 +51,7 @@ from planning.control.batch import Tracks
 if TYPE_CHECKING:
     from planning.control.field import StaticField
 
-__all__ = ["IMAGE_SUFFIX", "TURN_REACH", "with_turns"]
+__all__ = ["IMAGE_SUFFIX", "TURN_REACH", "image_pairs", "turn_images", "with_turns"]
 
 #: A track heading at a wall is assumed to turn round this far [m] before its disc would touch it (the
 #: bench's walkers turn 0.7-1.5 m before the end wall of their lane: docs/obstacles.md; a nearer turn is
@@ -110,27 +110,92 @@ def _images(tpos, tvel, trad, dist, ox, oy, res, horizon, reach):  # pragma: no 
     return src[:k], ipos[:k], ivel[:k]
 
 
-def with_turns(tracks: Tracks, field: StaticField | None, horizon: float,
-               reach: float = TURN_REACH) -> Tracks:
-    """``tracks`` and, after them, the image of each track that meets a wall ahead (module docstring).
+def turn_images(tracks: Tracks, field: StaticField | None, horizon: float,
+                reach: float = TURN_REACH) -> tuple[Tracks, np.ndarray]:
+    """``tracks`` and, after them, the image of each track that meets a wall ahead, with each image's track.
 
     A track at (x, y) [m] moving at v [m/s] whose disc would touch a blocked cell after a straight run of
     D [m], with D <= ``reach`` + |v| ``horizon`` (its turn, ``reach`` before the wall, falls within the
     ``horizon`` [s]), gets an image at (x, y) + min(2 max(D - ``reach``, 0), D) v / |v|, moving at -v, with
-    the track's radius and group and the id ``id + IMAGE_SUFFIX``. ``tracks`` itself is returned when
-    there is no field, no track or no image (so a run without walkers is unchanged).
+    the track's radius and group and the id ``id + IMAGE_SUFFIX``. Returns the tracks (M + K: the K images
+    last) and the index (K,) of the track each image stands for, which the layer needs for its per-robot
+    test (`image_pairs`). ``tracks`` itself is returned (with no index) when there is no field, no track or
+    no image (so a run without walkers is unchanged).
     """
+    none = np.zeros(0, np.int64)
     m = len(tracks)
     if field is None or m == 0:
-        return tracks
+        return tracks, none
     f64 = np.float64
     src, ipos, ivel = _images(np.ascontiguousarray(tracks.pos, f64), np.ascontiguousarray(tracks.vel, f64),
                               np.ascontiguousarray(tracks.radius, f64), np.ascontiguousarray(field.dist, f64),
                               float(field.origin[0]), float(field.origin[1]), float(field.resolution),
                               float(horizon), float(reach))
     if not len(src):
-        return tracks
+        return tracks, none
     ids = list(tracks.ids) + [tracks.ids[j] + IMAGE_SUFFIX for j in src]
     group = None if tracks.group is None else np.concatenate([tracks.group, tracks.group[src]])
     return Tracks(np.concatenate([tracks.pos, ipos]), np.concatenate([tracks.vel, ivel]),
-                  np.concatenate([tracks.radius, tracks.radius[src]]), ids, group)
+                  np.concatenate([tracks.radius, tracks.radius[src]]), ids, group), src
+
+
+def with_turns(tracks: Tracks, field: StaticField | None, horizon: float,
+               reach: float = TURN_REACH) -> Tracks:
+    """``tracks`` and, after them, the image of each track that meets a wall ahead (`turn_images`)."""
+    return turn_images(tracks, field, horizon, reach)[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _drop_ahead(pos, start, jj, resp, tau_p, m, src, tpos, tvel):  # pragma: no cover - compiled
+    """`image_pairs`' kernel: the pairs (CSR by robot, as `planning.safety_pairs._neighbour_pairs` gives
+    them) without those of a robot and the image (track m - K + k) of a track it is ahead of."""
+    n = start.shape[0] - 1
+    m0 = m - src.shape[0]
+    keep = np.ones(jj.shape[0], np.bool_)
+    for i in range(n):
+        for q in range(start[i], start[i + 1]):
+            j = jj[q]
+            if m0 <= j < m:
+                s = src[j - m0]
+                # ahead of the track along its velocity: its return leaves the robot, the track guards it
+                if (pos[i, 0] - tpos[s, 0]) * tvel[s, 0] + (pos[i, 1] - tpos[s, 1]) * tvel[s, 1] > 0.0:
+                    keep[q] = False
+    k = 0
+    nmax = 0
+    new_start = np.empty(n + 1, np.int64)
+    new_start[0] = 0
+    out_j = np.empty(jj.shape[0], np.int64)
+    out_r = np.empty(jj.shape[0])
+    out_t = np.empty(jj.shape[0])
+    for i in range(n):
+        for q in range(start[i], start[i + 1]):
+            if keep[q]:
+                out_j[k], out_r[k], out_t[k] = jj[q], resp[q], tau_p[q]
+                k += 1
+        new_start[i + 1] = k
+        nmax = max(nmax, k - new_start[i])
+    return new_start, out_j[:k], out_r[:k], out_t[:k], nmax
+
+
+def image_pairs(pos: np.ndarray, start: np.ndarray, jj: np.ndarray, resp: np.ndarray, tau_p: np.ndarray,
+                m: int, src: np.ndarray, tpos: np.ndarray,
+                tvel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The safety layer's pairs with an image kept only for the robots its return can meet.
+
+    An image guards a robot against the track's return after its turn. A robot *ahead* of the track
+    along its velocity, (p - x) . v > 0 (between the track and the wall it heads at), is met by the
+    track itself before the turn, and the return walks away from it: the track's own velocity obstacle
+    guards it, and the image, coming back from the wall at it, only presses it against the track from
+    the other side (docs/obstacles.md, "(laneend2)"). So a robot ahead of the track has no pair with its
+    image; once the track is past it (the robot behind it, following or crossing behind) the image is
+    its pair again.
+
+    ``pos`` (N, 2) the robots' positions [m]; ``start`` (N + 1), ``jj``, ``resp``, ``tau_p``: the pairs,
+    grouped by robot, ``jj`` the neighbour (tracks 0..m-1, then robots); the images are the last K =
+    len(``src``) tracks, image k standing for track ``src[k]``; ``tpos``, ``tvel`` (m, 2) the tracks'
+    positions [m] and velocities [m/s]. Returns the kept pairs in the same form and the most pairs of a
+    robot.
+    """
+    return _drop_ahead(np.ascontiguousarray(pos, np.float64), start, jj, resp, tau_p, int(m),
+                       np.ascontiguousarray(src, np.int64), np.ascontiguousarray(tpos, np.float64),
+                       np.ascontiguousarray(tvel, np.float64))

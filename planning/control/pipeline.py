@@ -67,7 +67,7 @@ from planning.control.vectors import EPS, norm
 from planning.evasion import evade, horizons, keep_right, limit_escape
 from planning.kinematics import heading_command
 from planning.parked import blocked_by_parked
-from planning.track_turns import with_turns
+from planning.track_turns import turn_images
 
 __all__ = ["CMD_FRESH_TICKS", "CMD_LAG_TICKS", "STAGES", "Tick", "every", "own", "served_rows", "step",
            "velocity_reference"]
@@ -415,11 +415,11 @@ def safety_layer(c: Tick) -> None:
         # obstacle-only row is not (its command is dropped), its neighbours still take it reciprocally
         served = np.ones(c.n, bool) if c.sv is None else ~c.robots.obstacle_only
         # a track heading at a wall is also guarded against its return after turning round (the layer only)
-        tracks = c.tracks
+        tracks, turn_src = c.tracks, None
         if c.p.safety_track_turns:
-            tracks = with_turns(tracks, c.field, c.p.safety_tau_obstacles)
+            tracks, turn_src = turn_images(tracks, c.field, c.p.safety_tau_obstacles)
         c.u, c.v_cap, c.safety_changed = safety.safe_commands(c.p, c.robots, c.v_ref, c.u, served, tracks,
-                                                              c.field, c.dt, c.cull)
+                                                              c.field, c.dt, c.cull, turn_src)
 
 
 def actuation(c: Tick) -> None:
