@@ -13,7 +13,7 @@ from planning.safety import _solve
 from planning.safety_pairs import _MAX_AGE_S, _pair_horizon
 
 
-def safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=None):  # noqa: ANN001
+def safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=None, turn_src=None):  # noqa: ANN001
     """`planning.safety.safe_commands` as numpy code around the solver `_solve`: the reference the compiled
     `_neighbours` and `_neighbour_pairs` must match bit for bit (tests/planning/test_fused_stages.py)."""
     p = params
@@ -59,6 +59,12 @@ def safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=
         rgroup = robots.group if robots.group is not None else np.zeros(n, np.int64)
         tgroup = tracks.group if tracks.group is not None else np.zeros(m, np.int64)
         keep &= rgroup[ii] == np.concatenate([tgroup, rgroup])[jj]
+    if turn_src is not None and len(turn_src):  # no pair of a robot and the image of a track it is ahead of
+        m0 = m - len(turn_src)
+        img = (jj >= m0) & (jj < m)
+        src = np.asarray(turn_src)[np.where(img, jj - m0, 0)]
+        d = pos[ii] - tracks.pos[src]
+        keep &= ~(img & (d[:, 0] * tracks.vel[src, 0] + d[:, 1] * tracks.vel[src, 1] > 0.0))
     ii, jj = ii[keep], jj[keep]
     # The finder's reach is the batch's widest (fastest robot, largest radius, slowest horizon); cut each
     # pair to its own, so a robot's constraints depend on it and its neighbour only, never on the other

@@ -207,12 +207,13 @@ def _scene(rng: np.random.Generator, n: int, m: int, k: int = 6, obs_only: int =
 
 
 @pytest.mark.parametrize("mode", ["apf", "elliptic", "predictive"])
-@pytest.mark.parametrize("n,m,obs_only,groups", [(0, 2, 0, False), (1, 0, 0, False), (12, 3, 0, False),
-                                                 (60, 5, 20, True), (300, 4, 140, False)])
+@pytest.mark.parametrize("n,m,obs_only,groups,turns", [(0, 2, 0, False, False), (1, 0, 0, False, False),
+                                                       (12, 3, 0, False, False), (60, 5, 20, True, False),
+                                                       (60, 5, 20, True, True), (300, 4, 140, False, False)])
 def test_compiled_stages_match_numpy(monkeypatch: pytest.MonkeyPatch, mode: str, n: int, m: int,
-                                     obs_only: int, groups: bool) -> None:
+                                     obs_only: int, groups: bool, turns: bool) -> None:
     rng = np.random.default_rng(n * 7 + m + len(mode))
-    p = ControllerParams(mode=mode)
+    p = ControllerParams(mode=mode, safety_track_turns=turns)  # turns: the lane-end images' pairs too
     field = _field()
     robots, tracks, state = _scene(rng, n, m, obs_only=obs_only, groups=groups)
     steps = 0
