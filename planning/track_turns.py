@@ -17,15 +17,21 @@ before it, it lies between the turning point and the wall, where the track itsel
 clipped at the wall, so it never starts behind it, in the next aisle). Where the track is already within
 `TURN_REACH` of the wall the image starts at the track: it may turn round now. The layer takes the image as
 one more track: its velocity obstacle over ``safety_tau_obstacles``, hard as a track's, with the own-side
-leg of the same line of travel (`planning.safety_lines.track_side`).
+leg of the same line of travel (`planning.safety_lines.track_side`), for the robots its return can meet
+only (`image_pairs`): a robot *ahead* of the track along its velocity, between it and the wall, has no
+pair with the image. The track meets such a robot before its turn and walks away from it after, so the
+track's own velocity obstacle guards it; the image, clipped at the wall beyond the robot and walking back
+at it, only drove it back towards the track (the three grazes of the first form, which paired every
+robot with every image; docs/obstacles.md, "(laneend2)"). Once the track is past the robot (the robot
+following it or crossing behind it), the image is its pair.
 
 Only the layer (a 2 s horizon) sees the images. Given to every stage (the obstacles stage's tracks, so the
 modes' repulsion and the 12 s evasion too), they walked back up the whole lane in the evasion's horizon and
 the robots crossing a lane mid-way held for them: 19 robots with a 30 s window in the first 460 s of
 ``runw.py warehouse 1 0`` against main's 9, and 5 with the layer alone (docs/obstacles.md, laneend).
-Off by default (`ControllerParams.safety_track_turns`): on, the seed-1 runs lost their lane-end contacts but
-narrow with coordination got three at its lanes' north ends (a robot ahead of the walker there, boxed between
-the walker and its image).
+Off by default (`ControllerParams.safety_track_turns`): on, in its first form, the seed-1 runs lost their
+lane-end contacts but narrow with coordination got three at its lanes' north ends (a robot ahead of the
+walker there, pressed into it by the image); the per-robot pairs remove those scenes' grazes.
 
 This is map-aware pedestrian prediction in its simplest form: a constant-velocity model constrained by
 the environment (the static map bounds where a person can go: Kitani, Ziebart, Bagnell, Hebert, "Activity
