@@ -207,9 +207,10 @@ class ControllerParams:
         Safety layer: a track heading at a wall is also guarded against
         its return after turning round before the wall
         (`planning.track_turns`: an image track walking back along its
-        line). Default False: it removed the lane-end contacts of the seed-1
-        walker runs but brought three at the narrow map's lane ends
-        (docs/obstacles.md, laneend).
+        line, paired with the robots it has passed). Default False: over the
+        twelve walker runs it removed no contact of its own (main's have no
+        lane-end scene), and cost 0.7 % of tasks/min and more robots with a
+        30 s window with coordination (docs/obstacles.md, laneend2).
     """
 
     mode: str = Mode.ELLIPTIC.value
