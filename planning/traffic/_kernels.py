@@ -318,6 +318,12 @@ class MouthCandidates:
         self._buf_rows = np.zeros(0, np.int64)          # `_mouth_lanes_into`'s outputs, kept between calls
         self._buf_hit = np.zeros((0, 0), np.bool_)
         self._buf_near = np.zeros(0, np.bool_)
+        self._buf_dend = np.zeros(0)
+        self._buf_pq = np.zeros(0, np.int64)             # `_mouth_lane_pairs_into`'s (row, lane) pairs
+        self._buf_pl = np.zeros(0, np.int64)
+        self._ends_key: tuple = ()                       # (version, route_epoch) of ``_ends``, and its rows
+        self._ends_of: dict | None = None
+        self._ends = np.zeros((0, 2))                    # the end of each row's route [m] (NaN: none)
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -380,15 +386,18 @@ class MouthCandidates:
                               float(reach), self._buf_rows, self._buf_hit)
         if not m:
             return [], np.zeros((0, 2)), []
-        return self.pick(co, (pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), (), row), exclude,
-                         False, held_ok)
+        lanes_of = [[li for li, h in enumerate(hit) if h] for hit in self._buf_hit[:m].tolist()]
+        return self.pick(co, (pts, self._buf_rows[:m].tolist(), lanes_of, (), (), row), exclude, False,
+                         held_ok)
 
     def lanes_found(self, co, positions: dict, reach: float, near_m: float,
                     mouths: list[int]) -> tuple | None:
         """The compiled pass of `near_lanes` at any distance from the goal (``goal_m`` = inf), once for both
-        of the intrusion rule's lane tests, with each row's goal test at ``near_m`` [m] (the comparison
-        `_mouth_mask` makes): (positions (N, 2), rows (M,) list, hits (M, L) bools as lists, near (M,) list,
-        the row table), read by `pick`; None when this update's positions are not the tracked array (then
+        of the lane rule's tests, with each row's goal test at ``near_m`` [m] (the comparison `_mouth_mask`
+        makes) and its distance to its route's end: (positions (N, 2), rows (M,) list, the lanes each row
+        is near (M,) list: a lane index each when every row is near one lane, else a list of them each,
+        near (M,) list, the distances to the routes' ends (M,) list [m] (NaN: no route), the row table),
+        read by `pick` and `pick_both`; None when this update's positions are not the tracked array (then
         `near_lanes` takes its general path). The rows within ``near_m`` are those a pass at ``goal_m`` =
         ``near_m`` finds (a finite distance below ``near_m`` is below inf), with the same hits."""
         src, row, pts = co._points
@@ -398,28 +407,43 @@ class MouthCandidates:
         if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
             self._key, self._keep = co.version, row
             self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
+        if self._ends_key != (co.version, co.route_epoch) or self._ends_of is not row:
+            # the routes' ends: a route changes only by `Coordinator._set_route` (``route_epoch``) or with a
+            # new robot record (``version``)
+            self._ends_key, self._ends_of = (co.version, co.route_epoch), row
+            self._ends = np.asarray([robots[r].route[-1] if len(robots[r].route) else (np.nan, np.nan)
+                                     for r in row], np.float64).reshape(-1, 2)
         self._lane_setup(co, reach, mouths)
         ox, oy, res = self._geo
         n, nl = len(pts), len(self._lane_centres)
-        if self._buf_rows.shape[0] < n or self._buf_hit.shape != (max(n, self._buf_rows.shape[0]), nl):
+        if self._buf_rows.shape[0] < n or self._buf_pl.shape[0] < n * nl:
             self._buf_rows = np.zeros(max(n, self._buf_rows.shape[0]), np.int64)
-            self._buf_hit = np.zeros((self._buf_rows.shape[0], nl), np.bool_)
             self._buf_near = np.zeros(self._buf_rows.shape[0], np.bool_)
+            self._buf_dend = np.zeros(self._buf_rows.shape[0])
+            self._buf_pq = np.zeros(max(n * nl, 1), np.int64)
+            self._buf_pl = np.zeros(max(n * nl, 1), np.int64)
         if not pts.flags.c_contiguous:
             pts = np.ascontiguousarray(pts, np.float64)
-        m = _mouth_lanes_near_into(pts, self._goals, co._lab_arr, self._zone, ox, oy, res, float(near_m),
-                                   self._lane_centres, float(reach), self._buf_rows, self._buf_hit,
-                                   self._buf_near)
+        m, npair = _mouth_lane_pairs_into(pts, self._goals, self._ends, co._lab_arr, self._zone, ox, oy, res,
+                                          float(near_m), self._lane_centres, float(reach), self._buf_rows,
+                                          self._buf_near, self._buf_dend, self._buf_pq, self._buf_pl)
         if not m:
-            return pts, [], [], [], row
-        return pts, self._buf_rows[:m].tolist(), self._buf_hit[:m].tolist(), self._buf_near[:m].tolist(), row
+            return pts, [], [], [], [], row
+        if npair == m:        # one lane each (the usual case): pair q is row q's
+            lanes_of = self._buf_pl[:m].tolist()
+        else:
+            lanes_of = [[] for _q in range(m)]
+            for q, li in zip(self._buf_pq[:npair].tolist(), self._buf_pl[:npair].tolist(), strict=True):
+                lanes_of[q].append(li)
+        return (pts, self._buf_rows[:m].tolist(), lanes_of, self._buf_near[:m].tolist(),
+                self._buf_dend[:m].tolist(), row)
 
     def pick(self, co, found: tuple, exclude: dict, near_only: bool,
              held_ok=()) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
         """`near_lanes`' answer from a pass of `lanes_found`: at ``goal_m`` = its ``near_m`` when
         ``near_only``, else at any distance; ``exclude`` and robots holding (but those in ``held_ok``) left
         out as they are now."""
-        pts, found_rows, hit, near, row = found
+        pts, found_rows, lanes_of, near, _dend, row = found
         if near_only:
             qs = [q for q, nr in enumerate(near) if nr]
             if not qs:
@@ -429,7 +453,7 @@ class MouthCandidates:
         if self._names_of is not row:
             self._names_of, self._names = row, list(row)
         names, robots = self._names, co._robots
-        got = {}                  # robot -> its row of ``hit``, in the rows' order
+        got = {}                  # robot -> its row of ``found``, in the rows' order
         for q in qs:
             r = names[found_rows[q]]
             if r not in exclude and (not robots[r].hold or r in held_ok):
@@ -437,12 +461,55 @@ class MouthCandidates:
         if not got:
             return [], np.zeros((0, 2)), []
         ids = self._in_order(co, got)
+        return ids, pts[[found_rows[got[r]] for r in ids]], self._by_lane(ids, got, lanes_of)
+
+    def pick_both(self, co, found: tuple, exclude: dict, held_ok) -> tuple[tuple, tuple, list[float]]:
+        """`pick` with ``near_only`` (no ``held_ok``) and without (with ``held_ok``) at once, the same
+        answers: one pass over the rows and one sort (the first answer's robots are those of the second
+        within ``near_m`` of their goal and not holding, in its order), and the second's robots'
+        distances to their routes' ends [m] (`lanes_found`)."""
+        pts, found_rows, lanes_of, near, dend, row = found
+        if self._names_of is not row:
+            self._names_of, self._names = row, list(row)
+        names, robots = self._names, co._robots
+        got = {}                  # robot -> its row of ``found``, in the rows' order
+        near_got = {}             # those of the near-only answer
+        for q, k in enumerate(found_rows):
+            r = names[k]
+            if r in exclude:
+                continue
+            if not robots[r].hold:
+                got[r] = q
+                if near[q]:
+                    near_got[r] = q
+            elif r in held_ok:
+                got[r] = q
+        none = ([], np.zeros((0, 2)), [])
+        if not got:
+            return none, none, []
+        ids = self._in_order(co, got)
+        rows = [found_rows[got[r]] for r in ids]
+        both = (ids, pts[rows], self._by_lane(ids, got, lanes_of))
+        if not near_got:
+            return none, both, [dend[got[r]] for r in ids]
+        nids = [r for r in ids if r in near_got] if len(near_got) < len(got) else ids
+        near_ans = (nids, pts[[found_rows[near_got[r]] for r in nids]],
+                    self._by_lane(nids, near_got, lanes_of))
+        return near_ans, both, [dend[got[r]] for r in ids]
+
+    @staticmethod
+    def _by_lane(ids: list[str], got: dict, lanes_of: list) -> list[tuple[int, list[int]]]:
+        """(lane, the indices into ``ids`` of the robots near it, ascending), lanes ascending (`lane_hits`'
+        form); ``got``: robot -> its row of `lanes_found`'s ``lanes_of``."""
         lanes: dict[int, list[int]] = {}     # lane -> the robots (indices into ``ids``) it is near
-        for k, r in enumerate(ids):
-            for li, h in enumerate(hit[got[r]]):
-                if h:
+        if lanes_of and isinstance(lanes_of[0], int):
+            for k, r in enumerate(ids):
+                lanes.setdefault(lanes_of[got[r]], []).append(k)
+        else:
+            for k, r in enumerate(ids):
+                for li in lanes_of[got[r]]:
                     lanes.setdefault(li, []).append(k)
-        return ids, pts[[found_rows[got[r]] for r in ids]], sorted(lanes.items())
+        return sorted(lanes.items())
 
     def _lane_setup(self, co, reach: float, mouths: list[int]) -> None:
         """The mouth zone at ``reach``, the grid's geometry, the mouth centres and the lanes' centres."""
@@ -555,15 +622,31 @@ def _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, goal_m, centres, reach
 
 
 @numba.njit(cache=True, nogil=True)
-def _mouth_lanes_near_into(pts, goals, lab, zone, ox, oy, res, near_m, centres, reach, rows, hit,
-                           near):  # pragma: no cover - compiled
-    """`_mouth_lanes_into` at ``goal_m`` = inf, and ``near[q]``: row ``rows[q]`` closer than ``near_m`` [m]
-    to its goal (`_mouth_mask`'s comparison, the same float operations); returns M."""
-    m = _mouth_lanes_into(pts, goals, lab, zone, ox, oy, res, np.inf, centres, reach, rows, hit)
-    for q in range(m):
-        k = rows[q]
-        near[q] = math.hypot(pts[k, 0] - goals[k, 0], pts[k, 1] - goals[k, 1]) < near_m
-    return m
+def _mouth_lane_pairs_into(pts, goals, ends, lab, zone, ox, oy, res, near_m, centres, reach, rows, near,
+                           dend, pair_q, pair_l):  # pragma: no cover - compiled
+    """`_mouth_lanes_into` at ``goal_m`` = inf with its hits as (row, lane) pairs: ``rows[q]`` the rows
+    (ascending), ``near[q]``: row ``rows[q]`` closer than ``near_m`` [m] to its goal (`_mouth_mask`'s
+    comparison), ``dend[q]`` its distance [m] to ``ends[rows[q]]`` (the end of its route; NaN there: none,
+    and the distance is NaN), and ``pair_q[j]``, ``pair_l[j]`` the lanes each row is closer than ``reach``
+    to (rows ascending, lanes ascending within a row; ``pair_q`` indexes ``rows``). The same float
+    operations as the forms it replaces (``hypot`` of the differences). Returns (M, the pairs' count)."""
+    ok = _mouth_mask(pts, goals, lab, zone, ox, oy, res, np.inf)
+    n, nl = pts.shape[0], centres.shape[0]
+    m, j = 0, 0
+    for k in range(n):
+        if ok[k]:
+            j0 = j
+            for li in range(nl):
+                if math.hypot(pts[k, 0] - centres[li, 0], pts[k, 1] - centres[li, 1]) < reach:
+                    pair_q[j] = m
+                    pair_l[j] = li
+                    j += 1
+            if j > j0:
+                rows[m] = k
+                near[m] = math.hypot(pts[k, 0] - goals[k, 0], pts[k, 1] - goals[k, 1]) < near_m
+                dend[m] = np.hypot(pts[k, 0] - ends[k, 0], pts[k, 1] - ends[k, 1])
+                m += 1
+    return m, j
 
 
 @numba.njit(cache=True, nogil=True)
@@ -627,8 +710,9 @@ def warm_kernels() -> None:
     _mouth_lanes(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0)
     _mouth_lanes_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
                       np.zeros(1, np.int64), np.zeros((1, 1), np.bool_))
-    _mouth_lanes_near_into(pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
-                           np.zeros(1, np.int64), np.zeros((1, 1), np.bool_), np.zeros(1, np.bool_))
+    _mouth_lane_pairs_into(pts, pts, pts, np.zeros(1, np.int64), small, 0.0, 0.0, 0.1, 1.0, pts, 1.0,
+                           np.zeros(1, np.int64), np.zeros(1, np.bool_), np.zeros(1), np.zeros(1, np.int64),
+                           np.zeros(1, np.int64))
     stood_still_rows(pts, np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros((1, 2)), np.zeros(1),
                      np.zeros(1, np.bool_), 0.0, 0.3, 3.0, np.zeros(1, np.bool_))
     grid = OccupancyGrid(np.zeros((4, 4), bool), resolution=0.1)

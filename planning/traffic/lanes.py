@@ -231,11 +231,14 @@ class LaneRule:
         # robots near a mouth and their goal, outside every passage, not holding, near a lane (compiled)
         # one compiled pass for this rule and `_clear_stuck`'s (any goal distance, each row's goal test)
         found = self._lane_candidates.lanes_found(co, positions, reach, MOUTH_GOAL_M, mouths)
+        held_ok = _OnTheWay(co, co.goals._wait)   # `_clear_stuck`'s robots with a hold path
         if found is None:
             ids, P, hits = self._candidates.near_lanes(co, positions, reach, MOUTH_GOAL_M, self._backout,
                                                        mouths)
-        else:
-            ids, P, hits = self._lane_candidates.pick(co, found, self._backout, True)
+            stuck = None
+        else:     # both rules' robots in one pass; `_clear_stuck`'s are kept while nobody is sent aside here
+            (ids, P, hits), both, d_end = self._lane_candidates.pick_both(co, found, self._backout, held_ok)
+            stuck = (both, d_end)
         for li, near in hits:   # every lane
             p, m = lanes[li]
             held = co._holders.get(p, {})
@@ -292,7 +295,7 @@ class LaneRule:
                     out.append(ch)
         for rid in [r for r in self._parked if r not in arriving]:
             del self._parked[rid]     # out of the lanes, pushed off its goal, or lanes free: it starts again
-        return out + self._clear_stuck(t, positions, lanes, reach, found)
+        return out + self._clear_stuck(t, positions, lanes, reach, found, held_ok, None if out else stuck)
 
     def _lanes(self, positions, labels: dict) -> tuple[list[tuple[int, int]], list[np.ndarray], list[int]]:
         """The lanes in use: (passage, mouth) pairs a holder is about to use (its exit once inside, else
@@ -336,8 +339,9 @@ class LaneRule:
                 return False
         return True
 
-    def _clear_stuck(self, t: float, positions, lanes: list[tuple[int, int]],
-                     reach: float, found: tuple | None = None) -> list[PathChange]:
+    def _clear_stuck(self, t: float, positions, lanes: list[tuple[int, int]], reach: float,
+                     found: tuple | None = None, held_ok: _OnTheWay | None = None,
+                     picked: tuple | None = None) -> list[PathChange]:
         """Robots stopped in the lane in front of a mouth in use (``lanes``: (passage, mouth) pairs, within
         ``reach`` [m] of the mouth's centre) for `LANE_STUCK_S`, farther than ``MOUTH_GOAL_M`` from their
         goal (nearer ones are the rule above's), not holding and not granted that passage, step aside to a
@@ -349,9 +353,14 @@ class LaneRule:
         held for r058 stood 0.5 m in front of the east mouth of aisle 30, r058 stopped 0.1 m inside:
         r030, r040, r058 73-80 s without progress)."""
         co = self.co
-        at_goal = co.goals._wait      # robots held near a goal another robot has (`GoalRule._hold`)
-        held_ok = _OnTheWay(co, at_goal)   # and robots on their way to another passage's wait point
-        if found is None:
+        if held_ok is None:
+            # robots held near a goal another robot has (`GoalRule._hold`), and robots on their way to
+            # another passage's wait point
+            held_ok = _OnTheWay(co, co.goals._wait)
+        d_end = None
+        if picked is not None:    # `_clear_mouths`' (`MouthCandidates.pick_both`), nobody sent aside since
+            (ids, P, hits), d_end = picked
+        elif found is None:
             ids, P, hits = self._lane_candidates.near_lanes(co, positions, reach, np.inf, self._backout,
                                                             [m for _p, m in lanes], held_ok)
         else:      # `_clear_mouths`' pass (`MouthCandidates.lanes_found`), robots sent aside since left out
@@ -368,7 +377,10 @@ class LaneRule:
                 if (rid in seen or rid in held or (rb.hold and rid not in held_ok) or rb.granted
                         or rid in self._backout or co.goals._busy(rid)):
                     continue              # (granted another passage: the turn table's)
-                if len(rb.route) and float(np.hypot(*(P[k] - rb.route[-1]))) <= MOUTH_GOAL_M:
+                if d_end is not None:     # (the same distance, from `lanes_found`'s pass; NaN: no route)
+                    if d_end[k] <= MOUTH_GOAL_M:
+                        continue          # near its goal: `_clear_mouths`' own rule
+                elif len(rb.route) and float(np.hypot(*(P[k] - rb.route[-1]))) <= MOUTH_GOAL_M:
                     continue              # near its goal: `_clear_mouths`' own rule
                 seen.add(rid)
                 q = np.asarray(P[k], float)

@@ -326,6 +326,46 @@ def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
         assert np.array_equal(rows_b[:m], rows) and np.array_equal(hit_b[:m], hit)
 
 
+def test_mouth_lane_pairs_equal_mouth_lanes_and_numpy_distances() -> None:
+    """`_mouth_lane_pairs_into` (the lane rule's pass, `MouthCandidates.lanes_found`) gives `_mouth_lanes`'
+    rows at any goal distance, its hits as (row, lane) pairs, each row's goal test as numpy's ``hypot(p - g) <
+    near`` and its distance to its route's end as numpy's ``hypot`` of the differences, bit for bit (NaN for
+    no route), on dirty buffers; rows near two lanes and ends 1.0 m away (the rule's bound) included."""
+    from planning.traffic._kernels import _mouth_lane_pairs_into, _mouth_lanes
+
+    rng = np.random.default_rng(17)
+    zone = (rng.random((40, 60)) < 0.5).astype(np.int8)
+    n, nl = 60, 3
+    rows_b, near_b, dend_b = np.full(n, 7, np.int64), np.ones(n, np.bool_), np.full(n, 9.0)
+    pq_b, pl_b = np.full(n * nl, 5, np.int64), np.full(n * nl, 5, np.int64)
+    two = seen_nan = 0
+    for _ in range(20):
+        pts = rng.uniform(-0.5, 6.5, (n, 2))
+        goals = pts + rng.normal(0.0, 0.8, (n, 2))
+        ends = pts + rng.normal(0.0, 0.8, (n, 2))
+        ends[:5] = pts[:5] + [0.6, 0.8]                       # 1.0 m (the rule's bound), in floats
+        goals[5:10] = pts[5:10] + [0.6, 0.8]
+        ends[rng.random(n) < 0.1] = np.nan                    # no route
+        lab = (rng.random(n) < 0.2).astype(np.int64)
+        centres = rng.uniform(0.0, 6.0, (nl, 2))
+        centres[1] = centres[0] + [0.5, 0.0]                  # two lanes side by side
+        rows, hit = _mouth_lanes(pts, goals, lab, zone, 0.0, 0.0, 0.1, np.inf, centres, 1.5)
+        m, npair = _mouth_lane_pairs_into(pts, goals, ends, lab, zone, 0.0, 0.0, 0.1, 1.0, centres, 1.5,
+                                          rows_b, near_b, dend_b, pq_b, pl_b)
+        assert m == len(rows) > 0 and np.array_equal(rows_b[:m], rows)
+        q, li = np.nonzero(hit)
+        assert npair == len(q) and np.array_equal(pq_b[:npair], q) and np.array_equal(pl_b[:npair], li)
+        P, G, E = pts[rows], goals[rows], ends[rows]
+        assert np.array_equal(near_b[:m], np.hypot(P[:, 0] - G[:, 0], P[:, 1] - G[:, 1]) < 1.0)
+        want = np.hypot(P[:, 0] - E[:, 0], P[:, 1] - E[:, 1])
+        assert np.array_equal(dend_b[:m], want, equal_nan=True)
+        one = np.array([float(np.hypot(*(P[k] - E[k]))) for k in range(m)])   # `_clear_stuck`'s old form
+        assert np.array_equal(dend_b[:m], one, equal_nan=True)
+        two += int((hit.sum(axis=1) > 1).sum())
+        seen_nan += int(np.isnan(dend_b[:m]).sum())
+    assert two > 0 and seen_nan > 0
+
+
 def test_holder_entries_follow_grants_releases_and_drops() -> None:
     """`holder_entries` is the holders table walked in order, after every grant, release and new goal."""
     from planning.traffic._kernels import holder_entries

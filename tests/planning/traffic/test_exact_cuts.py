@@ -46,11 +46,19 @@ def test_one_lane_pass_gives_both_lane_rules_their_robots() -> None:
         lanes, _c, mouths = rule._lanes(pos, co._labels)
         assert lanes == [(1, 1)]
         found = MouthCandidates().lanes_found(co, pos, reach, MOUTH_GOAL_M, mouths)
+        held_ok = {r for r in ids[2:] if rng.random() < 0.5}
+        both = rule._lane_candidates.pick_both(co, found, exclude, held_ok)
         for near_only, goal_m in ((True, MOUTH_GOAL_M), (False, np.inf)):
             want = MouthCandidates().near_lanes(co, pos, reach, goal_m, exclude, mouths)
             got = rule._lane_candidates.pick(co, found, exclude, near_only)
             assert _same(got, want)
             seen[near_only] += len(want[0])
+            # `pick_both`: the same two answers (the any-goal one with ``held_ok``) at once
+            assert _same(both[1 - near_only], rule._lane_candidates.pick(co, found, exclude, near_only,
+                                                                          () if near_only else held_ok))
+        # and each of its robots' distance to its route's end, as `_clear_stuck` computed it
+        assert both[2] == [float(np.hypot(*(p - co._robots[r].route[-1])))
+                           for r, p in zip(*both[1][:2], strict=True)]
     assert seen[0] > seen[1] > 0          # both rules had robots, the any-goal rule more
 
 
