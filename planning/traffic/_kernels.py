@@ -294,6 +294,10 @@ def jam_rows(co, ids: list[str]) -> tuple[np.ndarray, np.ndarray]:
             np.asarray([robots[r].radius for r in ids], np.float64))
 
 
+_NO_POINTS = np.zeros((0, 2))
+_NO_POINTS.flags.writeable = False
+
+
 class MouthCandidates:
     """The robots of `planning.traffic.lanes.LaneRule._clear_mouths`: outside every passage, not
     holding (the rule skips those), within ``goal_m`` of their goal and closer than ``reach`` to some
@@ -314,6 +318,7 @@ class MouthCandidates:
         self._geo = (0.0, 0.0, 1.0)
         self._centres = np.zeros((0, 2))
         self._lane_mouths: list[int] = []    # the mouths of the last call's lanes, and their centres
+        self._lane_list: list[int] | None = None   # the list given for them at the last call
         self._lane_centres = np.zeros((0, 2))
         self._buf_rows = np.zeros(0, np.int64)          # `_mouth_lanes_into`'s outputs, kept between calls
         self._buf_hit = np.zeros((0, 0), np.bool_)
@@ -321,9 +326,10 @@ class MouthCandidates:
         self._buf_dend = np.zeros(0)
         self._buf_pq = np.zeros(0, np.int64)             # `_mouth_lane_pairs_into`'s (row, lane) pairs
         self._buf_pl = np.zeros(0, np.int64)
-        self._ends_key: tuple = ()                       # (version, route_epoch) of ``_ends``, and its rows
+        self._ends_key, self._ends_ver = -1, -1          # route_epoch, version of ``_ends``, and its rows
         self._ends_of: dict | None = None
         self._ends = np.zeros((0, 2))                    # the end of each row's route [m] (NaN: none)
+        self._routes: list = []                          # each row's route (the arrays ``_ends`` is of)
 
     def __call__(self, co, positions: dict, reach: float, goal_m: float,
                  exclude: dict) -> tuple[list[str], np.ndarray]:
@@ -407,12 +413,8 @@ class MouthCandidates:
         if row is not self._keep or co.version != self._key:   # robots (goals) or rows changed
             self._key, self._keep = co.version, row
             self._goals = np.asarray([robots[r].goal for r in row], np.float64).reshape(-1, 2)
-        if self._ends_key != (co.version, co.route_epoch) or self._ends_of is not row:
-            # the routes' ends: a route changes only by `Coordinator._set_route` (``route_epoch``) or with a
-            # new robot record (``version``)
-            self._ends_key, self._ends_of = (co.version, co.route_epoch), row
-            self._ends = np.asarray([robots[r].route[-1] if len(robots[r].route) else (np.nan, np.nan)
-                                     for r in row], np.float64).reshape(-1, 2)
+        if self._ends_key != co.route_epoch or self._ends_ver != co.version or self._ends_of is not row:
+            self._route_ends(co, row)
         self._lane_setup(co, reach, mouths)
         ox, oy, res = self._geo
         n, nl = len(pts), len(self._lane_centres)
@@ -437,6 +439,25 @@ class MouthCandidates:
                 lanes_of[q].append(li)
         return (pts, self._buf_rows[:m].tolist(), lanes_of, self._buf_near[:m].tolist(),
                 self._buf_dend[:m].tolist(), row)
+
+    def _route_ends(self, co, row: dict) -> None:
+        """``_ends``: the end of the route of the robot of each row of ``row`` [m] (NaN: no route), kept
+        while ``co.route_epoch`` and ``co.version`` are (a route changes only by `Coordinator._set_route`
+        or with a new robot record) and the row table is the same object; at a new route epoch only the
+        rows whose route is another array are read again."""
+        robots = co._robots
+        if self._ends_ver == co.version and self._ends_of is row:
+            routes = self._routes
+            for k, r in enumerate(row):
+                wp = robots[r].route
+                if wp is not routes[k]:
+                    routes[k] = wp
+                    self._ends[k] = wp[-1] if len(wp) else np.nan
+        else:
+            self._routes = [robots[r].route for r in row]
+            self._ends = np.asarray([wp[-1] if len(wp) else (np.nan, np.nan) for wp in self._routes],
+                                    np.float64).reshape(-1, 2)
+        self._ends_key, self._ends_ver, self._ends_of = co.route_epoch, co.version, row
 
     def pick(self, co, found: tuple, exclude: dict, near_only: bool,
              held_ok=()) -> tuple[list[str], np.ndarray, list[tuple[int, list[int]]]]:
@@ -484,7 +505,7 @@ class MouthCandidates:
                     near_got[r] = q
             elif r in held_ok:
                 got[r] = q
-        none = ([], np.zeros((0, 2)), [])
+        none = ([], _NO_POINTS, [])
         if not got:
             return none, none, []
         ids = self._in_order(co, got)
@@ -521,8 +542,9 @@ class MouthCandidates:
             for m in co.pm.mouth_passage:
                 self._centres[m] = co.pm.mouth_centre(m)
             self._lane_mouths = []
-        if mouths != self._lane_mouths:      # the lanes in use change with grants and releases only
-            self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]
+        if mouths is not self._lane_list and mouths != self._lane_mouths:   # (the lanes in use change with
+            self._lane_mouths, self._lane_centres = list(mouths), self._centres[mouths]   # grants, releases)
+        self._lane_list = mouths     # (`LaneRule`'s kept lanes' list of mouths: never changed in place)
 
     @staticmethod
     def _slow(co, positions: dict, reach: float, goal_m: float,

@@ -99,15 +99,24 @@ class _OnTheWay:
                 and (jams is None or jams.aside(rid) is None))
 
 
+#: `_stood_still`: a move whose ``|dx| + |dy|`` (in floats) is below this [m] is surely shorter than
+#: `LANE_MOVED_M` (``hypot`` is at most the sum, and this leaves the floats' rounding a wide margin).
+_SURELY_STILL_M = LANE_MOVED_M * (1.0 - 1e-9)
+
+
 def _stood_still(clocks: dict[str, tuple[np.ndarray, float]], rid: str, q: np.ndarray, t: float) -> bool:
     """Whether robot ``rid``, at ``q`` (2,) [m] at time ``t`` [s], has moved less than `LANE_MOVED_M` for
     `LANE_STUCK_S`: its clock in ``clocks`` (where, since when) starts when it is first seen and restarts
-    when it has moved that far (then False)."""
+    when it has moved that far (then False). The distance is numpy's ``hypot`` of the differences, but for
+    a move surely shorter (`_SURELY_STILL_M`: the usual case, a robot standing still)."""
     got = clocks.get(rid)
-    if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
-        clocks[rid] = (q.copy(), t)
-        return False
-    return t - got[1] >= LANE_STUCK_S
+    if got is not None:
+        a = got[0]
+        dx, dy = q[0] - a[0], q[1] - a[1]
+        if abs(dx) + abs(dy) < _SURELY_STILL_M or not float(np.hypot(dx, dy)) >= LANE_MOVED_M:
+            return t - got[1] >= LANE_STUCK_S
+    clocks[rid] = (q.copy(), t)
+    return False
 
 
 class _StillClocks:

@@ -10,7 +10,7 @@ from planning.prune import prune, prune_arrays
 from planning.scenario import grid_from_rects
 from planning.traffic._kernels import MouthCandidates, PositionTable
 from planning.traffic.coordinator import Coordinator
-from planning.traffic.lanes import LANE_MOVED_M, MOUTH_GOAL_M, _StillClocks, _stood_still
+from planning.traffic.lanes import LANE_MOVED_M, LANE_STUCK_S, MOUTH_GOAL_M, _StillClocks, _stood_still
 
 CORRIDOR = dict(rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])    # a 0.9 m corridor, mouths at x 3.95, 10.05
 
@@ -262,3 +262,78 @@ def test_holders_clocks_equal_the_one_robot_clock() -> None:
         found += bool(want)
         stuck += len(want)
     assert found > 50 and stuck > 100             # robots stood still often enough to be found
+
+
+def _stood_still_hypot(clocks: dict, rid: str, q: np.ndarray, t: float) -> bool:
+    """`_stood_still` as it was: numpy's ``hypot`` of the differences every time."""
+    got = clocks.get(rid)
+    if got is None or float(np.hypot(*(q - got[0]))) >= LANE_MOVED_M:
+        clocks[rid] = (q.copy(), t)
+        return False
+    return t - got[1] >= LANE_STUCK_S
+
+
+def test_stood_still_equals_the_hypot_form() -> None:
+    """`_stood_still` (``hypot`` skipped for a move surely shorter than `LANE_MOVED_M`) gives the answers
+    and clocks of the form that computes it every time: random walks, moves of exactly `LANE_MOVED_M` and
+    within a few ulps of it along any direction, far from the origin, and NaN positions."""
+    rng = np.random.default_rng(7)
+    new: dict = {}
+    old: dict = {}
+    near = 0
+    for k in range(20000):
+        rid = f"r{int(rng.integers(6))}"
+        t = 0.05 * k
+        got = old.get(rid)
+        if got is None or rng.random() < 0.2:
+            q = rng.uniform(-60.0, 60.0, 2)
+        else:
+            a = got[0]
+            ang = rng.uniform(0.0, 2 * np.pi)
+            u = rng.random()
+            r = (LANE_MOVED_M * (1 + rng.integers(-4, 5) * 2.0 ** -52) if u < 0.4 else
+                 rng.uniform(0.0, 2 * LANE_MOVED_M))
+            q = a + r * np.array([np.cos(ang), np.sin(ang)])
+            if u > 0.9:
+                q = a + [LANE_MOVED_M, 0.0] if u > 0.95 else a + [0.0, -LANE_MOVED_M]
+            if rng.random() < 0.01:
+                q = np.array([np.nan, q[1]])
+            near += abs(float(np.hypot(*(q - a))) - LANE_MOVED_M) < 1e-12
+        assert _stood_still(new, rid, q, t) == _stood_still_hypot(old, rid, q, t)
+        assert new.keys() == old.keys() and all(
+            np.array_equal(new[o][0], old[o][0], equal_nan=True) and new[o][1] == old[o][1] for o in old)
+    assert near > 1000
+
+
+def test_route_ends_kept_equal_a_fresh_gather() -> None:
+    """`MouthCandidates._route_ends` (the routes' ends kept between updates, rows of a changed route read
+    again) equals a fresh gather of every robot's route end after route changes, an emptied route, new
+    goals and a removed robot."""
+    g = grid_from_rects(14, 4, 0.1, **CORRIDOR)
+    rng = np.random.default_rng(2)
+    co = Coordinator(g, 0.25)
+    ids = [f"r{k}" for k in range(8)]
+    for r in ids:
+        co.set_goal(r, [rng.uniform([0.5, 0.5], [3.5, 3.5]), rng.uniform([0.5, 0.5], [3.5, 3.5])], t=0.0,
+                    max_speed=0.5)
+    cand = MouthCandidates()
+    changed = 0
+    for k in range(60):
+        if k % 3 == 0:        # a robot's route replaced (``route_epoch``), now and then by an empty one
+            rb = co._robots[list(co._robots)[int(rng.integers(len(co._robots)))]]
+            co._set_route(rb, np.zeros((0, 2)) if k % 9 == 0 else rng.uniform(0.5, 3.5, (3, 2)))
+            changed += 1
+        if k == 30:
+            co.set_goal("r0", [[1.0, 1.0], [2.0, 3.0]], t=1.0, max_speed=0.5)    # a new record (``version``)
+        if k == 45:
+            co.remove("r1")
+        live = list(co._robots)
+        pos = PositionTable(live, np.array([co._robots[r].route[0] if len(co._robots[r].route) else [1.0, 1.0]
+                                            for r in live]))
+        co._track_intruders(pos)
+        row = co._points[1]
+        cand._route_ends(co, row)
+        want = np.array([co._robots[r].route[-1] if len(co._robots[r].route) else (np.nan, np.nan)
+                         for r in row])
+        assert np.array_equal(cand._ends, want, equal_nan=True)
+    assert changed == 20
