@@ -33,7 +33,7 @@ from clients import protocol as wire
 from clients.protocol._codec import ENCODER
 from planning.control.batch import rows_array
 from planning.control.latency import predict_poses
-from planning.control.spatial_hash import pairs
+from planning.control.spatial_hash import near_rows
 from planning.errors import LodestarError
 from planning.safety import command_horizon
 from planning.vocabulary import RobotState
@@ -58,25 +58,25 @@ _encode = ENCODER.encode
 #: of a sub-tick's start (a sub-period apart, at K = 2 half a period, plus its clock's jitter) is never held
 #: back; under one, so the long-run rate stays one command per period and two are 0.4 period apart at least.
 STEP_TOLERANCE = 0.6
+#: The tick loop sleeps until its next tick in steps of at most this [s] (`close` waits this long at most)
+TICK_SLEEP_STEP_S = 0.1
 
 
 def _near(poses: dict[str, Any], ids: list[str], rows: np.ndarray, reach: float,
           own: np.ndarray | None = None) -> tuple[list[str], np.ndarray]:
     """The peers (``ids``, rows ``[x, y, ...]``) within ``reach`` [m] of a robot in ``poses``.
 
-    The controller's own pair finder (`planning.control.spatial_hash.pairs`: a compiled uniform grid over
-    the peers once there are many, so the cost grows with the pairs in range, not peers x robots).
+    The pair finder's grid, asked only which peers have a robot in range (`planning.control.spatial_hash.
+    near_rows`: one compiled call, the cost growing with the peers near a robot, not peers x robots).
     ``own``: the positions of ``poses`` (N, 2) [m] when the caller packed them already (`_stepped_xy`).
     """
     if not ids or not poses:
         return [], rows[:0]
     if own is None:
         own = _stepped_xy(poses)
-    ii, _ = pairs(np.ascontiguousarray(rows[:, :2], dtype=np.float64), own, np.full(len(own), float(reach)),
-                  np.full(len(own), -1, dtype=np.int64), None)
-    if len(ii) == 0:
+    k = near_rows(rows, own, reach)  # the rows with a robot in range, ascending (one compiled call)
+    if len(k) == 0:
         return [], rows[:0]
-    k = np.unique(ii)
     if len(k) == len(ids):
         return ids, rows
     return [ids[i] for i in k.tolist()], rows[k]
@@ -193,9 +193,14 @@ class TickMixin:
             target = t0 + k * period
             now = time.monotonic()
             if now < target:
-                if self._stop.wait(target - now):
+                # a plain sleep, in steps of at most `TICK_SLEEP_STEP_S` (a stop is seen within one):
+                # ~44 us of the thread's CPU at 40 ms against ~76 us for ``Event.wait``, which makes and
+                # takes a lock each time; once a tick, every tick of every worker (docs/sharding.md scale6)
+                while now < target and not self._stop.is_set():
+                    time.sleep(min(target - now, TICK_SLEEP_STEP_S))
+                    now = time.monotonic()
+                if self._stop.is_set():
                     break
-                now = time.monotonic()
             late = now - target
             last = self._last_tick_start
             self._last_tick_start = now
