@@ -502,7 +502,7 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             if jj[q] >= m:
                 nl = _contact_line(L, nl, opos[jj[q], 0] - x, opos[jj[q], 1] - y, vx, vy, ovel[jj[q], 0],
                                    ovel[jj[q], 1], rad[i] + orad[jj[q]] + _CONTACT_SHARE * gap_r, resp[q],
-                                   vmax[i], ab, dt, hold)
+                                   vmax[i], ab, dt, hold, amax)
         n_pair = nl
         # tracks' lines first, then the robots' ORCA lines: a person does not give way, a robot can
         for tr in range(2):
