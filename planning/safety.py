@@ -32,7 +32,11 @@ where u is the mode's command (the preferred velocity) and the half-planes are
   takes all of it and may close only halfway to contact over the horizon;
 - **robot contact** (the wall rule for a pair, `_contact_line`): within braking reach of another
   robot, ``v . n <= v_now . n + resp (b(D) - (v_now - w) . n)``, D the free distance between the
-  discs and b the wall rule's speed: two robots that both keep it stop before they touch;
+  discs and b the wall rule's speed: two robots that both keep it stop before they touch; of two
+  driving the same way along their line of centres the one behind takes the whole closing and keeps
+  its braking distance to a leader that may brake at ``max_accel``, ``v . n <= b(D + (w . n)^2 /
+  (2 max_accel))``, and the one ahead may stop (Responsibility-Sensitive Safety, Shalev-Shwartz et al.
+  2017: `planning.safety_lines.contact_bound`);
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility; head-on or within the horizon of a collision, its leg on the robot's own side of
