@@ -38,7 +38,7 @@ import math
 
 import numba
 
-__all__ = ["STANDING_SPEED"]
+__all__ = ["LEAD_SPEED", "STANDING_SPEED", "contact_bound"]
 
 _EPS = 1e-9
 #: A track slower than this [m/s] stands: it has no line of travel, so no own side (`track_side`;
@@ -46,6 +46,9 @@ _EPS = 1e-9
 STANDING_SPEED = 0.01
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
+#: A robot leads another (`contact_bound`) only while it drives away from it faster than this [m/s]; slower, the
+#: pair shares the closing, so a robot at rest head-on with another in a one-lane aisle can still be pushed back
+LEAD_SPEED = 0.1
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
 _HEAD_ON = 0.1
 
@@ -205,26 +208,29 @@ def contact_bound(vn, wn, D, resp, ab, dt, hold, alead):  # pragma: no cover - c
     their line of centres (Shalev-Shwartz, Shammah, Shashua, "On a Formal Model of Safe and Scalable
     Self-driving Cars", 2017, the safe longitudinal distance and its responsibility):
 
-    - **the robot behind** (``vn > 0``, ``wn > 0``: both move towards +n) takes the whole closing, and
+    - **the robot behind** (``vn > 0``, ``wn > LEAD_SPEED``: both move towards +n, the one ahead faster than
+      `LEAD_SPEED`, below which a robot stands for this rule) takes the whole closing, and
       keeps the distance its own braking needs against a leader that brakes as hard as it can: its
       stop (``hold`` at v, then braked at ``ab``) within D plus the leader's braking distance
       ``wn^2 / (2 alead)``: ``v . n <= b(D + wn^2 / (2 alead))``, never more than the constant-velocity
       rule with the whole closing, ``wn + b(D)``;
-    - **the robot ahead** (``vn < 0``, ``wn < 0``) may brake to a stop along n, never back into the
-      robot behind: its reciprocal bound, raised to 0;
+    - **the robot ahead** (``vn < -LEAD_SPEED``, ``wn < 0``) may brake to a stop along n, never back into
+      the robot behind: its reciprocal bound, raised to 0;
     - any other pair (head-on, parting, a parked neighbour, ``resp`` 1) shares the closing as ORCA does
       (van den Berg et al. 2011): ``v . n <= vn + resp (b(D) - (vn - wn))``; two robots that both brake
       close at ``ab / resp``.
 
     A chain nose to tail (docs/obstacles.md "A robot chain brakes from its front") so stops from its
     front: under the reciprocal rule a robot with another 1 cm behind it could brake by only half what
-    its own rule asked, so the chain braked each other slowly into the robot ahead.
+    its own rule asked, so the chain braked each other slowly into the robot ahead. Below `LEAD_SPEED`
+    the reciprocal rule still lets a robot push a standing one back (two at rest head-on in a one-lane
+    aisle, each commanded through the other, froze without it).
     """
     c = _wall_b(D, ab, dt, hold)
-    if resp < 1.0 and vn > 0.0 and wn > 0.0:
+    if resp < 1.0 and vn > 0.0 and wn > LEAD_SPEED:
         return min(wn + c, _wall_b(D + wn * wn / (2.0 * alead), ab, dt, hold))
     b = vn + resp * (c - (vn - wn))
-    if resp < 1.0 and vn < 0.0 and wn < 0.0:
+    if resp < 1.0 and vn < -LEAD_SPEED and wn < 0.0:
         return max(b, 0.0)
     return b
 

@@ -63,7 +63,7 @@ def test_a_robot_nose_to_tail_behind_another_brakes_and_no_longer_drives_it_on()
 
 
 def test_the_contact_bound_by_role():
-    from planning.safety_lines import contact_bound
+    from planning.safety_lines import LEAD_SPEED, contact_bound
 
     ab, dt, hold, alead, D = 0.65, 0.05, 0.05, 1.0, 0.02
     recip = contact_bound(0.3, -0.3, D, 0.5, ab, dt, hold, alead)  # head-on: shared, as before
@@ -73,3 +73,20 @@ def test_the_contact_bound_by_role():
     assert np.isclose(follow ** 2 / (2 * ab) + follow * hold, D + 0.3 ** 2 / (2 * alead))
     assert follow < 0.3  # at the leader's speed 2 cm behind is too close: brake
     assert contact_bound(-0.3, -0.3, 0.0, 0.5, ab, dt, hold, alead) == 0.0  # ahead: may stop, not back
+    # a robot pushed slower than LEAD_SPEED (at rest head-on in a one-lane aisle) still shares the closing
+    slow = 0.5 * LEAD_SPEED
+    assert contact_bound(-slow, -slow, 0.0, 0.5, ab, dt, hold, alead) < 0.0
+    assert np.isclose(contact_bound(slow, slow, 0.0, 0.5, ab, dt, hold, alead), slow)
+
+
+def test_two_robots_at_rest_head_on_still_get_past():
+    # ``run.py narrow 1 1 0 1800`` (no walkers, coordination on) at 457 s: r039 and r011 at rest 1 cm apart,
+    # each commanded through the other. A rule that let every robot ahead stop froze them (r039 116 s, r011
+    # 67 s): the one ahead of the other's push may no longer be pushed back, and the pair's slide round each
+    # other ended at rest. Below `LEAD_SPEED` the pair shares the closing as before, and they get past.
+    scene = np.array([(28.904, 18.183, -0.019, -0.005, +0.438, -0.167),    # r039
+                      (29.378, 17.992, +0.004, +0.054, -0.421, +0.223)])   # r011
+    traj, _ = replay(scene, NO_WALKERS, [], 8.0, accel=True)
+    moved = np.hypot(*(traj[-1] - traj[0]).T)
+    assert (moved > 1.0).all(), f"moved only {moved.round(2)} m in 8 s"
+    assert _closest(traj)[0] > 2 * RADIUS
