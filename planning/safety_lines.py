@@ -46,8 +46,9 @@ _EPS = 1e-9
 STANDING_SPEED = 0.01
 #: Within the gap (but not in contact) the layer restores it in this time [s], not in one tick.
 _RECOVER_S = 0.5
-#: A robot leads another (`contact_bound`) only while it drives away from it faster than this [m/s]; slower, the
-#: pair shares the closing, so a robot at rest head-on with another in a one-lane aisle can still be pushed back
+#: A robot leads another (`contact_bound`) only while it drives away from it faster than this [m/s];
+#: slower, the pair shares the closing, so a robot at rest head-on with another in a one-lane aisle can
+#: still be pushed back
 LEAD_SPEED = 0.1
 #: Sine of the angle between the approach and the line of centres below which a meeting is head-on.
 _HEAD_ON = 0.1
