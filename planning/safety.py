@@ -33,10 +33,9 @@ where u is the mode's command (the preferred velocity) and the half-planes are
 - **robot contact** (the wall rule for a pair, `_contact_line`): within braking reach of another
   robot, ``v . n <= v_now . n + resp (b(D) - (v_now - w) . n)``, D the free distance between the
   discs and b the wall rule's speed: two robots that both keep it stop before they touch; of two
-  driving the same way along their line of centres the one behind takes the whole closing and keeps
-  its braking distance to a leader that may brake at ``max_accel``, ``v . n <= b(D + (w . n)^2 /
-  (2 max_accel))``, and the one ahead may stop (Responsibility-Sensitive Safety, Shalev-Shwartz et al.
-  2017: `planning.safety_lines.contact_bound`);
+  driving the same way along their line of centres the one behind takes the whole closing,
+  ``v . n <= w . n + b(D)``, and the one ahead may stop (the responsibility of Responsibility-Sensitive
+  Safety, Shalev-Shwartz et al. 2017: `planning.safety_lines.contact_bound`);
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility; head-on or within the horizon of a collision, its leg on the robot's own side of
@@ -506,7 +505,7 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             if jj[q] >= m:
                 nl = _contact_line(L, nl, opos[jj[q], 0] - x, opos[jj[q], 1] - y, vx, vy, ovel[jj[q], 0],
                                    ovel[jj[q], 1], rad[i] + orad[jj[q]] + _CONTACT_SHARE * gap_r, resp[q],
-                                   vmax[i], ab, dt, hold, amax)
+                                   vmax[i], ab, dt, hold)
         n_pair = nl
         # tracks' lines first, then the robots' ORCA lines: a person does not give way, a robot can
         for tr in range(2):

@@ -176,12 +176,7 @@ def test_a_robot_carried_down_a_two_way_aisle_is_let_past():
     f = static_field(grid_from_rects(20, 6, 0.1, (0, 0), [(0, 0, 20, 2.0), (0, 4.0, 20, 6)]))
     off = _drive_all(P, f, *AISLE_PUSH, 20.0)
     on = _drive_all(GIVE_WAY, f, *AISLE_PUSH, 20.0)
-    # without the stage it was carried 7+ m the wrong way while the contact rule shared the pair's closing;
-    # since robot 0 behind it takes the whole closing (`planning.safety_lines.contact_bound`) the layer alone
-    # lets it past (docs/obstacles.md "A robot chain brakes from its front")
-    assert off[:, 1, 0].max() < 6.0 and off[-1, 1, 0] < 2.0
-    for a, b in ((0, 1), (0, 2), (1, 2)):
-        assert (np.hypot(*(off[:, a] - off[:, b]).T) - 0.5).min() > 0.0
+    assert off[-1, 1, 0] > 12.0                     # without the stage: carried 7+ m the wrong way
     assert on[:, 1, 0].max() < 6.0                  # with it: let past at once ...
     assert on[-1, 1, 0] < 2.0                       # ... and at its goal's end of the aisle in 20 s
     assert on[-1, 0, 0] > 14.0 and on[-1, 2, 0] > 14.0

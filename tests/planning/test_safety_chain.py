@@ -12,7 +12,7 @@ closing, so r035 could brake only by what r022's rule let it, and the chain clos
 from __future__ import annotations
 
 import numpy as np
-from _safety_replay import DT, RADIUS, replay  # tests/planning (on sys.path under pytest)
+from _safety_replay import RADIUS, replay  # tests/planning (on sys.path under pytest)
 
 #: every robot within 2.6 m of the chain at 1715.0 s (the safety stage's saved inputs): x, y [m], vx, vy
 #: [m/s] measured, ux, uy [m/s] its command
@@ -47,36 +47,23 @@ def test_the_chain_in_the_narrow_aisle_keeps_every_gap():
     assert np.hypot(*(traj[:, 5] - traj[:, 7]).T).min() < 2 * RADIUS + 0.2
 
 
-def test_a_robot_nose_to_tail_behind_another_brakes_and_no_longer_drives_it_on():
-    # r1 ahead stops (command 0); r0 1 cm behind it (the contact rule's margin) wants to drive on at
-    # 0.5 m/s, both at v0 along the open floor north of the racks. The reciprocal rule let the leader brake
-    # only as much as the follower's rule allowed (relative speed 0, free distance 0: not at all), and the
-    # follower, keeping its share, drove it on at v0.
-    gap = 0.01
-    for v0 in (0.3, 0.5):
-        scene = np.array([(10.0, 20.0, v0, 0.0, 0.5, 0.0),
-                          (10.0 + 2 * RADIUS + gap, 20.0, v0, 0.0, 0.0, 0.0)])
-        traj, _ = replay(scene, NO_WALKERS, [], 2.0, accel=True)
-        v_end = (traj[-1, :, 0] - traj[-2, :, 0]) / DT
-        assert (v_end < 0.5 * v0).all(), f"from {v0} m/s: follower, leader at {v_end.round(3)} m/s after 2 s"
-        assert _closest(traj)[0] > 2 * RADIUS
-
-
 def test_the_contact_bound_by_role():
     from planning.safety_lines import LEAD_SPEED, contact_bound
 
-    ab, dt, hold, alead, D = 0.65, 0.05, 0.05, 1.0, 0.02
-    recip = contact_bound(0.3, -0.3, D, 0.5, ab, dt, hold, alead)  # head-on: shared, as before
-    assert np.isclose(recip, 0.3 + 0.5 * (contact_bound(0.0, 0.0, D, 1.0, ab, dt, hold, alead) - 0.6))
-    follow = contact_bound(0.3, 0.3, D, 0.5, ab, dt, hold, alead)
-    # behind: no faster than the speed that stops within D plus the leader's braking distance at alead
-    assert np.isclose(follow ** 2 / (2 * ab) + follow * hold, D + 0.3 ** 2 / (2 * alead))
-    assert follow < 0.3  # at the leader's speed 2 cm behind is too close: brake
-    assert contact_bound(-0.3, -0.3, 0.0, 0.5, ab, dt, hold, alead) == 0.0  # ahead: may stop, not back
+    ab, dt, hold, D = 0.65, 0.05, 0.05, 0.02
+    recip = contact_bound(0.3, -0.3, D, 0.5, ab, dt, hold)  # head-on: shared, as before
+    assert np.isclose(recip, 0.3 + 0.5 * (contact_bound(0.0, 0.0, D, 1.0, ab, dt, hold) - 0.6))
+    # behind: the whole closing, against the leader's velocity (the rule against a parked robot, moved)
+    follow = contact_bound(0.3, 0.2, D, 0.5, ab, dt, hold)
+    assert np.isclose(follow, 0.2 + contact_bound(0.0, 0.0, D, 1.0, ab, dt, hold))
+    assert contact_bound(-0.3, -0.3, 0.0, 0.5, ab, dt, hold) == 0.0  # ahead: may stop, not back
     # a robot pushed slower than LEAD_SPEED (at rest head-on in a one-lane aisle) still shares the closing
     slow = 0.5 * LEAD_SPEED
-    assert contact_bound(-slow, -slow, 0.0, 0.5, ab, dt, hold, alead) < 0.0
-    assert np.isclose(contact_bound(slow, slow, 0.0, 0.5, ab, dt, hold, alead), slow)
+    assert contact_bound(-slow, -slow, 0.0, 0.5, ab, dt, hold) < 0.0
+    assert np.isclose(contact_bound(slow, slow, 0.0, 0.5, ab, dt, hold), slow)
+    # 1 cm apart (D = 0): the one ahead may brake at the limit; the one behind, closing, takes all of it
+    assert contact_bound(-0.2, -0.2, 0.0, 0.5, ab, dt, hold) == 0.0
+    assert np.isclose(contact_bound(0.2, 0.15, 0.0, 0.5, ab, dt, hold), 0.15)  # shared: 0.175
 
 
 def test_two_robots_at_rest_head_on_still_get_past():
