@@ -32,10 +32,11 @@ where u is the mode's command (the preferred velocity) and the half-planes are
   takes all of it and may close only halfway to contact over the horizon;
 - **robot contact** (the wall rule for a pair, `_contact_line`): within braking reach of another
   robot, ``v . n <= v_now . n + resp (b(D) - (v_now - w) . n)``, D the free distance between the
-  discs and b the wall rule's speed: two robots that both keep it stop before they touch; of two
-  driving the same way along their line of centres the one behind takes the whole closing,
-  ``v . n <= w . n + b(D)``, and the one ahead may stop (the responsibility of Responsibility-Sensitive
-  Safety, Shalev-Shwartz et al. 2017: `planning.safety_lines.contact_bound`);
+  discs and b the wall rule's speed: two robots that both keep it stop before they touch. With
+  ``safety_pair_responsibility`` (off by default), of two driving the same way along their line of
+  centres the one behind takes the whole closing and keeps its braking distance to a leader that may
+  brake at ``max_accel``, and the one ahead may stop (Responsibility-Sensitive Safety, Shalev-Shwartz et
+  al. 2017: `planning.safety_lines.contact_bound`);
 - **tracked obstacles**: the same velocity-obstacle half-plane under their
   constant-velocity prediction, over ``safety_tau_obstacles``, with full
   responsibility; head-on or within the horizon of a collision, its leg on the robot's own side of
@@ -265,7 +266,8 @@ def safe_commands(
     diff = np.ascontiguousarray(robots.diff_drive, np.bool_)
     _solve(pos, vel, np.ascontiguousarray(u, f64), rad, vmax, diff, np.ascontiguousarray(robots.yaw, f64),
            active, start, jj, opos, ovel, orad, resp, pair_tau, gap, m, dist, float(ox), float(oy), res,
-           has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed)
+           has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed,
+           bool(getattr(p, "safety_pair_responsibility", False)))
     return out, (cap if diff.any() else None), changed
 
 
@@ -468,7 +470,8 @@ def _walls(L, k0, x, y, r, vmax, dist, ox, oy, res, gap, amax, dt, hold, wd):  #
 
 @numba.njit(cache=True, nogil=True)
 def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, orad, resp, tau, gap_r, m,
-           dist, ox, oy, res, has_field, gap_w, amax, dt, age, nmax, out, cap, changed):  # pragma: no cover
+           dist, ox, oy, res, has_field, gap_w, amax, dt, age, nmax, out, cap, changed,
+           lead):  # pragma: no cover - compiled
     n = pos.shape[0]
     size = _ACCEL_SIDES + _MAX_WALLS + 2 * nmax + 1
     L = np.empty((size, 4))
@@ -505,7 +508,7 @@ def _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, jj, opos, ovel, ora
             if jj[q] >= m:
                 nl = _contact_line(L, nl, opos[jj[q], 0] - x, opos[jj[q], 1] - y, vx, vy, ovel[jj[q], 0],
                                    ovel[jj[q], 1], rad[i] + orad[jj[q]] + _CONTACT_SHARE * gap_r, resp[q],
-                                   vmax[i], ab, dt, hold)
+                                   vmax[i], ab, dt, hold, amax, lead)
         n_pair = nl
         # tracks' lines first, then the robots' ORCA lines: a person does not give way, a robot can
         for tr in range(2):

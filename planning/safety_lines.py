@@ -175,7 +175,8 @@ def track_side(rx, ry, ox, oy):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  # pragma: no cover - compiled
+def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold, alead,
+                  lead):  # pragma: no cover - compiled
     """Write line k, the robot-robot contact rule, if it can bind; returns the line count after it.
 
     The wall rule applied to a pair: the two robots may close at most at ``c = b(D)``, the speed
@@ -184,14 +185,16 @@ def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  
     closing is `contact_bound`'s responsibility rule. n is the unit vector towards the neighbour;
     (rx, ry): neighbour minus robot position [m]; (vx, vy), (wx, wy): the robots' velocities [m/s];
     ``resp`` 0.5 when the neighbour drives (and runs this rule), 1 when it is parked; ``ab``
-    [m/s^2] the robot's braking. It is written only where some velocity within ``vmax`` breaks it, so
-    it costs nothing away from a neighbour.
+    [m/s^2] the robot's braking, ``alead`` [m/s^2] the hardest a driving neighbour can brake (the
+    step's ``max_accel``); ``lead``: `contact_bound`'s responsibility rule on
+    (`ControllerParams.safety_pair_responsibility`). It is written only where some velocity within
+    ``vmax`` breaks it, so it costs nothing away from a neighbour.
     """
     d = math.sqrt(rx * rx + ry * ry)
     if d < _EPS:
         return k
     nx, ny = rx / d, ry / d
-    b = contact_bound(vx * nx + vy * ny, wx * nx + wy * ny, d - Rc, resp, ab, dt, hold)
+    b = contact_bound(vx * nx + vy * ny, wx * nx + wy * ny, d - Rc, resp, ab, dt, hold, alead, lead)
     if b >= vmax:
         return k
     _halfplane(L, k, nx, ny, b)
@@ -199,19 +202,23 @@ def _contact_line(L, k, rx, ry, vx, vy, wx, wy, Rc, resp, vmax, ab, dt, hold):  
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def contact_bound(vn, wn, D, resp, ab, dt, hold):  # pragma: no cover - compiled
+def contact_bound(vn, wn, D, resp, ab, dt, hold, alead, lead):  # pragma: no cover - compiled
     """The contact rule's bound on a robot's speed towards a neighbour, ``v . n <= bound`` [m/s].
 
     ``vn``, ``wn``: the robot's and the neighbour's velocities along n, the unit vector from the robot
-    to the neighbour [m/s]; ``D`` the free distance [m]; ``resp``, ``ab``, ``dt``, ``hold`` as in
-    `_contact_line`. Responsibility-Sensitive Safety's rule for a pair driving the same way along
-    their line of centres (Shalev-Shwartz, Shammah, Shashua, "On a Formal Model of Safe and Scalable
-    Self-driving Cars", 2017: the responsibility of the robot behind; not its safe distance, which cost the
-    one-shot corridor 14 % of its makespan, docs/obstacles.md "A robot chain brakes from its front"):
+    to the neighbour [m/s]; ``D`` the free distance [m]; ``resp``, ``ab``, ``dt``, ``hold``, ``alead``
+    as in `_contact_line`; ``lead`` False: every pair as the last case (off by default,
+    `ControllerParams.safety_pair_responsibility`). Responsibility-Sensitive Safety's rule for a pair
+    driving the same way along their line of centres (Shalev-Shwartz, Shammah, Shashua, "On a Formal
+    Model of Safe and Scalable Self-driving Cars", 2017, the safe longitudinal distance and its
+    responsibility):
 
     - **the robot behind** (``vn > 0``, ``wn > LEAD_SPEED``: both move towards +n, the one ahead faster than
-      `LEAD_SPEED`, below which a robot stands for this rule) takes the whole closing: ``v . n <= wn + b(D)``
-      (the rule against a parked robot, ``resp`` 1, against the leader's velocity);
+      `LEAD_SPEED`, below which a robot stands for this rule) takes the whole closing, and
+      keeps the distance its own braking needs against a leader that brakes as hard as it can: its
+      stop (``hold`` at v, then braked at ``ab``) within D plus the leader's braking distance
+      ``wn^2 / (2 alead)``: ``v . n <= b(D + wn^2 / (2 alead))``, never more than the constant-velocity
+      rule with the whole closing, ``wn + b(D)``;
     - **the robot ahead** (``vn < -LEAD_SPEED``, ``wn < 0``) may brake to a stop along n, never back into
       the robot behind: its reciprocal bound, raised to 0;
     - any other pair (head-on, parting, a parked neighbour, ``resp`` 1) shares the closing as ORCA does
@@ -222,13 +229,13 @@ def contact_bound(vn, wn, D, resp, ab, dt, hold):  # pragma: no cover - compiled
     front: under the reciprocal rule a robot with another 1 cm behind it could brake by only half what
     its own rule asked, so the chain braked each other slowly into the robot ahead. Below `LEAD_SPEED`
     the reciprocal rule still lets a robot push a standing one back (two at rest head-on in a one-lane
-    aisle, each commanded through the other, froze without it under the safe-distance version).
+    aisle, each commanded through the other, froze without it).
     """
     c = _wall_b(D, ab, dt, hold)
-    if resp < 1.0 and vn > 0.0 and wn > LEAD_SPEED:
-        return wn + c
+    if lead and resp < 1.0 and vn > 0.0 and wn > LEAD_SPEED:
+        return min(wn + c, _wall_b(D + wn * wn / (2.0 * alead), ab, dt, hold))
     b = vn + resp * (c - (vn - wn))
-    if resp < 1.0 and vn < -LEAD_SPEED and wn < 0.0:
+    if lead and resp < 1.0 and vn < -LEAD_SPEED and wn < 0.0:
         return max(b, 0.0)
     return b
 

@@ -210,6 +210,13 @@ class ControllerParams:
         line). Default False: it removed the lane-end contacts of the seed-1
         walker runs but brought three at the narrow map's lane ends
         (docs/obstacles.md, laneend).
+    safety_pair_responsibility : bool
+        Safety layer: the robot-robot contact rule by role
+        (`planning.safety_lines.contact_bound`, Responsibility-Sensitive Safety's responsibility and
+        safe distance): of two robots driving the same way the one behind takes the whole closing and
+        the one ahead may stop. Default False: it removed the narrow s3 walker run's chain contacts but
+        cost the corridor and doors one-shots 13-14 % of their makespan and held a robot fleeing a
+        walker behind another (docs/obstacles.md, chain).
     """
 
     mode: str = Mode.ELLIPTIC.value
@@ -253,19 +260,22 @@ class ControllerParams:
     safety_gap_robots: float = 0.05
     safety_gap_walls: float = 0.05
     safety_track_turns: bool = False
+    safety_pair_responsibility: bool = False
 
     def __post_init__(self) -> None:
         mode_code(self.mode)  # InvalidRequest naming an unknown mode and the known ones
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("mode", "replan", "safety", "sightline", "give_way", "safety_track_turns"):
+            if f.name in ("mode", "replan", "safety", "sightline", "give_way", "safety_track_turns",
+                          "safety_pair_responsibility"):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise InvalidRequest(f"controller parameter {f.name} must be a finite number, got {v!r}")
             if v < 0 or (v == 0 and f.name in _POSITIVE):
                 op = ">" if f.name in _POSITIVE else ">="
                 raise InvalidRequest(f"controller parameter {f.name} must be {op} 0, got {v!r}")
-        for name in ("replan", "safety", "sightline", "give_way", "safety_track_turns"):
+        for name in ("replan", "safety", "sightline", "give_way", "safety_track_turns",
+                     "safety_pair_responsibility"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest(
                     f"controller parameter {name} must be true or false, got {getattr(self, name)!r}")

@@ -104,5 +104,6 @@ def safe_commands_numpy(params, robots, vel, u, active, tracks, field, dt, cull=
            np.ascontiguousarray(opos), np.ascontiguousarray(ovel), np.ascontiguousarray(orad, float),
            resp, np.ascontiguousarray(pair_tau, float), float(p.safety_gap_robots), m,
            np.ascontiguousarray(dist, float), float(ox), float(oy), res, has_field, float(p.safety_gap_walls),
-           float(p.max_accel), float(dt), age, nmax, out, cap, changed)
+           float(p.max_accel), float(dt), age, nmax, out, cap, changed,
+           bool(getattr(p, "safety_pair_responsibility", False)))
     return out, (cap if any_diff else None), changed

@@ -18,14 +18,15 @@ RADIUS = 0.25
 
 
 def replay(scene: np.ndarray, walkers: np.ndarray, names: list[str], seconds: float, *,
-           accel: bool) -> tuple[np.ndarray, np.ndarray]:
+           accel: bool, params: ControllerParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Robot positions (T, N, 2) and walker positions (T, W, 2) [m] over ``seconds``.
 
     ``scene`` rows are x, y [m], vx, vy [m/s] (the layer's input), ux, uy [m/s] (the mode's command);
-    ``walkers`` rows x, y [m], vx, vy [m/s]; ``names`` the walkers' track ids."""
+    ``walkers`` rows x, y [m], vx, vy [m/s]; ``names`` the walkers' track ids; ``params`` the layer's
+    (default: the predictive mode's defaults)."""
     grid = generate_warehouse(1, aisle_width=0.9, cross_aisles=3).grid  # bench.traffic's narrow map
     field = static_field(grid)
-    p = ControllerParams(mode="predictive")
+    p = ControllerParams(mode="predictive") if params is None else params
     n = len(scene)
     pos, vel, u = scene[:, :2].copy(), scene[:, 2:4].copy(), scene[:, 4:6].copy()
     wpos = walkers[:, :2].copy()
