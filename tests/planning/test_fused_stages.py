@@ -207,12 +207,13 @@ def _scene(rng: np.random.Generator, n: int, m: int, k: int = 6, obs_only: int =
 
 
 @pytest.mark.parametrize("mode", ["apf", "elliptic", "predictive"])
-@pytest.mark.parametrize("n,m,obs_only,groups", [(0, 2, 0, False), (1, 0, 0, False), (12, 3, 0, False),
-                                                 (60, 5, 20, True), (300, 4, 140, False)])
+@pytest.mark.parametrize("n,m,obs_only,groups,turns", [(0, 2, 0, False, False), (1, 0, 0, False, False),
+                                                       (12, 3, 0, False, False), (60, 5, 20, True, False),
+                                                       (60, 5, 20, True, True), (300, 4, 140, False, False)])
 def test_compiled_stages_match_numpy(monkeypatch: pytest.MonkeyPatch, mode: str, n: int, m: int,
-                                     obs_only: int, groups: bool) -> None:
+                                     obs_only: int, groups: bool, turns: bool) -> None:
     rng = np.random.default_rng(n * 7 + m + len(mode))
-    p = ControllerParams(mode=mode)
+    p = ControllerParams(mode=mode, safety_track_turns=turns)  # turns: the lane-end images' pairs too
     field = _field()
     robots, tracks, state = _scene(rng, n, m, obs_only=obs_only, groups=groups)
     steps = 0
@@ -269,3 +270,37 @@ def test_advance_anchors_matches_numpy(n: int, k: int) -> None:
             ref = _advance_numpy(wp, nwp, pos, index, switch_radius=radius, follow=f)
             got = advance_anchors(wp, nwp, pos, index, switch_radius=radius, follow=f)
             assert got.dtype == ref.dtype == np.int64 and got.tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("n,m", [(0, 0), (1, 2), (30, 4), (200, 10)])
+def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
+    """The progress stage's compiled parked test (`fused.parked_kernel`) gives
+    `planning.parked.blocked_by_parked` for every robot: discs touching, just within and just beyond the gap,
+    NaN positions, tracks among the obstacles, robots active and parked, pairs in any order and repeated
+    (floor)."""
+    from planning.control.fused import parked_kernel
+
+    rng = np.random.default_rng(n + m)
+    pos = rng.uniform(0.0, 3.0, (n, 2))
+    if n > 1:
+        pos[1] = pos[0] + [0.5, 0.0]  # radii 0.2 + 0.2: a gap of exactly 0.1
+        pos[rng.random(n) < 0.05] = np.nan
+    rad = rng.choice([0.2, 0.25], n)
+    if n > 1:
+        rad[:2] = 0.2
+    active = rng.random(n) < 0.6
+    if n > 1:
+        active[:2] = True, False
+    owner = np.concatenate([np.full(m, -1), np.arange(n)]).astype(np.int64)
+    k = 4 * n
+    ii = rng.integers(0, max(n, 1), k) if n else np.zeros(0, np.int64)
+    jj = rng.integers(0, n + m, k) if n else np.zeros(0, np.int64)
+    if n > 1:
+        ii, jj = np.concatenate([[0], ii]), np.concatenate([[m + 1], jj])
+    hits = 0
+    for gap in (0.0, 0.1, 0.1 - 1e-12, 0.3, np.inf):
+        want = blocked_by_parked(pos, rad, active, ii, jj, owner, gap)
+        got = parked_kernel(pos, rad, active, ii.astype(np.int64), jj.astype(np.int64), owner, gap)
+        assert got.tobytes() == want.tobytes()
+        hits += int(want.sum())
+    assert n < 2 or hits > 0  # the scenes do touch
