@@ -275,7 +275,7 @@ def safe_commands(
     _solve(pos, vel, np.ascontiguousarray(u, f64), rad, vmax, diff, np.ascontiguousarray(robots.yaw, f64),
            active, start, jj, opos, ovel, orad, resp, pair_tau, gap, m, dist, float(ox), float(oy), res,
            has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed,
-           bool(getattr(p, "safety_pair_responsibility", False)))
+           bool(p.safety_pair_responsibility))
     return out, (cap if diff.any() else None), changed
 
 
