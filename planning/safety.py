@@ -95,7 +95,7 @@ from planning.safety_lines import (
     track_side,
 )
 from planning.safety_pairs import _MAX_AGE_S, _clip_age, _neighbour_pairs, _neighbours
-from planning.track_turns import image_pairs
+from planning.track_turns import _drop_ahead
 
 if TYPE_CHECKING:
     from planning.controller import ControllerParams, RobotBatch, StaticField, Tracks
@@ -229,54 +229,97 @@ def safe_commands(
     """
     p = params
     n = len(robots.pos)
-    if n == 0 or not active.any():
-        any_diff = bool(robots.diff_drive.any()) if n else False
-        return u, (np.full(n, np.inf) if any_diff else None), np.zeros(n, bool)
-    # the arithmetic of the numpy reference (tests/planning/_safety_numpy.py) in three compiled calls round
-    # the pair finder (its many small numpy calls were most of a small batch's safety stage: docs/sharding.md
-    # "fixedcost")
-    m, f64 = len(tracks), np.float64
-    pos = np.ascontiguousarray(robots.pos, f64)
-    vel = np.ascontiguousarray(vel, f64)
-    rad, vmax = np.ascontiguousarray(robots.radius, f64), np.ascontiguousarray(robots.max_speed, f64)
-    active = np.ascontiguousarray(active, np.bool_)
-    tpos, tvel = np.ascontiguousarray(tracks.pos, f64), np.ascontiguousarray(tracks.vel, f64)
-    trad = np.ascontiguousarray(tracks.radius, f64)
-    gap = float(p.safety_gap_robots)
-    opos, ovel, orad, tau, ospeed, sel, centre, reach, owner, look = _neighbours(
-        pos, vel, rad, vmax, active, tpos, tvel, trad, float(p.safety_tau_obstacles),
-        float(p.safety_tau_robots), gap)
-    if len(look) == n:
-        ii, jj = _controller._pairs(pos, centre, reach, owner, cull)
-    else:
-        ii, jj = _controller._pairs(pos[look], centre, reach, owner, cull)
+    if n == 0 or not _count(active):
+        any_diff = bool(_count(robots.diff_drive)) if n else False
+        return u, (_full(n, np.inf) if any_diff else None), _zeros(n, bool)
+    # the arithmetic of the numpy reference (tests/planning/_safety_numpy.py) in two compiled calls round
+    # the step's pair finder (`_finder_input`, `_safe_kernel`: the layer's many small numpy steps and kernel
+    # calls were most of a small batch's safety stage, docs/sharding.md "fixedcost" and "safetyfloor")
+    m = len(tracks)
+    pos = _contig(robots.pos, _F64)
+    diff = _contig(robots.diff_drive, np.bool_)
+    if m == 0 and n == 1 and field is None:  # a robot alone, no track, no wall: nothing can bind
+        return _array(u, _F64, order="C"), (_full(n, np.inf) if _count(diff) else None), _zeros(n, bool)
+    vel = _contig(vel, _F64)
+    rad, vmax = _contig(robots.radius, _F64), _contig(robots.max_speed, _F64)
+    active = _contig(active, np.bool_)
+    tpos, tvel, trad = _contig(tracks.pos, _F64), _contig(tracks.vel, _F64), _contig(tracks.radius, _F64)
+    gap, tau_o, tau_r = float(p.safety_gap_robots), float(p.safety_tau_obstacles), float(p.safety_tau_robots)
+    look_pos, centre, reach, owner = _finder_input(pos, vel, rad, vmax, active, tpos, tvel, trad, tau_o,
+                                                   tau_r, gap)
+    ii, jj = _controller._pairs(look_pos, centre, reach, owner, cull)
+    if len(ii) == 0 and field is None:  # no neighbour in reach and no walls: every command stands
+        return _array(u, _F64, order="C"), (_full(n, np.inf) if _count(diff) else None), _zeros(n, bool)
     oo = getattr(robots, "obstacle_only", None)  # an obstacle-only row is not served, yet drives: reciprocal
-    drives = active if oo is None else active | oo
-    rgroup = np.zeros(n, np.int64) if robots.group is None else np.ascontiguousarray(robots.group, np.int64)
-    tgroup = np.zeros(m, np.int64) if tracks.group is None else np.ascontiguousarray(tracks.group, np.int64)
-    start, jj, resp, pair_tau, nmax = _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau,
-                                                       ospeed, drives, m, gap, rgroup, tgroup)
-    if turn_src is not None and len(turn_src):
-        start, jj, resp, pair_tau, nmax = image_pairs(pos, start, jj, resp, pair_tau, m, turn_src, tpos, tvel)
+    age = getattr(robots, "pose_age", None)  # how long each command is in force before the next (walls)
     if field is not None:
-        dist = np.ascontiguousarray(field.dist, f64)
+        dist = _contig(field.dist, _F64)
         ox, oy = field.origin
         res = float(field.resolution)
         has_field = True
     else:
         dist, ox, oy, res, has_field = _NO_FIELD, 0.0, 0.0, 1.0, False
-    # how long each command is in force before the next one, counted from the pose it answers (the wall rule)
-    age = getattr(robots, "pose_age", None)
-    age = np.zeros(n) if age is None else _clip_age(np.ascontiguousarray(age, f64).reshape(n))
-    out = np.array(u, f64, order="C")
+    out, cap, changed = _safe_kernel(
+        pos, vel, _contig(u, _F64), rad, vmax, diff, _contig(robots.yaw, _F64), active,
+        _NO_BOOL if oo is None else _contig(oo, np.bool_),
+        _NO_INT if robots.group is None else _contig(robots.group, np.int64),
+        tpos, tvel, trad, _NO_INT if tracks.group is None else _contig(tracks.group, np.int64),
+        tau_o, tau_r, gap, ii, jj,
+        _NO_INT if turn_src is None else _contig(turn_src, np.int64),
+        dist, float(ox), float(oy), res, has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt),
+        _NO_F64 if age is None else _contig(age, _F64).reshape(n), bool(p.safety_pair_responsibility))
+    return out, (cap if _count(diff) else None), changed
+
+
+# numpy's names bound once (a tick's fixed cost: `np.` look-ups and `ndarray.any()`, 1-5 us a call)
+_F64 = np.float64
+_contig, _array, _full, _zeros, _count = (np.ascontiguousarray, np.array, np.full, np.zeros,
+                                           np.count_nonzero)
+#: Stand-ins for an absent optional row array (`_safe_kernel` reads none of it then).
+_NO_BOOL = np.zeros(0, np.bool_)
+_NO_INT = np.zeros(0, np.int64)
+_NO_F64 = np.zeros(0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _finder_input(pos, vel, rad, vmax, active, tpos, tvel, trad, tau_o, tau_r, gap):  # pragma: no cover
+    """The pair finder's input (`planning.safety_pairs._neighbours`): the served robots' positions and the
+    neighbours' centres, reaches and owners."""
+    _, _, _, _, _, _, centre, reach, owner, look = _neighbours(pos, vel, rad, vmax, active, tpos, tvel, trad,
+                                                               tau_o, tau_r, gap)
+    if look.shape[0] == pos.shape[0]:
+        return pos, centre, reach, owner
+    return pos[look], centre, reach, owner
+
+
+@numba.njit(cache=True, nogil=True)
+def _safe_kernel(pos, vel, u, rad, vmax, diff, yaw, active, oo, rgroup, tpos, tvel, trad, tgroup, tau_o,
+                 tau_r, gap, ii, jj, src, dist, ox, oy, res, has_field, gap_w, amax, dt, age,
+                 lead):  # pragma: no cover - compiled
+    """`safe_commands` after the pair finder, in one call: the neighbours again (`_neighbours`, O(N + M)),
+    the pairs (`_neighbour_pairs`, then `planning.track_turns._drop_ahead` for the ``src`` images), the
+    clipped pose ages (`_clip_age`) and the programs (`_solve`). Empty ``oo``, ``rgroup``, ``tgroup``,
+    ``age``: none given (no obstacle-only row, group 0, age 0). Returns ``out``, ``cap``, ``changed``."""
+    n, m = pos.shape[0], tpos.shape[0]
+    opos, ovel, orad, tau, ospeed, sel, _, _, _, look = _neighbours(pos, vel, rad, vmax, active, tpos, tvel,
+                                                                    trad, tau_o, tau_r, gap)
+    drives = active.copy()
+    if oo.shape[0]:
+        for i in range(n):
+            drives[i] = active[i] or oo[i]
+    rg = rgroup if rgroup.shape[0] else np.zeros(n, np.int64)
+    tg = tgroup if tgroup.shape[0] == m else np.zeros(m, np.int64)
+    start, pj, resp, pair_tau, nmax = _neighbour_pairs(pos, rad, vmax, look, ii, jj, sel, opos, orad, tau,
+                                                       ospeed, drives, m, gap, rg, tg)
+    if src.shape[0]:
+        start, pj, resp, pair_tau, nmax = _drop_ahead(pos, start, pj, resp, pair_tau, m, src, tpos, tvel)
+    ages = _clip_age(age) if age.shape[0] else np.zeros(n)
+    out = u.copy()
     cap = np.full(n, np.inf)
-    changed = np.zeros(n, bool)
-    diff = np.ascontiguousarray(robots.diff_drive, np.bool_)
-    _solve(pos, vel, np.ascontiguousarray(u, f64), rad, vmax, diff, np.ascontiguousarray(robots.yaw, f64),
-           active, start, jj, opos, ovel, orad, resp, pair_tau, gap, m, dist, float(ox), float(oy), res,
-           has_field, float(p.safety_gap_walls), float(p.max_accel), float(dt), age, nmax, out, cap, changed,
-           bool(p.safety_pair_responsibility))
-    return out, (cap if diff.any() else None), changed
+    changed = np.zeros(n, np.bool_)
+    _solve(pos, vel, u, rad, vmax, diff, yaw, active, start, pj, opos, ovel, orad, resp, pair_tau, gap, m,
+           dist, ox, oy, res, has_field, gap_w, amax, dt, ages, nmax, out, cap, changed, lead)
+    return out, cap, changed
 
 
 #: The field of a batch without walls (`_solve` reads none of it then).

@@ -151,8 +151,9 @@ def test_a_robot_ahead_of_the_walker_is_not_pressed_into_it_by_the_image(narrow,
 def test_with_the_image_paired_with_every_robot_it_is_pressed_into_the_walker(narrow, monkeypatch):
     # session 15's image (every robot paired with it): clipped at the wall 1 m north of the robot and
     # walking back at it, it drove the robot south, towards the walker, which turned round beside it
-    monkeypatch.setattr(safety, "image_pairs", lambda pos, start, jj, resp, tau_p, *_: (
-        start, jj, resp, tau_p, int(np.diff(start).max(initial=0))))
+    # (the layer without ``turn_src``: the images are tracks like any other, paired with every robot)
+    real = safety.safe_commands
+    monkeypatch.setattr(safety, "safe_commands", lambda *a: real(*a[:9]))
     res, gap = _ahead_scene(narrow, (5.0, 22.6))
     assert gap.min() < 0.0
     assert res.robots[0].obstacle_collisions > 0
