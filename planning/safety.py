@@ -239,7 +239,7 @@ def safe_commands(
     pos = _contig(robots.pos, _F64)
     diff = _contig(robots.diff_drive, np.bool_)
     if m == 0 and n == 1 and field is None:  # a robot alone, no track, no wall: nothing can bind
-        return _array(u, _F64, order="C"), (_full(n, np.inf) if _count(diff) else None), _zeros(n, bool)
+        return _unchanged(u, diff)
     vel = _contig(vel, _F64)
     rad, vmax = _contig(robots.radius, _F64), _contig(robots.max_speed, _F64)
     active = _contig(active, np.bool_)
@@ -249,7 +249,7 @@ def safe_commands(
                                                    tau_r, gap)
     ii, jj = _controller._pairs(look_pos, centre, reach, owner, cull)
     if len(ii) == 0 and field is None:  # no neighbour in reach and no walls: every command stands
-        return _array(u, _F64, order="C"), (_full(n, np.inf) if _count(diff) else None), _zeros(n, bool)
+        return _unchanged(u, diff)
     oo = getattr(robots, "obstacle_only", None)  # an obstacle-only row is not served, yet drives: reciprocal
     age = getattr(robots, "pose_age", None)  # how long each command is in force before the next (walls)
     if field is not None:
@@ -275,6 +275,15 @@ def safe_commands(
 _F64 = np.float64
 _contig, _array, _full, _zeros, _count = (np.ascontiguousarray, np.array, np.full, np.zeros,
                                            np.count_nonzero)
+
+
+def _unchanged(u: np.ndarray, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """`safe_commands`' answer where no half-plane binds: a copy of ``u`` [m/s], no cap (+inf) for the
+    diff-drive robots ``diff`` (None if there is none), nothing changed."""
+    n = len(u)
+    return _array(u, _F64, order="C"), (_full(n, np.inf) if _count(diff) else None), _zeros(n, bool)
+
+
 #: Stand-ins for an absent optional row array (`_safe_kernel` reads none of it then).
 _NO_BOOL = np.zeros(0, np.bool_)
 _NO_INT = np.zeros(0, np.int64)
