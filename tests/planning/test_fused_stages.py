@@ -304,3 +304,50 @@ def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
         assert got.tobytes() == want.tobytes()
         hits += int(want.sum())
     assert n < 2 or hits > 0  # the scenes do touch
+
+
+@pytest.fixture(scope="module")
+def narrow_field():
+    from bench.traffic import lifelong_map
+    return static_field(lifelong_map("narrow 0.9 m aisles")[0])
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_safe_commands_matches_numpy_on_every_path(narrow_field, seed: int) -> None:
+    # `safe_commands`' two kernels round the finder and its early returns (docs/sharding.md "safetyfloor")
+    # against the numpy reference: walls or none, tracks with their lane-end images, groups, obstacle-only
+    # rows, pose ages, diff-drive rows, a NaN robot, the finder's three cull choices; a lone robot and
+    # robots out of each other's reach (no pair: every command stands) among them
+    from planning.track_turns import turn_images
+    rng = np.random.default_rng(seed)
+    field = narrow_field if seed % 4 else None
+    n = 1 if seed % 5 == 0 else int(rng.integers(2, 30))
+    m = 0 if seed % 3 == 0 else int(rng.integers(1, 8))
+    free = np.argwhere(narrow_field.dist > 0.3)
+    cell = free[rng.integers(0, len(free))]
+    centre = np.array(narrow_field.origin) + (cell[::-1] + 0.5) * narrow_field.resolution
+    spread = 40.0 if seed % 7 == 0 else 3.0  # far apart: no pair within reach
+    pos = centre + rng.uniform(-spread, spread, (n, 2))
+    if n > 2 and seed % 6 == 1:
+        pos[1] = np.nan
+    vel, u = rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-0.6, 0.6, (n, 2))
+    oo = rng.random(n) < 0.2 if seed % 2 else None
+    robots = RobotBatch(pos=pos, vel=vel, yaw=rng.uniform(-3, 3, n), radius=np.full(n, 0.25),
+                        max_speed=rng.uniform(0.3, 1.0, n), diff_drive=rng.random(n) < 0.3,
+                        waypoints=np.zeros((n, 1, 2)), n_waypoints=np.zeros(n, np.int64),
+                        remaining=np.zeros((n, 1)), failed=np.zeros(n, bool), key=np.arange(n),
+                        group=rng.integers(0, 2, n) if seed % 3 == 1 else None, obstacle_only=oo,
+                        pose_age=rng.uniform(-0.05, 0.3, n) if seed % 4 == 2 else None)
+    tracks = Tracks(centre + rng.uniform(-3, 3, (m, 2)), rng.uniform(-1.5, 1.5, (m, 2)), 0.3,
+                    group=rng.integers(0, 2, m) if seed % 3 == 1 else None)
+    turn_src = None
+    if seed % 2 == 0 and field is not None:
+        tracks, turn_src = turn_images(tracks, field, 2.0)
+    active = np.ones(n, bool) if oo is None else ~oo
+    params = ControllerParams(safety_pair_responsibility=seed % 5 == 3)
+    args = (params, robots, vel, u, active, tracks, field, 0.05, [None, True, False][seed % 3], turn_src)
+    got, want = safety.safe_commands(*args), safe_commands_numpy(*args)
+    for g, w in zip(got, want, strict=True):
+        assert (g is None) == (w is None)
+        if g is not None:
+            assert g.dtype == w.dtype and g.shape == w.shape and np.array_equal(g, w, equal_nan=True)
