@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from planning.control.fused import parked_kernel
+
 
 def blocked_by_parked(pos: np.ndarray, rad: np.ndarray, active: np.ndarray, ii: np.ndarray, jj: np.ndarray,
                       owner: np.ndarray, gap: float) -> np.ndarray:
@@ -48,15 +50,8 @@ def blocked_by_parked(pos: np.ndarray, rad: np.ndarray, active: np.ndarray, ii: 
     ...                   np.array([1, 0]), np.array([0, 1, 2]), 0.1).tolist()
     [True, False, False]
     """
-    n = len(pos)
-    out = np.zeros(n, bool)
-    if not len(ii):
-        return out
-    j = owner[jj]
-    sel = j >= 0
-    i, j = ii[sel], j[sel]
-    sel = active[i] & ~active[j]
-    i, j = i[sel], j[sel]
-    d = np.hypot(*(pos[i] - pos[j]).T) - rad[i] - rad[j]
-    out[i[d <= gap]] = True
-    return out
+    # one compiled loop (`planning.control.fused.parked_kernel`), which the step's progress stage calls
+    f64, i64 = np.float64, np.int64
+    return parked_kernel(np.ascontiguousarray(pos, f64), np.ascontiguousarray(rad, f64),
+                         np.ascontiguousarray(active, np.bool_), np.ascontiguousarray(ii, i64),
+                         np.ascontiguousarray(jj, i64), np.ascontiguousarray(owner, i64), float(gap))

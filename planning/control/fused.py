@@ -182,10 +182,11 @@ def actuation_kernel(vel, u, vmax, active, safety_changed, lim):  # pragma: no c
 
 @numba.njit(cache=True, nogil=True)
 def parked_kernel(pos, rad, active, ii, jj, owner, gap):  # pragma: no cover - compiled
-    """`planning.parked.blocked_by_parked`: which of N robots (``pos`` (N, 2) [m], ``rad`` (N,) [m]) are
-    ``active`` and within ``gap`` [m] (disc to disc) of a robot that is not, over the step's candidate pairs
-    ``ii``, ``jj`` (``owner`` (M + N,): the robot each obstacle is, -1 a track), the same distance
-    ``hypot(dx, dy) - r_i - r_j`` as its numpy: one call for its dozen small numpy calls."""
+    """The rule of `planning.parked.blocked_by_parked` (its entry point): which of N robots (``pos``
+    (N, 2) [m], ``rad`` (N,) [m]) are ``active`` and within ``gap`` [m] (disc to disc) of a robot that is
+    not, over the step's candidate pairs ``ii``, ``jj`` (``owner`` (M + N,): the robot each obstacle is,
+    -1 a track): ``hypot(dx, dy) - r_i - r_j <= gap`` (tests/planning/test_fused_stages.py keeps the
+    numpy form as its oracle)."""
     out = np.zeros(pos.shape[0], np.bool_)
     for k in range(ii.shape[0]):
         i, j = ii[k], owner[jj[k]]

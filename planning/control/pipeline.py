@@ -477,7 +477,7 @@ def progress(c: Tick) -> None:
     # with the layer on, every mode with anchors replans when stuck (the kernel's ``replans``: predictive, or
     # crowd and not goal-only, and ``p.replan``), and sooner beside a parked robot
     parked = bool(c.crowd and p.parked_time < p.stuck_time)
-    # `planning.parked.blocked_by_parked` in one compiled loop (`planning.control.fused.parked_kernel`)
+    # `planning.parked.blocked_by_parked`'s compiled loop, called directly (`fused.parked_kernel`)
     blocked = own(c, parked_kernel(_f64(c.pos), _f64(c.rad), _b(c.active), _i64(c.ii), _i64(c.jj),
                                    _i64(c.owner), float(p.parked_gap))) if parked else _NO_ROWS
     # one compiled loop (`planning.control.fused.progress_kernel`)

@@ -25,7 +25,6 @@ from planning.control.pipeline import CMD_FRESH_TICKS, CMD_LAG_TICKS, Tick, ever
 from planning.control.state import FAILED, IDLE, NAVIGATING, REACHED, STUCK, ControllerState
 from planning.control.vectors import EPS, finite, norm, within
 from planning.grid import OccupancyGrid
-from planning.parked import blocked_by_parked
 
 
 def _advance_numpy(waypoints: np.ndarray, n_waypoints: np.ndarray, pos: np.ndarray, index: np.ndarray, *,
@@ -117,6 +116,21 @@ def _actuation_ref(c: Tick) -> None:
     c.safety_changed = every(c, safety_changed)
 
 
+def _blocked_by_parked_numpy(pos, rad, active, ii, jj, owner, gap):
+    """`planning.parked.blocked_by_parked` in numpy (the compiled rule's oracle)."""
+    out = np.zeros(len(pos), bool)
+    if not len(ii):
+        return out
+    j = owner[jj]
+    sel = j >= 0
+    i, j = ii[sel], j[sel]
+    sel = active[i] & ~active[j]
+    i, j = i[sel], j[sel]
+    d = np.hypot(*(pos[i] - pos[j]).T) - rad[i] - rad[j]
+    out[i[d <= gap]] = True
+    return out
+
+
 def _progress_ref(c: Tick) -> None:
     """Progress checker (``stuck_distance`` within ``stuck_time``), parked-robot deadlocks, state codes."""
     p, st, t, robots = c.p, c.state, c.t, c.robots
@@ -129,7 +143,7 @@ def _progress_ref(c: Tick) -> None:
     # with the layer on, every mode with anchors replans when stuck, and sooner beside a parked robot
     replans = own(c, (c.pred_r | (c.crowd & ~c.goal_only)) & p.replan)
     if c.crowd and p.parked_time < p.stuck_time:
-        stuck |= replans & (t - ref_t >= p.parked_time) & own(c, blocked_by_parked(
+        stuck |= replans & (t - ref_t >= p.parked_time) & own(c, _blocked_by_parked_numpy(
             c.pos, c.rad, c.active, c.ii, c.jj, c.owner, p.parked_gap))
     c.want_replan = every(c, stuck & ~own(c, st.stuck) & replans)
 
@@ -274,11 +288,12 @@ def test_advance_anchors_matches_numpy(n: int, k: int) -> None:
 
 @pytest.mark.parametrize("n,m", [(0, 0), (1, 2), (30, 4), (200, 10)])
 def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
-    """The progress stage's compiled parked test (`fused.parked_kernel`) gives
-    `planning.parked.blocked_by_parked` for every robot: discs touching, just within and just beyond the gap,
+    """The progress stage's compiled parked test (`fused.parked_kernel`, `planning.parked.blocked_by_parked`)
+    gives the numpy form's answer for every robot: discs touching, just within and just beyond the gap,
     NaN positions, tracks among the obstacles, robots active and parked, pairs in any order and repeated
     (floor)."""
     from planning.control.fused import parked_kernel
+    from planning.parked import blocked_by_parked
 
     rng = np.random.default_rng(n + m)
     pos = rng.uniform(0.0, 3.0, (n, 2))
@@ -299,8 +314,9 @@ def test_parked_kernel_matches_blocked_by_parked(n: int, m: int) -> None:
         ii, jj = np.concatenate([[0], ii]), np.concatenate([[m + 1], jj])
     hits = 0
     for gap in (0.0, 0.1, 0.1 - 1e-12, 0.3, np.inf):
-        want = blocked_by_parked(pos, rad, active, ii, jj, owner, gap)
+        want = _blocked_by_parked_numpy(pos, rad, active, ii, jj, owner, gap)
         got = parked_kernel(pos, rad, active, ii.astype(np.int64), jj.astype(np.int64), owner, gap)
         assert got.tobytes() == want.tobytes()
+        assert blocked_by_parked(pos, rad, active, ii, jj, owner, gap).tobytes() == want.tobytes()
         hits += int(want.sum())
     assert n < 2 or hits > 0  # the scenes do touch
