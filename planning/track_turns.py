@@ -6,7 +6,7 @@ not walk through a wall: where its straight run meets one, it stops or turns rou
 that follows it towards the wall, or crosses behind it there, is in the way of its return, which the
 constant-velocity prediction never shows (docs/obstacles.md, the section "(laneend)").
 A robot cannot know a walker's lane, but it knows the map, so the safety layer's prediction is made
-map-aware (`with_turns`, called by the step's safety stage, `planning.control.pipeline.safety_layer`, on the
+map-aware (`turn_images`, called by the step's safety stage, `planning.control.pipeline.safety_layer`, on the
 tracks it hands `planning.safety.safe_commands`): each track whose straight run meets a blocked cell (or the
 map's edge) within reach gets an *image*, a second track that walks back along the same line, as the track
 would after turning round `TURN_REACH` before the wall. The image is the method of images (a source
