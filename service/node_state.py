@@ -197,7 +197,7 @@ def run_plan_job(job: PlanJob) -> PlanDone:
 def warm_up() -> None:
     """Import and run the planner and the controller once, so the first goal and tick pay no JIT/import."""
     from planning.control.latency import predict_poses
-    from planning.control.spatial_hash import pairs
+    from planning.control.spatial_hash import near_rows, pairs
     from planning.controller import Controller, ControllerParams, Tracks
     from planning.grid import OccupancyGrid
     from planning.guidance import plan_waypoints
@@ -209,8 +209,24 @@ def warm_up() -> None:
     c.set_robot("warm", radius=0.2, max_speed=0.5)
     c.set_path("warm", wp.waypoints)
     c.step(0.0, {"warm": np.array([0.5, 0.5, 0.0, 0.0, 0.0])}, Tracks.empty(), 0.05)
+    # two robots in reach of each other beside a wall, a walker heading at them: the stages that act only near
+    # others (the evasion, the sightline, the walls' repulsion, the safety layer past its early returns);
+    # compiling those in a live tick stalled it > 1 s (a robot alone with nothing in reach never reaches them)
+    occ = np.zeros((12, 12), bool)
+    occ[6, 2:10] = True
+    gw = OccupancyGrid(occ, resolution=0.25)
+    cw = Controller(ControllerParams(), gw)
+    poses = {}
+    for k, x in enumerate((0.6, 1.1)):
+        cw.set_robot(f"warm{k}", radius=0.2, max_speed=0.5)
+        cw.set_path(f"warm{k}", plan_waypoints(gw, (x, 0.6), (2.5, 2.6), robot_radius=0.2).waypoints)
+        poses[f"warm{k}"] = np.array([x, 0.6, 0.0, 0.1, 0.0])
+    walker = Tracks(np.array([[2.2, 0.7]]), np.array([[-1.0, 0.0]]), np.array([0.3]), ["warm-walker"])
+    for k in range(3):
+        cw.step(0.05 * k, poses, walker, 0.05)
     # the pair finder's grid path too (many robots): compiled, or loaded from the cache, here once
     pairs(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2), np.full(2, -1, np.int64), True)
+    near_rows(np.zeros((2, 5)), np.zeros((2, 2)), 1.0)  # the look over other workers' rows (`node_peers`)
     # and the tick's own compiled parts outside the step: the poses' aging and the commands' horizons (the
     # first live tick of the narrow 100-robot instance took 573 ms, 13 ticks missed, compiling `_clip_age`)
     predict_poses(np.zeros((2, 5)), np.full(2, 0.01), 0.01)
