@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planning.traffic._kernels import MouthCandidates, holder_entries, stood_still_rows
+from planning.traffic._lane_kernels import MouthCandidates, holder_entries, stood_still_rows
 
 if TYPE_CHECKING:
     from planning.traffic.coordinator import Coordinator, PathChange, _Robot
@@ -122,7 +122,7 @@ def _stood_still(clocks: dict[str, tuple[np.ndarray, float]], rid: str, q: np.nd
 class _StillClocks:
     """`_stood_still`'s clocks of many robots at once, as arrays (the holders' clocks, `_holders_still`):
     each robot's slot keeps where its clock started [m] and since when [s]; `stood_still` runs the same
-    test (`planning.traffic._kernels.stood_still_rows`, the same float operations) for all the robots it
+    test (`planning.traffic._lane_kernels.stood_still_rows`, the same float operations) for all the robots it
     is given and drops every other robot's clock. A robot keeps its slot once seen (one per robot id);
     `pop` and `clear` drop clocks, as the dict's did."""
 

@@ -310,7 +310,7 @@ def test_jam_kernels_equal_the_numpy_forms() -> None:
 
 def test_mouth_lanes_into_reused_buffers_equals_mouth_lanes() -> None:
     """`_mouth_lanes_into` on buffers left dirty by an earlier call gives `_mouth_lanes`' rows and hits."""
-    from planning.traffic._kernels import _mouth_lanes, _mouth_lanes_into
+    from planning.traffic._lane_kernels import _mouth_lanes, _mouth_lanes_into
 
     rng = np.random.default_rng(13)
     zone = (rng.random((40, 60)) < 0.5).astype(np.int8)
@@ -331,7 +331,7 @@ def test_mouth_lane_pairs_equal_mouth_lanes_and_numpy_distances() -> None:
     rows at any goal distance, its hits as (row, lane) pairs, each row's goal test as numpy's ``hypot(p - g) <
     near`` and its distance to its route's end as numpy's ``hypot`` of the differences, bit for bit (NaN for
     no route), on dirty buffers; rows near two lanes and ends 1.0 m away (the rule's bound) included."""
-    from planning.traffic._kernels import _mouth_lane_pairs_into, _mouth_lanes
+    from planning.traffic._lane_kernels import _mouth_lane_pairs_into, _mouth_lanes
 
     rng = np.random.default_rng(17)
     zone = (rng.random((40, 60)) < 0.5).astype(np.int8)
@@ -368,7 +368,7 @@ def test_mouth_lane_pairs_equal_mouth_lanes_and_numpy_distances() -> None:
 
 def test_holder_entries_follow_grants_releases_and_drops() -> None:
     """`holder_entries` is the holders table walked in order, after every grant, release and new goal."""
-    from planning.traffic._kernels import holder_entries
+    from planning.traffic._lane_kernels import holder_entries
 
     g = grid_from_rects(14, 4, 0.1, rects=[[4, 0, 10, 1.55], [4, 2.45, 10, 4]])
     co = Coordinator(g, 0.25)

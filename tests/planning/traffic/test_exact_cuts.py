@@ -8,7 +8,8 @@ import numpy as np
 from planning.grid import OccupancyGrid
 from planning.prune import prune, prune_arrays
 from planning.scenario import grid_from_rects
-from planning.traffic._kernels import MouthCandidates, PositionTable
+from planning.traffic._kernels import PositionTable
+from planning.traffic._lane_kernels import MouthCandidates
 from planning.traffic.coordinator import Coordinator
 from planning.traffic.lanes import LANE_MOVED_M, LANE_STUCK_S, MOUTH_GOAL_M, _StillClocks, _stood_still
 
